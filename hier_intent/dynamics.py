@@ -1,0 +1,134 @@
+"""Aircraft dynamics for simulation: the Dubins airplane with the limits of thesis table A.1.
+
+Thesis appendix A, eqs. A.1–A.5::
+
+    ξ̇ = V sin ψ + w_ξ,   η̇ = V cos ψ + w_η,   ż = u_z,   V̇ = u_V,   ψ̇ = u_ψ
+
+with V the airspeed, ψ the heading (clockwise from north) and (w_ξ, w_η) a constant wind (the
+ground track differs from the heading when there is wind). The control inputs are rate-limited
+so that every limit of table A.1 holds *exactly* after each step:
+
+* |V̇| ≤ 1 kt/s in the air, ≤ 3 kt/s on the ground; 50 ≤ V ≤ 130 kt in the air;
+* −1000 ≤ ż ≤ 700 ft/min; |z̈| ≤ 200 ft/min/s; ż = 0 on the ground below take-off speed;
+* |ψ̇| ≤ 10 °/s; |ψ̈| ≤ 5 °/s².
+
+On the ground the aircraft rolls along its heading at V (ground speed; the wind does not drift a
+rolling aircraft) and lifts off once V ≥ V_TO and a climb is commanded. Everything is vectorised
+over a leading batch axis of aircraft.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import AircraftLimits
+
+__all__ = ["DubinsState", "step", "STATE_FIELDS"]
+
+#: Column order of the packed state array used by :func:`step`.
+STATE_FIELDS = ("east", "north", "alt", "airspeed", "heading", "turn_rate", "vertical_speed")
+
+
+@dataclass
+class DubinsState:
+    """Batched Dubins-airplane state (all arrays shape (N,), SI units).
+
+    Attributes
+    ----------
+    east, north, alt : m (ENU, altitude above the field)
+    airspeed : m/s (ground speed while on the ground)
+    heading : rad, clockwise from north
+    turn_rate : rad/s (ψ̇, positive right)
+    vertical_speed : m/s (ż)
+    on_ground : bool
+    """
+
+    east: np.ndarray
+    north: np.ndarray
+    alt: np.ndarray
+    airspeed: np.ndarray
+    heading: np.ndarray
+    turn_rate: np.ndarray
+    vertical_speed: np.ndarray
+    on_ground: np.ndarray
+
+    @classmethod
+    def create(cls, east, north, alt, airspeed, heading, turn_rate=0.0, vertical_speed=0.0,
+               on_ground=False) -> "DubinsState":
+        """Broadcast scalars or arrays into a batched state."""
+        arrs = np.broadcast_arrays(*[np.asarray(x, dtype=float) for x in
+                                     (east, north, alt, airspeed, heading, turn_rate, vertical_speed)])
+        n = arrs[0].shape
+        g = np.broadcast_to(np.asarray(on_ground, dtype=bool), n).copy()
+        return cls(*[a.astype(float).copy() for a in arrs], on_ground=g)
+
+    def copy(self) -> "DubinsState":
+        return DubinsState(*(getattr(self, f).copy() for f in STATE_FIELDS), on_ground=self.on_ground.copy())
+
+    def ground_velocity(self, wind_east=0.0, wind_north=0.0):
+        """Ground velocity (east, north), m/s: air velocity plus wind while airborne."""
+        air = ~self.on_ground
+        ve = self.airspeed * np.sin(self.heading) + np.where(air, wind_east, 0.0)
+        vn = self.airspeed * np.cos(self.heading) + np.where(air, wind_north, 0.0)
+        return ve, vn
+
+
+def step(s: DubinsState, accel_cmd, turn_rate_cmd, vertical_speed_cmd, dt: float,
+         limits: AircraftLimits = AircraftLimits(), wind_east=0.0, wind_north=0.0) -> DubinsState:
+    """Advance the batched Dubins airplane by ``dt`` seconds under rate-limited commands.
+
+    Parameters
+    ----------
+    s : DubinsState
+        Current state, batch shape (N,).
+    accel_cmd : array_like, shape (N,) or scalar, m/s²
+        Commanded longitudinal acceleration u_V (clipped to the table A.1 limit).
+    turn_rate_cmd : array_like, rad/s
+        Commanded turn rate u_ψ; ψ̇ moves toward it at most |ψ̈|max·dt per step.
+    vertical_speed_cmd : array_like, m/s
+        Commanded vertical speed u_z; ż moves toward it at most |z̈|max·dt per step.
+    dt : float, s
+    limits : AircraftLimits
+    wind_east, wind_north : array_like, m/s
+        Wind velocity (the direction the air moves toward).
+
+    Returns
+    -------
+    DubinsState
+        The new state (a new object; ``s`` is not modified).
+    """
+    L = limits
+    n = s.east.shape
+    ground = s.on_ground
+    # Longitudinal: |V̇| ≤ accel limit, V within [v_min, v_max] in the air.
+    a_lim = np.where(ground, L.accel_ground, L.accel_air)
+    u_v = np.clip(np.broadcast_to(np.asarray(accel_cmd, float), n), -a_lim, a_lim)
+    v = s.airspeed + u_v * dt
+    v = np.where(ground, np.clip(v, 0.0, L.v_max), np.clip(v, L.v_min, L.v_max))
+    # Lateral: |ψ̈| ≤ turn_accel_max, |ψ̇| ≤ turn_rate_max; no turning on the runway roll.
+    tr_cmd = np.where(ground, 0.0, np.broadcast_to(np.asarray(turn_rate_cmd, float), n))
+    dtr = np.clip(tr_cmd - s.turn_rate, -L.turn_accel_max * dt, L.turn_accel_max * dt)
+    tr = np.clip(s.turn_rate + dtr, -L.turn_rate_max, L.turn_rate_max)
+    # Vertical: |z̈| ≤ vert_accel_max, −descent_max ≤ ż ≤ climb_max; ż = 0 on the ground below V_TO.
+    vs_cmd = np.broadcast_to(np.asarray(vertical_speed_cmd, float), n)
+    vs_cmd = np.where(ground & (v < L.v_takeoff), 0.0, vs_cmd)
+    vs_cmd = np.where(ground, np.maximum(vs_cmd, 0.0), vs_cmd)
+    dvs = np.clip(vs_cmd - s.vertical_speed, -L.vert_accel_max * dt, L.vert_accel_max * dt)
+    vs = np.clip(s.vertical_speed + dvs, -L.descent_max, L.climb_max)
+    # Kinematics (eqs. A.1–A.3), trapezoidal in heading and speed; wind drifts only airborne.
+    hdg_mid = s.heading + 0.5 * (s.turn_rate + tr) * dt
+    v_mid = 0.5 * (s.airspeed + v)
+    air = ~ground
+    east = s.east + (v_mid * np.sin(hdg_mid) + np.where(air, wind_east, 0.0)) * dt
+    north = s.north + (v_mid * np.cos(hdg_mid) + np.where(air, wind_north, 0.0)) * dt
+    alt = s.alt + 0.5 * (s.vertical_speed + vs) * dt
+    heading = np.mod(s.heading + 0.5 * (s.turn_rate + tr) * dt, 2.0 * np.pi)
+    # Touchdown: at or below the field, the aircraft is on the ground with ż ≥ 0.
+    touch = alt <= 0.0
+    alt = np.maximum(alt, 0.0)
+    on_ground = np.where(touch, True, np.where(alt > 0.0, False, ground))
+    vs = np.where(touch, np.maximum(vs, 0.0), vs)
+    tr = np.where(on_ground, 0.0, tr)
+    return DubinsState(east, north, alt, v, heading, tr, vs, on_ground)

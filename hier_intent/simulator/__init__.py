@@ -1,0 +1,1 @@
+"""Traffic simulator (thesis appendix A): Dubins airplane, airport operations, random flights."""

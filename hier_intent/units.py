@@ -1,0 +1,170 @@
+"""Units and frames: the one place where aviation units and geodetic coordinates are converted.
+
+Everything inside the library is SI (metres, seconds, radians) in a local East-North-Up (ENU)
+frame whose origin is an airport reference point (THESIS.md, "Coordinates"): ξ east, η north,
+z up. Feet, knots, ft/min, degrees and latitude/longitude appear only at the edges (readers,
+writers, the command line, plots) and are converted here, exactly once.
+
+Heading and track conventions (thesis §2.2, "Derived quantities"):
+
+* heading / track ψ is measured clockwise from true north, ψ = atan2(ξ̇, η̇), in [0, 2π);
+* turn rate ψ̇ is positive to the right (clockwise seen from above);
+* flight path angle γ = atan(ż / V).
+
+Geodetic conversions use :mod:`pymap3d` (WGS-84); no home-made geodesy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pymap3d
+
+__all__ = [
+    "FT",
+    "KT",
+    "FPM",
+    "NM",
+    "DEG",
+    "ft_to_m",
+    "m_to_ft",
+    "kt_to_mps",
+    "mps_to_kt",
+    "fpm_to_mps",
+    "mps_to_fpm",
+    "deg_to_rad",
+    "rad_to_deg",
+    "wrap_pi",
+    "wrap_2pi",
+    "heading_from_velocity",
+    "velocity_from_heading",
+    "flight_path_angle",
+    "LocalFrame",
+]
+
+#: One foot in metres (international foot).
+FT = 0.3048
+#: One knot in metres per second.
+KT = 1852.0 / 3600.0
+#: One foot per minute in metres per second.
+FPM = FT / 60.0
+#: One nautical mile in metres.
+NM = 1852.0
+#: One degree in radians.
+DEG = np.pi / 180.0
+
+
+def ft_to_m(x):
+    """Feet → metres."""
+    return np.asarray(x, dtype=float) * FT
+
+
+def m_to_ft(x):
+    """Metres → feet."""
+    return np.asarray(x, dtype=float) / FT
+
+
+def kt_to_mps(x):
+    """Knots → metres per second."""
+    return np.asarray(x, dtype=float) * KT
+
+
+def mps_to_kt(x):
+    """Metres per second → knots."""
+    return np.asarray(x, dtype=float) / KT
+
+
+def fpm_to_mps(x):
+    """Feet per minute → metres per second."""
+    return np.asarray(x, dtype=float) * FPM
+
+
+def mps_to_fpm(x):
+    """Metres per second → feet per minute."""
+    return np.asarray(x, dtype=float) / FPM
+
+
+def deg_to_rad(x):
+    """Degrees → radians."""
+    return np.asarray(x, dtype=float) * DEG
+
+
+def rad_to_deg(x):
+    """Radians → degrees."""
+    return np.asarray(x, dtype=float) / DEG
+
+
+def wrap_pi(a):
+    """Wrap an angle (rad) to [-π, π)."""
+    a = np.asarray(a, dtype=float)
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def wrap_2pi(a):
+    """Wrap an angle (rad) to [0, 2π)."""
+    return np.asarray(a, dtype=float) % (2.0 * np.pi)
+
+
+def heading_from_velocity(v_east, v_north):
+    """Track angle ψ = atan2(ξ̇, η̇) (rad), clockwise from north, in [0, 2π).
+
+    Parameters
+    ----------
+    v_east, v_north : array_like, m/s
+        East and north velocity components (any matching shapes).
+    """
+    return wrap_2pi(np.arctan2(v_east, v_north))
+
+
+def velocity_from_heading(speed, heading):
+    """Inverse of :func:`heading_from_velocity`: returns ``(v_east, v_north)`` in m/s.
+
+    Parameters
+    ----------
+    speed : array_like, m/s
+    heading : array_like, rad clockwise from north
+    """
+    speed = np.asarray(speed, dtype=float)
+    heading = np.asarray(heading, dtype=float)
+    return speed * np.sin(heading), speed * np.cos(heading)
+
+
+def flight_path_angle(v_up, speed):
+    """Flight path angle γ = atan(ż / V) (rad)."""
+    return np.arctan2(np.asarray(v_up, dtype=float), np.asarray(speed, dtype=float))
+
+
+@dataclass(frozen=True)
+class LocalFrame:
+    """A local East-North-Up frame about an airport reference point (WGS-84).
+
+    Parameters
+    ----------
+    lat0_deg, lon0_deg : float, degrees
+        Geodetic latitude and longitude of the origin.
+    h0_m : float, metres
+        Ellipsoidal height of the origin. Altitudes inside the library are heights above this
+        origin, so ``h0_m`` is normally the field elevation (treated as the datum: the geoid
+        separation is ignored, which cancels because every altitude is measured relative to it).
+    """
+
+    lat0_deg: float
+    lon0_deg: float
+    h0_m: float = 0.0
+
+    def to_enu(self, lat_deg, lon_deg, h_m=None):
+        """Geodetic (deg, deg, m) → local ENU (m). Returns ``(east, north, up)`` arrays."""
+        lat = np.asarray(lat_deg, dtype=float)
+        lon = np.asarray(lon_deg, dtype=float)
+        h = np.full_like(lat, self.h0_m) if h_m is None else np.asarray(h_m, dtype=float)
+        e, n, u = pymap3d.geodetic2enu(lat, lon, h, self.lat0_deg, self.lon0_deg, self.h0_m)
+        return np.asarray(e), np.asarray(n), np.asarray(u)
+
+    def to_geodetic(self, east, north, up=None):
+        """Local ENU (m) → geodetic. Returns ``(lat_deg, lon_deg, h_m)`` arrays."""
+        e = np.asarray(east, dtype=float)
+        n = np.asarray(north, dtype=float)
+        u = np.zeros_like(e) if up is None else np.asarray(up, dtype=float)
+        lat, lon, h = pymap3d.enu2geodetic(e, n, u, self.lat0_deg, self.lon0_deg, self.h0_m)
+        return np.asarray(lat), np.asarray(lon), np.asarray(h)
