@@ -219,13 +219,20 @@ class Airport:
         return (r <= self.airspace_radius_m) & (up <= self.airspace_ceiling_m)
 
 
-def _load_raw() -> dict:
-    text = resources.files("hier_intent").joinpath("data/airports.json").read_text()
-    raw = json.loads(text)
+def check_airports_file(raw: dict) -> dict:
+    """Validate the format name and version of a parsed airports file; returns it unchanged."""
     if raw.get("format") != AIRPORTS_FORMAT or raw.get("version") != AIRPORTS_VERSION:
         raise ValueError(f"airports file has format {raw.get('format')!r} version "
                          f"{raw.get('version')!r}; expected {AIRPORTS_FORMAT!r} version {AIRPORTS_VERSION}")
+    if not isinstance(raw.get("airports"), dict):
+        raise ValueError("airports file has no 'airports' mapping")
     return raw
+
+
+@lru_cache(maxsize=1)
+def _load_raw() -> dict:
+    text = resources.files("hier_intent").joinpath("data/airports.json").read_text()
+    return check_airports_file(json.loads(text))
 
 
 def airport_names() -> list[str]:

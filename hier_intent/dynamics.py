@@ -58,7 +58,7 @@ class DubinsState:
     def create(cls, east, north, alt, airspeed, heading, turn_rate=0.0, vertical_speed=0.0,
                on_ground=False) -> "DubinsState":
         """Broadcast scalars or arrays into a batched state."""
-        arrs = np.broadcast_arrays(*[np.asarray(x, dtype=float) for x in
+        arrs = np.broadcast_arrays(*[np.atleast_1d(np.asarray(x, dtype=float)) for x in
                                      (east, north, alt, airspeed, heading, turn_rate, vertical_speed)])
         n = arrs[0].shape
         g = np.broadcast_to(np.asarray(on_ground, dtype=bool), n).copy()
