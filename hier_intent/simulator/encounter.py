@@ -906,6 +906,8 @@ def sample_random_trajectories(airport: Airport, n: int, rng: np.random.Generato
                                         tr[idx, 0], vs[idx, 0])
                 rec = _simulate(x0, acc[idx, :Tk], vs[idx, :Tk], tr[idx, :Tk], we, wn, limits, substeps)
                 for j in range(k):
+                    if len(out) >= n:
+                        break
                     Dj = int(D[idx[j]])
                     alt = rec["alt"][j, :Dj]
                     if np.any(alt < floor_m - 1e-6):
@@ -917,8 +919,6 @@ def sample_random_trajectories(airport: Airport, n: int, rng: np.random.Generato
                         st["rejected_short"] += 1
                         continue
                     st["truncated"] += int(K < Dj)
-                    if len(out) >= n:
-                        break
                     out.append(TrueTrajectory(
                         flight_id=f"rnd-{len(out):04d}",
                         t=np.arange(K, dtype=float),
