@@ -1,0 +1,289 @@
+"""Baum–Welch learning of the navigation-model HMM with transition pruning (thesis §4.4, §4.5.2).
+
+Rabiner's multiple-sequence re-estimation (thesis eqs. 4.6, 4.9, 4.10) over the batched scaled
+forward–backward of :mod:`inference.hmm`::
+
+    π0_i  ← (1/L) Σ_l γ^l_1(i)
+    π_ij  ← Σ_l Σ_{t<T_l} ξ^l_t(i, j) / Σ_l Σ_{t<T_l} γ^l_t(i)              (4.9)
+    φ_j(k) ← Σ_l Σ_t γ^l_t(j) [y^l_t = k] / Σ_l Σ_t γ^l_t(j)                (4.10)
+
+Procedure (THESIS.md §5): (1) start fully connected with uniform transitions and run EM to
+convergence; (2) prune every transition with π_ij < ``prune_threshold`` (1e-6), renormalise the
+rows; (3) re-estimate on the sparse structure (EM keeps a zero at zero, so the structure is
+preserved). The transitions and observations are stored as ``scipy.sparse.csr_array``.
+
+Convergence [choose]: the thesis gives none. EM stops when the gain of the total
+log-likelihood over one iteration is below ``tol × (number of observations)``, i.e. the mean
+log-likelihood per observation improves by less than ``tol`` nats (default 1e-4), or after
+``max_iter`` iterations.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from sklearn.base import BaseEstimator
+from threadpoolctl import threadpool_limits
+
+from inference.hmm import TimeMajorBatch, expected_counts, forward, forward_backward, pad_sequences
+
+__all__ = ["BaumWelchHMM", "prune_transitions", "default_emission_init"]
+
+
+def default_emission_init(n_states: int, diagonal: float = 0.9) -> np.ndarray:
+    """Initial observation model when labels are the states themselves (M = S).
+
+    φ_j(j) = ``diagonal``, φ_j(k ≠ j) = (1 − diagonal)/(S − 1) [choose]: an observed label is the
+    true state with probability 0.9. It breaks the symmetry of the uniform transition start
+    without any random draw.
+
+    Returns
+    -------
+    ndarray, shape (S, S)
+    """
+    if n_states == 1:
+        return np.ones((1, 1))
+    if not 0.0 < diagonal < 1.0:
+        raise ValueError(f"diagonal must be in (0, 1), got {diagonal}")
+    B = np.full((n_states, n_states), (1.0 - diagonal) / (n_states - 1))
+    np.fill_diagonal(B, diagonal)
+    return B
+
+
+def prune_transitions(transmat, threshold: float) -> sp.csr_array:
+    """Remove transitions with π_ij < threshold and renormalise the rows (thesis §4.4).
+
+    Parameters
+    ----------
+    transmat : array_like or sparse, shape (S, S)
+        Row-stochastic, π_ij = p(next = j | now = i).
+    threshold : float
+        Entries strictly below it are removed (1e-6 in the thesis).
+
+    Returns
+    -------
+    scipy.sparse.csr_array, shape (S, S)
+        Rows sum to 1; exactly the entries ≥ threshold are stored.
+
+    Raises
+    ------
+    ValueError
+        If a row would lose every transition (threshold > max of the row).
+    """
+    P = transmat.toarray() if sp.issparse(transmat) else np.array(transmat, dtype=float)
+    keep = P >= threshold
+    if not np.all(keep.any(axis=1)):
+        bad = np.flatnonzero(~keep.any(axis=1))
+        raise ValueError(f"pruning at {threshold} removes every transition of states {bad.tolist()}")
+    P = np.where(keep, P, 0.0)
+    P /= P.sum(axis=1, keepdims=True)
+    out = sp.csr_array(P)
+    out.eliminate_zeros()
+    return out
+
+
+def _normalise_rows(counts, previous):
+    """Row-normalise expected counts; a row with no expected visits keeps its previous values.
+
+    That repair (documented) keeps every row stochastic for a state the data never visits.
+    """
+    tot = counts.sum(axis=1, keepdims=True)
+    empty = tot[:, 0] <= 0
+    out = np.divide(counts, tot, out=np.zeros_like(counts), where=~empty[:, None])
+    out[empty] = previous[empty]
+    return out
+
+
+class BaumWelchHMM(BaseEstimator):
+    """Discrete HMM learned by Baum–Welch, fully connected then pruned (thesis §4.4).
+
+    Parameters
+    ----------
+    n_states : int
+        S, the number of hidden (navigation) states.
+    n_symbols : int, optional
+        M, the label alphabet size. Default: S when ``init_emissionprob`` is None, else its
+        number of columns (and at least 1 + the largest label).
+    tol : float or None
+        Convergence threshold on the per-observation log-likelihood gain, nats (see module
+        docstring). ``None``: always run ``max_iter`` iterations.
+    max_iter : int
+        Maximum EM iterations per phase.
+    prune_threshold : float or None
+        Prune π_ij below it after the fully connected phase and re-estimate (1e-6, thesis).
+        ``None``: no pruning, a single phase.
+    init_startprob : array_like, shape (S,), optional
+        Default uniform.
+    init_transmat : array_like, shape (S, S), optional
+        Default fully connected uniform, π_ij = 1/S (thesis §4.4).
+    init_emissionprob : array_like, shape (S, M), optional
+        Default :func:`default_emission_init` (requires M = S).
+
+    Attributes
+    ----------
+    startprob_ : ndarray, shape (S,)
+    transmat_ : scipy.sparse.csr_array, shape (S, S)
+        π_ij = p(next = j | now = i), rows sum to 1 (pruned when ``prune_threshold`` is set).
+    emissionprob_ : scipy.sparse.csr_array, shape (S, M)
+        φ_j(k) = p(y = k | s = j).
+    transmat_full_ : ndarray, shape (S, S)
+        The converged fully connected estimate (before pruning).
+    loglik_history_ : ndarray
+        log p(Y | λ_k) for every parameter set visited: the fully connected phase (λ_0 = the
+        start, …), then, when pruning, the pruned phase (starting at the pruned start).
+        Within each phase it never decreases (EM).
+    loglik_history_full_, loglik_history_pruned_ : ndarray
+        The two phases (the second is empty without pruning).
+    loglik_full_, loglik_ : float
+        Final log-likelihood of the fully connected and of the returned model.
+    n_iter_ : int
+        Total EM iterations (M-steps) over both phases.
+    n_iter_full_, n_iter_pruned_ : int
+    converged_ : bool
+        Whether the last phase met ``tol`` before ``max_iter``.
+    n_pruned_ : int
+        Number of transitions removed by pruning.
+    branching_factor_ : float
+        Mean number of successors per state, nnz(transmat_) / S.
+    n_observations_, n_sequences_ : int
+    """
+
+    def __init__(self, n_states: int, n_symbols: int | None = None, tol: float | None = 1e-4,
+                 max_iter: int = 100, prune_threshold: float | None = 1e-6,
+                 init_startprob=None, init_transmat=None, init_emissionprob=None):
+        self.n_states = n_states
+        self.n_symbols = n_symbols
+        self.tol = tol
+        self.max_iter = max_iter
+        self.prune_threshold = prune_threshold
+        self.init_startprob = init_startprob
+        self.init_transmat = init_transmat
+        self.init_emissionprob = init_emissionprob
+
+    # -- set-up -----------------------------------------------------------------------------
+    def _initial_parameters(self, n_symbols_data: int):
+        S = int(self.n_states)
+        if S < 1:
+            raise ValueError(f"n_states must be ≥ 1, got {self.n_states}")
+        if self.init_emissionprob is None:
+            M = S if self.n_symbols is None else int(self.n_symbols)
+            if M != S:
+                raise ValueError("init_emissionprob is required when n_symbols != n_states")
+            B = default_emission_init(S)
+        else:
+            B = np.array(self.init_emissionprob.toarray() if sp.issparse(self.init_emissionprob)
+                         else self.init_emissionprob, dtype=float)
+            M = B.shape[1] if self.n_symbols is None else int(self.n_symbols)
+            if B.shape != (S, M):
+                raise ValueError(f"init_emissionprob must have shape {(S, M)}, got {B.shape}")
+        if n_symbols_data > M:
+            raise ValueError(f"sequences use label {n_symbols_data - 1}, outside 0..{M - 1}")
+        pi0 = (np.full(S, 1.0 / S) if self.init_startprob is None
+               else np.array(self.init_startprob, dtype=float))
+        P = (np.full((S, S), 1.0 / S) if self.init_transmat is None
+             else np.array(self.init_transmat.toarray() if sp.issparse(self.init_transmat)
+                           else self.init_transmat, dtype=float))
+        if pi0.shape != (S,) or P.shape != (S, S):
+            raise ValueError(f"init_startprob/init_transmat must have shapes {(S,)}, {(S, S)}")
+        for name, a in (("init_startprob", pi0), ("init_transmat", P), ("init_emissionprob", B)):
+            if not np.all(np.isfinite(a)) or np.any(a < 0):
+                raise ValueError(f"{name} must be finite and non-negative")
+            if not np.allclose(a.sum(axis=-1), 1.0, atol=1e-8):
+                raise ValueError(f"{name} rows must sum to 1")
+        if self.max_iter < 0:
+            raise ValueError(f"max_iter must be ≥ 0, got {self.max_iter}")
+        return pi0, P, B, M
+
+    # -- EM ---------------------------------------------------------------------------------
+    def _em(self, pi0, P, B, batch: TimeMajorBatch):
+        """Run EM from (π0, Π, Φ). Returns the parameters whose log-likelihood is history[-1]."""
+        n_obs = batch.sequences.n_observations
+        history = []
+        converged = False
+        for k in range(int(self.max_iter) + 1):
+            loglik, start, trans, emit = expected_counts(pi0, P, B, batch)
+            if not np.all(np.isfinite(loglik)):
+                bad = np.flatnonzero(~np.isfinite(loglik))
+                raise ValueError(f"sequences {bad[:10].tolist()} have zero likelihood under the "
+                                 "current model (an observation no state can emit)")
+            ll = float(loglik.sum())
+            history.append(ll)
+            if k > 0 and self.tol is not None and ll - history[-2] < self.tol * n_obs:
+                converged = True
+                break
+            if k == self.max_iter:
+                break
+            # M-step (Rabiner, thesis eqs. 4.9, 4.10).
+            pi0 = start / batch.sequences.n_sequences
+            P = _normalise_rows(trans, P)
+            B = _normalise_rows(emit, B)
+        return pi0, P, B, np.array(history), converged
+
+    def fit(self, sequences):
+        """Learn the HMM from label sequences.
+
+        Parameters
+        ----------
+        sequences : list of 1-D int arrays, or inference.hmm.PaddedSequences
+            L observation sequences (matched navigation-state labels), variable lengths ≥ 1.
+
+        Returns
+        -------
+        self
+        """
+        seq = pad_sequences(sequences)
+        pi0, P, B, M = self._initial_parameters(seq.n_symbols)
+        seq = pad_sequences(seq, M)
+        batch = TimeMajorBatch(seq)
+        # One BLAS thread: the products are (N × S) @ (S × S) with S ≈ 25, where threads only
+        # add synchronisation cost (and contend with other processes on a shared machine).
+        with threadpool_limits(limits=1, user_api="blas"):
+            self._fit_phases(pi0, P, B, batch)
+        self.n_observations_ = seq.n_observations
+        self.n_sequences_ = seq.n_sequences
+        return self
+
+    def _fit_phases(self, pi0, P, B, batch):
+        pi0, P, B, hist_full, conv = self._em(pi0, P, B, batch)
+        self.transmat_full_ = P.copy()
+        self.loglik_history_full_ = hist_full
+        self.n_iter_full_ = len(hist_full) - 1
+        self.loglik_full_ = float(hist_full[-1])
+        if self.prune_threshold is not None:
+            pruned = prune_transitions(P, float(self.prune_threshold))
+            self.n_pruned_ = int(np.count_nonzero(P) - pruned.nnz)
+            pi0, P, B, hist_pruned, conv = self._em(pi0, pruned.toarray(), B, batch)
+        else:
+            self.n_pruned_ = 0
+            hist_pruned = np.zeros(0)
+        self.loglik_history_pruned_ = hist_pruned
+        self.n_iter_pruned_ = max(len(hist_pruned) - 1, 0)
+        self.loglik_history_ = np.concatenate([hist_full, hist_pruned])
+        self.n_iter_ = self.n_iter_full_ + self.n_iter_pruned_
+        self.loglik_ = float(self.loglik_history_[-1])
+        self.converged_ = bool(conv)
+        self.startprob_ = pi0
+        self.transmat_ = sp.csr_array(P)
+        self.transmat_.eliminate_zeros()
+        self.emissionprob_ = sp.csr_array(B)
+        self.emissionprob_.eliminate_zeros()
+        self.branching_factor_ = self.transmat_.nnz / self.transmat_.shape[0]
+
+    # -- use ----------------------------------------------------------------------------------
+    def _check_fitted(self):
+        if not hasattr(self, "transmat_"):
+            raise ValueError("BaumWelchHMM is not fitted; call fit(sequences) first")
+
+    def score(self, sequences) -> float:
+        """Total log-likelihood Σ_l log p(Y^l | λ) of sequences under the fitted model."""
+        self._check_fitted()
+        _, ll = forward(self.startprob_, self.transmat_, self.emissionprob_,
+                        pad_sequences(sequences, self.emissionprob_.shape[1]))
+        return float(ll.sum())
+
+    def predict_proba(self, sequences) -> np.ndarray:
+        """Posterior state probabilities γ_t(i), shape (N, T_max, S) (zero on padded steps)."""
+        self._check_fitted()
+        fb = forward_backward(self.startprob_, self.transmat_, self.emissionprob_,
+                              pad_sequences(sequences, self.emissionprob_.shape[1]))
+        return fb.gamma
