@@ -1,0 +1,904 @@
+"""Data I/O: the canonical reports table, simulated data sets, OpenSky tables and TrajAir.
+
+Canonical reports table (INTERFACES.md "Data"), one row per ADS-B report, SI units, ENU about
+the airport reference point:
+
+========== ============================================================================
+column     meaning
+========== ============================================================================
+flight_id  str
+t          float seconds (or a timezone-aware UTC timestamp; :class:`Track` holds POSIX s)
+east_m     m, reported east position
+north_m    m, reported north position
+alt_m      m above the field, reported (quantized) barometric altitude
+v_east_mps m/s, reported ground velocity east (NaN for position-only sources)
+v_north_mps m/s, reported ground velocity north (NaN for position-only sources)
+========== ============================================================================
+
+Other columns (e.g. ``wind_east_mps``, ``wind_north_mps``) are kept as extras. Parquet files
+carry the airport name (and other small metadata) under the schema-metadata key
+``hier_intent``; :func:`read_reports` puts it in ``df.attrs``.
+
+Every reader validates what it reads (:func:`validate_reports`): each problem either raises
+:class:`DataValidationError` or is repaired in a documented way and recorded in the
+:class:`ValidationReport` stored in ``df.attrs["validation"]``. Nothing is dropped silently.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .airports import Airport, load_airport
+from .measurement import REPORT_COLUMNS
+from .units import KT, deg_to_rad, fpm_to_mps, ft_to_m, kt_to_mps, velocity_from_heading
+
+__all__ = [
+    "REPORT_COLUMNS",
+    "DataValidationError",
+    "ValidationIssue",
+    "ValidationReport",
+    "validate_reports",
+    "Track",
+    "tracks_from_reports",
+    "write_reports",
+    "read_reports",
+    "write_dataset",
+    "read_dataset",
+    "read_opensky",
+    "read_trajair",
+    "trajair_day_index",
+    "DEFAULT_MAX_GAP_S",
+    "DEFAULT_MAX_SPEED_MPS",
+]
+
+#: Split a track where reports stop for longer than this (s).
+DEFAULT_MAX_GAP_S = 30.0
+#: Physical speed limit for general aviation in the terminal area: 250 kt (m/s).
+DEFAULT_MAX_SPEED_MPS = 250.0 * KT
+#: Lowest plausible altitude above the field (m): 1,000 ft below covers an uncorrected
+#: pressure altitude at QNH up to ~30.9 inHg.
+DEFAULT_ALT_MIN_M = -ft_to_m(1000.0).item()
+#: Highest altitude above the field accepted when no airport is given (m, 60,000 ft).
+DEFAULT_ALT_MAX_M = ft_to_m(60000.0).item()
+
+_META_KEY = b"hier_intent"
+_REPORTS_FORMAT = "hier-intent-reports"
+_NUMERIC = ("east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps")
+_SPLIT_SEP = "#"
+
+
+class DataValidationError(ValueError):
+    """Input data that cannot be used (or, with ``on_invalid="raise"``, needs a repair)."""
+
+
+# --------------------------------------------------------------------------------------------
+# Validation
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ValidationIssue:
+    """One kind of problem found by :func:`validate_reports` and what was done about it.
+
+    Attributes
+    ----------
+    check : str
+        ``nan_value``, ``partial_velocity``, ``non_monotonic``, ``duplicate_time``,
+        ``speed_limit``, ``altitude_limit``, ``position_spike``, ``position_jump``, ``gap``,
+        ``short_flight`` or ``flight_id_type``.
+    action : str
+        ``dropped_rows``, ``velocity_set_nan``, ``sorted``, ``split`` or ``converted``.
+    n_rows : int
+        Rows affected (for ``split``: the number of new segments).
+    flight_ids : tuple of str
+        Flights affected (at most 20 listed).
+    n_flights : int
+        Number of flights affected.
+    detail : str
+    """
+
+    check: str
+    action: str
+    n_rows: int
+    flight_ids: tuple[str, ...]
+    n_flights: int
+    detail: str = ""
+
+    def __str__(self) -> str:
+        ids = ", ".join(self.flight_ids[:3]) + (" …" if self.n_flights > 3 else "")
+        return (f"{self.check}: {self.action} ({self.n_rows} rows, {self.n_flights} flights: {ids})"
+                + (f" — {self.detail}" if self.detail else ""))
+
+
+@dataclass
+class ValidationReport:
+    """What :func:`validate_reports` found and repaired.
+
+    Attributes
+    ----------
+    n_rows_in, n_rows_out : int
+    n_flights_in, n_flights_out : int
+    issues : list of ValidationIssue
+    """
+
+    n_rows_in: int = 0
+    n_rows_out: int = 0
+    n_flights_in: int = 0
+    n_flights_out: int = 0
+    issues: list[ValidationIssue] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        """True when the data needed no repair."""
+        return not self.issues
+
+    def rows(self, check: str) -> int:
+        """Total rows affected by issues of kind ``check``."""
+        return sum(i.n_rows for i in self.issues if i.check == check)
+
+    def has(self, check: str) -> bool:
+        """Whether an issue of kind ``check`` was found."""
+        return any(i.check == check for i in self.issues)
+
+    def summary(self) -> str:
+        """A few human-readable lines."""
+        head = (f"{self.n_rows_in} rows / {self.n_flights_in} flights in → "
+                f"{self.n_rows_out} rows / {self.n_flights_out} flights out")
+        return "\n".join([head] + [f"  {i}" for i in self.issues])
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable form."""
+        return {"n_rows_in": self.n_rows_in, "n_rows_out": self.n_rows_out,
+                "n_flights_in": self.n_flights_in, "n_flights_out": self.n_flights_out,
+                "issues": [{"check": i.check, "action": i.action, "n_rows": i.n_rows,
+                            "n_flights": i.n_flights, "flight_ids": list(i.flight_ids),
+                            "detail": i.detail} for i in self.issues]}
+
+
+class _Recorder:
+    def __init__(self, on_invalid: str, report: ValidationReport):
+        self.on_invalid = on_invalid
+        self.report = report
+
+    def __call__(self, check, action, n_rows, flights, detail=""):
+        flights = pd.unique(np.asarray(flights, dtype=object))
+        issue = ValidationIssue(check, action, int(n_rows), tuple(str(f) for f in flights[:20]),
+                                int(len(flights)), detail)
+        if self.on_invalid == "raise":
+            raise DataValidationError(f"invalid reports: {issue}")
+        self.report.issues.append(issue)
+
+
+def _time_seconds(t: pd.Series) -> np.ndarray:
+    """Report times as float seconds (POSIX seconds for UTC timestamps)."""
+    if pd.api.types.is_datetime64_any_dtype(t):
+        if getattr(t.dt, "tz", None) is None:
+            raise DataValidationError("column t holds timestamps without a time zone; "
+                                      "use float seconds or timezone-aware UTC timestamps")
+        return (t.dt.tz_convert("UTC") - pd.Timestamp(0, tz="UTC")).dt.total_seconds().to_numpy(float)
+    if not pd.api.types.is_numeric_dtype(t) or pd.api.types.is_bool_dtype(t):
+        raise DataValidationError(f"column t must be float seconds or UTC timestamps, got dtype {t.dtype}")
+    return t.to_numpy(dtype=float)
+
+
+def _segment_starts(codes: np.ndarray) -> np.ndarray:
+    """Boolean mask of rows that start a new run of equal codes."""
+    start = np.ones(len(codes), dtype=bool)
+    start[1:] = codes[1:] != codes[:-1]
+    return start
+
+
+def validate_reports(df: pd.DataFrame, *, max_gap_s: float = DEFAULT_MAX_GAP_S,
+                     max_speed_mps: float = DEFAULT_MAX_SPEED_MPS,
+                     alt_min_m: float | None = None, alt_max_m: float | None = None,
+                     airport: Airport | str | None = None, min_reports: int = 2,
+                     position_slack_m: float = 100.0,
+                     on_invalid: str = "repair") -> tuple[pd.DataFrame, ValidationReport]:
+    """Check a reports table and repair what can be repaired, recording every repair.
+
+    Checks, in order (``on_invalid="raise"`` turns every repair into a
+    :class:`DataValidationError`):
+
+    ============================ ==============================================================
+    problem                      handling
+    ============================ ==============================================================
+    missing column / bad dtype   always raises
+    non-string flight_id         converted to str (``flight_id_type``)
+    NaN / inf in flight_id, t,   row dropped (``nan_value``)
+    east_m, north_m, alt_m
+    only one velocity component  both set to NaN (``partial_velocity``)
+    times out of order           rows sorted within the flight (``non_monotonic``)
+    duplicate time in a flight   later rows dropped (``duplicate_time``)
+    reported speed > max_speed   velocity set to NaN (``speed_limit``)
+    altitude outside limits      row dropped (``altitude_limit``)
+    isolated position spike      row dropped when the implied speed into *and* out of it
+                                 exceeds ``max_speed`` (+ slack) (``position_spike``)
+    remaining position jump      flight split there (``position_jump``)
+    gap > max_gap_s              flight split there (``gap``)
+    flight < min_reports rows    flight dropped (``short_flight``)
+    ============================ ==============================================================
+
+    A split flight keeps its id for the first segment; later segments get ``"<id>#1"``,
+    ``"<id>#2"``, …
+
+    Parameters
+    ----------
+    df : DataFrame
+        Reports table (:data:`REPORT_COLUMNS`, extra columns kept).
+    max_gap_s : float, s
+        Longest silence inside one track.
+    max_speed_mps : float, m/s
+        Physical ground-speed limit (default 250 kt).
+    alt_min_m, alt_max_m : float, m above the field, optional
+        Altitude limits; defaults −1,000 ft and, with ``airport``, the airspace ceiling
+        (else 60,000 ft).
+    airport : Airport or str, optional
+    min_reports : int
+        Flights with fewer reports after the repairs are dropped (recorded).
+    position_slack_m : float, m
+        Allowance for position noise in the implied-speed test: a step is too fast when
+        distance > max_speed · Δt + slack (TrajAir's resampled positions jitter by tens of
+        metres per second; a real glitch is hundreds of metres).
+    on_invalid : {"repair", "raise"}
+
+    Returns
+    -------
+    clean : DataFrame
+        Sorted by flight (order of first appearance) and time, index reset; ``attrs`` copied.
+    report : ValidationReport
+    """
+    if on_invalid not in ("repair", "raise"):
+        raise ValueError(f"on_invalid must be 'repair' or 'raise', got {on_invalid!r}")
+    if not isinstance(df, pd.DataFrame):
+        raise DataValidationError(f"reports must be a pandas DataFrame, got {type(df).__name__}")
+    missing = [c for c in REPORT_COLUMNS if c not in df.columns]
+    if missing:
+        raise DataValidationError(f"reports table lacks columns {missing}; required {list(REPORT_COLUMNS)}")
+    for c in _NUMERIC:
+        if not pd.api.types.is_numeric_dtype(df[c]) or pd.api.types.is_bool_dtype(df[c]):
+            raise DataValidationError(f"column {c} must be numeric, got dtype {df[c].dtype}")
+    if isinstance(airport, str):
+        airport = load_airport(airport)
+    if alt_min_m is None:
+        alt_min_m = DEFAULT_ALT_MIN_M
+    if alt_max_m is None:
+        alt_max_m = airport.airspace_ceiling_m if airport is not None else DEFAULT_ALT_MAX_M
+    attrs = dict(df.attrs)
+    report = ValidationReport(n_rows_in=len(df), n_flights_in=int(df["flight_id"].nunique()))
+    rec = _Recorder(on_invalid, report)
+    out = df.reset_index(drop=True).copy()
+    out.attrs = {}
+
+    # flight ids as strings
+    fid = out["flight_id"]
+    nan_id = fid.isna().to_numpy()
+    if (~nan_id).any() and pd.api.types.infer_dtype(fid[~nan_id], skipna=True) != "string":
+        rec("flight_id_type", "converted", int((~nan_id).sum()), [], f"dtype {fid.dtype} → str")
+        out["flight_id"] = fid.where(nan_id, fid.astype(str))
+    t_sec = _time_seconds(out["t"])
+
+    # NaN / inf values
+    bad = nan_id | ~np.isfinite(t_sec)
+    parts = []
+    for c in ("east_m", "north_m", "alt_m"):
+        b = ~np.isfinite(out[c].to_numpy(float))
+        if b.any():
+            parts.append(f"{c}: {int(b.sum())}")
+        bad |= b
+    if nan_id.any():
+        parts.append(f"flight_id: {int(nan_id.sum())}")
+    if (~np.isfinite(t_sec)).any():
+        parts.append(f"t: {int((~np.isfinite(t_sec)).sum())}")
+    if bad.any():
+        rec("nan_value", "dropped_rows", int(bad.sum()), out.loc[bad, "flight_id"].fillna("<NaN>"),
+            "non-finite " + ", ".join(parts))
+        out, t_sec = out.loc[~bad].reset_index(drop=True), t_sec[~bad]
+
+    # partial velocity
+    ve, vn = out["v_east_mps"].to_numpy(float), out["v_north_mps"].to_numpy(float)
+    fe, fn = np.isfinite(ve), np.isfinite(vn)
+    part = fe != fn
+    if part.any():
+        rec("partial_velocity", "velocity_set_nan", int(part.sum()), out.loc[part, "flight_id"],
+            "one velocity component missing")
+        out.loc[part, ["v_east_mps", "v_north_mps"]] = np.nan
+
+    # order: flights by first appearance, time ascending (stable) within a flight
+    codes, uniques = pd.factorize(out["flight_id"], sort=False)
+    by_code = np.argsort(codes, kind="stable")  # file order within each flight
+    c_s, t_s = codes[by_code], t_sec[by_code]
+    back = (c_s[1:] == c_s[:-1]) & (t_s[1:] < t_s[:-1])
+    if back.any():
+        fl_bad = np.unique(c_s[1:][back])
+        rows = int(np.isin(codes, fl_bad).sum())
+        rec("non_monotonic", "sorted", rows, uniques[fl_bad],
+            f"{int(back.sum())} backward time steps within flights")
+    order = np.lexsort((t_sec, codes))
+    if not np.array_equal(order, np.arange(len(order))):
+        out, t_sec, codes = out.iloc[order].reset_index(drop=True), t_sec[order], codes[order]
+
+    # duplicate timestamps (contiguous after the sort)
+    dup = np.zeros(len(out), dtype=bool)
+    dup[1:] = (codes[1:] == codes[:-1]) & (t_sec[1:] == t_sec[:-1])
+    if dup.any():
+        pos = out[["east_m", "north_m", "alt_m"]].to_numpy(float)
+        first = np.maximum.accumulate(np.where(~dup, np.arange(len(dup)), 0))  # run start
+        conflicting = int(np.sum(np.any(np.abs(pos[dup] - pos[first[dup]]) > 1e-6, axis=1)))
+        rec("duplicate_time", "dropped_rows", int(dup.sum()), out.loc[dup, "flight_id"],
+            f"kept the first report at each time; {conflicting} dropped rows had a different position")
+        out, t_sec, codes = out.loc[~dup].reset_index(drop=True), t_sec[~dup], codes[~dup]
+
+    # reported speed
+    spd = np.hypot(out["v_east_mps"].to_numpy(float), out["v_north_mps"].to_numpy(float))
+    fast = np.isfinite(spd) & (spd > max_speed_mps)
+    if fast.any():
+        rec("speed_limit", "velocity_set_nan", int(fast.sum()), out.loc[fast, "flight_id"],
+            f"reported ground speed > {max_speed_mps / KT:.0f} kt (max {spd[fast].max() / KT:.0f} kt)")
+        out.loc[fast, ["v_east_mps", "v_north_mps"]] = np.nan
+
+    # altitude limits
+    alt = out["alt_m"].to_numpy(float)
+    off = (alt < alt_min_m) | (alt > alt_max_m)
+    if off.any():
+        rec("altitude_limit", "dropped_rows", int(off.sum()), out.loc[off, "flight_id"],
+            f"altitude outside [{alt_min_m:.0f}, {alt_max_m:.0f}] m above the field")
+        out, t_sec, codes = out.loc[~off].reset_index(drop=True), t_sec[~off], codes[~off]
+
+    # position spikes and jumps: implied ground speed between consecutive reports
+    def implied_fast(e, n, t, c):
+        f = np.zeros(len(e) + 1, dtype=bool)  # f[i] : step from row i-1 to row i too fast
+        if len(e) > 1:
+            d = np.hypot(np.diff(e), np.diff(n))
+            dt = np.diff(t)
+            f[1:-1] = (c[1:] == c[:-1]) & (d > max_speed_mps * dt + position_slack_m)
+        return f
+
+    e, n = out["east_m"].to_numpy(float), out["north_m"].to_numpy(float)
+    f = implied_fast(e, n, t_sec, codes)
+    spike = f[:-1] & f[1:]
+    if spike.any():
+        rec("position_spike", "dropped_rows", int(spike.sum()), out.loc[spike, "flight_id"],
+            f"implied speed > {max_speed_mps / KT:.0f} kt into and out of the report")
+        out, t_sec, codes = out.loc[~spike].reset_index(drop=True), t_sec[~spike], codes[~spike]
+        e, n = out["east_m"].to_numpy(float), out["north_m"].to_numpy(float)
+        f = implied_fast(e, n, t_sec, codes)
+    jump = f[:-1]  # row i starts a new segment
+
+    # gaps
+    gap = np.zeros(len(out), dtype=bool)
+    gap[1:] = (codes[1:] == codes[:-1]) & (np.diff(t_sec) > max_gap_s)
+    if jump.any():
+        rec("position_jump", "split", int(jump.sum()), out.loc[jump, "flight_id"],
+            f"implied speed > {max_speed_mps / KT:.0f} kt between consecutive reports")
+    if gap.any():
+        rec("gap", "split", int(gap.sum()), out.loc[gap, "flight_id"],
+            f"no report for more than {max_gap_s:g} s")
+    cut = jump | gap
+    if cut.any():
+        seg = np.cumsum(cut) - np.maximum.accumulate(np.where(_segment_starts(codes), np.cumsum(cut), 0))
+        ids = out["flight_id"].to_numpy(object)
+        new = np.where(seg > 0, ids + _SPLIT_SEP + seg.astype(str), ids)
+        clash = set(new[seg > 0]) & set(ids)
+        if clash:
+            raise DataValidationError(f"cannot split flights: new ids {sorted(clash)[:3]} already exist")
+        out["flight_id"] = new
+        codes, uniques = pd.factorize(out["flight_id"], sort=False)
+
+    # short flights
+    counts = np.bincount(codes, minlength=len(uniques)) if len(codes) else np.zeros(0, int)
+    short = counts[codes] < min_reports if len(codes) else np.zeros(0, bool)
+    if short.any():
+        rec("short_flight", "dropped_rows", int(short.sum()), out.loc[short, "flight_id"],
+            f"fewer than {min_reports} reports")
+        out = out.loc[~short].reset_index(drop=True)
+
+    report.n_rows_out = len(out)
+    report.n_flights_out = int(out["flight_id"].nunique())
+    out.attrs = attrs
+    out.attrs["validation"] = report
+    return out, report
+
+
+# --------------------------------------------------------------------------------------------
+# Tracks
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class Track:
+    """The reports of one flight as arrays (SI units, ENU about the airport).
+
+    Attributes
+    ----------
+    flight_id : str
+    t : ndarray, shape (K,), s (POSIX seconds if the table held UTC timestamps)
+    east, north : ndarray, shape (K,), m
+    alt : ndarray, shape (K,), m above the field
+    v_east, v_north : ndarray, shape (K,), m/s (NaN where the source has no velocity)
+    extra : dict of str → ndarray, shape (K,)
+        Other columns of the table (e.g. ``wind_east_mps``).
+    """
+
+    flight_id: str
+    t: np.ndarray
+    east: np.ndarray
+    north: np.ndarray
+    alt: np.ndarray
+    v_east: np.ndarray
+    v_north: np.ndarray
+    extra: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def position(self) -> np.ndarray:
+        """ENU positions, shape (K, 3), m."""
+        return np.column_stack([self.east, self.north, self.alt])
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """Reported ground velocity, shape (K, 2), m/s (NaN where absent)."""
+        return np.column_stack([self.v_east, self.v_north])
+
+    @property
+    def has_velocity(self) -> bool:
+        """True when every report carries a velocity."""
+        return bool(np.all(np.isfinite(self.v_east)) and np.all(np.isfinite(self.v_north)))
+
+    @property
+    def duration(self) -> float:
+        """t[-1] − t[0], s."""
+        return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
+
+
+def tracks_from_reports(df: pd.DataFrame) -> list[Track]:
+    """Split a (validated) reports table into one :class:`Track` per flight.
+
+    Flights come in order of first appearance; within a flight the rows must be in strictly
+    increasing time (run :func:`validate_reports` first), else :class:`DataValidationError`.
+    """
+    missing = [c for c in REPORT_COLUMNS if c not in df.columns]
+    if missing:
+        raise DataValidationError(f"reports table lacks columns {missing}")
+    if len(df) == 0:
+        return []
+    codes, uniques = pd.factorize(df["flight_id"], sort=False)
+    order = np.argsort(codes, kind="stable")
+    codes = codes[order]
+    t = _time_seconds(df["t"])[order]
+    same = codes[1:] == codes[:-1]
+    if np.any(same & (np.diff(t) <= 0)):
+        raise DataValidationError("report times are not strictly increasing within a flight; "
+                                  "run validate_reports first")
+    bounds = np.flatnonzero(_segment_starts(codes))[1:]
+    cols = {c: df[c].to_numpy()[order] for c in df.columns if c not in ("flight_id", "t")}
+    split = {c: np.split(v, bounds) for c, v in cols.items()}
+    ts = np.split(t, bounds)
+    extra_cols = [c for c in df.columns if c not in REPORT_COLUMNS]
+    tracks = []
+    for i, fid in enumerate(uniques):
+        tracks.append(Track(
+            flight_id=str(fid), t=ts[i],
+            east=split["east_m"][i].astype(float), north=split["north_m"][i].astype(float),
+            alt=split["alt_m"][i].astype(float),
+            v_east=split["v_east_mps"][i].astype(float), v_north=split["v_north_mps"][i].astype(float),
+            extra={c: split[c][i] for c in extra_cols}))
+    return tracks
+
+
+# --------------------------------------------------------------------------------------------
+# Parquet reports and simulated data sets
+# --------------------------------------------------------------------------------------------
+
+def _jsonable(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        if k == "validation":
+            continue
+        try:
+            json.dumps(v)
+        except TypeError:
+            continue
+        out[k] = v
+    return out
+
+
+def write_reports(df: pd.DataFrame, path, airport: str | None = None) -> Path:
+    """Write a reports table to parquet with the airport name in the schema metadata.
+
+    Parameters
+    ----------
+    df : DataFrame
+        Reports table (:data:`REPORT_COLUMNS` plus any extras).
+    path : path-like
+    airport : str, optional
+        Airport name; default ``df.attrs["airport"]``. Required one way or the other.
+    """
+    missing = [c for c in REPORT_COLUMNS if c not in df.columns]
+    if missing:
+        raise DataValidationError(f"reports table lacks columns {missing}")
+    airport = airport if airport is not None else df.attrs.get("airport")
+    if not airport:
+        raise ValueError("write_reports needs the airport name (argument or df.attrs['airport'])")
+    if isinstance(airport, Airport):
+        airport = airport.name
+    meta = _jsonable(dict(df.attrs))
+    meta.update({"format": _REPORTS_FORMAT, "version": 1, "airport": str(airport)})
+    table = pa.Table.from_pandas(df.reset_index(drop=True), preserve_index=False)
+    schema_meta = dict(table.schema.metadata or {})
+    schema_meta[_META_KEY] = json.dumps(meta).encode()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(table.replace_schema_metadata(schema_meta), path)
+    return path
+
+
+def _read_parquet_with_meta(path) -> tuple[pd.DataFrame, dict]:
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no such file: {path}")
+    table = pq.read_table(path)
+    raw = (table.schema.metadata or {}).get(_META_KEY)
+    meta = json.loads(raw) if raw else {}
+    return table.to_pandas(), meta
+
+
+def read_reports(path, *, validate: bool = True, **validate_kwargs) -> pd.DataFrame:
+    """Read a reports parquet file; the airport name lands in ``df.attrs["airport"]``.
+
+    Parameters
+    ----------
+    path : path-like
+    validate : bool
+        Run :func:`validate_reports` (keyword arguments passed on); the report is in
+        ``df.attrs["validation"]``.
+    """
+    df, meta = _read_parquet_with_meta(path)
+    if meta.get("format", _REPORTS_FORMAT) != _REPORTS_FORMAT:
+        raise DataValidationError(f"{path}: not a hier-intent reports file (format {meta.get('format')!r})")
+    missing = [c for c in REPORT_COLUMNS if c not in df.columns]
+    if missing:
+        raise DataValidationError(f"{path}: reports file lacks columns {missing}")
+    df.attrs.update({k: v for k, v in meta.items() if k not in ("format", "version")})
+    if validate:
+        airport = meta.get("airport")
+        kw = dict(validate_kwargs)
+        if airport and "airport" not in kw and airport in _airport_names():
+            kw["airport"] = airport
+        df, _ = validate_reports(df, **kw)
+    return df
+
+
+def _airport_names() -> list[str]:
+    from .airports import airport_names
+
+    return airport_names()
+
+
+def write_dataset(directory, reports: pd.DataFrame, truth: pd.DataFrame | None, meta: dict) -> Path:
+    """Write a simulated data set: ``reports.parquet``, ``truth.parquet``, ``meta.json``.
+
+    Parameters
+    ----------
+    directory : path-like
+        Created if needed.
+    reports : DataFrame
+        Reports table.
+    truth : DataFrame or None
+        Truth table (``hier_intent.simulator.trajectory.TRUTH_COLUMNS``); ``None`` writes none.
+    meta : dict
+        JSON-serialisable; must name the ``airport``.
+    """
+    d = Path(directory)
+    airport = meta.get("airport") or reports.attrs.get("airport")
+    if not airport:
+        raise ValueError("write_dataset: meta must contain 'airport'")
+    try:
+        meta_text = json.dumps(meta, indent=2, sort_keys=True, default=_json_default)
+    except TypeError as exc:
+        raise ValueError(f"write_dataset: meta is not JSON-serialisable ({exc})") from None
+    d.mkdir(parents=True, exist_ok=True)
+    write_reports(reports, d / "reports.parquet", airport=airport)
+    if truth is not None:
+        table = pa.Table.from_pandas(truth.reset_index(drop=True), preserve_index=False)
+        pq.write_table(table, d / "truth.parquet")
+    (d / "meta.json").write_text(meta_text + "\n")
+    return d
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
+
+
+def read_dataset(directory, *, validate: bool = True, **validate_kwargs):
+    """Read a directory written by :func:`write_dataset`.
+
+    Returns
+    -------
+    reports : DataFrame
+        Validated (``attrs["validation"]``) unless ``validate=False``.
+    truth : DataFrame or None
+        ``None`` when the directory has no ``truth.parquet``.
+    meta : dict
+    """
+    d = Path(directory)
+    if not (d / "reports.parquet").exists():
+        raise FileNotFoundError(f"{d}: no reports.parquet (not a hier-intent data set)")
+    meta = json.loads((d / "meta.json").read_text()) if (d / "meta.json").exists() else {}
+    reports = read_reports(d / "reports.parquet", validate=validate, **validate_kwargs)
+    truth = pd.read_parquet(d / "truth.parquet") if (d / "truth.parquet").exists() else None
+    if "airport" not in meta and "airport" in reports.attrs:
+        meta["airport"] = reports.attrs["airport"]
+    return reports, truth, meta
+
+
+# --------------------------------------------------------------------------------------------
+# OpenSky convention
+# --------------------------------------------------------------------------------------------
+
+_OPENSKY_REQUIRED = ("icao24", "timestamp", "latitude", "longitude", "altitude", "groundspeed", "track")
+
+
+def read_opensky(path_or_df, airport, *, validate: bool = True, **validate_kwargs) -> pd.DataFrame:
+    """Reports in the OpenSky / ``traffic`` convention → canonical reports table.
+
+    Input columns: ``icao24``, ``timestamp`` (POSIX s or timezone-aware datetimes), ``latitude``,
+    ``longitude`` (deg), ``altitude`` (barometric, ft MSL), ``groundspeed`` (kt), ``track``
+    (deg true), optional ``vertical_rate`` (ft/min, kept as ``v_up_mps``), ``callsign`` and
+    ``onground`` (kept). Positions go through ``airport.frame`` (WGS-84 → ENU), altitude to
+    metres above the field, velocity from ground speed and track. ``flight_id`` is the
+    ``icao24`` address; :func:`validate_reports` splits it into flights at gaps.
+
+    Parameters
+    ----------
+    path_or_df : DataFrame or path-like (.parquet, .csv)
+    airport : Airport or str
+    validate : bool
+        Run :func:`validate_reports` (keyword arguments passed on).
+    """
+    ap = load_airport(airport) if isinstance(airport, str) else airport
+    if isinstance(path_or_df, pd.DataFrame):
+        src = path_or_df
+    else:
+        p = Path(path_or_df)
+        if not p.exists():
+            raise FileNotFoundError(f"no such file: {p}")
+        src = pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
+    missing = [c for c in _OPENSKY_REQUIRED if c not in src.columns]
+    if missing:
+        raise DataValidationError(f"OpenSky table lacks columns {missing}; required {list(_OPENSKY_REQUIRED)}")
+    ts = src["timestamp"]
+    t = _time_seconds(ts) if pd.api.types.is_datetime64_any_dtype(ts) else pd.to_numeric(ts).to_numpy(float)
+    e, n, _ = ap.frame.to_enu(src["latitude"].to_numpy(float), src["longitude"].to_numpy(float))
+    ve, vn = velocity_from_heading(kt_to_mps(src["groundspeed"].to_numpy(float)),
+                                   deg_to_rad(src["track"].to_numpy(float)))
+    out = pd.DataFrame({
+        "flight_id": src["icao24"].astype(str).str.strip().str.lower().to_numpy(object),
+        "t": t, "east_m": e, "north_m": n,
+        "alt_m": ft_to_m(src["altitude"].to_numpy(float)) - ap.elevation_m,
+        "v_east_mps": ve, "v_north_mps": vn,
+    })
+    out.loc[src["icao24"].isna().to_numpy(), "flight_id"] = None
+    if "vertical_rate" in src.columns:
+        out["v_up_mps"] = fpm_to_mps(src["vertical_rate"].to_numpy(float))
+    for c in ("callsign", "onground"):
+        if c in src.columns:
+            out[c] = src[c].to_numpy()
+    out.attrs.update({"airport": ap.name, "source": "opensky"})
+    if validate:
+        kw = {"airport": ap, **validate_kwargs}
+        out, _ = validate_reports(out, **kw)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# TrajAir
+# --------------------------------------------------------------------------------------------
+
+_TRAJAIR_COLS = ("frame", "id", "x", "y", "z", "wind_x", "wind_y")
+_TRAJAIR_NAME = re.compile(r"^(\d+)_")
+
+
+def _runway_axes(ap: Airport):
+    """Origin (08 threshold) and unit vectors of TrajAir's runway axes in ENU."""
+    e08, e26 = ap.runway_end("08"), ap.runway_end("26")
+    u = (e26.threshold - e08.threshold) / np.linalg.norm(e26.threshold - e08.threshold)
+    left = np.array([-u[1], u[0]])  # +90° (counter-clockwise seen from above) of +x
+    return e08.threshold, u, left
+
+
+def trajair_day_index(scene: np.ndarray, frame: np.ndarray) -> dict[int, int]:
+    """Recording day of each TrajAir scene (scenes are numbered in time order; the frame
+    counter restarts each day, so a scene that starts before the previous one ended opens a
+    new day).
+
+    Returns
+    -------
+    dict scene → day index (0, 1, …)
+    """
+    s = pd.DataFrame({"scene": scene, "frame": frame}).groupby("scene")["frame"].agg(["min", "max"])
+    day = np.r_[0, np.cumsum(s["min"].to_numpy()[1:] < s["max"].to_numpy()[:-1])]
+    return dict(zip(s.index.to_numpy().tolist(), day.tolist()))
+
+
+def _field_pressure_altitude(raw: pd.DataFrame, ap: Airport, window_s: float = 3600.0,
+                             min_aircraft: int = 3) -> np.ndarray:
+    """Pressure altitude (m) of the field at each TrajAir row, from aircraft on the ground.
+
+    Ground samples: reported altitude > 0, within 500 m of the runway's rectangle
+    (x in [−0.5, L + 0.5] km, |y| < 0.5 km), speed < 10 m/s and altitude spread ≤ 10 m over a
+    centred 31-s window (standing or taxiing aircraft). Each (scene, aircraft) with ≥ 30 such
+    samples gives one observation (its median, at its mean frame): single transponders read
+    ±100 ft apart, so observations, not samples, are pooled. A scene's value is the median of
+    the day's observations within ``window_s`` of the scene's mid-frame when there are at least
+    ``min_aircraft`` of them, else the median of all the day's observations, else the field
+    elevation (no ground reference).
+    """
+    g = raw.groupby("key", sort=False)
+    dt = g["frame"].diff().to_numpy()
+    step = np.hypot(g["x"].diff().to_numpy(), g["y"].diff().to_numpy()) * 1000.0
+    key = raw["key"].to_numpy()
+    sp = pd.Series(np.where(dt == 1.0, step, np.inf), index=raw.index)
+    z = raw["z"].where(raw["z"] > 0)
+    roll = dict(window=31, center=True, min_periods=31)
+    sp_max = sp.groupby(key, sort=False).transform(lambda s: s.rolling(**roll).max()).to_numpy()
+    z_hi = z.groupby(key, sort=False).transform(lambda s: s.rolling(**roll).max()).to_numpy()
+    z_lo = z.groupby(key, sort=False).transform(lambda s: s.rolling(**roll).min()).to_numpy()
+    length = np.linalg.norm(ap.runway_end("26").threshold - ap.runway_end("08").threshold) / 1000.0
+    near = (raw["x"].between(-0.5, length + 0.5) & (raw["y"].abs() < 0.5)).to_numpy()
+    ground = near & (sp_max < 10.0) & (z_hi - z_lo <= 10.0) & (raw["z"].to_numpy() > 0)
+    obs = (raw.loc[ground].assign(zm=raw.loc[ground, "z"] * 1000.0)
+           .groupby(["scene", "icao24"]).agg(day=("day", "first"), frame=("frame", "mean"),
+                                              z=("zm", "median"), n=("zm", "size")))
+    obs = obs[obs["n"] >= 30].reset_index()
+    scenes = raw.groupby("scene").agg(day=("day", "first"), lo=("frame", "min"), hi=("frame", "max"))
+    value = {}
+    for sc, r in scenes.iterrows():  # one small lookup per scene (a few hundred)
+        o = obs[obs["day"] == r["day"]]
+        near_t = o[np.abs(o["frame"] - 0.5 * (r["lo"] + r["hi"])) <= window_s]
+        if len(near_t) >= min_aircraft:
+            value[sc] = float(near_t["z"].median())
+        elif len(o):
+            value[sc] = float(o["z"].median())
+        else:
+            value[sc] = ap.elevation_m
+    return raw["scene"].map(value).to_numpy(float)
+
+
+def read_trajair(directory, airport: str | Airport = "KBTP", *, splits=("train", "test"),
+                 altitude_datum: str = "ground", validate: bool = True,
+                 **validate_kwargs) -> pd.DataFrame:
+    """Read a TrajAir directory (e.g. ``7days1``) into the canonical reports table.
+
+    TrajAir rows are ``frame id x y z wind_x wind_y`` (see ``docs/data.md``): x km along the
+    runway from the 08 threshold toward the 26 threshold, y km to the left of +x, z km the
+    reported barometric (pressure, 29.92 inHg) altitude, wind (m/s, the direction the air moves
+    toward) in the same runway axes. Positions and wind are rotated to ENU about the airport
+    reference point; velocities are NaN (TrajAir has none).
+
+    Tracks: rows of one aircraft (ICAO address) within one scene (the scene number starts the
+    file name; TrajAir starts a new scene when no aircraft is seen for > 1 s, and the frame
+    counter restarts every day, so the same frames recur across scenes) are joined in frame
+    order — consecutive 240-s segment files of an aircraft are contiguous. Flight ids are
+    ``"<scene>-<icao24 hex>"``; :func:`validate_reports` then splits a track where frames stop
+    for more than ``max_gap_s``.
+
+    Altitude: ``z = 0`` means "no altitude" (surface reports) and becomes NaN (the rows are then
+    dropped and recorded by validation). With ``altitude_datum="ground"`` (default) the height
+    above the field is z minus the pressure altitude of the field for that scene, measured from
+    aircraft standing or taxiing on the field (:func:`_field_pressure_altitude`; the
+    scene's day when the scene has too few ground samples, else the field elevation). With
+    ``"pressure"`` it is z minus the field elevation (uncorrected for QNH). The raw value is kept
+    as ``pressure_alt_m`` and the subtracted field value as ``field_pressure_alt_m``.
+
+    Parameters
+    ----------
+    directory : path-like
+        A TrajAir split directory holding ``train/`` and/or ``test/`` with ``*.txt`` files, or a
+        directory of ``*.txt`` files.
+    airport : str or Airport
+        Must have runway ends ``08`` and ``26`` (KBTP).
+    splits : tuple of str
+        Sub-directories to read when present; each row records its ``split``.
+    altitude_datum : {"ground", "pressure"}
+    validate : bool
+        Run :func:`validate_reports` (keyword arguments passed on; default
+        ``alt_min_m`` −60 m for the ground datum).
+
+    Returns
+    -------
+    DataFrame
+        Reports with extras ``wind_east_mps``, ``wind_north_mps``, ``pressure_alt_m``,
+        ``field_pressure_alt_m``, ``scene``, ``icao24``, ``split``; ``attrs`` hold ``airport``,
+        ``source`` and ``validation``.
+    """
+    if altitude_datum not in ("ground", "pressure"):
+        raise ValueError(f"altitude_datum must be 'ground' or 'pressure', got {altitude_datum!r}")
+    ap = load_airport(airport) if isinstance(airport, str) else airport
+    d = Path(directory)
+    if not d.is_dir():
+        raise FileNotFoundError(f"no such TrajAir directory: {d}")
+    files: list[tuple[str, Path]] = []
+    sub = [s for s in splits if (d / s).is_dir()]
+    if sub:
+        for s in sub:
+            files += [(s, f) for f in sorted((d / s).glob("*.txt"))]
+    else:
+        files = [("", f) for f in sorted(d.glob("*.txt"))]
+    if not files:
+        raise DataValidationError(f"{d}: no TrajAir *.txt files (looked in {list(splits)} and the directory)")
+    texts, nlines, scenes, split_of = [], [], [], []
+    for s, f in files:
+        m = _TRAJAIR_NAME.match(f.name)
+        if not m:
+            raise DataValidationError(f"{f}: TrajAir file names start with the scene number (SCENE_AGENT_...)")
+        txt = f.read_text().strip()
+        if not txt:
+            continue
+        texts.append(txt)
+        nlines.append(txt.count("\n") + 1)
+        scenes.append(int(m.group(1)))
+        split_of.append(s)
+    from io import StringIO
+
+    raw = pd.read_csv(StringIO("\n".join(texts)), sep=r"\s+", header=None, engine="c")
+    if raw.shape[1] != len(_TRAJAIR_COLS):
+        raise DataValidationError(f"{d}: TrajAir rows have {raw.shape[1]} columns, expected {len(_TRAJAIR_COLS)} "
+                                  f"({' '.join(_TRAJAIR_COLS)})")
+    raw.columns = list(_TRAJAIR_COLS)
+    if len(raw) != sum(nlines):
+        raise DataValidationError(f"{d}: could not parse every TrajAir row ({len(raw)} of {sum(nlines)})")
+    raw["scene"] = np.repeat(scenes, nlines)
+    raw["split"] = np.repeat(np.array(split_of, dtype=object), nlines)
+    day = trajair_day_index(raw["scene"].to_numpy(), raw["frame"].to_numpy())
+    raw["day"] = raw["scene"].map(day)
+    icao = raw["id"].to_numpy()
+    if not np.all(np.isfinite(icao)) or np.any(icao != np.round(icao)) or np.any(icao < 0):
+        raise DataValidationError(f"{d}: TrajAir id column must hold integer ICAO addresses")
+    raw["icao24"] = [f"{int(v):06x}" for v in icao]
+    raw["key"] = raw["scene"].astype(str) + "-" + raw["icao24"]
+    raw = raw.sort_values(["scene", "icao24", "frame"], kind="stable").reset_index(drop=True)
+
+    # positions and wind: runway axes → ENU (rotation + translation of the 08 threshold)
+    o, u, left = _runway_axes(ap)
+    x, y = raw["x"].to_numpy(float) * 1000.0, raw["y"].to_numpy(float) * 1000.0
+    east, north = o[0] + x * u[0] + y * left[0], o[1] + x * u[1] + y * left[1]
+    wx, wy = raw["wind_x"].to_numpy(float), raw["wind_y"].to_numpy(float)
+    z = raw["z"].to_numpy(float) * 1000.0
+    z = np.where(z == 0.0, np.nan, z)  # surface reports carry altitude 0: "no altitude"
+
+    if altitude_datum == "ground":
+        field = _field_pressure_altitude(raw, ap)
+    else:
+        field = np.full(len(raw), ap.elevation_m)
+
+    out = pd.DataFrame({
+        "flight_id": raw["key"].to_numpy(object),
+        "t": raw["frame"].to_numpy(float),
+        "east_m": east, "north_m": north, "alt_m": z - field,
+        "v_east_mps": np.full(len(raw), np.nan), "v_north_mps": np.full(len(raw), np.nan),
+        "wind_east_mps": wx * u[0] + wy * left[0], "wind_north_mps": wx * u[1] + wy * left[1],
+        "pressure_alt_m": z, "field_pressure_alt_m": field,
+        "scene": raw["scene"].to_numpy(), "icao24": raw["icao24"].to_numpy(object),
+        "split": raw["split"].to_numpy(object),
+    })
+    out.attrs.update({"airport": ap.name, "source": "trajair", "altitude_datum": altitude_datum})
+    if validate:
+        kw = {"airport": ap, **validate_kwargs}
+        if altitude_datum == "ground":
+            kw.setdefault("alt_min_m", -60.0)
+        out, _ = validate_reports(out, **kw)
+    return out
