@@ -41,6 +41,7 @@ __all__ = [
     "expected_counts",
     "log_likelihood",
     "TimeMajorBatch",
+    "sample_sequences",
 ]
 
 
@@ -457,3 +458,48 @@ def forward_filter_step(belief, transmat, likelihood):
     if one:
         return post[0], float(log_norm[0])
     return post, log_norm
+
+
+def sample_sequences(startprob, transmat, emissionprob, lengths, rng: np.random.Generator):
+    """Draw label sequences from a discrete HMM (vectorised over sequences; for tests, benchmarks).
+
+    Parameters
+    ----------
+    startprob : array_like, shape (S,)
+    transmat : array_like or sparse, shape (S, S)
+        π_ij = p(next = j | now = i).
+    emissionprob : array_like or sparse, shape (S, M)
+        Rows must sum to 1.
+    lengths : array_like of int, shape (N,)
+        Sequence lengths (≥ 1).
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    sequences : list of N int64 arrays
+    states : list of N int64 arrays
+        The hidden state paths.
+    """
+    pi0, P, B = _check_params(startprob, transmat, emissionprob, 0)
+    for name, a in (("startprob", pi0), ("transmat", P), ("emissionprob", B)):
+        if not np.allclose(a.sum(axis=-1), 1.0, atol=1e-8):
+            raise ValueError(f"{name} rows must sum to 1 to sample")
+    lengths = np.asarray(lengths, dtype=np.int64)
+    if lengths.ndim != 1 or lengths.size == 0 or lengths.min() < 1:
+        raise ValueError("lengths must be a non-empty 1-D array of integers ≥ 1")
+    N, T = lengths.size, int(lengths.max())
+    cP, cB = np.cumsum(P, axis=1), np.cumsum(B, axis=1)
+
+    def draw(cdf_rows):  # inverse CDF, one uniform per row
+        u = rng.random(cdf_rows.shape[0])[:, None]
+        return np.minimum((cdf_rows < u).sum(axis=1), cdf_rows.shape[1] - 1)
+
+    s = np.empty((N, T), dtype=np.int64)
+    y = np.empty((N, T), dtype=np.int64)
+    s[:, 0] = draw(np.broadcast_to(np.cumsum(pi0), (N, pi0.size)))
+    for t in range(T):
+        if t > 0:
+            s[:, t] = draw(cP[s[:, t - 1]])
+        y[:, t] = draw(cB[s[:, t]])
+    return ([y[i, :L].copy() for i, L in enumerate(lengths)],
+            [s[i, :L].copy() for i, L in enumerate(lengths)])
