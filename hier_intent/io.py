@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass, field
+from io import StringIO
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +37,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .airports import Airport, load_airport
+from .airports import Airport, airport_names, load_airport
 from .measurement import REPORT_COLUMNS
 from .units import KT, deg_to_rad, fpm_to_mps, ft_to_m, kt_to_mps, velocity_from_heading
 
@@ -570,16 +571,10 @@ def read_reports(path, *, validate: bool = True, **validate_kwargs) -> pd.DataFr
     if validate:
         airport = meta.get("airport")
         kw = dict(validate_kwargs)
-        if airport and "airport" not in kw and airport in _airport_names():
+        if airport and "airport" not in kw and airport in airport_names():
             kw["airport"] = airport
         df, _ = validate_reports(df, **kw)
     return df
-
-
-def _airport_names() -> list[str]:
-    from .airports import airport_names
-
-    return airport_names()
 
 
 def write_dataset(directory, reports: pd.DataFrame, truth: pd.DataFrame | None, meta: dict) -> Path:
@@ -852,8 +847,6 @@ def read_trajair(directory, airport: str | Airport = "KBTP", *, splits=("train",
         nlines.append(txt.count("\n") + 1)
         scenes.append(int(m.group(1)))
         split_of.append(s)
-    from io import StringIO
-
     raw = pd.read_csv(StringIO("\n".join(texts)), sep=r"\s+", header=None, engine="c")
     if raw.shape[1] != len(_TRAJAIR_COLS):
         raise DataValidationError(f"{d}: TrajAir rows have {raw.shape[1]} columns, expected {len(_TRAJAIR_COLS)} "
