@@ -281,8 +281,9 @@ def flare_vertical_speed(h, settings: GuidanceSettings, limits: AircraftLimits):
     """Flare profile ż_f(h) = −(c + min(sqrt(2 a_f h), h / τ_f)), m/s (h ≥ 0, m above the field).
 
     Along the square-root branch the sink decreases at a_f; along the linear branch (below
-    h = 2 a_f τ_f²) dż/dt = ż/τ_f·(…) stays ≤ 2 a_f < z̈max, and h decays exponentially to
-    the contact sink c (:func:`touchdown_sink_rate`).
+    h = 2 a_f τ_f²) |dż/dt| = |ż| / τ_f ≤ 2 a_f + c / τ_f (0.86 m/s² with the defaults, below
+    z̈max = 1.016 m/s²), and h decays exponentially to the contact sink c
+    (:func:`touchdown_sink_rate`).
     """
     h = np.maximum(np.asarray(h, float), 0.0)
     c = touchdown_sink_rate(settings, limits)
