@@ -1,0 +1,365 @@
+"""Monte Carlo scenarios for the estimator (thesis §3.3.6, §3.4.2; THESIS.md §4), batched over runs.
+
+Truth is exact kinematics at 1 Hz (piecewise-constant turn rate, vertical speed and longitudinal
+acceleration; the rate changes at the phase boundaries, no ramps), measured by
+:func:`hier_intent.measurement.measure_batch` (Gauss–Markov position/velocity errors, Laplace
+altitude bias, white altitude noise, 25 ft quantization). Every run gets a random initial heading
+(uniform) and a random turn direction.
+
+* :func:`turn_scenario` — CV–CT–CV at a given airspeed and turn rate (20 s phases by default);
+* :func:`climb_scenario` — CH–CD–CH at a given vertical speed;
+* :func:`steady_scenario` — constant turn rate, vertical speed or longitudinal acceleration for a
+  long run (steady-state false positives, NEES, position s.d.);
+* :func:`run` — the estimator on a scenario (:func:`inference.estimation.estimate_tracks`);
+* metrics: :func:`maneuver_detection` (detection probability, false detections, change-time
+  errors), :func:`steady_state_false_positive_rate` (CUSUM vs argmax), :func:`nees`,
+  :func:`position_sd`, :func:`time_to_first_detection`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+
+from hier_intent.measurement import measure_batch
+from hier_intent.model import ADSBErrorModel, HorizontalMode, VerticalMode, mode_from_rates
+from hier_intent.units import DEG, FPM, KT
+
+from .estimation import BatchEstimate, EstimatorConfig, estimate_tracks
+
+__all__ = [
+    "Scenario",
+    "kinematics",
+    "turn_scenario",
+    "climb_scenario",
+    "steady_scenario",
+    "run",
+    "maneuver_detection",
+    "steady_state_false_positive_rate",
+    "nees",
+    "position_sd",
+    "time_to_first_detection",
+]
+
+
+@dataclass
+class Scenario:
+    """B simulated runs of K reports: truth and ADS-B reports, arrays (B, K), SI units.
+
+    Attributes
+    ----------
+    t : (K,) s
+    east, north, alt, v_east, v_north, v_up, turn_rate, speed : (B, K) truth
+    reports : dict of (B, K)
+        ``east_m``, ``north_m``, ``alt_m``, ``v_east_mps``, ``v_north_mps``.
+    plane : str
+        Plane of the maneuver (``"horizontal"``, ``"vertical"``).
+    change_times : tuple of float
+        True mode change times (s), e.g. (20, 40) for CV–CT–CV with 20 s phases.
+    info : dict
+        The scenario's parameters.
+    """
+
+    t: np.ndarray
+    east: np.ndarray
+    north: np.ndarray
+    alt: np.ndarray
+    v_east: np.ndarray
+    v_north: np.ndarray
+    v_up: np.ndarray
+    turn_rate: np.ndarray
+    speed: np.ndarray
+    reports: dict
+    plane: str = "horizontal"
+    change_times: tuple = ()
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_runs(self) -> int:
+        return self.east.shape[0]
+
+    def true_modes(self):
+        """(m_h, m_v) (B, K) by the documented thresholds (:func:`hier_intent.model.mode_from_rates`)."""
+        return mode_from_rates(self.turn_rate, self.v_up)
+
+
+def kinematics(t, speed0, heading0, turn_rate, accel, v_up, alt0=300.0):
+    """Exact integration of piecewise-constant rates on the report grid.
+
+    Parameters
+    ----------
+    t : (K,) s, uniformly spaced
+    speed0, heading0 : (B,) m/s, rad
+    turn_rate, accel, v_up : (B, K) rad/s, m/s², m/s — the rate in force over [t_k, t_{k+1})
+
+    Returns
+    -------
+    dict of (B, K) arrays: east, north, alt, v_east, v_north, speed, heading
+    """
+    dt = np.diff(t)
+    B, K = turn_rate.shape
+    w, acc, vz = turn_rate[:, :-1], accel[:, :-1], v_up[:, :-1]
+    psi = heading0[:, None] + np.concatenate([np.zeros((B, 1)), np.cumsum(w * dt, axis=1)], axis=1)
+    V = speed0[:, None] + np.concatenate([np.zeros((B, 1)), np.cumsum(acc * dt, axis=1)], axis=1)
+    half = 0.5 * w * dt
+    sinc = np.sinc(half / np.pi)  # sin(x)/x, exact arc with ψ_mid
+    psi_mid = psi[:, :-1] + half
+    # with acceleration the arc length is (V + a dt/2) dt (exact for a = 0 or ω = 0)
+    L = (V[:, :-1] + 0.5 * acc * dt) * dt * sinc
+    de = L * np.sin(psi_mid)
+    dn = L * np.cos(psi_mid)
+    z0 = np.zeros((B, 1))
+    east = np.concatenate([z0, np.cumsum(de, axis=1)], axis=1)
+    north = np.concatenate([z0, np.cumsum(dn, axis=1)], axis=1)
+    alt = alt0 + np.concatenate([z0, np.cumsum(vz * dt, axis=1)], axis=1)
+    return {"east": east, "north": north, "alt": alt, "v_east": V * np.sin(psi), "v_north": V * np.cos(psi),
+            "speed": V, "heading": psi}
+
+
+def _measure(rng, kin, model, elevation_m):
+    pos = np.stack([kin["east"].T, kin["north"].T, kin["alt"].T], axis=-1)  # (K, B, 3)
+    vel = np.stack([kin["v_east"].T, kin["v_north"].T], axis=-1)
+    rep = measure_batch(rng, pos, vel, model, elevation_m)
+    return {k: v.T.copy() for k, v in rep.items()}
+
+
+def _build(rng, t, speed, turn_rate, accel, v_up, model, elevation_m, plane, change_times, info, alt0=300.0):
+    B = turn_rate.shape[0]
+    heading0 = rng.uniform(0.0, 2.0 * np.pi, size=B)
+    kin = kinematics(t, np.full(B, float(speed)), heading0, turn_rate, accel, v_up, alt0)
+    rep = _measure(rng, kin, model, elevation_m)
+    return Scenario(t, kin["east"], kin["north"], kin["alt"], kin["v_east"], kin["v_north"], v_up.copy(),
+                    turn_rate.copy(), kin["speed"], rep, plane, tuple(change_times), info)
+
+
+def turn_scenario(rng: np.random.Generator, n_runs: int, turn_rate_deg_s: float, speed_kt: float = 50.0,
+                  phase_s: float = 20.0, model: ADSBErrorModel = ADSBErrorModel(),
+                  elevation_m: float = 0.0) -> Scenario:
+    """CV–CT–CV runs (thesis fig. 3-12): straight, a turn at ``turn_rate_deg_s`` (random direction
+    per run), straight again; each phase ``phase_s`` long; reports at t = 0, 1, …, 3 phase_s."""
+    t = np.arange(0.0, 3 * phase_s + 0.5)
+    sign = rng.choice([-1.0, 1.0], size=n_runs)
+    in_turn = (t >= phase_s) & (t < 2 * phase_s)
+    w = sign[:, None] * np.where(in_turn, turn_rate_deg_s * DEG, 0.0)[None, :]
+    z = np.zeros_like(w)
+    return _build(rng, t, speed_kt * KT, w, z, z, model, elevation_m, "horizontal", (phase_s, 2 * phase_s),
+                  {"turn_rate_deg_s": turn_rate_deg_s, "speed_kt": speed_kt, "phase_s": phase_s})
+
+
+def climb_scenario(rng: np.random.Generator, n_runs: int, vertical_speed_fpm: float, speed_kt: float = 50.0,
+                   phase_s: float = 20.0, model: ADSBErrorModel = ADSBErrorModel(),
+                   elevation_m: float = 0.0, climb: bool | None = None) -> Scenario:
+    """CH–CD–CH runs (thesis fig. 3-16): level, climb or descent at ``vertical_speed_fpm`` (random
+    sign per run unless ``climb`` is given), level; straight flight at ``speed_kt``."""
+    t = np.arange(0.0, 3 * phase_s + 0.5)
+    if climb is None:
+        sign = rng.choice([-1.0, 1.0], size=n_runs)
+    else:
+        sign = np.full(n_runs, 1.0 if climb else -1.0)
+    in_cd = (t >= phase_s) & (t < 2 * phase_s)
+    vz = sign[:, None] * np.where(in_cd, vertical_speed_fpm * FPM, 0.0)[None, :]
+    z = np.zeros_like(vz)
+    return _build(rng, t, speed_kt * KT, z, z, vz, model, elevation_m, "vertical", (phase_s, 2 * phase_s),
+                  {"vertical_speed_fpm": vertical_speed_fpm, "speed_kt": speed_kt, "phase_s": phase_s},
+                  alt0=600.0)
+
+
+def steady_scenario(rng: np.random.Generator, n_runs: int, duration_s: float, turn_rate_deg_s: float = 0.0,
+                    vertical_speed_fpm: float = 0.0, speed_kt: float = 50.0, accel_kt_s: float = 0.0,
+                    model: ADSBErrorModel = ADSBErrorModel(), elevation_m: float = 0.0) -> Scenario:
+    """Constant turn rate / vertical speed / longitudinal acceleration for ``duration_s`` seconds
+    (thesis figs. 3-9–3-11, 3-15, 3-19). With acceleration the speed grows without limit (the
+    estimator is linear; the runs are a test of its response, not flyable trajectories)."""
+    t = np.arange(0.0, float(duration_s) + 0.5)
+    K = len(t)
+    sign = rng.choice([-1.0, 1.0], size=n_runs)
+    w = np.broadcast_to(sign[:, None] * turn_rate_deg_s * DEG, (n_runs, K)).copy()
+    vz = np.full((n_runs, K), vertical_speed_fpm * FPM)
+    acc = np.full((n_runs, K), accel_kt_s * KT)
+    return _build(rng, t, speed_kt * KT, w, acc, vz, model, elevation_m, "steady", (),
+                  {"turn_rate_deg_s": turn_rate_deg_s, "vertical_speed_fpm": vertical_speed_fpm,
+                   "speed_kt": speed_kt, "accel_kt_s": accel_kt_s, "duration_s": duration_s},
+                  alt0=600.0)
+
+
+def run(scenario: Scenario, config: EstimatorConfig | None = None, store_covariances: bool = True,
+        position_only: bool = False) -> BatchEstimate:
+    """The estimator on every run of a scenario (lockstep batch)."""
+    r = scenario.reports
+    ve = None if position_only else r["v_east_mps"]
+    vn = None if position_only else r["v_north_mps"]
+    return estimate_tracks(scenario.t, r["east_m"], r["north_m"], r["alt_m"], ve, vn, config=config,
+                           store_covariances=store_covariances)
+
+
+def _plane_codes(plane):
+    if plane == "horizontal":
+        return int(HorizontalMode.CV), int(HorizontalMode.CT)
+    return int(VerticalMode.CH), int(VerticalMode.CD)
+
+
+def maneuver_detection(est: BatchEstimate, scenario: Scenario, plane: str | None = None,
+                       start_tolerance_s: float = 5.0, grace_s: float = 10.0) -> dict:
+    """Detection statistics of a two-change scenario (CV–CT–CV or CH–CD–CH), CUSUM MCPs.
+
+    With true changes at T1 (into the maneuver) and T2 (out of it):
+
+    * start detected — the first MCP into the maneuver mode with t_change ≥ T1 − ``start_tolerance_s``
+      and T1 < t_detect ≤ T2 + ``grace_s``;
+    * end detected — after a start detection, the first MCP out of the maneuver with
+      t_change ≥ T2 − ``start_tolerance_s`` and t_detect > T2;
+    * false detection — every other MCP of the plane in the run.
+
+    Returns
+    -------
+    dict
+        ``p_detect_start``, ``p_detect_end`` (fractions of runs), ``false_detection_rate`` (fraction
+        of runs with at least one false MCP), ``false_per_run``, ``start_time_error_s`` /
+        ``end_time_error_s`` (mean t_change − T of the detections, NaN if none),
+        ``start_time_abs_error_s``, ``detect_delay_s`` (mean t_detect − T1), ``n_runs``.
+    """
+    plane = plane or scenario.plane
+    base, man = _plane_codes(plane)
+    T1, T2 = scenario.change_times
+    B = len(est.mcps)
+    start = np.zeros(B, bool)
+    end = np.zeros(B, bool)
+    false = np.zeros(B, int)
+    e_start, e_end, delay = [], [], []
+    for i, lst in enumerate(est.mcps):
+        got_start = got_end = False
+        for m in lst:
+            if m.plane != plane:
+                continue
+            if (not got_start and m.new_mode == man and m.t_change >= T1 - start_tolerance_s
+                    and T1 < m.t_detect <= T2 + grace_s):
+                got_start = True
+                e_start.append(m.t_change - T1)
+                delay.append(m.t_detect - T1)
+            elif (got_start and not got_end and m.new_mode == base and m.t_change >= T2 - start_tolerance_s
+                  and m.t_detect > T2):
+                got_end = True
+                e_end.append(m.t_change - T2)
+            else:
+                false[i] += 1
+        start[i], end[i] = got_start, got_end
+    mean = lambda v: float(np.mean(v)) if len(v) else float("nan")  # noqa: E731
+    return {"p_detect_start": float(start.mean()), "p_detect_end": float(end.mean()),
+            "false_detection_rate": float(np.mean(false > 0)), "false_per_run": float(false.mean()),
+            "start_time_error_s": mean(e_start), "start_time_abs_error_s": mean(np.abs(e_start)),
+            "end_time_error_s": mean(e_end), "detect_delay_s": mean(delay), "n_runs": B}
+
+
+def steady_state_false_positive_rate(est: BatchEstimate, scenario: Scenario, plane: str,
+                                     warmup_s: float = 0.0) -> dict:
+    """False mode changes per report in a steady-state run (thesis fig. 3-19), CUSUM vs argmax.
+
+    The true mode is constant (by :func:`hier_intent.model.mode_from_rates`); every declared change
+    counts as false, except a first change into the true mode (a detector starting in the other
+    mode). Reports before ``warmup_s`` are not counted.
+
+    Returns
+    -------
+    dict
+        ``cusum``, ``argmax`` (changes per report, pooled over runs), ``true_mode``.
+    """
+    m_h, m_v = scenario.true_modes()
+    true = (m_h if plane == "horizontal" else m_v)[:, -1]
+    if not np.all((m_h if plane == "horizontal" else m_v) == true[:, None]):
+        raise ValueError("the scenario's true mode is not constant")
+    t = scenario.t
+    n_rep = float(np.sum(t >= warmup_s) * len(est.mcps))
+    n_cusum = 0
+    for i, lst in enumerate(est.mcps):
+        ms = [m for m in lst if m.plane == plane]
+        for j, m in enumerate(ms):
+            if j == 0 and m.new_mode == true[i]:
+                continue
+            if m.t_detect >= warmup_s:
+                n_cusum += 1
+    ch = est.argmax_changed_h if plane == "horizontal" else est.argmax_changed_v
+    am = est.argmax_h if plane == "horizontal" else est.argmax_v
+    n_am = 0
+    for i in range(ch.shape[0]):
+        k = np.flatnonzero(ch[i])
+        if len(k) and am[i, k[0]] == true[i]:
+            k = k[1:]
+        n_am += int(np.sum(t[k] >= warmup_s))
+    return {"cusum": n_cusum / n_rep, "argmax": n_am / n_rep, "true_mode": int(np.bincount(true).argmax())}
+
+
+def nees(est: BatchEstimate, scenario: Scenario, start_s: float = 0.0, components=(0, 1, 3, 4),
+         alpha: float = 0.05) -> dict:
+    """Normalised estimation error squared of the combined horizontal estimate.
+
+    ε = eᵀ P⁻¹ e on ``components`` (default [ξ, ξ̇, η, η̇], n = 4 degrees of freedom).
+
+    Returns
+    -------
+    dict
+        ``fraction_inside_single`` — share of (run, report) pairs with ε inside the two-sided
+        (1 − α) χ²_n band; ``fraction_inside_mean`` — share of reports whose mean over the B runs is
+        inside the χ²_{nB}/B band (Bar-Shalom's Monte Carlo test; needs B ≥ 2);
+        ``mean_nees``; ``band_single``, ``band_mean``; ``nees`` (B, K').
+    """
+    c = list(components)
+    k = scenario.t >= start_s
+    if any(i in (2, 5) for i in c):
+        raise ValueError("NEES components must be positions/velocities (0, 1, 3, 4)")
+    nan = np.full_like(scenario.east, np.nan)  # true acceleration is not part of the test
+    truth = np.stack([scenario.east, scenario.v_east, nan, scenario.north, scenario.v_north, nan], axis=-1)
+    e = (est.x_h - truth)[:, k][..., c]
+    P = est.P_h[:, k][..., c, :][..., c]
+    L = np.linalg.cholesky(P)
+    z = np.linalg.solve(L, e[..., None])[..., 0]
+    eps = np.sum(z * z, axis=-1)
+    n = len(c)
+    B = eps.shape[0]
+    lo, hi = stats.chi2.ppf([alpha / 2, 1 - alpha / 2], n)
+    out = {"fraction_inside_single": float(np.mean((eps >= lo) & (eps <= hi))), "mean_nees": float(eps.mean()),
+           "band_single": (float(lo), float(hi)), "nees": eps}
+    if B >= 2:
+        lo2, hi2 = stats.chi2.ppf([alpha / 2, 1 - alpha / 2], n * B) / B
+        m = eps.mean(axis=0)
+        out.update(fraction_inside_mean=float(np.mean((m >= lo2) & (m <= hi2))), band_mean=(float(lo2), float(hi2)))
+    return out
+
+
+def position_sd(est: BatchEstimate, scenario: Scenario, start_s: float = 0.0) -> dict:
+    """Horizontal position accuracy after ``start_s``: the filter's s.d. and the actual errors.
+
+    Returns
+    -------
+    dict
+        ``filter_sd_m`` (mean of sqrt(P_ξξ), sqrt(P_ηη)), ``rms_error_m`` (per axis),
+        ``velocity_inside_3sigma`` (share of velocity errors within 3 filter σ),
+        ``velocity_rms_error_mps``.
+    """
+    k = scenario.t >= start_s
+    ex = est.x_h[:, k, 0] - scenario.east[:, k]
+    ey = est.x_h[:, k, 3] - scenario.north[:, k]
+    sx = np.sqrt(est.P_h[:, k, 0, 0])
+    sy = np.sqrt(est.P_h[:, k, 3, 3])
+    evx = est.x_h[:, k, 1] - scenario.v_east[:, k]
+    evy = est.x_h[:, k, 4] - scenario.v_north[:, k]
+    svx = np.sqrt(est.P_h[:, k, 1, 1])
+    svy = np.sqrt(est.P_h[:, k, 4, 4])
+    inside = np.concatenate([(np.abs(evx) <= 3 * svx).ravel(), (np.abs(evy) <= 3 * svy).ravel()])
+    return {"filter_sd_m": float(np.mean(np.concatenate([sx.ravel(), sy.ravel()]))),
+            "rms_error_m": float(np.sqrt(np.mean(np.concatenate([ex.ravel() ** 2, ey.ravel() ** 2])))),
+            "velocity_inside_3sigma": float(inside.mean()),
+            "velocity_rms_error_mps": float(np.sqrt(np.mean(np.concatenate([evx.ravel() ** 2, evy.ravel() ** 2]))))}
+
+
+def time_to_first_detection(est: BatchEstimate, plane: str, new_mode: int, t0: float = 0.0) -> np.ndarray:
+    """Per run, time from ``t0`` to the first MCP into ``new_mode`` (NaN if none): the thesis's
+    "average time to detect" (figs. 3-9–3-11, 3-15)."""
+    out = np.full(len(est.mcps), np.nan)
+    for i, lst in enumerate(est.mcps):
+        for m in lst:
+            if m.plane == plane and m.new_mode == new_mode and m.t_detect >= t0:
+                out[i] = m.t_detect - t0
+                break
+    return out
