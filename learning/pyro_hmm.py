@@ -1,0 +1,450 @@
+"""Pyro fitting of the navigation-model HMM: MAP (EM-equivalent) and variational Bayes.
+
+The same discrete HMM as :mod:`learning.baum_welch` (THESIS.md §5): start distribution π0,
+transitions π_ij = p(next = j | now = i), observations φ_j(k) = p(label k | state j), with
+Dirichlet priors on π0 and on every row of Π and Φ::
+
+    π0 ~ Dir(a0),  Π[i, :] ~ Dir(a_Π),  Φ[j, :] ~ Dir(a_Φ),
+    Y^l | π0, Π, Φ ~ HMM (hidden chain summed out exactly).
+
+The hidden chain is enumerated exactly with ``pyro.distributions.DiscreteHMM``; its first
+observation is handled outside it, because ``DiscreteHMM`` applies one transition before its
+first observation: log p(Y) = log Σ_j π0_j φ_j(y_1) + log p(y_2..y_T | s_1 ~ p(s_1 | y_1)), the
+first term a ``pyro.factor``, the second a ``DiscreteHMM`` whose initial logits are
+log π0 + log φ(y_1). Sequences are grouped by length (and chunked to bound memory), so the
+model is vectorised over sequences with no per-sequence Python loop.
+
+* :class:`PyroMAPHMM` — MAP with ``AutoDelta`` point-estimate guides on the simplex-constrained
+  rows (``Trace_ELBO`` + Adam). With the default flat priors (a = 1) the MAP estimate is the
+  maximum-likelihood estimate that Baum–Welch (EM) converges to. Optional pruning as in the
+  thesis (π < 1e-6 removed, re-fit on the sparse structure).
+* :class:`PyroVIHMM` — mean-field variational Bayes: a Dirichlet guide for π0 and every row of
+  Π and Φ, fitted by ``Trace_ELBO`` (reparameterised Dirichlet samples). It gives the posterior
+  mean, standard deviation and 90% interval of every transition (the Beta marginals of the
+  Dirichlet rows): which transitions the data really supports.
+
+Structural zeros: an entry that is exactly 0 in the initial parameters stays 0 (as in EM,
+which never revives a zero); the rows are renormalised over the allowed entries.
+
+Randomness: MAP draws nothing (deterministic initial values, Delta guides). VI draws
+Dirichlet samples from torch's global generator; :class:`PyroVIHMM` seeds it from its explicit
+``seed`` argument inside ``torch.random.fork_rng`` (the caller's torch RNG state is restored
+afterwards; there is no hidden default seed). Both fit inside a private Pyro parameter-store
+scope, leaving the caller's parameter store untouched.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+import pyro
+import pyro.distributions as dist
+from pyro.infer import SVI, Trace_ELBO
+from pyro.infer.autoguide import AutoDelta, init_to_value
+from scipy.stats import beta as beta_dist
+from sklearn.base import BaseEstimator
+
+from inference.hmm import PaddedSequences, expected_counts, log_likelihood, pad_sequences, TimeMajorBatch
+from learning.baum_welch import default_emission_init, prune_transitions
+
+__all__ = ["PyroMAPHMM", "PyroVIHMM", "hmm_model"]
+
+_DTYPES = {"float64": torch.float64, "float32": torch.float32}
+#: Elements of the (N, T, S, S) tensor DiscreteHMM builds per chunk (bounds memory: 2^24).
+_MAX_CHUNK_ELEMENTS = 1 << 24
+
+
+def _groups(seq: PaddedSequences, n_states: int):
+    """Sequences grouped by length and chunked: list of (name, LongTensor (N_g, L))."""
+    out = []
+    for L in np.unique(seq.lengths):
+        rows = np.flatnonzero(seq.lengths == L)
+        per = max(1, _MAX_CHUNK_ELEMENTS // (max(int(L) - 1, 1) * n_states * n_states))
+        for c in range(0, rows.size, per):
+            r = rows[c:c + per]
+            out.append((f"L{L}_{c}", torch.as_tensor(seq.obs[r, :L], dtype=torch.long)))
+    return out
+
+
+def _masked_log_normalise(z, mask):
+    """log of z renormalised over the allowed entries of the last axis (−inf elsewhere)."""
+    logz = torch.where(mask, torch.log(z), torch.full_like(z, -torch.inf))
+    return logz - torch.logsumexp(logz, dim=-1, keepdim=True)
+
+
+def hmm_model(groups, conc_start, conc_trans, conc_emit, mask_start, mask_trans, mask_emit):
+    """The Pyro model (module docstring). Sites: ``startprob``, ``transmat``, ``emissionprob``.
+
+    Parameters
+    ----------
+    groups : list of (str, LongTensor (N_g, L))
+        Label sequences of one length per group.
+    conc_start : Tensor (S,); conc_trans : Tensor (S, S); conc_emit : Tensor (S, M)
+        Dirichlet prior concentrations.
+    mask_start, mask_trans, mask_emit : BoolTensor
+        Allowed (structurally non-zero) entries.
+    """
+    S = conc_trans.shape[0]
+    start = pyro.sample("startprob", dist.Dirichlet(conc_start))
+    with pyro.plate("states", S, dim=-1):
+        trans = pyro.sample("transmat", dist.Dirichlet(conc_trans))
+        emit = pyro.sample("emissionprob", dist.Dirichlet(conc_emit))
+    log_start = _masked_log_normalise(start, mask_start)
+    log_trans = _masked_log_normalise(trans, mask_trans)
+    log_emit = _masked_log_normalise(emit, mask_emit)
+    for name, y in groups:
+        with pyro.plate(f"seq_{name}", y.shape[0], dim=-1):
+            first = log_start + log_emit.T[y[:, 0]]  # log π0_j + log φ_j(y_1), (N_g, S)
+            pyro.factor(f"y1_{name}", torch.logsumexp(first, dim=-1))  # log p(y_1)
+            if y.shape[1] > 1:  # log p(y_2..y_T | y_1): the chain summed out exactly
+                pyro.sample(f"y_{name}", dist.DiscreteHMM(first, log_trans,
+                                                          dist.Categorical(logits=log_emit)),
+                            obs=y[:, 1:])
+
+
+class _threads:
+    """Context: torch intra-op threads set to n (None: unchanged), restored on exit."""
+
+    def __init__(self, n):
+        self.n = n
+
+    def __enter__(self):
+        self.prev = torch.get_num_threads()
+        if self.n is not None:
+            torch.set_num_threads(int(self.n))
+
+    def __exit__(self, *exc):
+        torch.set_num_threads(self.prev)
+        return False
+
+
+class _PyroHMMBase(BaseEstimator):
+    """Shared set-up: data, priors, masks, initial values."""
+
+    def _setup(self, sequences):
+        S = int(self.n_states)
+        if S < 1:
+            raise ValueError(f"n_states must be ≥ 1, got {self.n_states}")
+        if self.dtype not in _DTYPES:
+            raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
+        seq = pad_sequences(sequences)
+        if self.init_emissionprob is None:
+            M = S if self.n_symbols is None else int(self.n_symbols)
+            if M != S:
+                raise ValueError("init_emissionprob is required when n_symbols != n_states")
+            B = default_emission_init(S)
+        else:
+            B = np.array(self.init_emissionprob.toarray() if sp.issparse(self.init_emissionprob)
+                         else self.init_emissionprob, dtype=float)
+            M = B.shape[1] if self.n_symbols is None else int(self.n_symbols)
+            if B.shape != (S, M):
+                raise ValueError(f"init_emissionprob must have shape {(S, M)}, got {B.shape}")
+        if seq.n_symbols > M:
+            raise ValueError(f"sequences use label {seq.n_symbols - 1}, outside 0..{M - 1}")
+        seq = pad_sequences(seq, M)
+        pi0 = np.full(S, 1.0 / S) if self.init_startprob is None else np.array(self.init_startprob, float)
+        P = (np.full((S, S), 1.0 / S) if self.init_transmat is None
+             else np.array(self.init_transmat.toarray() if sp.issparse(self.init_transmat)
+                           else self.init_transmat, dtype=float))
+        if pi0.shape != (S,) or P.shape != (S, S):
+            raise ValueError(f"init_startprob/init_transmat must have shapes {(S,)}, {(S, S)}")
+        for name, a in (("init_startprob", pi0), ("init_transmat", P), ("init_emissionprob", B)):
+            if not np.all(np.isfinite(a)) or np.any(a < 0) or not np.allclose(a.sum(-1), 1.0, atol=1e-8):
+                raise ValueError(f"{name} must be non-negative with rows summing to 1")
+        for name in ("prior_start", "prior_transition", "prior_emission"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"{name} must be > 0")
+        if int(self.n_steps) < 1 or not float(self.lr) > 0:
+            raise ValueError("n_steps must be ≥ 1 and lr > 0")
+        self._seq, self._M = seq, M
+        return seq, pi0, P, B
+
+    def _tensors(self, S, M, masks):
+        dt = _DTYPES[self.dtype]
+        conc = (torch.full((S,), float(self.prior_start), dtype=dt),
+                torch.full((S, S), float(self.prior_transition), dtype=dt),
+                torch.full((S, M), float(self.prior_emission), dtype=dt))
+        return conc, tuple(torch.as_tensor(m) for m in masks)
+
+    @staticmethod
+    def _fill(a, mask):
+        """Probabilities with masked entries replaced by a tiny uniform mass (never used: masked)."""
+        a = np.where(mask, a, 0.0)
+        a = np.where(mask, a, a.sum(-1, keepdims=True) * 1e-3 / mask.shape[-1])
+        return a / a.sum(-1, keepdims=True)
+
+    def _loglik(self, pi0, P, B) -> float:
+        return float(log_likelihood(pi0, P, B, self._seq).sum())
+
+
+class PyroMAPHMM(_PyroHMMBase):
+    """MAP fit of the navigation HMM with Pyro (``AutoDelta`` + ``Trace_ELBO`` + Adam).
+
+    Parameters
+    ----------
+    n_states : int
+        S.
+    n_symbols : int, optional
+        M (default S, or the columns of ``init_emissionprob``).
+    n_steps : int
+        Adam steps per phase.
+    lr : float
+        Initial Adam learning rate (decays geometrically to ``lr · lr_decay_total``).
+    lr_decay_total : float
+        Total learning-rate decay over a phase.
+    prune_threshold : float or None
+        After the fully connected fit, prune π_ij below it, renormalise and re-fit on the
+        sparse structure (as :class:`learning.baum_welch.BaumWelchHMM`). ``None``: one phase.
+    prior_start, prior_transition, prior_emission : float
+        Dirichlet concentrations; 1 (flat) makes MAP = maximum likelihood.
+    init_startprob, init_transmat, init_emissionprob : array_like, optional
+        Initial values (defaults as Baum–Welch: uniform, uniform, 0.9-diagonal). Exact zeros
+        are structural and kept.
+    dtype : "float64" or "float32"
+        Torch precision of the fit (the reported log-likelihood is always exact float64).
+    num_threads : int or None
+        Torch intra-op threads during the fit (restored afterwards). Default 1: the tensors
+        are small, and on a shared machine thread synchronisation dominates. ``None`` keeps
+        torch's setting.
+
+    Attributes
+    ----------
+    startprob_ : ndarray (S,)
+    transmat_ : scipy.sparse.csr_array (S, S)
+    emissionprob_ : scipy.sparse.csr_array (S, M)
+    transmat_full_ : ndarray (S, S)
+        Fully connected estimate before pruning.
+    loss_history_ : ndarray
+        −(log joint) at every step, both phases (the ELBO of a Delta guide).
+    loglik_full_, loglik_ : float
+        Exact log p(Y | θ) of the fully connected and of the returned estimate.
+    n_pruned_ : int
+    branching_factor_ : float
+    """
+
+    def __init__(self, n_states: int, n_symbols: int | None = None, n_steps: int = 500,
+                 lr: float = 0.05, lr_decay_total: float = 0.1,
+                 prune_threshold: float | None = None, prior_start: float = 1.0,
+                 prior_transition: float = 1.0, prior_emission: float = 1.0,
+                 init_startprob=None, init_transmat=None, init_emissionprob=None,
+                 dtype: str = "float64", num_threads: int | None = 1):
+        self.n_states = n_states
+        self.n_symbols = n_symbols
+        self.n_steps = n_steps
+        self.lr = lr
+        self.lr_decay_total = lr_decay_total
+        self.prune_threshold = prune_threshold
+        self.prior_start = prior_start
+        self.prior_transition = prior_transition
+        self.prior_emission = prior_emission
+        self.init_startprob = init_startprob
+        self.init_transmat = init_transmat
+        self.init_emissionprob = init_emissionprob
+        self.dtype = dtype
+        self.num_threads = num_threads
+
+    def _phase(self, groups, pi0, P, B):
+        S, M = B.shape
+        masks = (pi0 > 0, P > 0, B > 0)
+        conc, tmask = self._tensors(S, M, masks)
+        dt = _DTYPES[self.dtype]
+        init = {"startprob": torch.as_tensor(self._fill(pi0, masks[0]), dtype=dt),
+                "transmat": torch.as_tensor(self._fill(P, masks[1]), dtype=dt),
+                "emissionprob": torch.as_tensor(self._fill(B, masks[2]), dtype=dt)}
+
+        def model():
+            hmm_model(groups, *conc, *tmask)
+
+        losses = []
+        with _threads(self.num_threads), pyro.get_param_store().scope():
+            guide = AutoDelta(model, init_loc_fn=init_to_value(values=init))
+            n = int(self.n_steps)
+            optim = pyro.optim.ClippedAdam({"lr": float(self.lr),
+                                            "lrd": float(self.lr_decay_total) ** (1.0 / n)})
+            svi = SVI(model, guide, optim, Trace_ELBO())
+            for _ in range(n):
+                losses.append(svi.step())
+            with torch.no_grad():
+                est = guide.median()
+                out = [torch.exp(_masked_log_normalise(est[k], m)).to(torch.float64).numpy()
+                       for k, m in zip(("startprob", "transmat", "emissionprob"), tmask)]
+        return (*out, losses)
+
+    def fit(self, sequences):
+        """Fit by MAP. ``sequences``: list of 1-D int label arrays (or PaddedSequences). Returns self."""
+        seq, pi0, P, B = self._setup(sequences)
+        groups = _groups(seq, int(self.n_states))
+        pi0, P, B, losses = self._phase(groups, pi0, P, B)
+        self.transmat_full_ = P.copy()
+        self.loglik_full_ = self._loglik(pi0, P, B)
+        if self.prune_threshold is not None:
+            pruned = prune_transitions(P, float(self.prune_threshold))
+            self.n_pruned_ = int(np.count_nonzero(P) - pruned.nnz)
+            pi0, P, B, more = self._phase(groups, pi0, pruned.toarray(), B)
+            losses += more
+        else:
+            self.n_pruned_ = 0
+        self.loss_history_ = np.array(losses)
+        self.startprob_ = pi0
+        self.transmat_ = sp.csr_array(P)
+        self.transmat_.eliminate_zeros()
+        self.emissionprob_ = sp.csr_array(B)
+        self.emissionprob_.eliminate_zeros()
+        self.loglik_ = self._loglik(pi0, P, B)
+        self.branching_factor_ = self.transmat_.nnz / P.shape[0]
+        return self
+
+
+def _dirichlet_summary(alpha, mask, level=0.9):
+    """Mean, s.d. and central interval of each entry of Dirichlet rows over the allowed entries.
+
+    Marginal of entry j of Dir(α) restricted to the allowed set A: Beta(α_j, α_A − α_j).
+    """
+    a = np.where(mask, alpha, 0.0)
+    a0 = a.sum(axis=-1, keepdims=True)
+    mean = a / a0
+    sd = np.sqrt(a * (a0 - a) / (a0**2 * (a0 + 1.0)))
+    lo = np.zeros_like(a)
+    hi = np.zeros_like(a)
+    b = np.broadcast_to(a0, a.shape) - a
+    ok = mask & (b > 0)
+    q = (1.0 - level) / 2.0
+    lo[ok] = beta_dist.ppf(q, a[ok], b[ok])
+    hi[ok] = beta_dist.ppf(1.0 - q, a[ok], b[ok])
+    single = mask & ~(b > 0)  # the only allowed entry of its row: exactly 1
+    lo[single] = hi[single] = 1.0
+    return mean, sd, np.stack([lo, hi])
+
+
+class PyroVIHMM(_PyroHMMBase):
+    """Variational Bayes for the navigation HMM: mean-field Dirichlet guides (``Trace_ELBO``).
+
+    Parameters
+    ----------
+    n_states, n_symbols
+        As :class:`PyroMAPHMM`.
+    seed : int or numpy.random.Generator
+        Seed of torch's generator for the Dirichlet samples (a Generator is used to draw the
+        integer seed). Required: there is no default.
+    n_steps : int
+        Adam steps.
+    lr, lr_decay_total : float
+        Adam learning rate on the log-concentrations and its total decay.
+    num_particles : int
+        Samples per ELBO gradient estimate.
+    prior_start, prior_transition, prior_emission : float
+        Dirichlet prior concentrations.
+    init_startprob, init_transmat, init_emissionprob : array_like, optional
+        A point estimate θ0 (e.g. a Baum–Welch or MAP fit) to start from: the guide
+        concentrations start at the conjugate update α = α_prior + E[counts | Y, θ0] (one
+        variational-EM step), which SVI then optimises. Defaults as Baum–Welch. Exact zeros are
+        structural and kept.
+    interval : float
+        Probability of the reported central posterior intervals (0.9).
+    dtype : "float64" or "float32"
+    num_threads : int or None
+        As :class:`PyroMAPHMM`.
+
+    Attributes
+    ----------
+    startprob_concentration_ : ndarray (S,)
+    transmat_concentration_ : ndarray (S, S)
+    emissionprob_concentration_ : ndarray (S, M)
+        Fitted guide concentrations.
+    startprob_mean_, transmat_mean_, emissionprob_mean_ : ndarray
+        Posterior means.
+    transmat_sd_, emissionprob_sd_ : ndarray
+        Posterior standard deviations.
+    transmat_interval_ : ndarray, shape (2, S, S)
+        Lower and upper ends of the central ``interval`` posterior interval of each π_ij.
+    elbo_history_ : ndarray
+        ELBO estimate per step.
+    loglik_ : float
+        Exact log p(Y | posterior mean).
+    """
+
+    def __init__(self, n_states: int, seed, n_symbols: int | None = None, n_steps: int = 500,
+                 lr: float = 0.02, lr_decay_total: float = 0.1, num_particles: int = 1,
+                 prior_start: float = 1.0, prior_transition: float = 1.0,
+                 prior_emission: float = 1.0, init_startprob=None, init_transmat=None,
+                 init_emissionprob=None, interval: float = 0.9, dtype: str = "float64",
+                 num_threads: int | None = 1):
+        self.n_states = n_states
+        self.seed = seed
+        self.n_symbols = n_symbols
+        self.n_steps = n_steps
+        self.lr = lr
+        self.lr_decay_total = lr_decay_total
+        self.num_particles = num_particles
+        self.prior_start = prior_start
+        self.prior_transition = prior_transition
+        self.prior_emission = prior_emission
+        self.init_startprob = init_startprob
+        self.init_transmat = init_transmat
+        self.init_emissionprob = init_emissionprob
+        self.interval = interval
+        self.dtype = dtype
+        self.num_threads = num_threads
+
+    def _torch_seed(self) -> int:
+        if isinstance(self.seed, np.random.Generator):
+            return int(self.seed.integers(0, 2**63 - 1))
+        if isinstance(self.seed, (int, np.integer)) and not isinstance(self.seed, bool):
+            return int(self.seed)
+        raise ValueError("seed must be an int or a numpy.random.Generator (no default)")
+
+    def fit(self, sequences):
+        """Fit the variational posterior. ``sequences``: list of 1-D int label arrays. Returns self."""
+        seed = self._torch_seed()
+        seq, pi0, P, B = self._setup(sequences)
+        S, M = B.shape
+        masks = (pi0 > 0, P > 0, B > 0)
+        conc, tmask = self._tensors(S, M, masks)
+        dt = _DTYPES[self.dtype]
+        groups = _groups(seq, S)
+        # Conjugate start: α = α_prior + expected counts under θ0 (exact forward–backward).
+        _, c_start, c_trans, c_emit = expected_counts(pi0, P, B, TimeMajorBatch(seq))
+        init = [np.where(m, float(p) + c, float(p)) for m, p, c in
+                zip(masks, (self.prior_start, self.prior_transition, self.prior_emission),
+                    (c_start, c_trans, c_emit))]
+
+        def model():
+            hmm_model(groups, *conc, *tmask)
+
+        def guide():
+            a_s = pyro.param("q_start", torch.as_tensor(init[0], dtype=dt),
+                             constraint=dist.constraints.positive)
+            a_t = pyro.param("q_trans", torch.as_tensor(init[1], dtype=dt),
+                             constraint=dist.constraints.positive)
+            a_e = pyro.param("q_emit", torch.as_tensor(init[2], dtype=dt),
+                             constraint=dist.constraints.positive)
+            pyro.sample("startprob", dist.Dirichlet(a_s))
+            with pyro.plate("states", S, dim=-1):
+                pyro.sample("transmat", dist.Dirichlet(a_t))
+                pyro.sample("emissionprob", dist.Dirichlet(a_e))
+
+        elbo = []
+        with _threads(self.num_threads), torch.random.fork_rng(devices=[]), \
+                pyro.get_param_store().scope():
+            torch.manual_seed(seed)
+            n = int(self.n_steps)
+            optim = pyro.optim.ClippedAdam({"lr": float(self.lr),
+                                            "lrd": float(self.lr_decay_total) ** (1.0 / n)})
+            svi = SVI(model, guide, optim, Trace_ELBO(num_particles=int(self.num_particles)))
+            for _ in range(n):
+                elbo.append(-svi.step())
+            store = pyro.get_param_store()
+            a_s, a_t, a_e = (store[k].detach().to(torch.float64).numpy().copy()
+                             for k in ("q_start", "q_trans", "q_emit"))
+        self.elbo_history_ = np.array(elbo)
+        self.startprob_concentration_ = np.where(masks[0], a_s, 0.0)
+        self.transmat_concentration_ = np.where(masks[1], a_t, 0.0)
+        self.emissionprob_concentration_ = np.where(masks[2], a_e, 0.0)
+        self.startprob_mean_, _, _ = _dirichlet_summary(a_s, masks[0], self.interval)
+        self.transmat_mean_, self.transmat_sd_, self.transmat_interval_ = _dirichlet_summary(
+            a_t, masks[1], self.interval)
+        self.emissionprob_mean_, self.emissionprob_sd_, _ = _dirichlet_summary(
+            a_e, masks[2], self.interval)
+        self.loglik_ = self._loglik(self.startprob_mean_, self.transmat_mean_, self.emissionprob_mean_)
+        return self
