@@ -15,7 +15,7 @@ log π0 + log φ(y_1). Sequences are grouped by length (and chunked to bound mem
 model is vectorised over sequences with no per-sequence Python loop.
 
 * :class:`PyroMAPHMM` — MAP with ``AutoDelta`` point-estimate guides on the simplex-constrained
-  rows (``Trace_ELBO`` + Adam). With the default flat priors (a = 1) the MAP estimate is the
+  rows (``Trace_ELBO``, optimised by L-BFGS or Adam). With the default flat priors (a = 1) the MAP estimate is the
   maximum-likelihood estimate that Baum–Welch (EM) converges to. Optional pruning as in the
   thesis (π < 1e-6 removed, re-fit on the sparse structure).
 * :class:`PyroVIHMM` — mean-field variational Bayes: a Dirichlet guide for π0 and every row of
@@ -126,6 +126,8 @@ class _PyroHMMBase(BaseEstimator):
         S = int(self.n_states)
         if S < 1:
             raise ValueError(f"n_states must be ≥ 1, got {self.n_states}")
+        if getattr(self, "optimizer", "adam") not in ("adam", "lbfgs"):
+            raise ValueError(f'optimizer must be "lbfgs" or "adam", got {self.optimizer!r}')
         if self.dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
         seq = pad_sequences(sequences)
@@ -187,12 +189,18 @@ class PyroMAPHMM(_PyroHMMBase):
         S.
     n_symbols : int, optional
         M (default S, or the columns of ``init_emissionprob``).
+    optimizer : "lbfgs" or "adam"
+        ``"lbfgs"``: ``torch.optim.LBFGS`` (strong-Wolfe line search) on the ``AutoDelta``
+        guide's unconstrained parameters, minimising ``Trace_ELBO().differentiable_loss``;
+        it needs ~5× fewer loss evaluations than Adam for the same accuracy. ``"adam"``:
+        ``SVI`` with ``pyro.optim.ClippedAdam``.
     n_steps : int
-        Adam steps per phase.
+        Per phase: L-BFGS loss evaluations, or Adam steps.
     lr : float
-        Initial Adam learning rate (decays geometrically to ``lr · lr_decay_total``).
+        Initial Adam learning rate (decays geometrically to ``lr · lr_decay_total``); unused
+        by L-BFGS.
     lr_decay_total : float
-        Total learning-rate decay over a phase.
+        Total Adam learning-rate decay over a phase.
     prune_threshold : float or None
         After the fully connected fit, prune π_ij below it, renormalise and re-fit on the
         sparse structure (as :class:`learning.baum_welch.BaumWelchHMM`). ``None``: one phase.
@@ -216,21 +224,23 @@ class PyroMAPHMM(_PyroHMMBase):
     transmat_full_ : ndarray (S, S)
         Fully connected estimate before pruning.
     loss_history_ : ndarray
-        −(log joint) at every step, both phases (the ELBO of a Delta guide).
+        −(log joint) at every step (Adam) or loss evaluation (L-BFGS), both phases (the
+        negative ELBO of a Delta guide).
     loglik_full_, loglik_ : float
         Exact log p(Y | θ) of the fully connected and of the returned estimate.
     n_pruned_ : int
     branching_factor_ : float
     """
 
-    def __init__(self, n_states: int, n_symbols: int | None = None, n_steps: int = 500,
-                 lr: float = 0.05, lr_decay_total: float = 0.1,
+    def __init__(self, n_states: int, n_symbols: int | None = None, optimizer: str = "lbfgs",
+                 n_steps: int = 200, lr: float = 0.1, lr_decay_total: float = 0.1,
                  prune_threshold: float | None = None, prior_start: float = 1.0,
                  prior_transition: float = 1.0, prior_emission: float = 1.0,
                  init_startprob=None, init_transmat=None, init_emissionprob=None,
                  dtype: str = "float64", num_threads: int | None = 1):
         self.n_states = n_states
         self.n_symbols = n_symbols
+        self.optimizer = optimizer
         self.n_steps = n_steps
         self.lr = lr
         self.lr_decay_total = lr_decay_total
@@ -260,11 +270,28 @@ class PyroMAPHMM(_PyroHMMBase):
         with _threads(self.num_threads), pyro.get_param_store().scope():
             guide = AutoDelta(model, init_loc_fn=init_to_value(values=init))
             n = int(self.n_steps)
-            optim = pyro.optim.ClippedAdam({"lr": float(self.lr),
-                                            "lrd": float(self.lr_decay_total) ** (1.0 / n)})
-            svi = SVI(model, guide, optim, Trace_ELBO())
-            for _ in range(n):
-                losses.append(svi.step())
+            if self.optimizer == "adam":
+                optim = pyro.optim.ClippedAdam({"lr": float(self.lr),
+                                                "lrd": float(self.lr_decay_total) ** (1.0 / n)})
+                svi = SVI(model, guide, optim, Trace_ELBO())
+                for _ in range(n):
+                    losses.append(svi.step())
+            else:  # L-BFGS on the guide's unconstrained parameters, same Pyro objective
+                guide()  # creates the parameters
+                params = list(guide.parameters())
+                loss_fn = Trace_ELBO().differentiable_loss
+                opt = torch.optim.LBFGS(params, lr=1.0, max_iter=n, max_eval=n,
+                                        tolerance_grad=0.0, tolerance_change=1e-12,
+                                        history_size=20, line_search_fn="strong_wolfe")
+
+                def closure():
+                    opt.zero_grad()
+                    loss = loss_fn(model, guide)
+                    loss.backward()
+                    losses.append(float(loss.detach()))
+                    return loss
+
+                opt.step(closure)
             with torch.no_grad():
                 est = guide.median()
                 out = [torch.exp(_masked_log_normalise(est[k], m)).to(torch.float64).numpy()

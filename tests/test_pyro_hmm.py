@@ -47,13 +47,15 @@ def test_model_log_joint_is_exact_likelihood_plus_prior():
 
 def test_map_reaches_the_em_log_likelihood(em_fit):
     seqs, bw = em_fit
-    m = PyroMAPHMM(S, n_steps=300).fit(seqs)
+    m = PyroMAPHMM(S, n_steps=150).fit(seqs)  # L-BFGS
     rel = abs(m.loglik_ - bw.loglik_) / abs(bw.loglik_)
-    assert rel < 5e-3, rel  # issue 4: within 0.5%
+    assert rel < 1e-3, rel  # issue 4 asks for 0.5%
     assert m.loglik_ <= bw.loglik_ + 1e-6 * abs(bw.loglik_)  # EM's fixed point is the maximum
     np.testing.assert_allclose(m.transmat_.toarray(), bw.transmat_.toarray(), atol=0.05)
     np.testing.assert_allclose(m.transmat_.toarray().sum(axis=1), 1.0)
     assert m.loss_history_[-1] < m.loss_history_[0]
+    a = PyroMAPHMM(S, optimizer="adam", n_steps=300, lr=0.05).fit(seqs)  # the SVI path
+    assert abs(a.loglik_ - bw.loglik_) / abs(bw.loglik_) < 5e-3
 
 
 def test_map_keeps_structural_zeros_and_prunes():
@@ -66,7 +68,7 @@ def test_map_keeps_structural_zeros_and_prunes():
     np.testing.assert_allclose(P.sum(axis=1), 1.0)
     assert np.all((P == 0) >= (m.transmat_full_ < 1e-3))  # pruned entries are gone
     assert m.n_pruned_ == int(np.count_nonzero(m.transmat_full_) - m.transmat_.nnz)
-    assert len(m.loss_history_) == 120
+    assert 2 <= len(m.loss_history_) <= 120  # L-BFGS may stop before 60 evaluations a phase
 
 
 def test_map_is_deterministic_and_leaves_the_param_store_alone():
@@ -122,6 +124,8 @@ def test_vi_seed_is_explicit_and_reproducible():
 
 def test_bad_input():
     seqs = data(10)
+    with pytest.raises(ValueError, match="optimizer"):
+        PyroMAPHMM(S, optimizer="sgd").fit(seqs)
     with pytest.raises(ValueError, match="dtype"):
         PyroMAPHMM(S, dtype="float16").fit(seqs)
     with pytest.raises(ValueError, match="outside"):
@@ -142,5 +146,5 @@ def test_map_matches_em_on_a_25_state_model():
     seqs, _ = sample_sequences(rng.dirichlet(np.ones(n)), P, default_emission_init(n, 0.9),
                                rng.integers(8, 16, size=1000), rng)
     bw = BaumWelchHMM(n, tol=1e-5, max_iter=300, prune_threshold=None).fit(seqs)
-    m = PyroMAPHMM(n, n_steps=400, dtype="float32").fit(seqs)
+    m = PyroMAPHMM(n, n_steps=150).fit(seqs)
     assert abs(m.loglik_ - bw.loglik_) / abs(bw.loglik_) < 5e-3

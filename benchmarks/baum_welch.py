@@ -1,0 +1,170 @@
+"""Baum–Welch benchmark: ours vs hmmlearn vs Pyro MAP on the same synthetic data (issue 4).
+
+    python benchmarks/baum_welch.py [--quick] [--json PATH] [--seed S]
+
+Data: a 25-state sparse HMM (5 successors per state, the thesis's model size and branching
+factor ≈ 5), labels = states observed with 15% confusion to two other labels, 3,000 sequences
+of lengths 8–15 (``--quick``: 600 sequences, fewer Pyro steps).
+
+1. Ours (``learning.baum_welch.BaumWelchHMM``) and hmmlearn's ``CategoricalHMM``
+   (``implementation="scaling"``), the same start (uniform π0, fully connected uniform Π,
+   0.9-diagonal Φ), exactly 25 EM iterations each: wall time (best of ``--repeats``) and the
+   log-likelihood histories (hmmlearn's ``monitor_.history`` holds log p(Y | λ_k), k = 0..24,
+   as ours ``loglik_history_[:25]``).
+2. Ours run to convergence, then pruned and re-estimated (the thesis procedure, §4.4):
+   iterations, log-likelihood full vs pruned, branching factor.
+3. Pyro MAP (``learning.pyro_hmm.PyroMAPHMM``, ``DiscreteHMM`` likelihood, ``AutoDelta``
+   guide, L-BFGS, float32) from the same start: its exact log-likelihood against our
+   converged EM log-likelihood.
+
+Writes JSON with ``speedup_vs_hmmlearn`` (hmmlearn time / ours), ``max_rel_loglik_diff_vs_hmmlearn``
+(max over the 25 iterations of |ours − hmmlearn| / |hmmlearn|) and ``pyro_map_rel_loglik_diff``
+(|Pyro − EM| / |EM|), plus the details.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+
+import numpy as np
+
+from inference.hmm import sample_sequences
+from learning.baum_welch import BaumWelchHMM, default_emission_init
+from learning.pyro_hmm import PyroMAPHMM
+
+N_STATES = 25
+BRANCHING = 5
+N_ITER = 25
+
+
+def make_model(rng):
+    """The generating 25-state sparse HMM."""
+    S = N_STATES
+    P = np.zeros((S, S))
+    B = np.zeros((S, S))
+    for i in range(S):
+        P[i, rng.choice(S, size=BRANCHING, replace=False)] = rng.dirichlet(np.full(BRANCHING, 1.5))
+        others = rng.choice(np.delete(np.arange(S), i), size=2, replace=False)
+        B[i, i] = 0.85
+        B[i, others] = 0.075
+    return rng.dirichlet(np.ones(S)), P, B
+
+
+def start_parameters():
+    S = N_STATES
+    return np.full(S, 1.0 / S), np.full((S, S), 1.0 / S), default_emission_init(S, 0.9)
+
+
+def run_ours(seqs, repeats):
+    times, model = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        model = BaumWelchHMM(N_STATES, tol=None, max_iter=N_ITER, prune_threshold=None).fit(seqs)
+        times.append(time.perf_counter() - t0)
+    return min(times), model
+
+
+def run_hmmlearn(seqs, repeats):
+    from hmmlearn.hmm import CategoricalHMM
+
+    X = np.concatenate(seqs)[:, None]
+    lengths = np.array([len(s) for s in seqs])
+    pi0, P, B = start_parameters()
+    times, model = [], None
+    for _ in range(repeats):
+        model = CategoricalHMM(N_STATES, n_iter=N_ITER, tol=-np.inf, init_params="", params="ste",
+                               implementation="scaling", n_features=N_STATES)
+        model.startprob_, model.transmat_, model.emissionprob_ = pi0.copy(), P.copy(), B.copy()
+        t0 = time.perf_counter()
+        model.fit(X, lengths)
+        times.append(time.perf_counter() - t0)
+    return min(times), model
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="600 sequences, fewer Pyro steps")
+    ap.add_argument("--json", default=None, help="write the results here")
+    ap.add_argument("--seed", type=int, default=2014, help="data seed")
+    ap.add_argument("--repeats", type=int, default=None, help="timing repeats (best kept)")
+    args = ap.parse_args(argv)
+
+    n_seq = 600 if args.quick else 3000
+    pyro_steps = 100 if args.quick else 150  # L-BFGS loss evaluations
+    repeats = args.repeats or (2 if args.quick else 3)
+    rng = np.random.default_rng(args.seed)
+    pi0_true, P_true, B_true = make_model(rng)
+    lengths = rng.integers(8, 16, size=n_seq)  # 8–15
+    seqs, _ = sample_sequences(pi0_true, P_true, B_true, lengths, rng)
+    n_obs = int(lengths.sum())
+    print(f"data: {N_STATES} states, {n_seq} sequences, {n_obs} observations, seed {args.seed}")
+
+    t_ours, ours = run_ours(seqs, repeats)
+    try:
+        t_ref, ref = run_hmmlearn(seqs, repeats)
+    except ImportError:
+        sys.exit("hmmlearn is not installed: pip install -e '.[bench]'")
+    h_ours = ours.loglik_history_[:N_ITER]
+    h_ref = np.array(ref.monitor_.history)
+    rel = np.abs(h_ours - h_ref) / np.abs(h_ref)
+
+    # The thesis procedure: converge fully connected, prune π < 1e-6, re-estimate.
+    t0 = time.perf_counter()
+    thesis = BaumWelchHMM(N_STATES, tol=1e-5, max_iter=500, prune_threshold=1e-6).fit(seqs)
+    t_thesis = time.perf_counter() - t0
+    em_ll = thesis.loglik_full_
+
+    pi0, P, B = start_parameters()
+    t0 = time.perf_counter()
+    pm = PyroMAPHMM(N_STATES, optimizer="lbfgs", n_steps=pyro_steps, dtype="float32",
+                    init_startprob=pi0, init_transmat=P, init_emissionprob=B).fit(seqs)
+    t_pyro = time.perf_counter() - t0
+    pyro_rel = abs(pm.loglik_ - em_ll) / abs(em_ll)
+
+    speedup = t_ref / t_ours
+    rows = [
+        ("ours (numpy, batched)", f"{t_ours:.3f}", f"{h_ours[-1]:.4f}", ""),
+        ("hmmlearn CategoricalHMM", f"{t_ref:.3f}", f"{h_ref[-1]:.4f}", f"{speedup:.1f}x slower"),
+        (f"Pyro MAP (L-BFGS, {len(pm.loss_history_)} evals)", f"{t_pyro:.3f}", f"{pm.loglik_:.4f}",
+         f"rel. diff to EM {pyro_rel:.2e}"),
+    ]
+    print(f"\n{N_ITER} EM iterations, same start (wall time: best of {repeats})")
+    print(f"{'method':32s} {'time [s]':>10s} {'log-lik':>16s}  note")
+    for r in rows:
+        print(f"{r[0]:32s} {r[1]:>10s} {r[2]:>16s}  {r[3]}")
+    print(f"\nspeed-up vs hmmlearn: {speedup:.2f}x; max rel. log-lik diff over the history: {rel.max():.2e}")
+    print(f"thesis procedure: {thesis.n_iter_full_} + {thesis.n_iter_pruned_} iterations, "
+          f"log-lik full {thesis.loglik_full_:.3f} → pruned {thesis.loglik_:.3f}, "
+          f"{thesis.n_pruned_} transitions pruned, branching factor {thesis.branching_factor_:.2f} "
+          f"(true {BRANCHING}), {t_thesis:.2f} s")
+    print(f"Pyro MAP log-lik {pm.loglik_:.3f} vs converged EM {em_ll:.3f}: rel. diff {pyro_rel:.2e}")
+
+    out = {
+        "speedup_vs_hmmlearn": speedup,
+        "max_rel_loglik_diff_vs_hmmlearn": float(rel.max()),
+        "pyro_map_rel_loglik_diff": float(pyro_rel),
+        "config": {"n_states": N_STATES, "n_sequences": n_seq, "n_observations": n_obs,
+                   "lengths": [8, 15], "n_iter": N_ITER, "seed": args.seed, "quick": args.quick,
+                   "repeats": repeats, "pyro_steps": pyro_steps, "python": platform.python_version()},
+        "time_s": {"ours": t_ours, "hmmlearn": t_ref, "pyro_map": t_pyro, "thesis_procedure": t_thesis},
+        "loglik_history": {"ours": h_ours.tolist(), "hmmlearn": h_ref.tolist()},
+        "thesis_procedure": {"n_iter_full": thesis.n_iter_full_, "n_iter_pruned": thesis.n_iter_pruned_,
+                             "loglik_full": thesis.loglik_full_, "loglik_pruned": thesis.loglik_,
+                             "n_pruned": thesis.n_pruned_, "branching_factor": thesis.branching_factor_,
+                             "history": thesis.loglik_history_.tolist()},
+        "pyro_map": {"loglik": pm.loglik_, "em_loglik": em_ll,
+                     "loss_history": pm.loss_history_[:: max(1, pyro_steps // 50)].tolist()},
+    }
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+        print(f"wrote {args.json}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
