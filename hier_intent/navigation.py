@@ -37,6 +37,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 
 import numpy as np
@@ -101,7 +102,8 @@ def _csr(a, name: str, shape: tuple[int, int]) -> sp.csr_array:
 def _jsonable(x, where: str):
     """Plain-JSON copy of a learner / data-summary value (numpy scalars and arrays converted)."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v, f"{where}.{k}") for k, v in x.items()}
+        return {(k.value if isinstance(k, Enum) else str(k)): _jsonable(v, f"{where}.{k}")
+                for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return [_jsonable(v, where) for v in x]
     if isinstance(x, np.ndarray):
@@ -114,10 +116,10 @@ def _jsonable(x, where: str):
         if not np.isfinite(x):
             raise ValueError(f"{where}: non-finite number {x} cannot be stored")
         return float(x)
-    if x is None or isinstance(x, str):
-        return x
-    if isinstance(x, TCPKind):
+    if isinstance(x, Enum):
         return x.value
+    if x is None or isinstance(x, str):
+        return str(x) if x is not None else None
     raise ValueError(f"{where}: value of type {type(x).__name__} cannot be stored in the model file")
 
 

@@ -31,7 +31,7 @@ def small_model(**kw):
     O[0, 1] = 0.03
     pi0 = np.full(S, 1.0 / S)
     args = dict(states=states, transitions=sp.csr_array(P), initial=pi0, observation=O,
-                airport="thesis", learner={"method": "em", "k": {"CV->CT": 1}, "tol": 1e-4,
+                airport="thesis", learner={"method": "em", "k": {TCPKind.TURN_START: 1}, "tol": 1e-4,
                                            "history": np.array([-3.0, -2.5])},
                 data_summary={"n_flights": 10, "n_mcps": {"CV->CT": np.int64(12)}})
     args.update(kw)
@@ -74,6 +74,7 @@ def test_queries():
     assert m.state_index("threshold_27") in m.goal_states
     assert isinstance(m.transitions, sp.csr_array) and isinstance(m.observation, sp.csr_array)
     assert m.learner["history"] == [-3.0, -2.5] and m.data_summary["n_mcps"]["CV->CT"] == 12
+    assert m.learner["k"] == {"CV->CT": 1}  # enum keys stored by value
     assert "n_states=" in repr(m)
 
 
