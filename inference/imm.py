@@ -66,6 +66,8 @@ __all__ = [
     "DEFAULT_Q_CT",
     "DEFAULT_Q_CH",
     "DEFAULT_Q_CD",
+    "DEFAULT_PI_H",
+    "DEFAULT_PI_V",
 ]
 
 #: Indices of position, velocity and acceleration (east, north) in the horizontal state.
@@ -81,17 +83,31 @@ C_POS[[0, 1], [0, 3]] = 1.0
 #: Vertical measurement row, y = z (C_v).
 C_ALT = np.array([1.0, 0.0])
 
-# --- Process noise of the modes (variances of w, per axis; thesis §3.3.5, THESIS.md §3) -------------
-#: CV: white acceleration, per axis, (m/s²)². Thesis value (0.5 m/s²)² kept: with it and q_CT below
-#: every turn-detection goal holds (docs/estimation.md, "Tuning").
+# --- Design values of the hybrid model (THESIS.md §3; tuned in docs/estimation.md "Tuning") --------------
+# The figures quoted are 200-run Monte Carlo results at 50 kt with the thesis's ADS-B errors
+# (inference.scenarios; regenerate with inference.scenarios.tuning_report()).
+#: CV: white acceleration per axis, (m/s²)². Thesis value 0.5² kept.
 DEFAULT_Q_CV = 0.5**2
-#: CT: Wiener-sequence acceleration increment per report, (m/s²)² [choose]. Tuned value, see
-#: docs/estimation.md "Tuning" (detection probability vs turn rate at 50 kt).
-DEFAULT_Q_CT = 0.2**2
-#: CH: white vertical velocity driving the altitude random walk, (m/s)² [reconstructed / tuned].
-DEFAULT_Q_CH = 0.2**2
-#: CD: white vertical acceleration, (m/s²)² [reconstructed / tuned].
-DEFAULT_Q_CD = 0.1**2
+#: CT: Wiener-sequence acceleration increment per axis and report, (m/s²)² [choose]. 1.0² puts the 50%
+#: turn-detection point at ≈ 1.85 °/s (P_detect: 1 °/s 0.00, 1.75 °/s 0.16, 2 °/s 0.99, 3 °/s 1.00;
+#: false detections 0.00); 0.8² moves it to ≈ 1.55 °/s (too sensitive), 1.1² to ≈ 1.95 °/s with
+#: larger start-time errors (3 °/s: 1.9 s vs 1.7 s).
+DEFAULT_Q_CT = 1.0**2
+#: CH: white vertical velocity driving the altitude random walk, (m/s)² [reconstructed, tuned]. With
+#: q_CD below: P_detect 100 ft/min 0.01, 150 ft/min 0.25, 200 ft/min 0.99, ≥ 300 ft/min 1.00, false
+#: detections 0.00. The thesis's 1.0 makes CH absorb climbs (200 ft/min: 0.14).
+DEFAULT_Q_CH = 0.3**2
+#: CD: white vertical acceleration, (m/s²)² [reconstructed]: the thesis's 1.0 kept (0.7² detects
+#: 150 ft/min climbs 79% of the time, against the design goal "CH below 200 ft/min").
+DEFAULT_Q_CD = 1.0**2
+#: Π_h, the IMM's horizontal mode chain [reconstructed]. The OCR of the thesis's eq. (§3.3.5) reads
+#: "0.9 / Π_h = / 0.1 , Π_v = 0.95 0.05 / 0.05 0.95 / 0.1 0.9", i.e. Π_h = [[.9, .1], [.1, .9]]
+#: (THESIS.md read [[.95, .05], [.05, .95]]). 0.1 switching halves the IMM's lag: turn start-time
+#: error at 3 °/s 1.7 s (2.3 s with 0.05), at 2.5 °/s 2.5 s (3.3 s).
+DEFAULT_PI_H = np.array([[0.9, 0.1], [0.1, 0.9]])
+#: Π_v [reconstructed]: [[.9, .1], [.1, .9]] (THESIS.md). The other OCR reading, 0.05 switching, delays
+#: climb detection (start-time error at 200 ft/min 5.7 s vs 4.2 s) without lowering false changes.
+DEFAULT_PI_V = np.array([[0.9, 0.1], [0.1, 0.9]])
 
 
 def _dt_array(dt):
@@ -278,14 +294,18 @@ class PlaneModel:
 
 def horizontal_plane(q_cv: float = DEFAULT_Q_CV, q_ct: float = DEFAULT_Q_CT, P=None,
                      cv_kind: str = "cv") -> PlaneModel:
-    """The horizontal CV/CT hybrid model (thesis §3.3.5) with Π_h (default [[.95, .05], [.05, .95]])."""
-    P = np.array([[0.95, 0.05], [0.05, 0.95]]) if P is None else P
+    """The horizontal CV/CT hybrid model (thesis §3.3.5) with Π_h (default :data:`DEFAULT_PI_H`).
+
+    ``cv_kind="cv_hold"`` gives CV an invertible A (acceleration carried) for checks against the
+    thesis's A⁻¹ form of the correlated-noise filter.
+    """
+    P = DEFAULT_PI_H if P is None else P
     return PlaneModel((MotionModel(cv_kind, q_cv), MotionModel("ct", q_ct)), ModeChain(P), ("CV", "CT"))
 
 
 def vertical_plane(q_ch: float = DEFAULT_Q_CH, q_cd: float = DEFAULT_Q_CD, P=None) -> PlaneModel:
-    """The vertical CH/CD hybrid model (thesis §3.3.5) with Π_v (default [[.9, .1], [.1, .9]])."""
-    P = np.array([[0.9, 0.1], [0.1, 0.9]]) if P is None else P
+    """The vertical CH/CD hybrid model (thesis §3.3.5) with Π_v (default :data:`DEFAULT_PI_V`)."""
+    P = DEFAULT_PI_V if P is None else P
     return PlaneModel((MotionModel("ch", q_ch), MotionModel("cd", q_cd)), ModeChain(P), ("CH", "CD"))
 
 

@@ -387,10 +387,8 @@ def correlated_step_bl(x, P, y, y_prev, A, Q, idx, M, N, R, form: str = "standar
     -------
     x, P, loglik (r, B), nu (r, m, B), S (r, m, m, B)
     """
-    M = np.asarray(M, float)
-    N = np.asarray(N, float)
-    R = np.asarray(R, float)
-    Mb = M if M.ndim == 2 else M[:, None]  # (m, B) or (m, 1)
+    Mb, Nb, Rb = (np.asarray(v, float) for v in (M, N, R))
+    Mb, Nb, Rb = (v if v.ndim == 2 else v[:, None] for v in (Mb, Nb, Rb))  # (m, B) or (m, 1)
     m = len(idx)
     V = _mmt(P, A)  # P Aᵀ (r, n, n, B)
     APAt = _mm(A, V)
@@ -404,8 +402,8 @@ def correlated_step_bl(x, P, y, y_prev, A, Q, idx, M, N, R, form: str = "standar
     W3 = P[:, idx][:, :, idx]
     Ml, Mr = Mb[None, :, None, :], Mb[None, None, :, :]
     S = W1 - Ml * W2 - W2.swapaxes(1, 2) * Mr + Ml * W3 * Mr + Qb[:, idx][:, :, idx]
-    Re = N + R + M * M * R
-    S[:, np.arange(m), np.arange(m)] += Re if Re.ndim == 2 else Re[:, None]
+    Re = Nb + Rb + Mb * Mb * Rb  # diagonal of R_e = N + R + M R Mᵀ
+    S[:, np.arange(m), np.arange(m)] += Re
     ystar = y - Mb * y_prev
     # G x = C A x − M C x
     Ax = _mv(A, x)
@@ -419,16 +417,16 @@ def correlated_step_bl(x, P, y, y_prev, A, Q, idx, M, N, R, form: str = "standar
     elif form == "joseph":
         # F = A − K G = A − K C A + K M C;  W = I − K C;  P = F P Fᵀ + W Q Wᵀ + K R_e Kᵀ
         r, n, B = x.shape
-        Ab = np.ascontiguousarray(np.broadcast_to(A[..., None], A.shape + (B,))) if _shared(A) else A.copy()
+        Ab = np.broadcast_to(A[..., None], A.shape + (B,)).copy() if _shared(A) else A.copy()
         CA = Ab[:, idx]
         F = Ab
         for k in range(m):
             F -= K[:, :, k, None, :] * CA[:, None, k, :, :]
         F[:, :, idx, :] += K * Mb[None, None]
-        W = np.ascontiguousarray(np.broadcast_to(np.eye(n)[None, :, :, None], (r, n, n, B)))
+        W = np.broadcast_to(np.eye(n)[None, :, :, None], (r, n, n, B)).copy()
         W[:, :, idx, :] -= K
         Qf = np.ascontiguousarray(np.broadcast_to(Qb, (r, n, n, B)))
-        Kr = K * np.sqrt(Re if Re.ndim == 2 else Re[:, None])[None, None]
+        Kr = K * np.sqrt(Re)[None, None]
         P_new = _mm(F, _mmt(P, F)) + _mm(W, _mmt(Qf, W)) + _kpt(Kr, Kr)
     else:
         raise ValueError(f"form must be 'standard' or 'joseph', got {form!r}")

@@ -38,6 +38,7 @@ __all__ = [
     "run",
     "maneuver_detection",
     "steady_state_false_positive_rate",
+    "per_run_rates",
     "nees",
     "position_sd",
     "time_to_first_detection",
@@ -170,14 +171,18 @@ def steady_scenario(rng: np.random.Generator, n_runs: int, duration_s: float, tu
                     vertical_speed_fpm: float = 0.0, speed_kt: float = 50.0, accel_kt_s: float = 0.0,
                     model: ADSBErrorModel = ADSBErrorModel(), elevation_m: float = 0.0) -> Scenario:
     """Constant turn rate / vertical speed / longitudinal acceleration for ``duration_s`` seconds
-    (thesis figs. 3-9–3-11, 3-15, 3-19). With acceleration the speed grows without limit (the
-    estimator is linear; the runs are a test of its response, not flyable trajectories)."""
+    (thesis figs. 3-9–3-11, 3-15, 3-19). Each rate may be a scalar or one value per run (n_runs,).
+    With acceleration the speed grows without limit (the estimator is linear; the runs test its
+    response, not flyable trajectories)."""
     t = np.arange(0.0, float(duration_s) + 0.5)
     K = len(t)
     sign = rng.choice([-1.0, 1.0], size=n_runs)
-    w = np.broadcast_to(sign[:, None] * turn_rate_deg_s * DEG, (n_runs, K)).copy()
-    vz = np.full((n_runs, K), vertical_speed_fpm * FPM)
-    acc = np.full((n_runs, K), accel_kt_s * KT)
+    rate = np.broadcast_to(np.asarray(turn_rate_deg_s, float), (n_runs,))
+    vs = np.broadcast_to(np.asarray(vertical_speed_fpm, float), (n_runs,))
+    ac = np.broadcast_to(np.asarray(accel_kt_s, float), (n_runs,))
+    w = np.broadcast_to((sign * rate * DEG)[:, None], (n_runs, K)).copy()
+    vz = np.broadcast_to((vs * FPM)[:, None], (n_runs, K)).copy()
+    acc = np.broadcast_to((ac * KT)[:, None], (n_runs, K)).copy()
     return _build(rng, t, speed_kt * KT, w, acc, vz, model, elevation_m, "steady", (),
                   {"turn_rate_deg_s": turn_rate_deg_s, "vertical_speed_fpm": vertical_speed_fpm,
                    "speed_kt": speed_kt, "accel_kt_s": accel_kt_s, "duration_s": duration_s},
@@ -201,24 +206,28 @@ def _plane_codes(plane):
 
 
 def maneuver_detection(est: BatchEstimate, scenario: Scenario, plane: str | None = None,
-                       start_tolerance_s: float = 5.0, grace_s: float = 10.0) -> dict:
+                       min_delay_s: float = 3.0, grace_s: float = 10.0) -> dict:
     """Detection statistics of a two-change scenario (CV–CT–CV or CH–CD–CH), CUSUM MCPs.
 
-    With true changes at T1 (into the maneuver) and T2 (out of it):
+    With true changes at T1 (into the maneuver) and T2 (out of it), per run:
 
-    * start detected — the first MCP into the maneuver mode with t_change ≥ T1 − ``start_tolerance_s``
-      and T1 < t_detect ≤ T2 + ``grace_s``;
-    * end detected — after a start detection, the first MCP out of the maneuver with
-      t_change ≥ T2 − ``start_tolerance_s`` and t_detect > T2;
-    * false detection — every other MCP of the plane in the run.
+    * start detected — the first MCP into the maneuver mode declared at
+      T1 + ``min_delay_s`` ≤ t_detect ≤ T2 + ``grace_s`` (the CUSUM needs at least 3 reports after a
+      change, eq. 3.80, so nothing declared earlier can be caused by the maneuver);
+    * end detected — after a start detection, the first MCP out of the maneuver declared at
+      t_detect ≥ T2 + ``min_delay_s``;
+    * false detection — every other MCP of the plane in the run (e.g. a turn declared in straight
+      flight, a turn end declared while still turning).
+
+    Change-time errors are t_change − T of the detections (t_change = k_c, eq. 3.77).
 
     Returns
     -------
     dict
         ``p_detect_start``, ``p_detect_end`` (fractions of runs), ``false_detection_rate`` (fraction
-        of runs with at least one false MCP), ``false_per_run``, ``start_time_error_s`` /
-        ``end_time_error_s`` (mean t_change − T of the detections, NaN if none),
-        ``start_time_abs_error_s``, ``detect_delay_s`` (mean t_detect − T1), ``n_runs``.
+        of runs with at least one false MCP), ``false_per_run``, ``start_time_error_s``,
+        ``start_time_abs_error_s``, ``end_time_error_s``, ``end_time_abs_error_s`` (means over the
+        detections, NaN if none), ``detect_delay_s`` (mean t_detect − T1), ``n_runs``.
     """
     plane = plane or scenario.plane
     base, man = _plane_codes(plane)
@@ -233,13 +242,11 @@ def maneuver_detection(est: BatchEstimate, scenario: Scenario, plane: str | None
         for m in lst:
             if m.plane != plane:
                 continue
-            if (not got_start and m.new_mode == man and m.t_change >= T1 - start_tolerance_s
-                    and T1 < m.t_detect <= T2 + grace_s):
+            if not got_start and m.new_mode == man and T1 + min_delay_s <= m.t_detect <= T2 + grace_s:
                 got_start = True
                 e_start.append(m.t_change - T1)
                 delay.append(m.t_detect - T1)
-            elif (got_start and not got_end and m.new_mode == base and m.t_change >= T2 - start_tolerance_s
-                  and m.t_detect > T2):
+            elif got_start and not got_end and m.new_mode == base and m.t_detect >= T2 + min_delay_s:
                 got_end = True
                 e_end.append(m.t_change - T2)
             else:
@@ -249,7 +256,8 @@ def maneuver_detection(est: BatchEstimate, scenario: Scenario, plane: str | None
     return {"p_detect_start": float(start.mean()), "p_detect_end": float(end.mean()),
             "false_detection_rate": float(np.mean(false > 0)), "false_per_run": float(false.mean()),
             "start_time_error_s": mean(e_start), "start_time_abs_error_s": mean(np.abs(e_start)),
-            "end_time_error_s": mean(e_end), "detect_delay_s": mean(delay), "n_runs": B}
+            "end_time_error_s": mean(e_end), "end_time_abs_error_s": mean(np.abs(e_end)),
+            "detect_delay_s": mean(delay), "n_runs": B}
 
 
 def steady_state_false_positive_rate(est: BatchEstimate, scenario: Scenario, plane: str,
@@ -269,25 +277,43 @@ def steady_state_false_positive_rate(est: BatchEstimate, scenario: Scenario, pla
     true = (m_h if plane == "horizontal" else m_v)[:, -1]
     if not np.all((m_h if plane == "horizontal" else m_v) == true[:, None]):
         raise ValueError("the scenario's true mode is not constant")
+    per_run = per_run_rates(est, scenario, plane, warmup_s, true)
+    n_rep = float(np.sum(scenario.t >= warmup_s) * len(est.mcps))
+    return {"cusum": float(per_run["cusum"].sum() * np.sum(scenario.t >= warmup_s) / n_rep),
+            "argmax": float(per_run["argmax"].sum() * np.sum(scenario.t >= warmup_s) / n_rep),
+            "true_mode": int(np.bincount(true).argmax()), "per_run": per_run}
+
+
+def per_run_rates(est: BatchEstimate, scenario: Scenario, plane: str, warmup_s: float = 0.0, true=None) -> dict:
+    """Per-run false mode changes per report (see :func:`steady_state_false_positive_rate`).
+
+    Returns
+    -------
+    dict of (B,) arrays ``cusum`` and ``argmax``.
+    """
+    if true is None:
+        m_h, m_v = scenario.true_modes()
+        true = (m_h if plane == "horizontal" else m_v)[:, -1]
     t = scenario.t
-    n_rep = float(np.sum(t >= warmup_s) * len(est.mcps))
-    n_cusum = 0
+    n_rep = float(np.sum(t >= warmup_s))
+    B = len(est.mcps)
+    n_cusum = np.zeros(B)
     for i, lst in enumerate(est.mcps):
         ms = [m for m in lst if m.plane == plane]
         for j, m in enumerate(ms):
             if j == 0 and m.new_mode == true[i]:
                 continue
             if m.t_detect >= warmup_s:
-                n_cusum += 1
+                n_cusum[i] += 1
     ch = est.argmax_changed_h if plane == "horizontal" else est.argmax_changed_v
     am = est.argmax_h if plane == "horizontal" else est.argmax_v
-    n_am = 0
+    n_am = np.zeros(B)
     for i in range(ch.shape[0]):
         k = np.flatnonzero(ch[i])
         if len(k) and am[i, k[0]] == true[i]:
             k = k[1:]
-        n_am += int(np.sum(t[k] >= warmup_s))
-    return {"cusum": n_cusum / n_rep, "argmax": n_am / n_rep, "true_mode": int(np.bincount(true).argmax())}
+        n_am[i] = np.sum(t[k] >= warmup_s)
+    return {"cusum": n_cusum / n_rep, "argmax": n_am / n_rep}
 
 
 def nees(est: BatchEstimate, scenario: Scenario, start_s: float = 0.0, components=(0, 1, 3, 4),
