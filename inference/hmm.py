@@ -17,8 +17,10 @@ Notation (Rabiner 1989; thesis eqs. 4.7–4.10)::
     ξ_t(i, j) = α̂_t(i) π_ij φ_j(y_{t+1}) β̂_{t+1}(j) / c_{t+1}
 
 Many variable-length sequences are processed at once: they are right-padded into an (N, T)
-array with a boolean mask, and every step is vectorised over the N sequences (the only Python
-loop runs over the T time steps). The scaling keeps every quantity O(1), so no likelihood
+array with a boolean mask (:class:`PaddedSequences`), then sorted by decreasing length and
+stored time-major (:class:`TimeMajorBatch`), so that the sequences alive at step t are a
+contiguous prefix. Every step is vectorised over the sequences (the only Python loop runs
+over the T time steps) and works in preallocated buffers. The scaling keeps every quantity O(1), so no likelihood
 underflows; a zero scale c_t means the observation is impossible under the model and gives a
 log-likelihood of −inf for that sequence (reported, never hidden).
 """
