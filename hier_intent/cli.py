@@ -2,11 +2,19 @@
 
 Every command prints a short human summary, shows progress on long work, and exits non-zero
 with a one-line reason on bad input.
+
+The model-layer commands (``simulate``, ``plot``) live here. Commands that need the inference or
+learning layers are registered by those packages (``inference/commands.py``,
+``learning/commands.py``, each with ``register(subparsers)``); this module finds them by name
+with :func:`importlib.import_module`, so that ``hier_intent`` never imports them statically
+(imports flow ``hier_intent`` ← ``inference`` ← ``learning``). A command's function returns its
+one-line summary, or raises :class:`CLIError` / ``ValueError`` for bad input.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 import time
 from pathlib import Path
@@ -16,6 +24,10 @@ __all__ = ["main", "build_parser"]
 
 class CLIError(Exception):
     """A user-facing error: printed as one line, exit status 2."""
+
+
+#: Packages that add sub-commands (each module has ``register(subparsers)``).
+COMMAND_MODULES = ("inference.commands", "learning.commands")
 
 
 def _cmd_simulate(args) -> str:
@@ -110,6 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--max", type=int, default=12, help="at most this many flights")
     pl.add_argument("--out", required=True, help="output PNG path")
     pl.set_defaults(func=_cmd_plot)
+    for module in COMMAND_MODULES:
+        importlib.import_module(module).register(sub)
     return p
 
 
