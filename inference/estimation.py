@@ -90,8 +90,9 @@ __all__ = [
     "DEFAULT_N_CELLS",
 ]
 
-#: Quantization cells L of the Duan filter [choose]: the vertical detection and error statistics
-#: no longer change beyond L = 8 (docs/estimation.md, "Tuning").
+#: Quantization cells L of the Duan filter [choose]. L = 1 (the cell centre as the measurement) gives
+#: 30% false vertical detections; L = 4, 8, 16, 32 agree within Monte Carlo noise (P_detect at
+#: 150 ft/min 0.29, 0.25, 0.24, 0.23; 200 runs): 8 (docs/estimation.md, "Tuning").
 DEFAULT_N_CELLS = 8
 
 
@@ -1006,9 +1007,10 @@ def estimate_track(track=None, *, t=None, east=None, north=None, alt=None, v_eas
 
     Parameters
     ----------
-    track : DataFrame or mapping, optional
-        A canonical reports table of one flight (columns ``t``, ``east_m``, ``north_m``, ``alt_m``,
-        optional ``v_east_mps``, ``v_north_mps``, ``flight_id``), or pass the arrays by keyword.
+    track : hier_intent.io.Track, DataFrame or mapping, optional
+        One flight: a ``Track``, or a canonical reports table (columns ``t``, ``east_m``,
+        ``north_m``, ``alt_m``, optional ``v_east_mps``, ``v_north_mps``, ``flight_id``); or pass
+        the arrays by keyword.
     t, east, north, alt, v_east, v_north : (K,) arrays, optional
         Used when ``track`` is None.
     config : EstimatorConfig, optional
@@ -1024,6 +1026,11 @@ def estimate_track(track=None, *, t=None, east=None, north=None, alt=None, v_eas
     ValueError
         If the table holds several flights or misses a column.
     """
+    if track is not None and hasattr(track, "east") and hasattr(track, "v_north"):  # hier_intent.io.Track
+        flight_id = flight_id or str(track.flight_id)
+        t, east, north, alt = track.t, track.east, track.north, track.alt
+        v_east, v_north = track.v_east, track.v_north
+        track = None
     if track is not None:
         cols = track.columns if hasattr(track, "columns") else track.keys()
         for c in ("t", "east_m", "north_m", "alt_m"):

@@ -89,12 +89,12 @@ C_ALT = np.array([1.0, 0.0])
 #: CV: white acceleration per axis, (m/s²)². Thesis value 0.5² kept.
 DEFAULT_Q_CV = 0.5**2
 #: CT: Wiener-sequence acceleration increment per axis and report, (m/s²)² [choose]. 1.0² puts the 50%
-#: turn-detection point at ≈ 1.85 °/s (P_detect: 1 °/s 0.00, 1.75 °/s 0.16, 2 °/s 0.99, 3 °/s 1.00;
-#: false detections 0.00); 0.8² moves it to ≈ 1.55 °/s (too sensitive), 1.1² to ≈ 1.95 °/s with
-#: larger start-time errors (3 °/s: 1.9 s vs 1.7 s).
+#: turn-detection point at ≈ 1.85 °/s (P_detect: 1 °/s 0.00, 1.5 °/s 0.00, 1.75 °/s 0.17, 2 °/s 0.99,
+#: 3 °/s 1.00; false detections 0.00 at every rate); 0.8² moves it to ≈ 1.55 °/s (too sensitive),
+#: 1.1² to ≈ 1.95 °/s with larger start-time errors (3 °/s: 1.9 s vs 1.8 s).
 DEFAULT_Q_CT = 1.0**2
 #: CH: white vertical velocity driving the altitude random walk, (m/s)² [reconstructed, tuned]. With
-#: q_CD below: P_detect 100 ft/min 0.01, 150 ft/min 0.25, 200 ft/min 0.99, ≥ 300 ft/min 1.00, false
+#: q_CD below: P_detect 100 ft/min 0.005, 150 ft/min 0.34, 200 ft/min 0.995, ≥ 300 ft/min 1.00, false
 #: detections 0.00. The thesis's 1.0 makes CH absorb climbs (200 ft/min: 0.14).
 DEFAULT_Q_CH = 0.3**2
 #: CD: white vertical acceleration, (m/s²)² [reconstructed]: the thesis's 1.0 kept (0.7² detects
@@ -102,8 +102,9 @@ DEFAULT_Q_CH = 0.3**2
 DEFAULT_Q_CD = 1.0**2
 #: Π_h, the IMM's horizontal mode chain [reconstructed]. The OCR of the thesis's eq. (§3.3.5) reads
 #: "0.9 / Π_h = / 0.1 , Π_v = 0.95 0.05 / 0.05 0.95 / 0.1 0.9", i.e. Π_h = [[.9, .1], [.1, .9]]
-#: (THESIS.md read [[.95, .05], [.05, .95]]). 0.1 switching halves the IMM's lag: turn start-time
-#: error at 3 °/s 1.7 s (2.3 s with 0.05), at 2.5 °/s 2.5 s (3.3 s).
+#: (THESIS.md read [[.95, .05], [.05, .95]]). 0.1 switching shortens the IMM's lag: turn start-time
+#: error at 3 °/s 1.8 s (2.3 s with 0.05), at 2.5 °/s 2.45 s (3.3 s). This is the IMM's design chain;
+#: hier_intent.model.ModeTransitionModel (the simulated pilots' chain) is not changed.
 DEFAULT_PI_H = np.array([[0.9, 0.1], [0.1, 0.9]])
 #: Π_v [reconstructed]: [[.9, .1], [.1, .9]] (THESIS.md). The other OCR reading, 0.05 switching, delays
 #: climb detection (start-time error at 200 ft/min 5.7 s vs 4.2 s) without lowering false changes.
@@ -361,29 +362,25 @@ def imm_mix_bl(log_mu, x, P, Pi):
     pos = c > 0.0
     if pos.all():
         w /= c[None]  # μ_ij (eq. 3.19): columns sum to 1
+        log_c = np.log(c)
     else:
         # a mode j with c_j = 0 exactly (only possible with zeros in Π) gets an equal mix; its
         # probability stays 0, so the choice has no effect on any output
         w = np.where(pos[None], w / np.where(pos, c, 1.0)[None], 1.0 / r)
-    with np.errstate(divide="ignore"):
-        log_c = np.log(c)
+        with np.errstate(divide="ignore"):
+            log_c = np.log(c)
+    x0 = np.einsum("ijb,inb->jnb", w, x)  # eq. 3.20
+    P0 = np.einsum("ijb,inmb->jnmb", w, P)  # eq. 3.21 …
     if r == 2:
-        w0, w1 = w[0], w[1]  # (j, B)
-        x0 = w0[:, None, :] * x[0][None] + w1[:, None, :] * x[1][None]  # eq. 3.20
+        # … + Σ_i μ_ij (x_i − x0_j)(x_i − x0_j)ᵀ = μ_0j μ_1j δδᵀ, δ = x_0 − x_1 (exact for two modes)
         d = x[0] - x[1]
-        # Σ_i μ_ij (x_i − x0_j)(x_i − x0_j)ᵀ = μ_0j μ_1j δδᵀ, δ = x_0 − x_1 (exact for two modes)
-        P0 = np.multiply(w0[:, None, None, :], P[0][None])  # eq. 3.21
-        tmp = np.multiply(w1[:, None, None, :], P[1][None])
-        P0 += tmp
-        np.multiply((w0 * w1)[:, None, None, :], (d[:, None, :] * d[None, :, :])[None], out=tmp)
-        P0 += tmp
+        dd = np.einsum("nb,mb->nmb", d, d)  # exactly symmetric (d_n d_m = d_m d_n)
+        P0 += (w[0] * w[1])[:, None, None, :] * dd[None]
         return x0, P0, log_c
-    x0 = np.sum(w[:, :, None, :] * x[:, None, :, :], axis=0)
-    P0 = np.zeros((r,) + P.shape[1:])
     for i in range(r):
         for j in range(r):
             dij = x[i] - x0[j]
-            P0[j] += w[i, j] * (P[i] + dij[:, None, :] * dij[None, :, :])
+            P0[j] += w[i, j] * (dij[:, None, :] * dij[None, :, :])
     return x0, P0, log_c
 
 
@@ -408,15 +405,12 @@ def imm_combine_bl(log_mu, x, P):
     exactly symmetric output."""
     mu = np.exp(log_mu)
     if x.shape[0] == 2:
-        m0, m1 = mu[0], mu[1]
-        xc = m0 * x[0] + m1 * x[1]
+        xc = np.einsum("jb,jnb->nb", mu, x)
         d = x[0] - x[1]
-        Pc = np.multiply(m0, P[0])
-        tmp = np.multiply(m1, P[1])
-        Pc += tmp
-        np.multiply(d[:, None, :], d[None, :, :], out=tmp)
-        tmp *= m0 * m1
-        Pc += tmp
+        Pc = np.einsum("jb,jnmb->nmb", mu, P)
+        dd = np.einsum("nb,mb->nmb", d, d)
+        dd *= mu[0] * mu[1]
+        Pc += dd
         return xc, Pc
     xc = np.sum(mu[:, None, :] * x, axis=0)
     Pc = np.zeros(P.shape[1:])
@@ -556,8 +550,75 @@ def imm_step_correlated(log_mu, x, P, Pi, A, Q, y, y_prev, C, M, N, R, form: str
     return _res_to_lead(res)
 
 
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def _imm_step_standard_small(log_mu, x, P, Pi, A, Q, y, idx, R) -> IMMResult:
+    """Leading-layout IMM cycle for a handful of aircraft (fewest numpy calls; same arithmetic as
+    :func:`imm_cycle_standard_bl`, checked against it in tests/test_imm.py)."""
+    B, r, n = x.shape
+    mu = np.exp(log_mu)
+    c = mu @ Pi  # c_j = Σ_i π_ij μ_i
+    if not (c > 0.0).all():
+        return None  # a mode with c_j = 0: the general path handles it
+    w = (mu[:, :, None] * Pi) / c[:, None, :]  # μ_ij (eq. 3.19)
+    log_c = np.log(c)
+    wT = w.swapaxes(1, 2)
+    x0 = wT @ x  # eq. 3.20
+    P0 = (wT @ P.reshape(B, r, n * n)).reshape(B, r, n, n)  # eq. 3.21 …
+    if r == 2:
+        d = x[:, 0] - x[:, 1]
+        P0 += (w[:, 0] * w[:, 1])[:, :, None, None] * (d[:, None, :, None] * d[:, None, None, :])
+    else:
+        for j in range(r):
+            dj = x - x0[:, j:j + 1]
+            P0[:, j] += (dj * w[:, :, j, None]).swapaxes(1, 2) @ dj
+    xp = (A @ x0[..., None])[..., 0]  # eqs. 3.37–3.38
+    Pp = A @ P0 @ A.swapaxes(-1, -2) + Q
+    PCt = Pp[..., idx]
+    S = PCt[..., idx, :] + np.diag(R)  # eqs. 3.49–3.51
+    Sinv = np.linalg.inv(S)
+    K = PCt @ Sinv
+    nu = y[:, None, :] - xp[..., idx]
+    xn = xp + (K @ nu[..., None])[..., 0]
+    Pn = Pp - K @ PCt.swapaxes(-1, -2)
+    Pn = 0.5 * (Pn + Pn.swapaxes(-1, -2))
+    ll = -0.5 * ((nu[..., None, :] @ Sinv @ nu[..., None])[..., 0, 0] + np.linalg.slogdet(S)[1]
+                 + len(idx) * _LOG_2PI)  # eq. 3.22
+    a = ll + log_c  # eq. 3.23 in log space
+    ln = np.logaddexp(a[:, 0], a[:, 1]) if r == 2 else np.log(np.sum(np.exp(a), axis=1))
+    lmu = a - ln[:, None]
+    m = np.exp(lmu)
+    xc = (m[:, None, :] @ xn)[:, 0]  # eqs. 3.24–3.25
+    Pc = (m[:, None, :] @ Pn.reshape(B, r, n * n)).reshape(B, n, n)
+    if r == 2:
+        d = xn[:, 0] - xn[:, 1]
+        Pc += (m[:, 0] * m[:, 1])[:, None, None] * (d[:, :, None] * d[:, None, :])
+    else:
+        dx = xn - xc[:, None, :]
+        Pc += (dx * m[:, :, None]).swapaxes(1, 2) @ dx
+        Pc = 0.5 * (Pc + Pc.swapaxes(1, 2))
+    return IMMResult(lmu, xn, Pn, xc, Pc, ll, ln)
+
+
 def imm_step_standard(log_mu, x, P, Pi, A, Q, y, C, R) -> IMMResult:
-    """One IMM cycle with the standard filter in every mode (white measurement noise, diag R (m,) or (B, m))."""
+    """One IMM cycle with the standard filter in every mode (white measurement noise, diag R (m,) or (B, m)).
+
+    The filterpy-comparable problem (e.g. CV / Wiener acceleration with 2-D position measurements).
+    A handful of aircraft with shared matrices take a leading-layout path with the fewest numpy calls;
+    larger batches the batch-last core :func:`imm_cycle_standard_bl`.
+    """
+    Pi = np.asarray(Pi, float)
+    A = np.asarray(A, float)
+    R = np.asarray(R, float)
+    x = np.asarray(x, float)
+    if x.shape[0] * x.shape[1] <= 16 and A.ndim == 3 and Pi.ndim == 2 and R.ndim == 1:
+        y = np.asarray(y, float)
+        if np.isfinite(y).all():  # (missing components need the masking of the general path)
+            res = _imm_step_standard_small(np.asarray(log_mu, float), x, np.asarray(P, float), Pi, A,
+                                           np.asarray(Q, float), y, _selection_index(C), R)
+            if res is not None:
+                return res
     lm, xb, Pb = _lead_to_bl(log_mu, x, P)
     Pi = np.asarray(Pi, float)
     res = imm_cycle_standard_bl(lm, xb, Pb, Pi if Pi.ndim == 2 else np.moveaxis(Pi, 0, -1), _mats_bl(A),

@@ -141,11 +141,21 @@ def from_batch_last(a_bl, batch_shape):
     return np.ascontiguousarray(np.moveaxis(a_bl, -1, 0)).reshape(tuple(batch_shape) + a_bl.shape[:-1])
 
 
+_SEL_CACHE: dict = {}
+
+
 def _selection_index(C):
     """Row indices if C is a 0/1 selection matrix (one 1 per row), else raise (cores need it)."""
-    C = np.asarray(C)
+    C = np.asarray(C, float)
+    key = (C.shape, C.tobytes())
+    hit = _SEL_CACHE.get(key)
+    if hit is not None:
+        return hit
     if C.ndim == 2 and np.all((C == 0) | (C == 1)) and np.all(C.sum(axis=1) == 1):
-        return np.argmax(C, axis=1)
+        idx = np.argmax(C, axis=1)
+        if len(_SEL_CACHE) < 64:
+            _SEL_CACHE[key] = idx
+        return idx
     raise ValueError("measurement matrix must select state components (one 1 per row)")
 
 
@@ -159,32 +169,21 @@ def _mm(A, X):
     r, n, p, B = X.shape
     if _shared(A):
         return np.matmul(A, X.reshape(r, n, p * B)).reshape(r, A.shape[1], p, B)
-    out = np.multiply(A[:, :, 0, None, :], X[:, None, 0, :, :])
-    tmp = np.empty_like(out)
-    for k in range(1, n):
-        np.multiply(A[:, :, k, None, :], X[:, None, k, :, :], out=tmp)
-        out += tmp
-    return out
+    return np.einsum("rikb,rkjb->rijb", A, X)
 
 
 def _mmt(X, A):
     """X Aᵀ for X (r, p, n, B), A (r, q, n) shared or (r, q, n, B) → (r, p, q, B)."""
     if _shared(A):
         return np.matmul(A[:, None], X)
-    n = X.shape[2]
-    out = np.multiply(X[:, :, 0, None, :], A[:, None, :, 0, :])
-    tmp = np.empty_like(out)
-    for k in range(1, n):
-        np.multiply(X[:, :, k, None, :], A[:, None, :, k, :], out=tmp)
-        out += tmp
-    return out
+    return np.einsum("rikb,rjkb->rijb", X, A)
 
 
 def _mv(A, x):
     """A x for A (r, q, n) shared or (r, q, n, B), x (r, n, B) → (r, q, B)."""
     if _shared(A):
         return np.matmul(A, x)
-    return np.sum(A * x[:, None, :, :], axis=2)
+    return np.einsum("rikb,rkb->rib", A, x)
 
 
 def _sym_bl(P):
@@ -211,6 +210,8 @@ def spd_inverse_bl(S):
         If some matrix is not positive definite.
     """
     r, m, _, B = S.shape
+    if m <= 2:
+        return _spd_inverse_closed(S)
     if r * B <= _SMALL_BATCH:
         Sl = np.moveaxis(S, -1, 1)  # (r, B, m, m)
         L = np.linalg.cholesky(Sl)
@@ -255,6 +256,26 @@ def spd_inverse_bl(S):
     return Sinv, logdet
 
 
+def _spd_inverse_closed(S):
+    """Closed-form inverse and log-determinant for m = 1, 2 (batch-last ``S (r, m, m, B)``)."""
+    m = S.shape[1]
+    if m == 1:
+        s = S[:, 0, 0]
+        if not np.all(s > 0.0):
+            raise np.linalg.LinAlgError("matrix is not positive definite (residual covariance S)")
+        return (1.0 / s)[:, None, None], np.log(s)
+    a, b, d = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
+    det = a * d - b * b
+    if not (np.all(a > 0.0) and np.all(det > 0.0)):
+        raise np.linalg.LinAlgError("matrix is not positive definite (residual covariance S)")
+    inv = 1.0 / det
+    Sinv = np.empty(S.shape)
+    Sinv[:, 0, 0] = d * inv
+    Sinv[:, 1, 1] = a * inv
+    Sinv[:, 0, 1] = Sinv[:, 1, 0] = -b * inv
+    return Sinv, np.log(det)
+
+
 def spd_inverse(S):
     """Inverse and log-determinant of SPD matrices ``S (..., m, m)`` (leading-batch wrapper).
 
@@ -282,52 +303,25 @@ def _mask_bl(ystar, nu, S, Pxy):
 
 def _loglik_bl(nu, Sinv, logdet, n_valid):
     """log N(ν; 0, S), ν (r, m, B), S⁻¹ (r, m, m, B)."""
-    m = nu.shape[1]
-    q = 0.0
-    for i in range(m):
-        zi = Sinv[:, i, i] * nu[:, i]
-        for j in range(i):
-            zi = zi + 2.0 * Sinv[:, i, j] * nu[:, j]
-        q = q + zi * nu[:, i]
+    q = np.einsum("rib,rijb,rjb->rb", nu, Sinv, nu)
     return -0.5 * (q + logdet + n_valid * _LOG_2PI)
 
 
 def _kgain_apply(Pxy, Sinv, nu):
-    """K = Pxy S⁻¹ (r, n, m, B) and K ν (r, n, B)."""
-    m = Sinv.shape[1]
-    K = np.multiply(Pxy[:, :, 0, None, :], Sinv[:, None, 0, :, :])
-    tmp = np.empty_like(K)
-    for k in range(1, m):
-        np.multiply(Pxy[:, :, k, None, :], Sinv[:, None, k, :, :], out=tmp)
-        K += tmp
-    Knu = K[:, :, 0, :] * nu[:, None, 0, :]
-    t2 = np.empty_like(Knu)
-    for k in range(1, m):
-        np.multiply(K[:, :, k, :], nu[:, None, k, :], out=t2)
-        Knu += t2
-    return K, Knu
+    """K = Pxy S⁻¹ (r, n, m, B) and K ν (r, n, B) (einsum: one C loop over the aircraft axis)."""
+    K = np.einsum("rikb,rkjb->rijb", Pxy, Sinv)
+    return K, np.einsum("rikb,rkb->rib", K, nu)
 
 
 def _kpt(K, Pxy, out=None, sign=1.0):
     """out + sign · K Pxyᵀ (r, n, n, B); a new array if ``out`` is None."""
-    m = K.shape[2]
-    tmp = np.multiply(K[:, :, 0, None, :], Pxy[:, None, :, 0, :])
+    KP = np.einsum("rikb,rjkb->rijb", K, Pxy)
     if out is None:
-        out = tmp if sign > 0 else np.negative(tmp)
-        first = 1
-        tmp = np.empty_like(out)
+        return KP if sign > 0 else np.negative(KP, out=KP)
+    if sign > 0:
+        out += KP
     else:
-        if sign > 0:
-            out += tmp
-        else:
-            out -= tmp
-        first = 1
-    for k in range(first, m):
-        np.multiply(K[:, :, k, None, :], Pxy[:, None, :, k, :], out=tmp)
-        if sign > 0:
-            out += tmp
-        else:
-            out -= tmp
+        out -= KP
     return out
 
 
@@ -390,30 +384,32 @@ def correlated_step_bl(x, P, y, y_prev, A, Q, idx, M, N, R, form: str = "standar
     Mb, Nb, Rb = (np.asarray(v, float) for v in (M, N, R))
     Mb, Nb, Rb = (v if v.ndim == 2 else v[:, None] for v in (Mb, Nb, Rb))  # (m, B) or (m, 1)
     m = len(idx)
-    V = _mmt(P, A)  # P Aᵀ (r, n, n, B)
-    APAt = _mm(A, V)
+    n = x.shape[1]
     Qb = Q if not _shared(Q) else Q[..., None]
-    # A P Cᵀ = (P Aᵀ)ᵀ Cᵀ (P symmetric): entry [i, l] = V[idx_l, i]
-    APCt = V[:, idx, :, :].swapaxes(1, 2)
-    Pxy = APAt[:, :, idx, :] - APCt * Mb[None, None] + Qb[:, :, idx, :]
-    # G P Gᵀ = C APAᵀ Cᵀ − M C P Aᵀ Cᵀ − C A P Cᵀ M + M C P Cᵀ M
-    W1 = APAt[:, idx][:, :, idx]
-    W2 = V[:, idx][:, :, idx]  # C P Aᵀ Cᵀ
-    W3 = P[:, idx][:, :, idx]
-    Ml, Mr = Mb[None, :, None, :], Mb[None, None, :, :]
-    S = W1 - Ml * W2 - W2.swapaxes(1, 2) * Mr + Ml * W3 * Mr + Qb[:, idx][:, :, idx]
+    Csel = np.eye(n)[idx]  # C (m, n)
+    # G = C A − M C: shared by the batch when A and M are (uniform steps), else per aircraft
+    if _shared(A) and Mb.shape[1] == 1:
+        G = A[:, idx, :] - Mb[None, :, :] * Csel[None]  # (r, m, n)
+    else:
+        Ab = A[..., None] if _shared(A) else A
+        G = Ab[:, idx] - Mb[None, :, None, :] * Csel[None, :, :, None]  # (r, m, n, B)
+    PGt = _mmt(P, G)  # P Gᵀ (r, n, m, B)
+    S = _mm(G, PGt)
+    S += Qb[:, idx][:, :, idx]  # + C Q Cᵀ
     Re = Nb + Rb + Mb * Mb * Rb  # diagonal of R_e = N + R + M R Mᵀ
     S[:, np.arange(m), np.arange(m)] += Re
+    Pxy = _mm(A, PGt)
+    Pxy += Qb[:, :, idx]  # + Q Cᵀ
     ystar = y - Mb * y_prev
-    # G x = C A x − M C x
     Ax = _mv(A, x)
-    nu = ystar[None] - (Ax[:, idx, :] - Mb[None] * x[:, idx, :])
+    nu = ystar[None] - (Ax[:, idx, :] - Mb[None] * x[:, idx, :])  # y* − G x
     nu, S, Pxy, n_valid = _mask_bl(ystar, nu, S, Pxy)
     Sinv, logdet = spd_inverse_bl(S)
     K, Knu = _kgain_apply(Pxy, Sinv, nu)
     if form == "standard":
-        APAt += Qb  # P⁻ (no longer needed as A P Aᵀ)
-        P_new = _kpt(K, Pxy, out=APAt, sign=-1.0)  # P⁻ − K S Kᵀ = P⁻ − K Pxyᵀ
+        Pp = _mm(A, _mmt(P, A))
+        Pp += Qb  # P⁻ = A P Aᵀ + Q
+        P_new = _kpt(K, Pxy, out=Pp, sign=-1.0)  # P⁻ − K S Kᵀ = P⁻ − K Pxyᵀ
     elif form == "joseph":
         # F = A − K G = A − K C A + K M C;  W = I − K C;  P = F P Fᵀ + W Q Wᵀ + K R_e Kᵀ
         r, n, B = x.shape

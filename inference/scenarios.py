@@ -42,6 +42,7 @@ __all__ = [
     "nees",
     "position_sd",
     "time_to_first_detection",
+    "tuning_report",
 ]
 
 
@@ -388,4 +389,63 @@ def time_to_first_detection(est: BatchEstimate, plane: str, new_mode: int, t0: f
             if m.plane == plane and m.new_mode == new_mode and m.t_detect >= t0:
                 out[i] = m.t_detect - t0
                 break
+    return out
+
+
+def tuning_report(n_runs: int = 200, seed: int = 2014, config: EstimatorConfig | None = None,
+                  turn_rates=(1.0, 1.5, 1.75, 2.0, 2.25, 2.5, 3.0, 4.0), climb_rates=(100, 150, 200, 300, 500, 1000),
+                  steady_turn_rates=(0.0, 0.5, 1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0, 4.0, 5.0),
+                  steady_climb_rates=(0, 50, 100, 125, 150, 175, 200, 250, 300, 400, 500, 600),
+                  steady_s: float = 10_000.0) -> dict:
+    """The figures behind the tuned values (docs/estimation.md "Tuning"), in one call.
+
+    Monte Carlo at 50 kt with the thesis's ADS-B errors: CV–CT–CV and CH–CD–CH detection statistics
+    (:func:`maneuver_detection`) per rate, steady-state false changes per report of CUSUM and argmax
+    (:func:`steady_state_false_positive_rate`, one ``steady_s`` run per rate), horizontal position
+    s.d., velocity-in-3σ share and NEES in straight flight (:func:`position_sd`, :func:`nees`), and the
+    time to a false turn under constant longitudinal acceleration.
+
+    Parameters
+    ----------
+    n_runs : int
+        Runs per rate (200 in the thesis).
+    seed : int
+        Seed of the :class:`numpy.random.Generator` used for every scenario.
+    config : EstimatorConfig, optional
+
+    Returns
+    -------
+    dict
+        ``turn`` / ``climb``: {rate: maneuver_detection dict}; ``steady_turn`` / ``steady_climb``:
+        {rate: {"cusum", "argmax"}}; ``position``; ``nees``; ``acceleration``: {kt/s: mean time to
+        the first CV→CT (s) or None}.
+    """
+    rng = np.random.default_rng(seed)
+    out: dict = {"turn": {}, "climb": {}}
+    for rate in turn_rates:
+        s = turn_scenario(rng, n_runs, rate, 50.0)
+        out["turn"][float(rate)] = maneuver_detection(run(s, config, store_covariances=False), s)
+    for vs in climb_rates:
+        s = climb_scenario(rng, n_runs, vs)
+        out["climb"][float(vs)] = maneuver_detection(run(s, config, store_covariances=False), s)
+    tr = np.asarray(steady_turn_rates, float)
+    s = steady_scenario(rng, len(tr), steady_s, turn_rate_deg_s=tr)
+    h = per_run_rates(run(s, config, store_covariances=False), s, "horizontal", 60.0)
+    out["steady_turn"] = {float(r): {"cusum": float(h["cusum"][i]), "argmax": float(h["argmax"][i])}
+                          for i, r in enumerate(tr)}
+    cr = np.asarray(steady_climb_rates, float)
+    s = steady_scenario(rng, len(cr), steady_s, vertical_speed_fpm=cr)
+    v = per_run_rates(run(s, config, store_covariances=False), s, "vertical", 60.0)
+    out["steady_climb"] = {float(r): {"cusum": float(v["cusum"][i]), "argmax": float(v["argmax"][i])}
+                           for i, r in enumerate(cr)}
+    s = steady_scenario(rng, min(n_runs, 50), 1500.0)
+    est = run(s, config)
+    out["position"] = position_sd(est, s, start_s=300.0)
+    ne = nees(est, s, start_s=300.0)
+    out["nees"] = {k: v for k, v in ne.items() if k != "nees"}
+    out["acceleration"] = {}
+    for acc in (0.5, 1.0, 2.0):
+        s = steady_scenario(rng, 20, 300.0, accel_kt_s=acc)
+        tt = time_to_first_detection(run(s, config, store_covariances=False), "horizontal", int(HorizontalMode.CT))
+        out["acceleration"][acc] = float(np.nanmean(tt)) if np.isfinite(tt).any() else None
     return out

@@ -388,6 +388,11 @@ def test_estimate_track_from_a_table_and_from_arrays():
         estimate_track(pd.concat([df, df.assign(flight_id="N9")]))
     with pytest.raises(ValueError, match="missing column"):
         estimate_track(df.drop(columns="alt_m"))
+    from hier_intent.io import Track
+    tr = Track("N123", s.t, r["east_m"][0], r["north_m"][0], r["alt_m"][0], r["v_east_mps"][0], r["v_north_mps"][0])
+    d = estimate_track(tr)
+    np.testing.assert_array_equal(d.x_h, a.x_h)
+    assert d.flight_id == "N123"
     ts = pd.Series(pd.to_datetime(s.t, unit="s", utc=True))
     c = estimate_track(df.assign(t=ts))
     np.testing.assert_allclose(c.x_h, a.x_h, rtol=1e-9, atol=1e-6)
