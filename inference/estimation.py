@@ -499,7 +499,8 @@ class FleetEstimator:
                 "x_v": a["xv_c"][:, s].copy(), "P_v": a["Pv_c"][:, :, s].copy(), "mu_v": np.exp(a["lmu_v"][:, s]),
                 "mode_h": int(a["ch_mode"][s]), "mode_v": int(a["cv_mode"][s]),
                 "cusum_h": float(a["ch_S"][s]), "cusum_v": float(a["cv_S"][s]),
-                "P_h_modes": np.moveaxis(a["Ph"][..., s], 0, 0).copy(), "P_v_modes": a["Pv"][..., s].copy()}
+                "x_h_modes": a["xh"][..., s].copy(), "P_h_modes": a["Ph"][..., s].copy(),
+                "x_v_modes": a["xv"][..., s].copy(), "P_v_modes": a["Pv"][..., s].copy()}
 
     # ------------------------------------------------------------------ public update
     def update(self, flight_ids, t, east, north, alt, v_east=None, v_north=None) -> FleetUpdate:

@@ -278,12 +278,27 @@ class PlaneModel:
         A, Q, _ = self.transition_factor(dt)
         return A, Q
 
+    def _poly(self):
+        """Coefficients of A(dt) = A0 + dt A1 + dt²/2 A2 and Q_f(dt) likewise (every entry is a
+        polynomial of degree ≤ 2 in dt), from exact evaluations at dt = 0, 1, 2."""
+        cached = self.__dict__.get("_poly_cache")
+        if cached is None:
+            (A0, F0), (A1_, F1_), (A2_, F2_) = (self.transition_factor(float(d))[::2] for d in (0, 1, 2))
+            c2A, c2F = A2_ - 2 * A1_ + A0, F2_ - 2 * F1_ + F0
+            cached = (A0, A1_ - A0 - 0.5 * c2A, c2A, F0, F1_ - F0 - 0.5 * c2F, c2F)
+            self.__dict__["_poly_cache"] = cached
+        return cached
+
     def transition_bl(self, dt):
         """A, Q for the batch-last cores: (r, n, n) for a scalar dt, (r, n, n, B) for dt of shape (B,)."""
-        A, Q = self.transition(dt)
         if np.ndim(dt) == 0:
-            return A, Q
-        return np.ascontiguousarray(np.moveaxis(A, 0, -1)), np.ascontiguousarray(np.moveaxis(Q, 0, -1))
+            return self.transition(dt)
+        dt = np.asarray(dt, float)
+        A0, A1, A2, F0, F1, F2 = self._poly()
+        h = 0.5 * dt * dt
+        A = A0[..., None] + A1[..., None] * dt + A2[..., None] * h
+        F = F0[..., None] + F1[..., None] * dt + F2[..., None] * h  # Q_f (r, n, l, B)
+        return A, np.einsum("rilb,rjlb->rijb", F, F)
 
     def transition_factor(self, dt):
         """Stacked A (… r, n, n), Q (…, r, n, n) and Q factors (…, r, n, l) of all modes."""

@@ -212,6 +212,8 @@ def spd_inverse_bl(S):
     r, m, _, B = S.shape
     if m <= 2:
         return _spd_inverse_closed(S)
+    if m == 4 and r * B > _SMALL_BATCH:
+        return _spd_inverse_4(S)
     if r * B <= _SMALL_BATCH:
         Sl = np.moveaxis(S, -1, 1)  # (r, B, m, m)
         L = np.linalg.cholesky(Sl)
@@ -274,6 +276,49 @@ def _spd_inverse_closed(S):
     Sinv[:, 1, 1] = a * inv
     Sinv[:, 0, 1] = Sinv[:, 1, 0] = -b * inv
     return Sinv, np.log(det)
+
+
+def _spd_inverse_4(S):
+    """4×4 SPD inverse by 2×2 blocks (Schur complement), batch-last ``S (r, 4, 4, B)``.
+
+    S = [[A, C], [Cᵀ, D]]: Y = A⁻¹ C, T = D − Cᵀ Y, S⁻¹ = [[A⁻¹ + Y T⁻¹ Yᵀ, −Y T⁻¹], [·, T⁻¹]],
+    log det S = log det A + log det T; S is PD iff A and T are.
+    """
+    g = lambda i, j: S[:, i, j]  # noqa: E731
+    s00, s01, s11 = g(0, 0), g(0, 1), g(1, 1)
+    s02, s03, s12, s13 = g(0, 2), g(0, 3), g(1, 2), g(1, 3)
+    s22, s23, s33 = g(2, 2), g(2, 3), g(3, 3)
+    detA = s00 * s11 - s01 * s01
+    ia = 1.0 / detA
+    a00, a01, a11 = s11 * ia, -s01 * ia, s00 * ia
+    y00 = a00 * s02 + a01 * s12
+    y01 = a00 * s03 + a01 * s13
+    y10 = a01 * s02 + a11 * s12
+    y11 = a01 * s03 + a11 * s13
+    t00 = s22 - (s02 * y00 + s12 * y10)
+    t01 = s23 - (s02 * y01 + s12 * y11)
+    t11 = s33 - (s03 * y01 + s13 * y11)
+    detT = t00 * t11 - t01 * t01
+    if not (np.all(s00 > 0.0) and np.all(detA > 0.0) and np.all(t00 > 0.0) and np.all(detT > 0.0)):
+        raise np.linalg.LinAlgError("matrix is not positive definite (residual covariance S)")
+    it = 1.0 / detT
+    i00, i01, i11 = t11 * it, -t01 * it, t00 * it
+    w00 = y00 * i00 + y01 * i01  # W = Y T⁻¹
+    w01 = y00 * i01 + y01 * i11
+    w10 = y10 * i00 + y11 * i01
+    w11 = y10 * i01 + y11 * i11
+    out = np.empty(S.shape)
+    out[:, 0, 0] = a00 + w00 * y00 + w01 * y01
+    out[:, 0, 1] = out[:, 1, 0] = a01 + w00 * y10 + w01 * y11
+    out[:, 1, 1] = a11 + w10 * y10 + w11 * y11
+    out[:, 0, 2] = out[:, 2, 0] = -w00
+    out[:, 0, 3] = out[:, 3, 0] = -w01
+    out[:, 1, 2] = out[:, 2, 1] = -w10
+    out[:, 1, 3] = out[:, 3, 1] = -w11
+    out[:, 2, 2] = i00
+    out[:, 2, 3] = out[:, 3, 2] = i01
+    out[:, 3, 3] = i11
+    return out, np.log(detA) + np.log(detT)
 
 
 def spd_inverse(S):

@@ -407,3 +407,48 @@ def test_quantized_vertical_imm_step_wrapper():
                              np.array([1.0, 0.0]), 2.0, 7.62, 8)
     assert res.x_comb.shape == (1, 2) and np.all(np.isfinite(res.P_comb))
     assert 300.0 < res.x_comb[0, 0] < 304.8
+
+
+def test_standard_imm_small_batch_path_equals_the_batch_last_core():
+    rng = np.random.default_rng(SEED + 9)
+    pm = horizontal_plane()
+    A, Q = pm.transition(1.0)
+    B = 20  # > 16 filters: batch-last core; one aircraft at a time: the small-batch path
+    x = rng.normal(size=(B, 2, 6)) * 5
+    L = rng.normal(size=(B, 2, 6, 6))
+    P = L @ np.swapaxes(L, -1, -2) + np.eye(6)
+    lm = np.log(rng.dirichlet([1, 1], size=B))
+    R = np.array([30.0, 30.0])
+    for _ in range(5):
+        y = rng.normal(size=(B, 2)) * 10
+        big = imm_step_standard(lm, x, P, pm.chain.P, A, Q, y, C_POS, R)
+        for i in range(0, B, 3):
+            one = imm_step_standard(lm[i:i + 1], x[i:i + 1], P[i:i + 1], pm.chain.P, A, Q, y[i:i + 1], C_POS, R)
+            for a, b in ((big.x_comb[i], one.x_comb[0]), (big.P_comb[i], one.P_comb[0]), (big.log_mu[i], one.log_mu[0]),
+                         (big.P[i], one.P[0])):
+                np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
+        lm, x, P = big.log_mu, big.x, big.P
+
+
+def test_agrees_with_filterpy_imm():
+    fp = pytest.importorskip("filterpy.kalman")
+    pm = horizontal_plane()
+    A, Q = pm.transition(1.0)
+
+    def kf(j):
+        f = fp.KalmanFilter(6, 2)
+        f.F, f.Q, f.H, f.R, f.P = A[j].copy(), Q[j].copy(), C_POS.copy(), np.eye(2) * 100.0, np.eye(6) * 100.0
+        return f
+
+    imm = fp.IMMEstimator([kf(0), kf(1)], np.array([0.5, 0.5]), pm.chain.P)  # same convention M[i, j]
+    lm, x, P = np.log([[0.5, 0.5]]), np.zeros((1, 2, 6)), np.tile(np.eye(6) * 100.0, (1, 2, 1, 1))
+    rng = np.random.default_rng(SEED + 10)
+    for k in range(300):
+        z = np.array([25.0 * k + rng.normal(0, 10), 200 * np.sin(k / 30) + rng.normal(0, 10)])
+        imm.predict()
+        imm.update(z)
+        res = imm_step_standard(lm, x, P, pm.chain.P, A, Q, z[None], C_POS, np.array([100.0, 100.0]))
+        lm, x, P = res.log_mu, res.x, res.P
+        np.testing.assert_allclose(res.x_comb[0], imm.x.ravel(), rtol=1e-9, atol=1e-8)
+        np.testing.assert_allclose(res.P_comb[0], imm.P, rtol=1e-9, atol=1e-8)
+        np.testing.assert_allclose(np.exp(lm[0]), imm.mu, rtol=1e-9, atol=1e-12)
