@@ -592,14 +592,25 @@ def _imm_step_standard_small(log_mu, x, P, Pi, A, Q, y, idx, R) -> IMMResult:
     Pp = A @ P0 @ A.swapaxes(-1, -2) + Q
     PCt = Pp[..., idx]
     S = PCt[..., idx, :] + np.diag(R)  # eqs. 3.49–3.51
-    Sinv = np.linalg.inv(S)
-    K = PCt @ Sinv
     nu = y[:, None, :] - xp[..., idx]
+    if len(idx) == 2:  # closed-form 2×2 inverse, determinant and Mahalanobis distance
+        s0, s1, s2 = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
+        det = s0 * s2 - s1 * s1
+        if not ((det > 0.0).all() and (s0 > 0.0).all()):
+            return None  # not positive definite: the general path raises a clear error
+        Sinv = np.stack([s2, -s1, -s1, s0], axis=-1).reshape(S.shape) / det[..., None, None]
+        n0, n1 = nu[..., 0], nu[..., 1]
+        q = (s2 * n0 * n0 - 2.0 * s1 * n0 * n1 + s0 * n1 * n1) / det
+        logdet = np.log(det)
+    else:
+        Sinv = np.linalg.inv(S)
+        q = (nu[..., None, :] @ Sinv @ nu[..., None])[..., 0, 0]
+        logdet = np.linalg.slogdet(S)[1]
+    K = PCt @ Sinv
     xn = xp + (K @ nu[..., None])[..., 0]
     Pn = Pp - K @ PCt.swapaxes(-1, -2)
     Pn = 0.5 * (Pn + Pn.swapaxes(-1, -2))
-    ll = -0.5 * ((nu[..., None, :] @ Sinv @ nu[..., None])[..., 0, 0] + np.linalg.slogdet(S)[1]
-                 + len(idx) * _LOG_2PI)  # eq. 3.22
+    ll = -0.5 * (q + logdet + len(idx) * _LOG_2PI)  # eq. 3.22
     a = ll + log_c  # eq. 3.23 in log space
     ln = np.logaddexp(a[:, 0], a[:, 1]) if r == 2 else np.log(np.sum(np.exp(a), axis=1))
     lmu = a - ln[:, None]

@@ -452,3 +452,36 @@ def test_agrees_with_filterpy_imm():
         np.testing.assert_allclose(res.x_comb[0], imm.x.ravel(), rtol=1e-9, atol=1e-8)
         np.testing.assert_allclose(res.P_comb[0], imm.P, rtol=1e-9, atol=1e-8)
         np.testing.assert_allclose(np.exp(lm[0]), imm.mu, rtol=1e-9, atol=1e-12)
+
+
+def test_fuzzed_report_stream_never_crashes_or_poisons_the_state():
+    # 8 aircraft, 400 calls of random subsets with NaN / inf values, jumps, stale and repeated times.
+    rng = np.random.default_rng(SEED + 11)
+    est = FleetEstimator(capacity=2)
+    ids = [f"a{i}" for i in range(8)]
+    t = np.zeros(8)
+    pos = rng.uniform(-5000, 5000, (8, 2))
+    for _ in range(400):
+        sub = rng.choice(8, size=rng.integers(1, 9), replace=False)
+        t[sub] += rng.choice([1.0, 0.0, -2.0, 0.5, 15.0], size=len(sub), p=[0.75, 0.05, 0.05, 0.1, 0.05])
+        pos[sub] += rng.normal(0, 30, (len(sub), 2))
+        cols = [pos[sub, 0].copy(), pos[sub, 1].copy(), rng.uniform(200, 400, len(sub)),
+                rng.normal(0, 30, len(sub)), rng.normal(0, 30, len(sub))]
+        for c in cols:
+            c[rng.random(len(sub)) < 0.05] = np.nan
+            c[rng.random(len(sub)) < 0.01] = np.inf
+        cols[0][rng.random(len(sub)) < 0.03] += 1e6
+        tt = t[sub].copy()
+        tt[rng.random(len(sub)) < 0.01] = np.nan
+        out = est.update([ids[i] for i in sub], tt, *cols)
+        ok = np.isin(out.status, [s.value for s in (ReportStatus.UPDATED, ReportStatus.PREDICTED,
+                                                    ReportStatus.INITIALISED, ReportStatus.REINIT_GAP,
+                                                    ReportStatus.REINIT_JUMP)])
+        assert np.all(np.isfinite(out.x_h[ok])) and np.all(np.isfinite(out.P_h[ok]))
+    for f in est.flight_ids:
+        st = est.state(f)
+        if st["initialised"]:
+            for k in ("x_h", "P_h", "x_v", "P_v", "P_h_modes", "P_v_modes"):
+                assert np.all(np.isfinite(st[k])), (f, k)
+            assert kf.is_symmetric_psd(st["P_h_modes"], rtol=1e-9) and kf.is_symmetric_psd(st["P_v_modes"], rtol=1e-9)
+    assert sum(est.counts.values()) > 1000 and est.counts["REJECT_OUTLIER"] > 0
