@@ -55,7 +55,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from hier_intent.model import ADSBErrorModel, ModeChangePoint
+from hier_intent.model import ADSBErrorModel
 from hier_intent.units import FPM, KT
 
 from .changepoints import (
@@ -681,7 +681,7 @@ class FleetEstimator:
             self._initialise(slots[i], t[i], e[i], n[i], z[i], ve[i], vn[i])
         # ---- counts and outputs (leading-batch copies)
         bc = np.bincount(status, minlength=len(ReportStatus))
-        for s_, c in zip(ReportStatus, bc):
+        for s_, c in zip(ReportStatus, bc, strict=True):
             if c:
                 self.counts[s_.name] += int(c)
         sl = slots
@@ -775,7 +775,7 @@ class FleetEstimator:
                             a[p + "_x"][..., ss], a[p + "_P"][..., ss], a[p + "_t0"][ss])
             st, det, ch = cusum_step_bl(st, tr[rr], mu[:, rr], res.x_comb[:, rr], res.P_comb[..., rr], params)
             if not isinstance(ss, slice):  # gathered copies: write back
-                for k_, arr in zip(("_mode", "_S", "_Smax", "_tmax", "_x", "_P", "_t0"), st):
+                for k_, arr in zip(("_mode", "_S", "_Smax", "_tmax", "_x", "_P", "_t0"), st, strict=True):
                     a[p + k_][..., ss] = arr
             if ch:
                 di = np.flatnonzero(det)
@@ -996,7 +996,7 @@ def estimate_tracks(t, east, north, alt, v_east=None, v_north=None, *, config: E
             mcps[pos[m.flight_id]].append(m)
     for i in range(B):
         bc = np.bincount(st[i], minlength=len(ReportStatus))
-        counts[i] = {s.name: int(c) for s, c in zip(ReportStatus, bc) if s != ReportStatus.NO_REPORT}
+        counts[i] = {s.name: int(c) for s, c in zip(ReportStatus, bc, strict=True) if s != ReportStatus.NO_REPORT}
     return BatchEstimate(ids, np.array(t, float), st, x_h, P_h, mu_h, x_v, P_v, mu_v, mode_h, mode_v, am_h, am_v,
                          ach, acv, mcps, counts)
 
