@@ -1,0 +1,188 @@
+"""Behavior classification (thesis algs. 3–4, eqs. 5.20–5.27), batched over aircraft.
+
+Per report and aircraft:
+
+* alg. 4 — k_man counts the reports since the last observed navigation state that did not fit
+  the model (initially 0; reset to 0, and the navigation history rejected, when one does not
+  fit); p_man = exp(−k_man / τ_cl) (eq. 5.25; with τ_cl = 0, p_man = 1 at k_man = 0 and 0
+  after); p_thresh = max(p_man, p_cl_min) (eq. 5.26);
+* alg. 3 — ŝ(0) = argmax P(S(0)) when a history exists (eq. 5.23); ŝ(1) = argmax Q1 over the
+  states reachable from ŝ(0) (eq. 5.24; over all states without a history); reject H0
+  (complying) when Q1(ŝ(1)) < p_thresh (eq. 5.21). The test uses the **unnormalised** Q1
+  (THESIS.md §6 note: the normalised P(s(1)) is ≥ 1/S, so the thesis's sweep of p_cl_min over
+  1e-12…1 only makes sense for Q1);
+* refinement (§5.2.5, eq. 5.27) — if complying and ŝ(0) is defined, the states not reachable
+  from ŝ(0) get probability 0 and P(s(1)) is renormalised (in log space).
+
+:func:`classification_rates` re-applies the decision rule to recorded (Q1(ŝ(1)), k_man) pairs
+for a grid of (p_cl_min, τ_cl): the decision is the only place the two parameters enter, so a
+ROC sweep needs one pass of the tracker.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .matching import ModelArrays, log_normalise
+
+__all__ = ["ClassifierParams", "BehaviorResult", "p_man", "classify_behavior", "classification_rates",
+           "COMPLYING", "NON_COMPLYING", "UNKNOWN"]
+
+#: Behavior codes of :attr:`BehaviorResult.behavior`.
+COMPLYING, NON_COMPLYING, UNKNOWN = 1, 0, -1
+
+
+@dataclass(frozen=True)
+class ClassifierParams:
+    """Parameters of algs. 3–4.
+
+    Attributes
+    ----------
+    p_cl_min : float
+        Floor of the threshold, p_cl_min ∈ [0, 1] (eq. 5.26). Default 1e-4 (thesis §6.1.1:
+        FPR < 0.05 at TPR ≈ 0.83 with τ_cl = 0; "of order 1e-4" with τ_cl = 10 s).
+    tau_cl : float, reports
+        Time constant τ_cl of p_man (eq. 5.25), in reports (= s at 1 Hz). Default 10.
+    """
+
+    p_cl_min: float = 1e-4
+    tau_cl: float = 10.0
+
+    def __post_init__(self):
+        if not (0.0 <= self.p_cl_min <= 1.0):
+            raise ValueError(f"p_cl_min must lie in [0, 1], got {self.p_cl_min}")
+        if not (self.tau_cl >= 0.0 and np.isfinite(self.tau_cl)):
+            raise ValueError(f"tau_cl must be finite and ≥ 0, got {self.tau_cl}")
+
+
+def p_man(k_man, tau_cl: float):
+    """p_man = exp(−k_man / τ_cl) (eq. 5.25); for τ_cl = 0: 1 at k_man = 0, else 0."""
+    k = np.asarray(k_man, float)
+    if tau_cl == 0:
+        return np.where(k > 0, 0.0, 1.0)
+    return np.exp(-k / tau_cl)
+
+
+@dataclass
+class BehaviorResult:
+    """Alg. 3 on N aircraft.
+
+    Attributes
+    ----------
+    behavior : (N,) int8
+        :data:`COMPLYING` (1) or :data:`NON_COMPLYING` (0).
+    p_thresh : (N,)
+        max(p_man, p_cl_min) (eq. 5.26).
+    p_man : (N,)
+    k_man : (N,) int64
+    s0 : (N,) int64
+        ŝ(0) (eq. 5.23), −1 where undefined (no history).
+    s1 : (N,) int64
+        ŝ(1) (eq. 5.24).
+    log_q1_best : (N,)
+        log Q1(ŝ(1)), unnormalised (compared with log p_thresh).
+    p_next : (N, S)
+        P(s(1) | ŝ(0), x̂, m̂) after refinement (eq. 5.27) where complying with a history, else
+        P(s(1) | x̂, m̂) (eq. 5.17).
+    refined : (N,) bool
+        The refinement applied.
+    """
+
+    behavior: np.ndarray
+    p_thresh: np.ndarray
+    p_man: np.ndarray
+    k_man: np.ndarray
+    s0: np.ndarray
+    s1: np.ndarray
+    log_q1_best: np.ndarray
+    p_next: np.ndarray
+    refined: np.ndarray
+
+    @property
+    def complying(self) -> np.ndarray:
+        return self.behavior == COMPLYING
+
+    @property
+    def q1_best(self) -> np.ndarray:
+        """Q1(ŝ(1)) (may be 0 in double precision where log_q1_best < −745)."""
+        return np.exp(self.log_q1_best)
+
+
+def classify_behavior(ma: ModelArrays, log_q1, belief, has_history, k_man,
+                      params: ClassifierParams) -> BehaviorResult:
+    """Algs. 3–4 and the refinement (eqs. 5.21–5.27), given this report's k_man.
+
+    Parameters
+    ----------
+    ma : ModelArrays
+    log_q1 : (N, S)
+        log Q1 (:func:`inference.matching.next_state_likelihood`).
+    belief : (N, S)
+        P(S(0)) (rows of aircraft without a history are ignored).
+    has_history : (N,) bool
+        A non-rejected navigation history exists (max P(S(0)) > 0).
+    k_man : (N,) int
+        Reports since the last navigation state that did not fit (alg. 4, already updated for
+        this report by the caller).
+    params : ClassifierParams
+
+    Returns
+    -------
+    BehaviorResult
+    """
+    log_q1 = np.asarray(log_q1, float)
+    N, S = log_q1.shape
+    has_history = np.asarray(has_history, bool)
+    k_man = np.asarray(k_man, np.int64)
+    pm = p_man(k_man, params.tau_cl)
+    p_thresh = np.maximum(pm, params.p_cl_min)  # eq. 5.26
+    s0 = np.where(has_history, np.argmax(np.asarray(belief, float), axis=1), -1)  # eq. 5.23
+    reach = np.ones((N, S), bool)
+    if has_history.any():
+        reach[has_history] = ma.reach[s0[has_history]]
+    masked = np.where(reach, log_q1, -np.inf)
+    s1 = np.argmax(masked, axis=1)  # eq. 5.24
+    best = masked[np.arange(N), s1]
+    with np.errstate(divide="ignore"):
+        complying = best >= np.log(p_thresh)  # eq. 5.21 (reject H0 when Q1(ŝ(1)) < p_thresh)
+    refined = complying & has_history
+    log_p = np.where(refined[:, None], masked, log_q1)  # eq. 5.27: zero unreachable states
+    lp, _ = log_normalise(log_p)
+    return BehaviorResult(np.where(complying, 1, 0).astype(np.int8), p_thresh, pm, k_man, s0.astype(np.int64),
+                          s1.astype(np.int64), best, np.exp(lp), refined)
+
+
+def classification_rates(log_q1_best, k_man, positive, p_cl_min_grid, tau_cl_grid) -> list[dict]:
+    """True/false positive rates of alg. 3 over a (p_cl_min, τ_cl) grid from recorded reports.
+
+    Parameters
+    ----------
+    log_q1_best : (R,)
+        log Q1(ŝ(1)) per report (:attr:`BehaviorResult.log_q1_best`).
+    k_man : (R,) int
+    positive : (R,) bool
+        True for reports of complying flights (thesis §7: every report of an airport-operations
+        flight).
+    p_cl_min_grid, tau_cl_grid : sequences of float
+
+    Returns
+    -------
+    list of dict
+        ``{"p_cl_min", "tau_cl_s", "tpr", "fpr"}`` per grid point (NaN rate where a class is empty).
+    """
+    lq = np.asarray(log_q1_best, float)
+    k = np.asarray(k_man, float)
+    pos = np.asarray(positive, bool)
+    n_pos, n_neg = int(pos.sum()), int((~pos).sum())
+    out = []
+    for tau in tau_cl_grid:
+        pm = p_man(k, float(tau))
+        for p in p_cl_min_grid:
+            with np.errstate(divide="ignore"):
+                comp = lq >= np.log(np.maximum(pm, float(p)))
+            tpr = float((comp & pos).sum() / n_pos) if n_pos else float("nan")
+            fpr = float((comp & ~pos).sum() / n_neg) if n_neg else float("nan")
+            out.append({"p_cl_min": float(p), "tau_cl_s": float(tau), "tpr": tpr, "fpr": fpr})
+    return out

@@ -1,0 +1,443 @@
+"""Navigation-state matching, previous-state filter and next-state likelihood (thesis §5.2.1–5.2.3).
+
+Everything is batched: a leading axis of N aircraft (or M mode change points) against the S
+navigation states of a :class:`hier_intent.navigation.NavigationModel`, with no Python loop over
+states or aircraft. Likelihoods are carried as logarithms, so nothing underflows.
+
+* :func:`match_navigation_states` — alg. 2 on each MCP: among the states of the MCP's kind,
+  maximise Q0(s | y_m) = ℓ_h ℓ_v, ℓ = exp(−Δx² / (2σ²)) (eqs. 5.2–5.4).
+* :func:`previous_state_step` — the forward filter on each matched MCP (eq. 5.5, through
+  :func:`inference.hmm.forward_filter_step`); the first observation of a history starts from
+  the matching probabilities Q0 (thesis §5.2.2).
+* :func:`next_state_likelihood` — Q1(s | x̂, m̂) = max(Q_dir, Q_dist) (eqs. 5.6–5.16) with the
+  bearing term (eqs. 5.12–5.14, turn-direction rule in CT mode), the flight-path-angle term
+  (eqs. 5.9–5.11, σ_γ by the cosine rule) and the distance term (eqs. 5.15–5.16);
+  :func:`next_state_distribution` normalises it (eq. 5.17).
+
+Angles: heading ψ clockwise from north; relative bearing Δψ = wrap(bearing − ψ) ∈ [−π, π)
+(positive: the state is to the right); turn rate ψ̇ > 0 for a right (clockwise) turn.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hier_intent.model import HorizontalMode, TCPKind
+from hier_intent.navigation import NavigationModel
+from hier_intent.units import wrap_pi
+
+from .hmm import forward_filter_step
+
+__all__ = [
+    "KIND_CODES",
+    "NO_KIND",
+    "ModelArrays",
+    "Kinematics",
+    "kinematics_from_estimates",
+    "MatchResult",
+    "match_navigation_states",
+    "LOG_Q0_MIN",
+    "PreviousStateUpdate",
+    "previous_state_step",
+    "NextStateLikelihood",
+    "bearing_log_likelihood",
+    "flight_path_angle_sd",
+    "next_state_likelihood",
+    "next_state_distribution",
+    "log_normalise",
+]
+
+#: Integer codes of the navigation-state kinds (``ModelArrays.kind``).
+KIND_CODES = {TCPKind.TURN_START: 0, TCPKind.CLIMB_DESCENT_START: 1, TCPKind.CLIMB_DESCENT_END: 2,
+              TCPKind.GOAL: 3}
+#: Code of an MCP that is not a navigation state (CT→CV).
+NO_KIND = -1
+
+#: Smallest log Q0 that counts as a match [choose]: the thesis's alg. 2 keeps a state only when
+#: Q0 > Q_max = 0; in double precision exp(−Δ²/2σ²) is 0 below the smallest normal number, so
+#: the thesis's matcher returns "none" beyond ≈ 37.6 σ. Computed here in log space, the same
+#: gate is stated explicitly (log of the smallest normal double, −708.4).
+LOG_Q0_MIN = float(np.log(np.finfo(float).tiny))
+
+
+@dataclass(frozen=True, eq=False)
+class ModelArrays:
+    """Dense arrays of a navigation model for batched inference (built once per model).
+
+    Attributes
+    ----------
+    model : NavigationModel
+    means : (S, 3) m
+        State means (ENU).
+    var_h, var_v : (S,) m²
+        Horizontal (per axis) and vertical variances; ``sd_h``, ``sd_v`` their square roots.
+    kind : (S,) int8
+        :data:`KIND_CODES`.
+    P : (S, S)
+        Transitions, ``P[i, j] = p(next = j | now = i)`` (dense).
+    reach : (S, S) bool
+        ``P > 0``: j ∈ A(s_i).
+    terminal : (S,) bool
+        States with a self-transition (``P[i, i] > 0``): a path stops there (alg. 5).
+    O : (S, S)
+        Observation model ``O[j, k] = φ_j(k)`` (dense).
+    goals : (G,) int
+        Goal-state indices.
+    names : tuple of str
+    step : (S, S) m
+        3-D distance between state means, |s_i − s_j| (eq. 5.33).
+    """
+
+    model: NavigationModel
+    means: np.ndarray
+    var_h: np.ndarray
+    var_v: np.ndarray
+    sd_h: np.ndarray
+    sd_v: np.ndarray
+    kind: np.ndarray
+    P: np.ndarray
+    reach: np.ndarray
+    terminal: np.ndarray
+    O: np.ndarray
+    goals: np.ndarray
+    names: tuple
+    step: np.ndarray
+
+    @classmethod
+    def from_model(cls, model: NavigationModel) -> "ModelArrays":
+        if isinstance(model, ModelArrays):
+            return model
+        if not isinstance(model, NavigationModel):
+            raise ValueError(f"expected a NavigationModel, got {type(model).__name__}")
+        means = model.means
+        var_h, var_v = model.var_h, model.var_v
+        P = model.transitions.toarray()
+        diff = means[:, None, :] - means[None, :, :]
+        return cls(model=model, means=means, var_h=var_h, var_v=var_v, sd_h=np.sqrt(var_h),
+                   sd_v=np.sqrt(var_v), kind=np.array([KIND_CODES[k] for k in model.kinds], np.int8),
+                   P=P, reach=P > 0, terminal=np.diag(P) > 0, O=model.observation.toarray(),
+                   goals=np.asarray(model.goal_states, np.int64),
+                   names=tuple(s.name or f"s{s.index}" for s in model.states),
+                   step=np.sqrt(np.einsum("ijk,ijk->ij", diff, diff)))
+
+    @property
+    def n_states(self) -> int:
+        return int(self.means.shape[0])
+
+
+@dataclass
+class Kinematics:
+    """Current state and mode of N aircraft, as the intent layer uses them (thesis eqs. 2.8–2.10).
+
+    Attributes
+    ----------
+    position : (N, 3) m
+        [east, north, up].
+    velocity : (N, 3) m/s
+        [v_east, v_north, v_up].
+    speed : (N,) m/s
+        V = sqrt(ξ̇² + η̇²) (eq. 2.8).
+    heading : (N,) rad
+        ψ = atan2(ξ̇, η̇), clockwise from north (eq. 2.9).
+    turn_rate : (N,) rad/s
+        ψ̇ = (η̇ ξ̈ − ξ̇ η̈) / V², > 0 turning right.
+    gamma : (N,) rad
+        Flight path angle γ = atan(ż / V) (eq. 2.10).
+    mode_h, mode_v : (N,) int8
+        Estimated (CUSUM steady-state) modes: CV/CT, CH/CD codes.
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    speed: np.ndarray
+    heading: np.ndarray
+    turn_rate: np.ndarray
+    gamma: np.ndarray
+    mode_h: np.ndarray
+    mode_v: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.position.shape[0])
+
+    def take(self, idx) -> "Kinematics":
+        """The aircraft ``idx`` (index array or mask)."""
+        return Kinematics(*(getattr(self, f)[idx] for f in
+                            ("position", "velocity", "speed", "heading", "turn_rate", "gamma",
+                             "mode_h", "mode_v")))
+
+
+def kinematics_from_estimates(x_h, x_v, mode_h, mode_v) -> Kinematics:
+    """Kinematics from combined IMM estimates.
+
+    Parameters
+    ----------
+    x_h : (N, 6)
+        [ξ, ξ̇, ξ̈, η, η̇, η̈] (m, m/s, m/s²).
+    x_v : (N, 2)
+        [z, ż].
+    mode_h, mode_v : (N,) int
+        CUSUM steady-state modes.
+
+    Returns
+    -------
+    Kinematics
+        A stationary aircraft (V = 0) gets heading 0 (north) and turn rate 0.
+    """
+    x_h = np.asarray(x_h, float)
+    x_v = np.asarray(x_v, float)
+    ve, vn, ae, an = x_h[:, 1], x_h[:, 4], x_h[:, 2], x_h[:, 5]
+    v2 = ve * ve + vn * vn
+    speed = np.sqrt(v2)
+    heading = np.arctan2(ve, vn) % (2.0 * np.pi)
+    turn_rate = np.divide(vn * ae - ve * an, v2, out=np.zeros_like(v2), where=v2 > 0)  # dψ/dt
+    return Kinematics(position=np.column_stack([x_h[:, 0], x_h[:, 3], x_v[:, 0]]),
+                      velocity=np.column_stack([ve, vn, x_v[:, 1]]), speed=speed, heading=heading,
+                      turn_rate=turn_rate, gamma=np.arctan2(x_v[:, 1], speed),
+                      mode_h=np.asarray(mode_h, np.int8), mode_v=np.asarray(mode_v, np.int8))
+
+
+def _sq_ratio(num2, sd):
+    """num² / (2 sd²) with the limits of a zero sd: 0 where num = 0, +inf otherwise."""
+    den = 2.0 * sd * sd
+    out = np.where(num2 > 0, np.inf, 0.0)
+    np.divide(num2, den, out=out, where=den > 0)
+    return out
+
+
+# ================================================================== alg. 2: matching
+@dataclass
+class MatchResult:
+    """Alg. 2 on M mode change points.
+
+    Attributes
+    ----------
+    state : (M,) int64
+        y_s(0) = argmax_s Q0(s | y_m) over states of the MCP's kind (eq. 5.4); −1 = none.
+    log_q0 : (M, S)
+        log Q0(s | y_m) (eqs. 5.2–5.3); −inf for states of another kind.
+    """
+
+    state: np.ndarray
+    log_q0: np.ndarray
+
+    @property
+    def matched(self) -> np.ndarray:
+        return self.state >= 0
+
+
+def match_navigation_states(ma: ModelArrays, position, kind, log_q0_min: float = LOG_Q0_MIN) -> MatchResult:
+    """Navigation-state matching (thesis alg. 2, eqs. 5.2–5.4), batched over MCPs.
+
+    Parameters
+    ----------
+    ma : ModelArrays
+    position : (M, 3) m
+        ENU position of each MCP at its change time k_c.
+    kind : (M,) int
+        :data:`KIND_CODES` of each MCP (``NO_KIND`` for CT→CV: never matched).
+    log_q0_min : float
+        A state matches only if log Q0 ≥ this (:data:`LOG_Q0_MIN`).
+
+    Returns
+    -------
+    MatchResult
+    """
+    pos = np.asarray(position, float).reshape(-1, 3)
+    kind = np.asarray(kind).reshape(-1)
+    d = ma.means[None, :, :] - pos[:, None, :]
+    dh2 = d[..., 0] ** 2 + d[..., 1] ** 2
+    log_q0 = -dh2 / (2.0 * ma.var_h) - d[..., 2] ** 2 / (2.0 * ma.var_v)  # log ℓ_h ℓ_v, eqs. 5.2–5.3
+    log_q0 = np.where(ma.kind[None, :] == kind[:, None], log_q0, -np.inf)  # alg. 2 line 4
+    if log_q0.shape[1] == 0:
+        return MatchResult(np.full(len(pos), -1, np.int64), log_q0)
+    best = np.argmax(log_q0, axis=1)
+    ok = log_q0[np.arange(len(pos)), best] >= log_q0_min
+    return MatchResult(np.where(ok, best, -1).astype(np.int64), log_q0)
+
+
+def log_normalise(log_w, axis=-1):
+    """Normalise log-weights along ``axis``: returns (log p, log Σ w); rows of all −inf stay −inf."""
+    log_w = np.asarray(log_w, float)
+    m = np.max(log_w, axis=axis, keepdims=True)
+    finite = np.isfinite(m)
+    m0 = np.where(finite, m, 0.0)
+    with np.errstate(divide="ignore"):
+        lse = np.log(np.sum(np.exp(log_w - m0), axis=axis, keepdims=True)) + m0
+    lse = np.where(finite, lse, -np.inf)
+    out = np.where(finite, log_w - np.where(finite, lse, 0.0), -np.inf)
+    return out, np.squeeze(lse, axis=axis)
+
+
+# ================================================================== eq. 5.5: previous state
+@dataclass
+class PreviousStateUpdate:
+    """Result of :func:`previous_state_step` for the aircraft that observed a navigation state.
+
+    Attributes
+    ----------
+    belief : (M, S)
+        p(s(0) = s_j | Y) after the observation; zeros where it does not fit.
+    fits : (M,) bool
+        False when the MCP matched no state or every entry of eq. 5.5 is 0 (the maneuver does
+        not fit the model, thesis §5.2.2): the caller rejects the history (alg. 4).
+    log_norm : (M,)
+        log p(y | past) of the forward step (0 for a fresh history, −inf where it does not fit).
+    """
+
+    belief: np.ndarray
+    fits: np.ndarray
+    log_norm: np.ndarray
+
+
+def previous_state_step(ma: ModelArrays, belief, has_history, match: MatchResult) -> PreviousStateUpdate:
+    """Forward filter on matched MCPs (thesis eq. 5.5), batched.
+
+    p(s(0) = s_j | Y) ∝ φ_j(y_s(0)) Σ_i π_ij p(s(−1) = s_i | Y). Without a history (no MCP yet
+    or rejected) the belief starts from the matching probabilities, p(s) ∝ Q0(s | y_m) (§5.2.2).
+
+    Parameters
+    ----------
+    ma : ModelArrays
+    belief : (M, S)
+        p(s(−1) | Y) of each aircraft (ignored where ``has_history`` is False).
+    has_history : (M,) bool
+    match : MatchResult
+        Alg. 2 on the M MCPs (one per aircraft row).
+
+    Returns
+    -------
+    PreviousStateUpdate
+    """
+    belief = np.asarray(belief, float)
+    has_history = np.asarray(has_history, bool)
+    M, S = belief.shape
+    out = np.zeros((M, S))
+    log_norm = np.zeros(M)
+    matched = match.matched
+    cont = has_history & matched
+    if cont.any():
+        lik = ma.O[:, match.state[cont]].T  # φ_j(y), (m, S)
+        post, ln = forward_filter_step(belief[cont], ma.P, lik)
+        out[cont] = post
+        log_norm[cont] = ln
+    fresh = ~has_history & matched
+    if fresh.any():
+        lp, _ = log_normalise(match.log_q0[fresh])
+        out[fresh] = np.exp(lp)
+    log_norm[~matched] = -np.inf
+    fits = matched & (out.max(axis=1) > 0) if S else np.zeros(M, bool)
+    return PreviousStateUpdate(out, fits, log_norm)
+
+
+# ================================================================== eqs. 5.6–5.18: next state
+@dataclass
+class NextStateLikelihood:
+    """Q1 and its parts for N aircraft × S states (logarithms).
+
+    Attributes
+    ----------
+    log_q1 : (N, S)
+        log Q1 = max(log Q_dir, log Q_dist) (eq. 5.6), unnormalised.
+    log_q_dir, log_q_dist : (N, S)
+        eqs. 5.7 and 5.8.
+    log_l_dir_h, log_l_dir_v : (N, S)
+        Bearing (eq. 5.13) and flight-path-angle (eq. 5.10) terms.
+    delta_psi : (N, S) rad
+        Relative bearing Δψ ∈ [−π, π) (eq. 5.12).
+    delta_gamma : (N, S) rad
+        Δγ = γ_s − γ (eq. 5.9).
+    """
+
+    log_q1: np.ndarray
+    log_q_dir: np.ndarray
+    log_q_dist: np.ndarray
+    log_l_dir_h: np.ndarray
+    log_l_dir_v: np.ndarray
+    delta_psi: np.ndarray
+    delta_gamma: np.ndarray
+
+
+def bearing_log_likelihood(delta_psi, sigma_psi, mode_h, turn_rate):
+    """Horizontal direction term log ℓ_dir,h (eq. 5.13), broadcasting.
+
+    In CT mode turning left (ψ̇ < 0) every state with Δψ ∈ [−π, 0) has ℓ = 1; turning right
+    (ψ̇ > 0), Δψ ∈ (0, π); otherwise ℓ = exp(−Δψ² / (2σ_ψ²)).
+
+    Parameters
+    ----------
+    delta_psi : array, rad
+        Relative bearing, wrapped to [−π, π).
+    sigma_psi : array, rad
+        σ_ψ = atan(σ_h / d) (eq. 5.14).
+    mode_h : array of int
+        Horizontal mode (CT = 1).
+    turn_rate : array, rad/s
+    """
+    delta_psi = np.asarray(delta_psi, float)
+    ct = np.asarray(mode_h) == HorizontalMode.CT
+    tr = np.asarray(turn_rate, float)
+    in_turn = ct & (((tr < 0) & (delta_psi < 0)) | ((tr > 0) & (delta_psi > 0)))
+    return np.where(in_turn, 0.0, -_sq_ratio(delta_psi * delta_psi, np.asarray(sigma_psi, float)))
+
+
+def flight_path_angle_sd(dh, dz, sd_v):
+    """σ_γ: angle subtended at the aircraft by the state's vertical s.d. (eq. 5.11, fig. 5-2).
+
+    The triangle has the aircraft, the state mean (a = |(dh, dz)|) and the point σ_v above it
+    (b = |(dh, dz + σ_v)|), opposite side c = σ_v; the cosine rule gives
+    σ_γ = acos((a² + b² − c²) / (2ab)). Evaluated as atan2(dh σ_v, dh² + dz (dz + σ_v)), the
+    same angle without the cancellation of acos near 1.
+
+    Parameters
+    ----------
+    dh : array, m
+        Horizontal distance aircraft → state.
+    dz : array, m
+        Height of the state above the aircraft.
+    sd_v : array, m
+        Vertical s.d. of the state.
+    """
+    dh = np.asarray(dh, float)
+    dz = np.asarray(dz, float)
+    return np.arctan2(dh * sd_v, dh * dh + dz * (dz + sd_v))
+
+
+def next_state_likelihood(ma: ModelArrays, kin: Kinematics) -> NextStateLikelihood:
+    """Q1(s | x̂, m̂) for every aircraft and state (thesis eqs. 5.6–5.16), O(N S).
+
+    Parameters
+    ----------
+    ma : ModelArrays
+    kin : Kinematics
+        N aircraft.
+
+    Returns
+    -------
+    NextStateLikelihood
+    """
+    pos = kin.position
+    d = ma.means[None, :, :] - pos[:, None, :]  # (N, S, 3)
+    de, dn, dz = d[..., 0], d[..., 1], d[..., 2]
+    dh2 = de * de + dn * dn
+    dh = np.sqrt(dh2)
+    # distance likelihood, eqs. 5.15–5.16
+    log_q_dist = -dh2 / (2.0 * ma.var_h) - dz * dz / (2.0 * ma.var_v)
+    # bearing, eqs. 5.12–5.14
+    dpsi = wrap_pi(np.arctan2(de, dn) - kin.heading[:, None])
+    sig_psi = np.arctan2(ma.sd_h, dh)  # atan(σ_h / d), σ_ψ = π/2 at d = 0
+    log_h = bearing_log_likelihood(dpsi, sig_psi, kin.mode_h[:, None], kin.turn_rate[:, None])
+    # flight path angle, eqs. 5.9–5.11
+    dgam = np.arctan2(dz, dh) - kin.gamma[:, None]
+    sig_gam = flight_path_angle_sd(dh, dz, ma.sd_v)
+    log_v = -_sq_ratio(dgam * dgam, sig_gam)
+    log_q_dir = log_h + log_v  # eq. 5.7
+    return NextStateLikelihood(np.maximum(log_q_dir, log_q_dist), log_q_dir, log_q_dist, log_h, log_v,
+                               dpsi, dgam)
+
+
+def next_state_distribution(log_q1):
+    """P(s(1) | x̂, m̂) = Q1 / Σ_s Q1 (eq. 5.17), from log Q1 (N, S); returns (N, S) probabilities."""
+    lp, _ = log_normalise(log_q1)
+    return np.exp(lp)

@@ -1,0 +1,419 @@
+"""Navigation-intent search (thesis §5.3, algs. 5–6), batched over aircraft.
+
+A path n = (s_1, …, s_m) from the aircraft's pseudo-state s_0 has probability
+
+    P(n) = p(s_1 | x̂, m̂) Π_{i<m} π_{s_i s_{i+1}}                                     (eq. 5.1)
+
+and a lower-bound length D(n) = |x̂_pos − s_1| + Σ |s_i − s_{i+1}| (eq. 5.33, 3-D distance
+between the state means).
+
+* :func:`uninformed_search` (alg. 5) — breadth first from every single-state path with
+  P ≥ p_min. A path stops growing when its last state is terminal (has a self-transition),
+  when every one-step extension falls below p_min (extensions below p_min are discarded, so
+  no returned path has P < p_min), or when D / V ≥ t_max (the path that crosses t_max is kept,
+  so the trajectories cover the window, and not extended). By eqs. 5.29–5.32 the probabilities
+  of all m-state paths sum to ≤ 1, so at most 1 / p_min paths of any length m are returned,
+  whatever S is.
+* :func:`informed_search` (alg. 6) — known goal g: grown backwards from g by dynamic
+  programming (a suffix (s_i, …, g) is shared by every path that ends with it), so only paths
+  reaching g are grown. A suffix with probability q = Π π is emitted as the path
+  (s_0 →) s_i … g when p(s_i | x̂, m̂) q ≥ p_min, and extended backwards by a predecessor j of
+  s_i (π_{j s_i} > 0, j ≠ s_i) while max_s p(s | x̂, m̂) · π_{j s_i} q ≥ p_min (no extension of
+  a weaker suffix can reach p_min) and D(suffix) / V < t_max (prepending a state never
+  shortens D, by the triangle inequality). States with self-transitions may be passed
+  through (they are terminal only for alg. 5). A state without predecessors ends a branch.
+* :func:`search_paths` — informed where a goal is given, with the fallback to the uninformed
+  search for aircraft whose informed search finds no path (thesis §5.3.2).
+
+Cost (thesis fig. 6-5, table 6.1): ``n_tested`` counts the navigation states whose path
+probability was evaluated (the S first states of each search, then every successor — or
+predecessor — with a non-zero transition of each partial path grown); ``n_added`` counts the
+states appended to a partial path (P ≥ p_min, or above the bound in alg. 6).
+
+Only Python loops over the path depth run (≤ ``max_depth``); each level is vectorised over the
+partial paths of all aircraft.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hier_intent.model import NavigationIntent
+
+from .matching import ModelArrays
+
+__all__ = ["SearchParams", "PathSet", "StopReason", "uninformed_search", "informed_search", "search_paths",
+           "concat_path_sets", "empty_path_set"]
+
+
+class StopReason:
+    """Why a returned path stopped growing (:attr:`PathSet.stop`)."""
+
+    TERMINAL = 0  #: its last state has a self-transition
+    PROBABILITY = 1  #: every extension falls below p_min
+    TIME = 2  #: D / V ≥ t_max
+    DEPTH = 3  #: ``max_depth`` states (guard against zero-length cycles)
+    GOAL = 4  #: informed search: the path ends at the goal
+    NAMES = ("terminal", "probability", "time", "depth", "goal")
+
+
+@dataclass(frozen=True)
+class SearchParams:
+    """Parameters of algs. 5–6.
+
+    Attributes
+    ----------
+    p_min : float
+        Minimum path probability, in (0, 1] (0 allowed for tests of eq. 5.32 with a small
+        ``max_depth``). Default 0.05 (thesis §6.1.3's chosen value).
+    t_max : float, s
+        Maximum path time (D / V). Default 300 s (the thesis's longest look-ahead).
+    p_min_informed, t_max_informed : float or None
+        Looser values for alg. 6 (thesis §5.3.2); default the same as ``p_min``, ``t_max``.
+    max_depth : int
+        Hard cap on the number of states of a path [choose]: 64, far beyond any path that
+        p_min and t_max allow unless the model has a zero-length cycle of probability 1.
+    """
+
+    p_min: float = 0.05
+    t_max: float = 300.0
+    p_min_informed: float | None = None
+    t_max_informed: float | None = None
+    max_depth: int = 64
+
+    def __post_init__(self):
+        for name in ("p_min", "p_min_informed"):
+            v = getattr(self, name)
+            if v is not None and not (0.0 <= v <= 1.0):
+                raise ValueError(f"{name} must lie in [0, 1], got {v}")
+        for name in ("t_max", "t_max_informed"):
+            v = getattr(self, name)
+            if v is not None and not v > 0:
+                raise ValueError(f"{name} must be > 0, got {v}")
+        if int(self.max_depth) < 1:
+            raise ValueError(f"max_depth must be ≥ 1, got {self.max_depth}")
+
+    @property
+    def informed_p_min(self) -> float:
+        return self.p_min if self.p_min_informed is None else self.p_min_informed
+
+    @property
+    def informed_t_max(self) -> float:
+        return self.t_max if self.t_max_informed is None else self.t_max_informed
+
+
+@dataclass
+class PathSet:
+    """Paths of N aircraft, flat and sorted by aircraft, then by decreasing probability.
+
+    Attributes
+    ----------
+    aircraft : (n,) int64
+        Row of the aircraft (0..N−1) each path belongs to.
+    states : (n, L) int64
+        State indices s_1 … s_m, padded with −1.
+    length : (n,) int64
+        m.
+    probability : (n,)
+        P(n) (eq. 5.1).
+    first_probability : (n,)
+        p(s_1 | x̂, m̂), the probability of the first segment.
+    distance_m : (n,) m
+        D(n) (eq. 5.33).
+    stop : (n,) int8
+        :class:`StopReason`.
+    offsets : (N + 1,) int64
+        Paths of aircraft i are rows ``offsets[i]:offsets[i+1]``.
+    n_tested, n_added : (N,) int64
+        Search cost per aircraft (module docstring).
+    informed : (N,) bool
+        The paths of the aircraft come from the informed search.
+    goal : (N,) int64
+        Goal state given to the search (−1: none).
+    """
+
+    aircraft: np.ndarray
+    states: np.ndarray
+    length: np.ndarray
+    probability: np.ndarray
+    first_probability: np.ndarray
+    distance_m: np.ndarray
+    stop: np.ndarray
+    offsets: np.ndarray
+    n_tested: np.ndarray
+    n_added: np.ndarray
+    informed: np.ndarray
+    goal: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.aircraft.shape[0])
+
+    @property
+    def n_aircraft(self) -> int:
+        return int(self.offsets.shape[0] - 1)
+
+    @property
+    def n_paths(self) -> np.ndarray:
+        """(N,) number of paths per aircraft."""
+        return np.diff(self.offsets)
+
+    def last_state(self) -> np.ndarray:
+        """(n,) last state of each path."""
+        return self.states[np.arange(len(self)), self.length - 1]
+
+    def intents(self, i: int) -> list[NavigationIntent]:
+        """Paths of aircraft ``i`` as :class:`hier_intent.model.NavigationIntent` objects."""
+        a, b = int(self.offsets[i]), int(self.offsets[i + 1])
+        return [NavigationIntent(tuple(int(s) for s in self.states[r, :self.length[r]]), float(self.probability[r]))
+                for r in range(a, b)]
+
+
+def empty_path_set(N: int) -> PathSet:
+    """A path set of N aircraft without paths."""
+    z = np.zeros(0, np.int64)
+    return PathSet(z, np.zeros((0, 1), np.int64), z.copy(), np.zeros(0), np.zeros(0), np.zeros(0),
+                   np.zeros(0, np.int8), np.zeros(N + 1, np.int64), np.zeros(N, np.int64), np.zeros(N, np.int64),
+                   np.zeros(N, bool), np.full(N, -1, np.int64))
+
+
+def _assemble(N, paths, n_tested, n_added, informed, goal) -> PathSet:
+    """Sort (aircraft, −probability) and pad the state lists into a PathSet."""
+    if not paths:
+        ps = empty_path_set(N)
+        ps.n_tested, ps.n_added, ps.informed, ps.goal = n_tested, n_added, informed, goal
+        return ps
+    air = np.concatenate([p[0] for p in paths])
+    L = max(p[1].shape[1] for p in paths)
+    states = np.concatenate([np.pad(p[1], ((0, 0), (0, L - p[1].shape[1])), constant_values=-1) for p in paths])
+    length, prob, first, dist, stop = (np.concatenate([p[k] for p in paths]) for k in range(2, 7))
+    order = np.lexsort((-prob, air))
+    air = air[order]
+    offsets = np.searchsorted(air, np.arange(N + 1)).astype(np.int64)
+    return PathSet(air, states[order], length[order], prob[order], first[order], dist[order],
+                   stop[order].astype(np.int8), offsets, n_tested, n_added, informed, goal)
+
+
+def _backtrack(levels_state, levels_parent, level, rows, reverse: bool):
+    """State sequences of the partial paths ``rows`` of level ``level`` (all of one level)."""
+    n = len(rows)
+    out = np.empty((n, level + 1), np.int64)
+    r = rows
+    for lv in range(level, -1, -1):
+        col = lv if not reverse else level - lv
+        out[:, col] = levels_state[lv][r]
+        if lv:
+            r = levels_parent[lv][r]
+    return out
+
+
+def uninformed_search(ma: ModelArrays, p_next, position, speed, params: SearchParams,
+                      active=None) -> PathSet:
+    """Alg. 5 for N aircraft.
+
+    Parameters
+    ----------
+    ma : ModelArrays
+    p_next : (N, S)
+        P(s(1)) (eq. 5.17, refined by eq. 5.27 where it applies).
+    position : (N, 3) m
+        Current estimated positions (the pseudo-state s_0).
+    speed : (N,) m/s
+        V, assumed constant (eq. 5.34); must be > 0 where active.
+    params : SearchParams
+    active : (N,) bool, optional
+        Aircraft to search (default all).
+
+    Returns
+    -------
+    PathSet
+    """
+    p_next = np.asarray(p_next, float)
+    N, S = p_next.shape
+    pos = np.asarray(position, float)
+    V = np.asarray(speed, float)
+    act = np.ones(N, bool) if active is None else np.asarray(active, bool)
+    p_min, t_max, max_depth = float(params.p_min), float(params.t_max), int(params.max_depth)
+    if np.any(act & ~(V > 0)):
+        raise ValueError("the path search needs a positive speed for every searched aircraft")
+    n_tested = np.where(act, S, 0).astype(np.int64)  # the S first states (alg. 5 line 2)
+    keep0 = act[:, None] & (p_next >= p_min) & (p_next > 0)
+    a, s = np.nonzero(keep0)
+    n_added = np.bincount(a, minlength=N).astype(np.int64)
+    prob = p_next[a, s]
+    d0 = ma.means[s] - pos[a]
+    dist = np.sqrt(np.einsum("ij,ij->i", d0, d0))
+    levels_state, levels_parent = [s], [np.full(len(s), -1, np.int64)]
+    paths = []
+    level = 0
+    while len(s):
+        term = ma.terminal[s]
+        late = dist >= t_max * V[a]  # D / V ≥ t_max
+        deep = np.full(len(s), level + 1 >= max_depth)
+        grow = ~(term | late | deep)
+        g = np.flatnonzero(grow)
+        has_child = np.zeros(len(s), bool)
+        if len(g):
+            Pg = ma.P[s[g]]
+            cand = prob[g, None] * Pg  # one-step extensions, eq. 5.31
+            n_tested += np.bincount(a[g], weights=ma.reach[s[g]].sum(axis=1), minlength=N).astype(np.int64)
+            keep = (Pg > 0) & (cand >= p_min)
+            r, j = np.nonzero(keep)
+            has_child[g] = keep.any(axis=1)
+            parent = g[r]
+        else:
+            r = j = parent = np.zeros(0, np.int64)
+        done = ~has_child
+        if done.any():
+            rows = np.flatnonzero(done)
+            reason = np.where(term[rows], StopReason.TERMINAL,
+                              np.where(late[rows], StopReason.TIME,
+                                       np.where(deep[rows], StopReason.DEPTH, StopReason.PROBABILITY)))
+            st = _backtrack(levels_state, levels_parent, level, rows, reverse=False)
+            first = p_next[a[rows], st[:, 0]]
+            paths.append((a[rows], st, np.full(len(rows), level + 1, np.int64), prob[rows], first, dist[rows],
+                          reason))
+        if not len(j):
+            break
+        a_new = a[parent]
+        n_added += np.bincount(a_new, minlength=N).astype(np.int64)
+        prob = cand[r, j]
+        dist = dist[parent] + ma.step[s[parent], j]
+        s, a = j.astype(np.int64), a_new
+        levels_state.append(s)
+        levels_parent.append(parent)
+        level += 1
+    return _assemble(N, paths, n_tested, n_added, np.zeros(N, bool), np.full(N, -1, np.int64))
+
+
+def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: SearchParams,
+                    active=None) -> PathSet:
+    """Alg. 6 (known goal) for N aircraft; aircraft without a goal (−1) get no paths.
+
+    Parameters
+    ----------
+    ma : ModelArrays
+    p_next : (N, S)
+        P(s(1)).
+    position : (N, 3) m
+    speed : (N,) m/s
+    goal : (N,) int
+        Goal state per aircraft (−1: none).
+    params : SearchParams
+        ``informed_p_min``, ``informed_t_max`` and ``max_depth`` are used.
+    active : (N,) bool, optional
+
+    Returns
+    -------
+    PathSet
+        ``informed`` is True for aircraft with a goal; every path ends at the aircraft's goal.
+    """
+    p_next = np.asarray(p_next, float)
+    N, S = p_next.shape
+    pos = np.asarray(position, float)
+    V = np.asarray(speed, float)
+    goal = np.asarray(goal, np.int64)
+    act = (np.ones(N, bool) if active is None else np.asarray(active, bool)) & (goal >= 0)
+    if np.any(goal >= S):
+        raise ValueError(f"goal state index outside 0..{S - 1}")
+    if np.any(act & ~(V > 0)):
+        raise ValueError("the path search needs a positive speed for every searched aircraft")
+    p_min, t_max, max_depth = float(params.informed_p_min), float(params.informed_t_max), int(params.max_depth)
+    p1max = p_next.max(axis=1) if S else np.zeros(N)
+    a = np.flatnonzero(act)
+    s = goal[a]
+    q = np.ones(len(a))
+    dint = np.zeros(len(a))
+    n_tested = act.astype(np.int64)  # the goal itself
+    n_added = act.astype(np.int64)
+    levels_state, levels_parent = [s], [np.full(len(s), -1, np.int64)]
+    PT = ma.P.T
+    not_self = ~np.eye(S, dtype=bool)
+    paths = []
+    level = 0
+    while len(s):
+        full = p_next[a, s] * q
+        d0 = ma.means[s] - pos[a]
+        D = np.sqrt(np.einsum("ij,ij->i", d0, d0)) + dint
+        emit = (full >= p_min) & (full > 0)
+        if emit.any():
+            rows = np.flatnonzero(emit)
+            st = _backtrack(levels_state, levels_parent, level, rows, reverse=True)
+            paths.append((a[rows], st, np.full(len(rows), level + 1, np.int64), full[rows], p_next[a[rows], s[rows]],
+                          D[rows], np.full(len(rows), StopReason.GOAL)))
+        grow = (D < t_max * V[a]) & (level + 1 < max_depth)
+        g = np.flatnonzero(grow)
+        if not len(g):
+            break
+        pred = PT[s[g]] * not_self[s[g]]  # π_{j s}, j ≠ s
+        cand = q[g, None] * pred
+        n_tested += np.bincount(a[g], weights=(pred > 0).sum(axis=1), minlength=N).astype(np.int64)
+        keep = (pred > 0) & (p1max[a[g], None] * cand >= p_min)
+        r, j = np.nonzero(keep)
+        if not len(j):
+            break
+        parent = g[r]
+        a_new = a[parent]
+        n_added += np.bincount(a_new, minlength=N).astype(np.int64)
+        q = cand[r, j]
+        dint = dint[parent] + ma.step[j, s[parent]]
+        s, a = j.astype(np.int64), a_new
+        levels_state.append(s)
+        levels_parent.append(parent)
+        level += 1
+    return _assemble(N, paths, n_tested, n_added, act.copy(), np.where(act, goal, -1))
+
+
+def concat_path_sets(a: PathSet, b: PathSet) -> PathSet:
+    """Merge two path sets of the same N aircraft (costs add; ``informed`` and ``goal`` from ``a``
+    where ``a`` has paths for the aircraft, else from ``b``)."""
+    N = a.n_aircraft
+    parts = []
+    for ps in (a, b):
+        if len(ps):
+            parts.append((ps.aircraft, ps.states, ps.length, ps.probability, ps.first_probability, ps.distance_m,
+                          ps.stop))
+    has_a = a.n_paths > 0
+    return _assemble(N, parts, a.n_tested + b.n_tested, a.n_added + b.n_added,
+                     np.where(has_a, a.informed, b.informed), np.where(a.goal >= 0, a.goal, b.goal))
+
+
+def search_paths(ma: ModelArrays, p_next, position, speed, params: SearchParams, active=None,
+                 goal=None) -> PathSet:
+    """Informed search where a goal is known, uninformed elsewhere and as the fallback.
+
+    Parameters
+    ----------
+    ma, p_next, position, speed, params, active
+        As :func:`uninformed_search`.
+    goal : (N,) int, optional
+        Goal state per aircraft, −1 for none (default none).
+
+    Returns
+    -------
+    PathSet
+        ``informed[i]`` is True when aircraft i's paths come from alg. 6; an aircraft whose
+        informed search found no path is searched by alg. 5 (its costs include both searches,
+        ``goal`` keeps the requested goal).
+    """
+    p_next = np.asarray(p_next, float)
+    N = p_next.shape[0]
+    act = np.ones(N, bool) if active is None else np.asarray(active, bool)
+    if goal is None:
+        return uninformed_search(ma, p_next, position, speed, params, act)
+    goal = np.asarray(goal, np.int64)
+    has_goal = act & (goal >= 0)
+    if not has_goal.any():
+        return uninformed_search(ma, p_next, position, speed, params, act)
+    inf = informed_search(ma, p_next, position, speed, goal, params, has_goal)
+    found = inf.n_paths > 0
+    inf.informed = has_goal & found
+    rest = act & ~(has_goal & found)
+    if not rest.any():
+        return inf
+    uni = uninformed_search(ma, p_next, position, speed, params, rest)
+    out = concat_path_sets(inf, uni)
+    out.informed = has_goal & found
+    out.goal = np.where(has_goal, goal, -1)
+    return out

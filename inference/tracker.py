@@ -1,0 +1,773 @@
+"""Streaming intent inference for a fleet: :class:`IntentTracker`, :func:`intent_pipeline`, :func:`predict_reports`.
+
+The whole data path of one report per aircraft (THESIS.md §3–§6), each stage a named type:
+
+    ReportBatch ──estimate──► FleetUpdate (IMM state + mode, CUSUM MCPs; inference.estimation)
+      ──kinematics_from_estimates──► Kinematics (V, ψ, ψ̇, γ, modes)
+      ──observe_navigation_states──► NavigationObservations (alg. 2 on each MCP, eq. 5.5)
+      ──next_state_likelihood──► NextStateLikelihood (Q1, eqs. 5.6–5.16)
+      ──classify_behavior──► BehaviorResult (algs. 3–4, refinement eq. 5.27)
+      ──search_paths──► PathSet (algs. 5–6)
+      ──predict──► Prediction (closed-form trajectories §5.4.2; mode-only propagation §5.4.1
+                    for non-complying aircraft and aircraft without a path)
+
+:func:`intent_pipeline` is that chain as one function; :class:`IntentTracker` keeps the
+per-aircraft memory (estimator slots, P(S(0)), k_man, a short position history to place MCPs in
+3-D) and calls it. Everything is batched over the aircraft of a call.
+
+Placing an MCP in 3-D: a horizontal MCP carries x̂_h(k_c), a vertical one x̂_v(k_c); the other
+plane's estimate at k_c is read from the aircraft's last ``history_s`` reports (the report
+nearest in time to k_c; CUSUM change times lag detection by a few reports).
+
+Life cycle of the intent memory: reset (no history, k_man = 0) when the estimator
+(re)initialises an aircraft on its first report or after a jump it could not follow
+(``INITIALISED``, ``REINIT_JUMP``); kept across a gap (``REINIT_GAP``, the same flight). k_man
+advances only on accepted reports (rejected reports leave the memory as it is).
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from hier_intent.model import TCPKind
+from hier_intent.navigation import NavigationModel
+
+from .baselines import NO_INTENT_WINDOW_S, mode_only, state_only
+from .classifier import COMPLYING, UNKNOWN, BehaviorResult, ClassifierParams, classify_behavior
+from .estimation import EstimatorConfig, FleetEstimator, FleetUpdate, ReportStatus
+from .matching import (
+    KIND_CODES,
+    Kinematics,
+    ModelArrays,
+    NextStateLikelihood,
+    kinematics_from_estimates,
+    match_navigation_states,
+    next_state_likelihood,
+    previous_state_step,
+)
+from .search import PathSet, SearchParams, search_paths
+from .trajectory import TrajectoryParams, TrajectorySet, build_trajectories, combine_paths
+
+__all__ = ["ReportBatch", "IntentParams", "IntentMemory", "NavigationObservations", "Prediction", "IntentUpdate",
+           "IntentTracker", "intent_pipeline", "observe_navigation_states", "predict", "predict_reports",
+           "DEFAULT_LOOKAHEAD_S", "STAGES", "SOURCE_INTENT", "SOURCE_MODE_ONLY", "SOURCE_NONE"]
+
+#: Default look-ahead times: 10 s steps to 300 s (thesis §6.1.3 window 40–300 s).
+DEFAULT_LOOKAHEAD_S = np.arange(10.0, 301.0, 10.0)
+#: Stages timed by :func:`intent_pipeline` (``timer`` argument).
+STAGES = ("estimation", "matching", "next_state", "classification", "search", "trajectory")
+#: :attr:`Prediction.source` codes.
+SOURCE_INTENT, SOURCE_MODE_ONLY, SOURCE_NONE = 0, 1, -1
+
+_RESET = (ReportStatus.INITIALISED, ReportStatus.REINIT_JUMP)
+_ACCEPTED = (ReportStatus.UPDATED, ReportStatus.INITIALISED, ReportStatus.REINIT_GAP, ReportStatus.REINIT_JUMP,
+             ReportStatus.PREDICTED)
+
+
+@dataclass
+class ReportBatch:
+    """One ADS-B report of each of B aircraft (canonical columns, SI, ENU).
+
+    Attributes
+    ----------
+    flight_ids : list of str (B)
+    t : (B,) s
+    east, north, alt : (B,) m
+    v_east, v_north : (B,) m/s (NaN where the source has no velocity)
+    """
+
+    flight_ids: list
+    t: np.ndarray
+    east: np.ndarray
+    north: np.ndarray
+    alt: np.ndarray
+    v_east: np.ndarray
+    v_north: np.ndarray
+
+
+@dataclass(frozen=True)
+class IntentParams:
+    """Parameters of the intent layer.
+
+    Attributes
+    ----------
+    classifier : ClassifierParams
+    search : SearchParams
+    trajectory : TrajectoryParams
+    lookahead_s : (Q,) s
+        Times at which positions are predicted (default 10, 20, …, 300 s).
+    history_s : float, s
+        Length of the per-aircraft position history used to place MCPs (64 s).
+    """
+
+    classifier: ClassifierParams = field(default_factory=ClassifierParams)
+    search: SearchParams = field(default_factory=SearchParams)
+    trajectory: TrajectoryParams = field(default_factory=TrajectoryParams)
+    lookahead_s: tuple = tuple(DEFAULT_LOOKAHEAD_S.tolist())
+    history_s: float = 64.0
+
+    def __post_init__(self):
+        la = np.asarray(self.lookahead_s, float)
+        if la.ndim != 1 or la.size == 0 or not np.all(np.isfinite(la)) or np.any(la < 0):
+            raise ValueError("lookahead_s must be a non-empty list of finite times ≥ 0")
+        if not self.history_s >= 1:
+            raise ValueError("history_s must be ≥ 1 s")
+        object.__setattr__(self, "lookahead_s", tuple(float(v) for v in la))
+
+
+@dataclass
+class IntentMemory:
+    """Per-aircraft intent state of B aircraft (rows of the tracker's slot arrays).
+
+    Attributes
+    ----------
+    belief : (B, S)
+        P(S(0)) (zeros without a history).
+    has_history : (B,) bool
+        A navigation-state history that has not been rejected.
+    k_man : (B,) int64
+        Reports since the last navigation state that did not fit (alg. 4).
+    hist_t : (B, W) s
+        Times of the last W estimates (NaN: empty).
+    hist_pos : (B, W, 3) m
+        Their positions.
+    """
+
+    belief: np.ndarray
+    has_history: np.ndarray
+    k_man: np.ndarray
+    hist_t: np.ndarray
+    hist_pos: np.ndarray
+
+
+@dataclass
+class NavigationObservations:
+    """Navigation states observed through this call's MCPs.
+
+    Attributes
+    ----------
+    row : (M,) int64
+        Aircraft row (in the call's order) of each navigation MCP (kind CV→CT, CH→CD, CD→CH).
+    kind : (M,) int8
+        :data:`inference.matching.KIND_CODES`.
+    t_change : (M,) s
+    position : (M, 3) m
+        The MCP's 3-D position at k_c.
+    state : (M,) int64
+        Matched navigation state y_s(0) (alg. 2), −1 = none.
+    fits : (M,) bool
+        eq. 5.5 gave a non-zero P(S(0)) (False: the history is rejected).
+    misfit : (B,) bool
+        Per aircraft: some MCP of this call did not fit (alg. 4 resets k_man).
+    """
+
+    row: np.ndarray
+    kind: np.ndarray
+    t_change: np.ndarray
+    position: np.ndarray
+    state: np.ndarray
+    fits: np.ndarray
+    misfit: np.ndarray
+
+
+@dataclass
+class Prediction:
+    """Predicted positions of B aircraft at Q look-ahead times.
+
+    Attributes
+    ----------
+    lookahead_s : (Q,) s
+    mean : (B, Q, 3) m
+        Probability-weighted mean over the aircraft's paths where it has paths, else the
+        mode-only propagation (NaN without an estimate).
+    most_likely : (B, Q, 3) m
+        The most likely path (first segment most likely), else mode-only.
+    source : (B,) int8
+        :data:`SOURCE_INTENT`, :data:`SOURCE_MODE_ONLY` (non-complying or no path with
+        P ≥ p_min; the thesis trusts it for :data:`~inference.baselines.NO_INTENT_WINDOW_S`
+        = 40 s) or :data:`SOURCE_NONE`.
+    paths : TrajectorySet
+        Per-path positions (each point with its path probability), rows as ``PathSet``.
+    state_only, mode_only : (B, Q, 3) m
+        The two propagation baselines (§5.4.1), for every aircraft.
+    """
+
+    lookahead_s: np.ndarray
+    mean: np.ndarray
+    most_likely: np.ndarray
+    source: np.ndarray
+    paths: TrajectorySet
+    state_only: np.ndarray
+    mode_only: np.ndarray
+
+
+@dataclass
+class IntentUpdate:
+    """Result of :meth:`IntentTracker.update`, rows in the order of the call's flight ids.
+
+    Attributes
+    ----------
+    flight_ids : list of str
+    t : (B,) s
+    status : (B,) int8
+        Estimator :class:`~inference.estimation.ReportStatus`.
+    valid : (B,) bool
+        The aircraft has a state estimate (all other fields are meaningless where False).
+    estimate : FleetUpdate
+        IMM estimates, modes and the MCPs of this call.
+    kinematics : Kinematics
+    observations : NavigationObservations
+    next_state : NextStateLikelihood
+        Unnormalised log Q1 and its parts.
+    behavior : BehaviorResult
+        Behavior (:data:`~inference.classifier.UNKNOWN` where not valid), threshold, ŝ(0),
+        ŝ(1), Q1(ŝ(1)), refined P(s(1)).
+    prev_state : (B, S)
+        P(S(0)) after this call (zeros without a history).
+    has_history : (B,) bool
+    paths : PathSet
+        Paths with probabilities, search costs, informed flags.
+    prediction : Prediction
+    """
+
+    flight_ids: list
+    t: np.ndarray
+    status: np.ndarray
+    valid: np.ndarray
+    estimate: FleetUpdate
+    kinematics: Kinematics
+    observations: NavigationObservations
+    next_state: NextStateLikelihood
+    behavior: BehaviorResult
+    prev_state: np.ndarray
+    has_history: np.ndarray
+    paths: PathSet
+    prediction: Prediction
+
+    @property
+    def p_next(self) -> np.ndarray:
+        """(B, S) P(s(1)) (refined where it applies)."""
+        return self.behavior.p_next
+
+
+@contextmanager
+def _timed(timer, stage):
+    if timer is None:
+        yield
+        return
+    t0 = time.perf_counter()
+    yield
+    timer[stage] = timer.get(stage, 0.0) + time.perf_counter() - t0
+
+
+# ====================================================================== stages
+def _mcp_arrays(est: FleetUpdate, row_of: dict):
+    """Navigation MCPs of this call as arrays (a loop over MCPs: events, not reports)."""
+    rows, kinds, tc, planes, xs = [], [], [], [], []
+    for m in est.mcps:
+        if m.kind is None or m.kind == TCPKind.GOAL:
+            continue
+        rows.append(row_of[m.flight_id])
+        kinds.append(KIND_CODES[m.kind])
+        tc.append(m.t_change)
+        horizontal = m.plane == "horizontal"
+        planes.append(horizontal)
+        s = m.state
+        xs.append((s[0], s[3], np.nan) if horizontal else (np.nan, np.nan, s[0]))
+    return (np.asarray(rows, np.int64), np.asarray(kinds, np.int8), np.asarray(tc, float),
+            np.asarray(planes, bool), np.asarray(xs, float).reshape(-1, 3))
+
+
+def observe_navigation_states(ma: ModelArrays, memory: IntentMemory, est: FleetUpdate) -> NavigationObservations:
+    """Match this call's MCPs to navigation states (alg. 2) and step P(S(0)) (eq. 5.5), in place.
+
+    MCPs of one aircraft are applied in order of change time. ``memory`` (the rows of the call's
+    aircraft) is updated: belief, has_history; a misfit rejects the history (alg. 4).
+    """
+    B = len(est.flight_ids)
+    misfit = np.zeros(B, bool)
+    if not est.mcps:
+        z = np.zeros(0, np.int64)
+        return NavigationObservations(z, z.astype(np.int8), np.zeros(0), np.zeros((0, 3)), z.copy(),
+                                      np.zeros(0, bool), misfit)
+    row_of = {f: i for i, f in enumerate(est.flight_ids)}
+    rows, kinds, tc, horizontal, pos = _mcp_arrays(est, row_of)
+    M = len(rows)
+    state = np.full(M, -1, np.int64)
+    fits = np.zeros(M, bool)
+    if M:
+        # the other plane's estimate at k_c from the position history (nearest report in time)
+        ht = memory.hist_t[rows]
+        j = np.argmin(np.where(np.isfinite(ht), np.abs(ht - tc[:, None]), np.inf), axis=1)
+        near = memory.hist_pos[rows, j]
+        pos = np.where(horizontal[:, None], np.column_stack([pos[:, :2], near[:, 2]]),
+                       np.column_stack([near[:, :2], pos[:, 2]]))
+        order = np.lexsort((tc, rows))
+        rows_o = rows[order]
+        rank = np.arange(M) - np.searchsorted(rows_o, rows_o)  # occurrence within the aircraft
+        for r in range(int(rank.max()) + 1):
+            sel = order[rank == r]
+            rr = rows[sel]
+            match = match_navigation_states(ma, pos[sel], kinds[sel])
+            upd = previous_state_step(ma, memory.belief[rr], memory.has_history[rr], match)
+            memory.belief[rr] = np.where(upd.fits[:, None], upd.belief, 0.0)
+            memory.has_history[rr] = upd.fits
+            misfit[rr] |= ~upd.fits
+            state[sel] = match.state
+            fits[sel] = upd.fits
+    return NavigationObservations(rows, kinds, tc, pos, state, fits, misfit)
+
+
+def predict(ma: ModelArrays, paths: PathSet, kin: Kinematics, behavior: BehaviorResult, valid,
+            params: IntentParams) -> Prediction:
+    """Trajectories of every path (§5.4.2) and the propagation baselines (§5.4.1)."""
+    la = np.asarray(params.lookahead_s, float)
+    traj = build_trajectories(ma, paths, kin, params.trajectory)
+    pos = traj.positions(la)
+    ts = combine_paths(paths, pos, traj.within_path(la), la)
+    so = state_only(kin, la)
+    mo = mode_only(kin, la)
+    has = paths.n_paths > 0
+    mean = np.where(has[:, None, None], ts.mean, mo)
+    most = np.where(has[:, None, None], ts.most_likely, mo)
+    source = np.where(~valid, SOURCE_NONE, np.where(has, SOURCE_INTENT, SOURCE_MODE_ONLY)).astype(np.int8)
+    return Prediction(la, mean, most, source, ts, so, mo)
+
+
+def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: IntentMemory, ma: ModelArrays,
+                    params: IntentParams, goals=None, timer: dict | None = None) -> IntentUpdate:
+    """The whole chain for one report of each of B aircraft (module docstring).
+
+    Parameters
+    ----------
+    reports : ReportBatch
+    estimator : FleetEstimator
+        Holds the aircraft's IMM and CUSUM states (updated).
+    memory : IntentMemory
+        The aircraft's intent memory, rows in the order of ``reports.flight_ids`` (updated in
+        place; the caller writes it back to its slots).
+    ma : ModelArrays
+    params : IntentParams
+    goals : (B,) int, optional
+        Known goal state per aircraft (−1: none) → informed search (alg. 6).
+    timer : dict, optional
+        Accumulates seconds per stage (:data:`STAGES`).
+
+    Returns
+    -------
+    IntentUpdate
+    """
+    with _timed(timer, "estimation"):  # IMM state and mode, CUSUM MCPs (ch. 3)
+        est = estimator.update(reports.flight_ids, reports.t, reports.east, reports.north, reports.alt,
+                               reports.v_east, reports.v_north)
+        kin = kinematics_from_estimates(est.x_h, est.x_v, est.mode_h, est.mode_v)
+        valid = np.isfinite(kin.position).all(axis=1) & np.isfinite(kin.velocity).all(axis=1)
+        kin = _finite(kin, valid)
+        accepted = np.isin(est.status, _ACCEPTED)
+        _reset(memory, np.isin(est.status, _RESET))
+        _remember(memory, reports.t, kin.position, accepted & valid)
+    with _timed(timer, "matching"):  # alg. 2 on each MCP, eq. 5.5
+        obs = observe_navigation_states(ma, memory, est)
+        memory.k_man[:] = np.where(obs.misfit, 0, np.where(accepted, memory.k_man + 1, memory.k_man))
+    with _timed(timer, "next_state"):  # eqs. 5.6–5.16
+        nxt = next_state_likelihood(ma, kin)
+    with _timed(timer, "classification"):  # algs. 3–4, eq. 5.27
+        beh = classify_behavior(ma, nxt.log_q1, memory.belief, memory.has_history, memory.k_man, params.classifier)
+        beh.behavior[~valid] = UNKNOWN
+    with _timed(timer, "search"):  # algs. 5–6
+        speed = params.trajectory.speed(kin.speed)
+        paths = search_paths(ma, beh.p_next, kin.position, speed, params.search,
+                             active=valid & (beh.behavior == COMPLYING), goal=goals)
+    with _timed(timer, "trajectory"):  # §5.4
+        pred = predict(ma, paths, kin, beh, valid, params)
+    return IntentUpdate(list(reports.flight_ids), np.asarray(reports.t, float), est.status, valid, est, kin, obs,
+                        nxt, beh, memory.belief.copy(), memory.has_history.copy(), paths, pred)
+
+
+def _finite(kin: Kinematics, valid) -> Kinematics:
+    """Zero the kinematics of aircraft without an estimate (their outputs are flagged invalid)."""
+    if valid.all():
+        return kin
+    bad = ~valid
+    for f in ("position", "velocity"):
+        getattr(kin, f)[bad] = 0.0
+    for f in ("speed", "heading", "turn_rate", "gamma"):
+        getattr(kin, f)[bad] = 0.0
+    return kin
+
+
+def _reset(memory: IntentMemory, rows) -> None:
+    if rows.any():
+        memory.belief[rows] = 0.0
+        memory.has_history[rows] = False
+        memory.k_man[rows] = 0
+        memory.hist_t[rows] = np.nan
+
+
+def _remember(memory: IntentMemory, t, position, rows) -> None:
+    """Append this report's estimate to the position history (overwrite the oldest entry)."""
+    if not rows.any():
+        return
+    r = np.flatnonzero(rows)
+    ht = memory.hist_t[r]
+    j = np.argmin(np.where(np.isfinite(ht), ht, -np.inf), axis=1)  # the oldest (or an empty) entry
+    memory.hist_t[r, j] = np.asarray(t, float)[r]
+    memory.hist_pos[r, j] = position[r]
+
+
+# ====================================================================== tracker
+class IntentTracker:
+    """Streaming intent inference and trajectory prediction for a fleet of aircraft.
+
+    Parameters
+    ----------
+    model : NavigationModel
+    estimator_config : EstimatorConfig, optional
+        Default :meth:`EstimatorConfig.thesis`.
+    p_min : float
+        Minimum path probability (alg. 5; 0.05).
+    horizon_s : float, s
+        t_max of the path search (300 s).
+    lookahead_s : sequence of float, s, optional
+        Prediction times (default 10, 20, …, 300 s).
+    p_cl_min, tau_cl : float
+        Classifier parameters (:class:`~inference.classifier.ClassifierParams`).
+    p_min_informed, horizon_informed_s : float, optional
+        Looser values for the informed search (default: the same).
+    trajectory : TrajectoryParams, optional
+    history_s : float, s
+        Position history for placing MCPs.
+    capacity : int
+        Initial number of aircraft slots (grows by doubling).
+
+    Examples
+    --------
+    >>> from hier_intent.faa_pattern import faa_pattern_model
+    >>> trk = IntentTracker(faa_pattern_model("thesis"))
+    >>> out = trk.update(["a"], 0.0, [-4000.0], [1389.0], [305.0], [40.0], [0.0])
+    >>> out.behavior.behavior.tolist()
+    [0]
+    """
+
+    def __init__(self, model: NavigationModel, estimator_config: EstimatorConfig | None = None, *,
+                 p_min: float = 0.05, horizon_s: float = 300.0, lookahead_s=None, p_cl_min: float = 1e-4,
+                 tau_cl: float = 10.0, p_min_informed: float | None = None, horizon_informed_s: float | None = None,
+                 trajectory: TrajectoryParams | None = None, history_s: float = 64.0, capacity: int = 64):
+        self.model = model
+        self.ma = ModelArrays.from_model(model)
+        self.params = IntentParams(
+            classifier=ClassifierParams(p_cl_min, tau_cl),
+            search=SearchParams(p_min=p_min, t_max=horizon_s, p_min_informed=p_min_informed,
+                                t_max_informed=horizon_informed_s),
+            trajectory=trajectory if trajectory is not None else TrajectoryParams(),
+            lookahead_s=tuple(DEFAULT_LOOKAHEAD_S.tolist()) if lookahead_s is None else tuple(lookahead_s),
+            history_s=history_s)
+        self.estimator = FleetEstimator(estimator_config, capacity=capacity)
+        self._W = int(np.ceil(self.params.history_s))
+        self._goal_index = {self.ma.names[g]: int(g) for g in self.ma.goals}
+        self._slot: dict = {}
+        self._free: list = []
+        self._cap = 0
+        self._last_ids = None
+        self._last_slots = None
+        self._a: dict = {}
+        self.timer: dict | None = None
+        self._grow(max(int(capacity), 1))
+
+    # ------------------------------------------------------------------ slots
+    def _grow(self, cap):
+        S, W, old = self.ma.n_states, self._W, self._cap
+        spec = {"belief": ((S,), 0.0), "has_history": ((), False), "k_man": ((), 0),
+                "hist_t": ((W,), np.nan), "hist_pos": ((W, 3), 0.0)}
+        for k, (shape, fill) in spec.items():
+            arr = np.full((cap,) + shape, fill, dtype=type(fill) if not isinstance(fill, float) else float)
+            if old:
+                arr[:old] = self._a[k]
+            self._a[k] = arr
+        self._free.extend(range(cap - 1, old - 1, -1))
+        self._cap = cap
+        self._last_ids = None
+
+    def _slots_for(self, ids):
+        if self._last_ids is not None and ids == self._last_ids:
+            return self._last_slots
+        slots = np.empty(len(ids), np.intp)
+        for i, f in enumerate(ids):
+            s = self._slot.get(f)
+            if s is None:
+                if not self._free:
+                    self._grow(2 * self._cap)
+                s = self._free.pop()
+                self._slot[f] = s
+                for k, fill in (("belief", 0.0), ("has_history", False), ("k_man", 0), ("hist_t", np.nan)):
+                    self._a[k][s] = fill
+            slots[i] = s
+        self._last_ids = list(ids)
+        self._last_slots = slots
+        return slots
+
+    @property
+    def flight_ids(self) -> list:
+        return list(self._slot)
+
+    def __len__(self) -> int:
+        return len(self._slot)
+
+    def remove(self, flight_ids) -> None:
+        """Forget aircraft (estimator and intent memory)."""
+        ids = list(flight_ids)
+        self.estimator.remove(ids)
+        for f in ids:
+            self._free.append(self._slot.pop(f))
+        self._last_ids = None
+
+    def goal_indices(self, goals, B: int) -> np.ndarray | None:
+        """(B,) goal-state indices from names / indices / None per aircraft (or one for all)."""
+        if goals is None:
+            return None
+        if isinstance(goals, (str, int, np.integer)):
+            goals = [goals] * B
+        goals = list(goals)
+        if len(goals) != B:
+            raise ValueError(f"{len(goals)} goals for {B} aircraft")
+        out = np.full(B, -1, np.int64)
+        for i, g in enumerate(goals):
+            if g is None or (isinstance(g, str) and g == ""):
+                continue
+            if isinstance(g, (int, np.integer)):
+                if int(g) not in self._goal_index.values():
+                    raise ValueError(f"state {g} is not a goal state of the model")
+                out[i] = int(g)
+            elif g in self._goal_index:
+                out[i] = self._goal_index[g]
+            else:
+                raise ValueError(f"unknown goal {g!r}; the model's goal states: {sorted(self._goal_index)}")
+        return out
+
+    # ------------------------------------------------------------------ update
+    def update(self, flight_ids, t, east, north, alt, v_east=None, v_north=None, goals=None) -> IntentUpdate:
+        """Process one report of each of several aircraft (unknown ids start new tracks).
+
+        Parameters
+        ----------
+        flight_ids : sequence of str (B), distinct
+        t : float or (B,) s
+        east, north, alt : (B,) m
+        v_east, v_north : (B,) m/s, optional
+        goals : str, int, or sequence of (str | int | None), optional
+            A known goal state per aircraft (a goal-state name such as ``"threshold_27"`` or
+            its index; None: unknown) → informed search (alg. 6) with fallback.
+
+        Returns
+        -------
+        IntentUpdate
+
+        Raises
+        ------
+        ValueError
+            Duplicate ids, mismatched shapes, or a goal that is not a goal state of the model.
+        """
+        ids = flight_ids if isinstance(flight_ids, list) else list(flight_ids)
+        B = len(ids)
+        g = self.goal_indices(goals, B)
+        col = lambda v: np.full(B, np.nan) if v is None else np.broadcast_to(np.asarray(v, float), (B,))  # noqa: E731
+        rep = ReportBatch(ids, col(t), col(east), col(north), col(alt), col(v_east), col(v_north))
+        slots = self._slots_for(ids)
+        a = self._a
+        contiguous = B > 0 and slots[-1] - slots[0] == B - 1 and np.all(np.diff(slots) == 1)
+        sel = slice(int(slots[0]), int(slots[-1]) + 1) if contiguous else slots
+        mem = IntentMemory(a["belief"][sel], a["has_history"][sel], a["k_man"][sel], a["hist_t"][sel],
+                           a["hist_pos"][sel])
+        out = intent_pipeline(rep, self.estimator, mem, self.ma, self.params, g, self.timer)
+        if not contiguous:  # gathered copies: write back (contiguous slots are views, updated in place)
+            for k, v in (("belief", mem.belief), ("has_history", mem.has_history), ("k_man", mem.k_man),
+                         ("hist_t", mem.hist_t), ("hist_pos", mem.hist_pos)):
+                a[k][slots] = v
+        return out
+
+
+# ====================================================================== batch API
+def _lookahead_spec(spec) -> np.ndarray:
+    """Look-ahead times from a sequence, or a ``"start:stop:step"`` / ``"a,b,c"`` string."""
+    if spec is None:
+        return DEFAULT_LOOKAHEAD_S.copy()
+    if isinstance(spec, str):
+        try:
+            if ":" in spec:
+                a, b, c = (float(v) for v in spec.split(":"))
+                if c <= 0:
+                    raise ValueError
+                return np.arange(a, b + 0.5 * c, c)
+            return np.array([float(v) for v in spec.split(",") if v.strip()])
+        except ValueError:
+            raise ValueError(f"bad look-ahead specification {spec!r}: use start:stop:step or a,b,c") from None
+    return np.asarray(spec, float)
+
+
+def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_config: EstimatorConfig | None = None,
+                    p_min: float = 0.05, horizon_s: float = 300.0, lookahead_s=None, goal=None, every: int = 1,
+                    p_cl_min: float = 1e-4, tau_cl: float = 10.0, airport: str | None = None,
+                    p_min_informed: float | None = None, progress: bool = False) -> pd.DataFrame:
+    """Run the streaming inference over every report of every flight of a reports table.
+
+    Flights are independent, so the k-th reports of all flights are processed in one batched
+    :meth:`IntentTracker.update` (k = 0, 1, …): the result equals flight-by-flight streaming.
+
+    Parameters
+    ----------
+    model : NavigationModel
+    reports : DataFrame
+        Canonical reports table (``flight_id``, ``t``, ``east_m``, ``north_m``, ``alt_m``, optional
+        ``v_east_mps``, ``v_north_mps``).
+    estimator_config : EstimatorConfig, optional
+    p_min, horizon_s, p_cl_min, tau_cl, p_min_informed
+        As :class:`IntentTracker`.
+    lookahead_s : sequence or str, optional
+        Look-ahead times (default 10:300:10).
+    goal : str or dict, optional
+        A known goal-state name for every flight, or ``{flight_id: name}``.
+    every : int
+        Write predictions for every N-th report of each flight (all reports are processed).
+    airport : str, optional
+        The data's airport; must match ``model.airport``.
+    progress : bool
+
+    Returns
+    -------
+    DataFrame
+        One row per (flight, report time, path, look-ahead): ``flight_id``, ``t``,
+        ``report_index``, ``path`` (0 = most probable), ``lookahead_s``, ``east_m``, ``north_m``,
+        ``alt_m``, ``path_probability``, ``first_probability``, ``most_likely``, ``within_path``,
+        ``source`` (``"intent"`` or ``"mode_only"``), ``path_states`` (state names joined by
+        ``">"``), ``informed``, ``behavior``, ``p_thresh``, ``q1_best`` (unnormalised Q1(ŝ(1))),
+        ``log_q1_best``, ``k_man``, ``s0``, ``s1``, ``has_history``, ``n_paths``, ``states_tested``,
+        ``states_added``. Rows for aircraft without a paths use the mode-only propagation with
+        probability 1 and ``within_path`` = look-ahead ≤ 40 s (§5.4.1). Reports that give no
+        estimate (e.g. a first report without position) produce no rows; ``attrs["summary"]``
+        counts them.
+
+    Raises
+    ------
+    ValueError
+        Missing columns, no reports, a model for another airport, an unknown goal, every < 1.
+    """
+    if int(every) < 1:
+        raise ValueError(f"--every must be ≥ 1, got {every}")
+    if airport is not None and airport != model.airport:
+        raise ValueError(f"the model is for airport {model.airport!r} but the data are from {airport!r}")
+    missing = [c for c in ("flight_id", "t", "east_m", "north_m", "alt_m") if c not in reports.columns]
+    if missing:
+        raise ValueError(f"reports table lacks columns {missing}")
+    if len(reports) == 0:
+        raise ValueError("the reports table is empty: nothing to predict")
+    la = _lookahead_spec(lookahead_s)
+    trk = IntentTracker(model, estimator_config, p_min=p_min, horizon_s=horizon_s, lookahead_s=la,
+                        p_cl_min=p_cl_min, tau_cl=tau_cl, p_min_informed=p_min_informed)
+    df = reports.copy()
+    df["flight_id"] = df["flight_id"].astype(str)
+    from .estimation import _time_seconds  # noqa: PLC0415 (shared time conversion)
+    df["_t"] = _time_seconds(df["t"])
+    df = df.sort_values(["flight_id", "_t"], kind="stable")
+    fl = df["flight_id"].to_numpy()
+    starts = np.flatnonzero(np.r_[True, fl[1:] != fl[:-1]])
+    counts = np.diff(np.r_[starts, len(df)])
+    ids = fl[starts].tolist()
+    goal_of = None
+    if goal is not None:
+        gmap = goal if isinstance(goal, dict) else {f: goal for f in ids}
+        goal_of = [gmap.get(f) for f in ids]
+        trk.goal_indices(goal_of, len(ids))  # validate the names once
+    cols = {c: (df[c].to_numpy(float) if c in df.columns else np.full(len(df), np.nan))
+            for c in ("east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps")}
+    tt = df["_t"].to_numpy(float)
+    names = np.array(trk.ma.names + ("",), dtype=object)  # index −1 → ""
+    parts: list[dict] = []
+    n_reports = n_valid = n_comp = 0
+    iterator = range(int(counts.max()))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(df), unit="report", desc="predict")
+    for k in iterator:
+        live = np.flatnonzero(counts > k)
+        r = starts[live] + k
+        fids = [ids[i] for i in live]
+        out = trk.update(fids, tt[r], cols["east_m"][r], cols["north_m"][r], cols["alt_m"][r],
+                         cols["v_east_mps"][r], cols["v_north_mps"][r],
+                         goals=None if goal_of is None else [goal_of[i] for i in live])
+        n_reports += len(r)
+        n_valid += int(out.valid.sum())
+        n_comp += int((out.behavior.behavior == COMPLYING).sum())
+        if bar is not None:
+            bar.update(len(r))
+        if k % int(every):
+            continue
+        parts.append(_rows(out, np.asarray(fids, dtype=object), k, names, la))
+    if bar is not None:
+        bar.close()
+    if n_valid == 0:
+        raise ValueError("no report gave a state estimate (every track is empty or lacks positions)")
+    res = pd.concat([pd.DataFrame(p) for p in parts if len(p["t"])], ignore_index=True)
+    res.attrs["summary"] = {"flights": len(ids), "reports": n_reports, "reports_with_estimate": n_valid,
+                            "complying_reports": n_comp, "airport": model.airport, "p_min": p_min,
+                            "horizon_s": horizon_s}
+    return res
+
+
+def _rows(out: IntentUpdate, fids, k: int, names, la) -> dict:
+    """Output rows of one update (module docstring of :func:`predict_reports`)."""
+    Q = len(la)
+    ps = out.paths
+    pr = out.prediction
+    beh = out.behavior
+    valid = out.valid
+    has = ps.n_paths > 0
+    # intent rows: one per (path, look-ahead)
+    n = len(ps)
+    a_p = ps.aircraft
+    path_idx = np.arange(n) - ps.offsets[a_p]
+    ml = np.zeros(n, bool)
+    mlp = pr.paths.most_likely_path
+    ml[mlp[mlp >= 0]] = True
+    state_str = np.array([">".join(names[s] for s in ps.states[i, :ps.length[i]]) for i in range(n)], dtype=object)
+    # mode-only rows: valid aircraft without paths
+    mo = np.flatnonzero(valid & ~has)
+    a_all = np.concatenate([a_p, mo])
+    npath = len(a_all)
+    pos = np.concatenate([pr.paths.path_positions.reshape(n, Q, 3), pr.mode_only[mo]], axis=0)
+    within = np.concatenate([pr.paths.within_path.reshape(n, Q),
+                             np.broadcast_to(la[None, :] <= NO_INTENT_WINDOW_S, (len(mo), Q))], axis=0)
+    rep = lambda v: np.repeat(v, Q)  # noqa: E731
+    src = np.concatenate([np.full(n, "intent", dtype=object), np.full(len(mo), "mode_only", dtype=object)])
+    bname = np.where(beh.behavior[a_all] == COMPLYING, "complying", "non-complying").astype(object)
+    return {
+        "flight_id": rep(fids[a_all]) if npath else np.zeros(0, dtype=object),
+        "t": rep(out.t[a_all]),
+        "report_index": np.full(npath * Q, k, np.int64),
+        "path": rep(np.concatenate([path_idx, np.zeros(len(mo), np.int64)])),
+        "lookahead_s": np.tile(la, npath),
+        "east_m": pos[..., 0].ravel(), "north_m": pos[..., 1].ravel(), "alt_m": pos[..., 2].ravel(),
+        "path_probability": rep(np.concatenate([ps.probability, np.ones(len(mo))])),
+        "first_probability": rep(np.concatenate([ps.first_probability, np.ones(len(mo))])),
+        "most_likely": rep(np.concatenate([ml, np.ones(len(mo), bool)])),
+        "within_path": within.ravel(),
+        "source": rep(src),
+        "path_states": rep(np.concatenate([state_str, np.full(len(mo), "", dtype=object)])),
+        "informed": rep(ps.informed[a_all]),
+        "behavior": rep(bname),
+        "p_thresh": rep(beh.p_thresh[a_all]),
+        "q1_best": rep(np.exp(beh.log_q1_best[a_all])),
+        "log_q1_best": rep(beh.log_q1_best[a_all]),
+        "k_man": rep(beh.k_man[a_all]),
+        "s0": rep(names[beh.s0[a_all]]),
+        "s1": rep(names[beh.s1[a_all]]),
+        "has_history": rep(out.has_history[a_all]),
+        "n_paths": rep(ps.n_paths[a_all]),
+        "states_tested": rep(ps.n_tested[a_all]),
+        "states_added": rep(ps.n_added[a_all]),
+    }

@@ -1,0 +1,498 @@
+"""Trajectory generation along navigation paths (thesis §5.4.2), closed form, batched over paths.
+
+Each path n = (s_1, …, s_m) of an aircraft at x̂ (heading ψ, turn rate ψ̇, speed V) becomes a
+chain of segments whose position is known in closed form at any time t ≥ 0 (t = 0: now):
+
+* **Constant airspeed** V (floored at ``min_speed``, see :class:`TrajectoryParams`).
+* **Leg to each state** (eqs. 5.39–5.49): from the leg's start point A with heading ψ_A, turn
+  toward the next state B — right if the relative bearing Δψ = wrap(bearing(A→B) − ψ_A) > 0,
+  left if < 0 — at the standard rate ω = 3 °/s on a circle of radius r = V/ω (eq. 5.39) tangent
+  to the velocity at A, until the bearing to B is zero (the tangent point T, θ₂ = acos(r/d_c),
+  eq. 5.42), then fly the straight tangent line T→B (length sqrt(d_c² − r²) = r tan θ₂, eq. 5.43).
+  If B lies inside that turning circle (d_c < r) the rate is raised until the circle through A
+  (tangent to the velocity) passes through B: r' = d² / (2 d |sin Δψ|), a pure arc of 2|Δψ|
+  (fig. 5-5). If that needs more than ``max_turn_rate`` (6 °/s) the state is **skipped**: the
+  next leg starts from the same point and heading.
+* **Vertical**: constant vertical speed between consecutive (non-skipped) states, from each
+  state's altitude at its arrival time to the next (eqs. 5.50–5.51). A zero-length leg (a state
+  at the horizontal position of the previous one) keeps the altitude [choose].
+* **Start-up** (§5.4.2 "Propagation from initial state") [choose, thesis gives no numbers]:
+  - CT mode, turning toward s_1 (s_1 on the turn side, the eq. 5.13 rule): keep the current
+    turn rate |ψ̇| (limited to [``min_ct_rate``, ``max_turn_rate``]) until aligned, then the
+    tangent leg (the leg rule above with ω = |ψ̇|);
+  - CT mode turning away from s_1: keep the current turn while the relative bearing grows up
+    to ``divergence`` (15°, ≈ 5 s at standard rate, the order of the CUSUM's delay in declaring
+    the end of a turn; heading change only), then a course correction: the standard-rate leg;
+  - CV mode and s_1 ahead within ``align_sigma`` (1) horizontal s.d. of the current track
+    line: keep the current velocity to the point of closest approach J (where the aircraft
+    "reaches" s_1, thesis: "when the distance to that state is at a minimum"); the next leg
+    starts at J with the current heading;
+  - otherwise: the course correction (standard-rate leg to s_1) at once;
+  - vertically, the current vertical speed is kept while the vertical separation to the
+    first state decreases: if ż moves toward z(s_1) and reaches it before the arrival time t_1,
+    climb/descend at ż then hold z(s_1); otherwise constant vertical speed to z(s_1) at t_1.
+* **After the last state**: straight at the final heading, level (``within_path`` is False
+  there, so callers can tell extrapolation from prediction).
+
+Each predicted point carries its path's probability (eq. 5.1). :func:`combine_paths` gives
+the probability-weighted mean over an aircraft's paths and its most likely path — the path
+whose first segment is most likely (thesis §6.1.3), ties broken by the path probability.
+
+Arrays: n paths, K segments (start-up, one leg per state, the final extrapolation), Q times.
+Only a Python loop over the path depth runs; everything else is vectorised over paths.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hier_intent.model import CT_TURN_RATE_THRESHOLD, AircraftLimits, HorizontalMode
+from hier_intent.units import DEG, wrap_pi
+
+from .matching import Kinematics, ModelArrays
+from .search import PathSet
+
+__all__ = ["TrajectoryParams", "PathTrajectories", "build_trajectories", "TrajectorySet", "combine_paths",
+           "turn_to"]
+
+TWO_PI = 2.0 * np.pi
+
+
+@dataclass(frozen=True)
+class TrajectoryParams:
+    """Parameters of the trajectory generator (module docstring).
+
+    Attributes
+    ----------
+    standard_rate : float, rad/s
+        3 °/s (thesis §5.4.2).
+    max_turn_rate : float, rad/s
+        6 °/s: a state needing more is skipped.
+    min_ct_rate : float, rad/s
+        Lower limit of the kept current turn rate in CT mode (1.5 °/s, the CT label threshold).
+    divergence : float, rad
+        Start-up divergence threshold of the relative bearing (15°) [choose].
+    align_sigma : float
+        CV start-up: s_1 counts as aligned when its cross-track offset is ≤ this many
+        horizontal s.d. (1) [choose].
+    min_speed : float, m/s
+        V used for prediction is max(V, min_speed) [choose]: 50 kt, the slowest airborne speed
+        of table A.1 (an aircraft at rest on the runway is predicted at take-off-like speed).
+    """
+
+    standard_rate: float = 3.0 * DEG
+    max_turn_rate: float = 6.0 * DEG
+    min_ct_rate: float = CT_TURN_RATE_THRESHOLD
+    divergence: float = 15.0 * DEG
+    align_sigma: float = 1.0
+    min_speed: float = AircraftLimits().v_min
+
+    def __post_init__(self):
+        if not (0 < self.standard_rate <= self.max_turn_rate):
+            raise ValueError("need 0 < standard_rate ≤ max_turn_rate")
+        if not (0 < self.min_ct_rate <= self.max_turn_rate):
+            raise ValueError("need 0 < min_ct_rate ≤ max_turn_rate")
+        if not (0 <= self.divergence < np.pi) or self.align_sigma < 0 or not self.min_speed > 0:
+            raise ValueError("divergence must lie in [0, π), align_sigma ≥ 0, min_speed > 0")
+
+    def speed(self, v):
+        """The prediction speed max(V, min_speed)."""
+        return np.maximum(np.asarray(v, float), self.min_speed)
+
+
+def _right_normal(psi):
+    """Unit vector (east, north) 90° clockwise of heading ψ."""
+    return np.stack([np.cos(psi), -np.sin(psi)], axis=-1)
+
+
+def turn_to(A, psi, B, omega, V, max_rate):
+    """One leg A → B (eqs. 5.39–5.45): standard (or given) rate turn, then the tangent line.
+
+    Parameters
+    ----------
+    A : (n, 2) m
+        Start point (east, north).
+    psi : (n,) rad
+        Heading at A.
+    B : (n, 2) m
+        Target point.
+    omega : (n,) rad/s
+        Turn rate magnitude to use (> 0).
+    V : (n,) m/s
+    max_rate : float, rad/s
+        A target needing a faster turn is infeasible (skipped).
+
+    Returns
+    -------
+    dict of (n,) or (n, 2) arrays
+        ``sigma`` (turn direction +1 right / −1 left / 0 straight), ``omega`` (rate used),
+        ``r`` (radius), ``c`` (centre), ``alpha0`` (compass bearing of A from c), ``tau_a``
+        (turn time), ``T`` (tangent point), ``psi_T`` (heading after the turn), ``tau_s``
+        (straight time), ``feasible``, ``raised`` (rate raised, fig. 5-5).
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    psi = np.asarray(psi, float)
+    V = np.asarray(V, float)
+    omega = np.asarray(omega, float)
+    dv = B - A
+    d = np.hypot(dv[:, 0], dv[:, 1])
+    dpsi = wrap_pi(np.arctan2(dv[:, 0], dv[:, 1]) - psi)
+    sigma = np.where((d > 0) & (dpsi != 0), np.sign(dpsi), 0.0)
+    nside = sigma[:, None] * _right_normal(psi)
+    y = np.einsum("ij,ij->i", dv, nside)  # = d |sin Δψ| ≥ 0
+    r = V / omega
+    c = A + r[:, None] * nside
+    dcv = B - c
+    dc = np.hypot(dcv[:, 0], dcv[:, 1])
+    turning = sigma != 0
+    inside = turning & (dc < r)
+    r_req = np.divide(d * d, 2.0 * y, out=np.full_like(d, np.inf), where=y > 0)
+    om_req = V / r_req
+    feasible = ~inside | (om_req <= max_rate * (1.0 + 1e-12))
+    raised = inside & feasible
+    # outside the circle: tangent point (θ₂ = acos(r / d_c), eq. 5.42)
+    ratio = np.clip(np.divide(r, dc, out=np.ones_like(r), where=dc > 0), -1.0, 1.0)
+    th2 = np.arccos(ratio)
+    alpha_B = np.arctan2(dcv[:, 0], dcv[:, 1])
+    alpha_T = alpha_B - sigma * th2
+    alpha0 = psi - sigma * (np.pi / 2)
+    th1 = np.mod(sigma * (alpha_T - alpha0), TWO_PI)
+    th1 = np.where(th1 > TWO_PI - 1e-9, 0.0, th1)  # rounding of an already-aligned start
+    L = np.sqrt(np.maximum(dc * dc - r * r, 0.0))  # = r tan θ₂ (eq. 5.43)
+    # raised rate: arc through B, turn angle 2|Δψ|
+    r_out = np.where(raised, r_req, r)
+    om_out = np.where(raised, om_req, omega)
+    c_out = np.where(raised[:, None], A + np.where(raised, r_req, 0.0)[:, None] * nside, c)
+    tau_a = np.where(raised, 2.0 * np.abs(dpsi) / om_out, np.where(turning, th1 / omega, 0.0))
+    alpha_end = alpha0 + sigma * om_out * tau_a
+    T = np.where(turning[:, None], c_out + r_out[:, None] * np.stack([np.sin(alpha_end), np.cos(alpha_end)], -1), A)
+    T = np.where(raised[:, None], B, T)
+    psi_T = np.where(turning, alpha_end + sigma * (np.pi / 2), psi)
+    tau_s = np.where(raised, 0.0, np.where(turning, L, d) / V)
+    return {"sigma": sigma, "omega": om_out, "r": r_out, "c": c_out, "alpha0": alpha0, "tau_a": tau_a, "T": T,
+            "psi_T": np.mod(psi_T, TWO_PI), "tau_s": tau_s, "feasible": feasible, "raised": raised, "dpsi": dpsi}
+
+
+@dataclass
+class PathTrajectories:
+    """Closed-form trajectories of n paths (module docstring); evaluate with :meth:`positions`.
+
+    Attributes
+    ----------
+    aircraft : (n,) int64
+    probability : (n,)
+        Path probability carried by every point.
+    V : (n,) m/s
+        Prediction speed.
+    t0 : (n, K) s
+        Segment start times (segment 0: start-up; k = 1..m: leg to state k; K−1: extrapolation).
+    sigma, omega, r, alpha0, tau_a, tau_s, psi_T : (n, K)
+    c, T : (n, K, 2)
+        Arc centre and straight-leg start point of each segment.
+    knot_t, knot_z : (n, m_max + 1)
+        Vertical knots: arrival time and altitude at the aircraft (0) and each state (skipped
+        states repeat the previous knot).
+    first_knot : (n,) int64
+        First knot with a positive time (the start-up vertical rule applies before it).
+    vz0 : (n,) m/s
+        Current vertical speed; ``reach_t`` (n,) time the start-up climb/descent at ż reaches
+        z(first state) (inf when the rule does not apply).
+    end_time : (n,) s
+        Arrival at the last (non-skipped) state.
+    skipped : (n, m_max) bool
+        States skipped as infeasible (> ``max_turn_rate``).
+    reach_point : (n, m_max, 3) m
+        Where each leg ends (the state mean, or J for an aligned CV start, NaN if skipped).
+    """
+
+    aircraft: np.ndarray
+    probability: np.ndarray
+    V: np.ndarray
+    t0: np.ndarray
+    sigma: np.ndarray
+    omega: np.ndarray
+    r: np.ndarray
+    alpha0: np.ndarray
+    tau_a: np.ndarray
+    tau_s: np.ndarray
+    psi_T: np.ndarray
+    c: np.ndarray
+    T: np.ndarray
+    knot_t: np.ndarray
+    knot_z: np.ndarray
+    first_knot: np.ndarray
+    vz0: np.ndarray
+    reach_t: np.ndarray
+    end_time: np.ndarray
+    skipped: np.ndarray
+    reach_point: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.aircraft.shape[0])
+
+    def positions(self, t) -> np.ndarray:
+        """Positions at look-ahead times ``t`` (Q,) s ≥ 0: (n, Q, 3) [east, north, up], m."""
+        t = np.atleast_1d(np.asarray(t, float))
+        n, K = self.t0.shape
+        Q = t.shape[0]
+        if n == 0:
+            return np.zeros((0, Q, 3))
+        # segment: the last one starting at or before t (zero-length segments are passed over)
+        k = (self.t0[:, None, :] <= t[None, :, None]).sum(axis=2) - 1  # (n, Q)
+        k = np.clip(k, 0, K - 1)
+        rows = np.arange(n)[:, None]
+        g = lambda a: a[rows, k]  # noqa: E731
+        tau = t[None, :] - g(self.t0)
+        ta = g(self.tau_a)
+        in_arc = tau <= ta
+        alpha = g(self.alpha0) + g(self.sigma) * g(self.omega) * np.minimum(tau, ta)
+        c = self.c[rows, k]
+        rr = g(self.r)
+        arc_e = c[..., 0] + rr * np.sin(alpha)
+        arc_n = c[..., 1] + rr * np.cos(alpha)
+        Tp = self.T[rows, k]
+        ps = g(self.psi_T)
+        u = np.minimum(np.maximum(tau - ta, 0.0), g(self.tau_s)) * self.V[:, None]
+        straight_e = Tp[..., 0] + u * np.sin(ps)
+        straight_n = Tp[..., 1] + u * np.cos(ps)
+        east = np.where(in_arc & (g(self.sigma) != 0), arc_e, straight_e)
+        north = np.where(in_arc & (g(self.sigma) != 0), arc_n, straight_n)
+        return np.stack([east, north, self._altitude(t)], axis=-1)
+
+    def _altitude(self, t):
+        kt, kz = self.knot_t, self.knot_z
+        n, M = kt.shape
+        rows = np.arange(n)[:, None]
+        j = (kt[:, None, :] <= t[None, :, None]).sum(axis=2) - 1  # last knot at or before t
+        j = np.clip(j, 0, M - 1)
+        jn = np.minimum(j + 1, M - 1)
+        t_a, t_b = kt[rows, j], kt[rows, jn]
+        z_a, z_b = kz[rows, j], kz[rows, jn]
+        span = t_b - t_a
+        frac = np.divide(t[None, :] - t_a, span, out=np.zeros_like(span), where=span > 0)
+        z = np.where(span > 0, z_a + np.clip(frac, 0.0, 1.0) * (z_b - z_a), z_a)  # eq. 5.51; hold after the end
+        # start-up rule before the first knot with a positive time
+        f = self.first_knot
+        tf = kt[np.arange(n), f]
+        zf = kz[np.arange(n), f]
+        z0 = kz[:, 0]
+        early = (t[None, :] < tf[:, None]) & (tf[:, None] > 0)
+        keep_vz = np.isfinite(self.reach_t)[:, None]
+        z_keep = np.where(t[None, :] < self.reach_t[:, None], z0[:, None] + self.vz0[:, None] * t[None, :], zf[:, None])
+        z_lin = z0[:, None] + np.divide((zf - z0)[:, None] * t[None, :], tf[:, None],
+                                        out=np.zeros((n, t.shape[0])), where=tf[:, None] > 0)
+        return np.where(early, np.where(keep_vz, z_keep, z_lin), z)
+
+    def within_path(self, t) -> np.ndarray:
+        """(n, Q) bool: t ≤ the arrival time at the last state (not extrapolated)."""
+        t = np.atleast_1d(np.asarray(t, float))
+        return t[None, :] <= self.end_time[:, None]
+
+
+def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
+                       params: TrajectoryParams = TrajectoryParams()) -> PathTrajectories:
+    """Closed-form trajectories of every path (thesis §5.4.2, module docstring).
+
+    Parameters
+    ----------
+    ma : ModelArrays
+    paths : PathSet
+        Paths of the N aircraft of ``kin``.
+    kin : Kinematics
+        N aircraft (rows match ``paths.aircraft``).
+    params : TrajectoryParams
+
+    Returns
+    -------
+    PathTrajectories
+    """
+    n = len(paths)
+    m = paths.states.shape[1]
+    K = m + 2
+    a = paths.aircraft
+    V = params.speed(kin.speed[a])
+    x0 = kin.position[a]
+    psi0 = kin.heading[a]
+    rate0 = kin.turn_rate[a]
+    vz0 = kin.velocity[a, 2]
+    ct = kin.mode_h[a] == HorizontalMode.CT
+    # segment arrays
+    t0 = np.zeros((n, K))
+    sigma = np.zeros((n, K))
+    omega = np.full((n, K), params.standard_rate)
+    r = np.zeros((n, K))
+    alpha0 = np.zeros((n, K))
+    tau_a = np.zeros((n, K))
+    tau_s = np.zeros((n, K))
+    psi_T = np.zeros((n, K))
+    c = np.zeros((n, K, 2))
+    T = np.zeros((n, K, 2))
+    knot_t = np.zeros((n, m + 1))
+    knot_z = np.zeros((n, m + 1))
+    skipped = np.zeros((n, m), bool)
+    reach_point = np.full((n, m, 3), np.nan)
+    if n == 0:
+        return PathTrajectories(a, paths.probability, V, t0, sigma, omega, r, alpha0, tau_a, tau_s, psi_T, c, T,
+                                knot_t, knot_z, np.zeros(0, np.int64), vz0, np.zeros(0), np.zeros(0), skipped,
+                                reach_point)
+    knot_z[:, 0] = x0[:, 2]
+    # ---------------- start-up (segment 0)
+    s1 = paths.states[:, 0]
+    B1 = ma.means[s1]
+    dv = B1[:, :2] - x0[:, :2]
+    d1 = np.hypot(dv[:, 0], dv[:, 1])
+    dpsi0 = wrap_pi(np.arctan2(dv[:, 0], dv[:, 1]) - psi0)
+    cur_rate = np.clip(np.abs(rate0), params.min_ct_rate, params.max_turn_rate)
+    turning_now = ct & (rate0 != 0)
+    toward = turning_now & (np.sign(rate0) == np.sign(dpsi0)) & (dpsi0 != 0)
+    away = turning_now & ~toward
+    along = d1 * np.cos(dpsi0)
+    cross = np.abs(d1 * np.sin(dpsi0))
+    aligned = ~turning_now & (along > 0) & (cross <= params.align_sigma * ma.sd_h[s1])
+    A = x0[:, :2].copy()
+    psi = psi0.copy()
+    t = np.zeros(n)
+    # CT turning away: keep the turn until |Δψ| reaches the divergence threshold
+    s_away = np.sign(rate0)
+    tau_away = np.where(away, np.maximum(params.divergence - np.abs(dpsi0), 0.0) / cur_rate, 0.0)
+    nside = s_away[:, None] * _right_normal(psi0)
+    c0 = A + (V / cur_rate)[:, None] * nside
+    sigma[:, 0] = np.where(away, s_away, 0.0)
+    omega[:, 0] = cur_rate
+    r[:, 0] = V / cur_rate
+    alpha0[:, 0] = psi0 - s_away * np.pi / 2
+    c[:, 0] = c0
+    tau_a[:, 0] = tau_away
+    T[:, 0] = A
+    psi_T[:, 0] = psi0
+    tau_s[:, 0] = np.where(aligned, along / V, 0.0)
+    al_end = alpha0[:, 0] + sigma[:, 0] * cur_rate * tau_away
+    A_away = c0 + r[:, 0][:, None] * np.stack([np.sin(al_end), np.cos(al_end)], -1)
+    J = A + np.maximum(along, 0.0)[:, None] * np.stack([np.sin(psi0), np.cos(psi0)], -1)
+    T[:, 0] = np.where(away[:, None], A_away, A)
+    A = np.where(away[:, None], A_away, np.where(aligned[:, None], J, A))
+    psi = np.where(away, np.mod(psi0 + s_away * cur_rate * tau_away, TWO_PI), psi)
+    t = tau_away + tau_s[:, 0]
+    # ---------------- one leg per state
+    for i in range(m):
+        k = i + 1
+        t0[:, k] = t
+        live = paths.length > i
+        B = ma.means[np.where(live, paths.states[:, i], 0)]
+        Bxy = B[:, :2]
+        if i == 0:
+            Bxy = np.where(aligned[:, None], A, Bxy)  # J replaces s_1
+            om = np.where(toward, cur_rate, params.standard_rate)
+        else:
+            om = np.full(n, params.standard_rate)
+        leg = turn_to(A, psi, Bxy, om, V, params.max_turn_rate)
+        ok = live & leg["feasible"]
+        skip = live & ~leg["feasible"]
+        skipped[:, i] = skip
+        # skipped / finished paths: a zero-length straight segment at the current point
+        sigma[:, k] = np.where(ok, leg["sigma"], 0.0)
+        omega[:, k] = np.where(ok, leg["omega"], params.standard_rate)
+        r[:, k] = np.where(ok, leg["r"], 0.0)
+        alpha0[:, k] = leg["alpha0"]
+        c[:, k] = np.where(ok[:, None], leg["c"], A)
+        tau_a[:, k] = np.where(ok, leg["tau_a"], 0.0)
+        T[:, k] = np.where(ok[:, None], leg["T"], A)
+        psi_T[:, k] = np.where(ok, leg["psi_T"], psi)
+        tau_s[:, k] = np.where(ok, leg["tau_s"], 0.0)
+        dur = tau_a[:, k] + tau_s[:, k]
+        t = t + dur
+        A = np.where(ok[:, None], Bxy, A)
+        psi = np.where(ok, leg["psi_T"], psi)
+        knot_t[:, k] = t
+        z_prev = knot_z[:, k - 1]
+        knot_z[:, k] = np.where(ok & (dur > 0), B[:, 2], z_prev)
+        reach_point[ok, i, :2] = Bxy[ok]
+        reach_point[ok, i, 2] = knot_z[ok, k]
+    # ---------------- extrapolation beyond the last state
+    t0[:, K - 1] = t
+    T[:, K - 1] = A
+    psi_T[:, K - 1] = psi
+    tau_s[:, K - 1] = np.inf
+    c[:, K - 1] = A
+    end_time = t.copy()
+    # ---------------- vertical start-up rule
+    pos_knot = knot_t > 0
+    first = np.where(pos_knot.any(axis=1), np.argmax(pos_knot, axis=1), 0).astype(np.int64)
+    tf = knot_t[np.arange(n), first]
+    zf = knot_z[np.arange(n), first]
+    dz = zf - x0[:, 2]
+    approach = (dz * vz0 > 0) & (tf > 0)
+    t_reach = np.divide(dz, vz0, out=np.full(n, np.inf), where=approach)
+    reach_t = np.where(approach & (t_reach <= tf), t_reach, np.inf)
+    return PathTrajectories(a, paths.probability, V, t0, sigma, omega, r, alpha0, tau_a, tau_s, psi_T, c, T,
+                            knot_t, knot_z, first, vz0, reach_t, end_time, skipped, reach_point)
+
+
+@dataclass
+class TrajectorySet:
+    """Predicted positions of N aircraft at Q look-ahead times.
+
+    Attributes
+    ----------
+    lookahead_s : (Q,) s
+    path_positions : (n, Q, 3) m
+        Every path's position; ``path_probability`` (n,) goes with each of its points.
+    path_aircraft : (n,) int64
+    path_probability : (n,)
+    within_path : (n, Q) bool
+        False where the point extrapolates beyond the path's last state.
+    mean : (N, Q, 3) m
+        Probability-weighted mean over the aircraft's paths (NaN without paths).
+    most_likely : (N, Q, 3) m
+        The most likely path (first segment most likely) (NaN without paths).
+    most_likely_path : (N,) int64
+        Its row in the path arrays (−1: none).
+    """
+
+    lookahead_s: np.ndarray
+    path_positions: np.ndarray
+    path_aircraft: np.ndarray
+    path_probability: np.ndarray
+    within_path: np.ndarray
+    mean: np.ndarray
+    most_likely: np.ndarray
+    most_likely_path: np.ndarray
+
+
+def combine_paths(paths: PathSet, pos: np.ndarray, within: np.ndarray, lookahead) -> TrajectorySet:
+    """Probability-weighted mean and most likely path per aircraft.
+
+    Parameters
+    ----------
+    paths : PathSet
+    pos : (n, Q, 3)
+        :meth:`PathTrajectories.positions` at ``lookahead``.
+    within : (n, Q) bool
+    lookahead : (Q,) s
+
+    Returns
+    -------
+    TrajectorySet
+    """
+    N = paths.n_aircraft
+    Q = pos.shape[1]
+    off = paths.offsets
+    w = paths.probability
+    cs = np.concatenate([np.zeros((1, Q, 3)), np.cumsum(w[:, None, None] * pos, axis=0)])
+    cw = np.concatenate([[0.0], np.cumsum(w)])
+    wsum = cw[off[1:]] - cw[off[:-1]]
+    num = cs[off[1:]] - cs[off[:-1]]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where((wsum > 0)[:, None, None], num / np.where(wsum > 0, wsum, 1.0)[:, None, None], np.nan)
+    ml = np.full(N, -1, np.int64)
+    if len(paths):
+        order = np.lexsort((-paths.probability, -paths.first_probability, paths.aircraft))
+        first_rows = order[np.searchsorted(paths.aircraft[order], np.arange(N))[paths.n_paths > 0]]
+        ml[paths.n_paths > 0] = first_rows
+    most = np.full((N, Q, 3), np.nan)
+    has = ml >= 0
+    most[has] = pos[ml[has]]
+    return TrajectorySet(np.asarray(lookahead, float), pos, paths.aircraft, paths.probability, within, mean, most, ml)

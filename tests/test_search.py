@@ -1,0 +1,269 @@
+"""Navigation-intent search (thesis algs. 5–6): guarantees, brute-force references, batching."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from hier_intent.model import NavigationState, TCPKind
+from hier_intent.navigation import NavigationModel
+from inference.matching import ModelArrays
+from inference.search import SearchParams, StopReason, informed_search, search_paths, uninformed_search
+
+SEED = 20140601
+
+
+def random_model(rng, S=12, branching=4, n_terminal=2, n_goal=1, scale=3000.0):
+    """A sparse random model; the last ``n_goal`` states are goals, ``n_terminal`` others absorb."""
+    means = rng.uniform(-scale, scale, (S, 3))
+    means[:, 2] = rng.uniform(0, 600, S)
+    kinds = [TCPKind.TURN_START] * (S - n_goal) + [TCPKind.GOAL] * n_goal
+    states = [NavigationState(i, kinds[i], means[i], 200.0 ** 2, 30.0 ** 2, f"s{i}") for i in range(S)]
+    P = np.zeros((S, S))
+    for i in range(S):
+        nxt = rng.choice([j for j in range(S) if j != i], size=branching, replace=False)
+        P[i, nxt] = rng.dirichlet(np.ones(branching))
+    for i in rng.choice(S - n_goal, size=n_terminal, replace=False):
+        P[i] *= 0.5
+        P[i, i] = 0.5
+    return NavigationModel(states, sp.csr_array(P), np.full(S, 1.0 / S), sp.identity(S, format="csr"), "thesis")
+
+
+def setup(rng, N=5, **kw):
+    m = random_model(rng, **kw)
+    ma = ModelArrays.from_model(m)
+    p1 = rng.dirichlet(np.full(ma.n_states, 0.5), size=N)
+    pos = rng.uniform(-4000, 4000, (N, 3))
+    V = rng.uniform(30, 60, N)
+    return ma, p1, pos, V
+
+
+def path_sets(ps, i):
+    return {tuple(int(s) for s in ps.states[r, :ps.length[r]]): float(ps.probability[r])
+            for r in range(ps.offsets[i], ps.offsets[i + 1])}
+
+
+def brute_uninformed(ma, p1, pos, V, p_min, t_max, max_depth):
+    """Reference alg. 5 by explicit recursion."""
+    out = {}
+
+    def D(path):
+        d = np.linalg.norm(ma.means[path[0]] - pos)
+        return d + sum(ma.step[a, b] for a, b in zip(path[:-1], path[1:]))
+
+    def grow(path, p):
+        s = path[-1]
+        stop = ma.terminal[s] or D(path) >= t_max * V or len(path) >= max_depth
+        kids = [] if stop else [(j, p * ma.P[s, j]) for j in range(ma.n_states)
+                                if ma.P[s, j] > 0 and p * ma.P[s, j] >= p_min]
+        if not kids:
+            out[tuple(path)] = p
+        for j, q in kids:
+            grow(path + [j], q)
+
+    for s in range(ma.n_states):
+        if p1[s] >= p_min and p1[s] > 0:
+            grow([s], p1[s])
+    return out
+
+
+def brute_informed(ma, p1, pos, V, g, p_min, t_max, max_depth):
+    """Reference alg. 6: every path s_1 … g (no immediate repeats) whose proper suffixes meet the
+    growth bound, with P ≥ p_min."""
+    out = {}
+    p1max = p1.max()
+
+    def D(path):
+        return np.linalg.norm(ma.means[path[0]] - pos) + sum(ma.step[a, b] for a, b in zip(path[:-1], path[1:]))
+
+    def grow(suffix, q):
+        full = p1[suffix[0]] * q
+        if full >= p_min and full > 0:
+            out[tuple(suffix)] = full
+        if D(suffix) >= t_max * V or len(suffix) >= max_depth:
+            return
+        for j in range(ma.n_states):
+            if j != suffix[0] and ma.P[j, suffix[0]] > 0 and p1max * ma.P[j, suffix[0]] * q >= p_min:
+                grow([j] + suffix, ma.P[j, suffix[0]] * q)
+
+    grow([g], 1.0)
+    return out
+
+
+@pytest.mark.parametrize("p_min", [0.01, 0.05, 0.2])
+def test_uninformed_matches_brute_force_and_probabilities_multiply(p_min):
+    rng = np.random.default_rng(SEED)
+    ma, p1, pos, V = setup(rng)
+    params = SearchParams(p_min=p_min, t_max=400.0)
+    ps = uninformed_search(ma, p1, pos, V, params)
+    assert len(ps) >= 5 and (p_min > 0.1 or ps.length.max() >= 2)
+    for i in range(len(V)):
+        got = path_sets(ps, i)
+        ref = brute_uninformed(ma, p1[i], pos[i], V[i], p_min, 400.0, params.max_depth)
+        assert got.keys() == ref.keys()
+        for path, p in got.items():
+            # eq. 5.1: P = p(s1) Π π
+            prod = p1[i, path[0]] * np.prod([ma.P[a, b] for a, b in zip(path[:-1], path[1:])])
+            assert p == pytest.approx(prod, rel=1e-12)
+            assert p == pytest.approx(ref[path], rel=1e-12)
+    assert np.all(ps.probability >= p_min)  # no returned path below p_min
+    # sorted by aircraft then decreasing probability
+    for i in range(len(V)):
+        pr = ps.probability[ps.offsets[i]:ps.offsets[i + 1]]
+        assert np.all(np.diff(pr) <= 0)
+
+
+@pytest.mark.parametrize("p_min", [0.02, 0.05, 0.1, 0.3])
+def test_at_most_one_over_p_min_paths_of_any_length(p_min):
+    rng = np.random.default_rng(SEED + 1)
+    for S in (8, 20, 40):
+        ma, p1, pos, V = setup(rng, N=4, S=S, branching=min(S - 1, 10), n_terminal=0, n_goal=0)
+        ps = uninformed_search(ma, p1, pos, V, SearchParams(p_min=p_min, t_max=1e6, max_depth=12))
+        for i in range(4):
+            a, b = ps.offsets[i], ps.offsets[i + 1]
+            counts = np.bincount(ps.length[a:b])
+            assert counts.max(initial=0) <= np.floor(1.0 / p_min)
+
+
+def test_one_step_extensions_sum_to_parent_without_threshold():
+    """Eqs. 5.29–5.32: with p_min = 0, all m-state paths sum to 1 and siblings sum to the parent."""
+    rng = np.random.default_rng(SEED + 2)
+    ma, p1, pos, V = setup(rng, N=3, S=7, branching=3, n_terminal=0, n_goal=0)
+    for m in (1, 2, 3, 4):
+        ps = uninformed_search(ma, p1, pos, V, SearchParams(p_min=0.0, t_max=1e9, max_depth=m))
+        assert np.all(ps.length == m)
+        for i in range(3):
+            got = path_sets(ps, i)
+            assert sum(got.values()) == pytest.approx(1.0, abs=1e-12)
+            if m > 1:
+                parents = uninformed_search(ma, p1[i:i + 1], pos[i:i + 1], V[i:i + 1],
+                                            SearchParams(p_min=0.0, t_max=1e9, max_depth=m - 1))
+                for par, p in path_sets(parents, 0).items():
+                    kids = sum(q for path, q in got.items() if path[:-1] == par)
+                    assert kids == pytest.approx(p, rel=1e-12)  # eq. 5.31
+
+
+def test_stop_reasons_and_t_max():
+    rng = np.random.default_rng(SEED + 3)
+    ma, p1, pos, V = setup(rng, N=6)
+    t_max = 150.0
+    ps = uninformed_search(ma, p1, pos, V, SearchParams(p_min=0.02, t_max=t_max))
+    for r in range(len(ps)):
+        path = ps.states[r, :ps.length[r]]
+        a = ps.aircraft[r]
+        D = np.linalg.norm(ma.means[path[0]] - pos[a]) + sum(ma.step[x, y] for x, y in zip(path[:-1], path[1:]))
+        assert ps.distance_m[r] == pytest.approx(D)
+        # every proper prefix was below t_max (it was extended)
+        D_pre = D - (ma.step[path[-2], path[-1]] if len(path) > 1 else D)
+        if len(path) > 1:
+            assert D_pre < t_max * V[a]
+        reason = ps.stop[r]
+        last = path[-1]
+        if reason == StopReason.TERMINAL:
+            assert ma.terminal[last]
+        elif reason == StopReason.TIME:
+            assert D >= t_max * V[a] and not ma.terminal[last]
+        elif reason == StopReason.PROBABILITY:
+            assert np.all(ps.probability[r] * ma.P[last] < 0.02)
+    assert set(ps.stop.tolist()) >= {StopReason.TIME}
+
+
+def test_informed_matches_brute_force_and_ends_at_goal():
+    rng = np.random.default_rng(SEED + 4)
+    ma, p1, pos, V = setup(rng, N=5, S=10, branching=4, n_goal=1)
+    g = int(ma.goals[0])
+    params = SearchParams(p_min=0.01, t_max=600.0, max_depth=8)
+    ps = informed_search(ma, p1, pos, V, np.full(5, g), params)
+    assert ps.informed.all() and ps.length.max() >= 3  # non-trivial: multi-state paths found
+    assert np.all(ps.last_state() == g)
+    assert np.all(ps.probability >= 0.01)
+    for i in range(5):
+        got = path_sets(ps, i)
+        ref = brute_informed(ma, p1[i], pos[i], V[i], g, 0.01, 600.0, 8)
+        assert got.keys() == ref.keys()
+        for path, p in got.items():
+            assert p == pytest.approx(ref[path], rel=1e-12)
+
+
+def test_informed_is_the_goal_subset_of_an_unbounded_search_and_cheaper():
+    """Without the t_max and depth limits, alg. 6 finds exactly the uninformed paths' prefixes that
+    reach the goal... and tests fewer states on a goal-directed model."""
+    # a ladder: 0 → 1 → 2 → goal(3), with side branches 0 → 4, 1 → 5 (absorbing)
+    S = 6
+    means = np.array([[0, 1000, 300], [0, 3000, 300], [0, 5000, 300], [0, 7000, 0], [2000, 1000, 300],
+                      [2000, 3000, 300]], float)
+    kinds = [TCPKind.TURN_START] * 3 + [TCPKind.GOAL] + [TCPKind.TURN_START] * 2
+    states = [NavigationState(i, kinds[i], means[i], 1e4, 100.0, f"s{i}") for i in range(S)]
+    P = np.zeros((S, S))
+    P[0, 1], P[0, 4] = 0.6, 0.4
+    P[1, 2], P[1, 5] = 0.7, 0.3
+    P[2, 3] = 1.0
+    P[3, 3] = P[4, 4] = P[5, 5] = 1.0
+    m = NavigationModel(states, sp.csr_array(P), np.full(S, 1 / S), sp.identity(S, format="csr"), "thesis")
+    ma = ModelArrays.from_model(m)
+    p1 = np.array([[0.8, 0.1, 0.05, 0.0, 0.05, 0.0]])
+    pos = np.zeros((1, 3))
+    V = np.array([40.0])
+    params = SearchParams(p_min=0.01, t_max=1e5)
+    inf = informed_search(ma, p1, pos, V, np.array([3]), params)
+    uni = uninformed_search(ma, p1, pos, V, params)
+    to_goal = {p: q for p, q in path_sets(uni, 0).items() if p[-1] == 3}
+    assert path_sets(inf, 0) == pytest.approx(to_goal)
+    assert len(inf) < len(uni)
+    assert inf.n_tested[0] < uni.n_tested[0]
+    assert inf.n_tested[0] >= inf.n_added[0] > 0
+
+
+def test_fallback_to_uninformed_when_goal_unreachable():
+    rng = np.random.default_rng(SEED + 5)
+    ma, p1, pos, V = setup(rng, N=3, S=10, n_goal=1)
+    g = int(ma.goals[0])
+    # make the goal unreachable: nobody transitions into it, and p(s1 = g) = 0
+    P = ma.model.transitions.toarray()
+    P[:, g] = 0.0
+    P[g, :] = 0.0
+    P[g, g] = 1.0
+    P /= P.sum(axis=1, keepdims=True)
+    m2 = NavigationModel(ma.model.states, sp.csr_array(P), ma.model.initial, ma.model.observation, "thesis")
+    ma2 = ModelArrays.from_model(m2)
+    p1[:, g] = 0.0
+    p1 /= p1.sum(axis=1, keepdims=True)
+    params = SearchParams(p_min=0.05, t_max=300.0)
+    goals = np.array([g, -1, g])
+    out = search_paths(ma2, p1, pos, V, params, goal=goals)
+    ref = uninformed_search(ma2, p1, pos, V, params)
+    assert not out.informed.any()
+    assert out.goal.tolist() == [g, -1, g]
+    for i in range(3):
+        assert path_sets(out, i) == path_sets(ref, i)
+    # the failed informed search is part of the cost
+    assert out.n_tested[0] > ref.n_tested[0] and out.n_tested[1] == ref.n_tested[1]
+
+
+def test_mixed_goals_batched_equals_one_by_one():
+    rng = np.random.default_rng(SEED + 6)
+    ma, p1, pos, V = setup(rng, N=6, S=14, n_goal=2)
+    goals = np.array([ma.goals[0], -1, ma.goals[1], -1, ma.goals[0], ma.goals[1]])
+    params = SearchParams(p_min=0.02, t_max=300.0)
+    active = np.array([True, True, False, True, True, True])
+    out = search_paths(ma, p1, pos, V, params, active=active, goal=goals)
+    assert out.n_paths[2] == 0 and out.n_tested[2] == 0
+    for i in np.flatnonzero(active):
+        one = search_paths(ma, p1[i:i + 1], pos[i:i + 1], V[i:i + 1], params, goal=goals[i:i + 1])
+        assert path_sets(out, i) == path_sets(one, 0)
+        assert out.n_tested[i] == one.n_tested[0] and out.n_added[i] == one.n_added[0]
+        assert out.informed[i] == one.informed[0]
+    inf_rows = np.flatnonzero(out.informed)
+    for i in inf_rows:
+        a, b = out.offsets[i], out.offsets[i + 1]
+        assert np.all(out.last_state()[a:b] == goals[i])
+
+
+def test_bad_parameters_and_speed():
+    with pytest.raises(ValueError, match="p_min"):
+        SearchParams(p_min=1.5)
+    with pytest.raises(ValueError, match="t_max"):
+        SearchParams(t_max=0.0)
+    rng = np.random.default_rng(SEED)
+    ma, p1, pos, V = setup(rng, N=2)
+    with pytest.raises(ValueError, match="positive speed"):
+        uninformed_search(ma, p1, pos, np.array([40.0, 0.0]), SearchParams())

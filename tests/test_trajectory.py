@@ -1,0 +1,263 @@
+"""Closed-form trajectory generation (thesis §5.4.2) and the propagation baselines (§5.4.1)."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from hier_intent.model import HorizontalMode, NavigationState, TCPKind
+from hier_intent.navigation import NavigationModel
+from hier_intent.units import DEG
+from inference.baselines import mode_only, state_only
+from inference.matching import Kinematics, ModelArrays
+from inference.search import SearchParams, uninformed_search
+from inference.trajectory import TrajectoryParams, build_trajectories, combine_paths, turn_to
+
+STD = 3.0 * DEG
+
+
+def chain_model(points, sd_h=100.0, sd_v=10.0, kinds=None):
+    """States at ``points`` (k, 3) in a chain 0 → 1 → … → k−1 (last absorbing)."""
+    pts = np.asarray(points, float)
+    k = len(pts)
+    kinds = kinds or [TCPKind.TURN_START] * k
+    states = [NavigationState(i, kinds[i], pts[i], sd_h ** 2, sd_v ** 2, f"s{i}") for i in range(k)]
+    P = np.zeros((k, k))
+    for i in range(k - 1):
+        P[i, i + 1] = 1.0
+    P[k - 1, k - 1] = 1.0
+    return NavigationModel(states, sp.csr_array(P), np.full(k, 1.0 / k), sp.identity(k, format="csr"), "thesis")
+
+
+def kin_of(pos, vel, turn_rate=0.0, mode_h=HorizontalMode.CV, mode_v=0):
+    pos = np.atleast_2d(np.asarray(pos, float))
+    vel = np.atleast_2d(np.asarray(vel, float))
+    n = len(pos)
+    V = np.hypot(vel[:, 0], vel[:, 1])
+    return Kinematics(pos, vel, V, np.arctan2(vel[:, 0], vel[:, 1]) % (2 * np.pi), np.full(n, float(turn_rate)),
+                      np.arctan2(vel[:, 2], V), np.full(n, int(mode_h), np.int8), np.full(n, int(mode_v), np.int8))
+
+
+def one_path(model, kin, first=0):
+    ma = ModelArrays.from_model(model)
+    p1 = np.zeros((len(kin), model.n_states))
+    p1[:, first] = 1.0
+    ps = uninformed_search(ma, p1, kin.position, TrajectoryParams().speed(kin.speed),
+                           SearchParams(p_min=0.5, t_max=1e5))
+    return ma, ps, build_trajectories(ma, ps, kin)
+
+
+# ---------------------------------------------------------------- single-leg geometry
+def test_turn_to_radius_tangency_and_end_point():
+    V = 40.0
+    A = np.array([[0.0, 0.0]])
+    B = np.array([[3000.0, 2000.0]])  # ahead-right, outside the circle
+    leg = turn_to(A, np.array([0.0]), B, np.array([STD]), np.array([V]), 6 * DEG)
+    assert leg["sigma"][0] == 1.0 and leg["feasible"][0] and not leg["raised"][0]
+    r = leg["r"][0]
+    assert r == pytest.approx(V / STD)  # eq. 5.39
+    c, T = leg["c"][0], leg["T"][0]
+    assert np.linalg.norm(A[0] - c) == pytest.approx(r)
+    assert np.linalg.norm(T - c) == pytest.approx(r)
+    # tangent: the straight leg T→B is perpendicular to the radius at T and has heading ψ_T
+    tb = B[0] - T
+    assert abs(np.dot(tb, T - c)) < 1e-6 * np.linalg.norm(tb) * r
+    assert np.arctan2(tb[0], tb[1]) % (2 * np.pi) == pytest.approx(leg["psi_T"][0])
+    # times: arc r θ1 / V and straight |T B| / V (eqs. 5.43–5.45)
+    assert leg["tau_s"][0] == pytest.approx(np.linalg.norm(tb) / V)
+    assert leg["tau_a"][0] * leg["omega"][0] * r == pytest.approx(r * (leg["psi_T"][0] - 0.0))
+
+
+def test_turn_direction_follows_relative_bearing():
+    V = np.full(2, 40.0)
+    A = np.zeros((2, 2))
+    B = np.array([[-2000.0, 500.0], [2000.0, -500.0]])  # left-behind, right-behind of a north heading
+    leg = turn_to(A, np.zeros(2), B, np.full(2, STD), V, 6 * DEG)
+    assert leg["sigma"].tolist() == [-1.0, 1.0]
+
+
+def test_raised_turn_rate_inside_circle_and_skip_above_6_deg_s():
+    V = 40.0
+    r_std = V / STD  # 764 m
+    A = np.zeros((2, 2))
+    # inside the standard circle: 1 km away 60° right → r' = d / (2 sin Δψ) = 577 m (3.97 °/s)
+    d = 1000.0
+    B_in = np.array([d * np.sin(60 * DEG), d * np.cos(60 * DEG)])
+    # far inside: 100 m away 80° right → needs V / (d / (2 sin 80°)) ≈ 45 °/s
+    B_skip = np.array([100 * np.sin(80 * DEG), 100 * np.cos(80 * DEG)])
+    leg = turn_to(A, np.zeros(2), np.stack([B_in, B_skip]), np.full(2, STD), np.full(2, V), 6 * DEG)
+    assert np.linalg.norm(B_in - (A[0] + [r_std, 0])) < r_std  # really inside
+    assert leg["raised"][0] and leg["feasible"][0]
+    r_req = d / (2 * np.sin(60 * DEG))
+    assert leg["r"][0] == pytest.approx(r_req)
+    assert leg["omega"][0] == pytest.approx(V / r_req)
+    assert STD < leg["omega"][0] <= 6 * DEG
+    assert leg["tau_s"][0] == 0.0
+    assert np.allclose(leg["T"][0], B_in)
+    assert not leg["feasible"][1]
+
+
+# ---------------------------------------------------------------- whole paths
+SQUARE = [[0.0, 3000.0, 300.0], [3000.0, 3000.0, 300.0], [3000.0, 0.0, 200.0], [0.0, -200.0, 0.0]]
+
+
+def test_trajectory_starts_at_estimate_passes_through_means_and_is_continuous():
+    m = chain_model(SQUARE)
+    kin = kin_of([200.0, 0.0, 350.0], [0.0, 40.0, 1.0])  # north at 40 m/s, state 0 200 m left of track
+    ma, ps, tr = one_path(m, kin)
+    assert ps.length[0] == 4
+    p0 = tr.positions([0.0])[0, 0]
+    assert np.allclose(p0, kin.position[0])  # t = 0 is the current estimate
+    assert not tr.skipped.any()
+    # every state's mean is reached at its arrival time (first state: not aligned, course corrected)
+    for i in range(4):
+        t_i = tr.knot_t[0, i + 1]
+        assert np.allclose(tr.positions([t_i])[0, 0], ma.means[i], atol=1e-6)
+    # continuity at every segment join and constant speed everywhere
+    joins = np.unique(tr.t0[0])
+    eps = 1e-4
+    before, after = tr.positions(joins - eps)[0], tr.positions(joins + eps)[0]
+    assert np.all(np.linalg.norm(before - after, axis=1) < 2 * eps * 60)
+    t = np.linspace(0.0, tr.end_time[0] + 50, 4001)
+    P = tr.positions(t)[0]
+    v_h = np.hypot(*np.diff(P[:, :2], axis=0).T) / np.diff(t)
+    assert np.allclose(v_h, 40.0, rtol=1e-3)
+
+
+def test_turn_radius_equals_v_over_standard_rate_along_path():
+    m = chain_model(SQUARE)
+    kin = kin_of([200.0, 0.0, 300.0], [0.0, 40.0, 0.0])
+    ma, ps, tr = one_path(m, kin)
+    k = 2  # the leg s0 → s1: a 90° right turn at standard rate
+    assert tr.sigma[0, k] == 1.0
+    assert tr.omega[0, k] == pytest.approx(STD)
+    assert tr.r[0, k] == pytest.approx(40.0 / STD)
+    ts = tr.t0[0, k] + np.linspace(0, tr.tau_a[0, k], 50)
+    P = tr.positions(ts)[0, :, :2]
+    assert np.allclose(np.linalg.norm(P - tr.c[0, k], axis=1), 40.0 / STD)
+    # heading turns at ψ̇ = 3 °/s: curvature from three points
+    a, b, c = P[10], P[25], P[40]
+    u, w = b - a, c - a
+    R = np.linalg.norm(a - b) * np.linalg.norm(b - c) * np.linalg.norm(a - c) / (
+        2 * abs(u[0] * w[1] - u[1] * w[0]))
+    assert R == pytest.approx(40.0 / STD, rel=1e-6)
+
+
+def test_infeasible_state_is_skipped():
+    # s1 sits 150 m to the right of s0's exit heading: > 6 °/s needed → skipped, s2 still reached
+    pts = [[0.0, 2000.0, 300.0], [150.0, 2060.0, 300.0], [0.0, 6000.0, 300.0]]
+    m = chain_model(pts)
+    kin = kin_of([0.0, 0.0, 300.0], [0.0, 40.0, 0.0])
+    ma, ps, tr = one_path(m, kin)
+    assert tr.skipped[0].tolist() == [False, True, False]
+    t2 = tr.knot_t[0, 3]
+    assert np.allclose(tr.positions([t2])[0, 0], ma.means[2], atol=1e-6)
+    # the skipped leg takes no time
+    assert tr.knot_t[0, 2] == tr.knot_t[0, 1]
+
+
+def test_vertical_constant_speed_between_states_and_startup_rule():
+    m = chain_model(SQUARE)
+    kin = kin_of([200.0, 0.0, 300.0], [0.0, 40.0, 0.0])
+    ma, ps, tr = one_path(m, kin)
+    # between s1 (300 m) and s2 (200 m): constant vertical speed (eq. 5.50)
+    t1, t2 = tr.knot_t[0, 2], tr.knot_t[0, 3]
+    z = tr.positions(np.linspace(t1, t2, 11))[0, :, 2]
+    assert np.allclose(np.diff(z), (200.0 - 300.0) / 10)
+    # start-up: climbing toward a higher first state keeps ż until its altitude is reached
+    kin2 = kin_of([200.0, 0.0, 200.0], [0.0, 40.0, 2.0])
+    ma, ps, tr2 = one_path(m, kin2)
+    assert tr2.reach_t[0] == pytest.approx(50.0)
+    z = tr2.positions([10.0, 40.0, 60.0])[0, :, 2]
+    assert np.allclose(z, [220.0, 280.0, 300.0])
+    # moving away from it (descending toward a higher state): constant rate to arrive on time
+    kin3 = kin_of([200.0, 0.0, 200.0], [0.0, 40.0, -2.0])
+    ma, ps, tr3 = one_path(m, kin3)
+    tf = tr3.knot_t[0, 1]
+    assert np.isinf(tr3.reach_t[0])
+    assert tr3.positions([0.5 * tf])[0, 0, 2] == pytest.approx(250.0)
+
+
+def test_startup_ct_toward_keeps_current_turn_rate():
+    # turning right at 4 °/s; the first state ahead-right: keep 4 °/s until aligned
+    m = chain_model([[3000.0, 3000.0, 300.0], [6000.0, 3000.0, 300.0]])
+    rate = 4.0 * DEG
+    kin = kin_of([0.0, 0.0, 300.0], [0.0, 40.0, 0.0], turn_rate=rate, mode_h=HorizontalMode.CT)
+    ma, ps, tr = one_path(m, kin)
+    assert tr.omega[0, 1] == pytest.approx(rate)
+    assert tr.r[0, 1] == pytest.approx(40.0 / rate)
+    assert tr.tau_a[0, 0] == 0.0  # no divergence phase
+    # mode-only at the start agrees with the intent trajectory during the turn
+    t = np.array([1.0, 5.0])
+    assert np.allclose(tr.positions(t)[0], mode_only(kin, t)[0], atol=1e-6)
+
+
+def test_startup_ct_away_keeps_turning_to_divergence_then_corrects():
+    m = chain_model([[300.0, 5000.0, 300.0], [300.0, 9000.0, 300.0]])  # slightly right
+    rate = -3.0 * DEG  # turning left: away from the state
+    kin = kin_of([0.0, 0.0, 300.0], [0.0, 40.0, 0.0], turn_rate=rate, mode_h=HorizontalMode.CT)
+    ma, ps, tr = one_path(m, kin)
+    dpsi0 = np.arctan2(300.0, 5000.0)
+    assert tr.tau_a[0, 0] == pytest.approx((15 * DEG - dpsi0) / (3 * DEG))
+    assert tr.sigma[0, 0] == -1.0
+    assert tr.sigma[0, 1] == 1.0  # the course correction turns right
+    assert np.allclose(tr.positions([tr.knot_t[0, 1]])[0, 0], ma.means[0], atol=1e-6)
+
+
+def test_startup_cv_aligned_flies_to_closest_approach():
+    m = chain_model([[50.0, 4000.0, 300.0], [3000.0, 8000.0, 300.0]], sd_h=100.0)  # 50 m off track
+    kin = kin_of([0.0, 0.0, 300.0], [0.0, 40.0, 0.0])
+    ma, ps, tr = one_path(m, kin)
+    assert tr.tau_s[0, 0] == pytest.approx(4000.0 / 40.0)
+    assert np.allclose(tr.reach_point[0, 0, :2], [0.0, 4000.0])
+    P = tr.positions([50.0, 100.0])[0]
+    assert np.allclose(P[:, :2], [[0.0, 2000.0], [0.0, 4000.0]])
+
+
+def test_zero_speed_uses_the_minimum_speed():
+    m = chain_model(SQUARE)
+    kin = kin_of([0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    ma, ps, tr = one_path(m, kin)
+    assert tr.V[0] == pytest.approx(TrajectoryParams().min_speed)
+    assert np.all(np.isfinite(tr.positions(np.arange(0, 300, 10.0))))
+
+
+def test_combine_weighted_mean_and_most_likely():
+    # two branches from one state: the most likely *first segment* wins, not the path probability
+    pts = np.array([[0.0, 2000.0, 300.0], [2000.0, 4000.0, 300.0], [-2000.0, 4000.0, 300.0],
+                    [0.0, -3000.0, 300.0]])
+    states = [NavigationState(i, TCPKind.TURN_START, pts[i], 1e4, 100.0, f"s{i}") for i in range(4)]
+    P = np.zeros((4, 4))
+    P[0, 1], P[0, 2] = 0.7, 0.3
+    P[1, 1] = P[2, 2] = P[3, 3] = 1.0
+    m = NavigationModel(states, sp.csr_array(P), np.full(4, 0.25), sp.identity(4, format="csr"), "thesis")
+    ma = ModelArrays.from_model(m)
+    kin = kin_of([0.0, 0.0, 300.0], [0.0, 40.0, 0.0])
+    p1 = np.array([[0.6, 0.0, 0.0, 0.4]])
+    ps = uninformed_search(ma, p1, kin.position, kin.speed, SearchParams(p_min=0.1, t_max=1e4))
+    assert len(ps) == 3
+    tr = build_trajectories(ma, ps, kin)
+    la = np.array([40.0, 120.0])
+    pos = tr.positions(la)
+    ts = combine_paths(ps, pos, tr.within_path(la), la)
+    w = ps.probability
+    assert np.allclose(ts.mean[0], (w[:, None, None] * pos).sum(0) / w.sum())
+    # path via s3 has P = 0.4 < 0.42 = P(s0 s1) but its first segment p = 0.4 < 0.6: s0 wins
+    best = ts.most_likely_path[0]
+    assert ps.states[best, 0] == 0 and ps.states[best, 1] == 1
+
+
+def test_state_only_and_mode_only_baselines():
+    kin = kin_of([[0.0, 0.0, 100.0], [0.0, 0.0, 100.0]], [[0.0, 40.0, 2.0], [0.0, 40.0, 2.0]],
+                 turn_rate=STD, mode_h=HorizontalMode.CT, mode_v=1)
+    kin.mode_h[1] = HorizontalMode.CV
+    kin.mode_v[1] = 0
+    t = np.array([0.0, 30.0, 60.0])
+    so = state_only(kin, t)
+    assert np.allclose(so[0, :, 1], 40 * t) and np.allclose(so[0, :, 2], 100 + 2 * t)
+    mo = mode_only(kin, t)
+    r = 40.0 / STD
+    # CT: on the circle of radius V/ψ̇ centred to the right (east) of the start
+    assert np.allclose(np.hypot(mo[0, :, 0] - r, mo[0, :, 1]), r)
+    assert np.allclose(mo[0, :, 2], 100 + 2 * t)
+    # CV/CH: straight, level
+    assert np.allclose(mo[1, :, :2], so[1, :, :2]) and np.allclose(mo[1, :, 2], 100.0)
