@@ -146,11 +146,11 @@ def test_next_state_direction_terms_by_hand():
 
 def test_distance_term_takes_over_just_past_a_state():
     ma = model([[0, 0, 300], [0, 8000, 300]], [T, T], sd_h=30.0, sd_v=30.0)
-    k = kin([0.0, 60.0, 305.0], [0.0, 40.0, 0.0])  # 60 m past state 0, flying away from it
+    k = kin([0.0, 60.0, 300.0], [0.0, 40.0, 0.0])  # 60 m past state 0, flying away from it
     q = next_state_likelihood(ma, k)
     assert q.delta_psi[0, 0] == pytest.approx(-np.pi)  # bearing 180°: direction likelihood ≈ 0
     assert q.log_q_dir[0, 0] < -20  # σ_ψ = atan(30/60): Q_dir ≈ e^−23
-    ref = -60.0 ** 2 / (2 * 30.0 ** 2) - 5.0 ** 2 / (2 * 30.0 ** 2)  # eq. 5.16
+    ref = -60.0 ** 2 / (2 * 30.0 ** 2)  # eq. 5.16 (level with it)
     assert q.log_q_dist[0, 0] == pytest.approx(ref)
     assert q.log_q1[0, 0] == pytest.approx(ref)  # eq. 5.6 picks the distance term
     p = next_state_distribution(q.log_q1)
