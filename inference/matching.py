@@ -283,7 +283,8 @@ class PreviousStateUpdate:
         False when the MCP matched no state or every entry of eq. 5.5 is 0 (the maneuver does
         not fit the model, thesis §5.2.2): the caller rejects the history (alg. 4).
     log_norm : (M,)
-        log p(y | past) of the forward step (0 for a fresh history, −inf where it does not fit).
+        log p(y | past) of the forward step (log Σ_j φ_j(y) / S for a fresh history, −inf where it
+        does not fit).
     """
 
     belief: np.ndarray
@@ -295,7 +296,12 @@ def previous_state_step(ma: ModelArrays, belief, has_history, match: MatchResult
     """Forward filter on matched MCPs (thesis eq. 5.5), batched.
 
     p(s(0) = s_j | Y) ∝ φ_j(y_s(0)) Σ_i π_ij p(s(−1) = s_i | Y). Without a history (no MCP yet
-    or rejected) the belief starts from the matching probabilities, p(s) ∝ Q0(s | y_m) (§5.2.2).
+    or rejected) the belief starts from the state matching (§5.2.2: "initial distribution given by
+    the state matching probability"): the matched label seen through the observation model,
+    p(s(q) = s_j) ∝ φ_j(y_s(q)) — the forward algorithm's initialisation with a uniform prior
+    [reading]. (Spreading it as Q0(s | y_m) over every state of the kind would give every state
+    a tiny but non-zero mass, so no later maneuver could ever fail to fit, and alg. 4 would never
+    reject a history.)
 
     Parameters
     ----------
@@ -324,8 +330,11 @@ def previous_state_step(ma: ModelArrays, belief, has_history, match: MatchResult
         log_norm[cont] = ln
     fresh = ~has_history & matched
     if fresh.any():
-        lp, _ = log_normalise(match.log_q0[fresh])
-        out[fresh] = np.exp(lp)
+        lik = ma.O[:, match.state[fresh]].T  # φ_j(y_s(q))
+        z = lik.sum(axis=1, keepdims=True)
+        out[fresh] = np.divide(lik, z, out=np.zeros_like(lik), where=z > 0)
+        with np.errstate(divide="ignore"):
+            log_norm[fresh] = np.log(z[:, 0] / S)
     log_norm[~matched] = -np.inf
     fits = matched & (out.max(axis=1) > 0) if S else np.zeros(M, bool)
     return PreviousStateUpdate(out, fits, log_norm)

@@ -55,6 +55,7 @@ from .trajectory import TrajectoryParams, TrajectorySet, build_trajectories, com
 
 __all__ = ["ReportBatch", "IntentParams", "IntentMemory", "NavigationObservations", "Prediction", "IntentUpdate",
            "IntentTracker", "intent_pipeline", "observe_navigation_states", "predict", "predict_reports",
+           "classify_reports", "stream_reports",
            "DEFAULT_LOOKAHEAD_S", "STAGES", "SOURCE_INTENT", "SOURCE_MODE_ONLY", "SOURCE_NONE"]
 
 #: Default look-ahead times: 10 s steps to 300 s (thesis §6.1.3 window 40–300 s).
@@ -103,6 +104,8 @@ class IntentParams:
         Times at which positions are predicted (default 10, 20, …, 300 s).
     history_s : float, s
         Length of the per-aircraft position history used to place MCPs (64 s).
+    search_paths : bool
+        Run the path search and trajectory generation (False: classification only).
     """
 
     classifier: ClassifierParams = field(default_factory=ClassifierParams)
@@ -110,6 +113,7 @@ class IntentParams:
     trajectory: TrajectoryParams = field(default_factory=TrajectoryParams)
     lookahead_s: tuple = tuple(DEFAULT_LOOKAHEAD_S.tolist())
     history_s: float = 64.0
+    search_paths: bool = True
 
     def __post_init__(self):
         la = np.asarray(self.lookahead_s, float)
@@ -380,9 +384,9 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
         beh = classify_behavior(ma, nxt.log_q1, memory.belief, memory.has_history, memory.k_man, params.classifier)
         beh.behavior[~valid] = UNKNOWN
     with _timed(timer, "search"):  # algs. 5–6
-        speed = params.trajectory.speed(kin.speed)
-        paths = search_paths(ma, beh.p_next, kin.position, speed, params.search,
-                             active=valid & (beh.behavior == COMPLYING), goal=goals)
+        active = valid & (beh.behavior == COMPLYING) & params.search_paths
+        paths = search_paths(ma, beh.p_next, kin.position, params.trajectory.speed(kin.speed), params.search,
+                             active=active, goal=goals)
     with _timed(timer, "trajectory"):  # §5.4
         pred = predict(ma, paths, kin, beh, valid, params)
     return IntentUpdate(list(reports.flight_ids), np.asarray(reports.t, float), est.status, valid, est, kin, obs,
@@ -444,6 +448,8 @@ class IntentTracker:
         Position history for placing MCPs.
     capacity : int
         Initial number of aircraft slots (grows by doubling).
+    search : bool
+        Search paths and predict trajectories (False: behavior classification only).
 
     Examples
     --------
@@ -457,7 +463,8 @@ class IntentTracker:
     def __init__(self, model: NavigationModel, estimator_config: EstimatorConfig | None = None, *,
                  p_min: float = 0.05, horizon_s: float = 300.0, lookahead_s=None, p_cl_min: float = 1e-4,
                  tau_cl: float = 10.0, p_min_informed: float | None = None, horizon_informed_s: float | None = None,
-                 trajectory: TrajectoryParams | None = None, history_s: float = 64.0, capacity: int = 64):
+                 trajectory: TrajectoryParams | None = None, history_s: float = 64.0, capacity: int = 64,
+                 search: bool = True):
         self.model = model
         self.ma = ModelArrays.from_model(model)
         self.params = IntentParams(
@@ -466,7 +473,7 @@ class IntentTracker:
                                 t_max_informed=horizon_informed_s),
             trajectory=trajectory if trajectory is not None else TrajectoryParams(),
             lookahead_s=tuple(DEFAULT_LOOKAHEAD_S.tolist()) if lookahead_s is None else tuple(lookahead_s),
-            history_s=history_s)
+            history_s=history_s, search_paths=bool(search))
         self.estimator = FleetEstimator(estimator_config, capacity=capacity)
         self._W = int(np.ceil(self.params.history_s))
         self._goal_index = {self.ma.names[g]: int(g) for g in self.ma.goals}
@@ -609,14 +616,73 @@ def _lookahead_spec(spec) -> np.ndarray:
     return np.asarray(spec, float)
 
 
+def _prepare(reports: pd.DataFrame):
+    """Sorted per-flight arrays of a reports table: (ids, starts, counts, columns, times)."""
+    missing = [c for c in ("flight_id", "t", "east_m", "north_m", "alt_m") if c not in reports.columns]
+    if missing:
+        raise ValueError(f"reports table lacks columns {missing}")
+    if len(reports) == 0:
+        raise ValueError("the reports table is empty: nothing to predict")
+    from .estimation import _time_seconds  # the estimator's time conversion (floats, datetimes)
+
+    df = pd.DataFrame({"flight_id": reports["flight_id"].astype(str).to_numpy(),
+                       "_t": _time_seconds(reports["t"])})
+    for c in ("east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps"):
+        df[c] = reports[c].to_numpy(float) if c in reports.columns else np.nan
+    df = df.sort_values(["flight_id", "_t"], kind="stable")
+    fl = df["flight_id"].to_numpy()
+    starts = np.flatnonzero(np.r_[True, fl[1:] != fl[:-1]])
+    counts = np.diff(np.r_[starts, len(df)])
+    cols = {c: df[c].to_numpy(float) for c in ("east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps")}
+    return fl[starts].tolist(), starts, counts, cols, df["_t"].to_numpy(float)
+
+
+def stream_reports(tracker: "IntentTracker", reports: pd.DataFrame, goal=None, progress: bool = False):
+    """Feed a reports table to a tracker; yields ``(k, flight_ids, IntentUpdate)`` per batch.
+
+    Flights are independent, so the k-th reports of all flights form one batched
+    :meth:`IntentTracker.update` (k = 0, 1, …): the result equals flight-by-flight streaming.
+
+    Parameters
+    ----------
+    tracker : IntentTracker
+    reports : DataFrame
+        Canonical reports table.
+    goal : str or dict, optional
+        A goal-state name for every flight, or ``{flight_id: name}``.
+    progress : bool
+    """
+    ids, starts, counts, cols, tt = _prepare(reports)
+    goal_of = None
+    if goal is not None:
+        gmap = goal if isinstance(goal, dict) else {f: goal for f in ids}
+        goal_of = [gmap.get(f) for f in ids]
+        tracker.goal_indices(goal_of, len(ids))  # validate the names before any work
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=int(counts.sum()), unit="report", desc="intent")
+    try:
+        for k in range(int(counts.max())):
+            live = np.flatnonzero(counts > k)
+            r = starts[live] + k
+            fids = [ids[i] for i in live]
+            out = tracker.update(fids, tt[r], cols["east_m"][r], cols["north_m"][r], cols["alt_m"][r],
+                                 cols["v_east_mps"][r], cols["v_north_mps"][r],
+                                 goals=None if goal_of is None else [goal_of[i] for i in live])
+            if bar is not None:
+                bar.update(len(r))
+            yield k, fids, out
+    finally:
+        if bar is not None:
+            bar.close()
+
+
 def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_config: EstimatorConfig | None = None,
                     p_min: float = 0.05, horizon_s: float = 300.0, lookahead_s=None, goal=None, every: int = 1,
                     p_cl_min: float = 1e-4, tau_cl: float = 10.0, airport: str | None = None,
                     p_min_informed: float | None = None, progress: bool = False) -> pd.DataFrame:
     """Run the streaming inference over every report of every flight of a reports table.
-
-    Flights are independent, so the k-th reports of all flights are processed in one batched
-    :meth:`IntentTracker.update` (k = 0, 1, …): the result equals flight-by-flight streaming.
 
     Parameters
     ----------
@@ -628,9 +694,9 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_
     p_min, horizon_s, p_cl_min, tau_cl, p_min_informed
         As :class:`IntentTracker`.
     lookahead_s : sequence or str, optional
-        Look-ahead times (default 10:300:10).
+        Look-ahead times (default 10:300:10; a string ``"start:stop:step"`` or ``"a,b,c"``).
     goal : str or dict, optional
-        A known goal-state name for every flight, or ``{flight_id: name}``.
+        A known goal-state name for every flight, or ``{flight_id: name}`` (informed search).
     every : int
         Write predictions for every N-th report of each flight (all reports are processed).
     airport : str, optional
@@ -646,10 +712,10 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_
         ``source`` (``"intent"`` or ``"mode_only"``), ``path_states`` (state names joined by
         ``">"``), ``informed``, ``behavior``, ``p_thresh``, ``q1_best`` (unnormalised Q1(ŝ(1))),
         ``log_q1_best``, ``k_man``, ``s0``, ``s1``, ``has_history``, ``n_paths``, ``states_tested``,
-        ``states_added``. Rows for aircraft without a paths use the mode-only propagation with
-        probability 1 and ``within_path`` = look-ahead ≤ 40 s (§5.4.1). Reports that give no
-        estimate (e.g. a first report without position) produce no rows; ``attrs["summary"]``
-        counts them.
+        ``states_added``. Aircraft without a path (non-complying, or no path with P ≥ p_min) get
+        one mode-only row per look-ahead with probability 1 and ``within_path`` = look-ahead ≤
+        40 s (§5.4.1). Reports that give no estimate (e.g. a first report without position)
+        produce no rows; ``attrs["summary"]`` counts them.
 
     Raises
     ------
@@ -657,66 +723,56 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_
         Missing columns, no reports, a model for another airport, an unknown goal, every < 1.
     """
     if int(every) < 1:
-        raise ValueError(f"--every must be ≥ 1, got {every}")
+        raise ValueError(f"every must be ≥ 1, got {every}")
     if airport is not None and airport != model.airport:
         raise ValueError(f"the model is for airport {model.airport!r} but the data are from {airport!r}")
-    missing = [c for c in ("flight_id", "t", "east_m", "north_m", "alt_m") if c not in reports.columns]
-    if missing:
-        raise ValueError(f"reports table lacks columns {missing}")
-    if len(reports) == 0:
-        raise ValueError("the reports table is empty: nothing to predict")
     la = _lookahead_spec(lookahead_s)
     trk = IntentTracker(model, estimator_config, p_min=p_min, horizon_s=horizon_s, lookahead_s=la,
                         p_cl_min=p_cl_min, tau_cl=tau_cl, p_min_informed=p_min_informed)
-    df = reports.copy()
-    df["flight_id"] = df["flight_id"].astype(str)
-    from .estimation import _time_seconds  # noqa: PLC0415 (shared time conversion)
-    df["_t"] = _time_seconds(df["t"])
-    df = df.sort_values(["flight_id", "_t"], kind="stable")
-    fl = df["flight_id"].to_numpy()
-    starts = np.flatnonzero(np.r_[True, fl[1:] != fl[:-1]])
-    counts = np.diff(np.r_[starts, len(df)])
-    ids = fl[starts].tolist()
-    goal_of = None
-    if goal is not None:
-        gmap = goal if isinstance(goal, dict) else {f: goal for f in ids}
-        goal_of = [gmap.get(f) for f in ids]
-        trk.goal_indices(goal_of, len(ids))  # validate the names once
-    cols = {c: (df[c].to_numpy(float) if c in df.columns else np.full(len(df), np.nan))
-            for c in ("east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps")}
-    tt = df["_t"].to_numpy(float)
     names = np.array(trk.ma.names + ("",), dtype=object)  # index −1 → ""
     parts: list[dict] = []
     n_reports = n_valid = n_comp = 0
-    iterator = range(int(counts.max()))
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(df), unit="report", desc="predict")
-    for k in iterator:
-        live = np.flatnonzero(counts > k)
-        r = starts[live] + k
-        fids = [ids[i] for i in live]
-        out = trk.update(fids, tt[r], cols["east_m"][r], cols["north_m"][r], cols["alt_m"][r],
-                         cols["v_east_mps"][r], cols["v_north_mps"][r],
-                         goals=None if goal_of is None else [goal_of[i] for i in live])
-        n_reports += len(r)
+    n_flights = 0
+    for k, fids, out in stream_reports(trk, reports, goal=goal, progress=progress):
+        n_flights = max(n_flights, len(fids))
+        n_reports += len(fids)
         n_valid += int(out.valid.sum())
         n_comp += int((out.behavior.behavior == COMPLYING).sum())
-        if bar is not None:
-            bar.update(len(r))
-        if k % int(every):
-            continue
-        parts.append(_rows(out, np.asarray(fids, dtype=object), k, names, la))
-    if bar is not None:
-        bar.close()
+        if k % int(every) == 0:
+            parts.append(_rows(out, np.asarray(fids, dtype=object), k, names, la))
     if n_valid == 0:
         raise ValueError("no report gave a state estimate (every track is empty or lacks positions)")
     res = pd.concat([pd.DataFrame(p) for p in parts if len(p["t"])], ignore_index=True)
-    res.attrs["summary"] = {"flights": len(ids), "reports": n_reports, "reports_with_estimate": n_valid,
+    res.attrs["summary"] = {"flights": n_flights, "reports": n_reports, "reports_with_estimate": n_valid,
                             "complying_reports": n_comp, "airport": model.airport, "p_min": p_min,
                             "horizon_s": horizon_s}
     return res
+
+
+def classify_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_config: EstimatorConfig | None = None,
+                     p_cl_min: float = 1e-4, tau_cl: float = 10.0, progress: bool = False) -> pd.DataFrame:
+    """Behavior classification of every report (algs. 2–4), without path search or prediction.
+
+    Returns
+    -------
+    DataFrame
+        One row per report with an estimate: ``flight_id``, ``t``, ``behavior`` (1 complying, 0
+        not), ``log_q1_best``, ``k_man``, ``p_thresh``, ``has_history``, ``s0``, ``s1`` (indices,
+        −1 undefined), ``n_mcp_matched`` (navigation MCPs matched at this report). Feed
+        ``log_q1_best`` and ``k_man`` to :func:`inference.classifier.classification_rates` for a
+        ROC sweep over (p_cl_min, τ_cl).
+    """
+    trk = IntentTracker(model, estimator_config, p_cl_min=p_cl_min, tau_cl=tau_cl, search=False)
+    parts = []
+    for _k, fids, out in stream_reports(trk, reports, progress=progress):
+        v = out.valid
+        beh = out.behavior
+        nm = np.bincount(out.observations.row[out.observations.state >= 0], minlength=len(fids))
+        parts.append({"flight_id": np.asarray(fids, dtype=object)[v], "t": out.t[v], "behavior": beh.behavior[v],
+                      "log_q1_best": beh.log_q1_best[v], "k_man": beh.k_man[v], "p_thresh": beh.p_thresh[v],
+                      "has_history": out.has_history[v], "s0": beh.s0[v], "s1": beh.s1[v],
+                      "n_mcp_matched": nm[v]})
+    return pd.concat([pd.DataFrame(p) for p in parts], ignore_index=True)
 
 
 def _rows(out: IntentUpdate, fids, k: int, names, la) -> dict:

@@ -87,8 +87,8 @@ def test_previous_state_forward_step_and_fresh_history():
     ref = O[:, 1] * (prior[0] @ P)
     assert np.allclose(upd.belief[0], ref / ref.sum())
     assert upd.log_norm[0] == pytest.approx(np.log(ref.sum()))
-    # aircraft 1 has no history: start from the matching probabilities Q0 (§5.2.2)
-    assert np.allclose(upd.belief[1], np.array([1.0, 0.5, 0.25]) / 1.75)
+    # aircraft 1 has no history: start from the matched label through O, p(j) ∝ φ_j(y) (§5.2.2)
+    assert np.allclose(upd.belief[1], O[:, 0] / O[:, 0].sum())
     assert upd.fits.tolist() == [True, True]
 
 
