@@ -8,19 +8,19 @@ data. States are the trajectory change points a pilot flying the FAA recommended
 the centreline, ``pattern_altitude_m`` above the field), plus the airport's goal states
 (:func:`hier_intent.navigation.goal_navigation_states`):
 
-=====================  ========  =============================================  ==================
+=====================  ========  =============================================  ====================
 state                  kind      where                                          next (probability)
-=====================  ========  =============================================  ==================
-entry45_start          CV→CT     start of the 45° entry leg (``entry45``)       downwind_join 0.7,
-                                                                                goal entry45 0.3
-downwind_join          CV→CT     turn onto downwind (``downwind_mid``)          descent_start 1
+=====================  ========  =============================================  ====================
+entry45_start          CV→CT     start of the 45° entry leg (``entry45``)       downwind_join 1
+downwind_join          CV→CT     turn onto downwind (just before midfield)      goal entry45 1
+goal entry45_E         goal      downwind abeam midfield (``downwind_mid``)     descent_start 1
 descent_start          CH→CD     downwind abeam the threshold                   base_turn 1
 base_turn              CV→CT     ``base_turn``                                  final_turn 1
-final_turn             CV→CT     ``final_turn``                                 goal threshold 0.5,
-                                                                                touchdown 0.4,
+final_turn             CV→CT     ``final_turn``                                 goal threshold 1
+final_fix              CH→CD     straight-in descent (``final_fix``)            goal threshold 1
+goal threshold_E       goal      the threshold                                  touchdown 0.9,
                                                                                 climb_start 0.1
-final_fix              CH→CD     straight-in descent (``final_fix``)            goal threshold 0.5,
-                                                                                touchdown 0.5
+                                                                                (missed approach)
 touchdown              CD→CH     aiming point, min(1,000 ft, ¼ runway) in       self 0.6 (full
                                                                                 stop), climb_start
                                                                                 0.4 (touch and go)
@@ -29,17 +29,19 @@ climb_start            CH→CD     lift-off, runway midpoint                    
                                                                                 0.4
 crosswind_turn         CV→CT     ``crosswind_turn``                             crosswind_level_off 1
 crosswind_level_off    CD→CH     middle of the crosswind leg, pattern altitude  downwind_turn 1
-downwind_turn          CV→CT     ``downwind_start``                             descent_start 1
+downwind_turn          CV→CT     ``downwind_start``                             goal entry45 1
 departure_level_off    CD→CH     2 offsets beyond the departure end, pattern    self 1 (leaves)
                                  altitude
-goal threshold_E       goal      the threshold                                  self 1
-goal entry45_E         goal      ``downwind_mid``                               self 1
-=====================  ========  =============================================  ==================
+=====================  ========  =============================================  ====================
 
-The probabilities are hand-chosen readings of the procedure (full stop vs touch and go vs
-missed approach, closed traffic vs departure), not fitted to data. Goal states are absorbing:
-a path that reaches one ends there (alg. 5 treats self-transitions as terminal). Goal states of
-runway ends that are not encoded stay isolated (self-transition only).
+The goal states lie on the pattern as the learner sees them: a goal event (the track crossing
+the goal's gate, :class:`inference.extraction.GoalEventRules`) is an observation between the
+maneuvers before and after it — the 45° entry point is passed on every downwind leg, the
+threshold on every approach. The informed search (alg. 6) ends its paths at the goal; the
+uninformed one runs through it to the terminal states (touchdown for a full stop, the
+straight-out departure). The probabilities are hand-chosen readings of the procedure (full stop vs touch and go vs
+missed approach, closed traffic vs departure), not fitted to data. Goal states of runway ends
+that are not encoded stay isolated (self-transition only, never entered).
 
 Spreads [choose]: pattern states σ_h = 0.25 NM, σ_v = 100 ft (the private-pilot practical
 test's ±100 ft altitude tolerance; no published lateral tolerance — a quarter of the usual
@@ -81,17 +83,19 @@ _STATES = (
 
 #: Hand-encoded transitions (from, to, probability); "threshold"/"entry45" are the goal states.
 FAA_TRANSITIONS = (
-    ("entry45_start", "downwind_join", 0.7), ("entry45_start", "entry45", 0.3),
-    ("downwind_join", "descent_start", 1.0),
+    ("entry45_start", "downwind_join", 1.0),
+    ("downwind_join", "entry45", 1.0),
+    ("entry45", "descent_start", 1.0),
     ("descent_start", "base_turn", 1.0),
     ("base_turn", "final_turn", 1.0),
-    ("final_turn", "threshold", 0.5), ("final_turn", "touchdown", 0.4), ("final_turn", "climb_start", 0.1),
-    ("final_fix", "threshold", 0.5), ("final_fix", "touchdown", 0.5),
+    ("final_turn", "threshold", 1.0),
+    ("final_fix", "threshold", 1.0),
+    ("threshold", "touchdown", 0.9), ("threshold", "climb_start", 0.1),
     ("touchdown", "touchdown", 0.6), ("touchdown", "climb_start", 0.4),
     ("climb_start", "crosswind_turn", 0.6), ("climb_start", "departure_level_off", 0.4),
     ("crosswind_turn", "crosswind_level_off", 1.0),
     ("crosswind_level_off", "downwind_turn", 1.0),
-    ("downwind_turn", "descent_start", 1.0),
+    ("downwind_turn", "entry45", 1.0),
     ("departure_level_off", "departure_level_off", 1.0),
 )
 
@@ -169,7 +173,8 @@ def faa_pattern_model(airport: Airport | str, runway: str | None = None, *, sd_h
         for a, b, p in FAA_TRANSITIONS:
             P[idx(a), idx(b)] += p
     for g in goals:
-        P[g.index, g.index] = 1.0  # absorbing goal states
+        if P[g.index].sum() == 0:
+            P[g.index, g.index] = 1.0  # goal of a runway end not encoded: isolated
     initial = np.zeros(S)
     for e in ends:
         for name in _ENTRY:

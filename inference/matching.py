@@ -9,6 +9,9 @@ states or aircraft. Likelihoods are carried as logarithms, so nothing underflows
 * :func:`previous_state_step` — the forward filter on each matched MCP (eq. 5.5, through
   :func:`inference.hmm.forward_filter_step`); the first observation of a history starts from
   the matching probabilities Q0 (thesis §5.2.2).
+* :func:`goal_crossings` — goal events online: the estimated track crosses a goal state's gate
+  (the rule the learner's MCP extraction uses, :func:`inference.extraction.detect_goal_events`);
+  they are observations of the goal states like matched MCPs.
 * :func:`next_state_likelihood` — Q1(s | x̂, m̂) = max(Q_dir, Q_dist) (eqs. 5.6–5.16) with the
   bearing term (eqs. 5.12–5.14, turn-direction rule in CT mode), the flight-path-angle term
   (eqs. 5.9–5.11, σ_γ by the cosine rule) and the distance term (eqs. 5.15–5.16);
@@ -47,6 +50,8 @@ __all__ = [
     "next_state_likelihood",
     "next_state_distribution",
     "log_normalise",
+    "GateArrays",
+    "goal_crossings",
 ]
 
 #: Integer codes of the navigation-state kinds (``ModelArrays.kind``).
@@ -450,3 +455,97 @@ def next_state_distribution(log_q1):
     """P(s(1) | x̂, m̂) = Q1 / Σ_s Q1 (eq. 5.17), from log Q1 (N, S); returns (N, S) probabilities."""
     lp, _ = log_normalise(log_q1)
     return np.exp(lp)
+
+
+# ================================================================== goal events online
+@dataclass(frozen=True)
+class GateArrays:
+    """Goal states as gates (:func:`inference.extraction.goal_gates`), as arrays for batched tests.
+
+    Attributes
+    ----------
+    state : (G,) int64
+        Goal-state index in the model.
+    point : (G, 3) m
+    direction : (G, 2)
+        Unit direction of travel through the gate.
+    half_width, z_min, z_max : (G,) m
+    min_speed, cos_max, min_separation : float
+        From :class:`inference.extraction.GoalEventRules`.
+    """
+
+    state: np.ndarray
+    point: np.ndarray
+    direction: np.ndarray
+    half_width: np.ndarray
+    z_min: np.ndarray
+    z_max: np.ndarray
+    min_speed: float
+    cos_max: float
+    min_separation: float
+
+    @property
+    def n_gates(self) -> int:
+        return int(self.state.shape[0])
+
+    @classmethod
+    def for_model(cls, ma: "ModelArrays", rules=None) -> "GateArrays":
+        """Gates of the model's goal states at its airport (none if the airport is unknown)."""
+        from hier_intent.airports import airport_names, load_airport
+
+        from .extraction import GoalEventRules, goal_gates
+
+        rules = GoalEventRules() if rules is None else rules
+        gates = []
+        if ma.model.airport in airport_names():
+            index = {ma.names[g]: int(g) for g in ma.goals}
+            gates = [(index[g.name], g) for g in goal_gates(load_airport(ma.model.airport), rules) if g.name in index]
+        st = np.array([i for i, _ in gates], np.int64)
+        arr = lambda f, shape: (np.array([f(g) for _, g in gates], float).reshape(shape))  # noqa: E731
+        return cls(st, arr(lambda g: g.point, (-1, 3)), arr(lambda g: g.direction, (-1, 2)),
+                   arr(lambda g: g.half_width_m, (-1,)), arr(lambda g: g.z_min, (-1,)), arr(lambda g: g.z_max, (-1,)),
+                   float(rules.min_speed_mps), float(np.cos(rules.max_angle_rad)), float(rules.min_separation_s))
+
+
+def goal_crossings(gates: GateArrays, t_prev, pos_prev, vel_prev, t, pos, vel, ok, last_t):
+    """Goal events between two consecutive estimates, batched (the rule of
+    :func:`inference.extraction.detect_goal_events`, applied online).
+
+    Parameters
+    ----------
+    gates : GateArrays
+    t_prev, t : (B,) s
+    pos_prev, pos : (B, 3) m
+    vel_prev, vel : (B, 3) m/s
+    ok : (B,) bool
+        Both estimates exist (a crossing can be tested).
+    last_t : (B, G) s
+        Time of each gate's previous event (−inf: none).
+
+    Returns
+    -------
+    event : (B, G) bool
+    t_cross : (B, G) s
+        Interpolated crossing time.
+    """
+    B, G = len(t), gates.n_gates
+    if G == 0 or not np.any(ok):
+        return np.zeros((B, G), bool), np.full((B, G), np.nan)
+    d = gates.direction
+    perp = np.stack([d[:, 1], -d[:, 0]], axis=1)
+    rp = pos_prev[:, None, :2] - gates.point[None, :, :2]
+    rn = pos[:, None, :2] - gates.point[None, :, :2]
+    ap = np.einsum("bgi,gi->bg", rp, d)  # progress through the gate
+    an = np.einsum("bgi,gi->bg", rn, d)
+    cross = ok[:, None] & (ap < 0.0) & (an >= 0.0)
+    f = np.divide(-ap, an - ap, out=np.zeros_like(ap), where=cross)
+    zc = pos_prev[:, None, 2] + f * (pos[:, None, 2] - pos_prev[:, None, 2])
+    vc = vel_prev[:, None, :2] + f[..., None] * (vel[:, None, :2] - vel_prev[:, None, :2])
+    cc = np.einsum("bgi,gi->bg", rp, perp) + f * (np.einsum("bgi,gi->bg", rn, perp)
+                                                  - np.einsum("bgi,gi->bg", rp, perp))
+    tc = t_prev[:, None] + f * (t[:, None] - t_prev[:, None])
+    speed = np.hypot(vc[..., 0], vc[..., 1])
+    good = (cross & (np.abs(cc) <= gates.half_width) & (zc >= gates.z_min) & (zc <= gates.z_max)
+            & (speed >= gates.min_speed) & (np.einsum("bgi,gi->bg", vc, d) >= gates.cos_max * speed)
+            & (tc - last_t >= gates.min_separation))
+    return good, np.where(good, tc, np.nan)

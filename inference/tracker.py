@@ -40,11 +40,15 @@ from hier_intent.navigation import NavigationModel
 from .baselines import NO_INTENT_WINDOW_S, mode_only, state_only
 from .classifier import COMPLYING, UNKNOWN, BehaviorResult, ClassifierParams, classify_behavior
 from .estimation import EstimatorConfig, FleetEstimator, FleetUpdate, ReportStatus
+from .extraction import GoalEventRules
 from .matching import (
     KIND_CODES,
+    GateArrays,
     Kinematics,
+    MatchResult,
     ModelArrays,
     NextStateLikelihood,
+    goal_crossings,
     kinematics_from_estimates,
     match_navigation_states,
     next_state_likelihood,
@@ -66,6 +70,7 @@ STAGES = ("estimation", "matching", "next_state", "classification", "search", "t
 SOURCE_INTENT, SOURCE_MODE_ONLY, SOURCE_NONE = 0, 1, -1
 
 _RESET = (ReportStatus.INITIALISED, ReportStatus.REINIT_JUMP)
+_INIT = (ReportStatus.INITIALISED, ReportStatus.REINIT_GAP, ReportStatus.REINIT_JUMP)
 _ACCEPTED = (ReportStatus.UPDATED, ReportStatus.INITIALISED, ReportStatus.REINIT_GAP, ReportStatus.REINIT_JUMP,
              ReportStatus.PREDICTED)
 
@@ -106,6 +111,17 @@ class IntentParams:
         Length of the per-aircraft position history used to place MCPs (64 s).
     search_paths : bool
         Run the path search and trajectory generation (False: classification only).
+    warmup_s : float, s
+        MCPs whose change time lies within this of the aircraft's (re)initialisation are not
+        observations (10 s; the learner's ``at_start`` rule, :mod:`inference.extraction`).
+    include_at_start : bool
+        Use those MCPs anyway (as a learner trained with ``include_at_start``).
+    goal_rules : GoalEventRules
+        When the track "reaches" a goal state (:class:`inference.extraction.GoalEventRules`).
+    goal_delay_s : float, s
+        A goal event waits this long before it is filtered (10 s) [choose], so that MCPs with an
+        earlier change time, which the CUSUM declares a few reports late, go first — the order
+        of the learner's offline sequences.
     """
 
     classifier: ClassifierParams = field(default_factory=ClassifierParams)
@@ -114,6 +130,10 @@ class IntentParams:
     lookahead_s: tuple = tuple(DEFAULT_LOOKAHEAD_S.tolist())
     history_s: float = 64.0
     search_paths: bool = True
+    warmup_s: float = 10.0
+    include_at_start: bool = False
+    goal_rules: GoalEventRules = field(default_factory=GoalEventRules)
+    goal_delay_s: float = 10.0
 
     def __post_init__(self):
         la = np.asarray(self.lookahead_s, float)
@@ -121,7 +141,14 @@ class IntentParams:
             raise ValueError("lookahead_s must be a non-empty list of finite times ≥ 0")
         if not self.history_s >= 1:
             raise ValueError("history_s must be ≥ 1 s")
+        if not (self.warmup_s >= 0 and self.goal_delay_s >= 0):
+            raise ValueError("warmup_s and goal_delay_s must be ≥ 0")
         object.__setattr__(self, "lookahead_s", tuple(float(v) for v in la))
+
+
+#: Fields of :class:`IntentMemory` with their empty values (per aircraft).
+_MEMORY_FIELDS = ("belief", "has_history", "k_man", "hist_t", "hist_pos", "t_init", "prev_t", "prev_pos",
+                  "prev_vel", "goal_last", "goal_pending")
 
 
 @dataclass
@@ -137,9 +164,15 @@ class IntentMemory:
     k_man : (B,) int64
         Reports since the last navigation state that did not fit (alg. 4).
     hist_t : (B, W) s
-        Times of the last W estimates (NaN: empty).
-    hist_pos : (B, W, 3) m
-        Their positions.
+        Times of the last W estimates (NaN: empty); ``hist_pos`` (B, W, 3) m their positions.
+    t_init : (B,) s
+        Time of the last (re)initialisation by the estimator.
+    prev_t, prev_pos, prev_vel : (B,), (B, 3), (B, 3)
+        The previous accepted estimate (NaN: none), for the goal gates.
+    goal_last : (B, G) s
+        Time of each gate's last goal event (−inf: none).
+    goal_pending : (B, G) s
+        Crossing time of a goal event waiting for ``goal_delay_s`` (NaN: none).
     """
 
     belief: np.ndarray
@@ -147,27 +180,48 @@ class IntentMemory:
     k_man: np.ndarray
     hist_t: np.ndarray
     hist_pos: np.ndarray
+    t_init: np.ndarray
+    prev_t: np.ndarray
+    prev_pos: np.ndarray
+    prev_vel: np.ndarray
+    goal_last: np.ndarray
+    goal_pending: np.ndarray
+
+    @classmethod
+    def empty(cls, B: int, S: int, W: int, G: int) -> "IntentMemory":
+        return cls(np.zeros((B, S)), np.zeros(B, bool), np.zeros(B, np.int64), np.full((B, W), np.nan),
+                   np.zeros((B, W, 3)), np.full(B, np.nan), np.full(B, np.nan), np.full((B, 3), np.nan),
+                   np.full((B, 3), np.nan), np.full((B, G), -np.inf), np.full((B, G), np.nan))
+
+    def clear(self, rows) -> None:
+        """Forget rows (a mask or indices): no history, k_man = 0, no position memory."""
+        e = IntentMemory.empty(1, self.belief.shape[1], self.hist_t.shape[1], self.goal_last.shape[1])
+        for f in _MEMORY_FIELDS:
+            getattr(self, f)[rows] = getattr(e, f)[0]
 
 
 @dataclass
 class NavigationObservations:
-    """Navigation states observed through this call's MCPs.
+    """Navigation states observed at this call: matched MCPs and goal events.
 
     Attributes
     ----------
     row : (M,) int64
-        Aircraft row (in the call's order) of each navigation MCP (kind CV→CT, CH→CD, CD→CH).
+        Aircraft row (in the call's order) of each observation.
     kind : (M,) int8
-        :data:`inference.matching.KIND_CODES`.
+        :data:`inference.matching.KIND_CODES` (3 = a goal event).
     t_change : (M,) s
+        MCP change time k_c, or the goal-gate crossing time.
     position : (M, 3) m
-        The MCP's 3-D position at k_c.
+        The MCP's 3-D position at k_c (NaN for goal events).
     state : (M,) int64
-        Matched navigation state y_s(0) (alg. 2), −1 = none.
+        Observed navigation state y_s(0): alg. 2's match, the goal state of a goal event; −1 = none.
     fits : (M,) bool
         eq. 5.5 gave a non-zero P(S(0)) (False: the history is rejected).
     misfit : (B,) bool
-        Per aircraft: some MCP of this call did not fit (alg. 4 resets k_man).
+        Per aircraft: some observation of this call did not fit (alg. 4 resets k_man).
+    n_at_start : int
+        MCPs ignored because they fell within ``warmup_s`` of a (re)initialisation.
     """
 
     row: np.ndarray
@@ -177,6 +231,7 @@ class NavigationObservations:
     state: np.ndarray
     fits: np.ndarray
     misfit: np.ndarray
+    n_at_start: int = 0
 
 
 @dataclass
@@ -287,44 +342,100 @@ def _mcp_arrays(est: FleetUpdate, row_of: dict):
             np.asarray(planes, bool), np.asarray(xs, float).reshape(-1, 3))
 
 
-def observe_navigation_states(ma: ModelArrays, memory: IntentMemory, est: FleetUpdate) -> NavigationObservations:
-    """Match this call's MCPs to navigation states (alg. 2) and step P(S(0)) (eq. 5.5), in place.
+def observe_navigation_states(ma: ModelArrays, memory: IntentMemory, est: FleetUpdate, gates: GateArrays,
+                              params: IntentParams) -> NavigationObservations:
+    """Observed navigation states of this call → P(S(0)) (alg. 2, eq. 5.5), updating ``memory``.
 
-    MCPs of one aircraft are applied in order of change time. ``memory`` (the rows of the call's
-    aircraft) is updated: belief, has_history; a misfit rejects the history (alg. 4).
+    Observations: the call's MCPs of a TCP kind (not within ``warmup_s`` of the aircraft's
+    (re)initialisation), each placed in 3-D (module docstring) and matched by alg. 2; and the
+    goal events that are due (pending for ``goal_delay_s``, or older than one of the aircraft's
+    new MCPs). Per aircraft they are applied in order of change time (ties: MCPs before goal
+    events, as the learner's sequences). A misfit rejects the history (alg. 4).
     """
     B = len(est.flight_ids)
     misfit = np.zeros(B, bool)
-    if not est.mcps:
-        z = np.zeros(0, np.int64)
-        return NavigationObservations(z, z.astype(np.int8), np.zeros(0), np.zeros((0, 3)), z.copy(),
-                                      np.zeros(0, bool), misfit)
-    row_of = {f: i for i, f in enumerate(est.flight_ids)}
-    rows, kinds, tc, horizontal, pos = _mcp_arrays(est, row_of)
-    M = len(rows)
-    state = np.full(M, -1, np.int64)
-    fits = np.zeros(M, bool)
-    if M:
+    if est.mcps:
+        rows, kinds, tc, horizontal, pos = _mcp_arrays(est, {f: i for i, f in enumerate(est.flight_ids)})
+    else:
+        rows, kinds, tc, horizontal, pos = (np.zeros(0, np.int64), np.zeros(0, np.int8), np.zeros(0),
+                                            np.zeros(0, bool), np.zeros((0, 3)))
+    n_at_start = 0
+    if len(rows) and not params.include_at_start:
+        keep = ~(tc - memory.t_init[rows] <= params.warmup_s)
+        n_at_start = int((~keep).sum())
+        rows, kinds, tc, horizontal, pos = rows[keep], kinds[keep], tc[keep], horizontal[keep], pos[keep]
+    if len(rows):
         # the other plane's estimate at k_c from the position history (nearest report in time)
         ht = memory.hist_t[rows]
         j = np.argmin(np.where(np.isfinite(ht), np.abs(ht - tc[:, None]), np.inf), axis=1)
         near = memory.hist_pos[rows, j]
         pos = np.where(horizontal[:, None], np.column_stack([pos[:, :2], near[:, 2]]),
                        np.column_stack([near[:, :2], pos[:, 2]]))
-        order = np.lexsort((tc, rows))
-        rows_o = rows[order]
+    # due goal events
+    G = gates.n_gates
+    if G and np.isfinite(memory.goal_pending).any():
+        t_now = np.asarray(est.t, float)
+        latest = np.full(B, -np.inf)
+        if len(rows):
+            np.maximum.at(latest, rows, tc)
+        pend = memory.goal_pending
+        due = np.isfinite(pend) & ((pend <= (t_now - params.goal_delay_s)[:, None]) | (pend <= latest[:, None]))
+        gr, gg = np.nonzero(due)
+        g_t = pend[gr, gg]
+        memory.goal_pending[gr, gg] = np.nan
+    else:
+        gr = gg = np.zeros(0, np.int64)
+        g_t = np.zeros(0)
+    n_mcp = len(rows)
+    all_rows = np.concatenate([rows, gr]).astype(np.int64)
+    M = len(all_rows)
+    state = np.full(M, -1, np.int64)
+    fits = np.zeros(M, bool)
+    all_kind = np.concatenate([kinds, np.full(len(gr), KIND_CODES[TCPKind.GOAL], np.int8)])
+    all_t = np.concatenate([tc, g_t])
+    all_pos = np.concatenate([pos, np.full((len(gr), 3), np.nan)])
+    if M:
+        is_goal = np.arange(M) >= n_mcp
+        order = np.lexsort((is_goal, all_t, all_rows))
+        rows_o = all_rows[order]
         rank = np.arange(M) - np.searchsorted(rows_o, rows_o)  # occurrence within the aircraft
+        rank_of = np.empty(M, np.int64)
+        rank_of[order] = rank
         for r in range(int(rank.max()) + 1):
-            sel = order[rank == r]
-            rr = rows[sel]
-            match = match_navigation_states(ma, pos[sel], kinds[sel])
+            sel = np.flatnonzero(rank_of == r)
+            rr = all_rows[sel]
+            mcp = sel[sel < n_mcp]
+            lab = np.full(len(sel), -1, np.int64)
+            if len(mcp):
+                res = match_navigation_states(ma, all_pos[mcp], all_kind[mcp])
+                lab[sel < n_mcp] = res.state
+            goal_sel = sel >= n_mcp
+            lab[goal_sel] = gates.state[gg[sel[goal_sel] - n_mcp]]
+            match = MatchResult(lab, np.zeros((len(sel), 0)))
             upd = previous_state_step(ma, memory.belief[rr], memory.has_history[rr], match)
             memory.belief[rr] = np.where(upd.fits[:, None], upd.belief, 0.0)
             memory.has_history[rr] = upd.fits
             misfit[rr] |= ~upd.fits
-            state[sel] = match.state
+            state[sel] = lab
             fits[sel] = upd.fits
-    return NavigationObservations(rows, kinds, tc, pos, state, fits, misfit)
+    return NavigationObservations(all_rows, all_kind, all_t, all_pos, state, fits, misfit, n_at_start)
+
+
+def detect_goal_events(memory: IntentMemory, gates: GateArrays, t, kin: Kinematics, rows) -> None:
+    """Test the gates between the previous and this estimate (rows: accepted, valid); new events
+    become pending (:class:`IntentParams` ``goal_delay_s``); the previous estimate moves on."""
+    if not rows.any():
+        return
+    ok = rows & np.isfinite(memory.prev_t)
+    if gates.n_gates and ok.any():
+        ev, tcross = goal_crossings(gates, memory.prev_t, memory.prev_pos, memory.prev_vel, t, kin.position,
+                                    kin.velocity, ok, memory.goal_last)
+        if ev.any():
+            memory.goal_pending[ev] = tcross[ev]  # ≤ 1 pending per gate: min_separation ≫ goal_delay_s
+            memory.goal_last[ev] = tcross[ev]
+    memory.prev_t[rows] = t[rows]
+    memory.prev_pos[rows] = kin.position[rows]
+    memory.prev_vel[rows] = kin.velocity[rows]
 
 
 def predict(ma: ModelArrays, paths: PathSet, kin: Kinematics, behavior: BehaviorResult, valid,
@@ -344,7 +455,7 @@ def predict(ma: ModelArrays, paths: PathSet, kin: Kinematics, behavior: Behavior
 
 
 def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: IntentMemory, ma: ModelArrays,
-                    params: IntentParams, goals=None, timer: dict | None = None) -> IntentUpdate:
+                    gates: GateArrays, params: IntentParams, goals=None, timer: dict | None = None) -> IntentUpdate:
     """The whole chain for one report of each of B aircraft (module docstring).
 
     Parameters
@@ -356,6 +467,8 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
         The aircraft's intent memory, rows in the order of ``reports.flight_ids`` (updated in
         place; the caller writes it back to its slots).
     ma : ModelArrays
+    gates : GateArrays
+        The model's goal states as gates (goal events are observations).
     params : IntentParams
     goals : (B,) int, optional
         Known goal state per aircraft (−1: none) → informed search (alg. 6).
@@ -373,10 +486,15 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
         valid = np.isfinite(kin.position).all(axis=1) & np.isfinite(kin.velocity).all(axis=1)
         kin = _finite(kin, valid)
         accepted = np.isin(est.status, _ACCEPTED)
-        _reset(memory, np.isin(est.status, _RESET))
+        reset = np.isin(est.status, _RESET)
+        if reset.any():
+            memory.clear(reset)
+        init = np.isin(est.status, _INIT)
+        memory.t_init[init] = reports.t[init]
         _remember(memory, reports.t, kin.position, accepted & valid)
-    with _timed(timer, "matching"):  # alg. 2 on each MCP, eq. 5.5
-        obs = observe_navigation_states(ma, memory, est)
+    with _timed(timer, "matching"):  # alg. 2 on each MCP and goal events, eq. 5.5
+        detect_goal_events(memory, gates, reports.t, kin, accepted & valid)
+        obs = observe_navigation_states(ma, memory, est, gates, params)
         memory.k_man[:] = np.where(obs.misfit, 0, np.where(accepted, memory.k_man + 1, memory.k_man))
     with _timed(timer, "next_state"):  # eqs. 5.6–5.16
         nxt = next_state_likelihood(ma, kin)
@@ -405,14 +523,6 @@ def _finite(kin: Kinematics, valid) -> Kinematics:
     return kin
 
 
-def _reset(memory: IntentMemory, rows) -> None:
-    if rows.any():
-        memory.belief[rows] = 0.0
-        memory.has_history[rows] = False
-        memory.k_man[rows] = 0
-        memory.hist_t[rows] = np.nan
-
-
 def _remember(memory: IntentMemory, t, position, rows) -> None:
     """Append this report's estimate to the position history (overwrite the oldest entry)."""
     if not rows.any():
@@ -432,7 +542,8 @@ class IntentTracker:
     ----------
     model : NavigationModel
     estimator_config : EstimatorConfig, optional
-        Default :meth:`EstimatorConfig.thesis`.
+        Default :meth:`EstimatorConfig.thesis` (use the configuration the model was learned with:
+        :func:`inference.extraction.estimator_config_for` of the data chooses it the same way).
     p_min : float
         Minimum path probability (alg. 5; 0.05).
     horizon_s : float, s
@@ -450,6 +561,9 @@ class IntentTracker:
         Initial number of aircraft slots (grows by doubling).
     search : bool
         Search paths and predict trajectories (False: behavior classification only).
+    warmup_s, include_at_start, goal_rules : optional
+        The observation rules (:class:`IntentParams`); default: what the model's ``learner``
+        record says it was learned with, else 10 s, False, ``GoalEventRules()``.
 
     Examples
     --------
@@ -464,16 +578,27 @@ class IntentTracker:
                  p_min: float = 0.05, horizon_s: float = 300.0, lookahead_s=None, p_cl_min: float = 1e-4,
                  tau_cl: float = 10.0, p_min_informed: float | None = None, horizon_informed_s: float | None = None,
                  trajectory: TrajectoryParams | None = None, history_s: float = 64.0, capacity: int = 64,
-                 search: bool = True):
+                 search: bool = True, warmup_s: float | None = None, include_at_start: bool | None = None,
+                 goal_rules: GoalEventRules | None = None):
         self.model = model
         self.ma = ModelArrays.from_model(model)
+        rec = model.learner if isinstance(model.learner, dict) else {}
+        if goal_rules is None:
+            gr = rec.get("goal_rules")
+            goal_rules = GoalEventRules(**{k: v for k, v in gr.items() if k in GoalEventRules.__dataclass_fields__}) \
+                if isinstance(gr, dict) else GoalEventRules()
         self.params = IntentParams(
             classifier=ClassifierParams(p_cl_min, tau_cl),
             search=SearchParams(p_min=p_min, t_max=horizon_s, p_min_informed=p_min_informed,
                                 t_max_informed=horizon_informed_s),
             trajectory=trajectory if trajectory is not None else TrajectoryParams(),
             lookahead_s=tuple(DEFAULT_LOOKAHEAD_S.tolist()) if lookahead_s is None else tuple(lookahead_s),
-            history_s=history_s, search_paths=bool(search))
+            history_s=history_s, search_paths=bool(search),
+            warmup_s=float(rec.get("warmup_s", 10.0)) if warmup_s is None else float(warmup_s),
+            include_at_start=bool(rec.get("include_at_start", False)) if include_at_start is None
+            else bool(include_at_start),
+            goal_rules=goal_rules)
+        self.gates = GateArrays.for_model(self.ma, self.params.goal_rules)
         self.estimator = FleetEstimator(estimator_config, capacity=capacity)
         self._W = int(np.ceil(self.params.history_s))
         self._goal_index = {self.ma.names[g]: int(g) for g in self.ma.goals}
@@ -482,20 +607,18 @@ class IntentTracker:
         self._cap = 0
         self._last_ids = None
         self._last_slots = None
-        self._a: dict = {}
+        self._mem: IntentMemory | None = None
         self.timer: dict | None = None
         self._grow(max(int(capacity), 1))
 
     # ------------------------------------------------------------------ slots
     def _grow(self, cap):
-        S, W, old = self.ma.n_states, self._W, self._cap
-        spec = {"belief": ((S,), 0.0), "has_history": ((), False), "k_man": ((), 0),
-                "hist_t": ((W,), np.nan), "hist_pos": ((W, 3), 0.0)}
-        for k, (shape, fill) in spec.items():
-            arr = np.full((cap,) + shape, fill, dtype=type(fill) if not isinstance(fill, float) else float)
-            if old:
-                arr[:old] = self._a[k]
-            self._a[k] = arr
+        old = self._cap
+        new = IntentMemory.empty(cap, self.ma.n_states, self._W, self.gates.n_gates)
+        if old:
+            for f in _MEMORY_FIELDS:
+                getattr(new, f)[:old] = getattr(self._mem, f)
+        self._mem = new
         self._free.extend(range(cap - 1, old - 1, -1))
         self._cap = cap
         self._last_ids = None
@@ -503,7 +626,10 @@ class IntentTracker:
     def _slots_for(self, ids):
         if self._last_ids is not None and ids == self._last_ids:
             return self._last_slots
+        if len(set(ids)) != len(ids):
+            raise ValueError("flight_ids of one update must be distinct")
         slots = np.empty(len(ids), np.intp)
+        fresh = []
         for i, f in enumerate(ids):
             s = self._slot.get(f)
             if s is None:
@@ -511,9 +637,10 @@ class IntentTracker:
                     self._grow(2 * self._cap)
                 s = self._free.pop()
                 self._slot[f] = s
-                for k, fill in (("belief", 0.0), ("has_history", False), ("k_man", 0), ("hist_t", np.nan)):
-                    self._a[k][s] = fill
+                fresh.append(s)
             slots[i] = s
+        if fresh:
+            self._mem.clear(np.asarray(fresh))
         self._last_ids = list(ids)
         self._last_slots = slots
         return slots
@@ -585,16 +712,13 @@ class IntentTracker:
         col = lambda v: np.full(B, np.nan) if v is None else np.broadcast_to(np.asarray(v, float), (B,))  # noqa: E731
         rep = ReportBatch(ids, col(t), col(east), col(north), col(alt), col(v_east), col(v_north))
         slots = self._slots_for(ids)
-        a = self._a
         contiguous = B > 0 and slots[-1] - slots[0] == B - 1 and np.all(np.diff(slots) == 1)
         sel = slice(int(slots[0]), int(slots[-1]) + 1) if contiguous else slots
-        mem = IntentMemory(a["belief"][sel], a["has_history"][sel], a["k_man"][sel], a["hist_t"][sel],
-                           a["hist_pos"][sel])
-        out = intent_pipeline(rep, self.estimator, mem, self.ma, self.params, g, self.timer)
+        mem = IntentMemory(*(getattr(self._mem, f)[sel] for f in _MEMORY_FIELDS))
+        out = intent_pipeline(rep, self.estimator, mem, self.ma, self.gates, self.params, g, self.timer)
         if not contiguous:  # gathered copies: write back (contiguous slots are views, updated in place)
-            for k, v in (("belief", mem.belief), ("has_history", mem.has_history), ("k_man", mem.k_man),
-                         ("hist_t", mem.hist_t), ("hist_pos", mem.hist_pos)):
-                a[k][slots] = v
+            for f in _MEMORY_FIELDS:
+                getattr(self._mem, f)[slots] = getattr(mem, f)
         return out
 
 
