@@ -99,6 +99,7 @@ __all__ = [
     "hybrid_mode_check",
     "hybrid_chain_map",
     "report_arrays",
+    "window_chain",
     "mcp_position_3d",
 ]
 
@@ -389,7 +390,8 @@ def rts_smoother(m0, P0, A, Q, meas):
     ----------
     m0 : (n,); P0 : (n, n)
     A, Q : (L, n, n)
-        x_j = A_j x_{j−1} + w_j, Cov w_j = Q_j (Q_j SPD, so every predicted covariance is invertible).
+        x_j = A_j x_{j−1} + w_j, Cov w_j = Q_j (Q_j PSD; every predicted covariance must be
+        invertible, e.g. Q_j SPD, or a lag-augmented state with a PD filtered covariance).
     meas : list of ChainMeasurement
         Unary measurements only (``H_prev`` None); several per state are applied in turn.
 
@@ -600,6 +602,55 @@ def _mode_log_prior(log_Pi, old, new, jtau):
     m = np.where(np.arange(1, L + 1) <= jtau, old, new)
     prev = np.concatenate([[old], m[:-1]])
     return float(np.sum(log_Pi[np.arange(L), prev, m]))
+
+
+def window_chain(track, estimate: TrackEstimate, plane: str, t_start: float, t_end: float, modes,
+                 config: SmootherConfig | None = None):
+    """The smoother's linear-Gaussian chain of a window for a given mode sequence.
+
+    Parameters
+    ----------
+    track, estimate
+        As for :func:`smooth_mcp`.
+    plane : {"horizontal", "vertical"}
+    t_start, t_end : float, s
+        The window: accepted reports with t_start ≤ t ≤ t_end (no re-initialisation after the first).
+    modes : int or (L,) int
+        Mode of every step (one mode for all steps, or per step j = 1..L).
+    config : SmootherConfig, optional
+
+    Returns
+    -------
+    chain : LinearChain
+        Prior = the IMM estimate at the first report; A, Q + ε I of the modes; the measurement
+        factors of the module docstring; reference trajectory = the IMM estimates.
+    t : (L+1,) s
+        The window's report times.
+    """
+    cfg = config if config is not None else SmootherConfig()
+    rep = report_arrays(track, estimate)
+    acc, ta, is_init = _accepted(estimate)
+    pm, xs, Ps, _ = _plane_parts(plane, estimate, cfg)
+    win = _fixed_window(acc, ta, is_init, t_start, t_end)
+    L = len(win.rows) - 1
+    modes = np.broadcast_to(np.asarray(modes, int), (L,))
+    if np.any((modes < 0) | (modes >= pm.r)):
+        raise ValueError(f"modes must be in 0..{pm.r - 1}")
+    A_all, Q_all = pm.transition(np.diff(win.t))
+    Q_all = Q_all + cfg.regularization * np.eye(pm.n)
+    P0 = Ps[win.rows[0]]
+    chain = LinearChain(xs[win.rows[0]], 0.5 * (P0 + P0.T), A_all[np.arange(L), modes], Q_all[np.arange(L), modes],
+                        _window_measurements(plane, rep, win, cfg), xs[win.rows])
+    return chain, win.t.copy()
+
+
+def _fixed_window(acc, ta, is_init, t_start, t_end) -> _Window:
+    sel = np.flatnonzero((ta >= t_start - 1e-9) & (ta <= t_end + 1e-9))
+    if len(sel) < 2:
+        raise ValueError("the window needs at least two accepted reports")
+    if np.any(is_init[sel[1:]]):
+        raise ValueError("the estimator re-initialised inside the window")
+    return _Window(acc[sel], ta[sel], 0, len(sel) - 1)
 
 
 @dataclass
@@ -889,13 +940,17 @@ def hybrid_chain_map(m0, P0, A_modes, Q_modes, meas, Pi_steps, p_first, x_ref=No
         hv = hbn.optimize()
         modes = np.array([hv.atDiscrete(k) for k in Mk[1:]], int)
         marg = None
-        if marginals:
+        if marginals:  # p(M_j | y) by enumerating the discrete posterior (L ≤ exact_steps)
             dbn = hbn.discreteMarginal()
-            dfg = gtsam.DiscreteFactorGraph()
-            for i in range(dbn.size()):
-                dfg.push_back(dbn.at(i))
-            dm = gtsam.DiscreteMarginals(dfg)
-            marg = np.array([np.asarray(dm.marginalProbabilities((k, r)), float) for k in Mk[1:]])
+            seqs = np.array(list(np.ndindex(*([r] * L))), int)
+            p = np.empty(len(seqs))
+            for i, sq in enumerate(seqs):
+                dv = gtsam.DiscreteValues()
+                for k, v in zip(Mk[1:], sq):
+                    dv[k] = int(v)
+                p[i] = dbn.evaluate(dv)
+            p /= p.sum()
+            marg = np.stack([np.bincount(seqs[:, j], weights=p, minlength=r) for j in range(L)])
         return modes, marg, False
     isam = gtsam.HybridGaussianISAM()
     for j in range(1, L + 1):
@@ -943,13 +998,8 @@ def hybrid_mode_check(track, estimate: TrackEstimate, plane: str, t_start: float
     rep = report_arrays(track, estimate)
     acc, ta, is_init = _accepted(estimate)
     pm, xs, Ps, mus = _plane_parts(plane, estimate, cfg)
-    sel = np.flatnonzero((ta >= t_start - 1e-9) & (ta <= t_end + 1e-9))
-    if len(sel) < 2:
-        raise ValueError("the hybrid window needs at least two accepted reports")
-    if np.any(is_init[sel[1:]]):
-        raise ValueError("the estimator re-initialised inside the hybrid window")
-    win = _Window(acc[sel], ta[sel], 0, len(sel) - 1)
-    L = len(sel) - 1
+    win = _fixed_window(acc, ta, is_init, t_start, t_end)
+    L = len(win.rows) - 1
     dts = np.diff(win.t)
     A_all, Q_all = pm.transition(dts)
     Q_all = Q_all + cfg.regularization * np.eye(pm.n)
