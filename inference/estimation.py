@@ -56,7 +56,7 @@ from enum import IntEnum
 import numpy as np
 
 from hier_intent.model import ADSBErrorModel
-from hier_intent.units import FPM, KT
+from hier_intent.units import DEG, FPM, KT
 
 from .changepoints import (
     HORIZONTAL_CUSUM,
@@ -88,12 +88,20 @@ __all__ = [
     "estimate_track",
     "estimate_tracks",
     "DEFAULT_N_CELLS",
+    "DEFAULT_MIN_TURN_RATE",
 ]
 
 #: Quantization cells L of the Duan filter [choose]. L = 1 (the cell centre as the measurement) gives
 #: 30% false vertical detections; L = 4, 8, 16, 32 agree within Monte Carlo noise (P_detect at
 #: 150 ft/min 0.29, 0.25, 0.24, 0.23; 200 runs): 8 (docs/estimation.md, "Tuning").
 DEFAULT_N_CELLS = 8
+
+#: Turn gate of CV→CT changes, rad/s [extension of alg. 1]. Without it a 2 kt/s longitudinal
+#: acceleration is declared a turn after ≈ 10 s (goal: not within 25 s; thesis fig. 3-11). The CT-mode
+#: turn-rate estimate at the CUSUM's detection separates the two (50 kt, 100 runs): turns of 2 °/s
+#: ≥ 1.5 °/s (1st percentile), 3 °/s ≥ 2.05 °/s; 2 kt/s acceleration ≤ 0.83 °/s (99th percentile).
+#: 1 °/s lies between (docs/estimation.md, "Turn gate").
+DEFAULT_MIN_TURN_RATE = 1.0 * DEG
 
 
 class ReportStatus(IntEnum):
@@ -111,6 +119,9 @@ class ReportStatus(IntEnum):
     REJECT_NO_POSITION = 9
     NO_REPORT = 10  # offline padding: the track has no report at this step
 
+
+#: Storage suffixes of the CUSUM state, in :class:`inference.changepoints.CusumState` field order.
+_CUSUM_KEYS = ("_mode", "_S", "_Smax", "_tmax", "_x", "_P", "_t0", "_musum", "_n", "_thi", "_xhi", "_Phi", "_D")
 
 _ACCEPTED = (ReportStatus.UPDATED, ReportStatus.INITIALISED, ReportStatus.REINIT_GAP,
              ReportStatus.REINIT_JUMP, ReportStatus.PREDICTED)
@@ -267,6 +278,11 @@ class EstimatorConfig:
     covariance_form : {"standard", "joseph"}
         Covariance update of the correlated-noise filter (:mod:`inference.kalman`): P⁻ − K S Kᵀ
         symmetrised (default; tested symmetric PSD over 10,000 mixed IMM cycles) or Joseph form.
+    min_turn_rate_rad_s : float or None, rad/s
+        Turn gate (:data:`DEFAULT_MIN_TURN_RATE`): a CV→CT change the CUSUM declares is vetoed
+        (no MCP; the CUSUM restarts in CV) when the CT-mode filter's turn rate
+        |ψ̇| = |ξ̇ η̈ − η̇ ξ̈| / V² is below this value — sustained *longitudinal* acceleration,
+        which a linear Wiener-acceleration CT fits as well as a turn. None: alg. 1 without gate.
     """
 
     horizontal: PlaneModel = field(default_factory=horizontal_plane)
@@ -287,6 +303,7 @@ class EstimatorConfig:
     vertical_jump_slack_m: float = 30.0
     max_consecutive_outliers: int = 3
     covariance_form: str = "standard"
+    min_turn_rate_rad_s: float | None = DEFAULT_MIN_TURN_RATE
 
     def __post_init__(self):
         if self.covariance_form not in ("standard", "joseph"):
@@ -301,6 +318,9 @@ class EstimatorConfig:
                 raise ValueError(f"{name} must be > 0")
         if self.jump_slack_m < 0 or self.vertical_jump_slack_m < 0 or self.max_consecutive_outliers < 0:
             raise ValueError("jump slacks and max_consecutive_outliers must be ≥ 0")
+        g = self.min_turn_rate_rad_s
+        if g is not None and not (np.isfinite(g) and g >= 0):
+            raise ValueError(f"min_turn_rate_rad_s must be ≥ 0 or None, got {g}")
 
     @classmethod
     def thesis(cls, error_model: ADSBErrorModel = ADSBErrorModel(), **overrides) -> "EstimatorConfig":
@@ -412,6 +432,9 @@ class FleetEstimator:
         self._m0_h = np.int8(0 if self._lmu0_h[0] >= self._lmu0_h[1] - 1e-9 else 1)
         self._m0_v = np.int8(0 if self._lmu0_v[0] >= self._lmu0_v[1] - 1e-9 else 1)
         self._h_idx = np.array([0, 1, 3, 4]) if self.config.h_meas.has_velocity else np.array([0, 3])
+        self._gate_rate = self.config.min_turn_rate_rad_s
+        #: CUSUM changes vetoed by the turn gate, per plane (:attr:`EstimatorConfig.min_turn_rate_rad_s`).
+        self.vetoed = {"horizontal": 0, "vertical": 0}
         self._grow(max(int(capacity), 1))
 
     # ------------------------------------------------------------------ storage (slot axis last)
@@ -427,8 +450,12 @@ class FleetEstimator:
             "last_alt_t": ((), float), "n_out": ((), np.int64),
             "ch_mode": ((), np.int8), "ch_S": ((), float), "ch_Smax": ((), float), "ch_tmax": ((), float),
             "ch_x": ((6,), float), "ch_P": ((6, 6), float), "ch_t0": ((), float),
+            "ch_musum": ((), float), "ch_n": ((), float), "ch_thi": ((), float),
+            "ch_xhi": ((6,), float), "ch_Phi": ((6, 6), float), "ch_D": ((), float),
             "cv_mode": ((), np.int8), "cv_S": ((), float), "cv_Smax": ((), float), "cv_tmax": ((), float),
             "cv_x": ((2,), float), "cv_P": ((2, 2), float), "cv_t0": ((), float),
+            "cv_musum": ((), float), "cv_n": ((), float), "cv_thi": ((), float),
+            "cv_xhi": ((2,), float), "cv_Phi": ((2, 2), float), "cv_D": ((), float),
             "am_h": ((), np.int8), "am_v": ((), np.int8),
         }
 
@@ -565,6 +592,21 @@ class FleetEstimator:
             return np.stack([e, ve, n, vn])
         return np.stack([e, n])
 
+    def _turn_gate(self, x_ct, rr):
+        """Gate of CV→CT changes (:attr:`EstimatorConfig.min_turn_rate_rad_s`): ``gate(d, old_mode)``
+        for :func:`inference.changepoints.cusum_step_bl`, from the CT-mode posterior ``x_ct (6, B)``."""
+        w_min = self._gate_rate
+
+        def gate(d, old_mode):
+            xc = x_ct[:, rr][:, d]
+            ve, ae, vn, an = xc[1], xc[2], xc[4], xc[5]
+            v2 = ve * ve + vn * vn
+            num = np.abs(ve * an - vn * ae)  # |ψ̇| V² (lateral acceleration × V)
+            # a turn needs |ψ̇| ≥ w_min; below 1 m/s the heading is undefined: no veto
+            return (old_mode != 0) | (v2 < 1.0) | (num >= w_min * v2)
+
+        return gate
+
     def _initialise(self, s, t, e, n, z, ve, vn):
         """Initialise slots ``s`` (index array) from their reports."""
         cfg = self.config
@@ -612,6 +654,12 @@ class FleetEstimator:
             a[p + "_Smax"][s] = 0.0
             a[p + "_tmax"][s] = t
             a[p + "_t0"][s] = t
+            a[p + "_musum"][s] = 0.0
+            a[p + "_n"][s] = 0.0
+            a[p + "_thi"][s] = t
+            a[p + "_xhi"][..., s] = xx
+            a[p + "_Phi"][..., s] = PP
+            a[p + "_D"][s] = 0.0
             a[p + "_x"][..., s] = xx
             a[p + "_P"][..., s] = PP
         a["am_h"][s] = self._m0_h
@@ -771,13 +819,17 @@ class FleetEstimator:
                 ss, rr = sel, slice(None)
             else:
                 ss, rr = s[used], used
-            st = CusumState(a[p + "_mode"][ss], a[p + "_S"][ss], a[p + "_Smax"][ss], a[p + "_tmax"][ss],
-                            a[p + "_x"][..., ss], a[p + "_P"][..., ss], a[p + "_t0"][ss])
-            st, det, ch = cusum_step_bl(st, tr[rr], mu[:, rr], res.x_comb[:, rr], res.P_comb[..., rr], params)
+            keys = _CUSUM_KEYS
+            st = CusumState(*(a[p + k_][..., ss] for k_ in keys))
+            gate = self._turn_gate(hres.x[1], rr) if plane == "horizontal" and self._gate_rate is not None else None
+            st, det, ch = cusum_step_bl(st, tr[rr], mu[:, rr], res.x_comb[:, rr], res.P_comb[..., rr], params,
+                                        gate=gate)
             if not isinstance(ss, slice):  # gathered copies: write back
-                for k_, arr in zip(("_mode", "_S", "_Smax", "_tmax", "_x", "_P", "_t0"), st, strict=True):
+                for k_, arr in zip(keys, st, strict=True):
                     a[p + k_][..., ss] = arr
-            if ch:
+            if "vetoed" in ch:
+                self.vetoed[plane] += len(ch["vetoed"])
+            if det.any():
                 di = np.flatnonzero(det)
                 grow = rows[di] if isinstance(rr, slice) else rows[np.flatnonzero(used)[di]]
                 fids = [ids[g] if ids is not None else self._ids[slots[g]] for g in grow]

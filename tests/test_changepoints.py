@@ -5,6 +5,7 @@ import pytest
 
 from hier_intent.model import HorizontalMode, ModeChangePoint, TCPKind, VerticalMode
 from inference import scenarios as sc
+from inference.estimation import EstimatorConfig
 from inference.changepoints import (
     HORIZONTAL_CUSUM,
     VERTICAL_CUSUM,
@@ -18,7 +19,10 @@ from inference.changepoints import (
 SEED = 271828
 
 
-def _run_cusum(mu_s_seq, params=HORIZONTAL_CUSUM, mode=0):
+THESIS_H = CusumParams((0.7, 0.3))  # alg. 1 exactly: k_c = argmax S
+
+
+def _run_cusum(mu_s_seq, params=THESIS_H, mode=0, gate=None):
     """Feed a sequence of μ_{m_s} (probability of the steady mode) to one aircraft; x(k) = [k, −k]."""
     st = cusum_init([mode], 0.0, np.zeros((1, 2)), np.zeros((1, 2, 2)))
     events = []
@@ -28,7 +32,7 @@ def _run_cusum(mu_s_seq, params=HORIZONTAL_CUSUM, mode=0):
         mu[0, m], mu[0, 1 - m] = p, 1 - p
         x = np.array([[k, -k]], float)
         P = np.eye(2)[None] * k
-        st, det, ch = cusum_step(st, float(k), mu, x, P, params)
+        st, det, ch = cusum_step(st, float(k), mu, x, P, params, gate=gate)
         if det[0]:
             events.append((k, int(ch["old_mode"][0]), int(ch["new_mode"][0]), ch["t_change"][0], ch["x"][0].copy(),
                            ch["P"][0].copy()))
@@ -57,6 +61,47 @@ def test_cusum_detects_at_the_threshold_and_dates_the_change_at_the_argmax():
     np.testing.assert_array_equal(P_c, np.eye(2) * 10)
     # restarted in CT at the detection (alg. 1 line 11)
     assert st.mode[0] == HorizontalMode.CT and st.S[0] == 0.0 and st.t_start[0] == 14.0
+
+
+def test_dated_change_time_looks_back_to_the_steady_level():
+    # μ_CV steady at 0.91, then a slow decline through λ = 0.7 (a gentle turn): argmax S is the last
+    # report above λ (k = 25); the dated time is the last report still at the steady level (k = 20).
+    seq = [0.91] * 20 + [0.86, 0.82, 0.78, 0.74, 0.71, 0.66, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1]
+    _, ev_t = _run_cusum(seq)
+    assert len(ev_t) == 1 and ev_t[0][3] == 25.0  # thesis: k_c = argmax S (S still rises at μ = 0.71)
+    for method in ("page", "last"):
+        _, ev = _run_cusum(seq, CusumParams((0.7, 0.3), date_fraction=(0.9, None), date_method=method))
+        k, old, new, t_c, x_c, _ = ev[0]
+        assert len(ev) == 1 and (old, new) == (0, 1) and k == ev_t[0][0]  # detection time unchanged
+        assert t_c == 20.0, method  # h = 0.7 + 0.9 (μ̄ − 0.7) ≈ 0.89 > 0.86
+        np.testing.assert_array_equal(x_c, [20.0, -20.0])  # x̂ at the dated time
+    # a single report back above h: "last" restarts its look-back there, Page's statistic does not
+    seq2 = [0.91] * 20 + [0.86, 0.82, 0.78, 0.92, 0.72, 0.66, 0.5, 0.3, 0.2, 0.1, 0.1, 0.1]
+    _, ev_l = _run_cusum(seq2, CusumParams((0.7, 0.3), date_fraction=(0.9, None), date_method="last"))
+    _, ev_p = _run_cusum(seq2, CusumParams((0.7, 0.3), date_fraction=(0.9, None), date_method="page"))
+    assert ev_l[0][3] == 24.0 and ev_p[0][3] == 20.0
+    # detection times are those of alg. 1 in every variant
+    _, ev_t = _run_cusum(seq2)
+    assert ev_l[0][0] == ev_p[0][0] == ev_t[0][0]
+    with pytest.raises(ValueError):
+        CusumParams((0.7, 0.3), date_fraction=(1.5, None))
+    with pytest.raises(ValueError):
+        CusumParams((0.7, 0.3), date_fraction=(0.9, None), date_method="median")
+
+
+def test_gate_vetoes_a_change_and_restarts_in_the_same_mode():
+    calls = []
+
+    def gate(d, old_mode):
+        calls.append(old_mode.tolist())
+        return np.zeros(len(d), bool)
+
+    st, ev = _run_cusum([0.95] * 10 + [0.0] * 12, gate=gate)
+    assert ev == [] and st.mode[0] == 0  # vetoed: no change, still CV
+    # vetoed at k = 14, restarted (S = 0), S falls 0.7 per report again: vetoed again at k = 18, 22
+    assert calls == [[0], [0], [0]] and st.t_start[0] == 22.0
+    _, ev = _run_cusum([0.95] * 10 + [0.0] * 12, gate=lambda d, m: np.ones(len(d), bool))
+    assert ev[0][0] == 14 and ev[0][1:3] == (0, 1)  # allowed: declared at k = 14 as without a gate
 
 
 def test_cusum_does_not_fire_while_the_steady_mode_is_likely_enough():
@@ -192,3 +237,23 @@ def test_small_accelerations_do_not_look_like_turns():
     s = sc.steady_scenario(rng, 10, 200, accel_kt_s=1.0)
     r = sc.run(s, store_covariances=False)
     assert np.all(np.isnan(sc.time_to_first_detection(r, "horizontal", HorizontalMode.CT)))
+
+
+def test_two_knots_per_second_is_not_a_turn_for_25_s_thanks_to_the_turn_gate():
+    # Thesis goal (fig. 3-11): 2 kt/s longitudinal acceleration must not look like a turn for > 25 s.
+    rng = np.random.default_rng(SEED + 5)
+    s = sc.steady_scenario(rng, 20, 120, accel_kt_s=2.0)
+    r = sc.run(s, store_covariances=False)
+    tt = sc.time_to_first_detection(r, "horizontal", HorizontalMode.CT)
+    assert np.all(np.isnan(tt) | (tt > 25.0)), tt
+    # without the gate the linear CT model takes the acceleration for a turn within ~10 s
+    r0 = sc.run(s, EstimatorConfig.thesis(min_turn_rate_rad_s=None), store_covariances=False)
+    t0 = sc.time_to_first_detection(r0, "horizontal", HorizontalMode.CT)
+    assert np.all(t0 < 25.0)
+    # and the gate does not cost turn detections or start-time accuracy near the threshold (2 °/s)
+    s = sc.turn_scenario(np.random.default_rng(SEED + 6), N_MC, 2.0, 50.0)
+    d = sc.maneuver_detection(sc.run(s, store_covariances=False), s)
+    d0 = sc.maneuver_detection(sc.run(s, EstimatorConfig.thesis(min_turn_rate_rad_s=None),
+                                      store_covariances=False), s)
+    assert d["p_detect_start"] >= d0["p_detect_start"] - 0.02 and d["p_detect_start"] >= 0.9
+    assert d["start_time_abs_error_s"] < 2.5  # dated change time (thesis's argmax S: ≈ 4 s here)
