@@ -22,6 +22,7 @@ works on a leading batch axis B of aircraft and a mode axis r.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -627,13 +628,97 @@ def _imm_step_standard_small(log_mu, x, P, Pi, A, Q, y, idx, R) -> IMMResult:
     return IMMResult(lmu, xn, Pn, xc, Pc, ll, ln)
 
 
+def _imm_step_standard_one(log_mu, x, P, Pi, A, Q, y, i0, i1, R) -> IMMResult | None:
+    """The lean single-aircraft IMM cycle: two modes, a two-component selection measurement.
+
+    Same arithmetic as :func:`imm_cycle_standard_bl` (checked in tests/test_imm.py), organised for one
+    aircraft: the scalar parts (mode probabilities, mixing weights, the 2×2 residual covariances, their
+    closed-form inverses, determinants and Mahalanobis distances, log-sum-exp) in Python floats, the
+    matrix parts as a dozen small numpy products on both modes at once, and the spread-of-means terms
+    folded into the mixing / combination products ([P_0; P_1; δδᵀ] stacked, one matmul each).
+
+    Returns None when a predicted mode probability c_j is 0 or a residual covariance is not positive
+    definite (the general path then handles or reports it).
+    """
+    (l0, l1), = log_mu.tolist()
+    (p00, p01), (p10, p11) = Pi.tolist()
+    mu0, mu1 = math.exp(l0), math.exp(l1)
+    c0 = p00 * mu0 + p10 * mu1  # c_j = Σ_i π_ij μ_i (eq. 3.19)
+    c1 = p01 * mu0 + p11 * mu1
+    if not (c0 > 0.0 and c1 > 0.0):
+        return None
+    w00, w10, w01, w11 = p00 * mu0 / c0, p10 * mu1 / c0, p01 * mu0 / c1, p11 * mu1 / c1  # μ_ij
+    X = x[0]  # (2, n)
+    n = X.shape[1]
+    d = X[0] - X[1]
+    stack = np.concatenate((P[0].reshape(2, n * n), np.multiply.outer(d, d).reshape(1, n * n)))
+    W = np.array([[w00, w10, w00 * w10], [w01, w11, w01 * w11]])
+    P0 = np.dot(W, stack).reshape(2, n, n)  # eq. 3.21 with the spread term μ_0j μ_1j δδᵀ
+    x0 = np.dot(W[:, :2], X)  # eq. 3.20
+    xp = (A @ x0[:, :, None])[:, :, 0]  # eqs. 3.37–3.38
+    Pp = A @ P0 @ A.swapaxes(1, 2)
+    Pp += Q
+    # C = rows i0, i1 of I: a strided slice (a view; fancy indexing costs more than the arithmetic)
+    sel = slice(i0, i1 + 1, i1 - i0) if i1 > i0 else slice(i0, i1 - 1 if i1 >= 1 else None, i1 - i0)
+    PCt = Pp[:, :, sel]  # P⁻ Cᵀ (2, n, 2)
+    it = Pp.item
+    s00a, s01a, s11a = it(0, i0, i0), it(0, i0, i1), it(0, i1, i1)
+    s00b, s01b, s11b = it(1, i0, i0), it(1, i0, i1), it(1, i1, i1)
+    xa0, xa1, xb0, xb1 = xp.item(0, i0), xp.item(0, i1), xp.item(1, i0), xp.item(1, i1)
+    y0, y1 = y
+    r0, r1 = R
+    out = []
+    for s00, s01, s11, e0, e1 in ((s00a, s01a, s11a, xa0, xa1), (s00b, s01b, s11b, xb0, xb1)):
+        a, b, dd = s00 + r0, s01, s11 + r1  # S = C P⁻ Cᵀ + R (eq. 3.50)
+        det = a * dd - b * b
+        if not (a > 0.0 and det > 0.0):
+            return None
+        inv = 1.0 / det
+        n0, n1 = y0 - e0, y1 - e1  # residual
+        q = (dd * n0 * n0 - 2.0 * b * n0 * n1 + a * n1 * n1) * inv
+        i00, i01, i11 = dd * inv, -b * inv, a * inv
+        # rows of [S⁻¹ | S⁻¹ ν]: one product gives K = P⁻ Cᵀ S⁻¹ (eq. 3.49) and K ν
+        out.append(([i00, i01, i00 * n0 + i01 * n1], [i01, i11, i01 * n0 + i11 * n1],
+                    -0.5 * (q + math.log(det) + 2.0 * _LOG_2PI)))
+    (ra0, ra1, lla), (rb0, rb1, llb) = out
+    Kx = PCt @ np.array([[ra0, ra1], [rb0, rb1]])  # (2, n, 3)
+    K = Kx[:, :, :2]
+    xn = xp + Kx[:, :, 2]
+    Pn = Pp - K @ PCt.swapaxes(1, 2)  # eq. 3.51
+    Pn += Pn.swapaxes(1, 2)
+    Pn *= 0.5
+    a0, a1 = lla + math.log(c0), llb + math.log(c1)  # eq. 3.23 in log space
+    ln = max(a0, a1) + math.log1p(math.exp(-abs(a0 - a1)))
+    lm0, lm1 = a0 - ln, a1 - ln
+    m0, m1 = math.exp(lm0), math.exp(lm1)
+    dn = xn[0] - xn[1]
+    Pc = np.dot(np.array([m0, m1, m0 * m1]), np.concatenate(
+        (Pn.reshape(2, n * n), np.multiply.outer(dn, dn).reshape(1, n * n)))).reshape(1, n, n)  # eq. 3.25
+    xc = np.dot(np.array([m0, m1]), xn)[None]  # eq. 3.24
+    return IMMResult(np.array([[lm0, lm1]]), xn[None], Pn[None], xc, Pc, np.array([[lla, llb]]), np.array([ln]))
+
+
 def imm_step_standard(log_mu, x, P, Pi, A, Q, y, C, R) -> IMMResult:
     """One IMM cycle with the standard filter in every mode (white measurement noise, diag R (m,) or (B, m)).
 
     The filterpy-comparable problem (e.g. CV / Wiener acceleration with 2-D position measurements).
-    A handful of aircraft with shared matrices take a leading-layout path with the fewest numpy calls;
-    larger batches the batch-last core :func:`imm_cycle_standard_bl`.
+    Three paths, the same arithmetic: one aircraft with two modes and a two-component measurement
+    takes a lean path (:func:`_imm_step_standard_one`: scalar algebra in floats, ≈ 15 small numpy
+    products); a handful of aircraft with shared matrices a leading-layout path with the fewest numpy
+    calls; larger batches the batch-last core :func:`imm_cycle_standard_bl`.
     """
+    if (type(x) is np.ndarray and x.dtype == np.float64 and x.shape[0] == 1 and x.shape[1] == 2
+            and type(A) is np.ndarray and A.ndim == 3 and type(Pi) is np.ndarray and Pi.shape == (2, 2)
+            and type(P) is np.ndarray and P.dtype == np.float64 and type(Q) is np.ndarray and Q.ndim == 3
+            and type(log_mu) is np.ndarray):
+        idx = _selection_index(C)
+        yl = np.asarray(y, float).reshape(-1).tolist()
+        Rl = np.asarray(R, float).reshape(-1).tolist()
+        if (len(idx) == 2 and idx[0] != idx[1] and len(yl) == 2 and len(Rl) == 2 and math.isfinite(yl[0])
+                and math.isfinite(yl[1])):
+            res = _imm_step_standard_one(log_mu, x, P, Pi, A, Q, yl, int(idx[0]), int(idx[1]), Rl)
+            if res is not None:
+                return res
     Pi = np.asarray(Pi, float)
     A = np.asarray(A, float)
     R = np.asarray(R, float)

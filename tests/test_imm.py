@@ -485,3 +485,42 @@ def test_fuzzed_report_stream_never_crashes_or_poisons_the_state():
                 assert np.all(np.isfinite(st[k])), (f, k)
             assert kf.is_symmetric_psd(st["P_h_modes"], rtol=1e-9) and kf.is_symmetric_psd(st["P_v_modes"], rtol=1e-9)
     assert sum(est.counts.values()) > 1000 and est.counts["REJECT_OUTLIER"] > 0
+
+
+def test_lean_single_aircraft_path_equals_the_general_paths():
+    # imm_step_standard with one aircraft, two modes and a 2-component measurement takes the lean path;
+    # it must equal the batch-last core for any selection order, and fall back where it cannot apply.
+    from inference import imm as imm_mod
+    rng = np.random.default_rng(SEED + 12)
+    pm = horizontal_plane(P=np.array([[0.97, 0.03], [0.2, 0.8]]))
+    A, Q = pm.transition(1.0)
+    for rows in ([0, 3], [3, 0], [5, 1], [1, 2]):
+        C = np.zeros((2, 6))
+        C[[0, 1], rows] = 1.0
+        x = rng.normal(size=(1, 2, 6)) * 5
+        L = rng.normal(size=(1, 2, 6, 6))
+        P = L @ np.swapaxes(L, -1, -2) + np.eye(6)
+        lm = np.log(rng.dirichlet([1, 1], size=1))
+        R = np.array([30.0, 12.0])
+        for _ in range(4):
+            y = rng.normal(size=(1, 2)) * 10
+            one = imm_step_standard(lm, x, P, pm.chain.P, A, Q, y, C, R)
+            xb, Pb = (np.ascontiguousarray(np.moveaxis(a, 0, -1)) for a in (x, P))
+            ref = imm_mod.imm_cycle_standard_bl(np.ascontiguousarray(lm.T), xb, Pb, pm.chain.P, A, Q,
+                                                np.ascontiguousarray(y.T), np.array(rows), R)
+            for a, b in ((one.x_comb[0], ref.x_comb[:, 0]), (one.P_comb[0], ref.P_comb[..., 0]),
+                         (one.log_mu[0], ref.log_mu[:, 0]), (one.P[0], ref.P[..., 0]),
+                         (one.loglik[0], ref.loglik[:, 0]), (one.log_norm, ref.log_norm)):
+                np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
+            assert np.array_equal(one.P_comb[0], one.P_comb[0].T) and np.array_equal(one.P[0, 1], one.P[0, 1].T)
+            lm, x, P = one.log_mu, one.x, one.P
+    # fall-backs: a NaN component (general path masks it), a mode with c_j = 0 (Π with a zero column
+    # is rejected by ModeChain, so pass Π directly)
+    y = np.array([[np.nan, 1.0]])
+    res = imm_step_standard(lm, x, P, pm.chain.P, A, Q, y, C_POS, np.array([30.0, 30.0]))
+    assert np.all(np.isfinite(res.x_comb))
+    Pi0 = np.array([[1.0, 0.0], [1.0, 0.0]])
+    res = imm_step_standard(np.log([[0.5, 0.5]]), x, P, Pi0, A, Q, np.zeros((1, 2)), C_POS, np.array([30.0, 30.0]))
+    assert imm_mod._imm_step_standard_one(np.log([[0.5, 0.5]]), x, P, Pi0, A, Q, [0.0, 0.0], 0, 3,
+                                          [30.0, 30.0]) is None
+    assert np.exp(res.log_mu[0, 1]) == 0.0 and np.all(np.isfinite(res.x_comb))
