@@ -59,7 +59,7 @@ from .trajectory import TrajectoryParams, TrajectorySet, build_trajectories, com
 
 __all__ = ["ReportBatch", "IntentParams", "IntentMemory", "NavigationObservations", "Prediction", "IntentUpdate",
            "IntentTracker", "intent_pipeline", "observe_navigation_states", "predict", "predict_reports",
-           "classify_reports", "stream_reports",
+           "classify_reports", "stream_reports", "method_predictions", "prediction_errors", "METHODS",
            "DEFAULT_LOOKAHEAD_S", "STAGES", "SOURCE_INTENT", "SOURCE_MODE_ONLY", "SOURCE_NONE"]
 
 #: Default look-ahead times: 10 s steps to 300 s (thesis §6.1.3 window 40–300 s).
@@ -897,6 +897,97 @@ def classify_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator
                       "has_history": out.has_history[v], "s0": beh.s0[v], "s1": beh.s1[v],
                       "n_mcp_matched": nm[v]})
     return pd.concat([pd.DataFrame(p) for p in parts], ignore_index=True)
+
+
+#: Methods of :func:`method_predictions`.
+METHODS = ("state_only", "mode_only", "intent_mean", "intent_most_likely")
+
+
+def method_predictions(model: NavigationModel, reports: pd.DataFrame, *, estimator_config: EstimatorConfig | None = None,
+                       p_min: float = 0.05, horizon_s: float = 300.0, lookahead_s=None, goal=None, every: int = 1,
+                       p_cl_min: float = 1e-4, tau_cl: float = 10.0, p_min_informed: float | None = None,
+                       progress: bool = False) -> pd.DataFrame:
+    """Per report and look-ahead, the prediction of each method (for scoring against truth).
+
+    Methods (:data:`METHODS`): ``state_only`` and ``mode_only`` (§5.4.1, for every aircraft),
+    ``intent_mean`` (probability-weighted mean over the paths) and ``intent_most_likely`` (the
+    path whose first segment is most likely) — both fall back to mode-only where the aircraft has
+    no path (non-complying, or no path with P ≥ p_min), as the tracker's :class:`Prediction`.
+
+    Returns
+    -------
+    DataFrame
+        ``flight_id``, ``t``, ``lookahead_s``, ``method``, ``east_m``, ``north_m``, ``alt_m``,
+        ``behavior`` (1/0), ``n_paths``, ``informed``; reports with an estimate only, every N-th
+        report of each flight.
+    """
+    la = _lookahead_spec(lookahead_s)
+    trk = IntentTracker(model, estimator_config, p_min=p_min, horizon_s=horizon_s, lookahead_s=la,
+                        p_cl_min=p_cl_min, tau_cl=tau_cl, p_min_informed=p_min_informed)
+    parts = []
+    Q = len(la)
+    for k, fids, out in stream_reports(trk, reports, goal=goal, progress=progress):
+        if k % int(every):
+            continue
+        v = np.flatnonzero(out.valid)
+        if not len(v):
+            continue
+        pr = out.prediction
+        fa = np.asarray(fids, dtype=object)[v]
+        for name, arr in (("state_only", pr.state_only), ("mode_only", pr.mode_only), ("intent_mean", pr.mean),
+                          ("intent_most_likely", pr.most_likely)):
+            x = arr[v]
+            parts.append(pd.DataFrame({
+                "flight_id": np.repeat(fa, Q), "t": np.repeat(out.t[v], Q), "lookahead_s": np.tile(la, len(v)),
+                "method": name, "east_m": x[..., 0].ravel(), "north_m": x[..., 1].ravel(), "alt_m": x[..., 2].ravel(),
+                "behavior": np.repeat(out.behavior.behavior[v], Q), "n_paths": np.repeat(out.paths.n_paths[v], Q),
+                "informed": np.repeat(out.paths.informed[v], Q)}))
+    if not parts:
+        raise ValueError("no report gave a state estimate")
+    return pd.concat(parts, ignore_index=True)
+
+
+def prediction_errors(predictions: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
+    """Position errors of predictions against the true trajectory at t + look-ahead.
+
+    Parameters
+    ----------
+    predictions : DataFrame
+        ``flight_id``, ``t``, ``lookahead_s``, ``east_m``, ``north_m``, ``alt_m`` (+ any columns),
+        e.g. :func:`method_predictions` or :func:`predict_reports`.
+    truth : DataFrame
+        Truth table (``flight_id``, ``t``, ``east_m``, ``north_m``, ``alt_m``), sampled at the
+        report times; the true position at t + look-ahead is interpolated linearly in time
+        within the flight (rows beyond the flight's last truth time are dropped).
+
+    Returns
+    -------
+    DataFrame
+        ``predictions`` with ``error_h_m`` (horizontal), ``error_v_m`` (|vertical|) and
+        ``error_m`` (3-D) added, for the rows with a truth.
+    """
+    out = []
+    tr = {f: g.sort_values("t") for f, g in truth.groupby("flight_id", sort=False)}
+    for f, g in predictions.groupby("flight_id", sort=False):
+        if f not in tr:
+            continue
+        T = tr[f]
+        tt = T["t"].to_numpy(float)
+        tq = g["t"].to_numpy(float) + g["lookahead_s"].to_numpy(float)
+        ok = (tq >= tt[0]) & (tq <= tt[-1])
+        if not ok.any():
+            continue
+        g = g[ok].copy()
+        tq = tq[ok]
+        true = np.column_stack([np.interp(tq, tt, T[c].to_numpy(float)) for c in ("east_m", "north_m", "alt_m")])
+        d = g[["east_m", "north_m", "alt_m"]].to_numpy(float) - true
+        g["error_h_m"] = np.hypot(d[:, 0], d[:, 1])
+        g["error_v_m"] = np.abs(d[:, 2])
+        g["error_m"] = np.sqrt((d * d).sum(axis=1))
+        out.append(g)
+    if not out:
+        raise ValueError("no prediction has a truth at its look-ahead time")
+    return pd.concat(out, ignore_index=True)
 
 
 def _rows(out: IntentUpdate, fids, k: int, names, la) -> dict:

@@ -27,6 +27,11 @@ chain of segments whose position is known in closed form at any time t ≥ 0 (t 
     line: keep the current velocity to the point of closest approach J (where the aircraft
     "reaches" s_1, thesis: "when the distance to that state is at a minimum"); the next leg
     starts at J with the current heading;
+  - s_1 behind the aircraft (|Δψ| ≥ 90°, so the distance to it grows) and within
+    ``passed_sigma`` (2) horizontal s.d.: the aircraft has just passed its closest approach, so
+    s_1 counts as reached now ("reached when the distance to that state is at a minimum"; the
+    distance term Q_dist, eq. 5.16, is what makes such a state likely) and the next leg starts
+    here with the current heading — instead of a loop back to the state's mean;
   - otherwise: the course correction (standard-rate leg to s_1) at once;
   - vertically, the current vertical speed is kept while the vertical separation to the
     first state decreases: if ż moves toward z(s_1) and reaches it before the arrival time t_1,
@@ -48,7 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hier_intent.model import CT_TURN_RATE_THRESHOLD, AircraftLimits, HorizontalMode
+from hier_intent.model import CT_TURN_RATE_THRESHOLD, HorizontalMode
 from hier_intent.units import DEG, wrap_pi
 
 from .matching import Kinematics, ModelArrays
@@ -77,9 +82,14 @@ class TrajectoryParams:
     align_sigma : float
         CV start-up: s_1 counts as aligned when its cross-track offset is ≤ this many
         horizontal s.d. (1) [choose].
+    passed_sigma : float
+        Start-up: a first state behind the aircraft within this many horizontal s.d. counts as
+        just passed (2) [choose].
     min_speed : float, m/s
-        V used for prediction is max(V, min_speed) [choose]: 50 kt, the slowest airborne speed
-        of table A.1 (an aircraft at rest on the runway is predicted at take-off-like speed).
+        V used for prediction is max(V, min_speed) [choose]: 1 m/s, only so that an aircraft at
+        rest has a finite path time D/V; the prediction keeps the estimated speed otherwise
+        (a landing roll slows down; constant speed, as the thesis assumes, is the better guess
+        than any airborne speed).
     """
 
     standard_rate: float = 3.0 * DEG
@@ -87,15 +97,17 @@ class TrajectoryParams:
     min_ct_rate: float = CT_TURN_RATE_THRESHOLD
     divergence: float = 15.0 * DEG
     align_sigma: float = 1.0
-    min_speed: float = AircraftLimits().v_min
+    passed_sigma: float = 2.0
+    min_speed: float = 1.0
 
     def __post_init__(self):
         if not (0 < self.standard_rate <= self.max_turn_rate):
             raise ValueError("need 0 < standard_rate ≤ max_turn_rate")
         if not (0 < self.min_ct_rate <= self.max_turn_rate):
             raise ValueError("need 0 < min_ct_rate ≤ max_turn_rate")
-        if not (0 <= self.divergence < np.pi) or self.align_sigma < 0 or not self.min_speed > 0:
-            raise ValueError("divergence must lie in [0, π), align_sigma ≥ 0, min_speed > 0")
+        if not (0 <= self.divergence < np.pi) or self.align_sigma < 0 or self.passed_sigma < 0 \
+                or not self.min_speed > 0:
+            raise ValueError("divergence must lie in [0, π), align_sigma, passed_sigma ≥ 0, min_speed > 0")
 
     def speed(self, v):
         """The prediction speed max(V, min_speed)."""
@@ -352,6 +364,9 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
     along = d1 * np.cos(dpsi0)
     cross = np.abs(d1 * np.sin(dpsi0))
     aligned = ~turning_now & (along > 0) & (cross <= params.align_sigma * ma.sd_h[s1])
+    passed = (np.abs(dpsi0) >= np.pi / 2) & (d1 <= params.passed_sigma * ma.sd_h[s1])
+    toward &= ~passed
+    away &= ~passed
     A = x0[:, :2].copy()
     psi = psi0.copy()
     t = np.zeros(n)
@@ -384,7 +399,7 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
         B = ma.means[np.where(live, paths.states[:, i], 0)]
         Bxy = B[:, :2]
         if i == 0:
-            Bxy = np.where(aligned[:, None], A, Bxy)  # J replaces s_1
+            Bxy = np.where((aligned | passed)[:, None], A, Bxy)  # J (or here, if just passed) replaces s_1
             om = np.where(toward, cur_rate, params.standard_rate)
         else:
             om = np.full(n, params.standard_rate)

@@ -261,3 +261,17 @@ def test_state_only_and_mode_only_baselines():
     assert np.allclose(mo[0, :, 2], 100 + 2 * t)
     # CV/CH: straight, level
     assert np.allclose(mo[1, :, :2], so[1, :, :2]) and np.allclose(mo[1, :, 2], 100.0)
+
+
+def test_startup_state_just_passed_counts_as_reached():
+    # 150 m behind the aircraft (σ_h = 100 m): reached already, no loop back; the next leg starts here
+    m = chain_model([[0.0, -150.0, 300.0], [0.0, 6000.0, 300.0]], sd_h=100.0)
+    kin = kin_of([0.0, 0.0, 300.0], [0.0, 40.0, 0.0])
+    ma, ps, tr = one_path(m, kin)
+    assert tr.knot_t[0, 1] == 0.0 and np.allclose(tr.reach_point[0, 0, :2], [0.0, 0.0])
+    assert tr.end_time[0] == pytest.approx(6000.0 / 40.0)
+    assert np.allclose(tr.positions([100.0])[0, 0], [0.0, 4000.0, 300.0])
+    # far behind (10 σ): not "just passed" — the trajectory turns back to it
+    m2 = chain_model([[0.0, -1000.0, 300.0], [0.0, 6000.0, 300.0]], sd_h=100.0)
+    ma, ps, tr2 = one_path(m2, kin)
+    assert tr2.sigma[0, 1] != 0 and tr2.knot_t[0, 1] > 1000.0 / 40.0

@@ -1,0 +1,184 @@
+"""Throughput of the whole intent chain per aircraft-update, by fleet size and by stage (issue 5).
+
+One ``IntentTracker.update`` per report of every aircraft runs: IMM estimation and CUSUM MCPs,
+navigation-state matching and goal events with the previous-state filter, the next-state
+likelihood, the behavior classifier, the path search (p_min 0.05, t_max 300 s) and the
+closed-form trajectories of every path at 10 s steps to 300 s (30 look-ahead times), plus the
+two propagation baselines.
+
+Fleet: simulated flights at the thesis airport (half airport operations, half random
+maneuvering); aircraft i replays flight i mod F from a random start report, so every aircraft
+is live for the whole run. The first ``warmup`` reports are not timed (the classifier's k_man
+needs tens of reports before complying aircraft are recognised, and with them the search and
+trajectory stages start to cost). Timing per stage comes from the tracker's own timer (one
+``perf_counter`` pair per stage and update). All on one core (BLAS limited to one thread).
+
+The same code is also run unbatched — one aircraft per ``update`` call — on the same fleet;
+``batched_vs_unbatched`` is the ratio of aircraft-updates per second.
+
+Usage: ``python benchmarks/intent_throughput.py [--quick] [--json PATH] [--model MODEL.json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from hier_intent.airports import load_airport
+from hier_intent.faa_pattern import faa_pattern_model
+from hier_intent.navigation import NavigationModel
+from hier_intent.simulator.core import simulate_dataset
+from inference.tracker import STAGES, IntentTracker
+
+COLS = ("t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps")
+
+
+def fleet_arrays(reports, n_aircraft: int, n_steps: int, rng: np.random.Generator) -> dict:
+    """(N, n_steps) arrays of N aircraft replaying simulated flights from random start reports."""
+    groups = [g for _, g in reports.groupby("flight_id", sort=True) if len(g) >= n_steps]
+    if not groups:
+        raise ValueError(f"no simulated flight has {n_steps} reports; simulate more or run fewer steps")
+    out = {c: np.empty((n_aircraft, n_steps)) for c in COLS}
+    for i in range(n_aircraft):
+        g = groups[i % len(groups)]
+        o = int(rng.integers(0, len(g) - n_steps + 1))
+        for c in COLS:
+            out[c][i] = g[c].to_numpy(float)[o:o + n_steps]
+    out["t"] = out["t"] - out["t"][:, :1]  # each aircraft's clock starts at 0
+    return out
+
+
+def run(model, X, n_aircraft: int, warmup: int, steps: int, batched: bool = True, p_min: float = 0.05) -> dict:
+    """Updates per second and stage seconds of one fleet run."""
+    ids = [f"ac{i:05d}" for i in range(n_aircraft)]
+    trk = IntentTracker(model, p_min=p_min, capacity=n_aircraft)
+    cost = {"paths": 0, "complying": 0, "tested": 0, "added": 0, "searched": 0}
+
+    def step(k, timed):
+        nonlocal cost
+        args = [X[c][:, k] for c in COLS]
+        if batched:
+            outs = [trk.update(ids, *args)]
+        else:
+            outs = [trk.update([ids[i]], *(a[i:i + 1] for a in args)) for i in range(n_aircraft)]
+        if timed:
+            for o in outs:
+                comp = o.behavior.behavior == 1
+                cost["complying"] += int(comp.sum())
+                cost["paths"] += int(o.paths.n_paths.sum())
+                cost["tested"] += int(o.paths.n_tested[comp].sum())
+                cost["added"] += int(o.paths.n_added[comp].sum())
+                cost["searched"] += int(comp.sum())
+
+    for k in range(warmup):
+        step(k, False)
+    trk.timer = {}
+    t0 = time.perf_counter()
+    for k in range(warmup, warmup + steps):
+        step(k, True)
+    wall = time.perf_counter() - t0
+    n = n_aircraft * steps
+    stage = {s: trk.timer.get(s, 0.0) for s in STAGES}
+    tot = sum(stage.values())
+    return {"updates_per_s": n / wall, "us_per_update": 1e6 * wall / n, "wall_s": wall,
+            "stage_share": {s: v / tot for s, v in stage.items()},
+            "stage_us_per_update": {s: 1e6 * v / n for s, v in stage.items()},
+            "complying_fraction": cost["complying"] / n,
+            "paths_per_complying_update": cost["paths"] / max(cost["complying"], 1),
+            "states_tested": cost["tested"] / max(cost["searched"], 1),
+            "states_added": cost["added"] / max(cost["searched"], 1)}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="a run of a minute or two")
+    ap.add_argument("--json", default=None, help="write the results here")
+    ap.add_argument("--model", default=None, help="navigation model file (default: the FAA-pattern model)")
+    ap.add_argument("--seed", type=int, default=2014)
+    args = ap.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    airport = load_airport("thesis")
+    model = NavigationModel.load(args.model) if args.model else faa_pattern_model(airport)
+    n_flights = 40 if args.quick else 100
+    warmup, steps = (60, 30) if args.quick else (90, 60)
+    t0 = time.perf_counter()
+    ds = simulate_dataset(airport, n_flights // 2, n_flights // 2, rng)
+    t_sim = time.perf_counter() - t0
+    fleets = (1, 100, 1000)
+    steps_of = {1: 4 * steps, 100: steps, 1000: steps}
+    res, unb = {}, {}
+    with threadpool_limits(limits=1):
+        for n in fleets:
+            X = fleet_arrays(ds.reports, n, warmup + steps_of[n], rng)
+            res[n] = run(model, X, n, warmup, steps_of[n])
+        unb_fleets = (100,) if args.quick else (100, 1000)
+        for n in unb_fleets:
+            u_steps = 10 if n == 1000 else steps // 2
+            X = fleet_arrays(ds.reports, n, warmup + u_steps, rng)
+            # the unbatched warm-up runs batched (same state evolution), then the timed steps one by one
+            trk_res = run_unbatched_after_batched_warmup(model, X, n, warmup, u_steps)
+            unb[n] = trk_res
+        cost = []
+        X = fleet_arrays(ds.reports, 100, warmup + steps, rng)
+        for p in (0.01, 0.05, 0.2):
+            r = run(model, X, 100, warmup, steps, p_min=p)
+            cost.append({"p_min": p, "states_tested": r["states_tested"], "states_added": r["states_added"],
+                         "paths_per_complying_update": r["paths_per_complying_update"]})
+    out = {
+        "updates_per_s": {str(n): res[n]["updates_per_s"] for n in fleets},
+        "stage_share": res[1000]["stage_share"],
+        "stage_share_by_fleet": {str(n): res[n]["stage_share"] for n in fleets},
+        "stage_us_per_update": {str(n): res[n]["stage_us_per_update"] for n in fleets},
+        "us_per_update": {str(n): res[n]["us_per_update"] for n in fleets},
+        "unbatched_updates_per_s": {str(n): unb[n]["updates_per_s"] for n in unb},
+        "batched_vs_unbatched": {str(n): res[n]["updates_per_s"] / unb[n]["updates_per_s"] for n in unb},
+        "complying_fraction": {str(n): res[n]["complying_fraction"] for n in fleets},
+        "paths_per_complying_update": {str(n): res[n]["paths_per_complying_update"] for n in fleets},
+        "search_cost": cost,
+        "config": {"model": args.model or "faa-pattern (thesis airport, both runway ends)",
+                   "n_states": model.n_states, "p_min": 0.05, "t_max_s": 300.0, "lookahead_s": "10:300:10",
+                   "warmup_reports": warmup, "timed_reports": steps_of, "simulated_flights": n_flights,
+                   "simulation_s": t_sim, "quick": bool(args.quick), "threads": 1, "seed": args.seed},
+    }
+    print(f"intent chain throughput (model: {out['config']['model']}, {model.n_states} states, p_min 0.05, "
+          f"30 look-aheads to 300 s, 1 thread)")
+    print(f"{'aircraft':>9} {'updates/s':>12} {'µs/update':>10} {'complying':>10} {'paths':>6}  "
+          + " ".join(f"{s[:10]:>10}" for s in STAGES))
+    for n in fleets:
+        r = res[n]
+        print(f"{n:>9} {r['updates_per_s']:>12,.0f} {r['us_per_update']:>10.1f} {r['complying_fraction']:>10.2f} "
+              f"{r['paths_per_complying_update']:>6.2f}  "
+              + " ".join(f"{100 * r['stage_share'][s]:>9.1f}%" for s in STAGES))
+    for n in unb:
+        print(f"unbatched {n:>5} aircraft: {unb[n]['updates_per_s']:>10,.0f} updates/s → batched is "
+              f"{out['batched_vs_unbatched'][str(n)]:.0f}× faster")
+    print("search cost per complying update: " + ", ".join(
+        f"p_min {c['p_min']:g}: {c['states_tested']:.1f} tested / {c['states_added']:.1f} added" for c in cost))
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1))
+        print(f"→ {args.json}")
+    return out
+
+
+def run_unbatched_after_batched_warmup(model, X, n_aircraft: int, warmup: int, steps: int) -> dict:
+    """Per-aircraft calls (one aircraft per update) for the timed steps, after a batched warm-up."""
+    ids = [f"ac{i:05d}" for i in range(n_aircraft)]
+    trk = IntentTracker(model, capacity=n_aircraft)
+    for k in range(warmup):
+        trk.update(ids, *(X[c][:, k] for c in COLS))
+    t0 = time.perf_counter()
+    for k in range(warmup, warmup + steps):
+        cols = [X[c][:, k] for c in COLS]
+        for i in range(n_aircraft):
+            trk.update([ids[i]], *(c[i:i + 1] for c in cols))
+    wall = time.perf_counter() - t0
+    return {"updates_per_s": n_aircraft * steps / wall}
+
+
+if __name__ == "__main__":
+    main()
