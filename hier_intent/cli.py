@@ -27,7 +27,7 @@ class CLIError(Exception):
 
 
 #: Packages that add sub-commands (each module has ``register(subparsers)``).
-COMMAND_MODULES = ("inference.commands", "learning.commands", "learning.experiments")
+COMMAND_MODULES = ("inference.commands", "learning.commands", "learning.experiments", "learning.trajair")
 
 
 def _cmd_simulate(args) -> str:
