@@ -2,8 +2,9 @@
 
     python benchmarks/imm_throughput.py [--quick] [--json PATH] [--seed S]
 
-One core: the BLAS/OpenMP thread variables are set to 1 before numpy is imported (and
-``threadpoolctl`` limits the pools when the module is imported by another program). Times are CPU
+One core: run as a script, the BLAS/OpenMP thread variables are set to 1 before numpy is imported;
+``threadpoolctl`` limits the pools during the run (also when the module is imported by a program that
+loaded numpy already). Times are CPU
 times of this process (``time.process_time``), so other programs on a shared machine disturb them
 less than wall time (they still share caches and cores).
 
@@ -42,16 +43,17 @@ JSON: ``"filterpy_ratio": {"1": r, "1000": r}`` (ours / filterpy aircraft-update
 from __future__ import annotations
 
 import os
+import sys
 
-for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-           "VECLIB_MAXIMUM_THREADS"):
-    os.environ[_v] = "1"
+if "numpy" not in sys.modules:  # run as a script: one thread before numpy loads its BLAS
+    for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+               "VECLIB_MAXIMUM_THREADS"):
+        os.environ[_v] = "1"
 
 import argparse  # noqa: E402
 import gc  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -357,10 +359,10 @@ def run_throughput(rng: np.random.Generator, quick: bool = False, sizes=None) ->
         fleet = bench_fleet(pb, zB, np.array_split(sub, cfg["fleet_chunks"]))
         full = bench_full_estimator(rng, cfg["full"], cfg["full_passes"])
     return {
-        "filterpy_ratio": {"1": single["ratio_median_of_chunks"], "1000": fleet["ratio_median_of_chunks"]},
+        "filterpy_ratio": {"1": single["ratio_median_of_chunks"], str(B): fleet["ratio_median_of_chunks"]},
         "full_estimator_updates_per_s": {k: v["updates_per_s"] for k, v in full.items()},
-        "standard_imm": {"1": single, "1000": fleet},
-        "agreement": {"1": agree1, "1000": agreeB, "tolerance": TOL},
+        "standard_imm": {"1": single, str(B): fleet},
+        "agreement": {"1": agree1, str(B): agreeB, "tolerance": TOL},
         "full_estimator": full,
         "problem": {"models": "CV (q=0.5^2) / CT Wiener acceleration (q=1.0^2)", "measurement": "2-D position",
                     "sigma_pos_m": SIGMA_POS, "Pi": PI_BENCH.tolist()},
@@ -373,7 +375,8 @@ def run_throughput(rng: np.random.Generator, quick: bool = False, sizes=None) ->
 
 
 def print_table(res: dict) -> None:
-    s1, sB = res["standard_imm"]["1"], res["standard_imm"]["1000"]
+    kB = [k for k in res["standard_imm"] if k != "1"][0]
+    s1, sB = res["standard_imm"]["1"], res["standard_imm"][kB]
     print("(a) two-model CV / Wiener-acceleration IMM, 2-D position (aircraft-updates per second, CPU time)")
     print(f"{'case':<34}{'ours':>14}{'filterpy':>12}{'ratio':>9}  (chunk ratios: median [min, max])")
     print(f"{'1 aircraft x ' + str(s1['steps']) + ' steps':<34}{s1['ours_updates_per_s']:>14,.0f}"
@@ -386,7 +389,7 @@ def print_table(res: dict) -> None:
     print(f"{'  batch-last core':<34}{sB['ours_core_updates_per_s']:>14,.0f}{'':>12}{sB['core_ratio_median']:>9.1f}")
     print(f"{'  one call per aircraft':<34}{sB['ours_per_aircraft_calls_updates_per_s']:>14,.0f}{'':>12}"
           f"{sB['per_aircraft_calls_ratio_median']:>9.1f}")
-    a1, aB = res["agreement"]["1"], res["agreement"]["1000"]
+    a1, aB = res["agreement"]["1"], res["agreement"][kB]
     print(f"agreement with filterpy: max |dx| {max(a1['x_abs'], aB['x_abs']):.1e} m, max |dP| "
           f"{max(a1['P_abs'], aB['P_abs']):.1e}, max |dmu| {max(a1['mu_abs'], aB['mu_abs']):.1e} "
           f"({a1['n_updates_compared'] + aB['n_updates_compared']} updates)")

@@ -18,7 +18,7 @@ altitude bias, white altitude noise, 25 ft quantization). Every run gets a rando
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import stats
@@ -43,6 +43,14 @@ __all__ = [
     "position_sd",
     "time_to_first_detection",
     "tuning_report",
+    "detection_curves",
+    "steady_state_grid",
+    "acceleration_false_turns",
+    "terminal_flight",
+    "flight_errors",
+    "run_mode_detection",
+    "mode_detection_figures",
+    "format_mode_detection_table",
 ]
 
 
@@ -449,3 +457,601 @@ def tuning_report(n_runs: int = 200, seed: int = 2014, config: EstimatorConfig |
         tt = time_to_first_detection(run(s, config, store_covariances=False), "horizontal", int(HorizontalMode.CT))
         out["acceleration"][acc] = float(np.nanmean(tt)) if np.isfinite(tt).any() else None
     return out
+
+
+# ====================================================================== the thesis's experiments (§3.3.6, §3.4.2)
+#: Turn rates of the CV–CT–CV Monte Carlo (°/s), thesis figs. 3-13/3-14 span 0.5–6.
+MC_TURN_RATES = (0.5, 1.0, 1.5, 1.75, 2.0, 2.25, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0)
+#: Vertical speeds of the CH–CD–CH Monte Carlo (ft/min), figs. 3-17/3-18 span 50–1,000.
+MC_CLIMB_RATES = (50, 100, 150, 200, 250, 300, 400, 500, 600, 800, 1000)
+#: Constant turn rates of the steady-state runs (°/s), fig. 3-19 left (level, 50 kt, constant airspeed).
+STEADY_TURN_RATES = (0.0, 0.5, 1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 3.0, 3.5, 4.0, 5.0)
+#: Constant vertical speeds of the steady-state runs (ft/min), fig. 3-19 right (straight, 50 kt).
+STEADY_CLIMB_RATES = (0, 50, 100, 125, 150, 175, 200, 250, 300, 400, 500, 600)
+#: The vertical transition band (open interval, ft/min): steady climbs faster than the slowest the design
+#: goals say are "rarely" detected (thesis: below 150 ft/min rarely; we take the 100 ft/min grid point)
+#: and slower than the CD definition (> 200 ft/min, :func:`hier_intent.model.mode_from_rates`). There the
+#: IMM's μ_CD sits near λ and, with λ_CH + λ_CD = 1.1 > 1 (table 3.2), neither CUSUM mode is stable.
+VERTICAL_TRANSITION_BAND_FPM = (100.0, 200.0)
+#: Longitudinal accelerations of the false-turn runs (kt/s), fig. 3-11 spans 0–3.
+ACCELERATIONS_KT_S = (0.5, 1.0, 2.0, 3.0)
+#: The terminal flight of figs. 3-20–3-22: 45° entry to the left downwind, missed approach, pattern, full stop.
+TERMINAL_SEQUENCE = ("entry45", "missed_approach", "circuit", "full_stop")
+
+
+def _rate_key(v: float) -> str:
+    """JSON key of a rate: 1.0 → "1.0", 1.75 → "1.75" (turns); integers for ft/min (:func:`_fpm_key`)."""
+    return str(float(v))
+
+
+def _fpm_key(v: float) -> str:
+    return str(int(round(float(v))))
+
+
+def _fifty_percent_point(rates, p) -> float | None:
+    """First rate where the detection probability curve crosses 0.5 (linear interpolation)."""
+    r, p = np.asarray(rates, float), np.asarray(p, float)
+    for i in range(1, len(r)):
+        if p[i - 1] < 0.5 <= p[i]:
+            return float(r[i - 1] + (0.5 - p[i - 1]) * (r[i] - r[i - 1]) / (p[i] - p[i - 1]))
+    return None
+
+
+def _nan_none(v):
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def detection_curves(rng: np.random.Generator, kind: str, rates, n_runs: int, speed_kt: float = 50.0,
+                     config: EstimatorConfig | None = None) -> dict:
+    """:func:`maneuver_detection` per rate of CV–CT–CV (``kind="turn"``, °/s) or CH–CD–CH (``"climb"``,
+    ft/min) runs, 20 s phases. Returns {key: dict} with NaN replaced by None."""
+    out = {}
+    for rate in rates:
+        if kind == "turn":
+            s = turn_scenario(rng, n_runs, rate, speed_kt)
+            key = _rate_key(rate)
+        else:
+            s = climb_scenario(rng, n_runs, rate, speed_kt)
+            key = _fpm_key(rate)
+        d = maneuver_detection(run(s, config, store_covariances=False), s)
+        out[key] = {k: (_nan_none(v) if isinstance(v, float) else v) for k, v in d.items()}
+    return out
+
+
+def steady_state_grid(rng: np.random.Generator, n_runs: int, duration_s: float, turn_rates=STEADY_TURN_RATES,
+                      climb_rates=STEADY_CLIMB_RATES, config: EstimatorConfig | None = None,
+                      warmup_s: float = 60.0) -> dict:
+    """Steady-state false mode changes per report of CUSUM and argmax (thesis fig. 3-19), 50 kt.
+
+    ``n_runs`` runs of ``duration_s`` per rate: level flight at each constant turn rate (horizontal plane
+    scored) and straight flight at each constant vertical speed (vertical plane scored), constant airspeed
+    throughout, all in one batch. Also the level / straight flight rates pooled over every run without
+    motion in that plane (vertical plane over all level runs, horizontal over all straight runs).
+    """
+    tr = np.asarray(turn_rates, float)
+    cr = np.asarray(climb_rates, float)
+    w = np.concatenate([np.repeat(tr, n_runs), np.zeros(len(cr) * n_runs)])
+    vs = np.concatenate([np.zeros(len(tr) * n_runs), np.repeat(cr, n_runs)])
+    s = steady_scenario(rng, len(w), duration_s, turn_rate_deg_s=w, vertical_speed_fpm=vs)
+    est = run(s, config, store_covariances=False)
+    h = per_run_rates(est, s, "horizontal", warmup_s)
+    v = per_run_rates(est, s, "vertical", warmup_s)
+    nt = len(tr) * n_runs
+    turn = {_rate_key(r): {"cusum": float(h["cusum"][i * n_runs:(i + 1) * n_runs].mean()),
+                           "argmax": float(h["argmax"][i * n_runs:(i + 1) * n_runs].mean())}
+            for i, r in enumerate(tr)}
+    climb = {_fpm_key(r): {"cusum": float(v["cusum"][nt + i * n_runs:nt + (i + 1) * n_runs].mean()),
+                           "argmax": float(v["argmax"][nt + i * n_runs:nt + (i + 1) * n_runs].mean())}
+             for i, r in enumerate(cr)}
+    level = {"cusum_horizontal": float(h["cusum"][nt:].mean()), "argmax_horizontal": float(h["argmax"][nt:].mean()),
+             "cusum_vertical": float(v["cusum"][:nt].mean()), "argmax_vertical": float(v["argmax"][:nt].mean()),
+             "straight_runs": int(len(w) - nt), "level_runs": int(nt)}
+    return {"turn": turn, "climb": climb, "level_flight": level, "runs_per_rate": int(n_runs),
+            "duration_s": float(duration_s), "warmup_s": float(warmup_s)}
+
+
+def acceleration_false_turns(rng: np.random.Generator, n_runs: int, accels=ACCELERATIONS_KT_S,
+                             config: EstimatorConfig | None = None, speed_kt: float = 50.0,
+                             max_speed_kt: float = 200.0, max_duration_s: float = 300.0) -> dict:
+    """Time until a false turn (first CV→CT MCP) under constant longitudinal acceleration (fig. 3-11).
+
+    Level straight flight from ``speed_kt`` accelerating at each rate (kt/s) until ``max_speed_kt`` (the
+    general-aviation speed range; faster speeds would trip the estimator's jump test), at most
+    ``max_duration_s``. Run with the configuration and, for comparison, without the turn gate.
+
+    Returns
+    -------
+    dict
+        Per rate: ``duration_s``; for ``"gate"`` and ``"no_gate"``: ``fraction_with_false_turn``,
+        ``min_time_s`` / ``median_time_s`` / ``mean_time_s`` to the first false turn (None if none),
+        ``fraction_within_25_s``.
+    """
+    cfg = config if config is not None else EstimatorConfig.thesis()
+    out = {}
+    for acc in accels:
+        dur = float(min(max_duration_s, (max_speed_kt - speed_kt) / acc))
+        s = steady_scenario(rng, n_runs, dur, speed_kt=speed_kt, accel_kt_s=acc)
+        row = {"duration_s": dur}
+        for name, c in (("gate", cfg), ("no_gate", replace(cfg, min_turn_rate_rad_s=None))):
+            tt = time_to_first_detection(run(s, c, store_covariances=False), "horizontal", int(HorizontalMode.CT))
+            got = np.isfinite(tt)
+            row[name] = {"fraction_with_false_turn": float(got.mean()),
+                         "min_time_s": float(np.min(tt[got])) if got.any() else None,
+                         "median_time_s": float(np.median(tt[got])) if got.any() else None,
+                         "mean_time_s": float(np.mean(tt[got])) if got.any() else None,
+                         "fraction_within_25_s": float(np.mean(got & (tt <= 25.0)))}
+        out[_rate_key(acc)] = row
+    return out
+
+
+def terminal_flight(rng: np.random.Generator, airport: str = "thesis", sequence=TERMINAL_SEQUENCE,
+                    error_model: ADSBErrorModel | None = None):
+    """One simulated terminal flight (thesis fig. 3-20) and its ADS-B reports.
+
+    Default error model: table 3.1 without the per-flight altitude bias (the thesis's figs. 3-21/3-22
+    leave it out: "no information about this error is contained in the measurements").
+
+    Returns
+    -------
+    (TrueTrajectory, DataFrame of reports, Airport)
+    """
+    from hier_intent.airports import load_airport
+    from hier_intent.measurement import simulate_reports
+    from hier_intent.simulator.core import simulate_operations
+
+    ap = load_airport(airport)
+    model = replace(ADSBErrorModel(), altitude_bias_scale_m=0.0) if error_model is None else error_model
+    tr = simulate_operations(ap, 1, rng, sequences=[tuple(sequence)], id_prefix="terminal")[0]
+    rep = simulate_reports([tr], rng, model, elevation_m=0.0)
+    return tr, rep, ap
+
+
+def flight_errors(est, truth) -> dict:
+    """Estimation errors of one flight against its truth, with the filter's 1σ (figs. 3-5, 3-7, 3-21).
+
+    Returns
+    -------
+    dict
+        ``t``; per quantity (``east``, ``north``, ``v_east``, ``v_north``, ``alt``, ``v_up``): ``err``,
+        ``sd`` arrays (K,) and ``inside_1sigma``, ``inside_3sigma`` (fractions), ``rms``; ``nees`` (K,)
+        on [ξ, ξ̇, η, η̇] and ``nees_fraction_inside_95`` (χ²₄ band).
+    """
+    ok = np.isin(est.status, [0, 1, 2, 3, 4])
+    out = {"t": est.t[ok]}
+    spec = {"east": ("h", 0, truth.east), "north": ("h", 3, truth.north), "v_east": ("h", 1, truth.v_east),
+            "v_north": ("h", 4, truth.v_north), "alt": ("v", 0, truth.alt), "v_up": ("v", 1, truth.v_up)}
+    for name, (plane, i, tv) in spec.items():
+        x = est.x_h if plane == "h" else est.x_v
+        P = est.P_h if plane == "h" else est.P_v
+        err = (x[:, i] - np.asarray(tv, float))[ok]
+        sd = np.sqrt(P[:, i, i])[ok]
+        out[name] = {"err": err, "sd": sd, "inside_1sigma": float(np.mean(np.abs(err) <= sd)),
+                     "inside_3sigma": float(np.mean(np.abs(err) <= 3 * sd)), "rms": float(np.sqrt(np.mean(err ** 2)))}
+    c = [0, 1, 3, 4]
+    e = np.stack([out[n]["err"] for n in ("east", "v_east", "north", "v_north")], -1)
+    Pc = est.P_h[ok][:, c][:, :, c]
+    z = np.linalg.solve(np.linalg.cholesky(Pc), e[..., None])[..., 0]
+    eps = np.sum(z * z, -1)
+    lo, hi = stats.chi2.ppf([0.025, 0.975], 4)
+    out["nees"] = eps
+    out["nees_fraction_inside_95"] = float(np.mean((eps >= lo) & (eps <= hi)))
+    return out
+
+
+def run_mode_detection(rng: np.random.Generator, quick: bool = False, figures_dir=None,
+                       config: EstimatorConfig | None = None, sizes: dict | None = None) -> dict:
+    """The thesis's mode-estimation experiments (§3.3.6, §3.4.2; THESIS.md §4) in one call.
+
+    Monte Carlo with the thesis's ADS-B errors (table 3.1: Gauss–Markov position/velocity errors at the
+    NACp 9 / NACv 2 limits, Laplace altitude bias, 25 ft quantization):
+
+    * turn detection vs turn rate (CV–CT–CV, 20 s phases) at 50 and 100 kt (figs. 3-13, 3-14): start and
+      end detection probability, false detection rate, change-time errors (on detected runs: the mean of
+      t_change − T over the runs whose start / end was detected, :func:`maneuver_detection`), time to detect;
+    * climb/descent detection vs vertical speed (CH–CD–CH, figs. 3-17, 3-18);
+    * steady-state false positive rate of CUSUM vs argmax (:func:`steady_state_grid`, fig. 3-19);
+    * time until a false turn under longitudinal acceleration, with and without the turn gate (fig. 3-11);
+    * horizontal position s.d., velocity errors inside 3σ and NEES in steady straight flight (figs. 3-5, 3-7);
+    * the IMM's errors with 1σ/3σ bounds and the MCPs on a simulated terminal flight (figs. 3-20–3-22).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    quick : bool
+        Fewer runs (50 per rate instead of 200; 2 × 3,000 s steady runs per rate instead of 4 × 10,000 s).
+    figures_dir : str or Path, optional
+        Write the PNG figures there (:func:`mode_detection_figures`).
+    config : EstimatorConfig, optional
+    sizes : dict, optional
+        Overrides (tests): ``n_runs``, ``turn_rates``, ``climb_rates``, ``steady_runs``, ``steady_s``,
+        ``steady_turn_rates``, ``steady_climb_rates``, ``accel_runs``, ``nees_runs``, ``nees_s``,
+        ``terminal`` (bool).
+
+    Returns
+    -------
+    dict
+        ``mode_detection`` and ``imm`` (INTERFACES.md keys, plus details) and ``details`` (every curve).
+    """
+    sz = {"n_runs": 50 if quick else 200, "turn_rates": MC_TURN_RATES, "climb_rates": MC_CLIMB_RATES,
+          "steady_runs": 2 if quick else 4, "steady_s": 3000.0 if quick else 10_000.0,
+          "steady_turn_rates": STEADY_TURN_RATES, "steady_climb_rates": STEADY_CLIMB_RATES,
+          "accel_runs": 10 if quick else 40, "nees_runs": 20 if quick else 50, "nees_s": 900.0 if quick else 1500.0,
+          "terminal": True}
+    sz.update(sizes or {})
+    cfg = config if config is not None else EstimatorConfig.thesis()
+    turn50 = detection_curves(rng, "turn", sz["turn_rates"], sz["n_runs"], 50.0, cfg)
+    turn100 = detection_curves(rng, "turn", sz["turn_rates"], sz["n_runs"], 100.0, cfg)
+    climb = detection_curves(rng, "climb", sz["climb_rates"], sz["n_runs"], 50.0, cfg)
+    steady = steady_state_grid(rng, sz["steady_runs"], sz["steady_s"], sz["steady_turn_rates"],
+                               sz["steady_climb_rates"], cfg)
+    accel = acceleration_false_turns(rng, sz["accel_runs"], config=cfg)
+    s = steady_scenario(rng, sz["nees_runs"], sz["nees_s"])
+    est = run(s, cfg)
+    start = min(300.0, sz["nees_s"] / 3)
+    pos = position_sd(est, s, start_s=start)
+    ne = nees(est, s, start_s=start)
+    nees_trace = ne.pop("nees")
+    terminal = None
+    if sz["terminal"]:
+        from .estimation import estimate_track
+        tr, rep, ap = terminal_flight(rng)
+        te = estimate_track(rep, config=cfg)
+        fe = flight_errors(te, tr)
+        terminal = {"truth": tr, "estimate": te, "errors": fe, "airport": ap}
+
+    # ---- headline figures (INTERFACES.md keys)
+    lo_b, hi_b = VERTICAL_TRANSITION_BAND_FPM
+    in_band = {k for k in steady["climb"] if lo_b < float(k) < hi_b}
+    sv = {k: v for k, v in steady["climb"].items() if k not in in_band}
+    band = {k: v for k, v in steady["climb"].items() if k in in_band}
+    ssfp = {"cusum_horizontal": max(v["cusum"] for v in steady["turn"].values()),
+            "cusum_vertical": max(v["cusum"] for v in sv.values()),
+            "argmax_horizontal": max(v["argmax"] for v in steady["turn"].values()),
+            "argmax_vertical": max(v["argmax"] for v in sv.values())}
+    if band:
+        ssfp["cusum_vertical_transition_band"] = max(v["cusum"] for v in band.values())
+        ssfp["argmax_vertical_transition_band"] = max(v["argmax"] for v in band.values())
+    md = {
+        "turn_detection_probability": {k: v["p_detect_start"] for k, v in turn50.items()},
+        "turn_false_detection_rate": max(v["false_detection_rate"] for v in turn50.values()),
+        "climb_detection_probability": {k: v["p_detect_start"] for k, v in climb.items()},
+        "climb_false_detection_rate": max(v["false_detection_rate"] for v in climb.values()),
+        "steady_state_false_positive_rate": ssfp,
+        "turn_start_time_error_s": {k: v["start_time_abs_error_s"] for k, v in turn50.items()},
+        "turn_start_time_error_signed_s": {k: v["start_time_error_s"] for k, v in turn50.items()},
+        "turn_end_time_error_s": {k: v["end_time_abs_error_s"] for k, v in turn50.items()},
+        "turn_end_detection_probability": {k: v["p_detect_end"] for k, v in turn50.items()},
+        "turn_detect_delay_s": {k: v["detect_delay_s"] for k, v in turn50.items()},
+        "turn_50pct_point_deg_s": _fifty_percent_point([float(k) for k in turn50],
+                                                       [v["p_detect_start"] for v in turn50.values()]),
+        "turn_detection_probability_100kt": {k: v["p_detect_start"] for k, v in turn100.items()},
+        "turn_false_detection_rate_100kt": max(v["false_detection_rate"] for v in turn100.values()),
+        "turn_50pct_point_deg_s_100kt": _fifty_percent_point([float(k) for k in turn100],
+                                                             [v["p_detect_start"] for v in turn100.values()]),
+        "climb_start_time_error_s": {k: v["start_time_abs_error_s"] for k, v in climb.items()},
+        "climb_end_time_error_s": {k: v["end_time_abs_error_s"] for k, v in climb.items()},
+        "climb_detect_delay_s": {k: v["detect_delay_s"] for k, v in climb.items()},
+        "level_flight_false_positive_rate": {k: v for k, v in steady["level_flight"].items() if "_" in k
+                                             and not k.endswith("runs")},
+        "acceleration_time_to_false_turn_s": {k: v["gate"]["min_time_s"] for k, v in accel.items()},
+        "acceleration_false_turn_fraction": {k: v["gate"]["fraction_with_false_turn"] for k, v in accel.items()},
+        "acceleration_run_duration_s": {k: v["duration_s"] for k, v in accel.items()},
+        "runs_per_rate": int(sz["n_runs"]),
+        "definitions": {
+            "detection": "first CV->CT (CH->CD) MCP declared in [T1 + 3 s, T2 + 10 s]; end: first MCP back "
+                         "declared at >= T2 + 3 s; false: every other MCP of the plane; rates = fraction of runs",
+            "change_time_error": "mean |t_change - T| over the runs whose start (end) was detected "
+                                 "(turn_start_time_error_signed_s: signed mean)",
+            "steady_state": "10,000 s (quick: 3,000 s) runs at 50 kt, constant airspeed: level flight at a "
+                            "constant turn rate 0-5 deg/s (horizontal) and straight flight at a constant "
+                            "vertical speed 0-600 ft/min (vertical); false mode changes per report after 60 s "
+                            "(a first change into the true mode is not counted); the keys are the maximum "
+                            "over the rates (thesis fig. 3-19), the vertical one without the transition band "
+                            f"{VERTICAL_TRANSITION_BAND_FPM} ft/min (reported separately); "
+                            "level_flight_false_positive_rate: no motion in the plane",
+            "acceleration": "level straight flight from 50 kt at constant longitudinal acceleration until "
+                            "200 kt (<= 300 s); time to the first CV->CT MCP, min over runs (None: none)",
+        },
+    }
+    imm = {"horizontal_position_sd_m": pos["filter_sd_m"], "nees_fraction_inside_95": ne["fraction_inside_single"],
+           "horizontal_position_rms_error_m": pos["rms_error_m"],
+           "velocity_inside_3sigma": pos["velocity_inside_3sigma"],
+           "velocity_rms_error_mps": pos["velocity_rms_error_mps"], "mean_nees": ne["mean_nees"],
+           "nees_fraction_inside_95_mean_over_runs": ne.get("fraction_inside_mean"),
+           "nees_band_single": ne["band_single"], "nees_band_mean": ne.get("band_mean"),
+           "steady_runs": int(sz["nees_runs"]), "steady_run_s": float(sz["nees_s"]), "scored_from_s": start}
+    if terminal is not None:
+        fe = terminal["errors"]
+        imm["terminal_flight"] = {
+            "duration_s": float(fe["t"][-1] - fe["t"][0]), "operation": terminal["truth"].operation,
+            **{f"{n}_inside_1sigma": fe[n]["inside_1sigma"] for n in ("east", "north", "v_east", "v_north", "alt",
+                                                                       "v_up")},
+            **{f"{n}_inside_3sigma": fe[n]["inside_3sigma"] for n in ("east", "north", "v_east", "v_north", "alt",
+                                                                       "v_up")},
+            **{f"{n}_rms": fe[n]["rms"] for n in ("east", "north", "v_east", "v_north", "alt", "v_up")},
+            "nees_fraction_inside_95": fe["nees_fraction_inside_95"],
+            "mcps": [{"plane": m.plane, "kind": None if m.kind is None else m.kind.value, "t_change": m.t_change,
+                      "t_detect": m.t_detect} for m in terminal["estimate"].mcps],
+        }
+    res = {"mode_detection": md, "imm": imm,
+           "details": {"turn_50kt": turn50, "turn_100kt": turn100, "climb": climb, "steady_state": steady,
+                       "acceleration": accel, "sizes": {k: (list(v) if isinstance(v, tuple) else v)
+                                                        for k, v in sz.items()}}}
+    if figures_dir is not None:
+        res["figures"] = mode_detection_figures(res, figures_dir, nees_trace=nees_trace, nees_t=s.t[s.t >= start],
+                                                terminal=terminal)
+    return res
+
+
+def mode_detection_figures(res: dict, figures_dir, nees_trace=None, nees_t=None, terminal=None) -> list:
+    """PNG figures of :func:`run_mode_detection` (Agg canvas); returns the file names written.
+
+    ``turn_detection.png`` (figs. 3-13, 3-9/3-10: probabilities and time to detect), ``turn_change_time_error.png``
+    (3-14), ``climb_detection.png`` (3-17, 3-15), ``climb_change_time_error.png`` (3-18),
+    ``steady_state_false_positives.png`` (3-19), ``acceleration_false_turn.png`` (3-11), ``nees.png``;
+    with a terminal flight: ``terminal_ground_track.png`` (3-20), ``terminal_horizontal_errors.png``
+    (3-5, 3-7, 3-21 top), ``terminal_vertical_errors.png`` (3-21 bottom), ``terminal_modes.png`` (3-22).
+    """
+    from pathlib import Path
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from hier_intent.units import m_to_ft
+
+    out_dir = Path(figures_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+
+    def save(fig, name):
+        FigureCanvasAgg(fig)
+        fig.tight_layout()
+        fig.savefig(out_dir / name, dpi=110)
+        written.append(name)
+
+    d = res["details"]
+    val = lambda dd, k: np.array([np.nan if v[k] is None else v[k] for v in dd.values()], float)  # noqa: E731
+    # -- turns
+    fig = Figure(figsize=(11, 4))
+    ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    for key, col in (("turn_50kt", "C0"), ("turn_100kt", "C1")):
+        dd = d[key]
+        r = np.array([float(k) for k in dd])
+        kt = key.split("_")[1]
+        ax1.plot(r, val(dd, "p_detect_start"), "o-", color=col, label=f"start (CV→CT), {kt}")
+        ax1.plot(r, val(dd, "p_detect_end"), "s--", color=col, mfc="none", label=f"end (CT→CV), {kt}")
+        ax1.plot(r, val(dd, "false_detection_rate"), "x:", color=col, label=f"false, {kt}")
+        ax2.plot(r, val(dd, "detect_delay_s"), "o-", color=col, label=f"time to detect the start, {kt}")
+    ax1.set(xlabel="turn rate (°/s)", ylabel="fraction of runs", title="CV–CT–CV turn detection (cf. fig. 3-13)",
+            ylim=(-0.03, 1.03))
+    ax1.legend(fontsize=7)
+    ax2.axhline(10, color="0.5", ls=":", lw=1)
+    ax2.set(xlabel="turn rate (°/s)", ylabel="s", title="mean time from the turn start to the MCP")
+    ax2.legend(fontsize=7)
+    save(fig, "turn_detection.png")
+    fig = Figure(figsize=(6, 4))
+    ax = fig.add_subplot(1, 1, 1)
+    for key, ls in (("turn_50kt", "-"), ("turn_100kt", "--")):
+        dd = d[key]
+        r = np.array([float(k) for k in dd])
+        kt = key.split("_")[1]
+        ax.plot(r, val(dd, "start_time_abs_error_s"), "o" + ls, color="C0", label=f"start |error|, {kt}")
+        ax.plot(r, val(dd, "end_time_abs_error_s"), "s" + ls, color="C1", label=f"end |error|, {kt}")
+    ax.axhline(2.5, color="0.5", ls=":", lw=1)
+    ax.set(xlabel="turn rate (°/s)", ylabel="mean |t_change − T| (s), detected runs",
+           title="turn change-time error (cf. fig. 3-14)")
+    ax.legend(fontsize=7)
+    save(fig, "turn_change_time_error.png")
+    # -- climbs
+    dd = d["climb"]
+    r = np.array([float(k) for k in dd])
+    fig = Figure(figsize=(11, 4))
+    ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    ax1.plot(r, val(dd, "p_detect_start"), "o-", label="start (CH→CD)")
+    ax1.plot(r, val(dd, "p_detect_end"), "s-", label="end (CD→CH)")
+    ax1.plot(r, val(dd, "false_detection_rate"), "x-", color="C3", label="false")
+    ax1.set(xlabel="vertical speed (ft/min)", ylabel="fraction of runs", ylim=(-0.03, 1.03),
+            title="CH–CD–CH climb/descent detection (cf. fig. 3-17)")
+    ax1.legend(fontsize=7)
+    ax2.plot(r, val(dd, "detect_delay_s"), "o-", label="time to detect the start")
+    ax2.axhline(15, color="0.5", ls=":", lw=1)
+    ax2.set(xlabel="vertical speed (ft/min)", ylabel="s", title="mean time from the climb start to the MCP")
+    ax2.legend(fontsize=7)
+    save(fig, "climb_detection.png")
+    fig = Figure(figsize=(6, 4))
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot(r, val(dd, "start_time_abs_error_s"), "o-", label="start |error|")
+    ax.plot(r, val(dd, "end_time_abs_error_s"), "s-", label="end |error|")
+    ax.axhline(3, color="0.5", ls=":", lw=1)
+    ax.axhline(2, color="0.7", ls=":", lw=1)
+    ax.set(xlabel="vertical speed (ft/min)", ylabel="mean |t_change − T| (s), detected runs",
+           title="climb change-time error (cf. fig. 3-18)")
+    ax.legend(fontsize=7)
+    save(fig, "climb_change_time_error.png")
+    # -- steady state
+    st = d["steady_state"]
+    fig = Figure(figsize=(11, 4))
+    for i, (plane, unit) in enumerate((("turn", "turn rate (°/s)"), ("climb", "vertical speed (ft/min)"))):
+        ax = fig.add_subplot(1, 2, i + 1)
+        g = st[plane]
+        r = np.array([float(k) for k in g])
+        ax.plot(r, val(g, "cusum"), "o-", label="CUSUM MCP detector")
+        ax.plot(r, val(g, "argmax"), "s--", label="argmax μ (eq. 3.71)")
+        ax.axhline(0.03, color="0.5", ls=":", lw=1)
+        if plane == "climb":
+            ax.axvspan(*VERTICAL_TRANSITION_BAND_FPM, color="0.9", zorder=0, label="transition band")
+        ax.set(xlabel=unit, ylabel="false mode changes per report",
+               title=f"steady state, {st['duration_s']:.0f} s × {st['runs_per_rate']} runs (cf. fig. 3-19)")
+        ax.legend(fontsize=7)
+    save(fig, "steady_state_false_positives.png")
+    # -- acceleration
+    ac = d["acceleration"]
+    fig = Figure(figsize=(6, 4))
+    ax = fig.add_subplot(1, 1, 1)
+    a = np.array([float(k) for k in ac])
+    for name, col in (("gate", "C0"), ("no_gate", "C3")):
+        lab = "with the turn gate" if name == "gate" else "alg. 1 only (no gate)"
+        for stat, mk in (("min_time_s", "o"), ("median_time_s", "s")):
+            y = np.array([v["duration_s"] if v[name][stat] is None else v[name][stat] for v in ac.values()])
+            seen = np.array([v[name][stat] is not None for v in ac.values()])
+            ax.plot(a, y, "-", color=col, lw=0.8, alpha=0.6)
+            ax.plot(a[seen], y[seen], mk, color=col, label=f"{stat.split('_')[0]}, {lab}")
+            if (~seen).any():
+                ax.plot(a[~seen], y[~seen], "^", color=col, mfc="none", ms=9,
+                        label=f"none within the run, {lab}" if stat == "min_time_s" else None)
+    ax.plot(a, [v["duration_s"] for v in ac.values()], "k:", lw=1, label="run length (50 → 200 kt, ≤ 300 s)")
+    ax.axhline(25, color="C3", ls=":", lw=1)
+    ax.set(xlabel="longitudinal acceleration (kt/s)", ylabel="time to the first false turn (s)",
+           title="longitudinal acceleration (cf. fig. 3-11)")
+    ax.legend(fontsize=7)
+    save(fig, "acceleration_false_turn.png")
+    # -- NEES
+    if nees_trace is not None:
+        im = res["imm"]
+        fig = Figure(figsize=(7, 4))
+        ax = fig.add_subplot(1, 1, 1)
+        ax.plot(nees_t, nees_trace.mean(axis=0), lw=1, label=f"mean NEES over {nees_trace.shape[0]} runs")
+        ax.plot(nees_t, nees_trace[0], lw=0.5, alpha=0.6, label="one run")
+        for b, c in ((im["nees_band_single"], "C3"), (im["nees_band_mean"], "C2")):
+            if b is not None:
+                ax.axhline(b[0], color=c, ls=":", lw=1)
+                ax.axhline(b[1], color=c, ls=":", lw=1)
+        ax.set(xlabel="t (s)", ylabel="ε = eᵀ P⁻¹ e on [ξ, ξ̇, η, η̇]",
+               title=f"NEES, straight flight; single-run 95% band: {im['nees_fraction_inside_95']:.1%} inside")
+        ax.legend(fontsize=7)
+        save(fig, "nees.png")
+    if terminal is not None:
+        _terminal_figures(terminal, save, Figure, m_to_ft)
+    return written
+
+
+def _terminal_figures(terminal, save, Figure, m_to_ft):
+    from hier_intent.plotting import draw_airport
+
+    tr, te, fe, ap = terminal["truth"], terminal["estimate"], terminal["errors"], terminal["airport"]
+    fig = Figure(figsize=(7, 6))
+    ax = fig.add_subplot(1, 1, 1)
+    draw_airport(ax, ap, 1000.0)
+    ax.plot(tr.east / 1e3, tr.north / 1e3, "k-", lw=1, label="truth")
+    ax.plot(te.x_h[:, 0] / 1e3, te.x_h[:, 3] / 1e3, "C0-", lw=0.8, label="IMM estimate")
+    for m in te.mcps_of("horizontal"):
+        if m.kind is not None:
+            ax.plot(m.state[0] / 1e3, m.state[3] / 1e3, "C3^", ms=6)
+    ax.set(xlabel="east (km)", ylabel="north (km)", aspect="equal", title=f"terminal flight: {tr.operation}")
+    ax.legend(fontsize=7, loc="best")
+    save(fig, "terminal_ground_track.png")
+
+    def panel(ax, name, label, scale=1.0):
+        t, e, sd = fe["t"], fe[name]["err"] * scale, fe[name]["sd"] * scale
+        ax.plot(t, e, "k-", lw=0.7, label="error")
+        ax.fill_between(t, -sd, sd, color="C0", alpha=0.35, lw=0, label="±1σ")
+        ax.plot(t, 3 * sd, "C0:", lw=0.8, label="±3σ")
+        ax.plot(t, -3 * sd, "C0:", lw=0.8)
+        ax.set(ylabel=label, title=f"{name}: {fe[name]['inside_1sigma']:.0%} inside 1σ, "
+                                   f"{fe[name]['inside_3sigma']:.1%} inside 3σ")
+        ax.legend(fontsize=6, loc="upper right")
+
+    fig = Figure(figsize=(11, 7))
+    for i, (n, lab) in enumerate((("east", "m"), ("north", "m"), ("v_east", "m/s"), ("v_north", "m/s"))):
+        panel(fig.add_subplot(2, 2, i + 1), n, lab)
+    fig.axes[-1].set_xlabel("t (s)")
+    save(fig, "terminal_horizontal_errors.png")
+    fig = Figure(figsize=(11, 3.8))
+    panel(fig.add_subplot(1, 2, 1), "alt", "ft", scale=m_to_ft(1.0))
+    panel(fig.add_subplot(1, 2, 2), "v_up", "ft/min", scale=m_to_ft(1.0) * 60.0)
+    save(fig, "terminal_vertical_errors.png")
+    fig = Figure(figsize=(11, 7))
+    ax = fig.add_subplot(2, 1, 1)
+    hd = np.degrees(np.mod(tr.heading, 2 * np.pi))
+    ax.plot(tr.t, hd, "k-", lw=1, label="heading (truth)")
+    ax2 = ax.twinx()
+    ax2.plot(te.t, te.mu_h[:, 1], "C0-", lw=0.6, alpha=0.6, label="μ_CT")
+    ax2.set(ylim=(0, 1), ylabel="μ_CT")
+    m_h, m_v = tr.modes()
+    ax.fill_between(tr.t, 0, 360, where=m_h == 1, color="0.85", step="mid", label="true CT")
+    for m in te.mcps_of("horizontal"):
+        ax.axvline(m.t_change, color="C3" if m.new_mode == 1 else "C2", lw=1, ls="--")
+    ax.plot([], [], "C3--", label="MCP (CT), at k_c")
+    ax.plot([], [], "C2--", label="MCP (CV), at k_c")
+    ax.set(ylabel="heading (°)", ylim=(0, 360), title="lateral maneuvers (cf. fig. 3-22)")
+    ax.legend(fontsize=7, loc="upper left")
+    ax = fig.add_subplot(2, 1, 2)
+    ax.plot(tr.t, m_to_ft(tr.alt), "k-", lw=1, label="altitude (truth)")
+    hi = float(np.max(m_to_ft(tr.alt))) * 1.1 + 10
+    ax.fill_between(tr.t, 0, hi, where=m_v == 1, color="0.85", step="mid", label="true CD")
+    for m in te.mcps_of("vertical"):
+        ax.axvline(m.t_change, color="C3" if m.new_mode == 1 else "C2", lw=1, ls="--")
+    ax.plot([], [], "C3--", label="MCP (CD), at k_c")
+    ax.plot([], [], "C2--", label="MCP (CH), at k_c")
+    ax2 = ax.twinx()
+    ax2.plot(te.t, te.mu_v[:, 1], "C0-", lw=0.6, alpha=0.6)
+    ax2.set(ylim=(0, 1), ylabel="μ_CD")
+    ax.set(xlabel="t (s)", ylabel="altitude (ft)", ylim=(0, hi), title="vertical maneuvers")
+    ax.legend(fontsize=7, loc="upper left")
+    save(fig, "terminal_modes.png")
+
+
+def format_mode_detection_table(res: dict) -> str:
+    """A plain-text summary table of :func:`run_mode_detection`."""
+    md, im, d = res["mode_detection"], res["imm"], res["details"]
+    f = lambda v, p=2: "   -" if v is None else f"{v:.{p}f}"  # noqa: E731
+    lines = [f"Turn detection, CV–CT–CV, 20 s phases, {md['runs_per_rate']} runs per rate "
+             "(p = start detection, end, false; errors = mean |t_change − T| on detected runs, s)",
+             f"{'°/s':>6} | {'50 kt: p':>9}{'end':>6}{'false':>7}{'err_s':>7}{'err_e':>7}{'delay':>7} | "
+             f"{'100 kt: p':>9}{'false':>7}{'err_s':>7}"]
+    for k in d["turn_50kt"]:
+        a, b = d["turn_50kt"][k], d["turn_100kt"].get(k, {})
+        lines.append(f"{k:>6} | {f(a['p_detect_start']):>9}{f(a['p_detect_end']):>6}{f(a['false_detection_rate']):>7}"
+                     f"{f(a['start_time_abs_error_s'], 1):>7}{f(a['end_time_abs_error_s'], 1):>7}"
+                     f"{f(a['detect_delay_s'], 1):>7} | {f(b.get('p_detect_start')):>9}"
+                     f"{f(b.get('false_detection_rate')):>7}{f(b.get('start_time_abs_error_s'), 1):>7}")
+    lines.append(f"50% point: {f(md['turn_50pct_point_deg_s'])} °/s at 50 kt, "
+                 f"{f(md['turn_50pct_point_deg_s_100kt'])} °/s at 100 kt")
+    lines += ["", "Climb/descent detection, CH–CD–CH, 50 kt",
+              f"{'ft/min':>6} | {'p':>6}{'end':>6}{'false':>7}{'err_s':>7}{'err_e':>7}{'delay':>7}"]
+    for k, a in d["climb"].items():
+        lines.append(f"{k:>6} | {f(a['p_detect_start']):>6}{f(a['p_detect_end']):>6}{f(a['false_detection_rate']):>7}"
+                     f"{f(a['start_time_abs_error_s'], 1):>7}{f(a['end_time_abs_error_s'], 1):>7}"
+                     f"{f(a['detect_delay_s'], 1):>7}")
+    st = d["steady_state"]
+    lines += ["", f"Steady state: false mode changes per report ({st['duration_s']:.0f} s × {st['runs_per_rate']} "
+              "runs per rate, 50 kt)", f"{'°/s':>6} | {'CUSUM':>8}{'argmax':>8}    {'ft/min':>6} | "
+              f"{'CUSUM':>8}{'argmax':>8}"]
+    tk, ck = list(st["turn"]), list(st["climb"])
+    for i in range(max(len(tk), len(ck))):
+        left = f"{tk[i]:>6} | {st['turn'][tk[i]]['cusum']:>8.4f}{st['turn'][tk[i]]['argmax']:>8.3f}" \
+            if i < len(tk) else " " * 24
+        right = ""
+        if i < len(ck):
+            band = VERTICAL_TRANSITION_BAND_FPM[0] < float(ck[i]) < VERTICAL_TRANSITION_BAND_FPM[1]
+            right = f"{ck[i]:>6} | {st['climb'][ck[i]]['cusum']:>8.4f}{st['climb'][ck[i]]['argmax']:>8.3f}" + \
+                ("  (transition band)" if band else "")
+        lines.append(left + "    " + right)
+    ss = md["steady_state_false_positive_rate"]
+    lines.append("max: CUSUM h {cusum_horizontal:.4f} v {cusum_vertical:.4f}; argmax h {argmax_horizontal:.3f} "
+                 "v {argmax_vertical:.3f}".format(**ss) +
+                 (f"; transition band: CUSUM {ss['cusum_vertical_transition_band']:.4f}, argmax "
+                  f"{ss['argmax_vertical_transition_band']:.3f}" if "cusum_vertical_transition_band" in ss else ""))
+    lv = md["level_flight_false_positive_rate"]
+    lines.append(f"level straight flight: CUSUM h {lv['cusum_horizontal']:.4f} v {lv['cusum_vertical']:.4f}; "
+                 f"argmax h {lv['argmax_horizontal']:.4f} v {lv['argmax_vertical']:.4f}")
+    lines += ["", "Longitudinal acceleration: time to the first false turn (min / median over runs, s; '-' none)"]
+    for k, a in d["acceleration"].items():
+        g, n = a["gate"], a["no_gate"]
+        lines.append(f"{k:>5} kt/s, {a['duration_s']:.0f} s runs: gate {f(g['min_time_s'], 0)} / "
+                     f"{f(g['median_time_s'], 0)} ({g['fraction_with_false_turn']:.0%} of runs); no gate "
+                     f"{f(n['min_time_s'], 0)} / {f(n['median_time_s'], 0)} ({n['fraction_with_false_turn']:.0%})")
+    lines += ["", f"IMM, straight flight ({im['steady_runs']} runs × {im['steady_run_s']:.0f} s, from "
+              f"{im['scored_from_s']:.0f} s): position s.d. {im['horizontal_position_sd_m']:.2f} m (filter), "
+              f"{im['horizontal_position_rms_error_m']:.2f} m (actual RMS); velocity inside 3σ "
+              f"{im['velocity_inside_3sigma']:.2%}; NEES inside the single-run 95% band "
+              f"{im['nees_fraction_inside_95']:.1%} (mean NEES {im['mean_nees']:.2f}; averaged over runs inside "
+              f"its band {f(im['nees_fraction_inside_95_mean_over_runs'])})"]
+    if "terminal_flight" in im:
+        tf = im["terminal_flight"]
+        lines.append(f"terminal flight ({tf['operation']}, {tf['duration_s']:.0f} s): inside 1σ / 3σ: " +
+                     ", ".join(f"{n} {tf[n + '_inside_1sigma']:.0%}/{tf[n + '_inside_3sigma']:.1%}"
+                               for n in ("east", "north", "v_east", "v_north", "alt", "v_up")) +
+                     f"; NEES in band {tf['nees_fraction_inside_95']:.1%}; {len(tf['mcps'])} MCPs")
+    return "\n".join(lines)
