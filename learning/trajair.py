@@ -341,7 +341,8 @@ def _best_of_k(paths: pd.DataFrame, fut: np.ndarray, k: int):
 
 
 def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p_min: float = 0.05,
-                        p_cl_min: float = 1e-4, tau_cl: float = 10.0, k: int = PROTOCOL_K) -> tuple[dict, dict]:
+                        p_cl_min: float = 1e-4, tau_cl: float = 10.0, k: int = PROTOCOL_K,
+                        chunk: int = 5000) -> tuple[dict, dict]:
     """The TrajAirNet protocol on a test split (module docstring, item 3).
 
     Two runs of the tracker on the same windows: ``strict`` — a fresh tracker sees only the 11
@@ -371,16 +372,30 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
     n_obs = w.attrs["n_obs"]
     cv = constant_velocity(obs, la)
     cv_err = np.linalg.norm(cv - fut, axis=-1)
-    # strict: every window a separate 11-report "flight"
+    # strict: every window a separate 11-report "flight", in chunks of windows (bounded memory)
     st = w["start"].to_numpy(np.int64)
-    rows = (st[:, None] + np.arange(n_obs)[None, :]).ravel()
-    sub = r.iloc[rows][["t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps"]].copy()
-    sub["flight_id"] = np.repeat([f"w{i:08d}" for i in range(len(w))], n_obs)
-    pr = predict_reports(model, sub, estimator_config=config, p_min=p_min, lookahead_s=la, every=n_obs - 1,
-                         p_cl_min=p_cl_min, tau_cl=tau_cl)
-    pr = pr[pr["report_index"] == n_obs - 1].copy()
-    pr["window"] = pr["flight_id"].str[1:].astype(np.int64)
-    ade, fde, npth = _best_of_k(pr, fut, k)
+    cols = ["t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps"]
+    ade_parts, fde_parts, np_parts, src_parts, keep = [], [], [], [], []
+    sample = set(np.linspace(0, len(w) - 1, min(60, len(w))).astype(int).tolist())
+    for c0 in range(0, len(w), chunk):
+        ids = np.arange(c0, min(c0 + chunk, len(w)))
+        rows = (st[ids, None] + np.arange(n_obs)[None, :]).ravel()
+        sub = r.iloc[rows][cols].copy()
+        sub["flight_id"] = np.repeat([f"w{i:08d}" for i in ids], n_obs)
+        pr = predict_reports(model, sub, estimator_config=config, p_min=p_min, lookahead_s=la, every=n_obs - 1,
+                             p_cl_min=p_cl_min, tau_cl=tau_cl)
+        pr = pr.loc[pr["report_index"] == n_obs - 1, ["flight_id", "path", "lookahead_s", "east_m", "north_m",
+                                                      "alt_m", "path_probability", "source"]]
+        pr["window"] = pr["flight_id"].str[1:].astype(np.int64)
+        a, f_, n_ = _best_of_k(pr, fut, k)
+        ade_parts.append(a)
+        fde_parts.append(f_)
+        np_parts.append(n_)
+        src_parts.append(pr.groupby("window")["source"].first())
+        keep.append(pr[pr["window"].isin(sample)])
+    ade, fde, npth = pd.concat(ade_parts), pd.concat(fde_parts), pd.concat(np_parts)
+    src = pd.concat(src_parts)
+    pr = pd.concat(keep, ignore_index=True)
     # streaming: predictions at every report of the test flights, matched to windows by (flight, t0)
     pr2 = predict_reports(model, r, estimator_config=config, p_min=p_min, lookahead_s=la, every=STREAMING_EVERY,
                           p_cl_min=p_cl_min, tau_cl=tau_cl)
@@ -391,7 +406,7 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
            "n_windows": int(len(w)), "window_stride_s": int(stride), "k": int(k),
            "windows_with_missing_prediction": int(len(w) - len(ade)),
            "mean_paths_used": float(npth.mean()),
-           "share_windows_with_intent_paths": float((pr.groupby("window")["source"].first() == "intent").mean()),
+           "share_windows_with_intent_paths": float((src == "intent").mean()),
            "per_lookahead_km": {"lookahead_s": la.tolist(),
                                 "constant_velocity": (cv_err.mean(axis=0) / 1000.0).tolist()},
            "input": "strict: a fresh tracker per window sees only the 11 observed reports"}
