@@ -219,9 +219,10 @@ def cusum_step_bl(state: CusumState, t, mu, x, P, params: CusumParams, gate=None
         Combined IMM estimate at k (eqs. 3.24–3.25).
     params : CusumParams
     gate : callable, optional
-        ``gate(d, old_mode) -> (len(d),) bool``: called with the indices ``d`` of the aircraft whose
-        CUSUM rejects "no change" at this report and their steady modes; a False entry *vetoes* the
-        change (module docstring, "Gate"): no MCP, the CUSUM restarts in the same mode at k.
+        ``gate(d, old_mode, t_change, x_change) -> (len(d),) bool``: called with the indices ``d`` of the
+        aircraft whose CUSUM rejects "no change" at this report, their steady modes, change times k_c
+        and estimates x̂(k_c) (n, len(d)); a False entry *vetoes* the change (module docstring, "Gate"):
+        no MCP, the CUSUM restarts in the same mode at k.
 
     Returns
     -------
@@ -272,7 +273,7 @@ def cusum_step_bl(state: CusumState, t, mu, x, P, params: CusumParams, gate=None
     if detected.any():
         d = np.flatnonzero(detected)
         if gate is not None:
-            ok = np.asarray(gate(d, state.mode[d]), bool)
+            ok = np.asarray(gate(d, state.mode[d], state.t_max[d], state.x_max[:, d]), bool)
             if not ok.all():
                 v = d[~ok]
                 change["vetoed"] = v

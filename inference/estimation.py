@@ -97,10 +97,11 @@ __all__ = [
 DEFAULT_N_CELLS = 8
 
 #: Turn gate of CV→CT changes, rad/s [extension of alg. 1]. Without it a 2 kt/s longitudinal
-#: acceleration is declared a turn after ≈ 10 s (goal: not within 25 s; thesis fig. 3-11). The CT-mode
-#: turn-rate estimate at the CUSUM's detection separates the two (50 kt, 100 runs): turns of 2 °/s
-#: ≥ 1.5 °/s (1st percentile), 3 °/s ≥ 2.05 °/s; 2 kt/s acceleration ≤ 0.83 °/s (99th percentile).
-#: 1 °/s lies between (docs/estimation.md, "Turn gate").
+#: acceleration is declared a turn after ≈ 10 s (goal: not within 25 s; thesis fig. 3-11). At the
+#: CUSUM's detections (50 kt, 200 runs) the CT-mode turn rate is ≥ 1.2 °/s (1st percentile) for 2 °/s
+#: turns and ≥ 2.1 °/s for 3 °/s, but ≤ 0.6 °/s (99th percentile of ≈ 2,000 gate calls; max 1.34) under
+#: 2 kt/s; adding the mean heading rate since k_c removes the outliers: 300 runs each at 2 and 3 kt/s
+#: without a false turn, turn detection at 50 kt unchanged (docs/estimation.md, "Turn gate").
 DEFAULT_MIN_TURN_RATE = 1.0 * DEG
 
 
@@ -279,10 +280,11 @@ class EstimatorConfig:
         Covariance update of the correlated-noise filter (:mod:`inference.kalman`): P⁻ − K S Kᵀ
         symmetrised (default; tested symmetric PSD over 10,000 mixed IMM cycles) or Joseph form.
     min_turn_rate_rad_s : float or None, rad/s
-        Turn gate (:data:`DEFAULT_MIN_TURN_RATE`): a CV→CT change the CUSUM declares is vetoed
-        (no MCP; the CUSUM restarts in CV) when the CT-mode filter's turn rate
-        |ψ̇| = |ξ̇ η̈ − η̇ ξ̈| / V² is below this value — sustained *longitudinal* acceleration,
-        which a linear Wiener-acceleration CT fits as well as a turn. None: alg. 1 without gate.
+        Turn gate ω_min (:data:`DEFAULT_MIN_TURN_RATE`): a CV→CT change the CUSUM declares is vetoed
+        (no MCP; the CUSUM restarts in CV) unless the CT-mode filter's turn rate
+        |ψ̇| = |ξ̇ η̈ − η̇ ξ̈| / V² and the mean turn rate since the change time, |ψ̂(k) − ψ̂(k_c)| / (k − k_c),
+        both reach ω_min — so that sustained *longitudinal* acceleration, which a linear
+        Wiener-acceleration CT fits as well as a turn, is not declared a turn. None: alg. 1 without gate.
     """
 
     horizontal: PlaneModel = field(default_factory=horizontal_plane)
@@ -592,18 +594,23 @@ class FleetEstimator:
             return np.stack([e, ve, n, vn])
         return np.stack([e, n])
 
-    def _turn_gate(self, x_ct, rr):
-        """Gate of CV→CT changes (:attr:`EstimatorConfig.min_turn_rate_rad_s`): ``gate(d, old_mode)``
-        for :func:`inference.changepoints.cusum_step_bl`, from the CT-mode posterior ``x_ct (6, B)``."""
+    def _turn_gate(self, x_ct, x_now, t_now, rr):
+        """Gate of CV→CT changes (:attr:`EstimatorConfig.min_turn_rate_rad_s`): ``gate(d, old_mode, t_c, x_c)``
+        for :func:`inference.changepoints.cusum_step_bl`, from the CT-mode posterior ``x_ct (6, B)`` and the
+        combined estimate ``x_now (6, B)`` at ``t_now (B,)``. Both turn-rate tests must pass; below 1 m/s
+        the heading is undefined and nothing is vetoed."""
         w_min = self._gate_rate
 
-        def gate(d, old_mode):
+        def gate(d, old_mode, t_c, x_c):
             xc = x_ct[:, rr][:, d]
             ve, ae, vn, an = xc[1], xc[2], xc[4], xc[5]
             v2 = ve * ve + vn * vn
-            num = np.abs(ve * an - vn * ae)  # |ψ̇| V² (lateral acceleration × V)
-            # a turn needs |ψ̇| ≥ w_min; below 1 m/s the heading is undefined: no veto
-            return (old_mode != 0) | (v2 < 1.0) | (num >= w_min * v2)
+            rate_ok = np.abs(ve * an - vn * ae) >= w_min * v2  # CT filter: |ψ̇| = |ξ̇ η̈ − η̇ ξ̈| / V² ≥ ω_min
+            xn = x_now[:, rr][:, d]
+            dpsi = np.abs(np.angle(np.exp(1j * (np.arctan2(xn[1], xn[4]) - np.arctan2(x_c[1], x_c[4])))))
+            heading_ok = dpsi >= w_min * np.maximum(t_now[rr][d] - t_c, 1.0)  # mean |ψ̇| since k_c ≥ ω_min
+            slow = (v2 < 1.0) | (xn[1] ** 2 + xn[4] ** 2 < 1.0) | (x_c[1] ** 2 + x_c[4] ** 2 < 1.0)
+            return (old_mode != 0) | slow | (rate_ok & heading_ok)
 
         return gate
 
@@ -821,7 +828,8 @@ class FleetEstimator:
                 ss, rr = s[used], used
             keys = _CUSUM_KEYS
             st = CusumState(*(a[p + k_][..., ss] for k_ in keys))
-            gate = self._turn_gate(hres.x[1], rr) if plane == "horizontal" and self._gate_rate is not None else None
+            gate = (self._turn_gate(hres.x[1], hres.x_comb, tr, rr)
+                    if plane == "horizontal" and self._gate_rate is not None else None)
             st, det, ch = cusum_step_bl(st, tr[rr], mu[:, rr], res.x_comb[:, rr], res.P_comb[..., rr], params,
                                         gate=gate)
             if not isinstance(ss, slice):  # gathered copies: write back

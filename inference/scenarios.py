@@ -676,7 +676,7 @@ def run_mode_detection(rng: np.random.Generator, quick: bool = False, figures_di
     sz = {"n_runs": 50 if quick else 200, "turn_rates": MC_TURN_RATES, "climb_rates": MC_CLIMB_RATES,
           "steady_runs": 2 if quick else 4, "steady_s": 3000.0 if quick else 10_000.0,
           "steady_turn_rates": STEADY_TURN_RATES, "steady_climb_rates": STEADY_CLIMB_RATES,
-          "accel_runs": 10 if quick else 40, "nees_runs": 20 if quick else 50, "nees_s": 900.0 if quick else 1500.0,
+          "accel_runs": 20 if quick else 100, "nees_runs": 20 if quick else 50, "nees_s": 900.0 if quick else 1500.0,
           "terminal": True}
     sz.update(sizes or {})
     cfg = config if config is not None else EstimatorConfig.thesis()

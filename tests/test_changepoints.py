@@ -92,15 +92,16 @@ def test_dated_change_time_looks_back_to_the_steady_level():
 def test_gate_vetoes_a_change_and_restarts_in_the_same_mode():
     calls = []
 
-    def gate(d, old_mode):
+    def gate(d, old_mode, t_change, x_change):
         calls.append(old_mode.tolist())
+        assert x_change.shape == (2, len(d)) and np.all(t_change < 22.0)
         return np.zeros(len(d), bool)
 
     st, ev = _run_cusum([0.95] * 10 + [0.0] * 12, gate=gate)
     assert ev == [] and st.mode[0] == 0  # vetoed: no change, still CV
     # vetoed at k = 14, restarted (S = 0), S falls 0.7 per report again: vetoed again at k = 18, 22
     assert calls == [[0], [0], [0]] and st.t_start[0] == 22.0
-    _, ev = _run_cusum([0.95] * 10 + [0.0] * 12, gate=lambda d, m: np.ones(len(d), bool))
+    _, ev = _run_cusum([0.95] * 10 + [0.0] * 12, gate=lambda d, m, t, x: np.ones(len(d), bool))
     assert ev[0][0] == 14 and ev[0][1:3] == (0, 1)  # allowed: declared at k = 14 as without a gate
 
 
