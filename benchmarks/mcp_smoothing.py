@@ -37,11 +37,16 @@ filtered vs smoothed:
 Reported (JSON): ``position_rmse_m`` and ``change_time_error_s`` (RMS) {filtered, smoothed} on the
 airport flights' TCP MCPs (turn start, climb/descent start and end), with breakdowns by plane and
 kind, the scenarios, a variant with the filter's artificial 0.6 m/s velocity noise in the graph,
-``cost_per_mcp_ms``, the navigation-state spread (k-means, ``learning.clustering``) both ways, and
-the exact hybrid check (``hybrid``): GTSAM hybrid MAP mode sequences on short windows against
-the IMM argmax and the CUSUM segmentation. ``prediction_rmse_m_200s`` is included only when the
-learned-model and intent-prediction modules exist (``learning/navigation_learner.py``,
-``inference/prediction.py``); otherwise ``prediction`` says why it is absent.
+``cost_per_mcp_ms``, and the exact hybrid check (``hybrid``): GTSAM hybrid MAP mode sequences on
+short windows against the IMM argmax and the CUSUM segmentation.
+
+Learning and prediction both ways (when ``learning/navigation_learner.py`` and the intent path
+exist): navigation models learned (``NavigationModelLearner``, EM, thesis k) from the filtered MCP
+table of a training set and from the same table smoothed (``inference.smoothing.smoothed_mcp_table``);
+``nav_state_spread`` (mean s.d. of the learned states) and ``prediction_rmse_m_120s`` /
+``prediction_rmse_m_200s`` (``learning.evaluation.run_prediction`` on a separate test set,
+probability-weighted paths at p_min 0.05, fixed operating point p_cl_min 1e-4, τ_cl 10 s; the
+online tracker itself uses the filtered MCPs in both runs).
 """
 
 from __future__ import annotations
@@ -231,7 +236,7 @@ def run_hybrid(rng, cfg, n_runs, max_leaves):
         be = sc.run(S)
         T1 = S.change_times[0]
         agg = {"steps": 0, "hy_cu": 0, "hy_am": 0, "ok_hy": 0, "ok_cu": 0, "ok_am": 0, "ex_pr": 0, "ex_steps": 0,
-               "seq_hy": 0, "seq_cu": 0, "cost": 0.0, "cost_exact": 0.0, "windows": 0}
+               "seq_hy": 0, "seq_cu": 0, "cost": 0.0, "cost_exact": 0.0, "windows": 0, "lv": 0, "lv_steps": 0}
         for i in range(S.n_runs):
             est = be.track(i)
             rep = {k: v[i] for k, v in S.reports.items()}
@@ -251,6 +256,10 @@ def run_hybrid(rng, cfg, n_runs, max_leaves):
             agg["seq_cu"] += int(np.all(hc.cusum == tr))
             agg["cost"] += hc.cost_s
             agg["windows"] += 1
+            if i < 5:  # leaf-budget sensitivity of the pruned 30-step run
+                h4 = hybrid_mode_check(rep, est, plane, T1 - 10, T1 + 20, cfg, max_leaves=4 * max_leaves)
+                agg["lv"] += int(np.sum(h4.hybrid == hc.hybrid))
+                agg["lv_steps"] += len(hc.hybrid)
             # 12-step window: exact (unpruned) vs pruned
             he = hybrid_mode_check(rep, est, plane, T1 - 6, T1 + 6, cfg, max_leaves=None)
             hp = hybrid_mode_check(rep, est, plane, T1 - 6, T1 + 6, cfg, max_leaves=max_leaves)
@@ -264,6 +273,7 @@ def run_hybrid(rng, cfg, n_runs, max_leaves):
             "accuracy_vs_truth": {"hybrid": agg["ok_hy"] / n, "cusum": agg["ok_cu"] / n, "argmax": agg["ok_am"] / n},
             "window_all_correct": {"hybrid": agg["seq_hy"] / agg["windows"], "cusum": agg["seq_cu"] / agg["windows"]},
             "exact_vs_pruned_agreement_12_steps": agg["ex_pr"] / agg["ex_steps"],
+            f"pruned_{max_leaves}_vs_{4 * max_leaves}_leaves_agreement_30_steps": agg["lv"] / max(agg["lv_steps"], 1),
             "cost_per_window_s": {"pruned_30_steps": agg["cost"] / agg["windows"],
                                   "exact_12_steps": agg["cost_exact"] / agg["windows"]}}
     return res
@@ -271,9 +281,53 @@ def run_hybrid(rng, cfg, n_runs, max_leaves):
 
 def prediction_status():
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    need = [os.path.join(here, "learning", "navigation_learner.py"), os.path.join(here, "inference", "prediction.py")]
-    missing = [os.path.relpath(p, here) for p in need if not os.path.exists(p)]
-    return missing
+    need = [os.path.join(here, *p.split("/")) for p in
+            ("learning/navigation_learner.py", "learning/evaluation.py", "inference/tracker.py", "inference/search.py")]
+    return [os.path.relpath(p, here) for p in need if not os.path.exists(p)]
+
+
+def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0):
+    """Navigation models learned from filtered vs smoothed MCPs of the same training flights, and
+    their prediction RMS error on the same test flights (the online tracker is the thesis's,
+    filtered MCPs, fixed operating point for both)."""
+    from hier_intent.simulator.core import simulate_dataset
+    from inference.extraction import estimator_config_for, extract_mcps
+    from inference.smoothing import smoothed_mcp_table
+    from learning.evaluation import EvaluationSettings, flight_labels, run_prediction
+    from learning.navigation_learner import NavigationModelLearner
+
+    ap = load_airport("thesis")
+    t0 = time.perf_counter()
+    train = simulate_dataset(ap, n_train, n_train, rng)
+    test = simulate_dataset(ap, n_test, n_test, rng)
+    cfg_e = estimator_config_for(train.reports)
+    tab_f = extract_mcps(train.reports, ap, config=cfg_e)
+    t1 = time.perf_counter()
+    tab_s = smoothed_mcp_table(tab_f, train.reports, replace(SmootherConfig(), estimator=cfg_e))
+    t_smooth = time.perf_counter() - t1
+    seed = int(rng.integers(0, 2**31 - 1))
+    settings = EvaluationSettings(lookahead_s=(120.0, 200.0))
+    labels = flight_labels(test.truth)
+    out = {"n_train_flights": 2 * n_train, "n_test_flights": 2 * n_test, "p_cl_min": p_cl_min, "tau_cl_s": tau_cl,
+           "method": "learned_pmin_0.05 (probability-weighted paths, p_min 0.05)", "smoothing_s": t_smooth}
+    spread, rmse = {}, {}
+    for name, tab in (("filtered", tab_f), ("smoothed", tab_s)):
+        lr = NavigationModelLearner(ap, seed).fit(tab)
+        cl = lr.clustering_
+        spread[name] = {"mean_sd_h_m": float(np.mean(np.sqrt(cl.var_h_))),
+                        "mean_sd_v_m": float(np.mean(np.sqrt(cl.var_v_))), "n_states": int(len(cl.states_))}
+        sums = run_prediction(lr.model_, test.reports, test.truth, labels, p_cl_min=p_cl_min, tau_cl=tau_cl,
+                              settings=settings, config=cfg_e, n_jobs=1)
+        rmse[name] = {m: [float(np.sqrt(sums.sse[i][j] / sums.count[i][j])) if sums.count[i][j] else None
+                          for j in range(2)] for i, m in enumerate(sums.methods)}
+        rmse[name]["n_scored"] = [int(v) for v in sums.count[sums.methods.index("learned_pmin_0.05")]]
+    key = "learned_pmin_0.05"
+    out["prediction_rmse_m_120s"] = {k: rmse[k][key][0] for k in rmse}
+    out["prediction_rmse_m_200s"] = {k: rmse[k][key][1] for k in rmse}
+    out["all_methods_rmse_m_120s_200s"] = rmse
+    out["nav_state_spread"] = spread
+    out["wall_s"] = time.perf_counter() - t0
+    return out
 
 
 def main(argv=None):
@@ -313,7 +367,7 @@ def main(argv=None):
         "airport_refine_both_planes": {"threshold": breakdown(ap[2, "threshold"][0]),
                                        "onset": breakdown(ap[2, "onset"][0])},
         "scenarios": {"unmatched_mcps": sc_un, "runs_per_scenario": n_runs, **sc_per, **breakdown(sc_recs)},
-        "nav_state_spread": nav_state_spread(p3, rng),
+        "nav_state_spread_test_flights_kmeans": nav_state_spread(p3, rng),
         "hybrid": run_hybrid(rng, cfg, n_hyb, 64),
         "config": {"refine_planes": list(cfg.refine_planes), "lag_s": cfg.lag_s, "search_before_s": cfg.search_before_s, "search_after_s": cfg.search_after_s,
                    "lead_s": cfg.lead_s, "estimate": cfg.estimate, "regularization": cfg.regularization,
@@ -325,8 +379,13 @@ def main(argv=None):
     if missing:
         out["prediction"] = {"absent": "prediction_rmse_m_200s needs the learned model and the intent-prediction "
                                        "path; missing: " + ", ".join(missing)}
-    else:  # pragma: no cover - depends on other modules' APIs
-        out["prediction"] = {"absent": "prediction modules exist but are not wired into this benchmark yet"}
+    else:
+        n_tr, n_te = (40, 10) if args.quick else (150, 40)
+        lp = run_learning_and_prediction(rng, n_tr, n_te)
+        out["prediction_rmse_m_200s"] = lp["prediction_rmse_m_200s"]
+        out["prediction_rmse_m_120s"] = lp["prediction_rmse_m_120s"]
+        out["nav_state_spread"] = lp["nav_state_spread"]
+        out["prediction"] = lp
     out["wall_s"] = time.perf_counter() - t0
     txt = json.dumps(out, indent=2)
     print(txt)

@@ -101,6 +101,7 @@ __all__ = [
     "report_arrays",
     "window_chain",
     "mcp_position_3d",
+    "smoothed_mcp_table",
 ]
 
 _ACCEPTED = (ReportStatus.UPDATED, ReportStatus.INITIALISED, ReportStatus.REINIT_GAP,
@@ -1030,3 +1031,90 @@ def mcp_position_3d(mcp: ModeChangePoint, estimate: TrackEstimate) -> np.ndarray
         n = np.interp(mcp.t_change, ta, estimate.x_h[acc, 3])
         return np.array([e, n, mcp.state[0]])
     raise ValueError(f"plane must be 'horizontal' or 'vertical', got {mcp.plane!r}")
+
+
+def _other_plane_at(estimate: TrackEstimate, t: float, plane: str):
+    """Filtered state and covariance of the *other* plane at time t (interpolated over accepted reports)."""
+    acc, ta, _ = _accepted(estimate)
+    x, P = (estimate.x_v, estimate.P_v) if plane == "horizontal" else (estimate.x_h, estimate.P_h)
+    xi = np.array([np.interp(t, ta, x[acc, c]) for c in range(x.shape[1])])
+    Pd = None if P is None else np.array([np.interp(t, ta, P[acc, c, c]) for c in range(x.shape[1])])
+    return xi, Pd
+
+
+def smoothed_mcp_table(table, data, config: SmootherConfig | None = None):
+    """The MCP table of :func:`inference.extraction.extract_mcps` with every TCP row smoothed.
+
+    The switch for learning (:class:`MCPSource`): ``NavigationModelLearner.fit`` accepts an
+    ``MCPTable``, so ``fit(smoothed_mcp_table(extract_mcps(data, airport, config=c), data,
+    SmootherConfig(estimator=c)))`` learns from smoothed MCPs, ``fit(extract_mcps(...))`` from the
+    filtered ones (thesis). Each flight is re-estimated with ``config.estimator`` (which must be the
+    extraction's configuration), its MCPs smoothed (:func:`smooth_track_mcps`), and every TCP row
+    gets the smoothed ``t_change``, 3-D position (:func:`mcp_position_3d`), velocity and s.d.; goal
+    events and the ``at_start`` flags are kept, rows re-sorted by change time within each flight.
+
+    Parameters
+    ----------
+    table : MCPTable
+    data : DataFrame (canonical reports) or list of hier_intent.io.Track
+        The data the table was extracted from.
+    config : SmootherConfig, optional
+
+    Returns
+    -------
+    MCPTable
+
+    Raises
+    ------
+    ValueError
+        If a flight of the table is missing from ``data``, or a TCP row has no MCP of the same plane,
+        kind and detection time in the re-estimate (another estimator configuration).
+    """
+    import pandas as pd
+
+    from .estimation import estimate_track
+    from .extraction import MCPTable
+
+    cfg = config if config is not None else SmootherConfig()
+    if hasattr(data, "groupby"):
+        tracks = {str(f): g for f, g in data.groupby(data["flight_id"].astype(str), sort=False)}
+    else:
+        tracks = {str(tr.flight_id): tr for tr in data}
+    frame = table.frame.copy()
+    tcp_kinds = {"CV->CT", "CH->CD", "CD->CH"}
+    cols = ["t_change", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps", "v_up_mps", "sd_h_m", "sd_v_m"]
+    fid_col = frame["flight_id"].astype(str)
+    for fid in pd.unique(fid_col[frame["kind"].isin(tcp_kinds)]):
+        if fid not in tracks:
+            raise ValueError(f"flight {fid} of the MCP table is not in the data")
+        tr = tracks[fid]
+        est = estimate_track(tr, config=cfg.estimator, flight_id=fid)
+        look = {}
+        for s in smooth_track_mcps(tr, est, cfg):
+            if s.mcp.kind is not None:
+                look[(s.mcp.plane, s.mcp.kind.value, round(float(s.mcp.t_detect), 6))] = s.mcp
+        rows = np.flatnonzero((fid_col == fid).to_numpy() & frame["kind"].isin(tcp_kinds).to_numpy())
+        for r in rows:
+            key = (frame.at[frame.index[r], "plane"], frame.at[frame.index[r], "kind"],
+                   round(float(frame.at[frame.index[r], "t_detect"]), 6))
+            m = look.get(key)
+            if m is None:
+                raise ValueError(f"flight {fid}: no smoothed MCP for table row {key} (another estimator configuration?)")
+            pos = mcp_position_3d(m, est)
+            xo, Po = _other_plane_at(est, m.t_change, m.plane)
+            if m.plane == "horizontal":
+                v = (m.state[1], m.state[4], xo[1])
+                sd_h = np.sqrt(0.5 * (m.covariance[0, 0] + m.covariance[3, 3]))
+                sd_v = np.sqrt(Po[0])
+            else:
+                v = (xo[1], xo[4], m.state[1])
+                sd_h = np.sqrt(0.5 * (Po[0] + Po[3]))
+                sd_v = np.sqrt(m.covariance[0, 0])
+            frame.loc[frame.index[r], cols] = [m.t_change, *pos, *v, sd_h, sd_v]
+    order = {"CV->CT": 0, "CH->CD": 1, "CD->CH": 2, "goal": 3}
+    flights = {f: i for i, f in enumerate(table.flights["flight_id"].astype(str))}
+    frame = frame.assign(_f=fid_col.map(flights), _k=frame["kind"].map(order))
+    frame = frame.sort_values(["_f", "t_change", "_k", "goal"], kind="stable").drop(columns=["_f", "_k"])
+    cfg_summary = dict(table.config)
+    cfg_summary["mcp_source"] = MCPSource.SMOOTHED.value
+    return MCPTable(frame.reset_index(drop=True), table.flights.copy(), table.airport, cfg_summary)
