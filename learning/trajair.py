@@ -174,27 +174,54 @@ def _wind_along(reports, airport) -> pd.Series:
     return pd.Series(w).groupby(reports["flight_id"].astype(str).to_numpy()).median()
 
 
-def runway_from_wind(reports: pd.DataFrame, airport, calm_runway: str, calm_mps: float = CALM_WIND_MPS) -> pd.Series:
+def runway_from_wind(reports: pd.DataFrame, airport, calm_runway: str, calm_mps: float = CALM_WIND_MPS,
+                     persistence: bool = True) -> pd.Series:
     """Runway configuration predicted from the METAR wind columns (a prior on the runway in use).
 
     Land into the wind: along-runway component (median over the flight) < −``calm_mps`` (air
     moving from the second threshold toward the first) → first end (08), > ``calm_mps`` →
-    second end (26), otherwise ``calm_runway`` (the most common runway of the training data).
+    second end (26). Calm flights: with ``persistence``, the configuration of the last non-calm
+    wind reported earlier the same recording day (the wind columns of every aircraft of the
+    table; :func:`hier_intent.io.trajair_day_index`) — the runway stays in use when the wind
+    drops; otherwise (or with no such report) ``calm_runway`` (the training data's most common).
     """
+    from hier_intent.io import trajair_day_index
+
     w = _wind_along(reports, airport)
     a, b = airport.runway_ends[0].name, airport.runway_ends[1].name
-    return pd.Series(np.where(w < -calm_mps, a, np.where(w > calm_mps, b, calm_runway)), index=w.index, dtype=object)
+    w_eff = w.copy()
+    if persistence and "scene" in reports.columns:
+        _, u, _ = runway_axis(airport)
+        day_of = trajair_day_index(reports["scene"].to_numpy(), reports["t"].to_numpy(float))
+        day = reports["scene"].map(day_of).to_numpy()
+        wa = reports["wind_east_mps"].to_numpy(float) * u[0] + reports["wind_north_mps"].to_numpy(float) * u[1]
+        tt = reports["t"].to_numpy(float)
+        fid = reports["flight_id"].astype(str).to_numpy()
+        windy = np.abs(wa) > calm_mps
+        ser = pd.DataFrame({"day": day[windy], "t": tt[windy], "w": wa[windy]}).sort_values(["day", "t"])
+        f_day = pd.Series(day).groupby(fid).first()
+        f_end = pd.Series(tt).groupby(fid).max()
+        for f in w.index[np.abs(w.to_numpy()) <= calm_mps]:
+            s_ = ser[(ser["day"] == f_day[f]) & (ser["t"] <= f_end[f])]
+            if len(s_):
+                w_eff[f] = s_["w"].iloc[-1]
+    v = w_eff.to_numpy()
+    return pd.Series(np.where(v < -calm_mps, a, np.where(v > calm_mps, b, calm_runway)), index=w.index, dtype=object)
 
 
 def runway_wind_accuracy(reports: pd.DataFrame, airport, calm_runway: str) -> dict:
-    """Accuracy of :func:`runway_from_wind` against :func:`runway_in_use` (flights with a roll)."""
+    """Accuracy of :func:`runway_from_wind` against :func:`runway_in_use` (flights with a roll):
+    ``accuracy`` (with persistence), ``accuracy_calm_to_most_common`` (calm → ``calm_runway``)."""
     used = runway_in_use(reports, airport)
     pred = runway_from_wind(reports, airport, calm_runway).reindex(used.index)
+    pred0 = runway_from_wind(reports, airport, calm_runway, persistence=False).reindex(used.index)
     ok = pred.to_numpy() == used.to_numpy()
+    ok0 = pred0.to_numpy() == used.to_numpy()
     w = _wind_along(reports, airport).reindex(used.index).to_numpy()
     calm = np.abs(w) <= CALM_WIND_MPS
-    return {"accuracy": float(ok.mean()) if len(ok) else float("nan"), "n_flights": int(len(ok)),
-            "n_calm": int(calm.sum()), "accuracy_windy": float(ok[~calm].mean()) if (~calm).any() else float("nan"),
+    acc = lambda x: float(x.mean()) if len(x) else float("nan")  # noqa: E731
+    return {"accuracy": acc(ok), "accuracy_calm_to_most_common": acc(ok0), "n_flights": int(len(ok)),
+            "n_calm": int(calm.sum()), "accuracy_windy": acc(ok[~calm]), "accuracy_calm": acc(ok[calm]),
             "runway_counts": {k: int(v) for k, v in used.value_counts().items()}, "calm_runway": calm_runway}
 
 
@@ -517,7 +544,11 @@ def _report(out: Path, data, m: dict, figs: list[str], seconds: float) -> None:
         "## Runway in use from the wind", "",
         f"`runway_from_wind_accuracy` = {_fmt(m['runway_from_wind_accuracy'])} on "
         f"{m['runway']['test']['n_flights']} test flights with a take-off/landing roll "
-        f"(train: {_fmt(m['runway']['train']['accuracy'])}; calm → {m['runway']['test']['calm_runway']}).", "",
+        f"(windy flights {_fmt(m['runway']['test']['accuracy_windy'])}, calm "
+        f"({m['runway']['test']['n_calm']}) {_fmt(m['runway']['test']['accuracy_calm'])} by persistence of the day's "
+        f"last non-calm wind; calm → most common runway ({m['runway']['test']['calm_runway']}) instead: "
+        f"{_fmt(m['runway']['test']['accuracy_calm_to_most_common'])}; train split "
+        f"{_fmt(m['runway']['train']['accuracy'])}).", "",
         "## TrajAirNet protocol (observe 11 s, predict 120 s at 10 s, 3-D km, best of 5)", "",
         "| | ADE (km) | FDE (km) |", "|---|---|---|",
         f"| learned model, minADE5/minFDE5 | {_fmt(tp.get('minADE5_km'))} | {_fmt(tp.get('minFDE5_km'))} |",
