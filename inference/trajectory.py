@@ -28,10 +28,11 @@ chain of segments whose position is known in closed form at any time t ≥ 0 (t 
     "reaches" s_1, thesis: "when the distance to that state is at a minimum"); the next leg
     starts at J with the current heading;
   - s_1 behind the aircraft (|Δψ| ≥ 90°, so the distance to it grows) and within
-    ``passed_sigma`` (2) horizontal s.d.: the aircraft has just passed its closest approach, so
-    s_1 counts as reached now ("reached when the distance to that state is at a minimum"; the
-    distance term Q_dist, eq. 5.16, is what makes such a state likely) and the next leg starts
-    here with the current heading — instead of a loop back to the state's mean;
+    ``passed_sigma`` (3) horizontal s.d. (1 s.d. if it is on the side of a current turn, which
+    would reach it again): the aircraft has just passed its closest approach, so s_1 counts as
+    reached now ("reached when the distance to that state is at a minimum"; the distance term
+    Q_dist, eq. 5.16, is what makes such a state likely) — instead of a loop back to the state's
+    mean — and the start-up rules apply to s_2;
   - otherwise: the course correction (standard-rate leg to s_1) at once;
   - vertically, the current vertical speed is kept while the vertical separation to the
     first state decreases: if ż moves toward z(s_1) and reaches it before the arrival time t_1,
@@ -84,7 +85,8 @@ class TrajectoryParams:
         horizontal s.d. (1) [choose].
     passed_sigma : float
         Start-up: a first state behind the aircraft within this many horizontal s.d. counts as
-        just passed (2) [choose].
+        just passed (3) [choose; on the 40 simulated test operations 2 → 3 σ lowered the 20-s
+        error, beyond 3 σ nothing changed].
     min_speed : float, m/s
         V used for prediction is max(V, min_speed) [choose]: 1 m/s, only so that an aircraft at
         rest has a finite path time D/V; the prediction keeps the estimated speed otherwise
@@ -97,7 +99,7 @@ class TrajectoryParams:
     min_ct_rate: float = CT_TURN_RATE_THRESHOLD
     divergence: float = 15.0 * DEG
     align_sigma: float = 1.0
-    passed_sigma: float = 2.0
+    passed_sigma: float = 3.0
     min_speed: float = 1.0
 
     def __post_init__(self):
@@ -352,21 +354,27 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
                                 reach_point)
     knot_z[:, 0] = x0[:, 2]
     # ---------------- start-up (segment 0)
-    s1 = paths.states[:, 0]
-    B1 = ma.means[s1]
-    dv = B1[:, :2] - x0[:, :2]
-    d1 = np.hypot(dv[:, 0], dv[:, 1])
-    dpsi0 = wrap_pi(np.arctan2(dv[:, 0], dv[:, 1]) - psi0)
+    rows = np.arange(n)
     cur_rate = np.clip(np.abs(rate0), params.min_ct_rate, params.max_turn_rate)
     turning_now = ct & (rate0 != 0)
-    toward = turning_now & (np.sign(rate0) == np.sign(dpsi0)) & (dpsi0 != 0)
-    away = turning_now & ~toward
-    along = d1 * np.cos(dpsi0)
-    cross = np.abs(d1 * np.sin(dpsi0))
-    aligned = ~turning_now & (along > 0) & (cross <= params.align_sigma * ma.sd_h[s1])
-    passed = (np.abs(dpsi0) >= np.pi / 2) & (d1 <= params.passed_sigma * ma.sd_h[s1])
-    toward &= ~passed
-    away &= ~passed
+    s1 = paths.states[:, 0]
+    dv = ma.means[s1, :2] - x0[:, :2]
+    d1 = np.hypot(dv[:, 0], dv[:, 1])
+    dpsi1 = wrap_pi(np.arctan2(dv[:, 0], dv[:, 1]) - psi0)
+    turn_side1 = turning_now & (np.sign(rate0) == np.sign(dpsi1))
+    lim = np.where(turn_side1, min(1.0, params.passed_sigma), params.passed_sigma)
+    passed = (np.abs(dpsi1) >= np.pi / 2) & (d1 <= lim * ma.sd_h[s1])
+    f = np.where(passed, 1, 0)  # leg of the first state still ahead (the start-up rules apply to it)
+    has_tgt = paths.length > f
+    tgt = paths.states[rows, np.minimum(f, paths.length - 1)]
+    dv = ma.means[tgt, :2] - x0[:, :2]
+    d0 = np.hypot(dv[:, 0], dv[:, 1])
+    dpsi0 = wrap_pi(np.arctan2(dv[:, 0], dv[:, 1]) - psi0)
+    toward = has_tgt & turning_now & (np.sign(rate0) == np.sign(dpsi0)) & (dpsi0 != 0)
+    away = has_tgt & turning_now & ~toward
+    along = d0 * np.cos(dpsi0)
+    cross = np.abs(d0 * np.sin(dpsi0))
+    aligned = has_tgt & ~turning_now & (along > 0) & (cross <= params.align_sigma * ma.sd_h[tgt])
     A = x0[:, :2].copy()
     psi = psi0.copy()
     t = np.zeros(n)
@@ -391,6 +399,7 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
     A = np.where(away[:, None], A_away, np.where(aligned[:, None], J, A))
     psi = np.where(away, np.mod(psi0 + s_away * cur_rate * tau_away, TWO_PI), psi)
     t = tau_away + tau_s[:, 0]
+    t_start = t.copy()
     # ---------------- one leg per state
     for i in range(m):
         k = i + 1
@@ -398,11 +407,10 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
         live = paths.length > i
         B = ma.means[np.where(live, paths.states[:, i], 0)]
         Bxy = B[:, :2]
-        if i == 0:
-            Bxy = np.where((aligned | passed)[:, None], A, Bxy)  # J (or here, if just passed) replaces s_1
-            om = np.where(toward, cur_rate, params.standard_rate)
-        else:
-            om = np.full(n, params.standard_rate)
+        first = f == i
+        # a just-passed state is reached where the aircraft is; J replaces an aligned first target
+        Bxy = np.where(((f > i) | (first & aligned))[:, None], A, Bxy)
+        om = np.where(first & toward, cur_rate, params.standard_rate)
         leg = turn_to(A, psi, Bxy, om, V, params.max_turn_rate)
         ok = live & leg["feasible"]
         skip = live & ~leg["feasible"]
@@ -421,10 +429,12 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
         t = t + dur
         A = np.where(ok[:, None], Bxy, A)
         psi = np.where(ok, leg["psi_T"], psi)
-        knot_t[:, k] = t
+        gone = f > i  # just passed: reached at t = 0, where the aircraft was
+        knot_t[:, k] = np.where(gone, 0.0, t)
         z_prev = knot_z[:, k - 1]
-        knot_z[:, k] = np.where(ok & (dur > 0), B[:, 2], z_prev)
-        reach_point[ok, i, :2] = Bxy[ok]
+        vdur = dur + np.where(first, t_start, 0.0)  # the first target's leg includes the start-up
+        knot_z[:, k] = np.where(ok & ~gone & (vdur > 0), B[:, 2], z_prev)
+        reach_point[ok, i, :2] = np.where(gone[ok, None], x0[ok, :2], Bxy[ok])
         reach_point[ok, i, 2] = knot_z[ok, k]
     # ---------------- extrapolation beyond the last state
     t0[:, K - 1] = t

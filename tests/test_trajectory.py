@@ -211,6 +211,10 @@ def test_startup_cv_aligned_flies_to_closest_approach():
     assert np.allclose(tr.reach_point[0, 0, :2], [0.0, 4000.0])
     P = tr.positions([50.0, 100.0])[0]
     assert np.allclose(P[:, :2], [[0.0, 2000.0], [0.0, 4000.0]])
+    # vertically the state's altitude is reached at J
+    m3 = chain_model([[50.0, 4000.0, 400.0], [3000.0, 8000.0, 400.0]], sd_h=100.0)
+    ma, ps, tr3 = one_path(m3, kin)
+    assert np.allclose(tr3.positions([50.0, 100.0])[0, :, 2], [350.0, 400.0])
 
 
 def test_zero_speed_uses_the_minimum_speed():
