@@ -1,9 +1,523 @@
-"""The thesis's experiments end to end: ``hier-intent reproduce`` and ``hier-intent evaluate``."""
+"""The thesis's experiments end to end: ``hier-intent reproduce`` and ``hier-intent evaluate``.
+
+``hier-intent reproduce --out DIR [--size small|thesis] [--seed S] [--n-jobs N] [--cache DIR]``
+(INTERFACES.md; THESIS.md §7, thesis ch. 6):
+
+1. **simulate** a training set and a different test set at the ``thesis`` airport, half airport
+   operations, half random maneuvering (chunks of :data:`SIM_CHUNK` = 25 + 25 flights, each
+   with its own seed from ``numpy.random.SeedSequence(seed)``, run in the process pool — the
+   data depend on the seed and the size only, not on ``--n-jobs``), and, in the same pool, the
+   **mode-detection Monte Carlo** (:func:`inference.scenarios.run_mode_detection`, its quick
+   variant for ``small``);
+2. **learn** the navigation model on the training set
+   (:class:`learning.navigation_learner.NavigationModelLearner`, Baum–Welch, the thesis's
+   k = 11 / 7 / 6) and draw it (:func:`hier_intent.plotting.plot_navigation_model`);
+3. **evaluate** on the test set (:func:`learning.evaluation.evaluate_dataset`): the classifier sweep
+   on every report of every test flight, the prediction evaluation, the informed-vs-uninformed
+   comparison and the search cost;
+4. write ``DIR/metrics.json`` (INTERFACES.md keys), ``DIR/figures/*.png`` and ``DIR/report.md``
+   (:mod:`learning.report`), plus ``DIR/model.json`` and the data sets ``DIR/data/train``,
+   ``DIR/data/test`` (so ``hier-intent evaluate`` can be re-run on them).
+
+Sizes (:data:`SIZES`): ``thesis`` — 1,500 + 1,500 training and 1,000 + 1,000 test flights, the full
+Monte Carlo, prediction scored every 5th report; ``small`` (default) — 150 + 150 and 100 + 100, the
+quick Monte Carlo, every 10th report (≈ 4 minutes on 2 cores); ``tiny`` — a few dozen flights, for
+the tests. Nothing is cached unless ``--cache DIR`` is given: then the simulated data sets and the
+learned model are stored under ``DIR/<size>-seed<S>-<hash>/`` and reused (each reuse is printed).
+
+``hier-intent evaluate --model MODEL.json --data DIR --json FILE [--figures DIR]`` runs step 3 on
+any simulated directory (with ``truth.parquet``) and writes the metrics (and figures).
+"""
 
 from __future__ import annotations
 
-__all__ = ["register"]
+import hashlib
+import json
+import multiprocessing
+import sys
+import time
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["register", "SIZES", "reproduce", "evaluate", "navigation_metrics", "jsonable",
+           "DEFAULT_SEED", "SIM_CHUNK"]
+
+#: Seed of ``reproduce`` when ``--seed`` is not given (recorded in the metrics and the report).
+DEFAULT_SEED = 2014
+
+#: Flights of each kind per simulation job (fixed, so the data do not depend on ``--n-jobs``).
+SIM_CHUNK = 25
+
+#: Experiment sizes: flights (airport operations / random) of the training and test sets, the
+#: prediction stride, and the Monte Carlo variant (``quick`` and ``sizes`` of
+#: :func:`inference.scenarios.run_mode_detection`).
+SIZES = {
+    "thesis": {"train_ops": 1500, "train_random": 1500, "test_ops": 1000, "test_random": 1000, "stride": 5,
+               "md_quick": False, "md_sizes": None},
+    "small": {"train_ops": 150, "train_random": 150, "test_ops": 100, "test_random": 100, "stride": 10,
+              "md_quick": True, "md_sizes": None},
+    "tiny": {"train_ops": 20, "train_random": 20, "test_ops": 6, "test_random": 6, "stride": 20,
+             "md_quick": True,
+             "md_sizes": {"n_runs": 16, "turn_rates": (1.0, 2.0, 3.0, 4.0), "climb_rates": (100, 200, 500),
+                          "steady_runs": 1, "steady_s": 600.0, "steady_turn_rates": (0.0, 2.0),
+                          "steady_climb_rates": (0, 300), "accel_runs": 2, "nees_runs": 4, "nees_s": 600.0,
+                          "terminal": False}},
+}
+
+
+def _cli_error(msg):
+    from hier_intent.cli import CLIError
+
+    return CLIError(msg)
+
+
+def jsonable(obj):
+    """``obj`` with numpy types as Python ones, tuples as lists, NaN / ±inf as None (strict JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, set)):
+        return [jsonable(v) for v in (sorted(obj) if isinstance(obj, set) else obj)]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if np.isfinite(v) else None
+    return obj
+
+
+def _say(progress: bool, msg: str) -> None:
+    if progress:
+        print(f"[hier-intent] {msg}", file=sys.stderr, flush=True)
+
+
+def _check_writable(path: Path, what: str) -> None:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".hier-intent-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise _cli_error(f"cannot write the {what} {path}: {exc.strerror or exc}") from None
+
+
+def _pool(n_jobs: int):
+    methods = multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    return ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx)
+
+
+# ====================================================================== simulation
+def _sim_task(task):
+    from threadpoolctl import threadpool_limits
+
+    from hier_intent.airports import load_airport
+    from hier_intent.simulator.core import simulate_dataset
+
+    airport, n_ops, n_random, seed_seq, ops0, rnd0 = task
+    with threadpool_limits(limits=1):
+        ds = simulate_dataset(load_airport(airport), n_ops, n_random, np.random.default_rng(seed_seq))
+    ren = {f"ops-{k:04d}": f"ops-{ops0 + k:04d}" for k in range(n_ops)}
+    ren.update({f"rnd-{k:04d}": f"rnd-{rnd0 + k:04d}" for k in range(n_random)})
+    rep = ds.reports.assign(flight_id=ds.reports["flight_id"].map(ren))
+    tru = ds.truth.assign(flight_id=ds.truth["flight_id"].map(ren))
+    if rep["flight_id"].isna().any() or tru["flight_id"].isna().any():
+        raise RuntimeError("unexpected flight ids from simulate_dataset")
+    return rep, tru, ds.meta
+
+
+def _sim_tasks(airport: str, n_ops: int, n_random: int, seed_seq: np.random.SeedSequence):
+    n_chunks = max(1, int(np.ceil(max(n_ops, n_random) / SIM_CHUNK)))
+    seeds = seed_seq.spawn(n_chunks)
+    tasks = []
+    for c in range(n_chunks):
+        o = min(SIM_CHUNK, max(0, n_ops - c * SIM_CHUNK))
+        r = min(SIM_CHUNK, max(0, n_random - c * SIM_CHUNK))
+        if o + r:
+            tasks.append((airport, o, r, seeds[c], c * SIM_CHUNK, c * SIM_CHUNK))
+    return tasks
+
+
+def _merge_sim(parts, airport: str, seed_info: dict):
+    from collections import Counter
+
+    reports = pd.concat([p[0] for p in parts], ignore_index=True)
+    truth = pd.concat([p[1] for p in parts], ignore_index=True)
+    meta = dict(parts[0][2])
+    ops, rwy = Counter(), Counter()
+    for p in parts:
+        ops.update(p[2].get("operations", {}))
+        rwy.update(p[2].get("runways_in_use", {}))
+    meta.update({"airport": airport, "n_ops": int(sum(p[2]["n_ops"] for p in parts)),
+                 "n_random": int(sum(p[2]["n_random"] for p in parts)),
+                 "n_flights": int(reports["flight_id"].nunique()), "n_reports": int(len(reports)),
+                 "operations": dict(ops), "runways_in_use": dict(rwy),
+                 "truncated_flights": sorted(f for p in parts for f in p[2].get("truncated_flights", [])),
+                 "simulation_chunks": len(parts), "chunk_flights": SIM_CHUNK, **seed_info})
+    return reports, truth, meta
+
+
+def _md_task(task):
+    from threadpoolctl import threadpool_limits
+
+    from inference.scenarios import run_mode_detection
+
+    seed_seq, quick, figures_dir, sizes = task
+    with threadpool_limits(limits=1):
+        res = run_mode_detection(np.random.default_rng(seed_seq), quick=quick, figures_dir=figures_dir, sizes=sizes)
+    return {"mode_detection": res["mode_detection"], "imm": res["imm"], "figures": res.get("figures", [])}
+
+
+# ====================================================================== model summary
+def navigation_metrics(model) -> dict:
+    """The ``navigation_model`` entry from a model file's learner record (plus state spreads).
+
+    Returns
+    -------
+    dict
+        ``n_states``, ``branching_factor``, ``em_iterations``, ``log_likelihood_full``,
+        ``log_likelihood_pruned`` (INTERFACES.md), ``n_tcp_states``, ``state_sd_h_m_median``,
+        ``share_states_beyond_5km`` (TCP states whose mean lies > 5 km from the field).
+    """
+    from hier_intent.model import TCPKind
+
+    rec = model.learner if isinstance(model.learner, dict) else {}
+    it = rec.get("iterations", {}) or {}
+    tcp = [s for s in model.states if s.kind != TCPKind.GOAL]
+    sd = np.sqrt([s.var_h for s in tcp]) if tcp else np.zeros(0)
+    far = [np.hypot(s.mean[0], s.mean[1]) > 5000.0 for s in tcp]
+    return {"n_states": int(model.n_states), "branching_factor": float(model.branching_factor),
+            "em_iterations": int(sum(int(v) for k, v in it.items() if k in ("full", "pruned")))
+            if it else None,
+            "log_likelihood_full": rec.get("log_likelihood_full"),
+            "log_likelihood_pruned": rec.get("log_likelihood_pruned"),
+            "n_tcp_states": len(tcp), "state_sd_h_m_median": float(np.median(sd)) if len(sd) else None,
+            "share_states_beyond_5km": float(np.mean(far)) if far else None,
+            "method": rec.get("method"), "n_clusters": rec.get("n_clusters")}
+
+
+# ====================================================================== reproduce
+def _cache_dir(cache: Path, size: str, seed: int, spec: dict) -> Path:
+    from hier_intent import __version__
+
+    key = json.dumps({"size": spec, "seed": seed, "version": __version__, "chunk": SIM_CHUNK}, sort_keys=True,
+                     default=str)
+    return cache / f"{size}-seed{seed}-{hashlib.sha256(key.encode()).hexdigest()[:12]}"
+
+
+def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | None = None, cache=None,
+              progress: bool = True, command: str = "", stride: int | None = None) -> dict:
+    """The whole experiment (module docstring); returns the metrics dict (also written to disk).
+
+    Parameters
+    ----------
+    out : path-like
+        Output directory (created).
+    size : {"small", "thesis", "tiny"}
+    seed : int
+    n_jobs : int, optional
+        Worker processes (default: every available core).
+    cache : path-like, optional
+        Explicit cache of the data sets and the model.
+    progress : bool
+        Stage messages and progress bars on stderr.
+    command : str
+        The command line (recorded).
+    stride : int, optional
+        Override the size's prediction stride.
+
+    Raises
+    ------
+    CLIError
+        Unknown size, bad n_jobs / stride, an output or cache directory that cannot be written.
+    """
+    from hier_intent.airports import load_airport
+    from hier_intent.io import read_dataset, write_dataset
+    from hier_intent.navigation import NavigationModel
+    from hier_intent.plotting import plot_navigation_model
+    from inference.extraction import available_cores
+
+    from .evaluation import EvaluationSettings, evaluate_dataset
+    from .navigation_learner import NavigationModelLearner
+    from .report import experiment_figures, write_report
+
+    if size not in SIZES:
+        raise _cli_error(f"unknown --size {size!r}: choose small (default, < 10 min), thesis (full size) or tiny "
+                         f"(tests)")
+    jobs = available_cores() if n_jobs is None else int(n_jobs)
+    if jobs < 1:
+        raise _cli_error(f"--n-jobs must be ≥ 1, got {n_jobs}")
+    spec = dict(SIZES[size])
+    if stride is not None:
+        if int(stride) < 1:
+            raise _cli_error(f"--stride must be ≥ 1, got {stride}")
+        spec["stride"] = int(stride)
+    out = Path(out)
+    _check_writable(out, "output directory")
+    fig_dir = out / "figures"
+    _check_writable(fig_dir, "figures directory")
+    cdir = None
+    if cache is not None:
+        cdir = _cache_dir(Path(cache), size, seed, {k: v for k, v in spec.items() if k != "stride"})
+        _check_writable(cdir, "cache directory")
+    airport = load_airport("thesis")
+    timings: dict[str, float] = {}
+    notes: list[str] = []
+    root = np.random.SeedSequence(int(seed))
+    ss_train, ss_test, ss_learn, ss_md = root.spawn(4)
+    learn_seed = int(ss_learn.generate_state(1)[0])
+
+    # ---- 1. data sets and the mode-detection Monte Carlo (one pool)
+    t0 = time.perf_counter()
+    _say(progress, f"1/4 simulating {spec['train_ops'] + spec['train_random']:,} training and "
+                   f"{spec['test_ops'] + spec['test_random']:,} test flights at the thesis airport; mode-detection "
+                   f"Monte Carlo ({'quick' if spec['md_quick'] else 'full'}) — {jobs} worker processes")
+    data = {}
+    need = []
+    for name, ss, n_o, n_r in (("train", ss_train, spec["train_ops"], spec["train_random"]),
+                               ("test", ss_test, spec["test_ops"], spec["test_random"])):
+        if cdir is not None and (cdir / name / "reports.parquet").exists():
+            rep, tru, meta = read_dataset(cdir / name)
+            data[name] = (rep, tru, meta)
+            _say(progress, f"   {name} set: cached → {cdir / name}")
+            notes.append(f"{name} set read from the cache {cdir / name}")
+        else:
+            need.append((name, ss, n_o, n_r))
+    md_task = (ss_md, spec["md_quick"], str(fig_dir), spec["md_sizes"])
+    from tqdm.auto import tqdm
+
+    tasks = [(name, _sim_tasks("thesis", n_o, n_r, ss)) for name, ss, n_o, n_r in need]
+    n_fl = sum(t[1] + t[2] for _, ts in tasks for t in ts)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*fork\(\) may lead to deadlocks", category=DeprecationWarning)
+        if jobs > 1:
+            with _pool(jobs) as ex:
+                md_fut = ex.submit(_md_task, md_task)
+                futs = [(name, [ex.submit(_sim_task, t) for t in ts], ts) for name, ts in tasks]
+                bar = tqdm(total=n_fl, desc="simulate", unit="flight", disable=not progress)
+                parts = {}
+                for name, fs, ts in futs:
+                    parts[name] = []
+                    for fu, t in zip(fs, ts):
+                        parts[name].append(fu.result())
+                        bar.update(t[1] + t[2])
+                bar.close()
+                if progress:
+                    _say(progress, "   waiting for the mode-detection Monte Carlo")
+                md = md_fut.result()
+        else:
+            bar = tqdm(total=n_fl, desc="simulate", unit="flight", disable=not progress)
+            parts = {}
+            for name, ts in tasks:
+                parts[name] = []
+                for t in ts:
+                    parts[name].append(_sim_task(t))
+                    bar.update(t[1] + t[2])
+            bar.close()
+            md = _md_task(md_task)
+    for name, ss, _, _ in need:
+        rep, tru, meta = _merge_sim(parts[name], "thesis", {"seed_entropy": str(ss.entropy),
+                                                            "seed_spawn_key": list(ss.spawn_key)})
+        meta["seed"] = int(seed)
+        meta["set"] = name
+        data[name] = (rep, tru, meta)
+        if cdir is not None:
+            write_dataset(cdir / name, rep, tru, meta)
+    for name in ("train", "test"):
+        write_dataset(out / "data" / name, *data[name])
+    timings["simulation + Monte Carlo"] = time.perf_counter() - t0
+
+    # ---- 2. learn
+    t0 = time.perf_counter()
+    train_rep = data["train"][0]
+    model_path = out / "model.json"
+    if cdir is not None and (cdir / "model.json").exists():
+        model = NavigationModel.load(cdir / "model.json")
+        _say(progress, f"2/4 navigation model: cached → {cdir / 'model.json'}")
+        notes.append(f"navigation model read from the cache {cdir / 'model.json'}")
+    else:
+        _say(progress, f"2/4 learning the navigation model from {train_rep['flight_id'].nunique():,} training flights")
+        learner = NavigationModelLearner(airport, rng=learn_seed, n_jobs=jobs, progress=progress)
+        learner.fit(train_rep, description=f"hier-intent reproduce --size {size} --seed {seed}: training set")
+        model = learner.model_
+        if cdir is not None:
+            model.save(cdir / "model.json")
+    model.save(model_path)
+    plot_navigation_model(model, airport, fig_dir / "navigation_model.png", tracks=train_rep,
+                          title=f"Learned navigation model ({size} run, {train_rep['flight_id'].nunique():,} "
+                                f"training flights)")
+    timings["learning"] = time.perf_counter() - t0
+
+    # ---- 3. evaluate
+    t0 = time.perf_counter()
+    settings = EvaluationSettings(stride=spec["stride"])
+    test_rep, test_tru, _ = data["test"]
+    _say(progress, f"3/4 evaluating on {test_rep['flight_id'].nunique():,} test flights ({len(test_rep):,} reports; "
+                   f"prediction scored every {settings.stride}th report)")
+    metrics, _raw = evaluate_dataset(model, test_rep, test_tru, settings=settings, n_jobs=jobs, progress=progress)
+    timings["evaluation"] = time.perf_counter() - t0
+
+    # ---- 4. write
+    t0 = time.perf_counter()
+    _say(progress, "4/4 writing metrics, figures and the report")
+    full = {"mode_detection": md["mode_detection"], "imm": md["imm"], "navigation_model": navigation_metrics(model),
+            **metrics}
+    figures = list(md.get("figures", [])) + ["navigation_model.png"] + experiment_figures(full, fig_dir)
+    timings["report"] = time.perf_counter() - t0
+    count = lambda d, k: int((d[2].get(k, 0)))  # noqa: E731
+    run = {"title": f"hier-intent reproduce — the thesis's experiments ({size} size)",
+           "command": command or f"hier-intent reproduce --out {out} --size {size} --seed {seed}",
+           "size": size, "seed": int(seed), "n_jobs": jobs, "stride": settings.stride,
+           "n_train": {"ops": count(data["train"], "n_ops"), "random": count(data["train"], "n_random"),
+                       "reports": int(len(data["train"][0]))},
+           "n_test": {"ops": count(data["test"], "n_ops"), "random": count(data["test"], "n_random"),
+                      "reports": int(len(data["test"][0]))},
+           "timings_s": timings, "notes": notes + [
+               f"mode-detection Monte Carlo: {'quick' if spec['md_quick'] else 'full'} variant "
+               f"({md['mode_detection'].get('runs_per_rate', '?')} runs per rate)",
+               f"prediction scored every {settings.stride}th report of each test flight; classifier on every report",
+               "model: `model.json`; data: `data/train`, `data/test` (re-score with `hier-intent evaluate --model "
+               "model.json --data data/test --json m.json`)"]}
+    full["run"] = run
+    total = sum(timings.values())
+    run["timings_s"]["total"] = total
+    (out / "metrics.json").write_text(json.dumps(jsonable(full), indent=1, allow_nan=False))
+    write_report(out / "report.md", full, run, figures)
+    return full
+
+
+# ====================================================================== evaluate
+def evaluate(model_path, data_dir, json_path, figures_dir=None, *, n_jobs=None, stride: int = 10,
+             p_cl_min: float | None = None, tau_cl: float | None = None, progress: bool = True) -> dict:
+    """``hier-intent evaluate``: score a model on a simulated directory (with truth).
+
+    Returns
+    -------
+    dict
+        The metrics written to ``json_path`` (``navigation_model``, ``classifier``, ``prediction``,
+        ``informed``, ``search_cost``).
+
+    Raises
+    ------
+    CLIError
+        Missing files, data without truth, a model of another airport, bad options.
+    """
+    from hier_intent.io import read_dataset
+    from hier_intent.navigation import NavigationModel
+    from inference.extraction import available_cores
+
+    from .evaluation import EvaluationSettings, evaluate_dataset
+    from .report import experiment_figures
+
+    mp, dp, jp = Path(model_path), Path(data_dir), Path(json_path)
+    if not mp.is_file():
+        raise _cli_error(f"no such model file: {mp}")
+    if not (dp / "reports.parquet").is_file():
+        raise _cli_error(f"{dp} is not a simulated directory (no reports.parquet)")
+    if not (dp / "truth.parquet").is_file():
+        raise _cli_error(f"{dp} has no truth.parquet: evaluate needs simulated data with truth")
+    if (p_cl_min is None) != (tau_cl is None):
+        raise _cli_error("give both --p-cl-min and --tau-cl (a fixed operating point) or neither")
+    if p_cl_min is not None and not (0.0 <= p_cl_min <= 1.0 and tau_cl >= 0):
+        raise _cli_error("--p-cl-min must lie in [0, 1] and --tau-cl must be ≥ 0")
+    if int(stride) < 1:
+        raise _cli_error(f"--stride must be ≥ 1, got {stride}")
+    jobs = available_cores() if n_jobs is None else int(n_jobs)
+    if jobs < 1:
+        raise _cli_error(f"--n-jobs must be ≥ 1, got {n_jobs}")
+    _check_writable(jp.parent if str(jp.parent) else Path("."), "JSON directory")
+    if figures_dir is not None:
+        _check_writable(Path(figures_dir), "figures directory")
+    model = NavigationModel.load(mp)
+    reports, truth, meta = read_dataset(dp)
+    if meta.get("airport") != model.airport:
+        raise _cli_error(f"the model {mp.name} is for airport {model.airport!r} but the data are from "
+                         f"{meta.get('airport')!r}")
+    chosen = None if p_cl_min is None else {"p_cl_min": float(p_cl_min), "tau_cl_s": float(tau_cl)}
+    metrics, _ = evaluate_dataset(model, reports, truth, settings=EvaluationSettings(stride=int(stride)),
+                                  chosen=chosen, n_jobs=jobs, progress=progress)
+    full = {"navigation_model": navigation_metrics(model), **metrics}
+    if figures_dir is not None:
+        full["figures"] = experiment_figures(full, figures_dir)
+    jp.write_text(json.dumps(jsonable(full), indent=1, allow_nan=False))
+    return full
+
+
+# ====================================================================== CLI
+def _summary(m: dict) -> str:
+    from .report import fmt
+
+    cl, pr, inf = m.get("classifier", {}), m.get("prediction", {}), m.get("informed", {})
+    ch = cl.get("chosen", {})
+    la = pr.get("lookahead_s", [])
+    rms = pr.get("rms_error_m", {})
+
+    def at(k, t):
+        v = rms.get(k)
+        return v[la.index(t)] if v and t in la else None
+
+    parts = [f"classifier: TPR {fmt(cl.get('tpr_at_fpr_0.05'))} at FPR ≤ 0.05 (τ_cl 0); chosen (p_cl_min "
+             f"{fmt(ch.get('p_cl_min'))}, τ_cl {fmt(ch.get('tau_cl_s'))} s) TPR {fmt(ch.get('tpr'))} / FPR "
+             f"{fmt(ch.get('fpr'))}",
+             f"RMS at 200 / 300 s: learned {fmt(at('learned_pmin_0.05', 200.0))} / {fmt(at('learned_pmin_0.05', 300.0))} m, "
+             f"state-only {fmt(at('state_only', 200.0))} / {fmt(at('state_only', 300.0))} m, mode-only "
+             f"{fmt(at('mode_only', 200.0))} / {fmt(at('mode_only', 300.0))} m, unlearned "
+             f"{fmt(at('unlearned', 200.0))} / {fmt(at('unlearned', 300.0))} m"]
+    if inf.get("n_reports"):
+        parts.append(f"informed / uninformed: paths {fmt(inf.get('paths_ratio'))}, states sampled "
+                     f"{fmt(inf.get('states_sampled_ratio'))}, peak RMS {fmt(inf.get('peak_rms_ratio'))}")
+    return "; ".join(parts)
+
+
+def _cmd_reproduce(args) -> str:
+    t0 = time.perf_counter()
+    m = reproduce(args.out, size=args.size, seed=args.seed, n_jobs=args.n_jobs, cache=args.cache,
+                  progress=not args.quiet, command="hier-intent " + " ".join(sys.argv[1:]), stride=args.stride)
+    dt = time.perf_counter() - t0
+    return (f"reproduced the thesis experiments ({args.size}, seed {args.seed}) in {dt / 60:.1f} min → "
+            f"{Path(args.out) / 'report.md'}, metrics.json, figures/\n{_summary(m)}")
+
+
+def _cmd_evaluate(args) -> str:
+    t0 = time.perf_counter()
+    m = evaluate(args.model, args.data, args.json, args.figures, n_jobs=args.n_jobs, stride=args.stride,
+                 p_cl_min=args.p_cl_min, tau_cl=args.tau_cl, progress=not args.quiet)
+    dt = time.perf_counter() - t0
+    fig = f", {len(m.get('figures', []))} figures → {args.figures}" if args.figures else ""
+    return f"evaluated {args.model} on {args.data} in {dt:.0f} s → {args.json}{fig}\n{_summary(m)}"
 
 
 def register(subparsers) -> None:
     """Add ``reproduce`` and ``evaluate`` to the ``hier-intent`` argument parser."""
+    p = subparsers.add_parser("reproduce", help="the thesis's experiments end to end: report.md, metrics.json, figures")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--size", default="small",
+                   help="small (default: ≈ 300 training / 200 test flights, < 10 min on 2 cores), thesis "
+                        "(3,000 / 2,000, the full Monte Carlo) or tiny (a few dozen flights, for tests)")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"seed of everything (default {DEFAULT_SEED})")
+    p.add_argument("--n-jobs", type=int, default=None, help="worker processes (default: every available core)")
+    p.add_argument("--cache", default=None, help="cache the simulated data sets and the model here (explicit only)")
+    p.add_argument("--stride", type=int, default=None,
+                   help="score prediction every N-th report (default: 10 small, 5 thesis)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_cmd_reproduce)
+
+    e = subparsers.add_parser("evaluate", help="score classification and prediction against a simulated directory")
+    e.add_argument("--model", required=True, help="navigation model file (JSON)")
+    e.add_argument("--data", required=True, help="simulated directory (reports.parquet, truth.parquet, meta.json)")
+    e.add_argument("--json", required=True, help="output metrics JSON")
+    e.add_argument("--figures", default=None, help="also write the figures (PNG) to this directory")
+    e.add_argument("--stride", type=int, default=10, help="score prediction every N-th report (default 10)")
+    e.add_argument("--p-cl-min", type=float, default=None, help="fixed classifier p_cl_min (with --tau-cl)")
+    e.add_argument("--tau-cl", type=float, default=None, help="fixed classifier τ_cl, s (with --p-cl-min)")
+    e.add_argument("--n-jobs", type=int, default=None, help="worker processes (default: every available core)")
+    e.add_argument("--quiet", action="store_true", help="no progress output")
+    e.set_defaults(func=_cmd_evaluate)
+
