@@ -1,0 +1,141 @@
+"""``hier-intent trajair`` (learning/trajair.py) on the committed TrajAir fixture and, when present
+(``-m trajair``), on the full 7days1 split.
+
+TrajAir: AirLab, CMU (Patrikar et al., ICRA 2022), CC BY 4.0 (tests/data/trajair_fixture/ATTRIBUTION.md).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hier_intent.airports import load_airport
+from learning.commands import parse_k
+from learning.trajair import (PROTOCOL_LOOKAHEAD_S, constant_velocity, noise_by_axis, protocol_windows,
+                              read_split, run_trajair, runway_from_wind, runway_in_use, track_labels)
+
+FIXTURE = Path(__file__).parent / "data" / "trajair_fixture"
+FULL = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajair" / "7days1"
+SEED = 7
+
+
+@pytest.fixture(scope="module")
+def kbtp():
+    return load_airport("KBTP")
+
+
+@pytest.fixture(scope="module")
+def split_dir(tmp_path_factory):
+    """The fixture re-split so the test split holds the long pattern-work aircraft (a1279f, > 131 s
+    of continuous reports): train = the other files + the fixture's test file."""
+    d = tmp_path_factory.mktemp("trajair")
+    (d / "train").mkdir()
+    (d / "test").mkdir()
+    for f in (FIXTURE / "train").glob("*.txt"):
+        shutil.copy(f, d / ("test" if f.name.startswith("10_0_") else "train") / f.name)
+    for f in (FIXTURE / "test").glob("*.txt"):
+        shutil.copy(f, d / "train" / f.name)
+    return d
+
+
+@pytest.fixture(scope="module")
+def run(split_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out")
+    m = run_trajair(split_dir, out, stride=5, rms_stride=10, n_jobs=1, seed=SEED, n_clusters=parse_k("3,3,3"),
+                    log=lambda s: None)
+    return m, out
+
+
+def test_noise_second_difference_recovers_white_noise():
+    rng = np.random.default_rng(SEED)
+    t = np.arange(600.0)
+    sd = 12.0
+    df = pd.DataFrame({"flight_id": "a", "t": t, "east_m": 50.0 * t + rng.normal(0, sd, t.size),
+                       "north_m": 500.0 * np.sin(t / 100.0) + rng.normal(0, sd, t.size),
+                       "alt_m": 300.0 + rng.normal(0, 2 * sd, t.size)})
+    nz = noise_by_axis(df)
+    # trimming the top 1% of |Δ²x| biases σ low by ≈ 4%; 600 samples: ±3% sampling error
+    assert 0.88 * sd < nz["east_m"] < 1.05 * sd
+    assert 0.88 * sd < nz["north_m"] < 1.05 * sd
+    assert 0.88 * 2 * sd < nz["alt_m"] < 1.05 * 2 * sd
+
+
+def test_protocol_windows_and_constant_velocity():
+    t = np.r_[np.arange(0.0, 140.0), np.arange(200.0, 300.0)]  # 140 s continuous, then 100 s
+    df = pd.DataFrame({"flight_id": "a", "t": t, "east_m": 10.0 * t, "north_m": 0.0 * t, "alt_m": 300.0})
+    w = protocol_windows(df, stride=1)
+    assert len(w) == 140 - 131 + 1  # only the first stretch holds 131 s
+    assert w["t0"].iloc[0] == 10.0
+    assert len(protocol_windows(df, stride=3)) == 4
+    obs = np.stack([np.column_stack([10.0 * np.arange(11), np.zeros(11), np.full(11, 300.0)])])
+    cv = constant_velocity(obs, PROTOCOL_LOOKAHEAD_S)
+    np.testing.assert_allclose(cv[0, -1], [100.0 + 1200.0, 0.0, 300.0])
+    with pytest.raises(ValueError):
+        protocol_windows(df, stride=0)
+
+
+def test_runway_from_wind_rule(kbtp):
+    # one report per flight is enough for the wind rule; along-runway unit vector û (08 → 26)
+    e0, e1 = kbtp.runway_ends[0], kbtp.runway_ends[1]
+    u = (np.asarray(e1.threshold) - np.asarray(e0.threshold))
+    u = u / np.hypot(*u)
+    w_along = np.array([-3.0, 2.0, 0.1])
+    df = pd.DataFrame({"flight_id": ["a", "b", "c"], "t": [0.0, 1.0, 2.0], "east_m": 0.0, "north_m": 0.0,
+                       "alt_m": 500.0, "wind_east_mps": w_along * u[0], "wind_north_mps": w_along * u[1]})
+    p = runway_from_wind(df, kbtp, calm_runway="26", persistence=False)
+    assert p.to_dict() == {"a": "08", "b": "26", "c": "26"}
+
+
+def test_runway_in_use_and_labels_on_fixture(kbtp):
+    tr = read_split(FIXTURE, "train")
+    used = runway_in_use(tr, kbtp)
+    assert set(used.unique()) <= {"08", "26"} and len(used) >= 1
+    lab = track_labels(tr, kbtp)
+    assert set(lab["operation"]) <= {"ground", "pattern", "arrival", "departure", "transit"}
+    # a1279f (scene 10): apron and taxi, a 55 s hole, then take-off and pattern work (ATTRIBUTION.md)
+    assert lab.loc["train:10-a1279f", "operation"] == "ground"
+    assert lab.loc["train:10-a1279f#1", "operation"] == "pattern"
+    assert lab.loc["train:10-a08937", "operation"] == "departure"  # from the ground up to 550 m, gone
+    assert lab.loc["train:10-a0b7f4", "goal"] == "26" and bool(lab.loc["train:10-a0b7f4", "full_stop"])
+    assert lab["positive"].equals(lab["operation"].isin(["pattern", "arrival", "departure"]))
+
+
+def test_read_split_errors(tmp_path):
+    with pytest.raises(ValueError, match="no test/"):
+        read_split(tmp_path, "test")
+
+
+def test_pipeline_on_fixture(run):
+    m, out = run
+    assert (out / "report.md").is_file() and (out / "metrics.json").is_file()
+    for f in ("navigation_model.png", "error_vs_lookahead.png", "predicted_paths.png"):
+        assert (out / "figures" / f).stat().st_size > 10_000
+    j = json.loads((out / "metrics.json").read_text())
+    tp = j["trajair_protocol"]
+    for k in ("minADE5_km", "minFDE5_km", "constant_velocity_ADE_km", "constant_velocity_FDE_km", "n_windows"):
+        assert k in tp
+    assert tp["n_windows"] > 50
+    assert 0.0 < tp["minADE5_km"] < tp["minFDE5_km"]
+    assert 0.0 < tp["constant_velocity_ADE_km"] < tp["constant_velocity_FDE_km"]
+    assert 0.0 <= j["runway_from_wind_accuracy"] <= 1.0
+    assert 1.0 < j["noise"]["estimator_sd_h_m"] < 30.0
+    rms = j["prediction"]["rms_error_m"]
+    assert len(rms["state_only"]) == len(j["prediction"]["lookahead_s"])
+    assert "Patrikar" in (out / "report.md").read_text() and "CC BY 4.0" in (out / "report.md").read_text()
+
+
+@pytest.mark.slow
+@pytest.mark.trajair
+@pytest.mark.skipif(not (FULL / "train").is_dir(), reason="TrajAir 7days1 not present")
+def test_full_7days1(tmp_path):
+    m = run_trajair(FULL, tmp_path, stride=10, n_jobs=None, seed=0, log=lambda s: None)
+    tp = m["trajair_protocol"]
+    assert tp["n_windows"] > 5000
+    # figures measured on 7days1 (docs/trajair.md); bounds leave room for seed/run variation
+    assert tp["minADE5_km"] < tp["constant_velocity_ADE_km"]
+    assert m["runway_from_wind_accuracy"] > 0.8
