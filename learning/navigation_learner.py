@@ -16,15 +16,26 @@ THESIS.md §5. :class:`NavigationModelLearner` glues the pieces, scikit-learn st
 
    * ``"em"``: :class:`learning.baum_welch.BaumWelchHMM`, fully connected uniform start →
      converge → prune π_ij < ``prune_threshold`` → renormalise → re-estimate;
-   * ``"pyro-map"``: :class:`learning.pyro_hmm.PyroMAPHMM`, the same two phases by MAP with flat
-     Dirichlet priors (= maximum likelihood), L-BFGS; ``n_iter_`` counts loss evaluations;
-   * ``"pyro-vi"``: the EM fit first, then :class:`learning.pyro_hmm.PyroVIHMM` started from it
-     (docs/navigation_model.md) on the EM structure. Sparse structure rule [choose]: keep π_ij
-     when the lower end of its 90% posterior interval is ≥ ``vi_support`` (default 0.01: the
-     data make it 95% sure that the transition has probability ≥ 1%); a row left empty keeps its
-     largest posterior-mean entry. VI is then re-fitted on that structure (from the renormalised
-     means) and the model holds the posterior means; the posterior s.d. and 90% interval of every
-     stored transition go into ``learner["vi"]`` (aligned with the model's csr ``data``).
+   * ``"pyro-map"``: the fully connected phase by :class:`learning.pyro_hmm.PyroMAPHMM` (MAP with
+     flat Dirichlet priors = maximum likelihood, L-BFGS, from the same uniform start), then
+     pruning, then the re-estimation on the sparse structure by EM (Baum–Welch keeps the zeros).
+     Pyro is not used for the sparse phase because on navigation data (block-diagonal O, pruned
+     Π) every gradient step of ``PyroMAPHMM``/``PyroVIHMM`` with structural zeros gave NaN
+     parameters (``DiscreteHMM``'s log-matrix products over impossible state pairs). ``n_iter_``
+     = MAP loss evaluations + EM iterations;
+   * ``"pyro-vi"``: the EM fit first, then :class:`learning.pyro_hmm.PyroVIHMM` started from EM's
+     fully connected estimate (docs/navigation_model.md; its exact zeros floored at 1e-10/S so that
+     no transition is structurally excluded and VI decides), flat Dirichlet priors. Sparse
+     structure rule [choose]: keep π_ij when the lower end of its 90% posterior interval is ≥
+     ``vi_support`` (default 0.01: the data make it 95% sure that the transition has probability
+     ≥ 1%); a row left empty keeps its largest posterior-mean entry; then, while a training
+     flight has zero likelihood, the dropped transition with the largest expected count over those
+     flights (under the fully connected posterior mean) is restored; the kept posterior means are
+     renormalised (no re-fit, for the reason above). π0 and O are the posterior means. The
+     posterior s.d. and 90% central interval of every stored transition, given the kept
+     structure (row i restricted to its kept set A: π_ij ~ Beta(α_ij, α_iA − α_ij), whose mean is
+     the stored π_ij), go into ``learner["vi"]`` (aligned with the model's csr ``data``). ``loglik_full_`` is that of the fully connected
+     posterior mean, ``loglik_pruned_`` of the returned model; ``n_iter_`` = EM iterations.
 
    The observation start is block-diagonal by kind: O[j, k] = the share of state j's Gaussian
    mass, over the training MCPs of j's kind, on the MCPs that alg. 2 labels k (as
@@ -46,6 +57,7 @@ import numpy as np
 import pandas as pd
 import scipy.sparse as sp
 from scipy.special import logsumexp
+from scipy.stats import beta as beta_dist
 from sklearn.base import BaseEstimator
 from threadpoolctl import threadpool_limits
 
@@ -59,9 +71,9 @@ from inference.extraction import (
     label_mcps,
     mcp_sequences,
 )
-from inference.hmm import log_likelihood
+from inference.hmm import TimeMajorBatch, expected_counts, log_likelihood, pad_sequences
 
-from .baum_welch import BaumWelchHMM
+from .baum_welch import BaumWelchHMM, prune_transitions
 from .clustering import TCP_KINDS, NavigationStateClustering
 
 __all__ = ["NavigationModelLearner", "observation_start", "METHODS"]
@@ -102,13 +114,31 @@ def observation_start(frame: pd.DataFrame, labels: np.ndarray, states) -> np.nda
     return O
 
 
-def _vi_structure(mean, lower, support):
-    """Entries with 90% lower bound ≥ support; an empty row keeps its largest mean entry."""
+def _vi_structure(mean, lower, support, startprob, emission, seqs):
+    """Sparse transitions from VI (module docstring): returns (P, number of restored transitions).
+
+    Keep the entries whose 90% lower bound is ≥ ``support``; a row left empty keeps its largest
+    mean. Then, while a training sequence has zero likelihood, restore the dropped transition with
+    the largest expected count over those sequences under the fully connected posterior mean.
+    """
     keep = (lower >= support) & (mean > 0)
     for i in np.flatnonzero(~keep.any(axis=1)):
         keep[i, int(np.argmax(mean[i]))] = True
-    P = np.where(keep, mean, 0.0)
-    return P / P.sum(axis=1, keepdims=True)
+    n_restored = 0
+    M = emission.shape[1]
+    while True:
+        P = np.where(keep, mean, 0.0)
+        P /= P.sum(axis=1, keepdims=True)
+        bad = ~np.isfinite(log_likelihood(startprob, P, emission, pad_sequences(seqs, M)))
+        if not bad.any():
+            return P, n_restored
+        failing = pad_sequences([seqs[i] for i in np.flatnonzero(bad)], M)
+        _, _, trans, _ = expected_counts(startprob, mean, emission, TimeMajorBatch(failing))
+        trans = np.where(keep, 0.0, trans)
+        if not trans.max() > 0:
+            raise RuntimeError("VI structure: no transition explains the failing sequences")
+        keep[np.unravel_index(int(np.argmax(trans)), trans.shape)] = True
+        n_restored += 1
 
 
 class NavigationModelLearner(BaseEstimator):
@@ -305,33 +335,45 @@ class NavigationModelLearner(BaseEstimator):
             iters = {"full": hmm.n_iter_full_, "pruned": hmm.n_iter_pruned_}
         elif self.method == "pyro-map":
             from .pyro_hmm import PyroMAPHMM
-            hmm = PyroMAPHMM(Sa, prune_threshold=self.prune_threshold, init_emissionprob=O0,
-                             n_steps=self.map_steps).fit(seqs_r)
-            pi0, P, B = hmm.startprob_, hmm.transmat_.toarray(), hmm.emissionprob_.toarray()
-            ll_full, ll_pruned = hmm.loglik_full_, hmm.loglik_
-            n_iter, history = len(hmm.loss_history_), -hmm.loss_history_
-            n_pruned, converged = hmm.n_pruned_, None
-            iters = {"loss_evaluations": n_iter}
+            # phase 1 by Pyro MAP (fully connected); phase 2 (re-estimation on the pruned
+            # structure) by EM — see the module docstring for why.
+            hmm = PyroMAPHMM(Sa, prune_threshold=None, init_emissionprob=O0, n_steps=self.map_steps).fit(seqs_r)
+            P_full = hmm.transmat_.toarray()
+            pruned = prune_transitions(P_full, float(self.prune_threshold))
+            em2 = BaumWelchHMM(Sa, tol=self.tol, max_iter=self.max_iter, prune_threshold=None,
+                               init_startprob=hmm.startprob_, init_transmat=pruned,
+                               init_emissionprob=hmm.emissionprob_).fit(seqs_r)
+            pi0, P, B = em2.startprob_, em2.transmat_.toarray(), em2.emissionprob_.toarray()
+            ll_full, ll_pruned = hmm.loglik_, em2.loglik_
+            n_iter = len(hmm.loss_history_) + em2.n_iter_
+            history = np.concatenate([-hmm.loss_history_, em2.loglik_history_])
+            n_pruned, converged = int(np.count_nonzero(P_full) - pruned.nnz), em2.converged_
+            iters = {"map_loss_evaluations": len(hmm.loss_history_), "pruned_em": em2.n_iter_}
+            em = em2
         else:  # pyro-vi
             from .pyro_hmm import PyroVIHMM
             em = self._fit_em(seqs_r, Sa, O0)
             vi_seed = int(rng.integers(0, 2**63 - 1))
-            vi1 = PyroVIHMM(Sa, seed=vi_seed, n_steps=self.vi_steps, init_startprob=em.startprob_,
-                            init_transmat=em.transmat_.toarray(),
+            floor = 1e-10 / Sa  # no structural zero: VI decides which transitions the data support
+            P0 = np.maximum(em.transmat_full_, floor)
+            s0 = np.maximum(em.startprob_, floor)
+            hmm = PyroVIHMM(Sa, seed=vi_seed, n_steps=self.vi_steps, init_startprob=s0 / s0.sum(),
+                            init_transmat=P0 / P0.sum(axis=1, keepdims=True),
                             init_emissionprob=em.emissionprob_.toarray()).fit(seqs_r)
-            P_struct = _vi_structure(vi1.transmat_mean_, vi1.transmat_interval_[0], float(self.vi_support))
-            hmm = PyroVIHMM(Sa, seed=vi_seed + 1, n_steps=self.vi_steps, init_startprob=vi1.startprob_mean_,
-                            init_transmat=P_struct, init_emissionprob=vi1.emissionprob_mean_).fit(seqs_r)
-            pi0, P, B = hmm.startprob_mean_, hmm.transmat_mean_, hmm.emissionprob_mean_
-            ll_full, ll_pruned = em.loglik_full_, hmm.loglik_
+            P_mean = hmm.transmat_mean_
+            pi0, B = hmm.startprob_mean_, hmm.emissionprob_mean_
+            P, n_restored = _vi_structure(P_mean, hmm.transmat_interval_[0], float(self.vi_support), pi0, B,
+                                          seqs_r)
+            ll_full = hmm.loglik_
+            ll_pruned = float(log_likelihood(pi0, P, B, seqs_r).sum())
             n_iter, history = em.n_iter_, em.loglik_history_
-            n_pruned = int(np.count_nonzero(em.transmat_.toarray()) - np.count_nonzero(P))
+            n_pruned = int(Sa * Sa - np.count_nonzero(P))
             converged = em.converged_
-            iters = {"full": em.n_iter_full_, "pruned": em.n_iter_pruned_, "vi_steps": 2 * int(self.vi_steps)}
-            vi_info = {"loglik_em_pruned": em.loglik_, "loglik_vi_em_structure": vi1.loglik_,
-                       "support": float(self.vi_support), "n_pruned_by_vi": int(
-                           np.count_nonzero(em.transmat_.toarray()) - np.count_nonzero(P_struct)),
-                       "elbo_final": float(hmm.elbo_history_[-1])}
+            iters = {"em_full": em.n_iter_full_, "em_pruned": em.n_iter_pruned_, "vi_steps": int(self.vi_steps)}
+            vi_info = {"em_log_likelihood_full": em.loglik_full_, "em_log_likelihood_pruned": em.loglik_,
+                       "support": float(self.vi_support), "elbo_final": float(hmm.elbo_history_[-1]),
+                       "n_kept": int(np.count_nonzero(P)), "n_restored": int(n_restored),
+                       "em_nnz": int(em.transmat_.nnz)}
         timings["hmm"] = time.perf_counter() - t0
 
         # ---- embed into the full state list (unobserved goals terminal)
@@ -356,7 +398,7 @@ class NavigationModelLearner(BaseEstimator):
             "unmatched_rows": int((~matched).sum()),
             "at_start_excluded": int(table.frame["at_start"].sum()) if not self.include_at_start else 0,
             "unobserved_goal_states": [states[g].name for g in unobserved_goals],
-            "estimator": table.config,
+            "extraction": table.config,
         })
         learner = {
             "method": self.method, "seed": seed,
@@ -377,12 +419,23 @@ class NavigationModelLearner(BaseEstimator):
             "timings_s": timings,
         }
         if self.method == "pyro-vi":
+            # posterior of each row restricted to its kept set A: entry j ~ Beta(α_ij, α_iA − α_ij),
+            # whose mean is the stored (renormalised) π_ij
+            alpha = np.where(P > 0, hmm.transmat_concentration_, 0.0)
+            a_row = alpha.sum(axis=1, keepdims=True)
+            b_ = a_row - alpha
+            sd_a = np.sqrt(alpha * b_ / (a_row ** 2 * (a_row + 1.0)))
+            lo_a = np.where(P > 0, 1.0, 0.0)
+            hi_a = lo_a.copy()
+            two = (P > 0) & (b_ > 0)
+            lo_a[two] = beta_dist.ppf(0.05, alpha[two], b_[two])
+            hi_a[two] = beta_dist.ppf(0.95, alpha[two], b_[two])
             sd = np.zeros((S, S))
             lo = np.zeros((S, S))
             hi = np.zeros((S, S))
-            sd[np.ix_(active, active)] = hmm.transmat_sd_
-            lo[np.ix_(active, active)] = hmm.transmat_interval_[0]
-            hi[np.ix_(active, active)] = hmm.transmat_interval_[1]
+            sd[np.ix_(active, active)] = sd_a
+            lo[np.ix_(active, active)] = lo_a
+            hi[np.ix_(active, active)] = hi_a
             csr = sp.csr_array(Pf)
             csr.eliminate_zeros()
             csr.sort_indices()
