@@ -761,6 +761,21 @@ def _prepare(reports: pd.DataFrame):
     return fl[starts].tolist(), starts, counts, cols, df["_t"].to_numpy(float)
 
 
+def _estimator_config(config, reports: pd.DataFrame):
+    """``"auto"`` → :func:`inference.extraction.estimator_config_for` of the data (the rule the
+    learner applies: position + velocity ADS-B, position-only raw ADS-B, or a resampled source)."""
+    if not (isinstance(config, str) and config == "auto"):
+        return config
+    from .extraction import estimator_config_for
+    from .estimation import _time_seconds
+
+    d = pd.DataFrame({"flight_id": reports["flight_id"].astype(str).to_numpy(), "t": _time_seconds(reports["t"])})
+    for c in ("east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps"):
+        d[c] = reports[c].to_numpy(float) if c in reports.columns else np.nan
+    d = d.sort_values(["flight_id", "t"], kind="stable").drop_duplicates(["flight_id", "t"])
+    return estimator_config_for(d)
+
+
 def stream_reports(tracker: "IntentTracker", reports: pd.DataFrame, goal=None, progress: bool = False):
     """Feed a reports table to a tracker; yields ``(k, flight_ids, IntentUpdate)`` per batch.
 
@@ -802,7 +817,7 @@ def stream_reports(tracker: "IntentTracker", reports: pd.DataFrame, goal=None, p
             bar.close()
 
 
-def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_config: EstimatorConfig | None = None,
+def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_config: EstimatorConfig | str | None = "auto",
                     p_min: float = 0.05, horizon_s: float = 300.0, lookahead_s=None, goal=None, every: int = 1,
                     p_cl_min: float = 1e-4, tau_cl: float = 10.0, airport: str | None = None,
                     p_min_informed: float | None = None, progress: bool = False) -> pd.DataFrame:
@@ -814,7 +829,9 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_
     reports : DataFrame
         Canonical reports table (``flight_id``, ``t``, ``east_m``, ``north_m``, ``alt_m``, optional
         ``v_east_mps``, ``v_north_mps``).
-    estimator_config : EstimatorConfig, optional
+    estimator_config : EstimatorConfig, "auto" or None
+        ``"auto"`` (default): :func:`inference.extraction.estimator_config_for` of the data, the
+        learner's rule; None: :meth:`EstimatorConfig.thesis`.
     p_min, horizon_s, p_cl_min, tau_cl, p_min_informed
         As :class:`IntentTracker`.
     lookahead_s : sequence or str, optional
@@ -851,8 +868,9 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_
     if airport is not None and airport != model.airport:
         raise ValueError(f"the model is for airport {model.airport!r} but the data are from {airport!r}")
     la = _lookahead_spec(lookahead_s)
-    trk = IntentTracker(model, estimator_config, p_min=p_min, horizon_s=horizon_s, lookahead_s=la,
-                        p_cl_min=p_cl_min, tau_cl=tau_cl, p_min_informed=p_min_informed)
+    _prepare(reports)  # bad tables fail before any work
+    trk = IntentTracker(model, _estimator_config(estimator_config, reports), p_min=p_min, horizon_s=horizon_s,
+                        lookahead_s=la, p_cl_min=p_cl_min, tau_cl=tau_cl, p_min_informed=p_min_informed)
     names = np.array(trk.ma.names + ("",), dtype=object)  # index −1 → ""
     parts: list[dict] = []
     n_reports = n_valid = n_comp = 0
@@ -873,9 +891,20 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_
     return res
 
 
-def classify_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_config: EstimatorConfig | None = None,
+def classify_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_config: EstimatorConfig | str | None = "auto",
                      p_cl_min: float = 1e-4, tau_cl: float = 10.0, progress: bool = False) -> pd.DataFrame:
     """Behavior classification of every report (algs. 2–4), without path search or prediction.
+
+    Parameters
+    ----------
+    model : NavigationModel
+    reports : DataFrame
+        Canonical reports table.
+    estimator_config : EstimatorConfig, "auto" or None
+        As :func:`predict_reports`.
+    p_cl_min, tau_cl : float
+        The setting whose decisions fill ``behavior`` (any other setting: re-apply the rule).
+    progress : bool
 
     Returns
     -------
@@ -886,7 +915,9 @@ def classify_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator
         ``log_q1_best`` and ``k_man`` to :func:`inference.classifier.classification_rates` for a
         ROC sweep over (p_cl_min, τ_cl).
     """
-    trk = IntentTracker(model, estimator_config, p_cl_min=p_cl_min, tau_cl=tau_cl, search=False)
+    _prepare(reports)
+    trk = IntentTracker(model, _estimator_config(estimator_config, reports), p_cl_min=p_cl_min, tau_cl=tau_cl,
+                        search=False)
     parts = []
     for _k, fids, out in stream_reports(trk, reports, progress=progress):
         v = out.valid
@@ -903,7 +934,7 @@ def classify_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator
 METHODS = ("state_only", "mode_only", "intent_mean", "intent_most_likely")
 
 
-def method_predictions(model: NavigationModel, reports: pd.DataFrame, *, estimator_config: EstimatorConfig | None = None,
+def method_predictions(model: NavigationModel, reports: pd.DataFrame, *, estimator_config: EstimatorConfig | str | None = "auto",
                        p_min: float = 0.05, horizon_s: float = 300.0, lookahead_s=None, goal=None, every: int = 1,
                        p_cl_min: float = 1e-4, tau_cl: float = 10.0, p_min_informed: float | None = None,
                        progress: bool = False) -> pd.DataFrame:
@@ -913,6 +944,7 @@ def method_predictions(model: NavigationModel, reports: pd.DataFrame, *, estimat
     ``intent_mean`` (probability-weighted mean over the paths) and ``intent_most_likely`` (the
     path whose first segment is most likely) — both fall back to mode-only where the aircraft has
     no path (non-complying, or no path with P ≥ p_min), as the tracker's :class:`Prediction`.
+    Parameters as :func:`predict_reports`.
 
     Returns
     -------
@@ -922,8 +954,9 @@ def method_predictions(model: NavigationModel, reports: pd.DataFrame, *, estimat
         report of each flight.
     """
     la = _lookahead_spec(lookahead_s)
-    trk = IntentTracker(model, estimator_config, p_min=p_min, horizon_s=horizon_s, lookahead_s=la,
-                        p_cl_min=p_cl_min, tau_cl=tau_cl, p_min_informed=p_min_informed)
+    _prepare(reports)
+    trk = IntentTracker(model, _estimator_config(estimator_config, reports), p_min=p_min, horizon_s=horizon_s,
+                        lookahead_s=la, p_cl_min=p_cl_min, tau_cl=tau_cl, p_min_informed=p_min_informed)
     parts = []
     Q = len(la)
     for k, fids, out in stream_reports(trk, reports, goal=goal, progress=progress):
