@@ -126,12 +126,12 @@ class CusumParams:
 #: Table 3.2, horizontal: λ_CV = 0.7, λ_CT = 0.3, τ = 3 λ; turn starts dated with Page's statistic at
 #: f = 0.9 (200 runs, 50 kt, CV–CT–CV 20 s phases; mean start-time error on detected runs, thesis
 #: fig. 3-14): 1.75 °/s 2.3 s (k_c = argmax S: 6.1 s), 2 °/s 1.3 s (4.2), 2.5 °/s 0.7 s (2.5), 3 °/s 0.3 s
-#: (1.7); after 300 s of straight flight 1.0, 0.8, 0.3, 0.1 s. f = 0.75: 3.3, 2.1, 1.2, 0.8 s; f = 1
+#: (1.7); after 300 s of straight flight 1.0, 0.9, 0.4, 0.3 s. f = 0.75: 3.3, 2.1, 1.2, 0.8 s; f = 1
 #: dates changes 30 s early after long straight segments (μ̄ → the steady mean: a driftless walk).
 HORIZONTAL_CUSUM = CusumParams((0.7, 0.3), date_fraction=(0.9, None), date_method="page")
 #: Table 3.2, vertical: λ_CH = 0.5, λ_CD = 0.6, τ = 3 λ; climb/descent starts dated by the last report
-#: with μ_CH ≥ h, f = 0.9: start-time error 200 ft/min 3.5 s (argmax S: 4.7 s), 250 2.5 s (3.5),
-#: 300 1.8 s (2.5), 500 0.9 s (1.2). Page's statistic fails here: quantization makes μ_CH dip in level
+#: with μ_CH ≥ h, f = 0.9: start-time error 200 ft/min 3.7 s (argmax S: 4.8 s), 250 2.7 s (3.5),
+#: 300 2.0 s (2.8), 500 1.4 s (1.7). Page's statistic fails here: quantization makes μ_CH dip in level
 #: flight (1st percentile 0.31, median 0.71), D wanders, and starts after 300 s of level flight are
 #: dated 13–17 s early.
 VERTICAL_CUSUM = CusumParams((0.5, 0.6), date_fraction=(0.9, None), date_method="last")

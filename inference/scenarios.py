@@ -935,9 +935,10 @@ def _terminal_figures(terminal, save, Figure, m_to_ft):
     draw_airport(ax, ap, 1000.0)
     ax.plot(tr.east / 1e3, tr.north / 1e3, "k-", lw=1, label="truth")
     ax.plot(te.x_h[:, 0] / 1e3, te.x_h[:, 3] / 1e3, "C0-", lw=0.8, label="IMM estimate")
-    for m in te.mcps_of("horizontal"):
-        if m.kind is not None:
-            ax.plot(m.state[0] / 1e3, m.state[3] / 1e3, "C3^", ms=6)
+    starts = [m for m in te.mcps_of("horizontal") if m.kind is not None]
+    if starts:
+        ax.plot([m.state[0] / 1e3 for m in starts], [m.state[3] / 1e3 for m in starts], "C3^", ms=6,
+                label="turn-start MCPs (x̂ at k_c)")
     ax.set(xlabel="east (km)", ylabel="north (km)", aspect="equal", title=f"terminal flight: {tr.operation}")
     ax.legend(fontsize=7, loc="best")
     save(fig, "terminal_ground_track.png")
