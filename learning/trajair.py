@@ -561,6 +561,15 @@ def _report(out: Path, data, m: dict, figs: list[str], seconds: float) -> None:
               f"{_fmt(tp.get('constant_velocity_FDE_km'))} |", "",
               f"{tp.get('n_windows', 0)} windows (start every {tp.get('window_stride_s', 1)} s). "
               "TrajAirNet's published 7days1 minADE5 ≈ 0.70 km.", ""]
+    rc = m.get("runway_conditioned")
+    if rc:
+        t2 = rc["trajair_protocol"]
+        lines += ["### With the runway-configuration prior (one model per configuration, chosen by the wind)", "",
+                  f"Train flights per configuration {rc['train_flights']}, test {rc['test_flights']}: "
+                  f"minADE5 {_fmt(t2['minADE5_km'])} km, minFDE5 {_fmt(t2['minFDE5_km'])} km on "
+                  f"{t2['n_windows']} windows (constant velocity {_fmt(t2['constant_velocity_ADE_km'])} / "
+                  f"{_fmt(t2['constant_velocity_FDE_km'])}); without the prior {_fmt(tp.get('minADE5_km'))} / "
+                  f"{_fmt(tp.get('minFDE5_km'))}.", ""]
     if pm:
         la = pm["lookahead_s"]
         sel = [i for i, v in enumerate(la) if v in (0, 30, 60, 120, 180, 240, 300)]
@@ -571,6 +580,10 @@ def _report(out: Path, data, m: dict, figs: list[str], seconds: float) -> None:
             v = pm["rms_error_m"].get(k)
             if v is not None:
                 lines.append(f"| {k} | " + " | ".join(_fmt(v[i], 0) for i in sel) + " |")
+        if rc and rc["prediction"]["lookahead_s"] == la:
+            for k in ("learned_pmin_0.05", "learned_most_likely"):
+                v = rc["prediction"]["rms_error_m"].get(k)
+                lines.append(f"| {k}, runway-conditioned | " + " | ".join(_fmt(v[i], 0) for i in sel) + " |")
         lines += ["", f"Scored: {pm['n_scored']} reports of {pm['n_flights']} flights (every {pm['stride']}-th "
                   "report; long look-aheads on the longer flights only).", ""]
     if cl:
@@ -586,8 +599,74 @@ def _report(out: Path, data, m: dict, figs: list[str], seconds: float) -> None:
     (out / "report.md").write_text("\n".join(lines))
 
 
+def runway_configuration(reports: pd.DataFrame, airport, calm_runway: str, use_rolls: bool) -> pd.Series:
+    """Per flight: the runway configuration in use — the runway it rolled on where it has a roll
+    and ``use_rolls`` (training: the configuration actually flown), else :func:`runway_from_wind`
+    (the wind prior; at test time only this is used, so nothing of the future leaks in)."""
+    conf = runway_from_wind(reports, airport, calm_runway)
+    if use_rolls:
+        used = runway_in_use(reports, airport)
+        conf.loc[used.index] = used
+    return conf
+
+
+def _combine_protocol(parts: list[dict]) -> dict:
+    """Window-weighted means of the protocol figures of disjoint window sets."""
+    n = np.array([p["n_windows"] for p in parts], float)
+    out = {"n_windows": int(n.sum())}
+    for k in ("minADE5_km", "minFDE5_km", "constant_velocity_ADE_km", "constant_velocity_FDE_km"):
+        v = np.array([p[k] if p["n_windows"] else 0.0 for p in parts], float)
+        out[k] = float((v * n).sum() / n.sum()) if n.sum() else float("nan")
+    return out
+
+
+def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, seed, n_clusters, jobs, progress,
+                 log, t_start) -> dict:
+    """Navigation models learned per runway configuration; test flights use the model of the
+    configuration predicted from their wind (issue 7, item 5)."""
+    from hier_intent.faa_pattern import faa_pattern_model
+
+    from .evaluation import PredictionSums, prediction_metrics, run_prediction
+    from .navigation_learner import NavigationModelLearner
+
+    conf_tr = runway_configuration(train, airport, calm, use_rolls=True)
+    conf_te = runway_configuration(test, airport, calm, use_rolls=False)
+    out = {"train_flights": {k: int(v) for k, v in conf_tr.value_counts().items()},
+           "test_flights": {k: int(v) for k, v in conf_te.value_counts().items()}, "models": {}}
+    sums = PredictionSums.empty(settings)
+    parts = []
+    for rw in sorted(conf_te.unique()):
+        ids_tr = conf_tr.index[conf_tr == rw]
+        ids_te = conf_te.index[conf_te == rw]
+        tr = train[train["flight_id"].isin(ids_tr)]
+        te = test[test["flight_id"].isin(ids_te)]
+        learner = NavigationModelLearner(airport, rng=seed, n_clusters=n_clusters, n_jobs=jobs, progress=progress)
+        try:
+            learner.fit(tr, description=f"TrajAir train, runway configuration {rw}")
+        except ValueError as e:  # too few flights of this configuration: recorded, its windows not scored
+            out["models"][rw] = {"skipped": str(e), "train_flights": int(len(ids_tr)), "test_flights": int(len(ids_te))}
+            log(f"conditioned model {rw} skipped: {e}")
+            continue
+        mdl = learner.model_
+        out["models"][rw] = {"n_states": int(learner.metrics()["n_states"]), "train_flights": int(len(ids_tr))}
+        te_s = te[te["flight_id"].isin(labels.index[labels["operation"] != "ground"])]
+        if len(te_s):
+            truth = te_s[["flight_id", "t", "east_m", "north_m", "alt_m"]]
+            sums.add(run_prediction(mdl, te_s, truth, labels, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"],
+                                    unlearned=faa_pattern_model("KBTP"), settings=settings, config=cfg,
+                                    n_jobs=jobs, progress=progress))
+        tp, _ = trajairnet_protocol(mdl, te, cfg, stride=stride, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"])
+        parts.append(tp["trajair_protocol"])
+        out["models"][rw]["protocol"] = {k: v for k, v in tp["trajair_protocol"].items() if k != "per_lookahead_km"}
+        log(f"conditioned model {rw}: {out['models'][rw]['n_states']} states, "
+            f"{tp['trajair_protocol']['n_windows']} windows ({time.perf_counter() - t_start:.0f} s)")
+    out["trajair_protocol"] = _combine_protocol(parts)
+    out["prediction"] = prediction_metrics(sums, settings)
+    return out
+
+
 def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None, seed: int = 0, n_clusters="thesis",
-                progress: bool = False, log=print) -> dict:
+                conditioned: bool = True, progress: bool = False, log=print) -> dict:
     """The whole ``hier-intent trajair`` run (module docstring); returns the metrics dict."""
     from hier_intent.airports import load_airport
     from inference.extraction import available_cores, estimator_config_for
@@ -653,6 +732,10 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     tp, raw = trajairnet_protocol(model, test, cfg, stride=stride, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"])
     m.update(tp)
     log(f"protocol: {m['trajair_protocol']['n_windows']} windows, minADE5 {m['trajair_protocol']['minADE5_km']:.3f} km ({time.perf_counter() - t_start:.0f} s)")
+    # issue item 5: runway-configuration prior from the wind → one navigation model per configuration
+    if conditioned:
+        m["runway_conditioned"] = _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, seed,
+                                               n_clusters, jobs, progress, log, t_start)
     # 6. outputs
     figs = _figures(out, model, airport, train, m, raw)
     m["run_time_s"] = time.perf_counter() - t_start
@@ -683,7 +766,7 @@ def _cmd_trajair(args) -> str:
     n_clusters = parse_k(args.k)
     try:
         m = run_trajair(args.data, args.out, stride=args.stride, rms_stride=args.rms_stride, n_jobs=args.n_jobs,
-                        seed=args.seed, n_clusters=n_clusters, progress=not args.quiet, log=(lambda s: None) if args.quiet else print)
+                        seed=args.seed, n_clusters=n_clusters, conditioned=not args.unconditioned, progress=not args.quiet, log=(lambda s: None) if args.quiet else print)
     except (ValueError, FileNotFoundError) as e:
         raise CLIError(str(e)) from e
     tp = m["trajair_protocol"]
@@ -705,5 +788,7 @@ def register(subparsers) -> None:
     p.add_argument("--n-jobs", type=int, default=None, help="worker processes (default every core)")
     p.add_argument("--seed", type=int, default=0, help="seed of k-means (default 0)")
     p.add_argument("--k", default="thesis", help="clusters per kind: thesis (11/7/6), auto or CT,CD,CH")
+    p.add_argument("--unconditioned", action="store_true",
+                   help="skip the per-runway-configuration models (the wind prior; issue 7 item 5)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_trajair)

@@ -126,6 +126,9 @@ def test_pipeline_on_fixture(run):
     assert 1.0 < j["noise"]["estimator_sd_h_m"] < 30.0
     rms = j["prediction"]["rms_error_m"]
     assert len(rms["state_only"]) == len(j["prediction"]["lookahead_s"])
+    rc = j["runway_conditioned"]  # one model per runway configuration (or a recorded skip)
+    assert set(rc["models"]) == set(rc["test_flights"])
+    assert all("n_states" in v or "skipped" in v for v in rc["models"].values())
     assert "Patrikar" in (out / "report.md").read_text() and "CC BY 4.0" in (out / "report.md").read_text()
 
 
