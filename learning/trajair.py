@@ -507,6 +507,8 @@ def _figures(out: Path, model, airport, train, metrics, raw_protocol) -> list[st
             ax.plot(np.r_[obs[i, -1, 0], cv[i, :, 0]] / 1000, np.r_[obs[i, -1, 1], cv[i, :, 1]] / 1000, "r--",
                     label="constant velocity")
             ax.set_aspect("equal")
+            ax.set_xlabel("east (km)", fontsize=8)
+            ax.set_ylabel("north (km)", fontsize=8)
             ax.set_title(f"window {i}", fontsize=9)
         for ax in axes.ravel()[len(pick):]:
             ax.axis("off")
