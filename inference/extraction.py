@@ -567,7 +567,8 @@ def extract_mcps(data, airport, *, config: EstimatorConfig | None = None, n_jobs
             methods = multiprocessing.get_all_start_methods()
             ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
             with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=r".*fork\(\) may lead to deadlocks", category=DeprecationWarning)
+                warnings.filterwarnings("ignore", message=r".*fork\(\) may lead to deadlocks",
+                                        category=DeprecationWarning)
                 with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
                     futs = {ex.submit(_process_chunk, _chunk_payload([tracks[i] for i in ch]), cfg, gates, rules,
                                       warmup): ch for ch in chunks}

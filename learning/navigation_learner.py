@@ -34,8 +34,9 @@ THESIS.md §5. :class:`NavigationModelLearner` glues the pieces, scikit-learn st
      renormalised (no re-fit, for the reason above). π0 and O are the posterior means. The
      posterior s.d. and 90% central interval of every stored transition, given the kept
      structure (row i restricted to its kept set A: π_ij ~ Beta(α_ij, α_iA − α_ij), whose mean is
-     the stored π_ij), go into ``learner["vi"]`` (aligned with the model's csr ``data``). ``loglik_full_`` is that of the fully connected
-     posterior mean, ``loglik_pruned_`` of the returned model; ``n_iter_`` = EM iterations.
+     the stored π_ij), go into ``learner["vi"]`` (aligned with the model's csr ``data``).
+     ``loglik_full_`` is that of the fully connected posterior mean, ``loglik_pruned_`` of the
+     returned model; ``n_iter_`` = EM iterations.
 
    The observation start is block-diagonal by kind: O[j, k] = the share of state j's Gaussian
    mass, over the training MCPs of j's kind, on the MCPs that alg. 2 labels k (as
