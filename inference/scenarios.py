@@ -411,7 +411,7 @@ def tuning_report(n_runs: int = 200, seed: int = 2014, config: EstimatorConfig |
     (:func:`maneuver_detection`) per rate, steady-state false changes per report of CUSUM and argmax
     (:func:`steady_state_false_positive_rate`, one ``steady_s`` run per rate), horizontal position
     s.d., velocity-in-3σ share and NEES in straight flight (:func:`position_sd`, :func:`nees`), and the
-    time to a false turn under constant longitudinal acceleration.
+    time to a false turn under constant longitudinal acceleration (:func:`acceleration_false_turns`).
 
     Parameters
     ----------
@@ -426,7 +426,7 @@ def tuning_report(n_runs: int = 200, seed: int = 2014, config: EstimatorConfig |
     dict
         ``turn`` / ``climb``: {rate: maneuver_detection dict}; ``steady_turn`` / ``steady_climb``:
         {rate: {"cusum", "argmax"}}; ``position``; ``nees``; ``acceleration``: {kt/s: mean time to
-        the first CV→CT (s) or None}.
+        the first CV→CT (s) or None, runs from 50 kt until 200 kt}.
     """
     rng = np.random.default_rng(seed)
     out: dict = {"turn": {}, "climb": {}}
@@ -451,11 +451,8 @@ def tuning_report(n_runs: int = 200, seed: int = 2014, config: EstimatorConfig |
     out["position"] = position_sd(est, s, start_s=300.0)
     ne = nees(est, s, start_s=300.0)
     out["nees"] = {k: v for k, v in ne.items() if k != "nees"}
-    out["acceleration"] = {}
-    for acc in (0.5, 1.0, 2.0):
-        s = steady_scenario(rng, 20, 300.0, accel_kt_s=acc)
-        tt = time_to_first_detection(run(s, config, store_covariances=False), "horizontal", int(HorizontalMode.CT))
-        out["acceleration"][acc] = float(np.nanmean(tt)) if np.isfinite(tt).any() else None
+    acc = acceleration_false_turns(rng, 20, (0.5, 1.0, 2.0), config)
+    out["acceleration"] = {float(k): v["gate"]["mean_time_s"] for k, v in acc.items()}
     return out
 
 
