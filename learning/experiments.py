@@ -183,7 +183,8 @@ def navigation_metrics(model) -> dict:
     -------
     dict
         ``n_states``, ``branching_factor``, ``em_iterations``, ``log_likelihood_full``,
-        ``log_likelihood_pruned`` (INTERFACES.md), ``n_tcp_states``, ``state_sd_h_m_median``,
+        ``log_likelihood_pruned`` (INTERFACES.md; iterations of both phases), ``em_iterations_full``,
+        ``em_iterations_pruned``, ``n_tcp_states``, ``state_sd_h_m_median``,
         ``share_states_beyond_5km`` (TCP states whose mean lies > 5 km from the field).
     """
     from hier_intent.model import TCPKind
@@ -198,6 +199,8 @@ def navigation_metrics(model) -> dict:
             if it else None,
             "log_likelihood_full": rec.get("log_likelihood_full"),
             "log_likelihood_pruned": rec.get("log_likelihood_pruned"),
+            "em_iterations_full": int(it["full"]) if "full" in it else None,
+            "em_iterations_pruned": int(it["pruned"]) if "pruned" in it else None,
             "n_tcp_states": len(tcp), "state_sd_h_m_median": float(np.median(sd)) if len(sd) else None,
             "share_states_beyond_5km": float(np.mean(far)) if far else None,
             "method": rec.get("method"), "n_clusters": rec.get("n_clusters")}

@@ -364,7 +364,9 @@ def published_comparison(metrics: dict) -> list[dict]:
         S = "navigation model (§5)"
         add(S, "number of states", "25", nav.get("n_states"))
         add(S, "branching factor", "5.2", nav.get("branching_factor"))
-        add(S, "Baum–Welch iterations to converge", "< 25", nav.get("em_iterations"), 25, "bound", "lower")
+        it_full = nav.get("em_iterations_full")
+        add(S, "Baum–Welch iterations to converge (fully connected phase)", "< 25",
+            it_full if it_full is not None else nav.get("em_iterations"), 25, "bound", "lower")
         ll_f, ll_p = nav.get("log_likelihood_full"), nav.get("log_likelihood_pruned")
         ok = None if ll_f is None or ll_p is None else bool(ll_p >= ll_f - 1e-9)
         add(S, "log-likelihood pruned ≥ fully connected", "yes (slightly above)", ok, 1.0, "bool", "higher")

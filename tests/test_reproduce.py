@@ -1,0 +1,278 @@
+"""``hier-intent reproduce`` and ``evaluate`` end to end (tiny size), the evaluation helpers, bad input.
+
+The end-to-end run (``--size tiny``: 20 + 20 training and 6 + 6 test flights, a reduced Monte Carlo)
+is shared by the tests of this module through a module-scoped fixture.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hier_intent.cli import main
+from learning.evaluation import (
+    EvaluationSettings,
+    choose_operating_point,
+    classifier_metrics,
+    evaluate_dataset,
+    flight_labels,
+    run_prediction,
+    tpr_at_fpr,
+)
+from learning.experiments import jsonable
+from learning.report import _judge, published_comparison
+
+KEYS = ("mode_detection", "imm", "navigation_model", "classifier", "prediction", "informed", "search_cost")
+FIGURES = ("classifier_rates.png", "classifier_roc.png", "classifier_valid_prior.png", "search_paths.png",
+           "search_cost.png", "prediction_rms.png", "prediction_most_likely.png", "prediction_durations.png",
+           "navigation_model.png", "turn_detection.png", "climb_detection.png")
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("repro") / "run"
+    rc = main(["reproduce", "--out", str(out), "--size", "tiny", "--seed", "7", "--n-jobs", "2", "--quiet"])
+    assert rc == 0
+    return out
+
+
+def _is_prob(v):
+    return v is not None and 0.0 <= v <= 1.0
+
+
+# ====================================================================== end to end
+def test_reproduce_writes_report_metrics_figures(tiny):
+    for f in ("report.md", "metrics.json", "model.json", "data/train/reports.parquet", "data/test/truth.parquet"):
+        assert (tiny / f).is_file(), f
+    for f in FIGURES:
+        p = tiny / "figures" / f
+        assert p.is_file() and p.stat().st_size > 10_000, f
+    m = json.loads((tiny / "metrics.json").read_text())
+    for k in KEYS:
+        assert k in m, k
+    report = (tiny / "report.md").read_text()
+    first_table = report.split("\n\n")[1]
+    assert first_table.startswith("| # | experiment | quantity | thesis | ours | ours better? |")
+    assert "## Where we miss the thesis" in report
+    for f in FIGURES:
+        assert f"figures/{f}" in report, f
+
+
+def test_reproduce_metric_values_are_sane(tiny):
+    m = json.loads((tiny / "metrics.json").read_text())
+    md = m["mode_detection"]
+    assert all(_is_prob(v) for v in md["turn_detection_probability"].values())
+    assert md["turn_detection_probability"]["3.0"] > md["turn_detection_probability"]["1.0"]
+    assert 5.0 < m["imm"]["horizontal_position_sd_m"] < 30.0
+    nav = m["navigation_model"]
+    assert nav["n_states"] == 28 and nav["branching_factor"] >= 1.0
+    assert nav["log_likelihood_pruned"] >= nav["log_likelihood_full"] - 1e-6
+    cl = m["classifier"]
+    assert cl["n_scored"] == cl["n_reports"] > 0 and cl["n_positive"] > 0 and cl["n_negative"] > 0
+    for r in cl["roc"]:
+        assert _is_prob(r["tpr"]) and _is_prob(r["fpr"]) and _is_prob(r["valid_prior_share"])
+    for tau in (0.0, 10.0, 20.0):  # the ROC is monotone: a higher threshold accepts fewer reports
+        pts = sorted((r for r in cl["roc"] if r["tau_cl_s"] == tau), key=lambda r: r["p_cl_min"])
+        assert len(pts) == 121
+        assert np.all(np.diff([r["tpr"] for r in pts]) <= 1e-12)
+        assert np.all(np.diff([r["fpr"] for r in pts]) <= 1e-12)
+        assert np.all(np.diff([r["valid_prior_share"] for r in pts]) <= 1e-12)
+    ch = cl["chosen"]
+    assert ch["tau_cl_s"] == 10.0 and _is_prob(ch["tpr"]) and _is_prob(ch["fpr"])
+    assert _is_prob(cl["tpr_at_fpr_0.05"])
+    pr = m["prediction"]
+    la = pr["lookahead_s"]
+    assert la[0] == 0.0 and la[-1] == 300.0
+    for k in ("state_only", "mode_only", "unlearned", "learned_pmin_0.05", "learned_pmin_0.2", "learned_most_likely"):
+        v = np.array(pr["rms_error_m"][k], float)
+        assert v.shape == (len(la),) and np.all(np.isfinite(v)) and np.all(v > 0), k
+        assert v[-1] > v[0]  # errors grow with the look-ahead
+    # at t = 0 every method starts from the same estimate
+    v0 = [pr["rms_error_m"][k][0] for k in ("state_only", "mode_only", "learned_pmin_0.05")]
+    assert max(v0) - min(v0) < 1e-6
+    assert pr["n_scored"] > 0 and pr["stride"] == 20
+    share = np.array(pr["duration_share"]["0.05"]["share"], float)
+    assert share[0] == pytest.approx(1.0) and np.all(np.diff(share) <= 1e-12)
+    inf = m["informed"]
+    if inf["n_reports"]:
+        for k in ("paths_ratio", "states_sampled_ratio", "peak_rms_ratio"):
+            assert inf[k] is not None and inf[k] > 0, k
+    sc = m["search_cost"]
+    assert [r["p_min"] for r in sc] == list(EvaluationSettings().search_p_min)
+    for r in sc:
+        assert r["states_tested"] >= r["states_added"] >= 0 and r["paths"] <= r["states_added"] + 1e-9
+    paths = [r["paths"] for r in sc]
+    assert paths[0] >= paths[-1]
+
+
+def test_evaluate_end_to_end_matches_reproduce(tiny, tmp_path):
+    js = tmp_path / "m.json"
+    figs = tmp_path / "figs"
+    rc = main(["evaluate", "--model", str(tiny / "model.json"), "--data", str(tiny / "data" / "test"), "--json",
+               str(js), "--figures", str(figs), "--stride", "20", "--n-jobs", "1", "--quiet"])
+    assert rc == 0
+    m = json.loads(js.read_text())
+    for k in ("navigation_model", "classifier", "prediction", "informed", "search_cost"):
+        assert k in m
+    assert (figs / "prediction_rms.png").is_file() and (figs / "classifier_roc.png").is_file()
+    ref = json.loads((tiny / "metrics.json").read_text())
+    # the same functions on the same data: identical numbers (also with 1 worker instead of 2)
+    assert m["classifier"]["roc"] == ref["classifier"]["roc"]
+    assert m["classifier"]["chosen"] == ref["classifier"]["chosen"]
+    assert m["prediction"]["rms_error_m"] == ref["prediction"]["rms_error_m"]
+    assert m["search_cost"] == ref["search_cost"]
+
+
+# ====================================================================== bad input
+def _one_line_error(capsys, argv, needle):
+    rc = main(argv)
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1, err
+    assert needle in err
+
+
+def test_bad_size_one_line(tmp_path, capsys):
+    _one_line_error(capsys, ["reproduce", "--out", str(tmp_path / "x"), "--size", "huge", "--quiet"], "unknown --size")
+
+
+def test_unwritable_out_dir_one_line(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("not a directory")
+    _one_line_error(capsys, ["reproduce", "--out", str(f / "sub"), "--size", "tiny", "--quiet"],
+                    "cannot write the output directory")
+
+
+def test_bad_n_jobs_one_line(tmp_path, capsys):
+    _one_line_error(capsys, ["reproduce", "--out", str(tmp_path / "x"), "--n-jobs", "0", "--quiet"], "--n-jobs")
+
+
+def test_evaluate_bad_input(tiny, tmp_path, capsys):
+    _one_line_error(capsys, ["evaluate", "--model", str(tmp_path / "none.json"), "--data", str(tiny / "data" / "test"),
+                             "--json", str(tmp_path / "m.json")], "no such model file")
+    nt = tmp_path / "no_truth"
+    nt.mkdir()
+    (nt / "reports.parquet").write_bytes((tiny / "data" / "test" / "reports.parquet").read_bytes())
+    _one_line_error(capsys, ["evaluate", "--model", str(tiny / "model.json"), "--data", str(nt), "--json",
+                             str(tmp_path / "m.json")], "no truth.parquet")
+    _one_line_error(capsys, ["evaluate", "--model", str(tiny / "model.json"), "--data", str(tiny / "data" / "test"),
+                             "--json", str(tmp_path / "m.json"), "--p-cl-min", "1e-4"], "--tau-cl")
+
+
+# ====================================================================== helpers
+def test_tpr_at_fpr_interpolates():
+    roc = [{"tpr": 0.2, "fpr": 0.0}, {"tpr": 0.6, "fpr": 0.04}, {"tpr": 0.8, "fpr": 0.08}, {"tpr": 1.0, "fpr": 1.0}]
+    assert tpr_at_fpr(roc, 0.04) == pytest.approx(0.6)
+    assert tpr_at_fpr(roc, 0.05) == pytest.approx(0.65)
+    assert tpr_at_fpr(roc, 0.0) == pytest.approx(0.2)
+
+
+def test_choose_operating_point_rule():
+    roc = [{"p_cl_min": p, "tau_cl_s": 10.0, "tpr": t, "fpr": f}
+           for p, t, f in ((1e-6, 0.9, 0.10), (1e-4, 0.8, 0.035), (1e-2, 0.7, 0.02), (1.0, 0.0, 0.0))]
+    ch = choose_operating_point(roc, 10.0, 0.04)
+    assert ch["p_cl_min"] == 1e-4 and ch["rule"].startswith("max TPR at FPR")
+    bad = [{"p_cl_min": p, "tau_cl_s": 10.0, "tpr": t, "fpr": f}
+           for p, t, f in ((1e-6, 0.95, 0.9), (1e-2, 0.7, 0.3), (1.0, 0.0, 0.0))]
+    ch = choose_operating_point(bad, 10.0, 0.04)
+    assert ch["p_cl_min"] == 1e-2 and "TPR − FPR" in ch["rule"]
+    with pytest.raises(ValueError):
+        choose_operating_point(roc, 20.0, 0.04)
+
+
+def test_classifier_metrics_by_hand():
+    # two flights: a complying one (3 reports) and a random one (3 reports)
+    rec = pd.DataFrame({"flight_id": ["a", "a", "a", "b", "b", "b"], "t": [0, 1, 2, 0, 1, 2],
+                        "log_q1_best": np.log([0.5, 1e-3, 1e-6, 1e-8, 1e-3, 0.9]),
+                        "k_man": [5, 5, 5, 5, 5, 5], "has_history": [True, True, False, False, False, True]})
+    truth = pd.DataFrame({"flight_id": ["a", "b"], "t": [0.0, 0.0], "east_m": 0.0, "north_m": 0.0, "alt_m": 0.0,
+                          "behavior": ["complying", "non-complying"], "operation": ["x+full_stop", "random"],
+                          "goal": ["27", "none"]})
+    lab = flight_labels(truth)
+    assert lab.loc["a", "full_stop"] and not lab.loc["b", "full_stop"]
+    st = EvaluationSettings(p_cl_grid=(1e-4,), tau_cl_grid=(0.0, 10.0))
+    m = classifier_metrics(rec, lab, st)
+    r0 = next(r for r in m["roc"] if r["tau_cl_s"] == 0.0)
+    assert r0["tpr"] == pytest.approx(2 / 3) and r0["fpr"] == pytest.approx(2 / 3)
+    assert r0["valid_prior_share"] == pytest.approx(3 / 6)  # complying with a history: a@0, a@1, b@2
+    r10 = next(r for r in m["roc"] if r["tau_cl_s"] == 10.0)  # p_man = exp(-0.5) ≈ 0.61: only 0.9 passes
+    assert r10["tpr"] == 0.0 and r10["fpr"] == pytest.approx(1 / 3)
+    with pytest.raises(ValueError, match="without truth"):
+        classifier_metrics(rec.assign(flight_id=["a", "a", "a", "c", "c", "c"]), lab, st)
+    # a fixed operating point (``hier-intent evaluate --p-cl-min --tau-cl``)
+    g = classifier_metrics(rec, lab, st, chosen={"p_cl_min": 1e-4, "tau_cl_s": 0.0})["chosen"]
+    assert g["rule"] == "given" and g["p_cl_min"] == 1e-4 and g["tau_cl_s"] == 0.0
+    assert g["tpr"] == pytest.approx(2 / 3) and g["fpr"] == pytest.approx(2 / 3)
+    assert g["valid_prior_share"] == pytest.approx(3 / 6)
+
+
+def test_flight_labels_errors():
+    with pytest.raises(ValueError, match="no truth"):
+        flight_labels(None)
+    with pytest.raises(ValueError, match="lacks columns"):
+        flight_labels(pd.DataFrame({"flight_id": ["a"], "t": [0.0]}))
+    bad = pd.DataFrame({"flight_id": ["a"], "t": [0.0], "east_m": 0.0, "north_m": 0.0, "alt_m": 0.0,
+                        "behavior": ["maybe"]})
+    with pytest.raises(ValueError, match="unknown behavior"):
+        flight_labels(bad)
+
+
+def test_prediction_independent_of_n_jobs(tiny):
+    from hier_intent.io import read_dataset
+    from hier_intent.navigation import NavigationModel
+
+    model = NavigationModel.load(tiny / "model.json")
+    rep, tru, _ = read_dataset(tiny / "data" / "test")
+    keep = sorted(rep["flight_id"].unique())[:2] + sorted(rep["flight_id"].unique())[-2:]
+    rep, tru = rep[rep["flight_id"].isin(keep)], tru[tru["flight_id"].isin(keep)]
+    st = EvaluationSettings(stride=50, search_p_min=(0.05, 0.2))
+    lab = flight_labels(tru)
+    a = run_prediction(model, rep, tru, lab, p_cl_min=1e-4, tau_cl=10.0, settings=st, n_jobs=1)
+    b = run_prediction(model, rep, tru, lab, p_cl_min=1e-4, tau_cl=10.0, settings=st, n_jobs=2)
+    np.testing.assert_array_equal(a.sse, b.sse)
+    np.testing.assert_array_equal(a.count, b.count)
+    assert a.n_scored == b.n_scored > 0
+
+
+def test_evaluate_dataset_rejects_missing_truth(tiny):
+    from hier_intent.io import read_dataset
+    from hier_intent.navigation import NavigationModel
+
+    model = NavigationModel.load(tiny / "model.json")
+    rep, tru, _ = read_dataset(tiny / "data" / "test")
+    with pytest.raises(ValueError, match="no truth"):
+        evaluate_dataset(model, rep, None)
+
+
+def test_jsonable_and_judge():
+    out = jsonable({"a": np.float64(np.nan), "b": (1, np.int64(2)), "c": np.array([1.0, np.inf]), 3: True})
+    assert out == {"a": None, "b": [1, 2], "c": [1.0, None], "3": True}
+    json.dumps(out, allow_nan=False)
+    assert _judge(0.9, 0.95, "approx", "higher") == "no"
+    assert _judge(0.951, 0.95, "approx", "higher") == "same"
+    assert _judge(0.03, 0.05, "bound", "lower") == "yes"
+    assert _judge(0.06, 0.05, "bound", "lower") == "no"
+    assert _judge(None, 0.05, "bound", "lower") == "not measured"
+    assert _judge(1.0, 1.0, "approx", None) == "n/a"
+
+
+def test_published_comparison_rows():
+    m = {"classifier": {"tpr_at_fpr_0.05": 0.9, "at_p_cl_min_1e-4_tau_0": {"tpr": 0.9, "fpr": 0.04},
+                        "chosen": {"tau_cl_s": 10.0, "p_cl_min": 1e-4, "tpr": 0.7, "fpr": 0.03},
+                        "valid_prior_share_max": 0.3},
+         "prediction": {"lookahead_s": [0.0, 200.0, 300.0],
+                        "rms_error_m": {"learned_pmin_0.05": [10.0, 1000.0, 3000.0],
+                                        "learned_pmin_0.2": [10.0, 900.0, 2900.0],
+                                        "state_only": [10.0, 4000.0, 8000.0], "mode_only": [10.0, 1500.0, 6000.0]},
+                        "window_statements": {}}}
+    rows = {r["quantity"]: r for r in published_comparison(m)}
+    assert rows["TPR at FPR ≤ 0.05, τ_cl = 0"]["better"] == "yes"
+    assert rows["chosen operating point: FPR"]["better"] == "yes"
+    assert rows["RMS error at 200 s, learned, p_min 0.05 (m)"]["better"] == "yes"
+    assert rows["state-only / learned RMS at 200 s"]["ours"] == pytest.approx(4.0)
+    assert rows["mode-only / learned RMS at 200 s"]["better"] == "no"
+    assert rows["RMS(p_min 0.2) / RMS(p_min 0.05) at 200 s"]["better"] == "yes"
+    assert any(q.startswith("chosen operating point (") and r["better"] == "no" for q, r in rows.items())
