@@ -297,3 +297,21 @@ def test_predict_cli_errors(tmp_path, capsys):
         assert main(["predict", *args, "--out", out, "--quiet"]) == 2
         err = capsys.readouterr().err.strip()
         assert msg in err and "\n" not in err
+
+
+def test_learned_model_runs_through_the_tracker(sim):
+    """A model from the learner (the sequences it learns from are the observations the tracker
+    makes online: matched MCPs, goal events, no at-start MCPs) runs through the whole chain."""
+    from learning.navigation_learner import NavigationModelLearner
+
+    ops = sim.reports[sim.reports["flight_id"].str.startswith("ops")]
+    model = NavigationModelLearner("thesis", np.random.default_rng(SEED), n_clusters={
+        TCPKind.TURN_START: 3, TCPKind.CLIMB_DESCENT_START: 2, TCPKind.CLIMB_DESCENT_END: 2}, n_init=2).fit(ops).model_
+    out = predict_reports(model, head(ops, 300), lookahead_s=[60.0, 200.0], every=10)
+    assert (out["behavior"] == "complying").any() and (out["source"] == "intent").any()
+    intent = out[out["source"] == "intent"]
+    assert np.all(intent["path_probability"] >= 0.05 - 1e-12)
+    trk = IntentTracker(model, search=False)
+    assert trk.params.warmup_s == model.learner["warmup_s"]
+    n_obs = sum(int((u.observations.state >= 0).sum()) for _k, _f, u in stream_reports(trk, head(ops, 300)))
+    assert n_obs > 0
