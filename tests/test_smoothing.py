@@ -420,3 +420,38 @@ def test_estimator_config_roundtrip():
     out = smooth_mcps(rep, est, SmootherConfig(estimator=cfg_e))
     assert len(out) == len(est.mcps)
     assert all(np.all(np.isfinite(m.state)) for m in out)
+
+
+def test_smoothed_mcp_table_for_learning():
+    """The learning switch: same rows and goal events, TCP rows smoothed (horizontal change times
+    refined within the search range), the source recorded; a missing flight is an error."""
+    from hier_intent.airports import load_airport
+    from hier_intent.simulator.core import simulate_dataset
+    from inference.extraction import estimator_config_for, extract_mcps
+    from inference.smoothing import smoothed_mcp_table
+
+    ap = load_airport("thesis")
+    ds = simulate_dataset(ap, 2, 1, np.random.default_rng(SEED + 14))
+    cfg = estimator_config_for(ds.reports)
+    tab = extract_mcps(ds.reports, ap, config=cfg)
+    sm_cfg = SmootherConfig(estimator=cfg)
+    out = smoothed_mcp_table(tab, ds.reports, sm_cfg)
+    assert len(out.frame) == len(tab.frame) and out.config["mcp_source"] == "smoothed"
+    f, s = tab.frame, out.frame
+    assert list(s.columns) == list(f.columns)
+    key = ["flight_id", "kind", "t_detect"]
+    m = f.merge(s, on=key, suffixes=("_f", "_s"))
+    assert len(m) == len(f)
+    goal = m["kind"] == "goal"
+    assert np.allclose(m.loc[goal, "east_m_f"], m.loc[goal, "east_m_s"])
+    tcp = ~goal
+    dt = (m.loc[tcp, "t_change_s"] - m.loc[tcp, "t_change_f"]).to_numpy()
+    assert np.all(dt >= -sm_cfg.search_before_s) and np.all(dt <= sm_cfg.search_after_s)
+    vert = m["kind"].isin(["CH->CD", "CD->CH"])
+    assert np.all(m.loc[vert, "t_change_s"] == m.loc[vert, "t_change_f"])  # vertical not refined by default
+    assert np.any(m.loc[tcp, "east_m_s"] != m.loc[tcp, "east_m_f"])
+    assert np.all(np.isfinite(s[["east_m", "north_m", "alt_m", "sd_h_m", "sd_v_m"]].to_numpy()))
+    for fid, g in s.groupby("flight_id", sort=False):
+        assert np.all(np.diff(g["t_change"].to_numpy()) >= 0)
+    with pytest.raises(ValueError, match="not in the data"):
+        smoothed_mcp_table(tab, ds.reports[ds.reports["flight_id"] != ds.reports["flight_id"].iloc[0]], sm_cfg)
