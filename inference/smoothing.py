@@ -16,12 +16,14 @@ the maneuver began, and its state is the *filtered* IMM estimate at the CUSUM's 
 * **prior** — the IMM's combined estimate and covariance at t_s (eqs. 3.24–3.25).
 * **motion factors** — the IMM's own mode models (:class:`inference.imm.MotionModel`):
   x_j − A_m(dt) x_{j−1} ~ N(0, Q_m(dt) + ε I), the old mode m_old on the steps that end at or
-  before the change time τ, the new mode after it (so x(τ) is the last state of the old mode,
-  the convention of :mod:`inference.scenarios` and ``TrueTrajectory.maneuver_starts``). The
+  before the change time τ, the new mode after it (so x(τ) is the last state of the old mode:
+  the first report in the new mode of :mod:`inference.scenarios`, whose rates hold over
+  [t_k, t_{k+1}); the report before ``TrueTrajectory.maneuver_starts`` in the simulator's records,
+  whose rates are the ones reached at t_k). The
   discrete Wiener models have a singular Q (one noise input per axis, and CV/CH reset ξ̈/ż to
   zero); a graph of state variables needs a proper density per step, so ε = ``regularization``
   (1e-4 SI units², i.e. 1 cm, 1 cm/s, 1 cm/s² per step) is added. Its effect on the smoothed
-  states is a few mm (tests/test_smoothing.py, against the exact ε = 0 posterior); much smaller
+  states is below 1 cm (tests/test_smoothing.py, against the exact ε = 0 posterior); much smaller
   ε makes the system too stiff for GTSAM's Cholesky-based ``Marginals`` (below ≈ 1e-6 it reports
   an indeterminate system).
 * **horizontal ADS-B factors, differenced form** (THESIS.md §3): with the Gauss–Markov error
@@ -54,7 +56,12 @@ eliminated Bayes net's log density there) plus the mode chain's log prior of the
 sequence (Π(dt), eq. 3.18) is compared over candidate change times τ ∈ [k_c − ``search_before_s``,
 k_c + ``search_after_s``] inside the window. The refined change time is the MAP τ
 (``estimate="map"``, default) or the posterior mean over τ (``"mean"``, with the state as the
-posterior mixture's mean and covariance).
+posterior mixture's mean and covariance). Only horizontal change times are refined by default
+(``refine_planes``); vertical MCPs are smoothed at k_c (docs/smoothing.md has the figures).
+
+The switch filtered/smoothed (:class:`MCPSource`): per flight :func:`mcps_for` /
+:func:`smooth_mcps`; for learning :func:`smoothed_mcp_table` (an ``MCPTable`` for
+``NavigationModelLearner.fit``).
 
 Exact hybrid check (:func:`hybrid_mode_check`): a :class:`gtsam.HybridGaussianFactorGraph` with
 a discrete mode M_j per step (the same Markov chain Π(dt), the IMM's μ at the window start as the
