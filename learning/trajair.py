@@ -703,7 +703,8 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     # 2. runway from wind
     used_train = runway_in_use(train, airport)
     calm = str(used_train.value_counts().idxmax()) if len(used_train) else airport.runway_ends[0].name
-    m["runway"] = {"train": runway_wind_accuracy(train, airport, calm), "test": runway_wind_accuracy(test, airport, calm)}
+    m["runway"] = {"train": runway_wind_accuracy(train, airport, calm),
+                   "test": runway_wind_accuracy(test, airport, calm)}
     m["runway_from_wind_accuracy"] = m["runway"]["test"]["accuracy"]
     log(f"runway from wind: {m['runway_from_wind_accuracy']:.3f}")
     # 5. labels and classifier
@@ -733,7 +734,9 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     # 3. protocol
     tp, raw = trajairnet_protocol(model, test, cfg, stride=stride, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"])
     m.update(tp)
-    log(f"protocol: {m['trajair_protocol']['n_windows']} windows, minADE5 {m['trajair_protocol']['minADE5_km']:.3f} km ({time.perf_counter() - t_start:.0f} s)")
+    tp0 = m["trajair_protocol"]
+    log(f"protocol: {tp0['n_windows']} windows, minADE5 {tp0['minADE5_km']:.3f} km "
+        f"({time.perf_counter() - t_start:.0f} s)")
     # issue item 5: runway-configuration prior from the wind → one navigation model per configuration
     if conditioned:
         m["runway_conditioned"] = _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, seed,
@@ -768,7 +771,8 @@ def _cmd_trajair(args) -> str:
     n_clusters = parse_k(args.k)
     try:
         m = run_trajair(args.data, args.out, stride=args.stride, rms_stride=args.rms_stride, n_jobs=args.n_jobs,
-                        seed=args.seed, n_clusters=n_clusters, conditioned=not args.unconditioned, progress=not args.quiet, log=(lambda s: None) if args.quiet else print)
+                        seed=args.seed, n_clusters=n_clusters, conditioned=not args.unconditioned,
+                        progress=not args.quiet, log=(lambda s: None) if args.quiet else print)
     except (ValueError, FileNotFoundError) as e:
         raise CLIError(str(e)) from e
     tp = m["trajair_protocol"]

@@ -142,3 +142,13 @@ def test_full_7days1(tmp_path):
     # figures measured on 7days1 (docs/trajair.md); bounds leave room for seed/run variation
     assert tp["minADE5_km"] < tp["constant_velocity_ADE_km"]
     assert m["runway_from_wind_accuracy"] > 0.8
+
+
+def test_cli_errors(tmp_path, capsys):
+    from hier_intent.cli import main
+
+    (tmp_path / "train").mkdir()
+    assert main(["trajair", "--data", str(tmp_path), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert "no TrajAir *.txt files" in capsys.readouterr().err
+    assert main(["trajair", "--data", str(FIXTURE), "--out", str(tmp_path / "o"), "--stride", "0"]) == 2
+    assert "--stride" in capsys.readouterr().err
