@@ -30,6 +30,42 @@ from inference.hmm import TimeMajorBatch, expected_counts, forward, forward_back
 __all__ = ["BaumWelchHMM", "prune_transitions", "default_emission_init"]
 
 
+def initial_emission(n_states: int, n_symbols, init_emissionprob, n_symbols_data: int):
+    """The starting observation model B (S × M) of an HMM fit, checked against the data.
+
+    Parameters
+    ----------
+    n_states : int
+        S.
+    n_symbols : int or None
+        M; ``None`` means M = S (labels are the states) or the width of ``init_emissionprob``.
+    init_emissionprob : array_like or scipy.sparse matrix, shape (S, M), or None
+        Given start; ``None`` → :func:`default_emission_init` (requires M = S).
+    n_symbols_data : int
+        One more than the largest label in the sequences.
+
+    Returns
+    -------
+    B : ndarray, shape (S, M)
+    M : int
+    """
+    S = int(n_states)
+    if init_emissionprob is None:
+        M = S if n_symbols is None else int(n_symbols)
+        if M != S:
+            raise ValueError("init_emissionprob is required when n_symbols != n_states")
+        B = default_emission_init(S)
+    else:
+        B = np.array(init_emissionprob.toarray() if sp.issparse(init_emissionprob)
+                     else init_emissionprob, dtype=float)
+        M = B.shape[1] if n_symbols is None else int(n_symbols)
+        if B.shape != (S, M):
+            raise ValueError(f"init_emissionprob must have shape {(S, M)}, got {B.shape}")
+    if n_symbols_data > M:
+        raise ValueError(f"sequences use label {n_symbols_data - 1}, outside 0..{M - 1}")
+    return B, M
+
+
 def default_emission_init(n_states: int, diagonal: float = 0.9) -> np.ndarray:
     """Initial observation model when labels are the states themselves (M = S).
 
@@ -165,19 +201,7 @@ class BaumWelchHMM(BaseEstimator):
         S = int(self.n_states)
         if S < 1:
             raise ValueError(f"n_states must be ≥ 1, got {self.n_states}")
-        if self.init_emissionprob is None:
-            M = S if self.n_symbols is None else int(self.n_symbols)
-            if M != S:
-                raise ValueError("init_emissionprob is required when n_symbols != n_states")
-            B = default_emission_init(S)
-        else:
-            B = np.array(self.init_emissionprob.toarray() if sp.issparse(self.init_emissionprob)
-                         else self.init_emissionprob, dtype=float)
-            M = B.shape[1] if self.n_symbols is None else int(self.n_symbols)
-            if B.shape != (S, M):
-                raise ValueError(f"init_emissionprob must have shape {(S, M)}, got {B.shape}")
-        if n_symbols_data > M:
-            raise ValueError(f"sequences use label {n_symbols_data - 1}, outside 0..{M - 1}")
+        B, M = initial_emission(S, self.n_symbols, self.init_emissionprob, n_symbols_data)
         pi0 = (np.full(S, 1.0 / S) if self.init_startprob is None
                else np.array(self.init_startprob, dtype=float))
         P = (np.full((S, S), 1.0 / S) if self.init_transmat is None

@@ -46,7 +46,7 @@ from scipy.stats import beta as beta_dist
 from sklearn.base import BaseEstimator
 
 from inference.hmm import PaddedSequences, expected_counts, log_likelihood, pad_sequences, TimeMajorBatch
-from learning.baum_welch import default_emission_init, prune_transitions
+from learning.baum_welch import initial_emission, prune_transitions
 
 __all__ = ["PyroMAPHMM", "PyroVIHMM", "hmm_model"]
 
@@ -131,19 +131,7 @@ class _PyroHMMBase(BaseEstimator):
         if self.dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
         seq = pad_sequences(sequences)
-        if self.init_emissionprob is None:
-            M = S if self.n_symbols is None else int(self.n_symbols)
-            if M != S:
-                raise ValueError("init_emissionprob is required when n_symbols != n_states")
-            B = default_emission_init(S)
-        else:
-            B = np.array(self.init_emissionprob.toarray() if sp.issparse(self.init_emissionprob)
-                         else self.init_emissionprob, dtype=float)
-            M = B.shape[1] if self.n_symbols is None else int(self.n_symbols)
-            if B.shape != (S, M):
-                raise ValueError(f"init_emissionprob must have shape {(S, M)}, got {B.shape}")
-        if seq.n_symbols > M:
-            raise ValueError(f"sequences use label {seq.n_symbols - 1}, outside 0..{M - 1}")
+        B, M = initial_emission(S, self.n_symbols, self.init_emissionprob, seq.n_symbols)
         seq = pad_sequences(seq, M)
         pi0 = np.full(S, 1.0 / S) if self.init_startprob is None else np.array(self.init_startprob, float)
         P = (np.full((S, S), 1.0 / S) if self.init_transmat is None
