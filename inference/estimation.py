@@ -83,6 +83,7 @@ __all__ = [
     "EstimatorConfig",
     "FleetUpdate",
     "FleetEstimator",
+    "SlotPool",
     "TrackEstimate",
     "BatchEstimate",
     "estimate_track",
@@ -392,6 +393,90 @@ def _as_1d(name, v, B):
     return a
 
 
+_NO_SLOTS = np.empty(0, dtype=np.intp)
+
+
+class SlotPool:
+    """Aircraft ids ↔ slot indices of an owner's batched arrays (slots reused, capacity doubles).
+
+    Used by :class:`FleetEstimator` and :class:`inference.tracker.IntentTracker`.
+
+    Parameters
+    ----------
+    grow : callable ``(old_capacity, new_capacity) -> None``
+        Resizes the owner's arrays along their slot axis, keeping slots ``[0, old_capacity)``.
+    capacity : int
+        Initial number of slots (at least 1).
+
+    Attributes
+    ----------
+    slot : dict
+        Id → slot of every aircraft held.
+    ids : list
+        Slot → id (``None`` for a free slot).
+    """
+
+    def __init__(self, grow, capacity: int):
+        self._grow = grow
+        self.slot: dict = {}
+        self.ids: list = []
+        self._free: list = []
+        self.capacity = 0
+        self._last = None
+        self.grow(max(int(capacity), 1))
+
+    def grow(self, new_capacity: int) -> None:
+        """Enlarge to ``new_capacity`` slots."""
+        old = self.capacity
+        self._grow(old, new_capacity)
+        self.ids.extend([None] * (new_capacity - old))
+        self._free.extend(range(new_capacity - 1, old - 1, -1))
+        self.capacity = new_capacity
+        self._last = None
+
+    def same_as_last(self, ids: list) -> bool:
+        """True when ``ids`` equals the previous :meth:`assign` call's (common in streaming)."""
+        return self._last is not None and ids == self._last[0]
+
+    def assign(self, ids: list):
+        """Slots of ``ids``, giving free slots to unknown ids.
+
+        Returns
+        -------
+        slots : ndarray, shape (B,), intp
+        fresh : ndarray, shape (F,), intp
+            The slots newly given in this call (the owner resets their contents).
+        """
+        if self.same_as_last(ids):
+            return self._last[1], _NO_SLOTS
+        slots = np.empty(len(ids), dtype=np.intp)
+        fresh = []
+        get = self.slot.get
+        for i, f in enumerate(ids):
+            s = get(f)
+            if s is None:
+                if not self._free:
+                    self.grow(2 * self.capacity)
+                s = self._free.pop()
+                self.slot[f] = s
+                self.ids[s] = f
+                fresh.append(s)
+            slots[i] = s
+        self._last = (list(ids), slots)
+        return slots, np.asarray(fresh, dtype=np.intp)
+
+    def release(self, ids) -> np.ndarray:
+        """Free the slots of ``ids`` (unknown ids raise ``KeyError``); returns the freed slots."""
+        freed = []
+        for f in list(ids):
+            s = self.slot.pop(f)
+            self.ids[s] = None
+            self._free.append(s)
+            freed.append(s)
+        self._last = None
+        return np.asarray(freed, dtype=np.intp)
+
+
 class FleetEstimator:
     """Streaming IMM + CUSUM estimator of a fleet of aircraft (batched arrays, one slot per aircraft).
 
@@ -419,14 +504,8 @@ class FleetEstimator:
 
     def __init__(self, config: EstimatorConfig | None = None, capacity: int = 64):
         self.config = config if config is not None else EstimatorConfig.thesis()
-        self._slot: dict = {}
-        self._ids: list = []
-        self._free: list = []
-        self._cap = 0
         self._a: dict = {}
         self._cache: dict = {}
-        self._last_ids = None
-        self._last_slots = None
         self.counts = {s.name: 0 for s in ReportStatus}
         self._lmu0_h = self.config.log_mu0("h")
         self._lmu0_v = self.config.log_mu0("v")
@@ -437,7 +516,7 @@ class FleetEstimator:
         self._gate_rate = self.config.min_turn_rate_rad_s
         #: CUSUM changes vetoed by the turn gate, per plane (:attr:`EstimatorConfig.min_turn_rate_rad_s`).
         self.vetoed = {"horizontal": 0, "vertical": 0}
-        self._grow(max(int(capacity), 1))
+        self._pool = SlotPool(self._grow_arrays, capacity)
 
     # ------------------------------------------------------------------ storage (slot axis last)
     def _spec(self):
@@ -461,67 +540,44 @@ class FleetEstimator:
             "am_h": ((), np.int8), "am_v": ((), np.int8),
         }
 
-    def _grow(self, new_cap):
-        old = self._cap
+    def _grow_arrays(self, old, new_cap):
         for k, (shape, dt) in self._spec().items():
             arr = np.zeros(shape + (new_cap,), dtype=dt)
             if old:
                 arr[..., :old] = self._a[k]
             self._a[k] = arr
-        self._ids.extend([None] * (new_cap - old))
-        self._free.extend(range(new_cap - 1, old - 1, -1))
-        self._cap = new_cap
-        self._last_ids = None
 
     def _slots_for(self, flight_ids):
-        if self._last_ids is not None and flight_ids == self._last_ids:
-            return self._last_slots  # the same fleet as the previous call (common in streaming)
-        slots = np.empty(len(flight_ids), dtype=np.intp)
-        get = self._slot.get
-        for i, f in enumerate(flight_ids):
-            s = get(f)
-            if s is None:
-                if not self._free:
-                    self._grow(2 * self._cap)
-                s = self._free.pop()
-                self._slot[f] = s
-                self._ids[s] = f
-                self._a["init"][s] = False
-            slots[i] = s
-        self._last_ids = list(flight_ids)
-        self._last_slots = slots
+        slots, fresh = self._pool.assign(flight_ids)
+        if fresh.size:
+            self._a["init"][fresh] = False
         return slots
 
     @property
     def flight_ids(self) -> list:
         """Ids of the aircraft currently tracked."""
-        return list(self._slot)
+        return list(self._pool.slot)
 
     def __len__(self) -> int:
-        return len(self._slot)
+        return len(self._pool.slot)
 
     def __contains__(self, flight_id) -> bool:
-        return flight_id in self._slot
+        return flight_id in self._pool.slot
 
     def remove(self, flight_ids) -> None:
         """Forget aircraft (their slots are reused). Unknown ids raise ``KeyError``."""
-        for f in list(flight_ids):
-            s = self._slot.pop(f)
-            self._ids[s] = None
-            self._a["init"][s] = False
-            self._free.append(s)
-        self._last_ids = None
+        self._a["init"][self._pool.release(flight_ids)] = False
 
     def prune(self, t_now: float, max_age_s: float) -> list:
         """Remove aircraft whose last accepted report is older than ``t_now − max_age_s``; return their ids."""
         a = self._a
-        old = [f for f, s in self._slot.items() if (not a["init"][s]) or a["t_last"][s] < t_now - max_age_s]
+        old = [f for f, s in self._pool.slot.items() if (not a["init"][s]) or a["t_last"][s] < t_now - max_age_s]
         self.remove(old)
         return old
 
     def state(self, flight_id) -> dict:
         """Copy of one aircraft's estimator state (combined estimates, mode probabilities, CUSUM)."""
-        s = self._slot[flight_id]
+        s = self._pool.slot[flight_id]
         a = self._a
         return {"t": float(a["t_last"][s]), "initialised": bool(a["init"][s]),
                 "x_h": a["xh_c"][:, s].copy(), "P_h": a["Ph_c"][:, :, s].copy(), "mu_h": np.exp(a["lmu_h"][:, s]),
@@ -557,7 +613,7 @@ class FleetEstimator:
         """
         ids = flight_ids if isinstance(flight_ids, list) else list(flight_ids)
         B = len(ids)
-        if not (self._last_ids is not None and ids == self._last_ids) and len(set(ids)) != B:
+        if not self._pool.same_as_last(ids) and len(set(ids)) != B:
             raise ValueError("flight_ids of one update must be distinct")
         t = _as_1d("t", t, B)
         cols = [_as_1d(n, v, B) for n, v in
@@ -749,7 +805,7 @@ class FleetEstimator:
             for k in out:
                 out[k][~init_now] = np.nan
         return FleetUpdate(
-            flight_ids=ids if ids is not None else [self._ids[s] for s in slots], t=t, status=status,
+            flight_ids=ids if ids is not None else [self._pool.ids[s] for s in slots], t=t, status=status,
             x_h=out["xh_c"], P_h=out["Ph_c"], mu_h=np.exp(out["lmu_h"]),
             x_v=out["xv_c"], P_v=out["Pv_c"], mu_v=np.exp(out["lmu_v"]),
             mode_h=a["ch_mode"][slots], mode_v=a["cv_mode"][slots], argmax_h=a["am_h"][slots],
@@ -840,7 +896,7 @@ class FleetEstimator:
             if det.any():
                 di = np.flatnonzero(det)
                 grow = rows[di] if isinstance(rr, slice) else rows[np.flatnonzero(used)[di]]
-                fids = [ids[g] if ids is not None else self._ids[slots[g]] for g in grow]
+                fids = [ids[g] if ids is not None else self._pool.ids[slots[g]] for g in grow]
                 mcps.extend(make_mode_change_points(fids, plane, ch["old_mode"], ch["new_mode"], ch["t_change"],
                                                     t[grow], ch["x"], ch["P"]))
         return mcps

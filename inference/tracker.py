@@ -39,7 +39,7 @@ from hier_intent.navigation import NavigationModel
 
 from .baselines import NO_INTENT_WINDOW_S, mode_only, state_only
 from .classifier import COMPLYING, UNKNOWN, BehaviorResult, ClassifierParams, classify_behavior
-from .estimation import EstimatorConfig, FleetEstimator, FleetUpdate, ReportStatus
+from .estimation import EstimatorConfig, FleetEstimator, FleetUpdate, ReportStatus, SlotPool
 from .extraction import GoalEventRules
 from .matching import (
     KIND_CODES,
@@ -602,63 +602,38 @@ class IntentTracker:
         self.estimator = FleetEstimator(estimator_config, capacity=capacity)
         self._W = int(np.ceil(self.params.history_s))
         self._goal_index = {self.ma.names[g]: int(g) for g in self.ma.goals}
-        self._slot: dict = {}
-        self._free: list = []
-        self._cap = 0
-        self._last_ids = None
-        self._last_slots = None
         self._mem: IntentMemory | None = None
         self.timer: dict | None = None
-        self._grow(max(int(capacity), 1))
+        self._pool = SlotPool(self._grow_memory, capacity)
 
     # ------------------------------------------------------------------ slots
-    def _grow(self, cap):
-        old = self._cap
+    def _grow_memory(self, old, cap):
         new = IntentMemory.empty(cap, self.ma.n_states, self._W, self.gates.n_gates)
         if old:
             for f in _MEMORY_FIELDS:
                 getattr(new, f)[:old] = getattr(self._mem, f)
         self._mem = new
-        self._free.extend(range(cap - 1, old - 1, -1))
-        self._cap = cap
-        self._last_ids = None
 
     def _slots_for(self, ids):
-        if self._last_ids is not None and ids == self._last_ids:
-            return self._last_slots
-        if len(set(ids)) != len(ids):
+        if not self._pool.same_as_last(ids) and len(set(ids)) != len(ids):
             raise ValueError("flight_ids of one update must be distinct")
-        slots = np.empty(len(ids), np.intp)
-        fresh = []
-        for i, f in enumerate(ids):
-            s = self._slot.get(f)
-            if s is None:
-                if not self._free:
-                    self._grow(2 * self._cap)
-                s = self._free.pop()
-                self._slot[f] = s
-                fresh.append(s)
-            slots[i] = s
-        if fresh:
-            self._mem.clear(np.asarray(fresh))
-        self._last_ids = list(ids)
-        self._last_slots = slots
+        slots, fresh = self._pool.assign(ids)
+        if fresh.size:
+            self._mem.clear(fresh)
         return slots
 
     @property
     def flight_ids(self) -> list:
-        return list(self._slot)
+        return list(self._pool.slot)
 
     def __len__(self) -> int:
-        return len(self._slot)
+        return len(self._pool.slot)
 
     def remove(self, flight_ids) -> None:
         """Forget aircraft (estimator and intent memory)."""
         ids = list(flight_ids)
         self.estimator.remove(ids)
-        for f in ids:
-            self._free.append(self._slot.pop(f))
-        self._last_ids = None
+        self._pool.release(ids)
 
     def goal_indices(self, goals, B: int) -> np.ndarray | None:
         """(B,) goal-state indices from names / indices / None per aircraft (or one for all)."""
