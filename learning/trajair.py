@@ -38,8 +38,13 @@ __all__ = ["register", "read_split", "noise_by_axis", "runway_axis", "runway_in_
 PROTOCOL_OBS_S = 10.0
 #: TrajAirNet protocol: predicted points (s after the last observation).
 PROTOCOL_LOOKAHEAD_S = tuple(float(v) for v in np.arange(10.0, 121.0, 10.0))
-#: Best of K most probable paths.
+#: Best of K paths.
 PROTOCOL_K = 5
+#: p_min of the tracker run that fills the candidate pool (more, less probable intent paths to
+#: choose from; the most-probable set keeps the thesis's 0.05).
+POOL_P_MIN = 0.01
+#: Training windows for the path-set weights start every this many seconds.
+FIT_STRIDE_S = 20
 #: Streaming variant: predictions written every N-th report of a flight (windows whose last
 #: observation falls there are scored).
 STREAMING_EVERY = 10
@@ -367,26 +372,104 @@ def _best_of_k(paths: pd.DataFrame, fut: np.ndarray, k: int):
     return ade, fde, n_paths
 
 
+def _strict_predictions(model, r: pd.DataFrame, st: np.ndarray, n_obs: int, config, *, p_min: float,
+                        p_cl_min: float, tau_cl: float, chunk: int = 5000) -> pd.DataFrame:
+    """Tracker rows at the last observation of each window, a *fresh* tracker per window fed
+    only its ``n_obs`` observed reports (the protocol's input); ``window`` = row of ``st``."""
+    from inference.tracker import predict_reports
+
+    la = np.asarray(PROTOCOL_LOOKAHEAD_S)
+    cols = ["t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps"]
+    parts = []
+    for c0 in range(0, len(st), int(chunk)):
+        ids = np.arange(c0, min(c0 + int(chunk), len(st)))
+        rows = (st[ids, None] + np.arange(n_obs)[None, :]).ravel()
+        sub = r.iloc[rows][[c for c in cols if c in r.columns]].copy()
+        sub["flight_id"] = np.repeat([f"w{i:08d}" for i in ids], n_obs)
+        pr = predict_reports(model, sub, estimator_config=config, p_min=p_min, lookahead_s=la, every=n_obs - 1,
+                             p_cl_min=p_cl_min, tau_cl=tau_cl)
+        pr = pr.loc[pr["report_index"] == n_obs - 1, ["flight_id", "path", "lookahead_s", "east_m", "north_m",
+                                                      "alt_m", "path_probability", "source"]]
+        pr["window"] = pr["flight_id"].str[1:].astype(np.int64)
+        parts.append(pr.drop(columns="flight_id"))
+    return pd.concat(parts, ignore_index=True)
+
+
+def protocol_pool(model, faa_model, reports: pd.DataFrame, config, *, stride: int = 1,
+                  pool_p_min: float = POOL_P_MIN, p_cl_min: float = 1e-4, tau_cl: float = 10.0):
+    """Protocol windows of a split and their candidate pool (:mod:`learning.trajair_predict`).
+
+    Returns
+    -------
+    windows, obs (N, 11, 3), fut (N, 12, 3), pool (CandidatePool) — or ``None`` for all when the
+    split has no window.
+    """
+    from .trajair_predict import pool_from_predictions
+
+    w = protocol_windows(reports, stride=stride)
+    if len(w) == 0:
+        return None, None, None, None
+    r, obs, fut = _window_arrays(w)
+    st, n_obs = w["start"].to_numpy(np.int64), w.attrs["n_obs"]
+    kw = dict(p_min=pool_p_min, p_cl_min=p_cl_min, tau_cl=tau_cl)
+    learned = _strict_predictions(model, r, st, n_obs, config, **kw)
+    faa = _strict_predictions(faa_model, r, st, n_obs, config, **kw) if faa_model is not None else None
+    return w, obs, fut, pool_from_predictions(obs, PROTOCOL_LOOKAHEAD_S, learned, faa)
+
+
+def fit_protocol_weights(model, faa_model, train: pd.DataFrame, config, *, stride: int = 20,
+                         pool_p_min: float = POOL_P_MIN, p_cl_min: float = 1e-4, tau_cl: float = 10.0):
+    """Source weights and σ of the predictive mixture, fitted by EM on protocol windows of the
+    **training** split (every ``stride``-th second; :func:`learning.trajair_predict.fit_source_weights`).
+    ValueError when the split has no 131-s window."""
+    from .trajair_predict import fit_source_weights
+
+    w, _, fut, pool = protocol_pool(model, faa_model, train, config, stride=stride, pool_p_min=pool_p_min,
+                                    p_cl_min=p_cl_min, tau_cl=tau_cl)
+    if w is None:
+        raise ValueError("the training split has no 131-s protocol window to fit the path-set weights on")
+    return fit_source_weights(pool, fut)
+
+
+def _breakdown(key: np.ndarray, **err) -> dict:
+    """Mean of each error array (m → km) and the count per value of ``key``."""
+    df = pd.DataFrame({"key": key, **err})
+    g = df.groupby("key")
+    out = (g.mean() / 1000.0).round(4)
+    out["n_windows"] = g.size()
+    return {str(k): v for k, v in out.to_dict(orient="index").items()}
+
+
 def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p_min: float = 0.05,
                         p_cl_min: float = 1e-4, tau_cl: float = 10.0, k: int = PROTOCOL_K,
-                        chunk: int = 5000) -> tuple[dict, dict]:
+                        chunk: int = 5000, faa_model=None, source_weights=None, pool_p_min: float = POOL_P_MIN,
+                        labels: pd.DataFrame | None = None, streaming: bool = True) -> tuple[dict, dict]:
     """The TrajAirNet protocol on a test split (module docstring, item 3).
 
-    Two runs of the tracker on the same windows: ``strict`` — a fresh tracker sees only the 11
-    observed reports of each window (the protocol); ``streaming`` — the tracker runs over the
-    whole test flight as it would online and its prediction at the window's last observation is
-    scored (it has seen the track before the window, so this is *not* the protocol's input).
-    Predicted paths: the ``k`` most probable (path probability) of the report; an aircraft without
-    a path contributes its single mode-only prediction.
+    Strict input: a fresh tracker per window sees only the 11 observed reports. Two path sets
+    of K paths are scored on the same windows:
+
+    * ``most_probable`` — the ``k`` most probable intent paths (path probability, ``p_min``); an
+      aircraft without a path contributes its single mode-only prediction;
+    * ``coverage`` (with ``source_weights``) — the ``k`` paths chosen for coverage from the pool
+      of intent (``pool_p_min``), FAA-pattern (``faa_model``), mode-only and manoeuvre
+      hypotheses (:mod:`learning.trajair_predict`; weights fitted on the training split).
+
+    The headline ``minADE5_km`` / ``minFDE5_km`` are the coverage set's when it is computed, else
+    the most-probable set's. ``streaming``: the tracker run over the whole test flight, its
+    most-probable paths at the windows' last observations (more input than the protocol allows).
 
     Returns
     -------
     metrics : dict
-        ``trajair_protocol`` (INTERFACES keys from the strict run + extras).
+        ``trajair_protocol`` (INTERFACES keys + breakdowns by look-ahead, derived label, source,
+        path-set spread).
     raw : dict
-        ``windows``, ``obs``, ``fut``, ``cv``, strict path predictions (for figures).
+        ``windows``, ``obs``, ``fut``, ``cv``, ``paths`` (scored paths of ≤ 60 sample windows, for figures).
     """
     from inference.tracker import predict_reports
+
+    from .trajair_predict import SOURCES, best_of_selected, pool_from_predictions, select_coverage
 
     la = np.asarray(PROTOCOL_LOOKAHEAD_S)
     w = protocol_windows(test, stride=stride)
@@ -396,58 +479,118 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
                                      "constant_velocity_FDE_km": nan, "n_windows": 0, "window_stride_s": int(stride),
                                      "k": int(k)}}, {}
     r, obs, fut = _window_arrays(w)
-    n_obs = w.attrs["n_obs"]
+    n_obs, N = w.attrs["n_obs"], len(w)
     cv = constant_velocity(obs, la)
     cv_err = np.linalg.norm(cv - fut, axis=-1)
-    # strict: every window a separate 11-report "flight", in chunks of windows (bounded memory)
     st = w["start"].to_numpy(np.int64)
-    cols = ["t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps"]
-    ade_parts, fde_parts, np_parts, src_parts, keep = [], [], [], [], []
-    sample = set(np.linspace(0, len(w) - 1, min(60, len(w))).astype(int).tolist())
-    for c0 in range(0, len(w), chunk):
-        ids = np.arange(c0, min(c0 + chunk, len(w)))
-        rows = (st[ids, None] + np.arange(n_obs)[None, :]).ravel()
-        sub = r.iloc[rows][cols].copy()
-        sub["flight_id"] = np.repeat([f"w{i:08d}" for i in ids], n_obs)
-        pr = predict_reports(model, sub, estimator_config=config, p_min=p_min, lookahead_s=la, every=n_obs - 1,
-                             p_cl_min=p_cl_min, tau_cl=tau_cl)
-        pr = pr.loc[pr["report_index"] == n_obs - 1, ["flight_id", "path", "lookahead_s", "east_m", "north_m",
-                                                      "alt_m", "path_probability", "source"]]
-        pr["window"] = pr["flight_id"].str[1:].astype(np.int64)
-        a, f_, n_ = _best_of_k(pr, fut, k)
-        ade_parts.append(a)
-        fde_parts.append(f_)
-        np_parts.append(n_)
-        src_parts.append(pr.groupby("window")["source"].first())
-        keep.append(pr[pr["window"].isin(sample)])
-    ade, fde, npth = pd.concat(ade_parts), pd.concat(fde_parts), pd.concat(np_parts)
-    src = pd.concat(src_parts)
-    pr = pd.concat(keep, ignore_index=True)
-    # streaming: predictions at every report of the test flights, matched to windows by (flight, t0)
-    pr2 = predict_reports(model, r, estimator_config=config, p_min=p_min, lookahead_s=la, every=STREAMING_EVERY,
-                          p_cl_min=p_cl_min, tau_cl=tau_cl)
-    res = {"minADE5_km": float(ade.reindex(range(len(w))).mean() / 1000.0),
-           "minFDE5_km": float(fde.reindex(range(len(w))).mean() / 1000.0),
-           "constant_velocity_ADE_km": float(cv_err.mean() / 1000.0),
+    sample = np.unique(np.linspace(0, N - 1, min(60, N)).astype(int))
+    kw = dict(p_cl_min=p_cl_min, tau_cl=tau_cl, chunk=chunk)
+    # most probable K (the tracker's ranking)
+    pr = _strict_predictions(model, r, st, n_obs, config, p_min=p_min, **kw)
+    ade_mp, fde_mp, npth = (x.reindex(range(N)).to_numpy() for x in _best_of_k(pr, fut, k))
+    src = pr.groupby("window")["source"].first().reindex(range(N)).to_numpy()
+    spread = _final_spread(pr, k).reindex(range(N)).to_numpy()
+    most_probable = {"minADE5_km": float(np.nanmean(ade_mp) / 1000.0), "minFDE5_km": float(np.nanmean(fde_mp) / 1000.0),
+                     "mean_paths_used": float(np.nanmean(npth)),
+                     "share_windows_with_intent_paths": float(np.mean(src == "intent")), "p_min": float(p_min)}
+    res = {"constant_velocity_ADE_km": float(cv_err.mean() / 1000.0),
            "constant_velocity_FDE_km": float(cv_err[:, -1].mean() / 1000.0),
-           "n_windows": int(len(w)), "window_stride_s": int(stride), "k": int(k),
-           "windows_with_missing_prediction": int(len(w) - len(ade)),
-           "mean_paths_used": float(npth.mean()),
-           "share_windows_with_intent_paths": float((src == "intent").mean()),
-           "per_lookahead_km": {"lookahead_s": la.tolist(),
-                                "constant_velocity": (cv_err.mean(axis=0) / 1000.0).tolist()},
+           "n_windows": int(N), "window_stride_s": int(stride), "k": int(k),
+           "windows_with_missing_prediction": int(np.isnan(ade_mp).sum()),
+           "most_probable": most_probable,
            "input": "strict: a fresh tracker per window sees only the 11 observed reports"}
-    if len(pr2):
+    per_la = {"lookahead_s": la.tolist(), "constant_velocity": (cv_err.mean(axis=0) / 1000.0).tolist()}
+    err_mp = _err_of_best(pr, fut, k, N)
+    per_la["most_probable_best_ade_path"] = (np.nanmean(err_mp, axis=0) / 1000.0).tolist()
+    keys = {"tracker_output": np.where(src == "intent", "intent_paths", "mode_only_fallback"),
+            "most_probable_final_spread": pd.cut(spread, [-1.0, 1.0, 200.0, 1000.0, np.inf],
+                                                 labels=["<1 m (one path)", "1-200 m", "200-1000 m", ">1 km"]
+                                                 ).astype(str)}
+    if labels is not None and "operation" in labels:
+        keys["operation"] = labels["operation"].reindex(w["flight_id"].astype(str)).fillna("unlabelled").to_numpy()
+    errs = {"most_probable_ade": ade_mp, "most_probable_fde": fde_mp, "cv_ade": cv_err.mean(1), "cv_fde": cv_err[:, -1]}
+    raw_paths = pr[pr["window"].isin(sample)].assign(source_set="most_probable")
+    if source_weights is not None:
+        learned = _strict_predictions(model, r, st, n_obs, config, p_min=pool_p_min, **kw)
+        faa = _strict_predictions(faa_model, r, st, n_obs, config, p_min=pool_p_min, **kw) \
+            if faa_model is not None else None
+        pool = pool_from_predictions(obs, la, learned, faa)
+        wts = pool.mixture_weights(source_weights.pi)
+        sel = select_coverage(pool, wts, k)
+        ade_c, fde_c = best_of_selected(pool, sel, fut)
+        errs["coverage_ade"], errs["coverage_fde"] = ade_c, fde_c
+        P = pool.paths[np.arange(N)[:, None], np.maximum(sel, 0)]
+        e = np.linalg.norm(P - fut[:, None], axis=-1)  # (N, k, Q)
+        per_la["coverage_best_ade_path"] = (e[np.arange(N), np.argmin(e.mean(-1), axis=1)].mean(0) / 1000.0).tolist()
+        ssrc = pool.source[np.arange(N)[:, None], np.maximum(sel, 0)]
+        shares = pd.Series(np.array(SOURCES)[ssrc[sel >= 0]]).value_counts(normalize=True)
+        res["coverage"] = {"minADE5_km": float(ade_c.mean() / 1000.0), "minFDE5_km": float(fde_c.mean() / 1000.0),
+                           "pool_p_min": float(pool_p_min), "faa_candidates": faa_model is not None,
+                           "mean_candidates": float(pool.valid.sum(1).mean()),
+                           "selected_source_share": {s_: float(v) for s_, v in shares.items()},
+                           "source_weights": source_weights.to_dict()}
+        res["minADE5_km"], res["minFDE5_km"] = res["coverage"]["minADE5_km"], res["coverage"]["minFDE5_km"]
+        res["path_set"] = "coverage"
+        rows = []
+        for i in sample:
+            for j, c in enumerate(sel[i]):
+                if c >= 0:
+                    rows.append(pd.DataFrame({"window": i, "path": j, "lookahead_s": la, "east_m": pool.paths[i, c, :, 0],
+                                              "north_m": pool.paths[i, c, :, 1], "alt_m": pool.paths[i, c, :, 2],
+                                              "path_probability": wts[i, c], "source": SOURCES[pool.source[i, c]]}))
+        raw_paths = pd.concat(rows, ignore_index=True).assign(source_set="coverage")
+    else:
+        res["minADE5_km"], res["minFDE5_km"], res["path_set"] = most_probable["minADE5_km"], most_probable["minFDE5_km"], \
+            "most_probable"
+    res["ratio_cv_to_model"] = {"ADE": res["constant_velocity_ADE_km"] / res["minADE5_km"],
+                                "FDE_120s": res["constant_velocity_FDE_km"] / res["minFDE5_km"]}
+    res["per_lookahead_km"] = per_la
+    res["mean_paths_used"] = most_probable["mean_paths_used"]
+    res["share_windows_with_intent_paths"] = most_probable["share_windows_with_intent_paths"]
+    res["breakdown_km"] = {name: _breakdown(key, **errs) for name, key in keys.items()}
+    if streaming:
+        pr2 = predict_reports(model, r, estimator_config=config, p_min=p_min, lookahead_s=la, every=STREAMING_EVERY,
+                              p_cl_min=p_cl_min, tau_cl=tau_cl)
         key = pd.MultiIndex.from_arrays([w["flight_id"].astype(str), w["t0"].to_numpy(float)])
         pr2 = pr2.set_index(["flight_id", "t"])
         pr2 = pr2[pr2.index.isin(key)].reset_index()
-        wid = pd.Series(np.arange(len(w)), index=key)
-        pr2["window"] = wid.reindex(pd.MultiIndex.from_arrays([pr2["flight_id"], pr2["t"]])).to_numpy(np.int64)
-        a2, f2, _ = _best_of_k(pr2, fut, k)
-        res["streaming"] = {"minADE5_km": float(a2.mean() / 1000.0), "minFDE5_km": float(f2.mean() / 1000.0),
-                            "n_windows": int(len(a2)),
-                            "input": "the tracker streamed over the whole test flight (history before the window)"}
-    return {"trajair_protocol": res}, {"windows": w, "obs": obs, "fut": fut, "cv": cv, "paths": pr}
+        if len(pr2):
+            wid = pd.Series(np.arange(N), index=key)
+            pr2["window"] = wid.reindex(pd.MultiIndex.from_arrays([pr2["flight_id"], pr2["t"]])).to_numpy(np.int64)
+            a2, f2, _ = _best_of_k(pr2, fut, k)
+            res["streaming"] = {"minADE5_km": float(a2.mean() / 1000.0), "minFDE5_km": float(f2.mean() / 1000.0),
+                                "n_windows": int(len(a2)), "path_set": "most_probable",
+                                "input": "the tracker streamed over the whole test flight (history before the window)"}
+    return {"trajair_protocol": res}, {"windows": w, "obs": obs, "fut": fut, "cv": cv, "paths": raw_paths}
+
+
+def _sorted_paths(paths: pd.DataFrame, k: int):
+    Q = len(PROTOCOL_LOOKAHEAD_S)
+    p = paths.sort_values(["window", "path_probability", "path", "lookahead_s"],
+                          ascending=[True, False, True, True], kind="stable")
+    pos = p[["east_m", "north_m", "alt_m"]].to_numpy(float).reshape(-1, Q, 3)
+    win = p["window"].to_numpy()[::Q]
+    keep = pd.Series(win).groupby(win).cumcount().to_numpy() < k
+    return pos[keep], win[keep]
+
+
+def _final_spread(paths: pd.DataFrame, k: int) -> pd.Series:
+    """Per window: RMS horizontal distance (m) of the K paths' +120-s points from their centroid."""
+    pos, win = _sorted_paths(paths, k)
+    df = pd.DataFrame({"w": win, "e": pos[:, -1, 0], "n": pos[:, -1, 1]})
+    g = df.groupby("w")
+    c = g[["e", "n"]].transform("mean")
+    return pd.Series((df["e"] - c["e"]) ** 2 + (df["n"] - c["n"]) ** 2).groupby(win).mean() ** 0.5
+
+
+def _err_of_best(paths: pd.DataFrame, fut: np.ndarray, k: int, n: int) -> np.ndarray:
+    """(n, Q) error (m) per look-ahead of each window's min-ADE path among the K most probable (NaN: none)."""
+    pos, win = _sorted_paths(paths, k)
+    e = np.linalg.norm(pos - fut[win], axis=-1)
+    best = pd.Series(e.mean(1)).groupby(win).idxmin()
+    out = np.full((n, e.shape[1]), np.nan)
+    out[best.index.to_numpy()] = e[best.to_numpy()]
+    return out
 
 
 # ====================================================================== the command
@@ -486,9 +629,9 @@ def _figures(out: Path, model, airport, train, metrics, raw_protocol) -> list[st
         names.append("error_vs_lookahead.png")
     if raw_protocol:
         w, obs, fut, cv, pr = (raw_protocol[k] for k in ("windows", "obs", "fut", "cv", "paths"))
-        intent_w = pr.loc[pr["source"] == "intent", "window"].unique()
-        pick = list(intent_w[np.linspace(0, len(intent_w) - 1, min(6, len(intent_w))).astype(int)]) \
-            if len(intent_w) else list(range(min(6, len(w))))
+        have = np.sort(pr["window"].unique())
+        pick = list(have[np.linspace(0, len(have) - 1, min(6, len(have))).astype(int)]) if len(have) else []
+        colour = {"intent": "tab:blue", "faa": "tab:purple", "mode_only": "tab:orange"}
         fig, axes = plt.subplots(2, 3, figsize=(13, 8))
         for ax, i in zip(axes.ravel(), pick):
             draw_airport(ax, airport, 1000.0, patterns=False)
@@ -498,9 +641,10 @@ def _figures(out: Path, model, airport, train, metrics, raw_protocol) -> list[st
                 if j >= PROTOCOL_K:
                     break
                 h = h.sort_values("lookahead_s")
+                sname = str(h["source"].iloc[0])
                 ax.plot(np.r_[obs[i, -1, 0], h["east_m"]] / 1000, np.r_[obs[i, -1, 1], h["north_m"]] / 1000, "-",
-                        color="tab:blue", alpha=0.3 + 0.7 * float(h["path_probability"].iloc[0]),
-                        label="predicted (top 5)" if j == 0 else None)
+                        color=colour.get(sname, "tab:gray"), alpha=0.4 + 0.6 * min(1.0, float(h["path_probability"].iloc[0])),
+                        label=f"predicted: {sname}")
             ax.plot(obs[i, :, 0] / 1000, obs[i, :, 1] / 1000, "k-", lw=2, label="observed 11 s")
             ax.plot(np.r_[obs[i, -1, 0], fut[i, :, 0]] / 1000, np.r_[obs[i, -1, 1], fut[i, :, 1]] / 1000, "g.-",
                     label="flown")
@@ -512,12 +656,34 @@ def _figures(out: Path, model, airport, train, metrics, raw_protocol) -> list[st
             ax.set_title(f"window {i}", fontsize=9)
         for ax in axes.ravel()[len(pick):]:
             ax.axis("off")
-        axes.ravel()[0].legend(fontsize=7)
-        fig.suptitle("TrajAir test windows: predicted paths (120 s) vs what was flown")
+        for ax in axes.ravel()[:len(pick)]:
+            hd, lb = ax.get_legend_handles_labels()
+            u = dict(zip(lb, hd))
+            ax.legend(u.values(), u.keys(), fontsize=6)
+        fig.suptitle(f"TrajAir test windows: the {PROTOCOL_K} scored paths ({pr['source_set'].iloc[0]} set; blue intent, "
+                     "purple FAA pattern, grey manoeuvre hypotheses) vs what was flown")
         fig.tight_layout()
         fig.savefig(fig_dir / "predicted_paths.png", dpi=110)
         plt.close(fig)
         names.append("predicted_paths.png")
+    tp = metrics.get("trajair_protocol", {})
+    pl = tp.get("per_lookahead_km")
+    if pl:
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        for k, lab in (("constant_velocity", "constant velocity"),
+                       ("most_probable_best_ade_path", f"{PROTOCOL_K} most probable intent paths (min-ADE path)"),
+                       ("coverage_best_ade_path", f"{PROTOCOL_K} paths chosen for coverage (min-ADE path)")):
+            if k in pl:
+                ax.plot(pl["lookahead_s"], pl[k], "o-", label=lab)
+        ax.set_xlabel("look-ahead (s)")
+        ax.set_ylabel("mean 3-D error (km)")
+        ax.set_title("TrajAirNet protocol on the test windows")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(fig_dir / "protocol_error_vs_lookahead.png", dpi=110)
+        plt.close(fig)
+        names.append("protocol_error_vs_lookahead.png")
     return names
 
 
@@ -616,16 +782,20 @@ def _combine_protocol(parts: list[dict]) -> dict:
     """Window-weighted means of the protocol figures of disjoint window sets."""
     n = np.array([p["n_windows"] for p in parts], float)
     out = {"n_windows": int(n.sum())}
-    for k in ("minADE5_km", "minFDE5_km", "constant_velocity_ADE_km", "constant_velocity_FDE_km"):
-        v = np.array([p[k] if p["n_windows"] else 0.0 for p in parts], float)
-        out[k] = float((v * n).sum() / n.sum()) if n.sum() else float("nan")
+    get = lambda p, k: (p.get(k.split(".")[0], {}).get(k.split(".")[1], np.nan) if "." in k else p.get(k, np.nan))  # noqa: E731
+    for k in ("minADE5_km", "minFDE5_km", "constant_velocity_ADE_km", "constant_velocity_FDE_km",
+              "most_probable.minADE5_km", "most_probable.minFDE5_km"):
+        v = np.array([get(p, k) if p["n_windows"] else 0.0 for p in parts], float)
+        out[k.replace(".", "_")] = float((v * n).sum() / n.sum()) if n.sum() else float("nan")
+    out["path_set"] = sorted({p.get("path_set", "most_probable") for p in parts if p["n_windows"]})
     return out
 
 
 def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, seed, n_clusters, jobs, progress,
-                 log, t_start) -> dict:
+                 log, t_start, fit_stride=FIT_STRIDE_S) -> dict:
     """Navigation models learned per runway configuration; test flights use the model of the
-    configuration predicted from their wind (issue 7, item 5)."""
+    configuration predicted from their wind (issue 7, item 5), and the FAA-pattern candidates of
+    that runway only; path-set weights fitted on the configuration's training windows."""
     from hier_intent.faa_pattern import faa_pattern_model
 
     from .evaluation import PredictionSums, prediction_metrics, run_prediction
@@ -657,7 +827,10 @@ def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, 
             sums.add(run_prediction(mdl, te_s, truth, labels, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"],
                                     unlearned=faa_pattern_model("KBTP"), settings=settings, config=cfg,
                                     n_jobs=jobs, progress=progress))
-        tp, _ = trajairnet_protocol(mdl, te, cfg, stride=stride, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"])
+        faa = faa_pattern_model(airport, runway=rw)
+        sw = _fit_weights(mdl, faa, tr, cfg, fit_stride, ch, log)
+        tp, _ = trajairnet_protocol(mdl, te, cfg, stride=stride, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"],
+                                    faa_model=faa, source_weights=sw, streaming=False)
         parts.append(tp["trajair_protocol"])
         out["models"][rw]["protocol"] = {k: v for k, v in tp["trajair_protocol"].items() if k != "per_lookahead_km"}
         log(f"conditioned model {rw}: {out['models'][rw]['n_states']} states, "
@@ -667,10 +840,22 @@ def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, 
     return out
 
 
+def _fit_weights(model, faa, train, cfg, fit_stride, ch, log):
+    """Path-set weights on the training windows; None (most-probable set only) when the training
+    split has no 131-s window (logged)."""
+    try:
+        return fit_protocol_weights(model, faa, train, cfg, stride=fit_stride, p_cl_min=ch["p_cl_min"],
+                                    tau_cl=ch["tau_cl_s"])
+    except ValueError as e:
+        log(f"path-set weights not fitted ({e}): most-probable path set only")
+        return None
+
+
 def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None, seed: int = 0, n_clusters="thesis",
-                conditioned: bool = True, progress: bool = False, log=print) -> dict:
+                conditioned: bool = True, fit_stride: int = FIT_STRIDE_S, progress: bool = False, log=print) -> dict:
     """The whole ``hier-intent trajair`` run (module docstring); returns the metrics dict."""
     from hier_intent.airports import load_airport
+    from hier_intent.faa_pattern import faa_pattern_model
     from inference.extraction import available_cores, estimator_config_for
 
     from .evaluation import (EvaluationSettings, classifier_metrics, prediction_metrics, record_classification,
@@ -723,7 +908,6 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     # 4. RMS vs look-ahead
     ch = cl["chosen"]
     truth = test_s[["flight_id", "t", "east_m", "north_m", "alt_m"]]
-    from hier_intent.faa_pattern import faa_pattern_model
 
     sums = run_prediction(model, test_s, truth, labels, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"],
                           unlearned=faa_pattern_model("KBTP"), settings=settings, config=cfg, n_jobs=jobs,
@@ -732,7 +916,10 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     m["informed"] = informed_metrics(sums)
     log(f"prediction done ({time.perf_counter() - t_start:.0f} s)")
     # 3. protocol
-    tp, raw = trajairnet_protocol(model, test, cfg, stride=stride, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"])
+    faa = faa_pattern_model(airport)
+    sw = _fit_weights(model, faa, train, cfg, fit_stride, ch, log)
+    tp, raw = trajairnet_protocol(model, test, cfg, stride=stride, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"],
+                                  faa_model=faa, source_weights=sw, labels=labels)
     m.update(tp)
     tp0 = m["trajair_protocol"]
     log(f"protocol: {tp0['n_windows']} windows, minADE5 {tp0['minADE5_km']:.3f} km "
@@ -740,7 +927,7 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     # issue item 5: runway-configuration prior from the wind → one navigation model per configuration
     if conditioned:
         m["runway_conditioned"] = _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, seed,
-                                               n_clusters, jobs, progress, log, t_start)
+                                               n_clusters, jobs, progress, log, t_start, fit_stride)
     # 6. outputs
     figs = _figures(out, model, airport, train, m, raw)
     m["run_time_s"] = time.perf_counter() - t_start

@@ -1,0 +1,331 @@
+"""Best-of-K path sets for the TrajAirNet protocol: a candidate pool chosen for coverage (issue 7).
+
+The protocol scores the best of K = 5 predicted paths. The K most probable intent paths of
+the tracker are often near-copies (same next states, ``docs/trajair.md``), and an aircraft the
+classifier calls non-complying gets one mode-only path. Here every window gets a **pool** of
+candidate paths from several sources, a **predictive mixture** over the pool, and the K paths
+that minimise the expected best-of-K error under that mixture:
+
+1. Sources (:data:`SOURCES`): ``intent`` — the learned model's paths (weight within the
+   source ∝ path probability); ``faa`` — the unlearned FAA-pattern model's paths
+   (:func:`hier_intent.faa_pattern.faa_pattern_model`, same tracker); ``mode_only`` — the
+   tracker's mode propagation (thesis §5.4.1); and the manoeuvre hypotheses of
+   :func:`maneuver_paths` (constant velocity, the observed turn rate, half-standard-rate turns
+   both ways, 90° standard-rate turns both ways then straight — the right-angle legs of a
+   traffic pattern, FAA AIM 4-3-2). Missing sources (no intent path) simply drop out.
+2. Mixture p(y) = Σ_c w_c Π_q N(y_q; x_{c,q}, σ_q² I₃), w_c = π_s(c) p_c / Σ (p_c: weight
+   within source s(c)); π (source weights) and σ_q (per look-ahead) are fitted by EM on windows
+   of the **training** split (:func:`fit_source_weights`) — nothing is tuned on the test split.
+3. Selection (:func:`select_coverage`): greedy weighted K-medoids, minimising
+   Σ_c w_c min_{k∈S} ADE(x_c, x_k) — the mixture's expected best-of-K ADE with the
+   candidates standing in for the future. For K = 1 it picks the mixture's medoid; with more K
+   it adds the paths covering the probability mass the chosen ones miss (distinct manoeuvres,
+   not near-copies).
+
+Distances and errors in m (ENU); time in s; turn rate ψ̇ > 0 to the right (``hier_intent.units``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy.special import logsumexp
+
+from hier_intent.units import DEG
+
+__all__ = ["SOURCES", "MANEUVERS", "maneuver_paths", "observed_kinematics", "CandidatePool", "pool_from_predictions",
+           "fit_source_weights", "SourceWeights", "select_coverage", "best_of_selected"]
+
+#: Manoeuvre hypotheses: (name, turn rate rad/s (> 0 right), turn duration s (inf = keep turning)).
+#: "observed" uses the turn rate measured over the window. Half standard rate 1.5°/s, standard 3°/s.
+MANEUVERS = (("cv", 0.0, np.inf), ("observed_turn", np.nan, np.inf), ("left_1.5", -1.5 * DEG, np.inf),
+             ("right_1.5", 1.5 * DEG, np.inf), ("left_90", -3.0 * DEG, 30.0), ("right_90", 3.0 * DEG, 30.0))
+#: Candidate sources (index = source id).
+SOURCES = ("intent", "faa", "mode_only") + tuple(m[0] for m in MANEUVERS)
+#: Candidates kept per window from the intent / FAA sources (most probable first).
+MAX_INTENT, MAX_FAA = 20, 10
+
+
+def observed_kinematics(obs: np.ndarray) -> dict:
+    """Velocity, heading and turn rate from the observed 1-s positions of each window.
+
+    Parameters
+    ----------
+    obs : (N, n_obs, 3) m, n_obs ≥ 3
+        Observed positions at 1 s.
+
+    Returns
+    -------
+    dict
+        ``position`` (N, 3) last observation, ``speed`` (N,) m/s ground speed from the last half of
+        the window, ``heading`` (N,) rad (from north, clockwise), ``turn_rate`` (N,) rad/s
+        (heading change between the two halves / their separation), ``vz`` (N,) m/s over the window.
+    """
+    obs = np.asarray(obs, float)
+    if obs.ndim != 3 or obs.shape[1] < 3 or obs.shape[2] != 3:
+        raise ValueError(f"obs must be (N, n_obs ≥ 3, 3), got {obs.shape}")
+    n = obs.shape[1] - 1
+    h = n // 2
+    v1 = (obs[:, h] - obs[:, 0]) / h
+    v2 = (obs[:, n] - obs[:, n - h]) / h
+    hd1 = np.arctan2(v1[:, 0], v1[:, 1])
+    hd2 = np.arctan2(v2[:, 0], v2[:, 1])
+    dpsi = np.angle(np.exp(1j * (hd2 - hd1)))
+    return {"position": obs[:, -1], "speed": np.hypot(v2[:, 0], v2[:, 1]), "heading": hd2,
+            "turn_rate": dpsi / (n - h), "vz": (obs[:, n, 2] - obs[:, 0, 2]) / n}
+
+
+def _arc(speed, heading, rate, t):
+    """Displacement (east, north) after t s of a turn at ``rate`` (exact arc: chord V t sinc(ψ̇t/2))."""
+    half = 0.5 * rate * t
+    chord = speed * t * np.sinc(half / np.pi)
+    return chord * np.sin(heading + half), chord * np.cos(heading + half)
+
+
+def maneuver_paths(obs: np.ndarray, lookahead_s) -> tuple[np.ndarray, tuple[str, ...]]:
+    """The manoeuvre hypotheses of :data:`MANEUVERS` from each window's observed kinematics.
+
+    Parameters
+    ----------
+    obs : (N, n_obs, 3) m
+    lookahead_s : (Q,) s
+
+    Returns
+    -------
+    paths : (N, M, Q, 3) m
+        Constant speed and vertical speed; a turn at the hypothesis's rate for its duration,
+        then straight along the new heading.
+    names : (M,) names
+    """
+    kin = observed_kinematics(obs)
+    t = np.asarray(lookahead_s, float)[None, :]
+    V, psi, vz = kin["speed"][:, None], kin["heading"][:, None], kin["vz"][:, None]
+    out = np.empty((obs.shape[0], len(MANEUVERS), t.shape[1], 3))
+    for j, (_, rate, dur) in enumerate(MANEUVERS):
+        w = kin["turn_rate"][:, None] if np.isnan(rate) else np.full_like(V, rate)
+        tt = np.minimum(t, dur)
+        de, dn = _arc(V, psi, w, tt)
+        rest = t - tt  # straight after the turn
+        de = de + V * rest * np.sin(psi + w * tt)
+        dn = dn + V * rest * np.cos(psi + w * tt)
+        out[:, j, :, 0] = kin["position"][:, 0, None] + de
+        out[:, j, :, 1] = kin["position"][:, 1, None] + dn
+        out[:, j, :, 2] = kin["position"][:, 2, None] + vz * t
+    return out, tuple(m[0] for m in MANEUVERS)
+
+
+@dataclass
+class CandidatePool:
+    """Candidate paths of N windows, padded to C per window.
+
+    Attributes
+    ----------
+    paths : (N, C, Q, 3) m
+    source : (N, C) int, index into :data:`SOURCES` (−1 = padding)
+    weight : (N, C) within-source weight (sums to 1 over each present source of a window; 0 padding)
+    """
+
+    paths: np.ndarray
+    source: np.ndarray
+    weight: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.source >= 0
+
+    def mixture_weights(self, pi: np.ndarray) -> np.ndarray:
+        """w_c = π_s(c) p_c, renormalised over the sources present in each window: (N, C)."""
+        pi = np.asarray(pi, float)
+        w = np.where(self.valid, pi[np.maximum(self.source, 0)] * self.weight, 0.0)
+        tot = w.sum(axis=1, keepdims=True)
+        if np.any(tot <= 0):
+            raise ValueError("a window has no candidate with positive weight")
+        return w / tot
+
+
+def _source_block(pred: pd.DataFrame | None, n: int, Q: int, k_max: int, src_of) -> tuple:
+    """(n, k_max, Q, 3) paths, (n, k_max) source, (n, k_max) weight from tracker rows (``window``,
+    ``path``, ``lookahead_s``, positions, ``path_probability``, ``source``)."""
+    P = np.zeros((n, k_max, Q, 3))
+    S = np.full((n, k_max), -1, np.int64)
+    W = np.zeros((n, k_max))
+    if pred is None or not len(pred):
+        return P, S, W
+    g = pred.sort_values(["window", "path_probability", "path", "lookahead_s"],
+                         ascending=[True, False, True, True], kind="stable")
+    pos = g[["east_m", "north_m", "alt_m"]].to_numpy(float).reshape(-1, Q, 3)
+    win = g["window"].to_numpy(np.int64)[::Q]
+    prob = g["path_probability"].to_numpy(float)[::Q]
+    src = src_of(g["source"].to_numpy()[::Q])
+    rank = pd.Series(win).groupby(win).cumcount().to_numpy()
+    keep = (rank < k_max) & (src >= 0) & np.isfinite(pos).all(axis=(1, 2)) & (prob > 0)
+    win, rank, pos, prob, src = win[keep], rank[keep], pos[keep], prob[keep], src[keep]
+    if np.any((win < 0) | (win >= n)):
+        raise ValueError("window index out of range in the tracker predictions")
+    P[win, rank] = pos
+    S[win, rank] = src
+    W[win, rank] = prob
+    # normalise within each (window, source)
+    for s in np.unique(src):
+        m = S == s
+        tot = np.where(m, W, 0.0).sum(axis=1, keepdims=True)
+        W = np.where(m, W / np.where(tot > 0, tot, 1.0), W)
+    return P, S, W
+
+
+def pool_from_predictions(obs: np.ndarray, lookahead_s, learned: pd.DataFrame | None,
+                          faa: pd.DataFrame | None = None) -> CandidatePool:
+    """The candidate pool of each window (module docstring, item 1).
+
+    Parameters
+    ----------
+    obs : (N, n_obs, 3) m
+        Observed positions (manoeuvre hypotheses).
+    lookahead_s : (Q,) s
+    learned, faa : DataFrame or None
+        Tracker predictions (``inference.tracker.predict_reports`` rows at each window's last
+        observation, with an int ``window`` column in [0, N)) of the learned and the FAA-pattern
+        model. Learned ``intent`` rows → source ``intent`` (≤ :data:`MAX_INTENT`), its
+        ``mode_only`` rows → ``mode_only``; FAA ``intent`` rows → ``faa`` (≤ :data:`MAX_FAA`;
+        its mode-only rows repeat the learned one and are dropped).
+
+    Returns
+    -------
+    CandidatePool
+    """
+    obs = np.asarray(obs, float)
+    n, Q = obs.shape[0], len(lookahead_s)
+    sid = {s: i for i, s in enumerate(SOURCES)}
+    learned_src = lambda a: np.array([sid["intent"] if x == "intent" else sid["mode_only"] if x == "mode_only"  # noqa: E731
+                                      else -1 for x in a], np.int64)
+    faa_src = lambda a: np.where(np.asarray(a) == "intent", sid["faa"], -1).astype(np.int64)  # noqa: E731
+    blocks = [_source_block(learned, n, Q, MAX_INTENT + 1, learned_src), _source_block(faa, n, Q, MAX_FAA, faa_src)]
+    M, names = maneuver_paths(obs, lookahead_s)
+    blocks.append((M, np.tile(np.array([sid[m] for m in names], np.int64), (n, 1)), np.ones((n, len(names)))))
+    P = np.concatenate([b[0] for b in blocks], axis=1)
+    S = np.concatenate([b[1] for b in blocks], axis=1)
+    W = np.concatenate([b[2] for b in blocks], axis=1)
+    # the learned block can hold both intent and (at most one) mode-only row: keep the intent ≤ MAX_INTENT
+    return CandidatePool(P, S, W)
+
+
+@dataclass
+class SourceWeights:
+    """Fitted mixture parameters: ``pi`` (len(SOURCES),) source weights, ``sigma_m`` (Q,) per
+    look-ahead, ``log_likelihood`` per EM iteration, ``n_windows`` used."""
+
+    pi: np.ndarray
+    sigma_m: np.ndarray
+    log_likelihood: list = field(default_factory=list)
+    n_windows: int = 0
+
+    def to_dict(self) -> dict:
+        return {"pi": {s: float(p) for s, p in zip(SOURCES, self.pi)}, "sigma_m": [float(v) for v in self.sigma_m],
+                "n_windows": int(self.n_windows), "em_iterations": len(self.log_likelihood),
+                "log_likelihood_per_window": float(self.log_likelihood[-1] / max(self.n_windows, 1))
+                if self.log_likelihood else float("nan")}
+
+
+def _log_component(pool: CandidatePool, fut: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """log Π_q N(y_q; x_cq, σ_q² I₃) (N, C) and the squared errors (N, C, Q)."""
+    d2 = ((pool.paths - fut[:, None]) ** 2).sum(-1)  # (N, C, Q)
+    lc = -0.5 * (d2 / sigma ** 2).sum(-1) - 3.0 * np.log(2 * np.pi * sigma ** 2).sum() / 2.0
+    return np.where(pool.valid, lc, -np.inf), d2
+
+
+def fit_source_weights(pool: CandidatePool, fut: np.ndarray, n_iter: int = 50, tol: float = 1e-6,
+                       sigma0_m: float = 500.0) -> SourceWeights:
+    """EM for the source weights π and per-look-ahead σ_q of the predictive mixture (item 2).
+
+    E step: responsibilities r_c ∝ w_c(π) Π_q N(y_q; x_cq, σ_q²) (log space). M step: σ_q² ←
+    Σ r_c d²_cq / (3 N); π from the stationarity condition of the log-likelihood
+    Σ_n [log Σ_s π_s L_ns − log Σ_{s present in n} π_s] (windows renormalise over the sources
+    they have): π_s ← Σ_n R_ns / Σ_n ([s present in n] / Σ_{s' present in n} π_s'), R_ns the
+    responsibility of source s — ordinary mixture EM when every window has every source.
+
+    Parameters
+    ----------
+    pool : CandidatePool, N windows
+    fut : (N, Q, 3) m
+        What the aircraft flew.
+
+    Returns
+    -------
+    SourceWeights
+    """
+    fut = np.asarray(fut, float)
+    if fut.shape != pool.paths.shape[:1] + pool.paths.shape[2:]:
+        raise ValueError(f"fut must be (N, Q, 3) = {pool.paths.shape[:1] + pool.paths.shape[2:]}, got {fut.shape}")
+    N = fut.shape[0]
+    if N == 0:
+        raise ValueError("no window to fit the source weights on")
+    S = len(SOURCES)
+    onehot = np.stack([pool.source == s for s in range(S)], axis=-1)  # (N, C, S)
+    present = onehot.any(axis=1)  # (N, S)
+    pi = np.full(S, 1.0 / S)
+    sigma = np.full(fut.shape[1], float(sigma0_m))
+    lls: list[float] = []
+    for _ in range(int(n_iter)):
+        w = pool.mixture_weights(pi)
+        lc, d2 = _log_component(pool, fut, sigma)
+        with np.errstate(divide="ignore"):
+            lj = np.log(w) + lc
+        ll = logsumexp(lj, axis=1)  # (N,)
+        r = np.exp(lj - ll[:, None])  # (N, C)
+        lls.append(float(ll.sum()))
+        R = np.einsum("nc,ncs->ns", r, onehot)  # responsibility per source
+        norm = (present * pi[None]).sum(axis=1, keepdims=True)  # π mass present in each window
+        pi_new = R.sum(0) / np.maximum((present / norm).sum(0), 1e-300)
+        pi_new = np.where(present.any(0), pi_new, 0.0)
+        pi = pi_new / pi_new.sum()
+        sigma = np.sqrt(np.maximum(np.einsum("nc,ncq->q", r, d2) / (3.0 * N), 1.0))
+        if len(lls) > 1 and abs(lls[-1] - lls[-2]) <= tol * abs(lls[-2]):
+            break
+    return SourceWeights(pi=pi, sigma_m=sigma, log_likelihood=lls, n_windows=N)
+
+
+def select_coverage(pool: CandidatePool, w: np.ndarray, k: int, chunk: int = 256) -> np.ndarray:
+    """Greedy weighted K-medoids over each window's candidates (module docstring, item 3).
+
+    Parameters
+    ----------
+    pool : CandidatePool (N windows, C candidates)
+    w : (N, C) mixture weights (0 for padding)
+    k : int ≥ 1
+
+    Returns
+    -------
+    (N, k) int
+        Candidate indices, in selection order; −1 where a window has fewer than k candidates.
+    """
+    if int(k) < 1:
+        raise ValueError(f"k must be ≥ 1, got {k}")
+    N, C = w.shape
+    out = np.full((N, int(k)), -1, np.int64)
+    for c0 in range(0, N, int(chunk)):
+        sl = slice(c0, min(c0 + int(chunk), N))
+        P, ww, ok = pool.paths[sl], w[sl], pool.valid[sl]
+        D = np.linalg.norm(P[:, :, None] - P[:, None, :], axis=-1).mean(-1)  # (n, C, C) ADE between candidates
+        cur = np.full(ww.shape, np.inf)
+        chosen = np.zeros(ww.shape, bool)
+        rows = np.arange(ww.shape[0])
+        for j in range(int(k)):
+            cost = (ww[:, :, None] * np.minimum(cur[:, :, None], D)).sum(axis=1)  # (n, C): cost if j added
+            cost = np.where(ok & ~chosen, cost, np.inf)
+            best = np.argmin(cost, axis=1)
+            has = np.isfinite(cost[rows, best])
+            out[sl][has, j] = best[has]
+            chosen[rows[has], best[has]] = True
+            cur = np.where(has[:, None], np.minimum(cur, D[rows, :, best]), cur)
+    return out
+
+
+def best_of_selected(pool: CandidatePool, sel: np.ndarray, fut: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """min ADE and min FDE (m) per window over the selected candidates: (N,), (N,)."""
+    N = sel.shape[0]
+    P = pool.paths[np.arange(N)[:, None], np.maximum(sel, 0)]  # (N, k, Q, 3)
+    e = np.linalg.norm(P - fut[:, None], axis=-1)
+    e = np.where((sel >= 0)[:, :, None], e, np.inf)
+    return e.mean(-1).min(1), e[:, :, -1].min(1)
