@@ -100,8 +100,25 @@ def true_changes(t, turn_rate, v_up, convention, onset=False):
     return out
 
 
-def match_records(smoothed, changes, truth_pos, tol_s, source, est):
-    """Error records of one flight's smoothed MCPs matched to true changes (in-plane and 3-D)."""
+def error_split(p3s, p_true, v_true):
+    """3-D MCP position errors split along the true ground track (the change-time part), across it and
+    vertically: {along_f, cross_f, up_f, along_s, cross_s, up_s} (m) for [filtered, smoothed]."""
+    out = {}
+    if v_true is None or not np.hypot(*v_true[:2]) > 0:
+        u = np.array([np.nan, np.nan])
+    else:
+        u = np.asarray(v_true[:2], float) / np.hypot(*v_true[:2])
+    for tag, p in zip(("f", "s"), p3s):
+        d = p - p_true
+        out[f"along_{tag}"] = float(d[:2] @ u)
+        out[f"cross_{tag}"] = float(d[1] * u[0] - d[0] * u[1])
+        out[f"up_{tag}"] = float(d[2])
+    return out
+
+
+def match_records(smoothed, changes, truth_pos, tol_s, source, est, truth_vel=None):
+    """Error records of one flight's smoothed MCPs matched to true changes (in-plane and 3-D;
+    ``truth_vel`` (K, 2) true ground velocity for the along/cross-track split)."""
     recs = []
     unmatched = 0
     for s in smoothed:
@@ -118,7 +135,8 @@ def match_records(smoothed, changes, truth_pos, tol_s, source, est):
             p = truth_pos[k, 2]
             ef, es = abs(f.state[0] - p), abs(g.state[0] - p)
         p3f, p3s = mcp_position_3d(f, est), mcp_position_3d(g, est)
-        recs.append({"source": source, "plane": f.plane, "kind": KIND_NAMES[(f.plane, f.new_mode)],
+        split = error_split([p3f, p3s], truth_pos[k], truth_vel[k] if truth_vel is not None else None)
+        recs.append({**split, "source": source, "plane": f.plane, "kind": KIND_NAMES[(f.plane, f.new_mode)],
                      "pos_f": float(ef), "pos_s": float(es), "dt_f": float(f.t_change - tt),
                      "pos3_f": float(np.linalg.norm(p3f - truth_pos[k])),
                      "pos3_s": float(np.linalg.norm(p3s - truth_pos[k])),
@@ -132,7 +150,12 @@ def summarise(recs):
     r = lambda k: float(np.sqrt(np.mean([x[k] ** 2 for x in recs])))  # noqa: E731
     m = lambda k: float(np.mean([x[k] for x in recs]))  # noqa: E731
     pf, ps = r("pos3_f"), r("pos3_s")
-    return {"n": len(recs), "position_rmse_m": {"filtered": pf, "smoothed": ps},
+    split = {}
+    if all(np.isfinite(x["along_f"]) for x in recs):
+        split = {"position_error_split_rmse_m": {
+            src: {c: r(f"{c}_{tag}") for c in ("along", "cross", "up")} for src, tag in (("filtered", "f"),
+                                                                                          ("smoothed", "s"))}}
+    return {"n": len(recs), "position_rmse_m": {"filtered": pf, "smoothed": ps}, **split,
             "position_rmse_reduction": 1.0 - ps / pf if pf > 0 else 0.0,
             "in_plane_position_rmse_m": {"filtered": r("pos_f"), "smoothed": r("pos_s")},
             "change_time_error_s": {"filtered": r("dt_f"), "smoothed": r("dt_s")},
@@ -164,7 +187,8 @@ def run_scenarios(rng, cfg, n_runs, tol_s):
             sm = smooth_track_mcps(rep, est, cfg)
             ch = true_changes(S.t, S.turn_rate[i], S.v_up[i], "interval")
             pos = np.column_stack([S.east[i], S.north[i], S.alt[i]])
-            r, u = match_records(sm, ch, pos, tol_s, f"{kind}_{val:g}", est)
+            vel = np.column_stack([S.v_east[i], S.v_north[i]]) if hasattr(S, "v_east") else None
+            r, u = match_records(sm, ch, pos, tol_s, f"{kind}_{val:g}", est, vel)
             sub += r
             unmatched += u
         per[f"{kind}_{val:g}"] = summarise([x for x in sub if x["plane"] == ("horizontal" if kind == "turn" else "vertical")])
@@ -197,7 +221,7 @@ def run_airport(rng, cfg_list, n_ops, n_random, tol_s):
         for ci, cfg in enumerate(cfg_list):
             sm = smooth_track_mcps(rep, est, cfg)
             for d, ch in chs.items():
-                r, u = match_records(sm, ch, pos, tol_s, "airport", est)
+                r, u = match_records(sm, ch, pos, tol_s, "airport", est, np.column_stack([tr.v_east, tr.v_north]))
                 out[ci, d][0] += r
                 out[ci, d][1] += u
             if ci == 0:
@@ -343,10 +367,12 @@ def main(argv=None):
     n_hyb = 5 if args.quick else 40
     cfg = SmootherConfig()
     cfg_filter_r = replace(cfg, velocity_white_var=None)
-    cfg_both = replace(cfg, refine_planes=("horizontal", "vertical"))
+    cfg_h_only = replace(cfg, refine_planes=("horizontal",))  # vertical MCPs smoothed at k_c (session 1)
+    cfg_evidence = replace(cfg, vertical_method="evidence")  # vertical τ by the CH/CD graph's evidence
     t0 = time.perf_counter()
     sc_recs, sc_un, sc_per = run_scenarios(rng, cfg, n_runs, args.match_tol)
-    ap, p3, ap_info = run_airport(rng, [cfg, cfg_filter_r, cfg_both], n_ops, n_random, args.match_tol)
+    ap, p3, ap_info = run_airport(rng, [cfg, cfg_filter_r, cfg_h_only, cfg_evidence], n_ops, n_random,
+                                   args.match_tol)
     recs, un = ap[0, "threshold"]
     head = summarise([x for x in recs if x["kind"] in TCP])
     costs = [x["cost_s"] for x in recs] + [x["cost_s"] for x in sc_recs]
@@ -364,12 +390,16 @@ def main(argv=None):
                                                         **breakdown(ap[1, "threshold"][0])},
                                           "onset": {"unmatched_mcps": ap[1, "onset"][1],
                                                     **breakdown(ap[1, "onset"][0])}},
-        "airport_refine_both_planes": {"threshold": breakdown(ap[2, "threshold"][0]),
-                                       "onset": breakdown(ap[2, "onset"][0])},
+        "airport_vertical_not_refined": {"threshold": breakdown(ap[2, "threshold"][0]),
+                                         "onset": breakdown(ap[2, "onset"][0])},
+        "airport_vertical_evidence": {"threshold": breakdown(ap[3, "threshold"][0]),
+                                      "onset": breakdown(ap[3, "onset"][0])},
         "scenarios": {"unmatched_mcps": sc_un, "runs_per_scenario": n_runs, **sc_per, **breakdown(sc_recs)},
         "nav_state_spread_test_flights_kmeans": nav_state_spread(p3, rng),
         "hybrid": run_hybrid(rng, cfg, n_hyb, 64),
-        "config": {"refine_planes": list(cfg.refine_planes), "lag_s": cfg.lag_s, "search_before_s": cfg.search_before_s, "search_after_s": cfg.search_after_s,
+        "config": {"refine_planes": list(cfg.refine_planes), "vertical_method": cfg.vertical_method,
+                   "rate_model": cfg.rate_model, "rate_q": list(np.atleast_1d(cfg.rate_q).astype(float)),
+                   "lag_s": cfg.lag_s, "search_before_s": cfg.search_before_s, "search_after_s": cfg.search_after_s,
                    "lead_s": cfg.lead_s, "estimate": cfg.estimate, "regularization": cfg.regularization,
                    "velocity_white_var": cfg.velocity_white_var, "match_tol_s": args.match_tol},
         "quick": bool(args.quick), "seed": args.seed, "wall_s": None,

@@ -84,10 +84,11 @@ from enum import Enum
 
 import numpy as np
 
-from hier_intent.model import ModeChangePoint
+from hier_intent.model import CD_VERTICAL_SPEED_THRESHOLD, ModeChangePoint
 
 from .changepoints import mcp_kind
 from .estimation import EstimatorConfig, ReportStatus, TrackEstimate
+from .imm import MotionModel
 
 __all__ = [
     "MCPSource",
@@ -149,12 +150,24 @@ class SmootherConfig:
     refine_change_time : bool
         False: τ = k_c, smoothing only.
     refine_planes : tuple of str
-        Planes whose change times are refined (the others are smoothed at k_c). Default horizontal
-        only: vertically the IMM's CH (random-walk altitude, ż = 0) and CD (white vertical
-        acceleration) models with the 25 ft altitude give a flat posterior over τ and put the change
-        at the start of any slow descent, well before the 200 ft/min mode threshold; on the simulated
-        airport flights refining the vertical change times made them worse
+        Planes whose change times are refined (the others are smoothed at k_c). Default both.
+    vertical_method : {"rate", "evidence"}
+        How a vertical change time is refined. ``"rate"`` (default): from the smoothed vertical rate
+        and the mode's definition |ż| > 200 ft/min (:func:`_smooth_vertical_rate`). ``"evidence"``:
+        as horizontally, log p(y | τ) of the IMM's CH/CD models — these let CD explain level flight
+        and slow descents below the threshold (the IMM's CH is a random-walk altitude, CD a white
+        vertical acceleration, the altitude a 25 ft quantized series), so the MAP τ moves to the start
+        of any slow descent; on the simulated airport flights it made the change times worse
         (docs/smoothing.md).
+    rate_model : {"jerk", "cd"}
+        Rate-smoothing model of ``"rate"``: [z, ż, z̈] with white jerk (default; the simulator's
+        vertical speed ramps smoothly), or the IMM's 2-state CD model (white vertical acceleration).
+    rate_q : float or tuple of float
+        Process noise q of the rate model (m²/s⁶ for ``"jerk"``, m²/s⁴ for ``"cd"``); several values:
+        per window the one with the largest log-evidence p(y | q) (empirical Bayes). Default the
+        half-decade grid 3e-4 … 1 m²/s⁶ (jerk s.d. 0.02–1 m/s³).
+    rate_acc_sd : float, m/s²
+        Prior s.d. of z̈ at the window start (``"jerk"``; the IMM has no z̈).
     estimate : {"map", "mean"}
         MAP change time and the state at it, or the posterior mean over τ (mixture moments).
     regularization : float, SI units²
@@ -175,11 +188,15 @@ class SmootherConfig:
     search_after_s: float = 5.0
     lead_s: float = 0.0
     refine_change_time: bool = True
-    refine_planes: tuple = ("horizontal",)
+    refine_planes: tuple = ("horizontal", "vertical")
     estimate: str = "map"
     regularization: float = 1e-4
     velocity_white_var: float | None = 0.0
     min_window_steps: int = 2
+    vertical_method: str = "rate"
+    rate_model: str = "jerk"
+    rate_q: float | tuple = (3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0)
+    rate_acc_sd: float = 0.5
 
     def __post_init__(self):
         for name in ("lag_s", "search_before_s", "search_after_s", "lead_s"):
@@ -195,6 +212,15 @@ class SmootherConfig:
             raise ValueError(f"velocity_white_var must be ≥ 0, got {self.velocity_white_var}")
         if not set(self.refine_planes) <= {"horizontal", "vertical"}:
             raise ValueError(f"refine_planes must name 'horizontal' / 'vertical', got {self.refine_planes}")
+        if self.vertical_method not in ("rate", "evidence"):
+            raise ValueError(f"vertical_method must be 'rate' or 'evidence', got {self.vertical_method!r}")
+        if self.rate_model not in ("jerk", "cd"):
+            raise ValueError(f"rate_model must be 'jerk' or 'cd', got {self.rate_model!r}")
+        rq = np.atleast_1d(np.asarray(self.rate_q, float))
+        if rq.ndim != 1 or rq.size == 0 or not np.all(np.isfinite(rq) & (rq > 0)):
+            raise ValueError(f"rate_q must be one or more finite values > 0, got {self.rate_q}")
+        if not (np.isfinite(self.rate_acc_sd) and self.rate_acc_sd > 0):
+            raise ValueError(f"rate_acc_sd must be > 0, got {self.rate_acc_sd}")
         if int(self.min_window_steps) < 1:
             raise ValueError(f"min_window_steps must be ≥ 1, got {self.min_window_steps}")
 
@@ -753,13 +779,16 @@ def smooth_mcp(track, estimate: TrackEstimate, mcp: ModeChangePoint, config: Smo
     x_ref = xs[win.rows]
     m0, P0 = xs[win.rows[0]], Ps[win.rows[0]]
     P0 = 0.5 * (P0 + P0.T)
-    if cfg.refine_change_time and mcp.plane in cfg.refine_planes:
+    refine = cfg.refine_change_time and mcp.plane in cfg.refine_planes
+    if refine:
         lo, hi = mcp.t_change - cfg.search_before_s, mcp.t_change + cfg.search_after_s
         cand = np.flatnonzero((win.t >= lo - 1e-9) & (win.t <= hi + 1e-9) & (np.arange(L + 1) <= L - 1))
         if win.j_change not in cand:
             cand = np.union1d(cand, [win.j_change])
     else:
         cand = np.array([win.j_change])
+    if refine and mcp.plane == "vertical" and cfg.vertical_method == "rate":
+        return _smooth_vertical_rate(mcp, cfg, win, cand, old, new, A_all, Q_all, meas, m0, P0, x_ref, t0)
     sols, logev = [], []
     for jt in cand:
         modes = np.where(np.arange(1, L + 1) <= jt, old, new)
@@ -797,6 +826,97 @@ def smooth_mcp(track, estimate: TrackEstimate, mcp: ModeChangePoint, config: Smo
                           new_mode=new, t_change=t_change, t_detect=mcp.t_detect, state=np.array(state),
                           covariance=np.array(cov))
     return SmoothedMCP(out, mcp, True, np.array([win.t[0], win.t[-1]]), L, win.t[cand].copy(), logev, post,
+                       win.t.copy(), sb.x.copy(), time.perf_counter() - t0)
+
+
+def _log_new_side(m, s, new):
+    """log P(new mode's side of the 200 ft/min threshold) and log P(old side) of ż ~ N(m, s²)
+    (mode_from_rates: CD when |ż| > threshold)."""
+    from scipy.special import log_ndtr
+
+    thr = CD_VERTICAL_SPEED_THRESHOLD
+    am = np.abs(m)  # the band is symmetric: P(|ż| ≤ thr) is the same for ±m
+    lo, up = log_ndtr((-thr - am) / s), log_ndtr((thr - am) / s)
+    l_cd = np.logaddexp(lo, log_ndtr((am - thr) / s))   # log[P(ż < −thr) + P(ż > thr)]
+    l_ch = up + np.log1p(-np.exp(lo - up))             # log[Φ((thr − |m|)/s) − Φ((−thr − |m|)/s)], lo < up
+    return (l_cd, l_ch) if new == 1 else (l_ch, l_cd)
+
+
+def _smooth_vertical_rate(mcp, cfg, win, cand, old, new, A_all, Q_all, meas, m0, P0, x_ref, t0):
+    """Vertical change time from the smoothed vertical rate (``vertical_method="rate"``).
+
+    ADS-B has no vertical velocity (``hier_intent.measurement``): the quantized altitude is all
+    there is. A graph over the window with one rate model on every step — [z, ż, z̈] with white jerk
+    (``rate_model="jerk"``) or the IMM's CD — and the same altitude factors gives the smoothed
+    marginals ż_j ~ N(m_j, s_j²) (GTSAM ``Marginals``); with several ``rate_q`` the q of largest
+    log-evidence is used. The vertical mode is *defined* by |ż| > 200 ft/min
+    (:func:`hier_intent.model.mode_from_rates`), so each candidate τ (the last old-mode state) is
+    scored by the log-probability of the one-switch segmentation of the window,
+
+        S(τ) = Σ_{j ≤ τ} log P(ż_j on the old side) + Σ_{τ < j ≤ L} log P(ż_j on the new side),
+
+    and the MAP τ (or the mean over exp S, ``estimate="mean"``) is taken. The MCP state at τ is the
+    smoothed state of the IMM-mode graph (old mode on the steps up to τ, new after), as horizontally.
+    """
+    L = len(win.rows) - 1
+    qs = tuple(np.atleast_1d(np.asarray(cfg.rate_q, float)))
+    best = None
+    dts = np.diff(win.t)
+    for q in qs:  # several q: the one of largest log-evidence p(y | q) (empirical Bayes)
+        if cfg.rate_model == "jerk":  # [z, ż, z̈], white jerk (Wiener vertical acceleration)
+            A3 = np.zeros((L, 3, 3))
+            A3[:, 0, 0] = A3[:, 1, 1] = A3[:, 2, 2] = 1.0
+            A3[:, 0, 1] = A3[:, 1, 2] = dts
+            A3[:, 0, 2] = 0.5 * dts ** 2
+            Bv = np.stack([0.5 * dts ** 2, dts, np.ones(L)], -1)
+            Q3 = q * Bv[:, :, None] * Bv[:, None, :] + cfg.regularization * np.eye(3)
+            m3 = np.concatenate([m0, [0.0]])
+            P3 = np.zeros((3, 3))
+            P3[:2, :2] = P0
+            P3[2, 2] = cfg.rate_acc_sd ** 2
+            xr3 = np.column_stack([x_ref, np.zeros(L + 1)])
+            meas3 = [ChainMeasurement(mz_.j, np.array([[1.0, 0.0, 0.0]]), mz_.y, mz_.R) for mz_ in meas]
+            sol = solve_chain(LinearChain(m3, P3, A3, Q3, meas3, xr3), marginal_at=range(1, L + 1))
+        else:
+            A_cd, Qf = MotionModel("cd", q).matrices_factor(dts)
+            Q_cd = Qf @ np.swapaxes(Qf, -1, -2) + cfg.regularization * np.eye(2)
+            sol = solve_chain(LinearChain(m0, P0, A_cd, Q_cd, meas, x_ref), marginal_at=range(1, L + 1))
+        if best is None or sol.log_evidence > best.log_evidence:
+            best = sol
+    rate = best
+    mz = rate.x[1:, 1]
+    sz = np.sqrt(np.array([rate.cov[j][1, 1] for j in range(1, L + 1)]))
+    l_new, l_old = _log_new_side(mz, sz, new)
+    c_old = np.concatenate([[0.0], np.cumsum(l_old)])        # Σ_{j≤τ} log P(old side), τ = 0..L
+    c_new = np.concatenate([[0.0], np.cumsum(l_new)])
+    score = c_old[cand] + (c_new[L] - c_new[cand])
+    post = np.exp(score - score.max())
+    post /= post.sum()
+    jb = int(cand[int(np.argmax(score))])
+
+    def at(jt):
+        modes = np.where(np.arange(1, L + 1) <= jt, old, new)
+        return solve_chain(LinearChain(m0, P0, A_all[np.arange(L), modes], Q_all[np.arange(L), modes], meas, x_ref),
+                           marginal_at=(int(jt),))
+
+    sb = at(jb)
+    if cfg.estimate == "map" or len(cand) == 1:
+        state, cov, t_change = sb.x[jb], sb.cov[jb], float(win.t[jb])
+    else:
+        keep = post > 1e-9 * post.max()
+        w = post[keep] / post[keep].sum()
+        ss = [sb if int(j) == jb else at(int(j)) for j in cand[keep]]
+        xsel = np.array([s_.x[int(j)] for s_, j in zip(ss, cand[keep])])
+        csel = np.array([s_.cov[int(j)] for s_, j in zip(ss, cand[keep])])
+        state = w @ xsel
+        d = xsel - state
+        cov = np.einsum("c,cij->ij", w, csel) + np.einsum("c,ci,cj->ij", w, d, d)
+        cov = 0.5 * (cov + cov.T)
+        t_change = float(w @ win.t[cand[keep]])
+    out = ModeChangePoint(flight_id=mcp.flight_id, plane=mcp.plane, kind=mcp_kind(mcp.plane, old, new),
+                          new_mode=new, t_change=t_change, t_detect=mcp.t_detect, state=np.array(state),
+                          covariance=np.array(cov))
+    return SmoothedMCP(out, mcp, True, np.array([win.t[0], win.t[-1]]), L, win.t[cand].copy(), score, post,
                        win.t.copy(), sb.x.copy(), time.perf_counter() - t0)
 
 

@@ -293,7 +293,9 @@ def test_bad_input_errors():
     with pytest.raises(ValueError, match="covariances"):
         smooth_mcps(rep, est_nocov)
     for bad in (dict(lag_s=-1.0), dict(estimate="median"), dict(regularization=0.0),
-                dict(refine_planes=("up",)), dict(min_window_steps=0)):
+                dict(refine_planes=("up",)), dict(min_window_steps=0), dict(vertical_method="kalman"),
+                dict(rate_model="ca"), dict(rate_q=0.0), dict(rate_q=()), dict(rate_q=(1e-3, np.nan)),
+                dict(rate_acc_sd=0.0)):
         with pytest.raises(ValueError):
             SmootherConfig(**bad)
 
@@ -340,18 +342,108 @@ def test_short_window_left_filtered():
     assert not s.smoothed and s.mcp is m
 
 
-def test_vertical_mcps_smoothed_at_k_change_by_default():
+def test_vertical_options_not_refined_and_evidence():
+    """refine_planes without "vertical": vertical MCPs smoothed at k_c; vertical_method="evidence":
+    candidates scored by the CH/CD graph's evidence."""
     S = sc.climb_scenario(np.random.default_rng(SEED + 10), 2, 500.0)
     be = sc.run(S)
+    h_only = SmootherConfig(refine_planes=("horizontal",))
     for i in range(2):
         est = be.track(i)
-        for s in smooth_track_mcps(_track(S, i), est):
+        for s in smooth_track_mcps(_track(S, i), est, h_only):
             if s.mcp.plane == "vertical":
                 assert s.mcp.t_change == s.filtered.t_change and s.smoothed
                 assert s.mcp.state.shape == (2,) and is_symmetric_psd(s.mcp.covariance[None])
-    both = SmootherConfig(refine_planes=("horizontal", "vertical"))
-    s = [s for s in smooth_track_mcps(_track(S, 0), be.track(0), both) if s.mcp.plane == "vertical"][0]
-    assert len(s.t_candidates) > 1
+    for cfg in (SmootherConfig(vertical_method="evidence"), SmootherConfig(),
+                SmootherConfig(rate_model="cd", rate_q=0.1), SmootherConfig(estimate="mean")):
+        s = [s for s in smooth_track_mcps(_track(S, 0), be.track(0), cfg) if s.mcp.plane == "vertical"][0]
+        assert len(s.t_candidates) > 1 and abs(s.posterior.sum() - 1.0) < 1e-12
+        assert np.all(np.isfinite(s.log_evidence)) and is_symmetric_psd(s.mcp.covariance[None])
+        if cfg.estimate == "map":
+            assert s.mcp.t_change == s.t_candidates[np.argmax(s.posterior)]
+
+
+def test_threshold_side_probabilities():
+    """log P(|ż| > 200 ft/min) and log P(|ż| ≤ 200 ft/min) of a Gaussian ż: exact, and finite far in the tails."""
+    from scipy.stats import norm
+
+    from hier_intent.model import CD_VERTICAL_SPEED_THRESHOLD as thr
+    from inference.smoothing import _log_new_side
+
+    m = np.array([-5.0, -1.2, -1.0, 0.0, 0.4, 1.0, 3.0, 50.0])
+    sd = np.array([0.1, 0.3, 0.2, 0.05, 1.0, 0.01, 0.1, 0.1])
+    l_cd, l_ch = _log_new_side(m, sd, 1)
+    p_cd = norm.cdf((-thr - m) / sd) + norm.sf((thr - m) / sd)
+    assert np.allclose(np.exp(l_cd), p_cd, atol=1e-14) and np.allclose(np.exp(l_ch), 1 - p_cd, atol=1e-14)
+    assert np.all(np.isfinite(l_cd)) and np.all(np.isfinite(l_ch)) and l_ch[-1] < -1e4 and l_cd[3] < -100
+    l_new, l_old = _log_new_side(m, sd, 0)  # new mode CH: the roles swap
+    assert np.array_equal(l_new, l_ch) and np.array_equal(l_old, l_cd)
+
+
+@pytest.fixture(scope="module")
+def climb_mc():
+    """Climb/descent change-time and 3-D position errors, filtered vs smoothed (300 and 500 ft/min)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "bench_mcp_smoothing", Path(__file__).resolve().parents[1] / "benchmarks" / "mcp_smoothing.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    match_records, true_changes = bench.match_records, bench.true_changes
+    rng = np.random.default_rng(SEED + 11)
+    recs = []
+    for v in (300.0, 500.0):
+        S = sc.climb_scenario(rng, 12, v)
+        be = sc.run(S)
+        for i in range(S.n_runs):
+            est = be.track(i)
+            ch = true_changes(S.t, S.turn_rate[i], S.v_up[i], "interval")
+            pos = np.column_stack([S.east[i], S.north[i], S.alt[i]])
+            r, _ = match_records(smooth_track_mcps(_track(S, i), est), ch, pos, 10.0, "c", est,
+                                 np.column_stack([S.v_east[i], S.v_north[i]]))
+            recs += [x for x in r if x["plane"] == "vertical"]
+    return recs
+
+
+def test_vertical_rate_refinement_reduces_errors(climb_mc):
+    """Seeded Monte Carlo: the rate-threshold refinement lowers the vertical change-time RMS error
+    (measured ≈ 0.7 × filtered) and with it the along-track part of the 3-D MCP position error; the
+    altitude error (the per-flight Laplace bias, ≈ 25 m RMS) is unchanged."""
+    rec = climb_mc
+    assert len(rec) >= 40
+    r = lambda k: np.sqrt(np.mean([x[k] ** 2 for x in rec]))  # noqa: E731
+    assert r("dt_f") > 1.0  # the CUSUM dates vertical changes late
+    assert r("dt_s") < 0.85 * r("dt_f")
+    assert r("along_s") < 0.85 * r("along_f")
+    assert r("pos3_s") < 0.9 * r("pos3_f")
+    assert abs(r("up_s") - r("up_f")) < 0.1 * r("up_f")
+
+
+def test_bad_reports_in_a_vertical_window():
+    """Duplicate-time rows and NaN altitudes inside a climb's window, as the estimator handles them."""
+    S = sc.climb_scenario(np.random.default_rng(SEED + 12), 1, 500.0)
+    rep = pd.DataFrame(_track(S, 0))
+    rep["t"] = S.t
+    est = estimate_track(rep)
+    clean = [m for m in smooth_mcps(rep, est) if m.plane == "vertical"]
+    dup = pd.concat([rep.iloc[:18], rep.iloc[[17]], rep.iloc[18:26], rep.iloc[[25, 25]], rep.iloc[26:]],
+                    ignore_index=True)
+    est_d = estimate_track(dup)
+    assert est_d.counts["REJECT_DUPLICATE"] == 3
+    out_d = [m for m in smooth_mcps(dup, est_d) if m.plane == "vertical"]
+    assert len(out_d) == len(clean) >= 1
+    for a, b in zip(out_d, clean):
+        assert a.t_change == b.t_change
+        assert np.allclose(a.state, b.state, atol=1e-9) and np.allclose(a.covariance, b.covariance, atol=1e-9)
+    nan = rep.copy()
+    nan.loc[[19, 21, 24], "alt_m"] = np.nan
+    est_n = estimate_track(nan)
+    out_n = [m for m in smooth_mcps(nan, est_n) if m.plane == "vertical"]
+    assert len(out_n) == len(clean)
+    for a, b in zip(out_n, clean):
+        assert np.all(np.isfinite(a.state)) and np.all(np.isfinite(a.covariance))
+        assert abs(a.t_change - b.t_change) <= 2.0 and abs(a.state[0] - b.state[0]) < 10.0
 
 
 # ------------------------------------------------------------------ exact hybrid check
@@ -448,7 +540,7 @@ def test_smoothed_mcp_table_for_learning():
     dt = (m.loc[tcp, "t_change_s"] - m.loc[tcp, "t_change_f"]).to_numpy()
     assert np.all(dt >= -sm_cfg.search_before_s) and np.all(dt <= sm_cfg.search_after_s)
     vert = m["kind"].isin(["CH->CD", "CD->CH"])
-    assert np.all(m.loc[vert, "t_change_s"] == m.loc[vert, "t_change_f"])  # vertical not refined by default
+    assert vert.sum() >= 4 and np.any(m.loc[vert, "t_change_s"] != m.loc[vert, "t_change_f"])  # refined by default
     assert np.any(m.loc[tcp, "east_m_s"] != m.loc[tcp, "east_m_f"])
     assert np.all(np.isfinite(s[["east_m", "north_m", "alt_m", "sd_h_m", "sd_v_m"]].to_numpy()))
     for fid, g in s.groupby("flight_id", sort=False):
