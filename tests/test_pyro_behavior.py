@@ -1,0 +1,212 @@
+"""Pyro behavior classifier (learning.pyro_behavior): recovery, files, bad input, ROC comparison."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hier_intent.airports import load_airport
+from hier_intent.faa_pattern import faa_pattern_model
+from hier_intent.simulator.core import simulate_dataset
+from inference.behavior_hmm import FeatureMatrix, behavior_filter
+from learning.evaluation import tpr_at_fpr
+from learning.pyro_behavior import (BEHAVIOR_CLASSIFIER_VERSION, PyroBehaviorClassifier,
+                                    behavior_classifier_comparison, roc_points, trajair_behavior_comparison)
+
+SEED = 5150
+FIXTURE = Path(__file__).parent / "data" / "trajair_fixture"
+NAMES = ("log_q1_best", "alt_agl_m")
+
+
+def sticky_chain_data(rng, n_seq=60):
+    """Sequences from a known sticky chain with Gaussian emissions (2 features)."""
+    P = np.array([[0.97, 0.03], [0.01, 0.99]])
+    pi0 = np.array([0.4, 0.6])
+    mu = np.array([[-1.0, 0.5], [1.0, -0.5]])
+    sd = np.array([[0.7, 1.0], [0.5, 0.8]])
+    L = rng.integers(100, 300, size=n_seq)
+    zs, bs = [], []
+    for n in L:
+        b = np.empty(n, int)
+        b[0] = rng.choice(2, p=pi0)
+        u = rng.random(n)
+        for t in range(1, n):
+            b[t] = b[t - 1] if u[t] < P[b[t - 1], b[t - 1]] else 1 - b[t - 1]
+        zs.append(mu[b] + sd[b] * rng.standard_normal((n, 2)))
+        bs.append(b)
+    fm = FeatureMatrix(np.concatenate(zs), np.zeros((L.sum(), 2), bool), L, NAMES, np.array([True, True]))
+    return fm, np.concatenate(bs), dict(P=P, pi0=pi0, mu=mu, sd=sd)
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    rng = np.random.default_rng(SEED)
+    fm, b, truth = sticky_chain_data(rng)
+    clf = PyroBehaviorClassifier(seed=1, features=NAMES, n_components=1, n_steps=100).fit(fm)
+    return fm, b, truth, clf
+
+
+def test_fit_recovers_a_known_sticky_chain(synthetic):
+    fm, b, truth, clf = synthetic
+    # ≈ 12,000 reports, ≈ 150 switches: the switch probabilities to ±40 % relative, the emissions to 0.05
+    np.testing.assert_allclose(np.diag(clf.transmat_), np.diag(truth["P"]), atol=0.012)
+    np.testing.assert_allclose(clf.transmat_[0, 1] / truth["P"][0, 1], 1.0, atol=0.4)
+    np.testing.assert_allclose(clf.transmat_[1, 0] / truth["P"][1, 0], 1.0, atol=0.4)
+    np.testing.assert_allclose(clf.transmat_.sum(axis=1), 1.0)
+    mu = clf.emission_.mean[:, 0, :] * clf.feature_scale_ + clf.feature_loc_
+    sd = clf.emission_.sd[:, 0, :] * clf.feature_scale_
+    np.testing.assert_allclose(mu, truth["mu"], atol=0.05)
+    np.testing.assert_allclose(sd, truth["sd"], atol=0.05)
+    assert not clf.swapped_  # class 1 already had the higher log_q1_best mean (+1 vs −1)
+    p = clf.predict_proba(fm)
+    assert p.shape == (fm.n_reports,) and np.all((p >= 0) & (p <= 1))
+    assert ((p > 0.5) == b).mean() > 0.97
+    # the filter is the fitted chain's forward algorithm
+    le, _ = clf.log_emission(fm)
+    np.testing.assert_allclose(p, behavior_filter(clf.startprob_, clf.transmat_, le, fm.lengths)[:, 1])
+    # better than a far-off chain
+    assert clf.log_likelihood_ > -2.0 * fm.n_reports * 1.6
+    assert np.isfinite(clf.loss_history_).all()
+
+
+def test_label_switching_is_fixed_deterministically():
+    rng = np.random.default_rng(SEED + 1)
+    fm, b, truth = sticky_chain_data(rng, n_seq=20)
+    flipped = FeatureMatrix(fm.z * np.array([-1.0, 1.0]), fm.bound, fm.lengths, NAMES, fm.continuous)
+    clf = PyroBehaviorClassifier(seed=3, features=NAMES, n_components=1, n_steps=60).fit(flipped)
+    p = clf.predict_proba(flipped)
+    # class b = 0 now has the higher Q1 feature, so it is "complying"
+    assert ((p > 0.5) == (b == 0)).mean() > 0.95
+    mu = clf.emission_.mean[:, 0, 0]
+    assert mu[1] > mu[0]
+
+
+def test_semi_supervised_clamps_labels():
+    rng = np.random.default_rng(SEED + 2)
+    fm, b, truth = sticky_chain_data(rng, n_seq=20)
+    y = np.where(np.arange(fm.n_reports) % 2 == 0, b, -1)  # half the reports labelled
+    clf = PyroBehaviorClassifier(seed=4, features=NAMES, n_components=1, n_steps=60).fit(fm, y)
+    assert clf.labelled_share_ == pytest.approx(0.5, abs=0.01)
+    assert not clf.swapped_
+    assert ((clf.predict_proba(fm) > 0.5) == b).mean() > 0.97
+    with pytest.raises(ValueError, match="1 \\(complying\\)"):
+        PyroBehaviorClassifier(seed=4, features=NAMES, n_steps=2).fit(fm, np.full(fm.n_reports, 2))
+
+
+def test_save_load_round_trip_and_wrong_version(synthetic, tmp_path):
+    fm, _b, _t, clf = synthetic
+    path = clf.save(tmp_path / "bcls.json")
+    back = PyroBehaviorClassifier.load(path)
+    np.testing.assert_array_equal(back.predict_proba(fm), clf.predict_proba(fm))
+    assert back.get_params() == clf.get_params()
+    np.testing.assert_array_equal(back.transmat_, clf.transmat_)
+    d = json.loads(path.read_text())
+    d["version"] = BEHAVIOR_CLASSIFIER_VERSION + 1
+    (tmp_path / "v2.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="version 2 is not supported"):
+        PyroBehaviorClassifier.load(tmp_path / "v2.json")
+    d["format"] = "something-else"
+    (tmp_path / "other.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="not a hier-intent-behavior-classifier"):
+        PyroBehaviorClassifier.load(tmp_path / "other.json")
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(ValueError, match="not JSON"):
+        PyroBehaviorClassifier.load(tmp_path / "bad.json")
+
+
+def test_bad_input(synthetic):
+    fm, _b, _t, clf = synthetic
+    with pytest.raises(ValueError, match="not fitted"):
+        PyroBehaviorClassifier(seed=0).predict_proba(fm)
+    with pytest.raises(ValueError, match="no default"):
+        PyroBehaviorClassifier(seed=None, features=NAMES).fit(fm)
+    with pytest.raises(ValueError, match="n_components"):
+        PyroBehaviorClassifier(seed=0, features=NAMES, n_components=0).fit(fm)
+    with pytest.raises(ValueError, match="features"):
+        clf.predict_proba(FeatureMatrix(fm.z[:, :1], fm.bound[:, :1], fm.lengths, ("log_q1_best",), [True]))
+    with pytest.raises(ValueError, match="DataFrame"):
+        clf.predict_proba(np.zeros((5, 2)))
+    bad = pd.DataFrame({"flight_id": ["a"] * 3, "t": [0.0, 1.0, 2.0], "log_q1_best": [-1.0, np.nan, -2.0],
+                        "alt_agl_m": [300.0, 300.0, 300.0]})
+    with pytest.raises(ValueError, match="log-likelihoods"):
+        clf.predict_proba(bad)
+    with pytest.raises(ValueError, match="one entry per report"):
+        PyroBehaviorClassifier(seed=0, features=NAMES, n_steps=2).fit(fm, np.zeros(3))
+    with pytest.raises(ValueError, match="log_q1"):
+        PyroBehaviorClassifier(seed=0, features=("alt_agl_m",), n_steps=2).fit(
+            FeatureMatrix(fm.z[:, 1:], fm.bound[:, 1:], fm.lengths, ("alt_agl_m",), [True]))
+
+
+def test_roc_points_and_tpr_at_fpr():
+    s = np.array([0.9, 0.8, 0.8, 0.3, 0.2, 0.1])
+    pos = np.array([1, 1, 0, 1, 0, 0], bool)
+    roc = roc_points(s, pos)
+    assert [(r["fpr"], r["tpr"]) for r in roc] == [(0, 0), (0, 1 / 3), (1 / 3, 2 / 3), (1 / 3, 1), (2 / 3, 1), (1, 1)]
+    assert tpr_at_fpr(roc, 0.0) == pytest.approx(1 / 3)
+    with pytest.raises(ValueError, match="both classes"):
+        roc_points(s, np.ones(6, bool))
+
+
+@pytest.fixture(scope="module")
+def small_sim():
+    ap = load_airport("thesis")
+    head = lambda ds: ds.reports.groupby("flight_id", sort=False).head(500).reset_index(drop=True)  # noqa: E731
+    tr = simulate_dataset(ap, 3, 3, np.random.default_rng(SEED))
+    te = simulate_dataset(ap, 2, 2, np.random.default_rng(SEED + 1))
+    return head(tr), tr.truth, head(te), te.truth
+
+
+def test_comparison_end_to_end_on_a_tiny_simulated_set(small_sim):
+    tr, trt, te, tet = small_sim
+    model = faa_pattern_model("thesis")
+    out = behavior_classifier_comparison(model, tr, trt, te, tet, rng=np.random.default_rng(SEED),
+                                         classifier_kwargs={"n_steps": 25}, return_records=True)
+    for k in ("pyro", "threshold", "roc"):
+        assert k in out
+    assert 0.0 <= out["pyro"]["tpr_at_fpr_0.05"] <= 1.0 and 0.0 <= out["threshold"]["tpr_at_fpr_0.05"] <= 1.0
+    assert set(out["roc"]) == {"pyro", "threshold"}
+    assert out["n_reports"] == len(out["records"]["test"]) == out["n_positive"] + out["n_negative"]
+    assert out["n_flights"] == 4 and out["n_positive"] > 0 and out["n_negative"] > 0
+    p = out["p_complying"]
+    assert np.all((p >= 0) & (p <= 1))
+    # the Pyro TPR is recomputed from its probabilities with the evaluation's tpr_at_fpr
+    lab = out["records"]["test"]["flight_id"].str.startswith("ops")
+    assert tpr_at_fpr(roc_points(p, lab.to_numpy()), 0.05) == pytest.approx(out["pyro"]["tpr_at_fpr_0.05"])
+    # the threshold ROC is the evaluation's sweep (121 p_cl_min × 3 τ_cl)
+    assert len(out["roc"]["threshold"]) == 121 * 3
+    # labelled fit (every training flight clamped)
+    lab_out = behavior_classifier_comparison(model, tr, trt, te, tet, rng=np.random.default_rng(SEED),
+                                             labelled=True, classifier_kwargs={"n_steps": 25})
+    assert lab_out["pyro"]["labelled"] and 0.0 <= lab_out["pyro"]["tpr_at_fpr_0.05"] <= 1.0
+    with pytest.raises(ValueError, match="Generator"):
+        behavior_classifier_comparison(model, tr, trt, te, tet, rng=1)
+    with pytest.raises(ValueError, match="train_truth"):
+        behavior_classifier_comparison(model, tr, None, te, tet, rng=np.random.default_rng(0), labelled=True)
+
+
+@pytest.mark.skipif(not FIXTURE.is_dir(), reason="TrajAir fixture absent")
+def test_trajair_fixture_features_and_fit():
+    """Real ADS-B (the committed fixture): features, labels and an unlabelled fit run end to end."""
+    from learning.pyro_behavior import record_behavior_features
+    from learning.trajair import read_split, track_labels
+
+    ap = load_airport("KBTP")
+    tr = read_split(FIXTURE, "train")
+    lab = track_labels(tr, ap)
+    tr = tr[tr["flight_id"].isin(lab.index[lab["operation"] != "ground"])]
+    rec = record_behavior_features(faa_pattern_model("KBTP"), tr)
+    clf = PyroBehaviorClassifier(seed=2, n_components=1, n_steps=20).fit(rec)
+    p = clf.predict_proba(rec)
+    assert p.shape == (len(rec),) and np.all((p >= 0) & (p <= 1))
+    assert np.isfinite(clf.log_likelihood_)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/work/shared/data/trajair/7days1/test").is_dir(), reason="TrajAir 7days1 absent")
+def test_trajair_7days1_comparison():
+    out = trajair_behavior_comparison("/work/shared/data/trajair/7days1", rng=np.random.default_rng(SEED),
+                                      model=faa_pattern_model("KBTP"), classifier_kwargs={"n_steps": 30})
+    assert 0.0 <= out["pyro"]["tpr_at_fpr_0.05"] <= 1.0
+    assert out["labels"]["positive"] == ["pattern", "arrival", "departure"]
