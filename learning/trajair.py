@@ -30,8 +30,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from hier_intent.units import KT
+
 __all__ = ["register", "read_split", "noise_by_axis", "runway_axis", "runway_in_use", "runway_from_wind",
-           "runway_wind_accuracy", "track_labels", "protocol_windows", "trajairnet_protocol",
+           "runway_wind_accuracy", "runway_state_from_wind", "track_labels", "protocol_windows", "trajairnet_protocol",
            "constant_velocity", "run_trajair", "PROTOCOL_OBS_S", "PROTOCOL_LOOKAHEAD_S"]
 
 #: TrajAirNet protocol: observed seconds (11 reports at 1 s: t0 − 10 … t0).
@@ -50,6 +52,8 @@ FIT_STRIDE_S = 20
 STREAMING_EVERY = 10
 #: |along-runway wind| below this (m/s) counts as calm.
 CALM_WIND_MPS = 0.5
+#: Tailwind component up to which the runway in use is kept: 5 kt (ICAO PANS-ATM, Doc 4444, 7.2.2).
+TAILWIND_LIMIT_MPS = 5.0 * KT
 #: Runway-roll test: height above the field (m), ground speed along the runway (m/s), half-width (m).
 ROLL_MAX_ALT_M, ROLL_MIN_SPEED_MPS, ROLL_HALF_WIDTH_M = 30.0, 15.0, 60.0
 #: Labels: "low" = below this height (m) within LOW_RADIUS_M of the runway; airborne = above AIRBORNE_M.
@@ -179,54 +183,107 @@ def _wind_along(reports, airport) -> pd.Series:
     return pd.Series(w).groupby(reports["flight_id"].astype(str).to_numpy()).median()
 
 
-def runway_from_wind(reports: pd.DataFrame, airport, calm_runway: str, calm_mps: float = CALM_WIND_MPS,
-                     persistence: bool = True) -> pd.Series:
-    """Runway configuration predicted from the METAR wind columns (a prior on the runway in use).
-
-    Land into the wind: along-runway component (median over the flight) < −``calm_mps`` (air
-    moving from the second threshold toward the first) → first end (08), > ``calm_mps`` →
-    second end (26). Calm flights: with ``persistence``, the configuration of the last non-calm
-    wind reported earlier the same recording day (the wind columns of every aircraft of the
-    table; :func:`hier_intent.io.trajair_day_index`) — the runway stays in use when the wind
-    drops; otherwise (or with no such report) ``calm_runway`` (the training data's most common).
-    """
+def _day_of_reports(reports: pd.DataFrame) -> np.ndarray:
+    """Recording day of each report (:func:`hier_intent.io.trajair_day_index` from ``scene``);
+    without a ``scene`` column every flight is its own day (no history shared between flights)."""
     from hier_intent.io import trajair_day_index
 
-    w = _wind_along(reports, airport)
-    a, b = airport.runway_ends[0].name, airport.runway_ends[1].name
-    w_eff = w.copy()
-    if persistence and "scene" in reports.columns:
-        _, u, _ = runway_axis(airport)
+    if "scene" in reports.columns:
         day_of = trajair_day_index(reports["scene"].to_numpy(), reports["t"].to_numpy(float))
-        day = reports["scene"].map(day_of).to_numpy()
-        wa = reports["wind_east_mps"].to_numpy(float) * u[0] + reports["wind_north_mps"].to_numpy(float) * u[1]
-        tt = reports["t"].to_numpy(float)
-        fid = reports["flight_id"].astype(str).to_numpy()
-        windy = np.abs(wa) > calm_mps
-        ser = pd.DataFrame({"day": day[windy], "t": tt[windy], "w": wa[windy]}).sort_values(["day", "t"])
-        f_day = pd.Series(day).groupby(fid).first()
-        f_end = pd.Series(tt).groupby(fid).max()
-        for f in w.index[np.abs(w.to_numpy()) <= calm_mps]:
-            s_ = ser[(ser["day"] == f_day[f]) & (ser["t"] <= f_end[f])]
-            if len(s_):
-                w_eff[f] = s_["w"].iloc[-1]
-    v = w_eff.to_numpy()
-    return pd.Series(np.where(v < -calm_mps, a, np.where(v > calm_mps, b, calm_runway)), index=w.index, dtype=object)
+        return reports["scene"].map(day_of).to_numpy()
+    return pd.factorize(reports["flight_id"].astype(str))[0]
 
 
-def runway_wind_accuracy(reports: pd.DataFrame, airport, calm_runway: str) -> dict:
+def runway_state_from_wind(reports: pd.DataFrame, airport, calm_runway: str, calm_mps: float = CALM_WIND_MPS,
+                           tailwind_limit_mps: float = TAILWIND_LIMIT_MPS) -> np.ndarray:
+    """Runway configuration in use at each report, from the wind columns' own history (per day).
+
+    The along-runway component w(t) (m/s, + toward the second threshold = air from the first
+    end's side) of every report of the day, in time order (all aircraft: it is the field's METAR):
+
+    * the day's first |w| > ``calm_mps`` chooses the runway into the wind (w < 0 → first end,
+      08 at KBTP; w > 0 → second end, 26);
+    * after that the runway in use is kept until the tailwind on it exceeds
+      ``tailwind_limit_mps`` (w > limit on the first end → second end, w < −limit on the second
+      → first) — ICAO PANS-ATM (Doc 4444) 7.2.2: a runway stays selectable with a tailwind
+      component up to 5 kt; calm and variable light winds do not change the runway;
+    * before the day's first non-calm wind: ``calm_runway`` (the training split's most common).
+
+    Equivalent to that automaton, vectorised: state = the last decision at the limit, else the
+    day's first decision at the calm threshold, else ``calm_runway``.
+
+    Returns
+    -------
+    (n_reports,) object array of runway-end names, aligned with ``reports`` rows.
+    """
+    if not (0.0 <= calm_mps <= tailwind_limit_mps):
+        raise ValueError(f"need 0 ≤ calm_mps ≤ tailwind_limit_mps, got {calm_mps}, {tailwind_limit_mps}")
+    _, u, _ = runway_axis(airport)
+    w = reports["wind_east_mps"].to_numpy(float) * u[0] + reports["wind_north_mps"].to_numpy(float) * u[1]
+    a, b = airport.runway_ends[0].name, airport.runway_ends[1].name
+    df = pd.DataFrame({"day": _day_of_reports(reports), "t": reports["t"].to_numpy(float), "w": w,
+                       "row": np.arange(len(reports))}).sort_values(["day", "t", "row"], kind="stable")
+    ww = df["w"].to_numpy()
+    sign = lambda th: np.where(ww > th, 1.0, np.where(ww < -th, -1.0, np.nan))  # noqa: E731  NaN wind → no decision
+    day = df["day"].to_numpy()
+    calm_dec = pd.Series(sign(calm_mps), index=df.index)
+    seen = calm_dec.notna().groupby(day).cumsum().to_numpy() > 0  # the day's first non-calm wind has come
+    first = np.where(seen, calm_dec.groupby(day).transform("first").to_numpy(), np.nan)
+    switch = pd.Series(sign(tailwind_limit_mps), index=df.index).groupby(day).ffill().to_numpy()
+    st = np.where(np.isnan(switch), first, switch)
+    out = np.empty(len(reports), dtype=object)
+    out[df["row"].to_numpy()] = np.where(st < 0, a, np.where(st > 0, b, calm_runway))
+    return out
+
+
+def runway_from_wind(reports: pd.DataFrame, airport, calm_runway: str, calm_mps: float = CALM_WIND_MPS,
+                     persistence: bool = True, tailwind_limit_mps: float = TAILWIND_LIMIT_MPS) -> pd.Series:
+    """Runway configuration per flight predicted from the METAR wind columns (the runway prior).
+
+    With ``persistence`` (default): the majority over the flight's reports of
+    :func:`runway_state_from_wind` (into the wind when it first blows, kept up to a 5-kt tailwind;
+    the day's history of every aircraft's wind columns). Without: land into the wind of the
+    flight's own median along-runway component, |w| ≤ ``calm_mps`` → ``calm_runway``.
+    """
+    fid = reports["flight_id"].astype(str).to_numpy()
+    a, b = airport.runway_ends[0].name, airport.runway_ends[1].name
+    if persistence:
+        st = runway_state_from_wind(reports, airport, calm_runway, calm_mps, tailwind_limit_mps)
+        share_b = pd.Series(st == b).groupby(fid).mean()
+        return pd.Series(np.where(share_b > 0.5, b, a), index=share_b.index, dtype=object)
+    v = _wind_along(reports, airport)
+    x = v.to_numpy()
+    return pd.Series(np.where(x < -calm_mps, a, np.where(x > calm_mps, b, calm_runway)), index=v.index, dtype=object)
+
+
+def runway_wind_accuracy(reports: pd.DataFrame, airport, calm_runway: str,
+                         tailwind_limits_mps=(0.5, 1.0, 1.5, 2.0, 3.0, 3.5)) -> dict:
     """Accuracy of :func:`runway_from_wind` against :func:`runway_in_use` (flights with a roll):
-    ``accuracy`` (with persistence), ``accuracy_calm_to_most_common`` (calm → ``calm_runway``)."""
+    ``accuracy`` (persistence up to the 5-kt tailwind limit), ``accuracy_no_persistence`` (each
+    flight's own wind, calm → ``calm_runway``), windy / calm shares, and
+    ``accuracy_by_tailwind_limit`` (sensitivity to the limit; reported, not used to choose it)."""
     used = runway_in_use(reports, airport)
+    if not len(used):
+        nan = float("nan")
+        return {"accuracy": nan, "accuracy_no_persistence": nan, "n_flights": 0, "n_calm": 0, "accuracy_windy": nan,
+                "accuracy_calm": nan, "runway_counts": {}, "calm_runway": calm_runway}
+    truth = used.to_numpy()
     pred = runway_from_wind(reports, airport, calm_runway).reindex(used.index)
     pred0 = runway_from_wind(reports, airport, calm_runway, persistence=False).reindex(used.index)
-    ok = pred.to_numpy() == used.to_numpy()
-    ok0 = pred0.to_numpy() == used.to_numpy()
+    ok = pred.to_numpy() == truth
+    ok0 = pred0.to_numpy() == truth
     w = _wind_along(reports, airport).reindex(used.index).to_numpy()
     calm = np.abs(w) <= CALM_WIND_MPS
     acc = lambda x: float(x.mean()) if len(x) else float("nan")  # noqa: E731
-    return {"accuracy": acc(ok), "accuracy_calm_to_most_common": acc(ok0), "n_flights": int(len(ok)),
+    sens = {f"{lim:g}": acc(runway_from_wind(reports, airport, calm_runway, tailwind_limit_mps=lim)
+                            .reindex(used.index).to_numpy() == truth) for lim in tailwind_limits_mps}
+    light_tail = (w > CALM_WIND_MPS) & (w <= TAILWIND_LIMIT_MPS) | (w < -CALM_WIND_MPS) & (w >= -TAILWIND_LIMIT_MPS)
+    return {"accuracy": acc(ok), "accuracy_no_persistence": acc(ok0), "n_flights": int(len(ok)),
             "n_calm": int(calm.sum()), "accuracy_windy": acc(ok[~calm]), "accuracy_calm": acc(ok[calm]),
+            "n_light_wind": int(light_tail.sum()), "accuracy_light_wind": acc(ok[light_tail]),
+            "n_strong_wind": int((np.abs(w) > TAILWIND_LIMIT_MPS).sum()),
+            "accuracy_strong_wind": acc(ok[np.abs(w) > TAILWIND_LIMIT_MPS]),
+            "tailwind_limit_mps": TAILWIND_LIMIT_MPS, "accuracy_by_tailwind_limit": sens,
             "runway_counts": {k: int(v) for k, v in used.value_counts().items()}, "calm_runway": calm_runway}
 
 
@@ -691,53 +748,135 @@ def _fmt(v, d=3):
     return "n/a" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{d}f}"
 
 
+def targets(m: dict) -> list[dict]:
+    """The issue's targets (issue 7, "Must show") against the measured metrics: one dict per
+    target, ``name``, ``value``, ``target``, ``met`` (bool, or None when not measurable)."""
+    tp = m.get("trajair_protocol", {})
+    rms = m.get("prediction", {}).get("rms_error_m", {})
+    la = np.asarray(m.get("prediction", {}).get("lookahead_s", []), float)
+    fin = lambda v: v is not None and np.isfinite(v)  # noqa: E731
+    ade, fde = tp.get("minADE5_km"), tp.get("minFDE5_km")
+    cvf = tp.get("constant_velocity_FDE_km")
+    ratio = cvf / fde if fin(cvf) and fin(fde) and fde > 0 else None
+    out = [{"name": "minADE5 (km)", "value": ade, "target": "≤ 0.70 (TrajAirNet, 7days1)",
+            "met": bool(ade <= 0.70) if fin(ade) else None},
+           {"name": "constant velocity FDE / minFDE5 at 120 s", "value": ratio, "target": "≥ 2",
+            "met": bool(ratio >= 2.0) if ratio is not None else None}]
+    if "learned_pmin_0.05" in rms and "state_only" in rms and la.size:
+        sel = la > 60.0
+        lr, so = np.asarray(rms["learned_pmin_0.05"], float)[sel], np.asarray(rms["state_only"], float)[sel]
+        ok = np.isfinite(lr) & np.isfinite(so)
+        out.append({"name": "RMS: learned (p_min 0.05) < state-only at every look-ahead > 60 s",
+                    "value": float(np.mean(lr[ok] < so[ok])) if ok.any() else None, "target": "share 1.0",
+                    "met": bool(np.all(lr[ok] < so[ok])) if ok.any() else None})
+    if "learned_pmin_0.05" in rms and "unlearned" in rms and la.size:
+        sel = la > 60.0
+        lr, un = np.asarray(rms["learned_pmin_0.05"], float)[sel], np.asarray(rms["unlearned"], float)[sel]
+        ok = np.isfinite(lr) & np.isfinite(un)
+        out.append({"name": "RMS: learned (p_min 0.05) < FAA pattern (unlearned) at every look-ahead > 60 s",
+                    "value": float(np.mean(lr[ok] < un[ok])) if ok.any() else None, "target": "share 1.0 (not an issue target)",
+                    "met": bool(np.all(lr[ok] < un[ok])) if ok.any() else None})
+    rw = m.get("runway_from_wind_accuracy")
+    out.append({"name": "runway_from_wind_accuracy", "value": rw, "target": "≥ 0.9",
+                "met": bool(rw >= 0.9) if fin(rw) else None})
+    return out
+
+
 def _report(out: Path, data, m: dict, figs: list[str], seconds: float) -> None:
     tp = m.get("trajair_protocol", {})
     pm = m.get("prediction", {})
     cl = m.get("classifier", {})
+    rt = m["runway"]["test"]
+    word = {True: "**met**", False: "**MISSED**", None: "not measurable here"}
     lines = [
         "# hier-intent on TrajAir (KBTP)", "",
         f"Data: `{data}` (learn on `train/`, evaluate on `test/`). Run time {seconds:.0f} s.", "",
         "Data credit: TrajAir dataset, AirLab, Carnegie Mellon University — J. Patrikar, B. Moon, J. Oh, "
         "S. Scherer, \"Predicting Like A Pilot: Dataset and Method to Predict Socially-Aware Aircraft "
         "Trajectories in Non-Towered Terminal Airspace\", ICRA 2022. Licence CC BY 4.0, DOI 10.1184/R1/14866251.", "",
-        "## Measurement noise (fitted to the resampled positions)", "",
-        f"σ from second differences of 1-s positions (var Δ²x = 6σ², top 1% trimmed): "
-        f"east {_fmt(m['noise']['east_m'], 2)} m, north {_fmt(m['noise']['north_m'], 2)} m, "
-        f"altitude {_fmt(m['noise']['alt_m'], 2)} m; estimator σ_p = {_fmt(m['noise']['estimator_sd_h_m'], 2)} m, "
-        f"σ_z = {_fmt(m['noise']['estimator_sd_v_m'], 2)} m.", "",
-        "## Navigation model", "",
-        f"{m['navigation_model']['n_states']} states, branching factor "
-        f"{_fmt(m['navigation_model']['branching_factor'], 2)}, from {m['data']['train_flights']} train flights.", "",
-        "## Runway in use from the wind", "",
-        f"`runway_from_wind_accuracy` = {_fmt(m['runway_from_wind_accuracy'])} on "
-        f"{m['runway']['test']['n_flights']} test flights with a take-off/landing roll "
-        f"(windy flights {_fmt(m['runway']['test']['accuracy_windy'])}, calm "
-        f"({m['runway']['test']['n_calm']}) {_fmt(m['runway']['test']['accuracy_calm'])} by persistence of the day's "
-        f"last non-calm wind; calm → most common runway ({m['runway']['test']['calm_runway']}) instead: "
-        f"{_fmt(m['runway']['test']['accuracy_calm_to_most_common'])}; train split "
-        f"{_fmt(m['runway']['train']['accuracy'])}).", "",
-        "## TrajAirNet protocol (observe 11 s, predict 120 s at 10 s, 3-D km, best of 5)", "",
-        "| | ADE (km) | FDE (km) |", "|---|---|---|",
-        f"| learned model, minADE5/minFDE5 | {_fmt(tp.get('minADE5_km'))} | {_fmt(tp.get('minFDE5_km'))} |",
-    ]
+        "## Targets (issue 7)", "", "| target | measured | required | |", "|---|---|---|---|"]
+    for t in targets(m):
+        lines.append(f"| {t['name']} | {_fmt(t['value'])} | {t['target']} | {word[t['met']]} |")
+    ccl = cl.get("tpr_at_fpr_0.05")
+    lines += ["", f"Classifier (not a numeric target): TPR at FPR ≤ 0.05 = {_fmt(ccl)} — poor separation of "
+              "transits from pattern traffic (see below).", "",
+              "## Measurement noise (fitted to the resampled positions)", "",
+              f"σ from second differences of 1-s positions (var Δ²x = 6σ², top 1% trimmed): "
+              f"east {_fmt(m['noise']['east_m'], 2)} m, north {_fmt(m['noise']['north_m'], 2)} m, "
+              f"altitude {_fmt(m['noise']['alt_m'], 2)} m; estimator σ_p = {_fmt(m['noise']['estimator_sd_h_m'], 2)} m, "
+              f"σ_z = {_fmt(m['noise']['estimator_sd_v_m'], 2)} m.", "",
+              "## Navigation model", "",
+              f"{m['navigation_model']['n_states']} states, branching factor "
+              f"{_fmt(m['navigation_model']['branching_factor'], 2)}, from {m['data']['train_flights']} train flights.", "",
+              "## Runway in use from the wind", "",
+              f"`runway_from_wind_accuracy` = {_fmt(m['runway_from_wind_accuracy'])} on {rt['n_flights']} test "
+              f"flights with a take-off/landing roll. Rule: into the day's first non-calm wind, then kept until the "
+              f"tailwind exceeds {_fmt(rt.get('tailwind_limit_mps'), 2)} m/s (5 kt, ICAO Doc 4444 7.2.2); calm "
+              f"before that → {rt['calm_runway']}. Windy flights {_fmt(rt['accuracy_windy'])}, calm ({rt['n_calm']}) "
+              f"{_fmt(rt['accuracy_calm'])}, light wind ≤ 5 kt ({rt.get('n_light_wind')}) "
+              f"{_fmt(rt.get('accuracy_light_wind'))}, stronger ({rt.get('n_strong_wind')}) "
+              f"{_fmt(rt.get('accuracy_strong_wind'))}. Without persistence (each flight's own wind, calm → "
+              f"{rt['calm_runway']}): {_fmt(rt.get('accuracy_no_persistence'))}. Train split "
+              f"{_fmt(m['runway']['train']['accuracy'])}. Sensitivity to the tailwind limit (m/s → test accuracy; "
+              f"not used to choose it): {rt.get('accuracy_by_tailwind_limit')}; train: "
+              f"{m['runway']['train'].get('accuracy_by_tailwind_limit')}.", "",
+              "## TrajAirNet protocol (observe 11 s, predict 120 s at 10 s, 3-D km, best of 5)", "",
+              "| path set | minADE5 (km) | minFDE5 (km) |", "|---|---|---|"]
+    if "coverage" in tp:
+        c = tp["coverage"]
+        lines.append(f"| 5 paths chosen for coverage from the candidate pool (headline) | {_fmt(c['minADE5_km'])} | "
+                     f"{_fmt(c['minFDE5_km'])} |")
+    if "most_probable" in tp:
+        mp = tp["most_probable"]
+        lines.append(f"| 5 most probable intent paths (p_min {mp['p_min']:g}) | {_fmt(mp['minADE5_km'])} | "
+                     f"{_fmt(mp['minFDE5_km'])} |")
     if "streaming" in tp:
-        s = tp["streaming"]
-        lines.append(f"| learned model, tracker streamed over the whole flight (not the protocol's input) | "
-                     f"{_fmt(s['minADE5_km'])} | {_fmt(s['minFDE5_km'])} |")
+        s_ = tp["streaming"]
+        lines.append(f"| most probable, tracker streamed over the whole flight (not the protocol's input; "
+                     f"{s_['n_windows']} windows) | {_fmt(s_['minADE5_km'])} | {_fmt(s_['minFDE5_km'])} |")
     lines += [f"| constant velocity | {_fmt(tp.get('constant_velocity_ADE_km'))} | "
               f"{_fmt(tp.get('constant_velocity_FDE_km'))} |", "",
               f"{tp.get('n_windows', 0)} windows (start every {tp.get('window_stride_s', 1)} s). "
               "TrajAirNet's published 7days1 minADE5 ≈ 0.70 km.", ""]
+    if "coverage" in tp:
+        c = tp["coverage"]
+        sw = c["source_weights"]
+        lines += [f"Candidate pool: {c['mean_candidates']:.1f} paths per window on average (intent p_min "
+                  f"{c['pool_p_min']:g}, FAA pattern, mode-only, manoeuvres); source weights π fitted by EM on "
+                  f"{sw['n_windows']} training windows: " + ", ".join(f"{k} {v:.3f}" for k, v in sw["pi"].items()) +
+                  ". Share of the scored paths by source: " +
+                  ", ".join(f"{k} {v:.2f}" for k, v in c["selected_source_share"].items()) + ".", ""]
+    pl = tp.get("per_lookahead_km")
+    if pl:
+        keys = [k for k in ("constant_velocity", "most_probable_best_ade_path", "coverage_best_ade_path") if k in pl]
+        lines += ["Mean 3-D error (km) by look-ahead (the min-ADE path of each set):", "",
+                  "| look-ahead (s) | " + " | ".join(f"{v:g}" for v in pl["lookahead_s"]) + " |",
+                  "|---|" + "---|" * len(pl["lookahead_s"])]
+        for k in keys:
+            lines.append(f"| {k} | " + " | ".join(_fmt(v) for v in pl[k]) + " |")
+        lines.append("")
+    for name, tab in tp.get("breakdown_km", {}).items():
+        cols = list(next(iter(tab.values())).keys()) if tab else []
+        lines += [f"Breakdown by {name} (km):", "", "| " + name + " | " + " | ".join(cols) + " |",
+                  "|---|" + "---|" * len(cols)]
+        for key, row in tab.items():
+            lines.append(f"| {key} | " + " | ".join(str(int(row[c_])) if c_ == "n_windows" else _fmt(row[c_])
+                                                     for c_ in cols) + " |")
+        lines.append("")
     rc = m.get("runway_conditioned")
     if rc:
         t2 = rc["trajair_protocol"]
-        lines += ["### With the runway-configuration prior (one model per configuration, chosen by the wind)", "",
-                  f"Train flights per configuration {rc['train_flights']}, test {rc['test_flights']}: "
-                  f"minADE5 {_fmt(t2['minADE5_km'])} km, minFDE5 {_fmt(t2['minFDE5_km'])} km on "
-                  f"{t2['n_windows']} windows (constant velocity {_fmt(t2['constant_velocity_ADE_km'])} / "
-                  f"{_fmt(t2['constant_velocity_FDE_km'])}); without the prior {_fmt(tp.get('minADE5_km'))} / "
-                  f"{_fmt(tp.get('minFDE5_km'))}.", ""]
+        lines += ["### With vs without the runway-configuration prior (wind → model per configuration)", "",
+                  f"Train flights per configuration {rc['train_flights']}, test {rc['test_flights']}; each test "
+                  "flight uses the navigation model (and FAA-pattern candidates) of the runway its wind predicts.", "",
+                  "| | minADE5 (km) | minFDE5 (km) | most probable 5: minADE5 | minFDE5 | windows |",
+                  "|---|---|---|---|---|---|",
+                  f"| without (one model) | {_fmt(tp.get('minADE5_km'))} | {_fmt(tp.get('minFDE5_km'))} | "
+                  f"{_fmt(tp.get('most_probable', {}).get('minADE5_km'))} | "
+                  f"{_fmt(tp.get('most_probable', {}).get('minFDE5_km'))} | {tp.get('n_windows')} |",
+                  f"| with (per configuration) | {_fmt(t2['minADE5_km'])} | {_fmt(t2['minFDE5_km'])} | "
+                  f"{_fmt(t2.get('most_probable_minADE5_km'))} | {_fmt(t2.get('most_probable_minFDE5_km'))} | "
+                  f"{t2['n_windows']} |", ""]
     if pm:
         la = pm["lookahead_s"]
         sel = [i for i, v in enumerate(la) if v in (0, 30, 60, 120, 180, 240, 300)]
@@ -753,7 +892,7 @@ def _report(out: Path, data, m: dict, figs: list[str], seconds: float) -> None:
                 v = rc["prediction"]["rms_error_m"].get(k)
                 lines.append(f"| {k}, runway-conditioned | " + " | ".join(_fmt(v[i], 0) for i in sel) + " |")
         lines += ["", f"Scored: {pm['n_scored']} reports of {pm['n_flights']} flights (every {pm['stride']}-th "
-                  "report; long look-aheads on the longer flights only).", ""]
+                  "report; long look-aheads on the longer flights only). `unlearned` = the FAA-pattern model.", ""]
     if cl:
         ch = cl["chosen"]
         lines += ["## Classifier against the derived labels", "",
@@ -930,6 +1069,7 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
                                                n_clusters, jobs, progress, log, t_start, fit_stride)
     # 6. outputs
     figs = _figures(out, model, airport, train, m, raw)
+    m["targets"] = targets(m)
     m["run_time_s"] = time.perf_counter() - t_start
     (out / "metrics.json").write_text(json.dumps(m, indent=1, default=_json_default))
     _report(out, data, m, figs, m["run_time_s"])
