@@ -367,11 +367,12 @@ def main(argv=None):
     n_hyb = 5 if args.quick else 40
     cfg = SmootherConfig()
     cfg_filter_r = replace(cfg, velocity_white_var=None)
-    cfg_h_only = replace(cfg, refine_planes=("horizontal",))  # vertical MCPs smoothed at k_c (session 1)
-    cfg_evidence = replace(cfg, vertical_method="evidence")  # vertical τ by the CH/CD graph's evidence
+    # session 1's default: τ by the IMM-mode graphs' evidence horizontally, vertical MCPs smoothed at k_c
+    cfg_session1 = replace(cfg, horizontal_method="evidence", refine_planes=("horizontal",))
+    cfg_evidence = replace(cfg, horizontal_method="evidence", vertical_method="evidence")  # τ by evidence, both
     t0 = time.perf_counter()
     sc_recs, sc_un, sc_per = run_scenarios(rng, cfg, n_runs, args.match_tol)
-    ap, p3, ap_info = run_airport(rng, [cfg, cfg_filter_r, cfg_h_only, cfg_evidence], n_ops, n_random,
+    ap, p3, ap_info = run_airport(rng, [cfg, cfg_filter_r, cfg_session1, cfg_evidence], n_ops, n_random,
                                    args.match_tol)
     recs, un = ap[0, "threshold"]
     head = summarise([x for x in recs if x["kind"] in TCP])
@@ -390,14 +391,18 @@ def main(argv=None):
                                                         **breakdown(ap[1, "threshold"][0])},
                                           "onset": {"unmatched_mcps": ap[1, "onset"][1],
                                                     **breakdown(ap[1, "onset"][0])}},
-        "airport_vertical_not_refined": {"threshold": breakdown(ap[2, "threshold"][0]),
-                                         "onset": breakdown(ap[2, "onset"][0])},
-        "airport_vertical_evidence": {"threshold": breakdown(ap[3, "threshold"][0]),
-                                      "onset": breakdown(ap[3, "onset"][0])},
+        "airport_session1_default": {"config": "horizontal_method='evidence', vertical not refined",
+                                     "threshold": breakdown(ap[2, "threshold"][0]),
+                                     "onset": breakdown(ap[2, "onset"][0])},
+        "airport_evidence_both_planes": {"config": "horizontal_method = vertical_method = 'evidence'",
+                                         "threshold": breakdown(ap[3, "threshold"][0]),
+                                         "onset": breakdown(ap[3, "onset"][0])},
         "scenarios": {"unmatched_mcps": sc_un, "runs_per_scenario": n_runs, **sc_per, **breakdown(sc_recs)},
         "nav_state_spread_test_flights_kmeans": nav_state_spread(p3, rng),
         "hybrid": run_hybrid(rng, cfg, n_hyb, 64),
         "config": {"refine_planes": list(cfg.refine_planes), "vertical_method": cfg.vertical_method,
+                   "horizontal_method": cfg.horizontal_method,
+                   "turn_rate_q": list(np.atleast_1d(cfg.turn_rate_q).astype(float)),
                    "rate_model": cfg.rate_model, "rate_q": list(np.atleast_1d(cfg.rate_q).astype(float)),
                    "lag_s": cfg.lag_s, "search_before_s": cfg.search_before_s, "search_after_s": cfg.search_after_s,
                    "lead_s": cfg.lead_s, "estimate": cfg.estimate, "regularization": cfg.regularization,

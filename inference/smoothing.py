@@ -46,18 +46,29 @@ the maneuver began, and its state is the *filtered* IMM estimate at the CUSUM's 
 
 Solving: the graph is linear-Gaussian; it is a :class:`gtsam.GaussianFactorGraph` of
 :class:`gtsam.JacobianFactor` s, eliminated by GTSAM into a Bayes net (the MAP = the posterior
-mean); :class:`gtsam.Marginals` gives the covariance of x(τ). The log marginal likelihood of the
-window's reports given τ,
+mean); :class:`gtsam.Marginals` gives the covariance of x(τ).
 
-    log p(y | τ) = Σ_f log c_f − E(x*) − log p(x* | y),
+Change time, candidates τ ∈ [k_c − ``search_before_s``, k_c + ``search_after_s``] inside the
+window, two scores (``horizontal_method`` / ``vertical_method``):
 
-(c_f the normalisers of the factors, E the graph error at the optimum x*, log p(x* | y) the
-eliminated Bayes net's log density there) plus the mode chain's log prior of the one-switch mode
-sequence (Π(dt), eq. 3.18) is compared over candidate change times τ ∈ [k_c − ``search_before_s``,
-k_c + ``search_after_s``] inside the window. The refined change time is the MAP τ
-(``estimate="map"``, default) or the posterior mean over τ (``"mean"``, with the state as the
-posterior mixture's mean and covariance). Only horizontal change times are refined by default
-(``refine_planes``); vertical MCPs are smoothed at k_c (docs/smoothing.md has the figures).
+* ``"rate"`` (default, both planes; :func:`_smooth_rate`) — the modes are *defined* by thresholds
+  on the rates (|ψ̇| > 1.5 °/s, |ż| > 200 ft/min: ``hier_intent.model.mode_from_rates``). A graph
+  with one rate model on every step (horizontally the IMM's CT, vertically [z, ż, z̈] with white
+  jerk — ADS-B reports no vertical rate, the quantized altitude is all there is — q by the
+  graph's log-evidence over a grid) gives the smoothed rate marginals; τ maximises the probability
+  of the one-switch segmentation, Σ_{j≤τ} log P(rate_j on the old side) + Σ_{j>τ} log P(new side).
+* ``"evidence"`` — the log marginal likelihood of the window's reports given τ,
+
+      log p(y | τ) = Σ_f log c_f − E(x*) − log p(x* | y),
+
+  (c_f the normalisers of the factors, E the graph error at the optimum x*, log p(x* | y) the
+  eliminated Bayes net's log density there) plus the mode chain's log prior of the one-switch mode
+  sequence (Π(dt), eq. 3.18).
+
+The refined change time is the MAP τ (``estimate="map"``, default) or the posterior mean over τ
+(``"mean"``, with the state as the posterior mixture's mean and covariance); the state is the
+IMM-mode graph's (old mode up to τ, new after) smoothed state at τ. docs/smoothing.md has the
+figures of both scores.
 
 The switch filtered/smoothed (:class:`MCPSource`): per flight :func:`mcps_for` /
 :func:`smooth_mcps`; for learning :func:`smoothed_mcp_table` (an ``MCPTable`` for
@@ -84,7 +95,7 @@ from enum import Enum
 
 import numpy as np
 
-from hier_intent.model import CD_VERTICAL_SPEED_THRESHOLD, ModeChangePoint
+from hier_intent.model import CD_VERTICAL_SPEED_THRESHOLD, CT_TURN_RATE_THRESHOLD, ModeChangePoint
 
 from .changepoints import mcp_kind
 from .estimation import EstimatorConfig, ReportStatus, TrackEstimate
@@ -151,21 +162,25 @@ class SmootherConfig:
         False: τ = k_c, smoothing only.
     refine_planes : tuple of str
         Planes whose change times are refined (the others are smoothed at k_c). Default both.
-    vertical_method : {"rate", "evidence"}
-        How a vertical change time is refined. ``"rate"`` (default): from the smoothed vertical rate
-        and the mode's definition |ż| > 200 ft/min (:func:`_smooth_vertical_rate`). ``"evidence"``:
-        as horizontally, log p(y | τ) of the IMM's CH/CD models — these let CD explain level flight
-        and slow descents below the threshold (the IMM's CH is a random-walk altitude, CD a white
-        vertical acceleration, the altitude a 25 ft quantized series), so the MAP τ moves to the start
-        of any slow descent; on the simulated airport flights it made the change times worse
-        (docs/smoothing.md).
+    vertical_method, horizontal_method : {"rate", "evidence"}
+        How a change time is refined. ``"rate"`` (default): from the smoothed rate (ż, ψ̇) and the
+        modes' definition |ż| > 200 ft/min, |ψ̇| > 1.5 °/s (:func:`_smooth_rate`). ``"evidence"``:
+        the log-evidence log p(y | τ) + log p(τ) of the IMM-mode graphs. Vertically the IMM's CH
+        (random-walk altitude) and CD (white vertical acceleration) let CD explain level flight and
+        slow descents below the threshold, so the evidence puts τ at the start of any slow descent;
+        horizontally CT starts where the acceleration starts, before the 1.5 °/s crossing. On the
+        simulated airport flights "rate" has the lower errors in both planes (docs/smoothing.md).
+    turn_rate_q : float or tuple of float
+        q of the CT model of the horizontal rate graph ((m/s²)² per step, as the IMM's q_CT = 1);
+        several: empirical Bayes as ``rate_q``.
     rate_model : {"jerk", "cd"}
         Rate-smoothing model of ``"rate"``: [z, ż, z̈] with white jerk (default; the simulator's
         vertical speed ramps smoothly), or the IMM's 2-state CD model (white vertical acceleration).
     rate_q : float or tuple of float
-        Process noise q of the rate model (m²/s⁶ for ``"jerk"``, m²/s⁴ for ``"cd"``); several values:
-        per window the one with the largest log-evidence p(y | q) (empirical Bayes). Default the
-        half-decade grid 3e-4 … 1 m²/s⁶ (jerk s.d. 0.02–1 m/s³).
+        Process noise q of the rate model: the variance per step of the z̈ increment ((m/s²)², white
+        jerk, ``"jerk"``) or of the ż increment ((m/s)², ``"cd"``); several values: per window the one
+        with the largest log-evidence p(y | q) (empirical Bayes). Default the half-decade grid
+        3e-4 … 1 (increment s.d. 0.017 … 1 m/s² per second).
     rate_acc_sd : float, m/s²
         Prior s.d. of z̈ at the window start (``"jerk"``; the IMM has no z̈).
     estimate : {"map", "mean"}
@@ -194,6 +209,8 @@ class SmootherConfig:
     velocity_white_var: float | None = 0.0
     min_window_steps: int = 2
     vertical_method: str = "rate"
+    horizontal_method: str = "rate"
+    turn_rate_q: float | tuple = (0.01, 0.03, 0.1, 0.3, 1.0)
     rate_model: str = "jerk"
     rate_q: float | tuple = (3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0)
     rate_acc_sd: float = 0.5
@@ -214,6 +231,11 @@ class SmootherConfig:
             raise ValueError(f"refine_planes must name 'horizontal' / 'vertical', got {self.refine_planes}")
         if self.vertical_method not in ("rate", "evidence"):
             raise ValueError(f"vertical_method must be 'rate' or 'evidence', got {self.vertical_method!r}")
+        if self.horizontal_method not in ("rate", "evidence"):
+            raise ValueError(f"horizontal_method must be 'rate' or 'evidence', got {self.horizontal_method!r}")
+        tq = np.atleast_1d(np.asarray(self.turn_rate_q, float))
+        if tq.ndim != 1 or tq.size == 0 or not np.all(np.isfinite(tq) & (tq > 0)):
+            raise ValueError(f"turn_rate_q must be one or more finite values > 0, got {self.turn_rate_q}")
         if self.rate_model not in ("jerk", "cd"):
             raise ValueError(f"rate_model must be 'jerk' or 'cd', got {self.rate_model!r}")
         rq = np.atleast_1d(np.asarray(self.rate_q, float))
@@ -787,8 +809,8 @@ def smooth_mcp(track, estimate: TrackEstimate, mcp: ModeChangePoint, config: Smo
             cand = np.union1d(cand, [win.j_change])
     else:
         cand = np.array([win.j_change])
-    if refine and mcp.plane == "vertical" and cfg.vertical_method == "rate":
-        return _smooth_vertical_rate(mcp, cfg, win, cand, old, new, A_all, Q_all, meas, m0, P0, x_ref, t0)
+    if refine and (cfg.vertical_method if mcp.plane == "vertical" else cfg.horizontal_method) == "rate":
+        return _smooth_rate(mcp, cfg, win, cand, old, new, A_all, Q_all, meas, m0, P0, x_ref, t0)
     sols, logev = [], []
     for jt in cand:
         modes = np.where(np.arange(1, L + 1) <= jt, old, new)
@@ -829,12 +851,11 @@ def smooth_mcp(track, estimate: TrackEstimate, mcp: ModeChangePoint, config: Smo
                        win.t.copy(), sb.x.copy(), time.perf_counter() - t0)
 
 
-def _log_new_side(m, s, new):
-    """log P(new mode's side of the 200 ft/min threshold) and log P(old side) of ż ~ N(m, s²)
-    (mode_from_rates: CD when |ż| > threshold)."""
+def _log_new_side(m, s, new, thr=CD_VERTICAL_SPEED_THRESHOLD):
+    """log P(new mode's side of the threshold) and log P(old side) of a rate ~ N(m, s²): mode 1 (CT,
+    CD) when |rate| > ``thr`` (mode_from_rates: 200 ft/min vertically, 1.5 °/s horizontally)."""
     from scipy.special import log_ndtr
 
-    thr = CD_VERTICAL_SPEED_THRESHOLD
     am = np.abs(m)  # the band is symmetric: P(|ż| ≤ thr) is the same for ±m
     lo, up = log_ndtr((-thr - am) / s), log_ndtr((thr - am) / s)
     l_cd = np.logaddexp(lo, log_ndtr((am - thr) / s))   # log[P(ż < −thr) + P(ż > thr)]
@@ -842,51 +863,97 @@ def _log_new_side(m, s, new):
     return (l_cd, l_ch) if new == 1 else (l_ch, l_cd)
 
 
-def _smooth_vertical_rate(mcp, cfg, win, cand, old, new, A_all, Q_all, meas, m0, P0, x_ref, t0):
-    """Vertical change time from the smoothed vertical rate (``vertical_method="rate"``).
+def _best_q(build, qs, L):
+    """Solve the rate graph for every q (``build(q)`` → LinearChain); the solution of largest
+    log-evidence p(y | q) (empirical Bayes), with marginals at states 1..L."""
+    best = None
+    for q in qs:
+        sol = solve_chain(build(q), marginal_at=range(1, L + 1))
+        if best is None or sol.log_evidence > best.log_evidence:
+            best = sol
+    return best
 
-    ADS-B has no vertical velocity (``hier_intent.measurement``): the quantized altitude is all
-    there is. A graph over the window with one rate model on every step — [z, ż, z̈] with white jerk
-    (``rate_model="jerk"``) or the IMM's CD — and the same altitude factors gives the smoothed
-    marginals ż_j ~ N(m_j, s_j²) (GTSAM ``Marginals``); with several ``rate_q`` the q of largest
-    log-evidence is used. The vertical mode is *defined* by |ż| > 200 ft/min
+
+def _vertical_rate(cfg, win, meas, m0, P0, x_ref):
+    """Smoothed ż_j ~ N(m_j, s_j²), j = 1..L, of the window (rate model of ``rate_model``)."""
+    L = len(win.rows) - 1
+    dts = np.diff(win.t)
+    qs = tuple(np.atleast_1d(np.asarray(cfg.rate_q, float)))
+    if cfg.rate_model == "jerk":  # [z, ż, z̈], white jerk (Wiener vertical acceleration)
+        A3 = np.zeros((L, 3, 3))
+        A3[:, 0, 0] = A3[:, 1, 1] = A3[:, 2, 2] = 1.0
+        A3[:, 0, 1] = A3[:, 1, 2] = dts
+        A3[:, 0, 2] = 0.5 * dts ** 2
+        Bv = np.stack([0.5 * dts ** 2, dts, np.ones(L)], -1)
+        m3 = np.concatenate([m0, [0.0]])
+        P3 = np.zeros((3, 3))
+        P3[:2, :2] = P0
+        P3[2, 2] = cfg.rate_acc_sd ** 2
+        xr3 = np.column_stack([x_ref, np.zeros(L + 1)])
+        meas3 = [ChainMeasurement(mz_.j, np.array([[1.0, 0.0, 0.0]]), mz_.y, mz_.R) for mz_ in meas]
+
+        def build(q):
+            Q3 = q * Bv[:, :, None] * Bv[:, None, :] + cfg.regularization * np.eye(3)
+            return LinearChain(m3, P3, A3, Q3, meas3, xr3)
+    else:  # the IMM's CD model
+        def build(q):
+            A_cd, Qf = MotionModel("cd", q).matrices_factor(dts)
+            return LinearChain(m0, P0, A_cd, Qf @ np.swapaxes(Qf, -1, -2) + cfg.regularization * np.eye(2), meas,
+                               x_ref)
+    rate = _best_q(build, qs, L)
+    return rate.x[1:, 1], np.sqrt(np.array([rate.cov[j][1, 1] for j in range(1, L + 1)]))
+
+
+def _turn_rate(cfg, win, meas, m0, P0, x_ref):
+    """Smoothed turn rate ψ̇_j = (ξ̇ η̈ − η̇ ξ̈)/V² ~ N(m_j, s_j²), j = 1..L (linearised about the
+    smoothed mean), from the IMM's CT model (Wiener acceleration) on every step, q of ``turn_rate_q``."""
+    L = len(win.rows) - 1
+    dts = np.diff(win.t)
+    qs = tuple(np.atleast_1d(np.asarray(cfg.turn_rate_q, float)))
+
+    def build(q):
+        A, Qf = MotionModel("ct", q).matrices_factor(dts)
+        return LinearChain(m0, P0, A, Qf @ np.swapaxes(Qf, -1, -2) + cfg.regularization * np.eye(6), meas, x_ref)
+
+    sol = _best_q(build, qs, L)
+    x = sol.x[1:]
+    vx, ax, vy, ay = x[:, 1], x[:, 2], x[:, 4], x[:, 5]
+    V2 = np.maximum(vx * vx + vy * vy, 1.0)  # 1 m/s: a guard for a hovering estimate only
+    w = (vx * ay - vy * ax) / V2
+    G = np.zeros((L, 6))  # ∂ψ̇/∂x
+    G[:, 1] = ay / V2 - 2.0 * vx * w / V2
+    G[:, 2] = -vy / V2
+    G[:, 4] = -ax / V2 - 2.0 * vy * w / V2
+    G[:, 5] = vx / V2
+    C = np.array([sol.cov[j] for j in range(1, L + 1)])
+    return w, np.sqrt(np.einsum("li,lij,lj->l", G, C, G))
+
+
+def _smooth_rate(mcp, cfg, win, cand, old, new, A_all, Q_all, meas, m0, P0, x_ref, t0):
+    """Change time from the smoothed rate and the mode's threshold definition (``*_method="rate"``).
+
+    Vertically ADS-B has no vertical velocity (``hier_intent.measurement``): the quantized altitude
+    is all there is. A graph over the window with one rate model on every step — vertically
+    [z, ż, z̈] with white jerk (``rate_model="jerk"``) or the IMM's CD, horizontally the IMM's CT —
+    and the same measurement factors gives smoothed marginals of the rate r_j ~ N(m_j, s_j²)
+    (GTSAM ``Marginals``; the turn rate linearised); with several q the one of largest log-evidence
+    is used. The modes are *defined* by |ż| > 200 ft/min and |ψ̇| > 1.5 °/s
     (:func:`hier_intent.model.mode_from_rates`), so each candidate τ (the last old-mode state) is
     scored by the log-probability of the one-switch segmentation of the window,
 
-        S(τ) = Σ_{j ≤ τ} log P(ż_j on the old side) + Σ_{τ < j ≤ L} log P(ż_j on the new side),
+        S(τ) = Σ_{j ≤ τ} log P(r_j on the old side) + Σ_{τ < j ≤ L} log P(r_j on the new side),
 
     and the MAP τ (or the mean over exp S, ``estimate="mean"``) is taken. The MCP state at τ is the
-    smoothed state of the IMM-mode graph (old mode on the steps up to τ, new after), as horizontally.
+    smoothed state of the IMM-mode graph (old mode on the steps up to τ, new after).
     """
     L = len(win.rows) - 1
-    qs = tuple(np.atleast_1d(np.asarray(cfg.rate_q, float)))
-    best = None
-    dts = np.diff(win.t)
-    for q in qs:  # several q: the one of largest log-evidence p(y | q) (empirical Bayes)
-        if cfg.rate_model == "jerk":  # [z, ż, z̈], white jerk (Wiener vertical acceleration)
-            A3 = np.zeros((L, 3, 3))
-            A3[:, 0, 0] = A3[:, 1, 1] = A3[:, 2, 2] = 1.0
-            A3[:, 0, 1] = A3[:, 1, 2] = dts
-            A3[:, 0, 2] = 0.5 * dts ** 2
-            Bv = np.stack([0.5 * dts ** 2, dts, np.ones(L)], -1)
-            Q3 = q * Bv[:, :, None] * Bv[:, None, :] + cfg.regularization * np.eye(3)
-            m3 = np.concatenate([m0, [0.0]])
-            P3 = np.zeros((3, 3))
-            P3[:2, :2] = P0
-            P3[2, 2] = cfg.rate_acc_sd ** 2
-            xr3 = np.column_stack([x_ref, np.zeros(L + 1)])
-            meas3 = [ChainMeasurement(mz_.j, np.array([[1.0, 0.0, 0.0]]), mz_.y, mz_.R) for mz_ in meas]
-            sol = solve_chain(LinearChain(m3, P3, A3, Q3, meas3, xr3), marginal_at=range(1, L + 1))
-        else:
-            A_cd, Qf = MotionModel("cd", q).matrices_factor(dts)
-            Q_cd = Qf @ np.swapaxes(Qf, -1, -2) + cfg.regularization * np.eye(2)
-            sol = solve_chain(LinearChain(m0, P0, A_cd, Q_cd, meas, x_ref), marginal_at=range(1, L + 1))
-        if best is None or sol.log_evidence > best.log_evidence:
-            best = sol
-    rate = best
-    mz = rate.x[1:, 1]
-    sz = np.sqrt(np.array([rate.cov[j][1, 1] for j in range(1, L + 1)]))
-    l_new, l_old = _log_new_side(mz, sz, new)
+    if mcp.plane == "vertical":
+        mz, sz = _vertical_rate(cfg, win, meas, m0, P0, x_ref)
+        thr = CD_VERTICAL_SPEED_THRESHOLD
+    else:
+        mz, sz = _turn_rate(cfg, win, meas, m0, P0, x_ref)
+        thr = CT_TURN_RATE_THRESHOLD
+    l_new, l_old = _log_new_side(mz, sz, new, thr)
     c_old = np.concatenate([[0.0], np.cumsum(l_old)])        # Σ_{j≤τ} log P(old side), τ = 0..L
     c_new = np.concatenate([[0.0], np.cumsum(l_new)])
     score = c_old[cand] + (c_new[L] - c_new[cand])

@@ -227,6 +227,20 @@ def test_change_time_refinement_reduces_error(turn_mc):
     assert s.mcp.t_change == s.t_candidates[np.argmax(s.posterior)]
 
 
+def test_evidence_refinement_of_turns(turn_mc):
+    """horizontal_method="evidence" (log p(y | τ) of the CV/CT graphs) also beats the filtered turn
+    starts; the default "rate" score is at least as good on these turns."""
+    S, rec = turn_mc
+    rec_e = _turn_start_errors(S, SmootherConfig(horizontal_method="evidence"))
+    assert len(rec_e) == len(rec)
+    ef = np.sqrt(np.mean([r[0] ** 2 for r in rec_e]))
+    ee = np.sqrt(np.mean([r[1] ** 2 for r in rec_e]))
+    er = np.sqrt(np.mean([r[1] ** 2 for r in rec]))
+    assert ee < 0.85 * ef and er < 1.05 * ee
+    s = rec_e[0][4]
+    assert abs(s.posterior.sum() - 1.0) < 1e-12 and s.mcp.t_change == s.t_candidates[np.argmax(s.posterior)]
+
+
 def test_no_refinement_keeps_change_time(turn_mc):
     S, _ = turn_mc
     est = sc.run(S).track(0)
@@ -295,7 +309,7 @@ def test_bad_input_errors():
     for bad in (dict(lag_s=-1.0), dict(estimate="median"), dict(regularization=0.0),
                 dict(refine_planes=("up",)), dict(min_window_steps=0), dict(vertical_method="kalman"),
                 dict(rate_model="ca"), dict(rate_q=0.0), dict(rate_q=()), dict(rate_q=(1e-3, np.nan)),
-                dict(rate_acc_sd=0.0)):
+                dict(rate_acc_sd=0.0), dict(horizontal_method="argmax"), dict(turn_rate_q=-1.0)):
         with pytest.raises(ValueError):
             SmootherConfig(**bad)
 
