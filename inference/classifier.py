@@ -5,7 +5,17 @@ Per report and aircraft:
 * alg. 4 — k_man counts the reports since the last observed navigation state that did not fit
   the model (initially 0; reset to 0, and the navigation history rejected, when one does not
   fit); p_man = exp(−k_man / τ_cl) (eq. 5.25; with τ_cl = 0, p_man = 1 at k_man = 0 and 0
-  after); p_thresh = max(p_man, p_cl_min) (eq. 5.26);
+  after); p_thresh = max(p_man, p_cl_min) (eq. 5.26). Alg. 4 (thesis p. 116, lines 3–5) also sets
+  k_man ← 0 at **every** update while max P(S(0)) = 0 — before the first observed navigation
+  state and from a rejection until a new history starts — so p_man = 1 there: an aircraft with
+  no valid navigation history is not classified complying ("we are certain that a pilot is not
+  navigating using a previously observed path"). :func:`effective_k_man` applies that rule
+  (``ClassifierParams.no_history_resets``; default None = what the model file records,
+  :data:`inference.matching.NO_HISTORY_KEY`, False for a model without the record — the
+  models ``hier-intent reproduce`` learns record True) to the tracker's counter, which counts
+  from the last rejection (documented difference: once a new history starts, the count includes
+  the reports without a history, so p_man decays from the rejection, not from the new history's
+  start). ``no_history_resets=False`` is the earlier reading (k_man reset only at a rejection).
 * alg. 3 — ŝ(0) = argmax P(S(0)) when a history exists (eq. 5.23); ŝ(1) = argmax Q1 over the
   states reachable from ŝ(0) (eq. 5.24; over all states without a history); reject H0
   (complying) when Q1(ŝ(1)) < p_thresh (eq. 5.21). The test uses the **unnormalised** Q1
@@ -27,7 +37,7 @@ import numpy as np
 
 from .matching import ModelArrays, log_normalise
 
-__all__ = ["ClassifierParams", "BehaviorResult", "p_man", "classify_behavior", "classification_rates",
+__all__ = ["ClassifierParams", "BehaviorResult", "p_man", "effective_k_man", "classify_behavior", "classification_rates",
            "COMPLYING", "NON_COMPLYING", "UNKNOWN"]
 
 #: Behavior codes of :attr:`BehaviorResult.behavior`.
@@ -45,10 +55,15 @@ class ClassifierParams:
         FPR < 0.05 at TPR ≈ 0.83 with τ_cl = 0; "of order 1e-4" with τ_cl = 10 s).
     tau_cl : float, reports
         Time constant τ_cl of p_man (eq. 5.25), in reports (= s at 1 Hz). Default 10.
+    no_history_resets : bool or None
+        Alg. 4 lines 3–5: k_man = 0 (p_man = 1) while there is no valid navigation history
+        (:func:`effective_k_man`; module docstring). None (default): the model's record
+        (``ModelArrays.no_history_resets``).
     """
 
     p_cl_min: float = 1e-4
     tau_cl: float = 10.0
+    no_history_resets: bool | None = None
 
     def __post_init__(self):
         if not (0.0 <= self.p_cl_min <= 1.0):
@@ -65,6 +80,24 @@ def p_man(k_man, tau_cl: float):
     return np.exp(-k / tau_cl)
 
 
+def effective_k_man(k_man, has_history, no_history_resets: bool = True):
+    """k_man as alg. 4 uses it: 0 wherever max P(S(0)) = 0 (no valid history), else ``k_man``.
+
+    Parameters
+    ----------
+    k_man : array of int
+        Reports since the last rejection (the tracker's counter).
+    has_history : array of bool, or None
+        A non-rejected navigation history exists (None: the rule is not applied).
+    no_history_resets : bool
+        False returns ``k_man`` unchanged (the reset only at a rejection).
+    """
+    k = np.asarray(k_man)
+    if not no_history_resets or has_history is None:
+        return k
+    return np.where(np.asarray(has_history, bool), k, 0)
+
+
 @dataclass
 class BehaviorResult:
     """Alg. 3 on N aircraft.
@@ -76,7 +109,9 @@ class BehaviorResult:
     p_thresh : (N,)
         max(p_man, p_cl_min) (eq. 5.26).
     p_man : (N,)
+        From :func:`effective_k_man` (eq. 5.25).
     k_man : (N,) int64
+        The tracker's counter (reports since the last rejection), as given.
     s0 : (N,) int64
         ŝ(0) (eq. 5.23), −1 where undefined (no history).
     s1 : (N,) int64
@@ -136,7 +171,8 @@ def classify_behavior(ma: ModelArrays, log_q1, belief, has_history, k_man,
     N, S = log_q1.shape
     has_history = np.asarray(has_history, bool)
     k_man = np.asarray(k_man, np.int64)
-    pm = p_man(k_man, params.tau_cl)
+    rule = ma.no_history_resets if params.no_history_resets is None else bool(params.no_history_resets)
+    pm = p_man(effective_k_man(k_man, has_history, rule), params.tau_cl)  # alg. 4
     p_thresh = np.maximum(pm, params.p_cl_min)  # eq. 5.26
     s0 = np.where(has_history, np.argmax(np.asarray(belief, float), axis=1), -1)  # eq. 5.23
     reach = np.ones((N, S), bool)
@@ -154,7 +190,8 @@ def classify_behavior(ma: ModelArrays, log_q1, belief, has_history, k_man,
                           s1.astype(np.int64), best, np.exp(lp), refined)
 
 
-def classification_rates(log_q1_best, k_man, positive, p_cl_min_grid, tau_cl_grid) -> list[dict]:
+def classification_rates(log_q1_best, k_man, positive, p_cl_min_grid, tau_cl_grid, has_history=None,
+                         no_history_resets: bool = True) -> list[dict]:
     """True/false positive rates of alg. 3 over a (p_cl_min, τ_cl) grid from recorded reports.
 
     Parameters
@@ -166,6 +203,11 @@ def classification_rates(log_q1_best, k_man, positive, p_cl_min_grid, tau_cl_gri
         True for reports of complying flights (thesis §7: every report of an airport-operations
         flight).
     p_cl_min_grid, tau_cl_grid : sequences of float
+    has_history : (R,) bool, optional
+        Recorded "valid history" per report: with ``no_history_resets`` the alg. 4 rule of
+        :func:`effective_k_man` is applied (as :func:`classify_behavior` does). Without it, the
+        recorded ``k_man`` is used as is.
+    no_history_resets : bool
 
     Returns
     -------
@@ -173,7 +215,7 @@ def classification_rates(log_q1_best, k_man, positive, p_cl_min_grid, tau_cl_gri
         ``{"p_cl_min", "tau_cl_s", "tpr", "fpr"}`` per grid point (NaN rate where a class is empty).
     """
     lq = np.asarray(log_q1_best, float)
-    k = np.asarray(k_man, float)
+    k = np.asarray(effective_k_man(k_man, has_history, no_history_resets), float)
     pos = np.asarray(positive, bool)
     n_pos, n_neg = int(pos.sum()), int((~pos).sum())
     out = []

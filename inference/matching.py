@@ -42,6 +42,11 @@ __all__ = [
     "MatchResult",
     "match_navigation_states",
     "LOG_Q0_MIN",
+    "MATCH_GATE_KEY",
+    "match_gate_log_q0",
+    "with_match_gate",
+    "NO_HISTORY_KEY",
+    "with_inference_settings",
     "PreviousStateUpdate",
     "previous_state_step",
     "NextStateLikelihood",
@@ -65,6 +70,65 @@ NO_KIND = -1
 #: the thesis's matcher returns "none" beyond ≈ 37.6 σ. Computed here in log space, the same
 #: gate is stated explicitly (log of the smallest normal double, −708.4).
 LOG_Q0_MIN = float(np.log(np.finfo(float).tiny))
+
+#: Key of the model file's ``learner`` record that holds the matching gate g (in standard
+#: deviations): an MCP "fits" a state only within g σ (log Q0 ≥ −g²/2). Absent: the thesis's gate,
+#: :data:`LOG_Q0_MIN`.
+MATCH_GATE_KEY = "match_gate_sigma"
+
+
+def match_gate_log_q0(gate_sigma) -> float:
+    """log Q0 threshold of a matching gate of ``gate_sigma`` standard deviations (None: thesis).
+
+    Extension [choose] (docs/navigation_model.md, "matching gate"): alg. 2 keeps any state with
+    Q0 > 0, so with states of km-size spreads every maneuver of a random flight matches some
+    state and its history survives; with a gate, an MCP farther than g σ (Mahalanobis distance
+    over ℓ_h ℓ_v, eq. 5.3: Δh²/σ_h² + Δz²/σ_v² > g²) from every state of its kind matches none,
+    does not fit, and rejects the navigation history (alg. 4).
+    """
+    if gate_sigma is None:
+        return LOG_Q0_MIN
+    g = float(gate_sigma)
+    if not (g > 0 and np.isfinite(g)):
+        raise ValueError(f"the matching gate must be a finite number of σ > 0, got {gate_sigma}")
+    return max(-0.5 * g * g, LOG_Q0_MIN)
+
+
+#: Key of the model file's ``learner`` record that switches on alg. 4's k_man = 0 while there
+#: is no valid navigation history (:func:`inference.classifier.effective_k_man`). Absent: False
+#: (k_man reset only at a rejection), unless :class:`inference.classifier.ClassifierParams` says.
+NO_HISTORY_KEY = "no_history_resets"
+
+
+def with_inference_settings(model: NavigationModel, match_gate_sigma=None, no_history_resets=None) -> NavigationModel:
+    """A copy of ``model`` whose ``learner`` record carries the online-inference settings.
+
+    Parameters
+    ----------
+    model : NavigationModel
+    match_gate_sigma : float or None
+        :data:`MATCH_GATE_KEY` (None: removed, the thesis's alg. 2).
+    no_history_resets : bool or None
+        :data:`NO_HISTORY_KEY` (None: removed).
+    """
+    from dataclasses import replace
+
+    rec = dict(model.learner) if isinstance(model.learner, dict) else {}
+    for key, val in ((MATCH_GATE_KEY, match_gate_sigma), (NO_HISTORY_KEY, no_history_resets)):
+        if val is None:
+            rec.pop(key, None)
+        elif key == MATCH_GATE_KEY:
+            match_gate_log_q0(val)  # validate
+            rec[key] = float(val)
+        else:
+            rec[key] = bool(val)
+    return replace(model, learner=rec)
+
+
+def with_match_gate(model: NavigationModel, gate_sigma) -> NavigationModel:
+    """A copy of ``model`` with the matching gate ``gate_sigma`` (other settings kept)."""
+    rec = model.learner if isinstance(model.learner, dict) else {}
+    return with_inference_settings(model, gate_sigma, rec.get(NO_HISTORY_KEY))
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,6 +157,12 @@ class ModelArrays:
     names : tuple of str
     step : (S, S) m
         3-D distance between state means, |s_i − s_j| (eq. 5.33).
+    log_q0_min : float
+        Matching gate of alg. 2 (:func:`match_gate_log_q0` of the model's ``learner``
+        ``match_gate_sigma``; :data:`LOG_Q0_MIN` without one).
+    no_history_resets : bool
+        The model's ``learner`` ``no_history_resets`` (False without one): alg. 4's k_man = 0
+        while there is no valid history, unless the classifier parameters say otherwise.
     """
 
     model: NavigationModel
@@ -109,6 +179,8 @@ class ModelArrays:
     goals: np.ndarray
     names: tuple
     step: np.ndarray
+    log_q0_min: float = LOG_Q0_MIN
+    no_history_resets: bool = False
 
     @classmethod
     def from_model(cls, model: NavigationModel) -> "ModelArrays":
@@ -120,12 +192,15 @@ class ModelArrays:
         var_h, var_v = model.var_h, model.var_v
         P = model.transitions.toarray()
         diff = means[:, None, :] - means[None, :, :]
+        rec = model.learner if isinstance(model.learner, dict) else {}
         return cls(model=model, means=means, var_h=var_h, var_v=var_v, sd_h=np.sqrt(var_h),
                    sd_v=np.sqrt(var_v), kind=np.array([KIND_CODES[k] for k in model.kinds], np.int8),
                    P=P, reach=P > 0, terminal=np.diag(P) > 0, O=model.observation.toarray(),
                    goals=np.asarray(model.goal_states, np.int64),
                    names=tuple(s.name or f"s{s.index}" for s in model.states),
-                   step=np.sqrt(np.einsum("ijk,ijk->ij", diff, diff)))
+                   step=np.sqrt(np.einsum("ijk,ijk->ij", diff, diff)),
+                   log_q0_min=match_gate_log_q0(rec.get(MATCH_GATE_KEY)),
+                   no_history_resets=bool(rec.get(NO_HISTORY_KEY, False)))
 
     @property
     def n_states(self) -> int:
@@ -232,7 +307,7 @@ class MatchResult:
         return self.state >= 0
 
 
-def match_navigation_states(ma: ModelArrays, position, kind, log_q0_min: float = LOG_Q0_MIN) -> MatchResult:
+def match_navigation_states(ma: ModelArrays, position, kind, log_q0_min: float | None = None) -> MatchResult:
     """Navigation-state matching (thesis alg. 2, eqs. 5.2–5.4), batched over MCPs.
 
     Parameters
@@ -242,13 +317,16 @@ def match_navigation_states(ma: ModelArrays, position, kind, log_q0_min: float =
         ENU position of each MCP at its change time k_c.
     kind : (M,) int
         :data:`KIND_CODES` of each MCP (``NO_KIND`` for CT→CV: never matched).
-    log_q0_min : float
-        A state matches only if log Q0 ≥ this (:data:`LOG_Q0_MIN`).
+    log_q0_min : float, optional
+        A state matches only if log Q0 ≥ this (default ``ma.log_q0_min``: the model's matching
+        gate, else :data:`LOG_Q0_MIN`).
 
     Returns
     -------
     MatchResult
     """
+    if log_q0_min is None:
+        log_q0_min = ma.log_q0_min
     pos = np.asarray(position, float).reshape(-1, 3)
     kind = np.asarray(kind).reshape(-1)
     d = ma.means[None, :, :] - pos[:, None, :]

@@ -63,7 +63,7 @@ from threadpoolctl import threadpool_limits
 
 from hier_intent.navigation import NavigationModel
 from inference.baselines import NO_INTENT_WINDOW_S
-from inference.classifier import COMPLYING, classification_rates
+from inference.classifier import COMPLYING, classification_rates, effective_k_man
 from inference.extraction import available_cores
 from inference.search import SearchParams, search_paths
 from inference.tracker import IntentTracker, classify_reports
@@ -108,6 +108,11 @@ class EvaluationSettings:
         The thesis's prediction window (40–300 s) for "most of the window" statements.
     duration_p_min : tuple of float
         p_min of the path-duration curves (0.05, 0.2: thesis fig. 6-8).
+    no_history_resets : bool or None
+        Alg. 4's k_man = 0 while there is no valid history, in the classifier sweep
+        (:func:`inference.classifier.effective_k_man`). None (default): the model's record, as the
+        tracker does (so the sweep and the prediction pass apply the same rule); a bool overrides
+        it in the sweep only (an ablation).
     """
 
     stride: int = 10
@@ -124,6 +129,7 @@ class EvaluationSettings:
     t_max: float = 300.0
     window_s: tuple = (40.0, 300.0)
     duration_p_min: tuple = (0.05, 0.2)
+    no_history_resets: bool | None = None
 
     def __post_init__(self):
         if int(self.stride) < 1:
@@ -318,7 +324,7 @@ def choose_operating_point(roc: list[dict], tau_cl: float, max_fpr: float) -> di
 
 
 def classifier_metrics(records: pd.DataFrame, labels: pd.DataFrame, settings: EvaluationSettings,
-                       chosen: dict | None = None) -> dict:
+                       chosen: dict | None = None, no_history_resets: bool | None = None) -> dict:
     """The ``classifier`` entry of the metrics JSON (INTERFACES.md) and the sweep behind figs. 6-1–6-3.
 
     Parameters
@@ -331,6 +337,9 @@ def classifier_metrics(records: pd.DataFrame, labels: pd.DataFrame, settings: Ev
     chosen : dict, optional
         A fixed operating point ``{"p_cl_min", "tau_cl_s"}`` (default: chosen by
         :func:`choose_operating_point`).
+    no_history_resets : bool, optional
+        Alg. 4's rule for the sweep (default ``settings.no_history_resets``, else False); pass
+        the model's (``ModelArrays.no_history_resets``) to match the tracker.
 
     Returns
     -------
@@ -345,8 +354,10 @@ def classifier_metrics(records: pd.DataFrame, labels: pd.DataFrame, settings: Ev
         raise ValueError(f"flights without truth labels: {', '.join(missing[:5])}")
     pos = labels["positive"].reindex(fid).to_numpy(bool)
     lq = records["log_q1_best"].to_numpy(float)
-    km = records["k_man"].to_numpy(float)
     prior = records["has_history"].to_numpy(bool)
+    # alg. 4: k_man = 0 (p_man = 1) wherever there is no valid history (inference.classifier)
+    rule = no_history_resets if no_history_resets is not None else bool(settings.no_history_resets)
+    km = effective_k_man(records["k_man"].to_numpy(float), prior, rule).astype(float)
     roc = classification_rates(lq, km, pos, settings.p_cl_grid, settings.tau_cl_grid)
     # share of all reports classified complying with a valid prior sequence (fig. 6-3):
     # P(complying | prior) · P(prior), the same decision rule as the ROC
@@ -511,7 +522,8 @@ def _predict_paths(ma, paths, kin, traj_params, la, fallback):
     path row (−1: none)."""
     traj = build_trajectories(ma, paths, kin, traj_params)
     pos = traj.positions(la)
-    ts = combine_paths(paths, pos, traj.within_path(la), la)
+    ts = combine_paths(paths, pos, traj.within_path(la), la,
+                       residual=fallback if getattr(traj_params, "residual_candidate", False) else None)
     has = paths.n_paths > 0
     mean = np.where(has[:, None, None], ts.mean, fallback)
     most = np.where(has[:, None, None], ts.most_likely, fallback)
@@ -882,7 +894,7 @@ def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.Da
     reports, truth : DataFrame
     unlearned : NavigationModel, optional
         The unlearned comparison (default: :func:`hier_intent.faa_pattern.faa_pattern_model` of the
-        model's airport).
+        model's airport, with the model's inference settings, :func:`inference.matching.with_inference_settings`).
     settings : EvaluationSettings
     chosen : dict, optional
         Fixed operating point ``{"p_cl_min", "tau_cl_s"}`` (default: chosen from the sweep).
@@ -904,13 +916,19 @@ def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.Da
     labels = flight_labels(truth)
     cfg = estimator_config_for(reports)
     if unlearned is None:
-        unlearned = faa_pattern_model(model.airport)
+        # the unlearned FAA-pattern model, inferred with the same matching gate as the model
+        from inference.matching import MATCH_GATE_KEY, NO_HISTORY_KEY, with_inference_settings
+
+        rec = model.learner if isinstance(model.learner, dict) else {}
+        unlearned = with_inference_settings(faa_pattern_model(model.airport), rec.get(MATCH_GATE_KEY),
+                                            rec.get(NO_HISTORY_KEY))
     rec = record_classification(model, reports, config=cfg, n_jobs=n_jobs, progress=progress)
-    cl = classifier_metrics(rec, labels, settings, chosen)
+    cl = classifier_metrics(rec, labels, settings, chosen, _history_rule(model, settings))
+    cl["no_history_resets"] = _history_rule(model, settings)
     if reference_classifier:
         rec_u = record_classification(unlearned, reports, config=cfg, n_jobs=n_jobs, progress=progress,
                                       desc="classify (unlearned)")
-        ref = classifier_metrics(rec_u, labels, settings)
+        ref = classifier_metrics(rec_u, labels, settings, None, _history_rule(unlearned, settings))
         cl["unlearned_reference"] = {k: ref[k] for k in ("roc", "tpr_at_fpr_0.05", "tpr_at_fpr_0.05_by_tau",
                                                          "at_p_cl_min_1e-4_tau_0", "chosen")}
     ch = cl["chosen"]

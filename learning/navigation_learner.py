@@ -43,6 +43,21 @@ THESIS.md §5. :class:`NavigationModelLearner` glues the pieces, scikit-learn st
    :meth:`NavigationStateClustering.observation_init`, with alg. 2 labels instead of nearest
    centroids); identity for goal states.
 
+**Which flights** (``behavior_filter``). The navigation model is the model of *complying*
+traffic (THESIS.md §6: non-complying behaviour is what the classifier must reject). With labels
+(simulated data), pass only the complying flights (what ``hier-intent reproduce`` does). Without
+labels (TrajAir, real ADS-B), ``behavior_filter="self-training"`` [choose]: learn on every flight,
+classify every report of every training flight with the threshold classifier (algs. 3–4,
+``self_training_params``, this model's matching gate), keep the flights with at least
+``self_training_min_share`` of their reports classified complying, re-learn on their MCPs (the
+extraction is done once), and repeat ``self_training_iter`` times (stopping early when the kept
+set no longer changes). The kept flights per round go into ``learner["self_training"]``.
+
+``match_gate_sigma`` (None: the thesis's alg. 2) is written into the model file's ``learner``
+record (:data:`inference.matching.MATCH_GATE_KEY`); online inference then matches an MCP only
+within that many σ of a state (:func:`inference.matching.match_gate_log_q0`). It does not change
+the learning (the training labels are alg. 2's, ungated).
+
 Goal states that no flight reaches (no event) cannot be learned: they are left out of the HMM fit
 and put back as terminal states (self-transition 1, never entered, π0 = 0, observed exactly) —
 a documented repair, listed in ``data_summary["unobserved_goal_states"]``. Without it their rows
@@ -77,9 +92,19 @@ from inference.hmm import TimeMajorBatch, expected_counts, log_likelihood, pad_s
 from .baum_welch import BaumWelchHMM, prune_transitions
 from .clustering import TCP_KINDS, NavigationStateClustering
 
-__all__ = ["NavigationModelLearner", "observation_start", "METHODS"]
+__all__ = ["NavigationModelLearner", "observation_start", "subset_table", "METHODS", "BEHAVIOR_FILTERS"]
 
 METHODS = ("em", "pyro-map", "pyro-vi")
+#: ``behavior_filter`` values of :class:`NavigationModelLearner`.
+BEHAVIOR_FILTERS = (None, "self-training")
+
+
+def subset_table(table: MCPTable, flight_ids) -> MCPTable:
+    """The rows and flights of ``table`` whose flight id is in ``flight_ids`` (order kept)."""
+    keep = set(str(f) for f in flight_ids)
+    f = table.frame[table.frame["flight_id"].astype(str).isin(keep)].reset_index(drop=True)
+    fl = table.flights[table.flights["flight_id"].astype(str).isin(keep)].reset_index(drop=True)
+    return MCPTable(f, fl, table.airport, dict(table.config))
 
 
 def observation_start(frame: pd.DataFrame, labels: np.ndarray, states) -> np.ndarray:
@@ -176,6 +201,19 @@ class NavigationModelLearner(BaseEstimator):
         Adam steps of each VI fit; L-BFGS loss evaluations per MAP phase.
     progress : bool
         Progress bar of the MCP extraction.
+    behavior_filter : None or "self-training"
+        Which training flights the model is learned from (module docstring; None: all given).
+    self_training_iter : int
+        Re-learning rounds of ``"self-training"``.
+    self_training_min_share : float
+        A flight is kept when at least this share of its reports is classified complying.
+    self_training_params : dict
+        ``p_cl_min``, ``tau_cl`` of the classification (default 1e-4, 10 s).
+    match_gate_sigma : float or None
+        Matching gate recorded for online inference (module docstring; None: thesis alg. 2).
+    no_history_resets : bool or None
+        Alg. 4's k_man = 0 while there is no valid history, recorded for online inference
+        (:data:`inference.matching.NO_HISTORY_KEY`; None: not recorded, the tracker's default).
 
     Attributes
     ----------
@@ -202,7 +240,11 @@ class NavigationModelLearner(BaseEstimator):
     curve_ : dict {TCPKind: dict(k, mean_distance_m, inertia_m2)}
         Within-cluster distance vs k (thesis fig. 4-1).
     timings_ : dict
-        Seconds spent in ``extraction``, ``clustering``, ``hmm``.
+        Seconds spent in ``extraction``, ``clustering``, ``hmm`` (and ``self_training``).
+    training_flights_ : list of str
+        The flights the final model was learned from.
+    self_training_ : list of dict
+        Per round of ``"self-training"``: ``n_flights`` kept, ``changed`` (empty otherwise).
     """
 
     def __init__(self, airport, rng, n_clusters="thesis", method: str = "em",
@@ -211,7 +253,9 @@ class NavigationModelLearner(BaseEstimator):
                  include_at_start: bool = False, warmup_s: float = 10.0,
                  goal_rules: GoalEventRules = GoalEventRules(),
                  vi_support: float = 0.01, vi_steps: int = 500, map_steps: int = 200,
-                 progress: bool = False):
+                 progress: bool = False, behavior_filter: str | None = None, self_training_iter: int = 2,
+                 self_training_min_share: float = 0.5, self_training_params: dict | None = None,
+                 match_gate_sigma: float | None = None, no_history_resets: bool | None = None):
         self.airport = airport
         self.rng = rng
         self.n_clusters = n_clusters
@@ -230,6 +274,12 @@ class NavigationModelLearner(BaseEstimator):
         self.vi_steps = vi_steps
         self.map_steps = map_steps
         self.progress = progress
+        self.behavior_filter = behavior_filter
+        self.self_training_iter = self_training_iter
+        self.self_training_min_share = self_training_min_share
+        self.self_training_params = self_training_params
+        self.match_gate_sigma = match_gate_sigma
+        self.no_history_resets = no_history_resets
 
     # ------------------------------------------------------------------ helpers
     def _generator(self) -> tuple[np.random.Generator, int | None]:
@@ -270,6 +320,17 @@ class NavigationModelLearner(BaseEstimator):
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         if not (self.prune_threshold is not None and 0.0 < float(self.prune_threshold) < 1.0):
             raise ValueError(f"prune_threshold must be in (0, 1), got {self.prune_threshold}")
+        if self.behavior_filter not in BEHAVIOR_FILTERS:
+            raise ValueError(f"behavior_filter must be None or 'self-training', got {self.behavior_filter!r}")
+        from inference.matching import match_gate_log_q0
+
+        match_gate_log_q0(self.match_gate_sigma)  # validate
+        st = self.behavior_filter == "self-training"
+        if st:
+            if not isinstance(data, pd.DataFrame):
+                raise ValueError("behavior_filter='self-training' needs the reports table (it classifies every report)")
+            if int(self.self_training_iter) < 1 or not (0.0 < float(self.self_training_min_share) <= 1.0):
+                raise ValueError("self_training_iter must be ≥ 1 and self_training_min_share in (0, 1]")
         rng, seed = self._generator()
         ap = self._airport()
         timings = {}
@@ -282,7 +343,52 @@ class NavigationModelLearner(BaseEstimator):
             table = extract_mcps(data, ap, config=self.estimator_config, n_jobs=self.n_jobs,
                                  progress=self.progress, rules=self.goal_rules, warmup_s=self.warmup_s)
         timings["extraction"] = time.perf_counter() - t0
+        self._fit_table(table, ap, rng, seed, description, timings)
+        rounds = []
+        if st:
+            t0 = time.perf_counter()
+            kept = [str(f) for f in table.flights["flight_id"]]
+            for r in range(int(self.self_training_iter)):
+                share = self._complying_share(data)
+                new = sorted(share.index[share >= float(self.self_training_min_share)])
+                changed = set(new) != set(kept)
+                rounds.append({"round": r + 1, "n_flights": len(new), "changed": bool(changed)})
+                if not new:
+                    raise ValueError("self-training: no training flight is classified complying")
+                if not changed:
+                    break
+                kept = new
+                self._fit_table(subset_table(table, kept), ap, rng, seed, description, timings)
+            timings["self_training"] = time.perf_counter() - t0
+            rec = dict(self.model_.learner)
+            rec["self_training"] = {"rounds": rounds, "min_share": float(self.self_training_min_share),
+                                    "params": self._st_params(), "n_flights_all": int(table.n_flights),
+                                    "n_flights_kept": len(kept)}
+            rec["timings_s"] = timings
+            self.model_ = replace(self.model_, learner=rec)
+            self.mcps_ = table
+        self.self_training_ = rounds
+        self.timings_ = timings
+        return self
 
+    def _st_params(self) -> dict:
+        p = {"p_cl_min": 1e-4, "tau_cl": 10.0}
+        p.update(dict(self.self_training_params or {}))
+        return {k: float(v) for k, v in p.items()}
+
+    def _complying_share(self, reports: pd.DataFrame) -> pd.Series:
+        """Share of each training flight's reports that ``model_`` classifies complying."""
+        from inference.classifier import COMPLYING
+        from inference.tracker import classify_reports
+
+        p = self._st_params()
+        with threadpool_limits(limits=1):
+            rec = classify_reports(self.model_, reports, p_cl_min=p["p_cl_min"], tau_cl=p["tau_cl"])
+        comp = (rec["behavior"].to_numpy() == COMPLYING).astype(float)
+        return pd.Series(comp, index=rec["flight_id"].astype(str).to_numpy()).groupby(level=0).mean()
+
+    def _fit_table(self, table: MCPTable, ap: Airport, rng, seed, description, timings) -> None:
+        """Clustering, labels and HMM on an MCP table (the body of :meth:`fit`)."""
         # ---- states
         t0 = time.perf_counter()
         tcp = table.tcp(self.include_at_start)
@@ -391,6 +497,7 @@ class NavigationModelLearner(BaseEstimator):
         pif /= pif.sum()
 
         summary = table.summary()
+        summary["training_flights"] = int(table.n_flights)
         lengths = np.array([len(s) for s in seqs])
         summary.update({
             "source": description or "",
@@ -419,6 +526,13 @@ class NavigationModelLearner(BaseEstimator):
             "goal_rules": {k: (None if v is None else float(v)) for k, v in vars(self.goal_rules).items()},
             "timings_s": timings,
         }
+        from inference.matching import MATCH_GATE_KEY, NO_HISTORY_KEY
+
+        if self.match_gate_sigma is not None:
+            learner[MATCH_GATE_KEY] = float(self.match_gate_sigma)
+        if self.no_history_resets is not None:
+            learner[NO_HISTORY_KEY] = bool(self.no_history_resets)
+        learner["behavior_filter"] = self.behavior_filter
         if self.method == "pyro-vi":
             # posterior of each row restricted to its kept set A: entry j ~ Beta(α_ij, α_iA − α_ij),
             # whose mean is the stored (renormalised) π_ij
@@ -465,8 +579,7 @@ class NavigationModelLearner(BaseEstimator):
         self.n_iter_ = int(n_iter)
         self.branching_factor_ = float(model.branching_factor)
         self.curve_ = clustering.curve_
-        self.timings_ = timings
-        return self
+        self.training_flights_ = [str(f) for f in table.flights["flight_id"]]
 
     # ------------------------------------------------------------------ use
     def _check_fitted(self):

@@ -17,9 +17,10 @@ from inference.classifier import (
     ClassifierParams,
     classification_rates,
     classify_behavior,
+    effective_k_man,
     p_man,
 )
-from inference.matching import ModelArrays
+from inference.matching import ModelArrays, with_inference_settings
 from inference.scenarios import kinematics
 from inference.tracker import IntentTracker, classify_reports
 
@@ -39,13 +40,44 @@ def test_p_man_and_threshold():
     assert p_man([0, 1, 50], 0.0).tolist() == [1.0, 0.0, 0.0]  # τ_cl = 0
     ma = small_model(np.full((3, 3), 1 / 3))
     lq = np.log(np.array([[0.01, 0.001, 0.0001]] * 3))
-    res = classify_behavior(ma, lq, np.zeros((3, 3)), np.zeros(3, bool), np.array([0, 30, 200]),
+    belief = np.tile([1.0, 0.0, 0.0], (3, 1))
+    res = classify_behavior(ma, lq, belief, np.ones(3, bool), np.array([0, 30, 200]),
                             ClassifierParams(p_cl_min=1e-3, tau_cl=10.0))
     assert np.allclose(res.p_thresh, np.maximum(np.exp(-np.array([0, 30, 200]) / 10.0), 1e-3))  # eq. 5.26
     # Q1(ŝ(1)) = 0.01 (unnormalised): reject while p_thresh > 0.01
     assert res.behavior.tolist() == [NON_COMPLYING, NON_COMPLYING, COMPLYING]
     assert res.s1.tolist() == [0, 0, 0] and np.allclose(res.q1_best, 0.01)
-    assert np.all(res.s0 == -1) and not res.refined.any()
+    assert np.all(res.s0 == 0) and res.refined.tolist() == [False, False, True]
+
+
+def test_no_history_means_k_man_zero_alg4():
+    """Alg. 4 lines 3–5: while max P(S(0)) = 0, k_man ← 0, so p_man = 1 and H0 is rejected."""
+    ma = small_model(np.full((3, 3), 1 / 3))
+    lq = np.log(np.array([[0.9, 0.5, 0.1]] * 2))
+    k = np.array([500, 500])
+    hist = np.array([False, True])
+    belief = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    for tau in (0.0, 10.0):
+        res = classify_behavior(ma, lq, belief, hist, k, ClassifierParams(p_cl_min=1e-4, tau_cl=tau,
+                                                                          no_history_resets=True))
+        assert res.p_man.tolist()[0] == 1.0 and res.behavior.tolist() == [NON_COMPLYING, COMPLYING]
+        assert res.k_man.tolist() == [500, 500]  # the counter itself is reported as given
+    # the earlier reading (reset only at a rejection) keeps the counter
+    res = classify_behavior(ma, lq, belief, hist, k, ClassifierParams(p_cl_min=1e-4, tau_cl=10.0,
+                                                                      no_history_resets=False))
+    assert res.behavior.tolist() == [COMPLYING, COMPLYING]
+    # default: the model's record (ModelArrays.no_history_resets), False for a model without one
+    assert not ma.no_history_resets
+    res = classify_behavior(ma, lq, belief, hist, k, ClassifierParams(p_cl_min=1e-4, tau_cl=10.0))
+    assert res.behavior.tolist() == [COMPLYING, COMPLYING]
+    ma2 = ModelArrays.from_model(with_inference_settings(ma.model, 3.0, True))
+    assert ma2.no_history_resets and ma2.log_q0_min == -4.5
+    res = classify_behavior(ma2, lq, belief, hist, k, ClassifierParams(p_cl_min=1e-4, tau_cl=10.0))
+    assert res.behavior.tolist() == [NON_COMPLYING, COMPLYING]
+    assert effective_k_man(k, hist).tolist() == [0, 500]
+    # the sweep applies the same rule when given the recorded history flags
+    r = classification_rates(lq.max(axis=1), k, np.array([True, True]), [1e-4], [10.0], has_history=hist)
+    assert r[0]["tpr"] == 0.5
 
 
 def test_k_man_decay_flips_to_complying_and_p_cl_min_floor():
@@ -53,13 +85,14 @@ def test_k_man_decay_flips_to_complying_and_p_cl_min_floor():
     lq = np.log(np.array([[0.05, 0.01]]))
     k = np.arange(0, 100)
     params = ClassifierParams(p_cl_min=1e-4, tau_cl=10.0)
-    beh = np.array([classify_behavior(ma, lq, np.zeros((1, 2)), np.zeros(1, bool), np.array([kk]), params).behavior[0]
+    b1 = np.array([[1.0, 0.0]])
+    beh = np.array([classify_behavior(ma, lq, b1, np.ones(1, bool), np.array([kk]), params).behavior[0]
                     for kk in k])
     flip = int(np.argmax(beh == COMPLYING))
     assert flip == int(np.ceil(-10.0 * np.log(0.05)))  # first k with exp(−k/τ) ≤ Q1(ŝ(1))
     assert np.all(beh[flip:] == COMPLYING) and np.all(beh[:flip] == NON_COMPLYING)
     # the floor: Q1 below p_cl_min is never complying, however long the history
-    low = classify_behavior(ma, np.log(np.array([[1e-5, 1e-6]])), np.zeros((1, 2)), np.zeros(1, bool),
+    low = classify_behavior(ma, np.log(np.array([[1e-5, 1e-6]])), b1, np.ones(1, bool),
                             np.array([10 ** 6]), params)
     assert low.behavior[0] == NON_COMPLYING
 
