@@ -45,7 +45,7 @@ from hier_intent.model import NavigationIntent
 from .matching import ModelArrays
 
 __all__ = ["SearchParams", "PathSet", "StopReason", "uninformed_search", "informed_search", "search_paths",
-           "concat_path_sets", "empty_path_set"]
+           "concat_path_sets", "empty_path_set", "goal_reach_probability", "continue_paths"]
 
 
 class StopReason:
@@ -75,6 +75,20 @@ class SearchParams:
     max_depth : int
         Hard cap on the number of states of a path [choose]: 64, far beyond any path that
         p_min and t_max allow unless the model has a zero-length cycle of probability 1.
+    continue_chain : bool
+        :func:`search_paths` continues every path whose D / V is below t_max along the most
+        likely continuation of the navigation chain (:func:`continue_paths`), so that the
+        trajectory covers the window [choose, default True; False: the bare algs. 5–6].
+    condition_on_goal : bool
+        Alg. 6 compares p_min with the path probability *given that the goal is reached*,
+        P(n | g) = P(n) / P(reach g) (:func:`goal_reach_probability`) [choose, default True;
+        False: the unconditioned P(n) of eq. 5.1].
+    informed_retry : tuple of float
+        Alg. 6: an aircraft whose search returns no path is searched again with p_min
+        multiplied by each factor in turn (default (0.5, 0.25, 0.1, 0.01): the first level that
+        finds a path is kept, so the path set stays small) before the fallback to alg. 5
+        [choose; on the medium test set no retry found a path in 55 % of the full-stop reports,
+        this ladder in 86 %].
     """
 
     p_min: float = 0.05
@@ -82,6 +96,9 @@ class SearchParams:
     p_min_informed: float | None = None
     t_max_informed: float | None = None
     max_depth: int = 64
+    continue_chain: bool = True
+    condition_on_goal: bool = True
+    informed_retry: tuple = (0.5, 0.25, 0.1, 0.01)
 
     def __post_init__(self):
         for name in ("p_min", "p_min_informed"):
@@ -94,6 +111,8 @@ class SearchParams:
                 raise ValueError(f"{name} must be > 0, got {v}")
         if int(self.max_depth) < 1:
             raise ValueError(f"max_depth must be ≥ 1, got {self.max_depth}")
+        if any(not (0.0 < float(f) < 1.0) for f in self.informed_retry):
+            raise ValueError(f"informed_retry factors must lie in (0, 1), got {self.informed_retry}")
 
     @property
     def informed_p_min(self) -> float:
@@ -132,6 +151,9 @@ class PathSet:
         The paths of the aircraft come from the informed search.
     goal : (N,) int64
         Goal state given to the search (−1: none).
+    n_searched : (n,) int64, optional
+        States found by the search itself (algs. 5–6); the states beyond them up to ``length``
+        are the chain continuation of :func:`continue_paths` (default: ``length``, none).
     """
 
     aircraft: np.ndarray
@@ -146,6 +168,11 @@ class PathSet:
     n_added: np.ndarray
     informed: np.ndarray
     goal: np.ndarray
+    n_searched: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.n_searched is None:
+            self.n_searched = np.asarray(self.length, np.int64).copy()
 
     def __len__(self) -> int:
         return int(self.aircraft.shape[0])
@@ -287,40 +314,44 @@ def uninformed_search(ma: ModelArrays, p_next, position, speed, params: SearchPa
     return _assemble(N, paths, n_tested, n_added, np.zeros(N, bool), np.full(N, -1, np.int64))
 
 
-def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: SearchParams,
-                    active=None) -> PathSet:
-    """Alg. 6 (known goal) for N aircraft; aircraft without a goal (−1) get no paths.
+def goal_reach_probability(ma: ModelArrays, goals, max_depth: int = 64) -> np.ndarray:
+    """Probability of reaching each goal along the paths alg. 6 can return.
+
+    h_g(s) = Σ over the paths n = (s, …, g) of at most ``max_depth`` states, no two consecutive
+    states equal and g only at the end, of Π π (eq. 5.1 without the first segment):
+    h⁽¹⁾ = e_g, h⁽ᵐ⁾(s) = e_g(s) + [s ≠ g] Σ_{j ≠ s} π_sj h⁽ᵐ⁻¹⁾(j).
 
     Parameters
     ----------
     ma : ModelArrays
-    p_next : (N, S)
-        P(s(1)).
-    position : (N, 3) m
-    speed : (N,) m/s
-    goal : (N,) int
-        Goal state per aircraft (−1: none).
-    params : SearchParams
-        ``informed_p_min``, ``informed_t_max`` and ``max_depth`` are used.
-    active : (N,) bool, optional
+    goals : (G,) int
+        Goal state indices.
+    max_depth : int
 
     Returns
     -------
-    PathSet
-        ``informed`` is True for aircraft with a goal; every path ends at the aircraft's goal.
+    (G, S)
+        h; P(reach g | x̂, m̂) = Σ_s p(s(1) = s) h_g(s).
     """
-    p_next = np.asarray(p_next, float)
-    N, S = p_next.shape
-    pos = np.asarray(position, float)
-    V = np.asarray(speed, float)
-    goal = np.asarray(goal, np.int64)
-    act = (np.ones(N, bool) if active is None else np.asarray(active, bool)) & (goal >= 0)
-    if np.any(goal >= S):
-        raise ValueError(f"goal state index outside 0..{S - 1}")
-    if np.any(act & ~(V > 0)):
-        raise ValueError("the path search needs a positive speed for every searched aircraft")
-    p_min, t_max, max_depth = float(params.informed_p_min), float(params.informed_t_max), int(params.max_depth)
-    p1max = p_next.max(axis=1) if S else np.zeros(N)
+    goals = np.atleast_1d(np.asarray(goals, np.int64))
+    S = ma.P.shape[0]
+    Pn = ma.P * ~np.eye(S, dtype=bool)  # π_sj, j ≠ s
+    e = np.zeros((goals.shape[0], S))
+    e[np.arange(goals.shape[0]), goals] = 1.0
+    h = e.copy()
+    for _ in range(int(max_depth) - 1):
+        h_new = e + (h @ Pn.T) * (1.0 - e)  # h(s) = Σ_j π_sj h(j) for s ≠ g
+        if np.allclose(h_new, h, rtol=1e-13, atol=0.0):
+            h = h_new
+            break
+        h = h_new
+    return h
+
+
+def _informed_once(ma, p_eff, pos, V, goal, p_min, t_max, max_depth, act):
+    """One backward pass of alg. 6 (see :func:`informed_search`); returns (paths, n_tested, n_added)."""
+    N, S = p_eff.shape
+    p1max = p_eff.max(axis=1) if S else np.zeros(N)
     a = np.flatnonzero(act)
     s = goal[a]
     q = np.ones(len(a))
@@ -333,20 +364,21 @@ def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: Sear
     paths = []
     level = 0
     while len(s):
-        full = p_next[a, s] * q
+        full = p_eff[a, s] * q
         d0 = ma.means[s] - pos[a]
         D = np.sqrt(np.einsum("ij,ij->i", d0, d0)) + dint
         emit = (full >= p_min) & (full > 0)
         if emit.any():
             rows = np.flatnonzero(emit)
             st = _backtrack(levels_state, levels_parent, level, rows, reverse=True)
-            paths.append((a[rows], st, np.full(len(rows), level + 1, np.int64), full[rows], p_next[a[rows], s[rows]],
+            paths.append((a[rows], st, np.full(len(rows), level + 1, np.int64), full[rows], p_eff[a[rows], s[rows]],
                           D[rows], np.full(len(rows), StopReason.GOAL)))
         grow = (D < t_max * V[a]) & (level + 1 < max_depth)
         g = np.flatnonzero(grow)
         if not len(g):
             break
         pred = PT[s[g]] * not_self[s[g]]  # π_{j s}, j ≠ s
+        pred = pred * (np.arange(S)[None, :] != goal[a[g], None])  # the goal only at the end
         cand = q[g, None] * pred
         n_tested += np.bincount(a[g], weights=(pred > 0).sum(axis=1), minlength=N).astype(np.int64)
         keep = (pred > 0) & (p1max[a[g], None] * cand >= p_min)
@@ -362,7 +394,132 @@ def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: Sear
         levels_state.append(s)
         levels_parent.append(parent)
         level += 1
-    return _assemble(N, paths, n_tested, n_added, act.copy(), np.where(act, goal, -1))
+    return paths, n_tested, n_added
+
+
+def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: SearchParams,
+                    active=None) -> PathSet:
+    """Alg. 6 (known goal) for N aircraft; aircraft without a goal (−1) get no paths.
+
+    With ``params.condition_on_goal`` the probabilities are those given the goal,
+    P(n | g) = p(s_1) Π π / Z, Z = Σ_s p(s(1) = s) h_g(s) (:func:`goal_reach_probability`): the
+    goal is known, so only paths reaching it are candidates, and their probabilities sum to ≤ 1
+    over every returned path (at most 1 / p_min paths in all, eq. 5.32's bound). An aircraft
+    whose pass returns no path is searched again with p_min × ``params.informed_retry`` (costs
+    add up).
+
+    Parameters
+    ----------
+    ma : ModelArrays
+    p_next : (N, S)
+        P(s(1)).
+    position : (N, 3) m
+    speed : (N,) m/s
+    goal : (N,) int
+        Goal state per aircraft (−1: none).
+    params : SearchParams
+        ``informed_p_min``, ``informed_t_max``, ``max_depth``, ``condition_on_goal`` and
+        ``informed_retry`` are used.
+    active : (N,) bool, optional
+
+    Returns
+    -------
+    PathSet
+        ``informed`` is True for aircraft with a goal; every path ends at the aircraft's goal
+        (which appears only there); ``probability`` is P(n | g) with ``condition_on_goal``.
+    """
+    p_next = np.asarray(p_next, float)
+    N, S = p_next.shape
+    pos = np.asarray(position, float)
+    V = np.asarray(speed, float)
+    goal = np.asarray(goal, np.int64)
+    act = (np.ones(N, bool) if active is None else np.asarray(active, bool)) & (goal >= 0)
+    if np.any(goal >= S):
+        raise ValueError(f"goal state index outside 0..{S - 1}")
+    if np.any(act & ~(V > 0)):
+        raise ValueError("the path search needs a positive speed for every searched aircraft")
+    p_min, t_max, max_depth = float(params.informed_p_min), float(params.informed_t_max), int(params.max_depth)
+    p_eff = p_next
+    if params.condition_on_goal and act.any():
+        ug, inv = np.unique(goal[act], return_inverse=True)
+        h = goal_reach_probability(ma, ug, max_depth)
+        Z = np.zeros(N)
+        Z[act] = np.einsum("ij,ij->i", p_next[act], h[inv])
+        act = act & (Z > 0)  # the goal is unreachable from every likely next state
+        p_eff = np.divide(p_next, Z[:, None], out=np.zeros_like(p_next), where=Z[:, None] > 0)
+    paths, n_tested, n_added = _informed_once(ma, p_eff, pos, V, goal, p_min, t_max, max_depth, act)
+    for f in params.informed_retry:
+        found = np.zeros(N, bool)
+        for pp in paths:
+            found[pp[0]] = True
+        again = act & ~found
+        if not again.any():
+            break
+        more, t2, a2 = _informed_once(ma, p_eff, pos, V, goal, p_min * float(f), t_max, max_depth, again)
+        paths += more
+        n_tested += t2
+        n_added += a2
+    act_in = (np.ones(N, bool) if active is None else np.asarray(active, bool)) & (goal >= 0)
+    n_tested += act_in & ~act  # Z = 0: the goal was tested, nothing else
+    ps = _assemble(N, paths, n_tested, n_added, act_in.copy(), np.where(act_in, goal, -1))
+    if params.condition_on_goal and len(ps):
+        ps.first_probability = p_next[ps.aircraft, ps.states[:, 0]]  # p(s_1 | x̂, m̂), unconditioned
+    return ps
+
+
+def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_depth: int = 64) -> PathSet:
+    """Continue each path along the most likely continuation of the navigation chain.
+
+    From the last state s of a path, append j* = argmax_{j ≠ s} π_sj while D / V < t_max
+    (eq. 5.33, the same rule that ends alg. 5), the path has fewer than ``max_depth`` states and
+    s is not *absorbing*: π_ss ≥ max_{j ≠ s} π_sj (the chain most likely stays — a full stop, an
+    exit — or s has no other successor). P(n), ``first_probability`` and ``stop`` stay those of
+    the searched path (the continuation is its most likely completion, not a new candidate);
+    ``distance_m`` becomes D of the continued path; ``n_searched`` keeps the searched length.
+
+    Parameters
+    ----------
+    ma : ModelArrays
+    paths : PathSet
+    speed : (N,) m/s
+    t_max : float, s
+    max_depth : int
+
+    Returns
+    -------
+    PathSet
+        A new path set (the input is not modified).
+    """
+    n = len(paths)
+    if n == 0:
+        return paths
+    S = ma.P.shape[0]
+    Pn = ma.P * ~np.eye(S, dtype=bool)
+    succ = np.argmax(Pn, axis=1)
+    p_succ = Pn[np.arange(S), succ]
+    absorbing = (np.diag(ma.P) >= p_succ) | (p_succ <= 0)
+    V = np.asarray(speed, float)[paths.aircraft]
+    length = paths.length.copy()
+    last = paths.last_state()
+    dist = paths.distance_m.copy()
+    extra = []
+    live = np.flatnonzero(~absorbing[last] & (dist < t_max * V) & (length < max_depth))
+    while len(live):
+        nxt = succ[last[live]]
+        dist[live] += ma.step[last[live], nxt]
+        extra.append((live, nxt))
+        last[live] = nxt
+        length[live] += 1
+        live = live[~absorbing[nxt] & (dist[live] < t_max * V[live]) & (length[live] < max_depth)]
+    L = int(length.max())
+    states = np.full((n, L), -1, np.int64)
+    states[:, :paths.states.shape[1]] = paths.states
+    pos = paths.length.copy()
+    for rows, nxt in extra:
+        states[rows, pos[rows]] = nxt
+        pos[rows] += 1
+    return PathSet(paths.aircraft, states, length, paths.probability, paths.first_probability, dist, paths.stop,
+                   paths.offsets, paths.n_tested, paths.n_added, paths.informed, paths.goal, paths.n_searched.copy())
 
 
 def concat_path_sets(a: PathSet, b: PathSet) -> PathSet:
@@ -395,8 +552,16 @@ def search_paths(ma: ModelArrays, p_next, position, speed, params: SearchParams,
     PathSet
         ``informed[i]`` is True when aircraft i's paths come from alg. 6; an aircraft whose
         informed search found no path is searched by alg. 5 (its costs include both searches,
-        ``goal`` keeps the requested goal).
+        ``goal`` keeps the requested goal). With ``params.continue_chain`` every path is then
+        continued along the chain (:func:`continue_paths`) to t_max.
     """
+    out = _search(ma, p_next, position, speed, params, active, goal)
+    if params.continue_chain:
+        out = continue_paths(ma, out, speed, params.t_max, params.max_depth)
+    return out
+
+
+def _search(ma, p_next, position, speed, params, active, goal):
     p_next = np.asarray(p_next, float)
     N = p_next.shape[0]
     act = np.ones(N, bool) if active is None else np.asarray(active, bool)

@@ -444,9 +444,10 @@ def predict(ma: ModelArrays, paths: PathSet, kin: Kinematics, behavior: Behavior
     la = np.asarray(params.lookahead_s, float)
     traj = build_trajectories(ma, paths, kin, params.trajectory)
     pos = traj.positions(la)
-    ts = combine_paths(paths, pos, traj.within_path(la), la)
     so = state_only(kin, la)
     mo = mode_only(kin, la)
+    ts = combine_paths(paths, pos, traj.within_path(la), la,
+                       residual=mo if params.trajectory.residual_candidate else None)  # §5.4.1 candidate
     has = paths.n_paths > 0
     mean = np.where(has[:, None, None], ts.mean, mo)
     most = np.where(has[:, None, None], ts.most_likely, mo)
@@ -825,8 +826,10 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_
         One row per (flight, report time, path, look-ahead): ``flight_id``, ``t``,
         ``report_index``, ``path`` (0 = most probable), ``lookahead_s``, ``east_m``, ``north_m``,
         ``alt_m``, ``path_probability``, ``first_probability``, ``most_likely``, ``within_path``,
-        ``source`` (``"intent"`` or ``"mode_only"``), ``path_states`` (state names joined by
-        ``">"``), ``informed``, ``behavior``, ``p_thresh``, ``q1_best`` (unnormalised Q1(ŝ(1))),
+        ``source`` (``"intent"`` or ``"mode_only"``), ``path_states`` (the searched path: state
+        names joined by ``">"``), ``path_continuation`` (the states the chain continuation
+        appended, :func:`inference.search.continue_paths`), ``informed``, ``behavior``,
+        ``p_thresh``, ``q1_best`` (unnormalised Q1(ŝ(1))),
         ``log_q1_best``, ``k_man``, ``s0``, ``s1``, ``has_history``, ``n_paths``, ``states_tested``,
         ``states_added``. Aircraft without a path (non-complying, or no path with P ≥ p_min) get
         one mode-only row per look-ahead with probability 1 and ``within_path`` = look-ahead ≤
@@ -1013,7 +1016,10 @@ def _rows(out: IntentUpdate, fids, k: int, names, la) -> dict:
     ml = np.zeros(n, bool)
     mlp = pr.paths.most_likely_path
     ml[mlp[mlp >= 0]] = True
-    state_str = np.array([">".join(names[s] for s in ps.states[i, :ps.length[i]]) for i in range(n)], dtype=object)
+    state_str = np.array([">".join(names[s] for s in ps.states[i, :ps.n_searched[i]]) for i in range(n)],
+                         dtype=object)
+    cont_str = np.array([">".join(names[s] for s in ps.states[i, ps.n_searched[i]:ps.length[i]]) for i in range(n)],
+                        dtype=object)
     # mode-only rows: valid aircraft without paths
     mo = np.flatnonzero(valid & ~has)
     a_all = np.concatenate([a_p, mo])
@@ -1037,6 +1043,7 @@ def _rows(out: IntentUpdate, fids, k: int, names, la) -> dict:
         "within_path": within.ravel(),
         "source": rep(src),
         "path_states": rep(np.concatenate([state_str, np.full(len(mo), "", dtype=object)])),
+        "path_continuation": rep(np.concatenate([cont_str, np.full(len(mo), "", dtype=object)])),
         "informed": rep(ps.informed[a_all]),
         "behavior": rep(bname),
         "p_thresh": rep(beh.p_thresh[a_all]),

@@ -55,7 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hier_intent.model import CT_TURN_RATE_THRESHOLD, HorizontalMode
-from hier_intent.units import DEG, wrap_pi
+from hier_intent.units import DEG, KT, wrap_pi
 
 from .matching import Kinematics, ModelArrays
 from .search import PathSet
@@ -92,6 +92,17 @@ class TrajectoryParams:
         rest has a finite path time D/V; the prediction keeps the estimated speed otherwise
         (a landing roll slows down; constant speed, as the thesis assumes, is the better guess
         than any airborne speed).
+    residual_candidate : bool
+        :func:`combine_paths` (when given the mode-only propagation) adds it as one more
+        candidate with the residual probability 1 − Σ P(n) (thesis §5.4.1: the no-intent
+        trajectory "can also be used as a candidate … a safety margin") [choose, default True].
+    ground_alt_m : float, m
+        A path ending at an absorbing state (:func:`inference.search.continue_paths`) at most
+        this high above the field is a full stop: the aircraft rolls out and stops (15 m)
+        [choose].
+    rollout_decel : float, m/s²
+        Deceleration of that roll-out (3 kt/s, the ground |V̇| limit of table A.1): the last
+        segment is V² / (2 a) long, then the position is held.
     """
 
     standard_rate: float = 3.0 * DEG
@@ -101,6 +112,9 @@ class TrajectoryParams:
     align_sigma: float = 1.0
     passed_sigma: float = 3.0
     min_speed: float = 1.0
+    residual_candidate: bool = True
+    ground_alt_m: float = 15.0
+    rollout_decel: float = 3.0 * KT
 
     def __post_init__(self):
         if not (0 < self.standard_rate <= self.max_turn_rate):
@@ -110,6 +124,8 @@ class TrajectoryParams:
         if not (0 <= self.divergence < np.pi) or self.align_sigma < 0 or self.passed_sigma < 0 \
                 or not self.min_speed > 0:
             raise ValueError("divergence must lie in [0, π), align_sigma, passed_sigma ≥ 0, min_speed > 0")
+        if not self.rollout_decel > 0:
+            raise ValueError(f"rollout_decel must be > 0, got {self.rollout_decel}")
 
     def speed(self, v):
         """The prediction speed max(V, min_speed)."""
@@ -436,11 +452,16 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
         knot_z[:, k] = np.where(ok & ~gone & (vdur > 0), B[:, 2], z_prev)
         reach_point[ok, i, :2] = np.where(gone[ok, None], x0[ok, :2], Bxy[ok])
         reach_point[ok, i, 2] = knot_z[ok, k]
-    # ---------------- extrapolation beyond the last state
+    # ---------------- extrapolation beyond the last state: straight and level; a full stop rolls out
     t0[:, K - 1] = t
     T[:, K - 1] = A
     psi_T[:, K - 1] = psi
-    tau_s[:, K - 1] = np.inf
+    last = paths.states[rows, np.maximum(paths.length - 1, 0)]
+    P_last = ma.P[last]
+    off = P_last * (np.arange(ma.P.shape[0])[None, :] != last[:, None])
+    absorbing = P_last[rows, last] >= off.max(axis=1)
+    stop = absorbing & (ma.means[last, 2] <= params.ground_alt_m)
+    tau_s[:, K - 1] = np.where(stop, V / (2.0 * params.rollout_decel), np.inf)  # V²/(2a) at V, then hold
     c[:, K - 1] = A
     end_time = t.copy()
     # ---------------- vertical start-up rule
@@ -487,8 +508,14 @@ class TrajectorySet:
     most_likely_path: np.ndarray
 
 
-def combine_paths(paths: PathSet, pos: np.ndarray, within: np.ndarray, lookahead) -> TrajectorySet:
+def combine_paths(paths: PathSet, pos: np.ndarray, within: np.ndarray, lookahead, residual=None) -> TrajectorySet:
     """Probability-weighted mean and most likely path per aircraft.
+
+    mean = (Σ_n P(n) x_n(t) + r x_0(t)) / (Σ_n P(n) + r): the paths' probabilities renormalised
+    over the aircraft's paths; with ``residual`` (x_0, the no-intent propagation) it is one more
+    candidate of weight r = max(0, 1 − Σ_n P(n)), the probability of every path the search cut
+    off (thesis §5.3.1 "residual probability"; §5.4.1: the no-intent trajectory as a candidate);
+    r = 0 for aircraft whose paths come from the informed search (they all reach the known goal).
 
     Parameters
     ----------
@@ -497,6 +524,8 @@ def combine_paths(paths: PathSet, pos: np.ndarray, within: np.ndarray, lookahead
         :meth:`PathTrajectories.positions` at ``lookahead``.
     within : (n, Q) bool
     lookahead : (Q,) s
+    residual : (N, Q, 3), optional
+        The residual candidate (mode-only propagation); default none.
 
     Returns
     -------
@@ -510,6 +539,11 @@ def combine_paths(paths: PathSet, pos: np.ndarray, within: np.ndarray, lookahead
     cw = np.concatenate([[0.0], np.cumsum(w)])
     wsum = cw[off[1:]] - cw[off[:-1]]
     num = cs[off[1:]] - cs[off[:-1]]
+    if residual is not None:
+        # none for aircraft without paths, nor for informed ones (every candidate reaches the known goal)
+        r = np.where((wsum > 0) & ~np.asarray(paths.informed, bool), np.maximum(1.0 - wsum, 0.0), 0.0)
+        num = num + r[:, None, None] * np.asarray(residual, float)
+        wsum = wsum + r
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = np.where((wsum > 0)[:, None, None], num / np.where(wsum > 0, wsum, 1.0)[:, None, None], np.nan)
     ml = np.full(N, -1, np.int64)

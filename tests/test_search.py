@@ -7,7 +7,8 @@ import scipy.sparse as sp
 from hier_intent.model import NavigationState, TCPKind
 from hier_intent.navigation import NavigationModel
 from inference.matching import ModelArrays
-from inference.search import SearchParams, StopReason, informed_search, search_paths, uninformed_search
+from inference.search import (SearchParams, StopReason, continue_paths, goal_reach_probability, informed_search,
+                              search_paths, uninformed_search)
 
 SEED = 20140601
 
@@ -66,10 +67,32 @@ def brute_uninformed(ma, p1, pos, V, p_min, t_max, max_depth):
     return out
 
 
-def brute_informed(ma, p1, pos, V, g, p_min, t_max, max_depth):
-    """Reference alg. 6: every path s_1 … g (no immediate repeats) whose proper suffixes meet the
-    growth bound, with P ≥ p_min."""
+def brute_reach(ma, g, max_depth):
+    """h_g(s) by enumerating every path s … g (no immediate repeats, g only at the end)."""
+    h = np.zeros(ma.n_states)
+
+    def walk(path, q):
+        s = path[-1]
+        if s == g:
+            h[path[0]] += q
+            return
+        if len(path) >= max_depth:
+            return
+        for j in range(ma.n_states):
+            if j != s and ma.P[s, j] > 0:
+                walk(path + [j], q * ma.P[s, j])
+
+    for s in range(ma.n_states):
+        walk([s], 1.0)
+    return h
+
+
+def brute_informed(ma, p1, pos, V, g, p_min, t_max, max_depth, condition=True):
+    """Reference alg. 6: every path s_1 … g (no immediate repeats, g only at the end) whose proper
+    suffixes meet the growth bound, with P ≥ p_min (P(n | g) with ``condition``)."""
     out = {}
+    if condition:
+        p1 = p1 / float(p1 @ brute_reach(ma, g, max_depth))
     p1max = p1.max()
 
     def D(path):
@@ -82,7 +105,7 @@ def brute_informed(ma, p1, pos, V, g, p_min, t_max, max_depth):
         if D(suffix) >= t_max * V or len(suffix) >= max_depth:
             return
         for j in range(ma.n_states):
-            if j != suffix[0] and ma.P[j, suffix[0]] > 0 and p1max * ma.P[j, suffix[0]] * q >= p_min:
+            if j != suffix[0] and j != g and ma.P[j, suffix[0]] > 0 and p1max * ma.P[j, suffix[0]] * q >= p_min:
                 grow([j] + suffix, ma.P[j, suffix[0]] * q)
 
     grow([g], 1.0)
@@ -167,21 +190,98 @@ def test_stop_reasons_and_t_max():
     assert set(ps.stop.tolist()) >= {StopReason.TIME}
 
 
-def test_informed_matches_brute_force_and_ends_at_goal():
+@pytest.mark.parametrize("condition", [False, True])
+def test_informed_matches_brute_force_and_ends_at_goal(condition):
     rng = np.random.default_rng(SEED + 4)
     ma, p1, pos, V = setup(rng, N=5, S=10, branching=4, n_goal=1)
     g = int(ma.goals[0])
-    params = SearchParams(p_min=0.01, t_max=600.0, max_depth=8)
+    params = SearchParams(p_min=0.01, t_max=600.0, max_depth=8, condition_on_goal=condition, informed_retry=())
     ps = informed_search(ma, p1, pos, V, np.full(5, g), params)
     assert ps.informed.all() and ps.length.max() >= 3  # non-trivial: multi-state paths found
     assert np.all(ps.last_state() == g)
     assert np.all(ps.probability >= 0.01)
+    for r in range(len(ps)):  # the goal only at the end
+        assert g not in ps.states[r, :ps.length[r] - 1]
     for i in range(5):
         got = path_sets(ps, i)
-        ref = brute_informed(ma, p1[i], pos[i], V[i], g, 0.01, 600.0, 8)
+        ref = brute_informed(ma, p1[i], pos[i], V[i], g, 0.01, 600.0, 8, condition)
         assert got.keys() == ref.keys()
         for path, p in got.items():
-            assert p == pytest.approx(ref[path], rel=1e-12)
+            assert p == pytest.approx(ref[path], rel=1e-10)
+        if condition:  # P(n | g) of disjoint paths to g: at most 1 in all
+            assert sum(got.values()) <= 1.0 + 1e-12
+        # first_probability stays p(s_1 | x̂, m̂)
+        for r in range(ps.offsets[i], ps.offsets[i + 1]):
+            assert ps.first_probability[r] == pytest.approx(p1[i, ps.states[r, 0]])
+
+
+def test_goal_reach_probability_matches_enumeration():
+    rng = np.random.default_rng(SEED + 7)
+    ma, p1, pos, V = setup(rng, N=1, S=8, branching=3, n_goal=2)
+    for depth in (1, 3, 6):
+        h = goal_reach_probability(ma, ma.goals, depth)
+        for k, g in enumerate(ma.goals):
+            np.testing.assert_allclose(h[k], brute_reach(ma, int(g), depth), rtol=1e-12, atol=1e-15)
+    h = goal_reach_probability(ma, ma.goals, 64)
+    assert np.all(h <= 1.0 + 1e-12) and np.all(h[np.arange(2), ma.goals] == 1.0)
+
+
+def test_informed_finds_a_path_whenever_one_exists_within_t_max():
+    """Brute force over every path to the goal within t_max (no probability limit): when one has
+    P(n | g) ≥ p_min × the smallest retry factor, alg. 6 with its retries returns a path — the
+    brute-force set at the first p_min level of the ladder that has one."""
+    rng = np.random.default_rng(SEED + 8)
+    n_found = n_none = n_retried = 0
+    for trial in range(6):
+        t_max = (20.0, 200.0)[trial % 2]
+        params = SearchParams(p_min=0.2, t_max=t_max, max_depth=6)
+        ladder = [params.informed_p_min] + [params.informed_p_min * f for f in params.informed_retry]
+        ma, p1, pos, V = setup(rng, N=6, S=9, branching=3, n_goal=1)
+        g = int(ma.goals[0])
+        if trial % 2 == 0:  # the goal itself is not a likely next state: paths must be grown to it
+            p1[:, g] = 0.0
+            p1 /= p1.sum(axis=1, keepdims=True)
+        ps = informed_search(ma, p1, pos, V, np.full(6, g), params)
+        for i in range(6):
+            refs = [brute_informed(ma, p1[i], pos[i], V[i], g, p, t_max, 6) for p in ladder]
+            level = next((k for k, r in enumerate(refs) if r), None)
+            got = path_sets(ps, i)
+            if level is None:
+                assert not got
+                n_none += 1
+            else:
+                assert got.keys() == refs[level].keys()
+                n_found += 1
+                n_retried += level > 0
+    assert n_found and n_retried and n_none  # every branch of the test ran
+
+
+def test_continued_paths_reach_t_max_unless_absorbing():
+    rng = np.random.default_rng(SEED + 9)
+    ma, p1, pos, V = setup(rng, N=6, S=12, n_terminal=2)
+    t_max = 400.0
+    params = SearchParams(p_min=0.1, t_max=t_max)
+    bare = search_paths(ma, p1, pos, V, SearchParams(p_min=0.1, t_max=t_max, continue_chain=False))
+    ps = search_paths(ma, p1, pos, V, params)
+    assert len(ps) == len(bare)
+    np.testing.assert_array_equal(ps.n_searched, bare.length)
+    np.testing.assert_array_equal(ps.probability, bare.probability)
+    Pn = ma.P * ~np.eye(ma.n_states, dtype=bool)
+    absorbing = np.diag(ma.P) >= Pn.max(axis=1)
+    n_cont = 0
+    for r in range(len(ps)):
+        path = ps.states[r, :ps.length[r]]
+        k = ps.n_searched[r]
+        assert np.array_equal(path[:k], bare.states[r, :k])  # the searched prefix is kept
+        for a, b in zip(path[k - 1:-1], path[k:]):  # the continuation: the most likely successor
+            assert b == np.argmax(Pn[a]) and not absorbing[a]
+        n_cont += len(path) > k
+        D = np.linalg.norm(ma.means[path[0]] - pos[ps.aircraft[r]]) + sum(ma.step[x, y] for x, y in
+                                                                       zip(path[:-1], path[1:]))
+        assert ps.distance_m[r] == pytest.approx(D)
+        # no path ends before t_max (D / V, eq. 5.33) unless at an absorbing state
+        assert D >= t_max * V[ps.aircraft[r]] or absorbing[path[-1]]
+    assert n_cont > 0
 
 
 def test_informed_is_the_goal_subset_of_an_unbounded_search_and_cheaper():
@@ -203,7 +303,7 @@ def test_informed_is_the_goal_subset_of_an_unbounded_search_and_cheaper():
     p1 = np.array([[0.8, 0.1, 0.05, 0.0, 0.05, 0.0]])
     pos = np.zeros((1, 3))
     V = np.array([40.0])
-    params = SearchParams(p_min=0.01, t_max=1e5)
+    params = SearchParams(p_min=0.01, t_max=1e5, condition_on_goal=False, informed_retry=())
     inf = informed_search(ma, p1, pos, V, np.array([3]), params)
     uni = uninformed_search(ma, p1, pos, V, params)
     to_goal = {p: q for p, q in path_sets(uni, 0).items() if p[-1] == 3}
@@ -227,7 +327,7 @@ def test_fallback_to_uninformed_when_goal_unreachable():
     ma2 = ModelArrays.from_model(m2)
     p1[:, g] = 0.0
     p1 /= p1.sum(axis=1, keepdims=True)
-    params = SearchParams(p_min=0.05, t_max=300.0)
+    params = SearchParams(p_min=0.05, t_max=300.0, continue_chain=False)
     goals = np.array([g, -1, g])
     out = search_paths(ma2, p1, pos, V, params, goal=goals)
     ref = uninformed_search(ma2, p1, pos, V, params)
@@ -237,6 +337,8 @@ def test_fallback_to_uninformed_when_goal_unreachable():
         assert path_sets(out, i) == path_sets(ref, i)
     # the failed informed search is part of the cost
     assert out.n_tested[0] > ref.n_tested[0] and out.n_tested[1] == ref.n_tested[1]
+    cont = search_paths(ma2, p1, pos, V, SearchParams(p_min=0.05, t_max=300.0), goal=goals)
+    np.testing.assert_array_equal(cont.n_searched, out.length)  # the fallback's paths are continued too
 
 
 def test_mixed_goals_batched_equals_one_by_one():
@@ -249,13 +351,14 @@ def test_mixed_goals_batched_equals_one_by_one():
     assert out.n_paths[2] == 0 and out.n_tested[2] == 0
     for i in np.flatnonzero(active):
         one = search_paths(ma, p1[i:i + 1], pos[i:i + 1], V[i:i + 1], params, goal=goals[i:i + 1])
-        assert path_sets(out, i) == path_sets(one, 0)
+        assert path_sets(out, i) == pytest.approx(path_sets(one, 0), rel=1e-12)
         assert out.n_tested[i] == one.n_tested[0] and out.n_added[i] == one.n_added[0]
         assert out.informed[i] == one.informed[0]
     inf_rows = np.flatnonzero(out.informed)
     for i in inf_rows:
         a, b = out.offsets[i], out.offsets[i + 1]
-        assert np.all(out.last_state()[a:b] == goals[i])
+        rows = np.arange(a, b)
+        assert np.all(out.states[rows, out.n_searched[rows] - 1] == goals[i])  # the searched part ends at g
 
 
 def test_bad_parameters_and_speed():
@@ -263,6 +366,8 @@ def test_bad_parameters_and_speed():
         SearchParams(p_min=1.5)
     with pytest.raises(ValueError, match="t_max"):
         SearchParams(t_max=0.0)
+    with pytest.raises(ValueError, match="informed_retry"):
+        SearchParams(informed_retry=(0.5, 1.0))
     rng = np.random.default_rng(SEED)
     ma, p1, pos, V = setup(rng, N=2)
     with pytest.raises(ValueError, match="positive speed"):

@@ -204,7 +204,9 @@ def test_informed_search_with_a_known_goal(sim, faa):
         ps = upd.paths
         if ps.informed[0]:
             n_inf += 1
-            assert np.all(ps.last_state() == gi)
+            rows = np.arange(len(ps))
+            assert np.all(ps.states[rows, ps.n_searched - 1] == gi)  # the searched path ends at the goal
+            assert np.all(ps.length >= ps.n_searched)  # then the chain continues (landing roll, circuit)
         if upd.behavior.behavior[0] == COMPLYING:
             assert ps.goal[0] == gi
     assert n_inf > 0

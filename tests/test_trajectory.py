@@ -9,7 +9,7 @@ from hier_intent.navigation import NavigationModel
 from hier_intent.units import DEG
 from inference.baselines import mode_only, state_only
 from inference.matching import Kinematics, ModelArrays
-from inference.search import SearchParams, uninformed_search
+from inference.search import SearchParams, search_paths, uninformed_search
 from inference.trajectory import TrajectoryParams, build_trajectories, combine_paths, turn_to
 
 STD = 3.0 * DEG
@@ -117,10 +117,24 @@ def test_trajectory_starts_at_estimate_passes_through_means_and_is_continuous():
     eps = 1e-4
     before, after = tr.positions(joins - eps)[0], tr.positions(joins + eps)[0]
     assert np.all(np.linalg.norm(before - after, axis=1) < 2 * eps * 60)
-    t = np.linspace(0.0, tr.end_time[0] + 50, 4001)
+    # the last state is absorbing on the ground (z = 0): a full stop, the roll-out V²/(2a) long, then held
+    t_stop = tr.end_time[0] + 40.0 / (2.0 * TrajectoryParams().rollout_decel)
+    t = np.linspace(0.0, t_stop, 4001)
     P = tr.positions(t)[0]
     v_h = np.hypot(*np.diff(P[:, :2], axis=0).T) / np.diff(t)
     assert np.allclose(v_h, 40.0, rtol=1e-3)
+    P_end = tr.positions([t_stop, t_stop + 100.0])[0]
+    assert np.allclose(P_end[0], P_end[1])
+    d_stop = 40.0 ** 2 / (2 * TrajectoryParams().rollout_decel)
+    assert np.linalg.norm(P_end[0, :2] - ma.means[3, :2]) == pytest.approx(d_stop)
+    # airborne absorbing state: straight and level at V beyond the last state
+    air = [list(p) for p in SQUARE]
+    air[3][2] = 300.0
+    ma2, ps2, tr2 = one_path(chain_model(air), kin)
+    t = np.linspace(tr2.end_time[0], tr2.end_time[0] + 300.0, 301)
+    P = tr2.positions(t)[0]
+    assert np.allclose(np.hypot(*np.diff(P[:, :2], axis=0).T) / np.diff(t), 40.0, rtol=1e-6)
+    assert np.allclose(P[:, 2], 300.0)
 
 
 def test_turn_radius_equals_v_over_standard_rate_along_path():
@@ -248,6 +262,66 @@ def test_combine_weighted_mean_and_most_likely():
     # path via s3 has P = 0.4 < 0.42 = P(s0 s1) but its first segment p = 0.4 < 0.6: s0 wins
     best = ts.most_likely_path[0]
     assert ps.states[best, 0] == 0 and ps.states[best, 1] == 1
+
+
+def test_combine_residual_candidate_weights():
+    """The no-intent propagation joins the mean with the residual probability 1 − Σ P(n)
+    (uninformed aircraft only); the most likely path is unchanged."""
+    pts = np.array([[0.0, 2000.0, 300.0], [2000.0, 4000.0, 300.0], [-2000.0, 4000.0, 300.0],
+                    [0.0, -3000.0, 300.0]])
+    states = [NavigationState(i, TCPKind.TURN_START, pts[i], 1e4, 100.0, f"s{i}") for i in range(4)]
+    P = np.zeros((4, 4))
+    P[0, 1], P[0, 2] = 0.7, 0.3
+    P[1, 1] = P[2, 2] = P[3, 3] = 1.0
+    m = NavigationModel(states, sp.csr_array(P), np.full(4, 0.25), sp.identity(4, format="csr"), "thesis")
+    ma = ModelArrays.from_model(m)
+    kin = kin_of([[0.0, 0.0, 300.0]] * 2, [[0.0, 40.0, 0.0]] * 2)
+    p1 = np.array([[0.6, 0.0, 0.0, 0.4]] * 2)
+    ps = uninformed_search(ma, p1, kin.position, kin.speed, SearchParams(p_min=0.2, t_max=1e4))
+    w = ps.probability
+    assert w.sum() == pytest.approx(2 * (0.42 + 0.4))  # P(s0 s2) = 0.18 < p_min is cut off
+    ps.informed = np.array([False, True])
+    tr = build_trajectories(ma, ps, kin)
+    la = np.array([40.0, 120.0])
+    pos = tr.positions(la)
+    x0 = mode_only(kin, la)
+    ts = combine_paths(ps, pos, tr.within_path(la), la, residual=x0)
+    for i in range(2):
+        rows = np.arange(ps.offsets[i], ps.offsets[i + 1])
+        num = (w[rows, None, None] * pos[rows]).sum(0)
+        r = 0.0 if i == 1 else 1.0 - w[rows].sum()
+        assert np.allclose(ts.mean[i], (num + r * x0[i]) / (w[rows].sum() + r))
+    plain = combine_paths(ps, pos, tr.within_path(la), la)
+    np.testing.assert_array_equal(ts.most_likely_path, plain.most_likely_path)
+    assert np.allclose(ts.mean[1], plain.mean[1]) and not np.allclose(ts.mean[0], plain.mean[0])
+
+
+def test_continued_paths_cover_t_max():
+    """A ring without absorbing states: paths cut off by p_min continue along the chain, so each
+    trajectory reaches its last state no earlier than t_max and is continuous throughout."""
+    k = 6
+    ang = np.arange(k) * 2 * np.pi / k
+    pts = np.column_stack([3000 * np.sin(ang), 3000 * np.cos(ang), np.full(k, 300.0)])
+    states = [NavigationState(i, TCPKind.TURN_START, pts[i], 1e4, 100.0, f"s{i}") for i in range(k)]
+    P = np.zeros((k, k))
+    for i in range(k):
+        P[i, (i + 1) % k], P[i, (i + 2) % k] = 0.55, 0.45
+    m = NavigationModel(states, sp.csr_array(P), np.full(k, 1 / k), sp.identity(k, format="csr"), "thesis")
+    ma = ModelArrays.from_model(m)
+    kin = kin_of([[0.0, -3500.0, 300.0], [500.0, 0.0, 300.0]], [[40.0, 0.0, 0.0], [0.0, 50.0, 0.0]])
+    p1 = np.array([[0.5, 0.3, 0.2, 0, 0, 0], [0.1, 0.6, 0.3, 0, 0, 0]], float)
+    t_max = 300.0
+    bare = search_paths(ma, p1, kin.position, kin.speed, SearchParams(p_min=0.2, t_max=t_max, continue_chain=False))
+    ps = search_paths(ma, p1, kin.position, kin.speed, SearchParams(p_min=0.2, t_max=t_max))
+    tb = build_trajectories(ma, bare, kin)
+    tr = build_trajectories(ma, ps, kin)
+    assert np.sum(tb.end_time < t_max) >= 4  # most bare paths end early (p_min cut-offs)
+    assert not tr.skipped.any()
+    assert np.all(tr.end_time >= t_max) and tr.within_path(np.array([t_max])).all()
+    for r in range(len(ps)):
+        joins = np.unique(tr.t0[r][np.isfinite(tr.t0[r])])
+        before, after = tr.positions(joins - 1e-4)[r], tr.positions(joins + 1e-4)[r]
+        assert np.all(np.linalg.norm(before - after, axis=1) < 2e-4 * 60)  # ≤ the distance flown in 2e-4 s
 
 
 def test_state_only_and_mode_only_baselines():
