@@ -27,7 +27,8 @@ class CLIError(Exception):
 
 
 #: Packages that add sub-commands (each module has ``register(subparsers)``).
-COMMAND_MODULES = ("inference.commands", "learning.commands", "learning.experiments", "learning.trajair")
+COMMAND_MODULES = ("inference.commands", "learning.commands", "learning.experiments", "learning.trajair",
+                   "learning.compare_inference")
 
 
 def _cmd_simulate(args) -> str:

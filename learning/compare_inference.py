@@ -1,0 +1,520 @@
+"""``hier-intent compare-inference``: exact, approximate and deterministic inference of the DBN side by side.
+
+``hier-intent compare-inference --model MODEL --data PATH --out DIR [--particles 100,1000]
+[--guide mean-field] [--svi-steps N] [--svi-window W] [--max-flights N] [--seed S] [--train DIR]
+[--no-classifier] [--no-pyro-smc] [--quiet]`` (INTERFACES.md, issue #9):
+
+1. the estimator runs once per flight (:func:`inference.extraction.extract_mcps`, the data path
+   of :func:`inference.dbn_exact.posteriors_for_tracks`): each flight's MCP and goal events;
+2. every engine answers on the same event sequences (:mod:`inference.dbn_approx`): exact
+   (forward algorithm), SMC (vectorised numpy filter at each ``--particles`` count, plain
+   histogram and Rao–Blackwellised estimates; :class:`pyro.infer.SMCFilter` at the largest
+   count), SVI (``--guide``), and the thesis's deterministic path (the tracker);
+3. scores: total variation distance to exact (:func:`inference.dbn_exact.total_variation`,
+   mean of the behavior / previous / next / goal distances, averaged over every event of every
+   flight), cost per update (wall time), goal-prediction accuracy against truth (simulated
+   data), and the classifier comparison of :func:`learning.pyro_behavior.behavior_classifier_comparison`.
+
+Goal accuracy: the truth's goal of a flight is the runway end of its final full stop, else
+"none" (random flights, departures, touch-and-goes). An engine's goal distribution is read on
+those classes — P(runway r) = P(goal = ``threshold_r``), P(none) = everything else (the other
+goal states, such as pattern entries, and "none") — and its argmax is scored at every event.
+
+Costs (µs per update, wall clock, single process): exact and SVI run batched over the flights
+(one forward step / one SVI fit per event index for all flights); SMC per flight (vectorised
+over particles); all divided by the number of events. The deterministic path updates at every
+report: ``deterministic`` is the intent layer's time (matching, next-state likelihood and
+classifier stages of the tracker, batched over aircraft; the estimator, which every engine
+needs, excluded) per aircraft-report, and ``deterministic_per_event`` the same total divided by
+the number of events.
+
+Classifier keys: the Pyro behavior classifier is fitted on ``--train`` (a simulated directory)
+or, without it, on a random half of the ``--data`` flights (stratified by behavior; seed
+``--seed``) and both classifiers are scored on the other half.
+
+Writes ``DIR/metrics.json`` (keys ``tv_to_exact``, ``us_per_update``,
+``classifier_tpr_at_fpr_0.05``, ``goal_accuracy``, …), ``DIR/report.md`` and
+``DIR/figures/{tv_vs_particles,goal_accuracy,cost_per_update}.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["register", "compare_inference", "parse_particles", "goal_classes", "goal_accuracy"]
+
+#: Extra particle counts of the TV-vs-particles curve (besides ``--particles``).
+CURVE_PARTICLES = (10, 30, 300)
+
+
+def _cli_error(msg):
+    from hier_intent.cli import CLIError
+
+    return CLIError(msg)
+
+
+def _say(progress: bool, msg: str) -> None:
+    import sys
+
+    if progress:
+        print(f"[hier-intent] {msg}", file=sys.stderr, flush=True)
+
+
+def parse_particles(text: str) -> tuple[int, ...]:
+    """``--particles``: comma-separated positive integers, e.g. ``"100,1000"``."""
+    try:
+        ns = tuple(int(v) for v in str(text).split(",") if v.strip())
+    except ValueError:
+        ns = ()
+    if not ns or any(n < 1 for n in ns):
+        raise _cli_error(f"--particles must be comma-separated positive integers, got {text!r}")
+    return tuple(sorted(set(ns)))
+
+
+def goal_classes(params, truth_goals) -> tuple[list, np.ndarray]:
+    """Truth classes (runway ends of the model's threshold goals, then "none") and the (G + 1, C)
+    matrix mapping an engine's goal distribution to them (module docstring)."""
+    names = params.goal_names  # goal states then "none"
+    runways = sorted({n[len("threshold_"):] for n in names if n.startswith("threshold_")}
+                     | {str(g) for g in truth_goals if g is not None and str(g) != "none"})
+    classes = runways + ["none"]
+    M = np.zeros((len(names), len(classes)))
+    for i, n in enumerate(names):
+        r = n[len("threshold_"):] if n.startswith("threshold_") else None
+        M[i, classes.index(r) if r in runways else len(classes) - 1] = 1.0
+    return classes, M
+
+
+def goal_accuracy(posts: dict, truth_goal: dict, params) -> dict:
+    """Accuracy of the argmax goal class at every event, against each flight's truth goal.
+
+    Parameters
+    ----------
+    posts : dict flight_id → DBNPosterior
+    truth_goal : dict flight_id → runway end or None
+    params : DBNParameters
+
+    Returns
+    -------
+    dict
+        ``accuracy`` (all events), ``accuracy_full_stop`` (events of flights with a runway goal),
+        ``accuracy_none`` (the others), ``per_event`` DataFrame (flight_id, event index, t,
+        correct, truth).
+    """
+    classes, M = goal_classes(params, truth_goal.values())
+    rows = []
+    for f, p in posts.items():
+        if f not in truth_goal or len(p) == 0:
+            continue
+        tg = truth_goal[f]
+        tg = "none" if tg is None or str(tg) == "none" else str(tg)
+        pred = np.argmax(np.asarray(p.goal) @ M, axis=1)
+        rows.append(pd.DataFrame({"flight_id": f, "event": np.arange(len(p)), "t": p.t,
+                                  "correct": np.asarray(classes, dtype=object)[pred] == tg, "truth": tg}))
+    if not rows:
+        return {"accuracy": float("nan"), "accuracy_full_stop": float("nan"), "accuracy_none": float("nan"),
+                "per_event": pd.DataFrame(columns=["flight_id", "event", "t", "correct", "truth"])}
+    d = pd.concat(rows, ignore_index=True)
+    fs = d["truth"] != "none"
+    mean = lambda m: float(d.loc[m, "correct"].mean()) if m.any() else float("nan")  # noqa: E731
+    return {"accuracy": float(d["correct"].mean()), "accuracy_full_stop": mean(fs), "accuracy_none": mean(~fs),
+            "per_event": d}
+
+
+def _tv_summary(posts: dict, exact: dict) -> dict:
+    """Event-weighted mean TV to exact, per marginal and overall (``mean`` of the four)."""
+    from inference.dbn_exact import total_variation
+
+    acc = {k: 0.0 for k in ("behavior", "previous", "next", "goal", "mean")}
+    n = 0
+    for f, p in posts.items():
+        T = len(p)
+        if T == 0:
+            continue
+        tv = total_variation(p, exact[f])
+        for k in acc:
+            acc[k] += tv[k] * T
+        n += T
+    return {k: (v / n if n else float("nan")) for k, v in acc.items()}
+
+
+def _select_flights(ids: list, max_flights: int | None) -> list:
+    """Every flight, or ``max_flights`` spread evenly over the sorted ids (deterministic)."""
+    ids = sorted(ids)
+    if max_flights is None or max_flights >= len(ids):
+        return ids
+    idx = np.unique(np.linspace(0, len(ids) - 1, int(max_flights)).round().astype(int))
+    return [ids[i] for i in idx]
+
+
+def _touchdown_times(truth: pd.DataFrame) -> dict:
+    """Per flight: time of the first touchdown (on_ground after airborne), NaN if none."""
+    out = {}
+    if truth is None or "on_ground" not in truth.columns:
+        return out
+    for f, g in truth.groupby("flight_id", sort=False):
+        g = g.sort_values("t")
+        og = g["on_ground"].to_numpy(bool)
+        td = np.flatnonzero(og[1:] & ~og[:-1])
+        out[str(f)] = float(g["t"].to_numpy()[td[0] + 1]) if td.size else float("nan")
+    return out
+
+
+def _classifier(model, reports, truth, train, seed: int, progress: bool) -> dict:
+    """TPR at FPR 0.05 of the Pyro and threshold behavior classifiers (module docstring)."""
+    from learning.pyro_behavior import behavior_classifier_comparison
+
+    if train is not None:
+        tr_rep, tr_truth = train
+        te_rep, te_truth = reports, truth
+        split = "train set --train, test set --data"
+    else:
+        rng = np.random.default_rng([seed, 1])
+        beh = truth.groupby("flight_id")["behavior"].first().astype(str)
+        tr_ids = []
+        for _, ids in beh.groupby(beh):
+            ids = np.array(sorted(ids.index.astype(str)))
+            tr_ids += list(rng.permutation(ids)[: len(ids) // 2])
+        fid = reports["flight_id"].astype(str)
+        tid = truth["flight_id"].astype(str)
+        tr_rep, te_rep = reports[fid.isin(tr_ids)], reports[~fid.isin(tr_ids)]
+        tr_truth, te_truth = truth[tid.isin(tr_ids)], truth[~tid.isin(tr_ids)]
+        split = f"halves of --data ({len(tr_ids)} training flights, stratified by behavior)"
+    res = behavior_classifier_comparison(model, tr_rep, tr_truth, te_rep, te_truth,
+                                         rng=np.random.default_rng([seed, 2]), progress=progress)
+    return {"pyro": float(res["pyro"]["tpr_at_fpr_0.05"]), "threshold": float(res["threshold"]["tpr_at_fpr_0.05"]),
+            "split": split}
+
+
+def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), guide: str = "mean-field",
+                      svi_steps: int = 100, svi_window: int = 2, max_flights: int | None = None, seed: int = 0,
+                      classifier: bool = True, train_path=None, pyro_smc: bool = True,
+                      progress: bool = True) -> dict:
+    """Run the comparison (module docstring) and write its outputs; returns the metrics dict.
+
+    Raises
+    ------
+    CLIError
+        Missing or invalid model, unreadable data, airport mismatch, no MCP events, bad options.
+    """
+    from hier_intent.cli import _load_any
+    from hier_intent.dbn import DBNParameters, product_log_likelihood
+    from hier_intent.navigation import NavigationModel
+    from inference.dbn_approx import (GUIDES, _smc_pyro, deterministic_posteriors, smc_filter, svi_posteriors)
+    from inference.dbn_exact import exact_posterior_batch, mcp_arrays, posterior_marginals, posteriors_for_tracks
+    from inference.extraction import extract_mcps
+    from inference.tracker import STAGES
+
+    t_start = time.perf_counter()
+    particles = tuple(sorted(set(int(n) for n in particles)))
+    if not particles or particles[0] < 1:
+        raise _cli_error("--particles must be positive integers")
+    if guide not in GUIDES:
+        raise _cli_error(f"--guide must be one of {', '.join(GUIDES)}, got {guide!r}")
+    if svi_steps < 1 or svi_window < 1:
+        raise _cli_error("--svi-steps and --svi-window must be ≥ 1")
+    if max_flights is not None and max_flights < 1:
+        raise _cli_error("--max-flights must be ≥ 1")
+    mp = Path(model_path)
+    if not mp.exists():
+        raise _cli_error(f"no such model file: {mp}")
+    try:
+        model = NavigationModel.load(mp)
+    except ValueError as e:
+        raise _cli_error(str(e).splitlines()[0]) from None
+    reports, truth, airport = _load_any(Path(data_path), None)
+    if airport is not None and airport != model.airport:
+        raise _cli_error(f"the model is for airport {model.airport!r} but the data are from {airport!r}")
+    train = None
+    if train_path is not None:
+        tr_rep, tr_truth, tr_ap = _load_any(Path(train_path), None)
+        if tr_truth is None:
+            raise _cli_error(f"--train {train_path}: needs a simulated directory with truth.parquet")
+        train = (tr_rep, tr_truth)
+    out = Path(out_dir)
+    fig_dir = out / "figures"
+    try:
+        fig_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise _cli_error(f"cannot write the output directory {out}: {e.strerror or e}") from None
+    ids = _select_flights(reports["flight_id"].astype(str).unique().tolist(), max_flights)
+    reports = reports[reports["flight_id"].astype(str).isin(ids)]
+    if truth is not None:
+        truth = truth[truth["flight_id"].astype(str).isin(ids)]
+    params = DBNParameters.from_navigation_model(model)
+    rng = np.random.default_rng(seed)
+    us: dict[str, float] = {}
+
+    # ---- 1. the estimator, once per flight
+    _say(progress, f"1/5 estimator (IMM + CUSUM + goal events) over {len(ids)} flights, {len(reports):,} reports")
+    mcps = extract_mcps(reports, model.airport, n_jobs=1, progress=progress)
+    frame = mcps.frame[~mcps.frame["at_start"].to_numpy(bool)]
+    events = {str(f): mcp_arrays(g) for f, g in frame.groupby("flight_id", sort=False)}
+    events = {f: v for f, v in events.items() if len(v[0])}
+    if not events:
+        raise _cli_error(f"no MCP events in {data_path}: nothing to compare")
+    n_events = int(sum(len(v[0]) for v in events.values()))
+    fids = list(events)
+    lls = {f: product_log_likelihood(params, *events[f][:3]) for f in fids}
+
+    # ---- 2. exact
+    _say(progress, f"2/5 exact engine on {n_events:,} events of {len(fids)} flights")
+    exact = posteriors_for_tracks(params, reports, mcps=mcps)
+    exact = {f: exact[f] for f in fids}
+    T = max(len(lls[f]) for f in fids)
+    ll_pad = np.zeros((len(fids), T, params.n_product))
+    lengths = np.array([len(lls[f]) for f in fids])
+    for i, f in enumerate(fids):
+        ll_pad[i, :lengths[i]] = lls[f]
+    t0 = time.perf_counter()
+    exact_posterior_batch(params, ll_pad, lengths)
+    us["exact"] = (time.perf_counter() - t0) / n_events * 1e6
+
+    # ---- 3. SMC
+    from tqdm.auto import tqdm
+
+    init, A = params.product_initial(), params.product_transition()
+    counts = tuple(sorted(set(particles) | set(CURVE_PARTICLES)))
+    smc: dict[str, dict] = {}
+    curve = {"particles": list(counts), "histogram": [], "rao-blackwell": []}
+    _say(progress, f"3/5 SMC (vectorised: {', '.join(map(str, counts))} particles; "
+                   f"Pyro SMCFilter: {particles[-1] if pyro_smc else 'skipped'})")
+    for N in counts:
+        for est in ("histogram", "rao-blackwell"):
+            posts = {}
+            t0 = time.perf_counter()
+            for f in tqdm(fids, desc=f"smc {N} {est}", unit="flight", disable=not progress, leave=False):
+                a = smc_filter(init, A, lls[f], N, rng, proposal="optimal", estimate=est)
+                posts[f] = posterior_marginals(params, a, events[f][3], None, f)
+            dt = time.perf_counter() - t0
+            key = f"smc_{N}" if est == "histogram" else f"smc_rb_{N}"
+            smc[key] = posts
+            us[f"smc_vectorised_{N}" if est == "histogram" else f"smc_rb_{N}"] = dt / n_events * 1e6
+            curve[est].append(_tv_summary(posts, exact)["mean"])
+    if pyro_smc:
+        N = particles[-1]
+        posts = {}
+        t0 = time.perf_counter()
+        for f in tqdm(fids, desc=f"pyro SMCFilter {N}", unit="flight", disable=not progress, leave=False):
+            a = _smc_pyro(init, A, lls[f], N, rng)
+            posts[f] = posterior_marginals(params, a, events[f][3], None, f)
+        us[f"smc_pyro_{N}"] = (time.perf_counter() - t0) / n_events * 1e6
+        smc[f"smc_pyro_{N}"] = posts
+
+    # ---- 4. SVI
+    _say(progress, f"4/5 SVI ({guide}, window {svi_window}, {svi_steps} Adam steps per event)")
+    t0 = time.perf_counter()
+    svi = svi_posteriors(params, {f: events[f] for f in fids}, guide=guide, n_steps=svi_steps, window=svi_window,
+                         progress=progress)
+    us["svi"] = (time.perf_counter() - t0) / n_events * 1e6
+
+    # ---- 5. deterministic (the thesis's path)
+    _say(progress, "5/5 deterministic engine (the thesis's tracker)")
+    timer: dict = {}
+    det = deterministic_posteriors(model, params, reports, {f: events[f][3] for f in fids}, timer=timer,
+                                   progress=progress)
+    intent_s = sum(timer.get(s, 0.0) for s in ("matching", "next_state", "classification"))
+    us["deterministic"] = intent_s / max(timer["reports"], 1) * 1e6
+    us["deterministic_per_event"] = intent_s / n_events * 1e6
+    us["estimator_per_report"] = timer.get("estimation", 0.0) / max(timer["reports"], 1) * 1e6
+
+    engines = {**{k: v for k, v in smc.items()}, "svi": svi, "deterministic": det}
+    tv_full = {k: _tv_summary(v, exact) for k, v in engines.items()}
+    tv = {k: v["mean"] for k, v in tv_full.items()}
+    metrics = {"tv_to_exact": tv, "tv_to_exact_by_marginal": tv_full, "us_per_update": us,
+               "tv_vs_particles": curve,
+               "settings": {"particles": list(particles), "guide": guide, "svi_steps": svi_steps,
+                            "svi_window": svi_window, "seed": seed, "max_flights": max_flights,
+                            "proposal": "optimal (exact one-step)", "model": str(mp), "data": str(data_path)},
+               "counts": {"flights": len(ids), "flights_with_events": len(fids), "events": n_events,
+                          "reports": int(timer["reports"])}}
+    # goal accuracy against truth
+    gacc_events = {}
+    if truth is not None and "goal" in truth.columns:
+        tg = truth.groupby("flight_id")["goal"].first()
+        truth_goal = {str(f): (None if str(g) == "none" else str(g)) for f, g in tg.items()}
+        gsel = {"exact": exact, **{k: engines[k] for k in (f"smc_{particles[0]}", f"smc_{particles[-1]}", "svi",
+                                                          "deterministic")}}
+        metrics["goal_accuracy"] = {}
+        for k, posts in gsel.items():
+            g = goal_accuracy(posts, truth_goal, params)
+            gacc_events[k] = g.pop("per_event")
+            metrics["goal_accuracy"][k] = g
+    # classifier
+    if classifier:
+        if truth is None:
+            metrics["classifier_note"] = "no truth in --data: classifier comparison not run"
+        else:
+            _say(progress, "classifier comparison (Pyro behavior classifier vs threshold)")
+            c = _classifier(model, reports, truth, train, seed, progress)
+            metrics["classifier_split"] = c.pop("split")
+            metrics["classifier_tpr_at_fpr_0.05"] = c
+    else:
+        metrics["classifier_note"] = "--no-classifier: not run"
+    metrics["wall_time_s"] = time.perf_counter() - t_start
+    _figures(metrics, gacc_events, _touchdown_times(truth), fig_dir)
+    (out / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=1, allow_nan=True) + "\n")
+    (out / "report.md").write_text(_report(metrics))
+    return metrics
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    return x
+
+
+def _figures(metrics: dict, gacc_events: dict, touchdown: dict, fig_dir: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    c = metrics["tv_vs_particles"]
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    ax.loglog(c["particles"], c["histogram"], "o-", label="SMC, particle histogram")
+    ax.loglog(c["particles"], c["rao-blackwell"], "s-", label="SMC, Rao–Blackwellised")
+    n = np.array(c["particles"], float)
+    ref = c["histogram"][0] * np.sqrt(n[0] / n)
+    ax.loglog(n, ref, "k:", lw=1, label=r"$\propto N^{-1/2}$")
+    for k in ("svi", "deterministic"):
+        v = metrics["tv_to_exact"].get(k)
+        if v is not None and v > 0:
+            ax.axhline(v, ls="--", lw=1, color="C2" if k == "svi" else "C3", label=k)
+    ax.axhline(0.02, color="grey", lw=0.8)
+    ax.set_xlabel("particles N")
+    ax.set_ylabel("mean total variation to exact")
+    ax.set_title("TV to the exact posterior vs particle count")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(fig_dir / "tv_vs_particles.png", dpi=120)
+    plt.close(fig)
+
+    if gacc_events:
+        fig, axs = plt.subplots(1, 2, figsize=(10, 4))
+        for k, d in gacc_events.items():
+            if len(d) == 0:
+                continue
+            e = d.groupby(np.minimum(d["event"], 20))["correct"].mean()
+            axs[0].plot(e.index, e.values, "o-", ms=3, label=k)
+            td = d["flight_id"].map(touchdown).to_numpy(float) - d["t"].to_numpy(float)
+            m = np.isfinite(td) & (td >= 0) & (d["truth"] != "none").to_numpy()
+            if m.any():
+                bins = np.arange(0, 1201, 100)
+                b = np.digitize(td[m], bins)
+                s = pd.Series(d["correct"].to_numpy()[m]).groupby(b).mean()
+                axs[1].plot(bins[np.clip(s.index - 1, 0, len(bins) - 1)] + 50, s.values, "o-", ms=3, label=k)
+        axs[0].set_xlabel("event index (20 = 20 or later)")
+        axs[0].set_ylabel("goal accuracy (argmax vs truth)")
+        axs[0].set_title("all flights")
+        axs[1].set_xlabel("time to touchdown, s")
+        axs[1].set_ylabel("goal accuracy")
+        axs[1].set_title("full-stop landings")
+        axs[1].invert_xaxis()
+        for a in axs:
+            a.set_ylim(-0.02, 1.02)
+            a.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(fig_dir / "goal_accuracy.png", dpi=120)
+        plt.close(fig)
+
+    u = metrics["us_per_update"]
+    keys = [k for k in u if k != "estimator_per_report"]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.barh(keys, [u[k] for k in keys], color=["C3" if k.startswith("deterministic") else "C0" for k in keys])
+    ax.set_xscale("log")
+    ax.set_xlabel("µs per update (log)")
+    ax.set_title("cost per update (deterministic: per report; others: per MCP event)")
+    fig.tight_layout()
+    fig.savefig(fig_dir / "cost_per_update.png", dpi=120)
+    plt.close(fig)
+
+
+def _report(m: dict) -> str:
+    f = lambda v, d=4: "—" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{d}f}"  # noqa: E731
+    s = m["settings"]
+    c = m["counts"]
+    lines = ["# compare-inference", "",
+             f"Model `{s['model']}`, data `{s['data']}`: {c['flights']} flights, {c['flights_with_events']} with MCP "
+             f"events, {c['events']:,} events, {c['reports']:,} reports. SMC proposal: {s['proposal']}; SVI guide "
+             f"{s['guide']}, window {s['svi_window']}, {s['svi_steps']} Adam steps per event; seed {s['seed']}.", "",
+             "## Total variation to exact and cost", "",
+             "| engine | TV (mean) | behavior | previous | next | goal | µs per update |",
+             "|---|---|---|---|---|---|---|"]
+    cost_key = {k: k for k in m["tv_to_exact"]}
+    for k in m["tv_to_exact"]:
+        if k.startswith("smc_") and not k.startswith(("smc_rb_", "smc_pyro_")):
+            cost_key[k] = "smc_vectorised_" + k[4:]
+    for k, v in m["tv_to_exact_by_marginal"].items():
+        lines.append(f"| {k} | {f(v['mean'])} | {f(v['behavior'])} | {f(v['previous'])} | {f(v['next'])} | "
+                     f"{f(v['goal'])} | {f(m['us_per_update'].get(cost_key[k]), 1)} |")
+    u = m["us_per_update"]
+    lines += [f"| exact | 0 | 0 | 0 | 0 | 0 | {f(u['exact'], 2)} |", "",
+              f"Deterministic: {f(u['deterministic'], 2)} µs per aircraft-report (its update), "
+              f"{f(u['deterministic_per_event'], 1)} µs per event amortised; the estimator (shared by all "
+              f"engines) {f(u['estimator_per_report'], 1)} µs per report.", ""]
+    if "goal_accuracy" in m:
+        lines += ["## Goal accuracy against truth", "", "| engine | all events | full-stop flights | others |",
+                  "|---|---|---|---|"]
+        for k, v in m["goal_accuracy"].items():
+            lines.append(f"| {k} | {f(v['accuracy'], 3)} | {f(v['accuracy_full_stop'], 3)} | {f(v['accuracy_none'], 3)} |")
+        lines.append("")
+    if "classifier_tpr_at_fpr_0.05" in m:
+        cl = m["classifier_tpr_at_fpr_0.05"]
+        lines += ["## Behavior classifier (TPR at FPR 0.05)", "",
+                  f"Pyro classifier {f(cl['pyro'], 3)}, threshold classifier {f(cl['threshold'], 3)} "
+                  f"({m.get('classifier_split', '')}).", ""]
+    elif "classifier_note" in m:
+        lines += [f"Classifier: {m['classifier_note']}.", ""]
+    lines += ["Figures: `figures/tv_vs_particles.png`, `figures/goal_accuracy.png`, `figures/cost_per_update.png`.",
+              f"Wall time {m['wall_time_s']:.0f} s.", ""]
+    return "\n".join(lines)
+
+
+def _cmd(args) -> str:
+    m = compare_inference(args.model, args.data, args.out, particles=parse_particles(args.particles),
+                          guide=args.guide, svi_steps=args.svi_steps, svi_window=args.svi_window,
+                          max_flights=args.max_flights, seed=args.seed, classifier=not args.no_classifier,
+                          train_path=args.train, pyro_smc=not args.no_pyro_smc, progress=not args.quiet)
+    tv = m["tv_to_exact"]
+    u = m["us_per_update"]
+    p = m["settings"]["particles"]
+    smc_s = ", ".join(f"SMC {n} {tv[f'smc_{n}']:.4f}" for n in p)
+    cl = m.get("classifier_tpr_at_fpr_0.05")
+    cls = f"; classifier TPR@FPR0.05 pyro {cl['pyro']:.3f} / threshold {cl['threshold']:.3f}" if cl else ""
+    return (f"compared inference on {m['counts']['events']:,} MCP events of {m['counts']['flights_with_events']} flights: "
+            f"TV to exact {smc_s}, SVI {tv['svi']:.4f}, deterministic {tv['deterministic']:.4f}; µs/update exact "
+            f"{u['exact']:.2f}, SMC {p[-1]} {u[f'smc_vectorised_{p[-1]}']:.0f}, SVI {u['svi']:.0f}, deterministic "
+            f"{u['deterministic']:.2f}/report{cls} → {args.out}/")
+
+
+def register(subparsers) -> None:
+    """Add ``compare-inference`` to the ``hier-intent`` argument parser."""
+    p = subparsers.add_parser("compare-inference",
+                              help="exact vs SMC vs SVI vs the thesis's deterministic inference of the DBN")
+    p.add_argument("--model", required=True, help="navigation model file (.json)")
+    p.add_argument("--data", required=True, help="simulated directory (with truth), reports parquet or TrajAir directory")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--particles", default="100,1000", help="SMC particle counts, comma-separated (default 100,1000)")
+    p.add_argument("--guide", default="mean-field", help="SVI guide: mean-field (default) or structured")
+    p.add_argument("--svi-steps", type=int, default=100, help="Adam steps per event (default 100)")
+    p.add_argument("--svi-window", type=int, default=2, help="events refitted per SVI update (default 2)")
+    p.add_argument("--max-flights", type=int, default=None, help="at most this many flights (spread over the ids)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the SMC draws and the classifier split (default 0)")
+    p.add_argument("--train", default=None, help="training set of the Pyro behavior classifier (simulated directory); "
+                   "default: half of --data")
+    p.add_argument("--no-classifier", action="store_true", help="skip the behavior-classifier comparison")
+    p.add_argument("--no-pyro-smc", action="store_true", help="skip the Pyro SMCFilter engine")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_cmd)
