@@ -479,13 +479,15 @@ def fit_protocol_weights(model, faa_model, train: pd.DataFrame, config, *, strid
     """Source weights and σ of the predictive mixture, fitted by EM on protocol windows of the
     **training** split (every ``stride``-th second; :func:`learning.trajair_predict.fit_source_weights`).
     ValueError when the split has no 131-s window."""
-    from .trajair_predict import fit_source_weights
+    from hier_intent.airports import load_airport
 
-    w, _, fut, pool = protocol_pool(model, faa_model, train, config, stride=stride, pool_p_min=pool_p_min,
+    from .trajair_predict import fit_regime_weights, flight_regime
+
+    w, obs, fut, pool = protocol_pool(model, faa_model, train, config, stride=stride, pool_p_min=pool_p_min,
                                     p_cl_min=p_cl_min, tau_cl=tau_cl)
     if w is None:
         raise ValueError("the training split has no 131-s protocol window to fit the path-set weights on")
-    return fit_source_weights(pool, fut)
+    return fit_regime_weights(pool, fut, flight_regime(obs, load_airport(model.airport).pattern_altitude_m))
 
 
 def _breakdown(key: np.ndarray, **err) -> dict:
@@ -526,7 +528,9 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
     """
     from inference.tracker import predict_reports
 
-    from .trajair_predict import SOURCES, best_of_selected, pool_from_predictions, select_coverage
+    from hier_intent.airports import load_airport
+
+    from .trajair_predict import REGIMES, SOURCES, best_of_selected, flight_regime, pool_from_predictions, select_coverage
 
     la = np.asarray(PROTOCOL_LOOKAHEAD_S)
     w = protocol_windows(test, stride=stride)
@@ -572,7 +576,9 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
         faa = _strict_predictions(faa_model, r, st, n_obs, config, p_min=pool_p_min, **kw) \
             if faa_model is not None else None
         pool = pool_from_predictions(obs, la, learned, faa)
-        wts = pool.mixture_weights(source_weights.pi)
+        regime = flight_regime(obs, load_airport(model.airport).pattern_altitude_m)
+        wts = pool.mixture_weights(source_weights.pi_for(regime) if hasattr(source_weights, "pi_for")
+                                   else source_weights.pi)
         sel = select_coverage(pool, wts, k)
         ade_c, fde_c = best_of_selected(pool, sel, fut)
         errs["coverage_ade"], errs["coverage_fde"] = ade_c, fde_c
@@ -586,6 +592,7 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
                            "mean_candidates": float(pool.valid.sum(1).mean()),
                            "selected_source_share": {s_: float(v) for s_, v in shares.items()},
                            "source_weights": source_weights.to_dict()}
+        keys["regime"] = np.array(REGIMES)[regime]
         res["minADE5_km"], res["minFDE5_km"] = res["coverage"]["minADE5_km"], res["coverage"]["minFDE5_km"]
         res["path_set"] = "coverage"
         rows = []

@@ -11,11 +11,13 @@ that minimise the expected best-of-K error under that mixture:
    (:func:`hier_intent.faa_pattern.faa_pattern_model`, same tracker); ``mode_only`` — the
    tracker's mode propagation (thesis §5.4.1); and the manoeuvre hypotheses of
    :func:`maneuver_paths` (constant velocity, the observed turn rate, half-standard-rate turns
-   both ways, 90° standard-rate turns both ways then straight — the right-angle legs of a
-   traffic pattern, FAA AIM 4-3-2). Missing sources (no intent path) simply drop out.
+   both ways, 90° and 180° standard-rate turns both ways then straight — the right-angle legs
+   of a traffic pattern and the downwind-to-final reversal, FAA AIM 4-3-2). Missing sources (no intent path) simply drop out.
 2. Mixture p(y) = Σ_c w_c Π_q N(y_q; x_{c,q}, σ_q² I₃), w_c = π_s(c) p_c / Σ (p_c: weight
    within source s(c)); π (source weights) and σ_q (per look-ahead) are fitted by EM on windows
-   of the **training** split (:func:`fit_source_weights`) — nothing is tuned on the test split.
+   of the **training** split (:func:`fit_source_weights`) — nothing is tuned on the test split —
+   and gated by the flight regime (:func:`flight_regime`: height band relative to the pattern
+   altitude × slow/fast; :func:`fit_regime_weights`, shrunk toward the all-window π).
 3. Selection (:func:`select_coverage`): greedy weighted K-medoids, minimising
    Σ_c w_c min_{k∈S} ADE(x_c, x_k) — the mixture's expected best-of-K ADE with the
    candidates standing in for the future. For K = 1 it picks the mixture's medoid; with more K
@@ -35,13 +37,14 @@ from scipy.special import logsumexp
 
 from hier_intent.units import DEG
 
-__all__ = ["SOURCES", "MANEUVERS", "maneuver_paths", "observed_kinematics", "CandidatePool", "pool_from_predictions",
+__all__ = ["SOURCES", "MANEUVERS", "REGIMES", "flight_regime", "RegimeWeights", "fit_regime_weights", "maneuver_paths", "observed_kinematics", "CandidatePool", "pool_from_predictions",
            "fit_source_weights", "SourceWeights", "select_coverage", "best_of_selected"]
 
 #: Manoeuvre hypotheses: (name, turn rate rad/s (> 0 right), turn duration s (inf = keep turning)).
 #: "observed" uses the turn rate measured over the window. Half standard rate 1.5°/s, standard 3°/s.
 MANEUVERS = (("cv", 0.0, np.inf), ("observed_turn", np.nan, np.inf), ("left_1.5", -1.5 * DEG, np.inf),
-             ("right_1.5", 1.5 * DEG, np.inf), ("left_90", -3.0 * DEG, 30.0), ("right_90", 3.0 * DEG, 30.0))
+             ("right_1.5", 1.5 * DEG, np.inf), ("left_90", -3.0 * DEG, 30.0), ("right_90", 3.0 * DEG, 30.0),
+             ("left_180", -3.0 * DEG, 60.0), ("right_180", 3.0 * DEG, 60.0))
 #: Candidate sources (index = source id).
 SOURCES = ("intent", "faa", "mode_only") + tuple(m[0] for m in MANEUVERS)
 #: Candidates kept per window from the intent / FAA sources (most probable first).
@@ -59,9 +62,11 @@ def observed_kinematics(obs: np.ndarray) -> dict:
     Returns
     -------
     dict
-        ``position`` (N, 3) last observation, ``speed`` (N,) m/s ground speed from the last half of
-        the window, ``heading`` (N,) rad (from north, clockwise), ``turn_rate`` (N,) rad/s
-        (heading change between the two halves / their separation), ``vz`` (N,) m/s over the window.
+        ``position`` (N, 3) last observation; ``turn_rate`` (N,) rad/s: heading change between
+        the chords of the first and the last h = ⌊(n_obs − 1)/2⌋ s over their separation;
+        ``speed`` (N,) m/s and ``heading`` (N,) rad (from north, clockwise) at the last report:
+        the last chord corrected to the arc of that turn rate (length / sinc(ψ̇h/2), direction
+        + ψ̇h/2); ``vz`` (N,) m/s over the window. Exact for a constant turn at constant speed.
     """
     obs = np.asarray(obs, float)
     if obs.ndim != 3 or obs.shape[1] < 3 or obs.shape[2] != 3:
@@ -72,9 +77,13 @@ def observed_kinematics(obs: np.ndarray) -> dict:
     v2 = (obs[:, n] - obs[:, n - h]) / h
     hd1 = np.arctan2(v1[:, 0], v1[:, 1])
     hd2 = np.arctan2(v2[:, 0], v2[:, 1])
-    dpsi = np.angle(np.exp(1j * (hd2 - hd1)))
-    return {"position": obs[:, -1], "speed": np.hypot(v2[:, 0], v2[:, 1]), "heading": hd2,
-            "turn_rate": dpsi / (n - h), "vz": (obs[:, n, 2] - obs[:, 0, 2]) / n}
+    rate = np.angle(np.exp(1j * (hd2 - hd1))) / (n - h)  # chords centred h/2 and n − h/2: n − h apart
+    # on an arc the chord over the last h s points along the heading at its middle (h/2 s before
+    # the last report) and is sinc(ψ̇h/2) shorter than the arc
+    chord = np.hypot(v2[:, 0], v2[:, 1])
+    return {"position": obs[:, -1], "speed": chord / np.sinc(rate * h / 2.0 / np.pi),
+            "heading": np.angle(np.exp(1j * (hd2 + rate * h / 2.0))), "turn_rate": rate,
+            "vz": (obs[:, n, 2] - obs[:, 0, 2]) / n}
 
 
 def _arc(speed, heading, rate, t):
@@ -136,9 +145,12 @@ class CandidatePool:
         return self.source >= 0
 
     def mixture_weights(self, pi: np.ndarray) -> np.ndarray:
-        """w_c = π_s(c) p_c, renormalised over the sources present in each window: (N, C)."""
+        """w_c = π_s(c) p_c, renormalised over the sources present in each window: (N, C).
+        ``pi``: (S,) for every window or (N, S) per window (regime-gated weights)."""
         pi = np.asarray(pi, float)
-        w = np.where(self.valid, pi[np.maximum(self.source, 0)] * self.weight, 0.0)
+        src = np.maximum(self.source, 0)
+        pic = pi[src] if pi.ndim == 1 else np.take_along_axis(pi, src, axis=1)
+        w = np.where(self.valid, pic * self.weight, 0.0)
         tot = w.sum(axis=1, keepdims=True)
         if np.any(tot <= 0):
             raise ValueError("a window has no candidate with positive weight")
@@ -236,14 +248,17 @@ def _log_component(pool: CandidatePool, fut: np.ndarray, sigma: np.ndarray) -> t
 
 
 def fit_source_weights(pool: CandidatePool, fut: np.ndarray, n_iter: int = 50, tol: float = 1e-6,
-                       sigma0_m: float = 500.0) -> SourceWeights:
+                       sigma0_m: float = 500.0, prior_pi: np.ndarray | None = None,
+                       prior_windows: float = 0.0) -> SourceWeights:
     """EM for the source weights π and per-look-ahead σ_q of the predictive mixture (item 2).
 
     E step: responsibilities r_c ∝ w_c(π) Π_q N(y_q; x_cq, σ_q²) (log space). M step: σ_q² ←
     Σ r_c d²_cq / (3 N); π from the stationarity condition of the log-likelihood
     Σ_n [log Σ_s π_s L_ns − log Σ_{s present in n} π_s] (windows renormalise over the sources
     they have): π_s ← Σ_n R_ns / Σ_n ([s present in n] / Σ_{s' present in n} π_s'), R_ns the
-    responsibility of source s — ordinary mixture EM when every window has every source.
+    responsibility of source s — ordinary mixture EM when every window has every source. With a
+    Dirichlet prior of ``prior_windows`` κ pseudo-windows at ``prior_pi`` π⁰ (MAP, the shrinkage
+    of :func:`fit_regime_weights`): π_s ← (Σ_n R_ns + κπ⁰_s) / (Σ_n [s present]/Σ π_present + κ).
 
     Parameters
     ----------
@@ -277,13 +292,74 @@ def fit_source_weights(pool: CandidatePool, fut: np.ndarray, n_iter: int = 50, t
         lls.append(float(ll.sum()))
         R = np.einsum("nc,ncs->ns", r, onehot)  # responsibility per source
         norm = (present * pi[None]).sum(axis=1, keepdims=True)  # π mass present in each window
-        pi_new = R.sum(0) / np.maximum((present / norm).sum(0), 1e-300)
-        pi_new = np.where(present.any(0), pi_new, 0.0)
+        num, den = R.sum(0), (present / norm).sum(0)
+        if prior_pi is not None and prior_windows > 0:
+            num, den = num + prior_windows * np.asarray(prior_pi, float), den + prior_windows
+        pi_new = np.where(den > 0, num / np.maximum(den, 1e-300), 0.0)
         pi = pi_new / pi_new.sum()
         sigma = np.sqrt(np.maximum(np.einsum("nc,ncq->q", r, d2) / (3.0 * N), 1.0))
         if len(lls) > 1 and abs(lls[-1] - lls[-2]) <= tol * abs(lls[-2]):
             break
     return SourceWeights(pi=pi, sigma_m=sigma, log_likelihood=lls, n_windows=N)
+
+
+#: Flight regimes gating the source weights: height band (relative to the airport's pattern
+#: altitude h_p: < h_p/2 "low", ≤ 1.3 h_p "pattern", above) × ground speed (≤ SLOW_MPS "slow").
+REGIMES = ("low_slow", "low_fast", "pattern_slow", "pattern_fast", "above_slow", "above_fast")
+#: Slow / fast boundary, m/s: 35 m/s ≈ 68 kt, about the final-approach speed of a light single.
+SLOW_MPS = 35.0
+#: Dirichlet pseudo-windows pulling each regime's weights toward the all-window weights.
+PRIOR_WINDOWS = 50.0
+
+
+def flight_regime(obs: np.ndarray, pattern_altitude_m: float) -> np.ndarray:
+    """Regime index into :data:`REGIMES` of each window: (N,) int, from the last observed height
+    above the field and the ground speed of :func:`observed_kinematics`."""
+    if not pattern_altitude_m > 0:
+        raise ValueError(f"pattern_altitude_m must be > 0, got {pattern_altitude_m}")
+    kin = observed_kinematics(obs)
+    band = np.digitize(kin["position"][:, 2], [0.5 * pattern_altitude_m, 1.3 * pattern_altitude_m])
+    return (2 * band + (kin["speed"] > SLOW_MPS)).astype(np.int64)
+
+
+@dataclass
+class RegimeWeights:
+    """Source weights per flight regime: ``overall`` (all windows) and ``by_regime`` (MAP with
+    ``prior_windows`` pseudo-windows at ``overall.pi``; a regime without training windows uses
+    ``overall``)."""
+
+    overall: SourceWeights
+    by_regime: dict
+    prior_windows: float
+
+    def pi_for(self, regime: np.ndarray) -> np.ndarray:
+        """(N, S) source weights of windows in ``regime`` (N,)."""
+        tab = np.stack([self.by_regime[r].pi if r in self.by_regime else self.overall.pi for r in range(len(REGIMES))])
+        return tab[np.asarray(regime, np.int64)]
+
+    def to_dict(self) -> dict:
+        d = self.overall.to_dict()
+        d["prior_windows"] = float(self.prior_windows)
+        d["by_regime"] = {REGIMES[r]: {"n_windows": int(w.n_windows), "pi": {s: round(float(p), 4) for s, p in
+                                                                            zip(SOURCES, w.pi)}}
+                          for r, w in sorted(self.by_regime.items())}
+        return d
+
+
+def fit_regime_weights(pool: CandidatePool, fut: np.ndarray, regime: np.ndarray,
+                       prior_windows: float = PRIOR_WINDOWS) -> RegimeWeights:
+    """:func:`fit_source_weights` on all windows, then per regime shrunk toward it (MAP, Dirichlet
+    of ``prior_windows`` pseudo-windows): the mixture gated by the flight regime."""
+    regime = np.asarray(regime, np.int64)
+    if regime.shape != pool.source.shape[:1]:
+        raise ValueError(f"regime must be ({pool.source.shape[0]},), got {regime.shape}")
+    overall = fit_source_weights(pool, fut)
+    by = {}
+    for r in np.unique(regime):
+        m = regime == r
+        sub = CandidatePool(pool.paths[m], pool.source[m], pool.weight[m])
+        by[int(r)] = fit_source_weights(sub, fut[m], prior_pi=overall.pi, prior_windows=prior_windows)
+    return RegimeWeights(overall, by, float(prior_windows))
 
 
 def select_coverage(pool: CandidatePool, w: np.ndarray, k: int, chunk: int = 256) -> np.ndarray:
