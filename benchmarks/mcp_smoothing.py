@@ -1,6 +1,7 @@
 """Benchmark: filtered vs GTSAM-smoothed mode change points (issue 8).
 
-    python benchmarks/mcp_smoothing.py [--quick] [--json PATH] [--seed S]
+    python benchmarks/mcp_smoothing.py [--quick] [--json PATH] [--seed S] [--only all|mcp|prediction]
+                                       [--learn-from complying|all]
 
 Data (all simulated, so the true maneuver starts are known):
 
@@ -32,17 +33,24 @@ filtered vs smoothed:
   ``inference.smoothing.mcp_position_3d``) against the true position at the true change time;
   also the in-plane part alone (horizontal MCPs: 2-D (ξ, η) distance; vertical: |z − z_true|,
   which includes the per-flight Laplace altitude bias that no estimator removes);
-* change-time error — t_change − t_true.
+* change-time error — t_change − t_true;
+* the 3-D error split along the true ground track (what a change-time error moves), across it and
+  vertically (``position_error_split_rmse_m``).
 
 Reported (JSON): ``position_rmse_m`` and ``change_time_error_s`` (RMS) {filtered, smoothed} on the
 airport flights' TCP MCPs (turn start, climb/descent start and end), with breakdowns by plane and
-kind, the scenarios, a variant with the filter's artificial 0.6 m/s velocity noise in the graph,
+kind, the scenarios, variants (the filter's artificial 0.6 m/s velocity noise in the graph;
+session 1's default — horizontal change time by the graph evidence, vertical MCPs at k_c; the
+evidence score in both planes),
 ``cost_per_mcp_ms``, and the exact hybrid check (``hybrid``): GTSAM hybrid MAP mode sequences on
 short windows against the IMM argmax and the CUSUM segmentation.
 
 Learning and prediction both ways (when ``learning/navigation_learner.py`` and the intent path
-exist): navigation models learned (``NavigationModelLearner``, EM, thesis k) from the filtered MCP
-table of a training set and from the same table smoothed (``inference.smoothing.smoothed_mcp_table``);
+exist; its own random stream, so ``--only prediction`` draws the same flights): navigation models
+learned (``NavigationModelLearner``, EM; by default from the training set's complying flights with
+``learning.experiments.LEARNER_SETTINGS``, as ``hier-intent reproduce``; ``--learn-from all``:
+every flight, the learner's defaults) from the filtered MCP table of a training set and from the
+same table smoothed (``inference.smoothing.smoothed_mcp_table``);
 ``nav_state_spread`` (mean s.d. of the learned states) and ``prediction_rmse_m_120s`` /
 ``prediction_rmse_m_200s`` (``learning.evaluation.run_prediction`` on a separate test set,
 probability-weighted paths at p_min 0.05, fixed operating point p_cl_min 1e-4, τ_cl 10 s; the
@@ -310,10 +318,14 @@ def prediction_status():
     return [os.path.relpath(p, here) for p in need if not os.path.exists(p)]
 
 
-def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0):
+def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0, learn_from="complying"):
     """Navigation models learned from filtered vs smoothed MCPs of the same training flights, and
     their prediction RMS error on the same test flights (the online tracker is the thesis's,
-    filtered MCPs, fixed operating point for both)."""
+    filtered MCPs, fixed operating point for both).
+
+    ``learn_from``: ``"complying"`` — the training set's complying (airport-operations) flights, with
+    ``learning.experiments.LEARNER_SETTINGS`` when that exists (as ``hier-intent reproduce``);
+    ``"all"`` — every training flight, the learner's defaults (session 1's run)."""
     from hier_intent.simulator.core import simulate_dataset
     from inference.extraction import estimator_config_for, extract_mcps
     from inference.smoothing import smoothed_mcp_table
@@ -324,19 +336,34 @@ def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0
     t0 = time.perf_counter()
     train = simulate_dataset(ap, n_train, n_train, rng)
     test = simulate_dataset(ap, n_test, n_test, rng)
+    learn_rep = train.reports
+    learner_kw = {}
+    if learn_from == "complying":
+        lab = flight_labels(train.truth)
+        keep = set(lab.index[lab["positive"]])
+        learn_rep = train.reports[train.reports["flight_id"].astype(str).isin(keep)].reset_index(drop=True)
+        try:
+            from learning.experiments import LEARNER_SETTINGS
+            learner_kw = dict(LEARNER_SETTINGS)
+        except ImportError:  # pragma: no cover - older trees
+            learner_kw = {}
+    elif learn_from != "all":
+        raise ValueError(f"learn_from must be 'complying' or 'all', got {learn_from!r}")
     cfg_e = estimator_config_for(train.reports)
-    tab_f = extract_mcps(train.reports, ap, config=cfg_e)
+    tab_f = extract_mcps(learn_rep, ap, config=cfg_e)
     t1 = time.perf_counter()
-    tab_s = smoothed_mcp_table(tab_f, train.reports, replace(SmootherConfig(), estimator=cfg_e))
+    tab_s = smoothed_mcp_table(tab_f, learn_rep, replace(SmootherConfig(), estimator=cfg_e))
     t_smooth = time.perf_counter() - t1
     seed = int(rng.integers(0, 2**31 - 1))
     settings = EvaluationSettings(lookahead_s=(120.0, 200.0))
     labels = flight_labels(test.truth)
-    out = {"n_train_flights": 2 * n_train, "n_test_flights": 2 * n_test, "p_cl_min": p_cl_min, "tau_cl_s": tau_cl,
+    out = {"n_train_flights": 2 * n_train, "n_learn_flights": int(learn_rep["flight_id"].nunique()),
+           "learn_from": learn_from, "learner_settings": {k: str(v) for k, v in learner_kw.items()},
+           "n_test_flights": 2 * n_test, "p_cl_min": p_cl_min, "tau_cl_s": tau_cl,
            "method": "learned_pmin_0.05 (probability-weighted paths, p_min 0.05)", "smoothing_s": t_smooth}
     spread, rmse = {}, {}
     for name, tab in (("filtered", tab_f), ("smoothed", tab_s)):
-        lr = NavigationModelLearner(ap, seed).fit(tab)
+        lr = NavigationModelLearner(ap, seed, **learner_kw).fit(tab)
         cl = lr.clustering_
         spread[name] = {"mean_sd_h_m": float(np.mean(np.sqrt(cl.var_h_))),
                         "mean_sd_v_m": float(np.mean(np.sqrt(cl.var_v_))), "n_states": int(len(cl.states_))}
@@ -360,6 +387,10 @@ def main(argv=None):
     ap.add_argument("--json", type=str, default=None, help="write the results here")
     ap.add_argument("--seed", type=int, default=20140608)
     ap.add_argument("--match-tol", type=float, default=10.0, help="MCP ↔ true change matching tolerance, s")
+    ap.add_argument("--only", choices=("all", "mcp", "prediction"), default="all",
+                    help="run the MCP-accuracy part, the learning/prediction part, or both")
+    ap.add_argument("--learn-from", choices=("complying", "all"), default="complying",
+                    help="training flights of the navigation models (prediction part)")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     n_runs = 20 if args.quick else 100
@@ -371,52 +402,57 @@ def main(argv=None):
     cfg_session1 = replace(cfg, horizontal_method="evidence", refine_planes=("horizontal",))
     cfg_evidence = replace(cfg, horizontal_method="evidence", vertical_method="evidence")  # τ by evidence, both
     t0 = time.perf_counter()
-    sc_recs, sc_un, sc_per = run_scenarios(rng, cfg, n_runs, args.match_tol)
-    ap, p3, ap_info = run_airport(rng, [cfg, cfg_filter_r, cfg_session1, cfg_evidence], n_ops, n_random,
-                                   args.match_tol)
-    recs, un = ap[0, "threshold"]
-    head = summarise([x for x in recs if x["kind"] in TCP])
-    costs = [x["cost_s"] for x in recs] + [x["cost_s"] for x in sc_recs]
-    out = {
-        "position_rmse_m": head.get("position_rmse_m"),
-        "change_time_error_s": head.get("change_time_error_s"),
-        "position_rmse_reduction": head.get("position_rmse_reduction"),
-        "cost_per_mcp_ms": {"mean": 1e3 * float(np.mean(costs)), "median": 1e3 * float(np.median(costs))},
-        "headline": "airport flights (thesis airport), TCP MCPs (turn start, climb/descent start and end), "
-                    "true change at the threshold crossing",
-        "airport": {**ap_info, "unmatched_mcps": un, **breakdown(recs)},
-        "airport_onset_truth": {"unmatched_mcps": ap[0, "onset"][1], **breakdown(ap[0, "onset"][0])},
-        "airport_filter_velocity_noise": {"velocity_white_var": cfg.estimator.h_meas.white_var[1],
-                                          "threshold": {"unmatched_mcps": ap[1, "threshold"][1],
-                                                        **breakdown(ap[1, "threshold"][0])},
-                                          "onset": {"unmatched_mcps": ap[1, "onset"][1],
-                                                    **breakdown(ap[1, "onset"][0])}},
-        "airport_session1_default": {"config": "horizontal_method='evidence', vertical not refined",
-                                     "threshold": breakdown(ap[2, "threshold"][0]),
-                                     "onset": breakdown(ap[2, "onset"][0])},
-        "airport_evidence_both_planes": {"config": "horizontal_method = vertical_method = 'evidence'",
-                                         "threshold": breakdown(ap[3, "threshold"][0]),
-                                         "onset": breakdown(ap[3, "onset"][0])},
-        "scenarios": {"unmatched_mcps": sc_un, "runs_per_scenario": n_runs, **sc_per, **breakdown(sc_recs)},
-        "nav_state_spread_test_flights_kmeans": nav_state_spread(p3, rng),
-        "hybrid": run_hybrid(rng, cfg, n_hyb, 64),
-        "config": {"refine_planes": list(cfg.refine_planes), "vertical_method": cfg.vertical_method,
-                   "horizontal_method": cfg.horizontal_method,
-                   "turn_rate_q": list(np.atleast_1d(cfg.turn_rate_q).astype(float)),
-                   "rate_model": cfg.rate_model, "rate_q": list(np.atleast_1d(cfg.rate_q).astype(float)),
-                   "lag_s": cfg.lag_s, "search_before_s": cfg.search_before_s, "search_after_s": cfg.search_after_s,
-                   "lead_s": cfg.lead_s, "estimate": cfg.estimate, "regularization": cfg.regularization,
-                   "velocity_white_var": cfg.velocity_white_var, "match_tol_s": args.match_tol},
-        "quick": bool(args.quick), "seed": args.seed, "wall_s": None,
-        "machine": {"python": sys.version.split()[0], "platform": platform.platform()},
-    }
+    out = {"quick": bool(args.quick), "seed": args.seed, "only": args.only, "wall_s": None,
+           "machine": {"python": sys.version.split()[0], "platform": platform.platform()}}
+    if args.only in ("all", "mcp"):
+        sc_recs, sc_un, sc_per = run_scenarios(rng, cfg, n_runs, args.match_tol)
+        ap, p3, ap_info = run_airport(rng, [cfg, cfg_filter_r, cfg_session1, cfg_evidence], n_ops, n_random,
+                                       args.match_tol)
+        recs, un = ap[0, "threshold"]
+        head = summarise([x for x in recs if x["kind"] in TCP])
+        costs = [x["cost_s"] for x in recs] + [x["cost_s"] for x in sc_recs]
+        out.update({
+            "position_rmse_m": head.get("position_rmse_m"),
+            "change_time_error_s": head.get("change_time_error_s"),
+            "position_rmse_reduction": head.get("position_rmse_reduction"),
+            "cost_per_mcp_ms": {"mean": 1e3 * float(np.mean(costs)), "median": 1e3 * float(np.median(costs))},
+            "headline": "airport flights (thesis airport), TCP MCPs (turn start, climb/descent start and end), "
+                        "true change at the threshold crossing",
+            "airport": {**ap_info, "unmatched_mcps": un, **breakdown(recs)},
+            "airport_onset_truth": {"unmatched_mcps": ap[0, "onset"][1], **breakdown(ap[0, "onset"][0])},
+            "airport_filter_velocity_noise": {"velocity_white_var": cfg.estimator.h_meas.white_var[1],
+                                              "threshold": {"unmatched_mcps": ap[1, "threshold"][1],
+                                                            **breakdown(ap[1, "threshold"][0])},
+                                              "onset": {"unmatched_mcps": ap[1, "onset"][1],
+                                                        **breakdown(ap[1, "onset"][0])}},
+            "airport_session1_default": {"config": "horizontal_method='evidence', vertical not refined",
+                                         "threshold": breakdown(ap[2, "threshold"][0]),
+                                         "onset": breakdown(ap[2, "onset"][0])},
+            "airport_evidence_both_planes": {"config": "horizontal_method = vertical_method = 'evidence'",
+                                             "threshold": breakdown(ap[3, "threshold"][0]),
+                                             "onset": breakdown(ap[3, "onset"][0])},
+            "scenarios": {"unmatched_mcps": sc_un, "runs_per_scenario": n_runs, **sc_per, **breakdown(sc_recs)},
+            "nav_state_spread_test_flights_kmeans": nav_state_spread(p3, rng),
+            "hybrid": run_hybrid(rng, cfg, n_hyb, 64),
+            "config": {"refine_planes": list(cfg.refine_planes), "vertical_method": cfg.vertical_method,
+                       "horizontal_method": cfg.horizontal_method,
+                       "turn_rate_q": list(np.atleast_1d(cfg.turn_rate_q).astype(float)),
+                       "rate_model": cfg.rate_model, "rate_q": list(np.atleast_1d(cfg.rate_q).astype(float)),
+                       "lag_s": cfg.lag_s, "search_before_s": cfg.search_before_s, "search_after_s": cfg.search_after_s,
+                       "lead_s": cfg.lead_s, "estimate": cfg.estimate, "regularization": cfg.regularization,
+                       "velocity_white_var": cfg.velocity_white_var, "match_tol_s": args.match_tol},
+        })
     missing = prediction_status()
-    if missing:
+    if args.only == "mcp":
+        pass
+    elif missing:
         out["prediction"] = {"absent": "prediction_rmse_m_200s needs the learned model and the intent-prediction "
                                        "path; missing: " + ", ".join(missing)}
     else:
         n_tr, n_te = (40, 10) if args.quick else (150, 40)
-        lp = run_learning_and_prediction(rng, n_tr, n_te)
+        # its own stream, so that --only prediction draws the same flights as the full run
+        lp = run_learning_and_prediction(np.random.default_rng([args.seed, 1]), n_tr, n_te,
+                                         learn_from=args.learn_from)
         out["prediction_rmse_m_200s"] = lp["prediction_rmse_m_200s"]
         out["prediction_rmse_m_120s"] = lp["prediction_rmse_m_120s"]
         out["nav_state_spread"] = lp["nav_state_spread"]
