@@ -1,0 +1,91 @@
+"""``hier-intent compare-inference`` end to end on a tiny simulated set, and its bad-input errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hier_intent.cli import main
+
+SEED = 4242
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    from hier_intent.airports import load_airport
+    from hier_intent.faa_pattern import faa_pattern_model
+    from hier_intent.io import write_dataset
+    from hier_intent.simulator.core import simulate_dataset
+
+    d = tmp_path_factory.mktemp("ci")
+    ds = simulate_dataset(load_airport("thesis"), 2, 2, np.random.default_rng(SEED))
+    write_dataset(d / "data", ds.reports, ds.truth, {**ds.meta, "airport": "thesis"})
+    model = d / "model.json"
+    faa_pattern_model("thesis").save(model)
+    return d, model
+
+
+def test_cli_end_to_end(tiny, capsys):
+    d, model = tiny
+    out = d / "out"
+    rc = main(["compare-inference", "--model", str(model), "--data", str(d / "data"), "--out", str(out),
+               "--particles", "20,200", "--svi-steps", "3", "--no-classifier", "--seed", "3", "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert "compared inference on" in cap.out
+    m = json.loads((out / "metrics.json").read_text())
+    tv = m["tv_to_exact"]
+    for k in ("smc_20", "smc_200", "svi", "deterministic", "smc_rb_200", "smc_pyro_200"):
+        assert 0.0 <= tv[k] <= 1.0
+    assert tv["smc_200"] < 0.1
+    for k in ("exact", "smc_vectorised_200", "smc_pyro_200", "svi", "deterministic"):
+        assert m["us_per_update"][k] > 0
+    assert "classifier_tpr_at_fpr_0.05" not in m and "--no-classifier" in m["classifier_note"]
+    ga = m["goal_accuracy"]
+    assert set(ga) >= {"exact", "smc_20", "smc_200", "svi", "deterministic"}
+    assert all(0.0 <= v["accuracy"] <= 1.0 for v in ga.values())
+    assert m["counts"]["events"] > 0
+    for f in ("tv_vs_particles.png", "goal_accuracy.png", "cost_per_update.png"):
+        assert (out / "figures" / f).stat().st_size > 1000
+    rep = (out / "report.md").read_text()
+    assert "| smc_200 |" in rep and "Goal accuracy" in rep
+
+
+def test_cli_bad_input(tiny, capsys, tmp_path):
+    d, model = tiny
+    base = ["compare-inference", "--out", str(tmp_path / "o"), "--quiet", "--no-classifier"]
+    cases = [
+        (["--model", str(tmp_path / "missing.json"), "--data", str(d / "data")], "no such model file"),
+        (["--model", str(model), "--data", str(tmp_path / "nowhere")], "no such file or directory"),
+        (["--model", str(model), "--data", str(d / "data"), "--particles", "10,x"], "--particles"),
+        (["--model", str(model), "--data", str(d / "data"), "--guide", "amortised"], "--guide"),
+        (["--model", str(model), "--data", str(d / "data"), "--max-flights", "0"], "--max-flights"),
+    ]
+    wrong = tmp_path / "v2.json"
+    payload = json.loads(model.read_text())
+    payload["version"] = 2
+    wrong.write_text(json.dumps(payload))
+    cases.append((["--model", str(wrong), "--data", str(d / "data")], "version 2 is not supported"))
+    for args, msg in cases:
+        rc = main(base + args)
+        err = capsys.readouterr().err.strip()
+        assert rc == 2, args
+        assert msg in err and len(err.splitlines()) == 1, err
+
+
+def test_goal_classes_mapping():
+    from hier_intent.dbn import DBNParameters
+    from hier_intent.faa_pattern import faa_pattern_model
+    from learning.compare_inference import goal_classes, parse_particles
+
+    params = DBNParameters.from_navigation_model(faa_pattern_model("thesis"))
+    classes, M = goal_classes(params, ["27", None])
+    assert classes == ["09", "27", "none"]
+    np.testing.assert_array_equal(M.sum(axis=1), 1.0)
+    names = params.goal_names
+    assert M[names.index("threshold_27"), 1] == 1.0
+    assert M[names.index("none"), 2] == 1.0
+    assert all(M[i, 2] == 1.0 for i, n in enumerate(names) if not n.startswith("threshold_"))
+    assert parse_particles("1000,100,100") == (100, 1000)
