@@ -76,6 +76,9 @@ __all__ = [
     "product_log_likelihood",
     "dbn_model",
     "sample_events",
+    "FullModelOptions",
+    "sample_flights",
+    "plot_dbn_samples",
 ]
 
 #: Behaviour values by index of the first axis of every behaviour array.
@@ -622,3 +625,566 @@ def sample_events(params: DBNParameters, n_flights: int, T: int, rng: np.random.
     out["behavior"] = (out["z"] == params.n_states).astype(np.int64)
     out["cov"] = np.broadcast_to(c0, (n_flights, T, 3, 3)).copy()
     return out
+
+
+# ============================================================================ the full model
+@dataclass(frozen=True)
+class FullModelOptions:
+    """Settings of the continuous layers of :func:`dbn_model` with ``full=True`` [choose].
+
+    Attributes
+    ----------
+    speed_range_mps : (2,) m/s
+        Ground speed V ~ U(lo, hi) per flight (default 70–100 kt, pattern speeds of table A.1).
+    turn_rate : float, rad/s
+        Commanded CT rate toward the next waypoint: standard rate 3 °/s (thesis §5.4).
+    turn_rate_tight : float, rad/s
+        6 °/s when the waypoint lies within two standard-rate turn radii (thesis §5.4).
+    turn_on, turn_off : float, rad
+        Hysteresis of the heading error |Δψ| that starts (15°) and ends (1°) a CT turn.
+    climb_max, descent_max : float, m/s
+        Vertical speed limits (700 / 1000 ft/min, table A.1).
+    accel_sd : float, m/s²
+        White horizontal acceleration noise of the CV / CT models.
+    vz_sd : float, m/s
+        Vertical-speed noise per report (CH mean-reverting to 0, CD to the commanded rate).
+    vz_corr : float
+        Lag-1 correlation of that noise (the linear vertical model ż' = c ż + (1 − c) ż_cmd + w).
+    nc_turn_rate_range : (2,) rad/s
+        |ψ̇| ~ U of a non-complying turn (1.5–6 °/s).
+    nc_vertical_speed_range : (2,) m/s
+        |ż| ~ U of a non-complying climb or descent (300–1000 ft/min).
+    nc_alt_band_m : (2,) m
+        Non-complying climbs below the band's floor, descends above its top, else either.
+    mode_model : ModeTransitionModel
+        Per-report mode chains of a non-complying pilot (THESIS.md §3) [choose: a turn or a
+        climb / descent every ~50 s, lasting ~20 s on average; the estimator's default chains
+        (0.95 / 0.9) would change modes every few seconds].
+    waypoint_spread : float
+        c: a realised TCP is w ~ N(μ_n, c² Σ_n) [choose 0.5: the learned Σ_n is the spread of the
+        *estimated* MCPs (detection delay, estimation error and the clustering), wider than the
+        places the maneuvers start]; its altitude is floored at the field (0 m).
+    min_events : int
+        The flight ends at the first goal reached at or after this many events (1: at the first
+        goal; more: the chain continues past goals by the learned Π, e.g. touch-and-goes).
+    lead_in_s : float, s
+        A flight starts this long before its first waypoint (outside the estimator's warm-up).
+    max_reports : int
+        Hard cap of a flight's length (reports).
+    leg_timeout_s : float, s
+        A waypoint not passed within 3 × (straight-line time) + this is skipped (recorded).
+    dt : float, s
+        Report period (1 s, THESIS.md §2).
+    """
+
+    speed_range_mps: tuple = (70.0 * KT, 100.0 * KT)
+    turn_rate: float = 3.0 * DEG
+    turn_rate_tight: float = 6.0 * DEG
+    turn_on: float = 15.0 * DEG
+    turn_off: float = 1.0 * DEG
+    climb_max: float = 700.0 * FPM
+    descent_max: float = 1000.0 * FPM
+    accel_sd: float = 0.02
+    vz_sd: float = 0.05
+    vz_corr: float = 0.8
+    nc_turn_rate_range: tuple = (1.5 * DEG, 6.0 * DEG)
+    nc_vertical_speed_range: tuple = (300.0 * FPM, 1000.0 * FPM)
+    nc_alt_band_m: tuple = (250.0, 1200.0)
+    mode_model: ModeTransitionModel = field(default_factory=lambda: ModeTransitionModel(
+        horizontal=np.array([[0.98, 0.02], [0.05, 0.95]]), vertical=np.array([[0.98, 0.02], [0.05, 0.95]])))
+    waypoint_spread: float = 0.5
+    min_events: int = 1
+    lead_in_s: float = 40.0
+    max_reports: int = 2400
+    leg_timeout_s: float = 180.0
+    dt: float = 1.0
+
+
+class _PyroDraws:
+    """A ``numpy.random.Generator`` look-alike whose draws are Pyro sample sites.
+
+    :func:`hier_intent.measurement.measure_batch` draws through ``standard_normal``, ``laplace``
+    and ``normal``; with this object every draw of the ADS-B error model is a recorded site
+    ``{prefix}{i}`` of the Pyro model, and the measurement code runs unchanged.
+    """
+
+    def __init__(self, prefix: str):
+        self.prefix = prefix
+        self.i = 0
+
+    def _site(self, d, shape):
+        import pyro
+
+        name = f"{self.prefix}{self.i}"
+        self.i += 1
+        shape = tuple(int(s) for s in ((shape,) if np.isscalar(shape) else shape))
+        return pyro.sample(name, d.expand(shape).to_event(len(shape))).numpy().astype(float)
+
+    def standard_normal(self, size):
+        import pyro.distributions as dist
+        import torch
+
+        return self._site(dist.Normal(torch.tensor(0.0, dtype=torch.float64), torch.tensor(1.0, dtype=torch.float64)), size)
+
+    def normal(self, loc, scale, size):
+        return float(loc) + float(scale) * self.standard_normal(size)
+
+    def laplace(self, loc, scale, size):
+        import pyro.distributions as dist
+        import torch
+
+        return float(loc) + self._site(dist.Laplace(torch.tensor(0.0, dtype=torch.float64),
+                                                    torch.tensor(float(scale), dtype=torch.float64)), size)
+
+
+def _unit_sites(name, shape):
+    import pyro
+    import pyro.distributions as dist
+    import torch
+
+    d = dist.Uniform(torch.tensor(0.0, dtype=torch.float64), torch.tensor(1.0, dtype=torch.float64))
+    return pyro.sample(name, d.expand(shape).to_event(len(shape))).numpy().astype(float)
+
+
+def _level_off_altitude(params, z, W, e, S):
+    """Altitude, path length (m) and index of the next CD→CH (else goal, else last) waypoint after e."""
+    cd_end, goal = KIND_CODES[TCPKind.CLIMB_DESCENT_END], KIND_CODES[TCPKind.GOAL]
+    length = 0.0
+    j = e
+    while j + 1 < len(z) and z[j + 1] < S:
+        length += float(np.hypot(*(W[j + 1, :2] - W[j, :2])))
+        j += 1
+        if params.nav_kind[z[j]] in (cd_end, goal):
+            break
+    return float(W[j, 2]), length, j
+
+
+def _full_flight(params: DBNParameters, zs, opts: FullModelOptions):
+    """Continuous layers of one flight given its sampled events z_0..z_{T−1} (module docstring).
+
+    Guidance of a complying event of nav state s with waypoint w (the maneuver *starts* at a TCP):
+
+    * kind CV→CT or goal (horizontal events): fly to w (standard-rate turn toward it, then
+      straight); the event happens when w is passed, and the turn toward the next horizontal
+      waypoint starts there;
+    * kind CH→CD / CD→CH (vertical events): keep flying toward the next horizontal waypoint;
+      the event happens when w is abeam; CH→CD starts a constant-rate climb / descent toward
+      the altitude of the next CD→CH (else goal) waypoint, at the rate that gets there along the
+      waypoint path (|ż| ≥ 300 ft/min, within the limits), CD→CH levels off. Reaching the
+      target altitude early also levels off.
+
+    Every random choice is a Pyro site: ``speed``, ``w_t`` (waypoints), ``start``, ``accel``
+    (standard-normal process noise, (K_max, 3)), ``mode_u`` / ``rate_u`` (uniforms of the
+    non-complying mode chains and rates, inverse-CDF transformed). The guidance loop is
+    deterministic given them.
+    """
+    import pyro
+    import pyro.distributions as dist
+    import torch
+
+    from .model import CD_VERTICAL_SPEED_THRESHOLD
+    from .units import wrap_pi
+
+    o = opts
+    S = params.n_states
+    z = np.array([int(v) for v in zs], dtype=np.int64)
+    goals = set(int(g) for g in params.goal_index)
+    end = len(z)
+    for t, v in enumerate(z):  # the flight ends at its first goal after min_events events
+        if v < S and int(v) in goals and t + 1 >= o.min_events:
+            end = t + 1
+            break
+    z = z[:end]
+    T = len(z)
+    f64 = dict(dtype=torch.float64)
+    lo, hi = o.speed_range_mps
+    V = float(pyro.sample("speed", dist.Uniform(torch.tensor(lo, **f64), torch.tensor(hi, **f64))))
+    W = np.full((T, 3), np.nan)
+    c2 = float(o.waypoint_spread) ** 2
+    for t in range(T):
+        if z[t] < S:  # realised TCP position w_t ~ N(μ_n, c² Σ_n), altitude floored at the field
+            w = pyro.sample(f"w_{t}", dist.MultivariateNormal(torch.tensor(params.nav_mean[z[t]], **f64),
+                                                              c2 * torch.tensor(params.nav_cov[z[t]], **f64))).numpy()
+            W[t] = [w[0], w[1], max(float(w[2]), 0.0)]
+    kind = np.where(z < S, params.nav_kind[np.minimum(z, S - 1)], -1)
+    horizontal = (kind == KIND_CODES[TCPKind.TURN_START]) | (kind == KIND_CODES[TCPKind.GOAL])
+    # horizontal target of each event: the next CV→CT / goal waypoint of its complying run
+    target = np.full(T, -1, np.int64)
+    nxt = -1
+    for t in range(T - 1, -1, -1):
+        if z[t] >= S:
+            nxt = -1
+        else:
+            if horizontal[t]:
+                nxt = t
+            target[t] = nxt if nxt >= 0 else t
+    Kmax = int(o.max_reports)
+    start_u = _unit_sites("start", (4,))
+    acc = pyro.sample("accel", dist.Normal(torch.tensor(0.0, **f64), torch.tensor(1.0, **f64))
+                      .expand((Kmax, 3)).to_event(2)).numpy()
+    mode_u = _unit_sites("mode_u", (Kmax, 2))
+    rate_u = _unit_sites("rate_u", (Kmax, 2))
+    Ph = np.asarray(o.mode_model.horizontal)
+    Pv = np.asarray(o.mode_model.vertical)
+    dt = float(o.dt)
+    r_turn = V / o.turn_rate
+
+    # -- initial state: lead-in toward the first waypoint (complying) or anywhere near the field
+    if z[0] < S:  # on the line from the target through w_0, lead_in_s before w_0
+        w0 = W[0]
+        dh = W[target[0], :2] - w0[:2]
+        psi = np.arctan2(dh[0], dh[1]) if target[0] != 0 and np.hypot(*dh) > 1.0 else 2 * np.pi * start_u[0]
+        back = V * o.lead_in_s
+        p = np.array([w0[0] - back * np.sin(psi), w0[1] - back * np.cos(psi), W[0, 2]])
+        if kind[0] == KIND_CODES[TCPKind.CLIMB_DESCENT_END]:  # arrive climbing / descending
+            p[2] = W[0, 2] + (start_u[1] - 0.5) * 1.6 * o.descent_max * o.lead_in_s
+            p[2] = max(p[2], 0.0)
+    else:
+        R = 0.3 * (params.airspace_radius_m if np.isfinite(params.airspace_radius_m) else 10000.0)
+        r, th = R * np.sqrt(start_u[0]), 2 * np.pi * start_u[1]
+        lo_a, hi_a = o.nc_alt_band_m
+        p = np.array([r * np.sin(th), r * np.cos(th), lo_a + (hi_a - lo_a) * start_u[2]])
+        psi = 2 * np.pi * start_u[3]
+    v = V * np.array([np.sin(psi), np.cos(psi)])
+    vz = 0.0
+    mh, mv = 0, 0                     # CV, CH
+    omega, vz_cmd, z_cmd = 0.0, 0.0, np.nan
+    if z[0] < S and kind[0] == KIND_CODES[TCPKind.CLIMB_DESCENT_END] and abs(W[0, 2] - p[2]) > 1.0:
+        vz_cmd = float(np.sign(W[0, 2] - p[2])) * 0.8 * o.descent_max
+        z_cmd = W[0, 2]
+        vz = vz_cmd
+    rec = {k: np.empty(Kmax) for k in ("e", "n", "u", "ve", "vn", "vu", "omega")}
+    ev_of = np.empty(Kmax, np.int64)
+    skipped = []
+    e = 0
+    k = 0
+    leg_k = 0
+    approached = False
+    nc_changes = 0
+
+    z_idx = -1
+    leveling = vz_cmd != 0.0  # a climb / descent is under way when the current event starts
+
+    def vertical_rate(z_target, length):  # constant rate to z_target along `length` m, ≥ 300 ft/min
+        rate = (z_target - p[2]) / max(length / V, dt)
+        mag = float(np.clip(abs(rate), 300.0 * FPM, o.climb_max if rate > 0 else o.descent_max))
+        return mag * (1.0 if z_target > p[2] else -1.0)
+
+    def limit(t_event):  # give up a waypoint after 3 × the straight-line time + leg_timeout_s
+        return 3.0 * float(np.hypot(*(W[t_event, :2] - p[:2]))) / V + o.leg_timeout_s
+
+    leg_limit = limit(0) if z[0] < S else np.inf
+    while k < Kmax and e < T:
+        rec["e"][k], rec["n"][k], rec["u"][k] = p
+        rec["ve"][k], rec["vn"][k], rec["vu"][k] = v[0], v[1], vz
+        ev_of[k] = e
+        # -- modes m(k) from (b, n, x(k)) --------------------------------------------------
+        if z[e] < S:
+            h = W[target[e]]
+            d = h[:2] - p[:2]
+            dist_h = float(np.hypot(*d))
+            heading = np.arctan2(v[0], v[1])
+            dpsi = float(wrap_pi(np.arctan2(d[0], d[1]) - heading))
+            if mh == 0 and abs(dpsi) > o.turn_on and not (horizontal[e] and dist_h < 0.5 * r_turn):
+                mh = 1  # (no new turn when about to pass a horizontal waypoint: fly-by, not a circle)
+            elif mh == 1 and (abs(dpsi) < o.turn_off or np.sign(dpsi) != np.sign(omega)):
+                mh = 0
+            if mh == 1:
+                rate = o.turn_rate_tight if dist_h < 2 * r_turn else o.turn_rate
+                omega = float(np.sign(dpsi)) * min(rate, abs(dpsi) / dt)
+            else:
+                omega = 0.0
+            lag = dt / (1.0 - o.vz_corr)  # time constant of ż → ż_cmd: level off that early
+            if vz_cmd != 0.0 and (z_cmd - p[2] - vz * lag) * vz_cmd <= 0.0:
+                vz_cmd = 0.0  # the commanded altitude is reached: level off (CD→CH)
+            w = W[e]
+            dw = w[:2] - p[:2]
+            ahead = (dw @ v) > 0.0
+            at_target = dist_h < 1.5 * V * dt or ((d @ v) <= 0.0 and dist_h < 2.0 * r_turn and abs(dpsi) > o.turn_on)
+            if horizontal[e]:
+                approached = approached or ahead
+                # passed: at the waypoint, or it fell behind after being ahead, within a turn diameter
+                done = float(np.hypot(*dw)) < 1.5 * V * dt or (approached and not ahead
+                                                               and float(np.hypot(*dw)) < 2.0 * r_turn)
+            elif kind[e] == KIND_CODES[TCPKind.CLIMB_DESCENT_END]:
+                # level-off: where the commanded altitude is reached (or, already level, when the
+                # waypoint is abeam on the way to the target); at the latest at the target
+                if vz_cmd != 0.0:
+                    done = at_target
+                    if done:
+                        vz_cmd = 0.0  # not there yet at the target: level off now
+                else:
+                    done = leveling or (mh == 0 and not ahead) or at_target
+            else:
+                # climb / descent start: when its waypoint is abeam on the way to the target
+                # (not while turning toward it), at the latest at the target
+                done = (mh == 0 and not ahead) or at_target
+                if done:
+                    z_cmd, length, z_idx = _level_off_altitude(params, z, W, e, S)
+                    vz_cmd = vertical_rate(z_cmd, length)
+            if done and horizontal[e] and vz_cmd != 0.0 and z_idx > e:
+                # re-plan the constant rate at each waypoint passed (the turns lengthen the path)
+                length = sum(float(np.hypot(*(W[i + 1, :2] - W[i, :2]))) for i in range(e, z_idx))
+                vz_cmd = vertical_rate(z_cmd, length)
+            mv = int(vz_cmd != 0.0)
+            leg_k += 1
+            if done or leg_k * dt > leg_limit:
+                if not done:
+                    skipped.append(e)
+                e += 1
+                leg_k = 0
+                approached = False
+                leveling = vz_cmd != 0.0
+                if e < T and z[e] < S:
+                    leg_limit = limit(e)
+        else:  # non-complying: per-report mode chains, rates drawn at each mode entry
+            new_h = int(mode_u[k, 0] < Ph[mh, 1]) if mh == 0 else int(mode_u[k, 0] >= Ph[1, 0])
+            new_v = int(mode_u[k, 1] < Pv[mv, 1]) if mv == 0 else int(mode_u[k, 1] >= Pv[1, 0])
+            if new_h == 1 and mh == 0:
+                a, b = o.nc_turn_rate_range
+                u = rate_u[k, 0]
+                omega = (a + (b - a) * (2 * u % 1.0)) * (1.0 if u < 0.5 else -1.0)
+            if new_v == 1 and mv == 0:
+                a, b = o.nc_vertical_speed_range
+                u = rate_u[k, 1]
+                lo_a, hi_a = o.nc_alt_band_m
+                sign = 1.0 if p[2] < lo_a else -1.0 if p[2] > hi_a else (1.0 if u < 0.5 else -1.0)
+                vz_cmd = sign * (a + (b - a) * (2 * u % 1.0))
+                z_cmd = np.inf * sign
+            if new_v == 1 and p[2] < 0.5 * o.nc_alt_band_m[0] and vz_cmd < 0:
+                new_v = 0  # no descent into the ground: level off
+            if new_h == 0:
+                omega = 0.0
+            if new_v == 0:
+                vz_cmd = 0.0
+            tcp = (new_h == 1 and mh == 0) + (new_v != mv)  # CV→CT, CH→CD, CD→CH (CT→CV is no TCP)
+            mh, mv = new_h, new_v
+            nc_changes += tcp
+            if nc_changes:
+                e += 1
+                nc_changes = 0
+                leg_k = 0
+                approached = False
+                leveling = vz_cmd != 0.0
+                if e < T and z[e] < S:
+                    leg_limit = limit(e)
+        rec["omega"][k] = omega
+        # -- state x(k+1): linear-Gaussian given the mode and its rate -----------------------
+        c, s_ = np.cos(omega * dt), np.sin(omega * dt)
+        v_new = np.array([c * v[0] + s_ * v[1], -s_ * v[0] + c * v[1]])  # clockwise rotation by ω dt
+        v_new += o.accel_sd * dt * acc[k, :2]
+        vz_new = o.vz_corr * vz + (1.0 - o.vz_corr) * vz_cmd + o.vz_sd * acc[k, 2]
+        p = p + dt * np.array([0.5 * (v[0] + v_new[0]), 0.5 * (v[1] + v_new[1]), 0.5 * (vz + vz_new)])
+        v, vz = v_new, vz_new
+        k += 1
+    K = k
+    out = {c: a[:K].copy() for c, a in rec.items()}
+    out["event"] = ev_of[:K].copy()
+    out["z"] = z
+    out["waypoints"] = W
+    out["speed"] = V
+    out["skipped"] = skipped
+    out["t"] = dt * np.arange(K)
+    return out
+
+
+def sample_flights(params: DBNParameters, n_flights: int, rng: np.random.Generator, *, airport=None, dt: float = 1.0,
+                   max_events: int = 16, error_model: ADSBErrorModel | None = None,
+                   options: FullModelOptions | None = None, id_prefix: str = "dbn",
+                   behavior: str | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Sample flights from the full DBN (:func:`dbn_model` with ``full=True``): reports and truth.
+
+    Per flight: T = ``max_events`` discrete events, the flight truncated after its first
+    complying goal; the continuous layers (:class:`FullModelOptions`) and the ADS-B reports
+    (:func:`hier_intent.measurement.measure_batch`, its draws recorded as Pyro sites).
+
+    Parameters
+    ----------
+    params : DBNParameters
+    n_flights : int
+    rng : numpy.random.Generator
+        One seed is drawn from it for torch (``torch.random.fork_rng``: torch's global state is
+        unchanged afterwards).
+    airport : Airport or str, optional
+        Field elevation for the altitude quantisation (default ``params.airport``; elevation 0 if none).
+    dt : float, s
+        Report period (must equal the error model's, 1 s).
+    max_events : int
+    error_model : ADSBErrorModel, optional
+    options : FullModelOptions, optional
+    id_prefix : str
+        Flight ids ``f"{id_prefix}-{i:04d}"``.
+    behavior : {"complying", "non-complying"}, optional
+        Condition every flight's behaviour chain to stay at this value (``poutine.condition`` is
+        not needed: the behaviour prior and chain are replaced by a point mass).
+
+    Returns
+    -------
+    reports : DataFrame
+        :data:`hier_intent.measurement.REPORT_COLUMNS`.
+    truth : DataFrame
+        :data:`hier_intent.simulator.trajectory.TRUTH_COLUMNS` (``behavior`` and ``goal`` per
+        report: the current event's behaviour and the goal its leg ends at), plus ``dbn_event``
+        (event index), ``dbn_nav_state`` (the state flown to, −1 non-complying), ``dbn_goal_index``
+        (index into ``params.goal_names``) and ``dbn_skipped`` (waypoint given up).
+    """
+    import dataclasses
+
+    import pyro
+    import torch
+    from pyro import poutine
+
+    from .measurement import REPORT_COLUMNS, measure_batch
+    from .simulator.trajectory import TrueTrajectory, truth_frame
+
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError("rng must be a numpy.random.Generator")
+    if int(n_flights) < 1 or int(max_events) < 1:
+        raise ValueError("n_flights and max_events must be ≥ 1")
+    em = ADSBErrorModel() if error_model is None else error_model
+    if not np.isclose(dt, em.report_period_s):
+        raise ValueError(f"dt = {dt} s must equal the error model's report period {em.report_period_s} s")
+    o = dataclasses.replace(options or FullModelOptions(), dt=float(dt))
+    if behavior is not None:
+        if behavior not in BEHAVIORS:
+            raise ValueError(f"behavior must be one of {BEHAVIORS}")
+        b = BEHAVIORS.index(behavior)
+        params = dataclasses.replace(params, behavior_prior=np.eye(2)[b], behavior_transition=np.eye(2))
+    ap = airport if airport is not None else (params.airport or None)
+    if isinstance(ap, str):
+        from .airports import load_airport
+        ap = load_airport(ap)
+    elevation = float(ap.elevation_m) if ap is not None else 0.0
+    S = params.n_states
+    gnames = params.goal_names
+    seed = int(rng.integers(2**63 - 1))
+    trajs, extras, reports = [], [], []
+    with torch.random.fork_rng(devices=[]), pyro.get_param_store().scope():
+        torch.manual_seed(seed)
+        for i in range(int(n_flights)):
+            fid = f"{id_prefix}-{i:04d}"
+            fl = dbn_model(params, T=int(max_events), full=True, full_options=o)
+            K = len(fl["t"])
+            pos = np.column_stack([fl["e"], fl["n"], fl["u"]])
+            vel = np.column_stack([fl["ve"], fl["vn"]])
+            y = measure_batch(_PyroDraws(f"adsb{i}_"), pos[:, None, :], vel[:, None, :], em, elevation)
+            reports.append(pd.DataFrame({"flight_id": np.full(K, fid, dtype=object), "t": fl["t"],
+                                         **{c: y[c][:, 0] for c in REPORT_COLUMNS[2:]}}))
+            z = fl["z"]
+            ev = fl["event"]
+            zk = z[ev]
+            # goal of each event: the first complying goal state of its complying run ("none" if NC)
+            goal_of = np.full(len(z), params.n_goals, np.int64)
+            nxt = params.n_goals
+            for t in range(len(z) - 1, -1, -1):
+                if z[t] >= S:
+                    nxt = params.n_goals
+                elif z[t] in params.goal_index:
+                    nxt = int(np.flatnonzero(params.goal_index == z[t])[0])
+                goal_of[t] = nxt
+            speed = np.hypot(fl["ve"], fl["vn"])
+            beh = Behavior.COMPLYING if np.all(zk < S) else Behavior.NON_COMPLYING
+            trajs.append(TrueTrajectory(flight_id=fid, t=fl["t"], east=fl["e"], north=fl["n"], alt=fl["u"],
+                                        v_east=fl["ve"], v_north=fl["vn"], v_up=fl["vu"], airspeed=speed,
+                                        heading=np.mod(np.arctan2(fl["ve"], fl["vn"]), 2 * np.pi),
+                                        turn_rate=fl["omega"], on_ground=np.zeros(K, bool), behavior=beh,
+                                        operation="dbn", runway=None))
+            skipped = np.isin(ev, fl["skipped"])
+            extras.append(pd.DataFrame({
+                "behavior": np.where(zk < S, BEHAVIORS[0], BEHAVIORS[1]).astype(object),
+                "goal": np.array([gnames[g] for g in goal_of[ev]], dtype=object),
+                "dbn_event": ev, "dbn_nav_state": np.where(zk < S, zk, -1), "dbn_goal_index": goal_of[ev],
+                "dbn_skipped": skipped}))
+    truth = truth_frame(trajs)
+    ex = pd.concat(extras, ignore_index=True)
+    truth["behavior"] = ex["behavior"].to_numpy()
+    truth["goal"] = ex["goal"].to_numpy()
+    for c in ("dbn_event", "dbn_nav_state", "dbn_goal_index", "dbn_skipped"):
+        truth[c] = ex[c].to_numpy()
+    return pd.concat(reports, ignore_index=True)[list(REPORT_COLUMNS)], truth
+
+
+def plot_dbn_samples(params: DBNParameters, reports: pd.DataFrame, truth: pd.DataFrame, path, *, airport=None,
+                     flight_ids=None, max_flights: int = 8, title: str | None = None, dpi: int = 120):
+    """Sampled flights over the airport with the navigation states (style of :mod:`hier_intent.plotting`).
+
+    Left: ground tracks (reports; solid where the truth is complying, dotted where non-complying),
+    the state means coloured by kind (:data:`hier_intent.plotting.KIND_COLORS`). Right: altitude
+    profiles.
+
+    Parameters
+    ----------
+    params : DBNParameters
+    reports, truth : DataFrame
+        From :func:`sample_flights`.
+    path : path-like
+        Output PNG.
+    airport : Airport or str, optional
+        Default ``params.airport``.
+    flight_ids : sequence of str, optional
+    max_flights : int
+    title : str, optional
+    dpi : int
+
+    Returns
+    -------
+    Path
+    """
+    from pathlib import Path
+
+    from matplotlib import colormaps
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from .airports import load_airport
+    from .plotting import KIND_COLORS, draw_airport
+    from .units import m_to_ft
+
+    ap = load_airport(airport or params.airport) if not hasattr(airport, "runways") else airport
+    ids = list(pd.unique(reports["flight_id"])) if flight_ids is None else [str(f) for f in flight_ids]
+    ids = ids[:int(max_flights)]
+    if not ids:
+        raise ValueError("no flights to plot")
+    fig = Figure(figsize=(13.0, 6.0), dpi=dpi, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_g, ax_a = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.15, 1.0]})
+    draw_airport(ax_g, ap, scale_m=1000.0)
+    sc = 1000.0
+    for kc, kind in enumerate(KIND_NAMES):
+        m = params.nav_kind == kc
+        if m.any():
+            ax_g.scatter(params.nav_mean[m, 0] / sc, params.nav_mean[m, 1] / sc, s=28, marker="s",
+                         color=KIND_COLORS[kind.value], alpha=0.7, zorder=6, label=f"state {kind.value}")
+    cmap = colormaps["tab10"]
+    for i, fid in enumerate(ids):
+        r = reports[reports["flight_id"] == fid]
+        tr = truth[truth["flight_id"] == fid]
+        if len(r) == 0:
+            raise ValueError(f"flight {fid} not in the reports")
+        c = cmap(i % 10)
+        comp = (tr["behavior"].to_numpy() == BEHAVIORS[0])
+        e, n = r["east_m"].to_numpy() / sc, r["north_m"].to_numpy() / sc
+        t_min = (r["t"].to_numpy(float) - float(r["t"].iloc[0])) / 60.0
+        for mask, ls in ((comp, "-"), (~comp, ":")):
+            ee, nn = np.where(mask, e, np.nan), np.where(mask, n, np.nan)
+            ax_g.plot(ee, nn, color=c, lw=1.1, ls=ls, zorder=3)
+            ax_a.plot(t_min, np.where(mask, m_to_ft(r["alt_m"].to_numpy()), np.nan), color=c, lw=1.0, ls=ls)
+        ax_g.plot(e[0], n[0], "o", color=c, ms=4, zorder=4, label=f"{fid} → {tr['goal'].iloc[0]}")
+    ax_g.plot([], [], color="k", ls=":", label="non-complying")
+    ax_g.set_aspect("equal", adjustable="datalim")
+    ax_g.set_xlabel("east (km)")
+    ax_g.set_ylabel("north (km)")
+    ax_g.set_title("ground track (dot: first report)")
+    ax_g.grid(True, lw=0.3, alpha=0.5)
+    ax_g.legend(fontsize=6, loc="best", ncol=2)
+    ax_a.axhline(float(m_to_ft(ap.pattern_altitude_m)), color="0.45", ls="--", lw=0.8)
+    ax_a.axhline(0.0, color="k", lw=0.8)
+    ax_a.set_xlabel("time since the flight's first report (min)")
+    ax_a.set_ylabel("reported altitude above the field (ft)")
+    ax_a.set_title("altitude profile")
+    ax_a.grid(True, lw=0.3, alpha=0.5)
+    fig.suptitle(title or f"{ap.name}: {len(ids)} flights sampled from the DBN")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, format="png")
+    return path
