@@ -270,6 +270,12 @@ class DBNParameters:
         h = absorption_probabilities(P, self.goal_index)
         h.setflags(write=False)
         object.__setattr__(self, "_goal_absorption", h)
+        for name, fn in (("_product_initial", self._make_product_initial),
+                         ("_product_transition", self._make_product_transition),
+                         ("_goal_table", self._make_goal_table), ("_kind_table", self._make_kind_table)):
+            a = fn()
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
 
     # -- derived -----------------------------------------------------------------------------
     @property
@@ -298,11 +304,17 @@ class DBNParameters:
         return tuple(self.state_names[g] for g in self.goal_index) + ("none",)
 
     def product_initial(self) -> np.ndarray:
-        """p(z_0), (K,): [p_C π0, p_N]."""
+        """p(z_0), (K,): [p_C π0, p_N] (a copy of the array computed once)."""
+        return self._product_initial.copy()
+
+    def _make_product_initial(self) -> np.ndarray:
         return np.concatenate([self.behavior_prior[0] * self.nav_start, [self.behavior_prior[1]]])
 
     def product_transition(self) -> np.ndarray:
-        """A, (K, K), ``A[i, j] = p(z_{t+1} = j | z_t = i)`` (module docstring)."""
+        """A, (K, K), ``A[i, j] = p(z_{t+1} = j | z_t = i)`` (module docstring; a copy of the array computed once)."""
+        return self._product_transition.copy()
+
+    def _make_product_transition(self) -> np.ndarray:
         S, B = self.n_states, self.behavior_transition
         A = np.empty((S + 1, S + 1))
         A[:S, :S] = B[0, 0] * self.nav_transition
@@ -313,6 +325,9 @@ class DBNParameters:
 
     def goal_table(self) -> np.ndarray:
         """p(g_t | z_t), (K, G + 1): h with "none" = 1 − Σ_g h for complying; e_none for NC."""
+        return self._goal_table.copy()
+
+    def _make_goal_table(self) -> np.ndarray:
         S, G = self.n_states, self.n_goals
         T = np.zeros((S + 1, G + 1))
         T[:S, :G] = self.goal_absorption
@@ -322,6 +337,9 @@ class DBNParameters:
 
     def kind_table(self) -> np.ndarray:
         """p(kind_t | z_t), (K, 4): one-hot kind(s) for complying, ``noncomplying_kind_prob`` for NC."""
+        return self._kind_table.copy()
+
+    def _make_kind_table(self) -> np.ndarray:
         S = self.n_states
         T = np.zeros((S + 1, _N_KINDS))
         T[np.arange(S), self.nav_kind] = 1.0

@@ -146,25 +146,36 @@ def exact_posterior_batch(params: DBNParameters, log_lik, lengths=None) -> tuple
         raise ValueError(f"lengths must be ({N},) integers in 0..{T}")
     if np.any(np.isnan(ll)) or np.any(ll == np.inf):
         raise ValueError("log-likelihoods must not be NaN or +inf")
-    A = params.product_transition()
-    filt = np.zeros((N, T, K))
-    logev = np.zeros((N, T))
-    belief = np.broadcast_to(params.product_initial(), (N, K))
+    A = params._product_transition  # the cached array (read-only)
+    order = np.argsort(-L, kind="stable")               # longest first: the flights alive at t are a prefix
+    Ls = L[order]
+    n_alive = (Ls[None, :] > np.arange(T)[:, None]).sum(axis=1)
+    lls = ll[order]
+    valid = np.arange(T)[None, :] < Ls[:, None]
+    m = np.where(valid, lls.max(axis=2), 0.0)           # scale: max_z log p(y_t | z) (0 on padding)
+    if np.any(m == -np.inf):
+        i, t = np.argwhere(m == -np.inf)[0]
+        raise ValueError(f"MCP event {t} of flight {order[i]} has zero likelihood under every state")
+    lik = np.exp(lls - m[:, :, None])                   # ∈ [0, 1], max 1 per valid event
+    filt_s = np.zeros((N, T, K))
+    logz = np.zeros((N, T))
+    belief = np.broadcast_to(params._product_initial, (N, K))
     for t in range(T):
-        alive = np.flatnonzero(L > t)
-        if alive.size == 0:
+        n = n_alive[t]
+        if n == 0:
             break
-        m = ll[alive, t].max(axis=1)                            # scale: max_z log p(y_t | z)
-        if np.any(m == -np.inf):
-            raise ValueError(f"MCP event {t} has zero likelihood under every state (flights {alive[m == -np.inf][:5]})")
-        lik = np.exp(ll[alive, t] - m[:, None])                 # ∈ [0, 1], max 1
-        post, lz = forward_filter_step(belief[alive], None if t == 0 else A, lik)  # eq. 5.5 on z
-        if np.any(lz == -np.inf):
-            bad = alive[lz == -np.inf]
-            raise ValueError(f"MCP event {t} is impossible under the model for flights {bad[:5].tolist()}")
-        filt[alive, t] = post
-        logev[alive, t] = lz + m
-        belief = filt[:, t]  # a flight that has ended never comes back
+        post, lz = forward_filter_step(belief[:n], None if t == 0 else A, lik[:n, t])  # eq. 5.5 on z
+        filt_s[:n, t] = post
+        logz[:n, t] = lz
+        belief = post
+    bad = valid & (logz == -np.inf)
+    if bad.any():
+        i, t = np.argwhere(bad)[0]
+        raise ValueError(f"MCP event {t} is impossible under the model for flight {order[i]}")
+    filt = np.empty_like(filt_s)
+    filt[order] = filt_s
+    logev = np.empty_like(logz)
+    logev[order] = np.where(valid, logz + m, 0.0)
     return filt, logev
 
 
