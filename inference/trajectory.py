@@ -232,6 +232,9 @@ class PathTrajectories:
         z(first state) (inf when the rule does not apply).
     end_time : (n,) s
         Arrival at the last (non-skipped) state.
+    searched_end_time : (n,) s
+        Arrival at the last state the search itself found (``PathSet.n_searched``; before the
+        chain continuation, :func:`inference.search.continue_paths`).
     skipped : (n, m_max) bool
         States skipped as infeasible (> ``max_turn_rate``).
     reach_point : (n, m_max, 3) m
@@ -259,6 +262,11 @@ class PathTrajectories:
     end_time: np.ndarray
     skipped: np.ndarray
     reach_point: np.ndarray
+    searched_end_time: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.searched_end_time is None:
+            self.searched_end_time = np.asarray(self.end_time, float).copy()
 
     def __len__(self) -> int:
         return int(self.aircraft.shape[0])
@@ -473,8 +481,9 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
     approach = (dz * vz0 > 0) & (tf > 0)
     t_reach = np.divide(dz, vz0, out=np.full(n, np.inf), where=approach)
     reach_t = np.where(approach & (t_reach <= tf), t_reach, np.inf)
+    searched_end = knot_t[rows, np.clip(paths.n_searched, 0, m)]
     return PathTrajectories(a, paths.probability, V, t0, sigma, omega, r, alpha0, tau_a, tau_s, psi_T, c, T,
-                            knot_t, knot_z, first, vz0, reach_t, end_time, skipped, reach_point)
+                            knot_t, knot_z, first, vz0, reach_t, end_time, skipped, reach_point, searched_end)
 
 
 @dataclass

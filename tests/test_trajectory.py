@@ -318,6 +318,8 @@ def test_continued_paths_cover_t_max():
     assert np.sum(tb.end_time < t_max) >= 4  # most bare paths end early (p_min cut-offs)
     assert not tr.skipped.any()
     assert np.all(tr.end_time >= t_max) and tr.within_path(np.array([t_max])).all()
+    np.testing.assert_allclose(tr.searched_end_time, tb.end_time, rtol=1e-12)  # arrival at the searched end
+    np.testing.assert_allclose(tb.searched_end_time, tb.end_time)
     for r in range(len(ps)):
         joins = np.unique(tr.t0[r][np.isfinite(tr.t0[r])])
         before, after = tr.positions(joins - 1e-4)[r], tr.positions(joins + 1e-4)[r]
