@@ -20,9 +20,10 @@ Goal accuracy: the truth's goal of a flight is the runway end of its final full 
 those classes — P(runway r) = P(goal = ``threshold_r``), P(none) = everything else (the other
 goal states, such as pattern entries, and "none") — and its argmax is scored at every event.
 
-Costs (µs per update, wall clock, single process): exact and SVI run batched over the flights
-(one forward step / one SVI fit per event index for all flights); SMC per flight (vectorised
-over particles); all divided by the number of events. The deterministic path updates at every
+Costs (µs per update, CPU time of the process, single-threaded numpy/torch advised:
+``OMP_NUM_THREADS=1``): ``exact`` and ``svi`` run batched over the flights (one forward step /
+one SVI fit per event index for all flights), ``exact_single`` one flight at a time; SMC per
+flight (vectorised over particles); all divided by the number of events. The deterministic path updates at every
 report: ``deterministic`` is the intent layer's time (matching, next-state likelihood and
 classifier stages of the tracker, batched over aircraft; the estimator, which every engine
 needs, excluded) per aircraft-report, and ``deterministic_per_event`` the same total divided by
@@ -50,6 +51,11 @@ __all__ = ["register", "compare_inference", "parse_particles", "goal_classes", "
 
 #: Extra particle counts of the TV-vs-particles curve (besides ``--particles``).
 CURVE_PARTICLES = (10, 30, 300)
+
+
+def _cpu() -> float:
+    """CPU seconds of this process (costs are CPU time: robust to other jobs on a shared machine)."""
+    return time.process_time()
 
 
 def _cli_error(msg):
@@ -271,9 +277,13 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
     lengths = np.array([len(lls[f]) for f in fids])
     for i, f in enumerate(fids):
         ll_pad[i, :lengths[i]] = lls[f]
-    t0 = time.perf_counter()
+    t0 = _cpu()
     exact_posterior_batch(params, ll_pad, lengths)
-    us["exact"] = (time.perf_counter() - t0) / n_events * 1e6
+    us["exact"] = (_cpu() - t0) / n_events * 1e6
+    t0 = _cpu()
+    for f in fids:  # one flight at a time (the latency of a single track)
+        exact_posterior_batch(params, lls[f][None])
+    us["exact_single"] = (_cpu() - t0) / n_events * 1e6
 
     # ---- 3. SMC
     from tqdm.auto import tqdm
@@ -287,11 +297,11 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
     for N in counts:
         for est in ("histogram", "rao-blackwell"):
             posts = {}
-            t0 = time.perf_counter()
+            t0 = _cpu()
             for f in tqdm(fids, desc=f"smc {N} {est}", unit="flight", disable=not progress, leave=False):
                 a = smc_filter(init, A, lls[f], N, rng, proposal="optimal", estimate=est)
                 posts[f] = posterior_marginals(params, a, events[f][3], None, f)
-            dt = time.perf_counter() - t0
+            dt = _cpu() - t0
             key = f"smc_{N}" if est == "histogram" else f"smc_rb_{N}"
             smc[key] = posts
             us[f"smc_vectorised_{N}" if est == "histogram" else f"smc_rb_{N}"] = dt / n_events * 1e6
@@ -299,29 +309,32 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
     if pyro_smc:
         N = particles[-1]
         posts = {}
-        t0 = time.perf_counter()
+        t0 = _cpu()
         for f in tqdm(fids, desc=f"pyro SMCFilter {N}", unit="flight", disable=not progress, leave=False):
             a = _smc_pyro(init, A, lls[f], N, rng)
             posts[f] = posterior_marginals(params, a, events[f][3], None, f)
-        us[f"smc_pyro_{N}"] = (time.perf_counter() - t0) / n_events * 1e6
+        us[f"smc_pyro_{N}"] = (_cpu() - t0) / n_events * 1e6
         smc[f"smc_pyro_{N}"] = posts
 
     # ---- 4. SVI
     _say(progress, f"4/5 SVI ({guide}, window {svi_window}, {svi_steps} Adam steps per event)")
-    t0 = time.perf_counter()
+    t0 = _cpu()
     svi = svi_posteriors(params, {f: events[f] for f in fids}, guide=guide, n_steps=svi_steps, window=svi_window,
                          progress=progress)
-    us["svi"] = (time.perf_counter() - t0) / n_events * 1e6
+    us["svi"] = (_cpu() - t0) / n_events * 1e6
 
     # ---- 5. deterministic (the thesis's path)
     _say(progress, "5/5 deterministic engine (the thesis's tracker)")
     timer: dict = {}
+    w0, c0 = time.perf_counter(), _cpu()
     det = deterministic_posteriors(model, params, reports, {f: events[f][3] for f in fids}, timer=timer,
                                    progress=progress)
-    intent_s = sum(timer.get(s, 0.0) for s in ("matching", "next_state", "classification"))
+    busy = (_cpu() - c0) / max(time.perf_counter() - w0, 1e-9)  # CPU share of the wall time (the tracker's
+    # stage timer is wall-clock: scaled by this share, it counts CPU time like the other engines)
+    intent_s = busy * sum(timer.get(s, 0.0) for s in ("matching", "next_state", "classification"))
     us["deterministic"] = intent_s / max(timer["reports"], 1) * 1e6
     us["deterministic_per_event"] = intent_s / n_events * 1e6
-    us["estimator_per_report"] = timer.get("estimation", 0.0) / max(timer["reports"], 1) * 1e6
+    us["estimator_per_report"] = busy * timer.get("estimation", 0.0) / max(timer["reports"], 1) * 1e6
 
     engines = {**{k: v for k, v in smc.items()}, "svi": svi, "deterministic": det}
     tv_full = {k: _tv_summary(v, exact) for k, v in engines.items()}
@@ -460,7 +473,9 @@ def _report(m: dict) -> str:
         lines.append(f"| {k} | {f(v['mean'])} | {f(v['behavior'])} | {f(v['previous'])} | {f(v['next'])} | "
                      f"{f(v['goal'])} | {f(m['us_per_update'].get(cost_key[k]), 1)} |")
     u = m["us_per_update"]
-    lines += [f"| exact | 0 | 0 | 0 | 0 | 0 | {f(u['exact'], 2)} |", "",
+    lines += [f"| exact (batched over flights) | 0 | 0 | 0 | 0 | 0 | {f(u['exact'], 2)} |",
+              f"| exact (one flight at a time) | 0 | 0 | 0 | 0 | 0 | {f(u.get('exact_single'), 2)} |", "",
+              "Costs: CPU µs per MCP-event update (deterministic: per aircraft-report, its update).", "",
               f"Deterministic: {f(u['deterministic'], 2)} µs per aircraft-report (its update), "
               f"{f(u['deterministic_per_event'], 1)} µs per event amortised; the estimator (shared by all "
               f"engines) {f(u['estimator_per_report'], 1)} µs per report.", ""]
