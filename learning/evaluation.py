@@ -346,7 +346,9 @@ def classifier_metrics(records: pd.DataFrame, labels: pd.DataFrame, settings: Ev
     dict
         ``roc`` (one entry per (p_cl_min, τ_cl): ``tpr``, ``fpr``, ``valid_prior_share``),
         ``tpr_at_fpr_0.05`` (τ_cl = 0), ``tpr_at_fpr_0.05_by_tau``, ``at_p_cl_min_1e-4_tau_0``,
-        ``chosen`` (with its ``valid_prior_share``), ``valid_prior_share_max``, counts.
+        ``chosen`` (with its ``valid_prior_share``), ``valid_prior_share_max``, ``no_history_rule``,
+        ``history_share`` (share of positive / negative reports with a valid history: with the
+        no-history rule, the ceilings of TPR / FPR), counts.
     """
     fid = records["flight_id"].astype(str)
     missing = sorted(set(fid) - set(labels.index))
@@ -379,8 +381,14 @@ def classifier_metrics(records: pd.DataFrame, labels: pd.DataFrame, settings: Ev
     ch["valid_prior_share_of_positive_classifications"] = (
         float(classification_rates(lq[pos], km[pos], prior[pos], [ch["p_cl_min"]], [ch["tau_cl_s"]])[0]["tpr"]
               * prior[pos].mean() * pos.sum() / comp_pos) if comp_pos > 0 and prior[pos].any() else 0.0)
+    # what bounds the rates under alg. 4's no-history rule: a report without a valid history is
+    # never complying, so TPR ≤ the positives' history share and FPR ≤ the negatives'
+    hist = {"positive": float(prior[pos].mean()) if pos.any() else float("nan"),
+            "negative": float(prior[~pos].mean()) if (~pos).any() else float("nan")}
     return {
         "roc": roc,
+        "no_history_rule": bool(rule),
+        "history_share": hist,
         "tpr_at_fpr_0.05": by_tau.get(_key(0.0), float("nan")),
         "tpr_at_fpr_0.05_by_tau": by_tau,
         "at_p_cl_min_1e-4_tau_0": {"tpr": at["tpr"], "fpr": at["fpr"]},
@@ -883,6 +891,16 @@ def search_cost_metrics(sums: PredictionSums) -> list[dict]:
 
 
 # ====================================================================== all of it
+def _history_rule(model: NavigationModel, settings: EvaluationSettings) -> bool:
+    """Alg. 4's no-history rule of the sweep: the settings' override, else the model's record."""
+    if settings.no_history_resets is not None:
+        return bool(settings.no_history_resets)
+    from inference.matching import NO_HISTORY_KEY
+
+    rec = model.learner if isinstance(model.learner, dict) else {}
+    return bool(rec.get(NO_HISTORY_KEY, False))
+
+
 def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.DataFrame, *, unlearned=None,
                      settings: EvaluationSettings = EvaluationSettings(), chosen: dict | None = None,
                      n_jobs=None, progress: bool = False, reference_classifier: bool = True) -> tuple[dict, dict]:
@@ -924,7 +942,6 @@ def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.Da
                                             rec.get(NO_HISTORY_KEY))
     rec = record_classification(model, reports, config=cfg, n_jobs=n_jobs, progress=progress)
     cl = classifier_metrics(rec, labels, settings, chosen, _history_rule(model, settings))
-    cl["no_history_resets"] = _history_rule(model, settings)
     if reference_classifier:
         rec_u = record_classification(unlearned, reports, config=cfg, n_jobs=n_jobs, progress=progress,
                                       desc="classify (unlearned)")

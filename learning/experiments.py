@@ -9,9 +9,11 @@
    data depend on the seed and the size only, not on ``--n-jobs``), and, in the same pool, the
    **mode-detection Monte Carlo** (:func:`inference.scenarios.run_mode_detection`, its quick
    variant for ``small``);
-2. **learn** the navigation model on the training set
-   (:class:`learning.navigation_learner.NavigationModelLearner`, Baum–Welch, the thesis's
-   k = 11 / 7 / 6) and draw it (:func:`hier_intent.plotting.plot_navigation_model`);
+2. **learn** the navigation model from the training set's complying (airport-operations)
+   flights (:func:`complying_reports`: the model describes complying traffic) with
+   :class:`learning.navigation_learner.NavigationModelLearner` (Baum–Welch; k = 11 / 20 / 20 and
+   the online-inference settings of :data:`LEARNER_SETTINGS`) and draw it
+   (:func:`hier_intent.plotting.plot_navigation_model`);
 3. **evaluate** on the test set (:func:`learning.evaluation.evaluate_dataset`): the classifier sweep
    on every report of every test flight, the prediction evaluation, the informed-vs-uninformed
    comparison and the search cost;
@@ -44,7 +46,7 @@ import numpy as np
 import pandas as pd
 
 __all__ = ["register", "SIZES", "reproduce", "evaluate", "navigation_metrics", "jsonable",
-           "DEFAULT_SEED", "SIM_CHUNK"]
+           "DEFAULT_SEED", "SIM_CHUNK", "LEARNER_SETTINGS", "complying_reports"]
 
 #: Seed of ``reproduce`` when ``--seed`` is not given (recorded in the metrics and the report).
 DEFAULT_SEED = 2014
@@ -67,6 +69,49 @@ SIZES = {
                           "steady_climb_rates": (0, 300), "accel_runs": 2, "nees_runs": 4, "nees_s": 600.0,
                           "terminal": False}},
 }
+
+
+def _learner_settings() -> dict:
+    from hier_intent.model import TCPKind
+
+    return {
+        # k per kind [choose]: the thesis's 11 turn starts; 20 climb/descent starts and 20
+        # level-offs — learned from complying flights only, the vertical kinds' within-cluster
+        # distance keeps falling to k = 20 (departures levelling off and arrivals starting their
+        # descent all around the field); measured on 600 / 400 flights (docs/navigation_model.md):
+        # TPR at FPR ≤ 0.05 (τ_cl = 0) 0.64 with 11/20/20 vs 0.61 with the thesis's 11/7/6
+        "n_clusters": {TCPKind.TURN_START: 11, TCPKind.CLIMB_DESCENT_START: 20, TCPKind.CLIMB_DESCENT_END: 20},
+        # online inference settings written into the model file (inference.matching):
+        # an MCP matches a state only within 3 σ; alg. 4's k_man = 0 while there is no history
+        "match_gate_sigma": 3.0,
+        "no_history_resets": True,
+    }
+
+
+#: :class:`learning.navigation_learner.NavigationModelLearner` settings of ``reproduce``.
+LEARNER_SETTINGS = _learner_settings()
+
+
+def complying_reports(reports: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
+    """The reports of the complying (airport-operations) flights, by the simulation's truth labels.
+
+    The navigation model is the model of complying traffic (THESIS.md §6: non-complying behaviour
+    is what the classifier rejects), so ``reproduce`` learns it from the training set's airport
+    operations, whose labels the simulation knows. (Unlabelled data: the learner's
+    ``behavior_filter="self-training"``.)
+
+    Raises
+    ------
+    ValueError
+        No truth labels, or no complying flight.
+    """
+    from .evaluation import flight_labels
+
+    lab = flight_labels(truth)
+    keep = set(lab.index[lab["positive"].to_numpy(bool)])
+    if not keep:
+        raise ValueError("the training set has no complying flight to learn the navigation model from")
+    return reports[reports["flight_id"].astype(str).isin(keep)].reset_index(drop=True)
 
 
 def _cli_error(msg):
@@ -185,7 +230,9 @@ def navigation_metrics(model) -> dict:
         ``n_states``, ``branching_factor``, ``em_iterations``, ``log_likelihood_full``,
         ``log_likelihood_pruned`` (INTERFACES.md; iterations of both phases), ``em_iterations_full``,
         ``em_iterations_pruned``, ``n_tcp_states``, ``state_sd_h_m_median``,
-        ``share_states_beyond_5km`` (TCP states whose mean lies > 5 km from the field).
+        ``share_states_beyond_5km`` (TCP states whose mean lies > 5 km from the field),
+        ``state_sd_h_m_mean``, ``state_distance_m_mean``, ``training_flights``, ``source``, and the
+        recorded inference settings ``match_gate_sigma``, ``no_history_resets``.
     """
     from hier_intent.model import TCPKind
 
@@ -203,6 +250,11 @@ def navigation_metrics(model) -> dict:
             "em_iterations_pruned": int(it["pruned"]) if "pruned" in it else None,
             "n_tcp_states": len(tcp), "state_sd_h_m_median": float(np.median(sd)) if len(sd) else None,
             "share_states_beyond_5km": float(np.mean(far)) if far else None,
+            "state_sd_h_m_mean": float(np.mean(sd)) if len(sd) else None,
+            "state_distance_m_mean": float(np.mean([np.hypot(s.mean[0], s.mean[1]) for s in tcp])) if tcp else None,
+            "training_flights": (model.data_summary or {}).get("training_flights"),
+            "source": (model.data_summary or {}).get("source"),
+            "match_gate_sigma": rec.get("match_gate_sigma"), "no_history_resets": rec.get("no_history_resets"),
             "method": rec.get("method"), "n_clusters": rec.get("n_clusters")}
 
 
@@ -210,8 +262,8 @@ def navigation_metrics(model) -> dict:
 def _cache_dir(cache: Path, size: str, seed: int, spec: dict) -> Path:
     from hier_intent import __version__
 
-    key = json.dumps({"size": spec, "seed": seed, "version": __version__, "chunk": SIM_CHUNK}, sort_keys=True,
-                     default=str)
+    key = json.dumps({"size": spec, "seed": seed, "version": __version__, "chunk": SIM_CHUNK,
+                      "learner": {str(k): str(v) for k, v in LEARNER_SETTINGS.items()}}, sort_keys=True, default=str)
     return cache / f"{size}-seed{seed}-{hashlib.sha256(key.encode()).hexdigest()[:12]}"
 
 
@@ -340,22 +392,25 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     # ---- 2. learn
     t0 = time.perf_counter()
     train_rep = data["train"][0]
+    learn_rep = complying_reports(train_rep, data["train"][1])
     model_path = out / "model.json"
     if cdir is not None and (cdir / "model.json").exists():
         model = NavigationModel.load(cdir / "model.json")
         _say(progress, f"2/4 navigation model: cached → {cdir / 'model.json'}")
         notes.append(f"navigation model read from the cache {cdir / 'model.json'}")
     else:
-        _say(progress, f"2/4 learning the navigation model from {train_rep['flight_id'].nunique():,} training flights")
-        learner = NavigationModelLearner(airport, rng=learn_seed, n_jobs=jobs, progress=progress)
-        learner.fit(train_rep, description=f"hier-intent reproduce --size {size} --seed {seed}: training set")
+        _say(progress, f"2/4 learning the navigation model from the {learn_rep['flight_id'].nunique():,} complying "
+                       f"(airport-operations) flights of the {train_rep['flight_id'].nunique():,} training flights")
+        learner = NavigationModelLearner(airport, rng=learn_seed, n_jobs=jobs, progress=progress, **LEARNER_SETTINGS)
+        learner.fit(learn_rep, description=f"hier-intent reproduce --size {size} --seed {seed}: the training set's "
+                                           f"complying flights")
         model = learner.model_
         if cdir is not None:
             model.save(cdir / "model.json")
     model.save(model_path)
-    plot_navigation_model(model, airport, fig_dir / "navigation_model.png", tracks=train_rep,
-                          title=f"Learned navigation model ({size} run, {train_rep['flight_id'].nunique():,} "
-                                f"training flights)")
+    plot_navigation_model(model, airport, fig_dir / "navigation_model.png", tracks=learn_rep,
+                          title=f"Learned navigation model ({size} run, {learn_rep['flight_id'].nunique():,} "
+                                f"complying training flights)")
     timings["learning"] = time.perf_counter() - t0
 
     # ---- 3. evaluate

@@ -46,12 +46,20 @@ THESIS.md §5. :class:`NavigationModelLearner` glues the pieces, scikit-learn st
 **Which flights** (``behavior_filter``). The navigation model is the model of *complying*
 traffic (THESIS.md §6: non-complying behaviour is what the classifier must reject). With labels
 (simulated data), pass only the complying flights (what ``hier-intent reproduce`` does). Without
-labels (TrajAir, real ADS-B), ``behavior_filter="self-training"`` [choose]: learn on every flight,
-classify every report of every training flight with the threshold classifier (algs. 3–4,
-``self_training_params``, this model's matching gate), keep the flights with at least
-``self_training_min_share`` of their reports classified complying, re-learn on their MCPs (the
-extraction is done once), and repeat ``self_training_iter`` times (stopping early when the kept
-set no longer changes). The kept flights per round go into ``learner["self_training"]``.
+labels (TrajAir, real ADS-B) [choose]:
+
+* ``behavior_filter="goal-events"``: learn from the flights with at least one goal event (a
+  crossing of a published goal state's gate — a runway threshold or a pattern entry point —
+  :class:`inference.extraction.GoalEventRules`): such a flight is an airport operation. On the
+  600 simulated training flights of docs/navigation_model.md this keeps 267 flights, 99.6% of
+  them airport operations, 89% of all airport operations;
+* ``behavior_filter="self-training"``: start from the goal-event flights (every flight if none
+  has a goal event), classify every report of every training flight with the threshold
+  classifier (algs. 3–4, ``self_training_params``, the model's inference settings), keep the
+  flights with at least ``self_training_min_share`` of their reports classified complying,
+  re-learn on their MCPs (the extraction is done once), and repeat ``self_training_iter`` times
+  (stopping early when the kept set no longer changes). The kept flights per round go into
+  ``learner["self_training"]``.
 
 ``match_gate_sigma`` (None: the thesis's alg. 2) is written into the model file's ``learner``
 record (:data:`inference.matching.MATCH_GATE_KEY`); online inference then matches an MCP only
@@ -96,7 +104,7 @@ __all__ = ["NavigationModelLearner", "observation_start", "subset_table", "METHO
 
 METHODS = ("em", "pyro-map", "pyro-vi")
 #: ``behavior_filter`` values of :class:`NavigationModelLearner`.
-BEHAVIOR_FILTERS = (None, "self-training")
+BEHAVIOR_FILTERS = (None, "goal-events", "self-training")
 
 
 def subset_table(table: MCPTable, flight_ids) -> MCPTable:
@@ -201,7 +209,7 @@ class NavigationModelLearner(BaseEstimator):
         Adam steps of each VI fit; L-BFGS loss evaluations per MAP phase.
     progress : bool
         Progress bar of the MCP extraction.
-    behavior_filter : None or "self-training"
+    behavior_filter : None, "goal-events" or "self-training"
         Which training flights the model is learned from (module docstring; None: all given).
     self_training_iter : int
         Re-learning rounds of ``"self-training"``.
@@ -321,7 +329,7 @@ class NavigationModelLearner(BaseEstimator):
         if not (self.prune_threshold is not None and 0.0 < float(self.prune_threshold) < 1.0):
             raise ValueError(f"prune_threshold must be in (0, 1), got {self.prune_threshold}")
         if self.behavior_filter not in BEHAVIOR_FILTERS:
-            raise ValueError(f"behavior_filter must be None or 'self-training', got {self.behavior_filter!r}")
+            raise ValueError(f"behavior_filter must be one of {BEHAVIOR_FILTERS}, got {self.behavior_filter!r}")
         from inference.matching import match_gate_log_q0
 
         match_gate_log_q0(self.match_gate_sigma)  # validate
@@ -343,11 +351,27 @@ class NavigationModelLearner(BaseEstimator):
             table = extract_mcps(data, ap, config=self.estimator_config, n_jobs=self.n_jobs,
                                  progress=self.progress, rules=self.goal_rules, warmup_s=self.warmup_s)
         timings["extraction"] = time.perf_counter() - t0
-        self._fit_table(table, ap, rng, seed, description, timings)
+        all_flights = [str(f) for f in table.flights["flight_id"]]
+        kept = all_flights
+        if self.behavior_filter in ("goal-events", "self-training"):
+            with_goal = set(table.goal_events()["flight_id"].astype(str))
+            kept = [f for f in all_flights if f in with_goal]
+            if not kept:
+                if self.behavior_filter == "goal-events":
+                    raise ValueError("behavior_filter='goal-events': no training flight has a goal event")
+                kept = all_flights  # self-training from every flight
+        self._fit_table(subset_table(table, kept) if len(kept) < len(all_flights) else table, ap, rng, seed,
+                        description, timings)
         rounds = []
+        if self.behavior_filter == "goal-events":
+            rec = dict(self.model_.learner)
+            rec["goal_event_filter"] = {"n_flights_all": len(all_flights), "n_flights_kept": len(kept)}
+            self.model_ = replace(self.model_, learner=rec)
+            self.mcps_ = table
         if st:
             t0 = time.perf_counter()
-            kept = [str(f) for f in table.flights["flight_id"]]
+            rounds.append({"round": 0, "n_flights": len(kept), "changed": len(kept) < len(all_flights),
+                           "start": "goal-event flights" if len(kept) < len(all_flights) else "every flight"})
             for r in range(int(self.self_training_iter)):
                 share = self._complying_share(data)
                 new = sorted(share.index[share >= float(self.self_training_min_share)])

@@ -498,17 +498,25 @@ def _diagnosis(metrics: dict) -> list[str]:
     cl = metrics.get("classifier", {})
     nav = metrics.get("navigation_model", {})
     ref = cl.get("unlearned_reference")
+    hs = cl.get("history_share") or {}
+    if cl and cl.get("no_history_rule") and hs:
+        L.append(f"- Classifier: alg. 4 keeps k_man = 0 (p_man = 1) while an aircraft has no valid navigation "
+                 f"history, so such a report is never complying. {fmt(100 * (1 - hs['positive']))}% of the positive "
+                 f"(airport-operations) reports have no valid history — mostly arriving flights before their first "
+                 f"matched maneuver — which caps the TPR at {fmt(hs['positive'])}; {fmt(100 * hs['negative'])}% of "
+                 f"the negative (random) reports have one (their maneuvers fall within the matching gate of a state "
+                 f"and fit the transitions), and there Q1(ŝ(1)) must do the separating.")
     if cl and ref:
-        L.append(f"- Classifier: with the *unlearned* FAA-pattern model (tight, hand-placed states) the same "
-                 f"classifier reaches TPR {fmt(ref.get('tpr_at_fpr_0.05'))} at FPR ≤ 0.05 (τ_cl = 0) against "
-                 f"{fmt(cl.get('tpr_at_fpr_0.05'))} with the learned model: the learned states decide how "
-                 f"often a random flight points at some state (Q1 = max(Q_dir, Q_dist) with σ_ψ = "
-                 f"atan(σ_h / distance)).")
+        L.append(f"- Classifier: the same classifier with the *unlearned* FAA-pattern model (hand-placed states) "
+                 f"reaches TPR {fmt(ref.get('tpr_at_fpr_0.05'))} at FPR ≤ 0.05 (τ_cl = 0) against "
+                 f"{fmt(cl.get('tpr_at_fpr_0.05'))} with the learned model.")
     if nav.get("state_sd_h_m_median") is not None:
-        L.append(f"- Learned states: median horizontal s.d. {fmt(nav['state_sd_h_m_median'])} m, "
+        src = (f"learned from {nav['training_flights']:,} flights" + (f" — {nav['source']}" if nav.get("source") else "")
+               if nav.get("training_flights") else "learned")
+        L.append(f"- Learned states ({src}): median horizontal s.d. {fmt(nav['state_sd_h_m_median'])} m, "
                  f"{fmt(100 * nav.get('share_states_beyond_5km', 0))}% of the TCP states more than 5 km from "
-                 f"the field (the training set's random flights turn and climb everywhere in the 10 NM "
-                 f"airspace).")
+                 f"the field (departures levelling off and arrivals starting their descent all around the 10 NM "
+                 f"airspace); a random flight near such a state has a high Q_dist.")
     pr = metrics.get("prediction", {})
     bd = pr.get("breakdown") or []
     if bd:

@@ -22,7 +22,7 @@ from learning.evaluation import (
     run_prediction,
     tpr_at_fpr,
 )
-from learning.experiments import jsonable
+from learning.experiments import LEARNER_SETTINGS, jsonable
 from learning.report import _judge, published_comparison
 
 KEYS = ("mode_detection", "imm", "navigation_model", "classifier", "prediction", "informed", "search_cost")
@@ -68,7 +68,11 @@ def test_reproduce_metric_values_are_sane(tiny):
     assert md["turn_detection_probability"]["3.0"] > md["turn_detection_probability"]["1.0"]
     assert 5.0 < m["imm"]["horizontal_position_sd_m"] < 30.0
     nav = m["navigation_model"]
-    assert nav["n_states"] == 28 and nav["branching_factor"] >= 1.0
+    k = sum(LEARNER_SETTINGS["n_clusters"].values())
+    assert nav["n_states"] == k + 4 and nav["branching_factor"] >= 1.0  # + 2 thresholds, 2 entry points
+    # learned from the training set's complying flights only, with the inference settings recorded
+    assert nav["training_flights"] == 20 and "complying" in nav["source"]
+    assert nav["match_gate_sigma"] == 3.0 and nav["no_history_resets"] is True
     assert nav["log_likelihood_pruned"] >= nav["log_likelihood_full"] - 1e-6
     cl = m["classifier"]
     assert cl["n_scored"] == cl["n_reports"] > 0 and cl["n_positive"] > 0 and cl["n_negative"] > 0
@@ -82,6 +86,12 @@ def test_reproduce_metric_values_are_sane(tiny):
         assert np.all(np.diff([r["valid_prior_share"] for r in pts]) <= 1e-12)
     ch = cl["chosen"]
     assert ch["tau_cl_s"] == 10.0 and _is_prob(ch["tpr"]) and _is_prob(ch["fpr"])
+    # alg. 4's no-history rule: no report without a valid history is complying, so the rates are
+    # bounded by the history shares (at the most permissive sweep point)
+    hs = cl["history_share"]
+    assert cl["no_history_rule"] is True and _is_prob(hs["positive"]) and _is_prob(hs["negative"])
+    loose = [r for r in cl["roc"] if r["p_cl_min"] == min(q["p_cl_min"] for q in cl["roc"]) and r["tau_cl_s"] == 0]
+    assert loose[0]["tpr"] <= hs["positive"] + 1e-12 and loose[0]["fpr"] <= hs["negative"] + 1e-12
     assert _is_prob(cl["tpr_at_fpr_0.05"])
     pr = m["prediction"]
     la = pr["lookahead_s"]
