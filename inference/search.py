@@ -45,7 +45,8 @@ from hier_intent.model import NavigationIntent
 from .matching import ModelArrays
 
 __all__ = ["SearchParams", "PathSet", "StopReason", "uninformed_search", "informed_search", "search_paths",
-           "concat_path_sets", "empty_path_set", "goal_reach_probability", "continue_paths"]
+           "concat_path_sets", "empty_path_set", "goal_reach_probability", "goal_best_probability",
+           "continue_paths"]
 
 
 class StopReason:
@@ -348,6 +349,32 @@ def goal_reach_probability(ma: ModelArrays, goals, max_depth: int = 64) -> np.nd
     return h
 
 
+def goal_best_probability(ma: ModelArrays, goals, max_depth: int = 64) -> np.ndarray:
+    """Largest Π π of a path to each goal (the max-product counterpart of :func:`goal_reach_probability`).
+
+    b_g(s) = max over the paths n = (s, …, g) of at most ``max_depth`` states (no two consecutive
+    states equal, g only at the end) of Π π; b_g(g) = 1. Max-product iteration
+    b⁽ᵐ⁾(s) = max(e_g(s), [s ≠ g] max_{j ≠ s} π_sj b⁽ᵐ⁻¹⁾(j)).
+
+    Returns
+    -------
+    (G, S)
+        b; max_s p(s(1) = s) b_g(s) bounds the probability of every path alg. 6 can return.
+    """
+    goals = np.atleast_1d(np.asarray(goals, np.int64))
+    S = ma.P.shape[0]
+    Pn = ma.P * ~np.eye(S, dtype=bool)
+    e = np.zeros((goals.shape[0], S))
+    e[np.arange(goals.shape[0]), goals] = 1.0
+    b = e.copy()
+    for _ in range(int(max_depth) - 1):
+        b_new = np.maximum(e, (Pn[None, :, :] * b[:, None, :]).max(axis=2) * (1.0 - e))
+        if np.array_equal(b_new, b):
+            break
+        b = b_new
+    return b
+
+
 def _informed_once(ma, p_eff, pos, V, goal, p_min, t_max, max_depth, act):
     """One backward pass of alg. 6 (see :func:`informed_search`); returns (paths, n_tested, n_added)."""
     N, S = p_eff.shape
@@ -406,7 +433,9 @@ def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: Sear
     goal is known, so only paths reaching it are candidates, and their probabilities sum to ≤ 1
     over every returned path (at most 1 / p_min paths in all, eq. 5.32's bound). An aircraft
     whose pass returns no path is searched again with p_min × ``params.informed_retry`` (costs
-    add up).
+    add up); levels above the best path probability max_s p(s) b_g(s)
+    (:func:`goal_best_probability`, the time limit ignored) are passed over, since they cannot
+    return a path.
 
     Parameters
     ----------
@@ -440,27 +469,32 @@ def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: Sear
         raise ValueError("the path search needs a positive speed for every searched aircraft")
     p_min, t_max, max_depth = float(params.informed_p_min), float(params.informed_t_max), int(params.max_depth)
     p_eff = p_next
-    if params.condition_on_goal and act.any():
+    best = np.zeros(N)
+    if act.any():
         ug, inv = np.unique(goal[act], return_inverse=True)
-        h = goal_reach_probability(ma, ug, max_depth)
-        Z = np.zeros(N)
-        Z[act] = np.einsum("ij,ij->i", p_next[act], h[inv])
-        act = act & (Z > 0)  # the goal is unreachable from every likely next state
-        p_eff = np.divide(p_next, Z[:, None], out=np.zeros_like(p_next), where=Z[:, None] > 0)
-    paths, n_tested, n_added = _informed_once(ma, p_eff, pos, V, goal, p_min, t_max, max_depth, act)
-    for f in params.informed_retry:
-        found = np.zeros(N, bool)
-        for pp in paths:
-            found[pp[0]] = True
-        again = act & ~found
-        if not again.any():
-            break
-        more, t2, a2 = _informed_once(ma, p_eff, pos, V, goal, p_min * float(f), t_max, max_depth, again)
+        if params.condition_on_goal:
+            h = goal_reach_probability(ma, ug, max_depth)
+            Z = np.zeros(N)
+            Z[act] = np.einsum("ij,ij->i", p_next[act], h[inv])
+            p_eff = np.divide(p_next, Z[:, None], out=np.zeros_like(p_next), where=Z[:, None] > 0)
+        best[act] = (p_eff[act] * goal_best_probability(ma, ug, max_depth)[inv]).max(axis=1)
+    # p_min ladder; a level above the best path probability (time ignored) cannot return a path, so it
+    # is not searched (the result is that of the plain ladder, only cheaper)
+    levels = [p_min] + [p_min * float(f) for f in params.informed_retry]
+    paths, n_tested, n_added = [], np.zeros(N, np.int64), np.zeros(N, np.int64)
+    found = np.zeros(N, bool)
+    for lv in levels:
+        run = act & ~found & (best >= lv * (1.0 - 1e-12)) & (best > 0)
+        if not run.any():
+            continue
+        more, t2, a2 = _informed_once(ma, p_eff, pos, V, goal, lv, t_max, max_depth, run)
         paths += more
         n_tested += t2
         n_added += a2
+        for pp in more:
+            found[pp[0]] = True
     act_in = (np.ones(N, bool) if active is None else np.asarray(active, bool)) & (goal >= 0)
-    n_tested += act_in & ~act  # Z = 0: the goal was tested, nothing else
+    n_tested += act_in & (n_tested == 0)  # no level searched (no path can reach p_min): the goal was tested
     ps = _assemble(N, paths, n_tested, n_added, act_in.copy(), np.where(act_in, goal, -1))
     if params.condition_on_goal and len(ps):
         ps.first_probability = p_next[ps.aircraft, ps.states[:, 0]]  # p(s_1 | x̂, m̂), unconditioned

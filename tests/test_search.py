@@ -7,8 +7,8 @@ import scipy.sparse as sp
 from hier_intent.model import NavigationState, TCPKind
 from hier_intent.navigation import NavigationModel
 from inference.matching import ModelArrays
-from inference.search import (SearchParams, StopReason, continue_paths, goal_reach_probability, informed_search,
-                              search_paths, uninformed_search)
+from inference.search import (SearchParams, StopReason, goal_best_probability, goal_reach_probability,
+                              informed_search, search_paths, uninformed_search)
 
 SEED = 20140601
 
@@ -67,14 +67,15 @@ def brute_uninformed(ma, p1, pos, V, p_min, t_max, max_depth):
     return out
 
 
-def brute_reach(ma, g, max_depth):
-    """h_g(s) by enumerating every path s … g (no immediate repeats, g only at the end)."""
+def brute_reach(ma, g, max_depth, best=False):
+    """h_g(s) (or b_g(s), the largest product, with ``best``) by enumerating every path s … g (no
+    immediate repeats, g only at the end)."""
     h = np.zeros(ma.n_states)
 
     def walk(path, q):
         s = path[-1]
         if s == g:
-            h[path[0]] += q
+            h[path[0]] = max(h[path[0]], q) if best else h[path[0]] + q
             return
         if len(path) >= max_depth:
             return
@@ -222,6 +223,10 @@ def test_goal_reach_probability_matches_enumeration():
         h = goal_reach_probability(ma, ma.goals, depth)
         for k, g in enumerate(ma.goals):
             np.testing.assert_allclose(h[k], brute_reach(ma, int(g), depth), rtol=1e-12, atol=1e-15)
+        b = goal_best_probability(ma, ma.goals, depth)
+        for k, g in enumerate(ma.goals):
+            np.testing.assert_allclose(b[k], brute_reach(ma, int(g), depth, best=True), rtol=1e-12, atol=1e-15)
+        assert np.all(b <= h + 1e-15)
     h = goal_reach_probability(ma, ma.goals, 64)
     assert np.all(h <= 1.0 + 1e-12) and np.all(h[np.arange(2), ma.goals] == 1.0)
 
