@@ -130,6 +130,22 @@ def test_pipeline_on_fixture(run):
     assert set(rc["models"]) == set(rc["test_flights"])
     assert all("n_states" in v or "skipped" in v for v in rc["models"].values())
     assert "Patrikar" in (out / "report.md").read_text() and "CC BY 4.0" in (out / "report.md").read_text()
+    # path sets: the coverage set (weights fitted on the training windows) and the most probable
+    cov, mp = tp["coverage"], tp["most_probable"]
+    assert tp["path_set"] == "coverage" and tp["minADE5_km"] == cov["minADE5_km"]
+    assert 0.0 < cov["minADE5_km"] and 0.0 < mp["minADE5_km"]
+    assert cov["mean_candidates"] >= 6 and abs(sum(cov["selected_source_share"].values()) - 1.0) < 1e-9
+    sw = cov["source_weights"]
+    assert abs(sum(sw["pi"].values()) - 1.0) < 1e-9 and sw["n_windows"] > 0
+    assert set(tp["breakdown_km"]) >= {"tracker_output", "regime", "most_probable_final_spread", "operation"}
+    assert sum(v["n_windows"] for v in tp["breakdown_km"]["regime"].values()) == tp["n_windows"]
+    assert len(tp["per_lookahead_km"]["coverage_best_ade_path"]) == len(PROTOCOL_LOOKAHEAD_S)
+    # the report states each target as met or missed
+    names = {t["name"] for t in j["targets"]}
+    assert {"minADE5 (km)", "runway_from_wind_accuracy"} <= names
+    rep = (out / "report.md").read_text()
+    assert rep.count("**met**") + rep.count("**MISSED**") + rep.count("not measurable") == len(j["targets"])
+    assert (out / "figures" / "protocol_error_vs_lookahead.png").stat().st_size > 10_000
 
 
 @pytest.mark.slow
@@ -140,8 +156,9 @@ def test_full_7days1(tmp_path):
     tp = m["trajair_protocol"]
     assert tp["n_windows"] > 5000
     # figures measured on 7days1 (docs/trajair.md); bounds leave room for seed/run variation
-    assert tp["minADE5_km"] < tp["constant_velocity_ADE_km"]
-    assert m["runway_from_wind_accuracy"] > 0.8
+    assert tp["minADE5_km"] < tp["most_probable"]["minADE5_km"] < tp["constant_velocity_ADE_km"]
+    assert tp["constant_velocity_FDE_km"] > 2.0 * tp["minFDE5_km"]
+    assert m["runway_from_wind_accuracy"] > 0.9
 
 
 def test_cli_errors(tmp_path, capsys):
