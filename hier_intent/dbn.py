@@ -38,17 +38,21 @@ threshold), so the dynamics use Π itself; g_t is "the goal the current leg ends
 
 The full model (``full=True`` / :func:`sample_flights`) adds, per flight (THESIS.md §1, §2):
 
-* waypoints w_t ~ N(μ_{n_t}, Σ_{n_t}) (the realised TCPs; a complying leg ends at its first goal);
-* maneuver modes m = (m_h, m_v) per report: the thesis's intent trajectory (thesis §5.4): from each
-  waypoint turn at standard rate (3 °/s, CT) toward the next waypoint, then fly straight (CV);
-  constant vertical speed from waypoint to waypoint (CD, CH when level). Non-complying segments
-  draw the modes from :class:`ModeTransitionModel` per report, with a turn rate or vertical
-  speed drawn at each mode entry;
-* state x = (ξ, ξ̇, η, η̇, z, ż) with mode-dependent linear-Gaussian dynamics: CV constant
+* waypoints w_t ~ N(μ_{n_t}, c² Σ_{n_t}) (the realised TCPs, c = 0.5; a complying flight ends at
+  its first goal after ``min_events`` events);
+* maneuver modes m = (m_h, m_v) per report, from (b, n, x) (``DBN_STRUCTURE``): a TCP is where
+  its maneuver *starts* — at a CV→CT (or goal) waypoint the aircraft turns at standard rate
+  (3 °/s, CT; thesis §5.4) toward the next CV→CT / goal waypoint and then flies straight (CV);
+  a CH→CD waypoint, passed abeam, starts a constant-rate climb or descent (CD) toward the altitude
+  of the next CD→CH (or goal) waypoint, a CD→CH one ends it (CH). Non-complying events draw the
+  modes from :class:`ModeTransitionModel` chains per report, with a turn rate or vertical speed
+  drawn at each mode entry; one non-complying event lasts until the next TCP-kind mode change;
+* state x = (ξ, η, z, ξ̇, η̇, ż) with mode-dependent linear-Gaussian dynamics: CV constant
   velocity, CT rotation of the velocity at the commanded rate ω (linear given ω), vertical
-  constant rate (ż set to the commanded rate at the mode entry), white acceleration noise;
-* ADS-B observations y by the error model of :mod:`hier_intent.measurement` (Gauss–Markov
-  position/velocity errors, Laplace altitude bias, 25 ft quantisation; THESIS.md §2, table 3.1).
+  ż' = c ż + (1 − c) ż_cmd + w (constant commanded rate in CD, 0 in CH), white acceleration noise;
+* ADS-B observations y by :func:`hier_intent.measurement.measure_batch` (Gauss–Markov
+  position / velocity errors, Laplace altitude bias, 25 ft quantisation; THESIS.md §2, table
+  3.1), run unchanged with its draws recorded as Pyro sites.
 
 Randomness: :func:`sample_flights` takes a ``numpy.random.Generator``; it draws one 63-bit seed
 from it and runs the Pyro model inside ``torch.random.fork_rng`` seeded with it, so torch's

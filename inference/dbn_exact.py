@@ -89,6 +89,13 @@ class DBNPosterior:
         """(T,) p(b_t = complying | y_0..t)."""
         return self.behavior[:, 0]
 
+    def row_at(self, times) -> np.ndarray:
+        """Row in force at each report time: the last event with ``t ≤ time`` (−1 before the first).
+
+        Reports between two events carry the earlier event's posterior.
+        """
+        return np.searchsorted(self.t, np.asarray(times, dtype=float), side="right") - 1
+
 
 def posterior_marginals(params: DBNParameters, filtered, t=None, log_evidence=None, flight_id="") -> DBNPosterior:
     """The four marginals from filtered product-state posteriors p(z_t | y_0..t), (T, K)."""

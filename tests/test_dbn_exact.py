@@ -235,3 +235,12 @@ def test_total_variation():
     assert 0 < tv["behavior"] <= 1 and 0 <= tv["mean"] <= 1
     manual = 0.5 * np.abs(a.behavior - b.behavior).sum(axis=1).mean()
     assert tv["behavior"] == pytest.approx(manual)
+
+
+def test_row_at_report_times():
+    params = tiny_params()
+    ev = _events(params, 1, 3)
+    a = exact_posterior(params, ev["pos"][0], ev["cov"][0], ev["kind"][0], t=[10.0, 20.0, 20.0])
+    np.testing.assert_array_equal(a.row_at([5.0, 10.0, 15.0, 20.0, 99.0]), [-1, 0, 0, 2, 2])
+    with pytest.raises(ValueError):
+        exact_posterior(params, ev["pos"][0], ev["cov"][0], ev["kind"][0], t=[10.0, 5.0, 20.0])
