@@ -216,3 +216,35 @@ def test_plot_navigation_model(em_fit, data, tmp_path):
     assert p.stat().st_size > 50_000
     with pytest.raises(ValueError, match="min_transition"):
         plot_navigation_model(em_fit.model_, ap, tmp_path / "g.png", min_transition=0.0)
+
+
+def test_behavior_filters_learn_from_complying_flights(data):
+    """goal-events keeps flights with a goal event (airport operations); self-training re-learns
+    on the flights its classifier calls complying; the inference settings go into the model."""
+    from inference.matching import ModelArrays
+
+    ap, ds, table = data
+    ops = {f for f in table.flights["flight_id"].astype(str) if f.startswith("ops")}
+    with_goal = set(table.goal_events()["flight_id"].astype(str))
+    G = NavigationModelLearner(ap, rng=1, n_clusters=SMALL_K, behavior_filter="goal-events", match_gate_sigma=3.0,
+                               no_history_resets=True).fit(table)
+    kept = set(G.training_flights_)
+    assert kept == with_goal and len(kept) >= 10
+    assert len(kept & ops) / len(kept) >= 0.9  # random flights rarely cross a runway threshold's gate
+    rec = G.model_.learner
+    assert rec["goal_event_filter"]["n_flights_kept"] == len(kept) and rec["behavior_filter"] == "goal-events"
+    ma = ModelArrays.from_model(G.model_)
+    assert ma.log_q0_min == -4.5 and ma.no_history_resets
+    assert G.model_.data_summary["training_flights"] == len(kept)
+    # self-training classifies the training flights' reports (needs the reports table)
+    with pytest.raises(ValueError, match="reports table"):
+        NavigationModelLearner(ap, rng=1, behavior_filter="self-training").fit(table)
+    with pytest.raises(ValueError, match="behavior_filter"):
+        NavigationModelLearner(ap, rng=1, behavior_filter="labels").fit(table)
+    S = NavigationModelLearner(ap, rng=1, n_clusters=SMALL_K, behavior_filter="self-training", self_training_iter=1,
+                               match_gate_sigma=3.0, no_history_resets=True).fit(ds.reports)
+    st = S.model_.learner["self_training"]
+    assert st["rounds"][0]["start"] == "goal-event flights" and st["n_flights_all"] == table.n_flights
+    kept_s = set(S.training_flights_)
+    assert st["n_flights_kept"] == len(kept_s) > 0
+    assert len(kept_s & ops) / len(kept_s) > len(ops) / table.n_flights  # purer than the whole training set
