@@ -18,7 +18,9 @@
 Goal accuracy: the truth's goal of a flight is the runway end of its final full stop, else
 "none" (random flights, departures, touch-and-goes). An engine's goal distribution is read on
 those classes — P(runway r) = P(goal = ``threshold_r``), P(none) = everything else (the other
-goal states, such as pattern entries, and "none") — and its argmax is scored at every event.
+goal states, such as pattern entries, and "none") — and its argmax is scored at every event
+(for a full-stop flight: every event before its touchdown, the first on-ground truth report
+after an airborne one; later events are past the goal).
 
 Costs (µs per update, CPU time of the process, single-threaded numpy/torch advised:
 ``OMP_NUM_THREADS=1``): ``exact`` and ``svi`` run batched over the flights (one forward step /
@@ -96,14 +98,17 @@ def goal_classes(params, truth_goals) -> tuple[list, np.ndarray]:
     return classes, M
 
 
-def goal_accuracy(posts: dict, truth_goal: dict, params) -> dict:
-    """Accuracy of the argmax goal class at every event, against each flight's truth goal.
+def goal_accuracy(posts: dict, truth_goal: dict, params, touchdown: dict | None = None) -> dict:
+    """Accuracy of the argmax goal class at the events, against each flight's truth goal.
 
     Parameters
     ----------
     posts : dict flight_id → DBNPosterior
     truth_goal : dict flight_id → runway end or None
     params : DBNParameters
+    touchdown : dict flight_id → s, optional
+        Touchdown time of each full-stop flight: its events from then on are not scored (the
+        goal has been reached; the navigation chain goes on to the taxi and the next leg).
 
     Returns
     -------
@@ -120,8 +125,12 @@ def goal_accuracy(posts: dict, truth_goal: dict, params) -> dict:
         tg = truth_goal[f]
         tg = "none" if tg is None or str(tg) == "none" else str(tg)
         pred = np.argmax(np.asarray(p.goal) @ M, axis=1)
+        keep = np.ones(len(p), bool)
+        td = (touchdown or {}).get(f, np.nan)
+        if tg != "none" and np.isfinite(td):
+            keep = np.asarray(p.t) < td
         rows.append(pd.DataFrame({"flight_id": f, "event": np.arange(len(p)), "t": p.t,
-                                  "correct": np.asarray(classes, dtype=object)[pred] == tg, "truth": tg}))
+                                  "correct": np.asarray(classes, dtype=object)[pred] == tg, "truth": tg})[keep])
     if not rows:
         return {"accuracy": float("nan"), "accuracy_full_stop": float("nan"), "accuracy_none": float("nan"),
                 "per_event": pd.DataFrame(columns=["flight_id", "event", "t", "correct", "truth"])}
@@ -354,8 +363,9 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
         gsel = {"exact": exact, **{k: engines[k] for k in (f"smc_{particles[0]}", f"smc_{particles[-1]}", "svi",
                                                           "deterministic")}}
         metrics["goal_accuracy"] = {}
+        touchdown = _touchdown_times(truth)
         for k, posts in gsel.items():
-            g = goal_accuracy(posts, truth_goal, params)
+            g = goal_accuracy(posts, truth_goal, params, touchdown)
             gacc_events[k] = g.pop("per_event")
             metrics["goal_accuracy"][k] = g
     # classifier
@@ -370,7 +380,7 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
     else:
         metrics["classifier_note"] = "--no-classifier: not run"
     metrics["wall_time_s"] = time.perf_counter() - t_start
-    _figures(metrics, gacc_events, _touchdown_times(truth), fig_dir)
+    _figures(metrics, gacc_events, _touchdown_times(truth) if truth is not None else {}, fig_dir)
     (out / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=1, allow_nan=True) + "\n")
     (out / "report.md").write_text(_report(metrics))
     return metrics
