@@ -2,7 +2,7 @@
 
 ``hier-intent compare-inference --model MODEL --data PATH --out DIR [--particles 100,1000]
 [--guide mean-field] [--svi-steps N] [--svi-window W] [--max-flights N] [--seed S] [--train DIR]
-[--no-classifier] [--no-pyro-smc] [--quiet]`` (INTERFACES.md, issue #9):
+[--no-classifier] [--classifier-labelled] [--no-pyro-smc] [--quiet]`` (INTERFACES.md, issue #9):
 
 1. the estimator runs once per flight (:func:`inference.extraction.extract_mcps`, the data path
    of :func:`inference.dbn_exact.posteriors_for_tracks`): each flight's MCP and goal events;
@@ -180,7 +180,7 @@ def _touchdown_times(truth: pd.DataFrame) -> dict:
     return out
 
 
-def _classifier(model, reports, truth, train, seed: int, progress: bool) -> dict:
+def _classifier(model, reports, truth, train, seed: int, progress: bool, labelled: bool = False) -> dict:
     """TPR at FPR 0.05 of the Pyro and threshold behavior classifiers (module docstring)."""
     from learning.pyro_behavior import behavior_classifier_comparison
 
@@ -200,8 +200,9 @@ def _classifier(model, reports, truth, train, seed: int, progress: bool) -> dict
         tr_rep, te_rep = reports[fid.isin(tr_ids)], reports[~fid.isin(tr_ids)]
         tr_truth, te_truth = truth[tid.isin(tr_ids)], truth[~tid.isin(tr_ids)]
         split = f"halves of --data ({len(tr_ids)} training flights, stratified by behavior)"
+    split += ", labelled fit" if labelled else ", unlabelled fit"
     res = behavior_classifier_comparison(model, tr_rep, tr_truth, te_rep, te_truth,
-                                         rng=np.random.default_rng([seed, 2]), progress=progress)
+                                         rng=np.random.default_rng([seed, 2]), labelled=labelled, progress=progress)
     return {"pyro": float(res["pyro"]["tpr_at_fpr_0.05"]), "threshold": float(res["threshold"]["tpr_at_fpr_0.05"]),
             "split": split}
 
@@ -209,7 +210,7 @@ def _classifier(model, reports, truth, train, seed: int, progress: bool) -> dict
 def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), guide: str = "mean-field",
                       svi_steps: int = 100, svi_window: int = 2, max_flights: int | None = None, seed: int = 0,
                       classifier: bool = True, train_path=None, pyro_smc: bool = True,
-                      progress: bool = True) -> dict:
+                      classifier_labelled: bool = False, progress: bool = True) -> dict:
     """Run the comparison (module docstring) and write its outputs; returns the metrics dict.
 
     Raises
@@ -374,7 +375,7 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
             metrics["classifier_note"] = "no truth in --data: classifier comparison not run"
         else:
             _say(progress, "classifier comparison (Pyro behavior classifier vs threshold)")
-            c = _classifier(model, reports, truth, train, seed, progress)
+            c = _classifier(model, reports, truth, train, seed, progress, classifier_labelled)
             metrics["classifier_split"] = c.pop("split")
             metrics["classifier_tpr_at_fpr_0.05"] = c
     else:
@@ -511,7 +512,8 @@ def _cmd(args) -> str:
     m = compare_inference(args.model, args.data, args.out, particles=parse_particles(args.particles),
                           guide=args.guide, svi_steps=args.svi_steps, svi_window=args.svi_window,
                           max_flights=args.max_flights, seed=args.seed, classifier=not args.no_classifier,
-                          train_path=args.train, pyro_smc=not args.no_pyro_smc, progress=not args.quiet)
+                          train_path=args.train, pyro_smc=not args.no_pyro_smc,
+                          classifier_labelled=args.classifier_labelled, progress=not args.quiet)
     tv = m["tv_to_exact"]
     u = m["us_per_update"]
     p = m["settings"]["particles"]
@@ -540,6 +542,8 @@ def register(subparsers) -> None:
     p.add_argument("--train", default=None, help="training set of the Pyro behavior classifier (simulated directory); "
                    "default: half of --data")
     p.add_argument("--no-classifier", action="store_true", help="skip the behavior-classifier comparison")
+    p.add_argument("--classifier-labelled", action="store_true",
+                   help="fit the Pyro behavior classifier with the training labels (default: unlabelled)")
     p.add_argument("--no-pyro-smc", action="store_true", help="skip the Pyro SMCFilter engine")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd)

@@ -89,3 +89,19 @@ def test_goal_classes_mapping():
     assert M[names.index("none"), 2] == 1.0
     assert all(M[i, 2] == 1.0 for i, n in enumerate(names) if not n.startswith("threshold_"))
     assert parse_particles("1000,100,100") == (100, 1000)
+
+
+@pytest.mark.slow
+def test_cli_classifier_keys(tiny, capsys):
+    """The classifier comparison (learning.pyro_behavior) fills the contract's keys (~20 s idle: slow)."""
+    d, model = tiny
+    out = d / "out_cls"
+    rc = main(["compare-inference", "--model", str(model), "--data", str(d / "data"), "--out", str(out),
+               "--particles", "20", "--svi-steps", "2", "--no-pyro-smc", "--seed", "5", "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    m = json.loads((out / "metrics.json").read_text())
+    c = m["classifier_tpr_at_fpr_0.05"]
+    assert set(c) == {"pyro", "threshold"}
+    assert all(0.0 <= v <= 1.0 for v in c.values())
+    assert "halves of --data" in m["classifier_split"]
