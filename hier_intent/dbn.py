@@ -599,7 +599,7 @@ def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, 
             y = pyro.deterministic(f"y_{t}", torch.where(nc[..., None], y_nc, y_c))
             ys.append((k, y))
     if full:
-        return _full_flight(params, zs, full_options or {})
+        return _full_flight(params, zs, full_options or FullModelOptions())
     return zs
 
 
@@ -689,6 +689,19 @@ class FullModelOptions:
     min_events : int
         The flight ends at the first goal reached at or after this many events (1: at the first
         goal; more: the chain continues past goals by the learned Π, e.g. touch-and-goes).
+    goal_course : tuple of (east, north) or None
+        Unit course through each goal (``goal_index`` order): the landing direction at a threshold,
+        the downwind direction at a 45° entry point — the directions of the goal-event gates
+        (:class:`inference.extraction.GoalEventRules`). :func:`sample_flights` fills it from the
+        airport; None: goals are flown to directly.
+    goal_align : float, rad
+        A goal more than this off its course (30°) is approached via the lead point
+        w_g − ``goal_lead_turns`` · r · c (r the standard-rate turn radius): one more turn, as onto
+        final, instead of crossing the gate at an angle (where no goal event is seen).
+    goal_lead_turns : float
+    tail_s : float, s
+        A complying flight continues this long past its last waypoint (straight, level), so that
+        the estimator sees it cross the last goal's gate.
     lead_in_s : float, s
         A flight starts this long before its first waypoint (outside the estimator's warm-up).
     max_reports : int
@@ -716,6 +729,10 @@ class FullModelOptions:
         horizontal=np.array([[0.98, 0.02], [0.05, 0.95]]), vertical=np.array([[0.98, 0.02], [0.05, 0.95]])))
     waypoint_spread: float = 0.5
     min_events: int = 1
+    goal_course: tuple | None = None
+    tail_s: float = 15.0
+    goal_align: float = 30.0 * DEG
+    goal_lead_turns: float = 1.5
     lead_in_s: float = 40.0
     max_reports: int = 2400
     leg_timeout_s: float = 180.0
@@ -852,10 +869,14 @@ def _full_flight(params: DBNParameters, zs, opts: FullModelOptions):
     r_turn = V / o.turn_rate
 
     # -- initial state: lead-in toward the first waypoint (complying) or anywhere near the field
-    if z[0] < S:  # on the line from the target through w_0, lead_in_s before w_0
+    if z[0] < S:  # on the line from the target through w_0 (a goal: along its course), lead_in_s before w_0
         w0 = W[0]
         dh = W[target[0], :2] - w0[:2]
         psi = np.arctan2(dh[0], dh[1]) if target[0] != 0 and np.hypot(*dh) > 1.0 else 2 * np.pi * start_u[0]
+        if kind[0] == KIND_CODES[TCPKind.GOAL] and o.goal_course is not None:
+            c0 = np.asarray(o.goal_course, dtype=float).reshape(-1, 2)[int(np.flatnonzero(params.goal_index == z[0])[0])]
+            if np.hypot(*c0) > 0:
+                psi = float(np.arctan2(c0[0], c0[1]))
         back = V * o.lead_in_s
         p = np.array([w0[0] - back * np.sin(psi), w0[1] - back * np.cos(psi), W[0, 2]])
         if kind[0] == KIND_CODES[TCPKind.CLIMB_DESCENT_END]:  # arrive climbing / descending
@@ -896,13 +917,35 @@ def _full_flight(params: DBNParameters, zs, opts: FullModelOptions):
         return 3.0 * float(np.hypot(*(W[t_event, :2] - p[:2]))) / V + o.leg_timeout_s
 
     leg_limit = limit(0) if z[0] < S else np.inf
-    while k < Kmax and e < T:
+    goal_code = KIND_CODES[TCPKind.GOAL]
+    course = None if o.goal_course is None else np.asarray(o.goal_course, dtype=float).reshape(-1, 2)
+    if course is not None and course.shape[0] != params.n_goals:
+        raise ValueError(f"goal_course must give one (east, north) course per goal ({params.n_goals})")
+    goal_pos = {int(g): i for i, g in enumerate(params.goal_index)}
+    lead_for = -1  # the goal whose lead point has been passed
+    tail = int(round(o.tail_s / dt)) if z[-1] < S else 0
+    while k < Kmax and (e < T or tail > 0):
         rec["e"][k], rec["n"][k], rec["u"][k] = p
         rec["ve"][k], rec["vn"][k], rec["vu"][k] = v[0], v[1], vz
-        ev_of[k] = e
+        ev_of[k] = min(e, T - 1)
         # -- modes m(k) from (b, n, x(k)) --------------------------------------------------
-        if z[e] < S:
+        if e >= T:  # past the last waypoint: straight on, at the altitude reached
+            tail -= 1
+            omega, vz_cmd = 0.0, 0.0
+        elif z[e] < S:
             h = W[target[e]]
+            if course is not None and kind[target[e]] == goal_code and lead_for != target[e]:
+                # approach a goal along its gate course: via the lead point w_g − D c when the
+                # straight line to the goal is off the course by more than goal_align
+                c_g = course[goal_pos[z[target[e]]]]
+                lead = h[:2] - o.goal_lead_turns * r_turn * c_g
+                to_goal = h[:2] - p[:2]
+                off = np.arccos(np.clip(to_goal @ c_g / max(float(np.hypot(*to_goal)), 1e-9), -1.0, 1.0))
+                to_lead = lead - p[:2]
+                if off <= o.goal_align or (to_lead @ c_g) <= 0.0 or float(np.hypot(*to_lead)) < 1.5 * V * dt:
+                    lead_for = target[e]  # aligned (or past the lead point): straight for the goal
+                else:
+                    h = np.array([lead[0], lead[1], h[2]])
             d = h[:2] - p[:2]
             dist_h = float(np.hypot(*d))
             heading = np.arctan2(v[0], v[1])
@@ -1010,6 +1053,25 @@ def _full_flight(params: DBNParameters, zs, opts: FullModelOptions):
     return out
 
 
+def _goal_courses(params: DBNParameters, airport) -> tuple:
+    """Gate course (east, north) of each goal of ``params`` (``goal_index`` order) at ``airport``.
+
+    Threshold: the landing direction of its runway end; 45° entry point: the downwind direction
+    (the opposite). A goal the airport does not list gets (0, 0) (flown to directly).
+    """
+    by_name = {g.name: g for g in airport.goal_states()}
+    out = []
+    for gi in params.goal_index:
+        g = by_name.get(params.state_names[gi])
+        if g is None:
+            out.append((0.0, 0.0))
+            continue
+        dvec = np.asarray(airport.runway_end(g.runway_end).direction, dtype=float)
+        dvec = dvec if g.kind == "threshold" else -dvec
+        out.append((float(dvec[0]), float(dvec[1])))
+    return tuple(out)
+
+
 def sample_flights(params: DBNParameters, n_flights: int, rng: np.random.Generator, *, airport=None, dt: float = 1.0,
                    max_events: int = 16, error_model: ADSBErrorModel | None = None,
                    options: FullModelOptions | None = None, id_prefix: str = "dbn",
@@ -1076,6 +1138,8 @@ def sample_flights(params: DBNParameters, n_flights: int, rng: np.random.Generat
     if isinstance(ap, str):
         from .airports import load_airport
         ap = load_airport(ap)
+    if ap is not None and o.goal_course is None:
+        o = dataclasses.replace(o, goal_course=_goal_courses(params, ap))
     elevation = float(ap.elevation_m) if ap is not None else 0.0
     S = params.n_states
     gnames = params.goal_names

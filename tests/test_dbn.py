@@ -251,3 +251,25 @@ def test_plot_dbn_samples(flights, params, tmp_path):
     assert out.exists() and out.stat().st_size > 10_000
     with pytest.raises(ValueError):
         plot_dbn_samples(params, rep, truth, tmp_path / "x.png", flight_ids=["nope"])
+
+
+def test_goal_courses_are_the_gate_directions(params):
+    from hier_intent.dbn import _goal_courses
+
+    c = dict(zip(params.goal_names, _goal_courses(params, load_airport("thesis"))))
+    np.testing.assert_allclose(c["threshold_27"], [-1.0, 0.0], atol=1e-9)  # landing west on 27
+    np.testing.assert_allclose(c["entry45_27"], [1.0, 0.0], atol=1e-9)     # downwind of 27: east
+    np.testing.assert_allclose(c["threshold_09"], [1.0, 0.0], atol=1e-9)
+
+
+def test_complying_flights_cross_goal_gates_along_the_course(flights, params):
+    """Most goals the complying flights pass are seen by the estimator's goal-event rule."""
+    from inference.extraction import extract_mcps
+
+    rep, truth = flights
+    comp = rep[rep["flight_id"].str.startswith("c")]
+    ev = extract_mcps(comp, "thesis", n_jobs=1).goal_events()
+    t = truth[truth["flight_id"].str.startswith("c")]
+    passes = t[t["dbn_nav_state"].isin(params.goal_index)].drop_duplicates(["flight_id", "dbn_event"])
+    assert len(passes) >= 6
+    assert len(ev) >= 0.8 * len(passes)  # measured 14 of 15
