@@ -532,8 +532,8 @@ def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, 
     full : bool
         Also generate the continuous layers (modes, state, ADS-B reports) of one flight; see
         :func:`sample_flights` (only without data). Returns the flight's arrays then.
-    full_options : dict, optional
-        Options of the continuous layers (:func:`sample_flights`).
+    full_options : FullModelOptions, optional
+        Settings of the continuous layers (default ``FullModelOptions()``).
 
     Returns
     -------
@@ -569,10 +569,11 @@ def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, 
         if c0.shape != (3, 3):
             raise ValueError(f"default_mcp_cov must be (3, 3), got {c0.shape}")
         cov0 = torch.as_tensor(c0, dtype=torch.float64)
+        if not (np.isfinite(params.airspace_radius_m) and np.isfinite(params.airspace_ceiling_m)):
+            raise ValueError("sampling needs the airspace cylinder (airspace_radius_m, airspace_ceiling_m)")
     log_nc = float(params.noncomplying_log_density)
     zs = []
     z = None
-    ys = []
     for t in pyro.markov(range(T)):
         probs = tab["init"] if t == 0 else Vindex(tab["A"])[z]
         z = pyro.sample(f"z_{t}", dist.Categorical(probs), infer={"enumerate": "parallel"})
@@ -588,7 +589,7 @@ def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, 
             lp = torch.where(nc, torch.full(z.shape, log_nc, dtype=torch.float64), mvn.log_prob(pos_t[t]))
             pyro.factor(f"y_{t}", lp)  # log p(ŷ_t | z_t): Gaussian (complying) or the uniform density
         else:
-            k = pyro.sample(f"kind_{t}", dist.Categorical(Vindex(tab["kind"])[z]))
+            pyro.sample(f"kind_{t}", dist.Categorical(Vindex(tab["kind"])[z]))
             y_c = pyro.sample(f"yc_{t}", dist.MultivariateNormal(Vindex(tab["mean"])[zc, :],
                                                                  Vindex(tab["cov"])[zc, :, :] + cov0))
             u = pyro.sample(f"yu_{t}", dist.Uniform(torch.zeros(3, dtype=torch.float64),
@@ -596,8 +597,7 @@ def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, 
             R, H = params.airspace_radius_m, params.airspace_ceiling_m
             r, th = R * torch.sqrt(u[..., 0]), 2 * np.pi * u[..., 1]
             y_nc = torch.stack([r * torch.sin(th), r * torch.cos(th), H * u[..., 2]], dim=-1)
-            y = pyro.deterministic(f"y_{t}", torch.where(nc[..., None], y_nc, y_c))
-            ys.append((k, y))
+            pyro.deterministic(f"y_{t}", torch.where(nc[..., None], y_nc, y_c))
     if full:
         return _full_flight(params, zs, full_options or FullModelOptions())
     return zs

@@ -244,3 +244,20 @@ def test_row_at_report_times():
     np.testing.assert_array_equal(a.row_at([5.0, 10.0, 15.0, 20.0, 99.0]), [-1, 0, 0, 2, 2])
     with pytest.raises(ValueError):
         exact_posterior(params, ev["pos"][0], ev["cov"][0], ev["kind"][0], t=[10.0, 5.0, 20.0])
+
+
+def test_exact_matches_extended_precision_forward():
+    """The scaled forward pass equals a long-double recursion on the same likelihoods (to 1e-15)."""
+    params = two_goal_params()
+    ev = _events(params, 3, 12)
+    pos = ev["pos"].copy()
+    pos[:, 4] += 30000.0  # far MCPs: log-likelihoods of −10³ … −10⁴
+    for i in range(3):
+        a = exact_posterior(params, pos[i], ev["cov"][i], ev["kind"][i])
+        ll = product_log_likelihood(params, pos[i], ev["cov"][i], ev["kind"][i]).astype(np.longdouble)
+        A = params.product_transition().astype(np.longdouble)
+        b = params.product_initial().astype(np.longdouble)
+        for t in range(ll.shape[0]):
+            u = (b if t == 0 else b @ A) * np.exp(ll[t] - ll[t].max())
+            b = u / u.sum()
+            np.testing.assert_allclose(a.previous[t], b[:-1].astype(float), rtol=0, atol=1e-15)
