@@ -429,31 +429,50 @@ def _best_of_k(paths: pd.DataFrame, fut: np.ndarray, k: int):
     return ade, fde, n_paths
 
 
-def _strict_predictions(model, r: pd.DataFrame, st: np.ndarray, n_obs: int, config, *, p_min: float,
-                        p_cl_min: float, tau_cl: float, chunk: int = 5000) -> pd.DataFrame:
-    """Tracker rows at the last observation of each window, a *fresh* tracker per window fed
-    only its ``n_obs`` observed reports (the protocol's input); ``window`` = row of ``st``."""
+def _strict_chunk(task) -> pd.DataFrame:
+    """One chunk of :func:`_strict_predictions` (a process-pool task)."""
     from inference.tracker import predict_reports
 
-    la = np.asarray(PROTOCOL_LOOKAHEAD_S)
-    cols = ["t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps"]
-    parts = []
+    model, sub, n_obs, config, p_min, p_cl_min, tau_cl = task
+    pr = predict_reports(model, sub, estimator_config=config, p_min=p_min, lookahead_s=np.asarray(PROTOCOL_LOOKAHEAD_S),
+                         every=n_obs - 1, p_cl_min=p_cl_min, tau_cl=tau_cl)
+    pr = pr.loc[pr["report_index"] == n_obs - 1, ["flight_id", "path", "lookahead_s", "east_m", "north_m",
+                                                  "alt_m", "path_probability", "source"]]
+    pr["window"] = pr["flight_id"].str[1:].astype(np.int64)
+    return pr.drop(columns="flight_id")
+
+
+def _strict_predictions(model, r: pd.DataFrame, st: np.ndarray, n_obs: int, config, *, p_min: float,
+                        p_cl_min: float, tau_cl: float, chunk: int = 5000, n_jobs: int = 1) -> pd.DataFrame:
+    """Tracker rows at the last observation of each window, a *fresh* tracker per window fed
+    only its ``n_obs`` observed reports (the protocol's input); ``window`` = row of ``st``.
+    Chunks of ``chunk`` windows are independent: ``n_jobs`` > 1 runs them in a process pool
+    (same result)."""
+    import multiprocessing
+    import warnings
+    from concurrent.futures import ProcessPoolExecutor
+
+    cols = [c for c in ("t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps") if c in r.columns]
+    tasks = []
     for c0 in range(0, len(st), int(chunk)):
         ids = np.arange(c0, min(c0 + int(chunk), len(st)))
         rows = (st[ids, None] + np.arange(n_obs)[None, :]).ravel()
-        sub = r.iloc[rows][[c for c in cols if c in r.columns]].copy()
+        sub = r.iloc[rows][cols].copy()
         sub["flight_id"] = np.repeat([f"w{i:08d}" for i in ids], n_obs)
-        pr = predict_reports(model, sub, estimator_config=config, p_min=p_min, lookahead_s=la, every=n_obs - 1,
-                             p_cl_min=p_cl_min, tau_cl=tau_cl)
-        pr = pr.loc[pr["report_index"] == n_obs - 1, ["flight_id", "path", "lookahead_s", "east_m", "north_m",
-                                                      "alt_m", "path_probability", "source"]]
-        pr["window"] = pr["flight_id"].str[1:].astype(np.int64)
-        parts.append(pr.drop(columns="flight_id"))
+        tasks.append((model, sub, n_obs, config, p_min, p_cl_min, tau_cl))
+    if int(n_jobs) <= 1 or len(tasks) <= 1:
+        parts = [_strict_chunk(t) for t in tasks]
+    else:
+        ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+        with warnings.catch_warnings():  # fork: the workers run numpy only (Python ≥ 3.12 warns on threaded parents)
+            warnings.filterwarnings("ignore", message=r".*fork\(\) may lead to deadlocks", category=DeprecationWarning)
+            with ProcessPoolExecutor(max_workers=min(int(n_jobs), len(tasks)), mp_context=ctx) as ex:
+                parts = list(ex.map(_strict_chunk, tasks))
     return pd.concat(parts, ignore_index=True)
 
 
 def protocol_pool(model, faa_model, reports: pd.DataFrame, config, *, stride: int = 1,
-                  pool_p_min: float = POOL_P_MIN, p_cl_min: float = 1e-4, tau_cl: float = 10.0):
+                  pool_p_min: float = POOL_P_MIN, p_cl_min: float = 1e-4, tau_cl: float = 10.0, n_jobs: int = 1):
     """Protocol windows of a split and their candidate pool (:mod:`learning.trajair_predict`).
 
     Returns
@@ -468,14 +487,15 @@ def protocol_pool(model, faa_model, reports: pd.DataFrame, config, *, stride: in
         return None, None, None, None
     r, obs, fut = _window_arrays(w)
     st, n_obs = w["start"].to_numpy(np.int64), w.attrs["n_obs"]
-    kw = dict(p_min=pool_p_min, p_cl_min=p_cl_min, tau_cl=tau_cl)
+    kw = dict(p_min=pool_p_min, p_cl_min=p_cl_min, tau_cl=tau_cl, n_jobs=n_jobs)
     learned = _strict_predictions(model, r, st, n_obs, config, **kw)
     faa = _strict_predictions(faa_model, r, st, n_obs, config, **kw) if faa_model is not None else None
     return w, obs, fut, pool_from_predictions(obs, PROTOCOL_LOOKAHEAD_S, learned, faa)
 
 
 def fit_protocol_weights(model, faa_model, train: pd.DataFrame, config, *, stride: int = 20,
-                         pool_p_min: float = POOL_P_MIN, p_cl_min: float = 1e-4, tau_cl: float = 10.0):
+                         pool_p_min: float = POOL_P_MIN, p_cl_min: float = 1e-4, tau_cl: float = 10.0,
+                         n_jobs: int = 1):
     """Source weights and σ of the predictive mixture, fitted by EM on protocol windows of the
     **training** split (every ``stride``-th second; :func:`learning.trajair_predict.fit_source_weights`).
     ValueError when the split has no 131-s window."""
@@ -502,7 +522,8 @@ def _breakdown(key: np.ndarray, **err) -> dict:
 def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p_min: float = 0.05,
                         p_cl_min: float = 1e-4, tau_cl: float = 10.0, k: int = PROTOCOL_K,
                         chunk: int = 5000, faa_model=None, source_weights=None, pool_p_min: float = POOL_P_MIN,
-                        labels: pd.DataFrame | None = None, streaming: bool = True) -> tuple[dict, dict]:
+                        labels: pd.DataFrame | None = None, streaming: bool = True,
+                        n_jobs: int = 1) -> tuple[dict, dict]:
     """The TrajAirNet protocol on a test split (module docstring, item 3).
 
     Strict input: a fresh tracker per window sees only the 11 observed reports. Two path sets
@@ -545,7 +566,7 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
     cv_err = np.linalg.norm(cv - fut, axis=-1)
     st = w["start"].to_numpy(np.int64)
     sample = np.unique(np.linspace(0, N - 1, min(60, N)).astype(int))
-    kw = dict(p_cl_min=p_cl_min, tau_cl=tau_cl, chunk=chunk)
+    kw = dict(p_cl_min=p_cl_min, tau_cl=tau_cl, chunk=chunk, n_jobs=n_jobs)
     # most probable K (the tracker's ranking)
     pr = _strict_predictions(model, r, st, n_obs, config, p_min=p_min, **kw)
     ade_mp, fde_mp, npth = (x.reindex(range(N)).to_numpy() for x in _best_of_k(pr, fut, k))
@@ -706,9 +727,10 @@ def _figures(out: Path, model, airport, train, metrics, raw_protocol) -> list[st
                     break
                 h = h.sort_values("lookahead_s")
                 sname = str(h["source"].iloc[0])
+                group = {"intent": "intent", "faa": "FAA pattern", "mode_only": "mode-only"}.get(sname, "manoeuvre")
                 ax.plot(np.r_[obs[i, -1, 0], h["east_m"]] / 1000, np.r_[obs[i, -1, 1], h["north_m"]] / 1000, "-",
                         color=colour.get(sname, "tab:gray"), alpha=0.4 + 0.6 * min(1.0, float(h["path_probability"].iloc[0])),
-                        label=f"predicted: {sname}")
+                        label=f"predicted: {group}")
             ax.plot(obs[i, :, 0] / 1000, obs[i, :, 1] / 1000, "k-", lw=2, label="observed 11 s")
             ax.plot(np.r_[obs[i, -1, 0], fut[i, :, 0]] / 1000, np.r_[obs[i, -1, 1], fut[i, :, 1]] / 1000, "g.-",
                     label="flown")
@@ -725,7 +747,7 @@ def _figures(out: Path, model, airport, train, metrics, raw_protocol) -> list[st
             u = dict(zip(lb, hd))
             ax.legend(u.values(), u.keys(), fontsize=6)
         fig.suptitle(f"TrajAir test windows: the {PROTOCOL_K} scored paths ({pr['source_set'].iloc[0]} set; blue intent, "
-                     "purple FAA pattern, grey manoeuvre hypotheses) vs what was flown")
+                     "purple FAA pattern, orange mode-only, grey manoeuvres) vs what was flown")
         fig.tight_layout()
         fig.savefig(fig_dir / "predicted_paths.png", dpi=110)
         plt.close(fig)
@@ -974,9 +996,9 @@ def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, 
                                     unlearned=faa_pattern_model("KBTP"), settings=settings, config=cfg,
                                     n_jobs=jobs, progress=progress))
         faa = faa_pattern_model(airport, runway=rw)
-        sw = _fit_weights(mdl, faa, tr, cfg, fit_stride, ch, log)
+        sw = _fit_weights(mdl, faa, tr, cfg, fit_stride, ch, log, jobs)
         tp, _ = trajairnet_protocol(mdl, te, cfg, stride=stride, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"],
-                                    faa_model=faa, source_weights=sw, streaming=False)
+                                    faa_model=faa, source_weights=sw, streaming=False, n_jobs=jobs)
         parts.append(tp["trajair_protocol"])
         out["models"][rw]["protocol"] = {k: v for k, v in tp["trajair_protocol"].items() if k != "per_lookahead_km"}
         log(f"conditioned model {rw}: {out['models'][rw]['n_states']} states, "
@@ -986,12 +1008,12 @@ def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, 
     return out
 
 
-def _fit_weights(model, faa, train, cfg, fit_stride, ch, log):
+def _fit_weights(model, faa, train, cfg, fit_stride, ch, log, n_jobs=1):
     """Path-set weights on the training windows; None (most-probable set only) when the training
     split has no 131-s window (logged)."""
     try:
         return fit_protocol_weights(model, faa, train, cfg, stride=fit_stride, p_cl_min=ch["p_cl_min"],
-                                    tau_cl=ch["tau_cl_s"])
+                                    tau_cl=ch["tau_cl_s"], n_jobs=n_jobs)
     except ValueError as e:
         log(f"path-set weights not fitted ({e}): most-probable path set only")
         return None
@@ -1063,9 +1085,9 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     log(f"prediction done ({time.perf_counter() - t_start:.0f} s)")
     # 3. protocol
     faa = faa_pattern_model(airport)
-    sw = _fit_weights(model, faa, train, cfg, fit_stride, ch, log)
+    sw = _fit_weights(model, faa, train, cfg, fit_stride, ch, log, jobs)
     tp, raw = trajairnet_protocol(model, test, cfg, stride=stride, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"],
-                                  faa_model=faa, source_weights=sw, labels=labels)
+                                  faa_model=faa, source_weights=sw, labels=labels, n_jobs=jobs)
     m.update(tp)
     tp0 = m["trajair_protocol"]
     log(f"protocol: {tp0['n_windows']} windows, minADE5 {tp0['minADE5_km']:.3f} km "

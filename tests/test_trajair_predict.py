@@ -283,3 +283,22 @@ def test_flight_regime_and_gated_weights():
     assert set(rw.to_dict()["by_regime"]) == {"low_slow", "low_fast"}
     with pytest.raises(ValueError, match="regime must be"):
         fit_regime_weights(pool, fut, reg[:10])
+
+
+def test_strict_predictions_n_jobs_independent():
+    """Chunks of windows are independent: a process pool gives the same rows (FAA-pattern model:
+    nothing to learn)."""
+    from hier_intent.faa_pattern import faa_pattern_model
+    from inference.extraction import estimator_config_for
+    from learning.trajair import _strict_predictions, _window_arrays
+
+    tr = read_split(FIXTURE, "train")
+    w = protocol_windows(tr, stride=15)
+    assert len(w) >= 4
+    r, _, _ = _window_arrays(w)
+    cfg = estimator_config_for(tr)
+    kw = dict(p_min=0.05, p_cl_min=1e-4, tau_cl=10.0, chunk=max(1, len(w) // 3))
+    a = _strict_predictions(faa_pattern_model("KBTP"), r, w["start"].to_numpy(), 11, cfg, n_jobs=1, **kw)
+    b = _strict_predictions(faa_pattern_model("KBTP"), r, w["start"].to_numpy(), 11, cfg, n_jobs=2, **kw)
+    assert set(a["window"]) == set(range(len(w)))
+    pd.testing.assert_frame_equal(a, b)
