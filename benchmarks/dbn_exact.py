@@ -1,6 +1,6 @@
 """Exact DBN inference: agreement of the engines, cost per update, behaviour posteriors (issue 9).
 
-    python benchmarks/dbn_exact.py --model MODEL.json --data SIM_DIR [--json PATH] [--seed S]
+    python benchmarks/dbn_exact.py --model MODEL.json --data SIM_DIR [--json PATH] [--seed S] [--figure PNG]
 
 MODEL is a navigation model file (``hier-intent learn``); SIM_DIR a simulated data set
 (``hier-intent simulate``, flights ``ops-*`` complying and ``rnd-*`` random). Measures, with
@@ -73,6 +73,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", default=None)
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--n-sampled", type=int, default=40)
+    ap.add_argument("--figure", default=None,
+                    help="also write the sampled-flights figure (docs/figures/dbn_samples.png: 6 complying "
+                         "flights, seed 11, and 2 non-complying ones, seed 12)")
     args = ap.parse_args(argv)
     from test_dbn_exact import tiny_params, two_goal_params
 
@@ -125,6 +128,15 @@ def main(argv=None) -> dict:
     ps = posteriors_for_tracks(params, pd.concat([rc, rn], ignore_index=True))
     out["sampled_complying"] = _summary(ps, "c")
     out["sampled_noncomplying"] = _summary(ps, "n")
+    if args.figure:
+        from hier_intent.dbn import plot_dbn_samples
+
+        fc, tc = sample_flights(params, 6, np.random.default_rng(11), options=FullModelOptions(min_events=6),
+                                behavior="complying", id_prefix="c")
+        fn, tn = sample_flights(params, 2, np.random.default_rng(12), behavior="non-complying", id_prefix="n")
+        plot_dbn_samples(params, pd.concat([fc, fn], ignore_index=True), pd.concat([tc, tn], ignore_index=True),
+                         args.figure, title=f"{params.airport} airport: 6 complying + 2 non-complying flights "
+                                            f"sampled from the DBN (learned model, {params.n_states} states)")
     text = json.dumps(out, indent=1)
     print(text)
     if args.json:

@@ -42,8 +42,8 @@ The full model (``full=True`` / :func:`sample_flights`) adds, per flight (THESIS
   its first goal after ``min_events`` events);
 * maneuver modes m = (m_h, m_v) per report, from (b, n, x) (``DBN_STRUCTURE``): a TCP is where
   its maneuver *starts* — at a CV→CT (or goal) waypoint the aircraft turns at standard rate
-  (3 °/s, CT; thesis §5.4) toward the next CV→CT / goal waypoint and then flies straight (CV);
-  a CH→CD waypoint, passed abeam, starts a constant-rate climb or descent (CD) toward the altitude
+  (3 °/s, CT; thesis §5.4) toward the next CV→CT / goal waypoint and then flies straight (CV;
+  a goal far off its gate course is approached via a lead point on the course); a CH→CD waypoint, passed abeam, starts a constant-rate climb or descent (CD) toward the altitude
   of the next CD→CH (or goal) waypoint, a CD→CH one ends it (CH). Non-complying events draw the
   modes from :class:`ModeTransitionModel` chains per report, with a turn rate or vertical speed
   drawn at each mode entry; one non-complying event lasts until the next TCP-kind mode change;
