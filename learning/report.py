@@ -117,28 +117,35 @@ def _classifier_figures(cl: dict, out: Path, written: list):
     ax.legend(fontsize=7, ncol=2)
     ax.grid(True, which="both", alpha=0.3)
     _save(fig, out, "classifier_rates.png", written)
-    # fig. 6-2: ROC
-    fig, ax = _fig(6.0, 5.0)
-    for tau in taus:
-        pts = sorted((r for r in roc if r["tau_cl_s"] == tau), key=lambda r: (r["fpr"], r["tpr"]))
-        ax.plot([r["fpr"] for r in pts], [r["tpr"] for r in pts], "b" + TAU_STYLE.get(tau, "-"),
-                label=f"learned, τ_cl = {tau:g} s")
+    # fig. 6-2: ROC — the whole square, and a zoom on FPR ≤ 0.1 (where the operating points are)
+    fig, axs = _fig(11.0, 5.0, ncols=2)
     ref = cl.get("unlearned_reference")
-    if ref:
-        pts = sorted((r for r in ref["roc"] if r["tau_cl_s"] == 10.0), key=lambda r: (r["fpr"], r["tpr"]))
-        ax.plot([r["fpr"] for r in pts], [r["tpr"] for r in pts], color="grey", lw=1,
-                label="unlearned (FAA pattern), τ_cl = 10 s")
-    ax.plot([ch["fpr"]], [ch["tpr"]], "ko", label=f"chosen (p_cl_min {ch['p_cl_min']:.2g}, τ_cl {ch['tau_cl_s']:g} s)")
-    ax.plot([0.05], [0.83], "g*", ms=12, label="thesis: TPR ≈ 0.83 at FPR < 0.05 (τ_cl = 0)")
-    ax.plot([0.04], [0.75], "gs", ms=8, label="thesis chosen: TPR > 0.75, FPR < 0.04")
-    ax.plot([0, 1], [0, 1], color="k", lw=0.5, alpha=0.4)
-    ax.set_xlabel("false positive rate")
-    ax.set_ylabel("true positive rate")
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1.02)
-    ax.set_title("Classification ROC (thesis fig. 6-2)")
-    ax.legend(fontsize=7, loc="lower right")
-    ax.grid(True, alpha=0.3)
+    for k, ax in enumerate(axs):
+        for tau in taus:
+            pts = sorted((r for r in roc if r["tau_cl_s"] == tau), key=lambda r: (r["fpr"], r["tpr"]))
+            ax.plot([r["fpr"] for r in pts], [r["tpr"] for r in pts], "b" + TAU_STYLE.get(tau, "-"),
+                    label=f"learned, τ_cl = {tau:g} s")
+        if ref:
+            pts = sorted((r for r in ref["roc"] if r["tau_cl_s"] == 10.0), key=lambda r: (r["fpr"], r["tpr"]))
+            ax.plot([r["fpr"] for r in pts], [r["tpr"] for r in pts], color="grey", lw=1.2,
+                    label="unlearned (FAA pattern), τ_cl = 10 s")
+        ax.plot([ch["fpr"]], [ch["tpr"]], "ko",
+                label=f"chosen (p_cl_min {ch['p_cl_min']:.2g}, τ_cl {ch['tau_cl_s']:g} s)")
+        ax.plot([0.05], [0.83], "g*", ms=12, label="thesis: TPR ≈ 0.83 at FPR < 0.05 (τ_cl = 0)")
+        ax.plot([0.04], [0.75], "gs", ms=8, label="thesis chosen: TPR > 0.75, FPR < 0.04")
+        hs = cl.get("history_share") or {}
+        if cl.get("no_history_rule") and hs.get("positive") is not None:
+            ax.axhline(hs["positive"], color="b", lw=0.6, ls=":", alpha=0.7,
+                       label=f"ceiling: positives with a valid history ({hs['positive']:.2f})")
+        ax.plot([0, 1], [0, 1], color="k", lw=0.5, alpha=0.4)
+        ax.set_xlabel("false positive rate")
+        ax.set_ylabel("true positive rate")
+        ax.set_xlim(0, 1 if k == 0 else 0.1)
+        ax.set_ylim(0, 1.02)
+        ax.grid(True, alpha=0.3)
+    axs[0].set_title("Classification ROC (thesis fig. 6-2)")
+    axs[1].set_title("zoom: FPR ≤ 0.1")
+    axs[1].legend(fontsize=7, loc="lower right")
     _save(fig, out, "classifier_roc.png", written)
     # fig. 6-3: valid prior observations
     fig, ax = _fig()
