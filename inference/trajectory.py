@@ -132,6 +132,14 @@ class TrajectoryParams:
         return np.maximum(np.asarray(v, float), self.min_speed)
 
 
+def _last_at_or_before(edges, t):
+    """(n, Q) index of the last column of ``edges`` (n, K) that is ≤ t (Q,), clipped to [0, K − 1]."""
+    k = np.zeros((edges.shape[0], t.shape[0]), np.int64)
+    for j in range(1, edges.shape[1]):  # K ≤ path depth + 2: a short loop of (n, Q) comparisons
+        k += edges[:, j, None] <= t[None, :]
+    return k
+
+
 def _right_normal(psi):
     """Unit vector (east, north) 90° clockwise of heading ψ."""
     return np.stack([np.cos(psi), -np.sin(psi)], axis=-1)
@@ -279,36 +287,31 @@ class PathTrajectories:
         if n == 0:
             return np.zeros((0, Q, 3))
         # segment: the last one starting at or before t (zero-length segments are passed over)
-        k = (self.t0[:, None, :] <= t[None, :, None]).sum(axis=2) - 1  # (n, Q)
-        k = np.clip(k, 0, K - 1)
-        rows = np.arange(n)[:, None]
-        g = lambda a: a[rows, k]  # noqa: E731
+        k = _last_at_or_before(self.t0, t)
+        fi = (np.arange(n) * K)[:, None] + k  # flat (path, segment) index, (n, Q)
+        g = lambda a: np.take(a.reshape(-1), fi)  # noqa: E731
         tau = t[None, :] - g(self.t0)
         ta = g(self.tau_a)
-        in_arc = tau <= ta
-        alpha = g(self.alpha0) + g(self.sigma) * g(self.omega) * np.minimum(tau, ta)
-        c = self.c[rows, k]
+        sg = g(self.sigma)
+        arc = (tau <= ta) & (sg != 0)
+        alpha = g(self.alpha0) + sg * g(self.omega) * np.minimum(tau, ta)
+        c = np.take(self.c.reshape(-1, 2), fi, axis=0)
         rr = g(self.r)
-        arc_e = c[..., 0] + rr * np.sin(alpha)
-        arc_n = c[..., 1] + rr * np.cos(alpha)
-        Tp = self.T[rows, k]
+        Tp = np.take(self.T.reshape(-1, 2), fi, axis=0)
         ps = g(self.psi_T)
         u = np.minimum(np.maximum(tau - ta, 0.0), g(self.tau_s)) * self.V[:, None]
-        straight_e = Tp[..., 0] + u * np.sin(ps)
-        straight_n = Tp[..., 1] + u * np.cos(ps)
-        east = np.where(in_arc & (g(self.sigma) != 0), arc_e, straight_e)
-        north = np.where(in_arc & (g(self.sigma) != 0), arc_n, straight_n)
+        east = np.where(arc, c[..., 0] + rr * np.sin(alpha), Tp[..., 0] + u * np.sin(ps))
+        north = np.where(arc, c[..., 1] + rr * np.cos(alpha), Tp[..., 1] + u * np.cos(ps))
         return np.stack([east, north, self._altitude(t)], axis=-1)
 
     def _altitude(self, t):
         kt, kz = self.knot_t, self.knot_z
         n, M = kt.shape
-        rows = np.arange(n)[:, None]
-        j = (kt[:, None, :] <= t[None, :, None]).sum(axis=2) - 1  # last knot at or before t
-        j = np.clip(j, 0, M - 1)
-        jn = np.minimum(j + 1, M - 1)
-        t_a, t_b = kt[rows, j], kt[rows, jn]
-        z_a, z_b = kz[rows, j], kz[rows, jn]
+        j = _last_at_or_before(kt, t)  # last knot at or before t
+        fj = (np.arange(n) * M)[:, None] + j
+        fn = (np.arange(n) * M)[:, None] + np.minimum(j + 1, M - 1)
+        t_a, t_b = np.take(kt.reshape(-1), fj), np.take(kt.reshape(-1), fn)
+        z_a, z_b = np.take(kz.reshape(-1), fj), np.take(kz.reshape(-1), fn)
         span = t_b - t_a
         frac = np.divide(t[None, :] - t_a, span, out=np.zeros_like(span), where=span > 0)
         z = np.where(span > 0, z_a + np.clip(frac, 0.0, 1.0) * (z_b - z_a), z_a)  # eq. 5.51; hold after the end
@@ -428,38 +431,46 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
     for i in range(m):
         k = i + 1
         t0[:, k] = t
-        live = paths.length > i
-        B = ma.means[np.where(live, paths.states[:, i], 0)]
-        Bxy = B[:, :2]
-        first = f == i
+        # finished paths (and, below, skipped states): a zero-length straight segment at the current point
+        c[:, k] = A
+        T[:, k] = A
+        psi_T[:, k] = psi
+        alpha0[:, k] = psi
+        knot_t[:, k] = t
+        knot_z[:, k] = knot_z[:, k - 1]
+        L = np.flatnonzero(paths.length > i)  # the legs to compute
+        if not len(L):
+            continue
+        AL, psiL, VL, fL = A[L], psi[L], V[L], f[L]
+        B = ma.means[paths.states[L, i]]
+        first = fL == i
         # a just-passed state is reached where the aircraft is; J replaces an aligned first target
-        Bxy = np.where(((f > i) | (first & aligned))[:, None], A, Bxy)
-        om = np.where(first & toward, cur_rate, params.standard_rate)
-        leg = turn_to(A, psi, Bxy, om, V, params.max_turn_rate)
-        ok = live & leg["feasible"]
-        skip = live & ~leg["feasible"]
-        skipped[:, i] = skip
-        # skipped / finished paths: a zero-length straight segment at the current point
-        sigma[:, k] = np.where(ok, leg["sigma"], 0.0)
-        omega[:, k] = np.where(ok, leg["omega"], params.standard_rate)
-        r[:, k] = np.where(ok, leg["r"], 0.0)
-        alpha0[:, k] = leg["alpha0"]
-        c[:, k] = np.where(ok[:, None], leg["c"], A)
-        tau_a[:, k] = np.where(ok, leg["tau_a"], 0.0)
-        T[:, k] = np.where(ok[:, None], leg["T"], A)
-        psi_T[:, k] = np.where(ok, leg["psi_T"], psi)
-        tau_s[:, k] = np.where(ok, leg["tau_s"], 0.0)
-        dur = tau_a[:, k] + tau_s[:, k]
-        t = t + dur
-        A = np.where(ok[:, None], Bxy, A)
-        psi = np.where(ok, leg["psi_T"], psi)
-        gone = f > i  # just passed: reached at t = 0, where the aircraft was
-        knot_t[:, k] = np.where(gone, 0.0, t)
-        z_prev = knot_z[:, k - 1]
-        vdur = dur + np.where(first, t_start, 0.0)  # the first target's leg includes the start-up
-        knot_z[:, k] = np.where(ok & ~gone & (vdur > 0), B[:, 2], z_prev)
-        reach_point[ok, i, :2] = np.where(gone[ok, None], x0[ok, :2], Bxy[ok])
-        reach_point[ok, i, 2] = knot_z[ok, k]
+        Bxy = np.where(((fL > i) | (first & aligned[L]))[:, None], AL, B[:, :2])
+        om = np.where(first & toward[L], cur_rate[L], params.standard_rate)
+        leg = turn_to(AL, psiL, Bxy, om, VL, params.max_turn_rate)
+        ok = leg["feasible"]
+        skipped[L, i] = ~ok
+        sigma[L, k] = np.where(ok, leg["sigma"], 0.0)
+        omega[L, k] = np.where(ok, leg["omega"], params.standard_rate)
+        r[L, k] = np.where(ok, leg["r"], 0.0)
+        alpha0[L, k] = leg["alpha0"]
+        c[L, k] = np.where(ok[:, None], leg["c"], AL)
+        tau_a[L, k] = np.where(ok, leg["tau_a"], 0.0)
+        T[L, k] = np.where(ok[:, None], leg["T"], AL)
+        psi_T[L, k] = np.where(ok, leg["psi_T"], psiL)
+        tau_s[L, k] = np.where(ok, leg["tau_s"], 0.0)
+        dur = tau_a[L, k] + tau_s[L, k]
+        tL = t[L] + dur
+        t[L] = tL
+        A[L] = np.where(ok[:, None], Bxy, AL)
+        psi[L] = np.where(ok, leg["psi_T"], psiL)
+        gone = fL > i  # just passed: reached at t = 0, where the aircraft was
+        knot_t[L, k] = np.where(gone, 0.0, tL)
+        vdur = dur + np.where(first, t_start[L], 0.0)  # the first target's leg includes the start-up
+        knot_z[L, k] = np.where(ok & ~gone & (vdur > 0), B[:, 2], knot_z[L, k - 1])
+        Lok = L[ok]
+        reach_point[Lok, i, :2] = np.where(gone[ok, None], x0[Lok, :2], Bxy[ok])
+        reach_point[Lok, i, 2] = knot_z[Lok, k]
     # ---------------- extrapolation beyond the last state: straight and level; a full stop rolls out
     t0[:, K - 1] = t
     T[:, K - 1] = A
