@@ -28,7 +28,13 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from hier_intent.dbn import DBNParameters, FullModelOptions, product_log_likelihood, sample_events, sample_flights  # noqa: E402
+from hier_intent.dbn import (  # noqa: E402
+    DBNParameters,
+    FullModelOptions,
+    product_log_likelihood,
+    sample_events,
+    sample_flights,
+)
 from hier_intent.io import read_dataset  # noqa: E402
 from hier_intent.navigation import NavigationModel  # noqa: E402
 from inference.dbn_exact import (  # noqa: E402

@@ -43,7 +43,8 @@ The full model (``full=True`` / :func:`sample_flights`) adds, per flight (THESIS
 * maneuver modes m = (m_h, m_v) per report, from (b, n, x) (``DBN_STRUCTURE``): a TCP is where
   its maneuver *starts* — at a CV→CT (or goal) waypoint the aircraft turns at standard rate
   (3 °/s, CT; thesis §5.4) toward the next CV→CT / goal waypoint and then flies straight (CV;
-  a goal far off its gate course is approached via a lead point on the course); a CH→CD waypoint, passed abeam, starts a constant-rate climb or descent (CD) toward the altitude
+  a goal far off its gate course is approached via a lead point on the course); a CH→CD
+  waypoint, passed abeam, starts a constant-rate climb or descent (CD) toward the altitude
   of the next CD→CH (or goal) waypoint, a CD→CH one ends it (CH). Non-complying events draw the
   modes from :class:`ModeTransitionModel` chains per report, with a turn rate or vertical speed
   drawn at each mode entry; one non-complying event lasts until the next TCP-kind mode change;
@@ -603,7 +604,8 @@ def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, 
     return zs
 
 
-def sample_events(params: DBNParameters, n_flights: int, T: int, rng: np.random.Generator, *, mcp_sd_m=(10.0, 10.0, 5.0)):
+def sample_events(params: DBNParameters, n_flights: int, T: int, rng: np.random.Generator, *,
+                  mcp_sd_m=(10.0, 10.0, 5.0)):
     """Sample the discrete layers and MCPs of N flights × T events from :func:`dbn_model`.
 
     Parameters
@@ -763,7 +765,8 @@ class _PyroDraws:
         import pyro.distributions as dist
         import torch
 
-        return self._site(dist.Normal(torch.tensor(0.0, dtype=torch.float64), torch.tensor(1.0, dtype=torch.float64)), size)
+        zero, one = torch.tensor(0.0, dtype=torch.float64), torch.tensor(1.0, dtype=torch.float64)
+        return self._site(dist.Normal(zero, one), size)
 
     def normal(self, loc, scale, size):
         return float(loc) + float(scale) * self.standard_normal(size)
@@ -821,7 +824,6 @@ def _full_flight(params: DBNParameters, zs, opts: FullModelOptions):
     import pyro.distributions as dist
     import torch
 
-    from .model import CD_VERTICAL_SPEED_THRESHOLD
     from .units import wrap_pi
 
     o = opts
@@ -874,7 +876,8 @@ def _full_flight(params: DBNParameters, zs, opts: FullModelOptions):
         dh = W[target[0], :2] - w0[:2]
         psi = np.arctan2(dh[0], dh[1]) if target[0] != 0 and np.hypot(*dh) > 1.0 else 2 * np.pi * start_u[0]
         if kind[0] == KIND_CODES[TCPKind.GOAL] and o.goal_course is not None:
-            c0 = np.asarray(o.goal_course, dtype=float).reshape(-1, 2)[int(np.flatnonzero(params.goal_index == z[0])[0])]
+            courses = np.asarray(o.goal_course, dtype=float).reshape(-1, 2)
+            c0 = courses[int(np.flatnonzero(params.goal_index == z[0])[0])]
             if np.hypot(*c0) > 0:
                 psi = float(np.arctan2(c0[0], c0[1]))
         back = V * o.lead_in_s

@@ -210,7 +210,8 @@ def exact_posterior(params: DBNParameters, mcp_pos, mcp_cov, mcp_kind, t=None, *
     return posterior_marginals(params, filt[0], tt, logev[0], flight_id)
 
 
-def enumerate_posterior(params: DBNParameters, mcp_pos, mcp_cov, mcp_kind, t=None, *, flight_id: str = "") -> DBNPosterior:
+def enumerate_posterior(params: DBNParameters, mcp_pos, mcp_cov, mcp_kind, t=None, *,
+                        flight_id: str = "") -> DBNPosterior:
     """The same posteriors by Pyro enumeration of :func:`hier_intent.dbn.dbn_model` (module docstring).
 
     For each event t: ``TraceEnum_ELBO(max_plate_nesting=0).compute_marginals`` of the model with
