@@ -453,16 +453,29 @@ def _figures(metrics: dict, gacc_events: dict, touchdown: dict, fig_dir: Path) -
         fig.savefig(fig_dir / "goal_accuracy.png", dpi=120)
         plt.close(fig)
 
+    cost_figure(metrics, fig_dir / "cost_per_update.png")
+
+
+def cost_figure(metrics: dict, path) -> Path:
+    """Bar chart of ``metrics["us_per_update"]`` (log scale)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     u = metrics["us_per_update"]
     keys = [k for k in u if k != "estimator_per_report"]
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
     ax.barh(keys, [u[k] for k in keys], color=["C3" if k.startswith("deterministic") else "C0" for k in keys])
+    for i, k in enumerate(keys):
+        ax.text(u[k] * 1.1, i, f"{u[k]:.3g}", va="center", fontsize=7)
     ax.set_xscale("log")
-    ax.set_xlabel("µs per update (log)")
-    ax.set_title("cost per update (deterministic: per report; others: per MCP event)")
+    ax.set_xlabel("CPU µs per update (log): per MCP event; 'deterministic': per aircraft-report")
+    ax.set_title("cost per update", fontsize=10)
     fig.tight_layout()
-    fig.savefig(fig_dir / "cost_per_update.png", dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
+    return Path(path)
 
 
 def _report(m: dict) -> str:

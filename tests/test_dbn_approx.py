@@ -48,8 +48,15 @@ def _mean_tv(posts, exacts):
 def _tiny():
     """A 7-state DBN with wide states and one 6-event flight whose posterior is far from certain."""
     params = _params(S=7, seed=SEED + 1, sd_h=1500.0, sd_v=300.0, stickiness=0.8)
-    f = _flights(params, 10, 6, SEED + 8)[5]
-    return params, f, exact_posterior(params, *f)
+    best = None
+    for f in _flights(params, 10, 6, SEED + 8):  # the flight of the most uncertain exact posterior
+        ex = exact_posterior(params, *f)
+        z = np.concatenate([ex.previous, ex.behavior[:, 1:]], axis=1)
+        h = float(-(z * np.log(np.where(z > 0, z, 1.0))).sum())
+        if best is None or h > best[0]:
+            best = (h, f, ex)
+    assert best[0] > 1.0  # far from certain: the Monte Carlo tests below can fail
+    return params, best[1], best[2]
 
 
 @pytest.fixture(scope="module")
