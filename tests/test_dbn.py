@@ -273,3 +273,23 @@ def test_complying_flights_cross_goal_gates_along_the_course(flights, params):
     passes = t[t["dbn_nav_state"].isin(params.goal_index)].drop_duplicates(["flight_id", "dbn_event"])
     assert len(passes) >= 6
     assert len(ev) >= 0.8 * len(passes)  # measured 14 of 15
+
+
+def test_full_model_trace_names_every_random_choice(params):
+    """The continuous layers are Pyro sites of the same model (no hidden numpy draws)."""
+    import pyro
+    from pyro import poutine
+
+    with torch.random.fork_rng(devices=[]), pyro.get_param_store().scope():
+        torch.manual_seed(SEED)
+        tr = poutine.trace(dbn_model).get_trace(params, T=6, full=True,
+                                                full_options=FullModelOptions(min_events=3))
+    sites = {n for n, s in tr.nodes.items() if s["type"] == "sample"}
+    for name in ("z_0", "g_0", "kind_0", "speed", "start", "accel", "mode_u", "rate_u"):
+        assert name in sites
+    fl = tr.nodes["_RETURN"]["value"]
+    assert any(n.startswith("w_") for n in sites)
+    assert len(fl["t"]) == len(fl["e"]) and np.all(np.diff(fl["t"]) == 1.0)
+    # the flight's events are the sampled z's (truncated at the first goal after min_events)
+    z = np.array([int(tr.nodes[f"z_{t}"]["value"]) for t in range(6)])
+    np.testing.assert_array_equal(fl["z"], z[:len(fl["z"])])
