@@ -11,11 +11,14 @@ and ``OUT/figures/*.png``. Pipeline (the same code as simulation):
    estimate per axis) → :class:`learning.navigation_learner.NavigationModelLearner` (MCPs →
    k-means → Baum–Welch).
 2. :func:`runway_in_use` (runway flown, from take-off / landing rolls) and
-   :func:`runway_from_wind` (08 when the along-runway wind component < −calm, 26 when > calm,
-   else the most common runway of the training split) → ``runway_from_wind_accuracy``.
+   :func:`runway_from_wind` (:func:`runway_state_from_wind`: into the day's first non-calm wind,
+   kept up to a 5-kt tailwind; calm before that → the most common runway of the training split)
+   → ``runway_from_wind_accuracy``.
 3. :func:`protocol_windows` + :func:`trajairnet_protocol`: observe 11 s, predict 120 s at 10 s,
-   3-D km, ADE over 12 points, FDE at 120 s, best of the 5 most probable paths, beside constant
-   velocity on the same windows.
+   3-D km, ADE over 12 points, FDE at 120 s, best of 5 paths — the 5 most probable intent paths,
+   and 5 paths chosen for coverage from a pool of intent, FAA-pattern, mode-only and manoeuvre
+   candidates (:mod:`learning.trajair_predict`, weights fitted on the training windows by
+   :func:`fit_protocol_weights`) — beside constant velocity on the same windows.
 4. RMS vs look-ahead (:func:`learning.evaluation.run_prediction`, truth = the test reports).
 5. :func:`track_labels` (pattern / arrival / departure / transit / ground) and classifier rates
    (:func:`learning.evaluation.classifier_metrics`).
@@ -551,7 +554,8 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
 
     from hier_intent.airports import load_airport
 
-    from .trajair_predict import REGIMES, SOURCES, best_of_selected, flight_regime, pool_from_predictions, select_coverage
+    from .trajair_predict import (REGIMES, SOURCES, best_of_selected, flight_regime, pool_from_predictions,
+                                  select_coverage)
 
     la = np.asarray(PROTOCOL_LOOKAHEAD_S)
     w = protocol_windows(test, stride=stride)
@@ -620,13 +624,14 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
         for i in sample:
             for j, c in enumerate(sel[i]):
                 if c >= 0:
-                    rows.append(pd.DataFrame({"window": i, "path": j, "lookahead_s": la, "east_m": pool.paths[i, c, :, 0],
+                    rows.append(pd.DataFrame({"window": i, "path": j, "lookahead_s": la,
+                                              "east_m": pool.paths[i, c, :, 0],
                                               "north_m": pool.paths[i, c, :, 1], "alt_m": pool.paths[i, c, :, 2],
                                               "path_probability": wts[i, c], "source": SOURCES[pool.source[i, c]]}))
         raw_paths = pd.concat(rows, ignore_index=True).assign(source_set="coverage")
     else:
-        res["minADE5_km"], res["minFDE5_km"], res["path_set"] = most_probable["minADE5_km"], most_probable["minFDE5_km"], \
-            "most_probable"
+        res["minADE5_km"], res["minFDE5_km"] = most_probable["minADE5_km"], most_probable["minFDE5_km"]
+        res["path_set"] = "most_probable"
     res["ratio_cv_to_model"] = {"ADE": res["constant_velocity_ADE_km"] / res["minADE5_km"],
                                 "FDE_120s": res["constant_velocity_FDE_km"] / res["minFDE5_km"]}
     res["per_lookahead_km"] = per_la
@@ -729,7 +734,8 @@ def _figures(out: Path, model, airport, train, metrics, raw_protocol) -> list[st
                 sname = str(h["source"].iloc[0])
                 group = {"intent": "intent", "faa": "FAA pattern", "mode_only": "mode-only"}.get(sname, "manoeuvre")
                 ax.plot(np.r_[obs[i, -1, 0], h["east_m"]] / 1000, np.r_[obs[i, -1, 1], h["north_m"]] / 1000, "-",
-                        color=colour.get(sname, "tab:gray"), alpha=0.4 + 0.6 * min(1.0, float(h["path_probability"].iloc[0])),
+                        color=colour.get(sname, "tab:gray"),
+                        alpha=0.4 + 0.6 * min(1.0, float(h["path_probability"].iloc[0])),
                         label=f"predicted: {group}")
             ax.plot(obs[i, :, 0] / 1000, obs[i, :, 1] / 1000, "k-", lw=2, label="observed 11 s")
             ax.plot(np.r_[obs[i, -1, 0], fut[i, :, 0]] / 1000, np.r_[obs[i, -1, 1], fut[i, :, 1]] / 1000, "g.-",
@@ -746,7 +752,8 @@ def _figures(out: Path, model, airport, train, metrics, raw_protocol) -> list[st
             hd, lb = ax.get_legend_handles_labels()
             u = dict(zip(lb, hd))
             ax.legend(u.values(), u.keys(), fontsize=6)
-        fig.suptitle(f"TrajAir test windows: the {PROTOCOL_K} scored paths ({pr['source_set'].iloc[0]} set; blue intent, "
+        fig.suptitle(f"TrajAir test windows: the {PROTOCOL_K} scored paths ({pr['source_set'].iloc[0]} set; "
+                     "blue intent, "
                      "purple FAA pattern, orange mode-only, grey manoeuvres) vs what was flown")
         fig.tight_layout()
         fig.savefig(fig_dir / "predicted_paths.png", dpi=110)
@@ -803,7 +810,8 @@ def targets(m: dict) -> list[dict]:
         lr, un = np.asarray(rms["learned_pmin_0.05"], float)[sel], np.asarray(rms["unlearned"], float)[sel]
         ok = np.isfinite(lr) & np.isfinite(un)
         out.append({"name": "RMS: learned (p_min 0.05) < FAA pattern (unlearned) at every look-ahead > 60 s",
-                    "value": float(np.mean(lr[ok] < un[ok])) if ok.any() else None, "target": "share 1.0 (not an issue target)",
+                    "value": float(np.mean(lr[ok] < un[ok])) if ok.any() else None,
+                    "target": "share 1.0 (not an issue target)",
                     "met": bool(np.all(lr[ok] < un[ok])) if ok.any() else None})
     rw = m.get("runway_from_wind_accuracy")
     out.append({"name": "runway_from_wind_accuracy", "value": rw, "target": "≥ 0.9",
@@ -832,11 +840,13 @@ def _report(out: Path, data, m: dict, figs: list[str], seconds: float) -> None:
               "## Measurement noise (fitted to the resampled positions)", "",
               f"σ from second differences of 1-s positions (var Δ²x = 6σ², top 1% trimmed): "
               f"east {_fmt(m['noise']['east_m'], 2)} m, north {_fmt(m['noise']['north_m'], 2)} m, "
-              f"altitude {_fmt(m['noise']['alt_m'], 2)} m; estimator σ_p = {_fmt(m['noise']['estimator_sd_h_m'], 2)} m, "
+              f"altitude {_fmt(m['noise']['alt_m'], 2)} m; estimator σ_p = "
+              f"{_fmt(m['noise']['estimator_sd_h_m'], 2)} m, "
               f"σ_z = {_fmt(m['noise']['estimator_sd_v_m'], 2)} m.", "",
               "## Navigation model", "",
               f"{m['navigation_model']['n_states']} states, branching factor "
-              f"{_fmt(m['navigation_model']['branching_factor'], 2)}, from {m['data']['train_flights']} train flights.", "",
+              f"{_fmt(m['navigation_model']['branching_factor'], 2)}, from {m['data']['train_flights']} "
+              "train flights.", "",
               "## Runway in use from the wind", "",
               f"`runway_from_wind_accuracy` = {_fmt(m['runway_from_wind_accuracy'])} on {rt['n_flights']} test "
               f"flights with a take-off/landing roll. Rule: into the day's first non-calm wind, then kept until the "
@@ -950,7 +960,9 @@ def _combine_protocol(parts: list[dict]) -> dict:
     """Window-weighted means of the protocol figures of disjoint window sets."""
     n = np.array([p["n_windows"] for p in parts], float)
     out = {"n_windows": int(n.sum())}
-    get = lambda p, k: (p.get(k.split(".")[0], {}).get(k.split(".")[1], np.nan) if "." in k else p.get(k, np.nan))  # noqa: E731
+    def get(p, k):
+        return p.get(k.split(".")[0], {}).get(k.split(".")[1], np.nan) if "." in k else p.get(k, np.nan)
+
     for k in ("minADE5_km", "minFDE5_km", "constant_velocity_ADE_km", "constant_velocity_FDE_km",
               "most_probable.minADE5_km", "most_probable.minFDE5_km"):
         v = np.array([get(p, k) if p["n_windows"] else 0.0 for p in parts], float)

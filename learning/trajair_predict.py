@@ -12,7 +12,8 @@ that minimise the expected best-of-K error under that mixture:
    tracker's mode propagation (thesis §5.4.1); and the manoeuvre hypotheses of
    :func:`maneuver_paths` (constant velocity, the observed turn rate, half-standard-rate turns
    both ways, 90° and 180° standard-rate turns both ways then straight — the right-angle legs
-   of a traffic pattern and the downwind-to-final reversal, FAA AIM 4-3-2). Missing sources (no intent path) simply drop out.
+   of a traffic pattern and the downwind-to-final reversal, FAA AIM 4-3-2). Missing sources (no
+   intent path) simply drop out.
 2. Mixture p(y) = Σ_c w_c Π_q N(y_q; x_{c,q}, σ_q² I₃), w_c = π_s(c) p_c / Σ (p_c: weight
    within source s(c)); π (source weights) and σ_q (per look-ahead) are fitted by EM on windows
    of the **training** split (:func:`fit_source_weights`) — nothing is tuned on the test split —
@@ -37,7 +38,8 @@ from scipy.special import logsumexp
 
 from hier_intent.units import DEG
 
-__all__ = ["SOURCES", "MANEUVERS", "REGIMES", "flight_regime", "RegimeWeights", "fit_regime_weights", "maneuver_paths", "observed_kinematics", "CandidatePool", "pool_from_predictions",
+__all__ = ["SOURCES", "MANEUVERS", "REGIMES", "flight_regime", "RegimeWeights", "fit_regime_weights",
+           "maneuver_paths", "observed_kinematics", "CandidatePool", "pool_from_predictions",
            "fit_source_weights", "SourceWeights", "select_coverage", "best_of_selected"]
 
 #: Manoeuvre hypotheses: (name, turn rate rad/s (> 0 right), turn duration s (inf = keep turning)).
@@ -48,7 +50,7 @@ MANEUVERS = (("cv", 0.0, np.inf), ("observed_turn", np.nan, np.inf), ("left_1.5"
 #: Candidate sources (index = source id).
 SOURCES = ("intent", "faa", "mode_only") + tuple(m[0] for m in MANEUVERS)
 #: Candidates kept per window from the intent / FAA sources (most probable first).
-MAX_INTENT, MAX_FAA = 20, 10
+MAX_INTENT, MAX_FAA = 21, 10
 
 
 def observed_kinematics(obs: np.ndarray) -> dict:
@@ -210,16 +212,17 @@ def pool_from_predictions(obs: np.ndarray, lookahead_s, learned: pd.DataFrame | 
     obs = np.asarray(obs, float)
     n, Q = obs.shape[0], len(lookahead_s)
     sid = {s: i for i, s in enumerate(SOURCES)}
-    learned_src = lambda a: np.array([sid["intent"] if x == "intent" else sid["mode_only"] if x == "mode_only"  # noqa: E731
-                                      else -1 for x in a], np.int64)
+    def learned_src(a):
+        a = np.asarray(a)
+        return np.where(a == "intent", sid["intent"], np.where(a == "mode_only", sid["mode_only"], -1)).astype(np.int64)
+
     faa_src = lambda a: np.where(np.asarray(a) == "intent", sid["faa"], -1).astype(np.int64)  # noqa: E731
-    blocks = [_source_block(learned, n, Q, MAX_INTENT + 1, learned_src), _source_block(faa, n, Q, MAX_FAA, faa_src)]
+    blocks = [_source_block(learned, n, Q, MAX_INTENT, learned_src), _source_block(faa, n, Q, MAX_FAA, faa_src)]
     M, names = maneuver_paths(obs, lookahead_s)
     blocks.append((M, np.tile(np.array([sid[m] for m in names], np.int64), (n, 1)), np.ones((n, len(names)))))
     P = np.concatenate([b[0] for b in blocks], axis=1)
     S = np.concatenate([b[1] for b in blocks], axis=1)
     W = np.concatenate([b[2] for b in blocks], axis=1)
-    # the learned block can hold both intent and (at most one) mode-only row: keep the intent ≤ MAX_INTENT
     return CandidatePool(P, S, W)
 
 
