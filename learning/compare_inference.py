@@ -479,7 +479,9 @@ def cost_figure(metrics: dict, path) -> Path:
 
 
 def _report(m: dict) -> str:
-    f = lambda v, d=4: "—" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{d}f}"  # noqa: E731
+    def f(v, d=4):
+        return "—" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{d}f}"
+
     s = m["settings"]
     c = m["counts"]
     lines = ["# compare-inference", "",
@@ -507,7 +509,8 @@ def _report(m: dict) -> str:
         lines += ["## Goal accuracy against truth", "", "| engine | all events | full-stop flights | others |",
                   "|---|---|---|---|"]
         for k, v in m["goal_accuracy"].items():
-            lines.append(f"| {k} | {f(v['accuracy'], 3)} | {f(v['accuracy_full_stop'], 3)} | {f(v['accuracy_none'], 3)} |")
+            lines.append(f"| {k} | {f(v['accuracy'], 3)} | {f(v['accuracy_full_stop'], 3)} | "
+                         f"{f(v['accuracy_none'], 3)} |")
         lines.append("")
     if "classifier_tpr_at_fpr_0.05" in m:
         cl = m["classifier_tpr_at_fpr_0.05"]
@@ -533,7 +536,8 @@ def _cmd(args) -> str:
     smc_s = ", ".join(f"SMC {n} {tv[f'smc_{n}']:.4f}" for n in p)
     cl = m.get("classifier_tpr_at_fpr_0.05")
     cls = f"; classifier TPR@FPR0.05 pyro {cl['pyro']:.3f} / threshold {cl['threshold']:.3f}" if cl else ""
-    return (f"compared inference on {m['counts']['events']:,} MCP events of {m['counts']['flights_with_events']} flights: "
+    return (f"compared inference on {m['counts']['events']:,} MCP events of "
+            f"{m['counts']['flights_with_events']} flights: "
             f"TV to exact {smc_s}, SVI {tv['svi']:.4f}, deterministic {tv['deterministic']:.4f}; µs/update exact "
             f"{u['exact']:.2f}, SMC {p[-1]} {u[f'smc_vectorised_{p[-1]}']:.0f}, SVI {u['svi']:.0f}, deterministic "
             f"{u['deterministic']:.2f}/report{cls} → {args.out}/")
@@ -544,7 +548,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("compare-inference",
                               help="exact vs SMC vs SVI vs the thesis's deterministic inference of the DBN")
     p.add_argument("--model", required=True, help="navigation model file (.json)")
-    p.add_argument("--data", required=True, help="simulated directory (with truth), reports parquet or TrajAir directory")
+    p.add_argument("--data", required=True,
+                   help="simulated directory (with truth), reports parquet or TrajAir directory")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--particles", default="100,1000", help="SMC particle counts, comma-separated (default 100,1000)")
     p.add_argument("--guide", default="mean-field", help="SVI guide: mean-field (default) or structured")
