@@ -2,32 +2,46 @@
 
 The same discrete HMM as :mod:`learning.baum_welch` (THESIS.md §5): start distribution π0,
 transitions π_ij = p(next = j | now = i), observations φ_j(k) = p(label k | state j), with
-Dirichlet priors on π0 and on every row of Π and Φ::
+Dirichlet priors on π0 and on every row of Π and Φ, each restricted to the row's allowed
+(structurally non-zero) entries A::
 
-    π0 ~ Dir(a0),  Π[i, :] ~ Dir(a_Π),  Φ[j, :] ~ Dir(a_Φ),
+    π0 ~ Dir_A(a0),  Π[i, :] ~ Dir_A(a_Π),  Φ[j, :] ~ Dir_A(a_Φ),
     Y^l | π0, Π, Φ ~ HMM (hidden chain summed out exactly).
 
-The hidden chain is enumerated exactly with ``pyro.distributions.DiscreteHMM``; its first
-observation is handled outside it, because ``DiscreteHMM`` applies one transition before its
-first observation: log p(Y) = log Σ_j π0_j φ_j(y_1) + log p(y_2..y_T | s_1 ~ p(s_1 | y_1)), the
-first term a ``pyro.factor``, the second a ``DiscreteHMM`` whose initial logits are
-log π0 + log φ(y_1). Sequences are grouped by length (and chunked to bound memory), so the
-model is vectorised over sequences with no per-sequence Python loop.
+``Dir_A(a)`` (:class:`MaskedDirichlet`) is the Dirichlet over the entries of A with the others
+exactly 0 (THESIS.md §5 step 3: pruned transitions are structural zeros).
 
-* :class:`PyroMAPHMM` — MAP with ``AutoDelta`` point-estimate guides on the simplex-constrained
-  rows (``Trace_ELBO``, optimised by L-BFGS or Adam). With the default flat priors (a = 1) the MAP estimate is the
-  maximum-likelihood estimate that Baum–Welch (EM) converges to. Optional pruning as in the
-  thesis (π < 1e-6 removed, re-fit on the sparse structure).
-* :class:`PyroVIHMM` — mean-field variational Bayes: a Dirichlet guide for π0 and every row of
-  Π and Φ, fitted by ``Trace_ELBO`` (reparameterised Dirichlet samples). It gives the posterior
-  mean, standard deviation and 90% interval of every transition (the Beta marginals of the
-  Dirichlet rows): which transitions the data really supports.
+Likelihood: the hidden chain is summed out exactly by Rabiner's scaled forward recursion in
+torch (:func:`forward_log_likelihood`), batched over all sequences (padded; no per-sequence
+loop), entering the model as one ``pyro.factor`` per sequence::
 
-Structural zeros: an entry that is exactly 0 in the initial parameters stays 0 (as in EM,
-which never revives a zero); the rows are renormalised over the allowed entries.
+    α̂_1 ∝ π0 ⊙ φ(y_1),  α̂_t ∝ (α̂_{t−1} Π) ⊙ φ(y_t),  c_t = normaliser,  log p(Y) = Σ_t log c_t.
+
+It works with probabilities, so a structural zero is the number 0.0 in a product: it contributes
+exactly zero probability, no logarithm of a parameter is ever taken, and the only logarithms
+are log c_t with c_t = p(y_t | y_<t) > 0 for every sequence the structure allows (checked before
+fitting). Gradients are therefore finite everywhere. (Session 2 defect: the former likelihood,
+``pyro.distributions.DiscreteHMM`` fed log Π with −inf entries, gave NaN gradients whenever a
+start state could not produce the rest of a sequence — routine once Π is pruned and Φ is
+block-diagonal — because ``torch.logsumexp`` over an all −inf row back-propagates
+exp(−inf − (−inf)) = NaN, and 0 · NaN = NaN.)
+
+* :class:`PyroMAPHMM` — MAP with ``AutoDelta`` point-estimate guides (``Trace_ELBO``, optimised by
+  L-BFGS or Adam). The unconstrained parameters are logits on the allowed entries, mapped by a
+  masked softmax (:class:`MaskedSoftmaxTransform`: masked entries exactly 0 with zero gradient).
+  With the default flat priors (a = 1) the MAP estimate is the maximum-likelihood estimate that
+  Baum–Welch (EM) converges to. Optional pruning as in the thesis (π < 1e-6 removed, re-fit by
+  Pyro on the sparse structure).
+* :class:`PyroVIHMM` — mean-field variational Bayes: a :class:`MaskedDirichlet` guide for π0 and
+  every row of Π and Φ, fitted by ``Trace_ELBO`` (reparameterised Gamma samples). It gives the
+  posterior mean, standard deviation and 90% interval of every transition (the Beta marginals of
+  the Dirichlet rows): which transitions the data really supports.
+
+Structural zeros: an entry that is exactly 0 in the initial parameters stays exactly 0 (as in
+EM, which never revives a zero).
 
 Randomness: MAP draws nothing (deterministic initial values, Delta guides). VI draws
-Dirichlet samples from torch's global generator; :class:`PyroVIHMM` seeds it from its explicit
+Gamma samples from torch's global generator; :class:`PyroVIHMM` seeds it from its explicit
 ``seed`` argument inside ``torch.random.fork_rng`` (the caller's torch RNG state is restored
 afterwards; there is no hidden default seed). Both fit inside a private Pyro parameter-store
 scope, leaving the caller's parameter store untouched.
@@ -40,67 +54,203 @@ import scipy.sparse as sp
 import torch
 import pyro
 import pyro.distributions as dist
+from pyro.distributions import TorchDistribution, constraints
 from pyro.infer import SVI, Trace_ELBO
 from pyro.infer.autoguide import AutoDelta, init_to_value
 from scipy.stats import beta as beta_dist
 from sklearn.base import BaseEstimator
+from torch.distributions import biject_to, transform_to
+from torch.distributions.transforms import Transform
 
 from inference.hmm import PaddedSequences, expected_counts, log_likelihood, pad_sequences, TimeMajorBatch
 from learning.baum_welch import initial_emission, prune_transitions
 
-__all__ = ["PyroMAPHMM", "PyroVIHMM", "hmm_model"]
+__all__ = ["PyroMAPHMM", "PyroVIHMM", "MaskedDirichlet", "MaskedSoftmaxTransform",
+           "forward_log_likelihood", "hmm_model"]
 
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
-#: Elements of the (N, T, S, S) tensor DiscreteHMM builds per chunk (bounds memory: 2^24).
-_MAX_CHUNK_ELEMENTS = 1 << 24
 
 
-def _groups(seq: PaddedSequences, n_states: int):
-    """Sequences grouped by length and chunked: list of (name, LongTensor (N_g, L))."""
-    out = []
-    for L in np.unique(seq.lengths):
-        rows = np.flatnonzero(seq.lengths == L)
-        per = max(1, _MAX_CHUNK_ELEMENTS // (max(int(L) - 1, 1) * n_states * n_states))
-        for c in range(0, rows.size, per):
-            r = rows[c:c + per]
-            out.append((f"L{L}_{c}", torch.as_tensor(seq.obs[r, :L], dtype=torch.long)))
-    return out
+class MaskedSimplex(constraints.Constraint):
+    """Probability vectors that are exactly 0 outside ``mask`` (last axis)."""
+
+    event_dim = 1
+
+    def __init__(self, mask):
+        self.mask = torch.as_tensor(mask, dtype=torch.bool)
+        super().__init__()
+
+    def check(self, value):
+        off = torch.where(self.mask, torch.zeros_like(value), value)
+        return ((value >= 0).all(-1) & (off == 0).all(-1)
+                & ((value.sum(-1) - 1).abs() < 1e-6))
 
 
-def _masked_log_normalise(z, mask):
-    """log of z renormalised over the allowed entries of the last axis (−inf elsewhere)."""
-    logz = torch.where(mask, torch.log(z), torch.full_like(z, -torch.inf))
-    return logz - torch.logsumexp(logz, dim=-1, keepdim=True)
+class MaskedSoftmaxTransform(Transform):
+    """x ↦ softmax over the allowed entries, exactly 0 elsewhere (last axis).
+
+    θ_j = exp(x_j) / Σ_{k∈A} exp(x_k) for j ∈ A, θ_j = 0 otherwise. The masked x_j are inert:
+    they enter as −inf (torch's softmax returns exactly 0 there, and its backward
+    θ ⊙ (g − ⟨g, θ⟩) is exactly 0 there). Inverse: x_j = log θ_j on A, 0 elsewhere (θ_j > 0 on A
+    required). Like softmax, bijective only up to a constant per row; no Jacobian (only used for
+    point estimates, ``AutoDelta``).
+    """
+
+    domain = constraints.real_vector
+    bijective = True
+
+    def __init__(self, mask, cache_size=0):
+        super().__init__(cache_size=cache_size)
+        self.mask = torch.as_tensor(mask, dtype=torch.bool)
+        self.codomain = MaskedSimplex(self.mask)
+
+    def __eq__(self, other):
+        return isinstance(other, MaskedSoftmaxTransform) and torch.equal(self.mask, other.mask)
+
+    def with_cache(self, cache_size=1):
+        return self if self._cache_size == cache_size else MaskedSoftmaxTransform(self.mask, cache_size)
+
+    def _call(self, x):
+        return torch.softmax(torch.where(self.mask, x, torch.full_like(x, -torch.inf)), dim=-1)
+
+    def _inverse(self, y):
+        return torch.where(self.mask, torch.log(torch.where(self.mask, y, torch.ones_like(y))),
+                           torch.zeros_like(y))
+
+    def log_abs_det_jacobian(self, x, y):
+        raise NotImplementedError("MaskedSoftmaxTransform is for point estimates only (no Jacobian)")
 
 
-def hmm_model(groups, conc_start, conc_trans, conc_emit, mask_start, mask_trans, mask_emit):
+@biject_to.register(MaskedSimplex)
+@transform_to.register(MaskedSimplex)
+def _masked_simplex_transform(constraint):
+    return MaskedSoftmaxTransform(constraint.mask)
+
+
+class MaskedDirichlet(TorchDistribution):
+    """Dirichlet over the allowed entries A of the last axis, the other entries exactly 0.
+
+    log p(θ) = log Γ(Σ_{j∈A} a_j) − Σ_{j∈A} log Γ(a_j) + Σ_{j∈A} (a_j − 1) log θ_j (the
+    density of Dir(a_A) on the |A|-simplex). Reparameterised sampling: g_j ~ Gamma(a_j, 1) on A,
+    g_j = 0 off A, θ = g / Σ g (Dir(a_A) exactly). Concentrations off A are ignored (and get
+    exactly zero gradient).
+
+    Parameters
+    ----------
+    concentration : Tensor (..., K)
+        a > 0 on A.
+    mask : BoolTensor broadcastable to (..., K)
+        A; at least one True per row.
+    """
+
+    arg_constraints = {}
+    has_rsample = True
+
+    def __init__(self, concentration, mask, validate_args=None):
+        self.concentration = concentration
+        self.mask = torch.as_tensor(mask, dtype=torch.bool).expand(concentration.shape)
+        if not bool(self.mask.any(-1).all()):
+            raise ValueError("MaskedDirichlet: every row needs at least one allowed entry")
+        super().__init__(concentration.shape[:-1], concentration.shape[-1:], validate_args=validate_args)
+
+    @constraints.dependent_property(is_discrete=False, event_dim=1)
+    def support(self):
+        return MaskedSimplex(self.mask)
+
+    def expand(self, batch_shape, _instance=None):
+        shape = torch.Size(batch_shape) + self.event_shape
+        return MaskedDirichlet(self.concentration.expand(shape), self.mask.expand(shape),
+                               validate_args=False)
+
+    def _allowed_conc(self):
+        return torch.where(self.mask, self.concentration, torch.ones_like(self.concentration))
+
+    def rsample(self, sample_shape=torch.Size()):
+        shape = self._extended_shape(sample_shape)
+        g = torch._standard_gamma(self._allowed_conc().expand(shape))  # reparameterised
+        g = torch.where(self.mask.expand(shape), g, torch.zeros_like(g))
+        return g / g.sum(-1, keepdim=True)
+
+    def log_prob(self, value):
+        if self._validate_args:
+            self._validate_sample(value)
+        a = self._allowed_conc()
+        am1 = a - 1.0
+        pos = value > 0
+        logv = torch.log(torch.where(pos, value, torch.ones_like(value)))
+        # (a − 1) log θ on A; at an allowed θ_j = 0 its exact limit (−inf, 0 or +inf)
+        at_zero = torch.where(am1 > 0, -torch.inf, torch.where(am1 < 0, torch.inf, 0.0)).to(value.dtype)
+        term = torch.where(self.mask, torch.where(pos, am1 * logv, at_zero), torch.zeros_like(value))
+        norm = (torch.lgamma(torch.where(self.mask, a, torch.zeros_like(a)).sum(-1))
+                - torch.where(self.mask, torch.lgamma(a), torch.zeros_like(a)).sum(-1))
+        return norm + term.sum(-1)
+
+    @property
+    def mean(self):
+        a = torch.where(self.mask, self.concentration, torch.zeros_like(self.concentration))
+        return a / a.sum(-1, keepdim=True)
+
+
+def _batch(seq: PaddedSequences):
+    """(obs LongTensor (N, T), lengths LongTensor (N,)) of padded sequences."""
+    return (torch.as_tensor(seq.obs, dtype=torch.long), torch.as_tensor(seq.lengths, dtype=torch.long))
+
+
+def forward_log_likelihood(startprob, transmat, emissionprob, obs, lengths):
+    """log p(Y^l | λ) per sequence by the scaled forward recursion, differentiable.
+
+    Parameters
+    ----------
+    startprob : Tensor (S,)
+    transmat : Tensor (S, S)
+        P[i, j] = p(next = j | now = i); structural zeros are exact zeros.
+    emissionprob : Tensor (S, M)
+    obs : LongTensor (N, T)
+        Right-padded labels (padding never read).
+    lengths : LongTensor (N,)
+        Sequence lengths ≥ 1.
+
+    Returns
+    -------
+    Tensor (N,)
+        Σ_t log c_t, c_t = p(y_t | y_<t) (Rabiner's scaling); −inf for a sequence the
+        structure cannot produce.
+    """
+    e = emissionprob.T[obs]  # φ(y_t) per state, (N, T, S)
+    a = startprob * e[:, 0]  # α_1
+    c = a.sum(-1)
+    alpha = a / c[:, None]
+    ll = torch.log(c)
+    one = torch.ones_like(c)
+    for t in range(1, obs.shape[1]):
+        live = t < lengths
+        a = (alpha @ transmat) * e[:, t]  # α_t = (α̂_{t−1} Π) ⊙ φ(y_t), exact zeros stay 0
+        c = torch.where(live, a.sum(-1), one)  # padded steps: c = 1, state unchanged
+        alpha = torch.where(live[:, None], a / c[:, None], alpha)
+        ll = ll + torch.log(c)
+    return ll
+
+
+def hmm_model(batch, conc_start, conc_trans, conc_emit, mask_start, mask_trans, mask_emit):
     """The Pyro model (module docstring). Sites: ``startprob``, ``transmat``, ``emissionprob``.
 
     Parameters
     ----------
-    groups : list of (str, LongTensor (N_g, L))
-        Label sequences of one length per group.
+    batch : (LongTensor (N, T), LongTensor (N,))
+        Padded label sequences and their lengths.
     conc_start : Tensor (S,); conc_trans : Tensor (S, S); conc_emit : Tensor (S, M)
-        Dirichlet prior concentrations.
+        Dirichlet prior concentrations (used on the allowed entries).
     mask_start, mask_trans, mask_emit : BoolTensor
         Allowed (structurally non-zero) entries.
     """
+    obs, lengths = batch
     S = conc_trans.shape[0]
-    start = pyro.sample("startprob", dist.Dirichlet(conc_start))
+    start = pyro.sample("startprob", MaskedDirichlet(conc_start, mask_start))
     with pyro.plate("states", S, dim=-1):
-        trans = pyro.sample("transmat", dist.Dirichlet(conc_trans))
-        emit = pyro.sample("emissionprob", dist.Dirichlet(conc_emit))
-    log_start = _masked_log_normalise(start, mask_start)
-    log_trans = _masked_log_normalise(trans, mask_trans)
-    log_emit = _masked_log_normalise(emit, mask_emit)
-    for name, y in groups:
-        with pyro.plate(f"seq_{name}", y.shape[0], dim=-1):
-            first = log_start + log_emit.T[y[:, 0]]  # log π0_j + log φ_j(y_1), (N_g, S)
-            pyro.factor(f"y1_{name}", torch.logsumexp(first, dim=-1))  # log p(y_1)
-            if y.shape[1] > 1:  # log p(y_2..y_T | y_1): the chain summed out exactly
-                pyro.sample(f"y_{name}", dist.DiscreteHMM(first, log_trans,
-                                                          dist.Categorical(logits=log_emit)),
-                            obs=y[:, 1:])
+        trans = pyro.sample("transmat", MaskedDirichlet(conc_trans, mask_trans))
+        emit = pyro.sample("emissionprob", MaskedDirichlet(conc_emit, mask_emit))
+    with pyro.plate("sequences", obs.shape[0], dim=-1):
+        pyro.factor("y", forward_log_likelihood(start, trans, emit, obs, lengths))  # log p(Y^l | λ)
 
 
 class _threads:
@@ -157,19 +307,19 @@ class _PyroHMMBase(BaseEstimator):
                 torch.full((S, M), float(self.prior_emission), dtype=dt))
         return conc, tuple(torch.as_tensor(m) for m in masks)
 
-    @staticmethod
-    def _fill(a, mask):
-        """Probabilities with masked entries replaced by a tiny uniform mass (never used: masked)."""
-        a = np.where(mask, a, 0.0)
-        a = np.where(mask, a, a.sum(-1, keepdims=True) * 1e-3 / mask.shape[-1])
-        return a / a.sum(-1, keepdims=True)
-
     def _loglik(self, pi0, P, B) -> float:
         return float(log_likelihood(pi0, P, B, self._seq).sum())
 
+    def _check_possible(self, pi0, P, B):
+        """ValueError if a sequence has zero likelihood under the structure (zeros) of (π0, P, B)."""
+        bad = np.flatnonzero(~np.isfinite(log_likelihood(pi0, P, B, self._seq)))
+        if bad.size:
+            raise ValueError(f"{bad.size} sequence(s) (first: #{bad[0]}) impossible under the structural "
+                             "zeros of the initial parameters")
+
 
 class PyroMAPHMM(_PyroHMMBase):
-    """MAP fit of the navigation HMM with Pyro (``AutoDelta`` + ``Trace_ELBO`` + Adam).
+    """MAP fit of the navigation HMM with Pyro (``AutoDelta`` + ``Trace_ELBO`` + L-BFGS or Adam).
 
     Parameters
     ----------
@@ -191,7 +341,8 @@ class PyroMAPHMM(_PyroHMMBase):
         Total Adam learning-rate decay over a phase.
     prune_threshold : float or None
         After the fully connected fit, prune π_ij below it, renormalise and re-fit on the
-        sparse structure (as :class:`learning.baum_welch.BaumWelchHMM`). ``None``: one phase.
+        sparse structure (as :class:`learning.baum_welch.BaumWelchHMM`; the re-fit is by Pyro
+        too, its pruned entries exactly 0). ``None``: one phase.
     prior_start, prior_transition, prior_emission : float
         Dirichlet concentrations; 1 (flat) makes MAP = maximum likelihood.
     init_startprob, init_transmat, init_emissionprob : array_like, optional
@@ -242,17 +393,17 @@ class PyroMAPHMM(_PyroHMMBase):
         self.dtype = dtype
         self.num_threads = num_threads
 
-    def _phase(self, groups, pi0, P, B):
+    def _phase(self, batch, pi0, P, B):
         S, M = B.shape
+        self._check_possible(pi0, P, B)
         masks = (pi0 > 0, P > 0, B > 0)
         conc, tmask = self._tensors(S, M, masks)
         dt = _DTYPES[self.dtype]
-        init = {"startprob": torch.as_tensor(self._fill(pi0, masks[0]), dtype=dt),
-                "transmat": torch.as_tensor(self._fill(P, masks[1]), dtype=dt),
-                "emissionprob": torch.as_tensor(self._fill(B, masks[2]), dtype=dt)}
+        init = {"startprob": torch.as_tensor(pi0, dtype=dt), "transmat": torch.as_tensor(P, dtype=dt),
+                "emissionprob": torch.as_tensor(B, dtype=dt)}
 
         def model():
-            hmm_model(groups, *conc, *tmask)
+            hmm_model(batch, *conc, *tmask)
 
         losses = []
         with _threads(self.num_threads), pyro.get_param_store().scope():
@@ -282,21 +433,25 @@ class PyroMAPHMM(_PyroHMMBase):
                 opt.step(closure)
             with torch.no_grad():
                 est = guide.median()
-                out = [torch.exp(_masked_log_normalise(est[k], m)).to(torch.float64).numpy()
-                       for k, m in zip(("startprob", "transmat", "emissionprob"), tmask)]
+                out = [est[k].to(torch.float64).numpy().copy()
+                       for k in ("startprob", "transmat", "emissionprob")]
+        if not all(np.all(np.isfinite(a)) for a in out) or not np.all(np.isfinite(losses)):
+            raise FloatingPointError("non-finite Pyro MAP loss or estimate (try dtype='float64')")
+        # exact zeros off the structure (softmax output), rows renormalised in float64
+        out = [np.where(m, a, 0.0) / np.where(m, a, 0.0).sum(-1, keepdims=True) for a, m in zip(out, masks)]
         return (*out, losses)
 
     def fit(self, sequences):
         """Fit by MAP. ``sequences``: list of 1-D int label arrays (or PaddedSequences). Returns self."""
         seq, pi0, P, B = self._setup(sequences)
-        groups = _groups(seq, int(self.n_states))
-        pi0, P, B, losses = self._phase(groups, pi0, P, B)
+        batch = _batch(seq)
+        pi0, P, B, losses = self._phase(batch, pi0, P, B)
         self.transmat_full_ = P.copy()
         self.loglik_full_ = self._loglik(pi0, P, B)
         if self.prune_threshold is not None:
             pruned = prune_transitions(P, float(self.prune_threshold))
             self.n_pruned_ = int(np.count_nonzero(P) - pruned.nnz)
-            pi0, P, B, more = self._phase(groups, pi0, pruned.toarray(), B)
+            pi0, P, B, more = self._phase(batch, pi0, pruned.toarray(), B)
             losses += more
         else:
             self.n_pruned_ = 0
@@ -417,7 +572,8 @@ class PyroVIHMM(_PyroHMMBase):
         masks = (pi0 > 0, P > 0, B > 0)
         conc, tmask = self._tensors(S, M, masks)
         dt = _DTYPES[self.dtype]
-        groups = _groups(seq, S)
+        self._check_possible(pi0, P, B)
+        batch = _batch(seq)
         # Conjugate start: α = α_prior + expected counts under θ0 (exact forward–backward).
         _, c_start, c_trans, c_emit = expected_counts(pi0, P, B, TimeMajorBatch(seq))
         init = [np.where(m, float(p) + c, float(p)) for m, p, c in
@@ -425,7 +581,7 @@ class PyroVIHMM(_PyroHMMBase):
                     (c_start, c_trans, c_emit))]
 
         def model():
-            hmm_model(groups, *conc, *tmask)
+            hmm_model(batch, *conc, *tmask)
 
         def guide():
             a_s = pyro.param("q_start", torch.as_tensor(init[0], dtype=dt),
@@ -434,10 +590,10 @@ class PyroVIHMM(_PyroHMMBase):
                              constraint=dist.constraints.positive)
             a_e = pyro.param("q_emit", torch.as_tensor(init[2], dtype=dt),
                              constraint=dist.constraints.positive)
-            pyro.sample("startprob", dist.Dirichlet(a_s))
+            pyro.sample("startprob", MaskedDirichlet(a_s, tmask[0]))
             with pyro.plate("states", S, dim=-1):
-                pyro.sample("transmat", dist.Dirichlet(a_t))
-                pyro.sample("emissionprob", dist.Dirichlet(a_e))
+                pyro.sample("transmat", MaskedDirichlet(a_t, tmask[1]))
+                pyro.sample("emissionprob", MaskedDirichlet(a_e, tmask[2]))
 
         elbo = []
         with _threads(self.num_threads), torch.random.fork_rng(devices=[]), \

@@ -9,7 +9,7 @@ from pyro import poutine
 
 from inference.hmm import log_likelihood, pad_sequences, sample_sequences
 from learning.baum_welch import BaumWelchHMM, default_emission_init
-from learning.pyro_hmm import PyroMAPHMM, PyroVIHMM, _groups, hmm_model
+from learning.pyro_hmm import PyroMAPHMM, PyroVIHMM, _batch, hmm_model
 
 SEED = 7
 S = 3
@@ -38,7 +38,7 @@ def test_model_log_joint_is_exact_likelihood_plus_prior():
     conc = (t(np.full(S, 2.0)), t(np.full((S, S), 1.5)), t(np.full((S, S), 1.0)))
     masks = tuple(torch.ones(a.shape, dtype=torch.bool) for a in conc)
     cond = poutine.condition(hmm_model, data={"startprob": t(pi0), "transmat": t(P), "emissionprob": t(B)})
-    tr = poutine.trace(cond).get_trace(_groups(seq, S), *conc, *masks)
+    tr = poutine.trace(cond).get_trace(_batch(seq), *conc, *masks)
     prior = (dist.Dirichlet(conc[0]).log_prob(t(pi0)) + dist.Dirichlet(conc[1]).log_prob(t(P)).sum()
              + dist.Dirichlet(conc[2]).log_prob(t(B)).sum())
     exact = log_likelihood(pi0, P, B, seqs).sum()
