@@ -2,7 +2,7 @@
 
 ``hier-intent compare-inference --model MODEL --data PATH --out DIR [--particles 100,1000]
 [--guide mean-field] [--svi-steps N] [--svi-window W] [--max-flights N] [--seed S] [--train DIR]
-[--no-classifier] [--classifier-labelled] [--no-pyro-smc] [--quiet]`` (INTERFACES.md, issue #9):
+[--no-classifier] [--classifier-unlabelled] [--no-pyro-smc] [--quiet]`` (INTERFACES.md, issue #9):
 
 1. the estimator runs once per flight (:func:`inference.extraction.extract_mcps`, the data path
    of :func:`inference.dbn_exact.posteriors_for_tracks`): each flight's MCP and goal events;
@@ -33,7 +33,9 @@ the number of events.
 
 Classifier keys: the Pyro behavior classifier is fitted on ``--train`` (a simulated directory)
 or, without it, on a random half of the ``--data`` flights (stratified by behavior; seed
-``--seed``) and both classifiers are scored on the other half.
+``--seed``), both classifiers scored on the other half. The fit uses the training flights'
+behavior labels (issue #9: "with labels where given"; simulated training data always have them)
+unless ``--classifier-unlabelled``.
 
 Writes ``DIR/metrics.json`` (keys ``tv_to_exact``, ``us_per_update``,
 ``classifier_tpr_at_fpr_0.05``, ``goal_accuracy``, …), ``DIR/report.md`` and
@@ -51,8 +53,9 @@ import pandas as pd
 
 __all__ = ["register", "compare_inference", "parse_particles", "goal_classes", "goal_accuracy"]
 
-#: Extra particle counts of the TV-vs-particles curve (besides ``--particles``).
-CURVE_PARTICLES = (10, 30, 300)
+#: Particle counts of the TV-vs-particles curve, run besides ``--particles`` (100 and 1,000 always:
+#: the contract keys ``smc_100`` and ``smc_1000``).
+CURVE_PARTICLES = (10, 30, 100, 300, 1000)
 
 
 def _cpu() -> float:
@@ -210,7 +213,7 @@ def _classifier(model, reports, truth, train, seed: int, progress: bool, labelle
 def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), guide: str = "mean-field",
                       svi_steps: int = 100, svi_window: int = 2, max_flights: int | None = None, seed: int = 0,
                       classifier: bool = True, train_path=None, pyro_smc: bool = True,
-                      classifier_labelled: bool = False, progress: bool = True) -> dict:
+                      classifier_labelled: bool = True, progress: bool = True) -> dict:
     """Run the comparison (module docstring) and write its outputs; returns the metrics dict.
 
     Raises
@@ -529,7 +532,7 @@ def _cmd(args) -> str:
                           guide=args.guide, svi_steps=args.svi_steps, svi_window=args.svi_window,
                           max_flights=args.max_flights, seed=args.seed, classifier=not args.no_classifier,
                           train_path=args.train, pyro_smc=not args.no_pyro_smc,
-                          classifier_labelled=args.classifier_labelled, progress=not args.quiet)
+                          classifier_labelled=not args.classifier_unlabelled, progress=not args.quiet)
     tv = m["tv_to_exact"]
     u = m["us_per_update"]
     p = m["settings"]["particles"]
@@ -560,8 +563,8 @@ def register(subparsers) -> None:
     p.add_argument("--train", default=None, help="training set of the Pyro behavior classifier (simulated directory); "
                    "default: half of --data")
     p.add_argument("--no-classifier", action="store_true", help="skip the behavior-classifier comparison")
-    p.add_argument("--classifier-labelled", action="store_true",
-                   help="fit the Pyro behavior classifier with the training labels (default: unlabelled)")
+    p.add_argument("--classifier-unlabelled", action="store_true",
+                   help="fit the Pyro behavior classifier without the training labels (default: with them)")
     p.add_argument("--no-pyro-smc", action="store_true", help="skip the Pyro SMCFilter engine")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd)

@@ -37,8 +37,8 @@ def test_cli_end_to_end(tiny, capsys):
     assert "compared inference on" in cap.out
     m = json.loads((out / "metrics.json").read_text())
     tv = m["tv_to_exact"]
-    for k in ("smc_20", "smc_200", "svi", "deterministic", "smc_rb_200", "smc_pyro_200"):
-        assert 0.0 <= tv[k] <= 1.0
+    for k in ("smc_20", "smc_200", "smc_100", "smc_1000", "svi", "deterministic", "smc_rb_200", "smc_pyro_200"):
+        assert 0.0 <= tv[k] <= 1.0  # smc_100 and smc_1000 (the contract's keys) whatever --particles says
     assert tv["smc_200"] < 0.1
     for k in ("exact", "smc_vectorised_200", "smc_pyro_200", "svi", "deterministic"):
         assert m["us_per_update"][k] > 0
