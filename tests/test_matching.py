@@ -192,3 +192,26 @@ def test_kinematics_turn_rate_sign_and_flight_path_angle():
     assert np.allclose(k.gamma, np.arctan2([2.0, -2.0], V))
     k0 = kinematics_from_estimates(np.zeros((1, 6)), np.zeros((1, 2)), [0], [0])
     assert k0.turn_rate[0] == 0.0 and k0.heading[0] == 0.0
+
+
+def test_matching_gate_from_the_model_record():
+    """A model recording ``match_gate_sigma`` = 3 matches an MCP only within 3 σ (log Q0 ≥ −4.5);
+    without the record the thesis's gate (Q0 > 0 in double precision) applies."""
+    from inference.matching import LOG_Q0_MIN, match_gate_log_q0, with_inference_settings
+
+    ma = model([[0.0, 0.0, 300.0]], [T], sd_h=100.0, sd_v=20.0)
+    assert ma.log_q0_min == LOG_Q0_MIN and not ma.no_history_resets
+    gated = ModelArrays.from_model(with_inference_settings(ma.model, 3.0, True))
+    assert gated.log_q0_min == pytest.approx(-4.5) and gated.no_history_resets
+    pos = np.array([[290.0, 0.0, 300.0], [310.0, 0.0, 300.0], [0.0, 0.0, 365.0]])  # 2.9 σ_h, 3.1 σ_h, 3.25 σ_v
+    kinds = np.full(3, KIND_CODES[T])
+    assert match_navigation_states(ma, pos, kinds).state.tolist() == [0, 0, 0]
+    assert match_navigation_states(gated, pos, kinds).state.tolist() == [0, -1, -1]
+    # an explicit threshold still overrides the model's
+    assert match_navigation_states(gated, pos, kinds, log_q0_min=LOG_Q0_MIN).state.tolist() == [0, 0, 0]
+    # unmatched → the maneuver does not fit: the history is rejected (alg. 4)
+    upd = previous_state_step(gated, np.array([[1.0]] * 3), np.ones(3, bool), match_navigation_states(gated, pos, kinds))
+    assert upd.fits.tolist() == [True, False, False]
+    with pytest.raises(ValueError, match="gate"):
+        match_gate_log_q0(0.0)
+    assert match_gate_log_q0(None) == LOG_Q0_MIN
