@@ -18,11 +18,13 @@ THESIS.md §5. :class:`NavigationModelLearner` glues the pieces, scikit-learn st
      converge → prune π_ij < ``prune_threshold`` → renormalise → re-estimate;
    * ``"pyro-map"``: the fully connected phase by :class:`learning.pyro_hmm.PyroMAPHMM` (MAP with
      flat Dirichlet priors = maximum likelihood, L-BFGS, from the same uniform start), then
-     pruning, then the re-estimation on the sparse structure by EM (Baum–Welch keeps the zeros).
-     Pyro is not used for the sparse phase because on navigation data (block-diagonal O, pruned
+     pruning, then the re-estimation on the sparse structure by EM (Baum–Welch keeps the zeros),
+     or with ``map_pruned="pyro"`` by ``PyroMAPHMM`` too (fixed in session 2: its likelihood no
+     longer gives NaN with structural zeros; ``iterations["pruned_map"]`` = its loss evaluations).
+     The default stays EM because, before that fix, on navigation data (block-diagonal O, pruned
      Π) every gradient step of ``PyroMAPHMM``/``PyroVIHMM`` with structural zeros gave NaN
      parameters (``DiscreteHMM``'s log-matrix products over impossible state pairs). ``n_iter_``
-     = MAP loss evaluations + EM iterations;
+     = MAP loss evaluations + EM iterations (or + pruned-phase MAP loss evaluations);
    * ``"pyro-vi"``: the EM fit first, then :class:`learning.pyro_hmm.PyroVIHMM` started from EM's
      fully connected estimate (docs/navigation_model.md; its exact zeros floored at 1e-10/S so that
      no transition is structurally excluded and VI decides), flat Dirichlet priors. Sparse
@@ -207,6 +209,8 @@ class NavigationModelLearner(BaseEstimator):
         ``"pyro-vi"`` structure rule (module docstring).
     vi_steps, map_steps : int
         Adam steps of each VI fit; L-BFGS loss evaluations per MAP phase.
+    map_pruned : "em" or "pyro"
+        ``"pyro-map"``: which fit re-estimates the pruned structure (module docstring).
     progress : bool
         Progress bar of the MCP extraction.
     behavior_filter : None, "goal-events" or "self-training"
@@ -263,7 +267,8 @@ class NavigationModelLearner(BaseEstimator):
                  vi_support: float = 0.01, vi_steps: int = 500, map_steps: int = 200,
                  progress: bool = False, behavior_filter: str | None = None, self_training_iter: int = 2,
                  self_training_min_share: float = 0.5, self_training_params: dict | None = None,
-                 match_gate_sigma: float | None = None, no_history_resets: bool | None = None):
+                 match_gate_sigma: float | None = None, no_history_resets: bool | None = None,
+                 map_pruned: str = "em"):
         self.airport = airport
         self.rng = rng
         self.n_clusters = n_clusters
@@ -288,6 +293,7 @@ class NavigationModelLearner(BaseEstimator):
         self.self_training_params = self_training_params
         self.match_gate_sigma = match_gate_sigma
         self.no_history_resets = no_history_resets
+        self.map_pruned = map_pruned
 
     # ------------------------------------------------------------------ helpers
     def _generator(self) -> tuple[np.random.Generator, int | None]:
@@ -328,6 +334,8 @@ class NavigationModelLearner(BaseEstimator):
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         if not (self.prune_threshold is not None and 0.0 < float(self.prune_threshold) < 1.0):
             raise ValueError(f"prune_threshold must be in (0, 1), got {self.prune_threshold}")
+        if self.map_pruned not in ("em", "pyro"):
+            raise ValueError(f'map_pruned must be "em" or "pyro", got {self.map_pruned!r}')
         if self.behavior_filter not in BEHAVIOR_FILTERS:
             raise ValueError(f"behavior_filter must be one of {BEHAVIOR_FILTERS}, got {self.behavior_filter!r}")
         from inference.matching import match_gate_log_q0
@@ -467,20 +475,31 @@ class NavigationModelLearner(BaseEstimator):
         elif self.method == "pyro-map":
             from .pyro_hmm import PyroMAPHMM
             # phase 1 by Pyro MAP (fully connected); phase 2 (re-estimation on the pruned
-            # structure) by EM — see the module docstring for why.
+            # structure) by EM or, map_pruned="pyro", by Pyro MAP (module docstring).
             hmm = PyroMAPHMM(Sa, prune_threshold=None, init_emissionprob=O0, n_steps=self.map_steps).fit(seqs_r)
             P_full = hmm.transmat_.toarray()
             pruned = prune_transitions(P_full, float(self.prune_threshold))
-            em2 = BaumWelchHMM(Sa, tol=self.tol, max_iter=self.max_iter, prune_threshold=None,
-                               init_startprob=hmm.startprob_, init_transmat=pruned,
-                               init_emissionprob=hmm.emissionprob_).fit(seqs_r)
-            pi0, P, B = em2.startprob_, em2.transmat_.toarray(), em2.emissionprob_.toarray()
-            ll_full, ll_pruned = hmm.loglik_, em2.loglik_
-            n_iter = len(hmm.loss_history_) + em2.n_iter_
-            history = np.concatenate([-hmm.loss_history_, em2.loglik_history_])
-            n_pruned, converged = int(np.count_nonzero(P_full) - pruned.nnz), em2.converged_
-            iters = {"map_loss_evaluations": len(hmm.loss_history_), "pruned_em": em2.n_iter_}
-            em = em2
+            if self.map_pruned == "pyro":  # re-fit the sparse structure by Pyro MAP as well
+                m2 = PyroMAPHMM(Sa, prune_threshold=None, init_startprob=hmm.startprob_, init_transmat=pruned,
+                                init_emissionprob=hmm.emissionprob_.toarray(), n_steps=self.map_steps).fit(seqs_r)
+                pi0, P, B = m2.startprob_, m2.transmat_.toarray(), m2.emissionprob_.toarray()
+                ll_full, ll_pruned = hmm.loglik_, m2.loglik_
+                n_iter = len(hmm.loss_history_) + len(m2.loss_history_)
+                history = np.concatenate([-hmm.loss_history_, -m2.loss_history_])
+                n_pruned = int(np.count_nonzero(P_full) - pruned.nnz)
+                converged = len(m2.loss_history_) < int(self.map_steps)  # L-BFGS stopped before its budget
+                iters = {"map_loss_evaluations": len(hmm.loss_history_), "pruned_map": len(m2.loss_history_)}
+            else:
+                em2 = BaumWelchHMM(Sa, tol=self.tol, max_iter=self.max_iter, prune_threshold=None,
+                                   init_startprob=hmm.startprob_, init_transmat=pruned,
+                                   init_emissionprob=hmm.emissionprob_).fit(seqs_r)
+                pi0, P, B = em2.startprob_, em2.transmat_.toarray(), em2.emissionprob_.toarray()
+                ll_full, ll_pruned = hmm.loglik_, em2.loglik_
+                n_iter = len(hmm.loss_history_) + em2.n_iter_
+                history = np.concatenate([-hmm.loss_history_, em2.loglik_history_])
+                n_pruned, converged = int(np.count_nonzero(P_full) - pruned.nnz), em2.converged_
+                iters = {"map_loss_evaluations": len(hmm.loss_history_), "pruned_em": em2.n_iter_}
+                em = em2
         else:  # pyro-vi
             from .pyro_hmm import PyroVIHMM
             em = self._fit_em(seqs_r, Sa, O0)
