@@ -156,6 +156,9 @@ class PyroBehaviorClassifier(BaseEstimator):
         s_μ (standardised units).
     sd_floor : float
         σ_min (standardised units).
+    switch_prob : float, optional
+        Fix P_ij = switch_prob (i ≠ j) instead of fitting P: a small value (1e-4) makes the two
+        classes explain whole flights rather than phases within a flight.
     dtype : "float64" or "float32"
     num_threads : int or None
         torch threads during the fit (1; None: unchanged).
@@ -184,8 +187,8 @@ class PyroBehaviorClassifier(BaseEstimator):
 
     def __init__(self, seed, features=FEATURES, n_components: int = 2, n_steps: int = 100,
                  optimizer: str = "lbfgs", lr: float = 0.05, stay_prior=(20.0, 1.0), weight_prior: float = 2.0,
-                 mean_prior_sd: float = 3.0, sd_floor: float = 0.05, dtype: str = "float64",
-                 num_threads: int | None = 1):
+                 mean_prior_sd: float = 3.0, sd_floor: float = 0.05, switch_prob: float | None = None,
+                 dtype: str = "float64", num_threads: int | None = 1):
         self.seed = seed
         self.features = features
         self.n_components = n_components
@@ -196,6 +199,7 @@ class PyroBehaviorClassifier(BaseEstimator):
         self.weight_prior = weight_prior
         self.mean_prior_sd = mean_prior_sd
         self.sd_floor = sd_floor
+        self.switch_prob = switch_prob
         self.dtype = dtype
         self.num_threads = num_threads
 
@@ -212,6 +216,8 @@ class PyroBehaviorClassifier(BaseEstimator):
         a, b = (float(v) for v in self.stay_prior)
         if not (a > 0 and b > 0 and self.weight_prior > 0 and self.mean_prior_sd > 0 and self.sd_floor > 0):
             raise ValueError("stay_prior, weight_prior, mean_prior_sd and sd_floor must be > 0")
+        if self.switch_prob is not None and not (0.0 < float(self.switch_prob) < 1.0):
+            raise ValueError(f"switch_prob must lie in (0, 1), got {self.switch_prob}")
 
     def _matrix(self, X, names=None) -> FeatureMatrix:
         names = tuple(self.features) if names is None else tuple(names)
@@ -281,10 +287,14 @@ class PyroBehaviorClassifier(BaseEstimator):
         a_stay, b_stay = (float(v) for v in self.stay_prior)
         one = lambda *shape: torch.ones(shape, dtype=dt)  # noqa: E731
         sd_floor = float(self.sd_floor)
+        fixed = None if self.switch_prob is None else float(self.switch_prob)
 
         def model():
             start = pyro.sample("start", dist.Dirichlet(one(S)))
-            stay = pyro.sample("stay", dist.Beta(a_stay * one(S), b_stay * one(S)).to_event(1))
+            if fixed is None:
+                stay = pyro.sample("stay", dist.Beta(a_stay * one(S), b_stay * one(S)).to_event(1))
+            else:
+                stay = (1.0 - fixed) * one(S)
             if K > 1:
                 weights = pyro.sample("weights", dist.Dirichlet(float(self.weight_prior) * one(S, K)).to_event(1))
                 logw = torch.log(weights)
@@ -345,7 +355,7 @@ class PyroBehaviorClassifier(BaseEstimator):
         model = self._model_fn(zs, a, fm.continuous, lab, fm.lengths)
         dt = _DTYPES[self.dtype]
         init_t = {k: torch.as_tensor(v, dtype=dt) for k, v in init.items()
-                  if k != "weights" or int(self.n_components) > 1}
+                  if (k != "weights" or int(self.n_components) > 1) and (k != "stay" or self.switch_prob is None)}
         losses = []
         with _threads(self.num_threads), pyro.get_param_store().scope():
             guide = AutoDelta(model, init_loc_fn=init_to_value(values=init_t))
@@ -380,7 +390,7 @@ class PyroBehaviorClassifier(BaseEstimator):
         em = EmissionParams(logw, est["mean"], self.sd_floor + est["sd"],
                             np.clip(est["p_bound"], np.nextafter(0, 1), np.nextafter(1, 0)))
         start = est["start"] / est["start"].sum()
-        s = est["stay"]
+        s = est["stay"] if self.switch_prob is None else np.full(2, 1.0 - float(self.switch_prob))
         P = np.array([[s[0], 1 - s[0]], [1 - s[1], s[1]]])
         self.swapped_ = False
         if not (lab >= 0).any():
@@ -644,14 +654,33 @@ def _labels(truth) -> pd.DataFrame:
     return flight_labels(truth)
 
 
+def _label_share(labelled) -> float:
+    """``labelled`` → share of training flights whose label is used (True 1, False 0, or a float)."""
+    if isinstance(labelled, (bool, np.bool_)):
+        return 1.0 if labelled else 0.0
+    v = float(labelled)
+    if not 0.0 <= v <= 1.0:
+        raise ValueError(f"labelled must be a bool or a share in [0, 1], got {labelled}")
+    return v
+
+
 def _compare(records_train, records_test, labels_train, labels_test, *, rng, labelled, features,
-             classifier_kwargs, settings, max_fpr=0.05) -> dict:
+             classifier_kwargs, settings, no_history_resets=None, max_fpr=0.05) -> dict:
     from .evaluation import EvaluationSettings, classifier_metrics, tpr_at_fpr
 
     settings = EvaluationSettings() if settings is None else settings
     clf = PyroBehaviorClassifier(seed=int(rng.integers(0, 2**31 - 1)), features=tuple(features),
                                  **(classifier_kwargs or {}))
-    clf.fit(records_train, y=labels_train if labelled else None)
+    share = _label_share(labelled)
+    y = None
+    if share > 0:
+        ids = np.unique(records_train["flight_id"].astype(str).to_numpy())
+        known = [f for f in ids if f in labels_train.index]
+        if share < 1:  # a random share of the training flights keeps its label (semi-supervised)
+            known = sorted(rng.choice(np.asarray(known, dtype=object), size=max(1, int(round(share * len(known)))),
+                                      replace=False).tolist())
+        y = labels_train["positive"].reindex(known).astype(bool)
+    clf.fit(records_train, y=y)
     p = clf.predict_proba(records_test)
     fid = records_test["flight_id"].astype(str)
     missing = sorted(set(fid) - set(labels_test.index))
@@ -659,12 +688,13 @@ def _compare(records_train, records_test, labels_train, labels_test, *, rng, lab
         raise ValueError(f"test flights without labels: {', '.join(missing[:5])}")
     pos = labels_test["positive"].reindex(fid).to_numpy(bool)
     roc_p = roc_points(p, pos)
-    cl = classifier_metrics(records_test, labels_test, settings)
+    cl = classifier_metrics(records_test, labels_test, settings, None, no_history_resets)
     by_tau = cl["tpr_at_fpr_0.05_by_tau"]
     roc_t = cl["roc"]
     return {
         "pyro": {"tpr_at_fpr_0.05": tpr_at_fpr(roc_p, max_fpr), "auc": _auc(roc_p), "features": list(features),
-                 "labelled": bool(labelled), "n_components": int(clf.n_components),
+                 "labelled": _label_share(labelled), "labelled_report_share": clf.labelled_share_,
+                 "n_components": int(clf.n_components),
                  "transmat": clf.transmat_.tolist(), "startprob": clf.startprob_.tolist(),
                  "swapped": bool(clf.swapped_), "train_log_likelihood": clf.log_likelihood_,
                  "n_iterations": int(len(clf.loss_history_)), "train_reports": clf.n_reports_},
@@ -705,13 +735,17 @@ def behavior_classifier_comparison(model, train_reports, train_truth, test_repor
         (may be None otherwise).
     rng : numpy.random.Generator
         Seeds the classifier's initialisation.
-    labelled : bool
-        Semi-supervised (here: supervised) fit with the training labels.
+    labelled : bool or float
+        Use the training labels: True every training flight's (b clamped on all its reports), a
+        float f ∈ (0, 1) a random share f of the training flights (drawn with ``rng``; the others
+        unlabelled: semi-supervised), False none (unlabelled fit).
     features : tuple of str
     classifier_kwargs : dict, optional
         More :class:`PyroBehaviorClassifier` hyperparameters.
     settings : EvaluationSettings, optional
-        The threshold sweep (default ``EvaluationSettings()``: p_cl_min 1e-12…1, τ_cl 0/10/20 s).
+        The threshold sweep (default ``EvaluationSettings()``: p_cl_min 1e-12…1, τ_cl 0/10/20 s);
+        alg. 4's no-history rule as :func:`learning.evaluation.evaluate_dataset` applies it (the
+        settings' override, else the model's record).
     config : EstimatorConfig, optional
         Estimator configuration of both sets (default: chosen from each set).
     n_jobs : int
@@ -730,16 +764,20 @@ def behavior_classifier_comparison(model, train_reports, train_truth, test_repor
     """
     if not isinstance(rng, np.random.Generator):
         raise ValueError("rng must be a numpy.random.Generator")
-    if labelled and train_truth is None:
+    if _label_share(labelled) > 0 and train_truth is None:
         raise ValueError("labelled=True needs train_truth")
     lab_test = _labels(test_truth)
-    lab_train = _labels(train_truth) if labelled else None
+    lab_train = _labels(train_truth) if _label_share(labelled) > 0 else None
     rec_tr = record_behavior_features(model, train_reports, config=config, n_jobs=n_jobs, progress=progress,
                                       desc="features (train)")
     rec_te = record_behavior_features(model, test_reports, config=config, n_jobs=n_jobs, progress=progress,
                                       desc="features (test)")
+    from .evaluation import EvaluationSettings, _history_rule
+
+    settings = EvaluationSettings() if settings is None else settings
     out = _compare(rec_tr, rec_te, lab_train, lab_test, rng=rng, labelled=labelled, features=features,
-                   classifier_kwargs=classifier_kwargs, settings=settings)
+                   classifier_kwargs=classifier_kwargs, settings=settings,
+                   no_history_resets=_history_rule(model, settings))
     if return_records:
         out["records"] = {"train": rec_tr, "test": rec_te}
         out["p_complying"] = out["classifier"].predict_proba(rec_te)

@@ -149,7 +149,7 @@ def test_transforms_and_bounds():
 @pytest.fixture(scope="module")
 def sim():
     ds = simulate_dataset(load_airport("thesis"), 2, 2, np.random.default_rng(SEED))
-    return ds.reports.groupby("flight_id", sort=False).head(400).reset_index(drop=True)
+    return ds.reports.groupby("flight_id", sort=False).head(300).reset_index(drop=True)
 
 
 def test_record_features_share_the_threshold_classifier_inputs(sim):

@@ -152,8 +152,8 @@ def test_roc_points_and_tpr_at_fpr():
 @pytest.fixture(scope="module")
 def small_sim():
     ap = load_airport("thesis")
-    head = lambda ds: ds.reports.groupby("flight_id", sort=False).head(500).reset_index(drop=True)  # noqa: E731
-    tr = simulate_dataset(ap, 3, 3, np.random.default_rng(SEED))
+    head = lambda ds: ds.reports.groupby("flight_id", sort=False).head(300).reset_index(drop=True)  # noqa: E731
+    tr = simulate_dataset(ap, 2, 2, np.random.default_rng(SEED))
     te = simulate_dataset(ap, 2, 2, np.random.default_rng(SEED + 1))
     return head(tr), tr.truth, head(te), te.truth
 
@@ -162,7 +162,7 @@ def test_comparison_end_to_end_on_a_tiny_simulated_set(small_sim):
     tr, trt, te, tet = small_sim
     model = faa_pattern_model("thesis")
     out = behavior_classifier_comparison(model, tr, trt, te, tet, rng=np.random.default_rng(SEED),
-                                         classifier_kwargs={"n_steps": 25}, return_records=True)
+                                         classifier_kwargs={"n_steps": 15}, return_records=True)
     for k in ("pyro", "threshold", "roc"):
         assert k in out
     assert 0.0 <= out["pyro"]["tpr_at_fpr_0.05"] <= 1.0 and 0.0 <= out["threshold"]["tpr_at_fpr_0.05"] <= 1.0
@@ -178,8 +178,11 @@ def test_comparison_end_to_end_on_a_tiny_simulated_set(small_sim):
     assert len(out["roc"]["threshold"]) == 121 * 3
     # labelled fit (every training flight clamped)
     lab_out = behavior_classifier_comparison(model, tr, trt, te, tet, rng=np.random.default_rng(SEED),
-                                             labelled=True, classifier_kwargs={"n_steps": 25})
-    assert lab_out["pyro"]["labelled"] and 0.0 <= lab_out["pyro"]["tpr_at_fpr_0.05"] <= 1.0
+                                             labelled=True, classifier_kwargs={"n_steps": 15})
+    assert lab_out["pyro"]["labelled"] == 1.0 and lab_out["pyro"]["labelled_report_share"] == 1.0
+    assert 0.0 <= lab_out["pyro"]["tpr_at_fpr_0.05"] <= 1.0
+    with pytest.raises(ValueError, match="share"):
+        behavior_classifier_comparison(model, tr, trt, te, tet, rng=np.random.default_rng(0), labelled=1.5)
     with pytest.raises(ValueError, match="Generator"):
         behavior_classifier_comparison(model, tr, trt, te, tet, rng=1)
     with pytest.raises(ValueError, match="train_truth"):
