@@ -273,6 +273,8 @@ def test_predict_cli_end_to_end(tmp_path, capsys):
     g = pd.read_parquet(out2)
     inf = g[g["informed"]]
     assert len(inf) and inf["path_states"].str.endswith("threshold_27").all()
+    # the chain continues past the goal (FAA model: threshold → touchdown (a full stop) or the missed approach)
+    assert (inf["path_continuation"] != "").any()
 
 
 def test_predict_cli_errors(tmp_path, capsys):
