@@ -13,13 +13,17 @@ of lengths 8–15 (``--quick``: 600 sequences, fewer Pyro steps).
    as ours ``loglik_history_[:25]``).
 2. Ours run to convergence, then pruned and re-estimated (the thesis procedure, §4.4):
    iterations, log-likelihood full vs pruned, branching factor.
-3. Pyro MAP (``learning.pyro_hmm.PyroMAPHMM``, ``DiscreteHMM`` likelihood, ``AutoDelta``
-   guide, L-BFGS, float32) from the same start: its exact log-likelihood against our
-   converged EM log-likelihood.
+3. Pyro MAP (``learning.pyro_hmm.PyroMAPHMM``, scaled-forward likelihood, ``AutoDelta``
+   guide, L-BFGS, float32) from the same start, the thesis procedure too (full → prune π < 1e-6
+   → re-fit by Pyro on the sparse structure): its exact log-likelihoods against our converged
+   EM's, full and pruned. Also Pyro MAP re-fitting EM's own pruned structure from EM's full
+   estimate (the same sparse problem EM's pruned phase solves).
 
 Writes JSON with ``speedup_vs_hmmlearn`` (hmmlearn time / ours), ``max_rel_loglik_diff_vs_hmmlearn``
 (max over the 25 iterations of |ours − hmmlearn| / |hmmlearn|) and ``pyro_map_rel_loglik_diff``
-(|Pyro − EM| / |EM|), plus the details.
+(|Pyro − EM| / |EM|, fully connected phase), ``pyro_map_rel_loglik_diff_pruned`` (Pyro's
+pruned phase vs EM's) and ``pyro_map_rel_loglik_diff_em_structure`` (Pyro on EM's pruned
+structure vs EM's pruned phase), plus the details.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ import time
 import numpy as np
 
 from inference.hmm import sample_sequences
-from learning.baum_welch import BaumWelchHMM, default_emission_init
+from learning.baum_welch import BaumWelchHMM, default_emission_init, prune_transitions
 from learning.pyro_hmm import PyroMAPHMM
 
 N_STATES = 25
@@ -120,17 +124,26 @@ def main(argv=None):
 
     pi0, P, B = start_parameters()
     t0 = time.perf_counter()
-    pm = PyroMAPHMM(N_STATES, optimizer="lbfgs", n_steps=pyro_steps, dtype="float32",
+    pm = PyroMAPHMM(N_STATES, optimizer="lbfgs", n_steps=pyro_steps, dtype="float32", prune_threshold=1e-6,
                     init_startprob=pi0, init_transmat=P, init_emissionprob=B).fit(seqs)
     t_pyro = time.perf_counter() - t0
-    pyro_rel = abs(pm.loglik_ - em_ll) / abs(em_ll)
+    pyro_rel = abs(pm.loglik_full_ - em_ll) / abs(em_ll)
+    pyro_rel_pruned = abs(pm.loglik_ - thesis.loglik_) / abs(thesis.loglik_)
+    # the same sparse problem as EM's pruned phase: EM's full estimate, pruned and renormalised
+    full = BaumWelchHMM(N_STATES, tol=1e-5, max_iter=500, prune_threshold=None).fit(seqs)
+    t0 = time.perf_counter()
+    pe = PyroMAPHMM(N_STATES, optimizer="lbfgs", n_steps=pyro_steps, dtype="float32",
+                    init_startprob=full.startprob_, init_transmat=prune_transitions(full.transmat_full_, 1e-6),
+                    init_emissionprob=full.emissionprob_).fit(seqs)
+    t_pyro_em = time.perf_counter() - t0
+    pyro_rel_em = abs(pe.loglik_ - thesis.loglik_) / abs(thesis.loglik_)
 
     speedup = t_ref / t_ours
     rows = [
         ("ours (numpy, batched)", f"{t_ours:.3f}", f"{h_ours[-1]:.4f}", ""),
         ("hmmlearn CategoricalHMM", f"{t_ref:.3f}", f"{h_ref[-1]:.4f}", f"{speedup:.1f}x slower"),
-        (f"Pyro MAP (L-BFGS, {len(pm.loss_history_)} evals)", f"{t_pyro:.3f}", f"{pm.loglik_:.4f}",
-         f"rel. diff to EM {pyro_rel:.2e}"),
+        (f"Pyro MAP full (L-BFGS, {pm.n_eval_full_} evals)", "", f"{pm.loglik_full_:.4f}",
+         f"rel. diff to converged EM {pyro_rel:.2e}"),
     ]
     print(f"\n{N_ITER} EM iterations, same start (wall time: best of {repeats})")
     print(f"{'method':32s} {'time [s]':>10s} {'log-lik':>16s}  note")
@@ -141,23 +154,38 @@ def main(argv=None):
           f"log-lik full {thesis.loglik_full_:.3f} → pruned {thesis.loglik_:.3f}, "
           f"{thesis.n_pruned_} transitions pruned, branching factor {thesis.branching_factor_:.2f} "
           f"(true {BRANCHING}), {t_thesis:.2f} s")
-    print(f"Pyro MAP log-lik {pm.loglik_:.3f} vs converged EM {em_ll:.3f}: rel. diff {pyro_rel:.2e}")
+    print(f"Pyro MAP log-lik {pm.loglik_full_:.3f} vs converged EM {em_ll:.3f}: rel. diff {pyro_rel:.2e}")
+    print(f"Pyro thesis procedure: {pm.n_eval_full_} + {pm.n_eval_pruned_} loss evaluations, log-lik full "
+          f"{pm.loglik_full_:.3f} → pruned {pm.loglik_:.3f} ({pm.n_pruned_} pruned, branching factor "
+          f"{pm.branching_factor_:.2f}), {t_pyro:.1f} s; pruned vs EM pruned {thesis.loglik_:.3f}: "
+          f"rel. diff {pyro_rel_pruned:.2e}")
+    print(f"Pyro MAP on EM's pruned structure ({pe.transmat_.nnz} transitions): {len(pe.loss_history_)} loss "
+          f"evaluations, log-lik {pe.loglik_:.3f}, rel. diff to EM pruned {pyro_rel_em:.2e}, {t_pyro_em:.1f} s, "
+          f"zeros kept: {bool(np.all(pe.transmat_.toarray()[full.transmat_full_ < 1e-6] == 0))}")
 
     out = {
         "speedup_vs_hmmlearn": speedup,
         "max_rel_loglik_diff_vs_hmmlearn": float(rel.max()),
         "pyro_map_rel_loglik_diff": float(pyro_rel),
+        "pyro_map_rel_loglik_diff_pruned": float(pyro_rel_pruned),
+        "pyro_map_rel_loglik_diff_em_structure": float(pyro_rel_em),
         "config": {"n_states": N_STATES, "n_sequences": n_seq, "n_observations": n_obs,
                    "lengths": [8, 15], "n_iter": N_ITER, "seed": args.seed, "quick": args.quick,
                    "repeats": repeats, "pyro_steps": pyro_steps, "python": platform.python_version()},
-        "time_s": {"ours": t_ours, "hmmlearn": t_ref, "pyro_map": t_pyro, "thesis_procedure": t_thesis},
+        "time_s": {"ours": t_ours, "hmmlearn": t_ref, "pyro_map": t_pyro, "pyro_map_em_structure": t_pyro_em,
+                   "thesis_procedure": t_thesis},
         "loglik_history": {"ours": h_ours.tolist(), "hmmlearn": h_ref.tolist()},
         "thesis_procedure": {"n_iter_full": thesis.n_iter_full_, "n_iter_pruned": thesis.n_iter_pruned_,
                              "loglik_full": thesis.loglik_full_, "loglik_pruned": thesis.loglik_,
                              "n_pruned": thesis.n_pruned_, "branching_factor": thesis.branching_factor_,
                              "history": thesis.loglik_history_.tolist()},
-        "pyro_map": {"loglik": pm.loglik_, "em_loglik": em_ll,
+        "pyro_map": {"loglik": pm.loglik_full_, "em_loglik": em_ll, "loglik_pruned": pm.loglik_,
+                     "em_loglik_pruned": thesis.loglik_, "n_eval_full": pm.n_eval_full_,
+                     "n_eval_pruned": pm.n_eval_pruned_, "n_pruned": pm.n_pruned_,
+                     "branching_factor": pm.branching_factor_,
                      "loss_history": pm.loss_history_[:: max(1, pyro_steps // 50)].tolist()},
+        "pyro_map_em_structure": {"loglik": pe.loglik_, "n_eval": len(pe.loss_history_),
+                                  "nnz": int(pe.transmat_.nnz)},
     }
     if args.json:
         with open(args.json, "w") as f:

@@ -367,6 +367,8 @@ class PyroMAPHMM(_PyroHMMBase):
         negative ELBO of a Delta guide).
     loglik_full_, loglik_ : float
         Exact log p(Y | θ) of the fully connected and of the returned estimate.
+    n_eval_full_, n_eval_pruned_ : int
+        Loss evaluations (L-BFGS) or steps (Adam) of the fully connected and pruned phases.
     n_pruned_ : int
     branching_factor_ : float
     """
@@ -446,6 +448,7 @@ class PyroMAPHMM(_PyroHMMBase):
         seq, pi0, P, B = self._setup(sequences)
         batch = _batch(seq)
         pi0, P, B, losses = self._phase(batch, pi0, P, B)
+        self.n_eval_full_ = len(losses)
         self.transmat_full_ = P.copy()
         self.loglik_full_ = self._loglik(pi0, P, B)
         if self.prune_threshold is not None:
@@ -455,6 +458,7 @@ class PyroMAPHMM(_PyroHMMBase):
             losses += more
         else:
             self.n_pruned_ = 0
+        self.n_eval_pruned_ = len(losses) - self.n_eval_full_
         self.loss_history_ = np.array(losses)
         self.startprob_ = pi0
         self.transmat_ = sp.csr_array(P)
