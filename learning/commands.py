@@ -59,8 +59,9 @@ def _cmd_learn(args) -> str:
     out = Path(args.out)
     if out.suffix.lower() != ".json":
         raise CLIError(f"--out must be a .json model file, got {out}")
+    # pyro-map fits both phases by Pyro (the pruned, structurally sparse one too) unless --map-pruned em
     learner = NavigationModelLearner(airport, rng=args.seed, n_clusters=n_clusters, method=args.method,
-                                     n_jobs=n_jobs, progress=not args.quiet)
+                                     map_pruned=args.map_pruned, n_jobs=n_jobs, progress=not args.quiet)
     learner.fit(reports, description=str(data))
     out.parent.mkdir(parents=True, exist_ok=True)
     learner.model_.save(out)
@@ -87,6 +88,8 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="output model file (.json)")
     p.add_argument("--method", choices=("em", "pyro-map", "pyro-vi"), default="em",
                    help="HMM fit: Baum–Welch (default), Pyro MAP, or Pyro variational Bayes")
+    p.add_argument("--map-pruned", choices=("pyro", "em"), default="pyro",
+                   help="with --method pyro-map: fit the pruned phase by Pyro MAP (default) or by EM")
     p.add_argument("--seed", type=int, default=DEFAULT_SEED,
                    help=f"seed of k-means and VI (default {DEFAULT_SEED}; stored in the model file)")
     p.add_argument("--n-jobs", type=int, default=None, help="worker processes for the MCP extraction "
