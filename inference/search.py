@@ -18,9 +18,10 @@ between the state means).
   programming (a suffix (s_i, …, g) is shared by every path that ends with it), so only paths
   reaching g are grown. A suffix with probability q = Π π is emitted as the path
   (s_0 →) s_i … g when p(s_i | x̂, m̂) q ≥ p_min, and extended backwards by a predecessor j of
-  s_i (π_{j s_i} > 0, j ≠ s_i) while max_s p(s | x̂, m̂) · π_{j s_i} q ≥ p_min (no extension of
-  a weaker suffix can reach p_min) and D(suffix) / V < t_max (prepending a state never
-  shortens D, by the triangle inequality). States with self-transitions may be passed
+  s_i (π_{j s_i} > 0, j ≠ s_i, j ≠ g) while ub_j · π_{j s_i} q ≥ p_min, ub_j = max_s p(s | x̂, m̂)
+  M[s, j] with M the max-product closure of the chain (:func:`best_path_products`; no extension of
+  a weaker suffix can reach p_min, so the paths are those of the looser bound max_s p(s)) and
+  D(suffix) / V < t_max (prepending a state never shortens D, by the triangle inequality). States with self-transitions may be passed
   through (they are terminal only for alg. 5). A state without predecessors ends a branch.
 * :func:`search_paths` — informed where a goal is given, with the fallback to the uninformed
   search for aircraft whose informed search finds no path (thesis §5.3.2).
@@ -46,7 +47,7 @@ from .matching import ModelArrays
 
 __all__ = ["SearchParams", "PathSet", "StopReason", "uninformed_search", "informed_search", "search_paths",
            "concat_path_sets", "empty_path_set", "goal_reach_probability", "goal_best_probability",
-           "continue_paths"]
+           "best_path_products", "continue_paths"]
 
 
 class StopReason:
@@ -375,10 +376,31 @@ def goal_best_probability(ma: ModelArrays, goals, max_depth: int = 64) -> np.nda
     return b
 
 
-def _informed_once(ma, p_eff, pos, V, goal, p_min, t_max, max_depth, act):
-    """One backward pass of alg. 6 (see :func:`informed_search`); returns (paths, n_tested, n_added)."""
+def best_path_products(ma: ModelArrays) -> np.ndarray:
+    """M[s, j] = the largest Π π over the paths s → … → j (M[j, j] = 1; max-product closure,
+    Floyd–Warshall; no length limit, so an upper bound for every length-limited path).
+
+    Returns
+    -------
+    (S, S)
+    """
+    S = ma.P.shape[0]
+    M = ma.P * ~np.eye(S, dtype=bool)
+    np.fill_diagonal(M, 1.0)
+    for k in range(S):
+        M = np.maximum(M, M[:, k, None] * M[None, k, :])
+    return M
+
+
+def _informed_once(ma, p_eff, pos, V, goal, p_min, t_max, max_depth, act, ub=None):
+    """One backward pass of alg. 6 (see :func:`informed_search`); returns (paths, n_tested, n_added).
+
+    ``ub`` (N, S): ub[i, j] ≥ the largest p(s_1) Π π of a prefix s_1 … j (default max_s p(s)) — a
+    predecessor j is kept while ub[j] · π q ≥ p_min."""
     N, S = p_eff.shape
     p1max = p_eff.max(axis=1) if S else np.zeros(N)
+    if ub is None:
+        ub = np.broadcast_to(p1max[:, None], (N, S))
     a = np.flatnonzero(act)
     s = goal[a]
     q = np.ones(len(a))
@@ -408,7 +430,7 @@ def _informed_once(ma, p_eff, pos, V, goal, p_min, t_max, max_depth, act):
         pred = pred * (np.arange(S)[None, :] != goal[a[g], None])  # the goal only at the end
         cand = q[g, None] * pred
         n_tested += np.bincount(a[g], weights=(pred > 0).sum(axis=1), minlength=N).astype(np.int64)
-        keep = (pred > 0) & (p1max[a[g], None] * cand >= p_min)
+        keep = (pred > 0) & (ub[a[g]] * cand >= p_min)
         r, j = np.nonzero(keep)
         if not len(j):
             break
@@ -478,6 +500,11 @@ def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: Sear
             Z[act] = np.einsum("ij,ij->i", p_next[act], h[inv])
             p_eff = np.divide(p_next, Z[:, None], out=np.zeros_like(p_next), where=Z[:, None] > 0)
         best[act] = (p_eff[act] * goal_best_probability(ma, ug, max_depth)[inv]).max(axis=1)
+    # bound of the growth test: ub[i, j] = max_s p(s) M[s, j] ≤ max_s p(s) (same paths, fewer states grown)
+    M = best_path_products(ma)
+    ub = np.zeros_like(p_eff)
+    if act.any():
+        ub[act] = (p_eff[act][:, :, None] * M[None, :, :]).max(axis=1)
     # p_min ladder; a level above the best path probability (time ignored) cannot return a path, so it
     # is not searched (the result is that of the plain ladder, only cheaper)
     levels = [p_min] + [p_min * float(f) for f in params.informed_retry]
@@ -487,7 +514,7 @@ def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: Sear
         run = act & ~found & (best >= lv * (1.0 - 1e-12)) & (best > 0)
         if not run.any():
             continue
-        more, t2, a2 = _informed_once(ma, p_eff, pos, V, goal, lv, t_max, max_depth, run)
+        more, t2, a2 = _informed_once(ma, p_eff, pos, V, goal, lv, t_max, max_depth, run, ub)
         paths += more
         n_tested += t2
         n_added += a2

@@ -7,8 +7,8 @@ import scipy.sparse as sp
 from hier_intent.model import NavigationState, TCPKind
 from hier_intent.navigation import NavigationModel
 from inference.matching import ModelArrays
-from inference.search import (SearchParams, StopReason, goal_best_probability, goal_reach_probability,
-                              informed_search, search_paths, uninformed_search)
+from inference.search import (SearchParams, StopReason, best_path_products, goal_best_probability,
+                              goal_reach_probability, informed_search, search_paths, uninformed_search)
 
 SEED = 20140601
 
@@ -229,6 +229,29 @@ def test_goal_reach_probability_matches_enumeration():
         assert np.all(b <= h + 1e-15)
     h = goal_reach_probability(ma, ma.goals, 64)
     assert np.all(h <= 1.0 + 1e-12) and np.all(h[np.arange(2), ma.goals] == 1.0)
+
+
+def test_best_path_products_bound_every_path():
+    rng = np.random.default_rng(SEED + 10)
+    ma, p1, pos, V = setup(rng, N=1, S=7, branching=3, n_goal=1)
+    M = best_path_products(ma)
+    assert np.all(np.diag(M) == 1.0)
+    # against the enumeration of every path of ≤ S + 1 states (longer ones repeat a state: no larger product)
+    for j in range(ma.n_states):
+        ref = np.zeros(ma.n_states)
+
+        def walk(path, q):
+            if path[-1] == j:
+                ref[path[0]] = max(ref[path[0]], q)
+            if len(path) > ma.n_states:
+                return
+            for k in range(ma.n_states):
+                if k != path[-1] and ma.P[path[-1], k] > 0:
+                    walk(path + [k], q * ma.P[path[-1], k])
+
+        for s0 in range(ma.n_states):
+            walk([s0], 1.0)
+        np.testing.assert_allclose(M[:, j], ref, rtol=1e-12, atol=0.0)
 
 
 def test_informed_finds_a_path_whenever_one_exists_within_t_max():
