@@ -159,6 +159,13 @@ class PyroBehaviorClassifier(BaseEstimator):
     switch_prob : float, optional
         Fix P_ij = switch_prob (i ≠ j) instead of fitting P: a small value (1e-4) makes the two
         classes explain whole flights rather than phases within a flight.
+    init : "threshold" or "median"
+        Initial classes of the unlabelled reports: ``"threshold"`` — alg. 3's decision at
+        p_cl_min = ``init_p_cl_min`` with τ_cl = 0 and alg. 4's no-history rule, from the features
+        (complying where ℓ_r ≥ log p_cl_min and, if ``has_history`` is a feature, h = 1); the
+        EM-like fit then refines the thesis classifier's split. ``"median"`` — complying where
+        the Q1 feature is above its median.
+    init_p_cl_min : float
     dtype : "float64" or "float32"
     num_threads : int or None
         torch threads during the fit (1; None: unchanged).
@@ -188,7 +195,8 @@ class PyroBehaviorClassifier(BaseEstimator):
     def __init__(self, seed, features=FEATURES, n_components: int = 2, n_steps: int = 100,
                  optimizer: str = "lbfgs", lr: float = 0.05, stay_prior=(20.0, 1.0), weight_prior: float = 2.0,
                  mean_prior_sd: float = 3.0, sd_floor: float = 0.05, switch_prob: float | None = None,
-                 dtype: str = "float64", num_threads: int | None = 1):
+                 init: str = "threshold", init_p_cl_min: float = 1e-4, dtype: str = "float64",
+                 num_threads: int | None = 1):
         self.seed = seed
         self.features = features
         self.n_components = n_components
@@ -200,6 +208,8 @@ class PyroBehaviorClassifier(BaseEstimator):
         self.mean_prior_sd = mean_prior_sd
         self.sd_floor = sd_floor
         self.switch_prob = switch_prob
+        self.init = init
+        self.init_p_cl_min = init_p_cl_min
         self.dtype = dtype
         self.num_threads = num_threads
 
@@ -216,6 +226,10 @@ class PyroBehaviorClassifier(BaseEstimator):
         a, b = (float(v) for v in self.stay_prior)
         if not (a > 0 and b > 0 and self.weight_prior > 0 and self.mean_prior_sd > 0 and self.sd_floor > 0):
             raise ValueError("stay_prior, weight_prior, mean_prior_sd and sd_floor must be > 0")
+        if self.init not in ("threshold", "median"):
+            raise ValueError(f'init must be "threshold" or "median", got {self.init!r}')
+        if not 0.0 < float(self.init_p_cl_min) <= 1.0:
+            raise ValueError(f"init_p_cl_min must lie in (0, 1], got {self.init_p_cl_min}")
         if self.switch_prob is not None and not (0.0 < float(self.switch_prob) < 1.0):
             raise ValueError(f"switch_prob must lie in (0, 1), got {self.switch_prob}")
 
@@ -238,8 +252,15 @@ class PyroBehaviorClassifier(BaseEstimator):
         q = [n for n in ("log_q1_best", "log_q1_all") if n in self.feature_names_]
         r = lab.astype(int).copy()
         unk = r < 0
-        if unk.any():  # unknown rows: split at the median of the Q1 feature (complying = higher Q1)
-            if q:
+        if unk.any():  # unknown rows: alg. 3's decision, or the median split of the Q1 feature
+            if q and self.init == "threshold":
+                d = self.feature_names_.index(q[0])
+                z_raw = zs[:, d] * self.feature_scale_[d] + self.feature_loc_[d]  # −log(1 − ℓ)
+                comp = ~a[:, d] & (z_raw >= -np.log1p(-np.log(float(self.init_p_cl_min))))  # ℓ ≥ log p_cl_min
+                if "has_history" in self.feature_names_:
+                    comp &= ~a[:, self.feature_names_.index("has_history")]  # alg. 4: no history → not complying
+                r[unk] = comp[unk].astype(int)
+            elif q:
                 d = self.feature_names_.index(q[0])
                 score = np.where(a[:, d], -np.inf, zs[:, d])
                 r[unk] = (score[unk] > np.median(score[unk])).astype(int)

@@ -44,7 +44,7 @@ def sticky_chain_data(rng, n_seq=60):
 def synthetic():
     rng = np.random.default_rng(SEED)
     fm, b, truth = sticky_chain_data(rng)
-    clf = PyroBehaviorClassifier(seed=1, features=NAMES, n_components=1, n_steps=100).fit(fm)
+    clf = PyroBehaviorClassifier(seed=1, features=NAMES, n_components=1, n_steps=100, init="median").fit(fm)
     return fm, b, truth, clf
 
 
@@ -75,7 +75,7 @@ def test_label_switching_is_fixed_deterministically():
     rng = np.random.default_rng(SEED + 1)
     fm, b, truth = sticky_chain_data(rng, n_seq=20)
     flipped = FeatureMatrix(fm.z * np.array([-1.0, 1.0]), fm.bound, fm.lengths, NAMES, fm.continuous)
-    clf = PyroBehaviorClassifier(seed=3, features=NAMES, n_components=1, n_steps=60).fit(flipped)
+    clf = PyroBehaviorClassifier(seed=3, features=NAMES, n_components=1, n_steps=60, init="median").fit(flipped)
     p = clf.predict_proba(flipped)
     # class b = 0 now has the higher Q1 feature, so it is "complying"
     assert ((p > 0.5) == (b == 0)).mean() > 0.95
@@ -122,6 +122,8 @@ def test_bad_input(synthetic):
         PyroBehaviorClassifier(seed=0).predict_proba(fm)
     with pytest.raises(ValueError, match="no default"):
         PyroBehaviorClassifier(seed=None, features=NAMES).fit(fm)
+    with pytest.raises(ValueError, match="init must be"):
+        PyroBehaviorClassifier(seed=0, features=NAMES, init="kmeans").fit(fm)
     with pytest.raises(ValueError, match="n_components"):
         PyroBehaviorClassifier(seed=0, features=NAMES, n_components=0).fit(fm)
     with pytest.raises(ValueError, match="features"):
