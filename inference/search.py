@@ -47,7 +47,7 @@ from .matching import ModelArrays
 
 __all__ = ["SearchParams", "PathSet", "StopReason", "uninformed_search", "informed_search", "search_paths",
            "concat_path_sets", "empty_path_set", "goal_reach_probability", "goal_best_probability",
-           "best_path_products", "continue_paths"]
+           "best_path_products", "continue_paths", "continuation_successors"]
 
 
 class StopReason:
@@ -78,9 +78,16 @@ class SearchParams:
         Hard cap on the number of states of a path [choose]: 64, far beyond any path that
         p_min and t_max allow unless the model has a zero-length cycle of probability 1.
     continue_chain : bool
-        :func:`search_paths` continues every path whose D / V is below t_max along the most
-        likely continuation of the navigation chain (:func:`continue_paths`), so that the
-        trajectory covers the window [choose, default True; False: the bare algs. 5–6].
+        :func:`search_paths` continues every path whose D / V is below t_max along the
+        navigation chain (:func:`continue_paths`), so that the trajectory covers the window
+        [choose, default True; False: the bare algs. 5–6].
+    continuation : {"expected", "most_likely"}
+        The successor the continuation appends (:func:`continuation_successors`; default
+        "expected", the Bayes choice under squared error) [choose].
+    stop_at_goal : bool
+        An informed path is not continued past its goal: the goal is the pilot's destination
+        (thesis g(k)); a goal on the ground (a runway threshold) then ends in the roll-out of
+        :func:`inference.trajectory.build_trajectories` [choose, default True].
     condition_on_goal : bool
         Alg. 6 compares p_min with the path probability *given that the goal is reached*,
         P(n | g) = P(n) / P(reach g) (:func:`goal_reach_probability`) [choose, default True;
@@ -99,6 +106,8 @@ class SearchParams:
     t_max_informed: float | None = None
     max_depth: int = 64
     continue_chain: bool = True
+    continuation: str = "expected"
+    stop_at_goal: bool = True
     condition_on_goal: bool = True
     informed_retry: tuple = (0.5, 0.25, 0.1, 0.01)
 
@@ -113,6 +122,8 @@ class SearchParams:
                 raise ValueError(f"{name} must be > 0, got {v}")
         if int(self.max_depth) < 1:
             raise ValueError(f"max_depth must be ≥ 1, got {self.max_depth}")
+        if self.continuation not in ("expected", "most_likely"):
+            raise ValueError(f"continuation must be 'expected' or 'most_likely', got {self.continuation!r}")
         if any(not (0.0 < float(f) < 1.0) for f in self.informed_retry):
             raise ValueError(f"informed_retry factors must lie in (0, 1), got {self.informed_retry}")
 
@@ -528,15 +539,42 @@ def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: Sear
     return ps
 
 
-def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_depth: int = 64) -> PathSet:
-    """Continue each path along the most likely continuation of the navigation chain.
+def continuation_successors(ma: ModelArrays, rule: str = "expected") -> np.ndarray:
+    """The successor :func:`continue_paths` appends after each state.
 
-    From the last state s of a path, append j* = argmax_{j ≠ s} π_sj while D / V < t_max
-    (eq. 5.33, the same rule that ends alg. 5), the path has fewer than ``max_depth`` states and
-    s is not *absorbing*: π_ss ≥ max_{j ≠ s} π_sj (the chain most likely stays — a full stop, an
-    exit — or s has no other successor). P(n), ``first_probability`` and ``stop`` stay those of
-    the searched path (the continuation is its most likely completion, not a new candidate);
-    ``distance_m`` becomes D of the continued path; ``n_searched`` keeps the searched length.
+    ``"most_likely"``: j* = argmax_{j ≠ s} π_sj (the MAP next state). ``"expected"``: among the
+    successors (π_sj > 0, j ≠ s), the one nearest to all of them in the π-weighted squared
+    distance, j* = argmin_j Σ_{k ≠ s} π_sk |μ_k − μ_j|² — the Bayes choice of one next state under
+    the squared position error the prediction is scored with (the MAP choice minimises the 0–1
+    loss instead).
+
+    Returns
+    -------
+    (S,) int64
+        j* per state (a state without other successors gets its argmax, irrelevant: absorbing).
+    """
+    S = ma.P.shape[0]
+    Pn = ma.P * ~np.eye(S, dtype=bool)
+    if rule == "most_likely":
+        return np.argmax(Pn, axis=1)
+    if rule != "expected":
+        raise ValueError(f"continuation rule must be 'expected' or 'most_likely', got {rule!r}")
+    D2 = np.sum((ma.means[:, None, :] - ma.means[None, :, :]) ** 2, axis=-1)
+    cost = np.where(Pn > 0, Pn @ D2, np.inf)  # cost[s, j] = Σ_k π_sk |μ_k − μ_j|²
+    return np.where(np.isfinite(cost).any(axis=1), np.argmin(cost, axis=1), np.argmax(Pn, axis=1))
+
+
+def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_depth: int = 64,
+                   rule: str = "expected", stop_at_goal: bool = True) -> PathSet:
+    """Continue each path along the navigation chain to t_max.
+
+    From the last state s of a path, append j* (:func:`continuation_successors`, ``rule``) while
+    D / V < t_max (eq. 5.33, the same rule that ends alg. 5), the path has fewer than
+    ``max_depth`` states and s is not *absorbing*: π_ss ≥ max_{j ≠ s} π_sj (the chain most likely
+    stays — a full stop, an exit — or s has no other successor). P(n), ``first_probability`` and
+    ``stop`` stay those of the searched path (the continuation is a point estimate of its
+    completion, not a new candidate); ``distance_m`` becomes D of the continued path;
+    ``n_searched`` keeps the searched length.
 
     Parameters
     ----------
@@ -545,6 +583,7 @@ def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_dep
     speed : (N,) m/s
     t_max : float, s
     max_depth : int
+    rule : {"expected", "most_likely"}
 
     Returns
     -------
@@ -556,15 +595,18 @@ def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_dep
         return paths
     S = ma.P.shape[0]
     Pn = ma.P * ~np.eye(S, dtype=bool)
-    succ = np.argmax(Pn, axis=1)
-    p_succ = Pn[np.arange(S), succ]
+    succ = continuation_successors(ma, rule)
+    p_succ = Pn.max(axis=1)
     absorbing = (np.diag(ma.P) >= p_succ) | (p_succ <= 0)
     V = np.asarray(speed, float)[paths.aircraft]
     length = paths.length.copy()
     last = paths.last_state()
     dist = paths.distance_m.copy()
     extra = []
-    live = np.flatnonzero(~absorbing[last] & (dist < t_max * V) & (length < max_depth))
+    go = ~absorbing[last] & (dist < t_max * V) & (length < max_depth)
+    if stop_at_goal:  # an informed path ends at its goal: the destination (thesis g(k)) is reached
+        go &= ~(paths.informed[paths.aircraft] & (last == paths.goal[paths.aircraft]))
+    live = np.flatnonzero(go)
     while len(live):
         nxt = succ[last[live]]
         dist[live] += ma.step[last[live], nxt]
@@ -618,7 +660,8 @@ def search_paths(ma: ModelArrays, p_next, position, speed, params: SearchParams,
     """
     out = _search(ma, p_next, position, speed, params, active, goal)
     if params.continue_chain:
-        out = continue_paths(ma, out, speed, params.t_max, params.max_depth)
+        out = continue_paths(ma, out, speed, params.t_max, params.max_depth, params.continuation,
+                             stop_at_goal=params.stop_at_goal)
     return out
 
 

@@ -479,7 +479,8 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
     P_last = ma.P[last]
     off = P_last * (np.arange(ma.P.shape[0])[None, :] != last[:, None])
     absorbing = P_last[rows, last] >= off.max(axis=1)
-    stop = absorbing & (ma.means[last, 2] <= params.ground_alt_m)
+    at_goal = paths.informed[a] & (last == paths.goal[a]) & (paths.length == paths.n_searched)  # destination
+    stop = (absorbing | at_goal) & (ma.means[last, 2] <= params.ground_alt_m)
     tau_s[:, K - 1] = np.where(stop, V / (2.0 * params.rollout_decel), np.inf)  # V²/(2a) at V, then hold
     c[:, K - 1] = A
     end_time = t.copy()

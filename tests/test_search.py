@@ -7,8 +7,9 @@ import scipy.sparse as sp
 from hier_intent.model import NavigationState, TCPKind
 from hier_intent.navigation import NavigationModel
 from inference.matching import ModelArrays
-from inference.search import (SearchParams, StopReason, best_path_products, goal_best_probability,
-                              goal_reach_probability, informed_search, search_paths, uninformed_search)
+from inference.search import (SearchParams, StopReason, best_path_products, continuation_successors,
+                              goal_best_probability, goal_reach_probability, informed_search, search_paths,
+                              uninformed_search)
 
 SEED = 20140601
 
@@ -284,11 +285,31 @@ def test_informed_finds_a_path_whenever_one_exists_within_t_max():
     assert n_found and n_retried and n_none  # every branch of the test ran
 
 
-def test_continued_paths_reach_t_max_unless_absorbing():
+def test_continuation_successors_rules():
+    rng = np.random.default_rng(SEED + 11)
+    ma, p1, pos, V = setup(rng, N=1, S=12, branching=4, n_terminal=2)
+    Pn = ma.P * ~np.eye(ma.n_states, dtype=bool)
+    ml = continuation_successors(ma, "most_likely")
+    ex = continuation_successors(ma, "expected")
+    np.testing.assert_array_equal(ml, np.argmax(Pn, axis=1))
+    for s in range(ma.n_states):  # argmin_j Σ_k π_sk |μ_k − μ_j|² over the successors, by loops
+        succ = [j for j in range(ma.n_states) if Pn[s, j] > 0]
+        cost = [sum(Pn[s, k] * np.sum((ma.means[k] - ma.means[j]) ** 2) for k in succ) for j in succ]
+        assert ex[s] == succ[int(np.argmin(cost))]
+    assert np.any(ex != ml)  # the rules differ on this model
+    with pytest.raises(ValueError, match="continuation"):
+        continuation_successors(ma, "mode")
+    with pytest.raises(ValueError, match="continuation"):
+        SearchParams(continuation="mode")
+
+
+@pytest.mark.parametrize("rule", ["expected", "most_likely"])
+def test_continued_paths_reach_t_max_unless_absorbing(rule):
     rng = np.random.default_rng(SEED + 9)
     ma, p1, pos, V = setup(rng, N=6, S=12, n_terminal=2)
     t_max = 400.0
-    params = SearchParams(p_min=0.1, t_max=t_max)
+    params = SearchParams(p_min=0.1, t_max=t_max, continuation=rule)
+    succ = continuation_successors(ma, rule)
     bare = search_paths(ma, p1, pos, V, SearchParams(p_min=0.1, t_max=t_max, continue_chain=False))
     ps = search_paths(ma, p1, pos, V, params)
     assert len(ps) == len(bare)
@@ -301,8 +322,8 @@ def test_continued_paths_reach_t_max_unless_absorbing():
         path = ps.states[r, :ps.length[r]]
         k = ps.n_searched[r]
         assert np.array_equal(path[:k], bare.states[r, :k])  # the searched prefix is kept
-        for a, b in zip(path[k - 1:-1], path[k:]):  # the continuation: the most likely successor
-            assert b == np.argmax(Pn[a]) and not absorbing[a]
+        for a, b in zip(path[k - 1:-1], path[k:]):  # the continuation: the rule's successor
+            assert b == succ[a] and Pn[a, b] > 0 and not absorbing[a]
         n_cont += len(path) > k
         D = np.linalg.norm(ma.means[path[0]] - pos[ps.aircraft[r]]) + sum(ma.step[x, y] for x, y in
                                                                        zip(path[:-1], path[1:]))
@@ -367,6 +388,21 @@ def test_fallback_to_uninformed_when_goal_unreachable():
     assert out.n_tested[0] > ref.n_tested[0] and out.n_tested[1] == ref.n_tested[1]
     cont = search_paths(ma2, p1, pos, V, SearchParams(p_min=0.05, t_max=300.0), goal=goals)
     np.testing.assert_array_equal(cont.n_searched, out.length)  # the fallback's paths are continued too
+
+
+def test_informed_paths_stop_at_the_goal_unless_asked_to_continue():
+    rng = np.random.default_rng(SEED + 12)
+    ma, p1, pos, V = setup(rng, N=4, S=10, n_goal=1)
+    g = int(ma.goals[0])
+    goals = np.full(4, g)
+    stop = search_paths(ma, p1, pos, V, SearchParams(p_min=0.02, t_max=600.0), goal=goals)
+    cont = search_paths(ma, p1, pos, V, SearchParams(p_min=0.02, t_max=600.0, stop_at_goal=False), goal=goals)
+    assert stop.informed.any()
+    inf_rows = stop.informed[stop.aircraft]
+    assert np.all(stop.length[inf_rows] == stop.n_searched[inf_rows])  # the destination ends the path
+    assert np.all(stop.last_state()[inf_rows] == g)
+    assert np.any(cont.length[inf_rows] > cont.n_searched[inf_rows])  # the chain goes on past g
+    np.testing.assert_array_equal(cont.n_searched, stop.n_searched)
 
 
 def test_mixed_goals_batched_equals_one_by_one():

@@ -206,7 +206,7 @@ def test_informed_search_with_a_known_goal(sim, faa):
             n_inf += 1
             rows = np.arange(len(ps))
             assert np.all(ps.states[rows, ps.n_searched - 1] == gi)  # the searched path ends at the goal
-            assert np.all(ps.length >= ps.n_searched)  # then the chain continues (landing roll, circuit)
+            assert np.all(ps.length == ps.n_searched)  # the destination: not continued (roll-out)
         if upd.behavior.behavior[0] == COMPLYING:
             assert ps.goal[0] == gi
     assert n_inf > 0
@@ -273,8 +273,9 @@ def test_predict_cli_end_to_end(tmp_path, capsys):
     g = pd.read_parquet(out2)
     inf = g[g["informed"]]
     assert len(inf) and inf["path_states"].str.endswith("threshold_27").all()
-    # the chain continues past the goal (FAA model: threshold → touchdown (a full stop) or the missed approach)
-    assert (inf["path_continuation"] != "").any()
+    # the goal is the destination: informed paths are not continued past it (the uninformed ones are)
+    assert (inf["path_continuation"] == "").all()
+    assert (g.loc[~g["informed"] & (g["source"] == "intent"), "path_continuation"] != "").any()
 
 
 def test_predict_cli_errors(tmp_path, capsys):

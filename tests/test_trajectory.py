@@ -296,6 +296,30 @@ def test_combine_residual_candidate_weights():
     assert np.allclose(ts.mean[1], plain.mean[1]) and not np.allclose(ts.mean[0], plain.mean[0])
 
 
+def test_informed_path_rolls_out_at_a_ground_goal():
+    """An informed path that ends at its goal on the ground (a runway threshold, not absorbing in
+    the chain) stops there after the roll-out; the same path uninformed flies on."""
+    pts = [[0.0, 3000.0, 300.0], [3000.0, 3000.0, 150.0], [3000.0, 0.0, 0.0], [0.0, -3000.0, 300.0]]
+    kinds = [TCPKind.TURN_START] * 2 + [TCPKind.GOAL, TCPKind.TURN_START]
+    states = [NavigationState(i, kinds[i], np.array(pts[i]), 1e4, 100.0, f"s{i}") for i in range(4)]
+    P = np.zeros((4, 4))
+    P[0, 1] = P[1, 2] = P[2, 3] = 1.0
+    P[3, 3] = 1.0
+    m = NavigationModel(states, sp.csr_array(P), np.full(4, 0.25), sp.identity(4, format="csr"), "thesis")
+    ma = ModelArrays.from_model(m)
+    kin = kin_of([[200.0, 0.0, 350.0]] * 2, [[0.0, 40.0, 0.0]] * 2)
+    p1 = np.array([[1.0, 0.0, 0.0, 0.0]] * 2)
+    ps = search_paths(ma, p1, kin.position, kin.speed, SearchParams(p_min=0.5, t_max=1e4), goal=np.array([2, -1]))
+    assert ps.informed.tolist() == [True, False]
+    tr = build_trajectories(ma, ps, kin)
+    r_inf, r_uni = ps.offsets[0], ps.offsets[1]
+    assert ps.last_state()[r_inf] == 2 and ps.length[r_uni] == 4
+    t_stop = tr.end_time[r_inf] + 40.0 / (2 * TrajectoryParams().rollout_decel)
+    P_end = tr.positions([t_stop, t_stop + 200.0])
+    assert np.allclose(P_end[r_inf, 0], P_end[r_inf, 1])  # held after the roll-out
+    assert not np.allclose(P_end[r_uni, 0], P_end[r_uni, 1])
+
+
 def test_continued_paths_cover_t_max():
     """A ring without absorbing states: paths cut off by p_min continue along the chain, so each
     trajectory reaches its last state no earlier than t_max and is continuous throughout."""
