@@ -64,7 +64,7 @@ from hier_intent.model import TCPKind
 from .classifier import COMPLYING, NON_COMPLYING
 from .estimation import ReportStatus
 from .hmm import PaddedSequences, forward, forward_filter_step
-from .matching import KIND_CODES, ModelArrays
+from .matching import KIND_CODES, ModelArrays, match_navigation_states
 
 __all__ = ["FEATURES", "MODEL_FEATURES", "RECORD_COLUMNS", "FeatureMatrix", "EmissionParams", "record_features",
            "transform_features", "feature_matrix", "emission_log_likelihood", "behavior_filter",
@@ -150,9 +150,8 @@ def record_features(model, reports: pd.DataFrame, *, estimator_config="auto", wi
         mcp = (obs.kind != goal_code) & np.isfinite(obs.position).all(axis=1) if len(obs.row) else np.zeros(0, bool)
         if mcp.any():
             pos, kind, orow = obs.position[mcp], obs.kind[mcp], obs.row[mcp]
-            d = ma.means[None, :, :] - pos[:, None, :]
-            lq0 = -(d[..., 0] ** 2 + d[..., 1] ** 2) / (2.0 * ma.var_h) - d[..., 2] ** 2 / (2.0 * ma.var_v)  # eqs. 5.2–5.3
-            lq0 = np.where(ma.kind[None, :] == kind[:, None], lq0, -np.inf).max(axis=1)  # alg. 2's max
+            lq0 = match_navigation_states(ma, pos, kind).log_q0  # eqs. 5.2–5.3, −inf for other kinds
+            lq0 = lq0.max(axis=1) if lq0.shape[1] else np.full(len(pos), -np.inf)  # alg. 2's max
             o = np.lexsort((obs.t_change[mcp], orow))
             last = np.r_[orow[o][1:] != orow[o][:-1], True]  # the latest MCP of each aircraft
             last_q0[rows[orow[o][last]]] = lq0[o][last]

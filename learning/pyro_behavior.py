@@ -21,9 +21,11 @@ converges to, with the priors as regularisers (σ_min keeps a component from col
 repeated value).
 
 Semi-supervised: reports with a known label have b_t clamped (log e of the other class = −∞);
-with every report labelled the fit is supervised. Label switching (unlabelled fit): the class
-whose emissions put the higher expected standardised log-Q1 feature (``log_q1_best``, else
-``log_q1_all``) is "complying"; the classes are swapped after the fit if needed — deterministic.
+with every report labelled the fit is supervised. Label switching (unlabelled fit), fixed after
+the fit, deterministically: with ``init="threshold"`` (default; the unlabelled reports start
+from alg. 3's decision) "complying" is the class whose emission log-likelihood ratio is higher on
+the reports alg. 3 called complying; with ``init="median"`` it is the class whose emissions put
+the higher expected standardised log-Q1 feature (``log_q1_best``, else ``log_q1_all``).
 
 Randomness: the initial component means are rows drawn with ``np.random.default_rng(seed)``
 (``seed`` required, an int or a Generator); the MAP fit draws nothing. Pyro's parameter store is
@@ -282,7 +284,7 @@ class PyroBehaviorClassifier(BaseEstimator):
             pick = rng.choice(rows, size=K, replace=rows.size < K)
             mean[i] = np.where(a[pick], m[None, :], zs[pick]) if K > 1 else m[None, :]
         return {"start": np.full(S, 0.5), "stay": np.full(S, 0.99), "weights": np.full((S, K), 1.0 / K),
-                "mean": mean, "sd": sd, "p_bound": rho}
+                "mean": mean, "sd": sd, "p_bound": rho, "classes": r}
 
     # ------------------------------------------------------------------ model
     def _model_fn(self, zs, a, cont, lab, lengths):
@@ -376,7 +378,8 @@ class PyroBehaviorClassifier(BaseEstimator):
         model = self._model_fn(zs, a, fm.continuous, lab, fm.lengths)
         dt = _DTYPES[self.dtype]
         init_t = {k: torch.as_tensor(v, dtype=dt) for k, v in init.items()
-                  if (k != "weights" or int(self.n_components) > 1) and (k != "stay" or self.switch_prob is None)}
+                  if k != "classes" and (k != "weights" or int(self.n_components) > 1)
+                  and (k != "stay" or self.switch_prob is None)}
         losses = []
         with _threads(self.num_threads), pyro.get_param_store().scope():
             guide = AutoDelta(model, init_loc_fn=init_to_value(values=init_t))
@@ -414,7 +417,17 @@ class PyroBehaviorClassifier(BaseEstimator):
         s = est["stay"] if self.switch_prob is None else np.full(2, 1.0 - float(self.switch_prob))
         P = np.array([[s[0], 1 - s[0]], [1 - s[1], s[1]]])
         self.swapped_ = False
-        if not (lab >= 0).any():
+        if not (lab >= 0).any() and self.init == "threshold":
+            # complying = the class whose emissions agree with alg. 3's initial split (mean log
+            # likelihood ratio higher on the reports alg. 3 called complying)
+            r0 = init["classes"]
+            llr = np.diff(emission_log_likelihood(em, zs, a, fm.continuous), axis=1)[:, 0]
+            if 0 < r0.sum() < r0.size and llr[r0 == 1].mean() < llr[r0 == 0].mean():
+                perm = [1, 0]
+                em = EmissionParams(em.log_weights[perm], em.mean[perm], em.sd[perm], em.p_bound[perm])
+                start, P = start[perm], P[np.ix_(perm, perm)]
+                self.swapped_ = True
+        elif not (lab >= 0).any():
             q = next(n for n in ("log_q1_best", "log_q1_all") if n in fm.names)
             d = fm.names.index(q)
             zmin = float(zs[~a[:, d], d].min()) if (~a[:, d]).any() else 0.0
