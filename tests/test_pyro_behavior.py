@@ -83,6 +83,24 @@ def test_label_switching_is_fixed_deterministically():
     assert mu[1] > mu[0]
 
 
+def test_threshold_init_names_the_classes_where_the_q1_rule_fails():
+    """The no-history class can have the higher Q1 (eq. 5.24 maximises over every state): naming by
+    agreement with alg. 3's initial split gets it right, the "higher Q1" rule does not."""
+    rng = np.random.default_rng(SEED + 3)
+    L = rng.integers(150, 250, size=24)
+    b = np.repeat(np.arange(24) % 2, L)  # whole flights: 1 complying, 0 not
+    R = b.size
+    h = np.where(b == 1, rng.random(R) < 0.95, rng.random(R) < 0.1)  # complying: a valid history
+    zq = np.where(b == 1, -0.6, -0.15) + 0.1 * rng.standard_normal(R)  # −log(1 − ℓ_r): higher without history
+    z = np.column_stack([zq, np.zeros(R)])
+    a = np.column_stack([np.zeros(R, bool), ~h])
+    fm = FeatureMatrix(z, a, L, ("log_q1_best", "has_history"), np.array([True, False]))
+    thr = PyroBehaviorClassifier(seed=5, features=fm.names, n_components=1, n_steps=40).fit(fm)
+    assert ((thr.predict_proba(fm) > 0.5) == b).mean() > 0.95
+    med = PyroBehaviorClassifier(seed=5, features=fm.names, n_components=1, n_steps=40, init="median").fit(fm)
+    assert ((med.predict_proba(fm) > 0.5) == b).mean() < 0.05  # the Q1 rule names the wrong class
+
+
 def test_semi_supervised_clamps_labels():
     rng = np.random.default_rng(SEED + 2)
     fm, b, truth = sticky_chain_data(rng, n_seq=20)
