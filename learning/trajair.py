@@ -856,9 +856,10 @@ def _report(out: Path, data, m: dict, figs: list[str], seconds: float) -> None:
               f"{_fmt(rt.get('accuracy_light_wind'))}, stronger ({rt.get('n_strong_wind')}) "
               f"{_fmt(rt.get('accuracy_strong_wind'))}. Without persistence (each flight's own wind, calm → "
               f"{rt['calm_runway']}): {_fmt(rt.get('accuracy_no_persistence'))}. Train split "
-              f"{_fmt(m['runway']['train']['accuracy'])}. Sensitivity to the tailwind limit (m/s → test accuracy; "
-              f"not used to choose it): {rt.get('accuracy_by_tailwind_limit')}; train: "
-              f"{m['runway']['train'].get('accuracy_by_tailwind_limit')}.", "",
+              f"{_fmt(m['runway']['train']['accuracy'])}. Sensitivity to the tailwind limit (m/s → test / train "
+              "accuracy; not used to choose it): " + ", ".join(
+                  f"{k}: {_fmt(v)} / {_fmt(m['runway']['train'].get('accuracy_by_tailwind_limit', {}).get(k))}"
+                  for k, v in rt.get("accuracy_by_tailwind_limit", {}).items()) + ".", "",
               "## TrajAirNet protocol (observe 11 s, predict 120 s at 10 s, 3-D km, best of 5)", "",
               "| path set | minADE5 (km) | minFDE5 (km) |", "|---|---|---|"]
     if "coverage" in tp:
