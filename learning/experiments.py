@@ -23,7 +23,7 @@
 
 Sizes (:data:`SIZES`): ``thesis`` — 1,500 + 1,500 training and 1,000 + 1,000 test flights, the full
 Monte Carlo, prediction scored every 5th report; ``small`` (default) — 150 + 150 and 100 + 100, the
-quick Monte Carlo, every 10th report (1–5 minutes on 2 cores, idle to busy); ``tiny`` — a few dozen flights, for
+quick Monte Carlo, every 10th report (1–8 minutes on 2 cores, idle to busy); ``tiny`` — a few dozen flights, for
 the tests. Nothing is cached unless ``--cache DIR`` is given: then the simulated data sets and the
 learned model are stored under ``DIR/<size>-seed<S>-<hash>/`` and reused (each reuse is printed).
 
