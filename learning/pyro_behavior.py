@@ -120,9 +120,13 @@ def _labels_per_row(y, X, fm: FeatureMatrix) -> np.ndarray:
     if isinstance(y, pd.Series):
         if fm.flight_ids is None:
             raise ValueError("per-flight labels need records with flight ids")
-        lab = y.reindex([str(f) for f in fm.flight_ids])
-        v = np.where(lab.isna().to_numpy(), -1, lab.fillna(False).astype(bool).to_numpy().astype(np.int8))
-        return np.repeat(v.astype(np.int8), fm.lengths)
+        lab = y.copy()
+        lab.index = lab.index.astype(str)
+        lab = lab.reindex([str(f) for f in fm.flight_ids])
+        known = lab.notna().to_numpy()
+        v = np.full(len(lab), -1, np.int8)
+        v[known] = lab[known].astype(bool).to_numpy()
+        return np.repeat(v, fm.lengths)
     a = np.asarray(y)
     if a.shape != (fm.n_reports,):
         raise ValueError(f"labels must have one entry per report ({fm.n_reports}), got shape {a.shape}")

@@ -109,6 +109,16 @@ def test_semi_supervised_clamps_labels():
     assert clf.labelled_share_ == pytest.approx(0.5, abs=0.01)
     assert not clf.swapped_
     assert ((clf.predict_proba(fm) > 0.5) == b).mean() > 0.97
+    # per-flight labels for half the flights (a Series by flight id; the others unlabelled)
+    ids = tuple(f"f{i}" for i in range(fm.lengths.size))
+    fm_ids = FeatureMatrix(fm.z, fm.bound, fm.lengths, NAMES, fm.continuous, flight_ids=ids)
+    seq = fm.sequence_index()
+    const = np.array([np.all(b[seq == i] == b[o]) for i, o in enumerate(fm.offsets)])  # no switch in the flight
+    pick = np.flatnonzero(const)[::2]
+    ser = pd.Series(b[fm.offsets[pick]].astype(bool), index=[ids[i] for i in pick])
+    semi = PyroBehaviorClassifier(seed=4, features=NAMES, n_components=1, n_steps=60).fit(fm_ids, ser)
+    assert pick.size > 0 and semi.labelled_share_ == pytest.approx(fm.lengths[pick].sum() / fm.n_reports)
+    assert ((semi.predict_proba(fm_ids) > 0.5) == b).mean() > 0.95
     with pytest.raises(ValueError, match="1 \\(complying\\)"):
         PyroBehaviorClassifier(seed=4, features=NAMES, n_steps=2).fit(fm, np.full(fm.n_reports, 2))
 
