@@ -56,6 +56,7 @@ from threadpoolctl import threadpool_limits
 
 from inference.behavior_hmm import (FEATURES, MODEL_FEATURES, EmissionParams, FeatureMatrix, behavior_filter,
                                     emission_log_likelihood, feature_matrix, record_features)
+from learning.pyro_hmm import torch_threads
 
 __all__ = ["PyroBehaviorClassifier", "BEHAVIOR_CLASSIFIER_FORMAT", "BEHAVIOR_CLASSIFIER_VERSION",
            "record_behavior_features", "behavior_classifier_comparison", "trajair_behavior_comparison",
@@ -74,22 +75,6 @@ def _seed_int(seed) -> int:
     if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
         return int(seed)
     raise ValueError("seed must be an int or a numpy.random.Generator (no default)")
-
-
-class _threads:
-    """torch intra-op threads set to n (None: unchanged), restored on exit."""
-
-    def __init__(self, n):
-        self.n = n
-
-    def __enter__(self):
-        self.prev = torch.get_num_threads()
-        if self.n is not None:
-            torch.set_num_threads(int(self.n))
-
-    def __exit__(self, *exc):
-        torch.set_num_threads(self.prev)
-        return False
 
 
 def _groups(lengths: np.ndarray):
@@ -385,7 +370,7 @@ class PyroBehaviorClassifier(BaseEstimator):
                   if k != "classes" and (k != "weights" or int(self.n_components) > 1)
                   and (k != "stay" or self.switch_prob is None)}
         losses = []
-        with _threads(self.num_threads), pyro.get_param_store().scope():
+        with torch_threads(self.num_threads), pyro.get_param_store().scope():
             guide = AutoDelta(model, init_loc_fn=init_to_value(values=init_t))
             n = int(self.n_steps)
             if self.optimizer == "adam":

@@ -253,7 +253,7 @@ def hmm_model(batch, conc_start, conc_trans, conc_emit, mask_start, mask_trans, 
         pyro.factor("y", forward_log_likelihood(start, trans, emit, obs, lengths))  # log p(Y^l | λ)
 
 
-class _threads:
+class torch_threads:
     """Context: torch intra-op threads set to n (None: unchanged), restored on exit."""
 
     def __init__(self, n):
@@ -408,7 +408,7 @@ class PyroMAPHMM(_PyroHMMBase):
             hmm_model(batch, *conc, *tmask)
 
         losses = []
-        with _threads(self.num_threads), pyro.get_param_store().scope():
+        with torch_threads(self.num_threads), pyro.get_param_store().scope():
             guide = AutoDelta(model, init_loc_fn=init_to_value(values=init))
             n = int(self.n_steps)
             if self.optimizer == "adam":
@@ -600,7 +600,7 @@ class PyroVIHMM(_PyroHMMBase):
                 pyro.sample("emissionprob", MaskedDirichlet(a_e, tmask[2]))
 
         elbo = []
-        with _threads(self.num_threads), torch.random.fork_rng(devices=[]), \
+        with torch_threads(self.num_threads), torch.random.fork_rng(devices=[]), \
                 pyro.get_param_store().scope():
             torch.manual_seed(seed)
             n = int(self.n_steps)
