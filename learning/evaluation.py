@@ -71,7 +71,8 @@ from inference.trajectory import build_trajectories, combine_paths
 
 __all__ = ["EvaluationSettings", "flight_labels", "record_classification", "classifier_metrics",
            "choose_operating_point", "tpr_at_fpr", "run_prediction", "PredictionSums", "prediction_metrics",
-           "informed_metrics", "search_cost_metrics", "duration_share", "prediction_breakdown", "evaluate_dataset", "method_names"]
+           "informed_metrics", "search_cost_metrics", "duration_share", "prediction_breakdown", "evaluate_dataset", "method_names",
+           "flight_chunks", "pool_map", "resolve_n_jobs", "history_rule"]
 
 
 @dataclass(frozen=True)
@@ -195,7 +196,7 @@ def flight_labels(truth: pd.DataFrame) -> pd.DataFrame:
 
 
 # ====================================================================== pool
-def _chunks(reports: pd.DataFrame, n_jobs: int, per_worker: int = 4, lo: int = 8, hi: int = 64) -> list[list[str]]:
+def flight_chunks(reports: pd.DataFrame, n_jobs: int, per_worker: int = 4, lo: int = 8, hi: int = 64) -> list[list[str]]:
     """Flights cut into chunks, longest first (independent of ``n_jobs`` only through the size)."""
     sizes = reports.groupby("flight_id", sort=False).size().sort_values(ascending=False, kind="stable")
     ids = sizes.index.astype(str).tolist()
@@ -203,7 +204,7 @@ def _chunks(reports: pd.DataFrame, n_jobs: int, per_worker: int = 4, lo: int = 8
     return [ids[i:i + size] for i in range(0, len(ids), size)]
 
 
-def _pool_map(fn, tasks, n_jobs: int, desc: str, weights, progress: bool):
+def pool_map(fn, tasks, n_jobs: int, desc: str, weights, progress: bool):
     """Run ``fn(task)`` for every task (a process pool when n_jobs > 1); results in task order."""
     from tqdm.auto import tqdm
 
@@ -232,7 +233,8 @@ def _pool_map(fn, tasks, n_jobs: int, desc: str, weights, progress: bool):
     return out
 
 
-def _n_jobs(n_jobs) -> int:
+def resolve_n_jobs(n_jobs) -> int:
+    """Worker processes: every available core when ``None``; a count ≥ 1 otherwise (ValueError below 1)."""
     if n_jobs is None:
         return available_cores()
     if int(n_jobs) < 1:
@@ -273,13 +275,13 @@ def record_classification(model: NavigationModel, reports: pd.DataFrame, *, conf
     """
     from inference.extraction import estimator_config_for
 
-    jobs = _n_jobs(n_jobs)
+    jobs = resolve_n_jobs(n_jobs)
     cfg = estimator_config_for(reports) if config is None else config
     reports = reports.assign(flight_id=reports["flight_id"].astype(str))
     by = dict(tuple(reports.groupby("flight_id", sort=False)))
-    chunks = _chunks(reports, jobs)
+    chunks = flight_chunks(reports, jobs)
     tasks = [(model, pd.concat([by[f] for f in ch], ignore_index=True), cfg) for ch in chunks]
-    res = _pool_map(_classify_task, tasks, jobs, desc, [len(t[1]) for t in tasks], progress)
+    res = pool_map(_classify_task, tasks, jobs, desc, [len(t[1]) for t in tasks], progress)
     out = pd.concat([r[0] for r in res], ignore_index=True)
     out.attrs["n_reports"] = int(sum(r[1] for r in res))
     return out
@@ -712,7 +714,7 @@ def run_prediction(model: NavigationModel, reports: pd.DataFrame, truth: pd.Data
     """
     from inference.extraction import estimator_config_for
 
-    jobs = _n_jobs(n_jobs)
+    jobs = resolve_n_jobs(n_jobs)
     cfg = estimator_config_for(reports) if config is None else config
     reports = reports.assign(flight_id=reports["flight_id"].astype(str))
     truth = truth.assign(flight_id=truth["flight_id"].astype(str))
@@ -723,11 +725,11 @@ def run_prediction(model: NavigationModel, reports: pd.DataFrame, truth: pd.Data
     by_t = dict(tuple(truth.groupby("flight_id", sort=False)))
     empty_t = truth.iloc[:0]
     tasks = []
-    for ch in _chunks(reports, jobs):
+    for ch in flight_chunks(reports, jobs):
         fr = pd.concat([by_r[f] for f in ch], ignore_index=True)
         tr = pd.concat([by_t.get(f, empty_t) for f in ch], ignore_index=True)
         tasks.append((model, unlearned, fr, tr, labels.loc[ch], cfg, settings, float(p_cl_min), float(tau_cl)))
-    res = _pool_map(_prediction_task, tasks, jobs, "predict", [len(t[2]) for t in tasks], progress)
+    res = pool_map(_prediction_task, tasks, jobs, "predict", [len(t[2]) for t in tasks], progress)
     total = PredictionSums.empty(settings)
     for r in res:
         total.add(r)
@@ -891,7 +893,7 @@ def search_cost_metrics(sums: PredictionSums) -> list[dict]:
 
 
 # ====================================================================== all of it
-def _history_rule(model: NavigationModel, settings: EvaluationSettings) -> bool:
+def history_rule(model: NavigationModel, settings: EvaluationSettings) -> bool:
     """Alg. 4's no-history rule of the sweep: the settings' override, else the model's record."""
     if settings.no_history_resets is not None:
         return bool(settings.no_history_resets)
@@ -941,11 +943,11 @@ def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.Da
         unlearned = with_inference_settings(faa_pattern_model(model.airport), rec.get(MATCH_GATE_KEY),
                                             rec.get(NO_HISTORY_KEY))
     rec = record_classification(model, reports, config=cfg, n_jobs=n_jobs, progress=progress)
-    cl = classifier_metrics(rec, labels, settings, chosen, _history_rule(model, settings))
+    cl = classifier_metrics(rec, labels, settings, chosen, history_rule(model, settings))
     if reference_classifier:
         rec_u = record_classification(unlearned, reports, config=cfg, n_jobs=n_jobs, progress=progress,
                                       desc="classify (unlearned)")
-        ref = classifier_metrics(rec_u, labels, settings, None, _history_rule(unlearned, settings))
+        ref = classifier_metrics(rec_u, labels, settings, None, history_rule(unlearned, settings))
         cl["unlearned_reference"] = {k: ref[k] for k in ("roc", "tpr_at_fpr_0.05", "tpr_at_fpr_0.05_by_tau",
                                                          "at_p_cl_min_1e-4_tau_0", "chosen")}
     ch = cl["chosen"]

@@ -606,15 +606,15 @@ def record_behavior_features(model, reports: pd.DataFrame, *, config=None, n_job
     """
     from inference.extraction import estimator_config_for
 
-    from .evaluation import _chunks, _n_jobs, _pool_map
+    from .evaluation import flight_chunks, resolve_n_jobs, pool_map
 
-    jobs = _n_jobs(n_jobs)
+    jobs = resolve_n_jobs(n_jobs)
     cfg = estimator_config_for(reports) if config is None else config
     reports = reports.assign(flight_id=reports["flight_id"].astype(str))
     by = dict(tuple(reports.groupby("flight_id", sort=False)))
     tasks = [(model, pd.concat([by[f] for f in ch], ignore_index=True), cfg, float(window_s))
-             for ch in _chunks(reports, jobs)]
-    res = _pool_map(_features_task, tasks, jobs, desc, [len(t[1]) for t in tasks], progress)
+             for ch in flight_chunks(reports, jobs)]
+    res = pool_map(_features_task, tasks, jobs, desc, [len(t[1]) for t in tasks], progress)
     out = pd.concat([r[0] for r in res], ignore_index=True)
     out.attrs["n_reports"] = int(sum(r[1] for r in res))
     return out
@@ -795,12 +795,12 @@ def behavior_classifier_comparison(model, train_reports, train_truth, test_repor
                                       desc="features (train)")
     rec_te = record_behavior_features(model, test_reports, config=config, n_jobs=n_jobs, progress=progress,
                                       desc="features (test)")
-    from .evaluation import EvaluationSettings, _history_rule
+    from .evaluation import EvaluationSettings, history_rule
 
     settings = EvaluationSettings() if settings is None else settings
     out = _compare(rec_tr, rec_te, lab_train, lab_test, rng=rng, labelled=labelled, features=features,
                    classifier_kwargs=classifier_kwargs, settings=settings,
-                   no_history_resets=_history_rule(model, settings))
+                   no_history_resets=history_rule(model, settings))
     if return_records:
         out["records"] = {"train": rec_tr, "test": rec_te}
         out["p_complying"] = out["classifier"].predict_proba(rec_te)
