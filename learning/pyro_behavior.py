@@ -56,7 +56,7 @@ from threadpoolctl import threadpool_limits
 
 from inference.behavior_hmm import (FEATURES, MODEL_FEATURES, EmissionParams, FeatureMatrix, behavior_filter,
                                     emission_log_likelihood, feature_matrix, record_features)
-from learning.pyro_hmm import torch_threads
+from learning.pyro_hmm import lbfgs_map, torch_threads
 
 __all__ = ["PyroBehaviorClassifier", "BEHAVIOR_CLASSIFIER_FORMAT", "BEHAVIOR_CLASSIFIER_VERSION",
            "record_behavior_features", "behavior_classifier_comparison", "trajair_behavior_comparison",
@@ -378,21 +378,8 @@ class PyroBehaviorClassifier(BaseEstimator):
                 for _ in range(n):
                     losses.append(svi.step())
             else:
-                guide()
-                params = list(guide.parameters())
-                loss_fn = Trace_ELBO().differentiable_loss
-                opt = torch.optim.LBFGS(params, lr=1.0, max_iter=n, max_eval=int(1.25 * n) + 1,
-                                        tolerance_grad=1e-7, tolerance_change=1e-10, history_size=20,
-                                        line_search_fn="strong_wolfe")
-
-                def closure():
-                    opt.zero_grad()
-                    loss = loss_fn(model, guide)
-                    loss.backward()
-                    losses.append(float(loss.detach()))
-                    return loss
-
-                opt.step(closure)
+                losses += lbfgs_map(model, guide, n, max_eval=int(1.25 * n) + 1, tolerance_grad=1e-7,
+                                    tolerance_change=1e-10)
             with torch.no_grad():
                 est = {k: v.detach().to(torch.float64).numpy() for k, v in guide.median().items()}
         if not np.isfinite(losses[-1]):

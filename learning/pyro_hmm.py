@@ -253,6 +253,30 @@ def hmm_model(batch, conc_start, conc_trans, conc_emit, mask_start, mask_trans, 
         pyro.factor("y", forward_log_likelihood(start, trans, emit, obs, lengths))  # log p(Y^l | λ)
 
 
+def lbfgs_map(model, guide, max_iter: int, *, max_eval: int, tolerance_grad: float,
+              tolerance_change: float) -> list[float]:
+    """MAP fit of an ``AutoDelta`` guide by L-BFGS (strong Wolfe) on the Pyro ``Trace_ELBO`` loss.
+
+    Returns the loss (−log joint density, up to a constant) at every evaluation.
+    """
+    guide()  # creates the guide's parameters
+    loss_fn = Trace_ELBO().differentiable_loss
+    opt = torch.optim.LBFGS(list(guide.parameters()), lr=1.0, max_iter=int(max_iter), max_eval=int(max_eval),
+                            tolerance_grad=tolerance_grad, tolerance_change=tolerance_change,
+                            history_size=20, line_search_fn="strong_wolfe")
+    losses: list[float] = []
+
+    def closure():
+        opt.zero_grad()
+        loss = loss_fn(model, guide)
+        loss.backward()
+        losses.append(float(loss.detach()))
+        return loss
+
+    opt.step(closure)
+    return losses
+
+
 class torch_threads:
     """Context: torch intra-op threads set to n (None: unchanged), restored on exit."""
 
@@ -418,21 +442,7 @@ class PyroMAPHMM(_PyroHMMBase):
                 for _ in range(n):
                     losses.append(svi.step())
             else:  # L-BFGS on the guide's unconstrained parameters, same Pyro objective
-                guide()  # creates the parameters
-                params = list(guide.parameters())
-                loss_fn = Trace_ELBO().differentiable_loss
-                opt = torch.optim.LBFGS(params, lr=1.0, max_iter=n, max_eval=n,
-                                        tolerance_grad=0.0, tolerance_change=1e-12,
-                                        history_size=20, line_search_fn="strong_wolfe")
-
-                def closure():
-                    opt.zero_grad()
-                    loss = loss_fn(model, guide)
-                    loss.backward()
-                    losses.append(float(loss.detach()))
-                    return loss
-
-                opt.step(closure)
+                losses += lbfgs_map(model, guide, n, max_eval=n, tolerance_grad=0.0, tolerance_change=1e-12)
             with torch.no_grad():
                 est = guide.median()
                 out = [est[k].to(torch.float64).numpy().copy()
