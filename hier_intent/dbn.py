@@ -1219,14 +1219,12 @@ def plot_dbn_samples(params: DBNParameters, reports: pd.DataFrame, truth: pd.Dat
     -------
     Path
     """
-    from pathlib import Path
-
     from matplotlib import colormaps
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     from .airports import load_airport
-    from .plotting import KIND_COLORS, draw_airport
+    from .plotting import KIND_COLORS, draw_airport, save_png, style_track_axes
     from .units import m_to_ft
 
     ap = load_airport(airport or params.airport) if not hasattr(airport, "runways") else airport
@@ -1260,20 +1258,6 @@ def plot_dbn_samples(params: DBNParameters, reports: pd.DataFrame, truth: pd.Dat
             ax_a.plot(t_min, np.where(mask, m_to_ft(r["alt_m"].to_numpy()), np.nan), color=c, lw=1.0, ls=ls)
         ax_g.plot(e[0], n[0], "o", color=c, ms=4, zorder=4, label=f"{fid} → {tr['goal'].iloc[0]}")
     ax_g.plot([], [], color="k", ls=":", label="non-complying")
-    ax_g.set_aspect("equal", adjustable="datalim")
-    ax_g.set_xlabel("east (km)")
-    ax_g.set_ylabel("north (km)")
-    ax_g.set_title("ground track (dot: first report)")
-    ax_g.grid(True, lw=0.3, alpha=0.5)
-    ax_g.legend(fontsize=6, loc="best", ncol=2)
-    ax_a.axhline(float(m_to_ft(ap.pattern_altitude_m)), color="0.45", ls="--", lw=0.8)
-    ax_a.axhline(0.0, color="k", lw=0.8)
-    ax_a.set_xlabel("time since the flight's first report (min)")
-    ax_a.set_ylabel("reported altitude above the field (ft)")
-    ax_a.set_title("altitude profile")
-    ax_a.grid(True, lw=0.3, alpha=0.5)
+    style_track_axes(ax_g, ax_a, ap, "km", legend_ncol=2, altitude_label="reported altitude above the field (ft)")
     fig.suptitle(title or f"{ap.name}: {len(ids)} flights sampled from the DBN")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, format="png")
-    return path
+    return save_png(fig, path)

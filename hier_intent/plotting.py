@@ -140,22 +140,33 @@ def plot_flights(reports: pd.DataFrame, airport, flight_ids=None, truth: pd.Data
     if truth_tracks:
         ax_g.plot([], [], color="k", lw=0.6, label="truth")
 
+    style_track_axes(ax_g, ax_a, ap, distance_unit, legend_ncol=2 if len(ids) > 6 else 1)
+    fig.suptitle(title or f"{ap.name}: {len(ids)} flight{'s' if len(ids) != 1 else ''}")
+    return save_png(fig, path)
+
+
+def style_track_axes(ax_g, ax_a, ap, distance_unit: str = "km", *, legend_ncol: int = 1,
+                     altitude_label: str = "altitude above the field (ft)") -> None:
+    """Labels, grid and legend of a ground-track panel and an altitude-profile panel (pattern altitude dashed)."""
     ax_g.set_aspect("equal", adjustable="datalim")
     ax_g.set_xlabel(f"east ({distance_unit})")
     ax_g.set_ylabel(f"north ({distance_unit})")
     ax_g.set_title("ground track (dot: first report)")
     ax_g.grid(True, lw=0.3, alpha=0.5)
-    ax_g.legend(fontsize=7, loc="best", ncol=2 if len(ids) > 6 else 1)
+    ax_g.legend(fontsize=7, loc="best", ncol=legend_ncol)
     pa_ft = float(m_to_ft(ap.pattern_altitude_m))
     ax_a.axhline(pa_ft, color="0.45", ls="--", lw=0.8)
     ax_a.annotate(f"pattern altitude {pa_ft:.0f} ft", (0.0, pa_ft), xycoords=("axes fraction", "data"),
                   xytext=(3, 2), textcoords="offset points", fontsize=7, color="0.35")
     ax_a.axhline(0.0, color="k", lw=0.8)
     ax_a.set_xlabel("time since the flight's first report (min)")
-    ax_a.set_ylabel("altitude above the field (ft)")
+    ax_a.set_ylabel(altitude_label)
     ax_a.set_title("altitude profile")
     ax_a.grid(True, lw=0.3, alpha=0.5)
-    fig.suptitle(title or f"{ap.name}: {len(ids)} flight{'s' if len(ids) != 1 else ''}")
+
+
+def save_png(fig, path) -> Path:
+    """Write ``fig`` as PNG to ``path`` (parent directories created); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, format="png")
@@ -325,7 +336,4 @@ def plot_navigation_model(model, airport, path, tracks=None, max_tracks: int = 3
     ds = model.data_summary
     sub = f" — learned from {ds['flights']} flights, {ds.get('hours', 0.0):.1f} h" if ds.get("flights") else ""
     fig.suptitle(title or f"navigation model at {ap.name}{sub}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, format="png")
-    return path
+    return save_png(fig, path)
