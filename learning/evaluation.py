@@ -163,6 +163,11 @@ def method_names(settings: EvaluationSettings) -> list[str]:
         out.append(f"learned_pmin_{_key(p)}")
     for p in settings.prediction_p_min:
         out.append(f"learned_most_likely_pmin_{_key(p)}")
+    # the thesis's protocol (module docstring, item 2, "thesis protocol"): the same methods scored
+    # only where the learned prediction's window covers the look-ahead
+    out += ["thesis_state_only", "thesis_mode_only", "thesis_unlearned"]
+    for p in settings.prediction_p_min:
+        out += [f"thesis_learned_pmin_{_key(p)}", f"thesis_learned_most_likely_pmin_{_key(p)}"]
     return out
 
 
@@ -526,10 +531,11 @@ def _truth_at(keys, span, t0, tpos, flights, times):
     return pos, ok
 
 
-def _predict_paths(ma, paths, kin, traj_params, la, fallback):
+def _predict_paths(ma, paths, kin, traj_params, la, fallback, thesis_window=None):
     """Mean and most likely predicted positions (B, Q, 3) as the tracker forms them
     (:func:`inference.tracker.predict`), the path trajectories and each aircraft's most likely
-    path row (−1: none)."""
+    path row (−1: none). With ``thesis_window = (t_max, min_window)`` also the thesis-protocol
+    prediction (:func:`_thesis_window`): its mean, most likely path and their (B, Q) masks."""
     traj = build_trajectories(ma, paths, kin, traj_params)
     pos = traj.positions(la)
     ts = combine_paths(paths, pos, traj.within_path(la), la,
@@ -537,7 +543,51 @@ def _predict_paths(ma, paths, kin, traj_params, la, fallback):
     has = paths.n_paths > 0
     mean = np.where(has[:, None, None], ts.mean, fallback)
     most = np.where(has[:, None, None], ts.most_likely, fallback)
-    return mean, most, traj, ts.most_likely_path
+    if thesis_window is None:
+        return mean, most, traj, ts.most_likely_path
+    thesis = _thesis_window(paths, pos, traj, la, ts.most_likely_path, mean, most, fallback, *thesis_window)
+    return mean, most, traj, ts.most_likely_path, thesis
+
+
+def _thesis_window(paths, pos, traj, la, ml, mean_all, most_all, fallback, t_max: float, min_window: float):
+    """The thesis's variable prediction window (thesis §5.4.2, §6.1.3; THESIS.md §6–7).
+
+    A path predicts only up to its own duration d = min(arrival at the last state the search found
+    (``searched_end_time``, alg. 5 before any chain continuation), t_max); an aircraft's prediction
+    at look-ahead τ is the probability-weighted mean over its paths with d ≥ τ (eq. 5.1, renormalised
+    over those paths) and exists where one exists. The minimum window (40 s, thesis §6.1.3) is
+    always predicted: there, without a covering path, the all-path mean (or, without paths, the
+    no-intent propagation ``fallback``, §5.4.1).
+
+    Returns
+    -------
+    mean, most : (B, Q, 3) m
+    mean_ok, most_ok : (B, Q) bool
+        Where the probability-weighted mean / the most likely path (first segment most likely)
+        predicts.
+    """
+    B, Q = mean_all.shape[:2]
+    short = la[None, :] <= min_window  # (1, Q)
+    if len(paths) == 0:
+        ok = np.broadcast_to(short, (B, Q)).copy()
+        return fallback, fallback, ok, ok.copy()
+    dur = np.minimum(traj.searched_end_time, t_max)  # (n,) s
+    cover = la[None, :] <= dur[:, None] + 1e-9  # (n, Q)
+    w = paths.probability[:, None] * cover  # P(n) where the path covers τ
+    wsum = np.zeros((B, Q))
+    num = np.zeros((B, Q, 3))
+    np.add.at(wsum, paths.aircraft, w)
+    np.add.at(num, paths.aircraft, w[..., None] * pos)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cov_mean = num / np.where(wsum > 0, wsum, 1.0)[..., None]
+    has_cover = wsum > 0
+    mean = np.where(has_cover[..., None], cov_mean, mean_all)
+    mean_ok = has_cover | short
+    has = ml >= 0
+    ml_cover = np.zeros((B, Q), bool)
+    ml_cover[has] = cover[ml[has]]
+    most_ok = ml_cover | short
+    return mean, most_all, mean_ok, most_ok
 
 
 def _add_error(sums: PredictionSums, method: str, pred, truth, mask) -> None:
@@ -611,7 +661,10 @@ def _prediction_chunk(model, unlearned, frame, truth, labels, config, settings: 
             ps = search_paths(ma, beh.p_next, kin.position, spd, SearchParams(p_min=p, t_max=settings.t_max),
                               active=comp)
             need_pos = p in settings.prediction_p_min or p == settings.informed_p_min
-            if need_pos:
+            if p in settings.prediction_p_min:
+                mean, most, traj, ml, (th_mean, th_most, th_ok, th_most_ok) = _predict_paths(
+                    ma, ps, kin, tp, la, pr.mode_only, thesis_window=(settings.t_max, NO_INTENT_WINDOW_S))
+            elif need_pos:
                 mean, most, traj, ml = _predict_paths(ma, ps, kin, tp, la, pr.mode_only)
             else:
                 traj = build_trajectories(ma, ps, kin, tp)
@@ -627,6 +680,12 @@ def _prediction_chunk(model, unlearned, frame, truth, labels, config, settings: 
             if p in settings.prediction_p_min:
                 _add_error(sums, f"learned_pmin_{_key(p)}", mean, tru, mask)
                 _add_error(sums, f"learned_most_likely_pmin_{_key(p)}", most, tru, mask)
+                _add_error(sums, f"thesis_learned_pmin_{_key(p)}", th_mean, tru, mask & th_ok)
+                _add_error(sums, f"thesis_learned_most_likely_pmin_{_key(p)}", th_most, tru, mask & th_most_ok)
+                if p == settings.main_p_min:
+                    th_mask = mask & th_ok
+                    _add_error(sums, "thesis_state_only", pr.state_only, tru, th_mask)
+                    _add_error(sums, "thesis_mode_only", pr.mode_only, tru, th_mask)
                 sums.n_intent[_key(p)] += int((scored & (ps.n_paths > 0)).sum())
             if p in settings.duration_p_min:
                 h = sums.durations[_key(p)]
@@ -669,6 +728,7 @@ def _prediction_chunk(model, unlearned, frame, truth, labels, config, settings: 
             meanF, _, _, _ = _predict_paths(trkF.ma, psF, outF.kinematics, trkF.params.trajectory, la,
                                          outF.prediction.mode_only)
             _add_error(sums, "unlearned", meanF, tru, mask & rowsF[:, None])
+            _add_error(sums, "thesis_unlearned", meanF, tru, th_mask & rowsF[:, None])
             sums.n_unlearned_intent += int((rowsF & (psF.n_paths > 0)).sum())
             e2F = np.where(rowsF, np.sum((meanF[:, qd] - tru[:, qd]) ** 2, axis=-1), np.nan)
         if scored.any():
@@ -762,7 +822,8 @@ def prediction_metrics(sums: PredictionSums, settings: EvaluationSettings) -> di
     rms = {m: _rms(sums.sse[i], sums.count[i]) for i, m in enumerate(sums.methods)}
     out_rms = {}
     for m, v in rms.items():
-        out_rms[m] = _list(v)
+        if not m.startswith("thesis_"):
+            out_rms[m] = _list(v)
     out_rms["learned_most_likely"] = out_rms[f"learned_most_likely_pmin_{_key(settings.main_p_min)}"]
     lo, hi = settings.window_s
     w = (la >= lo) & (la <= hi)
@@ -783,6 +844,30 @@ def prediction_metrics(sums: PredictionSums, settings: EvaluationSettings) -> di
             "share_of_window_pmin_0.2_not_worse_than_0.05": share(best <= main * (1 + 1e-9)),
         }
     cnt = sums.count[sums.methods.index(f"learned_pmin_{_key(settings.main_p_min)}")]
+    # the thesis protocol: the same claims where the learned prediction's window covers τ
+    th = {m[len("thesis_"):]: v for m, v in rms.items() if m.startswith("thesis_")}
+    th_main = th[f"learned_pmin_{_key(settings.main_p_min)}"]
+    th_cnt = sums.count[sums.methods.index(f"thesis_learned_pmin_{_key(settings.main_p_min)}")]
+    with np.errstate(invalid="ignore"):
+        th_stmt = {
+            "share_of_window_learned_2x_below_state_only": share(2.0 * th_main < th["state_only"]),
+            "share_of_window_learned_2x_below_mode_only": share(2.0 * th_main < th["mode_only"]),
+            "share_of_window_learned_below_unlearned": share(th_main < th["unlearned"]),
+            "share_of_window_pmin_0.2_not_worse_than_0.05":
+                share(th[f"learned_pmin_{_key(best_key)}"] <= th_main * (1 + 1e-9)),
+        }
+    th_rms = {m: _list(v) for m, v in th.items()}
+    th_rms["learned_most_likely"] = th_rms[f"learned_most_likely_pmin_{_key(settings.main_p_min)}"]
+    thesis_protocol = {
+        "definition": "thesis §5.4.2/§6.1.3: a path predicts up to its own duration (arrival at the last "
+                      "state alg. 5 found, ≤ t_max); at look-ahead τ the prediction is the probability-weighted "
+                      "mean over the paths lasting to τ, scored only where one exists (always up to the 40 s "
+                      "minimum window); every method is scored on those same (report, τ) pairs",
+        "rms_error_m": th_rms,
+        "n_scored_by_lookahead": [int(v) for v in th_cnt],
+        "coverage_by_lookahead": [float(a / b) if b else None for a, b in zip(th_cnt, cnt)],
+        "window_statements": th_stmt,
+    }
     return {
         "lookahead_s": [float(v) for v in la],
         "rms_error_m": out_rms,
@@ -797,6 +882,7 @@ def prediction_metrics(sums: PredictionSums, settings: EvaluationSettings) -> di
         "breakdown": prediction_breakdown(sums),
         "window_s": list(settings.window_s),
         "window_statements": stmt,
+        "thesis_protocol": thesis_protocol,
     }
 
 

@@ -286,3 +286,57 @@ def test_published_comparison_rows():
     assert rows["mode-only / learned RMS at 200 s"]["better"] == "no"
     assert rows["RMS(p_min 0.2) / RMS(p_min 0.05) at 200 s"]["better"] == "yes"
     assert any(q.startswith("chosen operating point (") and r["better"] == "no" for q, r in rows.items())
+
+
+# ====================================================================== thesis protocol
+def test_thesis_window_by_hand():
+    """Variable prediction window (thesis §5.4.2, §6.1.3): a path predicts only up to its own
+    duration; the mean renormalises over the paths that last; the 40 s minimum window is kept."""
+    from types import SimpleNamespace
+
+    from learning.evaluation import _thesis_window
+
+    la = np.array([0.0, 30.0, 60.0, 120.0])
+    # aircraft 0: two paths (P 0.6 lasting 100 s, P 0.2 lasting 200 s); aircraft 1: one 20 s path;
+    # aircraft 2: no path
+    paths = SimpleNamespace(probability=np.array([0.6, 0.2, 0.5]), aircraft=np.array([0, 0, 1]))
+    traj = SimpleNamespace(searched_end_time=np.array([100.0, 200.0, 20.0]))
+    pos = np.zeros((3, 4, 3))
+    pos[0, :, 0], pos[1, :, 0], pos[2, :, 0] = 10.0, 20.0, 30.0
+    mean_all = np.full((3, 4, 3), -1.0)
+    fallback = np.full((3, 4, 3), -2.0)
+    ml = np.array([0, 2, -1])
+
+    class P(SimpleNamespace):
+        def __len__(self):
+            return 3
+
+    mean, most, ok, most_ok = _thesis_window(P(**vars(paths)), pos, traj, la, ml, mean_all, mean_all, fallback,
+                                             t_max=300.0, min_window=40.0)
+    # both paths cover 0–60 s: (0.6·10 + 0.2·20) / 0.8 = 12.5; at 120 s only the second: 20
+    assert mean[0, :3, 0] == pytest.approx([12.5] * 3) and mean[0, 3, 0] == pytest.approx(20.0)
+    assert ok[0].all() and most_ok[0].tolist() == [True, True, True, False]  # ML path ends at 100 s
+    # aircraft 1: the 20 s path, then the all-path mean inside the 40 s minimum window, then nothing
+    assert mean[1, 0, 0] == pytest.approx(30.0) and mean[1, 1, 0] == pytest.approx(-1.0)
+    assert ok[1].tolist() == [True, True, False, False]
+    # aircraft 2 (no path): only the minimum window
+    assert ok[2].tolist() == [True, True, False, False]
+    # t_max caps a path's duration
+    _, _, ok2, _ = _thesis_window(P(**vars(paths)), pos, traj, la, ml, mean_all, mean_all, fallback,
+                                  t_max=50.0, min_window=40.0)
+    assert ok2[0].tolist() == [True, True, False, False]
+
+
+def test_thesis_protocol_metrics_present(tiny):
+    pr = json.loads((tiny / "metrics.json").read_text())["prediction"]
+    th = pr["thesis_protocol"]
+    la = pr["lookahead_s"]
+    cov = np.array(th["coverage_by_lookahead"], float)
+    assert cov.shape == (len(la),) and np.all((cov >= 0) & (cov <= 1 + 1e-12))
+    assert cov[la.index(40.0)] == pytest.approx(1.0)  # the 40 s minimum window is always predicted
+    # fewer pairs are scored than in the strict protocol, never more
+    assert np.all(np.array(th["n_scored_by_lookahead"]) <= np.array(pr["n_scored_by_lookahead"]))
+    for k in ("state_only", "mode_only", "learned_pmin_0.05", "learned_most_likely"):
+        v = th["rms_error_m"][k]
+        assert len(v) == len(la) and v[0] == pytest.approx(pr["rms_error_m"][k][0])
+    assert all(_is_prob(v) for v in th["window_statements"].values())
