@@ -420,6 +420,8 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     _say(progress, f"3/4 evaluating on {test_rep['flight_id'].nunique():,} test flights ({len(test_rep):,} reports; "
                    f"prediction scored every {settings.stride}th report)")
     metrics, _raw = evaluate_dataset(model, test_rep, test_tru, settings=settings, n_jobs=jobs, progress=progress)
+    # how predictable the complying test traffic is at all (learning.analog; a diagnostic)
+    metrics["prediction"]["analog_bound"] = _analog_bound(data["train"][1], test_tru, settings.stride)
     timings["evaluation"] = time.perf_counter() - t0
 
     # ---- 4. write
@@ -449,6 +451,23 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     (out / "metrics.json").write_text(json.dumps(jsonable(full), indent=1, allow_nan=False))
     write_report(out / "report.md", full, run, figures)
     return full
+
+
+def _analog_bound(train_truth: pd.DataFrame, test_truth: pd.DataFrame, stride: int) -> dict:
+    """:func:`learning.analog.predictability_bound` on the complying (airport-operations) flights of
+    the training and test truth (the population the prediction RMS is scored on)."""
+    from .analog import predictability_bound
+    from .evaluation import flight_labels
+
+    def ops(truth):
+        lab = flight_labels(truth)
+        keep = set(lab.index[lab["positive"].to_numpy(bool)])
+        return truth[truth["flight_id"].astype(str).isin(keep)]
+
+    tr, te = ops(train_truth), ops(test_truth)
+    if tr.empty or te.empty:
+        return {}
+    return predictability_bound(tr, te, lookahead_s=(40.0, 100.0, 200.0, 300.0), stride=stride)
 
 
 # ====================================================================== evaluate

@@ -413,6 +413,21 @@ def published_comparison(metrics: dict) -> list[dict]:
         h200 = _at(rms.get("learned_pmin_0.2"), la, 200.0)
         add(S, "RMS(p_min 0.2) / RMS(p_min 0.05) at 200 s", "< 1 (larger p_min, lower error)",
             h200 / l200 if h200 is not None and l200 else None, 1.0, "bound", "lower")
+        th = pr.get("thesis_protocol") or {}
+        if th.get("rms_error_m"):
+            # the same claims in the thesis's own protocol: each path predicts to its own duration
+            trms = th["rms_error_m"]
+            t200 = _at(trms.get("learned_pmin_0.05"), la, 200.0)
+            tag = "thesis's variable window"
+            add(S, f"RMS error at 200 s, learned, p_min 0.05, {tag} (m)", "< 1 NM (1,852)", t200, NM, "bound", "lower")
+            add(S, f"RMS error at 300 s, learned, p_min 0.05, {tag} (m)", "< 2 NM (3,704)",
+                _at(trms.get("learned_pmin_0.05"), la, 300.0), 2 * NM, "bound", "lower")
+            for base, name in (("state_only", "state-only"), ("mode_only", "mode-only")):
+                b = _at(trms.get(base), la, 200.0)
+                add(S, f"{name} / learned RMS at 200 s, {tag}", "> 2", b / t200 if b is not None and t200 else None,
+                    2.0, "bound", "higher")
+            add(S, f"share of scored reports still predicted at 200 s, {tag}", "—",
+                _at(th.get("coverage_by_lookahead"), la, 200.0))
     inf = metrics.get("informed", {})
     if inf.get("n_reports"):
         S = "informed search (§7, table 6.1)"
@@ -541,6 +556,20 @@ def _diagnosis(metrics: dict) -> list[str]:
             L.append(f"- Within 3 km of the field ({fmt(100 * r['share'])}% of the scored reports) the RMS error at "
                      f"{fmt(tau)} s is {fmt(r['rms_learned'])} m learned, {fmt(r['rms_unlearned'])} m unlearned, "
                      f"{fmt(r['rms_state_only'])} m state-only (table in the prediction section).")
+    ab = pr.get("analog_bound") or {}
+    if ab.get("rms_analog_m"):
+        a = dict(zip(ab["lookahead_s"], ab["rms_analog_m"]))
+        s = dict(zip(ab["lookahead_s"], ab["rms_state_only_true_m"]))
+        L.append(f"- Prediction, how predictable this traffic is (learning.analog): a {ab['n_neighbors']}-nearest-"
+                 f"neighbour forecast that sees the *true* state and the track {'/'.join(fmt(h) for h in ab['history_s'])}"
+                 f" s back, fitted on the {ab['n_train_flights']:,} complying training flights, gets "
+                 f"{fmt(a.get(200.0))} m at 200 s and {fmt(a.get(300.0))} m at 300 s on the "
+                 f"{ab['n_test_flights']:,} complying test flights (straight-line propagation of the true state: "
+                 f"{fmt(s.get(200.0))} / {fmt(s.get(300.0))} m). What the pilots of this simulator do next (full stop, "
+                 f"touch-and-go, missed approach, one more circuit, which departure; downwind extension, speeds) "
+                 f"is random at that horizon" + (
+                     ": even this forecast, which sees more than any estimator does, stays above 1 NM at 200 s."
+                     if (a.get(200.0) or 0) > NM else "."))
     inf = metrics.get("informed", {})
     if inf.get("n_reports"):
         L.append(f"- Informed search: alg. 6 found no path to the goal at {fmt(100 * inf.get('fallback_share', 0))}% "

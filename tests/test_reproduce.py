@@ -340,3 +340,6 @@ def test_thesis_protocol_metrics_present(tiny):
         v = th["rms_error_m"][k]
         assert len(v) == len(la) and v[0] == pytest.approx(pr["rms_error_m"][k][0])
     assert all(_is_prob(v) for v in th["window_statements"].values())
+    ab = pr["analog_bound"]  # learning.analog on the complying flights
+    assert ab["lookahead_s"] == [40.0, 100.0, 200.0, 300.0] and ab["n_test_flights"] > 0
+    assert all(v is None or v > 0 for v in ab["rms_analog_m"])
