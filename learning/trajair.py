@@ -500,17 +500,23 @@ def fit_protocol_weights(model, faa_model, train: pd.DataFrame, config, *, strid
                          pool_p_min: float = POOL_P_MIN, p_cl_min: float = 1e-4, tau_cl: float = 10.0,
                          n_jobs: int = 1):
     """Source weights and σ of the predictive mixture, fitted by EM on protocol windows of the
-    **training** split (every ``stride``-th second; :func:`learning.trajair_predict.fit_source_weights`).
+    **training** split (every ``stride``-th second; :func:`learning.trajair_predict.fit_regime_weights`),
+    and the resolution d of the most probable distinct paths, chosen on the same training windows
+    by cross-fitting over flights (:func:`learning.trajair_predict.choose_resolution`).
     ValueError when the split has no 131-s window."""
     from hier_intent.airports import load_airport
 
-    from .trajair_predict import fit_regime_weights, flight_regime
+    from .trajair_predict import choose_resolution, fit_regime_weights, flight_regime
 
     w, obs, fut, pool = protocol_pool(model, faa_model, train, config, stride=stride, pool_p_min=pool_p_min,
-                                    p_cl_min=p_cl_min, tau_cl=tau_cl)
+                                    p_cl_min=p_cl_min, tau_cl=tau_cl, n_jobs=n_jobs)
     if w is None:
         raise ValueError("the training split has no 131-s protocol window to fit the path-set weights on")
-    return fit_regime_weights(pool, fut, flight_regime(obs, load_airport(model.airport).pattern_altitude_m))
+    regime = flight_regime(obs, load_airport(model.airport).pattern_altitude_m)
+    rw = fit_regime_weights(pool, fut, regime)
+    rw.resolution_m, rw.resolution_choice = choose_resolution(pool, fut, regime, w["flight_id"].astype(str).to_numpy(),
+                                                              PROTOCOL_K)
+    return rw
 
 
 def _breakdown(key: np.ndarray, **err) -> dict:
@@ -526,21 +532,29 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
                         p_cl_min: float = 1e-4, tau_cl: float = 10.0, k: int = PROTOCOL_K,
                         chunk: int = 5000, faa_model=None, source_weights=None, pool_p_min: float = POOL_P_MIN,
                         labels: pd.DataFrame | None = None, streaming: bool = True,
-                        n_jobs: int = 1) -> tuple[dict, dict]:
+                        n_jobs: int = 1, headline: str = "most_probable_distinct") -> tuple[dict, dict]:
     """The TrajAirNet protocol on a test split (module docstring, item 3).
 
-    Strict input: a fresh tracker per window sees only the 11 observed reports. Two path sets
-    of K paths are scored on the same windows:
+    Strict input: a fresh tracker per window sees only the 11 observed reports. Path sets of K
+    paths scored on the same windows:
 
-    * ``most_probable`` — the ``k`` most probable intent paths (path probability, ``p_min``); an
-      aircraft without a path contributes its single mode-only prediction;
-    * ``coverage`` (with ``source_weights``) — the ``k`` paths chosen for coverage from the pool
-      of intent (``pool_p_min``), FAA-pattern (``faa_model``), mode-only and manoeuvre
-      hypotheses (:mod:`learning.trajair_predict`; weights fitted on the training split).
+    * ``most_probable`` — the learned model's tracker alone: its ``k`` most probable intent paths
+      (path probability, ``p_min``); an aircraft without a path contributes its mode-only prediction;
+    * with ``source_weights`` (fitted on the training split, :func:`fit_protocol_weights`), the
+      predictive mixture over the pool of intent (``pool_p_min``), FAA-pattern (``faa_model``),
+      mode-only and manoeuvre candidates (:mod:`learning.trajair_predict`):
+      ``most_probable_distinct`` — the protocol read literally, the ``k`` most probable distinct
+      paths of that mixture at the resolution ``source_weights.resolution_m`` chosen on the
+      training windows (``at_resolution_0``: the ``k`` candidates of largest weight); and
+      ``coverage`` — ``k`` paths chosen by weighted K-medoids (a named alternative, not the
+      protocol's "most probable").
 
-    The headline ``minADE5_km`` / ``minFDE5_km`` are the coverage set's when it is computed, else
-    the most-probable set's. ``streaming``: the tracker run over the whole test flight, its
-    most-probable paths at the windows' last observations (more input than the protocol allows).
+    The headline ``minADE5_km`` / ``minFDE5_km`` (INTERFACES.md: best of the 5 most probable) are
+    the ``most_probable_distinct`` set's (``headline="coverage"``: the coverage set's; ``path_set``
+    says which), without ``source_weights`` the ``most_probable`` set's; ``coverage_minADE5_km`` /
+    ``coverage_minFDE5_km`` always carry the coverage figures when computed. ``streaming``: the
+    tracker run over the whole test flight, its most-probable paths at the windows' last
+    observations (more input than the protocol allows).
 
     Returns
     -------
@@ -554,8 +568,11 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
 
     from hier_intent.airports import load_airport
 
-    from .trajair_predict import (REGIMES, SOURCES, best_of_selected, flight_regime, pool_from_predictions,
-                                  select_coverage)
+    from .trajair_predict import (REGIMES, SOURCES, best_of_paths, best_of_selected, flight_regime,
+                                  pool_from_predictions, select_coverage, select_most_probable)
+
+    if headline not in ("most_probable_distinct", "coverage"):
+        raise ValueError(f"headline must be 'most_probable_distinct' or 'coverage', got {headline!r}")
 
     la = np.asarray(PROTOCOL_LOOKAHEAD_S)
     w = protocol_windows(test, stride=stride)
@@ -604,31 +621,62 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
         regime = flight_regime(obs, load_airport(model.airport).pattern_altitude_m)
         wts = pool.mixture_weights(source_weights.pi_for(regime) if hasattr(source_weights, "pi_for")
                                    else source_weights.pi)
+        rows_n = np.arange(N)[:, None]
+        sw_dict = source_weights.to_dict()
+        # the protocol read literally: the k most probable distinct paths of the predictive mixture
+        d_res = float(getattr(source_weights, "resolution_m", 0.0))
+        dp = select_most_probable(pool, wts, k, d_res)
+        ok = dp.index >= 0
+        ade_d, fde_d = best_of_paths(dp.paths, ok, fut)
+        dp0 = select_most_probable(pool, wts, k, 0.0)
+        ade_0, fde_0 = best_of_paths(dp0.paths, dp0.index >= 0, fut)
+        # the coverage choice (named option): weighted K-medoids
         sel = select_coverage(pool, wts, k)
         ade_c, fde_c = best_of_selected(pool, sel, fut)
-        errs["coverage_ade"], errs["coverage_fde"] = ade_c, fde_c
-        P = pool.paths[np.arange(N)[:, None], np.maximum(sel, 0)]
-        e = np.linalg.norm(P - fut[:, None], axis=-1)  # (N, k, Q)
-        per_la["coverage_best_ade_path"] = (e[np.arange(N), np.argmin(e.mean(-1), axis=1)].mean(0) / 1000.0).tolist()
-        ssrc = pool.source[np.arange(N)[:, None], np.maximum(sel, 0)]
-        shares = pd.Series(np.array(SOURCES)[ssrc[sel >= 0]]).value_counts(normalize=True)
+        errs.update(distinct_ade=ade_d, distinct_fde=fde_d, coverage_ade=ade_c, coverage_fde=fde_c)
+        for name, P, okk in (("most_probable_distinct", dp.paths, ok),
+                             ("coverage", pool.paths[rows_n, np.maximum(sel, 0)], sel >= 0)):
+            e = np.where(okk[:, :, None], np.linalg.norm(P - fut[:, None], axis=-1), np.inf)  # (N, k, Q)
+            per_la[f"{name}_best_ade_path"] = (e[np.arange(N), np.argmin(e.mean(-1), axis=1)].mean(0)
+                                               / 1000.0).tolist()
+
+        def shares(idx):
+            src_ = pool.source[rows_n, np.maximum(idx, 0)][idx >= 0]
+            return {s_: float(v) for s_, v in pd.Series(np.array(SOURCES)[src_]).value_counts(normalize=True).items()}
+
+        common = {"pool_p_min": float(pool_p_min), "faa_candidates": faa_model is not None,
+                  "mean_candidates": float(pool.valid.sum(1).mean())}
+        res["most_probable_distinct"] = {
+            "minADE5_km": float(ade_d.mean() / 1000.0), "minFDE5_km": float(fde_d.mean() / 1000.0),
+            "resolution_m": d_res, "representative": "mode (the most probable merged candidate)",
+            "mean_probability_of_the_k_paths": float(dp.probability.sum(1).mean()),
+            "mean_candidates_merged": float(dp.n_merged[ok].mean()),
+            "selected_source_share": shares(dp.index),
+            "at_resolution_0": {"minADE5_km": float(ade_0.mean() / 1000.0),
+                                "minFDE5_km": float(fde_0.mean() / 1000.0),
+                                "mean_probability_of_the_k_paths": float(dp0.probability.sum(1).mean())},
+            **common, "source_weights": sw_dict}
         res["coverage"] = {"minADE5_km": float(ade_c.mean() / 1000.0), "minFDE5_km": float(fde_c.mean() / 1000.0),
-                           "pool_p_min": float(pool_p_min), "faa_candidates": faa_model is not None,
-                           "mean_candidates": float(pool.valid.sum(1).mean()),
-                           "selected_source_share": {s_: float(v) for s_, v in shares.items()},
-                           "source_weights": source_weights.to_dict()}
+                           "selected_source_share": shares(sel), **common, "source_weights": sw_dict}
+        res["coverage_minADE5_km"], res["coverage_minFDE5_km"] = res["coverage"]["minADE5_km"], \
+            res["coverage"]["minFDE5_km"]
         keys["regime"] = np.array(REGIMES)[regime]
-        res["minADE5_km"], res["minFDE5_km"] = res["coverage"]["minADE5_km"], res["coverage"]["minFDE5_km"]
-        res["path_set"] = "coverage"
+        res["path_set"] = "coverage" if headline == "coverage" else "most_probable_distinct"
+        res["minADE5_km"], res["minFDE5_km"] = res[res["path_set"]]["minADE5_km"], res[res["path_set"]]["minFDE5_km"]
+        if headline == "coverage":
+            scored, sprob = pool.paths[rows_n, np.maximum(sel, 0)], wts[rows_n, np.maximum(sel, 0)]
+            sidx = sel
+        else:
+            scored, sprob, sidx = dp.paths, dp.probability, dp.index
         rows = []
         for i in sample:
-            for j, c in enumerate(sel[i]):
+            for j, c in enumerate(sidx[i]):
                 if c >= 0:
                     rows.append(pd.DataFrame({"window": i, "path": j, "lookahead_s": la,
-                                              "east_m": pool.paths[i, c, :, 0],
-                                              "north_m": pool.paths[i, c, :, 1], "alt_m": pool.paths[i, c, :, 2],
-                                              "path_probability": wts[i, c], "source": SOURCES[pool.source[i, c]]}))
-        raw_paths = pd.concat(rows, ignore_index=True).assign(source_set="coverage")
+                                              "east_m": scored[i, j, :, 0], "north_m": scored[i, j, :, 1],
+                                              "alt_m": scored[i, j, :, 2], "path_probability": sprob[i, j],
+                                              "source": SOURCES[pool.source[i, c]]}))
+        raw_paths = pd.concat(rows, ignore_index=True).assign(source_set=res["path_set"])
     else:
         res["minADE5_km"], res["minFDE5_km"] = most_probable["minADE5_km"], most_probable["minFDE5_km"]
         res["path_set"] = "most_probable"
@@ -764,7 +812,9 @@ def _figures(out: Path, model, airport, train, metrics, raw_protocol) -> list[st
     if pl:
         fig, ax = plt.subplots(figsize=(7, 4.5))
         for k, lab in (("constant_velocity", "constant velocity"),
-                       ("most_probable_best_ade_path", f"{PROTOCOL_K} most probable intent paths (min-ADE path)"),
+                       ("most_probable_best_ade_path", f"{PROTOCOL_K} most probable intent paths, tracker (min-ADE path)"),
+                       ("most_probable_distinct_best_ade_path",
+                        f"{PROTOCOL_K} most probable distinct paths, mixture (min-ADE path)"),
                        ("coverage_best_ade_path", f"{PROTOCOL_K} paths chosen for coverage (min-ADE path)")):
             if k in pl:
                 ax.plot(pl["lookahead_s"], pl[k], "o-", label=lab)
@@ -862,14 +912,25 @@ def _report(out: Path, data, m: dict, figs: list[str], seconds: float) -> None:
                   for k, v in rt.get("accuracy_by_tailwind_limit", {}).items()) + ".", "",
               "## TrajAirNet protocol (observe 11 s, predict 120 s at 10 s, 3-D km, best of 5)", "",
               "| path set | minADE5 (km) | minFDE5 (km) |", "|---|---|---|"]
+    head = {"most_probable_distinct": "", "coverage": ""}
+    if tp.get("path_set") in head:
+        head[tp["path_set"]] = " (**headline**)"
+    if "most_probable_distinct" in tp:
+        dd = tp["most_probable_distinct"]
+        lines.append(f"| 5 most probable distinct paths of the predictive mixture (resolution "
+                     f"{dd['resolution_m']:g} m){head['most_probable_distinct']} | {_fmt(dd['minADE5_km'])} | "
+                     f"{_fmt(dd['minFDE5_km'])} |")
+        z0 = dd["at_resolution_0"]
+        lines.append(f"| 5 most probable candidates of the mixture (no merging, d = 0) | {_fmt(z0['minADE5_km'])} | "
+                     f"{_fmt(z0['minFDE5_km'])} |")
     if "coverage" in tp:
         c = tp["coverage"]
-        lines.append(f"| 5 paths chosen for coverage from the candidate pool (headline) | {_fmt(c['minADE5_km'])} | "
-                     f"{_fmt(c['minFDE5_km'])} |")
+        lines.append(f"| 5 paths chosen for coverage from the mixture (weighted K-medoids; not \"most probable\")"
+                     f"{head['coverage']} | {_fmt(c['minADE5_km'])} | {_fmt(c['minFDE5_km'])} |")
     if "most_probable" in tp:
         mp = tp["most_probable"]
-        lines.append(f"| 5 most probable intent paths (p_min {mp['p_min']:g}) | {_fmt(mp['minADE5_km'])} | "
-                     f"{_fmt(mp['minFDE5_km'])} |")
+        lines.append(f"| 5 most probable intent paths of the learned model's tracker alone (p_min {mp['p_min']:g}) | "
+                     f"{_fmt(mp['minADE5_km'])} | {_fmt(mp['minFDE5_km'])} |")
     if "streaming" in tp:
         s_ = tp["streaming"]
         lines.append(f"| most probable, tracker streamed over the whole flight (not the protocol's input; "
@@ -884,11 +945,24 @@ def _report(out: Path, data, m: dict, figs: list[str], seconds: float) -> None:
         lines += [f"Candidate pool: {c['mean_candidates']:.1f} paths per window on average (intent p_min "
                   f"{c['pool_p_min']:g}, FAA pattern, mode-only, manoeuvres); source weights π fitted by EM on "
                   f"{sw['n_windows']} training windows: " + ", ".join(f"{k} {v:.3f}" for k, v in sw["pi"].items()) +
-                  ". Share of the scored paths by source: " +
+                  ". Share of the coverage set's paths by source: " +
                   ", ".join(f"{k} {v:.2f}" for k, v in c["selected_source_share"].items()) + ".", ""]
+    if "most_probable_distinct" in tp:
+        dd = tp["most_probable_distinct"]
+        ch_ = dd["source_weights"].get("resolution_choice_minADE_km", {})
+        lines += [f"Most probable distinct paths: candidates closer than d (mean 3-D separation over the 12 points) "
+                  f"are one path whose probability is their summed mixture weight; the 5 of largest probability are "
+                  f"scored (each the most probable candidate it merges). d = {dd['resolution_m']:g} m, chosen on the "
+                  "training windows (2-fold cross-fitting over flights; minADE5 km by d: " +
+                  ", ".join(f"{k} m {v:.3f}" for k, v in ch_.items()) + "). The 5 paths hold "
+                  f"{dd['mean_probability_of_the_k_paths']:.2f} of the mixture's probability on average "
+                  f"({dd['at_resolution_0']['mean_probability_of_the_k_paths']:.2f} without merging), "
+                  f"{dd['mean_candidates_merged']:.1f} candidates each. Share by source: " +
+                  ", ".join(f"{k} {v:.2f}" for k, v in dd["selected_source_share"].items()) + ".", ""]
     pl = tp.get("per_lookahead_km")
     if pl:
-        keys = [k for k in ("constant_velocity", "most_probable_best_ade_path", "coverage_best_ade_path") if k in pl]
+        keys = [k for k in ("constant_velocity", "most_probable_best_ade_path", "most_probable_distinct_best_ade_path",
+                            "coverage_best_ade_path") if k in pl]
         lines += ["Mean 3-D error (km) by look-ahead (the min-ADE path of each set):", "",
                   "| look-ahead (s) | " + " | ".join(f"{v:g}" for v in pl["lookahead_s"]) + " |",
                   "|---|" + "---|" * len(pl["lookahead_s"])]
@@ -909,14 +983,17 @@ def _report(out: Path, data, m: dict, figs: list[str], seconds: float) -> None:
         lines += ["### With vs without the runway-configuration prior (wind → model per configuration)", "",
                   f"Train flights per configuration {rc['train_flights']}, test {rc['test_flights']}; each test "
                   "flight uses the navigation model (and FAA-pattern candidates) of the runway its wind predicts.", "",
-                  "| | minADE5 (km) | minFDE5 (km) | most probable 5: minADE5 | minFDE5 | windows |",
-                  "|---|---|---|---|---|---|",
+                  "| | minADE5 (km) | minFDE5 (km) | coverage: minADE5 | minFDE5 | tracker's most probable 5: "
+                  "minADE5 | minFDE5 | windows |",
+                  "|---|---|---|---|---|---|---|---|",
                   f"| without (one model) | {_fmt(tp.get('minADE5_km'))} | {_fmt(tp.get('minFDE5_km'))} | "
+                  f"{_fmt(tp.get('coverage_minADE5_km'))} | {_fmt(tp.get('coverage_minFDE5_km'))} | "
                   f"{_fmt(tp.get('most_probable', {}).get('minADE5_km'))} | "
                   f"{_fmt(tp.get('most_probable', {}).get('minFDE5_km'))} | {tp.get('n_windows')} |",
                   f"| with (per configuration) | {_fmt(t2['minADE5_km'])} | {_fmt(t2['minFDE5_km'])} | "
+                  f"{_fmt(t2.get('coverage_minADE5_km'))} | {_fmt(t2.get('coverage_minFDE5_km'))} | "
                   f"{_fmt(t2.get('most_probable_minADE5_km'))} | {_fmt(t2.get('most_probable_minFDE5_km'))} | "
-                  f"{t2['n_windows']} |", ""]
+                  f"{t2['n_windows']} |", f"Headline path set: {tp.get('path_set')}.", ""]
     if pm:
         la = pm["lookahead_s"]
         sel = [i for i, v in enumerate(la) if v in (0, 30, 60, 120, 180, 240, 300)]
@@ -965,7 +1042,7 @@ def _combine_protocol(parts: list[dict]) -> dict:
         return p.get(k.split(".")[0], {}).get(k.split(".")[1], np.nan) if "." in k else p.get(k, np.nan)
 
     for k in ("minADE5_km", "minFDE5_km", "constant_velocity_ADE_km", "constant_velocity_FDE_km",
-              "most_probable.minADE5_km", "most_probable.minFDE5_km"):
+              "most_probable.minADE5_km", "most_probable.minFDE5_km", "coverage.minADE5_km", "coverage.minFDE5_km"):
         v = np.array([get(p, k) if p["n_windows"] else 0.0 for p in parts], float)
         out[k.replace(".", "_")] = float((v * n).sum() / n.sum()) if n.sum() else float("nan")
     out["path_set"] = sorted({p.get("path_set", "most_probable") for p in parts if p["n_windows"]})
@@ -973,7 +1050,7 @@ def _combine_protocol(parts: list[dict]) -> dict:
 
 
 def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, seed, n_clusters, jobs, progress,
-                 log, t_start, fit_stride=FIT_STRIDE_S) -> dict:
+                 log, t_start, fit_stride=FIT_STRIDE_S, headline="most_probable_distinct") -> dict:
     """Navigation models learned per runway configuration; test flights use the model of the
     configuration predicted from their wind (issue 7, item 5), and the FAA-pattern candidates of
     that runway only; path-set weights fitted on the configuration's training windows."""
@@ -1011,7 +1088,7 @@ def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, 
         faa = faa_pattern_model(airport, runway=rw)
         sw = _fit_weights(mdl, faa, tr, cfg, fit_stride, ch, log, jobs)
         tp, _ = trajairnet_protocol(mdl, te, cfg, stride=stride, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"],
-                                    faa_model=faa, source_weights=sw, streaming=False, n_jobs=jobs)
+                                    faa_model=faa, source_weights=sw, streaming=False, n_jobs=jobs, headline=headline)
         parts.append(tp["trajair_protocol"])
         out["models"][rw]["protocol"] = {k: v for k, v in tp["trajair_protocol"].items() if k != "per_lookahead_km"}
         log(f"conditioned model {rw}: {out['models'][rw]['n_states']} states, "
@@ -1033,8 +1110,10 @@ def _fit_weights(model, faa, train, cfg, fit_stride, ch, log, n_jobs=1):
 
 
 def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None, seed: int = 0, n_clusters="thesis",
-                conditioned: bool = True, fit_stride: int = FIT_STRIDE_S, progress: bool = False, log=print) -> dict:
-    """The whole ``hier-intent trajair`` run (module docstring); returns the metrics dict."""
+                conditioned: bool = True, fit_stride: int = FIT_STRIDE_S, progress: bool = False, log=print,
+                headline: str = "most_probable_distinct") -> dict:
+    """The whole ``hier-intent trajair`` run (module docstring); returns the metrics dict. ``headline``:
+    the path set behind ``minADE5_km`` (:func:`trajairnet_protocol`)."""
     from hier_intent.airports import load_airport
     from hier_intent.faa_pattern import faa_pattern_model
     from inference.extraction import available_cores, estimator_config_for
@@ -1100,15 +1179,15 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     faa = faa_pattern_model(airport)
     sw = _fit_weights(model, faa, train, cfg, fit_stride, ch, log, jobs)
     tp, raw = trajairnet_protocol(model, test, cfg, stride=stride, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"],
-                                  faa_model=faa, source_weights=sw, labels=labels, n_jobs=jobs)
+                                  faa_model=faa, source_weights=sw, labels=labels, n_jobs=jobs, headline=headline)
     m.update(tp)
     tp0 = m["trajair_protocol"]
-    log(f"protocol: {tp0['n_windows']} windows, minADE5 {tp0['minADE5_km']:.3f} km "
-        f"({time.perf_counter() - t_start:.0f} s)")
+    log(f"protocol: {tp0['n_windows']} windows, minADE5 {tp0['minADE5_km']:.3f} km ({tp0['path_set']}; coverage "
+        f"{tp0.get('coverage_minADE5_km', float('nan')):.3f}) ({time.perf_counter() - t_start:.0f} s)")
     # issue item 5: runway-configuration prior from the wind → one navigation model per configuration
     if conditioned:
         m["runway_conditioned"] = _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, seed,
-                                               n_clusters, jobs, progress, log, t_start, fit_stride)
+                                               n_clusters, jobs, progress, log, t_start, fit_stride, headline)
     # 6. outputs
     figs = _figures(out, model, airport, train, m, raw)
     m["targets"] = targets(m)
@@ -1141,14 +1220,18 @@ def _cmd_trajair(args) -> str:
     try:
         m = run_trajair(args.data, args.out, stride=args.stride, rms_stride=args.rms_stride, n_jobs=args.n_jobs,
                         seed=args.seed, n_clusters=n_clusters, conditioned=not args.unconditioned,
-                        progress=not args.quiet, log=(lambda s: None) if args.quiet else print)
+                        progress=not args.quiet, log=(lambda s: None) if args.quiet else print,
+                        headline="coverage" if args.path_set == "coverage" else "most_probable_distinct")
     except (ValueError, FileNotFoundError) as e:
         raise CLIError(str(e)) from e
     tp = m["trajair_protocol"]
     if tp["n_windows"] == 0:
         return (f"TrajAir: no protocol window of 131 s in the test split; runway from wind "
                 f"{m['runway_from_wind_accuracy']:.3f} → {Path(args.out) / 'report.md'}")
-    return (f"TrajAir: minADE5 {tp['minADE5_km']:.3f} km / minFDE5 {tp['minFDE5_km']:.3f} km (constant velocity "
+    cov = (f"; coverage set {tp['coverage_minADE5_km']:.3f} / {tp['coverage_minFDE5_km']:.3f}"
+           if "coverage_minADE5_km" in tp else "")
+    return (f"TrajAir: minADE5 {tp['minADE5_km']:.3f} km / minFDE5 {tp['minFDE5_km']:.3f} km ({tp['path_set']}{cov}; "
+            f"constant velocity "
             f"{tp['constant_velocity_ADE_km']:.3f} / {tp['constant_velocity_FDE_km']:.3f}) on {tp['n_windows']} "
             f"windows; runway from wind {m['runway_from_wind_accuracy']:.3f} → {Path(args.out) / 'report.md'}")
 
@@ -1165,5 +1248,8 @@ def register(subparsers) -> None:
     p.add_argument("--k", default="thesis", help="clusters per kind: thesis (11/7/6), auto or CT,CD,CH")
     p.add_argument("--unconditioned", action="store_true",
                    help="skip the per-runway-configuration models (the wind prior; issue 7 item 5)")
+    p.add_argument("--path-set", choices=("most-probable", "coverage"), default="most-probable",
+                   help="path set behind minADE5: the 5 most probable distinct paths of the predictive mixture "
+                        "(default, the protocol) or the 5 chosen for coverage; both are always reported")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_trajair)

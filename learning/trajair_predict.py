@@ -40,7 +40,9 @@ from hier_intent.units import DEG
 
 __all__ = ["SOURCES", "MANEUVERS", "REGIMES", "flight_regime", "RegimeWeights", "fit_regime_weights",
            "maneuver_paths", "observed_kinematics", "CandidatePool", "pool_from_predictions",
-           "fit_source_weights", "SourceWeights", "select_coverage", "best_of_selected"]
+           "fit_source_weights", "SourceWeights", "select_coverage", "best_of_selected", "DistinctPaths",
+           "select_most_probable", "candidate_distances", "best_of_paths",
+           "choose_resolution", "RESOLUTION_GRID_M"]
 
 #: Manoeuvre hypotheses: (name, turn rate rad/s (> 0 right), turn duration s (inf = keep turning)).
 #: "observed" uses the turn rate measured over the window. Half standard rate 1.5°/s, standard 3°/s.
@@ -334,6 +336,10 @@ class RegimeWeights:
     overall: SourceWeights
     by_regime: dict
     prior_windows: float
+    #: resolution d (m) of the most probable distinct paths (:func:`choose_resolution`) and the
+    #: cross-fitted training minADE_K (km) per candidate d it was chosen from
+    resolution_m: float = 0.0
+    resolution_choice: dict = field(default_factory=dict)
 
     def pi_for(self, regime: np.ndarray) -> np.ndarray:
         """(N, S) source weights of windows in ``regime`` (N,)."""
@@ -343,6 +349,8 @@ class RegimeWeights:
     def to_dict(self) -> dict:
         d = self.overall.to_dict()
         d["prior_windows"] = float(self.prior_windows)
+        d["resolution_m"] = float(self.resolution_m)
+        d["resolution_choice_minADE_km"] = {f"{k:g}": round(float(v), 4) for k, v in self.resolution_choice.items()}
         d["by_regime"] = {REGIMES[r]: {"n_windows": int(w.n_windows), "pi": {s: round(float(p), 4) for s, p in
                                                                             zip(SOURCES, w.pi)}}
                           for r, w in sorted(self.by_regime.items())}
@@ -386,7 +394,7 @@ def select_coverage(pool: CandidatePool, w: np.ndarray, k: int, chunk: int = 256
     for c0 in range(0, N, int(chunk)):
         sl = slice(c0, min(c0 + int(chunk), N))
         P, ww, ok = pool.paths[sl], w[sl], pool.valid[sl]
-        D = np.linalg.norm(P[:, :, None] - P[:, None, :], axis=-1).mean(-1)  # (n, C, C) ADE between candidates
+        D = candidate_distances(P)  # (n, C, C) ADE between candidates
         cur = np.full(ww.shape, np.inf)
         chosen = np.zeros(ww.shape, bool)
         rows = np.arange(ww.shape[0])
@@ -408,3 +416,155 @@ def best_of_selected(pool: CandidatePool, sel: np.ndarray, fut: np.ndarray) -> t
     e = np.linalg.norm(P - fut[:, None], axis=-1)
     e = np.where((sel >= 0)[:, :, None], e, np.inf)
     return e.mean(-1).min(1), e[:, :, -1].min(1)
+
+
+def candidate_distances(paths: np.ndarray) -> np.ndarray:
+    """Mean 3-D separation over the look-ahead points between every two candidates of each
+    window (the ADE of one path taken as the other's future): (n, C, C) m from (n, C, Q, 3)."""
+    return np.linalg.norm(paths[:, :, None] - paths[:, None, :], axis=-1).mean(-1)
+
+
+@dataclass
+class DistinctPaths:
+    """The K most probable distinct paths of each window (:func:`select_most_probable`).
+
+    Attributes
+    ----------
+    index : (N, K) int
+        Candidate standing for each distinct path (the most probable member's index, −1 = none).
+    probability : (N, K)
+        Mixture probability of each distinct path: the summed weight of the candidates merged
+        into it (non-increasing along K; the K values sum to ≤ 1).
+    n_merged : (N, K) int
+        Candidates merged into each distinct path.
+    paths : (N, K, Q, 3) m
+        The path scored: the lead candidate (``representative="mode"``) or the weighted mean of the
+        merged candidates (``"mean"``); 0 where ``index`` is −1.
+    """
+
+    index: np.ndarray
+    probability: np.ndarray
+    n_merged: np.ndarray
+    paths: np.ndarray
+
+
+def select_most_probable(pool: CandidatePool, w: np.ndarray, k: int, resolution_m: float = 0.0,
+                         representative: str = "mode", chunk: int = 256) -> DistinctPaths:
+    """The ``k`` most probable distinct paths of the predictive mixture (the protocol read literally).
+
+    Candidates c, c' closer than the resolution d (mean separation D(c, c') over the look-ahead,
+    :func:`candidate_distances`) are one path at that resolution. Greedy partition, in order of
+    probability: the next distinct path is the remaining candidate of largest neighbourhood mass
+    m_c = Σ_{c' remaining, D(c, c') ≤ d} w_c' (ties: the larger own weight); its probability is
+    m_c, and those neighbours are removed. With d = 0 this is the ``k`` candidates of largest
+    weight w_c (exact duplicates merged). Only the weights and the candidates enter — never the future.
+
+    Parameters
+    ----------
+    pool : CandidatePool (N windows, C candidates)
+    w : (N, C) mixture weights (:meth:`CandidatePool.mixture_weights`; 0 for padding)
+    k : int ≥ 1
+    resolution_m : float ≥ 0, m
+    representative : ``"mode"`` (the lead candidate) or ``"mean"`` (weighted mean of the merged ones)
+
+    Returns
+    -------
+    DistinctPaths
+    """
+    if int(k) < 1:
+        raise ValueError(f"k must be ≥ 1, got {k}")
+    if not resolution_m >= 0:
+        raise ValueError(f"resolution_m must be ≥ 0, got {resolution_m}")
+    if representative not in ("mode", "mean"):
+        raise ValueError(f"representative must be 'mode' or 'mean', got {representative!r}")
+    w = np.asarray(w, float)
+    if w.shape != pool.source.shape:
+        raise ValueError(f"w must be {pool.source.shape}, got {w.shape}")
+    N, C = w.shape
+    K = int(k)
+    idx = np.full((N, K), -1, np.int64)
+    prob = np.zeros((N, K))
+    nm = np.zeros((N, K), np.int64)
+    out = np.zeros((N, K) + pool.paths.shape[2:])
+    for c0 in range(0, N, int(chunk)):
+        sl = slice(c0, min(c0 + int(chunk), N))
+        P, ww = pool.paths[sl], np.where(pool.valid[sl], w[sl], 0.0)
+        near = candidate_distances(P) <= resolution_m  # (n, C, C)
+        rem = pool.valid[sl] & (ww > 0)
+        rows = np.arange(ww.shape[0])
+        for j in range(K):
+            members = near & rem[:, None, :]  # (n, C, C'): c' remaining within d of c
+            mass = np.where(rem, (members * ww[:, None, :]).sum(-1), -np.inf)
+            top = mass.max(axis=1, keepdims=True)
+            has = np.isfinite(top[:, 0])
+            lead = np.argmax(np.where(rem & (mass >= top * (1.0 - 1e-12)), ww, -1.0), axis=1)
+            mem = members[rows, lead] & has[:, None]  # (n, C)
+            r = rows[has]
+            idx[sl][r, j] = lead[has]
+            prob[sl][r, j] = mass[r, lead[has]]
+            nm[sl][r, j] = mem[has].sum(1)
+            if representative == "mode":
+                out[sl][r, j] = P[r, lead[has]]
+            else:
+                wm = np.where(mem, ww, 0.0)[has]
+                out[sl][r, j] = np.einsum("nc,ncqd->nqd", wm / wm.sum(1, keepdims=True), P[r])
+            rem = rem & ~mem
+    return DistinctPaths(idx, prob, nm, out)
+
+
+def best_of_paths(paths: np.ndarray, valid: np.ndarray, fut: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """min ADE and min FDE (m) per window over K paths (N, K, Q, 3) where ``valid`` (N, K): (N,), (N,)."""
+    e = np.linalg.norm(paths - fut[:, None], axis=-1)
+    e = np.where(valid[:, :, None], e, np.inf)
+    return e.mean(-1).min(1), e[:, :, -1].min(1)
+
+
+#: Candidate resolutions d (m) of the distinct paths, searched by :func:`choose_resolution`.
+RESOLUTION_GRID_M = (0.0, 50.0, 100.0, 150.0, 200.0, 300.0, 400.0, 500.0, 600.0, 800.0, 1000.0)
+
+
+def choose_resolution(pool: CandidatePool, fut: np.ndarray, regime: np.ndarray, groups: np.ndarray, k: int,
+                      grid=RESOLUTION_GRID_M, prior_windows: float = PRIOR_WINDOWS) -> tuple[float, dict]:
+    """The resolution d of :func:`select_most_probable`, chosen on **training** windows by 2-fold
+    cross-fitting over flights: the regime weights (:func:`fit_regime_weights`) are fitted on one
+    fold's windows and the ``k`` most probable distinct paths scored on the other's, both ways;
+    d = the grid value of least pooled minADE_K (ties → the smaller d). Folds alternate over the
+    sorted distinct ``groups`` (flight ids); with a single group both folds are that group (in-sample).
+
+    Parameters
+    ----------
+    pool : CandidatePool, N training windows
+    fut : (N, Q, 3) m
+    regime : (N,) int
+    groups : (N,) flight of each window (windows of one flight stay in one fold)
+    k : int
+    grid : candidate d values, m
+
+    Returns
+    -------
+    d : float, m
+    table : dict d → cross-fitted minADE_K (km)
+    """
+    groups = np.asarray(groups)
+    if groups.shape != pool.source.shape[:1]:
+        raise ValueError(f"groups must be ({pool.source.shape[0]},), got {groups.shape}")
+    grid = sorted(float(g) for g in grid)
+    if not grid or grid[0] < 0:
+        raise ValueError("grid must hold resolutions ≥ 0")
+    u, inv = np.unique(groups, return_inverse=True)
+    fold = (np.arange(u.size) % 2)[inv]
+    folds = [(fold != f, fold == f) for f in (0, 1)] if u.size > 1 else [(fold == 0, fold == 0)]
+    tot = np.zeros(len(grid))
+    n = 0
+    for fit, score in folds:
+        rw = fit_regime_weights(CandidatePool(pool.paths[fit], pool.source[fit], pool.weight[fit]), fut[fit],
+                                regime[fit], prior_windows=prior_windows)
+        sub = CandidatePool(pool.paths[score], pool.source[score], pool.weight[score])
+        w = sub.mixture_weights(rw.pi_for(regime[score]))
+        for i, d in enumerate(grid):
+            dp = select_most_probable(sub, w, k, d)
+            tot[i] += best_of_paths(dp.paths, dp.index >= 0, fut[score])[0].sum()
+        n += int(score.sum())
+    ade = tot / n / 1000.0
+    best = int(np.argmin(ade))  # first minimum = smallest d
+    return grid[best], {d: float(a) for d, a in zip(grid, ade)}

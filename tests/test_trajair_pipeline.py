@@ -18,6 +18,7 @@ from hier_intent.airports import load_airport
 from learning.commands import parse_k
 from learning.trajair import (PROTOCOL_LOOKAHEAD_S, constant_velocity, noise_by_axis, protocol_windows,
                               read_split, run_trajair, runway_from_wind, runway_in_use, track_labels)
+from learning.trajair_predict import RESOLUTION_GRID_M
 
 FIXTURE = Path(__file__).parent / "data" / "trajair_fixture"
 FULL = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajair" / "7days1"
@@ -130,10 +131,16 @@ def test_pipeline_on_fixture(run):
     assert set(rc["models"]) == set(rc["test_flights"])
     assert all("n_states" in v or "skipped" in v for v in rc["models"].values())
     assert "Patrikar" in (out / "report.md").read_text() and "CC BY 4.0" in (out / "report.md").read_text()
-    # path sets: the coverage set (weights fitted on the training windows) and the most probable
-    cov, mp = tp["coverage"], tp["most_probable"]
-    assert tp["path_set"] == "coverage" and tp["minADE5_km"] == cov["minADE5_km"]
-    assert 0.0 < cov["minADE5_km"] and 0.0 < mp["minADE5_km"]
+    # path sets: headline = the 5 most probable distinct paths of the mixture (weights and resolution
+    # fitted on the training windows); the coverage set under its own keys; the tracker's most probable
+    dd, cov, mp = tp["most_probable_distinct"], tp["coverage"], tp["most_probable"]
+    assert tp["path_set"] == "most_probable_distinct" and tp["minADE5_km"] == dd["minADE5_km"]
+    assert tp["minFDE5_km"] == dd["minFDE5_km"] and tp["coverage_minADE5_km"] == cov["minADE5_km"]
+    assert 0.0 < cov["minADE5_km"] and 0.0 < mp["minADE5_km"] and 0.0 < dd["at_resolution_0"]["minADE5_km"]
+    assert dd["resolution_m"] in RESOLUTION_GRID_M and 0.0 < dd["mean_probability_of_the_k_paths"] <= 1.0 + 1e-9
+    assert dd["mean_probability_of_the_k_paths"] >= dd["at_resolution_0"]["mean_probability_of_the_k_paths"] - 1e-9
+    assert set(dd["source_weights"]["resolution_choice_minADE_km"]) == {f"{d:g}" for d in RESOLUTION_GRID_M}
+    assert len(tp["per_lookahead_km"]["most_probable_distinct_best_ade_path"]) == len(PROTOCOL_LOOKAHEAD_S)
     assert cov["mean_candidates"] >= 6 and abs(sum(cov["selected_source_share"].values()) - 1.0) < 1e-9
     sw = cov["source_weights"]
     assert abs(sum(sw["pi"].values()) - 1.0) < 1e-9 and sw["n_windows"] > 0
@@ -157,6 +164,7 @@ def test_full_7days1(tmp_path):
     assert tp["n_windows"] > 5000
     # figures measured on 7days1 (docs/trajair.md); bounds leave room for seed/run variation
     assert tp["minADE5_km"] < tp["most_probable"]["minADE5_km"] < tp["constant_velocity_ADE_km"]
+    assert tp["path_set"] == "most_probable_distinct" and tp["coverage_minADE5_km"] < tp["constant_velocity_ADE_km"]
     assert tp["constant_velocity_FDE_km"] > 2.0 * tp["minFDE5_km"]
     assert m["runway_from_wind_accuracy"] > 0.9
 

@@ -14,9 +14,10 @@ from hier_intent.airports import load_airport
 from hier_intent.units import DEG, KT
 from learning.trajair import (PROTOCOL_LOOKAHEAD_S, TAILWIND_LIMIT_MPS, protocol_windows, read_split, runway_from_wind,
                               runway_in_use, runway_state_from_wind, targets, track_labels)
-from learning.trajair_predict import (MANEUVERS, SOURCES, CandidatePool, best_of_selected, fit_regime_weights,
-                                      fit_source_weights, flight_regime,
-                                      maneuver_paths, observed_kinematics, pool_from_predictions, select_coverage)
+from learning.trajair_predict import (MANEUVERS, SOURCES, CandidatePool, best_of_paths, best_of_selected,
+                                      candidate_distances, choose_resolution, fit_regime_weights, fit_source_weights,
+                                      flight_regime, maneuver_paths, observed_kinematics, pool_from_predictions,
+                                      select_coverage, select_most_probable)
 
 SEED = 11
 LA = np.asarray(PROTOCOL_LOOKAHEAD_S)
@@ -176,6 +177,100 @@ def test_coverage_beats_most_probable_on_a_bimodal_future():
     a_cov, _ = best_of_selected(pool, select_coverage(pool, w, 2), fut)
     a_top, _ = best_of_selected(pool, np.tile([0, 1], (N, 1)), fut)
     assert a_cov.mean() < 0.5 * a_top.mean()
+
+
+def _line(heading_deg, offset=0.0, speed=50.0):
+    """(Q, 3) straight path from the origin along ``heading_deg`` (from north), shifted sideways by ``offset`` m."""
+    h = heading_deg * DEG
+    return np.column_stack([LA * speed * np.sin(h) + offset * np.cos(h), LA * speed * np.cos(h) - offset * np.sin(h),
+                            np.full(LA.size, 300.0)])
+
+
+def _hand_pool():
+    """One window: three near-copies going east (0.25, 0.2, 0.15; 5 and 10 m apart), one path north
+    (0.3), one south (0.1)."""
+    paths = np.stack([_line(90, 0.0), _line(90, 5.0), _line(90, 10.0), _line(0), _line(180)])[None]
+    w = np.array([[0.25, 0.2, 0.15, 0.3, 0.1]])
+    return CandidatePool(paths, np.zeros((1, 5), np.int64), w), w
+
+
+def test_most_probable_without_merging_is_the_top_k_by_weight():
+    pool, w = _hand_pool()
+    dp = select_most_probable(pool, w, 3, resolution_m=0.0)
+    assert list(dp.index[0]) == [3, 0, 1]  # north 0.3, then the two heaviest east copies
+    np.testing.assert_allclose(dp.probability[0], [0.3, 0.25, 0.2])
+    assert list(dp.n_merged[0]) == [1, 1, 1]
+    np.testing.assert_allclose(dp.paths[0], pool.paths[0, [3, 0, 1]])
+    # more paths than candidates: padded with −1 and probability 0
+    dp7 = select_most_probable(pool, w, 7, 0.0)
+    assert list(dp7.index[0, 5:]) == [-1, -1] and np.all(dp7.probability[0, 5:] == 0.0)
+    assert sorted(dp7.index[0, :5]) == [0, 1, 2, 3, 4]
+
+
+def test_most_probable_distinct_merges_near_duplicates():
+    pool, w = _hand_pool()
+    D = candidate_distances(pool.paths)
+    assert D[0, 0, 1] == pytest.approx(5.0) and D[0, 0, 2] == pytest.approx(10.0) and D[0, 0, 3] > 1000.0
+    dp = select_most_probable(pool, w, 3, resolution_m=20.0)
+    # the east manoeuvre (0.25 + 0.2 + 0.15 = 0.6) outranks the single heavier north path (0.3)
+    assert list(dp.index[0]) == [0, 3, 4]
+    np.testing.assert_allclose(dp.probability[0], [0.6, 0.3, 0.1])
+    assert list(dp.n_merged[0]) == [3, 1, 1]
+    np.testing.assert_allclose(dp.paths[0, 0], pool.paths[0, 0])  # the most probable member stands for it
+    mean = select_most_probable(pool, w, 1, 20.0, representative="mean")
+    np.testing.assert_allclose(mean.paths[0, 0], (0.25 * pool.paths[0, 0] + 0.2 * pool.paths[0, 1]
+                                                 + 0.15 * pool.paths[0, 2]) / 0.6)
+    # d between 5 and 10 m: only the middle copy (0.2) has both others within d — its neighbourhood
+    # (0.6) is the largest, so it leads and absorbs both; the first copy alone would hold 0.45
+    dp7 = select_most_probable(pool, w, 5, 7.0)
+    assert list(dp7.index[0]) == [1, 3, 4, -1, -1]
+    np.testing.assert_allclose(dp7.probability[0], [0.6, 0.3, 0.1, 0.0, 0.0])
+    assert list(dp7.n_merged[0]) == [3, 1, 1, 0, 0]
+    # best-of-3 on a future going south: the literal top 3 (d = 0) misses it, the distinct set has it
+    fut = pool.paths[:, 4] + 30.0
+    top3 = select_most_probable(pool, w, 3, 0.0)
+    a0, _ = best_of_paths(top3.paths, top3.index >= 0, fut)
+    a1, f1 = best_of_paths(dp.paths, dp.index >= 0, fut)
+    assert a1[0] == pytest.approx(np.linalg.norm([30.0, 30.0, 30.0])) and a0[0] > 4000.0
+    assert f1[0] == pytest.approx(a1[0])
+
+
+def test_most_probable_uses_the_given_weights_and_rejects_bad_input():
+    pool, w = _hand_pool()
+    w2 = np.array([[0.05, 0.05, 0.05, 0.35, 0.5]])  # south now dominant
+    assert list(select_most_probable(pool, w2, 2, 20.0).index[0]) == [4, 3]
+    # padding (source −1) never selected even with weight
+    pool_pad = CandidatePool(pool.paths, np.array([[0, 0, 0, 0, -1]]), pool.weight)
+    assert 4 not in select_most_probable(pool_pad, w2, 5, 0.0).index[0]
+    with pytest.raises(ValueError, match="k must be"):
+        select_most_probable(pool, w, 0)
+    with pytest.raises(ValueError, match="resolution_m"):
+        select_most_probable(pool, w, 2, -1.0)
+    with pytest.raises(ValueError, match="representative"):
+        select_most_probable(pool, w, 2, 1.0, representative="median")
+    with pytest.raises(ValueError, match="w must be"):
+        select_most_probable(pool, w[:, :3], 2)
+
+
+def test_choose_resolution_merges_when_duplicates_crowd_out_a_manoeuvre():
+    """Futures: east 70% (5 near-copies in the pool, 4 m apart), north 20%, south 10%. With K = 3 the
+    3 candidates of largest weight (d = 0) are two east copies and north — south is never among
+    them; merging the copies (d = 50 m) gives east, north, south; a d merging everything gives one
+    path. The cross-fitted choice is 50 m."""
+    rng = np.random.default_rng(SEED)
+    N = 300
+    cands = [_line(90, o) for o in (0.0, 4.0, 8.0, 12.0, 16.0)] + [_line(0), _line(180)]
+    paths = np.stack(cands)[None].repeat(N, 0)
+    src = np.tile(np.array([0, 0, 0, 0, 0, 1, 2]), (N, 1))
+    weight = np.tile(np.array([0.2] * 5 + [1.0, 1.0]), (N, 1))
+    pool = CandidatePool(paths, src, weight)
+    u = rng.random(N)
+    pick = np.where(u < 0.7, 0, np.where(u < 0.9, 5, 6))
+    fut = paths[np.arange(N), pick] + rng.normal(0, 40.0, (N, LA.size, 3))
+    d, table = choose_resolution(pool, fut, np.zeros(N, np.int64), np.arange(N) % 30, 3, grid=(0.0, 50.0, 5000.0))
+    assert d == 50.0 and table[50.0] < table[0.0] and table[50.0] < table[5000.0]
+    with pytest.raises(ValueError, match="groups"):
+        choose_resolution(pool, fut, np.zeros(N, np.int64), np.arange(N - 1), 3)
 
 
 # ---------------------------------------------------------------------- runway prior
