@@ -15,10 +15,11 @@ and ``OUT/figures/*.png``. Pipeline (the same code as simulation):
    kept up to a 5-kt tailwind; calm before that → the most common runway of the training split)
    → ``runway_from_wind_accuracy``.
 3. :func:`protocol_windows` + :func:`trajairnet_protocol`: observe 11 s, predict 120 s at 10 s,
-   3-D km, ADE over 12 points, FDE at 120 s, best of 5 paths — the 5 most probable intent paths,
-   and 5 paths chosen for coverage from a pool of intent, FAA-pattern, mode-only and manoeuvre
-   candidates (:mod:`learning.trajair_predict`, weights fitted on the training windows by
-   :func:`fit_protocol_weights`) — beside constant velocity on the same windows.
+   3-D km, ADE over 12 points, FDE at 120 s, best of 5 paths — headline: the 5 most probable
+   distinct paths of a predictive mixture over intent, FAA-pattern, mode-only and manoeuvre
+   candidates (:mod:`learning.trajair_predict`; weights and the resolution fitted on the training
+   windows by :func:`fit_protocol_weights`); also 5 chosen for coverage from that mixture and the
+   tracker's own 5 most probable intent paths — beside constant velocity on the same windows.
 4. RMS vs look-ahead (:func:`learning.evaluation.run_prediction`, truth = the test reports).
 5. :func:`track_labels` (pattern / arrival / departure / transit / ground) and classifier rates
    (:func:`learning.evaluation.classifier_metrics`).
@@ -812,7 +813,8 @@ def _figures(out: Path, model, airport, train, metrics, raw_protocol) -> list[st
     if pl:
         fig, ax = plt.subplots(figsize=(7, 4.5))
         for k, lab in (("constant_velocity", "constant velocity"),
-                       ("most_probable_best_ade_path", f"{PROTOCOL_K} most probable intent paths, tracker (min-ADE path)"),
+                       ("most_probable_best_ade_path",
+                        f"{PROTOCOL_K} most probable intent paths, tracker (min-ADE path)"),
                        ("most_probable_distinct_best_ade_path",
                         f"{PROTOCOL_K} most probable distinct paths, mixture (min-ADE path)"),
                        ("coverage_best_ade_path", f"{PROTOCOL_K} paths chosen for coverage (min-ADE path)")):

@@ -4,7 +4,7 @@ The protocol scores the best of K = 5 predicted paths. The K most probable inten
 the tracker are often near-copies (same next states, ``docs/trajair.md``), and an aircraft the
 classifier calls non-complying gets one mode-only path. Here every window gets a **pool** of
 candidate paths from several sources, a **predictive mixture** over the pool, and the K paths
-that minimise the expected best-of-K error under that mixture:
+scored — the K most probable distinct paths of that mixture, or K chosen for coverage:
 
 1. Sources (:data:`SOURCES`): ``intent`` — the learned model's paths (weight within the
    source ∝ path probability); ``faa`` — the unlearned FAA-pattern model's paths
@@ -19,11 +19,16 @@ that minimise the expected best-of-K error under that mixture:
    of the **training** split (:func:`fit_source_weights`) — nothing is tuned on the test split —
    and gated by the flight regime (:func:`flight_regime`: height band relative to the pattern
    altitude × slow/fast; :func:`fit_regime_weights`, shrunk toward the all-window π).
-3. Selection (:func:`select_coverage`): greedy weighted K-medoids, minimising
-   Σ_c w_c min_{k∈S} ADE(x_c, x_k) — the mixture's expected best-of-K ADE with the
-   candidates standing in for the future. For K = 1 it picks the mixture's medoid; with more K
-   it adds the paths covering the probability mass the chosen ones miss (distinct manoeuvres,
-   not near-copies).
+3. The K paths scored. **Most probable distinct paths** (:func:`select_most_probable`, the
+   protocol's "5 most probable" read literally): candidates closer than a resolution d (mean
+   3-D separation over the look-ahead points) are one path whose probability is their summed
+   weight w_c; the K of largest probability are scored (greedy partition by neighbourhood mass,
+   each represented by its most probable member). Near-copies (an intent path and an FAA path
+   that coincide) then no longer take several of the K places. d is chosen on the training
+   windows by 2-fold cross-fitting over flights (:func:`choose_resolution`); d = 0 is the K
+   candidates of largest weight. **Coverage** (:func:`select_coverage`, a named alternative):
+   greedy weighted K-medoids, minimising Σ_c w_c min_{k∈S} ADE(x_c, x_k) — the mixture's
+   expected best-of-K ADE with the candidates standing in for the future; not the K most probable.
 
 Distances and errors in m (ENU); time in s; turn rate ψ̇ > 0 to the right (``hier_intent.units``).
 """

@@ -169,6 +169,13 @@ def test_full_7days1(tmp_path):
     assert m["runway_from_wind_accuracy"] > 0.9
 
 
+def test_protocol_headline_choice_is_checked():
+    from learning.trajair import trajairnet_protocol
+
+    with pytest.raises(ValueError, match="headline must be"):
+        trajairnet_protocol(None, pd.DataFrame(), None, headline="best")
+
+
 def test_cli_errors(tmp_path, capsys):
     from hier_intent.cli import main
 
