@@ -47,7 +47,7 @@ from .matching import ModelArrays
 
 __all__ = ["SearchParams", "PathSet", "StopReason", "uninformed_search", "informed_search", "search_paths",
            "concat_path_sets", "empty_path_set", "goal_reach_probability", "goal_best_probability",
-           "best_path_products", "continue_paths", "continuation_successors"]
+           "best_path_products", "continue_paths", "continuation_successors", "continuation_costs"]
 
 
 class StopReason:
@@ -84,6 +84,12 @@ class SearchParams:
     continuation : {"expected", "most_likely"}
         The successor the continuation appends (:func:`continuation_successors`; default
         "expected", the Bayes choice under squared error) [choose].
+    continuation_revisit : bool
+        The continuation may append a state already on the path (True: the successor rule
+        alone, as before; it can then cycle between two near states, e.g. a turn start and a
+        descent start 300 m apart, for the rest of t_max). False (default): the rule's successor
+        among the states not yet on the path; the continuation stops when none is left [choose;
+        val400, learned model: RMS at 100/200/300 s see docs/intent.md].
     stop_at_goal : bool
         An informed path is not continued past its goal: the goal is the pilot's destination
         (thesis g(k)); a goal on the ground (a runway threshold) then ends in the roll-out of
@@ -107,6 +113,7 @@ class SearchParams:
     max_depth: int = 64
     continue_chain: bool = True
     continuation: str = "expected"
+    continuation_revisit: bool = False
     stop_at_goal: bool = True
     condition_on_goal: bool = True
     informed_retry: tuple = (0.5, 0.25, 0.1, 0.01)
@@ -555,17 +562,31 @@ def continuation_successors(ma: ModelArrays, rule: str = "expected") -> np.ndarr
     """
     S = ma.P.shape[0]
     Pn = ma.P * ~np.eye(S, dtype=bool)
-    if rule == "most_likely":
-        return np.argmax(Pn, axis=1)
-    if rule != "expected":
-        raise ValueError(f"continuation rule must be 'expected' or 'most_likely', got {rule!r}")
-    D2 = np.sum((ma.means[:, None, :] - ma.means[None, :, :]) ** 2, axis=-1)
-    cost = np.where(Pn > 0, Pn @ D2, np.inf)  # cost[s, j] = Σ_k π_sk |μ_k − μ_j|²
+    cost = continuation_costs(ma, rule)
     return np.where(np.isfinite(cost).any(axis=1), np.argmin(cost, axis=1), np.argmax(Pn, axis=1))
 
 
+def continuation_costs(ma: ModelArrays, rule: str = "expected") -> np.ndarray:
+    """Cost of each successor for :func:`continuation_successors` (the successor is its argmin).
+
+    Returns
+    -------
+    (S, S)
+        cost[s, j], inf where j is no successor of s (π_sj = 0 or j = s): ``"expected"``
+        Σ_{k ≠ s} π_sk |μ_k − μ_j|² (m²); ``"most_likely"`` −π_sj.
+    """
+    S = ma.P.shape[0]
+    Pn = ma.P * ~np.eye(S, dtype=bool)
+    if rule == "most_likely":
+        return np.where(Pn > 0, -Pn, np.inf)
+    if rule != "expected":
+        raise ValueError(f"continuation rule must be 'expected' or 'most_likely', got {rule!r}")
+    D2 = np.sum((ma.means[:, None, :] - ma.means[None, :, :]) ** 2, axis=-1)
+    return np.where(Pn > 0, Pn @ D2, np.inf)  # cost[s, j] = Σ_k π_sk |μ_k − μ_j|²
+
+
 def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_depth: int = 64,
-                   rule: str = "expected", stop_at_goal: bool = True) -> PathSet:
+                   rule: str = "expected", stop_at_goal: bool = True, revisit: bool = True) -> PathSet:
     """Continue each path along the navigation chain to t_max.
 
     From the last state s of a path, append j* (:func:`continuation_successors`, ``rule``) while
@@ -574,7 +595,9 @@ def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_dep
     stays — a full stop, an exit — or s has no other successor). P(n), ``first_probability`` and
     ``stop`` stay those of the searched path (the continuation is a point estimate of its
     completion, not a new candidate); ``distance_m`` becomes D of the continued path;
-    ``n_searched`` keeps the searched length.
+    ``n_searched`` keeps the searched length. With ``revisit=False`` j* is the rule's best
+    successor (:func:`continuation_costs`) among the states not yet on the path, and the
+    continuation stops when every successor is on it.
 
     Parameters
     ----------
@@ -584,6 +607,10 @@ def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_dep
     t_max : float, s
     max_depth : int
     rule : {"expected", "most_likely"}
+    stop_at_goal : bool
+        :class:`SearchParams` ``stop_at_goal``.
+    revisit : bool
+        :class:`SearchParams` ``continuation_revisit``.
 
     Returns
     -------
@@ -607,8 +634,25 @@ def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_dep
     if stop_at_goal:  # an informed path ends at its goal: the destination (thesis g(k)) is reached
         go &= ~(paths.informed[paths.aircraft] & (last == paths.goal[paths.aircraft]))
     live = np.flatnonzero(go)
+    if revisit:
+        cost = None
+    else:  # the rule's successor among the states not yet on the path
+        cost = continuation_costs(ma, rule)
+        visited = np.zeros((n, S), bool)
+        for c in range(paths.states.shape[1]):
+            ok = paths.states[:, c] >= 0
+            visited[np.flatnonzero(ok), paths.states[ok, c]] = True
     while len(live):
-        nxt = succ[last[live]]
+        if cost is None:
+            nxt = succ[last[live]]
+        else:
+            cl = np.where(visited[live], np.inf, cost[last[live]])
+            fin = np.isfinite(cl).any(axis=1)  # some unvisited successor left
+            live = live[fin]
+            if not len(live):
+                break
+            nxt = np.argmin(cl[fin], axis=1)
+            visited[live, nxt] = True
         dist[live] += ma.step[last[live], nxt]
         extra.append((live, nxt))
         last[live] = nxt
@@ -661,7 +705,7 @@ def search_paths(ma: ModelArrays, p_next, position, speed, params: SearchParams,
     out = _search(ma, p_next, position, speed, params, active, goal)
     if params.continue_chain:
         out = continue_paths(ma, out, speed, params.t_max, params.max_depth, params.continuation,
-                             stop_at_goal=params.stop_at_goal)
+                             stop_at_goal=params.stop_at_goal, revisit=params.continuation_revisit)
     return out
 
 

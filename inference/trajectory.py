@@ -39,6 +39,10 @@ chain of segments whose position is known in closed form at any time t ≥ 0 (t 
     climb/descend at ż then hold z(s_1); otherwise constant vertical speed to z(s_1) at t_1.
 * **After the last state**: straight at the final heading, level (``within_path`` is False
   there, so callers can tell extrapolation from prediction).
+* **Leaving aircraft** (``exit_radius_m``) [choose, not in the thesis]: an aircraft beyond
+  R_exit moving away from the field flies none of its paths' states, only that extrapolation
+  of its current track (the learned chain has no exit states; its outer states' successors
+  lead back into the pattern, which a departure never flies).
 
 Each predicted point carries its path's probability (eq. 5.1). :func:`combine_paths` gives
 the probability-weighted mean over an aircraft's paths and its most likely path — the path
@@ -103,6 +107,17 @@ class TrajectoryParams:
     rollout_decel : float, m/s²
         Deceleration of that roll-out (3 kt/s, the ground |V̇| limit of table A.1): the last
         segment is V² / (2 a) long, then the position is held.
+    exit_radius_m : float or None, m
+        Leaving aircraft (:func:`_kept_length`): beyond this horizontal distance from the field
+        and moving away from it, the aircraft flies none of its paths' states but on along its
+        current track, instead of turning back to the states of the pattern (the learned chain
+        has no exit states; the successors of the outer level-off states lead back in) [choose,
+        default 3 km: val400 RMS at 100/200/300 s 2,200/5,496/8,845 m → 2,000/5,097/8,700 m
+        (2 km: 2,030/5,079/8,634; 4 km: 2,009/5,156/8,797); None: off, the thesis's legs to
+        every state (§5.4.2)].
+    exit_cos : float
+        "Moving away": radial speed ≥ ``exit_cos`` · V (0.7, within ≈ 45° of the outward
+        radial) [choose].
     """
 
     standard_rate: float = 3.0 * DEG
@@ -115,6 +130,8 @@ class TrajectoryParams:
     residual_candidate: bool = True
     ground_alt_m: float = 15.0
     rollout_decel: float = 3.0 * KT
+    exit_radius_m: float | None = 3000.0
+    exit_cos: float = 0.7
 
     def __post_init__(self):
         if not (0 < self.standard_rate <= self.max_turn_rate):
@@ -124,6 +141,10 @@ class TrajectoryParams:
         if not (0 <= self.divergence < np.pi) or self.align_sigma < 0 or self.passed_sigma < 0 \
                 or not self.min_speed > 0:
             raise ValueError("divergence must lie in [0, π), align_sigma, passed_sigma ≥ 0, min_speed > 0")
+        if self.exit_radius_m is not None and not self.exit_radius_m >= 0:
+            raise ValueError(f"exit_radius_m must be ≥ 0 or None, got {self.exit_radius_m}")
+        if not (-1.0 <= self.exit_cos <= 1.0):
+            raise ValueError(f"exit_cos must lie in [-1, 1], got {self.exit_cos}")
         if not self.rollout_decel > 0:
             raise ValueError(f"rollout_decel must be > 0, got {self.rollout_decel}")
 
@@ -333,6 +354,25 @@ class PathTrajectories:
         return t[None, :] <= self.end_time[:, None]
 
 
+def _kept_length(ma: ModelArrays, paths: PathSet, x0, v_xy, params: TrajectoryParams) -> np.ndarray:
+    """(n,) number of leading states of each path that are flown (``TrajectoryParams`` ``exit_radius_m``).
+
+    An aircraft leaving the region the navigation model covers — beyond R_exit from the field
+    (horizontal |x̂| > R_exit) and moving away from it (radial speed ≥ ``exit_cos`` · V) — flies
+    none of its paths' states (0; the learned chain has no exit states, and the successors of the
+    outer states lead back to the pattern): its trajectory is the straight, level extrapolation
+    of the current track (module docstring); the others keep every state (``paths.length``)."""
+    length = paths.length.copy()
+    if params.exit_radius_m is None or len(paths) == 0:
+        return length
+    R, c = float(params.exit_radius_m), float(params.exit_cos)
+    r0 = np.hypot(x0[:, 0], x0[:, 1])
+    V = np.hypot(v_xy[:, 0], v_xy[:, 1])
+    leaving = (r0 > R) & (V > 0) & (np.einsum("ij,ij->i", x0[:, :2], v_xy) >= c * V * r0)
+    length[leaving] = 0
+    return length
+
+
 def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
                        params: TrajectoryParams = TrajectoryParams()) -> PathTrajectories:
     """Closed-form trajectories of every path (thesis §5.4.2, module docstring).
@@ -392,8 +432,10 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
     lim = np.where(turn_side1, min(1.0, params.passed_sigma), params.passed_sigma)
     passed = (np.abs(dpsi1) >= np.pi / 2) & (d1 <= lim * ma.sd_h[s1])
     f = np.where(passed, 1, 0)  # leg of the first state still ahead (the start-up rules apply to it)
-    has_tgt = paths.length > f
-    tgt = paths.states[rows, np.minimum(f, paths.length - 1)]
+    length = _kept_length(ma, paths, x0, kin.velocity[a, :2], params)
+    leaving = length < paths.length
+    has_tgt = length > f
+    tgt = paths.states[rows, np.clip(np.minimum(f, length - 1), 0, None)]
     dv = ma.means[tgt, :2] - x0[:, :2]
     d0 = np.hypot(dv[:, 0], dv[:, 1])
     dpsi0 = wrap_pi(np.arctan2(dv[:, 0], dv[:, 1]) - psi0)
@@ -438,7 +480,7 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
         alpha0[:, k] = psi
         knot_t[:, k] = t
         knot_z[:, k] = knot_z[:, k - 1]
-        L = np.flatnonzero(paths.length > i)  # the legs to compute
+        L = np.flatnonzero(length > i)  # the legs to compute
         if not len(L):
             continue
         AL, psiL, VL, fL = A[L], psi[L], V[L], f[L]
@@ -475,12 +517,12 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
     t0[:, K - 1] = t
     T[:, K - 1] = A
     psi_T[:, K - 1] = psi
-    last = paths.states[rows, np.maximum(paths.length - 1, 0)]
+    last = paths.states[rows, np.maximum(length - 1, 0)]
     P_last = ma.P[last]
     off = P_last * (np.arange(ma.P.shape[0])[None, :] != last[:, None])
     absorbing = P_last[rows, last] >= off.max(axis=1)
-    at_goal = paths.informed[a] & (last == paths.goal[a]) & (paths.length == paths.n_searched)  # destination
-    stop = (absorbing | at_goal) & (ma.means[last, 2] <= params.ground_alt_m)
+    at_goal = paths.informed[a] & (last == paths.goal[a]) & (length == paths.n_searched)  # destination
+    stop = (absorbing | at_goal) & (ma.means[last, 2] <= params.ground_alt_m) & ~(leaving & (length == 0))
     tau_s[:, K - 1] = np.where(stop, V / (2.0 * params.rollout_decel), np.inf)  # V²/(2a) at V, then hold
     c[:, K - 1] = A
     end_time = t.copy()
@@ -493,7 +535,7 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
     approach = (dz * vz0 > 0) & (tf > 0)
     t_reach = np.divide(dz, vz0, out=np.full(n, np.inf), where=approach)
     reach_t = np.where(approach & (t_reach <= tf), t_reach, np.inf)
-    searched_end = knot_t[rows, np.clip(paths.n_searched, 0, m)]
+    searched_end = knot_t[rows, np.clip(np.minimum(paths.n_searched, length), 0, m)]
     return PathTrajectories(a, paths.probability, V, t0, sigma, omega, r, alpha0, tau_a, tau_s, psi_T, c, T,
                             knot_t, knot_z, first, vz0, reach_t, end_time, skipped, reach_point, searched_end)
 

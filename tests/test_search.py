@@ -7,7 +7,8 @@ import scipy.sparse as sp
 from hier_intent.model import NavigationState, TCPKind
 from hier_intent.navigation import NavigationModel
 from inference.matching import ModelArrays
-from inference.search import (SearchParams, StopReason, best_path_products, continuation_successors,
+from inference.search import (SearchParams, StopReason, best_path_products, continuation_costs,
+                              continuation_successors,
                               goal_best_probability, goal_reach_probability, informed_search, search_paths,
                               uninformed_search)
 
@@ -303,13 +304,15 @@ def test_continuation_successors_rules():
         SearchParams(continuation="mode")
 
 
+@pytest.mark.parametrize("revisit", [True, False])
 @pytest.mark.parametrize("rule", ["expected", "most_likely"])
-def test_continued_paths_reach_t_max_unless_absorbing(rule):
+def test_continued_paths_reach_t_max_unless_absorbing(rule, revisit):
     rng = np.random.default_rng(SEED + 9)
     ma, p1, pos, V = setup(rng, N=6, S=12, n_terminal=2)
     t_max = 400.0
-    params = SearchParams(p_min=0.1, t_max=t_max, continuation=rule)
+    params = SearchParams(p_min=0.1, t_max=t_max, continuation=rule, continuation_revisit=revisit)
     succ = continuation_successors(ma, rule)
+    cost = continuation_costs(ma, rule)
     bare = search_paths(ma, p1, pos, V, SearchParams(p_min=0.1, t_max=t_max, continue_chain=False))
     ps = search_paths(ma, p1, pos, V, params)
     assert len(ps) == len(bare)
@@ -317,20 +320,34 @@ def test_continued_paths_reach_t_max_unless_absorbing(rule):
     np.testing.assert_array_equal(ps.probability, bare.probability)
     Pn = ma.P * ~np.eye(ma.n_states, dtype=bool)
     absorbing = np.diag(ma.P) >= Pn.max(axis=1)
-    n_cont = 0
+    n_cont = n_rep = 0
     for r in range(len(ps)):
         path = ps.states[r, :ps.length[r]]
         k = ps.n_searched[r]
         assert np.array_equal(path[:k], bare.states[r, :k])  # the searched prefix is kept
-        for a, b in zip(path[k - 1:-1], path[k:]):  # the continuation: the rule's successor
-            assert b == succ[a] and Pn[a, b] > 0 and not absorbing[a]
+        for i in range(k, len(path)):  # the continuation: the rule's successor (among the unvisited ones)
+            a, b = path[i - 1], path[i]
+            assert Pn[a, b] > 0 and not absorbing[a]
+            if revisit:
+                assert b == succ[a]
+            else:
+                assert b not in path[:i]
+                free = [j for j in range(ma.n_states) if np.isfinite(cost[a, j]) and j not in path[:i]]
+                assert cost[a, b] == min(cost[a, j] for j in free)
         n_cont += len(path) > k
+        n_rep += len(set(path[k:])) < len(path[k:])
         D = np.linalg.norm(ma.means[path[0]] - pos[ps.aircraft[r]]) + sum(ma.step[x, y] for x, y in
                                                                        zip(path[:-1], path[1:]))
         assert ps.distance_m[r] == pytest.approx(D)
-        # no path ends before t_max (D / V, eq. 5.33) unless at an absorbing state
-        assert D >= t_max * V[ps.aircraft[r]] or absorbing[path[-1]]
+        # no path ends before t_max (D / V, eq. 5.33) unless at an absorbing state (or, without
+        # revisits, with every successor of its last state on it)
+        stuck = not revisit and all(j in path for j in range(ma.n_states) if Pn[path[-1], j] > 0)
+        assert D >= t_max * V[ps.aircraft[r]] or absorbing[path[-1]] or stuck
     assert n_cont > 0
+    if not revisit:
+        assert n_rep == 0
+    elif rule == "expected":
+        assert n_rep > 0  # the "expected" rule cycles on this chain when revisits are allowed
 
 
 def test_informed_is_the_goal_subset_of_an_unbounded_search_and_cheaper():

@@ -379,3 +379,34 @@ def test_startup_state_just_passed_counts_as_reached():
     m2 = chain_model([[0.0, -1000.0, 300.0], [0.0, 6000.0, 300.0]], sd_h=100.0)
     ma, ps, tr2 = one_path(m2, kin)
     assert tr2.sigma[0, 1] != 0 and tr2.knot_t[0, 1] > 1000.0 / 40.0
+
+
+# ---------------------------------------------------------------- leaving aircraft (exit_radius_m)
+def test_leaving_aircraft_fly_on_instead_of_turning_back():
+    """Beyond exit_radius_m, moving away from the field: no state is flown, the current track goes on
+    (straight, level); inbound, or with exit_radius_m=None (thesis §5.4.2), the path turns back."""
+    model = chain_model([[1000.0, 0.0, 300.0], [-1000.0, 0.0, 300.0]])
+    V = 50.0
+    la = np.array([0.0, 60.0, 120.0])
+    kin = kin_of([[5000.0, 0.0, 600.0]] * 2, [[V, 0.0, 0.0], [-V, 0.0, 0.0]])  # outbound, inbound
+    ma, ps, tr = one_path(model, kin)
+    pos = tr.positions(la)
+    out = ps.aircraft == 0
+    expected = np.array([[5000.0 + V * t, 0.0, 600.0] for t in la])
+    np.testing.assert_allclose(pos[out][0], expected, atol=1e-6)
+    assert not tr.within_path(la)[out][0, 1:].any() and tr.end_time[out][0] == 0.0
+    off = build_trajectories(ma, ps, kin, TrajectoryParams(exit_radius_m=None))
+    p_off = off.positions(la)
+    assert np.linalg.norm(p_off[out][0, 2] - expected[2]) > 1000.0  # the thesis legs turn back to s_1
+    np.testing.assert_allclose(pos[~out], p_off[~out])  # inbound: unchanged
+    # inside the radius, or moving across it (radial share < exit_cos), the path is flown
+    near = build_trajectories(ma, ps, kin, TrajectoryParams(exit_radius_m=6000.0))
+    np.testing.assert_allclose(near.positions(la), p_off)
+    kin_x = kin_of([[5000.0, 0.0, 600.0]], [[0.6 * V, 0.8 * V, 0.0]])
+    ma, ps_x, tr_x = one_path(model, kin_x)
+    off_x = build_trajectories(ma, ps_x, kin_x, TrajectoryParams(exit_radius_m=None))
+    np.testing.assert_allclose(tr_x.positions(la), off_x.positions(la))
+    with pytest.raises(ValueError, match="exit_cos"):
+        TrajectoryParams(exit_cos=1.5)
+    with pytest.raises(ValueError, match="exit_radius_m"):
+        TrajectoryParams(exit_radius_m=-1.0)
