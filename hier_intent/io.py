@@ -532,13 +532,21 @@ def write_reports(df: pd.DataFrame, path, airport: str | None = None) -> Path:
         airport = airport.name
     meta = _jsonable(dict(df.attrs))
     meta.update({"format": _REPORTS_FORMAT, "version": 1, "airport": str(airport)})
-    table = pa.Table.from_pandas(df.reset_index(drop=True), preserve_index=False)
+    table = _arrow_table(df)
     schema_meta = dict(table.schema.metadata or {})
     schema_meta[_META_KEY] = json.dumps(meta).encode()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(table.replace_schema_metadata(schema_meta), path)
     return path
+
+
+def _arrow_table(df: pd.DataFrame) -> pa.Table:
+    """The table's columns as Arrow, without ``df.attrs`` (the metadata we store is explicit, and a
+    read table's ``attrs["validation"]`` is not JSON)."""
+    frame = df.reset_index(drop=True)
+    frame.attrs = {}
+    return pa.Table.from_pandas(frame, preserve_index=False)
 
 
 def _read_parquet_with_meta(path) -> tuple[pd.DataFrame, dict]:
@@ -602,8 +610,7 @@ def write_dataset(directory, reports: pd.DataFrame, truth: pd.DataFrame | None, 
     d.mkdir(parents=True, exist_ok=True)
     write_reports(reports, d / "reports.parquet", airport=airport)
     if truth is not None:
-        table = pa.Table.from_pandas(truth.reset_index(drop=True), preserve_index=False)
-        pq.write_table(table, d / "truth.parquet")
+        pq.write_table(_arrow_table(truth), d / "truth.parquet")
     (d / "meta.json").write_text(meta_text + "\n")
     return d
 

@@ -262,9 +262,15 @@ def navigation_metrics(model) -> dict:
 def _cache_dir(cache: Path, size: str, seed: int, spec: dict) -> Path:
     from hier_intent import __version__
 
-    key = json.dumps({"size": spec, "seed": seed, "version": __version__, "chunk": SIM_CHUNK,
-                      "learner": {str(k): str(v) for k, v in LEARNER_SETTINGS.items()}}, sort_keys=True, default=str)
+    key = json.dumps({"size": spec, "seed": seed, "version": __version__, "chunk": SIM_CHUNK}, sort_keys=True,
+                     default=str)
     return cache / f"{size}-seed{seed}-{hashlib.sha256(key.encode()).hexdigest()[:12]}"
+
+
+def _model_cache(cdir: Path) -> Path:
+    """Cached model of a data cache: keyed by the learner settings too (the data do not depend on them)."""
+    key = json.dumps({str(k): str(v) for k, v in LEARNER_SETTINGS.items()}, sort_keys=True, default=str)
+    return cdir / f"model-{hashlib.sha256(key.encode()).hexdigest()[:12]}.json"
 
 
 def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | None = None, cache=None,
@@ -394,10 +400,11 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     train_rep = data["train"][0]
     learn_rep = complying_reports(train_rep, data["train"][1])
     model_path = out / "model.json"
-    if cdir is not None and (cdir / "model.json").exists():
-        model = NavigationModel.load(cdir / "model.json")
-        _say(progress, f"2/4 navigation model: cached → {cdir / 'model.json'}")
-        notes.append(f"navigation model read from the cache {cdir / 'model.json'}")
+    mcache = _model_cache(cdir) if cdir is not None else None
+    if mcache is not None and mcache.exists():
+        model = NavigationModel.load(mcache)
+        _say(progress, f"2/4 navigation model: cached → {mcache}")
+        notes.append(f"navigation model read from the cache {mcache}")
     else:
         _say(progress, f"2/4 learning the navigation model from the {learn_rep['flight_id'].nunique():,} complying "
                        f"(airport-operations) flights of the {train_rep['flight_id'].nunique():,} training flights")
@@ -405,8 +412,8 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
         learner.fit(learn_rep, description=f"hier-intent reproduce --size {size} --seed {seed}: the training set's "
                                            f"complying flights")
         model = learner.model_
-        if cdir is not None:
-            model.save(cdir / "model.json")
+        if mcache is not None:
+            model.save(mcache)
     model.save(model_path)
     plot_navigation_model(model, airport, fig_dir / "navigation_model.png", tracks=learn_rep,
                           title=f"Learned navigation model ({size} run, {learn_rep['flight_id'].nunique():,} "

@@ -343,3 +343,31 @@ def test_thesis_protocol_metrics_present(tiny):
     ab = pr["analog_bound"]  # learning.analog on the complying flights
     assert ab["lookahead_s"] == [40.0, 100.0, 200.0, 300.0] and ab["n_test_flights"] > 0
     assert all(v is None or v > 0 for v in ab["rms_analog_m"])
+
+
+def test_cache_keys_data_apart_from_learner(tmp_path, monkeypatch):
+    """The simulated sets do not depend on the learner settings; the cached model does."""
+    import learning.experiments as ex
+
+    spec = {"train_ops": 1, "train_random": 1}
+    d1 = ex._cache_dir(tmp_path, "tiny", 7, spec)
+    m1 = ex._model_cache(d1)
+    monkeypatch.setattr(ex, "LEARNER_SETTINGS", {**ex.LEARNER_SETTINGS, "match_gate_sigma": 2.0})
+    assert ex._cache_dir(tmp_path, "tiny", 7, spec) == d1
+    assert ex._model_cache(d1) != m1 and ex._model_cache(d1).parent == d1
+    assert ex._cache_dir(tmp_path, "tiny", 8, spec) != d1
+
+
+def test_reproduce_cache_reuses_data_and_model(tmp_path):
+    cache = tmp_path / "cache"
+    for run in ("a", "b"):
+        rc = main(["reproduce", "--out", str(tmp_path / run), "--size", "tiny", "--seed", "5", "--n-jobs", "1",
+                   "--quiet", "--cache", str(cache)])
+        assert rc == 0
+    notes = json.loads((tmp_path / "b" / "metrics.json").read_text())["run"]["notes"]
+    assert any("train set read from the cache" in n for n in notes)
+    assert any("navigation model read from the cache" in n for n in notes)
+    a = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    b = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert a["classifier"]["tpr_at_fpr_0.05"] == b["classifier"]["tpr_at_fpr_0.05"]
+    assert a["prediction"]["rms_error_m"] == b["prediction"]["rms_error_m"]
