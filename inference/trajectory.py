@@ -61,6 +61,7 @@ import numpy as np
 from hier_intent.model import CT_TURN_RATE_THRESHOLD, HorizontalMode
 from hier_intent.units import DEG, KT, wrap_pi
 
+from .baselines import NO_INTENT_WINDOW_S
 from .matching import Kinematics, ModelArrays
 from .search import PathSet
 
@@ -100,6 +101,13 @@ class TrajectoryParams:
         :func:`combine_paths` (when given the mode-only propagation) adds it as one more
         candidate with the residual probability 1 − Σ P(n) (thesis §5.4.1: the no-intent
         trajectory "can also be used as a candidate … a safety margin") [choose, default True].
+    residual_window_s : float or None, s
+        The residual candidate counts at look-ahead times t ≤ this only (default 40 s,
+        :data:`inference.baselines.NO_INTENT_WINDOW_S`: the thesis's window of the propagation
+        without intent, §5.4.1); beyond it the paths' probabilities are renormalised over the
+        paths [choose; None: at every t. Val400, learned model, RMS at 40/100/200/300 s:
+        always 441/2,000/5,097/8,700 m, never 491/1,922/4,668/8,271 m, t ≤ 40 s
+        441/1,922/4,668/8,271 m]. :func:`combine_paths`'s ``residual_window_s``.
     ground_alt_m : float, m
         A path ending at an absorbing state (:func:`inference.search.continue_paths`) at most
         this high above the field is a full stop: the aircraft rolls out and stops (15 m)
@@ -128,6 +136,7 @@ class TrajectoryParams:
     passed_sigma: float = 3.0
     min_speed: float = 1.0
     residual_candidate: bool = True
+    residual_window_s: float | None = NO_INTENT_WINDOW_S
     ground_alt_m: float = 15.0
     rollout_decel: float = 3.0 * KT
     exit_radius_m: float | None = 3000.0
@@ -145,6 +154,8 @@ class TrajectoryParams:
             raise ValueError(f"exit_radius_m must be ≥ 0 or None, got {self.exit_radius_m}")
         if not (-1.0 <= self.exit_cos <= 1.0):
             raise ValueError(f"exit_cos must lie in [-1, 1], got {self.exit_cos}")
+        if self.residual_window_s is not None and not self.residual_window_s >= 0:
+            raise ValueError(f"residual_window_s must be ≥ 0 or None, got {self.residual_window_s}")
         if not self.rollout_decel > 0:
             raise ValueError(f"rollout_decel must be > 0, got {self.rollout_decel}")
 
@@ -571,13 +582,15 @@ class TrajectorySet:
     most_likely_path: np.ndarray
 
 
-def combine_paths(paths: PathSet, pos: np.ndarray, within: np.ndarray, lookahead, residual=None) -> TrajectorySet:
+def combine_paths(paths: PathSet, pos: np.ndarray, within: np.ndarray, lookahead, residual=None,
+                  residual_window_s: float | None = TrajectoryParams.residual_window_s) -> TrajectorySet:
     """Probability-weighted mean and most likely path per aircraft.
 
     mean = (Σ_n P(n) x_n(t) + r x_0(t)) / (Σ_n P(n) + r): the paths' probabilities renormalised
     over the aircraft's paths; with ``residual`` (x_0, the no-intent propagation) it is one more
     candidate of weight r = max(0, 1 − Σ_n P(n)), the probability of every path the search cut
-    off (thesis §5.3.1 "residual probability"; §5.4.1: the no-intent trajectory as a candidate);
+    off (thesis §5.3.1 "residual probability"; §5.4.1: the no-intent trajectory as a candidate),
+    at look-ahead times t ≤ ``residual_window_s`` (r = 0 beyond; None: every t);
     r = 0 for aircraft whose paths come from the informed search (they all reach the known goal).
 
     Parameters
@@ -589,6 +602,8 @@ def combine_paths(paths: PathSet, pos: np.ndarray, within: np.ndarray, lookahead
     lookahead : (Q,) s
     residual : (N, Q, 3), optional
         The residual candidate (mode-only propagation); default none.
+    residual_window_s : float or None, s
+        :class:`TrajectoryParams` ``residual_window_s`` (default 40 s).
 
     Returns
     -------
@@ -605,10 +620,14 @@ def combine_paths(paths: PathSet, pos: np.ndarray, within: np.ndarray, lookahead
     if residual is not None:
         # none for aircraft without paths, nor for informed ones (every candidate reaches the known goal)
         r = np.where((wsum > 0) & ~np.asarray(paths.informed, bool), np.maximum(1.0 - wsum, 0.0), 0.0)
-        num = num + r[:, None, None] * np.asarray(residual, float)
-        wsum = wsum + r
+        la = np.asarray(lookahead, float)
+        rt = r[:, None] * (np.ones(Q) if residual_window_s is None else (la <= residual_window_s))[None, :]  # (N, Q)
+        num = num + rt[:, :, None] * np.asarray(residual, float)
+        wsum = wsum[:, None] + rt
+    else:
+        wsum = np.broadcast_to(wsum[:, None], (N, Q))
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where((wsum > 0)[:, None, None], num / np.where(wsum > 0, wsum, 1.0)[:, None, None], np.nan)
+        mean = np.where((wsum > 0)[:, :, None], num / np.where(wsum > 0, wsum, 1.0)[:, :, None], np.nan)
     ml = np.full(N, -1, np.int64)
     if len(paths):
         order = np.lexsort((-paths.probability, -paths.first_probability, paths.aircraft))

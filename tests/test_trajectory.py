@@ -285,7 +285,7 @@ def test_combine_residual_candidate_weights():
     la = np.array([40.0, 120.0])
     pos = tr.positions(la)
     x0 = mode_only(kin, la)
-    ts = combine_paths(ps, pos, tr.within_path(la), la, residual=x0)
+    ts = combine_paths(ps, pos, tr.within_path(la), la, residual=x0, residual_window_s=None)
     for i in range(2):
         rows = np.arange(ps.offsets[i], ps.offsets[i + 1])
         num = (w[rows, None, None] * pos[rows]).sum(0)
@@ -294,6 +294,16 @@ def test_combine_residual_candidate_weights():
     plain = combine_paths(ps, pos, tr.within_path(la), la)
     np.testing.assert_array_equal(ts.most_likely_path, plain.most_likely_path)
     assert np.allclose(ts.mean[1], plain.mean[1]) and not np.allclose(ts.mean[0], plain.mean[0])
+    # the default window (40 s, TrajectoryParams.residual_window_s): the candidate at t ≤ 40 s only
+    assert TrajectoryParams().residual_window_s == 40.0
+    win = combine_paths(ps, pos, tr.within_path(la), la, residual=x0)
+    np.testing.assert_allclose(win.mean[:, 0], ts.mean[:, 0])
+    np.testing.assert_allclose(win.mean[:, 1], plain.mean[:, 1])
+    assert not np.allclose(win.mean[0, 1], ts.mean[0, 1])
+    short = combine_paths(ps, pos, tr.within_path(la), la, residual=x0, residual_window_s=30.0)
+    np.testing.assert_allclose(short.mean, plain.mean)
+    with pytest.raises(ValueError, match="residual_window_s"):
+        TrajectoryParams(residual_window_s=-1.0)
 
 
 def test_informed_path_rolls_out_at_a_ground_goal():
