@@ -120,9 +120,10 @@ class TrajectoryParams:
         and moving away from it, the aircraft flies none of its paths' states but on along its
         current track, instead of turning back to the states of the pattern (the learned chain
         has no exit states; the successors of the outer level-off states lead back in) [choose,
-        default 3 km: val400 RMS at 100/200/300 s 2,200/5,496/8,845 m → 2,000/5,097/8,700 m
-        (2 km: 2,030/5,079/8,634; 4 km: 2,009/5,156/8,797); None: off, the thesis's legs to
-        every state (§5.4.2)].
+        default 2.5 km, just outside the pattern; val400, learned model, with the other defaults,
+        RMS at 100/200/300 s: None 2,308/5,498/8,565 m, 2 km 1,992/4,717/8,257, 2.5 km
+        1,907/4,590/8,142, 3 km 1,922/4,668/8,271, 3.5 km 1,935/4,747/8,404; None: off, the
+        thesis's legs to every state (§5.4.2)].
     exit_cos : float
         "Moving away": radial speed ≥ ``exit_cos`` · V (0.7, within ≈ 45° of the outward
         radial) [choose].
@@ -139,7 +140,7 @@ class TrajectoryParams:
     residual_window_s: float | None = NO_INTENT_WINDOW_S
     ground_alt_m: float = 15.0
     rollout_decel: float = 3.0 * KT
-    exit_radius_m: float | None = 3000.0
+    exit_radius_m: float | None = 2500.0
     exit_cos: float = 0.7
 
     def __post_init__(self):
