@@ -23,6 +23,15 @@ Per report and aircraft:
   1e-12…1 only makes sense for Q1);
 * refinement (§5.2.5, eq. 5.27) — if complying and ŝ(0) is defined, the states not reachable
   from ŝ(0) get probability 0 and P(s(1)) is renormalised (in log space).
+* start of track (extension [choose], docs/behavior_classifier.md; off for the thesis) — with
+  the model's ``start_state_min`` π_start (:func:`inference.matching.start_state_mask`), an
+  aircraft that has observed no navigation state and had no history rejected since its track
+  started (``at_start``) is at the chain's start: its "previous state" is the HMM's initial
+  distribution π0, ŝ(1) is taken among the start states {π0 ≥ π_start} (eq. 5.24 with A(ŝ(0))
+  replaced by them), alg. 4's no-history rule does not apply to it (k_man counts from the
+  track's start, so p_man = exp(−k_man/τ_cl) as with a history) and, if complying, P(s(1)) is
+  refined to the start states (eq. 5.27). After a rejection the thesis's rule holds (p_man = 1).
+  :attr:`BehaviorResult.prior` marks the reports with a history or this pseudo-observation.
 
 :func:`classification_rates` re-applies the decision rule to recorded (Q1(ŝ(1)), k_man) pairs
 for a grid of (p_cl_min, τ_cl): the decision is the only place the two parameters enter, so a
@@ -59,11 +68,16 @@ class ClassifierParams:
         Alg. 4 lines 3–5: k_man = 0 (p_man = 1) while there is no valid navigation history
         (:func:`effective_k_man`; module docstring). None (default): the model's record
         (``ModelArrays.no_history_resets``).
+    start_of_track : bool or None
+        The start-of-track pseudo-observation (module docstring). None (default): on when the
+        model records start states (``ModelArrays.start``); False: the thesis; True requires
+        them.
     """
 
     p_cl_min: float = 1e-4
     tau_cl: float = 10.0
     no_history_resets: bool | None = None
+    start_of_track: bool | None = None
 
     def __post_init__(self):
         if not (0.0 <= self.p_cl_min <= 1.0):
@@ -123,6 +137,9 @@ class BehaviorResult:
         P(s(1) | x̂, m̂) (eq. 5.17).
     refined : (N,) bool
         The refinement applied.
+    prior : (N,) bool
+        A valid history or the start-of-track pseudo-observation (where alg. 4's no-history
+        rule does not apply); equals ``has_history`` without the start-of-track option.
     """
 
     behavior: np.ndarray
@@ -134,6 +151,7 @@ class BehaviorResult:
     log_q1_best: np.ndarray
     p_next: np.ndarray
     refined: np.ndarray
+    prior: np.ndarray | None = None
 
     @property
     def complying(self) -> np.ndarray:
@@ -146,7 +164,7 @@ class BehaviorResult:
 
 
 def classify_behavior(ma: ModelArrays, log_q1, belief, has_history, k_man,
-                      params: ClassifierParams) -> BehaviorResult:
+                      params: ClassifierParams, at_start=None) -> BehaviorResult:
     """Algs. 3–4 and the refinement (eqs. 5.21–5.27), given this report's k_man.
 
     Parameters
@@ -162,6 +180,10 @@ def classify_behavior(ma: ModelArrays, log_q1, belief, has_history, k_man,
         Reports since the last navigation state that did not fit (alg. 4, already updated for
         this report by the caller).
     params : ClassifierParams
+    at_start : (N,) bool, optional
+        No history has been rejected (no observation failed to fit) since the track started:
+        the start-of-track pseudo-observation applies where there is no history (module
+        docstring). None: nowhere.
 
     Returns
     -------
@@ -171,23 +193,32 @@ def classify_behavior(ma: ModelArrays, log_q1, belief, has_history, k_man,
     N, S = log_q1.shape
     has_history = np.asarray(has_history, bool)
     k_man = np.asarray(k_man, np.int64)
+    use_start = ma.start is not None if params.start_of_track is None else bool(params.start_of_track)
+    if use_start and ma.start is None:
+        raise ValueError("start_of_track needs a model with start states (learner start_state_min)")
+    start = np.zeros(N, bool)
+    if use_start and at_start is not None:
+        start = ~has_history & np.asarray(at_start, bool)
+    prior = has_history | start
     rule = ma.no_history_resets if params.no_history_resets is None else bool(params.no_history_resets)
-    pm = p_man(effective_k_man(k_man, has_history, rule), params.tau_cl)  # alg. 4
+    pm = p_man(effective_k_man(k_man, prior, rule), params.tau_cl)  # alg. 4
     p_thresh = np.maximum(pm, params.p_cl_min)  # eq. 5.26
     s0 = np.where(has_history, np.argmax(np.asarray(belief, float), axis=1), -1)  # eq. 5.23
     reach = np.ones((N, S), bool)
     if has_history.any():
         reach[has_history] = ma.reach[s0[has_history]]
+    if start.any():
+        reach[start] = ma.start  # s(1) ~ π0: the start states
     masked = np.where(reach, log_q1, -np.inf)
     s1 = np.argmax(masked, axis=1)  # eq. 5.24
     best = masked[np.arange(N), s1]
     with np.errstate(divide="ignore"):
         complying = best >= np.log(p_thresh)  # eq. 5.21 (reject H0 when Q1(ŝ(1)) < p_thresh)
-    refined = complying & has_history
+    refined = complying & prior
     log_p = np.where(refined[:, None], masked, log_q1)  # eq. 5.27: zero unreachable states
     lp, _ = log_normalise(log_p)
     return BehaviorResult(np.where(complying, 1, 0).astype(np.int8), p_thresh, pm, k_man, s0.astype(np.int64),
-                          s1.astype(np.int64), best, np.exp(lp), refined)
+                          s1.astype(np.int64), best, np.exp(lp), refined, prior)
 
 
 def classification_rates(log_q1_best, k_man, positive, p_cl_min_grid, tau_cl_grid, has_history=None,
@@ -204,7 +235,8 @@ def classification_rates(log_q1_best, k_man, positive, p_cl_min_grid, tau_cl_gri
         flight).
     p_cl_min_grid, tau_cl_grid : sequences of float
     has_history : (R,) bool, optional
-        Recorded "valid history" per report: with ``no_history_resets`` the alg. 4 rule of
+        Recorded "valid history" per report (or :attr:`BehaviorResult.prior` with the
+        start-of-track option): with ``no_history_resets`` the alg. 4 rule of
         :func:`effective_k_man` is applied (as :func:`classify_behavior` does). Without it, the
         recorded ``k_man`` is used as is.
     no_history_resets : bool

@@ -46,6 +46,10 @@ __all__ = [
     "match_gate_log_q0",
     "with_match_gate",
     "NO_HISTORY_KEY",
+    "START_STATES_KEY",
+    "start_state_mask",
+    "DIST_SD_MAX_KEY",
+    "distance_var_h",
     "with_inference_settings",
     "PreviousStateUpdate",
     "previous_state_step",
@@ -100,7 +104,66 @@ def match_gate_log_q0(gate_sigma) -> float:
 NO_HISTORY_KEY = "no_history_resets"
 
 
-def with_inference_settings(model: NavigationModel, match_gate_sigma=None, no_history_resets=None) -> NavigationModel:
+#: Key of the model file's ``learner`` record that holds π_start, the smallest initial
+#: probability π0(s) of a state a track may start towards (:func:`start_state_mask`). Absent:
+#: no start-of-track pseudo-observation (the thesis's alg. 4: no history → not complying).
+START_STATES_KEY = "start_state_min"
+
+
+def start_state_mask(initial, pi_start) -> np.ndarray | None:
+    """The start states {s : π0(s) ≥ π_start} (None: the option is off).
+
+    Extension [choose] (docs/behavior_classifier.md, "start of track"): an aircraft that has
+    observed no navigation state since its track started is at the start of the chain, so its
+    next state s(1) is the chain's first state, distributed as π0 (NavigationModel.initial, the
+    HMM's initial distribution); alg. 3 then takes ŝ(1) (eq. 5.24) among the states with
+    π0(s) ≥ π_start, as it takes it among the states reachable from ŝ(0) with a history.
+
+    Parameters
+    ----------
+    initial : (S,)
+        π0.
+    pi_start : float or None
+        In (0, 1].
+    """
+    if pi_start is None:
+        return None
+    p = float(pi_start)
+    if not (0.0 < p <= 1.0):
+        raise ValueError(f"the start-state probability must lie in (0, 1], got {pi_start}")
+    return np.asarray(initial, float) >= p
+
+
+#: Key of the model file's ``learner`` record that holds σ_d,max (m), the ceiling of the
+#: horizontal s.d. in Q1's distance term (:func:`distance_var_h`). Absent: the states' σ_h.
+DIST_SD_MAX_KEY = "q_dist_sd_max_m"
+
+
+def distance_var_h(var_h, sd_max) -> np.ndarray:
+    """Horizontal variances of Q1's distance term (eq. 5.16): min(σ_h², σ_d,max²) per state.
+
+    Extension [choose] (docs/navigation_model.md, "distance-term ceiling"): with learned TCP
+    states of km-size spreads (median σ_h ≈ 880 m), ℓ_dist = exp(−d² / (2σ_h²)) is large for any
+    aircraft within a km of a state, so most random reports that pass alg. 3 with a history
+    pass on the distance term of a nearby climb/descent state. The ceiling narrows only that
+    term; matching (eq. 5.3) and the bearing term (eq. 5.14) keep σ_h. None: σ_h² (the thesis).
+
+    Parameters
+    ----------
+    var_h : (S,) m²
+    sd_max : float or None, m
+    """
+    v = np.asarray(var_h, float)
+    if sd_max is None:
+        return v
+    c = float(sd_max)
+    if not (c > 0 and np.isfinite(c)):
+        raise ValueError(f"the distance-term s.d. ceiling must be a finite number of metres > 0, got {sd_max}")
+    return np.minimum(v, c * c)
+
+
+def with_inference_settings(model: NavigationModel, match_gate_sigma=None, no_history_resets=None, *,
+                            start_state_min=None, q_dist_sd_max_m=None) -> NavigationModel:
     """A copy of ``model`` whose ``learner`` record carries the online-inference settings.
 
     Parameters
@@ -110,15 +173,26 @@ def with_inference_settings(model: NavigationModel, match_gate_sigma=None, no_hi
         :data:`MATCH_GATE_KEY` (None: removed, the thesis's alg. 2).
     no_history_resets : bool or None
         :data:`NO_HISTORY_KEY` (None: removed).
+    start_state_min : float or None
+        :data:`START_STATES_KEY` (None: removed, no start-of-track pseudo-observation).
+    q_dist_sd_max_m : float or None
+        :data:`DIST_SD_MAX_KEY` (None: removed, Q1's distance term with the states' σ_h).
     """
     from dataclasses import replace
 
     rec = dict(model.learner) if isinstance(model.learner, dict) else {}
-    for key, val in ((MATCH_GATE_KEY, match_gate_sigma), (NO_HISTORY_KEY, no_history_resets)):
+    for key, val in ((MATCH_GATE_KEY, match_gate_sigma), (NO_HISTORY_KEY, no_history_resets),
+                     (START_STATES_KEY, start_state_min), (DIST_SD_MAX_KEY, q_dist_sd_max_m)):
         if val is None:
             rec.pop(key, None)
         elif key == MATCH_GATE_KEY:
             match_gate_log_q0(val)  # validate
+            rec[key] = float(val)
+        elif key == START_STATES_KEY:
+            start_state_mask(np.zeros(1), val)
+            rec[key] = float(val)
+        elif key == DIST_SD_MAX_KEY:
+            distance_var_h(np.zeros(1), val)
             rec[key] = float(val)
         else:
             rec[key] = bool(val)
@@ -128,7 +202,8 @@ def with_inference_settings(model: NavigationModel, match_gate_sigma=None, no_hi
 def with_match_gate(model: NavigationModel, gate_sigma) -> NavigationModel:
     """A copy of ``model`` with the matching gate ``gate_sigma`` (other settings kept)."""
     rec = model.learner if isinstance(model.learner, dict) else {}
-    return with_inference_settings(model, gate_sigma, rec.get(NO_HISTORY_KEY))
+    return with_inference_settings(model, gate_sigma, rec.get(NO_HISTORY_KEY), start_state_min=rec.get(START_STATES_KEY),
+                                   q_dist_sd_max_m=rec.get(DIST_SD_MAX_KEY))
 
 
 @dataclass(frozen=True, eq=False)
@@ -163,6 +238,12 @@ class ModelArrays:
     no_history_resets : bool
         The model's ``learner`` ``no_history_resets`` (False without one): alg. 4's k_man = 0
         while there is no valid history, unless the classifier parameters say otherwise.
+    start : (S,) bool or None
+        Start states of the start-of-track pseudo-observation (:func:`start_state_mask` of
+        ``learner`` ``start_state_min``; None without one: the thesis).
+    dist_var_h : (S,) m² or None
+        Horizontal variances of Q1's distance term (:func:`distance_var_h` of ``learner``
+        ``q_dist_sd_max_m``); None: ``var_h`` (the thesis).
     """
 
     model: NavigationModel
@@ -181,6 +262,8 @@ class ModelArrays:
     step: np.ndarray
     log_q0_min: float = LOG_Q0_MIN
     no_history_resets: bool = False
+    start: np.ndarray | None = None
+    dist_var_h: np.ndarray | None = None
 
     @classmethod
     def from_model(cls, model: NavigationModel) -> "ModelArrays":
@@ -200,7 +283,10 @@ class ModelArrays:
                    names=tuple(s.name or f"s{s.index}" for s in model.states),
                    step=np.sqrt(np.einsum("ijk,ijk->ij", diff, diff)),
                    log_q0_min=match_gate_log_q0(rec.get(MATCH_GATE_KEY)),
-                   no_history_resets=bool(rec.get(NO_HISTORY_KEY, False)))
+                   no_history_resets=bool(rec.get(NO_HISTORY_KEY, False)),
+                   start=start_state_mask(model.initial, rec.get(START_STATES_KEY)),
+                   dist_var_h=(None if rec.get(DIST_SD_MAX_KEY) is None
+                               else distance_var_h(var_h, rec.get(DIST_SD_MAX_KEY))))
 
     @property
     def n_states(self) -> int:
@@ -499,6 +585,8 @@ def flight_path_angle_sd(dh, dz, sd_v):
 def next_state_likelihood(ma: ModelArrays, kin: Kinematics) -> NextStateLikelihood:
     """Q1(s | x̂, m̂) for every aircraft and state (thesis eqs. 5.6–5.16), O(N S).
 
+    The distance term uses ``ma.dist_var_h`` where the model caps it (:func:`distance_var_h`).
+
     Parameters
     ----------
     ma : ModelArrays
@@ -514,8 +602,9 @@ def next_state_likelihood(ma: ModelArrays, kin: Kinematics) -> NextStateLikeliho
     de, dn, dz = d[..., 0], d[..., 1], d[..., 2]
     dh2 = de * de + dn * dn
     dh = np.sqrt(dh2)
-    # distance likelihood, eqs. 5.15–5.16
-    log_q_dist = -dh2 / (2.0 * ma.var_h) - dz * dz / (2.0 * ma.var_v)
+    # distance likelihood, eqs. 5.15–5.16 (σ_h capped with the model's q_dist_sd_max_m)
+    var_d = ma.var_h if ma.dist_var_h is None else ma.dist_var_h
+    log_q_dist = -dh2 / (2.0 * var_d) - dz * dz / (2.0 * ma.var_v)
     # bearing, eqs. 5.12–5.14
     dpsi = wrap_pi(np.arctan2(de, dn) - kin.heading[:, None])
     sig_psi = np.arctan2(ma.sd_h, dh)  # atan(σ_h / d), σ_ψ = π/2 at d = 0

@@ -148,7 +148,7 @@ class IntentParams:
 
 #: Fields of :class:`IntentMemory` with their empty values (per aircraft).
 _MEMORY_FIELDS = ("belief", "has_history", "k_man", "hist_t", "hist_pos", "t_init", "prev_t", "prev_pos",
-                  "prev_vel", "goal_last", "goal_pending")
+                  "prev_vel", "goal_last", "goal_pending", "rejected")
 
 
 @dataclass
@@ -173,6 +173,9 @@ class IntentMemory:
         Time of each gate's last goal event (−inf: none).
     goal_pending : (B, G) s
         Crossing time of a goal event waiting for ``goal_delay_s`` (NaN: none).
+    rejected : (B,) bool
+        Some observation did not fit since the track (re)started (False: the aircraft is at the
+        chain's start while it has no history, the classifier's start-of-track option).
     """
 
     belief: np.ndarray
@@ -186,12 +189,13 @@ class IntentMemory:
     prev_vel: np.ndarray
     goal_last: np.ndarray
     goal_pending: np.ndarray
+    rejected: np.ndarray
 
     @classmethod
     def empty(cls, B: int, S: int, W: int, G: int) -> "IntentMemory":
         return cls(np.zeros((B, S)), np.zeros(B, bool), np.zeros(B, np.int64), np.full((B, W), np.nan),
                    np.zeros((B, W, 3)), np.full(B, np.nan), np.full(B, np.nan), np.full((B, 3), np.nan),
-                   np.full((B, 3), np.nan), np.full((B, G), -np.inf), np.full((B, G), np.nan))
+                   np.full((B, 3), np.nan), np.full((B, G), -np.inf), np.full((B, G), np.nan), np.zeros(B, bool))
 
     def clear(self, rows) -> None:
         """Forget rows (a mask or indices): no history, k_man = 0, no position memory."""
@@ -497,10 +501,12 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
         detect_goal_events(memory, gates, reports.t, kin, accepted & valid)
         obs = observe_navigation_states(ma, memory, est, gates, params)
         memory.k_man[:] = np.where(obs.misfit, 0, np.where(accepted, memory.k_man + 1, memory.k_man))
+        memory.rejected |= obs.misfit
     with _timed(timer, "next_state"):  # eqs. 5.6–5.16
         nxt = next_state_likelihood(ma, kin)
     with _timed(timer, "classification"):  # algs. 3–4, eq. 5.27
-        beh = classify_behavior(ma, nxt.log_q1, memory.belief, memory.has_history, memory.k_man, params.classifier)
+        beh = classify_behavior(ma, nxt.log_q1, memory.belief, memory.has_history, memory.k_man, params.classifier,
+                                at_start=~memory.rejected)
         beh.behavior[~valid] = UNKNOWN
     with _timed(timer, "search"):  # algs. 5–6
         active = valid & (beh.behavior == COMPLYING) & params.search_paths
@@ -889,7 +895,8 @@ def classify_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator
     DataFrame
         One row per report with an estimate: ``flight_id``, ``t``, ``behavior`` (1 complying, 0
         not), ``log_q1_best``, ``k_man``, ``p_thresh``, ``has_history``, ``s0``, ``s1`` (indices,
-        −1 undefined), ``n_mcp_matched`` (navigation MCPs matched at this report). Feed
+        −1 undefined), ``n_mcp_matched`` (navigation MCPs matched at this report), ``has_prior``
+        (a history or the start-of-track pseudo-observation, :attr:`BehaviorResult.prior`). Feed
         ``log_q1_best`` and ``k_man`` to :func:`inference.classifier.classification_rates` for a
         ROC sweep over (p_cl_min, τ_cl).
     """
@@ -904,7 +911,7 @@ def classify_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator
         parts.append({"flight_id": np.asarray(fids, dtype=object)[v], "t": out.t[v], "behavior": beh.behavior[v],
                       "log_q1_best": beh.log_q1_best[v], "k_man": beh.k_man[v], "p_thresh": beh.p_thresh[v],
                       "has_history": out.has_history[v], "s0": beh.s0[v], "s1": beh.s1[v],
-                      "n_mcp_matched": nm[v]})
+                      "n_mcp_matched": nm[v], "has_prior": beh.prior[v]})
     return pd.concat([pd.DataFrame(p) for p in parts], ignore_index=True)
 
 

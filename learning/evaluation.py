@@ -252,7 +252,7 @@ def _classify_task(task):
     model, frame, config = task
     with threadpool_limits(limits=1):
         rec = classify_reports(model, frame, estimator_config=config)
-    return rec[["flight_id", "t", "log_q1_best", "k_man", "has_history"]], len(frame)
+    return rec[["flight_id", "t", "log_q1_best", "k_man", "has_history", "has_prior"]], len(frame)
 
 
 def record_classification(model: NavigationModel, reports: pd.DataFrame, *, config=None, n_jobs=None,
@@ -275,8 +275,9 @@ def record_classification(model: NavigationModel, reports: pd.DataFrame, *, conf
     Returns
     -------
     DataFrame
-        ``flight_id``, ``t``, ``log_q1_best``, ``k_man``, ``has_history``, one row per report with a
-        state estimate; ``attrs["n_reports"]`` counts the input reports.
+        ``flight_id``, ``t``, ``log_q1_best``, ``k_man``, ``has_history``, ``has_prior`` (a history or
+        the start-of-track pseudo-observation, :attr:`inference.classifier.BehaviorResult.prior`),
+        one row per report with a state estimate; ``attrs["n_reports"]`` counts the input reports.
     """
     from inference.extraction import estimator_config_for
 
@@ -355,7 +356,8 @@ def classifier_metrics(records: pd.DataFrame, labels: pd.DataFrame, settings: Ev
         ``tpr_at_fpr_0.05`` (τ_cl = 0), ``tpr_at_fpr_0.05_by_tau``, ``at_p_cl_min_1e-4_tau_0``,
         ``chosen`` (with its ``valid_prior_share``), ``valid_prior_share_max``, ``no_history_rule``,
         ``history_share`` (share of positive / negative reports with a valid history: with the
-        no-history rule, the ceilings of TPR / FPR), counts.
+        no-history rule, the ceilings of TPR / FPR), ``prior_share`` (the same with a history or
+        the start-of-track pseudo-observation, records' ``has_prior``), counts.
     """
     fid = records["flight_id"].astype(str)
     missing = sorted(set(fid) - set(labels.index))
@@ -364,9 +366,11 @@ def classifier_metrics(records: pd.DataFrame, labels: pd.DataFrame, settings: Ev
     pos = labels["positive"].reindex(fid).to_numpy(bool)
     lq = records["log_q1_best"].to_numpy(float)
     prior = records["has_history"].to_numpy(bool)
-    # alg. 4: k_man = 0 (p_man = 1) wherever there is no valid history (inference.classifier)
+    # alg. 4: k_man = 0 (p_man = 1) wherever there is no valid history (inference.classifier),
+    # nor the start-of-track pseudo-observation (records' has_prior; = has_history without it)
     rule = no_history_resets if no_history_resets is not None else bool(settings.no_history_resets)
-    km = effective_k_man(records["k_man"].to_numpy(float), prior, rule).astype(float)
+    has_prior = records["has_prior"].to_numpy(bool) if "has_prior" in records else prior
+    km = effective_k_man(records["k_man"].to_numpy(float), has_prior, rule).astype(float)
     roc = classification_rates(lq, km, pos, settings.p_cl_grid, settings.tau_cl_grid)
     # share of all reports classified complying with a valid prior sequence (fig. 6-3):
     # P(complying | prior) · P(prior), the same decision rule as the ROC
@@ -396,6 +400,9 @@ def classifier_metrics(records: pd.DataFrame, labels: pd.DataFrame, settings: Ev
         "roc": roc,
         "no_history_rule": bool(rule),
         "history_share": hist,
+        # with the start-of-track pseudo-observation: share with a history or at the track's start
+        "prior_share": {"positive": float(has_prior[pos].mean()) if pos.any() else float("nan"),
+                        "negative": float(has_prior[~pos].mean()) if (~pos).any() else float("nan")},
         "tpr_at_fpr_0.05": by_tau.get(_key(0.0), float("nan")),
         "tpr_at_fpr_0.05_by_tau": by_tau,
         "at_p_cl_min_1e-4_tau_0": {"tpr": at["tpr"], "fpr": at["fpr"]},

@@ -226,6 +226,12 @@ class NavigationModelLearner(BaseEstimator):
     no_history_resets : bool or None
         Alg. 4's k_man = 0 while there is no valid history, recorded for online inference
         (:data:`inference.matching.NO_HISTORY_KEY`; None: not recorded, the tracker's default).
+    start_state_min : float or None
+        π_start of the classifier's start-of-track pseudo-observation, recorded for online
+        inference (:data:`inference.matching.START_STATES_KEY`; None: not recorded, the thesis).
+    q_dist_sd_max_m : float or None
+        Ceiling of σ_h in Q1's distance term, recorded for online inference
+        (:data:`inference.matching.DIST_SD_MAX_KEY`; None: not recorded, the thesis).
 
     Attributes
     ----------
@@ -268,7 +274,8 @@ class NavigationModelLearner(BaseEstimator):
                  progress: bool = False, behavior_filter: str | None = None, self_training_iter: int = 2,
                  self_training_min_share: float = 0.5, self_training_params: dict | None = None,
                  match_gate_sigma: float | None = None, no_history_resets: bool | None = None,
-                 map_pruned: str = "em"):
+                 map_pruned: str = "em", start_state_min: float | None = None,
+                 q_dist_sd_max_m: float | None = None):
         self.airport = airport
         self.rng = rng
         self.n_clusters = n_clusters
@@ -293,6 +300,8 @@ class NavigationModelLearner(BaseEstimator):
         self.self_training_params = self_training_params
         self.match_gate_sigma = match_gate_sigma
         self.no_history_resets = no_history_resets
+        self.start_state_min = start_state_min
+        self.q_dist_sd_max_m = q_dist_sd_max_m
         self.map_pruned = map_pruned
 
     # ------------------------------------------------------------------ helpers
@@ -338,9 +347,11 @@ class NavigationModelLearner(BaseEstimator):
             raise ValueError(f'map_pruned must be "em" or "pyro", got {self.map_pruned!r}')
         if self.behavior_filter not in BEHAVIOR_FILTERS:
             raise ValueError(f"behavior_filter must be one of {BEHAVIOR_FILTERS}, got {self.behavior_filter!r}")
-        from inference.matching import match_gate_log_q0
+        from inference.matching import distance_var_h, match_gate_log_q0, start_state_mask
 
         match_gate_log_q0(self.match_gate_sigma)  # validate
+        start_state_mask(np.zeros(1), self.start_state_min)
+        distance_var_h(np.zeros(1), self.q_dist_sd_max_m)
         st = self.behavior_filter == "self-training"
         if st:
             if not isinstance(data, pd.DataFrame):
@@ -569,8 +580,12 @@ class NavigationModelLearner(BaseEstimator):
             "goal_rules": {k: (None if v is None else float(v)) for k, v in vars(self.goal_rules).items()},
             "timings_s": timings,
         }
-        from inference.matching import MATCH_GATE_KEY, NO_HISTORY_KEY
+        from inference.matching import DIST_SD_MAX_KEY, MATCH_GATE_KEY, NO_HISTORY_KEY, START_STATES_KEY
 
+        if self.start_state_min is not None:
+            learner[START_STATES_KEY] = float(self.start_state_min)
+        if self.q_dist_sd_max_m is not None:
+            learner[DIST_SD_MAX_KEY] = float(self.q_dist_sd_max_m)
         if self.match_gate_sigma is not None:
             learner[MATCH_GATE_KEY] = float(self.match_gate_sigma)
         if self.no_history_resets is not None:
