@@ -451,7 +451,8 @@ def predict(ma: ModelArrays, paths: PathSet, kin: Kinematics, behavior: Behavior
     so = state_only(kin, la)
     mo = mode_only(kin, la)
     ts = combine_paths(paths, pos, traj.within_path(la), la,
-                       residual=mo if params.trajectory.residual_candidate else None)  # §5.4.1 candidate
+                       residual=mo if params.trajectory.residual_candidate else None,  # §5.4.1 candidate
+                       residual_window_s=params.trajectory.residual_window_s)
     has = paths.n_paths > 0
     mean = np.where(has[:, None, None], ts.mean, mo)
     most = np.where(has[:, None, None], ts.most_likely, mo)
