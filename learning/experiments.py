@@ -82,9 +82,15 @@ def _learner_settings() -> dict:
         # TPR at FPR ≤ 0.05 (τ_cl = 0) 0.64 with 11/20/20 vs 0.61 with the thesis's 11/7/6
         "n_clusters": {TCPKind.TURN_START: 11, TCPKind.CLIMB_DESCENT_START: 20, TCPKind.CLIMB_DESCENT_END: 20},
         # online inference settings written into the model file (inference.matching):
-        # an MCP matches a state only within 3 σ; alg. 4's k_man = 0 while there is no history
-        "match_gate_sigma": 3.0,
+        # an MCP matches a state only within 2.5 σ; alg. 4's k_man = 0 while there is no history,
+        # except at a track's start, where ŝ(1) is taken among the start states π0 ≥ 0.03
+        # (start-of-track pseudo-observation); Q1's distance term with σ_h ≤ 600 m. Chosen on
+        # the validation set /work/exp/val400 (docs/navigation_model.md, session 3): TPR at
+        # FPR ≤ 0.05 (τ_cl = 0) 0.611 with gate 3 σ alone → 0.749
+        "match_gate_sigma": 2.5,
         "no_history_resets": True,
+        "start_state_min": 0.03,
+        "q_dist_sd_max_m": 600.0,
     }
 
 

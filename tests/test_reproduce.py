@@ -72,7 +72,7 @@ def test_reproduce_metric_values_are_sane(tiny):
     assert nav["n_states"] == k + 4 and nav["branching_factor"] >= 1.0  # + 2 thresholds, 2 entry points
     # learned from the training set's complying flights only, with the inference settings recorded
     assert nav["training_flights"] == 20 and "complying" in nav["source"]
-    assert nav["match_gate_sigma"] == 3.0 and nav["no_history_resets"] is True
+    assert nav["match_gate_sigma"] == LEARNER_SETTINGS["match_gate_sigma"] and nav["no_history_resets"] is True
     assert nav["log_likelihood_pruned"] >= nav["log_likelihood_full"] - 1e-6
     cl = m["classifier"]
     assert cl["n_scored"] == cl["n_reports"] > 0 and cl["n_positive"] > 0 and cl["n_negative"] > 0
@@ -88,7 +88,8 @@ def test_reproduce_metric_values_are_sane(tiny):
     assert ch["tau_cl_s"] == 10.0 and _is_prob(ch["tpr"]) and _is_prob(ch["fpr"])
     # alg. 4's no-history rule: no report without a valid history is complying, so the rates are
     # bounded by the history shares (at the most permissive sweep point)
-    hs = cl["history_share"]
+    # (with the start-of-track pseudo-observation: the shares with a history or at the track's start)
+    hs = cl["prior_share"]
     assert cl["no_history_rule"] is True and _is_prob(hs["positive"]) and _is_prob(hs["negative"])
     loose = [r for r in cl["roc"] if r["p_cl_min"] == min(q["p_cl_min"] for q in cl["roc"]) and r["tau_cl_s"] == 0]
     assert loose[0]["tpr"] <= hs["positive"] + 1e-12 and loose[0]["fpr"] <= hs["negative"] + 1e-12
