@@ -38,7 +38,8 @@ The evaluation functions behind ``hier-intent reproduce`` and ``hier-intent eval
      positives (FP: random flights classified complying).
    * **path durations** (fig. 6-8) — share of predicted paths whose duration is ≥ d over every
      scored-at-stride report of every flight: each path of a complying report; a report without
-     a path (classified non-complying, or no path with P ≥ p_min) is one mode-only prediction of
+     a path (classified non-complying, no path with P ≥ p_min, or a leaving aircraft that flies
+     none of its paths' states, ``TrajectoryParams.exit_radius_m``) is one mode-only prediction of
      :data:`inference.baselines.NO_INTENT_WINDOW_S` = 40 s.
    * **informed vs uninformed** (§6.1.3, table 6.1, fig. 6-9) — on the scored reports of flights
      that end with a full stop (truth ``operation`` ends in ``full_stop``), the goal known (the
@@ -546,7 +547,8 @@ def _predict_paths(ma, paths, kin, traj_params, la, fallback, thesis_window=None
     traj = build_trajectories(ma, paths, kin, traj_params)
     pos = traj.positions(la)
     ts = combine_paths(paths, pos, traj.within_path(la), la,
-                       residual=fallback if getattr(traj_params, "residual_candidate", False) else None)
+                       residual=fallback if getattr(traj_params, "residual_candidate", False) else None,
+                       residual_window_s=traj_params.residual_window_s)
     has = paths.n_paths > 0
     mean = np.where(has[:, None, None], ts.mean, fallback)
     most = np.where(has[:, None, None], ts.most_likely, fallback)
@@ -696,7 +698,14 @@ def _prediction_chunk(model, unlearned, frame, truth, labels, config, settings: 
                 sums.n_intent[_key(p)] += int((scored & (ps.n_paths > 0)).sum())
             if p in settings.duration_p_min:
                 h = sums.durations[_key(p)]
-                d = np.concatenate([dur, np.full(int((valid & (ps.n_paths == 0)).sum()), NO_INTENT_WINDOW_S)])
+                # an aircraft flying none of its paths' states (leaving: TrajectoryParams.exit_radius_m)
+                # makes one no-intent prediction, like an aircraft without a path
+                flown = np.zeros(len(live), bool)
+                if len(ps):
+                    np.logical_or.at(flown, ps.aircraft, dur > 0)
+                no_intent = valid & ((ps.n_paths == 0) | ~flown)
+                keep = flown[ps.aircraft] if len(ps) else np.zeros(0, bool)
+                d = np.concatenate([dur[keep], np.full(int(no_intent.sum()), NO_INTENT_WINDOW_S)])
                 h += np.bincount(np.minimum(np.floor(d).astype(np.int64), T_bins), minlength=T_bins + 1)
             if p == settings.informed_p_min:
                 found = {"paths": ps, "mean": mean}
