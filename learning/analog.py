@@ -6,7 +6,7 @@ that a miss of an absolute bound (thesis §6.1.3: RMS < 1 NM at 200 s) can be re
 traffic's own randomness (which behavior comes next, how far the downwind is extended, speeds).
 
 :class:`AnalogForecaster` (scikit-learn contract) is a k-nearest-neighbour regressor
-(:class:`sklearn.neighbors.KNeighborsRegressor`, one per look-ahead) of the displacement
+(:class:`sklearn.neighbors.NearestNeighbors`) of the displacement
 x(t + τ) − x(t) on the features
 
     φ(t) = [x(t), T_v · v(t), w_h · x(t − h) for h in ``history_s``]   (m; ENU, 3-D)
@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 from sklearn.base import BaseEstimator
-from sklearn.neighbors import KNeighborsRegressor
+from sklearn.neighbors import NearestNeighbors
 
 __all__ = ["AnalogForecaster", "analog_features", "predictability_bound"]
 
@@ -111,14 +111,17 @@ def analog_features(truth: pd.DataFrame, stride: int, history_s=(30.0, 60.0, 120
 
 
 class AnalogForecaster(BaseEstimator):
-    """k-NN regressor of future displacement on the true state and track (module docstring).
+    """k-NN forecast of future displacement on the state and track (module docstring).
+
+    One neighbour index over the training reports' features; the forecast at look-ahead τ is the
+    mean displacement of the k neighbours whose flight lasts to t + τ.
 
     Parameters
     ----------
     lookahead_s : tuple of float, s
         Look-aheads τ.
     n_neighbors : int
-        k of each :class:`~sklearn.neighbors.KNeighborsRegressor`.
+        k.
     history_s, velocity_time_s, history_weight
         See :func:`analog_features`.
     stride : int
@@ -126,8 +129,9 @@ class AnalogForecaster(BaseEstimator):
 
     Attributes
     ----------
-    models_ : list of KNeighborsRegressor
-        One per look-ahead (trained on the reports whose flight lasts to t + τ); None where none does.
+    index_ : sklearn.neighbors.NearestNeighbors
+    targets_ : (n_train, Q, 3) float32, m
+        The training reports' displacements (NaN where the flight has ended).
     n_train_ : int
         Training reports.
     """
@@ -145,24 +149,38 @@ class AnalogForecaster(BaseEstimator):
         return analog_features(truth, stride, self.history_s, self.velocity_time_s, self.history_weight,
                                self.lookahead_s)
 
+    def features(self, position, velocity, history=()) -> np.ndarray:
+        """φ (module docstring) of current estimates: ``position`` (B, 3) m, ``velocity`` (B, 3) m/s and
+        one (B, 3) past position per ``history_s`` entry."""
+        if len(history) != len(self.history_s):
+            raise ValueError(f"need {len(self.history_s)} past positions, got {len(history)}")
+        return np.column_stack([np.asarray(position, float), self.velocity_time_s * np.asarray(velocity, float)]
+                               + [self.history_weight * np.asarray(h, float) for h in history])
+
     def fit(self, truth: pd.DataFrame) -> "AnalogForecaster":
         """Fit on the truth of training flights; returns self."""
         phi, _, _, disp = self._phi(truth, self.stride)
-        self.models_ = []
-        for q in range(disp.shape[1]):
-            ok = np.isfinite(disp[:, q, 0])
-            k = min(int(self.n_neighbors), int(ok.sum()))
-            self.models_.append(KNeighborsRegressor(n_neighbors=k).fit(phi[ok], disp[ok, q]) if k > 0 else None)
+        if len(phi) == 0:
+            raise ValueError("no training reports")
+        self.index_ = NearestNeighbors(n_neighbors=min(int(self.n_neighbors), len(phi))).fit(phi)
+        self.targets_ = disp.astype(np.float32)
         self.n_train_ = len(phi)
         return self
 
     def predict_features(self, phi: np.ndarray) -> np.ndarray:
-        """Predicted displacements (B, Q, 3) m for features ``phi`` (B, F)."""
-        out = np.full((len(phi), len(self.models_), 3), np.nan)
-        for q, m in enumerate(self.models_):
-            if m is not None and len(phi):
-                out[:, q] = m.predict(phi)
-        return out
+        """Predicted displacements (B, Q, 3) m for features ``phi`` (B, F); NaN at a τ where no
+        neighbour's flight lasts."""
+        phi = np.asarray(phi, float)
+        Q = self.targets_.shape[1]
+        if len(phi) == 0:
+            return np.zeros((0, Q, 3))
+        idx = self.index_.kneighbors(phi, return_distance=False)  # (B, k)
+        T = self.targets_[idx].astype(float)  # (B, k, Q, 3)
+        ok = np.isfinite(T[..., 0])
+        n = ok.sum(axis=1)  # (B, Q)
+        tot = np.where(ok[..., None], T, 0.0).sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where((n > 0)[..., None], tot / np.maximum(n, 1)[..., None], np.nan)
 
 
 def predictability_bound(train_truth: pd.DataFrame, test_truth: pd.DataFrame, *, lookahead_s=(100.0, 200.0, 300.0),

@@ -159,7 +159,7 @@ def _key(p: float) -> str:
 
 def method_names(settings: EvaluationSettings) -> list[str]:
     """Names of the prediction methods scored (rows of :attr:`PredictionSums.sse`)."""
-    out = ["state_only", "mode_only", "unlearned"]
+    out = ["state_only", "mode_only", "unlearned", "analog"]
     for p in settings.prediction_p_min:
         out.append(f"learned_pmin_{_key(p)}")
     for p in settings.prediction_p_min:
@@ -607,14 +607,34 @@ def _add_error(sums: PredictionSums, method: str, pred, truth, mask) -> None:
     sums.count[i] += m.sum(axis=0)
 
 
+#: The analog forecaster of the running :func:`run_prediction` (forked workers inherit it instead of
+#: receiving a copy per chunk).
+_ANALOG = None
+
+
 def _prediction_task(task):
-    (model, unlearned, frame, truth, labels, config, settings, p_cl_min, tau_cl) = task
+    (model, unlearned, frame, truth, labels, config, settings, p_cl_min, tau_cl, analog) = task
     with threadpool_limits(limits=1):
-        return _prediction_chunk(model, unlearned, frame, truth, labels, config, settings, p_cl_min, tau_cl)
+        return _prediction_chunk(model, unlearned, frame, truth, labels, config, settings, p_cl_min, tau_cl,
+                                 _ANALOG if analog == "inherit" else analog)
+
+
+def _analog_prediction(analog, kin, R, starts_live, k) -> np.ndarray:
+    """x̂ + the analog forecast (B, Q, 3) m from the estimated state and the reports' own track
+    (report k − h for each h of ``history_s``: 1-Hz reports, clipped at the flight's first)."""
+    hist = []
+    for h in analog.history_s:
+        r = starts_live + max(k - int(round(h)), 0)
+        hist.append(np.column_stack([R["east_m"][r], R["north_m"][r], R["alt_m"][r]]))
+    phi = analog.features(kin.position, kin.velocity, hist)
+    ok = np.all(np.isfinite(phi), axis=1)  # aircraft without a state estimate: no forecast
+    out = np.full((len(phi), len(analog.lookahead_s), 3), np.nan)
+    out[ok] = kin.position[ok, None, :] + analog.predict_features(phi[ok])
+    return out
 
 
 def _prediction_chunk(model, unlearned, frame, truth, labels, config, settings: EvaluationSettings,
-                      p_cl_min, tau_cl) -> PredictionSums:
+                      p_cl_min, tau_cl, analog=None) -> PredictionSums:
     """One chunk of flights (module docstring, item 2)."""
     la = np.asarray(settings.lookahead_s, float)
     sums = PredictionSums.empty(settings)
@@ -664,6 +684,8 @@ def _prediction_chunk(model, unlearned, frame, truth, labels, config, settings: 
         pr = out.prediction
         _add_error(sums, "state_only", pr.state_only, tru, mask)
         _add_error(sums, "mode_only", pr.mode_only, tru, mask)
+        if analog is not None and scored.any():
+            _add_error(sums, "analog", _analog_prediction(analog, kin, R, starts[live], k), tru, mask)
         spd = tp.speed(kin.speed)
         found = {}
         for p in p_all:
@@ -763,7 +785,7 @@ def _prediction_chunk(model, unlearned, frame, truth, labels, config, settings: 
 def run_prediction(model: NavigationModel, reports: pd.DataFrame, truth: pd.DataFrame, labels: pd.DataFrame, *,
                    p_cl_min: float, tau_cl: float, unlearned: NavigationModel | None = None,
                    settings: EvaluationSettings = EvaluationSettings(), config=None, n_jobs=None,
-                   progress: bool = False) -> PredictionSums:
+                   progress: bool = False, analog=None) -> PredictionSums:
     """The prediction pass (module docstring, item 2) over every flight of a test set.
 
     Parameters
@@ -783,12 +805,19 @@ def run_prediction(model: NavigationModel, reports: pd.DataFrame, truth: pd.Data
         Default :func:`inference.extraction.estimator_config_for` of the reports.
     n_jobs : int, optional
     progress : bool
+    analog : learning.analog.AnalogForecaster, optional
+        A fitted forecaster (look-aheads = ``settings.lookahead_s``) scored as the ``analog`` method
+        from the estimated state and the reports' track at the same scored reports; None: not scored.
 
     Returns
     -------
     PredictionSums
     """
+    global _ANALOG
     from inference.extraction import estimator_config_for
+
+    if analog is not None and tuple(float(v) for v in analog.lookahead_s) != tuple(settings.lookahead_s):
+        raise ValueError("the analog forecaster's lookahead_s must equal settings.lookahead_s")
 
     jobs = resolve_n_jobs(n_jobs)
     cfg = estimator_config_for(reports) if config is None else config
@@ -804,8 +833,16 @@ def run_prediction(model: NavigationModel, reports: pd.DataFrame, truth: pd.Data
     for ch in flight_chunks(reports, jobs):
         fr = pd.concat([by_r[f] for f in ch], ignore_index=True)
         tr = pd.concat([by_t.get(f, empty_t) for f in ch], ignore_index=True)
-        tasks.append((model, unlearned, fr, tr, labels.loc[ch], cfg, settings, float(p_cl_min), float(tau_cl)))
-    res = pool_map(_prediction_task, tasks, jobs, "predict", [len(t[2]) for t in tasks], progress)
+        tasks.append((model, unlearned, fr, tr, labels.loc[ch], cfg, settings, float(p_cl_min), float(tau_cl),
+                      analog))
+    forked = jobs > 1 and len(tasks) > 1 and "fork" in multiprocessing.get_all_start_methods()
+    if forked and analog is not None:  # forked workers inherit it: no copy per chunk
+        tasks = [t[:-1] + ("inherit",) for t in tasks]
+    _ANALOG = analog
+    try:
+        res = pool_map(_prediction_task, tasks, jobs, "predict", [len(t[2]) for t in tasks], progress)
+    finally:
+        _ANALOG = None
     total = PredictionSums.empty(settings)
     for r in res:
         total.add(r)
@@ -838,8 +875,9 @@ def prediction_metrics(sums: PredictionSums, settings: EvaluationSettings) -> di
     rms = {m: _rms(sums.sse[i], sums.count[i]) for i, m in enumerate(sums.methods)}
     out_rms = {}
     for m, v in rms.items():
-        if not m.startswith("thesis_"):
-            out_rms[m] = _list(v)
+        if m.startswith("thesis_") or (m == "analog" and not sums.count[sums.methods.index(m)].any()):
+            continue
+        out_rms[m] = _list(v)
     out_rms["learned_most_likely"] = out_rms[f"learned_most_likely_pmin_{_key(settings.main_p_min)}"]
     lo, hi = settings.window_s
     w = (la >= lo) & (la <= hi)
@@ -1007,7 +1045,8 @@ def history_rule(model: NavigationModel, settings: EvaluationSettings) -> bool:
 
 def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.DataFrame, *, unlearned=None,
                      settings: EvaluationSettings = EvaluationSettings(), chosen: dict | None = None,
-                     n_jobs=None, progress: bool = False, reference_classifier: bool = True) -> tuple[dict, dict]:
+                     n_jobs=None, progress: bool = False, reference_classifier: bool = True,
+                     analog=None) -> tuple[dict, dict]:
     """Classifier, prediction, informed search and search cost of a model on a test set.
 
     Parameters
@@ -1024,6 +1063,8 @@ def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.Da
     progress : bool
     reference_classifier : bool
         Also sweep the classifier with the unlearned model (``classifier["unlearned_reference"]``).
+    analog : learning.analog.AnalogForecaster, optional
+        Also score the analog forecast (:func:`run_prediction`).
 
     Returns
     -------
@@ -1038,12 +1079,14 @@ def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.Da
     labels = flight_labels(truth)
     cfg = estimator_config_for(reports)
     if unlearned is None:
-        # the unlearned FAA-pattern model, inferred with the same matching gate as the model
-        from inference.matching import MATCH_GATE_KEY, NO_HISTORY_KEY, with_inference_settings
+        # the unlearned FAA-pattern model, inferred with the same online-inference settings as the model
+        from inference.matching import (DIST_SD_MAX_KEY, MATCH_GATE_KEY, NO_HISTORY_KEY, START_STATES_KEY,
+                                        with_inference_settings)
 
         rec = model.learner if isinstance(model.learner, dict) else {}
         unlearned = with_inference_settings(faa_pattern_model(model.airport), rec.get(MATCH_GATE_KEY),
-                                            rec.get(NO_HISTORY_KEY))
+                                            rec.get(NO_HISTORY_KEY), start_state_min=rec.get(START_STATES_KEY),
+                                            q_dist_sd_max_m=rec.get(DIST_SD_MAX_KEY))
     rec = record_classification(model, reports, config=cfg, n_jobs=n_jobs, progress=progress)
     cl = classifier_metrics(rec, labels, settings, chosen, history_rule(model, settings))
     if reference_classifier:
@@ -1054,7 +1097,8 @@ def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.Da
                                                          "at_p_cl_min_1e-4_tau_0", "chosen")}
     ch = cl["chosen"]
     sums = run_prediction(model, reports, truth, labels, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"],
-                          unlearned=unlearned, settings=settings, config=cfg, n_jobs=n_jobs, progress=progress)
+                          unlearned=unlearned, settings=settings, config=cfg, n_jobs=n_jobs, progress=progress,
+                          analog=analog)
     metrics = {"classifier": cl, "prediction": prediction_metrics(sums, settings),
                "informed": informed_metrics(sums), "search_cost": search_cost_metrics(sums)}
     return metrics, {"records": rec, "sums": sums, "labels": labels}

@@ -238,9 +238,11 @@ def navigation_metrics(model) -> dict:
         ``em_iterations_pruned``, ``n_tcp_states``, ``state_sd_h_m_median``,
         ``share_states_beyond_5km`` (TCP states whose mean lies > 5 km from the field),
         ``state_sd_h_m_mean``, ``state_distance_m_mean``, ``training_flights``, ``source``, and the
-        recorded inference settings ``match_gate_sigma``, ``no_history_resets``.
+        recorded inference settings ``match_gate_sigma``, ``no_history_resets``, ``start_state_min``,
+        ``q_dist_sd_max_m`` (:mod:`inference.matching`).
     """
     from hier_intent.model import TCPKind
+    from inference.matching import DIST_SD_MAX_KEY, MATCH_GATE_KEY, NO_HISTORY_KEY, START_STATES_KEY
 
     rec = model.learner if isinstance(model.learner, dict) else {}
     it = rec.get("iterations", {}) or {}
@@ -260,7 +262,8 @@ def navigation_metrics(model) -> dict:
             "state_distance_m_mean": float(np.mean([np.hypot(s.mean[0], s.mean[1]) for s in tcp])) if tcp else None,
             "training_flights": (model.data_summary or {}).get("training_flights"),
             "source": (model.data_summary or {}).get("source"),
-            "match_gate_sigma": rec.get("match_gate_sigma"), "no_history_resets": rec.get("no_history_resets"),
+            "match_gate_sigma": rec.get(MATCH_GATE_KEY), "no_history_resets": rec.get(NO_HISTORY_KEY),
+            "start_state_min": rec.get(START_STATES_KEY), "q_dist_sd_max_m": rec.get(DIST_SD_MAX_KEY),
             "method": rec.get("method"), "n_clusters": rec.get("n_clusters")}
 
 
@@ -311,6 +314,7 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     from hier_intent.plotting import plot_navigation_model
     from inference.extraction import available_cores
 
+    from .analog import AnalogForecaster
     from .evaluation import EvaluationSettings, evaluate_dataset
     from .navigation_learner import NavigationModelLearner
     from .report import experiment_figures, write_report
@@ -432,9 +436,13 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     test_rep, test_tru, _ = data["test"]
     _say(progress, f"3/4 evaluating on {test_rep['flight_id'].nunique():,} test flights ({len(test_rep):,} reports; "
                    f"prediction scored every {settings.stride}th report)")
-    metrics, _raw = evaluate_dataset(model, test_rep, test_tru, settings=settings, n_jobs=jobs, progress=progress)
-    # how predictable the complying test traffic is at all (learning.analog; a diagnostic)
-    metrics["prediction"]["analog_bound"] = _analog_bound(data["train"][1], test_tru, settings.stride)
+    # the analog (nearest-neighbour) forecast from the complying training flights' truth: a data-driven
+    # comparison scored from the estimated state, and how predictable the test traffic is at all
+    train_ops = _complying_truth(data["train"][1])
+    analog = AnalogForecaster(lookahead_s=settings.lookahead_s).fit(train_ops) if not train_ops.empty else None
+    metrics, _raw = evaluate_dataset(model, test_rep, test_tru, settings=settings, n_jobs=jobs, progress=progress,
+                                     analog=analog)
+    metrics["prediction"]["analog_bound"] = _analog_bound(train_ops, test_tru, settings.stride)
     timings["evaluation"] = time.perf_counter() - t0
 
     # ---- 4. write
@@ -466,21 +474,24 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     return full
 
 
-def _analog_bound(train_truth: pd.DataFrame, test_truth: pd.DataFrame, stride: int) -> dict:
-    """:func:`learning.analog.predictability_bound` on the complying (airport-operations) flights of
-    the training and test truth (the population the prediction RMS is scored on)."""
-    from .analog import predictability_bound
+def _complying_truth(truth: pd.DataFrame) -> pd.DataFrame:
+    """The truth rows of the complying (airport-operations) flights."""
     from .evaluation import flight_labels
 
-    def ops(truth):
-        lab = flight_labels(truth)
-        keep = set(lab.index[lab["positive"].to_numpy(bool)])
-        return truth[truth["flight_id"].astype(str).isin(keep)]
+    lab = flight_labels(truth)
+    keep = set(lab.index[lab["positive"].to_numpy(bool)])
+    return truth[truth["flight_id"].astype(str).isin(keep)]
 
-    tr, te = ops(train_truth), ops(test_truth)
-    if tr.empty or te.empty:
+
+def _analog_bound(train_ops: pd.DataFrame, test_truth: pd.DataFrame, stride: int) -> dict:
+    """:func:`learning.analog.predictability_bound` on the complying flights (the population the
+    prediction RMS is scored on): training ``train_ops``, test the complying flights of ``test_truth``."""
+    from .analog import predictability_bound
+
+    te = _complying_truth(test_truth)
+    if train_ops.empty or te.empty:
         return {}
-    return predictability_bound(tr, te, lookahead_s=(40.0, 100.0, 200.0, 300.0), stride=stride)
+    return predictability_bound(train_ops, te, lookahead_s=(40.0, 100.0, 200.0, 300.0), stride=stride)
 
 
 # ====================================================================== evaluate

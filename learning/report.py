@@ -197,7 +197,8 @@ def _prediction_figures(pr: dict, out: Path, written: list):
     curves = [("state_only", "state only", "k-"), ("mode_only", "mode only", "k--"),
               ("unlearned", "uninformed, no learning (FAA pattern), p_min 0.05", "m-."),
               ("learned_pmin_0.05", "uninformed, learned, p_min 0.05", "b-"),
-              ("learned_pmin_0.2", "uninformed, learned, p_min 0.2", "c-")]
+              ("learned_pmin_0.2", "uninformed, learned, p_min 0.2", "c-"),
+              ("analog", "analog (20-NN on the estimated state and track; not in the thesis)", "y:")]
     for key, lab, st in curves:
         if key in rms:
             ax.plot(la, _arr(rms[key]), st, label=lab)
@@ -556,6 +557,14 @@ def _diagnosis(metrics: dict) -> list[str]:
             L.append(f"- Within 3 km of the field ({fmt(100 * r['share'])}% of the scored reports) the RMS error at "
                      f"{fmt(tau)} s is {fmt(r['rms_learned'])} m learned, {fmt(r['rms_unlearned'])} m unlearned, "
                      f"{fmt(r['rms_state_only'])} m state-only (table in the prediction section).")
+    an = (pr.get("rms_error_m") or {}).get("analog")
+    if an:
+        la = pr["lookahead_s"]
+        L.append(f"- Prediction: on the same scored reports, the analog forecast from the *estimated* state and the "
+                 f"reports' track (learning.analog, fitted on the complying training flights) gets "
+                 f"{fmt(_at(an, la, 200.0))} m at 200 s and {fmt(_at(an, la, 300.0))} m at 300 s, against "
+                 f"{fmt(_at(pr['rms_error_m'].get('learned_pmin_0.05'), la, 200.0))} / "
+                 f"{fmt(_at(pr['rms_error_m'].get('learned_pmin_0.05'), la, 300.0))} m for the learned navigation model.")
     ab = pr.get("analog_bound") or {}
     if ab.get("rms_analog_m"):
         a = dict(zip(ab["lookahead_s"], ab["rms_analog_m"]))

@@ -49,7 +49,7 @@ def test_analog_learns_a_turn_that_propagation_misses():
 
 def test_estimator_contract_and_bad_input():
     f = AnalogForecaster(lookahead_s=(10.0,), n_neighbors=3, stride=20)
-    assert f.get_params()["n_neighbors"] == 3 and not hasattr(f, "models_")
+    assert f.get_params()["n_neighbors"] == 3 and not hasattr(f, "index_")
     tr = _tracks(np.random.default_rng(1), 3, False)
     assert f.fit(tr) is f and f.n_train_ == 30
     bad = tr.copy()
@@ -61,3 +61,22 @@ def test_estimator_contract_and_bad_input():
     dup = pd.concat([tr.iloc[:5], tr.iloc[4:5], tr.iloc[5:]], ignore_index=True)
     with pytest.raises(ValueError, match="increase strictly"):
         f.fit(dup)
+
+
+def test_neighbours_past_their_flight_end_are_left_out():
+    """The forecast at τ averages only the neighbours whose flight lasts to t + τ."""
+    rng = np.random.default_rng(4)
+    tr = _tracks(rng, 20, False)
+    f = AnalogForecaster(lookahead_s=(10.0, 150.0), n_neighbors=5, history_s=(), stride=10).fit(tr)
+    x = tr[tr.flight_id == "f0"].iloc[[100]]
+    phi = f.features(x[["east_m", "north_m", "alt_m"]].to_numpy(float),
+                     x[["v_east_mps", "v_north_mps", "v_up_mps"]].to_numpy(float))
+    d = f.predict_features(phi)
+    # the 5 neighbours are f0's own reports at t = 80 … 120 s (other flights differ in position or
+    # heading by kilometres): 10 s ahead each moved 500 m; none of them lasts to t + 150 s (≥ 230 s)
+    nn = f.index_.kneighbors(phi, return_distance=False)[0]
+    assert set(nn) == {8, 9, 10, 11, 12}
+    assert np.linalg.norm(d[0, 0]) == pytest.approx(500.0, rel=1e-6)
+    assert np.isnan(d[0, 1]).all()
+    with pytest.raises(ValueError, match="past positions"):
+        f.features(np.zeros((1, 3)), np.zeros((1, 3)), history=[np.zeros((1, 3))])

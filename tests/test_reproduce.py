@@ -133,7 +133,9 @@ def test_evaluate_end_to_end_matches_reproduce(tiny, tmp_path):
     # the same functions on the same data: identical numbers (also with 1 worker instead of 2)
     assert m["classifier"]["roc"] == ref["classifier"]["roc"]
     assert m["classifier"]["chosen"] == ref["classifier"]["chosen"]
-    assert m["prediction"]["rms_error_m"] == ref["prediction"]["rms_error_m"]
+    # reproduce also scores the analog forecast (it has the training truth; evaluate has not)
+    assert m["prediction"]["rms_error_m"] == {k: v for k, v in ref["prediction"]["rms_error_m"].items()
+                                             if k != "analog"}
     assert m["search_cost"] == ref["search_cost"]
 
 
@@ -341,6 +343,8 @@ def test_thesis_protocol_metrics_present(tiny):
         v = th["rms_error_m"][k]
         assert len(v) == len(la) and v[0] == pytest.approx(pr["rms_error_m"][k][0])
     assert all(_is_prob(v) for v in th["window_statements"].values())
+    an = np.array(pr["rms_error_m"]["analog"], float)  # scored from the estimated state
+    assert an.shape == (len(la),) and an[0] < 100.0 and np.all(an[1:][np.isfinite(an[1:])] > 0)
     ab = pr["analog_bound"]  # learning.analog on the complying flights
     assert ab["lookahead_s"] == [40.0, 100.0, 200.0, 300.0] and ab["n_test_flights"] > 0
     assert all(v is None or v > 0 for v in ab["rms_analog_m"])
