@@ -619,17 +619,18 @@ def _prediction_task(task):
                                  _ANALOG if analog == "inherit" else analog)
 
 
-def _analog_prediction(analog, kin, R, starts_live, k) -> np.ndarray:
-    """x̂ + the analog forecast (B, Q, 3) m from the estimated state and the reports' own track
-    (report k − h for each h of ``history_s``: 1-Hz reports, clipped at the flight's first)."""
+def _analog_prediction(analog, position, velocity, R, starts, k) -> np.ndarray:
+    """x̂ + the analog forecast (B, Q, 3) m from the estimated state (``position`` (B, 3) m,
+    ``velocity`` (B, 3) m/s) and the reports' own track (report k − h of each flight (first row
+    ``starts`` (B,)) for each h of ``history_s``: 1-Hz reports, clipped at the flight's first)."""
     hist = []
     for h in analog.history_s:
-        r = starts_live + max(k - int(round(h)), 0)
+        r = starts + max(k - int(round(h)), 0)
         hist.append(np.column_stack([R["east_m"][r], R["north_m"][r], R["alt_m"][r]]))
-    phi = analog.features(kin.position, kin.velocity, hist)
+    phi = analog.features(position, velocity, hist)
     ok = np.all(np.isfinite(phi), axis=1)  # aircraft without a state estimate: no forecast
     out = np.full((len(phi), len(analog.lookahead_s), 3), np.nan)
-    out[ok] = kin.position[ok, None, :] + analog.predict_features(phi[ok])
+    out[ok] = position[ok, None, :] + analog.predict_features(phi[ok])
     return out
 
 
@@ -685,7 +686,10 @@ def _prediction_chunk(model, unlearned, frame, truth, labels, config, settings: 
         _add_error(sums, "state_only", pr.state_only, tru, mask)
         _add_error(sums, "mode_only", pr.mode_only, tru, mask)
         if analog is not None and scored.any():
-            _add_error(sums, "analog", _analog_prediction(analog, kin, R, starts[live], k), tru, mask)
+            sc = np.flatnonzero(scored)
+            pa = np.full(tru.shape, np.nan)
+            pa[sc] = _analog_prediction(analog, kin.position[sc], kin.velocity[sc], R, starts[live][sc], k)
+            _add_error(sums, "analog", pa, tru, mask)
         spd = tp.speed(kin.speed)
         found = {}
         for p in p_all:

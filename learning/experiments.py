@@ -439,7 +439,8 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     # the analog (nearest-neighbour) forecast from the complying training flights' truth: a data-driven
     # comparison scored from the estimated state, and how predictable the test traffic is at all
     train_ops = _complying_truth(data["train"][1])
-    analog = AnalogForecaster(lookahead_s=settings.lookahead_s).fit(train_ops) if not train_ops.empty else None
+    analog = (AnalogForecaster(lookahead_s=settings.lookahead_s, stride=10).fit(train_ops)
+              if not train_ops.empty else None)
     metrics, _raw = evaluate_dataset(model, test_rep, test_tru, settings=settings, n_jobs=jobs, progress=progress,
                                      analog=analog)
     metrics["prediction"]["analog_bound"] = _analog_bound(train_ops, test_tru, settings.stride)
