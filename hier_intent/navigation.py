@@ -54,6 +54,8 @@ __all__ = [
     "NAVIGATION_MODEL_VERSION",
     "GOAL_STD_H_M",
     "GOAL_STD_V_M",
+    "EXIT_STATES_KEY",
+    "EXIT_PREFIX",
 ]
 
 NAVIGATION_MODEL_FORMAT = "hier-intent-navigation-model"
@@ -64,6 +66,15 @@ NAVIGATION_MODEL_VERSION = 1
 GOAL_STD_H_M = 30.0
 #: Vertical s.d. of a goal state, m [choose]: one 25 ft altitude-report quantum.
 GOAL_STD_V_M = 25.0 * FT
+
+#: Key of the ``learner`` record listing the learned exit states (``{"names": [...], ...}``):
+#: terminal states of kind ``goal`` where complying flights leave the modelled region (learned
+#: by :class:`learning.navigation_learner.NavigationModelLearner` with ``exit_states``). They are
+#: stored as goal states (same file version: old files load, old readers read new files); the
+#: record is the explicit flag. Absent: no exit states (every goal state is an airport goal).
+EXIT_STATES_KEY = "exit_states"
+#: Name prefix of exit states (``exit_0``, ``exit_1``, ...).
+EXIT_PREFIX = "exit_"
 
 
 def goal_navigation_states(airport: Airport, start_index: int = 0, std_h_m: float = GOAL_STD_H_M,
@@ -242,6 +253,13 @@ class NavigationModel:
     def states_of_kind(self, kind: TCPKind) -> np.ndarray:
         """Indices of the states of one kind."""
         return np.array([i for i, s in enumerate(self.states) if s.kind == kind], dtype=np.int64)
+
+    @property
+    def exit_states(self) -> np.ndarray:
+        """Indices of the learned exit states (goal states named in ``learner[EXIT_STATES_KEY]``)."""
+        rec = self.learner.get(EXIT_STATES_KEY) if isinstance(self.learner, dict) else None
+        names = set((rec or {}).get("names", []))
+        return np.array([i for i in self.goal_states if self.states[i].name in names], dtype=np.int64)
 
     def successors(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """A(s_i): indices j with P[i, j] > 0 and their probabilities p(next = j | now = i)."""

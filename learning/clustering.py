@@ -31,7 +31,13 @@ from hier_intent.model import NavigationState, TCPKind
 from hier_intent.navigation import GOAL_STD_H_M, GOAL_STD_V_M
 
 __all__ = ["NavigationStateClustering", "THESIS_N_CLUSTERS", "TCP_KINDS", "knee_point",
-           "as_tcp_kinds"]
+           "as_tcp_kinds", "exit_navigation_states", "EXIT_STD_H_MIN_M", "EXIT_STD_V_MIN_M"]
+
+#: Smallest horizontal (per axis) s.d. of an exit state, m [choose]: a cluster of a few
+#: nearly identical exit points must not become a point target.
+EXIT_STD_H_MIN_M = 200.0
+#: Smallest vertical s.d. of an exit state, m [choose].
+EXIT_STD_V_MIN_M = 30.0
 
 #: The TCP kinds, in the order their states are listed.
 TCP_KINDS = (TCPKind.TURN_START, TCPKind.CLIMB_DESCENT_START, TCPKind.CLIMB_DESCENT_END)
@@ -333,3 +339,56 @@ class NavigationStateClustering(BaseEstimator):
             O[j] /= O[j].sum()
         O[K:, K:] = np.eye(n_goal_states)
         return O
+
+
+def exit_navigation_states(positions, k: int, rng: np.random.Generator, *, start_index: int = 0,
+                           n_init: int = 10, prefix: str = "exit_"):
+    """Exit states: k-means of the points where complying flights leave the modelled region.
+
+    The horizontal exit positions are clustered (k-means, k-means++ seeding, ``n_init``
+    restarts, thesis eq. 4.4); each cluster becomes a terminal state of kind ``goal`` (like a
+    goal state: fixed position and spread, transitions into it learned). Mean = the members'
+    3-D centroid; σ_h² = the members' horizontal scatter per axis, ½ mean |x_h − μ_h|²; σ_v² =
+    their altitude variance; floored at :data:`EXIT_STD_H_MIN_M`, :data:`EXIT_STD_V_MIN_M`.
+
+    Parameters
+    ----------
+    positions : (n, 3) m
+        ENU exit points (east, north, up), n ≥ 1.
+    k : int
+        Number of exit states (k ≤ n; k > n is reduced to n).
+    rng : numpy.random.Generator
+        Source of k-means' ``random_state``.
+    start_index : int
+        Index of the first exit state in the model's state list.
+    n_init : int
+    prefix : str
+        State names ``prefix + str(i)``.
+
+    Returns
+    -------
+    states : list of NavigationState
+        Ordered by bearing of the centroid from the airport (clockwise from north).
+    labels : (n,) int64
+        State index (``start_index`` + i) of every exit point.
+    """
+    X = np.asarray(positions, dtype=float)
+    if X.ndim != 2 or X.shape[1] != 3 or X.shape[0] == 0 or not np.all(np.isfinite(X)):
+        raise ValueError(f"exit positions must be a finite (n ≥ 1, 3) array, got shape {X.shape}")
+    if int(k) < 1:
+        raise ValueError(f"the number of exit states must be ≥ 1, got {k}")
+    k = min(int(k), X.shape[0])
+    km = KMeans(n_clusters=k, n_init=int(n_init), random_state=int(rng.integers(0, 2**31 - 1)))
+    raw = km.fit_predict(X[:, :2])
+    cent = np.array([X[raw == c].mean(axis=0) for c in range(k)])
+    order = np.argsort(np.mod(np.arctan2(cent[:, 0], cent[:, 1]), 2 * np.pi), kind="stable")
+    rank = np.empty(k, dtype=np.int64)
+    rank[order] = np.arange(k)
+    states = []
+    for i, c in enumerate(order):
+        m = X[raw == c]
+        mu = m.mean(axis=0)
+        var_h = max(0.5 * float(np.mean(((m[:, :2] - mu[:2]) ** 2).sum(axis=1))), EXIT_STD_H_MIN_M ** 2)
+        var_v = max(float(np.var(m[:, 2])), EXIT_STD_V_MIN_M ** 2)
+        states.append(NavigationState(start_index + i, TCPKind.GOAL, mu, var_h, var_v, f"{prefix}{i}"))
+    return states, start_index + rank[raw]

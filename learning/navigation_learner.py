@@ -89,7 +89,7 @@ from threadpoolctl import threadpool_limits
 
 from hier_intent.airports import Airport, load_airport
 from hier_intent.model import TCPKind
-from hier_intent.navigation import NavigationModel, goal_navigation_states
+from hier_intent.navigation import EXIT_PREFIX, EXIT_STATES_KEY, NavigationModel, goal_navigation_states
 from inference.extraction import (
     GoalEventRules,
     MCPTable,
@@ -100,9 +100,10 @@ from inference.extraction import (
 from inference.hmm import TimeMajorBatch, expected_counts, log_likelihood, pad_sequences
 
 from .baum_welch import BaumWelchHMM, prune_transitions
-from .clustering import TCP_KINDS, NavigationStateClustering
+from .clustering import TCP_KINDS, NavigationStateClustering, exit_navigation_states
 
-__all__ = ["NavigationModelLearner", "observation_start", "subset_table", "METHODS", "BEHAVIOR_FILTERS"]
+__all__ = ["NavigationModelLearner", "observation_start", "subset_table", "exit_events", "METHODS",
+           "BEHAVIOR_FILTERS"]
 
 METHODS = ("em", "pyro-map", "pyro-vi")
 #: ``behavior_filter`` values of :class:`NavigationModelLearner`.
@@ -115,6 +116,64 @@ def subset_table(table: MCPTable, flight_ids) -> MCPTable:
     f = table.frame[table.frame["flight_id"].astype(str).isin(keep)].reset_index(drop=True)
     fl = table.flights[table.flights["flight_id"].astype(str).isin(keep)].reset_index(drop=True)
     return MCPTable(f, fl, table.airport, dict(table.config))
+
+
+def exit_events(data, airport: Airport, min_range_frac: float = 0.5) -> pd.DataFrame:
+    """Exit events: the last report of every flight that leaves the modelled region outbound.
+
+    A flight ends in an exit when its last report lies at ≥ ``min_range_frac`` ×
+    ``airport.airspace_radius_m`` from the airport origin with a positive radial ground speed
+    (flying away). The event is an observation of an exit state (module docstring).
+
+    Parameters
+    ----------
+    data : DataFrame or list of Track
+        Canonical reports (``flight_id``, ``t``, ``east_m``, ``north_m``, ``alt_m``,
+        ``v_east_mps``, ``v_north_mps``) or tracks.
+    airport : Airport
+    min_range_frac : float
+
+    Returns
+    -------
+    DataFrame
+        Rows in :data:`inference.extraction.MCP_COLUMNS` (kind ``goal``, ``t_change`` =
+        ``t_detect`` = the last report time, ``goal`` = "" until labelled), one per exiting flight.
+    """
+    if isinstance(data, pd.DataFrame):
+        need = ["flight_id", "t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps"]
+        miss = [c for c in need if c not in data.columns]
+        if miss:
+            raise ValueError(f"exit_events: the reports lack columns {miss}")
+        last = data.sort_values(["flight_id", "t"], kind="stable").groupby("flight_id", sort=False).tail(1)
+        fid = last["flight_id"].astype(str).to_numpy()
+        t = last["t"].to_numpy(float)
+        X = last[["east_m", "north_m", "alt_m"]].to_numpy(float)
+        V = last[["v_east_mps", "v_north_mps"]].to_numpy(float)
+    else:
+        tracks = [tr for tr in data if len(tr)]
+        fid = np.array([str(tr.flight_id) for tr in tracks], dtype=object)
+        t = np.array([float(tr.t[-1]) for tr in tracks])
+        X = np.array([[tr.east[-1], tr.north[-1], tr.alt[-1]] for tr in tracks], float).reshape(-1, 3)
+        V = np.array([[tr.v_east[-1], tr.v_north[-1]] for tr in tracks], float).reshape(-1, 2)
+    r = np.hypot(X[:, 0], X[:, 1])
+    v_rad = (X[:, 0] * V[:, 0] + X[:, 1] * V[:, 1]) / np.maximum(r, 1e-9)
+    out = (r >= float(min_range_frac) * airport.airspace_radius_m) & (v_rad > 0.0)
+    n = int(out.sum())
+    return pd.DataFrame({
+        "flight_id": fid[out], "kind": [TCPKind.GOAL.value] * n, "plane": ["goal"] * n,
+        "t_change": t[out], "t_detect": t[out], "east_m": X[out, 0], "north_m": X[out, 1], "alt_m": X[out, 2],
+        "v_east_mps": V[out, 0], "v_north_mps": V[out, 1], "v_up_mps": np.zeros(n),
+        "sd_h_m": np.zeros(n), "sd_v_m": np.zeros(n), "goal": [""] * n, "at_start": np.zeros(n, bool)})
+
+
+def _with_exit_events(table: MCPTable, events: pd.DataFrame) -> MCPTable:
+    """``table`` with the labelled exit events appended as goal events, last in their flights."""
+    order = {f: i for i, f in enumerate(table.flights["flight_id"].astype(str))}
+    f = pd.concat([table.frame, events[list(table.frame.columns)]], ignore_index=True)
+    code = f["flight_id"].astype(str).map(order).to_numpy()
+    f = f.iloc[np.argsort(code, kind="stable")].reset_index(drop=True)
+    f = f.astype({"flight_id": object, "kind": object, "plane": object, "goal": object, "at_start": bool})
+    return MCPTable(f, table.flights, table.airport, dict(table.config))
 
 
 def observation_start(frame: pd.DataFrame, labels: np.ndarray, states) -> np.ndarray:
@@ -232,6 +291,12 @@ class NavigationModelLearner(BaseEstimator):
     q_dist_sd_max_m : float or None
         Ceiling of σ_h in Q1's distance term, recorded for online inference
         (:data:`inference.matching.DIST_SD_MAX_KEY`; None: not recorded, the thesis).
+    exit_states : int or None
+        k of the learned exit states (module docstring, "Exit states"; None: none, the thesis).
+        Needs the reports or tracks (not an MCPTable).
+    exit_min_range_frac : float
+        A track ends in an exit when its last report lies at ≥ this fraction of the airport's
+        ``airspace_radius_m`` from the airport and flies outbound (radial speed > 0).
 
     Attributes
     ----------
@@ -275,7 +340,8 @@ class NavigationModelLearner(BaseEstimator):
                  self_training_min_share: float = 0.5, self_training_params: dict | None = None,
                  match_gate_sigma: float | None = None, no_history_resets: bool | None = None,
                  map_pruned: str = "em", start_state_min: float | None = None,
-                 q_dist_sd_max_m: float | None = None):
+                 q_dist_sd_max_m: float | None = None, exit_states: int | None = None,
+                 exit_min_range_frac: float = 0.5):
         self.airport = airport
         self.rng = rng
         self.n_clusters = n_clusters
@@ -303,6 +369,8 @@ class NavigationModelLearner(BaseEstimator):
         self.start_state_min = start_state_min
         self.q_dist_sd_max_m = q_dist_sd_max_m
         self.map_pruned = map_pruned
+        self.exit_states = exit_states
+        self.exit_min_range_frac = exit_min_range_frac
 
     # ------------------------------------------------------------------ helpers
     def _generator(self) -> tuple[np.random.Generator, int | None]:
@@ -358,8 +426,16 @@ class NavigationModelLearner(BaseEstimator):
                 raise ValueError("behavior_filter='self-training' needs the reports table (it classifies every report)")
             if int(self.self_training_iter) < 1 or not (0.0 < float(self.self_training_min_share) <= 1.0):
                 raise ValueError("self_training_iter must be ≥ 1 and self_training_min_share in (0, 1]")
+        if self.exit_states is not None:
+            if isinstance(data, MCPTable):
+                raise ValueError("exit_states needs the reports or tracks (the last report of each flight), "
+                                 "not an MCPTable")
+            if int(self.exit_states) < 1 or not (0.0 < float(self.exit_min_range_frac) <= 1.0):
+                raise ValueError("exit_states must be ≥ 1 and exit_min_range_frac in (0, 1]")
         rng, seed = self._generator()
         ap = self._airport()
+        self.exit_events_ = (None if self.exit_states is None
+                             else exit_events(data, ap, float(self.exit_min_range_frac)))
         timings = {}
         t0 = time.perf_counter()
         if isinstance(data, MCPTable):
@@ -443,6 +519,22 @@ class NavigationModelLearner(BaseEstimator):
             clustering.fit(tcp[["east_m", "north_m", "alt_m"]].to_numpy(float), tcp["kind"].tolist())
         tcp_states = list(clustering.states_)
         states = tcp_states + goal_navigation_states(ap, start_index=len(tcp_states))
+        exit_idx, n_exit_events = [], 0
+        if self.exit_states is not None:
+            ev = self.exit_events_
+            ev = ev[ev["flight_id"].astype(str).isin(set(table.flights["flight_id"].astype(str)))]
+            if len(ev) == 0:
+                raise ValueError("exit_states: no training flight ends in an exit (outbound beyond "
+                                 "exit_min_range_frac × airspace radius)")
+            ex_states, ex_lab = exit_navigation_states(ev[["east_m", "north_m", "alt_m"]].to_numpy(float),
+                                                       int(self.exit_states), rng, start_index=len(states),
+                                                       n_init=self.n_init, prefix=EXIT_PREFIX)
+            names = np.array([x.name for x in ex_states], dtype=object)
+            ev = ev.assign(goal=names[ex_lab - len(states)])
+            exit_idx = [s.index for s in ex_states]
+            states = states + ex_states
+            n_exit_events = int(len(ev))
+            table = _with_exit_events(table, ev)
         S = len(states)
         timings["clustering"] = time.perf_counter() - t0
 
@@ -547,6 +639,9 @@ class NavigationModelLearner(BaseEstimator):
         for g in unobserved_goals:
             Pf[g, g] = 1.0
             Of[g, g] = 1.0
+        for e in exit_idx:  # terminal: a track's last observation, its row never enters p(Y | λ)
+            Pf[e] = 0.0
+            Pf[e, e] = 1.0
         Pf /= Pf.sum(axis=1, keepdims=True)  # exact rows (float round-off of the fits)
         pif /= pif.sum()
 
@@ -591,6 +686,11 @@ class NavigationModelLearner(BaseEstimator):
         if self.no_history_resets is not None:
             learner[NO_HISTORY_KEY] = bool(self.no_history_resets)
         learner["behavior_filter"] = self.behavior_filter
+        if exit_idx:
+            learner[EXIT_STATES_KEY] = {"names": [states[e].name for e in exit_idx], "k": int(self.exit_states),
+                                        "min_range_frac": float(self.exit_min_range_frac),
+                                        "min_range_m": float(self.exit_min_range_frac * ap.airspace_radius_m),
+                                        "n_events": n_exit_events}
         if self.method == "pyro-vi":
             # posterior of each row restricted to its kept set A: entry j ~ Beta(α_ij, α_iA − α_ij),
             # whose mean is the stored (renormalised) π_ij
