@@ -68,6 +68,21 @@ record (:data:`inference.matching.MATCH_GATE_KEY`); online inference then matche
 within that many σ of a state (:func:`inference.matching.match_gate_log_q0`). It does not change
 the learning (the training labels are alg. 2's, ungated).
 
+**Exit states** (``exit_states=k``; None: none, the thesis). Complying flights that depart end
+where they leave the modelled region; without a state there, a departing aircraft past its last
+level-off has no state ahead (Q1 low, the classifier rejects it). The *exit event* of a flight
+(:func:`exit_events`) is its last report when that lies at ≥ ``exit_min_range_frac`` × the
+airport's ``airspace_radius_m`` and flies outbound (radial speed > 0). The exit events of the
+training flights are clustered (:func:`learning.clustering.exit_navigation_states`, k-means on
+the horizontal position) into k states of kind ``goal`` named ``exit_i`` (fixed position and
+spread from their members, observed exactly like goal states), each event is labelled with its
+cluster and appended, last, to its flight's sequence (as goal events are), and Baum–Welch learns
+the transitions into them. An exit state's row is set terminal (self-transition 1, so alg. 5
+stops there; as a sequence's last observation its row does not enter p(Y | λ)). No training
+flight with an exit event: no exit states (the record says ``n_events`` 0). The model file
+lists them in ``learner["exit_states"]`` (:data:`hier_intent.navigation.EXIT_STATES_KEY`;
+:attr:`NavigationModel.exit_states`); the file version is unchanged.
+
 Goal states that no flight reaches (no event) cannot be learned: they are left out of the HMM fit
 and put back as terminal states (self-transition 1, never entered, π0 = 0, observed exactly) —
 a documented repair, listed in ``data_summary["unobserved_goal_states"]``. Without it their rows
@@ -520,12 +535,11 @@ class NavigationModelLearner(BaseEstimator):
         tcp_states = list(clustering.states_)
         states = tcp_states + goal_navigation_states(ap, start_index=len(tcp_states))
         exit_idx, n_exit_events = [], 0
+        ev = None
         if self.exit_states is not None:
             ev = self.exit_events_
             ev = ev[ev["flight_id"].astype(str).isin(set(table.flights["flight_id"].astype(str)))]
-            if len(ev) == 0:
-                raise ValueError("exit_states: no training flight ends in an exit (outbound beyond "
-                                 "exit_min_range_frac × airspace radius)")
+        if ev is not None and len(ev):  # no exiting flight: no exit states (recorded, n_events 0)
             ex_states, ex_lab = exit_navigation_states(ev[["east_m", "north_m", "alt_m"]].to_numpy(float),
                                                        int(self.exit_states), rng, start_index=len(states),
                                                        n_init=self.n_init, prefix=EXIT_PREFIX)
@@ -686,7 +700,7 @@ class NavigationModelLearner(BaseEstimator):
         if self.no_history_resets is not None:
             learner[NO_HISTORY_KEY] = bool(self.no_history_resets)
         learner["behavior_filter"] = self.behavior_filter
-        if exit_idx:
+        if self.exit_states is not None:
             learner[EXIT_STATES_KEY] = {"names": [states[e].name for e in exit_idx], "k": int(self.exit_states),
                                         "min_range_frac": float(self.exit_min_range_frac),
                                         "min_range_m": float(self.exit_min_range_frac * ap.airspace_radius_m),
