@@ -10,15 +10,13 @@ import pandas as pd
 import pytest
 import scipy.sparse as sp
 
-from hier_intent.measurement import measure_batch
-from hier_intent.model import ADSBErrorModel, NavigationState, TCPKind
+from hier_intent.model import NavigationState, TCPKind
 from hier_intent.navigation import NavigationModel
-from hier_intent.units import DEG
 from inference.classifier import COMPLYING, NON_COMPLYING, ClassifierParams, classify_behavior
 from inference.matching import START_STATES_KEY, ModelArrays, start_state_mask, with_inference_settings, with_match_gate
-from inference.scenarios import kinematics
 from inference.tracker import IntentTracker, classify_reports
 from learning.evaluation import EvaluationSettings, classifier_metrics
+from test_classifier import two_turn_flight  # the same synthetic approach (tests/test_classifier.py)
 
 SEED = 20261212
 
@@ -77,17 +75,8 @@ def test_start_of_track_classifies_no_history_reports_against_the_start_states()
 
 def approach_flight(rng):
     """From (0, −2000) north towards (0, 0), right turn there, east, right turn at ≈ (4000, −900)."""
-    t = np.arange(0.0, 260.0)
-    K = len(t)
-    w = np.zeros((1, K))
-    w[0, 50:80] = 3 * DEG
-    w[0, 180:210] = 3 * DEG
-    kin = kinematics(t, np.array([40.0]), np.array([0.0]), w, np.zeros((1, K)), np.zeros((1, K)), alt0=300.0)
-    kin["north"] -= 2000.0
-    pos = np.stack([kin["east"].T, kin["north"].T, kin["alt"].T], axis=-1)
-    vel = np.stack([kin["v_east"].T, kin["v_north"].T], axis=-1)
-    rep = measure_batch(rng, pos, vel, ADSBErrorModel(nacp=10, nacv=3))
-    frame = pd.DataFrame({"flight_id": "f", "t": t, **{c: rep[c][:, 0] for c in
+    t, rep, kin = two_turn_flight(rng)
+    frame = pd.DataFrame({"flight_id": "f", "t": t, **{c: rep[c] for c in
                                                        ("east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps")}})
     return frame, np.array([kin["east"][0, 180], kin["north"][0, 180], 300.0])
 
