@@ -127,6 +127,11 @@ class TrajectoryParams:
     exit_cos : float
         "Moving away": radial speed ≥ ``exit_cos`` · V (0.7, within ≈ 45° of the outward
         radial) [choose].
+    fly_exit_states : bool
+        Learned exit states (:attr:`hier_intent.navigation.NavigationModel.exit_states`, where
+        training flights left the region): False — a path is flown up to its first exit state,
+        then on along its last heading (an exit state marks leaving, not a waypoint) [choose];
+        True — flown to like any state. No effect on a model without exit states.
     """
 
     standard_rate: float = 3.0 * DEG
@@ -142,6 +147,7 @@ class TrajectoryParams:
     rollout_decel: float = 3.0 * KT
     exit_radius_m: float | None = 2500.0
     exit_cos: float = 0.7
+    fly_exit_states: bool = False
 
     def __post_init__(self):
         if not (0 < self.standard_rate <= self.max_turn_rate):
@@ -375,6 +381,11 @@ def _kept_length(ma: ModelArrays, paths: PathSet, x0, v_xy, params: TrajectoryPa
     outer states lead back to the pattern): its trajectory is the straight, level extrapolation
     of the current track (module docstring); the others keep every state (``paths.length``)."""
     length = paths.length.copy()
+    ex = getattr(ma.model, "exit_states", np.zeros(0, np.int64))
+    if not params.fly_exit_states and len(paths) and ex.size:  # stop before the first exit state
+        is_ex = np.isin(paths.states, ex)
+        first = np.where(is_ex.any(axis=1), np.argmax(is_ex, axis=1), paths.states.shape[1])
+        length = np.minimum(length, first)
     if params.exit_radius_m is None or len(paths) == 0:
         return length
     R, c = float(params.exit_radius_m), float(params.exit_cos)

@@ -126,3 +126,36 @@ def test_no_exiting_flight_gives_no_exit_states(learned):
                                n_init=1, exit_states=3).fit(rep).model_
     assert m.exit_states.size == 0 and m.learner[EXIT_STATES_KEY]["n_events"] == 0
     assert len(m.goal_states) == len(ap.goal_states())
+
+
+def test_paths_are_flown_up_to_their_first_exit_state():
+    """inference.trajectory: an exit state marks leaving, not a waypoint (TrajectoryParams.fly_exit_states)."""
+    import scipy.sparse as sp
+
+    from hier_intent.model import NavigationState
+    from inference.search import SearchParams, uninformed_search
+    from inference.trajectory import TrajectoryParams, build_trajectories
+
+    st = [NavigationState(0, TCPKind.TURN_START, np.array([0.0, 2000.0, 300.0]), 100.0 ** 2, 20.0 ** 2, "CT0"),
+          NavigationState(1, TCPKind.GOAL, np.array([15000.0, 0.0, 300.0]), 500.0 ** 2, 50.0 ** 2, "exit_0")]
+    P = sp.csr_array(np.array([[0.0, 1.0], [0.0, 1.0]]))
+    args = (st, P, np.array([1.0, 0.0]), sp.identity(2, format="csr"), "thesis")
+    with_ex = NavigationModel(*args, learner={EXIT_STATES_KEY: {"names": ["exit_0"]}})
+    no_rec = NavigationModel(*args)
+    assert with_ex.exit_states.tolist() == [1] and no_rec.exit_states.size == 0
+    kin = kinematics_from_estimates(np.array([[0.0, 0.0, 0.0, 0.0, 50.0, 0.0]]), np.array([[300.0, 0.0]]),
+                                    [int(HorizontalMode.CV)], [int(VerticalMode.CH)])  # northbound at the field
+    la = np.array([0.0, 20.0, 100.0, 200.0])
+    out = {}
+    for name, m in (("ex", with_ex), ("rec", no_rec)):
+        ma = ModelArrays.from_model(m)
+        ps = uninformed_search(ma, np.array([[1.0, 0.0]]), kin.position, TrajectoryParams().speed(kin.speed),
+                               SearchParams(p_min=0.5, t_max=1e5))
+        assert ps.states[0, :2].tolist() == [0, 1]
+        out[name] = build_trajectories(ma, ps, kin).positions(la)[0]
+        out[name + "_fly"] = build_trajectories(ma, ps, kin, TrajectoryParams(fly_exit_states=True)).positions(la)[0]
+    np.testing.assert_allclose(out["ex_fly"], out["rec"])   # flown like any state
+    np.testing.assert_allclose(out["rec_fly"], out["rec"])  # no exit states: no effect
+    np.testing.assert_allclose(out["ex"][:2], out["rec"][:2])  # same up to CT0 (2 km north at 50 m/s)
+    assert out["ex"][3, 1] > 9000.0 and abs(out["ex"][3, 0]) < 1.0  # then on north, not east to the exit
+    assert out["rec"][3, 0] > 4000.0
