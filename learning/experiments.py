@@ -91,6 +91,11 @@ def _learner_settings() -> dict:
         "no_history_resets": True,
         "start_state_min": 0.03,
         "q_dist_sd_max_m": 600.0,
+        # learned exit states (docs/navigation_model.md, "Exit states"): k-means (k = 8, the
+        # departure directions) of where complying flights leave the region outbound, terminal
+        # states Baum–Welch learns the transitions into. val400: TPR at FPR ≤ 0.05 (τ_cl 0)
+        # 0.759 → 0.831 (k 12: 0.827); learned RMS at 200 s 4,227 → 4,283 m
+        "exit_states": 8,
     }
 
 

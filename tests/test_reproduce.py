@@ -69,7 +69,9 @@ def test_reproduce_metric_values_are_sane(tiny):
     assert 5.0 < m["imm"]["horizontal_position_sd_m"] < 30.0
     nav = m["navigation_model"]
     k = sum(LEARNER_SETTINGS["n_clusters"].values())
-    assert nav["n_states"] == k + 4 and nav["branching_factor"] >= 1.0  # + 2 thresholds, 2 entry points
+    # + 2 thresholds, 2 entry points (+ up to LEARNER_SETTINGS["exit_states"] learned exit states)
+    assert k + 4 <= nav["n_states"] <= k + 4 + LEARNER_SETTINGS.get("exit_states", 0)
+    assert nav["branching_factor"] >= 1.0
     # learned from the training set's complying flights only, with the inference settings recorded
     assert nav["training_flights"] == 20 and "complying" in nav["source"]
     assert nav["match_gate_sigma"] == LEARNER_SETTINGS["match_gate_sigma"] and nav["no_history_resets"] is True
