@@ -48,6 +48,8 @@ __all__ = [
     "NO_HISTORY_KEY",
     "START_STATES_KEY",
     "start_state_mask",
+    "ENTRY_POINTS_KEY",
+    "at_entry_point",
     "DIST_SD_MAX_KEY",
     "distance_var_h",
     "with_inference_settings",
@@ -102,6 +104,44 @@ def match_gate_log_q0(gate_sigma) -> float:
 #: is no valid navigation history (:func:`inference.classifier.effective_k_man`). Absent: False
 #: (k_man reset only at a rejection), unless :class:`inference.classifier.ClassifierParams` says.
 NO_HISTORY_KEY = "no_history_resets"
+
+
+#: Key of the model file's ``learner`` record that holds the learned track-start points
+#: (``{"mean_m": [[e, n, u]…], "var_h_m2": […], "var_v_m2": […], "gate_sigma": g}``, written by
+#: :class:`learning.navigation_learner.NavigationModelLearner` ``entry_points``; :func:`at_entry_point`).
+#: Absent: the start-of-track pseudo-observation applies wherever a track starts.
+ENTRY_POINTS_KEY = "entry_points"
+
+
+def _entry_arrays(rec) -> tuple | None:
+    """(means (E, 3) m, var_h (E,) m², var_v (E,) m², g) of a learner record's entry points, or None."""
+    if not rec:
+        return None
+    try:
+        mu = np.asarray(rec["mean_m"], float).reshape(-1, 3)
+        vh, vv = np.asarray(rec["var_h_m2"], float), np.asarray(rec["var_v_m2"], float)
+        g = float(rec["gate_sigma"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"malformed {ENTRY_POINTS_KEY!r} record in the model file: {exc}") from None
+    if not (len(mu) >= 1 and vh.shape == vv.shape == (len(mu),) and np.all(vh > 0) and np.all(vv > 0) and g > 0
+            and np.all(np.isfinite(mu))):
+        raise ValueError(f"malformed {ENTRY_POINTS_KEY!r} record in the model file")
+    return mu, vh, vv, g
+
+
+def at_entry_point(ma: "ModelArrays", position) -> np.ndarray:
+    """(B,) bool: the position (B, 3) m lies within g σ of a learned entry point,
+    Δh²/σ_h² + Δz²/σ_v² ≤ g² (per-plane Gaussian distances as alg. 2's Q0); all True when the model
+    has none. NaN positions → False."""
+    x = np.asarray(position, float).reshape(-1, 3)
+    if ma.entry is None:
+        return np.ones(len(x), bool)
+    mu, vh, vv, g = ma.entry
+    dh2 = (x[:, None, 0] - mu[None, :, 0]) ** 2 + (x[:, None, 1] - mu[None, :, 1]) ** 2
+    dz2 = (x[:, None, 2] - mu[None, :, 2]) ** 2
+    d2 = dh2 / vh[None, :] + dz2 / vv[None, :]  # squared Mahalanobis distance per entry point
+    with np.errstate(invalid="ignore"):
+        return np.any(d2 <= g * g, axis=1)
 
 
 #: Key of the model file's ``learner`` record that holds π_start, the smallest initial
@@ -244,6 +284,8 @@ class ModelArrays:
     dist_var_h : (S,) m² or None
         Horizontal variances of Q1's distance term (:func:`distance_var_h` of ``learner``
         ``q_dist_sd_max_m``); None: ``var_h`` (the thesis).
+    entry : tuple or None
+        Learned track-start points (:data:`ENTRY_POINTS_KEY`, :func:`at_entry_point`); None: none.
     """
 
     model: NavigationModel
@@ -264,6 +306,7 @@ class ModelArrays:
     no_history_resets: bool = False
     start: np.ndarray | None = None
     dist_var_h: np.ndarray | None = None
+    entry: tuple | None = None
 
     @classmethod
     def from_model(cls, model: NavigationModel) -> "ModelArrays":
@@ -286,7 +329,8 @@ class ModelArrays:
                    no_history_resets=bool(rec.get(NO_HISTORY_KEY, False)),
                    start=start_state_mask(model.initial, rec.get(START_STATES_KEY)),
                    dist_var_h=(None if rec.get(DIST_SD_MAX_KEY) is None
-                               else distance_var_h(var_h, rec.get(DIST_SD_MAX_KEY))))
+                               else distance_var_h(var_h, rec.get(DIST_SD_MAX_KEY))),
+                   entry=_entry_arrays(rec.get(ENTRY_POINTS_KEY)))
 
     @property
     def n_states(self) -> int:

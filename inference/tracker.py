@@ -48,6 +48,7 @@ from .matching import (
     MatchResult,
     ModelArrays,
     NextStateLikelihood,
+    at_entry_point,
     goal_crossings,
     kinematics_from_estimates,
     match_navigation_states,
@@ -497,6 +498,11 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
             memory.clear(reset)
         init = np.isin(est.status, _INIT)
         memory.t_init[init] = reports.t[init]
+        # a track (re)started away from every learned entry point has no start-of-track prior
+        # (inference.matching.at_entry_point; no entry points: every start qualifies)
+        if reset.any() and ma.entry is not None:
+            first = np.column_stack([reports.east, reports.north, reports.alt])[reset]
+            memory.rejected[reset] |= ~at_entry_point(ma, first)
         _remember(memory, reports.t, kin.position, accepted & valid)
     with _timed(timer, "matching"):  # alg. 2 on each MCP and goal events, eq. 5.5
         detect_goal_events(memory, gates, reports.t, kin, accepted & valid)

@@ -85,7 +85,7 @@ def _learner_settings() -> dict:
         # an MCP matches a state only within 2.5 σ; alg. 4's k_man = 0 while there is no history,
         # except at a track's start, where ŝ(1) is taken among the start states π0 ≥ 0.03
         # (start-of-track pseudo-observation); Q1's distance term with σ_h ≤ 600 m. Chosen on
-        # the validation set /work/exp/val400 (docs/navigation_model.md, session 3): TPR at
+        # the validation set (docs/navigation_model.md, session 3): TPR at
         # FPR ≤ 0.05 (τ_cl = 0) 0.611 with gate 3 σ alone → 0.749
         "match_gate_sigma": 2.5,
         "no_history_resets": True,
@@ -96,6 +96,13 @@ def _learner_settings() -> dict:
         # states Baum–Welch learns the transitions into. val400: TPR at FPR ≤ 0.05 (τ_cl 0)
         # 0.759 → 0.831 (k 12: 0.827); learned RMS at 200 s 4,227 → 4,283 m
         "exit_states": 8,
+        # learned track-start points (docs/navigation_model.md, "Entry points"): the start-of-track
+        # prior only for a track whose first report lies within 3 σ of one of k = 16 clusters of
+        # where the complying training tracks start. Validation set (a separate simulation,
+        # 200 + 200 flights): TPR at FPR ≤ 0.05 (τ_cl 0) 0.822 → 0.873 (k 4 / 8: 0.854 / 0.867;
+        # 8 at 2.5 σ: 0.867); learned RMS at 200 / 300 s 4,151 / 7,316 → 4,187 / 7,193 m
+        "entry_points": 16,
+        "entry_gate_sigma": 3.0,
     }
 
 

@@ -68,6 +68,14 @@ record (:data:`inference.matching.MATCH_GATE_KEY`); online inference then matche
 within that many σ of a state (:func:`inference.matching.match_gate_log_q0`). It does not change
 the learning (the training labels are alg. 2's, ungated).
 
+**Entry points** (``entry_points=k``; None: none). Where complying tracks *start* (first report:
+arrivals entering the airspace, departures on the runway) is clustered like the exit events
+(:func:`learning.clustering.exit_navigation_states`) into k points with a spread; the model file
+records them in ``learner["entry_points"]`` (:data:`inference.matching.ENTRY_POINTS_KEY`) with
+the gate g. Online, the classifier's start-of-track pseudo-observation (``start_state_min``)
+then applies only to a track whose first report lies within g σ of an entry point — a track that
+appears in the middle of the airspace has no start-of-track prior [choose; not in the thesis].
+
 **Exit states** (``exit_states=k``; None: none, the thesis). Complying flights that depart end
 where they leave the modelled region; without a state there, a departing aircraft past its last
 level-off has no state ahead (Q1 low, the classifier rejects it). The *exit event* of a flight
@@ -117,7 +125,7 @@ from inference.hmm import TimeMajorBatch, expected_counts, log_likelihood, pad_s
 from .baum_welch import BaumWelchHMM, prune_transitions
 from .clustering import TCP_KINDS, NavigationStateClustering, exit_navigation_states
 
-__all__ = ["NavigationModelLearner", "observation_start", "subset_table", "exit_events", "METHODS",
+__all__ = ["NavigationModelLearner", "observation_start", "subset_table", "exit_events", "track_starts", "METHODS",
            "BEHAVIOR_FILTERS"]
 
 METHODS = ("em", "pyro-map", "pyro-vi")
@@ -179,6 +187,22 @@ def exit_events(data, airport: Airport, min_range_frac: float = 0.5) -> pd.DataF
         "t_change": t[out], "t_detect": t[out], "east_m": X[out, 0], "north_m": X[out, 1], "alt_m": X[out, 2],
         "v_east_mps": V[out, 0], "v_north_mps": V[out, 1], "v_up_mps": np.zeros(n),
         "sd_h_m": np.zeros(n), "sd_v_m": np.zeros(n), "goal": [""] * n, "at_start": np.zeros(n, bool)})
+
+
+def track_starts(data) -> np.ndarray:
+    """(n, 3) m: the first report's position of every flight (reports table or tracks)."""
+    if isinstance(data, pd.DataFrame):
+        miss = [c for c in ("flight_id", "t", "east_m", "north_m", "alt_m") if c not in data.columns]
+        if miss:
+            raise ValueError(f"track_starts: the reports lack columns {miss}")
+        first = data.sort_values(["flight_id", "t"], kind="stable").groupby("flight_id", sort=False).head(1)
+        X = first[["east_m", "north_m", "alt_m"]].to_numpy(float)
+    else:
+        X = np.array([[tr.east[0], tr.north[0], tr.alt[0]] for tr in data if len(tr)], float).reshape(-1, 3)
+    X = X[np.all(np.isfinite(X), axis=1)]
+    if len(X) == 0:
+        raise ValueError("track_starts: no finite first report")
+    return X
 
 
 def _with_exit_events(table: MCPTable, events: pd.DataFrame) -> MCPTable:
@@ -312,6 +336,12 @@ class NavigationModelLearner(BaseEstimator):
     exit_min_range_frac : float
         A track ends in an exit when its last report lies at ≥ this fraction of the airport's
         ``airspace_radius_m`` from the airport and flies outbound (radial speed > 0).
+    entry_points : int or None
+        k of the learned track-start points (module docstring, "Entry points"; None: none — the
+        start-of-track pseudo-observation applies wherever a track starts). Needs the reports or
+        tracks.
+    entry_gate_sigma : float
+        g: a track starts at an entry point when Δh²/σ_h² + Δz²/σ_v² ≤ g² for one of them.
 
     Attributes
     ----------
@@ -356,7 +386,8 @@ class NavigationModelLearner(BaseEstimator):
                  match_gate_sigma: float | None = None, no_history_resets: bool | None = None,
                  map_pruned: str = "em", start_state_min: float | None = None,
                  q_dist_sd_max_m: float | None = None, exit_states: int | None = None,
-                 exit_min_range_frac: float = 0.5):
+                 exit_min_range_frac: float = 0.5, entry_points: int | None = None,
+                 entry_gate_sigma: float = 3.0):
         self.airport = airport
         self.rng = rng
         self.n_clusters = n_clusters
@@ -386,6 +417,8 @@ class NavigationModelLearner(BaseEstimator):
         self.map_pruned = map_pruned
         self.exit_states = exit_states
         self.exit_min_range_frac = exit_min_range_frac
+        self.entry_points = entry_points
+        self.entry_gate_sigma = entry_gate_sigma
 
     # ------------------------------------------------------------------ helpers
     def _generator(self) -> tuple[np.random.Generator, int | None]:
@@ -447,10 +480,23 @@ class NavigationModelLearner(BaseEstimator):
                                  "not an MCPTable")
             if int(self.exit_states) < 1 or not (0.0 < float(self.exit_min_range_frac) <= 1.0):
                 raise ValueError("exit_states must be ≥ 1 and exit_min_range_frac in (0, 1]")
+        if self.entry_points is not None:
+            if isinstance(data, MCPTable):
+                raise ValueError("entry_points needs the reports or tracks (the first report of each flight), "
+                                 "not an MCPTable")
+            if int(self.entry_points) < 1 or not float(self.entry_gate_sigma) > 0:
+                raise ValueError("entry_points must be ≥ 1 and entry_gate_sigma > 0")
         rng, seed = self._generator()
         ap = self._airport()
         self.exit_events_ = (None if self.exit_states is None
                              else exit_events(data, ap, float(self.exit_min_range_frac)))
+        self.entry_points_ = None
+        if self.entry_points is not None:
+            first = track_starts(data)
+            ent, _ = exit_navigation_states(first, int(self.entry_points), rng, n_init=self.n_init, prefix="entry_")
+            self.entry_points_ = {"k": int(self.entry_points), "gate_sigma": float(self.entry_gate_sigma),
+                         "n_tracks": int(len(first)), "mean_m": [[float(v) for v in e.mean] for e in ent],
+                         "var_h_m2": [float(e.var_h) for e in ent], "var_v_m2": [float(e.var_v) for e in ent]}
         timings = {}
         t0 = time.perf_counter()
         if isinstance(data, MCPTable):
@@ -700,6 +746,10 @@ class NavigationModelLearner(BaseEstimator):
         if self.no_history_resets is not None:
             learner[NO_HISTORY_KEY] = bool(self.no_history_resets)
         learner["behavior_filter"] = self.behavior_filter
+        if getattr(self, "entry_points_", None) is not None:
+            from inference.matching import ENTRY_POINTS_KEY
+
+            learner[ENTRY_POINTS_KEY] = self.entry_points_
         if self.exit_states is not None:
             learner[EXIT_STATES_KEY] = {"names": [states[e].name for e in exit_idx], "k": int(self.exit_states),
                                         "min_range_frac": float(self.exit_min_range_frac),
