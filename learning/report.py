@@ -134,7 +134,11 @@ def _classifier_figures(cl: dict, out: Path, written: list):
         ax.plot([0.05], [0.83], "g*", ms=12, label="thesis: TPR ≈ 0.83 at FPR < 0.05 (τ_cl = 0)")
         ax.plot([0.04], [0.75], "gs", ms=8, label="thesis chosen: TPR > 0.75, FPR < 0.04")
         hs = cl.get("history_share") or {}
-        if cl.get("no_history_rule") and hs.get("positive") is not None:
+        ps = cl.get("prior_share") or {}
+        if cl.get("no_history_rule") and ps.get("positive") is not None and ps["positive"] > hs.get("positive", 0):
+            ax.axhline(ps["positive"], color="b", lw=0.6, ls=":", alpha=0.7,
+                       label=f"ceiling: positives with a history or a start-of-track prior ({ps['positive']:.2f})")
+        elif cl.get("no_history_rule") and hs.get("positive") is not None:
             ax.axhline(hs["positive"], color="b", lw=0.6, ls=":", alpha=0.7,
                        label=f"ceiling: positives with a valid history ({hs['positive']:.2f})")
         ax.plot([0, 1], [0, 1], color="k", lw=0.5, alpha=0.4)
@@ -522,7 +526,16 @@ def _diagnosis(metrics: dict) -> list[str]:
     nav = metrics.get("navigation_model", {})
     ref = cl.get("unlearned_reference")
     hs = cl.get("history_share") or {}
-    if cl and cl.get("no_history_rule") and hs:
+    ps = cl.get("prior_share") or {}
+    if cl and cl.get("no_history_rule") and hs and ps and ps.get("positive", 0) > hs.get("positive", 0):
+        L.append(f"- Classifier: alg. 4 keeps k_man = 0 (p_man = 1) while an aircraft has no valid navigation "
+                 f"history, except at the start of a track that begins at a learned entry point, where ŝ(1) is "
+                 f"taken among the chain's start states (docs/navigation_model.md: start of track, entry "
+                 f"points). {fmt(100 * (1 - ps['positive']))}% of the positive (airport-operations) reports have "
+                 f"neither a valid history nor that start-of-track prior, which caps the TPR at "
+                 f"{fmt(ps['positive'])}; {fmt(100 * ps['negative'])}% of the negative (random) reports have one "
+                 f"of the two ({fmt(100 * hs['negative'])}% a history), and there Q1(ŝ(1)) must do the separating.")
+    elif cl and cl.get("no_history_rule") and hs:
         L.append(f"- Classifier: alg. 4 keeps k_man = 0 (p_man = 1) while an aircraft has no valid navigation "
                  f"history, so such a report is never complying. {fmt(100 * (1 - hs['positive']))}% of the positive "
                  f"(airport-operations) reports have no valid history — mostly arriving flights before their first "
