@@ -67,7 +67,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .model import ADSBErrorModel, Behavior, ModeTransitionModel, TCPKind, check_transition_matrix
+from .model import ADSBErrorModel, AircraftLimits, Behavior, ModeTransitionModel, TCPKind, check_transition_matrix
 from .units import DEG, FPM, KT
 
 __all__ = [
@@ -719,8 +719,8 @@ class FullModelOptions:
     turn_rate_tight: float = 6.0 * DEG
     turn_on: float = 15.0 * DEG
     turn_off: float = 1.0 * DEG
-    climb_max: float = 700.0 * FPM
-    descent_max: float = 1000.0 * FPM
+    climb_max: float = AircraftLimits.climb_max  # table A.1 (one source)
+    descent_max: float = AircraftLimits.descent_max
     accel_sd: float = 0.02
     vz_sd: float = 0.05
     vz_corr: float = 0.8

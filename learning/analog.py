@@ -46,7 +46,9 @@ def _flights(truth: pd.DataFrame):
     cut = np.flatnonzero(fid[1:] != fid[:-1]) + 1
     starts = np.concatenate([[0], cut])
     stops = np.concatenate([cut, [len(tr)]])
-    if np.any(np.diff(t)[np.setdiff1d(np.arange(len(t) - 1), cut - 1)] <= 0):
+    within = np.ones(max(len(t) - 1, 0), bool)
+    within[cut - 1] = False  # steps between two flights
+    if np.any(np.diff(t)[within] <= 0):
         raise ValueError("truth times must increase strictly within each flight")
     return t, x, starts, stops
 

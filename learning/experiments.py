@@ -123,13 +123,19 @@ def complying_reports(reports: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFram
     ValueError
         No truth labels, or no complying flight.
     """
+    out = _complying_rows(reports, truth)
+    if out.empty:
+        raise ValueError("the training set has no complying flight to learn the navigation model from")
+    return out
+
+
+def _complying_rows(frame: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
+    """The rows of ``frame`` (reports or truth) of the flights ``truth`` labels complying (may be empty)."""
     from .evaluation import flight_labels
 
     lab = flight_labels(truth)
     keep = set(lab.index[lab["positive"].to_numpy(bool)])
-    if not keep:
-        raise ValueError("the training set has no complying flight to learn the navigation model from")
-    return reports[reports["flight_id"].astype(str).isin(keep)].reset_index(drop=True)
+    return frame[frame["flight_id"].astype(str).isin(keep)].reset_index(drop=True)
 
 
 def _cli_error(msg):
@@ -489,11 +495,7 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
 
 def _complying_truth(truth: pd.DataFrame) -> pd.DataFrame:
     """The truth rows of the complying (airport-operations) flights."""
-    from .evaluation import flight_labels
-
-    lab = flight_labels(truth)
-    keep = set(lab.index[lab["positive"].to_numpy(bool)])
-    return truth[truth["flight_id"].astype(str).isin(keep)]
+    return _complying_rows(truth, truth)
 
 
 def _analog_bound(train_ops: pd.DataFrame, test_truth: pd.DataFrame, stride: int) -> dict:
