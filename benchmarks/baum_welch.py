@@ -6,14 +6,14 @@ Data: a 25-state sparse HMM (5 successors per state, the thesis's model size and
 factor ≈ 5), labels = states observed with 15% confusion to two other labels, 3,000 sequences
 of lengths 8–15 (``--quick``: 600 sequences, fewer Pyro steps).
 
-1. Ours (``learning.baum_welch.BaumWelchHMM``) and hmmlearn's ``CategoricalHMM``
+1. Ours (``hier_intent.learning.baum_welch.BaumWelchHMM``) and hmmlearn's ``CategoricalHMM``
    (``implementation="scaling"``), the same start (uniform π0, fully connected uniform Π,
    0.9-diagonal Φ), exactly 25 EM iterations each: wall time (best of ``--repeats``) and the
    log-likelihood histories (hmmlearn's ``monitor_.history`` holds log p(Y | λ_k), k = 0..24,
    as ours ``loglik_history_[:25]``).
 2. Ours run to convergence, then pruned and re-estimated (the thesis procedure, §4.4):
    iterations, log-likelihood full vs pruned, branching factor.
-3. Pyro MAP (``learning.pyro_hmm.PyroMAPHMM``, scaled-forward likelihood, ``AutoDelta``
+3. Pyro MAP (``hier_intent.learning.pyro_hmm.PyroMAPHMM``, scaled-forward likelihood, ``AutoDelta``
    guide, L-BFGS, float32) from the same start, the thesis procedure too (full → prune π < 1e-6
    → re-fit by Pyro on the sparse structure): its exact log-likelihoods against our converged
    EM's, full and pruned. Also Pyro MAP re-fitting EM's own pruned structure from EM's full
@@ -36,9 +36,9 @@ import time
 
 import numpy as np
 
-from inference.hmm import sample_sequences
-from learning.baum_welch import BaumWelchHMM, default_emission_init, prune_transitions
-from learning.pyro_hmm import PyroMAPHMM
+from hier_intent.inference.hmm import sample_sequences
+from hier_intent.learning.baum_welch import BaumWelchHMM, default_emission_init, prune_transitions
+from hier_intent.learning.pyro_hmm import PyroMAPHMM
 
 N_STATES = 25
 BRANCHING = 5

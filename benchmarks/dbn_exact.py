@@ -37,7 +37,7 @@ from hier_intent.dbn import (  # noqa: E402
 )
 from hier_intent.io import read_dataset  # noqa: E402
 from hier_intent.navigation import NavigationModel  # noqa: E402
-from inference.dbn_exact import (  # noqa: E402
+from hier_intent.inference.dbn_exact import (  # noqa: E402
     brute_force_posterior,
     enumerate_posterior,
     exact_posterior,
@@ -45,7 +45,7 @@ from inference.dbn_exact import (  # noqa: E402
     mcp_arrays,
     posteriors_for_tracks,
 )
-from inference.extraction import extract_mcps  # noqa: E402
+from hier_intent.inference.extraction import extract_mcps  # noqa: E402
 
 _MARGINALS = ("behavior", "previous", "next", "goal")
 

@@ -9,7 +9,7 @@ times of this process (``time.process_time``), so other programs on a shared mac
 less than wall time (they still share caches and cores).
 
 (a) The same two-model problem for both libraries: CV (white acceleration, q = 0.5²) and CT
-    (Wiener-sequence acceleration, q = 1.0²) on [ξ, ξ̇, ξ̈, η, η̇, η̈] (:func:`inference.imm.horizontal_plane`),
+    (Wiener-sequence acceleration, q = 1.0²) on [ξ, ξ̇, ξ̈, η, η̇, η̈] (:func:`hier_intent.inference.imm.horizontal_plane`),
     2-D position measurements with white noise (σ = 10 m), an *asymmetric* mode chain
     Π = [[0.95, 0.05], [0.10, 0.90]] (``Π[i, j] = p(j | i)``, filterpy's ``M[i, j]`` in
     ``IMMEstimator._compute_mixing_probabilities``: c̄ = μ M; a transposed chain would fail the
@@ -17,10 +17,10 @@ less than wall time (they still share caches and cores).
     Before timing, the estimates (combined x, P and μ after every update) are checked against
     filterpy's to a relative 1e-8; the script stops if they differ.
 
-    * 1 aircraft × 10,000 steps: ours :func:`inference.imm.imm_step_standard` (one aircraft per call,
+    * 1 aircraft × 10,000 steps: ours :func:`hier_intent.inference.imm.imm_step_standard` (one aircraft per call,
       its lean single-aircraft path) against ``IMMEstimator.predict(); update(z)``.
     * 1,000 aircraft × 100 steps: ours one batched ``imm_step_standard`` call per step (B = 1,000;
-      also the batch-last core :func:`inference.imm.imm_cycle_standard_bl` with the state kept
+      also the batch-last core :func:`hier_intent.inference.imm.imm_cycle_standard_bl` with the state kept
       batch-last, and ours called once per aircraft) against one ``IMMEstimator`` per aircraft.
 
     Repetitions are interleaved: the run is cut into chunks (1 aircraft: 1,000 steps; 1,000
@@ -29,7 +29,7 @@ less than wall time (they still share caches and cores).
     and the reported ratio is the median over chunks of the ratio of aircraft-updates per second.
     filterpy has no batch mode: its cost per aircraft-update does not depend on the fleet size.
 
-(b) The full thesis estimator: :class:`inference.estimation.FleetEstimator` (horizontal IMM with the
+(b) The full thesis estimator: :class:`hier_intent.inference.estimation.FleetEstimator` (horizontal IMM with the
     correlated-noise filter, vertical IMM with the quantized-altitude filter, both CUSUMs with the
     turn gate, the argmax detector, report checks) on simulated ADS-B reports (Gauss–Markov position
     and velocity errors, Laplace altitude bias, 25 ft quantization) of maneuvering aircraft (turns
@@ -62,9 +62,9 @@ from threadpoolctl import threadpool_limits  # noqa: E402
 from hier_intent.measurement import measure_batch  # noqa: E402
 from hier_intent.model import ADSBErrorModel  # noqa: E402
 from hier_intent.units import DEG, FPM, KT  # noqa: E402
-from inference import scenarios as sc  # noqa: E402
-from inference.estimation import FleetEstimator  # noqa: E402
-from inference.imm import C_POS, horizontal_plane, imm_cycle_standard_bl, imm_step_standard  # noqa: E402
+from hier_intent.inference import scenarios as sc  # noqa: E402
+from hier_intent.inference.estimation import FleetEstimator  # noqa: E402
+from hier_intent.inference.imm import C_POS, horizontal_plane, imm_cycle_standard_bl, imm_step_standard  # noqa: E402
 
 #: The comparison problem's mode chain (asymmetric on purpose, see the module docstring).
 PI_BENCH = np.array([[0.95, 0.05], [0.10, 0.90]])
@@ -80,7 +80,7 @@ def maneuvering_kinematics(rng, n_aircraft: int, n_steps: int, speed_kt: float =
     """(B, K) truth of aircraft flying straight legs and turns (and, optionally, climbs/descents).
 
     Legs of 10–40 s; turn legs at ±(1.5–4) °/s with probability 0.4; vertical legs of 20–60 s at
-    ±(300–800) ft/min with probability 0.4 (``climbs``). Exact kinematics (:func:`inference.scenarios.kinematics`).
+    ±(300–800) ft/min with probability 0.4 (``climbs``). Exact kinematics (:func:`hier_intent.inference.scenarios.kinematics`).
     """
     t = np.arange(float(n_steps))
     w = np.zeros((n_aircraft, n_steps))

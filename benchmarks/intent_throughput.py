@@ -33,7 +33,7 @@ from hier_intent.airports import load_airport
 from hier_intent.faa_pattern import faa_pattern_model
 from hier_intent.navigation import NavigationModel
 from hier_intent.simulator.core import simulate_dataset
-from inference.tracker import STAGES, IntentTracker
+from hier_intent.inference.tracker import STAGES, IntentTracker
 
 COLS = ("t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps")
 

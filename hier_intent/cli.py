@@ -27,8 +27,8 @@ class CLIError(Exception):
 
 
 #: Packages that add sub-commands (each module has ``register(subparsers)``).
-COMMAND_MODULES = ("inference.commands", "learning.commands", "learning.experiments", "learning.trajair",
-                   "learning.compare_inference")
+COMMAND_MODULES = ("hier_intent.inference.commands", "hier_intent.learning.commands", "hier_intent.learning.experiments", "hier_intent.learning.trajair",
+                   "hier_intent.learning.compare_inference")
 
 
 def _cmd_simulate(args) -> str:

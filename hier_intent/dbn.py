@@ -88,7 +88,7 @@ __all__ = [
 
 #: Behaviour values by index of the first axis of every behaviour array.
 BEHAVIORS = (Behavior.COMPLYING.value, Behavior.NON_COMPLYING.value)
-#: Integer codes of the MCP / navigation-state kinds (the same as ``inference.matching.KIND_CODES``).
+#: Integer codes of the MCP / navigation-state kinds (the same as ``hier_intent.inference.matching.KIND_CODES``).
 KIND_CODES = {TCPKind.TURN_START: 0, TCPKind.CLIMB_DESCENT_START: 1, TCPKind.CLIMB_DESCENT_END: 2,
               TCPKind.GOAL: 3}
 #: Kind by code.
@@ -694,7 +694,7 @@ class FullModelOptions:
     goal_course : tuple of (east, north) or None
         Unit course through each goal (``goal_index`` order): the landing direction at a threshold,
         the downwind direction at a 45° entry point — the directions of the goal-event gates
-        (:class:`inference.extraction.GoalEventRules`). :func:`sample_flights` fills it from the
+        (:class:`hier_intent.inference.extraction.GoalEventRules`). :func:`sample_flights` fills it from the
         airport; None: goals are flown to directly.
     goal_align : float, rad
         A goal more than this off its course (30°) is approached via the lead point

@@ -35,7 +35,7 @@ departure_level_off    CD→CH     2 offsets beyond the departure end, pattern  
 =====================  ========  =============================================  ====================
 
 The goal states lie on the pattern as the learner sees them: a goal event (the track crossing
-the goal's gate, :class:`inference.extraction.GoalEventRules`) is an observation between the
+the goal's gate, :class:`hier_intent.inference.extraction.GoalEventRules`) is an observation between the
 maneuvers before and after it — the 45° entry point is passed on every downwind leg, the
 threshold on every approach. The informed search (alg. 6) ends its paths at the goal; the
 uninformed one runs through it to the terminal states (touchdown for a full stop, the

@@ -69,7 +69,7 @@ GOAL_STD_V_M = 25.0 * FT
 
 #: Key of the ``learner`` record listing the learned exit states (``{"names": [...], ...}``):
 #: terminal states of kind ``goal`` where complying flights leave the modelled region (learned
-#: by :class:`learning.navigation_learner.NavigationModelLearner` with ``exit_states``). They are
+#: by :class:`hier_intent.learning.navigation_learner.NavigationModelLearner` with ``exit_states``). They are
 #: stored as goal states (same file version: old files load, old readers read new files); the
 #: record is the explicit flag. Absent: no exit states (every goal state is an airport goal).
 EXIT_STATES_KEY = "exit_states"

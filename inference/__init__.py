@@ -1,7 +1,9 @@
-"""hier-intent inference: state and mode estimation, change points, intent inference, prediction.
+"""``hier_intent.inference``: state and mode estimation, change points, intent inference, prediction.
 
-Part of the ``hier-intent`` distribution (not the unrelated PyPI project of the same name).
-Depends on ``hier_intent`` only; never on ``learning``.
+The fast deterministic inference path of the model in :mod:`hier_intent` (thesis ch. 3–5), plus
+the exact and approximate engines on the explicit DBN. Depends on the model layer only; never
+on :mod:`hier_intent.learning`. (Lives in the repository's top-level ``inference/`` directory,
+mapped into the namespace by ``pyproject.toml``.)
 """
 
 PROJECT = "hier-intent"

@@ -1,11 +1,11 @@
 """Behavior as a hidden sticky Markov chain over reports: features, emissions and the online filter.
 
 The thesis decides complying / non-complying per report by a threshold on Q1(ŝ(1)) (algs. 3–4,
-:mod:`inference.classifier`). Here the behavior b_t ∈ {0 = non-complying, 1 = complying}
-(:data:`inference.classifier.NON_COMPLYING`, :data:`~inference.classifier.COMPLYING`) is a
+:mod:`hier_intent.inference.classifier`). Here the behavior b_t ∈ {0 = non-complying, 1 = complying}
+(:data:`hier_intent.inference.classifier.NON_COMPLYING`, :data:`~hier_intent.inference.classifier.COMPLYING`) is a
 two-state Markov chain, one step per report, whose emissions are features of the same pipeline
 outputs (no second estimator): ``IntentTracker(search=False)`` — IMM, CUSUM, alg. 2, eq. 5.5,
-Q1 (eqs. 5.6–5.16), alg. 4's k_man — the chain that :func:`inference.tracker.classify_reports`
+Q1 (eqs. 5.6–5.16), alg. 4's k_man — the chain that :func:`hier_intent.inference.tracker.classify_reports`
 runs for the threshold classifier. One pass of :func:`record_features` gives both classifiers'
 inputs.
 
@@ -21,7 +21,7 @@ a_d = 1 where feature d is at its bound (:data:`FEATURES`), z_d its transformed 
 binary features (only the Bernoulli part). Densities are w.r.t. the mixed counting × Lebesgue
 measure, so the likelihood ratio of the two classes is well defined.
 
-The filter (:func:`behavior_filter`) is the scaled forward algorithm of :mod:`inference.hmm`
+The filter (:func:`behavior_filter`) is the scaled forward algorithm of :mod:`hier_intent.inference.hmm`
 (thesis eq. 5.5 applied to b): P(b_t | y_1..y_t) for every report of every flight, vectorised
 over flights. Each report's emission column is scaled by exp(−max_i log e_i(y_t)) — the log-sum-exp
 shift, which leaves the posterior unchanged and keeps every number in [0, 1] (no underflow).
@@ -92,10 +92,10 @@ def record_features(model, reports: pd.DataFrame, *, estimator_config="auto", wi
                     progress: bool = False) -> pd.DataFrame:
     """Stream every report of every flight through the classifier chain and record the features.
 
-    The chain is :class:`inference.tracker.IntentTracker` with ``search=False`` fed by
-    :func:`inference.tracker.stream_reports` — what :func:`inference.tracker.classify_reports`
+    The chain is :class:`hier_intent.inference.tracker.IntentTracker` with ``search=False`` fed by
+    :func:`hier_intent.inference.tracker.stream_reports` — what :func:`hier_intent.inference.tracker.classify_reports`
     runs — so ``log_q1_best``, ``k_man`` and ``has_history`` equal its columns and the threshold
-    classifier can be scored from these records (``learning.evaluation.classifier_metrics``).
+    classifier can be scored from these records (``hier_intent.learning.evaluation.classifier_metrics``).
 
     Parameters
     ----------
@@ -103,7 +103,7 @@ def record_features(model, reports: pd.DataFrame, *, estimator_config="auto", wi
     reports : DataFrame
         Canonical reports table.
     estimator_config : EstimatorConfig, "auto" or None
-        As :func:`inference.tracker.classify_reports`.
+        As :func:`hier_intent.inference.tracker.classify_reports`.
     window_s : float, s
         W of ``rejections_recent``.
     progress : bool
@@ -425,7 +425,7 @@ def _check_chain(startprob, transmat, S):
 def behavior_filter(startprob, transmat, log_emission, lengths) -> np.ndarray:
     """Filtered P(b_t = i | y_1..y_t) for every report of many flights (scaled forward algorithm).
 
-    Reuses :func:`inference.hmm.forward`: report r of the concatenation is observation symbol r,
+    Reuses :func:`hier_intent.inference.hmm.forward`: report r of the concatenation is observation symbol r,
     and column r of the emission matrix is its scaled likelihood (:func:`scaled_emission`), so the
     forward recursion α̂_t = (α̂_{t−1} P) ⊙ e(y_t) / c_t runs vectorised over the flights.
 

@@ -23,7 +23,7 @@ The state at that report is kept (like x̂ at the argmax), so the MCP's state is
 detection rule (eq. 3.76) is unchanged. O(1) per report.
 
 Gate (extension). ``cusum_step_bl(..., gate=f)`` lets the caller veto a detected change
-(:class:`inference.estimation.EstimatorConfig` uses it for CV→CT: the CT-mode filter's turn rate must
+(:class:`hier_intent.inference.estimation.EstimatorConfig` uses it for CV→CT: the CT-mode filter's turn rate must
 reach ``min_turn_rate_rad_s``, so that sustained longitudinal acceleration is not a turn). A vetoed
 change declares nothing and restarts the CUSUM in the same mode (S ← 0, k_s ← k).
 

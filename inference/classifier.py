@@ -11,7 +11,7 @@ Per report and aircraft:
   no valid navigation history is not classified complying ("we are certain that a pilot is not
   navigating using a previously observed path"). :func:`effective_k_man` applies that rule
   (``ClassifierParams.no_history_resets``; default None = what the model file records,
-  :data:`inference.matching.NO_HISTORY_KEY`, False for a model without the record — the
+  :data:`hier_intent.inference.matching.NO_HISTORY_KEY`, False for a model without the record — the
   models ``hier-intent reproduce`` learns record True) to the tracker's counter, which counts
   from the last rejection (documented difference: once a new history starts, the count includes
   the reports without a history, so p_man decays from the rejection, not from the new history's
@@ -24,7 +24,7 @@ Per report and aircraft:
 * refinement (§5.2.5, eq. 5.27) — if complying and ŝ(0) is defined, the states not reachable
   from ŝ(0) get probability 0 and P(s(1)) is renormalised (in log space).
 * start of track (extension [choose], docs/behavior_classifier.md; off for the thesis) — with
-  the model's ``start_state_min`` π_start (:func:`inference.matching.start_state_mask`), an
+  the model's ``start_state_min`` π_start (:func:`hier_intent.inference.matching.start_state_mask`), an
   aircraft that has observed no navigation state and had no history rejected since its track
   started (``at_start``) is at the chain's start: its "previous state" is the HMM's initial
   distribution π0, ŝ(1) is taken among the start states {π0 ≥ π_start} (eq. 5.24 with A(ŝ(0))
@@ -171,7 +171,7 @@ def classify_behavior(ma: ModelArrays, log_q1, belief, has_history, k_man,
     ----------
     ma : ModelArrays
     log_q1 : (N, S)
-        log Q1 (:func:`inference.matching.next_state_likelihood`).
+        log Q1 (:func:`hier_intent.inference.matching.next_state_likelihood`).
     belief : (N, S)
         P(S(0)) (rows of aircraft without a history are ignored).
     has_history : (N,) bool

@@ -2,7 +2,7 @@
 
 * ``predict --model MODEL.json --data PATH --out FILE.parquet [--p-min P] [--horizon S]
   [--goal NAME] [--every N] [--lookahead SPEC] [--p-cl-min P] [--tau-cl S] [--airport NAME]``:
-  the streaming intent inference (:func:`inference.tracker.predict_reports`) over every report
+  the streaming intent inference (:func:`hier_intent.inference.tracker.predict_reports`) over every report
   of every flight; one row per (flight, report time, path, look-ahead time).
 """
 

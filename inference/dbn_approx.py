@@ -1,14 +1,14 @@
 """Approximate and deterministic inference engines of the hierarchical DBN (issue #9).
 
-Every engine answers the question :func:`inference.dbn_exact.exact_posterior` answers exactly:
+Every engine answers the question :func:`hier_intent.inference.dbn_exact.exact_posterior` answers exactly:
 after each mode change point (MCP) event t of a flight, the posterior of behavior, previous and
-next navigation state and goal, as an :class:`inference.dbn_exact.DBNPosterior`. The discrete
+next navigation state and goal, as an :class:`hier_intent.inference.dbn_exact.DBNPosterior`. The discrete
 layers are the product chain of :mod:`hier_intent.dbn`: z = (b, n) with K = S + 1 values
 (z = s < S: complying in navigation state s; z = S: non-complying), initial p(z_0)
 (:meth:`DBNParameters.product_initial`), transitions A[i, j] = p(z_{t+1} = j | z_t = i)
 (:meth:`DBNParameters.product_transition`) and emissions ℓ_t(z) = p(y_t | z)
 (:func:`hier_intent.dbn.product_log_likelihood`). The SMC and SVI engines estimate the filtered
-α̂_t(z) ≈ p(z_t | y_0..t), (T, K); :func:`inference.dbn_exact.posterior_marginals` turns it into
+α̂_t(z) ≈ p(z_t | y_0..t), (T, K); :func:`hier_intent.inference.dbn_exact.posterior_marginals` turns it into
 the four marginals exactly as for the exact engine.
 
 Engines
@@ -52,7 +52,7 @@ Engines
   flight alone).
 
 * :func:`deterministic_posterior` — the thesis's path (THESIS.md §6), run by the existing
-  :class:`inference.tracker.IntentTracker` (matching alg. 2, forward filter eq. 5.5, Q1
+  :class:`hier_intent.inference.tracker.IntentTracker` (matching alg. 2, forward filter eq. 5.5, Q1
   eqs. 5.6–5.17, threshold classifier algs. 3–4, refinement eq. 5.27) and read at the report at
   which each MCP event is known: behavior one-hot from the classifier; if complying,
   previous = P(S(0)) of the thesis forward filter (``nav_start`` where it has no history),
@@ -85,7 +85,7 @@ __all__ = [
 ]
 
 #: Log-density of structural zeros in the variational objective only (log of the smallest
-#: normal double, as ``inference.matching.LOG_Q0_MIN``).
+#: normal double, as ``hier_intent.inference.matching.LOG_Q0_MIN``).
 LOG_BARRIER = float(np.log(np.finfo(float).tiny))
 PROPOSALS = ("optimal", "bootstrap")
 ESTIMATES = ("histogram", "rao-blackwell")
@@ -327,9 +327,9 @@ def smc_posterior(params, mcp_pos, mcp_cov, mcp_kind, t, n_particles: int, rng: 
 
     Returns
     -------
-    inference.dbn_exact.DBNPosterior
+    hier_intent.inference.dbn_exact.DBNPosterior
     """
-    from inference.dbn_exact import posterior_marginals
+    from hier_intent.inference.dbn_exact import posterior_marginals
 
     ll, tt = _event_log_lik(params, mcp_pos, mcp_cov, mcp_kind, t)
     init, A = params.product_initial(), params.product_transition()
@@ -539,9 +539,9 @@ def svi_posterior(params, mcp_pos, mcp_cov, mcp_kind, t, *, guide: str = "mean-f
 
     Returns
     -------
-    inference.dbn_exact.DBNPosterior
+    hier_intent.inference.dbn_exact.DBNPosterior
     """
-    from inference.dbn_exact import posterior_marginals
+    from hier_intent.inference.dbn_exact import posterior_marginals
 
     ll, tt = _event_log_lik(params, mcp_pos, mcp_cov, mcp_kind, t)
     a = svi_filter(params.product_initial(), params.product_transition(), [ll], guide=guide, window=window,
@@ -563,7 +563,7 @@ def svi_posteriors(params, events: dict, *, guide: str = "mean-field", n_steps: 
     -------
     dict flight_id → DBNPosterior
     """
-    from inference.dbn_exact import posterior_marginals
+    from hier_intent.inference.dbn_exact import posterior_marginals
 
     ids = list(events)
     lls, ts = zip(*[_event_log_lik(params, *events[f]) for f in ids]) if ids else ((), ())
@@ -578,7 +578,7 @@ def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: 
                              timer: dict | None = None, progress: bool = False) -> dict:
     """The thesis's path as DBN posteriors for many flights (module docstring).
 
-    Runs :func:`inference.tracker.stream_reports` with an :class:`~inference.tracker.IntentTracker`
+    Runs :func:`hier_intent.inference.tracker.stream_reports` with an :class:`~hier_intent.inference.tracker.IntentTracker`
     (``search=False``: no path search) over every report of the flights and reads its state at
     the first report at or after each event time (the report at which the event is known; an
     event after the flight's last report is read at that report).
@@ -593,11 +593,11 @@ def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: 
     event_times : dict flight_id → (T_f,) s
         Non-decreasing times of the events (e.g. ``DBNPosterior.t`` of the exact engine).
     estimator_config : EstimatorConfig, "auto" or None
-        As :func:`inference.tracker.predict_reports`.
+        As :func:`hier_intent.inference.tracker.predict_reports`.
     p_cl_min, tau_cl : float
         Classifier parameters (algs. 3–4).
     timer : dict, optional
-        Filled with the tracker's seconds per stage (:data:`inference.tracker.STAGES`) and
+        Filled with the tracker's seconds per stage (:data:`hier_intent.inference.tracker.STAGES`) and
         ``"reports"``, the number of reports processed.
     progress : bool
 
@@ -611,9 +611,9 @@ def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: 
         No reports for the flights, a model that does not match ``params``, or a flight whose
         state could not be read at its events (no report with a state estimate).
     """
-    from inference.classifier import COMPLYING
-    from inference.dbn_exact import DBNPosterior
-    from inference.tracker import IntentTracker, _estimator_config, stream_reports
+    from hier_intent.inference.classifier import COMPLYING
+    from hier_intent.inference.dbn_exact import DBNPosterior
+    from hier_intent.inference.tracker import IntentTracker, _estimator_config, stream_reports
 
     S, G = params.n_states, params.n_goals
     if model.n_states != S:

@@ -14,7 +14,7 @@ Engines (they must agree to rounding):
 
 * :func:`exact_posterior` — the scaled forward algorithm on the product chain z = (b, n) with
   K = S + 1 values (:meth:`DBNParameters.product_transition`), one
-  :func:`inference.hmm.forward_filter_step` per event on emission likelihoods scaled by their
+  :func:`hier_intent.inference.hmm.forward_filter_step` per event on emission likelihoods scaled by their
   maximum over z (log p(y_t | z) − max_z, so nothing underflows; the maximum is added back to the
   log-evidence). Batched over flights (:func:`exact_posterior_batch`): O(N K²) per event.
 * :func:`enumerate_posterior` — Pyro: ``TraceEnum_ELBO.compute_marginals`` on
@@ -23,7 +23,7 @@ Engines (they must agree to rounding):
 * :func:`brute_force_posterior` — every joint path z_0..z_t by ``itertools.product`` (K^T paths;
   tiny models only): the oracle.
 
-:func:`posteriors_for_tracks` runs the library's estimator (``inference.extraction.extract_mcps``:
+:func:`posteriors_for_tracks` runs the library's estimator (``hier_intent.inference.extraction.extract_mcps``:
 IMM + CUSUM + goal events, the same data path as learning) and the exact engine per flight.
 """
 
@@ -318,8 +318,8 @@ def posteriors_for_tracks(params: DBNParameters, reports, *, estimator_config=No
                           include_at_start: bool = False, mcps=None, n_jobs: int = 1) -> dict[str, DBNPosterior]:
     """Exact posteriors of every flight of a reports table, through the library's estimator.
 
-    ``inference.extraction.extract_mcps`` (IMM + CUSUM, goal events; the path the learner uses)
-    gives each flight's MCPs; like :func:`inference.extraction.mcp_sequences`, ``at_start`` MCPs
+    ``hier_intent.inference.extraction.extract_mcps`` (IMM + CUSUM, goal events; the path the learner uses)
+    gives each flight's MCPs; like :func:`hier_intent.inference.extraction.mcp_sequences`, ``at_start`` MCPs
     are left out unless ``include_at_start``. Flights with no MCP event get an empty posterior
     (T = 0). Flights are filtered together (:func:`exact_posterior_batch`).
 

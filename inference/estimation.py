@@ -1,7 +1,7 @@
 """State and mode estimation of many aircraft from ADS-B reports (thesis ch. 3): IMM + CUSUM MCPs.
 
-Two APIs over the same batched kernels (:mod:`inference.imm`, :mod:`inference.kalman`,
-:mod:`inference.changepoints`):
+Two APIs over the same batched kernels (:mod:`hier_intent.inference.imm`, :mod:`hier_intent.inference.kalman`,
+:mod:`hier_intent.inference.changepoints`):
 
 * streaming — :class:`FleetEstimator`: ``update(flight_ids, t, east, north, alt, v_east, v_north)``
   for any set of aircraft at a time; aircraft appear (first report initialises them) and leave
@@ -122,7 +122,7 @@ class ReportStatus(IntEnum):
     NO_REPORT = 10  # offline padding: the track has no report at this step
 
 
-#: Storage suffixes of the CUSUM state, in :class:`inference.changepoints.CusumState` field order.
+#: Storage suffixes of the CUSUM state, in :class:`hier_intent.inference.changepoints.CusumState` field order.
 _CUSUM_KEYS = ("_mode", "_S", "_Smax", "_tmax", "_x", "_P", "_t0", "_musum", "_n", "_thi", "_xhi", "_Phi", "_D")
 
 _ACCEPTED = (ReportStatus.UPDATED, ReportStatus.INITIALISED, ReportStatus.REINIT_GAP,
@@ -259,7 +259,7 @@ class EstimatorConfig:
     Attributes
     ----------
     horizontal, vertical : PlaneModel
-        Hybrid models (:func:`inference.imm.horizontal_plane`, :func:`inference.imm.vertical_plane`).
+        Hybrid models (:func:`hier_intent.inference.imm.horizontal_plane`, :func:`hier_intent.inference.imm.vertical_plane`).
     h_meas : HorizontalMeasurement
     v_meas : AltitudeMeasurement
     cusum_h, cusum_v : CusumParams
@@ -278,7 +278,7 @@ class EstimatorConfig:
     max_speed_mps, jump_slack_m, max_vertical_speed_mps, vertical_jump_slack_m, max_consecutive_outliers :
         Outlier test (module docstring).
     covariance_form : {"standard", "joseph"}
-        Covariance update of the correlated-noise filter (:mod:`inference.kalman`): P⁻ − K S Kᵀ
+        Covariance update of the correlated-noise filter (:mod:`hier_intent.inference.kalman`): P⁻ − K S Kᵀ
         symmetrised (default; tested symmetric PSD over 10,000 mixed IMM cycles) or Joseph form.
     min_turn_rate_rad_s : float or None, rad/s
         Turn gate ω_min (:data:`DEFAULT_MIN_TURN_RATE`): a CV→CT change the CUSUM declares is vetoed
@@ -399,7 +399,7 @@ _NO_SLOTS = np.empty(0, dtype=np.intp)
 class SlotPool:
     """Aircraft ids ↔ slot indices of an owner's batched arrays (slots reused, capacity doubles).
 
-    Used by :class:`FleetEstimator` and :class:`inference.tracker.IntentTracker`.
+    Used by :class:`FleetEstimator` and :class:`hier_intent.inference.tracker.IntentTracker`.
 
     Parameters
     ----------
@@ -480,7 +480,7 @@ class SlotPool:
 class FleetEstimator:
     """Streaming IMM + CUSUM estimator of a fleet of aircraft (batched arrays, one slot per aircraft).
 
-    States live in batch-last arrays (aircraft axis last; :mod:`inference.kalman`), one slot per
+    States live in batch-last arrays (aircraft axis last; :mod:`hier_intent.inference.kalman`), one slot per
     aircraft; every :meth:`update` runs the two planes' IMM cycles, both CUSUM detectors and the argmax
     detector for all its aircraft in O(1) numpy calls.
 
@@ -652,7 +652,7 @@ class FleetEstimator:
 
     def _turn_gate(self, x_ct, x_now, t_now, rr):
         """Gate of CV→CT changes (:attr:`EstimatorConfig.min_turn_rate_rad_s`): ``gate(d, old_mode, t_c, x_c)``
-        for :func:`inference.changepoints.cusum_step_bl`, from the CT-mode posterior ``x_ct (6, B)`` and the
+        for :func:`hier_intent.inference.changepoints.cusum_step_bl`, from the CT-mode posterior ``x_ct (6, B)`` and the
         combined estimate ``x_now (6, B)`` at ``t_now (B,)``. Both turn-rate tests must pass; below 1 m/s
         the heading is undefined and nothing is vetoed."""
         w_min = self._gate_rate

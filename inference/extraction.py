@@ -1,7 +1,7 @@
 """Mode change points and goal events of whole data sets: the observations of the navigation model.
 
 THESIS.md §5 ("learning, from L training trajectories run through §3–§4") and thesis §4.5: every
-track goes through the *same* estimator the online path runs (:func:`inference.estimation.estimate_tracks`,
+track goes through the *same* estimator the online path runs (:func:`hier_intent.inference.estimation.estimate_tracks`,
 IMM + CUSUM, alg. 1), and its typed mode change points (MCPs) become the observed navigation
 states of that flight, in time order:
 

@@ -2,7 +2,7 @@
 
 The navigation model (THESIS.md §5, thesis ch. 4) is an HMM whose hidden states are navigation
 states and whose observations are matched navigation-state labels. This module holds the
-inference half: learning (``learning.baum_welch``) and online intent inference (thesis eq. 5.5)
+inference half: learning (``hier_intent.learning.baum_welch``) and online intent inference (thesis eq. 5.5)
 both call it.
 
 Notation (Rabiner 1989; thesis eqs. 4.7–4.10)::

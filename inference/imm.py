@@ -86,7 +86,7 @@ C_ALT = np.array([1.0, 0.0])
 
 # --- Design values of the hybrid model (THESIS.md §3; tuned in docs/estimation.md "Tuning") --------------
 # The figures quoted are 200-run Monte Carlo results at 50 kt with the thesis's ADS-B errors
-# (inference.scenarios; regenerate with inference.scenarios.tuning_report()).
+# (hier_intent.inference.scenarios; regenerate with hier_intent.inference.scenarios.tuning_report()).
 #: CV: white acceleration per axis, (m/s²)². Thesis value 0.5² kept.
 DEFAULT_Q_CV = 0.5**2
 #: CT: Wiener-sequence acceleration increment per axis and report, (m/s²)² [choose]. 1.0² puts the 50%
@@ -468,7 +468,7 @@ def imm_cycle_quantized_bl(log_mu, x, P, Pi, A, Q, y_q, R, quantum, n_cells, z_i
     """One IMM cycle with the quantized-measurement filter in every mode, batch-last (vertical plane).
 
     y_q : (B,) reported altitude (NaN: no report); R, quantum, n_cells as in
-    :func:`inference.kalman.quantized_kf_update`.
+    :func:`hier_intent.inference.kalman.quantized_kf_update`.
     """
     x0, P0, log_c = imm_mix_bl(log_mu, x, P, Pi)
     xp, Pp = predict_bl(x0, P0, A, Q)
@@ -551,7 +551,7 @@ def imm_step_correlated(log_mu, x, P, Pi, A, Q, y, y_prev, C, M, N, R, form: str
     y, y_prev : (B, m)
         This and the previous report (NaN components masked).
     C : (m, n) selection matrix; M, N, R : (m,) or (B, m)
-        Measurement model (see :func:`inference.kalman.correlated_kf_step`).
+        Measurement model (see :func:`hier_intent.inference.kalman.correlated_kf_step`).
     form : {"standard", "joseph"}
 
     Returns
@@ -745,7 +745,7 @@ def imm_step_quantized(log_mu, x, P, Pi, A, Q, y_q, c, R, quantum, n_cells) -> I
     y_q : (B,)
         Reported (quantized) altitude, NaN for none.
     c : (n,) unit vector of the measured component; R : float (m²); quantum : float (m); n_cells : int
-        See :func:`inference.kalman.quantized_kf_update`.
+        See :func:`hier_intent.inference.kalman.quantized_kf_update`.
     Other parameters as in :func:`imm_step_correlated`.
     """
     lm, xb, Pb = _lead_to_bl(log_mu, x, P)

@@ -17,7 +17,7 @@ where the aircraft axis is the last, contiguous one: ``x (r, n, B)``, ``P (r, n,
 ``y (m, B)`` with r a leading axis of filters sharing per-filter matrices ``A (r, n, n)`` (or
 per-aircraft ``A (r, n, n, B)``). In that layout products with the shared matrices are BLAS calls and
 every elementwise operation runs over the long aircraft axis, which is what makes the estimator
-fast (thousands of 6-state filters per call). The IMM (:mod:`inference.imm`) and the estimator call
+fast (thousands of 6-state filters per call). The IMM (:mod:`hier_intent.inference.imm`) and the estimator call
 the cores directly; the wrappers and the cores are the same arithmetic.
 
 Inverse-free correlated-noise step. With the differenced measurement y*(k) = y(k) − M y(k−1) and the

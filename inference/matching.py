@@ -7,10 +7,10 @@ states or aircraft. Likelihoods are carried as logarithms, so nothing underflows
 * :func:`match_navigation_states` — alg. 2 on each MCP: among the states of the MCP's kind,
   maximise Q0(s | y_m) = ℓ_h ℓ_v, ℓ = exp(−Δx² / (2σ²)) (eqs. 5.2–5.4).
 * :func:`previous_state_step` — the forward filter on each matched MCP (eq. 5.5, through
-  :func:`inference.hmm.forward_filter_step`); the first observation of a history starts from
+  :func:`hier_intent.inference.hmm.forward_filter_step`); the first observation of a history starts from
   the matching probabilities Q0 (thesis §5.2.2).
 * :func:`goal_crossings` — goal events online: the estimated track crosses a goal state's gate
-  (the rule the learner's MCP extraction uses, :func:`inference.extraction.detect_goal_events`);
+  (the rule the learner's MCP extraction uses, :func:`hier_intent.inference.extraction.detect_goal_events`);
   they are observations of the goal states like matched MCPs.
 * :func:`next_state_likelihood` — Q1(s | x̂, m̂) = max(Q_dir, Q_dist) (eqs. 5.6–5.16) with the
   bearing term (eqs. 5.12–5.14, turn-direction rule in CT mode), the flight-path-angle term
@@ -101,14 +101,14 @@ def match_gate_log_q0(gate_sigma) -> float:
 
 
 #: Key of the model file's ``learner`` record that switches on alg. 4's k_man = 0 while there
-#: is no valid navigation history (:func:`inference.classifier.effective_k_man`). Absent: False
-#: (k_man reset only at a rejection), unless :class:`inference.classifier.ClassifierParams` says.
+#: is no valid navigation history (:func:`hier_intent.inference.classifier.effective_k_man`). Absent: False
+#: (k_man reset only at a rejection), unless :class:`hier_intent.inference.classifier.ClassifierParams` says.
 NO_HISTORY_KEY = "no_history_resets"
 
 
 #: Key of the model file's ``learner`` record that holds the learned track-start points
 #: (``{"mean_m": [[e, n, u]…], "var_h_m2": […], "var_v_m2": […], "gate_sigma": g}``, written by
-#: :class:`learning.navigation_learner.NavigationModelLearner` ``entry_points``; :func:`at_entry_point`).
+#: :class:`hier_intent.learning.navigation_learner.NavigationModelLearner` ``entry_points``; :func:`at_entry_point`).
 #: Absent: the start-of-track pseudo-observation applies wherever a track starts.
 ENTRY_POINTS_KEY = "entry_points"
 
@@ -671,7 +671,7 @@ def next_state_distribution(log_q1):
 # ================================================================== goal events online
 @dataclass(frozen=True)
 class GateArrays:
-    """Goal states as gates (:func:`inference.extraction.goal_gates`), as arrays for batched tests.
+    """Goal states as gates (:func:`hier_intent.inference.extraction.goal_gates`), as arrays for batched tests.
 
     Attributes
     ----------
@@ -682,7 +682,7 @@ class GateArrays:
         Unit direction of travel through the gate.
     half_width, z_min, z_max : (G,) m
     min_speed, cos_max, min_separation : float
-        From :class:`inference.extraction.GoalEventRules`.
+        From :class:`hier_intent.inference.extraction.GoalEventRules`.
     """
 
     state: np.ndarray
@@ -720,7 +720,7 @@ class GateArrays:
 
 def goal_crossings(gates: GateArrays, t_prev, pos_prev, vel_prev, t, pos, vel, ok, last_t):
     """Goal events between two consecutive estimates, batched (the rule of
-    :func:`inference.extraction.detect_goal_events`, applied online).
+    :func:`hier_intent.inference.extraction.detect_goal_events`, applied online).
 
     Parameters
     ----------

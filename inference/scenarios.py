@@ -10,7 +10,7 @@ altitude bias, white altitude noise, 25 ft quantization). Every run gets a rando
 * :func:`climb_scenario` — CH–CD–CH at a given vertical speed;
 * :func:`steady_scenario` — constant turn rate, vertical speed or longitudinal acceleration for a
   long run (steady-state false positives, NEES, position s.d.);
-* :func:`run` — the estimator on a scenario (:func:`inference.estimation.estimate_tracks`);
+* :func:`run` — the estimator on a scenario (:func:`hier_intent.inference.estimation.estimate_tracks`);
 * metrics: :func:`maneuver_detection` (detection probability, false detections, change-time
   errors), :func:`steady_state_false_positive_rate` (CUSUM vs argmax), :func:`nees`,
   :func:`position_sd`, :func:`time_to_first_detection`.

@@ -93,7 +93,7 @@ class SearchParams:
     stop_at_goal : bool
         An informed path is not continued past its goal: the goal is the pilot's destination
         (thesis g(k)); a goal on the ground (a runway threshold) then ends in the roll-out of
-        :func:`inference.trajectory.build_trajectories` [choose, default True].
+        :func:`hier_intent.inference.trajectory.build_trajectories` [choose, default True].
     condition_on_goal : bool
         Alg. 6 compares p_min with the path probability *given that the goal is reached*,
         P(n | g) = P(n) / P(reach g) (:func:`goal_reach_probability`) [choose, default True;

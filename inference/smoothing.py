@@ -1,6 +1,6 @@
 """GTSAM smoothing of mode change points (MCPs), and an exact hybrid check of the IMM + CUSUM modes.
 
-A CUSUM change point (thesis alg. 1, :mod:`inference.changepoints`) is declared a few reports after
+A CUSUM change point (thesis alg. 1, :mod:`hier_intent.inference.changepoints`) is declared a few reports after
 the maneuver began, and its state is the *filtered* IMM estimate at the CUSUM's change time k_c
 (eq. 3.77). This module re-estimates every MCP from the reports around it with a factor graph
 (GTSAM, imported here only):
@@ -8,16 +8,16 @@ the maneuver began, and its state is the *filtered* IMM estimate at the CUSUM's 
 * **window** — the accepted reports from t_s = max(k_c − ``lag_s``, the previous MCP's change time
   in the plane, the last (re)initialisation) to the detection time t_d (plus ``lead_s``, default 0,
   bounded by the next MCP's change time). Rejected reports (duplicate time, out of order, outlier,
-  bad time, no position — :class:`inference.estimation.ReportStatus`) are skipped exactly as the
+  bad time, no position — :class:`hier_intent.inference.estimation.ReportStatus`) are skipped exactly as the
   filter skipped them; NaN components give no factor.
 * **variables** — one state per report, horizontal [ξ, ξ̇, ξ̈, η, η̇, η̈] or vertical [z, ż], as
   corrections δ_j = x_j − x̄_j to the IMM's filtered estimates x̄_j (the problem is linear, so this
   is exact and keeps the numbers small).
 * **prior** — the IMM's combined estimate and covariance at t_s (eqs. 3.24–3.25).
-* **motion factors** — the IMM's own mode models (:class:`inference.imm.MotionModel`):
+* **motion factors** — the IMM's own mode models (:class:`hier_intent.inference.imm.MotionModel`):
   x_j − A_m(dt) x_{j−1} ~ N(0, Q_m(dt) + ε I), the old mode m_old on the steps that end at or
   before the change time τ, the new mode after it (so x(τ) is the last state of the old mode:
-  the first report in the new mode of :mod:`inference.scenarios`, whose rates hold over
+  the first report in the new mode of :mod:`hier_intent.inference.scenarios`, whose rates hold over
   [t_k, t_{k+1}); the report before ``TrueTrajectory.maneuver_starts`` in the simulator's records,
   whose rates are the ones reached at t_k). The
   discrete Wiener models have a singular Q (one noise input per axis, and CV/CH reset ξ̈/ż to
@@ -1215,7 +1215,7 @@ def hybrid_mode_check(track, estimate: TrackEstimate, plane: str, t_start: float
 def mcp_position_3d(mcp: ModeChangePoint, estimate: TrackEstimate) -> np.ndarray:
     """ENU position (3,) of an MCP: its plane's coordinates from ``mcp.state``, the other plane's
     from the estimate's filtered state at ``mcp.t_change`` (linear interpolation over the accepted
-    reports) — as :mod:`inference.extraction` builds the navigation-state observations."""
+    reports) — as :mod:`hier_intent.inference.extraction` builds the navigation-state observations."""
     acc, ta, _ = _accepted(estimate)
     if mcp.plane == "horizontal":
         z = np.interp(mcp.t_change, ta, estimate.x_v[acc, 0])
@@ -1237,7 +1237,7 @@ def _other_plane_at(estimate: TrackEstimate, t: float, plane: str):
 
 
 def smoothed_mcp_table(table, data, config: SmootherConfig | None = None):
-    """The MCP table of :func:`inference.extraction.extract_mcps` with every TCP row smoothed.
+    """The MCP table of :func:`hier_intent.inference.extraction.extract_mcps` with every TCP row smoothed.
 
     The switch for learning (:class:`MCPSource`): ``NavigationModelLearner.fit`` accepts an
     ``MCPTable``, so ``fit(smoothed_mcp_table(extract_mcps(data, airport, config=c), data,

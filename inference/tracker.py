@@ -2,7 +2,7 @@
 
 The whole data path of one report per aircraft (THESIS.md §3–§6), each stage a named type:
 
-    ReportBatch ──estimate──► FleetUpdate (IMM state + mode, CUSUM MCPs; inference.estimation)
+    ReportBatch ──estimate──► FleetUpdate (IMM state + mode, CUSUM MCPs; hier_intent.inference.estimation)
       ──kinematics_from_estimates──► Kinematics (V, ψ, ψ̇, γ, modes)
       ──observe_navigation_states──► NavigationObservations (alg. 2 on each MCP, eq. 5.5)
       ──next_state_likelihood──► NextStateLikelihood (Q1, eqs. 5.6–5.16)
@@ -114,11 +114,11 @@ class IntentParams:
         Run the path search and trajectory generation (False: classification only).
     warmup_s : float, s
         MCPs whose change time lies within this of the aircraft's (re)initialisation are not
-        observations (10 s; the learner's ``at_start`` rule, :mod:`inference.extraction`).
+        observations (10 s; the learner's ``at_start`` rule, :mod:`hier_intent.inference.extraction`).
     include_at_start : bool
         Use those MCPs anyway (as a learner trained with ``include_at_start``).
     goal_rules : GoalEventRules
-        When the track "reaches" a goal state (:class:`inference.extraction.GoalEventRules`).
+        When the track "reaches" a goal state (:class:`hier_intent.inference.extraction.GoalEventRules`).
     goal_delay_s : float, s
         A goal event waits this long before it is filtered (10 s) [choose], so that MCPs with an
         earlier change time, which the CUSUM declares a few reports late, go first — the order
@@ -214,7 +214,7 @@ class NavigationObservations:
     row : (M,) int64
         Aircraft row (in the call's order) of each observation.
     kind : (M,) int8
-        :data:`inference.matching.KIND_CODES` (3 = a goal event).
+        :data:`hier_intent.inference.matching.KIND_CODES` (3 = a goal event).
     t_change : (M,) s
         MCP change time k_c, or the goal-gate crossing time.
     position : (M, 3) m
@@ -253,7 +253,7 @@ class Prediction:
         The most likely path (first segment most likely), else mode-only.
     source : (B,) int8
         :data:`SOURCE_INTENT`, :data:`SOURCE_MODE_ONLY` (non-complying or no path with
-        P ≥ p_min; the thesis trusts it for :data:`~inference.baselines.NO_INTENT_WINDOW_S`
+        P ≥ p_min; the thesis trusts it for :data:`~hier_intent.inference.baselines.NO_INTENT_WINDOW_S`
         = 40 s) or :data:`SOURCE_NONE`.
     paths : TrajectorySet
         Per-path positions (each point with its path probability), rows as ``PathSet``.
@@ -279,7 +279,7 @@ class IntentUpdate:
     flight_ids : list of str
     t : (B,) s
     status : (B,) int8
-        Estimator :class:`~inference.estimation.ReportStatus`.
+        Estimator :class:`~hier_intent.inference.estimation.ReportStatus`.
     valid : (B,) bool
         The aircraft has a state estimate (all other fields are meaningless where False).
     estimate : FleetUpdate
@@ -289,7 +289,7 @@ class IntentUpdate:
     next_state : NextStateLikelihood
         Unnormalised log Q1 and its parts.
     behavior : BehaviorResult
-        Behavior (:data:`~inference.classifier.UNKNOWN` where not valid), threshold, ŝ(0),
+        Behavior (:data:`~hier_intent.inference.classifier.UNKNOWN` where not valid), threshold, ŝ(0),
         ŝ(1), Q1(ŝ(1)), refined P(s(1)).
     prev_state : (B, S)
         P(S(0)) after this call (zeros without a history).
@@ -499,7 +499,7 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
         init = np.isin(est.status, _INIT)
         memory.t_init[init] = reports.t[init]
         # a track (re)started away from every learned entry point has no start-of-track prior
-        # (inference.matching.at_entry_point; no entry points: every start qualifies)
+        # (hier_intent.inference.matching.at_entry_point; no entry points: every start qualifies)
         if reset.any() and ma.entry is not None:
             first = np.column_stack([reports.east, reports.north, reports.alt])[reset]
             memory.rejected[reset] |= ~at_entry_point(ma, first)
@@ -557,7 +557,7 @@ class IntentTracker:
     model : NavigationModel
     estimator_config : EstimatorConfig, optional
         Default :meth:`EstimatorConfig.thesis` (use the configuration the model was learned with:
-        :func:`inference.extraction.estimator_config_for` of the data chooses it the same way).
+        :func:`hier_intent.inference.extraction.estimator_config_for` of the data chooses it the same way).
     p_min : float
         Minimum path probability (alg. 5; 0.05).
     horizon_s : float, s
@@ -565,7 +565,7 @@ class IntentTracker:
     lookahead_s : sequence of float, s, optional
         Prediction times (default 10, 20, …, 300 s).
     p_cl_min, tau_cl : float
-        Classifier parameters (:class:`~inference.classifier.ClassifierParams`).
+        Classifier parameters (:class:`~hier_intent.inference.classifier.ClassifierParams`).
     p_min_informed, horizon_informed_s : float, optional
         Looser values for the informed search (default: the same).
     trajectory : TrajectoryParams, optional
@@ -751,7 +751,7 @@ def _prepare(reports: pd.DataFrame):
 
 
 def _estimator_config(config, reports: pd.DataFrame):
-    """``"auto"`` → :func:`inference.extraction.estimator_config_for` of the data (the rule the
+    """``"auto"`` → :func:`hier_intent.inference.extraction.estimator_config_for` of the data (the rule the
     learner applies: position + velocity ADS-B, position-only raw ADS-B, or a resampled source)."""
     if not (isinstance(config, str) and config == "auto"):
         return config
@@ -819,7 +819,7 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_
         Canonical reports table (``flight_id``, ``t``, ``east_m``, ``north_m``, ``alt_m``, optional
         ``v_east_mps``, ``v_north_mps``).
     estimator_config : EstimatorConfig, "auto" or None
-        ``"auto"`` (default): :func:`inference.extraction.estimator_config_for` of the data, the
+        ``"auto"`` (default): :func:`hier_intent.inference.extraction.estimator_config_for` of the data, the
         learner's rule; None: :meth:`EstimatorConfig.thesis`.
     p_min, horizon_s, p_cl_min, tau_cl, p_min_informed
         As :class:`IntentTracker`.
@@ -841,7 +841,7 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_
         ``alt_m``, ``path_probability``, ``first_probability``, ``most_likely``, ``within_path``,
         ``source`` (``"intent"`` or ``"mode_only"``), ``path_states`` (the searched path: state
         names joined by ``">"``), ``path_continuation`` (the states the chain continuation
-        appended, :func:`inference.search.continue_paths`), ``informed``, ``behavior``,
+        appended, :func:`hier_intent.inference.search.continue_paths`), ``informed``, ``behavior``,
         ``p_thresh``, ``q1_best`` (unnormalised Q1(ŝ(1))),
         ``log_q1_best``, ``k_man``, ``s0``, ``s1``, ``has_history``, ``n_paths``, ``states_tested``,
         ``states_added``. Aircraft without a path (non-complying, or no path with P ≥ p_min) get
@@ -904,7 +904,7 @@ def classify_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator
         not), ``log_q1_best``, ``k_man``, ``p_thresh``, ``has_history``, ``s0``, ``s1`` (indices,
         −1 undefined), ``n_mcp_matched`` (navigation MCPs matched at this report), ``has_prior``
         (a history or the start-of-track pseudo-observation, :attr:`BehaviorResult.prior`). Feed
-        ``log_q1_best`` and ``k_man`` to :func:`inference.classifier.classification_rates` for a
+        ``log_q1_best`` and ``k_man`` to :func:`hier_intent.inference.classifier.classification_rates` for a
         ROC sweep over (p_cl_min, τ_cl).
     """
     _prepare(reports)

@@ -103,13 +103,13 @@ class TrajectoryParams:
         trajectory "can also be used as a candidate … a safety margin") [choose, default True].
     residual_window_s : float or None, s
         The residual candidate counts at look-ahead times t ≤ this only (default 40 s,
-        :data:`inference.baselines.NO_INTENT_WINDOW_S`: the thesis's window of the propagation
+        :data:`hier_intent.inference.baselines.NO_INTENT_WINDOW_S`: the thesis's window of the propagation
         without intent, §5.4.1); beyond it the paths' probabilities are renormalised over the
         paths [choose; None: at every t. Val400, learned model, RMS at 40/100/200/300 s:
         always 441/2,000/5,097/8,700 m, never 491/1,922/4,668/8,271 m, t ≤ 40 s
         441/1,922/4,668/8,271 m]. :func:`combine_paths`'s ``residual_window_s``.
     ground_alt_m : float, m
-        A path ending at an absorbing state (:func:`inference.search.continue_paths`) at most
+        A path ending at an absorbing state (:func:`hier_intent.inference.search.continue_paths`) at most
         this high above the field is a full stop: the aircraft rolls out and stops (15 m)
         [choose].
     rollout_decel : float, m/s²
@@ -281,7 +281,7 @@ class PathTrajectories:
         Arrival at the last (non-skipped) state.
     searched_end_time : (n,) s
         Arrival at the last state the search itself found (``PathSet.n_searched``; before the
-        chain continuation, :func:`inference.search.continue_paths`).
+        chain continuation, :func:`hier_intent.inference.search.continue_paths`).
     skipped : (n, m_max) bool
         States skipped as infeasible (> ``max_turn_rate``).
     reach_point : (n, m_max, 3) m

@@ -1,7 +1,9 @@
-"""hier-intent learning: clustering, Baum–Welch and Pyro fitting of the navigation model.
+"""``hier_intent.learning``: clustering, Baum–Welch and Pyro fitting of the navigation model.
 
-Part of the ``hier-intent`` distribution (not the unrelated PyPI project of the same name).
-Depends on ``hier_intent`` and ``inference``.
+Depends on :mod:`hier_intent` and :mod:`hier_intent.inference`. The experiments (reproduce,
+scoring, reports, figures, commands) sit apart in :mod:`hier_intent.learning.experiments`.
+(Lives in the repository's top-level ``learning/`` directory, mapped into the namespace by
+``pyproject.toml``.)
 """
 
 PROJECT = "hier-intent"

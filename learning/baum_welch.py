@@ -1,7 +1,7 @@
 """Baum–Welch learning of the navigation-model HMM with transition pruning (thesis §4.4, §4.5.2).
 
 Rabiner's multiple-sequence re-estimation (thesis eqs. 4.6, 4.9, 4.10) over the batched scaled
-forward–backward of :mod:`inference.hmm`::
+forward–backward of :mod:`hier_intent.inference.hmm`::
 
     π0_i  ← (1/L) Σ_l γ^l_1(i)
     π_ij  ← Σ_l Σ_{t<T_l} ξ^l_t(i, j) / Σ_l Σ_{t<T_l} γ^l_t(i)              (4.9)
@@ -25,7 +25,7 @@ import scipy.sparse as sp
 from sklearn.base import BaseEstimator
 from threadpoolctl import threadpool_limits
 
-from inference.hmm import TimeMajorBatch, expected_counts, forward, forward_backward, pad_sequences
+from hier_intent.inference.hmm import TimeMajorBatch, expected_counts, forward, forward_backward, pad_sequences
 
 __all__ = ["BaumWelchHMM", "prune_transitions", "default_emission_init"]
 
@@ -248,7 +248,7 @@ class BaumWelchHMM(BaseEstimator):
 
         Parameters
         ----------
-        sequences : list of 1-D int arrays, or inference.hmm.PaddedSequences
+        sequences : list of 1-D int arrays, or hier_intent.inference.hmm.PaddedSequences
             L observation sequences (matched navigation-state labels), variable lengths ≥ 1.
 
         Returns

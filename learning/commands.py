@@ -2,7 +2,7 @@
 
 ``hier-intent learn --data PATH --airport NAME --out MODEL.json [--method em|pyro-map|pyro-vi]
 [--seed S] [--n-jobs N] [--k thesis|auto|CT,CD,CH] [--figure PNG]`` (INTERFACES.md): learns a
-navigation model (:class:`learning.navigation_learner.NavigationModelLearner`) from a simulated
+navigation model (:class:`hier_intent.learning.navigation_learner.NavigationModelLearner`) from a simulated
 directory, a canonical reports parquet or a TrajAir directory (read by the same loader as
 ``hier-intent plot``, :func:`hier_intent.cli._load_any`), writes the model file and optionally
 the navigation-model figure (:func:`hier_intent.plotting.plot_navigation_model`).
@@ -40,7 +40,7 @@ def parse_k(text: str):
 def _cmd_learn(args) -> str:
     from hier_intent.airports import load_airport
     from hier_intent.cli import CLIError, _load_any
-    from inference.extraction import available_cores
+    from hier_intent.inference.extraction import available_cores
 
     from .navigation_learner import NavigationModelLearner
 

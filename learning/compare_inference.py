@@ -4,16 +4,16 @@
 [--guide mean-field] [--svi-steps N] [--svi-window W] [--max-flights N] [--seed S] [--train DIR]
 [--no-classifier] [--classifier-unlabelled] [--no-pyro-smc] [--quiet]`` (INTERFACES.md, issue #9):
 
-1. the estimator runs once per flight (:func:`inference.extraction.extract_mcps`, the data path
-   of :func:`inference.dbn_exact.posteriors_for_tracks`): each flight's MCP and goal events;
-2. every engine answers on the same event sequences (:mod:`inference.dbn_approx`): exact
+1. the estimator runs once per flight (:func:`hier_intent.inference.extraction.extract_mcps`, the data path
+   of :func:`hier_intent.inference.dbn_exact.posteriors_for_tracks`): each flight's MCP and goal events;
+2. every engine answers on the same event sequences (:mod:`hier_intent.inference.dbn_approx`): exact
    (forward algorithm), SMC (vectorised numpy filter at each ``--particles`` count, plain
    histogram and Rao–Blackwellised estimates; :class:`pyro.infer.SMCFilter` at the largest
    count), SVI (``--guide``), and the thesis's deterministic path (the tracker);
-3. scores: total variation distance to exact (:func:`inference.dbn_exact.total_variation`,
+3. scores: total variation distance to exact (:func:`hier_intent.inference.dbn_exact.total_variation`,
    mean of the behavior / previous / next / goal distances, averaged over every event of every
    flight), cost per update (wall time), goal-prediction accuracy against truth (simulated
-   data), and the classifier comparison of :func:`learning.pyro_behavior.behavior_classifier_comparison`.
+   data), and the classifier comparison of :func:`hier_intent.learning.pyro_behavior.behavior_classifier_comparison`.
 
 Goal accuracy: the truth's goal of a flight is the runway end of its final full stop, else
 "none" (random flights, departures, touch-and-goes). An engine's goal distribution is read on
@@ -146,7 +146,7 @@ def goal_accuracy(posts: dict, truth_goal: dict, params, touchdown: dict | None 
 
 def _tv_summary(posts: dict, exact: dict) -> dict:
     """Event-weighted mean TV to exact, per marginal and overall (``mean`` of the four)."""
-    from inference.dbn_exact import total_variation
+    from hier_intent.inference.dbn_exact import total_variation
 
     acc = {k: 0.0 for k in ("behavior", "previous", "next", "goal", "mean")}
     n = 0
@@ -185,7 +185,7 @@ def _touchdown_times(truth: pd.DataFrame) -> dict:
 
 def _classifier(model, reports, truth, train, seed: int, progress: bool, labelled: bool = False) -> dict:
     """TPR at FPR 0.05 of the Pyro and threshold behavior classifiers (module docstring)."""
-    from learning.pyro_behavior import behavior_classifier_comparison
+    from hier_intent.learning.pyro_behavior import behavior_classifier_comparison
 
     if train is not None:
         tr_rep, tr_truth = train
@@ -224,10 +224,10 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
     from hier_intent.cli import _load_any
     from hier_intent.dbn import DBNParameters, product_log_likelihood
     from hier_intent.navigation import NavigationModel
-    from inference.dbn_approx import (GUIDES, _smc_pyro, deterministic_posteriors, smc_filter, svi_posteriors)
-    from inference.dbn_exact import exact_posterior_batch, mcp_arrays, posterior_marginals, posteriors_for_tracks
-    from inference.extraction import extract_mcps
-    from inference.tracker import STAGES
+    from hier_intent.inference.dbn_approx import (GUIDES, _smc_pyro, deterministic_posteriors, smc_filter, svi_posteriors)
+    from hier_intent.inference.dbn_exact import exact_posterior_batch, mcp_arrays, posterior_marginals, posteriors_for_tracks
+    from hier_intent.inference.extraction import extract_mcps
+    from hier_intent.inference.tracker import STAGES
 
     t_start = time.perf_counter()
     particles = tuple(sorted(set(int(n) for n in particles)))

@@ -1,25 +1,25 @@
 """Scoring intent inference against simulated truth (thesis ch. 6): classifier, prediction, search.
 
 The evaluation functions behind ``hier-intent reproduce`` and ``hier-intent evaluate``
-(:mod:`learning.experiments`). Both run exactly these functions on a test set (reports + truth):
+(:mod:`hier_intent.learning.experiments`). Both run exactly these functions on a test set (reports + truth):
 
 1. **Classifier** (thesis §6.1.1–6.1.2, figs. 6-1 to 6-3) — :func:`record_classification`
-   streams *every report of every flight* through :func:`inference.tracker.classify_reports`
+   streams *every report of every flight* through :func:`hier_intent.inference.tracker.classify_reports`
    (IMM, CUSUM, alg. 2 matching, eq. 5.5, Q1) and records log Q1(ŝ(1)), k_man and whether a valid
    navigation history exists. Neither depends on (p_cl_min, τ_cl) — they enter only in the
-   decision (alg. 3, :func:`inference.classifier.classification_rates`) — so one pass gives the
+   decision (alg. 3, :func:`hier_intent.inference.classifier.classification_rates`) — so one pass gives the
    whole sweep. Positives: every report of a flight whose truth ``behavior`` is ``complying``
    (airport operations); negatives: every report of a ``non-complying`` (random) flight.
    :func:`classifier_metrics` gives TPR/FPR per (p_cl_min, τ_cl), the ROC, TPR at FPR ≤ 0.05
    (τ_cl = 0), the share of reports classified complying with a valid prior-observation
    sequence, and the chosen operating point (:func:`choose_operating_point`).
 2. **Prediction** (§6.1.3, figs. 6-4 to 6-9, table 6.1) — :func:`run_prediction` streams every
-   report of every flight through an :class:`inference.tracker.IntentTracker` at the chosen
+   report of every flight through an :class:`hier_intent.inference.tracker.IntentTracker` at the chosen
    operating point (paths are not searched at the other reports) and, every ``stride``-th report
    of each flight (report index k ≡ 0 mod stride), runs the path searches and trajectory
    generation itself from the tracker's output (``behavior.p_next``, ``kinematics``) with the
-   same public functions the tracker uses (:func:`inference.search.search_paths`,
-   :func:`inference.trajectory.build_trajectories`, :func:`~inference.trajectory.combine_paths`):
+   same public functions the tracker uses (:func:`hier_intent.inference.search.search_paths`,
+   :func:`hier_intent.inference.trajectory.build_trajectories`, :func:`~hier_intent.inference.trajectory.combine_paths`):
 
    * **scored set** — reports of complying flights classified complying (true positives), with
      a state estimate; the error at look-ahead τ is the 3-D distance between the predicted and
@@ -40,11 +40,11 @@ The evaluation functions behind ``hier-intent reproduce`` and ``hier-intent eval
      scored-at-stride report of every flight: each path of a complying report; a report without
      a path (classified non-complying, no path with P ≥ p_min, or a leaving aircraft that flies
      none of its paths' states, ``TrajectoryParams.exit_radius_m``) is one mode-only prediction of
-     :data:`inference.baselines.NO_INTENT_WINDOW_S` = 40 s.
+     :data:`hier_intent.inference.baselines.NO_INTENT_WINDOW_S` = 40 s.
    * **informed vs uninformed** (§6.1.3, table 6.1, fig. 6-9) — on the scored reports of flights
      that end with a full stop (truth ``operation`` ends in ``full_stop``), the goal known (the
      truth's landing runway → goal state ``threshold_<runway>``): alg. 6 with fallback
-     (:func:`inference.search.search_paths` with ``goal``) vs alg. 5, both at p_min 0.05.
+     (:func:`hier_intent.inference.search.search_paths` with ``goal``) vs alg. 5, both at p_min 0.05.
 
 Work is split into chunks of flights (longest first, so lockstep batches stay full) run in a
 process pool (``n_jobs``; fork, numpy single-threaded in the workers); chunks return sums, which
@@ -63,12 +63,12 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from hier_intent.navigation import NavigationModel
-from inference.baselines import NO_INTENT_WINDOW_S
-from inference.classifier import COMPLYING, classification_rates, effective_k_man
-from inference.extraction import available_cores
-from inference.search import SearchParams, search_paths
-from inference.tracker import IntentTracker, classify_reports
-from inference.trajectory import build_trajectories, combine_paths
+from hier_intent.inference.baselines import NO_INTENT_WINDOW_S
+from hier_intent.inference.classifier import COMPLYING, classification_rates, effective_k_man
+from hier_intent.inference.extraction import available_cores
+from hier_intent.inference.search import SearchParams, search_paths
+from hier_intent.inference.tracker import IntentTracker, classify_reports
+from hier_intent.inference.trajectory import build_trajectories, combine_paths
 
 __all__ = ["EvaluationSettings", "flight_labels", "record_classification", "classifier_metrics",
            "choose_operating_point", "tpr_at_fpr", "run_prediction", "PredictionSums", "prediction_metrics",
@@ -112,7 +112,7 @@ class EvaluationSettings:
         p_min of the path-duration curves (0.05, 0.2: thesis fig. 6-8).
     no_history_resets : bool or None
         Alg. 4's k_man = 0 while there is no valid history, in the classifier sweep
-        (:func:`inference.classifier.effective_k_man`). None (default): the model's record, as the
+        (:func:`hier_intent.inference.classifier.effective_k_man`). None (default): the model's record, as the
         tracker does (so the sweep and the prediction pass apply the same rule); a bool overrides
         it in the sweep only (an ablation).
     """
@@ -266,7 +266,7 @@ def record_classification(model: NavigationModel, reports: pd.DataFrame, *, conf
     reports : DataFrame
         Canonical reports table.
     config : EstimatorConfig, optional
-        Default :func:`inference.extraction.estimator_config_for` of the reports.
+        Default :func:`hier_intent.inference.extraction.estimator_config_for` of the reports.
     n_jobs : int, optional
         Worker processes (default every core).
     progress : bool
@@ -277,10 +277,10 @@ def record_classification(model: NavigationModel, reports: pd.DataFrame, *, conf
     -------
     DataFrame
         ``flight_id``, ``t``, ``log_q1_best``, ``k_man``, ``has_history``, ``has_prior`` (a history or
-        the start-of-track pseudo-observation, :attr:`inference.classifier.BehaviorResult.prior`),
+        the start-of-track pseudo-observation, :attr:`hier_intent.inference.classifier.BehaviorResult.prior`),
         one row per report with a state estimate; ``attrs["n_reports"]`` counts the input reports.
     """
-    from inference.extraction import estimator_config_for
+    from hier_intent.inference.extraction import estimator_config_for
 
     jobs = resolve_n_jobs(n_jobs)
     cfg = estimator_config_for(reports) if config is None else config
@@ -367,7 +367,7 @@ def classifier_metrics(records: pd.DataFrame, labels: pd.DataFrame, settings: Ev
     pos = labels["positive"].reindex(fid).to_numpy(bool)
     lq = records["log_q1_best"].to_numpy(float)
     prior = records["has_history"].to_numpy(bool)
-    # alg. 4: k_man = 0 (p_man = 1) wherever there is no valid history (inference.classifier),
+    # alg. 4: k_man = 0 (p_man = 1) wherever there is no valid history (hier_intent.inference.classifier),
     # nor the start-of-track pseudo-observation (records' has_prior; = has_history without it)
     rule = no_history_resets if no_history_resets is not None else bool(settings.no_history_resets)
     has_prior = records["has_prior"].to_numpy(bool) if "has_prior" in records else prior
@@ -541,7 +541,7 @@ def _truth_at(keys, span, t0, tpos, flights, times):
 
 def _predict_paths(ma, paths, kin, traj_params, la, fallback, thesis_window=None):
     """Mean and most likely predicted positions (B, Q, 3) as the tracker forms them
-    (:func:`inference.tracker.predict`), the path trajectories and each aircraft's most likely
+    (:func:`hier_intent.inference.tracker.predict`), the path trajectories and each aircraft's most likely
     path row (−1: none). With ``thesis_window = (t_max, min_window)`` also the thesis-protocol
     prediction (:func:`_thesis_window`): its mean, most likely path and their (B, Q) masks."""
     traj = build_trajectories(ma, paths, kin, traj_params)
@@ -806,10 +806,10 @@ def run_prediction(model: NavigationModel, reports: pd.DataFrame, truth: pd.Data
         The unlearned comparison model (FAA pattern); None: not scored.
     settings : EvaluationSettings
     config : EstimatorConfig, optional
-        Default :func:`inference.extraction.estimator_config_for` of the reports.
+        Default :func:`hier_intent.inference.extraction.estimator_config_for` of the reports.
     n_jobs : int, optional
     progress : bool
-    analog : learning.analog.AnalogForecaster, optional
+    analog : hier_intent.learning.analog.AnalogForecaster, optional
         A fitted forecaster (look-aheads = ``settings.lookahead_s``) scored as the ``analog`` method
         from the estimated state and the reports' track at the same scored reports; None: not scored.
 
@@ -818,7 +818,7 @@ def run_prediction(model: NavigationModel, reports: pd.DataFrame, truth: pd.Data
     PredictionSums
     """
     global _ANALOG
-    from inference.extraction import estimator_config_for
+    from hier_intent.inference.extraction import estimator_config_for
 
     if analog is not None and tuple(float(v) for v in analog.lookahead_s) != tuple(settings.lookahead_s):
         raise ValueError("the analog forecaster's lookahead_s must equal settings.lookahead_s")
@@ -1041,7 +1041,7 @@ def history_rule(model: NavigationModel, settings: EvaluationSettings) -> bool:
     """Alg. 4's no-history rule of the sweep: the settings' override, else the model's record."""
     if settings.no_history_resets is not None:
         return bool(settings.no_history_resets)
-    from inference.matching import NO_HISTORY_KEY
+    from hier_intent.inference.matching import NO_HISTORY_KEY
 
     rec = model.learner if isinstance(model.learner, dict) else {}
     return bool(rec.get(NO_HISTORY_KEY, False))
@@ -1059,7 +1059,7 @@ def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.Da
     reports, truth : DataFrame
     unlearned : NavigationModel, optional
         The unlearned comparison (default: :func:`hier_intent.faa_pattern.faa_pattern_model` of the
-        model's airport, with the model's inference settings, :func:`inference.matching.with_inference_settings`).
+        model's airport, with the model's inference settings, :func:`hier_intent.inference.matching.with_inference_settings`).
     settings : EvaluationSettings
     chosen : dict, optional
         Fixed operating point ``{"p_cl_min", "tau_cl_s"}`` (default: chosen from the sweep).
@@ -1067,7 +1067,7 @@ def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.Da
     progress : bool
     reference_classifier : bool
         Also sweep the classifier with the unlearned model (``classifier["unlearned_reference"]``).
-    analog : learning.analog.AnalogForecaster, optional
+    analog : hier_intent.learning.analog.AnalogForecaster, optional
         Also score the analog forecast (:func:`run_prediction`).
 
     Returns
@@ -1078,13 +1078,13 @@ def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.Da
         ``records`` (classification records), ``sums`` (PredictionSums), ``labels``.
     """
     from hier_intent.faa_pattern import faa_pattern_model
-    from inference.extraction import estimator_config_for
+    from hier_intent.inference.extraction import estimator_config_for
 
     labels = flight_labels(truth)
     cfg = estimator_config_for(reports)
     if unlearned is None:
         # the unlearned FAA-pattern model, inferred with the same online-inference settings as the model
-        from inference.matching import (DIST_SD_MAX_KEY, MATCH_GATE_KEY, NO_HISTORY_KEY, START_STATES_KEY,
+        from hier_intent.inference.matching import (DIST_SD_MAX_KEY, MATCH_GATE_KEY, NO_HISTORY_KEY, START_STATES_KEY,
                                         with_inference_settings)
 
         rec = model.learner if isinstance(model.learner, dict) else {}

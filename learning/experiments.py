@@ -7,18 +7,18 @@
    operations, half random maneuvering (chunks of :data:`SIM_CHUNK` = 25 + 25 flights, each
    with its own seed from ``numpy.random.SeedSequence(seed)``, run in the process pool — the
    data depend on the seed and the size only, not on ``--n-jobs``), and, in the same pool, the
-   **mode-detection Monte Carlo** (:func:`inference.scenarios.run_mode_detection`, its quick
+   **mode-detection Monte Carlo** (:func:`hier_intent.inference.scenarios.run_mode_detection`, its quick
    variant for ``small``);
 2. **learn** the navigation model from the training set's complying (airport-operations)
    flights (:func:`complying_reports`: the model describes complying traffic) with
-   :class:`learning.navigation_learner.NavigationModelLearner` (Baum–Welch; k = 11 / 20 / 20 and
+   :class:`hier_intent.learning.navigation_learner.NavigationModelLearner` (Baum–Welch; k = 11 / 20 / 20 and
    the online-inference settings of :data:`LEARNER_SETTINGS`) and draw it
    (:func:`hier_intent.plotting.plot_navigation_model`);
-3. **evaluate** on the test set (:func:`learning.evaluation.evaluate_dataset`): the classifier sweep
+3. **evaluate** on the test set (:func:`hier_intent.learning.evaluation.evaluate_dataset`): the classifier sweep
    on every report of every test flight, the prediction evaluation, the informed-vs-uninformed
    comparison and the search cost;
 4. write ``DIR/metrics.json`` (INTERFACES.md keys), ``DIR/figures/*.png`` and ``DIR/report.md``
-   (:mod:`learning.report`), plus ``DIR/model.json`` and the data sets ``DIR/data/train``,
+   (:mod:`hier_intent.learning.report`), plus ``DIR/model.json`` and the data sets ``DIR/data/train``,
    ``DIR/data/test`` (so ``hier-intent evaluate`` can be re-run on them).
 
 Sizes (:data:`SIZES`): ``thesis`` — 1,500 + 1,500 training and 1,000 + 1,000 test flights, the full
@@ -56,7 +56,7 @@ SIM_CHUNK = 25
 
 #: Experiment sizes: flights (airport operations / random) of the training and test sets, the
 #: prediction stride, and the Monte Carlo variant (``quick`` and ``sizes`` of
-#: :func:`inference.scenarios.run_mode_detection`).
+#: :func:`hier_intent.inference.scenarios.run_mode_detection`).
 SIZES = {
     "thesis": {"train_ops": 1500, "train_random": 1500, "test_ops": 1000, "test_random": 1000, "stride": 5,
                "md_quick": False, "md_sizes": None},
@@ -81,7 +81,7 @@ def _learner_settings() -> dict:
         # descent all around the field); measured on 600 / 400 flights (docs/navigation_model.md):
         # TPR at FPR ≤ 0.05 (τ_cl = 0) 0.64 with 11/20/20 vs 0.61 with the thesis's 11/7/6
         "n_clusters": {TCPKind.TURN_START: 11, TCPKind.CLIMB_DESCENT_START: 20, TCPKind.CLIMB_DESCENT_END: 20},
-        # online inference settings written into the model file (inference.matching):
+        # online inference settings written into the model file (hier_intent.inference.matching):
         # an MCP matches a state only within 2.5 σ; alg. 4's k_man = 0 while there is no history,
         # except at a track's start, where ŝ(1) is taken among the start states π0 ≥ 0.03
         # (start-of-track pseudo-observation); Q1's distance term with σ_h ≤ 600 m. Chosen on
@@ -106,7 +106,7 @@ def _learner_settings() -> dict:
     }
 
 
-#: :class:`learning.navigation_learner.NavigationModelLearner` settings of ``reproduce``.
+#: :class:`hier_intent.learning.navigation_learner.NavigationModelLearner` settings of ``reproduce``.
 LEARNER_SETTINGS = _learner_settings()
 
 
@@ -236,7 +236,7 @@ def _merge_sim(parts, airport: str, seed_info: dict):
 def _md_task(task):
     from threadpoolctl import threadpool_limits
 
-    from inference.scenarios import run_mode_detection
+    from hier_intent.inference.scenarios import run_mode_detection
 
     seed_seq, quick, figures_dir, sizes = task
     with threadpool_limits(limits=1):
@@ -257,10 +257,10 @@ def navigation_metrics(model) -> dict:
         ``share_states_beyond_5km`` (TCP states whose mean lies > 5 km from the field),
         ``state_sd_h_m_mean``, ``state_distance_m_mean``, ``training_flights``, ``source``, and the
         recorded inference settings ``match_gate_sigma``, ``no_history_resets``, ``start_state_min``,
-        ``q_dist_sd_max_m`` (:mod:`inference.matching`).
+        ``q_dist_sd_max_m`` (:mod:`hier_intent.inference.matching`).
     """
     from hier_intent.model import TCPKind
-    from inference.matching import DIST_SD_MAX_KEY, MATCH_GATE_KEY, NO_HISTORY_KEY, START_STATES_KEY
+    from hier_intent.inference.matching import DIST_SD_MAX_KEY, MATCH_GATE_KEY, NO_HISTORY_KEY, START_STATES_KEY
 
     rec = model.learner if isinstance(model.learner, dict) else {}
     it = rec.get("iterations", {}) or {}
@@ -330,7 +330,7 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     from hier_intent.io import read_dataset, write_dataset
     from hier_intent.navigation import NavigationModel
     from hier_intent.plotting import plot_navigation_model
-    from inference.extraction import available_cores
+    from hier_intent.inference.extraction import available_cores
 
     from .analog import AnalogForecaster
     from .evaluation import EvaluationSettings, evaluate_dataset
@@ -499,7 +499,7 @@ def _complying_truth(truth: pd.DataFrame) -> pd.DataFrame:
 
 
 def _analog_bound(train_ops: pd.DataFrame, test_truth: pd.DataFrame, stride: int) -> dict:
-    """:func:`learning.analog.predictability_bound` on the complying flights (the population the
+    """:func:`hier_intent.learning.analog.predictability_bound` on the complying flights (the population the
     prediction RMS is scored on): training ``train_ops``, test the complying flights of ``test_truth``."""
     from .analog import predictability_bound
 
@@ -527,7 +527,7 @@ def evaluate(model_path, data_dir, json_path, figures_dir=None, *, n_jobs=None, 
     """
     from hier_intent.io import read_dataset
     from hier_intent.navigation import NavigationModel
-    from inference.extraction import available_cores
+    from hier_intent.inference.extraction import available_cores
 
     from .evaluation import EvaluationSettings, evaluate_dataset
     from .report import experiment_figures

@@ -2,21 +2,21 @@
 
 THESIS.md §5. :class:`NavigationModelLearner` glues the pieces, scikit-learn style:
 
-1. **Observations** — :func:`inference.extraction.extract_mcps`: every track through the online
+1. **Observations** — :func:`hier_intent.inference.extraction.extract_mcps`: every track through the online
    estimator (IMM + CUSUM), typed MCPs (CV→CT, CH→CD, CD→CH) and goal events (runway thresholds,
-   pattern entry points; :class:`inference.extraction.GoalEventRules`). MCPs flagged ``at_start``
+   pattern entry points; :class:`hier_intent.inference.extraction.GoalEventRules`). MCPs flagged ``at_start``
    (change time within ``warmup_s`` of a track's start) are left out unless ``include_at_start``.
-2. **States** — :class:`learning.clustering.NavigationStateClustering` (k-means per kind,
+2. **States** — :class:`hier_intent.learning.clustering.NavigationStateClustering` (k-means per kind,
    ``n_clusters="thesis"|"auto"|dict``) ∪ the airport's goal states
    (:func:`hier_intent.navigation.goal_navigation_states`, not learned).
 3. **Labels** — every MCP and goal event matched by thesis alg. 2
-   (:func:`inference.extraction.label_mcps`), the same rule online inference applies, so the
+   (:func:`hier_intent.inference.extraction.label_mcps`), the same rule online inference applies, so the
    observation model O describes what the online matcher will see. One sequence per flight.
 4. **HMM** — ``method``:
 
-   * ``"em"``: :class:`learning.baum_welch.BaumWelchHMM`, fully connected uniform start →
+   * ``"em"``: :class:`hier_intent.learning.baum_welch.BaumWelchHMM`, fully connected uniform start →
      converge → prune π_ij < ``prune_threshold`` → renormalise → re-estimate;
-   * ``"pyro-map"``: the fully connected phase by :class:`learning.pyro_hmm.PyroMAPHMM` (MAP with
+   * ``"pyro-map"``: the fully connected phase by :class:`hier_intent.learning.pyro_hmm.PyroMAPHMM` (MAP with
      flat Dirichlet priors = maximum likelihood, L-BFGS, from the same uniform start), then
      pruning, then the re-estimation on the sparse structure by EM (Baum–Welch keeps the zeros),
      or with ``map_pruned="pyro"`` by ``PyroMAPHMM`` too (fixed in session 2: its likelihood no
@@ -25,7 +25,7 @@ THESIS.md §5. :class:`NavigationModelLearner` glues the pieces, scikit-learn st
      Π) every gradient step of ``PyroMAPHMM``/``PyroVIHMM`` with structural zeros gave NaN
      parameters (``DiscreteHMM``'s log-matrix products over impossible state pairs). ``n_iter_``
      = MAP loss evaluations + EM iterations (or + pruned-phase MAP loss evaluations);
-   * ``"pyro-vi"``: the EM fit first, then :class:`learning.pyro_hmm.PyroVIHMM` started from EM's
+   * ``"pyro-vi"``: the EM fit first, then :class:`hier_intent.learning.pyro_hmm.PyroVIHMM` started from EM's
      fully connected estimate (docs/navigation_model.md; its exact zeros floored at 1e-10/S so that
      no transition is structurally excluded and VI decides), flat Dirichlet priors. Sparse
      structure rule [choose]: keep π_ij when the lower end of its 90% posterior interval is ≥
@@ -52,7 +52,7 @@ labels (TrajAir, real ADS-B) [choose]:
 
 * ``behavior_filter="goal-events"``: learn from the flights with at least one goal event (a
   crossing of a published goal state's gate — a runway threshold or a pattern entry point —
-  :class:`inference.extraction.GoalEventRules`): such a flight is an airport operation. On the
+  :class:`hier_intent.inference.extraction.GoalEventRules`): such a flight is an airport operation. On the
   600 simulated training flights of docs/navigation_model.md this keeps 267 flights, 99.6% of
   them airport operations, 89% of all airport operations;
 * ``behavior_filter="self-training"``: start from the goal-event flights (every flight if none
@@ -64,14 +64,14 @@ labels (TrajAir, real ADS-B) [choose]:
   ``learner["self_training"]``.
 
 ``match_gate_sigma`` (None: the thesis's alg. 2) is written into the model file's ``learner``
-record (:data:`inference.matching.MATCH_GATE_KEY`); online inference then matches an MCP only
-within that many σ of a state (:func:`inference.matching.match_gate_log_q0`). It does not change
+record (:data:`hier_intent.inference.matching.MATCH_GATE_KEY`); online inference then matches an MCP only
+within that many σ of a state (:func:`hier_intent.inference.matching.match_gate_log_q0`). It does not change
 the learning (the training labels are alg. 2's, ungated).
 
 **Entry points** (``entry_points=k``; None: none). Where complying tracks *start* (first report:
 arrivals entering the airspace, departures on the runway) is clustered like the exit events
-(:func:`learning.clustering.exit_navigation_states`) into k points with a spread; the model file
-records them in ``learner["entry_points"]`` (:data:`inference.matching.ENTRY_POINTS_KEY`) with
+(:func:`hier_intent.learning.clustering.exit_navigation_states`) into k points with a spread; the model file
+records them in ``learner["entry_points"]`` (:data:`hier_intent.inference.matching.ENTRY_POINTS_KEY`) with
 the gate g. Online, the classifier's start-of-track pseudo-observation (``start_state_min``)
 then applies only to a track whose first report lies within g σ of an entry point — a track that
 appears in the middle of the airspace has no start-of-track prior [choose; not in the thesis].
@@ -81,7 +81,7 @@ where they leave the modelled region; without a state there, a departing aircraf
 level-off has no state ahead (Q1 low, the classifier rejects it). The *exit event* of a flight
 (:func:`exit_events`) is its last report when that lies at ≥ ``exit_min_range_frac`` × the
 airport's ``airspace_radius_m`` and flies outbound (radial speed > 0). The exit events of the
-training flights are clustered (:func:`learning.clustering.exit_navigation_states`, k-means on
+training flights are clustered (:func:`hier_intent.learning.clustering.exit_navigation_states`, k-means on
 the horizontal position) into k states of kind ``goal`` named ``exit_i`` (fixed position and
 spread from their members, observed exactly like goal states), each event is labelled with its
 cluster and appended, last, to its flight's sequence (as goal events are), and Baum–Welch learns
@@ -113,14 +113,14 @@ from threadpoolctl import threadpool_limits
 from hier_intent.airports import Airport, load_airport
 from hier_intent.model import TCPKind
 from hier_intent.navigation import EXIT_PREFIX, EXIT_STATES_KEY, NavigationModel, goal_navigation_states
-from inference.extraction import (
+from hier_intent.inference.extraction import (
     GoalEventRules,
     MCPTable,
     extract_mcps,
     label_mcps,
     mcp_sequences,
 )
-from inference.hmm import TimeMajorBatch, expected_counts, log_likelihood, pad_sequences
+from hier_intent.inference.hmm import TimeMajorBatch, expected_counts, log_likelihood, pad_sequences
 
 from .baum_welch import BaumWelchHMM, prune_transitions
 from .clustering import TCP_KINDS, NavigationStateClustering, exit_navigation_states
@@ -159,7 +159,7 @@ def exit_events(data, airport: Airport, min_range_frac: float = 0.5) -> pd.DataF
     Returns
     -------
     DataFrame
-        Rows in :data:`inference.extraction.MCP_COLUMNS` (kind ``goal``, ``t_change`` =
+        Rows in :data:`hier_intent.inference.extraction.MCP_COLUMNS` (kind ``goal``, ``t_change`` =
         ``t_detect`` = the last report time, ``goal`` = "" until labelled), one per exiting flight.
     """
     if isinstance(data, pd.DataFrame):
@@ -295,13 +295,13 @@ class NavigationModelLearner(BaseEstimator):
     tol, max_iter : float, int
         Baum–Welch convergence (:class:`BaumWelchHMM`).
     estimator_config : EstimatorConfig, optional
-        Default :func:`inference.extraction.estimator_config_for` of the data.
+        Default :func:`hier_intent.inference.extraction.estimator_config_for` of the data.
     n_jobs : int or None
         Worker processes of the MCP extraction (None: every core).
     include_at_start : bool
         Use the MCPs flagged ``at_start`` (change time within ``warmup_s`` of a track's start).
     warmup_s : float, s
-        :func:`inference.extraction.extract_mcps` (ignored when ``fit`` gets an MCPTable).
+        :func:`hier_intent.inference.extraction.extract_mcps` (ignored when ``fit`` gets an MCPTable).
     goal_rules : GoalEventRules
     vi_support : float
         ``"pyro-vi"`` structure rule (module docstring).
@@ -323,13 +323,13 @@ class NavigationModelLearner(BaseEstimator):
         Matching gate recorded for online inference (module docstring; None: thesis alg. 2).
     no_history_resets : bool or None
         Alg. 4's k_man = 0 while there is no valid history, recorded for online inference
-        (:data:`inference.matching.NO_HISTORY_KEY`; None: not recorded, the tracker's default).
+        (:data:`hier_intent.inference.matching.NO_HISTORY_KEY`; None: not recorded, the tracker's default).
     start_state_min : float or None
         π_start of the classifier's start-of-track pseudo-observation, recorded for online
-        inference (:data:`inference.matching.START_STATES_KEY`; None: not recorded, the thesis).
+        inference (:data:`hier_intent.inference.matching.START_STATES_KEY`; None: not recorded, the thesis).
     q_dist_sd_max_m : float or None
         Ceiling of σ_h in Q1's distance term, recorded for online inference
-        (:data:`inference.matching.DIST_SD_MAX_KEY`; None: not recorded, the thesis).
+        (:data:`hier_intent.inference.matching.DIST_SD_MAX_KEY`; None: not recorded, the thesis).
     exit_states : int or None
         k of the learned exit states (module docstring, "Exit states"; None: none, the thesis).
         Needs the reports or tracks (not an MCPTable).
@@ -463,7 +463,7 @@ class NavigationModelLearner(BaseEstimator):
             raise ValueError(f'map_pruned must be "em" or "pyro", got {self.map_pruned!r}')
         if self.behavior_filter not in BEHAVIOR_FILTERS:
             raise ValueError(f"behavior_filter must be one of {BEHAVIOR_FILTERS}, got {self.behavior_filter!r}")
-        from inference.matching import distance_var_h, match_gate_log_q0, start_state_mask
+        from hier_intent.inference.matching import distance_var_h, match_gate_log_q0, start_state_mask
 
         match_gate_log_q0(self.match_gate_sigma)  # validate
         start_state_mask(np.zeros(1), self.start_state_min)
@@ -558,8 +558,8 @@ class NavigationModelLearner(BaseEstimator):
 
     def _complying_share(self, reports: pd.DataFrame) -> pd.Series:
         """Share of each training flight's reports that ``model_`` classifies complying."""
-        from inference.classifier import COMPLYING
-        from inference.tracker import classify_reports
+        from hier_intent.inference.classifier import COMPLYING
+        from hier_intent.inference.tracker import classify_reports
 
         p = self._st_params()
         with threadpool_limits(limits=1):
@@ -735,7 +735,7 @@ class NavigationModelLearner(BaseEstimator):
             "goal_rules": {k: (None if v is None else float(v)) for k, v in vars(self.goal_rules).items()},
             "timings_s": timings,
         }
-        from inference.matching import DIST_SD_MAX_KEY, MATCH_GATE_KEY, NO_HISTORY_KEY, START_STATES_KEY
+        from hier_intent.inference.matching import DIST_SD_MAX_KEY, MATCH_GATE_KEY, NO_HISTORY_KEY, START_STATES_KEY
 
         if self.start_state_min is not None:
             learner[START_STATES_KEY] = float(self.start_state_min)
@@ -747,7 +747,7 @@ class NavigationModelLearner(BaseEstimator):
             learner[NO_HISTORY_KEY] = bool(self.no_history_resets)
         learner["behavior_filter"] = self.behavior_filter
         if getattr(self, "entry_points_", None) is not None:
-            from inference.matching import ENTRY_POINTS_KEY
+            from hier_intent.inference.matching import ENTRY_POINTS_KEY
 
             learner[ENTRY_POINTS_KEY] = self.entry_points_
         if self.exit_states is not None:

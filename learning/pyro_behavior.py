@@ -1,7 +1,7 @@
 """Pyro-fitted behavior classifier (issue 9, item 4) and its ROC comparison with the thesis threshold.
 
 Behavior b_t ∈ {0 non-complying, 1 complying} is a hidden sticky two-state Markov chain over a
-flight's reports; its emissions are the classifier features of :mod:`inference.behavior_hmm`
+flight's reports; its emissions are the classifier features of :mod:`hier_intent.inference.behavior_hmm`
 (log Q1 of the best reachable / any next state, history, rejections, time since the last misfit,
 log Q0 of the last MCP, distance, altitude). Generative model (MAP-fitted)::
 
@@ -14,7 +14,7 @@ on standardised transformed features (z − loc) / scale (loc, scale over the tr
 The chain is summed out exactly with ``pyro.distributions.DiscreteHMM`` (emission log-densities
 enter as a ``pyro.distributions.Unit`` observation); the first report is a ``pyro.factor``, since
 ``DiscreteHMM`` applies one transition before its first observation (the
-:mod:`learning.pyro_hmm` convention). Flights are right-padded in groups of similar length;
+:mod:`hier_intent.learning.pyro_hmm` convention). Flights are right-padded in groups of similar length;
 padded steps have log e = 0 for both classes, which leaves the likelihood unchanged (Σ_j P_ij = 1).
 MAP = ``AutoDelta`` guide + ``Trace_ELBO``, optimised by L-BFGS (or Adam): the maximiser that EM
 converges to, with the priors as regularisers (σ_min keeps a component from collapsing on a
@@ -32,11 +32,11 @@ Randomness: the initial component means are rows drawn with ``np.random.default_
 used inside a private scope.
 
 :func:`behavior_classifier_comparison` scores both classifiers on every report of every test
-flight, positives = reports of complying flights (:func:`learning.evaluation.flight_labels`),
-the threshold classifier exactly as :func:`learning.evaluation.classifier_metrics` (ROC over
-p_cl_min × τ_cl, TPR at FPR ≤ 0.05 by :func:`learning.evaluation.tpr_at_fpr`), the Pyro one by
+flight, positives = reports of complying flights (:func:`hier_intent.learning.evaluation.flight_labels`),
+the threshold classifier exactly as :func:`hier_intent.learning.evaluation.classifier_metrics` (ROC over
+p_cl_min × τ_cl, TPR at FPR ≤ 0.05 by :func:`hier_intent.learning.evaluation.tpr_at_fpr`), the Pyro one by
 sweeping a threshold on P(complying). :func:`trajair_behavior_comparison` does the same on a
-TrajAir split with the derived labels of :func:`learning.trajair.track_labels`.
+TrajAir split with the derived labels of :func:`hier_intent.learning.trajair.track_labels`.
 """
 
 from __future__ import annotations
@@ -54,9 +54,9 @@ from pyro.infer.autoguide import AutoDelta, init_to_value
 from sklearn.base import BaseEstimator
 from threadpoolctl import threadpool_limits
 
-from inference.behavior_hmm import (FEATURES, MODEL_FEATURES, EmissionParams, FeatureMatrix, behavior_filter,
+from hier_intent.inference.behavior_hmm import (FEATURES, MODEL_FEATURES, EmissionParams, FeatureMatrix, behavior_filter,
                                     emission_log_likelihood, feature_matrix, record_features)
-from learning.pyro_hmm import lbfgs_map, torch_threads
+from hier_intent.learning.pyro_hmm import lbfgs_map, torch_threads
 
 __all__ = ["PyroBehaviorClassifier", "BEHAVIOR_CLASSIFIER_FORMAT", "BEHAVIOR_CLASSIFIER_VERSION",
            "record_behavior_features", "behavior_classifier_comparison", "trajair_behavior_comparison",
@@ -130,7 +130,7 @@ class PyroBehaviorClassifier(BaseEstimator):
     seed : int or numpy.random.Generator
         Seed of the initial component means (required, no default).
     features : tuple of str
-        Features (:data:`inference.behavior_hmm.FEATURES`); must contain ``log_q1_best`` or
+        Features (:data:`hier_intent.inference.behavior_hmm.FEATURES`); must contain ``log_q1_best`` or
         ``log_q1_all`` for an unlabelled fit (label switching rule).
     n_components : int
         K, mixture components per class.
@@ -336,11 +336,11 @@ class PyroBehaviorClassifier(BaseEstimator):
         Parameters
         ----------
         X : DataFrame or FeatureMatrix
-            Records of :func:`inference.behavior_hmm.record_features` (or transformed features).
+            Records of :func:`hier_intent.inference.behavior_hmm.record_features` (or transformed features).
         y : optional
             Labels for a semi-supervised fit: per report (R,) in X's row order with 1 / 0 / −1
             (unknown), or per flight — a Series of bool indexed by flight_id, or a DataFrame with a
-            ``positive`` column (:func:`learning.evaluation.flight_labels`); flights absent from it
+            ``positive`` column (:func:`hier_intent.learning.evaluation.flight_labels`); flights absent from it
             are unlabelled. None: unlabelled.
 
         Returns
@@ -531,7 +531,7 @@ class PyroBehaviorClassifier(BaseEstimator):
 
 
 def _emission_torch(z, a, cont, logw, mean, sd, rho):
-    """log e_i(y) in torch (same density as :func:`inference.behavior_hmm.emission_log_likelihood`),
+    """log e_i(y) in torch (same density as :func:`hier_intent.inference.behavior_hmm.emission_log_likelihood`),
     summed feature by feature to keep the intermediates (R, S, K)."""
     R, D = z.shape
     acc = logw[None].expand(R, *logw.shape)
@@ -549,7 +549,7 @@ def _emission_torch(z, a, cont, logw, mean, sd, rho):
 
 def _chain_loglik(startprob, transmat, log_emission, lengths) -> float:
     """log p(Y) under the chain (scaled forward pass with the emission shift added back)."""
-    from inference.hmm import PaddedSequences, log_likelihood
+    from hier_intent.inference.hmm import PaddedSequences, log_likelihood
 
     le = np.asarray(log_emission, float)
     m = le.max(axis=1)
@@ -573,15 +573,15 @@ def _features_task(task):
 
 def record_behavior_features(model, reports: pd.DataFrame, *, config=None, n_jobs=1, window_s: float = 120.0,
                              progress: bool = False, desc: str = "features") -> pd.DataFrame:
-    """:func:`inference.behavior_hmm.record_features` of every flight, in chunks over ``n_jobs``
-    processes (the chunking of :func:`learning.evaluation.record_classification`).
+    """:func:`hier_intent.inference.behavior_hmm.record_features` of every flight, in chunks over ``n_jobs``
+    processes (the chunking of :func:`hier_intent.learning.evaluation.record_classification`).
 
     Parameters
     ----------
     model : NavigationModel
     reports : DataFrame
     config : EstimatorConfig, optional
-        Default :func:`inference.extraction.estimator_config_for` of the reports.
+        Default :func:`hier_intent.inference.extraction.estimator_config_for` of the reports.
     n_jobs : int
     window_s : float, s
     progress : bool
@@ -589,9 +589,9 @@ def record_behavior_features(model, reports: pd.DataFrame, *, config=None, n_job
     Returns
     -------
     DataFrame
-        :data:`inference.behavior_hmm.RECORD_COLUMNS`; ``attrs["n_reports"]`` counts the input.
+        :data:`hier_intent.inference.behavior_hmm.RECORD_COLUMNS`; ``attrs["n_reports"]`` counts the input.
     """
-    from inference.extraction import estimator_config_for
+    from hier_intent.inference.extraction import estimator_config_for
 
     from .evaluation import flight_chunks, resolve_n_jobs, pool_map
 
@@ -716,8 +716,8 @@ def _compare(records_train, records_test, labels_train, labels_test, *, rng, lab
         "n_reports": int(len(records_test)), "n_positive": int(pos.sum()), "n_negative": int((~pos).sum()),
         "n_flights": int(fid.nunique()), "n_train_reports": int(len(records_train)),
         "scoring": "every report of every test flight; positives = reports of complying flights; "
-                   f"TPR at FPR ≤ {max_fpr:g} (learning.evaluation.tpr_at_fpr); threshold: "
-                   "learning.evaluation.classifier_metrics (p_cl_min sweep; headline τ_cl = 0)",
+                   f"TPR at FPR ≤ {max_fpr:g} (hier_intent.learning.evaluation.tpr_at_fpr); threshold: "
+                   "hier_intent.learning.evaluation.classifier_metrics (p_cl_min sweep; headline τ_cl = 0)",
         "classifier": clf,
     }
 
@@ -739,9 +739,9 @@ def behavior_classifier_comparison(model, train_reports, train_truth, test_repor
     train_reports, test_reports : DataFrame
         Canonical reports tables.
     train_truth, test_truth : DataFrame
-        Truth tables (``behavior`` per flight, :func:`learning.evaluation.flight_labels`) or label
+        Truth tables (``behavior`` per flight, :func:`hier_intent.learning.evaluation.flight_labels`) or label
         frames indexed by flight_id with a ``positive`` column (e.g. TrajAir's
-        :func:`learning.trajair.track_labels`). ``train_truth`` is only read when ``labelled``
+        :func:`hier_intent.learning.trajair.track_labels`). ``train_truth`` is only read when ``labelled``
         (may be None otherwise).
     rng : numpy.random.Generator
         Seeds the classifier's initialisation.
@@ -754,7 +754,7 @@ def behavior_classifier_comparison(model, train_reports, train_truth, test_repor
         More :class:`PyroBehaviorClassifier` hyperparameters.
     settings : EvaluationSettings, optional
         The threshold sweep (default ``EvaluationSettings()``: p_cl_min 1e-12…1, τ_cl 0/10/20 s);
-        alg. 4's no-history rule as :func:`learning.evaluation.evaluate_dataset` applies it (the
+        alg. 4's no-history rule as :func:`hier_intent.learning.evaluation.evaluate_dataset` applies it (the
         settings' override, else the model's record).
     config : EstimatorConfig, optional
         Estimator configuration of both sets (default: chosen from each set).
@@ -767,7 +767,7 @@ def behavior_classifier_comparison(model, train_reports, train_truth, test_repor
     -------
     dict
         ``pyro`` (``tpr_at_fpr_0.05``, ``auc``, fit summary), ``threshold`` (``tpr_at_fpr_0.05`` at
-        τ_cl = 0 as :func:`learning.evaluation.classifier_metrics`, ``..._by_tau``,
+        τ_cl = 0 as :func:`hier_intent.learning.evaluation.classifier_metrics`, ``..._by_tau``,
         ``best_tpr_at_fpr_0.05`` over τ_cl, ``auc_by_tau``, ``chosen``), ``roc`` {"pyro": points
         (threshold on P(complying)), "threshold": the classifier_metrics sweep}, counts, and
         ``classifier`` (the fitted :class:`PyroBehaviorClassifier`; not JSON).
@@ -800,11 +800,11 @@ def trajair_behavior_comparison(data, *, rng, model=None, labelled: bool = False
     """:func:`behavior_classifier_comparison` on a TrajAir split (train on ``data/train``, score on
     ``data/test``).
 
-    Labels: :func:`learning.trajair.track_labels` — complying (positive) = airport operations
+    Labels: :func:`hier_intent.learning.trajair.track_labels` — complying (positive) = airport operations
     (``pattern``, ``arrival``, ``departure``), non-complying = ``transit``; ``ground`` flights
     (never airborne) are left out of both sets, as ``hier-intent trajair`` scores its classifier.
-    The estimator configuration is the training split's (:func:`inference.extraction.estimator_config_for`)
-    for both splits, as in :func:`learning.trajair.run_trajair`.
+    The estimator configuration is the training split's (:func:`hier_intent.inference.extraction.estimator_config_for`)
+    for both splits, as in :func:`hier_intent.learning.trajair.run_trajair`.
 
     Parameters
     ----------
@@ -813,7 +813,7 @@ def trajair_behavior_comparison(data, *, rng, model=None, labelled: bool = False
     rng : numpy.random.Generator
         Seeds the navigation-model learner (when ``model`` is None) and the classifier.
     model : NavigationModel, optional
-        Default: learned on the training split (:class:`learning.navigation_learner.NavigationModelLearner`).
+        Default: learned on the training split (:class:`hier_intent.learning.navigation_learner.NavigationModelLearner`).
     labelled, features, classifier_kwargs, n_jobs, progress, return_records
         As :func:`behavior_classifier_comparison`.
     n_clusters
@@ -825,7 +825,7 @@ def trajair_behavior_comparison(data, *, rng, model=None, labelled: bool = False
         As :func:`behavior_classifier_comparison`, plus ``labels`` (operation counts per split).
     """
     from hier_intent.airports import load_airport
-    from inference.extraction import estimator_config_for
+    from hier_intent.inference.extraction import estimator_config_for
 
     from .trajair import read_split, track_labels
 

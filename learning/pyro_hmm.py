@@ -1,6 +1,6 @@
 """Pyro fitting of the navigation-model HMM: MAP (EM-equivalent) and variational Bayes.
 
-The same discrete HMM as :mod:`learning.baum_welch` (THESIS.md §5): start distribution π0,
+The same discrete HMM as :mod:`hier_intent.learning.baum_welch` (THESIS.md §5): start distribution π0,
 transitions π_ij = p(next = j | now = i), observations φ_j(k) = p(label k | state j), with
 Dirichlet priors on π0 and on every row of Π and Φ, each restricted to the row's allowed
 (structurally non-zero) entries A::
@@ -62,8 +62,8 @@ from sklearn.base import BaseEstimator
 from torch.distributions import biject_to, transform_to
 from torch.distributions.transforms import Transform
 
-from inference.hmm import PaddedSequences, expected_counts, log_likelihood, pad_sequences, TimeMajorBatch
-from learning.baum_welch import initial_emission, prune_transitions
+from hier_intent.inference.hmm import PaddedSequences, expected_counts, log_likelihood, pad_sequences, TimeMajorBatch
+from hier_intent.learning.baum_welch import initial_emission, prune_transitions
 
 __all__ = ["PyroMAPHMM", "PyroVIHMM", "MaskedDirichlet", "MaskedSoftmaxTransform",
            "forward_log_likelihood", "hmm_model"]
@@ -365,7 +365,7 @@ class PyroMAPHMM(_PyroHMMBase):
         Total Adam learning-rate decay over a phase.
     prune_threshold : float or None
         After the fully connected fit, prune π_ij below it, renormalise and re-fit on the
-        sparse structure (as :class:`learning.baum_welch.BaumWelchHMM`; the re-fit is by Pyro
+        sparse structure (as :class:`hier_intent.learning.baum_welch.BaumWelchHMM`; the re-fit is by Pyro
         too, its pruned entries exactly 0). ``None``: one phase.
     prior_start, prior_transition, prior_emission : float
         Dirichlet concentrations; 1 (flat) makes MAP = maximum likelihood.

@@ -1,7 +1,7 @@
 """Figures and the markdown report of ``hier-intent reproduce`` / ``evaluate`` (thesis ch. 6).
 
 * :func:`experiment_figures` — PNGs of the chapter-6 experiments from a metrics dict
-  (:mod:`learning.evaluation`): ``classifier_rates.png`` (thesis fig. 6-1), ``classifier_roc.png``
+  (:mod:`hier_intent.learning.evaluation`): ``classifier_rates.png`` (thesis fig. 6-1), ``classifier_roc.png``
   (6-2), ``classifier_valid_prior.png`` (6-3), ``search_paths.png`` (6-4), ``search_cost.png`` (6-5),
   ``prediction_rms.png`` (6-6), ``prediction_most_likely.png`` (6-7), ``prediction_durations.png``
   (6-8), ``informed_rms.png`` (6-9).
@@ -574,7 +574,7 @@ def _diagnosis(metrics: dict) -> list[str]:
     if an:
         la = pr["lookahead_s"]
         L.append(f"- Prediction: on the same scored reports, the analog forecast from the *estimated* state and the "
-                 f"reports' track (learning.analog, fitted on the complying training flights) gets "
+                 f"reports' track (hier_intent.learning.analog, fitted on the complying training flights) gets "
                  f"{fmt(_at(an, la, 200.0))} m at 200 s and {fmt(_at(an, la, 300.0))} m at 300 s, against "
                  f"{fmt(_at(pr['rms_error_m'].get('learned_pmin_0.05'), la, 200.0))} / "
                  f"{fmt(_at(pr['rms_error_m'].get('learned_pmin_0.05'), la, 300.0))} m for the learned navigation model.")
@@ -582,7 +582,7 @@ def _diagnosis(metrics: dict) -> list[str]:
     if ab.get("rms_analog_m"):
         a = dict(zip(ab["lookahead_s"], ab["rms_analog_m"]))
         s = dict(zip(ab["lookahead_s"], ab["rms_state_only_true_m"]))
-        L.append(f"- Prediction, how predictable this traffic is (learning.analog): a {ab['n_neighbors']}-nearest-"
+        L.append(f"- Prediction, how predictable this traffic is (hier_intent.learning.analog): a {ab['n_neighbors']}-nearest-"
                  f"neighbour forecast that sees the *true* state and the track {'/'.join(fmt(h) for h in ab['history_s'])}"
                  f" s back, fitted on the {ab['n_train_flights']:,} complying training flights, gets "
                  f"{fmt(a.get(200.0))} m at 200 s and {fmt(a.get(300.0))} m at 300 s on the "
@@ -605,7 +605,7 @@ def _sections(metrics: dict, figs: set, run: dict) -> list[str]:
     md, imm = metrics.get("mode_detection"), metrics.get("imm")
     if md:
         L.append("## Mode detection and the IMM (thesis ch. 3; THESIS.md §4)\n")
-        L.append("Monte Carlo at 50 kt with the thesis's ADS-B errors (`inference.scenarios.run_mode_detection`, "
+        L.append("Monte Carlo at 50 kt with the thesis's ADS-B errors (`hier_intent.inference.scenarios.run_mode_detection`, "
                  f"{md.get('runs_per_rate', '?')} runs per rate; CV–CT–CV and CH–CD–CH, 20 s phases).\n")
         tdp = md.get("turn_detection_probability", {})
         L.append(_table(["turn rate (°/s)"] + list(tdp),

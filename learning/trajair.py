@@ -6,9 +6,9 @@ navigation model on ``DIR/train`` and evaluates it on ``DIR/test`` of any TrajAi
 and ``OUT/figures/*.png``. Pipeline (the same code as simulation):
 
 1. :func:`hier_intent.io.read_trajair` (ENU, altitude above the field from aircraft on the
-   ground) → :func:`inference.extraction.estimator_config_for` (position-only, white noise,
+   ground) → :func:`hier_intent.inference.extraction.estimator_config_for` (position-only, white noise,
    σ fitted from second differences of the 1-s positions; :func:`noise_by_axis` gives the same
-   estimate per axis) → :class:`learning.navigation_learner.NavigationModelLearner` (MCPs →
+   estimate per axis) → :class:`hier_intent.learning.navigation_learner.NavigationModelLearner` (MCPs →
    k-means → Baum–Welch).
 2. :func:`runway_in_use` (runway flown, from take-off / landing rolls) and
    :func:`runway_from_wind` (:func:`runway_state_from_wind`: into the day's first non-calm wind,
@@ -17,12 +17,12 @@ and ``OUT/figures/*.png``. Pipeline (the same code as simulation):
 3. :func:`protocol_windows` + :func:`trajairnet_protocol`: observe 11 s, predict 120 s at 10 s,
    3-D km, ADE over 12 points, FDE at 120 s, best of 5 paths — headline: the 5 most probable
    distinct paths of a predictive mixture over intent, FAA-pattern, mode-only and manoeuvre
-   candidates (:mod:`learning.trajair_predict`; weights and the resolution fitted on the training
+   candidates (:mod:`hier_intent.learning.trajair_predict`; weights and the resolution fitted on the training
    windows by :func:`fit_protocol_weights`); also 5 chosen for coverage from that mixture and the
    tracker's own 5 most probable intent paths — beside constant velocity on the same windows.
-4. RMS vs look-ahead (:func:`learning.evaluation.run_prediction`, truth = the test reports).
+4. RMS vs look-ahead (:func:`hier_intent.learning.evaluation.run_prediction`, truth = the test reports).
 5. :func:`track_labels` (pattern / arrival / departure / transit / ground) and classifier rates
-   (:func:`learning.evaluation.classifier_metrics`).
+   (:func:`hier_intent.learning.evaluation.classifier_metrics`).
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ def noise_by_axis(reports: pd.DataFrame, trim: float = 99.0) -> dict:
     For white noise v on a smooth path, var(Δ²x) = 6σ² (Δ²x_k = x_{k+1} − 2x_k + x_{k−1});
     σ = sqrt(mean((Δ²x)²)/6) over triples of consecutive 1-s reports, without the largest
     (100 − ``trim``)% (manoeuvres, glitches) — the rule of
-    :func:`inference.extraction.estimator_config_for`, here per axis.
+    :func:`hier_intent.inference.extraction.estimator_config_for`, here per axis.
 
     Returns
     -------
@@ -435,7 +435,7 @@ def _best_of_k(paths: pd.DataFrame, fut: np.ndarray, k: int):
 
 def _strict_chunk(task) -> pd.DataFrame:
     """One chunk of :func:`_strict_predictions` (a process-pool task)."""
-    from inference.tracker import predict_reports
+    from hier_intent.inference.tracker import predict_reports
 
     model, sub, n_obs, config, p_min, p_cl_min, tau_cl = task
     pr = predict_reports(model, sub, estimator_config=config, p_min=p_min, lookahead_s=np.asarray(PROTOCOL_LOOKAHEAD_S),
@@ -477,7 +477,7 @@ def _strict_predictions(model, r: pd.DataFrame, st: np.ndarray, n_obs: int, conf
 
 def protocol_pool(model, faa_model, reports: pd.DataFrame, config, *, stride: int = 1,
                   pool_p_min: float = POOL_P_MIN, p_cl_min: float = 1e-4, tau_cl: float = 10.0, n_jobs: int = 1):
-    """Protocol windows of a split and their candidate pool (:mod:`learning.trajair_predict`).
+    """Protocol windows of a split and their candidate pool (:mod:`hier_intent.learning.trajair_predict`).
 
     Returns
     -------
@@ -501,9 +501,9 @@ def fit_protocol_weights(model, faa_model, train: pd.DataFrame, config, *, strid
                          pool_p_min: float = POOL_P_MIN, p_cl_min: float = 1e-4, tau_cl: float = 10.0,
                          n_jobs: int = 1):
     """Source weights and σ of the predictive mixture, fitted by EM on protocol windows of the
-    **training** split (every ``stride``-th second; :func:`learning.trajair_predict.fit_regime_weights`),
+    **training** split (every ``stride``-th second; :func:`hier_intent.learning.trajair_predict.fit_regime_weights`),
     and the resolution d of the most probable distinct paths, chosen on the same training windows
-    by cross-fitting over flights (:func:`learning.trajair_predict.choose_resolution`).
+    by cross-fitting over flights (:func:`hier_intent.learning.trajair_predict.choose_resolution`).
     ValueError when the split has no 131-s window."""
     from hier_intent.airports import load_airport
 
@@ -543,7 +543,7 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
       (path probability, ``p_min``); an aircraft without a path contributes its mode-only prediction;
     * with ``source_weights`` (fitted on the training split, :func:`fit_protocol_weights`), the
       predictive mixture over the pool of intent (``pool_p_min``), FAA-pattern (``faa_model``),
-      mode-only and manoeuvre candidates (:mod:`learning.trajair_predict`):
+      mode-only and manoeuvre candidates (:mod:`hier_intent.learning.trajair_predict`):
       ``most_probable_distinct`` — the protocol read literally, the ``k`` most probable distinct
       paths of that mixture at the resolution ``source_weights.resolution_m`` chosen on the
       training windows (``at_resolution_0``: the ``k`` candidates of largest weight); and
@@ -565,7 +565,7 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
     raw : dict
         ``windows``, ``obs``, ``fut``, ``cv``, ``paths`` (scored paths of ≤ 60 sample windows, for figures).
     """
-    from inference.tracker import predict_reports
+    from hier_intent.inference.tracker import predict_reports
 
     from hier_intent.airports import load_airport
 
@@ -1118,7 +1118,7 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     the path set behind ``minADE5_km`` (:func:`trajairnet_protocol`)."""
     from hier_intent.airports import load_airport
     from hier_intent.faa_pattern import faa_pattern_model
-    from inference.extraction import available_cores, estimator_config_for
+    from hier_intent.inference.extraction import available_cores, estimator_config_for
 
     from .evaluation import (EvaluationSettings, classifier_metrics, prediction_metrics, record_classification,
                              run_prediction, informed_metrics)

@@ -206,7 +206,7 @@ def pool_from_predictions(obs: np.ndarray, lookahead_s, learned: pd.DataFrame | 
         Observed positions (manoeuvre hypotheses).
     lookahead_s : (Q,) s
     learned, faa : DataFrame or None
-        Tracker predictions (``inference.tracker.predict_reports`` rows at each window's last
+        Tracker predictions (``hier_intent.inference.tracker.predict_reports`` rows at each window's last
         observation, with an int ``window`` column in [0, N)) of the learned and the FAA-pattern
         model. Learned ``intent`` rows → source ``intent`` (≤ :data:`MAX_INTENT`), its
         ``mode_only`` rows → ``mode_only``; FAA ``intent`` rows → ``faa`` (≤ :data:`MAX_FAA`;

@@ -1,4 +1,4 @@
-"""learning.analog: the nearest-neighbour predictability diagnostic."""
+"""hier_intent.learning.analog: the nearest-neighbour predictability diagnostic."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from learning.analog import AnalogForecaster, analog_features, predictability_bound
+from hier_intent.learning.analog import AnalogForecaster, analog_features, predictability_bound
 
 
 def _tracks(rng: np.random.Generator, n: int, turn: bool) -> pd.DataFrame:

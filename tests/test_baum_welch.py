@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from inference.hmm import sample_sequences
-from learning.baum_welch import BaumWelchHMM, default_emission_init, prune_transitions
+from hier_intent.inference.hmm import sample_sequences
+from hier_intent.learning.baum_welch import BaumWelchHMM, default_emission_init, prune_transitions
 
 SEED = 4242
 

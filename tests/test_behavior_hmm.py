@@ -1,4 +1,4 @@
-"""Behavior HMM (inference.behavior_hmm): forward filter vs brute force, emissions, features, bad input."""
+"""Behavior HMM (hier_intent.inference.behavior_hmm): forward filter vs brute force, emissions, features, bad input."""
 
 import itertools
 
@@ -10,10 +10,10 @@ from scipy.stats import norm
 from hier_intent.airports import load_airport
 from hier_intent.faa_pattern import faa_pattern_model
 from hier_intent.simulator.core import simulate_dataset
-from inference.behavior_hmm import (FEATURES, RECORD_COLUMNS, EmissionParams, FeatureMatrix, behavior_filter,
+from hier_intent.inference.behavior_hmm import (FEATURES, RECORD_COLUMNS, EmissionParams, FeatureMatrix, behavior_filter,
                                     behavior_filter_step, emission_log_likelihood, feature_matrix, record_features,
                                     scaled_emission, transform_features)
-from inference.tracker import classify_reports
+from hier_intent.inference.tracker import classify_reports
 
 SEED = 909
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from inference import scenarios as sc
+from hier_intent.inference import scenarios as sc
 
 ROOT = Path(__file__).resolve().parents[1]
 SEED = 8128
@@ -101,7 +101,7 @@ def test_agreement_check_catches_a_transposed_mode_chain():
     imm_fp = pb.filterpy_imm(z[0, 0])
     imm_fp.M = mod.PI_BENCH.T.copy()  # filterpy given the other convention: the estimates must differ
     lm, x, P = pb.init_state(z[:1, 0])
-    from inference.imm import C_POS, imm_step_standard
+    from hier_intent.inference.imm import C_POS, imm_step_standard
     worst = 0.0
     for k in range(1, 60):
         res = imm_step_standard(lm, x, P, pb.Pi, pb.A, pb.Q, z[:1, k], C_POS, pb.R)

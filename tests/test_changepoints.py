@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from hier_intent.model import HorizontalMode, ModeChangePoint, TCPKind, VerticalMode
-from inference import scenarios as sc
-from inference.estimation import EstimatorConfig
-from inference.changepoints import (
+from hier_intent.inference import scenarios as sc
+from hier_intent.inference.estimation import EstimatorConfig
+from hier_intent.inference.changepoints import (
     HORIZONTAL_CUSUM,
     VERTICAL_CUSUM,
     CusumParams,

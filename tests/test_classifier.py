@@ -11,7 +11,7 @@ from hier_intent.model import ADSBErrorModel, NavigationState, TCPKind
 from hier_intent.navigation import NavigationModel
 from hier_intent.simulator.core import simulate_dataset
 from hier_intent.units import DEG
-from inference.classifier import (
+from hier_intent.inference.classifier import (
     COMPLYING,
     NON_COMPLYING,
     ClassifierParams,
@@ -20,9 +20,9 @@ from inference.classifier import (
     effective_k_man,
     p_man,
 )
-from inference.matching import ModelArrays, with_inference_settings
-from inference.scenarios import kinematics
-from inference.tracker import IntentTracker, classify_reports
+from hier_intent.inference.matching import ModelArrays, with_inference_settings
+from hier_intent.inference.scenarios import kinematics
+from hier_intent.inference.tracker import IntentTracker, classify_reports
 
 SEED = 777
 

@@ -5,7 +5,7 @@ import pytest
 from sklearn.base import clone
 
 from hier_intent.model import TCPKind
-from learning.clustering import (THESIS_N_CLUSTERS, NavigationStateClustering, knee_point)
+from hier_intent.learning.clustering import (THESIS_N_CLUSTERS, NavigationStateClustering, knee_point)
 
 SEED = 11
 

@@ -78,7 +78,7 @@ def test_cli_bad_input(tiny, capsys, tmp_path):
 def test_goal_classes_mapping():
     from hier_intent.dbn import DBNParameters
     from hier_intent.faa_pattern import faa_pattern_model
-    from learning.compare_inference import goal_classes, parse_particles
+    from hier_intent.learning.compare_inference import goal_classes, parse_particles
 
     params = DBNParameters.from_navigation_model(faa_pattern_model("thesis"))
     classes, M = goal_classes(params, ["27", None])
@@ -93,7 +93,7 @@ def test_goal_classes_mapping():
 
 @pytest.mark.slow
 def test_cli_classifier_keys(tiny, capsys):
-    """The classifier comparison (learning.pyro_behavior) fills the contract's keys (~20 s idle: slow)."""
+    """The classifier comparison (hier_intent.learning.pyro_behavior) fills the contract's keys (~20 s idle: slow)."""
     d, model = tiny
     out = d / "out_cls"
     rc = main(["compare-inference", "--model", str(model), "--data", str(d / "data"), "--out", str(out),

@@ -21,7 +21,7 @@ from hier_intent.io import validate_reports
 from hier_intent.model import NavigationState, TCPKind
 from hier_intent.navigation import NavigationModel, goal_navigation_states
 from hier_intent.simulator.trajectory import TRUTH_COLUMNS
-from inference.dbn_exact import exact_posterior, posteriors_for_tracks
+from hier_intent.inference.dbn_exact import exact_posterior, posteriors_for_tracks
 
 SEED = 909
 
@@ -191,8 +191,8 @@ def test_sampled_tracks_are_valid_reports(flights, params):
 
 
 def test_library_reads_sampled_tracks(flights, params):
-    from inference.estimation import estimate_track
-    from inference.extraction import extract_mcps
+    from hier_intent.inference.estimation import estimate_track
+    from hier_intent.inference.extraction import extract_mcps
 
     rep, truth = flights
     one = rep[rep["flight_id"] == "c-0000"]
@@ -264,7 +264,7 @@ def test_goal_courses_are_the_gate_directions(params):
 
 def test_complying_flights_cross_goal_gates_along_the_course(flights, params):
     """Most goals the complying flights pass are seen by the estimator's goal-event rule."""
-    from inference.extraction import extract_mcps
+    from hier_intent.inference.extraction import extract_mcps
 
     rep, truth = flights
     comp = rep[rep["flight_id"].str.startswith("c")]

@@ -1,4 +1,4 @@
-"""Approximate and deterministic DBN engines (inference.dbn_approx) against the exact engine."""
+"""Approximate and deterministic DBN engines (hier_intent.inference.dbn_approx) against the exact engine."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from hier_intent.dbn import DBNParameters, sample_events
-from inference import dbn_approx as da
-from inference.dbn_exact import exact_posterior, posterior_marginals, total_variation
+from hier_intent.inference import dbn_approx as da
+from hier_intent.inference.dbn_exact import exact_posterior, posterior_marginals, total_variation
 
 SEED = 20261212
 
@@ -194,8 +194,8 @@ def track():
     from hier_intent.airports import load_airport
     from hier_intent.faa_pattern import faa_pattern_model
     from hier_intent.simulator.core import simulate_dataset
-    from inference.dbn_exact import mcp_arrays
-    from inference.extraction import extract_mcps
+    from hier_intent.inference.dbn_exact import mcp_arrays
+    from hier_intent.inference.extraction import extract_mcps
 
     ap = load_airport("thesis")
     ds = simulate_dataset(ap, 1, 1, np.random.default_rng(SEED))
@@ -208,8 +208,8 @@ def track():
 
 
 def test_deterministic_equals_tracker(track):
-    from inference.classifier import COMPLYING
-    from inference.tracker import IntentTracker, _estimator_config, stream_reports
+    from hier_intent.inference.classifier import COMPLYING
+    from hier_intent.inference.tracker import IntentTracker, _estimator_config, stream_reports
 
     model, params, reports, events = track
     fid = max(events, key=lambda f: len(events[f][0]))

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hier_intent.dbn import DBNParameters, mcp_log_likelihood, product_log_likelihood, sample_events
-from inference.dbn_exact import (
+from hier_intent.inference.dbn_exact import (
     DBNPosterior,
     brute_force_posterior,
     enumerate_posterior,

@@ -8,9 +8,9 @@ from hier_intent.airports import load_airport
 from hier_intent.model import TCPKind
 from hier_intent.navigation import NavigationModel
 from hier_intent.simulator.core import simulate_dataset
-from inference.matching import ENTRY_POINTS_KEY, START_STATES_KEY, ModelArrays, at_entry_point
-from inference.tracker import classify_reports
-from learning.navigation_learner import NavigationModelLearner, track_starts
+from hier_intent.inference.matching import ENTRY_POINTS_KEY, START_STATES_KEY, ModelArrays, at_entry_point
+from hier_intent.inference.tracker import classify_reports
+from hier_intent.learning.navigation_learner import NavigationModelLearner, track_starts
 
 SEED = 5
 

@@ -8,9 +8,9 @@ from hier_intent.airports import load_airport
 from hier_intent.model import HorizontalMode, TCPKind, VerticalMode
 from hier_intent.navigation import EXIT_STATES_KEY, NavigationModel
 from hier_intent.simulator.core import simulate_dataset
-from inference.matching import ModelArrays, kinematics_from_estimates, next_state_likelihood
-from learning.clustering import EXIT_STD_H_MIN_M, exit_navigation_states
-from learning.navigation_learner import NavigationModelLearner, exit_events
+from hier_intent.inference.matching import ModelArrays, kinematics_from_estimates, next_state_likelihood
+from hier_intent.learning.clustering import EXIT_STD_H_MIN_M, exit_navigation_states
+from hier_intent.learning.navigation_learner import NavigationModelLearner, exit_events
 
 SEED = 11
 
@@ -109,7 +109,7 @@ def test_departing_aircraft_sees_an_exit_state_ahead(learned):
 
 def test_exit_states_bad_input(learned):
     ap, ds, L = learned
-    from inference.extraction import extract_mcps
+    from hier_intent.inference.extraction import extract_mcps
     table = extract_mcps(ds.reports[ds.reports["flight_id"] == ds.reports["flight_id"].iloc[0]], ap)
     with pytest.raises(ValueError, match="MCPTable"):
         NavigationModelLearner(ap, rng=SEED, exit_states=2).fit(table)
@@ -129,12 +129,12 @@ def test_no_exiting_flight_gives_no_exit_states(learned):
 
 
 def test_paths_are_flown_up_to_their_first_exit_state():
-    """inference.trajectory: an exit state marks leaving, not a waypoint (TrajectoryParams.fly_exit_states)."""
+    """hier_intent.inference.trajectory: an exit state marks leaving, not a waypoint (TrajectoryParams.fly_exit_states)."""
     import scipy.sparse as sp
 
     from hier_intent.model import NavigationState
-    from inference.search import SearchParams, uninformed_search
-    from inference.trajectory import TrajectoryParams, build_trajectories
+    from hier_intent.inference.search import SearchParams, uninformed_search
+    from hier_intent.inference.trajectory import TrajectoryParams, build_trajectories
 
     st = [NavigationState(0, TCPKind.TURN_START, np.array([0.0, 2000.0, 300.0]), 100.0 ** 2, 20.0 ** 2, "CT0"),
           NavigationState(1, TCPKind.GOAL, np.array([15000.0, 0.0, 300.0]), 500.0 ** 2, 50.0 ** 2, "exit_0")]

@@ -10,7 +10,7 @@ from hier_intent.airports import load_airport
 from hier_intent.io import read_trajair, tracks_from_reports
 from hier_intent.model import NavigationState, TCPKind
 from hier_intent.simulator.core import simulate_dataset
-from inference.extraction import (
+from hier_intent.inference.extraction import (
     MCP_COLUMNS,
     RESAMPLED_CUSUM_H,
     GoalEventRules,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from inference.hmm import (TimeMajorBatch, expected_counts, forward, forward_backward,
+from hier_intent.inference.hmm import (TimeMajorBatch, expected_counts, forward, forward_backward,
                            forward_filter_step, log_likelihood, pad_sequences, sample_sequences)
 
 SEED = 20140604

@@ -1,13 +1,13 @@
-"""IMM (inference.imm) and the estimator (inference.estimation): oracles, consistency, bad input."""
+"""IMM (hier_intent.inference.imm) and the estimator (hier_intent.inference.estimation): oracles, consistency, bad input."""
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from hier_intent.model import ADSBErrorModel
-from inference import kalman as kf
-from inference import scenarios as sc
-from inference.estimation import (
+from hier_intent.inference import kalman as kf
+from hier_intent.inference import scenarios as sc
+from hier_intent.inference.estimation import (
     EstimatorConfig,
     FleetEstimator,
     HorizontalMeasurement,
@@ -15,7 +15,7 @@ from inference.estimation import (
     estimate_track,
     estimate_tracks,
 )
-from inference.imm import (
+from hier_intent.inference.imm import (
     C_POS,
     C_POS_VEL,
     ModeChain,
@@ -399,7 +399,7 @@ def test_estimate_track_from_a_table_and_from_arrays():
 
 
 def test_quantized_vertical_imm_step_wrapper():
-    from inference.imm import vertical_plane
+    from hier_intent.inference.imm import vertical_plane
     pm = vertical_plane()
     A, Q = pm.transition(1.0)
     res = imm_step_quantized(np.log([[0.5, 0.5]]), np.array([[[300.0, 0.0], [300.0, 0.0]]]),
@@ -490,7 +490,7 @@ def test_fuzzed_report_stream_never_crashes_or_poisons_the_state():
 def test_lean_single_aircraft_path_equals_the_general_paths():
     # imm_step_standard with one aircraft, two modes and a 2-component measurement takes the lean path;
     # it must equal the batch-last core for any selection order, and fall back where it cannot apply.
-    from inference import imm as imm_mod
+    from hier_intent.inference import imm as imm_mod
     rng = np.random.default_rng(SEED + 12)
     pm = horizontal_plane(P=np.array([[0.97, 0.03], [0.2, 0.8]]))
     A, Q = pm.transition(1.0)

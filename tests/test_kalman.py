@@ -1,11 +1,11 @@
-"""Oracle tests of the Kalman kernels (inference.kalman): correlated-noise, quantized, standard."""
+"""Oracle tests of the Kalman kernels (hier_intent.inference.kalman): correlated-noise, quantized, standard."""
 
 import numpy as np
 import pytest
 from scipy import stats
 
-from inference import kalman as kf
-from inference.imm import C_POS, C_POS_VEL, horizontal_plane, vertical_plane
+from hier_intent.inference import kalman as kf
+from hier_intent.inference.imm import C_POS, C_POS_VEL, horizontal_plane, vertical_plane
 
 SEED = 20140601
 A_GM = float(np.exp(-1.0 / 300.0))

@@ -7,7 +7,7 @@ import scipy.sparse as sp
 from hier_intent.model import HorizontalMode, NavigationState, TCPKind
 from hier_intent.navigation import NavigationModel
 from hier_intent.units import DEG
-from inference.matching import (
+from hier_intent.inference.matching import (
     KIND_CODES,
     NO_KIND,
     Kinematics,
@@ -197,7 +197,7 @@ def test_kinematics_turn_rate_sign_and_flight_path_angle():
 def test_matching_gate_from_the_model_record():
     """A model recording ``match_gate_sigma`` = 3 matches an MCP only within 3 σ (log Q0 ≥ −4.5);
     without the record the thesis's gate (Q0 > 0 in double precision) applies."""
-    from inference.matching import LOG_Q0_MIN, match_gate_log_q0, with_inference_settings
+    from hier_intent.inference.matching import LOG_Q0_MIN, match_gate_log_q0, with_inference_settings
 
     ma = model([[0.0, 0.0, 300.0]], [T], sd_h=100.0, sd_v=20.0)
     assert ma.log_q0_min == LOG_Q0_MIN and not ma.no_history_resets

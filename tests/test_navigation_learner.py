@@ -12,9 +12,9 @@ from hier_intent.model import TCPKind
 from hier_intent.navigation import NavigationModel
 from hier_intent.plotting import plot_navigation_model
 from hier_intent.simulator.core import simulate_dataset
-from inference.extraction import extract_mcps, mcp_sequences
-from inference.hmm import log_likelihood
-from learning.navigation_learner import NavigationModelLearner
+from hier_intent.inference.extraction import extract_mcps, mcp_sequences
+from hier_intent.inference.hmm import log_likelihood
+from hier_intent.learning.navigation_learner import NavigationModelLearner
 
 SEED = 5
 FIXTURE = Path(__file__).parent / "data" / "trajair_fixture"
@@ -221,7 +221,7 @@ def test_plot_navigation_model(em_fit, data, tmp_path):
 def test_behavior_filters_learn_from_complying_flights(data):
     """goal-events keeps flights with a goal event (airport operations); self-training re-learns
     on the flights its classifier calls complying; the inference settings go into the model."""
-    from inference.matching import ModelArrays
+    from hier_intent.inference.matching import ModelArrays
 
     ap, ds, table = data
     ops = {f for f in table.flights["flight_id"].astype(str) if f.startswith("ops")}

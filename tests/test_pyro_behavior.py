@@ -1,4 +1,4 @@
-"""Pyro behavior classifier (learning.pyro_behavior): recovery, files, bad input, ROC comparison."""
+"""Pyro behavior classifier (hier_intent.learning.pyro_behavior): recovery, files, bad input, ROC comparison."""
 
 import json
 from pathlib import Path
@@ -10,9 +10,9 @@ import pytest
 from hier_intent.airports import load_airport
 from hier_intent.faa_pattern import faa_pattern_model
 from hier_intent.simulator.core import simulate_dataset
-from inference.behavior_hmm import FeatureMatrix, behavior_filter
-from learning.evaluation import tpr_at_fpr
-from learning.pyro_behavior import (BEHAVIOR_CLASSIFIER_VERSION, PyroBehaviorClassifier,
+from hier_intent.inference.behavior_hmm import FeatureMatrix, behavior_filter
+from hier_intent.learning.evaluation import tpr_at_fpr
+from hier_intent.learning.pyro_behavior import (BEHAVIOR_CLASSIFIER_VERSION, PyroBehaviorClassifier,
                                     behavior_classifier_comparison, roc_points, trajair_behavior_comparison)
 
 SEED = 5150
@@ -222,8 +222,8 @@ def test_comparison_end_to_end_on_a_tiny_simulated_set(small_sim):
 @pytest.mark.skipif(not FIXTURE.is_dir(), reason="TrajAir fixture absent")
 def test_trajair_fixture_features_and_fit():
     """Real ADS-B (the committed fixture): features, labels and an unlabelled fit run end to end."""
-    from learning.pyro_behavior import record_behavior_features
-    from learning.trajair import read_split, track_labels
+    from hier_intent.learning.pyro_behavior import record_behavior_features
+    from hier_intent.learning.trajair import read_split, track_labels
 
     ap = load_airport("KBTP")
     tr = read_split(FIXTURE, "train")

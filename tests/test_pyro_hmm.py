@@ -7,10 +7,10 @@ import pyro
 import pyro.distributions as dist
 from pyro import poutine
 
-from inference.hmm import log_likelihood, pad_sequences, sample_sequences
-from learning.baum_welch import BaumWelchHMM, default_emission_init
-from inference.hmm import TimeMajorBatch, expected_counts
-from learning.pyro_hmm import (MaskedDirichlet, PyroMAPHMM, PyroVIHMM, _batch, forward_log_likelihood,
+from hier_intent.inference.hmm import log_likelihood, pad_sequences, sample_sequences
+from hier_intent.learning.baum_welch import BaumWelchHMM, default_emission_init
+from hier_intent.inference.hmm import TimeMajorBatch, expected_counts
+from hier_intent.learning.pyro_hmm import (MaskedDirichlet, PyroMAPHMM, PyroVIHMM, _batch, forward_log_likelihood,
                                hmm_model)
 
 SEED = 7

@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 
 from hier_intent.cli import main
-from learning.evaluation import (
+from hier_intent.learning.evaluation import (
     EvaluationSettings,
     choose_operating_point,
     classifier_metrics,
@@ -22,8 +22,8 @@ from learning.evaluation import (
     run_prediction,
     tpr_at_fpr,
 )
-from learning.experiments import LEARNER_SETTINGS, jsonable
-from learning.report import _judge, published_comparison
+from hier_intent.learning.experiments import LEARNER_SETTINGS, jsonable
+from hier_intent.learning.report import _judge, published_comparison
 
 KEYS = ("mode_detection", "imm", "navigation_model", "classifier", "prediction", "informed", "search_cost")
 FIGURES = ("classifier_rates.png", "classifier_roc.png", "classifier_valid_prior.png", "search_paths.png",
@@ -299,7 +299,7 @@ def test_thesis_window_by_hand():
     duration; the mean renormalises over the paths that last; the 40 s minimum window is kept."""
     from types import SimpleNamespace
 
-    from learning.evaluation import _thesis_window
+    from hier_intent.learning.evaluation import _thesis_window
 
     la = np.array([0.0, 30.0, 60.0, 120.0])
     # aircraft 0: two paths (P 0.6 lasting 100 s, P 0.2 lasting 200 s); aircraft 1: one 20 s path;
@@ -347,14 +347,14 @@ def test_thesis_protocol_metrics_present(tiny):
     assert all(_is_prob(v) for v in th["window_statements"].values())
     an = np.array(pr["rms_error_m"]["analog"], float)  # scored from the estimated state
     assert an.shape == (len(la),) and an[0] < 100.0 and np.all(an[1:][np.isfinite(an[1:])] > 0)
-    ab = pr["analog_bound"]  # learning.analog on the complying flights
+    ab = pr["analog_bound"]  # hier_intent.learning.analog on the complying flights
     assert ab["lookahead_s"] == [40.0, 100.0, 200.0, 300.0] and ab["n_test_flights"] > 0
     assert all(v is None or v > 0 for v in ab["rms_analog_m"])
 
 
 def test_cache_keys_data_apart_from_learner(tmp_path, monkeypatch):
     """The simulated sets do not depend on the learner settings; the cached model does."""
-    import learning.experiments as ex
+    import hier_intent.learning.experiments as ex
 
     spec = {"train_ops": 1, "train_random": 1}
     d1 = ex._cache_dir(tmp_path, "tiny", 7, spec)

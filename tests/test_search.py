@@ -6,8 +6,8 @@ import scipy.sparse as sp
 
 from hier_intent.model import NavigationState, TCPKind
 from hier_intent.navigation import NavigationModel
-from inference.matching import ModelArrays
-from inference.search import (SearchParams, StopReason, best_path_products, continuation_costs,
+from hier_intent.inference.matching import ModelArrays
+from hier_intent.inference.search import (SearchParams, StopReason, best_path_products, continuation_costs,
                               continuation_successors,
                               goal_best_probability, goal_reach_probability, informed_search, search_paths,
                               uninformed_search)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from inference.estimation import SlotPool
+from hier_intent.inference.estimation import SlotPool
 
 
 def test_slot_pool_assigns_reuses_and_grows():

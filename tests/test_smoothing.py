@@ -7,11 +7,11 @@ import pandas as pd
 import pytest
 
 from hier_intent.model import ModeChangePoint
-from inference import scenarios as sc
-from inference.estimation import EstimatorConfig, estimate_track
-from inference.imm import MotionModel, vertical_plane
-from inference.kalman import correlated_kf_step, is_symmetric_psd
-from inference.smoothing import (
+from hier_intent.inference import scenarios as sc
+from hier_intent.inference.estimation import EstimatorConfig, estimate_track
+from hier_intent.inference.imm import MotionModel, vertical_plane
+from hier_intent.inference.kalman import correlated_kf_step, is_symmetric_psd
+from hier_intent.inference.smoothing import (
     ChainMeasurement,
     LinearChain,
     MCPSource,
@@ -261,7 +261,7 @@ def test_covariances_symmetric_psd_and_marginals(turn_mc):
 
 
 def test_marginals_and_qr_route_agree():
-    from inference import smoothing as sm
+    from hier_intent.inference import smoothing as sm
 
     rng = np.random.default_rng(SEED + 5)
     ch = _one_mode_chain(rng, "ct")
@@ -350,7 +350,7 @@ def test_short_window_left_filtered():
     S = sc.turn_scenario(np.random.default_rng(SEED + 9), 1, 3.0)
     est = sc.run(S).track(0)
     m = est.mcps[0]
-    from inference.smoothing import smooth_mcp
+    from hier_intent.inference.smoothing import smooth_mcp
 
     s = smooth_mcp(_track(S, 0), est, m, SmootherConfig(min_window_steps=500))
     assert not s.smoothed and s.mcp is m
@@ -382,7 +382,7 @@ def test_threshold_side_probabilities():
     from scipy.stats import norm
 
     from hier_intent.model import CD_VERTICAL_SPEED_THRESHOLD as thr
-    from inference.smoothing import _log_new_side
+    from hier_intent.inference.smoothing import _log_new_side
 
     m = np.array([-5.0, -1.2, -1.0, 0.0, 0.4, 1.0, 3.0, 50.0])
     sd = np.array([0.1, 0.3, 0.2, 0.05, 1.0, 0.01, 0.1, 0.1])
@@ -533,8 +533,8 @@ def test_smoothed_mcp_table_for_learning():
     refined within the search range), the source recorded; a missing flight is an error."""
     from hier_intent.airports import load_airport
     from hier_intent.simulator.core import simulate_dataset
-    from inference.extraction import estimator_config_for, extract_mcps
-    from inference.smoothing import smoothed_mcp_table
+    from hier_intent.inference.extraction import estimator_config_for, extract_mcps
+    from hier_intent.inference.smoothing import smoothed_mcp_table
 
     ap = load_airport("thesis")
     ds = simulate_dataset(ap, 2, 1, np.random.default_rng(SEED + 14))

@@ -12,10 +12,10 @@ import scipy.sparse as sp
 
 from hier_intent.model import NavigationState, TCPKind
 from hier_intent.navigation import NavigationModel
-from inference.classifier import COMPLYING, NON_COMPLYING, ClassifierParams, classify_behavior
-from inference.matching import START_STATES_KEY, ModelArrays, start_state_mask, with_inference_settings, with_match_gate
-from inference.tracker import IntentTracker, classify_reports
-from learning.evaluation import EvaluationSettings, classifier_metrics
+from hier_intent.inference.classifier import COMPLYING, NON_COMPLYING, ClassifierParams, classify_behavior
+from hier_intent.inference.matching import START_STATES_KEY, ModelArrays, start_state_mask, with_inference_settings, with_match_gate
+from hier_intent.inference.tracker import IntentTracker, classify_reports
+from hier_intent.learning.evaluation import EvaluationSettings, classifier_metrics
 from test_classifier import two_turn_flight  # the same synthetic approach (tests/test_classifier.py)
 
 SEED = 20261212
@@ -135,7 +135,7 @@ def test_classifier_metrics_sweep_uses_the_recorded_prior():
 
 def test_distance_term_ceiling():
     """q_dist_sd_max_m caps σ_h in Q1's distance term only (eq. 5.16); matching keeps σ_h."""
-    from inference.matching import DIST_SD_MAX_KEY, Kinematics, distance_var_h, match_navigation_states, \
+    from hier_intent.inference.matching import DIST_SD_MAX_KEY, Kinematics, distance_var_h, match_navigation_states, \
         next_state_likelihood
 
     assert np.array_equal(distance_var_h([1e6, 1e4], None), [1e6, 1e4])

@@ -11,10 +11,10 @@ from hier_intent.io import REPORT_COLUMNS, write_reports
 from hier_intent.model import TCPKind
 from hier_intent.navigation import NavigationModel
 from hier_intent.simulator.core import simulate_dataset
-from inference.classifier import COMPLYING
-from inference.estimation import FleetEstimator, ReportStatus
-from inference.matching import KIND_CODES, GateArrays, ModelArrays
-from inference.tracker import (
+from hier_intent.inference.classifier import COMPLYING
+from hier_intent.inference.estimation import FleetEstimator, ReportStatus
+from hier_intent.inference.matching import KIND_CODES, GateArrays, ModelArrays
+from hier_intent.inference.tracker import (
     SOURCE_INTENT,
     SOURCE_MODE_ONLY,
     IntentMemory,
@@ -307,7 +307,7 @@ def test_predict_cli_errors(tmp_path, capsys):
 def test_learned_model_runs_through_the_tracker(sim):
     """A model from the learner (the sequences it learns from are the observations the tracker
     makes online: matched MCPs, goal events, no at-start MCPs) runs through the whole chain."""
-    from learning.navigation_learner import NavigationModelLearner
+    from hier_intent.learning.navigation_learner import NavigationModelLearner
 
     ops = sim.reports[sim.reports["flight_id"].str.startswith("ops")]
     model = NavigationModelLearner("thesis", np.random.default_rng(SEED), n_clusters={

@@ -7,10 +7,10 @@ import scipy.sparse as sp
 from hier_intent.model import HorizontalMode, NavigationState, TCPKind
 from hier_intent.navigation import NavigationModel
 from hier_intent.units import DEG
-from inference.baselines import mode_only, state_only
-from inference.matching import Kinematics, ModelArrays
-from inference.search import SearchParams, search_paths, uninformed_search
-from inference.trajectory import TrajectoryParams, build_trajectories, combine_paths, turn_to
+from hier_intent.inference.baselines import mode_only, state_only
+from hier_intent.inference.matching import Kinematics, ModelArrays
+from hier_intent.inference.search import SearchParams, search_paths, uninformed_search
+from hier_intent.inference.trajectory import TrajectoryParams, build_trajectories, combine_paths, turn_to
 
 STD = 3.0 * DEG
 
