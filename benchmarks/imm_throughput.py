@@ -62,7 +62,7 @@ from threadpoolctl import threadpool_limits  # noqa: E402
 from hier_intent.measurement import measure_batch  # noqa: E402
 from hier_intent.model import ADSBErrorModel  # noqa: E402
 from hier_intent.units import DEG, FPM, KT  # noqa: E402
-from hier_intent.inference import scenarios as sc  # noqa: E402
+from hier_intent.learning.experiments import mode_detection as sc  # noqa: E402
 from hier_intent.inference.estimation import FleetEstimator  # noqa: E402
 from hier_intent.inference.imm import C_POS, horizontal_plane, imm_cycle_standard_bl, imm_step_standard  # noqa: E402
 
@@ -80,7 +80,7 @@ def maneuvering_kinematics(rng, n_aircraft: int, n_steps: int, speed_kt: float =
     """(B, K) truth of aircraft flying straight legs and turns (and, optionally, climbs/descents).
 
     Legs of 10–40 s; turn legs at ±(1.5–4) °/s with probability 0.4; vertical legs of 20–60 s at
-    ±(300–800) ft/min with probability 0.4 (``climbs``). Exact kinematics (:func:`hier_intent.inference.scenarios.kinematics`).
+    ±(300–800) ft/min with probability 0.4 (``climbs``). Exact kinematics (:func:`hier_intent.learning.experiments.mode_detection.kinematics`).
     """
     t = np.arange(float(n_steps))
     w = np.zeros((n_aircraft, n_steps))

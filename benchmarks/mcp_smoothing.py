@@ -5,7 +5,7 @@
 
 Data (all simulated, so the true maneuver starts are known):
 
-1. scenarios (:mod:`hier_intent.inference.scenarios`): CV–CT–CV turns at 2, 3 and 5 °/s and CH–CD–CH
+1. scenarios (:mod:`hier_intent.learning.experiments.mode_detection`): CV–CT–CV turns at 2, 3 and 5 °/s and CH–CD–CH
    climbs/descents at 300, 500 and 1,000 ft/min, 50 kt, 20 s phases, thesis ADS-B errors;
 2. airport flights at the thesis airport (``hier_intent.simulator.core.simulate_dataset``, half
    airport operations, half random maneuvering flights, as the thesis's test set).
@@ -15,7 +15,7 @@ True changes per plane come from the true rates by the documented thresholds
 state of the old mode (x(k_c) is where the maneuver starts), so the true change time is the last
 report before the maneuver moves the aircraft:
 
-* scenarios — the rate of report k holds over [t_k, t_{k+1}) (:func:`hier_intent.inference.scenarios.kinematics`),
+* scenarios — the rate of report k holds over [t_k, t_{k+1}) (:func:`hier_intent.learning.experiments.mode_detection.kinematics`),
   so the true change is the first report k in the new mode (t = 20 s for 20 s phases);
 * simulated flights — the recorded rate of report k is the one *reached* at t_k after ramping
   over (t_{k−1}, t_k] (``hier_intent.dynamics.step``), so the true change is report k − 1, one
@@ -52,7 +52,7 @@ learned (``NavigationModelLearner``, EM; by default from the training set's comp
 every flight, the learner's defaults) from the filtered MCP table of a training set and from the
 same table smoothed (``hier_intent.inference.smoothing.smoothed_mcp_table``);
 ``nav_state_spread`` (mean s.d. of the learned states) and ``prediction_rmse_m_120s`` /
-``prediction_rmse_m_200s`` (``hier_intent.learning.evaluation.run_prediction`` on a separate test set,
+``prediction_rmse_m_200s`` (``hier_intent.learning.experiments.evaluation.run_prediction`` on a separate test set,
 probability-weighted paths at p_min 0.05, fixed operating point p_cl_min 1e-4, τ_cl 10 s; the
 online tracker itself uses the filtered MCPs in both runs).
 """
@@ -72,7 +72,7 @@ import numpy as np
 from hier_intent.airports import load_airport
 from hier_intent.model import mode_from_rates
 from hier_intent.units import DEG, FPM
-from hier_intent.inference import scenarios as sc
+from hier_intent.learning.experiments import mode_detection as sc
 from hier_intent.inference.estimation import estimate_track
 from hier_intent.inference.smoothing import SmootherConfig, hybrid_mode_check, mcp_position_3d, smooth_track_mcps
 
@@ -329,7 +329,7 @@ def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0
     from hier_intent.simulator.core import simulate_dataset
     from hier_intent.inference.extraction import estimator_config_for, extract_mcps
     from hier_intent.inference.smoothing import smoothed_mcp_table
-    from hier_intent.learning.evaluation import EvaluationSettings, flight_labels, run_prediction
+    from hier_intent.learning.experiments.evaluation import EvaluationSettings, flight_labels, run_prediction
     from hier_intent.learning.navigation_learner import NavigationModelLearner
 
     ap = load_airport("thesis")
@@ -343,7 +343,7 @@ def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0
         keep = set(lab.index[lab["positive"]])
         learn_rep = train.reports[train.reports["flight_id"].astype(str).isin(keep)].reset_index(drop=True)
         try:
-            from hier_intent.learning.experiments import LEARNER_SETTINGS
+            from hier_intent.learning.experiments.reproduce import LEARNER_SETTINGS
             learner_kw = dict(LEARNER_SETTINGS)
         except ImportError:  # pragma: no cover - older trees
             learner_kw = {}

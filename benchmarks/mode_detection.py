@@ -2,7 +2,7 @@
 
     python benchmarks/mode_detection.py [--quick] [--json PATH] [--figures DIR] [--seed S]
 
-A thin command line around :func:`hier_intent.inference.scenarios.run_mode_detection` (the function
+A thin command line around :func:`hier_intent.learning.experiments.mode_detection.run_mode_detection` (the function
 ``hier-intent reproduce`` calls): turn detection vs turn rate (0.5–6 °/s, CV–CT–CV, 20 s phases) at
 50 and 100 kt, climb/descent detection vs vertical speed (50–1,000 ft/min, CH–CD–CH), change-time
 errors, steady-state false positive rates of the CUSUM detector vs the argmax criterion over
@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from hier_intent.inference.scenarios import format_mode_detection_table, run_mode_detection
+from hier_intent.learning.experiments.mode_detection import format_mode_detection_table, run_mode_detection
 
 
 def _json_default(o):

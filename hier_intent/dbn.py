@@ -67,7 +67,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .model import ADSBErrorModel, AircraftLimits, Behavior, ModeTransitionModel, TCPKind, check_transition_matrix
+from .model import KIND_CODES, ADSBErrorModel, AircraftLimits, Behavior, ModeTransitionModel, TCPKind, check_transition_matrix
 from .units import DEG, FPM, KT
 
 __all__ = [
@@ -88,9 +88,6 @@ __all__ = [
 
 #: Behaviour values by index of the first axis of every behaviour array.
 BEHAVIORS = (Behavior.COMPLYING.value, Behavior.NON_COMPLYING.value)
-#: Integer codes of the MCP / navigation-state kinds (the same as ``hier_intent.inference.matching.KIND_CODES``).
-KIND_CODES = {TCPKind.TURN_START: 0, TCPKind.CLIMB_DESCENT_START: 1, TCPKind.CLIMB_DESCENT_END: 2,
-              TCPKind.GOAL: 3}
 #: Kind by code.
 KIND_NAMES = tuple(k for k, _ in sorted(KIND_CODES.items(), key=lambda kv: kv[1]))
 _N_KINDS = len(KIND_CODES)

@@ -32,7 +32,7 @@ import numpy as np
 
 from .model import AircraftLimits
 
-__all__ = ["DubinsState", "step", "STATE_FIELDS", "SURFACE_LAYER_M", "wind_factor"]
+__all__ = ["DubinsState", "step", "STATE_FIELDS", "SURFACE_LAYER_M", "wind_factor", "turn_arc"]
 
 #: Column order of the packed state array used by :func:`step`.
 STATE_FIELDS = ("east", "north", "alt", "airspeed", "heading", "turn_rate", "vertical_speed")
@@ -160,3 +160,35 @@ def step(s: DubinsState, accel_cmd, turn_rate_cmd, vertical_speed_cmd, dt: float
     on_ground = touch
     vs = np.where(on_ground, 0.0, vs)
     return DubinsState(east, north, alt, v, heading, tr, vs, on_ground)
+
+
+def turn_arc(speed, heading, turn_rate, t):
+    """Horizontal displacement after ``t`` s of a constant-rate turn (exact arc; thesis eqs. 5.35–5.36).
+
+    The chord of the arc has length V t sinc(ψ̇t/2) and points along ψ + ψ̇t/2, so
+
+        Δξ = V t sinc(ψ̇t/2) sin(ψ + ψ̇t/2),   Δη = V t sinc(ψ̇t/2) cos(ψ + ψ̇t/2),
+
+    which tends to the straight line V t (sin ψ, cos ψ) as ψ̇ → 0 (no division by ψ̇).
+
+    Parameters
+    ----------
+    speed : array-like, m/s
+        Horizontal speed V.
+    heading : array-like, rad
+        Heading ψ, clockwise from north.
+    turn_rate : array-like, rad/s
+        ψ̇ (positive: to the right).
+    t : array-like, s
+        Times since the start of the turn. All four broadcast together.
+
+    Returns
+    -------
+    east, north : ndarray, m
+        Δξ and Δη, of the broadcast shape.
+    """
+    t = np.asarray(t, float)
+    half = 0.5 * np.asarray(turn_rate, float) * t
+    chord = np.asarray(speed, float) * t * np.sinc(half / np.pi)
+    mid = np.asarray(heading, float) + half
+    return chord * np.sin(mid), chord * np.cos(mid)

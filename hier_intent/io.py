@@ -39,7 +39,7 @@ import pyarrow.parquet as pq
 
 from .airports import Airport, airport_names, load_airport
 from .measurement import REPORT_COLUMNS
-from .units import KT, deg_to_rad, fpm_to_mps, ft_to_m, kt_to_mps, velocity_from_heading
+from .units import KT, deg_to_rad, fpm_to_mps, ft_to_m, kt_to_mps, time_seconds, velocity_from_heading
 
 __all__ = [
     "REPORT_COLUMNS",
@@ -53,6 +53,7 @@ __all__ = [
     "read_reports",
     "write_dataset",
     "read_dataset",
+    "read_any",
     "read_opensky",
     "read_trajair",
     "trajair_day_index",
@@ -178,15 +179,11 @@ class _Recorder:
 
 
 def _time_seconds(t: pd.Series) -> np.ndarray:
-    """Report times as float seconds (POSIX seconds for UTC timestamps)."""
-    if pd.api.types.is_datetime64_any_dtype(t):
-        if getattr(t.dt, "tz", None) is None:
-            raise DataValidationError("column t holds timestamps without a time zone; "
-                                      "use float seconds or timezone-aware UTC timestamps")
-        return (t.dt.tz_convert("UTC") - pd.Timestamp(0, tz="UTC")).dt.total_seconds().to_numpy(float)
-    if not pd.api.types.is_numeric_dtype(t) or pd.api.types.is_bool_dtype(t):
-        raise DataValidationError(f"column t must be float seconds or UTC timestamps, got dtype {t.dtype}")
-    return t.to_numpy(dtype=float)
+    """:func:`hier_intent.units.time_seconds`, its errors as :class:`DataValidationError`."""
+    try:
+        return time_seconds(t)
+    except ValueError as exc:
+        raise DataValidationError(str(exc)) from None
 
 
 def _segment_starts(codes: np.ndarray) -> np.ndarray:
@@ -645,6 +642,47 @@ def read_dataset(directory, *, validate: bool = True, **validate_kwargs):
     if "airport" not in meta and "airport" in reports.attrs:
         meta["airport"] = reports.attrs["airport"]
     return reports, truth, meta
+
+
+def read_any(path, airport: str | None = None):
+    """Reports (and truth, if any) from a simulated directory, a reports parquet or a TrajAir directory.
+
+    Parameters
+    ----------
+    path : str or Path
+        A directory written by :func:`write_dataset`, a canonical reports ``.parquet`` file, or a
+        TrajAir directory (files of 1-s ENU tracks, read by :func:`read_trajair`).
+    airport : str, optional
+        The airport's name; default: the one the data name (TrajAir: ``"KBTP"``).
+
+    Returns
+    -------
+    reports : DataFrame
+        The validated canonical reports table.
+    truth : DataFrame or None
+        Simulated truth (directories written by :func:`write_dataset` that have one).
+    airport : str or None
+        ``airport``, else the airport the data name, else None.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``path`` does not exist.
+    ValueError
+        If ``path`` is none of the three forms.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no such file or directory: {path}")
+    if path.is_dir() and (path / "reports.parquet").exists():
+        reports, truth, meta = read_dataset(path)
+        return reports, truth, airport or meta.get("airport")
+    if path.is_file() and path.suffix == ".parquet":
+        reports = read_reports(path)
+        return reports, None, airport or reports.attrs.get("airport")
+    if path.is_dir():
+        return read_trajair(path, airport=airport or "KBTP"), None, airport or "KBTP"
+    raise ValueError(f"cannot read {path}: expected a simulated directory, a .parquet file or a TrajAir directory")
 
 
 # --------------------------------------------------------------------------------------------

@@ -30,6 +30,7 @@ __all__ = [
     "VerticalMode",
     "ManeuverMode",
     "TCPKind",
+    "KIND_CODES",
     "NavigationState",
     "NavigationIntent",
     "ModeChangePoint",
@@ -83,6 +84,11 @@ class TCPKind(str, Enum):
     CLIMB_DESCENT_START = "CH->CD"
     CLIMB_DESCENT_END = "CD->CH"
     GOAL = "goal"
+
+
+#: Integer codes of the navigation-state kinds, in the order of :class:`TCPKind` (array code).
+KIND_CODES = {TCPKind.TURN_START: 0, TCPKind.CLIMB_DESCENT_START: 1, TCPKind.CLIMB_DESCENT_END: 2,
+              TCPKind.GOAL: 3}
 
 
 #: Truth-labelling rule for the simulator (thesis §3.4 definitions of the modes):

@@ -22,6 +22,7 @@ import numpy as np
 import pymap3d
 
 __all__ = [
+    "time_seconds",
     "FT",
     "KT",
     "FPM",
@@ -168,3 +169,39 @@ class LocalFrame:
         u = np.zeros_like(e) if up is None else np.asarray(up, dtype=float)
         lat, lon, h = pymap3d.enu2geodetic(e, n, u, self.lat0_deg, self.lon0_deg, self.h0_m)
         return np.asarray(lat), np.asarray(lon), np.asarray(h)
+
+
+def time_seconds(t) -> np.ndarray:
+    """Report times as float seconds: POSIX seconds for timezone-aware timestamps, floats as they are.
+
+    Parameters
+    ----------
+    t : array-like, pandas Series or Index
+        Float seconds, timezone-aware pandas timestamps, or numpy ``datetime64`` (read as UTC).
+
+    Returns
+    -------
+    (N,) float, s
+
+    Raises
+    ------
+    ValueError
+        For pandas timestamps without a time zone, or values that are neither numbers nor times.
+    """
+    import pandas as pd
+
+    if isinstance(t, (pd.Series, pd.Index)):
+        if pd.api.types.is_datetime64_any_dtype(t):
+            tz = t.dt.tz if isinstance(t, pd.Series) else t.tz
+            if tz is None:
+                raise ValueError("column t holds timestamps without a time zone; "
+                                 "use float seconds or timezone-aware UTC timestamps")
+            utc = t.dt.tz_convert("UTC") if isinstance(t, pd.Series) else t.tz_convert("UTC")
+            return np.asarray((utc - pd.Timestamp(0, tz="UTC")) / pd.Timedelta(seconds=1), dtype=float)
+        if not pd.api.types.is_numeric_dtype(t) or pd.api.types.is_bool_dtype(t):
+            raise ValueError(f"column t must be float seconds or UTC timestamps, got dtype {t.dtype}")
+        return t.to_numpy(dtype=float)
+    a = np.asarray(t)
+    if np.issubdtype(a.dtype, np.datetime64):
+        return (a - np.datetime64(0, "s")) / np.timedelta64(1, "s")
+    return a.astype(float)

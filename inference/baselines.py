@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hier_intent.dynamics import turn_arc
 from hier_intent.model import HorizontalMode, VerticalMode
 
 from .matching import Kinematics
@@ -61,10 +62,8 @@ def mode_only(kin: Kinematics, t) -> np.ndarray:
     t = np.atleast_1d(np.asarray(t, float))
     w = np.where(kin.mode_h == HorizontalMode.CT, kin.turn_rate, 0.0)[:, None]
     vz = np.where(kin.mode_v == VerticalMode.CD, kin.velocity[:, 2], 0.0)[:, None]
-    half = 0.5 * w * t[None, :]
-    mid = kin.heading[:, None] + half
-    arc = kin.speed[:, None] * t[None, :] * np.sinc(half / np.pi)  # chord length V t sinc(ψ̇t/2)
-    east = kin.position[:, 0, None] + arc * np.sin(mid)
-    north = kin.position[:, 1, None] + arc * np.cos(mid)
+    de, dn = turn_arc(kin.speed[:, None], kin.heading[:, None], w, t[None, :])
+    east = kin.position[:, 0, None] + de
+    north = kin.position[:, 1, None] + dn
     up = kin.position[:, 2, None] + vz * t[None, :]
     return np.stack([east, north, up], axis=-1)

@@ -95,7 +95,7 @@ def record_features(model, reports: pd.DataFrame, *, estimator_config="auto", wi
     The chain is :class:`hier_intent.inference.tracker.IntentTracker` with ``search=False`` fed by
     :func:`hier_intent.inference.tracker.stream_reports` — what :func:`hier_intent.inference.tracker.classify_reports`
     runs — so ``log_q1_best``, ``k_man`` and ``has_history`` equal its columns and the threshold
-    classifier can be scored from these records (``hier_intent.learning.evaluation.classifier_metrics``).
+    classifier can be scored from these records (``hier_intent.learning.experiments.evaluation.classifier_metrics``).
 
     Parameters
     ----------

@@ -56,7 +56,7 @@ from enum import IntEnum
 import numpy as np
 
 from hier_intent.model import ADSBErrorModel
-from hier_intent.units import DEG, FPM, KT
+from hier_intent.units import DEG, FPM, KT, time_seconds
 
 from .changepoints import (
     HORIZONTAL_CUSUM,
@@ -1022,21 +1022,6 @@ class BatchEstimate:
                              self.argmax_changed_v[i], list(self.mcps[i]), dict(self.counts[i]))
 
 
-def _time_seconds(t) -> np.ndarray:
-    """Float seconds from floats, numpy datetime64 or (timezone-aware) pandas timestamps."""
-    try:
-        import pandas as pd
-        if isinstance(t, (pd.Series, pd.Index)) and pd.api.types.is_datetime64_any_dtype(t):
-            return (pd.to_datetime(t, utc=True) - pd.Timestamp(0, tz="UTC")).dt.total_seconds().to_numpy() \
-                if isinstance(t, pd.Series) else np.asarray((t - pd.Timestamp(0, tz=t.tz)).total_seconds())
-    except ImportError:  # pragma: no cover - pandas is a dependency
-        pass
-    a = np.asarray(t)
-    if np.issubdtype(a.dtype, np.datetime64):
-        return (a - np.datetime64(0, "s")) / np.timedelta64(1, "s")
-    return a.astype(float)
-
-
 def estimate_tracks(t, east, north, alt, v_east=None, v_north=None, *, config: EstimatorConfig | None = None,
                     flight_ids=None, store_covariances: bool = True) -> BatchEstimate:
     """Run the estimator over B flights in lockstep (one batched update per step).
@@ -1062,7 +1047,7 @@ def estimate_tracks(t, east, north, alt, v_east=None, v_north=None, *, config: E
     north, alt = (np.asarray(v, float).reshape(B, K) for v in (north, alt))
     v_east = np.full((B, K), np.nan) if v_east is None else np.asarray(v_east, float).reshape(B, K)
     v_north = np.full((B, K), np.nan) if v_north is None else np.asarray(v_north, float).reshape(B, K)
-    t = _time_seconds(t)
+    t = time_seconds(t)
     t = np.broadcast_to(t, (B, K)) if t.ndim == 1 else np.asarray(t).reshape(B, K)
     ids = [str(i) for i in range(B)] if flight_ids is None else [str(f) for f in flight_ids]
     if len(ids) != B:
@@ -1158,13 +1143,13 @@ def estimate_track(track=None, *, t=None, east=None, north=None, alt=None, v_eas
             if len(fl) > 1:
                 raise ValueError(f"track holds {len(fl)} flights; pass one flight (or use estimate_tracks)")
             flight_id = flight_id or (str(fl[0]) if len(fl) else None)
-        t = _time_seconds(track["t"])
+        t = time_seconds(track["t"])
         east, north, alt = (np.asarray(track[c], float) for c in ("east_m", "north_m", "alt_m"))
         v_east = np.asarray(track["v_east_mps"], float) if "v_east_mps" in cols else None
         v_north = np.asarray(track["v_north_mps"], float) if "v_north_mps" in cols else None
     if t is None or east is None or north is None or alt is None:
         raise ValueError("pass a track table or the arrays t, east, north, alt")
-    t = _time_seconds(t)
+    t = time_seconds(t)
     K = len(t)
     b = estimate_tracks(t[None, :], np.reshape(east, (1, K)), np.reshape(north, (1, K)), np.reshape(alt, (1, K)),
                         None if v_east is None else np.reshape(v_east, (1, K)),

@@ -86,7 +86,7 @@ C_ALT = np.array([1.0, 0.0])
 
 # --- Design values of the hybrid model (THESIS.md §3; tuned in docs/estimation.md "Tuning") --------------
 # The figures quoted are 200-run Monte Carlo results at 50 kt with the thesis's ADS-B errors
-# (hier_intent.inference.scenarios; regenerate with hier_intent.inference.scenarios.tuning_report()).
+# (hier_intent.learning.experiments.mode_detection; regenerate with hier_intent.learning.experiments.mode_detection.tuning_report()).
 #: CV: white acceleration per axis, (m/s²)². Thesis value 0.5² kept.
 DEFAULT_Q_CV = 0.5**2
 #: CT: Wiener-sequence acceleration increment per axis and report, (m/s²)² [choose]. 1.0² puts the 50%

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hier_intent.model import HorizontalMode, TCPKind
+from hier_intent.model import KIND_CODES, HorizontalMode, TCPKind
 from hier_intent.navigation import NavigationModel
 from hier_intent.units import wrap_pi
 
@@ -65,9 +65,6 @@ __all__ = [
     "goal_crossings",
 ]
 
-#: Integer codes of the navigation-state kinds (``ModelArrays.kind``).
-KIND_CODES = {TCPKind.TURN_START: 0, TCPKind.CLIMB_DESCENT_START: 1, TCPKind.CLIMB_DESCENT_END: 2,
-              TCPKind.GOAL: 3}
 #: Code of an MCP that is not a navigation state (CT→CV).
 NO_KIND = -1
 

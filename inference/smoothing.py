@@ -17,7 +17,7 @@ the maneuver began, and its state is the *filtered* IMM estimate at the CUSUM's 
 * **motion factors** — the IMM's own mode models (:class:`hier_intent.inference.imm.MotionModel`):
   x_j − A_m(dt) x_{j−1} ~ N(0, Q_m(dt) + ε I), the old mode m_old on the steps that end at or
   before the change time τ, the new mode after it (so x(τ) is the last state of the old mode:
-  the first report in the new mode of :mod:`hier_intent.inference.scenarios`, whose rates hold over
+  the first report in the new mode of :mod:`hier_intent.learning.experiments.mode_detection`, whose rates hold over
   [t_k, t_{k+1}); the report before ``TrueTrajectory.maneuver_starts`` in the simulator's records,
   whose rates are the ones reached at t_k). The
   discrete Wiener models have a singular Q (one noise input per axis, and CV/CH reset ξ̈/ż to

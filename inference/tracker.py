@@ -36,6 +36,7 @@ import pandas as pd
 
 from hier_intent.model import TCPKind
 from hier_intent.navigation import NavigationModel
+from hier_intent.units import time_seconds
 
 from .baselines import NO_INTENT_WINDOW_S, mode_only, state_only
 from .classifier import COMPLYING, UNKNOWN, BehaviorResult, ClassifierParams, classify_behavior
@@ -736,10 +737,9 @@ def _prepare(reports: pd.DataFrame):
         raise ValueError(f"reports table lacks columns {missing}")
     if len(reports) == 0:
         raise ValueError("the reports table is empty: nothing to predict")
-    from .estimation import _time_seconds  # the estimator's time conversion (floats, datetimes)
 
     df = pd.DataFrame({"flight_id": reports["flight_id"].astype(str).to_numpy(),
-                       "_t": _time_seconds(reports["t"])})
+                       "_t": time_seconds(reports["t"])})
     for c in ("east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps"):
         df[c] = reports[c].to_numpy(float) if c in reports.columns else np.nan
     df = df.sort_values(["flight_id", "_t"], kind="stable")
@@ -756,9 +756,8 @@ def _estimator_config(config, reports: pd.DataFrame):
     if not (isinstance(config, str) and config == "auto"):
         return config
     from .extraction import estimator_config_for
-    from .estimation import _time_seconds
 
-    d = pd.DataFrame({"flight_id": reports["flight_id"].astype(str).to_numpy(), "t": _time_seconds(reports["t"])})
+    d = pd.DataFrame({"flight_id": reports["flight_id"].astype(str).to_numpy(), "t": time_seconds(reports["t"])})
     for c in ("east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps"):
         d[c] = reports[c].to_numpy(float) if c in reports.columns else np.nan
     d = d.sort_values(["flight_id", "t"], kind="stable").drop_duplicates(["flight_id", "t"])

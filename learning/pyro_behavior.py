@@ -32,11 +32,11 @@ Randomness: the initial component means are rows drawn with ``np.random.default_
 used inside a private scope.
 
 :func:`behavior_classifier_comparison` scores both classifiers on every report of every test
-flight, positives = reports of complying flights (:func:`hier_intent.learning.evaluation.flight_labels`),
-the threshold classifier exactly as :func:`hier_intent.learning.evaluation.classifier_metrics` (ROC over
-p_cl_min × τ_cl, TPR at FPR ≤ 0.05 by :func:`hier_intent.learning.evaluation.tpr_at_fpr`), the Pyro one by
+flight, positives = reports of complying flights (:func:`hier_intent.learning.experiments.evaluation.flight_labels`),
+the threshold classifier exactly as :func:`hier_intent.learning.experiments.evaluation.classifier_metrics` (ROC over
+p_cl_min × τ_cl, TPR at FPR ≤ 0.05 by :func:`hier_intent.learning.experiments.evaluation.tpr_at_fpr`), the Pyro one by
 sweeping a threshold on P(complying). :func:`trajair_behavior_comparison` does the same on a
-TrajAir split with the derived labels of :func:`hier_intent.learning.trajair.track_labels`.
+TrajAir split with the derived labels of :func:`hier_intent.learning.experiments.trajair.track_labels`.
 """
 
 from __future__ import annotations
@@ -340,7 +340,7 @@ class PyroBehaviorClassifier(BaseEstimator):
         y : optional
             Labels for a semi-supervised fit: per report (R,) in X's row order with 1 / 0 / −1
             (unknown), or per flight — a Series of bool indexed by flight_id, or a DataFrame with a
-            ``positive`` column (:func:`hier_intent.learning.evaluation.flight_labels`); flights absent from it
+            ``positive`` column (:func:`hier_intent.learning.experiments.evaluation.flight_labels`); flights absent from it
             are unlabelled. None: unlabelled.
 
         Returns
@@ -574,7 +574,7 @@ def _features_task(task):
 def record_behavior_features(model, reports: pd.DataFrame, *, config=None, n_jobs=1, window_s: float = 120.0,
                              progress: bool = False, desc: str = "features") -> pd.DataFrame:
     """:func:`hier_intent.inference.behavior_hmm.record_features` of every flight, in chunks over ``n_jobs``
-    processes (the chunking of :func:`hier_intent.learning.evaluation.record_classification`).
+    processes (the chunking of :func:`hier_intent.learning.experiments.evaluation.record_classification`).
 
     Parameters
     ----------
@@ -593,7 +593,7 @@ def record_behavior_features(model, reports: pd.DataFrame, *, config=None, n_job
     """
     from hier_intent.inference.extraction import estimator_config_for
 
-    from .evaluation import flight_chunks, resolve_n_jobs, pool_map
+    from .experiments.evaluation import flight_chunks, resolve_n_jobs, pool_map
 
     jobs = resolve_n_jobs(n_jobs)
     cfg = estimator_config_for(reports) if config is None else config
@@ -655,7 +655,7 @@ def _auc(roc: list[dict]) -> float:
 
 def _labels(truth) -> pd.DataFrame:
     """Per-flight labels from a truth table (flight_labels) or a labels frame (``positive``)."""
-    from .evaluation import flight_labels
+    from .experiments.evaluation import flight_labels
 
     if isinstance(truth, pd.DataFrame) and "positive" in truth.columns and "behavior" not in truth.columns:
         lab = truth.copy()
@@ -676,7 +676,7 @@ def _label_share(labelled) -> float:
 
 def _compare(records_train, records_test, labels_train, labels_test, *, rng, labelled, features,
              classifier_kwargs, settings, no_history_resets=None, max_fpr=0.05) -> dict:
-    from .evaluation import EvaluationSettings, classifier_metrics, tpr_at_fpr
+    from .experiments.evaluation import EvaluationSettings, classifier_metrics, tpr_at_fpr
 
     settings = EvaluationSettings() if settings is None else settings
     clf = PyroBehaviorClassifier(seed=int(rng.integers(0, 2**31 - 1)), features=tuple(features),
@@ -716,8 +716,8 @@ def _compare(records_train, records_test, labels_train, labels_test, *, rng, lab
         "n_reports": int(len(records_test)), "n_positive": int(pos.sum()), "n_negative": int((~pos).sum()),
         "n_flights": int(fid.nunique()), "n_train_reports": int(len(records_train)),
         "scoring": "every report of every test flight; positives = reports of complying flights; "
-                   f"TPR at FPR ≤ {max_fpr:g} (hier_intent.learning.evaluation.tpr_at_fpr); threshold: "
-                   "hier_intent.learning.evaluation.classifier_metrics (p_cl_min sweep; headline τ_cl = 0)",
+                   f"TPR at FPR ≤ {max_fpr:g} (hier_intent.learning.experiments.evaluation.tpr_at_fpr); threshold: "
+                   "hier_intent.learning.experiments.evaluation.classifier_metrics (p_cl_min sweep; headline τ_cl = 0)",
         "classifier": clf,
     }
 
@@ -739,9 +739,9 @@ def behavior_classifier_comparison(model, train_reports, train_truth, test_repor
     train_reports, test_reports : DataFrame
         Canonical reports tables.
     train_truth, test_truth : DataFrame
-        Truth tables (``behavior`` per flight, :func:`hier_intent.learning.evaluation.flight_labels`) or label
+        Truth tables (``behavior`` per flight, :func:`hier_intent.learning.experiments.evaluation.flight_labels`) or label
         frames indexed by flight_id with a ``positive`` column (e.g. TrajAir's
-        :func:`hier_intent.learning.trajair.track_labels`). ``train_truth`` is only read when ``labelled``
+        :func:`hier_intent.learning.experiments.trajair.track_labels`). ``train_truth`` is only read when ``labelled``
         (may be None otherwise).
     rng : numpy.random.Generator
         Seeds the classifier's initialisation.
@@ -754,7 +754,7 @@ def behavior_classifier_comparison(model, train_reports, train_truth, test_repor
         More :class:`PyroBehaviorClassifier` hyperparameters.
     settings : EvaluationSettings, optional
         The threshold sweep (default ``EvaluationSettings()``: p_cl_min 1e-12…1, τ_cl 0/10/20 s);
-        alg. 4's no-history rule as :func:`hier_intent.learning.evaluation.evaluate_dataset` applies it (the
+        alg. 4's no-history rule as :func:`hier_intent.learning.experiments.evaluation.evaluate_dataset` applies it (the
         settings' override, else the model's record).
     config : EstimatorConfig, optional
         Estimator configuration of both sets (default: chosen from each set).
@@ -767,7 +767,7 @@ def behavior_classifier_comparison(model, train_reports, train_truth, test_repor
     -------
     dict
         ``pyro`` (``tpr_at_fpr_0.05``, ``auc``, fit summary), ``threshold`` (``tpr_at_fpr_0.05`` at
-        τ_cl = 0 as :func:`hier_intent.learning.evaluation.classifier_metrics`, ``..._by_tau``,
+        τ_cl = 0 as :func:`hier_intent.learning.experiments.evaluation.classifier_metrics`, ``..._by_tau``,
         ``best_tpr_at_fpr_0.05`` over τ_cl, ``auc_by_tau``, ``chosen``), ``roc`` {"pyro": points
         (threshold on P(complying)), "threshold": the classifier_metrics sweep}, counts, and
         ``classifier`` (the fitted :class:`PyroBehaviorClassifier`; not JSON).
@@ -782,7 +782,7 @@ def behavior_classifier_comparison(model, train_reports, train_truth, test_repor
                                       desc="features (train)")
     rec_te = record_behavior_features(model, test_reports, config=config, n_jobs=n_jobs, progress=progress,
                                       desc="features (test)")
-    from .evaluation import EvaluationSettings, history_rule
+    from .experiments.evaluation import EvaluationSettings, history_rule
 
     settings = EvaluationSettings() if settings is None else settings
     out = _compare(rec_tr, rec_te, lab_train, lab_test, rng=rng, labelled=labelled, features=features,
@@ -800,11 +800,11 @@ def trajair_behavior_comparison(data, *, rng, model=None, labelled: bool = False
     """:func:`behavior_classifier_comparison` on a TrajAir split (train on ``data/train``, score on
     ``data/test``).
 
-    Labels: :func:`hier_intent.learning.trajair.track_labels` — complying (positive) = airport operations
+    Labels: :func:`hier_intent.learning.experiments.trajair.track_labels` — complying (positive) = airport operations
     (``pattern``, ``arrival``, ``departure``), non-complying = ``transit``; ``ground`` flights
     (never airborne) are left out of both sets, as ``hier-intent trajair`` scores its classifier.
     The estimator configuration is the training split's (:func:`hier_intent.inference.extraction.estimator_config_for`)
-    for both splits, as in :func:`hier_intent.learning.trajair.run_trajair`.
+    for both splits, as in :func:`hier_intent.learning.experiments.trajair.run_trajair`.
 
     Parameters
     ----------
@@ -827,7 +827,7 @@ def trajair_behavior_comparison(data, *, rng, model=None, labelled: bool = False
     from hier_intent.airports import load_airport
     from hier_intent.inference.extraction import estimator_config_for
 
-    from .trajair import read_split, track_labels
+    from .experiments.trajair import read_split, track_labels
 
     if not isinstance(rng, np.random.Generator):
         raise ValueError("rng must be a numpy.random.Generator")

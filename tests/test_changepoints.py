@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hier_intent.model import HorizontalMode, ModeChangePoint, TCPKind, VerticalMode
-from hier_intent.inference import scenarios as sc
+from hier_intent.learning.experiments import mode_detection as sc
 from hier_intent.inference.estimation import EstimatorConfig
 from hier_intent.inference.changepoints import (
     HORIZONTAL_CUSUM,

@@ -21,7 +21,7 @@ from hier_intent.inference.classifier import (
     p_man,
 )
 from hier_intent.inference.matching import ModelArrays, with_inference_settings
-from hier_intent.inference.scenarios import kinematics
+from hier_intent.learning.experiments.mode_detection import kinematics
 from hier_intent.inference.tracker import IntentTracker, classify_reports
 
 SEED = 777

@@ -78,7 +78,7 @@ def test_cli_bad_input(tiny, capsys, tmp_path):
 def test_goal_classes_mapping():
     from hier_intent.dbn import DBNParameters
     from hier_intent.faa_pattern import faa_pattern_model
-    from hier_intent.learning.compare_inference import goal_classes, parse_particles
+    from hier_intent.learning.experiments.compare_inference import goal_classes, parse_particles
 
     params = DBNParameters.from_navigation_model(faa_pattern_model("thesis"))
     classes, M = goal_classes(params, ["27", None])

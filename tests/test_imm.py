@@ -6,7 +6,7 @@ import pytest
 
 from hier_intent.model import ADSBErrorModel
 from hier_intent.inference import kalman as kf
-from hier_intent.inference import scenarios as sc
+from hier_intent.learning.experiments import mode_detection as sc
 from hier_intent.inference.estimation import (
     EstimatorConfig,
     FleetEstimator,

@@ -9,6 +9,7 @@ through a ``.pth`` file, so nothing is downloaded) and imports every module from
 from __future__ import annotations
 
 import re
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -61,8 +62,12 @@ def test_imports_flow_one_way():
 
 
 def _build_wheel(out: Path) -> Path:
+    # from a copy of the tracked tree: setuptools' in-tree build/ directory could hold stale files
+    src = out.parent / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", ".venv", "venv", "build", "runs", "*.egg-info",
+                                                             "__pycache__", ".pytest_cache", ".hypothesis"))
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
-                    "--wheel-dir", str(out), str(ROOT)], check=True, capture_output=True, text=True)
+                    "--wheel-dir", str(out), str(src)], check=True, capture_output=True, text=True)
     (wheel,) = out.glob("hier_intent-*.whl")
     return wheel
 

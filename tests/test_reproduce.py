@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 
 from hier_intent.cli import main
-from hier_intent.learning.evaluation import (
+from hier_intent.learning.experiments.evaluation import (
     EvaluationSettings,
     choose_operating_point,
     classifier_metrics,
@@ -22,8 +22,8 @@ from hier_intent.learning.evaluation import (
     run_prediction,
     tpr_at_fpr,
 )
-from hier_intent.learning.experiments import LEARNER_SETTINGS, jsonable
-from hier_intent.learning.report import _judge, published_comparison
+from hier_intent.learning.experiments.reproduce import LEARNER_SETTINGS, jsonable
+from hier_intent.learning.experiments.report import _judge, published_comparison
 
 KEYS = ("mode_detection", "imm", "navigation_model", "classifier", "prediction", "informed", "search_cost")
 FIGURES = ("classifier_rates.png", "classifier_roc.png", "classifier_valid_prior.png", "search_paths.png",
@@ -299,7 +299,7 @@ def test_thesis_window_by_hand():
     duration; the mean renormalises over the paths that last; the 40 s minimum window is kept."""
     from types import SimpleNamespace
 
-    from hier_intent.learning.evaluation import _thesis_window
+    from hier_intent.learning.experiments.evaluation import _thesis_window
 
     la = np.array([0.0, 30.0, 60.0, 120.0])
     # aircraft 0: two paths (P 0.6 lasting 100 s, P 0.2 lasting 200 s); aircraft 1: one 20 s path;
@@ -354,7 +354,7 @@ def test_thesis_protocol_metrics_present(tiny):
 
 def test_cache_keys_data_apart_from_learner(tmp_path, monkeypatch):
     """The simulated sets do not depend on the learner settings; the cached model does."""
-    import hier_intent.learning.experiments as ex
+    import hier_intent.learning.experiments.reproduce as ex
 
     spec = {"train_ops": 1, "train_random": 1}
     d1 = ex._cache_dir(tmp_path, "tiny", 7, spec)

@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from hier_intent.model import ModeChangePoint
-from hier_intent.inference import scenarios as sc
+from hier_intent.learning.experiments import mode_detection as sc
 from hier_intent.inference.estimation import EstimatorConfig, estimate_track
 from hier_intent.inference.imm import MotionModel, vertical_plane
 from hier_intent.inference.kalman import correlated_kf_step, is_symmetric_psd

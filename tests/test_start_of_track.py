@@ -15,7 +15,7 @@ from hier_intent.navigation import NavigationModel
 from hier_intent.inference.classifier import COMPLYING, NON_COMPLYING, ClassifierParams, classify_behavior
 from hier_intent.inference.matching import START_STATES_KEY, ModelArrays, start_state_mask, with_inference_settings, with_match_gate
 from hier_intent.inference.tracker import IntentTracker, classify_reports
-from hier_intent.learning.evaluation import EvaluationSettings, classifier_metrics
+from hier_intent.learning.experiments.evaluation import EvaluationSettings, classifier_metrics
 from test_classifier import two_turn_flight  # the same synthetic approach (tests/test_classifier.py)
 
 SEED = 20261212

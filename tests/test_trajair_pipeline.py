@@ -15,10 +15,10 @@ import pandas as pd
 import pytest
 
 from hier_intent.airports import load_airport
-from hier_intent.learning.commands import parse_k
-from hier_intent.learning.trajair import (PROTOCOL_LOOKAHEAD_S, constant_velocity, noise_by_axis, protocol_windows,
+from hier_intent.learning.experiments.commands import parse_k
+from hier_intent.learning.experiments.trajair import (PROTOCOL_LOOKAHEAD_S, constant_velocity, noise_by_axis, protocol_windows,
                               read_split, run_trajair, runway_from_wind, runway_in_use, track_labels)
-from hier_intent.learning.trajair_predict import RESOLUTION_GRID_M
+from hier_intent.learning.experiments.trajair_predict import RESOLUTION_GRID_M
 
 FIXTURE = Path(__file__).parent / "data" / "trajair_fixture"
 FULL = Path(__file__).resolve().parents[2] / "shared" / "data" / "trajair" / "7days1"
@@ -170,7 +170,7 @@ def test_full_7days1(tmp_path):
 
 
 def test_protocol_headline_choice_is_checked():
-    from hier_intent.learning.trajair import trajairnet_protocol
+    from hier_intent.learning.experiments.trajair import trajairnet_protocol
 
     with pytest.raises(ValueError, match="headline must be"):
         trajairnet_protocol(None, pd.DataFrame(), None, headline="best")

@@ -12,9 +12,9 @@ import pytest
 
 from hier_intent.airports import load_airport
 from hier_intent.units import DEG, KT
-from hier_intent.learning.trajair import (PROTOCOL_LOOKAHEAD_S, TAILWIND_LIMIT_MPS, protocol_windows, read_split, runway_from_wind,
+from hier_intent.learning.experiments.trajair import (PROTOCOL_LOOKAHEAD_S, TAILWIND_LIMIT_MPS, protocol_windows, read_split, runway_from_wind,
                               runway_in_use, runway_state_from_wind, targets, track_labels)
-from hier_intent.learning.trajair_predict import (MANEUVERS, SOURCES, CandidatePool, best_of_paths, best_of_selected,
+from hier_intent.learning.experiments.trajair_predict import (MANEUVERS, SOURCES, CandidatePool, best_of_paths, best_of_selected,
                                       candidate_distances, choose_resolution, fit_regime_weights, fit_source_weights,
                                       flight_regime, maneuver_paths, observed_kinematics, pool_from_predictions,
                                       select_coverage, select_most_probable)
@@ -385,7 +385,7 @@ def test_strict_predictions_n_jobs_independent():
     nothing to learn)."""
     from hier_intent.faa_pattern import faa_pattern_model
     from hier_intent.inference.extraction import estimator_config_for
-    from hier_intent.learning.trajair import _strict_predictions, _window_arrays
+    from hier_intent.learning.experiments.trajair import _strict_predictions, _window_arrays
 
     tr = read_split(FIXTURE, "train")
     w = protocol_windows(tr, stride=15)

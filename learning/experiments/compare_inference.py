@@ -221,7 +221,7 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
     CLIError
         Missing or invalid model, unreadable data, airport mismatch, no MCP events, bad options.
     """
-    from hier_intent.cli import _load_any
+    from hier_intent.io import read_any
     from hier_intent.dbn import DBNParameters, product_log_likelihood
     from hier_intent.navigation import NavigationModel
     from hier_intent.inference.dbn_approx import (GUIDES, _smc_pyro, deterministic_posteriors, smc_filter, svi_posteriors)
@@ -246,12 +246,12 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
         model = NavigationModel.load(mp)
     except ValueError as e:
         raise _cli_error(str(e).splitlines()[0]) from None
-    reports, truth, airport = _load_any(Path(data_path), None)
+    reports, truth, airport = read_any(Path(data_path), None)
     if airport is not None and airport != model.airport:
         raise _cli_error(f"the model is for airport {model.airport!r} but the data are from {airport!r}")
     train = None
     if train_path is not None:
-        tr_rep, tr_truth, tr_ap = _load_any(Path(train_path), None)
+        tr_rep, tr_truth, tr_ap = read_any(Path(train_path), None)
         if tr_truth is None:
             raise _cli_error(f"--train {train_path}: needs a simulated directory with truth.parquet")
         train = (tr_rep, tr_truth)

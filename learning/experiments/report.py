@@ -1,7 +1,7 @@
 """Figures and the markdown report of ``hier-intent reproduce`` / ``evaluate`` (thesis ch. 6).
 
 * :func:`experiment_figures` — PNGs of the chapter-6 experiments from a metrics dict
-  (:mod:`hier_intent.learning.evaluation`): ``classifier_rates.png`` (thesis fig. 6-1), ``classifier_roc.png``
+  (:mod:`hier_intent.learning.experiments.evaluation`): ``classifier_rates.png`` (thesis fig. 6-1), ``classifier_roc.png``
   (6-2), ``classifier_valid_prior.png`` (6-3), ``search_paths.png`` (6-4), ``search_cost.png`` (6-5),
   ``prediction_rms.png`` (6-6), ``prediction_most_likely.png`` (6-7), ``prediction_durations.png``
   (6-8), ``informed_rms.png`` (6-9).
@@ -605,7 +605,7 @@ def _sections(metrics: dict, figs: set, run: dict) -> list[str]:
     md, imm = metrics.get("mode_detection"), metrics.get("imm")
     if md:
         L.append("## Mode detection and the IMM (thesis ch. 3; THESIS.md §4)\n")
-        L.append("Monte Carlo at 50 kt with the thesis's ADS-B errors (`hier_intent.inference.scenarios.run_mode_detection`, "
+        L.append("Monte Carlo at 50 kt with the thesis's ADS-B errors (`hier_intent.learning.experiments.mode_detection.run_mode_detection`, "
                  f"{md.get('runs_per_rate', '?')} runs per rate; CV–CT–CV and CH–CD–CH, 20 s phases).\n")
         tdp = md.get("turn_detection_probability", {})
         L.append(_table(["turn rate (°/s)"] + list(tdp),

@@ -27,7 +27,7 @@ from hier_intent.measurement import measure_batch
 from hier_intent.model import ADSBErrorModel, HorizontalMode, VerticalMode, mode_from_rates
 from hier_intent.units import DEG, FPM, KT
 
-from .estimation import BatchEstimate, EstimatorConfig, estimate_tracks
+from hier_intent.inference.estimation import BatchEstimate, EstimatorConfig, estimate_tracks
 
 __all__ = [
     "Scenario",
@@ -691,7 +691,7 @@ def run_mode_detection(rng: np.random.Generator, quick: bool = False, figures_di
     nees_trace = ne.pop("nees")
     terminal = None
     if sz["terminal"]:
-        from .estimation import estimate_track
+        from hier_intent.inference.estimation import estimate_track
         tr, rep, ap = terminal_flight(rng)
         te = estimate_track(rep, config=cfg)
         fe = flight_errors(te, tr)

@@ -17,12 +17,12 @@ and ``OUT/figures/*.png``. Pipeline (the same code as simulation):
 3. :func:`protocol_windows` + :func:`trajairnet_protocol`: observe 11 s, predict 120 s at 10 s,
    3-D km, ADE over 12 points, FDE at 120 s, best of 5 paths — headline: the 5 most probable
    distinct paths of a predictive mixture over intent, FAA-pattern, mode-only and manoeuvre
-   candidates (:mod:`hier_intent.learning.trajair_predict`; weights and the resolution fitted on the training
+   candidates (:mod:`hier_intent.learning.experiments.trajair_predict`; weights and the resolution fitted on the training
    windows by :func:`fit_protocol_weights`); also 5 chosen for coverage from that mixture and the
    tracker's own 5 most probable intent paths — beside constant velocity on the same windows.
-4. RMS vs look-ahead (:func:`hier_intent.learning.evaluation.run_prediction`, truth = the test reports).
+4. RMS vs look-ahead (:func:`hier_intent.learning.experiments.evaluation.run_prediction`, truth = the test reports).
 5. :func:`track_labels` (pattern / arrival / departure / transit / ground) and classifier rates
-   (:func:`hier_intent.learning.evaluation.classifier_metrics`).
+   (:func:`hier_intent.learning.experiments.evaluation.classifier_metrics`).
 """
 
 from __future__ import annotations
@@ -477,7 +477,7 @@ def _strict_predictions(model, r: pd.DataFrame, st: np.ndarray, n_obs: int, conf
 
 def protocol_pool(model, faa_model, reports: pd.DataFrame, config, *, stride: int = 1,
                   pool_p_min: float = POOL_P_MIN, p_cl_min: float = 1e-4, tau_cl: float = 10.0, n_jobs: int = 1):
-    """Protocol windows of a split and their candidate pool (:mod:`hier_intent.learning.trajair_predict`).
+    """Protocol windows of a split and their candidate pool (:mod:`hier_intent.learning.experiments.trajair_predict`).
 
     Returns
     -------
@@ -501,9 +501,9 @@ def fit_protocol_weights(model, faa_model, train: pd.DataFrame, config, *, strid
                          pool_p_min: float = POOL_P_MIN, p_cl_min: float = 1e-4, tau_cl: float = 10.0,
                          n_jobs: int = 1):
     """Source weights and σ of the predictive mixture, fitted by EM on protocol windows of the
-    **training** split (every ``stride``-th second; :func:`hier_intent.learning.trajair_predict.fit_regime_weights`),
+    **training** split (every ``stride``-th second; :func:`hier_intent.learning.experiments.trajair_predict.fit_regime_weights`),
     and the resolution d of the most probable distinct paths, chosen on the same training windows
-    by cross-fitting over flights (:func:`hier_intent.learning.trajair_predict.choose_resolution`).
+    by cross-fitting over flights (:func:`hier_intent.learning.experiments.trajair_predict.choose_resolution`).
     ValueError when the split has no 131-s window."""
     from hier_intent.airports import load_airport
 
@@ -543,7 +543,7 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
       (path probability, ``p_min``); an aircraft without a path contributes its mode-only prediction;
     * with ``source_weights`` (fitted on the training split, :func:`fit_protocol_weights`), the
       predictive mixture over the pool of intent (``pool_p_min``), FAA-pattern (``faa_model``),
-      mode-only and manoeuvre candidates (:mod:`hier_intent.learning.trajair_predict`):
+      mode-only and manoeuvre candidates (:mod:`hier_intent.learning.experiments.trajair_predict`):
       ``most_probable_distinct`` — the protocol read literally, the ``k`` most probable distinct
       paths of that mixture at the resolution ``source_weights.resolution_m`` chosen on the
       training windows (``at_resolution_0``: the ``k`` candidates of largest weight); and
@@ -1059,7 +1059,7 @@ def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, 
     from hier_intent.faa_pattern import faa_pattern_model
 
     from .evaluation import PredictionSums, prediction_metrics, run_prediction
-    from .navigation_learner import NavigationModelLearner
+    from ..navigation_learner import NavigationModelLearner
 
     conf_tr = runway_configuration(train, airport, calm, use_rolls=True)
     conf_te = runway_configuration(test, airport, calm, use_rolls=False)
@@ -1122,7 +1122,7 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
 
     from .evaluation import (EvaluationSettings, classifier_metrics, prediction_metrics, record_classification,
                              run_prediction, informed_metrics)
-    from .navigation_learner import NavigationModelLearner
+    from ..navigation_learner import NavigationModelLearner
 
     t_start = time.perf_counter()
     out = Path(out)

@@ -1,7 +1,7 @@
 """Scoring intent inference against simulated truth (thesis ch. 6): classifier, prediction, search.
 
 The evaluation functions behind ``hier-intent reproduce`` and ``hier-intent evaluate``
-(:mod:`hier_intent.learning.experiments`). Both run exactly these functions on a test set (reports + truth):
+(:mod:`hier_intent.learning.experiments.reproduce`). Both run exactly these functions on a test set (reports + truth):
 
 1. **Classifier** (thesis §6.1.1–6.1.2, figs. 6-1 to 6-3) — :func:`record_classification`
    streams *every report of every flight* through :func:`hier_intent.inference.tracker.classify_reports`

@@ -41,6 +41,7 @@ import numpy as np
 import pandas as pd
 from scipy.special import logsumexp
 
+from hier_intent.dynamics import turn_arc
 from hier_intent.units import DEG
 
 __all__ = ["SOURCES", "MANEUVERS", "REGIMES", "flight_regime", "RegimeWeights", "fit_regime_weights",
@@ -95,13 +96,6 @@ def observed_kinematics(obs: np.ndarray) -> dict:
             "vz": (obs[:, n, 2] - obs[:, 0, 2]) / n}
 
 
-def _arc(speed, heading, rate, t):
-    """Displacement (east, north) after t s of a turn at ``rate`` (exact arc: chord V t sinc(ψ̇t/2))."""
-    half = 0.5 * rate * t
-    chord = speed * t * np.sinc(half / np.pi)
-    return chord * np.sin(heading + half), chord * np.cos(heading + half)
-
-
 def maneuver_paths(obs: np.ndarray, lookahead_s) -> tuple[np.ndarray, tuple[str, ...]]:
     """The manoeuvre hypotheses of :data:`MANEUVERS` from each window's observed kinematics.
 
@@ -124,7 +118,7 @@ def maneuver_paths(obs: np.ndarray, lookahead_s) -> tuple[np.ndarray, tuple[str,
     for j, (_, rate, dur) in enumerate(MANEUVERS):
         w = kin["turn_rate"][:, None] if np.isnan(rate) else np.full_like(V, rate)
         tt = np.minimum(t, dur)
-        de, dn = _arc(V, psi, w, tt)
+        de, dn = turn_arc(V, psi, w, tt)
         rest = t - tt  # straight after the turn
         de = de + V * rest * np.sin(psi + w * tt)
         dn = dn + V * rest * np.cos(psi + w * tt)

@@ -7,18 +7,18 @@
    operations, half random maneuvering (chunks of :data:`SIM_CHUNK` = 25 + 25 flights, each
    with its own seed from ``numpy.random.SeedSequence(seed)``, run in the process pool — the
    data depend on the seed and the size only, not on ``--n-jobs``), and, in the same pool, the
-   **mode-detection Monte Carlo** (:func:`hier_intent.inference.scenarios.run_mode_detection`, its quick
+   **mode-detection Monte Carlo** (:func:`hier_intent.learning.experiments.mode_detection.run_mode_detection`, its quick
    variant for ``small``);
 2. **learn** the navigation model from the training set's complying (airport-operations)
    flights (:func:`complying_reports`: the model describes complying traffic) with
    :class:`hier_intent.learning.navigation_learner.NavigationModelLearner` (Baum–Welch; k = 11 / 20 / 20 and
    the online-inference settings of :data:`LEARNER_SETTINGS`) and draw it
    (:func:`hier_intent.plotting.plot_navigation_model`);
-3. **evaluate** on the test set (:func:`hier_intent.learning.evaluation.evaluate_dataset`): the classifier sweep
+3. **evaluate** on the test set (:func:`hier_intent.learning.experiments.evaluation.evaluate_dataset`): the classifier sweep
    on every report of every test flight, the prediction evaluation, the informed-vs-uninformed
    comparison and the search cost;
 4. write ``DIR/metrics.json`` (INTERFACES.md keys), ``DIR/figures/*.png`` and ``DIR/report.md``
-   (:mod:`hier_intent.learning.report`), plus ``DIR/model.json`` and the data sets ``DIR/data/train``,
+   (:mod:`hier_intent.learning.experiments.report`), plus ``DIR/model.json`` and the data sets ``DIR/data/train``,
    ``DIR/data/test`` (so ``hier-intent evaluate`` can be re-run on them).
 
 Sizes (:data:`SIZES`): ``thesis`` — 1,500 + 1,500 training and 1,000 + 1,000 test flights, the full
@@ -56,7 +56,7 @@ SIM_CHUNK = 25
 
 #: Experiment sizes: flights (airport operations / random) of the training and test sets, the
 #: prediction stride, and the Monte Carlo variant (``quick`` and ``sizes`` of
-#: :func:`hier_intent.inference.scenarios.run_mode_detection`).
+#: :func:`hier_intent.learning.experiments.mode_detection.run_mode_detection`).
 SIZES = {
     "thesis": {"train_ops": 1500, "train_random": 1500, "test_ops": 1000, "test_random": 1000, "stride": 5,
                "md_quick": False, "md_sizes": None},
@@ -236,7 +236,7 @@ def _merge_sim(parts, airport: str, seed_info: dict):
 def _md_task(task):
     from threadpoolctl import threadpool_limits
 
-    from hier_intent.inference.scenarios import run_mode_detection
+    from hier_intent.learning.experiments.mode_detection import run_mode_detection
 
     seed_seq, quick, figures_dir, sizes = task
     with threadpool_limits(limits=1):
@@ -332,9 +332,9 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     from hier_intent.plotting import plot_navigation_model
     from hier_intent.inference.extraction import available_cores
 
-    from .analog import AnalogForecaster
+    from ..analog import AnalogForecaster
     from .evaluation import EvaluationSettings, evaluate_dataset
-    from .navigation_learner import NavigationModelLearner
+    from ..navigation_learner import NavigationModelLearner
     from .report import experiment_figures, write_report
 
     if size not in SIZES:
@@ -501,7 +501,7 @@ def _complying_truth(truth: pd.DataFrame) -> pd.DataFrame:
 def _analog_bound(train_ops: pd.DataFrame, test_truth: pd.DataFrame, stride: int) -> dict:
     """:func:`hier_intent.learning.analog.predictability_bound` on the complying flights (the population the
     prediction RMS is scored on): training ``train_ops``, test the complying flights of ``test_truth``."""
-    from .analog import predictability_bound
+    from ..analog import predictability_bound
 
     te = _complying_truth(test_truth)
     if train_ops.empty or te.empty:

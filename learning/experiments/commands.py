@@ -1,0 +1,235 @@
+"""The ``hier-intent`` data and model commands: ``simulate``, ``plot``, ``learn``, ``predict``.
+
+Registered with the dispatcher :mod:`hier_intent.cli` through the ``hier_intent.commands``
+entry point (``pyproject.toml``). Each command function takes the parsed arguments and returns
+its one-line summary, or raises :class:`hier_intent.cli.CLIError` (or ``ValueError``) with a
+one-line reason for bad input (exit status 2).
+
+* ``simulate --airport NAME --ops N --random N --seed S --out DIR``: airport operations and
+  random flights with ADS-B reports (:func:`hier_intent.simulator.core.simulate_dataset`).
+* ``plot --data PATH --out FILE.png``: ground track and altitude profile of chosen flights.
+* ``learn --data PATH --airport NAME --out MODEL.json [--method em|pyro-map|pyro-vi]``: a
+  navigation model (:class:`hier_intent.learning.navigation_learner.NavigationModelLearner`).
+* ``predict --model MODEL.json --data PATH --out FILE.parquet``: the streaming intent inference
+  (:func:`hier_intent.inference.tracker.predict_reports`) over every report of every flight.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from hier_intent.cli import CLIError
+from hier_intent.io import read_any
+
+__all__ = ["register", "parse_k"]
+
+#: Seed of ``learn`` when ``--seed`` is not given (recorded in the model file).
+DEFAULT_SEED = 0
+
+
+def _cmd_simulate(args) -> str:
+    import numpy as np
+
+    from hier_intent.airports import load_airport
+    from hier_intent.io import write_dataset
+    from hier_intent.model import ADSBErrorModel
+    from hier_intent.simulator.core import simulate_dataset
+
+    if args.ops < 0 or args.random < 0:
+        raise CLIError("--ops and --random must be non-negative")
+    if args.ops + args.random == 0:
+        raise CLIError("nothing to simulate: --ops and --random are both 0")
+    airport = load_airport(args.airport)
+    model = ADSBErrorModel(nacp=args.nacp, nacv=args.nacv, has_velocity=not args.position_only)
+    rng = np.random.default_rng(args.seed)
+    t0 = time.perf_counter()
+    ds = simulate_dataset(airport, args.ops, args.random, rng, error_model=model,
+                          progress=not args.quiet)
+    ds.meta["seed"] = args.seed
+    ds.meta["command"] = " ".join(sys.argv)
+    out = Path(args.out)
+    write_dataset(out, ds.reports, ds.truth, ds.meta)
+    dt = time.perf_counter() - t0
+    n_fl = ds.reports["flight_id"].nunique()
+    return (f"simulated {n_fl} flights ({args.ops} airport operations, {args.random} random) at "
+            f"{args.airport}: {len(ds.reports):,} reports, "
+            f"{len(ds.reports) / 3600.0:.1f} flight-hours, in {dt:.1f} s → {out}/")
+
+
+def _cmd_plot(args) -> str:
+    from hier_intent.airports import load_airport
+    from hier_intent.plotting import plot_flights
+
+    reports, truth, airport_name = read_any(Path(args.data), args.airport)
+    if airport_name is None:
+        raise CLIError("the data do not name their airport: pass --airport")
+    airport = load_airport(airport_name)
+    ids = args.flights.split(",") if args.flights else None
+    if ids:
+        missing = sorted(set(ids) - set(reports["flight_id"].unique()))
+        if missing:
+            raise CLIError(f"flights not in the data: {', '.join(missing[:5])}")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    plot_flights(reports, airport, flight_ids=ids, truth=truth, path=out, max_flights=args.max)
+    n = len(ids) if ids else min(args.max, reports["flight_id"].nunique())
+    return f"plotted {n} flights at {airport_name} → {out}"
+
+
+def parse_k(text: str):
+    """``--k``: ``"thesis"``, ``"auto"`` or three integers ``"CT,CD,CH"`` (turn starts, climb/descent
+    starts, level-offs), returned as what ``NavigationModelLearner(n_clusters=...)`` takes."""
+    from hier_intent.model import TCPKind
+
+    if text in ("thesis", "auto"):
+        return text
+    parts = text.split(",")
+    try:
+        ks = [int(p) for p in parts]
+    except ValueError:
+        ks = []
+    if len(ks) != 3 or any(k < 1 for k in ks):
+        raise CLIError(f"--k must be 'thesis', 'auto' or three positive integers CT,CD,CH; got {text!r}")
+    return dict(zip((TCPKind.TURN_START, TCPKind.CLIMB_DESCENT_START, TCPKind.CLIMB_DESCENT_END), ks))
+
+
+def _cmd_learn(args) -> str:
+    from hier_intent.airports import load_airport
+    from hier_intent.inference.extraction import available_cores
+
+    from ..navigation_learner import NavigationModelLearner
+
+    t0 = time.perf_counter()
+    n_clusters = parse_k(args.k)
+    if args.n_jobs is not None and args.n_jobs < 1:
+        raise CLIError("--n-jobs must be ≥ 1")
+    n_jobs = args.n_jobs if args.n_jobs is not None else available_cores()
+    data = Path(args.data)
+    reports, _truth, airport_name = read_any(data, args.airport)
+    if airport_name is None:
+        raise CLIError("the data do not name their airport: pass --airport")
+    airport = load_airport(airport_name)
+    if len(reports) == 0:
+        raise CLIError(f"no reports in {data}")
+    out = Path(args.out)
+    if out.suffix.lower() != ".json":
+        raise CLIError(f"--out must be a .json model file, got {out}")
+    # pyro-map fits both phases by Pyro (the pruned, structurally sparse one too) unless --map-pruned em
+    learner = NavigationModelLearner(airport, rng=args.seed, n_clusters=n_clusters, method=args.method,
+                                     map_pruned=args.map_pruned, n_jobs=n_jobs, progress=not args.quiet)
+    learner.fit(reports, description=str(data))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    learner.model_.save(out)
+    fig = ""
+    if args.figure:
+        from hier_intent.plotting import plot_navigation_model
+
+        p = plot_navigation_model(learner.model_, airport, args.figure, tracks=reports)
+        fig = f", figure → {p}"
+    m = learner.metrics()
+    ds = learner.model_.data_summary
+    dt = time.perf_counter() - t0
+    return (f"learned a navigation model at {airport.name} ({args.method}) from {ds['flights']} flights "
+            f"({ds['hours']:.1f} h, {ds['observations']} observations): {m['n_states']} states, branching "
+            f"factor {m['branching_factor']:.2f}, {m['em_iterations']} iterations, log-likelihood full "
+            f"{m['log_likelihood_full']:.2f} → pruned {m['log_likelihood_pruned']:.2f}, in {dt:.1f} s → {out}{fig}")
+
+
+def _cmd_predict(args) -> str:
+    from hier_intent.navigation import NavigationModel
+
+    from hier_intent.inference.tracker import predict_reports
+
+    model_path = Path(args.model)
+    if not model_path.is_file():
+        raise CLIError(f"no such model file: {model_path}")
+    model = NavigationModel.load(model_path)
+    reports, _truth, airport = read_any(Path(args.data), args.airport)
+    if airport is not None and airport != model.airport:
+        raise CLIError(f"the model {model_path.name} is for airport {model.airport!r} but the data are from "
+                       f"{airport!r}")
+    if args.goal is not None:
+        goals = {model.states[g].name for g in model.goal_states}
+        if args.goal not in goals:
+            raise CLIError(f"unknown goal {args.goal!r}; the model's goal states: {', '.join(sorted(goals))}")
+    if not (0.0 < args.p_min <= 1.0):
+        raise CLIError(f"--p-min must lie in (0, 1], got {args.p_min}")
+    if not args.horizon > 0:
+        raise CLIError(f"--horizon must be > 0 s, got {args.horizon}")
+    if args.every < 1:
+        raise CLIError(f"--every must be ≥ 1, got {args.every}")
+    if len(reports) == 0:
+        raise CLIError(f"{args.data}: no reports (empty track)")
+    t0 = time.perf_counter()
+    out = predict_reports(model, reports, p_min=args.p_min, horizon_s=args.horizon, lookahead_s=args.lookahead,
+                          goal=args.goal, every=args.every, p_cl_min=args.p_cl_min, tau_cl=args.tau_cl,
+                          airport=airport, progress=not args.quiet)
+    dest = Path(args.out)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    s = dict(out.attrs.pop("summary"))
+    out.attrs.clear()
+    out.to_parquet(dest, index=False)
+    dt = time.perf_counter() - t0
+    comp = s["complying_reports"] / max(s["reports_with_estimate"], 1)
+    return (f"predicted {s['flights']} flights, {s['reports']:,} reports ({comp:.0%} complying) at "
+            f"{model.airport} with p_min {args.p_min:g}, horizon {args.horizon:g} s"
+            f"{', goal ' + args.goal if args.goal else ''}: {len(out):,} rows in {dt:.1f} s → {dest}")
+
+
+def register(subparsers) -> None:
+    """Add ``simulate``, ``plot``, ``learn`` and ``predict`` to the ``hier-intent`` argument parser."""
+    sub = subparsers
+    s = sub.add_parser("simulate", help="simulate airport operations and random flights with ADS-B reports")
+    s.add_argument("--airport", default="thesis", help="airport name (thesis, KBTP, YJLC)")
+    s.add_argument("--ops", type=int, default=50, help="number of airport-operations flights")
+    s.add_argument("--random", type=int, default=50, help="number of randomly maneuvering flights")
+    s.add_argument("--seed", type=int, required=True, help="random seed (required: no hidden default)")
+    s.add_argument("--out", required=True, help="output directory")
+    s.add_argument("--nacp", type=int, default=9, help="ADS-B NACp (default 9: 30 m)")
+    s.add_argument("--nacv", type=int, default=2, help="ADS-B NACv (default 2: 3 m/s)")
+    s.add_argument("--position-only", action="store_true", help="reports without velocity")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_simulate)
+
+    pl = sub.add_parser("plot", help="ground track and altitude profile PNG of chosen flights")
+    pl.add_argument("--data", required=True, help="simulated directory, reports parquet or TrajAir directory")
+    pl.add_argument("--airport", default=None, help="airport name (default: from the data)")
+    pl.add_argument("--flights", default=None, help="comma-separated flight ids (default: the first --max)")
+    pl.add_argument("--max", type=int, default=12, help="at most this many flights")
+    pl.add_argument("--out", required=True, help="output PNG path")
+    pl.set_defaults(func=_cmd_plot)
+    p = subparsers.add_parser("learn", help="learn a navigation model from tracks (MCPs → k-means → Baum–Welch)")
+    p.add_argument("--data", required=True, help="simulated directory, reports parquet or TrajAir directory")
+    p.add_argument("--airport", default=None, help="airport name (default: from the data; TrajAir: KBTP)")
+    p.add_argument("--out", required=True, help="output model file (.json)")
+    p.add_argument("--method", choices=("em", "pyro-map", "pyro-vi"), default="em",
+                   help="HMM fit: Baum–Welch (default), Pyro MAP, or Pyro variational Bayes")
+    p.add_argument("--map-pruned", choices=("pyro", "em"), default="pyro",
+                   help="with --method pyro-map: fit the pruned phase by Pyro MAP (default) or by EM")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED,
+                   help=f"seed of k-means and VI (default {DEFAULT_SEED}; stored in the model file)")
+    p.add_argument("--n-jobs", type=int, default=None, help="worker processes for the MCP extraction "
+                   "(default: every available core)")
+    p.add_argument("--k", default="thesis",
+                   help="clusters per kind: thesis (11/7/6), auto (knee of the curve) or CT,CD,CH")
+    p.add_argument("--figure", default=None, help="also write the navigation-model figure (PNG)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_learn)
+
+    p = subparsers.add_parser("predict", help="streaming intent inference and trajectory prediction over a data set")
+    p.add_argument("--model", required=True, help="navigation model file (JSON)")
+    p.add_argument("--data", required=True, help="simulated directory, reports parquet or TrajAir directory")
+    p.add_argument("--out", required=True, help="output parquet file")
+    p.add_argument("--p-min", type=float, default=0.05, help="minimum path probability (default 0.05)")
+    p.add_argument("--horizon", type=float, default=300.0, help="maximum path time t_max, s (default 300)")
+    p.add_argument("--goal", default=None, help="known goal state for every flight (e.g. threshold_27)")
+    p.add_argument("--every", type=int, default=1, help="write predictions for every N-th report (default 1)")
+    p.add_argument("--lookahead", default="10:300:10",
+                   help="look-ahead times, start:stop:step or a,b,c in s (default 10:300:10)")
+    p.add_argument("--p-cl-min", type=float, default=1e-4, help="classifier threshold floor (default 1e-4)")
+    p.add_argument("--tau-cl", type=float, default=10.0, help="classifier time constant, reports (default 10)")
+    p.add_argument("--airport", default=None, help="airport of the data (default: from the data)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_predict)
