@@ -1,4 +1,4 @@
-"""``hier-intent trajair`` (learning/trajair.py) on the committed TrajAir fixture and, when present
+"""``hier-intent trajair`` (learning/experiments/trajair.py) on the committed TrajAir fixture and, when present
 (``-m trajair``), on the full 7days1 split.
 
 TrajAir: AirLab, CMU (Patrikar et al., ICRA 2022), CC BY 4.0 (tests/data/trajair_fixture/ATTRIBUTION.md).

@@ -1,5 +1,5 @@
-"""Best-of-K path sets for the TrajAirNet protocol (learning/trajair_predict.py) and the
-runway-in-use prior from the wind history (learning/trajair.py, issue 7)."""
+"""Best-of-K path sets for the TrajAirNet protocol (learning/experiments/trajair_predict.py) and the
+runway-in-use prior from the wind history (learning/experiments/trajair.py, issue 7)."""
 
 from __future__ import annotations
 
