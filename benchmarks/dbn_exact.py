@@ -135,7 +135,7 @@ def main(argv=None) -> dict:
     out["sampled_complying"] = _summary(ps, "c")
     out["sampled_noncomplying"] = _summary(ps, "n")
     if args.figure:
-        from hier_intent.dbn import plot_dbn_samples
+        from hier_intent.plotting import plot_dbn_samples
 
         fc, tc = sample_flights(params, 6, np.random.default_rng(11), options=FullModelOptions(min_events=6),
                                 behavior="complying", id_prefix="c")

@@ -36,7 +36,7 @@ complying; non-complying, and complying mass on states from which no goal is rea
 "none". The learned Π is *not* absorbing at goals (touch-and-go: the flight continues after a
 threshold), so the dynamics use Π itself; g_t is "the goal the current leg ends at".
 
-The full model (``full=True`` / :func:`sample_flights`) adds, per flight (THESIS.md §1, §2):
+The full model (``full=True`` / :func:`sample_flights`; figure: :func:`hier_intent.plotting.plot_dbn_samples`) adds, per flight (THESIS.md §1, §2):
 
 * waypoints w_t ~ N(μ_{n_t}, c² Σ_{n_t}) (the realised TCPs, c = 0.5; a complying flight ends at
   its first goal after ``min_events`` events);
@@ -68,7 +68,7 @@ import numpy as np
 import pandas as pd
 
 from .model import KIND_CODES, ADSBErrorModel, AircraftLimits, Behavior, ModeTransitionModel, TCPKind, check_transition_matrix
-from .units import DEG, FPM, KT
+from .units import DEG, FPM, KT, wrap_pi
 
 __all__ = [
     "BEHAVIORS",
@@ -83,7 +83,7 @@ __all__ = [
     "sample_events",
     "FullModelOptions",
     "sample_flights",
-    "plot_dbn_samples",
+    "goal_courses",
 ]
 
 #: Behaviour values by index of the first axis of every behaviour array.
@@ -798,6 +798,364 @@ def _level_off_altitude(params, z, W, e, S):
     return float(W[j, 2]), length, j
 
 
+@dataclass
+class _FlightPlan:
+    """What is fixed for one flight of the full model once its random sites are drawn.
+
+    Attributes
+    ----------
+    params : DBNParameters
+    o : FullModelOptions
+    z : (T,) int
+        The flight's events (truncated at its first goal after ``min_events`` events).
+    W : (T, 3) m
+        Realised waypoints w_t (NaN for a non-complying event).
+    kind : (T,) int
+        Kind code of each event's state (−1 non-complying).
+    horizontal : (T,) bool
+        CV→CT or goal events.
+    target : (T,) int
+        Index of the horizontal waypoint each complying event flies toward.
+    V : float, m/s
+        Ground speed.
+    start_u : (4,), acc : (K_max, 3), mode_u, rate_u : (K_max, 2)
+        The flight's uniform / standard-normal draws (Pyro sites ``start``, ``accel``,
+        ``mode_u``, ``rate_u``).
+    course : (G, 2) or None
+        Gate course of each goal.
+    goal_pos : dict
+        Goal state → its index in ``params.goal_index``.
+    """
+
+    params: DBNParameters
+    o: FullModelOptions
+    z: np.ndarray
+    W: np.ndarray
+    kind: np.ndarray
+    horizontal: np.ndarray
+    target: np.ndarray
+    V: float
+    start_u: np.ndarray
+    acc: np.ndarray
+    mode_u: np.ndarray
+    rate_u: np.ndarray
+    course: np.ndarray | None
+    goal_pos: dict
+
+    @property
+    def S(self) -> int:
+        return self.params.n_states
+
+    @property
+    def T(self) -> int:
+        return len(self.z)
+
+    @property
+    def dt(self) -> float:
+        return float(self.o.dt)
+
+    @property
+    def r_turn(self) -> float:
+        """Standard-rate turn radius V / ω (m)."""
+        return self.V / self.o.turn_rate
+
+
+@dataclass
+class _FlightState:
+    """The guidance loop's state at report k: kinematics, modes and the event being flown."""
+
+    p: np.ndarray            # (3,) position (m, ENU)
+    v: np.ndarray            # (2,) horizontal velocity (m/s)
+    vz: float                # vertical speed (m/s)
+    mh: int = 0              # horizontal mode: 0 CV, 1 CT
+    mv: int = 0              # vertical mode: 0 CH, 1 CD
+    omega: float = 0.0       # turn rate (rad/s)
+    vz_cmd: float = 0.0      # commanded vertical speed (m/s)
+    z_cmd: float = np.nan    # commanded altitude (m)
+    e: int = 0               # current event
+    leg_k: int = 0           # reports flown on the current leg
+    leg_limit: float = np.inf
+    approached: bool = False
+    leveling: bool = False   # a climb / descent is under way when the current event starts
+    nc_changes: int = 0
+    z_idx: int = -1          # index of the waypoint whose altitude is commanded
+    lead_for: int = -1       # the goal whose lead point has been passed
+    tail: int = 0            # reports left after the last waypoint
+    skipped: list = field(default_factory=list)
+
+
+def _flight_events(params: DBNParameters, zs, min_events: int) -> np.ndarray:
+    """The events z_0..z_{T−1}, truncated at the first goal reached after ``min_events`` events."""
+    S = params.n_states
+    z = np.array([int(v) for v in zs], dtype=np.int64)
+    goals = set(int(g) for g in params.goal_index)
+    end = len(z)
+    for t, v in enumerate(z):
+        if v < S and int(v) in goals and t + 1 >= min_events:
+            end = t + 1
+            break
+    return z[:end]
+
+
+def _sample_waypoints(params: DBNParameters, z: np.ndarray, o: FullModelOptions) -> tuple[float, np.ndarray]:
+    """Ground speed V ~ U(``speed_range_mps``) and waypoints w_t ~ N(μ_n, c² Σ_n) (sites ``speed``, ``w_t``)."""
+    import pyro
+    import pyro.distributions as dist
+    import torch
+
+    S = params.n_states
+    f64 = dict(dtype=torch.float64)
+    lo, hi = o.speed_range_mps
+    V = float(pyro.sample("speed", dist.Uniform(torch.tensor(lo, **f64), torch.tensor(hi, **f64))))
+    W = np.full((len(z), 3), np.nan)
+    c2 = float(o.waypoint_spread) ** 2
+    for t in range(len(z)):
+        if z[t] < S:  # realised TCP position w_t ~ N(μ_n, c² Σ_n), altitude floored at the field
+            w = pyro.sample(f"w_{t}", dist.MultivariateNormal(torch.tensor(params.nav_mean[z[t]], **f64),
+                                                              c2 * torch.tensor(params.nav_cov[z[t]], **f64))).numpy()
+            W[t] = [w[0], w[1], max(float(w[2]), 0.0)]
+    return V, W
+
+
+def _horizontal_targets(z: np.ndarray, horizontal: np.ndarray, S: int) -> np.ndarray:
+    """Horizontal target of each event: the next CV→CT / goal waypoint of its complying run (−1 NC)."""
+    target = np.full(len(z), -1, np.int64)
+    nxt = -1
+    for t in range(len(z) - 1, -1, -1):
+        if z[t] >= S:
+            nxt = -1
+        else:
+            if horizontal[t]:
+                nxt = t
+            target[t] = nxt if nxt >= 0 else t
+    return target
+
+
+def _flight_plan(params: DBNParameters, zs, o: FullModelOptions) -> _FlightPlan:
+    """Draw the flight's sites (in the order ``speed``, ``w_t``, ``start``, ``accel``, ``mode_u``, ``rate_u``)."""
+    import pyro
+    import pyro.distributions as dist
+    import torch
+
+    S = params.n_states
+    z = _flight_events(params, zs, o.min_events)
+    V, W = _sample_waypoints(params, z, o)
+    kind = np.where(z < S, params.nav_kind[np.minimum(z, S - 1)], -1)
+    horizontal = (kind == KIND_CODES[TCPKind.TURN_START]) | (kind == KIND_CODES[TCPKind.GOAL])
+    Kmax = int(o.max_reports)
+    f64 = dict(dtype=torch.float64)
+    start_u = _unit_sites("start", (4,))
+    acc = pyro.sample("accel", dist.Normal(torch.tensor(0.0, **f64), torch.tensor(1.0, **f64))
+                      .expand((Kmax, 3)).to_event(2)).numpy()
+    mode_u = _unit_sites("mode_u", (Kmax, 2))
+    rate_u = _unit_sites("rate_u", (Kmax, 2))
+    course = None if o.goal_course is None else np.asarray(o.goal_course, dtype=float).reshape(-1, 2)
+    if course is not None and course.shape[0] != params.n_goals:
+        raise ValueError(f"goal_course must give one (east, north) course per goal ({params.n_goals})")
+    return _FlightPlan(params=params, o=o, z=z, W=W, kind=kind, horizontal=horizontal,
+                       target=_horizontal_targets(z, horizontal, S), V=V, start_u=start_u, acc=acc,
+                       mode_u=mode_u, rate_u=rate_u, course=course,
+                       goal_pos={int(g): i for i, g in enumerate(params.goal_index)})
+
+
+def _initial_pose(fp: _FlightPlan) -> tuple[np.ndarray, float]:
+    """Start position (3,) m and heading ψ (rad, from north).
+
+    Complying: on the line from the target through w_0 (a goal: along its course), ``lead_in_s``
+    before w_0 (arriving climbing / descending at a CD→CH waypoint). Non-complying: anywhere
+    within 0.3 R of the field, in the altitude band.
+    """
+    o, W, z, start_u = fp.o, fp.W, fp.z, fp.start_u
+    if z[0] >= fp.S:
+        R = 0.3 * (fp.params.airspace_radius_m if np.isfinite(fp.params.airspace_radius_m) else 10000.0)
+        r, th = R * np.sqrt(start_u[0]), 2 * np.pi * start_u[1]
+        lo_a, hi_a = o.nc_alt_band_m
+        p = np.array([r * np.sin(th), r * np.cos(th), lo_a + (hi_a - lo_a) * start_u[2]])
+        return p, 2 * np.pi * start_u[3]
+    w0 = W[0]
+    target0 = fp.target[0]
+    dh = W[target0, :2] - w0[:2]
+    psi = np.arctan2(dh[0], dh[1]) if target0 != 0 and np.hypot(*dh) > 1.0 else 2 * np.pi * start_u[0]
+    if fp.kind[0] == KIND_CODES[TCPKind.GOAL] and fp.course is not None:
+        c0 = fp.course[int(np.flatnonzero(fp.params.goal_index == z[0])[0])]
+        if np.hypot(*c0) > 0:
+            psi = float(np.arctan2(c0[0], c0[1]))
+    back = fp.V * o.lead_in_s
+    p = np.array([w0[0] - back * np.sin(psi), w0[1] - back * np.cos(psi), W[0, 2]])
+    if fp.kind[0] == KIND_CODES[TCPKind.CLIMB_DESCENT_END]:  # arrive climbing / descending
+        p[2] = W[0, 2] + (start_u[1] - 0.5) * 1.6 * o.descent_max * o.lead_in_s
+        p[2] = max(p[2], 0.0)
+    return p, psi
+
+
+def _initial_state(fp: _FlightPlan) -> _FlightState:
+    """The loop's state at report 0: pose, CV / CH modes (CD toward w_0 if arriving off its altitude)."""
+    p, psi = _initial_pose(fp)
+    st = _FlightState(p=p, v=fp.V * np.array([np.sin(psi), np.cos(psi)]), vz=0.0)
+    z, W = fp.z, fp.W
+    if z[0] < fp.S and fp.kind[0] == KIND_CODES[TCPKind.CLIMB_DESCENT_END] and abs(W[0, 2] - p[2]) > 1.0:
+        st.vz_cmd = float(np.sign(W[0, 2] - p[2])) * 0.8 * fp.o.descent_max
+        st.z_cmd = W[0, 2]
+        st.vz = st.vz_cmd
+    st.leveling = st.vz_cmd != 0.0
+    st.leg_limit = _leg_limit(fp, st, 0) if z[0] < fp.S else np.inf
+    st.tail = int(round(fp.o.tail_s / fp.dt)) if z[-1] < fp.S else 0
+    return st
+
+
+def _leg_limit(fp: _FlightPlan, st: _FlightState, t_event: int) -> float:
+    """Give up waypoint ``t_event`` after 3 × the straight-line time + ``leg_timeout_s`` (s)."""
+    return 3.0 * float(np.hypot(*(fp.W[t_event, :2] - st.p[:2]))) / fp.V + fp.o.leg_timeout_s
+
+
+def _vertical_rate(fp: _FlightPlan, st: _FlightState, z_target: float, length: float) -> float:
+    """Constant vertical speed (m/s) reaching ``z_target`` along ``length`` m, ≥ 300 ft/min, within the limits."""
+    o = fp.o
+    rate = (z_target - st.p[2]) / max(length / fp.V, fp.dt)
+    mag = float(np.clip(abs(rate), 300.0 * FPM, o.climb_max if rate > 0 else o.descent_max))
+    return mag * (1.0 if z_target > st.p[2] else -1.0)
+
+
+def _next_event(fp: _FlightPlan, st: _FlightState) -> None:
+    """Move on to the next event (a new leg)."""
+    st.e += 1
+    st.leg_k = 0
+    st.approached = False
+    st.leveling = st.vz_cmd != 0.0
+    if st.e < fp.T and fp.z[st.e] < fp.S:
+        st.leg_limit = _leg_limit(fp, st, st.e)
+
+
+def _steer(fp: _FlightPlan, st: _FlightState) -> tuple[np.ndarray, float, float]:
+    """Horizontal mode and turn rate toward the current target (via a goal's lead point).
+
+    Returns the vector to the steering point d (2,) m, its length (m) and the heading error
+    Δψ (rad).
+    """
+    o, e, p = fp.o, st.e, st.p
+    t_e = fp.target[e]
+    h = fp.W[t_e]
+    if fp.course is not None and fp.kind[t_e] == KIND_CODES[TCPKind.GOAL] and st.lead_for != t_e:
+        # approach a goal along its gate course: via the lead point w_g − D c when the
+        # straight line to the goal is off the course by more than goal_align
+        c_g = fp.course[fp.goal_pos[fp.z[t_e]]]
+        lead = h[:2] - o.goal_lead_turns * fp.r_turn * c_g
+        to_goal = h[:2] - p[:2]
+        off = np.arccos(np.clip(to_goal @ c_g / max(float(np.hypot(*to_goal)), 1e-9), -1.0, 1.0))
+        to_lead = lead - p[:2]
+        if off <= o.goal_align or (to_lead @ c_g) <= 0.0 or float(np.hypot(*to_lead)) < 1.5 * fp.V * fp.dt:
+            st.lead_for = t_e  # aligned (or past the lead point): straight for the goal
+        else:
+            h = np.array([lead[0], lead[1], h[2]])
+    d = h[:2] - p[:2]
+    dist_h = float(np.hypot(*d))
+    heading = np.arctan2(st.v[0], st.v[1])
+    dpsi = float(wrap_pi(np.arctan2(d[0], d[1]) - heading))
+    if st.mh == 0 and abs(dpsi) > o.turn_on and not (fp.horizontal[e] and dist_h < 0.5 * fp.r_turn):
+        st.mh = 1  # (no new turn when about to pass a horizontal waypoint: fly-by, not a circle)
+    elif st.mh == 1 and (abs(dpsi) < o.turn_off or np.sign(dpsi) != np.sign(st.omega)):
+        st.mh = 0
+    if st.mh == 1:
+        rate = o.turn_rate_tight if dist_h < 2 * fp.r_turn else o.turn_rate
+        st.omega = float(np.sign(dpsi)) * min(rate, abs(dpsi) / fp.dt)
+    else:
+        st.omega = 0.0
+    return d, dist_h, dpsi
+
+
+def _event_done(fp: _FlightPlan, st: _FlightState, d: np.ndarray, dist_h: float, dpsi: float) -> bool:
+    """Whether the current complying event happens at this report (starting / ending a climb)."""
+    V, dt, r_turn, e = fp.V, fp.dt, fp.r_turn, st.e
+    dw = fp.W[e][:2] - st.p[:2]
+    ahead = (dw @ st.v) > 0.0
+    at_target = dist_h < 1.5 * V * dt or ((d @ st.v) <= 0.0 and dist_h < 2.0 * r_turn and abs(dpsi) > fp.o.turn_on)
+    if fp.horizontal[e]:
+        st.approached = st.approached or ahead
+        # passed: at the waypoint, or it fell behind after being ahead, within a turn diameter
+        return float(np.hypot(*dw)) < 1.5 * V * dt or (st.approached and not ahead
+                                                         and float(np.hypot(*dw)) < 2.0 * r_turn)
+    if fp.kind[e] == KIND_CODES[TCPKind.CLIMB_DESCENT_END]:
+        # level-off: where the commanded altitude is reached (or, already level, when the
+        # waypoint is abeam on the way to the target); at the latest at the target
+        if st.vz_cmd != 0.0:
+            if at_target:
+                st.vz_cmd = 0.0  # not there yet at the target: level off now
+            return at_target
+        return st.leveling or (st.mh == 0 and not ahead) or at_target
+    # climb / descent start: when its waypoint is abeam on the way to the target
+    # (not while turning toward it), at the latest at the target
+    done = (st.mh == 0 and not ahead) or at_target
+    if done:
+        st.z_cmd, length, st.z_idx = _level_off_altitude(fp.params, fp.z, fp.W, e, fp.S)
+        st.vz_cmd = _vertical_rate(fp, st, st.z_cmd, length)
+    return done
+
+
+def _complying_step(fp: _FlightPlan, st: _FlightState) -> None:
+    """Modes at one report of a complying event: steer, level off, detect the event, re-plan the rate."""
+    W, e = fp.W, st.e
+    d, dist_h, dpsi = _steer(fp, st)
+    lag = fp.dt / (1.0 - fp.o.vz_corr)  # time constant of ż → ż_cmd: level off that early
+    if st.vz_cmd != 0.0 and (st.z_cmd - st.p[2] - st.vz * lag) * st.vz_cmd <= 0.0:
+        st.vz_cmd = 0.0  # the commanded altitude is reached: level off (CD→CH)
+    done = _event_done(fp, st, d, dist_h, dpsi)
+    if done and fp.horizontal[e] and st.vz_cmd != 0.0 and st.z_idx > e:
+        # re-plan the constant rate at each waypoint passed (the turns lengthen the path)
+        length = sum(float(np.hypot(*(W[i + 1, :2] - W[i, :2]))) for i in range(e, st.z_idx))
+        st.vz_cmd = _vertical_rate(fp, st, st.z_cmd, length)
+    st.mv = int(st.vz_cmd != 0.0)
+    st.leg_k += 1
+    if done or st.leg_k * fp.dt > st.leg_limit:
+        if not done:
+            st.skipped.append(e)
+        _next_event(fp, st)
+
+
+def _noncomplying_step(fp: _FlightPlan, st: _FlightState, k: int) -> None:
+    """Modes at report k of a non-complying event: per-report mode chains, rates drawn at each mode entry."""
+    o = fp.o
+    Ph, Pv = np.asarray(o.mode_model.horizontal), np.asarray(o.mode_model.vertical)
+    mh, mv = st.mh, st.mv
+    mode_u, rate_u = fp.mode_u[k], fp.rate_u[k]
+    new_h = int(mode_u[0] < Ph[mh, 1]) if mh == 0 else int(mode_u[0] >= Ph[1, 0])
+    new_v = int(mode_u[1] < Pv[mv, 1]) if mv == 0 else int(mode_u[1] >= Pv[1, 0])
+    if new_h == 1 and mh == 0:
+        a, b = o.nc_turn_rate_range
+        u = rate_u[0]
+        st.omega = (a + (b - a) * (2 * u % 1.0)) * (1.0 if u < 0.5 else -1.0)
+    if new_v == 1 and mv == 0:
+        a, b = o.nc_vertical_speed_range
+        u = rate_u[1]
+        lo_a, hi_a = o.nc_alt_band_m
+        sign = 1.0 if st.p[2] < lo_a else -1.0 if st.p[2] > hi_a else (1.0 if u < 0.5 else -1.0)
+        st.vz_cmd = sign * (a + (b - a) * (2 * u % 1.0))
+        st.z_cmd = np.inf * sign
+    if new_v == 1 and st.p[2] < 0.5 * o.nc_alt_band_m[0] and st.vz_cmd < 0:
+        new_v = 0  # no descent into the ground: level off
+    if new_h == 0:
+        st.omega = 0.0
+    if new_v == 0:
+        st.vz_cmd = 0.0
+    tcp = (new_h == 1 and mh == 0) + (new_v != mv)  # CV→CT, CH→CD, CD→CH (CT→CV is no TCP)
+    st.mh, st.mv = new_h, new_v
+    st.nc_changes += tcp
+    if st.nc_changes:
+        st.nc_changes = 0
+        _next_event(fp, st)
+
+
+def _propagate(fp: _FlightPlan, st: _FlightState, k: int) -> None:
+    """State x(k+1): linear-Gaussian given the mode and its rate (clockwise rotation by ω dt, noise)."""
+    o, dt, acc = fp.o, fp.dt, fp.acc[k]
+    v, vz, omega = st.v, st.vz, st.omega
+    c, s_ = np.cos(omega * dt), np.sin(omega * dt)
+    v_new = np.array([c * v[0] + s_ * v[1], -s_ * v[0] + c * v[1]])
+    v_new += o.accel_sd * dt * acc[:2]
+    vz_new = o.vz_corr * vz + (1.0 - o.vz_corr) * st.vz_cmd + o.vz_sd * acc[2]
+    st.p = st.p + dt * np.array([0.5 * (v[0] + v_new[0]), 0.5 * (v[1] + v_new[1]), 0.5 * (vz + vz_new)])
+    st.v, st.vz = v_new, vz_new
+
+
 def _full_flight(params: DBNParameters, zs, opts: FullModelOptions):
     """Continuous layers of one flight given its sampled events z_0..z_{T−1} (module docstring).
 
@@ -815,249 +1173,57 @@ def _full_flight(params: DBNParameters, zs, opts: FullModelOptions):
     Every random choice is a Pyro site: ``speed``, ``w_t`` (waypoints), ``start``, ``accel``
     (standard-normal process noise, (K_max, 3)), ``mode_u`` / ``rate_u`` (uniforms of the
     non-complying mode chains and rates, inverse-CDF transformed). The guidance loop is
-    deterministic given them.
+    deterministic given them: per report, record x(k), set the modes (:func:`_complying_step`,
+    :func:`_noncomplying_step`, straight and level past the last waypoint), then
+    :func:`_propagate`.
     """
-    import pyro
-    import pyro.distributions as dist
-    import torch
-
-    from .units import wrap_pi
-
-    o = opts
-    S = params.n_states
-    z = np.array([int(v) for v in zs], dtype=np.int64)
-    goals = set(int(g) for g in params.goal_index)
-    end = len(z)
-    for t, v in enumerate(z):  # the flight ends at its first goal after min_events events
-        if v < S and int(v) in goals and t + 1 >= o.min_events:
-            end = t + 1
-            break
-    z = z[:end]
-    T = len(z)
-    f64 = dict(dtype=torch.float64)
-    lo, hi = o.speed_range_mps
-    V = float(pyro.sample("speed", dist.Uniform(torch.tensor(lo, **f64), torch.tensor(hi, **f64))))
-    W = np.full((T, 3), np.nan)
-    c2 = float(o.waypoint_spread) ** 2
-    for t in range(T):
-        if z[t] < S:  # realised TCP position w_t ~ N(μ_n, c² Σ_n), altitude floored at the field
-            w = pyro.sample(f"w_{t}", dist.MultivariateNormal(torch.tensor(params.nav_mean[z[t]], **f64),
-                                                              c2 * torch.tensor(params.nav_cov[z[t]], **f64))).numpy()
-            W[t] = [w[0], w[1], max(float(w[2]), 0.0)]
-    kind = np.where(z < S, params.nav_kind[np.minimum(z, S - 1)], -1)
-    horizontal = (kind == KIND_CODES[TCPKind.TURN_START]) | (kind == KIND_CODES[TCPKind.GOAL])
-    # horizontal target of each event: the next CV→CT / goal waypoint of its complying run
-    target = np.full(T, -1, np.int64)
-    nxt = -1
-    for t in range(T - 1, -1, -1):
-        if z[t] >= S:
-            nxt = -1
-        else:
-            if horizontal[t]:
-                nxt = t
-            target[t] = nxt if nxt >= 0 else t
-    Kmax = int(o.max_reports)
-    start_u = _unit_sites("start", (4,))
-    acc = pyro.sample("accel", dist.Normal(torch.tensor(0.0, **f64), torch.tensor(1.0, **f64))
-                      .expand((Kmax, 3)).to_event(2)).numpy()
-    mode_u = _unit_sites("mode_u", (Kmax, 2))
-    rate_u = _unit_sites("rate_u", (Kmax, 2))
-    Ph = np.asarray(o.mode_model.horizontal)
-    Pv = np.asarray(o.mode_model.vertical)
-    dt = float(o.dt)
-    r_turn = V / o.turn_rate
-
-    # -- initial state: lead-in toward the first waypoint (complying) or anywhere near the field
-    if z[0] < S:  # on the line from the target through w_0 (a goal: along its course), lead_in_s before w_0
-        w0 = W[0]
-        dh = W[target[0], :2] - w0[:2]
-        psi = np.arctan2(dh[0], dh[1]) if target[0] != 0 and np.hypot(*dh) > 1.0 else 2 * np.pi * start_u[0]
-        if kind[0] == KIND_CODES[TCPKind.GOAL] and o.goal_course is not None:
-            courses = np.asarray(o.goal_course, dtype=float).reshape(-1, 2)
-            c0 = courses[int(np.flatnonzero(params.goal_index == z[0])[0])]
-            if np.hypot(*c0) > 0:
-                psi = float(np.arctan2(c0[0], c0[1]))
-        back = V * o.lead_in_s
-        p = np.array([w0[0] - back * np.sin(psi), w0[1] - back * np.cos(psi), W[0, 2]])
-        if kind[0] == KIND_CODES[TCPKind.CLIMB_DESCENT_END]:  # arrive climbing / descending
-            p[2] = W[0, 2] + (start_u[1] - 0.5) * 1.6 * o.descent_max * o.lead_in_s
-            p[2] = max(p[2], 0.0)
-    else:
-        R = 0.3 * (params.airspace_radius_m if np.isfinite(params.airspace_radius_m) else 10000.0)
-        r, th = R * np.sqrt(start_u[0]), 2 * np.pi * start_u[1]
-        lo_a, hi_a = o.nc_alt_band_m
-        p = np.array([r * np.sin(th), r * np.cos(th), lo_a + (hi_a - lo_a) * start_u[2]])
-        psi = 2 * np.pi * start_u[3]
-    v = V * np.array([np.sin(psi), np.cos(psi)])
-    vz = 0.0
-    mh, mv = 0, 0                     # CV, CH
-    omega, vz_cmd, z_cmd = 0.0, 0.0, np.nan
-    if z[0] < S and kind[0] == KIND_CODES[TCPKind.CLIMB_DESCENT_END] and abs(W[0, 2] - p[2]) > 1.0:
-        vz_cmd = float(np.sign(W[0, 2] - p[2])) * 0.8 * o.descent_max
-        z_cmd = W[0, 2]
-        vz = vz_cmd
+    fp = _flight_plan(params, zs, opts)
+    st = _initial_state(fp)
+    Kmax, T, S = int(opts.max_reports), fp.T, fp.S
     rec = {k: np.empty(Kmax) for k in ("e", "n", "u", "ve", "vn", "vu", "omega")}
     ev_of = np.empty(Kmax, np.int64)
-    skipped = []
-    e = 0
     k = 0
-    leg_k = 0
-    approached = False
-    nc_changes = 0
-
-    z_idx = -1
-    leveling = vz_cmd != 0.0  # a climb / descent is under way when the current event starts
-
-    def vertical_rate(z_target, length):  # constant rate to z_target along `length` m, ≥ 300 ft/min
-        rate = (z_target - p[2]) / max(length / V, dt)
-        mag = float(np.clip(abs(rate), 300.0 * FPM, o.climb_max if rate > 0 else o.descent_max))
-        return mag * (1.0 if z_target > p[2] else -1.0)
-
-    def limit(t_event):  # give up a waypoint after 3 × the straight-line time + leg_timeout_s
-        return 3.0 * float(np.hypot(*(W[t_event, :2] - p[:2]))) / V + o.leg_timeout_s
-
-    leg_limit = limit(0) if z[0] < S else np.inf
-    goal_code = KIND_CODES[TCPKind.GOAL]
-    course = None if o.goal_course is None else np.asarray(o.goal_course, dtype=float).reshape(-1, 2)
-    if course is not None and course.shape[0] != params.n_goals:
-        raise ValueError(f"goal_course must give one (east, north) course per goal ({params.n_goals})")
-    goal_pos = {int(g): i for i, g in enumerate(params.goal_index)}
-    lead_for = -1  # the goal whose lead point has been passed
-    tail = int(round(o.tail_s / dt)) if z[-1] < S else 0
-    while k < Kmax and (e < T or tail > 0):
-        rec["e"][k], rec["n"][k], rec["u"][k] = p
-        rec["ve"][k], rec["vn"][k], rec["vu"][k] = v[0], v[1], vz
-        ev_of[k] = min(e, T - 1)
-        # -- modes m(k) from (b, n, x(k)) --------------------------------------------------
-        if e >= T:  # past the last waypoint: straight on, at the altitude reached
-            tail -= 1
-            omega, vz_cmd = 0.0, 0.0
-        elif z[e] < S:
-            h = W[target[e]]
-            if course is not None and kind[target[e]] == goal_code and lead_for != target[e]:
-                # approach a goal along its gate course: via the lead point w_g − D c when the
-                # straight line to the goal is off the course by more than goal_align
-                c_g = course[goal_pos[z[target[e]]]]
-                lead = h[:2] - o.goal_lead_turns * r_turn * c_g
-                to_goal = h[:2] - p[:2]
-                off = np.arccos(np.clip(to_goal @ c_g / max(float(np.hypot(*to_goal)), 1e-9), -1.0, 1.0))
-                to_lead = lead - p[:2]
-                if off <= o.goal_align or (to_lead @ c_g) <= 0.0 or float(np.hypot(*to_lead)) < 1.5 * V * dt:
-                    lead_for = target[e]  # aligned (or past the lead point): straight for the goal
-                else:
-                    h = np.array([lead[0], lead[1], h[2]])
-            d = h[:2] - p[:2]
-            dist_h = float(np.hypot(*d))
-            heading = np.arctan2(v[0], v[1])
-            dpsi = float(wrap_pi(np.arctan2(d[0], d[1]) - heading))
-            if mh == 0 and abs(dpsi) > o.turn_on and not (horizontal[e] and dist_h < 0.5 * r_turn):
-                mh = 1  # (no new turn when about to pass a horizontal waypoint: fly-by, not a circle)
-            elif mh == 1 and (abs(dpsi) < o.turn_off or np.sign(dpsi) != np.sign(omega)):
-                mh = 0
-            if mh == 1:
-                rate = o.turn_rate_tight if dist_h < 2 * r_turn else o.turn_rate
-                omega = float(np.sign(dpsi)) * min(rate, abs(dpsi) / dt)
-            else:
-                omega = 0.0
-            lag = dt / (1.0 - o.vz_corr)  # time constant of ż → ż_cmd: level off that early
-            if vz_cmd != 0.0 and (z_cmd - p[2] - vz * lag) * vz_cmd <= 0.0:
-                vz_cmd = 0.0  # the commanded altitude is reached: level off (CD→CH)
-            w = W[e]
-            dw = w[:2] - p[:2]
-            ahead = (dw @ v) > 0.0
-            at_target = dist_h < 1.5 * V * dt or ((d @ v) <= 0.0 and dist_h < 2.0 * r_turn and abs(dpsi) > o.turn_on)
-            if horizontal[e]:
-                approached = approached or ahead
-                # passed: at the waypoint, or it fell behind after being ahead, within a turn diameter
-                done = float(np.hypot(*dw)) < 1.5 * V * dt or (approached and not ahead
-                                                               and float(np.hypot(*dw)) < 2.0 * r_turn)
-            elif kind[e] == KIND_CODES[TCPKind.CLIMB_DESCENT_END]:
-                # level-off: where the commanded altitude is reached (or, already level, when the
-                # waypoint is abeam on the way to the target); at the latest at the target
-                if vz_cmd != 0.0:
-                    done = at_target
-                    if done:
-                        vz_cmd = 0.0  # not there yet at the target: level off now
-                else:
-                    done = leveling or (mh == 0 and not ahead) or at_target
-            else:
-                # climb / descent start: when its waypoint is abeam on the way to the target
-                # (not while turning toward it), at the latest at the target
-                done = (mh == 0 and not ahead) or at_target
-                if done:
-                    z_cmd, length, z_idx = _level_off_altitude(params, z, W, e, S)
-                    vz_cmd = vertical_rate(z_cmd, length)
-            if done and horizontal[e] and vz_cmd != 0.0 and z_idx > e:
-                # re-plan the constant rate at each waypoint passed (the turns lengthen the path)
-                length = sum(float(np.hypot(*(W[i + 1, :2] - W[i, :2]))) for i in range(e, z_idx))
-                vz_cmd = vertical_rate(z_cmd, length)
-            mv = int(vz_cmd != 0.0)
-            leg_k += 1
-            if done or leg_k * dt > leg_limit:
-                if not done:
-                    skipped.append(e)
-                e += 1
-                leg_k = 0
-                approached = False
-                leveling = vz_cmd != 0.0
-                if e < T and z[e] < S:
-                    leg_limit = limit(e)
-        else:  # non-complying: per-report mode chains, rates drawn at each mode entry
-            new_h = int(mode_u[k, 0] < Ph[mh, 1]) if mh == 0 else int(mode_u[k, 0] >= Ph[1, 0])
-            new_v = int(mode_u[k, 1] < Pv[mv, 1]) if mv == 0 else int(mode_u[k, 1] >= Pv[1, 0])
-            if new_h == 1 and mh == 0:
-                a, b = o.nc_turn_rate_range
-                u = rate_u[k, 0]
-                omega = (a + (b - a) * (2 * u % 1.0)) * (1.0 if u < 0.5 else -1.0)
-            if new_v == 1 and mv == 0:
-                a, b = o.nc_vertical_speed_range
-                u = rate_u[k, 1]
-                lo_a, hi_a = o.nc_alt_band_m
-                sign = 1.0 if p[2] < lo_a else -1.0 if p[2] > hi_a else (1.0 if u < 0.5 else -1.0)
-                vz_cmd = sign * (a + (b - a) * (2 * u % 1.0))
-                z_cmd = np.inf * sign
-            if new_v == 1 and p[2] < 0.5 * o.nc_alt_band_m[0] and vz_cmd < 0:
-                new_v = 0  # no descent into the ground: level off
-            if new_h == 0:
-                omega = 0.0
-            if new_v == 0:
-                vz_cmd = 0.0
-            tcp = (new_h == 1 and mh == 0) + (new_v != mv)  # CV→CT, CH→CD, CD→CH (CT→CV is no TCP)
-            mh, mv = new_h, new_v
-            nc_changes += tcp
-            if nc_changes:
-                e += 1
-                nc_changes = 0
-                leg_k = 0
-                approached = False
-                leveling = vz_cmd != 0.0
-                if e < T and z[e] < S:
-                    leg_limit = limit(e)
-        rec["omega"][k] = omega
-        # -- state x(k+1): linear-Gaussian given the mode and its rate -----------------------
-        c, s_ = np.cos(omega * dt), np.sin(omega * dt)
-        v_new = np.array([c * v[0] + s_ * v[1], -s_ * v[0] + c * v[1]])  # clockwise rotation by ω dt
-        v_new += o.accel_sd * dt * acc[k, :2]
-        vz_new = o.vz_corr * vz + (1.0 - o.vz_corr) * vz_cmd + o.vz_sd * acc[k, 2]
-        p = p + dt * np.array([0.5 * (v[0] + v_new[0]), 0.5 * (v[1] + v_new[1]), 0.5 * (vz + vz_new)])
-        v, vz = v_new, vz_new
+    while k < Kmax and (st.e < T or st.tail > 0):
+        rec["e"][k], rec["n"][k], rec["u"][k] = st.p
+        rec["ve"][k], rec["vn"][k], rec["vu"][k] = st.v[0], st.v[1], st.vz
+        ev_of[k] = min(st.e, T - 1)
+        if st.e >= T:  # past the last waypoint: straight on, at the altitude reached
+            st.tail -= 1
+            st.omega, st.vz_cmd = 0.0, 0.0
+        elif fp.z[st.e] < S:
+            _complying_step(fp, st)
+        else:
+            _noncomplying_step(fp, st, k)
+        rec["omega"][k] = st.omega
+        _propagate(fp, st, k)
         k += 1
-    K = k
-    out = {c: a[:K].copy() for c, a in rec.items()}
-    out["event"] = ev_of[:K].copy()
-    out["z"] = z
-    out["waypoints"] = W
-    out["speed"] = V
-    out["skipped"] = skipped
-    out["t"] = dt * np.arange(K)
+    out = {c: a[:k].copy() for c, a in rec.items()}
+    out["event"] = ev_of[:k].copy()
+    out["z"] = fp.z
+    out["waypoints"] = fp.W
+    out["speed"] = fp.V
+    out["skipped"] = st.skipped
+    out["t"] = fp.dt * np.arange(k)
     return out
 
 
-def _goal_courses(params: DBNParameters, airport) -> tuple:
+def goal_courses(params: DBNParameters, airport) -> tuple:
     """Gate course (east, north) of each goal of ``params`` (``goal_index`` order) at ``airport``.
 
     Threshold: the landing direction of its runway end; 45° entry point: the downwind direction
-    (the opposite). A goal the airport does not list gets (0, 0) (flown to directly).
+    (the opposite). A goal the airport does not list gets (0, 0) (flown to directly). The
+    directions of the goal-event gates (:class:`hier_intent.inference.extraction.GoalEventRules`),
+    used as :attr:`FullModelOptions.goal_course`.
+
+    Parameters
+    ----------
+    params : DBNParameters
+    airport : Airport
+
+    Returns
+    -------
+    tuple of (east, north)
+        One unit vector (or (0, 0)) per goal.
     """
     by_name = {g.name: g for g in airport.goal_states()}
     out = []
@@ -1070,6 +1236,82 @@ def _goal_courses(params: DBNParameters, airport) -> tuple:
         dvec = dvec if g.kind == "threshold" else -dvec
         out.append((float(dvec[0]), float(dvec[1])))
     return tuple(out)
+
+
+def _sampling_setup(params: DBNParameters, n_flights: int, rng, airport, dt: float, max_events: int,
+                    error_model: ADSBErrorModel | None, options: FullModelOptions | None, behavior: str | None):
+    """Check :func:`sample_flights`' arguments; the (conditioned) parameters, error model, options and field elevation."""
+    import dataclasses
+
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError("rng must be a numpy.random.Generator")
+    if int(n_flights) < 1 or int(max_events) < 1:
+        raise ValueError("n_flights and max_events must be ≥ 1")
+    em = ADSBErrorModel() if error_model is None else error_model
+    if not np.isclose(dt, em.report_period_s):
+        raise ValueError(f"dt = {dt} s must equal the error model's report period {em.report_period_s} s")
+    o = dataclasses.replace(options or FullModelOptions(), dt=float(dt))
+    if behavior is not None:
+        if behavior not in BEHAVIORS:
+            raise ValueError(f"behavior must be one of {BEHAVIORS}")
+        b = BEHAVIORS.index(behavior)
+        params = dataclasses.replace(params, behavior_prior=np.eye(2)[b], behavior_transition=np.eye(2))
+    ap = airport if airport is not None else (params.airport or None)
+    if isinstance(ap, str):
+        from .airports import load_airport
+        ap = load_airport(ap)
+    if ap is not None and o.goal_course is None:
+        o = dataclasses.replace(o, goal_course=goal_courses(params, ap))
+    elevation = float(ap.elevation_m) if ap is not None else 0.0
+    return params, em, o, elevation
+
+
+def _event_goals(params: DBNParameters, z: np.ndarray) -> np.ndarray:
+    """Goal of each event: index of the first complying goal state of its complying run (``n_goals``: none)."""
+    S = params.n_states
+    goal_of = np.full(len(z), params.n_goals, np.int64)
+    nxt = params.n_goals
+    for t in range(len(z) - 1, -1, -1):
+        if z[t] >= S:
+            nxt = params.n_goals
+        elif z[t] in params.goal_index:
+            nxt = int(np.flatnonzero(params.goal_index == z[t])[0])
+        goal_of[t] = nxt
+    return goal_of
+
+
+def _flight_tables(params: DBNParameters, fl: dict, fid: str, i: int, em: ADSBErrorModel, elevation: float):
+    """One sampled flight ``fl`` (:func:`_full_flight`) as reports, its true trajectory and the DBN labels.
+
+    The ADS-B reports are measured here (:func:`hier_intent.measurement.measure_batch`, draws
+    recorded as Pyro sites ``adsb{i}_*``).
+    """
+    from .measurement import REPORT_COLUMNS, measure_batch
+    from .simulator.trajectory import TrueTrajectory
+
+    S = params.n_states
+    K = len(fl["t"])
+    pos = np.column_stack([fl["e"], fl["n"], fl["u"]])
+    vel = np.column_stack([fl["ve"], fl["vn"]])
+    y = measure_batch(_PyroDraws(f"adsb{i}_"), pos[:, None, :], vel[:, None, :], em, elevation)
+    reports = pd.DataFrame({"flight_id": np.full(K, fid, dtype=object), "t": fl["t"],
+                            **{c: y[c][:, 0] for c in REPORT_COLUMNS[2:]}})
+    ev = fl["event"]
+    zk = fl["z"][ev]
+    goal_of = _event_goals(params, fl["z"])
+    speed = np.hypot(fl["ve"], fl["vn"])
+    beh = Behavior.COMPLYING if np.all(zk < S) else Behavior.NON_COMPLYING
+    traj = TrueTrajectory(flight_id=fid, t=fl["t"], east=fl["e"], north=fl["n"], alt=fl["u"],
+                          v_east=fl["ve"], v_north=fl["vn"], v_up=fl["vu"], airspeed=speed,
+                          heading=np.mod(np.arctan2(fl["ve"], fl["vn"]), 2 * np.pi),
+                          turn_rate=fl["omega"], on_ground=np.zeros(K, bool), behavior=beh,
+                          operation="dbn", runway=None)
+    labels = pd.DataFrame({
+        "behavior": np.where(zk < S, BEHAVIORS[0], BEHAVIORS[1]).astype(object),
+        "goal": np.array([params.goal_names[g] for g in goal_of[ev]], dtype=object),
+        "dbn_event": ev, "dbn_nav_state": np.where(zk < S, zk, -1), "dbn_goal_index": goal_of[ev],
+        "dbn_skipped": np.isin(ev, fl["skipped"])})
+    return reports, traj, labels
 
 
 def sample_flights(params: DBNParameters, n_flights: int, rng: np.random.Generator, *, airport=None, dt: float = 1.0,
@@ -1112,149 +1354,26 @@ def sample_flights(params: DBNParameters, n_flights: int, rng: np.random.Generat
         (event index), ``dbn_nav_state`` (the state flown to, −1 non-complying), ``dbn_goal_index``
         (index into ``params.goal_names``) and ``dbn_skipped`` (waypoint given up).
     """
-    import dataclasses
-
     import pyro
     import torch
-    from pyro import poutine
 
-    from .measurement import REPORT_COLUMNS, measure_batch
-    from .simulator.trajectory import TrueTrajectory, truth_frame
+    from .measurement import REPORT_COLUMNS
+    from .simulator.trajectory import truth_frame
 
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError("rng must be a numpy.random.Generator")
-    if int(n_flights) < 1 or int(max_events) < 1:
-        raise ValueError("n_flights and max_events must be ≥ 1")
-    em = ADSBErrorModel() if error_model is None else error_model
-    if not np.isclose(dt, em.report_period_s):
-        raise ValueError(f"dt = {dt} s must equal the error model's report period {em.report_period_s} s")
-    o = dataclasses.replace(options or FullModelOptions(), dt=float(dt))
-    if behavior is not None:
-        if behavior not in BEHAVIORS:
-            raise ValueError(f"behavior must be one of {BEHAVIORS}")
-        b = BEHAVIORS.index(behavior)
-        params = dataclasses.replace(params, behavior_prior=np.eye(2)[b], behavior_transition=np.eye(2))
-    ap = airport if airport is not None else (params.airport or None)
-    if isinstance(ap, str):
-        from .airports import load_airport
-        ap = load_airport(ap)
-    if ap is not None and o.goal_course is None:
-        o = dataclasses.replace(o, goal_course=_goal_courses(params, ap))
-    elevation = float(ap.elevation_m) if ap is not None else 0.0
-    S = params.n_states
-    gnames = params.goal_names
+    params, em, o, elevation = _sampling_setup(params, n_flights, rng, airport, dt, max_events, error_model,
+                                               options, behavior)
     seed = int(rng.integers(2**63 - 1))
-    trajs, extras, reports = [], [], []
+    reports, trajs, labels = [], [], []
     with torch.random.fork_rng(devices=[]), pyro.get_param_store().scope():
         torch.manual_seed(seed)
         for i in range(int(n_flights)):
-            fid = f"{id_prefix}-{i:04d}"
             fl = dbn_model(params, T=int(max_events), full=True, full_options=o)
-            K = len(fl["t"])
-            pos = np.column_stack([fl["e"], fl["n"], fl["u"]])
-            vel = np.column_stack([fl["ve"], fl["vn"]])
-            y = measure_batch(_PyroDraws(f"adsb{i}_"), pos[:, None, :], vel[:, None, :], em, elevation)
-            reports.append(pd.DataFrame({"flight_id": np.full(K, fid, dtype=object), "t": fl["t"],
-                                         **{c: y[c][:, 0] for c in REPORT_COLUMNS[2:]}}))
-            z = fl["z"]
-            ev = fl["event"]
-            zk = z[ev]
-            # goal of each event: the first complying goal state of its complying run ("none" if NC)
-            goal_of = np.full(len(z), params.n_goals, np.int64)
-            nxt = params.n_goals
-            for t in range(len(z) - 1, -1, -1):
-                if z[t] >= S:
-                    nxt = params.n_goals
-                elif z[t] in params.goal_index:
-                    nxt = int(np.flatnonzero(params.goal_index == z[t])[0])
-                goal_of[t] = nxt
-            speed = np.hypot(fl["ve"], fl["vn"])
-            beh = Behavior.COMPLYING if np.all(zk < S) else Behavior.NON_COMPLYING
-            trajs.append(TrueTrajectory(flight_id=fid, t=fl["t"], east=fl["e"], north=fl["n"], alt=fl["u"],
-                                        v_east=fl["ve"], v_north=fl["vn"], v_up=fl["vu"], airspeed=speed,
-                                        heading=np.mod(np.arctan2(fl["ve"], fl["vn"]), 2 * np.pi),
-                                        turn_rate=fl["omega"], on_ground=np.zeros(K, bool), behavior=beh,
-                                        operation="dbn", runway=None))
-            skipped = np.isin(ev, fl["skipped"])
-            extras.append(pd.DataFrame({
-                "behavior": np.where(zk < S, BEHAVIORS[0], BEHAVIORS[1]).astype(object),
-                "goal": np.array([gnames[g] for g in goal_of[ev]], dtype=object),
-                "dbn_event": ev, "dbn_nav_state": np.where(zk < S, zk, -1), "dbn_goal_index": goal_of[ev],
-                "dbn_skipped": skipped}))
+            r, tr, lab = _flight_tables(params, fl, f"{id_prefix}-{i:04d}", i, em, elevation)
+            reports.append(r)
+            trajs.append(tr)
+            labels.append(lab)
     truth = truth_frame(trajs)
-    ex = pd.concat(extras, ignore_index=True)
-    truth["behavior"] = ex["behavior"].to_numpy()
-    truth["goal"] = ex["goal"].to_numpy()
-    for c in ("dbn_event", "dbn_nav_state", "dbn_goal_index", "dbn_skipped"):
+    ex = pd.concat(labels, ignore_index=True)
+    for c in ("behavior", "goal", "dbn_event", "dbn_nav_state", "dbn_goal_index", "dbn_skipped"):
         truth[c] = ex[c].to_numpy()
     return pd.concat(reports, ignore_index=True)[list(REPORT_COLUMNS)], truth
-
-
-def plot_dbn_samples(params: DBNParameters, reports: pd.DataFrame, truth: pd.DataFrame, path, *, airport=None,
-                     flight_ids=None, max_flights: int = 8, title: str | None = None, dpi: int = 120):
-    """Sampled flights over the airport with the navigation states (style of :mod:`hier_intent.plotting`).
-
-    Left: ground tracks (reports; solid where the truth is complying, dotted where non-complying),
-    the state means coloured by kind (:data:`hier_intent.plotting.KIND_COLORS`). Right: altitude
-    profiles.
-
-    Parameters
-    ----------
-    params : DBNParameters
-    reports, truth : DataFrame
-        From :func:`sample_flights`.
-    path : path-like
-        Output PNG.
-    airport : Airport or str, optional
-        Default ``params.airport``.
-    flight_ids : sequence of str, optional
-    max_flights : int
-    title : str, optional
-    dpi : int
-
-    Returns
-    -------
-    Path
-    """
-    from matplotlib import colormaps
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from .airports import load_airport
-    from .plotting import KIND_COLORS, draw_airport, save_png, style_track_axes
-    from .units import m_to_ft
-
-    ap = load_airport(airport or params.airport) if not hasattr(airport, "runways") else airport
-    ids = list(pd.unique(reports["flight_id"])) if flight_ids is None else [str(f) for f in flight_ids]
-    ids = ids[:int(max_flights)]
-    if not ids:
-        raise ValueError("no flights to plot")
-    fig = Figure(figsize=(13.0, 6.0), dpi=dpi, layout="constrained")
-    FigureCanvasAgg(fig)
-    ax_g, ax_a = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.15, 1.0]})
-    draw_airport(ax_g, ap, scale_m=1000.0)
-    sc = 1000.0
-    for kc, kind in enumerate(KIND_NAMES):
-        m = params.nav_kind == kc
-        if m.any():
-            ax_g.scatter(params.nav_mean[m, 0] / sc, params.nav_mean[m, 1] / sc, s=28, marker="s",
-                         color=KIND_COLORS[kind.value], alpha=0.7, zorder=6, label=f"state {kind.value}")
-    cmap = colormaps["tab10"]
-    for i, fid in enumerate(ids):
-        r = reports[reports["flight_id"] == fid]
-        tr = truth[truth["flight_id"] == fid]
-        if len(r) == 0:
-            raise ValueError(f"flight {fid} not in the reports")
-        c = cmap(i % 10)
-        comp = (tr["behavior"].to_numpy() == BEHAVIORS[0])
-        e, n = r["east_m"].to_numpy() / sc, r["north_m"].to_numpy() / sc
-        t_min = (r["t"].to_numpy(float) - float(r["t"].iloc[0])) / 60.0
-        for mask, ls in ((comp, "-"), (~comp, ":")):
-            ee, nn = np.where(mask, e, np.nan), np.where(mask, n, np.nan)
-            ax_g.plot(ee, nn, color=c, lw=1.1, ls=ls, zorder=3)
-            ax_a.plot(t_min, np.where(mask, m_to_ft(r["alt_m"].to_numpy()), np.nan), color=c, lw=1.0, ls=ls)
-        ax_g.plot(e[0], n[0], "o", color=c, ms=4, zorder=4, label=f"{fid} → {tr['goal'].iloc[0]}")
-    ax_g.plot([], [], color="k", ls=":", label="non-complying")
-    style_track_axes(ax_g, ax_a, ap, "km", legend_ncol=2, altitude_label="reported altitude above the field (ft)")
-    fig.suptitle(title or f"{ap.name}: {len(ids)} flights sampled from the DBN")
-    return save_png(fig, path)

@@ -12,7 +12,6 @@ from hier_intent.dbn import (
     FullModelOptions,
     dbn_model,
     kind_codes,
-    plot_dbn_samples,
     product_log_likelihood,
     sample_events,
     sample_flights,
@@ -246,17 +245,25 @@ def test_dbn_model_input_checks(params):
 
 
 def test_plot_dbn_samples(flights, params, tmp_path):
+    from matplotlib.figure import Figure
+
+    from hier_intent.plotting import plot_dbn_samples
+
     rep, truth = flights
-    out = plot_dbn_samples(params, rep, truth, tmp_path / "s.png", max_flights=4)
+    fig = plot_dbn_samples(params, rep, truth, tmp_path / "s.png", max_flights=4)
+    out = tmp_path / "s.png"
+    assert isinstance(fig, Figure) and len(fig.axes) == 2
     assert out.exists() and out.stat().st_size > 10_000
+    assert isinstance(plot_dbn_samples(params, rep, truth, max_flights=2), Figure)  # saving is optional
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.png"]
     with pytest.raises(ValueError):
         plot_dbn_samples(params, rep, truth, tmp_path / "x.png", flight_ids=["nope"])
 
 
 def test_goal_courses_are_the_gate_directions(params):
-    from hier_intent.dbn import _goal_courses
+    from hier_intent.dbn import goal_courses
 
-    c = dict(zip(params.goal_names, _goal_courses(params, load_airport("thesis"))))
+    c = dict(zip(params.goal_names, goal_courses(params, load_airport("thesis"))))
     np.testing.assert_allclose(c["threshold_27"], [-1.0, 0.0], atol=1e-9)  # landing west on 27
     np.testing.assert_allclose(c["entry45_27"], [1.0, 0.0], atol=1e-9)     # downwind of 27: east
     np.testing.assert_allclose(c["threshold_09"], [1.0, 0.0], atol=1e-9)

@@ -339,11 +339,15 @@ def test_read_opensky_rejects_missing_columns():
 def test_plot_flights_with_truth(tmp_path):
     trs = _trajectories()
     rep = simulate_reports(trs, np.random.default_rng(SEED))
-    out = plot_flights(rep, "thesis", truth=truth_frame(trs), path=tmp_path / "p.png", max_flights=2,
+    fig = plot_flights(rep, "thesis", truth=truth_frame(trs), path=tmp_path / "p.png", max_flights=2,
                        distance_unit="NM")
     import matplotlib.image as mpimg
+    from matplotlib.figure import Figure
 
-    img = mpimg.imread(out)
+    assert isinstance(fig, Figure)
+    ax_g, ax_a = fig.axes
+    assert ax_g.get_xlabel() == "east (NM)" and len(ax_a.get_lines()) >= 4  # 2 flights + their truth
+    img = mpimg.imread(tmp_path / "p.png")
     assert img.shape[0] > 500 and img.shape[1] > 1000
     assert img[..., :3].std() > 0.05  # not blank
     with pytest.raises(ValueError, match="not in the reports"):

@@ -212,8 +212,9 @@ def test_cli_learns_trajair_fixture_at_kbtp(tmp_path, capsys):
 
 def test_plot_navigation_model(em_fit, data, tmp_path):
     ap, ds, table = data
-    p = plot_navigation_model(em_fit.model_, ap, tmp_path / "f.png", tracks=ds.reports, max_tracks=20)
-    assert p.stat().st_size > 50_000
+    fig = plot_navigation_model(em_fit.model_, ap, tmp_path / "f.png", tracks=ds.reports, max_tracks=20)
+    assert len(fig.axes) == 4
+    assert (tmp_path / "f.png").stat().st_size > 50_000
     with pytest.raises(ValueError, match="min_transition"):
         plot_navigation_model(em_fit.model_, ap, tmp_path / "g.png", min_transition=0.0)
 

@@ -128,8 +128,9 @@ def test_day_index_follows_frame_restarts():
 
 
 def test_plot_fixture_tracks(tmp_path, fixture_reports, kbtp):
-    out = plot_flights(fixture_reports, kbtp, path=tmp_path / "kbtp.png", max_flights=5)
-    assert out.stat().st_size > 20_000
+    fig = plot_flights(fixture_reports, kbtp, path=tmp_path / "kbtp.png", max_flights=5)
+    assert len(fig.axes) == 2
+    assert (tmp_path / "kbtp.png").stat().st_size > 20_000
 
 
 # ---------------------------------------------------------------- full 7days1 (marked trajair)

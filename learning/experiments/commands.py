@@ -97,7 +97,7 @@ def parse_k(text: str):
 
 def _cmd_learn(args) -> str:
     from hier_intent.airports import load_airport
-    from hier_intent.inference.extraction import available_cores
+    from hier_intent.parallel import available_cores
 
     from ..navigation_learner import NavigationModelLearner
 
@@ -126,8 +126,8 @@ def _cmd_learn(args) -> str:
     if args.figure:
         from hier_intent.plotting import plot_navigation_model
 
-        p = plot_navigation_model(learner.model_, airport, args.figure, tracks=reports)
-        fig = f", figure → {p}"
+        plot_navigation_model(learner.model_, airport, args.figure, tracks=reports)
+        fig = f", figure → {Path(args.figure)}"
     m = learner.metrics()
     ds = learner.model_.data_summary
     dt = time.perf_counter() - t0
