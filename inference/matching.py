@@ -238,9 +238,11 @@ def with_inference_settings(model: NavigationModel, match_gate_sigma=None, no_hi
 
 def with_match_gate(model: NavigationModel, gate_sigma) -> NavigationModel:
     """A copy of ``model`` with the matching gate ``gate_sigma`` (other settings kept)."""
-    rec = model.learner if isinstance(model.learner, dict) else {}
-    return with_inference_settings(model, gate_sigma, rec.get(NO_HISTORY_KEY), start_state_min=rec.get(START_STATES_KEY),
-                                   q_dist_sd_max_m=rec.get(DIST_SD_MAX_KEY))
+    from .config import MatchingConfig
+
+    m = MatchingConfig.from_model(model)
+    return with_inference_settings(model, gate_sigma, m.no_history_resets, start_state_min=m.start_state_min,
+                                   q_dist_sd_max_m=m.q_dist_sd_max_m)
 
 
 @dataclass(frozen=True, eq=False)
@@ -306,28 +308,36 @@ class ModelArrays:
     entry: tuple | None = None
 
     @classmethod
-    def from_model(cls, model: NavigationModel) -> "ModelArrays":
-        if isinstance(model, ModelArrays):
+    def from_model(cls, model: NavigationModel, matching=None) -> "ModelArrays":
+        """Arrays of ``model`` with the online-inference settings ``matching``
+        (:class:`hier_intent.inference.config.MatchingConfig`; None: what the model file records,
+        :meth:`~hier_intent.inference.config.MatchingConfig.from_model`)."""
+        if isinstance(model, ModelArrays) and matching is None:
             return model
+        if isinstance(model, ModelArrays):
+            model = model.model
         if not isinstance(model, NavigationModel):
             raise ValueError(f"expected a NavigationModel, got {type(model).__name__}")
         means = model.means
         var_h, var_v = model.var_h, model.var_v
         P = model.transitions.toarray()
         diff = means[:, None, :] - means[None, :, :]
-        rec = model.learner if isinstance(model.learner, dict) else {}
+        if matching is None:
+            from .config import MatchingConfig
+
+            matching = MatchingConfig.from_model(model)
         return cls(model=model, means=means, var_h=var_h, var_v=var_v, sd_h=np.sqrt(var_h),
                    sd_v=np.sqrt(var_v), kind=np.array([KIND_CODES[k] for k in model.kinds], np.int8),
                    P=P, reach=P > 0, terminal=np.diag(P) > 0, O=model.observation.toarray(),
                    goals=np.asarray(model.goal_states, np.int64),
                    names=tuple(s.name or f"s{s.index}" for s in model.states),
                    step=np.sqrt(np.einsum("ijk,ijk->ij", diff, diff)),
-                   log_q0_min=match_gate_log_q0(rec.get(MATCH_GATE_KEY)),
-                   no_history_resets=bool(rec.get(NO_HISTORY_KEY, False)),
-                   start=start_state_mask(model.initial, rec.get(START_STATES_KEY)),
-                   dist_var_h=(None if rec.get(DIST_SD_MAX_KEY) is None
-                               else distance_var_h(var_h, rec.get(DIST_SD_MAX_KEY))),
-                   entry=_entry_arrays(rec.get(ENTRY_POINTS_KEY)))
+                   log_q0_min=match_gate_log_q0(matching.match_gate_sigma),
+                   no_history_resets=matching.no_history_resets,
+                   start=start_state_mask(model.initial, matching.start_state_min),
+                   dist_var_h=(None if matching.q_dist_sd_max_m is None
+                               else distance_var_h(var_h, matching.q_dist_sd_max_m)),
+                   entry=_entry_arrays(matching.entry_points))
 
     @property
     def n_states(self) -> int:

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -39,9 +39,9 @@ from hier_intent.navigation import NavigationModel
 from hier_intent.units import time_seconds
 
 from .baselines import NO_INTENT_WINDOW_S, mode_only, state_only
-from .classifier import COMPLYING, UNKNOWN, BehaviorResult, ClassifierParams, classify_behavior
+from .classifier import COMPLYING, UNKNOWN, BehaviorResult, classify_behavior
+from .config import DEFAULT_LOOKAHEAD_S, IntentConfig
 from .estimation import EstimatorConfig, FleetEstimator, FleetUpdate, ReportStatus, SlotPool
-from .extraction import GoalEventRules
 from .matching import (
     KIND_CODES,
     GateArrays,
@@ -56,16 +56,15 @@ from .matching import (
     next_state_likelihood,
     previous_state_step,
 )
-from .search import PathSet, SearchParams, search_paths
-from .trajectory import TrajectoryParams, TrajectorySet, build_trajectories, combine_paths
+from .search import PathSet, search_paths
+from .trajectory import TrajectorySet, build_trajectories, combine_paths
 
-__all__ = ["ReportBatch", "IntentParams", "IntentMemory", "NavigationObservations", "Prediction", "IntentUpdate",
-           "IntentTracker", "intent_pipeline", "observe_navigation_states", "predict", "predict_reports",
-           "classify_reports", "stream_reports", "method_predictions", "prediction_errors", "METHODS",
+__all__ = ["ReportBatch", "IntentConfig", "IntentParams", "IntentMemory", "NavigationObservations", "Prediction",
+           "IntentUpdate", "IntentTracker", "intent_pipeline", "observe_navigation_states", "predict", "predict_reports",
+           "PathPrediction", "search_intent_paths", "predict_paths", "resolve_config", "estimator_for_data",
+           "classify_reports", "stream_reports", "method_predictions", "METHODS",
            "DEFAULT_LOOKAHEAD_S", "STAGES", "SOURCE_INTENT", "SOURCE_MODE_ONLY", "SOURCE_NONE"]
 
-#: Default look-ahead times: 10 s steps to 300 s (thesis §6.1.3 window 40–300 s).
-DEFAULT_LOOKAHEAD_S = np.arange(10.0, 301.0, 10.0)
 #: Stages timed by :func:`intent_pipeline` (``timer`` argument).
 STAGES = ("estimation", "matching", "next_state", "classification", "search", "trajectory")
 #: :attr:`Prediction.source` codes.
@@ -98,54 +97,9 @@ class ReportBatch:
     v_north: np.ndarray
 
 
-@dataclass(frozen=True)
-class IntentParams:
-    """Parameters of the intent layer.
-
-    Attributes
-    ----------
-    classifier : ClassifierParams
-    search : SearchParams
-    trajectory : TrajectoryParams
-    lookahead_s : (Q,) s
-        Times at which positions are predicted (default 10, 20, …, 300 s).
-    history_s : float, s
-        Length of the per-aircraft position history used to place MCPs (64 s).
-    search_paths : bool
-        Run the path search and trajectory generation (False: classification only).
-    warmup_s : float, s
-        MCPs whose change time lies within this of the aircraft's (re)initialisation are not
-        observations (10 s; the learner's ``at_start`` rule, :mod:`hier_intent.inference.extraction`).
-    include_at_start : bool
-        Use those MCPs anyway (as a learner trained with ``include_at_start``).
-    goal_rules : GoalEventRules
-        When the track "reaches" a goal state (:class:`hier_intent.inference.extraction.GoalEventRules`).
-    goal_delay_s : float, s
-        A goal event waits this long before it is filtered (10 s) [choose], so that MCPs with an
-        earlier change time, which the CUSUM declares a few reports late, go first — the order
-        of the learner's offline sequences.
-    """
-
-    classifier: ClassifierParams = field(default_factory=ClassifierParams)
-    search: SearchParams = field(default_factory=SearchParams)
-    trajectory: TrajectoryParams = field(default_factory=TrajectoryParams)
-    lookahead_s: tuple = tuple(DEFAULT_LOOKAHEAD_S.tolist())
-    history_s: float = 64.0
-    search_paths: bool = True
-    warmup_s: float = 10.0
-    include_at_start: bool = False
-    goal_rules: GoalEventRules = field(default_factory=GoalEventRules)
-    goal_delay_s: float = 10.0
-
-    def __post_init__(self):
-        la = np.asarray(self.lookahead_s, float)
-        if la.ndim != 1 or la.size == 0 or not np.all(np.isfinite(la)) or np.any(la < 0):
-            raise ValueError("lookahead_s must be a non-empty list of finite times ≥ 0")
-        if not self.history_s >= 1:
-            raise ValueError("history_s must be ≥ 1 s")
-        if not (self.warmup_s >= 0 and self.goal_delay_s >= 0):
-            raise ValueError("warmup_s and goal_delay_s must be ≥ 0")
-        object.__setattr__(self, "lookahead_s", tuple(float(v) for v in la))
+#: The intent layer's parameters are part of :class:`~hier_intent.inference.config.IntentConfig`
+#: (kept under this name for existing callers).
+IntentParams = IntentConfig
 
 
 #: Fields of :class:`IntentMemory` with their empty values (per aircraft).
@@ -349,7 +303,7 @@ def _mcp_arrays(est: FleetUpdate, row_of: dict):
 
 
 def observe_navigation_states(ma: ModelArrays, memory: IntentMemory, est: FleetUpdate, gates: GateArrays,
-                              params: IntentParams) -> NavigationObservations:
+                              params: IntentConfig) -> NavigationObservations:
     """Observed navigation states of this call → P(S(0)) (alg. 2, eq. 5.5), updating ``memory``.
 
     Observations: the call's MCPs of a TCP kind (not within ``warmup_s`` of the aircraft's
@@ -444,26 +398,87 @@ def detect_goal_events(memory: IntentMemory, gates: GateArrays, t, kin: Kinemati
     memory.prev_vel[rows] = kin.velocity[rows]
 
 
-def predict(ma: ModelArrays, paths: PathSet, kin: Kinematics, behavior: BehaviorResult, valid,
-            params: IntentParams) -> Prediction:
-    """Trajectories of every path (§5.4.2) and the propagation baselines (§5.4.1)."""
-    la = np.asarray(params.lookahead_s, float)
-    traj = build_trajectories(ma, paths, kin, params.trajectory)
+@dataclass
+class PathPrediction:
+    """Predicted positions of B aircraft from their paths (§5.4.2), as :func:`predict` forms them.
+
+    Attributes
+    ----------
+    mean : (B, Q, 3) m
+        Probability-weighted mean over the aircraft's paths (eq. 5.1); ``fallback`` where it has none.
+    most_likely : (B, Q, 3) m
+        The path whose first segment is most likely; ``fallback`` where it has none.
+    combined : TrajectorySet
+        :func:`hier_intent.inference.trajectory.combine_paths` of the paths (``most_likely_path``:
+        each aircraft's most likely path row, −1: none).
+    trajectories : TrajectorySet-like
+        :func:`hier_intent.inference.trajectory.build_trajectories` of the paths (``end_time``,
+        ``searched_end_time``, …).
+    positions : (n, Q, 3) m
+        Each path's position at the look-ahead times.
+    """
+
+    mean: np.ndarray
+    most_likely: np.ndarray
+    combined: TrajectorySet
+    trajectories: object
+    positions: np.ndarray
+
+
+def search_intent_paths(ma: ModelArrays, p_next, kin: Kinematics, active, config: IntentConfig,
+                        goals=None) -> PathSet:
+    """The tracker's path search (algs. 5–6) for B aircraft: :func:`hier_intent.inference.search.search_paths`
+    from P(s(1)) ``p_next`` (B, S) with the trajectory model's speed and ``config.search``.
+
+    ``active`` (B,) bool: aircraft searched (the tracker: valid and classified complying);
+    ``goals`` (B,) int, optional: known goal state per aircraft (−1: none) → informed search.
+    """
+    return search_paths(ma, p_next, kin.position, config.trajectory.speed(kin.speed), config.search,
+                        active=active, goal=goals)
+
+
+def predict_paths(ma: ModelArrays, paths: PathSet, kin: Kinematics, config: IntentConfig,
+                  fallback) -> PathPrediction:
+    """Trajectories of every path (§5.4.2) combined per aircraft (eq. 5.1), the tracker's prediction.
+
+    Parameters
+    ----------
+    ma : ModelArrays
+    paths : PathSet
+    kin : Kinematics
+    config : IntentConfig
+        ``trajectory`` and ``lookahead_s`` (Q look-ahead times).
+    fallback : (B, Q, 3) m
+        The no-intent prediction of an aircraft without a path: the mode-only propagation (§5.4.1),
+        also the residual candidate of :func:`~hier_intent.inference.trajectory.combine_paths` when
+        ``trajectory.residual_candidate``.
+    """
+    la = config.lookahead
+    tp = config.trajectory
+    traj = build_trajectories(ma, paths, kin, tp)
     pos = traj.positions(la)
+    ts = combine_paths(paths, pos, traj.within_path(la), la, residual=fallback if tp.residual_candidate else None,
+                       residual_window_s=tp.residual_window_s)  # §5.4.1 candidate
+    has = paths.n_paths > 0
+    mean = np.where(has[:, None, None], ts.mean, fallback)
+    most = np.where(has[:, None, None], ts.most_likely, fallback)
+    return PathPrediction(mean, most, ts, traj, pos)
+
+
+def predict(ma: ModelArrays, paths: PathSet, kin: Kinematics, behavior: BehaviorResult, valid,
+            params: IntentConfig) -> Prediction:
+    """Trajectories of every path (§5.4.2, :func:`predict_paths`) and the propagation baselines (§5.4.1)."""
+    la = params.lookahead
     so = state_only(kin, la)
     mo = mode_only(kin, la)
-    ts = combine_paths(paths, pos, traj.within_path(la), la,
-                       residual=mo if params.trajectory.residual_candidate else None,  # §5.4.1 candidate
-                       residual_window_s=params.trajectory.residual_window_s)
+    pp = predict_paths(ma, paths, kin, params, mo)
     has = paths.n_paths > 0
-    mean = np.where(has[:, None, None], ts.mean, mo)
-    most = np.where(has[:, None, None], ts.most_likely, mo)
     source = np.where(~valid, SOURCE_NONE, np.where(has, SOURCE_INTENT, SOURCE_MODE_ONLY)).astype(np.int8)
-    return Prediction(la, mean, most, source, ts, so, mo)
+    return Prediction(la, pp.mean, pp.most_likely, source, pp.combined, so, mo)
 
 
 def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: IntentMemory, ma: ModelArrays,
-                    gates: GateArrays, params: IntentParams, goals=None, timer: dict | None = None) -> IntentUpdate:
+                    gates: GateArrays, params: IntentConfig, goals=None, timer: dict | None = None) -> IntentUpdate:
     """The whole chain for one report of each of B aircraft (module docstring).
 
     Parameters
@@ -477,7 +492,7 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
     ma : ModelArrays
     gates : GateArrays
         The model's goal states as gates (goal events are observations).
-    params : IntentParams
+    params : IntentConfig
     goals : (B,) int, optional
         Known goal state per aircraft (−1: none) → informed search (alg. 6).
     timer : dict, optional
@@ -518,8 +533,7 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
         beh.behavior[~valid] = UNKNOWN
     with _timed(timer, "search"):  # algs. 5–6
         active = valid & (beh.behavior == COMPLYING) & params.search_paths
-        paths = search_paths(ma, beh.p_next, kin.position, params.trajectory.speed(kin.speed), params.search,
-                             active=active, goal=goals)
+        paths = search_intent_paths(ma, beh.p_next, kin, active, params, goals)
     with _timed(timer, "trajectory"):  # §5.4
         pred = predict(ma, paths, kin, beh, valid, params)
     return IntentUpdate(list(reports.flight_ids), np.asarray(reports.t, float), est.status, valid, est, kin, obs,
@@ -556,29 +570,23 @@ class IntentTracker:
     Parameters
     ----------
     model : NavigationModel
-    estimator_config : EstimatorConfig, optional
-        Default :meth:`EstimatorConfig.thesis` (use the configuration the model was learned with:
-        :func:`hier_intent.inference.extraction.estimator_config_for` of the data chooses it the same way).
-    p_min : float
-        Minimum path probability (alg. 5; 0.05).
-    horizon_s : float, s
-        t_max of the path search (300 s).
-    lookahead_s : sequence of float, s, optional
-        Prediction times (default 10, 20, …, 300 s).
-    p_cl_min, tau_cl : float
-        Classifier parameters (:class:`~hier_intent.inference.classifier.ClassifierParams`).
-    p_min_informed, horizon_informed_s : float, optional
-        Looser values for the informed search (default: the same).
-    trajectory : TrajectoryParams, optional
-    history_s : float, s
-        Position history for placing MCPs.
+    config : IntentConfig or EstimatorConfig, optional
+        Every inference setting (:class:`~hier_intent.inference.config.IntentConfig`). Default
+        :meth:`IntentConfig.from_model` of the model: the estimator, observation rules and
+        matching settings the model was learned with (a model without a ``learner`` record: the
+        thesis's). An :class:`EstimatorConfig` replaces only the estimator of that default.
     capacity : int
         Initial number of aircraft slots (grows by doubling).
-    search : bool
-        Search paths and predict trajectories (False: behavior classification only).
-    warmup_s, include_at_start, goal_rules : optional
-        The observation rules (:class:`IntentParams`); default: what the model's ``learner``
-        record says it was learned with, else 10 s, False, ``GoalEventRules()``.
+    **overrides
+        Single settings on top of ``config`` (:meth:`IntentConfig.replace_settings`: ``p_min``,
+        ``horizon_s``, ``lookahead_s``, ``p_cl_min``, ``tau_cl``, ``p_min_informed``,
+        ``horizon_informed_s``, ``trajectory``, ``history_s``, ``warmup_s``, ``include_at_start``,
+        ``goal_rules``, …; ``search=False`` is ``search_paths=False``: behavior classification only).
+
+    Attributes
+    ----------
+    config : IntentConfig
+        The settings in use (also ``params``).
 
     Examples
     --------
@@ -589,32 +597,14 @@ class IntentTracker:
     [0]
     """
 
-    def __init__(self, model: NavigationModel, estimator_config: EstimatorConfig | None = None, *,
-                 p_min: float = 0.05, horizon_s: float = 300.0, lookahead_s=None, p_cl_min: float = 1e-4,
-                 tau_cl: float = 10.0, p_min_informed: float | None = None, horizon_informed_s: float | None = None,
-                 trajectory: TrajectoryParams | None = None, history_s: float = 64.0, capacity: int = 64,
-                 search: bool = True, warmup_s: float | None = None, include_at_start: bool | None = None,
-                 goal_rules: GoalEventRules | None = None):
+    def __init__(self, model: NavigationModel, config: IntentConfig | EstimatorConfig | None = None, *,
+                 capacity: int = 64, **overrides):
         self.model = model
-        self.ma = ModelArrays.from_model(model)
-        rec = model.learner if isinstance(model.learner, dict) else {}
-        if goal_rules is None:
-            gr = rec.get("goal_rules")
-            goal_rules = GoalEventRules(**{k: v for k, v in gr.items() if k in GoalEventRules.__dataclass_fields__}) \
-                if isinstance(gr, dict) else GoalEventRules()
-        self.params = IntentParams(
-            classifier=ClassifierParams(p_cl_min, tau_cl),
-            search=SearchParams(p_min=p_min, t_max=horizon_s, p_min_informed=p_min_informed,
-                                t_max_informed=horizon_informed_s),
-            trajectory=trajectory if trajectory is not None else TrajectoryParams(),
-            lookahead_s=tuple(DEFAULT_LOOKAHEAD_S.tolist()) if lookahead_s is None else tuple(lookahead_s),
-            history_s=history_s, search_paths=bool(search),
-            warmup_s=float(rec.get("warmup_s", 10.0)) if warmup_s is None else float(warmup_s),
-            include_at_start=bool(rec.get("include_at_start", False)) if include_at_start is None
-            else bool(include_at_start),
-            goal_rules=goal_rules)
+        self.config = resolve_config(model, config, **overrides)
+        self.params = self.config
+        self.ma = ModelArrays.from_model(model, self.config.matching)
         self.gates = GateArrays.for_model(self.ma, self.params.goal_rules)
-        self.estimator = FleetEstimator(estimator_config, capacity=capacity)
+        self.estimator = FleetEstimator(self.config.estimator, capacity=capacity)
         self._W = int(np.ceil(self.params.history_s))
         self._goal_index = {self.ma.names[g]: int(g) for g in self.ma.goals}
         self._mem: IntentMemory | None = None
@@ -713,21 +703,41 @@ class IntentTracker:
 
 
 # ====================================================================== batch API
-def _lookahead_spec(spec) -> np.ndarray:
-    """Look-ahead times from a sequence, or a ``"start:stop:step"`` / ``"a,b,c"`` string."""
-    if spec is None:
-        return DEFAULT_LOOKAHEAD_S.copy()
-    if isinstance(spec, str):
-        try:
-            if ":" in spec:
-                a, b, c = (float(v) for v in spec.split(":"))
-                if c <= 0:
-                    raise ValueError
-                return np.arange(a, b + 0.5 * c, c)
-            return np.array([float(v) for v in spec.split(",") if v.strip()])
-        except ValueError:
-            raise ValueError(f"bad look-ahead specification {spec!r}: use start:stop:step or a,b,c") from None
-    return np.asarray(spec, float)
+def resolve_config(model: NavigationModel, config: IntentConfig | EstimatorConfig | None = None,
+                   reports: pd.DataFrame | None = None, **overrides) -> IntentConfig:
+    """The :class:`IntentConfig` of a call: ``config`` (default :meth:`IntentConfig.from_model`) with overrides.
+
+    Parameters
+    ----------
+    model : NavigationModel
+    config : IntentConfig or EstimatorConfig, optional
+        An :class:`EstimatorConfig` replaces the estimator of the model's configuration.
+    reports : DataFrame, optional
+        The data of the call; only for ``estimator="auto"``.
+    **overrides
+        :meth:`IntentConfig.replace_settings` names; also ``search`` (bool: ``search_paths``) and
+        ``estimator_config`` (= ``estimator``; None: the configuration's). ``estimator="auto"``
+        re-estimates the estimator from ``reports`` (:func:`estimator_for_data`) — the result then
+        depends on the batch, which the default (the model's recorded estimator) does not.
+    """
+    if isinstance(overrides.get("search"), (bool, np.bool_)):
+        overrides["search_paths"] = bool(overrides.pop("search"))
+    if "estimator_config" in overrides:
+        est = overrides.pop("estimator_config")
+        if est is not None:
+            overrides["estimator"] = est
+    if isinstance(config, EstimatorConfig):
+        overrides.setdefault("estimator", config)
+        config = None
+    if isinstance(overrides.get("estimator"), str):
+        if overrides["estimator"] != "auto" or reports is None:
+            raise ValueError('estimator must be an EstimatorConfig, or "auto" with the reports it is estimated from')
+        overrides["estimator"] = estimator_for_data(reports)
+    if config is None:
+        return IntentConfig.from_model(model, **overrides)
+    if not isinstance(config, IntentConfig):
+        raise ValueError(f"config must be an IntentConfig, got {type(config).__name__}")
+    return config.replace_settings(**overrides)
 
 
 def _prepare(reports: pd.DataFrame):
@@ -751,10 +761,16 @@ def _prepare(reports: pd.DataFrame):
 
 
 def _estimator_config(config, reports: pd.DataFrame):
-    """``"auto"`` → :func:`hier_intent.inference.extraction.estimator_config_for` of the data (the rule the
-    learner applies: position + velocity ADS-B, position-only raw ADS-B, or a resampled source)."""
-    if not (isinstance(config, str) and config == "auto"):
-        return config
+    """``"auto"`` → :func:`estimator_for_data` of the reports, anything else unchanged."""
+    if isinstance(config, str) and config == "auto":
+        return estimator_for_data(reports)
+    return config
+
+
+def estimator_for_data(reports: pd.DataFrame) -> EstimatorConfig:
+    """:func:`hier_intent.inference.extraction.estimator_config_for` of a reports table (the rule the
+    learner applies: position + velocity ADS-B, position-only raw ADS-B, or a resampled source,
+    whose noise is estimated from the table — so the result depends on which flights it holds)."""
     from .extraction import estimator_config_for
 
     d = pd.DataFrame({"flight_id": reports["flight_id"].astype(str).to_numpy(), "t": time_seconds(reports["t"])})
@@ -805,10 +821,9 @@ def stream_reports(tracker: "IntentTracker", reports: pd.DataFrame, goal=None, p
             bar.close()
 
 
-def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_config: EstimatorConfig | str | None = "auto",
-                    p_min: float = 0.05, horizon_s: float = 300.0, lookahead_s=None, goal=None, every: int = 1,
-                    p_cl_min: float = 1e-4, tau_cl: float = 10.0, airport: str | None = None,
-                    p_min_informed: float | None = None, progress: bool = False) -> pd.DataFrame:
+def predict_reports(model: NavigationModel, reports: pd.DataFrame, config: IntentConfig | None = None, *,
+                    goal=None, every: int = 1, airport: str | None = None, progress: bool = False,
+                    **overrides) -> pd.DataFrame:
     """Run the streaming inference over every report of every flight of a reports table.
 
     Parameters
@@ -817,13 +832,9 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_
     reports : DataFrame
         Canonical reports table (``flight_id``, ``t``, ``east_m``, ``north_m``, ``alt_m``, optional
         ``v_east_mps``, ``v_north_mps``).
-    estimator_config : EstimatorConfig, "auto" or None
-        ``"auto"`` (default): :func:`hier_intent.inference.extraction.estimator_config_for` of the data, the
-        learner's rule; None: :meth:`EstimatorConfig.thesis`.
-    p_min, horizon_s, p_cl_min, tau_cl, p_min_informed
-        As :class:`IntentTracker`.
-    lookahead_s : sequence or str, optional
-        Look-ahead times (default 10:300:10; a string ``"start:stop:step"`` or ``"a,b,c"``).
+    config : IntentConfig, optional
+        Default :meth:`IntentConfig.from_model`: the estimator the model was learned with, so a
+        flight's predictions do not depend on the other flights of the table.
     goal : str or dict, optional
         A known goal-state name for every flight, or ``{flight_id: name}`` (informed search).
     every : int
@@ -831,6 +842,10 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_
     airport : str, optional
         The data's airport; must match ``model.airport``.
     progress : bool
+    **overrides
+        Settings on top of ``config`` (:func:`resolve_config`): ``p_min``, ``horizon_s``,
+        ``lookahead_s`` (a sequence or ``"start:stop:step"`` / ``"a,b,c"``), ``p_cl_min``,
+        ``tau_cl``, ``p_min_informed``, ``estimator`` (``"auto"``: re-estimated from this table), ….
 
     Returns
     -------
@@ -857,10 +872,9 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_
         raise ValueError(f"every must be ≥ 1, got {every}")
     if airport is not None and airport != model.airport:
         raise ValueError(f"the model is for airport {model.airport!r} but the data are from {airport!r}")
-    la = _lookahead_spec(lookahead_s)
     _prepare(reports)  # bad tables fail before any work
-    trk = IntentTracker(model, _estimator_config(estimator_config, reports), p_min=p_min, horizon_s=horizon_s,
-                        lookahead_s=la, p_cl_min=p_cl_min, tau_cl=tau_cl, p_min_informed=p_min_informed)
+    trk = IntentTracker(model, resolve_config(model, config, reports, **overrides))
+    la = trk.config.lookahead
     names = np.array(trk.ma.names + ("",), dtype=object)  # index −1 → ""
     parts: list[dict] = []
     n_reports = n_valid = n_comp = 0
@@ -876,13 +890,13 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_
         raise ValueError("no report gave a state estimate (every track is empty or lacks positions)")
     res = pd.concat([pd.DataFrame(p) for p in parts if len(p["t"])], ignore_index=True)
     res.attrs["summary"] = {"flights": n_flights, "reports": n_reports, "reports_with_estimate": n_valid,
-                            "complying_reports": n_comp, "airport": model.airport, "p_min": p_min,
-                            "horizon_s": horizon_s}
+                            "complying_reports": n_comp, "airport": model.airport,
+                            "p_min": trk.config.search.p_min, "horizon_s": trk.config.search.t_max}
     return res
 
 
-def classify_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator_config: EstimatorConfig | str | None = "auto",
-                     p_cl_min: float = 1e-4, tau_cl: float = 10.0, progress: bool = False) -> pd.DataFrame:
+def classify_reports(model: NavigationModel, reports: pd.DataFrame, config: IntentConfig | None = None, *,
+                     progress: bool = False, **overrides) -> pd.DataFrame:
     """Behavior classification of every report (algs. 2–4), without path search or prediction.
 
     Parameters
@@ -890,11 +904,12 @@ def classify_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator
     model : NavigationModel
     reports : DataFrame
         Canonical reports table.
-    estimator_config : EstimatorConfig, "auto" or None
-        As :func:`predict_reports`.
-    p_cl_min, tau_cl : float
-        The setting whose decisions fill ``behavior`` (any other setting: re-apply the rule).
+    config : IntentConfig, optional
+        As :func:`predict_reports` (its ``classifier`` setting fills ``behavior``; any other
+        setting: re-apply the rule to ``log_q1_best`` and ``k_man``).
     progress : bool
+    **overrides
+        As :func:`predict_reports` (e.g. ``p_cl_min``, ``tau_cl``).
 
     Returns
     -------
@@ -907,8 +922,7 @@ def classify_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator
         ROC sweep over (p_cl_min, τ_cl).
     """
     _prepare(reports)
-    trk = IntentTracker(model, _estimator_config(estimator_config, reports), p_cl_min=p_cl_min, tau_cl=tau_cl,
-                        search=False)
+    trk = IntentTracker(model, resolve_config(model, config, reports, **overrides).replace_settings(search_paths=False))
     parts = []
     for _k, fids, out in stream_reports(trk, reports, progress=progress):
         v = out.valid
@@ -925,10 +939,8 @@ def classify_reports(model: NavigationModel, reports: pd.DataFrame, *, estimator
 METHODS = ("state_only", "mode_only", "intent_mean", "intent_most_likely")
 
 
-def method_predictions(model: NavigationModel, reports: pd.DataFrame, *, estimator_config: EstimatorConfig | str | None = "auto",
-                       p_min: float = 0.05, horizon_s: float = 300.0, lookahead_s=None, goal=None, every: int = 1,
-                       p_cl_min: float = 1e-4, tau_cl: float = 10.0, p_min_informed: float | None = None,
-                       progress: bool = False) -> pd.DataFrame:
+def method_predictions(model: NavigationModel, reports: pd.DataFrame, config: IntentConfig | None = None, *,
+                       goal=None, every: int = 1, progress: bool = False, **overrides) -> pd.DataFrame:
     """Per report and look-ahead, the prediction of each method (for scoring against truth).
 
     Methods (:data:`METHODS`): ``state_only`` and ``mode_only`` (§5.4.1, for every aircraft),
@@ -944,10 +956,9 @@ def method_predictions(model: NavigationModel, reports: pd.DataFrame, *, estimat
         ``behavior`` (1/0), ``n_paths``, ``informed``; reports with an estimate only, every N-th
         report of each flight.
     """
-    la = _lookahead_spec(lookahead_s)
     _prepare(reports)
-    trk = IntentTracker(model, _estimator_config(estimator_config, reports), p_min=p_min, horizon_s=horizon_s,
-                        lookahead_s=la, p_cl_min=p_cl_min, tau_cl=tau_cl, p_min_informed=p_min_informed)
+    trk = IntentTracker(model, resolve_config(model, config, reports, **overrides))
+    la = trk.config.lookahead
     parts = []
     Q = len(la)
     for k, fids, out in stream_reports(trk, reports, goal=goal, progress=progress):
@@ -969,49 +980,6 @@ def method_predictions(model: NavigationModel, reports: pd.DataFrame, *, estimat
     if not parts:
         raise ValueError("no report gave a state estimate")
     return pd.concat(parts, ignore_index=True)
-
-
-def prediction_errors(predictions: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
-    """Position errors of predictions against the true trajectory at t + look-ahead.
-
-    Parameters
-    ----------
-    predictions : DataFrame
-        ``flight_id``, ``t``, ``lookahead_s``, ``east_m``, ``north_m``, ``alt_m`` (+ any columns),
-        e.g. :func:`method_predictions` or :func:`predict_reports`.
-    truth : DataFrame
-        Truth table (``flight_id``, ``t``, ``east_m``, ``north_m``, ``alt_m``), sampled at the
-        report times; the true position at t + look-ahead is interpolated linearly in time
-        within the flight (rows beyond the flight's last truth time are dropped).
-
-    Returns
-    -------
-    DataFrame
-        ``predictions`` with ``error_h_m`` (horizontal), ``error_v_m`` (|vertical|) and
-        ``error_m`` (3-D) added, for the rows with a truth.
-    """
-    out = []
-    tr = {f: g.sort_values("t") for f, g in truth.groupby("flight_id", sort=False)}
-    for f, g in predictions.groupby("flight_id", sort=False):
-        if f not in tr:
-            continue
-        T = tr[f]
-        tt = T["t"].to_numpy(float)
-        tq = g["t"].to_numpy(float) + g["lookahead_s"].to_numpy(float)
-        ok = (tq >= tt[0]) & (tq <= tt[-1])
-        if not ok.any():
-            continue
-        g = g[ok].copy()
-        tq = tq[ok]
-        true = np.column_stack([np.interp(tq, tt, T[c].to_numpy(float)) for c in ("east_m", "north_m", "alt_m")])
-        d = g[["east_m", "north_m", "alt_m"]].to_numpy(float) - true
-        g["error_h_m"] = np.hypot(d[:, 0], d[:, 1])
-        g["error_v_m"] = np.abs(d[:, 2])
-        g["error_m"] = np.sqrt((d * d).sum(axis=1))
-        out.append(g)
-    if not out:
-        raise ValueError("no prediction has a truth at its look-ahead time")
-    return pd.concat(out, ignore_index=True)
 
 
 def _rows(out: IntentUpdate, fids, k: int, names, la) -> dict:
