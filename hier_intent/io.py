@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from io import StringIO
 from pathlib import Path
@@ -193,6 +194,204 @@ def _segment_starts(codes: np.ndarray) -> np.ndarray:
     return start
 
 
+@dataclass
+class _Rows:
+    """The table being validated, with its times (s) and flight codes kept row-aligned."""
+
+    df: pd.DataFrame
+    t: np.ndarray
+    codes: np.ndarray | None = None
+    uniques: object = None
+
+    def keep(self, mask: np.ndarray) -> None:
+        """Keep the rows where ``mask`` is true (index reset)."""
+        self.df = self.df.loc[mask].reset_index(drop=True)
+        self.t = self.t[mask]
+        if self.codes is not None:
+            self.codes = self.codes[mask]
+
+    def flights(self, mask: np.ndarray) -> pd.Series:
+        return self.df.loc[mask, "flight_id"]
+
+
+def _check_columns(df: pd.DataFrame) -> None:
+    """Raise :class:`DataValidationError` unless ``df`` is a DataFrame with numeric report columns."""
+    if not isinstance(df, pd.DataFrame):
+        raise DataValidationError(f"reports must be a pandas DataFrame, got {type(df).__name__}")
+    missing = [c for c in REPORT_COLUMNS if c not in df.columns]
+    if missing:
+        raise DataValidationError(f"reports table lacks columns {missing}; required {list(REPORT_COLUMNS)}")
+    for c in _NUMERIC:
+        if not pd.api.types.is_numeric_dtype(df[c]) or pd.api.types.is_bool_dtype(df[c]):
+            raise DataValidationError(f"column {c} must be numeric, got dtype {df[c].dtype}")
+
+
+def _altitude_limits(airport: Airport | str | None, alt_min_m: float | None,
+                     alt_max_m: float | None) -> tuple[float, float]:
+    """Altitude limits (m above the field): the given ones, else −1,000 ft and the ceiling (60,000 ft)."""
+    if isinstance(airport, str):
+        airport = load_airport(airport)
+    lo = DEFAULT_ALT_MIN_M if alt_min_m is None else alt_min_m
+    if alt_max_m is None:
+        alt_max_m = airport.airspace_ceiling_m if airport is not None else DEFAULT_ALT_MAX_M
+    return lo, alt_max_m
+
+
+def _string_flight_ids(out: pd.DataFrame, rec: _Recorder) -> np.ndarray:
+    """Convert non-string flight ids to str (in place); returns the NaN-id mask."""
+    fid = out["flight_id"]
+    nan_id = fid.isna().to_numpy()
+    if (~nan_id).any() and pd.api.types.infer_dtype(fid[~nan_id], skipna=True) != "string":
+        rec("flight_id_type", "converted", int((~nan_id).sum()), [], f"dtype {fid.dtype} → str")
+        out["flight_id"] = fid.where(nan_id, fid.astype(str))
+    return nan_id
+
+
+def _drop_non_finite(rows: _Rows, nan_id: np.ndarray, rec: _Recorder) -> None:
+    """Drop rows with a NaN / inf flight id, time or position (``nan_value``)."""
+    out, t_sec = rows.df, rows.t
+    bad = nan_id | ~np.isfinite(t_sec)
+    parts = []
+    for c in ("east_m", "north_m", "alt_m"):
+        b = ~np.isfinite(out[c].to_numpy(float))
+        if b.any():
+            parts.append(f"{c}: {int(b.sum())}")
+        bad |= b
+    if nan_id.any():
+        parts.append(f"flight_id: {int(nan_id.sum())}")
+    if (~np.isfinite(t_sec)).any():
+        parts.append(f"t: {int((~np.isfinite(t_sec)).sum())}")
+    if bad.any():
+        rec("nan_value", "dropped_rows", int(bad.sum()), out.loc[bad, "flight_id"].fillna("<NaN>"),
+            "non-finite " + ", ".join(parts))
+        rows.keep(~bad)
+
+
+def _clear_partial_velocity(rows: _Rows, rec: _Recorder) -> None:
+    """Set both velocity components NaN where only one is given (``partial_velocity``)."""
+    out = rows.df
+    ve, vn = out["v_east_mps"].to_numpy(float), out["v_north_mps"].to_numpy(float)
+    part = np.isfinite(ve) != np.isfinite(vn)
+    if part.any():
+        rec("partial_velocity", "velocity_set_nan", int(part.sum()), rows.flights(part),
+            "one velocity component missing")
+        out.loc[part, ["v_east_mps", "v_north_mps"]] = np.nan
+
+
+def _sort_flights(rows: _Rows, rec: _Recorder) -> None:
+    """Flights by first appearance, time ascending (stable) within a flight (``non_monotonic``); sets the codes."""
+    codes, uniques = pd.factorize(rows.df["flight_id"], sort=False)
+    t_sec = rows.t
+    by_code = np.argsort(codes, kind="stable")  # file order within each flight
+    c_s, t_s = codes[by_code], t_sec[by_code]
+    back = (c_s[1:] == c_s[:-1]) & (t_s[1:] < t_s[:-1])
+    if back.any():
+        fl_bad = np.unique(c_s[1:][back])
+        n_rows = int(np.isin(codes, fl_bad).sum())
+        rec("non_monotonic", "sorted", n_rows, uniques[fl_bad],
+            f"{int(back.sum())} backward time steps within flights")
+    rows.codes, rows.uniques = codes, uniques
+    order = np.lexsort((t_sec, codes))
+    if not np.array_equal(order, np.arange(len(order))):
+        rows.df, rows.t, rows.codes = rows.df.iloc[order].reset_index(drop=True), t_sec[order], codes[order]
+
+
+def _drop_duplicate_times(rows: _Rows, rec: _Recorder) -> None:
+    """Keep the first report at each time of a flight (``duplicate_time``; contiguous after the sort)."""
+    codes, t_sec = rows.codes, rows.t
+    dup = np.zeros(len(rows.df), dtype=bool)
+    dup[1:] = (codes[1:] == codes[:-1]) & (t_sec[1:] == t_sec[:-1])
+    if dup.any():
+        pos = rows.df[["east_m", "north_m", "alt_m"]].to_numpy(float)
+        first = np.maximum.accumulate(np.where(~dup, np.arange(len(dup)), 0))  # run start
+        conflicting = int(np.sum(np.any(np.abs(pos[dup] - pos[first[dup]]) > 1e-6, axis=1)))
+        rec("duplicate_time", "dropped_rows", int(dup.sum()), rows.flights(dup),
+            f"kept the first report at each time; {conflicting} dropped rows had a different position")
+        rows.keep(~dup)
+
+
+def _clear_fast_velocity(rows: _Rows, max_speed_mps: float, rec: _Recorder) -> None:
+    """Set the velocity NaN where the reported ground speed exceeds ``max_speed_mps`` (``speed_limit``)."""
+    out = rows.df
+    spd = np.hypot(out["v_east_mps"].to_numpy(float), out["v_north_mps"].to_numpy(float))
+    fast = np.isfinite(spd) & (spd > max_speed_mps)
+    if fast.any():
+        rec("speed_limit", "velocity_set_nan", int(fast.sum()), rows.flights(fast),
+            f"reported ground speed > {max_speed_mps / KT:.0f} kt (max {spd[fast].max() / KT:.0f} kt)")
+        out.loc[fast, ["v_east_mps", "v_north_mps"]] = np.nan
+
+
+def _drop_altitude_outliers(rows: _Rows, alt_min_m: float, alt_max_m: float, rec: _Recorder) -> None:
+    """Drop rows whose altitude is outside [alt_min_m, alt_max_m] (``altitude_limit``)."""
+    alt = rows.df["alt_m"].to_numpy(float)
+    off = (alt < alt_min_m) | (alt > alt_max_m)
+    if off.any():
+        rec("altitude_limit", "dropped_rows", int(off.sum()), rows.flights(off),
+            f"altitude outside [{alt_min_m:.0f}, {alt_max_m:.0f}] m above the field")
+        rows.keep(~off)
+
+
+def _implied_fast(rows: _Rows, max_speed_mps: float, position_slack_m: float) -> np.ndarray:
+    """f (K + 1,): f[i] — the step from row i − 1 to row i of one flight is faster than the limit (+ slack)."""
+    e, n = rows.df["east_m"].to_numpy(float), rows.df["north_m"].to_numpy(float)
+    c = rows.codes
+    f = np.zeros(len(e) + 1, dtype=bool)
+    if len(e) > 1:
+        d = np.hypot(np.diff(e), np.diff(n))
+        dt = np.diff(rows.t)
+        f[1:-1] = (c[1:] == c[:-1]) & (d > max_speed_mps * dt + position_slack_m)
+    return f
+
+
+def _drop_spikes(rows: _Rows, max_speed_mps: float, position_slack_m: float, rec: _Recorder) -> np.ndarray:
+    """Drop isolated position spikes (too fast in *and* out, ``position_spike``).
+
+    Returns the mask of the remaining rows that start a new segment (a position jump: the step
+    into them is too fast).
+    """
+    f = _implied_fast(rows, max_speed_mps, position_slack_m)
+    spike = f[:-1] & f[1:]
+    if spike.any():
+        rec("position_spike", "dropped_rows", int(spike.sum()), rows.flights(spike),
+            f"implied speed > {max_speed_mps / KT:.0f} kt into and out of the report")
+        rows.keep(~spike)
+        f = _implied_fast(rows, max_speed_mps, position_slack_m)
+    return f[:-1]
+
+
+def _split_flights(rows: _Rows, jump: np.ndarray, max_gap_s: float, max_speed_mps: float, rec: _Recorder) -> None:
+    """Split flights at position jumps (``position_jump``) and gaps > ``max_gap_s`` (``gap``): ids ``<id>#k``."""
+    codes, out = rows.codes, rows.df
+    gap = np.zeros(len(out), dtype=bool)
+    gap[1:] = (codes[1:] == codes[:-1]) & (np.diff(rows.t) > max_gap_s)
+    if jump.any():
+        rec("position_jump", "split", int(jump.sum()), rows.flights(jump),
+            f"implied speed > {max_speed_mps / KT:.0f} kt between consecutive reports")
+    if gap.any():
+        rec("gap", "split", int(gap.sum()), rows.flights(gap), f"no report for more than {max_gap_s:g} s")
+    cut = jump | gap
+    if cut.any():
+        seg = np.cumsum(cut) - np.maximum.accumulate(np.where(_segment_starts(codes), np.cumsum(cut), 0))
+        ids = out["flight_id"].to_numpy(object)
+        new = np.where(seg > 0, ids + _SPLIT_SEP + seg.astype(str), ids)
+        clash = set(new[seg > 0]) & set(ids)
+        if clash:
+            raise DataValidationError(f"cannot split flights: new ids {sorted(clash)[:3]} already exist")
+        out["flight_id"] = new
+        rows.codes, rows.uniques = pd.factorize(out["flight_id"], sort=False)
+
+
+def _drop_short_flights(rows: _Rows, min_reports: int, rec: _Recorder) -> None:
+    """Drop flights with fewer than ``min_reports`` rows (``short_flight``)."""
+    codes = rows.codes
+    counts = np.bincount(codes, minlength=len(rows.uniques)) if len(codes) else np.zeros(0, int)
+    short = counts[codes] < min_reports if len(codes) else np.zeros(0, bool)
+    if short.any():
+        rec("short_flight", "dropped_rows", int(short.sum()), rows.flights(short),
+            f"fewer than {min_reports} reports")
+        rows.keep(~short)
+
+
 def validate_reports(df: pd.DataFrame, *, max_gap_s: float = DEFAULT_MAX_GAP_S,
                      max_speed_mps: float = DEFAULT_MAX_SPEED_MPS,
                      alt_min_m: float | None = None, alt_max_m: float | None = None,
@@ -254,149 +453,25 @@ def validate_reports(df: pd.DataFrame, *, max_gap_s: float = DEFAULT_MAX_GAP_S,
     """
     if on_invalid not in ("repair", "raise"):
         raise ValueError(f"on_invalid must be 'repair' or 'raise', got {on_invalid!r}")
-    if not isinstance(df, pd.DataFrame):
-        raise DataValidationError(f"reports must be a pandas DataFrame, got {type(df).__name__}")
-    missing = [c for c in REPORT_COLUMNS if c not in df.columns]
-    if missing:
-        raise DataValidationError(f"reports table lacks columns {missing}; required {list(REPORT_COLUMNS)}")
-    for c in _NUMERIC:
-        if not pd.api.types.is_numeric_dtype(df[c]) or pd.api.types.is_bool_dtype(df[c]):
-            raise DataValidationError(f"column {c} must be numeric, got dtype {df[c].dtype}")
-    if isinstance(airport, str):
-        airport = load_airport(airport)
-    if alt_min_m is None:
-        alt_min_m = DEFAULT_ALT_MIN_M
-    if alt_max_m is None:
-        alt_max_m = airport.airspace_ceiling_m if airport is not None else DEFAULT_ALT_MAX_M
+    _check_columns(df)
+    alt_min_m, alt_max_m = _altitude_limits(airport, alt_min_m, alt_max_m)
     attrs = dict(df.attrs)
     report = ValidationReport(n_rows_in=len(df), n_flights_in=int(df["flight_id"].nunique()))
     rec = _Recorder(on_invalid, report)
     out = df.reset_index(drop=True).copy()
     out.attrs = {}
-
-    # flight ids as strings
-    fid = out["flight_id"]
-    nan_id = fid.isna().to_numpy()
-    if (~nan_id).any() and pd.api.types.infer_dtype(fid[~nan_id], skipna=True) != "string":
-        rec("flight_id_type", "converted", int((~nan_id).sum()), [], f"dtype {fid.dtype} → str")
-        out["flight_id"] = fid.where(nan_id, fid.astype(str))
-    t_sec = _time_seconds(out["t"])
-
-    # NaN / inf values
-    bad = nan_id | ~np.isfinite(t_sec)
-    parts = []
-    for c in ("east_m", "north_m", "alt_m"):
-        b = ~np.isfinite(out[c].to_numpy(float))
-        if b.any():
-            parts.append(f"{c}: {int(b.sum())}")
-        bad |= b
-    if nan_id.any():
-        parts.append(f"flight_id: {int(nan_id.sum())}")
-    if (~np.isfinite(t_sec)).any():
-        parts.append(f"t: {int((~np.isfinite(t_sec)).sum())}")
-    if bad.any():
-        rec("nan_value", "dropped_rows", int(bad.sum()), out.loc[bad, "flight_id"].fillna("<NaN>"),
-            "non-finite " + ", ".join(parts))
-        out, t_sec = out.loc[~bad].reset_index(drop=True), t_sec[~bad]
-
-    # partial velocity
-    ve, vn = out["v_east_mps"].to_numpy(float), out["v_north_mps"].to_numpy(float)
-    fe, fn = np.isfinite(ve), np.isfinite(vn)
-    part = fe != fn
-    if part.any():
-        rec("partial_velocity", "velocity_set_nan", int(part.sum()), out.loc[part, "flight_id"],
-            "one velocity component missing")
-        out.loc[part, ["v_east_mps", "v_north_mps"]] = np.nan
-
-    # order: flights by first appearance, time ascending (stable) within a flight
-    codes, uniques = pd.factorize(out["flight_id"], sort=False)
-    by_code = np.argsort(codes, kind="stable")  # file order within each flight
-    c_s, t_s = codes[by_code], t_sec[by_code]
-    back = (c_s[1:] == c_s[:-1]) & (t_s[1:] < t_s[:-1])
-    if back.any():
-        fl_bad = np.unique(c_s[1:][back])
-        rows = int(np.isin(codes, fl_bad).sum())
-        rec("non_monotonic", "sorted", rows, uniques[fl_bad],
-            f"{int(back.sum())} backward time steps within flights")
-    order = np.lexsort((t_sec, codes))
-    if not np.array_equal(order, np.arange(len(order))):
-        out, t_sec, codes = out.iloc[order].reset_index(drop=True), t_sec[order], codes[order]
-
-    # duplicate timestamps (contiguous after the sort)
-    dup = np.zeros(len(out), dtype=bool)
-    dup[1:] = (codes[1:] == codes[:-1]) & (t_sec[1:] == t_sec[:-1])
-    if dup.any():
-        pos = out[["east_m", "north_m", "alt_m"]].to_numpy(float)
-        first = np.maximum.accumulate(np.where(~dup, np.arange(len(dup)), 0))  # run start
-        conflicting = int(np.sum(np.any(np.abs(pos[dup] - pos[first[dup]]) > 1e-6, axis=1)))
-        rec("duplicate_time", "dropped_rows", int(dup.sum()), out.loc[dup, "flight_id"],
-            f"kept the first report at each time; {conflicting} dropped rows had a different position")
-        out, t_sec, codes = out.loc[~dup].reset_index(drop=True), t_sec[~dup], codes[~dup]
-
-    # reported speed
-    spd = np.hypot(out["v_east_mps"].to_numpy(float), out["v_north_mps"].to_numpy(float))
-    fast = np.isfinite(spd) & (spd > max_speed_mps)
-    if fast.any():
-        rec("speed_limit", "velocity_set_nan", int(fast.sum()), out.loc[fast, "flight_id"],
-            f"reported ground speed > {max_speed_mps / KT:.0f} kt (max {spd[fast].max() / KT:.0f} kt)")
-        out.loc[fast, ["v_east_mps", "v_north_mps"]] = np.nan
-
-    # altitude limits
-    alt = out["alt_m"].to_numpy(float)
-    off = (alt < alt_min_m) | (alt > alt_max_m)
-    if off.any():
-        rec("altitude_limit", "dropped_rows", int(off.sum()), out.loc[off, "flight_id"],
-            f"altitude outside [{alt_min_m:.0f}, {alt_max_m:.0f}] m above the field")
-        out, t_sec, codes = out.loc[~off].reset_index(drop=True), t_sec[~off], codes[~off]
-
-    # position spikes and jumps: implied ground speed between consecutive reports
-    def implied_fast(e, n, t, c):
-        f = np.zeros(len(e) + 1, dtype=bool)  # f[i] : step from row i-1 to row i too fast
-        if len(e) > 1:
-            d = np.hypot(np.diff(e), np.diff(n))
-            dt = np.diff(t)
-            f[1:-1] = (c[1:] == c[:-1]) & (d > max_speed_mps * dt + position_slack_m)
-        return f
-
-    e, n = out["east_m"].to_numpy(float), out["north_m"].to_numpy(float)
-    f = implied_fast(e, n, t_sec, codes)
-    spike = f[:-1] & f[1:]
-    if spike.any():
-        rec("position_spike", "dropped_rows", int(spike.sum()), out.loc[spike, "flight_id"],
-            f"implied speed > {max_speed_mps / KT:.0f} kt into and out of the report")
-        out, t_sec, codes = out.loc[~spike].reset_index(drop=True), t_sec[~spike], codes[~spike]
-        e, n = out["east_m"].to_numpy(float), out["north_m"].to_numpy(float)
-        f = implied_fast(e, n, t_sec, codes)
-    jump = f[:-1]  # row i starts a new segment
-
-    # gaps
-    gap = np.zeros(len(out), dtype=bool)
-    gap[1:] = (codes[1:] == codes[:-1]) & (np.diff(t_sec) > max_gap_s)
-    if jump.any():
-        rec("position_jump", "split", int(jump.sum()), out.loc[jump, "flight_id"],
-            f"implied speed > {max_speed_mps / KT:.0f} kt between consecutive reports")
-    if gap.any():
-        rec("gap", "split", int(gap.sum()), out.loc[gap, "flight_id"],
-            f"no report for more than {max_gap_s:g} s")
-    cut = jump | gap
-    if cut.any():
-        seg = np.cumsum(cut) - np.maximum.accumulate(np.where(_segment_starts(codes), np.cumsum(cut), 0))
-        ids = out["flight_id"].to_numpy(object)
-        new = np.where(seg > 0, ids + _SPLIT_SEP + seg.astype(str), ids)
-        clash = set(new[seg > 0]) & set(ids)
-        if clash:
-            raise DataValidationError(f"cannot split flights: new ids {sorted(clash)[:3]} already exist")
-        out["flight_id"] = new
-        codes, uniques = pd.factorize(out["flight_id"], sort=False)
-
-    # short flights
-    counts = np.bincount(codes, minlength=len(uniques)) if len(codes) else np.zeros(0, int)
-    short = counts[codes] < min_reports if len(codes) else np.zeros(0, bool)
-    if short.any():
-        rec("short_flight", "dropped_rows", int(short.sum()), out.loc[short, "flight_id"],
-            f"fewer than {min_reports} reports")
-        out = out.loc[~short].reset_index(drop=True)
-
+    nan_id = _string_flight_ids(out, rec)
+    rows = _Rows(out, _time_seconds(out["t"]))
+    _drop_non_finite(rows, nan_id, rec)
+    _clear_partial_velocity(rows, rec)
+    _sort_flights(rows, rec)
+    _drop_duplicate_times(rows, rec)
+    _clear_fast_velocity(rows, max_speed_mps, rec)
+    _drop_altitude_outliers(rows, alt_min_m, alt_max_m, rec)
+    jump = _drop_spikes(rows, max_speed_mps, position_slack_m, rec)
+    _split_flights(rows, jump, max_gap_s, max_speed_mps, rec)
+    _drop_short_flights(rows, min_reports, rec)
+    out = rows.df
     report.n_rows_out = len(out)
     report.n_flights_out = int(out["flight_id"].nunique())
     out.attrs = attrs
@@ -818,6 +893,83 @@ def _field_pressure_altitude(raw: pd.DataFrame, ap: Airport, window_s: float = 3
     return raw["scene"].map(value).to_numpy(float)
 
 
+def _trajair_files(d: Path, splits: Sequence[str]) -> list[tuple[str, Path]]:
+    """(split, file) of every ``*.txt`` under the ``splits`` sub-directories present, else directly in ``d``."""
+    files: list[tuple[str, Path]] = []
+    sub = [s for s in splits if (d / s).is_dir()]
+    if sub:
+        for s in sub:
+            files += [(s, f) for f in sorted((d / s).glob("*.txt"))]
+    else:
+        files = [("", f) for f in sorted(d.glob("*.txt"))]
+    if not files:
+        raise DataValidationError(f"{d}: no TrajAir *.txt files (looked in {list(splits)} and the directory)")
+    return files
+
+
+def _trajair_rows(d: Path, files: list[tuple[str, Path]]) -> pd.DataFrame:
+    """The rows of all files (columns ``_TRAJAIR_COLS``) with their ``scene`` (from the file name) and ``split``."""
+    texts, nlines, scenes, split_of = [], [], [], []
+    for s, f in files:
+        m = _TRAJAIR_NAME.match(f.name)
+        if not m:
+            raise DataValidationError(f"{f}: TrajAir file names start with the scene number (SCENE_AGENT_...)")
+        txt = f.read_text().strip()
+        if not txt:
+            continue
+        texts.append(txt)
+        nlines.append(txt.count("\n") + 1)
+        scenes.append(int(m.group(1)))
+        split_of.append(s)
+    raw = pd.read_csv(StringIO("\n".join(texts)), sep=r"\s+", header=None, engine="c")
+    if raw.shape[1] != len(_TRAJAIR_COLS):
+        raise DataValidationError(f"{d}: TrajAir rows have {raw.shape[1]} columns, expected {len(_TRAJAIR_COLS)} "
+                                  f"({' '.join(_TRAJAIR_COLS)})")
+    raw.columns = list(_TRAJAIR_COLS)
+    if len(raw) != sum(nlines):
+        raise DataValidationError(f"{d}: could not parse every TrajAir row ({len(raw)} of {sum(nlines)})")
+    raw["scene"] = np.repeat(scenes, nlines)
+    raw["split"] = np.repeat(np.array(split_of, dtype=object), nlines)
+    return raw
+
+
+def _trajair_keys(raw: pd.DataFrame, d: Path) -> pd.DataFrame:
+    """Add ``day``, ``icao24`` (hex) and the track ``key`` "<scene>-<icao24>"; sort by scene, aircraft, frame."""
+    day = trajair_day_index(raw["scene"].to_numpy(), raw["frame"].to_numpy())
+    raw["day"] = raw["scene"].map(day)
+    icao = raw["id"].to_numpy()
+    if not np.all(np.isfinite(icao)) or np.any(icao != np.round(icao)) or np.any(icao < 0):
+        raise DataValidationError(f"{d}: TrajAir id column must hold integer ICAO addresses")
+    raw["icao24"] = [f"{int(v):06x}" for v in icao]
+    raw["key"] = raw["scene"].astype(str) + "-" + raw["icao24"]
+    return raw.sort_values(["scene", "icao24", "frame"], kind="stable").reset_index(drop=True)
+
+
+def _trajair_reports(raw: pd.DataFrame, ap: Airport, altitude_datum: str) -> pd.DataFrame:
+    """The canonical reports of sorted TrajAir rows: runway axes → ENU (rotation + translation of the
+    08 threshold), altitude above the field (``altitude_datum``), no velocity; wind rotated too."""
+    o, u, left = _runway_axes(ap)
+    x, y = raw["x"].to_numpy(float) * 1000.0, raw["y"].to_numpy(float) * 1000.0
+    east, north = o[0] + x * u[0] + y * left[0], o[1] + x * u[1] + y * left[1]
+    wx, wy = raw["wind_x"].to_numpy(float), raw["wind_y"].to_numpy(float)
+    z = raw["z"].to_numpy(float) * 1000.0
+    z = np.where(z == 0.0, np.nan, z)  # surface reports carry altitude 0: "no altitude"
+    if altitude_datum == "ground":
+        field = _field_pressure_altitude(raw, ap)
+    else:
+        field = np.full(len(raw), ap.elevation_m)
+    return pd.DataFrame({
+        "flight_id": raw["key"].to_numpy(object),
+        "t": raw["frame"].to_numpy(float),
+        "east_m": east, "north_m": north, "alt_m": z - field,
+        "v_east_mps": np.full(len(raw), np.nan), "v_north_mps": np.full(len(raw), np.nan),
+        "wind_east_mps": wx * u[0] + wy * left[0], "wind_north_mps": wx * u[1] + wy * left[1],
+        "pressure_alt_m": z, "field_pressure_alt_m": field,
+        "scene": raw["scene"].to_numpy(), "icao24": raw["icao24"].to_numpy(object),
+        "split": raw["split"].to_numpy(object),
+    })
+
+
 def read_trajair(directory, airport: str | Airport = "KBTP", *, splits=("train", "test"),
                  altitude_datum: str = "ground", validate: bool = True,
                  **validate_kwargs) -> pd.DataFrame:
@@ -871,68 +1023,8 @@ def read_trajair(directory, airport: str | Airport = "KBTP", *, splits=("train",
     d = Path(directory)
     if not d.is_dir():
         raise FileNotFoundError(f"no such TrajAir directory: {d}")
-    files: list[tuple[str, Path]] = []
-    sub = [s for s in splits if (d / s).is_dir()]
-    if sub:
-        for s in sub:
-            files += [(s, f) for f in sorted((d / s).glob("*.txt"))]
-    else:
-        files = [("", f) for f in sorted(d.glob("*.txt"))]
-    if not files:
-        raise DataValidationError(f"{d}: no TrajAir *.txt files (looked in {list(splits)} and the directory)")
-    texts, nlines, scenes, split_of = [], [], [], []
-    for s, f in files:
-        m = _TRAJAIR_NAME.match(f.name)
-        if not m:
-            raise DataValidationError(f"{f}: TrajAir file names start with the scene number (SCENE_AGENT_...)")
-        txt = f.read_text().strip()
-        if not txt:
-            continue
-        texts.append(txt)
-        nlines.append(txt.count("\n") + 1)
-        scenes.append(int(m.group(1)))
-        split_of.append(s)
-    raw = pd.read_csv(StringIO("\n".join(texts)), sep=r"\s+", header=None, engine="c")
-    if raw.shape[1] != len(_TRAJAIR_COLS):
-        raise DataValidationError(f"{d}: TrajAir rows have {raw.shape[1]} columns, expected {len(_TRAJAIR_COLS)} "
-                                  f"({' '.join(_TRAJAIR_COLS)})")
-    raw.columns = list(_TRAJAIR_COLS)
-    if len(raw) != sum(nlines):
-        raise DataValidationError(f"{d}: could not parse every TrajAir row ({len(raw)} of {sum(nlines)})")
-    raw["scene"] = np.repeat(scenes, nlines)
-    raw["split"] = np.repeat(np.array(split_of, dtype=object), nlines)
-    day = trajair_day_index(raw["scene"].to_numpy(), raw["frame"].to_numpy())
-    raw["day"] = raw["scene"].map(day)
-    icao = raw["id"].to_numpy()
-    if not np.all(np.isfinite(icao)) or np.any(icao != np.round(icao)) or np.any(icao < 0):
-        raise DataValidationError(f"{d}: TrajAir id column must hold integer ICAO addresses")
-    raw["icao24"] = [f"{int(v):06x}" for v in icao]
-    raw["key"] = raw["scene"].astype(str) + "-" + raw["icao24"]
-    raw = raw.sort_values(["scene", "icao24", "frame"], kind="stable").reset_index(drop=True)
-
-    # positions and wind: runway axes → ENU (rotation + translation of the 08 threshold)
-    o, u, left = _runway_axes(ap)
-    x, y = raw["x"].to_numpy(float) * 1000.0, raw["y"].to_numpy(float) * 1000.0
-    east, north = o[0] + x * u[0] + y * left[0], o[1] + x * u[1] + y * left[1]
-    wx, wy = raw["wind_x"].to_numpy(float), raw["wind_y"].to_numpy(float)
-    z = raw["z"].to_numpy(float) * 1000.0
-    z = np.where(z == 0.0, np.nan, z)  # surface reports carry altitude 0: "no altitude"
-
-    if altitude_datum == "ground":
-        field = _field_pressure_altitude(raw, ap)
-    else:
-        field = np.full(len(raw), ap.elevation_m)
-
-    out = pd.DataFrame({
-        "flight_id": raw["key"].to_numpy(object),
-        "t": raw["frame"].to_numpy(float),
-        "east_m": east, "north_m": north, "alt_m": z - field,
-        "v_east_mps": np.full(len(raw), np.nan), "v_north_mps": np.full(len(raw), np.nan),
-        "wind_east_mps": wx * u[0] + wy * left[0], "wind_north_mps": wx * u[1] + wy * left[1],
-        "pressure_alt_m": z, "field_pressure_alt_m": field,
-        "scene": raw["scene"].to_numpy(), "icao24": raw["icao24"].to_numpy(object),
-        "split": raw["split"].to_numpy(object),
-    })
+    raw = _trajair_keys(_trajair_rows(d, _trajair_files(d, splits)), d)
+    out = _trajair_reports(raw, ap, altitude_datum)
     out.attrs.update({"airport": ap.name, "source": "trajair", "altitude_datum": altitude_datum})
     if validate:
         kw = {"airport": ap, **validate_kwargs}
