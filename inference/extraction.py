@@ -26,25 +26,24 @@ so the result is identical for any number of worker processes.
 Matching (:func:`label_mcps`) is thesis alg. 2: among the states of the MCP's kind, maximise
 Q0(s | y_m) = ℓ_h ℓ_v, ℓ = exp(−Δ²/(2σ²)) (eqs. 5.2–5.4), computed as log Q0 so that no MCP is lost
 to underflow; "none" only when the model has no state of the kind (or, for a goal event, no
-state of that name). The online path (another module) implements the same rule per MCP.
+state of that name). It calls the online matcher, :func:`hier_intent.inference.matching.match_states`,
+without a gate; goal events come from the online rule too
+(:func:`hier_intent.inference.matching.goal_crossings`), so the learner's observations are the
+tracker's (tests/test_one_path_matching.py).
 """
 
 from __future__ import annotations
 
-import multiprocessing
-import os
-import warnings
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from hier_intent.airports import Airport, load_airport
+from hier_intent.airports import load_airport
 from hier_intent.io import Track, tracks_from_reports
 from hier_intent.model import ADSBErrorModel, NavigationState, TCPKind
-from hier_intent.units import DEG, FT
+from hier_intent.parallel import map_tasks
 
 from .changepoints import CusumParams
 from .estimation import (
@@ -53,6 +52,17 @@ from .estimation import (
     HorizontalMeasurement,
     ReportStatus,
     estimate_tracks,
+)
+from .matching import (
+    KIND_CODES,
+    NO_GATE,
+    GateArrays,
+    GoalEventRules,
+    GoalGate,
+    goal_crossings,
+    goal_gates,
+    match_states,
+    separated,
 )
 
 __all__ = [
@@ -68,7 +78,6 @@ __all__ = [
     "extract_mcps",
     "label_mcps",
     "mcp_sequences",
-    "available_cores",
     "RESAMPLED_CUSUM_H",
 ]
 
@@ -109,105 +118,13 @@ _INIT = (ReportStatus.INITIALISED, ReportStatus.REINIT_GAP, ReportStatus.REINIT_
 RESAMPLED_CUSUM_H = CusumParams((0.35, 0.7))
 
 
-def available_cores() -> int:
-    """CPU cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
-
-
 # ============================================================================ goal events
-@dataclass(frozen=True)
-class GoalEventRules:
-    """When a flight "reaches" a goal state of the airport [choose] (documented rule).
-
-    A goal state is a gate: a line through the goal's position perpendicular to a direction of
-    travel. A goal event is a crossing of the gate, between two consecutive reports, by the
-    *estimated* track (the combined IMM estimates, as online), in the gate's direction, with
-
-    * runway thresholds (``threshold_XX``): direction = the landing direction of runway end XX;
-      lateral offset from the threshold (across the runway) ≤ ``threshold_half_width_m``; height
-      above the field ≤ ``threshold_max_height_m`` — a touchdown, touch-and-go or low pass over
-      the threshold on the landing direction, not a pattern or an overflight;
-    * pattern entry points (``entry45_XX``, abeam midfield on the downwind leg): direction = the
-      downwind direction (opposite to the landing direction of XX); lateral offset from the
-      point (across the downwind leg) ≤ ``entry_half_width_m`` (default half the airport's
-      pattern offset); height within ``entry_height_band_m`` of pattern altitude — the aircraft
-      is on the downwind leg of XX's pattern as it passes midfield;
-    * always: ground speed ≥ ``min_speed_mps`` at the crossing (a take-off roll that starts on
-      the threshold is no arrival) and the velocity within ``max_angle_rad`` of the direction.
-
-    A second crossing of the same gate within ``min_separation_s`` is ignored (estimate jitter).
-
-    Attributes
-    ----------
-    threshold_half_width_m : float, m (150)
-        Runway half-width plus final-approach lateral error and the position noise.
-    threshold_max_height_m : float, m (500 ft)
-        Covers a 3–4° glide and the low go-arounds (≤ 200 ft over the runway) of a missed approach.
-    entry_half_width_m : float or None, m
-        None: 0.5 × ``Airport.pattern_offset_m``.
-    entry_height_band_m : float, m (300 ft)
-    min_speed_mps : float, m/s (20, ≈ 39 kt)
-    max_angle_rad : float, rad (45°)
-    min_separation_s : float, s (30)
-    """
-
-    threshold_half_width_m: float = 150.0
-    threshold_max_height_m: float = 500.0 * FT
-    entry_half_width_m: float | None = None
-    entry_height_band_m: float = 300.0 * FT
-    min_speed_mps: float = 20.0
-    max_angle_rad: float = 45.0 * DEG
-    min_separation_s: float = 30.0
-
-
-@dataclass(frozen=True)
-class GoalGate:
-    """One goal state as a gate (see :class:`GoalEventRules`).
-
-    Attributes
-    ----------
-    name : str
-        The goal-state name (``Airport.goal_states()``, e.g. ``"threshold_27"``).
-    point : (3,) m
-        ENU position of the goal.
-    direction : (2,)
-        Unit (east, north) direction of travel through the gate.
-    half_width_m : float, m
-    z_min, z_max : float, m
-        Height band above the field.
-    """
-
-    name: str
-    point: np.ndarray
-    direction: np.ndarray
-    half_width_m: float
-    z_min: float
-    z_max: float
-
-
-def goal_gates(airport: Airport, rules: GoalEventRules = GoalEventRules()) -> list[GoalGate]:
-    """The gates of every goal state of an airport, in ``Airport.goal_states()`` order."""
-    gates = []
-    w_entry = 0.5 * airport.pattern_offset_m if rules.entry_half_width_m is None else rules.entry_half_width_m
-    for g in airport.goal_states():
-        end = airport.runway_end(g.runway_end)
-        p = np.asarray(g.position, float)
-        if g.kind == "threshold":
-            gates.append(GoalGate(g.name, p, end.direction.copy(), float(rules.threshold_half_width_m),
-                                  -np.inf, float(rules.threshold_max_height_m)))
-        elif g.kind == "pattern_entry":
-            gates.append(GoalGate(g.name, p, -end.direction, float(w_entry),
-                                  float(p[2] - rules.entry_height_band_m), float(p[2] + rules.entry_height_band_m)))
-        else:
-            raise ValueError(f"goal {g.name}: unknown goal kind {g.kind!r}")
-    return gates
-
-
 def detect_goal_events(t, position, velocity, gates, rules: GoalEventRules = GoalEventRules()) -> list[dict]:
-    """Goal events of one flight (:class:`GoalEventRules`).
+    """Goal events of one flight (:class:`GoalEventRules`): :func:`goal_crossings` on every pair of
+    consecutive estimates, the same rule the tracker applies online pair by pair.
+
+    Gates are crossed in time order; a crossing within ``min_separation_s`` of the gate's previous
+    event is no event (:func:`separated`, the tracker's ``goal_last`` memory).
 
     Parameters
     ----------
@@ -231,34 +148,22 @@ def detect_goal_events(t, position, velocity, gates, rules: GoalEventRules = Goa
     vel = np.asarray(velocity, float)
     ok = np.all(np.isfinite(pos), axis=1) & np.all(np.isfinite(vel), axis=1) & np.isfinite(t)
     idx = np.flatnonzero(ok)
-    out = []
+    out: list[dict] = []
     if idx.size < 2:
         return out
     t, pos, vel = t[idx], pos[idx], vel[idx]
-    cos_max = np.cos(rules.max_angle_rad)
-    for g in gates:
-        d = g.direction
-        rel = pos[:, :2] - g.point[:2]
-        a = rel @ d                                   # progress through the gate
-        c = rel @ np.array([d[1], -d[0]])             # lateral offset
-        k = np.flatnonzero((a[:-1] < 0.0) & (a[1:] >= 0.0))
-        if k.size == 0:
-            continue
-        f = -a[k] / (a[k + 1] - a[k])                  # crossing fraction in [0, 1]
-        pc = pos[k] + f[:, None] * (pos[k + 1] - pos[k])
-        vc = vel[k] + f[:, None] * (vel[k + 1] - vel[k])
-        tc = t[k] + f * (t[k + 1] - t[k])
-        cc = c[k] + f * (c[k + 1] - c[k])
-        speed = np.hypot(vc[:, 0], vc[:, 1])
-        good = ((np.abs(cc) <= g.half_width_m) & (pc[:, 2] >= g.z_min) & (pc[:, 2] <= g.z_max)
-                & (speed >= rules.min_speed_mps) & (vc[:, :2] @ d >= cos_max * speed))
+    ga = GateArrays.from_gates(gates, rules)
+    n = idx.size - 1
+    cr = goal_crossings(ga, t[:-1], pos[:-1], vel[:-1], t[1:], pos[1:], vel[1:], np.ones(n, bool),
+                        np.full((n, ga.n_gates), -np.inf))
+    for g in range(ga.n_gates):
         last = -np.inf
-        for j in np.flatnonzero(good):
-            if tc[j] - last < rules.min_separation_s:
+        for k in np.flatnonzero(cr.event[:, g]):  # time order
+            if not separated(cr.t[k, g], last, ga.min_separation):
                 continue
-            last = tc[j]
-            out.append({"goal": g.name, "t_change": float(tc[j]), "t_detect": float(t[k[j] + 1]),
-                        "position": pc[j], "velocity": vc[j], "k": int(idx[k[j] + 1])})
+            last = cr.t[k, g]
+            out.append({"goal": ga.names[g], "t_change": float(cr.t[k, g]), "t_detect": float(t[k + 1]),
+                        "position": cr.position[k, g], "velocity": cr.velocity[k, g], "k": int(idx[k + 1])})
     out.sort(key=lambda e: (e["t_change"], e["goal"]))
     return out
 
@@ -441,8 +346,11 @@ def _chunk_payload(tracks):
             {a: _pad(tracks, a) for a in ("t", "east", "north", "alt", "v_east", "v_north")})
 
 
-def _process_chunk(payload, config: EstimatorConfig, gates, rules: GoalEventRules, warmup_s: float):
-    """Estimate a chunk of flights in one batched run; return per-flight (rows, flight-row)."""
+def _process_chunk(task):
+    """Estimate a chunk of flights in one batched run; return per-flight (rows, flight-row).
+
+    ``task`` = (payload of :func:`_chunk_payload`, EstimatorConfig, gates, GoalEventRules, warmup_s)."""
+    payload, config, gates, rules, warmup_s = task
     ids, lengths, a = payload
     with threadpool_limits(limits=1):
         be = estimate_tracks(a["t"], a["east"], a["north"], a["alt"], a["v_east"], a["v_north"],
@@ -488,14 +396,12 @@ def _process_chunk(payload, config: EstimatorConfig, gates, rules: GoalEventRule
     return results
 
 
-def _n_workers(n_jobs, n_chunks) -> int:
+def _check_n_jobs(n_jobs) -> None:
+    """``n_jobs`` of :func:`extract_mcps`: a positive integer, or None / 0 / −1 for every core."""
     if n_jobs is None or n_jobs == -1 or n_jobs == 0:
-        n = available_cores()
-    elif isinstance(n_jobs, (int, np.integer)) and n_jobs >= 1:
-        n = int(n_jobs)
-    else:
+        return
+    if not (isinstance(n_jobs, (int, np.integer)) and n_jobs >= 1):
         raise ValueError(f"n_jobs must be a positive integer, or None / 0 / -1 for all cores, got {n_jobs!r}")
-    return max(1, min(n, n_chunks))
 
 
 def extract_mcps(data, airport, *, config: EstimatorConfig | None = None, n_jobs: int | None = 1,
@@ -541,6 +447,7 @@ def extract_mcps(data, airport, *, config: EstimatorConfig | None = None, n_jobs
             raise ValueError(f"flight {tr.flight_id} has no reports")
     if len({tr.flight_id for tr in tracks}) != len(tracks):
         raise ValueError("flight ids must be unique")
+    _check_n_jobs(n_jobs)
     if int(chunk_size) < 1:
         raise ValueError(f"chunk_size must be ≥ 1, got {chunk_size}")
     warmup = float(warmup_s)
@@ -551,33 +458,13 @@ def extract_mcps(data, airport, *, config: EstimatorConfig | None = None, n_jobs
     # longest first (stable): chunks of similar lengths, little padding; independent of n_jobs
     order = sorted(range(len(tracks)), key=lambda i: -len(tracks[i]))
     chunks = [order[c:c + int(chunk_size)] for c in range(0, len(order), int(chunk_size))]
-    workers = _n_workers(n_jobs, len(chunks))
-    per_flight: dict[int, tuple] = {}
+    tasks = [(_chunk_payload([tracks[i] for i in ch]), cfg, gates, rules, warmup) for ch in chunks]
     bar = tqdm(total=len(tracks), desc="MCP extraction", unit="flight", disable=not progress)
     try:
-        if workers == 1:
-            for ch in chunks:
-                res = _process_chunk(_chunk_payload([tracks[i] for i in ch]), cfg, gates, rules, warmup)
-                per_flight.update(zip(ch, res))
-                bar.update(len(ch))
-        else:
-            # fork where available: spawn / forkserver would re-run an unguarded __main__ script.
-            # The workers only run numpy code; Python ≥ 3.12 warns about forking a threaded parent
-            # (torch, tqdm monitor) in general — that narrow warning is silenced here.
-            methods = multiprocessing.get_all_start_methods()
-            ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=r".*fork\(\) may lead to deadlocks",
-                                        category=DeprecationWarning)
-                with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
-                    futs = {ex.submit(_process_chunk, _chunk_payload([tracks[i] for i in ch]), cfg, gates, rules,
-                                      warmup): ch for ch in chunks}
-                    for fu in as_completed(futs):
-                        ch = futs[fu]
-                        per_flight.update(zip(ch, fu.result()))
-                        bar.update(len(ch))
+        results = map_tasks(_process_chunk, tasks, n_jobs, on_done=lambda i, _res: bar.update(len(chunks[i])))
     finally:
         bar.close()
+    per_flight = {i: r for ch, res in zip(chunks, results) for i, r in zip(ch, res)}
     rows, frows = [], []
     for i in range(len(tracks)):
         r, f = per_flight[i]
@@ -606,24 +493,30 @@ def _states_of(model) -> list[NavigationState]:
     return states
 
 
-def label_mcps(frame, model) -> tuple[np.ndarray, np.ndarray]:
+def label_mcps(frame, model, log_q0_min: float = NO_GATE) -> tuple[np.ndarray, np.ndarray]:
     """Match every row (MCP or goal event) to a navigation state (thesis alg. 2, in log space).
 
-    For an MCP of kind κ: argmax over the states s of kind κ of
+    For an MCP of kind κ: :func:`hier_intent.inference.matching.match_states`, the matcher the
+    tracker runs online — argmax over the states s of kind κ of
     log Q0(s | y_m) = −|Δx_h|²/(2 σ_h²(s)) − Δz²/(2 σ_v²(s)) (eqs. 5.2–5.4; σ_h² = ``var_h``, the
-    per-axis horizontal variance, σ_v² = ``var_v``); ties go to the lower index. For a goal event:
-    the state of kind goal with the event's goal name (log Q0 = 0).
+    per-axis horizontal variance, σ_v² = ``var_v``); ties go to the lower index. The learner labels
+    without a gate (:data:`~hier_intent.inference.matching.NO_GATE`, the default). For a goal
+    event: the state of kind goal with the event's goal name (log Q0 = 0).
 
     Parameters
     ----------
     frame : DataFrame or MCPTable
         Rows with columns ``kind``, ``east_m``, ``north_m``, ``alt_m``, ``goal``.
     model : NavigationModel, fitted NavigationStateClustering, or sequence of NavigationState
+    log_q0_min : float
+        The matching gate of the TCP MCPs (default :data:`~hier_intent.inference.matching.NO_GATE`;
+        a model's online gate is ``ModelArrays.log_q0_min``).
 
     Returns
     -------
     labels : (n,) int64
-        State indices; −1 where nothing matches (no state of the kind, or an unknown goal).
+        State indices; −1 where nothing matches (no state of the kind within the gate, or an
+        unknown goal).
     log_q : (n,) float
         log Q0 of the match (−inf where none).
     """
@@ -634,23 +527,21 @@ def label_mcps(frame, model) -> tuple[np.ndarray, np.ndarray]:
     logq = np.full(n, -np.inf)
     if n == 0:
         return labels, logq
-    X = f[["east_m", "north_m", "alt_m"]].to_numpy(float)
     kinds = f["kind"].to_numpy()
-    means = np.array([np.asarray(s.mean, float) for s in states])
-    vh = np.array([s.var_h for s in states])
-    vv = np.array([s.var_v for s in states])
-    skind = np.array([s.kind.value for s in states])
-    for kv in _TCP_VALUES:
-        rows = np.flatnonzero(kinds == kv)
-        cand = np.flatnonzero(skind == kv)
-        if rows.size == 0 or cand.size == 0:
-            continue
-        dh2 = ((X[rows, None, :2] - means[None, cand, :2]) ** 2).sum(axis=2)
-        dz2 = (X[rows, None, 2] - means[None, cand, 2]) ** 2
-        lq = -0.5 * dh2 / vh[cand] - 0.5 * dz2 / vv[cand]        # log ℓ_h + log ℓ_v (eq. 5.3)
-        best = np.argmax(lq, axis=1)
-        labels[rows] = cand[best]
-        logq[rows] = lq[np.arange(rows.size), best]
+    unknown = ~np.isin(kinds, _TCP_VALUES + (TCPKind.GOAL.value,))
+    if unknown.any():
+        raise ValueError(f"unknown MCP kinds {sorted(set(kinds[unknown]))}")
+    rows = np.flatnonzero(np.isin(kinds, _TCP_VALUES))
+    if rows.size:
+        code = {k.value: c for k, c in KIND_CODES.items()}
+        res = match_states(np.array([np.asarray(s.mean, float) for s in states]).reshape(-1, 3),
+                           np.array([s.var_h for s in states], float), np.array([s.var_v for s in states], float),
+                           np.array([KIND_CODES[s.kind] for s in states], np.int64),
+                           f[["east_m", "north_m", "alt_m"]].to_numpy(float)[rows],
+                           np.array([code[k] for k in kinds[rows]], np.int64), log_q0_min)
+        ok = res.matched
+        labels[rows[ok]] = res.state[ok]
+        logq[rows[ok]] = res.log_q0[np.flatnonzero(ok), res.state[ok]]
     goal_rows = np.flatnonzero(kinds == TCPKind.GOAL.value)
     if goal_rows.size:
         by_name = {s.name: s.index for s in states if s.kind == TCPKind.GOAL}
@@ -660,9 +551,6 @@ def label_mcps(frame, model) -> tuple[np.ndarray, np.ndarray]:
             if j is not None:
                 labels[r] = j
                 logq[r] = 0.0
-    unknown = ~np.isin(kinds, _TCP_VALUES + (TCPKind.GOAL.value,))
-    if unknown.any():
-        raise ValueError(f"unknown MCP kinds {sorted(set(kinds[unknown]))}")
     return labels, logq
 
 

@@ -4,14 +4,19 @@ Everything is batched: a leading axis of N aircraft (or M mode change points) ag
 navigation states of a :class:`hier_intent.navigation.NavigationModel`, with no Python loop over
 states or aircraft. Likelihoods are carried as logarithms, so nothing underflows.
 
-* :func:`match_navigation_states` — alg. 2 on each MCP: among the states of the MCP's kind,
-  maximise Q0(s | y_m) = ℓ_h ℓ_v, ℓ = exp(−Δx² / (2σ²)) (eqs. 5.2–5.4).
+* :func:`match_states` — alg. 2 on each MCP: among the states of the MCP's kind, maximise
+  Q0(s | y_m) = ℓ_h ℓ_v, ℓ = exp(−Δx² / (2σ²)) (eqs. 5.2–5.4). The one implementation of the
+  rule: online through :func:`match_navigation_states` (with the model's gate ``log_q0_min``),
+  offline through :func:`hier_intent.inference.extraction.label_mcps` (the learner's labels,
+  :data:`NO_GATE`).
 * :func:`previous_state_step` — the forward filter on each matched MCP (eq. 5.5, through
   :func:`hier_intent.inference.hmm.forward_filter_step`); the first observation of a history starts from
   the matching probabilities Q0 (thesis §5.2.2).
-* :func:`goal_crossings` — goal events online: the estimated track crosses a goal state's gate
-  (the rule the learner's MCP extraction uses, :func:`hier_intent.inference.extraction.detect_goal_events`);
-  they are observations of the goal states like matched MCPs.
+* :func:`goal_crossings` — goal events (:class:`GoalEventRules`): the estimated track crosses a
+  goal state's gate between two consecutive estimates. The one implementation of the rule:
+  online, batched over aircraft (the tracker), and offline over the report pairs of a whole
+  track (:func:`hier_intent.inference.extraction.detect_goal_events`, the learner's MCP
+  extraction); they are observations of the goal states like matched MCPs.
 * :func:`next_state_likelihood` — Q1(s | x̂, m̂) = max(Q_dir, Q_dist) (eqs. 5.6–5.16) with the
   bearing term (eqs. 5.12–5.14, turn-direction rule in CT mode), the flight-path-angle term
   (eqs. 5.9–5.11, σ_γ by the cosine rule) and the distance term (eqs. 5.15–5.16);
@@ -27,9 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hier_intent.airports import Airport
 from hier_intent.model import KIND_CODES, HorizontalMode, TCPKind
 from hier_intent.navigation import NavigationModel
-from hier_intent.units import wrap_pi
+from hier_intent.units import DEG, FT, wrap_pi
 
 from .hmm import forward_filter_step
 
@@ -40,8 +46,10 @@ __all__ = [
     "Kinematics",
     "kinematics_from_estimates",
     "MatchResult",
+    "match_states",
     "match_navigation_states",
     "LOG_Q0_MIN",
+    "NO_GATE",
     "MATCH_GATE_KEY",
     "match_gate_log_q0",
     "with_match_gate",
@@ -61,7 +69,12 @@ __all__ = [
     "next_state_likelihood",
     "next_state_distribution",
     "log_normalise",
+    "GoalEventRules",
+    "GoalGate",
+    "goal_gates",
     "GateArrays",
+    "GateCrossings",
+    "separated",
     "goal_crossings",
 ]
 
@@ -73,6 +86,11 @@ NO_KIND = -1
 #: the thesis's matcher returns "none" beyond ≈ 37.6 σ. Computed here in log space, the same
 #: gate is stated explicitly (log of the smallest normal double, −708.4).
 LOG_Q0_MIN = float(np.log(np.finfo(float).tiny))
+
+#: ``log_q0_min`` of alg. 2 without a gate: every state of the MCP's kind can match, however
+#: far (the learner's offline labels, :func:`hier_intent.inference.extraction.label_mcps`); "none"
+#: only when the model has no state of the kind.
+NO_GATE = -np.inf
 
 #: Key of the model file's ``learner`` record that holds the matching gate g (in standard
 #: deviations): an MCP "fits" a state only within g σ (log Q0 ≥ −g²/2). Absent: the thesis's gate,
@@ -444,8 +462,52 @@ class MatchResult:
         return self.state >= 0
 
 
+def match_states(means, var_h, var_v, state_kind, position, kind, log_q0_min: float = LOG_Q0_MIN) -> MatchResult:
+    """Navigation-state matching (thesis alg. 2, eqs. 5.2–5.4) on state arrays, batched over MCPs.
+
+    y_s(0) = argmax over the states s of the MCP's kind of
+    log Q0(s | y_m) = −|Δx_h|² / (2 σ_h²(s)) − Δz² / (2 σ_v²(s)) (eq. 5.3 in log space, so that no
+    MCP is lost to underflow); ties go to the lower index. The match counts only if its
+    log Q0 ≥ ``log_q0_min`` (the gate); "none" (−1) also where the model has no state of the
+    kind, and for a non-finite position.
+
+    Parameters
+    ----------
+    means : (S, 3) m
+        State means (ENU).
+    var_h, var_v : (S,) m²
+        Horizontal (per axis) and vertical variances σ_h², σ_v².
+    state_kind : (S,) int
+        :data:`KIND_CODES` of the states.
+    position : (M, 3) m
+        ENU position of each MCP at its change time k_c.
+    kind : (M,) int
+        :data:`KIND_CODES` of each MCP (``NO_KIND`` for CT→CV: never matched).
+    log_q0_min : float
+        The gate: :data:`LOG_Q0_MIN` (the thesis in double precision), a model's
+        :func:`match_gate_log_q0`, or :data:`NO_GATE`.
+
+    Returns
+    -------
+    MatchResult
+    """
+    means = np.asarray(means, float).reshape(-1, 3)
+    pos = np.asarray(position, float).reshape(-1, 3)
+    kind = np.asarray(kind).reshape(-1)
+    d = means[None, :, :] - pos[:, None, :]
+    dh2 = d[..., 0] ** 2 + d[..., 1] ** 2
+    log_q0 = -dh2 / (2.0 * np.asarray(var_h, float)) - d[..., 2] ** 2 / (2.0 * np.asarray(var_v, float))  # eq. 5.3
+    log_q0 = np.where(np.asarray(state_kind)[None, :] == kind[:, None], log_q0, -np.inf)  # alg. 2 line 4
+    if log_q0.shape[1] == 0:
+        return MatchResult(np.full(len(pos), -1, np.int64), log_q0)
+    best = np.argmax(log_q0, axis=1)
+    lq = log_q0[np.arange(len(pos)), best]
+    ok = (lq > -np.inf) & (lq >= log_q0_min)  # NaN (no position) fails both
+    return MatchResult(np.where(ok, best, -1).astype(np.int64), log_q0)
+
+
 def match_navigation_states(ma: ModelArrays, position, kind, log_q0_min: float | None = None) -> MatchResult:
-    """Navigation-state matching (thesis alg. 2, eqs. 5.2–5.4), batched over MCPs.
+    """Navigation-state matching (thesis alg. 2, eqs. 5.2–5.4) against a model: :func:`match_states`.
 
     Parameters
     ----------
@@ -456,25 +518,14 @@ def match_navigation_states(ma: ModelArrays, position, kind, log_q0_min: float |
         :data:`KIND_CODES` of each MCP (``NO_KIND`` for CT→CV: never matched).
     log_q0_min : float, optional
         A state matches only if log Q0 ≥ this (default ``ma.log_q0_min``: the model's matching
-        gate, else :data:`LOG_Q0_MIN`).
+        gate, else :data:`LOG_Q0_MIN`; :data:`NO_GATE`: none).
 
     Returns
     -------
     MatchResult
     """
-    if log_q0_min is None:
-        log_q0_min = ma.log_q0_min
-    pos = np.asarray(position, float).reshape(-1, 3)
-    kind = np.asarray(kind).reshape(-1)
-    d = ma.means[None, :, :] - pos[:, None, :]
-    dh2 = d[..., 0] ** 2 + d[..., 1] ** 2
-    log_q0 = -dh2 / (2.0 * ma.var_h) - d[..., 2] ** 2 / (2.0 * ma.var_v)  # log ℓ_h ℓ_v, eqs. 5.2–5.3
-    log_q0 = np.where(ma.kind[None, :] == kind[:, None], log_q0, -np.inf)  # alg. 2 line 4
-    if log_q0.shape[1] == 0:
-        return MatchResult(np.full(len(pos), -1, np.int64), log_q0)
-    best = np.argmax(log_q0, axis=1)
-    ok = log_q0[np.arange(len(pos)), best] >= log_q0_min
-    return MatchResult(np.where(ok, best, -1).astype(np.int64), log_q0)
+    gate = ma.log_q0_min if log_q0_min is None else log_q0_min
+    return match_states(ma.means, ma.var_h, ma.var_v, ma.kind, position, kind, gate)
 
 
 def log_normalise(log_w, axis=-1):
@@ -675,21 +726,112 @@ def next_state_distribution(log_q1):
     return np.exp(lp)
 
 
-# ================================================================== goal events online
+# ================================================================== goal events
+@dataclass(frozen=True)
+class GoalEventRules:
+    """When a flight "reaches" a goal state of the airport [choose] (documented rule).
+
+    A goal state is a gate: a line through the goal's position perpendicular to a direction of
+    travel. A goal event is a crossing of the gate, between two consecutive reports, by the
+    *estimated* track (the combined IMM estimates, as online), in the gate's direction, with
+
+    * runway thresholds (``threshold_XX``): direction = the landing direction of runway end XX;
+      lateral offset from the threshold (across the runway) ≤ ``threshold_half_width_m``; height
+      above the field ≤ ``threshold_max_height_m`` — a touchdown, touch-and-go or low pass over
+      the threshold on the landing direction, not a pattern or an overflight;
+    * pattern entry points (``entry45_XX``, abeam midfield on the downwind leg): direction = the
+      downwind direction (opposite to the landing direction of XX); lateral offset from the
+      point (across the downwind leg) ≤ ``entry_half_width_m`` (default half the airport's
+      pattern offset); height within ``entry_height_band_m`` of pattern altitude — the aircraft
+      is on the downwind leg of XX's pattern as it passes midfield;
+    * always: ground speed ≥ ``min_speed_mps`` at the crossing (a take-off roll that starts on
+      the threshold is no arrival) and the velocity within ``max_angle_rad`` of the direction.
+
+    A second crossing of the same gate within ``min_separation_s`` is ignored (estimate jitter).
+    The rule is applied by :func:`goal_crossings`, online and offline.
+
+    Attributes
+    ----------
+    threshold_half_width_m : float, m (150)
+        Runway half-width plus final-approach lateral error and the position noise.
+    threshold_max_height_m : float, m (500 ft)
+        Covers a 3–4° glide and the low go-arounds (≤ 200 ft over the runway) of a missed approach.
+    entry_half_width_m : float or None, m
+        None: 0.5 × ``Airport.pattern_offset_m``.
+    entry_height_band_m : float, m (300 ft)
+    min_speed_mps : float, m/s (20, ≈ 39 kt)
+    max_angle_rad : float, rad (45°)
+    min_separation_s : float, s (30)
+    """
+
+    threshold_half_width_m: float = 150.0
+    threshold_max_height_m: float = 500.0 * FT
+    entry_half_width_m: float | None = None
+    entry_height_band_m: float = 300.0 * FT
+    min_speed_mps: float = 20.0
+    max_angle_rad: float = 45.0 * DEG
+    min_separation_s: float = 30.0
+
+
+@dataclass(frozen=True)
+class GoalGate:
+    """One goal state as a gate (see :class:`GoalEventRules`).
+
+    Attributes
+    ----------
+    name : str
+        The goal-state name (``Airport.goal_states()``, e.g. ``"threshold_27"``).
+    point : (3,) m
+        ENU position of the goal.
+    direction : (2,)
+        Unit (east, north) direction of travel through the gate.
+    half_width_m : float, m
+    z_min, z_max : float, m
+        Height band above the field.
+    """
+
+    name: str
+    point: np.ndarray
+    direction: np.ndarray
+    half_width_m: float
+    z_min: float
+    z_max: float
+
+
+def goal_gates(airport: Airport, rules: GoalEventRules = GoalEventRules()) -> list[GoalGate]:
+    """The gates of every goal state of an airport, in ``Airport.goal_states()`` order."""
+    gates = []
+    w_entry = 0.5 * airport.pattern_offset_m if rules.entry_half_width_m is None else rules.entry_half_width_m
+    for g in airport.goal_states():
+        end = airport.runway_end(g.runway_end)
+        p = np.asarray(g.position, float)
+        if g.kind == "threshold":
+            gates.append(GoalGate(g.name, p, end.direction.copy(), float(rules.threshold_half_width_m),
+                                  -np.inf, float(rules.threshold_max_height_m)))
+        elif g.kind == "pattern_entry":
+            gates.append(GoalGate(g.name, p, -end.direction, float(w_entry),
+                                  float(p[2] - rules.entry_height_band_m), float(p[2] + rules.entry_height_band_m)))
+        else:
+            raise ValueError(f"goal {g.name}: unknown goal kind {g.kind!r}")
+    return gates
+
+
 @dataclass(frozen=True)
 class GateArrays:
-    """Goal states as gates (:func:`hier_intent.inference.extraction.goal_gates`), as arrays for batched tests.
+    """Goal states as gates (:func:`goal_gates`), as arrays for batched tests.
 
     Attributes
     ----------
     state : (G,) int64
-        Goal-state index in the model.
+        Goal-state index in the model (−1: gates without a model, :meth:`from_gates`).
     point : (G, 3) m
     direction : (G, 2)
         Unit direction of travel through the gate.
     half_width, z_min, z_max : (G,) m
     min_speed, cos_max, min_separation : float
-        From :class:`hier_intent.inference.extraction.GoalEventRules`.
+        From :class:`GoalEventRules`.
+    names : tuple of str
+        The goal-state names of the gates.
     """
 
     state: np.ndarray
@@ -701,33 +843,72 @@ class GateArrays:
     min_speed: float
     cos_max: float
     min_separation: float
+    names: tuple = ()
 
     @property
     def n_gates(self) -> int:
         return int(self.state.shape[0])
 
     @classmethod
+    def from_gates(cls, gates, rules: GoalEventRules | None = None, state=None) -> "GateArrays":
+        """Arrays of a list of :class:`GoalGate` (``state``: their model indices, default −1)."""
+        rules = GoalEventRules() if rules is None else rules
+        gates = list(gates)
+        st = np.full(len(gates), -1, np.int64) if state is None else np.asarray(state, np.int64).reshape(-1)
+        arr = lambda f, shape: (np.array([f(g) for g in gates], float).reshape(shape))  # noqa: E731
+        return cls(st, arr(lambda g: g.point, (-1, 3)), arr(lambda g: g.direction, (-1, 2)),
+                   arr(lambda g: g.half_width_m, (-1,)), arr(lambda g: g.z_min, (-1,)), arr(lambda g: g.z_max, (-1,)),
+                   float(rules.min_speed_mps), float(np.cos(rules.max_angle_rad)), float(rules.min_separation_s),
+                   tuple(g.name for g in gates))
+
+    @classmethod
     def for_model(cls, ma: "ModelArrays", rules=None) -> "GateArrays":
         """Gates of the model's goal states at its airport (none if the airport is unknown)."""
         from hier_intent.airports import airport_names, load_airport
-
-        from .extraction import GoalEventRules, goal_gates
 
         rules = GoalEventRules() if rules is None else rules
         gates = []
         if ma.model.airport in airport_names():
             index = {ma.names[g]: int(g) for g in ma.goals}
             gates = [(index[g.name], g) for g in goal_gates(load_airport(ma.model.airport), rules) if g.name in index]
-        st = np.array([i for i, _ in gates], np.int64)
-        arr = lambda f, shape: (np.array([f(g) for _, g in gates], float).reshape(shape))  # noqa: E731
-        return cls(st, arr(lambda g: g.point, (-1, 3)), arr(lambda g: g.direction, (-1, 2)),
-                   arr(lambda g: g.half_width_m, (-1,)), arr(lambda g: g.z_min, (-1,)), arr(lambda g: g.z_max, (-1,)),
-                   float(rules.min_speed_mps), float(np.cos(rules.max_angle_rad)), float(rules.min_separation_s))
+        return cls.from_gates([g for _, g in gates], rules, [i for i, _ in gates])
 
 
-def goal_crossings(gates: GateArrays, t_prev, pos_prev, vel_prev, t, pos, vel, ok, last_t):
-    """Goal events between two consecutive estimates, batched (the rule of
-    :func:`hier_intent.inference.extraction.detect_goal_events`, applied online).
+def separated(t_cross, last_t, min_separation):
+    """A crossing at ``t_cross`` counts: at least ``min_separation`` s after the gate's previous
+    event ``last_t`` (−inf: none) (:class:`GoalEventRules` ``min_separation_s``)."""
+    return t_cross - last_t >= min_separation
+
+
+@dataclass
+class GateCrossings:
+    """Goal events of B track segments (consecutive estimate pairs) at G gates (:func:`goal_crossings`).
+
+    Attributes
+    ----------
+    event : (B, G) bool
+        The segment crosses the gate by the rule of :class:`GoalEventRules`.
+    t : (B, G) s
+        Interpolated crossing time (NaN where no event).
+    position : (B, G, 3) m
+        Interpolated ENU position at the crossing.
+    velocity : (B, G, 3) m/s
+        Interpolated ENU velocity at the crossing.
+    """
+
+    event: np.ndarray
+    t: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+
+
+def goal_crossings(gates: GateArrays, t_prev, pos_prev, vel_prev, t, pos, vel, ok, last_t) -> GateCrossings:
+    """Goal events between two consecutive estimates, batched (:class:`GoalEventRules`).
+
+    The one implementation of the rule: the tracker calls it with one segment per aircraft;
+    :func:`hier_intent.inference.extraction.detect_goal_events` with every segment of a track.
+    The crossing is interpolated linearly at the fraction f = −a_prev / (a − a_prev) of the
+    segment, a = (x − x_gate) · d the progress through the gate.
 
     Parameters
     ----------
@@ -738,32 +919,35 @@ def goal_crossings(gates: GateArrays, t_prev, pos_prev, vel_prev, t, pos, vel, o
     ok : (B,) bool
         Both estimates exist (a crossing can be tested).
     last_t : (B, G) s
-        Time of each gate's previous event (−inf: none).
+        Time of each gate's previous event (−inf: none; :func:`separated`).
 
     Returns
     -------
-    event : (B, G) bool
-    t_cross : (B, G) s
-        Interpolated crossing time.
+    GateCrossings
     """
     B, G = len(t), gates.n_gates
     if G == 0 or not np.any(ok):
-        return np.zeros((B, G), bool), np.full((B, G), np.nan)
+        return GateCrossings(np.zeros((B, G), bool), np.full((B, G), np.nan), np.full((B, G, 3), np.nan),
+                             np.full((B, G, 3), np.nan))
+    pos_prev, pos = np.asarray(pos_prev, float), np.asarray(pos, float)
+    vel_prev, vel = np.asarray(vel_prev, float), np.asarray(vel, float)
+    t_prev, t = np.asarray(t_prev, float), np.asarray(t, float)
     d = gates.direction
     perp = np.stack([d[:, 1], -d[:, 0]], axis=1)
     rp = pos_prev[:, None, :2] - gates.point[None, :, :2]
     rn = pos[:, None, :2] - gates.point[None, :, :2]
     ap = np.einsum("bgi,gi->bg", rp, d)  # progress through the gate
     an = np.einsum("bgi,gi->bg", rn, d)
-    cross = ok[:, None] & (ap < 0.0) & (an >= 0.0)
+    cross = np.asarray(ok, bool)[:, None] & (ap < 0.0) & (an >= 0.0)
     f = np.divide(-ap, an - ap, out=np.zeros_like(ap), where=cross)
-    zc = pos_prev[:, None, 2] + f * (pos[:, None, 2] - pos_prev[:, None, 2])
-    vc = vel_prev[:, None, :2] + f[..., None] * (vel[:, None, :2] - vel_prev[:, None, :2])
-    cc = np.einsum("bgi,gi->bg", rp, perp) + f * (np.einsum("bgi,gi->bg", rn, perp)
-                                                  - np.einsum("bgi,gi->bg", rp, perp))
+    pc = pos_prev[:, None, :] + f[..., None] * (pos[:, None, :] - pos_prev[:, None, :])
+    vc = vel_prev[:, None, :] + f[..., None] * (vel[:, None, :] - vel_prev[:, None, :])
+    cp = np.einsum("bgi,gi->bg", rp, perp)  # lateral offset
+    cc = cp + f * (np.einsum("bgi,gi->bg", rn, perp) - cp)
     tc = t_prev[:, None] + f * (t[:, None] - t_prev[:, None])
     speed = np.hypot(vc[..., 0], vc[..., 1])
+    zc = pc[..., 2]
     good = (cross & (np.abs(cc) <= gates.half_width) & (zc >= gates.z_min) & (zc <= gates.z_max)
-            & (speed >= gates.min_speed) & (np.einsum("bgi,gi->bg", vc, d) >= gates.cos_max * speed)
-            & (tc - last_t >= gates.min_separation))
-    return good, np.where(good, tc, np.nan)
+            & (speed >= gates.min_speed) & (np.einsum("bgi,gi->bg", vc[..., :2], d) >= gates.cos_max * speed)
+            & separated(tc, last_t, gates.min_separation))
+    return GateCrossings(good, np.where(good, tc, np.nan), pc, vc)

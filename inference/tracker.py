@@ -383,13 +383,14 @@ def observe_navigation_states(ma: ModelArrays, memory: IntentMemory, est: FleetU
 
 def detect_goal_events(memory: IntentMemory, gates: GateArrays, t, kin: Kinematics, rows) -> None:
     """Test the gates between the previous and this estimate (rows: accepted, valid); new events
-    become pending (:class:`IntentParams` ``goal_delay_s``); the previous estimate moves on."""
+    become pending (:class:`IntentConfig` ``goal_delay_s``); the previous estimate moves on."""
     if not rows.any():
         return
     ok = rows & np.isfinite(memory.prev_t)
     if gates.n_gates and ok.any():
-        ev, tcross = goal_crossings(gates, memory.prev_t, memory.prev_pos, memory.prev_vel, t, kin.position,
-                                    kin.velocity, ok, memory.goal_last)
+        cr = goal_crossings(gates, memory.prev_t, memory.prev_pos, memory.prev_vel, t, kin.position,
+                            kin.velocity, ok, memory.goal_last)
+        ev, tcross = cr.event, cr.t
         if ev.any():
             memory.goal_pending[ev] = tcross[ev]  # ≤ 1 pending per gate: min_separation ≫ goal_delay_s
             memory.goal_last[ev] = tcross[ev]
