@@ -16,13 +16,22 @@ the modes follow a Markov chain Π in the library convention ``Π[i, j] = p(m(k+
 5. μ_j ∝ Λ_j c_j, in log space (log-sum-exp)                                 (3.23)
 6. combined estimate and covariance with the spread term                     (3.24–3.25)
 
-Mode probabilities are carried as log μ (B, r), so no likelihood ever underflows. Every function
-works on a leading batch axis B of aircraft and a mode axis r.
+Mode probabilities are carried as log μ (B, r), so no likelihood ever underflows.
+
+The cycle exists twice, by design, and nowhere else:
+
+* :func:`imm_cycle_bl` — **the fast step**, batch-last (aircraft axis last, :mod:`hier_intent.inference.kalman`),
+  composed of :func:`imm_mix_bl`, a mode-matched filter kernel, :func:`imm_mode_update_bl` and
+  :func:`imm_combine_bl`. The estimator (:mod:`hier_intent.inference.estimation`) calls it through
+  :func:`imm_cycle_correlated_bl` / :func:`imm_cycle_quantized_bl`, which only choose the filter;
+  the leading-batch functions (:func:`imm_step_correlated`, :func:`imm_step_standard`,
+  :func:`imm_step_quantized`, :func:`imm_mix`, …) are layout adapters of the same code.
+* :func:`imm_step_reference` — **the reference step**: one aircraft, the equations above written
+  out with plain loops; the oracle the fast step is tested against (tests/test_imm.py).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -31,9 +40,9 @@ import numpy as np
 from hier_intent.model import check_transition_matrix
 
 from .kalman import (
-    _selection_index,
     correlated_step_bl,
     predict_bl,
+    selection_index,
     quantized_update_bl,
     standard_update_bl,
 )
@@ -49,9 +58,11 @@ __all__ = [
     "imm_step_correlated",
     "imm_step_standard",
     "imm_step_quantized",
+    "imm_step_reference",
     "imm_mix_bl",
     "imm_mode_update_bl",
     "imm_combine_bl",
+    "imm_cycle_bl",
     "imm_cycle_correlated_bl",
     "imm_cycle_standard_bl",
     "imm_cycle_quantized_bl",
@@ -436,8 +447,41 @@ def imm_combine_bl(log_mu, x, P):
     return xc, Pc
 
 
+def imm_cycle_bl(log_mu, x, P, Pi, mode_filter) -> IMMResult:
+    """One IMM cycle, batch-last: **the fast step** (the estimator's; every batched caller's).
+
+    Steps 1–2 (:func:`imm_mix_bl`, eqs. 3.19–3.21), 3–4 the mode-matched filters from the mixed
+    initial conditions (``mode_filter``, :mod:`hier_intent.inference.kalman`; eq. 3.22), 5 the mode
+    update in log space (:func:`imm_mode_update_bl`, eq. 3.23), 6 the combination
+    (:func:`imm_combine_bl`, eqs. 3.24–3.25). Checked against :func:`imm_step_reference` to 1e-10
+    (tests/test_imm.py).
+
+    Parameters
+    ----------
+    log_mu : (r, B)
+        log μ_i(k − 1).
+    x : (r, n, B); P : (r, n, n, B)
+        Mode-matched posteriors at the previous report.
+    Pi : (r, r) shared or (r, r, B)
+        Π over the step, ``Pi[i, j] = p(m(k) = j | m(k − 1) = i)``.
+    mode_filter : callable ``(x0 (r, n, B), P0 (r, n, n, B)) -> (x, P, loglik (r, B))``
+        Predict + update of every mode-matched filter (a batch-last kernel of
+        :mod:`hier_intent.inference.kalman`); ``loglik`` is log Λ_j.
+
+    Returns
+    -------
+    IMMResult
+        Batch-last layout.
+    """
+    x0, P0, log_c = imm_mix_bl(log_mu, x, P, Pi)
+    xn, Pn, ll = mode_filter(x0, P0)
+    lmu, lnorm = imm_mode_update_bl(log_c, ll)
+    xc, Pc = imm_combine_bl(lmu, xn, Pn)
+    return IMMResult(lmu, xn, Pn, xc, Pc, ll, lnorm)
+
+
 def imm_cycle_correlated_bl(log_mu, x, P, Pi, A, Q, y, y_prev, idx, M, N, R, form="standard") -> IMMResult:
-    """One IMM cycle with the correlated-noise filter in every mode, batch-last (the estimator's path).
+    """:func:`imm_cycle_bl` with the correlated-noise filter in every mode (the estimator's horizontal plane).
 
     Parameters
     ----------
@@ -446,36 +490,90 @@ def imm_cycle_correlated_bl(log_mu, x, P, Pi, A, Q, y, y_prev, idx, M, N, R, for
     A, Q : (r, n, n) shared or (r, n, n, B)
     y, y_prev : (m, B)
     idx : (m,) measured state components; M, N, R : (m,) or (m, B)
+        See :func:`hier_intent.inference.kalman.correlated_step_bl`.
+    form : {"standard", "joseph"}
     """
-    x0, P0, log_c = imm_mix_bl(log_mu, x, P, Pi)
-    xn, Pn, ll, _, _ = correlated_step_bl(x0, P0, y, y_prev, A, Q, idx, M, N, R, form=form)
-    lmu, lnorm = imm_mode_update_bl(log_c, ll)
-    xc, Pc = imm_combine_bl(lmu, xn, Pn)
-    return IMMResult(lmu, xn, Pn, xc, Pc, ll, lnorm)
+    def mode_filter(x0, P0):
+        return correlated_step_bl(x0, P0, y, y_prev, A, Q, idx, M, N, R, form=form)[:3]
+
+    return imm_cycle_bl(log_mu, x, P, Pi, mode_filter)
 
 
 def imm_cycle_standard_bl(log_mu, x, P, Pi, A, Q, y, idx, R) -> IMMResult:
-    """One IMM cycle with the standard filter (white noise, y = x[idx] + v, v ~ N(0, diag R)), batch-last."""
-    x0, P0, log_c = imm_mix_bl(log_mu, x, P, Pi)
-    xp, Pp = predict_bl(x0, P0, A, Q)
-    xn, Pn, ll, _, _ = standard_update_bl(xp, Pp, y, idx, R)
-    lmu, lnorm = imm_mode_update_bl(log_c, ll)
-    xc, Pc = imm_combine_bl(lmu, xn, Pn)
-    return IMMResult(lmu, xn, Pn, xc, Pc, ll, lnorm)
+    """:func:`imm_cycle_bl` with the standard filter (white noise, y = x[idx] + v, v ~ N(0, diag R))."""
+    def mode_filter(x0, P0):
+        xp, Pp = predict_bl(x0, P0, A, Q)
+        return standard_update_bl(xp, Pp, y, idx, R)[:3]
+
+    return imm_cycle_bl(log_mu, x, P, Pi, mode_filter)
 
 
 def imm_cycle_quantized_bl(log_mu, x, P, Pi, A, Q, y_q, R, quantum, n_cells, z_index=0) -> IMMResult:
-    """One IMM cycle with the quantized-measurement filter in every mode, batch-last (vertical plane).
+    """:func:`imm_cycle_bl` with the quantized-measurement filter in every mode (vertical plane).
 
     y_q : (B,) reported altitude (NaN: no report); R, quantum, n_cells as in
     :func:`hier_intent.inference.kalman.quantized_kf_update`.
     """
-    x0, P0, log_c = imm_mix_bl(log_mu, x, P, Pi)
-    xp, Pp = predict_bl(x0, P0, A, Q)
-    xn, Pn, ll, _, _ = quantized_update_bl(xp, Pp, y_q, R, quantum, n_cells, z_index)
-    lmu, lnorm = imm_mode_update_bl(log_c, ll)
-    xc, Pc = imm_combine_bl(lmu, xn, Pn)
-    return IMMResult(lmu, xn, Pn, xc, Pc, ll, lnorm)
+    def mode_filter(x0, P0):
+        xp, Pp = predict_bl(x0, P0, A, Q)
+        return quantized_update_bl(xp, Pp, y_q, R, quantum, n_cells, z_index)[:3]
+
+    return imm_cycle_bl(log_mu, x, P, Pi, mode_filter)
+
+
+# ------------------------------------------------------------------------------ the reference step
+def imm_step_reference(log_mu, x, P, Pi, mode_filter) -> IMMResult:
+    """One IMM cycle of one aircraft, written equation by equation: **the reference step**.
+
+    The oracle of the fast step :func:`imm_cycle_bl` (tests/test_imm.py); plain loops over the
+    modes, no layout tricks, no special cases for two modes::
+
+        c_j   = Σ_i π_ij μ_i,   μ_ij = π_ij μ_i / c_j                              (3.19)
+        x̂_0j  = Σ_i μ_ij x̂_i                                                        (3.20)
+        P_0j  = Σ_i μ_ij [P_i + (x̂_i − x̂_0j)(x̂_i − x̂_0j)ᵀ]                            (3.21)
+        x̂_j, P_j, log Λ_j = mode-matched filter j from (x̂_0j, P_0j)                 (3.22)
+        log μ_j = log Λ_j + log c_j − log Σ_i Λ_i c_i                               (3.23)
+        x̂ = Σ_j μ_j x̂_j,   P = Σ_j μ_j [P_j + (x̂_j − x̂)(x̂_j − x̂)ᵀ]                    (3.24–3.25)
+
+    A mode with c_j = 0 (only with zeros in Π) gets the equal mix 1 / r, as in :func:`imm_mix_bl`.
+
+    Parameters
+    ----------
+    log_mu : (r,)
+        log μ_i(k − 1).
+    x : (r, n); P : (r, n, n)
+        Mode-matched posteriors at the previous report.
+    Pi : (r, r)
+        ``Pi[i, j] = p(m(k) = j | m(k − 1) = i)`` over the step.
+    mode_filter : callable ``(j, x0_j (n,), P0_j (n, n)) -> (x_j (n,), P_j (n, n), log Λ_j float)``
+        Predict + update of mode j's filter.
+
+    Returns
+    -------
+    IMMResult
+        Unbatched: log_mu (r,), x (r, n), P (r, n, n), x_comb (n,), P_comb (n, n), loglik (r,),
+        log_norm (float).
+    """
+    log_mu, x, P, Pi = (np.asarray(a, float) for a in (log_mu, x, P, Pi))
+    r = len(log_mu)
+    mu = np.exp(log_mu)
+    c = np.array([sum(Pi[i, j] * mu[i] for i in range(r)) for j in range(r)])
+    xs, Ps, ll = [], [], np.zeros(r)
+    for j in range(r):
+        w = [Pi[i, j] * mu[i] / c[j] if c[j] > 0 else 1.0 / r for i in range(r)]
+        x0 = sum(w[i] * x[i] for i in range(r))
+        P0 = sum(w[i] * (P[i] + np.outer(x[i] - x0, x[i] - x0)) for i in range(r))
+        xj, Pj, ll[j] = mode_filter(j, x0, P0)
+        xs.append(np.asarray(xj, float))
+        Ps.append(np.asarray(Pj, float))
+    with np.errstate(divide="ignore"):
+        a = ll + np.log(c)
+    log_norm = float(a.max() + np.log(np.sum(np.exp(a - a.max()))))
+    lmu = a - log_norm
+    m = np.exp(lmu)
+    xc = sum(m[j] * xs[j] for j in range(r))
+    Pc = sum(m[j] * (Ps[j] + np.outer(xs[j] - xc, xs[j] - xc)) for j in range(r))
+    return IMMResult(lmu, np.array(xs), np.array(Ps), xc, Pc, ll, log_norm)
 
 
 # ------------------------------------------------------------------------------ leading-batch API
@@ -488,6 +586,12 @@ def _mats_bl(M):
     """(r, n, n) shared stays; (B, r, n, n) → (r, n, n, B)."""
     M = np.asarray(M, float)
     return M if M.ndim == 3 else np.ascontiguousarray(np.moveaxis(M, 0, -1))
+
+
+def _pi_bl(Pi):
+    """Π (r, r) shared stays; (B, r, r) → (r, r, B)."""
+    Pi = np.asarray(Pi, float)
+    return Pi if Pi.ndim == 2 else np.moveaxis(Pi, 0, -1)
 
 
 def _vec_bl(v):
@@ -519,8 +623,7 @@ def imm_mix(log_mu, x, P, Pi):
         Mixed initial conditions for each mode j and log c_j (the predicted mode probabilities).
     """
     lm, xb, Pb = _lead_to_bl(log_mu, x, P)
-    Pi = np.asarray(Pi, float)
-    x0, P0, log_c = imm_mix_bl(lm, xb, Pb, Pi if Pi.ndim == 2 else np.moveaxis(Pi, 0, -1))
+    x0, P0, log_c = imm_mix_bl(lm, xb, Pb, _pi_bl(Pi))
     return np.moveaxis(x0, -1, 0), np.moveaxis(P0, -1, 0), log_c.T
 
 
@@ -559,181 +662,21 @@ def imm_step_correlated(log_mu, x, P, Pi, A, Q, y, y_prev, C, M, N, R, form: str
     IMMResult (leading batch axis)
     """
     lm, xb, Pb = _lead_to_bl(log_mu, x, P)
-    Pi = np.asarray(Pi, float)
-    res = imm_cycle_correlated_bl(lm, xb, Pb, Pi if Pi.ndim == 2 else np.moveaxis(Pi, 0, -1), _mats_bl(A),
-                                  _mats_bl(Q), _vec_bl(y), _vec_bl(y_prev), _selection_index(C), _vec_bl(M),
-                                  _vec_bl(N), _vec_bl(R), form=form)
+    res = imm_cycle_correlated_bl(lm, xb, Pb, _pi_bl(Pi), _mats_bl(A), _mats_bl(Q), _vec_bl(y), _vec_bl(y_prev),
+                                  selection_index(C), _vec_bl(M), _vec_bl(N), _vec_bl(R), form=form)
     return _res_to_lead(res)
-
-
-_LOG_2PI = float(np.log(2.0 * np.pi))
-
-
-def _imm_step_standard_small(log_mu, x, P, Pi, A, Q, y, idx, R) -> IMMResult:
-    """Leading-layout IMM cycle for a handful of aircraft (fewest numpy calls; same arithmetic as
-    :func:`imm_cycle_standard_bl`, checked against it in tests/test_imm.py)."""
-    B, r, n = x.shape
-    mu = np.exp(log_mu)
-    c = mu @ Pi  # c_j = Σ_i π_ij μ_i
-    if not (c > 0.0).all():
-        return None  # a mode with c_j = 0: the general path handles it
-    w = (mu[:, :, None] * Pi) / c[:, None, :]  # μ_ij (eq. 3.19)
-    log_c = np.log(c)
-    wT = w.swapaxes(1, 2)
-    x0 = wT @ x  # eq. 3.20
-    P0 = (wT @ P.reshape(B, r, n * n)).reshape(B, r, n, n)  # eq. 3.21 …
-    if r == 2:
-        d = x[:, 0] - x[:, 1]
-        P0 += (w[:, 0] * w[:, 1])[:, :, None, None] * (d[:, None, :, None] * d[:, None, None, :])
-    else:
-        for j in range(r):
-            dj = x - x0[:, j:j + 1]
-            P0[:, j] += (dj * w[:, :, j, None]).swapaxes(1, 2) @ dj
-    xp = (A @ x0[..., None])[..., 0]  # eqs. 3.37–3.38
-    Pp = A @ P0 @ A.swapaxes(-1, -2) + Q
-    PCt = Pp[..., idx]
-    S = PCt[..., idx, :] + np.diag(R)  # eqs. 3.49–3.51
-    nu = y[:, None, :] - xp[..., idx]
-    if len(idx) == 2:  # closed-form 2×2 inverse, determinant and Mahalanobis distance
-        s0, s1, s2 = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
-        det = s0 * s2 - s1 * s1
-        if not ((det > 0.0).all() and (s0 > 0.0).all()):
-            return None  # not positive definite: the general path raises a clear error
-        Sinv = np.stack([s2, -s1, -s1, s0], axis=-1).reshape(S.shape) / det[..., None, None]
-        n0, n1 = nu[..., 0], nu[..., 1]
-        q = (s2 * n0 * n0 - 2.0 * s1 * n0 * n1 + s0 * n1 * n1) / det
-        logdet = np.log(det)
-    else:
-        Sinv = np.linalg.inv(S)
-        q = (nu[..., None, :] @ Sinv @ nu[..., None])[..., 0, 0]
-        logdet = np.linalg.slogdet(S)[1]
-    K = PCt @ Sinv
-    xn = xp + (K @ nu[..., None])[..., 0]
-    Pn = Pp - K @ PCt.swapaxes(-1, -2)
-    Pn = 0.5 * (Pn + Pn.swapaxes(-1, -2))
-    ll = -0.5 * (q + logdet + len(idx) * _LOG_2PI)  # eq. 3.22
-    a = ll + log_c  # eq. 3.23 in log space
-    ln = np.logaddexp(a[:, 0], a[:, 1]) if r == 2 else np.log(np.sum(np.exp(a), axis=1))
-    lmu = a - ln[:, None]
-    m = np.exp(lmu)
-    xc = (m[:, None, :] @ xn)[:, 0]  # eqs. 3.24–3.25
-    Pc = (m[:, None, :] @ Pn.reshape(B, r, n * n)).reshape(B, n, n)
-    if r == 2:
-        d = xn[:, 0] - xn[:, 1]
-        Pc += (m[:, 0] * m[:, 1])[:, None, None] * (d[:, :, None] * d[:, None, :])
-    else:
-        dx = xn - xc[:, None, :]
-        Pc += (dx * m[:, :, None]).swapaxes(1, 2) @ dx
-        Pc = 0.5 * (Pc + Pc.swapaxes(1, 2))
-    return IMMResult(lmu, xn, Pn, xc, Pc, ll, ln)
-
-
-def _imm_step_standard_one(log_mu, x, P, Pi, A, Q, y, i0, i1, R) -> IMMResult | None:
-    """The lean single-aircraft IMM cycle: two modes, a two-component selection measurement.
-
-    Same arithmetic as :func:`imm_cycle_standard_bl` (checked in tests/test_imm.py), organised for one
-    aircraft: the scalar parts (mode probabilities, mixing weights, the 2×2 residual covariances, their
-    closed-form inverses, determinants and Mahalanobis distances, log-sum-exp) in Python floats, the
-    matrix parts as a dozen small numpy products on both modes at once, and the spread-of-means terms
-    folded into the mixing / combination products ([P_0; P_1; δδᵀ] stacked, one matmul each).
-
-    Returns None when a predicted mode probability c_j is 0 or a residual covariance is not positive
-    definite (the general path then handles or reports it).
-    """
-    (l0, l1), = log_mu.tolist()
-    (p00, p01), (p10, p11) = Pi.tolist()
-    mu0, mu1 = math.exp(l0), math.exp(l1)
-    c0 = p00 * mu0 + p10 * mu1  # c_j = Σ_i π_ij μ_i (eq. 3.19)
-    c1 = p01 * mu0 + p11 * mu1
-    if not (c0 > 0.0 and c1 > 0.0):
-        return None
-    w00, w10, w01, w11 = p00 * mu0 / c0, p10 * mu1 / c0, p01 * mu0 / c1, p11 * mu1 / c1  # μ_ij
-    X = x[0]  # (2, n)
-    n = X.shape[1]
-    d = X[0] - X[1]
-    stack = np.concatenate((P[0].reshape(2, n * n), np.multiply.outer(d, d).reshape(1, n * n)))
-    W = np.array([[w00, w10, w00 * w10], [w01, w11, w01 * w11]])
-    P0 = np.dot(W, stack).reshape(2, n, n)  # eq. 3.21 with the spread term μ_0j μ_1j δδᵀ
-    x0 = np.dot(W[:, :2], X)  # eq. 3.20
-    xp = (A @ x0[:, :, None])[:, :, 0]  # eqs. 3.37–3.38
-    Pp = A @ P0 @ A.swapaxes(1, 2)
-    Pp += Q
-    # C = rows i0, i1 of I: a strided slice (a view; fancy indexing costs more than the arithmetic)
-    sel = slice(i0, i1 + 1, i1 - i0) if i1 > i0 else slice(i0, i1 - 1 if i1 >= 1 else None, i1 - i0)
-    PCt = Pp[:, :, sel]  # P⁻ Cᵀ (2, n, 2)
-    it = Pp.item
-    s00a, s01a, s11a = it(0, i0, i0), it(0, i0, i1), it(0, i1, i1)
-    s00b, s01b, s11b = it(1, i0, i0), it(1, i0, i1), it(1, i1, i1)
-    xa0, xa1, xb0, xb1 = xp.item(0, i0), xp.item(0, i1), xp.item(1, i0), xp.item(1, i1)
-    y0, y1 = y
-    r0, r1 = R
-    out = []
-    for s00, s01, s11, e0, e1 in ((s00a, s01a, s11a, xa0, xa1), (s00b, s01b, s11b, xb0, xb1)):
-        a, b, dd = s00 + r0, s01, s11 + r1  # S = C P⁻ Cᵀ + R (eq. 3.50)
-        det = a * dd - b * b
-        if not (a > 0.0 and det > 0.0):
-            return None
-        inv = 1.0 / det
-        n0, n1 = y0 - e0, y1 - e1  # residual
-        q = (dd * n0 * n0 - 2.0 * b * n0 * n1 + a * n1 * n1) * inv
-        i00, i01, i11 = dd * inv, -b * inv, a * inv
-        # rows of [S⁻¹ | S⁻¹ ν]: one product gives K = P⁻ Cᵀ S⁻¹ (eq. 3.49) and K ν
-        out.append(([i00, i01, i00 * n0 + i01 * n1], [i01, i11, i01 * n0 + i11 * n1],
-                    -0.5 * (q + math.log(det) + 2.0 * _LOG_2PI)))
-    (ra0, ra1, lla), (rb0, rb1, llb) = out
-    Kx = PCt @ np.array([[ra0, ra1], [rb0, rb1]])  # (2, n, 3)
-    K = Kx[:, :, :2]
-    xn = xp + Kx[:, :, 2]
-    Pn = Pp - K @ PCt.swapaxes(1, 2)  # eq. 3.51
-    Pn += Pn.swapaxes(1, 2)
-    Pn *= 0.5
-    a0, a1 = lla + math.log(c0), llb + math.log(c1)  # eq. 3.23 in log space
-    ln = max(a0, a1) + math.log1p(math.exp(-abs(a0 - a1)))
-    lm0, lm1 = a0 - ln, a1 - ln
-    m0, m1 = math.exp(lm0), math.exp(lm1)
-    dn = xn[0] - xn[1]
-    Pc = np.dot(np.array([m0, m1, m0 * m1]), np.concatenate(
-        (Pn.reshape(2, n * n), np.multiply.outer(dn, dn).reshape(1, n * n)))).reshape(1, n, n)  # eq. 3.25
-    xc = np.dot(np.array([m0, m1]), xn)[None]  # eq. 3.24
-    return IMMResult(np.array([[lm0, lm1]]), xn[None], Pn[None], xc, Pc, np.array([[lla, llb]]), np.array([ln]))
 
 
 def imm_step_standard(log_mu, x, P, Pi, A, Q, y, C, R) -> IMMResult:
     """One IMM cycle with the standard filter in every mode (white measurement noise, diag R (m,) or (B, m)).
 
-    The filterpy-comparable problem (e.g. CV / Wiener acceleration with 2-D position measurements).
-    Three paths, the same arithmetic: one aircraft with two modes and a two-component measurement
-    takes a lean path (:func:`_imm_step_standard_one`: scalar algebra in floats, ≈ 15 small numpy
-    products); a handful of aircraft with shared matrices a leading-layout path with the fewest numpy
-    calls; larger batches the batch-last core :func:`imm_cycle_standard_bl`.
+    The filterpy-comparable problem (e.g. CV / Wiener acceleration with 2-D position measurements);
+    a layout adapter of :func:`imm_cycle_standard_bl` (the fast step). Parameters as in
+    :func:`imm_step_correlated`; NaN components of y are masked.
     """
-    if (type(x) is np.ndarray and x.dtype == np.float64 and x.shape[0] == 1 and x.shape[1] == 2
-            and type(A) is np.ndarray and A.ndim == 3 and type(Pi) is np.ndarray and Pi.shape == (2, 2)
-            and type(P) is np.ndarray and P.dtype == np.float64 and type(Q) is np.ndarray and Q.ndim == 3
-            and type(log_mu) is np.ndarray):
-        idx = _selection_index(C)
-        yl = np.asarray(y, float).reshape(-1).tolist()
-        Rl = np.asarray(R, float).reshape(-1).tolist()
-        if (len(idx) == 2 and idx[0] != idx[1] and len(yl) == 2 and len(Rl) == 2 and math.isfinite(yl[0])
-                and math.isfinite(yl[1])):
-            res = _imm_step_standard_one(log_mu, x, P, Pi, A, Q, yl, int(idx[0]), int(idx[1]), Rl)
-            if res is not None:
-                return res
-    Pi = np.asarray(Pi, float)
-    A = np.asarray(A, float)
-    R = np.asarray(R, float)
-    x = np.asarray(x, float)
-    if x.shape[0] * x.shape[1] <= 16 and A.ndim == 3 and Pi.ndim == 2 and R.ndim == 1:
-        y = np.asarray(y, float)
-        if np.isfinite(y).all():  # (missing components need the masking of the general path)
-            res = _imm_step_standard_small(np.asarray(log_mu, float), x, np.asarray(P, float), Pi, A,
-                                           np.asarray(Q, float), y, _selection_index(C), R)
-            if res is not None:
-                return res
     lm, xb, Pb = _lead_to_bl(log_mu, x, P)
-    Pi = np.asarray(Pi, float)
-    res = imm_cycle_standard_bl(lm, xb, Pb, Pi if Pi.ndim == 2 else np.moveaxis(Pi, 0, -1), _mats_bl(A),
-                                _mats_bl(Q), _vec_bl(y), _selection_index(C), _vec_bl(R))
+    res = imm_cycle_standard_bl(lm, xb, Pb, _pi_bl(Pi), _mats_bl(A), _mats_bl(Q), _vec_bl(y), selection_index(C),
+                                _vec_bl(R))
     return _res_to_lead(res)
 
 
@@ -749,8 +692,6 @@ def imm_step_quantized(log_mu, x, P, Pi, A, Q, y_q, c, R, quantum, n_cells) -> I
     Other parameters as in :func:`imm_step_correlated`.
     """
     lm, xb, Pb = _lead_to_bl(log_mu, x, P)
-    Pi = np.asarray(Pi, float)
-    zi = int(_selection_index(np.asarray(c, float)[None])[0])
-    res = imm_cycle_quantized_bl(lm, xb, Pb, Pi if Pi.ndim == 2 else np.moveaxis(Pi, 0, -1), _mats_bl(A),
-                                 _mats_bl(Q), np.asarray(y_q, float), R, quantum, n_cells, zi)
+    zi = int(selection_index(np.asarray(c, float)[None])[0])
+    res = imm_cycle_quantized_bl(lm, xb, Pb, _pi_bl(Pi), _mats_bl(A), _mats_bl(Q), np.asarray(y_q, float), R, quantum, n_cells, zi)
     return _res_to_lead(res)

@@ -63,6 +63,7 @@ __all__ = [
     "correlated_kf_update_petovello",
     "quantized_kf_update",
     "quantization_cells",
+    "selection_index",
     "spd_inverse_bl",
     "predict_bl",
     "standard_update_bl",
@@ -144,8 +145,24 @@ def from_batch_last(a_bl, batch_shape):
 _SEL_CACHE: dict = {}
 
 
-def _selection_index(C):
-    """Row indices if C is a 0/1 selection matrix (one 1 per row), else raise (cores need it)."""
+def selection_index(C):
+    """Row indices of a 0/1 selection matrix: C = I[idx] → idx (the batch-last cores take idx).
+
+    Parameters
+    ----------
+    C : (m, n) array_like
+        Measurement matrix with one 1 per row, zeros elsewhere.
+
+    Returns
+    -------
+    idx : (m,) int
+        Measured state component of each row (cached for repeated matrices).
+
+    Raises
+    ------
+    ValueError
+        If C is not such a selection matrix.
+    """
     C = np.asarray(C, float)
     key = (C.shape, C.tobytes())
     hit = _SEL_CACHE.get(key)
@@ -575,7 +592,7 @@ def kf_update(x_pred, P_pred, y, C, R) -> KFResult:
     -------
     KFResult
     """
-    idx = _selection_index(C)
+    idx = selection_index(C)
     xb, bs = to_batch_last(x_pred, 1)
     Pb, _ = to_batch_last(P_pred, 2)
     nb = xb.shape[-1]
@@ -615,7 +632,7 @@ def correlated_kf_step(x, P, y, y_prev, A, Q, C, M, N, R, form: str = "standard"
     KFResult
         ``loglik`` is log N(y* − G x̂; 0, S).
     """
-    idx = _selection_index(C)
+    idx = selection_index(C)
     xb, bs = to_batch_last(x, 1)
     Pb, _ = to_batch_last(P, 2)
     nb = xb.shape[-1]
@@ -700,7 +717,7 @@ def quantized_kf_update(x_pred, P_pred, y_q, c, R, quantum, n_cells: int) -> KFR
         ``innovation`` (..., 1) is ŷ − ŷ⁻, ``S`` (..., 1, 1).
     """
     c = np.asarray(c, float)
-    i = _selection_index(c[None])[0]
+    i = selection_index(c[None])[0]
     xb, bs = to_batch_last(x_pred, 1)
     Pb, _ = to_batch_last(P_pred, 2)
     yq = np.broadcast_to(np.asarray(y_q, float), bs).reshape(-1)

@@ -27,6 +27,7 @@ from hier_intent.inference.imm import (
     imm_mode_update,
     imm_step_correlated,
     imm_step_quantized,
+    imm_step_reference,
     imm_step_standard,
 )
 
@@ -487,9 +488,9 @@ def test_fuzzed_report_stream_never_crashes_or_poisons_the_state():
     assert sum(est.counts.values()) > 1000 and est.counts["REJECT_OUTLIER"] > 0
 
 
-def test_lean_single_aircraft_path_equals_the_general_paths():
-    # imm_step_standard with one aircraft, two modes and a 2-component measurement takes the lean path;
-    # it must equal the batch-last core for any selection order, and fall back where it cannot apply.
+def test_single_aircraft_step_equals_the_batch_last_core_for_any_selection_order():
+    # imm_step_standard with one aircraft (a layout adapter of the fast step) must equal the batch-last
+    # core for any selection order, mask a NaN component and survive a mode with c_j = 0.
     from hier_intent.inference import imm as imm_mod
     rng = np.random.default_rng(SEED + 12)
     pm = horizontal_plane(P=np.array([[0.97, 0.03], [0.2, 0.8]]))
@@ -514,13 +515,111 @@ def test_lean_single_aircraft_path_equals_the_general_paths():
                 np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
             assert np.array_equal(one.P_comb[0], one.P_comb[0].T) and np.array_equal(one.P[0, 1], one.P[0, 1].T)
             lm, x, P = one.log_mu, one.x, one.P
-    # fall-backs: a NaN component (general path masks it), a mode with c_j = 0 (Π with a zero column
-    # is rejected by ModeChain, so pass Π directly)
+    # a NaN component (masked), a mode with c_j = 0 (Π with a zero column is rejected by ModeChain,
+    # so pass Π directly)
     y = np.array([[np.nan, 1.0]])
     res = imm_step_standard(lm, x, P, pm.chain.P, A, Q, y, C_POS, np.array([30.0, 30.0]))
     assert np.all(np.isfinite(res.x_comb))
     Pi0 = np.array([[1.0, 0.0], [1.0, 0.0]])
     res = imm_step_standard(np.log([[0.5, 0.5]]), x, P, Pi0, A, Q, np.zeros((1, 2)), C_POS, np.array([30.0, 30.0]))
-    assert imm_mod._imm_step_standard_one(np.log([[0.5, 0.5]]), x, P, Pi0, A, Q, [0.0, 0.0], 0, 3,
-                                          [30.0, 30.0]) is None
     assert np.exp(res.log_mu[0, 1]) == 0.0 and np.all(np.isfinite(res.x_comb))
+    ref = imm_step_reference(np.log([0.5, 0.5]), x[0], P[0], Pi0, _std_filter(A, Q, np.zeros(2), C_POS, [30.0, 30.0]))
+    np.testing.assert_allclose(res.x_comb[0], ref.x_comb, rtol=1e-10, atol=1e-10)
+    assert np.exp(ref.log_mu[1]) == 0.0
+
+
+# ------------------------------------------------------------------ the fast step against the reference step
+def _std_filter(A, Q, y, C, R):
+    """Mode filter j of :func:`imm_step_reference`: the standard predict + update (kalman.kf_*)."""
+    def f(j, x0, P0):
+        xp, Pp = kf.kf_predict(x0, P0, A[j], Q[j])
+        u = kf.kf_update(xp, Pp, y, C, np.asarray(R, float))
+        return u.x, u.P, float(u.loglik)
+    return f
+
+
+def _random_imm_state(rng, B, r, n):
+    x = rng.normal(size=(B, r, n)) * 20
+    L = rng.normal(size=(B, r, n, n))
+    P = L @ np.swapaxes(L, -1, -2) + 0.5 * np.eye(n)
+    return np.log(rng.dirichlet(np.ones(r), size=B)), x, P
+
+
+def _assert_step_equal(fast, b, ref):
+    for name in ("log_mu", "x", "P", "x_comb", "P_comb", "loglik"):
+        a, e = getattr(fast, name)[b], getattr(ref, name)
+        np.testing.assert_allclose(a, e, rtol=1e-10, atol=1e-10 * max(1.0, float(np.abs(e).max())), err_msg=name)
+    np.testing.assert_allclose(fast.log_norm[b], ref.log_norm, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("r", [2, 3])
+def test_fast_standard_step_equals_the_reference_step_on_random_batches(r):
+    rng = np.random.default_rng(SEED + 20 + r)
+    pm = horizontal_plane() if r == 2 else PlaneModel(
+        (MotionModel("cv", 0.3), MotionModel("ct", 1.0), MotionModel("ct", 4.0)),
+        ModeChain(np.array([[0.8, 0.15, 0.05], [0.1, 0.7, 0.2], [0.3, 0.3, 0.4]])))
+    A, Q = pm.transition(1.0)
+    for B in (1, 7, 60):
+        lm, x, P = _random_imm_state(rng, B, r, 6)
+        y = rng.normal(size=(B, 2)) * 30
+        R = np.array([40.0, 25.0])
+        fast = imm_step_standard(lm, x, P, pm.chain.P, A, Q, y, C_POS, R)
+        for b in range(B):
+            ref = imm_step_reference(lm[b], x[b], P[b], pm.chain.P, _std_filter(A, Q, y[b], C_POS, R))
+            _assert_step_equal(fast, b, ref)
+
+
+def test_fast_correlated_and_quantized_steps_equal_the_reference_step():
+    from hier_intent.inference.imm import vertical_plane
+    rng = np.random.default_rng(SEED + 30)
+    pm = horizontal_plane()
+    dt = rng.uniform(0.5, 2.0, 9)  # per-aircraft steps: per-aircraft A, Q, Π, M
+    A, Q = pm.transition(dt)
+    Pi = pm.chain.power(dt)
+    lm, x, P = _random_imm_state(rng, 9, 2, 6)
+    y, yp = rng.normal(size=(2, 9, 4)) * 30
+    y[3, 1] = np.nan  # a masked component
+    M = np.tile(M4, (9, 1)) ** dt[:, None]
+    fast = imm_step_correlated(lm, x, P, Pi, A, Q, y, yp, C_POS_VEL, M, N4, R4)
+    for b in range(9):
+        def f(j, x0, P0, b=b):
+            u = kf.correlated_kf_step(x0, P0, y[b], yp[b], A[b, j], Q[b, j], C_POS_VEL, M[b], N4, R4)
+            return u.x, u.P, float(u.loglik)
+        _assert_step_equal(fast, b, imm_step_reference(lm[b], x[b], P[b], Pi[b], f))
+    vp = vertical_plane()
+    Av, Qv = vp.transition(1.0)
+    lm, x, P = _random_imm_state(rng, 6, 2, 2)
+    x[..., 0] += 300.0
+    zq = np.round((x[:, 0, 0] + rng.normal(0, 5, 6)) / 7.62) * 7.62
+    zq[2] = np.nan  # no report: prediction only
+    c = np.array([1.0, 0.0])
+    fast = imm_step_quantized(lm, x, P, vp.chain.P, Av, Qv, zq, c, 2.0, 7.62, 8)
+    for b in range(6):
+        def f(j, x0, P0, b=b):
+            xp, Pp = kf.kf_predict(x0, P0, Av[j], Qv[j])
+            u = kf.quantized_kf_update(xp, Pp, zq[b], c, 2.0, 7.62, 8)
+            return u.x, u.P, float(u.loglik)
+        _assert_step_equal(fast, b, imm_step_reference(lm[b], x[b], P[b], vp.chain.P, f))
+
+
+def test_single_mode_reference_step_is_the_plain_filter():
+    rng = np.random.default_rng(SEED + 31)
+    _, y = _track(rng)
+    y = y[0]
+    ct = MotionModel("ct", 0.8)
+    A, Q = ct.matrices(1.0)
+    x = np.array([y[0, 0], y[0, 1], 0.0, y[0, 2], y[0, 3], 0.0])
+    P = np.diag([150.0, 1.5, 1.0, 150.0, 1.5, 1.0])
+    lm, xm, Pm = np.zeros(1), x[None], P[None]
+    for k in range(1, len(y)):
+        def f(j, x0, P0, k=k):
+            u = kf.correlated_kf_step(x0, P0, y[k], y[k - 1], A, Q, C_POS_VEL, M4, N4, R4)
+            return u.x, u.P, float(u.loglik)
+        res = imm_step_reference(lm, xm, Pm, np.ones((1, 1)), f)
+        lm, xm, Pm = res.log_mu, res.x, res.P
+        # the oracle: the thesis's literal A⁻¹ form (CT's A is invertible)
+        ref = kf.correlated_kf_update_petovello(A @ x, A @ P @ A.T + Q, y[k], y[k - 1], A, Q, C_POS_VEL, M4, N4, R4)
+        x, P = ref.x, ref.P
+        np.testing.assert_allclose(res.x_comb, x, rtol=1e-9, atol=1e-7)
+        np.testing.assert_allclose(res.P_comb, P, rtol=1e-9, atol=1e-7)
+        assert res.log_mu[0] == 0.0 and res.log_norm == pytest.approx(float(ref.loglik), rel=1e-9, abs=1e-9)
