@@ -1,10 +1,12 @@
 """Baum–Welch benchmark: ours vs hmmlearn vs Pyro MAP on the same synthetic data (issue 4).
 
-    python benchmarks/baum_welch.py [--quick] [--json PATH] [--seed S]
+    python benchmarks/baum_welch.py [--quick | --smoke] [--json PATH] [--seed S]
 
 Data: a 25-state sparse HMM (5 successors per state, the thesis's model size and branching
 factor ≈ 5), labels = states observed with 15% confusion to two other labels, 3,000 sequences
-of lengths 8–15 (``--quick``: 600 sequences, fewer Pyro steps).
+of lengths 8–15 (``--quick``: 600 sequences, fewer Pyro steps; ``--smoke``: 150 sequences,
+15 Pyro loss evaluations, one timing repeat — seconds, for tests/test_benchmark_scripts.py: every
+code path runs, the times and the Pyro figures mean little).
 
 1. Ours (``hier_intent.learning.baum_welch.BaumWelchHMM``) and hmmlearn's ``CategoricalHMM``
    (``implementation="scaling"``), the same start (uniform π0, fully connected uniform Π,
@@ -23,13 +25,14 @@ Writes JSON with ``speedup_vs_hmmlearn`` (hmmlearn time / ours), ``max_rel_logli
 (max over the 25 iterations of |ours − hmmlearn| / |hmmlearn|) and ``pyro_map_rel_loglik_diff``
 (|Pyro − EM| / |EM|, fully connected phase), ``pyro_map_rel_loglik_diff_pruned`` (Pyro's
 pruned phase vs EM's) and ``pyro_map_rel_loglik_diff_em_structure`` (Pyro on EM's pruned
-structure vs EM's pruned phase), plus the details.
+structure vs EM's pruned phase), plus the details. The table puts ours and hmmlearn side by side;
+the speed-up is a measurement of this machine at this moment (tests/test_baum_welch.py asserts
+only that the numbers equal hmmlearn's, never a time).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
@@ -37,12 +40,16 @@ import time
 import numpy as np
 
 from hier_intent.inference.hmm import sample_sequences
+from hier_intent.jsonio import write_json
 from hier_intent.learning.baum_welch import BaumWelchHMM, default_emission_init, prune_transitions
 from hier_intent.learning.pyro_hmm import PyroMAPHMM
 
 N_STATES = 25
 BRANCHING = 5
 N_ITER = 25
+
+#: (sequences, Pyro L-BFGS loss evaluations, timing repeats) of each size.
+SIZES = {"full": (3000, 150, 3), "quick": (600, 100, 2), "smoke": (150, 15, 1)}
 
 
 def make_model(rng):
@@ -91,15 +98,17 @@ def run_hmmlearn(seqs, repeats):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="600 sequences, fewer Pyro steps")
+    size = ap.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="600 sequences, fewer Pyro steps")
+    size.add_argument("--smoke", action="store_true", help="150 sequences, 15 Pyro steps (seconds; tests)")
     ap.add_argument("--json", default=None, help="write the results here")
     ap.add_argument("--seed", type=int, default=2014, help="data seed")
     ap.add_argument("--repeats", type=int, default=None, help="timing repeats (best kept)")
     args = ap.parse_args(argv)
 
-    n_seq = 600 if args.quick else 3000
-    pyro_steps = 100 if args.quick else 150  # L-BFGS loss evaluations
-    repeats = args.repeats or (2 if args.quick else 3)
+    size = "smoke" if args.smoke else "quick" if args.quick else "full"
+    n_seq, pyro_steps, repeats = SIZES[size]  # pyro_steps: L-BFGS loss evaluations
+    repeats = args.repeats or repeats
     rng = np.random.default_rng(args.seed)
     pi0_true, P_true, B_true = make_model(rng)
     lengths = rng.integers(8, 16, size=n_seq)  # 8–15
@@ -170,7 +179,7 @@ def main(argv=None):
         "pyro_map_rel_loglik_diff_pruned": float(pyro_rel_pruned),
         "pyro_map_rel_loglik_diff_em_structure": float(pyro_rel_em),
         "config": {"n_states": N_STATES, "n_sequences": n_seq, "n_observations": n_obs,
-                   "lengths": [8, 15], "n_iter": N_ITER, "seed": args.seed, "quick": args.quick,
+                   "lengths": [8, 15], "n_iter": N_ITER, "seed": args.seed, "quick": args.quick, "size": size,
                    "repeats": repeats, "pyro_steps": pyro_steps, "python": platform.python_version()},
         "time_s": {"ours": t_ours, "hmmlearn": t_ref, "pyro_map": t_pyro, "pyro_map_em_structure": t_pyro_em,
                    "thesis_procedure": t_thesis},
@@ -188,8 +197,7 @@ def main(argv=None):
                                   "nnz": int(pe.transmat_.nnz)},
     }
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1)
+        write_json(args.json, out)
         print(f"wrote {args.json}")
     return out
 

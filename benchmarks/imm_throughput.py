@@ -1,6 +1,6 @@
 """IMM throughput: ours vs filterpy's ``IMMEstimator``, and the full thesis estimator (issue 3 item 6).
 
-    python benchmarks/imm_throughput.py [--quick] [--json PATH] [--seed S]
+    python benchmarks/imm_throughput.py [--quick | --smoke] [--json PATH] [--seed S]
 
 One core: run as a script, the BLAS/OpenMP thread variables are set to 1 before numpy is imported;
 ``threadpoolctl`` limits the pools during the run (also when the module is imported by a program that
@@ -38,6 +38,10 @@ less than wall time (they still share caches and cores).
 
 JSON: ``"filterpy_ratio": {"1": r, "1000": r}`` (ours / filterpy aircraft-updates per second),
 ``"full_estimator_updates_per_s": {"1": n, "100": n, "1000": n, "10000": n}``, and the details.
+The table puts ours and filterpy side by side; the ratios are measurements of this machine at this
+moment (the unit tests assert only the agreement, never a time). ``--smoke``: :data:`SMOKE_SIZES`,
+the same fleet sizes at a few steps each (seconds; tests/test_benchmark_scripts.py) — every code path
+runs, the times mean little.
 """
 
 from __future__ import annotations
@@ -52,13 +56,13 @@ if "numpy" not in sys.modules:  # run as a script: one thread before numpy loads
 
 import argparse  # noqa: E402
 import gc  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 from threadpoolctl import threadpool_limits  # noqa: E402
 
+from hier_intent.jsonio import write_json  # noqa: E402
 from hier_intent.measurement import measure_batch  # noqa: E402
 from hier_intent.model import ADSBErrorModel  # noqa: E402
 from hier_intent.units import DEG, FPM, KT  # noqa: E402
@@ -71,6 +75,11 @@ PI_BENCH = np.array([[0.95, 0.05], [0.10, 0.90]])
 #: White position noise of the comparison problem, m.
 SIGMA_POS = 10.0
 TOL = 1e-8
+
+#: ``--smoke`` sizes (``sizes`` of :func:`run_throughput`): the INTERFACES.md fleet sizes, a few steps.
+SMOKE_SIZES = {"single_steps": 300, "single_chunk": 100, "single_passes": 1, "fleet_aircraft": 1000,
+               "fleet_steps": 6, "fleet_chunks": 2, "fleet_chunk_aircraft": 3, "check_aircraft": 4,
+               "full": {1: 15, 100: 6, 1000: 4, 10000: 3}, "full_passes": 1}
 
 _clock = time.process_time
 
@@ -402,18 +411,21 @@ def print_table(res: dict) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="a run of a minute or two")
+    size = ap.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="a run of a minute or two")
+    size.add_argument("--smoke", action="store_true", help="the smallest run (seconds; tests)")
     ap.add_argument("--json", type=str, default=None, help="write the results here")
     ap.add_argument("--seed", type=int, default=2014)
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
-    res = run_throughput(np.random.default_rng(a.seed), quick=a.quick)
+    res = run_throughput(np.random.default_rng(a.seed), quick=a.quick or a.smoke,
+                         sizes=SMOKE_SIZES if a.smoke else None)
     res["wall_time_s"] = time.perf_counter() - t0
     res["seed"] = a.seed
+    res["size"] = "smoke" if a.smoke else "quick" if a.quick else "full"
     print_table(res)
     if a.json:
-        with open(a.json, "w") as f:
-            json.dump(res, f, indent=2)
+        write_json(a.json, res, indent=2)
         print(f"wrote {a.json}")
     return 0
 

@@ -16,26 +16,32 @@ trajectory stages start to cost). Timing per stage comes from the tracker's own 
 The same code is also run unbatched — one aircraft per ``update`` call — on the same fleet;
 ``batched_vs_unbatched`` is the ratio of aircraft-updates per second.
 
-Usage: ``python benchmarks/intent_throughput.py [--quick] [--json PATH] [--model MODEL.json]``.
+Usage: ``python benchmarks/intent_throughput.py [--quick | --smoke] [--json PATH] [--model MODEL.json]``
+(``--smoke``: :data:`SIZES` ``smoke``, the same fleet sizes over a few reports — seconds, for
+tests/test_benchmark_scripts.py; every stage runs, the rates mean little).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import time
-from pathlib import Path
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from hier_intent.airports import load_airport
 from hier_intent.faa_pattern import faa_pattern_model
+from hier_intent.jsonio import write_json
 from hier_intent.navigation import NavigationModel
 from hier_intent.simulator.core import simulate_dataset
 from hier_intent.inference.tracker import STAGES, IntentTracker
 
 COLS = ("t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps")
+
+#: Simulated flights, warm-up reports, timed reports and the unbatched fleets of each size.
+SIZES = {"full": {"n_flights": 100, "warmup": 90, "steps": 60, "unbatched": (100, 1000)},
+         "quick": {"n_flights": 40, "warmup": 60, "steps": 30, "unbatched": (100,)},
+         "smoke": {"n_flights": 10, "warmup": 12, "steps": 2, "unbatched": (100,)}}
 
 
 def fleet_arrays(reports, n_aircraft: int, n_steps: int, rng: np.random.Generator) -> dict:
@@ -96,7 +102,9 @@ def run(model, X, n_aircraft: int, warmup: int, steps: int, batched: bool = True
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="a run of a minute or two")
+    size = ap.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="a run of a minute or two")
+    size.add_argument("--smoke", action="store_true", help="the smallest run (seconds; tests)")
     ap.add_argument("--json", default=None, help="write the results here")
     ap.add_argument("--model", default=None, help="navigation model file (default: the FAA-pattern model)")
     ap.add_argument("--seed", type=int, default=2014)
@@ -104,8 +112,9 @@ def main(argv=None) -> dict:
     rng = np.random.default_rng(args.seed)
     airport = load_airport("thesis")
     model = NavigationModel.load(args.model) if args.model else faa_pattern_model(airport)
-    n_flights = 40 if args.quick else 100
-    warmup, steps = (60, 30) if args.quick else (90, 60)
+    size = "smoke" if args.smoke else "quick" if args.quick else "full"
+    sz = SIZES[size]
+    n_flights, warmup, steps = sz["n_flights"], sz["warmup"], sz["steps"]
     t0 = time.perf_counter()
     ds = simulate_dataset(airport, n_flights // 2, n_flights // 2, rng)
     t_sim = time.perf_counter() - t0
@@ -116,9 +125,8 @@ def main(argv=None) -> dict:
         for n in fleets:
             X = fleet_arrays(ds.reports, n, warmup + steps_of[n], rng)
             res[n] = run(model, X, n, warmup, steps_of[n])
-        unb_fleets = (100,) if args.quick else (100, 1000)
-        for n in unb_fleets:
-            u_steps = 10 if n == 1000 else steps // 2
+        for n in sz["unbatched"]:
+            u_steps = 10 if n == 1000 else max(1, steps // 2)
             X = fleet_arrays(ds.reports, n, warmup + u_steps, rng)
             # the unbatched warm-up runs batched (same state evolution), then the timed steps one by one
             trk_res = run_unbatched_after_batched_warmup(model, X, n, warmup, u_steps)
@@ -143,7 +151,7 @@ def main(argv=None) -> dict:
         "config": {"model": args.model or "faa-pattern (thesis airport, both runway ends)",
                    "n_states": model.n_states, "p_min": 0.05, "t_max_s": 300.0, "lookahead_s": "10:300:10",
                    "warmup_reports": warmup, "timed_reports": steps_of, "simulated_flights": n_flights,
-                   "simulation_s": t_sim, "quick": bool(args.quick), "threads": 1, "seed": args.seed},
+                   "simulation_s": t_sim, "quick": bool(args.quick), "size": size, "threads": 1, "seed": args.seed},
     }
     print(f"intent chain throughput (model: {out['config']['model']}, {model.n_states} states, p_min 0.05, "
           f"30 look-aheads to 300 s, 1 thread)")
@@ -160,7 +168,7 @@ def main(argv=None) -> dict:
     print("search cost per complying update: " + ", ".join(
         f"p_min {c['p_min']:g}: {c['states_tested']:.1f} tested / {c['states_added']:.1f} added" for c in cost))
     if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1))
+        write_json(args.json, out)
         print(f"→ {args.json}")
     return out
 

@@ -1,6 +1,9 @@
-"""The estimation benchmarks (benchmarks/mode_detection.py, benchmarks/imm_throughput.py) at tiny sizes.
+"""The estimation benchmarks (benchmarks/mode_detection.py, benchmarks/imm_throughput.py): what is deterministic.
 
-They must not rot: every code path runs, the JSON carries the INTERFACES.md keys, the values are sane.
+The Monte Carlo at the ``--smoke`` sizes (seeded: detection curves, false-alarm rates, IMM
+consistency, figures) and the IMM's agreement with filterpy to 1e-8. No time is asserted here:
+the speed comparisons with filterpy are measurements, printed and written by the benchmark
+itself (ours and filterpy side by side); tests/test_benchmark_scripts.py runs every script.
 The figures of the real runs are in docs/estimation.md; these runs are far too small to test goals.
 """
 
@@ -16,9 +19,9 @@ from hier_intent.learning.experiments import mode_detection as sc
 ROOT = Path(__file__).resolve().parents[1]
 SEED = 8128
 
-TINY_MD = {"n_runs": 12, "turn_rates": (1.0, 3.0), "climb_rates": (100, 500), "steady_runs": 1, "steady_s": 400.0,
-           "steady_turn_rates": (0.0, 2.0), "steady_climb_rates": (0, 150, 300), "accel_runs": 3, "nees_runs": 3,
-           "nees_s": 450.0, "terminal": True}
+TINY_IMM = {"single_steps": 300, "single_chunk": 100, "single_passes": 1, "fleet_aircraft": 40, "fleet_steps": 15,
+            "fleet_chunks": 2, "fleet_chunk_aircraft": 3, "check_aircraft": 4, "full": {1: 15, 40: 8},
+            "full_passes": 1}
 
 
 def _load(name):
@@ -28,15 +31,13 @@ def _load(name):
     return mod
 
 
-def test_mode_detection_benchmark_keys_values_and_figures(tmp_path, monkeypatch):
+def test_mode_detection_benchmark_keys_values_and_figures(tmp_path):
     mod = _load("mode_detection")
-    real = sc.run_mode_detection
-    monkeypatch.setattr(mod, "run_mode_detection",
-                        lambda rng, quick, figures_dir: real(rng, quick, figures_dir, sizes=TINY_MD))
     out = tmp_path / "md.json"
     figs = tmp_path / "figs"
-    assert mod.main(["--quick", "--json", str(out), "--figures", str(figs), "--seed", str(SEED)]) == 0
+    assert mod.main(["--smoke", "--json", str(out), "--figures", str(figs), "--seed", str(SEED)]) == 0
     res = json.loads(out.read_text())
+    assert res["size"] == "smoke" and res["mode_detection"]["turn_start_time_error_s"]
     md, imm = res["mode_detection"], res["imm"]
     assert set(md["turn_detection_probability"]) == {"1.0", "3.0"}
     assert set(md["climb_detection_probability"]) == {"100", "500"}
@@ -60,33 +61,27 @@ def test_mode_detection_benchmark_keys_values_and_figures(tmp_path, monkeypatch)
     assert {"turn_detection.png", "steady_state_false_positives.png", "terminal_modes.png", "nees.png"} <= names
     for n in names:
         assert (figs / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "Turn detection" in sc.format_mode_detection_table(res)
+    from hier_intent.learning.experiments.mode_detection_report import format_mode_detection_table
+
+    assert "Turn detection" in format_mode_detection_table(res)
 
 
-def test_imm_throughput_benchmark_keys_and_sane_ratios(tmp_path, monkeypatch):
+def test_imm_throughput_benchmark_agrees_with_filterpy():
+    # the estimates the benchmark times are filterpy's to 1e-8 (x, P, μ after every update); the
+    # speed ratios themselves are the benchmark's output, not asserted (a shared machine)
     pytest.importorskip("filterpy")
     mod = _load("imm_throughput")
-    tiny = {"single_steps": 300, "single_chunk": 100, "single_passes": 1, "fleet_aircraft": 40, "fleet_steps": 15,
-            "fleet_chunks": 2, "fleet_chunk_aircraft": 3, "check_aircraft": 4, "full": {1: 15, 40: 8},
-            "full_passes": 1}
-    res = mod.run_throughput(np.random.default_rng(SEED), quick=True, sizes=tiny)
+    res = mod.run_throughput(np.random.default_rng(SEED), quick=True, sizes=TINY_IMM)
     assert set(res["filterpy_ratio"]) == {"1", "40"}
     assert set(res["full_estimator_updates_per_s"]) == {"1", "40"}
-    for k in ("1", "40"):
-        assert res["agreement"][k]["ok"] and res["agreement"][k]["x_rel"] <= 1e-8
-        assert res["agreement"][k]["n_updates_compared"] > 0
-    # loose: a shared machine; ours is ~8x filterpy for one aircraft and far more batched
-    assert res["filterpy_ratio"]["1"] > 1.5
-    assert res["filterpy_ratio"]["40"] > 3.0
-    assert all(v > 100.0 for v in res["full_estimator_updates_per_s"].values())
+    for k, n in (("1", 1 * 300), ("40", 4 * 15)):
+        a = res["agreement"][k]
+        assert a["ok"] and a["x_rel"] <= 1e-8 and a["P_rel"] <= 1e-8 and a["mu_abs"] <= 1e-8
+        assert a["n_updates_compared"] == n
+    # every timed aircraft-update of the full estimator was counted once per pass
+    for k, v in res["full_estimator"].items():
+        assert v["steps_timed"] == TINY_IMM["full"][int(k)] - 1 and len(v["passes"]) == 1
     mod.print_table(res)
-    # the command line writes the JSON (run_throughput swapped for the tiny run)
-    real = mod.run_throughput
-    monkeypatch.setattr(mod, "run_throughput", lambda rng, quick: real(rng, quick, sizes=tiny))
-    out = tmp_path / "thr.json"
-    assert mod.main(["--quick", "--json", str(out)]) == 0
-    got = json.loads(out.read_text())
-    assert "filterpy_ratio" in got and "full_estimator_updates_per_s" in got and got["quick"] is True
 
 
 def test_agreement_check_catches_a_transposed_mode_chain():
