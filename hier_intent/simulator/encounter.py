@@ -783,6 +783,130 @@ def _simulate(x0: DubinsState, accel, vs_cmd, tr_cmd, wind_e, wind_n, limits, su
     return rec
 
 
+@dataclass(frozen=True)
+class _RandomFlightSetup:
+    """What every candidate batch of :func:`sample_random_trajectories` shares."""
+
+    airport: Airport
+    limits: AircraftLimits
+    model: EncounterModel
+    model_name: str
+    evidence: dict
+    layer_edges: np.ndarray  # m
+    floor_m: float           # floor of the allowed altitude layers (m)
+    lo: float                # candidate durations (s)
+    hi: float
+    min_duration_s: float
+    wind_speed_max_mps: float
+    substeps: int
+
+    @property
+    def iv(self) -> int:
+        return self.model.index(_LABEL_V)
+
+    @property
+    def iL(self) -> int:
+        return self.model.index(_LABEL_L)
+
+
+@dataclass
+class _CandidateBatch:
+    """m candidate rate sequences: durations D (m,), the DBN sample and the commands in SI."""
+
+    D: np.ndarray
+    sample: DBNSample
+    v0: np.ndarray    # (m,) m/s
+    acc: np.ndarray   # (m, T) m/s²
+    vs: np.ndarray    # (m, T) m/s
+    tr: np.ndarray    # (m, T) rad/s
+
+
+def _random_setup(airport: Airport, limits: AircraftLimits, duration_s, model_name: str, min_duration_s: float,
+                  wind_speed_max_mps: float, max_layer_top_ft: float, substeps: int, n: int) -> _RandomFlightSetup:
+    """Check the arguments; load the encounter model and its low-altitude class E/G conditioning."""
+    lo, hi = float(duration_s[0]), float(duration_s[1])
+    if not (1.0 <= lo <= hi):
+        raise ValueError(f"duration_s must satisfy 1 <= low <= high, got {duration_s}")
+    if not (0.0 < min_duration_s <= hi):
+        raise ValueError(f"min_duration_s must be in (0, {hi}], got {min_duration_s}")
+    if n < 0 or substeps < 1:
+        raise ValueError(f"need n >= 0 and substeps >= 1, got n={n}, substeps={substeps}")
+    model = load_encounter_model(model_name)
+    evidence = low_altitude_eg_evidence(model, max_layer_top_ft)
+    layer_edges = model.layer_edges_ft() * FT
+    floor_m = float(layer_edges[min(evidence[_LABEL_L])])
+    return _RandomFlightSetup(airport=airport, limits=limits, model=model, model_name=model_name, evidence=evidence,
+                              layer_edges=layer_edges, floor_m=floor_m, lo=lo, hi=hi, min_duration_s=min_duration_s,
+                              wind_speed_max_mps=wind_speed_max_mps, substeps=substeps)
+
+
+def _candidate_batch(su: _RandomFlightSetup, m: int, rng: np.random.Generator) -> _CandidateBatch:
+    """Steps 1: m durations D ~ U[duration_s] and rate sequences from the encounter model."""
+    D = rng.integers(int(np.ceil(su.lo)), int(np.floor(su.hi)) + 1, size=m)
+    S = sample_dbn(su.model, m, int(D.max()), rng, su.evidence)
+    return _CandidateBatch(D=D, sample=S, v0=S.initial_values[:, su.iv] * KT,
+                           acc=S.rates[..., 0] * KT,   # kt/s → m/s²
+                           vs=S.rates[..., 1] * FPM,   # ft/min → m/s
+                           tr=S.rates[..., 2] * DEG)   # deg/s → rad/s
+
+
+def _fly_candidates(su: _RandomFlightSetup, cb: _CandidateBatch, idx: np.ndarray, rng: np.random.Generator):
+    """Steps 3–4 for the candidates ``idx``: start states, winds, Dubins integration.
+
+    Returns the 1-s records (:func:`_simulate`, (k, T_k) each) and the winds (k,) east, north (m/s).
+    """
+    k = idx.size
+    Tk = int(cb.D[idx].max())
+    R = su.airport.airspace_radius_m
+    rad = R * np.sqrt(rng.random(k))     # uniform over the disc
+    bearing = rng.uniform(0.0, 2.0 * np.pi, k)
+    alt0 = dediscretize(cb.sample.initial_bins[idx, su.iL], su.layer_edges, None, rng)
+    hdg = rng.uniform(0.0, 2.0 * np.pi, k)
+    wspd = su.wind_speed_max_mps * rng.random(k)
+    wdir = rng.uniform(0.0, 2.0 * np.pi, k)
+    we, wn = wspd * np.sin(wdir), wspd * np.cos(wdir)
+    x0 = DubinsState.create(rad * np.sin(bearing), rad * np.cos(bearing), alt0, cb.v0[idx], hdg,
+                            cb.tr[idx, 0], cb.vs[idx, 0])
+    rec = _simulate(x0, cb.acc[idx, :Tk], cb.vs[idx, :Tk], cb.tr[idx, :Tk], we, wn, su.limits, su.substeps)
+    return rec, we, wn
+
+
+def _accepted_flight(su: _RandomFlightSetup, rec: dict, j: int, Dj: int, wind: tuple[float, float], layer_bin: int,
+                     flight_id: str, st: dict) -> TrueTrajectory | None:
+    """Step 5 for record j: None if it goes below the floor or stays too short in the airspace (counted in ``st``)."""
+    alt = rec["alt"][j, :Dj]
+    if np.any(alt < su.floor_m - 1e-6):
+        st["rejected_ground"] += 1
+        return None
+    inside = su.airport.inside_airspace(rec["east"][j, :Dj], rec["north"][j, :Dj], alt)
+    K = Dj if inside.all() else int(np.argmin(inside))
+    if K < su.min_duration_s:
+        st["rejected_short"] += 1
+        return None
+    st["truncated"] += int(K < Dj)
+    return TrueTrajectory(
+        flight_id=flight_id,
+        t=np.arange(K, dtype=float),
+        east=rec["east"][j, :K].copy(), north=rec["north"][j, :K].copy(),
+        alt=rec["alt"][j, :K].copy(),
+        v_east=rec["v_east"][j, :K].copy(), v_north=rec["v_north"][j, :K].copy(),
+        v_up=rec["vertical_speed"][j, :K].copy(), airspeed=rec["airspeed"][j, :K].copy(),
+        heading=rec["heading"][j, :K].copy(), turn_rate=rec["turn_rate"][j, :K].copy(),
+        on_ground=np.zeros(K, dtype=bool),
+        behavior=Behavior.NON_COMPLYING, goal=None, operation="random", runway=None,
+        wind=wind,
+        extra={"encounter_model": su.model_name,
+               "altitude_layer_bin": layer_bin,
+               "truncated_at_airspace_exit": bool(K < Dj)},
+    )
+
+
+def _batch_size(need: int, acc_rate: float, left: int) -> int:
+    """Candidates for the next batch: 1.5 × need / acceptance rate, in [32, 4000], at most ``left``."""
+    m = int(np.clip(np.ceil(1.5 * need / max(acc_rate, 1e-3)), 32, 4000))
+    return min(m, left)
+
+
 def sample_random_trajectories(airport: Airport, n: int, rng: np.random.Generator,
                                limits: AircraftLimits = AircraftLimits(),
                                duration_s: tuple[float, float] = (300.0, 900.0),
@@ -850,19 +974,8 @@ def sample_random_trajectories(airport: Airport, n: int, rng: np.random.Generato
     list of TrueTrajectory
         Behavior NON_COMPLYING, goal None, operation ``"random"``, flight ids ``rnd-0000``…
     """
-    lo, hi = float(duration_s[0]), float(duration_s[1])
-    if not (1.0 <= lo <= hi):
-        raise ValueError(f"duration_s must satisfy 1 <= low <= high, got {duration_s}")
-    if not (0.0 < min_duration_s <= hi):
-        raise ValueError(f"min_duration_s must be in (0, {hi}], got {min_duration_s}")
-    if n < 0 or substeps < 1:
-        raise ValueError(f"need n >= 0 and substeps >= 1, got n={n}, substeps={substeps}")
-    model = load_encounter_model(model_name)
-    evidence = low_altitude_eg_evidence(model, max_layer_top_ft)
-    layer_edges = model.layer_edges_ft() * FT
-    floor_m = float(layer_edges[min(evidence[_LABEL_L])])
-    iv, iL = model.index(_LABEL_V), model.index(_LABEL_L)
-    R, ceil = airport.airspace_radius_m, airport.airspace_ceiling_m
+    su = _random_setup(airport, limits, duration_s, model_name, min_duration_s, wind_speed_max_mps,
+                       max_layer_top_ft, substeps, n)
     max_candidates = 2000 * n + 20000 if max_candidates is None else int(max_candidates)
     st = {"candidates": 0, "rejected_commands": 0, "rejected_ground": 0, "rejected_short": 0,
           "truncated": 0, "accepted": 0, "seconds": 0.0}
@@ -878,62 +991,22 @@ def sample_random_trajectories(airport: Airport, n: int, rng: np.random.Generato
             if st["candidates"] >= max_candidates:
                 raise RuntimeError(f"random flights: only {len(out)} of {n} accepted after "
                                    f"{st['candidates']} candidates ({st})")
-            need = n - len(out)
-            m = int(np.clip(np.ceil(1.5 * need / max(acc_rate, 1e-3)), 32, 4000))
-            m = min(m, max_candidates - st["candidates"])
+            m = _batch_size(n - len(out), acc_rate, max_candidates - st["candidates"])
             st["candidates"] += m
-            D = rng.integers(int(np.ceil(lo)), int(np.floor(hi)) + 1, size=m)
-            T = int(D.max())
-            S = sample_dbn(model, m, T, rng, evidence)
-            v0 = S.initial_values[:, iv] * KT
-            acc = S.rates[..., 0] * KT          # kt/s → m/s²
-            vs = S.rates[..., 1] * FPM          # ft/min → m/s
-            tr = S.rates[..., 2] * DEG          # deg/s → rad/s
-            ok = ~command_violations(v0, acc, vs, tr, limits, lengths=D)
+            cb = _candidate_batch(su, m, rng)
+            ok = ~command_violations(cb.v0, cb.acc, cb.vs, cb.tr, limits, lengths=cb.D)  # step 2
             st["rejected_commands"] += int((~ok).sum())
             idx = np.flatnonzero(ok)
             if idx.size:
-                k = idx.size
-                Tk = int(D[idx].max())
-                rad = R * np.sqrt(rng.random(k))     # uniform over the disc
-                bearing = rng.uniform(0.0, 2.0 * np.pi, k)
-                alt0 = dediscretize(S.initial_bins[idx, iL], layer_edges, None, rng)
-                hdg = rng.uniform(0.0, 2.0 * np.pi, k)
-                wspd = wind_speed_max_mps * rng.random(k)
-                wdir = rng.uniform(0.0, 2.0 * np.pi, k)
-                we, wn = wspd * np.sin(wdir), wspd * np.cos(wdir)
-                x0 = DubinsState.create(rad * np.sin(bearing), rad * np.cos(bearing), alt0, v0[idx], hdg,
-                                        tr[idx, 0], vs[idx, 0])
-                rec = _simulate(x0, acc[idx, :Tk], vs[idx, :Tk], tr[idx, :Tk], we, wn, limits, substeps)
-                for j in range(k):
+                rec, we, wn = _fly_candidates(su, cb, idx, rng)
+                for j in range(idx.size):
                     if len(out) >= n:
                         break
-                    Dj = int(D[idx[j]])
-                    alt = rec["alt"][j, :Dj]
-                    if np.any(alt < floor_m - 1e-6):
-                        st["rejected_ground"] += 1
+                    tr = _accepted_flight(su, rec, j, int(cb.D[idx[j]]), (float(we[j]), float(wn[j])),
+                                          int(cb.sample.initial_bins[idx[j], su.iL]), f"rnd-{len(out):04d}", st)
+                    if tr is None:
                         continue
-                    inside = airport.inside_airspace(rec["east"][j, :Dj], rec["north"][j, :Dj], alt)
-                    K = Dj if inside.all() else int(np.argmin(inside))
-                    if K < min_duration_s:
-                        st["rejected_short"] += 1
-                        continue
-                    st["truncated"] += int(K < Dj)
-                    out.append(TrueTrajectory(
-                        flight_id=f"rnd-{len(out):04d}",
-                        t=np.arange(K, dtype=float),
-                        east=rec["east"][j, :K].copy(), north=rec["north"][j, :K].copy(),
-                        alt=rec["alt"][j, :K].copy(),
-                        v_east=rec["v_east"][j, :K].copy(), v_north=rec["v_north"][j, :K].copy(),
-                        v_up=rec["vertical_speed"][j, :K].copy(), airspeed=rec["airspeed"][j, :K].copy(),
-                        heading=rec["heading"][j, :K].copy(), turn_rate=rec["turn_rate"][j, :K].copy(),
-                        on_ground=np.zeros(K, dtype=bool),
-                        behavior=Behavior.NON_COMPLYING, goal=None, operation="random", runway=None,
-                        wind=(float(we[j]), float(wn[j])),
-                        extra={"encounter_model": model_name,
-                               "altitude_layer_bin": int(S.initial_bins[idx[j], iL]),
-                               "truncated_at_airspace_exit": bool(K < Dj)},
-                    ))
+                    out.append(tr)
                     if bar is not None:
                         bar.update(1)
             st["accepted"] = len(out)

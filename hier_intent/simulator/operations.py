@@ -338,6 +338,179 @@ def _crab_heading(track_dir, airspeed, wind):
     return float(np.arctan2(air[0], air[1]) % (2.0 * np.pi))
 
 
+class _OperationsBuilder(_Builder):
+    """The legs of an airport-operations flight (runway frame, pilot speeds, the airport's pattern).
+
+    Every draw goes through ``self.rng`` in the order the legs are flown.
+    """
+
+    def __init__(self, frame: _Frame, rng, disp: VFRDisplacement, airport: Airport, pilot: dict, end: RunwayEnd,
+                 max_glide_deg: float):
+        super().__init__(frame, rng, disp, airport, pilot)
+        self.end = end
+        self.max_glide_deg = max_glide_deg
+        self.Lr = frame.length
+        self.pa0 = airport.pattern_altitude_m
+        self.R = airport.airspace_radius_m
+        self.ceiling = airport.airspace_ceiling_m
+        self.mid_x = 0.5 * self.Lr
+
+    def start_point(self, theta_deg_range, alt_lo=None):
+        """An arrival's first waypoint: range :func:`arrival_start_range`, bearing in ``theta_deg_range``."""
+        U = self.rng.uniform
+        r0 = U(*arrival_start_range(self.ap))
+        th = U(*theta_deg_range) * DEG
+        z0 = U(self.pa0, min(self.pa0 + 1500.0 * FT, self.ceiling - 300.0 * FT))
+        if alt_lo is not None:
+            z0 = max(z0, alt_lo)
+        self.add(self.mid_x + r0 * np.cos(th), r0 * np.sin(th), z0, self.p["cruise"], "start", kind="exact")
+
+    def final_approach_from_pattern(self, loc):
+        """Downwind abeam the threshold, base turn, final turn."""
+        P = self.p
+        self.add(*loc["downwind_abeam"], P["pattern"], "downwind_abeam")
+        x, y, z = loc["base_turn"]
+        self.add(x, y, 0.85 * z, P["pattern"], "base_turn")
+        x, y, z = loc["final_turn"]
+        self.add(x, y, z, P["base"], "final_turn", kind="centreline")
+
+    def cap_glide(self, x_end, z_end):
+        """Approach altitudes no higher than a ``max_glide_deg`` path to the aim / go-around point,
+        walking back along the approach until the previous runway point (or the start)."""
+        e_prev = self.f.enu(x_end, 0.0)
+        dist = 0.0
+        for k in range(len(self.pts) - 1, -1, -1):
+            if self.g[k]:
+                break
+            dist += float(np.hypot(self.pts[k][0] - e_prev[0], self.pts[k][1] - e_prev[1]))
+            e_prev = self.pts[k][:2]
+            self.pts[k][2] = min(self.pts[k][2], z_end + dist * np.tan(self.max_glide_deg * DEG))
+
+    def approach_end(self, kind):
+        """End an approach: full stop, touch-and-go (then the upwind climb) or a missed approach."""
+        U, P, Lr = self.rng.uniform, self.p, self.Lr
+        aim = float(np.clip(U(0.04, 0.12) * Lr, 45.0, 250.0))
+        if kind == "missed_approach":
+            x_ga, z_ga = U(0.2, 0.6) * Lr, U(50.0, 200.0) * FT
+            self.cap_glide(x_ga, z_ga)
+        else:
+            self.cap_glide(aim, 0.0)
+        if kind == "full_stop":
+            self.add(aim, 0.0, 0.0, P["final"], "aim", ground=True)
+            self.add(min(max(U(0.4, 0.7) * Lr, aim + 450.0), 0.9 * Lr), 0.0, 0.0, 0.0, "stop", ground=True)
+        elif kind == "touch_and_go":
+            self.add(aim, 0.0, 0.0, P["final"], "aim", ground=True)
+            self.add(max(U(0.35, 0.5) * Lr, aim + 250.0), 0.0, 0.0, P["roll"], "roll", ground=True)
+            self.upwind()
+        else:  # missed approach: go around low over the runway
+            self.add(x_ga, 0.0, z_ga, P["final"], "go_around", kind="exact")
+
+    def upwind(self):
+        """Take-off run and initial climb along the runway centreline (not displaced)."""
+        U = self.rng.uniform
+        self.add(self.Lr + U(100.0, 400.0), 0.0, U(300.0, 500.0) * FT, self.p["climb"], "upwind", kind="exact")
+
+    def circuit(self):
+        """Crosswind, downwind and the approach of one more circuit."""
+        loc, L, pa = self.circuit_points()
+        x, y, z = loc["crosswind_turn"]
+        self.add(x, y, z, self.p["climb"], "crosswind_turn")
+        self.add(*loc["downwind_start"], self.p["pattern"], "downwind_start")
+        self.final_approach_from_pattern(loc)
+
+    def departure(self, kind):
+        """Leave the airspace: downwind departure (45° out from midfield) or straight / ±45° from the runway."""
+        U, P, F, pa0, ceiling = self.rng.uniform, self.p, self.f, self.pa0, self.ceiling
+        z_cruise = U(pa0 + 500.0 * FT, max(pa0 + 600.0 * FT, min(pa0 + 3500.0 * FT, ceiling - 500.0 * FT)))
+        if kind == "depart_downwind":
+            loc, L, pa = self.circuit_points()
+            self.add(*loc["crosswind_turn"], P["climb"], "crosswind_turn")
+            self.add(*loc["downwind_start"], P["pattern"], "downwind_start")
+            x, y, z = loc["downwind_mid"]
+            self.add(x, y, z, P["pattern"], "downwind_mid")
+            out = (-F.d + F.nrm) / np.sqrt(2.0)
+            e, n = F.enu(x, y) + 1.2 * self.R * out
+            self.add_enu(e, n, z_cruise, P["cruise"], "depart_edge")
+            return
+        x1 = self.Lr + U(0.5, 1.0) * NM
+        z1 = pa0 - U(0.0, 300.0) * FT
+        self.add(x1, 0.0, z1, P["climb"], "departure_climb", kind="centreline")
+        hdg = self.end.heading + {"depart_straight": 0.0, "depart_left": -45.0, "depart_right": 45.0}[kind] * DEG
+        e, n = np.asarray(self.pts[-1][:2]) + 1.2 * self.R * np.array([np.sin(hdg), np.cos(hdg)])
+        self.add_enu(e, n, z_cruise, P["cruise"], "depart_edge")
+
+    def first_leg(self, first):
+        """The legs of the chain's first behavior (a take-off or an arrival into the pattern)."""
+        U, P = self.rng.uniform, self.p
+        if first == "takeoff":
+            self.add(U(0.0, 30.0), 0.0, 0.0, 0.0, "lineup", ground=True)
+            self.upwind()
+        elif first in ("entry45", "right_pattern"):
+            self.start_point((20.0, 100.0))
+            loc, L, pa = self.circuit_points()
+            self.add(*loc["entry45"], P["pattern"], "entry45")
+            self.add(*loc["downwind_mid"], P["pattern"], "downwind_mid")
+            self.final_approach_from_pattern(loc)
+        elif first in ("left_base", "right_base"):
+            self.base_entry(1.0 if first == "left_base" else -1.0)
+        elif first == "straight_in":
+            self.start_point((168.0, 192.0))
+            loc, L, pa = self.circuit_points()
+            x, y, z = loc["final_fix"]
+            self.add(x, y, z, P["base"], "final_fix", kind="centreline")
+        elif first == "teardrop":
+            self.teardrop()
+
+    def base_entry(self, sgn):
+        """Arrive on a left (``sgn`` = 1) or right (−1) base."""
+        U, P = self.rng.uniform, self.p
+        self.start_point((110.0 * sgn, 170.0 * sgn) if sgn > 0 else (-170.0, -110.0))
+        loc, L, pa = self.circuit_points()
+        x, _, z = loc["base_turn"]
+        self.add(x - U(0.0, 0.5) * L, sgn * U(2.0, 3.0) * L, 0.9 * z, P["pattern"], "base_entry", kind="far")
+        x, y, z = loc["final_turn"]
+        self.add(x, y, z, P["base"], "final_turn", kind="centreline")
+
+    def teardrop(self):
+        """Cross overhead above pattern altitude, fly out, turn back onto the 45° entry."""
+        U, P, mid_x = self.rng.uniform, self.p, self.mid_x
+        over_alt = self.pa0 + U(500.0, 1000.0) * FT
+        self.start_point((-150.0, -30.0), alt_lo=over_alt)
+        self.add(mid_x, 0.0, over_alt, P["pattern"], "overhead", kind="pattern")
+        loc, L, pa = self.circuit_points()
+        self.add(mid_x + U(1.5, 2.5) * L, U(2.8, 3.5) * L, pa, P["pattern"], "teardrop_outbound", kind="far")
+        self.add(*loc["entry45"], P["pattern"], "entry45")
+        self.add(*loc["downwind_mid"], P["pattern"], "downwind_mid")
+        self.final_approach_from_pattern(loc)
+
+    def then(self, item):
+        """One later behavior of the chain."""
+        if item in APPROACH_ENDS:
+            self.approach_end(item)
+        elif item == "circuit":
+            self.circuit()
+        else:
+            self.departure(item)
+
+
+def _draw_pilot(pilot_model: PilotModel, limits: AircraftLimits, rng: np.random.Generator) -> dict:
+    """A pilot's speeds and habits (:meth:`PilotModel.sample`), its speeds checked against the V limits."""
+    pilot = pilot_model.sample(rng)
+    for key in ("cruise", "pattern", "base", "final", "touchdown", "climb"):
+        if not (limits.v_min <= pilot[key] <= limits.v_max):
+            raise ValueError(f"pilot {key} speed {pilot[key] / KT:.1f} kt outside the airspeed limits")
+    return pilot
+
+
+def _start_state(seq, end: RunwayEnd, pts: np.ndarray, pilot: dict, wind) -> tuple[float, float, bool]:
+    """(heading, airspeed, on ground) at the start: lined up, or level toward the first waypoint (crabbed)."""
+    if seq[0] == "takeoff":
+        return end.heading, 0.0, True
+    u = pts[1, :2] - pts[0, :2]
+    u = u / np.linalg.norm(u)
+    return _crab_heading(u, pilot["cruise"], wind), pilot["cruise"], False
+
+
 def build_plan(airport: Airport, sequence, rng: np.random.Generator, *, wind=None, runway: str | None = None,
                flight_id: str = "ops-0000", displacement: VFRDisplacement = VFRDisplacement(),
                pilot_model: PilotModel = PilotModel(), wind_model: WindModel = WindModel(),
@@ -372,145 +545,15 @@ def build_plan(airport: Airport, sequence, rng: np.random.Generator, *, wind=Non
         wind = wind_model.sample(rng)
     wind = (float(wind[0]), float(wind[1]))
     end = airport.runway_end(runway) if runway is not None else airport.runway_for_wind(*wind)
-    pilot = pilot_model.sample(rng)
-    for key in ("cruise", "pattern", "base", "final", "touchdown", "climb"):
-        if not (limits.v_min <= pilot[key] <= limits.v_max):
-            raise ValueError(f"pilot {key} speed {pilot[key] / KT:.1f} kt outside the airspeed limits")
+    P = _draw_pilot(pilot_model, limits, rng)
     other = "right" if end.pattern_side == "left" else "left"
     side = other if seq[0] == "right_pattern" else end.pattern_side
-    F = _Frame(end, side)
-    b = _Builder(F, rng, displacement, airport, pilot)
-    P, U = pilot, rng.uniform
-    Lr = F.length
-    pa0 = airport.pattern_altitude_m
-    R = airport.airspace_radius_m
-    ceiling = airport.airspace_ceiling_m
-    mid_x = 0.5 * Lr
-
-    def start_point(theta_deg_range, alt_lo=None):
-        r0 = U(*arrival_start_range(airport))
-        th = U(*theta_deg_range) * DEG
-        z0 = U(pa0, min(pa0 + 1500.0 * FT, ceiling - 300.0 * FT))
-        if alt_lo is not None:
-            z0 = max(z0, alt_lo)
-        b.add(mid_x + r0 * np.cos(th), r0 * np.sin(th), z0, P["cruise"], "start", kind="exact")
-
-    def final_approach_from_pattern(loc):
-        b.add(*loc["downwind_abeam"], P["pattern"], "downwind_abeam")
-        x, y, z = loc["base_turn"]
-        b.add(x, y, 0.85 * z, P["pattern"], "base_turn")
-        x, y, z = loc["final_turn"]
-        b.add(x, y, z, P["base"], "final_turn", kind="centreline")
-
-    def cap_glide(x_end, z_end):
-        # Approach altitudes no higher than a max_glide_deg path to the aim / go-around point,
-        # walking back along the approach until the previous runway point (or the start).
-        e_prev = F.enu(x_end, 0.0)
-        dist = 0.0
-        for k in range(len(b.pts) - 1, -1, -1):
-            if b.g[k]:
-                break
-            dist += float(np.hypot(b.pts[k][0] - e_prev[0], b.pts[k][1] - e_prev[1]))
-            e_prev = b.pts[k][:2]
-            b.pts[k][2] = min(b.pts[k][2], z_end + dist * np.tan(max_glide_deg * DEG))
-
-    def approach_end(kind):
-        aim = float(np.clip(U(0.04, 0.12) * Lr, 45.0, 250.0))
-        if kind == "missed_approach":
-            x_ga, z_ga = U(0.2, 0.6) * Lr, U(50.0, 200.0) * FT
-            cap_glide(x_ga, z_ga)
-        else:
-            cap_glide(aim, 0.0)
-        if kind == "full_stop":
-            b.add(aim, 0.0, 0.0, P["final"], "aim", ground=True)
-            b.add(min(max(U(0.4, 0.7) * Lr, aim + 450.0), 0.9 * Lr), 0.0, 0.0, 0.0, "stop", ground=True)
-        elif kind == "touch_and_go":
-            b.add(aim, 0.0, 0.0, P["final"], "aim", ground=True)
-            b.add(max(U(0.35, 0.5) * Lr, aim + 250.0), 0.0, 0.0, P["roll"], "roll", ground=True)
-            upwind()
-        else:  # missed approach: go around low over the runway
-            b.add(x_ga, 0.0, z_ga, P["final"], "go_around", kind="exact")
-
-    def upwind():
-        # Take-off run and initial climb along the runway centreline (not displaced).
-        b.add(Lr + U(100.0, 400.0), 0.0, U(300.0, 500.0) * FT, P["climb"], "upwind", kind="exact")
-
-    def circuit():
-        loc, L, pa = b.circuit_points()
-        x, y, z = loc["crosswind_turn"]
-        b.add(x, y, z, P["climb"], "crosswind_turn")
-        b.add(*loc["downwind_start"], P["pattern"], "downwind_start")
-        final_approach_from_pattern(loc)
-
-    def departure(kind):
-        z_cruise = U(pa0 + 500.0 * FT, max(pa0 + 600.0 * FT, min(pa0 + 3500.0 * FT, ceiling - 500.0 * FT)))
-        if kind == "depart_downwind":
-            loc, L, pa = b.circuit_points()
-            b.add(*loc["crosswind_turn"], P["climb"], "crosswind_turn")
-            b.add(*loc["downwind_start"], P["pattern"], "downwind_start")
-            x, y, z = loc["downwind_mid"]
-            b.add(x, y, z, P["pattern"], "downwind_mid")
-            out = (-F.d + F.nrm) / np.sqrt(2.0)
-            e, n = F.enu(x, y) + 1.2 * R * out
-            b.add_enu(e, n, z_cruise, P["cruise"], "depart_edge")
-            return
-        x1 = Lr + U(0.5, 1.0) * NM
-        z1 = pa0 - U(0.0, 300.0) * FT
-        b.add(x1, 0.0, z1, P["climb"], "departure_climb", kind="centreline")
-        hdg = end.heading + {"depart_straight": 0.0, "depart_left": -45.0, "depart_right": 45.0}[kind] * DEG
-        e, n = np.asarray(b.pts[-1][:2]) + 1.2 * R * np.array([np.sin(hdg), np.cos(hdg)])
-        b.add_enu(e, n, z_cruise, P["cruise"], "depart_edge")
-
-    # ---- first behavior
-    first = seq[0]
-    if first == "takeoff":
-        b.add(U(0.0, 30.0), 0.0, 0.0, 0.0, "lineup", ground=True)
-        upwind()
-    elif first in ("entry45", "right_pattern"):
-        start_point((20.0, 100.0))
-        loc, L, pa = b.circuit_points()
-        b.add(*loc["entry45"], P["pattern"], "entry45")
-        b.add(*loc["downwind_mid"], P["pattern"], "downwind_mid")
-        final_approach_from_pattern(loc)
-    elif first in ("left_base", "right_base"):
-        sgn = 1.0 if first == "left_base" else -1.0
-        start_point((110.0 * sgn, 170.0 * sgn) if sgn > 0 else (-170.0, -110.0))
-        loc, L, pa = b.circuit_points()
-        x, _, z = loc["base_turn"]
-        b.add(x - U(0.0, 0.5) * L, sgn * U(2.0, 3.0) * L, 0.9 * z, P["pattern"], "base_entry", kind="far")
-        x, y, z = loc["final_turn"]
-        b.add(x, y, z, P["base"], "final_turn", kind="centreline")
-    elif first == "straight_in":
-        start_point((168.0, 192.0))
-        loc, L, pa = b.circuit_points()
-        x, y, z = loc["final_fix"]
-        b.add(x, y, z, P["base"], "final_fix", kind="centreline")
-    elif first == "teardrop":
-        over_alt = pa0 + U(500.0, 1000.0) * FT
-        start_point((-150.0, -30.0), alt_lo=over_alt)
-        b.add(mid_x, 0.0, over_alt, P["pattern"], "overhead", kind="pattern")
-        loc, L, pa = b.circuit_points()
-        b.add(mid_x + U(1.5, 2.5) * L, U(2.8, 3.5) * L, pa, P["pattern"], "teardrop_outbound", kind="far")
-        b.add(*loc["entry45"], P["pattern"], "entry45")
-        b.add(*loc["downwind_mid"], P["pattern"], "downwind_mid")
-        final_approach_from_pattern(loc)
-
+    b = _OperationsBuilder(_Frame(end, side), rng, displacement, airport, P, end, max_glide_deg)
+    b.first_leg(seq[0])
     for item in seq[1:]:
-        if item in APPROACH_ENDS:
-            approach_end(item)
-        elif item == "circuit":
-            circuit()
-        else:
-            departure(item)
-
+        b.then(item)
     pts = np.array(b.pts)
-    # Start state: arrivals in level flight toward the first waypoint (crabbed into the wind).
-    if first == "takeoff":
-        heading, v0, on_ground = end.heading, 0.0, True
-    else:
-        u = pts[1, :2] - pts[0, :2]
-        u = u / np.linalg.norm(u)
-        heading, v0, on_ground = _crab_heading(u, P["cruise"], wind), P["cruise"], False
+    heading, v0, on_ground = _start_state(seq, end, pts, P, wind)
     goal = end.name if seq[-1] == "full_stop" else None
     return FlightPlan(
         flight_id=flight_id, waypoints=pts, speeds=np.array(b.v), ground=np.array(b.g),
