@@ -396,9 +396,205 @@ def _kept_length(ma: ModelArrays, paths: PathSet, x0, v_xy, params: TrajectoryPa
     return length
 
 
+@dataclass
+class _Segments:
+    """Segment and vertical-knot arrays of n paths under construction (fields of :class:`PathTrajectories`)."""
+
+    t0: np.ndarray
+    sigma: np.ndarray
+    omega: np.ndarray
+    r: np.ndarray
+    alpha0: np.ndarray
+    tau_a: np.ndarray
+    tau_s: np.ndarray
+    psi_T: np.ndarray
+    c: np.ndarray
+    T: np.ndarray
+    knot_t: np.ndarray
+    knot_z: np.ndarray
+    skipped: np.ndarray
+    reach_point: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int, m: int, standard_rate: float) -> "_Segments":
+        K = m + 2
+        return cls(np.zeros((n, K)), np.zeros((n, K)), np.full((n, K), standard_rate), np.zeros((n, K)),
+                   np.zeros((n, K)), np.zeros((n, K)), np.zeros((n, K)), np.zeros((n, K)), np.zeros((n, K, 2)),
+                   np.zeros((n, K, 2)), np.zeros((n, m + 1)), np.zeros((n, m + 1)), np.zeros((n, m), bool),
+                   np.full((n, m, 3), np.nan))
+
+
+@dataclass
+class _Start:
+    """Where the legs start after the start-up segment (module docstring, "Start-up").
+
+    Attributes
+    ----------
+    A : (n, 2) m
+        Start point of the first leg; ``psi`` (n,) rad its heading; ``t`` (n,) s its time.
+    f : (n,) int
+        Index of the first state still ahead (1 if s_1 was just passed).
+    length : (n,) int
+        States flown (:func:`_kept_length`); ``leaving`` (n,) bool: fewer than the path's.
+    toward, aligned : (n,) bool
+        CT start-up turning toward the first target; CV start-up aligned with it.
+    cur_rate : (n,) rad/s
+        The kept current turn rate.
+    """
+
+    A: np.ndarray
+    psi: np.ndarray
+    t: np.ndarray
+    f: np.ndarray
+    length: np.ndarray
+    leaving: np.ndarray
+    toward: np.ndarray
+    aligned: np.ndarray
+    cur_rate: np.ndarray
+
+
+def _bearing_to(ma: ModelArrays, states, x0, psi0):
+    """Horizontal distance (n,) m and relative bearing Δψ (n,) rad from x̂ to each state's mean."""
+    dv = ma.means[states, :2] - x0[:, :2]
+    return np.hypot(dv[:, 0], dv[:, 1]), wrap_pi(np.arctan2(dv[:, 0], dv[:, 1]) - psi0)
+
+
+def _startup(ma: ModelArrays, paths: PathSet, kin: Kinematics, V, params: TrajectoryParams,
+             seg: _Segments) -> _Start:
+    """The start-up segment 0 of every path (module docstring, "Start-up"), written into ``seg``."""
+    a = paths.aircraft
+    n = len(paths)
+    rows = np.arange(n)
+    x0, psi0, rate0 = kin.position[a], kin.heading[a], kin.turn_rate[a]
+    cur_rate = np.clip(np.abs(rate0), params.min_ct_rate, params.max_turn_rate)
+    turning_now = (kin.mode_h[a] == HorizontalMode.CT) & (rate0 != 0)
+    s1 = paths.states[:, 0]
+    d1, dpsi1 = _bearing_to(ma, s1, x0, psi0)
+    turn_side1 = turning_now & (np.sign(rate0) == np.sign(dpsi1))
+    lim = np.where(turn_side1, min(1.0, params.passed_sigma), params.passed_sigma)
+    passed = (np.abs(dpsi1) >= np.pi / 2) & (d1 <= lim * ma.sd_h[s1])
+    f = np.where(passed, 1, 0)  # leg of the first state still ahead (the start-up rules apply to it)
+    length = _kept_length(ma, paths, x0, kin.velocity[a, :2], params)
+    has_tgt = length > f
+    tgt = paths.states[rows, np.clip(np.minimum(f, length - 1), 0, None)]
+    d0, dpsi0 = _bearing_to(ma, tgt, x0, psi0)
+    toward = has_tgt & turning_now & (np.sign(rate0) == np.sign(dpsi0)) & (dpsi0 != 0)
+    away = has_tgt & turning_now & ~toward
+    along = d0 * np.cos(dpsi0)
+    cross = np.abs(d0 * np.sin(dpsi0))
+    aligned = has_tgt & ~turning_now & (along > 0) & (cross <= params.align_sigma * ma.sd_h[tgt])
+    A = x0[:, :2].copy()
+    # CT turning away: keep the turn until |Δψ| reaches the divergence threshold
+    s_away = np.sign(rate0)
+    tau_away = np.where(away, np.maximum(params.divergence - np.abs(dpsi0), 0.0) / cur_rate, 0.0)
+    c0 = A + (V / cur_rate)[:, None] * (s_away[:, None] * _right_normal(psi0))
+    seg.sigma[:, 0] = np.where(away, s_away, 0.0)
+    seg.omega[:, 0] = cur_rate
+    seg.r[:, 0] = V / cur_rate
+    seg.alpha0[:, 0] = psi0 - s_away * np.pi / 2
+    seg.c[:, 0] = c0
+    seg.tau_a[:, 0] = tau_away
+    seg.psi_T[:, 0] = psi0
+    seg.tau_s[:, 0] = np.where(aligned, along / V, 0.0)
+    al_end = seg.alpha0[:, 0] + seg.sigma[:, 0] * cur_rate * tau_away
+    A_away = c0 + seg.r[:, 0][:, None] * np.stack([np.sin(al_end), np.cos(al_end)], -1)
+    J = A + np.maximum(along, 0.0)[:, None] * np.stack([np.sin(psi0), np.cos(psi0)], -1)
+    seg.T[:, 0] = np.where(away[:, None], A_away, A)
+    A = np.where(away[:, None], A_away, np.where(aligned[:, None], J, A))
+    psi = np.where(away, np.mod(psi0 + s_away * cur_rate * tau_away, TWO_PI), psi0.copy())
+    t = tau_away + seg.tau_s[:, 0]
+    return _Start(A, psi, t, f, length, length < paths.length, toward, aligned, cur_rate)
+
+
+def _fly_legs(ma: ModelArrays, paths: PathSet, x0, V, params: TrajectoryParams, seg: _Segments, st: _Start):
+    """One leg per state (eqs. 5.39–5.51), written into ``seg``; returns the end (t, A, ψ) of each path."""
+    A, psi, t = st.A.copy(), st.psi.copy(), st.t.copy()
+    t_start = st.t
+    for i in range(paths.states.shape[1]):
+        k = i + 1
+        seg.t0[:, k] = t
+        # finished paths (and, below, skipped states): a zero-length straight segment at the current point
+        seg.c[:, k] = A
+        seg.T[:, k] = A
+        seg.psi_T[:, k] = psi
+        seg.alpha0[:, k] = psi
+        seg.knot_t[:, k] = t
+        seg.knot_z[:, k] = seg.knot_z[:, k - 1]
+        L = np.flatnonzero(st.length > i)  # the legs to compute
+        if not len(L):
+            continue
+        AL, psiL, VL, fL = A[L], psi[L], V[L], st.f[L]
+        B = ma.means[paths.states[L, i]]
+        first = fL == i
+        # a just-passed state is reached where the aircraft is; J replaces an aligned first target
+        Bxy = np.where(((fL > i) | (first & st.aligned[L]))[:, None], AL, B[:, :2])
+        om = np.where(first & st.toward[L], st.cur_rate[L], params.standard_rate)
+        leg = turn_to(AL, psiL, Bxy, om, VL, params.max_turn_rate)
+        ok = leg["feasible"]
+        seg.skipped[L, i] = ~ok
+        seg.sigma[L, k] = np.where(ok, leg["sigma"], 0.0)
+        seg.omega[L, k] = np.where(ok, leg["omega"], params.standard_rate)
+        seg.r[L, k] = np.where(ok, leg["r"], 0.0)
+        seg.alpha0[L, k] = leg["alpha0"]
+        seg.c[L, k] = np.where(ok[:, None], leg["c"], AL)
+        seg.tau_a[L, k] = np.where(ok, leg["tau_a"], 0.0)
+        seg.T[L, k] = np.where(ok[:, None], leg["T"], AL)
+        seg.psi_T[L, k] = np.where(ok, leg["psi_T"], psiL)
+        seg.tau_s[L, k] = np.where(ok, leg["tau_s"], 0.0)
+        dur = seg.tau_a[L, k] + seg.tau_s[L, k]
+        tL = t[L] + dur
+        t[L] = tL
+        A[L] = np.where(ok[:, None], Bxy, AL)
+        psi[L] = np.where(ok, leg["psi_T"], psiL)
+        gone = fL > i  # just passed: reached at t = 0, where the aircraft was
+        seg.knot_t[L, k] = np.where(gone, 0.0, tL)
+        vdur = dur + np.where(first, t_start[L], 0.0)  # the first target's leg includes the start-up
+        seg.knot_z[L, k] = np.where(ok & ~gone & (vdur > 0), B[:, 2], seg.knot_z[L, k - 1])
+        Lok = L[ok]
+        seg.reach_point[Lok, i, :2] = np.where(gone[ok, None], x0[Lok, :2], Bxy[ok])
+        seg.reach_point[Lok, i, 2] = seg.knot_z[Lok, k]
+    return t, A, psi
+
+
+def _extrapolation(ma: ModelArrays, paths: PathSet, V, params: TrajectoryParams, seg: _Segments, st: _Start,
+                   t, A, psi) -> None:
+    """The last segment, beyond the last state: straight and level; a full stop at an absorbing
+    ground state (or the known goal) rolls out over V² / (2a) and holds."""
+    a = paths.aircraft
+    rows = np.arange(len(paths))
+    seg.t0[:, -1] = t
+    seg.T[:, -1] = A
+    seg.psi_T[:, -1] = psi
+    last = paths.states[rows, np.maximum(st.length - 1, 0)]
+    P_last = ma.P[last]
+    off = P_last * (np.arange(ma.P.shape[0])[None, :] != last[:, None])
+    absorbing = P_last[rows, last] >= off.max(axis=1)
+    at_goal = paths.informed[a] & (last == paths.goal[a]) & (st.length == paths.n_searched)  # destination
+    stop = (absorbing | at_goal) & (ma.means[last, 2] <= params.ground_alt_m) & ~(st.leaving & (st.length == 0))
+    seg.tau_s[:, -1] = np.where(stop, V / (2.0 * params.rollout_decel), np.inf)  # V²/(2a) at V, then hold
+    seg.c[:, -1] = A
+
+
+def _vertical_startup(knot_t, knot_z, z0, vz0):
+    """The vertical start-up rule (module docstring): the first knot with a positive time (n,) and
+    the time (n,) s the current vertical speed ż reaches its altitude (inf: the rule does not apply)."""
+    n = knot_t.shape[0]
+    pos_knot = knot_t > 0
+    first = np.where(pos_knot.any(axis=1), np.argmax(pos_knot, axis=1), 0).astype(np.int64)
+    tf = knot_t[np.arange(n), first]
+    dz = knot_z[np.arange(n), first] - z0
+    approach = (dz * vz0 > 0) & (tf > 0)
+    t_reach = np.divide(dz, vz0, out=np.full(n, np.inf), where=approach)
+    return first, np.where(approach & (t_reach <= tf), t_reach, np.inf)
+
+
 def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
                        params: TrajectoryParams = TrajectoryParams()) -> PathTrajectories:
     """Closed-form trajectories of every path (thesis §5.4.2, module docstring).
+
+    Steps: the start-up segment (:func:`_startup`), one leg per state (:func:`_fly_legs`,
+    eqs. 5.39–5.51), the extrapolation beyond the last state (:func:`_extrapolation`) and the
+    vertical start-up rule (:func:`_vertical_startup`).
 
     Parameters
     ----------
@@ -413,154 +609,27 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
     -------
     PathTrajectories
     """
-    n = len(paths)
-    m = paths.states.shape[1]
-    K = m + 2
+    n, m = len(paths), paths.states.shape[1]
     a = paths.aircraft
     V = params.speed(kin.speed[a])
     x0 = kin.position[a]
-    psi0 = kin.heading[a]
-    rate0 = kin.turn_rate[a]
     vz0 = kin.velocity[a, 2]
-    ct = kin.mode_h[a] == HorizontalMode.CT
-    # segment arrays
-    t0 = np.zeros((n, K))
-    sigma = np.zeros((n, K))
-    omega = np.full((n, K), params.standard_rate)
-    r = np.zeros((n, K))
-    alpha0 = np.zeros((n, K))
-    tau_a = np.zeros((n, K))
-    tau_s = np.zeros((n, K))
-    psi_T = np.zeros((n, K))
-    c = np.zeros((n, K, 2))
-    T = np.zeros((n, K, 2))
-    knot_t = np.zeros((n, m + 1))
-    knot_z = np.zeros((n, m + 1))
-    skipped = np.zeros((n, m), bool)
-    reach_point = np.full((n, m, 3), np.nan)
+    seg = _Segments.empty(n, m, params.standard_rate)
+
+    def result(first, reach_t, end_time, searched_end=None):
+        return PathTrajectories(a, paths.probability, V, seg.t0, seg.sigma, seg.omega, seg.r, seg.alpha0, seg.tau_a,
+                                seg.tau_s, seg.psi_T, seg.c, seg.T, seg.knot_t, seg.knot_z, first, vz0, reach_t,
+                                end_time, seg.skipped, seg.reach_point, searched_end)
+
     if n == 0:
-        return PathTrajectories(a, paths.probability, V, t0, sigma, omega, r, alpha0, tau_a, tau_s, psi_T, c, T,
-                                knot_t, knot_z, np.zeros(0, np.int64), vz0, np.zeros(0), np.zeros(0), skipped,
-                                reach_point)
-    knot_z[:, 0] = x0[:, 2]
-    # ---------------- start-up (segment 0)
-    rows = np.arange(n)
-    cur_rate = np.clip(np.abs(rate0), params.min_ct_rate, params.max_turn_rate)
-    turning_now = ct & (rate0 != 0)
-    s1 = paths.states[:, 0]
-    dv = ma.means[s1, :2] - x0[:, :2]
-    d1 = np.hypot(dv[:, 0], dv[:, 1])
-    dpsi1 = wrap_pi(np.arctan2(dv[:, 0], dv[:, 1]) - psi0)
-    turn_side1 = turning_now & (np.sign(rate0) == np.sign(dpsi1))
-    lim = np.where(turn_side1, min(1.0, params.passed_sigma), params.passed_sigma)
-    passed = (np.abs(dpsi1) >= np.pi / 2) & (d1 <= lim * ma.sd_h[s1])
-    f = np.where(passed, 1, 0)  # leg of the first state still ahead (the start-up rules apply to it)
-    length = _kept_length(ma, paths, x0, kin.velocity[a, :2], params)
-    leaving = length < paths.length
-    has_tgt = length > f
-    tgt = paths.states[rows, np.clip(np.minimum(f, length - 1), 0, None)]
-    dv = ma.means[tgt, :2] - x0[:, :2]
-    d0 = np.hypot(dv[:, 0], dv[:, 1])
-    dpsi0 = wrap_pi(np.arctan2(dv[:, 0], dv[:, 1]) - psi0)
-    toward = has_tgt & turning_now & (np.sign(rate0) == np.sign(dpsi0)) & (dpsi0 != 0)
-    away = has_tgt & turning_now & ~toward
-    along = d0 * np.cos(dpsi0)
-    cross = np.abs(d0 * np.sin(dpsi0))
-    aligned = has_tgt & ~turning_now & (along > 0) & (cross <= params.align_sigma * ma.sd_h[tgt])
-    A = x0[:, :2].copy()
-    psi = psi0.copy()
-    t = np.zeros(n)
-    # CT turning away: keep the turn until |Δψ| reaches the divergence threshold
-    s_away = np.sign(rate0)
-    tau_away = np.where(away, np.maximum(params.divergence - np.abs(dpsi0), 0.0) / cur_rate, 0.0)
-    nside = s_away[:, None] * _right_normal(psi0)
-    c0 = A + (V / cur_rate)[:, None] * nside
-    sigma[:, 0] = np.where(away, s_away, 0.0)
-    omega[:, 0] = cur_rate
-    r[:, 0] = V / cur_rate
-    alpha0[:, 0] = psi0 - s_away * np.pi / 2
-    c[:, 0] = c0
-    tau_a[:, 0] = tau_away
-    T[:, 0] = A
-    psi_T[:, 0] = psi0
-    tau_s[:, 0] = np.where(aligned, along / V, 0.0)
-    al_end = alpha0[:, 0] + sigma[:, 0] * cur_rate * tau_away
-    A_away = c0 + r[:, 0][:, None] * np.stack([np.sin(al_end), np.cos(al_end)], -1)
-    J = A + np.maximum(along, 0.0)[:, None] * np.stack([np.sin(psi0), np.cos(psi0)], -1)
-    T[:, 0] = np.where(away[:, None], A_away, A)
-    A = np.where(away[:, None], A_away, np.where(aligned[:, None], J, A))
-    psi = np.where(away, np.mod(psi0 + s_away * cur_rate * tau_away, TWO_PI), psi)
-    t = tau_away + tau_s[:, 0]
-    t_start = t.copy()
-    # ---------------- one leg per state
-    for i in range(m):
-        k = i + 1
-        t0[:, k] = t
-        # finished paths (and, below, skipped states): a zero-length straight segment at the current point
-        c[:, k] = A
-        T[:, k] = A
-        psi_T[:, k] = psi
-        alpha0[:, k] = psi
-        knot_t[:, k] = t
-        knot_z[:, k] = knot_z[:, k - 1]
-        L = np.flatnonzero(length > i)  # the legs to compute
-        if not len(L):
-            continue
-        AL, psiL, VL, fL = A[L], psi[L], V[L], f[L]
-        B = ma.means[paths.states[L, i]]
-        first = fL == i
-        # a just-passed state is reached where the aircraft is; J replaces an aligned first target
-        Bxy = np.where(((fL > i) | (first & aligned[L]))[:, None], AL, B[:, :2])
-        om = np.where(first & toward[L], cur_rate[L], params.standard_rate)
-        leg = turn_to(AL, psiL, Bxy, om, VL, params.max_turn_rate)
-        ok = leg["feasible"]
-        skipped[L, i] = ~ok
-        sigma[L, k] = np.where(ok, leg["sigma"], 0.0)
-        omega[L, k] = np.where(ok, leg["omega"], params.standard_rate)
-        r[L, k] = np.where(ok, leg["r"], 0.0)
-        alpha0[L, k] = leg["alpha0"]
-        c[L, k] = np.where(ok[:, None], leg["c"], AL)
-        tau_a[L, k] = np.where(ok, leg["tau_a"], 0.0)
-        T[L, k] = np.where(ok[:, None], leg["T"], AL)
-        psi_T[L, k] = np.where(ok, leg["psi_T"], psiL)
-        tau_s[L, k] = np.where(ok, leg["tau_s"], 0.0)
-        dur = tau_a[L, k] + tau_s[L, k]
-        tL = t[L] + dur
-        t[L] = tL
-        A[L] = np.where(ok[:, None], Bxy, AL)
-        psi[L] = np.where(ok, leg["psi_T"], psiL)
-        gone = fL > i  # just passed: reached at t = 0, where the aircraft was
-        knot_t[L, k] = np.where(gone, 0.0, tL)
-        vdur = dur + np.where(first, t_start[L], 0.0)  # the first target's leg includes the start-up
-        knot_z[L, k] = np.where(ok & ~gone & (vdur > 0), B[:, 2], knot_z[L, k - 1])
-        Lok = L[ok]
-        reach_point[Lok, i, :2] = np.where(gone[ok, None], x0[Lok, :2], Bxy[ok])
-        reach_point[Lok, i, 2] = knot_z[Lok, k]
-    # ---------------- extrapolation beyond the last state: straight and level; a full stop rolls out
-    t0[:, K - 1] = t
-    T[:, K - 1] = A
-    psi_T[:, K - 1] = psi
-    last = paths.states[rows, np.maximum(length - 1, 0)]
-    P_last = ma.P[last]
-    off = P_last * (np.arange(ma.P.shape[0])[None, :] != last[:, None])
-    absorbing = P_last[rows, last] >= off.max(axis=1)
-    at_goal = paths.informed[a] & (last == paths.goal[a]) & (length == paths.n_searched)  # destination
-    stop = (absorbing | at_goal) & (ma.means[last, 2] <= params.ground_alt_m) & ~(leaving & (length == 0))
-    tau_s[:, K - 1] = np.where(stop, V / (2.0 * params.rollout_decel), np.inf)  # V²/(2a) at V, then hold
-    c[:, K - 1] = A
-    end_time = t.copy()
-    # ---------------- vertical start-up rule
-    pos_knot = knot_t > 0
-    first = np.where(pos_knot.any(axis=1), np.argmax(pos_knot, axis=1), 0).astype(np.int64)
-    tf = knot_t[np.arange(n), first]
-    zf = knot_z[np.arange(n), first]
-    dz = zf - x0[:, 2]
-    approach = (dz * vz0 > 0) & (tf > 0)
-    t_reach = np.divide(dz, vz0, out=np.full(n, np.inf), where=approach)
-    reach_t = np.where(approach & (t_reach <= tf), t_reach, np.inf)
-    searched_end = knot_t[rows, np.clip(np.minimum(paths.n_searched, length), 0, m)]
-    return PathTrajectories(a, paths.probability, V, t0, sigma, omega, r, alpha0, tau_a, tau_s, psi_T, c, T,
-                            knot_t, knot_z, first, vz0, reach_t, end_time, skipped, reach_point, searched_end)
+        return result(np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
+    seg.knot_z[:, 0] = x0[:, 2]
+    st = _startup(ma, paths, kin, V, params, seg)
+    t, A, psi = _fly_legs(ma, paths, x0, V, params, seg, st)
+    _extrapolation(ma, paths, V, params, seg, st, t, A, psi)
+    first, reach_t = _vertical_startup(seg.knot_t, seg.knot_z, x0[:, 2], vz0)
+    searched_end = seg.knot_t[np.arange(n), np.clip(np.minimum(paths.n_searched, st.length), 0, m)]
+    return result(first, reach_t, t.copy(), searched_end)
 
 
 @dataclass
