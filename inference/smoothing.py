@@ -108,6 +108,9 @@ __all__ = [
     "LinearChain",
     "ChainSolution",
     "solve_chain",
+    "chain_factors",
+    "marginal_qr",
+    "log_new_side",
     "rts_smoother",
     "SmoothedMCP",
     "smooth_mcp",
@@ -326,8 +329,23 @@ def _chol_info(S, what):
         raise ValueError(f"{what} is not positive definite") from None
 
 
-def _chain_factors(chain: LinearChain):
-    """Prior, motion and measurement factors of a chain (δ variables) and Σ log c_f."""
+def chain_factors(chain: LinearChain):
+    """GTSAM factors of a linear-Gaussian chain (:class:`LinearChain`), in deviations δ_j = x_j − x̄_j.
+
+    Parameters
+    ----------
+    chain : LinearChain
+
+    Returns
+    -------
+    X : list of L + 1 GTSAM keys
+    xr : (L + 1, n)
+        Reference trajectory x̄ (``chain.x_ref``, or the prior mean propagated through A).
+    factors : list of gtsam.JacobianFactor
+        Prior, motion and measurement factors (whitened).
+    logc : float
+        Σ log c_f of the factors' Gaussian normalising constants (for the log-evidence).
+    """
     import gtsam
 
     n, L = chain.n, chain.L
@@ -394,15 +412,30 @@ def _solve_factors(X, xr, factors, logc, marginal_at=()):
             mg = gtsam.Marginals(g, sol)
             cs = [mg.marginalCovariance(X[j]) for j in marginal_at]
         except RuntimeError:  # GTSAM's Cholesky found the system too stiff (tiny ε): QR route
-            cs = [_marginal_qr(g, X, j) for j in marginal_at]
+            cs = [marginal_qr(g, X, j) for j in marginal_at]
         for j, c in zip(marginal_at, cs):
             cov[int(j)] = 0.5 * (c + c.T)
     return ChainSolution(x, cov, log_ev, err)
 
 
-def _marginal_qr(g, X, j):
-    """Marginal covariance of X[j] by QR elimination with X[j] last: p(x_j) is the last conditional,
-    N(·, (RᵀR)⁻¹) (whitened R). The same quantity as ``Marginals``, numerically more robust."""
+def marginal_qr(g, X, j):
+    """Marginal covariance of X[j] by QR elimination with X[j] last.
+
+    p(x_j) is the last conditional, N(·, (RᵀR)⁻¹) (whitened R): the same quantity as
+    ``gtsam.Marginals``, numerically more robust (the fallback of :func:`solve_chain` when GTSAM's
+    Cholesky finds the system too stiff).
+
+    Parameters
+    ----------
+    g : gtsam.GaussianFactorGraph
+    X : list of GTSAM keys
+    j : int
+        Index of the variable in ``X``.
+
+    Returns
+    -------
+    (n, n) ndarray
+    """
     import gtsam
 
     order = gtsam.Ordering()
@@ -431,7 +464,7 @@ def solve_chain(chain: LinearChain, marginal_at=()) -> ChainSolution:
     -------
     ChainSolution
     """
-    X, xr, factors, logc = _chain_factors(chain)
+    X, xr, factors, logc = chain_factors(chain)
     if isinstance(marginal_at, str):
         if marginal_at != "all":
             raise ValueError(f"marginal_at must be indices or 'all', got {marginal_at!r}")
@@ -851,9 +884,27 @@ def smooth_mcp(track, estimate: TrackEstimate, mcp: ModeChangePoint, config: Smo
                        win.t.copy(), sb.x.copy(), time.perf_counter() - t0)
 
 
-def _log_new_side(m, s, new, thr=CD_VERTICAL_SPEED_THRESHOLD):
-    """log P(new mode's side of the threshold) and log P(old side) of a rate ~ N(m, s²): mode 1 (CT,
-    CD) when |rate| > ``thr`` (mode_from_rates: 200 ft/min vertically, 1.5 °/s horizontally)."""
+def log_new_side(m, s, new, thr=CD_VERTICAL_SPEED_THRESHOLD):
+    """log P(new mode's side of the threshold) and log P(old side) of a rate ~ N(m, s²).
+
+    Mode 1 (CT, CD) when |rate| > ``thr`` (:func:`hier_intent.model.mode_from_rates`: 200 ft/min
+    vertically, 1.5 °/s horizontally), mode 0 (CV, CH) otherwise. Computed with ``log_ndtr`` so
+    that both stay finite far in the tails.
+
+    Parameters
+    ----------
+    m, s : array
+        Mean and s.d. of the smoothed rate (m/s or rad/s).
+    new : int
+        The new mode (1: CT/CD, 0: CV/CH).
+    thr : float
+        The threshold on |rate| (default 200 ft/min, m/s).
+
+    Returns
+    -------
+    l_new, l_old : array
+        log P(the new mode's side), log P(the old mode's side).
+    """
     from scipy.special import log_ndtr
 
     am = np.abs(m)  # the band is symmetric: P(|ż| ≤ thr) is the same for ±m
@@ -953,7 +1004,7 @@ def _smooth_rate(mcp, cfg, win, cand, old, new, A_all, Q_all, meas, m0, P0, x_re
     else:
         mz, sz = _turn_rate(cfg, win, meas, m0, P0, x_ref)
         thr = CT_TURN_RATE_THRESHOLD
-    l_new, l_old = _log_new_side(mz, sz, new, thr)
+    l_new, l_old = log_new_side(mz, sz, new, thr)
     c_old = np.concatenate([[0.0], np.cumsum(l_old)])        # Σ_{j≤τ} log P(old side), τ = 0..L
     c_new = np.concatenate([[0.0], np.cumsum(l_new)])
     score = c_old[cand] + (c_new[L] - c_new[cand])

@@ -265,7 +265,7 @@ def test_marginals_and_qr_route_agree():
 
     rng = np.random.default_rng(SEED + 5)
     ch = _one_mode_chain(rng, "ct")
-    X, xr, factors, logc = sm._chain_factors(ch)
+    X, xr, factors, logc = sm.chain_factors(ch)
     import gtsam
 
     g = gtsam.GaussianFactorGraph()
@@ -274,7 +274,7 @@ def test_marginals_and_qr_route_agree():
     sol = g.optimize()
     mg = gtsam.Marginals(g, sol)
     for j in (0, 10, ch.L):
-        assert np.max(np.abs(mg.marginalCovariance(X[j]) - sm._marginal_qr(g, X, j))) < 1e-8
+        assert np.max(np.abs(mg.marginalCovariance(X[j]) - sm.marginal_qr(g, X, j))) < 1e-8
 
 
 # ------------------------------------------------------------------ API and bad input
@@ -382,15 +382,15 @@ def test_threshold_side_probabilities():
     from scipy.stats import norm
 
     from hier_intent.model import CD_VERTICAL_SPEED_THRESHOLD as thr
-    from hier_intent.inference.smoothing import _log_new_side
+    from hier_intent.inference.smoothing import log_new_side
 
     m = np.array([-5.0, -1.2, -1.0, 0.0, 0.4, 1.0, 3.0, 50.0])
     sd = np.array([0.1, 0.3, 0.2, 0.05, 1.0, 0.01, 0.1, 0.1])
-    l_cd, l_ch = _log_new_side(m, sd, 1)
+    l_cd, l_ch = log_new_side(m, sd, 1)
     p_cd = norm.cdf((-thr - m) / sd) + norm.sf((thr - m) / sd)
     assert np.allclose(np.exp(l_cd), p_cd, atol=1e-14) and np.allclose(np.exp(l_ch), 1 - p_cd, atol=1e-14)
     assert np.all(np.isfinite(l_cd)) and np.all(np.isfinite(l_ch)) and l_ch[-1] < -1e4 and l_cd[3] < -100
-    l_new, l_old = _log_new_side(m, sd, 0)  # new mode CH: the roles swap
+    l_new, l_old = log_new_side(m, sd, 0)  # new mode CH: the roles swap
     assert np.array_equal(l_new, l_ch) and np.array_equal(l_old, l_cd)
 
 
