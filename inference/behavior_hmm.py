@@ -21,7 +21,7 @@ a_d = 1 where feature d is at its bound (:data:`FEATURES`), z_d its transformed 
 binary features (only the Bernoulli part). Densities are w.r.t. the mixed counting × Lebesgue
 measure, so the likelihood ratio of the two classes is well defined.
 
-The filter (:func:`behavior_filter`) is the scaled forward algorithm of :mod:`hier_intent.inference.hmm`
+The filter (:func:`behavior_filter`) is the forward-filter kernel :func:`hier_intent.inference.hmm.forward_filter`
 (thesis eq. 5.5 applied to b): P(b_t | y_1..y_t) for every report of every flight, vectorised
 over flights. Each report's emission column is scaled by exp(−max_i log e_i(y_t)) — the log-sum-exp
 shift, which leaves the posterior unchanged and keeps every number in [0, 1] (no underflow).
@@ -63,7 +63,7 @@ from hier_intent.model import TCPKind
 
 from .classifier import COMPLYING, NON_COMPLYING
 from .estimation import ReportStatus
-from .hmm import PaddedSequences, forward, forward_filter_step
+from .hmm import forward_filter, forward_filter_step
 from .matching import KIND_CODES, ModelArrays, match_navigation_states
 
 __all__ = ["FEATURES", "MODEL_FEATURES", "RECORD_COLUMNS", "FeatureMatrix", "EmissionParams", "record_features",
@@ -116,22 +116,22 @@ def record_features(model, reports: pd.DataFrame, *, estimator_config="auto", wi
         ``t_since_misfit_s`` is NaN before the track's first rejection, ``log_q0_mcp`` NaN before
         its first navigation MCP.
     """
-    from .tracker import IntentTracker, _estimator_config, _prepare, stream_reports
+    from .tracker import IntentTracker, resolve_config, stream_reports
 
     if not window_s > 0:
         raise ValueError(f"window_s must be > 0, got {window_s}")
-    ids = _prepare(reports)[0]
-    trk = IntentTracker(model, _estimator_config(estimator_config, reports), search=False)
+    trk = IntentTracker(model, resolve_config(model, None, reports, estimator_config=estimator_config, search=False))
     ma: ModelArrays = trk.ma
-    index = pd.Index(ids)
-    F = len(ids)
-    last_mis = np.full(F, np.nan)  # time of the last rejection
-    ring = np.full((F, _RING), -np.inf)  # last rejection times (oldest overwritten)
-    ring_pos = np.zeros(F, np.int64)
-    last_q0 = np.full(F, np.nan)
     goal_code = KIND_CODES[TCPKind.GOAL]
     parts = []
-    for _k, fids, out in stream_reports(trk, reports, progress=progress):
+    for k, fids, out in stream_reports(trk, reports, progress=progress):
+        if k == 0:  # the first batch holds every flight (each has a report)
+            index = pd.Index(fids)
+            F = len(fids)
+            last_mis = np.full(F, np.nan)  # time of the last rejection
+            ring = np.full((F, _RING), -np.inf)  # last rejection times (oldest overwritten)
+            ring_pos = np.zeros(F, np.int64)
+            last_q0 = np.full(F, np.nan)
         rows = index.get_indexer(fids)
         t = out.t
         reset = np.isin(out.status, _RESET)
@@ -393,6 +393,18 @@ def emission_log_likelihood(params: EmissionParams, z, bound, continuous) -> np.
 
 
 # ====================================================================== filter
+def _checked_log_emission(log_emission) -> np.ndarray:
+    """log e (R, S) as floats, checked: no NaN or +inf, no report impossible under every class."""
+    le = np.asarray(log_emission, float)
+    if le.ndim != 2:
+        raise ValueError(f"log_emission must be (R, S), got shape {le.shape}")
+    if np.isnan(le).any() or (le == np.inf).any():
+        raise ValueError("log_emission holds NaN or +inf")
+    if not np.isfinite(le.max(axis=1, initial=-np.inf)).all():
+        raise ValueError("a report is impossible under every class (log e = −inf for all)")
+    return le
+
+
 def scaled_emission(log_emission) -> np.ndarray:
     """exp(log e − max_i log e) per report: the log-sum-exp shift (R, S) → values in [0, 1], max 1.
 
@@ -401,15 +413,8 @@ def scaled_emission(log_emission) -> np.ndarray:
     ValueError
         NaN, +inf, or a report whose every class has log e = −inf.
     """
-    le = np.asarray(log_emission, float)
-    if le.ndim != 2:
-        raise ValueError(f"log_emission must be (R, S), got shape {le.shape}")
-    if np.isnan(le).any() or (le == np.inf).any():
-        raise ValueError("log_emission holds NaN or +inf")
-    m = le.max(axis=1, keepdims=True)
-    if not np.isfinite(m).all():
-        raise ValueError("a report is impossible under every class (log e = −inf for all)")
-    return np.exp(le - m)
+    le = _checked_log_emission(log_emission)
+    return np.exp(le - le.max(axis=1, keepdims=True))
 
 
 def _check_chain(startprob, transmat, S):
@@ -425,9 +430,9 @@ def _check_chain(startprob, transmat, S):
 def behavior_filter(startprob, transmat, log_emission, lengths) -> np.ndarray:
     """Filtered P(b_t = i | y_1..y_t) for every report of many flights (scaled forward algorithm).
 
-    Reuses :func:`hier_intent.inference.hmm.forward`: report r of the concatenation is observation symbol r,
-    and column r of the emission matrix is its scaled likelihood (:func:`scaled_emission`), so the
-    forward recursion α̂_t = (α̂_{t−1} P) ⊙ e(y_t) / c_t runs vectorised over the flights.
+    An adapter of the forward-filter kernel :func:`hier_intent.inference.hmm.forward_filter`: the
+    concatenated reports are laid out as ragged flights (L, T, S) and filtered in one call
+    (α̂_t = (α̂_{t−1} P) ⊙ e(y_t) / c_t, emissions scaled by their maximum per report).
 
     Parameters
     ----------
@@ -445,21 +450,19 @@ def behavior_filter(startprob, transmat, log_emission, lengths) -> np.ndarray:
     (R, S)
         Rows sum to 1.
     """
-    E = scaled_emission(log_emission)
-    R, S = E.shape
+    le = _checked_log_emission(log_emission)
+    R, S = le.shape
     pi0, P = _check_chain(startprob, transmat, S)
     L = np.asarray(lengths, np.int64)
     if L.ndim != 1 or L.size == 0 or L.min() < 1 or L.sum() != R:
         raise ValueError(f"lengths must be ≥ 1 and sum to R = {R}")
-    T = int(L.max())
-    obs = np.zeros((L.size, T), np.int64)
-    mask = np.arange(T)[None, :] < L[:, None]
-    obs[mask] = np.arange(R)  # row-major fill = the concatenation order
-    alpha, loglik = forward(pi0, P, E.T, PaddedSequences(obs, mask, L, R))
-    if not np.isfinite(loglik).all():  # only with a zero in π0 or P that blocks every path
+    mask = np.arange(int(L.max()))[None, :] < L[:, None]
+    padded = np.zeros(mask.shape + (S,))
+    padded[mask] = le  # row-major fill = the concatenation order
+    filtered, log_ev = forward_filter(pi0, P, padded, L)
+    if not np.isfinite(log_ev.sum(axis=1)).all():  # only with a zero in π0 or P that blocks every path
         raise ValueError("a flight is impossible under the behavior chain (a zero in π0 or P blocks it)")
-    out = alpha[mask]  # (R, S) in the concatenation order
-    return out
+    return filtered[mask]  # (R, S) in the concatenation order
 
 
 def behavior_filter_step(belief, transmat, log_emission):

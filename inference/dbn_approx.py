@@ -71,6 +71,7 @@ import pandas as pd
 
 __all__ = [
     "smc_filter",
+    "smc_filter_pyro",
     "smc_posterior",
     "svi_filter",
     "svi_posterior",
@@ -269,8 +270,38 @@ class _PyroOptimalGuide:
         self._sample(self.m.A[state["z"]] * lik)
 
 
-def _smc_pyro(init, A, logl, n_particles: int, rng: np.random.Generator, ess_threshold: float = 0.5) -> np.ndarray:
-    """:class:`pyro.infer.SMCFilter` with the optimal-proposal guide; filtered histograms (T, K)."""
+def smc_filter_pyro(init, A, logl, n_particles: int, rng: np.random.Generator,
+                    ess_threshold: float = 0.5) -> np.ndarray:
+    """Filtered particle histograms α̂_t(z) of :class:`pyro.infer.SMCFilter` with the optimal proposal.
+
+    The Pyro engine of :func:`smc_posterior` (module docstring): model ``init``/``step`` sample
+    z_t ~ p(z_0) or A[z_{t−1}] and add log ℓ_t(z_t); the guide is the locally optimal proposal
+    q(z_t | z_{t−1}, y_t) ∝ A[z_{t−1}, z_t] ℓ_t(z_t); the estimate is the weighted histogram.
+
+    Parameters
+    ----------
+    init : (K,)
+        p(z_0).
+    A : (K, K)
+        ``A[i, j] = p(z_{t+1} = j | z_t = i)``.
+    logl : (T, K)
+        log p(y_t | z_t) (scaled per event inside).
+    n_particles : int
+    rng : numpy.random.Generator
+        Seeds torch's generator inside ``torch.random.fork_rng`` (the caller's torch state is restored).
+    ess_threshold : float
+        Resample when ESS < ``ess_threshold`` · N.
+
+    Returns
+    -------
+    (T, K)
+        α̂_t(z) ≈ p(z_t | y_0..t).
+
+    Raises
+    ------
+    ValueError
+        ``n_particles`` < 1, or the filter fails (every particle has weight 0).
+    """
     import pyro
     import torch
     from pyro.infer import SMCFilter
@@ -337,7 +368,7 @@ def smc_posterior(params, mcp_pos, mcp_cov, mcp_kind, t, n_particles: int, rng: 
         a = smc_filter(init, A, ll, n_particles, rng, proposal=proposal, estimate=estimate,
                        ess_threshold=ess_threshold)
     elif engine == "pyro":
-        a = _smc_pyro(init, A, ll, n_particles, rng, ess_threshold)
+        a = smc_filter_pyro(init, A, ll, n_particles, rng, ess_threshold)
     else:
         raise ValueError(f"engine must be one of {SMC_ENGINES}, got {engine!r}")
     return posterior_marginals(params, a, tt, None, flight_id)
@@ -613,7 +644,7 @@ def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: 
     """
     from hier_intent.inference.classifier import COMPLYING
     from hier_intent.inference.dbn_exact import DBNPosterior
-    from hier_intent.inference.tracker import IntentTracker, _estimator_config, stream_reports
+    from hier_intent.inference.tracker import IntentTracker, resolve_config, stream_reports
 
     S, G = params.n_states, params.n_goals
     if model.n_states != S:
@@ -626,8 +657,8 @@ def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: 
     sub = reports[fl.isin(list(ev))]
     if len(sub) == 0:
         raise ValueError("no reports for the flights of event_times")
-    trk = IntentTracker(model, _estimator_config(estimator_config, sub), p_cl_min=p_cl_min, tau_cl=tau_cl,
-                        search=False)
+    trk = IntentTracker(model, resolve_config(model, None, sub, estimator_config=estimator_config, p_cl_min=p_cl_min,
+                                              tau_cl=tau_cl, search=False))
     if timer is not None:
         trk.timer = {}
     goal_c = params.goal_table()[:S]  # p(g | complying, n)

@@ -13,8 +13,8 @@ events carry the last answer): the filtered posterior of
 Engines (they must agree to rounding):
 
 * :func:`exact_posterior` — the scaled forward algorithm on the product chain z = (b, n) with
-  K = S + 1 values (:meth:`DBNParameters.product_transition`), one
-  :func:`hier_intent.inference.hmm.forward_filter_step` per event on emission likelihoods scaled by their
+  K = S + 1 values (:meth:`DBNParameters.product_transition`): the forward-filter kernel
+  :func:`hier_intent.inference.hmm.forward_filter` on emission likelihoods scaled by their
   maximum over z (log p(y_t | z) − max_z, so nothing underflows; the maximum is added back to the
   log-evidence). Batched over flights (:func:`exact_posterior_batch`): O(N K²) per event.
 * :func:`enumerate_posterior` — Pyro: ``TraceEnum_ELBO.compute_marginals`` on
@@ -37,7 +37,7 @@ import pandas as pd
 
 from hier_intent.dbn import DBNParameters, product_log_likelihood
 
-from .hmm import forward_filter_step
+from .hmm import forward_filter
 
 __all__ = [
     "DBNPosterior",
@@ -123,6 +123,9 @@ def _check_times(t, T):
 def exact_posterior_batch(params: DBNParameters, log_lik, lengths=None) -> tuple[np.ndarray, np.ndarray]:
     """Scaled forward algorithm on the product chain, N flights in lockstep.
 
+    An adapter of the forward-filter kernel :func:`hier_intent.inference.hmm.forward_filter` (initial
+    p(z_0), transitions A of :meth:`DBNParameters.product_transition`), which adds the checks below.
+
     Parameters
     ----------
     params : DBNParameters
@@ -147,42 +150,17 @@ def exact_posterior_batch(params: DBNParameters, log_lik, lengths=None) -> tuple
     ll = np.asarray(log_lik, dtype=float)
     if ll.ndim != 3 or ll.shape[2] != params.n_product:
         raise ValueError(f"log_lik must have shape (N, T, {params.n_product}), got {ll.shape}")
-    N, T, K = ll.shape
-    L = np.full(N, T, np.int64) if lengths is None else np.asarray(lengths, np.int64)
-    if L.shape != (N,) or L.min(initial=0) < 0 or L.max(initial=0) > T:
-        raise ValueError(f"lengths must be ({N},) integers in 0..{T}")
-    if np.any(np.isnan(ll)) or np.any(ll == np.inf):
-        raise ValueError("log-likelihoods must not be NaN or +inf")
-    A = params._product_transition  # the cached array (read-only)
-    order = np.argsort(-L, kind="stable")               # longest first: the flights alive at t are a prefix
-    Ls = L[order]
-    n_alive = (Ls[None, :] > np.arange(T)[:, None]).sum(axis=1)
-    lls = ll[order]
-    valid = np.arange(T)[None, :] < Ls[:, None]
-    m = np.where(valid, lls.max(axis=2), 0.0)           # scale: max_z log p(y_t | z) (0 on padding)
-    if np.any(m == -np.inf):
-        i, t = np.argwhere(m == -np.inf)[0]
-        raise ValueError(f"MCP event {t} of flight {order[i]} has zero likelihood under every state")
-    lik = np.exp(lls - m[:, :, None])                   # ∈ [0, 1], max 1 per valid event
-    filt_s = np.zeros((N, T, K))
-    logz = np.zeros((N, T))
-    belief = np.broadcast_to(params._product_initial, (N, K))
-    for t in range(T):
-        n = n_alive[t]
-        if n == 0:
-            break
-        post, lz = forward_filter_step(belief[:n], None if t == 0 else A, lik[:n, t])  # eq. 5.5 on z
-        filt_s[:n, t] = post
-        logz[:n, t] = lz
-        belief = post
-    bad = valid & (logz == -np.inf)
+    filt, logev = forward_filter(params.product_initial(), params.product_transition(), ll, lengths)  # eq. 5.5 on z
+    N, T, _ = ll.shape
+    valid = np.arange(T)[None, :] < (np.full(N, T) if lengths is None else np.asarray(lengths))[:, None]
+    dead = valid & (ll.max(axis=2, initial=-np.inf) == -np.inf)
+    if dead.any():
+        i, t = np.argwhere(dead)[0]
+        raise ValueError(f"MCP event {t} of flight {i} has zero likelihood under every state")
+    bad = valid & (logev == -np.inf)
     if bad.any():
         i, t = np.argwhere(bad)[0]
-        raise ValueError(f"MCP event {t} is impossible under the model for flight {order[i]}")
-    filt = np.empty_like(filt_s)
-    filt[order] = filt_s
-    logev = np.empty_like(logz)
-    logev[order] = np.where(valid, logz + m, 0.0)
+        raise ValueError(f"MCP event {t} is impossible under the model for flight {i}")
     return filt, logev
 
 

@@ -1,4 +1,11 @@
-"""Discrete hidden Markov model: batched scaled forward–backward and the online forward filter.
+"""Hidden Markov models: the forward-filter kernel, batched scaled forward–backward, the online step.
+
+One kernel filters every chain of the project: :func:`forward_filter` ``(init, trans, log_lik[N, T, K],
+lengths)`` — the scaled forward recursion on ragged sequences, longest first. The discrete-symbol
+:func:`forward` (learning, eq. 5.5 offline), the behavior filter
+(:func:`hier_intent.inference.behavior_hmm.behavior_filter`) and the exact DBN filter
+(:func:`hier_intent.inference.dbn_exact.exact_posterior_batch`) are adapters of it, and
+:func:`forward_filter_step` (one online step) shares its scaling step.
 
 The navigation model (THESIS.md §5, thesis ch. 4) is an HMM whose hidden states are navigation
 states and whose observations are matched navigation-state labels. This module holds the
@@ -38,6 +45,7 @@ __all__ = [
     "ForwardBackwardResult",
     "forward",
     "forward_backward",
+    "forward_filter",
     "forward_filter_step",
     "emission_counts",
     "expected_counts",
@@ -209,38 +217,128 @@ class TimeMajorBatch:
         return out
 
 
-def _forward_tm(pi0, P, B, batch: TimeMajorBatch):
-    """Scaled forward pass in the time-major layout, into the batch's work arrays.
+def _normalise_rows(u, c, logc) -> None:
+    """The scaling step of the forward filter, in place: u (n, S) unnormalised → α̂ = u / c.
 
-    Fills ``Bt`` = φ(y_t) (T, N, S), ``alpha`` = α̂ (T, N, S) (zero on padded steps), ``c``
-    (T, N) (1 on padded steps, 0 at an impossible observation) and ``logc`` (0 on padded steps,
-    −inf at an impossible observation). Returns the work dict.
+    Writes c = Σ_i u_i (n,) and log c (n,). A row with c = 0 (an observation impossible under the
+    model) becomes α̂ = 0 with log c = −inf (reported, never hidden).
     """
-    T, N = batch.obs.shape
-    S = pi0.shape[0]
-    w = batch.work(S)
-    Bt, alpha, c, logc = w["Bt"], w["alpha"], w["c"], w["logc"]
-    np.take(np.ascontiguousarray(B.T), batch.obs, axis=0, out=Bt)
-    ones = np.ones(S)
-    for t in range(T):
-        n = batch.n_alive[t]
+    np.matmul(u, np.ones(u.shape[1]), out=c)
+    if c.min(initial=1.0) > 0:
+        u /= c[:, None]
+        np.log(c, out=logc)
+        return
+    ok = c > 0
+    np.divide(u, c[:, None], out=u, where=ok[:, None])
+    u[~ok] = 0.0
+    with np.errstate(divide="ignore"):
+        np.log(c, out=logc)
+
+
+def _forward_scaled_tm(init, P, lik, n_alive, alpha, c, logc) -> None:
+    """The scaled forward recursion in the time-major layout, longest sequence first (in place).
+
+    α_1 = π0 ⊙ φ(y_1); α_t = (α̂_{t−1} Π) ⊙ φ(y_t); α̂_t = α_t / c_t (thesis eq. 5.5 per step).
+
+    Parameters
+    ----------
+    init : (S,); P : (S, S) dense, ``P[i, j] = p(next = j | now = i)``
+    lik : (T, N, S)
+        φ(y_t) per step and sequence (any positive scale per step and sequence).
+    n_alive : (T,) int
+        Sequences alive at t: the prefix 0..n_alive[t] − 1 (sorted by decreasing length).
+    alpha : (T, N, S); c, logc : (T, N)
+        Outputs, written on the alive prefix only (padded entries keep their contents).
+    """
+    for t in range(lik.shape[0]):
+        n = n_alive[t]
+        if n == 0:
+            break
         a = alpha[t, :n]
         if t == 0:
-            np.multiply(pi0[None, :], Bt[0, :n], out=a)  # α_1 = π0 ⊙ φ(y_1)
+            np.multiply(init[None, :], lik[0, :n], out=a)
         else:
-            np.matmul(alpha[t - 1, :n], P, out=a)  # α_t = (α̂_{t−1} Π) ⊙ φ(y_t)
-            np.multiply(a, Bt[t, :n], out=a)
-        ct = a @ ones  # c_t = Σ_i α_t(i)
-        c[t, :n] = ct
-        if ct.min() > 0:
-            a /= ct[:, None]
-            np.log(ct, out=logc[t, :n])
-        else:  # an impossible observation: α̂ = 0 and log c = −inf from here on, reported
-            ok = ct > 0
-            np.divide(a, ct[:, None], out=a, where=ok[:, None])
-            a[~ok] = 0.0
-            with np.errstate(divide="ignore"):
-                logc[t, :n] = np.log(ct)
+            np.matmul(alpha[t - 1, :n], P, out=a)
+            np.multiply(a, lik[t, :n], out=a)
+        _normalise_rows(a, c[t, :n], logc[t, :n])
+
+
+def forward_filter(init, trans, log_lik, lengths=None):
+    """The forward-filter kernel: filtered posteriors of N ragged sequences of any emission model.
+
+    Scaled forward algorithm (Rabiner 1989; thesis eq. 5.5 at every step), vectorised over the
+    sequences: they are sorted longest first so that the ones alive at step t are a prefix, and each
+    step's likelihoods are scaled by their maximum over the states (log-sum-exp shift: nothing
+    underflows; the shift is added back to the log-evidence). :func:`forward` (discrete symbols),
+    :func:`hier_intent.inference.behavior_hmm.behavior_filter` and
+    :func:`hier_intent.inference.dbn_exact.exact_posterior_batch` are adapters of it.
+
+    Parameters
+    ----------
+    init : (K,)
+        π0_i = p(z_1 = i).
+    trans : (K, K) array or sparse
+        ``trans[i, j] = p(z_{t+1} = j | z_t = i)`` (rows sum to 1).
+    log_lik : (N, T, K)
+        log p(y_t | z_t = k); entries past a sequence's length are ignored. −inf allowed (a
+        structural zero); NaN and +inf are not.
+    lengths : (N,) int, optional
+        Steps per sequence, 0..T (default T each).
+
+    Returns
+    -------
+    filtered : (N, T, K)
+        α̂_t(k) = p(z_t = k | y_1..y_t); 0 on padded steps and from an impossible step on.
+    log_evidence : (N, T)
+        log p(y_t | y_1..y_{t−1}) (its sum over t is log p(Y)); 0 on padded steps, −inf at an
+        impossible step (every state has zero probability) and after it.
+
+    Raises
+    ------
+    ValueError
+        On inconsistent shapes, lengths outside 0..T, NaN or +inf log-likelihoods.
+    """
+    ll = np.asarray(log_lik, dtype=float)
+    if ll.ndim != 3:
+        raise ValueError(f"log_lik must have shape (N, T, K), got {ll.shape}")
+    N, T, K = ll.shape
+    pi0, P = np.asarray(init, dtype=float), _dense(trans)
+    if pi0.shape != (K,) or P.shape != (K, K):
+        raise ValueError(f"init {pi0.shape} / trans {P.shape} do not match K = {K}")
+    L = np.full(N, T, np.int64) if lengths is None else np.asarray(lengths, np.int64)
+    if L.shape != (N,) or L.min(initial=0) < 0 or L.max(initial=0) > T:
+        raise ValueError(f"lengths must be ({N},) integers in 0..{T}")
+    order = np.argsort(-L, kind="stable")
+    Ls = L[order]
+    valid = np.arange(T)[:, None] < Ls[None, :]  # (T, N) time-major, sorted
+    lls = np.ascontiguousarray(np.swapaxes(ll[order], 0, 1))  # (T, N, K)
+    if np.isnan(lls[valid]).any() or (lls[valid] == np.inf).any():
+        raise ValueError("log-likelihoods must not be NaN or +inf")
+    with np.errstate(invalid="ignore"):
+        m = lls.max(axis=2, initial=-np.inf)
+        m = np.where(valid & np.isfinite(m), m, 0.0)  # scale (0 on padding and at all-zero steps)
+        lik = np.exp(lls - m[:, :, None])  # read on the alive prefix only
+    alpha = np.zeros((T, N, K))
+    c, logc = np.ones((T, N)), np.zeros((T, N))
+    _forward_scaled_tm(pi0, P, lik, valid.sum(axis=1), alpha, c, logc)
+    filtered = np.empty((N, T, K))
+    filtered[order] = np.swapaxes(alpha, 0, 1)
+    log_ev = np.empty((N, T))
+    log_ev[order] = np.where(valid, logc + m, 0.0).T
+    return filtered, log_ev
+
+
+def _forward_tm(pi0, P, B, batch: TimeMajorBatch):
+    """Scaled forward pass of discrete symbols in the time-major layout, into the batch's work arrays.
+
+    The adapter of the kernel's recursion (:func:`forward_filter`) for Baum–Welch: fills ``Bt`` =
+    φ(y_t) (T, N, S), ``alpha`` = α̂ (T, N, S) (zero on padded steps), ``c`` (T, N) (1 on padded
+    steps, 0 at an impossible observation) and ``logc`` (0 on padded steps, −inf at an impossible
+    observation). Returns the work dict.
+    """
+    w = batch.work(pi0.shape[0])
+    np.take(np.ascontiguousarray(B.T), batch.obs, axis=0, out=w["Bt"])
+    _forward_scaled_tm(pi0, P, w["Bt"], batch.n_alive, w["alpha"], w["c"], w["logc"])
     return w
 
 
@@ -450,13 +548,9 @@ def forward_filter_step(belief, transmat, likelihood):
         pred = np.asarray((transmat.T @ b2.T).T)  # Σ_i π_ij b_i without densifying Π
     else:
         pred = b2 @ np.asarray(transmat, dtype=float)
-    lik = np.broadcast_to(np.asarray(likelihood, dtype=float), pred.shape)
-    u = pred * lik
-    z = u.sum(axis=1)
-    fits = z > 0
-    post = np.divide(u, z[:, None], out=np.zeros_like(u), where=fits[:, None])
-    with np.errstate(divide="ignore"):
-        log_norm = np.log(z)
+    post = pred * np.broadcast_to(np.asarray(likelihood, dtype=float), pred.shape)
+    z, log_norm = np.empty(post.shape[0]), np.empty(post.shape[0])
+    _normalise_rows(post, z, log_norm)  # the kernel's scaling step (forward_filter)
     if one:
         return post[0], float(log_norm[0])
     return post, log_norm

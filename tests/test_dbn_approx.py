@@ -209,7 +209,7 @@ def track():
 
 def test_deterministic_equals_tracker(track):
     from hier_intent.inference.classifier import COMPLYING
-    from hier_intent.inference.tracker import IntentTracker, _estimator_config, stream_reports
+    from hier_intent.inference.tracker import IntentTracker, resolve_config, stream_reports
 
     model, params, reports, events = track
     fid = max(events, key=lambda f: len(events[f][0]))
@@ -217,7 +217,7 @@ def test_deterministic_equals_tracker(track):
     t_ev = events[fid][3]
     assert len(t_ev) >= 2
     post = da.deterministic_posterior(model, params, rep, t_ev)
-    trk = IntentTracker(model, _estimator_config("auto", rep), search=False)
+    trk = IntentTracker(model, resolve_config(model, None, rep, estimator_config="auto", search=False))
     S = params.n_states
     seen = np.zeros(len(t_ev), bool)
     for _k, _fids, out in stream_reports(trk, rep):

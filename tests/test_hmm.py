@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from hier_intent.inference.hmm import (TimeMajorBatch, expected_counts, forward, forward_backward,
-                           forward_filter_step, log_likelihood, pad_sequences, sample_sequences)
+from hier_intent.inference.hmm import (TimeMajorBatch, expected_counts, forward, forward_backward, forward_filter,
+                                       forward_filter_step, log_likelihood, pad_sequences, sample_sequences)
 
 SEED = 20140604
 
@@ -151,6 +151,66 @@ def test_filter_steps_reproduce_batched_forward():
         total += ln
         np.testing.assert_allclose(b, alpha[0, t], atol=1e-13)
     assert total == pytest.approx(ll[0], rel=1e-13)
+
+
+def brute_force_filter(pi0, P, log_lik):
+    """p(z_t | y_1..t) and log p(y_t | y_1..t−1) of one sequence (T, K) by enumerating every path."""
+    T, K = log_lik.shape
+    filt, log_ev, prev = np.zeros((T, K)), np.zeros(T), 0.0
+    with np.errstate(divide="ignore"):
+        lpi, lP = np.log(pi0), np.log(P)
+    for t in range(T):
+        acc = np.full(K, -np.inf)
+        for path in itertools.product(range(K), repeat=t + 1):
+            lp = lpi[path[0]] + log_lik[0, path[0]] + sum(lP[path[i - 1], path[i]] + log_lik[i, path[i]]
+                                                         for i in range(1, t + 1))
+            acc[path[-1]] = np.logaddexp(acc[path[-1]], lp)
+        z = np.logaddexp.reduce(acc)
+        filt[t], log_ev[t], prev = np.exp(acc - z), z - prev, z
+    return filt, log_ev
+
+
+@pytest.mark.parametrize("K,sparse_zeros", [(2, False), (3, True), (4, False)])
+def test_forward_filter_kernel_on_ragged_lengths_equals_per_sequence_brute_force(K, sparse_zeros):
+    rng = np.random.default_rng(SEED + 10 + K)
+    pi0, P, _ = random_hmm(rng, K, 2, sparse_zeros)
+    lengths = np.array([3, 0, 5, 1, 5, 2])  # ragged, one empty, ties, unsorted
+    N, T = len(lengths), 6  # T beyond the longest sequence
+    ll = rng.normal(-400.0, 60.0, (N, T, K))  # far below exp underflow: the kernel must shift
+    ll[2, 1, 0] = -np.inf  # a structural zero
+    ll[0, 4:] = np.nan  # padding is never read
+    filt, log_ev = forward_filter(pi0, sp.csr_array(P) if sparse_zeros else P, ll, lengths)
+    assert filt.shape == (N, T, K) and log_ev.shape == (N, T)
+    for n, L in enumerate(lengths):
+        assert np.all(filt[n, L:] == 0.0) and np.all(log_ev[n, L:] == 0.0)
+        if L:
+            f, e = brute_force_filter(pi0, P, ll[n, :L])
+            np.testing.assert_allclose(filt[n, :L], f, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(log_ev[n, :L], e, rtol=1e-12, atol=1e-9)
+    # the discrete-symbol forward pass is an adapter of the same kernel
+    _, _, B = random_hmm(rng, K, 3)
+    seqs = [rng.integers(0, 3, size=L) for L in (4, 1, 3)]
+    alpha, tot = forward(pi0, P, B, seqs)
+    lb = np.zeros((3, 4, K))
+    for n, y in enumerate(seqs):
+        lb[n, :len(y)] = np.log(B[:, y].T)
+    f2, e2 = forward_filter(pi0, P, lb, [len(y) for y in seqs])
+    np.testing.assert_allclose(f2, alpha, atol=1e-13)
+    np.testing.assert_allclose(e2.sum(axis=1), tot, rtol=1e-12)
+
+
+def test_forward_filter_kernel_reports_impossible_steps_and_bad_input():
+    P = np.array([[1.0, 0.0], [0.0, 1.0]])
+    ll = np.array([[[0.0, -np.inf], [-np.inf, 0.0], [0.0, 0.0]]])  # state 0 forever, then a state-1 event
+    filt, log_ev = forward_filter(np.array([1.0, 0.0]), P, ll)
+    assert log_ev[0, 0] == 0.0 and log_ev[0, 1] == -np.inf and log_ev[0, 2] == -np.inf
+    assert np.all(filt[0, 1:] == 0.0) and not np.isnan(filt).any()
+    with pytest.raises(ValueError, match="NaN"):
+        forward_filter(np.full(2, 0.5), P, np.full((1, 2, 2), np.nan))
+    with pytest.raises(ValueError, match="lengths"):
+        forward_filter(np.full(2, 0.5), P, np.zeros((1, 2, 2)), [3])
+    with pytest.raises(ValueError, match="match"):
+        forward_filter(np.full(3, 1 / 3), P, np.zeros((1, 2, 2)))
 
 
 def test_bad_input_raises():
