@@ -40,13 +40,40 @@ def test_cli_end_to_end(tiny, capsys):
     for k in ("smc_20", "smc_200", "smc_100", "smc_1000", "svi", "deterministic", "smc_rb_200", "smc_pyro_200"):
         assert 0.0 <= tv[k] <= 1.0  # smc_100 and smc_1000 (the contract's keys) whatever --particles says
     assert tv["smc_200"] < 0.1
-    for k in ("exact", "smc_vectorised_200", "smc_pyro_200", "svi", "deterministic"):
-        assert m["us_per_update"][k] > 0
+    # every engine's marginals are present and finite, and "mean" is the mean of the four (event-weighted
+    # means of a linear quantity)
+    for k, v in m["tv_to_exact_by_marginal"].items():
+        parts = [v[p] for p in ("behavior", "previous", "next", "goal")]
+        assert all(np.isfinite(parts)) and all(0.0 <= p <= 1.0 for p in parts), k
+        assert v["mean"] == pytest.approx(np.mean(parts), abs=1e-12) and v["mean"] == tv[k]
+    # SMC is consistent: its Monte Carlo error falls with the particle count. The Rao–Blackwellised
+    # estimate is the floor both share (measured here: 0.0037 at every N, the histogram 0.0094 at 10 and
+    # 0.0039 at 1,000 particles); the histogram's excess over it must shrink at least twofold from 10 to
+    # 1,000 particles (N^-1/2 predicts tenfold), and Rao–Blackwellising never does worse (+1e-3 MC slack)
+    c = m["tv_vs_particles"]
+    assert c["particles"][0] == 10 and c["particles"][-1] == 1000
+    floor = min(c["rao-blackwell"])
+    assert c["histogram"][-1] - floor <= 0.5 * (c["histogram"][0] - floor)
+    assert all(rb <= h + 1e-3 for rb, h in zip(c["rao-blackwell"], c["histogram"]))
+    # two implementations of one filter (numpy vectorised vs pyro.infer.SMCFilter) agree at N = 200
+    assert abs(tv["smc_pyro_200"] - tv["smc_200"]) <= 0.01
+    us = m["us_per_update"]
+    for k in ("exact", "exact_single", "smc_vectorised_200", "smc_rb_200", "smc_pyro_200", "svi", "deterministic",
+              "deterministic_per_event", "estimator_per_report"):
+        assert np.isfinite(us[k]) and us[k] > 0, k
     assert "classifier_tpr_at_fpr_0.05" not in m and "--no-classifier" in m["classifier_note"]
     ga = m["goal_accuracy"]
     assert set(ga) >= {"exact", "smc_20", "smc_200", "svi", "deterministic"}
     assert all(0.0 <= v["accuracy"] <= 1.0 for v in ga.values())
-    assert m["counts"]["events"] > 0
+    for k, v in ga.items():  # all events = full-stop events ∪ the others: a convex combination of the two
+        lo, hi = sorted(x for x in (v["accuracy_full_stop"], v["accuracy_none"]) if x is not None)
+        assert lo - 1e-12 <= v["accuracy"] <= hi + 1e-12, k
+    # an engine within 0.01 TV of exact has (nearly) exact's argmax goal: accuracy within 0.1
+    for k in ("smc_20", "smc_200"):
+        assert tv[k] < 0.01 and abs(ga[k]["accuracy"] - ga["exact"]["accuracy"]) <= 0.1, k
+    cnt = m["counts"]
+    assert cnt["flights"] == 4 and 1 <= cnt["flights_with_events"] <= cnt["flights"] <= cnt["events"]
+    assert cnt["reports"] > cnt["events"]
     for f in ("tv_vs_particles.png", "goal_accuracy.png", "cost_per_update.png"):
         assert (out / "figures" / f).stat().st_size > 1000
     rep = (out / "report.md").read_text()

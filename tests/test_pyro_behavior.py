@@ -12,8 +12,9 @@ from hier_intent.faa_pattern import faa_pattern_model
 from hier_intent.simulator.core import simulate_dataset
 from hier_intent.inference.behavior_hmm import FeatureMatrix, behavior_filter
 from hier_intent.learning.experiments.evaluation import tpr_at_fpr
-from hier_intent.learning.pyro_behavior import (BEHAVIOR_CLASSIFIER_VERSION, PyroBehaviorClassifier,
-                                    behavior_classifier_comparison, roc_points, trajair_behavior_comparison)
+from hier_intent.learning.experiments.behavior_comparison import (behavior_classifier_comparison, roc_points,
+                                                                  trajair_behavior_comparison)
+from hier_intent.learning.pyro_behavior import BEHAVIOR_CLASSIFIER_VERSION, PyroBehaviorClassifier
 
 SEED = 5150
 FIXTURE = Path(__file__).parent / "data" / "trajair_fixture"
@@ -222,8 +223,8 @@ def test_comparison_end_to_end_on_a_tiny_simulated_set(small_sim):
 @pytest.mark.skipif(not FIXTURE.is_dir(), reason="TrajAir fixture absent")
 def test_trajair_fixture_features_and_fit():
     """Real ADS-B (the committed fixture): features, labels and an unlabelled fit run end to end."""
-    from hier_intent.learning.pyro_behavior import record_behavior_features
-    from hier_intent.learning.experiments.trajair import read_split, track_labels
+    from hier_intent.learning.experiments.behavior_comparison import record_behavior_features
+    from hier_intent.learning.experiments.trajair_labels import read_split, track_labels
 
     ap = load_airport("KBTP")
     tr = read_split(FIXTURE, "train")

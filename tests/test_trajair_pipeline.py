@@ -16,8 +16,10 @@ import pytest
 
 from hier_intent.airports import load_airport
 from hier_intent.learning.experiments.commands import parse_k
-from hier_intent.learning.experiments.trajair import (PROTOCOL_LOOKAHEAD_S, constant_velocity, noise_by_axis, protocol_windows,
-                              read_split, run_trajair, runway_from_wind, runway_in_use, track_labels)
+from hier_intent.learning.experiments.trajair import run_trajair
+from hier_intent.learning.experiments.trajair_labels import (noise_by_axis, read_split, runway_from_wind, runway_in_use,
+                                                             track_labels)
+from hier_intent.learning.experiments.trajair_protocol import PROTOCOL_LOOKAHEAD_S, constant_velocity, protocol_windows
 from hier_intent.learning.experiments.trajair_predict import RESOLUTION_GRID_M
 
 FIXTURE = Path(__file__).parent / "data" / "trajair_fixture"
@@ -47,8 +49,7 @@ def split_dir(tmp_path_factory):
 @pytest.fixture(scope="module")
 def run(split_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("out")
-    m = run_trajair(split_dir, out, stride=5, rms_stride=10, n_jobs=1, seed=SEED, n_clusters=parse_k("3,3,3"),
-                    log=lambda s: None)
+    m = run_trajair(split_dir, out, stride=5, rms_stride=10, n_jobs=1, seed=SEED, n_clusters=parse_k("3,3,3"))
     return m, out
 
 
@@ -159,7 +160,7 @@ def test_pipeline_on_fixture(run):
 @pytest.mark.trajair
 @pytest.mark.skipif(not (FULL / "train").is_dir(), reason="TrajAir 7days1 not present")
 def test_full_7days1(tmp_path):
-    m = run_trajair(FULL, tmp_path, stride=10, n_jobs=None, seed=0, log=lambda s: None)
+    m = run_trajair(FULL, tmp_path, stride=10, n_jobs=None, seed=0)
     tp = m["trajair_protocol"]
     assert tp["n_windows"] > 5000
     # figures measured on 7days1 (docs/trajair.md); bounds leave room for seed/run variation
@@ -170,7 +171,7 @@ def test_full_7days1(tmp_path):
 
 
 def test_protocol_headline_choice_is_checked():
-    from hier_intent.learning.experiments.trajair import trajairnet_protocol
+    from hier_intent.learning.experiments.trajair_protocol import trajairnet_protocol
 
     with pytest.raises(ValueError, match="headline must be"):
         trajairnet_protocol(None, pd.DataFrame(), None, headline="best")

@@ -12,8 +12,10 @@ import pytest
 
 from hier_intent.airports import load_airport
 from hier_intent.units import DEG, KT
-from hier_intent.learning.experiments.trajair import (PROTOCOL_LOOKAHEAD_S, TAILWIND_LIMIT_MPS, protocol_windows, read_split, runway_from_wind,
-                              runway_in_use, runway_state_from_wind, targets, track_labels)
+from hier_intent.learning.experiments.trajair_labels import (TAILWIND_LIMIT_MPS, read_split, runway_from_wind,
+                                                             runway_in_use, runway_state_from_wind, track_labels)
+from hier_intent.learning.experiments.trajair_protocol import PROTOCOL_LOOKAHEAD_S, protocol_windows
+from hier_intent.learning.experiments.trajair_report import targets
 from hier_intent.learning.experiments.trajair_predict import (MANEUVERS, SOURCES, CandidatePool, best_of_paths, best_of_selected,
                                       candidate_distances, choose_resolution, fit_regime_weights, fit_source_weights,
                                       flight_regime, maneuver_paths, observed_kinematics, pool_from_predictions,
@@ -385,15 +387,15 @@ def test_strict_predictions_n_jobs_independent():
     nothing to learn)."""
     from hier_intent.faa_pattern import faa_pattern_model
     from hier_intent.inference.extraction import estimator_config_for
-    from hier_intent.learning.experiments.trajair import _strict_predictions, _window_arrays
+    from hier_intent.learning.experiments.trajair_protocol import strict_predictions, window_arrays
 
     tr = read_split(FIXTURE, "train")
     w = protocol_windows(tr, stride=15)
     assert len(w) >= 4
-    r, _, _ = _window_arrays(w)
+    r, _, _ = window_arrays(w)
     cfg = estimator_config_for(tr)
     kw = dict(p_min=0.05, p_cl_min=1e-4, tau_cl=10.0, chunk=max(1, len(w) // 3))
-    a = _strict_predictions(faa_pattern_model("KBTP"), r, w["start"].to_numpy(), 11, cfg, n_jobs=1, **kw)
-    b = _strict_predictions(faa_pattern_model("KBTP"), r, w["start"].to_numpy(), 11, cfg, n_jobs=2, **kw)
+    a = strict_predictions(faa_pattern_model("KBTP"), r, w["start"].to_numpy(), 11, cfg, n_jobs=1, **kw)
+    b = strict_predictions(faa_pattern_model("KBTP"), r, w["start"].to_numpy(), 11, cfg, n_jobs=2, **kw)
     assert set(a["window"]) == set(range(len(w)))
     pd.testing.assert_frame_equal(a, b)

@@ -13,7 +13,7 @@
 3. scores: total variation distance to exact (:func:`hier_intent.inference.dbn_exact.total_variation`,
    mean of the behavior / previous / next / goal distances, averaged over every event of every
    flight), cost per update (wall time), goal-prediction accuracy against truth (simulated
-   data), and the classifier comparison of :func:`hier_intent.learning.pyro_behavior.behavior_classifier_comparison`.
+   data), and the classifier comparison of :func:`hier_intent.learning.experiments.behavior_comparison.behavior_classifier_comparison`.
 
 Goal accuracy: the truth's goal of a flight is the runway end of its final full stop, else
 "none" (random flights, departures, touch-and-goes). An engine's goal distribution is read on
@@ -44,14 +44,20 @@ Writes ``DIR/metrics.json`` (keys ``tv_to_exact``, ``us_per_update``,
 
 from __future__ import annotations
 
-import json
+import logging
 import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-__all__ = ["register", "compare_inference", "parse_particles", "goal_classes", "goal_accuracy"]
+from hier_intent.cli import fail
+from hier_intent.jsonio import write_json, write_text_atomic
+
+__all__ = ["register", "compare_inference", "parse_particles", "goal_classes", "goal_accuracy", "tv_figure",
+           "goal_accuracy_figure", "cost_figure"]
+
+log = logging.getLogger(__name__)
 
 #: Particle counts of the TV-vs-particles curve, run besides ``--particles`` (100 and 1,000 always:
 #: the contract keys ``smc_100`` and ``smc_1000``).
@@ -63,19 +69,6 @@ def _cpu() -> float:
     return time.process_time()
 
 
-def _cli_error(msg):
-    from hier_intent.cli import CLIError
-
-    return CLIError(msg)
-
-
-def _say(progress: bool, msg: str) -> None:
-    import sys
-
-    if progress:
-        print(f"[hier-intent] {msg}", file=sys.stderr, flush=True)
-
-
 def parse_particles(text: str) -> tuple[int, ...]:
     """``--particles``: comma-separated positive integers, e.g. ``"100,1000"``."""
     try:
@@ -83,7 +76,7 @@ def parse_particles(text: str) -> tuple[int, ...]:
     except ValueError:
         ns = ()
     if not ns or any(n < 1 for n in ns):
-        raise _cli_error(f"--particles must be comma-separated positive integers, got {text!r}")
+        raise fail(f"--particles must be comma-separated positive integers, got {text!r}")
     return tuple(sorted(set(ns)))
 
 
@@ -185,7 +178,7 @@ def _touchdown_times(truth: pd.DataFrame) -> dict:
 
 def _classifier(model, reports, truth, train, seed: int, progress: bool, labelled: bool = False) -> dict:
     """TPR at FPR 0.05 of the Pyro and threshold behavior classifiers (module docstring)."""
-    from hier_intent.learning.pyro_behavior import behavior_classifier_comparison
+    from .behavior_comparison import behavior_classifier_comparison
 
     if train is not None:
         tr_rep, tr_truth = train
@@ -221,46 +214,18 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
     CLIError
         Missing or invalid model, unreadable data, airport mismatch, no MCP events, bad options.
     """
-    from hier_intent.io import read_any
-    from hier_intent.dbn import DBNParameters, product_log_likelihood
-    from hier_intent.navigation import NavigationModel
-    from hier_intent.inference.dbn_approx import (GUIDES, _smc_pyro, deterministic_posteriors, smc_filter, svi_posteriors)
-    from hier_intent.inference.dbn_exact import exact_posterior_batch, mcp_arrays, posterior_marginals, posteriors_for_tracks
-    from hier_intent.inference.extraction import extract_mcps
-    from hier_intent.inference.tracker import STAGES
+    from hier_intent.dbn import DBNParameters
+    from hier_intent.inference.dbn_approx import svi_posteriors
 
     t_start = time.perf_counter()
-    particles = tuple(sorted(set(int(n) for n in particles)))
-    if not particles or particles[0] < 1:
-        raise _cli_error("--particles must be positive integers")
-    if guide not in GUIDES:
-        raise _cli_error(f"--guide must be one of {', '.join(GUIDES)}, got {guide!r}")
-    if svi_steps < 1 or svi_window < 1:
-        raise _cli_error("--svi-steps and --svi-window must be ≥ 1")
-    if max_flights is not None and max_flights < 1:
-        raise _cli_error("--max-flights must be ≥ 1")
-    mp = Path(model_path)
-    if not mp.exists():
-        raise _cli_error(f"no such model file: {mp}")
-    try:
-        model = NavigationModel.load(mp)
-    except ValueError as e:
-        raise _cli_error(str(e).splitlines()[0]) from None
-    reports, truth, airport = read_any(Path(data_path), None)
-    if airport is not None and airport != model.airport:
-        raise _cli_error(f"the model is for airport {model.airport!r} but the data are from {airport!r}")
-    train = None
-    if train_path is not None:
-        tr_rep, tr_truth, tr_ap = read_any(Path(train_path), None)
-        if tr_truth is None:
-            raise _cli_error(f"--train {train_path}: needs a simulated directory with truth.parquet")
-        train = (tr_rep, tr_truth)
+    particles = _check_options(particles, guide, svi_steps, svi_window, max_flights)
+    model, reports, truth, train = _read_inputs(model_path, data_path, train_path)
     out = Path(out_dir)
     fig_dir = out / "figures"
     try:
         fig_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise _cli_error(f"cannot write the output directory {out}: {e.strerror or e}") from None
+        raise fail(f"cannot write the output directory {out}: {e.strerror or e}") from None
     ids = _select_flights(reports["flight_id"].astype(str).unique().tolist(), max_flights)
     reports = reports[reports["flight_id"].astype(str).isin(ids)]
     if truth is not None:
@@ -269,20 +234,105 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
     rng = np.random.default_rng(seed)
     us: dict[str, float] = {}
 
-    # ---- 1. the estimator, once per flight
-    _say(progress, f"1/5 estimator (IMM + CUSUM + goal events) over {len(ids)} flights, {len(reports):,} reports")
+    log.info("1/5 estimator (IMM + CUSUM + goal events) over %d flights, %s reports", len(ids), f"{len(reports):,}")
+    mcps, events, lls = _events(model, params, reports, data_path, progress)
+    fids = list(events)
+    n_events = int(sum(len(v[0]) for v in events.values()))
+    log.info("2/5 exact engine on %s events of %d flights", f"{n_events:,}", len(fids))
+    exact = _exact_engine(params, reports, mcps, lls, n_events, us)
+    smc, curve = _smc_engines(params, events, lls, exact, particles, pyro_smc, rng, n_events, us, progress)
+    log.info("4/5 SVI (%s, window %d, %d Adam steps per event)", guide, svi_window, svi_steps)
+    t0 = _cpu()
+    svi = svi_posteriors(params, {f: events[f] for f in fids}, guide=guide, n_steps=svi_steps, window=svi_window,
+                         progress=progress)
+    us["svi"] = (_cpu() - t0) / n_events * 1e6
+    log.info("5/5 deterministic engine (the thesis's tracker)")
+    det, n_reports = _deterministic_engine(model, params, reports, events, n_events, us, progress)
+
+    engines = {**{k: v for k, v in smc.items()}, "svi": svi, "deterministic": det}
+    tv_full = {k: _tv_summary(v, exact) for k, v in engines.items()}
+    tv = {k: v["mean"] for k, v in tv_full.items()}
+    metrics = {"tv_to_exact": tv, "tv_to_exact_by_marginal": tv_full, "us_per_update": us,
+               "tv_vs_particles": curve,
+               "settings": {"particles": list(particles), "guide": guide, "svi_steps": svi_steps,
+                            "svi_window": svi_window, "seed": seed, "max_flights": max_flights,
+                            "proposal": "optimal (exact one-step)", "model": str(Path(model_path)), "data": str(data_path)},
+               "counts": {"flights": len(ids), "flights_with_events": len(fids), "events": n_events,
+                          "reports": n_reports}}
+    gacc_events = {}
+    if truth is not None and "goal" in truth.columns:
+        gsel = {"exact": exact, **{k: engines[k] for k in (f"smc_{particles[0]}", f"smc_{particles[-1]}", "svi",
+                                                          "deterministic")}}
+        metrics["goal_accuracy"], gacc_events = _goal_accuracies(gsel, truth, params)
+    metrics.update(_classifier_entry(model, reports, truth, train, seed, progress, classifier, classifier_labelled))
+    metrics["wall_time_s"] = time.perf_counter() - t_start
+    touchdown = _touchdown_times(truth) if truth is not None else {}
+    _write_outputs(out, metrics, gacc_events, touchdown)
+    return metrics
+
+
+def _check_options(particles, guide: str, svi_steps: int, svi_window: int, max_flights) -> tuple[int, ...]:
+    """The sorted distinct particle counts; CLIError on a bad option."""
+    from hier_intent.inference.dbn_approx import GUIDES
+
+    particles = tuple(sorted(set(int(n) for n in particles)))
+    if not particles or particles[0] < 1:
+        raise fail("--particles must be positive integers")
+    if guide not in GUIDES:
+        raise fail(f"--guide must be one of {', '.join(GUIDES)}, got {guide!r}")
+    if svi_steps < 1 or svi_window < 1:
+        raise fail("--svi-steps and --svi-window must be ≥ 1")
+    if max_flights is not None and max_flights < 1:
+        raise fail("--max-flights must be ≥ 1")
+    return particles
+
+
+def _read_inputs(model_path, data_path, train_path):
+    """(model, reports, truth or None, (train reports, train truth) or None); CLIError on bad input."""
+    from hier_intent.io import read_any
+    from hier_intent.navigation import NavigationModel
+
+    mp = Path(model_path)
+    if not mp.exists():
+        raise fail(f"no such model file: {mp}")
+    try:
+        model = NavigationModel.load(mp)
+    except ValueError as e:
+        raise fail(str(e).splitlines()[0]) from None
+    reports, truth, airport = read_any(Path(data_path), None)
+    if airport is not None and airport != model.airport:
+        raise fail(f"the model is for airport {model.airport!r} but the data are from {airport!r}")
+    train = None
+    if train_path is not None:
+        tr_rep, tr_truth, _ = read_any(Path(train_path), None)
+        if tr_truth is None:
+            raise fail(f"--train {train_path}: needs a simulated directory with truth.parquet")
+        train = (tr_rep, tr_truth)
+    return model, reports, truth, train
+
+
+def _events(model, params, reports, data_path, progress: bool):
+    """Step 1, the estimator once per flight: (MCPs, {flight: event arrays}, {flight: product log-likelihoods})
+    for the flights with at least one event (CLIError when none has)."""
+    from hier_intent.dbn import product_log_likelihood
+    from hier_intent.inference.dbn_exact import mcp_arrays
+    from hier_intent.inference.extraction import extract_mcps
+
     mcps = extract_mcps(reports, model.airport, n_jobs=1, progress=progress)
     frame = mcps.frame[~mcps.frame["at_start"].to_numpy(bool)]
     events = {str(f): mcp_arrays(g) for f, g in frame.groupby("flight_id", sort=False)}
     events = {f: v for f, v in events.items() if len(v[0])}
     if not events:
-        raise _cli_error(f"no MCP events in {data_path}: nothing to compare")
-    n_events = int(sum(len(v[0]) for v in events.values()))
-    fids = list(events)
-    lls = {f: product_log_likelihood(params, *events[f][:3]) for f in fids}
+        raise fail(f"no MCP events in {data_path}: nothing to compare")
+    lls = {f: product_log_likelihood(params, *events[f][:3]) for f in events}
+    return mcps, events, lls
 
-    # ---- 2. exact
-    _say(progress, f"2/5 exact engine on {n_events:,} events of {len(fids)} flights")
+
+def _exact_engine(params, reports, mcps, lls: dict, n_events: int, us: dict) -> dict:
+    """Step 2: the exact posteriors per flight; costs ``us["exact"]`` (batched) and ``us["exact_single"]``."""
+    from hier_intent.inference.dbn_exact import exact_posterior_batch, posteriors_for_tracks
+
+    fids = list(lls)
     exact = posteriors_for_tracks(params, reports, mcps=mcps)
     exact = {f: exact[f] for f in fids}
     T = max(len(lls[f]) for f in fids)
@@ -297,16 +347,26 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
     for f in fids:  # one flight at a time (the latency of a single track)
         exact_posterior_batch(params, lls[f][None])
     us["exact_single"] = (_cpu() - t0) / n_events * 1e6
+    return exact
 
-    # ---- 3. SMC
+
+def _smc_engines(params, events: dict, lls: dict, exact: dict, particles: tuple, pyro_smc: bool, rng,
+                 n_events: int, us: dict, progress: bool):
+    """Step 3: SMC at every particle count of ``particles`` ∪ :data:`CURVE_PARTICLES` (histogram and
+    Rao–Blackwellised estimates) and Pyro's SMCFilter at the largest ``particles``, drawing from
+    ``rng`` in that order; returns ({engine: posteriors}, the TV-vs-particles curve) and fills ``us``."""
     from tqdm.auto import tqdm
 
+    from hier_intent.inference.dbn_approx import smc_filter, smc_filter_pyro
+    from hier_intent.inference.dbn_exact import posterior_marginals
+
+    fids = list(events)
     init, A = params.product_initial(), params.product_transition()
     counts = tuple(sorted(set(particles) | set(CURVE_PARTICLES)))
     smc: dict[str, dict] = {}
     curve = {"particles": list(counts), "histogram": [], "rao-blackwell": []}
-    _say(progress, f"3/5 SMC (vectorised: {', '.join(map(str, counts))} particles; "
-                   f"Pyro SMCFilter: {particles[-1] if pyro_smc else 'skipped'})")
+    log.info("3/5 SMC (vectorised: %s particles; Pyro SMCFilter: %s)", ", ".join(map(str, counts)),
+             particles[-1] if pyro_smc else "skipped")
     for N in counts:
         for est in ("histogram", "rao-blackwell"):
             posts = {}
@@ -324,23 +384,21 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
         posts = {}
         t0 = _cpu()
         for f in tqdm(fids, desc=f"pyro SMCFilter {N}", unit="flight", disable=not progress, leave=False):
-            a = _smc_pyro(init, A, lls[f], N, rng)
+            a = smc_filter_pyro(init, A, lls[f], N, rng)
             posts[f] = posterior_marginals(params, a, events[f][3], None, f)
         us[f"smc_pyro_{N}"] = (_cpu() - t0) / n_events * 1e6
         smc[f"smc_pyro_{N}"] = posts
+    return smc, curve
 
-    # ---- 4. SVI
-    _say(progress, f"4/5 SVI ({guide}, window {svi_window}, {svi_steps} Adam steps per event)")
-    t0 = _cpu()
-    svi = svi_posteriors(params, {f: events[f] for f in fids}, guide=guide, n_steps=svi_steps, window=svi_window,
-                         progress=progress)
-    us["svi"] = (_cpu() - t0) / n_events * 1e6
 
-    # ---- 5. deterministic (the thesis's path)
-    _say(progress, "5/5 deterministic engine (the thesis's tracker)")
+def _deterministic_engine(model, params, reports, events: dict, n_events: int, us: dict, progress: bool):
+    """Step 5, the thesis's path (the tracker): (posteriors, reports processed); fills the
+    ``deterministic*`` and ``estimator_per_report`` costs (module docstring)."""
+    from hier_intent.inference.dbn_approx import deterministic_posteriors
+
     timer: dict = {}
     w0, c0 = time.perf_counter(), _cpu()
-    det = deterministic_posteriors(model, params, reports, {f: events[f][3] for f in fids}, timer=timer,
+    det = deterministic_posteriors(model, params, reports, {f: v[3] for f, v in events.items()}, timer=timer,
                                    progress=progress)
     busy = (_cpu() - c0) / max(time.perf_counter() - w0, 1e-9)  # CPU share of the wall time (the tracker's
     # stage timer is wall-clock: scaled by this share, it counts CPU time like the other engines)
@@ -348,68 +406,60 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
     us["deterministic"] = intent_s / max(timer["reports"], 1) * 1e6
     us["deterministic_per_event"] = intent_s / n_events * 1e6
     us["estimator_per_report"] = busy * timer.get("estimation", 0.0) / max(timer["reports"], 1) * 1e6
-
-    engines = {**{k: v for k, v in smc.items()}, "svi": svi, "deterministic": det}
-    tv_full = {k: _tv_summary(v, exact) for k, v in engines.items()}
-    tv = {k: v["mean"] for k, v in tv_full.items()}
-    metrics = {"tv_to_exact": tv, "tv_to_exact_by_marginal": tv_full, "us_per_update": us,
-               "tv_vs_particles": curve,
-               "settings": {"particles": list(particles), "guide": guide, "svi_steps": svi_steps,
-                            "svi_window": svi_window, "seed": seed, "max_flights": max_flights,
-                            "proposal": "optimal (exact one-step)", "model": str(mp), "data": str(data_path)},
-               "counts": {"flights": len(ids), "flights_with_events": len(fids), "events": n_events,
-                          "reports": int(timer["reports"])}}
-    # goal accuracy against truth
-    gacc_events = {}
-    if truth is not None and "goal" in truth.columns:
-        tg = truth.groupby("flight_id")["goal"].first()
-        truth_goal = {str(f): (None if str(g) == "none" else str(g)) for f, g in tg.items()}
-        gsel = {"exact": exact, **{k: engines[k] for k in (f"smc_{particles[0]}", f"smc_{particles[-1]}", "svi",
-                                                          "deterministic")}}
-        metrics["goal_accuracy"] = {}
-        touchdown = _touchdown_times(truth)
-        for k, posts in gsel.items():
-            g = goal_accuracy(posts, truth_goal, params, touchdown)
-            gacc_events[k] = g.pop("per_event")
-            metrics["goal_accuracy"][k] = g
-    # classifier
-    if classifier:
-        if truth is None:
-            metrics["classifier_note"] = "no truth in --data: classifier comparison not run"
-        else:
-            _say(progress, "classifier comparison (Pyro behavior classifier vs threshold)")
-            c = _classifier(model, reports, truth, train, seed, progress, classifier_labelled)
-            metrics["classifier_split"] = c.pop("split")
-            metrics["classifier_tpr_at_fpr_0.05"] = c
-    else:
-        metrics["classifier_note"] = "--no-classifier: not run"
-    metrics["wall_time_s"] = time.perf_counter() - t_start
-    _figures(metrics, gacc_events, _touchdown_times(truth) if truth is not None else {}, fig_dir)
-    (out / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=1, allow_nan=True) + "\n")
-    (out / "report.md").write_text(_report(metrics))
-    return metrics
+    return det, int(timer["reports"])
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return float(x) if np.isfinite(x) else None
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    return x
+def _goal_accuracies(engines: dict, truth: pd.DataFrame, params):
+    """(goal accuracy per engine, {engine: per-event DataFrame}) against the truth's goals (:func:`goal_accuracy`)."""
+    tg = truth.groupby("flight_id")["goal"].first()
+    truth_goal = {str(f): (None if str(g) == "none" else str(g)) for f, g in tg.items()}
+    touchdown = _touchdown_times(truth)
+    acc, per_event = {}, {}
+    for k, posts in engines.items():
+        g = goal_accuracy(posts, truth_goal, params, touchdown)
+        per_event[k] = g.pop("per_event")
+        acc[k] = g
+    return acc, per_event
 
 
-def _figures(metrics: dict, gacc_events: dict, touchdown: dict, fig_dir: Path) -> None:
-    import matplotlib
+def _classifier_entry(model, reports, truth, train, seed: int, progress: bool, run: bool, labelled: bool) -> dict:
+    """The metrics' classifier keys: ``classifier_split`` and ``classifier_tpr_at_fpr_0.05``, or a ``classifier_note``."""
+    if not run:
+        return {"classifier_note": "--no-classifier: not run"}
+    if truth is None:
+        return {"classifier_note": "no truth in --data: classifier comparison not run"}
+    log.info("classifier comparison (Pyro behavior classifier vs threshold)")
+    c = _classifier(model, reports, truth, train, seed, progress, labelled)
+    return {"classifier_split": c.pop("split"), "classifier_tpr_at_fpr_0.05": c}
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
+def _write_outputs(out: Path, metrics: dict, gacc_events: dict, touchdown: dict) -> None:
+    """``figures/*.png``, ``metrics.json`` (strict JSON, NaN → null) and ``report.md``."""
+    figs = {"tv_vs_particles.png": tv_figure(metrics)}
+    if gacc_events:
+        figs["goal_accuracy.png"] = goal_accuracy_figure(gacc_events, touchdown)
+    figs["cost_per_update.png"] = cost_figure(metrics)
+    for name, fig in figs.items():
+        fig.savefig(out / "figures" / name, dpi=120)
+    write_json(out / "metrics.json", metrics)
+    write_text_atomic(out / "report.md", _report(metrics))
+
+
+def _new_figure(figsize):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def tv_figure(metrics: dict):
+    """Mean total variation to exact vs particle count (SMC histogram and Rao–Blackwellised, N^-1/2
+    reference, SVI and deterministic levels); returns the :class:`matplotlib.figure.Figure`."""
     c = metrics["tv_vs_particles"]
-    fig, ax = plt.subplots(figsize=(5.5, 4))
+    fig = _new_figure((5.5, 4))
+    ax = fig.subplots()
     ax.loglog(c["particles"], c["histogram"], "o-", label="SMC, particle histogram")
     ax.loglog(c["particles"], c["rao-blackwell"], "s-", label="SMC, Rao–Blackwellised")
     n = np.array(c["particles"], float)
@@ -425,50 +475,46 @@ def _figures(metrics: dict, gacc_events: dict, touchdown: dict, fig_dir: Path) -
     ax.set_title("TV to the exact posterior vs particle count")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(fig_dir / "tv_vs_particles.png", dpi=120)
-    plt.close(fig)
-
-    if gacc_events:
-        fig, axs = plt.subplots(1, 2, figsize=(10, 4))
-        for k, d in gacc_events.items():
-            if len(d) == 0:
-                continue
-            e = d.groupby(np.minimum(d["event"], 20))["correct"].mean()
-            axs[0].plot(e.index, e.values, "o-", ms=3, label=k)
-            td = d["flight_id"].map(touchdown).to_numpy(float) - d["t"].to_numpy(float)
-            m = np.isfinite(td) & (td >= 0) & (d["truth"] != "none").to_numpy()
-            if m.any():
-                bins = np.arange(0, 1201, 100)
-                b = np.digitize(td[m], bins)
-                s = pd.Series(d["correct"].to_numpy()[m]).groupby(b).mean()
-                axs[1].plot(bins[np.clip(s.index - 1, 0, len(bins) - 1)] + 50, s.values, "o-", ms=3, label=k)
-        axs[0].set_xlabel("event index (20 = 20 or later)")
-        axs[0].set_ylabel("goal accuracy (argmax vs truth)")
-        axs[0].set_title("all flights")
-        axs[1].set_xlabel("time to touchdown, s")
-        axs[1].set_ylabel("goal accuracy")
-        axs[1].set_title("full-stop landings")
-        axs[1].invert_xaxis()
-        for a in axs:
-            a.set_ylim(-0.02, 1.02)
-            a.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(fig_dir / "goal_accuracy.png", dpi=120)
-        plt.close(fig)
-
-    cost_figure(metrics, fig_dir / "cost_per_update.png")
+    return fig
 
 
-def cost_figure(metrics: dict, path) -> Path:
-    """Bar chart of ``metrics["us_per_update"]`` (log scale)."""
-    import matplotlib
+def goal_accuracy_figure(gacc_events: dict, touchdown: dict):
+    """Goal accuracy by event index (all flights) and by time to touchdown (full stops) per engine;
+    returns the :class:`matplotlib.figure.Figure`."""
+    fig = _new_figure((10, 4))
+    axs = fig.subplots(1, 2)
+    for k, d in gacc_events.items():
+        if len(d) == 0:
+            continue
+        e = d.groupby(np.minimum(d["event"], 20))["correct"].mean()
+        axs[0].plot(e.index, e.values, "o-", ms=3, label=k)
+        td = d["flight_id"].map(touchdown).to_numpy(float) - d["t"].to_numpy(float)
+        m = np.isfinite(td) & (td >= 0) & (d["truth"] != "none").to_numpy()
+        if m.any():
+            bins = np.arange(0, 1201, 100)
+            b = np.digitize(td[m], bins)
+            s = pd.Series(d["correct"].to_numpy()[m]).groupby(b).mean()
+            axs[1].plot(bins[np.clip(s.index - 1, 0, len(bins) - 1)] + 50, s.values, "o-", ms=3, label=k)
+    axs[0].set_xlabel("event index (20 = 20 or later)")
+    axs[0].set_ylabel("goal accuracy (argmax vs truth)")
+    axs[0].set_title("all flights")
+    axs[1].set_xlabel("time to touchdown, s")
+    axs[1].set_ylabel("goal accuracy")
+    axs[1].set_title("full-stop landings")
+    axs[1].invert_xaxis()
+    for a in axs:
+        a.set_ylim(-0.02, 1.02)
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
+def cost_figure(metrics: dict):
+    """Bar chart of ``metrics["us_per_update"]`` (log scale); returns the :class:`matplotlib.figure.Figure`."""
     u = metrics["us_per_update"]
     keys = [k for k in u if k != "estimator_per_report"]
-    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    fig = _new_figure((7.5, 4.2))
+    ax = fig.subplots()
     ax.barh(keys, [u[k] for k in keys], color=["C3" if k.startswith("deterministic") else "C0" for k in keys])
     for i, k in enumerate(keys):
         ax.text(u[k] * 1.1, i, f"{u[k]:.3g}", va="center", fontsize=7)
@@ -476,9 +522,7 @@ def cost_figure(metrics: dict, path) -> Path:
     ax.set_xlabel("CPU µs per update (log): per MCP event; 'deterministic': per aircraft-report")
     ax.set_title("cost per update", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return fig
 
 
 def _report(m: dict) -> str:

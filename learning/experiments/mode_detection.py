@@ -13,7 +13,10 @@ altitude bias, white altitude noise, 25 ft quantization). Every run gets a rando
 * :func:`run` — the estimator on a scenario (:func:`hier_intent.inference.estimation.estimate_tracks`);
 * metrics: :func:`maneuver_detection` (detection probability, false detections, change-time
   errors), :func:`steady_state_false_positive_rate` (CUSUM vs argmax), :func:`nees`,
-  :func:`position_sd`, :func:`time_to_first_detection`.
+  :func:`position_sd`, :func:`time_to_first_detection`;
+* :func:`run_mode_detection` — the thesis's mode-estimation experiments in one call
+  (:func:`simulate_mode_detection`); their figures and text table are in
+  :mod:`hier_intent.learning.experiments.mode_detection_report`.
 """
 
 from __future__ import annotations
@@ -49,8 +52,7 @@ __all__ = [
     "terminal_flight",
     "flight_errors",
     "run_mode_detection",
-    "mode_detection_figures",
-    "format_mode_detection_table",
+    "simulate_mode_detection",
 ]
 
 
@@ -658,7 +660,9 @@ def run_mode_detection(rng: np.random.Generator, quick: bool = False, figures_di
     quick : bool
         Fewer runs (50 per rate instead of 200; 2 × 3,000 s steady runs per rate instead of 4 × 10,000 s).
     figures_dir : str or Path, optional
-        Write the PNG figures there (:func:`mode_detection_figures`).
+        Also draw the figures and write them there as PNG
+        (:func:`hier_intent.learning.experiments.mode_detection_report.mode_detection_figures`);
+        their names are ``res["figures"]``.
     config : EstimatorConfig, optional
     sizes : dict, optional
         Overrides (tests): ``n_runs``, ``turn_rates``, ``climb_rates``, ``steady_runs``, ``steady_s``,
@@ -669,6 +673,23 @@ def run_mode_detection(rng: np.random.Generator, quick: bool = False, figures_di
     -------
     dict
         ``mode_detection`` and ``imm`` (INTERFACES.md keys, plus details) and ``details`` (every curve).
+    """
+    res, traces = simulate_mode_detection(rng, quick=quick, config=config, sizes=sizes)
+    if figures_dir is not None:
+        from .mode_detection_report import mode_detection_figures, save_figures
+
+        res["figures"] = save_figures(mode_detection_figures(res, traces), figures_dir)
+    return res
+
+
+
+def simulate_mode_detection(rng: np.random.Generator, quick: bool = False, config: EstimatorConfig | None = None,
+                            sizes: dict | None = None) -> tuple[dict, dict]:
+    """The Monte Carlo of :func:`run_mode_detection` without figures: (result, traces).
+
+    ``traces`` holds what only the figures need: ``nees_trace`` (runs, K) NEES of the straight
+    runs from ``scored_from_s``, ``nees_t`` (K,) s, and ``terminal`` (the terminal flight's truth,
+    estimate, errors and airport; None without one). Draws from ``rng`` in a fixed order.
     """
     sz = {"n_runs": 50 if quick else 200, "turn_rates": MC_TURN_RATES, "climb_rates": MC_CLIMB_RATES,
           "steady_runs": 2 if quick else 4, "steady_s": 3000.0 if quick else 10_000.0,
@@ -696,8 +717,17 @@ def run_mode_detection(rng: np.random.Generator, quick: bool = False, figures_di
         te = estimate_track(rep, config=cfg)
         fe = flight_errors(te, tr)
         terminal = {"truth": tr, "estimate": te, "errors": fe, "airport": ap}
+    md = _mode_detection_metrics(turn50, turn100, climb, steady, accel, sz)
+    imm = _imm_metrics(pos, ne, sz, start, terminal)
+    res = {"mode_detection": md, "imm": imm,
+           "details": {"turn_50kt": turn50, "turn_100kt": turn100, "climb": climb, "steady_state": steady,
+                       "acceleration": accel, "sizes": {k: (list(v) if isinstance(v, tuple) else v)
+                                                        for k, v in sz.items()}}}
+    return res, {"nees_trace": nees_trace, "nees_t": s.t[s.t >= start], "terminal": terminal}
 
-    # ---- headline figures (INTERFACES.md keys)
+
+def _mode_detection_metrics(turn50: dict, turn100: dict, climb: dict, steady: dict, accel: dict, sz: dict) -> dict:
+    """The ``mode_detection`` entry (INTERFACES.md keys, plus details and the definitions) from the curves."""
     lo_b, hi_b = VERTICAL_TRANSITION_BAND_FPM
     in_band = {k for k in steady["climb"] if lo_b < float(k) < hi_b}
     sv = {k: v for k, v in steady["climb"].items() if k not in in_band}
@@ -751,6 +781,11 @@ def run_mode_detection(rng: np.random.Generator, quick: bool = False, figures_di
                             "200 kt (<= 300 s); time to the first CV->CT MCP, min over runs (None: none)",
         },
     }
+    return md
+
+
+def _imm_metrics(pos: dict, ne: dict, sz: dict, start: float, terminal: dict | None) -> dict:
+    """The ``imm`` entry: steady straight flight (position s.d., velocity inside 3σ, NEES) and the terminal flight."""
     imm = {"horizontal_position_sd_m": pos["filter_sd_m"], "nees_fraction_inside_95": ne["fraction_inside_single"],
            "horizontal_position_rms_error_m": pos["rms_error_m"],
            "velocity_inside_3sigma": pos["velocity_inside_3sigma"],
@@ -771,285 +806,4 @@ def run_mode_detection(rng: np.random.Generator, quick: bool = False, figures_di
             "mcps": [{"plane": m.plane, "kind": None if m.kind is None else m.kind.value, "t_change": m.t_change,
                       "t_detect": m.t_detect} for m in terminal["estimate"].mcps],
         }
-    res = {"mode_detection": md, "imm": imm,
-           "details": {"turn_50kt": turn50, "turn_100kt": turn100, "climb": climb, "steady_state": steady,
-                       "acceleration": accel, "sizes": {k: (list(v) if isinstance(v, tuple) else v)
-                                                        for k, v in sz.items()}}}
-    if figures_dir is not None:
-        res["figures"] = mode_detection_figures(res, figures_dir, nees_trace=nees_trace, nees_t=s.t[s.t >= start],
-                                                terminal=terminal)
-    return res
-
-
-def mode_detection_figures(res: dict, figures_dir, nees_trace=None, nees_t=None, terminal=None) -> list:
-    """PNG figures of :func:`run_mode_detection` (Agg canvas); returns the file names written.
-
-    ``turn_detection.png`` (figs. 3-13, 3-9/3-10: probabilities and time to detect), ``turn_change_time_error.png``
-    (3-14), ``climb_detection.png`` (3-17, 3-15), ``climb_change_time_error.png`` (3-18),
-    ``steady_state_false_positives.png`` (3-19), ``acceleration_false_turn.png`` (3-11), ``nees.png``;
-    with a terminal flight: ``terminal_ground_track.png`` (3-20), ``terminal_horizontal_errors.png``
-    (3-5, 3-7, 3-21 top), ``terminal_vertical_errors.png`` (3-21 bottom), ``terminal_modes.png`` (3-22).
-    """
-    from pathlib import Path
-
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from hier_intent.units import m_to_ft
-
-    out_dir = Path(figures_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
-
-    def save(fig, name):
-        FigureCanvasAgg(fig)
-        fig.tight_layout()
-        fig.savefig(out_dir / name, dpi=110)
-        written.append(name)
-
-    d = res["details"]
-    val = lambda dd, k: np.array([np.nan if v[k] is None else v[k] for v in dd.values()], float)  # noqa: E731
-    # -- turns
-    fig = Figure(figsize=(11, 4))
-    ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
-    for key, col in (("turn_50kt", "C0"), ("turn_100kt", "C1")):
-        dd = d[key]
-        r = np.array([float(k) for k in dd])
-        kt = key.split("_")[1]
-        ax1.plot(r, val(dd, "p_detect_start"), "o-", color=col, label=f"start (CV→CT), {kt}")
-        ax1.plot(r, val(dd, "p_detect_end"), "s--", color=col, mfc="none", label=f"end (CT→CV), {kt}")
-        ax1.plot(r, val(dd, "false_detection_rate"), "x:", color=col, label=f"false, {kt}")
-        ax2.plot(r, val(dd, "detect_delay_s"), "o-", color=col, label=f"time to detect the start, {kt}")
-    ax1.set(xlabel="turn rate (°/s)", ylabel="fraction of runs", title="CV–CT–CV turn detection (cf. fig. 3-13)",
-            ylim=(-0.03, 1.03))
-    ax1.legend(fontsize=7)
-    ax2.axhline(10, color="0.5", ls=":", lw=1)
-    ax2.set(xlabel="turn rate (°/s)", ylabel="s", title="mean time from the turn start to the MCP")
-    ax2.legend(fontsize=7)
-    save(fig, "turn_detection.png")
-    fig = Figure(figsize=(6, 4))
-    ax = fig.add_subplot(1, 1, 1)
-    for key, ls in (("turn_50kt", "-"), ("turn_100kt", "--")):
-        dd = d[key]
-        r = np.array([float(k) for k in dd])
-        kt = key.split("_")[1]
-        ax.plot(r, val(dd, "start_time_abs_error_s"), "o" + ls, color="C0", label=f"start |error|, {kt}")
-        ax.plot(r, val(dd, "end_time_abs_error_s"), "s" + ls, color="C1", label=f"end |error|, {kt}")
-    ax.axhline(2.5, color="0.5", ls=":", lw=1)
-    ax.set(xlabel="turn rate (°/s)", ylabel="mean |t_change − T| (s), detected runs",
-           title="turn change-time error (cf. fig. 3-14)")
-    ax.legend(fontsize=7)
-    save(fig, "turn_change_time_error.png")
-    # -- climbs
-    dd = d["climb"]
-    r = np.array([float(k) for k in dd])
-    fig = Figure(figsize=(11, 4))
-    ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
-    ax1.plot(r, val(dd, "p_detect_start"), "o-", label="start (CH→CD)")
-    ax1.plot(r, val(dd, "p_detect_end"), "s-", label="end (CD→CH)")
-    ax1.plot(r, val(dd, "false_detection_rate"), "x-", color="C3", label="false")
-    ax1.set(xlabel="vertical speed (ft/min)", ylabel="fraction of runs", ylim=(-0.03, 1.03),
-            title="CH–CD–CH climb/descent detection (cf. fig. 3-17)")
-    ax1.legend(fontsize=7)
-    ax2.plot(r, val(dd, "detect_delay_s"), "o-", label="time to detect the start")
-    ax2.axhline(15, color="0.5", ls=":", lw=1)
-    ax2.set(xlabel="vertical speed (ft/min)", ylabel="s", title="mean time from the climb start to the MCP")
-    ax2.legend(fontsize=7)
-    save(fig, "climb_detection.png")
-    fig = Figure(figsize=(6, 4))
-    ax = fig.add_subplot(1, 1, 1)
-    ax.plot(r, val(dd, "start_time_abs_error_s"), "o-", label="start |error|")
-    ax.plot(r, val(dd, "end_time_abs_error_s"), "s-", label="end |error|")
-    ax.axhline(3, color="0.5", ls=":", lw=1)
-    ax.axhline(2, color="0.7", ls=":", lw=1)
-    ax.set(xlabel="vertical speed (ft/min)", ylabel="mean |t_change − T| (s), detected runs",
-           title="climb change-time error (cf. fig. 3-18)")
-    ax.legend(fontsize=7)
-    save(fig, "climb_change_time_error.png")
-    # -- steady state
-    st = d["steady_state"]
-    fig = Figure(figsize=(11, 4))
-    for i, (plane, unit) in enumerate((("turn", "turn rate (°/s)"), ("climb", "vertical speed (ft/min)"))):
-        ax = fig.add_subplot(1, 2, i + 1)
-        g = st[plane]
-        r = np.array([float(k) for k in g])
-        ax.plot(r, val(g, "cusum"), "o-", label="CUSUM MCP detector")
-        ax.plot(r, val(g, "argmax"), "s--", label="argmax μ (eq. 3.71)")
-        ax.axhline(0.03, color="0.5", ls=":", lw=1)
-        if plane == "climb":
-            ax.axvspan(*VERTICAL_TRANSITION_BAND_FPM, color="0.9", zorder=0, label="transition band")
-        ax.set(xlabel=unit, ylabel="false mode changes per report",
-               title=f"steady state, {st['duration_s']:.0f} s × {st['runs_per_rate']} runs (cf. fig. 3-19)")
-        ax.legend(fontsize=7)
-    save(fig, "steady_state_false_positives.png")
-    # -- acceleration
-    ac = d["acceleration"]
-    fig = Figure(figsize=(6, 4))
-    ax = fig.add_subplot(1, 1, 1)
-    a = np.array([float(k) for k in ac])
-    for name, col in (("gate", "C0"), ("no_gate", "C3")):
-        lab = "with the turn gate" if name == "gate" else "alg. 1 only (no gate)"
-        for stat, mk in (("min_time_s", "o"), ("median_time_s", "s")):
-            y = np.array([v["duration_s"] if v[name][stat] is None else v[name][stat] for v in ac.values()])
-            seen = np.array([v[name][stat] is not None for v in ac.values()])
-            ax.plot(a, y, "-", color=col, lw=0.8, alpha=0.6)
-            ax.plot(a[seen], y[seen], mk, color=col, label=f"{stat.split('_')[0]}, {lab}")
-            if (~seen).any():
-                ax.plot(a[~seen], y[~seen], "^", color=col, mfc="none", ms=9,
-                        label=f"none within the run, {lab}" if stat == "min_time_s" else None)
-    ax.plot(a, [v["duration_s"] for v in ac.values()], "k:", lw=1, label="run length (50 → 200 kt, ≤ 300 s)")
-    ax.axhline(25, color="C3", ls=":", lw=1)
-    ax.set(xlabel="longitudinal acceleration (kt/s)", ylabel="time to the first false turn (s)",
-           title="longitudinal acceleration (cf. fig. 3-11)")
-    ax.legend(fontsize=7)
-    save(fig, "acceleration_false_turn.png")
-    # -- NEES
-    if nees_trace is not None:
-        im = res["imm"]
-        fig = Figure(figsize=(7, 4))
-        ax = fig.add_subplot(1, 1, 1)
-        ax.plot(nees_t, nees_trace.mean(axis=0), lw=1, label=f"mean NEES over {nees_trace.shape[0]} runs")
-        ax.plot(nees_t, nees_trace[0], lw=0.5, alpha=0.6, label="one run")
-        for b, c in ((im["nees_band_single"], "C3"), (im["nees_band_mean"], "C2")):
-            if b is not None:
-                ax.axhline(b[0], color=c, ls=":", lw=1)
-                ax.axhline(b[1], color=c, ls=":", lw=1)
-        ax.set(xlabel="t (s)", ylabel="ε = eᵀ P⁻¹ e on [ξ, ξ̇, η, η̇]",
-               title=f"NEES, straight flight; single-run 95% band: {im['nees_fraction_inside_95']:.1%} inside")
-        ax.legend(fontsize=7)
-        save(fig, "nees.png")
-    if terminal is not None:
-        _terminal_figures(terminal, save, Figure, m_to_ft)
-    return written
-
-
-def _terminal_figures(terminal, save, Figure, m_to_ft):
-    from hier_intent.plotting import draw_airport
-
-    tr, te, fe, ap = terminal["truth"], terminal["estimate"], terminal["errors"], terminal["airport"]
-    fig = Figure(figsize=(7, 6))
-    ax = fig.add_subplot(1, 1, 1)
-    draw_airport(ax, ap, 1000.0)
-    ax.plot(tr.east / 1e3, tr.north / 1e3, "k-", lw=1, label="truth")
-    ax.plot(te.x_h[:, 0] / 1e3, te.x_h[:, 3] / 1e3, "C0-", lw=0.8, label="IMM estimate")
-    starts = [m for m in te.mcps_of("horizontal") if m.kind is not None]
-    if starts:
-        ax.plot([m.state[0] / 1e3 for m in starts], [m.state[3] / 1e3 for m in starts], "C3^", ms=6,
-                label="turn-start MCPs (x̂ at k_c)")
-    ax.set(xlabel="east (km)", ylabel="north (km)", aspect="equal", title=f"terminal flight: {tr.operation}")
-    ax.legend(fontsize=7, loc="best")
-    save(fig, "terminal_ground_track.png")
-
-    def panel(ax, name, label, scale=1.0):
-        t, e, sd = fe["t"], fe[name]["err"] * scale, fe[name]["sd"] * scale
-        ax.plot(t, e, "k-", lw=0.7, label="error")
-        ax.fill_between(t, -sd, sd, color="C0", alpha=0.35, lw=0, label="±1σ")
-        ax.plot(t, 3 * sd, "C0:", lw=0.8, label="±3σ")
-        ax.plot(t, -3 * sd, "C0:", lw=0.8)
-        ax.set(ylabel=label, title=f"{name}: {fe[name]['inside_1sigma']:.0%} inside 1σ, "
-                                   f"{fe[name]['inside_3sigma']:.1%} inside 3σ")
-        ax.legend(fontsize=6, loc="upper right")
-
-    fig = Figure(figsize=(11, 7))
-    for i, (n, lab) in enumerate((("east", "m"), ("north", "m"), ("v_east", "m/s"), ("v_north", "m/s"))):
-        panel(fig.add_subplot(2, 2, i + 1), n, lab)
-    fig.axes[-1].set_xlabel("t (s)")
-    save(fig, "terminal_horizontal_errors.png")
-    fig = Figure(figsize=(11, 3.8))
-    panel(fig.add_subplot(1, 2, 1), "alt", "ft", scale=m_to_ft(1.0))
-    panel(fig.add_subplot(1, 2, 2), "v_up", "ft/min", scale=m_to_ft(1.0) * 60.0)
-    save(fig, "terminal_vertical_errors.png")
-    fig = Figure(figsize=(11, 7))
-    ax = fig.add_subplot(2, 1, 1)
-    hd = np.degrees(np.mod(tr.heading, 2 * np.pi))
-    ax.plot(tr.t, hd, "k-", lw=1, label="heading (truth)")
-    ax2 = ax.twinx()
-    ax2.plot(te.t, te.mu_h[:, 1], "C0-", lw=0.6, alpha=0.6, label="μ_CT")
-    ax2.set(ylim=(0, 1), ylabel="μ_CT")
-    m_h, m_v = tr.modes()
-    ax.fill_between(tr.t, 0, 360, where=m_h == 1, color="0.85", step="mid", label="true CT")
-    for m in te.mcps_of("horizontal"):
-        ax.axvline(m.t_change, color="C3" if m.new_mode == 1 else "C2", lw=1, ls="--")
-    ax.plot([], [], "C3--", label="MCP (CT), at k_c")
-    ax.plot([], [], "C2--", label="MCP (CV), at k_c")
-    ax.set(ylabel="heading (°)", ylim=(0, 360), title="lateral maneuvers (cf. fig. 3-22)")
-    ax.legend(fontsize=7, loc="upper left")
-    ax = fig.add_subplot(2, 1, 2)
-    ax.plot(tr.t, m_to_ft(tr.alt), "k-", lw=1, label="altitude (truth)")
-    hi = float(np.max(m_to_ft(tr.alt))) * 1.1 + 10
-    ax.fill_between(tr.t, 0, hi, where=m_v == 1, color="0.85", step="mid", label="true CD")
-    for m in te.mcps_of("vertical"):
-        ax.axvline(m.t_change, color="C3" if m.new_mode == 1 else "C2", lw=1, ls="--")
-    ax.plot([], [], "C3--", label="MCP (CD), at k_c")
-    ax.plot([], [], "C2--", label="MCP (CH), at k_c")
-    ax2 = ax.twinx()
-    ax2.plot(te.t, te.mu_v[:, 1], "C0-", lw=0.6, alpha=0.6)
-    ax2.set(ylim=(0, 1), ylabel="μ_CD")
-    ax.set(xlabel="t (s)", ylabel="altitude (ft)", ylim=(0, hi), title="vertical maneuvers")
-    ax.legend(fontsize=7, loc="upper left")
-    save(fig, "terminal_modes.png")
-
-
-def format_mode_detection_table(res: dict) -> str:
-    """A plain-text summary table of :func:`run_mode_detection`."""
-    md, im, d = res["mode_detection"], res["imm"], res["details"]
-    f = lambda v, p=2: "   -" if v is None else f"{v:.{p}f}"  # noqa: E731
-    lines = [f"Turn detection, CV–CT–CV, 20 s phases, {md['runs_per_rate']} runs per rate "
-             "(p = start detection, end, false; errors = mean |t_change − T| on detected runs, s)",
-             f"{'°/s':>6} | {'50 kt: p':>9}{'end':>6}{'false':>7}{'err_s':>7}{'err_e':>7}{'delay':>7} | "
-             f"{'100 kt: p':>9}{'false':>7}{'err_s':>7}"]
-    for k in d["turn_50kt"]:
-        a, b = d["turn_50kt"][k], d["turn_100kt"].get(k, {})
-        lines.append(f"{k:>6} | {f(a['p_detect_start']):>9}{f(a['p_detect_end']):>6}{f(a['false_detection_rate']):>7}"
-                     f"{f(a['start_time_abs_error_s'], 1):>7}{f(a['end_time_abs_error_s'], 1):>7}"
-                     f"{f(a['detect_delay_s'], 1):>7} | {f(b.get('p_detect_start')):>9}"
-                     f"{f(b.get('false_detection_rate')):>7}{f(b.get('start_time_abs_error_s'), 1):>7}")
-    lines.append(f"50% point: {f(md['turn_50pct_point_deg_s'])} °/s at 50 kt, "
-                 f"{f(md['turn_50pct_point_deg_s_100kt'])} °/s at 100 kt")
-    lines += ["", "Climb/descent detection, CH–CD–CH, 50 kt",
-              f"{'ft/min':>6} | {'p':>6}{'end':>6}{'false':>7}{'err_s':>7}{'err_e':>7}{'delay':>7}"]
-    for k, a in d["climb"].items():
-        lines.append(f"{k:>6} | {f(a['p_detect_start']):>6}{f(a['p_detect_end']):>6}{f(a['false_detection_rate']):>7}"
-                     f"{f(a['start_time_abs_error_s'], 1):>7}{f(a['end_time_abs_error_s'], 1):>7}"
-                     f"{f(a['detect_delay_s'], 1):>7}")
-    st = d["steady_state"]
-    lines += ["", f"Steady state: false mode changes per report ({st['duration_s']:.0f} s × {st['runs_per_rate']} "
-              "runs per rate, 50 kt)", f"{'°/s':>6} | {'CUSUM':>8}{'argmax':>8}    {'ft/min':>6} | "
-              f"{'CUSUM':>8}{'argmax':>8}"]
-    tk, ck = list(st["turn"]), list(st["climb"])
-    for i in range(max(len(tk), len(ck))):
-        left = f"{tk[i]:>6} | {st['turn'][tk[i]]['cusum']:>8.4f}{st['turn'][tk[i]]['argmax']:>8.3f}" \
-            if i < len(tk) else " " * 24
-        right = ""
-        if i < len(ck):
-            band = VERTICAL_TRANSITION_BAND_FPM[0] < float(ck[i]) < VERTICAL_TRANSITION_BAND_FPM[1]
-            right = f"{ck[i]:>6} | {st['climb'][ck[i]]['cusum']:>8.4f}{st['climb'][ck[i]]['argmax']:>8.3f}" + \
-                ("  (transition band)" if band else "")
-        lines.append(left + "    " + right)
-    ss = md["steady_state_false_positive_rate"]
-    lines.append("max: CUSUM h {cusum_horizontal:.4f} v {cusum_vertical:.4f}; argmax h {argmax_horizontal:.3f} "
-                 "v {argmax_vertical:.3f}".format(**ss) +
-                 (f"; transition band: CUSUM {ss['cusum_vertical_transition_band']:.4f}, argmax "
-                  f"{ss['argmax_vertical_transition_band']:.3f}" if "cusum_vertical_transition_band" in ss else ""))
-    lv = md["level_flight_false_positive_rate"]
-    lines.append(f"level straight flight: CUSUM h {lv['cusum_horizontal']:.4f} v {lv['cusum_vertical']:.4f}; "
-                 f"argmax h {lv['argmax_horizontal']:.4f} v {lv['argmax_vertical']:.4f}")
-    lines += ["", "Longitudinal acceleration: time to the first false turn (min / median over runs, s; '-' none)"]
-    for k, a in d["acceleration"].items():
-        g, n = a["gate"], a["no_gate"]
-        lines.append(f"{k:>5} kt/s, {a['duration_s']:.0f} s runs: gate {f(g['min_time_s'], 0)} / "
-                     f"{f(g['median_time_s'], 0)} ({g['fraction_with_false_turn']:.0%} of runs); no gate "
-                     f"{f(n['min_time_s'], 0)} / {f(n['median_time_s'], 0)} ({n['fraction_with_false_turn']:.0%})")
-    lines += ["", f"IMM, straight flight ({im['steady_runs']} runs × {im['steady_run_s']:.0f} s, from "
-              f"{im['scored_from_s']:.0f} s): position s.d. {im['horizontal_position_sd_m']:.2f} m (filter), "
-              f"{im['horizontal_position_rms_error_m']:.2f} m (actual RMS); velocity inside 3σ "
-              f"{im['velocity_inside_3sigma']:.2%}; NEES inside the single-run 95% band "
-              f"{im['nees_fraction_inside_95']:.1%} (mean NEES {im['mean_nees']:.2f}; averaged over runs inside "
-              f"its band {f(im['nees_fraction_inside_95_mean_over_runs'])})"]
-    if "terminal_flight" in im:
-        tf = im["terminal_flight"]
-        lines.append(f"terminal flight ({tf['operation']}, {tf['duration_s']:.0f} s): inside 1σ / 3σ: " +
-                     ", ".join(f"{n} {tf[n + '_inside_1sigma']:.0%}/{tf[n + '_inside_3sigma']:.1%}"
-                               for n in ("east", "north", "v_east", "v_north", "alt", "v_up")) +
-                     f"; NEES in band {tf['nees_fraction_inside_95']:.1%}; {len(tf['mcps'])} MCPs")
-    return "\n".join(lines)
+    return imm
