@@ -396,32 +396,15 @@ def _kept_length(ma: ModelArrays, paths: PathSet, x0, v_xy, params: TrajectoryPa
     return length
 
 
-@dataclass
-class _Segments:
-    """Segment and vertical-knot arrays of n paths under construction (fields of :class:`PathTrajectories`)."""
-
-    t0: np.ndarray
-    sigma: np.ndarray
-    omega: np.ndarray
-    r: np.ndarray
-    alpha0: np.ndarray
-    tau_a: np.ndarray
-    tau_s: np.ndarray
-    psi_T: np.ndarray
-    c: np.ndarray
-    T: np.ndarray
-    knot_t: np.ndarray
-    knot_z: np.ndarray
-    skipped: np.ndarray
-    reach_point: np.ndarray
-
-    @classmethod
-    def empty(cls, n: int, m: int, standard_rate: float) -> "_Segments":
-        K = m + 2
-        return cls(np.zeros((n, K)), np.zeros((n, K)), np.full((n, K), standard_rate), np.zeros((n, K)),
-                   np.zeros((n, K)), np.zeros((n, K)), np.zeros((n, K)), np.zeros((n, K)), np.zeros((n, K, 2)),
-                   np.zeros((n, K, 2)), np.zeros((n, m + 1)), np.zeros((n, m + 1)), np.zeros((n, m), bool),
-                   np.full((n, m, 3), np.nan))
+def _empty_trajectories(paths: PathSet, V, vz0, standard_rate: float) -> PathTrajectories:
+    """The arrays of n paths before the steps of :func:`build_trajectories` fill them in."""
+    n, m = len(paths), paths.states.shape[1]
+    K = m + 2
+    z = np.zeros
+    return PathTrajectories(paths.aircraft, paths.probability, V, z((n, K)), z((n, K)), np.full((n, K), standard_rate),
+                            z((n, K)), z((n, K)), z((n, K)), z((n, K)), z((n, K)), z((n, K, 2)), z((n, K, 2)),
+                            z((n, m + 1)), z((n, m + 1)), z(n, np.int64), vz0, z(n), z(n), z((n, m), bool),
+                            np.full((n, m, 3), np.nan))
 
 
 @dataclass
@@ -460,8 +443,8 @@ def _bearing_to(ma: ModelArrays, states, x0, psi0):
 
 
 def _startup(ma: ModelArrays, paths: PathSet, kin: Kinematics, V, params: TrajectoryParams,
-             seg: _Segments) -> _Start:
-    """The start-up segment 0 of every path (module docstring, "Start-up"), written into ``seg``."""
+             traj: PathTrajectories) -> _Start:
+    """The start-up segment 0 of every path (module docstring, "Start-up"), written into ``traj``."""
     a = paths.aircraft
     n = len(paths)
     rows = np.arange(n)
@@ -488,38 +471,38 @@ def _startup(ma: ModelArrays, paths: PathSet, kin: Kinematics, V, params: Trajec
     s_away = np.sign(rate0)
     tau_away = np.where(away, np.maximum(params.divergence - np.abs(dpsi0), 0.0) / cur_rate, 0.0)
     c0 = A + (V / cur_rate)[:, None] * (s_away[:, None] * _right_normal(psi0))
-    seg.sigma[:, 0] = np.where(away, s_away, 0.0)
-    seg.omega[:, 0] = cur_rate
-    seg.r[:, 0] = V / cur_rate
-    seg.alpha0[:, 0] = psi0 - s_away * np.pi / 2
-    seg.c[:, 0] = c0
-    seg.tau_a[:, 0] = tau_away
-    seg.psi_T[:, 0] = psi0
-    seg.tau_s[:, 0] = np.where(aligned, along / V, 0.0)
-    al_end = seg.alpha0[:, 0] + seg.sigma[:, 0] * cur_rate * tau_away
-    A_away = c0 + seg.r[:, 0][:, None] * np.stack([np.sin(al_end), np.cos(al_end)], -1)
+    traj.sigma[:, 0] = np.where(away, s_away, 0.0)
+    traj.omega[:, 0] = cur_rate
+    traj.r[:, 0] = V / cur_rate
+    traj.alpha0[:, 0] = psi0 - s_away * np.pi / 2
+    traj.c[:, 0] = c0
+    traj.tau_a[:, 0] = tau_away
+    traj.psi_T[:, 0] = psi0
+    traj.tau_s[:, 0] = np.where(aligned, along / V, 0.0)
+    al_end = traj.alpha0[:, 0] + traj.sigma[:, 0] * cur_rate * tau_away
+    A_away = c0 + traj.r[:, 0][:, None] * np.stack([np.sin(al_end), np.cos(al_end)], -1)
     J = A + np.maximum(along, 0.0)[:, None] * np.stack([np.sin(psi0), np.cos(psi0)], -1)
-    seg.T[:, 0] = np.where(away[:, None], A_away, A)
+    traj.T[:, 0] = np.where(away[:, None], A_away, A)
     A = np.where(away[:, None], A_away, np.where(aligned[:, None], J, A))
     psi = np.where(away, np.mod(psi0 + s_away * cur_rate * tau_away, TWO_PI), psi0.copy())
-    t = tau_away + seg.tau_s[:, 0]
+    t = tau_away + traj.tau_s[:, 0]
     return _Start(A, psi, t, f, length, length < paths.length, toward, aligned, cur_rate)
 
 
-def _fly_legs(ma: ModelArrays, paths: PathSet, x0, V, params: TrajectoryParams, seg: _Segments, st: _Start):
-    """One leg per state (eqs. 5.39–5.51), written into ``seg``; returns the end (t, A, ψ) of each path."""
+def _fly_legs(ma: ModelArrays, paths: PathSet, x0, V, params: TrajectoryParams, traj: PathTrajectories, st: _Start):
+    """One leg per state (eqs. 5.39–5.51), written into ``traj``; returns the end (t, A, ψ) of each path."""
     A, psi, t = st.A.copy(), st.psi.copy(), st.t.copy()
     t_start = st.t
     for i in range(paths.states.shape[1]):
         k = i + 1
-        seg.t0[:, k] = t
+        traj.t0[:, k] = t
         # finished paths (and, below, skipped states): a zero-length straight segment at the current point
-        seg.c[:, k] = A
-        seg.T[:, k] = A
-        seg.psi_T[:, k] = psi
-        seg.alpha0[:, k] = psi
-        seg.knot_t[:, k] = t
-        seg.knot_z[:, k] = seg.knot_z[:, k - 1]
+        traj.c[:, k] = A
+        traj.T[:, k] = A
+        traj.psi_T[:, k] = psi
+        traj.alpha0[:, k] = psi
+        traj.knot_t[:, k] = t
+        traj.knot_z[:, k] = traj.knot_z[:, k - 1]
         L = np.flatnonzero(st.length > i)  # the legs to compute
         if not len(L):
             continue
@@ -531,48 +514,48 @@ def _fly_legs(ma: ModelArrays, paths: PathSet, x0, V, params: TrajectoryParams, 
         om = np.where(first & st.toward[L], st.cur_rate[L], params.standard_rate)
         leg = turn_to(AL, psiL, Bxy, om, VL, params.max_turn_rate)
         ok = leg["feasible"]
-        seg.skipped[L, i] = ~ok
-        seg.sigma[L, k] = np.where(ok, leg["sigma"], 0.0)
-        seg.omega[L, k] = np.where(ok, leg["omega"], params.standard_rate)
-        seg.r[L, k] = np.where(ok, leg["r"], 0.0)
-        seg.alpha0[L, k] = leg["alpha0"]
-        seg.c[L, k] = np.where(ok[:, None], leg["c"], AL)
-        seg.tau_a[L, k] = np.where(ok, leg["tau_a"], 0.0)
-        seg.T[L, k] = np.where(ok[:, None], leg["T"], AL)
-        seg.psi_T[L, k] = np.where(ok, leg["psi_T"], psiL)
-        seg.tau_s[L, k] = np.where(ok, leg["tau_s"], 0.0)
-        dur = seg.tau_a[L, k] + seg.tau_s[L, k]
+        traj.skipped[L, i] = ~ok
+        traj.sigma[L, k] = np.where(ok, leg["sigma"], 0.0)
+        traj.omega[L, k] = np.where(ok, leg["omega"], params.standard_rate)
+        traj.r[L, k] = np.where(ok, leg["r"], 0.0)
+        traj.alpha0[L, k] = leg["alpha0"]
+        traj.c[L, k] = np.where(ok[:, None], leg["c"], AL)
+        traj.tau_a[L, k] = np.where(ok, leg["tau_a"], 0.0)
+        traj.T[L, k] = np.where(ok[:, None], leg["T"], AL)
+        traj.psi_T[L, k] = np.where(ok, leg["psi_T"], psiL)
+        traj.tau_s[L, k] = np.where(ok, leg["tau_s"], 0.0)
+        dur = traj.tau_a[L, k] + traj.tau_s[L, k]
         tL = t[L] + dur
         t[L] = tL
         A[L] = np.where(ok[:, None], Bxy, AL)
         psi[L] = np.where(ok, leg["psi_T"], psiL)
         gone = fL > i  # just passed: reached at t = 0, where the aircraft was
-        seg.knot_t[L, k] = np.where(gone, 0.0, tL)
+        traj.knot_t[L, k] = np.where(gone, 0.0, tL)
         vdur = dur + np.where(first, t_start[L], 0.0)  # the first target's leg includes the start-up
-        seg.knot_z[L, k] = np.where(ok & ~gone & (vdur > 0), B[:, 2], seg.knot_z[L, k - 1])
+        traj.knot_z[L, k] = np.where(ok & ~gone & (vdur > 0), B[:, 2], traj.knot_z[L, k - 1])
         Lok = L[ok]
-        seg.reach_point[Lok, i, :2] = np.where(gone[ok, None], x0[Lok, :2], Bxy[ok])
-        seg.reach_point[Lok, i, 2] = seg.knot_z[Lok, k]
+        traj.reach_point[Lok, i, :2] = np.where(gone[ok, None], x0[Lok, :2], Bxy[ok])
+        traj.reach_point[Lok, i, 2] = traj.knot_z[Lok, k]
     return t, A, psi
 
 
-def _extrapolation(ma: ModelArrays, paths: PathSet, V, params: TrajectoryParams, seg: _Segments, st: _Start,
+def _extrapolation(ma: ModelArrays, paths: PathSet, V, params: TrajectoryParams, traj: PathTrajectories, st: _Start,
                    t, A, psi) -> None:
     """The last segment, beyond the last state: straight and level; a full stop at an absorbing
     ground state (or the known goal) rolls out over V² / (2a) and holds."""
     a = paths.aircraft
     rows = np.arange(len(paths))
-    seg.t0[:, -1] = t
-    seg.T[:, -1] = A
-    seg.psi_T[:, -1] = psi
+    traj.t0[:, -1] = t
+    traj.T[:, -1] = A
+    traj.psi_T[:, -1] = psi
     last = paths.states[rows, np.maximum(st.length - 1, 0)]
     P_last = ma.P[last]
     off = P_last * (np.arange(ma.P.shape[0])[None, :] != last[:, None])
     absorbing = P_last[rows, last] >= off.max(axis=1)
     at_goal = paths.informed[a] & (last == paths.goal[a]) & (st.length == paths.n_searched)  # destination
     stop = (absorbing | at_goal) & (ma.means[last, 2] <= params.ground_alt_m) & ~(st.leaving & (st.length == 0))
-    seg.tau_s[:, -1] = np.where(stop, V / (2.0 * params.rollout_decel), np.inf)  # V²/(2a) at V, then hold
-    seg.c[:, -1] = A
+    traj.tau_s[:, -1] = np.where(stop, V / (2.0 * params.rollout_decel), np.inf)  # V²/(2a) at V, then hold
+    traj.c[:, -1] = A
 
 
 def _vertical_startup(knot_t, knot_z, z0, vz0):
@@ -611,25 +594,19 @@ def build_trajectories(ma: ModelArrays, paths: PathSet, kin: Kinematics,
     """
     n, m = len(paths), paths.states.shape[1]
     a = paths.aircraft
-    V = params.speed(kin.speed[a])
     x0 = kin.position[a]
-    vz0 = kin.velocity[a, 2]
-    seg = _Segments.empty(n, m, params.standard_rate)
-
-    def result(first, reach_t, end_time, searched_end=None):
-        return PathTrajectories(a, paths.probability, V, seg.t0, seg.sigma, seg.omega, seg.r, seg.alpha0, seg.tau_a,
-                                seg.tau_s, seg.psi_T, seg.c, seg.T, seg.knot_t, seg.knot_z, first, vz0, reach_t,
-                                end_time, seg.skipped, seg.reach_point, searched_end)
-
+    traj = _empty_trajectories(paths, params.speed(kin.speed[a]), kin.velocity[a, 2], params.standard_rate)
     if n == 0:
-        return result(np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
-    seg.knot_z[:, 0] = x0[:, 2]
-    st = _startup(ma, paths, kin, V, params, seg)
-    t, A, psi = _fly_legs(ma, paths, x0, V, params, seg, st)
-    _extrapolation(ma, paths, V, params, seg, st, t, A, psi)
-    first, reach_t = _vertical_startup(seg.knot_t, seg.knot_z, x0[:, 2], vz0)
-    searched_end = seg.knot_t[np.arange(n), np.clip(np.minimum(paths.n_searched, st.length), 0, m)]
-    return result(first, reach_t, t.copy(), searched_end)
+        return traj
+    V = traj.V
+    traj.knot_z[:, 0] = x0[:, 2]
+    st = _startup(ma, paths, kin, V, params, traj)
+    t, A, psi = _fly_legs(ma, paths, x0, V, params, traj, st)
+    _extrapolation(ma, paths, V, params, traj, st, t, A, psi)
+    traj.first_knot, traj.reach_t = _vertical_startup(traj.knot_t, traj.knot_z, x0[:, 2], traj.vz0)
+    traj.end_time = t.copy()
+    traj.searched_end_time = traj.knot_t[np.arange(n), np.clip(np.minimum(paths.n_searched, st.length), 0, m)]
+    return traj
 
 
 @dataclass
