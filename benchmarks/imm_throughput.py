@@ -18,7 +18,7 @@ less than wall time (they still share caches and cores).
     filterpy's to a relative 1e-8; the script stops if they differ.
 
     * 1 aircraft × 10,000 steps: ours :func:`hier_intent.inference.imm.imm_step_standard` (one aircraft per call,
-      its lean single-aircraft path) against ``IMMEstimator.predict(); update(z)``.
+      the batch-last step :func:`hier_intent.inference.imm.imm_cycle_bl` through its layout adapter) against ``IMMEstimator.predict(); update(z)``.
     * 1,000 aircraft × 100 steps: ours one batched ``imm_step_standard`` call per step (B = 1,000;
       also the batch-last core :func:`hier_intent.inference.imm.imm_cycle_standard_bl` with the state kept
       batch-last, and ours called once per aircraft) against one ``IMMEstimator`` per aircraft.

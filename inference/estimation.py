@@ -50,7 +50,7 @@ the aircraft's current (unchanged) estimate, or NaN if it has none yet.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from enum import IntEnum
 
 import numpy as np
@@ -81,6 +81,8 @@ __all__ = [
     "HorizontalMeasurement",
     "AltitudeMeasurement",
     "EstimatorConfig",
+    "EstimateArrays",
+    "ESTIMATE_FIELDS",
     "FleetUpdate",
     "FleetEstimator",
     "SlotPool",
@@ -341,37 +343,37 @@ class EstimatorConfig:
 
 
 @dataclass
-class FleetUpdate:
-    """Result of :meth:`FleetEstimator.update`, rows in the order of the call's flight ids.
+class EstimateArrays:
+    """The per-report estimator outputs every result class carries (leading axes: see the subclass).
+
+    :class:`FleetUpdate` has one row per aircraft of a call (B,), :class:`TrackEstimate` one per
+    report of a flight (K,), :class:`BatchEstimate` both (B, K); the trailing shapes below follow.
 
     Attributes
     ----------
-    flight_ids : list of str
-    t : (B,) s
-    status : (B,) int8
+    t : s
+        Report times.
+    status : int8
         :class:`ReportStatus` codes.
-    x_h : (B, 6); P_h : (B, 6, 6); mu_h : (B, 2)
-        Combined horizontal estimate [ξ, ξ̇, ξ̈, η, η̇, η̈], covariance, P(CV), P(CT).
-    x_v : (B, 2); P_v : (B, 2, 2); mu_v : (B, 2)
+    x_h : (…, 6); P_h : (…, 6, 6) or None; mu_h : (…, 2)
+        Combined horizontal estimate [ξ, ξ̇, ξ̈, η, η̇, η̈], covariance (None if not stored), P(CV), P(CT).
+    x_v : (…, 2); P_v : (…, 2, 2) or None; mu_v : (…, 2)
         Vertical [z, ż], covariance, P(CH), P(CD).
-    mode_h, mode_v : (B,) int8
-        CUSUM steady-state modes after this report.
-    argmax_h, argmax_v : (B,) int8
+    mode_h, mode_v : int8
+        CUSUM steady-state modes after the report.
+    argmax_h, argmax_v : int8
         Maximum-probability modes (eq. 3.71).
-    mcps : list of ModeChangePoint
-        CUSUM mode change points declared at this call (both planes).
-    argmax_changed_h, argmax_changed_v : (B,) bool
-        The argmax detector declared a change at this report.
+    argmax_changed_h, argmax_changed_v : bool
+        The argmax detector declared a change at the report.
     """
 
-    flight_ids: list
     t: np.ndarray
     status: np.ndarray
     x_h: np.ndarray
-    P_h: np.ndarray
+    P_h: np.ndarray | None
     mu_h: np.ndarray
     x_v: np.ndarray
-    P_v: np.ndarray
+    P_v: np.ndarray | None
     mu_v: np.ndarray
     mode_h: np.ndarray
     mode_v: np.ndarray
@@ -379,7 +381,26 @@ class FleetUpdate:
     argmax_v: np.ndarray
     argmax_changed_h: np.ndarray
     argmax_changed_v: np.ndarray
-    mcps: list
+
+
+#: Names of the :class:`EstimateArrays` fields, in order.
+ESTIMATE_FIELDS = tuple(f.name for f in fields(EstimateArrays))
+
+
+@dataclass
+class FleetUpdate(EstimateArrays):
+    """Result of :meth:`FleetEstimator.update`: :class:`EstimateArrays` of shape (B, …), rows in the
+    order of the call's flight ids.
+
+    Attributes
+    ----------
+    flight_ids : list of str
+    mcps : list of ModeChangePoint
+        CUSUM mode change points declared at this call (both planes).
+    """
+
+    flight_ids: list = field(default_factory=list)
+    mcps: list = field(default_factory=list)
 
 
 def _as_1d(name, v, B):
@@ -904,48 +925,22 @@ class FleetEstimator:
 
 # ====================================================================== offline API
 @dataclass
-class TrackEstimate:
-    """Per-report estimates of one flight (arrays of K reports, in input order).
+class TrackEstimate(EstimateArrays):
+    """Per-report estimates of one flight: :class:`EstimateArrays` of K reports, in input order
+    (rows of rejected reports repeat the current estimate).
 
     Attributes
     ----------
     flight_id : str
-    t : (K,) s
-    status : (K,) int8
-        :class:`ReportStatus` codes; rows of rejected reports repeat the current estimate.
-    x_h, P_h, mu_h : (K, 6), (K, 6, 6) or None, (K, 2)
-        Combined horizontal estimate, covariance (None if not stored), P(CV), P(CT).
-    x_v, P_v, mu_v : (K, 2), (K, 2, 2) or None, (K, 2)
-        Vertical estimate [z, ż], covariance, P(CH), P(CD).
-    mode_h, mode_v : (K,) int8
-        CUSUM steady-state modes.
-    argmax_h, argmax_v : (K,) int8
-        Maximum-probability modes (eq. 3.71).
-    argmax_changed_h, argmax_changed_v : (K,) bool
-        Argmax detector declarations.
     mcps : list of ModeChangePoint
         CUSUM MCPs of both planes, in order of detection.
     counts : dict
         Reports per :class:`ReportStatus` name.
     """
 
-    flight_id: str
-    t: np.ndarray
-    status: np.ndarray
-    x_h: np.ndarray
-    P_h: np.ndarray | None
-    mu_h: np.ndarray
-    x_v: np.ndarray
-    P_v: np.ndarray | None
-    mu_v: np.ndarray
-    mode_h: np.ndarray
-    mode_v: np.ndarray
-    argmax_h: np.ndarray
-    argmax_v: np.ndarray
-    argmax_changed_h: np.ndarray
-    argmax_changed_v: np.ndarray
-    mcps: list
-    counts: dict
+    flight_id: str = "0"
+    mcps: list = field(default_factory=list)
+    counts: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -981,45 +976,41 @@ class TrackEstimate:
 
 
 @dataclass
-class BatchEstimate:
-    """Estimates of B flights over K aligned steps: the arrays of :class:`TrackEstimate` with a
-    leading B axis; steps without a report have status ``NO_REPORT`` and NaN estimates.
+class BatchEstimate(EstimateArrays):
+    """Estimates of B flights over K aligned steps: :class:`EstimateArrays` of shape (B, K, …);
+    steps without a report have status ``NO_REPORT`` and NaN estimates.
 
     Attributes
     ----------
     flight_ids : list of str
     mcps : list of list of ModeChangePoint
         Per flight.
+    counts : list of dict
+        Per flight, reports per :class:`ReportStatus` name.
     """
 
-    flight_ids: list
-    t: np.ndarray
-    status: np.ndarray
-    x_h: np.ndarray
-    P_h: np.ndarray | None
-    mu_h: np.ndarray
-    x_v: np.ndarray
-    P_v: np.ndarray | None
-    mu_v: np.ndarray
-    mode_h: np.ndarray
-    mode_v: np.ndarray
-    argmax_h: np.ndarray
-    argmax_v: np.ndarray
-    argmax_changed_h: np.ndarray
-    argmax_changed_v: np.ndarray
-    mcps: list
-    counts: list
+    flight_ids: list = field(default_factory=list)
+    mcps: list = field(default_factory=list)
+    counts: list = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.flight_ids)
 
     def track(self, i: int) -> TrackEstimate:
         """Flight i as a :class:`TrackEstimate` (all K steps, including ``NO_REPORT`` rows)."""
-        g = lambda a: None if a is None else a[i]  # noqa: E731
-        return TrackEstimate(self.flight_ids[i], self.t[i], self.status[i], self.x_h[i], g(self.P_h), self.mu_h[i],
-                             self.x_v[i], g(self.P_v), self.mu_v[i], self.mode_h[i], self.mode_v[i],
-                             self.argmax_h[i], self.argmax_v[i], self.argmax_changed_h[i],
-                             self.argmax_changed_v[i], list(self.mcps[i]), dict(self.counts[i]))
+        rows = {k: None if getattr(self, k) is None else getattr(self, k)[i] for k in ESTIMATE_FIELDS}
+        return TrackEstimate(**rows, flight_id=self.flight_ids[i], mcps=list(self.mcps[i]),
+                             counts=dict(self.counts[i]))
+
+
+#: Offline storage of :func:`estimate_tracks`: field → (trailing shape, dtype, value of a step without a report).
+_OFFLINE_STORAGE = {
+    "status": ((), np.int8, ReportStatus.NO_REPORT), "x_h": ((6,), float, np.nan), "P_h": ((6, 6), float, np.nan),
+    "mu_h": ((2,), float, np.nan), "x_v": ((2,), float, np.nan), "P_v": ((2, 2), float, np.nan),
+    "mu_v": ((2,), float, np.nan), "mode_h": ((), np.int8, 0), "mode_v": ((), np.int8, 0),
+    "argmax_h": ((), np.int8, 0), "argmax_v": ((), np.int8, 0), "argmax_changed_h": ((), bool, False),
+    "argmax_changed_v": ((), bool, False),
+}
 
 
 def estimate_tracks(t, east, north, alt, v_east=None, v_north=None, *, config: EstimatorConfig | None = None,
@@ -1055,19 +1046,9 @@ def estimate_tracks(t, east, north, alt, v_east=None, v_north=None, *, config: E
     est = FleetEstimator(config, capacity=B)
     slots = est._slots_for(ids)
     pos = {f: i for i, f in enumerate(ids)}
-    st = np.full((B, K), ReportStatus.NO_REPORT, np.int8)
-    x_h = np.full((B, K, 6), np.nan)
-    x_v = np.full((B, K, 2), np.nan)
-    mu_h = np.full((B, K, 2), np.nan)
-    mu_v = np.full((B, K, 2), np.nan)
-    P_h = np.full((B, K, 6, 6), np.nan) if store_covariances else None
-    P_v = np.full((B, K, 2, 2), np.nan) if store_covariances else None
-    i8 = lambda: np.zeros((B, K), np.int8)  # noqa: E731
-    mode_h, mode_v, am_h, am_v = i8(), i8(), i8(), i8()
-    ach = np.zeros((B, K), bool)
-    acv = np.zeros((B, K), bool)
+    out = {name: np.full((B, K) + shape, fill, dtype) for name, (shape, dtype, fill) in _OFFLINE_STORAGE.items()
+           if store_covariances or name not in ("P_h", "P_v")}
     mcps = [[] for _ in range(B)]
-    counts = [{s.name: 0 for s in ReportStatus} for _ in range(B)]
     for k in range(K):
         tk = t[:, k]
         have = np.isfinite(tk)
@@ -1082,24 +1063,16 @@ def estimate_tracks(t, east, north, alt, v_east=None, v_north=None, *, config: E
         else:
             continue
         u = est._update_slots(sl, tk[r], east[r, k], north[r, k], alt[r, k], v_east[r, k], v_north[r, k], ids=rid)
-        st[r, k] = u.status
-        x_h[r, k] = u.x_h
-        x_v[r, k] = u.x_v
-        mu_h[r, k] = u.mu_h
-        mu_v[r, k] = u.mu_v
-        if store_covariances:
-            P_h[r, k] = u.P_h
-            P_v[r, k] = u.P_v
-        mode_h[r, k], mode_v[r, k] = u.mode_h, u.mode_v
-        am_h[r, k], am_v[r, k] = u.argmax_h, u.argmax_v
-        ach[r, k], acv[r, k] = u.argmax_changed_h, u.argmax_changed_v
+        for name, arr in out.items():
+            arr[r, k] = getattr(u, name)
         for m in u.mcps:
             mcps[pos[m.flight_id]].append(m)
+    counts = []
     for i in range(B):
-        bc = np.bincount(st[i], minlength=len(ReportStatus))
-        counts[i] = {s.name: int(c) for s, c in zip(ReportStatus, bc, strict=True) if s != ReportStatus.NO_REPORT}
-    return BatchEstimate(ids, np.array(t, float), st, x_h, P_h, mu_h, x_v, P_v, mu_v, mode_h, mode_v, am_h, am_v,
-                         ach, acv, mcps, counts)
+        bc = np.bincount(out["status"][i], minlength=len(ReportStatus))
+        counts.append({s.name: int(c) for s, c in zip(ReportStatus, bc, strict=True) if s != ReportStatus.NO_REPORT})
+    return BatchEstimate(t=np.array(t, float), **{k: out.get(k) for k in ESTIMATE_FIELDS if k != "t"},
+                         flight_ids=ids, mcps=mcps, counts=counts)
 
 
 def estimate_track(track=None, *, t=None, east=None, north=None, alt=None, v_east=None, v_north=None,
