@@ -229,6 +229,16 @@ def estimator_config_for(data, error_model: ADSBErrorModel | None = None) -> Est
     quantized = steps.size == 0 or np.mean(_on_grid(steps, q)) >= 0.95
     if quantized:
         return EstimatorConfig.thesis(em, h_meas=HorizontalMeasurement.position_only(em))
+    sp, sz = _resampled_noise_sd(tracks, q)
+    return EstimatorConfig.thesis(em, h_meas=HorizontalMeasurement.position_white(sp),
+                                  v_meas=AltitudeMeasurement(quantum_m=0.0, white_var_m2=sz ** 2),
+                                  cusum_h=RESAMPLED_CUSUM_H)
+
+
+def _resampled_noise_sd(tracks, quantum_m) -> tuple[float, float]:
+    """(σ_p, σ_z) m of a resampled source (:func:`estimator_config_for`): σ² = mean((Δ²x)²) / 6 over
+    the second differences of three consecutive 1-s reports, without the largest 1%, pooled over
+    flights (and both horizontal axes); floored at 3 m and at (25 ft)/√12 (``quantum_m``)."""
     d2h, d2z = [], []
     for tr in tracks:
         one_s = np.diff(tr.t) == 1.0
@@ -248,11 +258,7 @@ def estimator_config_for(data, error_model: ADSBErrorModel | None = None) -> Est
         x = x[x <= np.percentile(x, 99.0)]
         return max(float(np.sqrt(np.mean(x * x) / 6.0)), floor)
 
-    sp = robust_sd(d2h, 3.0)
-    sz = robust_sd(d2z, q / np.sqrt(12.0))
-    return EstimatorConfig.thesis(em, h_meas=HorizontalMeasurement.position_white(sp),
-                                  v_meas=AltitudeMeasurement(quantum_m=0.0, white_var_m2=sz ** 2),
-                                  cusum_h=RESAMPLED_CUSUM_H)
+    return robust_sd(d2h, 3.0), robust_sd(d2z, quantum_m / np.sqrt(12.0))
 
 
 def estimator_config_summary(config: EstimatorConfig) -> dict:
@@ -439,14 +445,7 @@ def extract_mcps(data, airport, *, config: EstimatorConfig | None = None, n_jobs
     from tqdm.auto import tqdm
 
     ap = load_airport(airport) if isinstance(airport, str) else airport
-    tracks = _as_tracks(data)
-    if not tracks:
-        raise ValueError("no flights in the data")
-    for tr in tracks:
-        if len(tr) == 0:
-            raise ValueError(f"flight {tr.flight_id} has no reports")
-    if len({tr.flight_id for tr in tracks}) != len(tracks):
-        raise ValueError("flight ids must be unique")
+    tracks = _flight_tracks(data)
     _check_n_jobs(n_jobs)
     if int(chunk_size) < 1:
         raise ValueError(f"chunk_size must be ≥ 1, got {chunk_size}")
@@ -465,19 +464,34 @@ def extract_mcps(data, airport, *, config: EstimatorConfig | None = None, n_jobs
     finally:
         bar.close()
     per_flight = {i: r for ch, res in zip(chunks, results) for i, r in zip(ch, res)}
-    rows, frows = [], []
-    for i in range(len(tracks)):
-        r, f = per_flight[i]
-        rows.extend(r)
-        frows.append(f)
+    frame, flights = _tables([per_flight[i] for i in range(len(tracks))])
+    settings = {"estimator": estimator_config_summary(cfg), "warmup_s": warmup,
+                "goal_rules": {k: (None if v is None else float(v)) for k, v in vars(rules).items()}}
+    return MCPTable(frame=frame, flights=flights, airport=ap.name, config=settings)
+
+
+def _flight_tracks(data) -> list[Track]:
+    """The tracks of :func:`extract_mcps`' input: at least one, none empty, unique flight ids."""
+    tracks = _as_tracks(data)
+    if not tracks:
+        raise ValueError("no flights in the data")
+    for tr in tracks:
+        if len(tr) == 0:
+            raise ValueError(f"flight {tr.flight_id} has no reports")
+    if len({tr.flight_id for tr in tracks}) != len(tracks):
+        raise ValueError("flight ids must be unique")
+    return tracks
+
+
+def _tables(per_flight) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The MCP and flight tables (:data:`MCP_COLUMNS`, :data:`FLIGHT_COLUMNS`) of the per-flight
+    (rows, flight row) results of :func:`_process_chunk`, in input order."""
+    rows = [r for rs, _ in per_flight for r in rs]
     frame = pd.DataFrame.from_records(rows, columns=list(MCP_COLUMNS))
     frame = frame.astype({"flight_id": object, "kind": object, "plane": object, "goal": object, "at_start": bool})
     for c in MCP_COLUMNS[3:13]:
         frame[c] = frame[c].astype(float)
-    flights = pd.DataFrame.from_records(frows, columns=list(FLIGHT_COLUMNS))
-    settings = {"estimator": estimator_config_summary(cfg), "warmup_s": warmup,
-                "goal_rules": {k: (None if v is None else float(v)) for k, v in vars(rules).items()}}
-    return MCPTable(frame=frame, flights=flights, airport=ap.name, config=settings)
+    return frame, pd.DataFrame.from_records([f for _, f in per_flight], columns=list(FLIGHT_COLUMNS))
 
 
 # ============================================================================ matching and sequences
