@@ -255,6 +255,29 @@ def _backtrack(levels_state, levels_parent, level, rows, reverse: bool):
     return out
 
 
+def _extensions(ma: ModelArrays, s, prob, g, p_min: float):
+    """One-step extensions of the partial paths ``g`` (alg. 5, eq. 5.31): P(n) π_sj ≥ p_min.
+
+    Returns
+    -------
+    has_child : (len(s),) bool
+    cand : (len(g), S)
+        The extended probabilities.
+    r, j : (k,) int64
+        Row in ``g`` and next state of each kept extension.
+    """
+    has_child = np.zeros(len(s), bool)
+    if not len(g):
+        e = np.zeros(0, np.int64)
+        return has_child, np.zeros((0, ma.P.shape[0])), e, e
+    Pg = ma.P[s[g]]
+    cand = prob[g, None] * Pg
+    keep = (Pg > 0) & (cand >= p_min)
+    r, j = np.nonzero(keep)
+    has_child[g] = keep.any(axis=1)
+    return has_child, cand, r, j
+
+
 def uninformed_search(ma: ModelArrays, p_next, position, speed, params: SearchParams,
                       active=None) -> PathSet:
     """Alg. 5 for N aircraft.
@@ -300,27 +323,17 @@ def uninformed_search(ma: ModelArrays, p_next, position, speed, params: SearchPa
         deep = np.full(len(s), level + 1 >= max_depth)
         grow = ~(term | late | deep)
         g = np.flatnonzero(grow)
-        has_child = np.zeros(len(s), bool)
-        if len(g):
-            Pg = ma.P[s[g]]
-            cand = prob[g, None] * Pg  # one-step extensions, eq. 5.31
-            n_tested += np.bincount(a[g], weights=ma.reach[s[g]].sum(axis=1), minlength=N).astype(np.int64)
-            keep = (Pg > 0) & (cand >= p_min)
-            r, j = np.nonzero(keep)
-            has_child[g] = keep.any(axis=1)
-            parent = g[r]
-        else:
-            r = j = parent = np.zeros(0, np.int64)
-        done = ~has_child
-        if done.any():
-            rows = np.flatnonzero(done)
+        has_child, cand, r, j = _extensions(ma, s, prob, g, p_min)
+        parent = g[r]
+        n_tested += np.bincount(a[g], weights=ma.reach[s[g]].sum(axis=1), minlength=N).astype(np.int64)
+        if not has_child.all():
+            rows = np.flatnonzero(~has_child)
             reason = np.where(term[rows], StopReason.TERMINAL,
                               np.where(late[rows], StopReason.TIME,
                                        np.where(deep[rows], StopReason.DEPTH, StopReason.PROBABILITY)))
             st = _backtrack(levels_state, levels_parent, level, rows, reverse=False)
-            first = p_next[a[rows], st[:, 0]]
-            paths.append((a[rows], st, np.full(len(rows), level + 1, np.int64), prob[rows], first, dist[rows],
-                          reason))
+            paths.append((a[rows], st, np.full(len(rows), level + 1, np.int64), prob[rows],
+                          p_next[a[rows], st[:, 0]], dist[rows], reason))
         if not len(j):
             break
         a_new = a[parent]
@@ -508,21 +521,7 @@ def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: Sear
     if np.any(act & ~(V > 0)):
         raise ValueError("the path search needs a positive speed for every searched aircraft")
     p_min, t_max, max_depth = float(params.informed_p_min), float(params.informed_t_max), int(params.max_depth)
-    p_eff = p_next
-    best = np.zeros(N)
-    if act.any():
-        ug, inv = np.unique(goal[act], return_inverse=True)
-        if params.condition_on_goal:
-            h = goal_reach_probability(ma, ug, max_depth)
-            Z = np.zeros(N)
-            Z[act] = np.einsum("ij,ij->i", p_next[act], h[inv])
-            p_eff = np.divide(p_next, Z[:, None], out=np.zeros_like(p_next), where=Z[:, None] > 0)
-        best[act] = (p_eff[act] * goal_best_probability(ma, ug, max_depth)[inv]).max(axis=1)
-    # bound of the growth test: ub[i, j] = max_s p(s) M[s, j] ≤ max_s p(s) (same paths, fewer states grown)
-    M = best_path_products(ma)
-    ub = np.zeros_like(p_eff)
-    if act.any():
-        ub[act] = (p_eff[act][:, :, None] * M[None, :, :]).max(axis=1)
+    p_eff, best, ub = _goal_bounds(ma, p_next, goal, act, params.condition_on_goal, max_depth)
     # p_min ladder; a level above the best path probability (time ignored) cannot return a path, so it
     # is not searched (the result is that of the plain ladder, only cheaper)
     levels = [p_min] + [p_min * float(f) for f in params.informed_retry]
@@ -544,6 +543,37 @@ def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: Sear
     if params.condition_on_goal and len(ps):
         ps.first_probability = p_next[ps.aircraft, ps.states[:, 0]]  # p(s_1 | x̂, m̂), unconditioned
     return ps
+
+
+def _goal_bounds(ma: ModelArrays, p_next, goal, act, condition_on_goal: bool, max_depth: int):
+    """The probabilities and bounds of :func:`informed_search`.
+
+    Returns
+    -------
+    p_eff : (N, S)
+        p(s(1)), divided by Z = Σ_s p(s(1) = s) h_g(s) with ``condition_on_goal``.
+    best : (N,)
+        The best path probability max_s p_eff(s) b_g(s) (:func:`goal_best_probability`; 0 inactive).
+    ub : (N, S)
+        Bound of the growth test, ub[i, j] = max_s p_eff(s) M[s, j] (:func:`best_path_products`).
+    """
+    N = p_next.shape[0]
+    p_eff = p_next
+    best = np.zeros(N)
+    if act.any():
+        ug, inv = np.unique(goal[act], return_inverse=True)
+        if condition_on_goal:
+            h = goal_reach_probability(ma, ug, max_depth)
+            Z = np.zeros(N)
+            Z[act] = np.einsum("ij,ij->i", p_next[act], h[inv])
+            p_eff = np.divide(p_next, Z[:, None], out=np.zeros_like(p_next), where=Z[:, None] > 0)
+        best[act] = (p_eff[act] * goal_best_probability(ma, ug, max_depth)[inv]).max(axis=1)
+    # bound of the growth test: ub[i, j] = max_s p(s) M[s, j] ≤ max_s p(s) (same paths, fewer states grown)
+    M = best_path_products(ma)
+    ub = np.zeros_like(p_eff)
+    if act.any():
+        ub[act] = (p_eff[act][:, :, None] * M[None, :, :]).max(axis=1)
+    return p_eff, best, ub
 
 
 def continuation_successors(ma: ModelArrays, rule: str = "expected") -> np.ndarray:
@@ -635,7 +665,7 @@ def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_dep
         go &= ~(paths.informed[paths.aircraft] & (last == paths.goal[paths.aircraft]))
     live = np.flatnonzero(go)
     if revisit:
-        cost = None
+        cost = visited = None
     else:  # the rule's successor among the states not yet on the path
         cost = continuation_costs(ma, rule)
         visited = np.zeros((n, S), bool)
@@ -646,27 +676,40 @@ def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_dep
         if cost is None:
             nxt = succ[last[live]]
         else:
-            cl = np.where(visited[live], np.inf, cost[last[live]])
-            fin = np.isfinite(cl).any(axis=1)  # some unvisited successor left
-            live = live[fin]
+            live, nxt = _unvisited_successor(cost, visited, last, live)
             if not len(live):
                 break
-            nxt = np.argmin(cl[fin], axis=1)
-            visited[live, nxt] = True
         dist[live] += ma.step[last[live], nxt]
         extra.append((live, nxt))
         last[live] = nxt
         length[live] += 1
         live = live[~absorbing[nxt] & (dist[live] < t_max * V[live]) & (length[live] < max_depth)]
-    L = int(length.max())
-    states = np.full((n, L), -1, np.int64)
+    states = _appended_states(paths, length, extra)
+    return PathSet(paths.aircraft, states, length, paths.probability, paths.first_probability, dist, paths.stop,
+                   paths.offsets, paths.n_tested, paths.n_added, paths.informed, paths.goal, paths.n_searched.copy())
+
+
+def _unvisited_successor(cost, visited, last, live):
+    """:func:`continue_paths` without revisits: the rows of ``live`` with an unvisited successor
+    left, and the cheapest such successor of each (marked visited)."""
+    cl = np.where(visited[live], np.inf, cost[last[live]])
+    fin = np.isfinite(cl).any(axis=1)  # some unvisited successor left
+    live = live[fin]
+    nxt = np.argmin(cl[fin], axis=1)
+    visited[live, nxt] = True
+    return live, nxt
+
+
+def _appended_states(paths: PathSet, length, extra) -> np.ndarray:
+    """(n, max length) state lists of the continued paths: the searched states, then the
+    successors ``extra`` = [(rows, next state)] appended step by step (−1 padding)."""
+    states = np.full((len(paths), int(length.max())), -1, np.int64)
     states[:, :paths.states.shape[1]] = paths.states
     pos = paths.length.copy()
     for rows, nxt in extra:
         states[rows, pos[rows]] = nxt
         pos[rows] += 1
-    return PathSet(paths.aircraft, states, length, paths.probability, paths.first_probability, dist, paths.stop,
-                   paths.offsets, paths.n_tested, paths.n_added, paths.informed, paths.goal, paths.n_searched.copy())
+    return states
 
 
 def concat_path_sets(a: PathSet, b: PathSet) -> PathSet:
