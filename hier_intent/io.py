@@ -27,11 +27,13 @@ Every reader validates what it reads (:func:`validate_reports`): each problem ei
 from __future__ import annotations
 
 import json
+import os
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from io import StringIO
 from pathlib import Path
+from typing import Any, Union
 
 import numpy as np
 import pandas as pd
@@ -60,7 +62,11 @@ __all__ = [
     "trajair_day_index",
     "DEFAULT_MAX_GAP_S",
     "DEFAULT_MAX_SPEED_MPS",
+    "PathArg",
 ]
+
+#: A path argument: ``str`` or ``os.PathLike``.
+PathArg = Union[str, "os.PathLike[str]"]
 
 #: Split a track where reports stop for longer than this (s).
 DEFAULT_MAX_GAP_S = 30.0
@@ -196,19 +202,18 @@ def _segment_starts(codes: np.ndarray) -> np.ndarray:
 
 @dataclass
 class _Rows:
-    """The table being validated, with its times (s) and flight codes kept row-aligned."""
+    """The table being validated (sorted by flight), its times (s) and flight codes kept row-aligned."""
 
     df: pd.DataFrame
     t: np.ndarray
-    codes: np.ndarray | None = None
-    uniques: object = None
+    codes: np.ndarray
+    uniques: Any
 
     def keep(self, mask: np.ndarray) -> None:
         """Keep the rows where ``mask`` is true (index reset)."""
         self.df = self.df.loc[mask].reset_index(drop=True)
         self.t = self.t[mask]
-        if self.codes is not None:
-            self.codes = self.codes[mask]
+        self.codes = self.codes[mask]
 
     def flights(self, mask: np.ndarray) -> pd.Series:
         return self.df.loc[mask, "flight_id"]
@@ -247,9 +252,9 @@ def _string_flight_ids(out: pd.DataFrame, rec: _Recorder) -> np.ndarray:
     return nan_id
 
 
-def _drop_non_finite(rows: _Rows, nan_id: np.ndarray, rec: _Recorder) -> None:
+def _drop_non_finite(out: pd.DataFrame, t_sec: np.ndarray, nan_id: np.ndarray,
+                     rec: _Recorder) -> tuple[pd.DataFrame, np.ndarray]:
     """Drop rows with a NaN / inf flight id, time or position (``nan_value``)."""
-    out, t_sec = rows.df, rows.t
     bad = nan_id | ~np.isfinite(t_sec)
     parts = []
     for c in ("east_m", "north_m", "alt_m"):
@@ -264,24 +269,23 @@ def _drop_non_finite(rows: _Rows, nan_id: np.ndarray, rec: _Recorder) -> None:
     if bad.any():
         rec("nan_value", "dropped_rows", int(bad.sum()), out.loc[bad, "flight_id"].fillna("<NaN>"),
             "non-finite " + ", ".join(parts))
-        rows.keep(~bad)
+        out, t_sec = out.loc[~bad].reset_index(drop=True), t_sec[~bad]
+    return out, t_sec
 
 
-def _clear_partial_velocity(rows: _Rows, rec: _Recorder) -> None:
+def _clear_partial_velocity(out: pd.DataFrame, rec: _Recorder) -> None:
     """Set both velocity components NaN where only one is given (``partial_velocity``)."""
-    out = rows.df
     ve, vn = out["v_east_mps"].to_numpy(float), out["v_north_mps"].to_numpy(float)
     part = np.isfinite(ve) != np.isfinite(vn)
     if part.any():
-        rec("partial_velocity", "velocity_set_nan", int(part.sum()), rows.flights(part),
+        rec("partial_velocity", "velocity_set_nan", int(part.sum()), out.loc[part, "flight_id"],
             "one velocity component missing")
         out.loc[part, ["v_east_mps", "v_north_mps"]] = np.nan
 
 
-def _sort_flights(rows: _Rows, rec: _Recorder) -> None:
-    """Flights by first appearance, time ascending (stable) within a flight (``non_monotonic``); sets the codes."""
-    codes, uniques = pd.factorize(rows.df["flight_id"], sort=False)
-    t_sec = rows.t
+def _sort_flights(out: pd.DataFrame, t_sec: np.ndarray, rec: _Recorder) -> _Rows:
+    """Flights by first appearance, time ascending (stable) within a flight (``non_monotonic``)."""
+    codes, uniques = pd.factorize(out["flight_id"], sort=False)
     by_code = np.argsort(codes, kind="stable")  # file order within each flight
     c_s, t_s = codes[by_code], t_sec[by_code]
     back = (c_s[1:] == c_s[:-1]) & (t_s[1:] < t_s[:-1])
@@ -290,10 +294,10 @@ def _sort_flights(rows: _Rows, rec: _Recorder) -> None:
         n_rows = int(np.isin(codes, fl_bad).sum())
         rec("non_monotonic", "sorted", n_rows, uniques[fl_bad],
             f"{int(back.sum())} backward time steps within flights")
-    rows.codes, rows.uniques = codes, uniques
     order = np.lexsort((t_sec, codes))
     if not np.array_equal(order, np.arange(len(order))):
-        rows.df, rows.t, rows.codes = rows.df.iloc[order].reset_index(drop=True), t_sec[order], codes[order]
+        out, t_sec, codes = out.iloc[order].reset_index(drop=True), t_sec[order], codes[order]
+    return _Rows(out, t_sec, codes, uniques)
 
 
 def _drop_duplicate_times(rows: _Rows, rec: _Recorder) -> None:
@@ -461,10 +465,9 @@ def validate_reports(df: pd.DataFrame, *, max_gap_s: float = DEFAULT_MAX_GAP_S,
     out = df.reset_index(drop=True).copy()
     out.attrs = {}
     nan_id = _string_flight_ids(out, rec)
-    rows = _Rows(out, _time_seconds(out["t"]))
-    _drop_non_finite(rows, nan_id, rec)
-    _clear_partial_velocity(rows, rec)
-    _sort_flights(rows, rec)
+    out, t_sec = _drop_non_finite(out, _time_seconds(out["t"]), nan_id, rec)
+    _clear_partial_velocity(out, rec)
+    rows = _sort_flights(out, t_sec, rec)
     _drop_duplicate_times(rows, rec)
     _clear_fast_velocity(rows, max_speed_mps, rec)
     _drop_altitude_outliers(rows, alt_min_m, alt_max_m, rec)
@@ -583,7 +586,7 @@ def _jsonable(d: dict) -> dict:
     return out
 
 
-def write_reports(df: pd.DataFrame, path, airport: str | None = None) -> Path:
+def write_reports(df: pd.DataFrame, path: PathArg, airport: str | Airport | None = None) -> Path:
     """Write a reports table to parquet with the airport name in the schema metadata.
 
     Parameters
@@ -631,7 +634,7 @@ def _read_parquet_with_meta(path) -> tuple[pd.DataFrame, dict]:
     return table.to_pandas(), meta
 
 
-def read_reports(path, *, validate: bool = True, **validate_kwargs) -> pd.DataFrame:
+def read_reports(path: PathArg, *, validate: bool = True, **validate_kwargs: Any) -> pd.DataFrame:
     """Read a reports parquet file; the airport name lands in ``df.attrs["airport"]``.
 
     Parameters
@@ -657,7 +660,7 @@ def read_reports(path, *, validate: bool = True, **validate_kwargs) -> pd.DataFr
     return df
 
 
-def write_dataset(directory, reports: pd.DataFrame, truth: pd.DataFrame | None, meta: dict) -> Path:
+def write_dataset(directory: PathArg, reports: pd.DataFrame, truth: pd.DataFrame | None, meta: dict) -> Path:
     """Write a simulated data set: ``reports.parquet``, ``truth.parquet``, ``meta.json``.
 
     Parameters
@@ -697,7 +700,8 @@ def _json_default(o):
     raise TypeError(f"{type(o).__name__} is not JSON serialisable")
 
 
-def read_dataset(directory, *, validate: bool = True, **validate_kwargs):
+def read_dataset(directory: PathArg, *, validate: bool = True,
+                 **validate_kwargs: Any) -> tuple[pd.DataFrame, pd.DataFrame | None, dict]:
     """Read a directory written by :func:`write_dataset`.
 
     Returns
@@ -719,7 +723,7 @@ def read_dataset(directory, *, validate: bool = True, **validate_kwargs):
     return reports, truth, meta
 
 
-def read_any(path, airport: str | None = None):
+def read_any(path: PathArg, airport: str | None = None) -> tuple[pd.DataFrame, pd.DataFrame | None, str | None]:
     """Reports (and truth, if any) from a simulated directory, a reports parquet or a TrajAir directory.
 
     Parameters
@@ -767,7 +771,8 @@ def read_any(path, airport: str | None = None):
 _OPENSKY_REQUIRED = ("icao24", "timestamp", "latitude", "longitude", "altitude", "groundspeed", "track")
 
 
-def read_opensky(path_or_df, airport, *, validate: bool = True, **validate_kwargs) -> pd.DataFrame:
+def read_opensky(path_or_df: pd.DataFrame | PathArg, airport: Airport | str, *, validate: bool = True,
+                 **validate_kwargs: Any) -> pd.DataFrame:
     """Reports in the OpenSky / ``traffic`` convention → canonical reports table.
 
     Input columns: ``icao24``, ``timestamp`` (POSIX s or timezone-aware datetimes), ``latitude``,
@@ -970,9 +975,9 @@ def _trajair_reports(raw: pd.DataFrame, ap: Airport, altitude_datum: str) -> pd.
     })
 
 
-def read_trajair(directory, airport: str | Airport = "KBTP", *, splits=("train", "test"),
+def read_trajair(directory: PathArg, airport: str | Airport = "KBTP", *, splits: Sequence[str] = ("train", "test"),
                  altitude_datum: str = "ground", validate: bool = True,
-                 **validate_kwargs) -> pd.DataFrame:
+                 **validate_kwargs: Any) -> pd.DataFrame:
     """Read a TrajAir directory (e.g. ``7days1``) into the canonical reports table.
 
     TrajAir rows are ``frame id x y z wind_x wind_y`` (see ``docs/data.md``): x km along the

@@ -10,9 +10,8 @@ writes it as PNG. SI inside; the axes show km or NM and feet, converted through
 from __future__ import annotations
 
 from collections.abc import Sequence
-from os import PathLike
 from pathlib import Path
-from typing import TYPE_CHECKING, Union
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -23,7 +22,7 @@ from matplotlib.patches import Circle
 
 from .airports import Airport, load_airport
 from .dbn import BEHAVIORS, KIND_NAMES, DBNParameters
-from .io import Track, tracks_from_reports
+from .io import PathArg, Track, tracks_from_reports
 from .units import NM, m_to_ft
 
 if TYPE_CHECKING:
@@ -31,9 +30,6 @@ if TYPE_CHECKING:
 
 __all__ = ["plot_flights", "draw_airport", "plot_navigation_model", "plot_dbn_samples", "style_track_axes",
            "save_png", "KIND_COLORS"]
-
-#: A path argument: ``str`` or ``os.PathLike``.
-PathArg = Union[str, "PathLike[str]"]
 
 _PATTERN_ORDER = ("threshold", "departure_end", "crosswind_turn", "downwind_start", "downwind_mid",
                   "base_turn", "final_turn", "threshold")

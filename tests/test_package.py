@@ -34,9 +34,21 @@ def test_packages_are_this_project():
         assert Path(mod.__file__).resolve().parent == ROOT / LAYER_DIRS[mod.__name__], mod.__file__
 
 
+def _runtime_source(text: str) -> str:
+    """The source without its ``if TYPE_CHECKING:`` blocks (imports for type checkers, never run)."""
+    return re.sub(r"^([ \t]*)if TYPE_CHECKING:[ \t]*(?:#.*)?\n(?:(?:\1[ \t]+\S.*|[ \t]*)\n)*", "", text, flags=re.M)
+
+
 def _imports(path: Path) -> list[str]:
     pattern = r"^\s*(?:from|import)\s+((?:hier_intent|inference|learning)[\w.]*)"
-    return re.findall(pattern, path.read_text(), flags=re.M)
+    return re.findall(pattern, _runtime_source(path.read_text()), flags=re.M)
+
+
+def test_type_checking_blocks_are_the_only_imports_left_out():
+    src = ("import os\nif TYPE_CHECKING:  # types only\n    from hier_intent.inference.x import A\n\n    import hier_intent.learning\n"
+           "from hier_intent.io import B\ndef f():\n    if TYPE_CHECKING:\n        import learning.y\n"
+           "    from hier_intent.inference import z\n")
+    assert _runtime_source(src) == "import os\nfrom hier_intent.io import B\ndef f():\n    from hier_intent.inference import z\n"
 
 
 def test_no_top_level_inference_or_learning_imports():
