@@ -642,44 +642,57 @@ def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: 
         No reports for the flights, a model that does not match ``params``, or a flight whose
         state could not be read at its events (no report with a state estimate).
     """
-    from hier_intent.inference.classifier import COMPLYING
     from hier_intent.inference.dbn_exact import DBNPosterior
-    from hier_intent.inference.tracker import IntentTracker, resolve_config, stream_reports
+    from hier_intent.inference.tracker import IntentTracker, resolve_config
 
-    S, G = params.n_states, params.n_goals
-    if model.n_states != S:
-        raise ValueError(f"the DBN parameters have {S} navigation states, the model {model.n_states}")
+    if model.n_states != params.n_states:
+        raise ValueError(f"the DBN parameters have {params.n_states} navigation states, the model {model.n_states}")
     ev = {str(f): np.asarray(v, float) for f, v in event_times.items()}
     for f, v in ev.items():
         if v.ndim != 1 or (len(v) > 1 and np.any(np.diff(v) < 0)):
             raise ValueError(f"event times of flight {f} must be a non-decreasing 1-D array")
-    fl = reports["flight_id"].astype(str)
-    sub = reports[fl.isin(list(ev))]
+    sub = reports[reports["flight_id"].astype(str).isin(list(ev))]
     if len(sub) == 0:
         raise ValueError("no reports for the flights of event_times")
     trk = IntentTracker(model, resolve_config(model, None, sub, estimator_config=estimator_config, p_cl_min=p_cl_min,
                                               tau_cl=tau_cl, search=False))
     if timer is not None:
         trk.timer = {}
-    goal_c = params.goal_table()[:S]  # p(g | complying, n)
-    start = np.asarray(params.nav_start, float)
+    res, n_rep = _read_at_events(trk, params, sub, ev, progress)
+    post = {}
+    for f, r in res.items():
+        if not r["done"].all():
+            raise ValueError(f"flight {f}: no report with a state estimate at or after its events")
+        post[f] = DBNPosterior(t=ev[f], behavior=r["behavior"], previous=r["previous"], next=r["next"],
+                               goal=r["goal"], flight_id=f)
+    if timer is not None:
+        timer.update(trk.timer)
+        timer["reports"] = n_rep
+    return post
+
+
+def _thesis_answer(params, out, i):
+    """The four marginals the thesis's path gives at report i of a tracker update (module docstring):
+    behavior one-hot; if complying previous = P(S(0)) (``nav_start`` without history), next = P(s(1)),
+    goal through the absorption table; otherwise zeros and goal "none"."""
+    from hier_intent.inference.classifier import COMPLYING
+
+    S, G = params.n_states, params.n_goals
+    if out.behavior.behavior[i] == COMPLYING:
+        prev = out.prev_state[i] if out.has_history[i] else np.asarray(params.nav_start, float)
+        return (1.0, 0.0), prev, out.behavior.p_next[i], prev @ params.goal_table()[:S]
+    return (0.0, 1.0), 0.0, 0.0, np.r_[np.zeros(G), 1.0]
+
+
+def _read_at_events(trk, params, sub, ev, progress):
+    """Stream ``sub`` through the tracker and record :func:`_thesis_answer` at the first report at or
+    after each event time (at the flight's last report for later events). Returns the per-flight
+    arrays (``behavior``, ``previous``, ``next``, ``goal``, ``done``) and the number of reports."""
+    from hier_intent.inference.tracker import stream_reports
+
+    S, G = params.n_states, params.n_goals
     res = {f: {"behavior": np.zeros((len(v), 2)), "previous": np.zeros((len(v), S)), "next": np.zeros((len(v), S)),
                "goal": np.zeros((len(v), G + 1)), "done": np.zeros(len(v), bool)} for f, v in ev.items()}
-
-    def record(r, sel, out, i):
-        if out.behavior.behavior[i] == COMPLYING:
-            prev = out.prev_state[i] if out.has_history[i] else start
-            r["behavior"][sel] = (1.0, 0.0)
-            r["previous"][sel] = prev
-            r["next"][sel] = out.behavior.p_next[i]
-            r["goal"][sel] = prev @ goal_c
-        else:
-            r["behavior"][sel] = (0.0, 1.0)
-            r["previous"][sel] = 0.0
-            r["next"][sel] = 0.0
-            r["goal"][sel] = np.r_[np.zeros(G), 1.0]
-        r["done"][sel] = True
-
     n_of = sub["flight_id"].astype(str).value_counts().to_dict()
     due_t = {f: (v[0] if len(v) else np.inf) for f, v in ev.items()}
     n_rep = 0
@@ -692,19 +705,13 @@ def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: 
             r = res[f]
             sel = ~r["done"] & ((ev[f] <= out.t[i] + 1e-9) | end[i])
             if sel.any():
-                record(r, sel, out, i)
+                for name, v in zip(("behavior", "previous", "next", "goal"), _thesis_answer(params, out, i),
+                                   strict=True):
+                    r[name][sel] = v
+                r["done"][sel] = True
             rest = ev[f][~r["done"]]
             due_t[f] = rest[0] if len(rest) else np.inf
-    post = {}
-    for f, r in res.items():
-        if not r["done"].all():
-            raise ValueError(f"flight {f}: no report with a state estimate at or after its events")
-        post[f] = DBNPosterior(t=ev[f], behavior=r["behavior"], previous=r["previous"], next=r["next"],
-                               goal=r["goal"], flight_id=f)
-    if timer is not None:
-        timer.update(trk.timer)
-        timer["reports"] = n_rep
-    return post
+    return res, n_rep
 
 
 def deterministic_posterior(model, params, reports: pd.DataFrame, t, **kwargs):

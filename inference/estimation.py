@@ -749,56 +749,69 @@ class FleetEstimator:
         a["am_h"][s] = self._m0_h
         a["am_v"][s] = self._m0_v
 
-    def _update_slots(self, slots, t, e, n, z, ve, vn, ids=None) -> FleetUpdate:
+    def _classify(self, slots, t, e, n, z):
+        """Status of each report before the jump test (module docstring) and dt since the slot's last one.
+
+        Returns ``status (B,) int8``, ``normal`` ((B,) bool of the reports that step, or None when all
+        do — the common case) and ``dt (B,)``.
+        """
         cfg = self.config
         a = self._a
         B = len(slots)
         init = a["init"][slots]
         finite_t = np.isfinite(t)
-        t_last = a["t_last"][slots]
         with np.errstate(invalid="ignore"):
-            dt = t - t_last
+            dt = t - a["t_last"][slots]
         if init.all() and finite_t.all() and np.all(dt > 0) and np.all(dt <= cfg.max_gap_s):
-            status = np.zeros(B, dtype=np.int8)  # the common case: every aircraft steps
-            normal = None
-        else:
-            status = np.full(B, ReportStatus.UPDATED, dtype=np.int8)
-            has_fix = np.isfinite(e) & np.isfinite(n) & np.isfinite(z)
-            status[~finite_t] = ReportStatus.REJECT_BAD_TIME
-            ok = finite_t & init
-            status[ok & (dt < 0)] = ReportStatus.REJECT_OUT_OF_ORDER
-            status[ok & (dt == 0)] = ReportStatus.REJECT_DUPLICATE
-            gap = ok & (dt > cfg.max_gap_s)
-            want_init = (finite_t & ~init) | gap
-            wi = want_init & has_fix
-            status[wi] = np.where(gap[wi], ReportStatus.REINIT_GAP, ReportStatus.INITIALISED)
-            status[want_init & ~has_fix] = ReportStatus.REJECT_NO_POSITION
-            normal = ok & (dt > 0) & ~gap
-        # ---- outlier (jump) test against the last accepted position / altitude
-        rows_n = np.arange(B) if normal is None else np.flatnonzero(normal)
-        if len(rows_n):
-            s_n = slots[rows_n]
-            lp = a["last_pos"][:, s_n]
-            tn = t[rows_n]
-            with np.errstate(invalid="ignore"):
-                de, dn_ = e[rows_n] - lp[0], n[rows_n] - lp[1]
-                lim = cfg.max_speed_mps * (tn - a["last_pos_t"][s_n]) + cfg.jump_slack_m
-                jump = de * de + dn_ * dn_ > lim * lim
-                limz = cfg.max_vertical_speed_mps * (tn - a["last_alt_t"][s_n]) + cfg.vertical_jump_slack_m
-                jump |= np.abs(z[rows_n] - a["last_alt"][s_n]) > limz  # NaN compares False: no test
-            if jump.any():
-                nout = np.where(jump, a["n_out"][s_n] + 1, 0)
-                fix = np.isfinite(e[rows_n]) & np.isfinite(n[rows_n]) & np.isfinite(z[rows_n])
-                reinit = jump & (nout > cfg.max_consecutive_outliers) & fix
-                a["n_out"][s_n] = np.where(reinit, 0, nout)
-                status[rows_n[jump & ~reinit]] = ReportStatus.REJECT_OUTLIER
-                status[rows_n[reinit]] = ReportStatus.REINIT_JUMP
-                step_rows = rows_n[~jump]
-            else:
-                a["n_out"][s_n] = 0
-                step_rows = rows_n
-        else:
-            step_rows = rows_n
+            return np.zeros(B, dtype=np.int8), None, dt  # the common case: every aircraft steps
+        status = np.full(B, ReportStatus.UPDATED, dtype=np.int8)
+        has_fix = np.isfinite(e) & np.isfinite(n) & np.isfinite(z)
+        status[~finite_t] = ReportStatus.REJECT_BAD_TIME
+        ok = finite_t & init
+        status[ok & (dt < 0)] = ReportStatus.REJECT_OUT_OF_ORDER
+        status[ok & (dt == 0)] = ReportStatus.REJECT_DUPLICATE
+        gap = ok & (dt > cfg.max_gap_s)
+        want_init = (finite_t & ~init) | gap
+        wi = want_init & has_fix
+        status[wi] = np.where(gap[wi], ReportStatus.REINIT_GAP, ReportStatus.INITIALISED)
+        status[want_init & ~has_fix] = ReportStatus.REJECT_NO_POSITION
+        return status, ok & (dt > 0) & ~gap, dt
+
+    def _jump_test(self, rows_n, slots, t, e, n, z, status):
+        """Outlier (jump) test of the stepping rows against the last accepted position / altitude.
+
+        Marks ``REJECT_OUTLIER`` / ``REINIT_JUMP`` in ``status`` and returns the rows that step.
+        """
+        if not len(rows_n):
+            return rows_n
+        cfg = self.config
+        a = self._a
+        s_n = slots[rows_n]
+        lp = a["last_pos"][:, s_n]
+        tn = t[rows_n]
+        with np.errstate(invalid="ignore"):
+            de, dn_ = e[rows_n] - lp[0], n[rows_n] - lp[1]
+            lim = cfg.max_speed_mps * (tn - a["last_pos_t"][s_n]) + cfg.jump_slack_m
+            jump = de * de + dn_ * dn_ > lim * lim
+            limz = cfg.max_vertical_speed_mps * (tn - a["last_alt_t"][s_n]) + cfg.vertical_jump_slack_m
+            jump |= np.abs(z[rows_n] - a["last_alt"][s_n]) > limz  # NaN compares False: no test
+        if not jump.any():
+            a["n_out"][s_n] = 0
+            return rows_n
+        nout = np.where(jump, a["n_out"][s_n] + 1, 0)
+        fix = np.isfinite(e[rows_n]) & np.isfinite(n[rows_n]) & np.isfinite(z[rows_n])
+        reinit = jump & (nout > cfg.max_consecutive_outliers) & fix
+        a["n_out"][s_n] = np.where(reinit, 0, nout)
+        status[rows_n[jump & ~reinit]] = ReportStatus.REJECT_OUTLIER
+        status[rows_n[reinit]] = ReportStatus.REINIT_JUMP
+        return rows_n[~jump]
+
+    def _update_slots(self, slots, t, e, n, z, ve, vn, ids=None) -> FleetUpdate:
+        a = self._a
+        B = len(slots)
+        status, normal, dt = self._classify(slots, t, e, n, z)
+        step_rows = self._jump_test(np.arange(B) if normal is None else np.flatnonzero(normal), slots, t, e, n, z,
+                                    status)
         mcps: list = []
         am_changed = (np.zeros(B, bool), np.zeros(B, bool))
         if len(step_rows):
@@ -855,24 +868,32 @@ class FleetEstimator:
         vm = cfg.v_meas
         vres = imm_cycle_quantized_bl(a["lmu_v"][:, sel], a["xv"][..., sel], a["Pv"][..., sel], Piv, Av, Qv, zr,
                                       vm.white_var_m2, vm.quantum_m, int(vm.n_cells))
-        a["lmu_h"][:, sel] = hres.log_mu
-        a["xh"][..., sel] = hres.x
-        a["Ph"][..., sel] = hres.P
-        a["xh_c"][..., sel] = hres.x_comb
-        a["Ph_c"][..., sel] = hres.P_comb
-        a["lmu_v"][:, sel] = vres.log_mu
-        a["xv"][..., sel] = vres.x
-        a["Pv"][..., sel] = vres.P
-        a["xv_c"][..., sel] = vres.x_comb
-        a["Pv_c"][..., sel] = vres.P_comb
+        for pl, res in (("h", hres), ("v", vres)):
+            a["lmu_" + pl][:, sel] = res.log_mu
+            a["x" + pl][..., sel] = res.x
+            a["P" + pl][..., sel] = res.P
+            a[f"x{pl}_c"][..., sel] = res.x_comb
+            a[f"P{pl}_c"][..., sel] = res.P_comb
         a["t_last"][sel] = tr
         # planes that used a measurement this report (before yprev is overwritten)
         fin_y = np.isfinite(y)
         used_h = np.any(fin_y & np.isfinite(yprev), axis=0)
         a["yprev"][:, sel] = y
-        # last accepted finite position / altitude (for the jump test)
-        fin = fin_y[0] & fin_y[2 if cfg.h_meas.has_velocity else 1]
-        finz = np.isfinite(zr)
+        used_v = np.isfinite(zr)
+        self._record_fixes(sel, s, tr, er, nr, zr, fin_y[0] & fin_y[2 if cfg.h_meas.has_velocity else 1], used_v)
+        pred_only = ~used_h & ~used_v
+        if pred_only.any():
+            status[rows[pred_only]] = ReportStatus.PREDICTED
+        gate = None
+        if self._gate_rate is not None:
+            gate = lambda rr: self._turn_gate(hres.x[1], hres.x_comb, tr, rr)  # noqa: E731
+        ctx = (sel, s, rows, slots, t, ids, am_changed)
+        return (self._detect("ch", "horizontal", hres, used_h, cfg.cusum_h, 0, gate, ctx)
+                + self._detect("cv", "vertical", vres, used_v, cfg.cusum_v, 1, None, ctx))
+
+    def _record_fixes(self, sel, s, tr, er, nr, zr, fin, finz):
+        """Last accepted finite position / altitude and their times, for the jump test."""
+        a = self._a
         if fin.all():
             a["last_pos"][:, sel] = np.stack([er, nr])
             a["last_pos_t"][sel] = tr
@@ -885,42 +906,43 @@ class FleetEstimator:
         elif finz.any():
             a["last_alt"][s[finz]] = zr[finz]
             a["last_alt_t"][s[finz]] = tr[finz]
-        used_v = finz
-        pred_only = ~used_h & ~used_v
-        if pred_only.any():
-            status[rows[pred_only]] = ReportStatus.PREDICTED
-        mcps = []
-        for p, plane, res, used, params, amk, ami in (
-                ("ch", "horizontal", hres, used_h, cfg.cusum_h, "am_h", 0),
-                ("cv", "vertical", vres, used_v, cfg.cusum_v, "am_v", 1)):
-            mu = np.exp(res.log_mu)
-            am = (res.log_mu[1] > res.log_mu[0]).astype(np.int8)  # argmax μ (ties → CV / CH)
-            prev = a[amk][sel]
-            changed = (am != prev) & used
-            a[amk][sel] = np.where(used, am, prev)
-            am_changed[ami][rows] = changed
-            if used.all():
-                ss, rr = sel, slice(None)
-            else:
-                ss, rr = s[used], used
-            keys = _CUSUM_KEYS
-            st = CusumState(*(a[p + k_][..., ss] for k_ in keys))
-            gate = (self._turn_gate(hres.x[1], hres.x_comb, tr, rr)
-                    if plane == "horizontal" and self._gate_rate is not None else None)
-            st, det, ch = cusum_step_bl(st, tr[rr], mu[:, rr], res.x_comb[:, rr], res.P_comb[..., rr], params,
-                                        gate=gate)
-            if not isinstance(ss, slice):  # gathered copies: write back
-                for k_, arr in zip(keys, st, strict=True):
-                    a[p + k_][..., ss] = arr
-            if "vetoed" in ch:
-                self.vetoed[plane] += len(ch["vetoed"])
-            if det.any():
-                di = np.flatnonzero(det)
-                grow = rows[di] if isinstance(rr, slice) else rows[np.flatnonzero(used)[di]]
-                fids = [ids[g] if ids is not None else self._pool.ids[slots[g]] for g in grow]
-                mcps.extend(make_mode_change_points(fids, plane, ch["old_mode"], ch["new_mode"], ch["t_change"],
-                                                    t[grow], ch["x"], ch["P"]))
-        return mcps
+
+    def _detect(self, p, plane, res, used, params, ami, gate, ctx) -> list:
+        """The argmax detector and the CUSUM (alg. 1) of one plane for the rows whose plane was measured.
+
+        ``p`` is the storage prefix (``"ch"`` / ``"cv"``), ``res`` the plane's IMM result, ``used`` (n,)
+        the rows that used a measurement, ``ami`` 0 / 1 the plane's slot in ``am_changed``, ``gate``
+        None or ``gate(rr)`` building the CUSUM's turn gate for the used rows. Returns the plane's MCPs.
+        """
+        sel, s, rows, slots, t, ids, am_changed = ctx
+        a = self._a
+        tr = t[rows]
+        amk = ("am_h", "am_v")[ami]
+        mu = np.exp(res.log_mu)
+        am = (res.log_mu[1] > res.log_mu[0]).astype(np.int8)  # argmax μ (ties → CV / CH)
+        prev = a[amk][sel]
+        changed = (am != prev) & used
+        a[amk][sel] = np.where(used, am, prev)
+        am_changed[ami][rows] = changed
+        if used.all():
+            ss, rr = sel, slice(None)
+        else:
+            ss, rr = s[used], used
+        st = CusumState(*(a[p + k_][..., ss] for k_ in _CUSUM_KEYS))
+        st, det, ch = cusum_step_bl(st, tr[rr], mu[:, rr], res.x_comb[:, rr], res.P_comb[..., rr], params,
+                                    gate=None if gate is None else gate(rr))
+        if not isinstance(ss, slice):  # gathered copies: write back
+            for k_, arr in zip(_CUSUM_KEYS, st, strict=True):
+                a[p + k_][..., ss] = arr
+        if "vetoed" in ch:
+            self.vetoed[plane] += len(ch["vetoed"])
+        if not det.any():
+            return []
+        di = np.flatnonzero(det)
+        grow = rows[di] if isinstance(rr, slice) else rows[np.flatnonzero(used)[di]]
+        fids = [ids[g] if ids is not None else self._pool.ids[slots[g]] for g in grow]
+        return make_mode_change_points(fids, plane, ch["old_mode"], ch["new_mode"], ch["t_change"], t[grow], ch["x"],
+                                       ch["P"])
 
 
 # ====================================================================== offline API
