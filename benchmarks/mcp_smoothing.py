@@ -1,6 +1,6 @@
 """Benchmark: filtered vs GTSAM-smoothed mode change points (issue 8).
 
-    python benchmarks/mcp_smoothing.py [--quick] [--json PATH] [--seed S] [--only all|mcp|prediction]
+    python benchmarks/mcp_smoothing.py [--quick | --smoke] [--json PATH] [--seed S] [--only all|mcp|prediction]
                                        [--learn-from complying|all]
 
 Data (all simulated, so the true maneuver starts are known):
@@ -45,23 +45,27 @@ evidence score in both planes),
 ``cost_per_mcp_ms``, and the exact hybrid check (``hybrid``): GTSAM hybrid MAP mode sequences on
 short windows against the IMM argmax and the CUSUM segmentation.
 
-Learning and prediction both ways (when ``learning/navigation_learner.py`` and the intent path
-exist; its own random stream, so ``--only prediction`` draws the same flights): navigation models
-learned (``NavigationModelLearner``, EM; by default from the training set's complying flights with
-``hier_intent.learning.experiments.LEARNER_SETTINGS``, as ``hier-intent reproduce``; ``--learn-from all``:
-every flight, the learner's defaults) from the filtered MCP table of a training set and from the
-same table smoothed (``hier_intent.inference.smoothing.smoothed_mcp_table``);
+Learning and prediction both ways (its own random stream, so ``--only prediction`` draws the same
+flights): navigation models learned (``NavigationModelLearner``, EM; by default from the training
+set's complying flights with the learner's recommended preset, as ``hier-intent reproduce``, less
+the settings the learner reads from the reports themselves — exit states and entry points need
+each flight's last and first report, and the learner refuses them for an MCP table, which is what
+both runs here learn from; ``--learn-from all``: every flight, the thesis preset — session 1's run)
+from the filtered MCP table of a training set and from the same table smoothed
+(``hier_intent.inference.smoothing.smoothed_mcp_table``);
 ``nav_state_spread`` (mean s.d. of the learned states) and ``prediction_rmse_m_120s`` /
 ``prediction_rmse_m_200s`` (``hier_intent.learning.experiments.evaluation.run_prediction`` on a separate test set,
 probability-weighted paths at p_min 0.05, fixed operating point p_cl_min 1e-4, τ_cl 10 s; the
 online tracker itself uses the filtered MCPs in both runs).
+
+Sizes (:data:`SIZES`): the default full run, ``--quick`` (minutes), ``--smoke`` (the smallest run
+that still exercises every part, for tests/test_benchmark_scripts.py; its figures mean nothing).
+Prints the filtered-vs-smoothed table; ``--json`` writes everything (strict JSON).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import platform
 import sys
 import time
@@ -70,6 +74,7 @@ from dataclasses import replace
 import numpy as np
 
 from hier_intent.airports import load_airport
+from hier_intent.jsonio import dumps, write_json
 from hier_intent.model import mode_from_rates
 from hier_intent.units import DEG, FPM
 from hier_intent.learning.experiments import mode_detection as sc
@@ -79,6 +84,21 @@ from hier_intent.inference.smoothing import SmootherConfig, hybrid_mode_check, m
 KIND_NAMES = {("horizontal", 1): "turn_start", ("horizontal", 0): "turn_end",
               ("vertical", 1): "climb_descent_start", ("vertical", 0): "climb_descent_end"}
 TCP = ("turn_start", "climb_descent_start", "climb_descent_end")
+
+#: Per size: scenario runs per rate, airport flights (operations, random), hybrid-check runs per
+#: scenario and its leaf budget, the (training, test) flights of each kind of the learning/prediction
+#: part, and learner overrides (smoke: the thesis's k = 11 / 7 / 6, as a few training flights have
+#: too few MCPs for the recommended 11 / 20 / 20).
+SIZES = {"full": {"n_runs": 100, "airport": (60, 60), "n_hybrid": 40, "max_leaves": 64, "prediction": (150, 40),
+                  "learner": {}},
+         "quick": {"n_runs": 20, "airport": (10, 10), "n_hybrid": 5, "max_leaves": 64, "prediction": (40, 10),
+                   "learner": {}},
+         "smoke": {"n_runs": 2, "airport": (2, 2), "n_hybrid": 1, "max_leaves": 16, "prediction": (8, 2),
+                   "learner": {"n_clusters": "thesis"}}}
+
+#: Learner settings of the recommended preset that need the reports (each flight's first and last
+#: report), not an MCP table: switched off for the filtered-vs-smoothed comparison.
+WITHOUT_REPORT_ONLY_SETTINGS = {"exit_states": None, "entry_points": None}
 
 
 RAMP_DELTA = {"horizontal": 0.05 * DEG, "vertical": 10.0 * FPM}  # onset: rate still moving by more than this
@@ -242,10 +262,8 @@ def run_airport(rng, cfg_list, n_ops, n_random, tol_s):
 
 def nav_state_spread(p3, rng):
     """Mean horizontal / vertical s.d. of k-means navigation states (thesis k), filtered vs smoothed."""
-    try:
-        from hier_intent.learning.clustering import NavigationStateClustering
-    except ImportError as e:  # pragma: no cover - the package ships it
-        return {"absent": f"hier_intent.learning.clustering not importable: {e}"}
+    from hier_intent.learning.clustering import NavigationStateClustering
+
     kinds = [k for k, _, _ in p3]
     out = {}
     seed = int(rng.integers(0, 2**31 - 1))
@@ -311,25 +329,21 @@ def run_hybrid(rng, cfg, n_runs, max_leaves):
     return res
 
 
-def prediction_status():
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    need = [os.path.join(here, *p.split("/")) for p in
-            ("learning/navigation_learner.py", "learning/evaluation.py", "inference/tracker.py", "inference/search.py")]
-    return [os.path.relpath(p, here) for p in need if not os.path.exists(p)]
-
-
-def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0, learn_from="complying"):
+def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0, learn_from="complying",
+                                learner_overrides=None):
     """Navigation models learned from filtered vs smoothed MCPs of the same training flights, and
     their prediction RMS error on the same test flights (the online tracker is the thesis's,
     filtered MCPs, fixed operating point for both).
 
-    ``learn_from``: ``"complying"`` — the training set's complying (airport-operations) flights, with
-    ``hier_intent.learning.experiments.LEARNER_SETTINGS`` when that exists (as ``hier-intent reproduce``);
-    ``"all"`` — every training flight, the learner's defaults (session 1's run)."""
+    ``learn_from``: ``"complying"`` — the training set's complying (airport-operations) flights, the
+    learner's recommended preset with :data:`WITHOUT_REPORT_ONLY_SETTINGS` (as ``hier-intent
+    reproduce``, but both models are learned from MCP tables); ``"all"`` — every training flight,
+    the thesis preset (session 1's run). ``learner_overrides``: further learner arguments (both runs)."""
     from hier_intent.simulator.core import simulate_dataset
     from hier_intent.inference.extraction import estimator_config_for, extract_mcps
     from hier_intent.inference.smoothing import smoothed_mcp_table
     from hier_intent.learning.experiments.evaluation import EvaluationSettings, flight_labels, run_prediction
+    from hier_intent.learning.experiments.reproduce import complying_reports
     from hier_intent.learning.navigation_learner import NavigationModelLearner
 
     ap = load_airport("thesis")
@@ -337,18 +351,14 @@ def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0
     train = simulate_dataset(ap, n_train, n_train, rng)
     test = simulate_dataset(ap, n_test, n_test, rng)
     learn_rep = train.reports
-    learner_kw = {}
     if learn_from == "complying":
-        lab = flight_labels(train.truth)
-        keep = set(lab.index[lab["positive"]])
-        learn_rep = train.reports[train.reports["flight_id"].astype(str).isin(keep)].reset_index(drop=True)
-        try:
-            from hier_intent.learning.experiments.reproduce import LEARNER_SETTINGS
-            learner_kw = dict(LEARNER_SETTINGS)
-        except ImportError:  # pragma: no cover - older trees
-            learner_kw = {}
-    elif learn_from != "all":
+        learn_rep = complying_reports(train.reports, train.truth)
+        learner_kw = {"preset": "recommended", **WITHOUT_REPORT_ONLY_SETTINGS}
+    elif learn_from == "all":
+        learner_kw = {"preset": "thesis"}
+    else:
         raise ValueError(f"learn_from must be 'complying' or 'all', got {learn_from!r}")
+    learner_kw.update(learner_overrides or {})
     cfg_e = estimator_config_for(train.reports)
     tab_f = extract_mcps(learn_rep, ap, config=cfg_e)
     t1 = time.perf_counter()
@@ -364,6 +374,7 @@ def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0
     spread, rmse = {}, {}
     for name, tab in (("filtered", tab_f), ("smoothed", tab_s)):
         lr = NavigationModelLearner(ap, seed, **learner_kw).fit(tab)
+        out["learner_settings_resolved"] = {k: str(v) for k, v in lr.resolved_settings().items()}
         cl = lr.clustering_
         spread[name] = {"mean_sd_h_m": float(np.mean(np.sqrt(cl.var_h_))),
                         "mean_sd_v_m": float(np.mean(np.sqrt(cl.var_v_))), "n_states": int(len(cl.states_))}
@@ -381,9 +392,74 @@ def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0
     return out
 
 
+def run_mcp_accuracy(rng, sz: dict, match_tol: float) -> dict:
+    """The MCP-accuracy part (module docstring, items 1–2 and the hybrid check): the JSON keys."""
+    cfg = SmootherConfig()
+    cfg_filter_r = replace(cfg, velocity_white_var=None)
+    # session 1's default: τ by the IMM-mode graphs' evidence horizontally, vertical MCPs smoothed at k_c
+    cfg_session1 = replace(cfg, horizontal_method="evidence", refine_planes=("horizontal",))
+    cfg_evidence = replace(cfg, horizontal_method="evidence", vertical_method="evidence")  # τ by evidence, both
+    sc_recs, sc_un, sc_per = run_scenarios(rng, cfg, sz["n_runs"], match_tol)
+    ap, p3, ap_info = run_airport(rng, [cfg, cfg_filter_r, cfg_session1, cfg_evidence], *sz["airport"], match_tol)
+    recs, un = ap[0, "threshold"]
+    head = summarise([x for x in recs if x["kind"] in TCP])
+    costs = [x["cost_s"] for x in recs] + [x["cost_s"] for x in sc_recs]
+    return {
+        "position_rmse_m": head.get("position_rmse_m"),
+        "change_time_error_s": head.get("change_time_error_s"),
+        "position_rmse_reduction": head.get("position_rmse_reduction"),
+        "cost_per_mcp_ms": {"mean": 1e3 * float(np.mean(costs)), "median": 1e3 * float(np.median(costs))},
+        "headline": "airport flights (thesis airport), TCP MCPs (turn start, climb/descent start and end), "
+                    "true change at the threshold crossing",
+        "airport": {**ap_info, "unmatched_mcps": un, **breakdown(recs)},
+        "airport_onset_truth": {"unmatched_mcps": ap[0, "onset"][1], **breakdown(ap[0, "onset"][0])},
+        "airport_filter_velocity_noise": {"velocity_white_var": cfg.estimator.h_meas.white_var[1],
+                                          "threshold": {"unmatched_mcps": ap[1, "threshold"][1],
+                                                        **breakdown(ap[1, "threshold"][0])},
+                                          "onset": {"unmatched_mcps": ap[1, "onset"][1],
+                                                    **breakdown(ap[1, "onset"][0])}},
+        "airport_session1_default": {"config": "horizontal_method='evidence', vertical not refined",
+                                     "threshold": breakdown(ap[2, "threshold"][0]),
+                                     "onset": breakdown(ap[2, "onset"][0])},
+        "airport_evidence_both_planes": {"config": "horizontal_method = vertical_method = 'evidence'",
+                                         "threshold": breakdown(ap[3, "threshold"][0]),
+                                         "onset": breakdown(ap[3, "onset"][0])},
+        "scenarios": {"unmatched_mcps": sc_un, "runs_per_scenario": sz["n_runs"], **sc_per, **breakdown(sc_recs)},
+        "nav_state_spread_test_flights_kmeans": nav_state_spread(p3, rng),
+        "hybrid": run_hybrid(rng, cfg, sz["n_hybrid"], sz["max_leaves"]),
+        "config": {"refine_planes": list(cfg.refine_planes), "vertical_method": cfg.vertical_method,
+                   "horizontal_method": cfg.horizontal_method,
+                   "turn_rate_q": list(np.atleast_1d(cfg.turn_rate_q).astype(float)),
+                   "rate_model": cfg.rate_model, "rate_q": list(np.atleast_1d(cfg.rate_q).astype(float)),
+                   "lag_s": cfg.lag_s, "search_before_s": cfg.search_before_s, "search_after_s": cfg.search_after_s,
+                   "lead_s": cfg.lead_s, "estimate": cfg.estimate, "regularization": cfg.regularization,
+                   "velocity_white_var": cfg.velocity_white_var, "match_tol_s": match_tol},
+    }
+
+
+def print_table(out: dict) -> None:
+    """Filtered vs smoothed, side by side (the INTERFACES.md keys and the MCP counts)."""
+    rows = [("position RMS, TCP MCPs [m]", "position_rmse_m"), ("change-time RMS error [s]", "change_time_error_s"),
+            ("prediction RMS at 120 s [m]", "prediction_rmse_m_120s"),
+            ("prediction RMS at 200 s [m]", "prediction_rmse_m_200s")]
+    fmt = lambda v: "—" if v is None else f"{v:,.1f}"  # noqa: E731
+    print(f"MCPs filtered vs smoothed ({out['size']} run, seed {out['seed']}, {out['wall_s']:.0f} s)")
+    print(f"{'':32s}{'filtered':>12s}{'smoothed':>12s}")
+    for label, key in rows:
+        if isinstance(out.get(key), dict):
+            print(f"{label:32s}{fmt(out[key]['filtered']):>12s}{fmt(out[key]['smoothed']):>12s}")
+    if "airport" in out:
+        tcp = out["airport"]["tcp"]
+        print(f"airport: {out['airport']['n_flights']} flights, {tcp['n']} TCP MCPs matched, "
+              f"{out['airport']['unmatched_mcps']} unmatched; smoothing {out['cost_per_mcp_ms']['mean']:.1f} ms "
+              "per MCP")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="fewer runs and flights")
+    size = ap.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="fewer runs and flights (minutes)")
+    size.add_argument("--smoke", action="store_true", help="the smallest run (tests)")
     ap.add_argument("--json", type=str, default=None, help="write the results here")
     ap.add_argument("--seed", type=int, default=20140608)
     ap.add_argument("--match-tol", type=float, default=10.0, help="MCP ↔ true change matching tolerance, s")
@@ -392,77 +468,28 @@ def main(argv=None):
     ap.add_argument("--learn-from", choices=("complying", "all"), default="complying",
                     help="training flights of the navigation models (prediction part)")
     args = ap.parse_args(argv)
-    rng = np.random.default_rng(args.seed)
-    n_runs = 20 if args.quick else 100
-    n_ops, n_random = (10, 10) if args.quick else (60, 60)
-    n_hyb = 5 if args.quick else 40
-    cfg = SmootherConfig()
-    cfg_filter_r = replace(cfg, velocity_white_var=None)
-    # session 1's default: τ by the IMM-mode graphs' evidence horizontally, vertical MCPs smoothed at k_c
-    cfg_session1 = replace(cfg, horizontal_method="evidence", refine_planes=("horizontal",))
-    cfg_evidence = replace(cfg, horizontal_method="evidence", vertical_method="evidence")  # τ by evidence, both
+    size = "smoke" if args.smoke else "quick" if args.quick else "full"
+    sz = SIZES[size]
     t0 = time.perf_counter()
-    out = {"quick": bool(args.quick), "seed": args.seed, "only": args.only, "wall_s": None,
+    out = {"quick": bool(args.quick), "size": size, "seed": args.seed, "only": args.only, "wall_s": None,
            "machine": {"python": sys.version.split()[0], "platform": platform.platform()}}
     if args.only in ("all", "mcp"):
-        sc_recs, sc_un, sc_per = run_scenarios(rng, cfg, n_runs, args.match_tol)
-        ap, p3, ap_info = run_airport(rng, [cfg, cfg_filter_r, cfg_session1, cfg_evidence], n_ops, n_random,
-                                       args.match_tol)
-        recs, un = ap[0, "threshold"]
-        head = summarise([x for x in recs if x["kind"] in TCP])
-        costs = [x["cost_s"] for x in recs] + [x["cost_s"] for x in sc_recs]
-        out.update({
-            "position_rmse_m": head.get("position_rmse_m"),
-            "change_time_error_s": head.get("change_time_error_s"),
-            "position_rmse_reduction": head.get("position_rmse_reduction"),
-            "cost_per_mcp_ms": {"mean": 1e3 * float(np.mean(costs)), "median": 1e3 * float(np.median(costs))},
-            "headline": "airport flights (thesis airport), TCP MCPs (turn start, climb/descent start and end), "
-                        "true change at the threshold crossing",
-            "airport": {**ap_info, "unmatched_mcps": un, **breakdown(recs)},
-            "airport_onset_truth": {"unmatched_mcps": ap[0, "onset"][1], **breakdown(ap[0, "onset"][0])},
-            "airport_filter_velocity_noise": {"velocity_white_var": cfg.estimator.h_meas.white_var[1],
-                                              "threshold": {"unmatched_mcps": ap[1, "threshold"][1],
-                                                            **breakdown(ap[1, "threshold"][0])},
-                                              "onset": {"unmatched_mcps": ap[1, "onset"][1],
-                                                        **breakdown(ap[1, "onset"][0])}},
-            "airport_session1_default": {"config": "horizontal_method='evidence', vertical not refined",
-                                         "threshold": breakdown(ap[2, "threshold"][0]),
-                                         "onset": breakdown(ap[2, "onset"][0])},
-            "airport_evidence_both_planes": {"config": "horizontal_method = vertical_method = 'evidence'",
-                                             "threshold": breakdown(ap[3, "threshold"][0]),
-                                             "onset": breakdown(ap[3, "onset"][0])},
-            "scenarios": {"unmatched_mcps": sc_un, "runs_per_scenario": n_runs, **sc_per, **breakdown(sc_recs)},
-            "nav_state_spread_test_flights_kmeans": nav_state_spread(p3, rng),
-            "hybrid": run_hybrid(rng, cfg, n_hyb, 64),
-            "config": {"refine_planes": list(cfg.refine_planes), "vertical_method": cfg.vertical_method,
-                       "horizontal_method": cfg.horizontal_method,
-                       "turn_rate_q": list(np.atleast_1d(cfg.turn_rate_q).astype(float)),
-                       "rate_model": cfg.rate_model, "rate_q": list(np.atleast_1d(cfg.rate_q).astype(float)),
-                       "lag_s": cfg.lag_s, "search_before_s": cfg.search_before_s, "search_after_s": cfg.search_after_s,
-                       "lead_s": cfg.lead_s, "estimate": cfg.estimate, "regularization": cfg.regularization,
-                       "velocity_white_var": cfg.velocity_white_var, "match_tol_s": args.match_tol},
-        })
-    missing = prediction_status()
-    if args.only == "mcp":
-        pass
-    elif missing:
-        out["prediction"] = {"absent": "prediction_rmse_m_200s needs the learned model and the intent-prediction "
-                                       "path; missing: " + ", ".join(missing)}
-    else:
-        n_tr, n_te = (40, 10) if args.quick else (150, 40)
+        out.update(run_mcp_accuracy(np.random.default_rng(args.seed), sz, args.match_tol))
+    if args.only in ("all", "prediction"):
         # its own stream, so that --only prediction draws the same flights as the full run
-        lp = run_learning_and_prediction(np.random.default_rng([args.seed, 1]), n_tr, n_te,
-                                         learn_from=args.learn_from)
+        lp = run_learning_and_prediction(np.random.default_rng([args.seed, 1]), *sz["prediction"],
+                                         learn_from=args.learn_from, learner_overrides=sz["learner"])
         out["prediction_rmse_m_200s"] = lp["prediction_rmse_m_200s"]
         out["prediction_rmse_m_120s"] = lp["prediction_rmse_m_120s"]
         out["nav_state_spread"] = lp["nav_state_spread"]
         out["prediction"] = lp
     out["wall_s"] = time.perf_counter() - t0
-    txt = json.dumps(out, indent=2)
-    print(txt)
+    print_table(out)
     if args.json:
-        with open(args.json, "w") as f:
-            f.write(txt + "\n")
+        write_json(args.json, out, indent=2)
+        print(f"wrote {args.json}")
+    else:
+        print(dumps(out, indent=2))
     return out
 
 
