@@ -63,10 +63,23 @@ labels (TrajAir, real ADS-B) [choose]:
   (stopping early when the kept set no longer changes). The kept flights per round go into
   ``learner["self_training"]``.
 
-``match_gate_sigma`` (None: the thesis's alg. 2) is written into the model file's ``learner``
-record (:data:`hier_intent.inference.matching.MATCH_GATE_KEY`); online inference then matches an MCP only
-within that many σ of a state (:func:`hier_intent.inference.matching.match_gate_log_q0`). It does not change
-the learning (the training labels are alg. 2's, ungated).
+**Presets** (``preset``, :data:`LEARNER_PRESETS`). The defaults are the project's recommended
+settings (``"recommended"``: k = 11 / 20 / 20, 8 exit states, 16 entry points at 3 σ, chosen on
+validation data, docs/navigation_model.md); ``preset="thesis"`` gives the thesis's configuration
+(k = 11 / 7 / 6, no exit or entry states). Explicit arguments override the preset.
+
+**What the model file records for inference.** The estimator configuration the MCPs were
+extracted with (its noise estimated from the training data when not given,
+:data:`hier_intent.inference.config.ESTIMATOR_KEY`), the observation rules (``warmup_s``,
+``include_at_start``, ``goal_rules``), the preset and its online-inference matching settings
+(``inference``, :class:`hier_intent.inference.config.MatchingConfig`: the gate
+:data:`hier_intent.inference.matching.MATCH_GATE_KEY` — an MCP matches a state only within that
+many σ, :func:`hier_intent.inference.matching.match_gate_log_q0` —, the no-history rule, the start
+states, the distance-term ceiling) and the learned entry points.
+:meth:`hier_intent.inference.config.IntentConfig.from_model` restores them, so a model is inferred
+with the estimator and rules it was learned with, on any batch of flights. The matching settings
+do not change the learning (the training labels are alg. 2's, ungated), except the classification
+of ``behavior_filter="self-training"``.
 
 **Entry points** (``entry_points=k``; None: none). Where complying tracks *start* (first report:
 arrivals entering the airspace, departures on the runway) is clustered like the exit events
@@ -116,6 +129,7 @@ from hier_intent.navigation import EXIT_PREFIX, EXIT_STATES_KEY, NavigationModel
 from hier_intent.inference.extraction import (
     GoalEventRules,
     MCPTable,
+    estimator_config_for,
     extract_mcps,
     label_mcps,
     mcp_sequences,
@@ -126,7 +140,7 @@ from .baum_welch import BaumWelchHMM, prune_transitions
 from .clustering import TCP_KINDS, NavigationStateClustering, exit_navigation_states
 
 __all__ = ["NavigationModelLearner", "observation_start", "subset_table", "exit_events", "track_starts", "METHODS",
-           "BEHAVIOR_FILTERS"]
+           "BEHAVIOR_FILTERS", "LEARNER_PRESETS", "PRESET_PARAMS", "FROM_PRESET"]
 
 METHODS = ("em", "pyro-map", "pyro-vi")
 #: ``behavior_filter`` values of :class:`NavigationModelLearner`.
@@ -275,6 +289,28 @@ def _vi_structure(mean, lower, support, startprob, emission, seqs):
         n_restored += 1
 
 
+#: Value of a :class:`NavigationModelLearner` parameter that takes its preset's value.
+FROM_PRESET = "preset"
+
+#: Learning settings of the presets (:class:`NavigationModelLearner` ``preset``); the matching
+#: settings recorded for online inference are :meth:`hier_intent.inference.config.MatchingConfig.preset`.
+LEARNER_PRESETS = {
+    # the project's settings (docs/navigation_model.md; chosen on validation sets of separate simulations):
+    # k per kind: the thesis's 11 turn starts; 20 climb/descent starts and 20 level-offs — learned
+    # from complying flights only, the vertical kinds' within-cluster distance keeps falling to
+    # k = 20; TPR at FPR ≤ 0.05 (τ_cl = 0) 0.64 with 11/20/20 vs 0.61 with the thesis's 11/7/6.
+    # Exit states k = 8 (the departure directions): val400 TPR 0.759 → 0.831. Entry points k = 16
+    # within 3 σ: validation TPR 0.822 → 0.873.
+    "recommended": {"n_clusters": {TCPKind.TURN_START: 11, TCPKind.CLIMB_DESCENT_START: 20,
+                                   TCPKind.CLIMB_DESCENT_END: 20},
+                    "exit_states": 8, "entry_points": 16, "entry_gate_sigma": 3.0},
+    # the thesis: k = 11 / 7 / 6 (§4.2), no exit states, no entry points
+    "thesis": {"n_clusters": "thesis", "exit_states": None, "entry_points": None, "entry_gate_sigma": 3.0},
+}
+#: The parameters :data:`LEARNER_PRESETS` sets (plus ``inference``: the recorded matching settings).
+PRESET_PARAMS = ("n_clusters", "exit_states", "entry_points", "entry_gate_sigma", "inference")
+
+
 class NavigationModelLearner(BaseEstimator):
     """Learn a :class:`hier_intent.navigation.NavigationModel` from tracks (module docstring).
 
@@ -283,7 +319,14 @@ class NavigationModelLearner(BaseEstimator):
     airport : Airport or str
     rng : numpy.random.Generator or int
         Randomness of k-means (and of VI). An int is a seed (recorded in the model file).
-    n_clusters : "thesis", "auto" or dict {TCPKind: k}
+    preset : "recommended" or "thesis"
+        The settings every parameter left at ``"preset"`` takes (:data:`LEARNER_PRESETS`):
+        ``"recommended"`` (default) — the project's settings, chosen on validation data
+        (k = 11 / 20 / 20, 8 exit states, 16 entry points at 3 σ, and the recommended matching
+        settings for online inference); ``"thesis"`` — the thesis's configuration (k = 11 / 7 / 6,
+        no exit states, no entry points, the thesis's alg. 2). Explicit arguments override it.
+        Recorded in the model file (``learner["preset"]``).
+    n_clusters : "thesis", "auto", dict {TCPKind: k} or "preset"
         :class:`NavigationStateClustering`.
     method : "em", "pyro-map" or "pyro-vi"
     prune_threshold : float
@@ -295,7 +338,10 @@ class NavigationModelLearner(BaseEstimator):
     tol, max_iter : float, int
         Baum–Welch convergence (:class:`BaumWelchHMM`).
     estimator_config : EstimatorConfig, optional
-        Default :func:`hier_intent.inference.extraction.estimator_config_for` of the data.
+        Default :func:`hier_intent.inference.extraction.estimator_config_for` of the data (its noise
+        estimated from the training data). Recorded in the model file
+        (:data:`hier_intent.inference.config.ESTIMATOR_KEY`), so online inference
+        (:meth:`hier_intent.inference.config.IntentConfig.from_model`) runs the same estimator on any batch.
     n_jobs : int or None
         Worker processes of the MCP extraction (None: every core).
     include_at_start : bool
@@ -318,33 +364,30 @@ class NavigationModelLearner(BaseEstimator):
     self_training_min_share : float
         A flight is kept when at least this share of its reports is classified complying.
     self_training_params : dict
-        ``p_cl_min``, ``tau_cl`` of the classification (default 1e-4, 10 s).
-    match_gate_sigma : float or None
-        Matching gate recorded for online inference (module docstring; None: thesis alg. 2).
-    no_history_resets : bool or None
-        Alg. 4's k_man = 0 while there is no valid history, recorded for online inference
-        (:data:`hier_intent.inference.matching.NO_HISTORY_KEY`; None: not recorded, the tracker's default).
-    start_state_min : float or None
-        π_start of the classifier's start-of-track pseudo-observation, recorded for online
-        inference (:data:`hier_intent.inference.matching.START_STATES_KEY`; None: not recorded, the thesis).
-    q_dist_sd_max_m : float or None
-        Ceiling of σ_h in Q1's distance term, recorded for online inference
-        (:data:`hier_intent.inference.matching.DIST_SD_MAX_KEY`; None: not recorded, the thesis).
-    exit_states : int or None
+        ``p_cl_min``, ``tau_cl`` of the classification (default: :class:`~hier_intent.inference.classifier.ClassifierParams`).
+    inference : MatchingConfig, dict or "preset"
+        The online-inference matching settings recorded in the model file for
+        :meth:`hier_intent.inference.config.IntentConfig.from_model` (gate, no-history rule, start
+        states, distance-term ceiling: :class:`hier_intent.inference.config.MatchingConfig`; a dict
+        overrides single fields of the preset's). Inference-only: they do not change the learning,
+        except the classification of ``"self-training"``, which runs the model as inference will.
+    exit_states : int, None or "preset"
         k of the learned exit states (module docstring, "Exit states"; None: none, the thesis).
         Needs the reports or tracks (not an MCPTable).
     exit_min_range_frac : float
         A track ends in an exit when its last report lies at ≥ this fraction of the airport's
         ``airspace_radius_m`` from the airport and flies outbound (radial speed > 0).
-    entry_points : int or None
+    entry_points : int, None or "preset"
         k of the learned track-start points (module docstring, "Entry points"; None: none — the
         start-of-track pseudo-observation applies wherever a track starts). Needs the reports or
         tracks.
-    entry_gate_sigma : float
+    entry_gate_sigma : float or "preset"
         g: a track starts at an entry point when Δh²/σ_h² + Δz²/σ_v² ≤ g² for one of them.
 
     Attributes
     ----------
+    settings_ : dict
+        The resolved values of :data:`PRESET_PARAMS` (``inference``: a MatchingConfig).
     model_ : NavigationModel
     mcps_ : MCPTable
     clustering_ : NavigationStateClustering
@@ -375,7 +418,7 @@ class NavigationModelLearner(BaseEstimator):
         Per round of ``"self-training"``: ``n_flights`` kept, ``changed`` (empty otherwise).
     """
 
-    def __init__(self, airport, rng, n_clusters="thesis", method: str = "em",
+    def __init__(self, airport, rng, preset: str = "recommended", n_clusters=FROM_PRESET, method: str = "em",
                  prune_threshold: float = 1e-6, n_init: int = 10, k_max: int = 20,
                  tol: float = 1e-4, max_iter: int = 100, estimator_config=None, n_jobs: int | None = 1,
                  include_at_start: bool = False, warmup_s: float = 10.0,
@@ -383,13 +426,11 @@ class NavigationModelLearner(BaseEstimator):
                  vi_support: float = 0.01, vi_steps: int = 500, map_steps: int = 200,
                  progress: bool = False, behavior_filter: str | None = None, self_training_iter: int = 2,
                  self_training_min_share: float = 0.5, self_training_params: dict | None = None,
-                 match_gate_sigma: float | None = None, no_history_resets: bool | None = None,
-                 map_pruned: str = "em", start_state_min: float | None = None,
-                 q_dist_sd_max_m: float | None = None, exit_states: int | None = None,
-                 exit_min_range_frac: float = 0.5, entry_points: int | None = None,
-                 entry_gate_sigma: float = 3.0):
+                 inference=FROM_PRESET, map_pruned: str = "em", exit_states=FROM_PRESET,
+                 exit_min_range_frac: float = 0.5, entry_points=FROM_PRESET, entry_gate_sigma=FROM_PRESET):
         self.airport = airport
         self.rng = rng
+        self.preset = preset
         self.n_clusters = n_clusters
         self.method = method
         self.prune_threshold = prune_threshold
@@ -410,10 +451,7 @@ class NavigationModelLearner(BaseEstimator):
         self.self_training_iter = self_training_iter
         self.self_training_min_share = self_training_min_share
         self.self_training_params = self_training_params
-        self.match_gate_sigma = match_gate_sigma
-        self.no_history_resets = no_history_resets
-        self.start_state_min = start_state_min
-        self.q_dist_sd_max_m = q_dist_sd_max_m
+        self.inference = inference
         self.map_pruned = map_pruned
         self.exit_states = exit_states
         self.exit_min_range_frac = exit_min_range_frac
@@ -430,6 +468,34 @@ class NavigationModelLearner(BaseEstimator):
 
     def _airport(self) -> Airport:
         return load_airport(self.airport) if isinstance(self.airport, str) else self.airport
+
+    def resolved_settings(self) -> dict:
+        """The values of :data:`PRESET_PARAMS`: each explicit argument, else the preset's.
+
+        Raises
+        ------
+        ValueError
+            An unknown preset or an invalid ``inference``.
+        """
+        from hier_intent.inference.config import MatchingConfig
+
+        if self.preset not in LEARNER_PRESETS:
+            raise ValueError(f"preset must be one of {', '.join(LEARNER_PRESETS)}, got {self.preset!r}")
+        out = dict(LEARNER_PRESETS[self.preset])
+        for name in PRESET_PARAMS[:-1]:
+            v = getattr(self, name)
+            if not (isinstance(v, str) and v == FROM_PRESET):
+                out[name] = v
+        inf = self.inference
+        base = MatchingConfig.preset(self.preset)
+        if isinstance(inf, str) and inf == FROM_PRESET:
+            inf = base
+        elif isinstance(inf, dict):
+            inf = replace(base, **inf)
+        elif not isinstance(inf, MatchingConfig):
+            raise ValueError(f"inference must be a MatchingConfig, a dict of its fields or 'preset', got {inf!r}")
+        out["inference"] = inf
+        return out
 
     def _fit_em(self, seqs, S, O0):
         return BaumWelchHMM(S, tol=self.tol, max_iter=self.max_iter, prune_threshold=self.prune_threshold,
@@ -453,59 +519,16 @@ class NavigationModelLearner(BaseEstimator):
         Raises
         ------
         ValueError
-            Unknown method, data of another airport, no MCPs, too few MCPs for the requested k.
+            Unknown method or preset, data of another airport, no MCPs, too few MCPs for the
+            requested k, exit states or entry points (the recommended preset's) from an MCPTable.
         """
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
-        if not (self.prune_threshold is not None and 0.0 < float(self.prune_threshold) < 1.0):
-            raise ValueError(f"prune_threshold must be in (0, 1), got {self.prune_threshold}")
-        if self.map_pruned not in ("em", "pyro"):
-            raise ValueError(f'map_pruned must be "em" or "pyro", got {self.map_pruned!r}')
-        if self.behavior_filter not in BEHAVIOR_FILTERS:
-            raise ValueError(f"behavior_filter must be one of {BEHAVIOR_FILTERS}, got {self.behavior_filter!r}")
-        from hier_intent.inference.matching import distance_var_h, match_gate_log_q0, start_state_mask
-
-        match_gate_log_q0(self.match_gate_sigma)  # validate
-        start_state_mask(np.zeros(1), self.start_state_min)
-        distance_var_h(np.zeros(1), self.q_dist_sd_max_m)
-        st = self.behavior_filter == "self-training"
-        if st:
-            if not isinstance(data, pd.DataFrame):
-                raise ValueError("behavior_filter='self-training' needs the reports table (it classifies every report)")
-            if int(self.self_training_iter) < 1 or not (0.0 < float(self.self_training_min_share) <= 1.0):
-                raise ValueError("self_training_iter must be ≥ 1 and self_training_min_share in (0, 1]")
-        if self.exit_states is not None:
-            if isinstance(data, MCPTable):
-                raise ValueError("exit_states needs the reports or tracks (the last report of each flight), "
-                                 "not an MCPTable")
-            if int(self.exit_states) < 1 or not (0.0 < float(self.exit_min_range_frac) <= 1.0):
-                raise ValueError("exit_states must be ≥ 1 and exit_min_range_frac in (0, 1]")
-        if self.entry_points is not None:
-            if isinstance(data, MCPTable):
-                raise ValueError("entry_points needs the reports or tracks (the first report of each flight), "
-                                 "not an MCPTable")
-            if int(self.entry_points) < 1 or not float(self.entry_gate_sigma) > 0:
-                raise ValueError("entry_points must be ≥ 1 and entry_gate_sigma > 0")
+        self.settings_ = self._check(data)
         rng, seed = self._generator()
         ap = self._airport()
-        self.exit_events_ = (None if self.exit_states is None
-                             else exit_events(data, ap, float(self.exit_min_range_frac)))
-        self.entry_points_ = None
-        if self.entry_points is not None:
-            first = track_starts(data)
-            ent, _ = exit_navigation_states(first, int(self.entry_points), rng, n_init=self.n_init, prefix="entry_")
-            self.entry_points_ = {"k": int(self.entry_points), "gate_sigma": float(self.entry_gate_sigma),
-                         "n_tracks": int(len(first)), "mean_m": [[float(v) for v in e.mean] for e in ent],
-                         "var_h_m2": [float(e.var_h) for e in ent], "var_v_m2": [float(e.var_v) for e in ent]}
+        self._learn_track_ends(data, ap, rng)
         timings = {}
         t0 = time.perf_counter()
-        if isinstance(data, MCPTable):
-            if data.airport != ap.name:
-                raise ValueError(f"the MCP table is for airport {data.airport}, not {ap.name}")
-            table = data
-        else:
-            table = extract_mcps(data, ap, config=self.estimator_config, n_jobs=self.n_jobs,
-                                 progress=self.progress, rules=self.goal_rules, warmup_s=self.warmup_s)
+        table, self.estimator_ = self._extract(data, ap)
         timings["extraction"] = time.perf_counter() - t0
         all_flights = [str(f) for f in table.flights["flight_id"]]
         kept = all_flights
@@ -524,35 +547,99 @@ class NavigationModelLearner(BaseEstimator):
             rec["goal_event_filter"] = {"n_flights_all": len(all_flights), "n_flights_kept": len(kept)}
             self.model_ = replace(self.model_, learner=rec)
             self.mcps_ = table
-        if st:
-            t0 = time.perf_counter()
-            rounds.append({"round": 0, "n_flights": len(kept), "changed": len(kept) < len(all_flights),
-                           "start": "goal-event flights" if len(kept) < len(all_flights) else "every flight"})
-            for r in range(int(self.self_training_iter)):
-                share = self._complying_share(data)
-                new = sorted(share.index[share >= float(self.self_training_min_share)])
-                changed = set(new) != set(kept)
-                rounds.append({"round": r + 1, "n_flights": len(new), "changed": bool(changed)})
-                if not new:
-                    raise ValueError("self-training: no training flight is classified complying")
-                if not changed:
-                    break
-                kept = new
-                self._fit_table(subset_table(table, kept), ap, rng, seed, description, timings)
-            timings["self_training"] = time.perf_counter() - t0
-            rec = dict(self.model_.learner)
-            rec["self_training"] = {"rounds": rounds, "min_share": float(self.self_training_min_share),
-                                    "params": self._st_params(), "n_flights_all": int(table.n_flights),
-                                    "n_flights_kept": len(kept)}
-            rec["timings_s"] = timings
-            self.model_ = replace(self.model_, learner=rec)
-            self.mcps_ = table
+        if self.behavior_filter == "self-training":
+            rounds = self._self_train(data, table, kept, all_flights, ap, rng, seed, description, timings)
         self.self_training_ = rounds
         self.timings_ = timings
         return self
 
+    def _check(self, data) -> dict:
+        """Validate the parameters against the data; the resolved settings (:meth:`resolved_settings`)."""
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if not (self.prune_threshold is not None and 0.0 < float(self.prune_threshold) < 1.0):
+            raise ValueError(f"prune_threshold must be in (0, 1), got {self.prune_threshold}")
+        if self.map_pruned not in ("em", "pyro"):
+            raise ValueError(f'map_pruned must be "em" or "pyro", got {self.map_pruned!r}')
+        if self.behavior_filter not in BEHAVIOR_FILTERS:
+            raise ValueError(f"behavior_filter must be one of {BEHAVIOR_FILTERS}, got {self.behavior_filter!r}")
+        st = self.resolved_settings()
+        if self.behavior_filter == "self-training":
+            if not isinstance(data, pd.DataFrame):
+                raise ValueError("behavior_filter='self-training' needs the reports table (it classifies every report)")
+            if int(self.self_training_iter) < 1 or not (0.0 < float(self.self_training_min_share) <= 1.0):
+                raise ValueError("self_training_iter must be ≥ 1 and self_training_min_share in (0, 1]")
+        hint = " (the preset's; pass exit_states=None / entry_points=None, or preset='thesis')"
+        if st["exit_states"] is not None:
+            if isinstance(data, MCPTable):
+                raise ValueError("exit_states needs the reports or tracks (the last report of each flight), "
+                                 "not an MCPTable" + ("" if self.exit_states != FROM_PRESET else hint))
+            if int(st["exit_states"]) < 1 or not (0.0 < float(self.exit_min_range_frac) <= 1.0):
+                raise ValueError("exit_states must be ≥ 1 and exit_min_range_frac in (0, 1]")
+        if st["entry_points"] is not None:
+            if isinstance(data, MCPTable):
+                raise ValueError("entry_points needs the reports or tracks (the first report of each flight), "
+                                 "not an MCPTable" + ("" if self.entry_points != FROM_PRESET else hint))
+            if int(st["entry_points"]) < 1 or not float(st["entry_gate_sigma"]) > 0:
+                raise ValueError("entry_points must be ≥ 1 and entry_gate_sigma > 0")
+        return st
+
+    def _learn_track_ends(self, data, ap: Airport, rng) -> None:
+        """Exit events (``exit_events_``) and the entry points (``entry_points_``) of the data."""
+        st = self.settings_
+        self.exit_events_ = (None if st["exit_states"] is None
+                             else exit_events(data, ap, float(self.exit_min_range_frac)))
+        self.entry_points_ = None
+        if st["entry_points"] is not None:
+            first = track_starts(data)
+            ent, _ = exit_navigation_states(first, int(st["entry_points"]), rng, n_init=self.n_init, prefix="entry_")
+            self.entry_points_ = {"k": int(st["entry_points"]), "gate_sigma": float(st["entry_gate_sigma"]),
+                                  "n_tracks": int(len(first)), "mean_m": [[float(v) for v in e.mean] for e in ent],
+                                  "var_h_m2": [float(e.var_h) for e in ent], "var_v_m2": [float(e.var_v) for e in ent]}
+
+    def _extract(self, data, ap: Airport):
+        """The MCP table of the data and the estimator configuration it was extracted with (None:
+        an MCPTable given without ``estimator_config``)."""
+        if isinstance(data, MCPTable):
+            if data.airport != ap.name:
+                raise ValueError(f"the MCP table is for airport {data.airport}, not {ap.name}")
+            return data, self.estimator_config
+        cfg = estimator_config_for(data) if self.estimator_config is None else self.estimator_config
+        table = extract_mcps(data, ap, config=cfg, n_jobs=self.n_jobs, progress=self.progress,
+                             rules=self.goal_rules, warmup_s=self.warmup_s)
+        return table, cfg
+
+    def _self_train(self, data, table, kept, all_flights, ap, rng, seed, description, timings) -> list:
+        """The rounds of ``behavior_filter="self-training"`` (module docstring); refits ``model_``."""
+        t0 = time.perf_counter()
+        rounds = [{"round": 0, "n_flights": len(kept), "changed": len(kept) < len(all_flights),
+                   "start": "goal-event flights" if len(kept) < len(all_flights) else "every flight"}]
+        for r in range(int(self.self_training_iter)):
+            share = self._complying_share(data)
+            new = sorted(share.index[share >= float(self.self_training_min_share)])
+            changed = set(new) != set(kept)
+            rounds.append({"round": r + 1, "n_flights": len(new), "changed": bool(changed)})
+            if not new:
+                raise ValueError("self-training: no training flight is classified complying")
+            if not changed:
+                break
+            kept = new
+            self._fit_table(subset_table(table, kept), ap, rng, seed, description, timings)
+        timings["self_training"] = time.perf_counter() - t0
+        rec = dict(self.model_.learner)
+        rec["self_training"] = {"rounds": rounds, "min_share": float(self.self_training_min_share),
+                                "params": self._st_params(), "n_flights_all": int(table.n_flights),
+                                "n_flights_kept": len(kept)}
+        rec["timings_s"] = timings
+        self.model_ = replace(self.model_, learner=rec)
+        self.mcps_ = table
+        return rounds
+
     def _st_params(self) -> dict:
-        p = {"p_cl_min": 1e-4, "tau_cl": 10.0}
+        from hier_intent.inference.classifier import ClassifierParams
+
+        d = ClassifierParams()
+        p = {"p_cl_min": d.p_cl_min, "tau_cl": d.tau_cl}
         p.update(dict(self.self_training_params or {}))
         return {k: float(v) for k, v in p.items()}
 
@@ -567,41 +654,43 @@ class NavigationModelLearner(BaseEstimator):
         comp = (rec["behavior"].to_numpy() == COMPLYING).astype(float)
         return pd.Series(comp, index=rec["flight_id"].astype(str).to_numpy()).groupby(level=0).mean()
 
-    def _fit_table(self, table: MCPTable, ap: Airport, rng, seed, description, timings) -> None:
-        """Clustering, labels and HMM on an MCP table (the body of :meth:`fit`)."""
-        # ---- states
-        t0 = time.perf_counter()
+    def _states(self, table: MCPTable, ap: Airport, rng):
+        """Navigation states: k-means of the TCP MCPs per kind, the airport's goal states and the
+        exit states; returns (clustering, states, exit indices, n exit events, table with the exit
+        events appended)."""
         tcp = table.tcp(self.include_at_start)
         if len(tcp) == 0:
             raise ValueError("no mode change points in the data: nothing to learn")
-        clustering = NavigationStateClustering(rng, n_clusters=self.n_clusters, k_max=self.k_max,
+        clustering = NavigationStateClustering(rng, n_clusters=self.settings_["n_clusters"], k_max=self.k_max,
                                                n_init=self.n_init)
         with threadpool_limits(limits=1):  # OpenMP k-means threads only spin on a shared machine
             clustering.fit(tcp[["east_m", "north_m", "alt_m"]].to_numpy(float), tcp["kind"].tolist())
         tcp_states = list(clustering.states_)
         states = tcp_states + goal_navigation_states(ap, start_index=len(tcp_states))
-        exit_idx, n_exit_events = [], 0
         ev = None
-        if self.exit_states is not None:
+        if self.settings_["exit_states"] is not None:
             ev = self.exit_events_
             ev = ev[ev["flight_id"].astype(str).isin(set(table.flights["flight_id"].astype(str)))]
-        if ev is not None and len(ev):  # no exiting flight: no exit states (recorded, n_events 0)
-            ex_states, ex_lab = exit_navigation_states(ev[["east_m", "north_m", "alt_m"]].to_numpy(float),
-                                                       int(self.exit_states), rng, start_index=len(states),
-                                                       n_init=self.n_init, prefix=EXIT_PREFIX)
-            names = np.array([x.name for x in ex_states], dtype=object)
-            ev = ev.assign(goal=names[ex_lab - len(states)])
-            exit_idx = [s.index for s in ex_states]
-            states = states + ex_states
-            n_exit_events = int(len(ev))
-            table = _with_exit_events(table, ev)
-        S = len(states)
-        timings["clustering"] = time.perf_counter() - t0
+        if ev is None or not len(ev):  # no exiting flight: no exit states (recorded, n_events 0)
+            return clustering, states, [], 0, table
+        ex_states, ex_lab = exit_navigation_states(ev[["east_m", "north_m", "alt_m"]].to_numpy(float),
+                                                   int(self.settings_["exit_states"]), rng, start_index=len(states),
+                                                   n_init=self.n_init, prefix=EXIT_PREFIX)
+        names = np.array([x.name for x in ex_states], dtype=object)
+        ev = ev.assign(goal=names[ex_lab - len(states)])
+        return (clustering, states + ex_states, [s.index for s in ex_states], int(len(ev)),
+                _with_exit_events(table, ev))
 
-        # ---- labels and sequences (model indices)
-        t0 = time.perf_counter()
-        seqs, fids = mcp_sequences(table, states, include_at_start=self.include_at_start,
-                                   return_flight_ids=True)
+    def _sequences(self, table: MCPTable, states) -> dict:
+        """Label sequences (alg. 2), the states the data reach and the start of O (module docstring).
+
+        Returns
+        -------
+        dict
+            ``seqs``, ``fids``, ``matched`` (rows with a label), ``unobserved_goals``, ``active``
+            (model indices in the fit), ``seqs_r`` (sequences re-indexed to the active states), ``O0``.
+        """
+        seqs, fids = mcp_sequences(table, states, include_at_start=self.include_at_start, return_flight_ids=True)
         if not seqs:
             raise ValueError("no flight has a matched observation: nothing to learn")
         rows = table.frame
@@ -611,91 +700,102 @@ class NavigationModelLearner(BaseEstimator):
         rows = rows[use]
         labels, _ = label_mcps(rows, states)
         matched = labels >= 0
-        observed = np.unique(np.concatenate(seqs))
-        goal_idx = [s.index for s in states if s.kind == TCPKind.GOAL]
-        unobserved_goals = [g for g in goal_idx if g not in set(observed.tolist())]
-        active = np.array([i for i in range(S) if i not in set(unobserved_goals)], dtype=np.int64)
+        observed = set(np.unique(np.concatenate(seqs)).tolist())
+        unobserved = [s.index for s in states if s.kind == TCPKind.GOAL and s.index not in observed]
+        S = len(states)
+        active = np.array([i for i in range(S) if i not in set(unobserved)], dtype=np.int64)
         remap = np.full(S, -1, dtype=np.int64)
         remap[active] = np.arange(active.size)
-        seqs_r = [remap[s] for s in seqs]
-        act_states = [states[i] for i in active]
         # re-index the active states 0..S'−1 for observation_start
-        act_states = [replace(s, index=k) for k, s in enumerate(act_states)]
+        act_states = [replace(states[i], index=k) for k, i in enumerate(active)]
         O0 = observation_start(rows[matched], remap[labels[matched]], act_states)
-        Sa = active.size
+        return {"seqs": seqs, "fids": fids, "matched": matched, "unobserved_goals": unobserved, "active": active,
+                "seqs_r": [remap[s] for s in seqs], "O0": O0}
 
-        # ---- HMM
-        em = None
-        vi_info = None
+    def _fit_hmm(self, seqs_r, Sa: int, O0, rng) -> dict:
+        """The HMM of ``method`` on the active states (module docstring, item 4).
+
+        Returns
+        -------
+        dict
+            ``pi0``, ``P``, ``B`` (dense), ``ll_full``, ``ll_pruned``, ``n_iter``, ``history``,
+            ``n_pruned``, ``converged``, ``iters``, ``hmm`` (the final fit), ``em`` (the EM fit of
+            ``pyro-vi`` / the pruned EM of ``pyro-map``), ``vi`` (``pyro-vi`` record, else None).
+        """
         if self.method == "em":
             hmm = self._fit_em(seqs_r, Sa, O0)
-            em = hmm
-            pi0, P, B = hmm.startprob_, hmm.transmat_.toarray(), hmm.emissionprob_.toarray()
-            ll_full, ll_pruned = hmm.loglik_full_, hmm.loglik_
-            n_iter, history = hmm.n_iter_, hmm.loglik_history_
-            n_pruned, converged = hmm.n_pruned_, hmm.converged_
-            iters = {"full": hmm.n_iter_full_, "pruned": hmm.n_iter_pruned_}
-        elif self.method == "pyro-map":
-            from .pyro_hmm import PyroMAPHMM
-            # phase 1 by Pyro MAP (fully connected); phase 2 (re-estimation on the pruned
-            # structure) by EM or, map_pruned="pyro", by Pyro MAP (module docstring).
-            hmm = PyroMAPHMM(Sa, prune_threshold=None, init_emissionprob=O0, n_steps=self.map_steps).fit(seqs_r)
-            P_full = hmm.transmat_.toarray()
-            pruned = prune_transitions(P_full, float(self.prune_threshold))
-            if self.map_pruned == "pyro":  # re-fit the sparse structure by Pyro MAP as well
-                m2 = PyroMAPHMM(Sa, prune_threshold=None, init_startprob=hmm.startprob_, init_transmat=pruned,
-                                init_emissionprob=hmm.emissionprob_.toarray(), n_steps=self.map_steps).fit(seqs_r)
-                pi0, P, B = m2.startprob_, m2.transmat_.toarray(), m2.emissionprob_.toarray()
-                ll_full, ll_pruned = hmm.loglik_, m2.loglik_
-                n_iter = len(hmm.loss_history_) + len(m2.loss_history_)
-                history = np.concatenate([-hmm.loss_history_, -m2.loss_history_])
-                n_pruned = int(np.count_nonzero(P_full) - pruned.nnz)
-                converged = len(m2.loss_history_) < int(self.map_steps)  # L-BFGS stopped before its budget
-                iters = {"map_loss_evaluations": len(hmm.loss_history_), "pruned_map": len(m2.loss_history_)}
-            else:
-                em2 = BaumWelchHMM(Sa, tol=self.tol, max_iter=self.max_iter, prune_threshold=None,
-                                   init_startprob=hmm.startprob_, init_transmat=pruned,
-                                   init_emissionprob=hmm.emissionprob_).fit(seqs_r)
-                pi0, P, B = em2.startprob_, em2.transmat_.toarray(), em2.emissionprob_.toarray()
-                ll_full, ll_pruned = hmm.loglik_, em2.loglik_
-                n_iter = len(hmm.loss_history_) + em2.n_iter_
-                history = np.concatenate([-hmm.loss_history_, em2.loglik_history_])
-                n_pruned, converged = int(np.count_nonzero(P_full) - pruned.nnz), em2.converged_
-                iters = {"map_loss_evaluations": len(hmm.loss_history_), "pruned_em": em2.n_iter_}
-                em = em2
-        else:  # pyro-vi
-            from .pyro_hmm import PyroVIHMM
-            em = self._fit_em(seqs_r, Sa, O0)
-            vi_seed = int(rng.integers(0, 2**63 - 1))
-            floor = 1e-10 / Sa  # no structural zero: VI decides which transitions the data support
-            P0 = np.maximum(em.transmat_full_, floor)
-            s0 = np.maximum(em.startprob_, floor)
-            hmm = PyroVIHMM(Sa, seed=vi_seed, n_steps=self.vi_steps, init_startprob=s0 / s0.sum(),
-                            init_transmat=P0 / P0.sum(axis=1, keepdims=True),
-                            init_emissionprob=em.emissionprob_.toarray()).fit(seqs_r)
-            P_mean = hmm.transmat_mean_
-            pi0, B = hmm.startprob_mean_, hmm.emissionprob_mean_
-            P, n_restored = _vi_structure(P_mean, hmm.transmat_interval_[0], float(self.vi_support), pi0, B,
-                                          seqs_r)
-            ll_full = hmm.loglik_
-            ll_pruned = float(log_likelihood(pi0, P, B, seqs_r).sum())
-            n_iter, history = em.n_iter_, em.loglik_history_
-            n_pruned = int(Sa * Sa - np.count_nonzero(P))
-            converged = em.converged_
-            iters = {"em_full": em.n_iter_full_, "em_pruned": em.n_iter_pruned_, "vi_steps": int(self.vi_steps)}
-            vi_info = {"em_log_likelihood_full": em.loglik_full_, "em_log_likelihood_pruned": em.loglik_,
-                       "support": float(self.vi_support), "elbo_final": float(hmm.elbo_history_[-1]),
-                       "n_kept": int(np.count_nonzero(P)), "n_restored": int(n_restored),
-                       "em_nnz": int(em.transmat_.nnz)}
-        timings["hmm"] = time.perf_counter() - t0
+            return {"pi0": hmm.startprob_, "P": hmm.transmat_.toarray(), "B": hmm.emissionprob_.toarray(),
+                    "ll_full": hmm.loglik_full_, "ll_pruned": hmm.loglik_, "n_iter": hmm.n_iter_,
+                    "history": hmm.loglik_history_, "n_pruned": hmm.n_pruned_, "converged": hmm.converged_,
+                    "iters": {"full": hmm.n_iter_full_, "pruned": hmm.n_iter_pruned_}, "hmm": hmm, "em": hmm,
+                    "vi": None}
+        if self.method == "pyro-map":
+            return self._fit_pyro_map(seqs_r, Sa, O0)
+        return self._fit_pyro_vi(seqs_r, Sa, O0, rng)
 
-        # ---- embed into the full state list (unobserved goals terminal)
+    def _fit_pyro_map(self, seqs_r, Sa: int, O0) -> dict:
+        """``pyro-map``: phase 1 by Pyro MAP (fully connected); phase 2 (re-estimation on the pruned
+        structure) by EM or, ``map_pruned="pyro"``, by Pyro MAP (module docstring)."""
+        from .pyro_hmm import PyroMAPHMM
+
+        hmm = PyroMAPHMM(Sa, prune_threshold=None, init_emissionprob=O0, n_steps=self.map_steps).fit(seqs_r)
+        P_full = hmm.transmat_.toarray()
+        pruned = prune_transitions(P_full, float(self.prune_threshold))
+        n_pruned = int(np.count_nonzero(P_full) - pruned.nnz)
+        if self.map_pruned == "pyro":  # re-fit the sparse structure by Pyro MAP as well
+            m2 = PyroMAPHMM(Sa, prune_threshold=None, init_startprob=hmm.startprob_, init_transmat=pruned,
+                            init_emissionprob=hmm.emissionprob_.toarray(), n_steps=self.map_steps).fit(seqs_r)
+            return {"pi0": m2.startprob_, "P": m2.transmat_.toarray(), "B": m2.emissionprob_.toarray(),
+                    "ll_full": hmm.loglik_, "ll_pruned": m2.loglik_,
+                    "n_iter": len(hmm.loss_history_) + len(m2.loss_history_),
+                    "history": np.concatenate([-hmm.loss_history_, -m2.loss_history_]), "n_pruned": n_pruned,
+                    "converged": len(m2.loss_history_) < int(self.map_steps),  # L-BFGS stopped before its budget
+                    "iters": {"map_loss_evaluations": len(hmm.loss_history_), "pruned_map": len(m2.loss_history_)},
+                    "hmm": hmm, "em": None, "vi": None}
+        em2 = BaumWelchHMM(Sa, tol=self.tol, max_iter=self.max_iter, prune_threshold=None,
+                           init_startprob=hmm.startprob_, init_transmat=pruned,
+                           init_emissionprob=hmm.emissionprob_).fit(seqs_r)
+        return {"pi0": em2.startprob_, "P": em2.transmat_.toarray(), "B": em2.emissionprob_.toarray(),
+                "ll_full": hmm.loglik_, "ll_pruned": em2.loglik_, "n_iter": len(hmm.loss_history_) + em2.n_iter_,
+                "history": np.concatenate([-hmm.loss_history_, em2.loglik_history_]), "n_pruned": n_pruned,
+                "converged": em2.converged_,
+                "iters": {"map_loss_evaluations": len(hmm.loss_history_), "pruned_em": em2.n_iter_},
+                "hmm": hmm, "em": em2, "vi": None}
+
+    def _fit_pyro_vi(self, seqs_r, Sa: int, O0, rng) -> dict:
+        """``pyro-vi``: EM, then VI from EM's fully connected estimate, the VI structure rule."""
+        from .pyro_hmm import PyroVIHMM
+
+        em = self._fit_em(seqs_r, Sa, O0)
+        vi_seed = int(rng.integers(0, 2**63 - 1))
+        floor = 1e-10 / Sa  # no structural zero: VI decides which transitions the data support
+        P0 = np.maximum(em.transmat_full_, floor)
+        s0 = np.maximum(em.startprob_, floor)
+        hmm = PyroVIHMM(Sa, seed=vi_seed, n_steps=self.vi_steps, init_startprob=s0 / s0.sum(),
+                        init_transmat=P0 / P0.sum(axis=1, keepdims=True),
+                        init_emissionprob=em.emissionprob_.toarray()).fit(seqs_r)
+        pi0, B = hmm.startprob_mean_, hmm.emissionprob_mean_
+        P, n_restored = _vi_structure(hmm.transmat_mean_, hmm.transmat_interval_[0], float(self.vi_support), pi0, B,
+                                      seqs_r)
+        vi = {"em_log_likelihood_full": em.loglik_full_, "em_log_likelihood_pruned": em.loglik_,
+              "support": float(self.vi_support), "elbo_final": float(hmm.elbo_history_[-1]),
+              "n_kept": int(np.count_nonzero(P)), "n_restored": int(n_restored), "em_nnz": int(em.transmat_.nnz)}
+        return {"pi0": pi0, "P": P, "B": B, "ll_full": hmm.loglik_,
+                "ll_pruned": float(log_likelihood(pi0, P, B, seqs_r).sum()), "n_iter": em.n_iter_,
+                "history": em.loglik_history_, "n_pruned": int(Sa * Sa - np.count_nonzero(P)),
+                "converged": em.converged_,
+                "iters": {"em_full": em.n_iter_full_, "em_pruned": em.n_iter_pruned_, "vi_steps": int(self.vi_steps)},
+                "hmm": hmm, "em": em, "vi": vi}
+
+    @staticmethod
+    def _embed(fit: dict, S: int, active, unobserved_goals, exit_idx):
+        """(π0, Π, O) on the full state list: unobserved goals and exit states terminal."""
         Pf = np.zeros((S, S))
-        Pf[np.ix_(active, active)] = P
+        Pf[np.ix_(active, active)] = fit["P"]
         Of = np.zeros((S, S))
-        Of[np.ix_(active, active)] = B
+        Of[np.ix_(active, active)] = fit["B"]
         pif = np.zeros(S)
-        pif[active] = pi0
+        pif[active] = fit["pi0"]
         for g in unobserved_goals:
             Pf[g, g] = 1.0
             Of[g, g] = 1.0
@@ -703,102 +803,117 @@ class NavigationModelLearner(BaseEstimator):
             Pf[e] = 0.0
             Pf[e, e] = 1.0
         Pf /= Pf.sum(axis=1, keepdims=True)  # exact rows (float round-off of the fits)
-        pif /= pif.sum()
+        return pif / pif.sum(), Pf, Of
 
-        summary = table.summary()
-        summary["training_flights"] = int(table.n_flights)
-        lengths = np.array([len(s) for s in seqs])
-        summary.update({
-            "source": description or "",
-            "sequences": int(len(seqs)), "observations": int(lengths.sum()),
-            "mean_sequence_length": float(lengths.mean()),
-            "unmatched_rows": int((~matched).sum()),
-            "at_start_excluded": int(table.frame["at_start"].sum()) if not self.include_at_start else 0,
-            "unobserved_goal_states": [states[g].name for g in unobserved_goals],
-            "extraction": table.config,
-        })
+    @staticmethod
+    def _vi_posterior(fit: dict, S: int, active, Pf) -> dict:
+        """``pyro-vi``: posterior s.d. and 90% interval of every stored transition (module docstring),
+        row i restricted to its kept set A: π_ij ~ Beta(α_ij, α_iA − α_ij), whose mean is the stored π_ij."""
+        P = fit["P"]
+        alpha = np.where(P > 0, fit["hmm"].transmat_concentration_, 0.0)
+        a_row = alpha.sum(axis=1, keepdims=True)
+        b_ = a_row - alpha
+        sd_a = np.sqrt(alpha * b_ / (a_row ** 2 * (a_row + 1.0)))
+        lo_a = np.where(P > 0, 1.0, 0.0)
+        hi_a = lo_a.copy()
+        two = (P > 0) & (b_ > 0)
+        lo_a[two] = beta_dist.ppf(0.05, alpha[two], b_[two])
+        hi_a[two] = beta_dist.ppf(0.95, alpha[two], b_[two])
+        full = []
+        for a in (sd_a, lo_a, hi_a):
+            x = np.zeros((S, S))
+            x[np.ix_(active, active)] = a
+            full.append(x)
+        csr = sp.csr_array(Pf)
+        csr.eliminate_zeros()
+        csr.sort_indices()
+        r = np.repeat(np.arange(S), np.diff(csr.indptr))
+        c = csr.indices
+        return {**fit["vi"], "transition_sd": full[0][r, c].tolist(),
+                "transition_interval_90": [full[1][r, c].tolist(), full[2][r, c].tolist()],
+                "layout": "aligned with transitions.data"}
+
+    def _record(self, fit: dict, clustering, seed, timings, states, exit_idx, n_exit_events, ap: Airport) -> dict:
+        """The model file's ``learner`` record (learning settings, fit diagnostics, and the inference
+        settings :meth:`hier_intent.inference.config.IntentConfig.from_model` reads)."""
+        from hier_intent import __version__
+        from hier_intent.inference.config import learner_record
+
+        nc = self.settings_["n_clusters"]
         learner = {
             "method": self.method, "seed": seed,
-            "n_clusters_requested": (self.n_clusters if isinstance(self.n_clusters, str)
-                                     else {TCPKind(k).value: int(v) for k, v in dict(self.n_clusters).items()}),
+            "n_clusters_requested": (nc if isinstance(nc, str) else {TCPKind(k).value: int(v) for k, v in dict(nc).items()}),
             "n_clusters": {k.value: int(v) for k, v in clustering.n_clusters_.items()},
             "auto_k": {k.value: int(v) for k, v in clustering.auto_k_.items()},
             "k_max": self.k_max, "n_init": int(self.n_init), "prune_threshold": float(self.prune_threshold),
-            "tol": self.tol, "max_iter": int(self.max_iter), "include_at_start": bool(self.include_at_start),
-            "warmup_s": float(self.warmup_s),
+            "tol": self.tol, "max_iter": int(self.max_iter),
             "matching": "thesis alg. 2 (log Q0 = log l_h + log l_v, states of the MCP's kind)",
-            "iterations": iters, "converged": converged, "n_pruned": int(n_pruned),
-            "log_likelihood_full": float(ll_full), "log_likelihood_pruned": float(ll_pruned),
-            "log_likelihood_history": [float(v) for v in np.asarray(history)],
+            "iterations": fit["iters"], "converged": fit["converged"], "n_pruned": int(fit["n_pruned"]),
+            "log_likelihood_full": float(fit["ll_full"]), "log_likelihood_pruned": float(fit["ll_pruned"]),
+            "log_likelihood_history": [float(v) for v in np.asarray(fit["history"])],
             "curve": {k.value: {"k": c["k"].tolist(), "mean_distance_m": c["mean_distance_m"].tolist()}
                       for k, c in clustering.curve_.items()},
-            "goal_rules": {k: (None if v is None else float(v)) for k, v in vars(self.goal_rules).items()},
             "timings_s": timings,
         }
-        from hier_intent.inference.matching import DIST_SD_MAX_KEY, MATCH_GATE_KEY, NO_HISTORY_KEY, START_STATES_KEY
-
-        if self.start_state_min is not None:
-            learner[START_STATES_KEY] = float(self.start_state_min)
-        if self.q_dist_sd_max_m is not None:
-            learner[DIST_SD_MAX_KEY] = float(self.q_dist_sd_max_m)
-        if self.match_gate_sigma is not None:
-            learner[MATCH_GATE_KEY] = float(self.match_gate_sigma)
-        if self.no_history_resets is not None:
-            learner[NO_HISTORY_KEY] = bool(self.no_history_resets)
+        matching = replace(self.settings_["inference"], entry_points=self.entry_points_)
+        learner.update(learner_record(self.estimator_, self.preset, self.warmup_s, self.include_at_start,
+                                      self.goal_rules, matching))
         learner["behavior_filter"] = self.behavior_filter
-        if getattr(self, "entry_points_", None) is not None:
-            from hier_intent.inference.matching import ENTRY_POINTS_KEY
-
-            learner[ENTRY_POINTS_KEY] = self.entry_points_
-        if self.exit_states is not None:
-            learner[EXIT_STATES_KEY] = {"names": [states[e].name for e in exit_idx], "k": int(self.exit_states),
+        if self.settings_["exit_states"] is not None:
+            learner[EXIT_STATES_KEY] = {"names": [states[e].name for e in exit_idx],
+                                        "k": int(self.settings_["exit_states"]),
                                         "min_range_frac": float(self.exit_min_range_frac),
                                         "min_range_m": float(self.exit_min_range_frac * ap.airspace_radius_m),
                                         "n_events": n_exit_events}
-        if self.method == "pyro-vi":
-            # posterior of each row restricted to its kept set A: entry j ~ Beta(α_ij, α_iA − α_ij),
-            # whose mean is the stored (renormalised) π_ij
-            alpha = np.where(P > 0, hmm.transmat_concentration_, 0.0)
-            a_row = alpha.sum(axis=1, keepdims=True)
-            b_ = a_row - alpha
-            sd_a = np.sqrt(alpha * b_ / (a_row ** 2 * (a_row + 1.0)))
-            lo_a = np.where(P > 0, 1.0, 0.0)
-            hi_a = lo_a.copy()
-            two = (P > 0) & (b_ > 0)
-            lo_a[two] = beta_dist.ppf(0.05, alpha[two], b_[two])
-            hi_a[two] = beta_dist.ppf(0.95, alpha[two], b_[two])
-            sd = np.zeros((S, S))
-            lo = np.zeros((S, S))
-            hi = np.zeros((S, S))
-            sd[np.ix_(active, active)] = sd_a
-            lo[np.ix_(active, active)] = lo_a
-            hi[np.ix_(active, active)] = hi_a
-            csr = sp.csr_array(Pf)
-            csr.eliminate_zeros()
-            csr.sort_indices()
-            r = np.repeat(np.arange(S), np.diff(csr.indptr))
-            c = csr.indices
-            vi_info.update({"transition_sd": sd[r, c].tolist(), "transition_interval_90": [
-                lo[r, c].tolist(), hi[r, c].tolist()], "layout": "aligned with transitions.data"})
-            learner["vi"] = vi_info
-        from hier_intent import __version__
         learner["package_version"] = __version__
+        return learner
+
+    def _summary(self, table: MCPTable, seq: dict, states, description) -> dict:
+        """The model file's ``data_summary``."""
+        summary = table.summary()
+        summary["training_flights"] = int(table.n_flights)
+        lengths = np.array([len(s) for s in seq["seqs"]])
+        summary.update({
+            "source": description or "",
+            "sequences": int(len(seq["seqs"])), "observations": int(lengths.sum()),
+            "mean_sequence_length": float(lengths.mean()),
+            "unmatched_rows": int((~seq["matched"]).sum()),
+            "at_start_excluded": int(table.frame["at_start"].sum()) if not self.include_at_start else 0,
+            "unobserved_goal_states": [states[g].name for g in seq["unobserved_goals"]],
+            "extraction": table.config,
+        })
+        return summary
+
+    def _fit_table(self, table: MCPTable, ap: Airport, rng, seed, description, timings) -> None:
+        """Clustering, labels and HMM on an MCP table (the body of :meth:`fit`); sets the fitted attributes."""
+        t0 = time.perf_counter()
+        clustering, states, exit_idx, n_exit_events, table = self._states(table, ap, rng)
+        S = len(states)
+        timings["clustering"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        seq = self._sequences(table, states)
+        active = seq["active"]
+        fit = self._fit_hmm(seq["seqs_r"], active.size, seq["O0"], rng)
+        timings["hmm"] = time.perf_counter() - t0
+        pif, Pf, Of = self._embed(fit, S, active, seq["unobserved_goals"], exit_idx)
+        learner = self._record(fit, clustering, seed, timings, states, exit_idx, n_exit_events, ap)
+        if self.method == "pyro-vi":
+            learner["vi"] = self._vi_posterior(fit, S, active, Pf)
         model = NavigationModel(states=states, transitions=sp.csr_array(Pf), initial=pif,
                                 observation=sp.csr_array(Of), airport=ap.name, learner=learner,
-                                data_summary=summary)
-
+                                data_summary=self._summary(table, seq, states, description))
         self.model_ = model
         self.mcps_ = table
         self.clustering_ = clustering
-        self.hmm_ = hmm
-        self.em_ = em if self.method == "pyro-vi" else None
+        self.hmm_ = fit["hmm"]
+        self.em_ = fit["em"] if self.method == "pyro-vi" else None
         self.active_states_ = active
-        self.sequences_ = seqs
-        self.sequence_flights_ = fids
-        self.loglik_full_ = float(ll_full)
-        self.loglik_pruned_ = float(ll_pruned)
-        self.loglik_history_ = np.asarray(history, float)
-        self.n_iter_ = int(n_iter)
+        self.sequences_ = seq["seqs"]
+        self.sequence_flights_ = seq["fids"]
+        self.loglik_full_ = float(fit["ll_full"])
+        self.loglik_pruned_ = float(fit["ll_pruned"])
+        self.loglik_history_ = np.asarray(fit["history"], float)
+        self.n_iter_ = int(fit["n_iter"])
         self.branching_factor_ = float(model.branching_factor)
         self.curve_ = clustering.curve_
         self.training_flights_ = [str(f) for f in table.flights["flight_id"]]

@@ -19,9 +19,9 @@ SEED = 5
 def learned():
     ap = load_airport("thesis")
     ds = simulate_dataset(ap, 20, 0, np.random.default_rng(SEED))
-    L = NavigationModelLearner(ap, rng=SEED, n_clusters={TCPKind.TURN_START: 6, TCPKind.CLIMB_DESCENT_START: 4,
+    L = NavigationModelLearner(ap, preset="thesis", rng=SEED, n_clusters={TCPKind.TURN_START: 6, TCPKind.CLIMB_DESCENT_START: 4,
                                                           TCPKind.CLIMB_DESCENT_END: 4},
-                               n_init=2, n_jobs=1, start_state_min=0.01, entry_points=3,
+                               n_init=2, n_jobs=1, inference={"start_state_min": 0.01}, entry_points=3,
                                entry_gate_sigma=3.0).fit(ds.reports)
     return ap, ds, L
 
@@ -47,7 +47,7 @@ def test_track_starts_and_record(learned, tmp_path):
     # every training track starts at one of its entry points
     assert at_entry_point(ModelArrays.from_model(m2), first).all()
     with pytest.raises(ValueError, match="first report"):
-        NavigationModelLearner(ap, rng=SEED, entry_points=2).fit(L.mcps_)
+        NavigationModelLearner(ap, preset="thesis", rng=SEED, entry_points=2).fit(L.mcps_)
 
 
 def test_at_entry_point_by_hand(learned):

@@ -60,7 +60,7 @@ def test_exit_navigation_states_clusters_and_spread():
 def learned():
     ap = load_airport("thesis")
     ds = simulate_dataset(ap, 24, 0, np.random.default_rng(SEED))
-    L = NavigationModelLearner(ap, rng=SEED, n_clusters={TCPKind.TURN_START: 6, TCPKind.CLIMB_DESCENT_START: 4,
+    L = NavigationModelLearner(ap, preset="thesis", rng=SEED, n_clusters={TCPKind.TURN_START: 6, TCPKind.CLIMB_DESCENT_START: 4,
                                                           TCPKind.CLIMB_DESCENT_END: 4},
                                n_init=2, n_jobs=1, exit_states=3).fit(ds.reports)
     return ap, ds, L
@@ -112,16 +112,16 @@ def test_exit_states_bad_input(learned):
     from hier_intent.inference.extraction import extract_mcps
     table = extract_mcps(ds.reports[ds.reports["flight_id"] == ds.reports["flight_id"].iloc[0]], ap)
     with pytest.raises(ValueError, match="MCPTable"):
-        NavigationModelLearner(ap, rng=SEED, exit_states=2).fit(table)
+        NavigationModelLearner(ap, preset="thesis", rng=SEED, exit_states=2).fit(table)
     with pytest.raises(ValueError, match="exit_states must be"):
-        NavigationModelLearner(ap, rng=SEED, exit_states=0).fit(ds.reports)
+        NavigationModelLearner(ap, preset="thesis", rng=SEED, exit_states=0).fit(ds.reports)
 
 
 def test_no_exiting_flight_gives_no_exit_states(learned):
     ap, ds, L = learned
     ev_f = set(exit_events(ds.reports, ap)["flight_id"].astype(str))
     rep = ds.reports[~ds.reports["flight_id"].astype(str).isin(ev_f)]
-    m = NavigationModelLearner(ap, rng=SEED, n_clusters={TCPKind.TURN_START: 4, TCPKind.CLIMB_DESCENT_START: 3,
+    m = NavigationModelLearner(ap, preset="thesis", rng=SEED, n_clusters={TCPKind.TURN_START: 4, TCPKind.CLIMB_DESCENT_START: 3,
                                                           TCPKind.CLIMB_DESCENT_END: 3},
                                n_init=1, exit_states=3).fit(rep).model_
     assert m.exit_states.size == 0 and m.learner[EXIT_STATES_KEY]["n_events"] == 0

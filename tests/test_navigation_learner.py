@@ -32,7 +32,7 @@ def data():
 @pytest.fixture(scope="module")
 def em_fit(data):
     ap, ds, table = data
-    return NavigationModelLearner(ap, rng=np.random.default_rng(SEED)).fit(table, description="test")
+    return NavigationModelLearner(ap, preset="thesis", rng=np.random.default_rng(SEED)).fit(table, description="test")
 
 
 def test_em_learner_end_to_end(data, em_fit, tmp_path):
@@ -83,7 +83,7 @@ def test_unobserved_goal_states_are_terminal(data, em_fit):
     g09 = m.state_index("threshold_09")
     keep = [f for f, s in zip(em_fit.sequence_flights_, em_fit.sequences_) if g09 not in s]
     sub = type(table)(table.frame[table.frame["flight_id"].isin(keep)], table.flights, table.airport, table.config)
-    L = NavigationModelLearner(ap, rng=1).fit(sub)
+    L = NavigationModelLearner(ap, preset="thesis", rng=1).fit(sub)
     assert "threshold_09" in L.model_.data_summary["unobserved_goal_states"]
     i = L.model_.state_index("threshold_09")
     assert L.model_.successors(i)[0].tolist() == [i]
@@ -91,24 +91,24 @@ def test_unobserved_goal_states_are_terminal(data, em_fit):
 
 def test_deterministic_given_the_seed(data, em_fit):
     ap, ds, table = data
-    again = NavigationModelLearner(ap, rng=np.random.default_rng(SEED)).fit(table, description="test")
+    again = NavigationModelLearner(ap, preset="thesis", rng=np.random.default_rng(SEED)).fit(table, description="test")
     a, b = em_fit.model_, again.model_
     assert (a.transitions != b.transitions).nnz == 0
     np.testing.assert_array_equal(a.means, b.means)
-    other = NavigationModelLearner(ap, rng=np.random.default_rng(SEED + 1)).fit(table)
+    other = NavigationModelLearner(ap, preset="thesis", rng=np.random.default_rng(SEED + 1)).fit(table)
     assert other.model_.n_states == a.n_states  # another k-means draw, same structure sizes
     # from reports (extraction inside) = from the extracted table
-    direct = NavigationModelLearner(ap, rng=np.random.default_rng(SEED), n_jobs=1).fit(ds.reports, "test")
+    direct = NavigationModelLearner(ap, preset="thesis", rng=np.random.default_rng(SEED), n_jobs=1).fit(ds.reports, "test")
     assert (direct.model_.transitions != a.transitions).nnz == 0
 
 
 def test_auto_k_and_explicit_k(data):
     ap, ds, table = data
-    L = NavigationModelLearner(ap, rng=2, n_clusters="auto").fit(table)
+    L = NavigationModelLearner(ap, preset="thesis", rng=2, n_clusters="auto").fit(table)
     assert L.clustering_.n_clusters_ == L.clustering_.auto_k_
     assert L.model_.learner["seed"] == 2
     k = {TCPKind.TURN_START: 4, TCPKind.CLIMB_DESCENT_START: 3, TCPKind.CLIMB_DESCENT_END: 2}
-    L = NavigationModelLearner(ap, rng=2, n_clusters=k).fit(table)
+    L = NavigationModelLearner(ap, preset="thesis", rng=2, n_clusters=k).fit(table)
     assert L.model_.n_states == 9 + len(ap.goal_states())
 
 
@@ -126,8 +126,8 @@ def tiny(data):
 
 def test_pyro_map_fit(data, tiny):
     ap = data[0]
-    em = NavigationModelLearner(ap, rng=3, n_clusters=SMALL_K, tol=1e-9, max_iter=3000).fit(tiny)
-    L = NavigationModelLearner(ap, rng=3, n_clusters=SMALL_K, method="pyro-map", map_steps=30).fit(tiny)
+    em = NavigationModelLearner(ap, preset="thesis", rng=3, n_clusters=SMALL_K, tol=1e-9, max_iter=3000).fit(tiny)
+    L = NavigationModelLearner(ap, preset="thesis", rng=3, n_clusters=SMALL_K, method="pyro-map", map_steps=30).fit(tiny)
     np.testing.assert_array_equal(L.model_.means, em.model_.means)  # same k-means draws
     # MAP (flat priors = maximum likelihood) climbs far above the uniform start, to a local
     # optimum near EM's (HMM likelihoods are multimodal: not necessarily the same one)
@@ -142,7 +142,7 @@ def test_pyro_map_fit(data, tiny):
 
 def test_pyro_vi_gives_a_sparse_supported_structure(data, tiny):
     ap = data[0]
-    L = NavigationModelLearner(ap, rng=3, n_clusters=SMALL_K, method="pyro-vi", vi_steps=40).fit(tiny)
+    L = NavigationModelLearner(ap, preset="thesis", rng=3, n_clusters=SMALL_K, method="pyro-vi", vi_steps=40).fit(tiny)
     m = L.model_
     vi = m.learner["vi"]
     assert len(vi["transition_sd"]) == m.transitions.nnz == len(vi["transition_interval_90"][0])
@@ -157,15 +157,15 @@ def test_pyro_vi_gives_a_sparse_supported_structure(data, tiny):
 def test_learner_bad_input(data):
     ap, ds, table = data
     with pytest.raises(ValueError, match="method"):
-        NavigationModelLearner(ap, rng=1, method="gibbs").fit(table)
+        NavigationModelLearner(ap, preset="thesis", rng=1, method="gibbs").fit(table)
     with pytest.raises(ValueError, match="rng"):
-        NavigationModelLearner(ap, rng=None).fit(table)
+        NavigationModelLearner(ap, preset="thesis", rng=None).fit(table)
     with pytest.raises(ValueError, match="airport"):
-        NavigationModelLearner("KBTP", rng=1).fit(table)
+        NavigationModelLearner("KBTP", rng=1, preset="thesis").fit(table)
     with pytest.raises(ValueError, match="prune_threshold"):
-        NavigationModelLearner(ap, rng=1, prune_threshold=0.0).fit(table)
+        NavigationModelLearner(ap, preset="thesis", rng=1, prune_threshold=0.0).fit(table)
     with pytest.raises(ValueError, match="not fitted"):
-        NavigationModelLearner(ap, rng=1).metrics()
+        NavigationModelLearner(ap, preset="thesis", rng=1).metrics()
 
 
 def test_cli_learn_end_to_end(data, tmp_path, capsys):
@@ -173,7 +173,7 @@ def test_cli_learn_end_to_end(data, tmp_path, capsys):
     d = write_dataset(tmp_path / "sim", ds.reports, ds.truth, ds.meta)
     out, fig = tmp_path / "m" / "model.json", tmp_path / "nav.png"
     rc = main(["learn", "--data", str(d), "--out", str(out), "--seed", str(SEED), "--n-jobs", "1",
-               "--figure", str(fig), "--quiet"])
+               "--figure", str(fig), "--quiet", "--preset", "thesis"])
     msg = capsys.readouterr().out.strip()
     assert rc == 0 and len(msg.splitlines()) == 1
     assert "28 states" in msg and "branching factor" in msg and "log-likelihood" in msg
@@ -181,7 +181,7 @@ def test_cli_learn_end_to_end(data, tmp_path, capsys):
     assert m.airport == "thesis" and m.n_states == 28 and m.data_summary["source"] == str(d)
     assert fig.stat().st_size > 50_000
     # same seed, same data: the same model as the library call (extraction independent of n_jobs)
-    L = NavigationModelLearner(ap, rng=SEED).fit(table)
+    L = NavigationModelLearner(ap, preset="thesis", rng=SEED).fit(table)
     assert (L.model_.transitions != m.transitions).nnz == 0
 
 
@@ -227,8 +227,8 @@ def test_behavior_filters_learn_from_complying_flights(data):
     ap, ds, table = data
     ops = {f for f in table.flights["flight_id"].astype(str) if f.startswith("ops")}
     with_goal = set(table.goal_events()["flight_id"].astype(str))
-    G = NavigationModelLearner(ap, rng=1, n_clusters=SMALL_K, behavior_filter="goal-events", match_gate_sigma=3.0,
-                               no_history_resets=True).fit(table)
+    G = NavigationModelLearner(ap, preset="thesis", rng=1, n_clusters=SMALL_K, behavior_filter="goal-events",
+                               inference={"match_gate_sigma": 3.0, "no_history_resets": True}).fit(table)
     kept = set(G.training_flights_)
     assert kept == with_goal and len(kept) >= 10
     assert len(kept & ops) / len(kept) >= 0.9  # random flights rarely cross a runway threshold's gate
@@ -239,11 +239,11 @@ def test_behavior_filters_learn_from_complying_flights(data):
     assert G.model_.data_summary["training_flights"] == len(kept)
     # self-training classifies the training flights' reports (needs the reports table)
     with pytest.raises(ValueError, match="reports table"):
-        NavigationModelLearner(ap, rng=1, behavior_filter="self-training").fit(table)
+        NavigationModelLearner(ap, preset="thesis", rng=1, behavior_filter="self-training").fit(table)
     with pytest.raises(ValueError, match="behavior_filter"):
-        NavigationModelLearner(ap, rng=1, behavior_filter="labels").fit(table)
-    S = NavigationModelLearner(ap, rng=1, n_clusters=SMALL_K, behavior_filter="self-training", self_training_iter=1,
-                               match_gate_sigma=3.0, no_history_resets=True).fit(ds.reports)
+        NavigationModelLearner(ap, preset="thesis", rng=1, behavior_filter="labels").fit(table)
+    S = NavigationModelLearner(ap, preset="thesis", rng=1, n_clusters=SMALL_K, behavior_filter="self-training", self_training_iter=1,
+                               inference={"match_gate_sigma": 3.0, "no_history_resets": True}).fit(ds.reports)
     st = S.model_.learner["self_training"]
     assert st["rounds"][0]["start"] == "goal-event flights" and st["n_flights_all"] == table.n_flights
     kept_s = set(S.training_flights_)

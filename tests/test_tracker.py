@@ -310,7 +310,7 @@ def test_learned_model_runs_through_the_tracker(sim):
     from hier_intent.learning.navigation_learner import NavigationModelLearner
 
     ops = sim.reports[sim.reports["flight_id"].str.startswith("ops")]
-    model = NavigationModelLearner("thesis", np.random.default_rng(SEED), n_clusters={
+    model = NavigationModelLearner("thesis", np.random.default_rng(SEED), preset="thesis", n_clusters={
         TCPKind.TURN_START: 3, TCPKind.CLIMB_DESCENT_START: 2, TCPKind.CLIMB_DESCENT_END: 2}, n_init=2).fit(ops).model_
     out = predict_reports(model, head(ops, 300), lookahead_s=[60.0, 200.0], every=10)
     assert (out["behavior"] == "complying").any() and (out["source"] == "intent").any()

@@ -102,7 +102,7 @@ def _cmd_learn(args) -> str:
     from ..navigation_learner import NavigationModelLearner
 
     t0 = time.perf_counter()
-    n_clusters = parse_k(args.k)
+    k_kw = {} if args.k is None else {"n_clusters": parse_k(args.k)}  # default: the preset's
     if args.n_jobs is not None and args.n_jobs < 1:
         raise CLIError("--n-jobs must be ≥ 1")
     n_jobs = args.n_jobs if args.n_jobs is not None else available_cores()
@@ -117,8 +117,8 @@ def _cmd_learn(args) -> str:
     if out.suffix.lower() != ".json":
         raise CLIError(f"--out must be a .json model file, got {out}")
     # pyro-map fits both phases by Pyro (the pruned, structurally sparse one too) unless --map-pruned em
-    learner = NavigationModelLearner(airport, rng=args.seed, n_clusters=n_clusters, method=args.method,
-                                     map_pruned=args.map_pruned, n_jobs=n_jobs, progress=not args.quiet)
+    learner = NavigationModelLearner(airport, rng=args.seed, preset=args.preset, method=args.method,
+                                     map_pruned=args.map_pruned, n_jobs=n_jobs, progress=not args.quiet, **k_kw)
     learner.fit(reports, description=str(data))
     out.parent.mkdir(parents=True, exist_ok=True)
     learner.model_.save(out)
@@ -212,8 +212,12 @@ def register(subparsers) -> None:
                    help=f"seed of k-means and VI (default {DEFAULT_SEED}; stored in the model file)")
     p.add_argument("--n-jobs", type=int, default=None, help="worker processes for the MCP extraction "
                    "(default: every available core)")
-    p.add_argument("--k", default="thesis",
-                   help="clusters per kind: thesis (11/7/6), auto (knee of the curve) or CT,CD,CH")
+    p.add_argument("--preset", default="recommended", choices=("recommended", "thesis"),
+                   help="learner settings: recommended (default: k 11/20/20, exit states, entry points, the "
+                        "recommended inference settings) or thesis (the thesis's configuration)")
+    p.add_argument("--k", default=None,
+                   help="clusters per kind: thesis (11/7/6), auto (knee of the curve) or CT,CD,CH "
+                        "(default: the preset's)")
     p.add_argument("--figure", default=None, help="also write the navigation-model figure (PNG)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_learn)
@@ -228,8 +232,10 @@ def register(subparsers) -> None:
     p.add_argument("--every", type=int, default=1, help="write predictions for every N-th report (default 1)")
     p.add_argument("--lookahead", default="10:300:10",
                    help="look-ahead times, start:stop:step or a,b,c in s (default 10:300:10)")
-    p.add_argument("--p-cl-min", type=float, default=1e-4, help="classifier threshold floor (default 1e-4)")
-    p.add_argument("--tau-cl", type=float, default=10.0, help="classifier time constant, reports (default 10)")
+    p.add_argument("--p-cl-min", type=float, default=None,
+                   help="classifier threshold floor (default: the IntentConfig default, 1e-4)")
+    p.add_argument("--tau-cl", type=float, default=None,
+                   help="classifier time constant, reports (default: the IntentConfig default, 10)")
     p.add_argument("--airport", default=None, help="airport of the data (default: from the data)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_predict)

@@ -17,14 +17,15 @@ The evaluation functions behind ``hier-intent reproduce`` and ``hier-intent eval
    report of every flight through an :class:`hier_intent.inference.tracker.IntentTracker` at the chosen
    operating point (paths are not searched at the other reports) and, every ``stride``-th report
    of each flight (report index k ≡ 0 mod stride), runs the path searches and trajectory
-   generation itself from the tracker's output (``behavior.p_next``, ``kinematics``) with the
-   same public functions the tracker uses (:func:`hier_intent.inference.search.search_paths`,
-   :func:`hier_intent.inference.trajectory.build_trajectories`, :func:`~hier_intent.inference.trajectory.combine_paths`):
+   generation from the tracker's output (``behavior.p_next``, ``kinematics``) for every p_min of
+   the grid with the tracker's own prediction functions
+   (:func:`hier_intent.inference.tracker.search_intent_paths`, :func:`~hier_intent.inference.tracker.predict_paths`):
 
    * **scored set** — reports of complying flights classified complying (true positives), with
      a state estimate; the error at look-ahead τ is the 3-D distance between the predicted and
-     the true position at t + τ, counted only where the flight still exists at t + τ (so long
-     look-aheads are scored on the longer flights). RMS over the scored set per τ.
+     the true position at t + τ (:class:`TruthIndex`: the truth sample within 0.5 s), counted
+     only where the flight still exists at t + τ (so long look-aheads are scored on the longer
+     flights). RMS over the scored set per τ.
    * methods — ``state_only`` and ``mode_only`` (§5.4.1, the tracker's propagations),
      ``learned_pmin_P`` (probability-weighted mean over the paths with P ≥ P, eq. 5.1; where no
      path reaches P: the mode-only propagation, as the tracker does), ``learned_most_likely_pmin_P``
@@ -54,8 +55,6 @@ are added. The result does not depend on ``n_jobs``.
 from __future__ import annotations
 
 import multiprocessing
-import warnings
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -65,15 +64,17 @@ from threadpoolctl import threadpool_limits
 from hier_intent.navigation import NavigationModel
 from hier_intent.inference.baselines import NO_INTENT_WINDOW_S
 from hier_intent.inference.classifier import COMPLYING, classification_rates, effective_k_man
-from hier_intent.inference.extraction import available_cores
-from hier_intent.inference.search import SearchParams, search_paths
-from hier_intent.inference.tracker import IntentTracker, classify_reports
-from hier_intent.inference.trajectory import build_trajectories, combine_paths
+from hier_intent.parallel import available_cores, map_tasks
+from hier_intent.inference.config import IntentConfig
+from hier_intent.inference.tracker import (IntentTracker, classify_reports, predict_paths, resolve_config,
+                                           search_intent_paths)
+from hier_intent.inference.trajectory import build_trajectories
 
 __all__ = ["EvaluationSettings", "flight_labels", "record_classification", "classifier_metrics",
            "choose_operating_point", "tpr_at_fpr", "run_prediction", "PredictionSums", "prediction_metrics",
            "informed_metrics", "search_cost_metrics", "duration_share", "prediction_breakdown", "evaluate_dataset", "method_names",
-           "flight_chunks", "pool_map", "resolve_n_jobs", "history_rule"]
+           "flight_chunks", "pool_map", "resolve_n_jobs", "history_rule", "unlearned_model", "TruthIndex",
+           "TRUTH_TOLERANCE_S", "prediction_errors"]
 
 
 @dataclass(frozen=True)
@@ -211,32 +212,14 @@ def flight_chunks(reports: pd.DataFrame, n_jobs: int, per_worker: int = 4, lo: i
 
 
 def pool_map(fn, tasks, n_jobs: int, desc: str, weights, progress: bool):
-    """Run ``fn(task)`` for every task (a process pool when n_jobs > 1); results in task order."""
+    """:func:`hier_intent.parallel.map_tasks` with a progress bar counting ``weights`` (reports) per task."""
     from tqdm.auto import tqdm
 
     bar = tqdm(total=int(sum(weights)), desc=desc, unit="report", disable=not progress)
-    out = [None] * len(tasks)
     try:
-        if n_jobs <= 1 or len(tasks) <= 1:
-            for i, t in enumerate(tasks):
-                out[i] = fn(t)
-                bar.update(weights[i])
-        else:
-            # fork (the workers run numpy only); Python ≥ 3.12 warns about forking a threaded parent
-            methods = multiprocessing.get_all_start_methods()
-            ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=r".*fork\(\) may lead to deadlocks",
-                                        category=DeprecationWarning)
-                with ProcessPoolExecutor(max_workers=min(n_jobs, len(tasks)), mp_context=ctx) as ex:
-                    futs = {ex.submit(fn, t): i for i, t in enumerate(tasks)}
-                    for fu in as_completed(futs):
-                        i = futs[fu]
-                        out[i] = fu.result()
-                        bar.update(weights[i])
+        return map_tasks(fn, tasks, n_jobs, on_done=lambda i, _r: bar.update(weights[i]))
     finally:
         bar.close()
-    return out
 
 
 def resolve_n_jobs(n_jobs) -> int:
@@ -252,7 +235,7 @@ def resolve_n_jobs(n_jobs) -> int:
 def _classify_task(task):
     model, frame, config = task
     with threadpool_limits(limits=1):
-        rec = classify_reports(model, frame, estimator_config=config)
+        rec = classify_reports(model, frame, config)
     return rec[["flight_id", "t", "log_q1_best", "k_man", "has_history", "has_prior"]], len(frame)
 
 
@@ -265,8 +248,9 @@ def record_classification(model: NavigationModel, reports: pd.DataFrame, *, conf
     model : NavigationModel
     reports : DataFrame
         Canonical reports table.
-    config : EstimatorConfig, optional
-        Default :func:`hier_intent.inference.extraction.estimator_config_for` of the reports.
+    config : IntentConfig or EstimatorConfig, optional
+        Default :meth:`hier_intent.inference.config.IntentConfig.from_model` (the estimator the model
+        was learned with); an EstimatorConfig replaces only its estimator.
     n_jobs : int, optional
         Worker processes (default every core).
     progress : bool
@@ -280,10 +264,8 @@ def record_classification(model: NavigationModel, reports: pd.DataFrame, *, conf
         the start-of-track pseudo-observation, :attr:`hier_intent.inference.classifier.BehaviorResult.prior`),
         one row per report with a state estimate; ``attrs["n_reports"]`` counts the input reports.
     """
-    from hier_intent.inference.extraction import estimator_config_for
-
     jobs = resolve_n_jobs(n_jobs)
-    cfg = estimator_config_for(reports) if config is None else config
+    cfg = resolve_config(model, config)
     reports = reports.assign(flight_id=reports["flight_id"].astype(str))
     by = dict(tuple(reports.groupby("flight_id", sort=False)))
     chunks = flight_chunks(reports, jobs)
@@ -527,35 +509,99 @@ def _truth_keys(tstarts, tcounts, tt):
     return fl * span + (tt - (np.nanmin(tt) if len(tt) else 0.0)), span, (np.nanmin(tt) if len(tt) else 0.0)
 
 
-def _truth_at(keys, span, t0, tpos, flights, times):
-    """True positions of ``flights`` (B,) at ``times`` (B, Q): (B, Q, 3) and a (B, Q) mask (the flight
-    has a truth row within 0.5 s of the time)."""
-    target = flights[:, None] * span + (times - t0)
-    if len(keys) == 0:
-        return np.full(times.shape + (3,), np.nan), np.zeros(times.shape, bool)
-    j = np.clip(np.searchsorted(keys, target - 0.5), 0, len(keys) - 1)
-    ok = np.abs(keys[j] - target) <= 0.5
-    pos = np.where(ok[..., None], tpos[j], np.nan)
-    return pos, ok
+#: The truth-lookup rule (:class:`TruthIndex`): a truth sample within this many seconds of the time.
+TRUTH_TOLERANCE_S = 0.5
 
 
-def _predict_paths(ma, paths, kin, traj_params, la, fallback, thesis_window=None):
-    """Mean and most likely predicted positions (B, Q, 3) as the tracker forms them
-    (:func:`hier_intent.inference.tracker.predict`), the path trajectories and each aircraft's most likely
-    path row (−1: none). With ``thesis_window = (t_max, min_window)`` also the thesis-protocol
-    prediction (:func:`_thesis_window`): its mean, most likely path and their (B, Q) masks."""
-    traj = build_trajectories(ma, paths, kin, traj_params)
-    pos = traj.positions(la)
-    ts = combine_paths(paths, pos, traj.within_path(la), la,
-                       residual=fallback if getattr(traj_params, "residual_candidate", False) else None,
-                       residual_window_s=traj_params.residual_window_s)
-    has = paths.n_paths > 0
-    mean = np.where(has[:, None, None], ts.mean, fallback)
-    most = np.where(has[:, None, None], ts.most_likely, fallback)
+class TruthIndex:
+    """True positions of a list of flights, looked up at any times — the one truth-lookup rule of the scoring.
+
+    Rule: the true position of a flight at time t is its earliest truth sample within
+    :data:`TRUTH_TOLERANCE_S` = 0.5 s of t; there is none when no sample is that close (the flight
+    has ended, or a gap). No interpolation: simulated truth is sampled at the report times (1 Hz),
+    so t + τ for a whole-second look-ahead τ lands on a sample (thesis §6.1.3 scores the error
+    at t + τ "where the flight still exists").
+
+    Parameters
+    ----------
+    truth : DataFrame
+        ``flight_id``, ``t`` (s), ``east_m``, ``north_m``, ``alt_m``.
+    ids : list of str
+        The flights, in the order of the ``flights`` indices of :meth:`at` (flights without truth:
+        never found).
+    """
+
+    def __init__(self, truth: pd.DataFrame, ids: list[str]):
+        tstarts, tcounts, T = _flight_arrays(truth, ids, ("t", "east_m", "north_m", "alt_m"))
+        self.pos = np.column_stack([T["east_m"], T["north_m"], T["alt_m"]])
+        self.keys, self.span, self.t0 = _truth_keys(tstarts, tcounts, T["t"])
+
+    def at(self, flights, times) -> tuple[np.ndarray, np.ndarray]:
+        """True positions of ``flights`` (B,) (indices into ``ids``) at ``times`` (B, Q) s: (B, Q, 3) m
+        (NaN where none) and the (B, Q) mask of the times that have a truth."""
+        times = np.asarray(times, float)
+        target = np.asarray(flights)[:, None] * self.span + (times - self.t0)
+        if len(self.keys) == 0:
+            return np.full(times.shape + (3,), np.nan), np.zeros(times.shape, bool)
+        j = np.clip(np.searchsorted(self.keys, target - TRUTH_TOLERANCE_S), 0, len(self.keys) - 1)
+        ok = np.abs(self.keys[j] - target) <= TRUTH_TOLERANCE_S
+        return np.where(ok[..., None], self.pos[j], np.nan), ok
+
+
+def prediction_errors(predictions: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
+    """Position errors of predictions against the true trajectory at t + look-ahead (:class:`TruthIndex` rule).
+
+    Parameters
+    ----------
+    predictions : DataFrame
+        ``flight_id``, ``t``, ``lookahead_s``, ``east_m``, ``north_m``, ``alt_m`` (+ any columns),
+        e.g. :func:`hier_intent.inference.tracker.method_predictions` or
+        :func:`~hier_intent.inference.tracker.predict_reports`.
+    truth : DataFrame
+        Truth table (``flight_id``, ``t``, ``east_m``, ``north_m``, ``alt_m``) sampled at the report
+        times; rows without a truth sample within 0.5 s of t + look-ahead are dropped.
+
+    Returns
+    -------
+    DataFrame
+        ``predictions`` with ``error_h_m`` (horizontal), ``error_v_m`` (|vertical|) and
+        ``error_m`` (3-D) added, for the rows with a truth.
+
+    Raises
+    ------
+    ValueError
+        No prediction has a truth at its look-ahead time.
+    """
+    ids = truth["flight_id"].astype(str).unique().tolist()
+    index = TruthIndex(truth.assign(flight_id=truth["flight_id"].astype(str)), ids)
+    code = predictions["flight_id"].astype(str).map({f: i for i, f in enumerate(ids)})
+    g = predictions[code.notna().to_numpy()].copy()
+    fl = code.dropna().to_numpy(np.int64)
+    tq = g["t"].to_numpy(float) + g["lookahead_s"].to_numpy(float)
+    true, ok = index.at(fl, tq[:, None])
+    ok = ok[:, 0]
+    if not ok.any():
+        raise ValueError("no prediction has a truth at its look-ahead time")
+    g = g[ok].copy()
+    d = g[["east_m", "north_m", "alt_m"]].to_numpy(float) - true[ok, 0]
+    g["error_h_m"] = np.hypot(d[:, 0], d[:, 1])
+    g["error_v_m"] = np.abs(d[:, 2])
+    g["error_m"] = np.sqrt((d * d).sum(axis=1))
+    return g.reset_index(drop=True)
+
+
+def _predict_paths(ma, paths, kin, config: IntentConfig, fallback, thesis_window=None):
+    """Mean and most likely predicted positions (B, Q, 3), the path trajectories and each aircraft's
+    most likely path row (−1: none) — the tracker's :func:`hier_intent.inference.tracker.predict_paths`.
+    With ``thesis_window = (t_max, min_window)`` also the thesis-protocol prediction
+    (:func:`_thesis_window`): its mean, most likely path and their (B, Q) masks."""
+    pp = predict_paths(ma, paths, kin, config, fallback)
+    ml = pp.combined.most_likely_path
     if thesis_window is None:
-        return mean, most, traj, ts.most_likely_path
-    thesis = _thesis_window(paths, pos, traj, la, ts.most_likely_path, mean, most, fallback, *thesis_window)
-    return mean, most, traj, ts.most_likely_path, thesis
+        return pp.mean, pp.most_likely, pp.trajectories, ml
+    thesis = _thesis_window(paths, pp.positions, pp.trajectories, config.lookahead, ml, pp.mean, pp.most_likely,
+                            fallback, *thesis_window)
+    return pp.mean, pp.most_likely, pp.trajectories, ml, thesis
 
 
 def _thesis_window(paths, pos, traj, la, ml, mean_all, most_all, fallback, t_max: float, min_window: float):
@@ -613,9 +659,9 @@ _ANALOG = None
 
 
 def _prediction_task(task):
-    (model, unlearned, frame, truth, labels, config, settings, p_cl_min, tau_cl, analog) = task
+    (model, unlearned, frame, truth, labels, config, config_u, settings, analog) = task
     with threadpool_limits(limits=1):
-        return _prediction_chunk(model, unlearned, frame, truth, labels, config, settings, p_cl_min, tau_cl,
+        return _prediction_chunk(model, unlearned, frame, truth, labels, config, config_u, settings,
                                  _ANALOG if analog == "inherit" else analog)
 
 
@@ -634,156 +680,218 @@ def _analog_prediction(analog, position, velocity, R, starts, k) -> np.ndarray:
     return out
 
 
-def _prediction_chunk(model, unlearned, frame, truth, labels, config, settings: EvaluationSettings,
-                      p_cl_min, tau_cl, analog=None) -> PredictionSums:
-    """One chunk of flights (module docstring, item 2)."""
-    la = np.asarray(settings.lookahead_s, float)
+@dataclass
+class _Chunk:
+    """What one prediction chunk works with: its flights' arrays, truth, labels, trackers and the
+    search configuration per p_min (the trackers run classification only; paths are searched at
+    the scored reports, :func:`_score_paths`)."""
+
+    ids: list
+    starts: np.ndarray
+    counts: np.ndarray
+    R: dict
+    truth: TruthIndex
+    positive: np.ndarray
+    goal_idx: np.ndarray
+    trk: IntentTracker
+    trk_u: IntentTracker | None
+    config_p: dict
+    config_u: IntentConfig | None
+    settings: EvaluationSettings
+    analog: object = None
+
+    @classmethod
+    def build(cls, model, unlearned, frame, truth, labels, config: IntentConfig, config_u: IntentConfig | None,
+              settings: EvaluationSettings, analog=None) -> "_Chunk":
+        ids = frame["flight_id"].astype(str).value_counts(sort=False).sort_values(ascending=False,
+                                                                                 kind="stable").index.tolist()
+        starts, counts, R = _flight_arrays(frame, ids, ("t", "east_m", "north_m", "alt_m", "v_east_mps",
+                                                        "v_north_mps"))
+        track = dict(lookahead_s=settings.lookahead_s, p_cl_min=None, tau_cl=None, search_paths=False,
+                     horizon_s=settings.t_max)
+        cfg = config.replace_settings(**track)
+        trk = IntentTracker(model, cfg)
+        trk_u = (IntentTracker(unlearned, config_u.replace_settings(**track, p_min=settings.unlearned_p_min))
+                 if unlearned is not None else None)
+        goal_idx = np.full(len(ids), -1, np.int64)
+        full = labels["full_stop"].reindex(ids).to_numpy(bool)
+        for i, f in enumerate(ids):
+            if full[i]:
+                goal_idx[i] = trk.goal_indices([f"threshold_{labels.loc[f, 'goal']}"], 1)[0]
+        config_p = {p: cfg.replace_settings(p_min=p) for p in settings.all_p_min}
+        return cls(ids, starts, counts, R, TruthIndex(truth, ids), labels["positive"].reindex(ids).to_numpy(bool),
+                   goal_idx, trk, trk_u, config_p, None if trk_u is None else trk_u.config, settings, analog)
+
+
+def _prediction_chunk(model, unlearned, frame, truth, labels, config: IntentConfig, config_u: IntentConfig | None,
+                      settings: EvaluationSettings, analog=None) -> PredictionSums:
+    """One chunk of flights (module docstring, item 2): every report through the trackers, the
+    scored reports (k ≡ 0 mod stride) scored."""
+    ch = _Chunk.build(model, unlearned, frame, truth, labels, config, config_u, settings, analog)
     sums = PredictionSums.empty(settings)
-    ids = frame["flight_id"].astype(str).value_counts(sort=False).sort_values(ascending=False,
-                                                                             kind="stable").index.tolist()
-    rcols = ("t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps")
-    starts, counts, R = _flight_arrays(frame, ids, rcols)
-    tstarts, tcounts, T = _flight_arrays(truth, ids, ("t", "east_m", "north_m", "alt_m"))
-    tpos = np.column_stack([T["east_m"], T["north_m"], T["alt_m"]])
-    keys, span, t0 = _truth_keys(tstarts, tcounts, T["t"])
-    positive = labels["positive"].reindex(ids).to_numpy(bool)
-    trkL = IntentTracker(model, config, p_min=settings.main_p_min, horizon_s=settings.t_max, lookahead_s=la,
-                         p_cl_min=p_cl_min, tau_cl=tau_cl, search=False)
-    trkF = (IntentTracker(unlearned, config, p_min=settings.unlearned_p_min, horizon_s=settings.t_max,
-                          lookahead_s=la, p_cl_min=p_cl_min, tau_cl=tau_cl, search=False)
-            if unlearned is not None else None)
-    goal_idx = np.full(len(ids), -1, np.int64)
-    full = labels["full_stop"].reindex(ids).to_numpy(bool)
-    for i, f in enumerate(ids):
-        if full[i]:
-            g = labels.loc[f, "goal"]
-            goal_idx[i] = trkL.goal_indices([f"threshold_{g}"], 1)[0]
-    ma, tp = trkL.ma, trkL.params.trajectory
-    qd = int(np.argmin(np.abs(la - sums.detail_lookahead_s)))
-    p_all = settings.all_p_min
-    T_bins = len(next(iter(sums.durations.values()))) - 1 if sums.durations else 0
-    for k in range(int(counts.max()) if len(counts) else 0):
-        live = np.flatnonzero(counts > k)
-        r = starts[live] + k
-        fids = [ids[i] for i in live]
+    R = ch.R
+    for k in range(int(ch.counts.max()) if len(ch.counts) else 0):
+        live = np.flatnonzero(ch.counts > k)
+        r = ch.starts[live] + k
+        fids = [ch.ids[i] for i in live]
         args = (R["t"][r], R["east_m"][r], R["north_m"][r], R["alt_m"][r], R["v_east_mps"][r], R["v_north_mps"][r])
-        out = trkL.update(fids, *args)
-        outF = trkF.update(fids, *args) if trkF is not None else None
-        if k % int(settings.stride):
-            continue
-        valid = out.valid
-        beh, kin = out.behavior, out.kinematics
-        comp = valid & (beh.behavior == COMPLYING)
-        pos_f = positive[live]
-        cats = {"tp": comp & pos_f, "tp_prior": comp & pos_f & out.has_history, "fp": comp & ~pos_f}
-        scored = cats["tp"]
-        sums.n_samples += int(valid.sum())
-        sums.n_scored += int(scored.sum())
-        sums.flights_scored |= {fids[i] for i in np.flatnonzero(scored)}
-        tru, ok = _truth_at(keys, span, t0, tpos, live, out.t[:, None] + la[None, :])
-        mask = ok & scored[:, None]
-        pr = out.prediction
-        _add_error(sums, "state_only", pr.state_only, tru, mask)
-        _add_error(sums, "mode_only", pr.mode_only, tru, mask)
-        if analog is not None and scored.any():
-            sc = np.flatnonzero(scored)
-            pa = np.full(tru.shape, np.nan)
-            pa[sc] = _analog_prediction(analog, kin.position[sc], kin.velocity[sc], R, starts[live][sc], k)
-            _add_error(sums, "analog", pa, tru, mask)
-        spd = tp.speed(kin.speed)
-        found = {}
-        for p in p_all:
-            ps = search_paths(ma, beh.p_next, kin.position, spd, SearchParams(p_min=p, t_max=settings.t_max),
-                              active=comp)
-            need_pos = p in settings.prediction_p_min or p == settings.informed_p_min
-            if p in settings.prediction_p_min:
-                mean, most, traj, ml, (th_mean, th_most, th_ok, th_most_ok) = _predict_paths(
-                    ma, ps, kin, tp, la, pr.mode_only, thesis_window=(settings.t_max, NO_INTENT_WINDOW_S))
-            elif need_pos:
-                mean, most, traj, ml = _predict_paths(ma, ps, kin, tp, la, pr.mode_only)
-            else:
-                traj = build_trajectories(ma, ps, kin, tp)
-            dur = np.minimum(traj.end_time, settings.t_max) if len(ps) else np.zeros(0)
-            if p in settings.search_p_min:
-                j = settings.search_p_min.index(p)
-                for c, sel in cats.items():
-                    if not sel.any():
-                        continue
-                    on_path = sel[ps.aircraft]
-                    sums.cost[c][j] += (ps.n_tested[sel].sum(), ps.n_added[sel].sum(), ps.n_paths[sel].sum(),
-                                        dur[on_path].sum(), sel.sum())
-            if p in settings.prediction_p_min:
-                _add_error(sums, f"learned_pmin_{_key(p)}", mean, tru, mask)
-                _add_error(sums, f"learned_most_likely_pmin_{_key(p)}", most, tru, mask)
-                _add_error(sums, f"thesis_learned_pmin_{_key(p)}", th_mean, tru, mask & th_ok)
-                _add_error(sums, f"thesis_learned_most_likely_pmin_{_key(p)}", th_most, tru, mask & th_most_ok)
-                if p == settings.main_p_min:
-                    th_mask = mask & th_ok
-                    _add_error(sums, "thesis_state_only", pr.state_only, tru, th_mask)
-                    _add_error(sums, "thesis_mode_only", pr.mode_only, tru, th_mask)
-                sums.n_intent[_key(p)] += int((scored & (ps.n_paths > 0)).sum())
-            if p in settings.duration_p_min:
-                h = sums.durations[_key(p)]
-                # an aircraft flying none of its paths' states (leaving: TrajectoryParams.exit_radius_m)
-                # makes one no-intent prediction, like an aircraft without a path
-                flown = np.zeros(len(live), bool)
-                if len(ps):
-                    np.logical_or.at(flown, ps.aircraft, dur > 0)
-                no_intent = valid & ((ps.n_paths == 0) | ~flown)
-                keep = flown[ps.aircraft] if len(ps) else np.zeros(0, bool)
-                d = np.concatenate([dur[keep], np.full(int(no_intent.sum()), NO_INTENT_WINDOW_S)])
-                h += np.bincount(np.minimum(np.floor(d).astype(np.int64), T_bins), minlength=T_bins + 1)
-            if p == settings.informed_p_min:
-                found = {"paths": ps, "mean": mean}
-            if p == settings.main_p_min:
-                main_mean = mean
-                main_end = np.where(ml >= 0, dur[np.maximum(ml, 0)], np.nan) if len(dur) else np.full(len(ml), np.nan)
-        # informed vs uninformed: full-stop landings, goal known (table 6.1, fig. 6-9)
-        inf_rows = scored & (goal_idx[live] >= 0)
-        if inf_rows.any():
-            gi = np.where(inf_rows, goal_idx[live], -1)
-            psi = search_paths(ma, beh.p_next, kin.position, spd,
-                               SearchParams(p_min=settings.informed_p_min, t_max=settings.t_max), active=inf_rows,
-                               goal=gi)
-            mean_i, _, _, _ = _predict_paths(ma, psi, kin, tp, la, pr.mode_only)
-            psu, mean_u = found["paths"], found["mean"]
-            m = ok & inf_rows[:, None]
-            inf = sums.informed
-            for row, pred in ((0, mean_i), (1, mean_u)):
-                e2 = np.sum((pred - tru) ** 2, axis=-1)
-                inf["sse"][row] += np.where(m, e2, 0.0).sum(axis=0)
-            inf["count"] += m.sum(axis=0)
-            for row, ps in ((0, psi), (1, psu)):
-                inf["paths"][row] += ps.n_paths[inf_rows].sum()
-                inf["tested"][row] += ps.n_tested[inf_rows].sum()
-                inf["added"][row] += ps.n_added[inf_rows].sum()
-            inf["n"] += int(inf_rows.sum())
-            inf["n_fallback"] += int((inf_rows & ~psi.informed).sum())
-            inf["flights"] |= {fids[i] for i in np.flatnonzero(inf_rows)}
-        # the unlearned (FAA pattern) model at the same scored reports
-        e2F = np.full(len(live), np.nan)
-        if outF is not None and scored.any():
-            rowsF = scored & outF.valid
-            psF = search_paths(trkF.ma, outF.behavior.p_next, outF.kinematics.position,
-                               trkF.params.trajectory.speed(outF.kinematics.speed),
-                               SearchParams(p_min=settings.unlearned_p_min, t_max=settings.t_max), active=rowsF)
-            meanF, _, _, _ = _predict_paths(trkF.ma, psF, outF.kinematics, trkF.params.trajectory, la,
-                                         outF.prediction.mode_only)
-            _add_error(sums, "unlearned", meanF, tru, mask & rowsF[:, None])
-            _add_error(sums, "thesis_unlearned", meanF, tru, th_mask & rowsF[:, None])
-            sums.n_unlearned_intent += int((rowsF & (psF.n_paths > 0)).sum())
-            e2F = np.where(rowsF, np.sum((meanF[:, qd] - tru[:, qd]) ** 2, axis=-1), np.nan)
-        if scored.any():
-            sc = np.flatnonzero(scored)
-            d = sums.detail
-            for name, pred in (("e2_state_only", pr.state_only), ("e2_mode_only", pr.mode_only),
-                               ("e2_learned", main_mean)):
-                d[name].append(np.sum((pred[sc, qd] - tru[sc, qd]) ** 2, axis=-1))
-            d["e2_unlearned"].append(e2F[sc])
-            d["dist_field_m"].append(np.hypot(kin.position[sc, 0], kin.position[sc, 1]))
-            d["has_history"].append(out.has_history[sc].astype(float))
-            d["path_end_s"].append(main_end[sc])
+        out = ch.trk.update(fids, *args)
+        out_u = ch.trk_u.update(fids, *args) if ch.trk_u is not None else None
+        if k % int(settings.stride) == 0:
+            _score_reports(ch, sums, k, live, fids, out, out_u)
     return sums
+
+
+def _score_reports(ch: _Chunk, sums: PredictionSums, k: int, live, fids, out, out_u) -> None:
+    """Score one batch of reports (report index k of the ``live`` flights of the chunk)."""
+    settings = ch.settings
+    la = np.asarray(settings.lookahead_s, float)
+    valid = out.valid
+    beh, kin = out.behavior, out.kinematics
+    comp = valid & (beh.behavior == COMPLYING)
+    pos_f = ch.positive[live]
+    cats = {"tp": comp & pos_f, "tp_prior": comp & pos_f & out.has_history, "fp": comp & ~pos_f}
+    scored = cats["tp"]
+    sums.n_samples += int(valid.sum())
+    sums.n_scored += int(scored.sum())
+    sums.flights_scored |= {fids[i] for i in np.flatnonzero(scored)}
+    tru, ok = ch.truth.at(live, out.t[:, None] + la[None, :])
+    mask = ok & scored[:, None]
+    pr = out.prediction
+    _add_error(sums, "state_only", pr.state_only, tru, mask)
+    _add_error(sums, "mode_only", pr.mode_only, tru, mask)
+    if ch.analog is not None and scored.any():
+        sc = np.flatnonzero(scored)
+        pa = np.full(tru.shape, np.nan)
+        pa[sc] = _analog_prediction(ch.analog, kin.position[sc], kin.velocity[sc], ch.R, ch.starts[live][sc], k)
+        _add_error(sums, "analog", pa, tru, mask)
+    main = _score_paths(ch, sums, out, cats, valid, comp, tru, mask)
+    _score_informed(ch, sums, out, scored, live, fids, tru, ok, main["found"])
+    e2_u = _score_unlearned(ch, sums, out_u, scored, tru, mask, main["th_mask"])
+    if scored.any():
+        qd = int(np.argmin(np.abs(la - sums.detail_lookahead_s)))
+        sc = np.flatnonzero(scored)
+        d = sums.detail
+        for name, pred in (("e2_state_only", pr.state_only), ("e2_mode_only", pr.mode_only),
+                           ("e2_learned", main["mean"])):
+            d[name].append(np.sum((pred[sc, qd] - tru[sc, qd]) ** 2, axis=-1))
+        d["e2_unlearned"].append(e2_u[sc])
+        d["dist_field_m"].append(np.hypot(kin.position[sc, 0], kin.position[sc, 1]))
+        d["has_history"].append(out.has_history[sc].astype(float))
+        d["path_end_s"].append(main["end"][sc])
+
+
+def _score_paths(ch: _Chunk, sums: PredictionSums, out, cats, valid, comp, tru, mask) -> dict:
+    """The learned model's paths at every p_min of the grid (search cost, RMS curves, durations).
+
+    Returns
+    -------
+    dict
+        ``mean`` (the main p_min's combined prediction), ``end`` (its most likely path's duration,
+        NaN: none), ``th_mask`` (where the thesis protocol scores), ``found`` (paths and mean of
+        the informed comparison's p_min).
+    """
+    settings = ch.settings
+    beh, kin, pr = out.behavior, out.kinematics, out.prediction
+    ma = ch.trk.ma
+    scored = cats["tp"]
+    T_bins = len(next(iter(sums.durations.values()))) - 1 if sums.durations else 0
+    res = {"found": {}, "th_mask": mask}
+    for p in settings.all_p_min:
+        cfg = ch.config_p[p]
+        ps = search_intent_paths(ma, beh.p_next, kin, comp, cfg)
+        if p in settings.prediction_p_min:
+            mean, most, traj, ml, (th_mean, th_most, th_ok, th_most_ok) = _predict_paths(
+                ma, ps, kin, cfg, pr.mode_only, thesis_window=(settings.t_max, NO_INTENT_WINDOW_S))
+        elif p == settings.informed_p_min:
+            mean, most, traj, ml = _predict_paths(ma, ps, kin, cfg, pr.mode_only)
+        else:
+            traj = build_trajectories(ma, ps, kin, cfg.trajectory)
+        dur = np.minimum(traj.end_time, settings.t_max) if len(ps) else np.zeros(0)
+        if p in settings.search_p_min:
+            j = settings.search_p_min.index(p)
+            for c, sel in cats.items():
+                if not sel.any():
+                    continue
+                on_path = sel[ps.aircraft]
+                sums.cost[c][j] += (ps.n_tested[sel].sum(), ps.n_added[sel].sum(), ps.n_paths[sel].sum(),
+                                    dur[on_path].sum(), sel.sum())
+        if p in settings.prediction_p_min:
+            _add_error(sums, f"learned_pmin_{_key(p)}", mean, tru, mask)
+            _add_error(sums, f"learned_most_likely_pmin_{_key(p)}", most, tru, mask)
+            _add_error(sums, f"thesis_learned_pmin_{_key(p)}", th_mean, tru, mask & th_ok)
+            _add_error(sums, f"thesis_learned_most_likely_pmin_{_key(p)}", th_most, tru, mask & th_most_ok)
+            if p == settings.main_p_min:
+                res["th_mask"] = mask & th_ok
+                _add_error(sums, "thesis_state_only", pr.state_only, tru, res["th_mask"])
+                _add_error(sums, "thesis_mode_only", pr.mode_only, tru, res["th_mask"])
+            sums.n_intent[_key(p)] += int((scored & (ps.n_paths > 0)).sum())
+        if p in settings.duration_p_min:
+            _add_durations(sums.durations[_key(p)], ps, dur, valid, T_bins)
+        if p == settings.informed_p_min:
+            res["found"] = {"paths": ps, "mean": mean}
+        if p == settings.main_p_min:
+            res["mean"] = mean
+            res["end"] = (np.where(ml >= 0, dur[np.maximum(ml, 0)], np.nan) if len(dur)
+                          else np.full(len(ml), np.nan))
+    return res
+
+
+def _add_durations(h, ps, dur, valid, T_bins: int) -> None:
+    """Add the path durations of one search to the histogram ``h`` (fig. 6-8): an aircraft flying
+    none of its paths' states (leaving: ``TrajectoryParams.exit_radius_m``) makes one no-intent
+    prediction, like an aircraft without a path."""
+    flown = np.zeros(len(valid), bool)
+    if len(ps):
+        np.logical_or.at(flown, ps.aircraft, dur > 0)
+    no_intent = valid & ((ps.n_paths == 0) | ~flown)
+    keep = flown[ps.aircraft] if len(ps) else np.zeros(0, bool)
+    d = np.concatenate([dur[keep], np.full(int(no_intent.sum()), NO_INTENT_WINDOW_S)])
+    h += np.bincount(np.minimum(np.floor(d).astype(np.int64), T_bins), minlength=T_bins + 1)
+
+
+def _score_informed(ch: _Chunk, sums: PredictionSums, out, scored, live, fids, tru, ok, found) -> None:
+    """Informed vs uninformed search: full-stop landings, goal known (table 6.1, fig. 6-9)."""
+    settings = ch.settings
+    inf_rows = scored & (ch.goal_idx[live] >= 0)
+    if not inf_rows.any():
+        return
+    beh, kin = out.behavior, out.kinematics
+    cfg = ch.config_p[settings.informed_p_min]
+    psi = search_intent_paths(ch.trk.ma, beh.p_next, kin, inf_rows, cfg, np.where(inf_rows, ch.goal_idx[live], -1))
+    mean_i, _, _, _ = _predict_paths(ch.trk.ma, psi, kin, cfg, out.prediction.mode_only)
+    psu, mean_u = found["paths"], found["mean"]
+    m = ok & inf_rows[:, None]
+    inf = sums.informed
+    for row, pred in ((0, mean_i), (1, mean_u)):
+        e2 = np.sum((pred - tru) ** 2, axis=-1)
+        inf["sse"][row] += np.where(m, e2, 0.0).sum(axis=0)
+    inf["count"] += m.sum(axis=0)
+    for row, ps in ((0, psi), (1, psu)):
+        inf["paths"][row] += ps.n_paths[inf_rows].sum()
+        inf["tested"][row] += ps.n_tested[inf_rows].sum()
+        inf["added"][row] += ps.n_added[inf_rows].sum()
+    inf["n"] += int(inf_rows.sum())
+    inf["n_fallback"] += int((inf_rows & ~psi.informed).sum())
+    inf["flights"] |= {fids[i] for i in np.flatnonzero(inf_rows)}
+
+
+def _score_unlearned(ch: _Chunk, sums: PredictionSums, out_u, scored, tru, mask, th_mask) -> np.ndarray:
+    """The unlearned (FAA pattern) model at the same scored reports; returns its squared error at the
+    detail look-ahead per aircraft (NaN where not scored)."""
+    e2 = np.full(len(scored), np.nan)
+    if out_u is None or not scored.any():
+        return e2
+    la = np.asarray(ch.settings.lookahead_s, float)
+    qd = int(np.argmin(np.abs(la - sums.detail_lookahead_s)))
+    rows = scored & out_u.valid
+    ma, cfg = ch.trk_u.ma, ch.config_u
+    ps = search_intent_paths(ma, out_u.behavior.p_next, out_u.kinematics, rows, cfg)
+    mean, _, _, _ = _predict_paths(ma, ps, out_u.kinematics, cfg, out_u.prediction.mode_only)
+    _add_error(sums, "unlearned", mean, tru, mask & rows[:, None])
+    _add_error(sums, "thesis_unlearned", mean, tru, th_mask & rows[:, None])
+    sums.n_unlearned_intent += int((rows & (ps.n_paths > 0)).sum())
+    return np.where(rows, np.sum((mean[:, qd] - tru[:, qd]) ** 2, axis=-1), np.nan)
 
 
 def run_prediction(model: NavigationModel, reports: pd.DataFrame, truth: pd.DataFrame, labels: pd.DataFrame, *,
@@ -803,10 +911,12 @@ def run_prediction(model: NavigationModel, reports: pd.DataFrame, truth: pd.Data
     p_cl_min, tau_cl : float
         The classifier's operating point.
     unlearned : NavigationModel, optional
-        The unlearned comparison model (FAA pattern); None: not scored.
+        The unlearned comparison model (FAA pattern); None: not scored. Inferred with its own
+        record's settings (:meth:`IntentConfig.from_model`) and the learned model's estimator.
     settings : EvaluationSettings
-    config : EstimatorConfig, optional
-        Default :func:`hier_intent.inference.extraction.estimator_config_for` of the reports.
+    config : IntentConfig or EstimatorConfig, optional
+        Default :meth:`IntentConfig.from_model` of the model (an EstimatorConfig replaces only its
+        estimator). The look-aheads, t_max and the searches' p_min are the ``settings``'.
     n_jobs : int, optional
     progress : bool
     analog : hier_intent.learning.analog.AnalogForecaster, optional
@@ -818,13 +928,13 @@ def run_prediction(model: NavigationModel, reports: pd.DataFrame, truth: pd.Data
     PredictionSums
     """
     global _ANALOG
-    from hier_intent.inference.extraction import estimator_config_for
-
     if analog is not None and tuple(float(v) for v in analog.lookahead_s) != tuple(settings.lookahead_s):
         raise ValueError("the analog forecaster's lookahead_s must equal settings.lookahead_s")
 
     jobs = resolve_n_jobs(n_jobs)
-    cfg = estimator_config_for(reports) if config is None else config
+    cfg = resolve_config(model, config, p_cl_min=float(p_cl_min), tau_cl=float(tau_cl))
+    cfg_u = (IntentConfig.from_model(unlearned, estimator=cfg.estimator, p_cl_min=float(p_cl_min), tau_cl=float(tau_cl))
+             if unlearned is not None else None)
     reports = reports.assign(flight_id=reports["flight_id"].astype(str))
     truth = truth.assign(flight_id=truth["flight_id"].astype(str))
     missing = sorted(set(reports["flight_id"]) - set(labels.index))
@@ -837,8 +947,7 @@ def run_prediction(model: NavigationModel, reports: pd.DataFrame, truth: pd.Data
     for ch in flight_chunks(reports, jobs):
         fr = pd.concat([by_r[f] for f in ch], ignore_index=True)
         tr = pd.concat([by_t.get(f, empty_t) for f in ch], ignore_index=True)
-        tasks.append((model, unlearned, fr, tr, labels.loc[ch], cfg, settings, float(p_cl_min), float(tau_cl),
-                      analog))
+        tasks.append((model, unlearned, fr, tr, labels.loc[ch], cfg, cfg_u, settings, analog))
     forked = jobs > 1 and len(tasks) > 1 and "fork" in multiprocessing.get_all_start_methods()
     if forked and analog is not None:  # forked workers inherit it: no copy per chunk
         tasks = [t[:-1] + ("inherit",) for t in tasks]
@@ -1037,14 +1146,26 @@ def search_cost_metrics(sums: PredictionSums) -> list[dict]:
 
 
 # ====================================================================== all of it
-def history_rule(model: NavigationModel, settings: EvaluationSettings) -> bool:
-    """Alg. 4's no-history rule of the sweep: the settings' override, else the model's record."""
+def history_rule(model, settings: EvaluationSettings) -> bool:
+    """Alg. 4's no-history rule of the sweep: the settings' override, else the model's
+    (:meth:`IntentConfig.from_model` ``matching.no_history_resets``; ``model`` may be an IntentConfig)."""
     if settings.no_history_resets is not None:
         return bool(settings.no_history_resets)
-    from hier_intent.inference.matching import NO_HISTORY_KEY
+    cfg = model if isinstance(model, IntentConfig) else IntentConfig.from_model(model)
+    return cfg.matching.no_history_resets
 
-    rec = model.learner if isinstance(model.learner, dict) else {}
-    return bool(rec.get(NO_HISTORY_KEY, False))
+
+def unlearned_model(model: NavigationModel, config: IntentConfig | None = None) -> NavigationModel:
+    """The unlearned comparison: :func:`hier_intent.faa_pattern.faa_pattern_model` of the model's airport
+    carrying the model's matching settings (gate, no-history rule, start states, distance-term
+    ceiling — not its learned entry points) in its record
+    (:func:`hier_intent.inference.matching.with_inference_settings`)."""
+    from hier_intent.faa_pattern import faa_pattern_model
+    from hier_intent.inference.matching import with_inference_settings
+
+    m = (IntentConfig.from_model(model) if config is None else config).matching
+    return with_inference_settings(faa_pattern_model(model.airport), m.match_gate_sigma, m.no_history_resets,
+                                   start_state_min=m.start_state_min, q_dist_sd_max_m=m.q_dist_sd_max_m)
 
 
 def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.DataFrame, *, unlearned=None,
@@ -1059,7 +1180,7 @@ def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.Da
     reports, truth : DataFrame
     unlearned : NavigationModel, optional
         The unlearned comparison (default: :func:`hier_intent.faa_pattern.faa_pattern_model` of the
-        model's airport, with the model's inference settings, :func:`hier_intent.inference.matching.with_inference_settings`).
+        model's airport, with the model's inference settings, :func:`unlearned_model`).
     settings : EvaluationSettings
     chosen : dict, optional
         Fixed operating point ``{"p_cl_min", "tau_cl_s"}`` (default: chosen from the sweep).
@@ -1077,24 +1198,14 @@ def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.Da
     raw : dict
         ``records`` (classification records), ``sums`` (PredictionSums), ``labels``.
     """
-    from hier_intent.faa_pattern import faa_pattern_model
-    from hier_intent.inference.extraction import estimator_config_for
-
     labels = flight_labels(truth)
-    cfg = estimator_config_for(reports)
-    if unlearned is None:
-        # the unlearned FAA-pattern model, inferred with the same online-inference settings as the model
-        from hier_intent.inference.matching import (DIST_SD_MAX_KEY, MATCH_GATE_KEY, NO_HISTORY_KEY, START_STATES_KEY,
-                                        with_inference_settings)
-
-        rec = model.learner if isinstance(model.learner, dict) else {}
-        unlearned = with_inference_settings(faa_pattern_model(model.airport), rec.get(MATCH_GATE_KEY),
-                                            rec.get(NO_HISTORY_KEY), start_state_min=rec.get(START_STATES_KEY),
-                                            q_dist_sd_max_m=rec.get(DIST_SD_MAX_KEY))
+    cfg = IntentConfig.from_model(model)
+    if unlearned is None:  # the unlearned FAA-pattern model, inferred with the model's online-inference settings
+        unlearned = unlearned_model(model, cfg)
     rec = record_classification(model, reports, config=cfg, n_jobs=n_jobs, progress=progress)
     cl = classifier_metrics(rec, labels, settings, chosen, history_rule(model, settings))
     if reference_classifier:
-        rec_u = record_classification(unlearned, reports, config=cfg, n_jobs=n_jobs, progress=progress,
+        rec_u = record_classification(unlearned, reports, config=cfg.estimator, n_jobs=n_jobs, progress=progress,
                                       desc="classify (unlearned)")
         ref = classifier_metrics(rec_u, labels, settings, None, history_rule(unlearned, settings))
         cl["unlearned_reference"] = {k: ref[k] for k in ("roc", "tpr_at_fpr_0.05", "tpr_at_fpr_0.05_by_tau",
