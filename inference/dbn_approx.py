@@ -609,10 +609,11 @@ def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: 
                              timer: dict | None = None, progress: bool = False) -> dict:
     """The thesis's path as DBN posteriors for many flights (module docstring).
 
-    Runs :func:`hier_intent.inference.tracker.stream_reports` with an :class:`~hier_intent.inference.tracker.IntentTracker`
-    (``search=False``: no path search) over every report of the flights and reads its state at
-    the first report at or after each event time (the report at which the event is known; an
-    event after the flight's last report is read at that report).
+    Runs :func:`hier_intent.inference.tracker.stream_reports` with an
+    :class:`~hier_intent.inference.tracker.IntentTracker` (``search=False``: no path search) over
+    every report of the flights and reads its state at the first report at or after each event
+    time (the report at which the event is known; an event after the flight's last report is read
+    at that report).
 
     Parameters
     ----------

@@ -261,7 +261,8 @@ class EstimatorConfig:
     Attributes
     ----------
     horizontal, vertical : PlaneModel
-        Hybrid models (:func:`hier_intent.inference.imm.horizontal_plane`, :func:`hier_intent.inference.imm.vertical_plane`).
+        Hybrid models (:func:`hier_intent.inference.imm.horizontal_plane`,
+        :func:`hier_intent.inference.imm.vertical_plane`).
     h_meas : HorizontalMeasurement
     v_meas : AltitudeMeasurement
     cusum_h, cusum_v : CusumParams

@@ -97,7 +97,8 @@ C_ALT = np.array([1.0, 0.0])
 
 # --- Design values of the hybrid model (THESIS.md §3; tuned in docs/estimation.md "Tuning") --------------
 # The figures quoted are 200-run Monte Carlo results at 50 kt with the thesis's ADS-B errors
-# (hier_intent.learning.experiments.mode_detection; regenerate with hier_intent.learning.experiments.mode_detection.tuning_report()).
+# (hier_intent.learning.experiments.mode_detection; regenerate with
+# hier_intent.learning.experiments.mode_detection.tuning_report()).
 #: CV: white acceleration per axis, (m/s²)². Thesis value 0.5² kept.
 DEFAULT_Q_CV = 0.5**2
 #: CT: Wiener-sequence acceleration increment per axis and report, (m/s²)² [choose]. 1.0² puts the 50%
@@ -693,5 +694,6 @@ def imm_step_quantized(log_mu, x, P, Pi, A, Q, y_q, c, R, quantum, n_cells) -> I
     """
     lm, xb, Pb = _lead_to_bl(log_mu, x, P)
     zi = int(selection_index(np.asarray(c, float)[None])[0])
-    res = imm_cycle_quantized_bl(lm, xb, Pb, _pi_bl(Pi), _mats_bl(A), _mats_bl(Q), np.asarray(y_q, float), R, quantum, n_cells, zi)
+    res = imm_cycle_quantized_bl(lm, xb, Pb, _pi_bl(Pi), _mats_bl(A), _mats_bl(Q), np.asarray(y_q, float), R, quantum,
+                                 n_cells, zi)
     return _res_to_lead(res)

@@ -10,9 +10,9 @@ from scipy.stats import norm
 from hier_intent.airports import load_airport
 from hier_intent.faa_pattern import faa_pattern_model
 from hier_intent.simulator.core import simulate_dataset
-from hier_intent.inference.behavior_hmm import (FEATURES, RECORD_COLUMNS, EmissionParams, FeatureMatrix, behavior_filter,
-                                    behavior_filter_step, emission_log_likelihood, feature_matrix, record_features,
-                                    scaled_emission, transform_features)
+from hier_intent.inference.behavior_hmm import (FEATURES, RECORD_COLUMNS, EmissionParams, FeatureMatrix,
+                                                behavior_filter, behavior_filter_step, emission_log_likelihood,
+                                                feature_matrix, record_features, scaled_emission, transform_features)
 from hier_intent.inference.tracker import classify_reports
 
 SEED = 909

@@ -23,7 +23,8 @@ def _imports(path):
 
 
 def test_no_private_name_crosses_the_filter_modules():
-    files = [p for d in ("hier_intent", "inference", "learning", "tests", "benchmarks") for p in (ROOT / d).rglob("*.py")]
+    dirs = ("hier_intent", "inference", "learning", "tests", "benchmarks")
+    files = [p for d in dirs for p in (ROOT / d).rglob("*.py")]
     assert len(files) > 50
     bad = []
     for path in files:

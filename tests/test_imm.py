@@ -1,4 +1,5 @@
-"""IMM (hier_intent.inference.imm) and the estimator (hier_intent.inference.estimation): oracles, consistency, bad input."""
+"""IMM (hier_intent.inference.imm) and the estimator (hier_intent.inference.estimation): oracles, consistency,
+bad input."""
 
 import numpy as np
 import pandas as pd
