@@ -835,53 +835,62 @@ def smooth_mcp(track, estimate: TrackEstimate, mcp: ModeChangePoint, config: Smo
     m0, P0 = xs[win.rows[0]], Ps[win.rows[0]]
     P0 = 0.5 * (P0 + P0.T)
     refine = cfg.refine_change_time and mcp.plane in cfg.refine_planes
-    if refine:
-        lo, hi = mcp.t_change - cfg.search_before_s, mcp.t_change + cfg.search_after_s
-        cand = np.flatnonzero((win.t >= lo - 1e-9) & (win.t <= hi + 1e-9) & (np.arange(L + 1) <= L - 1))
-        if win.j_change not in cand:
-            cand = np.union1d(cand, [win.j_change])
-    else:
-        cand = np.array([win.j_change])
+    cand = _change_candidates(mcp, win, cfg) if refine else np.array([win.j_change])
     if refine and (cfg.vertical_method if mcp.plane == "vertical" else cfg.horizontal_method) == "rate":
         return _smooth_rate(mcp, cfg, win, cand, old, new, A_all, Q_all, meas, m0, P0, x_ref, t0)
+
+    def chain_at(jt):  # the window's chain with the mode switching after state jt
+        modes = np.where(np.arange(1, L + 1) <= jt, old, new)
+        return LinearChain(m0, P0, A_all[np.arange(L), modes], Q_all[np.arange(L), modes], meas, x_ref)
+
     sols, logev = [], []
     for jt in cand:
-        modes = np.where(np.arange(1, L + 1) <= jt, old, new)
-        A = A_all[np.arange(L), modes]
-        Q = Q_all[np.arange(L), modes]
-        chain = LinearChain(m0, P0, A, Q, meas, x_ref)
         need = (int(jt),) if (cfg.estimate == "mean" or len(cand) == 1) else ()
-        s = solve_chain(chain, marginal_at=need)
+        s = solve_chain(chain_at(jt), marginal_at=need)
         sols.append(s)
         logev.append(s.log_evidence + _mode_log_prior(log_Pi, old, new, int(jt)))
     logev = np.array(logev)
     post = np.exp(logev - logev.max())
     post /= post.sum()
     ib = int(np.argmax(logev))
-    jb = int(cand[ib])
+    sb = sols[ib]
     if cfg.estimate == "map" or len(cand) == 1:
-        sb = sols[ib]
+        jb = int(cand[ib])
         if jb not in sb.cov:
-            modes = np.where(np.arange(1, L + 1) <= jb, old, new)
-            chain = LinearChain(m0, P0, A_all[np.arange(L), modes], Q_all[np.arange(L), modes], meas, x_ref)
-            sb = solve_chain(chain, marginal_at=(jb,))
+            sb = solve_chain(chain_at(jb), marginal_at=(jb,))
         state, cov, t_change = sb.x[jb], sb.cov[jb], float(win.t[jb])
     else:
-        keep = post > 1e-9 * post.max()
-        w = post[keep] / post[keep].sum()
-        xsel = np.array([s.x[j] for s, j, k in zip(sols, cand, keep) if k])
-        csel = np.array([s.cov[int(j)] for s, j, k in zip(sols, cand, keep) if k])
-        state = w @ xsel
-        d = xsel - state
-        cov = np.einsum("c,cij->ij", w, csel) + np.einsum("c,ci,cj->ij", w, d, d)
-        cov = 0.5 * (cov + cov.T)
-        t_change = float(w @ win.t[cand[keep]])
-        sb = sols[ib]
+        state, cov, t_change = _candidate_mixture(sols, cand, post, win.t)
     out = ModeChangePoint(flight_id=mcp.flight_id, plane=mcp.plane, kind=mcp_kind(mcp.plane, old, new),
                           new_mode=new, t_change=t_change, t_detect=mcp.t_detect, state=np.array(state),
                           covariance=np.array(cov))
     return SmoothedMCP(out, mcp, True, np.array([win.t[0], win.t[-1]]), L, win.t[cand].copy(), logev, post,
                        win.t.copy(), sb.x.copy(), time.perf_counter() - t0)
+
+
+def _change_candidates(mcp: ModeChangePoint, win, cfg: SmootherConfig) -> np.ndarray:
+    """Window indices j of the candidate change times: ``win.t[j]`` within [k_c − ``search_before_s``,
+    k_c + ``search_after_s``], not the last state, and always the detected k_c (``win.j_change``)."""
+    L = len(win.rows) - 1
+    lo, hi = mcp.t_change - cfg.search_before_s, mcp.t_change + cfg.search_after_s
+    cand = np.flatnonzero((win.t >= lo - 1e-9) & (win.t <= hi + 1e-9) & (np.arange(L + 1) <= L - 1))
+    if win.j_change not in cand:
+        cand = np.union1d(cand, [win.j_change])
+    return cand
+
+
+def _candidate_mixture(sols, cand, post, t):
+    """``estimate="mean"``: the posterior mixture over the candidate change times (those with a
+    posterior above 1e-9 of the largest) of the smoothed state at the change — mean, covariance
+    (within + between) and change time."""
+    keep = post > 1e-9 * post.max()
+    w = post[keep] / post[keep].sum()
+    xsel = np.array([s.x[j] for s, j, k in zip(sols, cand, keep) if k])
+    csel = np.array([s.cov[int(j)] for s, j, k in zip(sols, cand, keep) if k])
+    state = w @ xsel
+    d = xsel - state
+    cov = np.einsum("c,cij->ij", w, csel) + np.einsum("c,ci,cj->ij", w, d, d)
+    return state, 0.5 * (cov + cov.T), float(w @ t[cand[keep]])
 
 
 def log_new_side(m, s, new, thr=CD_VERTICAL_SPEED_THRESHOLD):
@@ -1174,30 +1183,7 @@ def hybrid_chain_map(m0, P0, A_modes, Q_modes, meas, Pi_steps, p_first, x_ref=No
     if exact and L > exact_steps:
         raise ValueError(f"an unpruned hybrid elimination of {L} steps has {r}^{L} hypotheses; pass max_leaves")
     if exact:
-        hfg = gtsam.HybridGaussianFactorGraph()
-        for j in range(1, L + 1):
-            hfg.push_back(step_graph(j))
-        order = gtsam.Ordering()
-        for k in X:
-            order.push_back(k)
-        for k in Mk[1:]:
-            order.push_back(k)
-        hbn = hfg.eliminateSequential(order)
-        hv = hbn.optimize()
-        modes = np.array([hv.atDiscrete(k) for k in Mk[1:]], int)
-        marg = None
-        if marginals:  # p(M_j | y) by enumerating the discrete posterior (L ≤ exact_steps)
-            dbn = hbn.discreteMarginal()
-            seqs = np.array(list(np.ndindex(*([r] * L))), int)
-            p = np.empty(len(seqs))
-            for i, sq in enumerate(seqs):
-                dv = gtsam.DiscreteValues()
-                for k, v in zip(Mk[1:], sq):
-                    dv[k] = int(v)
-                p[i] = dbn.evaluate(dv)
-            p /= p.sum()
-            marg = np.stack([np.bincount(seqs[:, j], weights=p, minlength=r) for j in range(L)])
-        return modes, marg, False
+        return _hybrid_exact([step_graph(j) for j in range(1, L + 1)], X, Mk[1:], r, marginals)
     isam = gtsam.HybridGaussianISAM()
     for j in range(1, L + 1):
         isam.update(step_graph(j), int(max_leaves))
@@ -1218,6 +1204,41 @@ def _cusum_segmentation(estimate: TrackEstimate, plane, rows_t):
     for m in ms:
         seg[rows_t >= m.t_change - 1e-9] = int(m.new_mode)
     return seg
+
+
+def _hybrid_exact(graphs, X, modes_keys, r: int, marginals: bool):
+    """:func:`hybrid_chain_map` without pruning: one batch elimination (continuous variables first)
+    of the step graphs; (modes, p(M_j | y) or None, False)."""
+    import gtsam
+
+    hfg = gtsam.HybridGaussianFactorGraph()
+    for g in graphs:
+        hfg.push_back(g)
+    order = gtsam.Ordering()
+    for k in list(X) + list(modes_keys):
+        order.push_back(k)
+    hbn = hfg.eliminateSequential(order)
+    hv = hbn.optimize()
+    modes = np.array([hv.atDiscrete(k) for k in modes_keys], int)
+    return modes, (_discrete_marginals(hbn, modes_keys, r) if marginals else None), False
+
+
+def _discrete_marginals(hbn, modes_keys, r: int) -> np.ndarray:
+    """(L, r) p(M_j | y) of an eliminated hybrid Bayes net, by enumerating its discrete posterior
+    over the r^L mode sequences (L ≤ ``exact_steps``)."""
+    import gtsam
+
+    L = len(modes_keys)
+    dbn = hbn.discreteMarginal()
+    seqs = np.array(list(np.ndindex(*([r] * L))), int)
+    p = np.empty(len(seqs))
+    for i, sq in enumerate(seqs):
+        dv = gtsam.DiscreteValues()
+        for k, v in zip(modes_keys, sq):
+            dv[k] = int(v)
+        p[i] = dbn.evaluate(dv)
+    p /= p.sum()
+    return np.stack([np.bincount(seqs[:, j], weights=p, minlength=r) for j in range(L)])
 
 
 def hybrid_mode_check(track, estimate: TrackEstimate, plane: str, t_start: float, t_end: float,
@@ -1287,6 +1308,22 @@ def _other_plane_at(estimate: TrackEstimate, t: float, plane: str):
     return xi, Pd
 
 
+def _table_values(m: ModeChangePoint, est: TrackEstimate) -> list:
+    """A smoothed MCP's values of the MCP-table columns ``t_change``, ``east_m`` … ``v_up_mps``,
+    ``sd_h_m``, ``sd_v_m``: its plane from the smoothed state, the other plane's estimate at k_c."""
+    pos = mcp_position_3d(m, est)
+    xo, Po = _other_plane_at(est, m.t_change, m.plane)
+    if m.plane == "horizontal":
+        v = (m.state[1], m.state[4], xo[1])
+        sd_h = np.sqrt(0.5 * (m.covariance[0, 0] + m.covariance[3, 3]))
+        sd_v = np.sqrt(Po[0])
+    else:
+        v = (xo[1], xo[4], m.state[1])
+        sd_h = np.sqrt(0.5 * (Po[0] + Po[3]))
+        sd_v = np.sqrt(m.covariance[0, 0])
+    return [m.t_change, *pos, *v, sd_h, sd_v]
+
+
 def smoothed_mcp_table(table, data, config: SmootherConfig | None = None):
     """The MCP table of :func:`hier_intent.inference.extraction.extract_mcps` with every TCP row smoothed.
 
@@ -1334,10 +1371,8 @@ def smoothed_mcp_table(table, data, config: SmootherConfig | None = None):
             raise ValueError(f"flight {fid} of the MCP table is not in the data")
         tr = tracks[fid]
         est = estimate_track(tr, config=cfg.estimator, flight_id=fid)
-        look = {}
-        for s in smooth_track_mcps(tr, est, cfg):
-            if s.mcp.kind is not None:
-                look[(s.mcp.plane, s.mcp.kind.value, round(float(s.mcp.t_detect), 6))] = s.mcp
+        look = {(s.mcp.plane, s.mcp.kind.value, round(float(s.mcp.t_detect), 6)): s.mcp
+                for s in smooth_track_mcps(tr, est, cfg) if s.mcp.kind is not None}
         rows = np.flatnonzero((fid_col == fid).to_numpy() & frame["kind"].isin(tcp_kinds).to_numpy())
         for r in rows:
             key = (frame.at[frame.index[r], "plane"], frame.at[frame.index[r], "kind"],
@@ -1345,17 +1380,7 @@ def smoothed_mcp_table(table, data, config: SmootherConfig | None = None):
             m = look.get(key)
             if m is None:
                 raise ValueError(f"flight {fid}: no smoothed MCP for table row {key} (another estimator configuration?)")
-            pos = mcp_position_3d(m, est)
-            xo, Po = _other_plane_at(est, m.t_change, m.plane)
-            if m.plane == "horizontal":
-                v = (m.state[1], m.state[4], xo[1])
-                sd_h = np.sqrt(0.5 * (m.covariance[0, 0] + m.covariance[3, 3]))
-                sd_v = np.sqrt(Po[0])
-            else:
-                v = (xo[1], xo[4], m.state[1])
-                sd_h = np.sqrt(0.5 * (Po[0] + Po[3]))
-                sd_v = np.sqrt(m.covariance[0, 0])
-            frame.loc[frame.index[r], cols] = [m.t_change, *pos, *v, sd_h, sd_v]
+            frame.loc[frame.index[r], cols] = _table_values(m, est)
     order = {"CV->CT": 0, "CH->CD": 1, "CD->CH": 2, "goal": 3}
     flights = {f: i for i, f in enumerate(table.flights["flight_id"].astype(str))}
     frame = frame.assign(_f=fid_col.map(flights), _k=frame["kind"].map(order))
