@@ -907,6 +907,27 @@ def _batch_size(need: int, acc_rate: float, left: int) -> int:
     return min(m, left)
 
 
+def _run_batch(su: _RandomFlightSetup, m: int, need: int, first_id: int, rng: np.random.Generator,
+               st: dict) -> list[TrueTrajectory]:
+    """One batch of m candidates (steps 1–5): at most ``need`` accepted flights, ids from ``rnd-{first_id}``."""
+    cb = _candidate_batch(su, m, rng)
+    ok = ~command_violations(cb.v0, cb.acc, cb.vs, cb.tr, su.limits, lengths=cb.D)  # step 2
+    st["rejected_commands"] += int((~ok).sum())
+    idx = np.flatnonzero(ok)
+    accepted: list[TrueTrajectory] = []
+    if not idx.size:
+        return accepted
+    rec, we, wn = _fly_candidates(su, cb, idx, rng)
+    for j in range(idx.size):
+        if len(accepted) >= need:
+            break
+        tr = _accepted_flight(su, rec, j, int(cb.D[idx[j]]), (float(we[j]), float(wn[j])),
+                              int(cb.sample.initial_bins[idx[j], su.iL]), f"rnd-{first_id + len(accepted):04d}", st)
+        if tr is not None:
+            accepted.append(tr)
+    return accepted
+
+
 def sample_random_trajectories(airport: Airport, n: int, rng: np.random.Generator,
                                limits: AircraftLimits = AircraftLimits(),
                                duration_s: tuple[float, float] = (300.0, 900.0),
@@ -993,22 +1014,10 @@ def sample_random_trajectories(airport: Airport, n: int, rng: np.random.Generato
                                    f"{st['candidates']} candidates ({st})")
             m = _batch_size(n - len(out), acc_rate, max_candidates - st["candidates"])
             st["candidates"] += m
-            cb = _candidate_batch(su, m, rng)
-            ok = ~command_violations(cb.v0, cb.acc, cb.vs, cb.tr, limits, lengths=cb.D)  # step 2
-            st["rejected_commands"] += int((~ok).sum())
-            idx = np.flatnonzero(ok)
-            if idx.size:
-                rec, we, wn = _fly_candidates(su, cb, idx, rng)
-                for j in range(idx.size):
-                    if len(out) >= n:
-                        break
-                    tr = _accepted_flight(su, rec, j, int(cb.D[idx[j]]), (float(we[j]), float(wn[j])),
-                                          int(cb.sample.initial_bins[idx[j], su.iL]), f"rnd-{len(out):04d}", st)
-                    if tr is None:
-                        continue
-                    out.append(tr)
-                    if bar is not None:
-                        bar.update(1)
+            for tr in _run_batch(su, m, n - len(out), len(out), rng, st):
+                out.append(tr)
+                if bar is not None:
+                    bar.update(1)
             st["accepted"] = len(out)
             acc_rate = max(st["accepted"], 1) / st["candidates"]
     finally:

@@ -489,83 +489,50 @@ def fly_plans(plans: list[FlightPlan], limits: AircraftLimits = AircraftLimits()
 _REC = ("east", "north", "alt", "v_east", "v_north", "v_up", "airspeed", "heading", "turn_rate", "on_ground")
 
 
-def _fly_batch(plans, L: AircraftLimits, S: GuidanceSettings, radius: float, bar) -> list[TrueTrajectory]:
-    n = len(plans)
-    B = _Batch(plans)
-    st = DubinsState.create(B.E[:, 0], B.N[:, 0], B.Z[:, 0],
-                            np.array([p.start_airspeed for p in plans]),
-                            np.array([p.start_heading for p in plans]), 0.0, 0.0,
-                            np.array([p.start_on_ground for p in plans]))
-    dt, T, nsub = S.dt, S.report_period, S.substeps
-    big = np.inf
-    stats = {k: np.full(n, -big) for k in LIMIT_STAT_KEYS}
-    stats["airspeed_min_air"] = np.full(n, big)
-    events = {"touchdowns": [[] for _ in range(n)], "liftoffs": [[] for _ in range(n)]}
-    truncated = np.zeros(n, dtype=bool)
-    rec_rows, rec_k, rec_vals = [], [], []
-
-    def record(k):
-        ve, vn = st.ground_velocity(B.we, B.wn, S.surface_layer_m)
-        rec_rows.append(B.fid.copy())
-        rec_k.append(np.full(len(B), k))
-        rec_vals.append(np.column_stack([st.east, st.north, st.alt, ve, vn, st.vertical_speed,
-                                         st.airspeed, st.heading, st.turn_rate, st.on_ground]))
-
+def _update_limit_stats(stats: dict, B: "_Batch", st: DubinsState, new: DubinsState, dt: float,
+                        L: AircraftLimits) -> None:
+    """Running extremes of the table A.1 quantities over one sub-step st → new (per flight of the batch)."""
     def upd(key, rows_mask, value, fn):
         if rows_mask.any():
             f = B.fid[rows_mask]
             stats[key][f] = fn(stats[key][f], value[rows_mask])
 
-    record(0)
-    k = 0
-    kmax = int(np.ceil(S.max_duration_s / T))
-    while len(B):
-        done = np.zeros(len(B), dtype=bool)
-        for _ in range(nsub):
-            accel, tr_cmd, vs_cmd, fin = _commands(st, B, S, L)
-            done |= fin
-            new = step(st, accel, tr_cmd, vs_cmd, dt, L, B.we, B.wn, S.surface_layer_m)
-            # Limit statistics from consecutive sub-steps (thesis table A.1).
-            air = ~st.on_ground & ~new.on_ground
-            gnd = st.on_ground & new.on_ground
-            dv = np.abs(new.airspeed - st.airspeed) / dt
-            allm = np.ones(len(B), dtype=bool)
-            upd("airspeed_min_air", ~new.on_ground, new.airspeed, np.minimum)
-            upd("airspeed_max", allm, new.airspeed, np.maximum)
-            upd("accel_max_air", air, dv, np.maximum)
-            upd("accel_max_ground", gnd, dv, np.maximum)
-            upd("climb_max", allm, new.vertical_speed, np.maximum)
-            upd("descent_max", allm, -new.vertical_speed, np.maximum)
-            upd("vert_accel_max", allm, np.abs(new.vertical_speed - st.vertical_speed) / dt, np.maximum)
-            upd("turn_rate_max", allm, np.abs(new.turn_rate), np.maximum)
-            upd("turn_accel_max", allm, np.abs(new.turn_rate - st.turn_rate) / dt, np.maximum)
-            upd("vertical_speed_on_ground_slow", new.on_ground & (new.airspeed < L.v_takeoff),
-                np.abs(new.vertical_speed), np.maximum)
-            touch = ~st.on_ground & new.on_ground
-            lift = st.on_ground & ~new.on_ground
-            if touch.any() or lift.any():
-                t_now = k * T + (_ + 1) * dt
-                for kind, m in (("touchdowns", touch), ("liftoffs", lift)):
-                    for r in np.flatnonzero(m):
-                        events[kind][B.fid[r]].append({
-                            "t": float(t_now), "east": float(new.east[r]), "north": float(new.north[r]),
-                            "airspeed": float(new.airspeed[r]), "heading": float(new.heading[r]),
-                            "turn_rate": float(new.turn_rate[r]),
-                            "vertical_speed_before": float(st.vertical_speed[r])})
-            st = new
-        k += 1
-        record(k)
-        done |= ~st.on_ground & (np.hypot(st.east, st.north) > radius)
-        if k >= kmax:
-            truncated[B.fid[~done]] = True
-            done[:] = True
-        if done.any():
-            keep = ~done
-            B.keep(keep)
-            st = st.subset(keep)
-            if bar is not None:
-                bar.update(int(done.sum()))
+    air = ~st.on_ground & ~new.on_ground
+    gnd = st.on_ground & new.on_ground
+    dv = np.abs(new.airspeed - st.airspeed) / dt
+    allm = np.ones(len(B), dtype=bool)
+    upd("airspeed_min_air", ~new.on_ground, new.airspeed, np.minimum)
+    upd("airspeed_max", allm, new.airspeed, np.maximum)
+    upd("accel_max_air", air, dv, np.maximum)
+    upd("accel_max_ground", gnd, dv, np.maximum)
+    upd("climb_max", allm, new.vertical_speed, np.maximum)
+    upd("descent_max", allm, -new.vertical_speed, np.maximum)
+    upd("vert_accel_max", allm, np.abs(new.vertical_speed - st.vertical_speed) / dt, np.maximum)
+    upd("turn_rate_max", allm, np.abs(new.turn_rate), np.maximum)
+    upd("turn_accel_max", allm, np.abs(new.turn_rate - st.turn_rate) / dt, np.maximum)
+    upd("vertical_speed_on_ground_slow", new.on_ground & (new.airspeed < L.v_takeoff),
+        np.abs(new.vertical_speed), np.maximum)
 
+
+def _record_ground_events(events: dict, B: "_Batch", st: DubinsState, new: DubinsState, t_now: float) -> None:
+    """Touchdowns and lift-offs between st and new (time ``t_now``, s), appended per flight."""
+    touch = ~st.on_ground & new.on_ground
+    lift = st.on_ground & ~new.on_ground
+    if not (touch.any() or lift.any()):
+        return
+    for kind, m in (("touchdowns", touch), ("liftoffs", lift)):
+        for r in np.flatnonzero(m):
+            events[kind][B.fid[r]].append({
+                "t": float(t_now), "east": float(new.east[r]), "north": float(new.north[r]),
+                "airspeed": float(new.airspeed[r]), "heading": float(new.heading[r]),
+                "turn_rate": float(new.turn_rate[r]),
+                "vertical_speed_before": float(st.vertical_speed[r])})
+
+
+def _batch_trajectories(plans, rec_rows: list, rec_k: list, rec_vals: list, stats: dict, events: dict,
+                        truncated: np.ndarray, T: float) -> list[TrueTrajectory]:
+    """The records of a batch (flight index, report index, state) as one TrueTrajectory per plan."""
+    n = len(plans)
     rows = np.concatenate(rec_rows)
     ks = np.concatenate(rec_k)
     vals = np.concatenate(rec_vals)
@@ -592,3 +559,56 @@ def _fly_batch(plans, L: AircraftLimits, S: GuidanceSettings, radius: float, bar
             operation=p.operation, runway=p.runway, wind=(float(p.wind[0]), float(p.wind[1])),
             extra=extra))
     return out
+
+
+def _fly_batch(plans, L: AircraftLimits, S: GuidanceSettings, radius: float, bar) -> list[TrueTrajectory]:
+    """Fly plans together (sub-steps of ``S.dt``, a record every ``S.report_period``) until each has
+    finished, left the airspace or reached ``S.max_duration_s``."""
+    n = len(plans)
+    B = _Batch(plans)
+    st = DubinsState.create(B.E[:, 0], B.N[:, 0], B.Z[:, 0],
+                            np.array([p.start_airspeed for p in plans]),
+                            np.array([p.start_heading for p in plans]), 0.0, 0.0,
+                            np.array([p.start_on_ground for p in plans]))
+    dt, T, nsub = S.dt, S.report_period, S.substeps
+    big = np.inf
+    stats = {k: np.full(n, -big) for k in LIMIT_STAT_KEYS}
+    stats["airspeed_min_air"] = np.full(n, big)
+    events: dict = {"touchdowns": [[] for _ in range(n)], "liftoffs": [[] for _ in range(n)]}
+    truncated = np.zeros(n, dtype=bool)
+    rec_rows: list = []
+    rec_k: list = []
+    rec_vals: list = []
+
+    def record(k):
+        ve, vn = st.ground_velocity(B.we, B.wn, S.surface_layer_m)
+        rec_rows.append(B.fid.copy())
+        rec_k.append(np.full(len(B), k))
+        rec_vals.append(np.column_stack([st.east, st.north, st.alt, ve, vn, st.vertical_speed,
+                                         st.airspeed, st.heading, st.turn_rate, st.on_ground]))
+
+    record(0)
+    k = 0
+    kmax = int(np.ceil(S.max_duration_s / T))
+    while len(B):
+        done = np.zeros(len(B), dtype=bool)
+        for i_sub in range(nsub):
+            accel, tr_cmd, vs_cmd, fin = _commands(st, B, S, L)
+            done |= fin
+            new = step(st, accel, tr_cmd, vs_cmd, dt, L, B.we, B.wn, S.surface_layer_m)
+            _update_limit_stats(stats, B, st, new, dt, L)  # from consecutive sub-steps (thesis table A.1)
+            _record_ground_events(events, B, st, new, k * T + (i_sub + 1) * dt)
+            st = new
+        k += 1
+        record(k)
+        done |= ~st.on_ground & (np.hypot(st.east, st.north) > radius)
+        if k >= kmax:
+            truncated[B.fid[~done]] = True
+            done[:] = True
+        if done.any():
+            keep = ~done
+            B.keep(keep)
+            st = st.subset(keep)
+            if bar is not None:
+                bar.update(int(done.sum()))
+    return _batch_trajectories(plans, rec_rows, rec_k, rec_vals, stats, events, truncated, T)
