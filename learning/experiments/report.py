@@ -20,7 +20,7 @@ import numpy as np
 
 from hier_intent.units import NM
 
-__all__ = ["experiment_figures", "published_comparison", "write_report", "fmt"]
+__all__ = ["experiment_figures", "experiment_figure_set", "published_comparison", "write_report", "fmt"]
 
 
 # ====================================================================== helpers
@@ -55,10 +55,10 @@ def _fig(w=7.0, h=4.5, ncols=1):
     return fig, axs
 
 
-def _save(fig, out_dir: Path, name: str, written: list):
+def _keep(fig, name: str, figs: dict) -> None:
+    """Lay ``fig`` out and record it as ``figs[name]`` (saving is the caller's)."""
     fig.tight_layout()
-    fig.savefig(out_dir / name, dpi=110)
-    written.append(name)
+    figs[name] = fig
 
 
 def _arr(v):
@@ -70,7 +70,7 @@ TAU_STYLE = {0.0: "-", 10.0: "--", 20.0: ":"}
 
 # ====================================================================== figures
 def experiment_figures(metrics: dict, figures_dir) -> list[str]:
-    """Write the chapter-6 figures (module docstring) that ``metrics`` has data for.
+    """Write the chapter-6 figures (module docstring) that ``metrics`` has data for, as PNG.
 
     Parameters
     ----------
@@ -82,23 +82,35 @@ def experiment_figures(metrics: dict, figures_dir) -> list[str]:
     Returns
     -------
     list of str
-        File names written.
+        File names written (those of :func:`experiment_figure_set`).
     """
     out = Path(figures_dir)
     out.mkdir(parents=True, exist_ok=True)
-    written: list[str] = []
+    figs = experiment_figure_set(metrics)
+    for name, fig in figs.items():
+        fig.savefig(out / name, dpi=110)
+    return list(figs)
+
+
+def experiment_figure_set(metrics: dict) -> dict:
+    """The chapter-6 figures that ``metrics`` has data for, unsaved: {file name: matplotlib Figure}.
+
+    Classifier (figs. 6-1 to 6-3), search cost (6-4, 6-5), prediction (6-6 to 6-8) and informed
+    search (6-9), in that order.
+    """
+    figs: dict = {}
     if "classifier" in metrics:
-        _classifier_figures(metrics["classifier"], out, written)
+        _classifier_figures(metrics["classifier"], figs)
     if "search_cost" in metrics and metrics["search_cost"]:
-        _search_figures(metrics["search_cost"], out, written)
+        _search_figures(metrics["search_cost"], figs)
     if "prediction" in metrics:
-        _prediction_figures(metrics["prediction"], out, written)
+        _prediction_figures(metrics["prediction"], figs)
     if metrics.get("informed", {}).get("n_reports"):
-        _informed_figure(metrics["informed"], out, written)
-    return written
+        _informed_figure(metrics["informed"], figs)
+    return figs
 
 
-def _classifier_figures(cl: dict, out: Path, written: list):
+def _classifier_figures(cl: dict, figs: dict) -> None:
     roc = cl["roc"]
     taus = sorted({r["tau_cl_s"] for r in roc})
     # fig. 6-1: TPR and FPR vs p_cl_min
@@ -116,7 +128,7 @@ def _classifier_figures(cl: dict, out: Path, written: list):
     ax.set_title("Classification vs minimum probability threshold (thesis fig. 6-1)")
     ax.legend(fontsize=7, ncol=2)
     ax.grid(True, which="both", alpha=0.3)
-    _save(fig, out, "classifier_rates.png", written)
+    _keep(fig, "classifier_rates.png", figs)
     # fig. 6-2: ROC — the whole square, and a zoom on FPR ≤ 0.1 (where the operating points are)
     fig, axs = _fig(11.0, 5.0, ncols=2)
     ref = cl.get("unlearned_reference")
@@ -150,7 +162,7 @@ def _classifier_figures(cl: dict, out: Path, written: list):
     axs[0].set_title("Classification ROC (thesis fig. 6-2)")
     axs[1].set_title("zoom: FPR ≤ 0.1")
     axs[1].legend(fontsize=7, loc="lower right")
-    _save(fig, out, "classifier_roc.png", written)
+    _keep(fig, "classifier_roc.png", figs)
     # fig. 6-3: valid prior observations
     fig, ax = _fig()
     for tau in taus:
@@ -163,10 +175,10 @@ def _classifier_figures(cl: dict, out: Path, written: list):
     ax.set_title("Classified complying with a valid prior observation (thesis fig. 6-3)")
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
-    _save(fig, out, "classifier_valid_prior.png", written)
+    _keep(fig, "classifier_valid_prior.png", figs)
 
 
-def _search_figures(rows: list, out: Path, written: list):
+def _search_figures(rows: list, figs: dict) -> None:
     p = np.array([r["p_min"] for r in rows])
     fig, axs = _fig(11.0, 4.3, 2)
     for pre, lab, st in (("", "true positive", "b-o"), ("with_prior_", "TP with prior", "g--s"),
@@ -181,7 +193,7 @@ def _search_figures(rows: list, out: Path, written: list):
         a.grid(True, which="both", alpha=0.3)
         a.legend(fontsize=8)
     fig.suptitle("Feasible predicted paths (thesis fig. 6-4)")
-    _save(fig, out, "search_paths.png", written)
+    _keep(fig, "search_paths.png", figs)
     fig, ax = _fig()
     for pre, lab, c in (("", "TP", "b"), ("with_prior_", "TP w/ prior", "g")):
         ax.semilogx(p, _arr([r[f"{pre}states_tested"] for r in rows]), c + "-o", ms=4, label=f"states tested ({lab})")
@@ -191,10 +203,10 @@ def _search_figures(rows: list, out: Path, written: list):
     ax.set_title("Computational cost of the path search (thesis fig. 6-5)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    _save(fig, out, "search_cost.png", written)
+    _keep(fig, "search_cost.png", figs)
 
 
-def _prediction_figures(pr: dict, out: Path, written: list):
+def _prediction_figures(pr: dict, figs: dict) -> None:
     la = np.asarray(pr["lookahead_s"], float)
     rms = pr["rms_error_m"]
     fig, ax = _fig(7.5, 5.0)
@@ -213,7 +225,7 @@ def _prediction_figures(pr: dict, out: Path, written: list):
     ax.set_title("Average prediction error (thesis fig. 6-6)")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="upper left")
-    _save(fig, out, "prediction_rms.png", written)
+    _keep(fig, "prediction_rms.png", figs)
     fig, ax = _fig(7.5, 5.0)
     for p, c in (("0.2", "b"), ("0.01", "r"), ("0.05", "g")):
         if f"learned_pmin_{p}" in rms:
@@ -224,7 +236,7 @@ def _prediction_figures(pr: dict, out: Path, written: list):
     ax.set_title("Prediction error — average vs most likely path (thesis fig. 6-7)")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    _save(fig, out, "prediction_most_likely.png", written)
+    _keep(fig, "prediction_most_likely.png", figs)
     ds = pr.get("duration_share", {})
     if ds:
         fig, ax = _fig()
@@ -238,10 +250,10 @@ def _prediction_figures(pr: dict, out: Path, written: list):
         ax.set_title("Duration of predicted paths (thesis fig. 6-8)")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
-        _save(fig, out, "prediction_durations.png", written)
+        _keep(fig, "prediction_durations.png", figs)
 
 
-def _informed_figure(inf: dict, out: Path, written: list):
+def _informed_figure(inf: dict, figs: dict) -> None:
     la = np.asarray(inf["lookahead_s"], float)
     fig, ax = _fig()
     ax.plot(la, _arr(inf["rms_error_m"]["uninformed"]), "r-", label="uninformed")
@@ -252,7 +264,7 @@ def _informed_figure(inf: dict, out: Path, written: list):
                  f"{inf['n_flights']} flights)", fontsize=10)
     ax.grid(True, alpha=0.3)
     ax.legend()
-    _save(fig, out, "informed_rms.png", written)
+    _keep(fig, "informed_rms.png", figs)
 
 
 # ====================================================================== the comparison table
@@ -321,6 +333,16 @@ def published_comparison(metrics: dict) -> list[dict]:
         rows.append({"section": section, "quantity": quantity, "thesis": thesis_text, "ours": ours,
                      "better": better})
 
+    _mode_detection_rows(add, metrics)
+    _navigation_rows(add, metrics)
+    _classifier_rows(add, metrics)
+    _prediction_rows(add, metrics)
+    _informed_rows(add, metrics)
+    return rows
+
+
+def _mode_detection_rows(add, metrics: dict) -> None:
+    """Mode detection and the IMM (THESIS.md §4, thesis ch. 3). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
     md = metrics.get("mode_detection", {})
     imm = metrics.get("imm", {})
     if md:
@@ -371,6 +393,10 @@ def published_comparison(metrics: dict) -> list[dict]:
         add("IMM (§3)", "steady-state horizontal position s.d. (m)", "≈ 12.3", imm.get("horizontal_position_sd_m"))
         add("IMM (§3)", "velocity errors inside 3σ", "inside", imm.get("velocity_inside_3sigma"), 0.99, "approx",
             "higher")
+
+
+def _navigation_rows(add, metrics: dict) -> None:
+    """The navigation model (THESIS.md §5). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
     nav = metrics.get("navigation_model", {})
     if nav:
         S = "navigation model (§5)"
@@ -382,6 +408,10 @@ def published_comparison(metrics: dict) -> list[dict]:
         ll_f, ll_p = nav.get("log_likelihood_full"), nav.get("log_likelihood_pruned")
         ok = None if ll_f is None or ll_p is None else bool(ll_p >= ll_f - 1e-9)
         add(S, "log-likelihood pruned ≥ fully connected", "yes (slightly above)", ok, 1.0, "bool", "higher")
+
+
+def _classifier_rows(add, metrics: dict) -> None:
+    """The behavior classifier (THESIS.md §7). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
     cl = metrics.get("classifier", {})
     if cl:
         S = "classifier (§7)"
@@ -395,6 +425,10 @@ def published_comparison(metrics: dict) -> list[dict]:
         add(S, "chosen operating point: FPR", "< 0.04", ch.get("fpr"), 0.04, "bound", "lower")
         add(S, "max share of reports classified complying with a valid prior observation", "≈ 0.3",
             cl.get("valid_prior_share_max"), 0.3, "approx", "higher")
+
+
+def _prediction_rows(add, metrics: dict) -> None:
+    """Trajectory prediction, both scoring windows (THESIS.md §7). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
     pr = metrics.get("prediction", {})
     if pr:
         S = "prediction (§7)"
@@ -433,6 +467,10 @@ def published_comparison(metrics: dict) -> list[dict]:
                     2.0, "bound", "higher")
             add(S, f"share of scored reports still predicted at 200 s, {tag}", "—",
                 _at(th.get("coverage_by_lookahead"), la, 200.0))
+
+
+def _informed_rows(add, metrics: dict) -> None:
+    """Informed vs uninformed search (thesis table 6.1). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
     inf = metrics.get("informed", {})
     if inf.get("n_reports"):
         S = "informed search (§7, table 6.1)"
@@ -447,7 +485,6 @@ def published_comparison(metrics: dict) -> list[dict]:
                                ("mean_states_added", "mean states added", 16.81, 16.67)):
             add(S, f"{lab}, informed", fmt(ti), _get(inf, k, "informed"))
             add(S, f"{lab}, uninformed", fmt(tu), _get(inf, k, "uninformed"))
-    return rows
 
 
 # ====================================================================== report.md
@@ -502,8 +539,8 @@ def write_report(path, metrics: dict, run: dict, figures: list[str]) -> Path:
     L.append("## The run\n")
     tr, te = run.get("n_train", {}), run.get("n_test", {})
     L.append(f"- command: `{run.get('command', '')}`")
-    L.append(f"- size **{run.get('size', '?')}**, seed {run.get('seed', '?')}, {run.get('n_jobs', '?')} worker "
-             f"processes; airport `thesis` (one 6,000 ft runway 09/27, left traffic, 1,000 ft pattern)")
+    L.append(f"- size **{run.get('size', '?')}**, seed {run.get('seed', '?')}, preset **{run.get('preset', '?')}** "
+             f"(learner and inference settings), {run.get('n_jobs', '?')} worker processes; airport `thesis` (one 6,000 ft runway 09/27, left traffic, 1,000 ft pattern)")
     if tr:
         L.append(f"- training set: {tr.get('ops', 0):,} airport operations + {tr.get('random', 0):,} random "
                  f"maneuvering flights ({tr.get('reports', 0):,} reports); test set (a different draw): "
@@ -601,6 +638,14 @@ def _diagnosis(metrics: dict) -> list[str]:
 
 
 def _sections(metrics: dict, figs: set, run: dict) -> list[str]:
+    """The report's result sections, in thesis order (each empty when its metrics are absent)."""
+    return [line for section in (_mode_detection_section, _navigation_section, _classifier_section,
+                                 _search_section, _prediction_section, _informed_section)
+            for line in section(metrics, figs)]
+
+
+def _mode_detection_section(metrics: dict, figs: set) -> list[str]:
+    """Mode detection and the IMM (thesis ch. 3)."""
     L: list[str] = []
     md, imm = metrics.get("mode_detection"), metrics.get("imm")
     if md:
@@ -631,12 +676,24 @@ def _sections(metrics: dict, figs: set, run: dict) -> list[str]:
     if imm:
         L.append(_table(["IMM", "value"], [[k, v] for k, v in imm.items() if isinstance(v, (int, float))]))
         L.append("")
+    return L
+
+
+def _navigation_section(metrics: dict, figs: set) -> list[str]:
+    """The learned navigation model (thesis ch. 4)."""
+    L: list[str] = []
     nav = metrics.get("navigation_model")
     if nav:
         L.append("## The learned navigation model (thesis ch. 4; THESIS.md §5)\n")
         L.append(_table(["quantity", "value"], [[k, v] for k, v in nav.items() if isinstance(v, (int, float))]))
         L.append("")
         L.append(_img(figs, "navigation_model.png", "navigation model"))
+    return L
+
+
+def _classifier_section(metrics: dict, figs: set) -> list[str]:
+    """The behavior classifier's sweep and chosen operating point (thesis §6.1.1–6.1.2)."""
+    L: list[str] = []
     cl = metrics.get("classifier")
     if cl:
         ch = cl["chosen"]
@@ -671,6 +728,12 @@ def _sections(metrics: dict, figs: set, run: dict) -> list[str]:
         for name, cap in (("classifier_rates.png", "TPR and FPR vs p_cl_min"), ("classifier_roc.png", "ROC"),
                           ("classifier_valid_prior.png", "valid prior observations")):
             L.append(_img(figs, name, cap))
+    return L
+
+
+def _search_section(metrics: dict, figs: set) -> list[str]:
+    """Path search: paths and cost vs p_min (thesis figs. 6-4, 6-5)."""
+    L: list[str] = []
     sc = metrics.get("search_cost")
     if sc:
         L.append("## Path search: paths and cost vs p_min (thesis figs. 6-4, 6-5)\n")
@@ -684,6 +747,12 @@ def _sections(metrics: dict, figs: set, run: dict) -> list[str]:
         L.append("")
         L.append(_img(figs, "search_paths.png", "paths vs p_min"))
         L.append(_img(figs, "search_cost.png", "search cost vs p_min"))
+    return L
+
+
+def _prediction_section(metrics: dict, figs: set) -> list[str]:
+    """Trajectory prediction: RMS vs look-ahead and its breakdown (thesis §6.1.3)."""
+    L: list[str] = []
     pr = metrics.get("prediction")
     if pr:
         la = pr["lookahead_s"]
@@ -720,6 +789,12 @@ def _sections(metrics: dict, figs: set, run: dict) -> list[str]:
                           ("prediction_most_likely.png", "average vs most likely path"),
                           ("prediction_durations.png", "duration of predicted paths")):
             L.append(_img(figs, name, cap))
+    return L
+
+
+def _informed_section(metrics: dict, figs: set) -> list[str]:
+    """Informed vs uninformed search (thesis table 6.1)."""
+    L: list[str] = []
     inf = metrics.get("informed")
     if inf and inf.get("n_reports"):
         L.append("## Informed vs uninformed search (thesis table 6.1, fig. 6-9)\n")

@@ -11,8 +11,10 @@
    variant for ``small``);
 2. **learn** the navigation model from the training set's complying (airport-operations)
    flights (:func:`complying_reports`: the model describes complying traffic) with
-   :class:`hier_intent.learning.navigation_learner.NavigationModelLearner` (Baum–Welch; k = 11 / 20 / 20 and
-   the online-inference settings of :data:`LEARNER_SETTINGS`) and draw it
+   :class:`hier_intent.learning.navigation_learner.NavigationModelLearner` with its defaults — the
+   recommended preset (Baum–Welch; k = 11 / 20 / 20, exit states, entry points and the recommended
+   online-inference settings), or the thesis's configuration with ``--preset thesis``
+   (:func:`learner_settings`; the preset is named in ``metrics.json`` and the report) — and draw it
    (:func:`hier_intent.plotting.plot_navigation_model`);
 3. **evaluate** on the test set (:func:`hier_intent.learning.experiments.evaluation.evaluate_dataset`): the classifier sweep
    on every report of every test flight, the prediction evaluation, the informed-vs-uninformed
@@ -35,18 +37,22 @@ from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing
+import logging
 import sys
 import time
-import warnings
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-__all__ = ["register", "SIZES", "reproduce", "evaluate", "navigation_metrics", "jsonable",
-           "DEFAULT_SEED", "SIM_CHUNK", "LEARNER_SETTINGS", "complying_reports"]
+from hier_intent.cli import fail
+from hier_intent.jsonio import write_json
+from hier_intent.parallel import map_tasks
+
+__all__ = ["register", "SIZES", "reproduce", "evaluate", "navigation_metrics",
+           "DEFAULT_SEED", "SIM_CHUNK", "learner_settings", "complying_reports"]
+
+log = logging.getLogger(__name__)
 
 #: Seed of ``reproduce`` when ``--seed`` is not given (recorded in the metrics and the report).
 DEFAULT_SEED = 2014
@@ -71,43 +77,13 @@ SIZES = {
 }
 
 
-def _learner_settings() -> dict:
-    from hier_intent.model import TCPKind
+def learner_settings(preset: str = "recommended") -> dict:
+    """The :class:`hier_intent.learning.navigation_learner.NavigationModelLearner` settings ``reproduce`` learns
+    with: the learner's defaults of ``preset`` (:data:`~hier_intent.learning.navigation_learner.LEARNER_PRESETS`;
+    the recommended settings, or the thesis's with ``--preset thesis``), resolved."""
+    from ..navigation_learner import NavigationModelLearner
 
-    return {
-        # k per kind [choose]: the thesis's 11 turn starts; 20 climb/descent starts and 20
-        # level-offs — learned from complying flights only, the vertical kinds' within-cluster
-        # distance keeps falling to k = 20 (departures levelling off and arrivals starting their
-        # descent all around the field); measured on 600 / 400 flights (docs/navigation_model.md):
-        # TPR at FPR ≤ 0.05 (τ_cl = 0) 0.64 with 11/20/20 vs 0.61 with the thesis's 11/7/6
-        "n_clusters": {TCPKind.TURN_START: 11, TCPKind.CLIMB_DESCENT_START: 20, TCPKind.CLIMB_DESCENT_END: 20},
-        # online inference settings written into the model file (hier_intent.inference.matching):
-        # an MCP matches a state only within 2.5 σ; alg. 4's k_man = 0 while there is no history,
-        # except at a track's start, where ŝ(1) is taken among the start states π0 ≥ 0.03
-        # (start-of-track pseudo-observation); Q1's distance term with σ_h ≤ 600 m. Chosen on
-        # the validation set (docs/navigation_model.md, session 3): TPR at
-        # FPR ≤ 0.05 (τ_cl = 0) 0.611 with gate 3 σ alone → 0.749
-        "match_gate_sigma": 2.5,
-        "no_history_resets": True,
-        "start_state_min": 0.03,
-        "q_dist_sd_max_m": 600.0,
-        # learned exit states (docs/navigation_model.md, "Exit states"): k-means (k = 8, the
-        # departure directions) of where complying flights leave the region outbound, terminal
-        # states Baum–Welch learns the transitions into. val400: TPR at FPR ≤ 0.05 (τ_cl 0)
-        # 0.759 → 0.831 (k 12: 0.827); learned RMS at 200 s 4,227 → 4,283 m
-        "exit_states": 8,
-        # learned track-start points (docs/navigation_model.md, "Entry points"): the start-of-track
-        # prior only for a track whose first report lies within 3 σ of one of k = 16 clusters of
-        # where the complying training tracks start. Validation set (a separate simulation,
-        # 200 + 200 flights): TPR at FPR ≤ 0.05 (τ_cl 0) 0.822 → 0.873 (k 4 / 8: 0.854 / 0.867;
-        # 8 at 2.5 σ: 0.867); learned RMS at 200 / 300 s 4,151 / 7,316 → 4,187 / 7,193 m
-        "entry_points": 16,
-        "entry_gate_sigma": 3.0,
-    }
-
-
-#: :class:`hier_intent.learning.navigation_learner.NavigationModelLearner` settings of ``reproduce``.
-LEARNER_SETTINGS = _learner_settings()
+    return NavigationModelLearner("thesis", 0, preset=preset).resolved_settings()
 
 
 def complying_reports(reports: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
@@ -138,35 +114,6 @@ def _complying_rows(frame: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
     return frame[frame["flight_id"].astype(str).isin(keep)].reset_index(drop=True)
 
 
-def _cli_error(msg):
-    from hier_intent.cli import CLIError
-
-    return CLIError(msg)
-
-
-def jsonable(obj):
-    """``obj`` with numpy types as Python ones, tuples as lists, NaN / ±inf as None (strict JSON)."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple, set)):
-        return [jsonable(v) for v in (sorted(obj) if isinstance(obj, set) else obj)]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if np.isfinite(v) else None
-    return obj
-
-
-def _say(progress: bool, msg: str) -> None:
-    if progress:
-        print(f"[hier-intent] {msg}", file=sys.stderr, flush=True)
-
-
 def _check_writable(path: Path, what: str) -> None:
     try:
         path.mkdir(parents=True, exist_ok=True)
@@ -174,13 +121,7 @@ def _check_writable(path: Path, what: str) -> None:
         probe.write_text("")
         probe.unlink()
     except OSError as exc:
-        raise _cli_error(f"cannot write the {what} {path}: {exc.strerror or exc}") from None
-
-
-def _pool(n_jobs: int):
-    methods = multiprocessing.get_all_start_methods()
-    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-    return ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx)
+        raise fail(f"cannot write the {what} {path}: {exc.strerror or exc}") from None
 
 
 # ====================================================================== simulation
@@ -260,9 +201,10 @@ def navigation_metrics(model) -> dict:
         ``q_dist_sd_max_m`` (:mod:`hier_intent.inference.matching`).
     """
     from hier_intent.model import TCPKind
-    from hier_intent.inference.matching import DIST_SD_MAX_KEY, MATCH_GATE_KEY, NO_HISTORY_KEY, START_STATES_KEY
+    from hier_intent.inference.config import IntentConfig
 
     rec = model.learner if isinstance(model.learner, dict) else {}
+    inf = IntentConfig.from_model(model).matching
     it = rec.get("iterations", {}) or {}
     tcp = [s for s in model.states if s.kind != TCPKind.GOAL]
     sd = np.sqrt([s.var_h for s in tcp]) if tcp else np.zeros(0)
@@ -280,8 +222,8 @@ def navigation_metrics(model) -> dict:
             "state_distance_m_mean": float(np.mean([np.hypot(s.mean[0], s.mean[1]) for s in tcp])) if tcp else None,
             "training_flights": (model.data_summary or {}).get("training_flights"),
             "source": (model.data_summary or {}).get("source"),
-            "match_gate_sigma": rec.get(MATCH_GATE_KEY), "no_history_resets": rec.get(NO_HISTORY_KEY),
-            "start_state_min": rec.get(START_STATES_KEY), "q_dist_sd_max_m": rec.get(DIST_SD_MAX_KEY),
+            "match_gate_sigma": inf.match_gate_sigma, "no_history_resets": inf.no_history_resets,
+            "start_state_min": inf.start_state_min, "q_dist_sd_max_m": inf.q_dist_sd_max_m,
             "method": rec.get("method"), "n_clusters": rec.get("n_clusters")}
 
 
@@ -294,14 +236,15 @@ def _cache_dir(cache: Path, size: str, seed: int, spec: dict) -> Path:
     return cache / f"{size}-seed{seed}-{hashlib.sha256(key.encode()).hexdigest()[:12]}"
 
 
-def _model_cache(cdir: Path) -> Path:
+def _model_cache(cdir: Path, preset: str = "recommended") -> Path:
     """Cached model of a data cache: keyed by the learner settings too (the data do not depend on them)."""
-    key = json.dumps({str(k): str(v) for k, v in LEARNER_SETTINGS.items()}, sort_keys=True, default=str)
+    key = json.dumps({str(k): str(v) for k, v in learner_settings(preset).items()}, sort_keys=True, default=str)
     return cdir / f"model-{hashlib.sha256(key.encode()).hexdigest()[:12]}.json"
 
 
 def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | None = None, cache=None,
-              progress: bool = True, command: str = "", stride: int | None = None) -> dict:
+              progress: bool = True, command: str = "", stride: int | None = None,
+              preset: str = "recommended") -> dict:
     """The whole experiment (module docstring); returns the metrics dict (also written to disk).
 
     Parameters
@@ -315,47 +258,27 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     cache : path-like, optional
         Explicit cache of the data sets and the model.
     progress : bool
-        Stage messages and progress bars on stderr.
+        Progress bars on stderr (stage messages go to the module's logger).
     command : str
         The command line (recorded).
     stride : int, optional
         Override the size's prediction stride.
+    preset : {"recommended", "thesis"}
+        The learner's preset (:func:`learner_settings`), recorded as ``metrics["preset"]``.
 
     Raises
     ------
     CLIError
-        Unknown size, bad n_jobs / stride, an output or cache directory that cannot be written.
+        Unknown size or preset, bad n_jobs / stride, an output or cache directory that cannot be written.
     """
     from hier_intent.airports import load_airport
-    from hier_intent.io import read_dataset, write_dataset
-    from hier_intent.navigation import NavigationModel
-    from hier_intent.plotting import plot_navigation_model
-    from hier_intent.inference.extraction import available_cores
+    from hier_intent.inference.config import PRESETS
 
-    from ..analog import AnalogForecaster
-    from .evaluation import EvaluationSettings, evaluate_dataset
-    from ..navigation_learner import NavigationModelLearner
     from .report import experiment_figures, write_report
 
-    if size not in SIZES:
-        raise _cli_error(f"unknown --size {size!r}: choose small (default, < 10 min), thesis (full size) or tiny "
-                         f"(tests)")
-    jobs = available_cores() if n_jobs is None else int(n_jobs)
-    if jobs < 1:
-        raise _cli_error(f"--n-jobs must be ≥ 1, got {n_jobs}")
-    spec = dict(SIZES[size])
-    if stride is not None:
-        if int(stride) < 1:
-            raise _cli_error(f"--stride must be ≥ 1, got {stride}")
-        spec["stride"] = int(stride)
-    out = Path(out)
-    _check_writable(out, "output directory")
-    fig_dir = out / "figures"
-    _check_writable(fig_dir, "figures directory")
-    cdir = None
-    if cache is not None:
-        cdir = _cache_dir(Path(cache), size, seed, {k: v for k, v in spec.items() if k != "stride"})
-        _check_writable(cdir, "cache directory")
+    if preset not in PRESETS:
+        raise fail(f"unknown --preset {preset!r}: choose {' or '.join(PRESETS)}")
+    jobs, spec, out, fig_dir, cdir = _check_run(out, size, seed, n_jobs, cache, stride)
     airport = load_airport("thesis")
     timings: dict[str, float] = {}
     notes: list[str] = []
@@ -365,55 +288,115 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
 
     # ---- 1. data sets and the mode-detection Monte Carlo (one pool)
     t0 = time.perf_counter()
-    _say(progress, f"1/4 simulating {spec['train_ops'] + spec['train_random']:,} training and "
-                   f"{spec['test_ops'] + spec['test_random']:,} test flights at the thesis airport; mode-detection "
-                   f"Monte Carlo ({'quick' if spec['md_quick'] else 'full'}) — {jobs} worker processes")
-    data = {}
-    need = []
-    for name, ss, n_o, n_r in (("train", ss_train, spec["train_ops"], spec["train_random"]),
-                               ("test", ss_test, spec["test_ops"], spec["test_random"])):
+    data, md = _simulate(out, spec, seed, {"train": ss_train, "test": ss_test}, ss_md, jobs, cdir, fig_dir,
+                         progress, notes)
+    timings["simulation + Monte Carlo"] = time.perf_counter() - t0
+
+    # ---- 2. learn
+    t0 = time.perf_counter()
+    model, learn_rep = _learn(out, airport, data, size, seed, learn_seed, jobs, cdir, progress, notes, preset)
+    _plot_model(model, airport, learn_rep, fig_dir, size)
+    timings["learning"] = time.perf_counter() - t0
+
+    # ---- 3. evaluate
+    t0 = time.perf_counter()
+    metrics, settings = _evaluate_test(model, data, spec["stride"], jobs, progress)
+    timings["evaluation"] = time.perf_counter() - t0
+
+    # ---- 4. write
+    t0 = time.perf_counter()
+    log.info("4/4 writing metrics, figures and the report")
+    full = {"mode_detection": md["mode_detection"], "imm": md["imm"], "navigation_model": navigation_metrics(model),
+            **metrics}
+    figures = list(md.get("figures", [])) + ["navigation_model.png"] + experiment_figures(full, fig_dir)
+    timings["report"] = time.perf_counter() - t0
+    run = _run_record(out, size, seed, jobs, command, settings.stride, data, timings, notes, spec, md)
+    run["preset"] = preset
+    full["preset"] = preset
+    full["run"] = run
+    total = sum(timings.values())
+    run["timings_s"]["total"] = total
+    write_json(out / "metrics.json", full)
+    write_report(out / "report.md", full, run, figures)
+    return full
+
+
+def _check_run(out, size: str, seed: int, n_jobs, cache, stride):
+    """Validate ``reproduce``'s options and create its directories.
+
+    Returns
+    -------
+    jobs : int
+    spec : dict
+        The size's :data:`SIZES` entry (with ``stride`` overridden).
+    out, fig_dir : Path
+    cdir : Path or None
+        This run's cache directory.
+    """
+    from hier_intent.parallel import available_cores
+
+    if size not in SIZES:
+        raise fail(f"unknown --size {size!r}: choose small (default, < 10 min), thesis (full size) or tiny "
+                   f"(tests)")
+    jobs = available_cores() if n_jobs is None else int(n_jobs)
+    if jobs < 1:
+        raise fail(f"--n-jobs must be ≥ 1, got {n_jobs}")
+    spec = dict(SIZES[size])
+    if stride is not None:
+        if int(stride) < 1:
+            raise fail(f"--stride must be ≥ 1, got {stride}")
+        spec["stride"] = int(stride)
+    out = Path(out)
+    _check_writable(out, "output directory")
+    fig_dir = out / "figures"
+    _check_writable(fig_dir, "figures directory")
+    cdir = None
+    if cache is not None:
+        cdir = _cache_dir(Path(cache), size, seed, {k: v for k, v in spec.items() if k != "stride"})
+        _check_writable(cdir, "cache directory")
+    return jobs, spec, out, fig_dir, cdir
+
+
+def _stage1_task(task):
+    """One task of step 1's pool: ``("md", ...)`` the Monte Carlo, ``("sim", ...)`` a simulation chunk."""
+    kind, payload = task
+    return _md_task(payload) if kind == "md" else _sim_task(payload)
+
+
+def _simulate(out: Path, spec: dict, seed: int, seeds: dict, ss_md, jobs: int, cdir, fig_dir: Path,
+              progress: bool, notes: list) -> tuple[dict, dict]:
+    """Step 1: the training and test sets (read from the cache where present) and the mode-detection
+    Monte Carlo, in one pool (:func:`hier_intent.parallel.map_tasks`, the Monte Carlo first);
+    writes ``out/data/{train,test}``. Returns ({"train", "test"}: (reports, truth, meta), Monte Carlo result)."""
+    from tqdm.auto import tqdm
+
+    from hier_intent.io import read_dataset, write_dataset
+
+    log.info("1/4 simulating %s training and %s test flights at the thesis airport; mode-detection Monte Carlo "
+             "(%s) — %d worker processes", f"{spec['train_ops'] + spec['train_random']:,}",
+             f"{spec['test_ops'] + spec['test_random']:,}", "quick" if spec["md_quick"] else "full", jobs)
+    data, need = {}, []
+    for name, n_o, n_r in (("train", spec["train_ops"], spec["train_random"]),
+                           ("test", spec["test_ops"], spec["test_random"])):
         if cdir is not None and (cdir / name / "reports.parquet").exists():
             rep, tru, meta = read_dataset(cdir / name)
             data[name] = (rep, tru, meta)
-            _say(progress, f"   {name} set: cached → {cdir / name}")
+            log.info("   %s set: cached → %s", name, cdir / name)
             notes.append(f"{name} set read from the cache {cdir / name}")
         else:
-            need.append((name, ss, n_o, n_r))
-    md_task = (ss_md, spec["md_quick"], str(fig_dir), spec["md_sizes"])
-    from tqdm.auto import tqdm
-
-    tasks = [(name, _sim_tasks("thesis", n_o, n_r, ss)) for name, ss, n_o, n_r in need]
-    n_fl = sum(t[1] + t[2] for _, ts in tasks for t in ts)
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r".*fork\(\) may lead to deadlocks", category=DeprecationWarning)
-        if jobs > 1:
-            with _pool(jobs) as ex:
-                md_fut = ex.submit(_md_task, md_task)
-                futs = [(name, [ex.submit(_sim_task, t) for t in ts], ts) for name, ts in tasks]
-                bar = tqdm(total=n_fl, desc="simulate", unit="flight", disable=not progress)
-                parts = {}
-                for name, fs, ts in futs:
-                    parts[name] = []
-                    for fu, t in zip(fs, ts):
-                        parts[name].append(fu.result())
-                        bar.update(t[1] + t[2])
-                bar.close()
-                if progress:
-                    _say(progress, "   waiting for the mode-detection Monte Carlo")
-                md = md_fut.result()
-        else:
-            bar = tqdm(total=n_fl, desc="simulate", unit="flight", disable=not progress)
-            parts = {}
-            for name, ts in tasks:
-                parts[name] = []
-                for t in ts:
-                    parts[name].append(_sim_task(t))
-                    bar.update(t[1] + t[2])
-            bar.close()
-            md = _md_task(md_task)
+            need.append((name, seeds[name], n_o, n_r))
+    sims = [(name, t) for name, ss, n_o, n_r in need for t in _sim_tasks("thesis", n_o, n_r, ss)]
+    tasks = [("md", (ss_md, spec["md_quick"], str(fig_dir), spec["md_sizes"]))] + [("sim", t) for _, t in sims]
+    with tqdm(total=sum(t[1] + t[2] for _, t in sims), desc="simulate", unit="flight", disable=not progress) as bar:
+        def done(i, _res):
+            if i > 0:
+                bar.update(sims[i - 1][1][1] + sims[i - 1][1][2])
+        res = map_tasks(_stage1_task, tasks, jobs, on_done=done)
+    md = res[0]
     for name, ss, _, _ in need:
-        rep, tru, meta = _merge_sim(parts[name], "thesis", {"seed_entropy": str(ss.entropy),
-                                                            "seed_spawn_key": list(ss.spawn_key)})
+        parts = [r for (nm, _), r in zip(sims, res[1:]) if nm == name]
+        rep, tru, meta = _merge_sim(parts, "thesis", {"seed_entropy": str(ss.entropy),
+                                                      "seed_spawn_key": list(ss.spawn_key)})
         meta["seed"] = int(seed)
         meta["set"] = name
         data[name] = (rep, tru, meta)
@@ -421,39 +404,57 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
             write_dataset(cdir / name, rep, tru, meta)
     for name in ("train", "test"):
         write_dataset(out / "data" / name, *data[name])
-    timings["simulation + Monte Carlo"] = time.perf_counter() - t0
+    return data, md
 
-    # ---- 2. learn
-    t0 = time.perf_counter()
+
+def _learn(out: Path, airport, data: dict, size: str, seed: int, learn_seed: int, jobs: int, cdir, progress: bool,
+           notes: list, preset: str = "recommended"):
+    """Step 2: the navigation model of the training set's complying flights (or the cached one);
+    writes ``out/model.json``. Returns (model, the complying training reports)."""
+    from hier_intent.navigation import NavigationModel
+
+    from ..navigation_learner import NavigationModelLearner
+
     train_rep = data["train"][0]
     learn_rep = complying_reports(train_rep, data["train"][1])
-    model_path = out / "model.json"
-    mcache = _model_cache(cdir) if cdir is not None else None
+    mcache = _model_cache(cdir, preset) if cdir is not None else None
     if mcache is not None and mcache.exists():
         model = NavigationModel.load(mcache)
-        _say(progress, f"2/4 navigation model: cached → {mcache}")
+        log.info("2/4 navigation model: cached → %s", mcache)
         notes.append(f"navigation model read from the cache {mcache}")
     else:
-        _say(progress, f"2/4 learning the navigation model from the {learn_rep['flight_id'].nunique():,} complying "
-                       f"(airport-operations) flights of the {train_rep['flight_id'].nunique():,} training flights")
-        learner = NavigationModelLearner(airport, rng=learn_seed, n_jobs=jobs, progress=progress, **LEARNER_SETTINGS)
-        learner.fit(learn_rep, description=f"hier-intent reproduce --size {size} --seed {seed}: the training set's "
-                                           f"complying flights")
+        log.info("2/4 learning the navigation model from the %s complying (airport-operations) flights of the %s "
+                 "training flights", f"{learn_rep['flight_id'].nunique():,}", f"{train_rep['flight_id'].nunique():,}")
+        learner = NavigationModelLearner(airport, rng=learn_seed, preset=preset, n_jobs=jobs, progress=progress)
+        learner.fit(learn_rep, description=f"hier-intent reproduce --size {size} --seed {seed} --preset {preset}: "
+                                           f"the training set's complying flights")
         model = learner.model_
         if mcache is not None:
             model.save(mcache)
-    model.save(model_path)
+    model.save(out / "model.json")
+    return model, learn_rep
+
+
+def _plot_model(model, airport, learn_rep, fig_dir: Path, size: str) -> None:
+    """``figures/navigation_model.png`` (:func:`hier_intent.plotting.plot_navigation_model`)."""
+    from hier_intent.plotting import plot_navigation_model
+
     plot_navigation_model(model, airport, fig_dir / "navigation_model.png", tracks=learn_rep,
                           title=f"Learned navigation model ({size} run, {learn_rep['flight_id'].nunique():,} "
                                 f"complying training flights)")
-    timings["learning"] = time.perf_counter() - t0
 
-    # ---- 3. evaluate
-    t0 = time.perf_counter()
-    settings = EvaluationSettings(stride=spec["stride"])
+
+def _evaluate_test(model, data: dict, stride: int, jobs: int, progress: bool):
+    """Step 3: :func:`hier_intent.learning.experiments.evaluation.evaluate_dataset` on the test set, with the
+    analog forecast fitted on the complying training flights' truth and the predictability bound.
+    Returns (metrics, EvaluationSettings)."""
+    from ..analog import AnalogForecaster
+    from .evaluation import EvaluationSettings, evaluate_dataset
+
+    settings = EvaluationSettings(stride=stride)
     test_rep, test_tru, _ = data["test"]
-    _say(progress, f"3/4 evaluating on {test_rep['flight_id'].nunique():,} test flights ({len(test_rep):,} reports; "
-                   f"prediction scored every {settings.stride}th report)")
+    log.info("3/4 evaluating on %s test flights (%s reports; prediction scored every %dth report)",
+             f"{test_rep['flight_id'].nunique():,}", f"{len(test_rep):,}", settings.stride)
     # the analog (nearest-neighbour) forecast from the complying training flights' truth: a data-driven
     # comparison scored from the estimated state, and how predictable the test traffic is at all
     train_ops = _complying_truth(data["train"][1])
@@ -462,35 +463,26 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     metrics, _raw = evaluate_dataset(model, test_rep, test_tru, settings=settings, n_jobs=jobs, progress=progress,
                                      analog=analog)
     metrics["prediction"]["analog_bound"] = _analog_bound(train_ops, test_tru, settings.stride)
-    timings["evaluation"] = time.perf_counter() - t0
+    return metrics, settings
 
-    # ---- 4. write
-    t0 = time.perf_counter()
-    _say(progress, "4/4 writing metrics, figures and the report")
-    full = {"mode_detection": md["mode_detection"], "imm": md["imm"], "navigation_model": navigation_metrics(model),
-            **metrics}
-    figures = list(md.get("figures", [])) + ["navigation_model.png"] + experiment_figures(full, fig_dir)
-    timings["report"] = time.perf_counter() - t0
+
+def _run_record(out: Path, size: str, seed: int, jobs: int, command: str, stride: int, data: dict, timings: dict,
+                notes: list, spec: dict, md: dict) -> dict:
+    """The metrics' ``run`` entry: title, command, sizes, seed, timings and notes."""
     count = lambda d, k: int((d[2].get(k, 0)))  # noqa: E731
-    run = {"title": f"hier-intent reproduce — the thesis's experiments ({size} size)",
-           "command": command or f"hier-intent reproduce --out {out} --size {size} --seed {seed}",
-           "size": size, "seed": int(seed), "n_jobs": jobs, "stride": settings.stride,
-           "n_train": {"ops": count(data["train"], "n_ops"), "random": count(data["train"], "n_random"),
-                       "reports": int(len(data["train"][0]))},
-           "n_test": {"ops": count(data["test"], "n_ops"), "random": count(data["test"], "n_random"),
-                      "reports": int(len(data["test"][0]))},
-           "timings_s": timings, "notes": notes + [
-               f"mode-detection Monte Carlo: {'quick' if spec['md_quick'] else 'full'} variant "
-               f"({md['mode_detection'].get('runs_per_rate', '?')} runs per rate)",
-               f"prediction scored every {settings.stride}th report of each test flight; classifier on every report",
-               "model: `model.json`; data: `data/train`, `data/test` (re-score with `hier-intent evaluate --model "
-               "model.json --data data/test --json m.json`)"]}
-    full["run"] = run
-    total = sum(timings.values())
-    run["timings_s"]["total"] = total
-    (out / "metrics.json").write_text(json.dumps(jsonable(full), indent=1, allow_nan=False))
-    write_report(out / "report.md", full, run, figures)
-    return full
+    return {"title": f"hier-intent reproduce — the thesis's experiments ({size} size)",
+            "command": command or f"hier-intent reproduce --out {out} --size {size} --seed {seed}",
+            "size": size, "seed": int(seed), "n_jobs": jobs, "stride": stride,
+            "n_train": {"ops": count(data["train"], "n_ops"), "random": count(data["train"], "n_random"),
+                        "reports": int(len(data["train"][0]))},
+            "n_test": {"ops": count(data["test"], "n_ops"), "random": count(data["test"], "n_random"),
+                       "reports": int(len(data["test"][0]))},
+            "timings_s": timings, "notes": notes + [
+                f"mode-detection Monte Carlo: {'quick' if spec['md_quick'] else 'full'} variant "
+                f"({md['mode_detection'].get('runs_per_rate', '?')} runs per rate)",
+                f"prediction scored every {stride}th report of each test flight; classifier on every report",
+                "model: `model.json`; data: `data/train`, `data/test` (re-score with `hier-intent evaluate --model "
+                "model.json --data data/test --json m.json`)"]}
 
 
 def _complying_truth(truth: pd.DataFrame) -> pd.DataFrame:
@@ -527,34 +519,34 @@ def evaluate(model_path, data_dir, json_path, figures_dir=None, *, n_jobs=None, 
     """
     from hier_intent.io import read_dataset
     from hier_intent.navigation import NavigationModel
-    from hier_intent.inference.extraction import available_cores
+    from hier_intent.parallel import available_cores
 
     from .evaluation import EvaluationSettings, evaluate_dataset
     from .report import experiment_figures
 
     mp, dp, jp = Path(model_path), Path(data_dir), Path(json_path)
     if not mp.is_file():
-        raise _cli_error(f"no such model file: {mp}")
+        raise fail(f"no such model file: {mp}")
     if not (dp / "reports.parquet").is_file():
-        raise _cli_error(f"{dp} is not a simulated directory (no reports.parquet)")
+        raise fail(f"{dp} is not a simulated directory (no reports.parquet)")
     if not (dp / "truth.parquet").is_file():
-        raise _cli_error(f"{dp} has no truth.parquet: evaluate needs simulated data with truth")
+        raise fail(f"{dp} has no truth.parquet: evaluate needs simulated data with truth")
     if (p_cl_min is None) != (tau_cl is None):
-        raise _cli_error("give both --p-cl-min and --tau-cl (a fixed operating point) or neither")
+        raise fail("give both --p-cl-min and --tau-cl (a fixed operating point) or neither")
     if p_cl_min is not None and not (0.0 <= p_cl_min <= 1.0 and tau_cl >= 0):
-        raise _cli_error("--p-cl-min must lie in [0, 1] and --tau-cl must be ≥ 0")
+        raise fail("--p-cl-min must lie in [0, 1] and --tau-cl must be ≥ 0")
     if int(stride) < 1:
-        raise _cli_error(f"--stride must be ≥ 1, got {stride}")
+        raise fail(f"--stride must be ≥ 1, got {stride}")
     jobs = available_cores() if n_jobs is None else int(n_jobs)
     if jobs < 1:
-        raise _cli_error(f"--n-jobs must be ≥ 1, got {n_jobs}")
+        raise fail(f"--n-jobs must be ≥ 1, got {n_jobs}")
     _check_writable(jp.parent if str(jp.parent) else Path("."), "JSON directory")
     if figures_dir is not None:
         _check_writable(Path(figures_dir), "figures directory")
     model = NavigationModel.load(mp)
     reports, truth, meta = read_dataset(dp)
     if meta.get("airport") != model.airport:
-        raise _cli_error(f"the model {mp.name} is for airport {model.airport!r} but the data are from "
+        raise fail(f"the model {mp.name} is for airport {model.airport!r} but the data are from "
                          f"{meta.get('airport')!r}")
     chosen = None if p_cl_min is None else {"p_cl_min": float(p_cl_min), "tau_cl_s": float(tau_cl)}
     metrics, _ = evaluate_dataset(model, reports, truth, settings=EvaluationSettings(stride=int(stride)),
@@ -562,7 +554,7 @@ def evaluate(model_path, data_dir, json_path, figures_dir=None, *, n_jobs=None, 
     full = {"navigation_model": navigation_metrics(model), **metrics}
     if figures_dir is not None:
         full["figures"] = experiment_figures(full, figures_dir)
-    jp.write_text(json.dumps(jsonable(full), indent=1, allow_nan=False))
+    write_json(jp, full)
     return full
 
 
@@ -595,9 +587,11 @@ def _summary(m: dict) -> str:
 def _cmd_reproduce(args) -> str:
     t0 = time.perf_counter()
     m = reproduce(args.out, size=args.size, seed=args.seed, n_jobs=args.n_jobs, cache=args.cache,
-                  progress=not args.quiet, command="hier-intent " + " ".join(sys.argv[1:]), stride=args.stride)
+                  progress=not args.quiet, command="hier-intent " + " ".join(sys.argv[1:]), stride=args.stride,
+                  preset=args.preset)
     dt = time.perf_counter() - t0
-    return (f"reproduced the thesis experiments ({args.size}, seed {args.seed}) in {dt / 60:.1f} min → "
+    return (f"reproduced the thesis experiments ({args.size}, seed {args.seed}, preset {args.preset}) in "
+            f"{dt / 60:.1f} min → "
             f"{Path(args.out) / 'report.md'}, metrics.json, figures/\n{_summary(m)}")
 
 
@@ -622,6 +616,9 @@ def register(subparsers) -> None:
     p.add_argument("--cache", default=None, help="cache the simulated data sets and the model here (explicit only)")
     p.add_argument("--stride", type=int, default=None,
                    help="score prediction every N-th report (default: 10 small, 5 thesis)")
+    p.add_argument("--preset", default="recommended", choices=("recommended", "thesis"),
+                   help="learner and inference settings: recommended (default, the project's) or thesis (the "
+                        "thesis's configuration)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_cmd_reproduce)
 
