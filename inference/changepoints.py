@@ -240,26 +240,7 @@ def cusum_step_bl(state: CusumState, t, mu, x, P, params: CusumParams, gate=None
     S = state.S + mu_s - lam  # eq. 3.75
     new_max = S > state.S_max  # alg. 1 line 5
     if params.dates and state.mu_sum is not None:
-        # dated change time: the last report with μ_s ≥ h = λ + f (μ̄ − λ) (module docstring)
-        state.mu_sum[:] += mu_s
-        state.n_since[:] += 1.0
-        h = lam + params.date_array[m] * (state.mu_sum / state.n_since - lam)
-        if params.date_method == "page":
-            # Page's lower CUSUM of μ_s − h: D ≤ 0, the dated time is the last report with D = 0
-            state.D[:] = np.minimum(0.0, state.D + np.where(np.isnan(h), 0.0, mu_s - h))
-            hi = state.D >= 0.0
-        else:  # "last": the last report with μ_s ≥ h
-            hi = ~(mu_s < h)  # NaN level (mode without dating): every report → k_c = argmax S
-        if not hi.all():
-            np.copyto(state.t_hi, t, where=hi)
-            np.copyto(state.x_hi, x, where=hi)
-            np.copyto(state.P_hi, P, where=hi)
-            src_t, src_x, src_P = state.t_hi, state.x_hi, state.P_hi
-        else:
-            state.t_hi[:] = t
-            state.x_hi[:] = x
-            state.P_hi[:] = P
-            src_t, src_x, src_P = t, x, P
+        src_t, src_x, src_P = _dated_source(state, params, m, lam, mu_s, t, x, P)
     else:
         src_t, src_x, src_P = t, x, P
     if new_max.any():
@@ -269,23 +250,54 @@ def cusum_step_bl(state: CusumState, t, mu, x, P, params: CusumParams, gate=None
         np.copyto(state.P_max, src_P, where=new_max)
     state.S[:] = S
     detected = (S - state.S_max) < -tau  # eq. 3.76
-    change = {}
-    if detected.any():
-        d = np.flatnonzero(detected)
-        if gate is not None:
-            ok = np.asarray(gate(d, state.mode[d], state.t_max[d], state.x_max[:, d]), bool)
-            if not ok.all():
-                v = d[~ok]
-                change["vetoed"] = v
-                _restart(state, v, t, x, P)  # the steady mode is confirmed: restart in it
-                detected[v] = False
-                d = d[ok]
-        if len(d):
-            old = state.mode[d].copy()
-            change.update(old_mode=old, new_mode=(1 - old).astype(np.int8), t_change=state.t_max[d].copy(),
-                          x=state.x_max[:, d].T.copy(), P=np.moveaxis(state.P_max[:, :, d], -1, 0).copy())
-            _restart(state, d, t, x, P, new_mode=1 - old)  # restart at k in the new mode (alg. 1 line 11)
+    change = _declare(state, detected, t, x, P, gate) if detected.any() else {}
     return state, detected, change
+
+
+def _dated_source(state: CusumState, params: CusumParams, m, lam, mu_s, t, x, P):
+    """Dated change time (module docstring): the last report with μ_s ≥ h = λ + f (μ̄ − λ)
+    (``date_method="last"``) or with Page's lower CUSUM of μ_s − h at 0 (``"page"``). Updates the
+    dating memory of ``state``; returns the (t, x, P) an S maximum at this report records."""
+    state.mu_sum[:] += mu_s
+    state.n_since[:] += 1.0
+    h = lam + params.date_array[m] * (state.mu_sum / state.n_since - lam)
+    if params.date_method == "page":
+        # Page's lower CUSUM of μ_s − h: D ≤ 0, the dated time is the last report with D = 0
+        state.D[:] = np.minimum(0.0, state.D + np.where(np.isnan(h), 0.0, mu_s - h))
+        hi = state.D >= 0.0
+    else:  # "last": the last report with μ_s ≥ h
+        hi = ~(mu_s < h)  # NaN level (mode without dating): every report → k_c = argmax S
+    if not hi.all():
+        np.copyto(state.t_hi, t, where=hi)
+        np.copyto(state.x_hi, x, where=hi)
+        np.copyto(state.P_hi, P, where=hi)
+        return state.t_hi, state.x_hi, state.P_hi
+    state.t_hi[:] = t
+    state.x_hi[:] = x
+    state.P_hi[:] = P
+    return t, x, P
+
+
+def _declare(state: CusumState, detected, t, x, P, gate) -> dict:
+    """The changes of the ``detected`` aircraft (alg. 1 lines 8–12), after the ``gate``'s vetoes
+    (``detected`` is cleared where vetoed); each restarts at k, in the new mode or, vetoed, the old
+    one. Returns :func:`cusum_step_bl`'s ``change`` dict."""
+    change = {}
+    d = np.flatnonzero(detected)
+    if gate is not None:
+        ok = np.asarray(gate(d, state.mode[d], state.t_max[d], state.x_max[:, d]), bool)
+        if not ok.all():
+            v = d[~ok]
+            change["vetoed"] = v
+            _restart(state, v, t, x, P)  # the steady mode is confirmed: restart in it
+            detected[v] = False
+            d = d[ok]
+    if len(d):
+        old = state.mode[d].copy()
+        change.update(old_mode=old, new_mode=(1 - old).astype(np.int8), t_change=state.t_max[d].copy(),
+                      x=state.x_max[:, d].T.copy(), P=np.moveaxis(state.P_max[:, :, d], -1, 0).copy())
+        _restart(state, d, t, x, P, new_mode=1 - old)  # restart at k in the new mode (alg. 1 line 11)
+    return change
 
 
 def cusum_step(state: CusumState, t, mu, x, P, params: CusumParams, gate=None):
