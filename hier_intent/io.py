@@ -27,6 +27,7 @@ Every reader validates what it reads (:func:`validate_reports`): each problem ei
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
 from collections.abc import Sequence
@@ -67,6 +68,8 @@ __all__ = [
 
 #: A path argument: ``str`` or ``os.PathLike``.
 PathArg = Union[str, "os.PathLike[str]"]
+
+logger = logging.getLogger(__name__)
 
 #: Split a track where reports stop for longer than this (s).
 DEFAULT_MAX_GAP_S = 30.0
@@ -479,6 +482,7 @@ def validate_reports(df: pd.DataFrame, *, max_gap_s: float = DEFAULT_MAX_GAP_S,
     report.n_flights_out = int(out["flight_id"].nunique())
     out.attrs = attrs
     out.attrs["validation"] = report
+    logger.debug("validate_reports: %s", report.summary())
     return out, report
 
 

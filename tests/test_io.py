@@ -1,6 +1,7 @@
 """Data I/O: parquet reports, data sets, tracks, OpenSky reader, validation (one test per bad input)."""
 
 import json
+import logging
 
 import numpy as np
 import pandas as pd
@@ -288,6 +289,18 @@ def test_report_summary_and_dict():
     assert "nan_value: dropped_rows (1 rows" in rep.summary()
     d = rep.to_dict()
     assert json.loads(json.dumps(d))["issues"][0]["check"] == "nan_value"
+
+
+def test_validation_summary_is_logged_at_debug(caplog):
+    df = reports()
+    df.loc[3, "east_m"] = np.nan
+    with caplog.at_level(logging.INFO, logger="hier_intent.io"):
+        validate_reports(df)
+    assert not caplog.records  # nothing at the CLI's default level
+    with caplog.at_level(logging.DEBUG, logger="hier_intent.io"):
+        _, rep = validate_reports(df)
+    (record,) = caplog.records
+    assert record.levelno == logging.DEBUG and rep.summary() in record.getMessage()
 
 
 # ---------------------------------------------------------------- OpenSky reader

@@ -46,6 +46,7 @@ exact conditioning; :func:`sample_initial` refuses evidence for which this does 
 
 from __future__ import annotations
 
+import logging
 import re
 import time
 from dataclasses import dataclass, field
@@ -59,6 +60,8 @@ from ..dynamics import DubinsState, step
 from ..model import AircraftLimits, Behavior
 from ..units import DEG, FPM, FT, KT
 from .trajectory import TrueTrajectory
+
+logger = logging.getLogger(__name__)
 
 __all__ = [
     "BayesNet",
@@ -1024,6 +1027,7 @@ def sample_random_trajectories(airport: Airport, n: int, rng: np.random.Generato
         if bar is not None:
             bar.close()
     st["seconds"] = time.perf_counter() - t_start
+    logger.debug("random flights: %s", st)
     if stats is not None:
         stats.update(st)
     return out
