@@ -499,6 +499,68 @@ def _torch_tables(params: DBNParameters):
     return tab
 
 
+def _observed_mcps(params: DBNParameters, mcp_pos, mcp_cov, mcp_kind, T, n_observed):
+    """Checked MCP data as torch tensors: (T, n_observed, (positions, covariances, kinds))."""
+    import torch
+
+    pos, cov, kind = _check_mcps(params, mcp_pos, mcp_cov, mcp_kind)
+    n_obs_max = pos.shape[0]
+    T = n_obs_max if T is None else int(T)
+    n_obs = n_obs_max if n_observed is None else int(n_observed)
+    if not (0 <= n_obs <= n_obs_max) or T < n_obs:
+        raise ValueError(f"n_observed={n_obs} must be ≤ the {n_obs_max} MCPs given and ≤ T={T}")
+    return T, n_obs, (torch.as_tensor(pos, dtype=torch.float64), torch.as_tensor(cov, dtype=torch.float64),
+                      torch.as_tensor(kind, dtype=torch.long))
+
+
+def _sampling_mcp_cov(params: DBNParameters, default_mcp_cov):
+    """The MCP covariance P_t (3, 3) of sampled events (default 0), as a torch tensor; checks the airspace."""
+    import torch
+
+    c0 = np.zeros((3, 3)) if default_mcp_cov is None else np.asarray(default_mcp_cov, float)
+    if c0.shape != (3, 3):
+        raise ValueError(f"default_mcp_cov must be (3, 3), got {c0.shape}")
+    if not (np.isfinite(params.airspace_radius_m) and np.isfinite(params.airspace_ceiling_m)):
+        raise ValueError("sampling needs the airspace cylinder (airspace_radius_m, airspace_ceiling_m)")
+    return torch.as_tensor(c0, dtype=torch.float64)
+
+
+def _observe_mcp(params: DBNParameters, tab: dict, t: int, z, pos_t, cov_t, kind_t) -> None:
+    """Sites ``kind_t`` (observed) and ``y_t`` (factor log p(ŷ_t | z_t): Gaussian or the uniform density)."""
+    import pyro
+    import pyro.distributions as dist
+    import torch
+    from pyro.ops.indexing import Vindex
+
+    nc = z == params.n_states
+    zc = torch.where(nc, torch.zeros_like(z), z)  # any valid index where NC (masked below)
+    pyro.sample(f"kind_{t}", dist.Categorical(Vindex(tab["kind"])[z]), obs=kind_t[t])
+    mvn = dist.MultivariateNormal(Vindex(tab["mean"])[zc, :], Vindex(tab["cov"])[zc, :, :] + cov_t[t])
+    log_nc = float(params.noncomplying_log_density)
+    lp = torch.where(nc, torch.full(z.shape, log_nc, dtype=torch.float64), mvn.log_prob(pos_t[t]))
+    pyro.factor(f"y_{t}", lp)
+
+
+def _sample_mcp(params: DBNParameters, tab: dict, t: int, z, cov0) -> None:
+    """Sites ``kind_t``, ``yc_t`` (complying position), ``yu_t`` (uniforms of the cylinder) and ``y_t``."""
+    import pyro
+    import pyro.distributions as dist
+    import torch
+    from pyro.ops.indexing import Vindex
+
+    nc = z == params.n_states
+    zc = torch.where(nc, torch.zeros_like(z), z)  # any valid index where NC (masked below)
+    pyro.sample(f"kind_{t}", dist.Categorical(Vindex(tab["kind"])[z]))
+    y_c = pyro.sample(f"yc_{t}", dist.MultivariateNormal(Vindex(tab["mean"])[zc, :],
+                                                         Vindex(tab["cov"])[zc, :, :] + cov0))
+    u = pyro.sample(f"yu_{t}", dist.Uniform(torch.zeros(3, dtype=torch.float64),
+                                            torch.ones(3, dtype=torch.float64)).to_event(1))
+    R, H = params.airspace_radius_m, params.airspace_ceiling_m
+    r, th = R * torch.sqrt(u[..., 0]), 2 * np.pi * u[..., 1]
+    y_nc = torch.stack([r * torch.sin(th), r * torch.cos(th), H * u[..., 2]], dim=-1)
+    pyro.deterministic(f"y_{t}", torch.where(nc[..., None], y_nc, y_c))
+
+
 def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, T=None, *,
               n_observed: int | None = None, default_mcp_cov=None, full: bool = False, full_options=None):
     """The DBN as a Pyro model, enumerable over the discrete layers (module docstring).
@@ -540,36 +602,19 @@ def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, 
     """
     import pyro
     import pyro.distributions as dist
-    import torch
     from pyro.ops.indexing import Vindex
 
     tab = _torch_tables(params)
-    S = params.n_states
     observed = mcp_pos is not None
     if observed:
-        pos, cov, kind = _check_mcps(params, mcp_pos, mcp_cov, mcp_kind)
-        n_obs_max = pos.shape[0]
-        T = n_obs_max if T is None else int(T)
-        n_obs = n_obs_max if n_observed is None else int(n_observed)
-        if not (0 <= n_obs <= n_obs_max) or T < n_obs:
-            raise ValueError(f"n_observed={n_obs} must be ≤ the {n_obs_max} MCPs given and ≤ T={T}")
-        pos_t = torch.as_tensor(pos, dtype=torch.float64)
-        cov_t = torch.as_tensor(cov, dtype=torch.float64)
-        kind_t = torch.as_tensor(kind, dtype=torch.long)
         if full:
             raise ValueError("full=True generates a flight; it takes no MCP data")
+        T, n_obs, data = _observed_mcps(params, mcp_pos, mcp_cov, mcp_kind, T, n_observed)
     else:
         if T is None:
             raise ValueError("give MCP data or the number of events T")
-        T = int(T)
-        n_obs = T
-        c0 = np.zeros((3, 3)) if default_mcp_cov is None else np.asarray(default_mcp_cov, float)
-        if c0.shape != (3, 3):
-            raise ValueError(f"default_mcp_cov must be (3, 3), got {c0.shape}")
-        cov0 = torch.as_tensor(c0, dtype=torch.float64)
-        if not (np.isfinite(params.airspace_radius_m) and np.isfinite(params.airspace_ceiling_m)):
-            raise ValueError("sampling needs the airspace cylinder (airspace_radius_m, airspace_ceiling_m)")
-    log_nc = float(params.noncomplying_log_density)
+        T = n_obs = int(T)
+        data = _sampling_mcp_cov(params, default_mcp_cov)
     zs = []
     z = None
     for t in pyro.markov(range(T)):
@@ -579,23 +624,10 @@ def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, 
         pyro.sample(f"g_{t}", dist.Categorical(Vindex(tab["goal"])[z]), infer={"enumerate": "parallel"})
         if t >= n_obs:
             continue
-        nc = z == S
-        zc = torch.where(nc, torch.zeros_like(z), z)  # any valid index where NC (masked below)
         if observed:
-            pyro.sample(f"kind_{t}", dist.Categorical(Vindex(tab["kind"])[z]), obs=kind_t[t])
-            mvn = dist.MultivariateNormal(Vindex(tab["mean"])[zc, :], Vindex(tab["cov"])[zc, :, :] + cov_t[t])
-            lp = torch.where(nc, torch.full(z.shape, log_nc, dtype=torch.float64), mvn.log_prob(pos_t[t]))
-            pyro.factor(f"y_{t}", lp)  # log p(ŷ_t | z_t): Gaussian (complying) or the uniform density
+            _observe_mcp(params, tab, t, z, *data)
         else:
-            pyro.sample(f"kind_{t}", dist.Categorical(Vindex(tab["kind"])[z]))
-            y_c = pyro.sample(f"yc_{t}", dist.MultivariateNormal(Vindex(tab["mean"])[zc, :],
-                                                                 Vindex(tab["cov"])[zc, :, :] + cov0))
-            u = pyro.sample(f"yu_{t}", dist.Uniform(torch.zeros(3, dtype=torch.float64),
-                                                    torch.ones(3, dtype=torch.float64)).to_event(1))
-            R, H = params.airspace_radius_m, params.airspace_ceiling_m
-            r, th = R * torch.sqrt(u[..., 0]), 2 * np.pi * u[..., 1]
-            y_nc = torch.stack([r * torch.sin(th), r * torch.cos(th), H * u[..., 2]], dim=-1)
-            pyro.deterministic(f"y_{t}", torch.where(nc[..., None], y_nc, y_c))
+            _sample_mcp(params, tab, t, z, data)
     if full:
         return _full_flight(params, zs, full_options or FullModelOptions())
     return zs
