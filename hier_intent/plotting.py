@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 from matplotlib import colormaps
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
@@ -36,7 +37,7 @@ _PATTERN_ORDER = ("threshold", "departure_end", "crosswind_turn", "downwind_star
 _UNITS = {"km": 1000.0, "NM": NM}
 
 
-def draw_airport(ax, airport: Airport, scale_m: float = 1000.0, patterns: bool = True,
+def draw_airport(ax: Axes, airport: Airport, scale_m: float = 1000.0, patterns: bool = True,
                  airspace: bool = False) -> None:
     """Draw the runways, the standard traffic pattern of each runway end and the airspace.
 
@@ -187,7 +188,7 @@ def plot_flights(reports: pd.DataFrame, airport: Airport | str, flight_ids: Sequ
     return _finish(fig, path)
 
 
-def style_track_axes(ax_g, ax_a, ap, distance_unit: str = "km", *, legend_ncol: int = 1,
+def style_track_axes(ax_g: Axes, ax_a: Axes, ap: Airport, distance_unit: str = "km", *, legend_ncol: int = 1,
                      altitude_label: str = "altitude above the field (ft)") -> None:
     """Labels, grid and legend of a ground-track panel and an altitude-profile panel (pattern altitude dashed)."""
     ax_g.set_aspect("equal", adjustable="datalim")
