@@ -145,6 +145,28 @@ def test_save_load_round_trip_and_wrong_version(synthetic, tmp_path):
         PyroBehaviorClassifier.load(tmp_path / "bad.json")
 
 
+def test_saved_file_is_strict_json_and_non_finite_values_load_back(synthetic, tmp_path):
+    """A non-finite loss or log-likelihood is written as null (strict JSON, hier_intent.jsonio) and read back as NaN."""
+    import copy
+
+    fm, _b, _t, clf = synthetic
+    odd = copy.deepcopy(clf)
+    odd.loss_history_ = odd.loss_history_.copy()
+    odd.loss_history_[0] = np.inf
+    odd.log_likelihood_ = float("nan")
+    path = odd.save(tmp_path / "odd.json")
+
+    def no_constant(name):
+        raise AssertionError(f"non-strict JSON constant {name}")
+
+    d = json.loads(path.read_text(), parse_constant=no_constant)
+    assert d["fitted"]["loss_history"][0] is None and d["fitted"]["log_likelihood"] is None
+    back = PyroBehaviorClassifier.load(path)
+    assert np.isnan(back.loss_history_[0]) and np.isnan(back.log_likelihood_)
+    np.testing.assert_array_equal(back.loss_history_[1:], clf.loss_history_[1:])
+    np.testing.assert_array_equal(back.predict_proba(fm), clf.predict_proba(fm))
+
+
 def test_bad_input(synthetic):
     fm, _b, _t, clf = synthetic
     with pytest.raises(ValueError, match="not fitted"):
@@ -220,27 +242,78 @@ def test_comparison_end_to_end_on_a_tiny_simulated_set(small_sim):
         behavior_classifier_comparison(model, tr, None, te, tet, rng=np.random.default_rng(0), labelled=True)
 
 
+def _synthetic_transit(like: pd.DataFrame, rng) -> pd.DataFrame:
+    """A non-complying flight in the fixture's format: straight and level 1,500 m above the field at
+    60 m/s for 300 s, crossing the 5-km circle from the south-west (position noise 5 m, 3 m)."""
+    t = np.arange(300.0)
+    out = pd.DataFrame({c: like.iloc[0][c] for c in like.columns}, index=range(t.size))
+    out["flight_id"], out["t"] = "transit", like["t"].min() + t
+    out["east_m"] = -9000.0 + 60.0 * np.cos(np.radians(30.0)) * t + rng.normal(0.0, 5.0, t.size)
+    out["north_m"] = -9000.0 + 60.0 * np.sin(np.radians(30.0)) * t + rng.normal(0.0, 5.0, t.size)
+    out["alt_m"] = 1500.0 + rng.normal(0.0, 3.0, t.size)
+    return out
+
+
 @pytest.mark.skipif(not FIXTURE.is_dir(), reason="TrajAir fixture absent")
 def test_trajair_fixture_features_and_fit():
-    """Real ADS-B (the committed fixture): features, labels and an unlabelled fit run end to end."""
-    from hier_intent.learning.experiments.behavior_comparison import record_behavior_features
+    """Real ADS-B (the committed fixture: two pattern flights and a departure, all complying) plus one
+    synthetic transit: the features are finite wherever they are defined, the MAP fit lowers its
+    objective, and the unlabelled classifier's P(complying) separates the airport traffic from the
+    transit (alg. 3's split names the classes)."""
+    from hier_intent.inference.behavior_hmm import FEATURES, feature_matrix
+    from hier_intent.learning.experiments.behavior_comparison import record_behavior_features, roc_auc
     from hier_intent.learning.experiments.trajair_labels import read_split, track_labels
 
     ap = load_airport("KBTP")
     tr = read_split(FIXTURE, "train")
     lab = track_labels(tr, ap)
+    assert lab["operation"].value_counts().to_dict() == {"pattern": 2, "departure": 1, "ground": 1}
     tr = tr[tr["flight_id"].isin(lab.index[lab["operation"] != "ground"])]
-    rec = record_behavior_features(faa_pattern_model("KBTP"), tr)
+    both = pd.concat([tr, _synthetic_transit(tr, np.random.default_rng(SEED))], ignore_index=True)
+    rec = record_behavior_features(faa_pattern_model("KBTP"), both)
+    assert len(rec) == rec.attrs["n_reports"] == len(both)  # one record per report
+    fm = feature_matrix(rec, FEATURES)
+    assert np.isfinite(fm.z[~fm.bound]).all()
+    for name in ("dist_airport_m", "alt_agl_m"):  # where the aircraft is: always defined
+        assert not fm.bound[:, FEATURES.index(name)].any()
+    transit = rec["flight_id"].astype(str).to_numpy() == "transit"
+    assert rec.loc[transit, "alt_agl_m"].between(1480.0, 1520.0).all()
+    assert rec.loc[transit, "dist_airport_m"].min() > 0.0
+    # the FAA pattern explains the pattern traffic far better than the transit (median log Q1)
+    assert rec.loc[transit, "log_q1_best"].median() < rec.loc[~transit, "log_q1_best"].median() - 10.0
+
     clf = PyroBehaviorClassifier(seed=2, n_components=1, n_steps=20).fit(rec)
+    assert np.isfinite(clf.log_likelihood_) and np.isfinite(clf.loss_history_).all()
+    assert clf.loss_history_[-1] < clf.loss_history_[0]  # −log joint: the MAP fit went downhill
     p = clf.predict_proba(rec)
     assert p.shape == (len(rec),) and np.all((p >= 0) & (p <= 1))
-    assert np.isfinite(clf.log_likelihood_)
+    # measured: 0.80 on the airport traffic, < 1e-30 on the transit, AUC 1.0
+    assert p[~transit].mean() > 0.5 > p[transit].mean()
+    assert roc_auc(roc_points(p, ~transit)) >= 0.95
+
+
+TRAJAIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "trajair" / "7days1"
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not Path("/work/shared/data/trajair/7days1/test").is_dir(), reason="TrajAir 7days1 absent")
+@pytest.mark.trajair
+@pytest.mark.skipif(not (TRAJAIR / "test").is_dir(), reason="TrajAir 7days1 absent (../shared/data/trajair)")
 def test_trajair_7days1_comparison():
-    out = trajair_behavior_comparison("/work/shared/data/trajair/7days1", rng=np.random.default_rng(SEED),
-                                      model=faa_pattern_model("KBTP"), classifier_kwargs={"n_steps": 30})
-    assert 0.0 <= out["pyro"]["tpr_at_fpr_0.05"] <= 1.0
+    """TrajAir 7days1 (``../shared/data/trajair`` beside the repository): the labelled Pyro classifier
+    against the threshold classifier on the same reports, both with the FAA-pattern model."""
+    out = trajair_behavior_comparison(TRAJAIR, rng=np.random.default_rng(SEED), model=faa_pattern_model("KBTP"),
+                                      labelled=True, classifier_kwargs={"n_steps": 30})
     assert out["labels"]["positive"] == ["pattern", "arrival", "departure"]
+    # the derived labels of the split (docs/behavior_classifier.md): 242 airborne test flights scored,
+    # 47 ground-only ones left out; 84,376 reports of airport operations, 14,153 of transits
+    assert out["labels"]["test"]["ground"] == 47
+    assert out["n_flights"] == 242 == sum(v for k, v in out["labels"]["test"].items() if k != "ground")
+    assert (out["n_positive"], out["n_negative"]) == (84_376, 14_153)
+    py, th = out["pyro"], out["threshold"]
+    # measured (seed 5150, 30 L-BFGS steps): Pyro TPR at FPR ≤ 0.05 0.339, AUC 0.790; threshold
+    # (τ_cl = 0) 0.118, AUC 0.699. The labelled sticky chain, fed distance and altitude, must beat
+    # the per-report threshold by at least 0.1 in TPR (half the measured gap, for optimiser and
+    # platform variation) and in AUC, and stay above a floor of 0.25.
+    assert py["tpr_at_fpr_0.05"] >= th["tpr_at_fpr_0.05"] + 0.1
+    assert py["tpr_at_fpr_0.05"] >= 0.25
+    assert py["auc"] > th["auc_by_tau"]["0"]

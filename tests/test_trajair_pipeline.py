@@ -117,7 +117,10 @@ def test_pipeline_on_fixture(run):
     assert (out / "report.md").is_file() and (out / "metrics.json").is_file()
     for f in ("navigation_model.png", "error_vs_lookahead.png", "predicted_paths.png"):
         assert (out / "figures" / f).stat().st_size > 10_000
-    j = json.loads((out / "metrics.json").read_text())
+    def no_constant(name):  # strict JSON (hier_intent.jsonio.write_json): NaN is written as null
+        raise AssertionError(f"metrics.json holds the non-JSON constant {name}")
+
+    j = json.loads((out / "metrics.json").read_text(), parse_constant=no_constant)
     tp = j["trajair_protocol"]
     for k in ("minADE5_km", "minFDE5_km", "constant_velocity_ADE_km", "constant_velocity_FDE_km", "n_windows"):
         assert k in tp

@@ -12,7 +12,8 @@ import numpy as np
 
 from .trajair_protocol import PROTOCOL_K
 
-__all__ = ["new_figure", "protocol_figures", "targets", "report_markdown"]
+__all__ = ["new_figure", "protocol_figures", "rms_figure", "predicted_paths_figure", "protocol_error_figure", "targets",
+           "report_markdown"]
 
 
 def new_figure(figsize: tuple[float, float]):
@@ -47,89 +48,106 @@ def protocol_figures(metrics: dict, raw_protocol: dict, airport) -> dict:
     dict
         File name → :class:`matplotlib.figure.Figure` (not saved; the caller saves).
     """
+    figs = {"error_vs_lookahead.png": rms_figure(metrics),
+            "predicted_paths.png": predicted_paths_figure(raw_protocol, airport),
+            "protocol_error_vs_lookahead.png": protocol_error_figure(metrics)}
+    return {name: fig for name, fig in figs.items() if fig is not None}
+
+
+def rms_figure(metrics: dict):
+    """RMS 3-D error vs look-ahead of each method (None without prediction metrics)."""
+    pm = metrics.get("prediction")
+    if not pm:
+        return None
+    fig = new_figure((7, 4.5))
+    ax = fig.subplots()
+    la = np.asarray(pm["lookahead_s"])
+    for k, lab in (("state_only", "state only"), ("mode_only", "mode only"),
+                   ("learned_pmin_0.05", "learned, p_min 0.05"), ("learned_most_likely", "learned, most likely"),
+                   ("unlearned", "FAA pattern (unlearned)")):
+        v = pm["rms_error_m"].get(k)
+        if v is not None:
+            ax.plot(la, np.array(v, float) / 1000.0, label=lab)
+    ax.set_xlabel("look-ahead (s)")
+    ax.set_ylabel("RMS 3-D error (km)")
+    ax.set_title("TrajAir test: RMS error vs look-ahead")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def predicted_paths_figure(raw_protocol: dict, airport):
+    """Six sample protocol windows: observed, flown, the scored paths and constant velocity (None without windows)."""
     from hier_intent.plotting import draw_airport
 
-    figs = {}
-    pm = metrics.get("prediction")
-    if pm:
-        fig = new_figure((7, 4.5))
-        ax = fig.subplots()
-        la = np.asarray(pm["lookahead_s"])
-        for k, lab in (("state_only", "state only"), ("mode_only", "mode only"),
-                       ("learned_pmin_0.05", "learned, p_min 0.05"), ("learned_most_likely", "learned, most likely"),
-                       ("unlearned", "FAA pattern (unlearned)")):
-            v = pm["rms_error_m"].get(k)
-            if v is not None:
-                ax.plot(la, np.array(v, float) / 1000.0, label=lab)
-        ax.set_xlabel("look-ahead (s)")
-        ax.set_ylabel("RMS 3-D error (km)")
-        ax.set_title("TrajAir test: RMS error vs look-ahead")
-        ax.grid(alpha=0.3)
-        ax.legend()
-        fig.tight_layout()
-        figs["error_vs_lookahead.png"] = fig
-    if raw_protocol:
-        w, obs, fut, cv, pr = (raw_protocol[k] for k in ("windows", "obs", "fut", "cv", "paths"))
-        have = np.sort(pr["window"].unique())
-        pick = list(have[np.linspace(0, len(have) - 1, min(6, len(have))).astype(int)]) if len(have) else []
-        colour = {"intent": "tab:blue", "faa": "tab:purple", "mode_only": "tab:orange"}
-        fig = new_figure((13, 8))
-        axes = fig.subplots(2, 3)
-        for ax, i in zip(axes.ravel(), pick):
-            draw_airport(ax, airport, 1000.0, patterns=False)
-            g = pr[pr["window"] == i].sort_values(["path_probability", "path", "lookahead_s"],
-                                                  ascending=[False, True, True])
-            for j, (p, h) in enumerate(g.groupby("path", sort=False)):
-                if j >= PROTOCOL_K:
-                    break
-                h = h.sort_values("lookahead_s")
-                sname = str(h["source"].iloc[0])
-                group = {"intent": "intent", "faa": "FAA pattern", "mode_only": "mode-only"}.get(sname, "manoeuvre")
-                ax.plot(np.r_[obs[i, -1, 0], h["east_m"]] / 1000, np.r_[obs[i, -1, 1], h["north_m"]] / 1000, "-",
-                        color=colour.get(sname, "tab:gray"),
-                        alpha=0.4 + 0.6 * min(1.0, float(h["path_probability"].iloc[0])),
-                        label=f"predicted: {group}")
-            ax.plot(obs[i, :, 0] / 1000, obs[i, :, 1] / 1000, "k-", lw=2, label="observed 11 s")
-            ax.plot(np.r_[obs[i, -1, 0], fut[i, :, 0]] / 1000, np.r_[obs[i, -1, 1], fut[i, :, 1]] / 1000, "g.-",
-                    label="flown")
-            ax.plot(np.r_[obs[i, -1, 0], cv[i, :, 0]] / 1000, np.r_[obs[i, -1, 1], cv[i, :, 1]] / 1000, "r--",
-                    label="constant velocity")
-            ax.set_aspect("equal")
-            ax.set_xlabel("east (km)", fontsize=8)
-            ax.set_ylabel("north (km)", fontsize=8)
-            ax.set_title(f"window {i}", fontsize=9)
-        for ax in axes.ravel()[len(pick):]:
-            ax.axis("off")
-        for ax in axes.ravel()[:len(pick)]:
-            hd, lb = ax.get_legend_handles_labels()
-            u = dict(zip(lb, hd))
-            ax.legend(u.values(), u.keys(), fontsize=6)
-        fig.suptitle(f"TrajAir test windows: the {PROTOCOL_K} scored paths ({pr['source_set'].iloc[0]} set; "
-                     "blue intent, "
-                     "purple FAA pattern, orange mode-only, grey manoeuvres) vs what was flown")
-        fig.tight_layout()
-        figs["predicted_paths.png"] = fig
+    if not raw_protocol:
+        return None
+    w, obs, fut, cv, pr = (raw_protocol[k] for k in ("windows", "obs", "fut", "cv", "paths"))
+    have = np.sort(pr["window"].unique())
+    pick = list(have[np.linspace(0, len(have) - 1, min(6, len(have))).astype(int)]) if len(have) else []
+    colour = {"intent": "tab:blue", "faa": "tab:purple", "mode_only": "tab:orange"}
+    fig = new_figure((13, 8))
+    axes = fig.subplots(2, 3)
+    for ax, i in zip(axes.ravel(), pick):
+        draw_airport(ax, airport, 1000.0, patterns=False)
+        g = pr[pr["window"] == i].sort_values(["path_probability", "path", "lookahead_s"],
+                                              ascending=[False, True, True])
+        for j, (p, h) in enumerate(g.groupby("path", sort=False)):
+            if j >= PROTOCOL_K:
+                break
+            h = h.sort_values("lookahead_s")
+            sname = str(h["source"].iloc[0])
+            group = {"intent": "intent", "faa": "FAA pattern", "mode_only": "mode-only"}.get(sname, "manoeuvre")
+            ax.plot(np.r_[obs[i, -1, 0], h["east_m"]] / 1000, np.r_[obs[i, -1, 1], h["north_m"]] / 1000, "-",
+                    color=colour.get(sname, "tab:gray"),
+                    alpha=0.4 + 0.6 * min(1.0, float(h["path_probability"].iloc[0])),
+                    label=f"predicted: {group}")
+        ax.plot(obs[i, :, 0] / 1000, obs[i, :, 1] / 1000, "k-", lw=2, label="observed 11 s")
+        ax.plot(np.r_[obs[i, -1, 0], fut[i, :, 0]] / 1000, np.r_[obs[i, -1, 1], fut[i, :, 1]] / 1000, "g.-",
+                label="flown")
+        ax.plot(np.r_[obs[i, -1, 0], cv[i, :, 0]] / 1000, np.r_[obs[i, -1, 1], cv[i, :, 1]] / 1000, "r--",
+                label="constant velocity")
+        ax.set_aspect("equal")
+        ax.set_xlabel("east (km)", fontsize=8)
+        ax.set_ylabel("north (km)", fontsize=8)
+        ax.set_title(f"window {i}", fontsize=9)
+    for ax in axes.ravel()[len(pick):]:
+        ax.axis("off")
+    for ax in axes.ravel()[:len(pick)]:
+        hd, lb = ax.get_legend_handles_labels()
+        u = dict(zip(lb, hd))
+        ax.legend(u.values(), u.keys(), fontsize=6)
+    fig.suptitle(f"TrajAir test windows: the {PROTOCOL_K} scored paths ({pr['source_set'].iloc[0]} set; "
+                 "blue intent, "
+                 "purple FAA pattern, orange mode-only, grey manoeuvres) vs what was flown")
+    fig.tight_layout()
+    return fig
+
+
+def protocol_error_figure(metrics: dict):
+    """Mean 3-D error by look-ahead of each path set's min-ADE path (None without protocol windows)."""
     tp = metrics.get("trajair_protocol", {})
     pl = tp.get("per_lookahead_km")
-    if pl:
-        fig = new_figure((7, 4.5))
-        ax = fig.subplots()
-        for k, lab in (("constant_velocity", "constant velocity"),
-                       ("most_probable_best_ade_path",
-                        f"{PROTOCOL_K} most probable intent paths, tracker (min-ADE path)"),
-                       ("most_probable_distinct_best_ade_path",
-                        f"{PROTOCOL_K} most probable distinct paths, mixture (min-ADE path)"),
-                       ("coverage_best_ade_path", f"{PROTOCOL_K} paths chosen for coverage (min-ADE path)")):
-            if k in pl:
-                ax.plot(pl["lookahead_s"], pl[k], "o-", label=lab)
-        ax.set_xlabel("look-ahead (s)")
-        ax.set_ylabel("mean 3-D error (km)")
-        ax.set_title("TrajAirNet protocol on the test windows")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        figs["protocol_error_vs_lookahead.png"] = fig
-    return figs
+    if not pl:
+        return None
+    fig = new_figure((7, 4.5))
+    ax = fig.subplots()
+    for k, lab in (("constant_velocity", "constant velocity"),
+                   ("most_probable_best_ade_path",
+                    f"{PROTOCOL_K} most probable intent paths, tracker (min-ADE path)"),
+                   ("most_probable_distinct_best_ade_path",
+                    f"{PROTOCOL_K} most probable distinct paths, mixture (min-ADE path)"),
+                   ("coverage_best_ade_path", f"{PROTOCOL_K} paths chosen for coverage (min-ADE path)")):
+        if k in pl:
+            ax.plot(pl["lookahead_s"], pl[k], "o-", label=lab)
+    ax.set_xlabel("look-ahead (s)")
+    ax.set_ylabel("mean 3-D error (km)")
+    ax.set_title("TrajAirNet protocol on the test windows")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
 
 
 def _fmt(v, d=3):
