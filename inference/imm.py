@@ -40,6 +40,7 @@ import numpy as np
 from hier_intent.model import check_transition_matrix
 
 from .kalman import (
+    contract_bl,
     correlated_step_bl,
     predict_bl,
     selection_index,
@@ -311,7 +312,7 @@ class PlaneModel:
         h = 0.5 * dt * dt
         A = A0[..., None] + A1[..., None] * dt + A2[..., None] * h
         F = F0[..., None] + F1[..., None] * dt + F2[..., None] * h  # Q_f (r, n, l, B)
-        return A, np.einsum("rilb,rjlb->rijb", F, F)
+        return A, contract_bl("rilb,rjlb->rijb", F, F)
 
     def transition_factor(self, dt):
         """Stacked A (… r, n, n), Q (…, r, n, n) and Q factors (…, r, n, l) of all modes."""
@@ -382,7 +383,7 @@ def imm_mix_bl(log_mu, x, P, Pi):
     r = x.shape[0]
     mu = np.exp(log_mu)
     if Pi.ndim == 2:
-        c = Pi.T @ mu
+        c = contract_bl("ij,ib->jb", Pi, mu)  # Πᵀ μ, batch-independent (not BLAS)
         w = Pi[:, :, None] * mu[:, None, :]
     else:
         w = Pi * mu[:, None, :]

@@ -65,6 +65,7 @@ __all__ = [
     "quantization_cells",
     "selection_index",
     "spd_inverse_bl",
+    "contract_bl",
     "predict_bl",
     "standard_update_bl",
     "correlated_step_bl",
@@ -181,26 +182,58 @@ def _shared(A):
     return A.ndim == 3
 
 
+def contract_bl(spec: str, *ops) -> np.ndarray:
+    """``np.einsum(spec, *ops)`` summed in a fixed order, so that an aircraft's result does not depend on the batch.
+
+    BLAS (``matmul``) and ``einsum`` choose their kernels by the array sizes — matrix-vector for a
+    batch of one, blocked kernels with tails, a contiguous inner reduction when the aircraft axis
+    has length 1 — and those kernels round differently, so the same aircraft's estimate differed
+    (by ≈ 1e-13 m, enough to flip a CUSUM or matching decision later) with the other aircraft of
+    its batch. Here every summed index value gives one elementwise product (no summation), and
+    the products are added in index order: the result of each aircraft is the same whatever the
+    batch holds.
+
+    Parameters
+    ----------
+    spec : str
+        An explicit einsum specification (``"...->..."``, no ellipsis).
+    *ops : ndarray
+    """
+    ins_s, out = spec.split("->")
+    ins = ins_s.split(",")
+    summed = [c for c in dict.fromkeys("".join(ins)) if c not in out]
+    if not summed:
+        return np.einsum(spec, *ops)
+    size = {c: n for s, o in zip(ins, ops) for c, n in zip(s, o.shape)}
+    term = ",".join(s.translate({ord(c): None for c in summed}) for s in ins) + "->" + out
+    total = None
+    for values in np.ndindex(*(size[c] for c in summed)):
+        at = dict(zip(summed, values))
+        sliced = [o[tuple(at.get(c, slice(None)) for c in s)] for s, o in zip(ins, ops)]
+        t = np.einsum(term, *sliced)
+        total = t if total is None else np.add(total, t, out=total)
+    return total
+
+
 def _mm(A, X):
     """A X for A (r, q, n) shared or (r, q, n, B), X (r, n, p, B) → (r, q, p, B)."""
-    r, n, p, B = X.shape
     if _shared(A):
-        return np.matmul(A, X.reshape(r, n, p * B)).reshape(r, A.shape[1], p, B)
-    return np.einsum("rikb,rkjb->rijb", A, X)
+        return contract_bl("rik,rkjb->rijb", A, X)
+    return contract_bl("rikb,rkjb->rijb", A, X)
 
 
 def _mmt(X, A):
     """X Aᵀ for X (r, p, n, B), A (r, q, n) shared or (r, q, n, B) → (r, p, q, B)."""
     if _shared(A):
-        return np.matmul(A[:, None], X)
-    return np.einsum("rikb,rjkb->rijb", X, A)
+        return contract_bl("rikb,rjk->rijb", X, A)
+    return contract_bl("rikb,rjkb->rijb", X, A)
 
 
 def _mv(A, x):
     """A x for A (r, q, n) shared or (r, q, n, B), x (r, n, B) → (r, q, B)."""
     if _shared(A):
-        return np.matmul(A, x)
-    return np.einsum("rikb,rkb->rib", A, x)
+        return contract_bl("rik,rkb->rib", A, x)
+    return contract_bl("rikb,rkb->rib", A, x)
 
 
 def _sym_bl(P):
@@ -365,19 +398,19 @@ def _mask_bl(ystar, nu, S, Pxy):
 
 def _loglik_bl(nu, Sinv, logdet, n_valid):
     """log N(ν; 0, S), ν (r, m, B), S⁻¹ (r, m, m, B)."""
-    q = np.einsum("rib,rijb,rjb->rb", nu, Sinv, nu)
+    q = contract_bl("rib,rijb,rjb->rb", nu, Sinv, nu)
     return -0.5 * (q + logdet + n_valid * _LOG_2PI)
 
 
 def _kgain_apply(Pxy, Sinv, nu):
-    """K = Pxy S⁻¹ (r, n, m, B) and K ν (r, n, B) (einsum: one C loop over the aircraft axis)."""
-    K = np.einsum("rikb,rkjb->rijb", Pxy, Sinv)
-    return K, np.einsum("rikb,rkb->rib", K, nu)
+    """K = Pxy S⁻¹ (r, n, m, B) and K ν (r, n, B) (:func:`contract_bl`: batch-independent)."""
+    K = contract_bl("rikb,rkjb->rijb", Pxy, Sinv)
+    return K, contract_bl("rikb,rkb->rib", K, nu)
 
 
 def _kpt(K, Pxy, out=None, sign=1.0):
     """out + sign · K Pxyᵀ (r, n, n, B); a new array if ``out`` is None."""
-    KP = np.einsum("rikb,rjkb->rijb", K, Pxy)
+    KP = contract_bl("rikb,rjkb->rijb", K, Pxy)
     if out is None:
         return KP if sign > 0 else np.negative(KP, out=KP)
     if sign > 0:

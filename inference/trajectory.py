@@ -671,10 +671,14 @@ def combine_paths(paths: PathSet, pos: np.ndarray, within: np.ndarray, lookahead
     Q = pos.shape[1]
     off = paths.offsets
     w = paths.probability
-    cs = np.concatenate([np.zeros((1, Q, 3)), np.cumsum(w[:, None, None] * pos, axis=0)])
-    cw = np.concatenate([[0.0], np.cumsum(w)])
-    wsum = cw[off[1:]] - cw[off[:-1]]
-    num = cs[off[1:]] - cs[off[:-1]]
+    # per-aircraft sums over its own paths, added in path order (np.add.at is unbuffered and ordered): an
+    # aircraft's prediction does not depend on the other aircraft of the call (a cumulative sum over
+    # every path, differenced per aircraft, rounds with the paths before it)
+    a = np.repeat(np.arange(N), np.diff(off))
+    wsum = np.zeros(N)
+    np.add.at(wsum, a, w)
+    num = np.zeros((N, Q, 3))
+    np.add.at(num, a, w[:, None, None] * pos)
     if residual is not None:
         # none for aircraft without paths, nor for informed ones (every candidate reaches the known goal)
         r = np.where((wsum > 0) & ~np.asarray(paths.informed, bool), np.maximum(1.0 - wsum, 0.0), 0.0)
