@@ -75,7 +75,7 @@ import numpy as np
 
 from hier_intent.airports import load_airport
 from hier_intent.jsonio import dumps, write_json
-from hier_intent.model import mode_from_rates
+from hier_intent.model import TCPKind, mode_from_rates
 from hier_intent.units import DEG, FPM
 from hier_intent.learning.experiments import mode_detection as sc
 from hier_intent.inference.estimation import estimate_track
@@ -87,14 +87,15 @@ TCP = ("turn_start", "climb_descent_start", "climb_descent_end")
 
 #: Per size: scenario runs per rate, airport flights (operations, random), hybrid-check runs per
 #: scenario and its leaf budget, the (training, test) flights of each kind of the learning/prediction
-#: part, and learner overrides (smoke: the thesis's k = 11 / 7 / 6, as a few training flights have
-#: too few MCPs for the recommended 11 / 20 / 20).
+#: part, and learner overrides (smoke: k = 4 / 3 / 3 per kind, as a few training flights have too
+#: few MCPs for the recommended 11 / 20 / 20).
 SIZES = {"full": {"n_runs": 100, "airport": (60, 60), "n_hybrid": 40, "max_leaves": 64, "prediction": (150, 40),
                   "learner": {}},
          "quick": {"n_runs": 20, "airport": (10, 10), "n_hybrid": 5, "max_leaves": 64, "prediction": (40, 10),
                    "learner": {}},
-         "smoke": {"n_runs": 2, "airport": (2, 2), "n_hybrid": 1, "max_leaves": 16, "prediction": (8, 2),
-                   "learner": {"n_clusters": "thesis"}}}
+         "smoke": {"n_runs": 2, "airport": (2, 2), "n_hybrid": 1, "max_leaves": 16, "prediction": (3, 2),
+                   "learner": {"n_clusters": {TCPKind.TURN_START: 4, TCPKind.CLIMB_DESCENT_START: 3,
+                                              TCPKind.CLIMB_DESCENT_END: 3}}}}
 
 #: Learner settings of the recommended preset that need the reports (each flight's first and last
 #: report), not an MCP table: switched off for the filtered-vs-smoothed comparison.
