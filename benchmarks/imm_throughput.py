@@ -39,7 +39,8 @@ less than wall time (they still share caches and cores).
 JSON: ``"filterpy_ratio": {"1": r, "1000": r}`` (ours / filterpy aircraft-updates per second),
 ``"full_estimator_updates_per_s": {"1": n, "100": n, "1000": n, "10000": n}``, and the details.
 The table puts ours and filterpy side by side; the ratios are measurements of this machine at this
-moment (the unit tests assert only the agreement, never a time). ``--smoke``: :data:`SMOKE_SIZES`,
+moment (the unit tests assert only the agreement, never a time): ``expected_min_ratio`` states the
+floors the project claims (:data:`EXPECTED_MIN_RATIO`), ``meets_expected`` whether this run met them. ``--smoke``: :data:`SMOKE_SIZES`,
 the same fleet sizes at a few steps each (seconds; tests/test_benchmark_scripts.py) — every code path
 runs, the times mean little.
 """
@@ -75,6 +76,10 @@ PI_BENCH = np.array([[0.95, 0.05], [0.10, 0.90]])
 #: White position noise of the comparison problem, m.
 SIGMA_POS = 10.0
 TOL = 1e-8
+
+#: Floors of ours / filterpy the project claims (docs/estimation.md: ~8× for one aircraft, far more
+#: batched), loose for a shared machine; checked and reported by the benchmark, not by a unit test.
+EXPECTED_MIN_RATIO = {"1": 1.5, "batched": 3.0}
 
 #: ``--smoke`` sizes (``sizes`` of :func:`run_throughput`): the INTERFACES.md fleet sizes, a few steps.
 SMOKE_SIZES = {"single_steps": 300, "single_chunk": 100, "single_passes": 1, "fleet_aircraft": 1000,
@@ -369,6 +374,9 @@ def run_throughput(rng: np.random.Generator, quick: bool = False, sizes=None) ->
         full = bench_full_estimator(rng, cfg["full"], cfg["full_passes"])
     return {
         "filterpy_ratio": {"1": single["ratio_median_of_chunks"], str(B): fleet["ratio_median_of_chunks"]},
+        "expected_min_ratio": {"1": EXPECTED_MIN_RATIO["1"], str(B): EXPECTED_MIN_RATIO["batched"]},
+        "meets_expected": {"1": single["ratio_median_of_chunks"] >= EXPECTED_MIN_RATIO["1"],
+                           str(B): fleet["ratio_median_of_chunks"] >= EXPECTED_MIN_RATIO["batched"]},
         "full_estimator_updates_per_s": {k: v["updates_per_s"] for k, v in full.items()},
         "standard_imm": {"1": single, str(B): fleet},
         "agreement": {"1": agree1, str(B): agreeB, "tolerance": TOL},
@@ -402,6 +410,9 @@ def print_table(res: dict) -> None:
     print(f"agreement with filterpy: max |dx| {max(a1['x_abs'], aB['x_abs']):.1e} m, max |dP| "
           f"{max(a1['P_abs'], aB['P_abs']):.1e}, max |dmu| {max(a1['mu_abs'], aB['mu_abs']):.1e} "
           f"({a1['n_updates_compared'] + aB['n_updates_compared']} updates)")
+    print("expected ratio floors: " + ", ".join(
+        f"{k} aircraft ≥ {res['expected_min_ratio'][k]:g}: {'met' if res['meets_expected'][k] else 'NOT MET'}"
+        for k in res["expected_min_ratio"]))
     print("(b) full thesis estimator (FleetEstimator: both planes, correlated + quantized filters, CUSUMs)")
     print(f"{'aircraft':>9}{'updates/s':>14}{'ms/call':>10}{'steps':>7}  passes")
     for k, v in res["full_estimator"].items():
