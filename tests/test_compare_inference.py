@@ -35,6 +35,7 @@ def test_cli_end_to_end(tiny, capsys):
     cap = capsys.readouterr()
     assert rc == 0, cap.err
     assert "compared inference on" in cap.out
+    assert "1/5" not in cap.err  # stage messages are logged at INFO: --quiet shows warnings only
     m = json.loads((out / "metrics.json").read_text())
     tv = m["tv_to_exact"]
     for k in ("smc_20", "smc_200", "smc_100", "smc_1000", "svi", "deterministic", "smc_rb_200", "smc_pyro_200"):
@@ -132,3 +133,14 @@ def test_cli_classifier_keys(tiny, capsys):
     assert set(c) == {"pyro", "threshold"}
     assert all(0.0 <= v <= 1.0 for v in c.values())
     assert "halves of --data" in m["classifier_split"]
+
+
+def test_stage_messages_are_logged(tiny, capsys, tmp_path):
+    """Without --quiet the stages go to stderr through the dispatcher's logging (logger hier_intent.*)."""
+    d, model = tiny
+    rc = main(["compare-inference", "--model", str(model), "--data", str(d / "data"), "--out", str(tmp_path / "o"),
+               "--max-flights", "1", "--particles", "5", "--svi-steps", "1", "--no-classifier", "--no-pyro-smc"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    for stage in ("1/5 estimator", "2/5 exact engine", "3/5 SMC", "4/5 SVI", "5/5 deterministic engine"):
+        assert f"[hier-intent] {stage}" in err, stage
