@@ -11,6 +11,11 @@ The whole data path of one report per aircraft (THESIS.md §3–§6), each stage
       ──predict──► Prediction (closed-form trajectories §5.4.2; mode-only propagation §5.4.1
                     for non-complying aircraft and aircraft without a path)
 
+Every setting (estimator, classifier, search, trajectory, observation rules, matching) is one
+frozen :class:`~hier_intent.inference.config.IntentConfig`, by default
+:meth:`IntentConfig.from_model` — what the model file records it was learned with — so a flight's
+predictions do not depend on which other flights a call holds.
+
 :func:`intent_pipeline` is that chain as one function; :class:`IntentTracker` keeps the
 per-aircraft memory (estimator slots, P(S(0)), k_man, a short position history to place MCPs in
 3-D) and calls it. Everything is batched over the aircraft of a call.

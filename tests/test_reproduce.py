@@ -22,7 +22,9 @@ from hier_intent.learning.experiments.evaluation import (
     run_prediction,
     tpr_at_fpr,
 )
-from hier_intent.learning.experiments.reproduce import LEARNER_SETTINGS, jsonable
+from hier_intent.jsonio import to_jsonable
+from hier_intent.inference.config import MatchingConfig
+from hier_intent.learning.experiments.reproduce import learner_settings
 from hier_intent.learning.experiments.report import _judge, published_comparison
 
 KEYS = ("mode_detection", "imm", "navigation_model", "classifier", "prediction", "informed", "search_cost")
@@ -68,13 +70,16 @@ def test_reproduce_metric_values_are_sane(tiny):
     assert md["turn_detection_probability"]["3.0"] > md["turn_detection_probability"]["1.0"]
     assert 5.0 < m["imm"]["horizontal_position_sd_m"] < 30.0
     nav = m["navigation_model"]
-    k = sum(LEARNER_SETTINGS["n_clusters"].values())
-    # + 2 thresholds, 2 entry points (+ up to LEARNER_SETTINGS["exit_states"] learned exit states)
-    assert k + 4 <= nav["n_states"] <= k + 4 + LEARNER_SETTINGS.get("exit_states", 0)
+    settings = learner_settings()  # the learner's defaults: the recommended preset
+    assert m["preset"] == m["run"]["preset"] == "recommended"
+    k = sum(settings["n_clusters"].values())
+    # + 2 thresholds, 2 entry points (+ up to settings["exit_states"] learned exit states)
+    assert k + 4 <= nav["n_states"] <= k + 4 + settings["exit_states"]
     assert nav["branching_factor"] >= 1.0
     # learned from the training set's complying flights only, with the inference settings recorded
     assert nav["training_flights"] == 20 and "complying" in nav["source"]
-    assert nav["match_gate_sigma"] == LEARNER_SETTINGS["match_gate_sigma"] and nav["no_history_resets"] is True
+    assert nav["match_gate_sigma"] == MatchingConfig.preset("recommended").match_gate_sigma == 2.5
+    assert nav["no_history_resets"] is True
     assert nav["log_likelihood_pruned"] >= nav["log_likelihood_full"] - 1e-6
     cl = m["classifier"]
     assert cl["n_scored"] == cl["n_reports"] > 0 and cl["n_positive"] > 0 and cl["n_negative"] > 0
@@ -263,7 +268,7 @@ def test_evaluate_dataset_rejects_missing_truth(tiny):
 
 
 def test_jsonable_and_judge():
-    out = jsonable({"a": np.float64(np.nan), "b": (1, np.int64(2)), "c": np.array([1.0, np.inf]), 3: True})
+    out = to_jsonable({"a": np.float64(np.nan), "b": (1, np.int64(2)), "c": np.array([1.0, np.inf]), 3: True})
     assert out == {"a": None, "b": [1, 2], "c": [1.0, None], "3": True}
     json.dumps(out, allow_nan=False)
     assert _judge(0.9, 0.95, "approx", "higher") == "no"
@@ -359,7 +364,9 @@ def test_cache_keys_data_apart_from_learner(tmp_path, monkeypatch):
     spec = {"train_ops": 1, "train_random": 1}
     d1 = ex._cache_dir(tmp_path, "tiny", 7, spec)
     m1 = ex._model_cache(d1)
-    monkeypatch.setattr(ex, "LEARNER_SETTINGS", {**ex.LEARNER_SETTINGS, "match_gate_sigma": 2.0})
+    assert ex._model_cache(d1, "thesis") != m1 and ex._model_cache(d1, "thesis").parent == d1
+    monkeypatch.setattr(ex, "learner_settings", lambda preset="recommended": {
+        **learner_settings(preset), "inference": MatchingConfig(match_gate_sigma=2.0)})
     assert ex._cache_dir(tmp_path, "tiny", 7, spec) == d1
     assert ex._model_cache(d1) != m1 and ex._model_cache(d1).parent == d1
     assert ex._cache_dir(tmp_path, "tiny", 8, spec) != d1
@@ -378,3 +385,69 @@ def test_reproduce_cache_reuses_data_and_model(tmp_path):
     b = json.loads((tmp_path / "b" / "metrics.json").read_text())
     assert a["classifier"]["tpr_at_fpr_0.05"] == b["classifier"]["tpr_at_fpr_0.05"]
     assert a["prediction"]["rms_error_m"] == b["prediction"]["rms_error_m"]
+
+
+def test_truth_lookup_rule_by_hand():
+    """One truth-lookup rule (TruthIndex): the truth sample within 0.5 s of t + τ, no interpolation."""
+    from hier_intent.learning.experiments.evaluation import TRUTH_TOLERANCE_S, TruthIndex, prediction_errors
+
+    truth = pd.DataFrame({"flight_id": ["a"] * 4 + ["b"] * 2, "t": [0.0, 1.0, 2.0, 3.0, 10.0, 11.0],
+                          "east_m": [0.0, 10.0, 20.0, 30.0, 500.0, 510.0], "north_m": 0.0, "alt_m": 100.0})
+    idx = TruthIndex(truth, ["a", "b"])
+    pos, ok = idx.at(np.array([0, 0, 1, 1]), np.array([[1.0, 1.4, 1.6, 3.6], [2.0, 2.5, -0.6, 0.4],
+                                                       [10.0, 11.2, 12.0, 3.0], [9.5, 10.9, 11.6, 2.0]]))
+    assert TRUTH_TOLERANCE_S == 0.5
+    assert ok.tolist() == [[True, True, True, False], [True, True, False, True],
+                           [True, True, False, False], [True, True, False, False]]
+    assert pos[0, :3, 0].tolist() == [10.0, 10.0, 20.0] and pos[1, 1, 0] == 20.0  # 2.5 → the sample at 2 s
+    assert pos[2, :2, 0].tolist() == [500.0, 510.0] and np.isnan(pos[0, 3]).all()
+    pred = pd.DataFrame({"flight_id": ["a", "a", "b", "zz"], "t": [0.0, 0.0, 10.0, 0.0],
+                         "lookahead_s": [2.0, 3.7, 1.0, 1.0], "east_m": [23.0, 0.0, 506.0, 0.0],
+                         "north_m": [4.0, 0.0, 0.0, 0.0], "alt_m": [100.0, 100.0, 97.0, 100.0]})
+    err = prediction_errors(pred, truth)
+    # row 2 (t + τ = 3.7 s: after the flight's last sample, none within 0.5 s) and the flight without truth
+    # are dropped
+    assert err["flight_id"].tolist() == ["a", "b"]
+    assert np.allclose(err["error_h_m"], [5.0, 4.0]) and np.allclose(err["error_v_m"], [0.0, 3.0])
+    assert np.allclose(err["error_m"], [5.0, 5.0])
+    with pytest.raises(ValueError, match="no prediction"):
+        prediction_errors(pred.iloc[[1, 3]], truth)
+
+
+def test_evaluation_predicts_with_the_tracker_functions(tiny):
+    """The evaluation's path prediction is the tracker's: searching and predicting again with the
+    public functions evaluation calls gives the tracker's own Prediction, bit for bit."""
+    from hier_intent.inference.tracker import IntentTracker, predict_paths, search_intent_paths, stream_reports
+    from hier_intent.learning.experiments.evaluation import _predict_paths
+    from hier_intent.navigation import NavigationModel
+
+    model = NavigationModel.load(tiny / "model.json")
+    rep = pd.read_parquet(tiny / "data" / "test" / "reports.parquet")
+    rep = rep[rep["flight_id"].isin(rep["flight_id"].unique()[:4])]
+    trk = IntentTracker(model, lookahead_s=[0.0, 60.0, 200.0])
+    n_paths = 0
+    for k, _fids, out in stream_reports(trk, rep):
+        if k % 25:
+            continue
+        active = out.valid & (out.behavior.behavior == 1)
+        ps = search_intent_paths(trk.ma, out.behavior.p_next, out.kinematics, active, trk.config)
+        assert np.array_equal(ps.n_paths, out.paths.n_paths) and np.array_equal(ps.probability, out.paths.probability)
+        pp = predict_paths(trk.ma, ps, out.kinematics, trk.config, out.prediction.mode_only)
+        mean, most, _traj, _ml = _predict_paths(trk.ma, ps, out.kinematics, trk.config, out.prediction.mode_only)
+        for a in (pp.mean, mean):
+            assert np.array_equal(a, out.prediction.mean, equal_nan=True)
+        assert np.array_equal(most, out.prediction.most_likely, equal_nan=True)
+        n_paths += int(ps.n_paths.sum())
+    assert n_paths > 0
+
+
+def test_reproduce_rejects_an_unknown_preset(tmp_path, capsys):
+    from hier_intent.cli import CLIError
+    from hier_intent.learning.experiments.reproduce import reproduce
+
+    with pytest.raises(SystemExit) as e:
+        main(["reproduce", "--out", str(tmp_path / "o"), "--size", "tiny", "--preset", "best"])
+    assert e.value.code == 2 and "--preset" in capsys.readouterr().err
+    with pytest.raises(CLIError, match="unknown --preset"):
+        reproduce(tmp_path / "o", size="tiny", preset="best", progress=False)
+    assert learner_settings("thesis")["n_clusters"] == "thesis" and learner_settings("thesis")["exit_states"] is None
