@@ -360,6 +360,29 @@ class PyroBehaviorClassifier(BaseEstimator):
         zs = self._standardise(fm)
         init = self._init_values(zs, a, fm.continuous, lab, rng)
         model = self._model_fn(zs, a, fm.continuous, lab, fm.lengths)
+        losses, est = self._map_estimate(model, init)
+        em, start, P = self._fitted_params(est)
+        self.swapped_ = False
+        if not (lab >= 0).any() and self._classes_swapped(em, init["classes"], zs, a, fm):
+            perm = [1, 0]
+            em = EmissionParams(em.log_weights[perm], em.mean[perm], em.sd[perm], em.p_bound[perm])
+            start, P = start[perm], P[np.ix_(perm, perm)]
+            self.swapped_ = True
+        self.startprob_ = start
+        self.transmat_ = P
+        self.emission_ = em
+        self.labelled_share_ = float((lab >= 0).mean())
+        self.loss_history_ = np.asarray(losses, float)
+        self.n_reports_ = fm.n_reports
+        self.n_sequences_ = int(fm.lengths.size)
+        le = emission_log_likelihood(em, zs, a, fm.continuous)
+        le = le + np.where(lab[:, None] < 0, 0.0, np.where(np.arange(2)[None, :] == lab[:, None], 0.0, -np.inf))
+        self.log_likelihood_ = _chain_loglik(self.startprob_, self.transmat_, le, fm.lengths)
+        return self
+
+    def _map_estimate(self, model, init: dict):
+        """The MAP fit (``AutoDelta`` + L-BFGS or Adam) from ``init``: (losses, {site: estimate});
+        ValueError when the loss ends non-finite."""
         dt = _DTYPES[self.dtype]
         init_t = {k: torch.as_tensor(v, dtype=dt) for k, v in init.items()
                   if k != "classes" and (k != "weights" or int(self.n_components) > 1)
@@ -379,6 +402,10 @@ class PyroBehaviorClassifier(BaseEstimator):
                 est = {k: v.detach().to(torch.float64).numpy() for k, v in guide.median().items()}
         if not np.isfinite(losses[-1]):
             raise ValueError("the fit diverged (non-finite loss); try optimizer='adam' or more sd_floor")
+        return losses, est
+
+    def _fitted_params(self, est: dict):
+        """MAP site values → (EmissionParams, π0 (2,), P (2, 2)), normalised, in the fit's class order."""
         K = int(self.n_components)
         logw = np.log(est["weights"]) if K > 1 else np.zeros((2, 1))
         logw = logw - np.logaddexp.reduce(logw, axis=1, keepdims=True)
@@ -386,40 +413,23 @@ class PyroBehaviorClassifier(BaseEstimator):
                             np.clip(est["p_bound"], np.nextafter(0, 1), np.nextafter(1, 0)))
         start = est["start"] / est["start"].sum()
         s = est["stay"] if self.switch_prob is None else np.full(2, 1.0 - float(self.switch_prob))
-        P = np.array([[s[0], 1 - s[0]], [1 - s[1], s[1]]])
-        self.swapped_ = False
-        if not (lab >= 0).any() and self.init == "threshold":
-            # complying = the class whose emissions agree with alg. 3's initial split (mean log
-            # likelihood ratio higher on the reports alg. 3 called complying)
-            r0 = init["classes"]
+        return em, start, np.array([[s[0], 1 - s[0]], [1 - s[1], s[1]]])
+
+    def _classes_swapped(self, em: EmissionParams, r0: np.ndarray, zs, a, fm: FeatureMatrix) -> bool:
+        """Label switching of an unlabelled fit (module docstring): True when class 0 is "complying".
+
+        ``init="threshold"``: complying = the class whose emissions agree with alg. 3's initial split
+        ``r0`` (mean log-likelihood ratio higher on the reports alg. 3 called complying);
+        ``init="median"``: the class with the higher expected standardised Q1 feature."""
+        if self.init == "threshold":
             llr = np.diff(emission_log_likelihood(em, zs, a, fm.continuous), axis=1)[:, 0]
-            if 0 < r0.sum() < r0.size and llr[r0 == 1].mean() < llr[r0 == 0].mean():
-                perm = [1, 0]
-                em = EmissionParams(em.log_weights[perm], em.mean[perm], em.sd[perm], em.p_bound[perm])
-                start, P = start[perm], P[np.ix_(perm, perm)]
-                self.swapped_ = True
-        elif not (lab >= 0).any():
-            q = next(n for n in ("log_q1_best", "log_q1_all") if n in fm.names)
-            d = fm.names.index(q)
-            zmin = float(zs[~a[:, d], d].min()) if (~a[:, d]).any() else 0.0
-            w = np.exp(em.log_weights)
-            score = (w * ((1 - em.p_bound[..., d]) * em.mean[..., d] + em.p_bound[..., d] * zmin)).sum(axis=1)
-            if score[1] < score[0]:  # complying = the class with the higher Q1 likelihood
-                perm = [1, 0]
-                em = EmissionParams(em.log_weights[perm], em.mean[perm], em.sd[perm], em.p_bound[perm])
-                start, P = start[perm], P[np.ix_(perm, perm)]
-                self.swapped_ = True
-        self.startprob_ = start
-        self.transmat_ = P
-        self.emission_ = em
-        self.labelled_share_ = float((lab >= 0).mean())
-        self.loss_history_ = np.asarray(losses, float)
-        self.n_reports_ = fm.n_reports
-        self.n_sequences_ = int(fm.lengths.size)
-        le = emission_log_likelihood(em, zs, a, fm.continuous)
-        le = le + np.where(lab[:, None] < 0, 0.0, np.where(np.arange(2)[None, :] == lab[:, None], 0.0, -np.inf))
-        self.log_likelihood_ = _chain_loglik(self.startprob_, self.transmat_, le, fm.lengths)
-        return self
+            return bool(0 < r0.sum() < r0.size and llr[r0 == 1].mean() < llr[r0 == 0].mean())
+        q = next(n for n in ("log_q1_best", "log_q1_all") if n in fm.names)
+        d = fm.names.index(q)
+        zmin = float(zs[~a[:, d], d].min()) if (~a[:, d]).any() else 0.0
+        w = np.exp(em.log_weights)
+        score = (w * ((1 - em.p_bound[..., d]) * em.mean[..., d] + em.p_bound[..., d] * zmin)).sum(axis=1)
+        return bool(score[1] < score[0])
 
     # ------------------------------------------------------------------ predict
     def _check_fitted(self):
