@@ -20,7 +20,7 @@ import numpy as np
 
 from hier_intent.units import NM
 
-__all__ = ["experiment_figures", "experiment_figure_set", "published_comparison", "write_report", "fmt"]
+__all__ = ["experiment_figures", "experiment_figure_set", "published_comparison", "judge", "write_report", "fmt"]
 
 
 # ====================================================================== helpers
@@ -268,8 +268,24 @@ def _informed_figure(inf: dict, figs: dict) -> None:
 
 
 # ====================================================================== the comparison table
-def _judge(ours, thesis, kind: str, direction: str | None, tol: float = 0.02) -> str:
-    """'yes' (ours better), 'no' (worse / misses the bound), 'same' or 'n/a'."""
+def judge(ours, thesis, kind: str, direction: str | None, tol: float = 0.02) -> str:
+    """Is our figure better than the thesis's? (the ``better`` column of :func:`published_comparison`)
+
+    Parameters
+    ----------
+    ours, thesis : float or None
+    kind : {"bound", "bool", "approx"}
+        The thesis states a bound (better = on its good side), a yes/no, or a value (``same`` within
+        ``tol`` relative, at least 1e-3 absolute).
+    direction : {"lower", "higher"} or None
+        Which way is better; None: no direction.
+
+    Returns
+    -------
+    str
+        ``"yes"`` (ours better), ``"no"`` (worse / misses the bound), ``"same"``, ``"n/a"`` (no
+        direction) or ``"not measured"`` (ours None or not finite).
+    """
     if direction is None:
         return "n/a"
     if ours is None or not np.isfinite(float(ours)):
@@ -328,7 +344,7 @@ def published_comparison(metrics: dict) -> list[dict]:
 
     def add(section, quantity, thesis_text, ours, thesis_value=None, kind="approx", direction=None, better=None):
         if better is None:
-            better = (_judge(ours, thesis_value, kind, direction) if thesis_value is not None
+            better = (judge(ours, thesis_value, kind, direction) if thesis_value is not None
                       else ("n/a" if direction is None else "not measured"))
         rows.append({"section": section, "quantity": quantity, "thesis": thesis_text, "ours": ours,
                      "better": better})
