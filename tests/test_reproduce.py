@@ -25,7 +25,7 @@ from hier_intent.learning.experiments.evaluation import (
 from hier_intent.jsonio import to_jsonable
 from hier_intent.inference.config import MatchingConfig
 from hier_intent.learning.experiments.reproduce import learner_settings
-from hier_intent.learning.experiments.report import _judge, published_comparison
+from hier_intent.learning.experiments.report import judge, published_comparison
 
 KEYS = ("mode_detection", "imm", "navigation_model", "classifier", "prediction", "informed", "search_cost")
 FIGURES = ("classifier_rates.png", "classifier_roc.png", "classifier_valid_prior.png", "search_paths.png",
@@ -271,12 +271,12 @@ def test_jsonable_and_judge():
     out = to_jsonable({"a": np.float64(np.nan), "b": (1, np.int64(2)), "c": np.array([1.0, np.inf]), 3: True})
     assert out == {"a": None, "b": [1, 2], "c": [1.0, None], "3": True}
     json.dumps(out, allow_nan=False)
-    assert _judge(0.9, 0.95, "approx", "higher") == "no"
-    assert _judge(0.951, 0.95, "approx", "higher") == "same"
-    assert _judge(0.03, 0.05, "bound", "lower") == "yes"
-    assert _judge(0.06, 0.05, "bound", "lower") == "no"
-    assert _judge(None, 0.05, "bound", "lower") == "not measured"
-    assert _judge(1.0, 1.0, "approx", None) == "n/a"
+    assert judge(0.9, 0.95, "approx", "higher") == "no"
+    assert judge(0.951, 0.95, "approx", "higher") == "same"
+    assert judge(0.03, 0.05, "bound", "lower") == "yes"
+    assert judge(0.06, 0.05, "bound", "lower") == "no"
+    assert judge(None, 0.05, "bound", "lower") == "not measured"
+    assert judge(1.0, 1.0, "approx", None) == "n/a"
 
 
 def test_published_comparison_rows():
