@@ -96,6 +96,93 @@ def run_hmmlearn(seqs, repeats):
     return min(times), model
 
 
+def vs_hmmlearn(seqs, repeats: int) -> dict:
+    """Part 1: ours and hmmlearn, 25 EM iterations from the same start — times and log-likelihoods."""
+    t_ours, ours = run_ours(seqs, repeats)
+    try:
+        t_ref, ref = run_hmmlearn(seqs, repeats)
+    except ImportError:
+        sys.exit("hmmlearn is not installed: pip install -e '.[bench]'")
+    h_ours = ours.loglik_history_[:N_ITER]
+    h_ref = np.array(ref.monitor_.history)
+    rel = np.abs(h_ours - h_ref) / np.abs(h_ref)
+    return {"speedup_vs_hmmlearn": t_ref / t_ours, "max_rel_loglik_diff_vs_hmmlearn": float(rel.max()),
+            "time_s": {"ours": t_ours, "hmmlearn": t_ref},
+            "loglik_history": {"ours": h_ours.tolist(), "hmmlearn": h_ref.tolist()}}
+
+
+def thesis_procedure(seqs) -> tuple[dict, BaumWelchHMM]:
+    """Part 2: EM to convergence fully connected, prune π < 1e-6, re-estimate (§4.4)."""
+    t0 = time.perf_counter()
+    thesis = BaumWelchHMM(N_STATES, tol=1e-5, max_iter=500, prune_threshold=1e-6).fit(seqs)
+    return {"n_iter_full": thesis.n_iter_full_, "n_iter_pruned": thesis.n_iter_pruned_,
+            "loglik_full": thesis.loglik_full_, "loglik_pruned": thesis.loglik_, "n_pruned": thesis.n_pruned_,
+            "branching_factor": thesis.branching_factor_, "history": thesis.loglik_history_.tolist(),
+            "time_s": time.perf_counter() - t0}, thesis
+
+
+def pyro_map(seqs, pyro_steps: int, thesis: BaumWelchHMM) -> dict:
+    """Part 3: Pyro MAP, the thesis procedure from the same start, and on EM's own pruned structure."""
+    em_ll = thesis.loglik_full_
+    pi0, P, B = start_parameters()
+    t0 = time.perf_counter()
+    pm = PyroMAPHMM(N_STATES, optimizer="lbfgs", n_steps=pyro_steps, dtype="float32", prune_threshold=1e-6,
+                    init_startprob=pi0, init_transmat=P, init_emissionprob=B).fit(seqs)
+    t_pyro = time.perf_counter() - t0
+    # the same sparse problem as EM's pruned phase: EM's full estimate, pruned and renormalised
+    full = BaumWelchHMM(N_STATES, tol=1e-5, max_iter=500, prune_threshold=None).fit(seqs)
+    t0 = time.perf_counter()
+    pe = PyroMAPHMM(N_STATES, optimizer="lbfgs", n_steps=pyro_steps, dtype="float32",
+                    init_startprob=full.startprob_, init_transmat=prune_transitions(full.transmat_full_, 1e-6),
+                    init_emissionprob=full.emissionprob_).fit(seqs)
+    t_pyro_em = time.perf_counter() - t0
+    return {
+        "pyro_map_rel_loglik_diff": abs(pm.loglik_full_ - em_ll) / abs(em_ll),
+        "pyro_map_rel_loglik_diff_pruned": abs(pm.loglik_ - thesis.loglik_) / abs(thesis.loglik_),
+        "pyro_map_rel_loglik_diff_em_structure": abs(pe.loglik_ - thesis.loglik_) / abs(thesis.loglik_),
+        "time_s": {"pyro_map": t_pyro, "pyro_map_em_structure": t_pyro_em},
+        "pyro_map": {"loglik": pm.loglik_full_, "em_loglik": em_ll, "loglik_pruned": pm.loglik_,
+                     "em_loglik_pruned": thesis.loglik_, "n_eval_full": pm.n_eval_full_,
+                     "n_eval_pruned": pm.n_eval_pruned_, "n_pruned": pm.n_pruned_,
+                     "branching_factor": pm.branching_factor_,
+                     "loss_history": pm.loss_history_[:: max(1, pyro_steps // 50)].tolist()},
+        "pyro_map_em_structure": {"loglik": pe.loglik_, "n_eval": len(pe.loss_history_), "nnz": int(pe.transmat_.nnz),
+                                  "zeros_kept": bool(np.all(pe.transmat_.toarray()[full.transmat_full_ < 1e-6] == 0))},
+    }
+
+
+def print_table(out: dict) -> None:
+    """Ours and hmmlearn side by side (time, log-likelihood), then the thesis procedure and Pyro."""
+    t, h, th = out["time_s"], out["loglik_history"], out["thesis_procedure"]
+    pm, pe = out["pyro_map"], out["pyro_map_em_structure"]
+    speedup = out["speedup_vs_hmmlearn"]
+    rows = [
+        ("ours (numpy, batched)", f"{t['ours']:.3f}", f"{h['ours'][-1]:.4f}", ""),
+        ("hmmlearn CategoricalHMM", f"{t['hmmlearn']:.3f}", f"{h['hmmlearn'][-1]:.4f}", f"{speedup:.1f}x slower"),
+        (f"Pyro MAP full (L-BFGS, {pm['n_eval_full']} evals)", "", f"{pm['loglik']:.4f}",
+         f"rel. diff to converged EM {out['pyro_map_rel_loglik_diff']:.2e}"),
+    ]
+    print(f"\n{N_ITER} EM iterations, same start (wall time: best of {out['config']['repeats']})")
+    print(f"{'method':32s} {'time [s]':>10s} {'log-lik':>16s}  note")
+    for r in rows:
+        print(f"{r[0]:32s} {r[1]:>10s} {r[2]:>16s}  {r[3]}")
+    print(f"\nspeed-up vs hmmlearn: {speedup:.2f}x; max rel. log-lik diff over the history: "
+          f"{out['max_rel_loglik_diff_vs_hmmlearn']:.2e}")
+    print(f"thesis procedure: {th['n_iter_full']} + {th['n_iter_pruned']} iterations, "
+          f"log-lik full {th['loglik_full']:.3f} → pruned {th['loglik_pruned']:.3f}, "
+          f"{th['n_pruned']} transitions pruned, branching factor {th['branching_factor']:.2f} "
+          f"(true {BRANCHING}), {t['thesis_procedure']:.2f} s")
+    print(f"Pyro MAP log-lik {pm['loglik']:.3f} vs converged EM {pm['em_loglik']:.3f}: "
+          f"rel. diff {out['pyro_map_rel_loglik_diff']:.2e}")
+    print(f"Pyro thesis procedure: {pm['n_eval_full']} + {pm['n_eval_pruned']} loss evaluations, log-lik full "
+          f"{pm['loglik']:.3f} → pruned {pm['loglik_pruned']:.3f} ({pm['n_pruned']} pruned, branching factor "
+          f"{pm['branching_factor']:.2f}), {t['pyro_map']:.1f} s; pruned vs EM pruned {pm['em_loglik_pruned']:.3f}: "
+          f"rel. diff {out['pyro_map_rel_loglik_diff_pruned']:.2e}")
+    print(f"Pyro MAP on EM's pruned structure ({pe['nnz']} transitions): {pe['n_eval']} loss evaluations, "
+          f"log-lik {pe['loglik']:.3f}, rel. diff to EM pruned {out['pyro_map_rel_loglik_diff_em_structure']:.2e}, "
+          f"{t['pyro_map_em_structure']:.1f} s, zeros kept: {pe['zeros_kept']}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     size = ap.add_mutually_exclusive_group()
@@ -116,86 +203,17 @@ def main(argv=None):
     n_obs = int(lengths.sum())
     print(f"data: {N_STATES} states, {n_seq} sequences, {n_obs} observations, seed {args.seed}")
 
-    t_ours, ours = run_ours(seqs, repeats)
-    try:
-        t_ref, ref = run_hmmlearn(seqs, repeats)
-    except ImportError:
-        sys.exit("hmmlearn is not installed: pip install -e '.[bench]'")
-    h_ours = ours.loglik_history_[:N_ITER]
-    h_ref = np.array(ref.monitor_.history)
-    rel = np.abs(h_ours - h_ref) / np.abs(h_ref)
-
-    # The thesis procedure: converge fully connected, prune π < 1e-6, re-estimate.
-    t0 = time.perf_counter()
-    thesis = BaumWelchHMM(N_STATES, tol=1e-5, max_iter=500, prune_threshold=1e-6).fit(seqs)
-    t_thesis = time.perf_counter() - t0
-    em_ll = thesis.loglik_full_
-
-    pi0, P, B = start_parameters()
-    t0 = time.perf_counter()
-    pm = PyroMAPHMM(N_STATES, optimizer="lbfgs", n_steps=pyro_steps, dtype="float32", prune_threshold=1e-6,
-                    init_startprob=pi0, init_transmat=P, init_emissionprob=B).fit(seqs)
-    t_pyro = time.perf_counter() - t0
-    pyro_rel = abs(pm.loglik_full_ - em_ll) / abs(em_ll)
-    pyro_rel_pruned = abs(pm.loglik_ - thesis.loglik_) / abs(thesis.loglik_)
-    # the same sparse problem as EM's pruned phase: EM's full estimate, pruned and renormalised
-    full = BaumWelchHMM(N_STATES, tol=1e-5, max_iter=500, prune_threshold=None).fit(seqs)
-    t0 = time.perf_counter()
-    pe = PyroMAPHMM(N_STATES, optimizer="lbfgs", n_steps=pyro_steps, dtype="float32",
-                    init_startprob=full.startprob_, init_transmat=prune_transitions(full.transmat_full_, 1e-6),
-                    init_emissionprob=full.emissionprob_).fit(seqs)
-    t_pyro_em = time.perf_counter() - t0
-    pyro_rel_em = abs(pe.loglik_ - thesis.loglik_) / abs(thesis.loglik_)
-
-    speedup = t_ref / t_ours
-    rows = [
-        ("ours (numpy, batched)", f"{t_ours:.3f}", f"{h_ours[-1]:.4f}", ""),
-        ("hmmlearn CategoricalHMM", f"{t_ref:.3f}", f"{h_ref[-1]:.4f}", f"{speedup:.1f}x slower"),
-        (f"Pyro MAP full (L-BFGS, {pm.n_eval_full_} evals)", "", f"{pm.loglik_full_:.4f}",
-         f"rel. diff to converged EM {pyro_rel:.2e}"),
-    ]
-    print(f"\n{N_ITER} EM iterations, same start (wall time: best of {repeats})")
-    print(f"{'method':32s} {'time [s]':>10s} {'log-lik':>16s}  note")
-    for r in rows:
-        print(f"{r[0]:32s} {r[1]:>10s} {r[2]:>16s}  {r[3]}")
-    print(f"\nspeed-up vs hmmlearn: {speedup:.2f}x; max rel. log-lik diff over the history: {rel.max():.2e}")
-    print(f"thesis procedure: {thesis.n_iter_full_} + {thesis.n_iter_pruned_} iterations, "
-          f"log-lik full {thesis.loglik_full_:.3f} → pruned {thesis.loglik_:.3f}, "
-          f"{thesis.n_pruned_} transitions pruned, branching factor {thesis.branching_factor_:.2f} "
-          f"(true {BRANCHING}), {t_thesis:.2f} s")
-    print(f"Pyro MAP log-lik {pm.loglik_full_:.3f} vs converged EM {em_ll:.3f}: rel. diff {pyro_rel:.2e}")
-    print(f"Pyro thesis procedure: {pm.n_eval_full_} + {pm.n_eval_pruned_} loss evaluations, log-lik full "
-          f"{pm.loglik_full_:.3f} → pruned {pm.loglik_:.3f} ({pm.n_pruned_} pruned, branching factor "
-          f"{pm.branching_factor_:.2f}), {t_pyro:.1f} s; pruned vs EM pruned {thesis.loglik_:.3f}: "
-          f"rel. diff {pyro_rel_pruned:.2e}")
-    print(f"Pyro MAP on EM's pruned structure ({pe.transmat_.nnz} transitions): {len(pe.loss_history_)} loss "
-          f"evaluations, log-lik {pe.loglik_:.3f}, rel. diff to EM pruned {pyro_rel_em:.2e}, {t_pyro_em:.1f} s, "
-          f"zeros kept: {bool(np.all(pe.transmat_.toarray()[full.transmat_full_ < 1e-6] == 0))}")
-
-    out = {
-        "speedup_vs_hmmlearn": speedup,
-        "max_rel_loglik_diff_vs_hmmlearn": float(rel.max()),
-        "pyro_map_rel_loglik_diff": float(pyro_rel),
-        "pyro_map_rel_loglik_diff_pruned": float(pyro_rel_pruned),
-        "pyro_map_rel_loglik_diff_em_structure": float(pyro_rel_em),
-        "config": {"n_states": N_STATES, "n_sequences": n_seq, "n_observations": n_obs,
-                   "lengths": [8, 15], "n_iter": N_ITER, "seed": args.seed, "quick": args.quick, "size": size,
-                   "repeats": repeats, "pyro_steps": pyro_steps, "python": platform.python_version()},
-        "time_s": {"ours": t_ours, "hmmlearn": t_ref, "pyro_map": t_pyro, "pyro_map_em_structure": t_pyro_em,
-                   "thesis_procedure": t_thesis},
-        "loglik_history": {"ours": h_ours.tolist(), "hmmlearn": h_ref.tolist()},
-        "thesis_procedure": {"n_iter_full": thesis.n_iter_full_, "n_iter_pruned": thesis.n_iter_pruned_,
-                             "loglik_full": thesis.loglik_full_, "loglik_pruned": thesis.loglik_,
-                             "n_pruned": thesis.n_pruned_, "branching_factor": thesis.branching_factor_,
-                             "history": thesis.loglik_history_.tolist()},
-        "pyro_map": {"loglik": pm.loglik_full_, "em_loglik": em_ll, "loglik_pruned": pm.loglik_,
-                     "em_loglik_pruned": thesis.loglik_, "n_eval_full": pm.n_eval_full_,
-                     "n_eval_pruned": pm.n_eval_pruned_, "n_pruned": pm.n_pruned_,
-                     "branching_factor": pm.branching_factor_,
-                     "loss_history": pm.loss_history_[:: max(1, pyro_steps // 50)].tolist()},
-        "pyro_map_em_structure": {"loglik": pe.loglik_, "n_eval": len(pe.loss_history_),
-                                  "nnz": int(pe.transmat_.nnz)},
-    }
+    out = vs_hmmlearn(seqs, repeats)
+    th, thesis = thesis_procedure(seqs)
+    out["time_s"]["thesis_procedure"] = th.pop("time_s")
+    out["thesis_procedure"] = th
+    pyro = pyro_map(seqs, pyro_steps, thesis)
+    out["time_s"].update(pyro.pop("time_s"))
+    out.update(pyro)
+    out["config"] = {"n_states": N_STATES, "n_sequences": n_seq, "n_observations": n_obs, "lengths": [8, 15],
+                     "n_iter": N_ITER, "seed": args.seed, "quick": args.quick, "size": size, "repeats": repeats,
+                     "pyro_steps": pyro_steps, "python": platform.python_version()}
+    print_table(out)
     if args.json:
         write_json(args.json, out)
         print(f"wrote {args.json}")

@@ -153,24 +153,31 @@ def main(argv=None) -> dict:
                    "warmup_reports": warmup, "timed_reports": steps_of, "simulated_flights": n_flights,
                    "simulation_s": t_sim, "quick": bool(args.quick), "size": size, "threads": 1, "seed": args.seed},
     }
-    print(f"intent chain throughput (model: {out['config']['model']}, {model.n_states} states, p_min 0.05, "
-          f"30 look-aheads to 300 s, 1 thread)")
-    print(f"{'aircraft':>9} {'updates/s':>12} {'µs/update':>10} {'complying':>10} {'paths':>6}  "
-          + " ".join(f"{s[:10]:>10}" for s in STAGES))
-    for n in fleets:
-        r = res[n]
-        print(f"{n:>9} {r['updates_per_s']:>12,.0f} {r['us_per_update']:>10.1f} {r['complying_fraction']:>10.2f} "
-              f"{r['paths_per_complying_update']:>6.2f}  "
-              + " ".join(f"{100 * r['stage_share'][s]:>9.1f}%" for s in STAGES))
-    for n in unb:
-        print(f"unbatched {n:>5} aircraft: {unb[n]['updates_per_s']:>10,.0f} updates/s → batched is "
-              f"{out['batched_vs_unbatched'][str(n)]:.0f}× faster")
-    print("search cost per complying update: " + ", ".join(
-        f"p_min {c['p_min']:g}: {c['states_tested']:.1f} tested / {c['states_added']:.1f} added" for c in cost))
+    print_table(out)
     if args.json:
         write_json(args.json, out)
         print(f"→ {args.json}")
     return out
+
+
+def print_table(out: dict) -> None:
+    """Updates per second and stage shares by fleet size; batched vs unbatched; the search cost."""
+    cfg = out["config"]
+    print(f"intent chain throughput (model: {cfg['model']}, {cfg['n_states']} states, p_min 0.05, "
+          f"30 look-aheads to 300 s, 1 thread)")
+    print(f"{'aircraft':>9} {'updates/s':>12} {'µs/update':>10} {'complying':>10} {'paths':>6}  "
+          + " ".join(f"{s[:10]:>10}" for s in STAGES))
+    for n in out["updates_per_s"]:
+        share = out["stage_share_by_fleet"][n]
+        print(f"{n:>9} {out['updates_per_s'][n]:>12,.0f} {out['us_per_update'][n]:>10.1f} "
+              f"{out['complying_fraction'][n]:>10.2f} {out['paths_per_complying_update'][n]:>6.2f}  "
+              + " ".join(f"{100 * share[s]:>9.1f}%" for s in STAGES))
+    for n, r in out["unbatched_updates_per_s"].items():
+        print(f"unbatched {n:>5} aircraft: {r:>10,.0f} updates/s → batched is "
+              f"{out['batched_vs_unbatched'][n]:.0f}× faster")
+    print("search cost per complying update: " + ", ".join(
+        f"p_min {c['p_min']:g}: {c['states_tested']:.1f} tested / {c['states_added']:.1f} added"
+        for c in out["search_cost"]))
 
 
 def run_unbatched_after_batched_warmup(model, X, n_aircraft: int, warmup: int, steps: int) -> dict:

@@ -14,8 +14,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hier_intent.learning.experiments import mode_detection as sc
-
 ROOT = Path(__file__).resolve().parents[1]
 SEED = 8128
 
