@@ -69,12 +69,12 @@ import argparse
 import platform
 import sys
 import time
-from dataclasses import replace
+from dataclasses import asdict, is_dataclass, replace
 
 import numpy as np
 
 from hier_intent.airports import load_airport
-from hier_intent.jsonio import dumps, write_json
+from hier_intent.jsonio import dumps, to_jsonable, write_json
 from hier_intent.model import TCPKind, mode_from_rates
 from hier_intent.units import DEG, FPM
 from hier_intent.learning.experiments import mode_detection as sc
@@ -330,6 +330,11 @@ def run_hybrid(rng, cfg, n_runs, max_leaves):
     return res
 
 
+def settings_record(settings: dict) -> dict:
+    """Learner settings as JSON values (dataclasses as dicts, enum keys by value)."""
+    return {k: to_jsonable(asdict(v) if is_dataclass(v) else v) for k, v in settings.items()}
+
+
 def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0, learn_from="complying",
                                 learner_overrides=None):
     """Navigation models learned from filtered vs smoothed MCPs of the same training flights, and
@@ -369,13 +374,13 @@ def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0
     settings = EvaluationSettings(lookahead_s=(120.0, 200.0))
     labels = flight_labels(test.truth)
     out = {"n_train_flights": 2 * n_train, "n_learn_flights": int(learn_rep["flight_id"].nunique()),
-           "learn_from": learn_from, "learner_settings": {k: str(v) for k, v in learner_kw.items()},
+           "learn_from": learn_from, "learner_settings": settings_record(learner_kw),
            "n_test_flights": 2 * n_test, "p_cl_min": p_cl_min, "tau_cl_s": tau_cl,
            "method": "learned_pmin_0.05 (probability-weighted paths, p_min 0.05)", "smoothing_s": t_smooth}
     spread, rmse = {}, {}
     for name, tab in (("filtered", tab_f), ("smoothed", tab_s)):
         lr = NavigationModelLearner(ap, seed, **learner_kw).fit(tab)
-        out["learner_settings_resolved"] = {k: str(v) for k, v in lr.resolved_settings().items()}
+        out["learner_settings_resolved"] = settings_record(lr.resolved_settings())
         cl = lr.clustering_
         spread[name] = {"mean_sd_h_m": float(np.mean(np.sqrt(cl.var_h_))),
                         "mean_sd_v_m": float(np.mean(np.sqrt(cl.var_v_))), "n_states": int(len(cl.states_))}
