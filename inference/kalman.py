@@ -75,8 +75,6 @@ __all__ = [
 ]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
-#: Below this many matrices, :func:`spd_inverse_bl` uses LAPACK (fewer numpy calls).
-_SMALL_BATCH = 48
 
 
 class KFResult(NamedTuple):
@@ -211,7 +209,10 @@ def contract_bl(spec: str, *ops) -> np.ndarray:
         at = dict(zip(summed, values))
         sliced = [o[tuple(at.get(c, slice(None)) for c in s)] for s, o in zip(ins, ops)]
         t = np.einsum(term, *sliced)
-        total = t if total is None else np.add(total, t, out=total)
+        if total is None:
+            total = t.copy() if len(ops) == 1 else t  # one operand: einsum may return a view of it
+        else:
+            np.add(total, t, out=total)
     return total
 
 
@@ -247,8 +248,9 @@ def _sym_bl(P):
 def spd_inverse_bl(S):
     """Inverse and log-determinant of SPD matrices in batch-last layout ``S (r, m, m, B)``.
 
-    Large batches: Cholesky S = L Lᵀ, X = L⁻¹, S⁻¹ = Xᵀ X unrolled over the (small) m on contiguous
-    per-entry arrays — O(m³) numpy calls whatever B. Small batches: LAPACK.
+    Cholesky S = L Lᵀ, X = L⁻¹, S⁻¹ = Xᵀ X unrolled over the (small) m on contiguous per-entry
+    arrays — O(m³) numpy calls whatever B, elementwise, so an aircraft's result does not depend on
+    the batch (the algorithm is chosen by m only; LAPACK on small batches rounded differently).
 
     Returns
     -------
@@ -262,14 +264,8 @@ def spd_inverse_bl(S):
     r, m, _, B = S.shape
     if m <= 2:
         return _spd_inverse_closed(S)
-    if m == 4 and r * B > _SMALL_BATCH:
+    if m == 4:
         return _spd_inverse_4(S)
-    if r * B <= _SMALL_BATCH:
-        Sl = np.moveaxis(S, -1, 1)  # (r, B, m, m)
-        L = np.linalg.cholesky(Sl)
-        logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
-        Sinv = np.linalg.inv(Sl)
-        return np.ascontiguousarray(np.moveaxis(Sinv, 1, -1)), logdet
     s = [[S[:, i, j] for j in range(m)] for i in range(m)]
     L = [[None] * m for _ in range(m)]
     logdet = 0.0
@@ -553,11 +549,11 @@ def quantized_update_bl(xp, Pp, y_q, R, quantum, n_cells: int, z_index: int = 0)
         logw = d * d * inv2S[:, None, :]  # eq. 3.59 in log space
         lmax = logw.max(axis=1)
         w = np.exp(logw - lmax[:, None, :])
-        wsum = w.sum(axis=1)
+        wsum = contract_bl("rlb->rb", w)  # sums over the cells in a fixed order (batch-independent)
         w /= wsum[:, None, :]
-        mo = np.sum(w * off[None, :, None], axis=1)  # ŷ − y_q (eq. 3.60)
+        mo = contract_bl("rlb,l->rb", w, off)  # ŷ − y_q (eq. 3.60)
         dev = off[None, :, None] - mo[:, None, :]
-        cov_y = np.sum(w * dev * dev, axis=1)  # eq. 3.61, in a form that stays ≥ 0
+        cov_y = contract_bl("rlb,rlb,rlb->rb", w, dev, dev)  # eq. 3.61, in a form that stays ≥ 0
         rh = yq0 + mo - yp
         loglik = np.log(wsum) + lmax - 0.5 * (np.log(S) + _LOG_2PI) + np.log(quantum / n_cells)
     else:

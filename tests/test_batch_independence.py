@@ -81,3 +81,15 @@ def test_reestimating_the_noise_per_batch_does(trajair):
     reports, model = trajair
     shift = _max_shift(model, reports, estimator="auto")
     assert max(shift.values()) > 1.0, shift
+
+
+def test_simulated_adsb_predictions_do_not_depend_on_the_other_flights():
+    """The same on simulated ADS-B (position + velocity, 25-ft quantized altitude: the 4×4 residual
+    covariance and the quantized filter's sums over cells), with the FAA-pattern model."""
+    from hier_intent.airports import load_airport
+    from hier_intent.faa_pattern import faa_pattern_model
+    from hier_intent.simulator.core import simulate_dataset
+
+    reports = simulate_dataset(load_airport("thesis"), 2, 2, np.random.default_rng(11)).reports
+    shift = _max_shift(faa_pattern_model("thesis"), reports)
+    assert len(shift) == 4 and max(shift.values()) <= 1e-9, shift
