@@ -181,7 +181,7 @@ def faa_pattern_model(airport: Airport | str, runway: str | None = None, *, sd_h
             initial[index[f"{name}_{e.name}"]] = 1.0
     initial /= initial.sum()
     return NavigationModel(
-        states=states, transitions=sp.csr_array(P), initial=initial, observation=sp.identity(S, format="csr"),
+        states=tuple(states), transitions=sp.csr_array(P), initial=initial, observation=sp.identity(S, format="csr"),
         airport=ap.name,
         learner={"method": "faa-pattern", "learned": False, "runway_ends": [e.name for e in ends],
                  "sd_h_m": sd_h_m, "sd_v_m": sd_v_m, "runway_sd_h_m": runway_sd_h_m,

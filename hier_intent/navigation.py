@@ -259,7 +259,7 @@ class NavigationModel:
         """Indices of the learned exit states (goal states named in ``learner[EXIT_STATES_KEY]``)."""
         rec = self.learner.get(EXIT_STATES_KEY) if isinstance(self.learner, dict) else None
         names = set((rec or {}).get("names", []))
-        return np.array([i for i in self.goal_states if self.states[i].name in names], dtype=np.int64)
+        return np.array([i for i in (self.goal_states or ()) if self.states[i].name in names], dtype=np.int64)
 
     def successors(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """A(s_i): indices j with P[i, j] > 0 and their probabilities p(next = j | now = i)."""
@@ -299,7 +299,7 @@ class NavigationModel:
             "states": [{"index": s.index, "kind": s.kind.value, "name": s.name,
                         "mean_enu_m": [float(v) for v in s.mean], "var_h_m2": float(s.var_h),
                         "var_v_m2": float(s.var_v)} for s in self.states],
-            "goal_states": list(self.goal_states),
+            "goal_states": list(self.goal_states or ()),
             "initial": self.initial.tolist(),
             "transitions": csr(self.transitions),
             "observation": csr(self.observation),
@@ -340,7 +340,7 @@ class NavigationModel:
                     raise ValueError(f"{name}: inconsistent csr arrays")
                 return sp.csr_array((data, indices, indptr), shape=(S, S))
 
-            return cls(states=states, transitions=csr(d["transitions"], "transitions"),
+            return cls(states=tuple(states), transitions=csr(d["transitions"], "transitions"),
                        initial=np.array(d["initial"], dtype=float),
                        observation=csr(d["observation"], "observation"), airport=d["airport"],
                        goal_states=d["goal_states"], learner=d.get("learner", {}),

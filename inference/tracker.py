@@ -1003,10 +1003,10 @@ def _rows(out: IntentUpdate, fids, k: int, names, la) -> dict:
     ml = np.zeros(n, bool)
     mlp = pr.paths.most_likely_path
     ml[mlp[mlp >= 0]] = True
-    state_str = np.array([">".join(names[s] for s in ps.states[i, :ps.n_searched[i]]) for i in range(n)],
-                         dtype=object)
-    cont_str = np.array([">".join(names[s] for s in ps.states[i, ps.n_searched[i]:ps.length[i]]) for i in range(n)],
-                        dtype=object)
+    searched = ps.n_searched
+    assert searched is not None  # PathSet.__post_init__ fills it
+    state_str = _joined([">".join(names[s] for s in ps.states[i, :searched[i]]) for i in range(n)])
+    cont_str = _joined([">".join(names[s] for s in ps.states[i, searched[i]:ps.length[i]]) for i in range(n)])
     # mode-only rows: valid aircraft without paths
     mo = np.flatnonzero(valid & ~has)
     a_all = np.concatenate([a_p, mo])
@@ -1044,3 +1044,10 @@ def _rows(out: IntentUpdate, fids, k: int, names, la) -> dict:
         "states_tested": rep(ps.n_tested[a_all]),
         "states_added": rep(ps.n_added[a_all]),
     }
+
+
+def _joined(texts: list[str]) -> np.ndarray:
+    """``texts`` as a 1-D object array (one string per path)."""
+    out = np.empty(len(texts), dtype=object)
+    out[:] = texts
+    return out

@@ -114,6 +114,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -294,7 +295,7 @@ FROM_PRESET = "preset"
 
 #: Learning settings of the presets (:class:`NavigationModelLearner` ``preset``); the matching
 #: settings recorded for online inference are :meth:`hier_intent.inference.config.MatchingConfig.preset`.
-LEARNER_PRESETS = {
+LEARNER_PRESETS: dict[str, dict[str, Any]] = {
     # the project's settings (docs/navigation_model.md; chosen on validation sets of separate simulations):
     # k per kind: the thesis's 11 turn starts; 20 climb/descent starts and 20 level-offs — learned
     # from complying flights only, the vertical kinds' within-cluster distance keeps falling to
@@ -417,6 +418,11 @@ class NavigationModelLearner(BaseEstimator):
     self_training_ : list of dict
         Per round of ``"self-training"``: ``n_flights`` kept, ``changed`` (empty otherwise).
     """
+
+    #: Fitted attributes (set by :meth:`fit`).
+    model_: NavigationModel
+    settings_: dict[str, Any]
+    exit_events_: pd.DataFrame | None
 
     def __init__(self, airport, rng, preset: str = "recommended", n_clusters=FROM_PRESET, method: str = "em",
                  prune_threshold: float = 1e-6, n_init: int = 10, k_max: int = 20,
@@ -667,9 +673,8 @@ class NavigationModelLearner(BaseEstimator):
             clustering.fit(tcp[["east_m", "north_m", "alt_m"]].to_numpy(float), tcp["kind"].tolist())
         tcp_states = list(clustering.states_)
         states = tcp_states + goal_navigation_states(ap, start_index=len(tcp_states))
-        ev = None
-        if self.settings_["exit_states"] is not None:
-            ev = self.exit_events_
+        ev = self.exit_events_ if self.settings_["exit_states"] is not None else None
+        if ev is not None:
             ev = ev[ev["flight_id"].astype(str).isin(set(table.flights["flight_id"].astype(str)))]
         if ev is None or not len(ev):  # no exiting flight: no exit states (recorded, n_events 0)
             return clustering, states, [], 0, table
