@@ -43,6 +43,7 @@ import pyarrow.parquet as pq
 
 from .airports import Airport, airport_names, load_airport
 from .measurement import REPORT_COLUMNS
+from .jsonio import dumps, write_text_atomic
 from .units import KT, deg_to_rad, fpm_to_mps, ft_to_m, kt_to_mps, time_seconds, velocity_from_heading
 
 __all__ = [
@@ -683,25 +684,15 @@ def write_dataset(directory: PathArg, reports: pd.DataFrame, truth: pd.DataFrame
     if not airport:
         raise ValueError("write_dataset: meta must contain 'airport'")
     try:
-        meta_text = json.dumps(meta, indent=2, sort_keys=True, default=_json_default)
+        meta_text = dumps(meta, indent=2, sort_keys=True)
     except TypeError as exc:
         raise ValueError(f"write_dataset: meta is not JSON-serialisable ({exc})") from None
     d.mkdir(parents=True, exist_ok=True)
     write_reports(reports, d / "reports.parquet", airport=airport)
     if truth is not None:
         pq.write_table(_arrow_table(truth), d / "truth.parquet")
-    (d / "meta.json").write_text(meta_text + "\n")
+    write_text_atomic(d / "meta.json", meta_text + "\n")
     return d
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
 
 
 def read_dataset(directory: PathArg, *, validate: bool = True,
