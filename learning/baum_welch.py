@@ -27,7 +27,52 @@ from threadpoolctl import threadpool_limits
 
 from hier_intent.inference.hmm import TimeMajorBatch, expected_counts, forward, forward_backward, pad_sequences
 
-__all__ = ["BaumWelchHMM", "prune_transitions", "default_emission_init"]
+__all__ = ["BaumWelchHMM", "prune_transitions", "default_emission_init", "initial_emission", "initial_parameters"]
+
+
+def initial_parameters(n_states: int, n_symbols, init_startprob, init_transmat, init_emissionprob,
+                       n_symbols_data: int):
+    """The starting (π0, Π, Φ) of an HMM fit (Baum–Welch or Pyro), checked.
+
+    Parameters
+    ----------
+    n_states : int
+        S ≥ 1.
+    n_symbols, init_emissionprob, n_symbols_data
+        As :func:`initial_emission`.
+    init_startprob : array_like, shape (S,), or None
+        π0; ``None`` → uniform.
+    init_transmat : array_like or scipy.sparse matrix, shape (S, S), or None
+        Π, ``P[i, j] = p(next = j | now = i)``; ``None`` → uniform.
+
+    Returns
+    -------
+    pi0 : ndarray, shape (S,)
+    P : ndarray, shape (S, S)
+    B : ndarray, shape (S, M)
+    M : int
+
+    Raises
+    ------
+    ValueError
+        S < 1, wrong shapes, or a distribution that is negative, not finite or whose rows do not
+        sum to 1.
+    """
+    S = int(n_states)
+    if S < 1:
+        raise ValueError(f"n_states must be ≥ 1, got {n_states}")
+    B, M = initial_emission(S, n_symbols, init_emissionprob, n_symbols_data)
+    pi0 = np.full(S, 1.0 / S) if init_startprob is None else np.array(init_startprob, dtype=float)
+    P = (np.full((S, S), 1.0 / S) if init_transmat is None
+         else np.array(init_transmat.toarray() if sp.issparse(init_transmat) else init_transmat, dtype=float))
+    if pi0.shape != (S,) or P.shape != (S, S):
+        raise ValueError(f"init_startprob/init_transmat must have shapes {(S,)}, {(S, S)}")
+    for name, a in (("init_startprob", pi0), ("init_transmat", P), ("init_emissionprob", B)):
+        if not np.all(np.isfinite(a)) or np.any(a < 0):
+            raise ValueError(f"{name} must be finite and non-negative")
+        if not np.allclose(a.sum(axis=-1), 1.0, atol=1e-8):
+            raise ValueError(f"{name} rows must sum to 1")
+    return pi0, P, B, M
 
 
 def initial_emission(n_states: int, n_symbols, init_emissionprob, n_symbols_data: int):
@@ -198,22 +243,8 @@ class BaumWelchHMM(BaseEstimator):
 
     # -- set-up -----------------------------------------------------------------------------
     def _initial_parameters(self, n_symbols_data: int):
-        S = int(self.n_states)
-        if S < 1:
-            raise ValueError(f"n_states must be ≥ 1, got {self.n_states}")
-        B, M = initial_emission(S, self.n_symbols, self.init_emissionprob, n_symbols_data)
-        pi0 = (np.full(S, 1.0 / S) if self.init_startprob is None
-               else np.array(self.init_startprob, dtype=float))
-        P = (np.full((S, S), 1.0 / S) if self.init_transmat is None
-             else np.array(self.init_transmat.toarray() if sp.issparse(self.init_transmat)
-                           else self.init_transmat, dtype=float))
-        if pi0.shape != (S,) or P.shape != (S, S):
-            raise ValueError(f"init_startprob/init_transmat must have shapes {(S,)}, {(S, S)}")
-        for name, a in (("init_startprob", pi0), ("init_transmat", P), ("init_emissionprob", B)):
-            if not np.all(np.isfinite(a)) or np.any(a < 0):
-                raise ValueError(f"{name} must be finite and non-negative")
-            if not np.allclose(a.sum(axis=-1), 1.0, atol=1e-8):
-                raise ValueError(f"{name} rows must sum to 1")
+        pi0, P, B, M = initial_parameters(self.n_states, self.n_symbols, self.init_startprob, self.init_transmat,
+                                          self.init_emissionprob, n_symbols_data)
         if self.max_iter < 0:
             raise ValueError(f"max_iter must be ≥ 0, got {self.max_iter}")
         return pi0, P, B, M

@@ -63,7 +63,7 @@ from torch.distributions import biject_to, transform_to
 from torch.distributions.transforms import Transform
 
 from hier_intent.inference.hmm import PaddedSequences, expected_counts, log_likelihood, pad_sequences, TimeMajorBatch
-from hier_intent.learning.baum_welch import initial_emission, prune_transitions
+from hier_intent.learning.baum_welch import initial_parameters, prune_transitions
 
 __all__ = ["PyroMAPHMM", "PyroVIHMM", "MaskedDirichlet", "MaskedSoftmaxTransform",
            "forward_log_likelihood", "hmm_model"]
@@ -305,17 +305,9 @@ class _PyroHMMBase(BaseEstimator):
         if self.dtype not in _DTYPES:
             raise ValueError(f"dtype must be one of {sorted(_DTYPES)}, got {self.dtype!r}")
         seq = pad_sequences(sequences)
-        B, M = initial_emission(S, self.n_symbols, self.init_emissionprob, seq.n_symbols)
+        pi0, P, B, M = initial_parameters(S, self.n_symbols, self.init_startprob, self.init_transmat,
+                                          self.init_emissionprob, seq.n_symbols)
         seq = pad_sequences(seq, M)
-        pi0 = np.full(S, 1.0 / S) if self.init_startprob is None else np.array(self.init_startprob, float)
-        P = (np.full((S, S), 1.0 / S) if self.init_transmat is None
-             else np.array(self.init_transmat.toarray() if sp.issparse(self.init_transmat)
-                           else self.init_transmat, dtype=float))
-        if pi0.shape != (S,) or P.shape != (S, S):
-            raise ValueError(f"init_startprob/init_transmat must have shapes {(S,)}, {(S, S)}")
-        for name, a in (("init_startprob", pi0), ("init_transmat", P), ("init_emissionprob", B)):
-            if not np.all(np.isfinite(a)) or np.any(a < 0) or not np.allclose(a.sum(-1), 1.0, atol=1e-8):
-                raise ValueError(f"{name} must be non-negative with rows summing to 1")
         for name in ("prior_start", "prior_transition", "prior_emission"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name} must be > 0")

@@ -281,7 +281,7 @@ def test_bad_input():
         PyroMAPHMM(S, dtype="float16").fit(seqs)
     with pytest.raises(ValueError, match="outside"):
         PyroMAPHMM(2).fit(seqs)
-    with pytest.raises(ValueError, match="rows summing to 1"):
+    with pytest.raises(ValueError, match="rows must sum to 1"):
         PyroMAPHMM(S, init_transmat=np.ones((S, S))).fit(seqs)
     with pytest.raises(ValueError, match="prior"):
         PyroVIHMM(S, seed=0, prior_transition=0.0).fit(seqs)
