@@ -92,6 +92,9 @@ def test_wheel_installs_only_the_hier_intent_namespace(tmp_path):
     for sub in ("inference", "learning"):
         assert f"hier_intent/{sub}/__init__.py" in names
     assert "hier_intent/py.typed" in names
+    assert "hier_intent/data/airports.json" in names
+    for f in (ROOT / "hier_intent" / "data" / "encounter_model").iterdir():
+        assert f"hier_intent/data/encounter_model/{f.name}" in names, f
     # every package directory of the source tree is in the wheel
     for layer, src in LAYER_DIRS.items():
         for init in (ROOT / src).rglob("__init__.py"):
