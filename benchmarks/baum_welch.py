@@ -41,7 +41,7 @@ import numpy as np
 
 from hier_intent.inference.hmm import sample_sequences
 from hier_intent.jsonio import write_json
-from hier_intent.learning.baum_welch import BaumWelchHMM, default_emission_init, prune_transitions
+from hier_intent.learning.baum_welch import BaumWelchHMM, initial_parameters, prune_transitions
 from hier_intent.learning.pyro_hmm import PyroMAPHMM
 
 N_STATES = 25
@@ -66,8 +66,9 @@ def make_model(rng):
 
 
 def start_parameters():
-    S = N_STATES
-    return np.full(S, 1.0 / S), np.full((S, S), 1.0 / S), default_emission_init(S, 0.9)
+    """Our fits' default start (π0, Π, Φ) — uniform, uniform, 0.9 diagonal — given to hmmlearn and Pyro too."""
+    pi0, P, B, _ = initial_parameters(N_STATES, None, None, None, None, N_STATES)
+    return pi0, P, B
 
 
 def run_ours(seqs, repeats):
