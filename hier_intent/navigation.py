@@ -44,6 +44,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .airports import Airport
+from .jsonio import write_text_atomic
 from .model import NavigationState, TCPKind
 from .units import FT
 
@@ -355,8 +356,7 @@ class NavigationModel:
         path = Path(path)
         text = json.dumps({**payload, "sha256": digest}, indent=1, allow_nan=False,
                           ensure_ascii=False)
-        path.write_text(text + "\n", encoding="utf-8")
-        return path
+        return write_text_atomic(path, text + "\n")
 
     @classmethod
     def load(cls, path) -> "NavigationModel":

@@ -28,7 +28,7 @@ from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from typing import Any, TypeVar
 
-__all__ = ["available_cores", "n_workers", "process_pool", "map_tasks"]
+__all__ = ["available_cores", "n_workers", "uses_fork", "process_pool", "map_tasks"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -58,11 +58,15 @@ def n_workers(n_jobs: int | None, n_tasks: int) -> int:
     return max(1, min(want, int(n_tasks)))
 
 
+def uses_fork() -> bool:
+    """Whether :func:`process_pool` forks its workers (they then inherit the parent's module state)."""
+    return "fork" in multiprocessing.get_all_start_methods()
+
+
 @contextmanager
 def process_pool(workers: int) -> Iterator[Executor]:
     """A process pool of ``workers`` processes (forked where available), shut down on exit."""
-    methods = multiprocessing.get_all_start_methods()
-    ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    ctx = multiprocessing.get_context("fork" if uses_fork() else "spawn")
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=_FORK_WARNING, category=DeprecationWarning)
         with ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx) as ex:

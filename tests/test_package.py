@@ -130,3 +130,8 @@ def test_wheel_installs_only_the_hier_intent_namespace(tmp_path):
     res = subprocess.run([str(py), "-c", probe], cwd=tmp_path, capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-2000:]
     assert int(res.stdout.split()[-1]) > 40
+    # the commands come from the installed entry points
+    cli = subprocess.run([str(py), "-m", "hier_intent", "--help"], cwd=tmp_path, capture_output=True, text=True)
+    assert cli.returncode == 0, cli.stderr[-2000:]
+    for command in ("simulate", "plot", "learn", "predict", "reproduce", "evaluate", "trajair", "compare-inference"):
+        assert command in cli.stdout, command

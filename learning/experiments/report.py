@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hier_intent.jsonio import write_text_atomic
 from hier_intent.units import NM
 
 __all__ = ["experiment_figures", "experiment_figure_set", "published_comparison", "judge", "write_report", "fmt"]
@@ -567,9 +568,7 @@ def write_report(path, metrics: dict, run: dict, figures: list[str]) -> Path:
         L.append(f"- {n}")
     L.append("")
     L.extend(_sections(metrics, figs, run))
-    p = Path(path)
-    p.write_text("\n".join(L) + "\n")
-    return p
+    return write_text_atomic(path, "\n".join(L) + "\n")
 
 
 def _diagnosis(metrics: dict) -> list[str]:
