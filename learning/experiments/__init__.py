@@ -4,10 +4,14 @@ What runs the library to measure it, and what draws and writes the results:
 
 * :mod:`.reproduce` — ``hier-intent reproduce`` / ``evaluate``: the thesis's experiments end to end;
 * :mod:`.evaluation` — scoring classification, prediction and search against simulated truth;
-* :mod:`.mode_detection` — the estimator's Monte Carlo scenarios (turn, climb, steady flight);
-* :mod:`.trajair`, :mod:`.trajair_predict` — the TrajAirNet protocol on real ADS-B;
+* :mod:`.mode_detection` — the estimator's Monte Carlo scenarios (turn, climb, steady flight), and
+  :mod:`.mode_detection_report` its figures and table;
+* :mod:`.trajair` (the command and pipeline), :mod:`.trajair_labels` (reading a split, noise,
+  runway in use, labels), :mod:`.trajair_protocol` (the TrajAirNet protocol),
+  :mod:`.trajair_predict` (best-of-K path sets), :mod:`.trajair_report` (figures, markdown);
 * :mod:`.compare_inference` — exact vs approximate vs deterministic inference on the DBN;
-* :mod:`.report` — figures and the markdown report;
+* :mod:`.behavior_comparison` — the Pyro behavior classifier against the thesis threshold (ROC);
+* :mod:`.report` — figures and the markdown report of ``reproduce``;
 * :mod:`.commands` — ``simulate``, ``plot``, ``learn``, ``predict`` (all commands are registered
   through the ``hier_intent.commands`` entry points).
 
