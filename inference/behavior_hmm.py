@@ -88,7 +88,7 @@ _RING = 16  # rejection times kept per aircraft for n_W (more than 16 in W count
 
 
 # ====================================================================== features
-def record_features(model, reports: pd.DataFrame, *, estimator_config="auto", window_s: float = 120.0,
+def record_features(model, reports: pd.DataFrame, *, estimator_config=None, window_s: float = 120.0,
                     progress: bool = False) -> pd.DataFrame:
     """Stream every report of every flight through the classifier chain and record the features.
 
@@ -103,7 +103,11 @@ def record_features(model, reports: pd.DataFrame, *, estimator_config="auto", wi
     reports : DataFrame
         Canonical reports table.
     estimator_config : EstimatorConfig, "auto" or None
-        As :func:`hier_intent.inference.tracker.classify_reports`.
+        None (default): the estimator the model records, or for a model that records none the
+        one chosen from ``reports`` (with a warning) — the rule of
+        :func:`hier_intent.inference.tracker.resolve_config`, as :func:`~hier_intent.inference.tracker.predict_reports`
+        and :func:`~hier_intent.inference.tracker.classify_reports`; ``"auto"``: re-estimated from
+        ``reports`` (:func:`hier_intent.inference.tracker.estimator_for_data`).
     window_s : float, s
         W of ``rejections_recent``.
     progress : bool

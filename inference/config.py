@@ -46,7 +46,7 @@ from .search import SearchParams
 from .trajectory import TrajectoryParams
 
 __all__ = ["IntentConfig", "MatchingConfig", "PRESETS", "OVERRIDES", "DEFAULT_LOOKAHEAD_S", "ESTIMATOR_KEY",
-           "estimator_to_record", "estimator_from_record", "lookahead_times", "learner_record"]
+           "estimator_to_record", "estimator_from_record", "recorded_estimator", "lookahead_times", "learner_record"]
 
 #: Inference presets: the project's recommended settings and the thesis's configuration.
 PRESETS = ("recommended", "thesis")
@@ -129,6 +129,12 @@ def estimator_from_record(rec: dict) -> EstimatorConfig:
 class MatchingConfig:
     """Online-inference extensions of alg. 2, eq. 5.5 and Q1 (docs/navigation_model.md).
 
+    ``MatchingConfig()`` (every field at its default) is the **thesis** setting (no gate, no
+    no-history rule, no start states, the states' σ_h): the plain alg. 2 / eq. 5.5 / Q1. The
+    project's recommended settings are ``MatchingConfig.preset("recommended")`` — which is what
+    ``IntentConfig()`` uses as its ``matching`` default. So ``IntentConfig(matching=MatchingConfig())``
+    is the thesis's matching, not the default configuration's.
+
     Attributes
     ----------
     match_gate_sigma : float or None
@@ -205,6 +211,21 @@ def _record(model) -> dict:
     return rec if isinstance(rec, dict) else {}
 
 
+def recorded_estimator(model) -> EstimatorConfig | None:
+    """The estimator configuration a model was learned with (its ``learner`` record's
+    :data:`ESTIMATOR_KEY`), or None where the model records none: the FAA-pattern model
+    (:func:`hier_intent.faa_pattern.faa_pattern_model`), model files written before the record
+    existed, a learner fitted on an MCP table without ``estimator_config``.
+
+    Raises
+    ------
+    ValueError
+        A malformed record (:func:`estimator_from_record`).
+    """
+    rec = _record(model).get(ESTIMATOR_KEY)
+    return None if rec is None else estimator_from_record(rec)
+
+
 def lookahead_times(spec) -> np.ndarray:
     """Look-ahead times (s) from a sequence, or a ``"start:stop:step"`` / ``"a,b,c"`` string (None: default)."""
     if spec is None:
@@ -266,8 +287,10 @@ class IntentConfig:
         earlier change time, which the CUSUM declares a few reports late, go first — the order
         of the learner's offline sequences.
     matching : MatchingConfig
-        Gate, no-history rule, start states, distance-term ceiling, entry points
-        (default: the recommended preset).
+        Gate, no-history rule, start states, distance-term ceiling, entry points. Default: the
+        **recommended** preset (``MatchingConfig.preset("recommended")``) — unlike
+        ``MatchingConfig()``, whose field defaults are the thesis setting.
+        :meth:`from_model` instead reads the model's record (absent keys: the thesis).
     """
 
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig.thesis)
@@ -305,11 +328,13 @@ class IntentConfig:
     def from_model(cls, model, **overrides) -> "IntentConfig":
         """The configuration a model was learned with, with overrides (the one reader of ``model.learner``).
 
-        From the model file's ``learner`` record: the estimator (:data:`ESTIMATOR_KEY`; absent:
-        :meth:`EstimatorConfig.thesis`), ``warmup_s``, ``include_at_start``, ``goal_rules`` and the
-        matching settings (:meth:`MatchingConfig.from_record`; absent keys: the thesis, so a
-        model file without a record — the FAA pattern model, older files — is inferred as the
-        thesis's). Everything else: the defaults of :class:`IntentConfig`.
+        From the model file's ``learner`` record: the estimator (:func:`recorded_estimator`; absent:
+        :meth:`EstimatorConfig.thesis` — but :func:`hier_intent.inference.tracker.resolve_config`,
+        given the reports of a call, uses the estimator chosen from those reports instead,
+        :func:`hier_intent.inference.tracker.estimator_for_data`), ``warmup_s``, ``include_at_start``,
+        ``goal_rules`` and the matching settings (:meth:`MatchingConfig.from_record`; absent keys:
+        the thesis, so a model file without a record — the FAA pattern model, older files — is
+        inferred with the thesis's matching). Everything else: the defaults of :class:`IntentConfig`.
 
         Parameters
         ----------
@@ -319,11 +344,11 @@ class IntentConfig:
             (:meth:`replace_settings`).
         """
         rec = _record(model)
-        est = rec.get(ESTIMATOR_KEY)
+        est = recorded_estimator(model)
         gr = rec.get("goal_rules")
         rules = (GoalEventRules(**{k: v for k, v in gr.items() if k in GoalEventRules.__dataclass_fields__})
                  if isinstance(gr, dict) else GoalEventRules())
-        base = cls(estimator=EstimatorConfig.thesis() if est is None else estimator_from_record(est),
+        base = cls(estimator=EstimatorConfig.thesis() if est is None else est,
                    warmup_s=float(rec.get("warmup_s", 10.0)), include_at_start=bool(rec.get("include_at_start", False)),
                    goal_rules=rules, matching=MatchingConfig.from_record(rec))
         return base.replace_settings(**overrides)
@@ -369,7 +394,8 @@ def learner_record(estimator: EstimatorConfig | None, preset: str, warmup_s: flo
     """The inference part of a model file's ``learner`` record, as :meth:`IntentConfig.from_model` reads it.
 
     ``preset`` names the preset the matching settings come from; ``estimator`` None (the learner
-    got an MCP table) records none (:meth:`IntentConfig.from_model` then uses the thesis's).
+    got an MCP table) records none (:meth:`IntentConfig.from_model` then uses the thesis's, and
+    :func:`hier_intent.inference.tracker.resolve_config` the one chosen from a call's reports).
     """
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}: choose one of {', '.join(PRESETS)}")

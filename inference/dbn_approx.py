@@ -605,7 +605,7 @@ def svi_posteriors(params, events: dict, *, guide: str = "mean-field", n_steps: 
 
 # ============================================================================ deterministic
 def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: dict, *,
-                             estimator_config="auto", p_cl_min: float = 1e-4, tau_cl: float = 10.0,
+                             estimator_config=None, p_cl_min: float | None = None, tau_cl: float | None = None,
                              timer: dict | None = None, progress: bool = False) -> dict:
     """The thesis's path as DBN posteriors for many flights (module docstring).
 
@@ -625,9 +625,13 @@ def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: 
     event_times : dict flight_id → (T_f,) s
         Non-decreasing times of the events (e.g. ``DBNPosterior.t`` of the exact engine).
     estimator_config : EstimatorConfig, "auto" or None
-        As :func:`hier_intent.inference.tracker.predict_reports`.
-    p_cl_min, tau_cl : float
-        Classifier parameters (algs. 3–4).
+        None (default): the estimator the model records, or for a model that records none the
+        one chosen from ``reports`` (with a warning) — the rule of
+        :func:`hier_intent.inference.tracker.resolve_config`, as :func:`~hier_intent.inference.tracker.predict_reports`;
+        ``"auto"``: re-estimated from ``reports`` (:func:`hier_intent.inference.tracker.estimator_for_data`).
+    p_cl_min, tau_cl : float, optional
+        Classifier parameters (algs. 3–4); None: the configuration's
+        (:class:`hier_intent.inference.classifier.ClassifierParams` defaults, 1e-4 and 10 reports).
     timer : dict, optional
         Filled with the tracker's seconds per stage (:data:`hier_intent.inference.tracker.STAGES`) and
         ``"reports"``, the number of reports processed.

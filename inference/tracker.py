@@ -32,6 +32,7 @@ advances only on accepted reports (rejected reports leave the memory as it is).
 
 from __future__ import annotations
 
+import logging
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -45,7 +46,7 @@ from hier_intent.units import time_seconds
 
 from .baselines import NO_INTENT_WINDOW_S, mode_only, state_only
 from .classifier import COMPLYING, UNKNOWN, BehaviorResult, classify_behavior
-from .config import DEFAULT_LOOKAHEAD_S, IntentConfig
+from .config import DEFAULT_LOOKAHEAD_S, IntentConfig, recorded_estimator
 from .estimation import EstimatorConfig, FleetEstimator, FleetUpdate, ReportStatus, SlotPool
 from .matching import (
     KIND_CODES,
@@ -69,6 +70,8 @@ __all__ = ["ReportBatch", "IntentConfig", "IntentParams", "IntentMemory", "Navig
            "PathPrediction", "search_intent_paths", "predict_paths", "resolve_config", "estimator_for_data",
            "classify_reports", "stream_reports", "method_predictions", "METHODS",
            "DEFAULT_LOOKAHEAD_S", "STAGES", "SOURCE_INTENT", "SOURCE_MODE_ONLY", "SOURCE_NONE"]
+
+log = logging.getLogger(__name__)
 
 #: Stages timed by :func:`intent_pipeline` (``timer`` argument).
 STAGES = ("estimation", "matching", "next_state", "classification", "search", "trajectory")
@@ -719,12 +722,22 @@ def resolve_config(model: NavigationModel, config: IntentConfig | EstimatorConfi
     config : IntentConfig or EstimatorConfig, optional
         An :class:`EstimatorConfig` replaces the estimator of the model's configuration.
     reports : DataFrame, optional
-        The data of the call; only for ``estimator="auto"``.
+        The data of the call: for ``estimator="auto"``, and for a model that records no estimator.
     **overrides
         :meth:`IntentConfig.replace_settings` names; also ``search`` (bool: ``search_paths``) and
         ``estimator_config`` (= ``estimator``; None: the configuration's). ``estimator="auto"``
         re-estimates the estimator from ``reports`` (:func:`estimator_for_data`) — the result then
         depends on the batch, which the default (the model's recorded estimator) does not.
+
+    Notes
+    -----
+    The estimator, unless ``config`` is an :class:`IntentConfig` or one is given: the model's
+    recorded one (:func:`hier_intent.inference.config.recorded_estimator`), so a flight's result
+    does not depend on the other flights of ``reports``. A model that records none (the FAA-pattern
+    model, model files written before the record, a learner fitted on an MCP table) gets, with
+    ``reports``, the estimator chosen from them (:func:`estimator_for_data`, as the learner chooses
+    it), with a logged warning: its results then depend on the table; learning the model with this
+    version records the estimator. Without ``reports``: :meth:`EstimatorConfig.thesis`.
     """
     if isinstance(overrides.get("search"), (bool, np.bool_)):
         overrides["search_paths"] = bool(overrides.pop("search"))
@@ -740,7 +753,12 @@ def resolve_config(model: NavigationModel, config: IntentConfig | EstimatorConfi
             raise ValueError('estimator must be an EstimatorConfig, or "auto" with the reports it is estimated from')
         overrides["estimator"] = estimator_for_data(reports)
     if config is None:
-        return IntentConfig.from_model(model, **overrides)
+        cfg = IntentConfig.from_model(model, **overrides)  # invalid settings fail first
+        if "estimator" not in overrides and reports is not None and recorded_estimator(model) is None:
+            log.warning("the model records no estimator: the estimator is chosen from the reports given, so "
+                        "predictions depend on the table (learn the model with this version to fix that)")
+            cfg = cfg.replace_settings(estimator=estimator_for_data(reports))
+        return cfg
     if not isinstance(config, IntentConfig):
         raise ValueError(f"config must be an IntentConfig, got {type(config).__name__}")
     return config.replace_settings(**overrides)
@@ -764,13 +782,6 @@ def _prepare(reports: pd.DataFrame):
     counts = np.diff(np.r_[starts, len(df)])
     cols = {c: df[c].to_numpy(float) for c in ("east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps")}
     return fl[starts].tolist(), starts, counts, cols, df["_t"].to_numpy(float)
-
-
-def _estimator_config(config, reports: pd.DataFrame):
-    """``"auto"`` → :func:`estimator_for_data` of the reports, anything else unchanged."""
-    if isinstance(config, str) and config == "auto":
-        return estimator_for_data(reports)
-    return config
 
 
 def estimator_for_data(reports: pd.DataFrame) -> EstimatorConfig:
@@ -840,7 +851,8 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, config: Inten
         ``v_east_mps``, ``v_north_mps``).
     config : IntentConfig, optional
         Default :meth:`IntentConfig.from_model`: the estimator the model was learned with, so a
-        flight's predictions do not depend on the other flights of the table.
+        flight's predictions do not depend on the other flights of the table (a model that
+        records none: the estimator chosen from this table, with a warning; :func:`resolve_config`).
     goal : str or dict, optional
         A known goal-state name for every flight, or ``{flight_id: name}`` (informed search).
     every : int
@@ -961,7 +973,14 @@ def method_predictions(model: NavigationModel, reports: pd.DataFrame, config: In
         ``flight_id``, ``t``, ``lookahead_s``, ``method``, ``east_m``, ``north_m``, ``alt_m``,
         ``behavior`` (1/0), ``n_paths``, ``informed``; reports with an estimate only, every N-th
         report of each flight.
+
+    Raises
+    ------
+    ValueError
+        As :func:`predict_reports` (every < 1, bad tables), or no report gave a state estimate.
     """
+    if int(every) < 1:
+        raise ValueError(f"every must be ≥ 1, got {every}")
     _prepare(reports)
     trk = IntentTracker(model, resolve_config(model, config, reports, **overrides))
     la = trk.config.lookahead

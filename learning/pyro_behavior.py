@@ -51,6 +51,7 @@ from sklearn.base import BaseEstimator
 
 from hier_intent.inference.behavior_hmm import (FEATURES, MODEL_FEATURES, EmissionParams, FeatureMatrix, behavior_filter,
                                                 emission_log_likelihood, feature_matrix)
+from hier_intent.inference.classifier import ClassifierParams
 from hier_intent.jsonio import write_json
 from hier_intent.learning.pyro_hmm import lbfgs_map, torch_threads
 
@@ -152,6 +153,7 @@ class PyroBehaviorClassifier(BaseEstimator):
         EM-like fit then refines the thesis classifier's split. ``"median"`` — complying where
         the Q1 feature is above its median.
     init_p_cl_min : float
+        Default :class:`hier_intent.inference.classifier.ClassifierParams`'s p_cl_min (1e-4).
     dtype : "float64" or "float32"
     num_threads : int or None
         torch threads during the fit (1; None: unchanged).
@@ -181,7 +183,7 @@ class PyroBehaviorClassifier(BaseEstimator):
     def __init__(self, seed, features=FEATURES, n_components: int = 2, n_steps: int = 100,
                  optimizer: str = "lbfgs", lr: float = 0.05, stay_prior=(20.0, 1.0), weight_prior: float = 2.0,
                  mean_prior_sd: float = 3.0, sd_floor: float = 0.05, switch_prob: float | None = None,
-                 init: str = "threshold", init_p_cl_min: float = 1e-4, dtype: str = "float64",
+                 init: str = "threshold", init_p_cl_min: float = ClassifierParams().p_cl_min, dtype: str = "float64",
                  num_threads: int | None = 1):
         self.seed = seed
         self.features = features

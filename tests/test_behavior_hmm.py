@@ -190,3 +190,26 @@ def test_feature_matrix_rejects_bad_records():
     df = pd.DataFrame({"flight_id": ["a", "a"], "t": [0.0, 1.0], "log_q1_best": [-1.0, np.nan]})
     with pytest.raises(ValueError, match="log-likelihoods"):
         feature_matrix(df, ("log_q1_best",))
+
+
+def test_record_features_default_estimator_is_the_models(sim):
+    """Default ``estimator_config=None``: the estimator the model records, as classify_reports /
+    predict_reports (``resolve_config``) — not one re-estimated from the batch."""
+    import dataclasses
+    import inspect
+
+    from hier_intent.inference.config import MatchingConfig, learner_record
+    from hier_intent.inference.estimation import EstimatorConfig, HorizontalMeasurement
+    from hier_intent.inference.extraction import GoalEventRules
+
+    assert inspect.signature(record_features).parameters["estimator_config"].default is None
+    faa = faa_pattern_model("thesis")
+    est = EstimatorConfig.thesis(h_meas=HorizontalMeasurement.position_only())  # not the data's ("auto": thesis)
+    m = dataclasses.replace(faa, learner={**faa.learner, **learner_record(
+        est, "thesis", 10.0, False, GoalEventRules(), MatchingConfig())})
+    a = record_features(m, sim).sort_values(["flight_id", "t"]).reset_index(drop=True)
+    b = classify_reports(m, sim).sort_values(["flight_id", "t"]).reset_index(drop=True)
+    auto = record_features(m, sim, estimator_config="auto").sort_values(["flight_id", "t"]).reset_index(drop=True)
+    for col in ("log_q1_best", "k_man", "has_history"):
+        np.testing.assert_array_equal(a[col].to_numpy(), b[col].to_numpy())
+    assert len(auto) != len(a) or not np.array_equal(auto["log_q1_best"].to_numpy(), a["log_q1_best"].to_numpy())

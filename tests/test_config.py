@@ -196,3 +196,75 @@ def test_learner_presets():
     table = MCPTable(pd.DataFrame(), pd.DataFrame(), "thesis")
     with pytest.raises(ValueError, match="preset='thesis'"):
         NavigationModelLearner("thesis", 0).fit(table)
+
+
+def _resampled_track(n=60):
+    """A position-only track with its altitude off the 25-ft grid: a resampled source, whose noise
+    :func:`estimator_for_data` estimates (σ_p, σ_z) from the table."""
+    t, e, n_, z, _ve, _vn = _track(n)
+    z = z + np.random.default_rng(5).normal(0.0, 3.0, len(t))
+    return pd.DataFrame({"flight_id": "a", "t": t, "east_m": e - 4000.0, "north_m": n_ + 1389.0, "alt_m": z})
+
+
+@pytest.fixture
+def tracker_log(monkeypatch, caplog):
+    """caplog of the tracker's logger (the CLI's logging setup stops propagation at "hier_intent")."""
+    import logging
+
+    monkeypatch.setattr(logging.getLogger("hier_intent"), "propagate", True)
+    caplog.set_level(logging.WARNING, logger="hier_intent.inference.tracker")
+    return caplog
+
+
+def test_model_without_recorded_estimator_uses_the_estimator_of_the_data(tracker_log):
+    """The FAA-pattern model, older model files and MCP-table learners record no estimator: with the
+    reports of a call, inference uses the estimator chosen from them (the learner's rule,
+    :func:`estimator_for_data`), with a warning — not the thesis's ADS-B estimator."""
+    from hier_intent.inference.config import recorded_estimator
+    from hier_intent.inference.tracker import estimator_for_data
+
+    faa = faa_pattern_model("thesis")
+    rep = _resampled_track()
+    assert recorded_estimator(faa) is None
+    auto = estimator_for_data(rep)
+    assert auto.h_meas.kind == "pos" and auto.v_meas.quantum_m == 0.0  # the resampled-source estimator
+    cfg = resolve_config(faa, None, rep)
+    assert estimator_to_record(cfg.estimator) == estimator_to_record(auto)
+    assert estimator_to_record(cfg.estimator) != estimator_to_record(EstimatorConfig.thesis())
+    assert any("records no estimator" in r.getMessage() for r in tracker_log.records)
+    # what predict_reports does with it: the "auto" result, not the thesis estimator's
+    kw = dict(lookahead_s=[60.0], every=10)
+    key = ["t", "path", "east_m", "north_m", "alt_m"]
+    default = predict_reports(faa, rep, **kw)[key]
+    pd.testing.assert_frame_equal(default, predict_reports(faa, rep, estimator="auto", **kw)[key])
+    thesis = predict_reports(faa, rep, estimator=EstimatorConfig.thesis(), **kw)[key]
+    assert len(thesis) != len(default) or not np.allclose(thesis.to_numpy(float), default.to_numpy(float))
+    # an older model file (a learner record without the estimator) follows the same rule
+    old = dataclasses.replace(faa, learner={**faa.learner, **learner_record(
+        None, "thesis", 10.0, False, GoalEventRules(), MatchingConfig())})
+    old = type(old).from_dict(json.loads(json.dumps(old.to_dict())))
+    assert ESTIMATOR_KEY not in old.learner
+    assert estimator_to_record(resolve_config(old, None, rep).estimator) == estimator_to_record(auto)
+    # without reports (a streaming tracker): the thesis's estimator
+    assert estimator_to_record(IntentTracker(faa).config.estimator) == estimator_to_record(EstimatorConfig.thesis())
+
+
+def test_model_with_recorded_estimator_ignores_the_data(tracker_log):
+    """A recorded estimator is used whatever the batch (no warning); an explicit configuration too."""
+    faa = faa_pattern_model("thesis")
+    est = CONFIGS["position_only"]
+    m = dataclasses.replace(faa, learner={**faa.learner, **learner_record(
+        est, "thesis", 10.0, False, GoalEventRules(), MatchingConfig())})
+    rep = _resampled_track()
+    assert estimator_to_record(resolve_config(m, None, rep).estimator) == estimator_to_record(est)
+    cfg = IntentConfig.preset("thesis")
+    assert resolve_config(faa, cfg, rep).estimator is cfg.estimator  # an IntentConfig: as given
+    assert resolve_config(faa, est, rep).estimator is est  # an EstimatorConfig: as given
+    assert not any("records no estimator" in r.getMessage() for r in tracker_log.records)
+
+
+def test_matching_defaults_are_documented():
+    """IntentConfig()'s matching default is the recommended preset; MatchingConfig() is the thesis's."""
+    assert IntentConfig().matching == MatchingConfig.preset("recommended") != MatchingConfig()
+    assert MatchingConfig() == MatchingConfig.preset("thesis")
+    assert "recommended" in IntentConfig.__doc__ and "thesis" in MatchingConfig.__doc__

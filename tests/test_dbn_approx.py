@@ -250,3 +250,29 @@ def test_deterministic_bad_input(track):
     fid = next(iter(events))
     with pytest.raises(ValueError, match="non-decreasing"):
         da.deterministic_posteriors(model, params, reports, {fid: np.array([5.0, 1.0])})
+
+
+def test_deterministic_defaults_are_the_models(track):
+    """Defaults: the model's recorded estimator (``resolve_config``'s rule, as predict_reports) and the
+    classifier's :class:`ClassifierParams` (p_cl_min, τ_cl) — no literal defaults of their own."""
+    import dataclasses
+    import inspect
+
+    from hier_intent.inference.classifier import ClassifierParams
+    from hier_intent.inference.config import MatchingConfig, learner_record
+    from hier_intent.inference.estimation import EstimatorConfig, HorizontalMeasurement
+    from hier_intent.inference.extraction import GoalEventRules
+
+    sig = inspect.signature(da.deterministic_posteriors).parameters
+    assert all(sig[k].default is None for k in ("estimator_config", "p_cl_min", "tau_cl"))
+    model, params, reports, events = track
+    est = EstimatorConfig.thesis(h_meas=HorizontalMeasurement.position_only())
+    m = dataclasses.replace(model, learner={**model.learner, **learner_record(
+        est, "thesis", 10.0, False, GoalEventRules(), MatchingConfig())})
+    fid = max(events, key=lambda f: len(events[f][0]))
+    rep, t_ev = reports[reports["flight_id"] == fid], events[fid][3]
+    d = ClassifierParams()
+    a = da.deterministic_posterior(m, params, rep, t_ev)
+    b = da.deterministic_posterior(m, params, rep, t_ev, estimator_config=est, p_cl_min=d.p_cl_min, tau_cl=d.tau_cl)
+    for f in ("behavior", "previous", "next", "goal"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))

@@ -22,6 +22,7 @@ from hier_intent.inference.tracker import (
     IntentTracker,
     ReportBatch,
     intent_pipeline,
+    method_predictions,
     predict_reports,
     stream_reports,
 )
@@ -246,6 +247,16 @@ def test_predict_reports_bad_input(sim, faa):
     bad[["east_m", "north_m", "alt_m"]] = np.nan
     with pytest.raises(ValueError, match="no report gave a state estimate"):
         predict_reports(faa, bad)
+
+
+@pytest.mark.parametrize("every", [0, -2])
+def test_every_below_one_is_refused(sim, faa, every):
+    """predict_reports and method_predictions refuse every < 1 before any work (was a
+    ZeroDivisionError in method_predictions)."""
+    rep = head(sim.reports, 3)
+    for fn in (predict_reports, method_predictions):
+        with pytest.raises(ValueError, match="every must be ≥ 1"):
+            fn(faa, rep, every=every)
 
 
 def test_predict_cli_end_to_end(tmp_path, capsys):

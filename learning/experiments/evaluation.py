@@ -121,7 +121,7 @@ class EvaluationSettings:
     lookahead_s: tuple = tuple(float(v) for v in np.arange(0.0, 301.0, 10.0))
     p_cl_grid: tuple = tuple(float(v) for v in np.logspace(-12.0, 0.0, 121))
     tau_cl_grid: tuple = (0.0, 10.0, 20.0)
-    chosen_tau_cl: float = 10.0
+    chosen_tau_cl: float = IntentConfig().classifier.tau_cl
     chosen_max_fpr: float = 0.04
     prediction_p_min: tuple = (0.01, 0.05, 0.2)
     search_p_min: tuple = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)

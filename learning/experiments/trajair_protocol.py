@@ -17,13 +17,14 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from hier_intent.inference.classifier import ClassifierParams
 from hier_intent.parallel import map_tasks
 
 from .trajair_labels import flights_sorted
 
 __all__ = ["protocol_windows", "constant_velocity", "window_arrays", "strict_predictions", "protocol_pool",
            "fit_protocol_weights", "trajairnet_protocol", "PROTOCOL_OBS_S", "PROTOCOL_LOOKAHEAD_S", "PROTOCOL_K",
-           "POOL_P_MIN", "FIT_STRIDE_S", "STREAMING_EVERY"]
+           "POOL_P_MIN", "FIT_STRIDE_S", "STREAMING_EVERY", "CLASSIFIER"]
 
 #: TrajAirNet protocol: observed seconds (11 reports at 1 s: t0 − 10 … t0).
 PROTOCOL_OBS_S = 10.0
@@ -34,6 +35,9 @@ PROTOCOL_K = 5
 #: p_min of the tracker run that fills the candidate pool (more, less probable intent paths to
 #: choose from; the most-probable set keeps the thesis's 0.05).
 POOL_P_MIN = 0.01
+#: The classifier defaults (p_cl_min, τ_cl) of the protocol's tracker runs: the one definition,
+#: :class:`hier_intent.inference.classifier.ClassifierParams`.
+CLASSIFIER = ClassifierParams()
 #: Training windows for the path-set weights start every this many seconds.
 FIT_STRIDE_S = 20
 #: Streaming variant: predictions written every N-th report of a flight (windows whose last
@@ -156,7 +160,8 @@ def strict_predictions(model, r: pd.DataFrame, st: np.ndarray, n_obs: int, confi
 
 
 def protocol_pool(model, faa_model, reports: pd.DataFrame, config, *, stride: int = 1,
-                  pool_p_min: float = POOL_P_MIN, p_cl_min: float = 1e-4, tau_cl: float = 10.0, n_jobs: int = 1):
+                  pool_p_min: float = POOL_P_MIN, p_cl_min: float = CLASSIFIER.p_cl_min,
+                  tau_cl: float = CLASSIFIER.tau_cl, n_jobs: int = 1):
     """Protocol windows of a split and their candidate pool (:mod:`hier_intent.learning.experiments.trajair_predict`).
 
     Returns
@@ -178,8 +183,8 @@ def protocol_pool(model, faa_model, reports: pd.DataFrame, config, *, stride: in
 
 
 def fit_protocol_weights(model, faa_model, train: pd.DataFrame, config, *, stride: int = 20,
-                         pool_p_min: float = POOL_P_MIN, p_cl_min: float = 1e-4, tau_cl: float = 10.0,
-                         n_jobs: int = 1):
+                         pool_p_min: float = POOL_P_MIN, p_cl_min: float = CLASSIFIER.p_cl_min,
+                         tau_cl: float = CLASSIFIER.tau_cl, n_jobs: int = 1):
     """Source weights and σ of the predictive mixture, fitted by EM on protocol windows of the
     **training** split (every ``stride``-th second; :func:`hier_intent.learning.experiments.trajair_predict.fit_regime_weights`),
     and the resolution d of the most probable distinct paths, chosen on the same training windows
@@ -210,7 +215,8 @@ def _breakdown(key: np.ndarray, **err) -> dict:
 
 
 def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p_min: float = 0.05,
-                        p_cl_min: float = 1e-4, tau_cl: float = 10.0, k: int = PROTOCOL_K,
+                        p_cl_min: float = CLASSIFIER.p_cl_min, tau_cl: float = CLASSIFIER.tau_cl,
+                        k: int = PROTOCOL_K,
                         chunk: int = 5000, faa_model=None, source_weights=None, pool_p_min: float = POOL_P_MIN,
                         labels: pd.DataFrame | None = None, streaming: bool = True,
                         n_jobs: int = 1, headline: str = "most_probable_distinct") -> tuple[dict, dict]:
