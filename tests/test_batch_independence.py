@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hier_intent.inference.config import ESTIMATOR_KEY, IntentConfig, estimator_to_record
+from hier_intent.inference.config import ESTIMATOR_KEY, PRESETS, IntentConfig, estimator_to_record
 from hier_intent.inference.extraction import estimator_config_for
 from hier_intent.inference.tracker import predict_reports
 from hier_intent.io import read_trajair
@@ -30,12 +30,24 @@ LOOKAHEAD = [30.0, 120.0]
 EVERY = 5
 
 
+def _learn(reports, preset: str):
+    learner = NavigationModelLearner("KBTP", rng=3, preset=preset, n_init=2, n_jobs=1, n_clusters={
+        TCPKind.TURN_START: 3, TCPKind.CLIMB_DESCENT_START: 2, TCPKind.CLIMB_DESCENT_END: 2})
+    return learner.fit(reports).model_
+
+
 @pytest.fixture(scope="module")
 def trajair():
     reports = read_trajair(FIXTURE)
-    learner = NavigationModelLearner("KBTP", rng=3, preset="thesis", n_init=2, n_jobs=1, n_clusters={
-        TCPKind.TURN_START: 3, TCPKind.CLIMB_DESCENT_START: 2, TCPKind.CLIMB_DESCENT_END: 2})
-    return reports, learner.fit(reports).model_
+    return reports, _learn(reports, "thesis")
+
+
+@pytest.fixture(scope="module")
+def trajair_by_preset(trajair):
+    """(reports, model) learned with each preset: the thesis's and the default (recommended)."""
+    reports, thesis = trajair
+    default = NavigationModelLearner("KBTP", rng=3).preset
+    return {"thesis": (reports, thesis), default: (reports, _learn(reports, default))}
 
 
 def _predict(model, reports, **kw):
@@ -68,8 +80,10 @@ def test_model_records_the_estimated_noise(trajair):
     assert estimator_to_record(estimator_config_for(one))["h_meas"] != rec["h_meas"]
 
 
-def test_predictions_do_not_depend_on_the_other_flights(trajair):
-    reports, model = trajair
+@pytest.mark.parametrize("preset", PRESETS)
+def test_predictions_do_not_depend_on_the_other_flights(trajair_by_preset, preset):
+    reports, model = trajair_by_preset[preset]
+    assert model.learner["preset"] == preset and ESTIMATOR_KEY in model.learner
     shift = _max_shift(model, reports)
     assert len(shift) == reports["flight_id"].nunique() == 5
     assert max(shift.values()) <= 1e-9, shift
@@ -85,7 +99,9 @@ def test_reestimating_the_noise_per_batch_does(trajair):
 
 def test_simulated_adsb_predictions_do_not_depend_on_the_other_flights():
     """The same on simulated ADS-B (position + velocity, 25-ft quantized altitude: the 4×4 residual
-    covariance and the quantized filter's sums over cells), with the FAA-pattern model."""
+    covariance and the quantized filter's sums over cells), with the FAA-pattern model. It records no
+    estimator, so the one chosen from the table is used (``resolve_config``): for position + velocity
+    ADS-B that is the fixed thesis estimator, which no batch changes."""
     from hier_intent.airports import load_airport
     from hier_intent.faa_pattern import faa_pattern_model
     from hier_intent.simulator.core import simulate_dataset
