@@ -398,8 +398,9 @@ def _deterministic_engine(model, params, reports, events: dict, n_events: int, u
 
     timer: dict = {}
     w0, c0 = time.perf_counter(), _cpu()
+    # "auto": the estimator _events extracted the exact engine's MCPs with (extract_mcps' default)
     det = deterministic_posteriors(model, params, reports, {f: v[3] for f, v in events.items()}, timer=timer,
-                                   progress=progress)
+                                   estimator_config="auto", progress=progress)
     busy = (_cpu() - c0) / max(time.perf_counter() - w0, 1e-9)  # CPU share of the wall time (the tracker's
     # stage timer is wall-clock: scaled by this share, it counts CPU time like the other engines)
     intent_s = busy * sum(timer.get(s, 0.0) for s in ("matching", "next_state", "classification"))
