@@ -50,6 +50,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import functools
+
 import numpy as np
 
 __all__ = [
@@ -197,23 +199,36 @@ def contract_bl(spec: str, *ops) -> np.ndarray:
         An explicit einsum specification (``"...->..."``, no ellipsis).
     *ops : ndarray
     """
-    ins_s, out = spec.split("->")
-    ins = ins_s.split(",")
-    summed = [c for c in dict.fromkeys("".join(ins)) if c not in out]
-    if not summed:
+    plan = _contraction_plan(spec, tuple(o.shape for o in ops))
+    if plan is None:
         return np.einsum(spec, *ops)
-    size = {c: n for s, o in zip(ins, ops) for c, n in zip(s, o.shape)}
-    term = ",".join(s.translate({ord(c): None for c in summed}) for s in ins) + "->" + out
+    term, index_sets = plan
     total = None
-    for values in np.ndindex(*(size[c] for c in summed)):
-        at = dict(zip(summed, values))
-        sliced = [o[tuple(at.get(c, slice(None)) for c in s)] for s, o in zip(ins, ops)]
-        t = np.einsum(term, *sliced)
+    for index in index_sets:
+        t = np.einsum(term, *[o[i] for o, i in zip(ops, index)])
         if total is None:
             total = t.copy() if len(ops) == 1 else t  # one operand: einsum may return a view of it
         else:
             np.add(total, t, out=total)
     return total
+
+
+@functools.lru_cache(maxsize=512)
+def _contraction_plan(spec: str, shapes: tuple) -> tuple[str, list] | None:
+    """:func:`contract_bl`'s plan for ``spec`` on operands of ``shapes``: the elementwise term and,
+    per summed index value in order, each operand's index (None: nothing is summed)."""
+    ins_s, out = spec.split("->")
+    ins = ins_s.split(",")
+    summed = [c for c in dict.fromkeys("".join(ins)) if c not in out]
+    if not summed:
+        return None
+    size = {c: n for s, shape in zip(ins, shapes) for c, n in zip(s, shape)}
+    term = ",".join(s.translate({ord(c): None for c in summed}) for s in ins) + "->" + out
+    index_sets = []
+    for values in np.ndindex(*(size[c] for c in summed)):
+        at = dict(zip(summed, values))
+        index_sets.append(tuple(tuple(at.get(c, slice(None)) for c in s) for s in ins))
+    return term, index_sets
 
 
 def _mm(A, X):
