@@ -77,8 +77,9 @@ PI_BENCH = np.array([[0.95, 0.05], [0.10, 0.90]])
 SIGMA_POS = 10.0
 TOL = 1e-8
 
-#: Floors of ours / filterpy the project claims (docs/estimation.md: ~8× for one aircraft, far more
-#: batched), loose for a shared machine; checked and reported by the benchmark, not by a unit test.
+#: Floors of ours / filterpy that tests/test_benchmarks_estimation.py used to assert (loose for a shared
+#: machine); checked and reported here, not by a unit test. docs/estimation.md: batched ~165×; one
+#: aircraft ~1.2× since the fixed-order fast step (batch independence) — that floor is not met by design.
 EXPECTED_MIN_RATIO = {"1": 1.5, "batched": 3.0}
 
 #: ``--smoke`` sizes (``sizes`` of :func:`run_throughput`): the INTERFACES.md fleet sizes, a few steps.
