@@ -51,6 +51,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import functools
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -202,10 +203,16 @@ def contract_bl(spec: str, *ops) -> np.ndarray:
     plan = _contraction_plan(spec, tuple(o.shape for o in ops))
     if plan is None:
         return np.einsum(spec, *ops)
-    term, index_sets = plan
+    if plan.products_spec is not None:  # small: every product at once, then the sums in order
+        products = np.einsum(plan.products_spec, *ops)
+        products = products.reshape((-1,) + products.shape[plan.n_summed:])
+        total = products[0].copy()
+        for k in range(1, products.shape[0]):
+            np.add(total, products[k], out=total)
+        return total
     total = None
-    for index in index_sets:
-        t = np.einsum(term, *[o[i] for o, i in zip(ops, index)])
+    for index in plan.index_sets:
+        t = np.einsum(plan.term, *[o[i] for o, i in zip(ops, index)])
         if total is None:
             total = t.copy() if len(ops) == 1 else t  # one operand: einsum may return a view of it
         else:
@@ -213,22 +220,39 @@ def contract_bl(spec: str, *ops) -> np.ndarray:
     return total
 
 
+#: Largest number of elementwise products :func:`contract_bl` forms at once (else one summed index
+#: value at a time); chosen by the shapes only, and both ways give the same bits.
+CONTRACT_AT_ONCE_MAX = 32768
+
+
+@dataclass(frozen=True)
+class _ContractionPlan:
+    term: str  # the elementwise product of one summed index value
+    index_sets: list  # per summed index value (in order), each operand's index
+    products_spec: str | None  # every product at once, summed indices leading (small contractions)
+    n_summed: int
+
+
 @functools.lru_cache(maxsize=512)
-def _contraction_plan(spec: str, shapes: tuple) -> tuple[str, list] | None:
-    """:func:`contract_bl`'s plan for ``spec`` on operands of ``shapes``: the elementwise term and,
-    per summed index value in order, each operand's index (None: nothing is summed)."""
+def _contraction_plan(spec: str, shapes: tuple) -> _ContractionPlan | None:
+    """:func:`contract_bl`'s plan for ``spec`` on operands of ``shapes`` (None: nothing is summed)."""
     ins_s, out = spec.split("->")
     ins = ins_s.split(",")
     summed = [c for c in dict.fromkeys("".join(ins)) if c not in out]
     if not summed:
         return None
-    size = {c: n for s, shape in zip(ins, shapes) for c, n in zip(s, shape)}
+    size: dict[str, int] = {}
+    for s, shape in zip(ins, shapes):
+        for c, n in zip(s, shape):
+            size[c] = max(size.get(c, 1), int(n))  # broadcast axes of length 1
     term = ",".join(s.translate({ord(c): None for c in summed}) for s in ins) + "->" + out
     index_sets = []
     for values in np.ndindex(*(size[c] for c in summed)):
         at = dict(zip(summed, values))
         index_sets.append(tuple(tuple(at.get(c, slice(None)) for c in s) for s in ins))
-    return term, index_sets
+    n_products = int(np.prod([size[c] for c in summed + list(out)]))
+    products_spec = ins_s + "->" + "".join(summed) + out if n_products <= CONTRACT_AT_ONCE_MAX else None
+    return _ContractionPlan(term, index_sets, products_spec, len(summed))
 
 
 def _mm(A, X):
