@@ -82,7 +82,7 @@ TOL = 1e-8
 #: aircraft ~1.2× since the fixed-order fast step (batch independence) — that floor is not met by design.
 EXPECTED_MIN_RATIO = {"1": 1.5, "batched": 3.0}
 
-#: ``--smoke`` sizes (``sizes`` of :func:`run_throughput`): the INTERFACES.md fleet sizes, a few steps.
+#: ``--smoke`` sizes (``sizes`` of :func:`run_throughput`): the docs/interfaces.md fleet sizes, a few steps.
 SMOKE_SIZES = {"single_steps": 300, "single_chunk": 100, "single_passes": 1, "fleet_aircraft": 1000,
                "fleet_steps": 6, "fleet_chunks": 2, "fleet_chunk_aircraft": 3, "check_aircraft": 4,
                "full": {1: 15, 100: 6, 1000: 4, 10000: 3}, "full_passes": 1}

@@ -444,7 +444,7 @@ def run_mcp_accuracy(rng, sz: dict, match_tol: float) -> dict:
 
 
 def print_table(out: dict) -> None:
-    """Filtered vs smoothed, side by side (the INTERFACES.md keys and the MCP counts)."""
+    """Filtered vs smoothed, side by side (the docs/interfaces.md keys and the MCP counts)."""
     rows = [("position RMS, TCP MCPs [m]", "position_rmse_m"), ("change-time RMS error [s]", "change_time_error_s"),
             ("prediction RMS at 120 s [m]", "prediction_rmse_m_120s"),
             ("prediction RMS at 200 s [m]", "prediction_rmse_m_200s")]

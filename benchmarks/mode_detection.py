@@ -12,7 +12,7 @@ position s.d., NEES, and the IMM's errors with 1σ/3σ bounds on a simulated ter
 ``--smoke``: :data:`SMOKE_SIZES`, a few seconds, for tests/test_benchmark_scripts.py — every code
 path runs, the figures mean nothing).
 
-Prints a table; ``--json`` writes the INTERFACES.md ``mode_detection`` and ``imm`` keys and the
+Prints a table; ``--json`` writes the docs/interfaces.md ``mode_detection`` and ``imm`` keys and the
 details; ``--figures`` writes the PNG figures.
 """
 

@@ -3,7 +3,7 @@
 The data live in ``hier_intent/data/airports.json`` (format ``hier-intent-airports``, version 1);
 nothing here hand-types an airport. Positions are converted once to the airport's local ENU
 frame (:class:`hier_intent.units.LocalFrame`, origin at the reference point, altitude above the
-field elevation). Goal states of the navigation model (THESIS.md §5: "goal states come from
+field elevation). Goal states of the navigation model (docs/thesis.md §5: "goal states come from
 published airport data") are the runway thresholds and the standard pattern entry points.
 
 Traffic-pattern geometry follows the FAA recommended pattern (thesis §2.2, fig. 2-2): upwind,
@@ -31,7 +31,7 @@ AIRPORTS_VERSION = 1
 
 @dataclass(frozen=True)
 class GoalState:
-    """A goal navigation state s_g = x_pos (THESIS.md §1): a known point an aircraft may aim at.
+    """A goal navigation state s_g = x_pos (docs/thesis.md §1): a known point an aircraft may aim at.
 
     Attributes
     ----------

@@ -1,16 +1,16 @@
-"""The hierarchical intent DBN as one explicit Pyro generative model (THESIS.md §1, §2, §5, §6).
+"""The hierarchical intent DBN as one explicit Pyro generative model (docs/thesis.md §1, §2, §5, §6).
 
 Discrete layers (advance once per mode-change-point (MCP) event t = 0 … T−1, not per report)::
 
     b_t ∈ {complying, non-complying}   sticky chain, β[i, j] = p(b_{t+1} = j | b_t = i)
-    n_t ∈ {0 … S−1} ∪ {none}           navigation state (THESIS.md §5), "none" iff b_t = NC
+    n_t ∈ {0 … S−1} ∪ {none}           navigation state (docs/thesis.md §5), "none" iff b_t = NC
     g_t ∈ {goal_0 … goal_{G−1}, none}  goal: the first goal state the nav chain reaches from n_t
     y_t = (kind_t, position_t)         the MCP (or goal event) of event t
 
 Product state z = (b, n), flattened to K = S + 1 values: z = s < S is (complying, s),
 z = S is non-complying. Transitions, ``A[i, j] = p(z_{t+1} = j | z_t = i)``:
 
-* complying → complying: β_CC · Π[n, n'] (``nav_transition``, the learned HMM, THESIS.md §5);
+* complying → complying: β_CC · Π[n, n'] (``nav_transition``, the learned HMM, docs/thesis.md §5);
 * complying → non-complying: β_CN;
 * non-complying → complying: β_NC · ``nav_reentry`` [choose]: a pilot who returns to the
   procedures re-enters the navigation model afresh (default uniform over the S states: mid-flight
@@ -20,7 +20,7 @@ z = S is non-complying. Transitions, ``A[i, j] = p(z_{t+1} = j | z_t = i)``:
 Initial: p(z_0 = s) = p_C · nav_start[s], p(z_0 = NC) = p_N.
 
 Emissions (the continuous layer enters through the estimator's MCP estimate ŷ_t with its
-covariance P_t, THESIS.md §6 "navigation state matching" made probabilistic):
+covariance P_t, docs/thesis.md §6 "navigation state matching" made probabilistic):
 
 * complying, n = s: kind_t = kind(s) with probability 1 (an MCP of another kind is impossible
   from s), position ~ N(μ_s, Σ_s + P_t) (Σ_s = diag(σ_h², σ_h², σ_v²), the state's covariance);
@@ -36,7 +36,7 @@ complying; non-complying, and complying mass on states from which no goal is rea
 "none". The learned Π is *not* absorbing at goals (touch-and-go: the flight continues after a
 threshold), so the dynamics use Π itself; g_t is "the goal the current leg ends at".
 
-The full model (``full=True`` / :func:`sample_flights`; figure: :func:`hier_intent.plotting.plot_dbn_samples`) adds, per flight (THESIS.md §1, §2):
+The full model (``full=True`` / :func:`sample_flights`; figure: :func:`hier_intent.plotting.plot_dbn_samples`) adds, per flight (docs/thesis.md §1, §2):
 
 * waypoints w_t ~ N(μ_{n_t}, c² Σ_{n_t}) (the realised TCPs, c = 0.5; a complying flight ends at
   its first goal after ``min_events`` events);
@@ -52,7 +52,7 @@ The full model (``full=True`` / :func:`sample_flights`; figure: :func:`hier_inte
   velocity, CT rotation of the velocity at the commanded rate ω (linear given ω), vertical
   ż' = c ż + (1 − c) ż_cmd + w (constant commanded rate in CD, 0 in CH), white acceleration noise;
 * ADS-B observations y by :func:`hier_intent.measurement.measure_batch` (Gauss–Markov
-  position / velocity errors, Laplace altitude bias, 25 ft quantisation; THESIS.md §2, table
+  position / velocity errors, Laplace altitude bias, 25 ft quantisation; docs/thesis.md §2, table
   3.1), run unchanged with its draws recorded as Pyro sites.
 
 Randomness: :func:`sample_flights` takes a ``numpy.random.Generator``; it draws one 63-bit seed
@@ -167,7 +167,7 @@ def _stochastic_vector(v, n, name) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class DBNParameters:
-    """Parameters of the discrete layers of the DBN (module docstring; THESIS.md §1, §5).
+    """Parameters of the discrete layers of the DBN (module docstring; docs/thesis.md §1, §5).
 
     Attributes
     ----------
@@ -710,7 +710,7 @@ class FullModelOptions:
     nc_alt_band_m : (2,) m
         Non-complying climbs below the band's floor, descends above its top, else either.
     mode_model : ModeTransitionModel
-        Per-report mode chains of a non-complying pilot (THESIS.md §3) [choose: a turn or a
+        Per-report mode chains of a non-complying pilot (docs/thesis.md §3) [choose: a turn or a
         climb / descent every ~50 s, lasting ~20 s on average; the estimator's default chains
         (0.95 / 0.9) would change modes every few seconds].
     waypoint_spread : float
@@ -740,7 +740,7 @@ class FullModelOptions:
     leg_timeout_s : float, s
         A waypoint not passed within 3 × (straight-line time) + this is skipped (recorded).
     dt : float, s
-        Report period (1 s, THESIS.md §2).
+        Report period (1 s, docs/thesis.md §2).
     """
 
     speed_range_mps: tuple = (70.0 * KT, 100.0 * KT)

@@ -1,6 +1,6 @@
 """Data I/O: the canonical reports table, simulated data sets, OpenSky tables and TrajAir.
 
-Canonical reports table (INTERFACES.md "Data"), one row per ADS-B report, SI units, ENU about
+Canonical reports table (docs/interfaces.md "Data"), one row per ADS-B report, SI units, ENU about
 the airport reference point:
 
 ========== ============================================================================

@@ -1,4 +1,4 @@
-"""ADS-B measurement model (THESIS.md §2, thesis ch. 3.2, table 3.1), vectorised over aircraft.
+"""ADS-B measurement model (docs/thesis.md §2, thesis ch. 3.2, table 3.1), vectorised over aircraft.
 
 Reports every T = 1 s. Per horizontal axis (east, north), position and velocity errors are
 first-order Gauss–Markov processes,
@@ -32,13 +32,13 @@ from .units import ft_to_m, m_to_ft
 __all__ = ["gauss_markov", "measure_batch", "measure", "simulate_reports", "quantize_altitude",
            "REPORT_COLUMNS"]
 
-#: Columns of the canonical reports table (INTERFACES.md "Data").
+#: Columns of the canonical reports table (docs/interfaces.md "Data").
 REPORT_COLUMNS = ("flight_id", "t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps")
 
 
 def gauss_markov(rng: np.random.Generator, n_steps: int, batch_shape, a: float,
                  stationary_sd: float) -> np.ndarray:
-    """Stationary first-order Gauss–Markov sequences (THESIS.md §2).
+    """Stationary first-order Gauss–Markov sequences (docs/thesis.md §2).
 
     v(0) ~ N(0, σ²), v(k) = a v(k−1) + w(k), w ~ N(0, σ² (1 − a²)), so Var v(k) = σ² for all k
     and the lag-ℓ autocorrelation is a^ℓ.
@@ -76,7 +76,7 @@ def gauss_markov(rng: np.random.Generator, n_steps: int, batch_shape, a: float,
 
 
 def quantize_altitude(alt_m, elevation_m: float = 0.0, quantum_m: float = ft_to_m(25.0)):
-    """Midpoint rounding of barometric altitude to a quantum of feet MSL (THESIS.md §2).
+    """Midpoint rounding of barometric altitude to a quantum of feet MSL (docs/thesis.md §2).
 
     Parameters
     ----------
@@ -100,7 +100,7 @@ def quantize_altitude(alt_m, elevation_m: float = 0.0, quantum_m: float = ft_to_
 
 def measure_batch(rng: np.random.Generator, pos, vel, model: ADSBErrorModel = ADSBErrorModel(),
                   elevation_m: float = 0.0) -> dict[str, np.ndarray]:
-    """ADS-B reports of N independent aircraft at K report times (THESIS.md §2, table 3.1).
+    """ADS-B reports of N independent aircraft at K report times (docs/thesis.md §2, table 3.1).
 
     Parameters
     ----------

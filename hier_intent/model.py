@@ -1,4 +1,4 @@
-"""The hierarchical intent model (THESIS.md §1, thesis ch. 2) as explicit, typed objects.
+"""The hierarchical intent model (docs/thesis.md §1, thesis ch. 2) as explicit, typed objects.
 
 One slice of the dynamic Bayesian network per ADS-B report k::
 
@@ -78,7 +78,7 @@ class ManeuverMode:
 
 
 class TCPKind(str, Enum):
-    """Kinds of navigation state (THESIS.md §5). CT→CV is deliberately *not* a TCP."""
+    """Kinds of navigation state (docs/thesis.md §5). CT→CV is deliberately *not* a TCP."""
 
     TURN_START = "CV->CT"
     CLIMB_DESCENT_START = "CH->CD"
@@ -228,7 +228,7 @@ NACV_R95_MPS = {4: 0.3, 3: 1.0, 2: 3.0, 1: 10.0}
 
 @dataclass(frozen=True)
 class ADSBErrorModel:
-    """Parameters of the ADS-B measurement model (THESIS.md §2, thesis table 3.1).
+    """Parameters of the ADS-B measurement model (docs/thesis.md §2, thesis table 3.1).
 
     Position and velocity errors per horizontal axis are first-order Gauss–Markov:
     v(k) = a v(k−1) + w(k), v(0) ~ N(0, σ_rad²), w ~ N(0, σ_rad² (1 − a²)), a = exp(−T/τ).
@@ -248,7 +248,7 @@ class ADSBErrorModel:
     altitude_quantum_m : float, m
         Quantization step (25 ft), midpoint rounding.
     velocity_white_sd_mps : float, m/s
-        Artificial white velocity noise the *filter* assumes (0.6 m/s, THESIS.md §3).
+        Artificial white velocity noise the *filter* assumes (0.6 m/s, docs/thesis.md §3).
     has_velocity : bool
         False for position-only sources (e.g. TrajAir).
     """
@@ -317,7 +317,7 @@ def check_transition_matrix(P, name: str = "transition matrix", atol: float = 1e
 
 @dataclass(frozen=True)
 class ModeTransitionModel:
-    """Markov chains of the maneuver modes of a non-complying pilot (THESIS.md §3).
+    """Markov chains of the maneuver modes of a non-complying pilot (docs/thesis.md §3).
 
     Attributes
     ----------

@@ -1,4 +1,4 @@
-"""The navigation model Λ = (S, A, T, O) (THESIS.md §5, thesis ch. 4) and its versioned file.
+"""The navigation model Λ = (S, A, T, O) (docs/thesis.md §5, thesis ch. 4) and its versioned file.
 
 * **S** — navigation states (:class:`hier_intent.model.NavigationState`): trajectory change
   points of kind CV→CT, CH→CD, CD→CH (learned by clustering) and goal states (runway
@@ -63,7 +63,7 @@ NAVIGATION_MODEL_FORMAT = "hier-intent-navigation-model"
 NAVIGATION_MODEL_VERSION = 1
 
 #: Horizontal s.d. of a goal state, m [choose]: goal states are "deterministic" (thesis §4.1.1),
-#: but state matching (THESIS.md §6) needs a spread; 30 m is the 95% position bound of NACp 9.
+#: but state matching (docs/thesis.md §6) needs a spread; 30 m is the 95% position bound of NACp 9.
 GOAL_STD_H_M = 30.0
 #: Vertical s.d. of a goal state, m [choose]: one 25 ft altitude-report quantum.
 GOAL_STD_V_M = 25.0 * FT
@@ -142,7 +142,7 @@ def _canonical(payload: dict) -> bytes:
 
 @dataclass(frozen=True, eq=False)
 class NavigationModel:
-    """A learned navigation model Λ = (S, A, T, O) for one airport (THESIS.md §5).
+    """A learned navigation model Λ = (S, A, T, O) for one airport (docs/thesis.md §5).
 
     Parameters
     ----------

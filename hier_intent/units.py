@@ -1,7 +1,7 @@
 """Units and frames: the one place where aviation units and geodetic coordinates are converted.
 
 Everything inside the library is SI (metres, seconds, radians) in a local East-North-Up (ENU)
-frame whose origin is an airport reference point (THESIS.md, "Coordinates"): ξ east, η north,
+frame whose origin is an airport reference point (docs/thesis.md, "Coordinates"): ξ east, η north,
 z up. Feet, knots, ft/min, degrees and latitude/longitude appear only at the edges (readers,
 writers, the command line, plots) and are converted here, exactly once.
 

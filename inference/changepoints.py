@@ -318,7 +318,7 @@ def argmax_step(prev_mode, mu):
 
 
 def mcp_kind(plane: str, old_mode: int, new_mode: int) -> TCPKind | None:
-    """TCP kind of a mode change (THESIS.md §5): CV→CT, CH→CD, CD→CH; CT→CV is ``None``."""
+    """TCP kind of a mode change (docs/thesis.md §5): CV→CT, CH→CD, CD→CH; CT→CV is ``None``."""
     if plane == "horizontal":
         if old_mode == HorizontalMode.CV and new_mode == HorizontalMode.CT:
             return TCPKind.TURN_START

@@ -19,7 +19,7 @@ Per report and aircraft:
 * alg. 3 — ŝ(0) = argmax P(S(0)) when a history exists (eq. 5.23); ŝ(1) = argmax Q1 over the
   states reachable from ŝ(0) (eq. 5.24; over all states without a history); reject H0
   (complying) when Q1(ŝ(1)) < p_thresh (eq. 5.21). The test uses the **unnormalised** Q1
-  (THESIS.md §6 note: the normalised P(s(1)) is ≥ 1/S, so the thesis's sweep of p_cl_min over
+  (docs/thesis.md §6 note: the normalised P(s(1)) is ≥ 1/S, so the thesis's sweep of p_cl_min over
   1e-12…1 only makes sense for Q1);
 * refinement (§5.2.5, eq. 5.27) — if complying and ŝ(0) is defined, the states not reachable
   from ŝ(0) get probability 0 and P(s(1)) is renormalised (in log space).

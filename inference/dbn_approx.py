@@ -51,7 +51,7 @@ Engines
   flights at once (a plate over flights; Adam is element-wise, so this equals fitting each
   flight alone).
 
-* :func:`deterministic_posterior` — the thesis's path (THESIS.md §6), run by the existing
+* :func:`deterministic_posterior` — the thesis's path (docs/thesis.md §6), run by the existing
   :class:`hier_intent.inference.tracker.IntentTracker` (matching alg. 2, forward filter eq. 5.5, Q1
   eqs. 5.6–5.17, threshold classifier algs. 3–4, refinement eq. 5.27) and read at the report at
   which each MCP event is known: behavior one-hot from the classifier; if complying,

@@ -1,4 +1,4 @@
-"""Exact inference over the discrete layers of the DBN (:mod:`hier_intent.dbn`; THESIS.md §5, §6).
+"""Exact inference over the discrete layers of the DBN (:mod:`hier_intent.dbn`; docs/thesis.md §5, §6).
 
 The question every engine answers, after each MCP event t of a flight (reports between two
 events carry the last answer): the filtered posterior of

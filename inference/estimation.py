@@ -133,7 +133,7 @@ _ACCEPTED = (ReportStatus.UPDATED, ReportStatus.INITIALISED, ReportStatus.REINIT
 
 @dataclass(frozen=True)
 class HorizontalMeasurement:
-    """Horizontal measurement model: y = C x + v_c + v_w with Gauss–Markov v_c (THESIS.md §2–§3).
+    """Horizontal measurement model: y = C x + v_c + v_w with Gauss–Markov v_c (docs/thesis.md §2–§3).
 
     Attributes
     ----------

@@ -1,6 +1,6 @@
 """Mode change points and goal events of whole data sets: the observations of the navigation model.
 
-THESIS.md §5 ("learning, from L training trajectories run through §3–§4") and thesis §4.5: every
+docs/thesis.md §5 ("learning, from L training trajectories run through §3–§4") and thesis §4.5: every
 track goes through the *same* estimator the online path runs (:func:`hier_intent.inference.estimation.estimate_tracks`,
 IMM + CUSUM, alg. 1), and its typed mode change points (MCPs) become the observed navigation
 states of that flight, in time order:
@@ -572,7 +572,7 @@ def mcp_sequences(table: MCPTable, model, *, include_at_start: bool = False,
                   return_flight_ids: bool = False):
     """Observation sequences of matched navigation-state labels, one per flight with ≥ 1 match.
 
-    The HMM's observations (THESIS.md §5): per flight, in time order (the table's order), the
+    The HMM's observations (docs/thesis.md §5): per flight, in time order (the table's order), the
     :func:`label_mcps` label of every TCP MCP and goal event. Rows that match no state (label −1)
     and, unless ``include_at_start``, ``at_start`` MCPs give no observation; flights left without
     any observation give no sequence.

@@ -7,7 +7,7 @@ lengths)`` — the scaled forward recursion on ragged sequences, longest first. 
 (:func:`hier_intent.inference.dbn_exact.exact_posterior_batch`) are adapters of it, and
 :func:`forward_filter_step` (one online step) shares its scaling step.
 
-The navigation model (THESIS.md §5, thesis ch. 4) is an HMM whose hidden states are navigation
+The navigation model (docs/thesis.md §5, thesis ch. 4) is an HMM whose hidden states are navigation
 states and whose observations are matched navigation-state labels. This module holds the
 inference half: learning (``hier_intent.learning.baum_welch``) and online intent inference (thesis eq. 5.5)
 both call it.
@@ -535,7 +535,7 @@ def forward_filter_step(belief, transmat, likelihood):
     -------
     posterior : ndarray, same shape as ``belief``
         p(s(0) = j | Y). All zeros where the observation does not fit the model (every
-        unnormalised entry is 0, THESIS.md §6).
+        unnormalised entry is 0, docs/thesis.md §6).
     log_norm : float or ndarray, shape (N,)
         log Σ_j φ_j(y) Σ_i π_ij p_i = log p(y | past); −inf where the observation does not fit.
     """

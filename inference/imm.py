@@ -1,6 +1,6 @@
 """Interacting multiple model (IMM) estimation per plane, batched over aircraft (thesis §3.3).
 
-The aircraft hybrid model (thesis §3.3.5, THESIS.md §3) has two independent planes:
+The aircraft hybrid model (thesis §3.3.5, docs/thesis.md §3) has two independent planes:
 
 * horizontal, state [ξ, ξ̇, ξ̈, η, η̇, η̈] (m, m/s, m/s²), modes CV / CT;
 * vertical, state [z, ż] (m, m/s), modes CH / CD.
@@ -96,7 +96,7 @@ C_POS[[0, 1], [0, 3]] = 1.0
 #: Vertical measurement row, y = z (C_v).
 C_ALT = np.array([1.0, 0.0])
 
-# --- Design values of the hybrid model (THESIS.md §3; tuned in docs/estimation.md "Tuning") --------------
+# --- Design values of the hybrid model (docs/thesis.md §3; tuned in docs/estimation.md "Tuning") --------------
 # The figures quoted are 200-run Monte Carlo results at 50 kt with the thesis's ADS-B errors
 # (hier_intent.learning.experiments.mode_detection; regenerate with
 # hier_intent.learning.experiments.mode_detection.tuning_report()).
@@ -116,11 +116,11 @@ DEFAULT_Q_CH = 0.3**2
 DEFAULT_Q_CD = 1.0**2
 #: Π_h, the IMM's horizontal mode chain [reconstructed]. The OCR of the thesis's eq. (§3.3.5) reads
 #: "0.9 / Π_h = / 0.1 , Π_v = 0.95 0.05 / 0.05 0.95 / 0.1 0.9", i.e. Π_h = [[.9, .1], [.1, .9]]
-#: (THESIS.md read [[.95, .05], [.05, .95]]). 0.1 switching shortens the IMM's lag: turn start-time
+#: (docs/thesis.md read [[.95, .05], [.05, .95]]). 0.1 switching shortens the IMM's lag: turn start-time
 #: error at 3 °/s 1.8 s (2.3 s with 0.05), at 2.5 °/s 2.45 s (3.3 s). This is the IMM's design chain;
 #: hier_intent.model.ModeTransitionModel (the simulated pilots' chain) is not changed.
 DEFAULT_PI_H = np.array([[0.9, 0.1], [0.1, 0.9]])
-#: Π_v [reconstructed]: [[.9, .1], [.1, .9]] (THESIS.md). The other OCR reading, 0.05 switching, delays
+#: Π_v [reconstructed]: [[.9, .1], [.1, .9]] (docs/thesis.md). The other OCR reading, 0.05 switching, delays
 #: climb detection (start-time error at 200 ft/min 5.7 s vs 4.2 s) without lowering false changes.
 DEFAULT_PI_V = np.array([[0.9, 0.1], [0.1, 0.9]])
 

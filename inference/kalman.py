@@ -1,6 +1,6 @@
 """Batched Kalman-filter kernels: standard, time-correlated measurement error, quantized measurements.
 
-Thesis ch. 3.3 (THESIS.md §3); equation numbers refer to the thesis.
+Thesis ch. 3.3 (docs/thesis.md §3); equation numbers refer to the thesis.
 
 * :func:`kf_predict`, :func:`kf_update` — the standard filter (eqs. 3.37–3.38, 3.49–3.51).
 * :func:`correlated_kf_step` — the filter for time-correlated measurement error of Petovello et al.

@@ -26,7 +26,7 @@ the maneuver began, and its state is the *filtered* IMM estimate at the CUSUM's 
   states is below 1 cm (tests/test_smoothing.py, against the exact ε = 0 posterior); much smaller
   ε makes the system too stiff for GTSAM's Cholesky-based ``Marginals`` (below ≈ 1e-6 it reports
   an indeterminate system).
-* **horizontal ADS-B factors, differenced form** (THESIS.md §3): with the Gauss–Markov error
+* **horizontal ADS-B factors, differenced form** (docs/thesis.md §3): with the Gauss–Markov error
   v_c(k) = M v_c(k−1) + n(k),
 
       y*(k) = y(k) − M y(k−1) = C x(k) − M C x(k−1) + e(k),   Var e = N + R + M R Mᵀ (diagonal),
@@ -157,7 +157,7 @@ class SmootherConfig:
         The window starts at most this long before k_c (30 s).
     search_before_s, search_after_s : float, s
         Candidate change times τ ∈ [k_c − before, k_c + after] (10 s, 5 s: the CUSUM's k_c lags
-        the true change, THESIS.md §4).
+        the true change, docs/thesis.md §4).
     lead_s : float, s
         Reports after the detection time added to the window (0: the MCP is smoothed with the data
         available when it is declared, so the online path can use it as well).

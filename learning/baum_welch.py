@@ -7,7 +7,7 @@ forward–backward of :mod:`hier_intent.inference.hmm`::
     π_ij  ← Σ_l Σ_{t<T_l} ξ^l_t(i, j) / Σ_l Σ_{t<T_l} γ^l_t(i)              (4.9)
     φ_j(k) ← Σ_l Σ_t γ^l_t(j) [y^l_t = k] / Σ_l Σ_t γ^l_t(j)                (4.10)
 
-Procedure (THESIS.md §5): (1) start fully connected with uniform transitions and run EM to
+Procedure (docs/thesis.md §5): (1) start fully connected with uniform transitions and run EM to
 convergence; (2) prune every transition with π_ij < ``prune_threshold`` (1e-6), renormalise the
 rows; (3) re-estimate on the sparse structure (EM keeps a zero at zero, so the structure is
 preserved). The transitions and observations are stored as ``scipy.sparse.csr_array``.

@@ -1,6 +1,6 @@
 """Navigation states by k-means clustering of mode change points (thesis §4.3, §4.5.1).
 
-MCPs are split by kind (CV→CT, CH→CD, CD→CH; THESIS.md §5) and each subset is clustered on its
+MCPs are split by kind (CV→CT, CH→CD, CD→CH; docs/thesis.md §5) and each subset is clustered on its
 3-D ENU position with scikit-learn's ``KMeans`` (Lloyd's algorithm, k-means++ seeding,
 ``n_init`` restarts, the lowest within-cluster sum of squares kept; thesis eq. 4.4). Each
 cluster becomes a navigation state: mean = centroid, horizontal variance spherical (per axis)

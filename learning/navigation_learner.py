@@ -1,6 +1,6 @@
 """Learning a navigation model from tracks: MCPs → states → HMM → :class:`NavigationModel` (thesis ch. 4).
 
-THESIS.md §5. :class:`NavigationModelLearner` glues the pieces, scikit-learn style:
+docs/thesis.md §5. :class:`NavigationModelLearner` glues the pieces, scikit-learn style:
 
 1. **Observations** — :func:`hier_intent.inference.extraction.extract_mcps`: every track through the online
    estimator (IMM + CUSUM), typed MCPs (CV→CT, CH→CD, CD→CH) and goal events (runway thresholds,
@@ -46,7 +46,7 @@ THESIS.md §5. :class:`NavigationModelLearner` glues the pieces, scikit-learn st
    centroids); identity for goal states.
 
 **Which flights** (``behavior_filter``). The navigation model is the model of *complying*
-traffic (THESIS.md §6: non-complying behaviour is what the classifier must reject). With labels
+traffic (docs/thesis.md §6: non-complying behaviour is what the classifier must reject). With labels
 (simulated data), pass only the complying flights (what ``hier-intent reproduce`` does). Without
 labels (TrajAir, real ADS-B) [choose]:
 
@@ -944,7 +944,7 @@ class NavigationModelLearner(BaseEstimator):
         return float(log_likelihood(m.initial, m.transitions, m.observation, seqs).sum())
 
     def metrics(self) -> dict:
-        """The ``navigation_model`` entry of the metrics JSON (INTERFACES.md)."""
+        """The ``navigation_model`` entry of the metrics JSON (docs/interfaces.md)."""
         self._check_fitted()
         return {"n_states": int(self.model_.n_states), "branching_factor": float(self.branching_factor_),
                 "em_iterations": int(self.n_iter_), "log_likelihood_full": float(self.loglik_full_),

@@ -1,6 +1,6 @@
 """Pyro fitting of the navigation-model HMM: MAP (EM-equivalent) and variational Bayes.
 
-The same discrete HMM as :mod:`hier_intent.learning.baum_welch` (THESIS.md §5): start distribution π0,
+The same discrete HMM as :mod:`hier_intent.learning.baum_welch` (docs/thesis.md §5): start distribution π0,
 transitions π_ij = p(next = j | now = i), observations φ_j(k) = p(label k | state j), with
 Dirichlet priors on π0 and on every row of Π and Φ, each restricted to the row's allowed
 (structurally non-zero) entries A::
@@ -9,7 +9,7 @@ Dirichlet priors on π0 and on every row of Π and Φ, each restricted to the ro
     Y^l | π0, Π, Φ ~ HMM (hidden chain summed out exactly).
 
 ``Dir_A(a)`` (:class:`MaskedDirichlet`) is the Dirichlet over the entries of A with the others
-exactly 0 (THESIS.md §5 step 3: pruned transitions are structural zeros).
+exactly 0 (docs/thesis.md §5 step 3: pruned transitions are structural zeros).
 
 Likelihood: the hidden chain is summed out exactly by Rabiner's scaled forward recursion in
 torch (:func:`forward_log_likelihood`), batched over all sequences (padded; no per-sequence

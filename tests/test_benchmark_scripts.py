@@ -1,9 +1,9 @@
-"""Every script in benchmarks/ runs at its smallest size and writes the JSON keys INTERFACES.md lists.
+"""Every script in benchmarks/ runs at its smallest size and writes the JSON keys docs/interfaces.md lists.
 
 A script is run as ``python benchmarks/NAME.py --smoke --json PATH`` (``--quick`` if it has no
 ``--smoke``) in a subprocess, as a user runs it. It must exit 0, print something, warn nothing on
 stderr, and write strict JSON (no ``NaN`` / ``Infinity`` literal) that has the keys of
-shared/spec/INTERFACES.md "Benchmarks" with finite numbers below them. The runs are far too small
+docs/interfaces.md "Benchmarks" with finite numbers below them. The runs are far too small
 for their figures to mean anything: the figures of the real runs are in docs/; the deterministic
 comparisons with the peers (filterpy, hmmlearn) are unit tests (tests/test_imm.py,
 tests/test_baum_welch.py, tests/test_benchmarks_estimation.py). A new script is picked up by the
@@ -29,7 +29,7 @@ _SS = _MD + ("steady_state_false_positive_rate",)
 _FF = ("filtered", "smoothed")
 
 #: Per script, the JSON paths (tuples of keys) that must hold a finite number, or a dict whose every
-#: leaf is one. INTERFACES.md "Benchmarks" (``dbn_exact.py`` has no row there: its headline keys).
+#: leaf is one. docs/interfaces.md "Benchmarks" (``dbn_exact.py`` has no row there: its headline keys).
 KEYS = {
     "mode_detection": [
         _MD + ("turn_detection_probability",), _MD + ("turn_false_detection_rate",),

@@ -1,4 +1,4 @@
-"""The command line (INTERFACES.md): summaries, files, and one-line errors on bad input."""
+"""The command line (docs/interfaces.md): summaries, files, and one-line errors on bad input."""
 
 import json
 import subprocess

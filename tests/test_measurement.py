@@ -1,4 +1,4 @@
-"""ADS-B measurement model (THESIS.md §2, table 3.1): statistics with fixed seeds."""
+"""ADS-B measurement model (docs/thesis.md §2, table 3.1): statistics with fixed seeds."""
 
 import numpy as np
 import pytest

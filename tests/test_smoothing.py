@@ -219,7 +219,7 @@ def test_change_time_refinement_reduces_error(turn_mc):
     _, rec = turn_mc
     tf = np.sqrt(np.mean([r[2] ** 2 for r in rec]))
     ts = np.sqrt(np.mean([r[3] ** 2 for r in rec]))
-    assert tf > 0.5  # the CUSUM's k_c lags (THESIS.md §4)
+    assert tf > 0.5  # the CUSUM's k_c lags (docs/thesis.md §4)
     assert ts < 0.5 * tf
     s = rec[0][4]
     assert s.posterior.shape == s.t_candidates.shape == s.log_evidence.shape

@@ -1,6 +1,6 @@
 """Data-set orchestration: airport operations + random maneuvering flights + ADS-B reports.
 
-THESIS.md §7 / thesis appendix A: a data set is half airport operations (complying; every
+docs/thesis.md §7 / thesis appendix A: a data set is half airport operations (complying; every
 report a positive) and half random maneuvering flights (non-complying; every report a
 negative), observed through the ADS-B error model (table 3.1).
 """

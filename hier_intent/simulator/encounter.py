@@ -1,6 +1,6 @@
 """Random maneuvering flights from the MIT Lincoln Laboratory uncorrelated encounter model.
 
-Thesis appendix A.4 (THESIS.md §7): randomly maneuvering (non-complying) trajectories are drawn
+Thesis appendix A.4 (docs/thesis.md §7): randomly maneuvering (non-complying) trajectories are drawn
 from the Lincoln Laboratory uncorrelated encounter model, a dynamic Bayesian network (DBN) of
 VFR airspeed, acceleration, vertical rate and turn rate; the initial state is limited to
 low-altitude class E/G airspace and rejection sampling keeps the table A.1 limits.

@@ -11,7 +11,7 @@ from ..model import Behavior, mode_from_rates
 
 __all__ = ["TrueTrajectory", "TRUTH_COLUMNS", "truth_frame"]
 
-#: Columns of the truth table (INTERFACES.md "Truth table"), SI units, ENU about the airport.
+#: Columns of the truth table (docs/interfaces.md "Truth table"), SI units, ENU about the airport.
 TRUTH_COLUMNS = (
     "flight_id", "t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps", "v_up_mps",
     "airspeed_mps", "heading_rad", "turn_rate_radps", "on_ground", "mode_h", "mode_v",

@@ -2,7 +2,7 @@
 
 ``hier-intent compare-inference --model MODEL --data PATH --out DIR [--particles 100,1000]
 [--guide mean-field] [--svi-steps N] [--svi-window W] [--max-flights N] [--seed S] [--train DIR]
-[--no-classifier] [--classifier-unlabelled] [--no-pyro-smc] [--quiet]`` (INTERFACES.md, issue #9):
+[--no-classifier] [--classifier-unlabelled] [--no-pyro-smc] [--quiet]`` (docs/interfaces.md, issue #9):
 
 1. the estimator runs once per flight (:func:`hier_intent.inference.extraction.extract_mcps`, the data path
    of :func:`hier_intent.inference.dbn_exact.posteriors_for_tracks`): each flight's MCP and goal events;

@@ -315,7 +315,7 @@ def choose_operating_point(roc: list[dict], tau_cl: float, max_fpr: float) -> di
 
 def classifier_metrics(records: pd.DataFrame, labels: pd.DataFrame, settings: EvaluationSettings,
                        chosen: dict | None = None, no_history_resets: bool | None = None) -> dict:
-    """The ``classifier`` entry of the metrics JSON (INTERFACES.md) and the sweep behind figs. 6-1–6-3.
+    """The ``classifier`` entry of the metrics JSON (docs/interfaces.md) and the sweep behind figs. 6-1–6-3.
 
     Parameters
     ----------
@@ -604,7 +604,7 @@ def _predict_paths(ma, paths, kin, config: IntentConfig, fallback, thesis_window
 
 
 def _thesis_window(paths, pos, traj, la, ml, mean_all, most_all, fallback, t_max: float, min_window: float):
-    """The thesis's variable prediction window (thesis §5.4.2, §6.1.3; THESIS.md §6–7).
+    """The thesis's variable prediction window (thesis §5.4.2, §6.1.3; docs/thesis.md §6–7).
 
     A path predicts only up to its own duration d = min(arrival at the last state the search found
     (``searched_end_time``, alg. 5 before any chain continuation), t_max); an aircraft's prediction
@@ -1193,7 +1193,7 @@ def evaluate_dataset(model: NavigationModel, reports: pd.DataFrame, truth: pd.Da
     Returns
     -------
     metrics : dict
-        ``classifier``, ``prediction``, ``informed``, ``search_cost`` (INTERFACES.md).
+        ``classifier``, ``prediction``, ``informed``, ``search_cost`` (docs/interfaces.md).
     raw : dict
         ``records`` (classification records), ``sums`` (PredictionSums), ``labels``.
     """

@@ -1,4 +1,4 @@
-"""Monte Carlo scenarios for the estimator (thesis §3.3.6, §3.4.2; THESIS.md §4), batched over runs.
+"""Monte Carlo scenarios for the estimator (thesis §3.3.6, §3.4.2; docs/thesis.md §4), batched over runs.
 
 Truth is exact kinematics at 1 Hz (piecewise-constant turn rate, vertical speed and longitudinal
 acceleration; the rate changes at the phase boundaries, no ramps), measured by
@@ -640,7 +640,7 @@ def flight_errors(est, truth) -> dict:
 
 def run_mode_detection(rng: np.random.Generator, quick: bool = False, figures_dir=None,
                        config: EstimatorConfig | None = None, sizes: dict | None = None) -> dict:
-    """The thesis's mode-estimation experiments (§3.3.6, §3.4.2; THESIS.md §4) in one call.
+    """The thesis's mode-estimation experiments (§3.3.6, §3.4.2; docs/thesis.md §4) in one call.
 
     Monte Carlo with the thesis's ADS-B errors (table 3.1: Gauss–Markov position/velocity errors at the
     NACp 9 / NACv 2 limits, Laplace altitude bias, 25 ft quantization):
@@ -672,7 +672,7 @@ def run_mode_detection(rng: np.random.Generator, quick: bool = False, figures_di
     Returns
     -------
     dict
-        ``mode_detection`` and ``imm`` (INTERFACES.md keys, plus details) and ``details`` (every curve).
+        ``mode_detection`` and ``imm`` (docs/interfaces.md keys, plus details) and ``details`` (every curve).
     """
     res, traces = simulate_mode_detection(rng, quick=quick, config=config, sizes=sizes)
     if figures_dir is not None:
@@ -727,7 +727,7 @@ def simulate_mode_detection(rng: np.random.Generator, quick: bool = False, confi
 
 
 def _mode_detection_metrics(turn50: dict, turn100: dict, climb: dict, steady: dict, accel: dict, sz: dict) -> dict:
-    """The ``mode_detection`` entry (INTERFACES.md keys, plus details and the definitions) from the curves."""
+    """The ``mode_detection`` entry (docs/interfaces.md keys, plus details and the definitions) from the curves."""
     lo_b, hi_b = VERTICAL_TRANSITION_BAND_FPM
     in_band = {k for k in steady["climb"] if lo_b < float(k) < hi_b}
     sv = {k: v for k, v in steady["climb"].items() if k not in in_band}

@@ -5,7 +5,7 @@
   (6-2), ``classifier_valid_prior.png`` (6-3), ``search_paths.png`` (6-4), ``search_cost.png`` (6-5),
   ``prediction_rms.png`` (6-6), ``prediction_most_likely.png`` (6-7), ``prediction_durations.png``
   (6-8), ``informed_rms.png`` (6-9).
-* :func:`published_comparison` — every published number of THESIS.md §4, §5 and §7 beside ours,
+* :func:`published_comparison` — every published number of docs/thesis.md §4, §5 and §7 beside ours,
   and whether ours is better (the report's opening table).
 * :func:`write_report` — ``report.md``.
 
@@ -333,7 +333,7 @@ def _at(curve: dict, la: list, t: float):
 
 
 def published_comparison(metrics: dict) -> list[dict]:
-    """Every published number (THESIS.md §4, §5, §7) beside ours.
+    """Every published number (docs/thesis.md §4, §5, §7) beside ours.
 
     Returns
     -------
@@ -359,7 +359,7 @@ def published_comparison(metrics: dict) -> list[dict]:
 
 
 def _mode_detection_rows(add, metrics: dict) -> None:
-    """Mode detection and the IMM (THESIS.md §4, thesis ch. 3). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
+    """Mode detection and the IMM (docs/thesis.md §4, thesis ch. 3). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
     md = metrics.get("mode_detection", {})
     imm = metrics.get("imm", {})
     if md:
@@ -413,7 +413,7 @@ def _mode_detection_rows(add, metrics: dict) -> None:
 
 
 def _navigation_rows(add, metrics: dict) -> None:
-    """The navigation model (THESIS.md §5). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
+    """The navigation model (docs/thesis.md §5). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
     nav = metrics.get("navigation_model", {})
     if nav:
         S = "navigation model (§5)"
@@ -428,7 +428,7 @@ def _navigation_rows(add, metrics: dict) -> None:
 
 
 def _classifier_rows(add, metrics: dict) -> None:
-    """The behavior classifier (THESIS.md §7). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
+    """The behavior classifier (docs/thesis.md §7). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
     cl = metrics.get("classifier", {})
     if cl:
         S = "classifier (§7)"
@@ -445,7 +445,7 @@ def _classifier_rows(add, metrics: dict) -> None:
 
 
 def _prediction_rows(add, metrics: dict) -> None:
-    """Trajectory prediction, both scoring windows (THESIS.md §7). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
+    """Trajectory prediction, both scoring windows (docs/thesis.md §7). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
     pr = metrics.get("prediction", {})
     if pr:
         S = "prediction (§7)"
@@ -664,7 +664,7 @@ def _mode_detection_section(metrics: dict, figs: set) -> list[str]:
     L: list[str] = []
     md, imm = metrics.get("mode_detection"), metrics.get("imm")
     if md:
-        L.append("## Mode detection and the IMM (thesis ch. 3; THESIS.md §4)\n")
+        L.append("## Mode detection and the IMM (thesis ch. 3; docs/thesis.md §4)\n")
         L.append("Monte Carlo at 50 kt with the thesis's ADS-B errors (`hier_intent.learning.experiments.mode_detection.run_mode_detection`, "
                  f"{md.get('runs_per_rate', '?')} runs per rate; CV–CT–CV and CH–CD–CH, 20 s phases).\n")
         tdp = md.get("turn_detection_probability", {})
@@ -699,7 +699,7 @@ def _navigation_section(metrics: dict, figs: set) -> list[str]:
     L: list[str] = []
     nav = metrics.get("navigation_model")
     if nav:
-        L.append("## The learned navigation model (thesis ch. 4; THESIS.md §5)\n")
+        L.append("## The learned navigation model (thesis ch. 4; docs/thesis.md §5)\n")
         L.append(_table(["quantity", "value"], [[k, v] for k, v in nav.items() if isinstance(v, (int, float))]))
         L.append("")
         L.append(_img(figs, "navigation_model.png", "navigation model"))

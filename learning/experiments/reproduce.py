@@ -1,7 +1,7 @@
 """The thesis's experiments end to end: ``hier-intent reproduce`` and ``hier-intent evaluate``.
 
 ``hier-intent reproduce --out DIR [--size small|thesis] [--seed S] [--n-jobs N] [--cache DIR]``
-(INTERFACES.md; THESIS.md §7, thesis ch. 6):
+(docs/interfaces.md; docs/thesis.md §7, thesis ch. 6):
 
 1. **simulate** a training set and a different test set at the ``thesis`` airport, half airport
    operations, half random maneuvering (chunks of :data:`SIM_CHUNK` = 25 + 25 flights, each
@@ -19,7 +19,7 @@
 3. **evaluate** on the test set (:func:`hier_intent.learning.experiments.evaluation.evaluate_dataset`): the classifier sweep
    on every report of every test flight, the prediction evaluation, the informed-vs-uninformed
    comparison and the search cost;
-4. write ``DIR/metrics.json`` (INTERFACES.md keys), ``DIR/figures/*.png`` and ``DIR/report.md``
+4. write ``DIR/metrics.json`` (docs/interfaces.md keys), ``DIR/figures/*.png`` and ``DIR/report.md``
    (:mod:`hier_intent.learning.experiments.report`), plus ``DIR/model.json`` and the data sets ``DIR/data/train``,
    ``DIR/data/test`` (so ``hier-intent evaluate`` can be re-run on them).
 
@@ -89,7 +89,7 @@ def learner_settings(preset: str = "recommended") -> dict:
 def complying_reports(reports: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
     """The reports of the complying (airport-operations) flights, by the simulation's truth labels.
 
-    The navigation model is the model of complying traffic (THESIS.md §6: non-complying behaviour
+    The navigation model is the model of complying traffic (docs/thesis.md §6: non-complying behaviour
     is what the classifier rejects), so ``reproduce`` learns it from the training set's airport
     operations, whose labels the simulation knows. (Unlabelled data: the learner's
     ``behavior_filter="self-training"``.)
@@ -193,7 +193,7 @@ def navigation_metrics(model) -> dict:
     -------
     dict
         ``n_states``, ``branching_factor``, ``em_iterations``, ``log_likelihood_full``,
-        ``log_likelihood_pruned`` (INTERFACES.md; iterations of both phases), ``em_iterations_full``,
+        ``log_likelihood_pruned`` (docs/interfaces.md; iterations of both phases), ``em_iterations_full``,
         ``em_iterations_pruned``, ``n_tcp_states``, ``state_sd_h_m_median``,
         ``share_states_beyond_5km`` (TCP states whose mean lies > 5 km from the field),
         ``state_sd_h_m_mean``, ``state_distance_m_mean``, ``training_flights``, ``source``, and the

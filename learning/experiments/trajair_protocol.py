@@ -236,7 +236,7 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
       ``coverage`` — ``k`` paths chosen by weighted K-medoids (a named alternative, not the
       protocol's "most probable").
 
-    The headline ``minADE5_km`` / ``minFDE5_km`` (INTERFACES.md: best of the 5 most probable) are
+    The headline ``minADE5_km`` / ``minFDE5_km`` (docs/interfaces.md: best of the 5 most probable) are
     the ``most_probable_distinct`` set's (``headline="coverage"``: the coverage set's; ``path_set``
     says which), without ``source_weights`` the ``most_probable`` set's; ``coverage_minADE5_km`` /
     ``coverage_minFDE5_km`` always carry the coverage figures when computed. ``streaming``: the
