@@ -8,8 +8,10 @@ They are found through the ``hier_intent.commands`` entry-point group (``pyproje
 each entry point names a ``register(subparsers)`` function that adds its sub-commands, so this
 module never names the layers above it, and another package can add commands the same way. A
 command's function (``set_defaults(func=...)``) takes the parsed arguments and returns its
-one-line summary, or raises :class:`CLIError` (or ``ValueError``, ``KeyError``,
-``FileNotFoundError``) for bad input.
+one-line summary, or raises :class:`CLIError` (or ``ValueError``, ``KeyError``, any
+``OSError``) for bad input: one line on stderr naming the file, flag or row, exit status 2.
+Ctrl-C prints "interrupted; partial output removed" (exit status 130): outputs are written
+atomically (:mod:`hier_intent.outputs`), so an interrupted run leaves no half file.
 
 Progress and diagnostics go through :mod:`logging` (logger ``"hier_intent"``); ``--quiet``
 shows warnings only, ``-v`` adds debug messages.
@@ -22,7 +24,7 @@ import logging
 import sys
 from importlib.metadata import entry_points
 
-__all__ = ["CLIError", "main", "build_parser", "fail", "COMMAND_GROUP"]
+__all__ = ["CLIError", "main", "build_parser", "fail", "error_line", "run_command", "COMMAND_GROUP"]
 
 #: The entry-point group of ``register(subparsers)`` functions.
 COMMAND_GROUP = "hier_intent.commands"
@@ -64,10 +66,50 @@ def configure_logging(quiet: bool = False, verbose: bool = False) -> None:
     log.setLevel(logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO)
 
 
+def error_line(exc: BaseException) -> str:
+    """The one-line message of a user-facing failure: an ``OSError`` as ``PATH: reason`` (the file it
+    names), a ``KeyError`` by its key, anything else by its text (first line only)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        where = exc.filename if exc.filename is not None else ""
+        reason = exc.strerror[0].lower() + exc.strerror[1:]
+        return f"{where}: {reason}" if where else reason
+    msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+    text = str(msg).strip() or type(exc).__name__
+    return text.splitlines()[0]
+
+
+def run_command(args) -> int:
+    """Run a parsed command: its summary on stdout and status 0, or one line on stderr with status
+    2 (bad input: :class:`CLIError`, ``ValueError``, ``KeyError``, any ``OSError``), 130 (SIGINT:
+    outputs are written atomically, so nothing partial is left) or 1 (an unexpected error; ``-v``
+    shows the traceback)."""
+    name = f"hier-intent {args.command}"
+    try:
+        summary = args.func(args)
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted; partial output removed", file=sys.stderr)
+        return 130
+    except (CLIError, KeyError, ValueError, OSError) as exc:
+        log.debug("details", exc_info=True)
+        print(f"{name}: error: {error_line(exc)}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # a bug, not bad input: still one line (the traceback with -v)
+        log.debug("traceback", exc_info=True)
+        print(f"{name}: internal error: {type(exc).__name__}: {error_line(exc)} (run with -v for the "
+              f"traceback)", file=sys.stderr)
+        return 1
+    print(summary)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``hier-intent``; returns the exit status."""
+    """Entry point of ``hier-intent``; returns the exit status (0 success, 2 bad input, 130 interrupted)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:
+        print("hier-intent: interrupted", file=sys.stderr)
+        return 130
     if args.version:
         from . import __version__
 
@@ -77,11 +119,4 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     configure_logging(quiet=bool(getattr(args, "quiet", False)), verbose=bool(args.verbose))
-    try:
-        summary = args.func(args)
-    except (CLIError, KeyError, ValueError, FileNotFoundError) as exc:
-        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"hier-intent {args.command}: error: {msg}", file=sys.stderr)
-        return 2
-    print(summary)
-    return 0
+    return run_command(args)

@@ -44,6 +44,7 @@ import pyarrow.parquet as pq
 from .airports import Airport, airport_names, load_airport
 from .measurement import REPORT_COLUMNS
 from .jsonio import dumps, write_text_atomic
+from .outputs import atomic_path
 from .units import KT, deg_to_rad, fpm_to_mps, ft_to_m, kt_to_mps, time_seconds, velocity_from_heading
 
 __all__ = [
@@ -616,8 +617,8 @@ def write_reports(df: pd.DataFrame, path: PathArg, airport: str | Airport | None
     schema_meta = dict(table.schema.metadata or {})
     schema_meta[_META_KEY] = json.dumps(meta).encode()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(table.replace_schema_metadata(schema_meta), path)
+    with atomic_path(path) as tmp:  # an interrupted write leaves the earlier file, never half of one
+        pq.write_table(table.replace_schema_metadata(schema_meta), tmp)
     return path
 
 
@@ -668,6 +669,9 @@ def read_reports(path: PathArg, *, validate: bool = True, **validate_kwargs: Any
 def write_dataset(directory: PathArg, reports: pd.DataFrame, truth: pd.DataFrame | None, meta: dict) -> Path:
     """Write a simulated data set: ``reports.parquet``, ``truth.parquet``, ``meta.json``.
 
+    Every file is written atomically; to replace a whole data set (no stale file kept) write
+    into :func:`hier_intent.outputs.atomic_directory`.
+
     Parameters
     ----------
     directory : path-like
@@ -690,7 +694,8 @@ def write_dataset(directory: PathArg, reports: pd.DataFrame, truth: pd.DataFrame
     d.mkdir(parents=True, exist_ok=True)
     write_reports(reports, d / "reports.parquet", airport=airport)
     if truth is not None:
-        pq.write_table(_arrow_table(truth), d / "truth.parquet")
+        with atomic_path(d / "truth.parquet") as tmp:
+            pq.write_table(_arrow_table(truth), tmp)
     write_text_atomic(d / "meta.json", meta_text + "\n")
     return d
 

@@ -22,11 +22,15 @@ from pathlib import Path
 
 from hier_intent.cli import CLIError
 from hier_intent.io import read_any
+from hier_intent.outputs import atomic_directory, atomic_path, check_output
 
 __all__ = ["register", "parse_k"]
 
 #: Seed of ``learn`` when ``--seed`` is not given (recorded in the model file).
 DEFAULT_SEED = 0
+#: Image formats ``plot --out`` and ``learn --figure`` write (from the suffix).
+PLOT_FORMATS = (".png", ".pdf", ".svg")
+OVERWRITE_HELP = "replace an existing output (default: refuse)"
 
 
 def _cmd_simulate(args) -> str:
@@ -41,16 +45,22 @@ def _cmd_simulate(args) -> str:
         raise CLIError("--ops and --random must be non-negative")
     if args.ops + args.random == 0:
         raise CLIError("nothing to simulate: --ops and --random are both 0")
+    from hier_intent.model import NACP_R95_M, NACV_R95_MPS
+
+    for flag, v, table in (("--nacp", args.nacp, NACP_R95_M), ("--nacv", args.nacv, NACV_R95_MPS)):
+        if v not in table:
+            raise CLIError(f"{flag} must be an integer in {min(table)}..{max(table)}, got {v}")
+    out = check_output(args.out, kind="dir", overwrite=args.overwrite)
     airport = load_airport(args.airport)
     model = ADSBErrorModel(nacp=args.nacp, nacv=args.nacv, has_velocity=not args.position_only)
     rng = np.random.default_rng(args.seed)
     t0 = time.perf_counter()
     ds = simulate_dataset(airport, args.ops, args.random, rng, error_model=model,
-                          progress=not args.quiet)
+                          progress=not args.quiet, traffic=args.traffic)
     ds.meta["seed"] = args.seed
     ds.meta["command"] = " ".join(sys.argv)
-    out = Path(args.out)
-    write_dataset(out, ds.reports, ds.truth, ds.meta)
+    with atomic_directory(out) as tmp:  # --overwrite: the earlier data set is replaced whole
+        write_dataset(tmp, ds.reports, ds.truth, ds.meta)
     dt = time.perf_counter() - t0
     n_fl = ds.reports["flight_id"].nunique()
     return (f"simulated {n_fl} flights ({args.ops} airport operations, {args.random} random) at "
@@ -62,6 +72,9 @@ def _cmd_plot(args) -> str:
     from hier_intent.airports import load_airport
     from hier_intent.plotting import plot_flights
 
+    out = check_output(args.out, inputs=[args.data], overwrite=args.overwrite)
+    if out.suffix.lower() not in PLOT_FORMATS:
+        raise CLIError(f"--out must be an image file ({', '.join(PLOT_FORMATS)}), got {out}")
     reports, truth, airport_name = read_any(Path(args.data), args.airport)
     if airport_name is None:
         raise CLIError("the data do not name their airport: pass --airport")
@@ -71,9 +84,8 @@ def _cmd_plot(args) -> str:
         missing = sorted(set(ids) - set(reports["flight_id"].unique()))
         if missing:
             raise CLIError(f"flights not in the data: {', '.join(missing[:5])}")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    plot_flights(reports, airport, flight_ids=ids, truth=truth, path=out, max_flights=args.max)
+    with atomic_path(out) as tmp:
+        plot_flights(reports, airport, flight_ids=ids, truth=truth, path=tmp, max_flights=args.max)
     n = len(ids) if ids else min(args.max, reports["flight_id"].nunique())
     return f"plotted {n} flights at {airport_name} → {out}"
 
@@ -107,26 +119,31 @@ def _cmd_learn(args) -> str:
         raise CLIError("--n-jobs must be ≥ 1")
     n_jobs = args.n_jobs if args.n_jobs is not None else available_cores()
     data = Path(args.data)
+    out = check_output(args.out, inputs=[data], overwrite=args.overwrite)
+    if out.suffix.lower() != ".json":
+        raise CLIError(f"--out must be a .json model file, got {out}")
+    if args.figure:
+        fig_out = check_output(args.figure, inputs=[data, out], overwrite=args.overwrite, flag="--figure")
+        if fig_out.suffix.lower() not in PLOT_FORMATS:
+            raise CLIError(f"--figure must be an image file ({', '.join(PLOT_FORMATS)}), got {fig_out}")
     reports, _truth, airport_name = read_any(data, args.airport)
     if airport_name is None:
         raise CLIError("the data do not name their airport: pass --airport")
     airport = load_airport(airport_name)
     if len(reports) == 0:
         raise CLIError(f"no reports in {data}")
-    out = Path(args.out)
-    if out.suffix.lower() != ".json":
-        raise CLIError(f"--out must be a .json model file, got {out}")
     # pyro-map fits both phases by Pyro (the pruned, structurally sparse one too) unless --map-pruned em
     learner = NavigationModelLearner(airport, rng=args.seed, preset=args.preset, method=args.method,
                                      map_pruned=args.map_pruned, n_jobs=n_jobs, progress=not args.quiet, **k_kw)
     learner.fit(reports, description=str(data))
     out.parent.mkdir(parents=True, exist_ok=True)
-    learner.model_.save(out)
+    learner.model_.save(out)  # atomic (hier_intent.jsonio.write_text_atomic)
     fig = ""
     if args.figure:
         from hier_intent.plotting import plot_navigation_model
 
-        plot_navigation_model(learner.model_, airport, args.figure, tracks=reports)
+        with atomic_path(args.figure) as tmp:
+            plot_navigation_model(learner.model_, airport, tmp, tracks=reports)
         fig = f", figure → {Path(args.figure)}"
     m = learner.metrics()
     ds = learner.model_.data_summary
@@ -145,6 +162,7 @@ def _cmd_predict(args) -> str:
     model_path = Path(args.model)
     if not model_path.is_file():
         raise CLIError(f"no such model file: {model_path}")
+    dest = check_output(args.out, inputs=[model_path, args.data], overwrite=args.overwrite)
     model = NavigationModel.load(model_path)
     reports, _truth, airport = read_any(Path(args.data), args.airport)
     if airport is not None and airport != model.airport:
@@ -166,11 +184,10 @@ def _cmd_predict(args) -> str:
     out = predict_reports(model, reports, p_min=args.p_min, horizon_s=args.horizon, lookahead_s=args.lookahead,
                           goal=args.goal, every=args.every, p_cl_min=args.p_cl_min, tau_cl=args.tau_cl,
                           airport=airport, progress=not args.quiet)
-    dest = Path(args.out)
-    dest.parent.mkdir(parents=True, exist_ok=True)
     s = dict(out.attrs.pop("summary"))
     out.attrs.clear()
-    out.to_parquet(dest, index=False)
+    with atomic_path(dest) as tmp:
+        out.to_parquet(tmp, index=False)
     dt = time.perf_counter() - t0
     comp = s["complying_reports"] / max(s["reports_with_estimate"], 1)
     return (f"predicted {s['flights']} flights, {s['reports']:,} reports ({comp:.0%} complying) at "
@@ -190,7 +207,11 @@ def register(subparsers) -> None:
     s.add_argument("--nacp", type=int, default=9, help="ADS-B NACp (default 9: 30 m)")
     s.add_argument("--nacv", type=int, default=2, help="ADS-B NACv (default 2: 3 m/s)")
     s.add_argument("--position-only", action="store_true", help="reports without velocity")
+    s.add_argument("--traffic", default="thesis", choices=("thesis", "windy"),
+                   help="thesis (default: appendix A as written — runway 09, no wind, constant look-ahead) or "
+                        "windy (the earlier default: Weibull wind, two landing directions)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--overwrite", action="store_true", help="replace an existing data set as a whole (default: refuse)")
     s.set_defaults(func=_cmd_simulate)
 
     pl = sub.add_parser("plot", help="ground track and altitude profile PNG of chosen flights")
@@ -199,6 +220,7 @@ def register(subparsers) -> None:
     pl.add_argument("--flights", default=None, help="comma-separated flight ids (default: the first --max)")
     pl.add_argument("--max", type=int, default=12, help="at most this many flights")
     pl.add_argument("--out", required=True, help="output PNG path")
+    pl.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     pl.set_defaults(func=_cmd_plot)
     p = subparsers.add_parser("learn", help="learn a navigation model from tracks (MCPs → k-means → Baum–Welch)")
     p.add_argument("--data", required=True, help="simulated directory, reports parquet or TrajAir directory")
@@ -220,6 +242,7 @@ def register(subparsers) -> None:
                         "(default: the preset's)")
     p.add_argument("--figure", default=None, help="also write the navigation-model figure (PNG)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     p.set_defaults(func=_cmd_learn)
 
     p = subparsers.add_parser("predict", help="streaming intent inference and trajectory prediction over a data set")
@@ -238,4 +261,5 @@ def register(subparsers) -> None:
                    help="classifier time constant, reports (default: the IntentConfig default, 10)")
     p.add_argument("--airport", default=None, help="airport of the data (default: from the data)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     p.set_defaults(func=_cmd_predict)

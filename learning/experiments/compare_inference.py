@@ -573,6 +573,10 @@ def _report(m: dict) -> str:
 
 
 def _cmd(args) -> str:
+    from hier_intent.outputs import check_output
+
+    check_output(args.out, kind="dir", inputs=[args.model, args.data, args.train],
+                 overwrite=args.overwrite)  # issue #17: before any work
     m = compare_inference(args.model, args.data, args.out, particles=parse_particles(args.particles),
                           guide=args.guide, svi_steps=args.svi_steps, svi_window=args.svi_window,
                           max_flights=args.max_flights, seed=args.seed, classifier=not args.no_classifier,
@@ -612,4 +616,5 @@ def register(subparsers) -> None:
                    help="fit the Pyro behavior classifier without the training labels (default: with them)")
     p.add_argument("--no-pyro-smc", action="store_true", help="skip the Pyro SMCFilter engine")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
     p.set_defaults(func=_cmd)

@@ -378,7 +378,8 @@ def _simulate(out: Path, spec: dict, seed: int, seeds: dict, ss_md, jobs: int, c
     data, need = {}, []
     for name, n_o, n_r in (("train", spec["train_ops"], spec["train_random"]),
                            ("test", spec["test_ops"], spec["test_random"])):
-        if cdir is not None and (cdir / name / "reports.parquet").exists():
+        if cdir is not None and all((cdir / name / f).is_file() for f in ("reports.parquet", "truth.parquet",
+                                                                           "meta.json")):
             rep, tru, meta = read_dataset(cdir / name)
             data[name] = (rep, tru, meta)
             log.info("   %s set: cached → %s", name, cdir / name)
@@ -400,8 +401,11 @@ def _simulate(out: Path, spec: dict, seed: int, seeds: dict, ss_md, jobs: int, c
         meta["seed"] = int(seed)
         meta["set"] = name
         data[name] = (rep, tru, meta)
-        if cdir is not None:
-            write_dataset(cdir / name, rep, tru, meta)
+        if cdir is not None:  # atomically: an interrupted entry is never taken as complete (issue #17)
+            from hier_intent.outputs import atomic_directory
+
+            with atomic_directory(cdir / name) as tmp:
+                write_dataset(tmp, rep, tru, meta)
     for name in ("train", "test"):
         write_dataset(out / "data" / name, *data[name])
     return data, md
@@ -585,6 +589,9 @@ def _summary(m: dict) -> str:
 
 
 def _cmd_reproduce(args) -> str:
+    from hier_intent.outputs import check_output
+
+    check_output(args.out, kind="dir", overwrite=args.overwrite)  # issue #17
     t0 = time.perf_counter()
     m = reproduce(args.out, size=args.size, seed=args.seed, n_jobs=args.n_jobs, cache=args.cache,
                   progress=not args.quiet, command="hier-intent " + " ".join(sys.argv[1:]), stride=args.stride,
@@ -596,6 +603,12 @@ def _cmd_reproduce(args) -> str:
 
 
 def _cmd_evaluate(args) -> str:
+    from hier_intent.outputs import check_output
+
+    check_output(args.json, inputs=[args.model, args.data], overwrite=args.overwrite, flag="--json")  # issue #17
+    if args.figures:
+        check_output(args.figures, kind="dir", inputs=[args.model, args.data], overwrite=args.overwrite,
+                     flag="--figures")
     t0 = time.perf_counter()
     m = evaluate(args.model, args.data, args.json, args.figures, n_jobs=args.n_jobs, stride=args.stride,
                  p_cl_min=args.p_cl_min, tau_cl=args.tau_cl, progress=not args.quiet)
@@ -620,6 +633,7 @@ def register(subparsers) -> None:
                    help="learner and inference settings: recommended (default, the project's) or thesis (the "
                         "thesis's configuration)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
     p.set_defaults(func=_cmd_reproduce)
 
     e = subparsers.add_parser("evaluate", help="score classification and prediction against a simulated directory")
@@ -632,5 +646,6 @@ def register(subparsers) -> None:
     e.add_argument("--tau-cl", type=float, default=None, help="fixed classifier τ_cl, s (with --p-cl-min)")
     e.add_argument("--n-jobs", type=int, default=None, help="worker processes (default: every available core)")
     e.add_argument("--quiet", action="store_true", help="no progress output")
+    e.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
     e.set_defaults(func=_cmd_evaluate)
 

@@ -261,6 +261,9 @@ def _write_figures(out: Path, model, airport, train, m: dict, raw: dict) -> list
 
 
 def _cmd_trajair(args) -> str:
+    from hier_intent.outputs import check_output
+
+    check_output(args.out, kind="dir", inputs=[args.data], overwrite=args.overwrite)  # issue #17: before any work
     from hier_intent.cli import fail
 
     from .commands import parse_k
@@ -299,4 +302,5 @@ def register(subparsers) -> None:
                    help="path set behind minADE5: the 5 most probable distinct paths of the predictive mixture "
                         "(default, the protocol) or the 5 chosen for coverage; both are always reported")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
     p.set_defaults(func=_cmd_trajair)
