@@ -18,6 +18,7 @@ from hier_intent.simulator import (APPROACH_ENDS, ARRIVALS, BEHAVIORS, DEPARTURE
 from hier_intent.simulator.guidance import (LIMIT_STAT_KEYS, flare_vertical_speed, pure_pursuit_turn_rate,
                                             touchdown_sink_rate)
 from hier_intent.simulator.operations import RUNWAY_WIDTH_M, arrival_start_range, runway_coordinates
+from hier_intent.simulator.traffic import THESIS_L1_M, traffic_settings
 from hier_intent.units import DEG, FT, wrap_pi
 
 SEED = 20140602
@@ -389,10 +390,68 @@ def test_simulate_dataset(thesis):
     # Reports are the truth seen through the error model: errors of the order of table 3.1.
     err = np.hypot(ds.reports["east_m"] - ds.truth["east_m"], ds.reports["north_m"] - ds.truth["north_m"])
     assert 1.0 < np.median(err) < 60.0
-    ds2 = simulate_dataset(thesis, 4, 3, np.random.default_rng(SEED))
+    ds2 = simulate_dataset(thesis, 4, 3, np.random.default_rng(SEED), traffic="windy")
     assert ds.reports.equals(ds2.reports) and ds.truth.equals(ds2.truth)
+    # the keyword defaults and traffic="windy" reproduce the earlier default traffic bit for bit
+    # (digests of the simulator's output at this seed before the named traffics existed)
+    assert _digest(ds2.reports) == WINDY_REPORTS_SHA256 and _digest(ds2.truth) == WINDY_TRUTH_SHA256
+    assert ds2.meta["traffic"] == "windy" and ds.meta["traffic"] is None
     with pytest.raises(ValueError):
         simulate_dataset(thesis, -1, 0, np.random.default_rng(0))
+
+
+#: SHA-256 of the numeric columns of ``simulate_dataset(thesis, 4, 3, default_rng(SEED))`` as
+#: simulated before the ``thesis`` traffic existed (the ``windy`` traffic must stay bit-identical).
+WINDY_REPORTS_SHA256 = "aae5c3e79ff95a5fca75efbba128e494bc8a6180ddc9022674369190f2436d19"
+WINDY_TRUTH_SHA256 = "9e69c949761112c66cd284ccc032da89c137a3ea16d99bbec20c9c1b64c6f115"
+
+
+def _digest(frame):
+    import hashlib
+
+    return hashlib.sha256(np.ascontiguousarray(frame.select_dtypes("number").to_numpy(float)).tobytes()).hexdigest()
+
+
+def test_thesis_traffic(thesis):
+    """Appendix A as written: runway 09, left traffic, no wind, one pilot, a constant look-ahead;
+    flights of one chain differ only in where their waypoints lie."""
+    tr = traffic_settings("thesis", thesis)
+    assert tr.runway == "09" and tr.wind == (0.0, 0.0) and tr.settings.l1_distance_m == THESIS_L1_M
+    assert tr.displacement.offset_log_sd == 0.0 and tr.displacement.pattern_altitude_sd_m == 0.0
+    kw = dict(displacement=tr.displacement, pilot_model=tr.pilot_model, wind=tr.wind, runway=tr.runway)
+    seq = ("entry45", "touch_and_go", "circuit", "full_stop")
+    a = build_plan(thesis, seq, np.random.default_rng(1), **kw)
+    b = build_plan(thesis, seq, np.random.default_rng(2), **kw)
+    assert np.array_equal(a.speeds, b.speeds) and a.l1_time_s == b.l1_time_s and a.extra["pilot"] == b.extra["pilot"]
+    assert a.wind == b.wind == (0.0, 0.0) and a.runway == b.runway == "09" and a.extra["pattern_side"] == "left"
+    assert not np.allclose(a.waypoints, b.waypoints)
+    ds = simulate_dataset(thesis, 8, 0, np.random.default_rng(SEED + 9), traffic="thesis")
+    assert set(ds.meta["runways_in_use"]) == {"09"} and ds.meta["traffic"] == "thesis"
+    assert ds.meta["simulator"]["guidance"]["l1_distance_m"] == THESIS_L1_M
+    trs = ds.trajectories
+    assert all(t.wind == (0.0, 0.0) for t in trs)
+    _check_limits_stats(trs)
+    _check_landings(trs, thesis, into_wind=False)
+    with pytest.raises(ValueError, match="unknown traffic"):
+        traffic_settings("calm", thesis)
+    with pytest.raises(ValueError, match="l1_distance_m"):
+        GuidanceSettings(l1_distance_m=10.0)
+
+
+def test_constant_lookahead_distance():
+    """With ``l1_distance_m`` the commanded turn rate toward a point abeam is 2 V / L1 whatever the pilot's T_L1."""
+    plan = lambda T: guidance.FlightPlan(  # noqa: E731
+        flight_id="x", waypoints=np.array([[0.0, 0.0, 300.0], [0.0, 20000.0, 300.0]]), speeds=np.array([50.0, 50.0]),
+        ground=np.array([False, False]), start_heading=np.pi / 2, start_airspeed=50.0, start_on_ground=False,
+        wind=(0.0, 0.0), l1_time_s=T, touchdown_speed=28.0, taxi_speed=5.0, brake_decel=1.0, takeoff_climb_rate=3.0)
+    def rate(T, settings):
+        st = DubinsState.create(np.zeros(1), np.zeros(1), np.full(1, 300.0), np.full(1, 50.0), np.full(1, np.pi / 2))
+        _, tr_cmd, _, _ = guidance._commands(st, guidance._Batch([plan(T)]), settings, L)
+        return float(tr_cmd[0])
+
+    S1 = GuidanceSettings(l1_distance_m=900.0)
+    assert rate(18.0, S1) == rate(26.0, S1) == pytest.approx(-2.0 * 50.0 / 900.0)
+    assert rate(18.0, S) == pytest.approx(-2.0 / 18.0) and rate(26.0, S) == pytest.approx(-2.0 / 26.0)
 
 
 @pytest.mark.slow

@@ -17,6 +17,7 @@ from ..airports import Airport
 from ..model import ADSBErrorModel, AircraftLimits
 from .guidance import GuidanceSettings, fly_plans
 from .operations import OperationMix, PilotModel, VFRDisplacement, WindModel, sample_plan
+from .traffic import traffic_settings
 from .trajectory import TrueTrajectory, truth_frame
 
 __all__ = ["SimulatedDataset", "simulate_operations", "simulate_dataset"]
@@ -96,7 +97,8 @@ def simulate_dataset(airport: Airport, n_ops: int, n_random: int, rng: np.random
                      mix: OperationMix = OperationMix(),
                      displacement: VFRDisplacement = VFRDisplacement(),
                      pilot_model: PilotModel = PilotModel(),
-                     wind_model: WindModel = WindModel()) -> SimulatedDataset:
+                     wind_model: WindModel = WindModel(),
+                     traffic: str | None = None) -> SimulatedDataset:
     """Simulate airport operations, random maneuvering flights and their ADS-B reports.
 
     The draws happen in a fixed order from ``rng`` (operations, random flights, then the
@@ -116,6 +118,10 @@ def simulate_dataset(airport: Airport, n_ops: int, n_random: int, rng: np.random
     progress : bool
     limits, settings, mix, displacement, pilot_model, wind_model
         Passed to :func:`simulate_operations` (``limits`` also to the random flights).
+    traffic : {"thesis", "windy"}, optional
+        A named traffic (:func:`hier_intent.simulator.traffic.traffic_settings`): its settings,
+        displacement, pilot and wind models, wind and runway replace the keywords' (which are the
+        ``windy`` traffic's by default). None: the keywords as given.
 
     Returns
     -------
@@ -125,9 +131,14 @@ def simulate_dataset(airport: Airport, n_ops: int, n_random: int, rng: np.random
         raise ValueError(f"n_ops and n_random must be >= 0, got {n_ops}, {n_random}")
     from ..measurement import simulate_reports  # lazy: optional heavy imports stay out of the package import
     model = ADSBErrorModel() if error_model is None else error_model
+    wind = runway = None
+    if traffic is not None:
+        tr = traffic_settings(traffic, airport)
+        settings, displacement, pilot_model, wind_model = tr.settings, tr.displacement, tr.pilot_model, tr.wind_model
+        wind, runway = tr.wind, tr.runway
     ops = simulate_operations(airport, n_ops, rng, limits=limits, settings=settings, mix=mix,
                               displacement=displacement, pilot_model=pilot_model, wind_model=wind_model,
-                              progress=progress)
+                              wind=wind, runway=runway, progress=progress)
     rnd: list[TrueTrajectory] = []
     if n_random:
         from .encounter import sample_random_trajectories
@@ -153,7 +164,9 @@ def simulate_dataset(airport: Airport, n_ops: int, n_random: int, rng: np.random
         "truncated_flights": [tr.flight_id for tr in ops if tr.extra.get("truncated")],
         "error_model": asdict(model),
         "limits": asdict(limits),
+        "traffic": traffic,
         "simulator": {
+            "wind": None if wind is None else list(wind), "runway": runway,
             "guidance": asdict(settings),
             "operation_mix": asdict(mix),
             "waypoint_displacement": asdict(displacement),

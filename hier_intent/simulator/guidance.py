@@ -9,7 +9,8 @@ hold each one's active segment. The control laws:
   next segment near a corner); η is the angle from the ground track to the line of sight,
   a_cmd = 2 V² sin η / L1 and Δψ = a_cmd Δt / V, i.e. the commanded turn rate
   ψ̇_cmd = 2 V sin η / L1 (|η| > 90° commands the full 2 V / L1 toward the point);
-  L1 = T_L1 · V with a per-pilot time T_L1, so the largest commanded rate is 2 / T_L1;
+  L1 = T_L1 · V with a per-pilot time T_L1, so the largest commanded rate is 2 / T_L1 (or one
+  constant distance, :attr:`GuidanceSettings.l1_distance_m`, the ``thesis`` traffic);
 * **vertical pure pursuit** (eq. A.8, "the same law on flight path angle"): η_v = γ_ref − γ,
   γ_ref the flight path angle from the aircraft to the reference altitude L1 ahead,
   Δγ = 2 V sin(η_v) Δt / L1 and ż_cmd = V tan(γ + Δγ). Reference altitude: linear between
@@ -78,6 +79,9 @@ class GuidanceSettings:
         Recording period (ADS-B report period, 1 s); a multiple of ``dt``.
     l1_min_m : float, m
         Lower bound of the airborne L1 distance.
+    l1_distance_m : float or None, m
+        A constant airborne L1 distance for every pilot (thesis A.2: "a constant distance"; the
+        ``thesis`` traffic); None (default): L1 = T_L1 · V with the pilot's T_L1.
     l1_final_fraction : float
         k: on the final approach L1 ≤ max(k · distance to go to the runway, ``l1_min_m``).
     l1_cross_track_factor : float
@@ -103,6 +107,7 @@ class GuidanceSettings:
     dt: float = 0.2
     report_period: float = 1.0
     l1_min_m: float = 150.0
+    l1_distance_m: float | None = None
     l1_final_fraction: float = 0.3
     l1_flare_m: float = 80.0
     l1_cross_track_factor: float = 2.5
@@ -123,6 +128,8 @@ class GuidanceSettings:
             raise ValueError(f"report_period ({self.report_period} s) must be a multiple of dt ({self.dt} s)")
         if self.dt >= self.flare_tau:
             raise ValueError("dt must be smaller than flare_tau")
+        if self.l1_distance_m is not None and not self.l1_distance_m >= self.l1_min_m:
+            raise ValueError(f"l1_distance_m must be ≥ l1_min_m ({self.l1_min_m} m), got {self.l1_distance_m}")
 
     @property
     def substeps(self) -> int:
@@ -355,8 +362,8 @@ def _commands(st: DubinsState, B: _Batch, S: GuidanceSettings, L: AircraftLimits
     vge, vgn = st.ground_velocity(B.we, B.wn, S.surface_layer_m)
     Vg = np.hypot(vge, vgn)
     track = np.where(Vg > 0.5, np.arctan2(vge, vgn), st.heading)
-    L1 = np.where(g, np.maximum(S.l1_ground_time_s * Vg, S.l1_ground_min_m),
-                  np.maximum(B.l1_time * Vg, S.l1_min_m))
+    L1_air = np.maximum(B.l1_time * Vg, S.l1_min_m) if S.l1_distance_m is None else S.l1_distance_m
+    L1 = np.where(g, np.maximum(S.l1_ground_time_s * Vg, S.l1_ground_min_m), L1_air)
 
     # Waypoint sequencing: passed abeam the end (a runway point followed by a take-off segment
     # only once on the ground: a floating aircraft keeps landing), the corner inside the L1

@@ -131,9 +131,10 @@ def _sim_task(task):
     from hier_intent.airports import load_airport
     from hier_intent.simulator.core import simulate_dataset
 
-    airport, n_ops, n_random, seed_seq, ops0, rnd0 = task
+    airport, n_ops, n_random, seed_seq, ops0, rnd0, traffic = task
     with threadpool_limits(limits=1):
-        ds = simulate_dataset(load_airport(airport), n_ops, n_random, np.random.default_rng(seed_seq))
+        ds = simulate_dataset(load_airport(airport), n_ops, n_random, np.random.default_rng(seed_seq),
+                              traffic=traffic)
     ren = {f"ops-{k:04d}": f"ops-{ops0 + k:04d}" for k in range(n_ops)}
     ren.update({f"rnd-{k:04d}": f"rnd-{rnd0 + k:04d}" for k in range(n_random)})
     rep = ds.reports.assign(flight_id=ds.reports["flight_id"].map(ren))
@@ -143,7 +144,7 @@ def _sim_task(task):
     return rep, tru, ds.meta
 
 
-def _sim_tasks(airport: str, n_ops: int, n_random: int, seed_seq: np.random.SeedSequence):
+def _sim_tasks(airport: str, n_ops: int, n_random: int, seed_seq: np.random.SeedSequence, traffic: str):
     n_chunks = max(1, int(np.ceil(max(n_ops, n_random) / SIM_CHUNK)))
     seeds = seed_seq.spawn(n_chunks)
     tasks = []
@@ -151,7 +152,7 @@ def _sim_tasks(airport: str, n_ops: int, n_random: int, seed_seq: np.random.Seed
         o = min(SIM_CHUNK, max(0, n_ops - c * SIM_CHUNK))
         r = min(SIM_CHUNK, max(0, n_random - c * SIM_CHUNK))
         if o + r:
-            tasks.append((airport, o, r, seeds[c], c * SIM_CHUNK, c * SIM_CHUNK))
+            tasks.append((airport, o, r, seeds[c], c * SIM_CHUNK, c * SIM_CHUNK, traffic))
     return tasks
 
 
@@ -244,7 +245,7 @@ def _model_cache(cdir: Path, preset: str = "recommended") -> Path:
 
 def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | None = None, cache=None,
               progress: bool = True, command: str = "", stride: int | None = None,
-              preset: str = "recommended") -> dict:
+              preset: str = "recommended", traffic: str = "thesis") -> dict:
     """The whole experiment (module docstring); returns the metrics dict (also written to disk).
 
     Parameters
@@ -265,20 +266,26 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
         Override the size's prediction stride.
     preset : {"recommended", "thesis"}
         The learner's preset (:func:`learner_settings`), recorded as ``metrics["preset"]``.
+    traffic : {"thesis", "windy"}
+        The simulated traffic (:func:`hier_intent.simulator.traffic.traffic_settings`), recorded as
+        ``metrics["traffic"]``.
 
     Raises
     ------
     CLIError
-        Unknown size or preset, bad n_jobs / stride, an output or cache directory that cannot be written.
+        Unknown size, preset or traffic, bad n_jobs / stride, an output or cache directory that cannot be written.
     """
     from hier_intent.airports import load_airport
+    from hier_intent.simulator.traffic import TRAFFIC_NAMES
     from hier_intent.inference.config import PRESETS
 
     from .report import experiment_figures, write_report
 
     if preset not in PRESETS:
         raise fail(f"unknown --preset {preset!r}: choose {' or '.join(PRESETS)}")
-    jobs, spec, out, fig_dir, cdir = _check_run(out, size, seed, n_jobs, cache, stride)
+    if traffic not in TRAFFIC_NAMES:
+        raise fail(f"unknown --traffic {traffic!r}: choose {' or '.join(TRAFFIC_NAMES)}")
+    jobs, spec, out, fig_dir, cdir = _check_run(out, size, seed, n_jobs, cache, stride, traffic)
     airport = load_airport("thesis")
     timings: dict[str, float] = {}
     notes: list[str] = []
@@ -313,6 +320,8 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     run = _run_record(out, size, seed, jobs, command, settings.stride, data, timings, notes, spec, md)
     run["preset"] = preset
     full["preset"] = preset
+    run["traffic"] = traffic
+    full["traffic"] = traffic
     full["run"] = run
     total = sum(timings.values())
     run["timings_s"]["total"] = total
@@ -321,7 +330,7 @@ def reproduce(out, size: str = "small", seed: int = DEFAULT_SEED, n_jobs: int | 
     return full
 
 
-def _check_run(out, size: str, seed: int, n_jobs, cache, stride):
+def _check_run(out, size: str, seed: int, n_jobs, cache, stride, traffic: str = "thesis"):
     """Validate ``reproduce``'s options and create its directories.
 
     Returns
@@ -341,7 +350,7 @@ def _check_run(out, size: str, seed: int, n_jobs, cache, stride):
     jobs = available_cores() if n_jobs is None else int(n_jobs)
     if jobs < 1:
         raise fail(f"--n-jobs must be ≥ 1, got {n_jobs}")
-    spec = dict(SIZES[size])
+    spec = dict(SIZES[size], traffic=traffic)
     if stride is not None:
         if int(stride) < 1:
             raise fail(f"--stride must be ≥ 1, got {stride}")
@@ -372,9 +381,10 @@ def _simulate(out: Path, spec: dict, seed: int, seeds: dict, ss_md, jobs: int, c
 
     from hier_intent.io import read_dataset, write_dataset
 
-    log.info("1/4 simulating %s training and %s test flights at the thesis airport; mode-detection Monte Carlo "
-             "(%s) — %d worker processes", f"{spec['train_ops'] + spec['train_random']:,}",
-             f"{spec['test_ops'] + spec['test_random']:,}", "quick" if spec["md_quick"] else "full", jobs)
+    log.info("1/4 simulating %s training and %s test flights at the thesis airport (%s traffic); mode-detection "
+             "Monte Carlo (%s) — %d worker processes", f"{spec['train_ops'] + spec['train_random']:,}",
+             f"{spec['test_ops'] + spec['test_random']:,}", spec["traffic"], "quick" if spec["md_quick"] else "full",
+             jobs)
     data, need = {}, []
     for name, n_o, n_r in (("train", spec["train_ops"], spec["train_random"]),
                            ("test", spec["test_ops"], spec["test_random"])):
@@ -386,7 +396,7 @@ def _simulate(out: Path, spec: dict, seed: int, seeds: dict, ss_md, jobs: int, c
             notes.append(f"{name} set read from the cache {cdir / name}")
         else:
             need.append((name, seeds[name], n_o, n_r))
-    sims = [(name, t) for name, ss, n_o, n_r in need for t in _sim_tasks("thesis", n_o, n_r, ss)]
+    sims = [(name, t) for name, ss, n_o, n_r in need for t in _sim_tasks("thesis", n_o, n_r, ss, spec["traffic"])]
     tasks = [("md", (ss_md, spec["md_quick"], str(fig_dir), spec["md_sizes"]))] + [("sim", t) for _, t in sims]
     with tqdm(total=sum(t[1] + t[2] for _, t in sims), desc="simulate", unit="flight", disable=not progress) as bar:
         def done(i, _res):
@@ -595,9 +605,10 @@ def _cmd_reproduce(args) -> str:
     t0 = time.perf_counter()
     m = reproduce(args.out, size=args.size, seed=args.seed, n_jobs=args.n_jobs, cache=args.cache,
                   progress=not args.quiet, command="hier-intent " + " ".join(sys.argv[1:]), stride=args.stride,
-                  preset=args.preset)
+                  preset=args.preset, traffic=args.traffic)
     dt = time.perf_counter() - t0
-    return (f"reproduced the thesis experiments ({args.size}, seed {args.seed}, preset {args.preset}) in "
+    return (f"reproduced the thesis experiments ({args.size}, seed {args.seed}, preset {args.preset}, traffic "
+            f"{args.traffic}) in "
             f"{dt / 60:.1f} min → "
             f"{Path(args.out) / 'report.md'}, metrics.json, figures/\n{_summary(m)}")
 
@@ -632,6 +643,9 @@ def register(subparsers) -> None:
     p.add_argument("--preset", default="recommended", choices=("recommended", "thesis"),
                    help="learner and inference settings: recommended (default, the project's) or thesis (the "
                         "thesis's configuration)")
+    p.add_argument("--traffic", default="thesis", choices=("thesis", "windy"),
+                   help="simulated traffic: thesis (default: appendix A as written — runway 09, no wind, constant "
+                        "look-ahead) or windy (the earlier default: Weibull wind, two landing directions)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
     p.set_defaults(func=_cmd_reproduce)
