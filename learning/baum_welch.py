@@ -12,6 +12,16 @@ convergence; (2) prune every transition with π_ij < ``prune_threshold`` (1e-6),
 rows; (3) re-estimate on the sparse structure (EM keeps a zero at zero, so the structure is
 preserved). The transitions and observations are stored as ``scipy.sparse.csr_array``.
 
+E-step as map-reduce (docs/scale.md): the sequences are cut, in the order given, into
+partitions of ``partition_size`` sequences (:func:`partition_bounds`); each partition's
+sufficient statistics (log-likelihood, Σγ_1, Σξ, Σγ[y = k]) are computed where the partition
+lives (:func:`estep_partition`, on the executor's workers) and summed on the client in partition
+order (:func:`sum_statistics`), where the M-step runs. The partitions depend only on the data and
+``partition_size``, never on the executor or the number of workers, and the sum runs in a fixed
+order, so a fit is reproducible bit for bit whatever runs it; another partitioning changes only
+the rounding (relative log-likelihood ≈ 1e-15, the same structure). One partition (the default
+for up to 5,000 sequences) is the single batched pass in this process.
+
 Convergence [choose]: the thesis gives none. EM stops when the gain of the total
 log-likelihood over one iteration is below ``tol × (number of observations)``, i.e. the mean
 log-likelihood per observation improves by less than ``tol`` nats (default 1e-4), or after
@@ -20,14 +30,30 @@ log-likelihood per observation improves by less than ``tol`` nats (default 1e-4)
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import scipy.sparse as sp
 from sklearn.base import BaseEstimator
 from threadpoolctl import threadpool_limits
 
-from hier_intent.inference.hmm import TimeMajorBatch, expected_counts, forward, forward_backward, pad_sequences
+from hier_intent.inference.hmm import (
+    PaddedSequences,
+    TimeMajorBatch,
+    expected_counts,
+    forward,
+    forward_backward,
+    pad_sequences,
+)
+from hier_intent.parallel import LocalExecutor, TaskExecutor, active_executor
 
-__all__ = ["BaumWelchHMM", "prune_transitions", "default_emission_init", "initial_emission", "initial_parameters"]
+__all__ = ["BaumWelchHMM", "prune_transitions", "default_emission_init", "initial_emission", "initial_parameters",
+           "EStepPartition", "EStepStatistics", "estep_partition", "sum_statistics", "partition_bounds",
+           "DEFAULT_PARTITION_SIZE"]
+
+#: Sequences per E-step partition of :class:`BaumWelchHMM` (module docstring): the work arrays of a
+#: partition take 32 · S · T_max bytes per sequence (S states, T_max its longest sequence).
+DEFAULT_PARTITION_SIZE = 5000
 
 
 def initial_parameters(n_states: int, n_symbols, init_startprob, init_transmat, init_emissionprob,
@@ -175,6 +201,115 @@ def _normalise_rows(counts, previous):
     return out
 
 
+def partition_bounds(n_sequences: int, partition_size: int | None) -> list[tuple[int, int]]:
+    """Contiguous ``[start, stop)`` ranges of ``partition_size`` sequences (the last may be shorter).
+
+    ``None``, or a size ≥ ``n_sequences``: one partition. Depends on nothing but its arguments.
+    """
+    n = int(n_sequences)
+    if partition_size is None or int(partition_size) >= n:
+        return [(0, n)]
+    size = int(partition_size)
+    if size < 1:
+        raise ValueError(f"partition_size must be ≥ 1, got {partition_size}")
+    return [(a, min(a + size, n)) for a in range(0, n, size)]
+
+
+class EStepPartition:
+    """The label sequences of one E-step partition, kept where they were built.
+
+    Parameters
+    ----------
+    offset : int
+        Index of the partition's first sequence among all sequences (for error messages).
+    sequences : PaddedSequences
+
+    Notes
+    -----
+    The time-major layout and its work arrays (:class:`~hier_intent.inference.hmm.TimeMajorBatch`)
+    are built on first use and reused by later E-steps in the same process; they are dropped when
+    the partition is pickled (sent to another process), so only the labels travel.
+    """
+
+    def __init__(self, offset: int, sequences: PaddedSequences):
+        self.offset = int(offset)
+        self.sequences = sequences
+        self._batch: TimeMajorBatch | None = None
+
+    def batch(self) -> TimeMajorBatch:
+        """The time-major batch (built once per process)."""
+        if self._batch is None:
+            self._batch = TimeMajorBatch(self.sequences)
+        return self._batch
+
+    def __getstate__(self):
+        return {"offset": self.offset, "sequences": self.sequences}
+
+    def __setstate__(self, state):
+        self.offset = state["offset"]
+        self.sequences = state["sequences"]
+        self._batch = None
+
+
+@dataclass
+class EStepStatistics:
+    """Sufficient statistics of an E-step over some sequences (thesis eqs. 4.9, 4.10).
+
+    Attributes
+    ----------
+    loglik : float
+        Σ_l log p(Y^l | λ) over the possible sequences.
+    start : ndarray, shape (S,)
+        Σ_l γ^l_1(i).
+    trans : ndarray, shape (S, S)
+        Σ_l Σ_t ξ^l_t(i, j).
+    emit : ndarray, shape (S, M)
+        Σ_l Σ_t γ^l_t(j) [y^l_t = k].
+    impossible : ndarray of int
+        Indices (among all sequences) of the sequences with zero likelihood.
+    """
+
+    loglik: float
+    start: np.ndarray
+    trans: np.ndarray
+    emit: np.ndarray
+    impossible: np.ndarray
+
+
+def _build_partition(task) -> EStepPartition:
+    """``(offset, sequences, M)`` → :class:`EStepPartition` (a task: runs where the partition will live)."""
+    offset, seqs, n_symbols = task
+    return EStepPartition(offset, pad_sequences(seqs, n_symbols))
+
+
+def estep_partition(task) -> EStepStatistics:
+    """The E-step of one partition: ``(partition, π0, Π, Φ)`` → :class:`EStepStatistics`.
+
+    BLAS threads are left as the process has them (one in this package's workers: local workers
+    fork from inside :meth:`BaumWelchHMM.fit`'s one-thread limit, Dask's nanny starts its
+    workers with ``OMP_NUM_THREADS=1``); a limit per call would cost more than a small partition's E-step.
+    """
+    part, pi0, P, B = task
+    loglik, start, trans, emit = expected_counts(pi0, P, B, part.batch())
+    ok = np.isfinite(loglik)
+    return EStepStatistics(float(loglik[ok].sum()), start, trans, emit,
+                           np.flatnonzero(~ok) + part.offset)
+
+
+def sum_statistics(stats: list[EStepStatistics]) -> EStepStatistics:
+    """Σ of partition statistics, added in list (partition) order: the same sums whatever computed them."""
+    first = stats[0]
+    out = EStepStatistics(first.loglik, first.start.copy(), first.trans.copy(), first.emit.copy(),
+                          first.impossible)
+    for s in stats[1:]:
+        out.loglik += s.loglik
+        out.start += s.start
+        out.trans += s.trans
+        out.emit += s.emit
+    out.impossible = np.concatenate([s.impossible for s in stats])
+    return out
+
+
 class BaumWelchHMM(BaseEstimator):
     """Discrete HMM learned by Baum–Welch, fully connected then pruned (thesis §4.4).
 
@@ -199,6 +334,9 @@ class BaumWelchHMM(BaseEstimator):
         Default fully connected uniform, π_ij = 1/S (thesis §4.4).
     init_emissionprob : array_like, shape (S, M), optional
         Default :func:`default_emission_init` (requires M = S).
+    partition_size : int or None
+        Sequences per E-step partition (module docstring; :data:`DEFAULT_PARTITION_SIZE`; None:
+        one partition). Partitions run on the executor :meth:`fit` gets.
 
     Attributes
     ----------
@@ -227,11 +365,14 @@ class BaumWelchHMM(BaseEstimator):
     branching_factor_ : float
         Mean number of successors per state, nnz(transmat_) / S.
     n_observations_, n_sequences_ : int
+    n_partitions_ : int
+        E-step partitions.
     """
 
     def __init__(self, n_states: int, n_symbols: int | None = None, tol: float | None = 1e-4,
                  max_iter: int = 100, prune_threshold: float | None = 1e-6,
-                 init_startprob=None, init_transmat=None, init_emissionprob=None):
+                 init_startprob=None, init_transmat=None, init_emissionprob=None,
+                 partition_size: int | None = DEFAULT_PARTITION_SIZE):
         self.n_states = n_states
         self.n_symbols = n_symbols
         self.tol = tol
@@ -240,6 +381,7 @@ class BaumWelchHMM(BaseEstimator):
         self.init_startprob = init_startprob
         self.init_transmat = init_transmat
         self.init_emissionprob = init_emissionprob
+        self.partition_size = partition_size
 
     # -- set-up -----------------------------------------------------------------------------
     def _initial_parameters(self, n_symbols_data: int):
@@ -250,18 +392,19 @@ class BaumWelchHMM(BaseEstimator):
         return pi0, P, B, M
 
     # -- EM ---------------------------------------------------------------------------------
-    def _em(self, pi0, P, B, batch: TimeMajorBatch):
-        """Run EM from (π0, Π, Φ). Returns the parameters whose log-likelihood is history[-1]."""
-        n_obs = batch.sequences.n_observations
+    def _em(self, pi0, P, B, estep, n_obs: int, n_seq: int):
+        """Run EM from (π0, Π, Φ); ``estep(π0, Π, Φ)`` → :class:`EStepStatistics` of all sequences.
+
+        Returns the parameters whose log-likelihood is history[-1].
+        """
         history = []
         converged = False
         for k in range(int(self.max_iter) + 1):
-            loglik, start, trans, emit = expected_counts(pi0, P, B, batch)
-            if not np.all(np.isfinite(loglik)):
-                bad = np.flatnonzero(~np.isfinite(loglik))
-                raise ValueError(f"sequences {bad[:10].tolist()} have zero likelihood under the "
+            st = estep(pi0, P, B)
+            if st.impossible.size:
+                raise ValueError(f"sequences {st.impossible[:10].tolist()} have zero likelihood under the "
                                  "current model (an observation no state can emit)")
-            ll = float(loglik.sum())
+            ll = float(st.loglik)
             history.append(ll)
             if k > 0 and self.tol is not None and ll - history[-2] < self.tol * n_obs:
                 converged = True
@@ -269,18 +412,21 @@ class BaumWelchHMM(BaseEstimator):
             if k == self.max_iter:
                 break
             # M-step (Rabiner, thesis eqs. 4.9, 4.10).
-            pi0 = start / batch.sequences.n_sequences
-            P = _normalise_rows(trans, P)
-            B = _normalise_rows(emit, B)
+            pi0 = st.start / n_seq
+            P = _normalise_rows(st.trans, P)
+            B = _normalise_rows(st.emit, B)
         return pi0, P, B, np.array(history), converged
 
-    def fit(self, sequences):
+    def fit(self, sequences, executor: TaskExecutor | None = None):
         """Learn the HMM from label sequences.
 
         Parameters
         ----------
         sequences : list of 1-D int arrays, or hier_intent.inference.hmm.PaddedSequences
             L observation sequences (matched navigation-state labels), variable lengths ≥ 1.
+        executor : TaskExecutor, optional
+            Where the E-steps of several partitions run (default: the active
+            :func:`hier_intent.parallel.scheduler`, else this process). The result does not depend on it.
 
         Returns
         -------
@@ -289,17 +435,27 @@ class BaumWelchHMM(BaseEstimator):
         seq = pad_sequences(sequences)
         pi0, P, B, M = self._initial_parameters(seq.n_symbols)
         seq = pad_sequences(seq, M)
-        batch = TimeMajorBatch(seq)
+        bounds = partition_bounds(seq.n_sequences, self.partition_size)
         # One BLAS thread: the products are (N × S) @ (S × S) with S ≈ 25, where threads only
         # add synchronisation cost (and contend with other processes on a shared machine).
         with threadpool_limits(limits=1, user_api="blas"):
-            self._fit_phases(pi0, P, B, batch)
+            if len(bounds) == 1:
+                part = EStepPartition(0, seq)
+                self._fit_phases(pi0, P, B, lambda a, b, c: estep_partition((part, a, b, c)), seq)
+            else:
+                ex = executor if executor is not None else (active_executor() or LocalExecutor(1))
+                rows = [seq.obs[i, :seq.lengths[i]] for i in range(seq.n_sequences)]
+                parts = ex.persist(_build_partition, [(a, rows[a:b], M) for a, b in bounds])
+                self._fit_phases(pi0, P, B, lambda a, b, c: sum_statistics(
+                    ex.map(estep_partition, [(h, a, b, c) for h in parts])), seq)
         self.n_observations_ = seq.n_observations
         self.n_sequences_ = seq.n_sequences
+        self.n_partitions_ = len(bounds)
         return self
 
-    def _fit_phases(self, pi0, P, B, batch):
-        pi0, P, B, hist_full, conv = self._em(pi0, P, B, batch)
+    def _fit_phases(self, pi0, P, B, estep, seq: PaddedSequences):
+        n_obs, n_seq = seq.n_observations, seq.n_sequences
+        pi0, P, B, hist_full, conv = self._em(pi0, P, B, estep, n_obs, n_seq)
         self.transmat_full_ = P.copy()
         self.loglik_history_full_ = hist_full
         self.n_iter_full_ = len(hist_full) - 1
@@ -307,7 +463,7 @@ class BaumWelchHMM(BaseEstimator):
         if self.prune_threshold is not None:
             pruned = prune_transitions(P, float(self.prune_threshold))
             self.n_pruned_ = int(np.count_nonzero(P) - pruned.nnz)
-            pi0, P, B, hist_pruned, conv = self._em(pi0, pruned.toarray(), B, batch)
+            pi0, P, B, hist_pruned, conv = self._em(pi0, pruned.toarray(), B, estep, n_obs, n_seq)
         else:
             self.n_pruned_ = 0
             hist_pruned = np.zeros(0)
