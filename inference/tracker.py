@@ -28,6 +28,16 @@ Life cycle of the intent memory: reset (no history, k_man = 0) when the estimato
 (re)initialises an aircraft on its first report or after a jump it could not follow
 (``INITIALISED``, ``REINIT_JUMP``); kept across a gap (``REINIT_GAP``, the same flight). k_man
 advances only on accepted reports (rejected reports leave the memory as it is).
+
+A live feed (:class:`StreamPolicy`, the tracker's ``stream`` argument): a report whose time lies
+more than ``max_clock_jump_s`` from the aircraft's last accepted report is rejected before the
+estimator sees it (status ``REJECT_BAD_TIME``, :attr:`IntentUpdate.clock_jump`), so one bad
+timestamp neither moves the aircraft's clock nor freezes it; ``confirm_reports`` consecutive,
+mutually consistent such reports mean the clock really moved and restart the aircraft there. An
+aircraft whose last accepted report is older than ``stale_after_s`` when a report arrives is
+stale (:attr:`IntentUpdate.stale`): its outputs are invalid until a report is accepted.
+:meth:`IntentTracker.evict_stale` (or ``evict_after_s``, automatically) removes aircraft that
+left, so memory stays flat over a long run.
 """
 
 from __future__ import annotations
@@ -66,9 +76,9 @@ from .search import PathSet, search_paths
 from .trajectory import TrajectorySet, build_trajectories, combine_paths
 
 __all__ = ["ReportBatch", "IntentConfig", "IntentParams", "IntentMemory", "NavigationObservations", "Prediction",
-           "IntentUpdate", "IntentTracker", "intent_pipeline", "observe_navigation_states", "predict", "predict_reports",
+           "IntentUpdate", "IntentTracker", "StreamPolicy", "intent_pipeline", "observe_navigation_states", "predict", "predict_reports",
            "PathPrediction", "search_intent_paths", "predict_paths", "resolve_config", "estimator_for_data",
-           "classify_reports", "stream_reports", "method_predictions", "METHODS",
+           "classify_reports", "stream_reports", "method_predictions", "prediction_rows", "METHODS",
            "DEFAULT_LOOKAHEAD_S", "STAGES", "SOURCE_INTENT", "SOURCE_MODE_ONLY", "SOURCE_NONE"]
 
 log = logging.getLogger(__name__)
@@ -260,6 +270,12 @@ class IntentUpdate:
     paths : PathSet
         Paths with probabilities, search costs, informed flags.
     prediction : Prediction
+    stale : (B,) bool
+        The report was not accepted and the aircraft's last accepted report is older than the
+        stale timeout (:class:`StreamPolicy`): ``valid`` is False.
+    clock_jump : (B,) bool
+        The report's time was rejected as a clock jump (:class:`StreamPolicy`; status
+        ``REJECT_BAD_TIME``, ``valid`` False; the aircraft's clock did not move).
     """
 
     flight_ids: list
@@ -275,6 +291,8 @@ class IntentUpdate:
     has_history: np.ndarray
     paths: PathSet
     prediction: Prediction
+    stale: np.ndarray | None = None
+    clock_jump: np.ndarray | None = None
 
     @property
     def p_next(self) -> np.ndarray:
@@ -487,7 +505,8 @@ def predict(ma: ModelArrays, paths: PathSet, kin: Kinematics, behavior: Behavior
 
 
 def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: IntentMemory, ma: ModelArrays,
-                    gates: GateArrays, params: IntentConfig, goals=None, timer: dict | None = None) -> IntentUpdate:
+                    gates: GateArrays, params: IntentConfig, goals=None, timer: dict | None = None, *,
+                    last_accepted_t=None, stale_after_s: float | None = None, clock_jump=None) -> IntentUpdate:
     """The whole chain for one report of each of B aircraft (module docstring).
 
     Parameters
@@ -506,18 +525,32 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
         Known goal state per aircraft (−1: none) → informed search (alg. 6).
     timer : dict, optional
         Accumulates seconds per stage (:data:`STAGES`).
+    last_accepted_t : (B,) s, optional
+        Time of each aircraft's last accepted report before this call (NaN: none); with
+        ``stale_after_s``, a report not accepted more than ``stale_after_s`` after it is stale.
+    stale_after_s : float, s, optional
+    clock_jump : (B,) bool, optional
+        Reports rejected as clock jumps by the caller (their time is passed as NaN).
 
     Returns
     -------
     IntentUpdate
+        Stale and clock-jump rows are not valid (no classification, no paths, no prediction).
     """
     with _timed(timer, "estimation"):  # IMM state and mode, CUSUM MCPs (ch. 3)
         est = estimator.update(reports.flight_ids, reports.t, reports.east, reports.north, reports.alt,
                                reports.v_east, reports.v_north)
         kin = kinematics_from_estimates(est.x_h, est.x_v, est.mode_h, est.mode_v)
         valid = np.isfinite(kin.position).all(axis=1) & np.isfinite(kin.velocity).all(axis=1)
-        kin = _finite(kin, valid)
         accepted = np.isin(est.status, _ACCEPTED)
+        B = len(reports.flight_ids)
+        stale = np.zeros(B, bool)
+        if last_accepted_t is not None and stale_after_s is not None:
+            with np.errstate(invalid="ignore"):
+                stale = ~accepted & (np.asarray(reports.t, float) - last_accepted_t > stale_after_s)
+        jump = np.zeros(B, bool) if clock_jump is None else np.asarray(clock_jump, bool)
+        valid &= ~stale & ~jump
+        kin = _finite(kin, valid)
         reset = np.isin(est.status, _RESET)
         if reset.any():
             memory.clear(reset)
@@ -546,7 +579,7 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
     with _timed(timer, "trajectory"):  # §5.4
         pred = predict(ma, paths, kin, beh, valid, params)
     return IntentUpdate(list(reports.flight_ids), np.asarray(reports.t, float), est.status, valid, est, kin, obs,
-                        nxt, beh, memory.belief.copy(), memory.has_history.copy(), paths, pred)
+                        nxt, beh, memory.belief.copy(), memory.has_history.copy(), paths, pred, stale, jump)
 
 
 def _finite(kin: Kinematics, valid) -> Kinematics:
@@ -573,6 +606,64 @@ def _remember(memory: IntentMemory, t, position, rows) -> None:
 
 
 # ====================================================================== tracker
+#: Default of :attr:`StreamPolicy.max_clock_jump_s`, s.
+DEFAULT_MAX_CLOCK_JUMP_S = 3600.0
+#: Default of :attr:`StreamPolicy.stale_after_s`, s: five reports of a 1-Hz ADS-B feed missed or rejected.
+DEFAULT_STALE_AFTER_S = 5.0
+#: Default of :meth:`IntentTracker.evict_stale`'s age without ``StreamPolicy.evict_after_s``, s.
+DEFAULT_EVICT_AFTER_S = 300.0
+
+
+@dataclass(frozen=True)
+class StreamPolicy:
+    """How :class:`IntentTracker` treats a live feed's clock, silent tracks and aircraft that leave.
+
+    Attributes
+    ----------
+    max_clock_jump_s : float or None, s
+        A report whose time differs from the aircraft's last accepted report by more than this
+        (forward or backward) is a clock jump: rejected before the estimator (status
+        ``REJECT_BAD_TIME``, ``IntentUpdate.clock_jump``), the aircraft's clock and state
+        unchanged. None: no check (a jump forward is then a gap re-initialisation and every
+        later real report is rejected as out of order).
+    confirm_reports : int
+        This many consecutive clock-jump reports of one aircraft, each later than the previous
+        by at most the estimator's ``max_gap_s``, mean its clock really moved: the aircraft
+        restarts (forgotten and re-initialised) at the last of them.
+    stale_after_s : float, s
+        A report that is not accepted more than this after the aircraft's last accepted report
+        is stale (``IntentUpdate.stale``, ``valid`` False); :meth:`IntentTracker.stale_ids` lists
+        the aircraft without an accepted report for this long before a given time. Keep it below
+        the estimator's ``max_gap_s``: a report after a longer silence re-initialises the track
+        (accepted), so only a run of rejected reports or silence can be stale.
+    evict_after_s : float or None, s
+        When set, each :meth:`IntentTracker.update` evicts the aircraft not in the call whose
+        last report is older than this before the call's newest accepted report (one clock for
+        every aircraft: a live feed, not :func:`stream_reports`'s replay). None: evict only by
+        :meth:`IntentTracker.evict_stale`.
+    """
+
+    max_clock_jump_s: float | None = DEFAULT_MAX_CLOCK_JUMP_S
+    confirm_reports: int = 3
+    stale_after_s: float = DEFAULT_STALE_AFTER_S
+    evict_after_s: float | None = None
+
+    def __post_init__(self):
+        if self.stale_after_s is None:
+            raise ValueError("StreamPolicy.stale_after_s must be a positive number of seconds, got None")
+        for name in ("max_clock_jump_s", "stale_after_s", "evict_after_s"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise ValueError(f"StreamPolicy.{name} must be a positive number of seconds or None, got {v!r}")
+        if int(self.confirm_reports) < 1:
+            raise ValueError(f"StreamPolicy.confirm_reports must be ≥ 1, got {self.confirm_reports!r}")
+
+
+#: Per-slot clock arrays of :class:`IntentTracker`: last accepted report time, last report time
+#: (not a clock jump), the last clock-jump candidate's time and the run length of candidates.
+_CLOCK_FIELDS = ("t_accepted", "t_seen", "jump_t", "jump_n")
+
+
 class IntentTracker:
     """Streaming intent inference and trajectory prediction for a fleet of aircraft.
 
@@ -591,11 +682,17 @@ class IntentTracker:
         ``horizon_s``, ``lookahead_s``, ``p_cl_min``, ``tau_cl``, ``p_min_informed``,
         ``horizon_informed_s``, ``trajectory``, ``history_s``, ``warmup_s``, ``include_at_start``,
         ``goal_rules``, …; ``search=False`` is ``search_paths=False``: behavior classification only).
+    stream : StreamPolicy, optional
+        Clock-jump, stale and eviction rules of a live feed (default :class:`StreamPolicy`()).
 
     Attributes
     ----------
     config : IntentConfig
         The settings in use (also ``params``).
+    stream : StreamPolicy
+    counts : dict
+        ``clock_jump`` (reports rejected), ``clock_restart`` (aircraft restarted at a new clock),
+        ``stale`` (stale reports) and ``evicted`` (aircraft evicted) since construction.
 
     Examples
     --------
@@ -607,7 +704,7 @@ class IntentTracker:
     """
 
     def __init__(self, model: NavigationModel, config: IntentConfig | EstimatorConfig | None = None, *,
-                 capacity: int = 64, **overrides):
+                 capacity: int = 64, stream: StreamPolicy | None = None, **overrides):
         self.model = model
         self.config = resolve_config(model, config, **overrides)
         self.params = self.config
@@ -617,16 +714,25 @@ class IntentTracker:
         self._W = int(np.ceil(self.params.history_s))
         self._goal_index = {self.ma.names[g]: int(g) for g in self.ma.goals}
         self._mem: IntentMemory | None = None
+        self._clock: dict = {}
         self.timer: dict | None = None
+        self.stream = stream if stream is not None else StreamPolicy()
+        if not isinstance(self.stream, StreamPolicy):
+            raise ValueError(f"stream must be a StreamPolicy, got {type(self.stream).__name__}")
+        self.counts = {"clock_jump": 0, "clock_restart": 0, "stale": 0, "evicted": 0}
         self._pool = SlotPool(self._grow_memory, capacity)
 
     # ------------------------------------------------------------------ slots
     def _grow_memory(self, old, cap):
         new = IntentMemory.empty(cap, self.ma.n_states, self._W, self.gates.n_gates)
+        clock = {f: np.full(cap, 0 if f == "jump_n" else np.nan) for f in _CLOCK_FIELDS}
         if old:
             for f in _MEMORY_FIELDS:
                 getattr(new, f)[:old] = getattr(self._mem, f)
+            for f in _CLOCK_FIELDS:
+                clock[f][:old] = self._clock[f][:old]
         self._mem = new
+        self._clock = clock
 
     def _slots_for(self, ids):
         if not self._pool.same_as_last(ids) and len(set(ids)) != len(ids):
@@ -634,7 +740,31 @@ class IntentTracker:
         slots, fresh = self._pool.assign(ids)
         if fresh.size:
             self._mem.clear(fresh)
+            for f in _CLOCK_FIELDS:
+                self._clock[f][fresh] = 0 if f == "jump_n" else np.nan
         return slots
+
+    @property
+    def stale_after_s(self) -> float:
+        """The stale timeout in use, s (:attr:`StreamPolicy.stale_after_s`)."""
+        return float(self.stream.stale_after_s)
+
+    def _clock_jumps(self, slots, t):
+        """(jump, restart) masks of a call's reports (:class:`StreamPolicy`); updates the candidate runs."""
+        c, pol = self._clock, self.stream
+        B = len(slots)
+        if pol.max_clock_jump_s is None:
+            return np.zeros(B, bool), np.zeros(B, bool)
+        ta, ct, cn = c["t_accepted"][slots], c["jump_t"][slots], c["jump_n"][slots]
+        with np.errstate(invalid="ignore"):
+            jump = np.isfinite(t) & (np.abs(t - ta) > pol.max_clock_jump_s)
+            step = t - ct
+            run = jump & (cn > 0) & (step > 0) & (step <= self.config.estimator.max_gap_s)
+        n = np.where(jump, np.where(run, cn + 1, 1), 0)
+        restart = jump & (n >= int(pol.confirm_reports))
+        c["jump_t"][slots] = np.where(jump, t, np.nan)
+        c["jump_n"][slots] = np.where(restart, 0, n)
+        return jump & ~restart, restart
 
     @property
     def flight_ids(self) -> list:
@@ -643,11 +773,43 @@ class IntentTracker:
     def __len__(self) -> int:
         return len(self._pool.slot)
 
+    @property
+    def capacity(self) -> int:
+        """Aircraft slots allocated (grows by doubling; slots of removed aircraft are reused)."""
+        return int(self._pool.capacity)
+
     def remove(self, flight_ids) -> None:
-        """Forget aircraft (estimator and intent memory)."""
-        ids = list(flight_ids)
+        """Forget aircraft (estimator and intent memory); a str is one id. Unknown ids raise ``KeyError``."""
+        ids = [flight_ids] if isinstance(flight_ids, str) else list(flight_ids)
         self.estimator.remove(ids)
         self._pool.release(ids)
+
+    def last_report_times(self) -> dict:
+        """Id → time of the aircraft's last accepted report (NaN: none yet), s."""
+        t = self._clock["t_accepted"]
+        return {f: float(t[s]) for f, s in self._pool.slot.items()}
+
+    def stale_ids(self, now: float) -> list:
+        """Ids of the aircraft without an accepted report in the last :attr:`stale_after_s` before
+        ``now`` (s, the feed's clock): their last prediction is out of date."""
+        t = self._clock["t_accepted"]
+        with np.errstate(invalid="ignore"):
+            return [f for f, s in self._pool.slot.items() if not (now - t[s] <= self.stale_after_s)]
+
+    def evict_stale(self, now: float, older_than_s: float | None = None) -> list:
+        """Remove the aircraft that left: no report (other than a clock jump) for ``older_than_s``
+        before ``now`` (s, the feed's clock; default :attr:`StreamPolicy.evict_after_s`, else
+        :data:`DEFAULT_EVICT_AFTER_S`). Their slots are reused, so memory stays flat over a long
+        feed. Returns the evicted ids (a later report of one starts a new track)."""
+        age = older_than_s if older_than_s is not None else self.stream.evict_after_s
+        age = DEFAULT_EVICT_AFTER_S if age is None else float(age)
+        seen = self._clock["t_seen"]
+        with np.errstate(invalid="ignore"):
+            gone = [f for f, s in self._pool.slot.items() if not (now - seen[s] <= age)]
+        if gone:
+            self.remove(gone)
+            self.counts["evicted"] += len(gone)
+        return gone
 
     def goal_indices(self, goals, B: int) -> np.ndarray | None:
         """(B,) goal-state indices from names / indices / None per aircraft (or one for all)."""
@@ -678,7 +840,8 @@ class IntentTracker:
 
         Parameters
         ----------
-        flight_ids : sequence of str (B), distinct
+        flight_ids : str, or sequence of str (B), distinct
+            A single str is one aircraft (``update("N123", t, ...)``).
         t : float or (B,) s
         east, north, alt : (B,) m
         v_east, v_north : (B,) m/s, optional
@@ -690,25 +853,60 @@ class IntentTracker:
         -------
         IntentUpdate
 
+            ``stale`` and ``clock_jump`` flag the rows :class:`StreamPolicy` invalidated.
+
         Raises
         ------
         ValueError
             Duplicate ids, mismatched shapes, or a goal that is not a goal state of the model.
         """
+        if isinstance(flight_ids, (str, bytes)):
+            flight_ids = [flight_ids]  # one aircraft, not one per character
         ids = flight_ids if isinstance(flight_ids, list) else list(flight_ids)
         B = len(ids)
         g = self.goal_indices(goals, B)
         col = lambda v: np.full(B, np.nan) if v is None else np.broadcast_to(np.asarray(v, float), (B,))  # noqa: E731
-        rep = ReportBatch(ids, col(t), col(east), col(north), col(alt), col(v_east), col(v_north))
+        t_in = np.array(col(t), dtype=float)
         slots = self._slots_for(ids)
+        jump, restart = self._clock_jumps(slots, t_in)
+        if restart.any():  # the clock really moved: start these aircraft afresh at the new time
+            self.remove([ids[i] for i in np.flatnonzero(restart)])
+            self.counts["clock_restart"] += int(restart.sum())
+            slots = self._slots_for(ids)
+        t_acc = self._clock["t_accepted"][slots]
+        rep = ReportBatch(ids, np.where(jump, np.nan, t_in), col(east), col(north), col(alt), col(v_east),
+                          col(v_north))
         contiguous = B > 0 and slots[-1] - slots[0] == B - 1 and np.all(np.diff(slots) == 1)
         sel = slice(int(slots[0]), int(slots[-1]) + 1) if contiguous else slots
         mem = IntentMemory(*(getattr(self._mem, f)[sel] for f in _MEMORY_FIELDS))
-        out = intent_pipeline(rep, self.estimator, mem, self.ma, self.gates, self.params, g, self.timer)
+        out = intent_pipeline(rep, self.estimator, mem, self.ma, self.gates, self.params, g, self.timer,
+                              last_accepted_t=t_acc, stale_after_s=self.stale_after_s, clock_jump=jump)
         if not contiguous:  # gathered copies: write back (contiguous slots are views, updated in place)
             for f in _MEMORY_FIELDS:
                 getattr(self._mem, f)[slots] = getattr(mem, f)
+        out.t = t_in
+        self._after_update(slots, t_in, out)
         return out
+
+    def _after_update(self, slots, t, out: IntentUpdate) -> None:
+        """Advance the per-aircraft clocks and counts after a call; automatic eviction (``evict_after_s``)."""
+        acc = np.isin(out.status, _ACCEPTED)
+        seen = np.isfinite(t) & ~out.clock_jump
+        c = self._clock
+        c["t_accepted"][slots[acc]] = t[acc]
+        c["t_seen"][slots[seen]] = t[seen]
+        self.counts["clock_jump"] += int(out.clock_jump.sum())
+        self.counts["stale"] += int(out.stale.sum())
+        if self.stream.evict_after_s is not None and acc.any():
+            now = float(np.max(t[acc]))
+            here = set(out.flight_ids)
+            seen_t = c["t_seen"]
+            with np.errstate(invalid="ignore"):
+                gone = [f for f, s in self._pool.slot.items()
+                        if f not in here and not (now - seen_t[s] <= self.stream.evict_after_s)]
+            if gone:
+                self.remove(gone)
+                self.counts["evicted"] += len(gone)
 
 
 # ====================================================================== batch API
@@ -903,7 +1101,7 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, config: Inten
         n_valid += int(out.valid.sum())
         n_comp += int((out.behavior.behavior == COMPLYING).sum())
         if k % int(every) == 0:
-            parts.append(_rows(out, np.asarray(fids, dtype=object), k, names, la))
+            parts.append(prediction_rows(out, np.asarray(fids, dtype=object), k, names, la))
     if n_valid == 0:
         raise ValueError("no report gave a state estimate (every track is empty or lacks positions)")
     res = pd.concat([pd.DataFrame(p) for p in parts if len(p["t"])], ignore_index=True)
@@ -1007,8 +1205,10 @@ def method_predictions(model: NavigationModel, reports: pd.DataFrame, config: In
     return pd.concat(parts, ignore_index=True)
 
 
-def _rows(out: IntentUpdate, fids, k: int, names, la) -> dict:
-    """Output rows of one update (module docstring of :func:`predict_reports`)."""
+def prediction_rows(out: IntentUpdate, fids, k: int, names, la) -> dict:
+    """Output rows of one update as columns (the rows of :func:`predict_reports`, whose docstring
+    names them): ``fids`` (B,) object flight ids of the update, ``k`` the report index written,
+    ``names`` the model's state names with ``""`` appended (index −1), ``la`` (Q,) look-ahead s."""
     Q = len(la)
     ps = out.paths
     pr = out.prediction

@@ -21,6 +21,7 @@ from hier_intent.inference.tracker import (
     IntentParams,
     IntentTracker,
     ReportBatch,
+    StreamPolicy,
     intent_pipeline,
     method_predictions,
     predict_reports,
@@ -331,3 +332,103 @@ def test_learned_model_runs_through_the_tracker(sim):
     assert trk.params.warmup_s == model.learner["warmup_s"]
     n_obs = sum(int((u.observations.state >= 0).sum()) for _k, _f, u in stream_reports(trk, head(ops, 300)))
     assert n_obs > 0
+
+
+# ---------------------------------------------------------------------- a live feed (StreamPolicy, issue #17)
+def _straight(trk, ids, ts, e0=-4000.0, skip=None, bogus=None):
+    """Feed one aircraft per id flying east at 40 m/s; ``bogus``: {k: t} replaces report k's time."""
+    outs = []
+    for k, t in enumerate(ts):
+        if skip is not None and k == skip:
+            continue
+        tt = (bogus or {}).get(k, t)
+        outs.append((k, trk.update(ids, tt, [e0 + 40.0 * t], [1389.0], [305.0], [40.0], [0.0])))
+    return outs
+
+
+def test_string_id_is_one_aircraft(faa):
+    trk = IntentTracker(faa)
+    out = trk.update("N123", 0.0, [-4000.0], [1389.0], [305.0], [40.0], [0.0])
+    assert trk.flight_ids == ["N123"] and out.flight_ids == ["N123"]
+    trk.remove("N123")
+    assert len(trk) == 0
+
+
+def test_clock_jump_is_rejected_and_changes_nothing(faa):
+    """A report at t = 1e12 is rejected without moving the clock: every later output equals the run
+    without that report, bit for bit (before: 239 of 239 later reports rejected, valid stayed True)."""
+    ts = np.arange(60.0)
+    clean = dict(_straight(IntentTracker(faa), ["N1"], ts, skip=20))
+    trk = IntentTracker(faa)
+    hit = dict(_straight(trk, ["N1"], ts, bogus={20: 1e12}))
+    assert hit[20].status[0] == ReportStatus.REJECT_BAD_TIME and hit[20].clock_jump[0] and not hit[20].valid[0]
+    assert trk.counts["clock_jump"] == 1
+    for k in range(21, 60):
+        assert hit[k].status[0] == ReportStatus.UPDATED and hit[k].valid[0]
+        np.testing.assert_array_equal(hit[k].kinematics.position, clean[k].kinematics.position)
+        np.testing.assert_array_equal(hit[k].prediction.mean, clean[k].prediction.mean)
+    # a jump backwards is a jump too
+    out = trk.update(["N1"], 60.0 - 7200.0, [0.0], [0.0], [305.0], [40.0], [0.0])
+    assert out.clock_jump[0] and trk.last_report_times()["N1"] == 59.0
+
+
+def test_a_bogus_first_report_is_outvoted(faa):
+    """A first report at 1e12, then real times: after ``confirm_reports`` consistent reports the aircraft
+    restarts at the real clock (before: every later report out of order, forever)."""
+    trk = IntentTracker(faa, stream=StreamPolicy(confirm_reports=3))
+    outs = dict(_straight(trk, ["A"], np.arange(30.0), bogus={0: 1e12}))
+    assert [bool(outs[k].clock_jump[0]) for k in (1, 2, 3)] == [True, True, False]
+    assert outs[3].status[0] == ReportStatus.INITIALISED and trk.counts["clock_restart"] == 1
+    assert all(outs[k].status[0] == ReportStatus.UPDATED for k in range(4, 30))
+    # without the check the old behaviour is back (documented: None switches it off)
+    old = dict(_straight(IntentTracker(faa, stream=StreamPolicy(max_clock_jump_s=None)), ["A"], np.arange(30.0),
+                         bogus={0: 1e12}))
+    assert all(old[k].status[0] == ReportStatus.REJECT_OUT_OF_ORDER for k in range(1, 30))
+
+
+def test_stale_track_is_invalid_until_a_report_is_accepted(faa):
+    trk = IntentTracker(faa)  # stale 5 s after the last accepted report
+    assert trk.stale_after_s == 5.0 < trk.config.estimator.max_gap_s
+    _straight(trk, ["A"], np.arange(11.0))  # accepted up to t = 10
+    flags = []
+    for t in (12.0, 14.0, 16.0):  # 50 km outliers every 2 s: rejected
+        o = trk.update(["A"], t, [50_000.0], [1389.0], [305.0], [40.0], [0.0])
+        assert o.status[0] == ReportStatus.REJECT_OUTLIER
+        flags.append((bool(o.stale[0]), bool(o.valid[0])))
+    assert flags == [(False, True), (False, True), (True, False)]
+    assert trk.stale_ids(16.0) == ["A"] and trk.stale_ids(15.0) == []
+    assert trk.counts["stale"] == 1
+
+
+def test_evict_stale_keeps_memory_flat(faa):
+    """20 new aircraft a minute for 10 minutes: evicting those silent for 60 s keeps the slots bounded."""
+    trk = IntentTracker(faa, capacity=8)
+    caps = []
+    for minute in range(10):
+        ids = [f"m{minute}-{i}" for i in range(20)]
+        for s in range(0, 60, 5):
+            t = minute * 60.0 + s
+            trk.update(ids, t, np.full(20, -4000.0 + 40 * s), np.arange(20) * 300.0, np.full(20, 305.0),
+                       np.full(20, 40.0), np.zeros(20))
+        gone = trk.evict_stale(t, 60.0)
+        assert all(not g.startswith(f"m{minute}-") for g in gone)
+        caps.append(trk.capacity)
+    assert len(trk) <= 40 and trk.counts["evicted"] == 200 - len(trk)
+    assert caps[-1] == caps[2] <= 64  # no growth after the first minutes
+
+
+def test_automatic_eviction(faa):
+    trk = IntentTracker(faa, stream=StreamPolicy(evict_after_s=30.0))
+    trk.update(["a", "b"], 0.0, [-4000.0, 0.0], [1389.0, 0.0], [305.0, 305.0], [40.0, 40.0], [0.0, 0.0])
+    trk.update(["a"], 20.0, [-3200.0], [1389.0], [305.0], [40.0], [0.0])
+    assert sorted(trk.flight_ids) == ["a", "b"]
+    trk.update(["a"], 31.0, [-2760.0], [1389.0], [305.0], [40.0], [0.0])
+    assert trk.flight_ids == ["a"] and trk.counts["evicted"] == 1
+
+
+@pytest.mark.parametrize("kw", [{"max_clock_jump_s": 0.0}, {"stale_after_s": -1.0}, {"stale_after_s": None},
+                                {"evict_after_s": float("nan")},
+                                {"confirm_reports": 0}])
+def test_stream_policy_refuses_bad_settings(kw):
+    with pytest.raises(ValueError, match="StreamPolicy"):
+        StreamPolicy(**kw)

@@ -73,7 +73,8 @@ __all__ = ["EvaluationSettings", "flight_labels", "record_classification", "clas
            "choose_operating_point", "tpr_at_fpr", "run_prediction", "PredictionSums", "prediction_metrics",
            "informed_metrics", "search_cost_metrics", "duration_share", "prediction_breakdown", "evaluate_dataset", "method_names",
            "flight_chunks", "pool_map", "resolve_n_jobs", "history_rule", "unlearned_model", "TruthIndex",
-           "TRUTH_TOLERANCE_S", "prediction_errors"]
+           "TRUTH_TOLERANCE_S", "prediction_errors", "PROTOCOLS", "prediction_protocols", "path_cover",
+           "thesis_paths_errors", "whole_window_rms"]
 
 
 @dataclass(frozen=True)
@@ -169,6 +170,12 @@ def method_names(settings: EvaluationSettings) -> list[str]:
     out += ["thesis_state_only", "thesis_mode_only", "thesis_unlearned"]
     for p in settings.prediction_p_min:
         out += [f"thesis_learned_pmin_{_key(p)}", f"thesis_learned_most_likely_pmin_{_key(p)}"]
+    # the analog from the true state; the analogs under thesis_mean; every method under thesis_paths
+    # ("paths_": each (report, path) lasting to τ once, the baselines weighted alike; PROTOCOLS)
+    out += ["analog_true", "thesis_analog", "thesis_analog_true"]
+    out += [f"paths_{m}" for m in ("state_only", "mode_only", "unlearned", "analog", "analog_true")]
+    for p in settings.prediction_p_min:
+        out += [f"paths_learned_pmin_{_key(p)}", f"paths_learned_most_likely_pmin_{_key(p)}"]
     return out
 
 
@@ -531,20 +538,36 @@ class TruthIndex:
     """
 
     def __init__(self, truth: pd.DataFrame, ids: list[str]):
-        tstarts, tcounts, T = _flight_arrays(truth, ids, ("t", "east_m", "north_m", "alt_m"))
+        tstarts, tcounts, T = _flight_arrays(truth, ids, ("t", "east_m", "north_m", "alt_m", "v_east_mps",
+                                                          "v_north_mps", "v_up_mps"))
         self.pos = np.column_stack([T["east_m"], T["north_m"], T["alt_m"]])
+        self.vel = np.column_stack([T["v_east_mps"], T["v_north_mps"], T["v_up_mps"]])  # NaN where absent
         self.keys, self.span, self.t0 = _truth_keys(tstarts, tcounts, T["t"])
+
+    def _rows(self, flights, times) -> tuple[np.ndarray, np.ndarray]:
+        """Truth row of each (flight, time) (clipped) and whether it lies within the tolerance."""
+        target = np.asarray(flights)[:, None] * self.span + (times - self.t0)
+        j = np.clip(np.searchsorted(self.keys, target - TRUTH_TOLERANCE_S), 0, len(self.keys) - 1)
+        return j, np.abs(self.keys[j] - target) <= TRUTH_TOLERANCE_S
 
     def at(self, flights, times) -> tuple[np.ndarray, np.ndarray]:
         """True positions of ``flights`` (B,) (indices into ``ids``) at ``times`` (B, Q) s: (B, Q, 3) m
         (NaN where none) and the (B, Q) mask of the times that have a truth."""
         times = np.asarray(times, float)
-        target = np.asarray(flights)[:, None] * self.span + (times - self.t0)
         if len(self.keys) == 0:
             return np.full(times.shape + (3,), np.nan), np.zeros(times.shape, bool)
-        j = np.clip(np.searchsorted(self.keys, target - TRUTH_TOLERANCE_S), 0, len(self.keys) - 1)
-        ok = np.abs(self.keys[j] - target) <= TRUTH_TOLERANCE_S
+        j, ok = self._rows(flights, times)
         return np.where(ok[..., None], self.pos[j], np.nan), ok
+
+    def states_at(self, flights, times) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`at`, with the true velocities: positions (B, Q, 3) m, velocities (B, Q, 3) m/s
+        (NaN where none, or where the truth has no velocity columns) and the (B, Q) mask."""
+        times = np.asarray(times, float)
+        if len(self.keys) == 0:
+            nan = np.full(times.shape + (3,), np.nan)
+            return nan, nan.copy(), np.zeros(times.shape, bool)
+        j, ok = self._rows(flights, times)
+        return (np.where(ok[..., None], self.pos[j], np.nan), np.where(ok[..., None], self.vel[j], np.nan), ok)
 
 
 def prediction_errors(predictions: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
@@ -593,14 +616,15 @@ def _predict_paths(ma, paths, kin, config: IntentConfig, fallback, thesis_window
     """Mean and most likely predicted positions (B, Q, 3), the path trajectories and each aircraft's
     most likely path row (−1: none) — the tracker's :func:`hier_intent.inference.tracker.predict_paths`.
     With ``thesis_window = (t_max, min_window)`` also the thesis-protocol prediction
-    (:func:`_thesis_window`): its mean, most likely path and their (B, Q) masks."""
+    (:func:`_thesis_window`): its mean, most likely path, their (B, Q) masks and the paths'
+    own positions (n, Q, 3)."""
     pp = predict_paths(ma, paths, kin, config, fallback)
     ml = pp.combined.most_likely_path
     if thesis_window is None:
         return pp.mean, pp.most_likely, pp.trajectories, ml
     thesis = _thesis_window(paths, pp.positions, pp.trajectories, config.lookahead, ml, pp.mean, pp.most_likely,
                             fallback, *thesis_window)
-    return pp.mean, pp.most_likely, pp.trajectories, ml, thesis
+    return pp.mean, pp.most_likely, pp.trajectories, ml, thesis + (pp.positions,)
 
 
 def _thesis_window(paths, pos, traj, la, ml, mean_all, most_all, fallback, t_max: float, min_window: float):
@@ -625,8 +649,7 @@ def _thesis_window(paths, pos, traj, la, ml, mean_all, most_all, fallback, t_max
     if len(paths) == 0:
         ok = np.broadcast_to(short, (B, Q)).copy()
         return fallback, fallback, ok, ok.copy()
-    dur = np.minimum(traj.searched_end_time, t_max)  # (n,) s
-    cover = la[None, :] <= dur[:, None] + 1e-9  # (n, Q)
+    cover = path_cover(traj, la, t_max)  # (n, Q)
     w = paths.probability[:, None] * cover  # P(n) where the path covers τ
     wsum = np.zeros((B, Q))
     num = np.zeros((B, Q, 3))
@@ -644,12 +667,72 @@ def _thesis_window(paths, pos, traj, la, ml, mean_all, most_all, fallback, t_max
     return mean, most_all, mean_ok, most_ok
 
 
-def _add_error(sums: PredictionSums, method: str, pred, truth, mask) -> None:
+def path_cover(traj, la, t_max: float) -> np.ndarray:
+    """Whether each path lasts to each look-ahead (n, Q): τ ≤ min(``searched_end_time``, t_max)
+    (the thesis's variable window, :func:`_thesis_window`)."""
+    dur = np.minimum(traj.searched_end_time, t_max)  # (n,) s
+    return la[None, :] <= dur[:, None] + 1e-9
+
+
+def thesis_paths_errors(e2_paths, aircraft, cover, e2_window, has_cover, short, mask):
+    """The ``thesis_paths`` protocol's sums (docs/interfaces.md "Prediction protocols"; thesis §6.1.3).
+
+    Every (report, path) whose path lasts to τ counts once with that path's own squared error;
+    inside the minimum window a report without such a path counts once with its thesis-window
+    prediction (:func:`_thesis_window`: the all-path mean, or the no-intent propagation).
+
+    Parameters
+    ----------
+    e2_paths : (n, Q) m²
+        Each path's squared 3-D error at each look-ahead.
+    aircraft : (n,) int
+        The report (row of the batch) of each path.
+    cover : (n, Q) bool
+        :func:`path_cover`.
+    e2_window : (B, Q) m²
+        Squared error of each report's thesis-window prediction.
+    has_cover : (B, Q) bool
+        The report has a path lasting to τ.
+    short : (Q,) bool
+        τ inside the minimum window.
+    mask : (B, Q) bool
+        The (report, τ) pairs scored at all (scored report, truth at t + τ).
+
+    Returns
+    -------
+    sse : (Q,) m²
+    weight : (B, Q) int
+        Samples per (report, τ): the number of paths lasting to τ, or 1 (minimum window, none lasts),
+        0 where not scored — the weights of every other method under this protocol.
+    """
+    m_path = cover & mask[aircraft] & np.isfinite(e2_paths)
+    sse = np.where(m_path, e2_paths, 0.0).sum(axis=0)
+    weight = np.zeros(mask.shape, np.int64)
+    np.add.at(weight, aircraft, m_path.astype(np.int64))
+    fill = mask & ~has_cover & np.asarray(short, bool)[None, :] & np.isfinite(e2_window)
+    sse = sse + np.where(fill, e2_window, 0.0).sum(axis=0)
+    weight[fill] = 1
+    return sse, weight
+
+
+def whole_window_rms(sse, count) -> np.ndarray:
+    """The ``whole_window`` protocol (docs/interfaces.md): RMS over every look-ahead τ' ≤ τ of the
+    strict squared errors, from the strict sums ``sse``, ``count`` (Q,) → (Q,) m (NaN: none)."""
+    return _rms(np.cumsum(np.asarray(sse, float)), np.cumsum(np.asarray(count)))
+
+
+def _add_error(sums: PredictionSums, method: str, pred, truth, mask, weight=None) -> None:
+    """Add squared errors of ``pred`` (B, Q, 3) where ``mask``; ``weight`` (B, Q): samples per pair."""
     i = sums.methods.index(method)
     e2 = np.sum((pred - truth) ** 2, axis=-1)
     m = mask & np.isfinite(e2)
-    sums.sse[i] += np.where(m, e2, 0.0).sum(axis=0)
-    sums.count[i] += m.sum(axis=0)
+    if weight is None:
+        sums.sse[i] += np.where(m, e2, 0.0).sum(axis=0)
+        sums.count[i] += m.sum(axis=0)
+        return
+    w = np.where(m, weight, 0)
+    sums.sse[i] += np.where(w > 0, e2 * w, 0.0).sum(axis=0)
+    sums.count[i] += w.sum(axis=0)
 
 
 #: The analog forecaster of the running :func:`run_prediction` (forked workers inherit it instead of
@@ -757,16 +840,21 @@ def _score_reports(ch: _Chunk, sums: PredictionSums, k: int, live, fids, out, ou
     tru, ok = ch.truth.at(live, out.t[:, None] + la[None, :])
     mask = ok & scored[:, None]
     pr = out.prediction
-    _add_error(sums, "state_only", pr.state_only, tru, mask)
-    _add_error(sums, "mode_only", pr.mode_only, tru, mask)
+    baselines = [("state_only", pr.state_only), ("mode_only", pr.mode_only)]
     if ch.analog is not None and scored.any():
         sc = np.flatnonzero(scored)
-        pa = np.full(tru.shape, np.nan)
+        pa, pt = np.full(tru.shape, np.nan), np.full(tru.shape, np.nan)
         pa[sc] = _analog_prediction(ch.analog, kin.position[sc], kin.velocity[sc], ch.R, ch.starts[live][sc], k)
-        _add_error(sums, "analog", pa, tru, mask)
+        pt[sc] = _analog_true_prediction(ch, live[sc], out.t[sc])
+        baselines += [("analog", pa), ("analog_true", pt)]
+    for name, pred in baselines:
+        _add_error(sums, name, pred, tru, mask)
     main = _score_paths(ch, sums, out, cats, valid, comp, tru, mask)
+    for name, pred in baselines:  # the protocols' pairs: where the main p_min's learned prediction is scored
+        _add_error(sums, f"thesis_{name}", pred, tru, main["th_mask"])
+        _add_error(sums, f"paths_{name}", pred, tru, mask, weight=main["paths_w"])
     _score_informed(ch, sums, out, scored, live, fids, tru, ok, main["found"])
-    e2_u = _score_unlearned(ch, sums, out_u, scored, tru, mask, main["th_mask"])
+    e2_u = _score_unlearned(ch, sums, out_u, scored, tru, mask, main["th_mask"], main["paths_w"])
     if scored.any():
         qd = int(np.argmin(np.abs(la - sums.detail_lookahead_s)))
         sc = np.flatnonzero(scored)
@@ -795,12 +883,12 @@ def _score_paths(ch: _Chunk, sums: PredictionSums, out, cats, valid, comp, tru, 
     ma = ch.trk.ma
     scored = cats["tp"]
     T_bins = len(next(iter(sums.durations.values()))) - 1 if sums.durations else 0
-    res = {"found": {}, "th_mask": mask}
+    res = {"found": {}, "th_mask": mask, "paths_w": mask.astype(np.int64)}
     for p in settings.all_p_min:
         cfg = ch.config_p[p]
         ps = search_intent_paths(ma, beh.p_next, kin, comp, cfg)
         if p in settings.prediction_p_min:
-            mean, most, traj, ml, (th_mean, th_most, th_ok, th_most_ok) = _predict_paths(
+            mean, most, traj, ml, (th_mean, th_most, th_ok, th_most_ok, pos) = _predict_paths(
                 ma, ps, kin, cfg, pr.mode_only, thesis_window=(settings.t_max, NO_INTENT_WINDOW_S))
         elif p == settings.informed_p_min:
             mean, most, traj, ml = _predict_paths(ma, ps, kin, cfg, pr.mode_only)
@@ -820,10 +908,10 @@ def _score_paths(ch: _Chunk, sums: PredictionSums, out, cats, valid, comp, tru, 
             _add_error(sums, f"learned_most_likely_pmin_{_key(p)}", most, tru, mask)
             _add_error(sums, f"thesis_learned_pmin_{_key(p)}", th_mean, tru, mask & th_ok)
             _add_error(sums, f"thesis_learned_most_likely_pmin_{_key(p)}", th_most, tru, mask & th_most_ok)
+            w = _score_thesis_paths(sums, p, ps, traj, pos, th_mean, th_most, th_most_ok, tru, mask, settings)
             if p == settings.main_p_min:
                 res["th_mask"] = mask & th_ok
-                _add_error(sums, "thesis_state_only", pr.state_only, tru, res["th_mask"])
-                _add_error(sums, "thesis_mode_only", pr.mode_only, tru, res["th_mask"])
+                res["paths_w"] = w
             sums.n_intent[_key(p)] += int((scored & (ps.n_paths > 0)).sum())
         if p in settings.duration_p_min:
             _add_durations(sums.durations[_key(p)], ps, dur, valid, T_bins)
@@ -834,6 +922,44 @@ def _score_paths(ch: _Chunk, sums: PredictionSums, out, cats, valid, comp, tru, 
             res["end"] = (np.where(ml >= 0, dur[np.maximum(ml, 0)], np.nan) if len(dur)
                           else np.full(len(ml), np.nan))
     return res
+
+
+def _score_thesis_paths(sums: PredictionSums, p: float, ps, traj, pos, th_mean, th_most, th_most_ok, tru, mask,
+                        settings: EvaluationSettings) -> np.ndarray:
+    """The learned model at ``p`` under ``thesis_paths`` (:func:`thesis_paths_errors`); returns its
+    (B, Q) sample weights."""
+    la = np.asarray(settings.lookahead_s, float)
+    short = la <= NO_INTENT_WINDOW_S
+    if len(ps):
+        cover = path_cover(traj, la, settings.t_max)
+        e2p = np.sum((pos - tru[ps.aircraft]) ** 2, axis=-1)
+        has = np.zeros(mask.shape, bool)
+        np.logical_or.at(has, ps.aircraft, cover)
+    else:
+        cover, e2p, has = np.zeros((0, len(la)), bool), np.zeros((0, len(la))), np.zeros(mask.shape, bool)
+    e2w = np.sum((th_mean - tru) ** 2, axis=-1)
+    sse, w = thesis_paths_errors(e2p, ps.aircraft if len(ps) else np.zeros(0, np.int64), cover, e2w, has, short,
+                                 mask)
+    i = sums.methods.index(f"paths_learned_pmin_{_key(p)}")
+    sums.sse[i] += sse
+    sums.count[i] += w.sum(axis=0)
+    _add_error(sums, f"paths_learned_most_likely_pmin_{_key(p)}", th_most, tru, mask & th_most_ok)
+    return w
+
+
+def _analog_true_prediction(ch: "_Chunk", flights, t) -> np.ndarray:
+    """The analog forecast (B, Q, 3) m from the *true* state at report times ``t`` (B,) s of the chunk's
+    ``flights`` (B,): true position, velocity and past positions (clipped at the flight's first report;
+    :func:`hier_intent.learning.analog.analog_features`' rule) — the bound a perfect estimator would give."""
+    t0 = ch.R["t"][ch.starts[flights]]
+    times = np.column_stack([t] + [np.maximum(t - h, t0) for h in ch.analog.history_s])
+    pos, vel, ok = ch.truth.states_at(flights, times)
+    out = np.full((len(flights), len(ch.analog.lookahead_s), 3), np.nan)
+    good = ok.all(axis=1) & np.all(np.isfinite(vel[:, 0]), axis=1)
+    if good.any():
+        phi = ch.analog.features(pos[good, 0], vel[good, 0], [pos[good, j] for j in range(1, times.shape[1])])
+        out[good] = pos[good, 0][:, None, :] + ch.analog.predict_features(phi)
+    return out
 
 
 def _add_durations(h, ps, dur, valid, T_bins: int) -> None:
@@ -875,7 +1001,7 @@ def _score_informed(ch: _Chunk, sums: PredictionSums, out, scored, live, fids, t
     inf["flights"] |= {fids[i] for i in np.flatnonzero(inf_rows)}
 
 
-def _score_unlearned(ch: _Chunk, sums: PredictionSums, out_u, scored, tru, mask, th_mask) -> np.ndarray:
+def _score_unlearned(ch: _Chunk, sums: PredictionSums, out_u, scored, tru, mask, th_mask, paths_w) -> np.ndarray:
     """The unlearned (FAA pattern) model at the same scored reports; returns its squared error at the
     detail look-ahead per aircraft (NaN where not scored)."""
     e2 = np.full(len(scored), np.nan)
@@ -889,6 +1015,7 @@ def _score_unlearned(ch: _Chunk, sums: PredictionSums, out_u, scored, tru, mask,
     mean, _, _, _ = _predict_paths(ma, ps, out_u.kinematics, cfg, out_u.prediction.mode_only)
     _add_error(sums, "unlearned", mean, tru, mask & rows[:, None])
     _add_error(sums, "thesis_unlearned", mean, tru, th_mask & rows[:, None])
+    _add_error(sums, "paths_unlearned", mean, tru, mask & rows[:, None], weight=paths_w)
     sums.n_unlearned_intent += int((rows & (ps.n_paths > 0)).sum())
     return np.where(rows, np.sum((mean[:, qd] - tru[:, qd]) ** 2, axis=-1), np.nan)
 
@@ -987,7 +1114,8 @@ def prediction_metrics(sums: PredictionSums, settings: EvaluationSettings) -> di
     rms = {m: _rms(sums.sse[i], sums.count[i]) for i, m in enumerate(sums.methods)}
     out_rms = {}
     for m, v in rms.items():
-        if m.startswith("thesis_") or (m == "analog" and not sums.count[sums.methods.index(m)].any()):
+        if (m.startswith(("thesis_", "paths_")) or m == "analog_true"
+                or (m == "analog" and not sums.count[sums.methods.index(m)].any())):
             continue
         out_rms[m] = _list(v)
     out_rms["learned_most_likely"] = out_rms[f"learned_most_likely_pmin_{_key(settings.main_p_min)}"]
@@ -1034,6 +1162,7 @@ def prediction_metrics(sums: PredictionSums, settings: EvaluationSettings) -> di
         "coverage_by_lookahead": [float(a / b) if b else None for a, b in zip(th_cnt, cnt)],
         "window_statements": th_stmt,
     }
+    protocols = prediction_protocols(sums, settings, thesis_protocol["definition"])
     return {
         "lookahead_s": [float(v) for v in la],
         "rms_error_m": out_rms,
@@ -1049,7 +1178,89 @@ def prediction_metrics(sums: PredictionSums, settings: EvaluationSettings) -> di
         "window_s": list(settings.window_s),
         "window_statements": stmt,
         "thesis_protocol": thesis_protocol,
+        "protocols": protocols,
     }
+
+
+#: The prediction protocols (docs/interfaces.md "Prediction protocols"): prefix of their methods in
+#: :attr:`PredictionSums.methods` (whole_window: from the strict sums) and their definitions.
+PROTOCOLS = {
+    "strict": ("", "the combined prediction (probability-weighted mean over every path with P ≥ p_min) at t + τ "
+                   "at every scored report where the flight still exists"),
+    "thesis_paths": ("paths_", "thesis §6.1.3 as read: RMS at τ over every (report, path) whose path lasts ≥ τ "
+                               "(arrival at the last state the search found, ≤ t_max), each path counted once with "
+                               "its own error; inside the 40 s minimum window a report without such a path counts "
+                               "once with its all-path mean (or the no-intent propagation); every other method is "
+                               "scored on the same (report, τ) pairs, each weighted by the learned model's number of "
+                               "samples there (p_min 0.05)"),
+    "thesis_mean": ("thesis_", None),
+    "whole_window": ("", "RMS over every look-ahead τ' ≤ τ of the strict errors"),
+}
+
+
+def _protocol_rms(sums: PredictionSums, prefix: str, cumulative: bool) -> tuple[dict, dict]:
+    """RMS per method {name: (Q,)} and counts of one protocol (``analog`` named ``analog_estimated``)."""
+    rms, cnt = {}, {}
+    for i, m in enumerate(sums.methods):
+        if prefix and not m.startswith(prefix):
+            continue
+        if not prefix and m.startswith(("thesis_", "paths_")):
+            continue
+        name = m[len(prefix):]
+        name = "analog_estimated" if name == "analog" else name
+        if name.startswith("analog") and not sums.count[i].any():
+            continue
+        rms[name] = whole_window_rms(sums.sse[i], sums.count[i]) if cumulative else _rms(sums.sse[i], sums.count[i])
+        cnt[name] = np.cumsum(sums.count[i]) if cumulative else sums.count[i]
+    return rms, cnt
+
+
+def _window_statements(rms: dict, main: str, best: str, w: np.ndarray) -> dict:
+    """The thesis's claims over the window ``w`` (Q,) bool for one protocol's RMS curves."""
+    def share(cond):
+        c = cond[w]
+        return float(np.mean(c)) if np.isfinite(c.astype(float)).any() else float("nan")
+
+    with np.errstate(invalid="ignore"):
+        out = {"share_of_window_learned_2x_below_state_only": share(2.0 * rms[main] < rms["state_only"]),
+               "share_of_window_learned_2x_below_mode_only": share(2.0 * rms[main] < rms["mode_only"]),
+               "share_of_window_learned_below_unlearned": share(rms[main] < rms["unlearned"]),
+               "share_of_window_pmin_0.2_not_worse_than_0.05": share(rms[best] <= rms[main] * (1 + 1e-9))}
+        if "analog_estimated" in rms:
+            out["share_of_window_learned_within_5pct_of_analog_estimated"] = share(
+                rms[main] <= 1.05 * rms["analog_estimated"])
+    return out
+
+
+def prediction_protocols(sums: PredictionSums, settings: EvaluationSettings, thesis_mean_definition: str) -> dict:
+    """``prediction.protocols`` (docs/interfaces.md): per protocol of :data:`PROTOCOLS` ``definition``,
+    ``lookahead_s``, ``rms_error_m`` {method: (Q,)} (the strict methods, ``learned_most_likely`` = the most
+    likely path at ``main_p_min``, ``analog_estimated`` / ``analog_true`` where scored),
+    ``n_scored_by_lookahead`` ((report, τ) pairs the main learned curve scores; whole_window: cumulative),
+    ``coverage_by_lookahead`` (those pairs / the strict protocol's), ``window_statements``; thesis_paths
+    also ``n_samples_by_lookahead`` ((report, path, τ) samples)."""
+    la = sums.lookahead_s
+    main = f"learned_pmin_{_key(settings.main_p_min)}"
+    best = f"learned_pmin_{_key(max(settings.prediction_p_min))}"
+    w = (la >= settings.window_s[0]) & (la <= settings.window_s[1])
+    strict_n = sums.count[sums.methods.index(main)]
+    out = {}
+    for name, (prefix, definition) in PROTOCOLS.items():
+        rms, cnt = _protocol_rms(sums, prefix, name == "whole_window")
+        rms["learned_most_likely"] = rms[f"learned_most_likely_pmin_{_key(settings.main_p_min)}"]
+        if name == "thesis_paths":  # pairs: where the learned samples exist (thesis_mean's pairs)
+            pairs = sums.count[sums.methods.index(f"thesis_{main}")]
+        else:
+            pairs = cnt[main]
+        ref = np.cumsum(strict_n) if name == "whole_window" else strict_n
+        out[name] = {"definition": definition or thesis_mean_definition, "lookahead_s": [float(v) for v in la],
+                     "rms_error_m": {m: _list(v) for m, v in rms.items()},
+                     "n_scored_by_lookahead": [int(v) for v in pairs],
+                     "coverage_by_lookahead": [float(a / b) if b else None for a, b in zip(pairs, ref)],
+                     "window_statements": _window_statements(rms, main, best, w)}
+        if name == "thesis_paths":
+            out[name]["n_samples_by_lookahead"] = [int(v) for v in cnt[main]]
+    return out
 
 
 def prediction_breakdown(sums: PredictionSums) -> list[dict]:

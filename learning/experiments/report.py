@@ -46,13 +46,13 @@ def fmt(v, digits: int = 3) -> str:
     return f"{v:.{digits}g}"
 
 
-def _fig(w=7.0, h=4.5, ncols=1):
+def _fig(w=7.0, h=4.5, ncols=1, nrows=1, **kw):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(w, h))
     FigureCanvasAgg(fig)
-    axs = fig.subplots(1, ncols)
+    axs = fig.subplots(nrows, ncols, **kw)
     return fig, axs
 
 
@@ -227,6 +227,8 @@ def _prediction_figures(pr: dict, figs: dict) -> None:
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="upper left")
     _keep(fig, "prediction_rms.png", figs)
+    if pr.get("protocols"):
+        _protocols_figure(pr, figs)
     fig, ax = _fig(7.5, 5.0)
     for p, c in (("0.2", "b"), ("0.01", "r"), ("0.05", "g")):
         if f"learned_pmin_{p}" in rms:
@@ -252,6 +254,38 @@ def _prediction_figures(pr: dict, figs: dict) -> None:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
         _keep(fig, "prediction_durations.png", figs)
+
+
+#: The protocols' panels (``prediction.protocols``) and what each scores.
+PROTOCOL_TITLES = {"strict": "strict: combined prediction, every scored report",
+                   "thesis_paths": "thesis_paths: every path lasting to τ (thesis §6.1.3)",
+                   "thesis_mean": "thesis_mean: mean over the paths lasting to τ",
+                   "whole_window": "whole_window: RMS over all τ' ≤ τ (strict)"}
+
+
+def _protocols_figure(pr: dict, figs: dict) -> None:
+    """The four scoring protocols side by side, with the analog curves (``prediction_protocols.png``)."""
+    fig, axs = _fig(11.0, 8.0, 2, 2, sharey=True)
+    axs = axs.ravel()
+    curves = [("state_only", "state only", "k-"), ("unlearned", "unlearned (FAA), 0.05", "m-."),
+              ("learned_pmin_0.05", "learned, p_min 0.05", "b-"), ("learned_pmin_0.2", "learned, p_min 0.2", "c-"),
+              ("analog_estimated", "analog, estimated state", "y-"), ("analog_true", "analog, true state", "y--")]
+    for ax, (name, title) in zip(axs, PROTOCOL_TITLES.items()):
+        p = pr["protocols"].get(name)
+        if not p:
+            continue
+        la = np.asarray(p["lookahead_s"], float)
+        for key, lab, st in curves:
+            if key in p["rms_error_m"]:
+                ax.plot(la, _arr(p["rms_error_m"][key]), st, label=lab)
+        ax.plot([200, 300], [NM, 2 * NM], "g*", ms=10, label="thesis: < 1 NM at 200 s, < 2 NM at 300 s")
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("look-ahead time (s)")
+        ax.grid(True, alpha=0.3)
+    axs[0].set_ylabel("RMS position error (m)")
+    axs[2].set_ylabel("RMS position error (m)")
+    axs[0].legend(fontsize=7, loc="upper left")
+    _keep(fig, "prediction_protocols.png", figs)
 
 
 def _informed_figure(inf: dict, figs: dict) -> None:
@@ -418,6 +452,10 @@ def _navigation_rows(add, metrics: dict) -> None:
     if nav:
         S = "navigation model (§5)"
         add(S, "number of states", "25", nav.get("n_states"))
+        kinds = nav.get("states_per_kind") or {}
+        if kinds:
+            add(S, "states per kind: turn / climb-descent / level-off / goal", "11 / 7 / 6 / 1",
+                " / ".join(str(kinds.get(k, "?")) for k in ("turn", "climb_descent", "level_off", "goal")))
         add(S, "branching factor", "5.2", nav.get("branching_factor"))
         it_full = nav.get("em_iterations_full")
         add(S, "Baum–Welch iterations to converge (fully connected phase)", "< 25",
@@ -444,46 +482,61 @@ def _classifier_rows(add, metrics: dict) -> None:
             cl.get("valid_prior_share_max"), 0.3, "approx", "higher")
 
 
+#: The thesis's words on how prediction is scored (§6.1.3), quoted where the comparison uses ``thesis_paths``.
+THESIS_SCORING_QUOTE = ("§6.1.3: “the RMS error between predicted position and the true position throughout the "
+                        "prediction window”, the window “dependent on confidence” (40–300 s); “path error decreases "
+                        "when a larger value for p_min is chosen … lower probability paths are less accurate … which "
+                        "causes average error to increase”")
+
+
 def _prediction_rows(add, metrics: dict) -> None:
-    """Trajectory prediction, both scoring windows (docs/thesis.md §7). ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
+    """Trajectory prediction (docs/thesis.md §7) in the ``thesis_paths`` protocol (:data:`THESIS_SCORING_QUOTE`;
+    the strict curves where the metrics have no protocols), then the strict protocol against the analog.
+    ``add(section, quantity, thesis_text, ours, ...)`` records a row."""
     pr = metrics.get("prediction", {})
-    if pr:
-        S = "prediction (§7)"
-        la = pr["lookahead_s"]
-        rms = pr["rms_error_m"]
-        l200 = _at(rms.get("learned_pmin_0.05"), la, 200.0)
-        l300 = _at(rms.get("learned_pmin_0.05"), la, 300.0)
-        add(S, "RMS error at 200 s, learned, p_min 0.05 (m)", "< 1 NM (1,852)", l200, NM, "bound", "lower")
-        add(S, "RMS error at 300 s, learned, p_min 0.05 (m)", "< 2 NM (3,704)", l300, 2 * NM, "bound", "lower")
-        for base, name in (("state_only", "state-only"), ("mode_only", "mode-only")):
-            b = _at(rms.get(base), la, 200.0)
-            r = b / l200 if b is not None and l200 else None
-            add(S, f"{name} / learned RMS at 200 s", "> 2", r, 2.0, "bound", "higher")
-        ws = pr.get("window_statements", {})
-        both = [ws.get("share_of_window_learned_2x_below_state_only"), ws.get("share_of_window_learned_2x_below_mode_only")]
-        both = [b for b in both if b is not None]
-        add(S, "share of the 40–300 s window where learned is > 2× below both baselines", "most (> 0.5)",
-            min(both) if both else None, 0.5, "bound", "higher")
-        add(S, "share of the window where learned is below unlearned (FAA pattern)", "learned better (> 0.5)",
-            ws.get("share_of_window_learned_below_unlearned"), 0.5, "bound", "higher")
-        h200 = _at(rms.get("learned_pmin_0.2"), la, 200.0)
-        add(S, "RMS(p_min 0.2) / RMS(p_min 0.05) at 200 s", "< 1 (larger p_min, lower error)",
-            h200 / l200 if h200 is not None and l200 else None, 1.0, "bound", "lower")
-        th = pr.get("thesis_protocol") or {}
-        if th.get("rms_error_m"):
-            # the same claims in the thesis's own protocol: each path predicts to its own duration
-            trms = th["rms_error_m"]
-            t200 = _at(trms.get("learned_pmin_0.05"), la, 200.0)
-            tag = "thesis's variable window"
-            add(S, f"RMS error at 200 s, learned, p_min 0.05, {tag} (m)", "< 1 NM (1,852)", t200, NM, "bound", "lower")
-            add(S, f"RMS error at 300 s, learned, p_min 0.05, {tag} (m)", "< 2 NM (3,704)",
-                _at(trms.get("learned_pmin_0.05"), la, 300.0), 2 * NM, "bound", "lower")
-            for base, name in (("state_only", "state-only"), ("mode_only", "mode-only")):
-                b = _at(trms.get(base), la, 200.0)
-                add(S, f"{name} / learned RMS at 200 s, {tag}", "> 2", b / t200 if b is not None and t200 else None,
-                    2.0, "bound", "higher")
-            add(S, f"share of scored reports still predicted at 200 s, {tag}", "—",
-                _at(th.get("coverage_by_lookahead"), la, 200.0))
+    if not pr:
+        return
+    la = pr["lookahead_s"]
+    tp = (pr.get("protocols") or {}).get("thesis_paths")
+    S = "prediction (§7, thesis_paths)" if tp else "prediction (§7)"
+    rms = tp["rms_error_m"] if tp else pr["rms_error_m"]
+    ws = tp["window_statements"] if tp else pr.get("window_statements", {})
+    l200 = _at(rms.get("learned_pmin_0.05"), la, 200.0)
+    l300 = _at(rms.get("learned_pmin_0.05"), la, 300.0)
+    add(S, "RMS error at 200 s, learned, p_min 0.05 (m)", "< 1 NM (1,852)", l200, NM, "bound", "lower")
+    add(S, "RMS error at 300 s, learned, p_min 0.05 (m)", "< 2 NM (3,704)", l300, 2 * NM, "bound", "lower")
+    if tp:
+        add(S, "coverage at 200 s (share of scored reports with a path lasting to 200 s)", "(target ≥ 0.75)",
+            _at(tp.get("coverage_by_lookahead"), la, 200.0), 0.75, "bound", "higher")
+        for t in (200.0, 300.0):
+            add(S, f"analog from the estimated state at {fmt(t)} s, same samples (m; not in the thesis)", "—",
+                _at(rms.get("analog_estimated"), la, t))
+    for base, name in (("state_only", "state-only"), ("mode_only", "mode-only")):
+        b = _at(rms.get(base), la, 200.0)
+        r = b / l200 if b is not None and l200 else None
+        add(S, f"{name} / learned RMS at 200 s", "> 2", r, 2.0, "bound", "higher")
+    both = [ws.get("share_of_window_learned_2x_below_state_only"), ws.get("share_of_window_learned_2x_below_mode_only")]
+    both = [b for b in both if b is not None]
+    add(S, "share of the 40–300 s window where learned is > 2× below both baselines", "most (> 0.5)",
+        min(both) if both else None, 0.5, "bound", "higher")
+    add(S, "share of the window where learned is > 2× below state-only", "most (> 0.5)",
+        ws.get("share_of_window_learned_2x_below_state_only"), 0.5, "bound", "higher")
+    add(S, "share of the window where learned is below unlearned (FAA pattern)", "learned better (> 0.5)",
+        ws.get("share_of_window_learned_below_unlearned"), 0.5, "bound", "higher")
+    h200 = _at(rms.get("learned_pmin_0.2"), la, 200.0)
+    add(S, "RMS(p_min 0.2) / RMS(p_min 0.05) at 200 s", "< 1 (larger p_min, lower error)",
+        h200 / l200 if h200 is not None and l200 else None, 1.0, "bound", "lower")
+    st = (pr.get("protocols") or {}).get("strict")
+    if st:
+        S = "prediction (strict protocol, not the thesis's)"
+        srms = st["rms_error_m"]
+        for t in (200.0, 300.0):
+            lv, an = _at(srms.get("learned_pmin_0.05"), la, t), _at(srms.get("analog_estimated"), la, t)
+            add(S, f"RMS at {fmt(t)} s, learned p_min 0.05 (m)", "—", lv)
+            add(S, f"learned / analog from the estimated state at {fmt(t)} s", "(target ≤ 1.05)",
+                lv / an if lv is not None and an else None, 1.05, "bound", "lower")
+            add(S, f"analog from the true state at {fmt(t)} s (m; the predictability bound)", "—",
+                _at(srms.get("analog_true"), la, t))
 
 
 def _informed_rows(add, metrics: dict) -> None:
@@ -514,6 +567,13 @@ def _table(header: list[str], rows: list[list]) -> str:
 
 def _img(figs: set, name: str, caption: str) -> str:
     return f"![{caption}](figures/{name})\n" if name in figs else ""
+
+
+#: What each ``--traffic`` simulates (docs/simulator.md).
+TRAFFIC_TEXT = {"thesis": "appendix A as written: runway 09 only, no wind, one pilot, constant look-ahead, waypoint "
+                          "jitter the only continuous randomisation",
+                "windy": "the earlier default: Weibull wind, the into-the-wind runway end, pilot speeds and "
+                         "look-ahead per flight, downwind offset and pattern altitude per circuit"}
 
 
 def write_report(path, metrics: dict, run: dict, figures: list[str]) -> Path:
@@ -557,7 +617,9 @@ def write_report(path, metrics: dict, run: dict, figures: list[str]) -> Path:
     tr, te = run.get("n_train", {}), run.get("n_test", {})
     L.append(f"- command: `{run.get('command', '')}`")
     L.append(f"- size **{run.get('size', '?')}**, seed {run.get('seed', '?')}, preset **{run.get('preset', '?')}** "
-             f"(learner and inference settings), {run.get('n_jobs', '?')} worker processes; airport `thesis` (one 6,000 ft runway 09/27, left traffic, 1,000 ft pattern)")
+             f"(learner and inference settings), traffic **{run.get('traffic', 'windy')}** "
+             f"({TRAFFIC_TEXT.get(run.get('traffic', 'windy'), '')}), {run.get('n_jobs', '?')} worker processes; "
+             f"airport `thesis` (one 6,000 ft runway 09/27, left traffic, 1,000 ft pattern)")
     if tr:
         L.append(f"- training set: {tr.get('ops', 0):,} airport operations + {tr.get('random', 0):,} random "
                  f"maneuvering flights ({tr.get('reports', 0):,} reports); test set (a different draw): "
@@ -800,10 +862,38 @@ def _prediction_section(metrics: dict, figs: set) -> list[str]:
                             [[r["group"], r["n"], r["share"], r["rms_state_only"], r["rms_mode_only"],
                               r["rms_learned"], r["rms_unlearned"]] for r in bd]))
             L.append("")
-        for name, cap in (("prediction_rms.png", "RMS error vs look-ahead"),
+        L.extend(_protocols_table(pr))
+        for name, cap in (("prediction_protocols.png", "the four scoring protocols with the analog curves"),
+                          ("prediction_rms.png", "RMS error vs look-ahead"),
                           ("prediction_most_likely.png", "average vs most likely path"),
                           ("prediction_durations.png", "duration of predicted paths")):
             L.append(_img(figs, name, cap))
+    return L
+
+
+def _protocols_table(pr: dict) -> list[str]:
+    """The four scoring protocols at 100 / 200 / 300 s: learned, baselines, the analogs and the coverage."""
+    prot = pr.get("protocols") or {}
+    if not prot:
+        return []
+    la = pr["lookahead_s"]
+    show = [t for t in (100.0, 200.0, 300.0) if t in la]
+    keys = [("learned_pmin_0.05", "learned 0.05"), ("learned_pmin_0.2", "learned 0.2"), ("state_only", "state only"),
+            ("unlearned", "unlearned"), ("analog_estimated", "analog (est.)"), ("analog_true", "analog (true)")]
+    head = ["protocol"] + [f"{lab} {fmt(t)} s" for _, lab in keys for t in show[1:2]] + \
+        [f"coverage {fmt(t)} s" for t in show]
+    rows = []
+    for name, p in prot.items():
+        r = p["rms_error_m"]
+        rows.append([name] + [_at(r.get(k), la, t) for k, _ in keys for t in show[1:2]]
+                    + [_at(p["coverage_by_lookahead"], la, t) for t in show])
+    L = ["Scoring protocols (docs/interfaces.md \"Prediction protocols\"; every method of a protocol on exactly "
+         "its (report, look-ahead) pairs). The comparison with the thesis uses `thesis_paths`, the thesis's "
+         f"protocol as we read it — {THESIS_SCORING_QUOTE}. RMS (m) at 200 s and the coverage (share of the strict "
+         "protocol's scored pairs):\n", _table(head, rows), ""]
+    for name, p in prot.items():
+        L.append(f"- `{name}`: {p['definition']}")
+    L.append("")
     return L
 
 

@@ -47,6 +47,7 @@ import pandas as pd
 
 from hier_intent.cli import fail
 from hier_intent.jsonio import write_json
+from hier_intent.model import TCPKind
 from hier_intent.parallel import map_tasks
 
 __all__ = ["register", "SIZES", "reproduce", "evaluate", "navigation_metrics",
@@ -59,6 +60,11 @@ DEFAULT_SEED = 2014
 
 #: Flights of each kind per simulation job (fixed, so the data do not depend on ``--n-jobs``).
 SIM_CHUNK = 25
+
+#: Names of the navigation-state kinds in ``navigation_model.states_per_kind`` (the thesis's model:
+#: 11 turn, 7 climb/descent, 6 level-off, 1 goal = 25 states, branching factor 5.2; docs/thesis.md §5).
+STATE_KINDS = {"turn": TCPKind.TURN_START, "climb_descent": TCPKind.CLIMB_DESCENT_START,
+               "level_off": TCPKind.CLIMB_DESCENT_END, "goal": TCPKind.GOAL}
 
 #: Experiment sizes: flights (airport operations / random) of the training and test sets, the
 #: prediction stride, and the Monte Carlo variant (``quick`` and ``sizes`` of
@@ -199,9 +205,8 @@ def navigation_metrics(model) -> dict:
         ``share_states_beyond_5km`` (TCP states whose mean lies > 5 km from the field),
         ``state_sd_h_m_mean``, ``state_distance_m_mean``, ``training_flights``, ``source``, and the
         recorded inference settings ``match_gate_sigma``, ``no_history_resets``, ``start_state_min``,
-        ``q_dist_sd_max_m`` (:mod:`hier_intent.inference.matching`).
+        ``q_dist_sd_max_m`` (:mod:`hier_intent.inference.matching`), ``states_per_kind`` (:data:`STATE_KINDS`).
     """
-    from hier_intent.model import TCPKind
     from hier_intent.inference.config import IntentConfig
 
     rec = model.learner if isinstance(model.learner, dict) else {}
@@ -225,7 +230,8 @@ def navigation_metrics(model) -> dict:
             "source": (model.data_summary or {}).get("source"),
             "match_gate_sigma": inf.match_gate_sigma, "no_history_resets": inf.no_history_resets,
             "start_state_min": inf.start_state_min, "q_dist_sd_max_m": inf.q_dist_sd_max_m,
-            "method": rec.get("method"), "n_clusters": rec.get("n_clusters")}
+            "method": rec.get("method"), "n_clusters": rec.get("n_clusters"),
+            "states_per_kind": {k: int(sum(s.kind == kind for s in model.states)) for k, kind in STATE_KINDS.items()}}
 
 
 # ====================================================================== reproduce
