@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 
 from hier_intent.learning.experiments.evaluation import (PROTOCOLS, EvaluationSettings, PredictionSums, TruthIndex,
-                                                         _add_error, path_cover, prediction_protocols,
+                                                         _add_error, loop_paths, path_cover, prediction_protocols,
                                                          thesis_paths_errors, whole_window_rms)
 
 LA = np.array([0.0, 30.0, 60.0])
@@ -127,3 +127,13 @@ def test_truth_states_by_hand():
     assert np.isnan(vel[1, 1]).all()
     p2, ok2 = idx.at(np.array([0, 1]), np.array([[1.0, 0.0], [5.0, 9.0]]))
     assert np.array_equal(ok2, ok) and np.allclose(p2[ok], pos[ok])
+
+
+def test_loop_paths_by_hand():
+    """A path loops where one segment's arc turns through more than 300° (ω τ_a), before t_max."""
+    traj = SimpleNamespace(sigma=np.array([[1.0, 0.0], [-1.0, 1.0], [1.0, 1.0]]),
+                           omega=np.full((3, 2), 0.05), tau_a=np.array([[110.0, 0.0], [100.0, 10.0], [10.0, 110.0]]),
+                           t0=np.array([[0.0, 100.0], [0.0, 400.0], [0.0, 350.0]]))
+    # 0.05 rad/s × 110 s = 315° (a loop); 100 s = 286° (none); path 2's loop starts after t_max
+    assert loop_paths(traj, t_max=300.0).tolist() == [True, False, False]
+    assert loop_paths(traj, t_max=400.0).tolist() == [True, False, True]

@@ -74,7 +74,7 @@ __all__ = ["EvaluationSettings", "flight_labels", "record_classification", "clas
            "informed_metrics", "search_cost_metrics", "duration_share", "prediction_breakdown", "evaluate_dataset", "method_names",
            "flight_chunks", "pool_map", "resolve_n_jobs", "history_rule", "unlearned_model", "TruthIndex",
            "TRUTH_TOLERANCE_S", "prediction_errors", "PROTOCOLS", "prediction_protocols", "path_cover",
-           "thesis_paths_errors", "whole_window_rms"]
+           "thesis_paths_errors", "whole_window_rms", "loop_paths", "LOOP_TURN_RAD"]
 
 
 @dataclass(frozen=True)
@@ -436,6 +436,9 @@ class PredictionSums:
         ``unlearned`` (NaN where the flight has ended), ``dist_field_m`` (horizontal distance from
         the airport reference point), ``has_history``, ``path_end_s`` (duration of the most likely
         path at ``main_p_min``; NaN without a path) — for the breakdowns of the report.
+    loops : (2,) int
+        Paths of the scored reports at ``main_p_min`` and those among them that fly a loop
+        (:func:`loop_paths`).
     """
 
     methods: list
@@ -453,6 +456,7 @@ class PredictionSums:
     flights_scored: set = field(default_factory=set)
     detail: dict = field(default_factory=dict)
     detail_lookahead_s: float = 200.0
+    loops: np.ndarray = field(default_factory=lambda: np.zeros(2, np.int64))
 
     @classmethod
     def empty(cls, settings: EvaluationSettings) -> "PredictionSums":
@@ -489,6 +493,7 @@ class PredictionSums:
         self.flights_scored |= o.flights_scored
         for k in self.detail:
             self.detail[k].extend(o.detail[k])
+        self.loops = self.loops + o.loops
 
     def detail_frame(self) -> pd.DataFrame:
         """:attr:`detail` as a table (one row per scored report)."""
@@ -912,6 +917,8 @@ def _score_paths(ch: _Chunk, sums: PredictionSums, out, cats, valid, comp, tru, 
             if p == settings.main_p_min:
                 res["th_mask"] = mask & th_ok
                 res["paths_w"] = w
+                on = scored[ps.aircraft] if len(ps) else np.zeros(0, bool)
+                sums.loops += (int(on.sum()), int((loop_paths(traj, settings.t_max) & on).sum()) if len(ps) else 0)
             sums.n_intent[_key(p)] += int((scored & (ps.n_paths > 0)).sum())
         if p in settings.duration_p_min:
             _add_durations(sums.durations[_key(p)], ps, dur, valid, T_bins)
@@ -945,6 +952,17 @@ def _score_thesis_paths(sums: PredictionSums, p: float, ps, traj, pos, th_mean, 
     sums.count[i] += w.sum(axis=0)
     _add_error(sums, f"paths_learned_most_likely_pmin_{_key(p)}", th_most, tru, mask & th_most_ok)
     return w
+
+
+#: A predicted path flies a loop where one segment turns through more than this, rad (300°).
+LOOP_TURN_RAD = np.deg2rad(300.0)
+
+
+def loop_paths(traj, t_max: float) -> np.ndarray:
+    """Which paths (n,) turn through more than :data:`LOOP_TURN_RAD` within one segment (an arc
+    of rate ω for τ_a: heading change ω τ_a) that starts before ``t_max`` — the loops nobody flies."""
+    turn = np.abs(traj.sigma) * np.abs(traj.omega) * traj.tau_a  # (n, K) rad
+    return np.any((turn > LOOP_TURN_RAD) & (traj.t0 < t_max), axis=1)
 
 
 def _analog_true_prediction(ch: "_Chunk", flights, t) -> np.ndarray:
@@ -1179,6 +1197,10 @@ def prediction_metrics(sums: PredictionSums, settings: EvaluationSettings) -> di
         "window_statements": stmt,
         "thesis_protocol": thesis_protocol,
         "protocols": protocols,
+        "loop_share": {"paths": int(sums.loops[0]),
+                       "share_over_300deg_in_one_segment": (float(sums.loops[1] / sums.loops[0]) if sums.loops[0]
+                                                            else None),
+                       "p_min": float(settings.main_p_min)},
     }
 
 

@@ -863,6 +863,11 @@ def _prediction_section(metrics: dict, figs: set) -> list[str]:
                               r["rms_learned"], r["rms_unlearned"]] for r in bd]))
             L.append("")
         L.extend(_protocols_table(pr))
+        lp = pr.get("loop_share") or {}
+        if lp.get("paths"):
+            L.append(f"Loops: {fmt(lp['share_over_300deg_in_one_segment'])} of the {lp['paths']:,} predicted paths of "
+                     f"the scored reports (p_min {fmt(lp['p_min'])}) turn through more than 300° within one "
+                     f"segment.\n")
         for name, cap in (("prediction_protocols.png", "the four scoring protocols with the analog curves"),
                           ("prediction_rms.png", "RMS error vs look-ahead"),
                           ("prediction_most_likely.png", "average vs most likely path"),
