@@ -53,6 +53,10 @@ __all__ = [
     "ValidationIssue",
     "ValidationReport",
     "validate_reports",
+    "empty_diagnosis",
+    "far_flights",
+    "check_truth_matches",
+    "DEFAULT_RADIUS_M",
     "Track",
     "tracks_from_reports",
     "write_reports",
@@ -82,6 +86,9 @@ DEFAULT_MAX_SPEED_MPS = 250.0 * KT
 DEFAULT_ALT_MIN_M = -ft_to_m(1000.0).item()
 #: Highest altitude above the field accepted when no airport is given (m, 60,000 ft).
 DEFAULT_ALT_MAX_M = ft_to_m(60000.0).item()
+#: Flights farther than this from the airport reference point are not the airport's traffic (m):
+#: ``learn`` refuses them, ``predict`` reports them (:func:`far_flights`).
+DEFAULT_RADIUS_M = 50_000.0
 
 _META_KEY = b"hier_intent"
 _REPORTS_FORMAT = "hier-intent-reports"
@@ -147,6 +154,31 @@ class ValidationReport:
     n_flights_in: int = 0
     n_flights_out: int = 0
     issues: list[ValidationIssue] = field(default_factory=list)
+    #: Why every row was dropped (set only when rows came in and none came out).
+    diagnosis: str = ""
+
+    @property
+    def n_dropped(self) -> int:
+        """Rows dropped, all reasons together (``n_rows_in − n_rows_out``)."""
+        return self.n_rows_in - self.n_rows_out
+
+    def counts(self) -> dict[str, dict[str, int]]:
+        """``{"dropped": {check: rows}, "repaired": {check: rows}}``: rows dropped and rows repaired
+        (velocity cleared, sorted, split, converted) per check, in the order found."""
+        out: dict[str, dict[str, int]] = {"dropped": {}, "repaired": {}}
+        for i in self.issues:
+            kind = "dropped" if i.action == "dropped_rows" else "repaired"
+            out[kind][i.check] = out[kind].get(i.check, 0) + i.n_rows
+        return out
+
+    def one_line(self) -> str:
+        """One line for a command's output: rows in / out and the counts per reason."""
+        c = self.counts()
+        parts = [f"{self.n_rows_in:,} rows in, {self.n_rows_out:,} kept"]
+        for kind in ("dropped", "repaired"):
+            if c[kind]:
+                parts.append(f"{kind} " + ", ".join(f"{k} {v:,}" for k, v in c[kind].items()))
+        return "; ".join(parts) + (f"; {self.diagnosis}" if self.diagnosis else "")
 
     @property
     def ok(self) -> bool:
@@ -171,6 +203,7 @@ class ValidationReport:
         """JSON-serialisable form."""
         return {"n_rows_in": self.n_rows_in, "n_rows_out": self.n_rows_out,
                 "n_flights_in": self.n_flights_in, "n_flights_out": self.n_flights_out,
+                "diagnosis": self.diagnosis,
                 "issues": [{"check": i.check, "action": i.action, "n_rows": i.n_rows,
                             "n_flights": i.n_flights, "flight_ids": list(i.flight_ids),
                             "detail": i.detail} for i in self.issues]}
@@ -401,6 +434,29 @@ def _drop_short_flights(rows: _Rows, min_reports: int, rec: _Recorder) -> None:
         rows.keep(~short)
 
 
+def empty_diagnosis(df: pd.DataFrame, report: ValidationReport, max_gap_s: float = DEFAULT_MAX_GAP_S) -> str:
+    """Why :func:`validate_reports` kept no row of ``df``: the check that dropped most rows and, when
+    the median step between a flight's reports is about a thousand times the gap limit's scale
+    (≥ 100 s, the rows split into single reports), "timestamps look like milliseconds"."""
+    dropped = report.counts()["dropped"]
+    main = max(dropped, key=dropped.get) if dropped else "none"
+    text = f"every row was dropped (most by {main})"
+    try:
+        t = time_seconds(df["t"])
+        codes = pd.factorize(df["flight_id"].astype(str))[0]
+        o = np.lexsort((t, codes))
+        step = np.diff(t[o])[(np.diff(codes[o]) == 0)]
+        step = step[np.isfinite(step) & (step > 0)]
+    except (ValueError, TypeError):
+        return text
+    if len(step) and np.median(step) >= max(100.0, max_gap_s):
+        med = float(np.median(step))
+        hint = "milliseconds" if 100.0 <= med < 100_000.0 else "microseconds or nanoseconds"
+        text += (f": timestamps look like {hint} (median step between a flight's reports {med:,.0f}, "
+                 f"more than the {max_gap_s:g}-s gap limit); give t in seconds")
+    return text
+
+
 def validate_reports(df: pd.DataFrame, *, max_gap_s: float = DEFAULT_MAX_GAP_S,
                      max_speed_mps: float = DEFAULT_MAX_SPEED_MPS,
                      alt_min_m: float | None = None, alt_max_m: float | None = None,
@@ -480,12 +536,51 @@ def validate_reports(df: pd.DataFrame, *, max_gap_s: float = DEFAULT_MAX_GAP_S,
     _split_flights(rows, jump, max_gap_s, max_speed_mps, rec)
     _drop_short_flights(rows, min_reports, rec)
     out = rows.df
+    if len(out) == 0 and len(df):
+        report.diagnosis = empty_diagnosis(df, report, max_gap_s)
     report.n_rows_out = len(out)
     report.n_flights_out = int(out["flight_id"].nunique())
     out.attrs = attrs
     out.attrs["validation"] = report
     logger.debug("validate_reports: %s", report.summary())
     return out, report
+
+
+def far_flights(reports: pd.DataFrame, radius_m: float = DEFAULT_RADIUS_M) -> tuple[list[str], float]:
+    """Flights with a report farther than ``radius_m`` (horizontal, m) from the airport reference
+    point (the ENU origin), and the largest such distance (m; 0 when there are none).
+
+    A flight 10,000 km away is not traffic of the airport: a wrong airport, wrong units or a
+    corrupted position column.
+    """
+    d = np.hypot(reports["east_m"].to_numpy(float), reports["north_m"].to_numpy(float))
+    far = d > radius_m
+    if not far.any():
+        return [], 0.0
+    ids = pd.unique(reports.loc[far, "flight_id"].astype(str))
+    return [str(f) for f in ids], float(np.max(d[far]))
+
+
+def check_truth_matches(reports: pd.DataFrame, truth: pd.DataFrame, source: str = "truth") -> None:
+    """Raise :class:`DataValidationError` unless every report's (flight, time) has a truth row.
+
+    Flight ids split by :func:`validate_reports` (``"<id>#k"``) are matched by their original id.
+    A truth table from another simulation (other flights or other times) would otherwise be
+    scored as kilometre-size "errors".
+    """
+    if "flight_id" not in truth.columns or "t" not in truth.columns:
+        raise DataValidationError(f"{source}: truth table lacks flight_id / t")
+    fid = reports["flight_id"].astype(str).str.split(_SPLIT_SEP, n=1).str[0]
+    key = pd.MultiIndex.from_arrays([fid.to_numpy(object), time_seconds(reports["t"])])
+    tkey = pd.MultiIndex.from_arrays([truth["flight_id"].astype(str).to_numpy(object), time_seconds(truth["t"])])
+    missing = ~key.isin(tkey)
+    if missing.any():
+        first = int(np.flatnonzero(missing)[0])
+        n_fl = int(pd.unique(fid[missing]).size)
+        raise DataValidationError(
+            f"{source} does not match the reports: {int(missing.sum()):,} of {len(key):,} reports ({n_fl} flights) "
+            f"have no truth row, e.g. flight {fid.iloc[first]!r} at t = {key[first][1]:g} s (truth from "
+            f"another data set?)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -634,10 +729,16 @@ def _read_parquet_with_meta(path) -> tuple[pd.DataFrame, dict]:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no such file: {path}")
-    table = pq.read_table(path)
-    raw = (table.schema.metadata or {}).get(_META_KEY)
-    meta = json.loads(raw) if raw else {}
-    return table.to_pandas(), meta
+    try:
+        table = pq.read_table(path)
+        raw = (table.schema.metadata or {}).get(_META_KEY)
+        meta = json.loads(raw) if raw else {}
+        df = table.to_pandas()
+    except (pa.ArrowException, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataValidationError(f"{path}: not a readable parquet reports file ({str(exc).splitlines()[0]})") from None
+    if not isinstance(meta, dict):
+        raise DataValidationError(f"{path}: damaged hier_intent metadata (not a JSON object)")
+    return df, meta
 
 
 def read_reports(path: PathArg, *, validate: bool = True, **validate_kwargs: Any) -> pd.DataFrame:
@@ -715,9 +816,19 @@ def read_dataset(directory: PathArg, *, validate: bool = True,
     d = Path(directory)
     if not (d / "reports.parquet").exists():
         raise FileNotFoundError(f"{d}: no reports.parquet (not a hier-intent data set)")
-    meta = json.loads((d / "meta.json").read_text()) if (d / "meta.json").exists() else {}
+    try:
+        meta = json.loads((d / "meta.json").read_text()) if (d / "meta.json").exists() else {}
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataValidationError(f"{d / 'meta.json'}: damaged data-set metadata ({exc})") from None
+    if not isinstance(meta, dict):
+        raise DataValidationError(f"{d / 'meta.json'}: damaged data-set metadata (not a JSON object)")
     reports = read_reports(d / "reports.parquet", validate=validate, **validate_kwargs)
-    truth = pd.read_parquet(d / "truth.parquet") if (d / "truth.parquet").exists() else None
+    truth = None
+    if (d / "truth.parquet").exists():
+        try:
+            truth = pd.read_parquet(d / "truth.parquet")
+        except pa.ArrowException as exc:
+            raise DataValidationError(f"{d / 'truth.parquet'}: not a readable parquet file ({exc})") from None
     if "airport" not in meta and "airport" in reports.attrs:
         meta["airport"] = reports.attrs["airport"]
     return reports, truth, meta
@@ -912,9 +1023,30 @@ def _trajair_files(d: Path, splits: Sequence[str]) -> list[tuple[str, Path]]:
     return files
 
 
+def _trajair_bad_line(used: list[Path], texts: list[str], d: Path) -> str:
+    """``FILE:LINE: reason`` of the first TrajAir line that is not seven finite numbers (the slow
+    path, run only when the fast parse of all files failed; ``texts`` the stripped contents of
+    the files ``used``)."""
+    for f, txt in zip(used, texts):
+        for i, line in enumerate(txt.split("\n"), start=1):
+            fields = line.split()
+            if len(fields) != len(_TRAJAIR_COLS):
+                return (f"{f}:{i}: {len(fields)} columns, expected {len(_TRAJAIR_COLS)} "
+                        f"({' '.join(_TRAJAIR_COLS)}): {line.strip()[:60]!r}")
+            for name, v in zip(_TRAJAIR_COLS, fields):
+                try:
+                    ok = np.isfinite(float(v))
+                except ValueError:
+                    ok = False
+                if not ok:
+                    kind = "a header line" if i == 1 and not any(c.isdigit() for c in line) else f"column {name}"
+                    return f"{f}:{i}: not a number in {kind}: {v[:30]!r} (TrajAir rows are {' '.join(_TRAJAIR_COLS)})"
+    return f"{d}: could not parse the TrajAir rows"
+
+
 def _trajair_rows(d: Path, files: list[tuple[str, Path]]) -> pd.DataFrame:
     """The rows of all files (columns ``_TRAJAIR_COLS``) with their ``scene`` (from the file name) and ``split``."""
-    texts, nlines, scenes, split_of = [], [], [], []
+    texts, nlines, scenes, split_of, used = [], [], [], [], []
     for s, f in files:
         m = _TRAJAIR_NAME.match(f.name)
         if not m:
@@ -923,16 +1055,22 @@ def _trajair_rows(d: Path, files: list[tuple[str, Path]]) -> pd.DataFrame:
         if not txt:
             continue
         texts.append(txt)
+        used.append(f)
         nlines.append(txt.count("\n") + 1)
         scenes.append(int(m.group(1)))
         split_of.append(s)
-    raw = pd.read_csv(StringIO("\n".join(texts)), sep=r"\s+", header=None, engine="c")
-    if raw.shape[1] != len(_TRAJAIR_COLS):
-        raise DataValidationError(f"{d}: TrajAir rows have {raw.shape[1]} columns, expected {len(_TRAJAIR_COLS)} "
-                                  f"({' '.join(_TRAJAIR_COLS)})")
+    if not texts:
+        raise DataValidationError(f"{d}: every TrajAir file is empty")
+    try:
+        raw = pd.read_csv(StringIO("\n".join(texts)), sep=r"\s+", header=None, engine="c")
+    except (ValueError, pd.errors.ParserError):
+        raw = None
+    numeric = raw is not None and all(pd.api.types.is_numeric_dtype(raw[c]) and not pd.api.types.is_bool_dtype(raw[c])
+                                      for c in raw.columns)
+    if (not numeric or raw.shape[1] != len(_TRAJAIR_COLS) or len(raw) != sum(nlines)
+            or raw.isna().to_numpy().any()):
+        raise DataValidationError(_trajair_bad_line(used, texts, d))
     raw.columns = list(_TRAJAIR_COLS)
-    if len(raw) != sum(nlines):
-        raise DataValidationError(f"{d}: could not parse every TrajAir row ({len(raw)} of {sum(nlines)})")
     raw["scene"] = np.repeat(scenes, nlines)
     raw["split"] = np.repeat(np.array(split_of, dtype=object), nlines)
     return raw

@@ -16,15 +16,19 @@ one-line reason for bad input (exit status 2).
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
 from pathlib import Path
 
 from hier_intent.cli import CLIError
-from hier_intent.io import read_any
+from hier_intent.io import DEFAULT_RADIUS_M, far_flights, read_any
 from hier_intent.outputs import atomic_directory, atomic_path, check_output
+from hier_intent.parallel import SCHEDULER_HELP, scheduler
 
-__all__ = ["register", "parse_k"]
+__all__ = ["register", "parse_k", "report_validation", "read_checked"]
+
+log = logging.getLogger(__name__)
 
 #: Seed of ``learn`` when ``--seed`` is not given (recorded in the model file).
 DEFAULT_SEED = 0
@@ -68,6 +72,38 @@ def _cmd_simulate(args) -> str:
             f"{len(ds.reports) / 3600.0:.1f} flight-hours, in {dt:.1f} s → {out}/")
 
 
+def report_validation(reports, source, *, strict: bool = False) -> None:
+    """Print (as a warning) what :func:`hier_intent.io.validate_reports` dropped or repaired in the
+    data read from ``source``, counted by reason; raise :class:`CLIError` when it kept no row (saying
+    why, e.g. "timestamps look like milliseconds") or, with ``strict``, when it dropped any."""
+    v = reports.attrs.get("validation")
+    if v is None:
+        return
+    if v.n_rows_in and v.n_rows_out == 0:
+        raise CLIError(f"{source}: no usable reports ({v.one_line()})")
+    if v.issues:
+        log.warning("%s: validation: %s", source, v.one_line())
+    if strict and v.n_dropped:
+        raise CLIError(f"{source}: --strict: validation dropped {v.n_dropped:,} of {v.n_rows_in:,} rows "
+                       f"({', '.join(f'{k} {n:,}' for k, n in v.counts()['dropped'].items())})")
+
+
+def read_checked(args):
+    """``read_any(args.data, args.airport)`` with the validation shown (:func:`report_validation`,
+    ``args.strict``) and the airport required: (reports, truth, airport name)."""
+    reports, truth, airport = read_any(Path(args.data), args.airport)
+    report_validation(reports, args.data, strict=bool(getattr(args, "strict", False)))
+    if airport is None:
+        raise CLIError(f"{args.data}: the data do not name their airport: pass --airport")
+    return reports, truth, airport
+
+
+def _far_message(ids: list, dmax: float, radius_km: float, airport: str) -> str:
+    shown = ", ".join(ids[:3]) + (" …" if len(ids) > 3 else "")
+    return (f"{len(ids)} flights reach beyond {radius_km:g} km of {airport} (up to {dmax / 1000:,.0f} km: {shown}); "
+            f"wrong --airport or units? (--radius-km sets the limit)")
+
+
 def _cmd_plot(args) -> str:
     from hier_intent.airports import load_airport
     from hier_intent.plotting import plot_flights
@@ -75,9 +111,7 @@ def _cmd_plot(args) -> str:
     out = check_output(args.out, inputs=[args.data], overwrite=args.overwrite)
     if out.suffix.lower() not in PLOT_FORMATS:
         raise CLIError(f"--out must be an image file ({', '.join(PLOT_FORMATS)}), got {out}")
-    reports, truth, airport_name = read_any(Path(args.data), args.airport)
-    if airport_name is None:
-        raise CLIError("the data do not name their airport: pass --airport")
+    reports, truth, airport_name = read_checked(args)
     airport = load_airport(airport_name)
     ids = args.flights.split(",") if args.flights else None
     if ids:
@@ -112,6 +146,7 @@ def _cmd_learn(args) -> str:
     from hier_intent.parallel import available_cores
 
     from ..navigation_learner import NavigationModelLearner
+    from ..partitioned import data_files
 
     t0 = time.perf_counter()
     k_kw = {} if args.k is None else {"n_clusters": parse_k(args.k)}  # default: the preset's
@@ -126,16 +161,47 @@ def _cmd_learn(args) -> str:
         fig_out = check_output(args.figure, inputs=[data, out], overwrite=args.overwrite, flag="--figure")
         if fig_out.suffix.lower() not in PLOT_FORMATS:
             raise CLIError(f"--figure must be an image file ({', '.join(PLOT_FORMATS)}), got {fig_out}")
-    reports, _truth, airport_name = read_any(data, args.airport)
-    if airport_name is None:
-        raise CLIError("the data do not name their airport: pass --airport")
+    if not args.radius_km > 0:
+        raise CLIError(f"--radius-km must be > 0, got {args.radius_km}")
+    files = data_files(args.data)  # many parquet files: each worker reads its own (docs/scale.md)
+    if files is not None:
+        return _learn_files(args, files, out, n_jobs, k_kw, t0)
+    reports, _truth, airport_name = read_checked(args)
     airport = load_airport(airport_name)
     if len(reports) == 0:
         raise CLIError(f"no reports in {data}")
+    far, dmax = far_flights(reports, args.radius_km * 1000.0)
+    if far:
+        raise CLIError(f"{data}: " + _far_message(far, dmax, args.radius_km, airport.name))
     # pyro-map fits both phases by Pyro (the pruned, structurally sparse one too) unless --map-pruned em
     learner = NavigationModelLearner(airport, rng=args.seed, preset=args.preset, method=args.method,
                                      map_pruned=args.map_pruned, n_jobs=n_jobs, progress=not args.quiet, **k_kw)
-    learner.fit(reports, description=str(data))
+    with scheduler(args.scheduler, n_jobs):
+        learner.fit(reports, description=str(data))
+    return _save_learned(args, learner, airport, out, reports, t0)
+
+
+def _learn_files(args, files, out, n_jobs, k_kw, t0) -> str:
+    """``learn`` over many parquet files (:func:`hier_intent.learning.partitioned.learn_from_files`)."""
+    from hier_intent.airports import load_airport
+
+    from ..navigation_learner import NavigationModelLearner
+    from ..partitioned import learn_from_files, probe_files
+
+    with scheduler(args.scheduler, n_jobs):
+        airport_name, cfg = probe_files(files, args.airport)
+        if airport_name is None:
+            raise CLIError(f"{files[0]}: the data do not name their airport: pass --airport")
+        airport = load_airport(airport_name)
+        learner = NavigationModelLearner(airport, rng=args.seed, preset=args.preset, method=args.method,
+                                         map_pruned=args.map_pruned, n_jobs=n_jobs, progress=not args.quiet,
+                                         estimator_config=cfg, **k_kw)
+        learn_from_files(learner, files, description=str(args.data), n_jobs=n_jobs)
+    return _save_learned(args, learner, airport, out, None, t0)
+
+
+def _save_learned(args, learner, airport, out, reports, t0) -> str:
+    """Save the model (and its figure) of ``learn``; the one-line summary."""
     out.parent.mkdir(parents=True, exist_ok=True)
     learner.model_.save(out)  # atomic (hier_intent.jsonio.write_text_atomic)
     fig = ""
@@ -163,9 +229,11 @@ def _cmd_predict(args) -> str:
     if not model_path.is_file():
         raise CLIError(f"no such model file: {model_path}")
     dest = check_output(args.out, inputs=[model_path, args.data], overwrite=args.overwrite)
+    if not args.radius_km > 0:
+        raise CLIError(f"--radius-km must be > 0, got {args.radius_km}")
     model = NavigationModel.load(model_path)
-    reports, _truth, airport = read_any(Path(args.data), args.airport)
-    if airport is not None and airport != model.airport:
+    reports, _truth, airport = read_checked(args)
+    if airport != model.airport:
         raise CLIError(f"the model {model_path.name} is for airport {model.airport!r} but the data are from "
                        f"{airport!r}")
     if args.goal is not None:
@@ -180,6 +248,9 @@ def _cmd_predict(args) -> str:
         raise CLIError(f"--every must be ≥ 1, got {args.every}")
     if len(reports) == 0:
         raise CLIError(f"{args.data}: no reports (empty track)")
+    far, dmax = far_flights(reports, args.radius_km * 1000.0)
+    if far:  # reported, not refused: the prediction of the other flights is still wanted
+        log.warning("%s: %s", args.data, _far_message(far, dmax, args.radius_km, airport))
     t0 = time.perf_counter()
     out = predict_reports(model, reports, p_min=args.p_min, horizon_s=args.horizon, lookahead_s=args.lookahead,
                           goal=args.goal, every=args.every, p_cl_min=args.p_cl_min, tau_cl=args.tau_cl,
@@ -221,9 +292,11 @@ def register(subparsers) -> None:
     pl.add_argument("--max", type=int, default=12, help="at most this many flights")
     pl.add_argument("--out", required=True, help="output PNG path")
     pl.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
+    pl.add_argument("--strict", action="store_true", help="refuse data that validation had to drop rows from")
     pl.set_defaults(func=_cmd_plot)
     p = subparsers.add_parser("learn", help="learn a navigation model from tracks (MCPs → k-means → Baum–Welch)")
-    p.add_argument("--data", required=True, help="simulated directory, reports parquet or TrajAir directory")
+    p.add_argument("--data", required=True, help="simulated directory, reports parquet, TrajAir directory, or many "
+                   "reports parquet files: a directory of them or a quoted glob ('days/*.parquet')")
     p.add_argument("--airport", default=None, help="airport name (default: from the data; TrajAir: KBTP)")
     p.add_argument("--out", required=True, help="output model file (.json)")
     p.add_argument("--method", choices=("em", "pyro-map", "pyro-vi"), default="em",
@@ -243,6 +316,10 @@ def register(subparsers) -> None:
     p.add_argument("--figure", default=None, help="also write the navigation-model figure (PNG)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
+    p.add_argument("--strict", action="store_true", help="refuse data that validation had to drop rows from")
+    p.add_argument("--radius-km", type=float, default=DEFAULT_RADIUS_M / 1000.0,
+                   help="flights farther from the airport are refused (default %(default)g km)")
+    p.add_argument("--scheduler", default="local", help=SCHEDULER_HELP)
     p.set_defaults(func=_cmd_learn)
 
     p = subparsers.add_parser("predict", help="streaming intent inference and trajectory prediction over a data set")
@@ -262,4 +339,7 @@ def register(subparsers) -> None:
     p.add_argument("--airport", default=None, help="airport of the data (default: from the data)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
+    p.add_argument("--strict", action="store_true", help="refuse data that validation had to drop rows from")
+    p.add_argument("--radius-km", type=float, default=DEFAULT_RADIUS_M / 1000.0,
+                   help="flights farther from the airport are reported (default %(default)g km)")
     p.set_defaults(func=_cmd_predict)

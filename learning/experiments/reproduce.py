@@ -537,7 +537,7 @@ def evaluate(model_path, data_dir, json_path, figures_dir=None, *, n_jobs=None, 
     CLIError
         Missing files, data without truth, a model of another airport, bad options.
     """
-    from hier_intent.io import read_dataset
+    from hier_intent.io import check_truth_matches, read_dataset
     from hier_intent.navigation import NavigationModel
     from hier_intent.parallel import available_cores
 
@@ -565,6 +565,7 @@ def evaluate(model_path, data_dir, json_path, figures_dir=None, *, n_jobs=None, 
         _check_writable(Path(figures_dir), "figures directory")
     model = NavigationModel.load(mp)
     reports, truth, meta = read_dataset(dp)
+    check_truth_matches(reports, truth, str(dp / "truth.parquet"))  # issue #17: the same flights and times
     if meta.get("airport") != model.airport:
         raise fail(f"the model {mp.name} is for airport {model.airport!r} but the data are from "
                          f"{meta.get('airport')!r}")
