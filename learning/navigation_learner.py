@@ -508,7 +508,7 @@ class NavigationModelLearner(BaseEstimator):
                             init_emissionprob=O0).fit(seqs)
 
     # ------------------------------------------------------------------ fit
-    def fit(self, data, description: str | None = None):
+    def fit(self, data, description: str | None = None, track_ends=None):
         """Learn the model.
 
         Parameters
@@ -517,6 +517,10 @@ class NavigationModelLearner(BaseEstimator):
             Canonical reports, tracks, or an MCP table already extracted (for this airport).
         description : str, optional
             Where the data came from (stored in ``data_summary["source"]``).
+        track_ends : DataFrame, optional
+            With an MCPTable: reports holding at least the first and last report of every
+            flight, for the exit events and entry points
+            (:func:`hier_intent.learning.partitioned.learn_from_files`).
 
         Returns
         -------
@@ -528,10 +532,13 @@ class NavigationModelLearner(BaseEstimator):
             Unknown method or preset, data of another airport, no MCPs, too few MCPs for the
             requested k, exit states or entry points (the recommended preset's) from an MCPTable.
         """
-        self.settings_ = self._check(data)
+        if track_ends is not None and (not isinstance(data, MCPTable) or self.behavior_filter == "self-training"):
+            raise ValueError("track_ends goes with an MCPTable (and not with behavior_filter='self-training')")
+        ends = data if track_ends is None else track_ends
+        self.settings_ = self._check(ends)
         rng, seed = self._generator()
         ap = self._airport()
-        self._learn_track_ends(data, ap, rng)
+        self._learn_track_ends(ends, ap, rng)
         timings = {}
         t0 = time.perf_counter()
         table, self.estimator_ = self._extract(data, ap)
