@@ -45,7 +45,7 @@ from .airports import Airport, airport_names, load_airport
 from .measurement import REPORT_COLUMNS
 from .jsonio import dumps, write_text_atomic
 from .outputs import atomic_path
-from .units import KT, deg_to_rad, fpm_to_mps, ft_to_m, kt_to_mps, time_seconds, velocity_from_heading
+from .units import FT, KT, deg_to_rad, fpm_to_mps, ft_to_m, kt_to_mps, time_seconds, velocity_from_heading
 
 __all__ = [
     "REPORT_COLUMNS",
@@ -65,6 +65,9 @@ __all__ = [
     "read_dataset",
     "read_any",
     "read_opensky",
+    "reports_from_geodetic",
+    "geodetic_report_columns",
+    "check_units",
     "read_trajair",
     "trajair_day_index",
     "DEFAULT_MAX_GAP_S",
@@ -879,60 +882,256 @@ def read_any(path: PathArg, airport: str | None = None) -> tuple[pd.DataFrame, p
 # OpenSky convention
 # --------------------------------------------------------------------------------------------
 
+#: The OpenSky / ``traffic`` convention (feet, knots, ft/min): required columns.
 _OPENSKY_REQUIRED = ("icao24", "timestamp", "latitude", "longitude", "altitude", "groundspeed", "track")
+#: OpenSky historical state vectors (``state_vectors_data4``, pyopensky ``Trino.history``; SI units).
+_STATE_VECTOR_REQUIRED = ("time", "icao24", "lat", "lon", "velocity", "heading", "baroaltitude")
+#: Units a reader may be told: ``"ft_kt"`` (ft, kt, ft/min) or ``"si"`` (m, m/s, m/s).
+UNITS = ("ft_kt", "si")
+#: Plausibility: reported ground speed / the speed implied by consecutive positions outside this
+#: range means the speed column is not in the units given (m/s read as kt: 0.51; kt as m/s: 1.94).
+SPEED_RATIO_RANGE = (0.7, 1.4)
+#: Plausibility: a median airborne altitude this far below the field (ft) means the altitude
+#: column is not in feet (metres read as feet are 3.3 times too low).
+ALTITUDE_BELOW_FIELD_FT = 300.0
 
 
-def read_opensky(path_or_df: pd.DataFrame | PathArg, airport: Airport | str, *, validate: bool = True,
-                 **validate_kwargs: Any) -> pd.DataFrame:
-    """Reports in the OpenSky / ``traffic`` convention → canonical reports table.
+def _opensky_frame(source: Any) -> tuple[pd.DataFrame, str]:
+    """The table of an OpenSky-like source and its column convention (``"opensky"`` / ``"state_vectors"``).
 
-    Input columns: ``icao24``, ``timestamp`` (POSIX s or timezone-aware datetimes), ``latitude``,
-    ``longitude`` (deg), ``altitude`` (barometric, ft MSL), ``groundspeed`` (kt), ``track``
-    (deg true), optional ``vertical_rate`` (ft/min, kept as ``v_up_mps``), ``callsign`` and
-    ``onground`` (kept). Positions go through ``airport.frame`` (WGS-84 → ENU), altitude to
-    metres above the field, velocity from ground speed and track. ``flight_id`` is the
-    ``icao24`` address; :func:`validate_reports` splits it into flights at gaps.
-
-    Parameters
-    ----------
-    path_or_df : DataFrame or path-like (.parquet, .csv)
-    airport : Airport or str
-    validate : bool
-        Run :func:`validate_reports` (keyword arguments passed on).
+    ``traffic.core.Traffic`` / ``Flight`` objects are read through their ``.data`` table without
+    importing ``traffic`` (any object of the ``traffic`` package that has one).
     """
-    ap = load_airport(airport) if isinstance(airport, str) else airport
-    if isinstance(path_or_df, pd.DataFrame):
-        src = path_or_df
-    else:
-        p = Path(path_or_df)
+    if type(source).__module__.split(".")[0] == "traffic" and isinstance(getattr(source, "data", None), pd.DataFrame):
+        src = source.data
+    elif isinstance(source, pd.DataFrame):
+        src = source
+    elif isinstance(source, (str, os.PathLike)):
+        p = Path(source)
         if not p.exists():
             raise FileNotFoundError(f"no such file: {p}")
         src = pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
-    missing = [c for c in _OPENSKY_REQUIRED if c not in src.columns]
-    if missing:
-        raise DataValidationError(f"OpenSky table lacks columns {missing}; required {list(_OPENSKY_REQUIRED)}")
-    ts = src["timestamp"]
-    t = _time_seconds(ts) if pd.api.types.is_datetime64_any_dtype(ts) else pd.to_numeric(ts).to_numpy(float)
-    e, n, _ = ap.frame.to_enu(src["latitude"].to_numpy(float), src["longitude"].to_numpy(float))
-    ve, vn = velocity_from_heading(kt_to_mps(src["groundspeed"].to_numpy(float)),
-                                   deg_to_rad(src["track"].to_numpy(float)))
-    out = pd.DataFrame({
-        "flight_id": src["icao24"].astype(str).str.strip().str.lower().to_numpy(object),
-        "t": t, "east_m": e, "north_m": n,
-        "alt_m": ft_to_m(src["altitude"].to_numpy(float)) - ap.elevation_m,
-        "v_east_mps": ve, "v_north_mps": vn,
-    })
-    out.loc[src["icao24"].isna().to_numpy(), "flight_id"] = None
-    if "vertical_rate" in src.columns:
-        out["v_up_mps"] = fpm_to_mps(src["vertical_rate"].to_numpy(float))
+    else:
+        raise DataValidationError(f"read_opensky reads a DataFrame, a .parquet / .csv path or a traffic "
+                                  f"Traffic / Flight, got {type(source).__name__}")
+    if all(c in src.columns for c in _OPENSKY_REQUIRED):
+        return src, "opensky"
+    if all(c in src.columns for c in _STATE_VECTOR_REQUIRED):
+        return src, "state_vectors"
+    miss_os = [c for c in _OPENSKY_REQUIRED if c not in src.columns]
+    miss_sv = [c for c in _STATE_VECTOR_REQUIRED if c not in src.columns]
+    raise DataValidationError(f"OpenSky table lacks columns {miss_os} (traffic convention, required "
+                              f"{list(_OPENSKY_REQUIRED)}) or {miss_sv} (state vectors, required "
+                              f"{list(_STATE_VECTOR_REQUIRED)})")
+
+
+def _posix_seconds(ts: pd.Series) -> np.ndarray:
+    """Times as POSIX s: timezone-aware datetimes (pandas or Arrow), or numbers."""
+    if isinstance(ts.dtype, pd.ArrowDtype):
+        ts = pd.Series(ts.to_numpy(), index=ts.index) if not pd.api.types.is_datetime64_any_dtype(ts) \
+            else ts.astype(f"datetime64[ns, {ts.dtype.pyarrow_dtype.tz or 'UTC'}]")
+    if pd.api.types.is_datetime64_any_dtype(ts):
+        return _time_seconds(ts)
+    return pd.to_numeric(ts).to_numpy(float)
+
+
+def _column(src: pd.DataFrame, name: str) -> np.ndarray:
+    """A numeric column as float (missing values, Arrow nulls → NaN)."""
+    return pd.to_numeric(src[name], errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+
+
+def check_units(t, east, north, alt_msl_m, speed_mps, airborne, airport: Airport, units: str,
+                flag: str = "units") -> None:
+    """Refuse columns that are not in the units a reader was told (:data:`SPEED_RATIO_RANGE`,
+    :data:`ALTITUDE_BELOW_FIELD_FT`).
+
+    Checks, on airborne reports of one aircraft after another (rows in any order; consecutive
+    reports of one flight 0.5–30 s apart, moving > 10 m/s):
+
+    * speed: the median of reported ground speed / the speed implied by the positions must lie
+      in :data:`SPEED_RATIO_RANGE` (needs ≥ 5 such pairs);
+    * altitude: the median altitude must not lie more than :data:`ALTITUDE_BELOW_FIELD_FT` below
+      the field elevation.
+
+    Parameters
+    ----------
+    t : (N,) s
+    east, north : (N,) m (ENU about the airport), grouped by aircraft in time order
+    alt_msl_m : (N,) m above mean sea level, as converted with ``units``
+    speed_mps : (N,) m/s, as converted with ``units``
+    airborne : (N,) bool
+    airport : Airport
+    units : str
+        The units the conversion assumed (named in the message).
+    flag : str
+        The argument that sets the units (named in the message).
+
+    Raises
+    ------
+    DataValidationError
+    """
+    other = "si" if units == "ft_kt" else "ft_kt"
+    alt_ok = airborne & np.isfinite(alt_msl_m)
+    if alt_ok.sum() >= 5:
+        below = (airport.elevation_m - float(np.median(alt_msl_m[alt_ok]))) / FT
+        if below > ALTITUDE_BELOW_FIELD_FT:
+            raise DataValidationError(
+                f"the altitudes read as {units} put the median airborne report {below:.0f} ft below the field "
+                f"({airport.name}, {airport.elevation_m / FT:.0f} ft): the column looks like "
+                f"{'metres' if units == 'ft_kt' else 'another unit'}; pass {flag}={other!r}")
+    dt, d = np.diff(t), np.hypot(np.diff(east), np.diff(north))
+    ok = (dt > 0.5) & (dt < 30.0) & airborne[1:] & airborne[:-1] & (d / np.where(dt > 0, dt, 1.0) > 10.0)
+    ok &= np.isfinite(speed_mps[1:]) & np.isfinite(speed_mps[:-1])
+    if ok.sum() >= 5:
+        implied = d[ok] / dt[ok]
+        ratio = float(np.median(0.5 * (speed_mps[1:][ok] + speed_mps[:-1][ok]) / implied))
+        lo, hi = SPEED_RATIO_RANGE
+        if not (lo <= ratio <= hi):
+            looks = "m/s" if units == "ft_kt" and ratio < lo else "knots" if units == "si" and ratio > hi else \
+                "another unit"
+            raise DataValidationError(
+                f"the ground speeds read as {units} are {ratio:.2f}× the speed implied by the positions: the "
+                f"column looks like {looks}; pass {flag}={other!r}")
+
+
+def reports_from_geodetic(flight_id, t, lat, lon, alt_msl_m, speed_mps, track_rad, airport: Airport,
+                          extra: dict | None = None) -> pd.DataFrame:
+    """A canonical reports table from geodetic reports (SI): ENU through ``airport.frame``, altitude
+    above the field, velocity from ground speed and track (NaN where either is missing).
+
+    Parameters
+    ----------
+    flight_id : (N,) str (None → NaN id, dropped by validation)
+    t : (N,) s
+    lat, lon : (N,) deg
+    alt_msl_m : (N,) m above mean sea level (barometric)
+    speed_mps : (N,) m/s ground speed
+    track_rad : (N,) rad clockwise from true north
+    airport : Airport
+    extra : dict of str → (N,), optional
+        Columns kept as they are.
+    """
+    out = pd.DataFrame(geodetic_report_columns(flight_id, t, lat, lon, alt_msl_m, speed_mps, track_rad, airport))
+    for k, v in (extra or {}).items():
+        out[k] = v
+    return out
+
+
+def geodetic_report_columns(flight_id, t, lat, lon, alt_msl_m, speed_mps, track_rad,
+                            airport: Airport) -> dict[str, np.ndarray]:
+    """The columns of :func:`reports_from_geodetic` as arrays (no DataFrame: the live path)."""
+    e, n, _ = airport.frame.to_enu(np.asarray(lat, float), np.asarray(lon, float))
+    ve, vn = velocity_from_heading(np.asarray(speed_mps, float), np.asarray(track_rad, float))
+    return {"flight_id": np.asarray(flight_id, dtype=object), "t": np.asarray(t, float), "east_m": e, "north_m": n,
+            "alt_m": np.asarray(alt_msl_m, float) - airport.elevation_m, "v_east_mps": ve, "v_north_mps": vn}
+
+
+def _opensky_si(src: pd.DataFrame, convention: str, units: str, altitude: str) -> dict:
+    """(t, lat, lon, alt MSL m, ground speed m/s, track rad, vertical rate m/s) of an OpenSky-like table."""
+    names = (("timestamp", "latitude", "longitude", "altitude", "groundspeed", "track", "vertical_rate", "geoaltitude")
+             if convention == "opensky" else
+             ("time", "lat", "lon", "baroaltitude", "velocity", "heading", "vertrate", "geoaltitude"))
+    ts, la, lo, alt, gs, trk, vr, geo = names
+    if altitude == "geo":
+        if geo not in src.columns:
+            raise DataValidationError(f"altitude='geo' needs the column {geo!r}")
+        alt = geo
+    ft_kt = units == "ft_kt"
+    vr_v = _column(src, vr) if vr in src.columns else None
+    return {"t": _posix_seconds(src[ts]), "lat": _column(src, la), "lon": _column(src, lo),
+            "alt": ft_to_m(_column(src, alt)) if ft_kt else _column(src, alt),
+            "speed": kt_to_mps(_column(src, gs)) if ft_kt else _column(src, gs),
+            "track": deg_to_rad(_column(src, trk)),
+            "v_up": None if vr_v is None else (fpm_to_mps(vr_v) if ft_kt else vr_v)}
+
+
+def read_opensky(path_or_df: Any, airport: Airport | str, *, units: str | None = None,
+                 altitude: str = "baro", check: bool = True, validate: bool = True,
+                 **validate_kwargs: Any) -> pd.DataFrame:
+    """OpenSky state vectors, pyopensky frames, ``traffic`` objects or tables in their convention →
+    canonical reports table.
+
+    Two column conventions are recognised by name:
+
+    * the OpenSky / ``traffic`` convention (``icao24``, ``timestamp`` (POSIX s or
+      timezone-aware datetimes), ``latitude``, ``longitude`` (deg), ``altitude`` (barometric),
+      ``groundspeed``, ``track`` (deg true), optional ``vertical_rate``, ``geoaltitude``,
+      ``callsign``, ``onground``) in feet, knots and ft/min by default — what
+      ``traffic.core.Traffic`` and ``Flight`` hold (their ``.data``; ``traffic`` is optional and
+      not imported here);
+    * OpenSky historical state vectors (``state_vectors_data4``, also what pyopensky's
+      ``Trino.history`` returns: ``time``, ``icao24``, ``lat``, ``lon``, ``velocity`` m/s,
+      ``heading`` deg, ``vertrate`` m/s, ``baroaltitude`` / ``geoaltitude`` m, ``onground``,
+      optional ``lastposupdate``) in SI units by default. Rows whose position is older than
+      the state's time by more than 5 s (``time − lastposupdate``: OpenSky repeats the last
+      position every second) are dropped and counted in ``attrs["stale_positions"]``.
+
+    Positions go through ``airport.frame`` (WGS-84 → ENU), altitude to metres above the field,
+    velocity from ground speed and track; ``vertical_rate`` is kept as ``v_up_mps``. ``flight_id``
+    is the lower-case ``icao24`` address; :func:`validate_reports` splits it into flights at gaps.
+
+    Parameters
+    ----------
+    path_or_df : DataFrame, path-like (.parquet, .csv), or traffic ``Traffic`` / ``Flight``
+    airport : Airport or str
+    units : {"ft_kt", "si"}, optional
+        The units of the altitude, speed and vertical-rate columns; default by convention
+        (``"ft_kt"`` for the OpenSky / traffic names, ``"si"`` for state vectors).
+    altitude : {"baro", "geo"}
+        Barometric (default; ``altitude`` / ``baroaltitude``) or geometric (``geoaltitude``).
+    check : bool
+        Refuse columns that look like other units (:func:`check_units`; the message names
+        ``units=``).
+    validate : bool
+        Run :func:`validate_reports` (keyword arguments passed on).
+
+    Raises
+    ------
+    DataValidationError
+        Missing columns, an unknown ``units`` or ``altitude``, or columns that fail the units check.
+    """
+    ap = load_airport(airport) if isinstance(airport, str) else airport
+    src, convention = _opensky_frame(path_or_df)
+    units = units or ("ft_kt" if convention == "opensky" else "si")
+    if units not in UNITS:
+        raise DataValidationError(f"units must be one of {UNITS}, got {units!r}")
+    if altitude not in ("baro", "geo"):
+        raise DataValidationError(f"altitude must be 'baro' or 'geo', got {altitude!r}")
+    n_stale = 0
+    if convention == "state_vectors" and "lastposupdate" in src.columns:
+        age = _posix_seconds(src["time"]) - _column(src, "lastposupdate")
+        stale = age > 5.0
+        n_stale = int(stale.sum())
+        src = src.loc[~stale]
+    v = _opensky_si(src, convention, units, altitude)
+    icao = src["icao24"].astype(str).str.strip().str.lower().to_numpy(object)
+    icao[src["icao24"].isna().to_numpy()] = None
+    extra = {} if v["v_up"] is None else {"v_up_mps": v["v_up"]}
     for c in ("callsign", "onground"):
         if c in src.columns:
-            out[c] = src[c].to_numpy()
-    out.attrs.update({"airport": ap.name, "source": "opensky"})
+            extra[c] = src[c].to_numpy()
+    out = reports_from_geodetic(icao, v["t"], v["lat"], v["lon"], v["alt"], v["speed"], v["track"], ap, extra)
+    if check:
+        _check_table_units(out, v["speed"], ap, units)
+    out.attrs.update({"airport": ap.name, "source": "opensky" if convention == "opensky" else "opensky_state_vectors",
+                      "units": units, "stale_positions": n_stale})
     if validate:
         kw = {"airport": ap, **validate_kwargs}
         out, _ = validate_reports(out, **kw)
     return out
+
+
+def _check_table_units(out: pd.DataFrame, speed: np.ndarray, ap: Airport, units: str) -> None:
+    """:func:`check_units` on a reports table (rows grouped by aircraft, then time)."""
+    order = np.lexsort((out["t"].to_numpy(float), pd.factorize(out["flight_id"])[0]))
+    ground = out["onground"].fillna(False).to_numpy(bool) if "onground" in out.columns else np.zeros(len(out), bool)
+    fid = out["flight_id"].to_numpy(object)[order]
+    airborne = ~ground[order]
+    same = np.r_[False, fid[1:] == fid[:-1]]
+    airborne = airborne & (same | np.r_[same[1:], False])  # a row with a neighbour of its flight
+    check_units(out["t"].to_numpy(float)[order], out["east_m"].to_numpy(float)[order],
+                out["north_m"].to_numpy(float)[order], out["alt_m"].to_numpy(float)[order] + ap.elevation_m,
+                speed[order], airborne, ap, units)
 
 
 # --------------------------------------------------------------------------------------------

@@ -23,6 +23,8 @@ import pymap3d
 
 __all__ = [
     "time_seconds",
+    "utc_iso",
+    "utc_seconds",
     "FT",
     "KT",
     "FPM",
@@ -205,3 +207,31 @@ def time_seconds(t) -> np.ndarray:
     if np.issubdtype(a.dtype, np.datetime64):
         return (a - np.datetime64(0, "s")) / np.timedelta64(1, "s")
     return a.astype(float)
+
+
+def utc_iso(t) -> list[str]:
+    """POSIX seconds → UTC ISO 8601 strings with milliseconds, e.g. ``"2026-12-20T04:51:33.250Z"``.
+
+    Parameters
+    ----------
+    t : float or array_like, s since 1970-01-01 UTC
+
+    Returns
+    -------
+    list of str (one per element; a scalar gives a list of one)
+    """
+    ms = np.round(np.atleast_1d(np.asarray(t, dtype=float)) * 1000.0).astype("int64")
+    text = np.datetime_as_string(ms.astype("datetime64[ms]"), unit="ms")
+    return [s + "Z" for s in text.tolist()]
+
+
+def utc_seconds(text) -> np.ndarray:
+    """UTC ISO 8601 strings (``Z`` or ``+00:00`` suffix, or none: read as UTC) → POSIX seconds.
+
+    Inverse of :func:`utc_iso`; another offset is converted to UTC. Raises ``ValueError`` for text
+    that is no time.
+    """
+    import pandas as pd
+
+    ts = pd.to_datetime(pd.Series(np.atleast_1d(np.asarray(text, dtype=object))), utc=True, format="ISO8601")
+    return time_seconds(ts)

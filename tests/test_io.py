@@ -306,7 +306,7 @@ def test_validation_summary_is_logged_at_debug(caplog):
 # ---------------------------------------------------------------- OpenSky reader
 
 def _opensky(ap, n=30):
-    east = np.linspace(-3000.0, 3000.0, n)
+    east = -3000.0 + 100.0 * KT * np.arange(n)  # 100 kt east, as the ground speed and track say
     north = np.full(n, 1000.0)
     lat, lon, _ = ap.frame.to_geodetic(east, north)
     return pd.DataFrame({
