@@ -48,7 +48,7 @@ import pandas as pd
 from hier_intent.cli import fail
 from hier_intent.jsonio import write_json
 from hier_intent.model import TCPKind
-from hier_intent.parallel import map_tasks
+from hier_intent.parallel import SCHEDULER_HELP, map_tasks, scheduler
 
 __all__ = ["register", "SIZES", "reproduce", "evaluate", "navigation_metrics",
            "DEFAULT_SEED", "SIM_CHUNK", "learner_settings", "complying_reports"]
@@ -610,9 +610,10 @@ def _cmd_reproduce(args) -> str:
 
     check_output(args.out, kind="dir", overwrite=args.overwrite)  # issue #17
     t0 = time.perf_counter()
-    m = reproduce(args.out, size=args.size, seed=args.seed, n_jobs=args.n_jobs, cache=args.cache,
-                  progress=not args.quiet, command="hier-intent " + " ".join(sys.argv[1:]), stride=args.stride,
-                  preset=args.preset, traffic=args.traffic)
+    with scheduler(args.scheduler, args.n_jobs):  # every parallel step on it (docs/scale.md)
+        m = reproduce(args.out, size=args.size, seed=args.seed, n_jobs=args.n_jobs, cache=args.cache,
+                      progress=not args.quiet, command="hier-intent " + " ".join(sys.argv[1:]), stride=args.stride,
+                      preset=args.preset, traffic=args.traffic)
     dt = time.perf_counter() - t0
     return (f"reproduced the thesis experiments ({args.size}, seed {args.seed}, preset {args.preset}, traffic "
             f"{args.traffic}) in "
@@ -628,8 +629,9 @@ def _cmd_evaluate(args) -> str:
         check_output(args.figures, kind="dir", inputs=[args.model, args.data], overwrite=args.overwrite,
                      flag="--figures")
     t0 = time.perf_counter()
-    m = evaluate(args.model, args.data, args.json, args.figures, n_jobs=args.n_jobs, stride=args.stride,
-                 p_cl_min=args.p_cl_min, tau_cl=args.tau_cl, progress=not args.quiet)
+    with scheduler(args.scheduler, args.n_jobs):
+        m = evaluate(args.model, args.data, args.json, args.figures, n_jobs=args.n_jobs, stride=args.stride,
+                     p_cl_min=args.p_cl_min, tau_cl=args.tau_cl, progress=not args.quiet)
     dt = time.perf_counter() - t0
     fig = f", {len(m.get('figures', []))} figures → {args.figures}" if args.figures else ""
     return f"evaluated {args.model} on {args.data} in {dt:.0f} s → {args.json}{fig}\n{_summary(m)}"
@@ -655,6 +657,7 @@ def register(subparsers) -> None:
                         "look-ahead) or windy (the earlier default: Weibull wind, two landing directions)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
+    p.add_argument("--scheduler", default="local", help=SCHEDULER_HELP)
     p.set_defaults(func=_cmd_reproduce)
 
     e = subparsers.add_parser("evaluate", help="score classification and prediction against a simulated directory")
@@ -668,5 +671,6 @@ def register(subparsers) -> None:
     e.add_argument("--n-jobs", type=int, default=None, help="worker processes (default: every available core)")
     e.add_argument("--quiet", action="store_true", help="no progress output")
     e.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
+    e.add_argument("--scheduler", default="local", help=SCHEDULER_HELP)
     e.set_defaults(func=_cmd_evaluate)
 
