@@ -455,8 +455,8 @@ def read_trace_json(paths: PathArg | Sequence[PathArg], airport: Airport | str, 
 class ModeSDecoder:
     """DF17/18 extended squitters → :class:`Observation` with ``pyModeS`` (one message at a time).
 
-    Positions are resolved against the airport's reference point (``reference=`` airborne,
-    ``surface_ref=`` surface; module docstring). Messages with a bad CRC, other downlink
+    Positions are resolved against the airport's reference point, or ``reference`` (lat, lon deg)
+    when given (pyModeS ``reference=`` airborne, ``surface_ref=`` surface; module docstring). Messages with a bad CRC, other downlink
     formats and type codes that carry none of position, altitude, velocity or callsign give None.
 
     Attributes
@@ -465,12 +465,16 @@ class ModeSDecoder:
         ``messages``, ``crc_fail``, ``not_adsb``, ``undecodable``, ``used``.
     """
 
-    def __init__(self, airport: Airport | str):
+    def __init__(self, airport: Airport | str | None, reference: tuple[float, float] | None = None):
         import pyModeS
 
-        ap = load_airport(airport) if isinstance(airport, str) else airport
-        lat, lon, _ = ap.frame.to_geodetic(0.0, 0.0)
-        self._ref = (float(lat), float(lon))
+        if reference is None:
+            if airport is None:
+                raise ValueError("ModeSDecoder needs an airport or a reference (lat, lon)")
+            ap = load_airport(airport) if isinstance(airport, str) else airport
+            lat, lon, _ = ap.frame.to_geodetic(0.0, 0.0)
+            reference = (float(lat), float(lon))
+        self._ref = (float(reference[0]), float(reference[1]))
         self._decode = pyModeS.decode
         self.counts: Counter = Counter()
 
