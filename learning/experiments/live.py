@@ -411,6 +411,7 @@ class WatchService:
         self.parser: Any = _SbsParser(utc_offset_s) if kind == "sbs" else _RawParser(kind, self.airport, beast_epoch)
         self.evict_s, self.backoff_s, self.backoff_max_s = evict_s, backoff_s, backoff_max_s
         self.record_latency = record_latency
+        self.chunk_bytes = 1 << 16  # bytes per read of a file:// source
         self.stats = WatchStats()
         self._stop = threading.Event()
         self._names = np.array(tracker.ma.names + ("",), dtype=object)
@@ -508,7 +509,7 @@ class WatchService:
     def _run_file(self) -> None:
         with open(self.target, "rb") as f:
             while not self._stop.is_set():
-                data = f.read(1 << 16)
+                data = f.read(self.chunk_bytes)
                 if not data:
                     break
                 self.stats.bytes += len(data)
