@@ -349,7 +349,7 @@ def _dask_executor(spec: SchedulerSpec) -> DaskExecutor:
                          "pip install 'hier-intent[dask]'") from e
     if spec.kind == "cluster":
         cluster = LocalCluster(n_workers=int(spec.workers or 1), threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=":0")
         return DaskExecutor(Client(cluster), cluster)
     try:
         client = Client(spec.address, timeout=10)
