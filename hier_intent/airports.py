@@ -22,8 +22,8 @@ import numpy as np
 
 from .units import FT, NM, DEG, LocalFrame, heading_from_velocity, wrap_pi
 
-__all__ = ["RunwayEnd", "Runway", "Airport", "GoalState", "load_airport", "airport_names",
-           "AIRPORTS_FORMAT", "AIRPORTS_VERSION"]
+__all__ = ["RunwayEnd", "Runway", "Airport", "GoalState", "load_airport", "register_airport",
+           "airport_names", "AIRPORTS_FORMAT", "AIRPORTS_VERSION"]
 
 AIRPORTS_FORMAT = "hier-intent-airports"
 AIRPORTS_VERSION = 1
@@ -245,6 +245,42 @@ def _end_xy(end: dict, frame: LocalFrame) -> np.ndarray:
         return np.array([end["east_m"], end["north_m"]], dtype=float)
     e, n, _ = frame.to_enu(end["lat_deg"], end["lon_deg"], frame.h0_m)
     return np.array([float(e), float(n)])
+
+
+def register_airport(name: str, entry: dict) -> Airport:
+    """Add an airport for this session, from an entry in the format of ``data/airports.json``.
+
+    Every function that takes an airport name (the tracker, the learner, the plots) then knows it.
+    The entry is checked by loading it; the data file itself is not changed.
+
+    Parameters
+    ----------
+    name : str
+        A name not yet in the data file.
+    entry : dict
+        ``reference`` (``lat_deg``, ``lon_deg``, ``elevation_ft``), ``pattern_altitude_agl_ft``,
+        ``pattern_offset_nm``, ``airspace`` (``radius_nm``, ``ceiling_ft``) and ``runways`` (each with
+        ``name`` and two ``ends``: ``name``, ``east_m`` / ``north_m`` or ``lat_deg`` / ``lon_deg``,
+        ``pattern_side`` ``"left"`` or ``"right"``), as the airports of the data file.
+
+    Returns
+    -------
+    Airport
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is already known or the entry is incomplete.
+    """
+    airports = _load_raw()["airports"]
+    if name in airports:
+        raise ValueError(f"airport {name!r} is already known; choose another name")
+    airports[name] = entry
+    try:
+        return load_airport(name)
+    except (KeyError, TypeError, ValueError) as e:
+        del airports[name]
+        raise ValueError(f"airport {name!r}: incomplete or invalid entry ({type(e).__name__}: {e})") from None
 
 
 @lru_cache(maxsize=None)
