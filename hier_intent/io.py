@@ -3,17 +3,17 @@
 Canonical reports table (docs/interfaces.md "Data"), one row per ADS-B report, SI units, ENU about
 the airport reference point:
 
-========== ============================================================================
-column     meaning
-========== ============================================================================
-flight_id  str
-t          float seconds (or a timezone-aware UTC timestamp; :class:`Track` holds POSIX s)
-east_m     m, reported east position
-north_m    m, reported north position
-alt_m      m above the field, reported (quantized) barometric altitude
-v_east_mps m/s, reported ground velocity east (NaN for position-only sources)
+=========== ============================================================================
+column      meaning
+=========== ============================================================================
+flight_id   str
+t           float seconds (or a timezone-aware UTC timestamp; :class:`Track` holds POSIX s)
+east_m      m, reported east position
+north_m     m, reported north position
+alt_m       m above the field, reported (quantized) barometric altitude
+v_east_mps  m/s, reported ground velocity east (NaN for position-only sources)
 v_north_mps m/s, reported ground velocity north (NaN for position-only sources)
-========== ============================================================================
+=========== ============================================================================
 
 Other columns (e.g. ``wind_east_mps``, ``wind_north_mps``) are kept as extras. Parquet files
 carry the airport name (and other small metadata) under the schema-metadata key
