@@ -46,13 +46,16 @@ KEYS = {
     "dbn_exact": [("tiny_max_abs_exact_vs_enumeration",), ("tiny_max_abs_exact_vs_brute_force",),
                   ("model_max_abs_exact_vs_enumeration",), ("exact_one_flight_us_per_event",),
                   ("simulated_operations", "mean_p_complying"), ("sampled_complying", "mean_p_complying")],
+    "live_latency": [(k, q, n) for k in ("latency_ms", "decode_only_latency_ms") for q in ("p50", "p99")
+                     for n in ("1", "100", "1000")] + [("reports_per_update",), ("target_p99_ms",)],
 }
 
 #: Peers a script compares with (not installed: the script cannot run; ``pip install -e '.[bench]'``).
 NEEDS = {"imm_throughput": ("filterpy",), "baum_welch": ("hmmlearn",)}
 
 #: Scripts that must exist (a renamed or deleted one would otherwise drop out of the glob silently).
-EXPECTED = ("mode_detection", "imm_throughput", "baum_welch", "intent_throughput", "mcp_smoothing", "dbn_exact")
+EXPECTED = ("mode_detection", "imm_throughput", "baum_welch", "intent_throughput", "mcp_smoothing", "dbn_exact",
+            "live_latency")
 
 
 def smallest_size(script: Path) -> str:

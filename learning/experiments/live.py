@@ -43,11 +43,13 @@ from hier_intent.units import m_to_ft, mps_to_fpm, mps_to_kt, rad_to_deg, headin
     utc_seconds
 
 __all__ = ["register", "feed_schedule", "FeedServer", "WatchService", "WatchStats", "parse_source",
-           "icao_for", "replay_times"]
+           "icao_for", "replay_times", "LIVE_LOOKAHEAD"]
 
 log = logging.getLogger(__name__)
 
 FORMATS = ("sbs", "beast")
+#: ``watch``'s look-ahead times (s): every 30 s to 300 s (the batch commands' default is every 10 s).
+LIVE_LOOKAHEAD = "30:300:30"
 
 
 # ============================================================================ replay
@@ -359,7 +361,8 @@ class WatchStats:
     """Counts of one :meth:`WatchService.run` (``assembly``: :attr:`ReportAssembler.counts`).
 
     ``latency_s``: per written line, wall time from reading the bytes of its position message
-    to the line written and flushed (s; recorded with ``record_latency``)."""
+    to the line written and flushed (s; recorded with ``record_latency``); ``latency_t`` the
+    report time of each (POSIX s)."""
 
     lines: int = 0
     updates: int = 0
@@ -369,6 +372,7 @@ class WatchStats:
     bytes: int = 0
     aircraft: set = field(default_factory=set)
     latency_s: list = field(default_factory=list)
+    latency_t: list = field(default_factory=list)
     seconds: float = 0.0
 
 
@@ -465,10 +469,15 @@ class WatchService:
         self.stats.lines += len(recs)
         self.stats.aircraft.update(r[1] for r in released)
         if self.record_latency:
-            self.out.flush()
-            done = time.perf_counter()
-            rcv = {r[0]: r[11] for r in released}
-            self.stats.latency_s.extend(done - rcv[rec["flight_id"]] for rec in recs)
+            self.note_latency(released, [rec["flight_id"] for rec in recs])
+
+    def note_latency(self, released: list[tuple], written: list[str]) -> None:
+        """Flush, then record the latency of the lines just written (flight ids ``written``)."""
+        self.out.flush()
+        done = time.perf_counter()
+        rcv = {r[0]: (r[11], r[2]) for r in released}
+        self.stats.latency_s.extend(done - rcv[f][0] for f in written)
+        self.stats.latency_t.extend(rcv[f][1] for f in written)
 
     def _forget(self, fids: list[str]) -> None:
         known = set(self.tracker.flight_ids)
@@ -636,7 +645,7 @@ def _cmd_watch(args) -> str:
     if recorded_estimator(model) is None:
         log.warning("the model records no estimator: watch uses the thesis's (learn the model with this version)")
     over = {k: v for k, v in (("lookahead_s", args.lookahead), ("p_min", args.p_min), ("horizon_s", args.horizon))
-            if v is not None}
+            if v is not None}  # --lookahead defaults to LIVE_LOOKAHEAD
     tracker = IntentTracker(model, **over)
     epoch = None if args.beast_epoch is None else float(utc_seconds(args.beast_epoch)[0])
     out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -674,7 +683,8 @@ def register(subparsers) -> None:
     w.add_argument("--max-seconds", type=float, default=None, help="stop after this many wall seconds")
     w.add_argument("--p-min", type=float, default=None, help="path probability threshold (default: the model's settings)")
     w.add_argument("--horizon", type=float, default=None, help="path search horizon, s (default: the model's settings)")
-    w.add_argument("--lookahead", default=None, help="look-ahead times, s ('start:stop:step' or 'a,b,c')")
+    w.add_argument("--lookahead", default=LIVE_LOOKAHEAD,
+                   help=f"look-ahead times, s ('start:stop:step' or 'a,b,c'; default {LIVE_LOOKAHEAD})")
     w.add_argument("--reorder-s", type=float, default=0.0,
                    help="hold reports this long (feed time) to restore their order (default 0)")
     w.add_argument("--evict-s", type=float, default=60.0, help="forget aircraft silent this long (default 60 s)")
