@@ -421,7 +421,6 @@ class WatchService:
         self._names = np.array(tracker.ma.names + ("",), dtype=object)
         self._goals = [tracker.ma.names[g] for g in tracker.ma.goals]
         self._current: dict[str, str] = {}  # icao24 → flight id in the tracker
-        self._last: dict[str, float] = {}  # flight id → time of its last report
 
     def _content_kind(self) -> str:
         head = Path(self.target).read_bytes()[:64]
@@ -455,7 +454,6 @@ class WatchService:
             if old is not None and old != fid:  # a new track of the aircraft: forget the old one
                 self._forget([old])
             self._current[icao] = fid
-            self._last[fid] = r[2]
         rep = report_columns(released, self.airport)
         fids = rep["flight_id"].tolist()
         out = self.tracker.update(fids, rep["t"], rep["east_m"], rep["north_m"], rep["alt_m"], rep["v_east_mps"],
@@ -480,24 +478,24 @@ class WatchService:
         self.stats.latency_t.extend(rcv[f][1] for f in written)
 
     def _forget(self, fids: list[str]) -> None:
+        """Remove the earlier track of an aircraft that started a new one."""
         known = set(self.tracker.flight_ids)
         gone = [f for f in fids if f in known]
         if gone:
             self.tracker.remove(gone)
-        for f in fids:
-            self._last.pop(f, None)
         self.stats.evicted += len(gone)
 
     def evict(self) -> None:
-        """Forget aircraft silent for more than ``evict_s`` of feed time."""
-        clock = self.assembler.clock
-        old = [f for f, t in self._last.items() if clock - t > self.evict_s]
-        if old:
-            self._forget(old)
-            for f in old:
-                icao = f.split("#", 1)[0]
-                if self._current.get(icao) == f:
-                    del self._current[icao]
+        """Forget aircraft silent for more than ``evict_s`` of feed time
+        (:meth:`IntentTracker.evict_stale` at the assembler's clock)."""
+        if not math.isfinite(self.assembler.clock):
+            return
+        gone = self.tracker.evict_stale(self.assembler.clock, self.evict_s)
+        for f in gone:
+            icao = f.split("#", 1)[0]
+            if self._current.get(icao) == f:
+                del self._current[icao]
+        self.stats.evicted += len(gone)
 
     # ------------------------------------------------------------------ loop
     def run(self, max_seconds: float | None = None) -> WatchStats:
@@ -552,7 +550,7 @@ class WatchService:
             ready, _, _ = select.select([sock], [], [], 0.05)
             if ready:
                 try:
-                    data = sock.recv(1 << 16)
+                    data = sock.recv(1 << 14)  # ~170 SBS lines: bounds the work between checks of stop()
                 except (BlockingIOError, InterruptedError):
                     continue
                 except OSError:
