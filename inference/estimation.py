@@ -499,6 +499,24 @@ class SlotPool:
         return np.asarray(freed, dtype=np.intp)
 
 
+def _same_dt_groups(rows: np.ndarray, dt: np.ndarray) -> list:
+    """The stepping rows split so that the rows at the batch's most common dt step together.
+
+    One dt for the whole call takes the cached scalar-dt matrices (:meth:`FleetEstimator._mats`),
+    several take the per-aircraft (B,) path, and the two round differently (≈ 1e-13). Stepping the
+    rows at the common dt (1 s for ADS-B) apart from the others keeps each aircraft's result the
+    same whatever other aircraft its call holds (e.g. one with a gap or a clock fault).
+    """
+    if not len(rows):
+        return []
+    d = dt[rows]
+    if np.all(d == d[0]):
+        return [rows]
+    vals, counts = np.unique(d, return_counts=True)
+    common = d == vals[np.argmax(counts)]
+    return [rows[common], rows[~common]]
+
+
 class FleetEstimator:
     """Streaming IMM + CUSUM estimator of a fleet of aircraft (batched arrays, one slot per aircraft).
 
@@ -815,8 +833,8 @@ class FleetEstimator:
                                     status)
         mcps: list = []
         am_changed = (np.zeros(B, bool), np.zeros(B, bool))
-        if len(step_rows):
-            mcps = self._step(step_rows, slots, t, dt, e, n, z, ve, vn, status, ids, am_changed)
+        for rows in _same_dt_groups(step_rows, dt):  # issue #17: an aircraft's step never depends on the batch
+            mcps += self._step(rows, slots, t, dt, e, n, z, ve, vn, status, ids, am_changed)
         if normal is not None:
             do_init = (status == ReportStatus.INITIALISED) | (status == ReportStatus.REINIT_GAP) | \
                 (status == ReportStatus.REINIT_JUMP)
