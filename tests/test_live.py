@@ -240,3 +240,23 @@ def test_cli_watch_refuses_an_existing_output(model, tmp_path, capsys):
     assert main(args) == 2 and "--overwrite" in capsys.readouterr().err
     assert (tmp_path / "w.jsonl").read_text() == "earlier\n"
     assert main(args[:-2] + ["--max-seconds", "-1", "--overwrite"]) == 2
+
+
+def test_replay_loop_serves_later_times_each_pass():
+    r = pd.DataFrame({"flight_id": "x", "icao24": "abc123", "t": [0.0, 1.0, 2.0], "east_m": [0.0, 50.0, 100.0],
+                      "north_m": 0.0, "alt_m": 300.0, "v_east_mps": np.nan, "v_north_mps": np.nan})
+    for fmt in ("sbs", "beast"):
+        server = FeedServer(feed_schedule(r, AP, fmt, START), 0, speed=200.0, loop=True, wait_for_client=True).start()
+        out = io.StringIO()
+        svc = WatchService(IntentTracker(faa_pattern_model("KBTP"), search=False), AP,
+                           f"{fmt}://127.0.0.1:{server.port}", out, beast_epoch=START)
+        th = threading.Thread(target=svc.run, kwargs={"max_seconds": 30.0}, daemon=True)
+        th.start()
+        while svc.assembler.counts["reports"] < 9 and th.is_alive():
+            time.sleep(0.02)
+        svc.stop()
+        th.join(10.0)
+        server.stop()
+        t = [json.loads(ln)["t"] - START for ln in out.getvalue().splitlines()]
+        assert t[:9] == [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0], fmt  # span 2 s + 1 s per pass
+        assert svc.assembler.counts["late"] == 0

@@ -229,7 +229,8 @@ class FeedServer:
             t = self.schedule[i][0] + shift
             lines = data.decode().splitlines(keepends=True)
             return b"".join(_sbs_at(ln, t).encode() for ln in lines)
-        return data  # Beast: the 48-bit counter keeps counting through the loop's pass
+        frames, _ = beast_frames(data)  # Beast: the MLAT counter counts on through the pass
+        return b"".join(beast_frame(pl.hex(), ticks + int(round(shift * BEAST_HZ))) for _, ticks, pl in frames)
 
     def pause(self) -> None:
         """Drop the feed: close the listener and every connection (messages due meanwhile are lost)."""
