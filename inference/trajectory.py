@@ -65,8 +65,12 @@ from .baselines import NO_INTENT_WINDOW_S
 from .matching import Kinematics, ModelArrays
 from .search import PathSet
 
+#: Key of the learned transition shapes in a model's learner record
+#: (:mod:`hier_intent.learning.transition_shapes` writes it).
+SHAPES_KEY = "transition_shapes"
+
 __all__ = ["TrajectoryParams", "PathTrajectories", "build_trajectories", "TrajectorySet", "combine_paths",
-           "turn_to"]
+           "turn_to", "turn_limits", "SHAPES_KEY"]
 
 TWO_PI = 2.0 * np.pi
 
@@ -127,6 +131,13 @@ class TrajectoryParams:
     exit_cos : float
         "Moving away": radial speed ≥ ``exit_cos`` · V (0.7, within ≈ 45° of the outward
         radial) [choose].
+    loop_limit_deg : float or None, °
+        Models carrying learned transition shapes (``model.learner["transition_shapes"]``,
+        :mod:`hier_intent.learning.transition_shapes`): a leg s_{i−1} → s_i whose turn exceeds
+        max(this, the largest heading change training flights flew on that transition) is skipped
+        like an infeasible one — a path turns more than this within one leg only where training
+        flights did (issue 22) [choose, 300°; None: off]. The first leg's limit is the largest over
+        the transitions into s_1. No effect on a model without shapes.
     fly_exit_states : bool
         Learned exit states (:attr:`hier_intent.navigation.NavigationModel.exit_states`, where
         training flights left the region): False — a path is flown up to its first exit state,
@@ -148,6 +159,7 @@ class TrajectoryParams:
     exit_radius_m: float | None = 2500.0
     exit_cos: float = 0.7
     fly_exit_states: bool = False
+    loop_limit_deg: float | None = 300.0
 
     def __post_init__(self):
         if not (0 < self.standard_rate <= self.max_turn_rate):
@@ -165,6 +177,8 @@ class TrajectoryParams:
             raise ValueError(f"residual_window_s must be ≥ 0 or None, got {self.residual_window_s}")
         if not self.rollout_decel > 0:
             raise ValueError(f"rollout_decel must be > 0, got {self.rollout_decel}")
+        if self.loop_limit_deg is not None and not self.loop_limit_deg > 0:
+            raise ValueError(f"loop_limit_deg must be > 0 or None, got {self.loop_limit_deg}")
 
     def speed(self, v):
         """The prediction speed max(V, min_speed)."""
@@ -489,10 +503,27 @@ def _startup(ma: ModelArrays, paths: PathSet, kin: Kinematics, V, params: Trajec
     return _Start(A, psi, t, f, length, length < paths.length, toward, aligned, cur_rate)
 
 
+def turn_limits(ma: ModelArrays, params: TrajectoryParams) -> tuple[np.ndarray, np.ndarray] | None:
+    """Largest turn (rad) allowed on each leg from learned transition shapes (``loop_limit_deg``):
+    (S, S) for a leg a → b and (S,) for a first leg into b; None when the model carries no shapes
+    or the limit is off."""
+    rec = ma.model.learner.get(SHAPES_KEY) if isinstance(getattr(ma.model, "learner", None), dict) else None
+    if rec is None or params.loop_limit_deg is None:
+        return None
+    S = ma.P.shape[0]
+    lim = np.full((S, S), float(params.loop_limit_deg))
+    for key, v in rec.get("transitions", {}).items():
+        a, b = (int(x) for x in key.split(">"))
+        if a < S and b < S:
+            lim[a, b] = max(lim[a, b], float(v["max_abs_turn_deg"]))
+    return np.radians(lim), np.radians(lim.max(axis=0))
+
+
 def _fly_legs(ma: ModelArrays, paths: PathSet, x0, V, params: TrajectoryParams, traj: PathTrajectories, st: _Start):
     """One leg per state (eqs. 5.39–5.51), written into ``traj``; returns the end (t, A, ψ) of each path."""
     A, psi, t = st.A.copy(), st.psi.copy(), st.t.copy()
     t_start = st.t
+    limits = turn_limits(ma, params)
     for i in range(paths.states.shape[1]):
         k = i + 1
         traj.t0[:, k] = t
@@ -514,6 +545,9 @@ def _fly_legs(ma: ModelArrays, paths: PathSet, x0, V, params: TrajectoryParams, 
         om = np.where(first & st.toward[L], st.cur_rate[L], params.standard_rate)
         leg = turn_to(AL, psiL, Bxy, om, VL, params.max_turn_rate)
         ok = leg["feasible"]
+        if limits is not None:  # no loop that training flights did not fly on this transition
+            cap = limits[1][paths.states[L, i]] if i == 0 else limits[0][paths.states[L, i - 1], paths.states[L, i]]
+            ok = ok & (leg["omega"] * leg["tau_a"] <= cap)
         traj.skipped[L, i] = ~ok
         traj.sigma[L, k] = np.where(ok, leg["sigma"], 0.0)
         traj.omega[L, k] = np.where(ok, leg["omega"], params.standard_rate)

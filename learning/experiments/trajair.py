@@ -33,16 +33,18 @@ This module is the pipeline and the command; the pieces live beside it:
 from __future__ import annotations
 
 import logging
+import os
 import time
 from pathlib import Path
 
 import numpy as np
 
 from hier_intent.jsonio import write_json, write_text_atomic
+from hier_intent.parallel import SCHEDULER_HELP, scheduler
 
 from .trajair_labels import (noise_by_axis, read_split, runway_configuration, runway_in_use, runway_wind_accuracy,
                              track_labels)
-from .trajair_protocol import FIT_STRIDE_S, fit_protocol_weights, trajairnet_protocol
+from .trajair_protocol import FIT_STRIDE_S, protocol_training, trajairnet_protocol
 from .trajair_report import protocol_figures, report_markdown, targets
 
 __all__ = ["register", "run_trajair"]
@@ -66,7 +68,7 @@ def _combine_protocol(parts: list[dict]) -> dict:
 
 
 def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, seed, n_clusters, jobs, progress,
-                 t_start, fit_stride=FIT_STRIDE_S, headline="most_probable_distinct") -> dict:
+                 t_start, fit_stride=FIT_STRIDE_S, headline="most_probable_distinct", shapes=True) -> dict:
     """Navigation models learned per runway configuration; test flights use the model of the
     configuration predicted from their wind (issue 7, item 5), and the FAA-pattern candidates of
     that runway only; path-set weights fitted on the configuration's training windows."""
@@ -94,7 +96,7 @@ def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, 
             out["models"][rw] = {"skipped": str(e), "train_flights": int(len(ids_tr)), "test_flights": int(len(ids_te))}
             log.info("conditioned model %s skipped: %s", rw, e)
             continue
-        mdl = learner.model_
+        mdl = with_shapes(learner.model_, tr) if shapes else learner.model_
         out["models"][rw] = {"n_states": int(learner.metrics()["n_states"]), "train_flights": int(len(ids_tr))}
         te_s = te[te["flight_id"].isin(labels.index[labels["operation"] != "ground"])]
         if len(te_s):
@@ -103,9 +105,10 @@ def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, 
                                     unlearned=faa_pattern_model("KBTP"), settings=settings, config=cfg,
                                     n_jobs=jobs, progress=progress))
         faa = faa_pattern_model(airport, runway=rw)
-        sw = _fit_weights(mdl, faa, tr, cfg, fit_stride, ch, jobs)
+        pt = _fit_weights(mdl, faa, tr, cfg, fit_stride, ch, jobs)
         tp, _ = trajairnet_protocol(mdl, te, cfg, stride=stride, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"],
-                                    faa_model=faa, source_weights=sw, streaming=False, n_jobs=jobs, headline=headline)
+                                    faa_model=faa, source_weights=pt.weights if pt is not None else None,
+                                    streaming=False, n_jobs=jobs, headline=headline)
         parts.append(tp["trajair_protocol"])
         out["models"][rw]["protocol"] = {k: v for k, v in tp["trajair_protocol"].items() if k != "per_lookahead_km"}
         log.info("conditioned model %s: %d states, %d windows (%.0f s)", rw, out["models"][rw]["n_states"],
@@ -116,11 +119,12 @@ def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, 
 
 
 def _fit_weights(model, faa, train, cfg, fit_stride, ch, n_jobs=1):
-    """Path-set weights on the training windows; None (most-probable set only) when the training
+    """Path-set weights on the training windows, with the training pool
+    (:func:`.trajair_protocol.protocol_training`); None (most-probable set only) when the training
     split has no 131-s window (logged)."""
     try:
-        return fit_protocol_weights(model, faa, train, cfg, stride=fit_stride, p_cl_min=ch["p_cl_min"],
-                                    tau_cl=ch["tau_cl_s"], n_jobs=n_jobs)
+        return protocol_training(model, faa, train, cfg, stride=fit_stride, p_cl_min=ch["p_cl_min"],
+                                 tau_cl=ch["tau_cl_s"], n_jobs=n_jobs)
     except ValueError as e:
         log.info("path-set weights not fitted (%s): most-probable path set only", e)
         return None
@@ -128,13 +132,14 @@ def _fit_weights(model, faa, train, cfg, fit_stride, ch, n_jobs=1):
 
 def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None, seed: int = 0, n_clusters="thesis",
                 conditioned: bool = True, fit_stride: int = FIT_STRIDE_S, progress: bool = False,
-                headline: str = "most_probable_distinct") -> dict:
+                headline: str = "most_probable_distinct", shapes: bool = True) -> dict:
     """The whole ``hier-intent trajair`` run (module docstring); returns the metrics dict.
 
     Writes ``out/model.json``, ``out/metrics.json`` (strict JSON, NaN → null), ``out/report.md``
     and ``out/figures/*.png``. ``headline``: the path set behind ``minADE5_km``
-    (:func:`hier_intent.learning.experiments.trajair_protocol.trajairnet_protocol`). Progress is
-    logged (``logging.getLogger(__name__)``).
+    (:func:`hier_intent.learning.experiments.trajair_protocol.trajairnet_protocol`); ``shapes``:
+    the learned models carry their transition shapes (:func:`with_shapes`; False: as learned,
+    without). Progress is logged (``logging.getLogger(__name__)``).
     """
     from hier_intent.airports import load_airport
     from hier_intent.faa_pattern import faa_pattern_model
@@ -156,7 +161,7 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     # 1. noise and model
     cfg = estimator_config_for(train)
     m["noise"] = _noise(train, cfg)
-    model, m["navigation_model"] = _learn(train, airport, data, seed, n_clusters, jobs, progress)
+    model, m["navigation_model"] = _learn(train, airport, data, seed, n_clusters, jobs, progress, shapes)
     model.save(out / "model.json")
     log.info("model: %d states (%.0f s)", m["navigation_model"]["n_states"], time.perf_counter() - t_start)
     # 2. runway from wind
@@ -181,11 +186,13 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     m["prediction"], m["informed"] = _prediction(model, test_s, labels, ch, cfg, settings, jobs, progress)
     log.info("prediction done (%.0f s)", time.perf_counter() - t_start)
     # 3. protocol
+    clock = _Clock()
     faa = faa_pattern_model(airport)
-    sw = _fit_weights(model, faa, train, cfg, fit_stride, ch, jobs)
+    pt = _fit_weights(model, faa, train, cfg, fit_stride, ch, jobs)
     tp, raw = trajairnet_protocol(model, test, cfg, stride=stride, p_cl_min=ch["p_cl_min"], tau_cl=ch["tau_cl_s"],
-                                  faa_model=faa, source_weights=sw, labels=labels, n_jobs=jobs, headline=headline)
+                                  faa_model=faa, training=pt, labels=labels, n_jobs=jobs, headline=headline)
     m.update(tp)
+    protocol_time = clock.read()
     tp0 = m["trajair_protocol"]
     log.info("protocol: %d windows, minADE5 %.3f km (%s; coverage %.3f) (%.0f s)", tp0["n_windows"],
              tp0["minADE5_km"], tp0["path_set"], tp0.get("coverage_minADE5_km", float("nan")),
@@ -193,14 +200,32 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     # issue item 5: runway-configuration prior from the wind → one navigation model per configuration
     if conditioned:
         m["runway_conditioned"] = _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, seed,
-                                               n_clusters, jobs, progress, t_start, fit_stride, headline)
+                                               n_clusters, jobs, progress, t_start, fit_stride, headline, shapes)
     # 6. outputs
     figs = _write_figures(out, model, airport, train, m, raw)
     m["targets"] = targets(m)
     m["run_time_s"] = time.perf_counter() - t_start
+    m["run"] = {"seconds": m["run_time_s"], "n_jobs": int(jobs), "cpu_seconds": _Clock.cpu(),
+                "protocol_seconds": protocol_time[0], "protocol_cpu_seconds": protocol_time[1],
+                "note": "wall and CPU time (this process and its finished workers) of the whole run; protocol_*: "
+                        "the TrajAirNet protocol (training-window weights, the test windows' path sets, ablation)"}
     write_json(out / "metrics.json", m)
     write_text_atomic(out / "report.md", report_markdown(data, m, figs, m["run_time_s"]))
     return m
+
+
+class _Clock:
+    """Wall and CPU seconds (this process and its finished workers) since creation."""
+
+    def __init__(self):
+        self.wall, self.cpu0 = time.perf_counter(), self.cpu()
+
+    @staticmethod
+    def cpu() -> float:
+        return float(sum(os.times()[:4]))
+
+    def read(self) -> tuple[float, float]:
+        return time.perf_counter() - self.wall, self.cpu() - self.cpu0
 
 
 def _noise(train, cfg) -> dict:
@@ -212,14 +237,39 @@ def _noise(train, cfg) -> dict:
     return nz
 
 
-def _learn(train, airport, data, seed, n_clusters, jobs, progress):
-    """The navigation model learned on the training split, and its learner's metrics."""
+def _learn(train, airport, data, seed, n_clusters, jobs, progress, shapes=True):
+    """The navigation model learned on the training split (with its transition shapes,
+    :func:`with_shapes`), and its learner's metrics."""
     from ..navigation_learner import NavigationModelLearner
 
     learner = NavigationModelLearner(airport, rng=seed, preset="thesis", n_clusters=n_clusters, n_jobs=jobs,
                                      progress=progress)
     learner.fit(train, description=f"TrajAir {data}/train")
-    return learner.model_, learner.metrics()
+    met = learner.metrics()
+    model = with_shapes(learner.model_, train) if shapes else learner.model_
+    met["transition_shapes"] = _shapes_summary(model)
+    return model, met
+
+
+def with_shapes(model, train):
+    """``model`` with the transition shapes learned from its training tracks
+    (:class:`hier_intent.learning.transition_shapes.TransitionShapes`, kept in the model file)."""
+    from ..transition_shapes import TransitionShapes, attach_shapes
+
+    return attach_shapes(model, TransitionShapes().fit(model, train))
+
+
+def _shapes_summary(model) -> dict | None:
+    """Counts of the model's transition shapes (None: the model carries none)."""
+    from hier_intent.inference.trajectory import SHAPES_KEY
+
+    rec = model.learner.get(SHAPES_KEY)
+    if rec is None:
+        return None
+    return {"transitions_with_shape": len(rec["transitions"]), "flown_transitions": int(rec["n_transitions"]),
+            "states_with_shape": len(rec["states"]),
+            "transitions_turning_over_300_deg": sum(v["max_abs_turn_deg"] > 300.0
+                                                    for v in rec["transitions"].values())}
 
 
 def _classifier(model, test_s, labels, cfg, settings, jobs, progress) -> dict:
@@ -270,10 +320,12 @@ def _cmd_trajair(args) -> str:
 
     if args.stride < 1 or args.rms_stride < 1:
         raise fail("--stride and --rms-stride must be ≥ 1")
-    m = run_trajair(args.data, args.out, stride=args.stride, rms_stride=args.rms_stride, n_jobs=args.n_jobs,
-                    seed=args.seed, n_clusters=parse_k(args.k), conditioned=not args.unconditioned,
-                    progress=not args.quiet,
-                    headline="coverage" if args.path_set == "coverage" else "most_probable_distinct")
+    with scheduler(args.scheduler, args.n_jobs):  # every parallel step on it (docs/scale.md)
+        m = run_trajair(args.data, args.out, stride=args.stride, rms_stride=args.rms_stride, n_jobs=args.n_jobs,
+                        seed=args.seed, n_clusters=parse_k(args.k), conditioned=not args.unconditioned,
+                        progress=not args.quiet,
+                        headline="coverage" if args.path_set == "coverage" else "most_probable_distinct",
+                        shapes=not args.no_shapes)
     tp = m["trajair_protocol"]
     if tp["n_windows"] == 0:
         return (f"TrajAir: no protocol window of 131 s in the test split; runway from wind "
@@ -301,6 +353,10 @@ def register(subparsers) -> None:
     p.add_argument("--path-set", choices=("most-probable", "coverage"), default="most-probable",
                    help="path set behind minADE5: the 5 most probable distinct paths of the predictive mixture "
                         "(default, the protocol) or the 5 chosen for coverage; both are always reported")
+    p.add_argument("--no-shapes", action="store_true",
+                   help="learned models without their transition shapes (the trajectory generator's loop limit "
+                        "then does not apply; issue 22)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
+    p.add_argument("--scheduler", default="local", help=SCHEDULER_HELP)
     p.set_defaults(func=_cmd_trajair)

@@ -48,7 +48,8 @@ __all__ = ["SOURCES", "MANEUVERS", "REGIMES", "flight_regime", "RegimeWeights", 
            "maneuver_paths", "observed_kinematics", "CandidatePool", "pool_from_predictions",
            "fit_source_weights", "SourceWeights", "select_coverage", "best_of_selected", "DistinctPaths",
            "select_most_probable", "candidate_distances", "best_of_paths",
-           "choose_resolution", "RESOLUTION_GRID_M"]
+           "choose_resolution", "RESOLUTION_GRID_M", "ABLATION_SETS", "restrict_pool", "turning_deg",
+           "LOOP_DEG"]
 
 #: Manoeuvre hypotheses: (name, turn rate rad/s (> 0 right), turn duration s (inf = keep turning)).
 #: "observed" uses the turn rate measured over the window. Half standard rate 1.5°/s, standard 3°/s.
@@ -567,3 +568,63 @@ def choose_resolution(pool: CandidatePool, fut: np.ndarray, regime: np.ndarray, 
     ade = tot / n / 1000.0
     best = int(np.argmin(ade))  # first minimum = smallest d
     return grid[best], {d: float(a) for d, a in zip(grid, ade)}
+
+
+#: Candidate sets of the ablation (issue 22, item 1): the sources each set draws from.
+ABLATION_SETS = {
+    "intent": ("intent",),
+    "intent+faa": ("intent", "faa"),
+    "intent+mode_only": ("intent", "mode_only"),
+    "intent+primitives": ("intent",) + tuple(m[0] for m in MANEUVERS),
+    "intent+faa+mode_only": ("intent", "faa", "mode_only"),
+    "all": SOURCES,
+}
+
+
+def restrict_pool(pool: CandidatePool, sources) -> CandidatePool:
+    """The pool with only the candidates of ``sources`` (names of :data:`SOURCES`); a window left
+    without a candidate keeps its mode-only one (the tracker's own fallback, §5.4.1)."""
+    bad = sorted(set(sources) - set(SOURCES))
+    if bad:
+        raise ValueError(f"unknown candidate sources {bad}; sources: {list(SOURCES)}")
+    keep = np.isin(pool.source, [SOURCES.index(s) for s in sources])
+    empty = ~keep.any(axis=1, keepdims=True)
+    keep |= empty & (pool.source == SOURCES.index("mode_only"))
+    return CandidatePool(pool.paths, np.where(keep, pool.source, -1), np.where(keep, pool.weight, 0.0))
+
+
+#: A path "loops" when it turns through more than this many degrees (issue 22, item 3).
+LOOP_DEG = 300.0
+
+
+def turning_deg(start: np.ndarray, paths: np.ndarray, min_step_m: float = 20.0) -> np.ndarray:
+    """Total absolute heading change (°) along sampled paths, from the heading of arrival at the
+    first point (the chord from ``start``).
+
+    Parameters
+    ----------
+    start : (..., 2 or 3) m
+        Position the paths start from (the last observation); its leading dimensions broadcast
+        against those of ``paths``.
+    paths : (..., Q, 2 or 3) m
+        Sampled positions (east, north first).
+    min_step_m : float
+        Chords shorter than this (hovering, on the ground) carry no heading and are skipped.
+
+    Returns
+    -------
+    (...,) degrees: Σ |Δψ| between successive chords, each change wrapped to (−180°, 180°].
+    """
+    paths = np.asarray(paths, float)[..., :2]
+    st = np.broadcast_to(np.asarray(start, float)[..., None, :2], paths.shape[:-2] + (1, 2))
+    xy = np.concatenate([st, paths], axis=-2)
+    d = np.diff(xy, axis=-2)
+    ok = np.hypot(d[..., 0], d[..., 1]) >= min_step_m
+    psi = np.arctan2(d[..., 0], d[..., 1])
+    # carry the last defined heading over skipped chords: change counted between defined ones
+    idx = np.where(ok, np.arange(psi.shape[-1]), -1)
+    idx = np.maximum.accumulate(idx, axis=-1)
+    prev = np.take_along_axis(psi, np.maximum(idx, 0), axis=-1)
+    dpsi = np.angle(np.exp(1j * (psi[..., 1:] - prev[..., :-1])))
+    valid = ok[..., 1:] & (idx[..., :-1] >= 0)
+    return np.degrees(np.where(valid, np.abs(dpsi), 0.0).sum(-1))

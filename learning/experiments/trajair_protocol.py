@@ -14,6 +14,8 @@ km, ADE over 12 points, FDE at 120 s, best of K = 5 paths:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 
@@ -23,7 +25,8 @@ from hier_intent.parallel import map_tasks
 from .trajair_labels import flights_sorted
 
 __all__ = ["protocol_windows", "constant_velocity", "window_arrays", "strict_predictions", "protocol_pool",
-           "fit_protocol_weights", "trajairnet_protocol", "PROTOCOL_OBS_S", "PROTOCOL_LOOKAHEAD_S", "PROTOCOL_K",
+           "fit_protocol_weights", "trajairnet_protocol", "strict_prediction_sets", "STRICT_COLUMNS",
+           "ProtocolTraining", "protocol_training", "ablation", "loop_shares", "PROTOCOL_OBS_S", "PROTOCOL_LOOKAHEAD_S", "PROTOCOL_K",
            "POOL_P_MIN", "FIT_STRIDE_S", "STREAMING_EVERY", "CLASSIFIER"]
 
 #: TrajAirNet protocol: observed seconds (11 reports at 1 s: t0 − 10 … t0).
@@ -129,23 +132,56 @@ def _best_of_k(paths: pd.DataFrame, fut: np.ndarray, k: int):
     return ade, fde, n_paths
 
 
-def _strict_chunk(task) -> pd.DataFrame:
-    """One chunk of :func:`strict_predictions` (a process-pool task)."""
-    from hier_intent.inference.tracker import predict_reports
-
-    model, sub, n_obs, config, p_min, p_cl_min, tau_cl = task
-    pr = predict_reports(model, sub, estimator_config=config, p_min=p_min, lookahead_s=np.asarray(PROTOCOL_LOOKAHEAD_S),
-                         every=n_obs - 1, p_cl_min=p_cl_min, tau_cl=tau_cl)
-    pr = pr.loc[pr["report_index"] == n_obs - 1, ["flight_id", "path", "lookahead_s", "east_m", "north_m",
-                                                  "alt_m", "path_probability", "source"]]
-    pr["window"] = pr["flight_id"].str[1:].astype(np.int64)
-    return pr.drop(columns="flight_id")
+#: Columns of :func:`strict_predictions`' rows (besides ``window``).
+STRICT_COLUMNS = ("path", "lookahead_s", "east_m", "north_m", "alt_m", "path_probability", "source")
 
 
-def strict_predictions(model, r: pd.DataFrame, st: np.ndarray, n_obs: int, config, *, p_min: float,
-                       p_cl_min: float, tau_cl: float, chunk: int = 5000, n_jobs: int = 1) -> pd.DataFrame:
+def _strict_chunk(task) -> list[pd.DataFrame]:
+    """One chunk of :func:`strict_prediction_sets` (a process-pool task).
+
+    One tracker streams the chunk's windows (each its own flight, ``n_obs`` reports); paths are
+    searched at the last report only — the search and the trajectories change no tracker memory, so
+    the rows equal :func:`hier_intent.inference.tracker.predict_reports`' at that report. Each further
+    ``p_min`` re-runs only the search and the trajectories on the same estimates and beliefs.
+    """
+    from dataclasses import replace
+
+    from hier_intent.inference.classifier import COMPLYING
+    from hier_intent.inference.tracker import (IntentTracker, predict, prediction_rows, resolve_config,
+                                               search_intent_paths, stream_reports)
+
+    model, sub, n_obs, config, p_mins, p_cl_min, tau_cl = task
+    la = np.asarray(PROTOCOL_LOOKAHEAD_S)
+    cfgs = [resolve_config(model, config, sub, p_min=p, lookahead_s=la, p_cl_min=p_cl_min, tau_cl=tau_cl)
+            for p in p_mins]
+    trk = IntentTracker(model, cfgs[0].replace_settings(search_paths=False))
+    names = np.array(trk.ma.names + ("",), dtype=object)
+    last = None
+    for k, fids, out in stream_reports(trk, sub):
+        if k == n_obs - 2:  # the next (last) report searches paths
+            trk.config = trk.params = cfgs[0]
+        last = (k, np.asarray(fids, dtype=object), out)
+    assert last is not None and last[0] == n_obs - 1
+    k, fids, out = last
+    parts = []
+    for i, cfg in enumerate(cfgs):
+        if i:
+            active = out.valid & (out.behavior.behavior == COMPLYING)
+            paths = search_intent_paths(trk.ma, out.behavior.p_next, out.kinematics, active, cfg)
+            out = replace(out, paths=paths, prediction=predict(trk.ma, paths, out.kinematics, out.behavior,
+                                                               out.valid, cfg))
+        rows = prediction_rows(out, fids, k, names, la)
+        pr = pd.DataFrame({c: rows[c] for c in ("flight_id",) + STRICT_COLUMNS})
+        pr["window"] = pr["flight_id"].str[1:].astype(np.int64)
+        parts.append(pr.drop(columns="flight_id"))
+    return parts
+
+
+def strict_prediction_sets(model, r: pd.DataFrame, st: np.ndarray, n_obs: int, config, *, p_mins,
+                           p_cl_min: float, tau_cl: float, chunk: int = 5000, n_jobs: int = 1) -> list[pd.DataFrame]:
     """Tracker rows at the last observation of each window, a *fresh* tracker per window fed
-    only its ``n_obs`` observed reports (the protocol's input); ``window`` = row of ``st``.
+    only its ``n_obs`` observed reports (the protocol's input); ``window`` = row of ``st``; one
+    table per path threshold of ``p_mins`` (the same estimates, searched at each).
     Chunks of ``chunk`` windows are independent: ``n_jobs`` > 1 runs them on the shared pool
     (:func:`hier_intent.parallel.map_tasks`; same result)."""
     cols = [c for c in ("t", "east_m", "north_m", "alt_m", "v_east_mps", "v_north_mps") if c in r.columns]
@@ -155,8 +191,16 @@ def strict_predictions(model, r: pd.DataFrame, st: np.ndarray, n_obs: int, confi
         rows = (st[ids, None] + np.arange(n_obs)[None, :]).ravel()
         sub = r.iloc[rows][cols].copy()
         sub["flight_id"] = np.repeat([f"w{i:08d}" for i in ids], n_obs)
-        tasks.append((model, sub, n_obs, config, p_min, p_cl_min, tau_cl))
-    return pd.concat(map_tasks(_strict_chunk, tasks, n_jobs), ignore_index=True)
+        tasks.append((model, sub, n_obs, config, tuple(float(p) for p in p_mins), p_cl_min, tau_cl))
+    res = map_tasks(_strict_chunk, tasks, n_jobs)
+    return [pd.concat([c[i] for c in res], ignore_index=True) for i in range(len(p_mins))]
+
+
+def strict_predictions(model, r: pd.DataFrame, st: np.ndarray, n_obs: int, config, *, p_min: float,
+                       p_cl_min: float, tau_cl: float, chunk: int = 5000, n_jobs: int = 1) -> pd.DataFrame:
+    """:func:`strict_prediction_sets` at one path threshold ``p_min``."""
+    return strict_prediction_sets(model, r, st, n_obs, config, p_mins=(p_min,), p_cl_min=p_cl_min, tau_cl=tau_cl,
+                                  chunk=chunk, n_jobs=n_jobs)[0]
 
 
 def protocol_pool(model, faa_model, reports: pd.DataFrame, config, *, stride: int = 1,
@@ -182,14 +226,41 @@ def protocol_pool(model, faa_model, reports: pd.DataFrame, config, *, stride: in
     return w, obs, fut, pool_from_predictions(obs, PROTOCOL_LOOKAHEAD_S, learned, faa)
 
 
-def fit_protocol_weights(model, faa_model, train: pd.DataFrame, config, *, stride: int = 20,
-                         pool_p_min: float = POOL_P_MIN, p_cl_min: float = CLASSIFIER.p_cl_min,
-                         tau_cl: float = CLASSIFIER.tau_cl, n_jobs: int = 1):
+@dataclass
+class ProtocolTraining:
+    """The training windows of the predictive mixture (:func:`protocol_training`).
+
+    Attributes
+    ----------
+    weights : RegimeWeights
+        Source weights, σ and the resolution d fitted on them.
+    pool : CandidatePool
+    fut : (N, Q, 3) m
+        What the aircraft flew.
+    regime : (N,) int
+    groups : (N,) str
+        Flight of each window (the cross-fitting folds).
+    last_obs : (N, 3) m
+        Last observed position of each window.
+    """
+
+    weights: object
+    pool: object
+    fut: np.ndarray
+    regime: np.ndarray
+    groups: np.ndarray
+    last_obs: np.ndarray
+
+
+def protocol_training(model, faa_model, train: pd.DataFrame, config, *, stride: int = 20,
+                      pool_p_min: float = POOL_P_MIN, p_cl_min: float = CLASSIFIER.p_cl_min,
+                      tau_cl: float = CLASSIFIER.tau_cl, n_jobs: int = 1) -> ProtocolTraining:
     """Source weights and σ of the predictive mixture, fitted by EM on protocol windows of the
     **training** split (every ``stride``-th second; :func:`hier_intent.learning.experiments.trajair_predict.fit_regime_weights`),
     and the resolution d of the most probable distinct paths, chosen on the same training windows
-    by cross-fitting over flights (:func:`hier_intent.learning.experiments.trajair_predict.choose_resolution`).
-    ValueError when the split has no 131-s window."""
+    by cross-fitting over flights (:func:`hier_intent.learning.experiments.trajair_predict.choose_resolution`);
+    with the training pool they were fitted on (the ablation refits on it). ValueError when the
+    split has no 131-s window."""
     from hier_intent.airports import load_airport
 
     from .trajair_predict import choose_resolution, fit_regime_weights, flight_regime
@@ -199,10 +270,72 @@ def fit_protocol_weights(model, faa_model, train: pd.DataFrame, config, *, strid
     if w is None:
         raise ValueError("the training split has no 131-s protocol window to fit the path-set weights on")
     regime = flight_regime(obs, load_airport(model.airport).pattern_altitude_m)
+    groups = w["flight_id"].astype(str).to_numpy()
     rw = fit_regime_weights(pool, fut, regime)
-    rw.resolution_m, rw.resolution_choice = choose_resolution(pool, fut, regime, w["flight_id"].astype(str).to_numpy(),
-                                                              PROTOCOL_K)
-    return rw
+    rw.resolution_m, rw.resolution_choice = choose_resolution(pool, fut, regime, groups, PROTOCOL_K)
+    return ProtocolTraining(rw, pool, fut, regime, groups, obs[:, -1])
+
+
+def fit_protocol_weights(model, faa_model, train: pd.DataFrame, config, *, stride: int = 20,
+                         pool_p_min: float = POOL_P_MIN, p_cl_min: float = CLASSIFIER.p_cl_min,
+                         tau_cl: float = CLASSIFIER.tau_cl, n_jobs: int = 1):
+    """The :class:`~hier_intent.learning.experiments.trajair_predict.RegimeWeights` of
+    :func:`protocol_training` (source weights, σ, resolution d). ValueError when the split has no
+    131-s window."""
+    return protocol_training(model, faa_model, train, config, stride=stride, pool_p_min=pool_p_min,
+                             p_cl_min=p_cl_min, tau_cl=tau_cl, n_jobs=n_jobs).weights
+
+
+def ablation(training: ProtocolTraining, pool, fut: np.ndarray, regime: np.ndarray, keys: dict, k: int,
+             headline: dict | None = None) -> dict:
+    """The headline path set drawn from each candidate set of
+    :data:`~hier_intent.learning.experiments.trajair_predict.ABLATION_SETS` (issue 22, item 1).
+
+    For each set the pool is restricted to its sources
+    (:func:`~hier_intent.learning.experiments.trajair_predict.restrict_pool`) on the training
+    *and* the test windows, the regime weights and the resolution d are refitted on the training
+    windows (as for the headline: EM, 2-fold cross-fitting over flights), and the ``k`` most probable
+    distinct paths are scored on the test windows. ``headline``: the ``all`` set's test ADE / FDE
+    arrays (m) when already computed (the headline itself; not recomputed).
+
+    Returns
+    -------
+    dict
+        set name → ``minADE5_km``, ``minFDE5_km``, ``resolution_m``, ``sources`` and, per key of
+        ``keys`` (name → (N,) labels), ``by_<name>``: label → ``minADE5_km``, ``minFDE5_km``, ``n_windows``.
+    """
+    from .trajair_predict import (ABLATION_SETS, best_of_paths, choose_resolution, fit_regime_weights,
+                                  restrict_pool, select_most_probable)
+
+    out = {}
+    for name, srcs in ABLATION_SETS.items():
+        if name == "all" and headline is not None:
+            ade, fde, d = headline["ade"], headline["fde"], float(training.weights.resolution_m)
+        else:
+            tr = restrict_pool(training.pool, srcs)
+            rw = fit_regime_weights(tr, training.fut, training.regime)
+            d, _ = choose_resolution(tr, training.fut, training.regime, training.groups, k)
+            te = restrict_pool(pool, srcs)
+            dp = select_most_probable(te, te.mixture_weights(rw.pi_for(regime)), k, d)
+            ade, fde = best_of_paths(dp.paths, dp.index >= 0, fut)
+        e = {"minADE5_km": float(ade.mean() / 1000.0), "minFDE5_km": float(fde.mean() / 1000.0),
+             "resolution_m": float(d), "sources": list(srcs)}
+        for kname, key in keys.items():
+            e[f"by_{kname}"] = {lab: {"minADE5_km": v["ade"], "minFDE5_km": v["fde"], "n_windows": v["n_windows"]}
+                                for lab, v in _breakdown(key, ade=ade, fde=fde).items()}
+        out[name] = e
+    return out
+
+
+def loop_shares(last_obs: np.ndarray, paths: np.ndarray, valid: np.ndarray) -> dict:
+    """Share of paths turning more than :data:`~hier_intent.learning.experiments.trajair_predict.LOOP_DEG`
+    over the 120-s look-ahead (issue 22, item 3): ``last_obs`` (N, 3) m, ``paths`` (N, K, Q, 3) m,
+    ``valid`` (N, K) → ``share``, ``n_paths``, ``share_windows`` (windows with such a path)."""
+    from .trajair_predict import LOOP_DEG, turning_deg
+
+    loop = (turning_deg(last_obs[:, None], paths) > LOOP_DEG) & valid
+    return {"share": float(loop.sum() / max(valid.sum(), 1)), "n_paths": int(valid.sum()),
+            "share_windows": float(loop.any(axis=1).mean()) if len(loop) else float("nan")}
 
 
 def _breakdown(key: np.ndarray, **err) -> dict:
@@ -219,7 +352,8 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
                         k: int = PROTOCOL_K,
                         chunk: int = 5000, faa_model=None, source_weights=None, pool_p_min: float = POOL_P_MIN,
                         labels: pd.DataFrame | None = None, streaming: bool = True,
-                        n_jobs: int = 1, headline: str = "most_probable_distinct") -> tuple[dict, dict]:
+                        n_jobs: int = 1, headline: str = "most_probable_distinct",
+                        training: ProtocolTraining | None = None) -> tuple[dict, dict]:
     """The TrajAirNet protocol on a test split (module docstring, item 3).
 
     Strict input: a fresh tracker per window sees only the 11 observed reports. Path sets of K
@@ -239,7 +373,11 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
     The headline ``minADE5_km`` / ``minFDE5_km`` (docs/interfaces.md: best of the 5 most probable) are
     the ``most_probable_distinct`` set's (``headline="coverage"``: the coverage set's; ``path_set``
     says which), without ``source_weights`` the ``most_probable`` set's; ``coverage_minADE5_km`` /
-    ``coverage_minFDE5_km`` always carry the coverage figures when computed. ``streaming``: the
+    ``coverage_minFDE5_km`` always carry the coverage figures when computed. ``training``
+    (:func:`protocol_training`): its weights stand for ``source_weights``, and the ``ablation``
+    entry (:func:`ablation`) refits each candidate set on its pool; ``loops``: the share of paths
+    turning > 300° over the look-ahead (:func:`loop_shares`) of each path set and of the flown
+    futures (test and training windows). ``streaming``: the
     tracker run over the whole test flight, its most-probable paths at the windows' last
     observations (more input than the protocol allows).
 
@@ -253,6 +391,8 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
     """
     if headline not in ("most_probable_distinct", "coverage"):
         raise ValueError(f"headline must be 'most_probable_distinct' or 'coverage', got {headline!r}")
+    if training is not None and source_weights is None:
+        source_weights = training.weights
     la = np.asarray(PROTOCOL_LOOKAHEAD_S)
     w = protocol_windows(test, stride=stride)
     if len(w) == 0:  # reported, not an error: a short test split has no protocol window
@@ -267,7 +407,10 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
     st = w["start"].to_numpy(np.int64)
     sample = np.unique(np.linspace(0, N - 1, min(60, N)).astype(int))
     kw = dict(p_cl_min=p_cl_min, tau_cl=tau_cl, chunk=chunk, n_jobs=n_jobs)
-    pr = strict_predictions(model, r, st, n_obs, config, p_min=p_min, **kw)
+    if source_weights is not None:
+        pr, learned = strict_prediction_sets(model, r, st, n_obs, config, p_mins=(p_min, pool_p_min), **kw)
+    else:
+        pr, learned = strict_predictions(model, r, st, n_obs, config, p_min=p_min, **kw), None
     mp = _most_probable_set(pr, fut, k, p_min)
     res = {"constant_velocity_ADE_km": float(cv_err.mean() / 1000.0),
            "constant_velocity_FDE_km": float(cv_err[:, -1].mean() / 1000.0),
@@ -287,7 +430,6 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
             "cv_fde": cv_err[:, -1]}
     raw_paths = pr[pr["window"].isin(sample)].assign(source_set="most_probable")
     if source_weights is not None:
-        learned = strict_predictions(model, r, st, n_obs, config, p_min=pool_p_min, **kw)
         faa = strict_predictions(faa_model, r, st, n_obs, config, p_min=pool_p_min, **kw) \
             if faa_model is not None else None
         mx = _mixture_sets(model, obs, fut, learned, faa, source_weights, k=k, pool_p_min=pool_p_min,
@@ -300,6 +442,12 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
         keys["regime"] = mx["regime"]
         res["path_set"] = mx["path_set"]
         raw_paths = mx["paths"]
+        res["loops"] = _loops(obs, fut, pr, mx, k, training)
+        if training is not None:
+            res["ablation"] = ablation(training, mx["pool"], fut, mx["regime_index"],
+                                       {n_: keys[n_] for n_ in ("operation", "regime") if n_ in keys}, k,
+                                       headline={"ade": mx["errors"]["distinct_ade"],
+                                                 "fde": mx["errors"]["distinct_fde"]})
     else:
         res["path_set"] = "most_probable"
     head = res[res["path_set"]]
@@ -409,7 +557,34 @@ def _mixture_sets(model, obs: np.ndarray, fut: np.ndarray, learned: pd.DataFrame
                                           "source": SOURCES[pool.source[i, c]]}))
     paths = pd.concat(rows, ignore_index=True).assign(source_set=path_set)
     return {"sets": sets, "errors": errors, "per_lookahead_km": per_la, "regime": np.array(REGIMES)[regime],
-            "path_set": path_set, "paths": paths}
+            "regime_index": regime, "path_set": path_set, "paths": paths, "pool": pool, "distinct": dp}
+
+
+def _loops(obs: np.ndarray, fut: np.ndarray, pr: pd.DataFrame, mx: dict, k: int,
+           training: ProtocolTraining | None) -> dict:
+    """The ``loops`` entry of :func:`trajairnet_protocol` (issue 22, item 3): :func:`loop_shares`
+    of the headline distinct paths, the tracker's own ``k`` most probable intent paths, the
+    pool's intent candidates, and the flown futures of the test (and training) windows."""
+    from .trajair_predict import LOOP_DEG, SOURCES
+
+    pos, win = _sorted_paths(pr, k)
+    intent = pr.sort_values(["window", "path_probability", "path", "lookahead_s"],
+                            ascending=[True, False, True, True], kind="stable")
+    Q = len(PROTOCOL_LOOKAHEAD_S)
+    src = intent["source"].to_numpy()[::Q]
+    keep = pd.Series(intent["window"].to_numpy()[::Q]).groupby(intent["window"].to_numpy()[::Q]).cumcount() < k
+    src = src[keep.to_numpy()]
+    pool, dp = mx["pool"], mx["distinct"]
+    last = obs[:, -1]
+    out = {"threshold_deg": LOOP_DEG, "over": "the 120-s look-ahead (12 points at 10 s, from the last observation)",
+           "most_probable_distinct": loop_shares(last, dp.paths, dp.index >= 0),
+           "tracker_most_probable_intent": loop_shares(last[win], pos[:, None], (src == "intent")[:, None]),
+           "intent_candidates": loop_shares(last, pool.paths, pool.source == SOURCES.index("intent")),
+           "flown_test": loop_shares(last, fut[:, None], np.ones((len(fut), 1), bool))}
+    if training is not None:
+        out["flown_train"] = loop_shares(training.last_obs, training.fut[:, None],
+                                         np.ones((len(training.fut), 1), bool))
+    return out
 
 
 def _streaming(model, r: pd.DataFrame, w: pd.DataFrame, fut: np.ndarray, config, *, p_min: float, p_cl_min: float,

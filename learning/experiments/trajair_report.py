@@ -186,6 +186,29 @@ def targets(m: dict) -> list[dict]:
     rw = m.get("runway_from_wind_accuracy")
     out.append({"name": "runway_from_wind_accuracy", "value": rw, "target": "≥ 0.9",
                 "met": bool(rw >= 0.9) if fin(rw) else None})
+    return out + targets_22(m)
+
+
+def targets_22(m: dict) -> list[dict]:
+    """Issue 22's targets on 7days1 test (item 4): as :func:`targets`."""
+    tp = m.get("trajair_protocol", {})
+    fin = lambda v: v is not None and np.isfinite(v)  # noqa: E731
+    ade, fde = tp.get("minADE5_km"), tp.get("minFDE5_km")
+    intent = tp.get("ablation", {}).get("intent", {}).get("minADE5_km")
+    loop = tp.get("loops", {}).get("most_probable_distinct", {}).get("share")
+    out = [{"name": "minADE5 (km), issue 22", "value": ade, "target": "≤ 0.55", "met": bool(ade <= 0.55) if fin(ade)
+            else None},
+           {"name": "minFDE5 (km), issue 22", "value": fde, "target": "≤ 1.0", "met": bool(fde <= 1.0) if fin(fde)
+            else None},
+           {"name": "intent paths alone: minADE5 (km) of the intent-only candidate set", "value": intent,
+            "target": "≤ 0.70", "met": bool(intent <= 0.70) if fin(intent) else None},
+           {"name": "share of headline paths turning > 300° (%)", "value": None if loop is None else 100.0 * loop,
+            "target": "< 1", "met": bool(loop < 0.01) if fin(loop) else None}]
+    rms = m.get("prediction", {}).get("rms_error_m", {}).get("learned_pmin_0.05")
+    la = list(m.get("prediction", {}).get("lookahead_s", []))
+    v300 = rms[la.index(300.0)] if rms is not None and 300.0 in la else None
+    out.append({"name": "RMS learned (p_min 0.05) at 300 s (m)", "value": v300, "target": "< 4,536 (issue 22)",
+                "met": bool(v300 < 4536.0) if fin(v300) else None})
     return out
 
 
@@ -205,7 +228,7 @@ def report_markdown(data, m: dict, figs: list[str], seconds: float) -> str:
     """
     tp = m.get("trajair_protocol", {})
     rc = m.get("runway_conditioned")
-    lines = _summary_lines(data, m, seconds) + _protocol_lines(tp)
+    lines = _summary_lines(data, m, seconds) + _protocol_lines(tp) + ablation_lines(tp)
     if rc:
         lines += _conditioned_lines(tp, rc)
     if m.get("prediction", {}):
@@ -227,7 +250,7 @@ def _summary_lines(data, m: dict, seconds: float) -> list[str]:
         "Data credit: TrajAir dataset, AirLab, Carnegie Mellon University — J. Patrikar, B. Moon, J. Oh, "
         "S. Scherer, \"Predicting Like A Pilot: Dataset and Method to Predict Socially-Aware Aircraft "
         "Trajectories in Non-Towered Terminal Airspace\", ICRA 2022. Licence CC BY 4.0, DOI 10.1184/R1/14866251.", "",
-        "## Targets (issue 7)", "", "| target | measured | required | |", "|---|---|---|---|"]
+        "## Targets (issues 7 and 22)", "", "| target | measured | required | |", "|---|---|---|---|"]
     for t in targets(m):
         lines.append(f"| {t['name']} | {_fmt(t['value'])} | {t['target']} | {word[t['met']]} |")
     ccl = cl.get("tpr_at_fpr_0.05")
@@ -328,6 +351,47 @@ def _protocol_lines(tp: dict) -> list[str]:
         for key, row in tab.items():
             lines.append(f"| {key} | " + " | ".join(str(int(row[c_])) if c_ == "n_windows" else _fmt(row[c_])
                                                      for c_ in cols) + " |")
+        lines.append("")
+    return lines
+
+
+#: Row names of the ablation table (issue 22, item 1).
+ABLATION_LABELS = {"intent": "intent paths only", "intent+faa": "+ FAA pattern", "intent+mode_only": "+ mode-only",
+                   "intent+primitives": "+ manoeuvre primitives", "intent+faa+mode_only": "+ FAA pattern + mode-only",
+                   "all": "all (the headline)"}
+#: Operations of the per-regime columns.
+ABLATION_OPERATIONS = ("pattern", "arrival", "departure", "transit", "ground")
+
+
+def ablation_lines(tp: dict) -> list[str]:
+    """The ablation table (issue 22, item 1): the headline's 5 most probable distinct paths drawn
+    from each candidate set, overall and per operation (km), and the loop shares (item 3)."""
+    ab = tp.get("ablation")
+    lines: list[str] = []
+    if ab:
+        lines += ["## Ablation: what each candidate source contributes", "",
+                  "The 5 most probable distinct paths of the mixture drawn from each candidate set (weights and "
+                  "resolution d refitted on the training windows for each set, as for the headline). minADE5 / "
+                  "minFDE5 km; per operation minADE5 km.", "",
+                  "| candidate set | d (m) | minADE5 | minFDE5 | " + " | ".join(ABLATION_OPERATIONS) + " |",
+                  "|---|---|---|---|" + "---|" * len(ABLATION_OPERATIONS)]
+        for name, e in ab.items():
+            ops = e.get("by_operation", {})
+            lines.append(f"| {ABLATION_LABELS.get(name, name)} | {e['resolution_m']:g} | {_fmt(e['minADE5_km'])} | "
+                         f"{_fmt(e['minFDE5_km'])} | " +
+                         " | ".join(_fmt(ops.get(o, {}).get("minADE5_km")) for o in ABLATION_OPERATIONS) + " |")
+        lines.append("")
+    lp = tp.get("loops")
+    if lp:
+        names = {"most_probable_distinct": "headline paths (5 most probable distinct)",
+                 "tracker_most_probable_intent": "the tracker's 5 most probable intent paths",
+                 "intent_candidates": "intent candidates of the pool (p_min 0.01)",
+                 "flown_test": "flown (test windows)", "flown_train": "flown (training windows)"}
+        lines += [f"Paths turning more than {lp['threshold_deg']:g}° over {lp['over']}:", "",
+                  "| paths | share | paths counted |", "|---|---|---|"]
+        for k, lab in names.items():
+            if k in lp:
+                lines.append(f"| {lab} | {_fmt(100.0 * lp[k]['share'], 2)} % | {lp[k]['n_paths']} |")
         lines.append("")
     return lines
 
