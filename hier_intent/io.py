@@ -529,15 +529,17 @@ def validate_reports(df: pd.DataFrame, *, max_gap_s: float = DEFAULT_MAX_GAP_S,
     out = df.reset_index(drop=True).copy()
     out.attrs = {}
     nan_id = _string_flight_ids(out, rec)
-    out, t_sec = _drop_non_finite(out, _time_seconds(out["t"]), nan_id, rec)
-    _clear_partial_velocity(out, rec)
-    rows = _sort_flights(out, t_sec, rec)
-    _drop_duplicate_times(rows, rec)
-    _clear_fast_velocity(rows, max_speed_mps, rec)
-    _drop_altitude_outliers(rows, alt_min_m, alt_max_m, rec)
-    jump = _drop_spikes(rows, max_speed_mps, position_slack_m, rec)
-    _split_flights(rows, jump, max_gap_s, max_speed_mps, rec)
-    _drop_short_flights(rows, min_reports, rec)
+    # any float is input: overflow of absurd values (1e308 m) gives ±inf / NaN, which the checks treat
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        out, t_sec = _drop_non_finite(out, _time_seconds(out["t"]), nan_id, rec)
+        _clear_partial_velocity(out, rec)
+        rows = _sort_flights(out, t_sec, rec)
+        _drop_duplicate_times(rows, rec)
+        _clear_fast_velocity(rows, max_speed_mps, rec)
+        _drop_altitude_outliers(rows, alt_min_m, alt_max_m, rec)
+        jump = _drop_spikes(rows, max_speed_mps, position_slack_m, rec)
+        _split_flights(rows, jump, max_gap_s, max_speed_mps, rec)
+        _drop_short_flights(rows, min_reports, rec)
     out = rows.df
     if len(out) == 0 and len(df):
         report.diagnosis = empty_diagnosis(df, report, max_gap_s)
@@ -711,7 +713,10 @@ def write_reports(df: pd.DataFrame, path: PathArg, airport: str | Airport | None
         airport = airport.name
     meta = _jsonable(dict(df.attrs))
     meta.update({"format": _REPORTS_FORMAT, "version": 1, "airport": str(airport)})
-    table = _arrow_table(df)
+    try:
+        table = _arrow_table(df)
+    except pa.ArrowException as exc:  # e.g. flight ids of mixed types
+        raise DataValidationError(f"cannot store the reports table as parquet: {str(exc).splitlines()[0]}") from None
     schema_meta = dict(table.schema.metadata or {})
     schema_meta[_META_KEY] = json.dumps(meta).encode()
     path = Path(path)
@@ -1250,7 +1255,10 @@ def _trajair_rows(d: Path, files: list[tuple[str, Path]]) -> pd.DataFrame:
         m = _TRAJAIR_NAME.match(f.name)
         if not m:
             raise DataValidationError(f"{f}: TrajAir file names start with the scene number (SCENE_AGENT_...)")
-        txt = f.read_text().strip()
+        try:
+            txt = f.read_text().strip()
+        except UnicodeDecodeError as exc:
+            raise DataValidationError(f"{f}: not a TrajAir text file (byte {exc.start} is not UTF-8)") from None
         if not txt:
             continue
         texts.append(txt)
