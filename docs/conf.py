@@ -74,7 +74,8 @@ napoleon_preprocess_types = False
 
 # A word of a parameter's type ("tuple of (east, north)") that names attributes of several classes
 # is ambiguous for the Python domain's automatic links: leave it as text instead of warning.
-suppress_warnings = ["ref.python"]
+# A code block whose language lexer fails on an elision ("…" in a JSON sample) is shown unhighlighted.
+suppress_warnings = ["ref.python", "misc.highlighting_failure"]
 
 # ---- HTML
 html_theme = "alabaster"

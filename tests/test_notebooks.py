@@ -4,7 +4,8 @@ The kernel inherits the environment: ``HIER_INTENT_NOTEBOOK_SMALL=1`` (each note
 ``MPLBACKEND=Agg`` (no window; the notebooks' ``%matplotlib inline`` still renders their figures as
 PNG outputs), one BLAS thread, and ``HIER_INTENT_TRAJAIR`` = the committed TrajAir fixture (notebook
 04 then reads the fixture instead of the full 7days1 split, so that it takes seconds). Notebook 05
-runs ``hier-intent reproduce --size tiny`` (minutes) and is marked slow.
+runs ``hier-intent reproduce --size tiny`` (minutes) and 06 simulates, learns and tracks (about 20 s
+of CPU): both are marked slow.
 """
 
 from pathlib import Path
@@ -18,8 +19,9 @@ FIXTURE = ROOT / "tests" / "data" / "trajair_fixture"
 #: Notebooks that must exist (a renamed or deleted one would otherwise drop out of the glob silently).
 EXPECTED = ("01_quickstart.ipynb", "02_exact_vs_approximate.ipynb", "04_trajair.ipynb",
             "05_thesis_figures.ipynb", "06_your_airport.ipynb")
-#: Notebooks whose small size still takes minutes (excluded from the default run).
-SLOW = {"05_thesis_figures.ipynb"}
+#: Notebooks whose small size still takes long (excluded from the default run): 05 runs `reproduce`
+#: (minutes); 06 simulates, learns and runs the tracker twice (≈ 20 s of CPU).
+SLOW = {"05_thesis_figures.ipynb", "06_your_airport.ipynb"}
 #: Notebooks that must show at least this many figures (image outputs) when run.
 MIN_FIGURES = {"01_quickstart.ipynb": 1, "04_trajair.ipynb": 4, "05_thesis_figures.ipynb": 4,
                "06_your_airport.ipynb": 3}
