@@ -282,3 +282,32 @@ def test_atomic_writers_leave_old_or_new(tmp_path):
     with atomic_directory(d) as tmp:
         (tmp / "new").write_text("n")
     assert sorted(os.listdir(d)) == ["new"] and sorted(os.listdir(tmp_path)) == ["a.bin", "ds"]
+
+
+# ------------------------------------------------------------------ the checks behind the commands
+def test_far_flights_and_truth_match():
+    from hier_intent.io import DataValidationError, check_truth_matches, far_flights
+
+    rep = pd.DataFrame({"flight_id": ["a", "a", "b#1", "b#1"], "t": [0.0, 1.0, 5.0, 6.0],
+                        "east_m": [0.0, 10.0, 60_000.0, 60_010.0], "north_m": 0.0, "alt_m": 300.0,
+                        "v_east_mps": 10.0, "v_north_mps": 0.0})
+    assert far_flights(rep) == (["b#1"], 60_010.0)
+    assert far_flights(rep, radius_m=70_000.0) == ([], 0.0)
+    truth = pd.DataFrame({"flight_id": ["a", "a", "b", "b", "b"], "t": [0.0, 1.0, 4.0, 5.0, 6.0]})
+    check_truth_matches(rep, truth)  # split ids "b#1" match truth "b"
+    with pytest.raises(DataValidationError, match="1 of 4 reports"):
+        check_truth_matches(rep, truth.iloc[:-1])
+
+
+def test_empty_diagnosis_names_the_cause():
+    from hier_intent.io import validate_reports
+
+    t = np.arange(20.0)
+    base = pd.DataFrame({"flight_id": "a", "t": t, "east_m": 40.0 * t, "north_m": 0.0, "alt_m": 300.0,
+                         "v_east_mps": 40.0, "v_north_mps": 0.0})
+    out, rep = validate_reports(base.assign(t=1.7e12 + 1000.0 * t))
+    assert len(out) == 0 and "timestamps look like milliseconds" in rep.diagnosis
+    out, rep = validate_reports(base.assign(alt_m=1e6))
+    assert len(out) == 0 and "most by altitude_limit" in rep.diagnosis and "milliseconds" not in rep.diagnosis
+    out, rep = validate_reports(base)
+    assert len(out) == 20 and rep.diagnosis == "" and rep.one_line() == "20 rows in, 20 kept"
