@@ -11,22 +11,27 @@ and writes its JSON lines to a file. Latency of a line: from the ``recv`` that r
 of its position message to the line written and flushed. The first ``warmup`` seconds are not
 scored (the classifier and the path search start working only after tens of reports).
 
+When the service cannot keep up (a loaded machine), it reads less than the feed sent before the
+run's time limit: ``completed_fraction`` says how much, and the percentiles are over what was
+written. ``cpu_ms_per_report``: CPU time of this process per report (the service's cost, which a
+dedicated core must cover: 1,000 reports/s need < 1 ms each).
+
 Side by side, the peer: the same socket, parser and report assembly writing one short line per
 report with no tracking (``decode_only``) — the floor the I/O path sets.
 
 Usage: ``python benchmarks/live_latency.py [--quick | --smoke] [--json PATH]`` (default: 60 s
-scored after 30 s of warm-up per fleet; ``--quick`` 20 s after 10 s; ``--smoke`` 1 s after 1 s,
+scored after 30 s of warm-up per fleet; ``--quick`` 20 s after 10 s; ``--smoke`` 2 s after 1 s,
 for tests/test_benchmark_scripts.py: the figures then mean nothing).
 """
 
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import multiprocessing as mp
 import os
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -47,7 +52,7 @@ ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "data" / "trajair_fixture"
 FLEETS = (1, 100, 1000)
 #: Seconds scored and of warm-up per fleet.
-SIZES = {"full": (60, 30), "quick": (20, 10), "smoke": (1, 1)}
+SIZES = {"full": (60, 30), "quick": (20, 10), "smoke": (2, 1)}
 TARGET_P99_MS = 50.0
 
 
@@ -109,12 +114,14 @@ def run_one(model, reports, n: int, seconds: int, warmup: int, peer: bool, out_d
     with open(path, "w", encoding="utf-8") as out:
         svc = cls(IntentTracker(model, lookahead_s=LIVE_LOOKAHEAD), ap, f"sbs://127.0.0.1:{port}", out, record_latency=True)
         th = threading.Thread(target=svc.run, kwargs={"max_seconds": seconds + warmup + 30.0}, daemon=True)
+        cpu0, wall0 = time.process_time(), time.perf_counter()
         th.start()
         t_end = time.perf_counter() + seconds + warmup + 30.0
         while time.perf_counter() < t_end and svc.assembler.counts["messages"] < len(schedule):
             time.sleep(0.05)
         svc.stop()
         th.join(30.0)
+        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     stop_ev.set()
     proc.join(30.0)
     lat = np.asarray(svc.stats.latency_s) * 1e3
@@ -123,6 +130,8 @@ def run_one(model, reports, n: int, seconds: int, warmup: int, peer: bool, out_d
         raise RuntimeError(f"no line scored at {n} aircraft (read {svc.assembler.counts['messages']} of {len(schedule)})")
     return {"p50": float(np.percentile(scored, 50)), "p99": float(np.percentile(scored, 99)),
             "max": float(scored.max()), "lines": int(svc.stats.lines), "scored": int(len(scored)),
+            "completed": svc.assembler.counts["messages"] / len(schedule), "cpu_per_wall_s": cpu / wall,
+            "cpu_ms_per_report": 1e3 * cpu / max(svc.assembler.counts["reports"], 1),
             "reports_per_update": svc.assembler.counts["reports"] / max(svc.stats.updates, 1)}
 
 
@@ -140,29 +149,34 @@ def main(argv=None) -> dict:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # the service: one core
     model = faa_pattern_model("KBTP")
     reports = read_trajair(FIXTURE)
-    out_dir = Path(os.environ.get("TMPDIR", "/tmp")) / f"live_latency_{os.getpid()}"
-    out_dir.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
-    res: dict = {"latency_ms": {}, "decode_only_latency_ms": {}, "reports_per_update": {}, "lines": {}}
-    with threadpool_limits(1):
+    res: dict = {"latency_ms": {}, "decode_only_latency_ms": {}, "reports_per_update": {}, "lines": {},
+                 "completed_fraction": {}, "cpu_per_wall_s": {}, "cpu_ms_per_report": {},
+                 "decode_only_cpu_ms_per_report": {}}
+    with threadpool_limits(1), tempfile.TemporaryDirectory() as tmp:
+        out_dir = Path(tmp)
         for n in FLEETS:
             w = run_one(model, reports, n, seconds, warmup, False, out_dir, args.seed)
             d = run_one(model, reports, n, seconds, warmup, True, out_dir, args.seed)
             for k in ("p50", "p99", "max"):
                 res["latency_ms"].setdefault(k, {})[str(n)] = w[k]
                 res["decode_only_latency_ms"].setdefault(k, {})[str(n)] = d[k]
-            res["reports_per_update"][str(n)] = w["reports_per_update"]
-            res["lines"][str(n)] = w["lines"]
+            for k in ("reports_per_update", "lines", "cpu_per_wall_s", "cpu_ms_per_report"):
+                res[k][str(n)] = w[k]
+            res["completed_fraction"][str(n)] = w["completed"]
+            res["decode_only_cpu_ms_per_report"][str(n)] = d["cpu_ms_per_report"]
     res.update({"target_p99_ms": TARGET_P99_MS, "size": size, "seconds_scored": seconds, "warmup_s": warmup,
                 "load_average_before": list(load0), "load_average_after": list(os.getloadavg())})
     print(f"live_latency ({size}: {seconds} s scored after {warmup} s, 1 Hz per aircraft, one core; "
           f"load average {load0[0]:.1f} → {os.getloadavg()[0]:.1f})")
-    print(f"{'aircraft':>9} | {'watch p50':>9} {'p99':>8} {'max':>8} ms | {'decode-only p50':>15} {'p99':>8} ms | "
-          f"{'reports/update':>14}")
+    print(f"{'aircraft':>9} | {'watch p50':>9} {'p99':>8} {'max':>8} ms | {'done':>5} {'CPU ms/report':>13} "
+          f"{'reports/update':>14} | {'decode-only p50':>15} {'p99':>6} ms {'CPU ms/report':>13}")
     for n in FLEETS:
         s, L, D = str(n), res["latency_ms"], res["decode_only_latency_ms"]
-        print(f"{n:>9} | {L['p50'][s]:>9.1f} {L['p99'][s]:>8.1f} {L['max'][s]:>8.1f}    | {D['p50'][s]:>15.2f} "
-              f"{D['p99'][s]:>8.2f}    | {res['reports_per_update'][s]:>14.1f}")
+        print(f"{n:>9} | {L['p50'][s]:>9.1f} {L['p99'][s]:>8.1f} {L['max'][s]:>8.1f}    | "
+              f"{res['completed_fraction'][s]:>5.0%} {res['cpu_ms_per_report'][s]:>13.2f} "
+              f"{res['reports_per_update'][s]:>14.1f} | {D['p50'][s]:>15.2f} {D['p99'][s]:>6.2f}    "
+              f"{res['decode_only_cpu_ms_per_report'][s]:>13.3f}")
     print(f"target: p99 < {TARGET_P99_MS:.0f} ms at 1,000 aircraft — "
           f"{'met' if res['latency_ms']['p99']['1000'] < TARGET_P99_MS else 'not met'}")
     if args.json:

@@ -36,6 +36,7 @@ import pandas as pd
 from hier_intent.airports import Airport, load_airport
 from hier_intent.cli import CLIError
 from hier_intent.geo import prediction_records, record_line
+from hier_intent.inference.tracker import prediction_rows
 from hier_intent.io import trajair_day_index
 from hier_intent.sources import (BEAST_HZ, ModeSDecoder, Observation, ReportAssembler, adsb_position, adsb_velocity,
                                  avr_messages, beast_frame, beast_frames, parse_sbs_line, report_columns, sbs_line)
@@ -447,8 +448,6 @@ class WatchService:
         self.out.flush()
 
     def _update(self, released: list[tuple]) -> None:
-        from hier_intent.inference.tracker import prediction_rows
-
         for r in released:
             fid, icao = r[0], r[1]
             old = self._current.get(icao)
