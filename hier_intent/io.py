@@ -442,7 +442,7 @@ def empty_diagnosis(df: pd.DataFrame, report: ValidationReport, max_gap_s: float
     the median step between a flight's reports is about a thousand times the gap limit's scale
     (≥ 100 s, the rows split into single reports), "timestamps look like milliseconds"."""
     dropped = report.counts()["dropped"]
-    main = max(dropped, key=dropped.get) if dropped else "none"
+    main = max(dropped, key=lambda k: dropped[k]) if dropped else "none"
     text = f"every row was dropped (most by {main})"
     try:
         t = time_seconds(df["t"])

@@ -891,12 +891,15 @@ class IntentTracker:
     def _after_update(self, slots, t, out: IntentUpdate) -> None:
         """Advance the per-aircraft clocks and counts after a call; automatic eviction (``evict_after_s``)."""
         acc = np.isin(out.status, _ACCEPTED)
-        seen = np.isfinite(t) & ~out.clock_jump
+        none = np.zeros(len(t), bool)
+        jump = none if out.clock_jump is None else out.clock_jump
+        stale = none if out.stale is None else out.stale
+        seen = np.isfinite(t) & ~jump
         c = self._clock
         c["t_accepted"][slots[acc]] = t[acc]
         c["t_seen"][slots[seen]] = t[seen]
-        self.counts["clock_jump"] += int(out.clock_jump.sum())
-        self.counts["stale"] += int(out.stale.sum())
+        self.counts["clock_jump"] += int(jump.sum())
+        self.counts["stale"] += int(stale.sum())
         if self.stream.evict_after_s is not None and acc.any():
             now = float(np.max(t[acc]))
             here = set(out.flight_ids)
