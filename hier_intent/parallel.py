@@ -40,6 +40,7 @@ Example
 from __future__ import annotations
 
 import contextvars
+import logging
 import multiprocessing
 import os
 import re
@@ -349,7 +350,7 @@ def _dask_executor(spec: SchedulerSpec) -> DaskExecutor:
                          "pip install 'hier-intent[dask]'") from e
     if spec.kind == "cluster":
         cluster = LocalCluster(n_workers=int(spec.workers or 1), threads_per_worker=1, processes=True,
-                               dashboard_address=":0")
+                               dashboard_address=":0", silence_logs=logging.ERROR)
         return DaskExecutor(Client(cluster), cluster)
     try:
         client = Client(spec.address, timeout=10)

@@ -48,6 +48,10 @@ KEYS = {
                   ("simulated_operations", "mean_p_complying"), ("sampled_complying", "mean_p_complying")],
     "live_latency": [(k, q, n) for k in ("latency_ms", "decode_only_latency_ms") for q in ("p50", "p99")
                      for n in ("1", "100", "1000")] + [("reports_per_update",), ("target_p99_ms",)],
+    "scale_out": [("wall_s", n) for n in ("in_process", "1", "2")]
+    + [("speedup_2_vs_1",), ("results_equal",), ("task_overhead_ms", "local_pool"), ("task_overhead_ms", "dask"),
+       ("estep_core_s_per_million_observations",), ("worker_peak_rss_mb",)]
+    + [("per_million_reports", k) for k in ("extraction_core_s", "learning_core_s", "parquet_bytes", "memory_bytes")],
 }
 
 #: Peers a script compares with (not installed: the script cannot run; ``pip install -e '.[bench]'``).
@@ -55,7 +59,7 @@ NEEDS = {"imm_throughput": ("filterpy",), "baum_welch": ("hmmlearn",)}
 
 #: Scripts that must exist (a renamed or deleted one would otherwise drop out of the glob silently).
 EXPECTED = ("mode_detection", "imm_throughput", "baum_welch", "intent_throughput", "mcp_smoothing", "dbn_exact",
-            "live_latency")
+            "live_latency", "scale_out")
 
 
 def smallest_size(script: Path) -> str:

@@ -9,13 +9,16 @@ start); the killed-worker test starts worker processes and is slow-marked.
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import signal
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from hier_intent.cli import main
 from hier_intent.inference.extraction import estimator_config_for
 from hier_intent.inference.hmm import sample_sequences
 from hier_intent.io import read_trajair, write_reports
@@ -23,6 +26,7 @@ from hier_intent.learning.baum_welch import BaumWelchHMM, default_emission_init,
 from hier_intent.learning.navigation_learner import NavigationModelLearner
 from hier_intent.learning.partitioned import data_files, learn_from_files
 from hier_intent.model import TCPKind
+from hier_intent.navigation import NavigationModel
 from hier_intent.parallel import (
     DaskExecutor,
     LocalExecutor,
@@ -231,3 +235,53 @@ def test_killed_worker_the_fit_finishes_with_the_same_result(sequences):
         assert ex.killed, "no worker was killed"
         assert ex.calls > ex.kill_at
     _same_fit(serial, m)
+
+
+def _metrics_without_timings(path: Path) -> dict:
+    """metrics.json without the wall-clock entries (they differ run to run)."""
+    def strip(v):
+        if isinstance(v, dict):
+            return {k: strip(x) for k, x in v.items()
+                    if k not in ("run", "run_time_s") and "timing" not in k and "seconds" not in k}
+        if isinstance(v, list):
+            return [strip(x) for x in v]
+        return v
+    return strip(json.loads(path.read_text()))
+
+
+@pytest.mark.slow
+def test_cli_learn_over_files_same_model_local_and_local_2(trajair_files, tmp_path, capsys):
+    d, _ = trajair_files
+    models = {}
+    for sched in ("local", "local:2"):
+        out = tmp_path / f"{sched.replace(':', '_')}.json"
+        rc = main(["learn", "--data", str(d / "day-*.parquet"), "--out", str(out), "--preset", "thesis",
+                   "--k", "3,2,2", "--scheduler", sched, "--quiet"])
+        assert rc == 0, capsys.readouterr().err
+        models[sched] = NavigationModel.load(out)
+    _same_model(models["local"], models["local:2"])
+    assert main(["learn", "--data", str(d / "day-*.parquet"), "--out", str(tmp_path / "x.json"),
+                 "--scheduler", "local:0", "--quiet"]) == 2
+    assert "--scheduler" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_trajair_same_metrics_local_and_local_2(tmp_path):
+    from hier_intent.learning.experiments.commands import parse_k
+    from hier_intent.learning.experiments.trajair import run_trajair
+
+    split = tmp_path / "split"  # the long pattern-work aircraft (10_0_*) in the test split
+    for part in ("train", "test"):
+        (split / part).mkdir(parents=True)
+    for f in (FIXTURE / "train").glob("*.txt"):
+        shutil.copy(f, split / ("test" if f.name.startswith("10_0_") else "train") / f.name)
+    for f in (FIXTURE / "test").glob("*.txt"):
+        shutil.copy(f, split / "train" / f.name)
+    metrics = {}
+    for sched in ("local", "local:2"):
+        out = tmp_path / sched.replace(":", "_")
+        with scheduler(sched, n_jobs=2):
+            run_trajair(split, out, stride=5, rms_stride=10, n_jobs=2, seed=SEED, n_clusters=parse_k("3,3,3"))
+        metrics[sched] = _metrics_without_timings(out / "metrics.json")
+    assert metrics["local"]["trajair_protocol"]["n_windows"] > 0
+    assert metrics["local"] == metrics["local:2"]
