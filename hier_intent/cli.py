@@ -104,8 +104,8 @@ def run_command(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``hier-intent``; returns the exit status (0 success, 2 bad input, 130 interrupted)."""
-    parser = build_parser()
     try:
+        parser = build_parser()  # imports every command's module
         args = parser.parse_args(argv)
     except KeyboardInterrupt:
         print("hier-intent: interrupted", file=sys.stderr)
