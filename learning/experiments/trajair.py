@@ -132,8 +132,11 @@ def _fit_weights(model, faa, train, cfg, fit_stride, ch, n_jobs=1):
 
 def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None, seed: int = 0, n_clusters="thesis",
                 conditioned: bool = True, fit_stride: int = FIT_STRIDE_S, progress: bool = False,
-                headline: str = "most_probable_distinct", shapes: bool = True) -> dict:
+                headline: str = "most_probable_distinct", shapes: bool = True, calibration: bool = False) -> dict:
     """The whole ``hier-intent trajair`` run (module docstring); returns the metrics dict.
+
+    ``calibration``: also the ``calibration`` entry (:func:`.calibration.calibration_metrics`, issue 19;
+    two more tracker runs over both splits) and its figures.
 
     Writes ``out/model.json``, ``out/metrics.json`` (strict JSON, NaN → null), ``out/report.md``
     and ``out/figures/*.png``. ``headline``: the path set behind ``minADE5_km``
@@ -201,6 +204,13 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     if conditioned:
         m["runway_conditioned"] = _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, seed,
                                                n_clusters, jobs, progress, t_start, fit_stride, headline, shapes)
+    if calibration:  # issue 19: proper scores of the predictive mixtures
+        from .calibration import calibration_figures, calibration_metrics
+
+        m["calibration"], _ = calibration_metrics(model, faa, train, test, n_jobs=jobs)
+        (out / "figures").mkdir(parents=True, exist_ok=True)
+        for name, fig in calibration_figures(m["calibration"], "(TrajAir test)").items():
+            fig.savefig(out / "figures" / name, dpi=110)
     # 6. outputs
     figs = _write_figures(out, model, airport, train, m, raw)
     m["targets"] = targets(m)
@@ -325,7 +335,7 @@ def _cmd_trajair(args) -> str:
                         seed=args.seed, n_clusters=parse_k(args.k), conditioned=not args.unconditioned,
                         progress=not args.quiet,
                         headline="coverage" if args.path_set == "coverage" else "most_probable_distinct",
-                        shapes=not args.no_shapes)
+                        shapes=not args.no_shapes, calibration=args.calibration)
     tp = m["trajair_protocol"]
     if tp["n_windows"] == 0:
         return (f"TrajAir: no protocol window of 131 s in the test split; runway from wind "
@@ -356,6 +366,8 @@ def register(subparsers) -> None:
     p.add_argument("--no-shapes", action="store_true",
                    help="learned models without their transition shapes (the trajectory generator's loop limit "
                         "then does not apply; issue 22)")
+    p.add_argument("--calibration", action="store_true",
+                   help="also score the predictive mixtures: NLL, region coverage, reliability (issue 19)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
     p.add_argument("--scheduler", default="local", help=SCHEDULER_HELP)
