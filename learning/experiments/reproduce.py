@@ -523,8 +523,12 @@ def _analog_bound(train_ops: pd.DataFrame, test_truth: pd.DataFrame, stride: int
 
 # ====================================================================== evaluate
 def evaluate(model_path, data_dir, json_path, figures_dir=None, *, n_jobs=None, stride: int = 10,
-             p_cl_min: float | None = None, tau_cl: float | None = None, progress: bool = True) -> dict:
+             p_cl_min: float | None = None, tau_cl: float | None = None, progress: bool = True,
+             calibration_train=None) -> dict:
     """``hier-intent evaluate``: score a model on a simulated directory (with truth).
+
+    ``calibration_train``: a simulated training directory; adds ``calibration`` (issue 19,
+    :func:`.calibration.calibration_metrics`: the forecast errors learned there, scored on ``data_dir``).
 
     Returns
     -------
@@ -573,6 +577,13 @@ def evaluate(model_path, data_dir, json_path, figures_dir=None, *, n_jobs=None, 
     metrics, _ = evaluate_dataset(model, reports, truth, settings=EvaluationSettings(stride=int(stride)),
                                   chosen=chosen, n_jobs=jobs, progress=progress)
     full = {"navigation_model": navigation_metrics(model), **metrics}
+    if calibration_train is not None:  # issue 19
+        from .calibration import calibration_metrics
+        from .evaluation import unlearned_model
+
+        tr_rep, tr_tru, _ = read_dataset(Path(calibration_train))
+        full["calibration"], _ = calibration_metrics(model, unlearned_model(model), tr_rep, reports, train_truth=tr_tru,
+                                                     test_truth=truth, n_jobs=jobs)
     if figures_dir is not None:
         full["figures"] = experiment_figures(full, figures_dir)
     write_json(jp, full)
@@ -631,7 +642,8 @@ def _cmd_evaluate(args) -> str:
     t0 = time.perf_counter()
     with scheduler(args.scheduler, args.n_jobs):
         m = evaluate(args.model, args.data, args.json, args.figures, n_jobs=args.n_jobs, stride=args.stride,
-                     p_cl_min=args.p_cl_min, tau_cl=args.tau_cl, progress=not args.quiet)
+                     p_cl_min=args.p_cl_min, tau_cl=args.tau_cl, progress=not args.quiet,
+                     calibration_train=args.calibration_train)
     dt = time.perf_counter() - t0
     fig = f", {len(m.get('figures', []))} figures → {args.figures}" if args.figures else ""
     return f"evaluated {args.model} on {args.data} in {dt:.0f} s → {args.json}{fig}\n{_summary(m)}"
@@ -672,5 +684,7 @@ def register(subparsers) -> None:
     e.add_argument("--quiet", action="store_true", help="no progress output")
     e.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
     e.add_argument("--scheduler", default="local", help=SCHEDULER_HELP)
+    e.add_argument("--calibration-train", default=None,
+                   help="simulated training directory: also score the predictive mixtures (key calibration, issue 19)")
     e.set_defaults(func=_cmd_evaluate)
 
