@@ -34,7 +34,7 @@ from sklearn.base import BaseEstimator
 from hier_intent.inference.forecast import ForecastMixture, gaussian_log_density, local_axes_residuals, \
     track_directions
 
-__all__ = ["ForecastInputs", "inputs_from_predictions", "ForecastErrorLearner", "load_forecast_errors", "FILE_FORMAT", "FILE_VERSION"]
+__all__ = ["ForecastInputs", "inputs_from_predictions", "sigma_columns", "ForecastErrorLearner", "load_forecast_errors", "FILE_FORMAT", "FILE_VERSION"]
 
 #: Name and version written into every saved fit.
 FILE_FORMAT, FILE_VERSION = "hier-intent forecast errors", 1
@@ -340,3 +340,27 @@ def load_forecast_errors(path) -> ForecastErrorLearner:
     lr.n_windows_ = int(rec["n_windows"])
     lr.coverage_crossfit_ = rec.get("coverage_crossfit", {})
     return lr
+
+
+def sigma_columns(rows, errors: ForecastErrorLearner, kind_column: str = "source"):
+    """``rows`` (path predictions, e.g. :func:`hier_intent.inference.tracker.predict_reports`) with the
+    s.d. of each path point added: ``sigma_along_m``, ``sigma_cross_m``, ``sigma_vertical_m``
+    (σ of the row's path kind at its ``lookahead_s``, :meth:`ForecastErrorLearner.sigma_at`).
+
+    The columns describe each path's Gaussian; the mixture weights are the rows' path
+    probabilities renormalised per report (without the dead-reckoning share, which belongs to a
+    window's extra straight-line path). ValueError when a row's kind is not one of the learner's.
+    """
+    kinds = {k: i for i, k in enumerate(errors.kinds)}
+    kv = rows[kind_column].to_numpy()
+    bad = sorted({str(v) for v in set(kv) if v not in kinds})
+    if bad:
+        raise ValueError(f"path kinds {bad} not in the forecast errors' kinds {tuple(errors.kinds)}")
+    la = np.unique(rows["lookahead_s"].to_numpy(float))
+    sig = errors.sigma_at(la)  # (K, Q, 3)
+    k = np.array([kinds[v] for v in kv], np.int64)
+    q = np.searchsorted(la, rows["lookahead_s"].to_numpy(float))
+    out = rows.copy()
+    for j, a in enumerate(("along", "cross", "vertical")):
+        out[f"sigma_{a}_m"] = sig[k, q, j]
+    return out

@@ -9,7 +9,7 @@ from sklearn.base import clone
 
 from hier_intent.inference.forecast import ForecastMixture, local_axes_residuals, track_directions
 from hier_intent.learning.forecast_errors import (ForecastErrorLearner, ForecastInputs, inputs_from_predictions,
-                                                  load_forecast_errors)
+                                                  load_forecast_errors, sigma_columns)
 
 LA = np.array([10.0, 60.0, 120.0])
 
@@ -116,6 +116,12 @@ def test_learner_recovers_sigma_and_needs_no_scale_for_gaussian_errors(tmp_path)
     np.testing.assert_allclose(s[:, 0], lr.sigma_[:, 1])
     np.testing.assert_allclose(s[:, 1], 0.5 * (lr.sigma_[:, 1] + lr.sigma_[:, 2]))
     assert np.all(s[:, 2] > lr.sigma_[:, 2])
+    rows = pd.DataFrame({"source": ["a", "b", "b"], "lookahead_s": [60.0, 90.0, 240.0]})
+    cols = sigma_columns(rows, lr)
+    np.testing.assert_allclose(cols[["sigma_along_m", "sigma_cross_m", "sigma_vertical_m"]].to_numpy(),
+                               [s[0, 0], s[1, 1], s[1, 2]])
+    with pytest.raises(ValueError, match="not in the forecast errors"):
+        sigma_columns(rows.assign(source="c"), lr)
     lr.save(tmp_path / "fe.json")
     back = load_forecast_errors(tmp_path / "fe.json")
     np.testing.assert_allclose(back.mixture(X).log_density(y), lr.mixture(X).log_density(y))

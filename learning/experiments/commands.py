@@ -257,6 +257,13 @@ def _cmd_predict(args) -> str:
                           airport=airport, progress=not args.quiet)
     s = dict(out.attrs.pop("summary"))
     out.attrs.clear()
+    if args.forecast_errors is not None:  # issue 19: each path point's s.d. (docs/forecast.md)
+        from hier_intent.learning.forecast_errors import load_forecast_errors, sigma_columns
+
+        try:
+            out = sigma_columns(out, load_forecast_errors(args.forecast_errors))
+        except (OSError, ValueError, KeyError) as e:
+            raise CLIError(f"--forecast-errors {args.forecast_errors}: {e}")
     with atomic_path(dest) as tmp:
         out.to_parquet(tmp, index=False)
     dt = time.perf_counter() - t0
@@ -342,4 +349,6 @@ def register(subparsers) -> None:
     p.add_argument("--strict", action="store_true", help="refuse data that validation had to drop rows from")
     p.add_argument("--radius-km", type=float, default=DEFAULT_RADIUS_M / 1000.0,
                    help="flights farther from the airport are reported (default %(default)g km)")
+    p.add_argument("--forecast-errors", default=None,
+                   help="forecast-errors file (docs/forecast.md): adds sigma_along_m, sigma_cross_m, sigma_vertical_m")
     p.set_defaults(func=_cmd_predict)
