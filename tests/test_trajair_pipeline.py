@@ -183,8 +183,8 @@ def test_protocol_headline_choice_is_checked():
 def test_cli_errors(tmp_path, capsys):
     from hier_intent.cli import main
 
-    (tmp_path / "train").mkdir()
-    assert main(["trajair", "--data", str(tmp_path), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    (tmp_path / "d" / "train").mkdir(parents=True)  # the output lies outside the input (output safety)
+    assert main(["trajair", "--data", str(tmp_path / "d"), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     assert "no TrajAir *.txt files" in capsys.readouterr().err
     assert main(["trajair", "--data", str(FIXTURE), "--out", str(tmp_path / "o"), "--stride", "0"]) == 2
     assert "--stride" in capsys.readouterr().err

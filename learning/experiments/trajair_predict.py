@@ -47,7 +47,7 @@ from hier_intent.units import DEG
 __all__ = ["SOURCES", "MANEUVERS", "REGIMES", "flight_regime", "RegimeWeights", "fit_regime_weights",
            "maneuver_paths", "observed_kinematics", "CandidatePool", "pool_from_predictions",
            "fit_source_weights", "SourceWeights", "select_coverage", "best_of_selected", "DistinctPaths",
-           "select_most_probable", "candidate_distances", "best_of_paths",
+           "select_most_probable", "candidate_distances", "pool_distances", "best_of_paths",
            "choose_resolution", "RESOLUTION_GRID_M", "ABLATION_SETS", "restrict_pool", "turning_deg",
            "LOOP_DEG"]
 
@@ -373,7 +373,8 @@ def fit_regime_weights(pool: CandidatePool, fut: np.ndarray, regime: np.ndarray,
     return RegimeWeights(overall, by, float(prior_windows))
 
 
-def select_coverage(pool: CandidatePool, w: np.ndarray, k: int, chunk: int = 256) -> np.ndarray:
+def select_coverage(pool: CandidatePool, w: np.ndarray, k: int, chunk: int = 256,
+                    distances: np.ndarray | None = None) -> np.ndarray:
     """Greedy weighted K-medoids over each window's candidates (module docstring, item 3).
 
     Parameters
@@ -381,6 +382,8 @@ def select_coverage(pool: CandidatePool, w: np.ndarray, k: int, chunk: int = 256
     pool : CandidatePool (N windows, C candidates)
     w : (N, C) mixture weights (0 for padding)
     k : int ≥ 1
+    distances : (N, C, C) m, optional
+        :func:`pool_distances` of ``pool``, when already computed.
 
     Returns
     -------
@@ -394,7 +397,7 @@ def select_coverage(pool: CandidatePool, w: np.ndarray, k: int, chunk: int = 256
     for c0 in range(0, N, int(chunk)):
         sl = slice(c0, min(c0 + int(chunk), N))
         P, ww, ok = pool.paths[sl], w[sl], pool.valid[sl]
-        D = candidate_distances(P)  # (n, C, C) ADE between candidates
+        D = candidate_distances(P) if distances is None else distances[sl]  # (n, C, C) ADE between candidates
         cur = np.full(ww.shape, np.inf)
         chosen = np.zeros(ww.shape, bool)
         rows = np.arange(ww.shape[0])
@@ -424,6 +427,14 @@ def candidate_distances(paths: np.ndarray) -> np.ndarray:
     return np.linalg.norm(paths[:, :, None] - paths[:, None, :], axis=-1).mean(-1)
 
 
+def pool_distances(pool: CandidatePool, chunk: int = 256) -> np.ndarray:
+    """:func:`candidate_distances` of every window of a pool, (N, C, C) m, computed in chunks."""
+    N, C = pool.source.shape
+    if N == 0:
+        return np.zeros((0, C, C))
+    return np.concatenate([candidate_distances(pool.paths[c0:c0 + chunk]) for c0 in range(0, N, chunk)])
+
+
 @dataclass
 class DistinctPaths:
     """The K most probable distinct paths of each window (:func:`select_most_probable`).
@@ -449,7 +460,8 @@ class DistinctPaths:
 
 
 def select_most_probable(pool: CandidatePool, w: np.ndarray, k: int, resolution_m: float = 0.0,
-                         representative: str = "mode", chunk: int = 256) -> DistinctPaths:
+                         representative: str = "mode", chunk: int = 256,
+                         distances: np.ndarray | None = None) -> DistinctPaths:
     """The ``k`` most probable distinct paths of the predictive mixture (the protocol read literally).
 
     Candidates c, c' closer than the resolution d (mean separation D(c, c') over the look-ahead,
@@ -466,6 +478,9 @@ def select_most_probable(pool: CandidatePool, w: np.ndarray, k: int, resolution_
     k : int ≥ 1
     resolution_m : float ≥ 0, m
     representative : ``"mode"`` (the lead candidate) or ``"mean"`` (weighted mean of the merged ones)
+    distances : (N, C, C) m, optional
+        :func:`candidate_distances` of the pool's paths, when already computed (the same values;
+        :func:`choose_resolution` reuses them over its grid).
 
     Returns
     -------
@@ -489,7 +504,7 @@ def select_most_probable(pool: CandidatePool, w: np.ndarray, k: int, resolution_
     for c0 in range(0, N, int(chunk)):
         sl = slice(c0, min(c0 + int(chunk), N))
         P, ww = pool.paths[sl], np.where(pool.valid[sl], w[sl], 0.0)
-        near = candidate_distances(P) <= resolution_m  # (n, C, C)
+        near = (candidate_distances(P) if distances is None else distances[sl]) <= resolution_m  # (n, C, C)
         rem = pool.valid[sl] & (ww > 0)
         rows = np.arange(ww.shape[0])
         for j in range(K):
@@ -524,7 +539,8 @@ RESOLUTION_GRID_M = (0.0, 50.0, 100.0, 150.0, 200.0, 300.0, 400.0, 500.0, 600.0,
 
 
 def choose_resolution(pool: CandidatePool, fut: np.ndarray, regime: np.ndarray, groups: np.ndarray, k: int,
-                      grid=RESOLUTION_GRID_M, prior_windows: float = PRIOR_WINDOWS) -> tuple[float, dict]:
+                      grid=RESOLUTION_GRID_M, prior_windows: float = PRIOR_WINDOWS,
+                      distances: np.ndarray | None = None) -> tuple[float, dict]:
     """The resolution d of :func:`select_most_probable`, chosen on **training** windows by 2-fold
     cross-fitting over flights: the regime weights (:func:`fit_regime_weights`) are fitted on one
     fold's windows and the ``k`` most probable distinct paths scored on the other's, both ways;
@@ -539,6 +555,8 @@ def choose_resolution(pool: CandidatePool, fut: np.ndarray, regime: np.ndarray, 
     groups : (N,) flight of each window (windows of one flight stay in one fold)
     k : int
     grid : candidate d values, m
+    distances : (N, C, C) m, optional
+        :func:`pool_distances` of ``pool``, when already computed.
 
     Returns
     -------
@@ -561,8 +579,9 @@ def choose_resolution(pool: CandidatePool, fut: np.ndarray, regime: np.ndarray, 
                                 regime[fit], prior_windows=prior_windows)
         sub = CandidatePool(pool.paths[score], pool.source[score], pool.weight[score])
         w = sub.mixture_weights(rw.pi_for(regime[score]))
+        D = pool_distances(sub) if distances is None else distances[score]
         for i, d in enumerate(grid):
-            dp = select_most_probable(sub, w, k, d)
+            dp = select_most_probable(sub, w, k, d, distances=D)
             tot[i] += best_of_paths(dp.paths, dp.index >= 0, fut[score])[0].sum()
         n += int(score.sum())
     ade = tot / n / 1000.0

@@ -242,6 +242,8 @@ class ProtocolTraining:
         Flight of each window (the cross-fitting folds).
     last_obs : (N, 3) m
         Last observed position of each window.
+    distances : (N, C, C) m
+        Separations of each window's candidates (:func:`~hier_intent.learning.experiments.trajair_predict.pool_distances`).
     """
 
     weights: object
@@ -250,6 +252,7 @@ class ProtocolTraining:
     regime: np.ndarray
     groups: np.ndarray
     last_obs: np.ndarray
+    distances: np.ndarray
 
 
 def protocol_training(model, faa_model, train: pd.DataFrame, config, *, stride: int = 20,
@@ -263,7 +266,7 @@ def protocol_training(model, faa_model, train: pd.DataFrame, config, *, stride: 
     split has no 131-s window."""
     from hier_intent.airports import load_airport
 
-    from .trajair_predict import choose_resolution, fit_regime_weights, flight_regime
+    from .trajair_predict import choose_resolution, fit_regime_weights, flight_regime, pool_distances
 
     w, obs, fut, pool = protocol_pool(model, faa_model, train, config, stride=stride, pool_p_min=pool_p_min,
                                     p_cl_min=p_cl_min, tau_cl=tau_cl, n_jobs=n_jobs)
@@ -272,8 +275,9 @@ def protocol_training(model, faa_model, train: pd.DataFrame, config, *, stride: 
     regime = flight_regime(obs, load_airport(model.airport).pattern_altitude_m)
     groups = w["flight_id"].astype(str).to_numpy()
     rw = fit_regime_weights(pool, fut, regime)
-    rw.resolution_m, rw.resolution_choice = choose_resolution(pool, fut, regime, groups, PROTOCOL_K)
-    return ProtocolTraining(rw, pool, fut, regime, groups, obs[:, -1])
+    D = pool_distances(pool)
+    rw.resolution_m, rw.resolution_choice = choose_resolution(pool, fut, regime, groups, PROTOCOL_K, distances=D)
+    return ProtocolTraining(rw, pool, fut, regime, groups, obs[:, -1], D)
 
 
 def fit_protocol_weights(model, faa_model, train: pd.DataFrame, config, *, stride: int = 20,
@@ -287,7 +291,7 @@ def fit_protocol_weights(model, faa_model, train: pd.DataFrame, config, *, strid
 
 
 def ablation(training: ProtocolTraining, pool, fut: np.ndarray, regime: np.ndarray, keys: dict, k: int,
-             headline: dict | None = None) -> dict:
+             headline: dict | None = None, distances: np.ndarray | None = None) -> dict:
     """The headline path set drawn from each candidate set of
     :data:`~hier_intent.learning.experiments.trajair_predict.ABLATION_SETS` (issue 22, item 1).
 
@@ -296,7 +300,8 @@ def ablation(training: ProtocolTraining, pool, fut: np.ndarray, regime: np.ndarr
     *and* the test windows, the regime weights and the resolution d are refitted on the training
     windows (as for the headline: EM, 2-fold cross-fitting over flights), and the ``k`` most probable
     distinct paths are scored on the test windows. ``headline``: the ``all`` set's test ADE / FDE
-    arrays (m) when already computed (the headline itself; not recomputed).
+    arrays (m) when already computed (the headline itself; not recomputed); ``distances``: the test
+    pool's candidate separations when already computed (a restricted pool has the same).
 
     Returns
     -------
@@ -314,9 +319,10 @@ def ablation(training: ProtocolTraining, pool, fut: np.ndarray, regime: np.ndarr
         else:
             tr = restrict_pool(training.pool, srcs)
             rw = fit_regime_weights(tr, training.fut, training.regime)
-            d, _ = choose_resolution(tr, training.fut, training.regime, training.groups, k)
+            d, _ = choose_resolution(tr, training.fut, training.regime, training.groups, k,
+                                     distances=training.distances)
             te = restrict_pool(pool, srcs)
-            dp = select_most_probable(te, te.mixture_weights(rw.pi_for(regime)), k, d)
+            dp = select_most_probable(te, te.mixture_weights(rw.pi_for(regime)), k, d, distances=distances)
             ade, fde = best_of_paths(dp.paths, dp.index >= 0, fut)
         e = {"minADE5_km": float(ade.mean() / 1000.0), "minFDE5_km": float(fde.mean() / 1000.0),
              "resolution_m": float(d), "sources": list(srcs)}
@@ -447,7 +453,7 @@ def trajairnet_protocol(model, test: pd.DataFrame, config, *, stride: int = 1, p
             res["ablation"] = ablation(training, mx["pool"], fut, mx["regime_index"],
                                        {n_: keys[n_] for n_ in ("operation", "regime") if n_ in keys}, k,
                                        headline={"ade": mx["errors"]["distinct_ade"],
-                                                 "fde": mx["errors"]["distinct_fde"]})
+                                                 "fde": mx["errors"]["distinct_fde"]}, distances=mx["distances"])
     else:
         res["path_set"] = "most_probable"
     head = res[res["path_set"]]
@@ -496,7 +502,7 @@ def _mixture_sets(model, obs: np.ndarray, fut: np.ndarray, learned: pd.DataFrame
     from hier_intent.airports import load_airport
 
     from .trajair_predict import (REGIMES, SOURCES, best_of_paths, best_of_selected, flight_regime,
-                                  pool_from_predictions, select_coverage, select_most_probable)
+                                  pool_distances, pool_from_predictions, select_coverage, select_most_probable)
 
     la = np.asarray(PROTOCOL_LOOKAHEAD_S)
     N = len(obs)
@@ -508,13 +514,14 @@ def _mixture_sets(model, obs: np.ndarray, fut: np.ndarray, learned: pd.DataFrame
     sw_dict = source_weights.to_dict()
     # the protocol read literally: the k most probable distinct paths of the predictive mixture
     d_res = float(getattr(source_weights, "resolution_m", 0.0))
-    dp = select_most_probable(pool, wts, k, d_res)
+    D = pool_distances(pool)  # once for every selection below
+    dp = select_most_probable(pool, wts, k, d_res, distances=D)
     ok = dp.index >= 0
     ade_d, fde_d = best_of_paths(dp.paths, ok, fut)
-    dp0 = select_most_probable(pool, wts, k, 0.0)
+    dp0 = select_most_probable(pool, wts, k, 0.0, distances=D)
     ade_0, fde_0 = best_of_paths(dp0.paths, dp0.index >= 0, fut)
     # the coverage choice (named option): weighted K-medoids
-    sel = select_coverage(pool, wts, k)
+    sel = select_coverage(pool, wts, k, distances=D)
     ade_c, fde_c = best_of_selected(pool, sel, fut)
     errors = dict(distinct_ade=ade_d, distinct_fde=fde_d, coverage_ade=ade_c, coverage_fde=fde_c)
     per_la = {}
@@ -557,7 +564,8 @@ def _mixture_sets(model, obs: np.ndarray, fut: np.ndarray, learned: pd.DataFrame
                                           "source": SOURCES[pool.source[i, c]]}))
     paths = pd.concat(rows, ignore_index=True).assign(source_set=path_set)
     return {"sets": sets, "errors": errors, "per_lookahead_km": per_la, "regime": np.array(REGIMES)[regime],
-            "regime_index": regime, "path_set": path_set, "paths": paths, "pool": pool, "distinct": dp}
+            "regime_index": regime, "path_set": path_set, "paths": paths, "pool": pool, "distinct": dp,
+            "distances": D}
 
 
 def _loops(obs: np.ndarray, fut: np.ndarray, pr: pd.DataFrame, mx: dict, k: int,
