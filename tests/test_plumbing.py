@@ -90,7 +90,8 @@ def test_write_json_is_atomic_and_leaves_no_temporary(tmp_path):
 def test_commands_come_from_entry_points():
     parser = cli.build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
-    for name in ("simulate", "plot", "learn", "predict", "reproduce", "evaluate", "trajair", "compare-inference"):
+    for name in ("simulate", "plot", "learn", "predict", "reproduce", "evaluate", "trajair", "compare-inference",
+                 "replay", "watch"):
         assert name in sub.choices, name
 
 
