@@ -178,7 +178,7 @@ def reliability(X: ForecastInputs, fut: np.ndarray, bins: int = 10) -> dict:
 
 
 def calibration_metrics(model, unlearned, train: pd.DataFrame, test: pd.DataFrame, *, train_truth=None,
-                        test_truth=None, every_train: int = 20, every_test: int = 10, overrides: dict | None = None,
+                        test_truth=None, every_train: int = 5, every_test: int = 10, overrides: dict | None = None,
                         seed: int = 0, n_samples: int = 400, n_jobs: int = 1) -> tuple[dict, dict]:
     """The ``calibration`` entry (module docstring).
 
