@@ -13,8 +13,9 @@ every path runs, the times mean nothing).
    timed apart), and whether the models are identical (states, Π, Φ, π0, EM history).
 2. Overhead per task: a no-op mapped over 200 tasks on a local pool of 2 processes and on the
    2-worker cluster (both started beforehand), wall time per task.
-3. Per-million costs for docs/scale.md: CPU seconds of extraction (estimation + MCP extraction)
-   per million reports, of the rest of the learning (clustering, labels, Baum–Welch), parquet and
+3. Per-million costs for docs/scale.md (CPU time of this process, so a shared machine inflates
+   them less than wall time): CPU seconds of reading + estimation + MCP extraction per million
+   reports, of the rest of the learning (clustering, labels, Baum–Welch), parquet and
    in-memory bytes per report; the Baum–Welch E-step CPU seconds per million observations and
    iteration (a 50-state model, 5,000-sequence partitions, lengths as learned); the peak resident
    memory of the 2 workers.
@@ -45,7 +46,7 @@ from hier_intent.inference.hmm import TimeMajorBatch, expected_counts, pad_seque
 from hier_intent.io import write_reports
 from hier_intent.jsonio import write_json
 from hier_intent.learning.navigation_learner import NavigationModelLearner
-from hier_intent.learning.partitioned import data_files, learn_from_files
+from hier_intent.learning.partitioned import data_files, file_partition, learn_from_files, probe_files
 from hier_intent.parallel import LocalExecutor, map_tasks, scheduler
 from hier_intent.simulator.core import simulate_dataset
 
@@ -135,15 +136,19 @@ def run(size: str, seed: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         files, reports = write_days(Path(tmp), n_ops, n_random, n_files, seed)
         parquet_bytes = sum(f.stat().st_size for f in files)
+        ref = learner(seed)
+        cfg = probe_files(files, "thesis")[1]
+        c0 = time.process_time()
+        map_tasks(file_partition, [(str(f), ref.airport, cfg, ref.goal_rules, ref.warmup_s) for f in files], 1)
+        ext = time.process_time() - c0  # reading, estimation and MCP extraction of every file (CPU)
         c0, t0 = time.process_time(), time.perf_counter()
-        ref = learn_from_files(learner(seed), files)
+        learn_from_files(ref, files)
         cpu, wall = time.process_time() - c0, time.perf_counter() - t0
         runs = {n: learn_on(f"local:{n}", files, seed) for n in (1, 2)}
     n_rep = len(reports)
     equal = all(all(np.array_equal(a, b) for a, b in zip(model_arrays(ref), model_arrays(r["fit"])))
                 for r in runs.values())
-    rest = float(ref.timings_["clustering"] + ref.timings_["hmm"])  # serial: wall = CPU
-    ext = cpu - rest  # reading, estimation and MCP extraction of every file
+    rest = max(cpu - ext, 0.0)  # clustering, labels, Baum–Welch (CPU)
     ds = ref.model_.data_summary
     mean_len = ds["observations"] / max(ds["sequences"], 1)
     return {
