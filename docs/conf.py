@@ -89,6 +89,8 @@ import re  # noqa: E402
 _LITERAL = re.compile(r"(``.+?``)")
 #: ``literal`` directly followed by a character that may not end inline markup (e.g. ``q``²).
 _LITERAL_GLUED = re.compile(r"(``[^`]+``)(?=[^\s\-.,:;!?\\/'\")\]}>`…])")
+#: :role:`target` directly followed by a character that may not end inline markup (``:class:`X`()``).
+_ROLE_GLUED = re.compile(r"(:[a-z:]+:`[^`\s][^`]*`)(?=[(\w])")
 _TABLE_LINE = re.compile(r"^\s*=+(\s+=+)+\s*$")   # a simple table's rule (no grid tables in docstrings)
 
 
@@ -99,7 +101,8 @@ def _escape_plain_math(line: str) -> str:
     parts = _LITERAL.split(line)
     for i in range(0, len(parts), 2):          # even parts lie outside ``literals``
         parts[i] = parts[i].replace("|", r"\|")
-    return _LITERAL_GLUED.sub(r"\1\\ ", "".join(parts))
+    line = _LITERAL_GLUED.sub(r"\1\\ ", "".join(parts))
+    return _ROLE_GLUED.sub(r"\1\\ ", line)
 
 
 def _process_docstring(app, what, name, obj, options, lines):

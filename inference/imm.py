@@ -691,7 +691,8 @@ def imm_step_quantized(log_mu, x, P, Pi, A, Q, y_q, c, R, quantum, n_cells) -> I
         Reported (quantized) altitude, NaN for none.
     c : (n,) unit vector of the measured component; R : float (m²); quantum : float (m); n_cells : int
         See :func:`hier_intent.inference.kalman.quantized_kf_update`.
-    Other parameters as in :func:`imm_step_correlated`.
+    others
+        As in :func:`imm_step_correlated`.
     """
     lm, xb, Pb = _lead_to_bl(log_mu, x, P)
     zi = int(selection_index(np.asarray(c, float)[None])[0])

@@ -727,7 +727,8 @@ def correlated_kf_update_petovello(x_pred, P_pred, y, y_prev, A, Q, C, M, N, R) 
     Parameters
     ----------
     x_pred, P_pred : prediction A x̂(k−1), A P Aᵀ + Q, leading batch axes
-    other parameters as in :func:`correlated_kf_step` (M, N, R diagonal vectors)
+    others
+        As in :func:`correlated_kf_step` (M, N, R diagonal vectors).
     """
     C = np.asarray(C, float)
     eye = np.eye(C.shape[0])

@@ -1,6 +1,6 @@
 """Streaming intent inference for a fleet: :class:`IntentTracker`, :func:`intent_pipeline`, :func:`predict_reports`.
 
-The whole data path of one report per aircraft (docs/thesis.md §3–§6), each stage a named type:
+The whole data path of one report per aircraft (docs/thesis.md §3–§6), each stage a named type::
 
     ReportBatch ──estimate──► FleetUpdate (IMM state + mode, CUSUM MCPs; hier_intent.inference.estimation)
       ──kinematics_from_estimates──► Kinematics (V, ψ, ψ̇, γ, modes)

@@ -17,6 +17,7 @@ chain of segments whose position is known in closed form at any time t ≥ 0 (t 
   state's altitude at its arrival time to the next (eqs. 5.50–5.51). A zero-length leg (a state
   at the horizontal position of the previous one) keeps the altitude [choose].
 * **Start-up** (§5.4.2 "Propagation from initial state") [choose, thesis gives no numbers]:
+
   - CT mode, turning toward s_1 (s_1 on the turn side, the eq. 5.13 rule): keep the current
     turn rate |ψ̇| (limited to [``min_ct_rate``, ``max_turn_rate``]) until aligned, then the
     tangent leg (the leg rule above with ω = |ψ̇|);
@@ -37,6 +38,7 @@ chain of segments whose position is known in closed form at any time t ≥ 0 (t 
   - vertically, the current vertical speed is kept while the vertical separation to the
     first state decreases: if ż moves toward z(s_1) and reaches it before the arrival time t_1,
     climb/descend at ż then hold z(s_1); otherwise constant vertical speed to z(s_1) at t_1.
+
 * **After the last state**: straight at the final heading, level (``within_path`` is False
   there, so callers can tell extrapolation from prediction).
 * **Leaving aircraft** (``exit_radius_m``) [choose, not in the thesis]: an aircraft beyond

@@ -363,7 +363,7 @@ class BaumWelchHMM(BaseEstimator):
     n_pruned_ : int
         Number of transitions removed by pruning.
     branching_factor_ : float
-        Mean number of successors per state, nnz(transmat_) / S.
+        Mean number of successors per state, nnz(``transmat_``) / S.
     n_observations_, n_sequences_ : int
     n_partitions_ : int
         E-step partitions.
