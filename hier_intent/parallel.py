@@ -260,13 +260,11 @@ class LocalExecutor(TaskExecutor):
         tasks = list(tasks)
         if self.workers == 1 or len(tasks) <= 1:
             return local_map(fn, tasks, 1, on_done)
-        if self._pool is None:
-            ctx = multiprocessing.get_context("fork" if uses_fork() else "spawn")
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=_FORK_WARNING, category=DeprecationWarning)
+        with warnings.catch_warnings():  # the workers fork at the first submit
+            warnings.filterwarnings("ignore", message=_FORK_WARNING, category=DeprecationWarning)
+            if self._pool is None:
+                ctx = multiprocessing.get_context("fork" if uses_fork() else "spawn")
                 self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
-                futures = {self._pool.submit(fn, task): i for i, task in enumerate(tasks)}
-        else:
             futures = {self._pool.submit(fn, task): i for i, task in enumerate(tasks)}
         results: list[Any] = [None] * len(tasks)
         for fut in as_completed(futures):
