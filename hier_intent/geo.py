@@ -19,7 +19,7 @@ pymap3d, feet, UTC time). Times ``t`` are read as POSIX seconds (a table with ti
 timestamps is converted first); data on another clock (TrajAir frame numbers) gets times near
 1970.
 
-``p_complying``: the thesis's behavior classifier (alg. 3, docs/thesis.md §5.3) is a test of
+``p_complying``: the thesis's behavior classifier (alg. 3, docs/thesis.md §6) is a test of
 Q1(ŝ(1)) against p_thresh, not a posterior, so ``p_complying`` is its decision as 1.0 / 0.0; the
 record also gives the statistic (``q1_best``) and the threshold (``p_thresh``).
 """

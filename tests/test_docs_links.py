@@ -39,7 +39,7 @@ DOTTED = re.compile(r"(?<![\w.])(hier_intent(?:\.[A-Za-z_]\w*)+)")
 NUM = r"(?:[2-7A][.-]\d{1,2})"
 CITE = re.compile(r"\b(eqs?|equations?|algs?|algorithms?|tables?|figs?|figures?)\.?\s+(%s|\d)(?:\s*[–-]\s*(%s|\d))?"
                   % (NUM, NUM), re.I)
-SECTION = re.compile(r"docs/thesis\.md\s*§\s*(\d+)")
+SECTION = re.compile(r"docs/thesis\.md`?\s*§\s*(\d+(?:\.\d+)*)")   # its sections are §1–§7 (no subsections)
 
 
 def _md_files() -> list[Path]:
