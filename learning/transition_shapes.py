@@ -147,10 +147,10 @@ class TransitionShapes(BaseEstimator):
             m = ok & (at == s)
             mv = m & (V > 5.0)
             z = np.exp(1j * psi[mv]).mean() if mv.any() else 0.0
-            R = float(np.abs(z))
+            R = float(np.abs(z))  # ≤ 1 up to rounding (clipped below: identical headings give 1 + ε)
             out[int(s)] = {"n": int(m.sum()), "speed_mps": [float(V[m].mean()), float(V[m].std())],
                            "heading_deg": [float(np.degrees(np.angle(z)) % 360.0),
-                                           float(np.degrees(np.sqrt(-2.0 * np.log(max(R, 1e-12)))))]}
+                                           float(np.degrees(np.sqrt(-2.0 * np.log(min(max(R, 1e-12), 1.0)))))]}
         return out
 
     def _visits(self, fl, t, at):
