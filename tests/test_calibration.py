@@ -109,3 +109,19 @@ def test_conflicts_pairs_on_trajair_scenes():
     pairs = scored_pairs(keys, alt, 100.0)
     assert len(pairs) > 0
     assert pd.Series(np.r_[pairs["i"], pairs["j"]]).map(keys["flight_id"]).str.startswith("test:24-").all()
+
+
+def test_concat_windows_pads_paths():
+    from hier_intent.learning.experiments.calibration import concat_windows
+
+    def part(n, c):
+        X = ForecastInputs(LA, np.ones((n, c, 2, 3)), np.full((n, c), 1.0 / c), np.zeros((n, c), np.int64))
+        return {"keys": pd.DataFrame({"flight_id": ["f"] * n, "t": np.arange(n, dtype=float)}),
+                "obs": np.zeros((n, 11, 3)), "fut": np.zeros((n, 2, 3)), "groups": np.array(["f"] * n),
+                "inputs": {"learned": X}}
+
+    w = concat_windows([part(2, 1), part(3, 4)])
+    X = w["inputs"]["learned"]
+    assert X.means.shape == (5, 4, 2, 3) and len(w["keys"]) == 5
+    np.testing.assert_allclose(X.weights.sum(1), 1.0)
+    assert np.all(X.kind[:2, 1:] == -1) and np.all(X.weights[:2, 1:] == 0)

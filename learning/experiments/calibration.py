@@ -39,7 +39,7 @@ from hier_intent.parallel import map_tasks
 
 from .evaluation import TruthIndex
 
-__all__ = ["LOOKAHEAD_S", "LEVELS", "OBS_S", "PATH_KINDS", "predict_windows", "constant_velocity_inputs", "with_dead_reckoning",
+__all__ = ["LOOKAHEAD_S", "LEVELS", "OBS_S", "PATH_KINDS", "predict_windows", "concat_windows", "constant_velocity_inputs", "with_dead_reckoning",
            "score_forecast", "reliability", "calibration_metrics", "calibration_from_windows", "calibration_figures"]
 
 log = logging.getLogger(__name__)
@@ -122,6 +122,26 @@ def predict_windows(models: dict, reports: pd.DataFrame, truth: pd.DataFrame, *,
         inputs[name] = inputs_from_predictions(sel, len(keys), PATH_KINDS)
     return {"keys": keys, "obs": obs, "fut": fut, "groups": keys["flight_id"].astype(str).to_numpy(),
             "inputs": inputs}
+
+
+def concat_windows(parts: list) -> dict:
+    """Windows of disjoint flight sets (:func:`predict_windows` results of the same models) as one."""
+    def pad(X: ForecastInputs, C: int) -> ForecastInputs:
+        n, c, Q, _ = X.means.shape
+        return ForecastInputs(X.lookahead_s, np.concatenate([X.means, np.zeros((n, C - c, Q, 3))], 1),
+                              np.concatenate([X.weights, np.zeros((n, C - c))], 1),
+                              np.concatenate([X.kind, np.full((n, C - c), -1, np.int64)], 1))
+
+    out = {"keys": pd.concat([p["keys"] for p in parts], ignore_index=True),
+           "obs": np.concatenate([p["obs"] for p in parts]), "fut": np.concatenate([p["fut"] for p in parts]),
+           "groups": np.concatenate([p["groups"] for p in parts]), "inputs": {}}
+    for name in parts[0]["inputs"]:
+        C = max(p["inputs"][name].means.shape[1] for p in parts)
+        xs = [pad(p["inputs"][name], C) for p in parts]
+        out["inputs"][name] = ForecastInputs(xs[0].lookahead_s, np.concatenate([x.means for x in xs]),
+                                             np.concatenate([x.weights for x in xs]),
+                                             np.concatenate([x.kind for x in xs]))
+    return out
 
 
 def constant_velocity_inputs(obs: np.ndarray, lookahead_s) -> ForecastInputs:
