@@ -91,7 +91,11 @@ def n_workers(n_jobs: int | None, n_tasks: int) -> int:
 
 
 def uses_fork() -> bool:
-    """Whether :func:`process_pool` forks its workers (they then inherit the parent's module state)."""
+    """Whether :func:`process_pool` forks its workers (they then inherit the parent's module state).
+
+    Only local pools fork: tasks on a Dask scheduler (:func:`active_executor` not None) never
+    inherit anything, so a step that relies on inheritance must check both.
+    """
     return "fork" in multiprocessing.get_all_start_methods()
 
 

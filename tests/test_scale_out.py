@@ -285,3 +285,16 @@ def test_trajair_same_metrics_local_and_local_2(tmp_path):
         metrics[sched] = _metrics_without_timings(out / "metrics.json")
     assert metrics["local"]["trajair_protocol"]["n_windows"] > 0
     assert metrics["local"] == metrics["local:2"]
+
+
+@pytest.mark.slow
+def test_reproduce_same_metrics_local_and_local_2(tmp_path, capsys):
+    metrics = {}
+    for sched in ("local", "local:2"):
+        out = tmp_path / sched.replace(":", "_")
+        rc = main(["reproduce", "--out", str(out), "--size", "tiny", "--seed", "7", "--n-jobs", "2", "--quiet",
+                   "--scheduler", sched])
+        assert rc == 0, capsys.readouterr().err
+        metrics[sched] = _metrics_without_timings(out / "metrics.json")
+    assert metrics["local"]["navigation_model"]["n_states"] > 0
+    assert metrics["local"] == metrics["local:2"]

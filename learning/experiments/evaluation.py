@@ -63,7 +63,7 @@ from threadpoolctl import threadpool_limits
 from hier_intent.navigation import NavigationModel
 from hier_intent.inference.baselines import NO_INTENT_WINDOW_S
 from hier_intent.inference.classifier import COMPLYING, classification_rates, effective_k_man
-from hier_intent.parallel import available_cores, map_tasks, uses_fork
+from hier_intent.parallel import active_executor, available_cores, map_tasks, uses_fork
 from hier_intent.inference.config import IntentConfig
 from hier_intent.inference.tracker import (IntentTracker, classify_reports, predict_paths, resolve_config,
                                            search_intent_paths)
@@ -1092,7 +1092,7 @@ def run_prediction(model: NavigationModel, reports: pd.DataFrame, truth: pd.Data
         fr = pd.concat([by_r[f] for f in ch], ignore_index=True)
         tr = pd.concat([by_t.get(f, empty_t) for f in ch], ignore_index=True)
         tasks.append((model, unlearned, fr, tr, labels.loc[ch], cfg, cfg_u, settings, analog))
-    forked = jobs > 1 and len(tasks) > 1 and uses_fork()
+    forked = jobs > 1 and len(tasks) > 1 and uses_fork() and active_executor() is None  # not on Dask workers
     if forked and analog is not None:  # forked workers inherit it: no copy per chunk
         tasks = [t[:-1] + ("inherit",) for t in tasks]
     _ANALOG = analog
