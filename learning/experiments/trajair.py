@@ -68,7 +68,7 @@ def _combine_protocol(parts: list[dict]) -> dict:
 
 
 def _conditioned(train, test, airport, calm, cfg, settings, labels, ch, stride, seed, n_clusters, jobs, progress,
-                 t_start, fit_stride=FIT_STRIDE_S, headline="most_probable_distinct", shapes=True) -> dict:
+                 t_start, fit_stride=FIT_STRIDE_S, headline="most_probable_distinct", shapes=False) -> dict:
     """Navigation models learned per runway configuration; test flights use the model of the
     configuration predicted from their wind (issue 7, item 5), and the FAA-pattern candidates of
     that runway only; path-set weights fitted on the configuration's training windows."""
@@ -132,7 +132,7 @@ def _fit_weights(model, faa, train, cfg, fit_stride, ch, n_jobs=1):
 
 def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None, seed: int = 0, n_clusters="thesis",
                 conditioned: bool = True, fit_stride: int = FIT_STRIDE_S, progress: bool = False,
-                headline: str = "most_probable_distinct", shapes: bool = True, calibration: bool = False) -> dict:
+                headline: str = "most_probable_distinct", shapes: bool = False, calibration: bool = False) -> dict:
     """The whole ``hier-intent trajair`` run (module docstring); returns the metrics dict.
 
     ``calibration``: also the ``calibration`` entry (:func:`.calibration.calibration_metrics`, issue 19;
@@ -141,8 +141,8 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     Writes ``out/model.json``, ``out/metrics.json`` (strict JSON, NaN → null), ``out/report.md``
     and ``out/figures/*.png``. ``headline``: the path set behind ``minADE5_km``
     (:func:`hier_intent.learning.experiments.trajair_protocol.trajairnet_protocol`); ``shapes``:
-    the learned models carry their transition shapes (:func:`with_shapes`; False: as learned,
-    without). Progress is logged (``logging.getLogger(__name__)``).
+    the learned models carry their transition shapes (:func:`with_shapes`; the trajectory
+    generator's loop limit then applies; default False: as learned, without). Progress is logged (``logging.getLogger(__name__)``).
     """
     from hier_intent.airports import load_airport
     from hier_intent.faa_pattern import faa_pattern_model
@@ -247,7 +247,7 @@ def _noise(train, cfg) -> dict:
     return nz
 
 
-def _learn(train, airport, data, seed, n_clusters, jobs, progress, shapes=True):
+def _learn(train, airport, data, seed, n_clusters, jobs, progress, shapes=False):
     """The navigation model learned on the training split (with its transition shapes,
     :func:`with_shapes`), and its learner's metrics."""
     from ..navigation_learner import NavigationModelLearner
@@ -335,7 +335,7 @@ def _cmd_trajair(args) -> str:
                         seed=args.seed, n_clusters=parse_k(args.k), conditioned=not args.unconditioned,
                         progress=not args.quiet,
                         headline="coverage" if args.path_set == "coverage" else "most_probable_distinct",
-                        shapes=not args.no_shapes, calibration=args.calibration)
+                        shapes=args.shapes, calibration=args.calibration)
     tp = m["trajair_protocol"]
     if tp["n_windows"] == 0:
         return (f"TrajAir: no protocol window of 131 s in the test split; runway from wind "
@@ -363,9 +363,9 @@ def register(subparsers) -> None:
     p.add_argument("--path-set", choices=("most-probable", "coverage"), default="most-probable",
                    help="path set behind minADE5: the 5 most probable distinct paths of the predictive mixture "
                         "(default, the protocol) or the 5 chosen for coverage; both are always reported")
-    p.add_argument("--no-shapes", action="store_true",
-                   help="learned models without their transition shapes (the trajectory generator's loop limit "
-                        "then does not apply; issue 22)")
+    p.add_argument("--shapes", action="store_true",
+                   help="learned models carry their transition shapes, and the trajectory generator's loop limit "
+                        "applies (issue 22; default off)")
     p.add_argument("--calibration", action="store_true",
                    help="also score the predictive mixtures: NLL, region coverage, reliability (issue 19)")
     p.add_argument("--quiet", action="store_true")
