@@ -151,6 +151,17 @@ def test_pipeline_on_fixture(run):
     assert set(tp["breakdown_km"]) >= {"tracker_output", "regime", "most_probable_final_spread", "operation"}
     assert sum(v["n_windows"] for v in tp["breakdown_km"]["regime"].values()) == tp["n_windows"]
     assert len(tp["per_lookahead_km"]["coverage_best_ade_path"]) == len(PROTOCOL_LOOKAHEAD_S)
+    # issue 22: the ablation's "all" set is the headline itself; every set is scored on every window
+    ab = tp["ablation"]
+    assert set(ab) == {"intent", "intent+faa", "intent+mode_only", "intent+primitives", "intent+faa+mode_only", "all"}
+    assert ab["all"]["minADE5_km"] == tp["minADE5_km"] and ab["all"]["minFDE5_km"] == tp["minFDE5_km"]
+    for e in ab.values():
+        assert e["minADE5_km"] > 0 and e["resolution_m"] in RESOLUTION_GRID_M
+        assert sum(v["n_windows"] for v in e["by_operation"].values()) == tp["n_windows"]
+    lp = tp["loops"]
+    assert lp["threshold_deg"] == 300.0 and all(0.0 <= lp[k]["share"] <= 1.0 for k in
+                                                ("most_probable_distinct", "intent_candidates", "flown_test"))
+    assert j["run"]["seconds"] > 0 and j["run"]["cpu_seconds"] > 0 and j["run"]["protocol_seconds"] > 0
     # the report states each target as met or missed
     names = {t["name"] for t in j["targets"]}
     assert {"minADE5 (km)", "runway_from_wind_accuracy"} <= names
