@@ -163,7 +163,7 @@ def test_unwritable_out_dir_one_line(tmp_path, capsys):
     f = tmp_path / "file"
     f.write_text("not a directory")
     _one_line_error(capsys, ["reproduce", "--out", str(f / "sub"), "--size", "tiny", "--quiet"],
-                    "cannot write the output directory")
+                    "--out: cannot create")
 
 
 def test_bad_n_jobs_one_line(tmp_path, capsys):

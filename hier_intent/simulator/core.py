@@ -133,9 +133,10 @@ def simulate_dataset(airport: Airport, n_ops: int, n_random: int, rng: np.random
     model = ADSBErrorModel() if error_model is None else error_model
     wind = runway = None
     if traffic is not None:
-        tr = traffic_settings(traffic, airport)
-        settings, displacement, pilot_model, wind_model = tr.settings, tr.displacement, tr.pilot_model, tr.wind_model
-        wind, runway = tr.wind, tr.runway
+        named = traffic_settings(traffic, airport)
+        settings, displacement, pilot_model, wind_model = (named.settings, named.displacement, named.pilot_model,
+                                                           named.wind_model)
+        wind, runway = named.wind, named.runway
     ops = simulate_operations(airport, n_ops, rng, limits=limits, settings=settings, mix=mix,
                               displacement=displacement, pilot_model=pilot_model, wind_model=wind_model,
                               wind=wind, runway=runway, progress=progress)
