@@ -40,7 +40,7 @@ filtered vs smoothed:
 Reported (JSON): ``position_rmse_m`` and ``change_time_error_s`` (RMS) {filtered, smoothed} on the
 airport flights' TCP MCPs (turn start, climb/descent start and end), with breakdowns by plane and
 kind, the scenarios, variants (the filter's artificial 0.6 m/s velocity noise in the graph;
-session 1's default — horizontal change time by the graph evidence, vertical MCPs at k_c; the
+the earlier default — horizontal change time by the graph evidence, vertical MCPs at k_c; the
 evidence score in both planes),
 ``cost_per_mcp_ms``, and the exact hybrid check (``hybrid``): GTSAM hybrid MAP mode sequences on
 short windows against the IMM argmax and the CUSUM segmentation.
@@ -50,7 +50,7 @@ flights): navigation models learned (``NavigationModelLearner``, EM; by default 
 set's complying flights with the learner's recommended preset, as ``hier-intent reproduce``, less
 the settings the learner reads from the reports themselves — exit states and entry points need
 each flight's last and first report, and the learner refuses them for an MCP table, which is what
-both runs here learn from; ``--learn-from all``: every flight, the thesis preset — session 1's run)
+both runs here learn from; ``--learn-from all``: every flight, the thesis preset)
 from the filtered MCP table of a training set and from the same table smoothed
 (``hier_intent.inference.smoothing.smoothed_mcp_table``);
 ``nav_state_spread`` (mean s.d. of the learned states) and ``prediction_rmse_m_120s`` /
@@ -344,7 +344,7 @@ def run_learning_and_prediction(rng, n_train, n_test, p_cl_min=1e-4, tau_cl=10.0
     ``learn_from``: ``"complying"`` — the training set's complying (airport-operations) flights, the
     learner's recommended preset with :data:`WITHOUT_REPORT_ONLY_SETTINGS` (as ``hier-intent
     reproduce``, but both models are learned from MCP tables); ``"all"`` — every training flight,
-    the thesis preset (session 1's run). ``learner_overrides``: further learner arguments (both runs)."""
+    the thesis preset. ``learner_overrides``: further learner arguments (both runs)."""
     from hier_intent.simulator.core import simulate_dataset
     from hier_intent.inference.extraction import estimator_config_for, extract_mcps
     from hier_intent.inference.smoothing import smoothed_mcp_table
@@ -402,7 +402,7 @@ def run_mcp_accuracy(rng, sz: dict, match_tol: float) -> dict:
     """The MCP-accuracy part (module docstring, items 1–2 and the hybrid check): the JSON keys."""
     cfg = SmootherConfig()
     cfg_filter_r = replace(cfg, velocity_white_var=None)
-    # session 1's default: τ by the IMM-mode graphs' evidence horizontally, vertical MCPs smoothed at k_c
+    # the earlier default: τ by the IMM-mode graphs' evidence horizontally, vertical MCPs smoothed at k_c
     cfg_session1 = replace(cfg, horizontal_method="evidence", refine_planes=("horizontal",))
     cfg_evidence = replace(cfg, horizontal_method="evidence", vertical_method="evidence")  # τ by evidence, both
     sc_recs, sc_un, sc_per = run_scenarios(rng, cfg, sz["n_runs"], match_tol)

@@ -12,7 +12,7 @@ z = S is non-complying. Transitions, ``A[i, j] = p(z_{t+1} = j | z_t = i)``:
 
 * complying → complying: β_CC · Π[n, n'] (``nav_transition``, the learned HMM, docs/thesis.md §5);
 * complying → non-complying: β_CN;
-* non-complying → complying: β_NC · ``nav_reentry`` [choose]: a pilot who returns to the
+* non-complying → complying: β_NC · ``nav_reentry`` (a design choice): a pilot who returns to the
   procedures re-enters the navigation model afresh (default uniform over the S states: mid-flight
   the pattern can be re-joined anywhere; the flight's first event uses ``nav_start`` = π0);
 * non-complying → non-complying: β_NN.
@@ -683,7 +683,7 @@ def sample_events(params: DBNParameters, n_flights: int, T: int, rng: np.random.
 # ============================================================================ the full model
 @dataclass(frozen=True)
 class FullModelOptions:
-    """Settings of the continuous layers of :func:`dbn_model` with ``full=True`` [choose].
+    """Settings of the continuous layers of :func:`dbn_model` with ``full=True`` (a design choice).
 
     Attributes
     ----------

@@ -43,7 +43,7 @@ straight-out departure). The probabilities are hand-chosen readings of the proce
 missed approach, closed traffic vs departure), not fitted to data. Goal states of runway ends
 that are not encoded stay isolated (self-transition only, never entered).
 
-Spreads [choose]: pattern states σ_h = 0.25 NM, σ_v = 100 ft (the private-pilot practical
+Spreads (a design choice): pattern states σ_h = 0.25 NM, σ_v = 100 ft (the private-pilot practical
 test's ±100 ft altitude tolerance; no published lateral tolerance — a quarter of the usual
 0.5–1 NM downwind offset); runway states (touchdown, lift-off) σ_h = 200 m, σ_v = 25 ft.
 Observation model: the identity (each state is observed as itself). Initial distribution:

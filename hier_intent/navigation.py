@@ -62,10 +62,10 @@ __all__ = [
 NAVIGATION_MODEL_FORMAT = "hier-intent-navigation-model"
 NAVIGATION_MODEL_VERSION = 1
 
-#: Horizontal s.d. of a goal state, m [choose]: goal states are "deterministic" (thesis §4.1.1),
+#: Horizontal s.d. of a goal state, m (a design choice): goal states are "deterministic" (thesis §4.1.1),
 #: but state matching (docs/thesis.md §6) needs a spread; 30 m is the 95% position bound of NACp 9.
 GOAL_STD_H_M = 30.0
-#: Vertical s.d. of a goal state, m [choose]: one 25 ft altitude-report quantum.
+#: Vertical s.d. of a goal state, m (a design choice): one 25 ft altitude-report quantum.
 GOAL_STD_V_M = 25.0 * FT
 
 #: Key of the ``learner`` record listing the learned exit states (``{"names": [...], ...}``):

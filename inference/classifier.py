@@ -23,7 +23,7 @@ Per report and aircraft:
   1e-12…1 only makes sense for Q1);
 * refinement (§5.2.5, eq. 5.27) — if complying and ŝ(0) is defined, the states not reachable
   from ŝ(0) get probability 0 and P(s(1)) is renormalised (in log space).
-* start of track (extension [choose], docs/behavior_classifier.md; off for the thesis) — with
+* start of track (extension (a design choice), docs/behavior_classifier.md; off for the thesis) — with
   the model's ``start_state_min`` π_start (:func:`hier_intent.inference.matching.start_state_mask`), an
   aircraft that has observed no navigation state and had no history rejected since its track
   started (``at_start``) is at the chain's start: its "previous state" is the HMM's initial

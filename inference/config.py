@@ -174,8 +174,8 @@ class MatchingConfig:
         """The matching settings of a preset (:data:`PRESETS`).
 
         ``recommended``: gate 2.5 σ, k_man = 0 without a history, start states π0 ≥ 0.03, σ_h ≤
-        600 m in Q1's distance term — chosen on the validation set (docs/navigation_model.md,
-        session 3: TPR at FPR ≤ 0.05 (τ_cl = 0) 0.611 with a 3-σ gate alone → 0.749).
+        600 m in Q1's distance term — chosen on the validation set (docs/navigation_model.md:
+        TPR at FPR ≤ 0.05 (τ_cl = 0) 0.611 with a 3-σ gate alone → 0.749).
         ``thesis``: none of them.
         """
         if name == "thesis":
@@ -283,7 +283,7 @@ class IntentConfig:
     goal_rules : GoalEventRules
         When the track "reaches" a goal state.
     goal_delay_s : float, s
-        A goal event waits this long before it is filtered (10 s) [choose], so that MCPs with an
+        A goal event waits this long before it is filtered (10 s) (a design choice), so that MCPs with an
         earlier change time, which the CUSUM declares a few reports late, go first — the order
         of the learner's offline sequences.
     matching : MatchingConfig

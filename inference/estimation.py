@@ -94,7 +94,7 @@ __all__ = [
     "DEFAULT_MIN_TURN_RATE",
 ]
 
-#: Quantization cells L of the Duan filter [choose]. L = 1 (the cell centre as the measurement) gives
+#: Quantization cells L of the Duan filter (a design choice). L = 1 (the cell centre as the measurement) gives
 #: 30% false vertical detections; L = 4, 8, 16, 32 agree within Monte Carlo noise (P_detect at
 #: 150 ft/min 0.29, 0.25, 0.24, 0.23; 200 runs): 8 (docs/estimation.md, "Tuning").
 DEFAULT_N_CELLS = 8

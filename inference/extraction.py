@@ -12,7 +12,7 @@ states of that flight, in time order:
   see :class:`GoalEventRules` for the rule. They are observations of the goal states.
 
 An MCP whose change time k_c lies within ``warmup_s`` (10 s) of the first report of a track (or of
-a re-initialisation after a gap or a jump) is kept but flagged ``at_start`` [choose]: the CUSUM
+a re-initialisation after a gap or a jump) is kept but flagged ``at_start`` (a design choice): the CUSUM
 starts in the stationary mode with the vertical speed at 0 ± 1,000 ft/min, so a maneuver already
 under way at the first report is declared at or a few reports after it — k_c then marks the start
 of observation, not of a maneuver. (Measured: CH→CD MCPs come 7–9× more often in the first 10 s
@@ -107,7 +107,7 @@ _REJECTED = (ReportStatus.REJECT_OUT_OF_ORDER, ReportStatus.REJECT_DUPLICATE, Re
 _INIT = (ReportStatus.INITIALISED, ReportStatus.REINIT_GAP, ReportStatus.REINIT_JUMP)
 
 
-#: Horizontal CUSUM sensitivities for resampled position-only sources [choose] (λ_CV, λ_CT;
+#: Horizontal CUSUM sensitivities for resampled position-only sources (a design choice) (λ_CV, λ_CT;
 #: τ = 3 λ as table 3.2). On TrajAir the positions jitter along the track (1-s steps of 15–75 m at
 #: 38 m/s: timing jitter of the raw fixes), so the CV and CT models explain straight flight about
 #: equally well (mean μ_CT ≈ 0.45) and with table 3.2 (0.7, 0.3) the CUSUM stays in CT for 85%
@@ -185,7 +185,7 @@ def _on_grid(d, quantum, tol=1e-3) -> np.ndarray:
 
 
 def estimator_config_for(data, error_model: ADSBErrorModel | None = None) -> EstimatorConfig:
-    """The estimator configuration for a data set [choose] (documented rule).
+    """The estimator configuration for a data set (a design choice) (documented rule).
 
     * Velocity on at least half of the reports → :meth:`EstimatorConfig.thesis` of ``error_model``
       (position + velocity, Gauss–Markov errors, 25-ft quantized altitude; table 3.1).

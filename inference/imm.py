@@ -102,7 +102,7 @@ C_ALT = np.array([1.0, 0.0])
 # hier_intent.learning.experiments.mode_detection.tuning_report()).
 #: CV: white acceleration per axis, (m/s²)². Thesis value 0.5² kept.
 DEFAULT_Q_CV = 0.5**2
-#: CT: Wiener-sequence acceleration increment per axis and report, (m/s²)² [choose]. 1.0² puts the 50%
+#: CT: Wiener-sequence acceleration increment per axis and report, (m/s²)² (a design choice). 1.0² puts the 50%
 #: turn-detection point at ≈ 1.85 °/s (P_detect: 1 °/s 0.00, 1.5 °/s 0.00, 1.75 °/s 0.17, 2 °/s 0.99,
 #: 3 °/s 1.00; false detections 0.00 at every rate); 0.8² moves it to ≈ 1.55 °/s (too sensitive),
 #: 1.1² to ≈ 1.95 °/s with larger start-time errors (3 °/s: 1.9 s vs 1.8 s).
@@ -111,16 +111,16 @@ DEFAULT_Q_CT = 1.0**2
 #: q_CD below: P_detect 100 ft/min 0.005, 150 ft/min 0.34, 200 ft/min 0.995, ≥ 300 ft/min 1.00, false
 #: detections 0.00. The thesis's 1.0 makes CH absorb climbs (200 ft/min: 0.14).
 DEFAULT_Q_CH = 0.3**2
-#: CD: white vertical acceleration, (m/s²)² [reconstructed]: the thesis's 1.0 kept (0.7² detects
+#: CD: white vertical acceleration, (m/s²)² (reconstructed from the thesis text): the thesis's 1.0 kept (0.7² detects
 #: 150 ft/min climbs 79% of the time, against the design goal "CH below 200 ft/min").
 DEFAULT_Q_CD = 1.0**2
-#: Π_h, the IMM's horizontal mode chain [reconstructed]. The OCR of the thesis's eq. (§3.3.5) reads
+#: Π_h, the IMM's horizontal mode chain (reconstructed from the thesis text). The OCR of the thesis's eq. (§3.3.5) reads
 #: "0.9 / Π_h = / 0.1 , Π_v = 0.95 0.05 / 0.05 0.95 / 0.1 0.9", i.e. Π_h = [[.9, .1], [.1, .9]]
 #: (docs/thesis.md read [[.95, .05], [.05, .95]]). 0.1 switching shortens the IMM's lag: turn start-time
 #: error at 3 °/s 1.8 s (2.3 s with 0.05), at 2.5 °/s 2.45 s (3.3 s). This is the IMM's design chain;
 #: hier_intent.model.ModeTransitionModel (the simulated pilots' chain) is not changed.
 DEFAULT_PI_H = np.array([[0.9, 0.1], [0.1, 0.9]])
-#: Π_v [reconstructed]: [[.9, .1], [.1, .9]] (docs/thesis.md). The other OCR reading, 0.05 switching, delays
+#: Π_v (reconstructed from the thesis text): [[.9, .1], [.1, .9]] (docs/thesis.md). The other OCR reading, 0.05 switching, delays
 #: climb detection (start-time error at 200 ft/min 5.7 s vs 4.2 s) without lowering false changes.
 DEFAULT_PI_V = np.array([[0.9, 0.1], [0.1, 0.9]])
 

@@ -22,7 +22,7 @@ order, so a fit is reproducible bit for bit whatever runs it; another partitioni
 the rounding (relative log-likelihood ≈ 1e-15, the same structure). One partition (the default
 for up to 5,000 sequences) is the single batched pass in this process.
 
-Convergence [choose]: the thesis gives none. EM stops when the gain of the total
+Convergence (a design choice): the thesis gives none. EM stops when the gain of the total
 log-likelihood over one iteration is below ``tol × (number of observations)``, i.e. the mean
 log-likelihood per observation improves by less than ``tol`` nats (default 1e-4), or after
 ``max_iter`` iterations.
@@ -140,7 +140,7 @@ def initial_emission(n_states: int, n_symbols, init_emissionprob, n_symbols_data
 def default_emission_init(n_states: int, diagonal: float = 0.9) -> np.ndarray:
     """Initial observation model when labels are the states themselves (M = S).
 
-    φ_j(j) = ``diagonal``, φ_j(k ≠ j) = (1 − diagonal)/(S − 1) [choose]: an observed label is the
+    φ_j(j) = ``diagonal``, φ_j(k ≠ j) = (1 − diagonal)/(S − 1) (a design choice): an observed label is the
     true state with probability 0.9. It breaks the symmetry of the uniform transition start
     without any random draw.
 

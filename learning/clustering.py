@@ -33,10 +33,10 @@ from hier_intent.navigation import GOAL_STD_H_M, GOAL_STD_V_M
 __all__ = ["NavigationStateClustering", "THESIS_N_CLUSTERS", "TCP_KINDS", "knee_point",
            "as_tcp_kinds", "exit_navigation_states", "EXIT_STD_H_MIN_M", "EXIT_STD_V_MIN_M"]
 
-#: Smallest horizontal (per axis) s.d. of an exit state, m [choose]: a cluster of a few
+#: Smallest horizontal (per axis) s.d. of an exit state, m (a design choice): a cluster of a few
 #: nearly identical exit points must not become a point target.
 EXIT_STD_H_MIN_M = 200.0
-#: Smallest vertical s.d. of an exit state, m [choose].
+#: Smallest vertical s.d. of an exit state, m (a design choice).
 EXIT_STD_V_MIN_M = 30.0
 
 #: The TCP kinds, in the order their states are listed.

@@ -19,16 +19,15 @@ docs/thesis.md §5. :class:`NavigationModelLearner` glues the pieces, scikit-lea
    * ``"pyro-map"``: the fully connected phase by :class:`hier_intent.learning.pyro_hmm.PyroMAPHMM` (MAP with
      flat Dirichlet priors = maximum likelihood, L-BFGS, from the same uniform start), then
      pruning, then the re-estimation on the sparse structure by EM (Baum–Welch keeps the zeros),
-     or with ``map_pruned="pyro"`` by ``PyroMAPHMM`` too (fixed in session 2: its likelihood no
-     longer gives NaN with structural zeros; ``iterations["pruned_map"]`` = its loss evaluations).
-     The default stays EM because, before that fix, on navigation data (block-diagonal O, pruned
-     Π) every gradient step of ``PyroMAPHMM``/``PyroVIHMM`` with structural zeros gave NaN
-     parameters (``DiscreteHMM``'s log-matrix products over impossible state pairs). ``n_iter_``
+     or with ``map_pruned="pyro"`` by ``PyroMAPHMM`` too (its likelihood stays finite with
+     structural zeros; ``iterations["pruned_map"]`` = its loss evaluations). The default stays EM:
+     a log-space likelihood (``DiscreteHMM``'s log-matrix products over impossible state pairs)
+     gives NaN gradients on navigation data (block-diagonal O, pruned Π). ``n_iter_``
      = MAP loss evaluations + EM iterations (or + pruned-phase MAP loss evaluations);
    * ``"pyro-vi"``: the EM fit first, then :class:`hier_intent.learning.pyro_hmm.PyroVIHMM` started from EM's
      fully connected estimate (docs/navigation_model.md; its exact zeros floored at 1e-10/S so that
      no transition is structurally excluded and VI decides), flat Dirichlet priors. Sparse
-     structure rule [choose]: keep π_ij when the lower end of its 90% posterior interval is ≥
+     structure rule (a design choice): keep π_ij when the lower end of its 90% posterior interval is ≥
      ``vi_support`` (default 0.01: the data make it 95% sure that the transition has probability
      ≥ 1%); a row left empty keeps its largest posterior-mean entry; then, while a training
      flight has zero likelihood, the dropped transition with the largest expected count over those
@@ -48,7 +47,7 @@ docs/thesis.md §5. :class:`NavigationModelLearner` glues the pieces, scikit-lea
 **Which flights** (``behavior_filter``). The navigation model is the model of *complying*
 traffic (docs/thesis.md §6: non-complying behaviour is what the classifier must reject). With labels
 (simulated data), pass only the complying flights (what ``hier-intent reproduce`` does). Without
-labels (TrajAir, real ADS-B) [choose]:
+labels (TrajAir, real ADS-B) (a design choice):
 
 * ``behavior_filter="goal-events"``: learn from the flights with at least one goal event (a
   crossing of a published goal state's gate — a runway threshold or a pattern entry point —

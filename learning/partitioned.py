@@ -4,7 +4,7 @@
 leave the worker that reads them; only their reductions travel:
 
 1. **Estimator configuration** (:func:`hier_intent.inference.extraction.estimator_config_for`):
-   estimated from the first file (sorted order) by one task [choose]: the noise level of a
+   estimated from the first file (sorted order) by one task (a design choice): the noise level of a
    source does not change from file to file, and one file (a day of traffic) holds thousands of
    second differences. An explicit ``estimator_config`` of the learner is used as given.
 2. **Per file** (:func:`file_partition`, one task per file, on the workers): read the file,

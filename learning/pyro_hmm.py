@@ -20,7 +20,7 @@ loop), entering the model as one ``pyro.factor`` per sequence::
 It works with probabilities, so a structural zero is the number 0.0 in a product: it contributes
 exactly zero probability, no logarithm of a parameter is ever taken, and the only logarithms
 are log c_t with c_t = p(y_t | y_<t) > 0 for every sequence the structure allows (checked before
-fitting). Gradients are therefore finite everywhere. (Session 2 defect: the former likelihood,
+fitting). Gradients are therefore finite everywhere. (Why: a likelihood built on
 ``pyro.distributions.DiscreteHMM`` fed log Π with −inf entries, gave NaN gradients whenever a
 start state could not produce the rest of a sequence — routine once Π is pruned and Φ is
 block-diagonal — because ``torch.logsumexp`` over an all −inf row back-propagates
