@@ -122,12 +122,18 @@ def local_map(fn: Callable[[T], R], tasks: Sequence[T], n_jobs: int | None = 1,
                 on_done(i, results[i])
         return results
     with process_pool(workers) as ex:
-        futures = {ex.submit(fn, task): i for i, task in enumerate(tasks)}
-        for fut in as_completed(futures):
-            i = futures[fut]
-            results[i] = fut.result()
-            if on_done is not None:
-                on_done(i, results[i])
+        return collect_results({ex.submit(fn, task): i for i, task in enumerate(tasks)}, on_done)
+
+
+def collect_results(futures: dict, on_done: Callable[[int, Any], Any] | None = None) -> list[Any]:
+    """The results of ``futures`` (future → task index) in task order, calling ``on_done(i, result)``
+    as each finishes (in completion order)."""
+    results: list[Any] = [None] * len(futures)
+    for fut in as_completed(futures):
+        i = futures[fut]
+        results[i] = fut.result()
+        if on_done is not None:
+            on_done(i, results[i])
     return results
 
 
@@ -270,13 +276,7 @@ class LocalExecutor(TaskExecutor):
                 ctx = multiprocessing.get_context("fork" if uses_fork() else "spawn")
                 self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
             futures = {self._pool.submit(fn, task): i for i, task in enumerate(tasks)}
-        results: list[Any] = [None] * len(tasks)
-        for fut in as_completed(futures):
-            i = futures[fut]
-            results[i] = fut.result()
-            if on_done is not None:
-                on_done(i, results[i])
-        return results
+        return collect_results(futures, on_done)
 
     def persist(self, fn, tasks):
         return [fn(t) for t in tasks]
