@@ -311,3 +311,19 @@ def test_empty_diagnosis_names_the_cause():
     assert len(out) == 0 and "most by altitude_limit" in rep.diagnosis and "milliseconds" not in rep.diagnosis
     out, rep = validate_reports(base)
     assert len(out) == 20 and rep.diagnosis == "" and rep.one_line() == "20 rows in, 20 kept"
+
+
+def test_trajair_without_a_protocol_window_is_refused_and_writes_nothing(capsys, tmp_path):
+    """A test split whose aircraft are never reported for 131 s: one line naming the split, and no
+    output directory left behind (it used to fail with "error: path_set" after writing model.json)."""
+    split = tmp_path / "short"
+    shutil.copytree(FIXTURE, split)
+    for f in (split / "test").glob("*.txt"):
+        rows = [ln.split() for ln in f.read_text().splitlines() if ln.strip()]
+        first: dict = {}
+        keep = [" ".join(r) for r in rows if float(r[0]) - first.setdefault(r[1], float(r[0])) < 60.0]
+        f.write_text("\n".join(keep) + "\n")
+    out = tmp_path / "out"
+    _one_line_error(["trajair", "--data", split, "--out", out, "--quiet"], capsys,
+                    "the test split has no 131-s window")
+    assert not out.exists() and not list(tmp_path.glob(".out.*"))

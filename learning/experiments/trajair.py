@@ -44,12 +44,22 @@ from hier_intent.parallel import SCHEDULER_HELP, scheduler
 
 from .trajair_labels import (noise_by_axis, read_split, runway_configuration, runway_in_use, runway_wind_accuracy,
                              track_labels)
-from .trajair_protocol import FIT_STRIDE_S, protocol_training, trajairnet_protocol
+from .trajair_protocol import FIT_STRIDE_S, protocol_training, protocol_windows, trajairnet_protocol
 from .trajair_report import protocol_figures, report_markdown, targets
 
-__all__ = ["register", "run_trajair"]
+__all__ = ["register", "require_protocol_windows", "run_trajair"]
 
 log = logging.getLogger(__name__)
+
+
+def require_protocol_windows(reports, split: str, data, stride: int = 1) -> None:
+    """Raise a one-line ``ValueError`` naming the split when it holds no protocol window (an
+    aircraft reported every second for 131 s, :func:`.trajair_protocol.protocol_windows`), before
+    any work: the protocol could score nothing (test) or fit no path-set weights (train)."""
+    if protocol_windows(reports, stride).empty:
+        raise ValueError(f"--data {data}: the {split} split has no 131-s window (an aircraft reported every "
+                         f"second for 131 s), so the TrajAirNet protocol has nothing to "
+                         f"{'score' if split == 'test' else 'fit its path-set weights on'}")
 
 
 def _combine_protocol(parts: list[dict]) -> dict:
@@ -158,6 +168,8 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     jobs = available_cores() if n_jobs is None else int(n_jobs)
     train, test = read_split(data, "train"), read_split(data, "test")
     log.info("read %d train / %d test flights", train["flight_id"].nunique(), test["flight_id"].nunique())
+    require_protocol_windows(train, "train", data, fit_stride)
+    require_protocol_windows(test, "test", data, stride)
     m: dict = {"data": {"directory": str(data), "train_flights": int(train["flight_id"].nunique()),
                         "test_flights": int(test["flight_id"].nunique()), "train_reports": int(len(train)),
                         "test_reports": int(len(test))}}
@@ -321,7 +333,7 @@ def _write_figures(out: Path, model, airport, train, m: dict, raw: dict) -> list
 
 
 def _cmd_trajair(args) -> str:
-    from hier_intent.outputs import check_output
+    from hier_intent.outputs import atomic_directory, check_output
 
     check_output(args.out, kind="dir", inputs=[args.data], overwrite=args.overwrite)  # issue #17: before any work
     from hier_intent.cli import fail
@@ -330,8 +342,8 @@ def _cmd_trajair(args) -> str:
 
     if args.stride < 1 or args.rms_stride < 1:
         raise fail("--stride and --rms-stride must be ≥ 1")
-    with scheduler(args.scheduler, args.n_jobs):  # every parallel step on it (docs/scale.md)
-        m = run_trajair(args.data, args.out, stride=args.stride, rms_stride=args.rms_stride, n_jobs=args.n_jobs,
+    with scheduler(args.scheduler, args.n_jobs), atomic_directory(args.out) as tmp:  # all or nothing
+        m = run_trajair(args.data, tmp, stride=args.stride, rms_stride=args.rms_stride, n_jobs=args.n_jobs,
                         seed=args.seed, n_clusters=parse_k(args.k), conditioned=not args.unconditioned,
                         progress=not args.quiet,
                         headline="coverage" if args.path_set == "coverage" else "most_probable_distinct",
