@@ -447,9 +447,11 @@ def empty_diagnosis(df: pd.DataFrame, report: ValidationReport, max_gap_s: float
     try:
         t = time_seconds(df["t"])
         codes = pd.factorize(df["flight_id"].astype(str))[0]
+        finite = np.isfinite(t)  # inf − inf has no step: only finite times are compared
+        t, codes = t[finite], codes[finite]
         o = np.lexsort((t, codes))
         step = np.diff(t[o])[(np.diff(codes[o]) == 0)]
-        step = step[np.isfinite(step) & (step > 0)]
+        step = step[step > 0]
     except (ValueError, TypeError):
         return text
     if len(step) and np.median(step) >= max(100.0, max_gap_s):

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from hier_intent.io import (
@@ -22,9 +22,16 @@ from hier_intent.io import (
     write_reports,
 )
 
-#: Examples per property: 40 by default; more with ``HIER_INTENT_FUZZ_EXAMPLES=2000``.
+#: Examples per property: 40 by default, drawn from a fixed seed (``derandomize``) so that the
+#: default run is the same every time; ``HIER_INTENT_FUZZ_EXAMPLES=2000`` explores new random ones.
+_EXPLORE = "HIER_INTENT_FUZZ_EXAMPLES" in os.environ
 SETTINGS = settings(max_examples=int(os.environ.get("HIER_INTENT_FUZZ_EXAMPLES", "40")), deadline=None,
-                    suppress_health_check=[HealthCheck.too_slow])
+                    derandomize=not _EXPLORE, suppress_health_check=[HealthCheck.too_slow])
+
+#: Found by exploration: every time infinite (``inf − inf`` in the diagnosis of an empty result).
+ALL_INF_TIMES = pd.DataFrame({"flight_id": ["a", "a"], "t": [np.inf, np.inf], "east_m": [0.0, 0.0],
+                              "north_m": [0.0, 0.0], "alt_m": [0.0, 0.0], "v_east_mps": [0.0, 0.0],
+                              "v_north_mps": [0.0, 0.0]})
 
 floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
                    st.floats(-5e4, 5e4), st.sampled_from([0.0, 1.0, -1.0, 1e12]))
@@ -60,6 +67,7 @@ def _check_clean(out: pd.DataFrame, rep) -> None:
 
 @SETTINGS
 @given(report_tables())
+@example(ALL_INF_TIMES)
 def test_validate_reports_gives_a_clean_table_or_a_clean_error(df):
     try:
         out, rep = validate_reports(df, airport="thesis")
