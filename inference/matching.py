@@ -81,7 +81,7 @@ __all__ = [
 #: Code of an MCP that is not a navigation state (CT→CV).
 NO_KIND = -1
 
-#: Smallest log Q0 that counts as a match [choose]: the thesis's alg. 2 keeps a state only when
+#: Smallest log Q0 that counts as a match (a design choice): the thesis's alg. 2 keeps a state only when
 #: Q0 > Q_max = 0; in double precision exp(−Δ²/2σ²) is 0 below the smallest normal number, so
 #: the thesis's matcher returns "none" beyond ≈ 37.6 σ. Computed here in log space, the same
 #: gate is stated explicitly (log of the smallest normal double, −708.4).
@@ -101,7 +101,7 @@ MATCH_GATE_KEY = "match_gate_sigma"
 def match_gate_log_q0(gate_sigma) -> float:
     """log Q0 threshold of a matching gate of ``gate_sigma`` standard deviations (None: thesis).
 
-    Extension [choose] (docs/navigation_model.md, "matching gate"): alg. 2 keeps any state with
+    Extension (a design choice) (docs/navigation_model.md, "matching gate"): alg. 2 keeps any state with
     Q0 > 0, so with states of km-size spreads every maneuver of a random flight matches some
     state and its history survives; with a gate, an MCP farther than g σ (Mahalanobis distance
     over ℓ_h ℓ_v, eq. 5.3: Δh²/σ_h² + Δz²/σ_v² > g²) from every state of its kind matches none,
@@ -168,7 +168,7 @@ START_STATES_KEY = "start_state_min"
 def start_state_mask(initial, pi_start) -> np.ndarray | None:
     """The start states {s : π0(s) ≥ π_start} (None: the option is off).
 
-    Extension [choose] (docs/behavior_classifier.md, "start of track"): an aircraft that has
+    Extension (a design choice) (docs/behavior_classifier.md, "start of track"): an aircraft that has
     observed no navigation state since its track started is at the start of the chain, so its
     next state s(1) is the chain's first state, distributed as π0 (NavigationModel.initial, the
     HMM's initial distribution); alg. 3 then takes ŝ(1) (eq. 5.24) among the states with
@@ -197,7 +197,7 @@ DIST_SD_MAX_KEY = "q_dist_sd_max_m"
 def distance_var_h(var_h, sd_max) -> np.ndarray:
     """Horizontal variances of Q1's distance term (eq. 5.16): min(σ_h², σ_d,max²) per state.
 
-    Extension [choose] (docs/navigation_model.md, "distance-term ceiling"): with learned TCP
+    Extension (a design choice) (docs/navigation_model.md, "distance-term ceiling"): with learned TCP
     states of km-size spreads (median σ_h ≈ 880 m), ℓ_dist = exp(−d² / (2σ_h²)) is large for any
     aircraft within a km of a state, so most random reports that pass alg. 3 with a history
     pass on the distance term of a nearby climb/descent state. The ceiling narrows only that
@@ -729,7 +729,7 @@ def next_state_distribution(log_q1):
 # ================================================================== goal events
 @dataclass(frozen=True)
 class GoalEventRules:
-    """When a flight "reaches" a goal state of the airport [choose] (documented rule).
+    """When a flight "reaches" a goal state of the airport (a design choice) (documented rule).
 
     A goal state is a gate: a line through the goal's position perpendicular to a direction of
     travel. A goal event is a crossing of the gate, between two consecutive reports, by the

@@ -75,7 +75,7 @@ class SearchParams:
     p_min_informed, t_max_informed : float or None
         Looser values for alg. 6 (thesis §5.3.2); default the same as ``p_min``, ``t_max``.
     max_depth : int
-        Hard cap on the number of states of a path [choose]: 64, far beyond any path that
+        Hard cap on the number of states of a path (a design choice): 64, far beyond any path that
         p_min and t_max allow unless the model has a zero-length cycle of probability 1.
     continue_chain : bool
         :func:`search_paths` continues every path whose D / V is below t_max along the
@@ -83,7 +83,7 @@ class SearchParams:
         [choose, default True; False: the bare algs. 5–6].
     continuation : {"expected", "most_likely"}
         The successor the continuation appends (:func:`continuation_successors`; default
-        "expected", the Bayes choice under squared error) [choose].
+        "expected", the Bayes choice under squared error) (a design choice).
     continuation_revisit : bool
         The continuation may append a state already on the path (True: the successor rule
         alone, as before; it can then cycle between two near states, e.g. a turn start and a

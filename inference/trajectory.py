@@ -15,7 +15,7 @@ chain of segments whose position is known in closed form at any time t ≥ 0 (t 
   next leg starts from the same point and heading.
 * **Vertical**: constant vertical speed between consecutive (non-skipped) states, from each
   state's altitude at its arrival time to the next (eqs. 5.50–5.51). A zero-length leg (a state
-  at the horizontal position of the previous one) keeps the altitude [choose].
+  at the horizontal position of the previous one) keeps the altitude (a design choice).
 * **Start-up** (§5.4.2 "Propagation from initial state") [choose, thesis gives no numbers]:
 
   - CT mode, turning toward s_1 (s_1 on the turn side, the eq. 5.13 rule): keep the current
@@ -90,16 +90,16 @@ class TrajectoryParams:
     min_ct_rate : float, rad/s
         Lower limit of the kept current turn rate in CT mode (1.5 °/s, the CT label threshold).
     divergence : float, rad
-        Start-up divergence threshold of the relative bearing (15°) [choose].
+        Start-up divergence threshold of the relative bearing (15°) (a design choice).
     align_sigma : float
         CV start-up: s_1 counts as aligned when its cross-track offset is ≤ this many
-        horizontal s.d. (1) [choose].
+        horizontal s.d. (1) (a design choice).
     passed_sigma : float
         Start-up: a first state behind the aircraft within this many horizontal s.d. counts as
         just passed (3) [choose; on the 40 simulated test operations 2 → 3 σ lowered the 20-s
         error, beyond 3 σ nothing changed].
     min_speed : float, m/s
-        V used for prediction is max(V, min_speed) [choose]: 1 m/s, only so that an aircraft at
+        V used for prediction is max(V, min_speed) (a design choice): 1 m/s, only so that an aircraft at
         rest has a finite path time D/V; the prediction keeps the estimated speed otherwise
         (a landing roll slows down; constant speed, as the thesis assumes, is the better guess
         than any airborne speed).
@@ -117,7 +117,7 @@ class TrajectoryParams:
     ground_alt_m : float, m
         A path ending at an absorbing state (:func:`hier_intent.inference.search.continue_paths`) at most
         this high above the field is a full stop: the aircraft rolls out and stops (15 m)
-        [choose].
+        (a design choice).
     rollout_decel : float, m/s²
         Deceleration of that roll-out (3 kt/s, the ground |V̇| limit of table A.1): the last
         segment is V² / (2 a) long, then the position is held.
@@ -132,7 +132,7 @@ class TrajectoryParams:
         thesis's legs to every state (§5.4.2)].
     exit_cos : float
         "Moving away": radial speed ≥ ``exit_cos`` · V (0.7, within ≈ 45° of the outward
-        radial) [choose].
+        radial) (a design choice).
     loop_limit_deg : float or None, °
         Models carrying learned transition shapes (``model.learner["transition_shapes"]``,
         :mod:`hier_intent.learning.transition_shapes`): a leg s_{i−1} → s_i whose turn exceeds
@@ -143,7 +143,7 @@ class TrajectoryParams:
     fly_exit_states : bool
         Learned exit states (:attr:`hier_intent.navigation.NavigationModel.exit_states`, where
         training flights left the region): False — a path is flown up to its first exit state,
-        then on along its last heading (an exit state marks leaving, not a waypoint) [choose];
+        then on along its last heading (an exit state marks leaving, not a waypoint) (a design choice);
         True — flown to like any state. No effect on a model without exit states.
     """
 
