@@ -49,6 +49,7 @@ import math
 import os
 from collections import Counter
 from collections.abc import Iterable, Iterator, Sequence
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Union
@@ -57,10 +58,11 @@ import numpy as np
 import pandas as pd
 
 from .airports import Airport, load_airport
-from .io import geodetic_report_columns, validate_reports
+from .io import DataValidationError, geodetic_report_columns, validate_reports
 from .units import deg_to_rad, fpm_to_mps, ft_to_m, kt_to_mps, utc_iso
 
 __all__ = [
+    "names_the_file",
     "Observation", "ReportAssembler", "parse_sbs_line", "sbs_line", "read_sbs",
     "aircraft_json_observations", "read_aircraft_json", "trace_observations", "read_trace_json",
     "ModeSDecoder", "beast_frames", "beast_frame", "avr_messages", "avr_line", "read_beast", "read_avr",
@@ -326,6 +328,26 @@ def _lines(source: PathArg | str | Iterable[str]) -> Iterable[str]:
     return source
 
 
+def names_the_file(reader):
+    """Decorate a file reader: malformed content (bad bytes, wrong JSON shape, short lines) is one
+    :class:`~hier_intent.io.DataValidationError` that names the file, never another exception."""
+    @functools.wraps(reader)
+    def read(source, *args, **kwargs):
+        try:
+            return reader(source, *args, **kwargs)
+        except DataValidationError:
+            raise
+        except (ValueError, TypeError, KeyError, IndexError, AttributeError, UnicodeDecodeError) as exc:
+            named = isinstance(source, os.PathLike) or (isinstance(source, str) and "\n" not in source
+                                                        and len(source) < 4096)
+            where = source if named else "input"
+            text = str(exc)
+            prefix = "" if str(where) in text else f"{where}: "
+            raise DataValidationError(f"{prefix}{text or type(exc).__name__}") from None
+    return read
+
+
+@names_the_file
 def read_sbs(source: PathArg | str | Iterable[str], airport: Airport | str, *, utc_offset_s: float = 0.0,
              validate: bool = True, reorder_s: float = 0.0, velocity_max_age_s: float = 2.0,
              altitude_max_age_s: float = 10.0, new_track_after_s: float = 60.0,
@@ -401,6 +423,7 @@ def aircraft_json_observations(snapshot: dict) -> list[Observation]:
     return out
 
 
+@names_the_file
 def read_aircraft_json(paths: PathArg | Sequence[PathArg], airport: Airport | str, *, validate: bool = True,
                        **validate_kwargs: Any) -> pd.DataFrame:
     """readsb / dump1090 ``aircraft.json`` snapshots (files, or a directory of ``*.json``) → reports.
@@ -439,6 +462,7 @@ def trace_observations(trace: dict) -> list[Observation]:
     return out
 
 
+@names_the_file
 def read_trace_json(paths: PathArg | Sequence[PathArg], airport: Airport | str, *, validate: bool = True,
                     **validate_kwargs: Any) -> pd.DataFrame:
     """readsb trace files (``trace_full_<hex>.json``, plain or gzip; or a directory of them) → reports."""
@@ -583,6 +607,7 @@ def _raw_observations(items: Iterable[tuple[str, float]], decoder: ModeSDecoder)
             yield o
 
 
+@names_the_file
 def read_beast(path: PathArg, airport: Airport | str, *, epoch: float = 0.0, hz: float = BEAST_HZ,
                validate: bool = True, **validate_kwargs: Any) -> pd.DataFrame:
     """A recorded Beast stream → reports; message time = ``epoch`` + MLAT ticks / ``hz`` (POSIX s).
@@ -608,6 +633,7 @@ def read_beast(path: PathArg, airport: Airport | str, *, epoch: float = 0.0, hz:
     return out
 
 
+@names_the_file
 def read_avr(path: PathArg, airport: Airport | str, *, epoch: float = 0.0, hz: float = BEAST_HZ,
              validate: bool = True, **validate_kwargs: Any) -> pd.DataFrame:
     """AVR hex lines → reports. Lines without an MLAT counter (``*…;``) need one per line: they

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
@@ -124,3 +125,37 @@ def test_random_trajair_files(content):
             assert str(d) in str(exc)  # the error names the file or directory
             return
         _check_clean(out, out.attrs["validation"])
+
+
+# ------------------------------------------------------------------ the receiver and OpenSky readers
+sbs_text = st.lists(st.one_of(
+    st.sampled_from(["MSG,3,1,1,A1B2C3,1,2026/12/20,14:00:00.000,2026/12/20,14:00:00.000,,1200,,,40.77,-79.95,,,0,0,0,0",
+                     "MSG,4,1,1,A1B2C3,1,2026/12/20,14:00:01.000,2026/12/20,14:00:01.000,,,90,270,,,0,,,,,",
+                     "MSG,1,,,,,,,,", "", "garbage", "MSG,3,1,1,ZZZZZZ,1,2026/13/40,25:61:00,,,,x,,,y,z"]),
+    st.text(alphabet="MSG,0123456789./:-ABCDEF \t", max_size=80)), max_size=30).map("\n".join)
+RECEIVER_READERS = {"sbs": ("feed.sbs", "read_sbs"), "aircraft_json": ("aircraft.json", "read_aircraft_json"),
+                    "trace_json": ("trace.json", "read_trace_json"), "beast": ("feed.beast", "read_beast"),
+                    "avr": ("feed.avr", "read_avr")}
+
+
+@pytest.mark.parametrize("kind", sorted(RECEIVER_READERS))
+@settings(SETTINGS, max_examples=max(10, SETTINGS.max_examples // 3))  # 5 readers: a third of the examples each
+@given(data=st.one_of(st.binary(max_size=600), sbs_text.map(str.encode),
+                      st.sampled_from([b"{}", b"[]", b'{"aircraft": [{"hex": "a1b2c3", "lat": 40.7}]}',
+                                       b'{"icao": "a1b2c3", "timestamp": 1e9, "trace": [[0, 40.7, -79.9, 1200]]}',
+                                       b"*8D4840D6202CC371C32CE0576098;\n", b"\x1a\x33" + bytes(14)])))
+def test_random_bytes_to_the_receiver_readers(kind, data):
+    """SBS-1, readsb JSON, Beast and AVR readers: a clean table or a clean error naming the file."""
+    from hier_intent import sources
+
+    name, fn = RECEIVER_READERS[kind]
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / name
+        p.write_bytes(data)
+        try:
+            out = getattr(sources, fn)(p, "KBTP")
+        except ValueError as exc:  # DataValidationError or a ValueError naming the file: one line on the CLI
+            assert str(p) in str(exc), str(exc)
+            return
+        _check_clean(out, out.attrs["validation"])
+
