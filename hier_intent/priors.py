@@ -18,9 +18,10 @@ with context features x (one row of a design matrix ``X``, :mod:`hier_intent.con
   logit P(complying) + u(x).
 
 Every method returns the tilt for N aircraft at once. Implementations:
-:class:`NoContext` (the identity) and :class:`FunctionPrior` (a user's function) here; the rule,
-log-linear and per-category priors, and their learners, are in this module and
-:mod:`hier_intent.learning.context_prior`. A prior is saved inside the navigation model's file
+:class:`NoContext` (the identity), :class:`FunctionPrior` (a user's function),
+:class:`RunwayRulePrior` (land into the wind, with a confidence), :class:`LogLinearPrior`
+(w(x) = W (x − x0)) and :class:`PerCategoryPrior` (a log-tilt table per category) here; their
+learners are in :mod:`hier_intent.learning.context_prior`. A prior is saved inside the navigation model's file
 (``learner["context_prior"]``, :meth:`ContextPrior.to_dict`) and read back by
 :func:`prior_from_dict`.
 """
@@ -28,19 +29,33 @@ log-linear and per-category priors, and their learners, are in this module and
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from dataclasses import replace
 from typing import Callable, ClassVar
 
 import numpy as np
 
+from hier_intent.units import KT
+
 __all__ = [
+    "CALM_WIND_MPS",
+    "CONTEXT_ENCODER_KEY",
+    "CONTEXT_PRIOR_KEY",
     "ContextPrior",
     "FunctionPrior",
+    "LogLinearPrior",
     "NoContext",
     "PRIOR_KINDS",
+    "PerCategoryPrior",
+    "RunwayRulePrior",
+    "WIND_FEATURES",
+    "model_context_prior",
     "prior_from_dict",
     "register_prior",
+    "runway_state_labels",
     "tilt_log_probs",
     "tilt_rows",
+    "transition_log_likelihood",
+    "with_context_prior",
 ]
 
 #: ``kind`` name → class, for :func:`prior_from_dict` (filled by :func:`register_prior`).
@@ -260,3 +275,414 @@ def tilt_rows(P, rows, log_w) -> np.ndarray:
     e = Pr * np.exp(w - np.max(w, axis=1, keepdims=True))
     z = e.sum(axis=1, keepdims=True)
     return np.divide(e, z, out=np.zeros_like(e), where=z > 0)
+
+
+def transition_log_likelihood(P, src, dst, log_w) -> np.ndarray:
+    """log P_x[i, j] of observed transitions i → j under the tilted model (log space).
+
+    Parameters
+    ----------
+    P : (S, S) array or sparse
+        Context-free transitions.
+    src, dst : (M,) int
+        Source state i and destination state j of each transition.
+    log_w : (M, S)
+        w(x) of each transition's context (:meth:`ContextPrior.state_log_weights`).
+
+    Returns
+    -------
+    (M,) float
+        log P[i, j] + w_j − log Σ_k P[i, k] e^{w_k}; −inf where P[i, j] = 0.
+    """
+    src = np.asarray(src, np.int64)
+    dst = np.asarray(dst, np.int64)
+    rows = P[src].toarray() if hasattr(P, "toarray") else np.asarray(P, float)[src]
+    with np.errstate(divide="ignore"):
+        lp = tilt_log_probs(np.log(rows), log_w)
+    return lp[np.arange(len(src)), dst]
+
+
+# ---------------------------------------------------------------------------------- parametrised
+def _array(value, shape: tuple, name: str) -> np.ndarray:
+    """``value`` as a float array of ``shape`` (zeros when None); one-line ValueError otherwise."""
+    if value is None:
+        return np.zeros(shape)
+    a = np.array(value, dtype=float)
+    if a.size == 0 and 0 in shape:
+        a = a.reshape(shape)
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}; got {a.shape}")
+    return a
+
+
+@register_prior
+class LogLinearPrior(ContextPrior):
+    """Log-linear tilts: w(x) = W (x − x0), v(x) = V (x − x0), u(x) = a · (x − x0).
+
+    Parameters
+    ----------
+    feature_names : sequence of str
+        The F columns of ``X``.
+    n_states, n_goals : int
+    W : (S, F), optional
+        Destination-state weights (log-tilt per unit of each feature); zero: context-free.
+    V : (G, F), optional
+        Goal weights.
+    a : (F,), optional
+        Behaviour weights (shift of the log-odds of complying per unit of each feature).
+    x0 : (F,), optional
+        Reference context, where every tilt is zero (default 0: w = W x). The learners put the
+        training mean here, so the tilt is measured from the average context the
+        context-free model was learned on.
+    sd : dict, optional
+        Posterior standard deviations of ``W``, ``V``, ``a`` (same shapes; set by SVI), kept
+        in the model file for the record; not used by the tilts.
+
+    Examples
+    --------
+    >>> prior = LogLinearPrior(["hour_sin"], n_states=2, W=[[1.0], [0.0]])
+    >>> prior.state_log_weights([[0.5], [-1.0]])
+    array([[ 0.5,  0. ],
+           [-1. ,  0. ]])
+    """
+
+    kind = "log-linear"
+
+    def __init__(self, feature_names, n_states: int, n_goals: int = 0, *, W=None, V=None, a=None, x0=None,
+                 sd: dict | None = None):
+        super().__init__(feature_names, n_states, n_goals)
+        F = self.n_features
+        self.W = _array(W, (self.n_states, F), "LogLinearPrior W")
+        self.V = _array(V, (self.n_goals, F), "LogLinearPrior V")
+        self.a = _array(a, (F,), "LogLinearPrior a")
+        self.x0 = _array(x0, (F,), "LogLinearPrior x0")
+        shapes = {"W": self.W.shape, "V": self.V.shape, "a": self.a.shape}
+        self.sd = {k: _array(v, shapes[k], f"LogLinearPrior sd[{k!r}]") for k, v in dict(sd or {}).items()}
+        if not all(np.isfinite(v).all() for v in (self.W, self.V, self.a, self.x0)):
+            raise ValueError("LogLinearPrior: W, V, a and x0 must be finite")
+
+    def _centred(self, X) -> np.ndarray:
+        return self.check_features(X) - self.x0
+
+    def state_log_weights(self, X):
+        return self._centred(X) @ self.W.T
+
+    def goal_log_weights(self, X):
+        return self._centred(X) @ self.V.T
+
+    def behavior_log_odds(self, X):
+        return self._centred(X) @ self.a
+
+    def params_dict(self) -> dict:
+        return {"W": self.W.tolist(), "V": self.V.tolist(), "a": self.a.tolist(), "x0": self.x0.tolist(),
+                "sd": {k: v.tolist() for k, v in self.sd.items()}}
+
+    @classmethod
+    def from_params(cls, feature_names, n_states, n_goals, params):
+        p = dict(params)
+        return cls(feature_names, n_states, n_goals, W=p.get("W"), V=p.get("V"), a=p.get("a"), x0=p.get("x0"),
+                   sd=p.get("sd"))
+
+
+@register_prior
+class PerCategoryPrior(ContextPrior):
+    """One log-tilt table per category of a categorical context (a shrunk mixture over categories).
+
+    The context is either one column of integer codes (``feature_names`` of length 1, codes
+    listed in ``categories``) or a one-hot group (``feature_names`` of length C, one column per
+    category, each row at most one 1). A code not in ``categories`` (or a one-hot row of
+    zeros) is an unseen category: zero tilt, the context-free model.
+
+    Parameters
+    ----------
+    feature_names : sequence of str
+    n_states, n_goals : int
+    categories : (C,) numbers, optional
+        The codes of the table's rows (one column of codes; default 0..C−1). With a one-hot
+        group the categories are its columns, in order.
+    state_table : (C, S), optional
+        w for each category (zero: context-free).
+    goal_table : (C, G), optional
+    behavior_table : (C,), optional
+    counts : (C,) int, optional
+        Training examples per category (recorded by the learner; not used by the tilts).
+
+    Examples
+    --------
+    >>> prior = PerCategoryPrior(["weekday"], 2, categories=[0, 6], state_table=[[0.0, 1.0], [2.0, 0.0]])
+    >>> prior.state_log_weights([[6.0], [3.0]])     # code 3 is unseen: no tilt
+    array([[2., 0.],
+           [0., 0.]])
+    """
+
+    kind = "per-category"
+
+    def __init__(self, feature_names, n_states: int, n_goals: int = 0, *, categories=None, state_table=None,
+                 goal_table=None, behavior_table=None, counts=None):
+        super().__init__(feature_names, n_states, n_goals)
+        if self.n_features == 0:
+            raise ValueError("PerCategoryPrior needs a code column or a one-hot group of columns")
+        self.one_hot = self.n_features > 1
+        if self.one_hot:
+            if categories is not None and len(categories) != self.n_features:
+                raise ValueError("PerCategoryPrior: a one-hot group has one category per column")
+            cats = np.arange(self.n_features, dtype=float)
+        elif categories is not None:
+            cats = np.asarray(categories, float).ravel()
+        elif state_table is not None:
+            cats = np.arange(len(state_table), dtype=float)
+        else:
+            raise ValueError("PerCategoryPrior: give the categories (or a state table)")
+        if len(np.unique(cats)) != len(cats) or not np.isfinite(cats).all():
+            raise ValueError("PerCategoryPrior: categories must be distinct finite codes")
+        C = len(cats)
+        self.categories = cats
+        self.state_table = _array(state_table, (C, self.n_states), "PerCategoryPrior state_table")
+        self.goal_table = _array(goal_table, (C, self.n_goals), "PerCategoryPrior goal_table")
+        self.behavior_table = _array(behavior_table, (C,), "PerCategoryPrior behavior_table")
+        self.counts = np.zeros(C, np.int64) if counts is None else np.asarray(counts, np.int64).reshape(C)
+
+    @property
+    def n_categories(self) -> int:
+        """C, the number of categories with a table row."""
+        return len(self.categories)
+
+    def category_index(self, X) -> np.ndarray:
+        """(N,) int: the table row of each aircraft's category, −1 for an unseen one."""
+        X = self.check_features(X)
+        if self.one_hot:
+            if not np.isin(X, (0.0, 1.0)).all() or (X.sum(axis=1) > 1).any():
+                raise ValueError(f"PerCategoryPrior: the one-hot columns {list(self.feature_names)} must be 0/1 "
+                                 "with at most one 1 per row")
+            return np.where(X.sum(axis=1) == 1, np.argmax(X, axis=1), -1)
+        order = np.argsort(self.categories)
+        srt = self.categories[order]
+        pos = np.clip(np.searchsorted(srt, X[:, 0]), 0, len(srt) - 1)
+        return np.where(srt[pos] == X[:, 0], order[pos], -1)
+
+    def _lookup(self, table: np.ndarray, X) -> np.ndarray:
+        padded = np.concatenate([table, np.zeros((1, *table.shape[1:]))])  # row −1: unseen → 0
+        return padded[self.category_index(X)]
+
+    def state_log_weights(self, X):
+        return self._lookup(self.state_table, X)
+
+    def goal_log_weights(self, X):
+        return self._lookup(self.goal_table, X)
+
+    def behavior_log_odds(self, X):
+        return self._lookup(self.behavior_table, X)
+
+    def params_dict(self) -> dict:
+        return {"categories": self.categories.tolist(), "state_table": self.state_table.tolist(),
+                "goal_table": self.goal_table.tolist(), "behavior_table": self.behavior_table.tolist(),
+                "counts": self.counts.tolist()}
+
+    @classmethod
+    def from_params(cls, feature_names, n_states, n_goals, params):
+        p = dict(params)
+        return cls(feature_names, n_states, n_goals, categories=None if len(feature_names) > 1 else p["categories"],
+                   state_table=p.get("state_table"), goal_table=p.get("goal_table"),
+                   behavior_table=p.get("behavior_table"), counts=p.get("counts"))
+
+
+#: A wind below this speed (m/s) is calm and the runway rule gives no tilt: a METAR reports
+#: calm (``00000KT``) below 1 kt.
+CALM_WIND_MPS = 1.0 * KT
+#: Default wind columns of the runway rule (m/s; the vector the air moves *toward*).
+WIND_FEATURES = ("wind_east_mps", "wind_north_mps")
+
+
+@register_prior
+class RunwayRulePrior(ContextPrior):
+    """Land into the wind (ICAO), as a prior with a confidence c instead of a switch.
+
+    Each state is labelled with the runway configuration it belongs to (``""``: shared by
+    every configuration, e.g. an arrival from far out; :func:`runway_state_labels`). The
+    favoured configuration of an aircraft is the runway end with the largest headwind
+    −w·d (w the wind vector blowing toward (east, north), d the landing direction, as
+    :meth:`hier_intent.airports.Airport.runway_for_wind`). With R configurations,
+
+    * w_j = log(R c) for the states of the favoured runway,
+    * w_j = log(R (1 − c) / (R − 1)) for the states of the others,
+    * w_j = 0 for shared states, and for every state when the wind is calm
+      (|w| < ``calm_mps``, default :data:`CALM_WIND_MPS`).
+
+    These are the weights c and (1 − c)/(R − 1) relative to the uninformed 1/R, so that
+    c = 1/R is exactly no tilt (also in a row that mixes shared and runway states) and c = 1
+    is the switch (the other runways' states get probability 0, e^{−inf}). c is set, or
+    fitted by :func:`hier_intent.learning.context_prior.fit_runway_confidence`.
+
+    Parameters
+    ----------
+    state_runways : (S,) str
+        Runway configuration of each state, ``""`` for shared states.
+    runway_directions : dict {name: (2,) unit vector (east, north)}
+        Landing direction of each configuration (:meth:`from_airport` reads them).
+    confidence : float in [0, 1]
+        c, the probability mass kept on the favoured configuration.
+    calm_mps : float, m/s
+    feature_names : (2,) str
+        The wind columns of ``X`` (east, north), m/s.
+    n_goals : int
+    """
+
+    kind = "runway-rule"
+
+    def __init__(self, state_runways, runway_directions: dict, confidence: float = 0.9,
+                 calm_mps: float = CALM_WIND_MPS, feature_names=WIND_FEATURES, n_goals: int = 0):
+        labels = np.array([str(r) for r in state_runways], dtype=object)
+        super().__init__(feature_names, len(labels), n_goals)
+        if self.n_features != 2:
+            raise ValueError("RunwayRulePrior reads two wind columns (east, north)")
+        self.runways = tuple(str(r) for r in runway_directions)
+        if len(self.runways) < 2:
+            raise ValueError("RunwayRulePrior needs at least two runway configurations")
+        D = np.array([np.asarray(runway_directions[r], float) for r in runway_directions]).reshape(-1, 2)
+        self.directions = D / np.linalg.norm(D, axis=1, keepdims=True)
+        unknown = sorted(set(labels) - set(self.runways) - {""})
+        if unknown:
+            raise ValueError(f"RunwayRulePrior: states labelled with unknown runways {unknown}; known {self.runways}")
+        if not 0.0 <= float(confidence) <= 1.0:
+            raise ValueError(f"RunwayRulePrior: confidence must be in [0, 1], got {confidence}")
+        self.state_runways = labels
+        self.confidence = float(confidence)
+        self.calm_mps = float(calm_mps)
+
+    @classmethod
+    def from_airport(cls, airport, state_runways, confidence: float = 0.9, **kwargs) -> "RunwayRulePrior":
+        """The rule at an :class:`~hier_intent.airports.Airport`: one configuration per runway end."""
+        return cls(state_runways, {e.name: e.direction for e in airport.runway_ends}, confidence, **kwargs)
+
+    def favoured_runway(self, X) -> np.ndarray:
+        """(N,) int: index in ``runways`` of the runway end landing into the wind, −1 when calm."""
+        X = self.check_features(X)
+        fav = np.argmax(-X @ self.directions.T, axis=1)
+        return np.where(np.hypot(X[:, 0], X[:, 1]) < self.calm_mps, -1, fav)
+
+    def weight_table(self, confidence: float | None = None) -> np.ndarray:
+        """(R + 1, S) w for each favoured runway (row r) and for calm wind (last row, zeros)."""
+        c = self.confidence if confidence is None else float(confidence)
+        R = len(self.runways)
+        member = self.state_runways[None, :] == np.array(self.runways, dtype=object)[:, None]  # (R, S)
+        shared = self.state_runways == ""
+        with np.errstate(divide="ignore"):
+            w_fav, w_other = np.log(R * c), np.log(R * (1.0 - c) / (R - 1))
+        table = np.where(member, w_fav, np.where(shared[None, :], 0.0, w_other))
+        return np.concatenate([table, np.zeros((1, self.n_states))])
+
+    def state_log_weights(self, X):
+        return self.weight_table()[self.favoured_runway(X)]
+
+    def params_dict(self) -> dict:
+        return {"state_runways": [str(r) for r in self.state_runways],
+                "runway_directions": {r: d.tolist() for r, d in zip(self.runways, self.directions)},
+                "confidence": self.confidence, "calm_mps": self.calm_mps}
+
+    @classmethod
+    def from_params(cls, feature_names, n_states, n_goals, params):
+        p = dict(params)
+        if len(p["state_runways"]) != n_states:
+            raise ValueError(f"runway-rule prior: {len(p['state_runways'])} state labels for {n_states} states")
+        return cls(p["state_runways"], p["runway_directions"], p["confidence"], p.get("calm_mps", CALM_WIND_MPS),
+                   feature_names, n_goals)
+
+
+def runway_state_labels(sequences, flight_runways, n_states: int, min_share: float = 0.9,
+                        min_flights: int = 2) -> np.ndarray:
+    """Label states with the runway configuration of the training flights that visit them.
+
+    A state belongs to runway r when at least ``min_flights`` flights with a known runway visit
+    it and a share ≥ ``min_share`` of them used r (each flight counted once per state);
+    otherwise it is shared (``""``): used by every configuration, or too rarely visited to say.
+
+    Parameters
+    ----------
+    sequences : list of (T_l,) int
+        State sequences of the training flights (``NavigationModelLearner.sequences_``).
+    flight_runways : (L,) str
+        Runway configuration of each sequence's flight (``""`` or None: unknown, not counted).
+    n_states : int
+    min_share : float in (0.5, 1]
+    min_flights : int
+
+    Returns
+    -------
+    (S,) object array of str
+    """
+    if len(sequences) != len(flight_runways):
+        raise ValueError(f"runway_state_labels: {len(sequences)} sequences but {len(flight_runways)} runway labels")
+    rw = np.array(["" if r is None else str(r) for r in flight_runways], dtype=object)
+    names = sorted(set(rw) - {""})
+    out = np.full(n_states, "", dtype=object)
+    if not names or not sequences:
+        return out
+    code = np.array([names.index(r) if r else -1 for r in rw])
+    lengths = np.array([len(s) for s in sequences])
+    flight = np.repeat(np.arange(len(sequences)), lengths)
+    state = np.concatenate([np.asarray(s, np.int64) for s in sequences])
+    pairs = np.unique(np.stack([flight, state], axis=1), axis=0)  # each flight once per state
+    pairs = pairs[code[pairs[:, 0]] >= 0]
+    counts = np.zeros((n_states, len(names)))
+    np.add.at(counts, (pairs[:, 1], code[pairs[:, 0]]), 1.0)
+    tot = counts.sum(axis=1)
+    best = np.argmax(counts, axis=1)
+    share = np.divide(counts.max(axis=1), tot, out=np.zeros(n_states), where=tot > 0)
+    ok = (tot >= min_flights) & (share >= min_share)
+    out[ok] = np.array(names, dtype=object)[best[ok]]
+    return out
+
+
+# ---------------------------------------------------------------------------------- model file
+#: Key of the fitted prior's :meth:`ContextPrior.to_dict` in a navigation model's ``learner`` record.
+CONTEXT_PRIOR_KEY = "context_prior"
+#: Key of the context encoder's record (``hier_intent.context.ContextEncoder.to_dict``) beside it.
+CONTEXT_ENCODER_KEY = "context_encoder"
+
+
+def with_context_prior(model, prior: ContextPrior, encoder: dict | None = None):
+    """A copy of a navigation model whose ``learner`` record holds ``prior`` (and ``encoder``).
+
+    Parameters
+    ----------
+    model : NavigationModel
+    prior : ContextPrior
+        Saved by :meth:`ContextPrior.to_dict` under :data:`CONTEXT_PRIOR_KEY`; its S and G must
+        be the model's.
+    encoder : dict, optional
+        The context encoder's record, stored as given under :data:`CONTEXT_ENCODER_KEY`
+        (None: the key is removed).
+
+    Returns
+    -------
+    NavigationModel
+        The file version is unchanged: a file without the key is read as :class:`NoContext`.
+    """
+    if prior.n_states != model.n_states:
+        raise ValueError(f"context prior has {prior.n_states} states; the model has {model.n_states}")
+    G = len(model.goal_states or ())
+    if prior.n_goals not in (0, G):
+        raise ValueError(f"context prior has {prior.n_goals} goals; the model has {G}")
+    learner = dict(model.learner)
+    learner[CONTEXT_PRIOR_KEY] = prior.to_dict()
+    learner.pop(CONTEXT_ENCODER_KEY, None)
+    if encoder is not None:
+        learner[CONTEXT_ENCODER_KEY] = dict(encoder)
+    return replace(model, learner=learner)
+
+
+def model_context_prior(model) -> tuple[ContextPrior, dict | None]:
+    """The context prior and encoder record of a navigation model (:func:`with_context_prior`).
+
+    Returns ``(prior, encoder)``: a model without a recorded prior gives
+    ``NoContext(S, G)`` and None.
+    """
+    rec = model.learner.get(CONTEXT_PRIOR_KEY)
+    G = len(model.goal_states or ())
+    if rec is None:
+        return NoContext(model.n_states, G), None
+    prior = prior_from_dict(rec)
+    if prior.n_states != model.n_states:
+        raise ValueError(f"the model file's context prior has {prior.n_states} states; the model has {model.n_states}")
+    enc = model.learner.get(CONTEXT_ENCODER_KEY)
+    return prior, (dict(enc) if enc is not None else None)
