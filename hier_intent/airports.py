@@ -163,6 +163,10 @@ class Airport:
     airspace_radius_m, airspace_ceiling_m : float
         The airspace cylinder (radius about the reference point, ceiling above the field), m.
     runways : tuple of Runway
+    synthetic : bool
+    timezone : str
+        IANA time-zone name of the field (``zoneinfo``), for local time of day (data file key
+        ``timezone``; default ``"UTC"`` when the entry names none).
     """
 
     name: str
@@ -176,6 +180,13 @@ class Airport:
     runways: tuple[Runway, ...]
     synthetic: bool = False
     extra: dict = field(default_factory=dict, compare=False)
+    timezone: str = "UTC"
+
+    @property
+    def tzinfo(self):
+        """The field's time zone as a :class:`zoneinfo.ZoneInfo`."""
+        from zoneinfo import ZoneInfo
+        return ZoneInfo(self.timezone)
 
     @property
     def runway_ends(self) -> tuple[RunwayEnd, ...]:
@@ -261,7 +272,8 @@ def register_airport(name: str, entry: dict) -> Airport:
         ``reference`` (``lat_deg``, ``lon_deg``, ``elevation_ft``), ``pattern_altitude_agl_ft``,
         ``pattern_offset_nm``, ``airspace`` (``radius_nm``, ``ceiling_ft``) and ``runways`` (each with
         ``name`` and two ``ends``: ``name``, ``east_m`` / ``north_m`` or ``lat_deg`` / ``lon_deg``,
-        ``pattern_side`` ``"left"`` or ``"right"``), as the airports of the data file.
+        ``pattern_side`` ``"left"`` or ``"right"``), optional ``timezone`` (IANA name, default
+        ``"UTC"``), as the airports of the data file.
 
     Returns
     -------
@@ -324,4 +336,16 @@ def load_airport(name: str) -> Airport:
         runways=tuple(runways),
         synthetic=bool(ref.get("synthetic", False)),
         extra={"source": a.get("source", "")},
+        timezone=_check_timezone(name, a.get("timezone", "UTC")),
     )
+
+
+def _check_timezone(name: str, tz) -> str:
+    """``tz`` if it is an IANA time-zone name ``zoneinfo`` knows, else a one-line ValueError."""
+    from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+    try:
+        ZoneInfo(str(tz))
+    except (ZoneInfoNotFoundError, ValueError, TypeError):
+        raise ValueError(f"airport {name}: unknown time zone {tz!r} (an IANA name such as "
+                         f"'America/New_York')") from None
+    return str(tz)

@@ -16,16 +16,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hier_intent.units import KT
+from hier_intent.context import CALM_WIND_MPS, TAILWIND_LIMIT_MPS, runway_state
 
 __all__ = ["read_split", "flights_sorted", "noise_by_axis", "runway_axis", "runway_in_use", "runway_state_from_wind",
            "runway_from_wind", "runway_wind_accuracy", "runway_configuration", "track_labels", "CALM_WIND_MPS",
            "TAILWIND_LIMIT_MPS"]
 
-#: |along-runway wind| below this (m/s) counts as calm.
-CALM_WIND_MPS = 0.5
-#: Tailwind component up to which the runway in use is kept: 5 kt (ICAO PANS-ATM, Doc 4444, 7.2.2).
-TAILWIND_LIMIT_MPS = 5.0 * KT
+# CALM_WIND_MPS (calm below, m/s) and TAILWIND_LIMIT_MPS (5 kt, ICAO PANS-ATM 7.2.2) and the rule
+# itself (hier_intent.context.runway_state) live in the model layer; the names stay importable here.
 #: Runway-roll test: height above the field (m), ground speed along the runway (m/s), half-width (m).
 ROLL_MAX_ALT_M, ROLL_MIN_SPEED_MPS, ROLL_HALF_WIDTH_M = 30.0, 15.0, 60.0
 #: Labels: "low" = below this height (m) within LOW_RADIUS_M of the runway; airborne = above AIRBORNE_M.
@@ -203,19 +201,8 @@ def runway_state_from_wind(reports: pd.DataFrame, airport, calm_runway: str, cal
     _, u, _ = runway_axis(airport)
     w = reports["wind_east_mps"].to_numpy(float) * u[0] + reports["wind_north_mps"].to_numpy(float) * u[1]
     a, b = airport.runway_ends[0].name, airport.runway_ends[1].name
-    df = pd.DataFrame({"day": _day_of_reports(reports), "t": reports["t"].to_numpy(float), "w": w,
-                       "row": np.arange(len(reports))}).sort_values(["day", "t", "row"], kind="stable")
-    ww = df["w"].to_numpy()
-    sign = lambda th: np.where(ww > th, 1.0, np.where(ww < -th, -1.0, np.nan))  # noqa: E731  NaN wind → no decision
-    day = df["day"].to_numpy()
-    calm_dec = pd.Series(sign(calm_mps), index=df.index)
-    seen = calm_dec.notna().groupby(day).cumsum().to_numpy() > 0  # the day's first non-calm wind has come
-    first = np.where(seen, calm_dec.groupby(day).transform("first").to_numpy(), np.nan)
-    switch = pd.Series(sign(tailwind_limit_mps), index=df.index).groupby(day).ffill().to_numpy()
-    st = np.where(np.isnan(switch), first, switch)
-    out = np.empty(len(reports), dtype=object)
-    out[df["row"].to_numpy()] = np.where(st < 0, a, np.where(st > 0, b, calm_runway))
-    return out
+    return runway_state(w, _day_of_reports(reports), reports["t"].to_numpy(float), a, b, calm_runway,
+                        calm_mps, tailwind_limit_mps)
 
 
 def runway_from_wind(reports: pd.DataFrame, airport, calm_runway: str, calm_mps: float = CALM_WIND_MPS,
