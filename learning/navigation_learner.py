@@ -139,7 +139,7 @@ from hier_intent.inference.hmm import TimeMajorBatch, expected_counts, log_likel
 from .baum_welch import BaumWelchHMM, prune_transitions
 from .clustering import TCP_KINDS, NavigationStateClustering, exit_navigation_states
 
-__all__ = ["NavigationModelLearner", "observation_start", "subset_table", "exit_events", "track_starts", "METHODS",
+__all__ = ["NavigationModelLearner", "observation_start", "subset_table", "sequence_rows", "exit_events", "track_starts", "METHODS",
            "BEHAVIOR_FILTERS", "LEARNER_PRESETS", "PRESET_PARAMS", "FROM_PRESET"]
 
 METHODS = ("em", "pyro-map", "pyro-vi")
@@ -153,6 +153,30 @@ def subset_table(table: MCPTable, flight_ids) -> MCPTable:
     f = table.frame[table.frame["flight_id"].astype(str).isin(keep)].reset_index(drop=True)
     fl = table.flights[table.flights["flight_id"].astype(str).isin(keep)].reset_index(drop=True)
     return MCPTable(f, fl, table.airport, dict(table.config))
+
+
+def sequence_rows(table: MCPTable, model, include_at_start: bool = False) -> tuple[list[np.ndarray], list[str]]:
+    """Row positions in ``table.frame`` of every observation of
+    :func:`hier_intent.inference.extraction.mcp_sequences` (same sequences, same order).
+
+    The rows are the labelled ones that ``mcp_sequences`` keeps (label ≥ 0, not ``at_start``
+    unless ``include_at_start``); the labels at them are checked to be its sequences.
+
+    Returns
+    -------
+    rows : list of (T_l,) int
+    flight_ids : list of str
+    """
+    seqs, fids = mcp_sequences(table, model, include_at_start=include_at_start, return_flight_ids=True)
+    labels, _ = label_mcps(table.frame, model)
+    keep = labels >= 0
+    if not include_at_start:
+        keep &= ~table.frame["at_start"].to_numpy(bool)
+    pos = np.flatnonzero(keep)
+    rows = np.split(pos, np.cumsum([len(s) for s in seqs])[:-1]) if seqs else []
+    if len(pos) != sum(len(s) for s in seqs) or any(not np.array_equal(labels[r], s) for r, s in zip(rows, seqs)):
+        raise RuntimeError("sequence_rows: the rows do not reproduce mcp_sequences")
+    return rows, fids
 
 
 def exit_events(data, airport: Airport, min_range_frac: float = 0.5) -> pd.DataFrame:
@@ -400,6 +424,8 @@ class NavigationModelLearner(BaseEstimator):
     sequences_ : list of ndarray
         Label sequences (model indices), one per flight with an observation.
     sequence_flights_ : list of str
+    sequence_table_ : MCPTable
+        The table ``sequences_`` were labelled from (with the exit events; :func:`sequence_rows`).
     loglik_full_, loglik_pruned_ : float
         log p(Y | λ) of the fully connected and of the returned (pruned) model.
     loglik_history_ : ndarray
@@ -921,6 +947,7 @@ class NavigationModelLearner(BaseEstimator):
         self.active_states_ = active
         self.sequences_ = seq["seqs"]
         self.sequence_flights_ = seq["fids"]
+        self.sequence_table_ = table
         self.loglik_full_ = float(fit["ll_full"])
         self.loglik_pruned_ = float(fit["ll_pruned"])
         self.loglik_history_ = np.asarray(fit["history"], float)
@@ -933,6 +960,98 @@ class NavigationModelLearner(BaseEstimator):
     def _check_fitted(self):
         if not hasattr(self, "model_"):
             raise ValueError("NavigationModelLearner is not fitted; call fit(data) first")
+
+    def transition_examples(self, X, flight_ids=None, reports=None):
+        """Training transitions i → j of ``sequences_`` with their context, for the context priors.
+
+        Consecutive labels of each training sequence (the HMM's observations, labelled by thesis
+        alg. 2 in :meth:`fit`) are the transitions; each takes one row of ``X``:
+
+        * **per flight** (``flight_ids`` given): ``X`` (n, F) rows aligned with ``flight_ids``
+          (n,); every transition of a flight takes its flight's row;
+        * **per report** (``reports`` given): ``X`` (n, F) rows aligned with ``reports`` (columns
+          ``flight_id``, ``t``, the same clock as the MCPs' ``t_detect``, s); a transition takes
+          the row of its flight's last report at or before the detection of its source MCP
+          (the first report when none is earlier).
+
+        Parameters
+        ----------
+        X : (n, F)
+        flight_ids : (n,) str, optional
+        reports : DataFrame, optional
+
+        Returns
+        -------
+        src, dst : (M,) int
+            Model state indices (``P[i, j]`` may be 0: labels are observations, see
+            :mod:`hier_intent.learning.context_prior`).
+        X : (M, F)
+            The context of each transition.
+
+        Raises
+        ------
+        ValueError
+            Not fitted, neither or both of ``flight_ids`` / ``reports``, a length mismatch, or a
+            training flight without a row.
+        """
+        self._check_fitted()
+        X = np.asarray(X, float)
+        X = X[:, None] if X.ndim == 1 else X
+        if (flight_ids is None) == (reports is None):
+            raise ValueError("transition_examples: give flight_ids (per-flight context) or reports (per-report)")
+        n = len(flight_ids) if reports is None else len(reports)
+        if len(X) != n:
+            raise ValueError(f"transition_examples: X has {len(X)} rows for {n} "
+                             f"{'flight ids' if reports is None else 'reports'}")
+        seqs = self.sequences_
+        src = np.concatenate([s[:-1] for s in seqs]).astype(np.int64)
+        dst = np.concatenate([s[1:] for s in seqs]).astype(np.int64)
+        if reports is None:
+            pos = {str(f): k for k, f in enumerate(flight_ids)}
+            missing = [f for f in self.sequence_flights_ if f not in pos]
+            if missing:
+                raise ValueError(f"transition_examples: no context row for {len(missing)} training flights, "
+                                 f"e.g. {missing[:3]}")
+            row = np.array([pos[f] for f in self.sequence_flights_], np.int64)
+            rows = np.repeat(row, [len(s) - 1 for s in seqs])
+        else:
+            rows = self._source_report_rows(reports)
+        return src, dst, X[rows]
+
+    def _source_report_rows(self, reports: pd.DataFrame) -> np.ndarray:
+        """Row of ``reports`` giving the context of each transition's source MCP (:meth:`transition_examples`)."""
+        miss = [c for c in ("flight_id", "t") if c not in reports.columns]
+        if miss:
+            raise ValueError(f"transition_examples: the reports lack columns {miss}")
+        obs_rows, _ = sequence_rows(self.sequence_table_, self.model_, self.include_at_start)
+        src_rows = np.concatenate([r[:-1] for r in obs_rows])
+        frame = self.sequence_table_.frame
+        t_rep = reports["t"]
+        t_rep = (t_rep.astype("int64") / 1e9 if isinstance(t_rep.dtype, pd.DatetimeTZDtype)
+                 or np.issubdtype(t_rep.dtype, np.datetime64) else t_rep).to_numpy(float)
+        q = pd.DataFrame({"flight_id": frame["flight_id"].astype(str).to_numpy()[src_rows],
+                          "t": frame["t_detect"].to_numpy(float)[src_rows], "q": np.arange(len(src_rows))})
+        r = pd.DataFrame({"flight_id": reports["flight_id"].astype(str).to_numpy(), "t": t_rep,
+                          "row": np.arange(len(reports))}).sort_values("t", kind="stable")
+        q = q.sort_values("t", kind="stable")
+        back = pd.merge_asof(q, r, on="t", by="flight_id", direction="backward")
+        fwd = pd.merge_asof(q, r, on="t", by="flight_id", direction="forward")
+        row = back["row"].fillna(fwd["row"])
+        if row.isna().any():
+            bad = sorted(set(back.loc[row.isna(), "flight_id"]))
+            raise ValueError(f"transition_examples: no report for {len(bad)} training flights, e.g. {bad[:3]}")
+        out = np.empty(len(q), np.int64)
+        out[back["q"].to_numpy()] = row.to_numpy(np.int64)
+        return out
+
+    def set_context_prior(self, prior, encoder: dict | None = None):
+        """Record a fitted context prior (and the context encoder's record) in ``model_``'s file
+        record (:func:`hier_intent.priors.with_context_prior`); returns self."""
+        from hier_intent.priors import with_context_prior
+
+        self._check_fitted()
+        self.model_ = with_context_prior(self.model_, prior, encoder)
+        return self
 
     def score(self, data=None) -> float:
         """Total log-likelihood of label sequences under ``model_`` (default: the training ones).

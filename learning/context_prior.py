@@ -1,0 +1,448 @@
+"""Learning context priors (:mod:`hier_intent.priors`) from training transitions, with Pyro.
+
+docs/priors.md, "Context priors"; thesis ch. 7 ("parameters that vary depending on time of
+day, day of the week, or the season"). The navigation model's transitions P stay as learned
+(:class:`hier_intent.learning.navigation_learner.NavigationModelLearner`); what is learned here is
+the tilt w(x) of the destination states (and optionally v(x) of the goals, u(x) of the
+behaviour) for the context x of each training transition.
+
+**Likelihood.** For training transitions i_m → j_m with context x_m (M of them,
+:meth:`NavigationModelLearner.transition_examples`), the tilted transition probability
+
+.. math::  \\log P_x[i, j] = \\log P[i, j] + w_j(x) − \\operatorname{logsumexp}_{k ∈ A(s_i)}
+           (\\log P[i, k] + w_k(x)),
+
+in log space (−inf outside A(s_i), whose softmax weight and gradient are exactly 0).
+Transitions with P[i, j] = 0 cannot be explained by any tilt and are left out
+(``n_excluded_``): they come from label sequences whose consecutive labels are not a
+transition of the pruned model (the HMM's hidden path differs from the labels there).
+
+**Shrinkage toward the context-free model** (hierarchical, non-centred):
+
+.. math::  τ_f \\sim \\text{HalfNormal}(σ_0), \\quad Z_{jf} \\sim N(0, 1), \\quad W_{jf} = τ_f Z_{jf},
+
+one scale τ_f per feature (``group="feature"``, log-linear) or one for all (``"global"``,
+per category: the categories share a scale, so a rare category borrows the others' scale and
+its own few examples move it little). At the MAP the prior acts as the penalty Σ_f ‖W_f‖/σ_0
+(a group lasso: min over τ of τ²/2σ_0² + ‖W_f‖²/2τ²), so a feature the data do not support is
+shrunk to exactly the context-free model; the non-centred form has no MAP at the τ → 0 funnel.
+Features are standardised on the training data (the stored prior has W in the features' own
+units and the training mean as its reference x0).
+
+**Fits** (``method``): ``"map"`` — ``AutoDelta`` guide, ``Trace_ELBO`` loss minimised by L-BFGS
+(:func:`hier_intent.learning.pyro_hmm.lbfgs_map`); ``"svi"`` — a mean-field ``AutoNormal`` guide
+started at the MAP, Adam on the ELBO, point estimate the posterior mean of W (from
+``n_samples`` draws of the guide) and its posterior s.d. recorded (``W_sd_``, the prior's ``sd``).
+The goal and behaviour factors are fitted the same way (a softmax over goals with log P(g) as
+offset; a two-class softmax with logit P(complying) as offset) from (x, y) pairs.
+
+Randomness: only SVI draws (torch, seeded from ``rng``); the MAP fit is deterministic.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pyro
+import pyro.distributions as dist
+import torch
+from pyro.infer import SVI, Trace_ELBO
+from pyro.infer.autoguide import AutoDelta, AutoNormal, init_to_value
+from scipy.optimize import minimize_scalar
+from sklearn.base import BaseEstimator
+
+from hier_intent.priors import LogLinearPrior, PerCategoryPrior, RunwayRulePrior, transition_log_likelihood
+from hier_intent.learning.pyro_hmm import lbfgs_map, torch_threads
+
+__all__ = ["LogLinearPriorLearner", "PerCategoryPriorLearner", "fit_runway_confidence", "fit_tilt", "TiltFit",
+           "METHODS", "GROUPS"]
+
+#: ``method`` values of the learners.
+METHODS = ("map", "svi")
+#: ``group`` values: one shrinkage scale per feature, or one for all.
+GROUPS = ("feature", "global")
+
+
+class TiltFit(dict):
+    """Result of :func:`fit_tilt`: ``W`` (K, F) point estimate, ``W_sd`` (K, F) or None,
+    ``tau`` (F,) or (1,), ``loss_history`` (list), ``n_iter`` (int), ``seconds`` (float)."""
+
+
+def _log_rows(P, src) -> np.ndarray:
+    """log P[src] as a dense (M, S) array (−inf outside A)."""
+    rows = P[np.asarray(src, np.int64)]
+    rows = rows.toarray() if hasattr(rows, "toarray") else np.asarray(rows, float)
+    with np.errstate(divide="ignore"):
+        return np.log(rows)
+
+
+def _tilt_model(base, y, X, sigma0: float, n_groups: int):
+    """The Pyro model (module docstring): W = τ ⊙ Z, log-softmax likelihood of y given base + X Wᵀ."""
+    K, F = base.shape[1], X.shape[1]
+
+    def model():
+        tau = pyro.sample("tau", dist.HalfNormal(torch.full((n_groups,), float(sigma0), dtype=base.dtype))
+                          .to_event(1))
+        z = pyro.sample("z", dist.Normal(torch.zeros((K, F), dtype=base.dtype), 1.0).to_event(2))
+        logits = base + X @ (z * tau).T
+        ll = logits.gather(1, y[:, None]).squeeze(1) - torch.logsumexp(logits, dim=1)
+        pyro.factor("transitions", ll.sum())
+
+    return model
+
+
+def fit_tilt(base, y, X, *, method: str = "map", sigma0: float = 1.0, group: str = "feature",
+             svi_steps: int = 1000, lr: float = 0.02, n_samples: int = 200, seed: int = 0,
+             max_iter: int = 200, num_threads: int | None = 1) -> TiltFit:
+    """Fit a log-linear tilt of categorical outcomes (the one Pyro fit every learner here calls).
+
+    Parameters
+    ----------
+    base : (M, K)
+        Context-free log-probabilities of the K outcomes for each example (−inf: impossible).
+    y : (M,) int
+        Observed outcome of each example (finite ``base[m, y[m]]``).
+    X : (M, F)
+        Context features (already standardised by the caller, if wanted).
+    method : "map" or "svi"
+    sigma0 : float
+        Scale of the half-normal prior of the shrinkage scales τ.
+    group : "feature" or "global"
+        One τ per feature, or one for all.
+    svi_steps, lr, n_samples : int, float, int
+        SVI: Adam steps and learning rate; guide draws for the posterior mean and s.d.
+    seed : int
+        Torch seed of SVI.
+    max_iter : int
+        L-BFGS iterations of the MAP fit.
+    num_threads : int or None
+        Torch intra-op threads during the fit (None: unchanged).
+
+    Returns
+    -------
+    TiltFit
+        W maximises (MAP) or is the posterior mean of (SVI) log p(y | base + X Wᵀ) + log p(W).
+    """
+    if method not in METHODS or group not in GROUPS:
+        raise ValueError(f"method must be one of {METHODS} and group one of {GROUPS}; got {method!r}, {group!r}")
+    t0 = time.perf_counter()
+    dt = torch.float64
+    b, yy, XX = torch.as_tensor(base, dtype=dt), torch.as_tensor(y, dtype=torch.int64), torch.as_tensor(X, dtype=dt)
+    K, F = b.shape[1], XX.shape[1]
+    G = F if group == "feature" else 1
+    model = _tilt_model(b, yy, XX, sigma0, G)
+    init = {"tau": torch.full((G,), 0.5 * float(sigma0), dtype=dt), "z": torch.zeros((K, F), dtype=dt)}
+    with torch_threads(num_threads), torch.random.fork_rng(devices=[]), pyro.get_param_store().scope():
+        torch.manual_seed(int(seed))
+        guide = AutoDelta(model, init_loc_fn=init_to_value(values=init))
+        losses = lbfgs_map(model, guide, max_iter, max_eval=int(1.25 * max_iter), tolerance_grad=1e-7,
+                           tolerance_change=1e-10)
+        est = {k: v.detach() for k, v in guide.median().items()}
+        out = TiltFit(W=(est["z"] * est["tau"]).numpy().copy(), W_sd=None, tau=est["tau"].numpy().copy(),
+                      loss_history=losses, n_iter=len(losses))
+        if method == "svi":
+            out.update(_svi(model, est, svi_steps, lr, n_samples))
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def _svi(model, start: dict, n_steps: int, lr: float, n_samples: int) -> dict:
+    """Mean-field SVI from the MAP ``start``: posterior mean and s.d. of W = τ ⊙ Z, and the ELBO."""
+    guide = AutoNormal(model, init_loc_fn=init_to_value(values=start), init_scale=0.01)
+    svi = SVI(model, guide, pyro.optim.Adam({"lr": float(lr)}), Trace_ELBO())
+    elbo = [-svi.step() for _ in range(int(n_steps))]
+    with torch.no_grad():
+        draws = []
+        for _ in range(int(n_samples)):
+            s = guide()
+            draws.append((s["z"] * s["tau"]).numpy())
+    draws = np.stack(draws)
+    return {"W": draws.mean(axis=0), "W_sd": draws.std(axis=0, ddof=1), "elbo_history": elbo,
+            "n_iter": len(elbo)}
+
+
+def _standardise(X) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(X − μ) / s, μ, s (s = 1 for a constant column)."""
+    mu = X.mean(axis=0)
+    s = X.std(axis=0)
+    s = np.where(s > 0, s, 1.0)
+    return (X - mu) / s, mu, s
+
+
+def _check_examples(X, src, dst, S: int, where: str):
+    X = np.asarray(X, float)
+    if X.ndim == 1:
+        X = X[:, None]
+    src, dst = np.asarray(src, np.int64).ravel(), np.asarray(dst, np.int64).ravel()
+    if not (len(X) == len(src) == len(dst)) or len(src) == 0:
+        raise ValueError(f"{where}: X, src and dst must have the same non-zero length; got "
+                         f"{len(X)}, {len(src)}, {len(dst)}")
+    if ((src < 0) | (src >= S) | (dst < 0) | (dst >= S)).any():
+        raise ValueError(f"{where}: src and dst must be state indices in 0..{S - 1}")
+    if not np.isfinite(X).all():
+        raise ValueError(f"{where}: context features contain NaN or inf")
+    return X, src, dst
+
+
+def _transition_base(P, X, src, dst):
+    """log P[src] of the explicable transitions (P[i, j] > 0), with their X and dst; and the count left out."""
+    base = _log_rows(P, src)
+    ok = np.isfinite(base[np.arange(len(dst)), dst])
+    return base[ok], dst[ok], X[ok], int((~ok).sum())
+
+
+def _outcome_base(log_p, n: int) -> np.ndarray:
+    """(n, K) rows of the fixed context-free log-probabilities ``log_p`` (K,)."""
+    return np.broadcast_to(np.asarray(log_p, float), (n, len(log_p))).copy()
+
+
+class _TiltLearner(BaseEstimator):
+    """Shared fitting of the three factors (transitions, goals, behaviour) by :func:`fit_tilt`."""
+
+    def _seed(self) -> int:
+        r = self.rng
+        if isinstance(r, np.random.Generator):
+            return int(r.integers(0, 2**31 - 1))
+        if isinstance(r, (int, np.integer)) and not isinstance(r, bool):
+            return int(r)
+        raise ValueError("rng must be a numpy.random.Generator or an integer seed")
+
+    def _fit(self, base, y, X, group: str, seed: int) -> TiltFit:
+        return fit_tilt(base, y, X, method=self.method, sigma0=self.sigma0, group=group, svi_steps=self.svi_steps,
+                        lr=self.lr, n_samples=self.n_samples, seed=seed, max_iter=self.max_iter,
+                        num_threads=self.num_threads)
+
+    def _fit_goals(self, goals, Z_of, group: str, seed: int):
+        """``goals = (Xg, g, goal_prob)`` → (V (G, F'), sd or None); None → zeros."""
+        Xg, g, pg = goals
+        pg = np.asarray(pg, float)
+        with np.errstate(divide="ignore"):
+            base = _outcome_base(np.log(pg), len(g))
+        fit = self._fit(base, np.asarray(g, np.int64), Z_of(Xg), group, seed)
+        return fit["W"], fit["W_sd"]
+
+    def _fit_behavior(self, behavior, Z_of, group: str, seed: int):
+        """``behavior = (Xb, complying (bool), p_complying)`` → (a (F',), sd or None)."""
+        Xb, yb, p = behavior
+        base = _outcome_base(np.log([1.0 - float(p), float(p)]), len(yb))
+        fit = self._fit(base, np.asarray(yb, bool).astype(np.int64), Z_of(Xb), group, seed)
+        sd = None if fit["W_sd"] is None else np.hypot(fit["W_sd"][0], fit["W_sd"][1])  # mean-field: independent
+        return fit["W"][1] - fit["W"][0], sd
+
+
+class LogLinearPriorLearner(_TiltLearner):
+    """Learn a :class:`hier_intent.priors.LogLinearPrior` (module docstring), scikit-learn style.
+
+    Parameters
+    ----------
+    method : "map" or "svi"
+    sigma0 : float
+        Half-normal scale of the per-feature shrinkage scales τ_f (standardised features).
+    group : "feature" or "global"
+    svi_steps, lr, n_samples : int, float, int
+        SVI settings (:func:`fit_tilt`).
+    max_iter : int
+        L-BFGS iterations of the MAP fit.
+    rng : int or numpy.random.Generator
+        Seed of SVI's draws.
+    num_threads : int or None
+        Torch threads of the fit.
+
+    Attributes
+    ----------
+    prior_ : LogLinearPrior
+    W_, W_sd_ : (S, F)
+        Weights in the features' units (``W_sd_`` None for MAP); ``V_``, ``a_`` likewise (zeros
+        when the factor was not fitted).
+    x0_, scale_ : (F,)
+        Training mean and s.d. of the features.
+    n_excluded_ : int
+        Transitions left out (P[i, j] = 0).
+    n_iter_ : int
+        L-BFGS evaluations (MAP) or SVI steps, transitions factor.
+    loss_history_ : list
+    fit_seconds_ : float
+        Time of the transitions factor's fit.
+    """
+
+    def __init__(self, method: str = "map", sigma0: float = 1.0, group: str = "feature", svi_steps: int = 1000,
+                 lr: float = 0.02, n_samples: int = 200, max_iter: int = 200, rng=0, num_threads: int | None = 1):
+        self.method = method
+        self.sigma0 = sigma0
+        self.group = group
+        self.svi_steps = svi_steps
+        self.lr = lr
+        self.n_samples = n_samples
+        self.max_iter = max_iter
+        self.rng = rng
+        self.num_threads = num_threads
+
+    def fit(self, X, src, dst, transitions, feature_names=None, goals=None, behavior=None):
+        """Fit the tilts.
+
+        Parameters
+        ----------
+        X : (M, F)
+            Context of each training transition.
+        src, dst : (M,) int
+            Training transitions i → j (:meth:`NavigationModelLearner.transition_examples`).
+        transitions : (S, S) array or sparse
+            The context-free P (``model.transitions``).
+        feature_names : sequence of str, optional
+            Default ``x0``, ``x1``, ….
+        goals : tuple (Xg (N, F), g (N,) int in 0..G−1, goal_prob (G,)), optional
+            Fit the goal tilt V from (context, goal reached) pairs; goal_prob the context-free P(g).
+        behavior : tuple (Xb (N, F), complying (N,) bool, p_complying float), optional
+            Fit the behaviour tilt a.
+
+        Returns
+        -------
+        self
+        """
+        S = transitions.shape[0]
+        X, src, dst = _check_examples(X, src, dst, S, "LogLinearPriorLearner.fit")
+        names = [f"x{k}" for k in range(X.shape[1])] if feature_names is None else list(feature_names)
+        if len(names) != X.shape[1]:
+            raise ValueError(f"LogLinearPriorLearner.fit: {len(names)} feature names for {X.shape[1]} columns")
+        seed = self._seed()
+        Xs, mu, s = _standardise(X)
+        self.x0_, self.scale_ = mu, s
+        base, y, Xk, self.n_excluded_ = _transition_base(transitions, Xs, src, dst)
+        if len(y) == 0:
+            raise ValueError("LogLinearPriorLearner.fit: no training transition is a transition of P")
+        fit = self._fit(base, y, Xk, self.group, seed)
+        self.W_ = fit["W"] / s
+        self.W_sd_ = None if fit["W_sd"] is None else fit["W_sd"] / s
+        self.n_iter_, self.loss_history_, self.fit_seconds_ = fit["n_iter"], fit["loss_history"], fit["seconds"]
+        self.tau_ = fit["tau"]
+        Z_of = lambda A: (np.asarray(A, float).reshape(-1, X.shape[1]) - mu) / s  # noqa: E731
+        G = 0 if goals is None else len(goals[2])
+        self.V_, V_sd = np.zeros((G, X.shape[1])), None
+        if goals is not None:
+            self.V_, V_sd = self._fit_goals(goals, Z_of, self.group, seed + 1)
+            self.V_, V_sd = self.V_ / s, (None if V_sd is None else V_sd / s)
+        self.a_, a_sd = np.zeros(X.shape[1]), None
+        if behavior is not None:
+            self.a_, a_sd = self._fit_behavior(behavior, Z_of, self.group, seed + 2)
+            self.a_, a_sd = self.a_ / s, (None if a_sd is None else a_sd / s)
+        sd = {k: v for k, v in (("W", self.W_sd_), ("V", V_sd), ("a", a_sd)) if v is not None}
+        self.prior_ = LogLinearPrior(names, S, G, W=self.W_, V=self.V_, a=self.a_, x0=mu, sd=sd)
+        return self
+
+
+class PerCategoryPriorLearner(_TiltLearner):
+    """Learn a :class:`hier_intent.priors.PerCategoryPrior` (module docstring): one log-tilt row per
+    category, all categories sharing one shrinkage scale τ, so that a rare category stays near
+    the context-free model.
+
+    Parameters
+    ----------
+    method, sigma0, svi_steps, lr, n_samples, max_iter, rng, num_threads
+        As :class:`LogLinearPriorLearner`.
+
+    Attributes
+    ----------
+    prior_ : PerCategoryPrior
+    categories_ : (C,) float
+        The codes seen in training (one code column) or the columns (one-hot group).
+    table_, table_sd_ : (C, S)
+    counts_ : (C,) int
+        Explicable training transitions per category.
+    n_excluded_, n_iter_, loss_history_, fit_seconds_
+        As :class:`LogLinearPriorLearner`.
+    """
+
+    def __init__(self, method: str = "map", sigma0: float = 1.0, svi_steps: int = 1000, lr: float = 0.02,
+                 n_samples: int = 200, max_iter: int = 200, rng=0, num_threads: int | None = 1):
+        self.method = method
+        self.sigma0 = sigma0
+        self.svi_steps = svi_steps
+        self.lr = lr
+        self.n_samples = n_samples
+        self.max_iter = max_iter
+        self.rng = rng
+        self.num_threads = num_threads
+
+    def fit(self, X, src, dst, transitions, feature_names=("category",), goals=None, behavior=None):
+        """Fit the table from the category of each training transition.
+
+        Parameters
+        ----------
+        X : (M,) or (M, 1) codes, or (M, C) one-hot rows
+        src, dst : (M,) int
+        transitions : (S, S) array or sparse
+        feature_names : sequence of str
+            One name (a code column) or C names (the one-hot group's columns).
+        goals, behavior : tuple, optional
+            As :meth:`LogLinearPriorLearner.fit`, with ``X`` of the same form.
+
+        Returns
+        -------
+        self
+        """
+        S = transitions.shape[0]
+        X, src, dst = _check_examples(X, src, dst, S, "PerCategoryPriorLearner.fit")
+        names = list(feature_names)
+        if len(names) != X.shape[1]:
+            raise ValueError(f"PerCategoryPriorLearner.fit: {len(names)} feature names for {X.shape[1]} columns")
+        shell = PerCategoryPrior(names, S, categories=None if len(names) > 1 else np.unique(X[:, 0]),
+                                 state_table=np.zeros((X.shape[1], S)) if len(names) > 1 else None)
+        C = shell.n_categories
+
+        def one_hot(A):
+            idx = shell.category_index(np.asarray(A, float).reshape(-1, len(names)))
+            return (idx[:, None] == np.arange(C)[None, :]).astype(float)
+
+        seed = self._seed()
+        base, y, H, self.n_excluded_ = _transition_base(transitions, one_hot(X), src, dst)
+        if len(y) == 0:
+            raise ValueError("PerCategoryPriorLearner.fit: no training transition is a transition of P")
+        fit = self._fit(base, y, H, "global", seed)
+        self.categories_ = shell.categories
+        self.table_, self.table_sd_ = fit["W"].T, (None if fit["W_sd"] is None else fit["W_sd"].T)
+        self.counts_ = H.sum(axis=0).astype(np.int64)
+        self.n_iter_, self.loss_history_, self.fit_seconds_ = fit["n_iter"], fit["loss_history"], fit["seconds"]
+        G = 0 if goals is None else len(goals[2])
+        gt = np.zeros((C, G)) if goals is None else self._fit_goals(goals, one_hot, "global", seed + 1)[0].T
+        bt = np.zeros(C) if behavior is None else self._fit_behavior(behavior, one_hot, "global", seed + 2)[0]
+        self.prior_ = PerCategoryPrior(names, S, G, categories=None if len(names) > 1 else self.categories_,
+                                       state_table=self.table_, goal_table=gt, behavior_table=bt,
+                                       counts=self.counts_)
+        return self
+
+
+def fit_runway_confidence(prior: RunwayRulePrior, X, src, dst, transitions,
+                          bounds=(1e-6, 1.0 - 1e-9)) -> RunwayRulePrior:
+    """The runway rule with its confidence c fitted by maximum likelihood on training transitions.
+
+    Maximises Σ_m log P_x[i_m, j_m] (:func:`hier_intent.priors.transition_log_likelihood`) over
+    c ∈ ``bounds`` (a bounded 1-D search; the upper bound keeps the rule soft, so one
+    transition against the wind does not make the likelihood −inf).
+
+    Parameters
+    ----------
+    prior : RunwayRulePrior
+        The state labels, runways and calm threshold (its own c is ignored).
+    X : (M, 2)
+        Wind of each transition (m/s, east/north).
+    src, dst : (M,) int
+    transitions : (S, S) array or sparse
+
+    Returns
+    -------
+    RunwayRulePrior
+        A copy with the fitted ``confidence``.
+    """
+    X, src, dst = _check_examples(X, src, dst, prior.n_states, "fit_runway_confidence")
+    fav = prior.favoured_runway(X)
+    ok = np.isfinite(transition_log_likelihood(transitions, src, dst, np.zeros((len(src), prior.n_states))))
+
+    def nll(c):
+        w = prior.weight_table(c)[fav[ok]]
+        return -float(transition_log_likelihood(transitions, src[ok], dst[ok], w).sum())
+
+    res = minimize_scalar(nll, bounds=bounds, method="bounded", options={"xatol": 1e-6})
+    d = prior.to_dict()
+    d["params"]["confidence"] = float(res.x)
+    return RunwayRulePrior.from_params(d["feature_names"], d["n_states"], d["n_goals"], d["params"])
