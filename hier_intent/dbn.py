@@ -55,6 +55,15 @@ The full model (``full=True`` / :func:`sample_flights`; figure: :func:`hier_inte
   position / velocity errors, Laplace altitude bias, 25 ft quantisation; docs/thesis.md §2, table
   3.1), run unchanged with its draws recorded as Pyro sites.
 
+Context (an observed covariate x per flight, issue #16; :mod:`hier_intent.priors`): a
+:class:`~hier_intent.priors.ContextPrior` tilts the discrete layers, never the emissions.
+Navigation: Π' = Π with destination log-weights w(x) (rows renormalised); the goal tilt v(x) enters
+as Doob's h-transform of Π' by H'(s) = Σ_g h'[s, g] e^{v_g} + (1 − Σ_g h'[s, g]), so that the goal a
+complying flight reaches has prior ∝ P'(g) e^{v_g}; π0 and the re-entry distribution get the
+weights e^{w} H'; behaviour: logit p(b_0 = C) + u(x) (β, the chain, unchanged)
+(:func:`context_tables`, :meth:`DBNParameters.with_context`). A zero tilt is the context-free model
+exactly (the same parameter object).
+
 Randomness: :func:`sample_flights` takes a ``numpy.random.Generator``; it draws one 63-bit seed
 from it and runs the Pyro model inside ``torch.random.fork_rng`` seeded with it, so torch's
 global generator is restored afterwards (no global side effect).
@@ -75,6 +84,9 @@ __all__ = [
     "KIND_CODES",
     "KIND_NAMES",
     "DBNParameters",
+    "context_tables",
+    "context_parameters",
+    "flight_context_rows",
     "kind_codes",
     "absorption_probabilities",
     "mcp_log_likelihood",
@@ -398,6 +410,35 @@ class DBNParameters:
                    state_names=tuple(s.name or f"s{s.index}" for s in model.states), airport=ap.name,
                    airspace_radius_m=R, airspace_ceiling_m=H)
 
+    def with_context(self, prior, x) -> "DBNParameters":
+        """The parameters of one flight given its context features x (:func:`context_tables`).
+
+        Parameters
+        ----------
+        prior : hier_intent.priors.ContextPrior or None
+            None or a prior whose tilts are all zero returns ``self`` (the same object).
+        x : (F,) or (1, F)
+            The flight's context features (one row of :func:`hier_intent.context.context_features`).
+
+        Returns
+        -------
+        DBNParameters
+            ``behavior_prior``, ``nav_start``, ``nav_transition`` and ``nav_reentry`` tilted
+            (module docstring, "Context"); everything else shared with ``self``.
+        """
+        import dataclasses
+
+        if prior is None:
+            return self
+        X = np.asarray(x, float)
+        if X.ndim == 2 and X.shape[0] != 1:
+            raise ValueError(f"with_context takes the features of one flight, got shape {X.shape}")
+        tabs = context_tables(self, prior, X.reshape(1, -1))
+        if tabs is None:
+            return self
+        bp, start, P, re = (a[0] for a in tabs)
+        return dataclasses.replace(self, behavior_prior=bp, nav_start=start, nav_transition=P, nav_reentry=re)
+
     def with_behavior(self, *, stickiness: float | None = None, p_complying: float | None = None) -> "DBNParameters":
         """A copy with another behaviour chain (symmetric stickiness) and/or prior."""
         import dataclasses
@@ -410,6 +451,120 @@ class DBNParameters:
         if p_complying is not None:
             kw["behavior_prior"] = np.array([p_complying, 1.0 - p_complying])
         return dataclasses.replace(self, **kw)
+
+
+# ============================================================================ context
+def _check_prior(params: DBNParameters, prior) -> None:
+    if prior.n_states != params.n_states or prior.n_goals != params.n_goals:
+        raise ValueError(f"the context prior is for S={prior.n_states}, G={prior.n_goals}; "
+                         f"the DBN has S={params.n_states}, G={params.n_goals}")
+
+
+def context_tables(params: DBNParameters, prior, X):
+    """The context-dependent factors of the DBN for N flights (module docstring, "Context").
+
+    With w = ``prior.state_log_weights(X)``, v = ``prior.goal_log_weights(X)`` and
+    u = ``prior.behavior_log_odds(X)`` of each flight:
+
+    1. Π' = Π tilted by w (:func:`hier_intent.priors.tilt_rows`); h' its goal absorption
+       probabilities (:func:`absorption_probabilities`);
+    2. H'(s) = Σ_g h'[s, g] e^{v_g} + (1 − Σ_g h'[s, g]) (the "none" goal has weight e⁰);
+    3. Π_x = Π' tilted by log H' (for a non-goal state this is Doob's h-transform,
+       Π'[i, j] H'(j) / H'(i): the chain conditioned so that the goal it reaches is tilted by
+       e^{v}); π0_x ∝ π0 e^{w} H' and the re-entry distribution likewise;
+    4. logit p_x(b_0 = C) = logit p(b_0 = C) + u.
+
+    Then the prior goal distribution of a complying flight is P_x(g) ∝ P'(g) e^{v_g}, as the prior
+    states (:mod:`hier_intent.priors`); w ≡ v ≡ u ≡ 0 gives the context-free factors exactly.
+
+    Parameters
+    ----------
+    params : DBNParameters
+    prior : hier_intent.priors.ContextPrior
+        For S = ``params.n_states`` states and G = ``params.n_goals`` goals.
+    X : (N, F)
+        Context features of the N flights.
+
+    Returns
+    -------
+    (behavior_prior (N, 2), nav_start (N, S), nav_transition (N, S, S), nav_reentry (N, S)), or
+    None when every tilt is zero (the context-free parameters apply unchanged).
+    """
+    from .priors import tilt_log_probs, tilt_rows
+
+    _check_prior(params, prior)
+    if X is None:
+        raise ValueError("a context prior needs the flights' context features (context=)")
+    X = prior.check_features(X, "DBN context")
+    w, v, u = prior.state_log_weights(X), prior.goal_log_weights(X), prior.behavior_log_odds(X)
+    if not (np.any(w) or np.any(v) or np.any(u)):
+        return None
+    N, S = len(X), params.n_states
+    rows = np.arange(S)
+    with np.errstate(divide="ignore"):
+        lb = np.log(params.behavior_prior)
+    bp = np.exp(tilt_log_probs(lb[None, :], np.stack([u, np.zeros(N)], axis=1)))
+    start, P, re = np.empty((N, S)), np.empty((N, S, S)), np.empty((N, S))
+    for i in range(N):
+        Pw = tilt_rows(params.nav_transition, rows, np.broadcast_to(w[i], (S, S)))
+        h = absorption_probabilities(Pw, params.goal_index)
+        logH = np.log(h @ np.exp(v[i]) + np.clip(1.0 - h.sum(axis=1), 0.0, None))  # log H' (finite: H' > 0)
+        P[i] = tilt_rows(Pw, rows, np.broadcast_to(logH, (S, S)))
+        start[i] = tilt_rows(params.nav_start[None, :], [0], (w[i] + logH)[None, :])[0]
+        re[i] = tilt_rows(params.nav_reentry[None, :], [0], (w[i] + logH)[None, :])[0]
+    return bp, start, P, re
+
+
+def context_parameters(params: DBNParameters, prior, X) -> list:
+    """:meth:`DBNParameters.with_context` of N flights: a list of N parameter sets (``params``
+    itself for every flight when ``prior`` is None or its tilts are all zero)."""
+    if prior is None:
+        return [params] * len(np.atleast_2d(X))
+    import dataclasses
+
+    tabs = context_tables(params, prior, X)
+    X = prior.check_features(X, "DBN context")
+    if tabs is None:
+        return [params] * len(X)
+    return [dataclasses.replace(params, behavior_prior=bp, nav_start=st, nav_transition=P, nav_reentry=re)
+            for bp, st, P, re in zip(*tabs, strict=True)]
+
+
+def flight_context_rows(context, flight_ids) -> np.ndarray:
+    """Context features of the flights ``flight_ids``, as an (N, F) float array in that order.
+
+    Parameters
+    ----------
+    context : object with ``X`` (M, F) and ``index`` (M flight ids), DataFrame, dict or array
+        Per-flight context: a context frame (``X`` and ``index``, as
+        :mod:`hier_intent.context` produces), a DataFrame of numeric feature columns indexed by
+        flight id, a dict flight id → (F,) row, or an (N, F) array already in ``flight_ids`` order.
+    flight_ids : sequence of str
+
+    Raises
+    ------
+    ValueError
+        A flight without a row (the first few named), or rows of different widths.
+    """
+    ids = [str(f) for f in flight_ids]
+    if isinstance(context, pd.DataFrame):
+        lookup = {str(k): r for k, r in zip(context.index, context.to_numpy(float))}
+    elif hasattr(context, "X") and hasattr(context, "index"):
+        lookup = {str(k): r for k, r in zip(context.index, np.asarray(context.X, float))}
+    elif isinstance(context, dict):
+        lookup = {str(k): np.asarray(r, float).ravel() for k, r in context.items()}
+    else:
+        X = np.atleast_2d(np.asarray(context, float))
+        if len(X) != len(ids):
+            raise ValueError(f"context has {len(X)} rows for {len(ids)} flights")
+        return X
+    missing = [f for f in ids if f not in lookup]
+    if missing:
+        raise ValueError(f"no context for {len(missing)} flight(s), e.g. {missing[:3]}")
+    rows = [lookup[f] for f in ids]
+    if len({len(r) for r in rows}) > 1:
+        raise ValueError("context rows have different numbers of features")
+    return np.array(rows, float).reshape(len(ids), -1)
 
 
 # ============================================================================ emissions
@@ -561,8 +716,29 @@ def _sample_mcp(params: DBNParameters, tab: dict, t: int, z, cov0) -> None:
     pyro.deterministic(f"y_{t}", torch.where(nc[..., None], y_nc, y_c))
 
 
+def _context_model_tables(params: DBNParameters, prior, context):
+    """(params, tables, flight index or None) of :func:`dbn_model`: one flight's context folds into
+    its parameters; N flights' contexts give tables ``init`` (N, K), ``A`` (N, K, K), ``goal``
+    (N, K, G + 1) indexed by the flight plate's position (``torch.arange(N)``)."""
+    import torch
+
+    if prior is None:
+        return params, _torch_tables(params), None
+    X = np.asarray(context, float)
+    if X.ndim < 2 or X.shape[0] == 1:
+        params = params.with_context(prior, X)
+        return params, _torch_tables(params), None
+    per = context_parameters(params, prior, X)
+    tab = dict(_torch_tables(params))
+    for name, fn in (("init", DBNParameters.product_initial), ("A", DBNParameters.product_transition),
+                     ("goal", DBNParameters.goal_table)):
+        tab[name] = torch.as_tensor(np.stack([fn(p) for p in per]), dtype=torch.float64)
+    return params, tab, torch.arange(len(per))
+
+
 def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, T=None, *,
-              n_observed: int | None = None, default_mcp_cov=None, full: bool = False, full_options=None):
+              n_observed: int | None = None, default_mcp_cov=None, full: bool = False, full_options=None,
+              prior=None, context=None):
     """The DBN as a Pyro model, enumerable over the discrete layers (module docstring).
 
     Sites, per MCP event t (inside ``pyro.markov``):
@@ -594,6 +770,12 @@ def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, 
         :func:`sample_flights` (only without data). Returns the flight's arrays then.
     full_options : FullModelOptions, optional
         Settings of the continuous layers (default ``FullModelOptions()``).
+    prior : hier_intent.priors.ContextPrior, optional
+        Context prior: the initial, transition and goal factors are those of
+        :meth:`DBNParameters.with_context` (module docstring, "Context"). None: the context-free model.
+    context : (F,) or (N, F), optional
+        The observed covariate x: one flight's features, or one row per flight of an enclosing
+        ``pyro.plate`` of size N at ``dim=-1`` (as :func:`sample_events` uses).
 
     Returns
     -------
@@ -604,7 +786,9 @@ def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, 
     import pyro.distributions as dist
     from pyro.ops.indexing import Vindex
 
-    tab = _torch_tables(params)
+    params, tab, fl = _context_model_tables(params, prior, context)
+    if fl is not None and full:
+        raise ValueError("full=True generates one flight: give it one row of context")
     observed = mcp_pos is not None
     if observed:
         if full:
@@ -618,10 +802,14 @@ def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, 
     zs = []
     z = None
     for t in pyro.markov(range(T)):
-        probs = tab["init"] if t == 0 else Vindex(tab["A"])[z]
+        if fl is None:
+            probs = tab["init"] if t == 0 else Vindex(tab["A"])[z]
+        else:  # one table per flight of the plate
+            probs = tab["init"] if t == 0 else Vindex(tab["A"])[fl, z]
         z = pyro.sample(f"z_{t}", dist.Categorical(probs), infer={"enumerate": "parallel"})
         zs.append(z)
-        pyro.sample(f"g_{t}", dist.Categorical(Vindex(tab["goal"])[z]), infer={"enumerate": "parallel"})
+        gp = Vindex(tab["goal"])[z] if fl is None else Vindex(tab["goal"])[fl, z]
+        pyro.sample(f"g_{t}", dist.Categorical(gp), infer={"enumerate": "parallel"})
         if t >= n_obs:
             continue
         if observed:
@@ -634,7 +822,7 @@ def dbn_model(params: DBNParameters, mcp_pos=None, mcp_cov=None, mcp_kind=None, 
 
 
 def sample_events(params: DBNParameters, n_flights: int, T: int, rng: np.random.Generator, *,
-                  mcp_sd_m=(10.0, 10.0, 5.0)):
+                  mcp_sd_m=(10.0, 10.0, 5.0), prior=None, context=None):
     """Sample the discrete layers and MCPs of N flights × T events from :func:`dbn_model`.
 
     Parameters
@@ -646,6 +834,9 @@ def sample_events(params: DBNParameters, n_flights: int, T: int, rng: np.random.
     mcp_sd_m : (3,) m
         Diagonal s.d. of the MCP estimation error P_t (added to the state covariance, and
         returned as ``cov``).
+    prior : hier_intent.priors.ContextPrior, optional
+    context : (N, F), optional
+        Each flight's context features (with ``prior``; :func:`dbn_model`).
 
     Returns
     -------
@@ -669,7 +860,8 @@ def sample_events(params: DBNParameters, n_flights: int, T: int, rng: np.random.
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         with pyro.plate("flights", n_flights, dim=-1):
-            tr = poutine.trace(dbn_model).get_trace(params, T=T, default_mcp_cov=c0)
+            tr = poutine.trace(dbn_model).get_trace(params, T=T, default_mcp_cov=c0, prior=prior,
+                                                    context=_flight_rows(context, n_flights, prior))
     for t in range(T):
         out["z"][:, t] = tr.nodes[f"z_{t}"]["value"].numpy()
         out["goal"][:, t] = tr.nodes[f"g_{t}"]["value"].numpy()
@@ -678,6 +870,16 @@ def sample_events(params: DBNParameters, n_flights: int, T: int, rng: np.random.
     out["behavior"] = (out["z"] == params.n_states).astype(np.int64)
     out["cov"] = np.broadcast_to(c0, (n_flights, T, 3, 3)).copy()
     return out
+
+
+def _flight_rows(context, n_flights: int, prior):
+    """``context`` as (N, F) rows of N = ``n_flights`` flights (None without a prior)."""
+    if prior is None:
+        return None
+    X = prior.check_features(context, "sample_events context")
+    if len(X) != n_flights:
+        raise ValueError(f"context has {len(X)} rows for {n_flights} flights")
+    return X if n_flights > 1 else X[0]
 
 
 # ============================================================================ the full model

@@ -333,7 +333,7 @@ def smc_filter_pyro(init, A, logl, n_particles: int, rng: np.random.Generator,
 
 def smc_posterior(params, mcp_pos, mcp_cov, mcp_kind, t, n_particles: int, rng: np.random.Generator, *,
                   engine: str = "vectorised", proposal: str = "optimal", estimate: str = "histogram",
-                  ess_threshold: float = 0.5, flight_id: str = ""):
+                  ess_threshold: float = 0.5, flight_id: str = "", prior=None, context=None):
     """Sequential Monte Carlo posterior of one flight's MCP events (module docstring).
 
     Parameters
@@ -355,6 +355,10 @@ def smc_posterior(params, mcp_pos, mcp_cov, mcp_kind, t, n_particles: int, rng: 
     proposal, estimate, ess_threshold
         As :func:`smc_filter`.
     flight_id : str
+    prior : hier_intent.priors.ContextPrior, optional
+    context : (F,), optional
+        The flight's context features: the filter runs on
+        :meth:`hier_intent.dbn.DBNParameters.with_context`'s model (None: context-free).
 
     Returns
     -------
@@ -362,6 +366,7 @@ def smc_posterior(params, mcp_pos, mcp_cov, mcp_kind, t, n_particles: int, rng: 
     """
     from hier_intent.inference.dbn_exact import posterior_marginals
 
+    params = params.with_context(prior, context)
     ll, tt = _event_log_lik(params, mcp_pos, mcp_cov, mcp_kind, t)
     init, A = params.product_initial(), params.product_transition()
     if engine == "vectorised":
@@ -390,8 +395,8 @@ def _fit_window(log_pred0, log_A, log_lik, guide: str, init_logits, n_steps: int
     ----------
     log_pred0 : (F, K)
         Barrier-log of p(z_w) (initial distribution, or the predictive from q_{w−1}).
-    log_A : (K, K)
-        Barrier-log of the transitions.
+    log_A : (K, K) or (F, K, K)
+        Barrier-log of the transitions (shared, or per flight).
     log_lik : (F, W, K)
         Barrier-log of the scaled ℓ_s, s = w..t.
     guide : {"mean-field", "structured"}
@@ -418,7 +423,7 @@ def _fit_window(log_pred0, log_A, log_lik, guide: str, init_logits, n_steps: int
         with pyro.plate("flights", F, dim=-1):
             z = None
             for s in pyro.markov(range(W)):
-                logits = lp0 if s == 0 else Vindex(lA)[z]
+                logits = lp0 if s == 0 else (Vindex(lA)[z] if lA.dim() == 2 else Vindex(lA)[torch.arange(F), z])
                 z = pyro.sample(f"z_{s}", dist.Categorical(logits=logits))
                 pyro.factor(f"y_{s}", Vindex(ll)[torch.arange(F), s, z])  # log ℓ_s(z_s)
 
@@ -472,10 +477,10 @@ def svi_filter(init, A, logls, *, guide: str = "mean-field", window: int = 2, n_
 
     Parameters
     ----------
-    init : (K,)
-        p(z_0).
-    A : (K, K)
-        Transitions.
+    init : (K,) or (N, K)
+        p(z_0), shared or one row per flight (a context prior, :func:`svi_posteriors`).
+    A : (K, K) or (N, K, K)
+        Transitions, shared or per flight.
     logls : list of (T_f, K)
         log ℓ of each flight's events.
     guide : {"mean-field", "structured"}
@@ -500,13 +505,12 @@ def svi_filter(init, A, logls, *, guide: str = "mean-field", window: int = 2, n_
         raise ValueError(f"n_steps and window must be ≥ 1, got {n_steps}, {window}")
     if not lr > 0:
         raise ValueError(f"lr must be > 0, got {lr}")
-    init = np.asarray(init, float)
-    A = np.asarray(A, float)
-    log_A = _barrier_log(A)
     liks = [_scaled(l) for l in logls]
     loglik = [_barrier_log(l) for l in liks]
-    K = A.shape[0]
     lengths = np.array([l.shape[0] for l in liks], np.int64)
+    init, A, per_flight = _flight_chains(init, A, len(liks))
+    log_A = _barrier_log(A)
+    K = A.shape[-1]
     outs = [np.zeros((L, K)) for L in lengths]
     # per flight: the guide's logits of the window (warm start of the next fit); outs[f][s] is the
     # filtered q_s(z_s | y_0..s), the answer at event s and the prior of the window edge later
@@ -516,12 +520,14 @@ def svi_filter(init, A, logls, *, guide: str = "mean-field", window: int = 2, n_
         live = np.flatnonzero(lengths > t)
         w = max(0, t - W0 + 1)
         W = t - w + 1
+        Af = (lambda f: A[f]) if per_flight else (lambda f: A)
+        init_f = (lambda f: init[f]) if per_flight else (lambda f: init)
         if w == 0:
-            p0 = np.broadcast_to(init, (len(live), K))
+            p0 = np.stack([init_f(f) for f in live]) if per_flight else np.broadcast_to(init, (len(live), K))
         else:
-            p0 = np.stack([outs[f][w - 1] @ A for f in live])  # p(z_w | y_0..w−1) from the filtered q_{w−1}
+            p0 = np.stack([outs[f][w - 1] @ Af(f) for f in live])  # p(z_w | y_0..w−1) from the filtered q_{w−1}
         ll = np.stack([loglik[f][w:t + 1] for f in live])
-        pred_t = np.stack([(init if t == 0 else outs[f][t - 1] @ A) for f in live])  # prior of the new event
+        pred_t = np.stack([(init_f(f) if t == 0 else outs[f][t - 1] @ Af(f)) for f in live])  # prior of the new event
         new_logits = np.log(np.maximum(pred_t, _TINY))
         if guide == "mean-field":
             q = np.zeros((len(live), W, K))
@@ -536,10 +542,10 @@ def svi_filter(init, A, logls, *, guide: str = "mean-field", window: int = 2, n_
                 if W > 2:
                     back[i, :W - 2] = state[f]["back"][-(W - 2):]
                 if W > 1:  # q(z_{t−1} | z_t) ∝ q_{t−1}(z_{t−1}) A[z_{t−1}, z_t]: Bayes reversal of the prior
-                    joint = outs[f][t - 1][:, None] * A  # (z_{t−1}, z_t)
+                    joint = outs[f][t - 1][:, None] * Af(f)  # (z_{t−1}, z_t)
                     back[i, W - 2] = np.log(np.maximum(joint.T, _TINY))
             init_logits = {"last": new_logits, "back": back}
-        fit = _fit_window(_barrier_log(p0), log_A, ll, guide, init_logits, n_steps, lr)
+        fit = _fit_window(_barrier_log(p0), log_A[live] if per_flight else log_A, ll, guide, init_logits, n_steps, lr)
         for i, f in enumerate(live):
             if guide == "mean-field":
                 state[f] = {"q": fit["q"][i]}
@@ -549,8 +555,21 @@ def svi_filter(init, A, logls, *, guide: str = "mean-field", window: int = 2, n_
     return outs
 
 
+def _flight_chains(init, A, n_flights: int):
+    """``init``, ``A`` as float arrays and whether they are per flight ((N, K), (N, K, K)) or shared."""
+    init, A = np.asarray(init, float), np.asarray(A, float)
+    per_flight = A.ndim == 3
+    if per_flight and (A.shape[0] != n_flights or init.shape != A.shape[:2]):
+        raise ValueError(f"per-flight chains need init (N, K) and A (N, K, K) for N = {n_flights} flights, "
+                         f"got {init.shape} and {A.shape}")
+    if not per_flight and init.ndim != 1:
+        raise ValueError(f"init must be (K,) with a shared A (K, K), got {init.shape}")
+    return init, A, per_flight
+
+
 def svi_posterior(params, mcp_pos, mcp_cov, mcp_kind, t, *, guide: str = "mean-field", n_steps: int = 100,
-                  rng: np.random.Generator | None = None, window: int = 2, lr: float = 0.5, flight_id: str = ""):
+                  rng: np.random.Generator | None = None, window: int = 2, lr: float = 0.5, flight_id: str = "",
+                  prior=None, context=None):
     """Variational posterior of one flight's MCP events (module docstring).
 
     Parameters
@@ -567,6 +586,8 @@ def svi_posterior(params, mcp_pos, mcp_cov, mcp_kind, t, *, guide: str = "mean-f
         Events refitted after each new one (:func:`svi_filter`).
     lr : float
     flight_id : str
+    prior, context
+        As :func:`smc_posterior`.
 
     Returns
     -------
@@ -574,6 +595,7 @@ def svi_posterior(params, mcp_pos, mcp_cov, mcp_kind, t, *, guide: str = "mean-f
     """
     from hier_intent.inference.dbn_exact import posterior_marginals
 
+    params = params.with_context(prior, context)
     ll, tt = _event_log_lik(params, mcp_pos, mcp_cov, mcp_kind, t)
     a = svi_filter(params.product_initial(), params.product_transition(), [ll], guide=guide, window=window,
                    n_steps=n_steps, lr=lr)[0]
@@ -581,7 +603,7 @@ def svi_posterior(params, mcp_pos, mcp_cov, mcp_kind, t, *, guide: str = "mean-f
 
 
 def svi_posteriors(params, events: dict, *, guide: str = "mean-field", n_steps: int = 100, window: int = 2,
-                   lr: float = 0.5, progress: bool = False) -> dict:
+                   lr: float = 0.5, progress: bool = False, prior=None, context=None) -> dict:
     """:func:`svi_posterior` of many flights in one batched fit per event index.
 
     Parameters
@@ -589,18 +611,30 @@ def svi_posteriors(params, events: dict, *, guide: str = "mean-field", n_steps: 
     params : DBNParameters
     events : dict flight_id → (mcp_pos, mcp_cov, mcp_kind, t)
         At least one event per flight.
+    prior : hier_intent.priors.ContextPrior, optional
+    context : context frame, DataFrame, dict or (N, F) array, optional
+        Per-flight context features (:func:`hier_intent.dbn.flight_context_rows`; an array in
+        ``events`` order). Each flight keeps its own initial distribution and transitions in the
+        batched fit (:func:`svi_filter`).
 
     Returns
     -------
     dict flight_id → DBNPosterior
     """
+    from hier_intent.dbn import context_parameters, flight_context_rows
     from hier_intent.inference.dbn_exact import posterior_marginals
 
     ids = list(events)
     lls, ts = zip(*[_event_log_lik(params, *events[f]) for f in ids]) if ids else ((), ())
-    alphas = svi_filter(params.product_initial(), params.product_transition(), list(lls), guide=guide,
-                        window=window, n_steps=n_steps, lr=lr, progress=progress)
-    return {f: posterior_marginals(params, a, tt, None, f) for f, a, tt in zip(ids, alphas, ts)}
+    if prior is None or not ids:
+        per = [params] * len(ids)
+        init, A = params.product_initial(), params.product_transition()
+    else:
+        per = context_parameters(params, prior, flight_context_rows(context, ids))
+        init = np.stack([p.product_initial() for p in per])
+        A = np.stack([p.product_transition() for p in per])
+    alphas = svi_filter(init, A, list(lls), guide=guide, window=window, n_steps=n_steps, lr=lr, progress=progress)
+    return {f: posterior_marginals(p, a, tt, None, f) for f, p, a, tt in zip(ids, per, alphas, ts)}
 
 
 # ============================================================================ deterministic

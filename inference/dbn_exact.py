@@ -23,19 +23,25 @@ Engines (they must agree to rounding):
 * :func:`brute_force_posterior` — every joint path z_0..z_t by ``itertools.product`` (K^T paths;
   tiny models only): the oracle.
 
+Context (issue #16): every engine takes ``prior=`` (a :class:`hier_intent.priors.ContextPrior`) and
+``context=`` (the flight's features, an observed covariate of :func:`hier_intent.dbn.dbn_model`) and
+answers for the model :meth:`DBNParameters.with_context` gives that flight; ``prior=None`` is the
+context-free model, bit for bit.
+
 :func:`posteriors_for_tracks` runs the library's estimator (``hier_intent.inference.extraction.extract_mcps``:
 IMM + CUSUM + goal events, the same data path as learning) and the exact engine per flight.
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-from hier_intent.dbn import DBNParameters, product_log_likelihood
+from hier_intent.dbn import DBNParameters, context_parameters, flight_context_rows, product_log_likelihood
 
 from .hmm import forward_filter
 
@@ -120,7 +126,8 @@ def _check_times(t, T):
     return tt
 
 
-def exact_posterior_batch(params: DBNParameters, log_lik, lengths=None) -> tuple[np.ndarray, np.ndarray]:
+def exact_posterior_batch(params: DBNParameters, log_lik, lengths=None, *, prior=None,
+                          context=None) -> tuple[np.ndarray, np.ndarray]:
     """Scaled forward algorithm on the product chain, N flights in lockstep.
 
     An adapter of the forward-filter kernel :func:`hier_intent.inference.hmm.forward_filter` (initial
@@ -133,6 +140,11 @@ def exact_posterior_batch(params: DBNParameters, log_lik, lengths=None) -> tuple
         log p(y_t | z_t) (:func:`hier_intent.dbn.product_log_likelihood`); padded steps ignored.
     lengths : (N,) int, optional
         Events per flight (default T each).
+    prior : hier_intent.priors.ContextPrior, optional
+        Context prior (:meth:`DBNParameters.with_context`); None: the context-free model.
+    context : (N, F), optional
+        Each flight's context features (with ``prior``); the flights are then filtered one at a
+        time, each with its own initial distribution and transitions.
 
     Returns
     -------
@@ -150,8 +162,11 @@ def exact_posterior_batch(params: DBNParameters, log_lik, lengths=None) -> tuple
     ll = np.asarray(log_lik, dtype=float)
     if ll.ndim != 3 or ll.shape[2] != params.n_product:
         raise ValueError(f"log_lik must have shape (N, T, {params.n_product}), got {ll.shape}")
-    filt, logev = forward_filter(params.product_initial(), params.product_transition(), ll, lengths)  # eq. 5.5 on z
     N, T, _ = ll.shape
+    if prior is None:
+        filt, logev = forward_filter(params.product_initial(), params.product_transition(), ll, lengths)  # eq. 5.5 on z
+    else:
+        filt, logev = _context_forward(params, ll, lengths, prior, context)
     valid = np.arange(T)[None, :] < (np.full(N, T) if lengths is None else np.asarray(lengths))[:, None]
     dead = valid & (ll.max(axis=2, initial=-np.inf) == -np.inf)
     if dead.any():
@@ -164,7 +179,24 @@ def exact_posterior_batch(params: DBNParameters, log_lik, lengths=None) -> tuple
     return filt, logev
 
 
-def exact_posterior(params: DBNParameters, mcp_pos, mcp_cov, mcp_kind, t=None, *, flight_id: str = "") -> DBNPosterior:
+def _context_forward(params: DBNParameters, ll, lengths, prior, context):
+    """:func:`forward_filter` of each flight with its own :meth:`DBNParameters.with_context` parameters."""
+    N, T, K = ll.shape
+    per = context_parameters(params, prior, context)
+    if len(per) != N:
+        raise ValueError(f"context has {len(per)} rows for {N} flights")
+    L = np.full(N, T, np.int64) if lengths is None else np.asarray(lengths, np.int64)
+    if L.shape != (N,):
+        raise ValueError(f"lengths must be ({N},) integers in 0..{T}")
+    filt, logev = np.zeros((N, T, K)), np.zeros((N, T))
+    for i, p in enumerate(per):
+        f, e = forward_filter(p.product_initial(), p.product_transition(), ll[i:i + 1], L[i:i + 1])
+        filt[i], logev[i] = f[0], e[0]
+    return filt, logev
+
+
+def exact_posterior(params: DBNParameters, mcp_pos, mcp_cov, mcp_kind, t=None, *, flight_id: str = "",
+                    prior=None, context=None) -> DBNPosterior:
     """Exact filtered posteriors of one flight's T MCP events (forward algorithm; module docstring).
 
     Parameters
@@ -176,11 +208,15 @@ def exact_posterior(params: DBNParameters, mcp_pos, mcp_cov, mcp_kind, t=None, *
     t : (T,) s, optional
         Event times (default 0, 1, …).
     flight_id : str
+    prior : hier_intent.priors.ContextPrior, optional
+    context : (F,), optional
+        The flight's context features: the posterior of :meth:`DBNParameters.with_context`'s model.
 
     Returns
     -------
     DBNPosterior
     """
+    params = params.with_context(prior, context)
     ll = product_log_likelihood(params, mcp_pos, mcp_cov, mcp_kind)
     T = ll.shape[0]
     tt = _check_times(t, T)
@@ -189,12 +225,13 @@ def exact_posterior(params: DBNParameters, mcp_pos, mcp_cov, mcp_kind, t=None, *
 
 
 def enumerate_posterior(params: DBNParameters, mcp_pos, mcp_cov, mcp_kind, t=None, *,
-                        flight_id: str = "") -> DBNPosterior:
+                        flight_id: str = "", prior=None, context=None) -> DBNPosterior:
     """The same posteriors by Pyro enumeration of :func:`hier_intent.dbn.dbn_model` (module docstring).
 
     For each event t: ``TraceEnum_ELBO(max_plate_nesting=0).compute_marginals`` of the model with
     T' = t + 2 events, the first t + 1 observed. ``z_t`` gives behaviour and previous state,
     ``z_{t+1}`` the next state, ``g_t`` the goal. O(T²) contractions: for tests and small T.
+    ``prior`` and ``context`` (F,) are passed to the model as its observed covariate.
     """
     import pyro
     import torch
@@ -217,32 +254,36 @@ def enumerate_posterior(params: DBNParameters, mcp_pos, mcp_cov, mcp_kind, t=Non
         pass
 
     elbo = TraceEnum_ELBO(max_plate_nesting=0)
+    # bound here: Pyro's own wrapper of the model takes a positional argument named "context"
+    model = functools.partial(dbn_model, prior=prior, context=context) if prior is not None else dbn_model
     with pyro.get_param_store().scope():
         for k in range(T):
-            m = elbo.compute_marginals(dbn_model, guide, params, mcp_pos, mcp_cov, mcp_kind, T=k + 2,
+            m = elbo.compute_marginals(model, guide, params, mcp_pos, mcp_cov, mcp_kind, T=k + 2,
                                        n_observed=k + 1)
             with torch.no_grad():
                 f[k] = m[f"z_{k}"].probs.numpy()
                 pred[k] = m[f"z_{k + 1}"].probs.numpy()
                 goal[k] = m[f"g_{k}"].probs.numpy()
-    post = posterior_marginals(params, f, tt, None, flight_id)
+    post = posterior_marginals(params.with_context(prior, context), f, tt, None, flight_id)
     post.next = pred[:, :S].copy()
     post.goal = goal
     return post
 
 
 def brute_force_posterior(params: DBNParameters, mcp_pos, mcp_cov, mcp_kind, t=None, *, flight_id: str = "",
-                          max_paths: int = 2_000_000) -> DBNPosterior:
+                          max_paths: int = 2_000_000, prior=None, context=None) -> DBNPosterior:
     """The oracle: sum over every joint path z_0..z_t (``itertools.product``), per t.
 
     p(z_0..z_t, y_0..t) = p(z_0) Π A[z_{i−1}, z_i] Π p(y_i | z_i); marginals by summing paths,
-    in log space (``np.logaddexp``). K^T paths: tiny models only.
+    in log space (``np.logaddexp``). K^T paths: tiny models only. With ``prior`` and ``context``
+    (F,): the paths of :meth:`DBNParameters.with_context`'s model.
 
     Raises
     ------
     ValueError
         If K^T exceeds ``max_paths``.
     """
+    params = params.with_context(prior, context)
     ll = product_log_likelihood(params, mcp_pos, mcp_cov, mcp_kind)
     T, K = ll.shape
     tt = _check_times(t, T)
@@ -293,7 +334,8 @@ def mcp_arrays(frame: pd.DataFrame):
 
 
 def posteriors_for_tracks(params: DBNParameters, reports, *, estimator_config=None, airport=None,
-                          include_at_start: bool = False, mcps=None, n_jobs: int = 1) -> dict[str, DBNPosterior]:
+                          include_at_start: bool = False, mcps=None, n_jobs: int = 1, prior=None,
+                          context=None) -> dict[str, DBNPosterior]:
     """Exact posteriors of every flight of a reports table, through the library's estimator.
 
     ``hier_intent.inference.extraction.extract_mcps`` (IMM + CUSUM, goal events; the path the learner uses)
@@ -314,6 +356,11 @@ def posteriors_for_tracks(params: DBNParameters, reports, *, estimator_config=No
     mcps : MCPTable, optional
         Already extracted MCPs of these reports (skips the estimator).
     n_jobs : int
+    prior : hier_intent.priors.ContextPrior, optional
+        Context prior (:meth:`DBNParameters.with_context`); None: the context-free model.
+    context : context frame, DataFrame or dict, optional
+        Per-flight context features, by flight id (:func:`hier_intent.dbn.flight_context_rows`);
+        needed with ``prior``.
 
     Returns
     -------
@@ -341,15 +388,17 @@ def posteriors_for_tracks(params: DBNParameters, reports, *, estimator_config=No
             pos, cov, kind, _ = per[fid]
             ll[i, :lengths[i]] = product_log_likelihood(params, pos, cov, kind)
     out = {}
+    X = None if prior is None else flight_context_rows(context, ids)
+    per_params = context_parameters(params, prior, X) if prior is not None else [params] * len(ids)
     if T:
-        filt, logev = exact_posterior_batch(params, ll, lengths)
+        filt, logev = exact_posterior_batch(params, ll, lengths, prior=prior, context=X)
     for i, fid in enumerate(ids):
         n = lengths[i]
         if n == 0:
             out[fid] = DBNPosterior(np.zeros(0), np.zeros((0, 2)), np.zeros((0, S)), np.zeros((0, S)),
                                     np.zeros((0, G + 1)), np.zeros(0), fid)
         else:
-            out[fid] = posterior_marginals(params, filt[i, :n], per[fid][3], logev[i, :n], fid)
+            out[fid] = posterior_marginals(per_params[i], filt[i, :n], per[fid][3], logev[i, :n], fid)
     return out
 
 
