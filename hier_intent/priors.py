@@ -501,17 +501,20 @@ class RunwayRulePrior(ContextPrior):
     every configuration, e.g. an arrival from far out; :func:`runway_state_labels`). The
     favoured configuration of an aircraft is the runway end with the largest headwind
     −w·d (w the wind vector blowing toward (east, north), d the landing direction, as
-    :meth:`hier_intent.airports.Airport.runway_for_wind`). With R configurations,
+    :meth:`hier_intent.airports.Airport.runway_for_wind`). With R configurations the favoured
+    runway's states weigh c and each other runway's (1 − c)/(R − 1); as log-weights relative
+    to the larger of the two (so shared states keep their context-free weight),
 
-    * w_j = log(R c) for the states of the favoured runway,
-    * w_j = log(R (1 − c) / (R − 1)) for the states of the others,
+    * for c ≥ 1/R: w_j = 0 for the favoured runway's states, log((1 − c) / ((R − 1) c)) for
+      the other runways' states;
+    * for c < 1/R: w_j = log((R − 1) c / (1 − c)) for the favoured runway's states, 0 for the others;
     * w_j = 0 for shared states, and for every state when the wind is calm
       (|w| < ``calm_mps``, default :data:`CALM_WIND_MPS`).
 
-    These are the weights c and (1 − c)/(R − 1) relative to the uninformed 1/R, so that
-    c = 1/R is exactly no tilt (also in a row that mixes shared and runway states) and c = 1
-    is the switch (the other runways' states get probability 0, e^{−inf}). c is set, or
-    fitted by :func:`hier_intent.learning.context_prior.fit_runway_confidence`.
+    In a row of P whose successors are one state of each runway with equal P, P_x puts c on
+    the favoured one. c = 1/R is exactly no tilt; c = 1 is the switch (the other runways' states
+    get probability 0, e^{−inf}, and P is renormalised over the rest). c is set, or fitted by
+    :func:`hier_intent.learning.context_prior.fit_runway_confidence`.
 
     Parameters
     ----------
@@ -567,7 +570,9 @@ class RunwayRulePrior(ContextPrior):
         member = self.state_runways[None, :] == np.array(self.runways, dtype=object)[:, None]  # (R, S)
         shared = self.state_runways == ""
         with np.errstate(divide="ignore"):
-            w_fav, w_other = np.log(R * c), np.log(R * (1.0 - c) / (R - 1))
+            w_fav, w_other = np.log(c), np.log((1.0 - c) / (R - 1))
+        top = max(w_fav, w_other)  # finite: c and (1 − c)/(R − 1) are not both 0
+        w_fav, w_other = w_fav - top, w_other - top
         table = np.where(member, w_fav, np.where(shared[None, :], 0.0, w_other))
         return np.concatenate([table, np.zeros((1, self.n_states))])
 
