@@ -53,7 +53,8 @@ def simulate_operations(airport: Airport, n: int, rng: np.random.Generator, *,
                         pilot_model: PilotModel = PilotModel(),
                         wind_model: WindModel = WindModel(),
                         wind=None, runway: str | None = None, sequences=None,
-                        id_prefix: str = "ops", progress: bool = False) -> list[TrueTrajectory]:
+                        id_prefix: str = "ops", progress: bool = False,
+                        winds=None, runways=None) -> list[TrueTrajectory]:
     """Simulate ``n`` airport-operations flights (thesis appendix A.3).
 
     Parameters
@@ -73,6 +74,11 @@ def simulate_operations(airport: Airport, n: int, rng: np.random.Generator, *,
     id_prefix : str
         Flight ids are ``f"{id_prefix}-{k:04d}"``.
     progress : bool
+    winds : sequence of (float, float), optional, m/s
+        One wind per flight (``len == n``; replaces ``wind``), e.g. the daily traffic's wind at
+        each flight's start (:mod:`~hier_intent.simulator.daily`).
+    runways : sequence of str, optional
+        One runway end in use per flight (``len == n``; replaces ``runway``).
 
     Returns
     -------
@@ -80,10 +86,12 @@ def simulate_operations(airport: Airport, n: int, rng: np.random.Generator, *,
     """
     if n < 0:
         raise ValueError(f"n must be >= 0, got {n}")
-    if sequences is not None and len(sequences) != n:
-        raise ValueError(f"got {len(sequences)} sequences for n = {n} flights")
+    for name, per_flight in (("sequences", sequences), ("winds", winds), ("runways", runways)):
+        if per_flight is not None and len(per_flight) != n:
+            raise ValueError(f"got {len(per_flight)} {name} for n = {n} flights")
     plans = [sample_plan(airport, rng, flight_id=f"{id_prefix}-{k:04d}", mix=mix,
-                         sequence=None if sequences is None else sequences[k], wind=wind, runway=runway,
+                         sequence=None if sequences is None else sequences[k],
+                         wind=wind if winds is None else winds[k], runway=runway if runways is None else runways[k],
                          displacement=displacement, pilot_model=pilot_model, wind_model=wind_model,
                          limits=limits)
              for k in range(n)]
@@ -98,7 +106,8 @@ def simulate_dataset(airport: Airport, n_ops: int, n_random: int, rng: np.random
                      displacement: VFRDisplacement = VFRDisplacement(),
                      pilot_model: PilotModel = PilotModel(),
                      wind_model: WindModel = WindModel(),
-                     traffic: str | None = None) -> SimulatedDataset:
+                     traffic: str | None = None, sequences=None, winds=None,
+                     runways=None) -> SimulatedDataset:
     """Simulate airport operations, random maneuvering flights and their ADS-B reports.
 
     The draws happen in a fixed order from ``rng`` (operations, random flights, then the
@@ -118,10 +127,16 @@ def simulate_dataset(airport: Airport, n_ops: int, n_random: int, rng: np.random
     progress : bool
     limits, settings, mix, displacement, pilot_model, wind_model
         Passed to :func:`simulate_operations` (``limits`` also to the random flights).
-    traffic : {"thesis", "windy"}, optional
+    traffic : {"thesis", "windy", "daily"}, optional
         A named traffic (:func:`hier_intent.simulator.traffic.traffic_settings`): its settings,
         displacement, pilot and wind models, wind and runway replace the keywords' (which are the
-        ``windy`` traffic's by default). None: the keywords as given.
+        ``windy`` traffic's by default). None: the keywords as given. ``"daily"`` without
+        ``sequences``: :func:`hier_intent.simulator.daily.simulate_daily` with its defaults (7
+        days from ``DEFAULT_START``; the keywords other than ``error_model`` are not used).
+    sequences, winds, runways : sequences of length ``n_ops``, optional
+        Per-flight behavior chains, winds (m/s) and runway ends, passed to
+        :func:`simulate_operations` (the daily traffic's schedule,
+        :func:`hier_intent.simulator.daily.simulate_daily`).
 
     Returns
     -------
@@ -129,6 +144,9 @@ def simulate_dataset(airport: Airport, n_ops: int, n_random: int, rng: np.random
     """
     if n_ops < 0 or n_random < 0:
         raise ValueError(f"n_ops and n_random must be >= 0, got {n_ops}, {n_random}")
+    if traffic == "daily" and sequences is None:  # the daily schedule draws the chains, winds and runways
+        from .daily import simulate_daily
+        return simulate_daily(airport, n_ops, n_random, rng, error_model=error_model, progress=progress)
     from ..measurement import simulate_reports  # lazy: optional heavy imports stay out of the package import
     model = ADSBErrorModel() if error_model is None else error_model
     wind = runway = None
@@ -139,7 +157,8 @@ def simulate_dataset(airport: Airport, n_ops: int, n_random: int, rng: np.random
         wind, runway = named.wind, named.runway
     ops = simulate_operations(airport, n_ops, rng, limits=limits, settings=settings, mix=mix,
                               displacement=displacement, pilot_model=pilot_model, wind_model=wind_model,
-                              wind=wind, runway=runway, progress=progress)
+                              wind=wind, runway=runway, progress=progress, sequences=sequences, winds=winds,
+                              runways=runways)
     rnd: list[TrueTrajectory] = []
     if n_random:
         from .encounter import sample_random_trajectories

@@ -1,4 +1,4 @@
-"""Named traffic settings of the simulator: ``thesis`` (appendix A as written) and ``windy``.
+"""Named traffic settings of the simulator: ``thesis`` (appendix A as written), ``windy`` and ``daily``.
 
 * ``thesis`` (the default of ``hier-intent simulate`` and ``reproduce``): appendix A as the thesis
   states it (docs/thesis.md §7, reading notes). One landing direction — the airport's first runway
@@ -12,8 +12,11 @@
 * ``windy``: the simulator's earlier default traffic, unchanged per seed — a Weibull wind per
   flight, the into-the-wind runway end, a look-ahead time per pilot, pilot speeds per flight, the
   downwind offset and pattern altitude drawn per circuit.
+* ``daily``: several days with UTC timestamps (:mod:`~hier_intent.simulator.daily`): the ``windy``
+  flight settings, with each flight's start time, behavior chain, wind and runway drawn by the
+  daily schedule (time of day, day of week, an hourly wind and the ICAO runway rule).
 
-The random maneuvering flights (A.4) and the ADS-B error model (table 3.1) are the same in both.
+The random maneuvering flights (A.4) and the ADS-B error model (table 3.1) are the same in all.
 """
 
 from __future__ import annotations
@@ -24,10 +27,12 @@ from ..airports import Airport
 from .guidance import GuidanceSettings
 from .operations import PilotModel, VFRDisplacement, WindModel
 
-__all__ = ["Traffic", "TRAFFIC_NAMES", "THESIS_L1_M", "traffic_settings"]
+__all__ = ["Traffic", "TRAFFIC_NAMES", "SIMULATE_TRAFFIC_NAMES", "THESIS_L1_M", "traffic_settings"]
 
-#: Names accepted by :func:`traffic_settings` (and ``--traffic``), the default first.
+#: Traffics of ``reproduce --traffic`` (the default first); :func:`traffic_settings` also knows ``daily``.
 TRAFFIC_NAMES = ("thesis", "windy")
+#: Traffics of ``simulate --traffic``.
+SIMULATE_TRAFFIC_NAMES = TRAFFIC_NAMES + ("daily",)
 
 #: The ``thesis`` traffic's constant look-ahead distance L1, m (assumed: the thesis gives none;
 #: 22 s × 80 kt, the midpoints of the ``windy`` pilots' look-ahead time and pattern speed).
@@ -80,10 +85,10 @@ def traffic_settings(name: str, airport: Airport) -> Traffic:
     ValueError
         Unknown name.
     """
-    if name == "windy":
-        return Traffic("windy", GuidanceSettings(), VFRDisplacement(), PilotModel(), WindModel())
+    if name in ("windy", "daily"):  # daily: per-flight wind and runway come from its schedule
+        return Traffic(name, GuidanceSettings(), VFRDisplacement(), PilotModel(), WindModel())
     if name == "thesis":
         return Traffic("thesis", GuidanceSettings(l1_distance_m=THESIS_L1_M),
                        VFRDisplacement(offset_log_sd=0.0, pattern_altitude_sd_m=0.0), _one_pilot(), WindModel(),
                        wind=(0.0, 0.0), runway=airport.runway_ends[0].name)
-    raise ValueError(f"unknown traffic {name!r}: choose {' or '.join(TRAFFIC_NAMES)}")
+    raise ValueError(f"unknown traffic {name!r}: choose {', '.join(SIMULATE_TRAFFIC_NAMES)}")
