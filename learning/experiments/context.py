@@ -1,0 +1,738 @@
+"""What a context prior is worth: ``hier-intent context`` (docs/context.md; docs/interfaces.md,
+"Traffic and context").
+
+``hier-intent context --train DIR --test DIR --out DIR [--context LIST]`` learns the navigation
+model once on the training directory, then a context prior for every entry of LIST (``none``, each
+named context, and all of them together), and scores each on the test flights with one streaming
+pass of the tracker (:class:`hier_intent.inference.tracker.IntentTracker`) per entry:
+
+* **goal log score** — the mean over scored reports of log P(true goal). The goal scored is the
+  landing runway: the simulated truth records it (``goal``) for the flights that end in a full
+  stop, and only their reports are scored. P(goal) comes from the tracker's outputs: its
+  distribution of the next navigation state P(s(1)) (``IntentUpdate.p_next``) and the model's
+  first-passage probabilities h[s, g] = p(the chain from s reaches threshold g before any other
+  threshold) of the transitions tilted by the prior (:func:`hier_intent.dbn.absorption_probabilities`,
+  :func:`hier_intent.priors.tilt_rows`), with the prior's goal log-weights v_g(x)
+  (:meth:`hier_intent.priors.ContextPrior.goal_log_weights`) and an explicit "no runway reached"
+  bucket of weight e⁰::
+
+      m_g = Σ_s P(s(1) = s) h[s, g],     P(g) = m_g e^{v_g} / (Σ_g' m_g' e^{v_g'} + 1 − Σ_g' m_g')
+
+  computed in log space. A report whose P(true goal) is exactly zero (no state it may be in
+  leads to that runway) has log score −inf: such reports are counted (``n_goal_zero``) and the
+  score is the mean over the others — no floor is applied.
+* **goal accuracy** — share of scored reports whose most probable bucket is the true runway.
+* **behaviour TPR at FPR 0.05** — the classifier ROC of
+  :func:`hier_intent.learning.experiments.evaluation.classifier_metrics` over every report.
+* **RMS at 120 s and 300 s** — the tracker's combined prediction (probability-weighted mean over
+  its paths, mode-only without a path) at the reports of complying flights that it classifies
+  complying, scored by :func:`hier_intent.learning.experiments.evaluation.prediction_errors`.
+
+The margin of every context over ``none`` carries a bootstrap confidence interval over test
+flights (:func:`bootstrap_margins`; the same resampled flights for both sides).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["CONTEXT_SCORE_KEYS", "SCORED_LOOKAHEADS_S", "parse_context_list", "runway_goals", "true_goal_index",
+           "goal_log_probabilities", "goal_tables", "FlightScores", "score_prior", "summarise",
+           "bootstrap_margins", "context_table", "context_figure", "report_markdown", "run_context",
+           "with_truth_context", "fit_runway_rule", "fit_context_prior", "available_contexts", "DEFAULT_CONTEXTS",
+           "register"]
+
+log = logging.getLogger(__name__)
+
+#: Keys of each entry of ``metrics["context"]`` (docs/interfaces.md).
+CONTEXT_SCORE_KEYS = ("goal_log_score", "goal_accuracy", "tpr_at_fpr_0.05", "rms_error_m_120s",
+                      "rms_error_m_300s", "n_reports")
+#: Look-aheads of the RMS scores, s.
+SCORED_LOOKAHEADS_S = (120.0, 300.0)
+#: Name of the entry that holds every named context at once.
+ALL = "all"
+
+
+# ====================================================================== --context
+def parse_context_list(text: str, known=None, flag: str = "--context") -> list[str]:
+    """``--context`` as a list of entries: ``none``, context names, ``all`` (comma-separated).
+
+    Parameters
+    ----------
+    text : str
+        E.g. ``"none,wind,time_of_day,all"`` or ``"time_of_day"``.
+    known : collection of str, optional
+        The accepted context names (default: any name; a user column is checked when it is read).
+    flag : str
+        Named in the error.
+
+    Returns
+    -------
+    list of str
+        Distinct entries in the order given, ``none`` first (added when missing: every context is
+        scored against it).
+
+    Raises
+    ------
+    ValueError
+        One line: an empty entry, a duplicate, or a name outside ``known``.
+    """
+    items = [s.strip() for s in str(text).split(",")]
+    if not items or any(not s for s in items):
+        raise ValueError(f"{flag} must be a comma-separated list of context names (e.g. none,time_of_day); "
+                         f"got {text!r}")
+    if len(set(items)) != len(items):
+        raise ValueError(f"{flag} names a context twice: {text!r}")
+    if known is not None:
+        bad = [s for s in items if s not in ("none", ALL) and s not in set(known)]
+        if bad:
+            raise ValueError(f"{flag}: unknown context {bad[0]!r}; known: none, {', '.join(sorted(known))}, all")
+    return ["none"] + [s for s in items if s != "none"]
+
+
+# ====================================================================== goals
+def runway_goals(model) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The runway-threshold goal states of a model (``threshold_<end>``).
+
+    Returns
+    -------
+    states : (T,) int
+        Their state indices.
+    goal_pos : (T,) int
+        Their positions in ``model.goal_states`` (the columns of a prior's goal log-weights).
+    names : list of str
+        The runway end names (``"09"``, ``"27"``).
+    """
+    goals = list(model.goal_states or ())
+    pos = [k for k, g in enumerate(goals) if model.states[g].name.startswith("threshold_")]
+    if not pos:
+        raise ValueError("the model has no runway-threshold goal state (threshold_<end>)")
+    return (np.array([goals[k] for k in pos], np.int64), np.array(pos, np.int64),
+            [model.states[goals[k]].name[len("threshold_"):] for k in pos])
+
+
+def true_goal_index(labels: pd.DataFrame, runway_names: list[str]) -> pd.Series:
+    """Per flight, the index of its landing runway in ``runway_names`` (−1: not scored — no full stop).
+
+    ``labels``: :func:`hier_intent.learning.experiments.evaluation.flight_labels` (``full_stop``, ``goal``).
+    """
+    where = {n: i for i, n in enumerate(runway_names)}
+    idx = [where.get(str(g), -1) if fs else -1 for g, fs in zip(labels["goal"], labels["full_stop"])]
+    return pd.Series(np.asarray(idx, np.int64), index=labels.index)
+
+
+def goal_log_probabilities(p_next, h, v) -> np.ndarray:
+    """log P(g) of each report over the T runways and the "no runway reached" bucket (module docstring).
+
+    Parameters
+    ----------
+    p_next : (B, S)
+        P(s(1)) of each report (rows sum to one).
+    h : (B, S, T)
+        First-passage probabilities of each report's chain (rows: Σ_g h ≤ 1).
+    v : (B, T)
+        The prior's goal log-weights.
+
+    Returns
+    -------
+    (B, T + 1)
+        Log-probabilities; the last column is "no runway reached". −inf where a bucket has no mass.
+    """
+    m = np.einsum("bs,bst->bt", np.asarray(p_next, float), np.asarray(h, float))
+    none = np.clip(1.0 - m.sum(axis=1), 0.0, None)
+    with np.errstate(divide="ignore"):
+        a = np.concatenate([np.log(m) + v, np.log(none)[:, None]], axis=1)
+    mx = np.max(a, axis=1, keepdims=True)
+    mx = np.where(np.isfinite(mx), mx, 0.0)
+    with np.errstate(divide="ignore"):
+        lse = mx + np.log(np.exp(a - mx).sum(axis=1, keepdims=True))
+    return a - lse
+
+
+def goal_tables(model, prior, X) -> tuple[np.ndarray, np.ndarray]:
+    """First-passage probabilities to the runways and the goal log-weights, per context row.
+
+    Parameters
+    ----------
+    model : NavigationModel
+    prior : ContextPrior or None
+    X : (N, F) context features (ignored without a prior)
+
+    Returns
+    -------
+    h : (N, S, T)
+        h[n, s, g] for the transitions tilted by row n's state log-weights (one table, N = 1,
+        without a prior).
+    v : (N, T)
+    """
+    from hier_intent.dbn import absorption_probabilities
+    from hier_intent.priors import tilt_rows
+
+    P = model.transitions.toarray()
+    states, gpos, _ = runway_goals(model)
+    S = P.shape[0]
+    if prior is None:
+        return absorption_probabilities(P, states)[None], np.zeros((1, len(states)))
+    X = prior.check_features(X, "context")
+    w = prior.state_log_weights(X)
+    v = prior.goal_log_weights(X)[:, gpos] if prior.n_goals else np.zeros((len(X), len(states)))
+    rows = np.arange(S)
+    h = np.stack([absorption_probabilities(tilt_rows(P, rows, np.broadcast_to(w[i], (S, S))), states)
+                  for i in range(len(X))])
+    return h, v
+
+
+# ====================================================================== one scoring pass
+@dataclass
+class FlightScores:
+    """Per-flight sums of one scoring pass (added over flights by :func:`summarise`).
+
+    Attributes
+    ----------
+    flights : (N,) object
+        Flight ids (rows of every array).
+    goal_n : (N,) int
+        Scored reports (full-stop flights' reports with a state estimate).
+    goal_logp : (N,) float
+        Σ log P(true goal) over the scored reports with P > 0.
+    goal_zero : (N,) int
+        Scored reports with P(true goal) = 0.
+    goal_hits : (N,) int
+        Scored reports whose most probable bucket is the true runway.
+    sse, count : (N, L) m², int
+        Σ squared 3-D error and count at each of :data:`SCORED_LOOKAHEADS_S`.
+    records : DataFrame
+        Classification records of every report (``flight_id``, ``t``, ``log_q1_best``, ``k_man``,
+        ``has_history``, ``has_prior``), as :func:`.evaluation.record_classification` gives them.
+    """
+
+    flights: np.ndarray
+    goal_n: np.ndarray
+    goal_logp: np.ndarray
+    goal_zero: np.ndarray
+    goal_hits: np.ndarray
+    sse: np.ndarray
+    count: np.ndarray
+    records: pd.DataFrame
+
+
+def _stream(trk, reports, prior, context):
+    """:func:`hier_intent.inference.tracker.stream_reports`, with each flight's context when there is a prior."""
+    from hier_intent.inference.tracker import stream_reports
+
+    if prior is None:
+        yield from stream_reports(trk, reports)
+    else:
+        yield from stream_reports(trk, reports, context=context)
+
+
+def _goal_update(acc: dict, out, fids, tables, code_of, true_of) -> None:
+    """Add one update's goal scores: P(g) of the valid reports of scored flights (module docstring)."""
+    h, v = tables
+    rows = np.array([code_of[f] for f in fids], np.int64)
+    tg = np.array([true_of[f] for f in fids], np.int64)
+    sel = np.flatnonzero(out.valid & (tg >= 0))
+    if not len(sel):
+        return
+    k = rows[sel] if len(h) > 1 else np.zeros(len(sel), np.int64)
+    lp = goal_log_probabilities(out.p_next[sel], h[k], v[k])
+    lt = lp[np.arange(len(sel)), tg[sel]]
+    hit = np.argmax(lp, axis=1) == tg[sel]
+    fl = rows[sel]
+    np.add.at(acc["n"], fl, 1)
+    np.add.at(acc["zero"], fl, np.isneginf(lt).astype(np.int64))
+    np.add.at(acc["logp"], fl, np.where(np.isfinite(lt), lt, 0.0))
+    np.add.at(acc["hits"], fl, hit.astype(np.int64))
+
+
+def score_prior(model, reports: pd.DataFrame, truth: pd.DataFrame, labels: pd.DataFrame, *, prior=None,
+                context: pd.DataFrame | None = None, config=None, stride: int = 10,
+                progress: bool = False) -> FlightScores:
+    """One streaming pass of the tracker over a test set, with or without a context prior.
+
+    Parameters
+    ----------
+    model : NavigationModel
+    reports, truth : DataFrame
+        Canonical reports and simulated truth of the same flights.
+    labels : DataFrame
+        :func:`.evaluation.flight_labels` of the truth.
+    prior : ContextPrior, optional
+        None: the context-free model.
+    context : DataFrame, optional
+        Per-flight context features (index flight ids, columns ``prior.feature_names``).
+    config : IntentConfig, optional
+        Default :meth:`IntentConfig.from_model` with look-aheads :data:`SCORED_LOOKAHEADS_S`.
+    stride : int
+        RMS scored every ``stride``-th report of each flight (goal and classifier: every report).
+    progress : bool
+
+    Returns
+    -------
+    FlightScores
+    """
+    from hier_intent.inference.classifier import COMPLYING
+    from hier_intent.inference.config import IntentConfig
+    from hier_intent.inference.tracker import IntentTracker
+
+    from .evaluation import prediction_errors
+
+    cfg = config if config is not None else IntentConfig.from_model(model, lookahead_s=SCORED_LOOKAHEADS_S)
+    reports = reports.assign(flight_id=reports["flight_id"].astype(str))
+    flights = reports["flight_id"].unique()
+    code_of = {f: i for i, f in enumerate(flights)}
+    _, _, runways = runway_goals(model)
+    true_of = true_goal_index(labels, runways).reindex(flights, fill_value=-1).to_dict()
+    pos = labels["positive"].reindex(flights, fill_value=False).to_dict()
+    X = None if prior is None else context.loc[flights, list(prior.feature_names)].to_numpy(float)
+    tables = goal_tables(model, prior, X)
+    kw = {} if prior is None else {"prior": prior}
+    trk = IntentTracker(model, cfg, **kw)
+    N = len(flights)
+    acc = {"n": np.zeros(N, np.int64), "zero": np.zeros(N, np.int64), "logp": np.zeros(N), "hits": np.zeros(N, np.int64)}
+    recs, preds = [], []
+    ctx = None if prior is None else context.loc[flights, list(prior.feature_names)]
+    for k, fids, out in _stream(trk, reports, prior, ctx):
+        v = out.valid
+        beh = out.behavior
+        fa = np.asarray(fids, dtype=object)
+        recs.append(pd.DataFrame({"flight_id": fa[v], "t": out.t[v], "log_q1_best": beh.log_q1_best[v],
+                                  "k_man": beh.k_man[v], "has_history": out.has_history[v], "has_prior": beh.prior[v]}))
+        _goal_update(acc, out, fids, tables, code_of, true_of)
+        if k % int(stride) == 0:
+            tp = np.flatnonzero(v & (beh.behavior == COMPLYING) & np.array([pos[f] for f in fids], bool))
+            if len(tp):
+                m = out.prediction.mean[tp]  # (b, L, 3)
+                L = m.shape[1]
+                preds.append(pd.DataFrame({"flight_id": np.repeat(fa[tp], L), "t": np.repeat(out.t[tp], L),
+                                           "lookahead_s": np.tile(out.prediction.lookahead_s, len(tp)),
+                                           "east_m": m[..., 0].ravel(), "north_m": m[..., 1].ravel(),
+                                           "alt_m": m[..., 2].ravel()}))
+    sse, count = _rms_sums(preds, truth, code_of, N, prediction_errors)
+    rec = pd.concat(recs, ignore_index=True)
+    rec.attrs["n_reports"] = int(len(reports))
+    return FlightScores(np.asarray(flights, dtype=object), acc["n"], acc["logp"], acc["zero"], acc["hits"],
+                        sse, count, rec)
+
+
+def _rms_sums(preds, truth, code_of, N, prediction_errors) -> tuple[np.ndarray, np.ndarray]:
+    """Per-flight Σ error² and counts at :data:`SCORED_LOOKAHEADS_S` of the scored predictions."""
+    L = len(SCORED_LOOKAHEADS_S)
+    sse, count = np.zeros((N, L)), np.zeros((N, L), np.int64)
+    if not preds:
+        return sse, count
+    try:
+        err = prediction_errors(pd.concat(preds, ignore_index=True), truth)
+    except ValueError:  # no prediction has a truth at its look-ahead time
+        return sse, count
+    fl = err["flight_id"].map(code_of).to_numpy(np.int64)
+    la = np.searchsorted(np.asarray(SCORED_LOOKAHEADS_S), err["lookahead_s"].to_numpy(float))
+    e2 = err["error_m"].to_numpy(float) ** 2
+    np.add.at(sse, (fl, la), e2)
+    np.add.at(count, (fl, la), 1)
+    return sse, count
+
+
+# ====================================================================== summaries
+def _ratio(num, den) -> float:
+    return float(num / den) if den > 0 else float("nan")
+
+
+def summarise(fs: FlightScores, labels: pd.DataFrame, no_history_resets: bool) -> dict:
+    """The ``metrics["context"]`` entry S of one pass (docs/interfaces.md) plus ``n_goal_zero``
+    (scored reports with P(true goal) = 0, left out of the mean) and ``n_flights``.
+
+    ``no_history_resets``: alg. 4's rule of the ROC sweep (:func:`.evaluation.history_rule`).
+    """
+    from .evaluation import EvaluationSettings, classifier_metrics
+
+    cl = classifier_metrics(fs.records, labels, EvaluationSettings(), None, no_history_resets)
+    n, zero = int(fs.goal_n.sum()), int(fs.goal_zero.sum())
+    sse, cnt = fs.sse.sum(axis=0), fs.count.sum(axis=0)
+    rms = [float(np.sqrt(a / c)) if c > 0 else float("nan") for a, c in zip(sse, cnt)]
+    return {"goal_log_score": _ratio(fs.goal_logp.sum(), n - zero), "goal_accuracy": _ratio(fs.goal_hits.sum(), n),
+            "tpr_at_fpr_0.05": float(cl["tpr_at_fpr_0.05"]), "rms_error_m_120s": rms[0], "rms_error_m_300s": rms[1],
+            "n_reports": n, "n_goal_zero": zero, "n_flights": int(len(fs.flights))}
+
+
+def _flight_stats(fs: FlightScores) -> dict[str, tuple[np.ndarray, np.ndarray, bool]]:
+    """Per metric, (numerator, denominator, root) per flight: metric = (Σ num / Σ den) (square-rooted)."""
+    return {"goal_log_score": (fs.goal_logp, fs.goal_n - fs.goal_zero, False),
+            "goal_accuracy": (fs.goal_hits.astype(float), fs.goal_n, False),
+            "rms_error_m_120s": (fs.sse[:, 0], fs.count[:, 0], True),
+            "rms_error_m_300s": (fs.sse[:, 1], fs.count[:, 1], True)}
+
+
+def bootstrap_margins(base: FlightScores, other: FlightScores, rng: np.random.Generator, n_resamples: int = 1000,
+                      level: float = 0.95) -> dict:
+    """Margin of ``other`` over ``base`` (other − base) per metric, with a percentile bootstrap
+    interval over flights (the same resampled flights on both sides: a paired bootstrap).
+
+    Parameters
+    ----------
+    base, other : FlightScores
+        Passes over the same flights (same order).
+    rng : numpy.random.Generator
+    n_resamples : int
+    level : float
+        Coverage of the interval.
+
+    Returns
+    -------
+    dict
+        Metric → ``{"margin", "ci_low", "ci_high"}`` for the goal log score, goal accuracy and the
+        RMS at 120 / 300 s (an RMS margin below zero is an improvement), plus ``n_resamples`` and
+        ``level``. A metric with no scored report on one side has NaN entries.
+    """
+    if list(base.flights) != list(other.flights):
+        raise ValueError("bootstrap_margins: the two passes must score the same flights in the same order")
+    N = len(base.flights)
+    W = np.stack([np.bincount(rng.integers(0, N, N), minlength=N) for _ in range(int(n_resamples))]).astype(float)
+    a, b = _flight_stats(base), _flight_stats(other)
+    q = [(1 - level) / 2, 1 - (1 - level) / 2]
+    out: dict = {"n_resamples": int(n_resamples), "level": float(level)}
+    for k in a:
+        (na, da, root), (nb, db, _) = a[k], b[k]
+        f = np.sqrt if root else (lambda x: x)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            m = f(nb.sum() / db.sum()) - f(na.sum() / da.sum()) if da.sum() > 0 and db.sum() > 0 else np.nan
+            res = f((W @ nb) / (W @ db)) - f((W @ na) / (W @ da))
+        res = res[np.isfinite(res)]
+        lo, hi = np.quantile(res, q) if len(res) else (np.nan, np.nan)
+        out[k] = {"margin": float(m), "ci_low": float(lo), "ci_high": float(hi)}
+    return out
+
+
+# ====================================================================== learning the prior
+def with_truth_context(reports: pd.DataFrame, truth: pd.DataFrame | None) -> pd.DataFrame:
+    """Reports with the simulated wind (``wind_east_mps``, ``wind_north_mps``) and runway in use
+    (``runway``) of each flight, from its truth, where the reports lack them: in simulation these
+    are observed covariates (a METAR, the runway announced), recorded in the truth table."""
+    if truth is None:
+        return reports
+    cols = [c for c in ("wind_east_mps", "wind_north_mps", "runway") if c in truth.columns and c not in reports.columns]
+    if not cols:
+        return reports
+    per = truth.assign(flight_id=truth["flight_id"].astype(str)).groupby("flight_id", sort=False)[cols].first()
+    fid = reports["flight_id"].astype(str)
+    return reports.assign(**{c: per[c].reindex(fid).to_numpy() for c in cols})
+
+
+def _flight_runways(learner, reports: pd.DataFrame, airport, prior_runway) -> list[str]:
+    """Runway in use of each training sequence's flight: the reports' ``runway`` column, else the
+    runway the wind favours (``prior_runway``: wind (N, 2) → runway names, "" when calm)."""
+    from hier_intent.context import ContextEncoder
+
+    fids = [str(f) for f in learner.sequence_flights_]
+    if "runway" in reports.columns:
+        per = reports.assign(flight_id=reports["flight_id"].astype(str)).groupby("flight_id")["runway"].first()
+        return ["" if pd.isna(per.get(f)) else str(per.get(f)) for f in fids]
+    enc = ContextEncoder(["wind"]).fit(reports, airport)
+    wind = enc.transform(reports, per="flight").to_frame().reindex(fids).to_numpy(float)
+    return list(prior_runway(wind))
+
+
+def fit_runway_rule(learner, reports: pd.DataFrame, airport):
+    """The runway-from-wind rule (:class:`hier_intent.priors.RunwayRulePrior`) for a fitted learner:
+    states labelled by the runway of the training flights that visit them
+    (:func:`hier_intent.priors.runway_state_labels`), confidence fitted on the training transitions
+    (:func:`hier_intent.learning.context_prior.fit_runway_confidence`)."""
+    from hier_intent.context import ContextEncoder
+    from hier_intent.learning.context_prior import fit_runway_confidence
+    from hier_intent.priors import RunwayRulePrior, runway_state_labels
+
+    model = learner.model_
+    S, G = model.n_states, len(model.goal_states or ())
+    shell = RunwayRulePrior.from_airport(airport, np.full(S, "", dtype=object), n_goals=G)
+    names = np.array(list(shell.runways) + [""], dtype=object)
+    runways = _flight_runways(learner, reports, airport, lambda W: names[shell.favoured_runway(W)])
+    labels = runway_state_labels(learner.sequences_, runways, S)
+    enc = ContextEncoder(["wind"]).fit(reports, airport)
+    ctx = enc.transform(reports, per="flight")
+    rule = RunwayRulePrior.from_airport(airport, labels, n_goals=G, feature_names=ctx.feature_names)
+    src, dst, X = learner.transition_examples(ctx.X, flight_ids=[str(f) for f in ctx.index])
+    return fit_runway_confidence(rule, X, src, dst, model.transitions), enc
+
+
+def fit_context_prior(learner, reports: pd.DataFrame, airport, names, *, method: str = "map", rng=0):
+    """Learn the context prior of a fitted navigation-model learner for the named contexts.
+
+    ``["wind"]`` alone is the runway-from-wind rule with a fitted confidence
+    (:func:`fit_runway_rule`); any other list is a log-linear prior on the encoded features
+    (:class:`hier_intent.learning.context_prior.LogLinearPriorLearner`, shrunk toward the
+    context-free model). Only the transition tilt w(x) is learned: the goal a flight reaches
+    follows from the tilted chain (:func:`goal_tables`), so a separate goal tilt would count the
+    same evidence twice.
+
+    Parameters
+    ----------
+    learner : NavigationModelLearner
+        Fitted on ``reports``.
+    reports : DataFrame
+        The training reports, with the context's columns (:func:`with_truth_context`).
+    airport : Airport
+    names : list of str
+        Context groups (:data:`hier_intent.context.CONTEXT_GROUPS`) or report columns.
+    method : "map" or "svi"
+    rng : int or numpy.random.Generator
+        Seed of SVI's draws.
+
+    Returns
+    -------
+    prior : ContextPrior
+    encoder : ContextEncoder
+        Fitted on ``reports``; ``encoder.transform(test, per="flight")`` gives the prior's features.
+    """
+    from hier_intent.context import ContextEncoder
+    from hier_intent.learning.context_prior import LogLinearPriorLearner
+
+    names = list(names)
+    if names == ["wind"]:
+        return fit_runway_rule(learner, reports, airport)
+    enc = ContextEncoder(names).fit(reports, airport)
+    ctx = enc.transform(reports, per="flight")
+    src, dst, X = learner.transition_examples(ctx.X, flight_ids=[str(f) for f in ctx.index])
+    fit = LogLinearPriorLearner(method=method, rng=rng).fit(X, src, dst, learner.model_.transitions,
+                                                             feature_names=ctx.feature_names)
+    prior = fit.prior_
+    G = len(learner.model_.goal_states or ())
+    if prior.n_goals != G:  # the goal factor is not fitted: zero goal weights for the model's G goals
+        from hier_intent.priors import LogLinearPrior
+
+        prior = LogLinearPrior(prior.feature_names, prior.n_states, G, W=fit.W_, x0=fit.x0_,
+                               sd={} if fit.W_sd_ is None else {"W": fit.W_sd_})
+    return prior, enc
+
+
+# ====================================================================== the experiment
+#: Contexts scored when ``--context`` is not given (those the training data support).
+DEFAULT_CONTEXTS = ("wind", "time_of_day", "day_of_week")
+
+
+def available_contexts(reports: pd.DataFrame, airport, names=DEFAULT_CONTEXTS) -> list[str]:
+    """The names of ``names`` that an encoder can be fitted for on ``reports`` (the columns exist,
+    absolute times for the time groups)."""
+    from hier_intent.context import ContextEncoder
+
+    ok = []
+    for n in names:
+        try:
+            ContextEncoder([n]).fit(reports, airport)
+        except ValueError:
+            continue
+        ok.append(n)
+    return ok
+
+
+def _entries(requested: list[str]) -> dict[str, list[str]]:
+    """Entry name → the context names it uses (``none``: none; ``all``: every named one)."""
+    named = [n for n in requested if n not in ("none", ALL)]
+    out: dict[str, list[str]] = {"none": []}
+    for n in named:
+        out[n] = [n]
+    if ALL in requested or len(named) > 1:
+        out[ALL] = named
+    if not named:
+        out.pop(ALL, None)
+    return out
+
+
+def context_table(metrics: dict) -> str:
+    """Markdown table of ``metrics["context"]`` with the margins over ``none`` and their intervals."""
+    rows = ["| context | goal log score | goal accuracy | TPR @ FPR 0.05 | RMS 120 s (m) | RMS 300 s (m) | reports "
+            "| Δ goal log score [95 % CI] | Δ RMS 300 s, m [95 % CI] |", "|---|---|---|---|---|---|---|---|---|"]
+    for name, S in metrics["context"].items():
+        mg = metrics.get("context_margins", {}).get(name)
+        d = lambda k: "" if mg is None else f"{mg[k]['margin']:+.4f} [{mg[k]['ci_low']:+.4f}, {mg[k]['ci_high']:+.4f}]"  # noqa: E731
+        r = lambda k: "" if mg is None else f"{mg[k]['margin']:+.0f} [{mg[k]['ci_low']:+.0f}, {mg[k]['ci_high']:+.0f}]"  # noqa: E731
+        rows.append(f"| {name} | {S['goal_log_score']:.4f} | {S['goal_accuracy']:.3f} | {S['tpr_at_fpr_0.05']:.3f} | "
+                    f"{S['rms_error_m_120s']:.0f} | {S['rms_error_m_300s']:.0f} | {S['n_reports']} | "
+                    f"{d('goal_log_score')} | {r('rms_error_m_300s')} |")
+    return "\n".join(rows)
+
+
+def context_figure(metrics: dict, path) -> None:
+    """Margins over ``none`` (goal log score, RMS at 300 s) with their bootstrap intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    mg = metrics.get("context_margins", {})
+    names = list(mg)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    for ax, key, label in ((axes[0], "goal_log_score", "Δ goal log score (higher is better)"),
+                           (axes[1], "rms_error_m_300s", "Δ RMS at 300 s, m (lower is better)")):
+        m = np.array([mg[n][key]["margin"] for n in names], float)
+        lo = np.array([mg[n][key]["ci_low"] for n in names], float)
+        hi = np.array([mg[n][key]["ci_high"] for n in names], float)
+        ax.bar(range(len(names)), m, color="tab:blue")
+        ax.errorbar(range(len(names)), m, yerr=[m - lo, hi - m], fmt="none", color="k", capsize=4)
+        ax.axhline(0.0, color="grey", lw=0.8)
+        ax.set_xticks(range(len(names)), names)
+        ax.set_title(label, fontsize=9)
+    fig.suptitle("Context vs none: margin and 95 % bootstrap interval over test flights", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _learn_model(train, airport, seed, preset, n_jobs, progress):
+    from ..navigation_learner import NavigationModelLearner
+
+    t0 = time.perf_counter()
+    learner = NavigationModelLearner(airport, rng=seed, preset=preset, n_jobs=n_jobs, progress=progress)
+    learner.fit(train, description="context: training split")
+    return learner, time.perf_counter() - t0
+
+
+def run_context(train, test, *, contexts=None, seed: int = 0, method: str = "map", stride: int = 10,
+                n_resamples: int = 1000, preset: str = "recommended", n_jobs: int = 1, progress: bool = False) -> dict:
+    """The ``hier-intent context`` experiment (module docstring); returns the metrics dict.
+
+    Parameters
+    ----------
+    train, test : tuple (reports, truth, airport name)
+        As :func:`hier_intent.io.read_any` returns them; the test split needs its truth.
+    contexts : list of str, optional
+        :func:`parse_context_list`'s entries (default: ``none``, :data:`DEFAULT_CONTEXTS` the
+        training data support, ``all``).
+    seed : int
+        Seed of the model's k-means, of the prior's SVI and of the bootstrap
+        (``numpy.random.default_rng(seed)``).
+    method : "map" or "svi"
+    stride : int
+        RMS scored every ``stride``-th report.
+    n_resamples : int
+        Bootstrap resamples.
+    preset : str
+    n_jobs : int
+    progress : bool
+
+    Returns
+    -------
+    dict
+        ``context`` {entry: S} (docs/interfaces.md), ``context_margins`` {entry:
+        :func:`bootstrap_margins`}, ``context_learning`` (seconds and prior of each entry,
+        ``time_ratio`` = (model + prior) / model), ``data``.
+    """
+    from hier_intent.airports import load_airport
+
+    from .evaluation import EvaluationSettings, flight_labels, history_rule
+
+    (tr, tr_truth, ap_name), (te, te_truth, _) = train, test
+    if te_truth is None or len(te_truth) == 0:
+        raise ValueError("the test split has no truth (score a simulated directory with truth.parquet)")
+    airport = load_airport(ap_name)
+    tr, te = with_truth_context(tr, tr_truth), with_truth_context(te, te_truth)
+    if contexts is None:
+        contexts = ["none"] + available_contexts(tr, airport) + [ALL]
+    entries = _entries(contexts)
+    learner, t_model = _learn_model(tr, airport, seed, preset, n_jobs, progress)
+    model = learner.model_
+    labels = flight_labels(te_truth)
+    rule = history_rule(model, EvaluationSettings())
+    rng = np.random.default_rng(seed)
+    m: dict = {"data": {"train_flights": int(tr["flight_id"].nunique()), "test_flights": int(te["flight_id"].nunique()),
+                        "airport": airport.name},
+               "context": {}, "context_margins": {}, "context_learning": {"model_seconds": t_model, "priors": {}}}
+    base = None
+    for name, names in entries.items():
+        prior, ctx, t_prior = None, None, 0.0
+        if names:
+            t0 = time.perf_counter()
+            prior, enc = fit_context_prior(learner, tr, airport, names, method=method, rng=seed)
+            t_prior = time.perf_counter() - t0
+            ctx = enc.transform(te, per="flight").to_frame()
+            ctx.index = ctx.index.astype(str)
+            m["context_learning"]["priors"][name] = {"kind": prior.kind, "features": list(prior.feature_names),
+                                                     "seconds": t_prior, "time_ratio": (t_model + t_prior) / t_model}
+        fs = score_prior(model, te, te_truth, labels, prior=prior, context=ctx, stride=stride, progress=progress)
+        m["context"][name] = summarise(fs, labels, rule)
+        if base is None:
+            base = fs
+        else:
+            m["context_margins"][name] = bootstrap_margins(base, fs, rng, n_resamples)
+        log.info("context %s: %s", name, m["context"][name])
+    return m
+
+
+def report_markdown(metrics: dict, figure: str) -> str:
+    """``report.md`` of ``hier-intent context``: the table, the definitions, the figure."""
+    lr = metrics["context_learning"]
+    times = "; ".join(f"{n}: +{p['seconds']:.1f} s ({p['time_ratio']:.2f}×)" for n, p in lr["priors"].items())
+    d = metrics["data"]
+    return "\n".join([
+        "# Context priors: what each context is worth", "",
+        f"{d['train_flights']} training and {d['test_flights']} test flights at {d['airport']}. "
+        "Goal log score: mean over the reports of full-stop flights of log P(landing runway), from the "
+        "tracker's P(s(1)) and the first-passage probabilities of the tilted chain (docs/context.md); "
+        "Δ = context − none, with a 95 % paired bootstrap interval over test flights.", "",
+        context_table(metrics), "",
+        f"Learning: the navigation model {lr['model_seconds']:.1f} s; the priors {times} "
+        "(ratio = model + prior over model alone).", "",
+        f"![margins]({figure})", ""])
+
+
+def _cmd_context(args) -> str:
+    from hier_intent.cli import fail
+    from hier_intent.io import read_any
+    from hier_intent.jsonio import write_json, write_text_atomic
+    from hier_intent.outputs import atomic_directory, check_output
+
+    if args.stride < 1 or args.resamples < 1:
+        raise fail("--stride and --resamples must be ≥ 1")
+    contexts = None
+    if args.context is not None:
+        try:
+            contexts = parse_context_list(args.context)
+        except ValueError as e:
+            raise fail(str(e))
+    out = check_output(args.out, inputs=[args.train, args.test], overwrite=args.overwrite, kind="dir")
+    try:
+        train, test = read_any(args.train), read_any(args.test)
+    except (OSError, ValueError) as e:
+        raise fail(f"--train/--test: {e}")
+    if train[2] is None:
+        raise fail(f"--train {args.train}: the data do not name their airport")
+    t0 = time.perf_counter()
+    try:
+        m = run_context(train, test, contexts=contexts, seed=args.seed, method=args.method, stride=args.stride,
+                        n_resamples=args.resamples, preset=args.preset, n_jobs=args.n_jobs, progress=not args.quiet)
+    except ValueError as e:
+        raise fail(f"context: {e}")
+    m["run_seconds"] = time.perf_counter() - t0
+    with atomic_directory(out) as tmp:
+        (tmp / "figures").mkdir()
+        context_figure(m, tmp / "figures" / "context_margins.png")
+        write_json(tmp / "metrics.json", m)
+        write_text_atomic(tmp / "report.md", report_markdown(m, "figures/context_margins.png"))
+    best = {n: S["goal_log_score"] for n, S in m["context"].items()}
+    return (f"context: goal log score {', '.join(f'{n} {v:.4f}' for n, v in best.items())} on "
+            f"{m['context']['none']['n_reports']} reports in {m['run_seconds']:.0f} s → {Path(args.out) / 'report.md'}")
+
+
+def register(subparsers) -> None:
+    """Add ``context`` to the ``hier-intent`` argument parser."""
+    p = subparsers.add_parser("context", help="score the model without and with each context prior (wind, time of day, …)")
+    p.add_argument("--train", required=True, help="simulated directory to learn the model and the priors on")
+    p.add_argument("--test", required=True, help="simulated directory (with truth) to score on")
+    p.add_argument("--out", required=True, help="output directory (metrics.json, report.md, figures/)")
+    p.add_argument("--context", default=None,
+                   help="comma-separated entries: none, context groups (wind, time_of_day, day_of_week, season, "
+                        "runway) or report columns, all (default: none, the groups the data support, all)")
+    p.add_argument("--method", choices=("map", "svi"), default="map", help="fit of the log-linear priors (default map)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the model, the priors' SVI and the bootstrap (0)")
+    p.add_argument("--stride", type=int, default=10, help="RMS scored every N-th report of each flight (10)")
+    p.add_argument("--resamples", type=int, default=1000, help="bootstrap resamples over test flights (1000)")
+    p.add_argument("--preset", default="recommended", choices=("recommended", "thesis"))
+    p.add_argument("--n-jobs", type=int, default=1, help="worker processes of the model's learning (default 1)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
+    p.set_defaults(func=_cmd_context)
