@@ -151,24 +151,46 @@ def test_batch_never_mixes_flights(setting):
     assert [p.nav_start.tolist() for p in per] == [params.with_context(prior, x).nav_start.tolist() for x in X]
 
 
-def test_smc_and_svi_with_context_approach_exact(setting):
+def _events_by_flight(ev, T):
+    return {f"f{i}": (ev["pos"][i, :T], ev["cov"][i, :T], ev["kind"][i, :T], np.arange(float(T))) for i in range(3)}
+
+
+CTX = {"f0": [-1.5], "f1": [0.4], "f2": [1.8]}
+
+
+def test_smc_with_context_approaches_exact(setting):
     params, prior, ev = setting
     rng = np.random.default_rng(SEED)
-    events = {f"f{i}": (ev["pos"][i], ev["cov"][i], ev["kind"][i], np.arange(4.0)) for i in range(3)}
-    ctx = {"f0": [-1.5], "f1": [0.4], "f2": [1.8]}
-    svi = svi_posteriors(params, events, guide="structured", n_steps=150, prior=prior, context=ctx)
-    for f, (pos, cov, kind, t) in events.items():
-        ex = exact_posterior(params, pos, cov, kind, t, prior=prior, context=ctx[f])
+    for f, (pos, cov, kind, t) in _events_by_flight(ev, 4).items():
+        ex = exact_posterior(params, pos, cov, kind, t, prior=prior, context=CTX[f])
         ex0 = exact_posterior(params, pos, cov, kind, t)
         smc = smc_posterior(params, pos, cov, kind, t, 4000, rng, estimate="rao-blackwell", prior=prior,
-                            context=ctx[f])
+                            context=CTX[f])
         # Rao–Blackwellised SMC at 4000 particles: TV ≲ 1/sqrt(N) per marginal (0.016); 0.03 is 2x that
         assert total_variation(smc, ex)["mean"] < 0.03
-        assert total_variation(svi[f], ex)["mean"] < 0.02  # structured guide: optimisation error only
-        # the context matters: exact with context differs from exact without it by more than the tolerances
+        # the context matters: exact with context differs from exact without it by more than the tolerance
         assert total_variation(ex, ex0)["goal"] > 0.05
-        one = svi_posterior(params, pos, cov, kind, t, guide="structured", n_steps=150, prior=prior, context=ctx[f])
-        np.testing.assert_allclose(one.goal, svi[f].goal, rtol=0, atol=1e-9)  # batched = alone
+
+
+def test_svi_batch_keeps_each_flights_chain(setting):
+    """A batched fit with per-flight chains equals each flight's fit alone (Adam is element-wise)."""
+    params, prior, ev = setting
+    events = _events_by_flight(ev, 2)
+    svi = svi_posteriors(params, events, guide="structured", n_steps=5, prior=prior, context=CTX)
+    for f in ("f0", "f2"):
+        one = svi_posterior(params, *events[f], guide="structured", n_steps=5, prior=prior, context=CTX[f])
+        for name in ("behavior", "next", "goal"):
+            np.testing.assert_allclose(getattr(one, name), getattr(svi[f], name), rtol=0, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_svi_with_context_approaches_exact(setting):
+    params, prior, ev = setting
+    events = _events_by_flight(ev, 4)
+    svi = svi_posteriors(params, events, guide="structured", n_steps=150, prior=prior, context=CTX)
+    for f, e in events.items():
+        ex = exact_posterior(params, *e, prior=prior, context=CTX[f])
+        assert total_variation(svi[f], ex)["mean"] < 0.02  # structured guide: optimisation error only (0.003-0.007)
 
 
 def test_sampling_with_context_follows_the_prior(setting):
