@@ -238,7 +238,9 @@ class LogLinearPriorLearner(_TiltLearner):
     ----------
     method : "map" or "svi"
     sigma0 : float
-        Half-normal scale of the per-feature shrinkage scales τ_f (standardised features).
+        Half-normal scale of the per-feature shrinkage scales τ_f (standardised features). At the
+        MAP the penalty is Σ_f ‖W_f‖/σ0; 0.3 (default) biases a weight learned from thousands of
+        transitions by ≲ 0.01 and keeps a context seen a few times within a few tenths of zero.
     group : "feature" or "global"
     svi_steps, lr, n_samples : int, float, int
         SVI settings (:func:`fit_tilt`).
@@ -266,7 +268,7 @@ class LogLinearPriorLearner(_TiltLearner):
         Time of the transitions factor's fit.
     """
 
-    def __init__(self, method: str = "map", sigma0: float = 1.0, group: str = "feature", svi_steps: int = 1000,
+    def __init__(self, method: str = "map", sigma0: float = 0.3, group: str = "feature", svi_steps: int = 1000,
                  lr: float = 0.02, n_samples: int = 200, max_iter: int = 200, rng=0, num_threads: int | None = 1):
         self.method = method
         self.sigma0 = sigma0
@@ -353,7 +355,7 @@ class PerCategoryPriorLearner(_TiltLearner):
         As :class:`LogLinearPriorLearner`.
     """
 
-    def __init__(self, method: str = "map", sigma0: float = 1.0, svi_steps: int = 1000, lr: float = 0.02,
+    def __init__(self, method: str = "map", sigma0: float = 0.3, svi_steps: int = 1000, lr: float = 0.02,
                  n_samples: int = 200, max_iter: int = 200, rng=0, num_threads: int | None = 1):
         self.method = method
         self.sigma0 = sigma0

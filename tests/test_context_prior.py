@@ -1,0 +1,221 @@
+"""Learners of the context priors (learning/context_prior.py): recovery of a known tilt, no spurious
+tilt, shrinkage of rare categories, the runway confidence, and the training examples of a learned
+navigation model."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+
+from hier_intent.navigation import NavigationModel
+from hier_intent.priors import (LogLinearPrior, PerCategoryPrior, RunwayRulePrior, model_context_prior, tilt_log_probs,
+                                tilt_rows, transition_log_likelihood)
+from hier_intent.io import read_trajair
+from hier_intent.model import TCPKind
+from hier_intent.learning.context_prior import (LogLinearPriorLearner, PerCategoryPriorLearner, fit_runway_confidence,
+                                                fit_tilt)
+from hier_intent.learning.navigation_learner import NavigationModelLearner, sequence_rows
+
+S, F = 6, 2
+FIXTURE = Path(__file__).parent / "data" / "trajair_fixture"
+
+
+def _P(rng, S=S):
+    P = rng.dirichlet(np.full(S, 2.0), size=S)
+    P[0, 5] = 0.0  # one structural zero: A(s_0) excludes state 5
+    return P / P.sum(axis=1, keepdims=True)
+
+
+def _sample(rng, P, prior, X):
+    """Transitions from the tilted P for contexts X: (src, dst)."""
+    src = rng.integers(0, P.shape[0], len(X))
+    Px = tilt_rows(P, src, prior.state_log_weights(X))
+    dst = (Px.cumsum(axis=1) > rng.random(len(X))[:, None]).argmax(axis=1)
+    return src, dst
+
+
+def _centred(W):
+    """W up to a constant per feature over the states (the unidentified direction of a destination tilt)."""
+    return W - W.mean(axis=0)
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    rng = np.random.default_rng(0)
+    P = _P(rng)
+    W = rng.normal(0.0, 1.0, (S, F))
+    truth = LogLinearPrior(["a", "b"], S, W=W)
+    X = rng.normal(0.0, 1.0, (4000, F))
+    src, dst = _sample(rng, P, truth, X)
+    return P, W, X, src, dst
+
+
+@pytest.fixture(scope="module")
+def map_fit(synthetic):
+    P, W, X, src, dst = synthetic
+    return LogLinearPriorLearner(method="map").fit(X[:3000], src[:3000], dst[:3000], P, ["a", "b"])
+
+
+def test_map_recovers_a_known_tilt(synthetic, map_fit):
+    P, W, X, src, dst = synthetic
+    est = map_fit.prior_
+    # 3000 transitions over 6 × 2 weights: sampling error of each ≈ 0.05–0.1
+    assert np.abs(_centred(map_fit.W_) - _centred(W)).max() < 0.3
+    held = slice(3000, None)
+    ll = transition_log_likelihood(P, src[held], dst[held], est.state_log_weights(X[held])).sum()
+    ll0 = transition_log_likelihood(P, src[held], dst[held], np.zeros((1000, S))).sum()
+    llt = transition_log_likelihood(P, src[held], dst[held], LogLinearPrior(["a", "b"], S, W=W).state_log_weights(
+        X[held])).sum()
+    assert ll > ll0 + 100  # context helps a lot (the true tilt has |W| ≈ 1)
+    assert ll > llt - 15  # and comes near the true model's score
+    assert map_fit.n_excluded_ == 0 and map_fit.W_sd_ is None
+
+
+def test_no_context_dependence_learns_no_tilt():
+    rng = np.random.default_rng(1)
+    P = _P(rng)
+    X = rng.normal(0.0, 1.0, (3000, F))
+    src, dst = _sample(rng, P, LogLinearPrior(["a", "b"], S), X)
+    fit = LogLinearPriorLearner().fit(X[:2000], src[:2000], dst[:2000], P)
+    assert np.abs(fit.W_).max() < 0.2  # sampling noise of each weight ≈ 0.06 on 2000 transitions
+    h = slice(2000, None)
+    ll = transition_log_likelihood(P, src[h], dst[h], fit.prior_.state_log_weights(X[h])).sum()
+    ll0 = transition_log_likelihood(P, src[h], dst[h], np.zeros((1000, S))).sum()
+    assert abs(ll - ll0) < 0.01 * abs(ll0)
+
+
+def test_svi_agrees_with_map_and_reports_sd(synthetic, map_fit):
+    P, W, X, src, dst = synthetic
+    svi = LogLinearPriorLearner(method="svi", svi_steps=150, n_samples=100, rng=3).fit(
+        X[:3000], src[:3000], dst[:3000], P, ["a", "b"])
+    assert np.abs(_centred(svi.W_) - _centred(map_fit.W_)).max() < 0.15
+    assert svi.W_sd_.shape == (S, F) and np.all(svi.W_sd_ > 0)
+    assert set(svi.prior_.sd) == {"W"}
+
+
+def test_features_in_their_own_units(synthetic):
+    """Standardisation is internal: scaling a feature by 100 scales its weights by 1/100."""
+    P, W, X, src, dst = synthetic
+    n = 1500
+    a = LogLinearPriorLearner().fit(X[:n], src[:n], dst[:n], P)
+    b = LogLinearPriorLearner().fit(X[:n] * [100.0, 1.0] + [7.0, 0.0], src[:n], dst[:n], P)
+    np.testing.assert_allclose(b.W_ * [100.0, 1.0], a.W_, atol=1e-4)
+    np.testing.assert_allclose(b.prior_.x0, a.prior_.x0 * [100.0, 1.0] + [7.0, 0.0])
+
+
+def test_goal_and_behaviour_factors():
+    rng = np.random.default_rng(2)
+    n, G = 3000, 3
+    X = rng.normal(size=(n, 1))
+    pg = np.array([0.5, 0.3, 0.2])
+    V = np.array([[1.0], [0.0], [-1.0]])
+    lp = tilt_log_probs(np.log(pg), X @ V.T)
+    g = (np.exp(lp).cumsum(axis=1) > rng.random(n)[:, None]).argmax(axis=1)
+    p = 0.7
+    y = rng.random(n) < 1 / (1 + np.exp(-(np.log(p / (1 - p)) + 1.5 * X[:, 0])))
+    P = _P(rng)
+    src, dst = _sample(rng, P, LogLinearPrior(["h"], S), X)
+    fit = LogLinearPriorLearner().fit(X, src, dst, P, ["h"], goals=(X, g, pg), behavior=(X, y, p))
+    assert np.abs(_centred(fit.V_) - _centred(V)).max() < 0.2
+    assert fit.a_[0] == pytest.approx(1.5, abs=0.25)
+    assert fit.prior_.n_goals == G
+
+
+def test_per_category_shrinks_a_rare_category():
+    rng = np.random.default_rng(4)
+    P = _P(rng)
+    table = np.zeros((3, S))
+    table[1, 2] = table[2, 2] = 2.0  # categories 1 and 2 prefer state 2; 0 is context-free
+    truth = PerCategoryPrior(["day"], S, categories=[0, 1, 2], state_table=table)
+    codes = np.r_[np.zeros(1500), np.ones(1500), np.full(3, 2.0)][:, None]
+    src, dst = _sample(rng, P, truth, codes)
+    fit = PerCategoryPriorLearner().fit(codes, src, dst, P, ["day"])
+    learned = fit.prior_.state_table
+    assert np.abs(_centred(learned[1:2].T).T - _centred(table[1:2].T).T).max() < 0.3  # well populated
+    # 3 examples of a category with the same true tilt: shrunk toward the context-free model
+    assert np.abs(learned[2]).max() < 0.5 and np.abs(learned[2]).max() < 0.25 * np.abs(learned[1]).max()
+    assert np.abs(learned[0]).max() < 0.15
+    np.testing.assert_array_equal(fit.counts_, [1500, 1500, 3])
+    assert np.all(fit.prior_.state_log_weights([[9.0]]) == 0)  # unseen category
+
+
+def test_runway_confidence_is_recovered():
+    rng = np.random.default_rng(5)
+    labels = np.array(["09", "27", "", "09", "27", ""], dtype=object)
+    P = rng.dirichlet(np.full(6, 2.0), size=6)
+    truth = RunwayRulePrior(labels, {"09": [1.0, 0.0], "27": [-1.0, 0.0]}, confidence=0.8)
+    wind = rng.normal(0.0, 4.0, (3000, 2))
+    src, dst = _sample(rng, P, truth, wind)
+    fitted = fit_runway_confidence(RunwayRulePrior(labels, truth.params_dict()["runway_directions"], 0.5),
+                                   wind, src, dst, P)
+    assert fitted.confidence == pytest.approx(0.8, abs=0.03)
+    assert fitted.runways == truth.runways and list(fitted.state_runways) == list(labels)
+
+
+def test_sklearn_contract(map_fit):
+    L = LogLinearPriorLearner(method="svi", sigma0=0.5, rng=7)
+    c = clone(L)
+    assert c.get_params() == L.get_params() and not hasattr(c, "prior_")
+    assert clone(PerCategoryPriorLearner(sigma0=2.0)).get_params()["sigma0"] == 2.0
+    assert L.set_params(lr=0.1) is L and L.lr == 0.1
+    assert clone(map_fit).get_params() == map_fit.get_params()
+
+
+def test_bad_input_is_one_line():
+    P = np.eye(3)
+    with pytest.raises(ValueError, match="same non-zero length"):
+        LogLinearPriorLearner().fit(np.zeros((3, 1)), [0, 1], [0, 1], P)
+    with pytest.raises(ValueError, match="state indices"):
+        LogLinearPriorLearner().fit(np.zeros((2, 1)), [0, 3], [0, 1], P)
+    with pytest.raises(ValueError, match="no training transition"):
+        LogLinearPriorLearner().fit(np.zeros((2, 1)), [0, 1], [1, 2], P)
+    with pytest.raises(ValueError, match="method"):
+        fit_tilt(np.zeros((2, 2)), [0, 1], np.zeros((2, 1)), method="nuts")
+
+
+@pytest.fixture(scope="module")
+def learned():
+    """A small model learned on the committed TrajAir fixture (5 flights with METAR wind)."""
+    reports = read_trajair(FIXTURE)
+    L = NavigationModelLearner("KBTP", rng=0, preset="thesis", n_init=2, n_jobs=1, k_max=6,
+                               n_clusters={k: 3 for k in TCPKind if k != TCPKind.GOAL}).fit(reports)
+    return reports, L
+
+
+def test_transition_examples_per_flight_and_per_report(learned):
+    reports, L = learned
+    flights = sorted(set(reports["flight_id"].astype(str)))
+    Xf = np.arange(len(flights), dtype=float)[:, None] * [1.0, -1.0]
+    src, dst, X = L.transition_examples(Xf, flight_ids=flights)
+    assert len(src) == sum(len(s) - 1 for s in L.sequences_)
+    np.testing.assert_array_equal(src, np.concatenate([s[:-1] for s in L.sequences_]))
+    np.testing.assert_array_equal(dst, np.concatenate([s[1:] for s in L.sequences_]))
+    # a per-report context constant within each flight gives the per-flight rows
+    per_report = np.array([flights.index(f) for f in reports["flight_id"].astype(str)], float)[:, None] * [1.0, -1.0]
+    src2, dst2, X2 = L.transition_examples(per_report, reports=reports)
+    np.testing.assert_array_equal(src2, src)
+    np.testing.assert_array_equal(X2, X)
+    # per report: the report at the source MCP's detection (t itself as the context)
+    _, _, Xt = L.transition_examples(reports["t"].to_numpy(float), reports=reports)
+    rows, _ = sequence_rows(L.sequence_table_, L.model_)
+    t_det = L.sequence_table_.frame["t_detect"].to_numpy()[np.concatenate([r[:-1] for r in rows])]
+    assert np.all(Xt[:, 0] <= t_det) and np.all(t_det - Xt[:, 0] < 5.0)  # the last report at or before it
+    with pytest.raises(ValueError, match="no context row"):
+        L.transition_examples(Xf[1:], flight_ids=flights[1:])
+    with pytest.raises(ValueError, match="flight_ids"):
+        L.transition_examples(Xf)
+
+
+def test_learned_prior_recorded_in_the_model_file(learned, tmp_path):
+    reports, L = learned
+    flights = sorted(set(reports["flight_id"].astype(str)))
+    Xf = np.random.default_rng(6).normal(size=(len(flights), 2))
+    src, dst, X = L.transition_examples(Xf, flight_ids=flights)
+    fit = LogLinearPriorLearner().fit(X, src, dst, L.model_.transitions, ["wind_east_mps", "wind_north_mps"])
+    enc = {"features": ["wind_east_mps", "wind_north_mps"], "per": "flight"}
+    L.set_context_prior(fit.prior_, enc)
+    back = NavigationModel.load(L.model_.save(tmp_path / "model.json"))
+    prior, enc_back = model_context_prior(back)
+    assert enc_back == enc
+    np.testing.assert_array_equal(prior.state_log_weights(X), fit.prior_.state_log_weights(X))
