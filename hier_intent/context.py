@@ -462,9 +462,9 @@ class ContextEncoder:
             return np.column_stack([np.sin(a), np.cos(a)])
         if name == "season":
             n_days = np.where(loc.dt.is_leap_year.to_numpy(bool), 366.0, 365.0)
-            a = 2.0 * np.pi * (loc.dt.dayofyear.to_numpy(float) - 1.0) / n_days
+            a = 2.0 * np.pi * (loc.dt.day_of_year.to_numpy(float) - 1.0) / n_days
             return np.column_stack([np.sin(a), np.cos(a)])
-        dow = loc.dt.dayofweek.to_numpy(int)  # Monday = 0
+        dow = loc.dt.day_of_week.to_numpy(int)  # Monday = 0
         cols = [(dow >= 5).astype(float)]
         if self.weekday_onehot:
             cols += [(dow == k).astype(float) for k in range(7)]
@@ -551,7 +551,7 @@ def _wind_columns(reports: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
 
 def _one_hot(values, categories) -> np.ndarray:
     """(n, len(categories)) 0/1; a value not among ``categories`` (or missing) is all zeros."""
-    codes = pd.Categorical(np.asarray(values, dtype=object), categories=list(categories)).codes
+    codes = pd.Index(list(categories), dtype=object).get_indexer(pd.Index(np.asarray(values, dtype=object)))
     out = np.zeros((len(codes), len(categories)))
     hit = codes >= 0
     out[np.flatnonzero(hit), codes[hit]] = 1.0

@@ -236,7 +236,7 @@ def local_days(start, days: int, tz: str) -> pd.DatetimeIndex:
 def _draw_starts(n: int, dates: pd.DatetimeIndex, tz: str, schedule: DailySchedule,
                  rng: np.random.Generator) -> pd.DatetimeIndex:
     """Start instants: a local calendar day (weekends weighted), then U[07:00, 20:00) local time."""
-    w = np.where(dates.dayofweek >= 5, schedule.weekend_weight, 1.0)
+    w = np.where(dates.day_of_week >= 5, schedule.weekend_weight, 1.0)
     day = rng.choice(len(dates), size=n, p=w / w.sum())
     hour = rng.uniform(BANDS[0][1], BANDS[-1][2], size=n)
     naive = pd.DatetimeIndex(dates[day] + pd.to_timedelta(hour, unit="h"))
@@ -272,7 +272,7 @@ def schedule_flights(airport: Airport, n_ops: int, n_random: int, rng: np.random
     starts = _draw_starts(n_ops + n_random, local_days(t0, days, airport.timezone), airport.timezone, schedule, rng)
     loc = starts.tz_convert(airport.timezone)
     band = time_band(loc.hour + loc.minute / 60.0)
-    day_type = np.where(loc.dayofweek >= 5, "weekend", "weekday").astype(object)
+    day_type = np.where(loc.day_of_week >= 5, "weekend", "weekday").astype(object)
     kinds, seqs = [], []
     for k in range(n_ops):
         w = schedule.kind_weights[(day_type[k], band[k])]

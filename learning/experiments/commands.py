@@ -5,8 +5,10 @@ entry point (``pyproject.toml``). Each command function takes the parsed argumen
 its one-line summary, or raises :class:`hier_intent.cli.CLIError` (or ``ValueError``) with a
 one-line reason for bad input (exit status 2).
 
-* ``simulate --airport NAME --ops N --random N --seed S --out DIR``: airport operations and
-  random flights with ADS-B reports (:func:`hier_intent.simulator.core.simulate_dataset`).
+* ``simulate --airport NAME --ops N --random N --seed S --out DIR [--traffic thesis|windy|daily]
+  [--start UTC_ISO] [--days N]``: airport operations and random flights with ADS-B reports
+  (:func:`hier_intent.simulator.core.simulate_dataset`; ``daily``:
+  :func:`hier_intent.simulator.daily.simulate_daily`).
 * ``plot --data PATH --out FILE.png``: ground track and altitude profile of chosen flights.
 * ``learn --data PATH --airport NAME --out MODEL.json [--method em|pyro-map|pyro-vi]``: a
   navigation model (:class:`hier_intent.learning.navigation_learner.NavigationModelLearner`).
@@ -43,7 +45,6 @@ def _cmd_simulate(args) -> str:
     from hier_intent.airports import load_airport
     from hier_intent.io import write_dataset
     from hier_intent.model import ADSBErrorModel
-    from hier_intent.simulator.core import simulate_dataset
 
     if args.ops < 0 or args.random < 0:
         raise CLIError("--ops and --random must be non-negative")
@@ -59,8 +60,7 @@ def _cmd_simulate(args) -> str:
     model = ADSBErrorModel(nacp=args.nacp, nacv=args.nacv, has_velocity=not args.position_only)
     rng = np.random.default_rng(args.seed)
     t0 = time.perf_counter()
-    ds = simulate_dataset(airport, args.ops, args.random, rng, error_model=model,
-                          progress=not args.quiet, traffic=args.traffic)
+    ds = _simulated(args, airport, rng, model)
     ds.meta["seed"] = args.seed
     ds.meta["command"] = " ".join(sys.argv)
     with atomic_directory(out) as tmp:  # --overwrite: the earlier data set is replaced whole
@@ -70,6 +70,29 @@ def _cmd_simulate(args) -> str:
     return (f"simulated {n_fl} flights ({args.ops} airport operations, {args.random} random) at "
             f"{args.airport}: {len(ds.reports):,} reports, "
             f"{len(ds.reports) / 3600.0:.1f} flight-hours, in {dt:.1f} s → {out}/")
+
+
+def _simulated(args, airport, rng, model):
+    """The data set of ``simulate``: ``daily`` traffic, or a named traffic (with ``--start``: UTC
+    timestamps spread over ``--days``; without, ``t`` in seconds as before)."""
+    from hier_intent.simulator.core import simulate_dataset
+    from hier_intent.simulator.daily import DEFAULT_DAYS, DEFAULT_START, simulate_daily, spread_start_times
+
+    days = DEFAULT_DAYS if args.days is None else args.days
+    if days < 1:
+        raise CLIError(f"--days must be >= 1, got {days}")
+    if args.start is not None:
+        import pandas as pd
+        try:
+            pd.Timestamp(args.start)
+        except ValueError:
+            raise CLIError(f"--start must be a UTC ISO 8601 time such as 2026-06-01T00:00Z, got {args.start!r}") from None
+    if args.traffic == "daily":
+        return simulate_daily(airport, args.ops, args.random, rng, start=args.start or DEFAULT_START, days=days,
+                              error_model=model, progress=not args.quiet)
+    ds = simulate_dataset(airport, args.ops, args.random, rng, error_model=model,
+                          progress=not args.quiet, traffic=args.traffic)
+    return ds if args.start is None else spread_start_times(ds, args.start, days, rng)
 
 
 def report_validation(reports, source, *, strict: bool = False) -> None:
@@ -285,9 +308,14 @@ def register(subparsers) -> None:
     s.add_argument("--nacp", type=int, default=9, help="ADS-B NACp (default 9: 30 m)")
     s.add_argument("--nacv", type=int, default=2, help="ADS-B NACv (default 2: 3 m/s)")
     s.add_argument("--position-only", action="store_true", help="reports without velocity")
-    s.add_argument("--traffic", default="thesis", choices=("thesis", "windy"),
-                   help="thesis (default: appendix A as written — runway 09, no wind, constant look-ahead) or "
-                        "windy (the earlier default: Weibull wind, two landing directions)")
+    s.add_argument("--traffic", default="thesis", choices=("thesis", "windy", "daily"),
+                   help="thesis (default: appendix A as written — runway 09, no wind, constant look-ahead), "
+                        "windy (the earlier default: Weibull wind, two landing directions) or daily (several days "
+                        "with UTC timestamps, an operation mix by local time and day of week, hourly wind)")
+    s.add_argument("--start", default=None,
+                   help="UTC ISO 8601 start (e.g. 2026-06-01T00:00Z): t becomes UTC timestamps, flight starts "
+                        "spread over --days (daily: default 2026-06-01T00:00Z; others: without it t stays seconds)")
+    s.add_argument("--days", type=int, default=None, help="number of days from --start (default 7)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("--overwrite", action="store_true", help="replace an existing data set as a whole (default: refuse)")
     s.set_defaults(func=_cmd_simulate)
