@@ -33,6 +33,14 @@ states appended to a partial path (P ≥ p_min, or above the bound in alg. 6).
 
 Only Python loops over the path depth run (≤ ``max_depth``); each level is vectorised over the
 partial paths of all aircraft.
+
+Context (issue #16): every search takes ``log_w`` (N, S), the per-aircraft destination
+log-weights w(x) of a context prior (:meth:`hier_intent.priors.ContextPrior.state_log_weights`).
+Aircraft i then searches the tilted chain P_x[s, j] = π_sj e^{w_ij} / Σ_k π_sk e^{w_ik}
+(:func:`hier_intent.priors.tilt_rows` on the rows a level needs, the matching columns for alg. 6's
+predecessors, per-aircraft goal bounds and continuation successors), still one array operation
+per level for all aircraft: the result of an aircraft is that of a model whose P is its P_x,
+whichever aircraft share the batch. ``log_w=None`` is the context-free search, unchanged.
 """
 
 from __future__ import annotations
@@ -42,12 +50,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from hier_intent.model import NavigationIntent
+from hier_intent.priors import tilt_rows
 
 from .matching import ModelArrays
 
 __all__ = ["SearchParams", "PathSet", "StopReason", "uninformed_search", "informed_search", "search_paths",
            "concat_path_sets", "empty_path_set", "goal_reach_probability", "goal_best_probability",
-           "best_path_products", "continue_paths", "continuation_successors", "continuation_costs"]
+           "best_path_products", "continue_paths", "continuation_successors", "continuation_costs",
+           "ChainTilt"]
 
 
 class StopReason:
@@ -59,6 +69,70 @@ class StopReason:
     DEPTH = 3  #: ``max_depth`` states (guard against zero-length cycles)
     GOAL = 4  #: informed search: the path ends at the goal
     NAMES = ("terminal", "probability", "time", "depth", "goal")
+
+
+class ChainTilt:
+    """The tilted chains P_x of N aircraft (module docstring, "Context"), evaluated on demand.
+
+    Parameters
+    ----------
+    P : (S, S)
+        Context-free transitions.
+    log_w : (N, S)
+        w(x) per aircraft (finite).
+
+    Attributes
+    ----------
+    log_w : (N, S)
+    ew : (N, S)
+        e^{w − max w} per aircraft (the shift of :func:`hier_intent.priors.tilt_rows`).
+    Z : (N, S)
+        Row normalisers Z[i, s] = Σ_k π_sk ew[i, k].
+    """
+
+    #: Entries of one chunk of dense per-aircraft (n, S, S) arrays (memory bound of :meth:`dense`).
+    CHUNK = 1 << 22
+
+    def __init__(self, P, log_w):
+        self.P = np.asarray(P, float)
+        S = self.P.shape[0]
+        w = np.asarray(log_w, float)
+        if w.ndim != 2 or w.shape[1] != S:
+            raise ValueError(f"log_w must have shape (N, {S}); got {w.shape}")
+        if not np.isfinite(w).all():
+            raise ValueError("log_w must be finite")
+        self.log_w = w
+        self.ew = np.exp(w - w.max(axis=1, keepdims=True))
+        self.Z = self.ew @ self.P.T
+
+    def rows(self, states, air) -> np.ndarray:
+        """(k, S) P_x[s, :] of aircraft ``air`` in state ``states`` (:func:`hier_intent.priors.tilt_rows`)."""
+        return tilt_rows(self.P, states, self.log_w[air])
+
+    def columns(self, states, air) -> np.ndarray:
+        """(k, S) P_x[:, s] of aircraft ``air`` (row r: p_x(next = states[r] | now = j) over j)."""
+        Z = self.Z[air]
+        num = self.P[:, states].T * self.ew[air, states][:, None]
+        return np.divide(num, Z, out=np.zeros_like(num), where=Z > 0)
+
+    def dense(self, air) -> np.ndarray:
+        """(k, S, S) P_x of the aircraft ``air`` (for the goal bounds; callers chunk by :attr:`CHUNK`)."""
+        Z = self.Z[air][:, :, None]
+        num = self.P[None, :, :] * self.ew[air][:, None, :]
+        return np.divide(num, Z, out=np.zeros_like(num), where=Z > 0)
+
+    def chunks(self, air):
+        """``air`` split so that each chunk's (k, S, S) array holds at most :attr:`CHUNK` entries."""
+        S = self.P.shape[0]
+        step = max(1, self.CHUNK // max(S * S, 1))
+        return [air[i:i + step] for i in range(0, len(air), step)]
+
+
+def _chain_tilt(ma: ModelArrays, log_w):
+    """:class:`ChainTilt` of ``log_w`` (None: None; a ChainTilt passes through)."""
+    if log_w is None or isinstance(log_w, ChainTilt):
+        return log_w
+    return ChainTilt(ma.P, log_w)
 
 
 @dataclass(frozen=True)
@@ -255,7 +329,7 @@ def _backtrack(levels_state, levels_parent, level, rows, reverse: bool):
     return out
 
 
-def _extensions(ma: ModelArrays, s, prob, g, p_min: float):
+def _extensions(ma: ModelArrays, s, prob, g, p_min: float, tilt: ChainTilt | None = None, a=None):
     """One-step extensions of the partial paths ``g`` (alg. 5, eq. 5.31): P(n) π_sj ≥ p_min.
 
     Returns
@@ -270,7 +344,7 @@ def _extensions(ma: ModelArrays, s, prob, g, p_min: float):
     if not len(g):
         e = np.zeros(0, np.int64)
         return has_child, np.zeros((0, ma.P.shape[0])), e, e
-    Pg = ma.P[s[g]]
+    Pg = ma.P[s[g]] if tilt is None else tilt.rows(s[g], a[g])
     cand = prob[g, None] * Pg
     keep = (Pg > 0) & (cand >= p_min)
     r, j = np.nonzero(keep)
@@ -279,7 +353,7 @@ def _extensions(ma: ModelArrays, s, prob, g, p_min: float):
 
 
 def uninformed_search(ma: ModelArrays, p_next, position, speed, params: SearchParams,
-                      active=None) -> PathSet:
+                      active=None, log_w=None) -> PathSet:
     """Alg. 5 for N aircraft.
 
     Parameters
@@ -294,6 +368,8 @@ def uninformed_search(ma: ModelArrays, p_next, position, speed, params: SearchPa
     params : SearchParams
     active : (N,) bool, optional
         Aircraft to search (default all).
+    log_w : (N, S) or ChainTilt, optional
+        Context tilt of each aircraft's chain (module docstring, "Context"; default none).
 
     Returns
     -------
@@ -301,6 +377,7 @@ def uninformed_search(ma: ModelArrays, p_next, position, speed, params: SearchPa
     """
     p_next = np.asarray(p_next, float)
     N, S = p_next.shape
+    tilt = _chain_tilt(ma, log_w)
     pos = np.asarray(position, float)
     V = np.asarray(speed, float)
     act = np.ones(N, bool) if active is None else np.asarray(active, bool)
@@ -323,7 +400,7 @@ def uninformed_search(ma: ModelArrays, p_next, position, speed, params: SearchPa
         deep = np.full(len(s), level + 1 >= max_depth)
         grow = ~(term | late | deep)
         g = np.flatnonzero(grow)
-        has_child, cand, r, j = _extensions(ma, s, prob, g, p_min)
+        has_child, cand, r, j = _extensions(ma, s, prob, g, p_min, tilt, a)
         parent = g[r]
         n_tested += np.bincount(a[g], weights=ma.reach[s[g]].sum(axis=1), minlength=N).astype(np.int64)
         if not has_child.all():
@@ -347,7 +424,7 @@ def uninformed_search(ma: ModelArrays, p_next, position, speed, params: SearchPa
     return _assemble(N, paths, n_tested, n_added, np.zeros(N, bool), np.full(N, -1, np.int64))
 
 
-def goal_reach_probability(ma: ModelArrays, goals, max_depth: int = 64) -> np.ndarray:
+def goal_reach_probability(ma: ModelArrays, goals, max_depth: int = 64, log_w=None) -> np.ndarray:
     """Probability of reaching each goal along the paths alg. 6 can return.
 
     h_g(s) = Σ over the paths n = (s, …, g) of at most ``max_depth`` states, no two consecutive
@@ -360,6 +437,9 @@ def goal_reach_probability(ma: ModelArrays, goals, max_depth: int = 64) -> np.nd
     goals : (G,) int
         Goal state indices.
     max_depth : int
+    log_w : (G, S) or ChainTilt, optional
+        Row g of the result is then that of the chain tilted by ``log_w[g]`` (one row per
+        (aircraft, goal) pair; module docstring, "Context").
 
     Returns
     -------
@@ -372,8 +452,12 @@ def goal_reach_probability(ma: ModelArrays, goals, max_depth: int = 64) -> np.nd
     e = np.zeros((goals.shape[0], S))
     e[np.arange(goals.shape[0]), goals] = 1.0
     h = e.copy()
+    tilt = _chain_tilt(ma, log_w)
     for _ in range(int(max_depth) - 1):
-        h_new = e + (h @ Pn.T) * (1.0 - e)  # h(s) = Σ_j π_sj h(j) for s ≠ g
+        if tilt is None:
+            h_new = e + (h @ Pn.T) * (1.0 - e)  # h(s) = Σ_j π_sj h(j) for s ≠ g
+        else:  # Σ_j π_sj e^{w_j} h(j) / Z_s, per row
+            h_new = e + np.divide((h * tilt.ew) @ Pn.T, tilt.Z, out=np.zeros_like(h), where=tilt.Z > 0) * (1.0 - e)
         if np.allclose(h_new, h, rtol=1e-13, atol=0.0):
             h = h_new
             break
@@ -381,12 +465,14 @@ def goal_reach_probability(ma: ModelArrays, goals, max_depth: int = 64) -> np.nd
     return h
 
 
-def goal_best_probability(ma: ModelArrays, goals, max_depth: int = 64) -> np.ndarray:
+def goal_best_probability(ma: ModelArrays, goals, max_depth: int = 64, log_w=None) -> np.ndarray:
     """Largest Π π of a path to each goal (the max-product counterpart of :func:`goal_reach_probability`).
 
     b_g(s) = max over the paths n = (s, …, g) of at most ``max_depth`` states (no two consecutive
     states equal, g only at the end) of Π π; b_g(g) = 1. Max-product iteration
     b⁽ᵐ⁾(s) = max(e_g(s), [s ≠ g] max_{j ≠ s} π_sj b⁽ᵐ⁻¹⁾(j)).
+
+    ``log_w`` (G, S): row g for the chain tilted by ``log_w[g]``, as in :func:`goal_reach_probability`.
 
     Returns
     -------
@@ -395,39 +481,66 @@ def goal_best_probability(ma: ModelArrays, goals, max_depth: int = 64) -> np.nda
     """
     goals = np.atleast_1d(np.asarray(goals, np.int64))
     S = ma.P.shape[0]
-    Pn = ma.P * ~np.eye(S, dtype=bool)
+    tilt = _chain_tilt(ma, log_w)
+    if tilt is None:
+        return _best_to_goal(ma.P * ~np.eye(S, dtype=bool), goals, max_depth)
+    out = np.empty((goals.shape[0], S))
+    for rows in tilt.chunks(np.arange(goals.shape[0])):
+        out[rows] = _best_to_goal(tilt.dense(rows) * ~np.eye(S, dtype=bool), goals[rows], max_depth)
+    return out
+
+
+def _best_to_goal(Pn, goals, max_depth: int) -> np.ndarray:
+    """Max-product iteration of :func:`goal_best_probability`: ``Pn`` (S, S) shared or (G, S, S) per goal row."""
+    S = Pn.shape[-1]
     e = np.zeros((goals.shape[0], S))
     e[np.arange(goals.shape[0]), goals] = 1.0
     b = e.copy()
+    Pn3 = Pn[None, :, :] if Pn.ndim == 2 else Pn
     for _ in range(int(max_depth) - 1):
-        b_new = np.maximum(e, (Pn[None, :, :] * b[:, None, :]).max(axis=2) * (1.0 - e))
+        b_new = np.maximum(e, (Pn3 * b[:, None, :]).max(axis=2) * (1.0 - e))
         if np.array_equal(b_new, b):
             break
         b = b_new
     return b
 
 
-def best_path_products(ma: ModelArrays) -> np.ndarray:
+def best_path_products(ma: ModelArrays, log_w=None) -> np.ndarray:
     """M[s, j] = the largest Π π over the paths s → … → j (M[j, j] = 1; max-product closure,
     Floyd–Warshall; no length limit, so an upper bound for every length-limited path).
 
+    ``log_w`` (N, S) or ChainTilt: one closure per aircraft, of its tilted chain (module
+    docstring, "Context").
+
     Returns
     -------
-    (S, S)
+    (S, S), or (N, S, S) with ``log_w``
     """
     S = ma.P.shape[0]
-    M = ma.P * ~np.eye(S, dtype=bool)
-    np.fill_diagonal(M, 1.0)
+    tilt = _chain_tilt(ma, log_w)
+    if tilt is None:
+        return _max_product_closure(ma.P * ~np.eye(S, dtype=bool))
+    out = np.empty((tilt.log_w.shape[0], S, S))
+    for rows in tilt.chunks(np.arange(tilt.log_w.shape[0])):
+        out[rows] = _max_product_closure(tilt.dense(rows) * ~np.eye(S, dtype=bool))
+    return out
+
+
+def _max_product_closure(M) -> np.ndarray:
+    """Floyd–Warshall max-product closure of (S, S) or stacked (n, S, S) one-step products (diagonal set to 1)."""
+    M = np.array(M, float)
+    S = M.shape[-1]
+    M[..., np.arange(S), np.arange(S)] = 1.0
     for k in range(S):
-        M = np.maximum(M, M[:, k, None] * M[None, k, :])
+        M = np.maximum(M, M[..., :, k, None] * M[..., None, k, :])
     return M
 
 
-def _informed_once(ma, p_eff, pos, V, goal, p_min, t_max, max_depth, act, ub=None):
+def _informed_once(ma, p_eff, pos, V, goal, p_min, t_max, max_depth, act, ub=None, tilt=None):
     """One backward pass of alg. 6 (see :func:`informed_search`); returns (paths, n_tested, n_added).
 
     ``ub`` (N, S): ub[i, j] ≥ the largest p(s_1) Π π of a prefix s_1 … j (default max_s p(s)) — a
-    predecessor j is kept while ub[j] · π q ≥ p_min."""
+    predecessor j is kept while ub[j] · π q ≥ p_min. ``tilt`` (ChainTilt): each aircraft's tilted π."""
     N, S = p_eff.shape
     p1max = p_eff.max(axis=1) if S else np.zeros(N)
     if ub is None:
@@ -457,7 +570,8 @@ def _informed_once(ma, p_eff, pos, V, goal, p_min, t_max, max_depth, act, ub=Non
         g = np.flatnonzero(grow)
         if not len(g):
             break
-        pred = PT[s[g]] * not_self[s[g]]  # π_{j s}, j ≠ s
+        col = PT[s[g]] if tilt is None else tilt.columns(s[g], a[g])
+        pred = col * not_self[s[g]]  # π_{j s}, j ≠ s
         pred = pred * (np.arange(S)[None, :] != goal[a[g], None])  # the goal only at the end
         cand = q[g, None] * pred
         n_tested += np.bincount(a[g], weights=(pred > 0).sum(axis=1), minlength=N).astype(np.int64)
@@ -478,7 +592,7 @@ def _informed_once(ma, p_eff, pos, V, goal, p_min, t_max, max_depth, act, ub=Non
 
 
 def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: SearchParams,
-                    active=None) -> PathSet:
+                    active=None, log_w=None) -> PathSet:
     """Alg. 6 (known goal) for N aircraft; aircraft without a goal (−1) get no paths.
 
     With ``params.condition_on_goal`` the probabilities are those given the goal,
@@ -503,6 +617,9 @@ def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: Sear
         ``informed_p_min``, ``informed_t_max``, ``max_depth``, ``condition_on_goal`` and
         ``informed_retry`` are used.
     active : (N,) bool, optional
+    log_w : (N, S) or ChainTilt, optional
+        Context tilt of each aircraft's chain (module docstring, "Context"): the predecessors,
+        the goal-reach normaliser Z and the bounds are those of the aircraft's P_x.
 
     Returns
     -------
@@ -521,7 +638,8 @@ def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: Sear
     if np.any(act & ~(V > 0)):
         raise ValueError("the path search needs a positive speed for every searched aircraft")
     p_min, t_max, max_depth = float(params.informed_p_min), float(params.informed_t_max), int(params.max_depth)
-    p_eff, best, ub = _goal_bounds(ma, p_next, goal, act, params.condition_on_goal, max_depth)
+    tilt = _chain_tilt(ma, log_w)
+    p_eff, best, ub = _goal_bounds(ma, p_next, goal, act, params.condition_on_goal, max_depth, tilt)
     # p_min ladder; a level above the best path probability (time ignored) cannot return a path, so it
     # is not searched (the result is that of the plain ladder, only cheaper)
     levels = [p_min] + [p_min * float(f) for f in params.informed_retry]
@@ -531,7 +649,7 @@ def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: Sear
         run = act & ~found & (best >= lv * (1.0 - 1e-12)) & (best > 0)
         if not run.any():
             continue
-        more, t2, a2 = _informed_once(ma, p_eff, pos, V, goal, lv, t_max, max_depth, run, ub)
+        more, t2, a2 = _informed_once(ma, p_eff, pos, V, goal, lv, t_max, max_depth, run, ub, tilt)
         paths += more
         n_tested += t2
         n_added += a2
@@ -545,7 +663,7 @@ def informed_search(ma: ModelArrays, p_next, position, speed, goal, params: Sear
     return ps
 
 
-def _goal_bounds(ma: ModelArrays, p_next, goal, act, condition_on_goal: bool, max_depth: int):
+def _goal_bounds(ma: ModelArrays, p_next, goal, act, condition_on_goal: bool, max_depth: int, tilt=None):
     """The probabilities and bounds of :func:`informed_search`.
 
     Returns
@@ -556,7 +674,11 @@ def _goal_bounds(ma: ModelArrays, p_next, goal, act, condition_on_goal: bool, ma
         The best path probability max_s p_eff(s) b_g(s) (:func:`goal_best_probability`; 0 inactive).
     ub : (N, S)
         Bound of the growth test, ub[i, j] = max_s p_eff(s) M[s, j] (:func:`best_path_products`).
+
+    With ``tilt`` (ChainTilt) h, b and M are those of each active aircraft's tilted chain.
     """
+    if tilt is not None:
+        return _tilted_goal_bounds(ma, p_next, goal, act, condition_on_goal, max_depth, tilt)
     N = p_next.shape[0]
     p_eff = p_next
     best = np.zeros(N)
@@ -573,6 +695,28 @@ def _goal_bounds(ma: ModelArrays, p_next, goal, act, condition_on_goal: bool, ma
     ub = np.zeros_like(p_eff)
     if act.any():
         ub[act] = (p_eff[act][:, :, None] * M[None, :, :]).max(axis=1)
+    return p_eff, best, ub
+
+
+def _tilted_goal_bounds(ma: ModelArrays, p_next, goal, act, condition_on_goal: bool, max_depth: int,
+                        tilt: ChainTilt):
+    """:func:`_goal_bounds` with one tilted chain per active aircraft (vectorised over them)."""
+    N = p_next.shape[0]
+    p_eff = p_next
+    best = np.zeros(N)
+    ub = np.zeros_like(p_next)
+    a = np.flatnonzero(act)
+    if not len(a):
+        return p_eff, best, ub
+    w = tilt.log_w[a]
+    if condition_on_goal:
+        h = goal_reach_probability(ma, goal[a], max_depth, w)
+        Z = np.zeros(N)
+        Z[a] = np.einsum("ij,ij->i", p_next[a], h)
+        p_eff = np.divide(p_next, Z[:, None], out=np.zeros_like(p_next), where=Z[:, None] > 0)
+    best[a] = (p_eff[a] * goal_best_probability(ma, goal[a], max_depth, w)).max(axis=1)
+    M = best_path_products(ma, w)
+    ub[a] = (p_eff[a][:, :, None] * M).max(axis=1)
     return p_eff, best, ub
 
 
@@ -616,7 +760,8 @@ def continuation_costs(ma: ModelArrays, rule: str = "expected") -> np.ndarray:
 
 
 def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_depth: int = 64,
-                   rule: str = "expected", stop_at_goal: bool = True, revisit: bool = True) -> PathSet:
+                   rule: str = "expected", stop_at_goal: bool = True, revisit: bool = True,
+                   log_w=None) -> PathSet:
     """Continue each path along the navigation chain to t_max.
 
     From the last state s of a path, append j* (:func:`continuation_successors`, ``rule``) while
@@ -641,6 +786,9 @@ def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_dep
         :class:`SearchParams` ``stop_at_goal``.
     revisit : bool
         :class:`SearchParams` ``continuation_revisit``.
+    log_w : (N, S) or ChainTilt, optional
+        Context tilt (module docstring, "Context"): the successor rule and the absorbing test use
+        the row of P_x of the path's aircraft.
 
     Returns
     -------
@@ -650,6 +798,9 @@ def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_dep
     n = len(paths)
     if n == 0:
         return paths
+    if log_w is not None:
+        return _continue_tilted(ma, paths, speed, t_max, max_depth, rule, stop_at_goal, revisit,
+                                _chain_tilt(ma, log_w))
     S = ma.P.shape[0]
     Pn = ma.P * ~np.eye(S, dtype=bool)
     succ = continuation_successors(ma, rule)
@@ -684,6 +835,67 @@ def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_dep
         last[live] = nxt
         length[live] += 1
         live = live[~absorbing[nxt] & (dist[live] < t_max * V[live]) & (length[live] < max_depth)]
+    states = _appended_states(paths, length, extra)
+    return PathSet(paths.aircraft, states, length, paths.probability, paths.first_probability, dist, paths.stop,
+                   paths.offsets, paths.n_tested, paths.n_added, paths.informed, paths.goal, paths.n_searched.copy())
+
+
+def _tilted_successor(ma: ModelArrays, D2, rule: str, tilt: ChainTilt, last, air, visited=None):
+    """Per path: is ``last`` absorbing under its aircraft's P_x, and the rule's successor
+    (:func:`continuation_costs` on the tilted row; among the unvisited states when ``visited``
+    (k, S) is given, −1 where none is left)."""
+    k = len(last)
+    Px = tilt.rows(last, air)
+    stay = Px[np.arange(k), last]
+    Px[np.arange(k), last] = 0.0  # π_sj, j ≠ s
+    p_succ = Px.max(axis=1, initial=0.0)
+    absorbing = (stay >= p_succ) | (p_succ <= 0)
+    cost = np.where(Px > 0, -Px if rule == "most_likely" else Px @ D2, np.inf)
+    if visited is not None:
+        cost = np.where(visited, np.inf, cost)
+    fin = np.isfinite(cost).any(axis=1)
+    nxt = np.where(fin, np.argmin(cost, axis=1), np.where(visited is None, np.argmax(Px, axis=1), -1))
+    return absorbing, nxt
+
+
+def _continue_tilted(ma: ModelArrays, paths: PathSet, speed, t_max, max_depth, rule, stop_at_goal, revisit,
+                     tilt: ChainTilt) -> PathSet:
+    """:func:`continue_paths` with each path's aircraft's tilted chain (the same steps, row by row)."""
+    if rule not in ("expected", "most_likely"):
+        raise ValueError(f"continuation rule must be 'expected' or 'most_likely', got {rule!r}")
+    n, S = len(paths), ma.P.shape[0]
+    D2 = np.sum((ma.means[:, None, :] - ma.means[None, :, :]) ** 2, axis=-1) if rule == "expected" else None
+    air = paths.aircraft
+    V = np.asarray(speed, float)[air]
+    length = paths.length.copy()
+    last = paths.last_state()
+    dist = paths.distance_m.copy()
+    visited = None
+    if not revisit:
+        visited = np.zeros((n, S), bool)
+        for c in range(paths.states.shape[1]):
+            ok = paths.states[:, c] >= 0
+            visited[np.flatnonzero(ok), paths.states[ok, c]] = True
+    absorbing, _ = _tilted_successor(ma, D2, rule, tilt, last, air)
+    go = ~absorbing & (dist < t_max * V) & (length < max_depth)
+    if stop_at_goal:
+        go &= ~(paths.informed[air] & (last == paths.goal[air]))
+    live = np.flatnonzero(go)
+    extra = []
+    while len(live):
+        _, nxt = _tilted_successor(ma, D2, rule, tilt, last[live], air[live],
+                                   None if visited is None else visited[live])
+        live, nxt = live[nxt >= 0], nxt[nxt >= 0]
+        if not len(live):
+            break
+        if visited is not None:
+            visited[live, nxt] = True
+        dist[live] += ma.step[last[live], nxt]
+        extra.append((live, nxt))
+        last[live] = nxt
+        length[live] += 1
+        ab_next, _ = _tilted_successor(ma, D2, rule, tilt, nxt, air[live])
+        live = live[~ab_next & (dist[live] < t_max * V[live]) & (length[live] < max_depth)]
     states = _appended_states(paths, length, extra)
     return PathSet(paths.aircraft, states, length, paths.probability, paths.first_probability, dist, paths.stop,
                    paths.offsets, paths.n_tested, paths.n_added, paths.informed, paths.goal, paths.n_searched.copy())
@@ -727,7 +939,7 @@ def concat_path_sets(a: PathSet, b: PathSet) -> PathSet:
 
 
 def search_paths(ma: ModelArrays, p_next, position, speed, params: SearchParams, active=None,
-                 goal=None) -> PathSet:
+                 goal=None, log_w=None) -> PathSet:
     """Informed search where a goal is known, uninformed elsewhere and as the fallback.
 
     Parameters
@@ -736,6 +948,9 @@ def search_paths(ma: ModelArrays, p_next, position, speed, params: SearchParams,
         As :func:`uninformed_search`.
     goal : (N,) int, optional
         Goal state per aircraft, −1 for none (default none).
+    log_w : (N, S), optional
+        Context tilt of each aircraft's chain (module docstring, "Context"), used by both
+        searches and the continuation; default none (the context-free search).
 
     Returns
     -------
@@ -745,30 +960,31 @@ def search_paths(ma: ModelArrays, p_next, position, speed, params: SearchParams,
         ``goal`` keeps the requested goal). With ``params.continue_chain`` every path is then
         continued along the chain (:func:`continue_paths`) to t_max.
     """
-    out = _search(ma, p_next, position, speed, params, active, goal)
+    tilt = _chain_tilt(ma, log_w)
+    out = _search(ma, p_next, position, speed, params, active, goal, tilt)
     if params.continue_chain:
         out = continue_paths(ma, out, speed, params.t_max, params.max_depth, params.continuation,
-                             stop_at_goal=params.stop_at_goal, revisit=params.continuation_revisit)
+                             stop_at_goal=params.stop_at_goal, revisit=params.continuation_revisit, log_w=tilt)
     return out
 
 
-def _search(ma, p_next, position, speed, params, active, goal):
+def _search(ma, p_next, position, speed, params, active, goal, tilt=None):
     p_next = np.asarray(p_next, float)
     N = p_next.shape[0]
     act = np.ones(N, bool) if active is None else np.asarray(active, bool)
     if goal is None:
-        return uninformed_search(ma, p_next, position, speed, params, act)
+        return uninformed_search(ma, p_next, position, speed, params, act, tilt)
     goal = np.asarray(goal, np.int64)
     has_goal = act & (goal >= 0)
     if not has_goal.any():
-        return uninformed_search(ma, p_next, position, speed, params, act)
-    inf = informed_search(ma, p_next, position, speed, goal, params, has_goal)
+        return uninformed_search(ma, p_next, position, speed, params, act, tilt)
+    inf = informed_search(ma, p_next, position, speed, goal, params, has_goal, tilt)
     found = inf.n_paths > 0
     inf.informed = has_goal & found
     rest = act & ~(has_goal & found)
     if not rest.any():
         return inf
-    uni = uninformed_search(ma, p_next, position, speed, params, rest)
+    uni = uninformed_search(ma, p_next, position, speed, params, rest, tilt)
     out = concat_path_sets(inf, uni)
     out.informed = has_goal & found
     out.goal = np.where(has_goal, goal, -1)
