@@ -489,8 +489,9 @@ class PerCategoryPrior(ContextPrior):
 #: A wind below this speed (m/s) is calm and the runway rule gives no tilt: a METAR reports
 #: calm (``00000KT``) below 1 kt.
 CALM_WIND_MPS = 1.0 * KT
-#: Default wind columns of the runway rule (m/s; the vector the air moves *toward*).
-WIND_FEATURES = ("wind_east_mps", "wind_north_mps")
+#: Default wind columns of the runway rule (m/s; the vector the air moves *toward*): the ``wind``
+#: group of :class:`hier_intent.context.ContextEncoder`.
+WIND_FEATURES = ("wind_east_ms", "wind_north_ms")
 
 
 @register_prior

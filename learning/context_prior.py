@@ -280,7 +280,7 @@ class LogLinearPriorLearner(_TiltLearner):
         self.rng = rng
         self.num_threads = num_threads
 
-    def fit(self, X, src, dst, transitions, feature_names=None, goals=None, behavior=None):
+    def fit(self, X, src, dst, transitions, feature_names=None, goals=None, behavior=None, n_goals=None):
         """Fit the tilts.
 
         Parameters
@@ -297,6 +297,9 @@ class LogLinearPriorLearner(_TiltLearner):
             Fit the goal tilt V from (context, goal reached) pairs; goal_prob the context-free P(g).
         behavior : tuple (Xb (N, F), complying (N,) bool, p_complying float), optional
             Fit the behaviour tilt a.
+        n_goals : int, optional
+            G of the prior when ``goals`` is not given (zero goal weights; default 0), e.g. the
+            model's ``len(goal_states)``.
 
         Returns
         -------
@@ -304,6 +307,8 @@ class LogLinearPriorLearner(_TiltLearner):
         """
         S = transitions.shape[0]
         X, src, dst = _check_examples(X, src, dst, S, "LogLinearPriorLearner.fit")
+        if goals is not None and n_goals is not None and int(n_goals) != len(goals[2]):
+            raise ValueError(f"LogLinearPriorLearner.fit: n_goals={n_goals} but goals has {len(goals[2])}")
         names = [f"x{k}" for k in range(X.shape[1])] if feature_names is None else list(feature_names)
         if len(names) != X.shape[1]:
             raise ValueError(f"LogLinearPriorLearner.fit: {len(names)} feature names for {X.shape[1]} columns")
@@ -319,7 +324,7 @@ class LogLinearPriorLearner(_TiltLearner):
         self.n_iter_, self.loss_history_, self.fit_seconds_ = fit["n_iter"], fit["loss_history"], fit["seconds"]
         self.tau_ = fit["tau"]
         Z_of = lambda A: (np.asarray(A, float).reshape(-1, X.shape[1]) - mu) / s  # noqa: E731
-        G = 0 if goals is None else len(goals[2])
+        G = int(n_goals or 0) if goals is None else len(goals[2])
         self.V_, V_sd = np.zeros((G, X.shape[1])), None
         if goals is not None:
             self.V_, V_sd = self._fit_goals(goals, Z_of, self.group, seed + 1)
@@ -366,7 +371,7 @@ class PerCategoryPriorLearner(_TiltLearner):
         self.rng = rng
         self.num_threads = num_threads
 
-    def fit(self, X, src, dst, transitions, feature_names=("category",), goals=None, behavior=None):
+    def fit(self, X, src, dst, transitions, feature_names=("category",), goals=None, behavior=None, n_goals=None):
         """Fit the table from the category of each training transition.
 
         Parameters
@@ -378,6 +383,8 @@ class PerCategoryPriorLearner(_TiltLearner):
             One name (a code column) or C names (the one-hot group's columns).
         goals, behavior : tuple, optional
             As :meth:`LogLinearPriorLearner.fit`, with ``X`` of the same form.
+        n_goals : int, optional
+            G of the prior when ``goals`` is not given (zero goal tables; default 0).
 
         Returns
         -------
@@ -405,7 +412,7 @@ class PerCategoryPriorLearner(_TiltLearner):
         self.table_, self.table_sd_ = fit["W"].T, (None if fit["W_sd"] is None else fit["W_sd"].T)
         self.counts_ = H.sum(axis=0).astype(np.int64)
         self.n_iter_, self.loss_history_, self.fit_seconds_ = fit["n_iter"], fit["loss_history"], fit["seconds"]
-        G = 0 if goals is None else len(goals[2])
+        G = int(n_goals or 0) if goals is None else len(goals[2])
         gt = np.zeros((C, G)) if goals is None else self._fit_goals(goals, one_hot, "global", seed + 1)[0].T
         bt = np.zeros(C) if behavior is None else self._fit_behavior(behavior, one_hot, "global", seed + 2)[0]
         self.prior_ = PerCategoryPrior(names, S, G, categories=None if len(names) > 1 else self.categories_,

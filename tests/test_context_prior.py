@@ -212,7 +212,9 @@ def test_learned_prior_recorded_in_the_model_file(learned, tmp_path):
     flights = sorted(set(reports["flight_id"].astype(str)))
     Xf = np.random.default_rng(6).normal(size=(len(flights), 2))
     src, dst, X = L.transition_examples(Xf, flight_ids=flights)
-    fit = LogLinearPriorLearner().fit(X, src, dst, L.model_.transitions, ["wind_east_mps", "wind_north_mps"])
+    G = len(L.model_.goal_states)
+    fit = LogLinearPriorLearner().fit(X, src, dst, L.model_.transitions, ["wind_east_ms", "wind_north_ms"], n_goals=G)
+    assert fit.prior_.n_goals == G and np.all(fit.prior_.goal_log_weights(X) == 0)
     enc = {"features": ["wind_east_mps", "wind_north_mps"], "per": "flight"}
     L.set_context_prior(fit.prior_, enc)
     back = NavigationModel.load(L.model_.save(tmp_path / "model.json"))
