@@ -20,7 +20,8 @@ with context features x (one row of a design matrix ``X``, :mod:`hier_intent.con
 Every method returns the tilt for N aircraft at once. Implementations:
 :class:`NoContext` (the identity), :class:`FunctionPrior` (a user's function),
 :class:`RunwayRulePrior` (land into the wind, with a confidence), :class:`LogLinearPrior`
-(w(x) = W (x − x0)) and :class:`PerCategoryPrior` (a log-tilt table per category) here; their
+(w(x) = W (x − x0)), :class:`PerCategoryPrior` (a log-tilt table per category) and
+:class:`CombinedPrior` (several priors, their tilts added) here; their
 learners are in :mod:`hier_intent.learning.context_prior`. A prior is saved inside the navigation model's file
 (``learner["context_prior"]``, :meth:`ContextPrior.to_dict`) and read back by
 :func:`prior_from_dict`.
@@ -38,6 +39,7 @@ from hier_intent.units import KT
 
 __all__ = [
     "CALM_WIND_MPS",
+    "CombinedPrior",
     "CONTEXT_ENCODER_KEY",
     "CONTEXT_PRIOR_KEY",
     "ContextPrior",
@@ -637,6 +639,72 @@ def runway_state_labels(sequences, flight_runways, n_states: int, min_share: flo
     ok = (tot >= min_flights) & (share >= min_share)
     out[ok] = np.array(names, dtype=object)[best[ok]]
     return out
+
+
+@register_prior
+class CombinedPrior(ContextPrior):
+    """Several priors on one design matrix: their tilts add (their factors e^w multiply).
+
+    Each part reads its own ``feature_names``, taken by name from the combined ``X`` (whose
+    columns are ``feature_names``: by default the parts' names in order of first appearance), so
+    e.g. the runway rule on the wind columns and a log-linear prior on the time-of-day columns
+    share one :class:`hier_intent.context.ContextFrame`.
+
+    Parameters
+    ----------
+    parts : sequence of ContextPrior
+        The same S; G either 0 (no goal tilt) or the same G.
+    feature_names : sequence of str, optional
+
+    Examples
+    --------
+    >>> a = LogLinearPrior(["tod_sin"], 2, W=[[1.0], [0.0]])
+    >>> b = LogLinearPrior(["weekend"], 2, W=[[0.0], [2.0]])
+    >>> CombinedPrior([a, b]).state_log_weights([[0.5, 1.0]])
+    array([[0.5, 2. ]])
+    """
+
+    kind = "combined"
+
+    def __init__(self, parts, feature_names=None):
+        parts = list(parts)
+        if not parts:
+            raise ValueError("CombinedPrior needs at least one part")
+        names = list(dict.fromkeys(f for p in parts for f in p.feature_names)) if feature_names is None \
+            else [str(f) for f in feature_names]
+        G = max(p.n_goals for p in parts)
+        if len({p.n_states for p in parts}) != 1 or any(p.n_goals not in (0, G) for p in parts):
+            raise ValueError("CombinedPrior: the parts must have the same number of states (and of goals, or none)")
+        super().__init__(names, parts[0].n_states, G)
+        missing = sorted({f for p in parts for f in p.feature_names} - set(names))
+        if missing:
+            raise ValueError(f"CombinedPrior: features {missing} of a part are not columns {names}")
+        self.parts = parts
+        self._columns = [[names.index(f) for f in p.feature_names] for p in parts]
+
+    def _sum(self, method: str, X, width: int | None) -> np.ndarray:
+        X = self.check_features(X)
+        out = np.zeros((len(X),) if width is None else (len(X), width))
+        for part, cols in zip(self.parts, self._columns):
+            if width is None or getattr(part, "n_goals" if method == "goal_log_weights" else "n_states") == width:
+                out = out + getattr(part, method)(X[:, cols])
+        return out
+
+    def state_log_weights(self, X):
+        return self._sum("state_log_weights", X, self.n_states)
+
+    def goal_log_weights(self, X):
+        return self._sum("goal_log_weights", X, self.n_goals)
+
+    def behavior_log_odds(self, X):
+        return self._sum("behavior_log_odds", X, None)
+
+    def params_dict(self) -> dict:
+        return {"parts": [p.to_dict() for p in self.parts]}
+
+    @classmethod
+    def from_params(cls, feature_names, n_states, n_goals, params):
+        return cls([prior_from_dict(d) for d in params["parts"]], feature_names)
 
 
 # ---------------------------------------------------------------------------------- model file

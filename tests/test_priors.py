@@ -13,7 +13,7 @@ import hier_intent.priors as priors_module
 from hier_intent.airports import load_airport
 from hier_intent.faa_pattern import faa_pattern_model
 from hier_intent.navigation import NavigationModel
-from hier_intent.priors import (CONTEXT_PRIOR_KEY, FunctionPrior, LogLinearPrior, NoContext, PerCategoryPrior,
+from hier_intent.priors import (CONTEXT_PRIOR_KEY, CombinedPrior, FunctionPrior, LogLinearPrior, NoContext, PerCategoryPrior,
                                 RunwayRulePrior, model_context_prior, prior_from_dict, runway_state_labels,
                                 tilt_log_probs, tilt_rows, transition_log_likelihood, with_context_prior)
 
@@ -138,6 +138,8 @@ def _all_priors(S=4, G=2):
                          goal_table=rng.normal(size=(3, G)), behavior_table=rng.normal(size=3), counts=[5, 0, 2]),
         PerCategoryPrior(["x", "y"], S, G, state_table=rng.normal(size=(2, S))),
         RunwayRulePrior(["09", "", "27", "27"], EAST_WEST, confidence=0.8123456789, calm_mps=0.7, n_goals=G),
+        CombinedPrior([RunwayRulePrior(["09", "", "27", "27"], EAST_WEST, 0.7, feature_names=["we", "wn"]),
+                       LogLinearPrior(["h", "we"], S, G, W=rng.normal(size=(S, 2)), a=[1.0, 2.0])]),
     ]
 
 
@@ -148,6 +150,11 @@ def test_round_trip_is_exact(prior):
     assert type(back) is type(prior) and back.to_dict() == prior.to_dict()
     rng = np.random.default_rng(4)
     X = rng.normal(0, 3, (20, back.n_features))
+    if isinstance(prior, CombinedPrior):
+        wind, lin = prior.parts
+        np.testing.assert_allclose(back.state_log_weights(X), wind.state_log_weights(X[:, :2])
+                                   + lin.state_log_weights(X[:, [2, 0]]))
+        assert back.feature_names == ("we", "wn", "h") and back.goal_log_weights(X).shape == (20, 2)
     if isinstance(prior, PerCategoryPrior):
         X = np.array([[3.0], [1.0], [2.0]]) if prior.n_features == 1 else np.array([[1, 0], [0, 0], [0, 1]])
     for name in ("state_log_weights", "goal_log_weights", "behavior_log_odds"):
