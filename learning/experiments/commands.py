@@ -186,13 +186,20 @@ def _cmd_learn(args) -> str:
             raise CLIError(f"--figure must be an image file ({', '.join(PLOT_FORMATS)}), got {fig_out}")
     if not args.radius_km > 0:
         raise CLIError(f"--radius-km must be > 0, got {args.radius_km}")
+    from .context import check_context_names, learn_context_names, learn_context_prior
+
+    names = learn_context_names(args.context)  # one line CLIError/ValueError on a bad --context
     files = data_files(args.data)  # many parquet files: each worker reads its own (docs/scale.md)
     if files is not None:
+        if names:
+            raise CLIError("--context needs one data set (a directory or a parquet file), not many parquet files")
         return _learn_files(args, files, out, n_jobs, k_kw, t0)
     reports, _truth, airport_name = read_checked(args)
     airport = load_airport(airport_name)
     if len(reports) == 0:
         raise CLIError(f"no reports in {data}")
+    if names:
+        check_context_names(reports, _truth, airport, names)  # before any work
     far, dmax = far_flights(reports, args.radius_km * 1000.0)
     if far:
         raise CLIError(f"{data}: " + _far_message(far, dmax, args.radius_km, airport.name))
@@ -201,7 +208,8 @@ def _cmd_learn(args) -> str:
                                      map_pruned=args.map_pruned, n_jobs=n_jobs, progress=not args.quiet, **k_kw)
     with scheduler(args.scheduler, n_jobs):
         learner.fit(reports, description=str(data))
-    return _save_learned(args, learner, airport, out, reports, t0)
+    ctx = learn_context_prior(learner, reports, _truth, airport, names, seed=args.seed) if names else ""
+    return _save_learned(args, learner, airport, out, reports, t0) + ctx
 
 
 def _learn_files(args, files, out, n_jobs, k_kw, t0) -> str:
@@ -355,6 +363,9 @@ def register(subparsers) -> None:
     p.add_argument("--radius-km", type=float, default=DEFAULT_RADIUS_M / 1000.0,
                    help="flights farther from the airport are refused (default %(default)g km)")
     p.add_argument("--scheduler", default="local", help=SCHEDULER_HELP)
+    p.add_argument("--context", default="none", help="context prior learned with the model and recorded in its file: "
+                   "none (default) or a comma-separated list of wind, time_of_day, day_of_week, season, runway "
+                   "or report columns (docs/context.md)")
     p.set_defaults(func=_cmd_learn)
 
     p = subparsers.add_parser("predict", help="streaming intent inference and trajectory prediction over a data set")

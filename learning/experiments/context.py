@@ -46,7 +46,7 @@ __all__ = ["CONTEXT_SCORE_KEYS", "SCORED_LOOKAHEADS_S", "parse_context_list", "r
            "goal_log_probabilities", "goal_tables", "FlightScores", "score_prior", "summarise",
            "bootstrap_margins", "context_table", "context_figure", "report_markdown", "run_context",
            "with_truth_context", "fit_runway_rule", "fit_context_prior", "available_contexts", "DEFAULT_CONTEXTS",
-           "register"]
+           "learn_context_names", "learn_context_prior", "check_context_names", "model_context", "register"]
 
 log = logging.getLogger(__name__)
 
@@ -736,3 +736,58 @@ def register(subparsers) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
     p.set_defaults(func=_cmd_context)
+
+
+# ====================================================================== learn --context
+def learn_context_names(text: str | None) -> list[str]:
+    """``learn --context``: ``none`` → [] (no prior); else the context names of one prior.
+
+    Raises a one-line ValueError for a malformed list, ``all`` (an entry of ``hier-intent
+    context``, not a prior) or ``none`` mixed with names."""
+    if text is None or str(text).strip() == "none":
+        return []
+    names = parse_context_list(text)[1:]
+    if "none" in [s.strip() for s in str(text).split(",")]:
+        raise ValueError(f"--context: 'none' cannot be combined with context names; got {text!r}")
+    if ALL in names:
+        raise ValueError("--context all is an entry of hier-intent context; learn takes the names of one prior "
+                         "(e.g. wind,time_of_day)")
+    return names
+
+
+def learn_context_prior(learner, reports: pd.DataFrame, truth, airport, names, *, seed: int = 0,
+                        method: str = "map") -> str:
+    """Fit the context prior of ``names`` for a fitted learner and record it, with its encoder, in
+    ``learner.model_``'s file record (:meth:`NavigationModelLearner.set_context_prior`); returns
+    the summary's tail (``"; context prior log-linear on tod_sin, tod_cos in 3.1 s"``)."""
+    t0 = time.perf_counter()
+    prior, enc = fit_context_prior(learner, with_truth_context(reports, truth), airport, names, method=method,
+                                   rng=seed)
+    learner.set_context_prior(prior, enc.to_dict())
+    return f"; context prior {prior.kind} on {', '.join(prior.feature_names)} in {time.perf_counter() - t0:.1f} s"
+
+
+def model_context(model, reports: pd.DataFrame, truth=None):
+    """The context prior a model file records and the per-flight features of ``reports`` for it.
+
+    Returns ``(prior, context)``: ``(None, None)`` when the model records no prior; else the
+    prior and a DataFrame (index flight ids, columns ``prior.feature_names``) from the recorded
+    encoder (:meth:`hier_intent.context.ContextEncoder.from_dict`), the simulated truth's wind and
+    runway added where the reports lack them (:func:`with_truth_context`)."""
+    from hier_intent.context import ContextEncoder
+    from hier_intent.priors import NoContext, model_context_prior
+
+    prior, rec = model_context_prior(model)
+    if isinstance(prior, NoContext) or rec is None:
+        return None, None
+    ctx = ContextEncoder.from_dict(rec).transform(with_truth_context(reports, truth), per="flight").to_frame()
+    ctx.index = ctx.index.astype(str)
+    return prior, ctx[list(prior.feature_names)]
+
+
+def check_context_names(reports: pd.DataFrame, truth, airport, names) -> None:
+    """One-line ValueError when the context of ``names`` cannot be encoded from ``reports`` (a
+    missing column, no absolute time): checked before any learning."""
+    from hier_intent.context import ContextEncoder
+
+    ContextEncoder(list(names)).fit(with_truth_context(reports, truth), airport)
