@@ -52,6 +52,9 @@ KEYS = {
     + [("speedup_2_vs_1",), ("results_equal",), ("task_overhead_ms", "local_pool"), ("task_overhead_ms", "dask"),
        ("estep_core_s_per_million_observations",), ("worker_peak_rss_mb",)]
     + [("per_million_reports", k) for k in ("extraction_core_s", "learning_core_s", "parquet_bytes", "memory_bytes")],
+    "context_prior_fit": [("same_flights", "navigation_fit_s"), ("same_flights", "ratio_with_over_without")]
+    + [("recovery", m, k) for m in ("map", "svi") for k in ("fit_s", "w_rms_error", "mean_tv_to_truth")]
+    + [("recovery", "svi_over_map_time",)],
 }
 
 #: Peers a script compares with (not installed: the script cannot run; ``pip install -e '.[bench]'``).
