@@ -167,15 +167,17 @@ def hourly_wind(start, days: int, rng: np.random.Generator, schedule: DailySched
 
 
 def _runway_by_hour(airport: Airport, hours: pd.DatetimeIndex, wind: np.ndarray) -> np.ndarray:
-    """Runway end in use each hour: :func:`runway_state` over each local day (one runway), else
-    into the wind (:meth:`Airport.runway_for_wind`)."""
+    """Runway end in use each hour: :func:`runway_state` over each local day's opening hours
+    (:data:`BANDS`; the first pilot of the day lands into the wind, night hours decide nothing),
+    else, with more than one runway, into the wind (:meth:`Airport.runway_for_wind`)."""
     ends = airport.runway_ends
     if len(ends) != 2:
         return np.array([airport.runway_for_wind(*w).name for w in wind], dtype=object)
-    d = np.asarray(ends[0].direction, float)
-    day = hours.tz_convert(airport.timezone).date.astype(str)
+    loc = hours.tz_convert(airport.timezone)
+    w = wind @ np.asarray(ends[0].direction, float)
+    w = np.where(np.asarray(time_band(loc.hour)) == "night", np.nan, w)
     t = np.asarray((hours - hours[0]) / pd.Timedelta(seconds=1), float)
-    return runway_state(wind @ d, day, t, ends[0].name, ends[1].name, calm_runway=ends[0].name)
+    return runway_state(w, loc.date.astype(str), t, ends[0].name, ends[1].name, calm_runway=ends[0].name)
 
 
 @dataclass
