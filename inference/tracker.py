@@ -72,6 +72,7 @@ from .matching import (
     next_state_likelihood,
     previous_state_step,
 )
+from .context_tilt import ContextTilts, model_context_prior, report_context, tilt_next_state
 from .search import PathSet, search_paths
 from .trajectory import TrajectorySet, build_trajectories, combine_paths
 
@@ -453,15 +454,16 @@ class PathPrediction:
 
 
 def search_intent_paths(ma: ModelArrays, p_next, kin: Kinematics, active, config: IntentConfig,
-                        goals=None) -> PathSet:
+                        goals=None, log_w=None) -> PathSet:
     """The tracker's path search (algs. 5–6) for B aircraft: :func:`hier_intent.inference.search.search_paths`
     from P(s(1)) ``p_next`` (B, S) with the trajectory model's speed and ``config.search``.
 
     ``active`` (B,) bool: aircraft searched (the tracker: valid and classified complying);
     ``goals`` (B,) int, optional: known goal state per aircraft (−1: none) → informed search.
+    ``log_w`` (B, S), optional: context tilt per aircraft (:mod:`hier_intent.inference.context_tilt`).
     """
     return search_paths(ma, p_next, kin.position, config.trajectory.speed(kin.speed), config.search,
-                        active=active, goal=goals)
+                        active=active, goal=goals, log_w=log_w)
 
 
 def predict_paths(ma: ModelArrays, paths: PathSet, kin: Kinematics, config: IntentConfig,
@@ -506,7 +508,8 @@ def predict(ma: ModelArrays, paths: PathSet, kin: Kinematics, behavior: Behavior
 
 def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: IntentMemory, ma: ModelArrays,
                     gates: GateArrays, params: IntentConfig, goals=None, timer: dict | None = None, *,
-                    last_accepted_t=None, stale_after_s: float | None = None, clock_jump=None) -> IntentUpdate:
+                    last_accepted_t=None, stale_after_s: float | None = None, clock_jump=None,
+                    log_w=None) -> IntentUpdate:
     """The whole chain for one report of each of B aircraft (module docstring).
 
     Parameters
@@ -531,6 +534,9 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
     stale_after_s : float, s, optional
     clock_jump : (B,) bool, optional
         Reports rejected as clock jumps by the caller (their time is passed as NaN).
+    log_w : (B, S), optional
+        Context tilt w(x) per aircraft (:mod:`hier_intent.inference.context_tilt`): P(s(1)) and
+        the path search use it; None (default): the context-free chain.
 
     Returns
     -------
@@ -573,9 +579,12 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
         beh = classify_behavior(ma, nxt.log_q1, memory.belief, memory.has_history, memory.k_man, params.classifier,
                                 at_start=~memory.rejected)
         beh.behavior[~valid] = UNKNOWN
+        if log_w is not None:  # context prior on s(1) (aircraft with a zero tilt unchanged)
+            tilted = np.asarray(log_w).any(axis=1)
+            beh.p_next[tilted] = tilt_next_state(beh.p_next[tilted], np.asarray(log_w)[tilted])
     with _timed(timer, "search"):  # algs. 5–6
         active = valid & (beh.behavior == COMPLYING) & params.search_paths
-        paths = search_intent_paths(ma, beh.p_next, kin, active, params, goals)
+        paths = search_intent_paths(ma, beh.p_next, kin, active, params, goals, log_w)
     with _timed(timer, "trajectory"):  # §5.4
         pred = predict(ma, paths, kin, beh, valid, params)
     return IntentUpdate(list(reports.flight_ids), np.asarray(reports.t, float), est.status, valid, est, kin, obs,
@@ -684,6 +693,11 @@ class IntentTracker:
         ``goal_rules``, …; ``search=False`` is ``search_paths=False``: behavior classification only).
     stream : StreamPolicy, optional
         Clock-jump, stale and eviction rules of a live feed (default :class:`StreamPolicy`()).
+    prior : hier_intent.priors.ContextPrior, optional
+        Context prior (:mod:`hier_intent.inference.context_tilt`); default the one the model file
+        carries (``learner["context_prior"]``), else none. An aircraft uses it once its context is
+        given (``update(..., context=)`` or :meth:`set_context`); without context it is inferred
+        as without a prior.
 
     Attributes
     ----------
@@ -704,7 +718,7 @@ class IntentTracker:
     """
 
     def __init__(self, model: NavigationModel, config: IntentConfig | EstimatorConfig | None = None, *,
-                 capacity: int = 64, stream: StreamPolicy | None = None, **overrides):
+                 capacity: int = 64, stream: StreamPolicy | None = None, prior=None, **overrides):
         self.model = model
         self.config = resolve_config(model, config, **overrides)
         self.params = self.config
@@ -721,6 +735,8 @@ class IntentTracker:
             raise ValueError(f"stream must be a StreamPolicy, got {type(self.stream).__name__}")
         self.counts = {"clock_jump": 0, "clock_restart": 0, "stale": 0, "evicted": 0}
         self._pool = SlotPool(self._grow_memory, capacity)
+        self.prior = prior if prior is not None else model_context_prior(model)
+        self._tilts = ContextTilts(self.prior, self.ma.n_states) if self.prior is not None else None
 
     # ------------------------------------------------------------------ slots
     def _grow_memory(self, old, cap):
@@ -779,10 +795,33 @@ class IntentTracker:
         return int(self._pool.capacity)
 
     def remove(self, flight_ids) -> None:
-        """Forget aircraft (estimator and intent memory); a str is one id. Unknown ids raise ``KeyError``."""
+        """Forget aircraft (estimator, intent memory and context); a str is one id. Unknown ids raise ``KeyError``."""
         ids = [flight_ids] if isinstance(flight_ids, str) else list(flight_ids)
         self.estimator.remove(ids)
         self._pool.release(ids)
+        if self._tilts is not None:
+            self._tilts.pop(ids)
+
+    def set_context(self, flight_ids, context) -> None:
+        """Give aircraft their context features; every later update of them uses the tilt.
+
+        Parameters
+        ----------
+        flight_ids : str or sequence of str
+        context : (B, F) or (F,) array, or a per-flight context
+            Rows in ``flight_ids`` order (one row: every aircraft), a context frame (``X`` and
+            ``index`` of flight ids), a DataFrame indexed by flight id, or a dict id → row
+            (:func:`hier_intent.dbn.flight_context_rows`).
+
+        Raises
+        ------
+        ValueError
+            No context prior, a flight without a row, or features of the wrong width.
+        """
+        if self._tilts is None:
+            raise ValueError("this tracker has no context prior: pass prior= (the model file carries none)")
+        ids = [flight_ids] if isinstance(flight_ids, str) else [str(f) for f in flight_ids]
+        self._tilts.set(ids, context)
 
     def last_report_times(self) -> dict:
         """Id → time of the aircraft's last accepted report (NaN: none yet), s."""
@@ -835,7 +874,8 @@ class IntentTracker:
         return out
 
     # ------------------------------------------------------------------ update
-    def update(self, flight_ids, t, east, north, alt, v_east=None, v_north=None, goals=None) -> IntentUpdate:
+    def update(self, flight_ids, t, east, north, alt, v_east=None, v_north=None, goals=None,
+               context=None) -> IntentUpdate:
         """Process one report of each of several aircraft (unknown ids start new tracks).
 
         Parameters
@@ -848,6 +888,8 @@ class IntentTracker:
         goals : str, int, or sequence of (str | int | None), optional
             A known goal state per aircraft (a goal-state name such as ``"threshold_27"`` or
             its index; None: unknown) → informed search (alg. 6) with fallback.
+        context : (B, F) or (F,), optional
+            Context features of these aircraft (:meth:`set_context`), kept for their later updates.
 
         Returns
         -------
@@ -869,8 +911,13 @@ class IntentTracker:
         t_in = np.array(col(t), dtype=float)
         slots = self._slots_for(ids)
         jump, restart = self._clock_jumps(slots, t_in)
+        if context is not None:
+            self.set_context(ids, context)
         if restart.any():  # the clock really moved: start these aircraft afresh at the new time
+            kept = self._tilts.get([ids[i] for i in np.flatnonzero(restart)]) if self._tilts is not None else None
             self.remove([ids[i] for i in np.flatnonzero(restart)])
+            if kept:
+                self._tilts.restore(kept)  # the aircraft keeps its context
             self.counts["clock_restart"] += int(restart.sum())
             slots = self._slots_for(ids)
         t_acc = self._clock["t_accepted"][slots]
@@ -880,7 +927,8 @@ class IntentTracker:
         sel = slice(int(slots[0]), int(slots[-1]) + 1) if contiguous else slots
         mem = IntentMemory(*(getattr(self._mem, f)[sel] for f in _MEMORY_FIELDS))
         out = intent_pipeline(rep, self.estimator, mem, self.ma, self.gates, self.params, g, self.timer,
-                              last_accepted_t=t_acc, stale_after_s=self.stale_after_s, clock_jump=jump)
+                              last_accepted_t=t_acc, stale_after_s=self.stale_after_s, clock_jump=jump,
+                              log_w=None if self._tilts is None else self._tilts.log_w(ids))
         if not contiguous:  # gathered copies: write back (contiguous slots are views, updated in place)
             for f in _MEMORY_FIELDS:
                 getattr(self._mem, f)[slots] = getattr(mem, f)
@@ -1041,7 +1089,7 @@ def stream_reports(tracker: "IntentTracker", reports: pd.DataFrame, goal=None, p
 
 def predict_reports(model: NavigationModel, reports: pd.DataFrame, config: IntentConfig | None = None, *,
                     goal=None, every: int = 1, airport: str | None = None, progress: bool = False,
-                    **overrides) -> pd.DataFrame:
+                    prior=None, context=None, **overrides) -> pd.DataFrame:
     """Run the streaming inference over every report of every flight of a reports table.
 
     Parameters
@@ -1061,6 +1109,14 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, config: Inten
     airport : str, optional
         The data's airport; must match ``model.airport``.
     progress : bool
+    prior : hier_intent.priors.ContextPrior, optional
+        Context prior (default: the one the model file carries, else none;
+        :mod:`hier_intent.inference.context_tilt`).
+    context : context frame or DataFrame, optional
+        Per-flight context features: an object with ``X`` (N, F) and ``index`` (N flight ids),
+        as :mod:`hier_intent.context` builds, or a DataFrame of the prior's feature columns indexed
+        by flight id. Default (with a prior): the prior's ``feature_names`` read from the reports'
+        own columns, first value per flight (a column the reports lack is a one-line ValueError).
     **overrides
         Settings on top of ``config`` (:func:`resolve_config`): ``p_min``, ``horizon_s``,
         ``lookahead_s`` (a sequence or ``"start:stop:step"`` / ``"a,b,c"``), ``p_cl_min``,
@@ -1092,7 +1148,10 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, config: Inten
     if airport is not None and airport != model.airport:
         raise ValueError(f"the model is for airport {model.airport!r} but the data are from {airport!r}")
     _prepare(reports)  # bad tables fail before any work
-    trk = IntentTracker(model, resolve_config(model, config, reports, **overrides))
+    trk = IntentTracker(model, resolve_config(model, config, reports, **overrides), prior=prior)
+    if trk.prior is not None:
+        ctx = report_context(reports, trk.prior) if context is None else context
+        trk.set_context(reports["flight_id"].astype(str).unique().tolist(), ctx)
     la = trk.config.lookahead
     names = np.array(trk.ma.names + ("",), dtype=object)  # index −1 → ""
     parts: list[dict] = []

@@ -1,0 +1,125 @@
+"""Context priors in the streaming tracker (issue #16; :mod:`hier_intent.priors`).
+
+:class:`~hier_intent.inference.tracker.IntentTracker` keeps each aircraft's tilt w(x) (its
+destination log-weights, :meth:`hier_intent.priors.ContextPrior.state_log_weights`) from the
+update or the call that gave the aircraft's context features, and uses it at every later update
+of that aircraft:
+
+* P(s(1)) of eq. 5.17 / 5.27 becomes ∝ P(s(1)) e^{w} (:func:`tilt_next_state`): the tilt is a
+  prior on the next navigation state;
+* the path searches run on the aircraft's tilted chain P_x (``log_w`` of
+  :func:`hier_intent.inference.search.search_paths`).
+
+An aircraft without context, or whose tilt is zero, is inferred exactly as without a prior. The
+threshold classifier (algs. 3–4) has no behaviour prior, so u(x) is not used by the tracker, and
+the forward filter of the previous state (eq. 5.5) keeps the context-free chain.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from hier_intent.dbn import flight_context_rows
+from hier_intent.priors import ContextPrior, prior_from_dict, tilt_log_probs
+
+__all__ = ["ContextTilts", "model_context_prior", "report_context", "tilt_next_state"]
+
+
+def model_context_prior(model) -> ContextPrior | None:
+    """The context prior a navigation model file carries (``learner["context_prior"]``), or None."""
+    learner = getattr(model, "learner", None) or {}
+    d = learner.get("context_prior") if isinstance(learner, dict) else None
+    return prior_from_dict(d) if d else None
+
+
+def report_context(reports: pd.DataFrame, prior: ContextPrior) -> pd.DataFrame:
+    """Per-flight context features read from a reports table's own columns (first value per flight).
+
+    Returns
+    -------
+    DataFrame indexed by flight id, columns ``prior.feature_names``.
+
+    Raises
+    ------
+    ValueError
+        One line naming the columns the prior needs and the reports lack, or a flight whose
+        feature is missing (NaN) in its first report.
+    """
+    names = list(prior.feature_names)
+    missing = [c for c in names if c not in reports.columns]
+    if missing:
+        raise ValueError(f"the context prior needs report column(s) {', '.join(missing)} that the reports lack; "
+                         f"add them or pass context=")
+    X = reports.groupby(reports["flight_id"].astype(str), sort=False)[names].first()
+    bad = X.index[~np.isfinite(X.to_numpy(float)).all(axis=1)]
+    if len(bad):
+        raise ValueError(f"context column(s) {', '.join(names)} missing (NaN) for {len(bad)} flight(s), "
+                         f"e.g. {list(bad[:3])}")
+    return X.astype(float)
+
+
+def tilt_next_state(p_next, log_w) -> np.ndarray:
+    """P(s(1)) ∝ P(s(1)) e^{w}, per aircraft (:func:`hier_intent.priors.tilt_log_probs`), (B, S)."""
+    p = np.asarray(p_next, float)
+    with np.errstate(divide="ignore"):
+        return np.exp(tilt_log_probs(np.log(p), log_w))
+
+
+class ContextTilts:
+    """The tilts w(x) of the aircraft that have one, by flight id (:class:`IntentTracker`'s store).
+
+    Parameters
+    ----------
+    prior : ContextPrior
+    n_states : int
+        S of the tracker's model (checked against the prior).
+    """
+
+    def __init__(self, prior: ContextPrior, n_states: int):
+        if not isinstance(prior, ContextPrior):
+            raise ValueError(f"prior must be a ContextPrior, got {type(prior).__name__}")
+        if prior.n_states != n_states:
+            raise ValueError(f"the context prior is for {prior.n_states} states, the model has {n_states}")
+        self.prior = prior
+        self._w: dict = {}
+
+    def __len__(self) -> int:
+        return len(self._w)
+
+    def set(self, flight_ids, context) -> None:
+        """Store the tilts of ``flight_ids`` from their context: an (B, F) array (or one (F,) row
+        for all), or a per-flight context (:func:`hier_intent.dbn.flight_context_rows`)."""
+        ids = [str(f) for f in flight_ids]
+        X = np.asarray(context, float) if isinstance(context, (np.ndarray, list, tuple)) else None
+        if X is not None and X.ndim == 1:
+            X = np.broadcast_to(X, (len(ids), X.shape[0]))
+        X = flight_context_rows(context if X is None else X, ids)
+        w = self.prior.state_log_weights(self.prior.check_features(X, "tracker context"))
+        for f, row in zip(ids, w, strict=True):
+            if np.any(row):
+                self._w[f] = row
+            else:
+                self._w.pop(f, None)  # a zero tilt: the context-free model exactly
+
+    def get(self, flight_ids) -> dict:
+        """Id → stored tilt for the ids that have one."""
+        return {str(f): self._w[str(f)] for f in flight_ids if str(f) in self._w}
+
+    def restore(self, saved: dict) -> None:
+        """Put back tilts saved by :meth:`get` (an aircraft restarted at a new clock keeps its context)."""
+        self._w.update(saved)
+
+    def pop(self, flight_ids) -> None:
+        for f in flight_ids:
+            self._w.pop(str(f), None)
+
+    def log_w(self, flight_ids):
+        """(B, S) tilts of an update's aircraft (zero rows without one), or None when none has a tilt."""
+        if not self._w:
+            return None
+        rows = [self._w.get(str(f)) for f in flight_ids]
+        if all(r is None for r in rows):
+            return None
+        S = self.prior.n_states
+        return np.stack([np.zeros(S) if r is None else r for r in rows])

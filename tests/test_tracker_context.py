@@ -1,0 +1,144 @@
+"""The tracker with a context prior (issue #16): NoContext / no prior is today's tracker bit for
+bit on the committed TrajAir fixture; with a tilt, P(s(1)) is the prior-weighted one and the
+paths are those of the aircraft's explicitly tilted chain; a flight's result never depends on
+the other flights of the call; the context is kept per aircraft."""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.sparse as sp
+
+from hier_intent.inference.context_tilt import model_context_prior, report_context, tilt_next_state
+from hier_intent.inference.matching import ModelArrays
+from hier_intent.inference.search import search_paths
+from hier_intent.inference.tracker import IntentTracker, predict_reports, stream_reports
+from hier_intent.io import read_trajair
+from hier_intent.learning.navigation_learner import NavigationModelLearner
+from hier_intent.model import TCPKind
+from hier_intent.priors import FunctionPrior, NoContext
+
+FIXTURE = Path(__file__).parent / "data" / "trajair_fixture"
+KEY = ["flight_id", "t", "path", "lookahead_s"]
+
+
+@pytest.fixture(scope="module")
+def trajair():
+    reports = read_trajair(FIXTURE)
+    learner = NavigationModelLearner("KBTP", rng=3, preset="thesis", n_init=2, n_jobs=1, n_clusters={
+        TCPKind.TURN_START: 3, TCPKind.CLIMB_DESCENT_START: 2, TCPKind.CLIMB_DESCENT_END: 2})
+    model = learner.fit(reports).model_
+    ids = reports["flight_id"].unique()[:2]
+    sub = reports[reports["flight_id"].isin(ids)].groupby("flight_id", sort=False).head(100).reset_index(drop=True)
+    return model, sub
+
+
+def linear_prior(model) -> FunctionPrior:
+    """w(x) = x · c with a fixed random c over the states (a log-linear tilt by one feature x)."""
+    c = np.random.default_rng(16).normal(0.0, 1.5, model.n_states)
+    return FunctionPrior(["x"], model.n_states, len(model.goal_states), states=lambda X: X[:, :1] * c)
+
+
+def contexts(sub) -> pd.DataFrame:
+    ids = sub["flight_id"].astype(str).unique()
+    return pd.DataFrame({"x": np.linspace(-1.0, 1.5, len(ids))}, index=ids)
+
+
+def _predict(model, reports, **kw):
+    out = predict_reports(model, reports, lookahead_s=[30.0, 120.0], every=10, **kw)
+    return out.sort_values(KEY, kind="stable").reset_index(drop=True)
+
+
+def test_no_context_is_todays_tracker(trajair):
+    model, sub = trajair
+    base = _predict(model, sub)
+    none = _predict(model, sub, prior=NoContext(model.n_states, len(model.goal_states), ["x"]),
+                    context=contexts(sub))
+    pd.testing.assert_frame_equal(base, none, check_exact=True)
+    assert model_context_prior(model) is None  # a model without a prior: none
+
+
+def explicit_arrays(ma: ModelArrays, w) -> ModelArrays:
+    P = ma.P * np.exp(w)[None, :]
+    P /= P.sum(axis=1, keepdims=True)
+    return ModelArrays.from_model(dataclasses.replace(ma.model, transitions=sp.csr_array(P)))
+
+
+def test_tilted_tracker_is_the_explicit_chain(trajair):
+    """In lockstep with the context-free tracker: same classification, P(s(1)) ∝ P(s(1)) e^w, and the
+    paths of a search on the aircraft's explicitly tilted P_x (one aircraft at a time)."""
+    model, sub = trajair
+    prior = linear_prior(model)
+    X = contexts(sub)
+    plain, tilted = IntentTracker(model), IntentTracker(model, prior=prior)
+    tilted.set_context(X.index, X)
+    w = prior.state_log_weights(X.to_numpy())
+    row = {f: i for i, f in enumerate(X.index)}
+    explicit = {f: explicit_arrays(tilted.ma, w[row[f]]) for f in X.index}
+    n_checked = 0
+    for (k, fids, a), (_, _, b) in zip(stream_reports(plain, sub), stream_reports(tilted, sub)):
+        np.testing.assert_array_equal(a.behavior.behavior, b.behavior.behavior)
+        wi = w[[row[f] for f in fids]]
+        np.testing.assert_allclose(b.p_next, tilt_next_state(a.p_next, wi), rtol=1e-12, atol=1e-300)
+        np.testing.assert_allclose(b.p_next.sum(axis=1), 1.0, rtol=0, atol=1e-12)
+        if k % 10:
+            continue
+        act = b.valid & (b.behavior.behavior == 1)
+        V = tilted.config.trajectory.speed(b.kinematics.speed)
+        for i in np.flatnonzero(act):
+            ref = search_paths(explicit[fids[i]], b.p_next[i:i + 1], b.kinematics.position[i:i + 1], V[i:i + 1],
+                               tilted.config.search)
+            lo, hi = b.paths.offsets[i], b.paths.offsets[i + 1]
+            assert hi - lo == len(ref)
+            np.testing.assert_allclose(b.paths.probability[lo:hi], ref.probability, rtol=1e-9)
+            L = ref.states.shape[1]
+            np.testing.assert_array_equal(b.paths.states[lo:hi, :L], ref.states)
+            n_checked += 1
+    assert n_checked > 5
+
+
+def test_flight_result_does_not_depend_on_the_batch(trajair):
+    model, sub = trajair
+    prior = linear_prior(model)
+    X = contexts(sub)
+    both = _predict(model, sub, prior=prior, context=X)
+    f = X.index[1]
+    alone = _predict(model, sub[sub["flight_id"].astype(str) == f], prior=prior, context=X)
+    mine = both[both["flight_id"].astype(str) == f].reset_index(drop=True)
+    pd.testing.assert_frame_equal(mine, alone, check_exact=False, rtol=1e-9)
+    plain = _predict(model, sub)
+    assert not plain.equals(both)  # the tilt changes the predictions
+
+
+def test_context_is_kept_per_aircraft_and_read_from_reports(trajair):
+    model, sub = trajair
+    prior = linear_prior(model)
+    X = contexts(sub)
+    with_cols = sub.assign(x=sub["flight_id"].astype(str).map(X["x"]))
+    pd.testing.assert_frame_equal(_predict(model, with_cols, prior=prior), _predict(model, sub, prior=prior, context=X))
+    with pytest.raises(ValueError, match="needs report column.*x"):
+        report_context(sub, prior)
+    # context given once, at the first update, is used by the later ones
+    a, b = IntentTracker(model, prior=prior), IntentTracker(model, prior=prior)
+    f = X.index[0]
+    g = sub[sub["flight_id"].astype(str) == f].head(40)
+    for j, r in enumerate(g.itertuples()):
+        kw = {"context": [[X.loc[f, "x"]]]} if j == 0 else {}
+        ua = a.update([f], r.t, [r.east_m], [r.north_m], [r.alt_m], [r.v_east_mps], [r.v_north_mps], **kw)
+        ub = b.update([f], r.t, [r.east_m], [r.north_m], [r.alt_m], [r.v_east_mps], [r.v_north_mps],
+                      context=[[X.loc[f, "x"]]])
+        np.testing.assert_array_equal(ua.p_next, ub.p_next)
+    with pytest.raises(ValueError, match="no context prior"):
+        IntentTracker(model).set_context([f], [[1.0]])
+
+
+def test_model_file_carries_the_prior(trajair, tmp_path):
+    model, sub = trajair
+    learner = dict(model.learner)
+    learner["context_prior"] = NoContext(model.n_states, len(model.goal_states), ["x"]).to_dict()
+    m2 = dataclasses.replace(model, learner=learner)
+    assert isinstance(IntentTracker(m2).prior, NoContext)
+    with pytest.raises(ValueError, match="needs report column"):
+        predict_reports(m2, sub.head(20))
