@@ -204,3 +204,25 @@ def test_model_file_keeps_the_prior(faa, tmp_path):
     assert isinstance(old, NoContext) and enc0 is None and old.n_goals == len(faa.goal_states)
     with pytest.raises(ValueError, match="states"):
         with_context_prior(faa, NoContext(3))
+
+
+def test_docs_user_prior_snippet_runs(tmp_path):
+    """The user-defined prior of docs/priors.md ("Your own prior") runs, tilts, and is saved."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "priors.md").read_text()
+    (block,) = [b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "class WeekendCircuits" in b]
+    assert len([line for line in block.splitlines() if line.strip()]) < 30
+    ns: dict = {}
+    exec(compile(block, "docs/priors.md", "exec"), ns)
+    P, Pm, S = ns["P"], ns["P_morning"], ns["S"]
+    circuit = ns["circuit"]
+    np.testing.assert_allclose(Pm.sum(axis=1), 1.0)
+    assert np.all(Pm[:, circuit].sum(axis=1) >= P[:, circuit].sum(axis=1) - 1e-12)
+    assert np.any(Pm[:, circuit].sum(axis=1) > P[:, circuit].sum(axis=1) + 0.05)  # some row prefers the circuit
+    afternoon = ns["prior"].state_log_weights(ns["X"][1:])
+    assert np.all(afternoon == 0)
+    back, _ = model_context_prior(NavigationModel.load(ns["model"].save(tmp_path / "m.json")))
+    np.testing.assert_array_equal(back.state_log_weights(ns["X"]), ns["prior"].state_log_weights(ns["X"]))
+    assert type(back).__name__ == "WeekendCircuits"
