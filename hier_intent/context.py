@@ -12,28 +12,20 @@ week, or the season").
 
 Feature groups (:data:`CONTEXT_GROUPS`; any other name is a column of the reports):
 
-=============== ======================================== ==============================================
-group           features (float)                          computed from
-=============== ======================================== ==============================================
-``wind``        ``wind_east_ms``, ``wind_north_ms``, m/s  columns ``wind_east_mps``, ``wind_north_mps``
-                                                          (the vector the air moves *toward*), or the
-                                                          METAR pair ``wind_dir_deg`` (the direction
-                                                          the wind blows *from*, deg true) and
-                                                          ``wind_speed_kt`` (:func:`wind_from_metar`)
-``time_of_day`` ``tod_sin``, ``tod_cos``                  local wall-clock time h (hours, the airport's
-                                                          time zone): sin, cos of 2π h / 24
-``day_of_week`` ``weekend`` (1 on local Saturday and      local date
-                Sunday), with ``weekday_onehot``
-                also ``dow=Mon`` … ``dow=Sun``
-``season``      ``season_sin``, ``season_cos``            local day of year d: sin, cos of
-                                                          2π (d − 1) / (days in that year)
-``runway``      ``runway=<end>`` one-hot per runway end   column ``runway`` if present, else from the
-                                                          wind by :func:`runway_state` (the ICAO rule)
-user column     numeric: the value (standardised with the a column of the reports
-                training mean and s.d. when
-                ``standardize``); text / categorical:
-                ``name=value`` one-hot
-=============== ======================================== ==============================================
+* ``wind`` → ``wind_east_ms``, ``wind_north_ms`` (m/s): columns ``wind_east_mps``,
+  ``wind_north_mps`` (the vector the air moves *toward*), or the METAR pair ``wind_dir_deg``
+  (the direction the wind blows *from*, deg true) and ``wind_speed_kt``
+  (:func:`wind_from_metar`);
+* ``time_of_day`` → ``tod_sin``, ``tod_cos``: local wall-clock time h (hours, the airport's time
+  zone) on the unit circle, sin and cos of 2π h / 24;
+* ``day_of_week`` → ``weekend`` (1 on local Saturdays and Sundays), with ``weekday_onehot`` also
+  ``dow=Mon`` … ``dow=Sun``;
+* ``season`` → ``season_sin``, ``season_cos``: local day of year d, sin and cos of
+  2π (d − 1) / (days in that year);
+* ``runway`` → ``runway=<end>``, one-hot per runway end: column ``runway`` if present, else from
+  the wind by :func:`runway_state` (the ICAO rule) over each local day;
+* a user column → numeric: the value (standardised with the training mean and s.d. when
+  ``standardize``); text or categorical: one-hot ``name=value`` over the training categories.
 
 Conventions. Every value is SI inside; the wind vector is the direction the air moves toward
 (as :class:`hier_intent.simulator.operations.WindModel` and the TrajAir reader store it), and a

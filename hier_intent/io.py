@@ -7,7 +7,8 @@ the airport reference point:
 column      meaning
 =========== ============================================================================
 flight_id   str
-t           float seconds (or a timezone-aware UTC timestamp; :class:`Track` holds POSIX s)
+t           float seconds, or a timezone-aware UTC timestamp (kept as read; :class:`Track`
+            and inference use float POSIX seconds, :func:`hier_intent.units.time_seconds`)
 east_m      m, reported east position
 north_m     m, reported north position
 alt_m       m above the field, reported (quantized) barometric altitude
@@ -15,7 +16,9 @@ v_east_mps  m/s, reported ground velocity east (NaN for position-only sources)
 v_north_mps m/s, reported ground velocity north (NaN for position-only sources)
 =========== ============================================================================
 
-Other columns (e.g. ``wind_east_mps``, ``wind_north_mps``) are kept as extras. Parquet files
+Absolute time: a timezone-aware ``t`` (the daily traffic, parquet files that have one), or float
+``t`` with ``attrs["t0_utc"]`` (the UTC instant of t = 0: the OpenSky reader's POSIX seconds); TrajAir
+has none. Other columns (e.g. ``wind_east_mps``, ``wind_north_mps``) are kept as extras. Parquet files
 carry the airport name (and other small metadata) under the schema-metadata key
 ``hier_intent``; :func:`read_reports` puts it in ``df.attrs``.
 
@@ -65,6 +68,7 @@ __all__ = [
     "read_dataset",
     "read_any",
     "read_opensky",
+    "T0_POSIX",
     "reports_from_geodetic",
     "geodetic_report_columns",
     "check_units",
@@ -893,6 +897,9 @@ def read_any(path: PathArg, airport: str | None = None) -> tuple[pd.DataFrame, p
 _OPENSKY_REQUIRED = ("icao24", "timestamp", "latitude", "longitude", "altitude", "groundspeed", "track")
 #: OpenSky historical state vectors (``state_vectors_data4``, pyopensky ``Trino.history``; SI units).
 _STATE_VECTOR_REQUIRED = ("time", "icao24", "lat", "lon", "velocity", "heading", "baroaltitude")
+#: ``attrs["t0_utc"]`` of a table whose float ``t`` is POSIX seconds (the OpenSky reader's): the UTC
+#: instant of t = 0 (:func:`hier_intent.context.utc_times`).
+T0_POSIX = "1970-01-01T00:00:00Z"
 #: Units a reader may be told: ``"ft_kt"`` (ft, kt, ft/min) or ``"si"`` (m, m/s, m/s).
 UNITS = ("ft_kt", "si")
 #: Plausibility: reported ground speed / the speed implied by consecutive positions outside this
@@ -1073,6 +1080,10 @@ def read_opensky(path_or_df: Any, airport: Airport | str, *, units: str | None =
       the state's time by more than 5 s (``time − lastposupdate``: OpenSky repeats the last
       position every second) are dropped and counted in ``attrs["stale_positions"]``.
 
+    Times: ``t`` is float POSIX seconds (what inference uses); the absolute epoch is kept as
+    ``attrs["t0_utc"]`` = :data:`T0_POSIX` (the UTC instant of t = 0), which
+    :func:`hier_intent.context.utc_times` reads and :func:`write_reports` stores.
+
     Positions go through ``airport.frame`` (WGS-84 → ENU), altitude to metres above the field,
     velocity from ground speed and track; ``vertical_rate`` is kept as ``v_up_mps``. ``flight_id``
     is the lower-case ``icao24`` address; :func:`validate_reports` splits it into flights at gaps.
@@ -1121,7 +1132,7 @@ def read_opensky(path_or_df: Any, airport: Airport | str, *, units: str | None =
     if check:
         _check_table_units(out, v["speed"], ap, units)
     out.attrs.update({"airport": ap.name, "source": "opensky" if convention == "opensky" else "opensky_state_vectors",
-                      "units": units, "stale_positions": n_stale})
+                      "units": units, "stale_positions": n_stale, "t0_utc": T0_POSIX})
     if validate:
         kw = {"airport": ap, **validate_kwargs}
         out, _ = validate_reports(out, **kw)
@@ -1367,7 +1378,10 @@ def read_trajair(directory: PathArg, airport: str | Airport = "KBTP", *, splits:
     DataFrame
         Reports with extras ``wind_east_mps``, ``wind_north_mps``, ``pressure_alt_m``,
         ``field_pressure_alt_m``, ``scene``, ``icao24``, ``split``; ``attrs`` hold ``airport``,
-        ``source`` and ``validation``.
+        ``source`` and ``validation``. ``t`` is the frame counter in seconds, which restarts
+        every recording day: TrajAir has no absolute time (no date, no clock time), so the
+        time-of-day, day-of-week and season context (:mod:`hier_intent.context`) is not
+        available for it; wind and runway are.
     """
     if altitude_datum not in ("ground", "pressure"):
         raise ValueError(f"altitude_datum must be 'ground' or 'pressure', got {altitude_datum!r}")

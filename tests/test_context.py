@@ -182,3 +182,27 @@ def test_airport_time_zones_are_checked():
                  {"name": "27", "east_m": 500.0, "north_m": 0.0, "pattern_side": "left"}]}]}
     with pytest.raises(ValueError, match="unknown time zone 'Mars/Olympus'"):
         register_airport("ZZTZ", entry)
+
+
+def test_readers_keep_absolute_time(tmp_path):
+    """OpenSky: float POSIX t with attrs["t0_utc"]; a parquet file keeps a timezone-aware t and the
+    epoch through write_reports / read_reports."""
+    from hier_intent.io import T0_POSIX, read_opensky, read_reports, write_reports
+
+    ap = load_airport("KBTP")
+    lat, lon, _ = ap.frame.to_geodetic(-3000.0 + 50.0 * np.arange(30), np.full(30, 1000.0))
+    src = pd.DataFrame({"icao24": "A1B2C3", "timestamp": 1.7815e9 + np.arange(30.0), "latitude": lat,
+                        "longitude": lon, "altitude": 2248.0, "groundspeed": 97.2, "track": 90.0})
+    df = read_opensky(src, ap)
+    assert pd.api.types.is_float_dtype(df["t"]) and df.attrs["t0_utc"] == T0_POSIX
+    assert utc_times(df).iloc[0] == pd.Timestamp(1.7815e9, unit="s", tz="UTC")
+    write_reports(df, tmp_path / "os.parquet")
+    back = read_reports(tmp_path / "os.parquet")
+    np.testing.assert_array_equal(utc_times(back), utc_times(df))
+    aware = df.assign(t=utc_times(df))
+    aware.attrs = {"airport": "KBTP"}
+    write_reports(aware, tmp_path / "aware.parquet")
+    r = read_reports(tmp_path / "aware.parquet")
+    assert str(r["t"].dt.tz) == "UTC" and "t0_utc" not in r.attrs
+    np.testing.assert_allclose(context_features(r, ap, "time_of_day").X,
+                               context_features(df, ap, "time_of_day").X, atol=1e-9)
