@@ -74,7 +74,8 @@ def same_flights(size: dict, seed: int) -> tuple[dict, NavigationModelLearner]:
     src, dst, X = learner.transition_examples(Xf, flight_ids=flights)
     t_ex = time.perf_counter() - t0
     fits = fit_both(X, src, dst, learner.model_.transitions, size["svi_steps"], seed)
-    res = {"preset": size["preset"], "n_flights": len(flights), "n_transitions": int(len(src)), "n_states": int(learner.model_.n_states),
+    res = {"preset": size["preset"], "n_flights": len(flights), "n_transitions": int(len(src)),
+           "n_states": int(learner.model_.n_states),
            "navigation_fit_s": t_nav, "examples_s": t_ex, "map_fit_s": fits["map_s"], "svi_fit_s": fits["svi_s"],
            "ratio_with_over_without": {"map": (t_nav + t_ex + fits["map_s"]) / t_nav,
                                        "svi": (t_nav + t_ex + fits["svi_s"]) / t_nav},

@@ -13,8 +13,8 @@ import hier_intent.priors as priors_module
 from hier_intent.airports import load_airport
 from hier_intent.faa_pattern import faa_pattern_model
 from hier_intent.navigation import NavigationModel
-from hier_intent.priors import (CONTEXT_PRIOR_KEY, CombinedPrior, FunctionPrior, LogLinearPrior, NoContext, PerCategoryPrior,
-                                RunwayRulePrior, model_context_prior, prior_from_dict, runway_state_labels,
+from hier_intent.priors import (CONTEXT_PRIOR_KEY, CombinedPrior, FunctionPrior, LogLinearPrior, NoContext,
+                                PerCategoryPrior, RunwayRulePrior, model_context_prior, prior_from_dict, runway_state_labels,
                                 tilt_log_probs, tilt_rows, transition_log_likelihood, with_context_prior)
 
 EAST_WEST = {"09": [1.0, 0.0], "27": [-1.0, 0.0]}
