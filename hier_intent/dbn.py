@@ -85,6 +85,7 @@ __all__ = [
     "KIND_NAMES",
     "DBNParameters",
     "context_tables",
+    "context_state_log_weights",
     "context_parameters",
     "flight_context_rows",
     "kind_codes",
@@ -460,22 +461,52 @@ def _check_prior(params: DBNParameters, prior) -> None:
                          f"the DBN has S={params.n_states}, G={params.n_goals}")
 
 
+def context_state_log_weights(nav_transition, goal_index, prior, X) -> np.ndarray:
+    """Destination log-weights that carry every navigation tilt of a context prior, (N, S).
+
+    w_eff(x) = w(x) + log H'(x), with w = ``prior.state_log_weights(X)``, Π' = Π tilted by w
+    (:func:`hier_intent.priors.tilt_rows`), h' its first-passage goal probabilities
+    (:func:`absorption_probabilities`) and H'(s) = Σ_g h'[s, g] e^{v_g} + (1 − Σ_g h'[s, g]),
+    v = ``prior.goal_log_weights(X)``. Tilting Π by w_eff is tilting Π' by log H' — Doob's
+    h-transform for the non-goal states, Π'[i, j] H'(j) / H'(i): the chain conditioned so that the
+    goal it reaches is tilted by e^{v} (module docstring, "Context"). Used by the DBN
+    (:func:`context_tables`) and the tracker (:mod:`hier_intent.inference.context_tilt`), so both
+    tilt the chain alike. A flight without a goal tilt gets w exactly.
+
+    Parameters
+    ----------
+    nav_transition : (S, S)
+        Π, ``P[i, j] = p(next = j | now = i)``.
+    goal_index : (G,) int
+    prior : hier_intent.priors.ContextPrior
+    X : (N, F)
+
+    Returns
+    -------
+    (N, S), finite.
+    """
+    from .priors import tilt_rows
+
+    P = np.asarray(nav_transition, float)
+    S = P.shape[0]
+    goals = np.asarray(goal_index, np.int64)
+    w, v = prior.state_log_weights(X), prior.goal_log_weights(X)
+    out = np.array(w, float)
+    for i in np.flatnonzero(np.any(v, axis=1)) if goals.size else ():
+        h = absorption_probabilities(tilt_rows(P, np.arange(S), np.broadcast_to(w[i], (S, S))), goals)
+        out[i] += np.log(h @ np.exp(v[i]) + np.clip(1.0 - h.sum(axis=1), 0.0, None))  # log H' (finite: H' > 0)
+    return out
+
+
 def context_tables(params: DBNParameters, prior, X):
     """The context-dependent factors of the DBN for N flights (module docstring, "Context").
 
-    With w = ``prior.state_log_weights(X)``, v = ``prior.goal_log_weights(X)`` and
-    u = ``prior.behavior_log_odds(X)`` of each flight:
-
-    1. Π' = Π tilted by w (:func:`hier_intent.priors.tilt_rows`); h' its goal absorption
-       probabilities (:func:`absorption_probabilities`);
-    2. H'(s) = Σ_g h'[s, g] e^{v_g} + (1 − Σ_g h'[s, g]) (the "none" goal has weight e⁰);
-    3. Π_x = Π' tilted by log H' (for a non-goal state this is Doob's h-transform,
-       Π'[i, j] H'(j) / H'(i): the chain conditioned so that the goal it reaches is tilted by
-       e^{v}); π0_x ∝ π0 e^{w} H' and the re-entry distribution likewise;
-    4. logit p_x(b_0 = C) = logit p(b_0 = C) + u.
-
-    Then the prior goal distribution of a complying flight is P_x(g) ∝ P'(g) e^{v_g}, as the prior
-    states (:mod:`hier_intent.priors`); w ≡ v ≡ u ≡ 0 gives the context-free factors exactly.
+    With w_eff = :func:`context_state_log_weights` (the state tilt w(x) and the goal tilt v(x)
+    as an h-transform) and u = ``prior.behavior_log_odds(X)`` of each flight: Π_x = Π tilted by
+    w_eff; π0_x ∝ π0 e^{w_eff} and the re-entry distribution likewise; logit p_x(b_0 = C) =
+    logit p(b_0 = C) + u. Then the prior goal distribution of a complying flight is
+    P_x(g) ∝ P'(g) e^{v_g} (P' under Π tilted by w alone), as the prior states
+    (:mod:`hier_intent.priors`); w ≡ v ≡ u ≡ 0 gives the context-free factors exactly.
 
     Parameters
     ----------
@@ -496,22 +527,18 @@ def context_tables(params: DBNParameters, prior, X):
     if X is None:
         raise ValueError("a context prior needs the flights' context features (context=)")
     X = prior.check_features(X, "DBN context")
-    w, v, u = prior.state_log_weights(X), prior.goal_log_weights(X), prior.behavior_log_odds(X)
-    if not (np.any(w) or np.any(v) or np.any(u)):
+    w = context_state_log_weights(params.nav_transition, params.goal_index, prior, X)
+    u = prior.behavior_log_odds(X)
+    if not (np.any(w) or np.any(u)):
         return None
     N, S = len(X), params.n_states
     rows = np.arange(S)
     with np.errstate(divide="ignore"):
         lb = np.log(params.behavior_prior)
     bp = np.exp(tilt_log_probs(lb[None, :], np.stack([u, np.zeros(N)], axis=1)))
-    start, P, re = np.empty((N, S)), np.empty((N, S, S)), np.empty((N, S))
-    for i in range(N):
-        Pw = tilt_rows(params.nav_transition, rows, np.broadcast_to(w[i], (S, S)))
-        h = absorption_probabilities(Pw, params.goal_index)
-        logH = np.log(h @ np.exp(v[i]) + np.clip(1.0 - h.sum(axis=1), 0.0, None))  # log H' (finite: H' > 0)
-        P[i] = tilt_rows(Pw, rows, np.broadcast_to(logH, (S, S)))
-        start[i] = tilt_rows(params.nav_start[None, :], [0], (w[i] + logH)[None, :])[0]
-        re[i] = tilt_rows(params.nav_reentry[None, :], [0], (w[i] + logH)[None, :])[0]
+    P = np.stack([tilt_rows(params.nav_transition, rows, np.broadcast_to(w[i], (S, S))) for i in range(N)])
+    start = tilt_rows(np.broadcast_to(params.nav_start, (N, S)), np.arange(N), w)
+    re = tilt_rows(np.broadcast_to(params.nav_reentry, (N, S)), np.arange(N), w)
     return bp, start, P, re
 
 

@@ -1,11 +1,12 @@
 """Context priors in the streaming tracker (issue #16; :mod:`hier_intent.priors`).
 
-:class:`~hier_intent.inference.tracker.IntentTracker` keeps each aircraft's tilt w(x) (its
-destination log-weights, :meth:`hier_intent.priors.ContextPrior.state_log_weights`) from the
-update or the call that gave the aircraft's context features, and uses it at every later update
-of that aircraft:
+:class:`~hier_intent.inference.tracker.IntentTracker` keeps each aircraft's destination
+log-weights w_eff(x) (:func:`hier_intent.dbn.context_state_log_weights`: the prior's state tilt
+w(x) and its goal tilt v(x) as an h-transform of the chain, as in the DBN) from the update or
+the call that gave the aircraft's context features, and uses them at every later update of that
+aircraft:
 
-* P(s(1)) of eq. 5.17 / 5.27 becomes ∝ P(s(1)) e^{w} (:func:`tilt_next_state`): the tilt is a
+* P(s(1)) of eq. 5.17 / 5.27 becomes ∝ P(s(1)) e^{w_eff} (:func:`tilt_next_state`): the tilt is a
   prior on the next navigation state;
 * the path searches run on the aircraft's tilted chain P_x (``log_w`` of
   :func:`hier_intent.inference.search.search_paths`).
@@ -20,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from hier_intent.dbn import flight_context_rows
+from hier_intent.dbn import context_state_log_weights, flight_context_rows
 from hier_intent.priors import ContextPrior, prior_from_dict, tilt_log_probs
 
 __all__ = ["ContextTilts", "model_context_prior", "report_context", "tilt_next_state"]
@@ -72,16 +73,21 @@ class ContextTilts:
     Parameters
     ----------
     prior : ContextPrior
-    n_states : int
-        S of the tracker's model (checked against the prior).
+    P : (S, S)
+        The tracker's transitions (:attr:`ModelArrays.P`).
+    goals : (G,) int
+        Its goal states (:attr:`ModelArrays.goals`).
     """
 
-    def __init__(self, prior: ContextPrior, n_states: int):
+    def __init__(self, prior: ContextPrior, P, goals):
         if not isinstance(prior, ContextPrior):
             raise ValueError(f"prior must be a ContextPrior, got {type(prior).__name__}")
-        if prior.n_states != n_states:
-            raise ValueError(f"the context prior is for {prior.n_states} states, the model has {n_states}")
+        S, G = np.shape(P)[0], len(goals)
+        if prior.n_states != S or prior.n_goals not in (0, G):
+            raise ValueError(f"the context prior is for S={prior.n_states}, G={prior.n_goals}; "
+                             f"the model has S={S}, G={G}")
         self.prior = prior
+        self.P, self.goals = np.asarray(P, float), np.asarray(goals, np.int64)
         self._w: dict = {}
 
     def __len__(self) -> int:
@@ -95,7 +101,8 @@ class ContextTilts:
         if X is not None and X.ndim == 1:
             X = np.broadcast_to(X, (len(ids), X.shape[0]))
         X = flight_context_rows(context if X is None else X, ids)
-        w = self.prior.state_log_weights(self.prior.check_features(X, "tracker context"))
+        X = self.prior.check_features(X, "tracker context")
+        w = context_state_log_weights(self.P, self.goals if self.prior.n_goals else [], self.prior, X)
         for f, row in zip(ids, w, strict=True):
             if np.any(row):
                 self._w[f] = row

@@ -736,7 +736,7 @@ class IntentTracker:
         self.counts = {"clock_jump": 0, "clock_restart": 0, "stale": 0, "evicted": 0}
         self._pool = SlotPool(self._grow_memory, capacity)
         self.prior = prior if prior is not None else model_context_prior(model)
-        self._tilts = ContextTilts(self.prior, self.ma.n_states) if self.prior is not None else None
+        self._tilts = ContextTilts(self.prior, self.ma.P, self.ma.goals) if self.prior is not None else None
 
     # ------------------------------------------------------------------ slots
     def _grow_memory(self, old, cap):

@@ -142,3 +142,23 @@ def test_model_file_carries_the_prior(trajair, tmp_path):
     assert isinstance(IntentTracker(m2).prior, NoContext)
     with pytest.raises(ValueError, match="needs report column"):
         predict_reports(m2, sub.head(20))
+
+
+def test_tracker_and_dbn_tilt_the_chain_alike(trajair):
+    """A goal tilt enters the tracker as the DBN's h-transform: the same P_x from one w_eff."""
+    from hier_intent.dbn import DBNParameters
+    from hier_intent.priors import tilt_rows
+
+    model, _ = trajair
+    G = len(model.goal_states)
+    v = np.linspace(-2.0, 2.0, G)
+    prior = FunctionPrior(["x"], model.n_states, G, goals=lambda X: X[:, :1] * v)
+    trk = IntentTracker(model, prior=prior)
+    trk.set_context(["a", "b"], [[0.8], [-1.2]])
+    params = DBNParameters.from_navigation_model(model)
+    w = trk._tilts.log_w(["a", "b"])
+    S = model.n_states
+    for i, x in enumerate((0.8, -1.2)):
+        want = params.with_context(prior, [x]).nav_transition
+        np.testing.assert_allclose(tilt_rows(trk.ma.P, np.arange(S), np.broadcast_to(w[i], (S, S))), want,
+                                   rtol=0, atol=1e-12)
