@@ -15,7 +15,7 @@ import pytest
 from hier_intent.cli import main
 from hier_intent.dbn import absorption_probabilities
 from hier_intent.learning.experiments.context import (CONTEXT_SCORE_KEYS, FlightScores, bootstrap_margins,
-                                                      goal_log_probabilities, parse_context_list, true_goal_index)
+                                                      goal_log_probabilities, next_goal_labels, parse_context_list)
 
 
 # ---------------------------------------------------------------------------------- the goal score
@@ -38,10 +38,18 @@ def test_goal_log_probabilities_by_hand():
     np.testing.assert_allclose(lp[2], [-np.inf, -np.inf, 0.0])  # all mass on "no runway reached"
 
 
-def test_true_goal_only_for_full_stops():
-    labels = pd.DataFrame({"goal": ["27", None, "09", "09"], "full_stop": [True, False, True, False]},
-                          index=["a", "b", "c", "d"])
-    assert true_goal_index(labels, ["09", "27"]).tolist() == [1, -1, 0, -1]
+def test_next_goal_labels():
+    """Goal = the runway of the next touchdown (a touch-and-go counts), "none" (index T) when the
+    aircraft never lands again; on the ground, non-complying, no truth sample: not scored (−1)."""
+    t = np.arange(8.0)
+    truth = pd.DataFrame({"flight_id": ["a"] * 8 + ["r"] * 2, "t": np.r_[t, 0.0, 1.0],
+                          "on_ground": [0, 0, 1, 1, 0, 0, 0, 0, 0, 0], "behavior": ["complying"] * 8 + ["non-complying"] * 2,
+                          "runway": ["27"] * 8 + ["09"] * 2})
+    truth["on_ground"] = truth["on_ground"].astype(bool)
+    reports = pd.DataFrame({"flight_id": ["a"] * 7 + ["r"] * 2, "t": [0.0, 1.0, 2.0, 3.0, 4.0, 7.0, 30.0, 0.0, 1.0]})
+    lab = next_goal_labels(reports.iloc[::-1], truth, ["09", "27"])  # any row order: labels in time order
+    assert lab["a"].tolist() == [1, 1, -1, -1, 2, 2, -1]
+    assert lab["r"].tolist() == [-1, -1]
 
 
 def _scores(rng, n=12):

@@ -283,9 +283,12 @@ def _cmd_predict(args) -> str:
     if far:  # reported, not refused: the prediction of the other flights is still wanted
         log.warning("%s: %s", args.data, _far_message(far, dmax, args.radius_km, airport))
     t0 = time.perf_counter()
+    from .context import model_context
+
+    prior, context = model_context(model, reports, _truth)  # the model file's context prior and encoder
     out = predict_reports(model, reports, p_min=args.p_min, horizon_s=args.horizon, lookahead_s=args.lookahead,
                           goal=args.goal, every=args.every, p_cl_min=args.p_cl_min, tau_cl=args.tau_cl,
-                          airport=airport, progress=not args.quiet)
+                          airport=airport, progress=not args.quiet, prior=prior, context=context)
     s = dict(out.attrs.pop("summary"))
     out.attrs.clear()
     if args.forecast_errors is not None:  # issue 19: each path point's s.d. (docs/forecast.md)

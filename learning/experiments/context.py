@@ -6,21 +6,23 @@ model once on the training directory, then a context prior for every entry of LI
 named context, and all of them together), and scores each on the test flights with one streaming
 pass of the tracker (:class:`hier_intent.inference.tracker.IntentTracker`) per entry:
 
-* **goal log score** — the mean over scored reports of log P(true goal). The goal scored is the
-  landing runway: the simulated truth records it (``goal``) for the flights that end in a full
-  stop, and only their reports are scored. P(goal) comes from the tracker's outputs: its
-  distribution of the next navigation state P(s(1)) (``IntentUpdate.p_next``) and the model's
-  first-passage probabilities h[s, g] = p(the chain from s reaches threshold g before any other
-  threshold) of the transitions tilted by the prior (:func:`hier_intent.dbn.absorption_probabilities`,
+* **goal log score** — the mean over scored reports of log P(true goal). The goal of a report
+  is where the aircraft's current leg ends: the runway it touches down on next (a touch-and-go
+  counts), or "none" when it never lands again (a departure, a transit), read from the
+  simulated truth (:func:`next_goal_labels`; the reports of complying aircraft in the air are
+  scored). P(goal) comes from the tracker's outputs: its distribution of the next navigation
+  state P(s(1)) (``IntentUpdate.p_next``, tilted by the prior) and the model's first-passage
+  probabilities h[s, g] = p(the chain from s reaches threshold g before any other threshold) of
+  the transitions tilted by the prior (:func:`hier_intent.dbn.absorption_probabilities`,
   :func:`hier_intent.priors.tilt_rows`), with the prior's goal log-weights v_g(x)
-  (:meth:`hier_intent.priors.ContextPrior.goal_log_weights`) and an explicit "no runway reached"
-  bucket of weight e⁰::
+  (:meth:`hier_intent.priors.ContextPrior.goal_log_weights`) and an explicit "none" bucket of
+  weight e⁰ (the thesis's goal node, docs/thesis.md §4)::
 
       m_g = Σ_s P(s(1) = s) h[s, g],     P(g) = m_g e^{v_g} / (Σ_g' m_g' e^{v_g'} + 1 − Σ_g' m_g')
 
   computed in log space. A report whose P(true goal) is exactly zero (no state it may be in
-  leads to that runway) has log score −inf: such reports are counted (``n_goal_zero``) and the
-  score is the mean over the others — no floor is applied.
+  leads there) has log score −inf: such reports are counted (``n_goal_zero``) and the score is
+  the mean over the others — no floor is applied.
 * **goal accuracy** — share of scored reports whose most probable bucket is the true runway.
 * **behaviour TPR at FPR 0.05** — the classifier ROC of
   :func:`hier_intent.learning.experiments.evaluation.classifier_metrics` over every report.
@@ -42,7 +44,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-__all__ = ["CONTEXT_SCORE_KEYS", "SCORED_LOOKAHEADS_S", "parse_context_list", "runway_goals", "true_goal_index",
+__all__ = ["CONTEXT_SCORE_KEYS", "SCORED_LOOKAHEADS_S", "parse_context_list", "runway_goals", "next_goal_labels",
            "goal_log_probabilities", "goal_tables", "FlightScores", "score_prior", "summarise",
            "bootstrap_margins", "context_table", "context_figure", "report_markdown", "run_context",
            "with_truth_context", "fit_runway_rule", "fit_context_prior", "available_contexts", "DEFAULT_CONTEXTS",
@@ -117,14 +119,50 @@ def runway_goals(model) -> tuple[np.ndarray, np.ndarray, list[str]]:
             [model.states[goals[k]].name[len("threshold_"):] for k in pos])
 
 
-def true_goal_index(labels: pd.DataFrame, runway_names: list[str]) -> pd.Series:
-    """Per flight, the index of its landing runway in ``runway_names`` (−1: not scored — no full stop).
+def next_goal_labels(reports: pd.DataFrame, truth: pd.DataFrame, runway_names: list[str]) -> dict:
+    """The true next goal at every report: the runway the aircraft touches down on next, or "none".
 
-    ``labels``: :func:`hier_intent.learning.experiments.evaluation.flight_labels` (``full_stop``, ``goal``).
+    From the simulated truth at the report's time (the sample within
+    :data:`.evaluation.TRUTH_TOLERANCE_S`): a complying aircraft in the air that touches down
+    later in its flight (``on_ground`` turns true; a touch-and-go counts, the leg ends at the
+    threshold) has the goal ``threshold_<runway>`` of its runway in use (truth ``runway``); one
+    that never lands again (a departure, a transit) has "none" (index T = ``len(runway_names)``).
+    Not scored (−1): non-complying flights, aircraft on the ground, reports without a truth sample.
+
+    Returns
+    -------
+    dict
+        Flight id → (n,) int labels of its reports in time order (the order in which
+        :func:`hier_intent.inference.tracker.stream_reports` feeds them).
     """
+    from hier_intent.units import time_seconds
+
+    from .evaluation import TRUTH_TOLERANCE_S
+
+    T = len(runway_names)
     where = {n: i for i, n in enumerate(runway_names)}
-    idx = [where.get(str(g), -1) if fs else -1 for g, fs in zip(labels["goal"], labels["full_stop"])]
-    return pd.Series(np.asarray(idx, np.int64), index=labels.index)
+    tr = truth.assign(flight_id=truth["flight_id"].astype(str), _t=time_seconds(truth["t"]))
+    rep = reports.assign(flight_id=reports["flight_id"].astype(str), _t=time_seconds(reports["t"]))
+    out = {}
+    by_t = dict(tuple(tr.sort_values("_t", kind="stable").groupby("flight_id", sort=False)))
+    for f, r in rep.sort_values(["flight_id", "_t"], kind="stable").groupby("flight_id", sort=False):
+        g = by_t.get(f)
+        lab = np.full(len(r), -1, np.int64)
+        if g is None or str(g["behavior"].iloc[0]) != "complying":
+            out[f] = lab
+            continue
+        tt, ground = g["_t"].to_numpy(float), g["on_ground"].to_numpy(bool)
+        down = tt[1:][ground[1:] & ~ground[:-1]]  # touchdown times
+        goal = where.get(str(g["runway"].iloc[0]), -1) if "runway" in g else -1
+        tq = r["_t"].to_numpy(float)
+        k = np.clip(np.searchsorted(tt, tq), 1, len(tt) - 1) if len(tt) > 1 else np.zeros(len(tq), np.int64)
+        k = np.where(np.abs(tt[k - 1] - tq) < np.abs(tt[k] - tq), k - 1, k) if len(tt) > 1 else k
+        ok = np.abs(tt[k] - tq) <= TRUTH_TOLERANCE_S
+        lands = np.searchsorted(down, tq, side="right") < len(down)
+        lab = np.where(lands, goal, T)
+        lab[~ok | ground[k] | (lands & (goal < 0))] = -1
+        out[f] = lab.astype(np.int64)
+    return out
 
 
 def goal_log_probabilities(p_next, h, v) -> np.ndarray:
@@ -198,7 +236,7 @@ class FlightScores:
     flights : (N,) object
         Flight ids (rows of every array).
     goal_n : (N,) int
-        Scored reports (full-stop flights' reports with a state estimate).
+        Goal-scored reports (:func:`next_goal_labels` ≥ 0, with a state estimate).
     goal_logp : (N,) float
         Σ log P(true goal) over the scored reports with P > 0.
     goal_zero : (N,) int
@@ -222,26 +260,16 @@ class FlightScores:
     records: pd.DataFrame
 
 
-def _stream(trk, reports, prior, context):
-    """:func:`hier_intent.inference.tracker.stream_reports`, with each flight's context when there is a prior."""
-    from hier_intent.inference.tracker import stream_reports
-
-    if prior is None:
-        yield from stream_reports(trk, reports)
-    else:
-        yield from stream_reports(trk, reports, context=context)
-
-
-def _goal_update(acc: dict, out, fids, tables, code_of, true_of) -> None:
-    """Add one update's goal scores: P(g) of the valid reports of scored flights (module docstring)."""
+def _goal_update(acc: dict, out, k: int, fids, tables, code_of, goal_of) -> None:
+    """Add the goal scores of the k-th reports of ``fids`` (:func:`next_goal_labels` ``goal_of``)."""
     h, v = tables
     rows = np.array([code_of[f] for f in fids], np.int64)
-    tg = np.array([true_of[f] for f in fids], np.int64)
+    tg = np.array([goal_of[f][k] for f in fids], np.int64)
     sel = np.flatnonzero(out.valid & (tg >= 0))
     if not len(sel):
         return
-    k = rows[sel] if len(h) > 1 else np.zeros(len(sel), np.int64)
-    lp = goal_log_probabilities(out.p_next[sel], h[k], v[k])
+    row = rows[sel] if len(h) > 1 else np.zeros(len(sel), np.int64)
+    lp = goal_log_probabilities(out.p_next[sel], h[row], v[row])
     lt = lp[np.arange(len(sel)), tg[sel]]
     hit = np.argmax(lp, axis=1) == tg[sel]
     fl = rows[sel]
@@ -279,7 +307,8 @@ def score_prior(model, reports: pd.DataFrame, truth: pd.DataFrame, labels: pd.Da
     """
     from hier_intent.inference.classifier import COMPLYING
     from hier_intent.inference.config import IntentConfig
-    from hier_intent.inference.tracker import IntentTracker
+    from hier_intent.inference.tracker import IntentTracker, stream_reports
+    from hier_intent.units import time_seconds
 
     from .evaluation import prediction_errors
 
@@ -288,23 +317,24 @@ def score_prior(model, reports: pd.DataFrame, truth: pd.DataFrame, labels: pd.Da
     flights = reports["flight_id"].unique()
     code_of = {f: i for i, f in enumerate(flights)}
     _, _, runways = runway_goals(model)
-    true_of = true_goal_index(labels, runways).reindex(flights, fill_value=-1).to_dict()
+    goal_of = next_goal_labels(reports, truth, runways)
+    truth = truth.assign(t=time_seconds(truth["t"]))  # the tracker's clock (UTC timestamps → s)
     pos = labels["positive"].reindex(flights, fill_value=False).to_dict()
     X = None if prior is None else context.loc[flights, list(prior.feature_names)].to_numpy(float)
     tables = goal_tables(model, prior, X)
-    kw = {} if prior is None else {"prior": prior}
-    trk = IntentTracker(model, cfg, **kw)
+    trk = IntentTracker(model, cfg, prior=prior)
+    if prior is not None:  # each flight's context, used from its first report on
+        trk.set_context(list(flights), context.loc[flights, list(prior.feature_names)])
     N = len(flights)
     acc = {"n": np.zeros(N, np.int64), "zero": np.zeros(N, np.int64), "logp": np.zeros(N), "hits": np.zeros(N, np.int64)}
     recs, preds = [], []
-    ctx = None if prior is None else context.loc[flights, list(prior.feature_names)]
-    for k, fids, out in _stream(trk, reports, prior, ctx):
+    for k, fids, out in stream_reports(trk, reports):
         v = out.valid
         beh = out.behavior
         fa = np.asarray(fids, dtype=object)
         recs.append(pd.DataFrame({"flight_id": fa[v], "t": out.t[v], "log_q1_best": beh.log_q1_best[v],
                                   "k_man": beh.k_man[v], "has_history": out.has_history[v], "has_prior": beh.prior[v]}))
-        _goal_update(acc, out, fids, tables, code_of, true_of)
+        _goal_update(acc, out, k, fids, tables, code_of, goal_of)
         if k % int(stride) == 0:
             tp = np.flatnonzero(v & (beh.behavior == COMPLYING) & np.array([pos[f] for f in fids], bool))
             if len(tp):
@@ -634,6 +664,8 @@ def run_context(train, test, *, contexts=None, seed: int = 0, method: str = "map
     if contexts is None:
         contexts = ["none"] + available_contexts(tr, airport) + [ALL]
     entries = _entries(contexts)
+    import hier_intent.learning.context_prior  # noqa: F401  (Pyro and torch imported before the clocks start)
+
     learner, t_model = _learn_model(tr, airport, seed, preset, n_jobs, progress)
     model = learner.model_
     labels = flight_labels(te_truth)
@@ -671,8 +703,9 @@ def report_markdown(metrics: dict, figure: str) -> str:
     return "\n".join([
         "# Context priors: what each context is worth", "",
         f"{d['train_flights']} training and {d['test_flights']} test flights at {d['airport']}. "
-        "Goal log score: mean over the reports of full-stop flights of log P(landing runway), from the "
-        "tracker's P(s(1)) and the first-passage probabilities of the tilted chain (docs/context.md); "
+        "Goal log score: mean over the reports of complying aircraft in the air of log P(the runway they "
+        "touch down on next, or none), from the tracker's P(s(1)) and the first-passage probabilities of the "
+        "tilted chain (docs/context.md); "
         "Δ = context − none, with a 95 % paired bootstrap interval over test flights.", "",
         context_table(metrics), "",
         f"Learning: the navigation model {lr['model_seconds']:.1f} s; the priors {times} "
