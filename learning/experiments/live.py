@@ -8,7 +8,9 @@
   ``file://PATH``), turns messages into reports (:class:`hier_intent.sources.ReportAssembler`:
   late, out-of-order and duplicate messages), runs the streaming tracker
   (:class:`hier_intent.inference.tracker.IntentTracker`) on them and writes one JSON line per
-  aircraft update (:func:`hier_intent.geo.prediction_records`), flushed after every batch. It
+  aircraft update (:func:`hier_intent.geo.prediction_records`), flushed after every batch. The
+  reports read within a short coalescing window (``batch_window_s``) go to the tracker together,
+  one batched update per aircraft's report (:func:`update_batches`). It
   reconnects with exponential backoff when the feed drops, forgets aircraft silent for
   ``evict_s`` of feed time, and stops cleanly on SIGINT / SIGTERM or after ``max_seconds``.
 
@@ -44,13 +46,16 @@ from hier_intent.units import m_to_ft, mps_to_fpm, mps_to_kt, rad_to_deg, headin
     utc_seconds
 
 __all__ = ["register", "feed_schedule", "FeedServer", "WatchService", "WatchStats", "parse_source",
-           "icao_for", "replay_times", "LIVE_LOOKAHEAD"]
+           "icao_for", "replay_times", "update_batches", "LIVE_LOOKAHEAD", "BATCH_WINDOW_S"]
 
 log = logging.getLogger(__name__)
 
 FORMATS = ("sbs", "beast")
 #: ``watch``'s look-ahead times (s): every 30 s to 300 s (the batch commands' default is every 10 s).
 LIVE_LOOKAHEAD = "30:300:30"
+#: ``watch``'s coalescing window (s of wall time): reports read within this time of the oldest
+#: report waiting go to the tracker in one batched update (0: every socket read at once).
+BATCH_WINDOW_S = 0.005
 
 
 # ============================================================================ replay
@@ -364,7 +369,9 @@ class WatchStats:
 
     ``latency_s``: per written line, wall time from reading the bytes of its position message
     to the line written and flushed (s; recorded with ``record_latency``); ``latency_t`` the
-    report time of each (POSIX s)."""
+    report time of each (POSIX s); ``update_sizes`` and ``update_s``: per tracker update, the
+    reports in it and its wall time from the tracker call to the lines written (s; also with
+    ``record_latency``)."""
 
     lines: int = 0
     updates: int = 0
@@ -375,7 +382,31 @@ class WatchStats:
     aircraft: set = field(default_factory=set)
     latency_s: list = field(default_factory=list)
     latency_t: list = field(default_factory=list)
+    update_sizes: list = field(default_factory=list)
+    update_s: list = field(default_factory=list)
     seconds: float = 0.0
+
+
+def update_batches(released: Sequence[tuple], max_batch: int | None = None) -> list[list[tuple]]:
+    """Released reports (:meth:`ReportAssembler.release`, in time order) → the tracker updates
+    that process them: at most one report per aircraft (icao24) per update, each aircraft's
+    reports in time order in successive updates, at most ``max_batch`` reports per update (None:
+    no limit; 1: one report per update, in time order). Per aircraft the tracker then sees the
+    same sequence of reports however the feed was read."""
+    out: list[list[tuple]] = []
+    rest = list(released)
+    while rest:
+        seen: set = set()
+        now, later = [], []
+        for r in rest:
+            if r[1] in seen or (max_batch is not None and len(now) >= max_batch):
+                later.append(r)
+            else:
+                now.append(r)
+            seen.add(r[1])
+        out.append(now)
+        rest = later
+    return out
 
 
 class WatchService:
@@ -401,12 +432,24 @@ class WatchService:
         SBS receiver clock − UTC.
     record_latency : bool
         Keep :attr:`WatchStats.latency_s`.
+    batch_window_s : float, s of wall time
+        Coalescing window of a socket source: the reports read within this time of the oldest
+        one waiting are processed together, in one batched tracker update (0: every read at
+        once). A read that comes back full (the service fell behind) does not wait.
+    max_batch : int, optional
+        At most this many reports per tracker update (:func:`update_batches`; 1: the
+        per-report loop). The lines do not depend on it, nor on ``batch_window_s``.
     """
 
     def __init__(self, tracker, airport: Airport | str, source: str, out: IO[str], *, reorder_s: float = 0.0,
                  velocity_max_age_s: float = 2.0, new_track_after_s: float = 60.0, evict_s: float = 60.0,
                  backoff_s: float = 0.1, backoff_max_s: float = 5.0, beast_epoch: float | None = None,
-                 utc_offset_s: float = 0.0, record_latency: bool = False):
+                 utc_offset_s: float = 0.0, record_latency: bool = False, batch_window_s: float = BATCH_WINDOW_S,
+                 max_batch: int | None = None):
+        if not batch_window_s >= 0:
+            raise ValueError(f"batch_window_s must be ≥ 0, got {batch_window_s}")
+        if max_batch is not None and int(max_batch) < 1:
+            raise ValueError(f"max_batch must be ≥ 1 or None, got {max_batch}")
         self.tracker = tracker
         self.airport = load_airport(airport) if isinstance(airport, str) else airport
         self.kind, self.host, self.target = parse_source(source)
@@ -417,6 +460,8 @@ class WatchService:
         self.parser: Any = _SbsParser(utc_offset_s) if kind == "sbs" else _RawParser(kind, self.airport, beast_epoch)
         self.evict_s, self.backoff_s, self.backoff_max_s = evict_s, backoff_s, backoff_max_s
         self.record_latency = record_latency
+        self.batch_window_s, self.max_batch = float(batch_window_s), max_batch
+        self.recv_bytes = 1 << 16  # bytes per read of a socket: ~650 SBS lines
         self.chunk_bytes = 1 << 16  # bytes per read of a file:// source
         self.stats = WatchStats()
         self._stop = threading.Event()
@@ -436,15 +481,8 @@ class WatchService:
     def _process(self, observations: list[Observation], flush: bool = False) -> None:
         for o in observations:
             self.assembler.add(o)
-        released = self.assembler.release(flush=flush)
-        while released:
-            seen: set = set()
-            now, later = [], []
-            for r in released:  # one report per aircraft and update, each aircraft's in time order
-                (later if r[0] in seen else now).append(r)
-                seen.add(r[0])
-            self._update(now)
-            released = later
+        for batch in update_batches(self.assembler.release(flush=flush), self.max_batch):
+            self._update(batch)
         self.out.flush()
 
     def _update(self, released: list[tuple]) -> None:
@@ -454,6 +492,7 @@ class WatchService:
             if old is not None and old != fid:  # a new track of the aircraft: forget the old one
                 self._forget([old])
             self._current[icao] = fid
+        t0 = time.perf_counter()
         rep = report_columns(released, self.airport)
         fids = rep["flight_id"].tolist()
         out = self.tracker.update(fids, rep["t"], rep["east_m"], rep["north_m"], rep["alt_m"], rep["v_east_mps"],
@@ -468,6 +507,8 @@ class WatchService:
         self.stats.aircraft.update(r[1] for r in released)
         if self.record_latency:
             self.note_latency(released, [rec["flight_id"] for rec in recs])
+            self.stats.update_sizes.append(len(released))
+            self.stats.update_s.append(time.perf_counter() - t0)
 
     def note_latency(self, released: list[tuple], written: list[str]) -> None:
         """Flush, then record the latency of the lines just written (flight ids ``written``)."""
@@ -536,8 +577,17 @@ class WatchService:
 
     def _run_socket(self, deadline: float) -> None:
         sock, wait, next_try, last_evict = None, self.backoff_s, 0.0, 0.0
+        pending: list[Observation] = []  # read, not yet processed (the coalescing window)
+        since = math.inf  # wall time of the oldest read in ``pending``
         while not self._stop.is_set() and time.perf_counter() < deadline:
             now = time.perf_counter()
+            if pending and (sock is None or now - since >= self.batch_window_s):
+                self._process(pending)
+                pending, since = [], math.inf
+                continue
+            if not pending and now - last_evict > 1.0:  # between batches: no waiting report's aircraft is evicted
+                self.evict()
+                last_evict = now
             if sock is None:
                 if now < next_try:
                     self._stop.wait(min(next_try - now, 0.05))
@@ -547,27 +597,39 @@ class WatchService:
                     next_try, wait = now + wait, min(2.0 * wait, self.backoff_max_s)
                     continue
                 wait = self.backoff_s
-            ready, _, _ = select.select([sock], [], [], 0.05)
-            if ready:
-                try:
-                    data = sock.recv(1 << 14)  # ~170 SBS lines: bounds the work between checks of stop()
-                except (BlockingIOError, InterruptedError):
-                    continue
-                except OSError:
-                    data = b""
-                if not data:  # the feed dropped: back off, then reconnect
-                    sock.close()
-                    sock, next_try = None, time.perf_counter() + wait
-                    self.stats.disconnects += 1
-                    log.warning("feed %s dropped; reconnecting", self.source)
-                    continue
-                self.stats.bytes += len(data)
-                self._process(self.parser.feed(data, time.perf_counter()))
-            if now - last_evict > 1.0:
-                self.evict()
-                last_evict = now
+            data = self._read(sock, 0.05 if not pending else max(0.0, since + self.batch_window_s - now))
+            if data is None:
+                continue
+            if not data:  # the feed dropped: back off, then reconnect
+                sock.close()
+                sock, next_try = None, time.perf_counter() + wait
+                self.stats.disconnects += 1
+                log.warning("feed %s dropped; reconnecting", self.source)
+                continue
+            self.stats.bytes += len(data)
+            read_at = time.perf_counter()
+            obs = self.parser.feed(data, read_at)
+            if obs:
+                pending += obs
+                since = min(since, read_at)
+            if len(data) == self.recv_bytes:  # more is waiting: the loop fell behind, do not wait
+                since = -math.inf
+        if pending:
+            self._process(pending)
         if sock is not None:
             sock.close()
+
+    def _read(self, sock: socket.socket, timeout: float) -> bytes | None:
+        """Bytes of one read (b"": the feed dropped), or None when nothing came within ``timeout`` s."""
+        ready, _, _ = select.select([sock], [], [], timeout)
+        if not ready:
+            return None
+        try:
+            return sock.recv(self.recv_bytes)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError:
+            return b""
 
 
 # ============================================================================ commands
