@@ -59,6 +59,10 @@ Engines
   next = the (refined) P(s(1)), goal = P(S(0)) through the absorption table
   (:meth:`DBNParameters.goal_table`); if not complying, previous = next = 0 and goal = "none".
 
+Context (issue #16): every engine takes ``prior=`` and ``context=`` and runs on each flight's
+:meth:`hier_intent.dbn.DBNParameters.with_context` (batched SVI keeps one chain per flight in the
+plate; the deterministic path gives the tracker the prior, :mod:`hier_intent.inference.context_tilt`).
+
 Randomness: the numpy engines draw from the caller's ``numpy.random.Generator``; the Pyro SMC
 engine draws from torch's global generator, seeded from ``rng`` inside ``torch.random.fork_rng``
 (the caller's torch state is restored). SVI draws nothing. No hidden default seeds.
@@ -640,7 +644,8 @@ def svi_posteriors(params, events: dict, *, guide: str = "mean-field", n_steps: 
 # ============================================================================ deterministic
 def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: dict, *,
                              estimator_config=None, p_cl_min: float | None = None, tau_cl: float | None = None,
-                             timer: dict | None = None, progress: bool = False) -> dict:
+                             timer: dict | None = None, progress: bool = False, prior=None,
+                             context=None) -> dict:
     """The thesis's path as DBN posteriors for many flights (module docstring).
 
     Runs :func:`hier_intent.inference.tracker.stream_reports` with an
@@ -670,6 +675,13 @@ def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: 
         Filled with the tracker's seconds per stage (:data:`hier_intent.inference.tracker.STAGES`) and
         ``"reports"``, the number of reports processed.
     progress : bool
+    prior : hier_intent.priors.ContextPrior, optional
+        Context prior: the tracker tilts P(s(1)) and its chain by it
+        (:mod:`hier_intent.inference.context_tilt`), and the answers use each flight's
+        :meth:`hier_intent.dbn.DBNParameters.with_context` (``nav_start``, goal table).
+    context : context frame, DataFrame, dict or (N, F) array, optional
+        Per-flight context features (:func:`hier_intent.dbn.flight_context_rows`; an array in
+        ``event_times`` order).
 
     Returns
     -------
@@ -694,10 +706,17 @@ def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: 
     if len(sub) == 0:
         raise ValueError("no reports for the flights of event_times")
     trk = IntentTracker(model, resolve_config(model, None, sub, estimator_config=estimator_config, p_cl_min=p_cl_min,
-                                              tau_cl=tau_cl, search=False))
+                                              tau_cl=tau_cl, search=False), prior=prior)
+    params_of = {f: params for f in ev}
+    if prior is not None:
+        from hier_intent.dbn import context_parameters, flight_context_rows
+
+        X = flight_context_rows(context, list(ev))
+        trk.set_context(list(ev), X)
+        params_of = dict(zip(ev, context_parameters(params, prior, X), strict=True))
     if timer is not None:
         trk.timer = {}
-    res, n_rep = _read_at_events(trk, params, sub, ev, progress)
+    res, n_rep = _read_at_events(trk, params_of, sub, ev, progress)
     post = {}
     for f, r in res.items():
         if not r["done"].all():
@@ -723,12 +742,14 @@ def _thesis_answer(params, out, i):
     return (0.0, 1.0), 0.0, 0.0, np.r_[np.zeros(G), 1.0]
 
 
-def _read_at_events(trk, params, sub, ev, progress):
-    """Stream ``sub`` through the tracker and record :func:`_thesis_answer` at the first report at or
-    after each event time (at the flight's last report for later events). Returns the per-flight
-    arrays (``behavior``, ``previous``, ``next``, ``goal``, ``done``) and the number of reports."""
+def _read_at_events(trk, params_of: dict, sub, ev, progress):
+    """Stream ``sub`` through the tracker and record :func:`_thesis_answer` (with the flight's
+    parameters ``params_of[flight]``) at the first report at or after each event time (at the
+    flight's last report for later events). Returns the per-flight arrays (``behavior``,
+    ``previous``, ``next``, ``goal``, ``done``) and the number of reports."""
     from hier_intent.inference.tracker import stream_reports
 
+    params = next(iter(params_of.values()))
     S, G = params.n_states, params.n_goals
     res = {f: {"behavior": np.zeros((len(v), 2)), "previous": np.zeros((len(v), S)), "next": np.zeros((len(v), S)),
                "goal": np.zeros((len(v), G + 1)), "done": np.zeros(len(v), bool)} for f, v in ev.items()}
@@ -744,7 +765,7 @@ def _read_at_events(trk, params, sub, ev, progress):
             r = res[f]
             sel = ~r["done"] & ((ev[f] <= out.t[i] + 1e-9) | end[i])
             if sel.any():
-                for name, v in zip(("behavior", "previous", "next", "goal"), _thesis_answer(params, out, i),
+                for name, v in zip(("behavior", "previous", "next", "goal"), _thesis_answer(params_of[f], out, i),
                                    strict=True):
                     r[name][sel] = v
                 r["done"][sel] = True

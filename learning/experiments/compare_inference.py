@@ -2,7 +2,8 @@
 
 ``hier-intent compare-inference --model MODEL --data PATH --out DIR [--particles 100,1000]
 [--guide mean-field] [--svi-steps N] [--svi-window W] [--max-flights N] [--seed S] [--train DIR]
-[--no-classifier] [--classifier-unlabelled] [--no-pyro-smc] [--quiet]`` (docs/interfaces.md, issue #9):
+[--no-classifier] [--classifier-unlabelled] [--no-pyro-smc] [--no-context] [--context-strength X] [--quiet]``
+(docs/interfaces.md, issue #9):
 
 1. the estimator runs once per flight (:func:`hier_intent.inference.extraction.extract_mcps`, the data path
    of :func:`hier_intent.inference.dbn_exact.posteriors_for_tracks`): each flight's MCP and goal events;
@@ -37,7 +38,17 @@ or, without it, on a random half of the ``--data`` flights (stratified by behavi
 behavior labels (issue #9: "with labels where given"; simulated training data always have them)
 unless ``--classifier-unlabelled``.
 
-Writes ``DIR/metrics.json`` (keys ``tv_to_exact``, ``us_per_update``,
+Context (issue #16; ``--no-context`` skips it): every engine runs again with a context prior as an
+observed covariate (:meth:`hier_intent.dbn.DBNParameters.with_context`): one feature x per flight,
+x ~ N(0, 1) drawn from ``numpy.random.default_rng([seed, 16])`` (not the SMC stream, so the
+context-free figures are unchanged), and the log-linear tilt of :func:`demo_context_prior` (goal
+log-weights ±``--context-strength`` · x by goal, behaviour log-odds 0.5 x). ``tv_to_exact`` is
+without context; ``tv_to_exact_context`` (and ``…_by_marginal``) scores each engine with context
+against exact inference with context; ``context`` records the prior, the draws and
+``tv_exact_context_vs_none`` (how far the context moves the exact answer: the scale the engines'
+errors are to be read against).
+
+Writes ``DIR/metrics.json`` (keys ``tv_to_exact``, ``tv_to_exact_context``, ``us_per_update``,
 ``classifier_tpr_at_fpr_0.05``, ``goal_accuracy``, …), ``DIR/report.md`` and
 ``DIR/figures/{tv_vs_particles,goal_accuracy,cost_per_update}.png``.
 """
@@ -55,7 +66,7 @@ from hier_intent.cli import fail
 from hier_intent.jsonio import write_json, write_text_atomic
 
 __all__ = ["register", "compare_inference", "parse_particles", "goal_classes", "goal_accuracy", "tv_figure",
-           "goal_accuracy_figure", "cost_figure"]
+           "goal_accuracy_figure", "cost_figure", "demo_context_prior"]
 
 log = logging.getLogger(__name__)
 
@@ -206,7 +217,8 @@ def _classifier(model, reports, truth, train, seed: int, progress: bool, labelle
 def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), guide: str = "mean-field",
                       svi_steps: int = 100, svi_window: int = 2, max_flights: int | None = None, seed: int = 0,
                       classifier: bool = True, train_path=None, pyro_smc: bool = True,
-                      classifier_labelled: bool = True, progress: bool = True) -> dict:
+                      classifier_labelled: bool = True, progress: bool = True, context: bool = True,
+                      context_strength: float = 2.0) -> dict:
     """Run the comparison (module docstring) and write its outputs; returns the metrics dict.
 
     Raises
@@ -252,7 +264,13 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
     engines = {**{k: v for k, v in smc.items()}, "svi": svi, "deterministic": det}
     tv_full = {k: _tv_summary(v, exact) for k, v in engines.items()}
     tv = {k: v["mean"] for k, v in tv_full.items()}
-    metrics = {"tv_to_exact": tv, "tv_to_exact_by_marginal": tv_full, "us_per_update": us,
+    ctx_metrics = {}
+    if context:
+        log.info("context: every engine again with a log-linear context prior (strength %g)", context_strength)
+        ctx_metrics = _context_engines(model, params, reports, events, lls, exact, particles,
+                                       {"guide": guide, "n_steps": svi_steps, "window": svi_window},
+                                       seed, context_strength, progress)
+    metrics = {"tv_to_exact": tv, "tv_to_exact_by_marginal": tv_full, **ctx_metrics, "us_per_update": us,
                "tv_vs_particles": curve,
                "settings": {"particles": list(particles), "guide": guide, "svi_steps": svi_steps,
                             "svi_window": svi_window, "seed": seed, "max_flights": max_flights,
@@ -269,6 +287,54 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
     touchdown = _touchdown_times(truth) if truth is not None else {}
     _write_outputs(out, metrics, gacc_events, touchdown)
     return metrics
+
+
+def demo_context_prior(params, strength: float = 2.0):
+    """The context prior of the comparison: one feature ``x``; goal g gets log-weight
+    ±``strength`` · x (+ for even goal indices, − for odd: x picks a side of the field), the
+    behaviour log-odds of complying 0.5 x (a :class:`hier_intent.priors.FunctionPrior`)."""
+    from hier_intent.priors import FunctionPrior
+
+    sign = np.where(np.arange(params.n_goals) % 2 == 0, 1.0, -1.0)
+    return FunctionPrior(["x"], params.n_states, params.n_goals, goals=lambda X: float(strength) * X[:, :1] * sign,
+                         behavior=lambda X: 0.5 * X[:, 0])
+
+
+def _context_engines(model, params, reports, events: dict, lls: dict, exact0: dict, particles: tuple, svi_kw: dict,
+                     seed: int, strength: float, progress: bool) -> dict:
+    """The context run (module docstring): exact, SMC (``particles``, histogram and Rao–Blackwellised),
+    SVI and the deterministic path with :func:`demo_context_prior`; the metrics' context keys."""
+    from hier_intent.dbn import context_parameters
+    from hier_intent.inference.dbn_approx import deterministic_posteriors, smc_filter, svi_posteriors
+    from hier_intent.inference.dbn_exact import exact_posterior_batch, posterior_marginals
+
+    fids = list(events)
+    rng = np.random.default_rng([seed, 16])
+    x = rng.standard_normal(len(fids))
+    prior = demo_context_prior(params, strength)
+    ctx = {f: [float(v)] for f, v in zip(fids, x)}
+    per = dict(zip(fids, context_parameters(params, prior, x[:, None]), strict=True))
+    exact = {}
+    for f in fids:
+        p = per[f]
+        filt, logev = exact_posterior_batch(p, lls[f][None])
+        exact[f] = posterior_marginals(p, filt[0], events[f][3], logev[0], f)
+    engines = {}
+    for N in particles:
+        for est, key in (("histogram", f"smc_{N}"), ("rao-blackwell", f"smc_rb_{N}")):
+            engines[key] = {f: posterior_marginals(per[f], smc_filter(per[f].product_initial(),
+                                                                       per[f].product_transition(), lls[f], N, rng,
+                                                                       estimate=est), events[f][3], None, f)
+                            for f in fids}
+    engines["svi"] = svi_posteriors(params, events, progress=progress, prior=prior, context=ctx, **svi_kw)
+    engines["deterministic"] = deterministic_posteriors(model, params, reports, {f: v[3] for f, v in events.items()},
+                                                        estimator_config="auto", progress=progress, prior=prior,
+                                                        context=ctx)
+    full = {k: _tv_summary(v, exact) for k, v in engines.items()}
+    return {"tv_to_exact_context": {k: v["mean"] for k, v in full.items()}, "tv_to_exact_context_by_marginal": full,
+            "context": {"prior": "log-linear: goal log-weight ±strength·x (even/odd goals), behaviour log-odds 0.5·x",
+                        "feature": "x ~ N(0, 1) per flight", "strength": float(strength), "rng": [int(seed), 16],
+                        "tv_exact_context_vs_none": _tv_summary(exact, exact0)}}
 
 
 def _check_options(particles, guide: str, svi_steps: int, svi_window: int, max_flights) -> tuple[int, ...]:
@@ -553,6 +619,18 @@ def _report(m: dict) -> str:
               f"Deterministic: {f(u['deterministic'], 2)} µs per aircraft-report (its update), "
               f"{f(u['deterministic_per_event'], 1)} µs per event amortised; the estimator (shared by all "
               f"engines) {f(u['estimator_per_report'], 1)} µs per report.", ""]
+    if "tv_to_exact_context" in m:
+        c = m["context"]
+        lines += ["## With a context prior", "",
+                  f"Prior: {c['prior']}; {c['feature']}, strength {f(c['strength'], 2)}. The context moves the exact "
+                  f"answer by TV {f(c['tv_exact_context_vs_none']['mean'])} (mean of the four marginals). Each engine "
+                  "with context against exact with context:", "",
+                  "| engine | TV without context | TV with context | behavior | previous | next | goal |",
+                  "|---|---|---|---|---|---|---|"]
+        for k, v in m["tv_to_exact_context_by_marginal"].items():
+            lines.append(f"| {k} | {f(m['tv_to_exact'].get(k))} | {f(v['mean'])} | {f(v['behavior'])} | "
+                         f"{f(v['previous'])} | {f(v['next'])} | {f(v['goal'])} |")
+        lines.append("")
     if "goal_accuracy" in m:
         lines += ["## Goal accuracy against truth", "", "| engine | all events | full-stop flights | others |",
                   "|---|---|---|---|"]
@@ -581,7 +659,8 @@ def _cmd(args) -> str:
                           guide=args.guide, svi_steps=args.svi_steps, svi_window=args.svi_window,
                           max_flights=args.max_flights, seed=args.seed, classifier=not args.no_classifier,
                           train_path=args.train, pyro_smc=not args.no_pyro_smc,
-                          classifier_labelled=not args.classifier_unlabelled, progress=not args.quiet)
+                          classifier_labelled=not args.classifier_unlabelled, progress=not args.quiet,
+                          context=not args.no_context, context_strength=args.context_strength)
     tv = m["tv_to_exact"]
     u = m["us_per_update"]
     p = m["settings"]["particles"]
@@ -615,6 +694,10 @@ def register(subparsers) -> None:
     p.add_argument("--classifier-unlabelled", action="store_true",
                    help="fit the Pyro behavior classifier without the training labels (default: with them)")
     p.add_argument("--no-pyro-smc", action="store_true", help="skip the Pyro SMCFilter engine")
+    p.add_argument("--no-context", action="store_true",
+                   help="skip the run with a context prior (metrics key tv_to_exact_context)")
+    p.add_argument("--context-strength", type=float, default=2.0,
+                   help="goal log-weight per unit of the context feature in that run (default 2.0)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output (default: refuse)")
     p.set_defaults(func=_cmd)
