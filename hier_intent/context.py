@@ -420,21 +420,22 @@ class ContextEncoder:
         """
         if not hasattr(self, "feature_names_"):
             raise ValueError("ContextEncoder is not fitted: call fit(reports, airport) first")
-        rows = self._rows(reports, per)
-        index = _first_rows(reports)[1] if per == "flight" else reports.index
+        rows, index = self._rows(reports, per, with_index=True)
         sub = reports.iloc[rows]
         blocks = [self._encode(n, reports, sub, rows) for n in self.names_]
         X = np.column_stack(blocks) if blocks else np.zeros((len(rows), 0))
         return ContextFrame(X=np.asarray(X, float), feature_names=self.feature_names_, index=index,
                             groups={n: self.groups_[n] for n in self.names_})
 
-    def _rows(self, reports: pd.DataFrame, per: str) -> np.ndarray:
+    def _rows(self, reports: pd.DataFrame, per: str, with_index: bool = False):
+        """Row positions encoded for ``per`` (and, with ``with_index``, the frame's index)."""
         if per not in _PER:
             raise ValueError(f"per must be 'flight' or 'report', got {per!r}")
         for c in ("flight_id", "t"):
             if c not in reports.columns:
                 raise ValueError(f"context: the reports lack column {c!r}")
-        return _first_rows(reports)[0] if per == "flight" else np.arange(len(reports))
+        rows, index = _first_rows(reports) if per == "flight" else (np.arange(len(reports)), reports.index)
+        return (rows, index) if with_index else rows
 
     def _encode(self, name: str, reports: pd.DataFrame, sub: pd.DataFrame, rows: np.ndarray) -> np.ndarray:
         if name == "wind":
@@ -474,7 +475,7 @@ class ContextEncoder:
         ends = self.runway_ends_
         t = time_seconds(reports["t"])
         if has_absolute_time(reports):
-            day = local_times(reports, self.timezone_).dt.date.astype(str).to_numpy(object)
+            day = local_times(reports, self.timezone_).dt.tz_localize(None).to_numpy().astype("datetime64[D]")
         else:  # no dates: each flight is its own day (no history shared between flights)
             day = reports["flight_id"].astype(str).to_numpy(object)
         if len(ends) == 2:
