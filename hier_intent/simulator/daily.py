@@ -368,7 +368,8 @@ def simulate_daily(airport: Airport, n_ops: int, n_random: int, rng: np.random.G
         ``t`` timezone-aware UTC in reports and truth; the reports carry the field's context at each
         flight's start (``wind_east_mps``, ``wind_north_mps``: the hour's wind, toward; ``runway``:
         the end in use); the truth adds ``kind`` (:data:`KINDS`, ``"random"``), ``band`` and
-        ``day_type``; ``meta["daily"]`` records the schedule and its mix table.
+        ``day_type``; ``meta["daily"]`` records the schedule, its mix table and the opening hours
+        (07:00–20:00 local on the N days) each runway end was in use.
     """
     plan = schedule_flights(airport, n_ops, n_random, rng, start=start, days=days, schedule=schedule)
     ds = simulate_dataset(airport, n_ops, n_random, rng, error_model, progress, traffic="daily",
@@ -382,6 +383,9 @@ def simulate_daily(airport: Airport, n_ops: int, n_random: int, rng: np.random.G
     ds.truth = ds.truth.assign(kind=kind[k], band=plan.band[k], day_type=plan.day_type[k])
     t0 = _start(start)
     ds.meta.update({"start": t0.isoformat(), "days": int(days), "timezone": airport.timezone})
+    loc = plan.hours.tz_convert(airport.timezone)
+    days_in = local_days(t0, days, airport.timezone)
+    open_ = (time_band(loc.hour) != "night") & np.isin(loc.tz_localize(None).normalize(), days_in)
     ds.meta["daily"] = {"schedule": schedule.record(), "mix_table": plan.mix_table(),
-                        "runway_hours": {str(r): int(c) for r, c in Counter(plan.hourly_runway).items()}}
+                        "runway_opening_hours": {str(r): int(c) for r, c in Counter(plan.hourly_runway[open_]).items()}}
     return ds
