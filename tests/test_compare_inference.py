@@ -79,6 +79,13 @@ def test_cli_end_to_end(tiny, capsys):
         assert (out / "figures" / f).stat().st_size > 1000
     rep = (out / "report.md").read_text()
     assert "| smc_200 |" in rep and "Goal accuracy" in rep
+    # with a context prior (issue #16): every engine against exact inference with context
+    tc = m["tv_to_exact_context"]
+    assert set(tc) == {"smc_20", "smc_rb_20", "smc_200", "smc_rb_200", "svi", "deterministic"}
+    assert all(0.0 <= v <= 1.0 for v in tc.values())
+    assert tc["smc_rb_200"] < 0.02 and tc["smc_200"] < 0.05  # measured 0.0067 and 0.0074
+    assert m["context"]["tv_exact_context_vs_none"]["mean"] > 0.005  # the prior moves exact (measured 0.012)
+    assert "With a context prior" in rep
 
 
 def test_cli_bad_input(tiny, capsys, tmp_path):

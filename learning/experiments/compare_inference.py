@@ -42,7 +42,7 @@ Context (issue #16; ``--no-context`` skips it): every engine runs again with a c
 observed covariate (:meth:`hier_intent.dbn.DBNParameters.with_context`): one feature x per flight,
 x ~ N(0, 1) drawn from ``numpy.random.default_rng([seed, 16])`` (not the SMC stream, so the
 context-free figures are unchanged), and the log-linear tilt of :func:`demo_context_prior` (goal
-log-weights ±``--context-strength`` · x by goal, behaviour log-odds 0.5 x). ``tv_to_exact`` is
+log-weights ±``--context-strength`` · x by goal, behaviour log-odds x). ``tv_to_exact`` is
 without context; ``tv_to_exact_context`` (and ``…_by_marginal``) scores each engine with context
 against exact inference with context; ``context`` records the prior, the draws and
 ``tv_exact_context_vs_none`` (how far the context moves the exact answer: the scale the engines'
@@ -292,12 +292,12 @@ def compare_inference(model_path, data_path, out_dir, *, particles=(100, 1000), 
 def demo_context_prior(params, strength: float = 2.0):
     """The context prior of the comparison: one feature ``x``; goal g gets log-weight
     ±``strength`` · x (+ for even goal indices, − for odd: x picks a side of the field), the
-    behaviour log-odds of complying 0.5 x (a :class:`hier_intent.priors.FunctionPrior`)."""
+    behaviour log-odds of complying x (a :class:`hier_intent.priors.FunctionPrior`)."""
     from hier_intent.priors import FunctionPrior
 
     sign = np.where(np.arange(params.n_goals) % 2 == 0, 1.0, -1.0)
     return FunctionPrior(["x"], params.n_states, params.n_goals, goals=lambda X: float(strength) * X[:, :1] * sign,
-                         behavior=lambda X: 0.5 * X[:, 0])
+                         behavior=lambda X: 1.0 * X[:, 0])
 
 
 def _context_engines(model, params, reports, events: dict, lls: dict, exact0: dict, particles: tuple, svi_kw: dict,
@@ -332,7 +332,7 @@ def _context_engines(model, params, reports, events: dict, lls: dict, exact0: di
                                                         context=ctx)
     full = {k: _tv_summary(v, exact) for k, v in engines.items()}
     return {"tv_to_exact_context": {k: v["mean"] for k, v in full.items()}, "tv_to_exact_context_by_marginal": full,
-            "context": {"prior": "log-linear: goal log-weight ±strength·x (even/odd goals), behaviour log-odds 0.5·x",
+            "context": {"prior": "log-linear: goal log-weight ±strength·x (even/odd goals), behaviour log-odds x",
                         "feature": "x ~ N(0, 1) per flight", "strength": float(strength), "rng": [int(seed), 16],
                         "tv_exact_context_vs_none": _tv_summary(exact, exact0)}}
 
