@@ -16,7 +16,12 @@ trajectory stages start to cost). Timing per stage comes from the tracker's own 
 The same code is also run unbatched — one aircraft per ``update`` call — on the same fleet;
 ``batched_vs_unbatched`` is the ratio of aircraft-updates per second.
 
-Usage: ``python benchmarks/intent_throughput.py [--quick | --smoke] [--json PATH] [--model MODEL.json]``
+With ``--context`` the fleets of 100 and 1,000 aircraft also run with a log-linear context prior
+(issue #16; one feature x ~ N(0, 1) per aircraft, destination log-weights x · c_s and goal
+log-weights x · c_g with c ~ N(0, 1) fixed by the seed: :func:`context_prior`) next to the same
+fleet without one; ``context`` holds both rates and their ratio.
+
+Usage: ``python benchmarks/intent_throughput.py [--quick | --smoke] [--json PATH] [--model MODEL.json] [--context]``
 (``--smoke``: :data:`SIZES` ``smoke``, the same fleet sizes over a few reports — seconds, for
 tests/test_benchmark_scripts.py; every stage runs, the rates mean little).
 """
@@ -59,10 +64,24 @@ def fleet_arrays(reports, n_aircraft: int, n_steps: int, rng: np.random.Generato
     return out
 
 
-def run(model, X, n_aircraft: int, warmup: int, steps: int, batched: bool = True, p_min: float = 0.05) -> dict:
-    """Updates per second and stage seconds of one fleet run."""
+def context_prior(model, rng: np.random.Generator):
+    """The ``--context`` prior: destination log-weights x · c_s and goal log-weights x · c_g of one
+    feature x, c ~ N(0, 1) drawn from ``rng`` (a log-linear tilt)."""
+    from hier_intent.priors import FunctionPrior
+
+    c_s, c_g = rng.standard_normal(model.n_states), rng.standard_normal(len(model.goal_states))
+    return FunctionPrior(["x"], model.n_states, len(model.goal_states), states=lambda X: X[:, :1] * c_s,
+                         goals=lambda X: X[:, :1] * c_g)
+
+
+def run(model, X, n_aircraft: int, warmup: int, steps: int, batched: bool = True, p_min: float = 0.05,
+        prior=None, context=None) -> dict:
+    """Updates per second and stage seconds of one fleet run (``prior`` with ``context`` (N, F): the
+    aircraft's context, given before the first update)."""
     ids = [f"ac{i:05d}" for i in range(n_aircraft)]
-    trk = IntentTracker(model, p_min=p_min, capacity=n_aircraft)
+    trk = IntentTracker(model, p_min=p_min, capacity=n_aircraft, prior=prior)
+    if prior is not None:
+        trk.set_context(ids, context)
     cost = {"paths": 0, "complying": 0, "tested": 0, "added": 0, "searched": 0}
 
     def step(k, timed):
@@ -108,6 +127,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", default=None, help="write the results here")
     ap.add_argument("--model", default=None, help="navigation model file (default: the FAA-pattern model)")
     ap.add_argument("--seed", type=int, default=2014)
+    ap.add_argument("--context", action="store_true",
+                    help="also run the fleets of 100 and 1,000 with a log-linear context prior (key context)")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     airport = load_airport("thesis")
@@ -153,11 +174,30 @@ def main(argv=None) -> dict:
                    "warmup_reports": warmup, "timed_reports": steps_of, "simulated_flights": n_flights,
                    "simulation_s": t_sim, "quick": bool(args.quick), "size": size, "threads": 1, "seed": args.seed},
     }
+    if args.context:
+        with threadpool_limits(limits=1):
+            out["context"] = context_comparison(model, ds.reports, warmup, steps, rng)
     print_table(out)
     if args.json:
         write_json(args.json, out)
         print(f"→ {args.json}")
     return out
+
+
+def context_comparison(model, reports, warmup: int, steps: int, rng: np.random.Generator) -> dict:
+    """``--context``: the same fleets without and with :func:`context_prior`, in one run."""
+    prior = context_prior(model, rng)
+    res = {"updates_per_s_no_context": {}, "updates_per_s_context": {}, "context_vs_no_context": {}}
+    for n in (100, 1000):
+        X = fleet_arrays(reports, n, warmup + steps, rng)
+        x = rng.standard_normal((n, 1))
+        a = run(model, X, n, warmup, steps)
+        b = run(model, X, n, warmup, steps, prior=prior, context=x)
+        res["updates_per_s_no_context"][str(n)] = a["updates_per_s"]
+        res["updates_per_s_context"][str(n)] = b["updates_per_s"]
+        res["context_vs_no_context"][str(n)] = b["updates_per_s"] / a["updates_per_s"]
+    res["prior"] = "log-linear: destination log-weights x·c_s, goal log-weights x·c_g, x ~ N(0, 1) per aircraft"
+    return res
 
 
 def print_table(out: dict) -> None:
@@ -178,6 +218,11 @@ def print_table(out: dict) -> None:
     print("search cost per complying update: " + ", ".join(
         f"p_min {c['p_min']:g}: {c['states_tested']:.1f} tested / {c['states_added']:.1f} added"
         for c in out["search_cost"]))
+    if "context" in out:
+        c = out["context"]
+        for n, r in c["context_vs_no_context"].items():
+            print(f"context prior, {n:>5} aircraft: {c['updates_per_s_context'][n]:>10,.0f} updates/s vs "
+                  f"{c['updates_per_s_no_context'][n]:,.0f} without ({r:.2f}×)")
 
 
 def run_unbatched_after_batched_warmup(model, X, n_aircraft: int, warmup: int, steps: int) -> dict:
