@@ -29,6 +29,16 @@ shrunk to exactly the context-free model; the non-centred form has no MAP at the
 Features are standardised on the training data (the stored prior has W in the features' own
 units and the training mean as its reference x0).
 
+**Selection** (``select_alpha``, default 0.01). The shrinkage alone does not stop a MAP fit
+from spending S weights per feature on noise: with F = 4 per-flight features that carry no
+information, on 1 652 transitions of 300 simulated flights (S = 63), the MAP moved the
+held-out log score by −1.8 % (SVI by −0.02 %). So a column enters the fit only when the Rao
+score test of "this column does not tilt" (:func:`score_test`, χ² with the rank of the
+information) rejects at ``select_alpha / F`` (Bonferroni); the others keep exactly the
+context-free model (W = 0). On the same data no feature enters (held-out change 0). A real
+tilt is far above the threshold (p < 1e-10 in the tests and the benchmark) and is then fitted
+with the shrinkage prior below.
+
 **Fits** (``method``): ``"map"`` — ``AutoDelta`` guide, ``Trace_ELBO`` loss minimised by L-BFGS
 (:func:`hier_intent.learning.pyro_hmm.lbfgs_map`); ``"svi"`` — a mean-field ``AutoNormal`` guide
 started at the MAP, Adam on the ELBO, point estimate the posterior mean of W (from
@@ -50,12 +60,15 @@ import torch
 from pyro.infer import SVI, Trace_ELBO
 from pyro.infer.autoguide import AutoDelta, AutoNormal, init_to_value
 from scipy.optimize import minimize_scalar
+from scipy.special import logsumexp
+from scipy.stats import chi2
 from sklearn.base import BaseEstimator
 
 from hier_intent.priors import LogLinearPrior, PerCategoryPrior, RunwayRulePrior, transition_log_likelihood
 from hier_intent.learning.pyro_hmm import lbfgs_map, torch_threads
 
-__all__ = ["LogLinearPriorLearner", "PerCategoryPriorLearner", "fit_runway_confidence", "fit_tilt", "TiltFit",
+__all__ = ["LogLinearPriorLearner", "PerCategoryPriorLearner", "fit_runway_confidence", "fit_tilt", "score_test",
+           "TiltFit",
            "METHODS", "GROUPS"]
 
 #: ``method`` values of the learners.
@@ -66,7 +79,8 @@ GROUPS = ("feature", "global")
 
 class TiltFit(dict):
     """Result of :func:`fit_tilt`: ``W`` (K, F) point estimate, ``W_sd`` (K, F) or None,
-    ``tau`` (F,) or (1,), ``loss_history`` (list), ``n_iter`` (int), ``seconds`` (float)."""
+    ``tau`` (F,) or (1,), ``selected`` (F,) bool, ``pvalue`` (F,), ``loss_history`` (list),
+    ``n_iter`` (int), ``seconds`` (float)."""
 
 
 def _log_rows(P, src) -> np.ndarray:
@@ -92,9 +106,40 @@ def _tilt_model(base, y, X, sigma0: float, n_groups: int):
     return model
 
 
-def fit_tilt(base, y, X, *, method: str = "map", sigma0: float = 1.0, group: str = "feature",
-             svi_steps: int = 1000, lr: float = 0.02, n_samples: int = 200, seed: int = 0,
-             max_iter: int = 200, num_threads: int | None = 1) -> TiltFit:
+def score_test(base, y, X) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rao score test of "column f does not tilt the outcomes", for each column of ``X`` on its own.
+
+    At W = 0 the score of column f is g_f = Σ_m x_mf (e_{y_m} − p_m) (p_m = softmax of
+    ``base[m]``) and its covariance the expected information I_f = Σ_m x_mf² (diag p_m −
+    p_m p_mᵀ) (also for examples of one flight: the terms are martingale differences). Under
+    no tilt T_f = g_fᵀ I_f⁺ g_f is χ² with rank(I_f) degrees of freedom.
+
+    Returns
+    -------
+    stat, df, pvalue : (F,) arrays
+    """
+    b = np.asarray(base, float)
+    p = np.exp(b - logsumexp(b, axis=1, keepdims=True))
+    resid = -p
+    resid[np.arange(len(b)), np.asarray(y, np.int64)] += 1.0
+    X = np.asarray(X, float)
+    stat, df = np.zeros(X.shape[1]), np.zeros(X.shape[1])
+    for f in range(X.shape[1]):
+        x = X[:, f:f + 1]
+        g = (x * resid).sum(axis=0)
+        xp = x * p
+        info = np.diag((x * xp).sum(axis=0)) - xp.T @ xp
+        ev, vec = np.linalg.eigh(info)
+        keep = ev > 1e-9 * max(float(ev.max()), 1e-300)
+        proj = vec[:, keep].T @ g
+        stat[f], df[f] = float((proj ** 2 / ev[keep]).sum()), int(keep.sum())
+    pv = np.where(df > 0, chi2.sf(stat, np.maximum(df, 1)), 1.0)
+    return stat, df, pv
+
+
+def fit_tilt(base, y, X, *, method: str = "map", sigma0: float = 0.3, group: str = "feature",
+             select_alpha: float | None = 0.01, svi_steps: int = 1000, lr: float = 0.02, n_samples: int = 200,
+             seed: int = 0, max_iter: int = 200, num_threads: int | None = 1) -> TiltFit:
     """Fit a log-linear tilt of categorical outcomes (the one Pyro fit every learner here calls).
 
     Parameters
@@ -110,6 +155,10 @@ def fit_tilt(base, y, X, *, method: str = "map", sigma0: float = 1.0, group: str
         Scale of the half-normal prior of the shrinkage scales τ.
     group : "feature" or "global"
         One τ per feature, or one for all.
+    select_alpha : float or None
+        Columns enter the fit only when :func:`score_test` rejects "no tilt" at level
+        ``select_alpha / F`` (Bonferroni over the F columns); the others keep W = 0 exactly
+        (None: every column enters). Module docstring, "Selection".
     svi_steps, lr, n_samples : int, float, int
         SVI: Adam steps and learning rate; guide draws for the posterior mean and s.d.
     seed : int
@@ -122,11 +171,37 @@ def fit_tilt(base, y, X, *, method: str = "map", sigma0: float = 1.0, group: str
     Returns
     -------
     TiltFit
-        W maximises (MAP) or is the posterior mean of (SVI) log p(y | base + X Wᵀ) + log p(W).
+        ``W`` (K, F) maximises (MAP) or is the posterior mean of (SVI) log p(y | base + X Wᵀ) +
+        log p(W) on the selected columns, 0 on the others; ``W_sd`` (SVI; 0 on unselected
+        columns), ``tau``, ``selected`` (F,) bool, ``pvalue`` (F,), ``loss_history``,
+        ``n_iter``, ``seconds``.
     """
     if method not in METHODS or group not in GROUPS:
         raise ValueError(f"method must be one of {METHODS} and group one of {GROUPS}; got {method!r}, {group!r}")
     t0 = time.perf_counter()
+    X = np.asarray(X, float)
+    K, F = np.shape(base)[1], X.shape[1]
+    pv = score_test(base, y, X)[2] if select_alpha is not None else np.zeros(F)
+    sel = pv < (float(select_alpha) / max(F, 1) if select_alpha is not None else np.inf)
+    out = TiltFit(W=np.zeros((K, F)), W_sd=np.zeros((K, F)) if method == "svi" else None,
+                  tau=np.zeros(F if group == "feature" else 1), selected=sel, pvalue=pv, loss_history=[], n_iter=0)
+    if sel.any():
+        fit = _pyro_fit(base, y, X[:, sel], method, sigma0, group, svi_steps, lr, n_samples, seed, max_iter,
+                        num_threads)
+        out["W"][:, sel] = fit["W"]
+        if method == "svi":
+            out["W_sd"][:, sel] = fit["W_sd"]
+        if group == "feature":
+            out["tau"][sel] = fit["tau"]
+        else:
+            out["tau"] = fit["tau"]
+        out.update(loss_history=fit["loss_history"], n_iter=fit["n_iter"])
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def _pyro_fit(base, y, X, method, sigma0, group, svi_steps, lr, n_samples, seed, max_iter, num_threads) -> dict:
+    """The MAP (and SVI) fit of :func:`fit_tilt` on the selected columns."""
     dt = torch.float64
     b, yy, XX = torch.as_tensor(base, dtype=dt), torch.as_tensor(y, dtype=torch.int64), torch.as_tensor(X, dtype=dt)
     K, F = b.shape[1], XX.shape[1]
@@ -139,11 +214,10 @@ def fit_tilt(base, y, X, *, method: str = "map", sigma0: float = 1.0, group: str
         losses = lbfgs_map(model, guide, max_iter, max_eval=int(1.25 * max_iter), tolerance_grad=1e-7,
                            tolerance_change=1e-10)
         est = {k: v.detach() for k, v in guide.median().items()}
-        out = TiltFit(W=(est["z"] * est["tau"]).numpy().copy(), W_sd=None, tau=est["tau"].numpy().copy(),
-                      loss_history=losses, n_iter=len(losses))
+        out = {"W": (est["z"] * est["tau"]).numpy().copy(), "W_sd": None, "tau": est["tau"].numpy().copy(),
+               "loss_history": losses, "n_iter": len(losses)}
         if method == "svi":
             out.update(_svi(model, est, svi_steps, lr, n_samples))
-    out["seconds"] = time.perf_counter() - t0
     return out
 
 
@@ -209,9 +283,9 @@ class _TiltLearner(BaseEstimator):
         raise ValueError("rng must be a numpy.random.Generator or an integer seed")
 
     def _fit(self, base, y, X, group: str, seed: int) -> TiltFit:
-        return fit_tilt(base, y, X, method=self.method, sigma0=self.sigma0, group=group, svi_steps=self.svi_steps,
-                        lr=self.lr, n_samples=self.n_samples, seed=seed, max_iter=self.max_iter,
-                        num_threads=self.num_threads)
+        return fit_tilt(base, y, X, method=self.method, sigma0=self.sigma0, group=group,
+                        select_alpha=self.select_alpha, svi_steps=self.svi_steps, lr=self.lr,
+                        n_samples=self.n_samples, seed=seed, max_iter=self.max_iter, num_threads=self.num_threads)
 
     def _fit_goals(self, goals, Z_of, group: str, seed: int):
         """``goals = (Xg, g, goal_prob)`` → (V (G, F'), sd or None); None → zeros."""
@@ -242,6 +316,9 @@ class LogLinearPriorLearner(_TiltLearner):
         MAP the penalty is Σ_f ‖W_f‖/σ0; 0.3 (default) biases a weight learned from thousands of
         transitions by ≲ 0.01 and keeps a context seen a few times within a few tenths of zero.
     group : "feature" or "global"
+    select_alpha : float or None
+        A feature enters only when the score test of "no tilt" rejects at ``select_alpha / F``
+        (:func:`fit_tilt`; None: every feature).
     svi_steps, lr, n_samples : int, float, int
         SVI settings (:func:`fit_tilt`).
     max_iter : int
@@ -259,6 +336,10 @@ class LogLinearPriorLearner(_TiltLearner):
         when the factor was not fitted).
     x0_, scale_ : (F,)
         Training mean and s.d. of the features.
+    tau_ : (F,) or (1,)
+        The shrinkage scales τ at the MAP (0 for a feature that did not enter).
+    selected_, pvalues_ : (F,)
+        Features that entered the fit, and their score-test p-values (transitions factor).
     n_excluded_ : int
         Transitions left out (P[i, j] = 0).
     n_iter_ : int
@@ -268,11 +349,13 @@ class LogLinearPriorLearner(_TiltLearner):
         Time of the transitions factor's fit.
     """
 
-    def __init__(self, method: str = "map", sigma0: float = 0.3, group: str = "feature", svi_steps: int = 1000,
-                 lr: float = 0.02, n_samples: int = 200, max_iter: int = 200, rng=0, num_threads: int | None = 1):
+    def __init__(self, method: str = "map", sigma0: float = 0.3, group: str = "feature",
+                 select_alpha: float | None = 0.01, svi_steps: int = 1000, lr: float = 0.02, n_samples: int = 200,
+                 max_iter: int = 200, rng=0, num_threads: int | None = 1):
         self.method = method
         self.sigma0 = sigma0
         self.group = group
+        self.select_alpha = select_alpha
         self.svi_steps = svi_steps
         self.lr = lr
         self.n_samples = n_samples
@@ -322,7 +405,7 @@ class LogLinearPriorLearner(_TiltLearner):
         self.W_ = fit["W"] / s
         self.W_sd_ = None if fit["W_sd"] is None else fit["W_sd"] / s
         self.n_iter_, self.loss_history_, self.fit_seconds_ = fit["n_iter"], fit["loss_history"], fit["seconds"]
-        self.tau_ = fit["tau"]
+        self.tau_, self.selected_, self.pvalues_ = fit["tau"], fit["selected"], fit["pvalue"]
         Z_of = lambda A: (np.asarray(A, float).reshape(-1, X.shape[1]) - mu) / s  # noqa: E731
         G = int(n_goals or 0) if goals is None else len(goals[2])
         self.V_, V_sd = np.zeros((G, X.shape[1])), None
@@ -345,8 +428,9 @@ class PerCategoryPriorLearner(_TiltLearner):
 
     Parameters
     ----------
-    method, sigma0, svi_steps, lr, n_samples, max_iter, rng, num_threads
-        As :class:`LogLinearPriorLearner`.
+    method, sigma0, select_alpha, svi_steps, lr, n_samples, max_iter, rng, num_threads
+        As :class:`LogLinearPriorLearner` (the test is per category: a category enters when its
+        examples reject "no tilt" at ``select_alpha / C``).
 
     Attributes
     ----------
@@ -356,14 +440,18 @@ class PerCategoryPriorLearner(_TiltLearner):
     table_, table_sd_ : (C, S)
     counts_ : (C,) int
         Explicable training transitions per category.
+    selected_, pvalues_ : (C,)
+        Categories that entered the fit, and their score-test p-values.
     n_excluded_, n_iter_, loss_history_, fit_seconds_
         As :class:`LogLinearPriorLearner`.
     """
 
-    def __init__(self, method: str = "map", sigma0: float = 0.3, svi_steps: int = 1000, lr: float = 0.02,
-                 n_samples: int = 200, max_iter: int = 200, rng=0, num_threads: int | None = 1):
+    def __init__(self, method: str = "map", sigma0: float = 0.3, select_alpha: float | None = 0.01,
+                 svi_steps: int = 1000, lr: float = 0.02, n_samples: int = 200, max_iter: int = 200, rng=0,
+                 num_threads: int | None = 1):
         self.method = method
         self.sigma0 = sigma0
+        self.select_alpha = select_alpha
         self.svi_steps = svi_steps
         self.lr = lr
         self.n_samples = n_samples
@@ -411,6 +499,7 @@ class PerCategoryPriorLearner(_TiltLearner):
         self.categories_ = shell.categories
         self.table_, self.table_sd_ = fit["W"].T, (None if fit["W_sd"] is None else fit["W_sd"].T)
         self.counts_ = H.sum(axis=0).astype(np.int64)
+        self.selected_, self.pvalues_ = fit["selected"], fit["pvalue"]
         self.n_iter_, self.loss_history_, self.fit_seconds_ = fit["n_iter"], fit["loss_history"], fit["seconds"]
         G = int(n_goals or 0) if goals is None else len(goals[2])
         gt = np.zeros((C, G)) if goals is None else self._fit_goals(goals, one_hot, "global", seed + 1)[0].T

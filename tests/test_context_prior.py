@@ -14,7 +14,7 @@ from hier_intent.priors import (LogLinearPrior, PerCategoryPrior, RunwayRulePrio
 from hier_intent.io import read_trajair
 from hier_intent.model import TCPKind
 from hier_intent.learning.context_prior import (LogLinearPriorLearner, PerCategoryPriorLearner, fit_runway_confidence,
-                                                fit_tilt)
+                                                fit_tilt, score_test)
 from hier_intent.learning.navigation_learner import NavigationModelLearner, sequence_rows
 
 S, F = 6, 2
@@ -70,6 +70,21 @@ def test_map_recovers_a_known_tilt(synthetic, map_fit):
     assert ll > ll0 + 100  # context helps a lot (the true tilt has |W| ≈ 1)
     assert ll > llt - 15  # and comes near the true model's score
     assert map_fit.n_excluded_ == 0 and map_fit.W_sd_ is None
+    assert map_fit.selected_.all() and map_fit.pvalues_.max() < 1e-10
+
+
+def test_score_test_is_calibrated_under_no_tilt():
+    """p-values of columns that do not tilt are uniform: ≈ 5 % below 0.05 (200 columns)."""
+    rng = np.random.default_rng(8)
+    P = _P(rng)
+    X = rng.normal(size=(2000, 200))
+    src, dst = _sample(rng, P, LogLinearPrior([], S), X[:, :0])
+    with np.errstate(divide="ignore"):
+        base = np.log(P[src])
+    stat, df, pv = score_test(base, dst, X)
+    assert np.all(df == S - 1)  # S − 1 directions: a constant over the states does not tilt
+    assert 0.01 <= (pv < 0.05).mean() <= 0.10
+    assert 0.35 <= (pv < 0.5).mean() <= 0.65
 
 
 def test_no_context_dependence_learns_no_tilt():
