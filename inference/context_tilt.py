@@ -22,16 +22,16 @@ import numpy as np
 import pandas as pd
 
 from hier_intent.dbn import context_state_log_weights, flight_context_rows
-from hier_intent.priors import ContextPrior, prior_from_dict, tilt_log_probs
+from hier_intent.priors import ContextPrior, NoContext, model_context_prior, tilt_log_probs
 
-__all__ = ["ContextTilts", "model_context_prior", "report_context", "tilt_next_state"]
+__all__ = ["ContextTilts", "tracker_prior", "report_context", "tilt_next_state"]
 
 
-def model_context_prior(model) -> ContextPrior | None:
-    """The context prior a navigation model file carries (``learner["context_prior"]``), or None."""
-    learner = getattr(model, "learner", None) or {}
-    d = learner.get("context_prior") if isinstance(learner, dict) else None
-    return prior_from_dict(d) if d else None
+def tracker_prior(model) -> ContextPrior | None:
+    """The context prior a navigation model file carries (:func:`hier_intent.priors.model_context_prior`),
+    or None when it records none (or :class:`~hier_intent.priors.NoContext`): the context-free tracker."""
+    prior, _ = model_context_prior(model)
+    return None if isinstance(prior, NoContext) else prior
 
 
 def report_context(reports: pd.DataFrame, prior: ContextPrior) -> pd.DataFrame:

@@ -72,7 +72,7 @@ from .matching import (
     next_state_likelihood,
     previous_state_step,
 )
-from .context_tilt import ContextTilts, model_context_prior, report_context, tilt_next_state
+from .context_tilt import ContextTilts, report_context, tilt_next_state, tracker_prior
 from .search import PathSet, search_paths
 from .trajectory import TrajectorySet, build_trajectories, combine_paths
 
@@ -695,7 +695,7 @@ class IntentTracker:
         Clock-jump, stale and eviction rules of a live feed (default :class:`StreamPolicy`()).
     prior : hier_intent.priors.ContextPrior, optional
         Context prior (:mod:`hier_intent.inference.context_tilt`); default the one the model file
-        carries (``learner["context_prior"]``), else none. An aircraft uses it once its context is
+        carries (:func:`hier_intent.priors.model_context_prior`), else none. An aircraft uses it once its context is
         given (``update(..., context=)`` or :meth:`set_context`); without context it is inferred
         as without a prior.
 
@@ -735,7 +735,7 @@ class IntentTracker:
             raise ValueError(f"stream must be a StreamPolicy, got {type(self.stream).__name__}")
         self.counts = {"clock_jump": 0, "clock_restart": 0, "stale": 0, "evicted": 0}
         self._pool = SlotPool(self._grow_memory, capacity)
-        self.prior = prior if prior is not None else model_context_prior(model)
+        self.prior = prior if prior is not None else tracker_prior(model)
         self._tilts = ContextTilts(self.prior, self.ma.P, self.ma.goals) if self.prior is not None else None
 
     # ------------------------------------------------------------------ slots

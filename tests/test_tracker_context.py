@@ -11,16 +11,37 @@ import pandas as pd
 import pytest
 import scipy.sparse as sp
 
-from hier_intent.inference.context_tilt import model_context_prior, report_context, tilt_next_state
+from hier_intent.inference.context_tilt import report_context, tilt_next_state, tracker_prior
 from hier_intent.inference.matching import ModelArrays
 from hier_intent.inference.search import search_paths
 from hier_intent.inference.tracker import IntentTracker, predict_reports, stream_reports
 from hier_intent.io import read_trajair
 from hier_intent.learning.navigation_learner import NavigationModelLearner
 from hier_intent.model import TCPKind
-from hier_intent.priors import FunctionPrior, NoContext
+from hier_intent.priors import CONTEXT_PRIOR_KEY, ContextPrior, FunctionPrior, NoContext, register_prior
 
 FIXTURE = Path(__file__).parent / "data" / "trajair_fixture"
+
+
+@register_prior
+class LogLinearStub(ContextPrior):
+    """A saveable test prior: destination log-weights x · c."""
+
+    kind = "test-tracker-stub"
+
+    def __init__(self, feature_names, n_states, n_goals=0, c=None):
+        super().__init__(feature_names, n_states, n_goals)
+        self.c = np.zeros(n_states) if c is None else np.asarray(c, float)
+
+    def state_log_weights(self, X):
+        return self.check_features(X)[:, :1] * self.c
+
+    def params_dict(self):
+        return {"c": self.c.tolist()}
+
+    @classmethod
+    def from_params(cls, feature_names, n_states, n_goals, params):
+        return cls(feature_names, n_states, n_goals, params["c"])
 KEY = ["flight_id", "t", "path", "lookahead_s"]
 
 
@@ -57,7 +78,7 @@ def test_no_context_is_todays_tracker(trajair):
     none = _predict(model, sub, prior=NoContext(model.n_states, len(model.goal_states), ["x"]),
                     context=contexts(sub))
     pd.testing.assert_frame_equal(base, none, check_exact=True)
-    assert model_context_prior(model) is None  # a model without a prior: none
+    assert tracker_prior(model) is None  # a model without a prior: none
 
 
 def explicit_arrays(ma: ModelArrays, w) -> ModelArrays:
@@ -137,9 +158,12 @@ def test_context_is_kept_per_aircraft_and_read_from_reports(trajair):
 def test_model_file_carries_the_prior(trajair, tmp_path):
     model, sub = trajair
     learner = dict(model.learner)
-    learner["context_prior"] = NoContext(model.n_states, len(model.goal_states), ["x"]).to_dict()
+    learner[CONTEXT_PRIOR_KEY] = NoContext(model.n_states, len(model.goal_states), ["x"]).to_dict()
+    assert IntentTracker(dataclasses.replace(model, learner=learner)).prior is None  # NoContext: context-free
+    c = np.arange(model.n_states, dtype=float)
+    learner[CONTEXT_PRIOR_KEY] = LogLinearStub(["x"], model.n_states, len(model.goal_states), c).to_dict()
     m2 = dataclasses.replace(model, learner=learner)
-    assert isinstance(IntentTracker(m2).prior, NoContext)
+    assert isinstance(IntentTracker(m2).prior, LogLinearStub)
     with pytest.raises(ValueError, match="needs report column"):
         predict_reports(m2, sub.head(20))
 
