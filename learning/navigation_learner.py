@@ -126,6 +126,7 @@ from threadpoolctl import threadpool_limits
 from hier_intent.airports import Airport, load_airport
 from hier_intent.model import TCPKind
 from hier_intent.navigation import EXIT_PREFIX, EXIT_STATES_KEY, NavigationModel, goal_navigation_states
+from hier_intent.units import time_seconds
 from hier_intent.inference.extraction import (
     GoalEventRules,
     MCPTable,
@@ -970,7 +971,8 @@ class NavigationModelLearner(BaseEstimator):
         * **per flight** (``flight_ids`` given): ``X`` (n, F) rows aligned with ``flight_ids``
           (n,); every transition of a flight takes its flight's row;
         * **per report** (``reports`` given): ``X`` (n, F) rows aligned with ``reports`` (columns
-          ``flight_id``, ``t``, the same clock as the MCPs' ``t_detect``, s); a transition takes
+          ``flight_id``, ``t``: float seconds or timezone-aware timestamps,
+          :func:`hier_intent.units.time_seconds`, the clock of the MCPs' ``t_detect``); a transition takes
           the row of its flight's last report at or before the detection of its source MCP
           (the first report when none is earlier).
 
@@ -1026,9 +1028,7 @@ class NavigationModelLearner(BaseEstimator):
         obs_rows, _ = sequence_rows(self.sequence_table_, self.model_, self.include_at_start)
         src_rows = np.concatenate([r[:-1] for r in obs_rows])
         frame = self.sequence_table_.frame
-        t_rep = reports["t"]
-        t_rep = (t_rep.astype("int64") / 1e9 if isinstance(t_rep.dtype, pd.DatetimeTZDtype)
-                 or np.issubdtype(t_rep.dtype, np.datetime64) else t_rep).to_numpy(float)
+        t_rep = time_seconds(reports["t"])  # the clock of the MCP table (POSIX seconds for timestamps)
         q = pd.DataFrame({"flight_id": frame["flight_id"].astype(str).to_numpy()[src_rows],
                           "t": frame["t_detect"].to_numpy(float)[src_rows], "q": np.arange(len(src_rows))})
         r = pd.DataFrame({"flight_id": reports["flight_id"].astype(str).to_numpy(), "t": t_rep,
