@@ -72,9 +72,15 @@ def _predict(model, reports, **kw):
     return out.sort_values(KEY, kind="stable").reset_index(drop=True)
 
 
-def test_no_context_is_todays_tracker(trajair):
+@pytest.fixture(scope="module")
+def plain(trajair):
     model, sub = trajair
-    base = _predict(model, sub)
+    return _predict(model, sub)
+
+
+def test_no_context_is_todays_tracker(trajair, plain):
+    model, sub = trajair
+    base = plain
     none = _predict(model, sub, prior=NoContext(model.n_states, len(model.goal_states), ["x"]),
                     context=contexts(sub))
     pd.testing.assert_frame_equal(base, none, check_exact=True)
@@ -120,7 +126,7 @@ def test_tilted_tracker_is_the_explicit_chain(trajair):
     assert n_checked > 5
 
 
-def test_flight_result_does_not_depend_on_the_batch(trajair):
+def test_flight_result_does_not_depend_on_the_batch(trajair, plain):
     model, sub = trajair
     prior = linear_prior(model)
     X = contexts(sub)
@@ -129,7 +135,6 @@ def test_flight_result_does_not_depend_on_the_batch(trajair):
     alone = _predict(model, sub[sub["flight_id"].astype(str) == f], prior=prior, context=X)
     mine = both[both["flight_id"].astype(str) == f].reset_index(drop=True)
     pd.testing.assert_frame_equal(mine, alone, check_exact=False, rtol=1e-9)
-    plain = _predict(model, sub)
     assert not plain.equals(both)  # the tilt changes the predictions
 
 
