@@ -6,7 +6,9 @@
    navigation model (``NavigationModelLearner``, extraction included: the cost of learning
    without context), takes its training transitions with F = 4 per-flight context features
    (``transition_examples``) and fits the log-linear prior by MAP and by SVI
-   (``LogLinearPriorLearner``). Reports the seconds of each and the ratio
+   (``LogLinearPriorLearner``) with every feature entering (``select_alpha=None``: the cost
+   when all are fitted; these features carry no information, and with the default selection
+   none enters, ``n_selected_no_dependence``). Reports the seconds of each and the ratio
    (learning with context) / (learning without) = (t_nav + t_prior) / t_nav.
 2. **Recovery at 20k transitions × 4 features.** Transitions drawn from the learned P tilted by
    a known W (entries N(0, 0.5²)), sources drawn from the training transitions' sources,
@@ -50,13 +52,14 @@ def warm_up() -> None:
         LogLinearPriorLearner(method=method, svi_steps=2, n_samples=2).fit(x, [0, 1, 0], [1, 1, 0], P)
 
 
-def fit_both(X, src, dst, P, svi_steps: int, seed: int) -> dict:
+def fit_both(X, src, dst, P, svi_steps: int, seed: int, select_alpha=0.01) -> dict:
     """MAP and SVI fits: {"map": learner, "svi": learner, "map_s": s, "svi_s": s}."""
     warm_up()
     out = {}
     for method in ("map", "svi"):
         t0 = time.perf_counter()
-        out[method] = LogLinearPriorLearner(method=method, svi_steps=svi_steps, rng=seed).fit(X, src, dst, P)
+        out[method] = LogLinearPriorLearner(method=method, svi_steps=svi_steps, rng=seed,
+                                            select_alpha=select_alpha).fit(X, src, dst, P)
         out[f"{method}_s"] = time.perf_counter() - t0
     return out
 
@@ -73,13 +76,15 @@ def same_flights(size: dict, seed: int) -> tuple[dict, NavigationModelLearner]:
     t0 = time.perf_counter()
     src, dst, X = learner.transition_examples(Xf, flight_ids=flights)
     t_ex = time.perf_counter() - t0
-    fits = fit_both(X, src, dst, learner.model_.transitions, size["svi_steps"], seed)
+    fits = fit_both(X, src, dst, learner.model_.transitions, size["svi_steps"], seed, select_alpha=None)
+    default = LogLinearPriorLearner().fit(X, src, dst, learner.model_.transitions)
     res = {"preset": size["preset"], "n_flights": len(flights), "n_transitions": int(len(src)),
            "n_states": int(learner.model_.n_states),
            "navigation_fit_s": t_nav, "examples_s": t_ex, "map_fit_s": fits["map_s"], "svi_fit_s": fits["svi_s"],
            "ratio_with_over_without": {"map": (t_nav + t_ex + fits["map_s"]) / t_nav,
                                        "svi": (t_nav + t_ex + fits["svi_s"]) / t_nav},
-           "max_abs_w_no_dependence": {m: float(np.abs(fits[m].W_).max()) for m in ("map", "svi")}}
+           "max_abs_w_no_dependence": {m: float(np.abs(fits[m].W_).max()) for m in ("map", "svi")},
+           "n_selected_no_dependence": int(default.selected_.sum())}
     return res, learner
 
 
