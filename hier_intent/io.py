@@ -7,8 +7,8 @@ the airport reference point:
 column      meaning
 =========== ============================================================================
 flight_id   str
-t           float seconds, or a timezone-aware UTC timestamp (kept as read; :class:`Track`
-            and inference use float POSIX seconds, :func:`hier_intent.units.time_seconds`)
+t           float seconds, or a timezone-aware UTC timestamp (the readers turn it into float
+            POSIX seconds with ``attrs["t0_utc"]``, :func:`posix_time_table`)
 east_m      m, reported east position
 north_m     m, reported north position
 alt_m       m above the field, reported (quantized) barometric altitude
@@ -16,9 +16,9 @@ v_east_mps  m/s, reported ground velocity east (NaN for position-only sources)
 v_north_mps m/s, reported ground velocity north (NaN for position-only sources)
 =========== ============================================================================
 
-Absolute time: a timezone-aware ``t`` (the daily traffic, parquet files that have one), or float
-``t`` with ``attrs["t0_utc"]`` (the UTC instant of t = 0: the OpenSky reader's POSIX seconds); TrajAir
-has none. Other columns (e.g. ``wind_east_mps``, ``wind_north_mps``) are kept as extras. Parquet files
+Absolute time: a timezone-aware ``t`` (the daily traffic's files, parquet files that have one;
+read back as float POSIX seconds), or float ``t`` with ``attrs["t0_utc"]`` (the UTC instant of
+t = 0: what the readers give for both); TrajAir has none. Other columns (e.g. ``wind_east_mps``, ``wind_north_mps``) are kept as extras. Parquet files
 carry the airport name (and other small metadata) under the schema-metadata key
 ``hier_intent``; :func:`read_reports` puts it in ``df.attrs``.
 
@@ -69,6 +69,7 @@ __all__ = [
     "read_any",
     "read_opensky",
     "T0_POSIX",
+    "posix_time_table",
     "reports_from_geodetic",
     "geodetic_report_columns",
     "check_units",
@@ -83,6 +84,10 @@ __all__ = [
 PathArg = Union[str, "os.PathLike[str]"]
 
 logger = logging.getLogger(__name__)
+
+#: ``attrs["t0_utc"]`` of a table whose float ``t`` is POSIX seconds (what the readers give for
+#: OpenSky data and for UTC timestamps): the UTC instant of t = 0 (:func:`hier_intent.context.utc_times`).
+T0_POSIX = "1970-01-01T00:00:00Z"
 
 #: Split a track where reports stop for longer than this (s).
 DEFAULT_MAX_GAP_S = 30.0
@@ -755,8 +760,27 @@ def _read_parquet_with_meta(path) -> tuple[pd.DataFrame, dict]:
     return df, meta
 
 
+def posix_time_table(df: pd.DataFrame) -> pd.DataFrame:
+    """A table whose ``t`` is timezone-aware, with ``t`` as float POSIX seconds and the epoch kept
+    in ``attrs["t0_utc"]`` (:data:`T0_POSIX`); any other table is returned as it is (the same object).
+
+    The readers (:func:`read_reports`, :func:`read_dataset`, :func:`read_any`) apply it, so every
+    caller gets float seconds while :func:`hier_intent.context.utc_times` still has the absolute
+    time. Timestamps without a time zone are left for :func:`validate_reports` to refuse.
+    """
+    if "t" not in df.columns or not pd.api.types.is_datetime64_any_dtype(df["t"]) or df["t"].dt.tz is None:
+        return df
+    out = df.copy()
+    out["t"] = time_seconds(df["t"])
+    out.attrs = {**df.attrs, "t0_utc": T0_POSIX}
+    return out
+
+
 def read_reports(path: PathArg, *, validate: bool = True, **validate_kwargs: Any) -> pd.DataFrame:
     """Read a reports parquet file; the airport name lands in ``df.attrs["airport"]``.
+
+    A timezone-aware ``t`` (UTC timestamps) is read as float POSIX seconds with
+    ``attrs["t0_utc"]`` (:func:`posix_time_table`).
 
     Parameters
     ----------
@@ -772,6 +796,7 @@ def read_reports(path: PathArg, *, validate: bool = True, **validate_kwargs: Any
     if missing:
         raise DataValidationError(f"{path}: reports file lacks columns {missing}")
     df.attrs.update({k: v for k, v in meta.items() if k not in ("format", "version")})
+    df = posix_time_table(df)
     if validate:
         airport = meta.get("airport")
         kw = dict(validate_kwargs)
@@ -824,7 +849,8 @@ def read_dataset(directory: PathArg, *, validate: bool = True,
     reports : DataFrame
         Validated (``attrs["validation"]``) unless ``validate=False``.
     truth : DataFrame or None
-        ``None`` when the directory has no ``truth.parquet``.
+        ``None`` when the directory has no ``truth.parquet``. In both, UTC timestamps are read as
+        float POSIX seconds with ``attrs["t0_utc"]`` (:func:`posix_time_table`).
     meta : dict
     """
     d = Path(directory)
@@ -840,7 +866,7 @@ def read_dataset(directory: PathArg, *, validate: bool = True,
     truth = None
     if (d / "truth.parquet").exists():
         try:
-            truth = pd.read_parquet(d / "truth.parquet")
+            truth = posix_time_table(pd.read_parquet(d / "truth.parquet"))
         except pa.ArrowException as exc:
             raise DataValidationError(f"{d / 'truth.parquet'}: not a readable parquet file ({exc})") from None
     if "airport" not in meta and "airport" in reports.attrs:
@@ -897,9 +923,6 @@ def read_any(path: PathArg, airport: str | None = None) -> tuple[pd.DataFrame, p
 _OPENSKY_REQUIRED = ("icao24", "timestamp", "latitude", "longitude", "altitude", "groundspeed", "track")
 #: OpenSky historical state vectors (``state_vectors_data4``, pyopensky ``Trino.history``; SI units).
 _STATE_VECTOR_REQUIRED = ("time", "icao24", "lat", "lon", "velocity", "heading", "baroaltitude")
-#: ``attrs["t0_utc"]`` of a table whose float ``t`` is POSIX seconds (the OpenSky reader's): the UTC
-#: instant of t = 0 (:func:`hier_intent.context.utc_times`).
-T0_POSIX = "1970-01-01T00:00:00Z"
 #: Units a reader may be told: ``"ft_kt"`` (ft, kt, ft/min) or ``"si"`` (m, m/s, m/s).
 UNITS = ("ft_kt", "si")
 #: Plausibility: reported ground speed / the speed implied by consecutive positions outside this

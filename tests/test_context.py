@@ -185,8 +185,8 @@ def test_airport_time_zones_are_checked():
 
 
 def test_readers_keep_absolute_time(tmp_path):
-    """OpenSky: float POSIX t with attrs["t0_utc"]; a parquet file keeps a timezone-aware t and the
-    epoch through write_reports / read_reports."""
+    """OpenSky: float POSIX t with attrs["t0_utc"]; the epoch survives write_reports / read_reports;
+    a parquet file's timezone-aware t is read as float POSIX seconds with the epoch."""
     from hier_intent.io import T0_POSIX, read_opensky, read_reports, write_reports
 
     ap = load_airport("KBTP")
@@ -202,7 +202,9 @@ def test_readers_keep_absolute_time(tmp_path):
     aware = df.assign(t=utc_times(df))
     aware.attrs = {"airport": "KBTP"}
     write_reports(aware, tmp_path / "aware.parquet")
-    r = read_reports(tmp_path / "aware.parquet")
-    assert str(r["t"].dt.tz) == "UTC" and "t0_utc" not in r.attrs
+    assert pd.read_parquet(tmp_path / "aware.parquet")["t"].dt.tz is not None  # the file keeps timestamps
+    r = read_reports(tmp_path / "aware.parquet")  # read as float POSIX seconds with the epoch
+    assert pd.api.types.is_float_dtype(r["t"]) and r.attrs["t0_utc"] == T0_POSIX
+    np.testing.assert_array_equal(r["t"], df["t"])
     np.testing.assert_allclose(context_features(r, ap, "time_of_day").X,
                                context_features(df, ap, "time_of_day").X, atol=1e-9)

@@ -165,3 +165,20 @@ def test_simulate_flags_fail_in_one_line(tmp_path, capsys):
     assert main(["simulate", "--traffic", "daily", "--days", "0", "--ops", "1", "--random", "0",
                  "--seed", "1", "--out", str(tmp_path / "e"), "--quiet"]) == 2
     assert "--days" in capsys.readouterr().err
+
+
+def test_written_and_read_back_as_posix_seconds(daily, thesis, tmp_path):
+    """The files keep UTC timestamps; the readers give float POSIX seconds with attrs["t0_utc"], so
+    every caller that wants seconds gets them and the context still has the absolute time."""
+    from hier_intent.io import T0_POSIX, read_dataset, write_dataset
+
+    write_dataset(tmp_path / "d", daily.reports, daily.truth, daily.meta)
+    assert pd.read_parquet(tmp_path / "d" / "reports.parquet")["t"].dt.tz is not None
+    reports, truth, meta = read_dataset(tmp_path / "d")
+    for frame in (reports, truth):
+        assert pd.api.types.is_float_dtype(frame["t"]) and frame.attrs["t0_utc"] == T0_POSIX
+    np.testing.assert_array_equal(reports["t"], time_seconds(daily.reports["t"]))
+    check_truth_matches(reports, truth)
+    names = "wind,time_of_day,day_of_week,season,runway"
+    np.testing.assert_allclose(context_features(reports, thesis, names).X,
+                               context_features(daily.reports, thesis, names).X, atol=1e-9)
