@@ -16,12 +16,28 @@ run's time limit: ``completed_fraction`` says how much, and the percentiles are 
 written. ``cpu_ms_per_report``: CPU time of this process per report (the service's cost, which a
 dedicated core must cover: 1,000 reports/s need < 1 ms each).
 
-Side by side, the peer: the same socket, parser and report assembly writing one short line per
-report with no tracking (``decode_only``) — the floor the I/O path sets.
+Two loops of the service, side by side in one run (``--mode both``, the default):
 
-Usage: ``python benchmarks/live_latency.py [--quick | --smoke] [--json PATH]`` (default: 60 s
-scored after 30 s of warm-up per fleet; ``--quick`` 20 s after 10 s; ``--smoke`` 2 s after 1 s,
-for tests/test_benchmark_scripts.py: the figures then mean nothing).
+* ``batched`` (``watch``'s default): the reports read within the coalescing window
+  (:data:`~hier_intent.learning.experiments.live.BATCH_WINDOW_S`, 5 ms, counted from the read of
+  the oldest waiting report) go to the tracker in one batched update;
+* ``per_read``: every socket read is processed at once (``batch_window_s=0``), whatever it holds.
+
+Both write the same lines (tests/test_live.py). Beside them the peer: the same socket, parser and
+report assembly writing one short line per report with no tracking (``decode_only``) — the floor
+the I/O path sets.
+
+Throughput on one core (``throughput_reports_per_s``): the 1,000-aircraft feed's bytes processed
+off-line (the same parser, assembler, tracker and lines, no socket) in chunks of 10, 100 and
+1,000 reports (10 ms, 0.1 s and 1 s of the feed): reports per CPU second after the warm-up. The
+largest is the most reports a second one core sustains (with latencies of about a second); the
+live rows show what the coalescing window gives at 1,000 reports a second.
+
+Usage: ``python benchmarks/live_latency.py [--quick | --smoke] [--mode both|batched|per_read]
+[--fleets 1,100,1000] [--json PATH]`` (default: 60 s scored after 30 s of warm-up per fleet;
+``--quick`` 20 s after 10 s; ``--smoke`` 2 s after 1 s, for tests/test_benchmark_scripts.py: the
+figures then mean nothing). Run it on one core and nothing else there:
+``taskset -c 0 python benchmarks/live_latency.py --quick``.
 """
 
 from __future__ import annotations
@@ -44,7 +60,7 @@ from hier_intent.airports import load_airport
 from hier_intent.faa_pattern import faa_pattern_model
 from hier_intent.io import read_trajair
 from hier_intent.jsonio import write_json
-from hier_intent.learning.experiments.live import LIVE_LOOKAHEAD, FeedServer, WatchService, feed_schedule
+from hier_intent.learning.experiments.live import BATCH_WINDOW_S, LIVE_LOOKAHEAD, FeedServer, WatchService, feed_schedule
 from hier_intent.inference.tracker import IntentTracker
 from hier_intent.units import utc_iso
 
@@ -73,14 +89,16 @@ def fleet(reports: pd.DataFrame, n: int, seconds: int, rng: np.random.Generator)
     return pd.concat(parts, ignore_index=True)
 
 
-def _serve(schedule, port_q, stop_ev):
-    """Child process: the feed on the other core."""
+def _serve(schedule, port_q, stop_ev, cpu_q):
+    """Child process: the feed, on the last core of the affinity (the other core, unless pinned)."""
     if hasattr(os, "sched_setaffinity") and len(os.sched_getaffinity(0)) > 1:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
     server = FeedServer(schedule, 0, speed=1.0, wait_for_client=True).start()
     port_q.put(server.port)
+    cpu0, wall0 = time.process_time(), time.perf_counter()
     while not (stop_ev.is_set() or server.done.wait(0.1)):
         pass
+    cpu_q.put((time.process_time() - cpu0) / (time.perf_counter() - wall0))
     stop_ev.wait(30.0)
     server.stop()
 
@@ -97,7 +115,15 @@ class DecodeOnly(WatchService):
         self.note_latency(released, [x["flight_id"] for x in recs])
 
 
-def run_one(model, reports, n: int, seconds: int, warmup: int, peer: bool, out_dir: Path, seed: int) -> dict:
+#: Services compared: name → (WatchService class, keyword arguments, JSON key prefix).
+SERVICES = {"batched": (WatchService, {}, ""), "per_read": (WatchService, {"batch_window_s": 0.0}, "per_read_"),
+            "decode_only": (DecodeOnly, {"batch_window_s": 0.0}, "decode_only_")}
+#: Per-fleet figures of each service in the JSON (beside ``<prefix>latency_ms``).
+PER_FLEET = ("reports_per_update", "lines", "cpu_per_wall_s", "cpu_ms_per_report", "update_ms_p99",
+             "feed_cpu_per_wall_s", "completed_fraction")
+
+
+def run_one(model, reports, n: int, seconds: int, warmup: int, service: str, out_dir: Path, seed: int) -> dict:
     """Latency (ms: p50, p99, max), lines and reports per update of one fleet and service."""
     rng = np.random.default_rng(seed)
     ap = load_airport("KBTP")
@@ -105,14 +131,14 @@ def run_one(model, reports, n: int, seconds: int, warmup: int, peer: bool, out_d
     start = time.time() + 2.0
     schedule = feed_schedule(df, ap, "sbs", start)
     ctx = mp.get_context("fork")
-    port_q, stop_ev = ctx.Queue(), ctx.Event()
-    proc = ctx.Process(target=_serve, args=(schedule, port_q, stop_ev), daemon=True)
+    port_q, cpu_q, stop_ev = ctx.Queue(), ctx.Queue(), ctx.Event()
+    proc = ctx.Process(target=_serve, args=(schedule, port_q, stop_ev, cpu_q), daemon=True)
     proc.start()
     port = port_q.get(timeout=30)
-    path = out_dir / f"{'decode' if peer else 'watch'}_{n}.jsonl"
-    cls = DecodeOnly if peer else WatchService
-    with open(path, "w", encoding="utf-8") as out:
-        svc = cls(IntentTracker(model, lookahead_s=LIVE_LOOKAHEAD), ap, f"sbs://127.0.0.1:{port}", out, record_latency=True)
+    cls, kw, _ = SERVICES[service]
+    with open(out_dir / f"{service}_{n}.jsonl", "w", encoding="utf-8") as out:
+        svc = cls(IntentTracker(model, lookahead_s=LIVE_LOOKAHEAD), ap, f"sbs://127.0.0.1:{port}", out,
+                  record_latency=True, **kw)
         th = threading.Thread(target=svc.run, kwargs={"max_seconds": seconds + warmup + 30.0}, daemon=True)
         cpu0, wall0 = time.process_time(), time.perf_counter()
         th.start()
@@ -123,16 +149,55 @@ def run_one(model, reports, n: int, seconds: int, warmup: int, peer: bool, out_d
         th.join(30.0)
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     stop_ev.set()
+    feed_cpu = cpu_q.get(timeout=60)
     proc.join(30.0)
     lat = np.asarray(svc.stats.latency_s) * 1e3
     scored = lat[np.asarray(svc.stats.latency_t) >= start + warmup]
     if not len(scored):
         raise RuntimeError(f"no line scored at {n} aircraft (read {svc.assembler.counts['messages']} of {len(schedule)})")
+    upd = np.asarray(svc.stats.update_s) * 1e3
     return {"p50": float(np.percentile(scored, 50)), "p99": float(np.percentile(scored, 99)),
             "max": float(scored.max()), "lines": int(svc.stats.lines), "scored": int(len(scored)),
-            "completed": svc.assembler.counts["messages"] / len(schedule), "cpu_per_wall_s": cpu / wall,
+            "completed_fraction": svc.assembler.counts["messages"] / len(schedule), "cpu_per_wall_s": cpu / wall,
             "cpu_ms_per_report": 1e3 * cpu / max(svc.assembler.counts["reports"], 1),
-            "reports_per_update": svc.assembler.counts["reports"] / max(svc.stats.updates, 1)}
+            "reports_per_update": svc.assembler.counts["reports"] / max(svc.stats.updates, 1),
+            "update_ms_p99": float(np.percentile(upd, 99)) if len(upd) else 0.0,
+            "feed_cpu_per_wall_s": float(feed_cpu)}
+
+
+def throughput(model, reports, n: int, seconds: int, warmup: int, chunk: int, out_dir: Path, seed: int) -> float:
+    """Reports per CPU second of the whole service (parser, assembler, tracker, lines) on the feed
+    of ``n`` aircraft read ``chunk`` reports at a time, off-line, after ``warmup`` s of the feed."""
+    ap = load_airport("KBTP")
+    schedule = feed_schedule(fleet(reports, n, seconds + warmup, np.random.default_rng(seed)), ap, "sbs", 0.0)
+    blobs = [b"".join(m for _, m in schedule[i:i + chunk]) for i in range(0, len(schedule), chunk)]
+    n_warm = min((warmup * n + chunk - 1) // chunk, len(blobs) - 1)
+    src = out_dir / "feed.sbs"
+    src.write_bytes(b"")
+    cpu0, r0 = time.process_time(), 0
+    with open(out_dir / f"throughput_{chunk}.jsonl", "w", encoding="utf-8") as out:
+        svc = WatchService(IntentTracker(model, lookahead_s=LIVE_LOOKAHEAD), ap, f"file://{src}", out)
+        for k, b in enumerate(blobs):
+            if k == n_warm:
+                cpu0, r0 = time.process_time(), svc.assembler.counts["reports"]
+            svc._process(svc.parser.feed(b, time.perf_counter()))
+        svc._process([], flush=True)
+    return (svc.assembler.counts["reports"] - r0) / max(time.process_time() - cpu0, 1e-9)
+
+
+def _table(res: dict, fleets, modes) -> None:
+    """Print the latency table (one row per fleet and loop)."""
+    print(f"{'aircraft':>9} {'loop':>11} | {'p50':>7} {'p99':>7} {'max':>7} ms | {'done':>5} {'CPU ms/report':>13} "
+          f"{'CPU share':>9} {'reports/update':>14} {'update p99 ms':>13} | {'feed CPU':>8}")
+    for n in fleets:
+        s = str(n)
+        for m in modes:
+            pre = SERVICES[m][2]
+            L = res[pre + "latency_ms"]
+            print(f"{n:>9} {m:>11} | {L['p50'][s]:>7.1f} {L['p99'][s]:>7.1f} {L['max'][s]:>7.1f}    | "
+                  f"{res[pre + 'completed_fraction'][s]:>5.0%} {res[pre + 'cpu_ms_per_report'][s]:>13.3f} "
+                  f"{res[pre + 'cpu_per_wall_s'][s]:>9.0%} {res[pre + 'reports_per_update'][s]:>14.1f} "
+                  f"{res[pre + 'update_ms_p99'][s]:>13.1f} | {res[pre + 'feed_cpu_per_wall_s'][s]:>8.0%}")
 
 
 def main(argv=None) -> dict:
@@ -140,45 +205,48 @@ def main(argv=None) -> dict:
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--quick", action="store_true")
     g.add_argument("--smoke", action="store_true")
+    ap.add_argument("--mode", choices=("both", "batched", "per_read"), default="both",
+                    help="the service loops measured (default both, side by side)")
+    ap.add_argument("--fleets", default=",".join(map(str, FLEETS)), help="aircraft per fleet (default 1,100,1000)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     size = "smoke" if args.smoke else "quick" if args.quick else "full"
     seconds, warmup = SIZES[size]
+    fleets = [int(x) for x in args.fleets.split(",")]
+    modes = (["batched", "per_read"] if args.mode == "both" else [args.mode]) + ["decode_only"]
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # the service: one core
     model = faa_pattern_model("KBTP")
     reports = read_trajair(FIXTURE)
     load0 = os.getloadavg()
-    res: dict = {"latency_ms": {}, "decode_only_latency_ms": {}, "reports_per_update": {}, "lines": {},
-                 "completed_fraction": {}, "cpu_per_wall_s": {}, "cpu_ms_per_report": {},
-                 "decode_only_cpu_ms_per_report": {}}
+    res: dict = {"target_p99_ms": TARGET_P99_MS, "size": size, "seconds_scored": seconds, "warmup_s": warmup,
+                 "batch_window_s": BATCH_WINDOW_S, "modes": modes}
     with threadpool_limits(1), tempfile.TemporaryDirectory() as tmp:
         out_dir = Path(tmp)
-        for n in FLEETS:
-            w = run_one(model, reports, n, seconds, warmup, False, out_dir, args.seed)
-            d = run_one(model, reports, n, seconds, warmup, True, out_dir, args.seed)
-            for k in ("p50", "p99", "max"):
-                res["latency_ms"].setdefault(k, {})[str(n)] = w[k]
-                res["decode_only_latency_ms"].setdefault(k, {})[str(n)] = d[k]
-            for k in ("reports_per_update", "lines", "cpu_per_wall_s", "cpu_ms_per_report"):
-                res[k][str(n)] = w[k]
-            res["completed_fraction"][str(n)] = w["completed"]
-            res["decode_only_cpu_ms_per_report"][str(n)] = d["cpu_ms_per_report"]
-    res.update({"target_p99_ms": TARGET_P99_MS, "size": size, "seconds_scored": seconds, "warmup_s": warmup,
-                "load_average_before": list(load0), "load_average_after": list(os.getloadavg())})
+        for n in fleets:
+            for m in modes:
+                pre = SERVICES[m][2]
+                w = run_one(model, reports, n, seconds, warmup, m, out_dir, args.seed)
+                for k in ("p50", "p99", "max"):
+                    res.setdefault(pre + "latency_ms", {}).setdefault(k, {})[str(n)] = w[k]
+                for k in PER_FLEET:
+                    res.setdefault(pre + k, {})[str(n)] = w[k]
+        n_tp = max(fleets)
+        res["throughput_fleet"] = n_tp
+        res["throughput_reports_per_s"] = {str(c): throughput(model, reports, n_tp, min(seconds, 20), warmup, c,
+                                                             out_dir, args.seed) for c in (10, 100, 1000)}
+    res["max_sustainable_reports_per_s"] = max(res["throughput_reports_per_s"].values())
+    res.update({"load_average_before": list(load0), "load_average_after": list(os.getloadavg())})
     print(f"live_latency ({size}: {seconds} s scored after {warmup} s, 1 Hz per aircraft, one core; "
-          f"load average {load0[0]:.1f} → {os.getloadavg()[0]:.1f})")
-    print(f"{'aircraft':>9} | {'watch p50':>9} {'p99':>8} {'max':>8} ms | {'done':>5} {'CPU ms/report':>13} "
-          f"{'reports/update':>14} | {'decode-only p50':>15} {'p99':>6} ms {'CPU ms/report':>13}")
-    for n in FLEETS:
-        s, L, D = str(n), res["latency_ms"], res["decode_only_latency_ms"]
-        print(f"{n:>9} | {L['p50'][s]:>9.1f} {L['p99'][s]:>8.1f} {L['max'][s]:>8.1f}    | "
-              f"{res['completed_fraction'][s]:>5.0%} {res['cpu_ms_per_report'][s]:>13.2f} "
-              f"{res['reports_per_update'][s]:>14.1f} | {D['p50'][s]:>15.2f} {D['p99'][s]:>6.2f}    "
-              f"{res['decode_only_cpu_ms_per_report'][s]:>13.3f}")
-    print(f"target: p99 < {TARGET_P99_MS:.0f} ms at 1,000 aircraft — "
-          f"{'met' if res['latency_ms']['p99']['1000'] < TARGET_P99_MS else 'not met'}")
+          f"load average {load0[0]:.1f} → {os.getloadavg()[0]:.1f}; coalescing window {1e3 * BATCH_WINDOW_S:g} ms)")
+    _table(res, fleets, modes)
+    tp = res["throughput_reports_per_s"]
+    print(f"throughput on one core ({n_tp} aircraft, off-line): "
+          + ", ".join(f"{v:,.0f} reports/s in chunks of {c}" for c, v in tp.items()))
+    if "1000" in res["latency_ms"]["p99"]:
+        print(f"target: p99 < {TARGET_P99_MS:.0f} ms at 1,000 aircraft — "
+              f"{'met' if res['latency_ms']['p99']['1000'] < TARGET_P99_MS else 'not met'}")
     if args.json:
         write_json(args.json, res)
     return res

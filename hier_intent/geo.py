@@ -38,6 +38,11 @@ from .airports import Airport, load_airport
 from .jsonio import dumps, write_text_atomic
 from .units import ft_to_m, m_to_ft, time_seconds, utc_iso
 
+try:  # the fast JSON writer of watch's lines (optional: the ``live`` extra)
+    import orjson as _orjson
+except ImportError:  # pragma: no cover - the standard library then
+    _orjson = None
+
 __all__ = ["geodetic_points", "add_geo_columns", "prediction_records", "record_line", "write_jsonl",
            "write_geojson", "geojson_collection"]
 
@@ -156,12 +161,12 @@ def prediction_records(rows: Mapping[str, Any] | pd.DataFrame, airport: Airport 
     n = np.concatenate([col["north_m"][order], [here[i][1] for i in have]])
     a = np.concatenate([col["alt_m"][order], [here[i][2] for i in have]])
     lat, lon, alt_ft = geodetic_points(airport, e, n, a)
-    pts = _point_dicts(col["lookahead_s"][order], lat, lon, alt_ft, e, n, a, True)
     K = len(order)
+    la = col["lookahead_s"][order]
+    pts = _point_dicts(la, lat[:K], lon[:K], alt_ft[:K], e[:K], n[:K], a[:K], enu_points)
+    reported = _point_dicts(la[:0], lat[K:], lon[K:], alt_ft[K:], e[K:], n[K:], a[K:], True)
     for k, i in enumerate(have):
-        here[i] = pts[K + k]
-    if not enu_points:
-        pts = _point_dicts(col["lookahead_s"][order], lat[:K], lon[:K], alt_ft[:K], e, n, a, False)
+        here[i] = reported[k]
     times = utc_iso(t[heads])
     bounds = np.r_[starts, K]
     goals = frozenset(goal_names)
@@ -220,7 +225,12 @@ def _record(col: dict, order: np.ndarray, lo: int, hi: int, path_sorted: np.ndar
 
 def record_line(record: Mapping) -> str:
     """One record (plain types, as :func:`prediction_records` builds them) as one line of strict
-    JSON, without the newline (``ValueError`` on a NaN: the records carry None instead)."""
+    JSON, without the newline (the records carry None for a missing number). Written by orjson
+    when it is installed (the ``live`` extra; about 13× faster, the same JSON values, e.g.
+    ``1e-6`` for ``1e-06``), else by the standard library (``ValueError`` on a NaN, which orjson
+    writes as null)."""
+    if _orjson is not None:
+        return _orjson.dumps(record, option=_orjson.OPT_SERIALIZE_NUMPY).decode()
     return json.dumps(record, allow_nan=False, separators=(",", ":"))
 
 

@@ -19,6 +19,7 @@ docs/live.md describes both commands and what was measured.
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import logging
 import math
@@ -540,9 +541,14 @@ class WatchService:
 
     # ------------------------------------------------------------------ loop
     def run(self, max_seconds: float | None = None) -> WatchStats:
-        """Read until :meth:`stop`, the end of a ``file://`` source, or ``max_seconds``."""
+        """Read until :meth:`stop`, the end of a ``file://`` source, or ``max_seconds``.
+
+        The objects alive when it starts (the model, the imported modules) are kept out of the
+        garbage collector's passes meanwhile (:func:`gc.freeze`): a full pass over them stalls
+        the loop for tens of milliseconds."""
         t0 = time.perf_counter()
         deadline = math.inf if max_seconds is None else t0 + max_seconds
+        gc.freeze()
         try:
             if self.kind == "file":
                 self._run_file()
@@ -552,6 +558,7 @@ class WatchService:
         finally:
             self.out.flush()
             self.stats.seconds = time.perf_counter() - t0
+            gc.unfreeze()
         return self.stats
 
     def _run_file(self) -> None:
