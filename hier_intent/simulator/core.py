@@ -8,6 +8,7 @@ negative), observed through the ADS-B error model (table 3.1).
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -54,7 +55,8 @@ def simulate_operations(airport: Airport, n: int, rng: np.random.Generator, *,
                         wind_model: WindModel = WindModel(),
                         wind=None, runway: str | None = None, sequences=None,
                         id_prefix: str = "ops", progress: bool = False,
-                        winds=None, runways=None) -> list[TrueTrajectory]:
+                        winds: Sequence[tuple[float, float]] | None = None,
+                        runways: Sequence[str] | None = None) -> list[TrueTrajectory]:
     """Simulate ``n`` airport-operations flights (thesis appendix A.3).
 
     Parameters
@@ -106,8 +108,9 @@ def simulate_dataset(airport: Airport, n_ops: int, n_random: int, rng: np.random
                      displacement: VFRDisplacement = VFRDisplacement(),
                      pilot_model: PilotModel = PilotModel(),
                      wind_model: WindModel = WindModel(),
-                     traffic: str | None = None, sequences=None, winds=None,
-                     runways=None) -> SimulatedDataset:
+                     traffic: str | None = None, sequences: Sequence[Sequence[str]] | None = None,
+                     winds: Sequence[tuple[float, float]] | None = None,
+                     runways: Sequence[str] | None = None) -> SimulatedDataset:
     """Simulate airport operations, random maneuvering flights and their ADS-B reports.
 
     The draws happen in a fixed order from ``rng`` (operations, random flights, then the
