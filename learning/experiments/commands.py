@@ -67,7 +67,8 @@ def _cmd_simulate(args) -> str:
         write_dataset(tmp, ds.reports, ds.truth, ds.meta)
     dt = time.perf_counter() - t0
     n_fl = ds.reports["flight_id"].nunique()
-    when = f" over {ds.meta['days']} days from {ds.meta['start']}" if "start" in ds.meta else ""
+    n_days = ds.meta.get("days", 0)
+    when = f" over {n_days} day{'s' if n_days != 1 else ''} from {ds.meta['start']}" if "start" in ds.meta else ""
     return (f"simulated {n_fl} flights ({args.ops} airport operations, {args.random} random) at "
             f"{args.airport}{when}: {len(ds.reports):,} reports, "
             f"{len(ds.reports) / 3600.0:.1f} flight-hours, in {dt:.1f} s → {out}/")
