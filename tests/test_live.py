@@ -25,7 +25,7 @@ from hier_intent.faa_pattern import faa_pattern_model
 from hier_intent.geo import prediction_records
 from hier_intent.inference.tracker import IntentTracker, predict_reports
 from hier_intent.io import read_trajair, write_reports
-from hier_intent.learning.experiments.live import FeedServer, WatchService, feed_schedule, parse_source
+from hier_intent.learning.experiments.live import FeedServer, WatchService, feed_schedule, parse_source, update_batches
 from hier_intent.sources import read_beast, read_sbs
 from hier_intent.units import utc_seconds
 
@@ -260,3 +260,54 @@ def test_replay_loop_serves_later_times_each_pass():
         t = [json.loads(ln)["t"] - START for ln in out.getvalue().splitlines()]
         assert t[:9] == [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0], fmt  # span 2 s + 1 s per pass
         assert svc.assembler.counts["late"] == 0
+
+
+def _file_lines(model, path, **kw):
+    """The lines ``watch`` writes for a ``file://`` feed, and the sizes of its tracker updates."""
+    out = io.StringIO()
+    svc = WatchService(IntentTracker(model), AP, f"file://{path}", out, **kw)
+    sizes = []
+    update = svc._update
+    svc._update = lambda released: (sizes.append(len(released)), update(released))
+    svc.run()
+    return out.getvalue().splitlines(), sizes
+
+
+def test_batched_loop_writes_the_lines_of_the_per_report_loop(model, reports, tmp_path):
+    (tmp_path / "feed.sbs").write_bytes(b"".join(m for _, m in feed_schedule(reports, AP, "sbs", START)))
+    one, one_sizes = _file_lines(model, tmp_path / "feed.sbs", max_batch=1)  # one report per tracker update
+    batched, sizes = _file_lines(model, tmp_path / "feed.sbs")  # the whole file read at once
+    assert set(one_sizes) == {1} and len(one) == len(reports)
+    assert max(sizes) == 4 and sum(sizes) == len(reports)  # four aircraft: four reports per update
+    assert sorted(one) == sorted(batched)  # the same lines, byte for byte (written per update: another order)
+    for icao in {json.loads(ln)["icao24"] for ln in one}:  # each aircraft's lines in time order
+        assert [ln for ln in batched if f'"icao24":"{icao}"' in ln] == [ln for ln in one if f'"icao24":"{icao}"' in ln]
+    # and over a socket, read as it arrives within the coalescing window: the same lines (in arrival order)
+    server = FeedServer(feed_schedule(reports, AP, "sbs", START), 0, speed=SPEED, wait_for_client=True).start()
+    svc, out, th = _watch(model, f"sbs://127.0.0.1:{server.port}", batch_window_s=0.05)
+    _finish(svc, th, server)
+    assert sorted(out.getvalue().splitlines()) == sorted(one)
+
+
+def test_a_read_with_two_reports_of_one_aircraft_processes_both_in_order(model):
+    r = read_trajair(FIXTURE)
+    a = r[r["flight_id"] == "10-a08937"].iloc[20:23].assign(t=[0.0, 1.0, 2.0])
+    b = r[r["flight_id"] == "10-a0b7f4"].iloc[20:22].assign(t=[0.5, 1.5])
+    msgs = [m for _, m in feed_schedule(pd.concat([a, b]), AP, "sbs", START)]
+    assert update_batches([("x", "x", 0.0), ("y", "y", 0.5), ("x", "x", 1.0), ("x#1", "x", 90.0)]) == [
+        [("x", "x", 0.0), ("y", "y", 0.5)], [("x", "x", 1.0)], [("x#1", "x", 90.0)]]
+    assert update_batches([("x", "x", 0.0), ("y", "y", 0.5)], max_batch=1) == [[("x", "x", 0.0)], [("y", "y", 0.5)]]
+
+    def lines(chunks):
+        out = io.StringIO()
+        svc = WatchService(IntentTracker(model), AP, "sbs://127.0.0.1:9", out)
+        for c in chunks:
+            svc._process(svc.parser.feed(c, time.perf_counter()))
+        return out.getvalue().splitlines(), svc.stats.updates
+
+    together, n_updates = lines([b"".join(msgs)])  # one read holds all five reports
+    alone, _ = lines(msgs)  # one read per report
+    assert n_updates == 3  # (a0, b0.5), (a1, b1.5), (a2)
+    assert sorted(together) == sorted(alone) and len(alone) == 5
+    times = [json.loads(ln)["t"] - START for ln in together if json.loads(ln)["icao24"] == a["icao24"].iloc[0]]
+    assert times == [0.0, 1.0, 2.0]  # the aircraft's reports in time order, each tracked
