@@ -68,8 +68,7 @@ from hier_intent.priors import LogLinearPrior, PerCategoryPrior, RunwayRulePrior
 from hier_intent.learning.pyro_hmm import lbfgs_map, torch_threads
 
 __all__ = ["LogLinearPriorLearner", "PerCategoryPriorLearner", "fit_runway_confidence", "fit_tilt", "score_test",
-           "TiltFit",
-           "METHODS", "GROUPS"]
+           "TiltFit", "METHODS", "GROUPS"]
 
 #: ``method`` values of the learners.
 METHODS = ("map", "svi")
