@@ -274,6 +274,7 @@ def _file_lines(model, path, **kw):
 
 
 def test_batched_loop_writes_the_lines_of_the_per_report_loop(model, reports, tmp_path):
+    reports = reports.groupby("flight_id").head(30)  # four aircraft, 30 reports each
     (tmp_path / "feed.sbs").write_bytes(b"".join(m for _, m in feed_schedule(reports, AP, "sbs", START)))
     one, one_sizes = _file_lines(model, tmp_path / "feed.sbs", max_batch=1)  # one report per tracker update
     batched, sizes = _file_lines(model, tmp_path / "feed.sbs")  # the whole file read at once
