@@ -15,14 +15,15 @@ import pytest
 from hier_intent.cli import main
 from hier_intent.dbn import absorption_probabilities
 from hier_intent.learning.experiments.context import (CONTEXT_SCORE_KEYS, FlightScores, bootstrap_margins,
-                                                      goal_log_probabilities, next_goal_labels, parse_context_list)
+                                                      goal_log_probabilities, next_goal_labels, parse_context_list,
+                                                      state_goal_distribution)
 
 
 # ---------------------------------------------------------------------------------- the goal score
 def test_goal_log_probabilities_by_hand():
     """s0 → s1 (0.5) | s2 (0.5); s1 → goal a (0.8) | dead end d (0.2, absorbing, no goal);
     s2 → goal b. From s0: m_a = 0.4, m_b = 0.5, none = 0.1; with v = (log 2, 0):
-    P(a) = 0.8 / 1.4, P(b) = 0.5 / 1.4, P(none) = 0.1 / 1.4."""
+    P(a) = 0.8 / 1.4, P(b) = 0.5 / 1.4, P(none) = 0.1 / 1.4; a mixture of states mixes their laws."""
     P = np.zeros((6, 6))
     P[0, 1] = P[0, 2] = 0.5
     P[1, 3], P[1, 5] = 0.8, 0.2
@@ -30,12 +31,17 @@ def test_goal_log_probabilities_by_hand():
     P[3, 3] = P[4, 4] = P[5, 5] = 1.0
     h = absorption_probabilities(P, [3, 4])
     np.testing.assert_allclose(h[0], [0.4, 0.5])
-    p_next = np.eye(6)[[0, 1, 5]]  # in s0; in s1; in the dead end
-    lp = goal_log_probabilities(p_next, np.broadcast_to(h, (3, 6, 2)), np.tile([np.log(2.0), 0.0], (3, 1)))
+    p_next = np.eye(6)[[0, 1, 5, 0]]  # in s0; in s1; in the dead end; (below) half s0, half s2
+    p_next[3, [0, 2]] = 0.5
+    hh = state_goal_distribution(h, [np.log(2.0), 0.0])
+    np.testing.assert_allclose(hh[0], np.array([0.8, 0.5, 0.1]) / 1.4)
+    np.testing.assert_allclose(hh.sum(axis=1), 1.0)
+    lp = goal_log_probabilities(p_next, np.broadcast_to(hh, (4, 6, 3)))
     np.testing.assert_allclose(np.exp(lp[0]), np.array([0.8, 0.5, 0.1]) / 1.4)
     np.testing.assert_allclose(np.exp(lp[1]), np.array([1.6, 0.0, 0.2]) / 1.8)
     assert lp[1, 1] == -np.inf  # from s1 goal b cannot be reached: log 0, no floor
-    np.testing.assert_allclose(lp[2], [-np.inf, -np.inf, 0.0])  # all mass on "no runway reached"
+    np.testing.assert_allclose(lp[2], [-np.inf, -np.inf, 0.0])  # all mass on "none"
+    np.testing.assert_allclose(np.exp(lp[3]), 0.5 * hh[0] + 0.5 * np.array([0.0, 1.0, 0.0]))
 
 
 def test_next_goal_labels():
@@ -94,3 +100,77 @@ def test_context_parsing_errors_are_one_line(argv, msg, capsys, tmp_path, monkey
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert msg in err and len(err.splitlines()) == 1
+
+
+# ---------------------------------------------------------------------------------- end to end
+@pytest.fixture(scope="module")
+def daily(tmp_path_factory):
+    """Tiny simulated daily traffic: a training directory (9 flights) and a test directory of one
+    airport operations and one random flight, their reports cut to the first 200 (the truth whole)."""
+    from hier_intent.io import read_any, write_dataset
+
+    d = tmp_path_factory.mktemp("daily")
+    for name, ops, seed in (("train", 8, 5), ("full_test", 2, 6)):
+        assert main(["simulate", "--traffic", "daily", "--days", "2", "--ops", str(ops), "--random", "1",
+                     "--seed", str(seed), "--out", str(d / name), "--quiet"]) == 0
+    reports, truth, _ = read_any(d / "full_test")
+    meta = json.loads((d / "full_test" / "meta.json").read_text())
+    write_dataset(d / "test", reports.groupby("flight_id", sort=False).head(200), truth, meta)
+    return d
+
+
+def test_context_command_end_to_end(daily):
+    out = daily / "ctx"
+    assert main(["context", "--train", str(daily / "train"), "--test", str(daily / "test"), "--out", str(out),
+                 "--context", "time_of_day", "--resamples", "50", "--stride", "10", "--preset", "thesis",
+                 "--quiet"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert list(m["context"]) == ["none", "time_of_day"]
+    for S in m["context"].values():
+        assert set(CONTEXT_SCORE_KEYS) <= set(S)
+        assert all(S[k] is not None and np.isfinite(S[k]) for k in CONTEXT_SCORE_KEYS), S
+        assert S["n_reports"] > 0 and S["n_goal_zero"] >= 0
+        assert S["goal_log_score"] <= 0.0 and 0.0 <= S["goal_accuracy"] <= 1.0
+    mg = m["context_margins"]["time_of_day"]
+    assert mg["goal_log_score"]["ci_low"] <= mg["goal_log_score"]["margin"] <= mg["goal_log_score"]["ci_high"]
+    assert m["context_learning"]["priors"]["time_of_day"]["features"] == ["tod_sin", "tod_cos"]
+    assert (out / "report.md").read_text().count("| time_of_day |") == 1
+    assert (out / "figures" / "context_margins.png").stat().st_size > 0
+    # the result is there: a second run refuses to overwrite it
+    assert main(["context", "--train", str(daily / "train"), "--test", str(daily / "test"), "--out", str(out),
+                 "--quiet"]) == 2
+
+
+def test_learn_context_recorded_and_predict_uses_it(daily, capsys, monkeypatch):
+    import hier_intent.inference.tracker as tracker
+    from hier_intent.context import ContextEncoder
+    from hier_intent.io import read_any
+    from hier_intent.navigation import NavigationModel
+    from hier_intent.priors import model_context_prior
+
+    model = daily / "model_tod.json"
+    assert main(["learn", "--data", str(daily / "train"), "--out", str(model), "--context", "time_of_day",
+                 "--preset", "thesis", "--quiet"]) == 0
+    prior, enc = model_context_prior(NavigationModel.load(model))
+    assert prior.kind == "log-linear" and prior.feature_names == ("tod_sin", "tod_cos")
+    assert enc is not None and enc["names"] == ["time_of_day"]  # (9 flights: W is shrunk to zero)
+    # predict hands the recorded prior and each test flight's context (the recorded encoder's) to the tracker
+    seen = {}
+    real = tracker.predict_reports
+
+    def spy(*args, **kw):
+        seen.update(kw)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(tracker, "predict_reports", spy)
+    assert main(["predict", "--model", str(model), "--data", str(daily / "test"), "--out",
+                 str(daily / "pred.parquet"), "--lookahead", "60,120", "--quiet"]) == 0
+    assert seen["prior"].to_dict() == prior.to_dict()
+    reports = read_any(daily / "test")[0]
+    want = ContextEncoder.from_dict(enc).transform(reports, per="flight").to_frame()
+    pd.testing.assert_frame_equal(seen["context"], want.set_axis(want.index.astype(str)), check_names=False)
+    capsys.readouterr()
+    assert main(["learn", "--data", str(daily / "train"), "--out", str(daily / "x.json"), "--context", "tide",
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "tide" in err and len(err.splitlines()) == 1

@@ -18,7 +18,10 @@ pass of the tracker (:class:`hier_intent.inference.tracker.IntentTracker`) per e
   (:meth:`hier_intent.priors.ContextPrior.goal_log_weights`) and an explicit "none" bucket of
   weight e⁰ (the thesis's goal node, docs/thesis.md §4)::
 
-      m_g = Σ_s P(s(1) = s) h[s, g],     P(g) = m_g e^{v_g} / (Σ_g' m_g' e^{v_g'} + 1 − Σ_g' m_g')
+      P(g) = Σ_s P(s(1) = s) ĥ[s, g],   ĥ[s, ·] = [h[s, g] e^{v_g} …, 1 − Σ_g h[s, g]] / H(s)
+
+  (H(s) the row sum: the goal law of the h-transformed chain the tracker runs on,
+  :func:`hier_intent.dbn.context_state_log_weights`; v = 0 gives ĥ = [h, 1 − Σ h]),
 
   computed in log space. A report whose P(true goal) is exactly zero (no state it may be in
   leads there) has log score −inf: such reports are counted (``n_goal_zero``) and the score is
@@ -45,7 +48,7 @@ import numpy as np
 import pandas as pd
 
 __all__ = ["CONTEXT_SCORE_KEYS", "SCORED_LOOKAHEADS_S", "parse_context_list", "runway_goals", "next_goal_labels",
-           "goal_log_probabilities", "goal_tables", "FlightScores", "score_prior", "summarise",
+           "goal_log_probabilities", "state_goal_distribution", "goal_tables", "FlightScores", "score_prior", "summarise",
            "bootstrap_margins", "context_table", "context_figure", "report_markdown", "run_context",
            "with_truth_context", "fit_runway_rule", "fit_context_prior", "available_contexts", "DEFAULT_CONTEXTS",
            "learn_context_names", "learn_context_prior", "check_context_names", "model_context", "register"]
@@ -165,36 +168,42 @@ def next_goal_labels(reports: pd.DataFrame, truth: pd.DataFrame, runway_names: l
     return out
 
 
-def goal_log_probabilities(p_next, h, v) -> np.ndarray:
-    """log P(g) of each report over the T runways and the "no runway reached" bucket (module docstring).
+def goal_log_probabilities(p_next, hh) -> np.ndarray:
+    """log P(g) of each report over the T runways and the "none" bucket (module docstring).
 
     Parameters
     ----------
     p_next : (B, S)
-        P(s(1)) of each report (rows sum to one).
-    h : (B, S, T)
-        First-passage probabilities of each report's chain (rows: Σ_g h ≤ 1).
-    v : (B, T)
-        The prior's goal log-weights.
+        P(s(1)) of each report (rows sum to one), as the tracker gives it (tilted by the prior).
+    hh : (B, S, T + 1)
+        Goal distribution from each state (rows sum to one; :func:`goal_tables`).
 
     Returns
     -------
     (B, T + 1)
-        Log-probabilities; the last column is "no runway reached". −inf where a bucket has no mass.
+        Log-probabilities; the last column is "none". −inf where a bucket has no mass (no floor).
     """
-    m = np.einsum("bs,bst->bt", np.asarray(p_next, float), np.asarray(h, float))
-    none = np.clip(1.0 - m.sum(axis=1), 0.0, None)
+    m = np.einsum("bs,bst->bt", np.asarray(p_next, float), np.asarray(hh, float))
     with np.errstate(divide="ignore"):
-        a = np.concatenate([np.log(m) + v, np.log(none)[:, None]], axis=1)
-    mx = np.max(a, axis=1, keepdims=True)
-    mx = np.where(np.isfinite(mx), mx, 0.0)
-    with np.errstate(divide="ignore"):
-        lse = mx + np.log(np.exp(a - mx).sum(axis=1, keepdims=True))
-    return a - lse
+        return np.log(m / m.sum(axis=1, keepdims=True))
 
 
-def goal_tables(model, prior, X) -> tuple[np.ndarray, np.ndarray]:
-    """First-passage probabilities to the runways and the goal log-weights, per context row.
+def state_goal_distribution(h, v) -> np.ndarray:
+    """Per state, the distribution of the goal reached under the goal-tilted chain, (S, T + 1).
+
+    ``h`` (S, T): first-passage probabilities h'[s, g] of the chain tilted by w; ``v`` (T,): goal
+    log-weights. Returns [h'[s, g] e^{v_g}, 1 − Σ_g h'[s, g]] / H'(s), H'(s) the row sum — the goal
+    law of the h-transformed chain the tracker runs on (:func:`hier_intent.dbn.context_state_log_weights`);
+    v = 0 gives [h', 1 − Σ h'].
+    """
+    h = np.asarray(h, float)
+    a = np.concatenate([h * np.exp(np.asarray(v, float))[None, :], np.clip(1.0 - h.sum(axis=1), 0.0, None)[:, None]],
+                       axis=1)
+    return a / a.sum(axis=1, keepdims=True)
+
+
+def goal_tables(model, prior, X) -> np.ndarray:
+    """Goal distribution from each state (:func:`state_goal_distribution`), per context row.
 
     Parameters
     ----------
@@ -204,26 +213,24 @@ def goal_tables(model, prior, X) -> tuple[np.ndarray, np.ndarray]:
 
     Returns
     -------
-    h : (N, S, T)
-        h[n, s, g] for the transitions tilted by row n's state log-weights (one table, N = 1,
-        without a prior).
-    v : (N, T)
+    (N, S, T + 1)
+        For the transitions tilted by row n's state log-weights w(x) and its goal log-weights on
+        the runway thresholds (N = 1, the context-free chain, without a prior).
     """
     from hier_intent.dbn import absorption_probabilities
     from hier_intent.priors import tilt_rows
 
     P = model.transitions.toarray()
     states, gpos, _ = runway_goals(model)
-    S = P.shape[0]
+    S, T = P.shape[0], len(states)
     if prior is None:
-        return absorption_probabilities(P, states)[None], np.zeros((1, len(states)))
+        return state_goal_distribution(absorption_probabilities(P, states), np.zeros(T))[None]
     X = prior.check_features(X, "context")
     w = prior.state_log_weights(X)
-    v = prior.goal_log_weights(X)[:, gpos] if prior.n_goals else np.zeros((len(X), len(states)))
+    v = prior.goal_log_weights(X)[:, gpos] if prior.n_goals else np.zeros((len(X), T))
     rows = np.arange(S)
-    h = np.stack([absorption_probabilities(tilt_rows(P, rows, np.broadcast_to(w[i], (S, S))), states)
-                  for i in range(len(X))])
-    return h, v
+    return np.stack([state_goal_distribution(absorption_probabilities(tilt_rows(P, rows, np.broadcast_to(w[i], (S, S))),
+                                                                      states), v[i]) for i in range(len(X))])
 
 
 # ====================================================================== one scoring pass
@@ -262,14 +269,13 @@ class FlightScores:
 
 def _goal_update(acc: dict, out, k: int, fids, tables, code_of, goal_of) -> None:
     """Add the goal scores of the k-th reports of ``fids`` (:func:`next_goal_labels` ``goal_of``)."""
-    h, v = tables
     rows = np.array([code_of[f] for f in fids], np.int64)
     tg = np.array([goal_of[f][k] for f in fids], np.int64)
     sel = np.flatnonzero(out.valid & (tg >= 0))
     if not len(sel):
         return
-    row = rows[sel] if len(h) > 1 else np.zeros(len(sel), np.int64)
-    lp = goal_log_probabilities(out.p_next[sel], h[row], v[row])
+    row = rows[sel] if len(tables) > 1 else np.zeros(len(sel), np.int64)
+    lp = goal_log_probabilities(out.p_next[sel], tables[row])
     lt = lp[np.arange(len(sel)), tg[sel]]
     hit = np.argmax(lp, axis=1) == tg[sel]
     fl = rows[sel]
