@@ -304,7 +304,8 @@ def score_prior(model, reports: pd.DataFrame, truth: pd.DataFrame, labels: pd.Da
     config : IntentConfig, optional
         Default :meth:`IntentConfig.from_model` with look-aheads :data:`SCORED_LOOKAHEADS_S`.
     stride : int
-        RMS scored every ``stride``-th report of each flight (goal and classifier: every report).
+        RMS scored every ``stride``-th report of each flight (goal and classifier: every report);
+        paths are searched at those reports only (the search changes no tracker memory).
     progress : bool
 
     Returns
@@ -328,7 +329,8 @@ def score_prior(model, reports: pd.DataFrame, truth: pd.DataFrame, labels: pd.Da
     pos = labels["positive"].reindex(flights, fill_value=False).to_dict()
     X = None if prior is None else context.loc[flights, list(prior.feature_names)].to_numpy(float)
     tables = goal_tables(model, prior, X)
-    trk = IntentTracker(model, cfg, prior=prior)
+    quiet = cfg.replace_settings(search_paths=False)  # paths are searched at the RMS reports only
+    trk = IntentTracker(model, cfg, prior=prior)  # report 0 is an RMS report
     if prior is not None:  # each flight's context, used from its first report on
         trk.set_context(list(flights), context.loc[flights, list(prior.feature_names)])
     N = len(flights)
@@ -341,6 +343,7 @@ def score_prior(model, reports: pd.DataFrame, truth: pd.DataFrame, labels: pd.Da
         recs.append(pd.DataFrame({"flight_id": fa[v], "t": out.t[v], "log_q1_best": beh.log_q1_best[v],
                                   "k_man": beh.k_man[v], "has_history": out.has_history[v], "has_prior": beh.prior[v]}))
         _goal_update(acc, out, k, fids, tables, code_of, goal_of)
+        trk.config = trk.params = cfg if (k + 1) % int(stride) == 0 else quiet  # the next update's settings
         if k % int(stride) == 0:
             tp = np.flatnonzero(v & (beh.behavior == COMPLYING) & np.array([pos[f] for f in fids], bool))
             if len(tp):
