@@ -173,6 +173,8 @@ class FunctionPrior(ContextPrior):
         ``states(X) -> (N, S)``, ``goals(X) -> (N, G)``, ``behavior(X) -> (N,)`` log tilts; a
         factor without a function is not changed. Shapes are checked.
 
+    Notes
+    -----
     A function prior is not saved in a model file (its code is the user's); :meth:`to_dict`
     raises ``TypeError``.
 
