@@ -19,7 +19,7 @@ The same code is also run unbatched — one aircraft per ``update`` call — on 
 With ``--context`` the fleets of 100 and 1,000 aircraft also run with a log-linear context prior
 (issue #16; one feature x ~ N(0, 1) per aircraft, destination log-weights x · c_s and goal
 log-weights x · c_g with c ~ N(0, 1) fixed by the seed: :func:`context_prior`) next to the same
-fleet without one; ``context`` holds both rates and their ratio.
+fleet without one (alternated, best of two runs each); ``context`` holds both rates and their ratio.
 
 Usage: ``python benchmarks/intent_throughput.py [--quick | --smoke] [--json PATH] [--model MODEL.json] [--context]``
 (``--smoke``: :data:`SIZES` ``smoke``, the same fleet sizes over a few reports — seconds, for
@@ -191,11 +191,13 @@ def context_comparison(model, reports, warmup: int, steps: int, rng: np.random.G
     for n in (100, 1000):
         X = fleet_arrays(reports, n, warmup + steps, rng)
         x = rng.standard_normal((n, 1))
-        a = run(model, X, n, warmup, steps)
-        b = run(model, X, n, warmup, steps, prior=prior, context=x)
-        res["updates_per_s_no_context"][str(n)] = a["updates_per_s"]
-        res["updates_per_s_context"][str(n)] = b["updates_per_s"]
-        res["context_vs_no_context"][str(n)] = b["updates_per_s"] / a["updates_per_s"]
+        a = b = 0.0
+        for _ in range(2):  # alternated, best of two each: robust to other jobs on a shared machine
+            a = max(a, run(model, X, n, warmup, steps)["updates_per_s"])
+            b = max(b, run(model, X, n, warmup, steps, prior=prior, context=x)["updates_per_s"])
+        res["updates_per_s_no_context"][str(n)] = a
+        res["updates_per_s_context"][str(n)] = b
+        res["context_vs_no_context"][str(n)] = b / a
     res["prior"] = "log-linear: destination log-weights x·c_s, goal log-weights x·c_g, x ~ N(0, 1) per aircraft"
     return res
 
