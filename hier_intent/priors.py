@@ -514,7 +514,7 @@ class RunwayRulePrior(ContextPrior):
       the other runways' states;
     * for c < 1/R: w_j = log((R − 1) c / (1 − c)) for the favoured runway's states, 0 for the others;
     * w_j = 0 for shared states, and for every state when the wind is calm
-      (|w| < ``calm_mps``, default :data:`CALM_WIND_MPS`).
+      (‖w‖ < ``calm_mps``, default :data:`CALM_WIND_MPS`).
 
     In a row of P whose successors are one state of each runway with equal P, P_x puts c on
     the favoured one. c = 1/R is exactly no tilt; c = 1 is the switch (the other runways' states
