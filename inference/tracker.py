@@ -93,6 +93,8 @@ _RESET = (ReportStatus.INITIALISED, ReportStatus.REINIT_JUMP)
 _INIT = (ReportStatus.INITIALISED, ReportStatus.REINIT_GAP, ReportStatus.REINIT_JUMP)
 _ACCEPTED = (ReportStatus.UPDATED, ReportStatus.INITIALISED, ReportStatus.REINIT_GAP, ReportStatus.REINIT_JUMP,
              ReportStatus.PREDICTED)
+#: ``table[status]`` = ``np.isin(status, codes)`` for the code sets above (a lookup: no per-call conversion).
+_IS_RESET, _IS_INIT, _IS_ACCEPTED = (np.isin(np.arange(max(ReportStatus) + 1), c) for c in (_RESET, _INIT, _ACCEPTED))
 
 
 @dataclass
@@ -548,7 +550,7 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
                                reports.v_east, reports.v_north)
         kin = kinematics_from_estimates(est.x_h, est.x_v, est.mode_h, est.mode_v)
         valid = np.isfinite(kin.position).all(axis=1) & np.isfinite(kin.velocity).all(axis=1)
-        accepted = np.isin(est.status, _ACCEPTED)
+        accepted = _IS_ACCEPTED[est.status]
         B = len(reports.flight_ids)
         stale = np.zeros(B, bool)
         if last_accepted_t is not None and stale_after_s is not None:
@@ -557,10 +559,10 @@ def intent_pipeline(reports: ReportBatch, estimator: FleetEstimator, memory: Int
         jump = np.zeros(B, bool) if clock_jump is None else np.asarray(clock_jump, bool)
         valid &= ~stale & ~jump
         kin = _finite(kin, valid)
-        reset = np.isin(est.status, _RESET)
+        reset = _IS_RESET[est.status]
         if reset.any():
             memory.clear(reset)
-        init = np.isin(est.status, _INIT)
+        init = _IS_INIT[est.status]
         memory.t_init[init] = reports.t[init]
         # a track (re)started away from every learned entry point has no start-of-track prior
         # (hier_intent.inference.matching.at_entry_point; no entry points: every start qualifies)
@@ -916,7 +918,7 @@ class IntentTracker:
         if restart.any():  # the clock really moved: start these aircraft afresh at the new time
             kept = self._tilts.get([ids[i] for i in np.flatnonzero(restart)]) if self._tilts is not None else None
             self.remove([ids[i] for i in np.flatnonzero(restart)])
-            if kept:
+            if kept and self._tilts is not None:
                 self._tilts.restore(kept)  # the aircraft keeps its context
             self.counts["clock_restart"] += int(restart.sum())
             slots = self._slots_for(ids)
@@ -938,7 +940,7 @@ class IntentTracker:
 
     def _after_update(self, slots, t, out: IntentUpdate) -> None:
         """Advance the per-aircraft clocks and counts after a call; automatic eviction (``evict_after_s``)."""
-        acc = np.isin(out.status, _ACCEPTED)
+        acc = _IS_ACCEPTED[out.status]
         none = np.zeros(len(t), bool)
         jump = none if out.clock_jump is None else out.clock_jump
         stale = none if out.stale is None else out.stale
