@@ -1578,7 +1578,7 @@ def _flight_tables(params: DBNParameters, fl: dict, fid: str, i: int, em: ADSBEr
 def sample_flights(params: DBNParameters, n_flights: int, rng: np.random.Generator, *, airport=None, dt: float = 1.0,
                    max_events: int = 16, error_model: ADSBErrorModel | None = None,
                    options: FullModelOptions | None = None, id_prefix: str = "dbn",
-                   behavior: str | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+                   behavior: str | None = None, prior=None, context=None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Sample flights from the full DBN (:func:`dbn_model` with ``full=True``): reports and truth.
 
     Per flight: T = ``max_events`` discrete events, the flight truncated after its first
@@ -1604,6 +1604,10 @@ def sample_flights(params: DBNParameters, n_flights: int, rng: np.random.Generat
     behavior : {"complying", "non-complying"}, optional
         Condition every flight's behaviour chain to stay at this value (``poutine.condition`` is
         not needed: the behaviour prior and chain are replaced by a point mass).
+    prior : hier_intent.priors.ContextPrior, optional
+    context : (N, F), optional
+        Each flight's context features: flight i is drawn from :func:`dbn_model` with
+        ``context[i]`` as its observed covariate (module docstring, "Context").
 
     Returns
     -------
@@ -1623,12 +1627,15 @@ def sample_flights(params: DBNParameters, n_flights: int, rng: np.random.Generat
 
     params, em, o, elevation = _sampling_setup(params, n_flights, rng, airport, dt, max_events, error_model,
                                                options, behavior)
+    X = _flight_rows(context, int(n_flights), prior)
+    X = None if X is None else np.atleast_2d(X)
     seed = int(rng.integers(2**63 - 1))
     reports, trajs, labels = [], [], []
     with torch.random.fork_rng(devices=[]), pyro.get_param_store().scope():
         torch.manual_seed(seed)
         for i in range(int(n_flights)):
-            fl = dbn_model(params, T=int(max_events), full=True, full_options=o)
+            fl = dbn_model(params, T=int(max_events), full=True, full_options=o, prior=prior,
+                           context=None if X is None else X[i])
             r, tr, lab = _flight_tables(params, fl, f"{id_prefix}-{i:04d}", i, em, elevation)
             reports.append(r)
             trajs.append(tr)

@@ -209,3 +209,15 @@ def test_context_rows_by_flight_id():
     np.testing.assert_array_equal(flight_context_rows({"f1": [5.0]}, ["f1"]), [[5.0]])
     with pytest.raises(ValueError, match="no context for 1 flight"):
         flight_context_rows(df, ["f1", "f9"])
+
+
+def test_full_flights_follow_the_behaviour_tilt(setting):
+    from hier_intent.dbn import FullModelOptions, sample_flights
+
+    params, _, _ = setting
+    strong = FunctionPrior(["x"], params.n_states, params.n_goals, behavior=lambda X: 40.0 * X[:, 0])
+    X = np.array([[1.0], [-1.0], [1.0], [-1.0]])
+    _, truth = sample_flights(params, 4, np.random.default_rng(SEED), max_events=3, prior=strong, context=X,
+                              options=FullModelOptions(min_events=1))
+    first = truth.groupby("flight_id", sort=True)["behavior"].first()
+    assert list(first) == ["complying", "non-complying", "complying", "non-complying"]
