@@ -270,13 +270,21 @@ def tilt_rows(P, rows, log_w) -> np.ndarray:
     -------
     (k, S)
         ``P_x[i, :]`` for each pair: P[i, j] e^{w_j} / Σ_k P[i, k] e^{w_k}; zero where P is zero;
-        a row of P that is all zero stays zero.
+        a row of P that is all zero (or whose successors all have w = −inf) stays zero.
+
+    Notes
+    -----
+    The shift before ``exp`` is the largest w_j over the row's successors (P[i, j] > 0), not
+    over every state: a large weight on an unreachable state must not underflow the reachable
+    ones to zero (as :func:`tilt_log_probs`, in probability space).
     """
     Pr = np.asarray(P, float)[np.asarray(rows, np.int64)]
     w = np.asarray(log_w, float)
     if w.shape != Pr.shape:
         raise ValueError(f"tilt_rows: log_w must have shape {Pr.shape}; got {w.shape}")
-    e = Pr * np.exp(w - np.max(w, axis=1, keepdims=True))
+    ws = np.where(Pr > 0, w, -np.inf)
+    m = np.max(ws, axis=1, keepdims=True) if ws.size else np.zeros((len(ws), 1))
+    e = Pr * np.exp(ws - np.where(np.isfinite(m), m, 0.0))
     z = e.sum(axis=1, keepdims=True)
     return np.divide(e, z, out=np.zeros_like(e), where=z > 0)
 

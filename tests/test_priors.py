@@ -188,6 +188,20 @@ def test_tilted_probabilities_sum_to_one(seed, S, N, scale):
     np.testing.assert_allclose(transition_log_likelihood(P, rows, dst, w), lp[np.arange(N), dst])
 
 
+def test_tilt_rows_shift_is_over_the_successors():
+    """A large weight on an unreachable state does not underflow the reachable ones (oracle:
+    the softmax over the successors, in closed form)."""
+    P = np.array([[0.5, 0.5, 0.0], [0.0, 0.0, 1.0]])
+    w = np.array([[-800.0, -801.0, 0.0], [-900.0, 3.0, -1000.0]])
+    rows = tilt_rows(P, [0, 1], w)
+    np.testing.assert_allclose(rows[0], [1 / (1 + np.exp(-1.0)), 1 / (1 + np.e), 0.0], rtol=1e-12)
+    np.testing.assert_array_equal(rows[1], [0.0, 0.0, 1.0])
+    with np.errstate(divide="ignore"):
+        np.testing.assert_allclose(rows, np.exp(tilt_log_probs(np.log(P), w)), rtol=1e-12)
+    # every successor at e^{-inf} (a switch against the only way on): the row stays zero, no NaN
+    np.testing.assert_array_equal(tilt_rows(P, [0], [[-np.inf, -np.inf, 0.0]]), [[0.0, 0.0, 0.0]])
+
+
 def test_model_file_keeps_the_prior(faa, tmp_path):
     runways = _faa_runways(faa)
     prior = RunwayRulePrior.from_airport(load_airport("KBTP"), runways, confidence=0.85)
