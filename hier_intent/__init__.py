@@ -47,6 +47,17 @@ _EXPORTS: dict[str, str] = {
     "NavigationModel": "hier_intent.navigation",
     "faa_pattern_model": "hier_intent.faa_pattern",
     "NavigationModelLearner": "hier_intent.learning.navigation_learner",
+    # context priors (docs/priors.md)
+    "ContextEncoder": "hier_intent.context",
+    "context_features": "hier_intent.context",
+    "ContextPrior": "hier_intent.priors",
+    "FunctionPrior": "hier_intent.priors",
+    "LogLinearPrior": "hier_intent.priors",
+    "PerCategoryPrior": "hier_intent.priors",
+    "RunwayRulePrior": "hier_intent.priors",
+    "CombinedPrior": "hier_intent.priors",
+    "LogLinearPriorLearner": "hier_intent.learning.context_prior",
+    "PerCategoryPriorLearner": "hier_intent.learning.context_prior",
     # inference
     "IntentConfig": "hier_intent.inference.config",
     "IntentTracker": "hier_intent.inference.tracker",
@@ -60,13 +71,17 @@ __all__ = ["__version__", "PROJECT", *_EXPORTS]
 
 if TYPE_CHECKING:  # for type checkers and IDEs only; never executed
     from hier_intent.airports import load_airport
+    from hier_intent.context import ContextEncoder, context_features
     from hier_intent.faa_pattern import faa_pattern_model
     from hier_intent.inference.config import IntentConfig
     from hier_intent.inference.tracker import IntentTracker, predict_reports
     from hier_intent.io import read_any, read_dataset, read_opensky, read_reports, read_trajair
+    from hier_intent.learning.context_prior import LogLinearPriorLearner, PerCategoryPriorLearner
     from hier_intent.learning.navigation_learner import NavigationModelLearner
     from hier_intent.navigation import NavigationModel
     from hier_intent.plotting import plot_flights, plot_navigation_model
+    from hier_intent.priors import (CombinedPrior, ContextPrior, FunctionPrior, LogLinearPrior, PerCategoryPrior,
+                                    RunwayRulePrior)
     from hier_intent.simulator.core import simulate_dataset
 
 

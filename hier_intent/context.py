@@ -40,13 +40,17 @@ encodes as all zeros, not as an error.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
 from .units import DEG, KT, kt_to_mps, time_seconds
+
+if TYPE_CHECKING:
+    from .airports import Airport
 
 __all__ = [
     "CALM_WIND_MPS",
@@ -551,6 +555,25 @@ def _one_hot(values, categories) -> np.ndarray:
     return out
 
 
-def context_features(reports: pd.DataFrame, airport, names, per: str = "flight", **settings) -> ContextFrame:
-    """``ContextEncoder(names, **settings).fit(reports, airport, per).transform(reports, per)``."""
+def context_features(reports: pd.DataFrame, airport: Airport | str, names: str | Sequence[str], per: str = "flight",
+                     **settings: bool) -> ContextFrame:
+    """``ContextEncoder(names, **settings).fit(reports, airport, per).transform(reports, per)``.
+
+    Parameters
+    ----------
+    reports : DataFrame
+        Canonical reports with the columns the groups read (module docstring).
+    airport : Airport or str
+        Time zone and runway ends.
+    names : str or sequence of str
+        Groups and columns (:class:`ContextEncoder`).
+    per : {"flight", "report"}
+    **settings : bool
+        ``standardize``, ``weekday_onehot`` (:class:`ContextEncoder`).
+
+    Returns
+    -------
+    ContextFrame
+        X of shape (N, F): N flights (or reports), F features.
+    """
     return ContextEncoder(names, **settings).fit_transform(reports, airport, per=per)

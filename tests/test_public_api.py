@@ -28,6 +28,12 @@ ENTRY_POINTS = {
     "IntentConfig": "hier_intent.inference.config",
     "faa_pattern_model": "hier_intent.faa_pattern",
     "plot_flights": "hier_intent.plotting", "plot_navigation_model": "hier_intent.plotting",
+    "ContextEncoder": "hier_intent.context", "context_features": "hier_intent.context",
+    "ContextPrior": "hier_intent.priors", "FunctionPrior": "hier_intent.priors", "LogLinearPrior": "hier_intent.priors",
+    "PerCategoryPrior": "hier_intent.priors", "RunwayRulePrior": "hier_intent.priors",
+    "CombinedPrior": "hier_intent.priors",
+    "LogLinearPriorLearner": "hier_intent.learning.context_prior",
+    "PerCategoryPriorLearner": "hier_intent.learning.context_prior",
 }
 MODEL_LAYER = [n for n, m in ENTRY_POINTS.items() if not m.startswith(("hier_intent.inference", "hier_intent.learning"))]
 
