@@ -176,7 +176,7 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
     # 1. noise and model
     cfg = estimator_config_for(train)
     m["noise"] = _noise(train, cfg)
-    model, m["navigation_model"] = _learn(train, airport, data, seed, n_clusters, jobs, progress, shapes)
+    model, m["navigation_model"], learner = _learn(train, airport, data, seed, n_clusters, jobs, progress, shapes)
     model.save(out / "model.json")
     log.info("model: %d states (%.0f s)", m["navigation_model"]["n_states"], time.perf_counter() - t_start)
     # 2. runway from wind
@@ -186,6 +186,8 @@ def run_trajair(data, out, *, stride: int = 1, rms_stride: int = 10, n_jobs=None
                    "test": runway_wind_accuracy(test, airport, calm)}
     m["runway_from_wind_accuracy"] = m["runway"]["test"]["accuracy"]
     log.info("runway from wind: %.3f", m["runway_from_wind_accuracy"])
+    if conditioned:  # --context wind: the runway rule as a prior of the single model (hier_intent.priors)
+        m["context"] = wind_prior_summary(learner, train, test, airport, calm)
     # 5. labels and classifier
     labels = track_labels(test, airport)
     m["labels"] = {"test": {k: int(v) for k, v in labels["operation"].value_counts().items()},
@@ -270,7 +272,35 @@ def _learn(train, airport, data, seed, n_clusters, jobs, progress, shapes=False)
     met = learner.metrics()
     model = with_shapes(learner.model_, train) if shapes else learner.model_
     met["transition_shapes"] = _shapes_summary(model)
-    return model, met
+    return model, met, learner
+
+
+def wind_prior_summary(learner, train, test, airport, calm: str) -> dict:
+    """``--context wind`` through the generic interface: the runway-from-wind rule as a
+    :class:`hier_intent.priors.RunwayRulePrior` of the single learned model (states labelled by
+    the runway the training flights rolled on, confidence fitted on the training transitions,
+    :func:`.context.fit_runway_rule`), and how often the runway it favours from each test
+    flight's wind is the runway the flight rolled on (calm winds favour none: counted as misses).
+
+    Returns
+    -------
+    dict
+        ``name``, ``prior`` (its record), ``confidence``, ``state_runways`` (count per label),
+        ``runway_from_wind_accuracy``, ``n_flights``, ``n_calm``.
+    """
+    from .context import fit_runway_rule
+
+    conf = runway_configuration(train, airport, calm, use_rolls=True)
+    rule, enc = fit_runway_rule(learner, train.assign(runway=train["flight_id"].astype(str).map(conf).fillna("")),
+                                airport)
+    ctx = enc.transform(test, per="flight")
+    fav = np.array(list(rule.runways) + [""], dtype=object)[rule.favoured_runway(ctx.X)]
+    flown = runway_in_use(test, airport).reindex(ctx.index.astype(str)).to_numpy()
+    known = np.array([f is not None and f == f for f in flown])
+    labels = {str(k) or "shared": int(v) for k, v in zip(*np.unique(rule.state_runways, return_counts=True))}
+    return {"name": "wind", "prior": rule.to_dict(), "confidence": rule.confidence, "state_runways": labels,
+            "runway_from_wind_accuracy": float(np.mean(fav[known] == flown[known])) if known.any() else float("nan"),
+            "n_flights": int(known.sum()), "n_calm": int(np.sum(fav[known] == ""))}
 
 
 def with_shapes(model, train):
@@ -342,9 +372,12 @@ def _cmd_trajair(args) -> str:
 
     if args.stride < 1 or args.rms_stride < 1:
         raise fail("--stride and --rms-stride must be ≥ 1")
+    if args.unconditioned:  # deprecated alias of --context none
+        log.warning("--unconditioned is deprecated: use --context none")
+        args.context = "none"
     with scheduler(args.scheduler, args.n_jobs), atomic_directory(args.out) as tmp:  # all or nothing
         m = run_trajair(args.data, tmp, stride=args.stride, rms_stride=args.rms_stride, n_jobs=args.n_jobs,
-                        seed=args.seed, n_clusters=parse_k(args.k), conditioned=not args.unconditioned,
+                        seed=args.seed, n_clusters=parse_k(args.k), conditioned=args.context == "wind",
                         progress=not args.quiet,
                         headline="coverage" if args.path_set == "coverage" else "most_probable_distinct",
                         shapes=args.shapes, calibration=args.calibration)
@@ -370,8 +403,9 @@ def register(subparsers) -> None:
     p.add_argument("--n-jobs", type=int, default=None, help="worker processes (default every core)")
     p.add_argument("--seed", type=int, default=0, help="seed of k-means (default 0)")
     p.add_argument("--k", default="thesis", help="clusters per kind: thesis (11/7/6), auto or CT,CD,CH")
-    p.add_argument("--unconditioned", action="store_true",
-                   help="skip the per-runway-configuration models (the wind prior; issue 7 item 5)")
+    p.add_argument("--context", choices=("wind", "none"), default="wind",
+                   help="wind (default): the runway-from-wind prior; none: the context-free model only")
+    p.add_argument("--unconditioned", action="store_true", help="deprecated: --context none")
     p.add_argument("--path-set", choices=("most-probable", "coverage"), default="most-probable",
                    help="path set behind minADE5: the 5 most probable distinct paths of the predictive mixture "
                         "(default, the protocol) or the 5 chosen for coverage; both are always reported")
