@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from hier_intent.dbn import context_state_log_weights, flight_context_rows
-from hier_intent.priors import ContextPrior, NoContext, model_context_prior, tilt_log_probs
+from hier_intent.priors import ContextPrior, NoContext, model_context_prior, tilt_rows
 
 __all__ = ["ContextTilts", "tracker_prior", "report_context", "tilt_next_state"]
 
@@ -61,10 +61,10 @@ def report_context(reports: pd.DataFrame, prior: ContextPrior) -> pd.DataFrame:
 
 
 def tilt_next_state(p_next, log_w) -> np.ndarray:
-    """P(s(1)) ∝ P(s(1)) e^{w}, per aircraft (:func:`hier_intent.priors.tilt_log_probs`), (B, S)."""
+    """P(s(1)) ∝ P(s(1)) e^{w}, per aircraft, (B, S) (:func:`hier_intent.priors.tilt_rows` with each
+    aircraft's P(s(1)) as its row; an all-zero row stays zero)."""
     p = np.asarray(p_next, float)
-    with np.errstate(divide="ignore"):
-        return np.exp(tilt_log_probs(np.log(p), log_w))
+    return tilt_rows(p, np.arange(p.shape[0]), log_w)
 
 
 class ContextTilts:

@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 import scipy.sparse as sp
 
-from hier_intent.inference.context_tilt import report_context, tilt_next_state, tracker_prior
+from hier_intent.inference.context_tilt import report_context, tracker_prior
 from hier_intent.inference.matching import ModelArrays
 from hier_intent.inference.search import search_paths
 from hier_intent.inference.tracker import IntentTracker, predict_reports, stream_reports
@@ -108,7 +108,10 @@ def test_tilted_tracker_is_the_explicit_chain(trajair):
     for (k, fids, a), (_, _, b) in zip(stream_reports(plain, sub), stream_reports(tilted, sub)):
         np.testing.assert_array_equal(a.behavior.behavior, b.behavior.behavior)
         wi = w[[row[f] for f in fids]]
-        np.testing.assert_allclose(b.p_next, tilt_next_state(a.p_next, wi), rtol=1e-12, atol=1e-300)
+        want = a.p_next * np.exp(wi)
+        want = np.divide(want, want.sum(axis=1, keepdims=True), out=np.zeros_like(want),
+                         where=want.sum(axis=1, keepdims=True) > 0)
+        np.testing.assert_allclose(b.p_next, want, rtol=1e-12, atol=1e-300)
         np.testing.assert_allclose(b.p_next.sum(axis=1), 1.0, rtol=0, atol=1e-12)
         if k % 10:
             continue
