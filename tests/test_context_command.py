@@ -174,3 +174,54 @@ def test_learn_context_recorded_and_predict_uses_it(daily, capsys, monkeypatch):
                  "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert "tide" in err and len(err.splitlines()) == 1
+
+
+# ---------------------------------------------------------------------------------- trajair --context
+def test_trajair_context_flag(tmp_path, capsys, monkeypatch):
+    data, out = tmp_path / "split", tmp_path / "o"
+    data.mkdir()
+    """--context takes wind or none (one line otherwise); --unconditioned is --context none, with a warning."""
+    import hier_intent.learning.experiments.trajair as trajair
+
+    assert main(["trajair", "--data", str(data), "--out", str(out), "--context", "time_of_day"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--context must be wind or none" in err and len(err.splitlines()) == 1
+    seen = {}
+
+    def fake_run(data, out, **kw):
+        seen.update(kw)
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(trajair, "run_trajair", fake_run)
+    assert main(["trajair", "--data", str(data), "--out", str(out), "--unconditioned"]) == 2
+    assert seen["conditioned"] is False and "--unconditioned is deprecated" in capsys.readouterr().err
+    assert main(["trajair", "--data", str(data), "--out", str(out)]) == 2
+    assert seen["conditioned"] is True  # wind, the default
+
+
+@pytest.mark.slow  # learns a model on the TrajAir fixture (≈ 5 s of CPU)
+def test_wind_prior_summary_on_the_fixture(tmp_path):
+    """The runway rule of the single model on the TrajAir fixture: a valid prior record, an accuracy in [0, 1]."""
+    import shutil
+    from pathlib import Path
+
+    from hier_intent.airports import load_airport
+    from hier_intent.learning.navigation_learner import NavigationModelLearner
+    from hier_intent.learning.experiments.commands import parse_k
+    from hier_intent.learning.experiments.trajair import wind_prior_summary
+    from hier_intent.learning.experiments.trajair_labels import read_split
+    from hier_intent.priors import prior_from_dict
+
+    fixture = Path(__file__).parent / "data" / "trajair_fixture"
+    for split in ("train", "test"):
+        (tmp_path / split).mkdir()
+    for f in fixture.glob("*/*.txt"):
+        shutil.copy(f, tmp_path / ("test" if f.name.startswith("10_0_") else "train") / f.name)
+    kbtp = load_airport("KBTP")
+    train, test = read_split(tmp_path, "train"), read_split(tmp_path, "test")
+    learner = NavigationModelLearner(kbtp, rng=0, preset="thesis", n_clusters=parse_k("3,3,3")).fit(train)
+    s = wind_prior_summary(learner, train, test, kbtp, "08")
+    rule = prior_from_dict(s["prior"])
+    assert rule.kind == "runway-rule" and rule.n_states == learner.model_.n_states
+    assert 0.5 <= s["confidence"] <= 1.0 and sum(s["state_runways"].values()) == rule.n_states
+    assert s["n_flights"] == 1 and 0.0 <= s["runway_from_wind_accuracy"] <= 1.0

@@ -372,6 +372,8 @@ def _cmd_trajair(args) -> str:
 
     if args.stride < 1 or args.rms_stride < 1:
         raise fail("--stride and --rms-stride must be ≥ 1")
+    if args.context not in ("wind", "none"):
+        raise fail(f"--context must be wind or none for TrajAir (it has no absolute time), got {args.context!r}")
     if args.unconditioned:  # deprecated alias of --context none
         log.warning("--unconditioned is deprecated: use --context none")
         args.context = "none"
@@ -403,7 +405,7 @@ def register(subparsers) -> None:
     p.add_argument("--n-jobs", type=int, default=None, help="worker processes (default every core)")
     p.add_argument("--seed", type=int, default=0, help="seed of k-means (default 0)")
     p.add_argument("--k", default="thesis", help="clusters per kind: thesis (11/7/6), auto or CT,CD,CH")
-    p.add_argument("--context", choices=("wind", "none"), default="wind",
+    p.add_argument("--context", default="wind",
                    help="wind (default): the runway-from-wind prior; none: the context-free model only")
     p.add_argument("--unconditioned", action="store_true", help="deprecated: --context none")
     p.add_argument("--path-set", choices=("most-probable", "coverage"), default="most-probable",
