@@ -557,7 +557,7 @@ def context_parameters(params: DBNParameters, prior, X) -> list:
             for bp, st, P, re in zip(*tabs, strict=True)]
 
 
-def flight_context_rows(context, flight_ids) -> np.ndarray:
+def flight_context_rows(context, flight_ids, feature_names=None) -> np.ndarray:
     """Context features of the flights ``flight_ids``, as an (N, F) float array in that order.
 
     Parameters
@@ -567,13 +567,25 @@ def flight_context_rows(context, flight_ids) -> np.ndarray:
         :mod:`hier_intent.context` produces), a DataFrame of numeric feature columns indexed by
         flight id, a dict flight id → (F,) row, or an (N, F) array already in ``flight_ids`` order.
     flight_ids : sequence of str
+    feature_names : sequence of str, optional
+        The prior's features (``ContextPrior.feature_names``): a DataFrame's or a context frame's
+        columns are then selected by name, in this order.
 
     Raises
     ------
     ValueError
-        A flight without a row (the first few named), or rows of different widths.
+        A flight without a row (the first few named), a named feature the context lacks, or rows
+        of different widths.
     """
     ids = [str(f) for f in flight_ids]
+    if feature_names is not None and hasattr(context, "X") and hasattr(context, "feature_names"):
+        context = pd.DataFrame(np.asarray(context.X, float), columns=list(context.feature_names),
+                               index=context.index)
+    if feature_names is not None and isinstance(context, pd.DataFrame):
+        missing = [c for c in feature_names if c not in context.columns]
+        if missing:
+            raise ValueError(f"the context lacks the prior's feature(s) {', '.join(map(str, missing))}")
+        context = context[list(feature_names)]
     if isinstance(context, pd.DataFrame):
         lookup = {str(k): r for k, r in zip(context.index, context.to_numpy(float))}
     elif hasattr(context, "X") and hasattr(context, "index"):

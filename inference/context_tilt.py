@@ -100,7 +100,7 @@ class ContextTilts:
         X = np.asarray(context, float) if isinstance(context, (np.ndarray, list, tuple)) else None
         if X is not None and X.ndim == 1:
             X = np.broadcast_to(X, (len(ids), X.shape[0]))
-        X = flight_context_rows(context if X is None else X, ids)
+        X = flight_context_rows(context if X is None else X, ids, self.prior.feature_names)
         X = self.prior.check_features(X, "tracker context")
         w = context_state_log_weights(self.P, self.goals if self.prior.n_goals else [], self.prior, X)
         for f, row in zip(ids, w, strict=True):

@@ -634,7 +634,7 @@ def svi_posteriors(params, events: dict, *, guide: str = "mean-field", n_steps: 
         per = [params] * len(ids)
         init, A = params.product_initial(), params.product_transition()
     else:
-        per = context_parameters(params, prior, flight_context_rows(context, ids))
+        per = context_parameters(params, prior, flight_context_rows(context, ids, prior.feature_names))
         init = np.stack([p.product_initial() for p in per])
         A = np.stack([p.product_transition() for p in per])
     alphas = svi_filter(init, A, list(lls), guide=guide, window=window, n_steps=n_steps, lr=lr, progress=progress)
@@ -711,7 +711,7 @@ def deterministic_posteriors(model, params, reports: pd.DataFrame, event_times: 
     if prior is not None:
         from hier_intent.dbn import context_parameters, flight_context_rows
 
-        X = flight_context_rows(context, list(ev))
+        X = flight_context_rows(context, list(ev), prior.feature_names)
         trk.set_context(list(ev), X)
         params_of = dict(zip(ev, context_parameters(params, prior, X), strict=True))
     if timer is not None:

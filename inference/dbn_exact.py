@@ -388,7 +388,7 @@ def posteriors_for_tracks(params: DBNParameters, reports, *, estimator_config=No
             pos, cov, kind, _ = per[fid]
             ll[i, :lengths[i]] = product_log_likelihood(params, pos, cov, kind)
     out = {}
-    X = None if prior is None else flight_context_rows(context, ids)
+    X = None if prior is None else flight_context_rows(context, ids, prior.feature_names)
     per_params = context_parameters(params, prior, X) if prior is not None else [params] * len(ids)
     if T:
         filt, logev = exact_posterior_batch(params, ll, lengths, prior=prior, context=X)

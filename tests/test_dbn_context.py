@@ -221,3 +221,12 @@ def test_full_flights_follow_the_behaviour_tilt(setting):
                               options=FullModelOptions(min_events=1))
     first = truth.groupby("flight_id", sort=True)["behavior"].first()
     assert list(first) == ["complying", "non-complying", "complying", "non-complying"]
+
+
+def test_context_columns_are_selected_by_name():
+    import pandas as pd
+
+    df = pd.DataFrame({"b": [3.0, 4.0], "a": [1.0, 2.0]}, index=["f1", "f2"])
+    np.testing.assert_array_equal(flight_context_rows(df, ["f2"], ["a", "b"]), [[2.0, 4.0]])
+    with pytest.raises(ValueError, match="lacks the prior's feature"):
+        flight_context_rows(df, ["f1"], ["a", "wind_e"])
