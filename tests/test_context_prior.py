@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.optimize import minimize
+from scipy.special import logsumexp
 from sklearn.base import clone
 
 from hier_intent.navigation import NavigationModel
@@ -107,6 +109,74 @@ def test_svi_agrees_with_map_and_reports_sd(synthetic, map_fit):
     assert np.abs(_centred(svi.W_) - _centred(map_fit.W_)).max() < 0.15
     assert svi.W_sd_.shape == (S, F) and np.all(svi.W_sd_ > 0)
     assert set(svi.prior_.sd) == {"W"}
+
+
+@pytest.fixture(scope="module")
+def small_tilt():
+    """400 examples of K = 4 outcomes (one impossible for the first 50) tilted by 2 features."""
+    rng = np.random.default_rng(11)
+    M, K = 400, 4
+    base = np.log(rng.dirichlet(np.ones(K), size=M))
+    base[:50, 3] = -np.inf
+    X = rng.normal(size=(M, 2))
+    W = np.array([[0.8, 0.0], [0.0, 0.0], [-0.5, 0.0], [0.0, 0.0]])
+    lp = tilt_log_probs(base, X @ W.T)
+    y = (np.exp(lp).cumsum(axis=1) > rng.random(M)[:, None]).argmax(axis=1)
+    return base, y, X
+
+
+def _map_objective(base, y, X, sigma0):
+    """−log p(y | W) + Σ_f ‖W_f‖ / σ0: the non-centred prior with τ profiled out (module docstring)."""
+    def obj(v):
+        W = v.reshape(base.shape[1], X.shape[1])
+        logits = base + X @ W.T
+        return -(logits[np.arange(len(y)), y] - logsumexp(logits, axis=1)).sum() + np.linalg.norm(W, axis=0).sum() / sigma0
+    return obj
+
+
+def _hessian(base, y, X, W, sigma0):
+    """Analytic Hessian of :func:`_map_objective` at W (all columns of W non-zero), (K·F, K·F)."""
+    K, F = W.shape
+    logits = base + X @ W.T
+    p = np.exp(logits - logsumexp(logits, axis=1, keepdims=True))
+    cov = np.einsum("mk,kl->mkl", p, np.eye(K)) - np.einsum("mk,ml->mkl", p, p)  # (M, K, K)
+    H = np.einsum("mf,mg,mkl->kflg", X, X, cov).reshape(K * F, K * F)
+    for f in range(F):
+        n = np.linalg.norm(W[:, f])
+        u = W[:, f] / n
+        idx = np.arange(K) * F + f
+        H[np.ix_(idx, idx)] += (np.eye(K) - np.outer(u, u)) / (sigma0 * n)
+    return H
+
+
+def test_map_is_the_group_lasso_optimum(small_tilt):
+    """Oracle: the Pyro MAP over (τ, Z) is the minimiser of −log-lik + Σ_f ‖W_f‖/σ0 (a derivative-free
+    search from elsewhere agrees), and τ_f² = σ0 ‖W_f‖ there."""
+    base, y, X = small_tilt
+    sigma0 = 0.3
+    fit = fit_tilt(base, y, X, method="map", sigma0=sigma0, select_alpha=None)
+    obj = _map_objective(base, y, X, sigma0)
+    ref = minimize(obj, np.full(fit["W"].size, 0.1), method="Powell", options={"xtol": 1e-8, "ftol": 1e-12,
+                                                                               "maxiter": 50000})
+    assert obj(fit["W"].ravel()) <= ref.fun + 1e-6
+    np.testing.assert_allclose(fit["W"], ref.x.reshape(fit["W"].shape), atol=1e-4)
+    np.testing.assert_allclose(fit["tau"] ** 2, sigma0 * np.linalg.norm(fit["W"], axis=0), rtol=1e-3)
+    assert fit["W_sd"] is None and fit["selected"].all()
+
+
+@pytest.mark.slow
+def test_svi_sd_is_the_mean_field_posterior_sd(small_tilt):
+    """Oracle: SVI's recorded W_sd matches the mean-field Gaussian sd 1/√H_ii of the MAP objective
+    (H its Hessian at the MAP) and its mean lies within a posterior sd of the MAP; the defaults
+    (1000 Adam steps) are needed: 150 steps leave the sd at about half (init_scale 0.01)."""
+    base, y, X = small_tilt
+    sigma0 = 0.3
+    m = fit_tilt(base, y, X, method="map", sigma0=sigma0, select_alpha=None)
+    v = fit_tilt(base, y, X, method="svi", sigma0=sigma0, select_alpha=None, n_samples=400, seed=1)
+    mf_sd = 1.0 / np.sqrt(np.diag(_hessian(base, y, X, m["W"], sigma0))).reshape(m["W"].shape)
+    ratio = v["W_sd"] / mf_sd
+    assert 0.6 < ratio.min() and ratio.max() < 1.6 and 0.8 < np.median(ratio) < 1.25, ratio
+    assert np.all(np.abs(v["W"] - m["W"]) < 1.0 * mf_sd)
 
 
 def test_features_in_their_own_units(synthetic):
