@@ -436,7 +436,9 @@ class WatchService:
     batch_window_s : float, s of wall time
         Coalescing window of a socket source: the reports read within this time of the oldest
         one waiting are processed together, in one batched tracker update (0: every read at
-        once). A read that comes back full (the service fell behind) does not wait.
+        once). The window closes early when every aircraft tracked has a message waiting (no
+        other report could join the update) or a read comes back full (the service fell
+        behind).
     max_batch : int, optional
         At most this many reports per tracker update (:func:`update_batches`; 1: the
         per-report loop). The lines do not depend on it, nor on ``batch_window_s``.
@@ -586,11 +588,12 @@ class WatchService:
         sock, wait, next_try, last_evict = None, self.backoff_s, 0.0, 0.0
         pending: list[Observation] = []  # read, not yet processed (the coalescing window)
         since = math.inf  # wall time of the oldest read in ``pending``
+        heard: set = set()  # the aircraft (icao24) with a message in ``pending``
         while not self._stop.is_set() and time.perf_counter() < deadline:
             now = time.perf_counter()
-            if pending and (sock is None or now - since >= self.batch_window_s):
+            if pending and (sock is None or now - since >= self.batch_window_s or len(heard) >= len(self._current)):
                 self._process(pending)
-                pending, since = [], math.inf
+                pending, since, heard = [], math.inf, set()
                 continue
             if not pending and now - last_evict > 1.0:  # between batches: no waiting report's aircraft is evicted
                 self.evict()
@@ -619,6 +622,7 @@ class WatchService:
             if obs:
                 pending += obs
                 since = min(since, read_at)
+                heard.update(o.icao24 for o in obs)
             if len(data) == self.recv_bytes:  # more is waiting: the loop fell behind, do not wait
                 since = -math.inf
         if pending:
