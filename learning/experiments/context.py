@@ -16,7 +16,7 @@ pass of the tracker (:class:`hier_intent.inference.tracker.IntentTracker`) per e
   the transitions tilted by the prior (:func:`hier_intent.dbn.absorption_probabilities`,
   :func:`hier_intent.priors.tilt_rows`), with the prior's goal log-weights v_g(x)
   (:meth:`hier_intent.priors.ContextPrior.goal_log_weights`) and an explicit "none" bucket of
-  weight e⁰ (the thesis's goal node, docs/thesis.md §4)::
+  weight e⁰ (goal states: docs/thesis.md §5)::
 
       P(g) = Σ_s P(s(1) = s) ĥ[s, g],   ĥ[s, ·] = [h[s, g] e^{v_g} …, 1 − Σ_g h[s, g]] / H(s)
 
@@ -334,7 +334,8 @@ def score_prior(model, reports: pd.DataFrame, truth: pd.DataFrame, labels: pd.Da
     if prior is not None:  # each flight's context, used from its first report on
         trk.set_context(list(flights), context.loc[flights, list(prior.feature_names)])
     N = len(flights)
-    acc = {"n": np.zeros(N, np.int64), "zero": np.zeros(N, np.int64), "logp": np.zeros(N), "hits": np.zeros(N, np.int64)}
+    acc = {"n": np.zeros(N, np.int64), "zero": np.zeros(N, np.int64), "logp": np.zeros(N),
+           "hits": np.zeros(N, np.int64)}
     recs, preds = [], []
     for k, fids, out in stream_reports(trk, reports):
         v = out.valid
@@ -499,13 +500,15 @@ def fit_runway_rule(learner, reports: pd.DataFrame, airport):
     return fit_runway_confidence(rule, X, src, dst, model.transitions), enc
 
 
-def fit_context_prior(learner, reports: pd.DataFrame, airport, names, *, method: str = "map", rng=0):
+def fit_context_prior(learner, reports: pd.DataFrame, airport, names, *, method: str = "map", rng=0,
+                      select_alpha: float | None = 0.01):
     """Learn the context prior of a fitted navigation-model learner for the named contexts.
 
     ``["wind"]`` alone is the runway-from-wind rule with a fitted confidence
     (:func:`fit_runway_rule`); any other list is a log-linear prior on the encoded features
     (:class:`hier_intent.learning.context_prior.LogLinearPriorLearner`, shrunk toward the
-    context-free model). Only the transition tilt w(x) is learned: the goal a flight reaches
+    context-free model; a feature whose score test does not reject "no tilt" at ``select_alpha``
+    is left out, None: every feature is fitted). Only the transition tilt w(x) is learned: the goal a flight reaches
     follows from the tilted chain (:func:`goal_tables`), so a separate goal tilt would count the
     same evidence twice.
 
@@ -521,6 +524,8 @@ def fit_context_prior(learner, reports: pd.DataFrame, airport, names, *, method:
     method : "map" or "svi"
     rng : int or numpy.random.Generator
         Seed of SVI's draws.
+    select_alpha : float or None
+        Level of the learner's score test (default 0.01, the learner's).
 
     Returns
     -------
@@ -537,15 +542,10 @@ def fit_context_prior(learner, reports: pd.DataFrame, airport, names, *, method:
     enc = ContextEncoder(names).fit(reports, airport)
     ctx = enc.transform(reports, per="flight")
     src, dst, X = learner.transition_examples(ctx.X, flight_ids=[str(f) for f in ctx.index])
-    fit = LogLinearPriorLearner(method=method, rng=rng).fit(X, src, dst, learner.model_.transitions,
-                                                             feature_names=ctx.feature_names)
-    prior = fit.prior_
     G = len(learner.model_.goal_states or ())
-    if prior.n_goals != G:  # the goal factor is not fitted: zero goal weights for the model's G goals
-        from hier_intent.priors import LogLinearPrior
-
-        prior = LogLinearPrior(prior.feature_names, prior.n_states, G, W=fit.W_, x0=fit.x0_,
-                               sd={} if fit.W_sd_ is None else {"W": fit.W_sd_})
+    est = LogLinearPriorLearner(method=method, rng=rng, select_alpha=select_alpha)
+    fit = est.fit(X, src, dst, learner.model_.transitions, feature_names=ctx.feature_names, n_goals=G)
+    prior = fit.prior_
     return prior, enc
 
 
