@@ -34,8 +34,9 @@ from spending S weights per feature on noise: with F = 4 per-flight features tha
 information, on 1 652 transitions of 300 simulated flights (S = 63), the MAP moved the
 held-out log score by −1.8 % (SVI by −0.02 %). So a column enters the fit only when the Rao
 score test of "this column does not tilt" (:func:`score_test`, χ² with the rank of the
-information) rejects at ``select_alpha / F`` (Bonferroni); the others keep exactly the
-context-free model (W = 0). On the same data no feature enters (held-out change 0). A real
+information; the column centred within each source state, so that a context that only goes
+with which states a flight visits is not taken for a tilt) rejects at ``select_alpha / F``
+(Bonferroni); the others keep exactly the context-free model (W = 0). On the same data no feature enters (held-out change 0). A real
 tilt is far above the threshold (p < 1e-10 in the tests and the benchmark) and is then fitted
 with the shrinkage prior below.
 
@@ -67,8 +68,8 @@ from sklearn.base import BaseEstimator
 from hier_intent.priors import LogLinearPrior, PerCategoryPrior, RunwayRulePrior, transition_log_likelihood
 from hier_intent.learning.pyro_hmm import lbfgs_map, torch_threads
 
-__all__ = ["LogLinearPriorLearner", "PerCategoryPriorLearner", "fit_runway_confidence", "fit_tilt", "score_test",
-           "TiltFit", "METHODS", "GROUPS"]
+__all__ = ["LogLinearPriorLearner", "PerCategoryPriorLearner", "fit_runway_confidence", "fit_tilt", "group_means",
+           "score_test", "TiltFit", "METHODS", "GROUPS"]
 
 #: ``method`` values of the learners.
 METHODS = ("map", "svi")
@@ -105,13 +106,29 @@ def _tilt_model(base, y, X, sigma0: float, n_groups: int):
     return model
 
 
-def score_test(base, y, X) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def score_test(base, y, X, groups=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rao score test of "column f does not tilt the outcomes", for each column of ``X`` on its own.
 
-    At W = 0 the score of column f is g_f = Σ_m x_mf (e_{y_m} − p_m) (p_m = softmax of
-    ``base[m]``) and its covariance the expected information I_f = Σ_m x_mf² (diag p_m −
+    At W = 0 the score of column f is g_f = Σ_m x̃_mf (e_{y_m} − p_m) (p_m = softmax of
+    ``base[m]``) and its covariance the expected information I_f = Σ_m x̃_mf² (diag p_m −
     p_m p_mᵀ) (also for examples of one flight: the terms are martingale differences). Under
     no tilt T_f = g_fᵀ I_f⁺ g_f is χ² with rank(I_f) degrees of freedom.
+
+    x̃ is x centred within each of ``groups`` (the transitions' source states): the efficient
+    score with each source row's outcome law as a nuisance. Then Σ_m x̃_mf p_m = 0 within a
+    row, so g_f does not depend on ``base`` at all and a context that only correlates with
+    *which* states a flight visits (wind with the runway's states) does not reject "no tilt"
+    merely because the label transitions' frequencies differ from P. Without ``groups``, x is
+    used as given (rows of ``base`` that are all the same: goals, behaviour).
+
+    Parameters
+    ----------
+    base : (M, K)
+        Context-free log-probabilities (−inf: impossible).
+    y : (M,) int
+    X : (M, F)
+    groups : (M,) int, optional
+        Row group of each example (the source state i of a transition i → j).
 
     Returns
     -------
@@ -122,6 +139,8 @@ def score_test(base, y, X) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     resid = -p
     resid[np.arange(len(b)), np.asarray(y, np.int64)] += 1.0
     X = np.asarray(X, float)
+    if groups is not None:
+        X = X - group_means(X, groups)
     stat, df = np.zeros(X.shape[1]), np.zeros(X.shape[1])
     for f in range(X.shape[1]):
         x = X[:, f:f + 1]
@@ -136,9 +155,21 @@ def score_test(base, y, X) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return stat, df, pv
 
 
+def group_means(X, groups) -> np.ndarray:
+    """(M, F) mean of the rows of ``X`` (M, F) over each row's group ``groups`` (M,) int ≥ 0."""
+    X = np.asarray(X, float)
+    g = np.asarray(groups, np.int64)
+    if g.shape != (len(X),):
+        raise ValueError(f"groups must have shape ({len(X)},); got {g.shape}")
+    n = np.bincount(g)
+    sums = np.zeros((len(n), X.shape[1]))
+    np.add.at(sums, g, X)
+    return (sums / np.maximum(n, 1)[:, None])[g]
+
+
 def fit_tilt(base, y, X, *, method: str = "map", sigma0: float = 0.3, group: str = "feature",
              select_alpha: float | None = 0.01, svi_steps: int = 1000, lr: float = 0.02, n_samples: int = 200,
-             seed: int = 0, max_iter: int = 200, num_threads: int | None = 1) -> TiltFit:
+             seed: int = 0, max_iter: int = 200, num_threads: int | None = 1, groups=None) -> TiltFit:
     """Fit a log-linear tilt of categorical outcomes (the one Pyro fit every learner here calls).
 
     Parameters
@@ -166,6 +197,8 @@ def fit_tilt(base, y, X, *, method: str = "map", sigma0: float = 0.3, group: str
         L-BFGS iterations of the MAP fit.
     num_threads : int or None
         Torch intra-op threads during the fit (None: unchanged).
+    groups : (M,) int, optional
+        Source state of each example, for the selection test (:func:`score_test`).
 
     Returns
     -------
@@ -180,7 +213,7 @@ def fit_tilt(base, y, X, *, method: str = "map", sigma0: float = 0.3, group: str
     t0 = time.perf_counter()
     X = np.asarray(X, float)
     K, F = np.shape(base)[1], X.shape[1]
-    pv = score_test(base, y, X)[2] if select_alpha is not None else np.zeros(F)
+    pv = score_test(base, y, X, groups)[2] if select_alpha is not None else np.zeros(F)
     sel = pv < (float(select_alpha) / max(F, 1) if select_alpha is not None else np.inf)
     out = TiltFit(W=np.zeros((K, F)), W_sd=np.zeros((K, F)) if method == "svi" else None,
                   tau=np.zeros(F if group == "feature" else 1), selected=sel, pvalue=pv, loss_history=[], n_iter=0)
@@ -259,10 +292,11 @@ def _check_examples(X, src, dst, S: int, where: str):
 
 
 def _transition_base(P, X, src, dst):
-    """log P[src] of the explicable transitions (P[i, j] > 0), with their X and dst; and the count left out."""
+    """log P[src] of the explicable transitions (P[i, j] > 0), with their X, dst and src; and the
+    count left out."""
     base = _log_rows(P, src)
     ok = np.isfinite(base[np.arange(len(dst)), dst])
-    return base[ok], dst[ok], X[ok], int((~ok).sum())
+    return base[ok], dst[ok], X[ok], src[ok], int((~ok).sum())
 
 
 def _outcome_base(log_p, n: int) -> np.ndarray:
@@ -281,10 +315,11 @@ class _TiltLearner(BaseEstimator):
             return int(r)
         raise ValueError("rng must be a numpy.random.Generator or an integer seed")
 
-    def _fit(self, base, y, X, group: str, seed: int) -> TiltFit:
+    def _fit(self, base, y, X, group: str, seed: int, groups=None) -> TiltFit:
         return fit_tilt(base, y, X, method=self.method, sigma0=self.sigma0, group=group,
                         select_alpha=self.select_alpha, svi_steps=self.svi_steps, lr=self.lr,
-                        n_samples=self.n_samples, seed=seed, max_iter=self.max_iter, num_threads=self.num_threads)
+                        n_samples=self.n_samples, seed=seed, max_iter=self.max_iter, num_threads=self.num_threads,
+                        groups=groups)
 
     def _fit_goals(self, goals, Z_of, group: str, seed: int):
         """``goals = (Xg, g, goal_prob)`` → (V (G, F'), sd or None); None → zeros."""
@@ -397,10 +432,10 @@ class LogLinearPriorLearner(_TiltLearner):
         seed = self._seed()
         Xs, mu, s = _standardise(X)
         self.x0_, self.scale_ = mu, s
-        base, y, Xk, self.n_excluded_ = _transition_base(transitions, Xs, src, dst)
+        base, y, Xk, sk, self.n_excluded_ = _transition_base(transitions, Xs, src, dst)
         if len(y) == 0:
             raise ValueError("LogLinearPriorLearner.fit: no training transition is a transition of P")
-        fit = self._fit(base, y, Xk, self.group, seed)
+        fit = self._fit(base, y, Xk, self.group, seed, groups=sk)
         self.W_ = fit["W"] / s
         self.W_sd_ = None if fit["W_sd"] is None else fit["W_sd"] / s
         self.n_iter_, self.loss_history_, self.fit_seconds_ = fit["n_iter"], fit["loss_history"], fit["seconds"]
@@ -491,10 +526,10 @@ class PerCategoryPriorLearner(_TiltLearner):
             return (idx[:, None] == np.arange(C)[None, :]).astype(float)
 
         seed = self._seed()
-        base, y, H, self.n_excluded_ = _transition_base(transitions, one_hot(X), src, dst)
+        base, y, H, sk, self.n_excluded_ = _transition_base(transitions, one_hot(X), src, dst)
         if len(y) == 0:
             raise ValueError("PerCategoryPriorLearner.fit: no training transition is a transition of P")
-        fit = self._fit(base, y, H, "global", seed)
+        fit = self._fit(base, y, H, "global", seed, groups=sk)
         self.categories_ = shell.categories
         self.table_, self.table_sd_ = fit["W"].T, (None if fit["W_sd"] is None else fit["W_sd"].T)
         self.counts_ = H.sum(axis=0).astype(np.int64)

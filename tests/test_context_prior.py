@@ -16,7 +16,7 @@ from hier_intent.priors import (LogLinearPrior, PerCategoryPrior, RunwayRulePrio
 from hier_intent.io import read_trajair
 from hier_intent.model import TCPKind
 from hier_intent.learning.context_prior import (LogLinearPriorLearner, PerCategoryPriorLearner, fit_runway_confidence,
-                                                fit_tilt, score_test)
+                                                fit_tilt, group_means, score_test)
 from hier_intent.learning.navigation_learner import NavigationModelLearner, sequence_rows
 
 S, F = 6, 2
@@ -87,6 +87,25 @@ def test_score_test_is_calibrated_under_no_tilt():
     assert np.all(df == S - 1)  # S − 1 directions: a constant over the states does not tilt
     assert 0.01 <= (pv < 0.05).mean() <= 0.10
     assert 0.35 <= (pv < 0.5).mean() <= 0.65
+
+
+def test_score_test_is_within_source_states():
+    """The labels' transition law Q differs from P (labels are observations) and the context only
+    goes with the source state: no tilt within a row, so nothing may enter. Centred over all
+    transitions the same column rejects "no tilt" (p ≈ 1e-13); centred per source state it does not."""
+    rng = np.random.default_rng(0)
+    M = 3000
+    P = rng.dirichlet(np.full(S, 2.0), size=S)
+    Q = 0.5 * P + 0.5 * rng.dirichlet(np.full(S, 2.0), size=S)
+    src = rng.integers(0, S, M)
+    X = (src / S - 0.5)[:, None] + 0.1 * rng.normal(size=(M, 1))
+    dst = (Q[src].cumsum(axis=1) > rng.random(M)[:, None]).argmax(axis=1)
+    base = np.log(P[src])
+    assert score_test(base, dst, X - X.mean())[2][0] < 1e-8
+    assert score_test(base, dst, X, groups=src)[2][0] > 0.05
+    np.testing.assert_allclose(group_means(X, src)[:, 0], [X[src == i, 0].mean() for i in src])
+    fit = LogLinearPriorLearner().fit(X, src, dst, P)
+    assert not fit.selected_.any() and np.all(fit.W_ == 0)
 
 
 def test_no_context_dependence_learns_no_tilt():
