@@ -45,11 +45,13 @@ N_FEATURES = 4
 
 
 def warm_up() -> None:
-    """One tiny fit of each method, untimed (torch's first-call set-up is not the fit's cost)."""
+    """One tiny fit of each method, untimed (torch's first-call set-up is not the fit's cost); every
+    feature enters (``select_alpha=None``), else the score test keeps Pyro from running at all."""
     P = np.full((2, 2), 0.5)
     x = np.array([[0.0], [1.0], [2.0]])
     for method in ("map", "svi"):
-        LogLinearPriorLearner(method=method, svi_steps=2, n_samples=2).fit(x, [0, 1, 0], [1, 1, 0], P)
+        LogLinearPriorLearner(method=method, svi_steps=2, n_samples=2, select_alpha=None).fit(
+            x, [0, 1, 0], [1, 1, 0], P)
 
 
 def fit_both(X, src, dst, P, svi_steps: int, seed: int, select_alpha=0.01) -> dict:

@@ -36,8 +36,8 @@ held-out log score by −1.8 % (SVI by −0.02 %). So a column enters the fit on
 score test of "this column does not tilt" (:func:`score_test`, χ² with the rank of the
 information; the column centred within each source state, so that a context that only goes
 with which states a flight visits is not taken for a tilt) rejects at ``select_alpha / F``
-(Bonferroni); the others keep exactly the context-free model (W = 0). On the same data no feature enters (held-out change 0). A real
-tilt is far above the threshold (p < 1e-10 in the tests and the benchmark) and is then fitted
+(Bonferroni); the others keep exactly the context-free model (W = 0). On the same data no
+feature enters (held-out change 0). A real tilt is far above the threshold (p < 1e-10 in the tests and the benchmark) and is then fitted
 with the shrinkage prior below.
 
 **Fits** (``method``): ``"map"`` — ``AutoDelta`` guide, ``Trace_ELBO`` loss minimised by L-BFGS

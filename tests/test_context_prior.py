@@ -149,7 +149,8 @@ def _map_objective(base, y, X, sigma0):
     def obj(v):
         W = v.reshape(base.shape[1], X.shape[1])
         logits = base + X @ W.T
-        return -(logits[np.arange(len(y)), y] - logsumexp(logits, axis=1)).sum() + np.linalg.norm(W, axis=0).sum() / sigma0
+        nll = -(logits[np.arange(len(y)), y] - logsumexp(logits, axis=1)).sum()
+        return nll + np.linalg.norm(W, axis=0).sum() / sigma0
     return obj
 
 
