@@ -79,6 +79,30 @@ def test_rule_favoured_runway_is_the_airport_rule():
     assert prior.favoured_runway([[0.1, -0.2]])[0] == -1  # calm (< 1 kt)
 
 
+def test_rule_on_the_encoders_wind_lands_into_a_metar_wind():
+    """End to end, the sign conventions agree: a METAR wind *from* 270° (a west wind) is encoded as
+    air moving east (wind_east_ms > 0); the rule favours 27 (landing westward, into it), as
+    ``Airport.runway_for_wind`` and the encoder's own runway group do; from 090° it favours 09."""
+    import pandas as pd
+
+    from hier_intent.context import context_features
+
+    ap = load_airport("thesis")
+    t = pd.to_datetime(["2026-06-01T12:00Z", "2026-06-01T12:00Z"], utc=True)
+    reports = pd.DataFrame({"flight_id": ["a", "b"], "t": t, "east_m": 0.0, "north_m": 0.0, "alt_m": 300.0,
+                            "wind_dir_deg": [270.0, 90.0], "wind_speed_kt": [12.0, 12.0]})
+    ctx = context_features(reports, ap, "wind,runway")
+    wind = ctx.columns_of("wind")
+    assert wind[0, 0] > 6.0 and wind[1, 0] < -6.0  # toward east, toward west (m/s)
+    prior = RunwayRulePrior.from_airport(ap, ["09", "27"], confidence=0.9)
+    favoured = [prior.runways[k] for k in prior.favoured_runway(wind)]
+    assert favoured == ["27", "09"]
+    assert [ap.runway_for_wind(*w).name for w in wind] == favoured
+    assert [ctx.groups["runway"][k].split("=")[1] for k in ctx.columns_of("runway").argmax(axis=1)] == favoured
+    w = prior.state_log_weights(wind)
+    assert w[0, 1] == 0.0 and w[0, 0] == pytest.approx(np.log(0.1 / 0.9))  # 27's state kept, 09's down-weighted
+
+
 def test_rule_rejects_bad_input():
     with pytest.raises(ValueError, match="unknown runways"):
         RunwayRulePrior(["09", "36"], EAST_WEST)
