@@ -324,15 +324,19 @@ class _TiltLearner(BaseEstimator):
     def _fit_goals(self, goals, Z_of, group: str, seed: int):
         """``goals = (Xg, g, goal_prob)`` → (V (G, F'), sd or None); None → zeros."""
         Xg, g, pg = goals
-        pg = np.asarray(pg, float)
+        pg, g = np.asarray(pg, float).ravel(), np.asarray(g, np.int64).ravel()
+        if ((g < 0) | (g >= len(pg))).any() or not (pg[g] > 0).all() or not np.isfinite(pg).all():
+            raise ValueError(f"goals: every goal reached must be in 0..{len(pg) - 1} with P(g) > 0")
         with np.errstate(divide="ignore"):
             base = _outcome_base(np.log(pg), len(g))
-        fit = self._fit(base, np.asarray(g, np.int64), Z_of(Xg), group, seed)
+        fit = self._fit(base, g, Z_of(Xg), group, seed)
         return fit["W"], fit["W_sd"]
 
     def _fit_behavior(self, behavior, Z_of, group: str, seed: int):
         """``behavior = (Xb, complying (bool), p_complying)`` → (a (F',), sd or None)."""
         Xb, yb, p = behavior
+        if not 0.0 < float(p) < 1.0:
+            raise ValueError(f"behavior: p_complying must be in (0, 1), got {p}")
         base = _outcome_base(np.log([1.0 - float(p), float(p)]), len(yb))
         fit = self._fit(base, np.asarray(yb, bool).astype(np.int64), Z_of(Xb), group, seed)
         sd = None if fit["W_sd"] is None else np.hypot(fit["W_sd"][0], fit["W_sd"][1])  # mean-field: independent

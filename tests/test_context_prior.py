@@ -277,6 +277,11 @@ def test_bad_input_is_one_line():
         LogLinearPriorLearner().fit(np.zeros((2, 1)), [0, 1], [1, 2], P)
     with pytest.raises(ValueError, match="method"):
         fit_tilt(np.zeros((2, 2)), [0, 1], np.zeros((2, 1)), method="nuts")
+    X, src = np.array([[0.0], [1.0]]), [0, 1]
+    with pytest.raises(ValueError, match="P\\(g\\) > 0"):  # a goal reached that P(g) rules out: NaN fit before
+        LogLinearPriorLearner().fit(X, src, src, P, goals=(X, [0, 1], [1.0, 0.0]))
+    with pytest.raises(ValueError, match="p_complying"):
+        LogLinearPriorLearner().fit(X, src, src, P, behavior=(X, [True, False], 1.0))
 
 
 @pytest.fixture(scope="module")
