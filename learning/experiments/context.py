@@ -632,7 +632,8 @@ def _learn_model(train, airport, seed, preset, n_jobs, progress):
 
 
 def run_context(train, test, *, contexts=None, seed: int = 0, method: str = "map", stride: int = 10,
-                n_resamples: int = 1000, preset: str = "recommended", n_jobs: int = 1, progress: bool = False) -> dict:
+                n_resamples: int = 1000, preset: str = "recommended", n_jobs: int = 1, progress: bool = False,
+                select_alpha: float | None = 0.01) -> dict:
     """The ``hier-intent context`` experiment (module docstring); returns the metrics dict.
 
     Parameters
@@ -648,6 +649,8 @@ def run_context(train, test, *, contexts=None, seed: int = 0, method: str = "map
     method : "map" or "svi"
     stride : int
         RMS scored every ``stride``-th report.
+    select_alpha : float or None
+        The log-linear learner's score-test level (:func:`fit_context_prior`; None: no selection).
     n_resamples : int
         Bootstrap resamples.
     preset : str
@@ -688,12 +691,14 @@ def run_context(train, test, *, contexts=None, seed: int = 0, method: str = "map
         prior, ctx, t_prior = None, None, 0.0
         if names:
             t0 = time.perf_counter()
-            prior, enc = fit_context_prior(learner, tr, airport, names, method=method, rng=seed)
+            prior, enc = fit_context_prior(learner, tr, airport, names, method=method, rng=seed,
+                                           select_alpha=select_alpha)
             t_prior = time.perf_counter() - t0
             ctx = enc.transform(te, per="flight").to_frame()
             ctx.index = ctx.index.astype(str)
             m["context_learning"]["priors"][name] = {"kind": prior.kind, "features": list(prior.feature_names),
-                                                     "seconds": t_prior, "time_ratio": (t_model + t_prior) / t_model}
+                                                     "seconds": t_prior, "time_ratio": (t_model + t_prior) / t_model,
+                                                     "prior": prior.to_dict()}
         fs = score_prior(model, te, te_truth, labels, prior=prior, context=ctx, stride=stride, progress=progress)
         m["context"][name] = summarise(fs, labels, rule)
         if base is None:
@@ -730,6 +735,12 @@ def _cmd_context(args) -> str:
 
     if args.stride < 1 or args.resamples < 1:
         raise fail("--stride and --resamples must be ≥ 1")
+    try:
+        alpha = None if args.select_alpha == "none" else float(args.select_alpha)
+    except ValueError:
+        raise fail(f"--select-alpha must be a level in (0, 1) or none, got {args.select_alpha!r}") from None
+    if alpha is not None and not 0.0 < alpha < 1.0:
+        raise fail(f"--select-alpha must be a level in (0, 1) or none, got {args.select_alpha!r}")
     contexts = None
     if args.context is not None:
         try:
@@ -746,7 +757,8 @@ def _cmd_context(args) -> str:
     t0 = time.perf_counter()
     try:
         m = run_context(train, test, contexts=contexts, seed=args.seed, method=args.method, stride=args.stride,
-                        n_resamples=args.resamples, preset=args.preset, n_jobs=args.n_jobs, progress=not args.quiet)
+                        n_resamples=args.resamples, preset=args.preset, n_jobs=args.n_jobs, progress=not args.quiet,
+                        select_alpha=alpha)
     except ValueError as e:
         raise fail(f"context: {e}")
     m["run_seconds"] = time.perf_counter() - t0
@@ -770,6 +782,9 @@ def register(subparsers) -> None:
                    help="comma-separated entries: none, context groups (wind, time_of_day, day_of_week, season, "
                         "runway) or report columns, all (default: none, the groups the data support, all)")
     p.add_argument("--method", choices=("map", "svi"), default="map", help="fit of the log-linear priors (default map)")
+    p.add_argument("--select-alpha", default="0.01",
+                   help="log-linear priors keep a feature when its score test rejects no tilt at this level "
+                        "(default 0.01; none: keep every feature)")
     p.add_argument("--seed", type=int, default=0, help="seed of the model, the priors' SVI and the bootstrap (0)")
     p.add_argument("--stride", type=int, default=10, help="RMS scored every N-th report of each flight (10)")
     p.add_argument("--resamples", type=int, default=1000, help="bootstrap resamples over test flights (1000)")
