@@ -199,6 +199,25 @@ def test_svi_sd_is_the_mean_field_posterior_sd(small_tilt):
     assert np.all(np.abs(v["W"] - m["W"]) < 1.0 * mf_sd)
 
 
+def test_svi_is_seeded_and_leaves_no_global_state():
+    """The SVI draws come from ``seed`` only, and the fit leaves torch's global RNG, thread count and
+    Pyro's parameter store as it found them."""
+    import pyro
+    import torch
+
+    base = np.log(np.full((50, 3), 1 / 3))
+    y, X = np.arange(50) % 3, np.random.default_rng(0).normal(size=(50, 1))
+    with pyro.get_param_store().scope():
+        pyro.param("user_param", torch.ones(1))
+        rng_state, threads = torch.get_rng_state().clone(), torch.get_num_threads()
+        fits = [fit_tilt(base, y, X, method="svi", select_alpha=None, svi_steps=20, n_samples=10, seed=s)
+                for s in (3, 3, 4)]
+        assert torch.equal(torch.get_rng_state(), rng_state) and torch.get_num_threads() == threads
+        assert list(pyro.get_param_store().keys()) == ["user_param"]
+    np.testing.assert_array_equal(fits[0]["W_sd"], fits[1]["W_sd"])
+    assert not np.array_equal(fits[0]["W_sd"], fits[2]["W_sd"])
+
+
 def test_features_in_their_own_units(synthetic):
     """Standardisation is internal: scaling a feature by 100 scales its weights by 1/100."""
     P, W, X, src, dst = synthetic
