@@ -23,10 +23,32 @@ import numpy as np
 from .units import FT, NM, DEG, LocalFrame, heading_from_velocity, wrap_pi
 
 __all__ = ["RunwayEnd", "Runway", "Airport", "GoalState", "load_airport", "register_airport",
-           "airport_names", "AIRPORTS_FORMAT", "AIRPORTS_VERSION"]
+           "airport_names", "into_wind", "AIRPORTS_FORMAT", "AIRPORTS_VERSION"]
 
 AIRPORTS_FORMAT = "hier-intent-airports"
 AIRPORTS_VERSION = 1
+
+
+def into_wind(directions, wind) -> np.ndarray:
+    """Index of the landing direction with the largest headwind −w·d, for each wind.
+
+    The one rule "land into the wind" (:meth:`Airport.runway_for_wind`, the runway prior
+    :class:`hier_intent.priors.RunwayRulePrior`, the context's runway group). Ties (and calm
+    wind) go to the first direction.
+
+    Parameters
+    ----------
+    directions : (R, 2) float
+        Landing direction of each runway end (east, north), unit vectors.
+    wind : (N, 2) or (2,) float, m/s
+        The vector the air moves *toward* (east, north).
+
+    Returns
+    -------
+    (N,) int (a 0-d int for one (2,) wind)
+    """
+    w = np.asarray(wind, float)
+    return np.argmax(-(w @ np.asarray(directions, float).reshape(-1, 2).T), axis=-1)
 
 
 @dataclass(frozen=True)
@@ -209,10 +231,9 @@ class Airport:
         """
         w = np.array([wind_east_mps, wind_north_mps], dtype=float)
         ends = self.runway_ends
-        headwind = np.array([-w @ e.direction for e in ends])
         if np.allclose(w, 0.0):
             return ends[0]
-        return ends[int(np.argmax(headwind))]
+        return ends[int(into_wind([e.direction for e in ends], w))]
 
     def goal_states(self) -> list[GoalState]:
         """Goal states for the navigation model: each threshold and each 45° entry point."""

@@ -42,15 +42,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from .airports import Airport, into_wind, load_airport
 from .units import DEG, KT, kt_to_mps, time_seconds
-
-if TYPE_CHECKING:
-    from .airports import Airport
 
 __all__ = [
     "CALM_WIND_MPS",
@@ -355,8 +353,6 @@ class ContextEncoder:
         ValueError
             A missing column (named with its group), a time group without absolute times.
         """
-        from .airports import load_airport
-
         ap = load_airport(airport) if isinstance(airport, str) else airport
         self.names_ = _names(self.names)
         self.airport_ = ap.name
@@ -485,8 +481,8 @@ class ContextEncoder:
         if len(ends) == 2:
             w = we * ends[0][1] + wn * ends[0][2]
             return runway_state(w, day, t, ends[0][0], ends[1][0], calm_runway)
-        head = -(we[:, None] * np.array([e[1] for e in ends]) + wn[:, None] * np.array([e[2] for e in ends]))
-        return np.array([e[0] for e in ends], dtype=object)[np.argmax(head, axis=1)]
+        k = into_wind([e[1:] for e in ends], np.column_stack([we, wn]))
+        return np.array([e[0] for e in ends], dtype=object)[k]
 
     def _column_block(self, name: str, sub: pd.DataFrame) -> np.ndarray:
         if name not in sub.columns:

@@ -35,6 +35,7 @@ from typing import Callable, ClassVar
 
 import numpy as np
 
+from hier_intent.airports import into_wind
 from hier_intent.units import KT
 
 __all__ = [
@@ -573,8 +574,7 @@ class RunwayRulePrior(ContextPrior):
     def favoured_runway(self, X) -> np.ndarray:
         """(N,) int: index in ``runways`` of the runway end landing into the wind, −1 when calm."""
         X = self.check_features(X)
-        fav = np.argmax(-X @ self.directions.T, axis=1)
-        return np.where(np.hypot(X[:, 0], X[:, 1]) < self.calm_mps, -1, fav)
+        return np.where(np.hypot(X[:, 0], X[:, 1]) < self.calm_mps, -1, into_wind(self.directions, X))
 
     def weight_table(self, confidence: float | None = None) -> np.ndarray:
         """(R + 1, S) w for each favoured runway (row r) and for calm wind (last row, zeros)."""

@@ -79,6 +79,15 @@ def test_rule_favoured_runway_is_the_airport_rule():
     assert prior.favoured_runway([[0.1, -0.2]])[0] == -1  # calm (< 1 kt)
 
 
+def test_into_wind_picks_the_largest_headwind():
+    from hier_intent.airports import into_wind
+
+    d = [[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]  # landing east, north, west, south
+    # air moving west (a head wind landing east), moving south, moving east; one wind as a (2,) row
+    np.testing.assert_array_equal(into_wind(d, [[-3.0, 0.5], [0.4, -2.0], [2.0, 0.0]]), [0, 1, 2])
+    assert int(into_wind(d, [0.0, 5.0])) == 3
+
+
 def test_rule_on_the_encoders_wind_lands_into_a_metar_wind():
     """End to end, the sign conventions agree: a METAR wind *from* 270° (a west wind) is encoded as
     air moving east (wind_east_ms > 0); the rule favours 27 (landing westward, into it), as
