@@ -840,11 +840,11 @@ def continue_paths(ma: ModelArrays, paths: PathSet, speed, t_max: float, max_dep
                    paths.offsets, paths.n_tested, paths.n_added, paths.informed, paths.goal, paths.n_searched.copy())
 
 
-def _successor_table(ma: ModelArrays, D2, rule: str, tilt: ChainTilt, air):
-    """Absorbing flags (n_u, S), successor costs (n_u, S, S) and argmax successors of the aircraft
-    ``unique(air)`` under their tilted chains, with the row of each aircraft; None when the dense
-    arrays would exceed :attr:`ChainTilt.CHUNK` entries (rows are then tilted step by step)."""
-    ua, inv = np.unique(air, return_inverse=True)
+def _successor_table(ma: ModelArrays, tilt: ChainTilt, air):
+    """Absorbing flags and argmax successors (n_u, S) of the aircraft ``unique(air)`` under their
+    tilted chains (element-wise on the dense P_x: no matrix product), with the row of each
+    aircraft; None when the dense arrays would exceed :attr:`ChainTilt.CHUNK` entries."""
+    ua = np.unique(air)
     S = ma.P.shape[0]
     if len(ua) * S * S > ChainTilt.CHUNK:
         return None
@@ -852,28 +852,31 @@ def _successor_table(ma: ModelArrays, D2, rule: str, tilt: ChainTilt, air):
     stay = Pn[:, np.arange(S), np.arange(S)].copy()
     Pn[:, np.arange(S), np.arange(S)] = 0.0  # π_sj, j ≠ s
     p_succ = Pn.max(axis=2, initial=0.0)
-    cost = np.where(Pn > 0, -Pn if rule == "most_likely" else Pn @ D2, np.inf)
     row = np.zeros(int(air.max(initial=0)) + 1, np.int64)
     row[ua] = np.arange(len(ua))
-    return {"absorbing": (stay >= p_succ) | (p_succ <= 0), "cost": cost, "argmax": np.argmax(Pn, axis=2), "row": row}
+    return {"absorbing": (stay >= p_succ) | (p_succ <= 0), "argmax": np.argmax(Pn, axis=2), "row": row}
 
 
-def _tilted_successor(ma: ModelArrays, D2, rule: str, tilt: ChainTilt, last, air, visited=None, table=None):
-    """Per path: is ``last`` absorbing under its aircraft's P_x, and the rule's successor
-    (:func:`continuation_costs` on the tilted row; among the unvisited states when ``visited``
-    (k, S) is given, −1 where none is left). ``table``: :func:`_successor_table` of the aircraft."""
+def _tilted_successor(ma: ModelArrays, D2, rule: str, tilt: ChainTilt, last, air, visited=None, table=None,
+                      successor: bool = True):
+    """Per path: is ``last`` absorbing under its aircraft's P_x, and (``successor``) the rule's
+    successor (:func:`continuation_costs` on the tilted row; among the unvisited states when
+    ``visited`` (k, S) is given, −1 where none is left). ``table``: :func:`_successor_table`."""
+    k = len(last)
     if table is not None:
         r = table["row"][air]
-        absorbing, cost, amax = table["absorbing"][r, last], table["cost"][r, last], table["argmax"][r, last]
-    else:
-        k = len(last)
-        Px = tilt.rows(last, air)
-        stay = Px[np.arange(k), last]
-        Px[np.arange(k), last] = 0.0  # π_sj, j ≠ s
+        absorbing = table["absorbing"][r, last]
+        if not successor:
+            return absorbing, None
+        amax = table["argmax"][r, last]
+    Px = tilt.rows(last, air)
+    stay = Px[np.arange(k), last]
+    Px[np.arange(k), last] = 0.0  # π_sj, j ≠ s
+    if table is None:
         p_succ = Px.max(axis=1, initial=0.0)
         absorbing = (stay >= p_succ) | (p_succ <= 0)
-        cost = np.where(Px > 0, -Px if rule == "most_likely" else Px @ D2, np.inf)
         amax = np.argmax(Px, axis=1)
+    cost = np.where(Px > 0, -Px if rule == "most_likely" else Px @ D2, np.inf)
     if visited is not None:
         cost = np.where(visited, np.inf, cost)
     fin = np.isfinite(cost).any(axis=1)
@@ -899,8 +902,8 @@ def _continue_tilted(ma: ModelArrays, paths: PathSet, speed, t_max, max_depth, r
         for c in range(paths.states.shape[1]):
             ok = paths.states[:, c] >= 0
             visited[np.flatnonzero(ok), paths.states[ok, c]] = True
-    table = _successor_table(ma, D2, rule, tilt, air)
-    absorbing = _tilted_successor(ma, D2, rule, tilt, last, air, table=table)[0]
+    table = _successor_table(ma, tilt, air)
+    absorbing = _tilted_successor(ma, D2, rule, tilt, last, air, table=table, successor=False)[0]
     go = ~absorbing & (dist < t_max * V) & (length < max_depth)
     if stop_at_goal:
         go &= ~(paths.informed[air] & (last == paths.goal[air]))
@@ -918,7 +921,7 @@ def _continue_tilted(ma: ModelArrays, paths: PathSet, speed, t_max, max_depth, r
         extra.append((live, nxt))
         last[live] = nxt
         length[live] += 1
-        ab_next = _tilted_successor(ma, D2, rule, tilt, nxt, air[live], table=table)[0]
+        ab_next = _tilted_successor(ma, D2, rule, tilt, nxt, air[live], table=table, successor=False)[0]
         live = live[~ab_next & (dist[live] < t_max * V[live]) & (length[live] < max_depth)]
     states = _appended_states(paths, length, extra)
     return PathSet(paths.aircraft, states, length, paths.probability, paths.first_probability, dist, paths.stop,
