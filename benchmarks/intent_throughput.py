@@ -19,7 +19,8 @@ The same code is also run unbatched — one aircraft per ``update`` call — on 
 With ``--context`` the fleets of 100 and 1,000 aircraft also run with a log-linear context prior
 (issue #16; one feature x ~ N(0, 1) per aircraft, destination log-weights x · c_s and goal
 log-weights x · c_g with c ~ N(0, 1) fixed by the seed: :func:`context_prior`) next to the same
-fleet without one (alternated, best of two runs each); ``context`` holds both rates and their ratio.
+fleet without one (alternated, best of three runs each, aircraft-updates per CPU second);
+``context`` holds both rates and their ratio.
 
 Usage: ``python benchmarks/intent_throughput.py [--quick | --smoke] [--json PATH] [--model MODEL.json] [--context]``
 (``--smoke``: :data:`SIZES` ``smoke``, the same fleet sizes over a few reports — seconds, for
@@ -103,14 +104,16 @@ def run(model, X, n_aircraft: int, warmup: int, steps: int, batched: bool = True
     for k in range(warmup):
         step(k, False)
     trk.timer = {}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(warmup, warmup + steps):
         step(k, True)
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     n = n_aircraft * steps
     stage = {s: trk.timer.get(s, 0.0) for s in STAGES}
     tot = sum(stage.values())
     return {"updates_per_s": n / wall, "us_per_update": 1e6 * wall / n, "wall_s": wall,
+            "updates_per_cpu_s": n / max(cpu, 1e-9),
             "stage_share": {s: v / tot for s, v in stage.items()},
             "stage_us_per_update": {s: 1e6 * v / n for s, v in stage.items()},
             "complying_fraction": cost["complying"] / n,
@@ -192,9 +195,9 @@ def context_comparison(model, reports, warmup: int, steps: int, rng: np.random.G
         X = fleet_arrays(reports, n, warmup + steps, rng)
         x = rng.standard_normal((n, 1))
         a = b = 0.0
-        for _ in range(2):  # alternated, best of two each: robust to other jobs on a shared machine
-            a = max(a, run(model, X, n, warmup, steps)["updates_per_s"])
-            b = max(b, run(model, X, n, warmup, steps, prior=prior, context=x)["updates_per_s"])
+        for _ in range(3):  # alternated, best of three each, CPU time: robust to other jobs on a shared machine
+            a = max(a, run(model, X, n, warmup, steps)["updates_per_cpu_s"])
+            b = max(b, run(model, X, n, warmup, steps, prior=prior, context=x)["updates_per_cpu_s"])
         res["updates_per_s_no_context"][str(n)] = a
         res["updates_per_s_context"][str(n)] = b
         res["context_vs_no_context"][str(n)] = b / a
@@ -223,7 +226,7 @@ def print_table(out: dict) -> None:
     if "context" in out:
         c = out["context"]
         for n, r in c["context_vs_no_context"].items():
-            print(f"context prior, {n:>5} aircraft: {c['updates_per_s_context'][n]:>10,.0f} updates/s vs "
+            print(f"context prior, {n:>5} aircraft: {c['updates_per_s_context'][n]:>10,.0f} updates/CPU-s vs "
                   f"{c['updates_per_s_no_context'][n]:,.0f} without ({r:.2f}×)")
 
 
