@@ -17,13 +17,14 @@ NOTEBOOK_DIR = ROOT / "docs" / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
 FIXTURE = ROOT / "tests" / "data" / "trajair_fixture"
 #: Notebooks that must exist (a renamed or deleted one would otherwise drop out of the glob silently).
-EXPECTED = ("01_quickstart.ipynb", "02_exact_vs_approximate.ipynb", "04_trajair.ipynb",
+EXPECTED = ("01_quickstart.ipynb", "02_exact_vs_approximate.ipynb", "03_context_priors.ipynb", "04_trajair.ipynb",
             "05_thesis_figures.ipynb", "06_your_airport.ipynb")
 #: Notebooks whose small size still takes long (excluded from the default run): 05 runs `reproduce`
-#: (minutes); 06 simulates, learns and runs the tracker twice (≈ 20 s of CPU).
-SLOW = {"05_thesis_figures.ipynb", "06_your_airport.ipynb"}
+#: (minutes); 06 simulates, learns and runs the tracker twice (≈ 20 s of CPU); 03 learns on the
+#: TrajAir fixture, simulates daily traffic and runs the tracker three times.
+SLOW = {"03_context_priors.ipynb", "05_thesis_figures.ipynb", "06_your_airport.ipynb"}
 #: Notebooks that must show at least this many figures (image outputs) when run.
-MIN_FIGURES = {"01_quickstart.ipynb": 1, "04_trajair.ipynb": 4, "05_thesis_figures.ipynb": 4,
+MIN_FIGURES = {"01_quickstart.ipynb": 1, "03_context_priors.ipynb": 2, "04_trajair.ipynb": 4, "05_thesis_figures.ipynb": 4,
                "06_your_airport.ipynb": 3}
 
 
