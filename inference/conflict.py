@@ -25,12 +25,14 @@ import numpy as np
 
 from hier_intent.units import FT, NM
 
-__all__ = ["SEP_H_M", "SEP_V_M", "HORIZON_S", "MISS_CAP", "segments_lose_separation", "normalised_miss",
+__all__ = ["SEP_H_M", "SEP_V_M", "HORIZON_S", "AIRBORNE_M", "MISS_CAP", "pairwise_loss_of_separation", "update_conflicts", "segments_lose_separation", "normalised_miss",
            "loss_of_separation_probability",
            "straight_line_miss"]
 
 #: Default separation minima: 0.5 NM horizontal, 500 ft vertical; default horizon T = 120 s.
 SEP_H_M, SEP_V_M, HORIZON_S = 0.5 * NM, 500.0 * FT, 120.0
+#: Height above the field (m) above which an aircraft counts as airborne (the TrajAir labels' rule).
+AIRBORNE_M = 100.0
 #: Cap of the normalised miss averaged by :func:`loss_of_separation_probability` (``with_miss``).
 MISS_CAP = 1000.0
 
@@ -149,3 +151,73 @@ def straight_line_miss(pos_a, vel_a, pos_b, vel_b, *, horizon_s: float = HORIZON
     d = d0[:, None, :] + tau[None, :, None] * dv[:, None, :]  # (P, T, 3)
     m = np.maximum(np.hypot(d[..., 0], d[..., 1]) / sep_h_m, np.abs(d[..., 2]) / sep_v_m)
     return m.min(1)
+
+
+def pairwise_loss_of_separation(mixture, rng: np.random.Generator, *, airborne=None, horizon_s: float = HORIZON_S,
+                                sep_h_m: float = SEP_H_M, sep_v_m: float = SEP_V_M, n_samples: int = 500):
+    """P(loss of separation within ``horizon_s``) for every pair of the N aircraft of one mixture.
+
+    Parameters
+    ----------
+    mixture : ForecastMixture
+        N aircraft tracked together, at one time (look-ahead from now: include 0 s).
+    rng : numpy.random.Generator
+    airborne : (N,) bool, optional
+        Only pairs of two airborne aircraft are scored (default: every aircraft).
+
+    Returns
+    -------
+    pairs : (P, 2) int
+        Rows (i, j), i < j, of the pairs scored.
+    p : (P,) float
+        :func:`loss_of_separation_probability` of each pair, vectorised over the pairs; the two
+        aircraft are treated as independent.
+    """
+    N = mixture.shape[0]
+    ok = np.ones(N, bool) if airborne is None else np.asarray(airborne, bool)
+    i, j = np.triu_indices(N, 1)
+    keep = ok[i] & ok[j]
+    i, j = i[keep], j[keep]
+    if i.size == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0)
+    p = loss_of_separation_probability(mixture.subset(i), mixture.subset(j), rng, horizon_s=horizon_s,
+                                       sep_h_m=sep_h_m, sep_v_m=sep_v_m, n_samples=n_samples)
+    return np.column_stack([i, j]).astype(np.int64), p
+
+
+def update_conflicts(update, errors, rng: np.random.Generator, *, horizon_s: float = HORIZON_S,
+                     sep_h_m: float = SEP_H_M, sep_v_m: float = SEP_V_M, airborne_m: float = AIRBORNE_M,
+                     n_samples: int = 500):
+    """Pairwise P(loss of separation within T) of the aircraft of one tracker update.
+
+    Parameters
+    ----------
+    update : hier_intent.inference.tracker.IntentUpdate
+        The aircraft tracked together, at one time.
+    errors : fitted forecast errors
+        An object with ``mixture(inputs) -> ForecastMixture`` for the kinds of
+        :data:`hier_intent.inference.forecast.UPDATE_KINDS` with ``blend_kind="cv"``
+        (:class:`hier_intent.learning.forecast_errors.ForecastErrorLearner`).
+    rng : numpy.random.Generator
+    airborne_m : float, m
+        Both aircraft above this height (estimated altitude) for a pair to be scored.
+
+    Returns
+    -------
+    DataFrame
+        One row per pair: ``flight_id_a``, ``flight_id_b``, ``t`` (s, the later report time of
+        the two), ``p_los``. The two aircraft are treated as independent (module docstring).
+    """
+    import pandas as pd
+
+    from .forecast import inputs_from_update
+
+    X, rows = inputs_from_update(update)
+    mix = errors.mixture(X)
+    alt = np.asarray(update.kinematics.position, float)[rows, 2]
+    pairs, p = pairwise_loss_of_separation(mix, rng, airborne=alt > airborne_m, horizon_s=horizon_s, sep_h_m=sep_h_m,
+                                           sep_v_m=sep_v_m, n_samples=n_samples)
+    ids = np.asarray(update.flight_ids, dtype=object)[rows]
+    t = np.asarray(update.t, float)[rows]
+    return pd.DataFrame({"flight_id_a": ids[pairs[:, 0]], "flight_id_b": ids[pairs[:, 1]],
+                         "t": np.maximum(t[pairs[:, 0]], t[pairs[:, 1]]), "p_los": p})

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import logsumexp
 
-__all__ = ["AXES", "ForecastMixture", "track_directions", "local_axes_residuals", "gaussian_log_density"]
+__all__ = ["AXES", "ForecastInputs", "ForecastMixture", "track_directions", "local_axes_residuals", "gaussian_log_density"]
 
 #: The three error axes, in the order of every ``sigma`` array's last dimension.
 AXES = ("along", "cross", "vertical")
@@ -85,6 +85,31 @@ def gaussian_log_density(resid: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     s = np.asarray(sigma, float)
     z = np.asarray(resid, float) / s
     return -0.5 * (z ** 2).sum(-1) - np.log(s).sum(-1) - 1.5 * _LOG_2PI
+
+
+@dataclass
+class ForecastInputs:
+    """The path model's side of a forecast: N windows (aircraft at one time) with C paths padded.
+
+    Attributes
+    ----------
+    lookahead_s : (Q,) s
+    means : (N, C, Q, 3) m
+    weights : (N, C) path probabilities, each row summing to 1 (0 = padding)
+    kind : (N, C) int, index into the learner's ``kinds`` (−1 = padding)
+    """
+
+    lookahead_s: np.ndarray
+    means: np.ndarray
+    weights: np.ndarray
+    kind: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.means.shape[0])
+
+    def subset(self, rows) -> "ForecastInputs":
+        """The windows ``rows`` (index or mask)."""
+        return ForecastInputs(self.lookahead_s, self.means[rows], self.weights[rows], self.kind[rows])
 
 
 @dataclass
@@ -214,3 +239,58 @@ class ForecastMixture:
         if np.any((lv <= 0) | (lv >= 1)):
             raise ValueError(f"levels must lie in (0, 1), got {levels}")
         return np.quantile(self.sample(rng, n_samples), lv, axis=1)
+
+
+#: Path kinds of :func:`inputs_from_update` (the indices of :attr:`ForecastInputs.kind`): the
+#: tracker's intent paths, its mode-only propagation (aircraft without a path) and the
+#: dead-reckoning straight line appended to every aircraft.
+UPDATE_KINDS = ("intent", "mode_only", "cv")
+
+
+def inputs_from_update(update, from_now: bool = True) -> tuple[ForecastInputs, np.ndarray]:
+    """The path side of the forecast of every aircraft of one tracker update.
+
+    Parameters
+    ----------
+    update : hier_intent.inference.tracker.IntentUpdate
+        Its ``prediction``: the intent paths (``paths.path_positions`` (n, Q, 3) m,
+        ``path_aircraft``, ``path_probability``), the mode-only propagation of every aircraft and
+        the straight line of its filtered velocity (``state_only``).
+    from_now : bool
+        Prepend look-ahead 0 s at the current estimated position (``kinematics.position``) when
+        the update's look-ahead times do not hold it (a conflict is checked from now on).
+
+    Returns
+    -------
+    inputs : ForecastInputs
+        One window per aircraft with an estimate (``update.valid``): its intent paths (kind 0,
+        probabilities renormalised) or, without a path, its mode-only propagation (kind 1), and
+        the straight line as kind 2 (``"cv"``, :data:`UPDATE_KINDS`) — the dead-reckoning path
+        whose share the forecast errors learned (``blend_kind="cv"``).
+    rows : (N,) int
+        The rows of ``update`` (aircraft) the windows are.
+    """
+    pr = update.prediction
+    valid = np.asarray(update.valid, bool)
+    rows = np.flatnonzero(valid)
+    B, Q = valid.size, pr.lookahead_s.size
+    pa = np.asarray(pr.paths.path_aircraft, np.int64)
+    order = np.argsort(pa, kind="stable")
+    pa_s = pa[order]
+    rank = np.arange(pa_s.size) - np.searchsorted(pa_s, pa_s)  # path's rank within its aircraft
+    counts = np.bincount(pa, minlength=B)
+    C = int(max(counts.max(initial=0), 1)) + 1
+    M, W, K = np.zeros((B, C, Q, 3)), np.zeros((B, C)), np.full((B, C), -1, np.int64)
+    M[pa_s, rank] = np.asarray(pr.paths.path_positions, float).reshape(-1, Q, 3)[order]
+    W[pa_s, rank] = np.asarray(pr.paths.path_probability, float)[order]
+    K[pa_s, rank] = 0
+    none = counts == 0
+    M[none, 0], W[none, 0], K[none, 0] = pr.mode_only[none], 1.0, 1
+    M[:, -1], W[:, -1], K[:, -1] = pr.state_only, 1.0, 2
+    W[:, :-1] /= np.where(W[:, :-1].sum(1, keepdims=True) > 0, W[:, :-1].sum(1, keepdims=True), 1.0)
+    W /= W.sum(1, keepdims=True)
+    la = np.asarray(pr.lookahead_s, float)
+    if from_now and not np.any(la == 0.0):
+        now = np.broadcast_to(np.asarray(update.kinematics.position, float)[:, None, None, :], (B, C, 1, 3))
+        M, la = np.concatenate([now, M], axis=2), np.r_[0.0, la]
+    return ForecastInputs(la, M[rows], W[rows], K[rows]), rows

@@ -938,6 +938,18 @@ class IntentTracker:
         self._after_update(slots, t_in, out)
         return out
 
+    def conflict_probabilities(self, update: IntentUpdate, errors, rng: np.random.Generator, **kwargs) -> pd.DataFrame:
+        """Pairwise P(loss of separation within T) of the aircraft of ``update`` (tracked together).
+
+        ``errors``: fitted forecast errors (:class:`hier_intent.learning.forecast_errors.ForecastErrorLearner`,
+        kinds ``intent``, ``mode_only``, ``cv``); ``kwargs``: ``horizon_s`` (120), ``sep_h_m`` (0.5 NM),
+        ``sep_v_m`` (500 ft), ``airborne_m`` (100), ``n_samples``. Returns the table of
+        :func:`hier_intent.inference.conflict.update_conflicts` (the two aircraft treated as independent).
+        """
+        from .conflict import update_conflicts
+
+        return update_conflicts(update, errors, rng, **kwargs)
+
     def _after_update(self, slots, t, out: IntentUpdate) -> None:
         """Advance the per-aircraft clocks and counts after a call; automatic eviction (``evict_after_s``)."""
         acc = _IS_ACCEPTED[out.status]

@@ -9,8 +9,15 @@ carries in :class:`hier_intent.inference.forecast.ForecastMixture`:
    fixed (they are the path model's); E step: responsibility r_cq ∝ w_cq N(y_q; μ_cq, Σ_cq) of
    each path for what the aircraft flew at t_q (log space); M step: σ²_{k,q,a} = Σ r_cq ρ²_{cqa}
    / Σ r_cq over the paths of kind k, ρ the residual in the path's (along, cross, vertical)
-   axes; with ``blend_kind`` also its share λ_q = mean responsibility of that kind. Then σ is
-   made non-decreasing in look-ahead (running maximum) and floored at ``min_sigma_m``.
+   axes. Then σ is made non-decreasing in look-ahead (running maximum) and floored at
+   ``min_sigma_m``.
+   With ``blend_kind`` (a dead-reckoning path appended to every window) the mixture also gives
+   that kind a share λ_q per look-ahead, the path probabilities sharing 1 − λ_q. λ_q is chosen
+   by 2-fold cross-fitting over flights (default): for each value of :data:`BLEND_GRID`, σ is
+   fitted with λ held there on one fold's flights and the other fold's log-likelihood summed,
+   both ways; the λ of the largest held-out likelihood is kept (``blend_fit="em"``: λ_q is the
+   mean responsibility of that kind, in-sample). λ = 1 is the dead-reckoning Gaussian alone, so
+   the paths get weight only where they raise the held-out likelihood.
 2. **Calibration scale**, a choice made on training data only: one factor s_q per look-ahead,
    found by 2-fold cross-fitting over flights (σ fitted on one fold's flights, the held-out
    fold's coverage of the ``calibrate`` region measured, both ways pooled) and bisection so that
@@ -24,45 +31,21 @@ versioned JSON file (:meth:`ForecastErrorLearner.save`, :func:`load_forecast_err
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from scipy.special import logsumexp
 from sklearn.base import BaseEstimator
 
-from hier_intent.inference.forecast import ForecastMixture, gaussian_log_density, local_axes_residuals, \
+from hier_intent.inference.forecast import ForecastInputs, ForecastMixture, gaussian_log_density, local_axes_residuals, \
     track_directions
 
-__all__ = ["ForecastInputs", "inputs_from_predictions", "sigma_columns", "ForecastErrorLearner", "load_forecast_errors", "FILE_FORMAT", "FILE_VERSION"]
+__all__ = ["BLEND_GRID", "ForecastInputs", "inputs_from_predictions", "sigma_columns", "ForecastErrorLearner", "load_forecast_errors", "FILE_FORMAT", "FILE_VERSION"]
 
+#: Values of the dead-reckoning share λ tried by the cross-fitting (``blend_fit="crossfit"``).
+BLEND_GRID = np.array([0.001, 0.01, 0.03, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99, 0.999])
 #: Name and version written into every saved fit.
 FILE_FORMAT, FILE_VERSION = "hier-intent forecast errors", 1
-
-
-@dataclass
-class ForecastInputs:
-    """The path model's side of a forecast: N windows (aircraft at one time) with C paths padded.
-
-    Attributes
-    ----------
-    lookahead_s : (Q,) s
-    means : (N, C, Q, 3) m
-    weights : (N, C) path probabilities, each row summing to 1 (0 = padding)
-    kind : (N, C) int, index into the learner's ``kinds`` (−1 = padding)
-    """
-
-    lookahead_s: np.ndarray
-    means: np.ndarray
-    weights: np.ndarray
-    kind: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.means.shape[0])
-
-    def subset(self, rows) -> "ForecastInputs":
-        """The windows ``rows`` (index or mask)."""
-        return ForecastInputs(self.lookahead_s, self.means[rows], self.weights[rows], self.kind[rows])
 
 
 def inputs_from_predictions(rows, n_windows: int, kinds=("intent", "mode_only"), kind_column: str = "source",
@@ -120,6 +103,10 @@ class ForecastErrorLearner(BaseEstimator):
         A kind (e.g. ``"cv"``, a dead-reckoning path appended to every window) whose share λ_q of
         the mixture at each look-ahead is learned by the same EM instead of coming from the path
         probabilities: w_cq = (1 − λ_q) w_c for the other paths (renormalised), λ_q for it.
+    blend_fit : {"crossfit", "em"}
+        How λ_q is learned: ``"crossfit"`` (default) — on :data:`BLEND_GRID` by the held-out
+        log-likelihood of 2-fold cross-fitting over flights (σ refitted per fold); ``"em"`` — by
+        the EM with σ, in-sample.
     n_iter : int
         EM iterations at most.
     min_sigma_m : float, m
@@ -138,18 +125,20 @@ class ForecastErrorLearner(BaseEstimator):
     lookahead_s_ : (Q,) s
     sigma_raw_ : (K, Q, 3) m, the EM fit on every training window
     blend_share_ : (Q,) λ_q of ``blend_kind`` (0 without one)
+    share_crossfit_ : dict, the grid and held-out log-likelihoods behind a cross-fitted λ ({} otherwise)
     scale_ : (Q,) calibration factors
     sigma_ : (K, Q, 3) m, ``sigma_raw_ × scale_`` made non-decreasing in look-ahead
     coverage_crossfit_ : dict, the held-out coverage of the ``calibrate`` region before / after the scale
     n_windows_ : int
     """
 
-    def __init__(self, kinds=("intent", "mode_only"), blend_kind: str | None = None, n_iter: int = 50,
-                 min_sigma_m: float = 5.0,
+    def __init__(self, kinds=("intent", "mode_only"), blend_kind: str | None = None, blend_fit: str = "crossfit",
+                 n_iter: int = 50, min_sigma_m: float = 5.0,
                  calibrate: float | None = 0.9, n_samples: int = 200, max_calibration_windows: int = 4000,
                  random_state: int = 0):
         self.kinds = kinds
         self.blend_kind = blend_kind
+        self.blend_fit = blend_fit
         self.n_iter = n_iter
         self.min_sigma_m = min_sigma_m
         self.calibrate = calibrate
@@ -158,21 +147,27 @@ class ForecastErrorLearner(BaseEstimator):
         self.random_state = random_state
 
     # --- fitting -------------------------------------------------------------------------
+    def _share_fixed(self) -> np.ndarray | None:
+        """λ held fixed in the calibration's refits: the cross-fitted share (None: EM learns it)."""
+        return self.blend_share_ if self.blend_fit == "crossfit" and self.share_crossfit_ else None
+
     def _blend_mask(self, X: ForecastInputs) -> np.ndarray:
         """(N, C) components of the blended kind (all False without ``blend_kind``)."""
         if self.blend_kind is None:
             return np.zeros(X.kind.shape, bool)
         return (X.kind == list(self.kinds).index(self.blend_kind)) & (X.weights > 0)
 
-    def _em(self, X: ForecastInputs, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """EM per look-ahead for σ (K, Q, 3) and the blended kind's share λ (Q,) (module docstring, item 1)."""
+    def _em(self, X: ForecastInputs, y: np.ndarray, lam_fixed: np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
+        """EM per look-ahead for σ (K, Q, 3) and the blended kind's share λ (Q,) (module docstring, item 1);
+        with ``lam_fixed`` (Q,) the share is held at it and only σ is fitted."""
         K, Q = len(self.kinds), X.means.shape[2]
         d = track_directions(X.means)
         rho2 = local_axes_residuals(y[:, None], X.means, d) ** 2  # (N, C, Q, 3)
         onehot = np.stack([X.kind == k for k in range(K)], -1) & (X.weights > 0)[..., None]  # (N, C, K)
         b = self._blend_mask(X)
         has_b = b.any(1)
-        lam = np.where(np.full(Q, has_b.any()), 0.5, 0.0)
+        lam = np.where(np.full(Q, has_b.any()), 0.5, 0.0) if lam_fixed is None else np.asarray(lam_fixed, float)
         w0 = _path_weights(X.weights, b, np.zeros(Q))
         pooled = np.sqrt(np.maximum(np.einsum("ncq,ncqa->qa", w0, rho2) / len(X), self.min_sigma_m ** 2))
         sig = np.broadcast_to(pooled, (K, Q, 3)).copy()
@@ -187,7 +182,7 @@ class ForecastErrorLearner(BaseEstimator):
             den = np.einsum("ncq,nck->kq", r, onehot)
             fit = np.sqrt(np.maximum(num / np.maximum(den, 1e-12)[..., None], self.min_sigma_m ** 2))
             sig = np.where((den > 1e-9)[..., None], fit, pooled)
-            if has_b.any():
+            if has_b.any() and lam_fixed is None:
                 lam = np.clip((r * b[:, :, None]).sum(1)[has_b].mean(0), 1e-6, 1 - 1e-6)
             tot = float(ll.sum())
             if abs(tot - prev) <= 1e-7 * abs(tot):
@@ -195,16 +190,39 @@ class ForecastErrorLearner(BaseEstimator):
             prev = tot
         return np.maximum.accumulate(sig, axis=1), lam
 
+    def _folds(self, groups, rng) -> np.ndarray:
+        """Fold (0 / 1) of every window: whole flights (``groups``) drawn into two folds."""
+        u, inv = np.unique(np.asarray(groups), return_inverse=True)
+        return rng.permutation(u.size)[inv] % 2
+
+    def _crossfit_share(self, X, y, groups, rng) -> tuple[np.ndarray, dict]:
+        """The blended kind's share λ_q chosen on :data:`BLEND_GRID` by cross-fitting over flights:
+        σ fitted by EM with λ held at each grid value on one fold, the held-out log-likelihood of
+        the other fold summed both ways; per look-ahead the λ of the largest (module docstring, item 1)."""
+        Q = X.means.shape[2]
+        fold = self._folds(groups, rng)
+        if fold.min() == fold.max():  # one flight only: in-sample
+            fold = np.arange(len(X)) % 2
+        ll = np.zeros((BLEND_GRID.size, Q))
+        for f in (0, 1):
+            fit, out = fold != f, fold == f
+            Xf, Xo = X.subset(fit), X.subset(out)
+            for g, lam in enumerate(BLEND_GRID):
+                sig, _ = self._em(Xf, y[fit], np.full(Q, lam))
+                mix = _mixture(Xo, sig, _path_weights(Xo.weights, self._blend_mask(Xo), np.full(Q, lam)))
+                ll[g] += mix.log_density(y[out]).sum(0)
+        best = BLEND_GRID[np.argmax(ll, 0)]
+        return best, {"grid": BLEND_GRID.tolist(), "held_out_log_likelihood": ll.tolist(), "n_windows": int(len(X))}
+
     def _held_out_masses(self, X, y, groups, rng):
         """Per fold (σ fitted on the other fold): the held-out inputs, truth and σ — a list."""
-        u, inv = np.unique(np.asarray(groups), return_inverse=True)
-        fold = rng.permutation(u.size)[inv] % 2
+        fold = self._folds(groups, rng)
         parts = []
         for f in (0, 1):
             fit, out = fold != f, fold == f
             if not fit.any() or not out.any():
                 fit = out = np.ones(len(X), bool)  # one flight only: in-sample
-            sig, lam = self._em(X.subset(fit), y[fit])
+            sig, lam = self._em(X.subset(fit), y[fit], self._share_fixed())
             idx = np.flatnonzero(out)
             if idx.size > self.max_calibration_windows:
                 idx = np.sort(rng.choice(idx, self.max_calibration_windows, replace=False))
@@ -252,12 +270,17 @@ class ForecastErrorLearner(BaseEstimator):
             raise ValueError(f"kind must index kinds {tuple(self.kinds)} for every path with positive weight")
         rng = np.random.default_rng(self.random_state)
         self.lookahead_s_ = np.asarray(X.lookahead_s, float)
-        self.sigma_raw_, self.blend_share_ = self._em(X, y)
+        g = np.arange(len(X)) if groups is None else np.asarray(groups)
+        self.share_crossfit_ = {}
+        if self.blend_kind is not None and self.blend_fit == "crossfit" and self._blend_mask(X).any():
+            self.blend_share_, self.share_crossfit_ = self._crossfit_share(X, y, g, rng)
+        else:
+            self.blend_share_ = None
+        self.sigma_raw_, self.blend_share_ = self._em(X, y, self.blend_share_)
         Q = self.lookahead_s_.size
         if self.calibrate is None:
             self.scale_, self.coverage_crossfit_ = np.ones(Q), {}
         else:
-            g = np.arange(len(X)) if groups is None else np.asarray(groups)
             self.scale_, self.coverage_crossfit_ = self._calibration_scale(X, y, g, rng)
         self.sigma_ = np.maximum.accumulate(self.sigma_raw_ * self.scale_[None, :, None], axis=1)
         self.n_windows_ = len(X)
@@ -290,7 +313,7 @@ class ForecastErrorLearner(BaseEstimator):
                 "sigma_m": {k: {a: self.sigma_[i, :, j].tolist() for j, a in enumerate(("along", "cross", "vertical"))}
                             for i, k in enumerate(self.kinds)},
                 "sigma_raw_m": self.sigma_raw_.tolist(),
-                "blend_kind": self.blend_kind, "blend_share": self.blend_share_.tolist(), "n_windows": int(self.n_windows_),
+                "blend_kind": self.blend_kind, "blend_fit": self.blend_fit, "blend_share": self.blend_share_.tolist(), "n_windows": int(self.n_windows_),
                 "coverage_crossfit": self.coverage_crossfit_}
 
     def save(self, path) -> Path:
@@ -330,7 +353,7 @@ def load_forecast_errors(path) -> ForecastErrorLearner:
     if rec.get("version") != FILE_VERSION:
         raise ValueError(f"{path}: forecast-errors file version {rec.get('version')}, expected {FILE_VERSION}")
     lr = ForecastErrorLearner(kinds=tuple(rec["kinds"]), blend_kind=rec["blend_kind"], min_sigma_m=rec["min_sigma_m"],
-                              calibrate=rec["calibrate"])
+                              calibrate=rec["calibrate"], blend_fit=rec.get("blend_fit", "em"))
     lr.blend_share_ = np.asarray(rec["blend_share"], float)
     lr.lookahead_s_ = np.asarray(rec["lookahead_s"], float)
     lr.scale_ = np.asarray(rec["scale"], float)

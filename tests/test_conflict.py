@@ -104,3 +104,71 @@ def test_conflict_metrics_perfect_score_and_cpa_operating_point():
     assert o["lead_time_s"] == 30.0 and m["n_events"] == 50 and m["n_pairs"] == 2
     with pytest.raises(ValueError, match="both events and non-events"):
         conflict_metrics(scored.assign(event=False), p, miss)
+
+
+def test_probability_matches_brute_force_monte_carlo_on_two_gaussians():
+    """Two straight-flying aircraft, each with a constant (along, cross, vertical) error drawn once per
+    future (joint draws): brute force samples the two offsets with its own generator and checks the
+    separation on a 0.1 s grid; the estimator (exact per 10-s segment) agrees within Monte Carlo error."""
+    la = np.arange(0.0, 121.0, 10.0)
+    sa, sb = np.array([150.0, 250.0, 60.0]), np.array([100.0, 200.0, 80.0])
+    a = _straight(1, [-3000.0, 300.0, 0.0], [50.0, 0.0, 0.0], sa, la)
+    b = _straight(1, [0.0, -2500.0, 100.0], [0.0, 40.0, 0.0], sb, la)
+    p = loss_of_separation_probability(a, b, np.random.default_rng(11), n_samples=10000)[0]
+    rng = np.random.default_rng(12)
+    n = 10000
+    ea, eb = rng.standard_normal((n, 3)) * sa, rng.standard_normal((n, 3)) * sb  # a flies east: along = east
+    off_a = np.column_stack([ea[:, 0], ea[:, 1], ea[:, 2]])
+    off_b = np.column_stack([-eb[:, 1], eb[:, 0], eb[:, 2]])  # b flies north: along = north, left = west
+    tau = np.arange(0.0, 120.0 + 1e-9, 0.1)
+    pa = np.array([-3000.0, 300.0, 0.0]) + tau[:, None] * [50.0, 0.0, 0.0]
+    pb = np.array([0.0, -2500.0, 100.0]) + tau[:, None] * [0.0, 40.0, 0.0]
+    hit = np.zeros(n, bool)
+    for c in range(0, n, 2000):
+        d = (pb[None] + off_b[c:c + 2000, None]) - (pa[None] + off_a[c:c + 2000, None])
+        hit[c:c + 2000] = ((np.hypot(d[..., 0], d[..., 1]) < SEP_H_M) & (np.abs(d[..., 2]) < SEP_V_M)).any(1)
+    brute = hit.mean()
+    assert 0.1 < brute < 0.9
+    assert abs(p - brute) < 4 * np.sqrt(2 * brute * (1 - brute) / n)
+
+
+def test_pairwise_probabilities_are_the_pairs_of_one_mixture_and_skip_the_ground():
+    from hier_intent.inference.conflict import pairwise_loss_of_separation
+
+    la = np.arange(0.0, 121.0, 10.0)
+    parts = [_straight(1, [-3000.0, 0.0, 300.0], [50.0, 0.0, 0.0], [50.0, 80.0, 20.0], la),
+             _straight(1, [3000.0, 0.0, 300.0], [-50.0, 0.0, 0.0], [50.0, 80.0, 20.0], la),
+             _straight(1, [0.0, 9000.0, 300.0], [0.0, 0.0, 0.0], [50.0, 80.0, 20.0], la),
+             _straight(1, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [5.0, 5.0, 5.0], la)]
+    mix = ForecastMixture(la, np.concatenate([m.means for m in parts]), np.ones((4, 1)),
+                          np.concatenate([m.sigma for m in parts]))
+    pairs, p = pairwise_loss_of_separation(mix, np.random.default_rng(0), airborne=[True, True, True, False])
+    assert pairs.tolist() == [[0, 1], [0, 2], [1, 2]]
+    ref = loss_of_separation_probability(mix.subset([0, 0, 1]), mix.subset([1, 2, 2]), np.random.default_rng(0))
+    np.testing.assert_array_equal(p, ref)
+    assert p[0] == 1.0 and p[1] == 0.0 and p[2] == 0.0
+
+
+def test_tracker_conflict_probabilities_for_aircraft_tracked_together():
+    """IntentTracker.conflict_probabilities: two aircraft head-on at the same height lose separation,
+    a third 3 km abeam does not, and the one on the ground is left out."""
+    from hier_intent.faa_pattern import faa_pattern_model
+    from hier_intent.inference.forecast import UPDATE_KINDS, inputs_from_update
+    from hier_intent.inference.tracker import IntentTracker
+
+    class StraightLineErrors:  # all weight on the dead-reckoning path, 10 m s.d.
+        def mixture(self, X):
+            w = np.where(X.kind == UPDATE_KINDS.index("cv"), 1.0, 0.0)
+            return ForecastMixture(X.lookahead_s, X.means, w, np.full(X.means.shape, 10.0), X.kind)
+
+    trk = IntentTracker(faa_pattern_model("thesis"), lookahead_s=np.arange(10.0, 121.0, 10.0))
+    ids = ["a", "b", "c", "g"]
+    for t in range(12):
+        out = trk.update(ids, float(t), [-4000.0 + 50 * t, 4000.0 - 50 * t, -4000.0 + 50 * t, 0.0],
+                         [0.0, 0.0, 3000.0, 0.0], [300.0, 300.0, 300.0, 0.0], [50.0, -50.0, 50.0, 0.0], [0.0] * 4)
+    X, rows = inputs_from_update(out)
+    assert X.lookahead_s[0] == 0.0 and rows.tolist() == [0, 1, 2, 3] and np.all(X.kind[:, -1] == 2)
+    tab = trk.conflict_probabilities(out, StraightLineErrors(), np.random.default_rng(0))
+    assert list(tab.columns) == ["flight_id_a", "flight_id_b", "t", "p_los"]
+    got = {(a, b): p for a, b, p in zip(tab["flight_id_a"], tab["flight_id_b"], tab["p_los"])}
+    assert got == {("a", "b"): 1.0, ("a", "c"): 0.0, ("b", "c"): 0.0}

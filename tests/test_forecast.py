@@ -163,3 +163,28 @@ def test_inputs_from_predictions_normalises_and_orders():
         inputs_from_predictions(rows.assign(source="x"), 2)
     with pytest.raises(ValueError, match="no path"):
         inputs_from_predictions(rows, 3)
+
+
+def test_crossfit_share_recovers_dead_reckoning_when_the_truth_is_straight():
+    """Synthetic windows whose truth is the straight line plus Gaussian noise, the paths 400 m off it:
+    the cross-fitted dead-reckoning share goes to the top of the grid; with truth on the paths, to the bottom."""
+    from hier_intent.learning.forecast_errors import BLEND_GRID
+
+    rng = np.random.default_rng(7)
+    n = 600
+    means, _ = _two_paths(n)
+    cv = means[:, :1] + np.array([0.0, 400.0, 0.0])  # the straight line, 400 m north of the east path
+    X = ForecastInputs(LA, np.concatenate([means, cv], 1), np.column_stack([np.full(n, 0.6), np.full(n, 0.4),
+                                                                             np.ones(n)]), np.tile([0, 1, 2], (n, 1)))
+    sd = np.array([20.0, 15.0, 5.0])
+    y_cv = cv[:, 0] + rng.normal(0, 1, (n, LA.size, 3)) * sd
+    groups = np.arange(n) // 10  # 60 "flights"
+    lr = ForecastErrorLearner(kinds=("a", "b", "cv"), blend_kind="cv", calibrate=None).fit(X, y_cv, groups)
+    assert np.all(lr.blend_share_ >= 0.99) and lr.share_crossfit_["grid"] == BLEND_GRID.tolist()
+    np.testing.assert_allclose(lr.sigma_[2], np.broadcast_to(sd, (LA.size, 3)), rtol=0.15)
+    y_path = means[:, 0] + rng.normal(0, 1, (n, LA.size, 3)) * sd
+    lp = ForecastErrorLearner(kinds=("a", "b", "cv"), blend_kind="cv", calibrate=None).fit(X, y_path, groups)
+    assert np.all(lp.blend_share_ <= 0.01)
+    # the in-sample EM alternative is still there
+    le = ForecastErrorLearner(kinds=("a", "b", "cv"), blend_kind="cv", blend_fit="em", calibrate=None).fit(X, y_cv)
+    assert np.all(le.blend_share_ > 0.95) and le.share_crossfit_ == {}

@@ -279,6 +279,8 @@ def _cmd_predict(args) -> str:
         raise CLIError(f"--horizon must be > 0 s, got {args.horizon}")
     if args.every < 1:
         raise CLIError(f"--every must be ≥ 1, got {args.every}")
+    if args.conflicts is not None and args.forecast_errors is None:
+        raise CLIError("--conflicts needs --forecast-errors (the σ and dead-reckoning share of the mixtures)")
     if len(reports) == 0:
         raise CLIError(f"{args.data}: no reports (empty track)")
     far, dmax = far_flights(reports, args.radius_km * 1000.0)
@@ -300,6 +302,11 @@ def _cmd_predict(args) -> str:
             out = sigma_columns(out, load_forecast_errors(args.forecast_errors))
         except (OSError, ValueError, KeyError) as e:
             raise CLIError(f"--forecast-errors {args.forecast_errors}: {e}")
+    if args.conflicts is not None:  # issue 19: pairwise P(loss of separation within 120 s)
+        from .conflicts import write_conflicts_table
+
+        write_conflicts_table(args, out, reports, check_output(args.conflicts, inputs=[model_path, args.data, dest],
+                                                              overwrite=args.overwrite))
     with atomic_path(dest) as tmp:
         out.to_parquet(tmp, index=False)
     dt = time.perf_counter() - t0
@@ -395,4 +402,7 @@ def register(subparsers) -> None:
                    help="flights farther from the airport are reported (default %(default)g km)")
     p.add_argument("--forecast-errors", default=None,
                    help="forecast-errors file (docs/forecast.md): adds sigma_along_m, sigma_cross_m, sigma_vertical_m")
+    p.add_argument("--conflicts", default=None,
+                   help="also write a parquet table of pairwise P(loss of separation within 120 s) (needs "
+                        "--forecast-errors; docs/forecast.md)")
     p.set_defaults(func=_cmd_predict)

@@ -38,7 +38,7 @@ import pandas as pd
 from hier_intent.inference.conflict import HORIZON_S, MISS_CAP, loss_of_separation_probability, straight_line_miss
 from hier_intent.units import FT, NM
 
-__all__ = ["register", "run_conflicts", "scene_of", "scored_pairs", "actual_separation", "alert_scores", "ranked_score",
+__all__ = ["register", "run_conflicts", "scene_of", "shared_scenes", "scored_pairs", "actual_separation", "alert_scores", "conflicts_from_predictions", "write_conflicts_table", "ranked_score",
            "conflict_metrics", "CLOCK_STEP_S"]
 
 log = logging.getLogger(__name__)
@@ -50,6 +50,16 @@ CLOCK_STEP_S = 5.0
 def scene_of(flight_ids) -> np.ndarray:
     """TrajAir scene of each flight id (``"split:scene-icao…"`` → ``"split:scene"``, :func:`hier_intent.io.read_trajair`)."""
     return np.array([str(f).split("-", 1)[0] for f in flight_ids], dtype=object)
+
+
+def shared_scenes(reports: pd.DataFrame) -> pd.DataFrame:
+    """The reports of the flights whose scene holds at least one other flight (only they form pairs)."""
+    fid = reports["flight_id"].astype(str)
+    sc = pd.Series(scene_of(fid.to_numpy()), index=reports.index)
+    n = fid.groupby(sc).transform("nunique")
+    if not (n > 1).any():
+        raise ValueError("no scene with two or more flights: no simultaneous traffic to score")
+    return reports[(n > 1).to_numpy()]
 
 
 def scored_pairs(keys: pd.DataFrame, alt_m: np.ndarray, airborne_m: float) -> pd.DataFrame:
@@ -113,6 +123,78 @@ def ranked_score(p: np.ndarray, mean_miss: np.ndarray) -> np.ndarray:
     ordered by the mixtures' mean normalised miss (smaller: more alarming). Monotone in P:
     thresholding it at a P value alerts exactly the pairs of P ≥ that value."""
     return p + (1.0 - np.minimum(mean_miss, MISS_CAP) / MISS_CAP) * 1e-6
+
+
+def conflicts_from_predictions(rows: pd.DataFrame, reports: pd.DataFrame, errors, rng: np.random.Generator, *,
+                               horizon_s: float = HORIZON_S, sep_h_m: float = 0.5 * NM, sep_v_m: float = 500.0 * FT,
+                               airborne_m: float | None = None, n_samples: int = 500) -> pd.DataFrame:
+    """Pairwise P(loss of separation within T) from path-prediction rows (``hier-intent predict``).
+
+    Every two flights predicted at the same report time ``t`` (one clock for the table), both
+    airborne (current height > ``airborne_m``, default the TrajAir labels' rule) and both with
+    the 10 s of reports before ``t`` the dead-reckoning path needs, form a pair. Each report's
+    mixture is its paths (``rows``: ``source`` ``intent`` / ``mode_only``) with σ and the
+    dead-reckoning share of ``errors`` (a fitted ForecastErrorLearner of kinds ``intent``,
+    ``mode_only``, ``cv``), from now (0 s, the last report) on; the two aircraft are treated as
+    independent (:func:`hier_intent.inference.conflict.loss_of_separation_probability`).
+
+    Returns
+    -------
+    DataFrame
+        ``flight_id_a``, ``flight_id_b``, ``t`` (s), ``p_los``; one row per pair and time.
+    """
+    from hier_intent.learning.forecast_errors import ForecastInputs, inputs_from_predictions
+
+    from .calibration import OBS_S, PATH_KINDS, constant_velocity_inputs, with_dead_reckoning
+    from .evaluation import TruthIndex
+    from .trajair_labels import AIRBORNE_M
+
+    keys = rows[["flight_id", "t"]].drop_duplicates().sort_values(["flight_id", "t"], kind="stable")
+    keys = keys.reset_index(drop=True)
+    ids = sorted(set(keys["flight_id"].astype(str)))
+    code = keys["flight_id"].astype(str).map({f: i for i, f in enumerate(ids)}).to_numpy(np.int64)
+    rep = reports.assign(flight_id=reports["flight_id"].astype(str))
+    obs, ok = TruthIndex(rep[rep["flight_id"].isin(ids)], ids).at(
+        code, keys["t"].to_numpy(float)[:, None] + np.arange(-OBS_S, 1.0)[None, :])
+    win = pd.Series(np.arange(len(keys)), index=pd.MultiIndex.from_frame(keys))
+    w = win.reindex(pd.MultiIndex.from_frame(rows[["flight_id", "t"]])).to_numpy()
+    X = inputs_from_predictions(rows.assign(window=w.astype(np.int64)), len(keys), PATH_KINDS)
+    la = np.r_[0.0, X.lookahead_s[X.lookahead_s > 0]]
+    now = np.broadcast_to(obs[:, -1][:, None, None, :], (len(keys), X.means.shape[1], 1, 3))
+    X = ForecastInputs(la, np.concatenate([now, X.means[:, :, X.lookahead_s > 0]], 2), X.weights, X.kind)
+    X = with_dead_reckoning(X, constant_velocity_inputs(obs, la))
+    alt_ok = obs[:, -1, 2] > (AIRBORNE_M if airborne_m is None else airborne_m)
+    k = pd.DataFrame({"w": np.arange(len(keys)), "t": keys["t"].to_numpy(float)})[ok.all(1) & alt_ok]
+    m = k.merge(k, on="t", suffixes=("_i", "_j"))
+    m = m[m["w_i"] < m["w_j"]]
+    i, j = m["w_i"].to_numpy(np.int64), m["w_j"].to_numpy(np.int64)
+    cols = {"flight_id_a": keys["flight_id"].to_numpy()[i], "flight_id_b": keys["flight_id"].to_numpy()[j],
+            "t": m["t"].to_numpy(float)}
+    if i.size == 0:
+        return pd.DataFrame({**cols, "p_los": np.zeros(0)})
+    mix = errors.mixture(X)
+    p = loss_of_separation_probability(mix.subset(i), mix.subset(j), rng, horizon_s=horizon_s, sep_h_m=sep_h_m,
+                                       sep_v_m=sep_v_m, n_samples=n_samples)
+    return pd.DataFrame({**cols, "p_los": p})
+
+
+def write_conflicts_table(args, rows: pd.DataFrame, reports: pd.DataFrame, dest) -> Path:
+    """``predict --conflicts``: :func:`conflicts_from_predictions` of ``rows`` written to ``dest`` (parquet,
+    atomic); the forecast errors from ``args.forecast_errors``, the Monte Carlo seeded 0."""
+    from hier_intent.cli import CLIError
+    from hier_intent.learning.forecast_errors import load_forecast_errors
+    from hier_intent.outputs import atomic_path
+
+    if args.forecast_errors is None:
+        raise CLIError("--conflicts needs --forecast-errors (the σ and dead-reckoning share of the mixtures)")
+    try:
+        tab = conflicts_from_predictions(rows, reports, load_forecast_errors(args.forecast_errors),
+                                         np.random.default_rng(0))
+    except (OSError, ValueError, KeyError, IndexError) as e:
+        raise CLIError(f"--conflicts: {e}")
+    with atomic_path(dest) as tmp:
+        tab.to_parquet(tmp, index=False)
+    return Path(dest)
 
 
 def _lead_times(scored: pd.DataFrame, alert: np.ndarray) -> np.ndarray:
@@ -199,6 +281,7 @@ def run_conflicts(data, out, *, model=None, horizon_s: float = HORIZON_S, sep_nm
     t0 = time.perf_counter()
     out = Path(out)
     train, test = read_split(data, "train"), read_split(data, "test")
+    test = shared_scenes(test)
     if model is None:
         model = NavigationModelLearner(load_airport("KBTP"), rng=seed, preset="thesis").fit(
             train, description=f"TrajAir {data}/train").model_
