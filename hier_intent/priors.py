@@ -48,6 +48,7 @@ __all__ = [
     "LogLinearPrior",
     "NoContext",
     "PRIOR_KINDS",
+    "PRIOR_VERSION",
     "PerCategoryPrior",
     "RunwayRulePrior",
     "WIND_FEATURES",
@@ -63,6 +64,8 @@ __all__ = [
 
 #: ``kind`` name → class, for :func:`prior_from_dict` (filled by :func:`register_prior`).
 PRIOR_KINDS: dict[str, type] = {}
+#: ``version`` of the record :meth:`ContextPrior.to_dict` writes (a record without one is version 1).
+PRIOR_VERSION = 1
 
 
 def register_prior(cls):
@@ -135,9 +138,10 @@ class ContextPrior(ABC):
         return {}
 
     def to_dict(self) -> dict:
-        """JSON-able record: ``kind``, ``feature_names``, ``n_states``, ``n_goals``, ``params``."""
-        return {"kind": self.kind, "feature_names": list(self.feature_names), "n_states": self.n_states,
-                "n_goals": self.n_goals, "params": self.params_dict()}
+        """JSON-able, versioned record: ``kind``, ``version`` (:data:`PRIOR_VERSION`), ``feature_names``,
+        ``n_states``, ``n_goals``, ``params``."""
+        return {"kind": self.kind, "version": PRIOR_VERSION, "feature_names": list(self.feature_names),
+                "n_states": self.n_states, "n_goals": self.n_goals, "params": self.params_dict()}
 
     @classmethod
     def from_params(cls, feature_names, n_states: int, n_goals: int, params: dict) -> "ContextPrior":
@@ -223,10 +227,13 @@ class FunctionPrior(ContextPrior):
 
 
 def prior_from_dict(d: dict) -> ContextPrior:
-    """Rebuild a prior saved by :meth:`ContextPrior.to_dict` (one-line ValueError on an unknown kind)."""
+    """Rebuild a prior saved by :meth:`ContextPrior.to_dict` (one-line ValueError on an unknown kind
+    or a version other than :data:`PRIOR_VERSION`; a record without a version is version 1)."""
     kind = d.get("kind")
     if kind not in PRIOR_KINDS:
         raise ValueError(f"unknown context prior kind {kind!r}; known: {sorted(PRIOR_KINDS)}")
+    if d.get("version", 1) != PRIOR_VERSION:
+        raise ValueError(f"context prior record version {d.get('version')!r}; this package reads {PRIOR_VERSION}")
     return PRIOR_KINDS[kind].from_params(d.get("feature_names", ()), int(d["n_states"]), int(d.get("n_goals", 0)),
                                          d.get("params", {}))
 

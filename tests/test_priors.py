@@ -197,6 +197,12 @@ def test_round_trip_is_exact(prior):
 def test_unknown_kind_and_function_prior_not_saved():
     with pytest.raises(ValueError, match="unknown context prior kind"):
         prior_from_dict({"kind": "mystery", "n_states": 2})
+    rec = NoContext(2).to_dict()
+    assert rec["version"] == 1
+    with pytest.raises(ValueError, match="version 2"):
+        prior_from_dict({**rec, "version": 2})
+    rec.pop("version")  # a record written before the field existed reads as version 1
+    assert isinstance(prior_from_dict(rec), NoContext)
     with pytest.raises(TypeError):
         FunctionPrior(["a"], 2).to_dict()
 
