@@ -13,10 +13,12 @@ simulated data sets with their truth):
    ``learned`` — the learned navigation model's intent / mode-only paths; ``unlearned`` — the
    FAA-pattern model's (:func:`hier_intent.faa_pattern.faa_pattern_model`); ``constant_velocity``
    — one Gaussian around the straight line through the last 11 s
-   (:func:`hier_intent.learning.experiments.trajair_protocol.constant_velocity`). Both path
-   models' mixtures also hold that straight line as one more path (kind ``cv``) whose share λ_q
-   per look-ahead is learned with σ (:func:`with_dead_reckoning`): the thesis predicts from the
-   mode alone at short range (§5.4.1), and the share lets the data say how far.
+   (:func:`hier_intent.learning.experiments.trajair_protocol.constant_velocity`). The learned
+   model's mixture also holds that straight line as one more path (kind ``cv``) whose share λ_q
+   per look-ahead is learned on the training flights by cross-fitting (:func:`with_dead_reckoning`):
+   the thesis predicts from the mode alone at short range (§5.4.1), and the share lets the data
+   say how far. ``unlearned_dead_reckoning``, the FAA-pattern paths with the same learned
+   component, is scored beside them as an ablation.
 3. **Scores** on the test windows: NLL = −mean log p(y_q) (nats, density in m⁻³) by look-ahead;
    coverage of the 50 / 90 / 95 % highest-density regions by look-ahead
    (:meth:`hier_intent.inference.forecast.ForecastMixture.hpd_mass`, Monte Carlo with a seeded
@@ -39,7 +41,7 @@ from hier_intent.parallel import map_tasks
 
 from .evaluation import TruthIndex
 
-__all__ = ["LOOKAHEAD_S", "LEVELS", "OBS_S", "PATH_KINDS", "predict_windows", "concat_windows", "constant_velocity_inputs", "with_dead_reckoning",
+__all__ = ["LOOKAHEAD_S", "LEVELS", "OBS_S", "PATH_KINDS", "FORECASTS", "predict_windows", "concat_windows", "constant_velocity_inputs", "with_dead_reckoning",
            "score_forecast", "reliability", "calibration_metrics", "calibration_from_windows", "calibration_figures"]
 
 log = logging.getLogger(__name__)
@@ -52,6 +54,9 @@ LEVELS = (0.5, 0.9, 0.95)
 OBS_S = 10
 #: Path kinds of the tracker's rows (its ``source`` column).
 PATH_KINDS = ("intent", "mode_only")
+#: The forecasts scored: the learned model's paths with dead reckoning; the FAA-pattern model's
+#: paths; the same with dead reckoning (an ablation); the constant-velocity Gaussian.
+FORECASTS = ("learned", "unlearned", "unlearned_dead_reckoning", "constant_velocity")
 
 
 def _predict_task(task) -> pd.DataFrame:
@@ -243,22 +248,27 @@ def calibration_from_windows(tr: dict, te: dict, *, seed: int = 0, n_samples: in
     for d in (tr, te):
         d["inputs"] = dict(d["inputs"])
         d["inputs"]["constant_velocity"] = constant_velocity_inputs(d["obs"], la)
-        for name in ("learned", "unlearned"):  # the dead-reckoning path beside each model's paths, its share learned
-            d["inputs"][name] = with_dead_reckoning(d["inputs"][name], d["inputs"]["constant_velocity"])
+        # the dead-reckoning path beside the learned model's paths, its share learned; the FAA pattern
+        # model as it is (its paths) and, as an ablation, with the same dead-reckoning component
+        d["inputs"]["unlearned_dead_reckoning"] = with_dead_reckoning(d["inputs"]["unlearned"],
+                                                                      d["inputs"]["constant_velocity"])
+        d["inputs"]["learned"] = with_dead_reckoning(d["inputs"]["learned"], d["inputs"]["constant_velocity"])
     rng = np.random.default_rng(seed)
     out = {"lookahead_s": la.tolist(), "nll": {}, "by_forecast": {}, "reliability": {},
            "n_windows": {"train": int(len(tr["keys"])), "test": int(len(te["keys"]))},
            "n_flights": {"train": int(len(set(tr["groups"]))), "test": int(len(set(te["groups"])))}}
     raw = {"lookahead_s": la, "reliability": {}}
-    for name in ("learned", "unlearned", "constant_velocity"):
-        kw = dict(kinds=("cv",)) if name == "constant_velocity" else dict(kinds=PATH_KINDS + ("cv",), blend_kind="cv")
+    for name in FORECASTS:
+        kw = {"constant_velocity": dict(kinds=("cv",)), "unlearned": dict(kinds=PATH_KINDS)}.get(
+            name, dict(kinds=PATH_KINDS + ("cv",), blend_kind="cv"))
         lr = ForecastErrorLearner(**kw, random_state=seed).fit(tr["inputs"][name], tr["fut"], tr["groups"])
         sc = score_forecast(lr.mixture(te["inputs"][name]), te["fut"], rng, n_samples=n_samples)
-        out["nll"][name] = sc["nll"]
+        if name != "unlearned_dead_reckoning":  # the ablation's NLL is in by_forecast only
+            out["nll"][name] = sc["nll"]
         out["by_forecast"][name] = {**sc, "sigma_m": lr.to_record()["sigma_m"], "scale": lr.scale_.tolist(),
                                     "dead_reckoning_share": lr.blend_share_.tolist(),
                                     "coverage_crossfit_train": lr.coverage_crossfit_}
-        if name != "constant_velocity":
+        if name in paths:
             out["reliability"][name] = reliability(paths[name], te["fut"])
         log.info("calibration %s: NLL %s", name, np.round(sc["nll"], 2).tolist())
     out["coverage"] = out["by_forecast"]["learned"]["coverage"]
@@ -273,8 +283,10 @@ def _targets(c: dict) -> dict:
     cov = {f"{t:g}": c["coverage"]["0.9"][la.index(t)] for t in (60.0, 120.0, 300.0) if t in la}
     below = [a < min(b, u) for a, b, u in zip(c["nll"]["learned"], c["nll"]["constant_velocity"],
                                                 c["nll"]["unlearned"])]
+    below_dr = [a < u for a, u in zip(c["nll"]["learned"], c["by_forecast"]["unlearned_dead_reckoning"]["nll"])]
     return {"coverage_90_at": cov, "coverage_90_within_3pt": all(abs(v - 0.9) <= 0.03 for v in cov.values()),
-            "nll_below_both_baselines_at_every_lookahead": bool(all(below))}
+            "nll_below_both_baselines_at_every_lookahead": bool(all(below)),
+            "nll_below_unlearned_with_dead_reckoning": below_dr}
 
 
 def calibration_figures(metrics: dict, title: str = "") -> dict:
@@ -285,7 +297,7 @@ def calibration_figures(metrics: dict, title: str = "") -> dict:
 
     la = np.asarray(metrics["lookahead_s"])
     names = {"learned": "learned model", "unlearned": "FAA pattern (unlearned)",
-             "constant_velocity": "constant velocity"}
+             "unlearned_dead_reckoning": "FAA pattern + dead reckoning", "constant_velocity": "constant velocity"}
     figs = {}
     f = Figure(figsize=(11, 3.6))
     FigureCanvasAgg(f)
@@ -302,7 +314,7 @@ def calibration_figures(metrics: dict, title: str = "") -> dict:
     FigureCanvasAgg(f)
     ax = f.subplots()
     for n, lab in names.items():
-        ax.plot(la, metrics["nll"][n], "o-", label=lab)
+        ax.plot(la, metrics["by_forecast"][n]["nll"], "o-", label=lab)
     ax.set(xlabel="look-ahead (s)", ylabel="NLL (nats, density per m³)", title=f"Negative log-likelihood {title}")
     ax.legend(fontsize=8)
     f.tight_layout()
