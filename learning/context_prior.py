@@ -79,8 +79,9 @@ GROUPS = ("feature", "global")
 
 class TiltFit(dict):
     """Result of :func:`fit_tilt`: ``W`` (K, F) point estimate, ``W_sd`` (K, F) or None,
-    ``tau`` (F,) or (1,), ``selected`` (F,) bool, ``pvalue`` (F,), ``loss_history`` (list),
-    ``n_iter`` (int), ``seconds`` (float)."""
+    ``tau`` (F,) or (1,), ``selected`` (F,) bool, ``pvalue`` (F,), ``loss_history`` (list: the
+    loss at each L-BFGS evaluation for MAP, the −ELBO at each step for SVI), ``n_iter`` (int,
+    its length), ``seconds`` (float)."""
 
 
 def _log_rows(P, src) -> np.ndarray:
@@ -254,18 +255,18 @@ def _pyro_fit(base, y, X, method, sigma0, group, svi_steps, lr, n_samples, seed,
 
 
 def _svi(model, start: dict, n_steps: int, lr: float, n_samples: int) -> dict:
-    """Mean-field SVI from the MAP ``start``: posterior mean and s.d. of W = τ ⊙ Z, and the ELBO."""
+    """Mean-field SVI from the MAP ``start``: posterior mean and s.d. of W = τ ⊙ Z, and −ELBO per step."""
     guide = AutoNormal(model, init_loc_fn=init_to_value(values=start), init_scale=0.01)
     svi = SVI(model, guide, pyro.optim.Adam({"lr": float(lr)}), Trace_ELBO())
-    elbo = [-svi.step() for _ in range(int(n_steps))]
+    loss = [float(svi.step()) for _ in range(int(n_steps))]  # −ELBO
     with torch.no_grad():
         draws = []
         for _ in range(int(n_samples)):
             s = guide()
             draws.append((s["z"] * s["tau"]).numpy())
     draws = np.stack(draws)
-    return {"W": draws.mean(axis=0), "W_sd": draws.std(axis=0, ddof=1), "elbo_history": elbo,
-            "n_iter": len(elbo)}
+    return {"W": draws.mean(axis=0), "W_sd": draws.std(axis=0, ddof=1), "loss_history": loss,
+            "n_iter": len(loss)}
 
 
 def _standardise(X) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -383,6 +384,7 @@ class LogLinearPriorLearner(_TiltLearner):
     n_iter_ : int
         L-BFGS evaluations (MAP) or SVI steps, transitions factor.
     loss_history_ : list
+        The loss at each of them (MAP: −log joint; SVI: −ELBO), transitions factor.
     fit_seconds_ : float
         Time of the transitions factor's fit.
     """

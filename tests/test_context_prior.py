@@ -128,6 +128,8 @@ def test_svi_agrees_with_map_and_reports_sd(synthetic, map_fit):
     assert np.abs(_centred(svi.W_) - _centred(map_fit.W_)).max() < 0.15
     assert svi.W_sd_.shape == (S, F) and np.all(svi.W_sd_ > 0)
     assert set(svi.prior_.sd) == {"W"}
+    assert svi.n_iter_ == len(svi.loss_history_) == 150  # the SVI steps' −ELBO, not the MAP start's losses
+    assert map_fit.n_iter_ == len(map_fit.loss_history_) and map_fit.loss_history_[-1] < map_fit.loss_history_[0]
 
 
 @pytest.fixture(scope="module")
