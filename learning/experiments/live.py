@@ -434,9 +434,10 @@ class WatchService:
     record_latency : bool
         Keep :attr:`WatchStats.latency_s`.
     batch_window_s : float, s of wall time
-        Coalescing window of a socket source: the reports read within this time of the oldest
-        one waiting are processed together, in one batched tracker update (0: every read at
-        once). The window closes early when every aircraft tracked has a message waiting (no
+        Coalescing window of a socket source: the reports that arrive within this time of the
+        oldest one waiting are processed together, in one batched tracker update (0: every read
+        at once); data already waiting when read (it came while a batch was processed) counts
+        as waiting since the previous read, so the window bounds the wait a report adds. The window closes early when every aircraft tracked has a message waiting (no
         other report could join the update) or a read comes back full (the service fell
         behind).
     max_batch : int, optional
@@ -589,6 +590,7 @@ class WatchService:
         pending: list[Observation] = []  # read, not yet processed (the coalescing window)
         since = math.inf  # wall time of the oldest read in ``pending``
         heard: set = set()  # the aircraft (icao24) with a message in ``pending``
+        last_read = time.perf_counter()  # end of the previous read: later data arrived after it
         while not self._stop.is_set() and time.perf_counter() < deadline:
             now = time.perf_counter()
             if pending and (sock is None or now - since >= self.batch_window_s or len(heard) >= len(self._current)):
@@ -619,10 +621,11 @@ class WatchService:
             self.stats.bytes += len(data)
             read_at = time.perf_counter()
             obs = self.parser.feed(data, read_at)
-            if obs:
+            if obs:  # waiting since it came, or (there when asked for) since the previous read at the latest
                 pending += obs
-                since = min(since, read_at)
+                since = min(since, read_at if read_at - now > 5e-4 else last_read)
                 heard.update(o.icao24 for o in obs)
+            last_read = read_at
             if len(data) == self.recv_bytes:  # more is waiting: the loop fell behind, do not wait
                 since = -math.inf
         if pending:
@@ -713,6 +716,8 @@ def _cmd_watch(args) -> str:
         v = getattr(args, flag)
         if v is not None and not v > 0:
             raise CLIError(f"--{flag.replace('_', '-')} must be > 0, got {v}")
+    if not args.batch_window_s >= 0:
+        raise CLIError(f"--batch-window-s must be ≥ 0, got {args.batch_window_s}")
     if recorded_estimator(model) is None:
         log.warning("the model records no estimator: watch uses the thesis's (learn the model with this version)")
     over = {k: v for k, v in (("lookahead_s", args.lookahead), ("p_min", args.p_min), ("horizon_s", args.horizon))
@@ -722,7 +727,7 @@ def _cmd_watch(args) -> str:
     out_path.parent.mkdir(parents=True, exist_ok=True)
     with open(out_path, "w", encoding="utf-8") as out:
         svc = WatchService(tracker, airport, args.source, out, reorder_s=args.reorder_s, evict_s=args.evict_s,
-                           beast_epoch=epoch, utc_offset_s=args.utc_offset_s)
+                           beast_epoch=epoch, utc_offset_s=args.utc_offset_s, batch_window_s=args.batch_window_s)
         with _signals_stop(svc.stop):
             st = svc.run(args.max_seconds)
     c = svc.assembler.counts
@@ -761,4 +766,7 @@ def register(subparsers) -> None:
     w.add_argument("--evict-s", type=float, default=60.0, help="forget aircraft silent this long (default 60 s)")
     w.add_argument("--beast-epoch", default=None, help="UTC ISO time of Beast MLAT counter 0 (default: arrival)")
     w.add_argument("--utc-offset-s", type=float, default=0.0, help="SBS receiver clock minus UTC, s (default 0)")
+    w.add_argument("--batch-window-s", type=float, default=BATCH_WINDOW_S,
+                   help=f"coalescing window: reports read within it share one tracker update (default "
+                        f"{BATCH_WINDOW_S:g} s; 0: every read at once)")
     w.set_defaults(func=_cmd_watch)
