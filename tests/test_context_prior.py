@@ -264,6 +264,14 @@ def test_per_category_shrinks_a_rare_category():
     assert np.abs(learned[0]).max() < 0.15
     np.testing.assert_array_equal(fit.counts_, [1500, 1500, 3])
     assert np.all(fit.prior_.state_log_weights([[9.0]]) == 0)  # unseen category
+    # above, the score test alone keeps the rare category out (exactly 0); with every category
+    # entering, the shared scale τ still shrinks it: a weak prior (σ0 = 30) lets it follow its 3
+    # examples, the default keeps it well below the populated category's tilt
+    shrunk = PerCategoryPriorLearner(select_alpha=None).fit(codes, src, dst, P, ["day"]).table_
+    loose = PerCategoryPriorLearner(select_alpha=None, sigma0=30.0).fit(codes, src, dst, P, ["day"]).table_
+    assert np.abs(shrunk[2]).max() < 0.25 * np.abs(shrunk[1]).max()
+    assert np.abs(shrunk[2]).max() < 0.3 * np.abs(loose[2]).max()
+    np.testing.assert_allclose(shrunk[1], loose[1], atol=0.05)  # 1500 examples: the prior hardly matters
 
 
 def test_runway_confidence_is_recovered():
