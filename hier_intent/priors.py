@@ -377,6 +377,8 @@ class LogLinearPrior(ContextPrior):
         self.a = _array(a, (F,), "LogLinearPrior a")
         self.x0 = _array(x0, (F,), "LogLinearPrior x0")
         shapes = {"W": self.W.shape, "V": self.V.shape, "a": self.a.shape}
+        if set(sd or {}) - set(shapes):
+            raise ValueError(f"LogLinearPrior sd: keys must be among {sorted(shapes)}; got {sorted(sd or {})}")
         self.sd = {k: _array(v, shapes[k], f"LogLinearPrior sd[{k!r}]") for k, v in dict(sd or {}).items()}
         if not all(np.isfinite(v).all() for v in (self.W, self.V, self.a, self.x0)):
             raise ValueError("LogLinearPrior: W, V, a and x0 must be finite")

@@ -147,6 +147,8 @@ def test_log_linear_zero_is_context_free_and_reference_point():
     np.testing.assert_allclose(prior.behavior_log_odds(X), X[:, 0] - X[:, 2] - (X[3, 0] - X[3, 2]))
     with pytest.raises(ValueError, match="shape"):
         LogLinearPrior(["a"], 4, W=np.ones((3, 1)))
+    with pytest.raises(ValueError, match="sd: keys"):
+        LogLinearPrior(["a"], 4, sd={"w": np.ones((4, 1))})
 
 
 def test_per_category_codes_one_hot_and_unseen():
