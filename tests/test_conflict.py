@@ -172,3 +172,27 @@ def test_tracker_conflict_probabilities_for_aircraft_tracked_together():
     assert list(tab.columns) == ["flight_id_a", "flight_id_b", "t", "p_los"]
     got = {(a, b): p for a, b, p in zip(tab["flight_id_a"], tab["flight_id_b"], tab["p_los"])}
     assert got == {("a", "b"): 1.0, ("a", "c"): 0.0, ("b", "c"): 0.0}
+
+
+def test_conflicts_from_prediction_rows_pairs_reports_at_one_time():
+    """predict --conflicts' table: rows of two head-on flights and one far away at the same report time."""
+    from hier_intent.learning.experiments.conflicts import conflicts_from_predictions
+    from hier_intent.learning.forecast_errors import ForecastErrorLearner, ForecastInputs
+
+    la = np.arange(10.0, 121.0, 10.0)
+    t = np.arange(0.0, 21.0)
+    tracks = {"x:1-a": (-4000.0, 50.0, 0.0), "x:1-b": (4000.0, -50.0, 0.0), "x:1-c": (-4000.0, 50.0, 6000.0)}
+    reports = pd.concat([pd.DataFrame({"flight_id": f, "t": t, "east_m": e0 + v * t, "north_m": n0, "alt_m": 300.0})
+                         for f, (e0, v, n0) in tracks.items()], ignore_index=True)
+    rows = pd.concat([pd.DataFrame({"flight_id": f, "t": 20.0, "path": 0, "lookahead_s": la,
+                                    "east_m": e0 + v * (20.0 + la), "north_m": n0, "alt_m": 300.0,
+                                    "path_probability": 1.0, "source": "intent"})
+                      for f, (e0, v, n0) in tracks.items()], ignore_index=True)
+    n = 200  # forecast errors of kinds intent, mode_only, cv fitted on windows that follow their path
+    X = ForecastInputs(la, np.zeros((n, 2, la.size, 3)), np.tile([1.0, 1.0], (n, 1)), np.tile([0, 2], (n, 1)))
+    y = np.random.default_rng(0).normal(0, 20.0, (n, la.size, 3))
+    fe = ForecastErrorLearner(kinds=("intent", "mode_only", "cv"), blend_kind="cv", calibrate=None).fit(X, y)
+    tab = conflicts_from_predictions(rows, reports, fe, np.random.default_rng(1))
+    got = {(a, b): p for a, b, p in zip(tab["flight_id_a"], tab["flight_id_b"], tab["p_los"])}
+    assert set(got) == {("x:1-a", "x:1-b"), ("x:1-a", "x:1-c"), ("x:1-b", "x:1-c")} and np.all(tab["t"] == 20.0)
+    assert got[("x:1-a", "x:1-b")] == 1.0 and got[("x:1-a", "x:1-c")] == 0.0 and got[("x:1-b", "x:1-c")] == 0.0
