@@ -26,7 +26,7 @@ pass of the tracker (:class:`hier_intent.inference.tracker.IntentTracker`) per e
   computed in log space. A report whose P(true goal) is exactly zero (no state it may be in
   leads there) has log score −inf: such reports are counted (``n_goal_zero``) and the score is
   the mean over the others — no floor is applied.
-* **goal accuracy** — share of scored reports whose most probable bucket is the true runway.
+* **goal accuracy** — share of scored reports whose most probable bucket (a runway or none) is the true one.
 * **behaviour TPR at FPR 0.05** — the classifier ROC of
   :func:`hier_intent.learning.experiments.evaluation.classifier_metrics` over every report.
 * **RMS at 120 s and 300 s** — the tracker's combined prediction (probability-weighted mean over
