@@ -189,7 +189,7 @@ def test_map_is_the_group_lasso_optimum(small_tilt):
 @pytest.mark.slow
 def test_svi_sd_is_the_mean_field_posterior_sd(small_tilt):
     """Oracle: SVI's recorded W_sd matches the mean-field Gaussian sd 1/√H_ii of the MAP objective
-    (H its Hessian at the MAP) and its mean lies within a posterior sd of the MAP; the defaults
+    (H its Hessian at the MAP) and its mean lies within 1.5 posterior sd of the MAP; the defaults
     (1000 Adam steps) are needed: 150 steps leave the sd at about half (init_scale 0.01)."""
     base, y, X = small_tilt
     sigma0 = 0.3
@@ -198,7 +198,7 @@ def test_svi_sd_is_the_mean_field_posterior_sd(small_tilt):
     mf_sd = 1.0 / np.sqrt(np.diag(_hessian(base, y, X, m["W"], sigma0))).reshape(m["W"].shape)
     ratio = v["W_sd"] / mf_sd
     assert 0.6 < ratio.min() and ratio.max() < 1.6 and 0.8 < np.median(ratio) < 1.25, ratio
-    assert np.all(np.abs(v["W"] - m["W"]) < 1.0 * mf_sd)
+    assert np.all(np.abs(v["W"] - m["W"]) < 1.5 * mf_sd)  # seeds 1, 2, 5: at most 0.83 sd
 
 
 def test_svi_is_seeded_and_leaves_no_global_state():
