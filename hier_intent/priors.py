@@ -290,9 +290,8 @@ def tilt_rows(P, rows, log_w) -> np.ndarray:
     w = np.asarray(log_w, float)
     if w.shape != Pr.shape:
         raise ValueError(f"tilt_rows: log_w must have shape {Pr.shape}; got {w.shape}")
-    ws = np.where(Pr > 0, w, -np.inf)
-    m = np.max(ws, axis=1, keepdims=True) if ws.size else np.zeros((len(ws), 1))
-    e = Pr * np.exp(ws - np.where(np.isfinite(m), m, 0.0))
+    m = np.max(np.where(Pr > 0, w, -np.inf), axis=1, keepdims=True) if w.size else np.zeros((len(w), 1))
+    e = Pr * np.exp(np.minimum(w - np.where(np.isfinite(m), m, 0.0), 0.0))  # ≤ 0 on the successors
     z = e.sum(axis=1, keepdims=True)
     return np.divide(e, z, out=np.zeros_like(e), where=z > 0)
 
