@@ -84,10 +84,10 @@ class ChainTilt:
     Attributes
     ----------
     log_w : (N, S)
-    ew : (N, S)
-        e^{w − max w} per aircraft (the shift of :func:`hier_intent.priors.tilt_rows`).
-    Z : (N, S)
-        Row normalisers Z[i, s] = Σ_k π_sk ew[i, k].
+    log_Z : (N, S)
+        Log row normalisers, log Σ_k π_sk e^{w_ik} (−inf for a row of P that is all zero): a
+        product with the aircraft's e^{w − max w}, and a log-sum-exp shifted by the row's own
+        successors where that underflows (as :func:`hier_intent.priors.tilt_rows`).
     """
 
     #: Entries of one chunk of dense per-aircraft (n, S, S) arrays (memory bound of :meth:`dense`).
@@ -102,8 +102,24 @@ class ChainTilt:
         if not np.isfinite(w).all():
             raise ValueError("log_w must be finite")
         self.log_w = w
-        self.ew = np.exp(w - w.max(axis=1, keepdims=True))
-        self.Z = self.ew @ self.P.T
+        with np.errstate(divide="ignore"):
+            self.log_P = np.log(self.P)
+        c = w.max(axis=1, keepdims=True)
+        Z = np.exp(w - c) @ self.P.T
+        with np.errstate(divide="ignore"):
+            self.log_Z = np.log(Z) + c
+        bad = (Z < np.finfo(float).tiny) & (self.P.sum(axis=1) > 0)[None, :]
+        if bad.any():  # every successor underflowed: the row's own shift
+            i, s = np.nonzero(bad)
+            a = self.log_P[s] + w[i]
+            m = a.max(axis=1, keepdims=True)
+            self.log_Z[i, s] = m[:, 0] + np.log(np.exp(a - m).sum(axis=1))
+
+    def _exp(self, log_num, log_Z) -> np.ndarray:
+        """exp(log_num − log_Z), 0 where the row has no successor or the entry is a structural zero."""
+        with np.errstate(invalid="ignore"):
+            lp = log_num - log_Z
+        return np.where(np.isfinite(log_Z) & np.isfinite(log_num), np.exp(lp), 0.0)
 
     def rows(self, states, air) -> np.ndarray:
         """(k, S) P_x[s, :] of aircraft ``air`` in state ``states`` (:func:`hier_intent.priors.tilt_rows`)."""
@@ -111,15 +127,11 @@ class ChainTilt:
 
     def columns(self, states, air) -> np.ndarray:
         """(k, S) P_x[:, s] of aircraft ``air`` (row r: p_x(next = states[r] | now = j) over j)."""
-        Z = self.Z[air]
-        num = self.P[:, states].T * self.ew[air, states][:, None]
-        return np.divide(num, Z, out=np.zeros_like(num), where=Z > 0)
+        return self._exp(self.log_P[:, states].T + self.log_w[air, states][:, None], self.log_Z[air])
 
     def dense(self, air) -> np.ndarray:
         """(k, S, S) P_x of the aircraft ``air`` (for the goal bounds; callers chunk by :attr:`CHUNK`)."""
-        Z = self.Z[air][:, :, None]
-        num = self.P[None, :, :] * self.ew[air][:, None, :]
-        return np.divide(num, Z, out=np.zeros_like(num), where=Z > 0)
+        return self._exp(self.log_P[None, :, :] + self.log_w[air][:, None, :], self.log_Z[air][:, :, None])
 
     def chunks(self, air):
         """``air`` split so that each chunk's (k, S, S) array holds at most :attr:`CHUNK` entries."""
@@ -448,16 +460,26 @@ def goal_reach_probability(ma: ModelArrays, goals, max_depth: int = 64, log_w=No
     """
     goals = np.atleast_1d(np.asarray(goals, np.int64))
     S = ma.P.shape[0]
-    Pn = ma.P * ~np.eye(S, dtype=bool)  # π_sj, j ≠ s
+    tilt = _chain_tilt(ma, log_w)
+    if tilt is None:
+        return _reach_goal(ma.P * ~np.eye(S, dtype=bool), goals, max_depth)  # π_sj, j ≠ s
+    out = np.empty((goals.shape[0], S))
+    for rows in tilt.chunks(np.arange(goals.shape[0])):
+        out[rows] = _reach_goal(tilt.dense(rows) * ~np.eye(S, dtype=bool), goals[rows], max_depth)
+    return out
+
+
+def _reach_goal(Pn, goals, max_depth: int) -> np.ndarray:
+    """Iteration of :func:`goal_reach_probability`: ``Pn`` (S, S) shared or (G, S, S) one per goal row."""
+    S = Pn.shape[-1]
     e = np.zeros((goals.shape[0], S))
     e[np.arange(goals.shape[0]), goals] = 1.0
     h = e.copy()
-    tilt = _chain_tilt(ma, log_w)
     for _ in range(int(max_depth) - 1):
-        if tilt is None:
+        if Pn.ndim == 2:
             h_new = e + (h @ Pn.T) * (1.0 - e)  # h(s) = Σ_j π_sj h(j) for s ≠ g
-        else:  # Σ_j π_sj e^{w_j} h(j) / Z_s, per row
-            h_new = e + np.divide((h * tilt.ew) @ Pn.T, tilt.Z, out=np.zeros_like(h), where=tilt.Z > 0) * (1.0 - e)
+        else:
+            h_new = e + np.einsum("gsj,gj->gs", Pn, h) * (1.0 - e)
         if np.allclose(h_new, h, rtol=1e-13, atol=0.0):
             h = h_new
             break

@@ -129,3 +129,22 @@ def test_tilt_rows_are_distributions_and_checked(batch):
         ChainTilt(ma.P, w[:, :3])
     with pytest.raises(ValueError, match="finite"):
         ChainTilt(ma.P, np.full_like(w, np.nan))
+
+
+def test_extreme_weights_on_unreachable_states(batch):
+    """A weight far above the others on a state a row cannot reach leaves that row's tilt intact
+    (the row's own shift, as hier_intent.priors.tilt_rows)."""
+    m, ma, _, _, _, w, _ = batch
+    w2 = w[:2].copy()
+    w2[:, 0] = 900.0  # e^{w − max} of every other state underflows
+    t = ChainTilt(ma.P, w2)
+    S = ma.n_states
+    for i in range(2):
+        dense = t.dense(np.array([i]))[0]
+        np.testing.assert_allclose(dense, t.rows(np.arange(S), np.full(S, i)), rtol=1e-12, atol=0)
+        np.testing.assert_allclose(dense.sum(axis=1), 1.0, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(t.columns(np.arange(S), np.full(S, i)), dense.T, rtol=1e-12, atol=0)
+        no0 = ma.P[:, 0] == 0  # rows that cannot reach state 0 keep their relative weights
+        w_ref = np.where(np.arange(S) == 0, 0.0, w2[i])  # state 0 is unreachable from these rows
+        ref = ma.P[no0] * np.exp(w_ref - w_ref.max())
+        np.testing.assert_allclose(dense[no0], ref / ref.sum(axis=1, keepdims=True), rtol=1e-12, atol=0)
