@@ -494,7 +494,10 @@ def context_state_log_weights(nav_transition, goal_index, prior, X) -> np.ndarra
     out = np.array(w, float)
     for i in np.flatnonzero(np.any(v, axis=1)) if goals.size else ():
         h = absorption_probabilities(tilt_rows(P, np.arange(S), np.broadcast_to(w[i], (S, S))), goals)
-        out[i] += np.log(h @ np.exp(v[i]) + np.clip(1.0 - h.sum(axis=1), 0.0, None))  # log H' (finite: H' > 0)
+        with np.errstate(divide="ignore"):  # log H' by log-sum-exp over the goals and "none" (finite: H' > 0)
+            a = np.concatenate([np.log(h) + v[i], np.log(np.clip(1.0 - h.sum(axis=1), 0.0, None))[:, None]], axis=1)
+        m = a.max(axis=1, keepdims=True)
+        out[i] += m[:, 0] + np.log(np.exp(a - m).sum(axis=1))
     return out
 
 
