@@ -272,7 +272,7 @@ class ForecastErrorLearner(BaseEstimator):
         self.lookahead_s_ = np.asarray(X.lookahead_s, float)
         g = np.arange(len(X)) if groups is None else np.asarray(groups)
         self.share_crossfit_ = {}
-        if self.blend_kind is not None and self.blend_fit == "crossfit" and self._blend_mask(X).any():
+        if self.blend_kind is not None and self.blend_fit == "crossfit" and self._blend_mask(X).any() and len(X) > 1:
             self.blend_share_, self.share_crossfit_ = self._crossfit_share(X, y, g, rng)
         else:
             self.blend_share_ = None
