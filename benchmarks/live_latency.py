@@ -27,6 +27,12 @@ Both write the same lines (tests/test_live.py). Beside them the peer: the same s
 report assembly writing one short line per report with no tracking (``decode_only``) — the floor
 the I/O path sets.
 
+On an idle core of its own (``cpu_clock_latency_ms``, ``cpu_clock_per_read_latency_ms``): each
+fleet's feed replayed into the same code on the CPU clock (:func:`cpu_clock_replay`: each batch
+takes the CPU time it takes, so the other jobs of a shared machine do not count; latency from a
+report's arrival). On a loaded machine these are the figures to compare; the live rows then
+mostly measure the scheduler.
+
 Throughput on one core (``throughput_reports_per_s``): the 1,000-aircraft feed's bytes processed
 off-line (the same parser, assembler, tracker and lines, no socket) in chunks of 10, 100 and
 1,000 reports (10 ms, 0.1 s and 1 s of the feed): reports per CPU second after the warm-up. The
@@ -35,9 +41,10 @@ live rows show what the coalescing window gives at 1,000 reports a second.
 
 Usage: ``python benchmarks/live_latency.py [--quick | --smoke] [--mode both|batched|per_read]
 [--fleets 1,100,1000] [--json PATH]`` (default: 60 s scored after 30 s of warm-up per fleet;
-``--quick`` 20 s after 10 s; ``--smoke`` 2 s after 1 s, for tests/test_benchmark_scripts.py: the
-figures then mean nothing). Run it on one core and nothing else there:
-``taskset -c 0 python benchmarks/live_latency.py --quick``.
+``--quick`` 20 s after 10 s; ``--smoke`` 1 s after 1 s and the throughput on 100 aircraft, for
+tests/test_benchmark_scripts.py: the figures then mean nothing). The service pins itself to the
+first core it may use and the feed to the last; ``taskset -c 0`` puts both on core 0 (the feed
+costs a few per cent of it: ``feed_cpu_per_wall_s``).
 """
 
 from __future__ import annotations
@@ -68,7 +75,7 @@ ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "data" / "trajair_fixture"
 FLEETS = (1, 100, 1000)
 #: Seconds scored and of warm-up per fleet.
-SIZES = {"full": (60, 30), "quick": (20, 10), "smoke": (2, 1)}
+SIZES = {"full": (60, 30), "quick": (20, 10), "smoke": (1, 1)}
 TARGET_P99_MS = 50.0
 
 
@@ -128,7 +135,7 @@ def run_one(model, reports, n: int, seconds: int, warmup: int, service: str, out
     rng = np.random.default_rng(seed)
     ap = load_airport("KBTP")
     df = fleet(reports, n, seconds + warmup, rng)
-    start = time.time() + 2.0
+    start = time.time() + min(2.0, warmup)  # the feed's first report: after the service connected
     schedule = feed_schedule(df, ap, "sbs", start)
     ctx = mp.get_context("fork")
     port_q, cpu_q, stop_ev = ctx.Queue(), ctx.Queue(), ctx.Event()
@@ -185,6 +192,42 @@ def throughput(model, reports, n: int, seconds: int, warmup: int, chunk: int, ou
     return (svc.assembler.counts["reports"] - r0) / max(time.process_time() - cpu0, 1e-9)
 
 
+def cpu_clock_replay(model, reports, n: int, seconds: int, warmup: int, window: float, out_dir: Path,
+                     seed: int) -> dict:
+    """The service on an idle core of its own, simulated on the CPU clock (ms: p50, p99, max).
+
+    The fleet's feed arrives at its schedule times; the real parser, assembler, tracker and lines
+    process it, each batch taking the CPU time it takes here (``time.process_time``: other load
+    on the machine does not count). The loop takes everything that has arrived; with a
+    ``window`` it first waits until ``window`` s after the oldest waiting report arrived, or
+    until there are as many waiting as aircraft tracked (:meth:`WatchService._run_socket`).
+    Latency: from a report's arrival to its line written, over the reports after ``warmup`` s.
+    """
+    ap = load_airport("KBTP")
+    schedule = feed_schedule(fleet(reports, n, seconds + warmup, np.random.default_rng(seed)), ap, "sbs", 0.0)
+    arrive = np.array([t for t, _ in schedule])
+    src = out_dir / "feed.sbs"
+    src.write_bytes(b"")
+    lat: list[float] = []
+    with open(out_dir / f"cpu_clock_{n}.jsonl", "w", encoding="utf-8") as out:
+        svc = WatchService(IntentTracker(model, lookahead_s=LIVE_LOOKAHEAD), ap, f"file://{src}", out)
+        clock, i = 0.0, 0
+        while i < len(schedule):
+            clock = max(clock, arrive[i])  # idle until the next report arrives
+            if window > 0:
+                k = i + max(len(svc._current), 1) - 1  # the report that completes a round of the aircraft
+                end = arrive[i] + window if k >= len(arrive) else min(arrive[i] + window, arrive[k])
+                clock = max(clock, end)
+            j = int(np.searchsorted(arrive, clock, side="right"))
+            cpu0 = time.process_time()
+            svc._process(svc.parser.feed(b"".join(m for _, m in schedule[i:j]), 0.0))
+            clock += time.process_time() - cpu0
+            lat.extend((clock - arrive[i:j]).tolist())
+            i = j
+    a = np.asarray(lat[warmup * n:]) * 1e3
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
 def _table(res: dict, fleets, modes) -> None:
     """Print the latency table (one row per fleet and loop)."""
     print(f"{'aircraft':>9} {'loop':>11} | {'p50':>7} {'p99':>7} {'max':>7} ms | {'done':>5} {'CPU ms/report':>13} "
@@ -232,7 +275,13 @@ def main(argv=None) -> dict:
                     res.setdefault(pre + "latency_ms", {}).setdefault(k, {})[str(n)] = w[k]
                 for k in PER_FLEET:
                     res.setdefault(pre + k, {})[str(n)] = w[k]
-        n_tp = max(fleets)
+        for n in fleets:
+            for m in ("batched", "per_read"):
+                window = BATCH_WINDOW_S if m == "batched" else 0.0
+                c = cpu_clock_replay(model, reports, n, seconds, warmup, window, out_dir, args.seed)
+                for k, v in c.items():
+                    res.setdefault("cpu_clock_" + SERVICES[m][2] + "latency_ms", {}).setdefault(k, {})[str(n)] = v
+        n_tp = max(fleets) if size != "smoke" else min(max(fleets), 100)
         res["throughput_fleet"] = n_tp
         res["throughput_reports_per_s"] = {str(c): throughput(model, reports, n_tp, min(seconds, 20), warmup, c,
                                                              out_dir, args.seed) for c in (10, 100, 1000)}
@@ -241,6 +290,11 @@ def main(argv=None) -> dict:
     print(f"live_latency ({size}: {seconds} s scored after {warmup} s, 1 Hz per aircraft, one core; "
           f"load average {load0[0]:.1f} → {os.getloadavg()[0]:.1f}; coalescing window {1e3 * BATCH_WINDOW_S:g} ms)")
     _table(res, fleets, modes)
+    print("on an idle core of its own (simulated on the CPU clock: latency from arrival, ms):")
+    for n in fleets:
+        print(f"{n:>9} " + " | ".join(
+            f"{m} p50 {res['cpu_clock_' + SERVICES[m][2] + 'latency_ms']['p50'][str(n)]:.1f} "
+            f"p99 {res['cpu_clock_' + SERVICES[m][2] + 'latency_ms']['p99'][str(n)]:.1f}" for m in ("batched", "per_read")))
     tp = res["throughput_reports_per_s"]
     print(f"throughput on one core ({n_tp} aircraft, off-line): "
           + ", ".join(f"{v:,.0f} reports/s in chunks of {c}" for c, v in tp.items()))
