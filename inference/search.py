@@ -52,12 +52,13 @@ import numpy as np
 from hier_intent.model import NavigationIntent
 from hier_intent.priors import tilt_rows
 
+from .kalman import contract_bl
 from .matching import ModelArrays
 
 __all__ = ["SearchParams", "PathSet", "StopReason", "uninformed_search", "informed_search", "search_paths",
            "concat_path_sets", "empty_path_set", "goal_reach_probability", "goal_best_probability",
            "best_path_products", "continue_paths", "continuation_successors", "continuation_costs",
-           "ChainTilt"]
+           "ChainTilt", "select_path_sets"]
 
 
 class StopReason:
@@ -312,12 +313,14 @@ def empty_path_set(N: int) -> PathSet:
 
 
 def _assemble(N, paths, n_tested, n_added, informed, goal) -> PathSet:
-    """Sort (aircraft, −probability) and pad the state lists into a PathSet."""
+    """Sort (aircraft, −probability) and pad the state lists into a PathSet (each part: aircraft,
+    states, length, probability, first probability, distance, stop[, n_searched])."""
     if not paths:
         ps = empty_path_set(N)
         ps.n_tested, ps.n_added, ps.informed, ps.goal = n_tested, n_added, informed, goal
         return ps
     air = np.concatenate([p[0] for p in paths])
+    searched = np.concatenate([p[7] for p in paths]) if all(len(p) > 7 for p in paths) else None
     L = max(p[1].shape[1] for p in paths)
     states = np.concatenate([np.pad(p[1], ((0, 0), (0, L - p[1].shape[1])), constant_values=-1) for p in paths])
     length, prob, first, dist, stop = (np.concatenate([p[k] for p in paths]) for k in range(2, 7))
@@ -325,7 +328,8 @@ def _assemble(N, paths, n_tested, n_added, informed, goal) -> PathSet:
     air = air[order]
     offsets = np.searchsorted(air, np.arange(N + 1)).astype(np.int64)
     return PathSet(air, states[order], length[order], prob[order], first[order], dist[order],
-                   stop[order].astype(np.int8), offsets, n_tested, n_added, informed, goal)
+                   stop[order].astype(np.int8), offsets, n_tested, n_added, informed, goal,
+                   None if searched is None else searched[order])
 
 
 def _backtrack(levels_state, levels_parent, level, rows, reverse: bool):
@@ -475,15 +479,17 @@ def _reach_goal(Pn, goals, max_depth: int) -> np.ndarray:
     e = np.zeros((goals.shape[0], S))
     e[np.arange(goals.shape[0]), goals] = 1.0
     h = e.copy()
+    live = np.ones(goals.shape[0], bool)  # each row stops at its own convergence: batch-independent
     for _ in range(int(max_depth) - 1):
+        r = np.flatnonzero(live)
         if Pn.ndim == 2:
-            h_new = e + (h @ Pn.T) * (1.0 - e)  # h(s) = Σ_j π_sj h(j) for s ≠ g
+            h_new = e[r] + contract_bl("gj,sj->gs", h[r], Pn) * (1.0 - e[r])  # h(s) = Σ_j π_sj h(j), s ≠ g
         else:
-            h_new = e + np.einsum("gsj,gj->gs", Pn, h) * (1.0 - e)
-        if np.allclose(h_new, h, rtol=1e-13, atol=0.0):
-            h = h_new
+            h_new = e[r] + contract_bl("gsj,gj->gs", Pn[r], h[r]) * (1.0 - e[r])
+        live[r] = ~np.all(np.isclose(h_new, h[r], rtol=1e-13, atol=0.0), axis=1)
+        h[r] = h_new
+        if not live.any():
             break
-        h = h_new
     return h
 
 
@@ -1009,12 +1015,44 @@ def search_paths(ma: ModelArrays, p_next, position, speed, params: SearchParams,
         ``goal`` keeps the requested goal). With ``params.continue_chain`` every path is then
         continued along the chain (:func:`continue_paths`) to t_max.
     """
+    if log_w is not None and not isinstance(log_w, ChainTilt):
+        w = np.asarray(log_w, float)
+        tilted = np.any(w != 0, axis=1) if w.ndim == 2 else None
+        if tilted is not None and not tilted.any():
+            log_w = None  # every tilt is zero: the context-free search exactly
+        elif tilted is not None and not tilted.all():
+            return _search_split(ma, p_next, position, speed, params, active, goal, w, tilted)
     tilt = _chain_tilt(ma, log_w)
     out = _search(ma, p_next, position, speed, params, active, goal, tilt)
     if params.continue_chain:
         out = continue_paths(ma, out, speed, params.t_max, params.max_depth, params.continuation,
                              stop_at_goal=params.stop_at_goal, revisit=params.continuation_revisit, log_w=tilt)
     return out
+
+
+def _search_split(ma, p_next, position, speed, params, active, goal, w, tilted) -> PathSet:
+    """:func:`search_paths` with the aircraft of zero tilt searched on the context-free chain and
+    the others on their tilted chains, so that an aircraft's paths never depend on whether
+    aircraft with a context share its batch (a zero tilt is then bit-identical to no prior)."""
+    N = np.shape(p_next)[0]
+    act = np.ones(N, bool) if active is None else np.asarray(active, bool)
+    plain = search_paths(ma, p_next, position, speed, params, act & ~tilted, goal, None)
+    tilt = search_paths(ma, p_next, position, speed, params, act & tilted, goal, ChainTilt(ma.P, w))
+    return select_path_sets(plain, tilt, tilted)
+
+
+def select_path_sets(a: PathSet, b: PathSet, from_b) -> PathSet:
+    """One path set of N aircraft from two: aircraft i's paths and costs from ``b`` where
+    ``from_b[i]``, else from ``a`` (paths keep their order; ``n_searched`` is kept)."""
+    from_b = np.asarray(from_b, bool)
+    parts = []
+    for ps, keep in ((a, ~from_b[a.aircraft]), (b, from_b[b.aircraft])):
+        if keep.any():
+            parts.append((ps.aircraft[keep], ps.states[keep], ps.length[keep], ps.probability[keep],
+                          ps.first_probability[keep], ps.distance_m[keep], ps.stop[keep], ps.n_searched[keep]))
+    n_tested, n_added, informed, goal = (np.where(from_b, getattr(b, k), getattr(a, k))
+                                         for k in ("n_tested", "n_added", "informed", "goal"))
+    return _assemble(a.n_aircraft, parts, n_tested, n_added, informed, goal)
 
 
 def _search(ma, p_next, position, speed, params, active, goal, tilt=None):

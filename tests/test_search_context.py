@@ -79,10 +79,28 @@ def test_none_and_zero_tilt_are_todays_search(batch, params):
         for f in FIELDS:
             np.testing.assert_array_equal(getattr(got, f), getattr(base, f), err_msg=f)
         for f in ("probability", "first_probability", "distance_m"):
-            if lw is None:
-                np.testing.assert_array_equal(getattr(got, f), getattr(base, f))
-            else:
-                np.testing.assert_allclose(getattr(got, f), getattr(base, f), rtol=1e-12, atol=0)
+            np.testing.assert_array_equal(getattr(got, f), getattr(base, f), err_msg=f)
+
+
+@pytest.mark.parametrize("params", PARAMS)
+def test_untilted_aircraft_are_bit_identical_beside_tilted_ones(batch, params):
+    """A batch mixing aircraft with and without a context: the untilted ones get exactly the
+    context-free search's paths (bit for bit), the tilted ones exactly their own batch's."""
+    _, ma, p1, pos, V, w, goal = batch
+    mixed = w.copy()
+    mixed[[1, 3, 4]] = 0.0
+    got = search_paths(ma, p1, pos, V, params, goal=goal, log_w=mixed)
+    plain = search_paths(ma, p1, pos, V, params, goal=goal)
+    tilted_only = np.array([0, 2, 5])
+    alone = search_paths(ma, p1[tilted_only], pos[tilted_only], V[tilted_only], params, goal=goal[tilted_only],
+                         log_w=w[tilted_only])
+    exact = ("states", "length", "probability", "first", "distance", "stop", "n_searched", "cost", "informed")
+    for i in (1, 3, 4):
+        a, b = one(got, i), one(plain, i)
+        for k in exact:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"aircraft {i} {k}")
+    for k, i in enumerate(tilted_only):
+        assert_same(one(got, i), one(alone, k))
 
 
 @pytest.mark.parametrize("params", PARAMS)
