@@ -24,7 +24,7 @@ covariance P_t, docs/thesis.md §6 "navigation state matching" made probabilisti
 
 * complying, n = s: kind_t = kind(s) with probability 1 (an MCP of another kind is impossible
   from s), position ~ N(μ_s, Σ_s + P_t) (Σ_s = diag(σ_h², σ_h², σ_v²), the state's covariance);
-* non-complying: kind_t ~ ``noncomplying_kind_prob`` [choose, uniform over the 4 kinds],
+* non-complying: kind_t ~ ``noncomplying_kind_prob`` [a design choice, uniform over the 4 kinds],
   position uniform over the airspace cylinder (radius R, ceiling H above the field):
   log p = −log(π R² H) (``noncomplying_log_density``, 1/m³), evaluated as that constant for any
   position (an MCP just outside the cylinder is not made impossible).
@@ -205,7 +205,7 @@ class DBNParameters:
     noncomplying_log_density : float, log(1/m³)
         log p(MCP position | non-complying) = −log(π R² H).
     noncomplying_kind_prob : (4,)
-        p(MCP kind | non-complying) over :data:`KIND_CODES` [choose: uniform].
+        p(MCP kind | non-complying) over :data:`KIND_CODES` [a design choice: uniform].
     nav_reentry : (S,) or None
         p(n' | non-complying → complying); None → uniform over the S states.
     state_names : tuple of str
@@ -954,11 +954,11 @@ class FullModelOptions:
     nc_alt_band_m : (2,) m
         Non-complying climbs below the band's floor, descends above its top, else either.
     mode_model : ModeTransitionModel
-        Per-report mode chains of a non-complying pilot (docs/thesis.md §3) [choose: a turn or a
+        Per-report mode chains of a non-complying pilot (docs/thesis.md §3) [a design choice: a turn or a
         climb / descent every ~50 s, lasting ~20 s on average; the estimator's default chains
         (0.95 / 0.9) would change modes every few seconds].
     waypoint_spread : float
-        c: a realised TCP is w ~ N(μ_n, c² Σ_n) [choose 0.5: the learned Σ_n is the spread of the
+        c: a realised TCP is w ~ N(μ_n, c² Σ_n) [a design choice, 0.5: the learned Σ_n is the spread of the
         *estimated* MCPs (detection delay, estimation error and the clustering), wider than the
         places the maneuvers start]; its altitude is floored at the field (0 m).
     min_events : int

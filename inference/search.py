@@ -167,7 +167,7 @@ class SearchParams:
     continue_chain : bool
         :func:`search_paths` continues every path whose D / V is below t_max along the
         navigation chain (:func:`continue_paths`), so that the trajectory covers the window
-        [choose, default True; False: the bare algs. 5–6].
+        [a design choice, default True; False: the bare algs. 5–6].
     continuation : {"expected", "most_likely"}
         The successor the continuation appends (:func:`continuation_successors`; default
         "expected", the Bayes choice under squared error) (a design choice).
@@ -175,21 +175,21 @@ class SearchParams:
         The continuation may append a state already on the path (True: the successor rule
         alone, as before; it can then cycle between two near states, e.g. a turn start and a
         descent start 300 m apart, for the rest of t_max). False (default): the rule's successor
-        among the states not yet on the path; the continuation stops when none is left [choose;
+        among the states not yet on the path; the continuation stops when none is left [a design choice;
         val400, learned model: RMS at 100/200/300 s see docs/intent.md].
     stop_at_goal : bool
         An informed path is not continued past its goal: the goal is the pilot's destination
         (thesis g(k)); a goal on the ground (a runway threshold) then ends in the roll-out of
-        :func:`hier_intent.inference.trajectory.build_trajectories` [choose, default True].
+        :func:`hier_intent.inference.trajectory.build_trajectories` [a design choice, default True].
     condition_on_goal : bool
         Alg. 6 compares p_min with the path probability *given that the goal is reached*,
-        P(n | g) = P(n) / P(reach g) (:func:`goal_reach_probability`) [choose, default True;
+        P(n | g) = P(n) / P(reach g) (:func:`goal_reach_probability`) [a design choice, default True;
         False: the unconditioned P(n) of eq. 5.1].
     informed_retry : tuple of float
         Alg. 6: an aircraft whose search returns no path is searched again with p_min
         multiplied by each factor in turn (default (0.5, 0.25, 0.1, 0.01): the first level that
         finds a path is kept, so the path set stays small) before the fallback to alg. 5
-        [choose; on the medium test set no retry found a path in 55 % of the full-stop reports,
+        [a design choice; on the medium test set no retry found a path in 55 % of the full-stop reports,
         this ladder in 86 %].
     """
 

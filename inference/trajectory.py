@@ -16,7 +16,7 @@ chain of segments whose position is known in closed form at any time t ≥ 0 (t 
 * **Vertical**: constant vertical speed between consecutive (non-skipped) states, from each
   state's altitude at its arrival time to the next (eqs. 5.50–5.51). A zero-length leg (a state
   at the horizontal position of the previous one) keeps the altitude (a design choice).
-* **Start-up** (§5.4.2 "Propagation from initial state") [choose, thesis gives no numbers]:
+* **Start-up** (§5.4.2 "Propagation from initial state") [a design choice, thesis gives no numbers]:
 
   - CT mode, turning toward s_1 (s_1 on the turn side, the eq. 5.13 rule): keep the current
     turn rate |ψ̇| (limited to [``min_ct_rate``, ``max_turn_rate``]) until aligned, then the
@@ -41,7 +41,7 @@ chain of segments whose position is known in closed form at any time t ≥ 0 (t 
 
 * **After the last state**: straight at the final heading, level (``within_path`` is False
   there, so callers can tell extrapolation from prediction).
-* **Leaving aircraft** (``exit_radius_m``) [choose, not in the thesis]: an aircraft beyond
+* **Leaving aircraft** (``exit_radius_m``) [a design choice, not in the thesis]: an aircraft beyond
   R_exit moving away from the field flies none of its paths' states, only that extrapolation
   of its current track (the learned chain has no exit states; its outer states' successors
   lead back into the pattern, which a departure never flies).
@@ -96,7 +96,7 @@ class TrajectoryParams:
         horizontal s.d. (1) (a design choice).
     passed_sigma : float
         Start-up: a first state behind the aircraft within this many horizontal s.d. counts as
-        just passed (3) [choose; on the 40 simulated test operations 2 → 3 σ lowered the 20-s
+        just passed (3) [a design choice; on the 40 simulated test operations 2 → 3 σ lowered the 20-s
         error, beyond 3 σ nothing changed].
     min_speed : float, m/s
         V used for prediction is max(V, min_speed) (a design choice): 1 m/s, only so that an aircraft at
@@ -106,12 +106,12 @@ class TrajectoryParams:
     residual_candidate : bool
         :func:`combine_paths` (when given the mode-only propagation) adds it as one more
         candidate with the residual probability 1 − Σ P(n) (thesis §5.4.1: the no-intent
-        trajectory "can also be used as a candidate … a safety margin") [choose, default True].
+        trajectory "can also be used as a candidate … a safety margin") [a design choice, default True].
     residual_window_s : float or None, s
         The residual candidate counts at look-ahead times t ≤ this only (default 40 s,
         :data:`hier_intent.inference.baselines.NO_INTENT_WINDOW_S`: the thesis's window of the propagation
         without intent, §5.4.1); beyond it the paths' probabilities are renormalised over the
-        paths [choose; None: at every t. Val400, learned model, RMS at 40/100/200/300 s:
+        paths [a design choice; None: at every t. Val400, learned model, RMS at 40/100/200/300 s:
         always 441/2,000/5,097/8,700 m, never 491/1,922/4,668/8,271 m, t ≤ 40 s
         441/1,922/4,668/8,271 m]. :func:`combine_paths`'s ``residual_window_s``.
     ground_alt_m : float, m
@@ -125,7 +125,7 @@ class TrajectoryParams:
         Leaving aircraft (:func:`_kept_length`): beyond this horizontal distance from the field
         and moving away from it, the aircraft flies none of its paths' states but on along its
         current track, instead of turning back to the states of the pattern (the learned chain
-        has no exit states; the successors of the outer level-off states lead back in) [choose,
+        has no exit states; the successors of the outer level-off states lead back in) [a design choice,
         default 2.5 km, just outside the pattern; val400, learned model, with the other defaults,
         RMS at 100/200/300 s: None 2,308/5,498/8,565 m, 2 km 1,992/4,717/8,257, 2.5 km
         1,907/4,590/8,142, 3 km 1,922/4,668/8,271, 3.5 km 1,935/4,747/8,404; None: off, the
@@ -138,7 +138,7 @@ class TrajectoryParams:
         :mod:`hier_intent.learning.transition_shapes`): a leg s_{i−1} → s_i whose turn exceeds
         max(this, the largest heading change training flights flew on that transition) is skipped
         like an infeasible one — a path turns more than this within one leg only where training
-        flights did (issue 22) [choose, 300°; None: off]. The first leg's limit is the largest over
+        flights did (issue 22) [a design choice, 300°; None: off]. The first leg's limit is the largest over
         the transitions into s_1. No effect on a model without shapes.
     fly_exit_states : bool
         Learned exit states (:attr:`hier_intent.navigation.NavigationModel.exit_states`, where

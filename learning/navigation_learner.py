@@ -86,7 +86,7 @@ arrivals entering the airspace, departures on the runway) is clustered like the 
 records them in ``learner["entry_points"]`` (:data:`hier_intent.inference.matching.ENTRY_POINTS_KEY`) with
 the gate g. Online, the classifier's start-of-track pseudo-observation (``start_state_min``)
 then applies only to a track whose first report lies within g σ of an entry point — a track that
-appears in the middle of the airspace has no start-of-track prior [choose; not in the thesis].
+appears in the middle of the airspace has no start-of-track prior [a design choice; not in the thesis].
 
 **Exit states** (``exit_states=k``; None: none, the thesis). Complying flights that depart end
 where they leave the modelled region; without a state there, a departing aircraft past its last
