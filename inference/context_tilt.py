@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from hier_intent.context import ContextEncoder
 from hier_intent.dbn import context_state_log_weights, flight_context_rows
 from hier_intent.priors import ContextPrior, NoContext, model_context_prior, tilt_rows
 
@@ -34,8 +35,13 @@ def tracker_prior(model) -> ContextPrior | None:
     return None if isinstance(prior, NoContext) else prior
 
 
-def report_context(reports: pd.DataFrame, prior: ContextPrior) -> pd.DataFrame:
-    """Per-flight context features read from a reports table's own columns (first value per flight).
+def report_context(reports: pd.DataFrame, prior: ContextPrior, encoder: dict | None = None) -> pd.DataFrame:
+    """Per-flight context features of a reports table (first value per flight).
+
+    With ``encoder`` (the record a model file keeps beside its prior,
+    :meth:`hier_intent.context.ContextEncoder.to_dict`) the features are encoded from the reports'
+    raw columns (wind ``wind_east_mps``, UTC ``t``, ``runway``, …) as at learning time; without
+    one they are read from columns named as the prior's features.
 
     Returns
     -------
@@ -48,6 +54,13 @@ def report_context(reports: pd.DataFrame, prior: ContextPrior) -> pd.DataFrame:
         feature is missing (NaN) in its first report.
     """
     names = list(prior.feature_names)
+    if encoder is not None:
+        frame = ContextEncoder.from_dict(encoder).transform(reports, per="flight").to_frame()
+        frame.index = frame.index.astype(str)
+        lacking = [c for c in names if c not in frame.columns]
+        if lacking:
+            raise ValueError(f"the model's context encoder gives no feature(s) {', '.join(lacking)} its prior reads")
+        return frame[names].astype(float)
     missing = [c for c in names if c not in reports.columns]
     if missing:
         raise ValueError(f"the context prior needs report column(s) {', '.join(missing)} that the reports lack; "

@@ -52,6 +52,7 @@ import pandas as pd
 
 from hier_intent.model import TCPKind
 from hier_intent.navigation import NavigationModel
+from hier_intent.priors import model_context_prior
 from hier_intent.units import time_seconds
 
 from .baselines import NO_INTENT_WINDOW_S, mode_only, state_only
@@ -1164,7 +1165,8 @@ def predict_reports(model: NavigationModel, reports: pd.DataFrame, config: Inten
     _prepare(reports)  # bad tables fail before any work
     trk = IntentTracker(model, resolve_config(model, config, reports, **overrides), prior=prior)
     if trk.prior is not None:
-        ctx = report_context(reports, trk.prior) if context is None else context
+        encoder = model_context_prior(model)[1] if prior is None else None  # the model's own prior: its encoder
+        ctx = report_context(reports, trk.prior, encoder) if context is None else context
         trk.set_context(reports["flight_id"].astype(str).unique().tolist(), ctx)
     la = trk.config.lookahead
     names = np.array(trk.ma.names + ("",), dtype=object)  # index −1 → ""

@@ -194,3 +194,25 @@ def test_tracker_and_dbn_tilt_the_chain_alike(trajair):
         want = params.with_context(prior, [x]).nav_transition
         np.testing.assert_allclose(tilt_rows(trk.ma.P, np.arange(S), np.broadcast_to(w[i], (S, S))), want,
                                    rtol=0, atol=1e-12)
+
+
+def test_model_prior_encodes_raw_reports_with_its_encoder(trajair):
+    """A model that records a prior on the encoder's wind features (``wind_east_ms``) and that
+    encoder predicts from raw reports (columns ``wind_east_mps``) as with the encoded context."""
+    from hier_intent.context import ContextEncoder
+
+    model, sub = trajair
+    wind = dict(zip(sub["flight_id"].unique(), (4.0, -3.0)))  # the fixture's two flights flew in calm air
+    sub = sub.assign(wind_east_mps=sub["flight_id"].map(wind))
+    enc = ContextEncoder(["wind"]).fit(sub, "KBTP")
+    frame = enc.transform(sub, per="flight").to_frame()
+    frame.index = frame.index.astype(str)
+    c = np.random.default_rng(7).normal(0.0, 0.5, model.n_states)
+    prior = LogLinearStub(list(frame.columns), model.n_states, len(model.goal_states), c)
+    learner = dict(model.learner)
+    learner[CONTEXT_PRIOR_KEY] = prior.to_dict()
+    learner["context_encoder"] = enc.to_dict()
+    m2 = dataclasses.replace(model, learner=learner)
+    got = _predict(m2, sub)
+    pd.testing.assert_frame_equal(got, _predict(model, sub, prior=prior, context=frame))
+    assert not got.equals(_predict(model, sub))  # the wind tilt changes the paths
