@@ -191,6 +191,9 @@ class FeedServer:
                 continue
             c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             with self._lock:
+                if self._listener is not lst:  # paused while accepting: this connection is refused
+                    c.close()
+                    continue
                 self._clients.append(c)
             self._connected.set()
 
@@ -241,13 +244,13 @@ class FeedServer:
 
     def pause(self) -> None:
         """Drop the feed: close the listener and every connection (messages due meanwhile are lost)."""
-        with self._lock:
+        with self._lock:  # the listener first: a client reconnecting at once finds the port closed
             lst, self._listener = self._listener, None
+            if lst is not None:
+                lst.close()
             for c in self._clients:
                 c.close()
             self._clients = []
-        if lst is not None:
-            lst.close()
 
     def resume(self) -> None:
         """Listen again on the same port."""
