@@ -300,6 +300,12 @@ def _transition_base(P, X, src, dst):
     return base[ok], dst[ok], X[ok], src[ok], int((~ok).sum())
 
 
+def _n_goals(goals) -> int:
+    """G of a ``goals`` tuple: ``len(goal_prob)`` (G,), or its columns (N, G)."""
+    pg = np.asarray(goals[2], float)
+    return pg.shape[1] if pg.ndim == 2 else len(pg.ravel())
+
+
 def _outcome_base(log_p, n: int) -> np.ndarray:
     """(n, K) rows of the fixed context-free log-probabilities ``log_p`` (K,)."""
     return np.broadcast_to(np.asarray(log_p, float), (n, len(log_p))).copy()
@@ -322,15 +328,39 @@ class _TiltLearner(BaseEstimator):
                         n_samples=self.n_samples, seed=seed, max_iter=self.max_iter, num_threads=self.num_threads,
                         groups=groups)
 
-    def _fit_goals(self, goals, Z_of, group: str, seed: int):
-        """``goals = (Xg, g, goal_prob)`` → (V (G, F'), sd or None); None → zeros."""
+    def _fit_goals(self, goals, Z_of, group: str, seed: int, groups=None):
+        """``goals = (Xg, g, goal_prob)`` → (V (G, F'), sd or None); None → zeros.
+
+        ``goal_prob`` (G,): one context-free P(g) for every example. Or (N, G): each example's own
+        context-free goal law (e.g. the first-passage probabilities h[s, ·] from the state a leg
+        starts in, :func:`hier_intent.dbn.absorption_probabilities`), renormalised over the goals:
+        the likelihood is then that of the goal reached given that one is reached, and examples
+        with ``goal_prob[n, g_n] = 0`` are left out (no tilt explains them). g in 0..G−1.
+        """
         Xg, g, pg = goals
-        pg, g = np.asarray(pg, float).ravel(), np.asarray(g, np.int64).ravel()
+        pg, g = np.asarray(pg, float), np.asarray(g, np.int64).ravel()
+        Z = Z_of(Xg)
+        if pg.ndim == 2:
+            if pg.shape[0] != len(g) or len(Z) != len(g) or not np.isfinite(pg).all() or (pg < 0).any():
+                raise ValueError(f"goals: a per-example goal_prob must be ({len(g)}, G), finite, ≥ 0; got {pg.shape}")
+            if ((g < 0) | (g >= pg.shape[1])).any():
+                raise ValueError(f"goals: every goal reached must be in 0..{pg.shape[1] - 1}")
+            ok = pg[np.arange(len(g)), g] > 0
+            if not ok.any():
+                raise ValueError("goals: no example's goal has P(g) > 0 under its goal_prob row")
+            with np.errstate(divide="ignore"):
+                base = np.log(pg[ok] / pg[ok].sum(axis=1, keepdims=True))
+            fit = self._fit(base, g[ok], Z[ok], group, seed, None if groups is None else np.asarray(groups)[ok])
+            self.n_goal_examples_, self.goal_selected_, self.goal_pvalues_ = int(ok.sum()), fit["selected"], \
+                fit["pvalue"]
+            return fit["W"], fit["W_sd"]
+        pg = pg.ravel()
         if ((g < 0) | (g >= len(pg))).any() or not (pg[g] > 0).all() or not np.isfinite(pg).all():
             raise ValueError(f"goals: every goal reached must be in 0..{len(pg) - 1} with P(g) > 0")
         with np.errstate(divide="ignore"):
             base = _outcome_base(np.log(pg), len(g))
-        fit = self._fit(base, g, Z_of(Xg), group, seed)
+        fit = self._fit(base, g, Z, group, seed, groups)
+        self.n_goal_examples_, self.goal_selected_, self.goal_pvalues_ = len(g), fit["selected"], fit["pvalue"]
         return fit["W"], fit["W_sd"]
 
     def _fit_behavior(self, behavior, Z_of, group: str, seed: int):
@@ -430,8 +460,8 @@ class LogLinearPriorLearner(_TiltLearner):
         """
         S = transitions.shape[0]
         X, src, dst = _check_examples(X, src, dst, S, "LogLinearPriorLearner.fit")
-        if goals is not None and n_goals is not None and int(n_goals) != len(goals[2]):
-            raise ValueError(f"LogLinearPriorLearner.fit: n_goals={n_goals} but goals has {len(goals[2])}")
+        if goals is not None and n_goals is not None and int(n_goals) != _n_goals(goals):
+            raise ValueError(f"LogLinearPriorLearner.fit: n_goals={n_goals} but goals has {_n_goals(goals)}")
         names = [f"x{k}" for k in range(X.shape[1])] if feature_names is None else list(feature_names)
         if len(names) != X.shape[1]:
             raise ValueError(f"LogLinearPriorLearner.fit: {len(names)} feature names for {X.shape[1]} columns")
@@ -446,19 +476,56 @@ class LogLinearPriorLearner(_TiltLearner):
         self.W_sd_ = None if fit["W_sd"] is None else fit["W_sd"] / s
         self.n_iter_, self.loss_history_, self.fit_seconds_ = fit["n_iter"], fit["loss_history"], fit["seconds"]
         self.tau_, self.selected_, self.pvalues_ = fit["tau"], fit["selected"], fit["pvalue"]
-        Z_of = lambda A: (np.asarray(A, float).reshape(-1, X.shape[1]) - mu) / s  # noqa: E731
-        G = int(n_goals or 0) if goals is None else len(goals[2])
-        self.V_, V_sd = np.zeros((G, X.shape[1])), None
+        self.feature_names_, self.n_goal_examples_, self.goal_selected_, self.goal_pvalues_ = names, 0, None, None
+        G = int(n_goals or 0) if goals is None else _n_goals(goals)
+        self.V_, self.V_sd_ = np.zeros((G, X.shape[1])), None
         if goals is not None:
-            self.V_, V_sd = self._fit_goals(goals, Z_of, self.group, seed + 1)
-            self.V_, V_sd = self.V_ / s, (None if V_sd is None else V_sd / s)
-        self.a_, a_sd = np.zeros(X.shape[1]), None
+            self.fit_goals(*goals, _rebuild=False)
+        self.a_, self.a_sd_ = np.zeros(X.shape[1]), None
         if behavior is not None:
-            self.a_, a_sd = self._fit_behavior(behavior, Z_of, self.group, seed + 2)
-            self.a_, a_sd = self.a_ / s, (None if a_sd is None else a_sd / s)
-        sd = {k: v for k, v in (("W", self.W_sd_), ("V", V_sd), ("a", a_sd)) if v is not None}
-        self.prior_ = LogLinearPrior(names, S, G, W=self.W_, V=self.V_, a=self.a_, x0=mu, sd=sd)
+            self.a_, a_sd = self._fit_behavior(behavior, self._z_of, self.group, seed + 2)
+            self.a_, self.a_sd_ = self.a_ / s, (None if a_sd is None else a_sd / s)
+        return self._build_prior()
+
+    def _z_of(self, A) -> np.ndarray:
+        """Features standardised as the transitions' (training mean and s.d.)."""
+        return (np.asarray(A, float).reshape(-1, len(self.x0_)) - self.x0_) / self.scale_
+
+    def _build_prior(self):
+        sd = {k: v for k, v in (("W", self.W_sd_), ("V", self.V_sd_), ("a", self.a_sd_)) if v is not None}
+        self.prior_ = LogLinearPrior(self.feature_names_, self.W_.shape[0], self.V_.shape[0], W=self.W_, V=self.V_,
+                                     a=self.a_, x0=self.x0_, sd=sd)
         return self
+
+    def fit_goals(self, Xg, g, goal_prob, groups=None, *, _rebuild: bool = True):
+        """Fit (or refit) the goal tilt V of a fitted learner, keeping W and a; rebuilds ``prior_``.
+
+        Parameters
+        ----------
+        Xg : (N, F)
+            Context of each goal example (the transitions' features, standardised alike).
+        g : (N,) int
+            Goal reached by each example.
+        goal_prob : (G,) or (N, G)
+            The context-free P(g) of all examples, or each example's own goal law. Per example,
+            the fit is the likelihood of the goal reached given where the example starts and that
+            it reaches a goal, P_x(g | s) ∝ h'[s, g] e^{v_g(x)}, so a goal law that the state tilt
+            w already explains is the base (fit V after W, with h' of the w-tilted chain) and V is
+            only what w leaves out. V is identified up to a constant per feature (the shrinkage
+            picks the smallest).
+        groups : (N,) int, optional
+            Selection test centred within these groups (e.g. the start state of each example).
+
+        Returns
+        -------
+        self
+            ``V_``, ``V_sd_`` (SVI), ``goal_selected_``, ``goal_pvalues_``, ``n_goal_examples_``.
+        """
+        if not hasattr(self, "W_"):
+            raise ValueError("LogLinearPriorLearner.fit_goals: fit the transitions first")
+        V, sd = self._fit_goals((Xg, g, goal_prob), self._z_of, self.group, self._seed() + 1, groups)
+        self.V_, self.V_sd_ = V / self.scale_, (None if sd is None else sd / self.scale_)
+        return self._build_prior() if _rebuild else self
 
 
 class PerCategoryPriorLearner(_TiltLearner):
@@ -541,7 +608,7 @@ class PerCategoryPriorLearner(_TiltLearner):
         self.counts_ = H.sum(axis=0).astype(np.int64)
         self.selected_, self.pvalues_ = fit["selected"], fit["pvalue"]
         self.n_iter_, self.loss_history_, self.fit_seconds_ = fit["n_iter"], fit["loss_history"], fit["seconds"]
-        G = int(n_goals or 0) if goals is None else len(goals[2])
+        G = int(n_goals or 0) if goals is None else _n_goals(goals)
         gt = np.zeros((C, G)) if goals is None else self._fit_goals(goals, one_hot, "global", seed + 1)[0].T
         bt = np.zeros(C) if behavior is None else self._fit_behavior(behavior, one_hot, "global", seed + 2)[0]
         self.prior_ = PerCategoryPrior(names, S, G, categories=None if len(names) > 1 else self.categories_,

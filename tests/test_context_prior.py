@@ -248,6 +248,38 @@ def test_goal_and_behaviour_factors():
     assert fit.prior_.n_goals == G
 
 
+def test_goal_factor_per_example_base_recovers_a_known_tilt_and_refuses_noise():
+    """Goal examples with their own context-free goal law (the first-passage law from where a leg
+    starts): sampled from base · e^{V x}, V is recovered (up to its constant per feature) and W
+    kept; with V = 0 the score test keeps the goal factor exactly context-free."""
+    rng = np.random.default_rng(5)
+    n, G = 3000, 4
+    X = rng.normal(size=(n, 1))
+    base = rng.dirichlet(np.ones(G), n)
+    base[: n // 3, 3] = 0.0  # goal 3 unreachable from a third of the starts
+    base /= base.sum(axis=1, keepdims=True)
+    P = _P(rng)
+    src, dst = _sample(rng, P, LogLinearPrior(["h"], S), X)
+    for V in (np.array([[0.8], [0.0], [-0.8], [0.4]]), np.zeros((G, 1))):
+        with np.errstate(divide="ignore"):
+            lp = tilt_log_probs(np.log(base), X @ V.T)
+        g = (np.exp(lp).cumsum(axis=1) > rng.random(n)[:, None]).argmax(axis=1)
+        fit = LogLinearPriorLearner().fit(X, src, dst, P, ["h"], n_goals=G)
+        W = fit.W_.copy()
+        fit.fit_goals(X, g, base)
+        np.testing.assert_array_equal(fit.prior_.W, W)
+        assert fit.prior_.n_goals == G and fit.n_goal_examples_ == n
+        if V.any():
+            assert fit.goal_selected_.all()
+            assert np.abs(_centred(fit.V_) - _centred(V)).max() < 0.15
+        else:
+            assert not fit.goal_selected_.any() and not fit.prior_.V.any()
+    with pytest.raises(ValueError, match="fit the transitions first"):
+        LogLinearPriorLearner().fit_goals(X, g, base)
+    with pytest.raises(ValueError, match="per-example goal_prob"):
+        fit.fit_goals(X, g, base[:10])
+
+
 def test_per_category_shrinks_a_rare_category():
     rng = np.random.default_rng(4)
     P = _P(rng)
