@@ -225,3 +225,44 @@ def test_wind_prior_summary_on_the_fixture(tmp_path):
     assert rule.kind == "runway-rule" and rule.n_states == learner.model_.n_states
     assert 0.5 <= s["confidence"] <= 1.0 and sum(s["state_runways"].values()) == rule.n_states
     assert s["n_flights"] == 1 and 0.0 <= s["runway_from_wind_accuracy"] <= 1.0
+
+
+def test_context_figure_margin_outside_its_interval(tmp_path):
+    """A percentile interval of a ratio need not contain the margin: the figure draws it (was an
+    error from matplotlib on a negative bar)."""
+    from hier_intent.learning.experiments.context import context_figure
+
+    mg = {"goal_log_score": {"margin": 0.0, "ci_low": 1e-3, "ci_high": 2e-3},
+          "rms_error_m_300s": {"margin": 5.0, "ci_low": -3.0, "ci_high": 4.0}}
+    context_figure({"context_margins": {"time_of_day": mg}}, tmp_path / "m.png")
+    assert (tmp_path / "m.png").stat().st_size > 0
+
+
+def test_goal_examples_one_per_leg_with_the_first_passage_law():
+    """Legs start at a sequence's first label and after each goal; a leg's goal is the next goal
+    of the sequence; legs that start in a goal or end without one are skipped; the base is
+    h[start] of the chain tilted by the prior's state tilt of the leg's flight."""
+    from types import SimpleNamespace
+
+    import scipy.sparse as sp
+
+    from hier_intent.learning.experiments.context import goal_examples
+    from hier_intent.priors import LogLinearPrior
+
+    P = np.zeros((5, 5))  # 0 → 1 | 2; 1 → goal 3; 2 → goal 4 | 1; goals go back to 0
+    P[0, 1] = P[0, 2] = 0.5
+    P[1, 3] = 1.0
+    P[2, 4], P[2, 1] = 0.5, 0.5
+    P[3, 0] = P[4, 0] = 1.0
+    model = SimpleNamespace(transitions=sp.csr_matrix(P), goal_states=[3, 4])
+    learner = SimpleNamespace(model_=model, sequences_=[[0, 2, 4, 0, 1, 3, 0], [3, 0, 1, 3], [2, 4]],
+                              sequence_flights_=["a", "b", "c"])
+    W = np.zeros((5, 1))
+    W[4, 0] = np.log(3.0)  # x = 1: from 2, goal 4 weighs 3 against 1 → h[2] = (0.25, 0.75)
+    prior = LogLinearPrior(["x"], 5, 2, W=W)
+    X, g, start, base = goal_examples(learner, prior, np.array([[0.0], [1.0], [1.0]]), ["a", "b", "c"])
+    np.testing.assert_array_equal(start, [0, 0, 0, 2])  # a: 0…4, 0…3 (the last 0 ends without a goal); b: 0…3; c: 2…4
+    np.testing.assert_array_equal(g, [1, 0, 0, 1])
+    np.testing.assert_array_equal(X[:, 0], [0.0, 0.0, 1.0, 1.0])
+    np.testing.assert_allclose(base[0], [0.75, 0.25])  # x = 0: from 0, 1/2 + 1/2 · 1/2 to goal 3
+    np.testing.assert_allclose(base[3], [0.25, 0.75])

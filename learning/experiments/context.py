@@ -50,7 +50,8 @@ import pandas as pd
 __all__ = ["CONTEXT_SCORE_KEYS", "SCORED_LOOKAHEADS_S", "parse_context_list", "runway_goals", "next_goal_labels",
            "goal_log_probabilities", "state_goal_distribution", "goal_tables", "FlightScores", "score_prior", "summarise",
            "bootstrap_margins", "context_table", "context_figure", "report_markdown", "run_context",
-           "with_truth_context", "fit_runway_rule", "fit_context_prior", "available_contexts", "DEFAULT_CONTEXTS",
+           "with_truth_context", "fit_runway_rule", "fit_context_prior", "goal_examples", "available_contexts",
+           "DEFAULT_CONTEXTS",
            "learn_context_names", "learn_context_prior", "check_context_names", "model_context", "register"]
 
 log = logging.getLogger(__name__)
@@ -214,23 +215,25 @@ def goal_tables(model, prior, X) -> np.ndarray:
     Returns
     -------
     (N, S, T + 1)
-        For the transitions tilted by row n's state log-weights w(x) and its goal log-weights on
-        the runway thresholds (N = 1, the context-free chain, without a prior).
+        The first-passage law over the runway thresholds and "none" of the chain the tracker runs
+        for row n: the transitions tilted by w_eff(x) (:func:`hier_intent.dbn.context_state_log_weights`:
+        the state tilt w and, when the prior has goal weights, the h-transform of its goal tilt v
+        over ``model.goal_states``). Without a goal tilt w_eff = w (N = 1, the context-free chain,
+        without a prior).
     """
-    from hier_intent.dbn import absorption_probabilities
+    from hier_intent.dbn import absorption_probabilities, context_state_log_weights
     from hier_intent.priors import tilt_rows
 
     P = model.transitions.toarray()
-    states, gpos, _ = runway_goals(model)
+    states, _, _ = runway_goals(model)
     S, T = P.shape[0], len(states)
     if prior is None:
         return state_goal_distribution(absorption_probabilities(P, states), np.zeros(T))[None]
     X = prior.check_features(X, "context")
-    w = prior.state_log_weights(X)
-    v = prior.goal_log_weights(X)[:, gpos] if prior.n_goals else np.zeros((len(X), T))
+    w = context_state_log_weights(P, model.goal_states if prior.n_goals else [], prior, X)
     rows = np.arange(S)
     return np.stack([state_goal_distribution(absorption_probabilities(tilt_rows(P, rows, np.broadcast_to(w[i], (S, S))),
-                                                                      states), v[i]) for i in range(len(X))])
+                                                                      states), np.zeros(T)) for i in range(len(X))])
 
 
 # ====================================================================== one scoring pass
@@ -542,11 +545,78 @@ def fit_context_prior(learner, reports: pd.DataFrame, airport, names, *, method:
     enc = ContextEncoder(names).fit(reports, airport)
     ctx = enc.transform(reports, per="flight")
     src, dst, X = learner.transition_examples(ctx.X, flight_ids=[str(f) for f in ctx.index])
-    G = len(learner.model_.goal_states or ())
+    model = learner.model_
+    G = len(model.goal_states or ())
     est = LogLinearPriorLearner(method=method, rng=rng, select_alpha=select_alpha)
-    fit = est.fit(X, src, dst, learner.model_.transitions, feature_names=ctx.feature_names, n_goals=G)
-    prior = fit.prior_
-    return prior, enc
+    est.fit(X, src, dst, model.transitions, feature_names=ctx.feature_names, n_goals=G)
+    return est.prior_, enc
+
+
+def goal_examples(learner, prior, X, flight_ids):
+    """The legs of the training label sequences as goal examples, for the goal tilt v(x).
+
+    A leg starts at a sequence's first label and after each goal state it visits
+    (``model.goal_states``: runway thresholds, entry points, exit states); its goal is the next
+    goal state of the sequence. A leg that starts in a goal state or reaches none before the
+    sequence ends (the landing roll after a full stop) is skipped. Each example's base is the
+    goal law from its start state s under the chain tilted by the prior's state tilt w(x) of its
+    flight, h'[s, ·] (:func:`hier_intent.dbn.absorption_probabilities`), so that the goal tilt
+    fitted on it is the part of the goal's dependence on x that w leaves out — the goal factor of
+    the h-transform the tracker applies (:func:`hier_intent.dbn.context_state_log_weights`). One
+    example per leg: given its start state, the goal of a leg does not depend on the earlier legs
+    (a Markov chain), so the examples of a flight are not counted as evidence twice.
+
+    Parameters
+    ----------
+    learner : NavigationModelLearner
+        Fitted (``sequences_``, ``sequence_flights_``).
+    prior : ContextPrior
+        The state tilt w (its goal tilt is ignored).
+    X : (n, F)
+        Per-flight context rows aligned with ``flight_ids``.
+    flight_ids : (n,) str
+
+    Returns
+    -------
+    Xg : (N, F)
+    g : (N,) int
+        Position of each leg's goal in ``model.goal_states``.
+    start : (N,) int
+        Start state of each leg.
+    base : (N, G)
+        h'[start, ·] of each leg.
+    """
+    from hier_intent.dbn import absorption_probabilities
+    from hier_intent.priors import tilt_rows
+
+    model = learner.model_
+    P = model.transitions.toarray()
+    goals = np.asarray(model.goal_states, np.int64)
+    S, G = P.shape[0], len(goals)
+    gpos = np.full(S, -1, np.int64)
+    gpos[goals] = np.arange(G)
+    row = {str(f): i for i, f in enumerate(flight_ids)}
+    X = np.asarray(X, float).reshape(len(row), -1)
+    W = prior.state_log_weights(X)
+    laws: dict = {}
+    Xg, g, start = [], [], []
+    for q, f in zip(learner.sequences_, learner.sequence_flights_):
+        q, i = np.asarray(q, np.int64), row[str(f)]
+        at_goal = np.flatnonzero(gpos[q] >= 0)
+        for k in np.r_[0, at_goal + 1]:
+            nxt = at_goal[at_goal > k]
+            if k < len(q) and gpos[q[k]] < 0 and len(nxt):
+                Xg.append(i)
+                g.append(gpos[q[nxt[0]]])
+                start.append(q[k])
+    base = np.zeros((len(g), G))
+    for i in set(Xg):
+        if i not in laws:
+            Pi = tilt_rows(P, np.arange(S), np.broadcast_to(W[i], (S, S))) if W[i].any() else P
+            laws[i] = absorption_probabilities(Pi, goals)
+        sel = np.flatnonzero(np.asarray(Xg) == i)
+        base[sel] = laws[i][np.asarray(start, np.int64)[sel]]
+    return X[np.asarray(Xg, np.int64)].reshape(len(g), -1), np.array(g, np.int64), np.array(start, np.int64), base
 
 
 # ====================================================================== the experiment
@@ -612,7 +682,8 @@ def context_figure(metrics: dict, path) -> None:
         lo = np.array([mg[n][key]["ci_low"] for n in names], float)
         hi = np.array([mg[n][key]["ci_high"] for n in names], float)
         ax.bar(range(len(names)), m, color="tab:blue")
-        ax.errorbar(range(len(names)), m, yerr=[m - lo, hi - m], fmt="none", color="k", capsize=4)
+        # a percentile interval of a ratio need not contain the margin (or only to rounding): no negative bar
+        ax.errorbar(range(len(names)), m, yerr=np.clip([m - lo, hi - m], 0.0, None), fmt="none", color="k", capsize=4)
         ax.axhline(0.0, color="grey", lw=0.8)
         ax.set_xticks(range(len(names)), names)
         ax.set_title(label, fontsize=9)
