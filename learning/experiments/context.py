@@ -512,8 +512,10 @@ def fit_context_prior(learner, reports: pd.DataFrame, airport, names, *, method:
     (:class:`hier_intent.learning.context_prior.LogLinearPriorLearner`, shrunk toward the
     context-free model; a feature whose score test does not reject "no tilt" at ``select_alpha``
     is left out, None: every feature is fitted). Only the transition tilt w(x) is learned: the goal a flight reaches
-    follows from the tilted chain (:func:`goal_tables`), so a separate goal tilt would count the
-    same evidence twice.
+    follows from the tilted chain (:func:`goal_tables`). A goal tilt v(x) fitted on top of it, on
+    the legs of the training sequences given their start state (:func:`goal_examples`,
+    :meth:`~hier_intent.learning.context_prior.LogLinearPriorLearner.fit_goals`), was measured on
+    daily traffic and does not help (docs/context.md, "Why the time of day is not selected").
 
     Parameters
     ----------
