@@ -166,7 +166,9 @@ def absorption_probabilities(P, goal_index) -> np.ndarray:
         Q = P[np.ix_(tr, tr)]
         R = P[np.ix_(tr, goals)]
         h[tr] = np.linalg.solve(np.eye(tr.size) - Q, R)  # I − Q is non-singular on these states
-    return h
+    # h is a probability: the solve's round-off (≈ −1e−17 where the true value is 0) is projected
+    # back onto [0, 1], so that log h is −inf there, not NaN
+    return np.clip(h, 0.0, 1.0)
 
 
 def _stochastic_vector(v, n, name) -> np.ndarray:

@@ -230,3 +230,22 @@ def test_context_columns_are_selected_by_name():
     np.testing.assert_array_equal(flight_context_rows(df, ["f2"], ["a", "b"]), [[2.0, 4.0]])
     with pytest.raises(ValueError, match="lacks the prior's feature"):
         flight_context_rows(df, ["f1"], ["a", "wind_e"])
+
+
+def test_absorption_probabilities_stay_probabilities_and_goal_tilts_stay_finite():
+    """First-passage probabilities of random sparse chains lie in [0, 1] (the linear solve's
+    round-off is projected back), so any goal tilt gives finite destination log-weights."""
+    from hier_intent.dbn import absorption_probabilities, context_state_log_weights
+    from hier_intent.priors import FunctionPrior
+
+    rng = np.random.default_rng(16)
+    for _ in range(200):
+        S, G = 14, 3
+        P = rng.random((S, S)) * (rng.random((S, S)) < 0.3)
+        P[np.arange(S), rng.integers(0, S, S)] += 1e-3
+        P /= P.sum(axis=1, keepdims=True)
+        goals = rng.choice(S, G, replace=False)
+        h = absorption_probabilities(P, goals)
+        assert (h >= 0).all() and (h.sum(axis=1) <= 1 + 1e-12).all()
+        prior = FunctionPrior(["x"], S, G, goals=lambda X: X * np.array([1.0, -2.0, 0.5]))
+        assert np.isfinite(context_state_log_weights(P, goals, prior, [[1.3]])).all()
