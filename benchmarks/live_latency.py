@@ -18,16 +18,18 @@ dedicated core must cover: 1,000 reports/s need < 1 ms each).
 
 Two loops of the service, side by side in one run (``--mode both``, the default):
 
-* ``batched`` (``watch``'s default): the reports read within the coalescing window
-  (:data:`~hier_intent.learning.experiments.live.BATCH_WINDOW_S`, 5 ms, counted from the read of
-  the oldest waiting report) go to the tracker in one batched update;
-* ``per_read``: every socket read is processed at once (``batch_window_s=0``), whatever it holds.
+* ``per_read`` (``watch``'s default, :data:`~hier_intent.learning.experiments.live.BATCH_WINDOW_S`
+  = 0): every socket read goes to the tracker at once, in one batched update (one report per
+  aircraft per update), whatever it holds; the unprefixed keys;
+* ``batched``: the reports read within a coalescing window (:data:`COALESCE_S`, 5 ms, counted
+  from the read of the oldest waiting report; ``watch --batch-window-s 0.005``) share one update;
+  keys ``batched_…``.
 
 Both write the same lines (tests/test_live.py). Beside them the peer: the same socket, parser and
 report assembly writing one short line per report with no tracking (``decode_only``) — the floor
 the I/O path sets.
 
-On an idle core of its own (``cpu_clock_latency_ms``, ``cpu_clock_per_read_latency_ms``): each
+On an idle core of its own (``cpu_clock_latency_ms``, ``cpu_clock_batched_latency_ms``): each
 fleet's feed replayed into the same code on the CPU clock (:func:`cpu_clock_replay`: each batch
 takes the CPU time it takes, so the other jobs of a shared machine do not count; latency from a
 report's arrival). On a loaded machine these are the figures to compare; the live rows then
@@ -41,7 +43,7 @@ live rows show what the coalescing window gives at 1,000 reports a second.
 
 Usage: ``python benchmarks/live_latency.py [--quick | --smoke] [--mode both|batched|per_read]
 [--fleets 1,100,1000] [--json PATH]`` (default: 60 s scored after 30 s of warm-up per fleet;
-``--quick`` 20 s after 10 s; ``--smoke`` 1 s after 1 s and the throughput on 100 aircraft, for
+``--quick`` 20 s after 10 s; ``--smoke`` 3 s after 1 s and the throughput on 100 aircraft, for
 tests/test_benchmark_scripts.py: the figures then mean nothing). The service pins itself to the
 first core it may use and the feed to the last; ``taskset -c 0`` puts both on core 0 (the feed
 costs a few per cent of it: ``feed_cpu_per_wall_s``).
@@ -75,7 +77,7 @@ ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "data" / "trajair_fixture"
 FLEETS = (1, 100, 1000)
 #: Seconds scored and of warm-up per fleet.
-SIZES = {"full": (60, 30), "quick": (20, 10), "smoke": (1, 1)}
+SIZES = {"full": (60, 30), "quick": (20, 10), "smoke": (3, 1)}
 TARGET_P99_MS = 50.0
 
 
@@ -123,7 +125,9 @@ class DecodeOnly(WatchService):
 
 
 #: Services compared: name → (WatchService class, keyword arguments, JSON key prefix).
-SERVICES = {"batched": (WatchService, {}, ""), "per_read": (WatchService, {"batch_window_s": 0.0}, "per_read_"),
+#: The coalescing window of the ``batched`` loop (watch's ``--batch-window-s``), s.
+COALESCE_S = 0.005
+SERVICES = {"per_read": (WatchService, {}, ""), "batched": (WatchService, {"batch_window_s": COALESCE_S}, "batched_"),
             "decode_only": (DecodeOnly, {"batch_window_s": 0.0}, "decode_only_")}
 #: Per-fleet figures of each service in the JSON (beside ``<prefix>latency_ms``).
 PER_FLEET = ("reports_per_update", "lines", "cpu_per_wall_s", "cpu_ms_per_report", "update_ms_p99",
@@ -150,8 +154,9 @@ def run_one(model, reports, n: int, seconds: int, warmup: int, service: str, out
         cpu0, wall0 = time.process_time(), time.perf_counter()
         th.start()
         t_end = time.perf_counter() + seconds + warmup + 30.0
-        while time.perf_counter() < t_end and svc.assembler.counts["messages"] < len(schedule):
-            time.sleep(0.05)
+        while time.perf_counter() < t_end and not (svc.assembler.counts["messages"] >= len(schedule)
+                                                   and svc.stats.lines >= svc.assembler.counts["reports"]):
+            time.sleep(0.05)  # every message read and every report's line written
         svc.stop()
         th.join(30.0)
         cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
@@ -257,14 +262,14 @@ def main(argv=None) -> dict:
     size = "smoke" if args.smoke else "quick" if args.quick else "full"
     seconds, warmup = SIZES[size]
     fleets = [int(x) for x in args.fleets.split(",")]
-    modes = (["batched", "per_read"] if args.mode == "both" else [args.mode]) + ["decode_only"]
+    modes = (["per_read", "batched"] if args.mode == "both" else [args.mode]) + ["decode_only"]
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # the service: one core
     model = faa_pattern_model("KBTP")
     reports = read_trajair(FIXTURE)
     load0 = os.getloadavg()
     res: dict = {"target_p99_ms": TARGET_P99_MS, "size": size, "seconds_scored": seconds, "warmup_s": warmup,
-                 "batch_window_s": BATCH_WINDOW_S, "modes": modes}
+                 "batch_window_s": BATCH_WINDOW_S, "coalesce_window_s": COALESCE_S, "modes": modes}
     with threadpool_limits(1), tempfile.TemporaryDirectory() as tmp:
         out_dir = Path(tmp)
         for n in fleets:
@@ -276,8 +281,8 @@ def main(argv=None) -> dict:
                 for k in PER_FLEET:
                     res.setdefault(pre + k, {})[str(n)] = w[k]
         for n in fleets:
-            for m in ("batched", "per_read"):
-                window = BATCH_WINDOW_S if m == "batched" else 0.0
+            for m in ("per_read", "batched"):
+                window = COALESCE_S if m == "batched" else BATCH_WINDOW_S
                 c = cpu_clock_replay(model, reports, n, seconds, warmup, window, out_dir, args.seed)
                 for k, v in c.items():
                     res.setdefault("cpu_clock_" + SERVICES[m][2] + "latency_ms", {}).setdefault(k, {})[str(n)] = v
@@ -288,13 +293,13 @@ def main(argv=None) -> dict:
     res["max_sustainable_reports_per_s"] = max(res["throughput_reports_per_s"].values())
     res.update({"load_average_before": list(load0), "load_average_after": list(os.getloadavg())})
     print(f"live_latency ({size}: {seconds} s scored after {warmup} s, 1 Hz per aircraft, one core; "
-          f"load average {load0[0]:.1f} → {os.getloadavg()[0]:.1f}; coalescing window {1e3 * BATCH_WINDOW_S:g} ms)")
+          f"load average {load0[0]:.1f} → {os.getloadavg()[0]:.1f}; batched: a {1e3 * COALESCE_S:g}-ms coalescing window)")
     _table(res, fleets, modes)
     print("on an idle core of its own (simulated on the CPU clock: latency from arrival, ms):")
     for n in fleets:
         print(f"{n:>9} " + " | ".join(
             f"{m} p50 {res['cpu_clock_' + SERVICES[m][2] + 'latency_ms']['p50'][str(n)]:.1f} "
-            f"p99 {res['cpu_clock_' + SERVICES[m][2] + 'latency_ms']['p99'][str(n)]:.1f}" for m in ("batched", "per_read")))
+            f"p99 {res['cpu_clock_' + SERVICES[m][2] + 'latency_ms']['p99'][str(n)]:.1f}" for m in ("per_read", "batched")))
     tp = res["throughput_reports_per_s"]
     print(f"throughput on one core ({n_tp} aircraft, off-line): "
           + ", ".join(f"{v:,.0f} reports/s in chunks of {c}" for c, v in tp.items()))

@@ -46,8 +46,8 @@ KEYS = {
     "dbn_exact": [("tiny_max_abs_exact_vs_enumeration",), ("tiny_max_abs_exact_vs_brute_force",),
                   ("model_max_abs_exact_vs_enumeration",), ("exact_one_flight_us_per_event",),
                   ("simulated_operations", "mean_p_complying"), ("sampled_complying", "mean_p_complying")],
-    "live_latency": [(k, q, n) for k in ("latency_ms", "per_read_latency_ms", "decode_only_latency_ms",
-                                         "cpu_clock_latency_ms", "cpu_clock_per_read_latency_ms")
+    "live_latency": [(k, q, n) for k in ("latency_ms", "batched_latency_ms", "decode_only_latency_ms",
+                                         "cpu_clock_latency_ms", "cpu_clock_batched_latency_ms")
                      for q in ("p50", "p99") for n in ("1", "100", "1000")]
     + [("reports_per_update",), ("target_p99_ms",), ("max_sustainable_reports_per_s",)]
     + [("throughput_reports_per_s", c) for c in ("10", "100", "1000")],

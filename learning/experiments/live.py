@@ -56,7 +56,7 @@ FORMATS = ("sbs", "beast")
 LIVE_LOOKAHEAD = "30:300:30"
 #: ``watch``'s coalescing window (s of wall time): reports read within this time of the oldest
 #: report waiting go to the tracker in one batched update (0: every socket read at once).
-BATCH_WINDOW_S = 0.005
+BATCH_WINDOW_S = 0.0
 
 
 # ============================================================================ replay
@@ -440,7 +440,9 @@ class WatchService:
         Coalescing window of a socket source: the reports that arrive within this time of the
         oldest one waiting are processed together, in one batched tracker update (0: every read
         at once); data already waiting when read (it came while a batch was processed) counts
-        as waiting since the previous read, so the window bounds the wait a report adds. The window closes early when every aircraft tracked has a message waiting (no
+        as waiting since the previous read, so the window bounds the wait a report adds. Default 0: the
+        reports of one read; a window of a few ms saves CPU at the cost of latency
+        (benchmarks/live_latency.py). The window closes early when every aircraft tracked has a message waiting (no
         other report could join the update) or a read comes back full (the service fell
         behind).
     max_batch : int, optional
