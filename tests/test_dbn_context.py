@@ -16,23 +16,10 @@ from hier_intent.inference.dbn_exact import (
 )
 from hier_intent.dbn import product_log_likelihood
 from hier_intent.priors import FunctionPrior, NoContext
+from test_dbn_exact import two_goal_params  # S = 4, goals 2 and 3, non-absorbing goal rows
 
 SEED = 20261220
 
-
-def two_goal_params() -> DBNParameters:
-    """S = 4, goals 2 and 3 (as tests/test_dbn_exact.py), non-absorbing goal rows."""
-    P = np.array([[0.2, 0.5, 0.3, 0.0],
-                  [0.4, 0.0, 0.0, 0.6],
-                  [0.0, 1.0, 0.0, 0.0],
-                  [1.0, 0.0, 0.0, 0.0]])
-    mean = np.array([[0, 0, 100], [800, 0, 150], [-900, 0, 0], [900, 0, 0]], float)
-    cov = np.stack([np.diag([300.0 ** 2, 300.0 ** 2, 60.0 ** 2])] * 2 + [np.diag([30.0 ** 2, 30.0 ** 2, 8.0 ** 2])] * 2)
-    return DBNParameters(behavior_prior=np.array([0.7, 0.3]), behavior_transition=np.array([[0.95, 0.05], [0.1, 0.9]]),
-                         nav_start=np.array([0.6, 0.4, 0.0, 0.0]), nav_transition=P, nav_mean=mean, nav_cov=cov,
-                         nav_kind=np.array([0, 0, 3, 3]), goal_index=np.array([2, 3]),
-                         noncomplying_log_density=-np.log(np.pi * 5000.0 ** 2 * 1500.0),
-                         airspace_radius_m=5000.0, airspace_ceiling_m=1500.0)
 
 
 W_STATE = np.array([0.8, -0.5, 0.3, 0.0])
