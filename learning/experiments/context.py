@@ -904,15 +904,13 @@ def model_context(model, reports: pd.DataFrame, truth=None):
     prior and a DataFrame (index flight ids, columns ``prior.feature_names``) from the recorded
     encoder (:meth:`hier_intent.context.ContextEncoder.from_dict`), the simulated truth's wind and
     runway added where the reports lack them (:func:`with_truth_context`)."""
-    from hier_intent.context import ContextEncoder
+    from hier_intent.inference.context_tilt import report_context
     from hier_intent.priors import NoContext, model_context_prior
 
     prior, rec = model_context_prior(model)
     if isinstance(prior, NoContext) or rec is None:
         return None, None
-    ctx = ContextEncoder.from_dict(rec).transform(with_truth_context(reports, truth), per="flight").to_frame()
-    ctx.index = ctx.index.astype(str)
-    return prior, ctx[list(prior.feature_names)]
+    return prior, report_context(with_truth_context(reports, truth), prior, rec)
 
 
 def check_context_names(reports: pd.DataFrame, truth, airport, names) -> None:
